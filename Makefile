@@ -1,0 +1,41 @@
+# articap: `make demo` and `make test` each work as the first command on a fresh machine.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+ARTICAP := $(VENV)/bin/articap
+STAMP := $(VENV)/.installed
+OUT ?= out
+
+.PHONY: setup demo test bench pipeline calibrate contact clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(ARTICAP) demo $(OUT)/demo
+
+test: $(STAMP)
+	$(PY) -m pytest
+
+bench: $(STAMP)
+	@for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+calibrate: $(STAMP)
+	@test -n "$(OBJ)" -a -n "$(CAL)" || { echo "usage: make calibrate OBJ=<object dir> CAL=<capture>"; exit 2; }
+	$(ARTICAP) calibrate $(OBJ) $(CAL)
+
+pipeline: $(STAMP)
+	@test -n "$(SEQ)" || { echo "usage: make pipeline SEQ=<capture>"; exit 2; }
+	$(ARTICAP) pipeline $(SEQ)
+
+contact: $(STAMP)
+	@test -n "$(SEQ)" || { echo "usage: make contact SEQ=<capture>"; exit 2; }
+	$(ARTICAP) contact $(SEQ)
+
+clean:
+	rm -rf $(VENV) $(OUT) *.egg-info

@@ -1,0 +1,1 @@
+"""Rotation-axis calibration of articulated objects from a calibration capture."""

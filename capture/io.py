@@ -1,0 +1,44 @@
+"""read_markers / write_markers: one entry point per direction, the format chosen by the extension."""
+from __future__ import annotations
+
+import importlib
+import os
+from pathlib import Path
+
+from .errors import CaptureFormatError
+from .stream import MarkerStream
+
+# extension -> (module, reader, writer); writer None where the format is read-only
+_FORMATS = {
+    ".c3d": ("capture.c3d_io", "read_c3d", "write_c3d"),
+    ".mcap": ("capture.mcap_io", "read_mcap", "write_mcap"),
+    ".npy": ("capture.arctic_io", "read_arctic_npy", None),
+}
+
+
+def _lookup(path: Path, kind: str):
+    ext = path.suffix.lower()
+    if ext not in _FORMATS:
+        known = ", ".join(sorted(_FORMATS))
+        raise CaptureFormatError(f"{path}: unsupported capture extension {ext or '(none)'!r}; articap reads {known}")
+    module, reader, writer = _FORMATS[ext]
+    name = reader if kind == "read" else writer
+    if name is None:
+        raise CaptureFormatError(f"{path}: articap reads {ext} files but does not write them")
+    return getattr(importlib.import_module(module), name)
+
+
+def read_markers(path: str | os.PathLike, **options) -> MarkerStream:
+    """Read a capture file (.c3d, .mcap, ARCTIC mocap .npy) into a MarkerStream in metres."""
+    path = Path(path)
+    reader = _lookup(path, "read")
+    if not path.is_file():
+        raise CaptureFormatError(f"{path}: no such file")
+    return reader(path, **options)
+
+
+def write_markers(stream: MarkerStream, path: str | os.PathLike, **options) -> Path:
+    """Write a MarkerStream (.c3d or .mcap), atomically; returns the path."""
+    path = Path(path)
+    _lookup(path, "write")(stream, path, **options)
+    return path

@@ -1,0 +1,1 @@
+"""Per-frame maths: rigid pose, articulation, LBS hand/body models, marker fitting, contact."""
