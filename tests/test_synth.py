@@ -1,0 +1,275 @@
+"""Simulated captures: objects, marker placement, motion, measurement effects, determinism, dataset files."""
+import numpy as np
+import pytest
+
+from capture.errors import ArticapError
+from capture.synth import (MARKER_RADIUS, articulation_profile, calibration_profile, place_markers,
+                           point_axis_distance, point_mesh_distance, points_inside, pose_markers,
+                           procedural_objects, random_motion, simulate_calibration, simulate_object_capture,
+                           simulate_sequence)
+from solvers.rotations import axis_angle_to_matrix
+from tests.conftest import shared_data
+
+RATE = 120.0
+
+
+@pytest.fixture(scope="module")
+def objects():
+    return procedural_objects()
+
+
+def _angular_speed(rot, rate):
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_rotvec(rot)
+    return (R[1:] * R[:-1].inv()).magnitude() * rate
+
+
+# -- objects ---------------------------------------------------------------------------------------
+
+def test_procedural_objects_have_watertight_parts_of_realistic_size(objects):
+    assert {"box", "laptop", "scissors"} <= set(objects)
+    extent = {}
+    for name, sim in objects.items():
+        for part in ("base", "moving"):
+            mesh = sim.object.meshes[part]
+            assert mesh.is_watertight and mesh.volume > 0, (name, part)
+        both = np.vstack([m.vertices for m in sim.object.meshes.values()])
+        extent[name] = np.sort(np.ptp(both, axis=0))[::-1]
+        assert np.isclose(np.linalg.norm(sim.axis_direction), 1.0)
+    np.testing.assert_allclose(extent["box"], [0.20, 0.15, 0.10], atol=0.005)  # metres: 5 mm
+    np.testing.assert_allclose(extent["laptop"][:2], [0.30, 0.20], atol=0.005)
+    # scissors are oblique in their frame: measure along the blade instead of the bounding box
+    sc = objects["scissors"].object.meshes["base"]
+    v = sc.vertices - sc.vertices.mean(0)
+    length = np.ptp(v @ np.linalg.svd(v, full_matrices=False)[2][0])
+    assert 0.17 < length < 0.20
+    ranges = {n: np.degrees(s.range) for n, s in objects.items()}
+    np.testing.assert_allclose(ranges["box"], [0, 110]); np.testing.assert_allclose(ranges["laptop"], [0, 130])
+    np.testing.assert_allclose(ranges["scissors"], [0, 60])
+
+
+def test_some_axis_is_oblique_and_off_the_origin(objects):
+    sim = objects["scissors"]
+    assert np.abs(sim.axis_direction).max() < 0.95  # not along a coordinate axis
+    assert point_axis_distance(np.zeros(3), sim.axis_point, sim.axis_direction) > 0.01
+
+
+def test_markers_sit_one_radius_off_the_surface_and_away_from_the_axis(objects):
+    for name, sim in objects.items():
+        obj = sim.object
+        for part, tag in (("base", "b"), ("moving", "m")):
+            mask = obj.part_mask(part)
+            assert 4 <= mask.sum() <= 6
+            assert all(lab.startswith(f"{name}_{tag}") for lab in obj.labels_of(part))
+            X = obj.marker_positions[mask]
+            dist = point_mesh_distance(X, obj.meshes[part])
+            np.testing.assert_allclose(dist, MARKER_RADIUS, atol=1e-6)  # metres: 1 um
+            assert not points_inside(X, obj.meshes["base"]).any() and not points_inside(X, obj.meshes["moving"]).any()
+            assert point_axis_distance(X, sim.axis_point, sim.axis_direction).min() >= 0.02
+            sv = np.linalg.svd(X - X.mean(0), compute_uv=False)
+            assert sv[1] > 0.01  # metres: clearly not collinear
+            gaps = np.linalg.norm(X[:, None] - X[None], axis=-1)[np.triu_indices(len(X), 1)]
+            assert gaps.min() > 0.015  # spread out: no two markers within 1.5 cm
+
+
+def test_opening_is_a_positive_rotation_that_lifts_the_lid(objects):
+    from solvers.rotations import rotate_about_axis
+
+    sim = objects["box"]
+    lid = sim.object.meshes["moving"].vertices
+    opened = rotate_about_axis(lid, sim.axis_point, sim.axis_direction, np.radians(45))
+    front = np.argmin(lid[:, 1])  # the lid's front edge, 15 cm from the hinge
+    assert opened[front, 2] - lid[front, 2] == pytest.approx(0.15 * np.sin(np.radians(45)), abs=0.01)
+    assert opened[:, 2].mean() > lid[:, 2].mean() + 0.03
+    assert lid[:, 2].min() > 0.08  # the lid rests on the 8 cm base
+
+
+def test_point_mesh_distance_matches_per_triangle_reference(objects, rng):
+    from trimesh.triangles import closest_point
+
+    mesh = objects["scissors"].object.meshes["moving"]
+    P = mesh.vertices.mean(0) + rng.normal(scale=0.05, size=(60, 3))
+    best = np.full(len(P), np.inf)
+    for tri in mesh.triangles:  # slow, obvious reference
+        best = np.minimum(best, np.linalg.norm(closest_point(np.repeat(tri[None], len(P), 0), P) - P, axis=1))
+    np.testing.assert_allclose(point_mesh_distance(P, mesh), best, atol=1e-12)
+
+
+def test_points_inside_matches_the_box_itself(rng):
+    import trimesh
+
+    box = trimesh.creation.box(extents=(0.2, 0.1, 0.05))
+    P = rng.uniform(-0.12, 0.12, (400, 3))
+    assert np.array_equal(points_inside(P, box), (np.abs(P) < [0.1, 0.05, 0.025]).all(axis=1))
+
+
+def test_place_markers_rejects_too_few_markers(objects, rng):
+    sim = objects["box"]
+    with pytest.raises(ArticapError, match="at least 3 markers"):
+        place_markers("x", sim.object.meshes["base"], sim.object.meshes["moving"], 2, rng,
+                      axis_point=sim.axis_point, axis_direction=sim.axis_direction)
+
+
+def test_place_markers_works_on_real_arctic_meshes(rng):
+    import trimesh
+
+    folder = shared_data("arctic", "objects", "laptop")
+    top = trimesh.load(folder / "top.obj", force="mesh", process=False)
+    bottom = trimesh.load(folder / "bottom.obj", force="mesh", process=False)
+    obj = place_markers("laptop", bottom, top, 5, rng, axis_point=np.zeros(3), axis_direction=[0, 0, -1],
+                        mesh_files={"base": "bottom.obj", "moving": "top.obj"}, n_candidates=1000)
+    X = obj.marker_positions
+    np.testing.assert_allclose(point_mesh_distance(X[obj.part_mask("base")], bottom), MARKER_RADIUS, atol=1e-6)
+    np.testing.assert_allclose(point_mesh_distance(X[obj.part_mask("moving")], top), MARKER_RADIUS, atol=1e-6)
+    assert point_axis_distance(X, np.zeros(3), [0, 0, -1]).min() >= 0.02
+
+
+# -- motion ----------------------------------------------------------------------------------------
+
+def test_random_motion_is_smooth_and_within_hand_speeds(rng):
+    rot, trans = random_motion(1200, RATE, rng)
+    assert rot.shape == trans.shape == (1200, 3)
+    speed = np.linalg.norm(np.diff(trans, axis=0), axis=1) * RATE
+    assert speed.max() <= 0.5 + 1e-3 and speed.max() > 0.2  # m/s: moves, but like a hand
+    omega = _angular_speed(rot, RATE)
+    assert omega.max() <= np.radians(180) * 1.01 and omega.max() > np.radians(45)
+    accel = np.linalg.norm(np.diff(trans, 2, axis=0), axis=1) * RATE**2
+    assert accel.max() < 20.0  # m/s^2: no jumps
+    assert speed[0] < 0.01 and speed[-1] < 0.01  # starts and ends at rest
+
+
+def test_articulation_profile_opens_holds_and_closes(rng):
+    rng_range = np.radians([0.0, 110.0])
+    w = articulation_profile(1200, RATE, rng, rng_range)
+    assert w.shape == (1200,)
+    assert w[0] == pytest.approx(0.0, abs=1e-12) and w[-1] == pytest.approx(0.0, abs=1e-9)
+    assert np.radians(55) < w.max() <= np.radians(110)
+    peak = np.flatnonzero(np.isclose(w, w.max(), atol=1e-6))
+    assert len(peak) > 0.05 * len(w)  # a hold of at least 5 % of the capture
+    assert np.abs(np.diff(w, 2)).max() * RATE**2 < 50  # rad/s^2: smooth
+
+
+def test_calibration_profile_sweeps_the_range_several_times(rng):
+    rng_range = np.radians([0.0, 60.0])
+    w = calibration_profile(1200, RATE, rng, rng_range)
+    high = w > np.radians(0.8 * 60)
+    rises = np.count_nonzero(high[1:] & ~high[:-1])
+    assert rises >= 3  # 10 s -> 3 cycles
+    assert w.max() <= np.radians(60) + 1e-12 and w.min() >= -1e-12
+
+
+def test_calibration_base_moves_slowly(objects, rng):
+    _, truth = simulate_calibration(objects["laptop"], 600, RATE, rng)
+    speed = np.linalg.norm(np.diff(truth["trans"], axis=0), axis=1) * RATE
+    assert speed.max() <= 0.05 + 1e-4
+    assert _angular_speed(truth["rot"], RATE).max() <= np.radians(15) * 1.01
+    assert np.ptp(truth["arti"]) > np.radians(0.85 * 130) - 1e-9
+
+
+# -- posing and measurement ------------------------------------------------------------------------
+
+def test_posed_markers_follow_the_rigid_and_revolute_model(objects, rng):
+    sim = objects["scissors"]
+    stream, truth = simulate_sequence(sim, 600, RATE, rng, noise=0.0, gap_fraction=0.0)
+    X = truth["markers"]
+    R, t = axis_angle_to_matrix(truth["rot"]), truth["trans"]
+    base = sim.object.part_mask("base")
+    mov = ~base
+    # base markers keep their mutual distances (rigid), to 1e-9 m
+    D = np.linalg.norm(X[:, base, None] - X[:, None, base], axis=-1)
+    assert np.abs(D - D[0]).max() < 1e-9
+    # moving markers keep their distance to the (posed) axis and to the base markers along the axis
+    p_w = np.einsum("tij,j->ti", R, sim.axis_point) + t
+    d_w = np.einsum("tij,j->ti", R, sim.axis_direction)
+    v = X[:, mov] - p_w[:, None]
+    r = np.linalg.norm(v - np.einsum("tmi,ti->tm", v, d_w)[..., None] * d_w[:, None], axis=-1)
+    r0 = point_axis_distance(sim.object.marker_positions[mov], sim.axis_point, sim.axis_direction)
+    assert np.abs(r - r0).max() < 1e-9
+    # with no noise and no gaps, the stream is the truth
+    np.testing.assert_array_equal(stream.positions, X)
+    assert truth["arti"].max() > 0.3
+
+
+def test_at_articulation_zero_markers_are_the_rigidly_moved_canonical_centres(objects, rng):
+    sim = objects["box"]
+    rot, trans = random_motion(100, RATE, rng)
+    _, truth = simulate_object_capture(sim, np.zeros(100), rot, trans, RATE, rng, noise=0.0, gap_fraction=0.0)
+    R = axis_angle_to_matrix(rot)
+    expect = np.einsum("tij,mj->tmi", R, sim.object.marker_positions) + trans[:, None]
+    np.testing.assert_allclose(truth["markers"], expect, atol=1e-12)
+
+
+def test_noise_and_gaps_match_what_was_asked(objects, rng):
+    stream, truth = simulate_sequence(objects["laptop"], 2400, RATE, rng, noise=0.0003, gap_fraction=0.08)
+    err = (stream.positions - truth["markers"])[stream.visible]
+    assert err.std() == pytest.approx(0.0003, rel=0.05)  # metres: 0.3 mm +- 5 %
+    assert np.abs(err.mean(axis=0)).max() < 2e-5
+    hidden = ~stream.visible
+    assert hidden.mean() == pytest.approx(0.08, abs=0.01)
+    assert np.isnan(stream.positions[hidden]).all() and np.array_equal(truth["visible"], stream.visible)
+    # gaps come in runs: the mean run is ~0.1 s (12 frames), no single-frame holes
+    edges = np.diff(np.vstack([np.zeros((1, hidden.shape[1]), bool), hidden, np.zeros((1, hidden.shape[1]), bool)]).astype(int), axis=0)
+    starts, stops = np.argwhere(edges.T == 1), np.argwhere(edges.T == -1)
+    runs = stops[:, 1] - starts[:, 1]
+    assert runs.min() >= 2 and 6 < runs.mean() < 30
+
+
+def test_spikes_and_swaps_listed_in_truth_are_in_the_data(objects, rng):
+    stream, truth = simulate_sequence(objects["box"], 1200, RATE, rng, noise=0.0003, gap_fraction=0.03,
+                                      spikes=4, swaps=2)
+    assert len(truth["spikes"]) == 4 and len(truth["swaps"]) == 2
+    labels = list(truth["labels"])
+    err = np.linalg.norm(stream.positions - truth["markers"], axis=-1)  # (T, M) metres
+    for label, frame in truth["spikes"]:
+        m = labels.index(label)
+        assert 0.018 < err[frame, m] < 0.052  # a 2-5 cm jump
+    swapped = np.zeros_like(stream.visible)
+    for a, b, start, stop in truth["swaps"]:
+        ia, ib = labels.index(a), labels.index(b)
+        assert 12 <= stop - start <= 60
+        seen = stream.visible[start:stop, ia]
+        got = stream.positions[start:stop, ia][seen]
+        np.testing.assert_allclose(got, truth["markers"][start:stop, ib][seen], atol=0.003)
+        swapped[start:stop, [ia, ib]] = True
+    spiked = np.zeros_like(swapped)
+    for label, frame in truth["spikes"]:
+        spiked[frame, labels.index(label)] = True
+    clean = stream.visible & ~swapped & ~spiked
+    assert err[clean].max() < 0.003  # everything else is truth + 0.3 mm noise (< 10 sigma)
+
+
+def test_same_seed_gives_the_same_capture_and_another_seed_does_not(objects):
+    def run(seed):
+        return simulate_sequence(objects["scissors"], 300, RATE, np.random.default_rng(seed), spikes=1, swaps=1)
+
+    (s1, t1), (s2, t2), (s3, t3) = run(7), run(7), run(8)
+    np.testing.assert_array_equal(s1.positions, s2.positions)
+    np.testing.assert_array_equal(s1.visible, s2.visible)
+    assert t1["spikes"] == t2["spikes"] and t1["swaps"] == t2["swaps"]
+    assert np.array_equal(t1["arti"], t2["arti"]) and np.array_equal(t1["rot"], t2["rot"])
+    assert not np.allclose(t1["trans"], t3["trans"]) and not np.array_equal(s1.visible, s3.visible)
+    a, b = procedural_objects()["box"], procedural_objects()["box"]
+    np.testing.assert_array_equal(a.object.marker_positions, b.object.marker_positions)
+
+
+def test_real_trajectories_replay_through_an_articulated_object(objects, rng):
+    sim = objects["laptop"]
+    T = 50
+    arti = np.linspace(0, 1.0, T)
+    rot = np.tile([0.0, 0.0, 0.5], (T, 1)); trans = np.tile([0.1, 0.2, 0.3], (T, 1))
+    _, truth = simulate_object_capture(sim.object, arti, rot, trans, 30.0, rng, noise=0.0, gap_fraction=0.0,
+                                       axis_point=sim.axis_point, axis_direction=sim.axis_direction)
+    _, ref = simulate_object_capture(sim, arti, rot, trans, 30.0, rng, noise=0.0, gap_fraction=0.0)
+    np.testing.assert_allclose(truth["markers"], ref["markers"], atol=1e-12)
+    assert truth["rate"] == 30.0
+
+
+def test_bad_trajectories_are_reported(objects, rng):
+    sim = objects["box"]
+    with pytest.raises(ArticapError, match="rot and trans of shape"):
+        simulate_object_capture(sim, np.zeros(10), np.zeros((9, 3)), np.zeros((10, 3)), RATE, rng)
+    with pytest.raises(ArticapError, match="needs axis_point"):
+        simulate_object_capture(sim.object, np.zeros(10), np.zeros((10, 3)), np.zeros((10, 3)), RATE, rng)
+    with pytest.raises(ArticapError, match="articulation range"):
+        articulation_profile(100, RATE, rng, [1.0, 0.5])
