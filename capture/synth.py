@@ -23,6 +23,7 @@ __all__ = [
     "MARKER_RADIUS", "SimObject", "procedural_objects", "place_markers", "point_mesh_distance",
     "points_inside", "point_axis_distance", "random_motion", "articulation_profile", "calibration_profile",
     "pose_markers", "simulate_object_capture", "simulate_sequence", "simulate_calibration",
+    "truth_arrays", "save_truth", "load_truth", "write_dataset",
 ]
 
 
@@ -285,3 +286,144 @@ def simulate_calibration(sim: SimObject, n_frames: int, rate: float, rng: np.ran
     rot, trans = random_motion(n_frames, rate, rng, **{**CALIBRATION_MOTION, **(motion or {})})
     arti = calibration_profile(n_frames, rate, rng, sim.range, cycles=cycles)
     return simulate_object_capture(sim, arti, rot, trans, rate, rng, **capture)
+
+
+# -- the embedded default dataset (file edge) ------------------------------------------------------
+
+def truth_arrays(truth: dict) -> dict[str, np.ndarray]:
+    """The truth dict as plain arrays for an npz (no pickles): spikes and swaps become
+    spike_labels (n,) str, spike_frames (n,) int64, swap_labels (n, 2) str, swap_frames (n, 2) int64."""
+    out = {k: np.asarray(v) for k, v in truth.items() if k not in ("spikes", "swaps")}
+    out["labels"] = np.array([str(s) for s in truth["labels"]], dtype=str)
+    sp, sw = truth["spikes"], truth["swaps"]
+    out["spike_labels"] = np.array([s[0] for s in sp], dtype=str).reshape(len(sp))
+    out["spike_frames"] = np.array([s[1] for s in sp], dtype=np.int64).reshape(len(sp))
+    out["swap_labels"] = np.array([s[:2] for s in sw], dtype=str).reshape(len(sw), 2)
+    out["swap_frames"] = np.array([s[2:] for s in sw], dtype=np.int64).reshape(len(sw), 2)
+    return out
+
+
+def save_truth(path, truth: dict):
+    """Write the truth dict as an npz that is byte-identical for identical truth (fixed zip dates), atomically."""
+    import zipfile
+    from pathlib import Path
+
+    from capture.atomic import atomic_path
+
+    path = Path(path)
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, arr in truth_arrays(truth).items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            with zf.open(info, "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.array(arr, order="C"), allow_pickle=False)  # keeps 0-d
+    return path
+
+
+def load_truth(path) -> dict:
+    """Read a truth npz back into the dict simulate_object_capture returned (spikes/swaps as tuples)."""
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            a = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as e:
+        raise MarkerDataError(f"{path}: not a readable truth npz ({e})") from None
+    missing = {"arti", "rot", "trans", "labels", "markers", "spike_labels", "swap_labels"} - set(a)
+    if missing:
+        raise MarkerDataError(f"{path}: truth npz lacks {sorted(missing)}")
+    truth = {k: v for k, v in a.items() if k not in ("spike_labels", "spike_frames", "swap_labels", "swap_frames")}
+    for k in ("rate", "noise"):
+        if k in truth:
+            truth[k] = float(truth[k])
+    if "object" in truth:
+        truth["object"] = str(truth["object"])
+    truth["spikes"] = [(str(s), int(f)) for s, f in zip(a["spike_labels"], a["spike_frames"])]
+    truth["swaps"] = [(str(x), str(y), int(s), int(e)) for (x, y), (s, e) in zip(a["swap_labels"], a["swap_frames"])]
+    return truth
+
+
+def _capture_rng(seed: int, name: str, kind: int) -> np.random.Generator:
+    import zlib
+
+    # one stream per (object, capture kind): adding an object never changes the others' captures
+    return np.random.default_rng([int(seed), zlib.crc32(name.encode()), kind])
+
+
+def _toml_str(s: str) -> str:
+    return '"' + str(s).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float = 10.0,
+                  calib_seconds: float | None = None, objects=None, formats=(".c3d", ".mcap"),
+                  noise: float = 0.0003, gap_fraction: float = 0.05, spikes: int = 2, swaps: int = 1,
+                  subject: str = "sim", name: str = "synth") -> dict:
+    """Write a small simulated dataset; -> dict relative path (str) -> absolute Path, in writing order.
+
+    folder/articap.toml                         dataset name, rate, seed, objects and captures
+    folder/objects/<obj>/object.json + meshes   (save_object)
+    folder/captures/<subject>/<obj>_calib.<ext> calibration: sweeps through the range, base nearly still
+    folder/captures/<subject>/<obj>_use.<ext>   use: hand-held motion, one open/hold/close, with
+                                                `spikes` spikes and `swaps` label swaps
+    folder/truth/<subject>/<obj>_{calib,use}.npz  the truth dict (save_truth / load_truth)
+    Deterministic for a seed: the same seed writes byte-identical truth and capture files.
+    """
+    from pathlib import Path
+
+    from capture.atomic import write_text
+    from capture.io import write_markers
+    from solvers.objects import save_object
+
+    folder = Path(folder)
+    if not rate > 0 or not seconds > 0:
+        raise MarkerDataError(f"{folder}: need rate > 0 and seconds > 0, got rate {rate}, seconds {seconds}")
+    calib_seconds = seconds if calib_seconds is None else calib_seconds
+    sims = procedural_objects()
+    names = list(sims) if objects is None else list(objects)
+    unknown = [n for n in names if n not in sims]
+    if unknown:
+        raise ArticapError(f"unknown simulated objects {unknown}; choose among {sorted(sims)}")
+    formats = [f if f.startswith(".") else f".{f}" for f in formats]
+    written: dict = {}
+
+    def note(p: Path):
+        written[p.relative_to(folder).as_posix()] = p.resolve()
+
+    captures = []
+    for obj_name in names:
+        sim = sims[obj_name]
+        note(save_object(sim.object, folder / "objects" / obj_name))
+        for kind, (tag, secs, simulate, extra) in enumerate([
+                ("calib", calib_seconds, simulate_calibration, dict(spikes=0, swaps=0)),
+                ("use", seconds, simulate_sequence, dict(spikes=spikes, swaps=swaps))]):
+            n_frames = max(2, int(round(secs * rate)))
+            rng = _capture_rng(seed, obj_name, kind)
+            stream, truth = simulate(sim, n_frames, rate, rng, noise=noise, gap_fraction=gap_fraction, **extra)
+            stem = f"{obj_name}_{tag}"
+            stream = stream.replace(meta={**stream.meta, "source": f"synth:{stem}", "seed": int(seed)})
+            files = []
+            for ext in formats:
+                p = folder / "captures" / subject / f"{stem}{ext}"
+                p.parent.mkdir(parents=True, exist_ok=True)
+                write_markers(stream, p)
+                note(p)
+                files.append(p)
+            tp = save_truth(folder / "truth" / subject / f"{stem}.npz", truth)
+            note(tp)
+            captures.append((stem, obj_name, "calibration" if tag == "calib" else "use", files, tp, n_frames))
+
+    lines = [f"# Simulated articap dataset written by `articap synth` (seed {seed}); ground truth in truth/.",
+             "[dataset]", f"name = {_toml_str(name)}", f"rate = {float(rate)!r}", f"seed = {int(seed)}",
+             "simulated = true", "", "[objects]"]
+    lines += [f"{n} = {_toml_str(f'objects/{n}')}" for n in names]
+    for stem, obj_name, kind, files, tp, n_frames in captures:
+        rel = [f.relative_to(folder).as_posix() for f in files]
+        lines += ["", "[[captures]]", f"name = {_toml_str(stem)}", f"subject = {_toml_str(subject)}",
+                  f"object = {_toml_str(obj_name)}", f"kind = {_toml_str(kind)}", f"frames = {n_frames}",
+                  f"files = [{', '.join(_toml_str(r) for r in rel)}]",
+                  f"truth = {_toml_str(tp.relative_to(folder).as_posix())}"]
+    config = folder / "articap.toml"
+    write_text(config, "\n".join(lines) + "\n")
+    note(config)
+    return written

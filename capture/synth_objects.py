@@ -144,7 +144,7 @@ def _farthest_points(points: np.ndarray, n: int, start: int) -> np.ndarray:
 
 def place_markers(name: str, base_mesh, moving_mesh, n_per_part, rng: np.random.Generator, *,
                   axis_point, axis_direction, radius: float = MARKER_RADIUS,
-                  min_axis_distance: float = MIN_AXIS_DISTANCE, n_candidates: int = 3000,
+                  min_axis_distance: float = MIN_AXIS_DISTANCE, n_candidates: int = 1500,
                   mesh_files: dict | None = None) -> ArticulatedObject:
     """Put markers on two part meshes: spread out, off the axis, centres one radius off the surface.
 
