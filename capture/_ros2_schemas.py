@@ -1,0 +1,77 @@
+"""ROS 2 message definitions (ros2msg text, as rosbag2 stores them in MCAP) for the marker messages.
+
+The nested types follow the top-level definition, each after a `====` separator line and a
+`MSG: pkg/Type` line, which is how rosbag2 and `mcap_ros2.writer.Writer.register_msgdef` expect
+a self-contained schema.
+
+Sources (checked against the packages' own .msg files):
+- mocap4r2_msgs/msg/Markers: `std_msgs/Header header`, `uint32 frame_number`,
+  `mocap4r2_msgs/Marker[] markers`; mocap4r2_msgs/msg/Marker: `int8 id_type` (USE_NAME=0,
+  USE_INDEX=1, USE_BOTH=2), `int32 marker_index`, `string marker_name`,
+  `geometry_msgs/Point translation`. Positions are metres (the mocap4r2 marker visualiser puts
+  `translation` straight into an RViz pose with a 14 mm sphere).
+- vicon_bridge/msg/Markers (ethz-asl/vicon_bridge, and its ROS 2 ports): `Header header`,
+  `uint32 frame_number`, `vicon_bridge/Marker[] markers`; vicon_bridge/msg/Marker:
+  `string marker_name`, `string subject_name`, `string segment_name`,
+  `geometry_msgs/Point translation`, `bool occluded` (newer versions add `float64 quality`).
+  Positions are millimetres, as the Vicon DataStream SDK gives them.
+"""
+
+_SEP = "=" * 80
+
+_HEADER = """\
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id"""
+
+_TIME = """\
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec"""
+
+_POINT = """\
+MSG: geometry_msgs/Point
+float64 x
+float64 y
+float64 z"""
+
+MOCAP4R2_MARKERS = "mocap4r2_msgs/msg/Markers"
+MOCAP4R2_MARKERS_MSGDEF = "\n".join([
+    "std_msgs/Header header",
+    "uint32 frame_number",
+    "mocap4r2_msgs/Marker[] markers",
+    _SEP, _HEADER, _SEP, _TIME, _SEP,
+    "MSG: mocap4r2_msgs/Marker",
+    "int8 USE_NAME=0",
+    "int8 USE_INDEX=1",
+    "int8 USE_BOTH=2",
+    "int8 id_type",
+    "int32 marker_index",
+    "string marker_name",
+    "geometry_msgs/Point translation",
+    _SEP, _POINT,
+]) + "\n"
+
+VICON_BRIDGE_MARKERS = "vicon_bridge/msg/Markers"
+VICON_BRIDGE_MARKERS_MSGDEF = "\n".join([
+    "std_msgs/Header header",
+    "uint32 frame_number",
+    "vicon_bridge/Marker[] markers",
+    _SEP, _HEADER, _SEP, _TIME, _SEP,
+    "MSG: vicon_bridge/Marker",
+    "string marker_name",
+    "string subject_name",
+    "string segment_name",
+    "geometry_msgs/Point translation",
+    "bool occluded",
+    _SEP, _POINT,
+]) + "\n"
+
+POINTCLOUD2 = ("sensor_msgs/msg/PointCloud2", "sensor_msgs/PointCloud2")
+
+# schema name -> reader family; older mocap4r2 releases called the package mocap_msgs
+ROS2_MARKER_SCHEMAS = {
+    MOCAP4R2_MARKERS: "mocap4r2",
+    "mocap_msgs/msg/Markers": "mocap4r2",
+    VICON_BRIDGE_MARKERS: "vicon_bridge",
+}

@@ -1,0 +1,544 @@
+"""MCAP marker files: read and write MarkerStreams as articap's own chunk schema or ROS 2 messages.
+
+Reads
+- ``articap/MarkerChunk`` (articap's own schema, below): exact float64, fast, everything kept.
+- ``mocap4r2_msgs/msg/Markers`` (ROS 2, CDR; metres) and its older name ``mocap_msgs/msg/Markers``.
+- ``vicon_bridge/msg/Markers`` (ROS 2, CDR; millimetres, ``occluded`` markers are gaps).
+
+Writes ``schema="articap"`` (default, fast, lossless) or ``schema="mocap4r2"`` (ROS tools open it;
+only what a ROS message can hold: visible positions, float64, so exact; filled gaps and residuals
+are not written and read back as gaps / no residual).
+
+ROS messages -> frames. One message is one frame. Timestamps are ``header.stamp`` (or the MCAP
+log time when any stamp is zero). The rate is the one articap recorded in the channel metadata,
+else the ``rate`` argument, else 1 / median timestamp step (snapped to a whole Hz when within
+0.1%). Row = round((t - t0) * rate); a dropped message is an all-gap frame, a marker missing from a
+message is a gap there. Two messages on one row must be identical (a repeated message), otherwise it
+is an error. ``first_frame`` is the ``frame_number`` of the earliest message.
+
+Marker labels. mocap4r2: ``marker_name`` (``id_type`` USE_NAME or USE_BOTH), else
+``f"M{marker_index:03d}"``. vicon_bridge: ``marker_name`` when marker names are unique across all
+subjects of the file, otherwise ``"subject:marker"`` for every marker (Vicon's own C3D convention).
+
+articap's chunk schema (channel ``message_encoding`` = schema encoding = ``articap.chunk.v1``).
+Channel metadata (all str): ``articap.version`` "1", ``articap.labels`` JSON list of str,
+``articap.rate`` repr(float) (exact), ``articap.first_frame``, ``articap.n_frames``,
+``articap.residual`` / ``articap.filled`` "0"|"1", ``articap.meta`` JSON (numpy values become lists,
+other non-JSON values their str()). Each message holds rows [row0, row0 + n) of the stream,
+little-endian::
+
+    header   24 bytes: magic b"ACM1", u16 version=1, u16 flags (1 residual, 2 filled), i64 row0,
+             u32 n, u32 M
+    positions  f8[n, M, 3]   metres, NaN where absent
+    residual   f8[n, M]      if flags & 1
+    visible    packbits(bool[n, M]) (ceil(n*M/8) bytes, big-endian bit order as np.packbits)
+    filled     packbits(bool[n, M])  if flags & 2
+
+The messages must tile [0, n_frames) exactly. Files written with schema="mocap4r2" carry the same
+channel metadata (plus ``articap.t0_ns``, the stamp of row 0) so that labels of never-seen markers,
+the rate, first_frame and meta come back; ROS tools ignore it.
+
+Reader-owned meta keys: ``source`` (the file read), ``mcap_topic``, ``mcap_schema``; every other
+key of ``meta`` round-trips unchanged.
+"""
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from ._ros2_schemas import (MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, POINTCLOUD2,
+                            ROS2_MARKER_SCHEMAS)
+from .atomic import atomic_path
+from .errors import ArticapError, CaptureFormatError, MarkerDataError
+from .stream import MarkerStream
+
+ARTICAP_SCHEMA = "articap/MarkerChunk"
+ARTICAP_ENCODING = "articap.chunk.v1"
+_MAGIC = b"ACM1"
+_HEAD = struct.Struct("<4sHHqII")  # 24 bytes, keeps the float64 block 8-aligned
+_FLAG_RESIDUAL, _FLAG_FILLED = 1, 2
+_CHUNK_FRAMES = 2048  # frames per articap message: ~1 MB at 20 markers
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+_MAX_CHUNK_BYTES = 1 << 30  # refuse decompressing a chunk that claims more (corrupt header)
+_SCHEMA_TEXT = (__doc__.split("articap's chunk schema", 1)[1]).encode()
+
+_USE_NAME, _USE_INDEX, _USE_BOTH = 0, 1, 2
+
+
+# --------------------------------------------------------------------------- helpers
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _json_default(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, (set, frozenset)):
+        return sorted(obj, key=str)
+    return str(obj)
+
+
+def _stream_metadata(stream: MarkerStream, extra: dict | None = None) -> dict[str, str]:
+    meta = {k: v for k, v in stream.meta.items() if k not in ("source", "mcap_topic", "mcap_schema")}
+    md = {
+        "articap.version": "1",
+        "articap.labels": json.dumps(list(stream.labels)),
+        "articap.rate": repr(float(stream.rate)),
+        "articap.first_frame": str(int(stream.first_frame)),
+        "articap.n_frames": str(int(stream.n_frames)),
+        "articap.residual": "1" if stream.residual is not None else "0",
+        "articap.filled": "1" if stream.filled.any() else "0",
+        "articap.meta": json.dumps(meta, default=_json_default, allow_nan=True),
+    }
+    md.update(extra or {})
+    return md
+
+
+def _check_writable(stream: MarkerStream, path: Path) -> None:
+    if not isinstance(stream, MarkerStream):
+        raise MarkerDataError(f"{path}: write_mcap needs a MarkerStream, got {type(stream).__name__}")
+    if stream.n_markers == 0:
+        raise MarkerDataError(f"{path}: nothing to write: the stream has zero markers")
+    if stream.n_frames == 0:
+        raise MarkerDataError(f"{path}: nothing to write: the stream has zero frames")
+    if path.suffix.lower() != ".mcap":
+        raise CaptureFormatError(f"{path}: an MCAP file must end in .mcap, not {path.suffix or '(none)'!r}")
+
+
+# --------------------------------------------------------------------------- writing
+def write_mcap(stream: MarkerStream, path: str | os.PathLike, *, schema: str = "articap",
+               topic: str = "/markers") -> None:
+    """Write `stream` to an MCAP file atomically.
+
+    schema : "articap" (lossless, fast) or "mocap4r2" (mocap4r2_msgs/msg/Markers, one CDR message per
+             frame, visible markers only, metres).
+    topic  : channel topic name.
+    """
+    from mcap.writer import CompressionType, Writer
+
+    path = Path(path)
+    _check_writable(stream, path)
+    if schema not in ("articap", "mocap4r2"):
+        raise CaptureFormatError(f"{path}: unknown MCAP schema {schema!r}; use 'articap' or 'mocap4r2'")
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        w = Writer(f, chunk_size=4 << 20, compression=CompressionType.ZSTD, enable_data_crcs=True)
+        if schema == "articap":
+            w.start(profile="", library="articap")
+            _write_articap(w, stream, topic)
+        else:
+            w.start(profile="ros2", library="articap")
+            _write_mocap4r2(w, stream, topic)
+        w.finish()
+
+
+def _write_articap(w, stream: MarkerStream, topic: str) -> None:
+    sid = w.register_schema(ARTICAP_SCHEMA, ARTICAP_ENCODING, _SCHEMA_TEXT)
+    cid = w.register_channel(topic, ARTICAP_ENCODING, sid, _stream_metadata(stream))
+    T, M = stream.n_frames, stream.n_markers
+    flags = (_FLAG_RESIDUAL if stream.residual is not None else 0) | \
+            (_FLAG_FILLED if stream.filled.any() else 0)
+    pos = np.ascontiguousarray(stream.positions, dtype="<f8")
+    res = None if stream.residual is None else np.ascontiguousarray(stream.residual, dtype="<f8")
+    for r0 in range(0, T, _CHUNK_FRAMES):
+        r1 = min(T, r0 + _CHUNK_FRAMES)
+        parts = [_HEAD.pack(_MAGIC, 1, flags, r0, r1 - r0, M), pos[r0:r1].tobytes()]
+        if res is not None:
+            parts.append(res[r0:r1].tobytes())
+        parts.append(np.packbits(stream.visible[r0:r1].ravel()).tobytes())
+        if flags & _FLAG_FILLED:
+            parts.append(np.packbits(stream.filled[r0:r1].ravel()).tobytes())
+        t_ns = int(round(max(0.0, (stream.first_frame + r0) / stream.rate) * 1e9))
+        w.add_message(cid, log_time=t_ns, data=b"".join(parts), publish_time=t_ns, sequence=r0)
+
+
+def _write_mocap4r2(w, stream: MarkerStream, topic: str) -> None:
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    encode = serialize_dynamic(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF)[MOCAP4R2_MARKERS]
+    T = stream.n_frames
+    # stamps: the stream's own clock (frame / rate) when that is >= 0, row 0 at t0
+    t0_ns = int(round(stream.first_frame / stream.rate * 1e9)) if stream.first_frame >= 0 else 0
+    t_ns = t0_ns + np.rint(np.arange(T) * (1e9 / stream.rate)).astype(np.int64)
+    sid = w.register_schema(MOCAP4R2_MARKERS, "ros2msg", MOCAP4R2_MARKERS_MSGDEF.encode())
+    cid = w.register_channel(topic, "cdr", sid, _stream_metadata(stream, {"articap.t0_ns": str(t0_ns)}))
+    frame0 = stream.first_frame if 0 <= stream.first_frame and stream.first_frame + T < 2**32 else 0
+    labels = stream.labels
+    vis = stream.visible
+    for t in range(T):
+        idx = np.flatnonzero(vis[t])
+        xyz = stream.positions[t, idx].tolist()
+        markers = [{"id_type": _USE_BOTH, "marker_index": int(i), "marker_name": labels[i],
+                    "translation": {"x": p[0], "y": p[1], "z": p[2]}} for i, p in zip(idx.tolist(), xyz)]
+        tt = int(t_ns[t])
+        msg = {"header": {"stamp": {"sec": tt // 1_000_000_000, "nanosec": tt % 1_000_000_000},
+                          "frame_id": "world"},
+               "frame_number": frame0 + t, "markers": markers}
+        w.add_message(cid, log_time=tt, data=encode(msg), publish_time=tt, sequence=t)
+
+
+# --------------------------------------------------------------------------- reading: container
+def _scan(path: Path, data: bytes):
+    """All schemas, channels and messages (grouped by channel id) of an MCAP file, CRCs checked."""
+    from mcap.records import Channel, Chunk, Message, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    schemas, channels, messages = {}, {}, {}
+
+    def take(rec):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
+        elif isinstance(rec, Message):
+            messages.setdefault(rec.channel_id, []).append(rec)
+
+    reader = StreamReader(io.BytesIO(data), emit_chunks=True, validate_crcs=True,
+                          record_size_limit=len(data))
+    for rec in reader.records:
+        if isinstance(rec, Chunk):
+            if rec.compression not in ("", "zstd", "lz4"):
+                raise CaptureFormatError(f"{path}: unsupported MCAP chunk compression {rec.compression!r}")
+            if rec.uncompressed_size > _MAX_CHUNK_BYTES:
+                raise CaptureFormatError(f"{path}: corrupt MCAP chunk (claims {rec.uncompressed_size} bytes)")
+            for inner in breakup_chunk(rec, validate_crc=True):
+                take(inner)
+        else:
+            take(rec)
+    return schemas, channels, messages
+
+
+def _load(path: Path):
+    if path.suffix.lower() != ".mcap":
+        raise CaptureFormatError(f"{path}: not an MCAP file name (extension {path.suffix or '(none)'!r}, "
+                                 "expected .mcap)")
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise CaptureFormatError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise CaptureFormatError(f"{path}: cannot read: {_one_line(exc)}") from None
+    if not data:
+        raise CaptureFormatError(f"{path}: empty file")
+    if not data.startswith(_MCAP_MAGIC):
+        raise CaptureFormatError(f"{path}: not an MCAP file (bad magic bytes at the start)")
+    if len(data) < 2 * len(_MCAP_MAGIC) + 9 or not data.endswith(_MCAP_MAGIC):
+        raise CaptureFormatError(f"{path}: truncated MCAP file ({len(data)} bytes, no end magic): the "
+                                 "recording was cut short; `mcap recover` can salvage its messages")
+    try:
+        return _scan(path, data)
+    except ArticapError:
+        raise
+    except Exception as exc:  # the mcap parser raises many kinds on damaged bytes
+        raise CaptureFormatError(f"{path}: corrupt MCAP file ({_one_line(exc)})") from None
+
+
+def _pick_topic(path: Path, schemas, channels, messages, topic: str | None):
+    """(topic, schema name, channel, sorted messages) of the marker topic to read."""
+    by_topic: dict[str, list] = {}
+    for ch in channels.values():
+        by_topic.setdefault(ch.topic, []).append(ch)
+
+    def schema_name(ch) -> str:
+        s = schemas.get(ch.schema_id)
+        return s.name if s is not None else "(no schema)"
+
+    def readable(ch) -> bool:
+        return ch.message_encoding == ARTICAP_ENCODING or (
+            ch.message_encoding == "cdr" and schema_name(ch) in ROS2_MARKER_SCHEMAS)
+
+    def listing(chs) -> str:
+        return ", ".join(f"{c.topic} ({schema_name(c)})" for c in chs) or "none"
+
+    all_channels = sorted(channels.values(), key=lambda c: c.topic)
+    if topic is not None:
+        chs = by_topic.get(topic)
+        if not chs:
+            raise CaptureFormatError(f"{path}: no topic {topic!r}; topics: {listing(all_channels)}")
+    else:
+        cands = {c.topic for c in all_channels if readable(c)}
+        if len(cands) > 1:
+            raise CaptureFormatError(f"{path}: several marker topics: "
+                                     f"{listing([c for c in all_channels if c.topic in cands])}; "
+                                     "choose one with topic=")
+        if not cands:
+            clouds = [c for c in all_channels if schema_name(c) in POINTCLOUD2]
+            if clouds:
+                raise CaptureFormatError(f"{path}: unlabelled point cloud ({schema_name(clouds[0])}) on "
+                                         f"{clouds[0].topic}: labelling is not supported")
+            raise CaptureFormatError(f"{path}: no marker topic (articap, mocap4r2_msgs/msg/Markers or "
+                                     f"vicon_bridge/msg/Markers); topics: {listing(all_channels)}")
+        topic = cands.pop()
+        chs = by_topic[topic]
+    names = {schema_name(c) for c in chs}
+    if len(names) > 1:
+        raise CaptureFormatError(f"{path}: topic {topic!r} mixes schemas {sorted(names)}")
+    name = names.pop()
+    ch = chs[0]
+    if name in POINTCLOUD2:
+        raise CaptureFormatError(f"{path}: unlabelled point cloud ({name}) on {topic}: labelling is not supported")
+    if not readable(ch):
+        raise CaptureFormatError(f"{path}: topic {topic!r} holds {name} ({ch.message_encoding}); articap reads "
+                                 "articap/MarkerChunk, mocap4r2_msgs/msg/Markers and vicon_bridge/msg/Markers")
+    msgs = [m for c in chs for m in messages.get(c.id, [])]
+    if not msgs:
+        raise MarkerDataError(f"{path}: topic {topic!r} has no messages")
+    msgs.sort(key=lambda m: (m.log_time, m.sequence))
+    return topic, name, ch, msgs
+
+
+def read_mcap(path: str | os.PathLike, *, topic: str | None = None, rate: float | None = None) -> MarkerStream:
+    """Read the marker topic of an MCAP file into a MarkerStream (metres, NaN where unseen).
+
+    topic : which topic to read; needed only when the file has several marker topics.
+    rate  : Hz used to turn ROS timestamps into frames when the file does not record one
+            (a file that records its rate must agree with it).
+    """
+    path = Path(path)
+    if rate is not None and not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
+        raise MarkerDataError(f"{path}: rate must be a positive number of Hz, got {rate!r}")
+    schemas, channels, messages = _load(path)
+    topic, name, ch, msgs = _pick_topic(path, schemas, channels, messages, topic)
+    try:
+        header = _articap_header(path, ch.metadata, rate)
+        if ch.message_encoding == ARTICAP_ENCODING:
+            if header is None:
+                raise CaptureFormatError(f"{path}: articap channel {topic!r} lacks its articap.* metadata")
+            fields = _decode_articap(path, header, msgs)
+        else:
+            fields = _decode_ros(path, schemas[ch.schema_id], msgs, header, rate)
+    except ArticapError:
+        raise
+    except Exception as exc:
+        raise CaptureFormatError(f"{path}: corrupt {name} messages on {topic} ({_one_line(exc)})") from None
+    meta = dict(fields.pop("meta"))
+    meta.update(source=str(path), mcap_topic=topic, mcap_schema=name)
+    if fields["positions"].shape[1] == 0:
+        raise MarkerDataError(f"{path}: zero markers on {topic}")
+    if not (fields["visible"].any() or (fields.get("filled") is not None and fields["filled"].any())):
+        raise MarkerDataError(f"{path}: all markers are NaN on {topic} (no marker seen in any frame)")
+    return MarkerStream(meta=meta, **fields)
+
+
+# --------------------------------------------------------------------------- reading: articap schema
+def _articap_header(path: Path, md: dict, rate: float | None) -> dict | None:
+    """The articap.* channel metadata, parsed and checked; None when the channel has none."""
+    if "articap.version" not in md:
+        return None
+    try:
+        if md["articap.version"] != "1":
+            raise CaptureFormatError(f"{path}: articap MCAP version {md['articap.version']!r} is newer "
+                                     "than this articap reads (1)")
+        labels = json.loads(md["articap.labels"])
+        h = {
+            "labels": labels,
+            "rate": float(md["articap.rate"]),
+            "first_frame": int(md["articap.first_frame"]),
+            "n_frames": int(md["articap.n_frames"]),
+            "residual": md.get("articap.residual", "0") == "1",
+            "filled": md.get("articap.filled", "0") == "1",
+            "meta": json.loads(md.get("articap.meta", "{}")),
+            "t0_ns": int(md["articap.t0_ns"]) if "articap.t0_ns" in md else None,
+        }
+    except ArticapError:
+        raise
+    except (KeyError, ValueError, TypeError) as exc:
+        raise CaptureFormatError(f"{path}: corrupt articap channel metadata ({_one_line(exc)})") from None
+    if not (isinstance(labels, list) and all(isinstance(s, str) for s in labels)):
+        raise CaptureFormatError(f"{path}: corrupt articap channel metadata (labels are not a list of str)")
+    if not isinstance(h["meta"], dict):
+        raise CaptureFormatError(f"{path}: corrupt articap channel metadata (meta is not an object)")
+    if not (math.isfinite(h["rate"]) and h["rate"] > 0) or h["n_frames"] < 0:
+        raise CaptureFormatError(f"{path}: corrupt articap channel metadata (rate {h['rate']}, "
+                                 f"{h['n_frames']} frames)")
+    if len(set(labels)) != len(labels):
+        dup = sorted({s for s in labels if labels.count(s) > 1})
+        raise MarkerDataError(f"{path}: duplicate marker labels {dup}")
+    if rate is not None and not math.isclose(rate, h["rate"], rel_tol=1e-9):
+        raise MarkerDataError(f"{path}: the file records a rate of {h['rate']:g} Hz, not the {rate:g} Hz asked for")
+    return h
+
+
+def _decode_articap(path: Path, h: dict, msgs) -> dict:
+    T, M = h["n_frames"], len(h["labels"])
+    if T == 0:
+        raise MarkerDataError(f"{path}: zero frames")
+    pos = np.full((T, M, 3), np.nan)
+    vis = np.zeros((T, M), bool)
+    filled = np.zeros((T, M), bool)
+    res = np.full((T, M), np.nan) if h["residual"] else None
+    covered = np.zeros(T, bool)
+    want = (_FLAG_RESIDUAL if h["residual"] else 0) | (_FLAG_FILLED if h["filled"] else 0)
+    for m in msgs:
+        buf = m.data
+        if len(buf) < _HEAD.size:
+            raise CaptureFormatError(f"{path}: corrupt articap chunk ({len(buf)} bytes)")
+        magic, version, flags, r0, n, m_ = _HEAD.unpack_from(buf)
+        if magic != _MAGIC or version != 1 or flags != want or m_ != M or n == 0:
+            raise CaptureFormatError(f"{path}: corrupt articap chunk header at frame row {r0}")
+        if r0 < 0 or r0 + n > T:
+            raise CaptureFormatError(f"{path}: articap chunk rows {r0}..{r0 + n - 1} outside 0..{T - 1}")
+        nb = (n * M + 7) // 8
+        size = _HEAD.size + n * M * 24 + (n * M * 8 if res is not None else 0) + nb * (2 if flags & 2 else 1)
+        if len(buf) != size:
+            raise CaptureFormatError(f"{path}: corrupt articap chunk at row {r0} ({len(buf)} bytes, "
+                                     f"expected {size})")
+        if covered[r0:r0 + n].any():
+            raise CaptureFormatError(f"{path}: articap chunks overlap at rows {r0}..{r0 + n - 1}")
+        covered[r0:r0 + n] = True
+        o = _HEAD.size
+        pos[r0:r0 + n] = np.frombuffer(buf, "<f8", n * M * 3, o).reshape(n, M, 3)
+        o += n * M * 24
+        if res is not None:
+            res[r0:r0 + n] = np.frombuffer(buf, "<f8", n * M, o).reshape(n, M)
+            o += n * M * 8
+        vis[r0:r0 + n] = np.unpackbits(np.frombuffer(buf, np.uint8, nb, o), count=n * M).reshape(n, M)
+        o += nb
+        if flags & _FLAG_FILLED:
+            filled[r0:r0 + n] = np.unpackbits(np.frombuffer(buf, np.uint8, nb, o), count=n * M).reshape(n, M)
+    if not covered.all():
+        gone = np.flatnonzero(~covered)
+        raise CaptureFormatError(f"{path}: articap chunks missing for frame rows {gone[0]}..{gone[-1]}")
+    return dict(positions=pos, visible=vis, filled=filled, residual=res, labels=tuple(h["labels"]),
+                rate=h["rate"], first_frame=h["first_frame"], meta=h["meta"])
+
+
+# --------------------------------------------------------------------------- reading: ROS 2 messages
+def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) -> dict:
+    from mcap_ros2._dynamic import generate_dynamic
+
+    family = ROS2_MARKER_SCHEMAS[schema.name]
+    decode = generate_dynamic(schema.name, schema.data.decode())[schema.name]
+    n = len(msgs)
+    stamps = np.zeros(n, np.int64)
+    logt = np.fromiter((m.log_time for m in msgs), np.int64, n)
+    fnum = np.zeros(n, np.int64)
+    col_of: dict = {}       # marker key -> column
+    per_cols, per_xyz = [], []  # per message: visible columns (int array), positions (k, 3)
+    scale = 1e-3 if family == "vicon_bridge" else 1.0
+    for i, m in enumerate(msgs):
+        msg = decode(m.data)
+        st = msg.header.stamp
+        stamps[i] = int(st.sec) * 1_000_000_000 + int(st.nanosec)
+        fnum[i] = int(getattr(msg, "frame_number", 0) or 0)
+        keys, xyz, seen = [], [], []
+        for mk in msg.markers:
+            tr = mk.translation
+            keys.append(_marker_key(path, family, mk, i))
+            xyz.append((tr.x, tr.y, tr.z))
+            seen.append(not getattr(mk, "occluded", False))
+        cols = np.fromiter((col_of.setdefault(k, len(col_of)) for k in keys), np.intp, len(keys))
+        if len(np.unique(cols)) != len(cols):
+            dup = sorted({str(k) for k in keys if keys.count(k) > 1})
+            raise MarkerDataError(f"{path}: duplicate marker labels {dup} in message {i} "
+                                  f"(frame_number {fnum[i]})")
+        xyz = np.asarray(xyz, np.float64).reshape(-1, 3) * scale
+        keep = np.asarray(seen, bool) & np.isfinite(xyz).all(axis=1)
+        per_cols.append(cols[keep])
+        per_xyz.append(xyz[keep])
+
+    labels = _labels(path, family, list(col_of))
+    # timestamps -> rows
+    t = stamps if (stamps != 0).all() else logt
+    order = np.argsort(t, kind="stable")
+    t_sorted = t[order]
+    if h is not None:
+        rate_hz, t0 = h["rate"], (h["t0_ns"] if h["t0_ns"] is not None else int(t_sorted[0]))
+    elif rate is not None:
+        rate_hz, t0 = float(rate), int(t_sorted[0])
+    else:
+        steps = np.diff(np.unique(t_sorted))
+        if not len(steps):
+            raise MarkerDataError(f"{path}: cannot infer the frame rate from {n} message(s) at one time; "
+                                  "pass rate=")
+        rate_hz = 1e9 / float(np.median(steps))
+        if abs(rate_hz - round(rate_hz)) <= 1e-3 * rate_hz:
+            rate_hz = float(round(rate_hz))
+        t0 = int(t_sorted[0])
+    exact = (t - t0).astype(np.float64) * (rate_hz / 1e9)
+    rows = np.rint(exact).astype(np.int64)
+    if rows.min() < 0:
+        raise CaptureFormatError(f"{path}: message {int(np.argmin(rows))} is stamped before the first frame")
+    T = int(rows.max()) + 1
+    if h is not None:
+        if T > h["n_frames"]:
+            raise CaptureFormatError(f"{path}: message at frame row {T - 1} beyond the {h['n_frames']} frames "
+                                     "the file records")
+        T = h["n_frames"]
+    if T > 50 * n + 1000:
+        raise MarkerDataError(f"{path}: {n} messages span {T} frames at {rate_hz:g} Hz: wrong rate or "
+                              "corrupt timestamps")
+    # two messages on one row: keep one copy of identical repeats, refuse conflicting ones
+    keep_msg = np.ones(n, bool)
+    uniq, first_idx, counts = np.unique(rows, return_index=True, return_counts=True)
+    for r in uniq[counts > 1]:
+        idx = np.flatnonzero(rows == r)
+        a = idx[0]
+        for b in idx[1:]:
+            if not (np.array_equal(per_cols[a], per_cols[b]) and np.array_equal(per_xyz[a], per_xyz[b])):
+                raise MarkerDataError(f"{path}: messages {a} and {b} fall on the same frame (timestamps "
+                                      f"{t[a]} and {t[b]} ns at {rate_hz:g} Hz) with different markers")
+            keep_msg[b] = False
+    # scatter everything once
+    final_cols, final_labels = _column_order(labels, h)
+    pos = np.full((T, len(final_labels), 3), np.nan)
+    vis = np.zeros((T, len(final_labels)), bool)
+    sel = np.flatnonzero(keep_msg)
+    counts_per = np.fromiter((len(per_cols[i]) for i in sel), np.intp, len(sel))
+    if counts_per.sum():
+        rr = np.repeat(rows[sel], counts_per)
+        cc = final_cols[np.concatenate([per_cols[i] for i in sel])]
+        pos[rr, cc] = np.concatenate([per_xyz[i] for i in sel])
+        vis[rr, cc] = True
+    meta = dict(h["meta"]) if h is not None else {}
+    if h is None:
+        meta["mcap_timestamp_jitter_frames"] = float(np.max(np.abs(exact - rows)))
+    first_frame = h["first_frame"] if h is not None else int(fnum[order[0]])
+    return dict(positions=pos, visible=vis, residual=None, filled=None, labels=tuple(final_labels),
+                rate=rate_hz, first_frame=first_frame, meta=meta)
+
+
+def _marker_key(path: Path, family: str, mk, i: int):
+    if family == "vicon_bridge":
+        name = str(getattr(mk, "marker_name", "") or "")
+        if not name.strip():
+            raise MarkerDataError(f"{path}: message {i} has a marker without a marker_name")
+        return (str(getattr(mk, "subject_name", "") or ""), name)
+    id_type = getattr(mk, "id_type", _USE_NAME)
+    name = str(getattr(mk, "marker_name", "") or "")
+    if id_type != _USE_INDEX and name.strip():
+        return name
+    index = getattr(mk, "marker_index", getattr(mk, "index", None))
+    if index is None or (id_type == _USE_NAME and not name.strip()):
+        raise MarkerDataError(f"{path}: message {i} has a marker without a name or an index")
+    return f"M{int(index):03d}"
+
+
+def _labels(path: Path, family: str, keys: list) -> list[str]:
+    if family != "vicon_bridge":
+        return keys
+    names = [k[1] for k in keys]
+    if len(set(names)) == len(names):
+        return names
+    return [f"{s}:{m}" if s else m for s, m in keys]
+
+
+def _column_order(labels: list[str], h: dict | None):
+    """Final label order (the recorded one first, then new labels) and the column of each read label."""
+    final = list(h["labels"]) if h is not None else []
+    where = {s: i for i, s in enumerate(final)}
+    cols = []
+    for s in labels:
+        if s not in where:
+            where[s] = len(final)
+            final.append(s)
+        cols.append(where[s])
+    return np.asarray(cols, np.intp), final
