@@ -23,7 +23,7 @@ __all__ = [
     "MARKER_RADIUS", "SimObject", "procedural_objects", "place_markers", "point_mesh_distance",
     "points_inside", "point_axis_distance", "random_motion", "articulation_profile", "calibration_profile",
     "pose_markers", "simulate_object_capture", "simulate_sequence", "simulate_calibration",
-    "truth_arrays", "save_truth", "load_truth", "write_dataset",
+    "truth_arrays", "save_truth", "load_truth", "simulate_dataset", "write_dataset",
 ]
 
 
@@ -355,6 +355,43 @@ def _toml_str(s: str) -> str:
     return '"' + str(s).replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
+def simulate_dataset(*, seed: int = 0, rate: float = 120.0, seconds: float = 10.0,
+                     calib_seconds: float | None = None, objects=None, noise: float = 0.0003,
+                     gap_fraction: float = 0.05, spikes: int = 2, swaps: int = 1) -> list[dict]:
+    """The captures of the default dataset, in memory (what write_dataset writes).
+
+    -> list of dicts, per object a calibration then a use capture:
+       {"name": "<obj>_calib" | "<obj>_use", "object": SimObject, "kind": "calibration" | "use",
+        "stream": MarkerStream, "truth": dict}
+    Calibrations sweep the range with the base nearly still and have no spikes or swaps; use captures
+    are hand-held with one open/hold/close and `spikes` spikes and `swaps` swaps.
+    Each capture has its own generator from (seed, object name, kind), so captures are independent.
+    """
+    if not rate > 0 or not seconds > 0 or (calib_seconds is not None and not calib_seconds > 0):
+        raise MarkerDataError(f"simulated dataset: need rate > 0 and durations > 0, got rate {rate}, "
+                              f"seconds {seconds}, calib_seconds {calib_seconds}")
+    calib_seconds = seconds if calib_seconds is None else calib_seconds
+    sims = procedural_objects()
+    names = list(sims) if objects is None else list(objects)
+    unknown = [n for n in names if n not in sims]
+    if unknown:
+        raise ArticapError(f"unknown simulated objects {unknown}; choose among {sorted(sims)}")
+    out = []
+    for obj_name in names:
+        sim = sims[obj_name]
+        for kind, (tag, secs, simulate, extra) in enumerate([
+                ("calib", calib_seconds, simulate_calibration, dict(spikes=0, swaps=0)),
+                ("use", seconds, simulate_sequence, dict(spikes=spikes, swaps=swaps))]):
+            n_frames = max(2, int(round(secs * rate)))
+            stream, truth = simulate(sim, n_frames, rate, _capture_rng(seed, obj_name, kind),
+                                     noise=noise, gap_fraction=gap_fraction, **extra)
+            stem = f"{obj_name}_{tag}"
+            stream = stream.replace(meta={**stream.meta, "source": f"synth:{stem}", "seed": int(seed)})
+            out.append({"name": stem, "object": sim, "kind": "calibration" if tag == "calib" else "use",
+                        "stream": stream, "truth": truth})
+    return out
+
+
 def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float = 10.0,
                   calib_seconds: float | None = None, objects=None, formats=(".c3d", ".mcap"),
                   noise: float = 0.0003, gap_fraction: float = 0.05, spikes: int = 2, swaps: int = 1,
@@ -367,7 +404,7 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
     folder/captures/<subject>/<obj>_use.<ext>   use: hand-held motion, one open/hold/close, with
                                                 `spikes` spikes and `swaps` label swaps
     folder/truth/<subject>/<obj>_{calib,use}.npz  the truth dict (save_truth / load_truth)
-    Deterministic for a seed: the same seed writes byte-identical truth and capture files.
+    Captures as simulate_dataset; deterministic for a seed (byte-identical truth and capture files).
     """
     from pathlib import Path
 
@@ -376,53 +413,45 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
     from solvers.objects import save_object
 
     folder = Path(folder)
-    if not rate > 0 or not seconds > 0:
-        raise MarkerDataError(f"{folder}: need rate > 0 and seconds > 0, got rate {rate}, seconds {seconds}")
-    calib_seconds = seconds if calib_seconds is None else calib_seconds
-    sims = procedural_objects()
-    names = list(sims) if objects is None else list(objects)
-    unknown = [n for n in names if n not in sims]
-    if unknown:
-        raise ArticapError(f"unknown simulated objects {unknown}; choose among {sorted(sims)}")
+    caps = simulate_dataset(seed=seed, rate=rate, seconds=seconds, calib_seconds=calib_seconds, objects=objects,
+                            noise=noise, gap_fraction=gap_fraction, spikes=spikes, swaps=swaps)
     formats = [f if f.startswith(".") else f".{f}" for f in formats]
     written: dict = {}
 
     def note(p: Path):
         written[p.relative_to(folder).as_posix()] = p.resolve()
 
-    captures = []
-    for obj_name in names:
-        sim = sims[obj_name]
-        note(save_object(sim.object, folder / "objects" / obj_name))
-        for kind, (tag, secs, simulate, extra) in enumerate([
-                ("calib", calib_seconds, simulate_calibration, dict(spikes=0, swaps=0)),
-                ("use", seconds, simulate_sequence, dict(spikes=spikes, swaps=swaps))]):
-            n_frames = max(2, int(round(secs * rate)))
-            rng = _capture_rng(seed, obj_name, kind)
-            stream, truth = simulate(sim, n_frames, rate, rng, noise=noise, gap_fraction=gap_fraction, **extra)
-            stem = f"{obj_name}_{tag}"
-            stream = stream.replace(meta={**stream.meta, "source": f"synth:{stem}", "seed": int(seed)})
-            files = []
-            for ext in formats:
-                p = folder / "captures" / subject / f"{stem}{ext}"
-                p.parent.mkdir(parents=True, exist_ok=True)
-                write_markers(stream, p)
-                note(p)
-                files.append(p)
-            tp = save_truth(folder / "truth" / subject / f"{stem}.npz", truth)
-            note(tp)
-            captures.append((stem, obj_name, "calibration" if tag == "calib" else "use", files, tp, n_frames))
+    names = []
+    for cap in caps:
+        obj_name = cap["object"].name
+        if obj_name not in names:
+            names.append(obj_name)
+            obj = cap["object"].object
+            note(save_object(obj, folder / "objects" / obj_name))
+            for part in obj.meshes:
+                note(folder / "objects" / obj_name / obj.mesh_files.get(part, f"{part}.obj"))
+        files = []
+        for ext in formats:
+            p = folder / "captures" / subject / f"{cap['name']}{ext}"
+            p.parent.mkdir(parents=True, exist_ok=True)
+            write_markers(cap["stream"], p)
+            note(p)
+            files.append(p)
+        cap["files"] = files
+        cap["truth_path"] = save_truth(folder / "truth" / subject / f"{cap['name']}.npz", cap["truth"])
+        note(cap["truth_path"])
 
     lines = [f"# Simulated articap dataset written by `articap synth` (seed {seed}); ground truth in truth/.",
              "[dataset]", f"name = {_toml_str(name)}", f"rate = {float(rate)!r}", f"seed = {int(seed)}",
              "simulated = true", "", "[objects]"]
     lines += [f"{n} = {_toml_str(f'objects/{n}')}" for n in names]
-    for stem, obj_name, kind, files, tp, n_frames in captures:
-        rel = [f.relative_to(folder).as_posix() for f in files]
-        lines += ["", "[[captures]]", f"name = {_toml_str(stem)}", f"subject = {_toml_str(subject)}",
-                  f"object = {_toml_str(obj_name)}", f"kind = {_toml_str(kind)}", f"frames = {n_frames}",
+    for cap in caps:
+        rel = [f.relative_to(folder).as_posix() for f in cap["files"]]
+        lines += ["", "[[captures]]", f"name = {_toml_str(cap['name'])}", f"subject = {_toml_str(subject)}",
+                  f"object = {_toml_str(cap['object'].name)}", f"kind = {_toml_str(cap['kind'])}",
+                  f"frames = {cap['stream'].n_frames}",
                   f"files = [{', '.join(_toml_str(r) for r in rel)}]",
-                  f"truth = {_toml_str(tp.relative_to(folder).as_posix())}"]
+                  f"truth = {_toml_str(cap['truth_path'].relative_to(folder).as_posix())}"]
     config = folder / "articap.toml"
     write_text(config, "\n".join(lines) + "\n")
     note(config)

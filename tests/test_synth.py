@@ -273,3 +273,97 @@ def test_bad_trajectories_are_reported(objects, rng):
         simulate_object_capture(sim.object, np.zeros(10), np.zeros((10, 3)), np.zeros((10, 3)), RATE, rng)
     with pytest.raises(ArticapError, match="articulation range"):
         articulation_profile(100, RATE, rng, [1.0, 0.5])
+
+
+# -- the dataset on disk ---------------------------------------------------------------------------
+
+def _files(folder):
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def small_dataset(tmp_path_factory):
+    from capture.synth import write_dataset
+
+    folder = tmp_path_factory.mktemp("synth") / "ds"
+    written = write_dataset(folder, seed=3, seconds=1.0, formats=FORMATS)
+    return folder, written
+
+
+FORMATS = (".mcap",)
+
+
+def test_dataset_has_objects_captures_truth_and_config(small_dataset):
+    import json
+    import tomllib
+
+    import trimesh
+
+    folder, written = small_dataset
+    config = tomllib.loads((folder / "articap.toml").read_text())
+    assert config["dataset"]["rate"] == 120.0 and config["dataset"]["seed"] == 3
+    assert set(config["objects"]) == {"box", "laptop", "scissors"}
+    assert len(config["captures"]) == 6
+    for cap in config["captures"]:
+        assert cap["kind"] in ("calibration", "use") and cap["frames"] == 120
+        for rel in cap["files"] + [cap["truth"]]:
+            assert (folder / rel).is_file() and rel in written
+    sims = procedural_objects()
+    for name, rel in config["objects"].items():
+        spec = json.loads((folder / rel / "object.json").read_text())
+        X = np.array([spec["markers"][lab]["position"] for lab in sims[name].object.marker_labels])
+        np.testing.assert_array_equal(X, sims[name].object.marker_positions)
+        for part, fname in spec["parts"].items():
+            mesh = trimesh.load(folder / rel / fname, force="mesh", process=False)  # as load_object
+            assert mesh.is_watertight
+            np.testing.assert_allclose(mesh.bounds, sims[name].object.meshes[part].bounds, atol=1e-6)
+
+
+def test_dataset_captures_read_back_as_simulated(small_dataset):
+    from capture import read_markers
+    from capture.synth import load_truth, simulate_dataset
+
+    folder, _ = small_dataset
+    for cap in simulate_dataset(seed=3, seconds=1.0):
+        truth = load_truth(folder / "truth" / "sim" / f"{cap['name']}.npz")
+        for key in ("arti", "rot", "trans", "axis_point", "axis_direction", "markers", "visible", "labels"):
+            np.testing.assert_array_equal(truth[key], cap["truth"][key])
+        assert truth["spikes"] == cap["truth"]["spikes"] and truth["swaps"] == cap["truth"]["swaps"]
+        assert truth["rate"] == 120.0
+        for ext in FORMATS:
+            stream = read_markers(folder / "captures" / "sim" / f"{cap['name']}{ext}")
+            assert stream.labels == cap["stream"].labels and stream.rate == 120.0
+            np.testing.assert_array_equal(stream.visible, cap["stream"].visible)
+            np.testing.assert_allclose(stream.positions, cap["stream"].positions, atol=1e-5, equal_nan=True)
+
+
+def test_dataset_is_byte_identical_for_a_seed(small_dataset, tmp_path):
+    from capture.synth import write_dataset
+
+    folder, _ = small_dataset
+    again = tmp_path / "again"
+    write_dataset(again, seed=3, seconds=1.0, formats=FORMATS)
+    a, b = _files(folder), _files(again)
+    assert a.keys() == b.keys()
+    differ = [k for k in a if a[k] != b[k]]
+    assert not differ
+    other = tmp_path / "other"
+    write_dataset(other, seed=4, seconds=1.0, formats=FORMATS, objects=["box"])
+    assert (other / "truth/sim/box_use.npz").read_bytes() != a["truth/sim/box_use.npz"]
+
+
+def test_synth_command_writes_the_dataset_and_says_so(tmp_path, capsys):
+    from pipelines.cli import main
+
+    rc = main(["synth", str(tmp_path / "ds"), "--seed", "1", "--seconds", "0.5", "--objects", "box",
+               "--formats", *[f.lstrip(".") for f in FORMATS]])
+    out = capsys.readouterr().out
+    assert rc == 0 and "articap.toml" in out and "box_use" in out
+    assert (tmp_path / "ds" / "truth" / "sim" / "box_calib.npz").is_file()
+
+
+def test_synth_command_rejects_an_unknown_object(tmp_path, capsys):
+    from pipelines.cli import main
+
+    rc = main(["synth", str(tmp_path / "ds"), "--objects", "teapot", "--formats", "mcap"])
+    assert rc == 2 and "teapot" in capsys.readouterr().err
