@@ -290,7 +290,7 @@ def small_dataset(tmp_path_factory):
     return folder, written
 
 
-FORMATS = (".mcap",)
+FORMATS = (".c3d", ".mcap")
 
 
 def test_dataset_has_objects_captures_truth_and_config(small_dataset):
