@@ -41,20 +41,36 @@ class SimObject:
 
 # -- geometry helpers ------------------------------------------------------------------------------
 
-def point_mesh_distance(points: np.ndarray, mesh, *, chunk: int = 256) -> np.ndarray:
-    """Unsigned distance from points to a triangle mesh, brute force over all faces.
+def point_mesh_distance(points: np.ndarray, mesh, *, chunk: int = 512) -> np.ndarray:
+    """Unsigned distance from points to a triangle mesh: (N, 3) metres -> (N,) metres.
 
-    points : (N, 3) float, metres ; mesh : trimesh.Trimesh -> (N,) float, metres.
-    Written out because trimesh's nearest-point queries need rtree, which articap does not depend on;
-    O(N F) in chunks, fine for the few-hundred-face part meshes it is used on.
+    Written out because trimesh's nearest-point queries need rtree, which articap does not depend on.
+    Exact: each point is tested only against the triangles whose bounding sphere could beat the
+    nearest vertex distance (a cheap cull), then by exact point-triangle distance.
     """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     tri = np.asarray(mesh.triangles, dtype=np.float64)  # (F, 3, 3)
+    verts = np.asarray(mesh.vertices, dtype=np.float64)
+    centre = tri.mean(axis=1)
+    radius = np.linalg.norm(tri - centre[:, None], axis=2).max(axis=1)
     out = np.empty(len(pts))
     for s in range(0, len(pts), chunk):
-        q = pts[s:s + chunk, None, :]  # (n, 1, 3)
-        out[s:s + chunk] = np.sqrt(_point_triangle_sq(q, tri[None, :, 0], tri[None, :, 1], tri[None, :, 2]).min(axis=1))
+        q = pts[s:s + chunk]
+        upper = np.sqrt(((q[:, None] - verts[None]) ** 2).sum(-1).min(axis=1))  # nearest vertex
+        lower = np.linalg.norm(q[:, None] - centre[None], axis=2) - radius  # (n, F)
+        i, f = np.nonzero(lower <= upper[:, None] + 1e-12)
+        sq = _point_triangle_sq(q[i], tri[f, 0], tri[f, 1], tri[f, 2])
+        best = np.full(len(q), np.inf)
+        np.minimum.at(best, i, sq)
+        out[s:s + chunk] = np.sqrt(np.minimum(best, upper**2))
     return out
+
+
+def point_mesh_distance_naive(points: np.ndarray, mesh) -> np.ndarray:
+    """The slow, obvious reference for point_mesh_distance: every point against every triangle."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    tri = np.asarray(mesh.triangles, dtype=np.float64)
+    return np.sqrt(_point_triangle_sq(pts[:, None], tri[None, :, 0], tri[None, :, 1], tri[None, :, 2]).min(axis=1))
 
 
 def _point_triangle_sq(p, a, b, c):
@@ -131,15 +147,26 @@ def _sample_surface(mesh, n: int, rng: np.random.Generator):
     return pts, np.asarray(mesh.face_normals)[face]
 
 
-def _farthest_points(points: np.ndarray, n: int, start: int) -> np.ndarray:
-    """Greedy farthest-point sampling: indices (n,) into points (N, 3), beginning at `start`."""
-    chosen = [start]
-    dist = np.linalg.norm(points - points[start], axis=1)
-    for _ in range(n - 1):
+def _farthest_points(points: np.ndarray, n: int, start: int, accept=None) -> np.ndarray:
+    """Greedy farthest-point sampling: indices (<= n,) into points (N, 3), beginning at `start`.
+
+    accept : optional callable index -> bool, asked only about the points about to be chosen
+    (an expensive test, such as inside/outside, then runs a handful of times instead of N).
+    """
+    chosen = []
+    dist = np.full(len(points), np.inf)
+    i = start
+    while True:
+        if accept is None or accept(i):
+            chosen.append(i)
+            dist = np.minimum(dist, np.linalg.norm(points - points[i], axis=1))
+        dist[i] = -np.inf  # chosen or rejected: never again
+        if len(chosen) == n:
+            break
         i = int(np.argmax(dist))
-        chosen.append(i)
-        dist = np.minimum(dist, np.linalg.norm(points - points[i], axis=1))
-    return np.array(chosen)
+        if dist[i] == -np.inf:  # ran out of points
+            break
+    return np.array(chosen, dtype=np.intp)
 
 
 def place_markers(name: str, base_mesh, moving_mesh, n_per_part, rng: np.random.Generator, *,
@@ -174,14 +201,21 @@ def place_markers(name: str, base_mesh, moving_mesh, n_per_part, rng: np.random.
         ok = point_axis_distance(centres, axis_point, axis_direction) >= min_axis_distance
         ok[ok] = point_mesh_distance(centres[ok], mesh) >= 0.9 * radius
         ok[ok] = point_mesh_distance(centres[ok], meshes[other]) >= radius + 1e-3
-        ok[ok] = ~points_inside(centres[ok], mesh) & ~points_inside(centres[ok], meshes[other])
         cand = centres[ok]
         if len(cand) < n:
             raise LayoutError(f"object {name}: only {len(cand)} free marker sites on the {part} mesh "
                               f"at >= {min_axis_distance * 100:g} cm from the axis; need {n}")
+
+        def outside_both(i, cand=cand, mesh=mesh, other=meshes[other]):
+            c = cand[i:i + 1]
+            return not (points_inside(c, mesh)[0] or points_inside(c, other)[0])
+
         # start at the site farthest from the part's centre: deterministic and on the periphery
         start = int(np.argmax(np.linalg.norm(cand - cand.mean(0), axis=1)))
-        sel = cand[_farthest_points(cand, n, start)]
+        pick = _farthest_points(cand, n, start, accept=outside_both)
+        if len(pick) < n:
+            raise LayoutError(f"object {name}: only {len(pick)} marker sites outside both parts on the {part} mesh; need {n}")
+        sel = cand[pick]
         sv = np.linalg.svd(sel - sel.mean(0), compute_uv=False)
         if sv[1] < 0.1 * sv[0]:
             raise LayoutError(f"object {name}: markers on the {part} part came out nearly collinear")

@@ -88,11 +88,15 @@ def test_opening_is_a_positive_rotation_that_lifts_the_lid(objects):
 def test_point_mesh_distance_matches_per_triangle_reference(objects, rng):
     from trimesh.triangles import closest_point
 
+    from capture.synth_objects import point_mesh_distance_naive
+
     mesh = objects["scissors"].object.meshes["moving"]
-    P = mesh.vertices.mean(0) + rng.normal(scale=0.05, size=(60, 3))
+    P = np.vstack([mesh.vertices.mean(0) + rng.normal(scale=0.05, size=(60, 3)),
+                   mesh.vertices[:20] + rng.normal(scale=0.002, size=(20, 3))])  # near vertices and edges too
     best = np.full(len(P), np.inf)
-    for tri in mesh.triangles:  # slow, obvious reference
+    for tri in mesh.triangles:  # slow, obvious reference (trimesh's own point-triangle code)
         best = np.minimum(best, np.linalg.norm(closest_point(np.repeat(tri[None], len(P), 0), P) - P, axis=1))
+    np.testing.assert_allclose(point_mesh_distance_naive(P, mesh), best, atol=1e-12)
     np.testing.assert_allclose(point_mesh_distance(P, mesh), best, atol=1e-12)
 
 
@@ -367,3 +371,29 @@ def test_synth_command_rejects_an_unknown_object(tmp_path, capsys):
 
     rc = main(["synth", str(tmp_path / "ds"), "--objects", "teapot", "--formats", "mcap"])
     assert rc == 2 and "teapot" in capsys.readouterr().err
+
+
+def test_real_arctic_motion_replays_through_markers_on_arctic_meshes(rng):
+    import trimesh
+
+    obj_dir = shared_data("arctic", "objects", "box")
+    seq = np.load(shared_data("arctic", "sequences", "s1", "box_use_01.object.npy")).astype(np.float64)[:300]
+    arti, rot, trans = seq[:, 0], seq[:, 1:4], seq[:, 4:7] / 1000.0  # ARCTIC translation is in mm
+    top = trimesh.load(obj_dir / "top.obj", force="mesh", process=False)
+    bottom = trimesh.load(obj_dir / "bottom.obj", force="mesh", process=False)
+    p, d = np.zeros(3), np.array([0.0, 0.0, -1.0])
+    obj = place_markers("box", bottom, top, 5, rng, axis_point=p, axis_direction=d, n_candidates=800)
+    stream, truth = simulate_object_capture(obj, arti, rot, trans, 30.0, rng, axis_point=p, axis_direction=d,
+                                            noise=0.0003, gap_fraction=0.05)
+    # the posed top-part markers are where ARCTIC's own convention puts top-mesh points:
+    # rotate about -z by the articulation in the canonical frame, then x_world = R x + t
+    from scipy.spatial.transform import Rotation
+
+    mov = obj.part_mask("moving")
+    idx = np.arange(0, 300, 30)
+    expect = np.stack([Rotation.from_rotvec(rot[i]).apply(
+        Rotation.from_rotvec([0.0, 0.0, -arti[i]]).apply(obj.marker_positions[mov])) for i in idx]) + trans[idx, None]
+    np.testing.assert_allclose(truth["markers"][idx][:, mov], expect, atol=1e-9)
+    seen = stream.visible
+    assert np.abs(stream.positions - truth["markers"])[seen].max() < 0.003
+    assert np.ptp(truth["arti"]) > 0.2 and stream.rate == 30.0
