@@ -192,7 +192,8 @@ def simulate_object_capture(sim_or_obj: SimObject | ArticulatedObject, arti, rot
     gap_fraction : fraction of (frame, marker) samples hidden, in runs of exponential length with mean
         gap_length seconds (at least 2 frames)
     spikes : number of single-frame jumps of spike_size (min, max) metres in a random direction
-    swaps : number of runs (swap_length (min, max) seconds) in which two markers' labels are exchanged
+    swaps : number of runs (swap_length (min, max) seconds) in which a marker's label is exchanged with
+        one of its two nearest neighbours'
     -> (MarkerStream, truth) ; truth keys: arti (T,), rot (T, 3), trans (T, 3), axis_point (3,),
        axis_direction (3,), labels (M,), markers (T, M, 3) noiseless true centres, visible (T, M) as
        simulated (after swaps: the column's observation exists), spikes [(label, frame)],
@@ -232,9 +233,12 @@ def simulate_object_capture(sim_or_obj: SimObject | ArticulatedObject, arti, rot
     for _ in range(swaps):
         if M < 2 or T < 2:
             break
-        a, b = (int(i) for i in rng.choice(M, size=2, replace=False))
         length = int(min(T, rng.integers(lo_len, max(lo_len, hi_len) + 1)))
         start = int(rng.integers(0, T - length + 1))
+        # a tracker swaps labels between markers that pass close: b is one of a's two nearest
+        a = int(rng.integers(M))
+        near = np.argsort(np.linalg.norm(truth_pos[start] - truth_pos[start, a], axis=1))[1:3]
+        b = int(rng.choice(near))
         sl = slice(start, start + length)
         obs[sl, [a, b]] = obs[sl, [b, a]]
         visible[sl, [a, b]] = visible[sl, [b, a]]
