@@ -225,7 +225,8 @@ def simulate_object_capture(sim_or_obj: SimObject | ArticulatedObject, arti, rot
     labels = tuple(obj.marker_labels)
 
     obs = truth_pos + rng.normal(scale=noise, size=truth_pos.shape) if noise > 0 else truth_pos.copy()
-    visible = ~_occlusion_gaps(T, M, gap_fraction, gap_length * rate, rng)
+    # a replayed trajectory may have unsolved (NaN) frames: nothing is seen there
+    visible = ~_occlusion_gaps(T, M, gap_fraction, gap_length * rate, rng) & np.isfinite(truth_pos).all(axis=2)
 
     swap_list = []
     swapped = np.zeros((T, M), dtype=bool)

@@ -204,6 +204,39 @@ def test_at_articulation_zero_markers_are_the_rigidly_moved_canonical_centres(ob
     np.testing.assert_allclose(truth["markers"], expect, atol=1e-12)
 
 
+def _kabsch(source, target):
+    """R, t with target ~ source @ R.T + t (the slow, obvious reference fit)."""
+    cs, ct = source.mean(0), target.mean(0)
+    U, _, Vt = np.linalg.svd((source - cs).T @ (target - ct))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return R, ct - R @ cs
+
+
+def test_truth_follows_the_design_conventions_under_an_independent_fit(objects, rng):
+    from scipy.spatial.transform import Rotation
+
+    for name, sim in objects.items():
+        _, truth = simulate_sequence(sim, 240, RATE, rng, noise=0.0, gap_fraction=0.0)
+        X = sim.object.marker_positions
+        base, mov = sim.object.part_mask("base"), sim.object.part_mask("moving")
+        for t in (0, 80, 160, 239, int(np.argmax(truth["arti"]))):  # the last one surely open
+            R, tr = _kabsch(X[base], truth["markers"][t, base])  # x_world = R x_can + t
+            np.testing.assert_allclose(Rotation.from_matrix(R).as_rotvec(), Rotation.from_rotvec(truth["rot"][t]).as_rotvec(), atol=1e-9)
+            np.testing.assert_allclose(tr, truth["trans"][t], atol=1e-9)
+            # the moving part relative to the base: a right-handed rotation by arti about d
+            Rm, _ = _kabsch(X[mov], truth["markers"][t, mov])
+            np.testing.assert_allclose(Rotation.from_matrix(R.T @ Rm).as_rotvec(), truth["arti"][t] * sim.axis_direction, atol=1e-9)
+
+
+def test_nan_frames_of_a_replayed_trajectory_are_unseen(objects, rng):
+    sim = objects["box"]
+    rot, trans = random_motion(50, RATE, rng)
+    trans[10:15] = np.nan
+    stream, truth = simulate_object_capture(sim, np.zeros(50), rot, trans, RATE, rng, gap_fraction=0.0)
+    assert not stream.visible[10:15].any() and stream.visible[:10].all() and np.isnan(truth["markers"][10:15]).all()
+
+
 def test_noise_and_gaps_match_what_was_asked(objects, rng):
     stream, truth = simulate_sequence(objects["laptop"], 2400, RATE, rng, noise=0.0003, gap_fraction=0.08)
     err = (stream.positions - truth["markers"])[stream.visible]
