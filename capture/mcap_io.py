@@ -459,12 +459,15 @@ def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) ->
         if not len(steps):
             raise MarkerDataError(f"{path}: cannot infer the frame rate from {n} message(s) at one time; "
                                   "pass rate=")
-        rate_hz = 1e9 / float(np.median(steps))
-        if abs(rate_hz - round(rate_hz)) <= 1e-3 * rate_hz:
-            rate_hz = float(round(rate_hz))
         t0 = int(t_sorted[0])
+        rate_hz = _fit_rate(t_sorted - t0, 1e9 / float(np.median(steps)))
     exact = (t - t0).astype(np.float64) * (rate_hz / 1e9)
+    if h is None:  # put the frame grid through the middle of the jitter, not through the first stamp
+        exact -= np.mean(exact - np.rint(exact))
     rows = np.rint(exact).astype(np.int64)
+    if h is None:
+        exact -= rows.min()
+        rows -= rows.min()
     if rows.min() < 0:
         raise CaptureFormatError(f"{path}: message {int(np.argmin(rows))} is stamped before the first frame")
     T = int(rows.max()) + 1
@@ -504,6 +507,27 @@ def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) ->
     first_frame = h["first_frame"] if h is not None else int(fnum[order[0]])
     return dict(positions=pos, visible=vis, residual=None, filled=None, labels=tuple(final_labels),
                 rate=rate_hz, first_frame=first_frame, meta=meta)
+
+
+def _fit_rate(dt_ns: np.ndarray, rate0: float) -> float:
+    """Frame rate (Hz) of sorted stamps dt_ns (int ns from the first), starting from the median step.
+
+    The median step alone is at the mercy of clock jitter; the slope of frame index against time
+    over the whole recording is not. A rate within 0.1% of a whole number of Hz is snapped to it.
+    """
+    t = dt_ns.astype(np.float64) * 1e-9
+    rate = rate0
+    if t[-1] > 0:
+        for _ in range(2):
+            k = np.rint(t * rate)
+            tc, kc = t - t.mean(), k - k.mean()
+            if (tc @ tc) > 0:
+                rate = float((kc @ tc) / (tc @ tc))
+        if not (math.isfinite(rate) and rate > 0):
+            rate = rate0
+    if abs(rate - round(rate)) <= 1e-3 * rate:
+        rate = float(round(rate))
+    return rate
 
 
 def _marker_key(path: Path, family: str, mk, i: int):

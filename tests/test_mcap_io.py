@@ -1,0 +1,406 @@
+"""MCAP reader/writer: exact round trips (both schemas), ROS message semantics, bad input."""
+import time
+
+import numpy as np
+import pytest
+
+from capture import ArticapError, CaptureFormatError, MarkerDataError, MarkerStream, read_markers, write_markers
+from capture import mcap_io
+from capture._ros2_schemas import (MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, VICON_BRIDGE_MARKERS,
+                                   VICON_BRIDGE_MARKERS_MSGDEF)
+from capture.mcap_io import read_mcap, write_mcap
+
+READER_KEYS = ("source", "mcap_topic", "mcap_schema")
+
+
+def random_stream(rng, T=300, M=7, *, residual=True, filled=True, rate=119.88, first_frame=17):
+    """A stream with random gaps, one never-seen marker, filled gaps and residuals."""
+    pos = rng.normal(scale=0.3, size=(T, M, 3))
+    vis = rng.random((T, M)) > 0.15
+    vis[:, M // 2] = False                  # a marker never seen
+    vis[40:60, 1] = False                   # a long gap
+    fill = np.zeros((T, M), bool)
+    if filled:
+        fill[45:50, 1] = True               # part of it filled by cleaning
+    pos[~vis & ~fill] = np.nan
+    res = np.where(vis, rng.random((T, M)) * 1e-3, np.nan) if residual else None
+    labels = [f"LH{i}" for i in range(M - 1)] + ["Box:top 1"]
+    meta = {"subject": "s01", "nested": {"a": [1, 2.5, None], "b": True}, "units_found": "mm"}
+    return MarkerStream(pos, vis, labels=labels, rate=rate, first_frame=first_frame, residual=res,
+                        filled=fill, meta=meta)
+
+
+def assert_same_positions(a, b):
+    assert np.array_equal(a.positions, b.positions, equal_nan=True)  # bit-exact float64, NaN where missing
+    assert np.array_equal(a.visible, b.visible)
+
+
+def user_meta(stream):
+    return {k: v for k, v in stream.meta.items() if k not in READER_KEYS}
+
+
+# --------------------------------------------------------------------------- round trips
+def test_articap_schema_round_trip_is_exact(tmp_path, rng):
+    s = random_stream(rng, T=5000)  # more than one chunk of frames
+    p = tmp_path / "cap.mcap"
+    write_mcap(s, p)
+    r = read_mcap(p)
+    assert_same_positions(s, r)
+    assert np.array_equal(r.filled, s.filled)
+    assert np.array_equal(r.residual, s.residual, equal_nan=True)
+    assert r.labels == s.labels and r.rate == s.rate and r.first_frame == s.first_frame
+    assert user_meta(r) == s.meta
+    assert r.meta["source"] == str(p) and r.meta["mcap_schema"] == mcap_io.ARTICAP_SCHEMA
+
+
+def test_articap_schema_without_residual_or_fill(tmp_path, rng):
+    s = random_stream(rng, residual=False, filled=False, first_frame=-5, rate=100.0)
+    p = tmp_path / "cap.mcap"
+    write_mcap(s, p, topic="/vicon/markers")
+    r = read_mcap(p)
+    assert_same_positions(s, r)
+    assert r.residual is None and not r.filled.any()
+    assert r.first_frame == -5 and r.meta["mcap_topic"] == "/vicon/markers"
+
+
+def test_mocap4r2_round_trip_is_exact_and_keeps_gaps(tmp_path, rng):
+    s = random_stream(rng)
+    p = tmp_path / "ros.mcap"
+    write_mcap(s, p, schema="mocap4r2")
+    r = read_mcap(p)
+    # a ROS message carries only measured markers: filled samples come back as gaps, no residual
+    expect = np.where(s.visible[..., None], s.positions, np.nan)
+    assert np.array_equal(r.positions, expect, equal_nan=True)
+    assert np.array_equal(r.visible, s.visible)
+    assert not r.filled.any() and r.residual is None
+    assert r.labels == s.labels  # the never-seen marker keeps its column (articap channel metadata)
+    assert r.rate == s.rate and r.first_frame == s.first_frame and r.n_frames == s.n_frames
+    assert user_meta(r) == s.meta
+
+
+def test_mocap4r2_file_decodes_with_the_ros2_reference_reader(tmp_path, rng):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    s = random_stream(rng, T=20, M=3)
+    p = tmp_path / "ros.mcap"
+    write_mcap(s, p, schema="mocap4r2")
+    with open(p, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == "ros2"
+        decoded = list(reader.iter_decoded_messages())
+    assert len(decoded) == 20
+    schema, channel, message, msg = decoded[5]
+    assert schema.name == "mocap4r2_msgs/msg/Markers" and channel.message_encoding == "cdr"
+    assert msg.frame_number == s.first_frame + 5
+    seen = np.flatnonzero(s.visible[5])
+    assert [m.marker_name for m in msg.markers] == [s.labels[i] for i in seen]
+    got = np.array([[m.translation.x, m.translation.y, m.translation.z] for m in msg.markers])
+    assert np.array_equal(got, s.positions[5, seen])
+    stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+    assert stamp == pytest.approx((s.first_frame + 5) / s.rate, abs=1e-9)
+
+
+def test_write_markers_and_read_markers_dispatch_to_mcap(tmp_path, rng):
+    s = random_stream(rng, T=50)
+    p = write_markers(s, tmp_path / "sub" / "x.mcap", schema="mocap4r2")
+    r = read_markers(p)
+    assert np.array_equal(r.visible, s.visible)
+
+
+def test_failed_write_leaves_the_old_file_untouched(tmp_path, rng, monkeypatch):
+    s = random_stream(rng, T=30)
+    p = tmp_path / "x.mcap"
+    write_mcap(s, p)
+    before = p.read_bytes()
+
+    def boom(*a, **k):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(mcap_io, "_write_articap", boom)
+    with pytest.raises(RuntimeError):
+        write_mcap(s.frames(0, 10), p)
+    assert p.read_bytes() == before
+    assert [q.name for q in tmp_path.iterdir()] == ["x.mcap"]
+
+
+# --------------------------------------------------------------------------- foreign ROS files
+def ros_file(path, schema_name, msgdef, messages, topic="/markers", extra=()):
+    """Write CDR messages [(t_ns, dict)] like a ROS 2 recorder (no articap metadata)."""
+    from mcap_ros2.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        sch = w.register_msgdef(schema_name, msgdef)
+        for t, msg in messages:
+            w.write_message(topic, sch, msg, log_time=t, publish_time=t)
+        for name, text, top, msgs in extra:
+            s2 = w.register_msgdef(name, text)
+            for t, msg in msgs:
+                w.write_message(top, s2, msg, log_time=t, publish_time=t)
+        w.finish()
+    return path
+
+
+def m4_msg(t_ns, frame, markers, *, id_type=0):
+    return {"header": {"stamp": {"sec": t_ns // 10**9, "nanosec": t_ns % 10**9}, "frame_id": "map"},
+            "frame_number": frame,
+            "markers": [{"id_type": id_type, "marker_index": i, "marker_name": n,
+                         "translation": {"x": x, "y": y, "z": z}} for i, n, (x, y, z) in markers]}
+
+
+def test_mocap4r2_timestamps_become_frames_with_gaps(tmp_path):
+    rate = 120.0
+    t0 = 1_700_000_000 * 10**9
+    rng = np.random.default_rng(7)
+    msgs = []
+    truth = {}
+    for k in range(40):
+        if k in (10, 11, 25):               # dropped messages
+            continue
+        jitter = int(rng.integers(-500_000, 500_000))  # +-0.5 ms clock jitter
+        t = t0 + round(k * 1e9 / rate) + jitter
+        mk = [(0, "A", (k * 0.01, 0.5, 1.0)), (1, "B", (0.1, k * 0.02, 0.3))]
+        if k % 7 == 3:                      # B missing from this message
+            mk = mk[:1]
+        truth[k] = dict((n, p) for _, n, p in mk)
+        msgs.append((t, m4_msg(t, 5000 + k, mk)))
+    p = ros_file(tmp_path / "r.mcap", MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, msgs)
+    s = read_mcap(p)
+    assert s.rate == 120.0                  # median step, snapped to whole Hz
+    assert s.first_frame == 5000 and s.n_frames == 40 and s.labels == ("A", "B")
+    for k in range(40):
+        for j, lab in enumerate("AB"):
+            if k in truth and lab in truth[k]:
+                assert s.visible[k, j] and np.array_equal(s.positions[k, j], truth[k][lab])
+            else:
+                assert not s.visible[k, j] and np.isnan(s.positions[k, j]).all()
+    assert 0 < s.meta["mcap_timestamp_jitter_frames"] < 0.1
+
+
+def test_mocap4r2_rate_argument_and_index_labels(tmp_path):
+    t0 = 10**9
+    msgs = [(t0 + k * 10_000_000, m4_msg(t0 + k * 10_000_000, k, [(7, "", (1.0, 2.0, 3.0))], id_type=1))
+            for k in range(0, 10, 2)]       # every other frame at 100 Hz
+    p = ros_file(tmp_path / "r.mcap", MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, msgs)
+    s = read_mcap(p, rate=100.0)
+    assert s.labels == ("M007",) and s.n_frames == 9 and s.rate == 100.0
+    assert s.visible[:, 0].tolist() == [True, False] * 4 + [True]
+    assert read_mcap(p).rate == 50.0        # without rate=: the median step
+
+
+def test_vicon_bridge_millimetres_occlusion_and_labels(tmp_path):
+    def msg(t, k, markers):
+        return {"header": {"stamp": {"sec": 1, "nanosec": t}, "frame_id": "world"}, "frame_number": k,
+                "markers": [{"marker_name": m, "subject_name": s, "segment_name": "root",
+                             "translation": {"x": x, "y": y, "z": z}, "occluded": occ}
+                            for s, m, (x, y, z), occ in markers]}
+
+    msgs = [(10**9 + k * 10_000_000, msg(k * 10_000_000, k, [
+        ("box", "top1", (1000.0 + k, 2000.0, -500.0), False),
+        ("hand", "wrist", (10.0, 20.0, 30.0), k == 2)])) for k in range(5)]
+    p = ros_file(tmp_path / "v.mcap", VICON_BRIDGE_MARKERS, VICON_BRIDGE_MARKERS_MSGDEF, msgs)
+    s = read_mcap(p)
+    assert s.labels == ("top1", "wrist") and s.rate == 100.0
+    np.testing.assert_allclose(s.positions[3, 0], [1.003, 2.0, -0.5], rtol=0, atol=1e-12)  # mm -> m
+    assert s.visible[:, 1].tolist() == [True, True, False, True, True]  # occluded -> gap
+
+    msgs = [(10**9 + k * 10_000_000, msg(k * 10_000_000, k, [
+        ("box", "m1", (1.0, 2.0, 3.0), False), ("lid", "m1", (4.0, 5.0, 6.0), False)])) for k in range(3)]
+    s = read_mcap(ros_file(tmp_path / "v2.mcap", VICON_BRIDGE_MARKERS, VICON_BRIDGE_MARKERS_MSGDEF, msgs))
+    assert s.labels == ("box:m1", "lid:m1")  # same marker name in two subjects: qualified
+
+
+def test_identical_repeated_message_is_merged_but_conflict_is_an_error(tmp_path):
+    def msgs(x2):
+        base = [(10**9 + k * 10**7, m4_msg(10**9 + k * 10**7, k, [(0, "A", (float(k), 0.0, 0.0))]))
+                for k in range(5)]
+        return base + [(10**9 + 2 * 10**7, m4_msg(10**9 + 2 * 10**7, 2, [(0, "A", (x2, 0.0, 0.0))]))]
+
+    s = read_mcap(ros_file(tmp_path / "a.mcap", MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, msgs(2.0)))
+    assert s.n_frames == 5 and s.positions[2, 0, 0] == 2.0
+    p = ros_file(tmp_path / "b.mcap", MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, msgs(9.0))
+    with pytest.raises(MarkerDataError, match=r"b\.mcap: messages .* same frame"):
+        read_mcap(p)
+
+
+def test_duplicate_label_in_one_message_is_an_error(tmp_path):
+    msgs = [(10**9 + k * 10**7, m4_msg(10**9 + k * 10**7, k, [(0, "A", (0.0, 0.0, 0.0)),
+                                                              (1, "A", (1.0, 0.0, 0.0))])) for k in range(3)]
+    p = ros_file(tmp_path / "d.mcap", MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, msgs)
+    with pytest.raises(MarkerDataError, match=r"d\.mcap: duplicate marker labels \['A'\]"):
+        read_mcap(p)
+
+
+def test_zero_markers_and_all_nan_markers_are_errors(tmp_path):
+    msgs = [(10**9 + k * 10**7, m4_msg(10**9 + k * 10**7, k, [])) for k in range(3)]
+    p = ros_file(tmp_path / "z.mcap", MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, msgs)
+    with pytest.raises(MarkerDataError, match=r"z\.mcap: zero markers"):
+        read_mcap(p)
+    nan = float("nan")
+    msgs = [(10**9 + k * 10**7, m4_msg(10**9 + k * 10**7, k, [(0, "A", (nan, nan, nan))])) for k in range(3)]
+    p = ros_file(tmp_path / "n.mcap", MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, msgs)
+    with pytest.raises(MarkerDataError, match=r"n\.mcap: all markers are NaN"):
+        read_mcap(p)
+
+
+POINTCLOUD2_MSGDEF = """std_msgs/Header header
+uint32 height
+uint32 width
+PointField[] fields
+bool is_bigendian
+uint32 point_step
+uint32 row_step
+uint8[] data
+bool is_dense
+================================================================================
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+================================================================================
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+================================================================================
+MSG: sensor_msgs/PointField
+uint8 INT8=1
+uint8 FLOAT32=7
+string name
+uint32 offset
+uint8 datatype
+uint32 count
+"""
+
+
+def cloud_msg(t):
+    return {"header": {"stamp": {"sec": 1, "nanosec": t}, "frame_id": "w"}, "height": 1, "width": 0,
+            "fields": [], "is_bigendian": False, "point_step": 12, "row_step": 0, "data": b"", "is_dense": True}
+
+
+def test_point_cloud_only_says_labelling_is_not_supported(tmp_path):
+    p = ros_file(tmp_path / "pc.mcap", "sensor_msgs/msg/PointCloud2", POINTCLOUD2_MSGDEF,
+                 [(10**9, cloud_msg(0))], topic="/vicon/markers")
+    with pytest.raises(CaptureFormatError, match=r"pc\.mcap: unlabelled point cloud \(sensor_msgs/msg/"
+                                                 r"PointCloud2\).*labelling is not supported"):
+        read_mcap(p)
+
+
+def test_several_marker_topics_need_topic_and_list_them(tmp_path):
+    msgs = [(10**9 + k * 10**7, m4_msg(10**9 + k * 10**7, k, [(0, "A", (float(k), 0.0, 0.0))])) for k in range(3)]
+    p = ros_file(tmp_path / "two.mcap", MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, msgs, topic="/a",
+                 extra=[(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, "/b", msgs),
+                        ("sensor_msgs/msg/PointCloud2", POINTCLOUD2_MSGDEF, "/cloud", [(10**9, cloud_msg(0))])])
+    with pytest.raises(CaptureFormatError, match=r"two\.mcap: several marker topics: /a .*/b .*topic="):
+        read_mcap(p)
+    assert read_mcap(p, topic="/b").meta["mcap_topic"] == "/b"
+    with pytest.raises(CaptureFormatError, match=r"no topic '/c'; topics: /a"):
+        read_mcap(p, topic="/c")
+    with pytest.raises(CaptureFormatError, match="labelling is not supported"):
+        read_mcap(p, topic="/cloud")
+
+
+def test_file_without_marker_topic_lists_its_topics(tmp_path):
+    from mcap.writer import Writer
+
+    p = tmp_path / "o.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("foo/Bar", "jsonschema", b"{}")
+        cid = w.register_channel("/imu", "json", sid)
+        w.add_message(cid, log_time=1, data=b"{}", publish_time=1)
+        w.finish()
+    with pytest.raises(CaptureFormatError, match=r"o\.mcap: no marker topic .*topics: /imu \(foo/Bar\)"):
+        read_mcap(p)
+
+
+def test_recorded_rate_must_agree_with_rate_argument(tmp_path, rng):
+    p = tmp_path / "x.mcap"
+    write_mcap(random_stream(rng, T=20), p)
+    with pytest.raises(MarkerDataError, match=r"x\.mcap: the file records a rate of 119.88 Hz"):
+        read_mcap(p, rate=100)
+    assert read_mcap(p, rate=119.88).rate == 119.88
+
+
+# --------------------------------------------------------------------------- bad files
+def test_empty_missing_and_wrong_extension(tmp_path, rng):
+    (tmp_path / "e.mcap").write_bytes(b"")
+    with pytest.raises(CaptureFormatError, match=r"e\.mcap: empty file"):
+        read_mcap(tmp_path / "e.mcap")
+    with pytest.raises(CaptureFormatError, match=r"nope\.mcap: no such file"):
+        read_mcap(tmp_path / "nope.mcap")
+    write_mcap(random_stream(rng, T=10), tmp_path / "x.mcap")
+    (tmp_path / "x.bag").write_bytes((tmp_path / "x.mcap").read_bytes())
+    with pytest.raises(CaptureFormatError, match=r"x\.bag: not an MCAP file name"):
+        read_mcap(tmp_path / "x.bag")
+    with pytest.raises(CaptureFormatError, match=r"y\.txt: an MCAP file must end in \.mcap"):
+        write_mcap(random_stream(rng, T=10), tmp_path / "y.txt")
+    (tmp_path / "t.mcap").write_text("hello, not mcap at all")
+    with pytest.raises(CaptureFormatError, match=r"t\.mcap: not an MCAP file \(bad magic"):
+        read_mcap(tmp_path / "t.mcap")
+
+
+def test_write_refuses_empty_streams_and_unknown_schema(tmp_path):
+    with pytest.raises(MarkerDataError, match="zero markers"):
+        write_mcap(MarkerStream(np.zeros((5, 0, 3))), tmp_path / "a.mcap")
+    with pytest.raises(MarkerDataError, match="zero frames"):
+        write_mcap(MarkerStream(np.zeros((0, 2, 3))), tmp_path / "a.mcap")
+    with pytest.raises(CaptureFormatError, match="unknown MCAP schema 'ros1'"):
+        write_mcap(MarkerStream(np.zeros((5, 2, 3))), tmp_path / "a.mcap", schema="ros1")
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("schema", ["articap", "mocap4r2"])
+def test_truncated_files_are_errors_at_every_cut(tmp_path, rng, schema):
+    p = tmp_path / "full.mcap"
+    write_mcap(random_stream(rng, T=40, M=4), p, schema=schema)
+    data = p.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    for n in sorted(set(np.linspace(1, len(data) - 1, 60).astype(int).tolist())):
+        cut.write_bytes(data[:n])
+        with pytest.raises(CaptureFormatError, match=r"cut\.mcap: (truncated|not an MCAP)"):
+            read_mcap(cut)
+
+
+def test_corrupt_bytes_in_a_chunk_fail_the_crc(tmp_path, rng):
+    p = tmp_path / "c.mcap"
+    write_mcap(random_stream(rng, T=200, M=4), p)
+    data = bytearray(p.read_bytes())
+    data[len(data) // 3] ^= 0xFF            # inside the compressed chunk
+    p.write_bytes(bytes(data))
+    with pytest.raises(CaptureFormatError, match=r"c\.mcap: corrupt"):
+        read_mcap(p)
+
+
+def test_fuzzed_files_raise_only_articap_errors(tmp_path):
+    """Seeded byte mutations of both schemas (about two seconds): a stream or an ArticapError, never
+    another exception."""
+    rng = np.random.default_rng(2024)
+    seeds = []
+    for schema in ("articap", "mocap4r2"):
+        p = tmp_path / f"seed_{schema}.mcap"
+        write_mcap(random_stream(rng, T=30, M=3), p, schema=schema)
+        seeds.append(p.read_bytes())
+    target = tmp_path / "fuzz.mcap"
+    deadline = time.perf_counter() + 2.0
+    n = errors = 0
+    while time.perf_counter() < deadline:
+        data = bytearray(seeds[n % 2])
+        for _ in range(int(rng.integers(1, 6))):
+            kind = rng.integers(3)
+            i = int(rng.integers(len(data)))
+            if kind == 0:
+                data[i] = int(rng.integers(256))
+            elif kind == 1:
+                del data[i:i + int(rng.integers(1, 16))]
+            else:
+                data[i:i] = rng.bytes(int(rng.integers(1, 16)))
+        target.write_bytes(bytes(data))
+        try:
+            s = read_mcap(target)
+            assert isinstance(s, MarkerStream)
+        except ArticapError as exc:
+            assert str(target) in str(exc) and "\n" not in str(exc)
+            errors += 1
+        n += 1
+    assert n > 50 and errors > 0
