@@ -54,6 +54,7 @@ import numpy as np
 
 from ._ros2_schemas import (MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, POINTCLOUD2,
                             ROS2_MARKER_SCHEMAS)
+from . import _cdr_markers as _cdr
 from .atomic import atomic_path
 from .errors import ArticapError, CaptureFormatError, MarkerDataError
 from .stream import MarkerStream
@@ -161,9 +162,6 @@ def _write_articap(w, stream: MarkerStream, topic: str) -> None:
 
 
 def _write_mocap4r2(w, stream: MarkerStream, topic: str) -> None:
-    from mcap_ros2._dynamic import serialize_dynamic
-
-    encode = serialize_dynamic(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF)[MOCAP4R2_MARKERS]
     T = stream.n_frames
     # stamps: the stream's own clock (frame / rate) when that is >= 0, row 0 at t0
     t0_ns = int(round(stream.first_frame / stream.rate * 1e9)) if stream.first_frame >= 0 else 0
@@ -171,18 +169,14 @@ def _write_mocap4r2(w, stream: MarkerStream, topic: str) -> None:
     sid = w.register_schema(MOCAP4R2_MARKERS, "ros2msg", MOCAP4R2_MARKERS_MSGDEF.encode())
     cid = w.register_channel(topic, "cdr", sid, _stream_metadata(stream, {"articap.t0_ns": str(t0_ns)}))
     frame0 = stream.first_frame if 0 <= stream.first_frame and stream.first_frame + T < 2**32 else 0
-    labels = stream.labels
-    vis = stream.visible
+    prefixes = _cdr.MarkerPrefixes(stream.labels, _USE_BOTH)  # marker_index = column
+    vis, pos = stream.visible, stream.positions
     for t in range(T):
         idx = np.flatnonzero(vis[t])
-        xyz = stream.positions[t, idx].tolist()
-        markers = [{"id_type": _USE_BOTH, "marker_index": int(i), "marker_name": labels[i],
-                    "translation": {"x": p[0], "y": p[1], "z": p[2]}} for i, p in zip(idx.tolist(), xyz)]
         tt = int(t_ns[t])
-        msg = {"header": {"stamp": {"sec": tt // 1_000_000_000, "nanosec": tt % 1_000_000_000},
-                          "frame_id": "world"},
-               "frame_number": frame0 + t, "markers": markers}
-        w.add_message(cid, log_time=tt, data=encode(msg), publish_time=tt, sequence=t)
+        data = _cdr.encode(prefixes, tt // 1_000_000_000, tt % 1_000_000_000, b"world", frame0 + t,
+                           idx.tolist(), pos[t, idx])
+        w.add_message(cid, log_time=tt, data=data, publish_time=tt, sequence=t)
 
 
 # --------------------------------------------------------------------------- reading: container
@@ -412,38 +406,65 @@ def _decode_articap(path: Path, h: dict, msgs) -> dict:
 
 
 # --------------------------------------------------------------------------- reading: ROS 2 messages
-def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) -> dict:
+def _ros_messages(path: Path, schema, family: str, msgs):
+    """Per message: (sec, nanosec, frame_number, raw marker keys, xyz (k, 3) float64 in the file's
+    unit, seen (k,) bool). mocap4r2 files with the standard layout use the fast codec."""
+    text = schema.data.decode()
+    if family == "mocap4r2" and _cdr.layout_matches(text):
+        for m in msgs:
+            sec, nsec, fn, keys, xyz = _cdr.decode(m.data)
+            yield sec, nsec, fn, keys, xyz, None
+        return
     from mcap_ros2._dynamic import generate_dynamic
 
+    decode = generate_dynamic(schema.name, text)[schema.name]
+    for m in msgs:
+        msg = decode(m.data)
+        st = msg.header.stamp
+        keys, xyz, seen = [], [], []
+        for mk in msg.markers:
+            tr = mk.translation
+            if family == "vicon_bridge":
+                keys.append((getattr(mk, "subject_name", ""), getattr(mk, "marker_name", "")))
+            else:
+                keys.append((getattr(mk, "id_type", None),
+                             getattr(mk, "marker_index", getattr(mk, "index", None)),
+                             getattr(mk, "marker_name", "")))
+            xyz.append((tr.x, tr.y, tr.z))
+            seen.append(not getattr(mk, "occluded", False))
+        yield (st.sec, st.nanosec, getattr(msg, "frame_number", 0) or 0, keys,
+               np.asarray(xyz, np.float64).reshape(-1, 3), np.asarray(seen, bool))
+
+
+def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) -> dict:
     family = ROS2_MARKER_SCHEMAS[schema.name]
-    decode = generate_dynamic(schema.name, schema.data.decode())[schema.name]
     n = len(msgs)
     stamps = np.zeros(n, np.int64)
     logt = np.fromiter((m.log_time for m in msgs), np.int64, n)
     fnum = np.zeros(n, np.int64)
-    col_of: dict = {}       # marker key -> column
+    col_of_raw: dict = {}   # raw marker key -> column
+    col_of: dict = {}       # marker key (str, or (subject, name) for vicon_bridge) -> column
     per_cols, per_xyz = [], []  # per message: visible columns (int array), positions (k, 3)
     scale = 1e-3 if family == "vicon_bridge" else 1.0
-    for i, m in enumerate(msgs):
-        msg = decode(m.data)
-        st = msg.header.stamp
-        stamps[i] = int(st.sec) * 1_000_000_000 + int(st.nanosec)
-        fnum[i] = int(getattr(msg, "frame_number", 0) or 0)
-        keys, xyz, seen = [], [], []
-        for mk in msg.markers:
-            tr = mk.translation
-            keys.append(_marker_key(path, family, mk, i))
-            xyz.append((tr.x, tr.y, tr.z))
-            seen.append(not getattr(mk, "occluded", False))
-        cols = np.fromiter((col_of.setdefault(k, len(col_of)) for k in keys), np.intp, len(keys))
+    for i, (sec, nsec, fn, keys, xyz, seen) in enumerate(_ros_messages(path, schema, family, msgs)):
+        stamps[i] = int(sec) * 1_000_000_000 + int(nsec)
+        fnum[i] = int(fn)
+        cols = np.empty(len(keys), np.intp)
+        for j, raw in enumerate(keys):
+            c = col_of_raw.get(raw)
+            if c is None:
+                c = col_of_raw[raw] = col_of.setdefault(_marker_key(path, family, raw, i), len(col_of))
+            cols[j] = c
         if len(np.unique(cols)) != len(cols):
-            dup = sorted({str(k) for k in keys if keys.count(k) > 1})
+            names = {c: k for k, c in col_of.items()}
+            dup = sorted({str(names[c]) for c in cols.tolist() if (cols == c).sum() > 1})
             raise MarkerDataError(f"{path}: duplicate marker labels {dup} in message {i} "
                                   f"(frame_number {fnum[i]})")
-        xyz = np.asarray(xyz, np.float64).reshape(-1, 3) * scale
-        keep = np.asarray(seen, bool) & np.isfinite(xyz).all(axis=1)
+        keep = np.isfinite(xyz).all(axis=1)
+        if seen is not None:
+            keep &= seen
         per_cols.append(cols[keep])
-        per_xyz.append(xyz[keep])
+        per_xyz.append(xyz[keep] * scale if scale != 1.0 else xyz[keep])
 
     labels = _labels(path, family, list(col_of))
     # timestamps -> rows
@@ -530,17 +551,21 @@ def _fit_rate(dt_ns: np.ndarray, rate0: float) -> float:
     return rate
 
 
-def _marker_key(path: Path, family: str, mk, i: int):
+def _marker_key(path: Path, family: str, raw: tuple, i: int):
+    """The label key of a raw marker key: (subject, name) for vicon_bridge, a str for mocap4r2."""
     if family == "vicon_bridge":
-        name = str(getattr(mk, "marker_name", "") or "")
+        subject, name = (str(v or "") for v in raw)
         if not name.strip():
             raise MarkerDataError(f"{path}: message {i} has a marker without a marker_name")
-        return (str(getattr(mk, "subject_name", "") or ""), name)
-    id_type = getattr(mk, "id_type", _USE_NAME)
-    name = str(getattr(mk, "marker_name", "") or "")
+        return (subject, name)
+    id_type, index, name = raw
+    if isinstance(name, bytes):
+        name = name.decode("utf-8")
+    name = str(name or "")
+    if id_type is None:  # older mocap_msgs layouts: a name if there is one, else the index
+        id_type = _USE_NAME if name.strip() else _USE_INDEX
     if id_type != _USE_INDEX and name.strip():
         return name
-    index = getattr(mk, "marker_index", getattr(mk, "index", None))
     if index is None or (id_type == _USE_NAME and not name.strip()):
         raise MarkerDataError(f"{path}: message {i} has a marker without a name or an index")
     return f"M{int(index):03d}"

@@ -404,3 +404,54 @@ def test_fuzzed_files_raise_only_articap_errors(tmp_path):
             errors += 1
         n += 1
     assert n > 50 and errors > 0
+
+
+# --------------------------------------------------------------------------- fast CDR codec vs mcap_ros2
+def test_fast_cdr_codec_matches_mcap_ros2_byte_for_byte():
+    from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
+
+    from capture import _cdr_markers as cdr
+
+    enc = serialize_dynamic(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF)[MOCAP4R2_MARKERS]
+    dec = generate_dynamic(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF)[MOCAP4R2_MARKERS]
+    rng = np.random.default_rng(99)
+    labels = ["A", "", "Box:top", "ΔLH-ünï", "x" * 9, "RTHUMB", "a1b"]
+    labels[1] = "bc"
+    prefixes = cdr.MarkerPrefixes(labels, 2)
+    for trial in range(60):
+        fid = "w" * int(rng.integers(0, 9))
+        idx = sorted(rng.choice(len(labels), size=int(rng.integers(0, len(labels) + 1)), replace=False).tolist())
+        xyz = rng.normal(size=(len(idx), 3))
+        sec, nsec, fn = int(rng.integers(0, 2**31)), int(rng.integers(0, 10**9)), int(rng.integers(0, 2**32))
+        fast = cdr.encode(prefixes, sec, nsec, fid.encode(), fn, idx, xyz)
+        ref = enc({"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": fid}, "frame_number": fn,
+                   "markers": [{"id_type": 2, "marker_index": i, "marker_name": labels[i],
+                                "translation": {"x": p[0], "y": p[1], "z": p[2]}} for i, p in zip(idx, xyz.tolist())]})
+        assert fast == ref
+        s2, n2, f2, keys, got = cdr.decode(ref)
+        msg = dec(ref)
+        assert (s2, n2, f2) == (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.frame_number)
+        assert keys == [(m.id_type, m.marker_index, m.marker_name.encode()) for m in msg.markers]
+        assert np.array_equal(got, np.array([[m.translation.x, m.translation.y, m.translation.z]
+                                             for m in msg.markers]).reshape(-1, 3))
+
+
+def test_schema_layout_check_accepts_rosbag2_comments_and_rejects_other_layouts():
+    from capture import _cdr_markers as cdr
+
+    commented = MOCAP4R2_MARKERS_MSGDEF.replace("uint32 frame_number", "uint32 frame_number  # Vicon frame") \
+        .replace("int8 USE_NAME=0", "# A marker\nint8 USE_NAME = 0")
+    assert cdr.layout_matches(commented)
+    old = MOCAP4R2_MARKERS_MSGDEF.replace("int32 marker_index", "int64 marker_index")
+    assert not cdr.layout_matches(old)
+
+
+def test_other_mocap4r2_layout_is_read_with_the_generic_decoder(tmp_path):
+    old = MOCAP4R2_MARKERS_MSGDEF.replace("int8 id_type\nint32 marker_index\nstring marker_name\n", "int64 index\n") \
+        .replace("int8 USE_NAME=0\nint8 USE_INDEX=1\nint8 USE_BOTH=2\n", "")
+    msgs = [(10**9 + k * 10**7, {"header": {"stamp": {"sec": 1, "nanosec": k * 10**7}, "frame_id": ""},
+                                 "frame_number": k, "markers": [{"index": 4, "translation": {"x": 1.0, "y": 2.0,
+                                                                                             "z": float(k)}}]})
+            for k in range(4)]
+    s = read_mcap(ros_file(tmp_path / "old.mcap", "mocap_msgs/msg/Markers", old, msgs))
+    assert s.labels == ("M004",) and s.positions[3, 0].tolist() == [1.0, 2.0, 3.0]

@@ -1,0 +1,128 @@
+"""Fast CDR (XCDR1, little-endian) codec for mocap4r2_msgs/msg/Markers, the exact bytes of mcap_ros2.
+
+mcap_ros2's generic codec builds a Python object per field (~6 us per marker); this one walks the
+fixed layout with struct and gathers the float64 triples with numpy. tests/test_mcap_io.py checks it
+byte for byte against mcap_ros2 (the slow, obvious reference), which is also used whenever a file's
+schema text differs from the layout below.
+
+Layout (offsets after the 4-byte encapsulation header; CDR aligns each primitive to its size)::
+
+    int32 sec, uint32 nanosec, uint32 len + frame_id bytes + NUL,   # std_msgs/Header
+    align 4, uint32 frame_number, uint32 n,                          # sequence length
+    n x [int8 id_type, align 4, int32 marker_index, uint32 len + name + NUL, align 8, float64 x, y, z]
+"""
+from __future__ import annotations
+
+import re
+import struct
+
+import numpy as np
+
+from ._ros2_schemas import MOCAP4R2_MARKERS_MSGDEF
+
+_ENCAP_LE = b"\x00\x01\x00\x00"
+_II = struct.Struct("<iI")
+_UU = struct.Struct("<II")
+_U32 = struct.Struct("<I")
+_PAD = (b"", b"\0", b"\0\0", b"\0\0\0", b"\0\0\0\0", b"\0" * 5, b"\0" * 6, b"\0" * 7)
+
+
+def _normalise(msgdef: str) -> dict[str, tuple[str, ...]]:
+    """Type name -> its field lines, comments and spacing removed (rosbag2 keeps the .msg comments)."""
+    out, name = {}, "<top>"
+    lines: list[str] = []
+    for raw in msgdef.splitlines():
+        line = raw.split("#", 1)[0].strip()
+        if not line or re.fullmatch(r"={3,}", line):
+            continue
+        if line.startswith("MSG:"):
+            out[name] = tuple(lines)
+            name, lines = line[4:].strip().replace("/msg/", "/"), []
+            continue
+        lines.append(re.sub(r"\s*=\s*", "=", re.sub(r"\s+", " ", line)))
+    out[name] = tuple(lines)
+    return out
+
+
+_REFERENCE = _normalise(MOCAP4R2_MARKERS_MSGDEF)
+
+
+def layout_matches(msgdef: str) -> bool:
+    """True when a file's schema text defines exactly the mocap4r2 Markers layout coded here."""
+    try:
+        return _normalise(msgdef) == _REFERENCE
+    except Exception:
+        return False
+
+
+class MarkerPrefixes:
+    """Per-marker CDR bytes before its float64 triple, for a marker starting 0 or 4 bytes past 8."""
+
+    def __init__(self, labels, id_type: int):
+        self.by_phase = []
+        for phase in (0, 4):
+            row = []
+            for i, lab in enumerate(labels):
+                name = lab.encode("utf-8") + b"\0"
+                o = phase + 1
+                p1 = (-o) % 4
+                o += p1 + 8 + len(name)
+                p2 = (-o) % 8
+                row.append(struct.pack("<b", id_type) + _PAD[p1] + _II.pack(i, len(name)) + name + _PAD[p2])
+            self.by_phase.append(row)
+
+
+def encode(prefixes: MarkerPrefixes, sec: int, nanosec: int, frame_id: bytes, frame_number: int,
+           idx: list[int], xyz: np.ndarray) -> bytes:
+    """One Markers message: markers `idx` (columns) at positions xyz (k, 3) float64."""
+    fid = frame_id + b"\0"
+    parts = [_ENCAP_LE, _II.pack(sec, nanosec), _U32.pack(len(fid)), fid]
+    o = 12 + len(fid)
+    pad = (-o) % 4
+    parts += [_PAD[pad], _UU.pack(frame_number, len(idx))]
+    o += pad + 8
+    if idx:
+        raw = np.ascontiguousarray(xyz, dtype="<f8").tobytes()
+        first = prefixes.by_phase[(o % 8) // 4][idx[0]]
+        parts += [first, raw[:24]]
+        row = prefixes.by_phase[0]  # every later marker starts 8-aligned (24-byte triples)
+        for j in range(1, len(idx)):
+            parts += [row[idx[j]], raw[24 * j:24 * j + 24]]
+    return b"".join(parts)
+
+
+_B = struct.Struct("<b").unpack_from
+
+
+def decode(buf: bytes):
+    """(sec, nanosec, frame_number, raw keys [(id_type, marker_index, name bytes)], xyz (k, 3) float64).
+
+    Raises ValueError (or struct.error) on bytes that do not hold a whole message.
+    """
+    if len(buf) < 24 or buf[1] != 1:
+        raise ValueError("not little-endian CDR")
+    sec, nsec = _II.unpack_from(buf, 4)
+    (L,) = _U32.unpack_from(buf, 12)
+    o = 16 + L
+    o += (-(o - 4)) % 4
+    frame_number, n = _UU.unpack_from(buf, o)
+    o += 8
+    if n * 36 > len(buf):  # each marker takes at least 36 bytes: a corrupt count
+        raise ValueError(f"{n} markers cannot fit in {len(buf)} bytes")
+    keys = []
+    offs = np.empty(n, np.intp)
+    for j in range(n):
+        (id_type,) = _B(buf, o)
+        o += 1
+        o += (-(o - 4)) % 4
+        index, L = _II.unpack_from(buf, o)
+        o += 8
+        keys.append((id_type, index, buf[o:o + L - 1] if L > 1 else b""))
+        o += L
+        o += (-(o - 4)) % 8
+        offs[j] = o
+        o += 24
+    if o > len(buf):
+        raise ValueError(f"message of {len(buf)} bytes ends inside marker data")
+    xyz = np.frombuffer(buf, np.uint8)[offs[:, None] + np.arange(24)].view("<f8").reshape(n, 3)
+    return sec, nsec, frame_number, keys, xyz
