@@ -1,0 +1,412 @@
+"""Cleaning a MarkerStream: gap report, short-gap filling, spike and label-swap detection.
+
+`clean(stream)` is a pure function returning a new stream and a `CleanReport`:
+
+1. Jumps.  Per marker, the frame-to-frame step v_t = x_t - x_{t-1} (metres per frame) is compared with
+   a robust local step, the component-wise median of v over t-3..t+3 without t.  Its norm |v_t - v^_t|
+   is an acceleration outlier score (times 1/rate^2).  Unlike a second difference, the median of a
+   symmetric window follows real acceleration exactly (a linear trend in v), so 20 m/s^2 of hand motion
+   at 120 Hz does not read as 1.4 mm of "noise"; and a spike at t moves only v_t and v_{t+1}, which
+   the median of their neighbours ignores, so the score rises at the spike, not around it.
+   A jump is a score above max(spike_threshold * s_m, spike_floor), s_m the marker's robust score
+   scale (median / 1.538, the median of a 3-dof chi), spike_floor metres.
+2. Swaps.  Two markers jumping at the same frame where each lands on the other's predicted position
+   (x_i(t) ~ x_j(t-1) + v^_j(t) and vice versa, within the thresholds) have exchanged labels.  The
+   swapped run lasts until the next swap of the same pair, or (unpaired) until either marker's next
+   gap, or the end.  The labels before the first swap are taken as right.  With
+   ``swap_action="unseen"`` (default, as the issue asks) both markers' samples in the run are marked
+   unseen; with ``"repair"`` the two columns are exchanged back over the run and stay visible.
+3. Spikes.  Jumps cut each marker's seen track into segments; a segment of at most `max_spike`
+   seconds that a jump bounds on at least one side is a spike (a single-frame spike at t is the
+   segment [t, t] between the jumps at t and t+1).  Its samples are marked unseen.  A short run between
+   a gap and a jump goes as a whole, so a good sample right next to a gap and a spike is dropped too.
+   Jumps that bound no spike and no swap (a marker that really slipped, a label taken over by a ghost
+   for a long run, three markers rotating labels) are listed as `jumps` and left alone.
+4. Gaps.  Runs of unseen frames per marker.  Interior gaps of at most max_gap seconds are filled with
+   a cubic spline (scipy CubicSpline, not-a-knot) through up to `context` seen frames on each side;
+   leading and trailing gaps are never extrapolated.  Filled samples: finite position, visible False,
+   filled True.  Filling uses measured samples only: earlier fills in the input are dropped and redone.
+
+All frame numbers in the report are 0-based rows of the stream; add `first_frame` for the file's.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .errors import ArticapError
+from .stream import MarkerStream
+
+_CHI3_MEDIAN = 1.5381722  # median of the norm of a standard 3D normal vector
+_WINDOW = 3               # frames each side in the robust step estimate
+
+
+@dataclass(frozen=True)
+class Gap:
+    """A run of unseen frames of one marker: rows start .. start+length-1."""
+    label: str
+    start: int
+    length: int
+    filled: bool
+
+
+@dataclass(frozen=True)
+class Spike:
+    """A sample marked unseen as a spike; size is the larger jump (m) bounding its run."""
+    label: str
+    frame: int
+    size: float
+
+
+@dataclass(frozen=True)
+class Swap:
+    """Markers label_a and label_b exchanged over rows start .. stop-1."""
+    label_a: str
+    label_b: str
+    start: int
+    stop: int
+    repaired: bool
+
+
+@dataclass(frozen=True)
+class Jump:
+    """A jump (m) at `frame` that bounds no spike or swap: reported, data left alone."""
+    label: str
+    frame: int
+    size: float
+
+
+@dataclass(frozen=True, eq=False)
+class CleanReport:
+    """What `clean` found and did.
+
+    labels : tuple of str ; rate : Hz ; first_frame : int ; n_frames : int
+    max_gap_frames : int, longest gap filled
+    gaps : list of Gap, after spike/swap removal, by marker then start
+    spikes, swaps, jumps : lists of Spike, Swap, Jump
+    thresholds : dict label -> jump threshold used (m), NaN when the marker had too few samples
+    """
+
+    labels: tuple
+    rate: float
+    first_frame: int
+    n_frames: int
+    max_gap_frames: int
+    gaps: list = field(default_factory=list)
+    spikes: list = field(default_factory=list)
+    swaps: list = field(default_factory=list)
+    jumps: list = field(default_factory=list)
+    thresholds: dict = field(default_factory=dict)
+
+    @property
+    def n_filled(self) -> int:
+        """Samples filled."""
+        return int(sum(g.length for g in self.gaps if g.filled))
+
+    @property
+    def n_missing(self) -> int:
+        """Samples still missing after cleaning."""
+        return int(sum(g.length for g in self.gaps if not g.filled))
+
+    def gaps_of(self, label: str) -> list:
+        return [g for g in self.gaps if g.label == label]
+
+    def counts(self) -> dict:
+        return {
+            "gaps": len(self.gaps),
+            "gaps_filled": sum(g.filled for g in self.gaps),
+            "samples_filled": self.n_filled,
+            "samples_missing": self.n_missing,
+            "spikes": len(self.spikes),
+            "swaps": len(self.swaps),
+            "swapped_samples": int(sum(2 * (s.stop - s.start) for s in self.swaps)),
+            "jumps": len(self.jumps),
+        }
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (frames are 0-based rows; add first_frame for the file's frame numbers)."""
+        return {
+            "rate": self.rate,
+            "first_frame": self.first_frame,
+            "frames": self.n_frames,
+            "labels": list(self.labels),
+            "max_gap_frames": self.max_gap_frames,
+            "counts": self.counts(),
+            "gaps": [asdict(g) for g in self.gaps],
+            "spikes": [asdict(s) for s in self.spikes],
+            "swaps": [asdict(s) for s in self.swaps],
+            "jumps": [asdict(j) for j in self.jumps],
+            "thresholds": {k: (None if not np.isfinite(v) else float(v)) for k, v in self.thresholds.items()},
+        }
+
+
+# -- gap runs (shared with capture.summary) ------------------------------------------
+def find_gaps(missing: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Runs of True per column.
+
+    missing : (T, M) bool
+    returns marker (G,) int, start (G,) int row, length (G,) int; ordered by marker then start.
+    """
+    missing = np.asarray(missing, dtype=bool)
+    T, M = missing.shape
+    padded = np.zeros((M, T + 2), dtype=np.int8)
+    padded[:, 1:-1] = missing.T
+    d = np.diff(padded, axis=1)
+    m0, s = np.nonzero(d == 1)
+    _, e = np.nonzero(d == -1)
+    return m0.astype(np.intp), s.astype(np.intp), (e - s).astype(np.intp)
+
+
+# -- the stage ----------------------------------------------------------------------
+def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | None = None,
+          detect_spikes: bool = True, detect_swaps: bool = True, spike_threshold: float = 8.0,
+          spike_floor: float = 0.004, max_spike: float = 0.05, swap_action: str = "unseen",
+          context: int = 4) -> tuple[MarkerStream, CleanReport]:
+    """Detect swaps and spikes, mark them unseen (or repair swaps), then fill short interior gaps.
+
+    stream          : MarkerStream, (T, M, 3) metres; not modified
+    max_gap         : seconds, longest gap filled (default 0.1 s); `max_gap_frames` overrides it in frames
+    spike_threshold : multiple of each marker's robust jump-score scale above which a step is a jump
+    spike_floor     : metres, smallest jump ever flagged (keeps noise-free data from flagging)
+    max_spike       : seconds, longest run of samples that counts as a spike (at least one frame)
+    swap_action     : "unseen" (mark swapped runs unseen) or "repair" (exchange them back)
+    context         : seen frames each side of a gap that the spline goes through
+    returns (cleaned MarkerStream, CleanReport)
+    """
+    if swap_action not in ("unseen", "repair"):
+        raise ArticapError(f"clean: swap_action must be 'unseen' or 'repair', got {swap_action!r}")
+    if max_gap_frames is None:
+        if not (np.isfinite(max_gap) and max_gap >= 0):
+            raise ArticapError(f"clean: max_gap must be >= 0 seconds, got {max_gap}")
+        max_gap_frames = int(np.floor(max_gap * stream.rate + 1e-9))
+    elif int(max_gap_frames) < 0:
+        raise ArticapError(f"clean: max_gap_frames must be >= 0, got {max_gap_frames}")
+    max_gap_frames = int(max_gap_frames)
+    if not (spike_threshold > 0 and spike_floor >= 0 and max_spike >= 0 and context >= 1):
+        raise ArticapError("clean: spike_threshold must be > 0, spike_floor and max_spike >= 0, context >= 1")
+    max_spike_frames = max(1, int(round(max_spike * stream.rate)))
+
+    labels = stream.labels
+    T, M = stream.n_frames, stream.n_markers
+    vis = stream.visible.copy()
+    pos = np.where(vis[..., None], stream.positions, np.nan)  # measured samples only
+    res = None if stream.residual is None else stream.residual.copy()
+    swaps, spikes, jumps = [], [], []
+    thresholds = {lab: float("nan") for lab in labels}
+
+    if T >= 3 and (detect_spikes or detect_swaps):
+        score, vhat = _jump_scores(pos)
+        thr = _thresholds(score, spike_threshold, spike_floor)
+        thresholds = {lab: float(t) for lab, t in zip(labels, thr)}
+        if detect_swaps:
+            events = _swap_events(pos, vhat, score, thr)
+            for i, j, start, stop in _swap_runs(events, vis):
+                if swap_action == "repair":
+                    for arr in (pos, vis) + ((res,) if res is not None else ()):
+                        arr[start:stop, [i, j]] = arr[start:stop, [j, i]]
+                else:
+                    vis[start:stop, [i, j]] = False
+                    pos[start:stop, [i, j]] = np.nan
+                swaps.append(Swap(labels[i], labels[j], int(start), int(stop), swap_action == "repair"))
+            if swaps:
+                score, vhat = _jump_scores(pos)
+        if detect_spikes:
+            size = np.zeros((T, M))
+            for _ in range(2 * max_spike_frames + 2):  # each pass takes the shortest spikes, then rescores
+                bad, sz = _spike_segments(vis, np.nan_to_num(score, nan=0.0) > thr, score, max_spike_frames)
+                if not bad.any():
+                    break
+                size[bad] = sz[bad]
+                vis[bad] = False
+                pos[bad] = np.nan
+                cols = np.flatnonzero(bad.any(axis=0))
+                score[:, cols], vhat[:, cols] = _jump_scores(pos[:, cols])
+            t_idx, m_idx = np.nonzero(~vis & stream.visible & (size > 0))
+            order = np.lexsort((t_idx, m_idx))
+            spikes = [Spike(labels[m], int(t), float(size[t, m])) for t, m in zip(t_idx[order], m_idx[order])]
+        jump = np.nan_to_num(score, nan=0.0) > thr
+        t_idx, m_idx = np.nonzero(jump)
+        order = np.lexsort((t_idx, m_idx))
+        jumps = [Jump(labels[m], int(t), float(score[t, m])) for t, m in zip(t_idx[order], m_idx[order])]
+
+    filled = np.zeros((T, M), bool)
+    gm, gs, gl = find_gaps(~vis)
+    interior = (gs > 0) & (gs + gl < T)
+    fill = interior & (gl <= max_gap_frames)
+    if fill.any():
+        _fill_gaps(pos, vis, gm[fill], gs[fill], gl[fill], context)
+        for m, s, n in zip(gm[fill], gs[fill], gl[fill]):
+            filled[s:s + n, m] = True
+    gaps = [Gap(labels[m], int(s), int(n), bool(f)) for m, s, n, f in zip(gm, gs, gl, fill)]
+    if res is not None:
+        res[~vis] = np.nan
+
+    meta = dict(stream.meta)
+    meta["clean"] = {"max_gap_frames": max_gap_frames, "spike_threshold": spike_threshold,
+                     "spike_floor": spike_floor, "max_spike_frames": max_spike_frames,
+                     "swap_action": swap_action, "context": context}
+    out = stream.replace(positions=pos, visible=vis, filled=filled, residual=res, meta=meta)
+    report = CleanReport(labels=labels, rate=stream.rate, first_frame=stream.first_frame, n_frames=T,
+                         max_gap_frames=max_gap_frames, gaps=gaps, spikes=spikes, swaps=swaps, jumps=jumps,
+                         thresholds=thresholds)
+    return out, report
+
+
+# -- detection helpers ------------------------------------------------------------------
+def _jump_scores(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Robust step outliers.
+
+    pos : (T, M, 3) float, NaN where unseen
+    returns score (T, M) metres |v_t - v^_t| (NaN where undefined) and v^ (T, M, 3) metres per frame.
+
+    v^_t is the component-wise median of the three symmetric pair means (v_{t-o} + v_{t+o}) / 2,
+    o = 1, 2, 3: each is exact for a linear trend in v (constant acceleration), one outlying step spoils
+    only one pair, and the two opposite steps of a spike fall on opposite sides of the median.  Where
+    a gap leaves fewer than three pairs, the median of the (at least three) single steps is used.
+    """
+    T, M, _ = pos.shape
+    v = np.full_like(pos, np.nan)
+    v[1:] = pos[1:] - pos[:-1]
+    vhat = np.empty_like(pos)
+    chunk = max(1, 1_000_000 // max(1, T * 3 * 2 * _WINDOW))  # bound the (T, chunk, 3, 6) stacks
+    for c0 in range(0, M, chunk):
+        vc = v[:, c0:c0 + chunk]
+        before = np.full(vc.shape + (_WINDOW,), np.nan)
+        after = np.full(vc.shape + (_WINDOW,), np.nan)
+        for k, o in enumerate(range(1, _WINDOW + 1)):
+            before[o:, ..., k] = vc[:-o]
+            after[:-o, ..., k] = vc[o:]
+        pairs = 0.5 * (before + after)
+        est = _nanmedian(pairs, min_count=_WINDOW)
+        single = _nanmedian(np.concatenate([before, after], axis=-1), min_count=3)
+        vhat[:, c0:c0 + chunk] = np.where(np.isnan(est), single, est)
+    score = np.linalg.norm(v - vhat, axis=2)
+    return score, vhat
+
+
+def _nanmedian(a: np.ndarray, min_count: int) -> np.ndarray:
+    """Median over the last axis ignoring NaN; NaN where fewer than min_count values (sort-based, fast)."""
+    s = np.sort(a, axis=-1)  # NaN sort last
+    n = np.sum(~np.isnan(a), axis=-1)
+    lo = np.maximum((n - 1) // 2, 0)[..., None]
+    hi = np.maximum(n // 2, 0)[..., None]
+    med = 0.5 * (np.take_along_axis(s, lo, -1) + np.take_along_axis(s, hi, -1))[..., 0]
+    med[n < min_count] = np.nan
+    return med
+
+
+def _thresholds(score: np.ndarray, k: float, floor: float) -> np.ndarray:
+    """(M,) metres: max(k * robust scale, floor) per marker; floor where a marker has no scores."""
+    finite = np.isfinite(score)
+    scale = np.full(score.shape[1], np.nan)
+    has = finite.any(axis=0)
+    if has.any():
+        scale[has] = np.nanmedian(np.where(finite[:, has], score[:, has], np.nan), axis=0) / _CHI3_MEDIAN
+    return np.fmax(k * scale, floor)
+
+
+def _swap_events(pos, vhat, score, thr) -> list[tuple[int, int, int]]:
+    """(frame, i, j), i < j, where markers i and j both jump and each lands where the other was headed.
+
+    The prediction is one-sided, x(t-1) + (x(t-1) - x(t-2)) (v^ would mix the two markers' speeds
+    across the swap); it is off by a*h^2 (1 mm at 14 m/s^2 and 120 Hz), so a landing counts when it is
+    within the marker's threshold or a quarter of the jump, and the crossed errors must be less than half
+    the direct ones.
+    """
+    jump = np.nan_to_num(score, nan=0.0) > thr
+    frames = np.flatnonzero(jump.sum(axis=1) >= 2)
+    events = []
+    for t in frames:  # few frames: only where two or more markers jump together
+        if t < 1:
+            continue
+        c = np.flatnonzero(jump[t])
+        step = pos[t - 1, c] - pos[t - 2, c] if t >= 2 else np.full((len(c), 3), np.nan)
+        step = np.where(np.isnan(step), vhat[t, c], step)
+        pred = pos[t - 1, c] + step                                   # (k, 3) where each was headed
+        cross = np.linalg.norm(pos[t, c][:, None] - pred[None], axis=2)  # [a, b]: a landed where b was headed
+        direct = np.diag(cross)
+        tol = np.maximum(np.maximum(thr[c][:, None], thr[c][None]), 0.25 * np.minimum.outer(direct, direct))
+        ok = (cross < tol) & (cross.T < tol) & (cross + cross.T < 0.5 * np.add.outer(direct, direct))
+        np.fill_diagonal(ok, False)
+        a, b = np.nonzero(np.triu(ok))
+        used = set()
+        for k in np.argsort(cross[a, b] + cross[b, a]):  # best pairs first, each marker once
+            i, j = int(c[a[k]]), int(c[b[k]])
+            if i not in used and j not in used:
+                used.update((i, j))
+                events.append((int(t), min(i, j), max(i, j)))
+    return events
+
+
+def _swap_runs(events, vis) -> list[tuple[int, int, int, int]]:
+    """(i, j, start, stop) runs: each swap event pairs with the next one of the same markers; an
+    unpaired one lasts until either marker's next unseen frame (a tracker re-identifies after an
+    occlusion) or the end."""
+    T = vis.shape[0]
+    by_pair: dict = {}
+    for t, i, j in events:
+        by_pair.setdefault((i, j), []).append(t)
+    runs = []
+    for (i, j), ts in sorted(by_pair.items()):
+        ts = sorted(ts)
+        for k in range(0, len(ts), 2):
+            start = ts[k]
+            if k + 1 < len(ts):
+                stop = ts[k + 1]
+            else:
+                unseen = np.flatnonzero(~(vis[start:, i] & vis[start:, j]))
+                stop = start + int(unseen[0]) if len(unseen) else T
+            runs.append((i, j, start, stop))
+    return runs
+
+
+def _spike_segments(vis, jump, score, max_len) -> tuple[np.ndarray, np.ndarray]:
+    """Seen runs cut at jumps; the shortest ones bounded by a jump (both sides first) are spikes.
+
+    vis, jump : (T, M) bool ; score : (T, M) metres ; max_len : frames
+    returns bad (T, M) bool and size (T, M) metres (largest bounding jump, for the report)
+    """
+    T, M = vis.shape
+    prev = np.vstack([np.zeros((1, M), bool), vis[:-1]])
+    jump = jump & vis & prev
+    start = vis & (~prev | jump)
+    S = start.T.ravel()
+    V = vis.T.ravel()
+    J = jump.T.ravel()
+    first = np.flatnonzero(S)
+    if len(first) == 0:
+        return np.zeros((T, M), bool), np.zeros((T, M))
+    seg = np.cumsum(S) - 1
+    length = np.bincount(seg[V], minlength=len(first))
+    last = first + length - 1
+    left = J[first]
+    nxt = np.minimum(last + 1, T * M - 1)
+    right = ((last % T) < T - 1) & J[nxt]
+    spike = (length <= max_len) & (left | right)
+    if spike.any():  # only the most certain class this pass: shortest, then bounded on both sides
+        key = 2 * length + ~(left & right)
+        spike &= key == key[spike].min()
+    sc = score.T.ravel()
+    size_seg = np.maximum(np.where(left, sc[first], 0.0), np.where(right, sc[nxt], 0.0))
+    bad = np.zeros(T * M, bool)
+    size = np.zeros(T * M)
+    for f, n, s in zip(first[spike], length[spike], size_seg[spike]):  # few: only the spikes
+        bad[f:f + n] = True
+        size[f:f + n] = s
+    return bad.reshape(M, T).T, size.reshape(M, T).T
+
+
+def _fill_gaps(pos, vis, gm, gs, gl, context) -> None:
+    """Fill the given interior gaps in place with a cubic spline through nearby seen frames."""
+    from scipy.interpolate import CubicSpline
+
+    seen = {}
+    for m, s, n in zip(gm, gs, gl):  # a loop over gaps, each a small spline
+        if m not in seen:
+            seen[m] = np.flatnonzero(vis[:, m])
+        idx = seen[m]
+        k = np.searchsorted(idx, s)  # idx[k-1] < s <= idx[k]; interior gaps have both sides
+        knots = np.concatenate([idx[max(0, k - context):k], idx[k:k + context]])
+        t = np.arange(s, s + n)
+        pos[t, m] = CubicSpline(knots, pos[knots, m], axis=0)(t)
