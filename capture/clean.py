@@ -23,7 +23,7 @@
    Jumps that bound no spike and no swap (a marker that really slipped, a label taken over by a ghost
    for a long run, three markers rotating labels) are listed as `jumps` and left alone.
 4. Gaps.  Runs of unseen frames per marker.  Interior gaps of at most max_gap seconds are filled with
-   a cubic spline (scipy CubicSpline, not-a-knot) through up to `context` seen frames on each side;
+   a least-squares cubic spline through up to `context` seen frames on each side (see `_fill_gaps`);
    leading and trailing gaps are never extrapolated.  Filled samples: finite position, visible False,
    filled True.  Filling uses measured samples only: earlier fills in the input are dropped and redone.
 
@@ -162,7 +162,7 @@ def find_gaps(missing: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | None = None,
           detect_spikes: bool = True, detect_swaps: bool = True, spike_threshold: float = 8.0,
           spike_floor: float = 0.004, max_spike: float = 0.05, swap_action: str = "unseen",
-          context: int = 4) -> tuple[MarkerStream, CleanReport]:
+          context: int | None = None) -> tuple[MarkerStream, CleanReport]:
     """Detect swaps and spikes, mark them unseen (or repair swaps), then fill short interior gaps.
 
     stream          : MarkerStream, (T, M, 3) metres; not modified
@@ -172,6 +172,7 @@ def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | N
     max_spike       : seconds, longest run of samples that counts as a spike (at least one frame)
     swap_action     : "unseen" (mark swapped runs unseen) or "repair" (exchange them back)
     context         : seen frames each side of a gap that the spline goes through
+                      (default 0.1 s worth, at least 4)
     returns (cleaned MarkerStream, CleanReport)
     """
     if swap_action not in ("unseen", "repair"):
@@ -183,6 +184,7 @@ def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | N
     elif int(max_gap_frames) < 0:
         raise ArticapError(f"clean: max_gap_frames must be >= 0, got {max_gap_frames}")
     max_gap_frames = int(max_gap_frames)
+    context = max(4, int(round(0.1 * stream.rate))) if context is None else int(context)
     if not (spike_threshold > 0 and spike_floor >= 0 and max_spike >= 0 and context >= 1):
         raise ArticapError("clean: spike_threshold must be > 0, spike_floor and max_spike >= 0, context >= 1")
     max_spike_frames = max(1, int(round(max_spike * stream.rate)))
@@ -195,7 +197,7 @@ def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | N
     swaps, spikes, jumps = [], [], []
     thresholds = {lab: float("nan") for lab in labels}
 
-    if T >= 3 and (detect_spikes or detect_swaps):
+    if T >= 3:  # jumps are always reported; spikes and swaps only acted on when asked
         score, vhat = _jump_scores(pos)
         thr = _thresholds(score, spike_threshold, spike_floor)
         thresholds = {lab: float(t) for lab, t in zip(labels, thr)}
@@ -398,8 +400,17 @@ def _spike_segments(vis, jump, score, max_len) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _fill_gaps(pos, vis, gm, gs, gl, context) -> None:
-    """Fill the given interior gaps in place with a cubic spline through nearby seen frames."""
-    from scipy.interpolate import CubicSpline
+    """Fill the given interior gaps in place with a cubic spline through nearby seen frames.
+
+    The spline is a least-squares cubic B-spline (scipy make_lsq_spline) with interior knots at the two
+    edges of the gap, through up to `context` seen frames on each side (within 2 * context frames of the
+    gap): one cubic piece spans the gap, joined C2 to one piece on each side.  Interpolating the
+    neighbours exactly (CubicSpline) carries their noise into the gap with steep slopes: on 0.3 mm
+    noise at 120 Hz its error over a 12-frame gap is 2.1 mm rms, the least-squares one's 0.4 mm, with
+    the same 0.3 mm error on noise-free data (bench/bench_clean.py).  With fewer than 3 seen frames on
+    a side, CubicSpline through those that exist is used.
+    """
+    from scipy.interpolate import CubicSpline, make_lsq_spline
 
     seen = {}
     for m, s, n in zip(gm, gs, gl):  # a loop over gaps, each a small spline
@@ -407,6 +418,15 @@ def _fill_gaps(pos, vis, gm, gs, gl, context) -> None:
             seen[m] = np.flatnonzero(vis[:, m])
         idx = seen[m]
         k = np.searchsorted(idx, s)  # idx[k-1] < s <= idx[k]; interior gaps have both sides
-        knots = np.concatenate([idx[max(0, k - context):k], idx[k:k + context]])
+        left = idx[max(0, k - context):k]
+        right = idx[k:k + context]
+        left = left[left >= s - 2 * context] if (left >= s - 2 * context).sum() else left[-1:]
+        right = right[right < s + n + 2 * context] if (right < s + n + 2 * context).sum() else right[:1]
+        knots = np.concatenate([left, right]).astype(np.float64)
         t = np.arange(s, s + n)
-        pos[t, m] = CubicSpline(knots, pos[knots, m], axis=0)(t)
+        y = pos[knots.astype(np.intp), m]
+        if len(left) >= 3 and len(right) >= 3:
+            tk = np.r_[[knots[0]] * 4, s - 0.5, s + n - 0.5, [knots[-1]] * 4]
+            pos[t, m] = make_lsq_spline(knots, y, tk, k=3, axis=0)(t)
+        else:
+            pos[t, m] = CubicSpline(knots, y, axis=0)(t)

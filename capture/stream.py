@@ -124,6 +124,11 @@ class MarkerStream:
             filled=self.filled[:, cols],
         )
 
+    def select_entity(self, layout, entity: str) -> "MarkerStream":
+        """The markers of one layout entity (e.g. 'object:box', 'hand:right'), in layout order and named
+        as in the layout; a missing marker is a LayoutError naming it (see capture.layout.Layout.select)."""
+        return layout.select(self, entity)
+
     def frames(self, start: int = 0, stop: int | None = None) -> "MarkerStream":
         """Rows start:stop (0-based row indices), first_frame moved accordingly."""
         sl = slice(start, stop)
