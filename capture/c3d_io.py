@@ -254,12 +254,13 @@ def _decode(buf, where, proc, header, params, parser, notes, keep_model_outputs)
         _warn(notes, f"{where}: analog words per frame: parameters say {analog_words[0]}, header "
                      f"{analog_words[1]}; using {frame_words - 4 * n_points}")
     claimed = count
-    if count is None:
-        count = avail
-    elif avail < count:
-        _warn(notes, f"{where}: the data section holds {avail} of the {count} frames the header claims; "
-                     f"read those {avail}")
-        count = avail
+    if count is None or avail < count:
+        # the frames held, less the zero padding of the last 512-byte block
+        held = _drop_padding(buf, offset, avail, frame_words * word)
+        if count is not None:
+            _warn(notes, f"{where}: the data section holds {held} of the {count} frames the header claims; "
+                         f"read those {held}")
+        count = held
     if count <= 0:
         raise CaptureFormatError(f"{where}: no frames of point data (the data section is empty or truncated)")
 
@@ -365,6 +366,21 @@ def _frame_range(params, proc, header, where, notes) -> tuple[int, int | None]:
     return first, count
 
 
+def _drop_padding(buf, offset, n_frames, frame_bytes) -> int:
+    """Frames held, not counting all-zero frames that lie in the final 512-byte block (its padding).
+
+    Only used when the header's frame count is missing or exceeds the data: then an all-zero
+    frame in the last block is padding, not a frame of markers at the origin.
+    """
+    tail = len(buf) - 512
+    while n_frames > 0:
+        start = offset + (n_frames - 1) * frame_bytes
+        if start < tail or any(buf[start:start + frame_bytes]):
+            break
+        n_frames -= 1
+    return n_frames
+
+
 def _point_words(buf, offset, count, frame_words, n_points, proc, is_float) -> np.ndarray:
     """(T, P, 4) view (float32 or int16) of the point words, skipping analog words between frames."""
     n = count * frame_words
@@ -429,9 +445,9 @@ def write_c3d(stream: MarkerStream, path: str | os.PathLike) -> None:
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         fh.write(header)
         fh.write(params)
+        # No padding after the last frame: readers that count frames from the file size
+        # (ezc3d past 65535 frames) would read padding as frames; C3D readers accept a short last block.
         fh.write(memoryview(data).cast("B"))
-        pad = (-data.nbytes) % 512
-        fh.write(b"\x00" * pad)
 
 
 def _residual_bytes(stream: MarkerStream) -> tuple[float, np.ndarray]:
