@@ -109,20 +109,18 @@ def decode(buf: bytes):
     o += 8
     if n * 36 > len(buf):  # each marker takes at least 36 bytes: a corrupt count
         raise ValueError(f"{n} markers cannot fit in {len(buf)} bytes")
-    keys = []
-    offs = np.empty(n, np.intp)
-    for j in range(n):
-        (id_type,) = _B(buf, o)
-        o += 1
-        o += (-(o - 4)) % 4
-        index, L = _II.unpack_from(buf, o)
-        o += 8
-        keys.append((id_type, index, buf[o:o + L - 1] if L > 1 else b""))
-        o += L
-        o += (-(o - 4)) % 8
-        offs[j] = o
+    keys, offs = [], []
+    unpack = _II.unpack_from
+    for _ in range(n):
+        id_type = buf[o]
+        o = (o + 4) & ~3  # past the int8, aligned to 4 (the 4-byte header keeps 4-alignment absolute)
+        index, L = unpack(buf, o)
+        keys.append((id_type - 256 if id_type > 127 else id_type, index, buf[o + 8:o + 7 + L] if L > 1 else b""))
+        o = ((o + 4 + L + 7) & ~7) + 4  # o + 8 + L, aligned to 8 relative to the header
+        offs.append(o)
         o += 24
     if o > len(buf):
         raise ValueError(f"message of {len(buf)} bytes ends inside marker data")
+    offs = np.asarray(offs, np.intp)
     xyz = np.frombuffer(buf, np.uint8)[offs[:, None] + np.arange(24)].view("<f8").reshape(n, 3)
     return sec, nsec, frame_number, keys, xyz

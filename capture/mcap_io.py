@@ -449,17 +449,19 @@ def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) ->
     for i, (sec, nsec, fn, keys, xyz, seen) in enumerate(_ros_messages(path, schema, family, msgs)):
         stamps[i] = int(sec) * 1_000_000_000 + int(nsec)
         fnum[i] = int(fn)
-        cols = np.empty(len(keys), np.intp)
-        for j, raw in enumerate(keys):
-            c = col_of_raw.get(raw)
-            if c is None:
-                c = col_of_raw[raw] = col_of.setdefault(_marker_key(path, family, raw, i), len(col_of))
-            cols[j] = c
-        if len(np.unique(cols)) != len(cols):
+        get = col_of_raw.get
+        cols = [get(raw) for raw in keys]
+        if None in cols:
+            for j, raw in enumerate(keys):
+                if cols[j] is None:
+                    key = _marker_key(path, family, raw, i)
+                    cols[j] = col_of_raw[raw] = col_of.setdefault(key, len(col_of))
+        if len(set(cols)) != len(cols):
             names = {c: k for k, c in col_of.items()}
-            dup = sorted({str(names[c]) for c in cols.tolist() if (cols == c).sum() > 1})
+            dup = sorted({str(names[c]) for c in cols if cols.count(c) > 1})
             raise MarkerDataError(f"{path}: duplicate marker labels {dup} in message {i} "
                                   f"(frame_number {fnum[i]})")
+        cols = np.asarray(cols, np.intp)
         keep = np.isfinite(xyz).all(axis=1)
         if seen is not None:
             keep &= seen

@@ -1,0 +1,88 @@
+"""MCAP read/write speed, 20 markers x 20000 frames with 5% gaps, both schemas.
+
+Baseline, run in the same process: mcap_ros2's generic CDR codec (what a ROS 2 user would get from
+mcap-ros2-support) writing and reading the same mocap4r2_msgs/msg/Markers file. Prints seconds and
+the speed-up of each path over that baseline; exits 1 if a round trip is not exact.
+"""
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from capture import _cdr_markers, mcap_io  # noqa: E402
+from capture.stream import MarkerStream  # noqa: E402
+
+T, M = 20000, 20
+
+
+def timed(fn, *a, **k):
+    t = time.perf_counter()
+    out = fn(*a, **k)
+    return time.perf_counter() - t, out
+
+
+def generic_write(stream, path):
+    """The baseline writer: one dict per marker through mcap_ros2's dynamic encoder."""
+    from mcap.writer import CompressionType, Writer
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    from capture._ros2_schemas import MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF
+
+    enc = serialize_dynamic(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF)[MOCAP4R2_MARKERS]
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=4 << 20, compression=CompressionType.ZSTD)
+        w.start(profile="ros2")
+        sid = w.register_schema(MOCAP4R2_MARKERS, "ros2msg", MOCAP4R2_MARKERS_MSGDEF.encode())
+        cid = w.register_channel("/markers", "cdr", sid, mcap_io._stream_metadata(stream, {"articap.t0_ns": "0"}))
+        for t in range(stream.n_frames):
+            idx = np.flatnonzero(stream.visible[t])
+            tt = int(round(t * 1e9 / stream.rate))
+            msg = {"header": {"stamp": {"sec": tt // 10**9, "nanosec": tt % 10**9}, "frame_id": "world"},
+                   "frame_number": t,
+                   "markers": [{"id_type": 2, "marker_index": int(i), "marker_name": stream.labels[i],
+                                "translation": dict(zip("xyz", p))} for i, p in zip(idx, stream.positions[t, idx].tolist())]}
+            w.add_message(cid, log_time=tt, data=enc(msg), publish_time=tt, sequence=t)
+        w.finish()
+
+
+def main() -> int:
+    rng = np.random.default_rng(0)
+    pos = rng.normal(scale=0.5, size=(T, M, 3))
+    vis = rng.random((T, M)) > 0.05
+    pos[~vis] = np.nan
+    s = MarkerStream(pos, vis, labels=[f"marker{i:02d}" for i in range(M)], rate=120.0, first_frame=0)
+    ok = True
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        w_base, _ = timed(generic_write, s, d / "base.mcap")
+        real = _cdr_markers.layout_matches
+        _cdr_markers.layout_matches = lambda text: False  # force mcap_ros2's generic decoder
+        try:
+            r_base, rb = timed(mcap_io.read_mcap, d / "base.mcap")
+        finally:
+            _cdr_markers.layout_matches = real
+        figures = {}
+        for schema in ("articap", "mocap4r2"):
+            p = d / f"{schema}.mcap"
+            tw, _ = timed(mcap_io.write_mcap, s, p, schema=schema)
+            tr, r = timed(mcap_io.read_mcap, p)
+            exact = np.array_equal(r.positions, s.positions, equal_nan=True) and np.array_equal(r.visible, s.visible)
+            ok &= exact
+            figures[schema] = (tw, tr, p.stat().st_size)
+        ok &= np.array_equal(rb.positions, s.positions, equal_nan=True)
+    n = T * M
+    print(f"{M} markers x {T} frames ({n} marker samples, 5% gaps)")
+    print(f"baseline mcap_ros2 generic codec: write {w_base:.2f} s, read {r_base:.2f} s")
+    for schema, (tw, tr, size) in figures.items():
+        print(f"{schema:9s} write {tw:.3f} s ({w_base / tw:5.1f}x baseline)  read {tr:.3f} s "
+              f"({r_base / tr:5.1f}x baseline)  {size / 1e6:.1f} MB  {n / tr / 1e6:.2f} M samples/s read")
+    print("round trips exact:", ok)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
