@@ -23,7 +23,7 @@
    Jumps that bound no spike and no swap (a marker that really slipped, a label taken over by a ghost
    for a long run, three markers rotating labels) are listed as `jumps` and left alone.
 4. Gaps.  Runs of unseen frames per marker.  Interior gaps of at most max_gap seconds are filled with
-   a least-squares cubic spline through up to `context` seen frames on each side (see `_fill_gaps`);
+   a least-squares cubic spline through up to `context` seen frames on each side (see `_bridge`);
    leading and trailing gaps are never extrapolated.  Filled samples: finite position, visible False,
    filled True.  Filling uses measured samples only: earlier fills in the input are dropped and redone.
 
@@ -216,7 +216,8 @@ def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | N
         if detect_spikes:
             size = np.zeros((T, M))
             for _ in range(2 * max_spike_frames + 2):  # each pass takes the shortest spikes, then rescores
-                bad, sz = _spike_segments(vis, np.nan_to_num(score, nan=0.0) > thr, score, max_spike_frames)
+                bad, sz = _spike_segments(pos, vis, np.nan_to_num(score, nan=0.0) > thr, score, thr,
+                                          max_spike_frames, context)
                 if not bad.any():
                     break
                 size[bad] = sz[bad]
@@ -363,13 +364,21 @@ def _swap_runs(events, vis) -> list[tuple[int, int, int, int]]:
     return runs
 
 
-def _spike_segments(vis, jump, score, max_len) -> tuple[np.ndarray, np.ndarray]:
+def _spike_segments(pos, vis, jump, score, thr, max_len, context) -> tuple[np.ndarray, np.ndarray]:
     """Seen runs cut at jumps; the shortest ones bounded by a jump (both sides first) are spikes.
 
-    vis, jump : (T, M) bool ; score : (T, M) metres ; max_len : frames
+    A run with a jump on both sides must also stand off the bridge: a spline through the seen frames
+    around it (as in gap filling) fits them within the marker's threshold while the run's median
+    distance to it exceeds the threshold; two steps in a row (a marker moved and moved back elsewhere)
+    are not a spike.  A run with a gap or an end on one side cannot be bridged and goes on length alone.
+
+    pos : (T, M, 3) metres, NaN where unseen ; vis, jump : (T, M) bool ; score : (T, M) metres
+    thr : (M,) metres ; max_len, context : frames
     returns bad (T, M) bool and size (T, M) metres (largest bounding jump, for the report)
     """
     T, M = vis.shape
+    bad = np.zeros(T * M, bool)
+    size = np.zeros(T * M)
     prev = np.vstack([np.zeros((1, M), bool), vis[:-1]])
     jump = jump & vis & prev
     start = vis & (~prev | jump)
@@ -378,7 +387,7 @@ def _spike_segments(vis, jump, score, max_len) -> tuple[np.ndarray, np.ndarray]:
     J = jump.T.ravel()
     first = np.flatnonzero(S)
     if len(first) == 0:
-        return np.zeros((T, M), bool), np.zeros((T, M))
+        return bad.reshape(M, T).T, size.reshape(M, T).T
     seg = np.cumsum(S) - 1
     length = np.bincount(seg[V], minlength=len(first))
     last = first + length - 1
@@ -386,47 +395,76 @@ def _spike_segments(vis, jump, score, max_len) -> tuple[np.ndarray, np.ndarray]:
     nxt = np.minimum(last + 1, T * M - 1)
     right = ((last % T) < T - 1) & J[nxt]
     spike = (length <= max_len) & (left | right)
+    for k in np.flatnonzero(spike & left & right):  # few: only short runs between two jumps
+        m, t0, n = first[k] // T, first[k] % T, length[k]
+        spike[k] = _stands_off(pos[:, m], vis[:, m], t0, n, thr[m], context)
     if spike.any():  # only the most certain class this pass: shortest, then bounded on both sides
         key = 2 * length + ~(left & right)
         spike &= key == key[spike].min()
     sc = score.T.ravel()
     size_seg = np.maximum(np.where(left, sc[first], 0.0), np.where(right, sc[nxt], 0.0))
-    bad = np.zeros(T * M, bool)
-    size = np.zeros(T * M)
-    for f, n, s in zip(first[spike], length[spike], size_seg[spike]):  # few: only the spikes
+    for f, n, sz in zip(first[spike], length[spike], size_seg[spike]):  # few: only the spikes
         bad[f:f + n] = True
-        size[f:f + n] = s
+        size[f:f + n] = sz
     return bad.reshape(M, T).T, size.reshape(M, T).T
 
 
-def _fill_gaps(pos, vis, gm, gs, gl, context) -> None:
-    """Fill the given interior gaps in place with a cubic spline through nearby seen frames.
+def _stands_off(p, seen, t0, n, thr, context) -> bool:
+    """Whether rows t0..t0+n-1 of one marker p (T, 3) lie off a spline bridging the seen frames around them."""
+    seen = seen.copy()
+    seen[t0:t0 + n] = False
+    idx = np.flatnonzero(seen)
+    k = np.searchsorted(idx, t0)
+    if k == 0 or k == len(idx):
+        return True
+    left, right = _context(idx, k, t0, n, context)
+    knots = np.concatenate([left, right])
+    pred, fit = _bridge(knots, p[knots], t0, n, len(left), len(right))
+    if fit is None:
+        return True
+    off = np.median(np.linalg.norm(p[t0:t0 + n] - pred, axis=1))
+    return bool(np.max(np.linalg.norm(fit - p[knots], axis=1)) < thr and off > thr)
 
-    The spline is a least-squares cubic B-spline (scipy make_lsq_spline) with interior knots at the two
-    edges of the gap, through up to `context` seen frames on each side (within 2 * context frames of the
-    gap): one cubic piece spans the gap, joined C2 to one piece on each side.  Interpolating the
+
+def _context(idx, k, s, n, context):
+    """Up to `context` seen rows each side of the gap s..s+n-1 (idx[k-1] < s <= idx[k]), kept within
+    2 * context rows of it (at least the nearest one)."""
+    left = idx[max(0, k - context):k]
+    right = idx[k:k + context]
+    near_l = left >= s - 2 * context
+    near_r = right < s + n + 2 * context
+    return (left[near_l] if near_l.any() else left[-1:]), (right[near_r] if near_r.any() else right[:1])
+
+
+def _bridge(knots, y, s, n, n_left, n_right):
+    """Spline through rows `knots` (values y (K, 3)) evaluated at s..s+n-1; also its values at the knots
+    (None for the exact CubicSpline fallback).
+
+    A least-squares cubic B-spline (scipy make_lsq_spline) with interior knots at the two edges of the
+    gap: one cubic piece spans the gap, joined C2 to one piece on each side.  Interpolating the
     neighbours exactly (CubicSpline) carries their noise into the gap with steep slopes: on 0.3 mm
-    noise at 120 Hz its error over a 12-frame gap is 2.1 mm rms, the least-squares one's 0.4 mm, with
-    the same 0.3 mm error on noise-free data (bench/bench_clean.py).  With fewer than 3 seen frames on
-    a side, CubicSpline through those that exist is used.
+    noise at 120 Hz its error over a 12-frame gap is about 2 mm rms, the least-squares one's 0.4 mm,
+    with the same 0.3 mm error on noise-free data at 14 m/s^2 (bench/bench_clean.py).  With fewer
+    than 3 seen frames on a side, CubicSpline through those that exist is used.
     """
     from scipy.interpolate import CubicSpline, make_lsq_spline
 
+    x = knots.astype(np.float64)
+    t = np.arange(s, s + n)
+    if n_left >= 3 and n_right >= 3:
+        tk = np.r_[[x[0]] * 4, s - 0.5, s + n - 0.5, [x[-1]] * 4]
+        spl = make_lsq_spline(x, y, tk, k=3, axis=0)
+        return spl(t), spl(x)
+    return CubicSpline(x, y, axis=0)(t), None
+
+
+def _fill_gaps(pos, vis, gm, gs, gl, context) -> None:
+    """Fill the given interior gaps in place with `_bridge` splines through nearby seen frames."""
     seen = {}
     for m, s, n in zip(gm, gs, gl):  # a loop over gaps, each a small spline
         if m not in seen:
             seen[m] = np.flatnonzero(vis[:, m])
         idx = seen[m]
-        k = np.searchsorted(idx, s)  # idx[k-1] < s <= idx[k]; interior gaps have both sides
-        left = idx[max(0, k - context):k]
-        right = idx[k:k + context]
-        left = left[left >= s - 2 * context] if (left >= s - 2 * context).sum() else left[-1:]
-        right = right[right < s + n + 2 * context] if (right < s + n + 2 * context).sum() else right[:1]
-        knots = np.concatenate([left, right]).astype(np.float64)
-        t = np.arange(s, s + n)
-        y = pos[knots.astype(np.intp), m]
-        if len(left) >= 3 and len(right) >= 3:
-            tk = np.r_[[knots[0]] * 4, s - 0.5, s + n - 0.5, [knots[-1]] * 4]
-            pos[t, m] = make_lsq_spline(knots, y, tk, k=3, axis=0)(t)
-        else:
-            pos[t, m] = CubicSpline(knots, y, axis=0)(t)
+        left, right = _context(idx, np.searchsorted(idx, s), s, n, context)  # interior: both sides exist
+        knots = np.concatenate([left, right])
+        pos[s:s + n, m] = _bridge(knots, pos[knots, m], s, n, len(left), len(right))[0]

@@ -60,14 +60,28 @@ def test_short_gap_is_filled_within_0p05mm_of_truth(rng):
     assert np.linalg.norm(out.positions[700:706, 3] - truth[700:706, 3], axis=1).max() < 5e-5  # 0.05 mm
 
 
-def test_noisy_gap_fill_stays_within_noise_of_truth(rng):
+def test_noisy_gap_fill_stays_within_noise_of_truth_and_beats_interpolation(rng):
+    from scipy.interpolate import CubicSpline
+
     truth = _motion(rng)
     noisy = truth + rng.normal(scale=NOISE, size=truth.shape)
-    errs = []
-    for m, start in [(0, 100), (4, 400), (7, 800), (11, 1000)]:
-        out, _ = clean(_stream(_with_gap(noisy, m, start, 10)))
-        errs.append(np.linalg.norm(out.positions[start:start + 10, m] - truth[start:start + 10, m], axis=1))
-    assert np.max(errs) < 2e-3 and np.sqrt(np.mean(np.square(errs))) < 1e-3  # within 2 mm, rms < 1 mm
+    pos = noisy.copy()
+    starts = np.arange(60, 1100, 80)
+    for m in range(12):
+        for s in starts + 3 * m:
+            pos[s:s + 10, m] = np.nan  # 13 gaps of 10 frames per marker
+    out, rep = clean(_stream(pos))
+    hole = ~np.isfinite(pos[..., 0])
+    assert rep.n_filled == hole.sum() == 12 * 13 * 10
+    err = np.linalg.norm(out.positions - truth, axis=2)[hole]
+    assert np.sqrt(np.mean(err ** 2)) < 5e-4 and err.max() < 1.5e-3  # rms < 0.5 mm, max < 1.5 mm
+    # the obvious alternative, CubicSpline through 4 seen frames each side, carries the noise in
+    base = []
+    for m in range(12):
+        for s in starts + 3 * m:
+            k = np.r_[s - 4:s, s + 10:s + 14]
+            base.append(np.linalg.norm(CubicSpline(k, noisy[k, m])(np.arange(s, s + 10)) - truth[s:s + 10, m], axis=1))
+    assert np.sqrt(np.mean(np.square(base))) > 2 * np.sqrt(np.mean(err ** 2))
 
 
 def test_gap_longer_than_max_gap_stays_missing(rng):

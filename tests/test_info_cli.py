@@ -1,0 +1,87 @@
+import json
+
+import numpy as np
+import pytest
+
+from capture.io import write_markers
+from capture.stream import MarkerStream
+from capture.summary import format_summary, summarize
+from conftest import shared_data
+from pipelines.cli import main
+
+
+def _stream(rng):
+    T, M = 240, 3
+    pos = rng.normal(scale=0.1, size=(T, M, 3))
+    pos[10:22, 0] = np.nan    # 12 frames
+    pos[100:105, 0] = np.nan  # 5 frames
+    pos[:3, 1] = np.nan       # leading
+    pos[:, 2] = np.nan        # never seen
+    return MarkerStream(pos, labels=["a", "b", "c"], rate=120.0, first_frame=7,
+                        meta={"units": "mm", "writer": "test writer"})
+
+
+def test_summarize_counts_visibility_and_gaps(rng):
+    s = summarize(_stream(rng))
+    assert s["rate"] == 120.0 and s["frames"] == 240 and s["first_frame"] == 7 and s["duration"] == 2.0
+    assert s["labels"] == ["a", "b", "c"] and s["units"] == "mm" and s["writer"] == "test writer"
+    assert s["visible_fraction"] == {"a": 223 / 240, "b": 237 / 240, "c": 0.0}
+    assert s["n_gaps"] == {"a": 2, "b": 1, "c": 1}
+    assert s["longest_gap"]["a"] == {"frames": 12, "seconds": 0.1, "start": 10}
+    assert s["longest_gap"]["b"] == {"frames": 3, "seconds": 0.025, "start": 0}
+    assert s["longest_gap"]["c"]["frames"] == 240
+    assert s["visible"] == pytest.approx((223 + 237) / 720)
+
+
+def test_summarize_an_empty_capture():
+    s = summarize(MarkerStream(np.zeros((0, 2, 3)), labels=["a", "b"], rate=100.0))
+    assert s["frames"] == 0 and s["visible_fraction"] == {"a": 0.0, "b": 0.0} and s["n_gaps"] == {"a": 0, "b": 0}
+    assert "a" in format_summary(s)
+
+
+@pytest.mark.parametrize("ext", [".c3d", ".mcap"])
+def test_info_json_prints_one_object_with_the_numbers(tmp_path, rng, capsys, ext):
+    path = write_markers(_stream(rng), tmp_path / f"cap{ext}")
+    assert main(["info", str(path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)  # exactly one JSON object, nothing else
+    assert out["rate"] == pytest.approx(120.0) and out["frames"] == 240 and out["first_frame"] == 7
+    assert out["labels"] == ["a", "b", "c"] and out["units"] is not None
+    assert out["visible_fraction"]["a"] == pytest.approx(223 / 240) and out["visible_fraction"]["c"] == 0.0
+    assert out["longest_gap"]["a"]["frames"] == 12 and out["n_gaps"]["b"] == 1
+
+
+def test_info_table_lists_every_marker(tmp_path, rng, capsys):
+    path = write_markers(_stream(rng), tmp_path / "cap.c3d")
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "120 Hz" in out and "240 (first frame 7" in out
+    rows = {line.split()[0]: line.split() for line in out.splitlines()[-3:]}
+    assert rows["a"][1] == "92.9%" and rows["a"][2] == "2" and rows["a"][3:5] == ["12", "fr"]
+    assert rows["c"][1] == "0.0%"
+
+
+def test_info_on_the_real_vicon_file(capsys):
+    path = shared_data("c3d", "Vicon.c3d")
+    assert main(["info", str(path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["rate"] == 100.0 and out["frames"] == 580 and len(out["labels"]) == 51
+    assert out["units"] == "mm" and "Vicon" in out["writer"]
+    vf = np.array(list(out["visible_fraction"].values()))
+    assert 0.98 < vf.mean() < 1.0 and out["first_frame"] == 1
+
+
+@pytest.mark.parametrize("name, content, message", [
+    ("missing.c3d", None, "no such file"),
+    ("notes.txt", b"hello", "unsupported capture extension '.txt'"),
+    ("broken.c3d", b"\x00\x01garbage" * 10, "broken.c3d"),
+    ("broken.mcap", b"\x89MCAP0\r\nnot really", "broken.mcap"),
+])
+def test_bad_input_prints_one_line_and_exits_2(tmp_path, capsys, name, content, message):
+    path = tmp_path / name
+    if content is not None:
+        path.write_bytes(content)
+    assert main(["info", str(path)]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert captured.out == "" and len(err) == 1 and err[0].startswith("articap info: error: ")
+    assert message in err[0]
