@@ -3,29 +3,37 @@
 `clean(stream)` is a pure function returning a new stream and a `CleanReport`:
 
 1. Jumps.  Per marker, the frame-to-frame step v_t = x_t - x_{t-1} (metres per frame) is compared with
-   a robust local step, the component-wise median of v over t-3..t+3 without t.  Its norm |v_t - v^_t|
-   is an acceleration outlier score (times 1/rate^2).  Unlike a second difference, the median of a
-   symmetric window follows real acceleration exactly (a linear trend in v), so 20 m/s^2 of hand motion
-   at 120 Hz does not read as 1.4 mm of "noise"; and a spike at t moves only v_t and v_{t+1}, which
-   the median of their neighbours ignores, so the score rises at the spike, not around it.
-   A jump is a score above max(spike_threshold * s_m, spike_floor), s_m the marker's robust score
-   scale (median / 1.538, the median of a 3-dof chi), spike_floor metres.
-2. Swaps.  Two markers jumping at the same frame where each lands on the other's predicted position
-   (x_i(t) ~ x_j(t-1) + v^_j(t) and vice versa, within the thresholds) have exchanged labels.  The
-   swapped run lasts until the next swap of the same pair, or (unpaired) until either marker's next
-   gap, or the end.  The labels before the first swap are taken as right.  With
+   a robust local step v^_t, the component-wise median of the pair means (v_{t-o} + v_{t+o}) / 2,
+   o = 1..3 (see `_jump_scores`).  The norm |v_t - v^_t| is an acceleration outlier score in metres
+   (divide by 1/rate^2 for m/s^2).  Unlike a second difference, v^ follows real acceleration exactly
+   (a linear trend in v), so 14 m/s^2 of hand motion at 120 Hz does not read as 1 mm of "noise"; and a
+   spike at t moves only v_t and v_{t+1}, which the median ignores, so the score rises at the spike
+   and its return, not around them.  A jump is a score above max(spike_threshold * s_m, spike_floor),
+   s_m the marker's robust score scale (median / 1.538, the median of a 3-dof chi), spike_floor in
+   metres so that noise-free data never flags.  At 0.3 mm noise and 120 Hz the threshold is ~4.3 mm.
+2. Swaps.  Two markers jumping at the same frame where each lands where the other was headed
+   (x_i(t) ~ 2 x_j(t-1) - x_j(t-2) and vice versa; see `_swap_events`) have exchanged labels.  The
+   swapped run lasts until the next swap of the same pair; an unpaired swap splits the span where both
+   markers are seen without a break, and the shorter side is taken as swapped.  With
    ``swap_action="unseen"`` (default, as the issue asks) both markers' samples in the run are marked
    unseen; with ``"repair"`` the two columns are exchanged back over the run and stay visible.
-3. Spikes.  Jumps cut each marker's seen track into segments; a segment of at most `max_spike`
-   seconds that a jump bounds on at least one side is a spike (a single-frame spike at t is the
-   segment [t, t] between the jumps at t and t+1).  Its samples are marked unseen.  A short run between
-   a gap and a jump goes as a whole, so a good sample right next to a gap and a spike is dropped too.
-   Jumps that bound no spike and no swap (a marker that really slipped, a label taken over by a ghost
-   for a long run, three markers rotating labels) are listed as `jumps` and left alone.
+3. Spikes.  Jumps cut each marker's seen track into runs; a run of at most `max_spike` seconds with
+   a jump on at least one side is a spike (a single-frame spike at t is the run [t, t] between the
+   jumps at t and t+1), its samples marked unseen.  A run between two jumps must also stand off a
+   spline bridging its neighbours, so two real steps in a row are not a spike.  A short run between a
+   gap (or an end) and a jump goes on length alone, so a good sample between a gap and a spike is
+   dropped with it.  Passes take the shortest runs first and rescore, so two spikes a few frames
+   apart do not condemn the good run between them.  Jumps left after all that (a marker that really
+   slipped, a reconstruction step, a label held by a ghost for a long run, three markers rotating
+   labels) are listed as `jumps` and the data left alone.
 4. Gaps.  Runs of unseen frames per marker.  Interior gaps of at most max_gap seconds are filled with
    a least-squares cubic spline through up to `context` seen frames on each side (see `_bridge`);
    leading and trailing gaps are never extrapolated.  Filled samples: finite position, visible False,
    filled True.  Filling uses measured samples only: earlier fills in the input are dropped and redone.
+
+Measured (bench/bench_clean.py, 120 Hz, 0.3 mm noise, peak 14 m/s^2): single-frame spikes of 5 mm
+are found 97.5% of the time, 6 mm and more 100%, no false spike, swap or jump on clean data; a
+12-frame gap fills to 0.40 mm rms (0.08 mm on noise-free data).
 
 All frame numbers in the report are 0-based rows of the stream; add `first_frame` for the file's.
 """
@@ -343,10 +351,12 @@ def _swap_events(pos, vhat, score, thr) -> list[tuple[int, int, int]]:
 
 
 def _swap_runs(events, vis) -> list[tuple[int, int, int, int]]:
-    """(i, j, start, stop) runs: each swap event pairs with the next one of the same markers; an
-    unpaired one lasts until either marker's next unseen frame (a tracker re-identifies after an
-    occlusion) or the end."""
-    T = vis.shape[0]
+    """(i, j, start, stop) runs: each swap event pairs with the next one of the same markers.
+
+    An unpaired event at s splits the span where both markers are seen without a break (a tracker
+    re-identifies markers after an occlusion) into [a, s) and [s, b); the shorter side is taken as
+    the swapped one (label errors are the exception), the part after s on a tie.
+    """
     by_pair: dict = {}
     for t, i, j in events:
         by_pair.setdefault((i, j), []).append(t)
@@ -356,11 +366,14 @@ def _swap_runs(events, vis) -> list[tuple[int, int, int, int]]:
         for k in range(0, len(ts), 2):
             start = ts[k]
             if k + 1 < len(ts):
-                stop = ts[k + 1]
-            else:
-                unseen = np.flatnonzero(~(vis[start:, i] & vis[start:, j]))
-                stop = start + int(unseen[0]) if len(unseen) else T
-            runs.append((i, j, start, stop))
+                runs.append((i, j, start, ts[k + 1]))
+                continue
+            both = vis[:, i] & vis[:, j]
+            before = np.flatnonzero(~both[:start])
+            after = np.flatnonzero(~both[start:])
+            a = int(before[-1]) + 1 if len(before) else 0
+            b = start + int(after[0]) if len(after) else len(both)
+            runs.append((i, j, a, start) if start - a < b - start else (i, j, start, b))
     return runs
 
 

@@ -209,6 +209,15 @@ def test_unpaired_swap_lasts_until_either_marker_is_lost(rng):
     assert out.visible[470:, [0, 2]].all()
 
 
+def test_unpaired_swap_near_the_start_takes_the_shorter_side(rng):
+    truth = _motion(rng, T=600, M=6)
+    pos = truth.copy()
+    pos[:40, [1, 3]] = truth[:40, [3, 1]]  # labelled the wrong way round until frame 40
+    out, rep = clean(_stream(pos), swap_action="repair")
+    assert [(s.label_a, s.label_b, s.start, s.stop) for s in rep.swaps] == [("m1", "m3", 0, 40)]
+    np.testing.assert_array_equal(out.positions, truth)
+
+
 def test_a_lasting_step_is_reported_as_a_jump_and_left_alone(rng):
     truth = _motion(rng, T=600, M=4)
     pos = truth.copy()
