@@ -223,8 +223,9 @@ def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | N
                 score, vhat = _jump_scores(pos)
         if detect_spikes:
             size = np.zeros((T, M))
+            before = vis.copy()
             for _ in range(2 * max_spike_frames + 2):  # each pass takes the shortest spikes, then rescores
-                bad, sz = _spike_segments(pos, vis, np.nan_to_num(score, nan=0.0) > thr, score, thr,
+                bad, sz = _spike_segments(pos, vis, before, np.nan_to_num(score, nan=0.0) > thr, score, thr,
                                           max_spike_frames, context)
                 if not bad.any():
                     break
@@ -377,15 +378,17 @@ def _swap_runs(events, vis) -> list[tuple[int, int, int, int]]:
     return runs
 
 
-def _spike_segments(pos, vis, jump, score, thr, max_len, context) -> tuple[np.ndarray, np.ndarray]:
+def _spike_segments(pos, vis, before, jump, score, thr, max_len, context) -> tuple[np.ndarray, np.ndarray]:
     """Seen runs cut at jumps; the shortest ones bounded by a jump (both sides first) are spikes.
 
     A run with a jump on both sides must also stand off the bridge: a spline through the seen frames
     around it (as in gap filling) fits them within the marker's threshold while the run's median
     distance to it exceeds the threshold; two steps in a row (a marker moved and moved back elsewhere)
-    are not a spike.  A run with a gap or an end on one side cannot be bridged and goes on length alone.
+    are not a spike.  A run with a jump on one side and a gap or an end on the other cannot be bridged
+    and goes on length alone, but only a gap of the input (`before`), not one left by an earlier
+    spike pass, or a stretch of reconstruction steps would be eaten from the edge inwards.
 
-    pos : (T, M, 3) metres, NaN where unseen ; vis, jump : (T, M) bool ; score : (T, M) metres
+    pos : (T, M, 3) metres, NaN where unseen ; vis, before, jump : (T, M) bool ; score : (T, M) metres
     thr : (M,) metres ; max_len, context : frames
     returns bad (T, M) bool and size (T, M) metres (largest bounding jump, for the report)
     """
@@ -407,7 +410,10 @@ def _spike_segments(pos, vis, jump, score, thr, max_len, context) -> tuple[np.nd
     left = J[first]
     nxt = np.minimum(last + 1, T * M - 1)
     right = ((last % T) < T - 1) & J[nxt]
-    spike = (length <= max_len) & (left | right)
+    B = before.T.ravel()
+    gap_left = ((first % T) == 0) | ~B[np.maximum(first - 1, 0)]
+    gap_right = ((last % T) == T - 1) | ~B[nxt]
+    spike = (length <= max_len) & ((left & right) | (left & gap_right) | (right & gap_left))
     for k in np.flatnonzero(spike & left & right):  # few: only short runs between two jumps
         m, t0, n = first[k] // T, first[k] % T, length[k]
         spike[k] = _stands_off(pos[:, m], vis[:, m], t0, n, thr[m], context)

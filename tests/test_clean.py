@@ -292,3 +292,35 @@ def test_tiny_streams_are_fine():
     assert out.visible.all() and rep.gaps == []
     out, rep = clean(MarkerStream(np.full((4, 1, 3), np.nan), labels=["a"]))
     assert [(g.start, g.length, g.filled) for g in rep.gaps] == [(0, 4, False)]
+
+
+def test_real_vicon_capture_cleans_without_flags():
+    import warnings
+
+    from capture.io import read_markers
+    from conftest import shared_data
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        s = read_markers(shared_data("c3d", "Vicon.c3d"))
+    out, rep = clean(s)  # Nexus output: smooth, ~1% gaps
+    assert rep.spikes == [] and rep.swaps == [] and rep.jumps == []
+    short = [g for g in rep.gaps if 0 < g.start and g.start + g.length < s.n_frames and g.length <= 10]
+    assert all(g.filled for g in short) and rep.n_filled == sum(g.length for g in short) == out.filled.sum()
+
+
+def test_real_qualisys_reconstruction_steps_are_not_eaten_whole():
+    import warnings
+
+    from capture.io import read_markers
+    from conftest import shared_data
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        s = read_markers(shared_data("c3d", "Qualisys.c3d"))
+    _, rep = clean(s)  # 200 Hz, real camera-set steps of 4-11 mm: reported as jumps, short runs removed
+    bad = np.zeros(s.visible.shape, bool)
+    for sp in rep.spikes:
+        bad[sp.frame, s.labels.index(sp.label)] = True
+    _, _, runs = find_gaps(bad)
+    assert runs.max() <= 10 and bad.sum() < 0.01 * bad.size and len(rep.jumps) > 0
