@@ -132,6 +132,29 @@ class CleanReport:
             "jumps": len(self.jumps),
         }
 
+    def per_marker(self) -> dict:
+        """label -> {gaps, gaps_filled, samples_filled, samples_missing, longest_missing (frames), spikes,
+        jumps, swaps}: the per-marker gap report."""
+        out = {lab: {"gaps": 0, "gaps_filled": 0, "samples_filled": 0, "samples_missing": 0,
+                     "longest_missing": 0, "spikes": 0, "jumps": 0, "swaps": 0} for lab in self.labels}
+        for g in self.gaps:
+            d = out[g.label]
+            d["gaps"] += 1
+            if g.filled:
+                d["gaps_filled"] += 1
+                d["samples_filled"] += g.length
+            else:
+                d["samples_missing"] += g.length
+                d["longest_missing"] = max(d["longest_missing"], g.length)
+        for sp in self.spikes:
+            out[sp.label]["spikes"] += 1
+        for j in self.jumps:
+            out[j.label]["jumps"] += 1
+        for sw in self.swaps:
+            out[sw.label_a]["swaps"] += 1
+            out[sw.label_b]["swaps"] += 1
+        return out
+
     def to_dict(self) -> dict:
         """JSON-ready dict (frames are 0-based rows; add first_frame for the file's frame numbers)."""
         return {
@@ -141,6 +164,7 @@ class CleanReport:
             "labels": list(self.labels),
             "max_gap_frames": self.max_gap_frames,
             "counts": self.counts(),
+            "markers": self.per_marker(),
             "gaps": [asdict(g) for g in self.gaps],
             "spikes": [asdict(s) for s in self.spikes],
             "swaps": [asdict(s) for s in self.swaps],

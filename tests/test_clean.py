@@ -255,6 +255,9 @@ def test_report_to_dict_is_json_ready(rng):
     assert d["counts"]["spikes"] == 1 and d["counts"]["gaps"] == 2 and d["counts"]["samples_missing"] == 20
     assert d["spikes"] == [{"label": "m1", "frame": 200, "size": pytest.approx(0.03, abs=1e-3)}]
     assert d["gaps"][0] == {"label": "m0", "start": 100, "length": 20, "filled": False}
+    assert d["markers"]["m0"] == {"gaps": 1, "gaps_filled": 0, "samples_filled": 0, "samples_missing": 20,
+                                  "longest_missing": 20, "spikes": 0, "jumps": 0, "swaps": 0}
+    assert d["markers"]["m1"]["spikes"] == 1 and d["markers"]["m1"]["samples_filled"] == 1
 
 
 def _gaps_naive(missing):
