@@ -229,17 +229,22 @@ def combine(layouts: Iterable[Layout]) -> Layout:
 def load_layout(path, *, side: str | None = None) -> Layout:
     """Read a marker layout JSON (articap, object.json, subject.json or MoSh++/SOMA; see the module doc).
 
+    path : a .json file, or an object/subject folder holding object.json or subject.json
+
     side : "left" | "right", only for a MoSh++ MANO layout whose marker sets do not say which hand.
     Errors (LayoutError) name the file and the marker.
     """
     path = Path(path)
+    if path.is_dir():  # an object or subject folder
+        found = [path / n for n in ("object.json", "subject.json") if (path / n).is_file()]
+        if len(found) != 1:
+            raise LayoutError(f"{path}: a folder needs exactly one of object.json, subject.json to be a layout")
+        path = found[0]
     src = str(path)
     try:
         spec = json.loads(path.read_text())
     except FileNotFoundError:
         raise LayoutError(f"{src}: no such layout file") from None
-    except IsADirectoryError:
-        raise LayoutError(f"{src}: is a folder, expected a layout .json file") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise LayoutError(f"{src}: not valid JSON ({e})") from None
     return layout_from_dict(spec, source=src, side=side, folder_name=path.parent.name)

@@ -59,6 +59,10 @@ def test_object_json_becomes_object_entity_named_by_the_file_or_its_folder(tmp_p
     folder.mkdir()
     del spec["name"]
     assert load_layout(_write(folder, spec, "object.json")).entities() == ("object:box",)
+    assert load_layout(folder).labels == ("l1", "l2")  # the object folder itself
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(LayoutError, match="needs exactly one of object.json, subject.json"):
+        load_layout(tmp_path / "empty")
     spec["parts"] = {"base": "b.obj"}  # rigid object: a moving marker is an error naming it
     with pytest.raises(LayoutError, match=r"object\.json: marker l2 must name a part among \['base'\]"):
         load_layout(_write(folder, spec, "object.json"))
