@@ -15,7 +15,7 @@ A `Layout` is a tuple of `LayoutEntry`, one per label.  Entities are strings:
         {"markers": {"box_b1": {"entity": "object:box", "part": "base", "position": [x, y, z]},
                      "R_idx3": {"entity": "hand:right", "vertex": 123, "offset": 0.0095}, ...}}
 
-      (`offset` may be left out: 0.0095 m, MoSh++'s default distance_from_skin)
+      (`offset` is required: hand markers are ~2 mm off the skin, body markers ~9.5 mm, no default fits both)
   (b) an object.json (see solvers/objects.py): ``{"name", "parts", "markers": {label: {"part", "position"}}}``
       -> entity ``object:<name>`` (name defaults to the folder's name, as `load_object` does)
   (c) a subject.json: ``{"model": ..., "markers": {label: {"side": "left"|"right", "vertex", "offset"}}}``
@@ -35,7 +35,7 @@ A `Layout` is a tuple of `LayoutEntry`, one per label.  Entities are strings:
           ``body``, because its vertex ids index the body model's mesh, not a MANO hand; the set's `type`
           is kept as `LayoutEntry.kind` so a fitter can pick the finger markers
           (``layout.labels_for("body", kind="finger")``).
-      `distance_from_skin` becomes each marker's `offset` (0.0095 m when absent, as in MoSh++).
+      `distance_from_skin` becomes each marker's `offset` (0.0095 m when absent, MoSh++'s own default).
 
 Capture labels are matched to layout labels exactly, or else by the part after the last ``:`` (Vicon
 writes ``Subject:Label``) when that is unambiguous.
@@ -55,7 +55,7 @@ from .errors import LayoutError
 
 PARTS = ("base", "moving")
 HAND_ENTITIES = ("hand:left", "hand:right")
-DEFAULT_OFFSET = 0.0095  # metres; MoSh++'s default distance_from_skin
+DEFAULT_OFFSET = 0.0095  # metres; MoSh++'s default distance_from_skin (MoSh++ layouts only)
 
 
 @dataclass(frozen=True, eq=False)
@@ -282,7 +282,7 @@ def _from_native(markers: dict, src: str) -> Layout:
                                        position=_position(m, src, label)))
         else:
             entries.append(LayoutEntry(label, entity, vertex=_vertex(m.get("vertex"), src, label),
-                                       offset=_offset(m, "offset", src, f"marker {label}")))
+                                       offset=_offset(m, "offset", src, f"marker {label}", required=True)))
     return Layout(tuple(entries), source=src, meta={"format": "native"})
 
 
@@ -314,7 +314,7 @@ def _from_subject(markers: dict, src: str) -> Layout:
         if s not in ("left", "right"):
             raise LayoutError(f"{src}: marker {label} needs 'side' left or right, got {s!r}")
         entries.append(LayoutEntry(label, f"hand:{s}", vertex=_vertex(m.get("vertex"), src, label),
-                                   offset=_offset(m, "offset", src, f"marker {label}")))
+                                   offset=_offset(m, "offset", src, f"marker {label}", required=True)))
     return Layout(tuple(entries), source=src, meta={"format": "subject"})
 
 
@@ -399,7 +399,9 @@ def _vertex(vid, src, label) -> int:
     return int(vid)
 
 
-def _offset(m: dict, key, src, what) -> float:
+def _offset(m: dict, key, src, what, required: bool = False) -> float:
+    if required and key not in m:
+        raise LayoutError(f"{src}: {what} needs {key!r}, metres from the skin to the marker centre")
     val = m.get(key, DEFAULT_OFFSET)
     if isinstance(val, bool) or not isinstance(val, (int, float)) or not np.isfinite(val) or val < 0:
         raise LayoutError(f"{src}: {what} needs a finite non-negative {key!r} in metres, got {val!r}")

@@ -13,7 +13,7 @@ NATIVE = {"markers": {
     "box_b2": {"entity": "object:box", "part": "base", "position": [0.0, 0.1, 0.0]},
     "box_m1": {"entity": "object:box", "part": "moving", "position": [0.0, 0.0, 0.1]},
     "R_idx3": {"entity": "hand:right", "vertex": 123, "offset": 0.0095},
-    "R_thm3": {"entity": "hand:right", "vertex": 744},
+    "R_thm3": {"entity": "hand:right", "vertex": 744, "offset": 0.002},
     "C7": {"entity": "body", "vertex": 3832, "offset": 0.012},
 }}
 
@@ -45,7 +45,7 @@ def test_native_layout_reads_entities_parts_positions_vertices_and_offsets(tmp_p
     assert lay.labels_for("object:box", part="moving") == ("box_m1",)
     np.testing.assert_array_equal(lay.positions("object:box"), [[0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1]])
     np.testing.assert_array_equal(lay.vertices("hand:right"), [123, 744])
-    np.testing.assert_array_equal(lay.offsets("hand:right"), [0.0095, DEFAULT_OFFSET])
+    np.testing.assert_array_equal(lay.offsets("hand:right"), [0.0095, 0.002])
     assert lay.entry("C7").offset == 0.012 and lay.entry("C7").part is None and lay.meta["format"] == "native"
 
 
@@ -108,7 +108,8 @@ def test_moshpp_mano_layout_maps_to_the_hand_named_by_set_type_or_side_argument(
     ({"markers": {"m1": {"entity": "robot", "vertex": 3}}}, "marker m1 has entity 'robot'"),
     ({"markers": {"m1": {"entity": "object:", "part": "base", "position": [0, 0, 0]}}}, "marker m1 has entity"),
     ({"markers": {"m1": {"entity": "hand:left", "vertex": 3.5}}}, "marker m1 needs an integer model 'vertex'"),
-    ({"markers": {"m1": {"entity": "hand:left"}}}, "marker m1 needs an integer model 'vertex' id, got None"),
+    ({"markers": {"m1": {"entity": "hand:left", "offset": 0.002}}}, "marker m1 needs an integer model 'vertex' id, got None"),
+    ({"markers": {"m1": {"entity": "hand:left", "vertex": 3}}}, "marker m1 needs 'offset', metres from the skin"),
     ({"markers": {"m1": {"entity": "hand:left", "vertex": -1}}}, "marker m1 has a negative vertex id"),
     ({"markers": {"m1": {"entity": "hand:left", "vertex": 1, "offset": "x"}}}, "marker m1 needs a finite"),
     ({"markers": {"m1": {"entity": "object:box", "part": "lid", "position": [0, 0, 0]}}}, "marker m1 must name a part"),
