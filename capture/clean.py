@@ -3,29 +3,37 @@
 `clean(stream)` is a pure function returning a new stream and a `CleanReport`:
 
 1. Jumps.  Per marker, the frame-to-frame step v_t = x_t - x_{t-1} (metres per frame) is compared with
-   a robust local step, the component-wise median of v over t-3..t+3 without t.  Its norm |v_t - v^_t|
-   is an acceleration outlier score (times 1/rate^2).  Unlike a second difference, the median of a
-   symmetric window follows real acceleration exactly (a linear trend in v), so 20 m/s^2 of hand motion
-   at 120 Hz does not read as 1.4 mm of "noise"; and a spike at t moves only v_t and v_{t+1}, which
-   the median of their neighbours ignores, so the score rises at the spike, not around it.
-   A jump is a score above max(spike_threshold * s_m, spike_floor), s_m the marker's robust score
-   scale (median / 1.538, the median of a 3-dof chi), spike_floor metres.
-2. Swaps.  Two markers jumping at the same frame where each lands on the other's predicted position
-   (x_i(t) ~ x_j(t-1) + v^_j(t) and vice versa, within the thresholds) have exchanged labels.  The
-   swapped run lasts until the next swap of the same pair, or (unpaired) until either marker's next
-   gap, or the end.  The labels before the first swap are taken as right.  With
+   a robust local step v^_t, the component-wise median of the pair means (v_{t-o} + v_{t+o}) / 2,
+   o = 1..3 (see `_jump_scores`).  The norm |v_t - v^_t| is an acceleration outlier score in metres
+   (divide by 1/rate^2 for m/s^2).  Unlike a second difference, v^ follows real acceleration exactly
+   (a linear trend in v), so 14 m/s^2 of hand motion at 120 Hz does not read as 1 mm of "noise"; and a
+   spike at t moves only v_t and v_{t+1}, which the median ignores, so the score rises at the spike
+   and its return, not around them.  A jump is a score above max(spike_threshold * s_m, spike_floor),
+   s_m the marker's robust score scale (median / 1.538, the median of a 3-dof chi), spike_floor in
+   metres so that noise-free data never flags.  At 0.3 mm noise and 120 Hz the threshold is ~4.3 mm.
+2. Swaps.  Two markers jumping at the same frame where each lands where the other was headed
+   (x_i(t) ~ 2 x_j(t-1) - x_j(t-2) and vice versa; see `_swap_events`) have exchanged labels.  The
+   swapped run lasts until the next swap of the same pair; an unpaired swap splits the span where both
+   markers are seen without a break, and the shorter side is taken as swapped.  With
    ``swap_action="unseen"`` (default, as the issue asks) both markers' samples in the run are marked
    unseen; with ``"repair"`` the two columns are exchanged back over the run and stay visible.
-3. Spikes.  Jumps cut each marker's seen track into segments; a segment of at most `max_spike`
-   seconds that a jump bounds on at least one side is a spike (a single-frame spike at t is the
-   segment [t, t] between the jumps at t and t+1).  Its samples are marked unseen.  A short run between
-   a gap and a jump goes as a whole, so a good sample right next to a gap and a spike is dropped too.
-   Jumps that bound no spike and no swap (a marker that really slipped, a label taken over by a ghost
-   for a long run, three markers rotating labels) are listed as `jumps` and left alone.
+3. Spikes.  Jumps cut each marker's seen track into runs; a run of at most `max_spike` seconds with
+   a jump on at least one side is a spike (a single-frame spike at t is the run [t, t] between the
+   jumps at t and t+1), its samples marked unseen.  A run between two jumps must also stand off a
+   spline bridging its neighbours, so two real steps in a row are not a spike.  A short run between a
+   gap (or an end) and a jump goes on length alone, so a good sample between a gap and a spike is
+   dropped with it.  Passes take the shortest runs first and rescore, so two spikes a few frames
+   apart do not condemn the good run between them.  Jumps left after all that (a marker that really
+   slipped, a reconstruction step, a label held by a ghost for a long run, three markers rotating
+   labels) are listed as `jumps` and the data left alone.
 4. Gaps.  Runs of unseen frames per marker.  Interior gaps of at most max_gap seconds are filled with
-   a cubic spline (scipy CubicSpline, not-a-knot) through up to `context` seen frames on each side;
+   a least-squares cubic spline through up to `context` seen frames on each side (see `_bridge`);
    leading and trailing gaps are never extrapolated.  Filled samples: finite position, visible False,
    filled True.  Filling uses measured samples only: earlier fills in the input are dropped and redone.
+
+Measured (bench/bench_clean.py, 120 Hz, 0.3 mm noise, peak 14 m/s^2): single-frame spikes of 5 mm
+are found 97.5% of the time, 6 mm and more 100%, no false spike, swap or jump on clean data; a
+12-frame gap fills to 0.40 mm rms (0.08 mm on noise-free data).
 
 All frame numbers in the report are 0-based rows of the stream; add `first_frame` for the file's.
 """
@@ -124,6 +132,29 @@ class CleanReport:
             "jumps": len(self.jumps),
         }
 
+    def per_marker(self) -> dict:
+        """label -> {gaps, gaps_filled, samples_filled, samples_missing, longest_missing (frames), spikes,
+        jumps, swaps}: the per-marker gap report."""
+        out = {lab: {"gaps": 0, "gaps_filled": 0, "samples_filled": 0, "samples_missing": 0,
+                     "longest_missing": 0, "spikes": 0, "jumps": 0, "swaps": 0} for lab in self.labels}
+        for g in self.gaps:
+            d = out[g.label]
+            d["gaps"] += 1
+            if g.filled:
+                d["gaps_filled"] += 1
+                d["samples_filled"] += g.length
+            else:
+                d["samples_missing"] += g.length
+                d["longest_missing"] = max(d["longest_missing"], g.length)
+        for sp in self.spikes:
+            out[sp.label]["spikes"] += 1
+        for j in self.jumps:
+            out[j.label]["jumps"] += 1
+        for sw in self.swaps:
+            out[sw.label_a]["swaps"] += 1
+            out[sw.label_b]["swaps"] += 1
+        return out
+
     def to_dict(self) -> dict:
         """JSON-ready dict (frames are 0-based rows; add first_frame for the file's frame numbers)."""
         return {
@@ -133,6 +164,7 @@ class CleanReport:
             "labels": list(self.labels),
             "max_gap_frames": self.max_gap_frames,
             "counts": self.counts(),
+            "markers": self.per_marker(),
             "gaps": [asdict(g) for g in self.gaps],
             "spikes": [asdict(s) for s in self.spikes],
             "swaps": [asdict(s) for s in self.swaps],
@@ -162,7 +194,7 @@ def find_gaps(missing: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | None = None,
           detect_spikes: bool = True, detect_swaps: bool = True, spike_threshold: float = 8.0,
           spike_floor: float = 0.004, max_spike: float = 0.05, swap_action: str = "unseen",
-          context: int = 4) -> tuple[MarkerStream, CleanReport]:
+          context: int | None = None) -> tuple[MarkerStream, CleanReport]:
     """Detect swaps and spikes, mark them unseen (or repair swaps), then fill short interior gaps.
 
     stream          : MarkerStream, (T, M, 3) metres; not modified
@@ -172,6 +204,7 @@ def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | N
     max_spike       : seconds, longest run of samples that counts as a spike (at least one frame)
     swap_action     : "unseen" (mark swapped runs unseen) or "repair" (exchange them back)
     context         : seen frames each side of a gap that the spline goes through
+                      (default 0.1 s worth, at least 4)
     returns (cleaned MarkerStream, CleanReport)
     """
     if swap_action not in ("unseen", "repair"):
@@ -183,6 +216,7 @@ def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | N
     elif int(max_gap_frames) < 0:
         raise ArticapError(f"clean: max_gap_frames must be >= 0, got {max_gap_frames}")
     max_gap_frames = int(max_gap_frames)
+    context = max(4, int(round(0.1 * stream.rate))) if context is None else int(context)
     if not (spike_threshold > 0 and spike_floor >= 0 and max_spike >= 0 and context >= 1):
         raise ArticapError("clean: spike_threshold must be > 0, spike_floor and max_spike >= 0, context >= 1")
     max_spike_frames = max(1, int(round(max_spike * stream.rate)))
@@ -195,7 +229,7 @@ def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | N
     swaps, spikes, jumps = [], [], []
     thresholds = {lab: float("nan") for lab in labels}
 
-    if T >= 3 and (detect_spikes or detect_swaps):
+    if T >= 3:  # jumps are always reported; spikes and swaps only acted on when asked
         score, vhat = _jump_scores(pos)
         thr = _thresholds(score, spike_threshold, spike_floor)
         thresholds = {lab: float(t) for lab, t in zip(labels, thr)}
@@ -213,8 +247,10 @@ def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | N
                 score, vhat = _jump_scores(pos)
         if detect_spikes:
             size = np.zeros((T, M))
+            before = vis.copy()
             for _ in range(2 * max_spike_frames + 2):  # each pass takes the shortest spikes, then rescores
-                bad, sz = _spike_segments(vis, np.nan_to_num(score, nan=0.0) > thr, score, max_spike_frames)
+                bad, sz = _spike_segments(pos, vis, before, np.nan_to_num(score, nan=0.0) > thr, score, thr,
+                                          max_spike_frames, context)
                 if not bad.any():
                     break
                 size[bad] = sz[bad]
@@ -340,10 +376,12 @@ def _swap_events(pos, vhat, score, thr) -> list[tuple[int, int, int]]:
 
 
 def _swap_runs(events, vis) -> list[tuple[int, int, int, int]]:
-    """(i, j, start, stop) runs: each swap event pairs with the next one of the same markers; an
-    unpaired one lasts until either marker's next unseen frame (a tracker re-identifies after an
-    occlusion) or the end."""
-    T = vis.shape[0]
+    """(i, j, start, stop) runs: each swap event pairs with the next one of the same markers.
+
+    An unpaired event at s splits the span where both markers are seen without a break (a tracker
+    re-identifies markers after an occlusion) into [a, s) and [s, b); the shorter side is taken as
+    the swapped one (label errors are the exception), the part after s on a tie.
+    """
     by_pair: dict = {}
     for t, i, j in events:
         by_pair.setdefault((i, j), []).append(t)
@@ -353,21 +391,34 @@ def _swap_runs(events, vis) -> list[tuple[int, int, int, int]]:
         for k in range(0, len(ts), 2):
             start = ts[k]
             if k + 1 < len(ts):
-                stop = ts[k + 1]
-            else:
-                unseen = np.flatnonzero(~(vis[start:, i] & vis[start:, j]))
-                stop = start + int(unseen[0]) if len(unseen) else T
-            runs.append((i, j, start, stop))
+                runs.append((i, j, start, ts[k + 1]))
+                continue
+            both = vis[:, i] & vis[:, j]
+            before = np.flatnonzero(~both[:start])
+            after = np.flatnonzero(~both[start:])
+            a = int(before[-1]) + 1 if len(before) else 0
+            b = start + int(after[0]) if len(after) else len(both)
+            runs.append((i, j, a, start) if start - a < b - start else (i, j, start, b))
     return runs
 
 
-def _spike_segments(vis, jump, score, max_len) -> tuple[np.ndarray, np.ndarray]:
+def _spike_segments(pos, vis, before, jump, score, thr, max_len, context) -> tuple[np.ndarray, np.ndarray]:
     """Seen runs cut at jumps; the shortest ones bounded by a jump (both sides first) are spikes.
 
-    vis, jump : (T, M) bool ; score : (T, M) metres ; max_len : frames
+    A run with a jump on both sides must also stand off the bridge: a spline through the seen frames
+    around it (as in gap filling) fits them within the marker's threshold while the run's median
+    distance to it exceeds the threshold; two steps in a row (a marker moved and moved back elsewhere)
+    are not a spike.  A run with a jump on one side and a gap or an end on the other cannot be bridged
+    and goes on length alone, but only a gap of the input (`before`), not one left by an earlier
+    spike pass, or a stretch of reconstruction steps would be eaten from the edge inwards.
+
+    pos : (T, M, 3) metres, NaN where unseen ; vis, before, jump : (T, M) bool ; score : (T, M) metres
+    thr : (M,) metres ; max_len, context : frames
     returns bad (T, M) bool and size (T, M) metres (largest bounding jump, for the report)
     """
     T, M = vis.shape
+    bad = np.zeros(T * M, bool)
+    size = np.zeros(T * M)
     prev = np.vstack([np.zeros((1, M), bool), vis[:-1]])
     jump = jump & vis & prev
     start = vis & (~prev | jump)
@@ -376,37 +427,87 @@ def _spike_segments(vis, jump, score, max_len) -> tuple[np.ndarray, np.ndarray]:
     J = jump.T.ravel()
     first = np.flatnonzero(S)
     if len(first) == 0:
-        return np.zeros((T, M), bool), np.zeros((T, M))
+        return bad.reshape(M, T).T, size.reshape(M, T).T
     seg = np.cumsum(S) - 1
     length = np.bincount(seg[V], minlength=len(first))
     last = first + length - 1
     left = J[first]
     nxt = np.minimum(last + 1, T * M - 1)
     right = ((last % T) < T - 1) & J[nxt]
-    spike = (length <= max_len) & (left | right)
+    B = before.T.ravel()
+    gap_left = ((first % T) == 0) | ~B[np.maximum(first - 1, 0)]
+    gap_right = ((last % T) == T - 1) | ~B[nxt]
+    spike = (length <= max_len) & ((left & right) | (left & gap_right) | (right & gap_left))
+    for k in np.flatnonzero(spike & left & right):  # few: only short runs between two jumps
+        m, t0, n = first[k] // T, first[k] % T, length[k]
+        spike[k] = _stands_off(pos[:, m], vis[:, m], t0, n, thr[m], context)
     if spike.any():  # only the most certain class this pass: shortest, then bounded on both sides
         key = 2 * length + ~(left & right)
         spike &= key == key[spike].min()
     sc = score.T.ravel()
     size_seg = np.maximum(np.where(left, sc[first], 0.0), np.where(right, sc[nxt], 0.0))
-    bad = np.zeros(T * M, bool)
-    size = np.zeros(T * M)
-    for f, n, s in zip(first[spike], length[spike], size_seg[spike]):  # few: only the spikes
+    for f, n, sz in zip(first[spike], length[spike], size_seg[spike]):  # few: only the spikes
         bad[f:f + n] = True
-        size[f:f + n] = s
+        size[f:f + n] = sz
     return bad.reshape(M, T).T, size.reshape(M, T).T
 
 
-def _fill_gaps(pos, vis, gm, gs, gl, context) -> None:
-    """Fill the given interior gaps in place with a cubic spline through nearby seen frames."""
-    from scipy.interpolate import CubicSpline
+def _stands_off(p, seen, t0, n, thr, context) -> bool:
+    """Whether rows t0..t0+n-1 of one marker p (T, 3) lie off a spline bridging the seen frames around them."""
+    seen = seen.copy()
+    seen[t0:t0 + n] = False
+    idx = np.flatnonzero(seen)
+    k = np.searchsorted(idx, t0)
+    if k == 0 or k == len(idx):
+        return True
+    left, right = _context(idx, k, t0, n, context)
+    knots = np.concatenate([left, right])
+    pred, fit = _bridge(knots, p[knots], t0, n, len(left), len(right))
+    if fit is None:
+        return True
+    off = np.median(np.linalg.norm(p[t0:t0 + n] - pred, axis=1))
+    return bool(np.max(np.linalg.norm(fit - p[knots], axis=1)) < thr and off > thr)
 
+
+def _context(idx, k, s, n, context):
+    """Up to `context` seen rows each side of the gap s..s+n-1 (idx[k-1] < s <= idx[k]), kept within
+    2 * context rows of it (at least the nearest one)."""
+    left = idx[max(0, k - context):k]
+    right = idx[k:k + context]
+    near_l = left >= s - 2 * context
+    near_r = right < s + n + 2 * context
+    return (left[near_l] if near_l.any() else left[-1:]), (right[near_r] if near_r.any() else right[:1])
+
+
+def _bridge(knots, y, s, n, n_left, n_right):
+    """Spline through rows `knots` (values y (K, 3)) evaluated at s..s+n-1; also its values at the knots
+    (None for the exact CubicSpline fallback).
+
+    A least-squares cubic B-spline (scipy make_lsq_spline) with interior knots at the two edges of the
+    gap: one cubic piece spans the gap, joined C2 to one piece on each side.  Interpolating the
+    neighbours exactly (CubicSpline) carries their noise into the gap with steep slopes: on 0.3 mm
+    noise at 120 Hz its error over a 12-frame gap is about 2 mm rms, the least-squares one's 0.4 mm,
+    with the same 0.3 mm error on noise-free data at 14 m/s^2 (bench/bench_clean.py).  With fewer
+    than 3 seen frames on a side, CubicSpline through those that exist is used.
+    """
+    from scipy.interpolate import CubicSpline, make_lsq_spline
+
+    x = knots.astype(np.float64)
+    t = np.arange(s, s + n)
+    if n_left >= 3 and n_right >= 3:
+        tk = np.r_[[x[0]] * 4, s - 0.5, s + n - 0.5, [x[-1]] * 4]
+        spl = make_lsq_spline(x, y, tk, k=3, axis=0)
+        return spl(t), spl(x)
+    return CubicSpline(x, y, axis=0)(t), None
+
+
+def _fill_gaps(pos, vis, gm, gs, gl, context) -> None:
+    """Fill the given interior gaps in place with `_bridge` splines through nearby seen frames."""
     seen = {}
     for m, s, n in zip(gm, gs, gl):  # a loop over gaps, each a small spline
         if m not in seen:
             seen[m] = np.flatnonzero(vis[:, m])
         idx = seen[m]
-        k = np.searchsorted(idx, s)  # idx[k-1] < s <= idx[k]; interior gaps have both sides
-        knots = np.concatenate([idx[max(0, k - context):k], idx[k:k + context]])
-        t = np.arange(s, s + n)
-        pos[t, m] = CubicSpline(knots, pos[knots, m], axis=0)(t)
+        left, right = _context(idx, np.searchsorted(idx, s), s, n, context)  # interior: both sides exist
+        knots = np.concatenate([left, right])
+        pos[s:s + n, m] = _bridge(knots, pos[knots, m], s, n, len(left), len(right))[0]
