@@ -6,7 +6,7 @@ ARTICAP := $(VENV)/bin/articap
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: setup demo test bench pipeline calibrate contact clean
+.PHONY: setup demo test bench calibrate clean
 
 setup: $(STAMP)
 
@@ -28,14 +28,6 @@ bench: $(STAMP)
 calibrate: $(STAMP)
 	@test -n "$(OBJ)" -a -n "$(CAL)" || { echo "usage: make calibrate OBJ=<object dir> CAL=<capture>"; exit 2; }
 	$(ARTICAP) calibrate $(OBJ) $(CAL)
-
-pipeline: $(STAMP)
-	@test -n "$(SEQ)" || { echo "usage: make pipeline SEQ=<capture>"; exit 2; }
-	$(ARTICAP) pipeline $(SEQ)
-
-contact: $(STAMP)
-	@test -n "$(SEQ)" || { echo "usage: make contact SEQ=<capture>"; exit 2; }
-	$(ARTICAP) contact $(SEQ)
 
 clean:
 	rm -rf $(VENV) $(OUT) *.egg-info

@@ -1,0 +1,42 @@
+"""articap demo DIR: simulate the embedded default dataset, then run every stage on it with errors against truth."""
+from __future__ import annotations
+
+from pathlib import Path
+
+HELP = "simulate a small capture dataset in DIR, process it and print errors against the ground truth"
+
+
+def add_arguments(p):
+    p.add_argument("dir", type=Path, help="output folder (dataset in DIR/data, results in DIR/out)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated dataset (default 0)")
+
+
+def run(args) -> int:
+    import tomllib
+
+    import numpy as np
+
+    from capture import clean, read_markers, summarize
+    from capture.synth import load_truth, write_dataset
+
+    data = args.dir / "data"
+    written = write_dataset(data, seed=args.seed)
+    print(f"== simulated dataset: {len(written)} files in {data}")
+    config = tomllib.loads((data / "articap.toml").read_text())
+    print(f"{'capture':28s} {'frames':>6s} {'markers':>7s} {'visible':>8s} {'median error':>13s} "
+          f"{'spikes found/true':>17s} {'swaps found/true':>16s} {'gaps filled':>11s}")
+    for cap in config["captures"]:
+        truth = load_truth(data / cap["truth"])
+        for rel in cap["files"]:
+            stream = read_markers(data / rel)
+            s = summarize(stream)
+            seen = stream.visible
+            ideal = truth["markers"][:, [list(truth["labels"]).index(lab) for lab in stream.labels]]
+            # median erroror is measurement noise plus format resolution: the truth is noiseless
+            err = np.linalg.norm(stream.positions[seen] - ideal[seen], axis=-1)
+            _, report = clean(stream)
+            c = report.counts()
+            print(f"{rel.split('/')[-1]:28s} {s['frames']:6d} {s['markers']:7d} {s['visible']:8.1%} "
+                  f"{np.median(err) * 1e3:10.3f} mm {c['spikes']:>10d}/{len(truth['spikes'])} "
+                  f"{c['swaps']:>14d}/{len(truth['swaps'])} {c['gaps_filled']:>5d}/{c['gaps']}")
+    return 0
