@@ -285,24 +285,21 @@ def _decode(buf, where, proc, header, params, parser, notes, keep_model_outputs)
             seen.add(lab)
         raise MarkerDataError(f"{where}: duplicate marker labels {dup}")
 
-    # -- the point block, one pass ----------------------------------------------------------
+    # -- the point block: whole-array numpy, in cache-sized slabs of frames ------------------------
     units, unit = _units(params, where, notes)
     words = _point_words(buf, offset, count, frame_words, n_points, proc, is_float)  # (T, P, 4) view
-    if not keep.all():
-        words = words[:, keep]
-    if is_float:
-        xyz = words[..., :3].astype(np.float64)
-        xyz *= unit
-        w4 = words[..., 3]
-        with np.errstate(invalid="ignore", over="ignore"):
-            last = np.where(np.isfinite(w4) & (np.abs(w4) < 2.0**31), w4, -1.0).astype(np.int32)
-    else:
-        xyz = words[..., :3] * (abs(scale) * unit)  # int16 -> float64
-        last = words[..., 3].astype(np.int32)
-    visible = (last >= 0) & np.isfinite(xyz).all(axis=2)
+    cols = None if keep.all() else np.flatnonzero(keep)
+    K = len(kept_labels)
     step = abs(scale) * unit  # metres per residual unit
-    residual = np.where(visible, (last & 0xFF) * step, np.nan)
-    xyz[~visible] = np.nan
+    xyz = np.empty((count, K, 3))
+    residual = np.empty((count, K))
+    visible = np.empty((count, K), dtype=bool)
+    slab = max(1, (1 << 18) // (4 * n_points))  # ~1 MB of words per slab
+    for a in range(0, count, slab):
+        w = words[a:a + slab] if cols is None else words[a:a + slab, cols]
+        if is_float and proc == "dec":
+            w = cp.dec_to_float32(w)
+        _decode_slab(w, is_float, unit, step, xyz[a:a + slab], residual[a:a + slab], visible[a:a + slab])
     if not visible.any():
         raise MarkerDataError(f"{where}: no marker is visible in any frame ({count} frames x {len(kept_labels)} "
                               f"markers, all gaps)")
@@ -381,14 +378,41 @@ def _drop_padding(buf, offset, n_frames, frame_bytes) -> int:
     return n_frames
 
 
+def _decode_slab(w, is_float, unit, step, xyz, residual, visible) -> None:
+    """Decode (t, K, 4) point words into xyz (t, K, 3) metres, residual (t, K) metres, visible (t, K).
+
+    Float files: the fourth word is the float of an integer, residual = low byte x step;
+    int(w4) >= 0 exactly when -1 < w4 < 2^31 (NaN fails both), the c3d package's gap test.
+    Integer files: 16-bit words, coordinates = int x scale. NaN / inf coordinates are gaps too.
+    """
+    # dtype=float64: with NumPy >= 2, float32 x Python float would otherwise compute in float32
+    np.multiply(w[..., :3], unit if is_float else step, out=xyz, dtype=np.float64)
+    w4 = w[..., 3]
+    if is_float:
+        np.greater(w4, -1.0, out=visible)
+        visible &= w4 < 2.0**31
+        with np.errstate(invalid="ignore"):  # casts of gap words are masked below
+            last = w4.astype(np.int32)
+        if not np.isfinite(xyz.sum()):  # float32 x unit cannot overflow float64: a NaN/inf is there
+            with np.errstate(invalid="ignore"):
+                visible &= np.isfinite(xyz[..., 0] + xyz[..., 1] + xyz[..., 2])
+    else:
+        np.greater_equal(w4, 0, out=visible)
+        last = w4
+    np.multiply(last & 0xFF, step, out=residual, dtype=np.float64)
+    gaps = ~visible
+    residual[gaps] = np.nan
+    xyz[gaps] = np.nan
+
+
 def _point_words(buf, offset, count, frame_words, n_points, proc, is_float) -> np.ndarray:
-    """(T, P, 4) view (float32 or int16) of the point words, skipping analog words between frames."""
+    """(T, P, 4) view of the point words, skipping analog words between frames.
+
+    float32 (INTEL / MIPS floats), uint32 (DEC floats, converted slab by slab), or int16.
+    """
     n = count * frame_words
     if is_float:
-        if proc == "dec":
-            raw = np.frombuffer(buf, dtype="<u4", count=n, offset=offset).reshape(count, frame_words)
-            return cp.dec_to_float32(raw[:, :4 * n_points]).reshape(count, n_points, 4)
-        dtype = ">f4" if proc == "mips" else "<f4"
+        dtype = {"dec": "<u4", "mips": ">f4"}.get(proc, "<f4")
     else:
         dtype = ">i2" if proc == "mips" else "<i2"
     flat = np.frombuffer(buf, dtype=dtype, count=n, offset=offset).reshape(count, frame_words)
