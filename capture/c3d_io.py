@@ -1,8 +1,9 @@
 """C3D marker files: `read_c3d` into a MarkerStream (metres, NaN at gaps) and `write_c3d` back.
 
 Header and parameters come from the `c3d` package (see `_c3d_params` for the lenient fallback
-used when it refuses an odd but readable file); the point block is decoded here with numpy in
-one pass over the whole data section (the `c3d` package decodes frame by frame in Python).
+used when it refuses an odd but readable file); the point block is decoded here with numpy over
+the whole data section at once, slab by slab of ~1 MB for cache locality (the `c3d` package
+decodes frame by frame in Python).
 Analog data is skipped, never decoded.
 
 Conventions of the format handled here:
@@ -208,12 +209,8 @@ def _writer(params) -> str:
 
 def _decode(buf, where, proc, header, params, parser, notes, keep_model_outputs) -> MarkerStream:
     # -- layout ----------------------------------------------------------------------------
-    n_points = _scalar_uint(params, "POINT:USED", proc)
-    if n_points is None:
-        n_points = header.point_count
-    elif n_points != header.point_count:
-        _warn(notes, f"{where}: header says {header.point_count} points, POINT:USED {n_points}; using POINT:USED")
-    if n_points == 0:
+    used = _scalar_uint(params, "POINT:USED", proc)
+    if header.point_count == 0 and not used:
         raise MarkerDataError(f"{where}: the file holds no 3D points (POINT:USED is 0)")
     scale = _scalar_float(params, "POINT:SCALE", proc)
     scale = header.scale if scale is None else scale
@@ -237,22 +234,26 @@ def _decode(buf, where, proc, header, params, parser, notes, keep_model_outputs)
         else:
             raise CaptureFormatError(
                 f"{where}: truncated or corrupt: the data section (block {block}) lies past the end of the file")
-    if block <= header.parameter_block:
-        raise CaptureFormatError(f"{where}: corrupt header: data section (block {block}) before the parameters")
+    if block < 2:
+        raise CaptureFormatError(f"{where}: corrupt header: data section at block {block}, inside the header")
     offset = (block - 1) * 512
 
     first, count = _frame_range(params, proc, header, where, notes)
 
-    # Words per frame: prefer the parameters' analog count, unless only the header's fits the data.
-    frame_words = 4 * n_points + analog_words[0]
+    # Frame layout (points, analog words): the parameters' unless only the header's fits the data.
+    layouts = [(header.point_count if used is None else used, analog_words[0]),
+               (header.point_count, analog_words[1])]
+    n_points, n_analog = layouts[0]
+    if layouts[0] != layouts[1]:
+        fits = [count is not None and p > 0 and (len(buf) - offset) // ((4 * p + a) * word) >= count
+                for p, a in layouts]
+        n_points, n_analog = layouts[1] if fits[1] and not fits[0] else layouts[0]
+        _warn(notes, f"{where}: points, analog words per frame: parameters say {layouts[0]}, header "
+                     f"{layouts[1]}; using {(n_points, n_analog)}")
+    if n_points == 0:
+        raise MarkerDataError(f"{where}: the file holds no 3D points (POINT:USED is 0)")
+    frame_words = 4 * n_points + n_analog
     avail = (len(buf) - offset) // (frame_words * word)
-    if analog_words[0] != analog_words[1]:
-        alt_words = 4 * n_points + analog_words[1]
-        alt_avail = (len(buf) - offset) // (alt_words * word)
-        if count is not None and avail < count <= alt_avail:
-            frame_words, avail = alt_words, alt_avail
-        _warn(notes, f"{where}: analog words per frame: parameters say {analog_words[0]}, header "
-                     f"{analog_words[1]}; using {frame_words - 4 * n_points}")
     claimed = count
     if count is None or avail < count:
         # the frames held, less the zero padding of the last 512-byte block

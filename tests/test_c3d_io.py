@@ -440,6 +440,19 @@ def test_c3d_package_refusal_falls_back_to_the_lenient_parser(tmp_path, rng):
         _assert_close_nan(s.positions, _ezc3d_points(path) * 1e-3, UM)
 
 
+@pytest.mark.parametrize("wrong", ["header", "parameter"])
+def test_point_count_disagreement_uses_the_count_that_fits_the_data(wrong, tmp_path, rng):
+    xyz, word4 = _scene(rng, T=20, P=4)
+    if wrong == "header":
+        path = _build(tmp_path / "h.c3d", xyz, word4, header={"point_count": 9})
+    else:
+        path = _build(tmp_path / "p.c3d", xyz, word4, extra=[("POINT", "USED", 2, (), _ints([9], "intel"))])
+    with pytest.warns(C3DWarning, match="parameters say"):
+        s = read_c3d(path)
+    assert s.n_markers == 4 and s.n_frames == 20
+    _assert_close_nan(s.positions, np.where(word4[..., None] < 0, np.nan, xyz) * 1e-3, F32)
+
+
 def test_duplicate_parameter_is_read_leniently_keeping_the_first(tmp_path, rng):
     xyz, word4 = _scene(rng, P=2)
     path = _build(tmp_path / "dup_param.c3d", xyz, word4, extra=[("POINT", "DUMMY", 2, (), b"\x01\x00")])
