@@ -18,6 +18,14 @@ Conventions of the format handled here:
   POINT:LONG_FRAMES when the 16-bit header frame fields cannot hold the range;
 * model outputs (POINT:ANGLES, FORCES, MOMENTS, POWERS, SCALARS, REACTIONS) are stored as
   points; they are dropped unless asked for.
+
+Decisions on odd files (each one also a warning in meta['warnings']):
+
+* a data section shorter than the header claims is read as far as it goes, minus all-zero
+  frames in the last 512-byte block (padding, not markers at the origin);
+* when header and parameters disagree on the frame layout, the layout that fits the data wins;
+* empty labels become M000.. (by column); true duplicate labels are an error naming them;
+* a marker never seen stays a NaN column; a file in which no marker is ever seen is an error.
 """
 from __future__ import annotations
 
@@ -450,6 +458,8 @@ def write_c3d(stream: MarkerStream, path: str | os.PathLike) -> None:
         raise MarkerDataError(f"{where}: marker labels longer than 255 bytes: {long_labels[:3]}")
 
     present = stream.present
+    if not present.any():  # read_c3d refuses such a file; never write one
+        raise MarkerDataError(f"{where}: every marker is missing in every frame; nothing to write")
     pos_mm = stream.positions * 1000.0
     with np.errstate(invalid="ignore"):
         too_far = present & ~(np.abs(pos_mm) < 1e30).all(axis=2)

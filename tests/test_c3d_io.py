@@ -583,6 +583,8 @@ def test_write_markers_dispatches_and_leaves_no_temporary_file(tmp_path, rng):
 @pytest.mark.parametrize("make,match", [
     (lambda s: s.select([]), "without markers"),
     (lambda s: s.frames(0, 0), "without frames"),
+    (lambda s: MarkerStream(np.full((5, 2, 3), np.nan), labels=s.labels), "every marker is missing"),
+    (lambda s: "not a stream", "expected a MarkerStream"),
 ])
 def test_writer_refuses_empty_streams(make, match, tmp_path, rng):
     with pytest.raises(MarkerDataError, match=match):
