@@ -64,8 +64,13 @@ def main() -> int:
         write_c3d(make_stream(rng), path)
         t_write = time.perf_counter() - t0
         size_mb = path.stat().st_size / 1e6
-        t_ours, s = best_of(lambda: read_c3d(path), 3)
-        t_base, ref = best_of(lambda: read_with_c3d_package(path), 1)
+        # interleaved rounds, best of each: both readers see the same machine load
+        t_ours = t_base = float("inf")
+        for _ in range(2):
+            t, s = best_of(lambda: read_c3d(path), 3)
+            t_ours = min(t_ours, t)
+            t, ref = best_of(lambda: read_with_c3d_package(path), 1)
+            t_base = min(t_base, t)
 
     ok = True
     gaps_ref = ref[..., 3] < 0
@@ -85,8 +90,8 @@ def main() -> int:
 
     ratio = t_base / t_ours
     print(f"C3D {M} markers x {T} frames ({size_mb:.1f} MB, {1 - vis.mean():.1%} gaps); write {t_write:.2f} s")
-    print(f"  articap read_c3d        {t_ours * 1e3:8.1f} ms (best of 3)")
-    print(f"  c3d read_frames loop    {t_base * 1e3:8.1f} ms")
+    print(f"  articap read_c3d        {t_ours * 1e3:8.1f} ms (best of 6)")
+    print(f"  c3d read_frames loop    {t_base * 1e3:8.1f} ms (best of 2)")
     print(f"  speed-up                {ratio:8.1f}x (goal >= {GOAL:g}x){'' if ratio >= GOAL else '  BELOW GOAL'}")
     print(f"  values identical to float32: {'yes' if ok else 'NO'}")
     return 0 if ok else 1

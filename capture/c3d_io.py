@@ -408,10 +408,11 @@ def _decode_slab(w, is_float, unit, step, xyz, residual, visible) -> None:
     else:
         np.greater_equal(w4, 0, out=visible)
         last = w4
-    np.multiply(last & 0xFF, step, out=residual, dtype=np.float64)
+    np.multiply(np.bitwise_and(last, 0xFF), step, out=residual, dtype=np.float64)
     gaps = ~visible
     residual[gaps] = np.nan
-    xyz[gaps] = np.nan
+    for c in range(3):  # per coordinate: a (t, K) mask on a (t, K) view is ~2x faster than on (t, K, 3)
+        xyz[..., c][gaps] = np.nan
 
 
 def _point_words(buf, offset, count, frame_words, n_points, proc, is_float) -> np.ndarray:
