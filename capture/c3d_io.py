@@ -461,17 +461,20 @@ def write_c3d(stream: MarkerStream, path: str | os.PathLike) -> None:
     present = stream.present
     if not present.any():  # read_c3d refuses such a file; never write one
         raise MarkerDataError(f"{where}: every marker is missing in every frame; nothing to write")
-    pos_mm = stream.positions * 1000.0
-    with np.errstate(invalid="ignore"):
-        too_far = present & ~(np.abs(pos_mm) < 1e30).all(axis=2)
+    gaps = ~present
+    data = np.empty((T, M, 4), dtype="<f4")  # x, y, z in mm; the fourth word
+    for c in range(3):  # per coordinate: long inner loops, no (T, M, 3) temporaries
+        col = data[..., c]
+        np.multiply(stream.positions[..., c], 1000.0, out=col, casting="same_kind")
+        col[gaps] = 0.0  # a gap is stored as 0, 0, 0 with a fourth word of -1
+    with np.errstate(over="ignore", invalid="ignore"):
+        too_far = present & ~np.isfinite(data[..., 0] + data[..., 1] + data[..., 2])  # past float32 mm
     if too_far.any():
         t, m = np.argwhere(too_far)[0]
         raise MarkerDataError(f"{where}: marker {stream.labels[m]} at frame {t} is too far out to store")
-
     step_mm, res_byte = _residual_bytes(stream)
-    data = np.zeros((T, M, 4), dtype="<f4")
-    data[..., :3] = np.where(present[..., None], pos_mm, 0.0)
-    data[..., 3] = np.where(present, res_byte, -1.0)
+    res_byte[gaps] = -1.0
+    data[..., 3] = res_byte
 
     scale = np.float32(-step_mm)
     rate = np.float32(stream.rate)
