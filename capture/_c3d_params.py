@@ -112,7 +112,7 @@ def parse_header(buf: bytes, proc: str) -> C3DHeader:
         analog_count=words[2],
         first_frame=words[3],
         last_frame=words[4],
-        scale=header_float(buf[14:18], proc),
+        scale=header_float(buf[12:16], proc),
         data_block=words[8],
         analog_per_frame=words[9],
         rate=header_float(buf[20:24], proc),

@@ -220,14 +220,16 @@ def _decode(buf, where, proc, header, params, parser, notes, keep_model_outputs)
     used = _scalar_uint(params, "POINT:USED", proc)
     if header.point_count == 0 and not used:
         raise MarkerDataError(f"{where}: the file holds no 3D points (POINT:USED is 0)")
-    scale = _scalar_float(params, "POINT:SCALE", proc)
-    scale = header.scale if scale is None else scale
-    if not (math.isfinite(scale) and scale != 0):
-        raise CaptureFormatError(f"{where}: corrupt POINT:SCALE {scale}")
-    rate = _scalar_float(params, "POINT:RATE", proc)
-    rate = header.rate if rate is None else rate
-    if not (math.isfinite(rate) and rate > 0):
-        raise CaptureFormatError(f"{where}: frame rate POINT:RATE is {rate}; it must be a positive number of Hz")
+    # POINT:SCALE and POINT:RATE, the header's copy when the parameter is absent or unusable
+    scale = _usable(_scalar_float(params, "POINT:SCALE", proc), header.scale, lambda v: v != 0,
+                    "POINT:SCALE", where, notes)
+    if scale is None:
+        raise CaptureFormatError(f"{where}: corrupt POINT:SCALE {_scalar_float(params, 'POINT:SCALE', proc)}")
+    rate = _usable(_scalar_float(params, "POINT:RATE", proc), header.rate, lambda v: v > 0,
+                   "POINT:RATE", where, notes)
+    if rate is None:
+        raise CaptureFormatError(f"{where}: frame rate POINT:RATE is "
+                                 f"{_scalar_float(params, 'POINT:RATE', proc)}; it must be a positive number of Hz")
     is_float = scale < 0
     word = 4 if is_float else 2
 
@@ -333,6 +335,18 @@ def _decode(buf, where, proc, header, params, parser, notes, keep_model_outputs)
     }
     return MarkerStream(positions=xyz, visible=visible, labels=tuple(kept_labels), rate=rate,
                         first_frame=first, residual=residual, meta=meta)
+
+
+def _usable(param, from_header, ok, name, where, notes):
+    """The parameter's value if finite and ok, else the header's (with a warning), else None."""
+    good = lambda v: v is not None and math.isfinite(v) and ok(v)  # noqa: E731
+    if good(param):
+        return param
+    if good(from_header):
+        if param is not None:
+            _warn(notes, f"{where}: {name} is {param}; using the header's {from_header}")
+        return from_header
+    return None
 
 
 def _analog_words(params, proc, header, rate) -> tuple[int, int]:

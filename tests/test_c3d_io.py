@@ -271,6 +271,22 @@ def test_truncated_optotrak_reads_what_is_there_and_warns():
     assert any("29 of the 1149" in w for w in s.meta["warnings"])
 
 
+@pytest.mark.parametrize("name", [r[0] for r in REAL])
+def test_lenient_parser_matches_the_c3d_package_on_real_files(name):
+    from capture import _c3d_params as cp
+
+    raw = shared_data("c3d", name).read_bytes()
+    proc = cp.PROCESSORS[cp.processor_of(raw, raw[0])]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import io
+
+        header, params = cp.from_c3d_reader(c3d.Reader(io.BytesIO(raw)))
+    ours, notes = cp.parse_lenient(raw, raw[0], proc)
+    assert cp.parse_header(raw, proc) == header
+    assert ours == params and notes == []
+
+
 @pytest.mark.parametrize("name", ["Vicon.c3d", "Qualisys.c3d", "read_NOTworking2.c3d"])
 def test_real_file_round_trip_is_exact_and_references_read_it_back(name, tmp_path):
     s = _read_quiet(shared_data("c3d", name))
@@ -450,6 +466,17 @@ def test_point_count_disagreement_uses_the_count_that_fits_the_data(wrong, tmp_p
     with pytest.warns(C3DWarning, match="parameters say"):
         s = read_c3d(path)
     assert s.n_markers == 4 and s.n_frames == 20
+    _assert_close_nan(s.positions, np.where(word4[..., None] < 0, np.nan, xyz) * 1e-3, F32)
+
+
+def test_unusable_point_rate_or_scale_parameter_falls_back_to_the_header(tmp_path, rng):
+    xyz, word4 = _scene(rng, P=2)
+    path = _build(tmp_path / "rate0.c3d", xyz, word4, rate=0.0, header={"rate": 120.0})
+    with pytest.warns(C3DWarning, match="POINT:RATE is 0.0; using the header's 120.0"):
+        assert read_c3d(path).rate == 120.0
+    path = _build(tmp_path / "scale0.c3d", xyz, word4, scale=0.0, header={"scale": -0.5})
+    with pytest.warns(C3DWarning, match="POINT:SCALE is -?0.0; using the header's -0.5"):
+        s = read_c3d(path)
     _assert_close_nan(s.positions, np.where(word4[..., None] < 0, np.nan, xyz) * 1e-3, F32)
 
 
