@@ -17,7 +17,7 @@ from capture.stream import MarkerStream
 from conftest import shared_data
 
 FILES = ["Vicon.c3d", "Qualisys.c3d", "BTS.c3d", "Optotrak.c3d", "read_NOTworking2.c3d"]
-N_MUTATIONS = 120  # per file; about a second per file in total
+N_MUTATIONS = 80  # per file and parser; a few seconds in total
 
 
 def _mutate(raw: bytes, rng: np.random.Generator) -> bytes:
@@ -46,10 +46,18 @@ def _mutate(raw: bytes, rng: np.random.Generator) -> bytes:
     return bytes(b)
 
 
+@pytest.mark.parametrize("parser", ["c3d", "lenient"])
 @pytest.mark.parametrize("name", FILES)
-def test_mutated_real_files_raise_only_articap_errors(name, tmp_path):
+def test_mutated_real_files_raise_only_articap_errors(name, parser, tmp_path, monkeypatch):
     raw = shared_data("c3d", name).read_bytes()
-    rng = np.random.default_rng(sum(map(ord, name)))
+    if parser == "lenient":  # make the c3d package refuse everything: our own parser takes over
+        import c3d
+
+        def refuse(*args, **kwargs):
+            raise AssertionError("refused for the test")
+
+        monkeypatch.setattr(c3d, "Reader", refuse)
+    rng = np.random.default_rng(sum(map(ord, name + parser)))
     path = tmp_path / "mutant.c3d"
     outcomes = {"read": 0, "refused": 0}
     for i in range(N_MUTATIONS):
@@ -65,7 +73,7 @@ def test_mutated_real_files_raise_only_articap_errors(name, tmp_path):
             continue
         except Exception as exc:  # noqa: BLE001 - this is what the test is for
             pytest.fail(f"{name} mutation {i}: {type(exc).__name__} escaped: {exc}")
-        assert isinstance(s, MarkerStream)
+        assert isinstance(s, MarkerStream) and s.meta["parameter_parser"] in (parser, "lenient")
         T, M = s.n_frames, s.n_markers
         assert T > 0 and M > 0 and s.visible.shape == (T, M) and s.residual.shape == (T, M)
         assert np.isfinite(s.positions[s.visible]).all() and np.isnan(s.positions[~s.visible]).all()
