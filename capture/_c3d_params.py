@@ -14,7 +14,9 @@ Two ways to get there:
   The lenient parser keeps the first of duplicate parameters, trusts the parameters over the
   header, and stops at the first record that does not fit, so a damaged tail costs only the
   parameters in it. We fall back to this parser rather than to `ezc3d` because ezc3d is a C++
-  library that can abort the process on corrupt input and is only a test-time reference here.
+  library that can take the whole process down on odd input (it segfaults on analog channels
+  without ANALOG:SCALE / OFFSET, and throws on SGI/MIPS point data), needs a path on disk, and
+  is only a test-time reference here. On every real test file both parsers give the same bytes.
 
 Decoding values (ints, floats, strings) is ours for both paths, so the two agree by construction.
 """
