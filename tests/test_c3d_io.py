@@ -634,6 +634,7 @@ def test_bad_files_raise_an_articap_error_naming_file_and_reason(tmp_path, rng):
         "short.c3d": (good[:300], "shorter than the 512-byte"),
         "magic.c3d": (good[:1] + b"\x51" + good[2:], "not a C3D file"),
         "params_cut.c3d": (good[:512 + 2], "parameter section .* past the end"),
+        "params_half.c3d": (good[:512 + 200], "truncated or corrupt: the data section .* past the end"),
         "params_past_eof.c3d": (bytes([200]) + good[1:], "past the end of the file"),
         "no_data.c3d": (good[:(block - 1) * 512], "data section .* past the end"),
         "processor.c3d": (good[:515] + b"\x07" + good[516:], "processor type 7"),
