@@ -14,7 +14,9 @@ Two ways to get there:
   The lenient parser keeps the first of duplicate parameters, trusts the parameters over the
   header, and stops at the first record that does not fit, so a damaged tail costs only the
   parameters in it. We fall back to this parser rather than to `ezc3d` because ezc3d is a C++
-  library that can abort the process on corrupt input and is only a test-time reference here.
+  library that can take the whole process down on odd input (it segfaults on analog channels
+  without ANALOG:SCALE / OFFSET, and throws on SGI/MIPS point data), needs a path on disk, and
+  is only a test-time reference here. On every real test file both parsers give the same bytes.
 
 Decoding values (ints, floats, strings) is ours for both paths, so the two agree by construction.
 """
@@ -112,7 +114,7 @@ def parse_header(buf: bytes, proc: str) -> C3DHeader:
         analog_count=words[2],
         first_frame=words[3],
         last_frame=words[4],
-        scale=header_float(buf[14:18], proc),
+        scale=header_float(buf[12:16], proc),
         data_block=words[8],
         analog_per_frame=words[9],
         rate=header_float(buf[20:24], proc),

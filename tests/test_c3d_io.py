@@ -271,6 +271,22 @@ def test_truncated_optotrak_reads_what_is_there_and_warns():
     assert any("29 of the 1149" in w for w in s.meta["warnings"])
 
 
+@pytest.mark.parametrize("name", [r[0] for r in REAL])
+def test_lenient_parser_matches_the_c3d_package_on_real_files(name):
+    from capture import _c3d_params as cp
+
+    raw = shared_data("c3d", name).read_bytes()
+    proc = cp.PROCESSORS[cp.processor_of(raw, raw[0])]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import io
+
+        header, params = cp.from_c3d_reader(c3d.Reader(io.BytesIO(raw)))
+    ours, notes = cp.parse_lenient(raw, raw[0], proc)
+    assert cp.parse_header(raw, proc) == header
+    assert ours == params and notes == []
+
+
 @pytest.mark.parametrize("name", ["Vicon.c3d", "Qualisys.c3d", "read_NOTworking2.c3d"])
 def test_real_file_round_trip_is_exact_and_references_read_it_back(name, tmp_path):
     s = _read_quiet(shared_data("c3d", name))
@@ -440,6 +456,30 @@ def test_c3d_package_refusal_falls_back_to_the_lenient_parser(tmp_path, rng):
         _assert_close_nan(s.positions, _ezc3d_points(path) * 1e-3, UM)
 
 
+@pytest.mark.parametrize("wrong", ["header", "parameter"])
+def test_point_count_disagreement_uses_the_count_that_fits_the_data(wrong, tmp_path, rng):
+    xyz, word4 = _scene(rng, T=20, P=4)
+    if wrong == "header":
+        path = _build(tmp_path / "h.c3d", xyz, word4, header={"point_count": 9})
+    else:
+        path = _build(tmp_path / "p.c3d", xyz, word4, extra=[("POINT", "USED", 2, (), _ints([9], "intel"))])
+    with pytest.warns(C3DWarning, match="parameters say"):
+        s = read_c3d(path)
+    assert s.n_markers == 4 and s.n_frames == 20
+    _assert_close_nan(s.positions, np.where(word4[..., None] < 0, np.nan, xyz) * 1e-3, F32)
+
+
+def test_unusable_point_rate_or_scale_parameter_falls_back_to_the_header(tmp_path, rng):
+    xyz, word4 = _scene(rng, P=2)
+    path = _build(tmp_path / "rate0.c3d", xyz, word4, rate=0.0, header={"rate": 120.0})
+    with pytest.warns(C3DWarning, match="POINT:RATE is 0.0; using the header's 120.0"):
+        assert read_c3d(path).rate == 120.0
+    path = _build(tmp_path / "scale0.c3d", xyz, word4, scale=0.0, header={"scale": -0.5})
+    with pytest.warns(C3DWarning, match="POINT:SCALE is -?0.0; using the header's -0.5"):
+        s = read_c3d(path)
+    _assert_close_nan(s.positions, np.where(word4[..., None] < 0, np.nan, xyz) * 1e-3, F32)
+
+
 def test_duplicate_parameter_is_read_leniently_keeping_the_first(tmp_path, rng):
     xyz, word4 = _scene(rng, P=2)
     path = _build(tmp_path / "dup_param.c3d", xyz, word4, extra=[("POINT", "DUMMY", 2, (), b"\x01\x00")])
@@ -570,6 +610,8 @@ def test_write_markers_dispatches_and_leaves_no_temporary_file(tmp_path, rng):
 @pytest.mark.parametrize("make,match", [
     (lambda s: s.select([]), "without markers"),
     (lambda s: s.frames(0, 0), "without frames"),
+    (lambda s: MarkerStream(np.full((5, 2, 3), np.nan), labels=s.labels), "every marker is missing"),
+    (lambda s: "not a stream", "expected a MarkerStream"),
 ])
 def test_writer_refuses_empty_streams(make, match, tmp_path, rng):
     with pytest.raises(MarkerDataError, match=match):
@@ -592,6 +634,7 @@ def test_bad_files_raise_an_articap_error_naming_file_and_reason(tmp_path, rng):
         "short.c3d": (good[:300], "shorter than the 512-byte"),
         "magic.c3d": (good[:1] + b"\x51" + good[2:], "not a C3D file"),
         "params_cut.c3d": (good[:512 + 2], "parameter section .* past the end"),
+        "params_half.c3d": (good[:512 + 200], "truncated or corrupt: the data section .* past the end"),
         "params_past_eof.c3d": (bytes([200]) + good[1:], "past the end of the file"),
         "no_data.c3d": (good[:(block - 1) * 512], "data section .* past the end"),
         "processor.c3d": (good[:515] + b"\x07" + good[516:], "processor type 7"),
