@@ -67,6 +67,31 @@ VICON_BRIDGE_MARKERS_MSGDEF = "\n".join([
     _SEP, _POINT,
 ]) + "\n"
 
+# The same message as ROS 1 (ethz-asl/vicon_bridge), as `mcap convert` stores a ROS 1 bag's schema
+VICON_BRIDGE_MARKERS_ROS1 = "vicon_bridge/Markers"
+VICON_BRIDGE_MARKERS_ROS1_MSGDEF = """\
+Header header
+uint32 frame_number # Vicon Frame Number
+vicon_bridge/Marker[] markers # Array of Markers
+================================================================================
+MSG: std_msgs/Header
+uint32 seq
+time stamp
+string frame_id
+================================================================================
+MSG: vicon_bridge/Marker
+string marker_name
+string subject_name
+string segment_name
+geometry_msgs/Point translation
+bool occluded
+================================================================================
+MSG: geometry_msgs/Point
+float64 x
+float64 y
+float64 z
+"""
+
 POINTCLOUD2 = ("sensor_msgs/msg/PointCloud2", "sensor_msgs/PointCloud2")
 
 # schema name -> reader family; older mocap4r2 releases called the package mocap_msgs
@@ -75,3 +100,4 @@ ROS2_MARKER_SCHEMAS = {
     "mocap_msgs/msg/Markers": "mocap4r2",
     VICON_BRIDGE_MARKERS: "vicon_bridge",
 }
+ROS1_MARKER_SCHEMAS = {VICON_BRIDGE_MARKERS_ROS1: "vicon_bridge"}

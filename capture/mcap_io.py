@@ -3,7 +3,8 @@
 Reads
 - ``articap/MarkerChunk`` (articap's own schema, below): exact float64, fast, everything kept.
 - ``mocap4r2_msgs/msg/Markers`` (ROS 2, CDR; metres) and its older name ``mocap_msgs/msg/Markers``.
-- ``vicon_bridge/msg/Markers`` (ROS 2, CDR; millimetres, ``occluded`` markers are gaps).
+- ``vicon_bridge/msg/Markers`` (ROS 2, CDR) and ``vicon_bridge/Markers`` (ROS 1 bags converted to
+  MCAP; capture/_ros1.py): millimetres, ``occluded`` markers are gaps.
 
 Writes ``schema="articap"`` (default, fast, lossless) or ``schema="mocap4r2"`` (ROS tools open it;
 only what a ROS message can hold: visible positions, float64, so exact; filled gaps and residuals
@@ -52,7 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._ros2_schemas import (MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, POINTCLOUD2,
+from ._ros2_schemas import (MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, POINTCLOUD2, ROS1_MARKER_SCHEMAS,
                             ROS2_MARKER_SCHEMAS)
 from . import _cdr_markers as _cdr
 from .atomic import atomic_path
@@ -247,7 +248,8 @@ def _pick_topic(path: Path, schemas, channels, messages, topic: str | None):
 
     def readable(ch) -> bool:
         return ch.message_encoding == ARTICAP_ENCODING or (
-            ch.message_encoding == "cdr" and schema_name(ch) in ROS2_MARKER_SCHEMAS)
+            ch.message_encoding == "cdr" and schema_name(ch) in ROS2_MARKER_SCHEMAS) or (
+            ch.message_encoding == "ros1" and schema_name(ch) in ROS1_MARKER_SCHEMAS)
 
     def listing(chs) -> str:
         return ", ".join(f"{c.topic} ({schema_name(c)})" for c in chs) or "none"
@@ -281,7 +283,8 @@ def _pick_topic(path: Path, schemas, channels, messages, topic: str | None):
         raise CaptureFormatError(f"{path}: unlabelled point cloud ({name}) on {topic}: labelling is not supported")
     if not readable(ch):
         raise CaptureFormatError(f"{path}: topic {topic!r} holds {name} ({ch.message_encoding}); articap reads "
-                                 "articap/MarkerChunk, mocap4r2_msgs/msg/Markers and vicon_bridge/msg/Markers")
+                                 "articap/MarkerChunk, mocap4r2_msgs/msg/Markers and vicon_bridge Markers "
+                                 "(ROS 1 or 2)")
     msgs = [m for c in chs for m in messages.get(c.id, [])]
     if not msgs:
         raise MarkerDataError(f"{path}: topic {topic!r} has no messages")
@@ -410,14 +413,19 @@ def _ros_messages(path: Path, schema, family: str, msgs):
     """Per message: (sec, nanosec, frame_number, raw marker keys, xyz (k, 3) float64 in the file's
     unit, seen (k,) bool). mocap4r2 files with the standard layout use the fast codec."""
     text = schema.data.decode()
-    if family == "mocap4r2" and _cdr.layout_matches(text):
+    if schema.encoding == "ros1msg":
+        from ._ros1 import make_decoder
+
+        decode = make_decoder(schema.name, text)
+    elif family == "mocap4r2" and _cdr.layout_matches(text):
         for m in msgs:
             sec, nsec, fn, keys, xyz = _cdr.decode(m.data)
             yield sec, nsec, fn, keys, xyz, None
         return
-    from mcap_ros2._dynamic import generate_dynamic
+    else:
+        from mcap_ros2._dynamic import generate_dynamic
 
-    decode = generate_dynamic(schema.name, text)[schema.name]
+        decode = generate_dynamic(schema.name, text)[schema.name]
     for m in msgs:
         msg = decode(m.data)
         st = msg.header.stamp
@@ -437,7 +445,7 @@ def _ros_messages(path: Path, schema, family: str, msgs):
 
 
 def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) -> dict:
-    family = ROS2_MARKER_SCHEMAS[schema.name]
+    family = (ROS1_MARKER_SCHEMAS if schema.encoding == "ros1msg" else ROS2_MARKER_SCHEMAS)[schema.name]
     n = len(msgs)
     stamps = np.zeros(n, np.int64)
     logt = np.fromiter((m.log_time for m in msgs), np.int64, n)
@@ -445,7 +453,7 @@ def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) ->
     col_of_raw: dict = {}   # raw marker key -> column
     col_of: dict = {}       # marker key (str, or (subject, name) for vicon_bridge) -> column
     per_cols, per_xyz = [], []  # per message: visible columns (int array), positions (k, 3)
-    scale = 1e-3 if family == "vicon_bridge" else 1.0
+    mm = family == "vicon_bridge"  # millimetres; x / 1000 is the correctly rounded metre value
     for i, (sec, nsec, fn, keys, xyz, seen) in enumerate(_ros_messages(path, schema, family, msgs)):
         stamps[i] = int(sec) * 1_000_000_000 + int(nsec)
         fnum[i] = int(fn)
@@ -466,7 +474,7 @@ def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) ->
         if seen is not None:
             keep &= seen
         per_cols.append(cols[keep])
-        per_xyz.append(xyz[keep] * scale if scale != 1.0 else xyz[keep])
+        per_xyz.append(xyz[keep] / 1000.0 if mm else xyz[keep])
 
     labels = _labels(path, family, list(col_of))
     # timestamps -> rows

@@ -1,4 +1,5 @@
 """MCAP reader/writer: exact round trips (both schemas), ROS message semantics, bad input."""
+import struct
 import time
 
 import numpy as np
@@ -455,3 +456,49 @@ def test_other_mocap4r2_layout_is_read_with_the_generic_decoder(tmp_path):
             for k in range(4)]
     s = read_mcap(ros_file(tmp_path / "old.mcap", "mocap_msgs/msg/Markers", old, msgs))
     assert s.labels == ("M004",) and s.positions[3, 0].tolist() == [1.0, 2.0, 3.0]
+
+
+def ros1_string(s):
+    b = s.encode()
+    return struct.pack("<I", len(b)) + b
+
+
+def ros1_vicon_message(k, markers, quality=False):
+    """ROS 1 serialisation of vicon_bridge/Markers, by hand from the ROS 1 wire format."""
+    out = struct.pack("<III", k, 1_600_000_000, k * 10_000_000) + ros1_string("world")
+    out += struct.pack("<II", 1000 + k, len(markers))
+    for subject, name, xyz, occluded in markers:
+        out += ros1_string(name) + ros1_string(subject) + ros1_string("seg") + struct.pack("<ddd?", *xyz, occluded)
+        if quality:
+            out += struct.pack("<d", 0.5)
+    return out
+
+
+@pytest.mark.parametrize("quality", [False, True])
+def test_vicon_bridge_ros1_bag_converted_to_mcap(tmp_path, quality):
+    from mcap.writer import Writer
+
+    from capture._ros2_schemas import VICON_BRIDGE_MARKERS_ROS1_MSGDEF
+
+    msgdef = VICON_BRIDGE_MARKERS_ROS1_MSGDEF
+    if quality:
+        msgdef = msgdef.replace("bool occluded\n", "bool occluded\nfloat64 quality\n")
+    p = tmp_path / "ros1.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros1")
+        sid = w.register_schema("vicon_bridge/Markers", "ros1msg", msgdef.encode())
+        cid = w.register_channel("/vicon/markers", "ros1", sid)
+        for k in range(6):
+            if k == 3:
+                continue  # a dropped message
+            data = ros1_vicon_message(k, [("box", "top1", (1000.0, -20.5, 3.25 * k), False),
+                                          ("hand", "RTHUMB", (1.0, 2.0, 3.0), k == 4)], quality)
+            t = 1_600_000_000 * 10**9 + k * 10_000_000
+            w.add_message(cid, log_time=t, data=data, publish_time=t)
+        w.finish()
+    s = read_mcap(p)
+    assert s.labels == ("top1", "RTHUMB") and s.rate == 100.0 and s.first_frame == 1000 and s.n_frames == 6
+    assert s.visible.tolist() == [[True, True]] * 3 + [[False, False], [True, False], [True, True]]
+    assert s.positions[5, 0].tolist() == [1.0, -0.0205, 0.01625]  # mm -> m, exact for these values
+    assert s.meta["mcap_schema"] == "vicon_bridge/Markers"
