@@ -44,6 +44,7 @@ key of ``meta`` round-trips unchanged.
 """
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import math
@@ -183,7 +184,7 @@ def _write_mocap4r2(w, stream: MarkerStream, topic: str) -> None:
 # --------------------------------------------------------------------------- reading: container
 def _scan(path: Path, data: bytes):
     """All schemas, channels and messages (grouped by channel id) of an MCAP file, CRCs checked."""
-    from mcap.records import Channel, Chunk, Message, Schema
+    from mcap.records import Channel, Chunk, DataEnd, Message, Schema
     from mcap.stream_reader import StreamReader, breakup_chunk
 
     schemas, channels, messages = {}, {}, {}
@@ -198,8 +199,13 @@ def _scan(path: Path, data: bytes):
 
     reader = StreamReader(io.BytesIO(data), emit_chunks=True, validate_crcs=True,
                           record_size_limit=len(data))
+    in_data = True
     for rec in reader.records:
-        if isinstance(rec, Chunk):
+        if isinstance(rec, DataEnd):
+            in_data = False  # the summary repeats schemas and channels outside the data CRC: skip them
+        elif not in_data:
+            continue
+        elif isinstance(rec, Chunk):
             if rec.compression not in ("", "zstd", "lz4"):
                 raise CaptureFormatError(f"{path}: unsupported MCAP chunk compression {rec.compression!r}")
             if rec.uncompressed_size > _MAX_CHUNK_BYTES:
@@ -368,6 +374,9 @@ def _decode_articap(path: Path, h: dict, msgs) -> dict:
     T, M = h["n_frames"], len(h["labels"])
     if T == 0:
         raise MarkerDataError(f"{path}: zero frames")
+    rows = sum(_HEAD.unpack_from(m.data)[4] for m in msgs if len(m.data) >= _HEAD.size)
+    if rows != T:  # checked before allocating T frames
+        raise CaptureFormatError(f"{path}: articap chunks hold {rows} frames, the channel records {T}")
     pos = np.full((T, M, 3), np.nan)
     vis = np.zeros((T, M), bool)
     filled = np.zeros((T, M), bool)
@@ -425,7 +434,8 @@ def _ros_messages(path: Path, schema, family: str, msgs):
     else:
         from mcap_ros2._dynamic import generate_dynamic
 
-        decode = generate_dynamic(schema.name, text)[schema.name]
+        with contextlib.redirect_stdout(io.StringIO()):  # its msg parser prints on bad schema text
+            decode = generate_dynamic(schema.name, text)[schema.name]
     for m in msgs:
         msg = decode(m.data)
         st = msg.header.stamp

@@ -374,19 +374,21 @@ def test_corrupt_bytes_in_a_chunk_fail_the_crc(tmp_path, rng):
 
 
 def test_fuzzed_files_raise_only_articap_errors(tmp_path):
-    """Seeded byte mutations of both schemas (about two seconds): a stream or an ArticapError, never
-    another exception."""
+    """Seeded byte mutations of both schemas and a ROS 1 file (about two seconds): the original data or
+    an ArticapError naming the file, never another exception nor silently different data."""
     rng = np.random.default_rng(2024)
     seeds = []
     for schema in ("articap", "mocap4r2"):
         p = tmp_path / f"seed_{schema}.mcap"
         write_mcap(random_stream(rng, T=30, M=3), p, schema=schema)
         seeds.append(p.read_bytes())
+    seeds.append(write_ros1_vicon(tmp_path / "seed_ros1.mcap").read_bytes())
+    originals = [read_mcap(tmp_path / f"seed_{k}.mcap") for k in ("articap", "mocap4r2", "ros1")]
     target = tmp_path / "fuzz.mcap"
     deadline = time.perf_counter() + 2.0
     n = errors = 0
     while time.perf_counter() < deadline:
-        data = bytearray(seeds[n % 2])
+        data = bytearray(seeds[n % len(seeds)])
         for _ in range(int(rng.integers(1, 6))):
             kind = rng.integers(3)
             i = int(rng.integers(len(data)))
@@ -398,8 +400,9 @@ def test_fuzzed_files_raise_only_articap_errors(tmp_path):
                 data[i:i] = rng.bytes(int(rng.integers(1, 16)))
         target.write_bytes(bytes(data))
         try:
-            s = read_mcap(target)
-            assert isinstance(s, MarkerStream)
+            s = read_mcap(target)  # a mutation outside the CRC-checked data: the same data
+            o = originals[n % len(seeds)]
+            assert np.array_equal(s.positions, o.positions, equal_nan=True) and s.labels == o.labels
         except ArticapError as exc:
             assert str(target) in str(exc) and "\n" not in str(exc)
             errors += 1
@@ -474,8 +477,7 @@ def ros1_vicon_message(k, markers, quality=False):
     return out
 
 
-@pytest.mark.parametrize("quality", [False, True])
-def test_vicon_bridge_ros1_bag_converted_to_mcap(tmp_path, quality):
+def write_ros1_vicon(p, quality=False):
     from mcap.writer import Writer
 
     from capture._ros2_schemas import VICON_BRIDGE_MARKERS_ROS1_MSGDEF
@@ -483,7 +485,6 @@ def test_vicon_bridge_ros1_bag_converted_to_mcap(tmp_path, quality):
     msgdef = VICON_BRIDGE_MARKERS_ROS1_MSGDEF
     if quality:
         msgdef = msgdef.replace("bool occluded\n", "bool occluded\nfloat64 quality\n")
-    p = tmp_path / "ros1.mcap"
     with open(p, "wb") as f:
         w = Writer(f)
         w.start(profile="ros1")
@@ -497,7 +498,12 @@ def test_vicon_bridge_ros1_bag_converted_to_mcap(tmp_path, quality):
             t = 1_600_000_000 * 10**9 + k * 10_000_000
             w.add_message(cid, log_time=t, data=data, publish_time=t)
         w.finish()
-    s = read_mcap(p)
+    return p
+
+
+@pytest.mark.parametrize("quality", [False, True])
+def test_vicon_bridge_ros1_bag_converted_to_mcap(tmp_path, quality):
+    s = read_mcap(write_ros1_vicon(tmp_path / "ros1.mcap", quality))
     assert s.labels == ("top1", "RTHUMB") and s.rate == 100.0 and s.first_frame == 1000 and s.n_frames == 6
     assert s.visible.tolist() == [[True, True]] * 3 + [[False, False], [True, False], [True, True]]
     assert s.positions[5, 0].tolist() == [1.0, -0.0205, 0.01625]  # mm -> m, exact for these values
