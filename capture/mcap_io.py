@@ -12,9 +12,11 @@ are not written and read back as gaps / no residual).
 
 ROS messages -> frames. One message is one frame. Timestamps are ``header.stamp`` (or the MCAP
 log time when any stamp is zero). The rate is the one articap recorded in the channel metadata,
-else the ``rate`` argument, else 1 / median timestamp step (snapped to a whole Hz when within
-0.1%). Row = round((t - t0) * rate); a dropped message is an all-gap frame, a marker missing from a
-message is a gap there. Two messages on one row must be identical (a repeated message), otherwise it
+else the ``rate`` argument, else estimated: 1 / median timestamp step, refined by the slope of
+frame index against time over the whole file (so clock jitter averages out), snapped to a whole Hz
+when within 0.1%. Row = round((t - t0) * rate), the grid placed through the middle of the jitter;
+``meta["mcap_timestamp_jitter_frames"]`` is the largest distance of a stamp from its row. A dropped
+message is an all-gap frame, a marker missing from a message (or NaN, or occluded) is a gap there. Two messages on one row must be identical (a repeated message), otherwise it
 is an error. ``first_frame`` is the ``frame_number`` of the earliest message.
 
 Marker labels. mocap4r2: ``marker_name`` (``id_type`` USE_NAME or USE_BOTH), else
@@ -276,8 +278,8 @@ def _pick_topic(path: Path, schemas, channels, messages, topic: str | None):
             if clouds:
                 raise CaptureFormatError(f"{path}: unlabelled point cloud ({schema_name(clouds[0])}) on "
                                          f"{clouds[0].topic}: labelling is not supported")
-            raise CaptureFormatError(f"{path}: no marker topic (articap, mocap4r2_msgs/msg/Markers or "
-                                     f"vicon_bridge/msg/Markers); topics: {listing(all_channels)}")
+            raise CaptureFormatError(f"{path}: no marker topic (articap/MarkerChunk, mocap4r2_msgs/msg/Markers "
+                                     f"or vicon_bridge Markers); topics: {listing(all_channels)}")
         topic = cands.pop()
         chs = by_topic[topic]
     names = {schema_name(c) for c in chs}
