@@ -15,39 +15,21 @@ Conventions chosen here:
 - Missing markers: NaN, and also an exact (0, 0, 0) triple, which exporters write for an unseen
   marker and which a real marker never measures exactly. ``meta["zero_points_as_missing"]`` counts
   them.
-- The pickle is loaded with an unpickler that only builds numpy arrays, dtypes and plain Python
-  containers: a pickle can run code, and this is a user file.
+- The pickle is loaded by capture/_safe_pickle.py, which builds numpy arrays itself and refuses
+  everything else: a pickle can run code (or crash numpy), and this is a user file.
 """
 from __future__ import annotations
 
 import os
-import pickle
 from pathlib import Path
 
 import numpy as np
 
+from . import _safe_pickle
 from .errors import CaptureFormatError, MarkerDataError
 from .stream import MarkerStream
 
 ARCTIC_MOCAP_RATE = 30.0
-
-# (module, name) that numpy pickles of arrays and scalars refer to; numpy 1 wrote numpy.core.*
-_ALLOWED = {
-    ("numpy._core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "scalar"),
-    ("numpy._core.numeric", "_frombuffer"), ("numpy", "ndarray"), ("numpy", "dtype"),
-    ("collections", "OrderedDict"), ("builtins", "set"), ("builtins", "frozenset"),
-}
-
-
-class _SafeUnpickler(pickle.Unpickler):
-    def find_class(self, module, name):
-        if module.startswith("numpy.core"):
-            module = "numpy._core" + module[len("numpy.core"):]
-        if (module, name) not in _ALLOWED:
-            raise pickle.UnpicklingError(f"refers to {module}.{name}, which an ARCTIC mocap file never "
-                                         "holds; not loaded (a pickle can run code)")
-        return super().find_class(module, name)
-
 
 def _load_npy(path: Path):
     fmt = np.lib.format
@@ -59,15 +41,15 @@ def _load_npy(path: Path):
                 if reader is None:
                     raise ValueError(f"npy version {version}")
                 shape, _, dtype = reader(f)
-            except ValueError as exc:
-                raise CaptureFormatError(f"{path}: not a .npy file ({' '.join(str(exc).split())})") from None
+            except Exception as exc:  # numpy's header parser raises ValueError, SyntaxError, TokenError...
+                raise CaptureFormatError(f"{path}: not a .npy file ({type(exc).__name__}: "
+                                         f"{' '.join(str(exc).split())})") from None
             if dtype != object:
                 raise CaptureFormatError(f"{path}: holds a plain {dtype} array of shape {shape}, not ARCTIC's "
                                          "pickled dict of entities")
             try:
-                obj = _SafeUnpickler(f).load()
-            except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError,
-                    KeyError, ImportError, MemoryError, OverflowError, UnicodeDecodeError) as exc:
+                obj = _safe_pickle.load(f)
+            except Exception as exc:  # damaged pickles raise all sorts (also from numpy's __setstate__)
                 raise CaptureFormatError(f"{path}: unreadable pickle ({type(exc).__name__}: "
                                          f"{' '.join(str(exc).split())})") from None
     except FileNotFoundError:
@@ -141,7 +123,8 @@ def read_arctic_npy(path: str | os.PathLike, *, rate: float = ARCTIC_MOCAP_RATE)
         raise MarkerDataError(f"{path}: zero markers in entities {names}")
     if len(set(flat)) != len(flat):  # a label shared by two entities: qualify all of them
         flat = [f"{n}:{s}" for n, labels in zip(names, per_labels) for s in labels]
-    pos = np.concatenate([p.astype(np.float64) for p in per_points], axis=1) / 1000.0
+    with np.errstate(invalid="ignore", over="ignore"):  # inf/NaN in the file become gaps below
+        pos = np.concatenate([p.astype(np.float64) for p in per_points], axis=1) / 1000.0
     zero = (pos == 0.0).all(axis=2)
     vis = np.isfinite(pos).all(axis=2) & ~zero
     pos[~vis] = np.nan

@@ -98,3 +98,58 @@ def test_not_npy_plain_array_truncated_and_wrong_extension(tmp_path, rng):
         read_arctic_npy(tmp_path / "g.pkl")
     with pytest.raises(MarkerDataError, match="rate must be a positive"):
         read_arctic_npy(tmp_path / "g.npy", rate=0)
+
+
+def write_npy_numpy1_style(path, obj, protocol):
+    """An object .npy as numpy 1.x wrote it: GLOBAL opcodes naming numpy.core.* (protocol 2 or 3)."""
+    import pickle
+
+    arr = np.empty((), dtype=object)
+    arr[()] = obj
+    body = pickle.dumps(arr, protocol=protocol).replace(b"numpy._core", b"numpy.core")
+    with open(path, "wb") as f:
+        np.lib.format.write_array_header_1_0(f, {"descr": "|O", "fortran_order": False, "shape": ()})
+        f.write(body)
+    return path
+
+
+@pytest.mark.parametrize("protocol", [2, 3])
+def test_numpy1_files_load_without_numpy_running_setstate(tmp_path, rng, protocol):
+    d = arctic_dict(rng)
+    d["subject"]["labels"] = [np.str_(s) for s in d["subject"]["labels"]]       # numpy scalars
+    d["object"]["points"] = np.asfortranarray(d["object"]["points"]).astype(">f8")  # other layouts
+    s = read_arctic_npy(write_npy_numpy1_style(tmp_path / "old.npy", d, protocol))
+    ref = read_arctic_npy(save(tmp_path / "new.npy", arctic_dict(np.random.default_rng(12345))))
+    assert s.labels == ref.labels and type(s.labels[0]) is str
+    assert np.array_equal(s.positions, ref.positions, equal_nan=True)
+
+
+def test_fuzzed_npy_files_raise_only_articap_errors(tmp_path):
+    """Seeded byte mutations (about a second): a stream or an ArticapError, never another exception."""
+    import time
+
+    from capture import ArticapError
+
+    rng = np.random.default_rng(77)
+    seed = save(tmp_path / "seed.npy", arctic_dict(rng, T=10)).read_bytes()
+    target = tmp_path / "fuzz.npy"
+    deadline, n, errors = time.perf_counter() + 1.0, 0, 0
+    while time.perf_counter() < deadline:
+        data = bytearray(seed)
+        for _ in range(int(rng.integers(1, 4))):
+            i = int(rng.integers(len(data)))
+            kind = rng.integers(3)
+            if kind == 0:
+                data[i] = int(rng.integers(256))
+            elif kind == 1:
+                del data[i:i + int(rng.integers(1, 8))]
+            else:
+                data[i:i] = rng.bytes(int(rng.integers(1, 8)))
+        target.write_bytes(bytes(data))
+        try:
+            read_arctic_npy(target)
+        except ArticapError as exc:
+            assert str(target) in str(exc) and "\n" not in str(exc)
+            errors += 1
+        n += 1
+    assert n > 50 and errors > 0
