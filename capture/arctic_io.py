@@ -20,6 +20,7 @@ Conventions chosen here:
 """
 from __future__ import annotations
 
+import numbers
 import os
 from pathlib import Path
 
@@ -101,7 +102,7 @@ def read_arctic_npy(path: str | os.PathLike, *, rate: float = ARCTIC_MOCAP_RATE)
     path = Path(path)
     if path.suffix.lower() != ".npy":
         raise CaptureFormatError(f"{path}: an ARCTIC mocap file ends in .npy, not {path.suffix or '(none)'!r}")
-    if not (isinstance(rate, (int, float)) and np.isfinite(rate) and rate > 0):
+    if not (isinstance(rate, numbers.Real) and np.isfinite(rate) and rate > 0):
         raise MarkerDataError(f"{path}: rate must be a positive number of Hz, got {rate!r}")
     data = _load_npy(path)
     if not isinstance(data, dict):

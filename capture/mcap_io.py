@@ -50,6 +50,7 @@ import contextlib
 import io
 import json
 import math
+import numbers
 import os
 import struct
 from pathlib import Path
@@ -308,7 +309,7 @@ def read_mcap(path: str | os.PathLike, *, topic: str | None = None, rate: float 
             (a file that records its rate must agree with it).
     """
     path = Path(path)
-    if rate is not None and not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
+    if rate is not None and not (isinstance(rate, numbers.Real) and math.isfinite(rate) and rate > 0):
         raise MarkerDataError(f"{path}: rate must be a positive number of Hz, got {rate!r}")
     schemas, channels, messages = _load(path)
     topic, name, ch, msgs = _pick_topic(path, schemas, channels, messages, topic)
@@ -428,8 +429,8 @@ def _ros_messages(path: Path, schema, family: str, msgs):
         from ._ros1 import make_decoder
 
         decode = make_decoder(schema.name, text)
-    elif family == "mocap4r2" and _cdr.layout_matches(text):
-        for m in msgs:
+    elif family == "mocap4r2" and _cdr.layout_matches(text) and all(m.data[1:2] == b"\x01" for m in msgs):
+        for m in msgs:  # little-endian CDR throughout (big-endian ones take the generic decoder)
             sec, nsec, fn, keys, xyz = _cdr.decode(m.data)
             yield sec, nsec, fn, keys, xyz, None
         return

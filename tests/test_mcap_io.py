@@ -508,3 +508,47 @@ def test_vicon_bridge_ros1_bag_converted_to_mcap(tmp_path, quality):
     assert s.visible.tolist() == [[True, True]] * 3 + [[False, False], [True, False], [True, True]]
     assert s.positions[5, 0].tolist() == [1.0, -0.0205, 0.01625]  # mm -> m, exact for these values
     assert s.meta["mcap_schema"] == "vicon_bridge/Markers"
+
+
+def big_endian_markers_cdr(sec, nsec, frame, markers):
+    """A mocap4r2 Markers message in big-endian CDR (encapsulation 0x0000), built by hand."""
+    out = bytearray(b"\x00\x00\x00\x00")
+
+    def align(n):
+        out.extend(b"\0" * ((-(len(out) - 4)) % n))
+
+    def string(s):
+        b = s.encode() + b"\0"
+        align(4)
+        out.extend(struct.pack(">I", len(b)) + b)
+
+    align(4)
+    out.extend(struct.pack(">iI", sec, nsec))
+    string("map")
+    align(4)
+    out.extend(struct.pack(">II", frame, len(markers)))
+    for idx, name, xyz in markers:
+        out.extend(struct.pack(">b", 0))
+        align(4)
+        out.extend(struct.pack(">i", idx))
+        string(name)
+        align(8)
+        out.extend(struct.pack(">3d", *xyz))
+    return bytes(out)
+
+
+def test_big_endian_cdr_is_read_by_the_generic_decoder(tmp_path):
+    from mcap.writer import Writer
+
+    p = tmp_path / "be.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2")
+        sid = w.register_schema(MOCAP4R2_MARKERS, "ros2msg", MOCAP4R2_MARKERS_MSGDEF.encode())
+        cid = w.register_channel("/markers", "cdr", sid)
+        for k in range(4):
+            data = big_endian_markers_cdr(5, k * 10_000_000, k, [(0, "Abc", (1.5, -2.0, 0.25 * k))])
+            w.add_message(cid, log_time=5 * 10**9 + k * 10**7, data=data, publish_time=0)
+        w.finish()
+    s = read_mcap(p, rate=np.int64(100))
+    assert s.labels == ("Abc",) and s.positions[:, 0].tolist() == [[1.5, -2.0, 0.25 * k] for k in range(4)]
