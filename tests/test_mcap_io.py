@@ -552,3 +552,21 @@ def test_big_endian_cdr_is_read_by_the_generic_decoder(tmp_path):
         w.finish()
     s = read_mcap(p, rate=np.int64(100))
     assert s.labels == ("Abc",) and s.positions[:, 0].tolist() == [[1.5, -2.0, 0.25 * k] for k in range(4)]
+
+
+@pytest.mark.parametrize("name", ["Vicon.c3d", "BTS.c3d"])
+def test_real_c3d_through_both_mcap_schemas_and_back(tmp_path, name):
+    """Real Vicon / BTS captures (51 and 22 markers, 1% and 52% gaps): C3D -> MCAP -> C3D exact."""
+    pytest.importorskip("capture.c3d_io", reason="capture.c3d_io (the C3D reader) is not in this tree")
+    from conftest import shared_data
+
+    src = read_markers(shared_data("c3d", name))
+    for schema in ("articap", "mocap4r2"):
+        r = read_markers(write_markers(src, tmp_path / f"{schema}.mcap", schema=schema))
+        assert np.array_equal(r.visible, src.visible) and r.labels == src.labels
+        assert np.array_equal(r.positions[r.visible], src.positions[src.visible])
+        assert r.rate == src.rate and r.first_frame == src.first_frame
+    assert np.array_equal(r.positions, src.positions, equal_nan=True) or src.filled.any()
+    back = read_markers(write_markers(r, tmp_path / "back.c3d"))
+    assert np.array_equal(back.visible, src.visible)
+    np.testing.assert_array_equal(back.positions[back.visible], src.positions[src.visible])
