@@ -3,7 +3,8 @@
 Reads
 - ``articap/MarkerChunk`` (articap's own schema, below): exact float64, fast, everything kept.
 - ``mocap4r2_msgs/msg/Markers`` (ROS 2, CDR; metres) and its older name ``mocap_msgs/msg/Markers``.
-- ``vicon_bridge/msg/Markers`` (ROS 2, CDR; millimetres, ``occluded`` markers are gaps).
+- ``vicon_bridge/msg/Markers`` (ROS 2, CDR) and ``vicon_bridge/Markers`` (ROS 1 bags converted to
+  MCAP; capture/_ros1.py): millimetres, ``occluded`` markers are gaps.
 
 Writes ``schema="articap"`` (default, fast, lossless) or ``schema="mocap4r2"`` (ROS tools open it;
 only what a ROS message can hold: visible positions, float64, so exact; filled gaps and residuals
@@ -11,9 +12,11 @@ are not written and read back as gaps / no residual).
 
 ROS messages -> frames. One message is one frame. Timestamps are ``header.stamp`` (or the MCAP
 log time when any stamp is zero). The rate is the one articap recorded in the channel metadata,
-else the ``rate`` argument, else 1 / median timestamp step (snapped to a whole Hz when within
-0.1%). Row = round((t - t0) * rate); a dropped message is an all-gap frame, a marker missing from a
-message is a gap there. Two messages on one row must be identical (a repeated message), otherwise it
+else the ``rate`` argument, else estimated: 1 / median timestamp step, refined by the slope of
+frame index against time over the whole file (so clock jitter averages out), snapped to a whole Hz
+when within 0.1%. Row = round((t - t0) * rate), the grid placed through the middle of the jitter;
+``meta["mcap_timestamp_jitter_frames"]`` is the largest distance of a stamp from its row. A dropped
+message is an all-gap frame, a marker missing from a message (or NaN, or occluded) is a gap there. Two messages on one row must be identical (a repeated message), otherwise it
 is an error. ``first_frame`` is the ``frame_number`` of the earliest message.
 
 Marker labels. mocap4r2: ``marker_name`` (``id_type`` USE_NAME or USE_BOTH), else
@@ -43,16 +46,18 @@ key of ``meta`` round-trips unchanged.
 """
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import math
+import numbers
 import os
 import struct
 from pathlib import Path
 
 import numpy as np
 
-from ._ros2_schemas import (MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, POINTCLOUD2,
+from ._ros2_schemas import (MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, POINTCLOUD2, ROS1_MARKER_SCHEMAS,
                             ROS2_MARKER_SCHEMAS)
 from . import _cdr_markers as _cdr
 from .atomic import atomic_path
@@ -182,7 +187,7 @@ def _write_mocap4r2(w, stream: MarkerStream, topic: str) -> None:
 # --------------------------------------------------------------------------- reading: container
 def _scan(path: Path, data: bytes):
     """All schemas, channels and messages (grouped by channel id) of an MCAP file, CRCs checked."""
-    from mcap.records import Channel, Chunk, Message, Schema
+    from mcap.records import Channel, Chunk, DataEnd, Message, Schema
     from mcap.stream_reader import StreamReader, breakup_chunk
 
     schemas, channels, messages = {}, {}, {}
@@ -197,8 +202,13 @@ def _scan(path: Path, data: bytes):
 
     reader = StreamReader(io.BytesIO(data), emit_chunks=True, validate_crcs=True,
                           record_size_limit=len(data))
+    in_data = True
     for rec in reader.records:
-        if isinstance(rec, Chunk):
+        if isinstance(rec, DataEnd):
+            in_data = False  # the summary repeats schemas and channels outside the data CRC: skip them
+        elif not in_data:
+            continue
+        elif isinstance(rec, Chunk):
             if rec.compression not in ("", "zstd", "lz4"):
                 raise CaptureFormatError(f"{path}: unsupported MCAP chunk compression {rec.compression!r}")
             if rec.uncompressed_size > _MAX_CHUNK_BYTES:
@@ -247,7 +257,8 @@ def _pick_topic(path: Path, schemas, channels, messages, topic: str | None):
 
     def readable(ch) -> bool:
         return ch.message_encoding == ARTICAP_ENCODING or (
-            ch.message_encoding == "cdr" and schema_name(ch) in ROS2_MARKER_SCHEMAS)
+            ch.message_encoding == "cdr" and schema_name(ch) in ROS2_MARKER_SCHEMAS) or (
+            ch.message_encoding == "ros1" and schema_name(ch) in ROS1_MARKER_SCHEMAS)
 
     def listing(chs) -> str:
         return ", ".join(f"{c.topic} ({schema_name(c)})" for c in chs) or "none"
@@ -268,8 +279,8 @@ def _pick_topic(path: Path, schemas, channels, messages, topic: str | None):
             if clouds:
                 raise CaptureFormatError(f"{path}: unlabelled point cloud ({schema_name(clouds[0])}) on "
                                          f"{clouds[0].topic}: labelling is not supported")
-            raise CaptureFormatError(f"{path}: no marker topic (articap, mocap4r2_msgs/msg/Markers or "
-                                     f"vicon_bridge/msg/Markers); topics: {listing(all_channels)}")
+            raise CaptureFormatError(f"{path}: no marker topic (articap/MarkerChunk, mocap4r2_msgs/msg/Markers "
+                                     f"or vicon_bridge Markers); topics: {listing(all_channels)}")
         topic = cands.pop()
         chs = by_topic[topic]
     names = {schema_name(c) for c in chs}
@@ -281,7 +292,8 @@ def _pick_topic(path: Path, schemas, channels, messages, topic: str | None):
         raise CaptureFormatError(f"{path}: unlabelled point cloud ({name}) on {topic}: labelling is not supported")
     if not readable(ch):
         raise CaptureFormatError(f"{path}: topic {topic!r} holds {name} ({ch.message_encoding}); articap reads "
-                                 "articap/MarkerChunk, mocap4r2_msgs/msg/Markers and vicon_bridge/msg/Markers")
+                                 "articap/MarkerChunk, mocap4r2_msgs/msg/Markers and vicon_bridge Markers "
+                                 "(ROS 1 or 2)")
     msgs = [m for c in chs for m in messages.get(c.id, [])]
     if not msgs:
         raise MarkerDataError(f"{path}: topic {topic!r} has no messages")
@@ -297,7 +309,7 @@ def read_mcap(path: str | os.PathLike, *, topic: str | None = None, rate: float 
             (a file that records its rate must agree with it).
     """
     path = Path(path)
-    if rate is not None and not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
+    if rate is not None and not (isinstance(rate, numbers.Real) and math.isfinite(rate) and rate > 0):
         raise MarkerDataError(f"{path}: rate must be a positive number of Hz, got {rate!r}")
     schemas, channels, messages = _load(path)
     topic, name, ch, msgs = _pick_topic(path, schemas, channels, messages, topic)
@@ -365,6 +377,9 @@ def _decode_articap(path: Path, h: dict, msgs) -> dict:
     T, M = h["n_frames"], len(h["labels"])
     if T == 0:
         raise MarkerDataError(f"{path}: zero frames")
+    rows = sum(_HEAD.unpack_from(m.data)[4] for m in msgs if len(m.data) >= _HEAD.size)
+    if rows != T:  # checked before allocating T frames
+        raise CaptureFormatError(f"{path}: articap chunks hold {rows} frames, the channel records {T}")
     pos = np.full((T, M, 3), np.nan)
     vis = np.zeros((T, M), bool)
     filled = np.zeros((T, M), bool)
@@ -410,14 +425,20 @@ def _ros_messages(path: Path, schema, family: str, msgs):
     """Per message: (sec, nanosec, frame_number, raw marker keys, xyz (k, 3) float64 in the file's
     unit, seen (k,) bool). mocap4r2 files with the standard layout use the fast codec."""
     text = schema.data.decode()
-    if family == "mocap4r2" and _cdr.layout_matches(text):
-        for m in msgs:
+    if schema.encoding == "ros1msg":
+        from ._ros1 import make_decoder
+
+        decode = make_decoder(schema.name, text)
+    elif family == "mocap4r2" and _cdr.layout_matches(text) and all(m.data[1:2] == b"\x01" for m in msgs):
+        for m in msgs:  # little-endian CDR throughout (big-endian ones take the generic decoder)
             sec, nsec, fn, keys, xyz = _cdr.decode(m.data)
             yield sec, nsec, fn, keys, xyz, None
         return
-    from mcap_ros2._dynamic import generate_dynamic
+    else:
+        from mcap_ros2._dynamic import generate_dynamic
 
-    decode = generate_dynamic(schema.name, text)[schema.name]
+        with contextlib.redirect_stdout(io.StringIO()):  # its msg parser prints on bad schema text
+            decode = generate_dynamic(schema.name, text)[schema.name]
     for m in msgs:
         msg = decode(m.data)
         st = msg.header.stamp
@@ -437,7 +458,7 @@ def _ros_messages(path: Path, schema, family: str, msgs):
 
 
 def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) -> dict:
-    family = ROS2_MARKER_SCHEMAS[schema.name]
+    family = (ROS1_MARKER_SCHEMAS if schema.encoding == "ros1msg" else ROS2_MARKER_SCHEMAS)[schema.name]
     n = len(msgs)
     stamps = np.zeros(n, np.int64)
     logt = np.fromiter((m.log_time for m in msgs), np.int64, n)
@@ -445,7 +466,7 @@ def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) ->
     col_of_raw: dict = {}   # raw marker key -> column
     col_of: dict = {}       # marker key (str, or (subject, name) for vicon_bridge) -> column
     per_cols, per_xyz = [], []  # per message: visible columns (int array), positions (k, 3)
-    scale = 1e-3 if family == "vicon_bridge" else 1.0
+    mm = family == "vicon_bridge"  # millimetres; x / 1000 is the correctly rounded metre value
     for i, (sec, nsec, fn, keys, xyz, seen) in enumerate(_ros_messages(path, schema, family, msgs)):
         stamps[i] = int(sec) * 1_000_000_000 + int(nsec)
         fnum[i] = int(fn)
@@ -466,7 +487,7 @@ def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) ->
         if seen is not None:
             keep &= seen
         per_cols.append(cols[keep])
-        per_xyz.append(xyz[keep] * scale if scale != 1.0 else xyz[keep])
+        per_xyz.append(xyz[keep] / 1000.0 if mm else xyz[keep])
 
     labels = _labels(path, family, list(col_of))
     # timestamps -> rows

@@ -1,4 +1,5 @@
 """MCAP reader/writer: exact round trips (both schemas), ROS message semantics, bad input."""
+import struct
 import time
 
 import numpy as np
@@ -373,19 +374,21 @@ def test_corrupt_bytes_in_a_chunk_fail_the_crc(tmp_path, rng):
 
 
 def test_fuzzed_files_raise_only_articap_errors(tmp_path):
-    """Seeded byte mutations of both schemas (about two seconds): a stream or an ArticapError, never
-    another exception."""
+    """Seeded byte mutations of both schemas and a ROS 1 file (about two seconds): the original data or
+    an ArticapError naming the file, never another exception nor silently different data."""
     rng = np.random.default_rng(2024)
     seeds = []
     for schema in ("articap", "mocap4r2"):
         p = tmp_path / f"seed_{schema}.mcap"
         write_mcap(random_stream(rng, T=30, M=3), p, schema=schema)
         seeds.append(p.read_bytes())
+    seeds.append(write_ros1_vicon(tmp_path / "seed_ros1.mcap").read_bytes())
+    originals = [read_mcap(tmp_path / f"seed_{k}.mcap") for k in ("articap", "mocap4r2", "ros1")]
     target = tmp_path / "fuzz.mcap"
     deadline = time.perf_counter() + 2.0
     n = errors = 0
     while time.perf_counter() < deadline:
-        data = bytearray(seeds[n % 2])
+        data = bytearray(seeds[n % len(seeds)])
         for _ in range(int(rng.integers(1, 6))):
             kind = rng.integers(3)
             i = int(rng.integers(len(data)))
@@ -397,8 +400,9 @@ def test_fuzzed_files_raise_only_articap_errors(tmp_path):
                 data[i:i] = rng.bytes(int(rng.integers(1, 16)))
         target.write_bytes(bytes(data))
         try:
-            s = read_mcap(target)
-            assert isinstance(s, MarkerStream)
+            s = read_mcap(target)  # a mutation outside the CRC-checked data: the same data
+            o = originals[n % len(seeds)]
+            assert np.array_equal(s.positions, o.positions, equal_nan=True) and s.labels == o.labels
         except ArticapError as exc:
             assert str(target) in str(exc) and "\n" not in str(exc)
             errors += 1
@@ -455,3 +459,114 @@ def test_other_mocap4r2_layout_is_read_with_the_generic_decoder(tmp_path):
             for k in range(4)]
     s = read_mcap(ros_file(tmp_path / "old.mcap", "mocap_msgs/msg/Markers", old, msgs))
     assert s.labels == ("M004",) and s.positions[3, 0].tolist() == [1.0, 2.0, 3.0]
+
+
+def ros1_string(s):
+    b = s.encode()
+    return struct.pack("<I", len(b)) + b
+
+
+def ros1_vicon_message(k, markers, quality=False):
+    """ROS 1 serialisation of vicon_bridge/Markers, by hand from the ROS 1 wire format."""
+    out = struct.pack("<III", k, 1_600_000_000, k * 10_000_000) + ros1_string("world")
+    out += struct.pack("<II", 1000 + k, len(markers))
+    for subject, name, xyz, occluded in markers:
+        out += ros1_string(name) + ros1_string(subject) + ros1_string("seg") + struct.pack("<ddd?", *xyz, occluded)
+        if quality:
+            out += struct.pack("<d", 0.5)
+    return out
+
+
+def write_ros1_vicon(p, quality=False):
+    from mcap.writer import Writer
+
+    from capture._ros2_schemas import VICON_BRIDGE_MARKERS_ROS1_MSGDEF
+
+    msgdef = VICON_BRIDGE_MARKERS_ROS1_MSGDEF
+    if quality:
+        msgdef = msgdef.replace("bool occluded\n", "bool occluded\nfloat64 quality\n")
+    with open(p, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros1")
+        sid = w.register_schema("vicon_bridge/Markers", "ros1msg", msgdef.encode())
+        cid = w.register_channel("/vicon/markers", "ros1", sid)
+        for k in range(6):
+            if k == 3:
+                continue  # a dropped message
+            data = ros1_vicon_message(k, [("box", "top1", (1000.0, -20.5, 3.25 * k), False),
+                                          ("hand", "RTHUMB", (1.0, 2.0, 3.0), k == 4)], quality)
+            t = 1_600_000_000 * 10**9 + k * 10_000_000
+            w.add_message(cid, log_time=t, data=data, publish_time=t)
+        w.finish()
+    return p
+
+
+@pytest.mark.parametrize("quality", [False, True])
+def test_vicon_bridge_ros1_bag_converted_to_mcap(tmp_path, quality):
+    s = read_mcap(write_ros1_vicon(tmp_path / "ros1.mcap", quality))
+    assert s.labels == ("top1", "RTHUMB") and s.rate == 100.0 and s.first_frame == 1000 and s.n_frames == 6
+    assert s.visible.tolist() == [[True, True]] * 3 + [[False, False], [True, False], [True, True]]
+    assert s.positions[5, 0].tolist() == [1.0, -0.0205, 0.01625]  # mm -> m, exact for these values
+    assert s.meta["mcap_schema"] == "vicon_bridge/Markers"
+
+
+def big_endian_markers_cdr(sec, nsec, frame, markers):
+    """A mocap4r2 Markers message in big-endian CDR (encapsulation 0x0000), built by hand."""
+    out = bytearray(b"\x00\x00\x00\x00")
+
+    def align(n):
+        out.extend(b"\0" * ((-(len(out) - 4)) % n))
+
+    def string(s):
+        b = s.encode() + b"\0"
+        align(4)
+        out.extend(struct.pack(">I", len(b)) + b)
+
+    align(4)
+    out.extend(struct.pack(">iI", sec, nsec))
+    string("map")
+    align(4)
+    out.extend(struct.pack(">II", frame, len(markers)))
+    for idx, name, xyz in markers:
+        out.extend(struct.pack(">b", 0))
+        align(4)
+        out.extend(struct.pack(">i", idx))
+        string(name)
+        align(8)
+        out.extend(struct.pack(">3d", *xyz))
+    return bytes(out)
+
+
+def test_big_endian_cdr_is_read_by_the_generic_decoder(tmp_path):
+    from mcap.writer import Writer
+
+    p = tmp_path / "be.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2")
+        sid = w.register_schema(MOCAP4R2_MARKERS, "ros2msg", MOCAP4R2_MARKERS_MSGDEF.encode())
+        cid = w.register_channel("/markers", "cdr", sid)
+        for k in range(4):
+            data = big_endian_markers_cdr(5, k * 10_000_000, k, [(0, "Abc", (1.5, -2.0, 0.25 * k))])
+            w.add_message(cid, log_time=5 * 10**9 + k * 10**7, data=data, publish_time=0)
+        w.finish()
+    s = read_mcap(p, rate=np.int64(100))
+    assert s.labels == ("Abc",) and s.positions[:, 0].tolist() == [[1.5, -2.0, 0.25 * k] for k in range(4)]
+
+
+@pytest.mark.parametrize("name", ["Vicon.c3d", "BTS.c3d"])
+def test_real_c3d_through_both_mcap_schemas_and_back(tmp_path, name):
+    """Real Vicon / BTS captures (51 and 22 markers, 1% and 52% gaps): C3D -> MCAP -> C3D exact."""
+    pytest.importorskip("capture.c3d_io", reason="capture.c3d_io (the C3D reader) is not in this tree")
+    from conftest import shared_data
+
+    src = read_markers(shared_data("c3d", name))
+    for schema in ("articap", "mocap4r2"):
+        r = read_markers(write_markers(src, tmp_path / f"{schema}.mcap", schema=schema))
+        assert np.array_equal(r.visible, src.visible) and r.labels == src.labels
+        assert np.array_equal(r.positions[r.visible], src.positions[src.visible])
+        assert r.rate == src.rate and r.first_frame == src.first_frame
+    assert np.array_equal(r.positions, src.positions, equal_nan=True) or src.filled.any()
+    back = read_markers(write_markers(r, tmp_path / "back.c3d"))
+    assert np.array_equal(back.visible, src.visible)
+    np.testing.assert_array_equal(back.positions[back.visible], src.positions[src.visible])
