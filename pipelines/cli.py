@@ -42,6 +42,10 @@ def main(argv: list[str] | None = None) -> int:
     except ArticapError as e:
         print(f"articap {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into `head` and closed early: not an error of ours
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print("articap: interrupted", file=sys.stderr)
         return 130
