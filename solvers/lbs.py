@@ -147,3 +147,208 @@ def forward(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None = None,
     if single:
         return LBSOutput(verts[0], joints[0], G[0])
     return LBSOutput(verts, joints, G)
+
+
+# --------------------------------------------------------------------------------------------------
+# Points with analytic derivatives (for marker fitting)
+# --------------------------------------------------------------------------------------------------
+
+def so3_left_jacobian(rotvec: np.ndarray) -> np.ndarray:
+    """Left Jacobian of SO(3) at rotvec: d exp(theta) = [J_l(theta) d theta]x exp(theta).
+
+    rotvec : (..., 3) float, radians -> (..., 3, 3)
+    J_l = I + (1 - cos t) / t^2 K + (t - sin t) / t^3 K^2 with K = [theta]x (series below 1e-4 rad).
+    """
+    rotvec = np.asarray(rotvec, dtype=np.float64)
+    t = np.linalg.norm(rotvec, axis=-1)[..., None, None]
+    K = _cross_matrix(rotvec)
+    small = t < 1e-4
+    safe = np.where(small, 1.0, t)
+    a = np.where(small, 0.5 - t**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    b = np.where(small, 1.0 / 6.0 - t**2 / 120.0, (safe - np.sin(safe)) / safe**3)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def _cross_matrix(v: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (..., 3, 3) with _cross_matrix(a) @ b == cross(a, b)."""
+    z = np.zeros(v.shape[:-1])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack([z, -w, y, w, z, -x, -y, x, z], axis=-1).reshape(v.shape[:-1] + (3, 3))
+
+
+def _descendants(parents: np.ndarray) -> np.ndarray:
+    """(J, J) float: D[k, j] = 1 when joint j is k or one of its descendants."""
+    J = len(parents)
+    D = np.eye(J)
+    for j in range(1, J):  # parents[j] < j: the parent's row already holds its ancestors' marks
+        D[:, j] = np.maximum(D[:, j], D[:, parents[j]])
+    return D
+
+
+def _prepare(model: LBSModel, pose, shape, trans):
+    pose = np.atleast_2d(np.asarray(pose, dtype=np.float64))
+    T, J = pose.shape[0], model.n_joints
+    if pose.shape[1] != 3 * J:
+        raise ModelError(f"model {model.name}: pose has {pose.shape[1]} numbers, expected {3 * J} (axis-angle per joint)")
+    theta = (pose + model.pose_mean).reshape(T, J, 3)
+    R = axis_angle_to_matrix(theta)
+    v_shaped, rest_joints = shaped_rest(model, shape)
+    rest_joints = np.broadcast_to(rest_joints, (T, J, 3))
+    G_R = np.zeros((T, J, 3, 3))
+    G_t = np.zeros((T, J, 3))
+    G_R[:, 0] = R[:, 0]
+    G_t[:, 0] = rest_joints[:, 0]
+    for j in range(1, J):
+        p = model.parents[j]
+        G_R[:, j] = G_R[:, p] @ R[:, j]
+        G_t[:, j] = np.einsum("tab,tb->ta", G_R[:, p], rest_joints[:, j] - rest_joints[:, p]) + G_t[:, p]
+    if trans is None:
+        offset = np.zeros((T, 3))
+    else:
+        offset = np.broadcast_to(np.asarray(trans, dtype=np.float64).reshape(-1, 3), (T, 3))
+    return pose, theta, R, v_shaped, rest_joints, G_R, G_t, offset
+
+
+def _skin(model: LBSModel, pose, shape, trans, base, weights, point_shapedirs, point_posedirs,
+          jacobian: bool, shape_jacobian: bool):
+    """Skin N rest points; see forward_points. base (N, 3) rest points at shape 0 (shape added here
+    through point_shapedirs (N, 3, S) when given), point_posedirs (N, 3, P) or None."""
+    pose, theta, R, v_shaped, rest_joints, G_R, G_t, offset = _prepare(model, pose, shape, trans)
+    T, J = theta.shape[:2]
+    S = model.n_shape
+    beta = np.zeros((1, S)) if shape is None else np.atleast_2d(np.asarray(shape, dtype=np.float64))
+    beta = np.pad(beta, ((0, 0), (0, S - beta.shape[1])))
+    pts = np.broadcast_to(base, (T,) + base.shape).copy()  # (T, N, 3)
+    if point_shapedirs is not None:
+        pts = pts + np.einsum("ncs,ts->tnc", point_shapedirs, beta)
+    if point_posedirs is not None and point_posedirs.shape[2]:
+        feat = (R[:, 1:] - np.eye(3)).reshape(T, -1)
+        pts = pts + np.einsum("ncp,tp->tnc", point_posedirs, feat)
+    A_t = G_t - np.einsum("tjab,tjb->tja", G_R, rest_joints)
+    # per-joint transformed copies of each point, weighted: (T, N, J, 3)
+    per_joint = weights[None, :, :, None] * (np.einsum("tjab,tnb->tnja", G_R, pts) + A_t[:, None])
+    points = per_joint.sum(axis=2) + offset[:, None]
+    if not jacobian and not shape_jacobian:
+        return (points,)
+    out = [points]
+    W_R = np.einsum("nj,tjab->tnab", weights, G_R)  # blended rotation of each point
+    if jacobian:
+        N = base.shape[0]
+        # world rotation axes of each joint's increments: G_R[parent] J_l(theta) e_a  (T, J, 3(a), 3)
+        G_Rp = np.concatenate([np.broadcast_to(np.eye(3), (T, 1, 3, 3)), G_R[:, model.parents[1:]]], axis=1)
+        omega = np.swapaxes(G_Rp @ so3_left_jacobian(theta), -1, -2)  # row a = world axis of theta_a
+        D = _descendants(model.parents)
+        sub = np.einsum("kj,tnjc->tnkc", D, per_joint)  # sum over the subtree of k of w_j x_j
+        wsub = weights @ D.T  # (N, J): weight carried by the subtree of k
+        lever = sub - wsub[None, :, :, None] * G_t[:, None]  # (T, N, J, 3)
+        d_pose = np.cross(omega[:, None], lever[:, :, :, None, :])  # (T, N, J, 3(a), 3(c))
+        if point_posedirs is not None and point_posedirs.shape[2]:
+            # d R_k / d theta_a = [J_l e_a]x R_k (local axes) drives the correctives of joints 1..J-1
+            local = np.swapaxes(so3_left_jacobian(theta[:, 1:]), -1, -2)  # (T, J-1, 3(a), 3)
+            dR = np.einsum("tkaij,tkjl->tkail", _cross_matrix(local), R[:, 1:])  # (T, J-1, 3(a), 3, 3)
+            dpts = np.einsum("nckq,tkaq->tnkac", point_posedirs.reshape(N, 3, J - 1, 9),
+                             dR.reshape(T, J - 1, 3, 9))  # rest-frame motion (T, N, J-1, 3(a), 3)
+            d_pose[:, :, 1:] += np.einsum("tncb,tnkab->tnkac", W_R, dpts)
+        d_pose = np.moveaxis(d_pose, -1, 2).reshape(T, N, 3, 3 * J)
+        d_trans = np.broadcast_to(np.eye(3), (T, N, 3, 3))
+        out.append(np.concatenate([d_pose, d_trans], axis=-1))
+    if shape_jacobian:
+        out.append(_shape_jacobian(model, G_R, weights, point_shapedirs))
+    return tuple(out)
+
+
+def _shape_jacobian(model: LBSModel, G_R, weights, point_shapedirs):
+    """d points / d shape (T, N, 3, S): for a fixed pose the skinned points are affine in shape.
+
+    A_t_j = G_t_j - G_R_j J_j and G_t_j = G_t_parent + G_R_parent (J_j - J_parent) are linear in the
+    rest joints J = J_regressor (v_template + shapedirs beta)."""
+    T, J = G_R.shape[:2]
+    dJ = np.einsum("jv,vcs->jcs", model.J_regressor, model.shapedirs)  # (J, 3, S)
+    dGt = np.zeros((T, J, 3, dJ.shape[2]))
+    dGt[:, 0] = dJ[0]
+    for j in range(1, J):
+        p = model.parents[j]
+        dGt[:, j] = dGt[:, p] + np.einsum("tab,bs->tas", G_R[:, p], dJ[j] - dJ[p])
+    dAt = dGt - np.einsum("tjab,jbs->tjas", G_R, dJ)
+    out = np.einsum("nj,tjas->tnas", weights, dAt)
+    if point_shapedirs is not None:
+        W_R = np.einsum("nj,tjab->tnab", weights, G_R)
+        out = out + np.einsum("tnab,nbs->tnas", W_R, point_shapedirs)
+    return out
+
+
+def forward_points(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None, trans: np.ndarray | None,
+                   rest_points: np.ndarray, point_weights: np.ndarray, *, point_shapedirs: np.ndarray | None = None,
+                   jacobian: bool = False, shape_jacobian: bool = False):
+    """Skin arbitrary rest points (e.g. markers: a rest vertex plus an offset along its normal).
+
+    pose          : (T, 3 J) or (3 J,) float, axis-angle radians (pose_mean added as in `forward`)
+    shape         : (S,) or (T, S) float or None; moves the joints (and the points via point_shapedirs)
+    trans         : (T, 3) or (3,) float, metres, or None
+    rest_points   : (N, 3) float, metres, in the rest frame at shape 0 (no pose correctives applied)
+    point_weights : (N, J) float, skinning weights of each point (rows should sum to 1)
+    point_shapedirs : (N, 3, S) float or None, how each rest point moves per shape coefficient
+    returns points (T, N, 3); with jacobian=True also d points / d [pose, trans] (T, N, 3, 3 J + 3);
+    with shape_jacobian=True also d points / d shape (T, N, 3, S), in that order.
+
+    The pose derivative is exact: the derivative of Rodrigues' formula, d R / d theta_a =
+    [J_l(theta) e_a]x R with J_l the left Jacobian of SO(3), taken with respect to the axis-angle
+    numbers themselves (pose_mean included in theta), not a tangent-space increment.
+    """
+    rest_points = np.asarray(rest_points, dtype=np.float64)
+    point_weights = np.asarray(point_weights, dtype=np.float64)
+    N = rest_points.shape[0] if rest_points.ndim == 2 else -1
+    if rest_points.ndim != 2 or rest_points.shape[1] != 3:
+        raise ModelError(f"model {model.name}: rest_points has shape {rest_points.shape}, expected (N, 3)")
+    if point_weights.shape != (N, model.n_joints):
+        raise ModelError(f"model {model.name}: point_weights has shape {point_weights.shape}, expected {(N, model.n_joints)}")
+    if point_shapedirs is not None:
+        point_shapedirs = np.asarray(point_shapedirs, dtype=np.float64)
+        if point_shapedirs.shape != (N, 3, model.n_shape):
+            raise ModelError(f"model {model.name}: point_shapedirs has shape {point_shapedirs.shape}, "
+                             f"expected {(N, 3, model.n_shape)}")
+    single = np.ndim(pose) == 1
+    out = _skin(model, pose, shape, trans, rest_points, point_weights, point_shapedirs, None,
+                jacobian, shape_jacobian)
+    if single:
+        out = tuple(o[0] for o in out)
+    return out[0] if len(out) == 1 else out
+
+
+def forward_with_jacobian(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None, trans: np.ndarray | None,
+                          vertex_ids: np.ndarray, *, shape_jacobian: bool = False):
+    """Posed positions of some vertices and their exact derivatives (pose correctives included).
+
+    pose : (T, 3 J) or (3 J,) ; shape : (S,) or (T, S) or None ; trans : (T, 3) or (3,) or None
+    vertex_ids : (N,) int
+    returns points (T, N, 3) metres, d points / d [pose (3 J), trans (3)] (T, N, 3, 3 J + 3) and, with
+    shape_jacobian=True, d points / d shape (T, N, 3, S). Same numbers as forward(...).vertices[:, ids].
+    """
+    ids = np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
+    if ids.size and (ids.min() < 0 or ids.max() >= model.n_vertices):
+        raise ModelError(f"model {model.name}: vertex ids must lie in [0, {model.n_vertices}), got {ids.min()}..{ids.max()}")
+    single = np.ndim(pose) == 1
+    out = _skin(model, pose, shape, trans, model.v_template[ids], model.weights[ids], model.shapedirs[ids],
+                model.posedirs[ids], True, shape_jacobian)
+    if single:
+        out = tuple(o[0] for o in out)
+    return out
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals.
+
+    vertices : (V, 3) or (T, V, 3) float ; faces : (F, 3) int, counter-clockwise seen from outside
+    returns unit normals, the same shape as vertices
+    """
+    from scipy.sparse import csr_matrix
+
+    v = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    V, F = v.shape[-2], faces.shape[0]
+    tri = v[..., faces, :]  # (..., F, 3, 3)
+    fn = np.cross(tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :])  # (..., F, 3)
+    incidence = csr_matrix((np.ones(3 * F), (faces.ravel(), np.repeat(np.arange(F), 3))), shape=(V, F))
+    flat = np.moveaxis(fn, -2, 0).reshape(F, -1)
+    n = np.moveaxis((incidence @ flat).reshape((V,) + fn.shape[:-2] + (3,)), 0, -2)
+    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-20)
