@@ -1,0 +1,313 @@
+"""Loaders for licensed body/hand model files: MANO .pkl (as distributed or "cleaned"), MANO .npz,
+SMPL-X .npz, into `LBSModel` arrays.
+
+The MANO .pkl as distributed is a Python 2 pickle (read with encoding latin1) of a dict whose
+`shapedirs` (and sometimes other arrays) are chumpy `Ch` objects and whose `J_regressor` is a scipy
+sparse matrix. chumpy is not needed: a restricted unpickler maps every chumpy class to a stand-in that
+keeps the pickled state (a `Ch` stores its value as `x`) and maps scipy's sparse matrices to a stand-in
+that keeps `data`, `indices`, `indptr` and the shape; both become plain ndarrays. Only numpy, these
+stand-ins and a few builtins may be referenced: a model file cannot run code.
+
+Two known pitfalls are handled:
+
+* `flat_hand_mean`: MANO poses are often stored relative to the mean hand `hands_mean` (smplx's default
+  flat_hand_mean=False, and ARCTIC's data). With flat_hand_mean=False the model's pose_mean is
+  [0, 0, 0, hands_mean]; with True it is zero, so a zero pose is the flat template hand.
+* the left-hand shape basis: the distributed MANO_LEFT.pkl carries the right hand's `shapedirs`
+  unchanged although its template is mirrored (x -> -x), so the same betas give different left and
+  right shapes (smplx issue 48, ARCTIC issue 50). The fix, as ARCTIC's and InterHand2.6M's code apply
+  it, negates the x rows: shapedirs[:, 0, :] *= -1. `fix_left_shapedirs=None` (default) applies it
+  when the file holds a left hand whose shapedirs are not already mirrored: if a right-hand file lies
+  beside it (MANO_RIGHT.pkl / .npz) the two are compared as ARCTIC does (fix when the x rows agree),
+  otherwise the fix is applied. True forces it, False leaves the file's basis untouched (to replay
+  data fitted with the unfixed left basis).
+"""
+from __future__ import annotations
+
+import io
+import pickle
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from capture.errors import ModelError
+
+from .lbs import LBSModel
+
+MANO_URL = "https://mano.is.tue.mpg.de"
+SMPLX_URL = "https://smpl-x.is.tue.mpg.de"
+# fingertip vertices of MANO (both sides), order thumb, index, middle, ring, pinky (as smplx's vertex_ids)
+MANO_TIP_VERTICES = np.array([744, 320, 443, 554, 671])
+
+
+def _where_to_get(path: Path) -> str:
+    name = path.name.lower()
+    if "smplx" in name or "smpl-x" in name or "smpl_x" in name:
+        return (f"the SMPL-X model is licensed: download it from {SMPLX_URL} and point articap at it with "
+                "--model PATH")
+    return (f"the MANO model is licensed: download it from {MANO_URL} and point articap at it with "
+            'subject.json {"model": {"left": ..., "right": ...}} or --model PATH')
+
+
+def _fail(path: Path, what: str) -> ModelError:
+    return ModelError(f"{path}: {what}; {_where_to_get(path)}")
+
+
+# --------------------------------------------------------------------------------------------------
+# restricted unpickling of chumpy / scipy objects
+# --------------------------------------------------------------------------------------------------
+
+class _ChumpyStandIn:
+    """Takes the place of any chumpy class while unpickling; keeps the pickled state."""
+
+    state: dict = {}
+    args: tuple = ()
+
+    def __new__(cls, *args, **kwargs):
+        obj = object.__new__(cls)
+        obj.state = {}
+        obj.args = args
+        return obj
+
+    def __setstate__(self, state):
+        self.state = state if isinstance(state, dict) else {"x": state}
+
+    def to_array(self, key: str) -> np.ndarray:
+        for name in ("x", "r", "a"):  # Ch keeps its value in x; simple wrappers in a
+            if name in self.state:
+                value = self.state[name]
+                return _to_array(value, key)
+        if self.args:
+            return _to_array(self.args[0], key)
+        raise ValueError(f"{key} is a chumpy expression without a stored value")
+
+
+class _SparseStandIn:
+    """Takes the place of scipy.sparse csc/csr/coo matrices; becomes a dense ndarray."""
+
+    kind = "csc"
+    state: dict = {}
+
+    def __new__(cls, *args, **kwargs):
+        obj = object.__new__(cls)
+        obj.state = {}
+        return obj
+
+    def __setstate__(self, state):
+        self.state = dict(state)
+
+    def to_array(self, key: str) -> np.ndarray:
+        s = self.state
+        shape = tuple(int(n) for n in s.get("_shape", s.get("shape")))
+        data = np.asarray(s["data"], dtype=np.float64)
+        if self.kind == "coo":
+            out = np.zeros(shape)
+            np.add.at(out, (np.asarray(s["row"]), np.asarray(s["col"])), data)
+            return out
+        indices, indptr = np.asarray(s["indices"]), np.asarray(s["indptr"])
+        out = np.zeros(shape)
+        major = np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
+        if self.kind == "csc":
+            np.add.at(out, (indices, major), data)
+        else:
+            np.add.at(out, (major, indices), data)
+        return out
+
+
+def _sparse_class(kind: str):
+    return type(f"_Sparse_{kind}", (_SparseStandIn,), {"kind": kind})
+
+
+_BUILTINS = {"set", "frozenset", "object", "list", "dict", "tuple", "slice", "complex", "int", "float",
+             "bytearray", "bytes", "str", "bool", "range"}
+
+
+class _ModelUnpickler(pickle.Unpickler):
+    def find_class(self, module, name):
+        root = module.split(".")[0]
+        if root == "chumpy":
+            return _ChumpyStandIn
+        if module.startswith("scipy.sparse"):
+            for kind in ("csc", "csr", "coo"):
+                if name == f"{kind}_matrix" or name == f"{kind}_array":
+                    return _sparse_class(kind)
+            raise pickle.UnpicklingError(f"unsupported scipy object {module}.{name}")
+        if root == "numpy":
+            module = module.replace("numpy.core", "numpy._core", 1) if module.startswith("numpy.core") else module
+            if name in ("_reconstruct", "scalar", "dtype", "ndarray", "_frombuffer", "frombuffer") \
+                    or module == "numpy" and name in ("dtype", "ndarray", "float64", "float32", "int64", "int32", "uint32"):
+                return super().find_class(module, name)
+        if module in ("copy_reg", "copyreg") and name == "_reconstructor":
+            return super().find_class("copyreg", name)
+        if module in ("__builtin__", "builtins") and name in _BUILTINS:
+            return super().find_class("builtins", name)
+        if module == "collections" and name == "OrderedDict":
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f"refusing to load {module}.{name} from a model file")
+
+
+def _to_array(value, key: str) -> np.ndarray:
+    if isinstance(value, (_ChumpyStandIn, _SparseStandIn)):
+        return value.to_array(key)
+    if hasattr(value, "toarray"):  # a real scipy sparse matrix (cleaned pickles written today)
+        return np.asarray(value.toarray())
+    return np.asarray(value)
+
+
+def _read_pickle(path: Path) -> dict:
+    data = path.read_bytes()
+    try:
+        obj = _ModelUnpickler(io.BytesIO(data), encoding="latin1").load()
+    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, ImportError,
+            IndexError, KeyError, OverflowError, MemoryError) as exc:
+        raise _fail(path, f"unreadable model pickle ({exc})") from None
+    if not isinstance(obj, dict):
+        raise _fail(path, f"expected a pickled dict of model arrays, found {type(obj).__name__}")
+    return {str(k): v for k, v in obj.items()}
+
+
+def _read_npz(path: Path) -> dict:
+    """Arrays of an .npz; object arrays (SMPL-X's joint2num, part2num) are skipped, never unpickled."""
+    try:
+        out = {}
+        with np.load(path, allow_pickle=False) as z:
+            for k in z.files:
+                try:
+                    out[k] = z[k]
+                except ValueError:  # an object array: would need pickle
+                    continue
+        return out
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+        raise _fail(path, f"unreadable .npz ({exc})") from None
+
+
+def read_model_arrays(path) -> dict:
+    """The raw arrays of a model file (.pkl or .npz) as a dict of ndarrays (sparse made dense).
+
+    Raises ModelError naming the file (and where to get the licensed model) if it is missing or unreadable.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise _fail(path, "not found" if not path.exists() else "not a file")
+    suffix = path.suffix.lower()
+    raw = _read_npz(path) if suffix == ".npz" else _read_pickle(path)
+    out = {}
+    for key, value in raw.items():
+        if isinstance(value, (str, bytes, int, float)) or value is None:
+            out[key] = value
+            continue
+        try:
+            out[key] = _to_array(value, key)
+        except (ValueError, KeyError, TypeError) as exc:
+            raise _fail(path, f"cannot read {key!r} ({exc})") from None
+    return out
+
+
+def _need(path: Path, arrays: dict, key: str, ndim: int) -> np.ndarray:
+    if key not in arrays:
+        raise _fail(path, f"no {key!r} array (not a MANO/SMPL-X model file?)")
+    a = np.asarray(arrays[key])
+    if a.ndim != ndim:
+        raise _fail(path, f"{key!r} has shape {a.shape}, expected {ndim} dimensions")
+    return a
+
+
+def _parents_from_kintree(path: Path, kintree: np.ndarray) -> np.ndarray:
+    kintree = np.asarray(kintree, dtype=np.int64)
+    if kintree.ndim != 2 or kintree.shape[0] != 2:
+        raise _fail(path, f"kintree_table has shape {kintree.shape}, expected (2, J)")
+    index = {int(i): k for k, i in enumerate(kintree[1])}
+    parents = np.array([index.get(int(p), -1) for p in kintree[0]], dtype=np.int64)
+    parents[0] = -1
+    return parents
+
+
+def _hand_side(v_template: np.ndarray, J_regressor: np.ndarray) -> str:
+    """MANO's right hand points its fingers along -x (wrist joint 0 -> middle MCP joint 4)."""
+    J = J_regressor @ v_template
+    return "right" if J[4, 0] - J[0, 0] < 0 else "left"
+
+
+def _sibling_right(path: Path) -> Path | None:
+    for name in ("MANO_RIGHT.pkl", "MANO_RIGHT.npz", "mano_right.pkl", "mano_right.npz"):
+        p = path.with_name(name)
+        if p.is_file() and p != path:
+            return p
+    return None
+
+
+def load_mano(path, side: str | None = None, *, flat_hand_mean: bool = True, n_shape: int = 10,
+              fix_left_shapedirs: bool | None = None) -> LBSModel:
+    """A MANO hand from MANO_RIGHT.pkl / MANO_LEFT.pkl (chumpy pickle), a cleaned .pkl or an .npz.
+
+    side : "right", "left" or None (read from the geometry: the right hand's fingers point along -x);
+           a file holding the other hand is a ModelError
+    flat_hand_mean : True -> pose_mean zero; False -> pose_mean = [0, 0, 0, hands_mean]
+    n_shape : number of shape components kept (MANO has 10)
+    fix_left_shapedirs : see the module docstring (None = automatic)
+    """
+    path = Path(path)
+    a = read_model_arrays(path)
+    v = _need(path, a, "v_template", 2).astype(np.float64)
+    shapedirs = _need(path, a, "shapedirs", 3).astype(np.float64)
+    posedirs = _need(path, a, "posedirs", 3).astype(np.float64)
+    J_reg = _need(path, a, "J_regressor", 2).astype(np.float64)
+    weights = _need(path, a, "weights", 2).astype(np.float64)
+    faces = _need(path, a, "f", 2).astype(np.int64)
+    parents = _parents_from_kintree(path, _need(path, a, "kintree_table", 2))
+    if v.shape[1] != 3 or J_reg.shape[1] != v.shape[0]:
+        raise _fail(path, f"v_template {v.shape} and J_regressor {J_reg.shape} do not fit")
+    found = _hand_side(v, J_reg)
+    if side is not None and side != found:
+        raise ModelError(f"{path}: holds a {found} hand, but it was given as the {side} hand")
+    if found == "left":
+        fix = fix_left_shapedirs
+        if fix is None:
+            fix = True
+            right = _sibling_right(path)
+            if right is not None:
+                r = read_model_arrays(right)
+                rs = np.asarray(r.get("shapedirs"), dtype=np.float64)
+                if rs.shape == shapedirs.shape:  # ARCTIC's test: the x rows agree -> the file is unfixed
+                    fix = bool(np.abs(rs[:, 0, :] - shapedirs[:, 0, :]).sum() < 1.0)
+        if fix:
+            shapedirs = shapedirs.copy()
+            shapedirs[:, 0, :] *= -1.0
+    J = J_reg.shape[0]
+    pose_mean = np.zeros(3 * J)
+    if not flat_hand_mean:
+        if "hands_mean" not in a:
+            raise _fail(path, "flat_hand_mean=False needs 'hands_mean', which the file lacks")
+        hm = np.asarray(a["hands_mean"], dtype=np.float64).reshape(-1)
+        if hm.size != 3 * (J - 1):
+            raise _fail(path, f"hands_mean has {hm.size} numbers, expected {3 * (J - 1)}")
+        pose_mean[3:] = hm
+    tips = MANO_TIP_VERTICES if v.shape[0] == 778 else np.zeros(0, dtype=np.int64)
+    return LBSModel(v_template=v, shapedirs=shapedirs[:, :, :n_shape], posedirs=posedirs, J_regressor=J_reg,
+                    weights=weights, parents=parents, faces=faces, tip_vertices=tips, pose_mean=pose_mean,
+                    name=f"mano:{path.name}", side=found)
+
+
+def load_smplx(path, *, n_shape: int = 10) -> LBSModel:
+    """An SMPL-X body from SMPLX_NEUTRAL.npz (or MALE / FEMALE): 55 joints, no fingertip joints.
+
+    shapedirs holds 300 shape then 100 expression components; the first n_shape (<= 300) are kept.
+    pose_mean is zero (hand poses in full axis-angle, flat hands).
+    """
+    path = Path(path)
+    a = read_model_arrays(path)
+    v = _need(path, a, "v_template", 2).astype(np.float64)
+    shapedirs = _need(path, a, "shapedirs", 3).astype(np.float64)
+    posedirs = _need(path, a, "posedirs", 3).astype(np.float64)
+    J_reg = _need(path, a, "J_regressor", 2).astype(np.float64)
+    weights = _need(path, a, "weights", 2).astype(np.float64)
+    faces = _need(path, a, "f", 2).astype(np.int64)
+    parents = _parents_from_kintree(path, _need(path, a, "kintree_table", 2))
+    n_body = min(shapedirs.shape[2], 300)
+    if n_shape > n_body:
+        raise _fail(path, f"n_shape={n_shape} asked, the file has {n_body} shape components")
+    J = J_reg.shape[0]
+    return LBSModel(v_template=v, shapedirs=shapedirs[:, :, :n_shape], posedirs=posedirs, J_regressor=J_reg,
+                    weights=weights, parents=parents, faces=faces, tip_vertices=np.zeros(0, dtype=np.int64),
+                    pose_mean=np.zeros(3 * J), name=f"smplx:{path.name}", side=None)
