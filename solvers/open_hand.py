@@ -77,6 +77,7 @@ _PALM_A = np.array([0.022, 0.0275, 0.034, 0.040, 0.042, 0.0425, 0.041, 0.036, 0.
 _PALM_B = np.array([0.014, 0.0175, 0.017, 0.0155, 0.0145, 0.0135, 0.0125, 0.010, 0.006])
 _PALM_POLES = (-0.016, 0.103)
 _PALM_WRIST_RING = 1  # the ring whose centroid is the wrist joint
+PALM_VERTICES = slice(0, len(_PALM_U) * _PALM_RING + 2)  # the palm shell comes first, then the digits
 _PALM_EXP = 0.6  # superellipse exponent of the palm section (rounded rectangle)
 _PALM_ARC = 7.5  # 1/m: the distal edge curves back toward the sides (knuckle arc)
 
@@ -262,10 +263,10 @@ def _right_hand() -> LBSModel:
         if name == "thumb":
             seg = np.clip(along, 0.0, r["s_joint"][1])
             dist = np.linalg.norm(rel - seg[:, None] * d0, axis=1)
-            w = 0.6 * _smoothstep((0.024 - dist) / 0.012) * _smoothstep((along + 0.010) / 0.012)
+            w = 0.5 * _smoothstep((0.030 - dist) / 0.018) * _smoothstep((along + 0.016) / 0.020)
         else:
             lateral = np.abs(rel[:, 1] - along * d0[1])
-            w = _smoothstep((along + 0.010) / 0.016) * _smoothstep((0.012 - lateral) / 0.006)
+            w = 0.6 * _smoothstep((along + 0.016) / 0.024) * _smoothstep((0.014 - lateral) / 0.009)
         weights[:n_palm, j1] = w
         start += len(s)
     palm_w = weights[:n_palm, 1:]
