@@ -142,6 +142,8 @@ class _ModelUnpickler(pickle.Unpickler):
             return super().find_class("copyreg", name)
         if module in ("__builtin__", "builtins") and name in _BUILTINS:
             return super().find_class("builtins", name)
+        if module == "_codecs" and name == "encode":  # how protocol 2 stores bytes written by Python 3
+            return super().find_class(module, name)
         if module == "collections" and name == "OrderedDict":
             return super().find_class(module, name)
         raise pickle.UnpicklingError(f"refusing to load {module}.{name} from a model file")

@@ -1,0 +1,227 @@
+"""MANO / SMPL-X loaders on small fake files written with the real files' structure (the licensed
+models are not here): MANO_*.pkl as distributed is a Python 2 era pickle whose arrays are chumpy `Ch`
+objects and whose J_regressor is an old scipy.sparse.csc.csc_matrix."""
+import pickle
+import sys
+import types
+
+import numpy as np
+import pytest
+import scipy.sparse
+
+from capture.errors import ArticapError, ModelError
+from solvers.hand_models import load_hand_model
+from solvers.lbs import forward
+from solvers.model_files import MANO_TIP_VERTICES, load_mano, load_smplx, read_model_arrays
+from solvers.open_hand import open_hand
+
+FLIP = np.array([-1.0, 1.0, 1.0])
+MANO_PARENTS = np.array([-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14])
+
+
+def fake_mano_arrays(rng, side="right"):
+    """MANO-shaped arrays (778 vertices) cut from the open hand, with random correctives and mean."""
+    hand = open_hand("right")
+    V = 778
+    v = hand.v_template[:V].copy()
+    J_reg = hand.J_regressor[:, :V].copy()
+    J_reg[J_reg.sum(1) == 0, 0] = 1.0  # pinky rings lie past vertex 778: any row must sum to 1
+    J_reg /= J_reg.sum(1, keepdims=True)
+    weights = hand.weights[:V].copy()
+    faces = hand.faces[(hand.faces < V).all(1)].astype(np.uint32)
+    shapedirs = hand.shapedirs[:V].copy()
+    if side == "left":  # as distributed: template mirrored, shapedirs left as the right hand's
+        v = v * FLIP
+        faces = faces[:, ::-1].copy()
+    kintree = np.stack([np.where(MANO_PARENTS < 0, 4294967295, MANO_PARENTS), np.arange(16)]).astype(np.int64)
+    return {
+        "v_template": v, "shapedirs": shapedirs, "posedirs": rng.normal(scale=1e-3, size=(V, 3, 135)),
+        "J_regressor": J_reg, "weights": weights, "kintree_table": kintree, "f": faces,
+        "hands_mean": rng.normal(scale=0.3, size=45), "hands_components": np.eye(45),
+        "hands_coeffs": rng.normal(size=(10, 45)), "J": J_reg @ v, "bs_style": "lbs", "bs_type": "lrotmin",
+    }
+
+
+@pytest.fixture
+def old_modules(monkeypatch):
+    """Fake `chumpy.ch.Ch` and an old-style `scipy.sparse.csc.csc_matrix`, registered only while dumping."""
+    ch_pkg, ch_mod = types.ModuleType("chumpy"), types.ModuleType("chumpy.ch")
+
+    class Ch:
+        def __init__(self, x):
+            self.x = np.asarray(x, dtype=np.float64)
+            self._dirty_vars, self._itr, self._depends_on_deps = set(), None, {}
+            self._make_dense, self._make_sparse = False, False
+
+        def __getstate__(self):  # chumpy drops its weak caches from the pickled __dict__
+            return dict(self.__dict__)
+
+    Ch.__module__, Ch.__qualname__ = "chumpy.ch", "Ch"
+    ch_mod.Ch = Ch
+    ch_pkg.ch = ch_mod
+    csc_mod = types.ModuleType("scipy.sparse.csc")
+
+    class csc_matrix:
+        def __init__(self, dense):
+            m = scipy.sparse.csc_matrix(dense)
+            self.data, self.indices, self.indptr = m.data, m.indices, m.indptr
+            self._shape, self.maxprint = m.shape, 50
+
+    csc_matrix.__module__, csc_matrix.__qualname__ = "scipy.sparse.csc", "csc_matrix"
+    csc_mod.csc_matrix = csc_matrix
+
+    def install():
+        monkeypatch.setitem(sys.modules, "chumpy", ch_pkg)
+        monkeypatch.setitem(sys.modules, "chumpy.ch", ch_mod)
+        monkeypatch.setitem(sys.modules, "scipy.sparse.csc", csc_mod)
+
+    def remove():
+        monkeypatch.delitem(sys.modules, "chumpy")
+        monkeypatch.delitem(sys.modules, "chumpy.ch")
+        monkeypatch.undo()
+
+    return types.SimpleNamespace(Ch=Ch, csc_matrix=csc_matrix, install=install, remove=remove)
+
+
+def write_chumpy_pickle(path, arrays, old):
+    """Write like the distributed file: Ch objects, old sparse class, numpy.core globals, protocol 2."""
+    old.install()
+    d = dict(arrays)
+    for key in ("v_template", "shapedirs", "J"):
+        d[key] = old.Ch(d[key])
+    d["J_regressor"] = old.csc_matrix(d["J_regressor"])
+    data = pickle.dumps(d, protocol=2)
+    old.remove()
+    assert "chumpy" not in sys.modules
+    path.write_bytes(data.replace(b"numpy._core.multiarray", b"numpy.core.multiarray"))
+    return path
+
+
+def test_distributed_mano_pickle_loads_without_chumpy(tmp_path, rng, old_modules):
+    arrays = fake_mano_arrays(rng)
+    path = write_chumpy_pickle(tmp_path / "MANO_RIGHT.pkl", arrays, old_modules)
+    assert b"chumpy.ch" in path.read_bytes() and b"scipy.sparse.csc" in path.read_bytes()
+    m = load_mano(path)
+    assert m.side == "right" and m.n_vertices == 778 and m.n_shape == 10
+    np.testing.assert_array_equal(m.v_template, arrays["v_template"])
+    np.testing.assert_array_equal(m.shapedirs, arrays["shapedirs"])
+    np.testing.assert_allclose(m.J_regressor, arrays["J_regressor"], atol=1e-15)
+    np.testing.assert_array_equal(m.posedirs, arrays["posedirs"])
+    np.testing.assert_array_equal(m.parents, MANO_PARENTS)
+    np.testing.assert_array_equal(m.tip_vertices, MANO_TIP_VERTICES)
+    np.testing.assert_array_equal(m.pose_mean, 0.0)  # flat_hand_mean=True by default
+    raw = read_model_arrays(path)
+    assert raw["bs_style"] == "lbs" and raw["hands_components"].shape == (45, 45)
+
+
+def test_flat_hand_mean_false_adds_hands_mean(tmp_path, rng, old_modules):
+    arrays = fake_mano_arrays(rng)
+    path = write_chumpy_pickle(tmp_path / "MANO_RIGHT.pkl", arrays, old_modules)
+    flat = load_mano(path, "right", flat_hand_mean=True)
+    mean = load_mano(path, "right", flat_hand_mean=False)
+    np.testing.assert_array_equal(mean.pose_mean, np.concatenate([np.zeros(3), arrays["hands_mean"]]))
+    pose = rng.normal(scale=0.2, size=48)
+    np.testing.assert_allclose(forward(mean, pose).vertices, forward(flat, pose + mean.pose_mean).vertices,
+                               atol=1e-14)
+
+
+def test_left_hand_shapedirs_fix_mirrors_the_right_shape(tmp_path, rng, old_modules):
+    right_arrays = fake_mano_arrays(rng)
+    left_arrays = fake_mano_arrays(np.random.default_rng(1), side="left")
+    write_chumpy_pickle(tmp_path / "MANO_RIGHT.pkl", right_arrays, old_modules)
+    write_chumpy_pickle(tmp_path / "MANO_LEFT.pkl", left_arrays, old_modules)
+    right = load_mano(tmp_path / "MANO_RIGHT.pkl")
+    left = load_mano(tmp_path / "MANO_LEFT.pkl")
+    assert left.side == "left"
+    np.testing.assert_array_equal(left.shapedirs[:, 0], -right.shapedirs[:, 0])  # [:, 0, :] *= -1
+    beta = rng.normal(size=10)
+    np.testing.assert_allclose(forward(left, np.zeros(48), beta).vertices,
+                               forward(right, np.zeros(48), beta).vertices * FLIP, atol=1e-12)
+    raw = load_mano(tmp_path / "MANO_LEFT.pkl", fix_left_shapedirs=False)
+    np.testing.assert_array_equal(raw.shapedirs, left_arrays["shapedirs"])
+    # a left file whose basis is already mirrored is not flipped twice (the comparison with the right)
+    fixed = dict(left_arrays, shapedirs=left_arrays["shapedirs"] * FLIP[None, :, None])
+    write_chumpy_pickle(tmp_path / "MANO_LEFT.pkl", fixed, old_modules)
+    np.testing.assert_array_equal(load_mano(tmp_path / "MANO_LEFT.pkl").shapedirs, fixed["shapedirs"])
+    # alone (no right file beside it) the distributed left file is fixed
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    write_chumpy_pickle(alone / "MANO_LEFT.pkl", left_arrays, old_modules)
+    np.testing.assert_array_equal(load_mano(alone / "MANO_LEFT.pkl").shapedirs[:, 0], -left_arrays["shapedirs"][:, 0])
+
+
+def test_cleaned_pickle_and_npz_load_to_the_same_model(tmp_path, rng, old_modules):
+    arrays = fake_mano_arrays(rng)
+    ref = load_mano(write_chumpy_pickle(tmp_path / "MANO_RIGHT.pkl", arrays, old_modules), flat_hand_mean=False)
+    cleaned = dict(arrays, J_regressor=scipy.sparse.csc_matrix(arrays["J_regressor"]))
+    (tmp_path / "clean.pkl").write_bytes(pickle.dumps(cleaned))
+    np.savez(tmp_path / "mano_right.npz", **{k: v for k, v in arrays.items() if not isinstance(v, str)})
+    for path in (tmp_path / "clean.pkl", tmp_path / "mano_right.npz"):
+        m = load_mano(path, "right", flat_hand_mean=False)
+        for key in ("v_template", "shapedirs", "posedirs", "J_regressor", "weights", "faces", "parents", "pose_mean"):
+            np.testing.assert_allclose(getattr(m, key), getattr(ref, key), atol=1e-15, err_msg=f"{path.name} {key}")
+
+
+def test_smplx_npz_keeps_the_first_body_shape_components(tmp_path, rng):
+    V, J = 60, 55
+    parents = np.concatenate([[-1], rng.integers(0, np.arange(1, J))])
+    kintree = np.stack([np.where(parents < 0, 4294967295, parents), np.arange(J)]).astype(np.int64)
+    W = rng.random((V, J))
+    Jr = rng.random((J, V))
+    shapedirs = rng.normal(size=(V, 3, 400))
+    np.savez(tmp_path / "SMPLX_NEUTRAL.npz", v_template=rng.normal(size=(V, 3)), shapedirs=shapedirs,
+             posedirs=rng.normal(size=(V, 3, 9 * (J - 1))), J_regressor=Jr / Jr.sum(1, keepdims=True),
+             weights=W / W.sum(1, keepdims=True), kintree_table=kintree, f=rng.integers(0, V, (80, 3)),
+             joint2num=np.array({"pelvis": 0}, dtype=object))  # an object array, never unpickled
+    m = load_smplx(tmp_path / "SMPLX_NEUTRAL.npz", n_shape=16)
+    assert m.n_joints == 55 and m.n_shape == 16 and m.side is None and len(m.tip_vertices) == 0
+    np.testing.assert_array_equal(m.shapedirs, shapedirs[:, :, :16])
+    np.testing.assert_array_equal(m.parents, parents)
+    assert forward(m, np.zeros(165)).vertices.shape == (V, 3)
+    with pytest.raises(ModelError, match="n_shape=301 asked, the file has 300 shape components"):
+        load_smplx(tmp_path / "SMPLX_NEUTRAL.npz", n_shape=301)
+
+
+def test_missing_or_unreadable_model_files_say_where_to_get_mano(tmp_path, rng, old_modules):
+    with pytest.raises(ModelError, match=r"MANO_RIGHT\.pkl: not found; the MANO model is licensed: download it "
+                                         r"from https://mano\.is\.tue\.mpg\.de and point articap at it with "
+                                         r"subject\.json \{\"model\": \{\"left\": \.\.\., \"right\": \.\.\.\}\} "
+                                         r"or --model PATH"):
+        load_mano(tmp_path / "MANO_RIGHT.pkl")
+    (tmp_path / "MANO_LEFT.pkl").write_bytes(b"\x80\x02this is not a pickle")
+    with pytest.raises(ModelError, match="MANO_LEFT.pkl: unreadable model pickle"):
+        load_mano(tmp_path / "MANO_LEFT.pkl")
+    (tmp_path / "evil.pkl").write_bytes(b"cos\nsystem\n(S'echo hacked'\ntR.")
+    with pytest.raises(ModelError, match="refusing to load os.system"):
+        load_mano(tmp_path / "evil.pkl")
+    (tmp_path / "bad.npz").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(ModelError, match="bad.npz: unreadable .npz"):
+        load_mano(tmp_path / "bad.npz")
+    arrays = fake_mano_arrays(rng)
+    del arrays["weights"]
+    np.savez(tmp_path / "partial.npz", **{k: v for k, v in arrays.items() if not isinstance(v, str)})
+    with pytest.raises(ModelError, match="partial.npz: no 'weights' array"):
+        load_mano(tmp_path / "partial.npz")
+    with pytest.raises(ModelError, match=r"SMPLX_MALE\.npz: not found; the SMPL-X model is licensed"):
+        load_smplx(tmp_path / "SMPLX_MALE.npz")
+
+
+def test_a_file_of_the_other_hand_is_refused(tmp_path, rng, old_modules):
+    path = write_chumpy_pickle(tmp_path / "MANO_RIGHT.pkl", fake_mano_arrays(rng), old_modules)
+    with pytest.raises(ModelError, match="holds a right hand, but it was given as the left hand"):
+        load_mano(path, "left")
+
+
+def test_load_hand_model_switches_between_open_and_mano_by_one_setting(tmp_path, rng, old_modules):
+    assert load_hand_model("open", "left") is open_hand("left")
+    assert load_hand_model(None, "right").name == "open"
+    write_chumpy_pickle(tmp_path / "MANO_RIGHT.pkl", fake_mano_arrays(rng), old_modules)
+    m = load_hand_model(tmp_path, "right")  # a folder of MANO files
+    assert m.name == "mano:MANO_RIGHT.pkl" and m.side == "right"
+    m = load_hand_model({"right": str(tmp_path / "MANO_RIGHT.pkl"), "left": "open"}, "right", flat_hand_mean=False)
+    assert m.pose_mean[3:].any()
+    assert load_hand_model({"right": str(tmp_path / "MANO_RIGHT.pkl"), "left": "open"}, "left").name == "open"
+    with pytest.raises(ModelError, match=r"MANO_LEFT\.pkl: not found; the MANO model is licensed"):
+        load_hand_model(tmp_path, "left")
+    with pytest.raises(ArticapError, match="side must be 'right' or 'left'"):
+        load_hand_model("open", "both")
