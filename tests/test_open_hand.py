@@ -184,3 +184,43 @@ def test_real_arctic_poses_keep_the_open_hand_in_one_piece(sequence):
         assert np.ptp(out.vertices, axis=1).max() < 0.25
         r = stretch(model, out.vertices)
         assert np.quantile(r, 0.999) < 3.0 and r.max() < 6.0
+
+
+def point_mesh_distance(points, mesh):
+    """(N,) unsigned distance, metres, from points (N, 3) to a triangle mesh (python-fcl BVH)."""
+    import fcl
+
+    bvh = fcl.BVHModel()
+    bvh.beginModel(len(mesh.vertices), len(mesh.faces))
+    bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int32))
+    bvh.endModel()
+    target = fcl.CollisionObject(bvh, fcl.Transform())
+    out = []
+    for p in points:
+        probe = fcl.CollisionObject(fcl.Sphere(1e-9), fcl.Transform(np.asarray(p, dtype=np.float64)))
+        out.append(fcl.distance(probe, target, fcl.DistanceRequest(), fcl.DistanceResult()))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("sequence, obj", [("box_use_01", "box"), ("laptop_use_01", "laptop")])
+def test_real_arctic_grasps_put_open_hand_fingertips_on_the_object(sequence, obj):
+    """ARCTIC's MANO poses drive the open hand onto the real object: its rest frame and proportions match."""
+    from solvers.rotations import axis_angle_to_matrix
+
+    data = np.load(shared_data("arctic", "sequences", "s1", f"{sequence}.mano.npy"), allow_pickle=True).item()
+    motion = np.load(shared_data("arctic", "sequences", "s1", f"{sequence}.object.npy"))
+    parts = {p: trimesh.load(shared_data("arctic", "objects", obj, f"{p}.obj")) for p in ("top", "bottom")}
+    frames = np.arange(0, len(motion), 15)
+    R = axis_angle_to_matrix(motion[frames, 1:4])
+    t = motion[frames, 4:] / 1000.0  # ARCTIC's object translation is in millimetres
+    R_top = axis_angle_to_matrix(motion[frames, :1] * np.array([0.0, 0.0, -1.0]))  # top about (0, 0, -1)
+    for side in ("right", "left"):
+        h = data[side]
+        pose = np.concatenate([h["rot"][frames], h["pose"][frames]], axis=1)
+        tips = forward(open_hand(side, flat_hand_mean=False), pose, None, h["trans"][frames]).joints[:, 16:21]
+        canon = np.einsum("tba,tnb->tna", R, tips - t[:, None])  # world -> object frame
+        d_bottom = point_mesh_distance(canon.reshape(-1, 3), parts["bottom"])
+        d_top = point_mesh_distance(np.einsum("tba,tnb->tna", R_top, canon).reshape(-1, 3), parts["top"])
+        nearest = np.minimum(d_bottom, d_top).reshape(len(frames), 5).min(axis=1)  # closest fingertip a frame
+        assert np.quantile(nearest, 0.25) < 0.005, side  # in grasping frames a fingertip is on the surface
+        assert np.median(nearest) < 0.02, side
