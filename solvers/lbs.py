@@ -221,12 +221,14 @@ def _skin(model: LBSModel, pose, shape, trans, base, weights, point_shapedirs, p
     pts = np.broadcast_to(base, (T,) + base.shape).copy()  # (T, N, 3)
     if point_shapedirs is not None:
         pts = pts + np.einsum("ncs,ts->tnc", point_shapedirs, beta)
-    if point_posedirs is not None and point_posedirs.shape[2]:
+    if point_posedirs is not None and not point_posedirs.any():
+        point_posedirs = None  # the open hand has no correctives: skip their cost
+    if point_posedirs is not None:
         feat = (R[:, 1:] - np.eye(3)).reshape(T, -1)
         pts = pts + np.einsum("ncp,tp->tnc", point_posedirs, feat)
     A_t = G_t - np.einsum("tjab,tjb->tja", G_R, rest_joints)
     # per-joint transformed copies of each point, weighted: (T, N, J, 3)
-    per_joint = weights[None, :, :, None] * (np.einsum("tjab,tnb->tnja", G_R, pts) + A_t[:, None])
+    per_joint = weights[None, :, :, None] * (np.einsum("tjab,tnb->tnja", G_R, pts, optimize=True) + A_t[:, None])
     points = per_joint.sum(axis=2) + offset[:, None]
     if not jacobian and not shape_jacobian:
         return (points,)
@@ -238,17 +240,17 @@ def _skin(model: LBSModel, pose, shape, trans, base, weights, point_shapedirs, p
         G_Rp = np.concatenate([np.broadcast_to(np.eye(3), (T, 1, 3, 3)), G_R[:, model.parents[1:]]], axis=1)
         omega = np.swapaxes(G_Rp @ so3_left_jacobian(theta), -1, -2)  # row a = world axis of theta_a
         D = _descendants(model.parents)
-        sub = np.einsum("kj,tnjc->tnkc", D, per_joint)  # sum over the subtree of k of w_j x_j
+        sub = np.einsum("kj,tnjc->tnkc", D, per_joint, optimize=True)  # sum over the subtree of k of w_j x_j
         wsub = weights @ D.T  # (N, J): weight carried by the subtree of k
         lever = sub - wsub[None, :, :, None] * G_t[:, None]  # (T, N, J, 3)
         d_pose = np.cross(omega[:, None], lever[:, :, :, None, :])  # (T, N, J, 3(a), 3(c))
-        if point_posedirs is not None and point_posedirs.shape[2]:
+        if point_posedirs is not None:
             # d R_k / d theta_a = [J_l e_a]x R_k (local axes) drives the correctives of joints 1..J-1
             local = np.swapaxes(so3_left_jacobian(theta[:, 1:]), -1, -2)  # (T, J-1, 3(a), 3)
-            dR = np.einsum("tkaij,tkjl->tkail", _cross_matrix(local), R[:, 1:])  # (T, J-1, 3(a), 3, 3)
+            dR = _cross_matrix(local) @ R[:, 1:, None]  # (T, J-1, 3(a), 3, 3)
             dpts = np.einsum("nckq,tkaq->tnkac", point_posedirs.reshape(N, 3, J - 1, 9),
-                             dR.reshape(T, J - 1, 3, 9))  # rest-frame motion (T, N, J-1, 3(a), 3)
-            d_pose[:, :, 1:] += np.einsum("tncb,tnkab->tnkac", W_R, dpts)
+                             dR.reshape(T, J - 1, 3, 9), optimize=True)  # rest-frame motion (T, N, J-1, 3(a), 3)
+            d_pose[:, :, 1:] += np.einsum("tncb,tnkab->tnkac", W_R, dpts, optimize=True)
         d_pose = np.moveaxis(d_pose, -1, 2).reshape(T, N, 3, 3 * J)
         d_trans = np.broadcast_to(np.eye(3), (T, N, 3, 3))
         out.append(np.concatenate([d_pose, d_trans], axis=-1))
