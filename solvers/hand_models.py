@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import replace
 from os import PathLike
 from pathlib import Path
 
@@ -25,6 +26,7 @@ def load_hand_model(spec: str | PathLike | Mapping | None, side: str, *, flat_ha
     side : "right" or "left"
     flat_hand_mean : True -> zero pose is the flat hand; False -> pose_mean is MANO's hands_mean
            (the open hand: its RELAXED_POSE), the convention of ARCTIC's data
+    n_shape : shape components kept (both models have 10)
     fix_left_shapedirs : MANO left-hand shape-basis fix, see solvers.model_files (None = automatic)
     Raises ModelError (naming the file and where to get MANO) when a file is missing or unreadable.
     """
@@ -35,7 +37,10 @@ def load_hand_model(spec: str | PathLike | Mapping | None, side: str, *, flat_ha
             raise ModelError(f"hand model: no {side!r} entry in the model setting {dict(spec)!r}")
         spec = spec[side]
     if spec is None or (isinstance(spec, str) and spec.strip().lower() == "open"):
-        return open_hand(side, flat_hand_mean=flat_hand_mean)
+        model = open_hand(side, flat_hand_mean=flat_hand_mean)
+        if n_shape < model.n_shape:
+            model = replace(model, shapedirs=model.shapedirs[:, :, :n_shape])
+        return model
     path = Path(spec).expanduser()
     if path.is_dir():
         for name in (f"MANO_{side.upper()}.pkl", f"MANO_{side.upper()}.npz", f"mano_{side}.pkl", f"mano_{side}.npz"):

@@ -146,6 +146,20 @@ def test_shape_components_change_what_they_are_named_for(right, k, name):
     np.testing.assert_allclose(J1[0], WRIST, atol=1e-12)
 
 
+def test_shapes_within_three_sd_stay_valid_hands(right, rng):
+    betas = rng.uniform(-3, 3, size=(8, 10))
+    out = forward(right, np.zeros((8, 48)), betas)
+    for v, J in zip(out.vertices, out.joints):
+        shells = trimesh.Trimesh(v, right.faces, process=False).split(only_watertight=False)
+        assert all(s.is_watertight and s.volume > 5e-6 for s in shells)  # none turns inside out
+        assert 0.15 < np.linalg.norm(J[MIDDLE_TIP] - J[0]) < 0.23
+    # shape is linear: coefficients add
+    a, b = betas[0], betas[1]
+    np.testing.assert_allclose(forward(right, np.zeros(48), a + b).vertices - right.v_template,
+                               (forward(right, np.zeros(48), a).vertices - right.v_template)
+                               + (forward(right, np.zeros(48), b).vertices - right.v_template), atol=1e-12)
+
+
 def test_left_hand_is_the_mirror_of_the_right(right, left, rng):
     flip = np.array([-1.0, 1.0, 1.0])
     np.testing.assert_allclose(left.v_template, right.v_template * flip, atol=1e-15)
