@@ -15,9 +15,9 @@ Same arrays as MANO (`LBSModel`), in MANO's rest frame and joint order, so MANO 
 * shape: 10 linear components, coefficient 1 = about one standard deviation of adult variation,
   see SHAPE_COMPONENTS. Linearised by a central difference of the procedural generator at +-0.5.
 * pose correctives are zero (a procedural hand has no learnt correctives); pose_mean is zero (flat)
-  unless flat_hand_mean=False, which adds RELAXED_POSE: articap's own approximation of a relaxed hand
-  (not MANO's licensed hands_mean), so poses stored relative to a mean hand (ARCTIC's, fitted with
-  flat_hand_mean=False) look plausible on the open hand.
+  unless flat_hand_mean=False, which adds RELAXED_POSE: articap's own relaxed hand (not MANO's
+  licensed hands_mean; fitted to ARCTIC grasps, see below), so poses stored relative to a mean hand
+  (ARCTIC's, fitted with flat_hand_mean=False) drive the open hand as they drove MANO.
 
 Proportions (mean shape): hand length (wrist joint to middle fingertip) 189 mm, breadth across the
 metacarpal heads 85 mm; phalanx lengths after adult anthropometry (middle finger 43 / 27 / 23 mm from joint centre to joint centre and tip).
@@ -287,11 +287,15 @@ def _right_hand() -> LBSModel:
                     faces=faces, tip_vertices=np.array(tips), pose_mean=np.zeros(3 * J), name="open", side="right")
 
 
-# a relaxed hand (radians, 48 numbers, right hand): finger flexion about +z grows toward the pinky
+# a relaxed hand (radians, 48 numbers, right hand). Started from an anatomical guess (finger flexion
+# about +z growing toward the pinky), then the thumb (7 numbers) and finger flexions (12, kept >= 0 and
+# pulled toward the guess) were fitted so that ARCTIC's s1 grasps (box_use_01, laptop_use_01), posed
+# on the open hand, touch the real objects with the fingertips. On the held-out box_grab_01 the 20 %
+# quantile of thumb-tip-to-object distance fell from 33 mm to 3 mm (see tests/test_open_hand.py).
 RELAXED_POSE = np.zeros(48)
-for _j, _z in zip(range(1, 13), (0.35, 0.55, 0.25, 0.40, 0.65, 0.30, 0.55, 0.70, 0.35, 0.45, 0.70, 0.30)):
+for _j, _z in zip(range(1, 13), (0.49, 0.61, 0.25, 0.55, 0.70, 0.30, 0.86, 0.73, 0.35, 0.74, 0.77, 0.31)):
     RELAXED_POSE[3 * _j + 2] = _z
-RELAXED_POSE[39:48] = (0.3, 0.1, 0.3, 0.0, 0.0, 0.3, 0.0, 0.0, 0.3)
+RELAXED_POSE[39:48] = (0.99, -0.33, -0.45, -0.03, -0.03, 0.77, 0.0, 0.0, 0.25)
 RELAXED_POSE.setflags(write=False)
 
 

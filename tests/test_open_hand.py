@@ -216,9 +216,10 @@ def point_mesh_distance(points, mesh):
     return np.array(out)
 
 
-@pytest.mark.parametrize("sequence, obj", [("box_use_01", "box"), ("laptop_use_01", "laptop")])
+@pytest.mark.parametrize("sequence, obj", [("box_grab_01", "box"), ("box_use_01", "box"), ("laptop_use_01", "laptop")])
 def test_real_arctic_grasps_put_open_hand_fingertips_on_the_object(sequence, obj):
-    """ARCTIC's MANO poses drive the open hand onto the real object: its rest frame and proportions match."""
+    """ARCTIC's MANO poses drive the open hand onto the real object: its rest frame and proportions match
+    MANO's. RELAXED_POSE was fitted on box_use_01 and laptop_use_01; box_grab_01 is held out."""
     from solvers.rotations import axis_angle_to_matrix
 
     data = np.load(shared_data("arctic", "sequences", "s1", f"{sequence}.mano.npy"), allow_pickle=True).item()
@@ -228,13 +229,20 @@ def test_real_arctic_grasps_put_open_hand_fingertips_on_the_object(sequence, obj
     R = axis_angle_to_matrix(motion[frames, 1:4])
     t = motion[frames, 4:] / 1000.0  # ARCTIC's object translation is in millimetres
     R_top = axis_angle_to_matrix(motion[frames, :1] * np.array([0.0, 0.0, -1.0]))  # top about (0, 0, -1)
-    for side in ("right", "left"):
+
+    def tip_distances(side, flat):
         h = data[side]
         pose = np.concatenate([h["rot"][frames], h["pose"][frames]], axis=1)
-        tips = forward(open_hand(side, flat_hand_mean=False), pose, None, h["trans"][frames]).joints[:, 16:21]
+        tips = forward(open_hand(side, flat_hand_mean=flat), pose, None, h["trans"][frames]).joints[:, 16:21]
         canon = np.einsum("tba,tnb->tna", R, tips - t[:, None])  # world -> object frame
         d_bottom = point_mesh_distance(canon.reshape(-1, 3), parts["bottom"])
         d_top = point_mesh_distance(np.einsum("tba,tnb->tna", R_top, canon).reshape(-1, 3), parts["top"])
-        nearest = np.minimum(d_bottom, d_top).reshape(len(frames), 5).min(axis=1)  # closest fingertip a frame
-        assert np.quantile(nearest, 0.25) < 0.005, side  # in grasping frames a fingertip is on the surface
-        assert np.median(nearest) < 0.02, side
+        return np.minimum(d_bottom, d_top).reshape(len(frames), 5)  # (frames, thumb..pinky), metres
+
+    for side in ("right", "left"):
+        d = tip_distances(side, flat=False)
+        nearest = d.min(axis=1)
+        assert np.quantile(d[:, 0], 0.2) < 0.006 and np.quantile(d[:, 1], 0.2) < 0.006, side  # thumb, index
+        assert np.quantile(nearest, 0.25) < 0.003 and np.median(nearest) < 0.012, side
+        # the same poses on the flat hand miss the object: ARCTIC's poses are relative to a mean hand
+        assert np.median(tip_distances(side, flat=True).min(axis=1)) > 0.025, side
