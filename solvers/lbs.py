@@ -2,6 +2,15 @@
 
 Pure functions of the model arrays, the chain walked once by parent index, skinning as one batched
 product (after smplx's lbs.py, in numpy, batched over frames).
+
+For fitting: `forward_with_jacobian` (chosen vertices) and `forward_points` (extra rest points such as
+markers, skinned with given weights) return positions with their exact derivatives with respect to
+the axis-angle pose numbers, the translation and (on request) the shape coefficients. Pose derivative:
+d R / d theta_a = [J_l(theta) e_a]x R (J_l the left Jacobian of SO(3)), which makes
+d x / d theta_k,a = w_k x (s_k - m_k o_k), with w_k the world axis of that increment, o_k joint k's
+posed position, m_k the point's skinning weight on k's subtree and s_k the matching weighted sum of the
+per-bone transformed point; pose correctives are differentiated too. For a fixed pose the points are
+affine in shape, so d x / d shape is exact as well.
 """
 from __future__ import annotations
 

@@ -33,7 +33,7 @@ from .lbs import LBSModel
 
 WRIST = np.array([0.0957, 0.0064, 0.0062])  # MANO's right wrist joint at rest, metres
 
-# (name, sd) of each shape coefficient, in order; the unit is one standard deviation.
+# (name, meaning) of each shape coefficient, in order; coefficient 1 is about one standard deviation.
 SHAPE_COMPONENTS = (
     ("size", "uniform scale about the wrist, 5 % per unit (hand length sd ~9 mm)"),
     ("palm_width", "breadth of palm and spacing of the knuckles, 5 % per unit (~4 mm)"),
@@ -282,9 +282,19 @@ def _right_hand() -> LBSModel:
         e = np.zeros(N_SHAPE)
         e[k] = 0.5
         shapedirs[:, :, k] = (_build(e) - _build(-e)) / 1.0
-    return LBSModel(v_template=verts, shapedirs=shapedirs, posedirs=np.zeros((len(verts), 3, 9 * (J - 1))),
-                    J_regressor=J_reg, weights=weights, parents=np.array([-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14]),
-                    faces=faces, tip_vertices=np.array(tips), pose_mean=np.zeros(3 * J), name="open", side="right")
+    return _frozen(LBSModel(v_template=verts, shapedirs=shapedirs, posedirs=np.zeros((len(verts), 3, 9 * (J - 1))),
+                            J_regressor=J_reg, weights=weights,
+                            parents=np.array([-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14]),
+                            faces=faces, tip_vertices=np.array(tips), pose_mean=np.zeros(3 * J), name="open",
+                            side="right"))
+
+
+def _frozen(model: LBSModel) -> LBSModel:
+    """The cached models are shared: make their arrays read-only so no caller edits them in place."""
+    for value in vars(model).values():
+        if isinstance(value, np.ndarray):
+            value.setflags(write=False)
+    return model
 
 
 # a relaxed hand (radians, 48 numbers, right hand). Started from an anatomical guess (finger flexion
@@ -325,9 +335,9 @@ def open_hand(side: str = "right", *, flat_hand_mean: bool = True) -> LBSModel:
     if flat_hand_mean:
         return model
     mean = RELAXED_POSE if side == "right" else RELAXED_POSE * np.tile([1.0, -1.0, -1.0], 16)
-    return replace(model, pose_mean=np.array(mean))
+    return _frozen(replace(model, pose_mean=np.array(mean)))
 
 
 @lru_cache(maxsize=1)
 def _left_hand() -> LBSModel:
-    return mirror_hand(_right_hand(), "left")
+    return _frozen(mirror_hand(_right_hand(), "left"))
