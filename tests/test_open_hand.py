@@ -113,7 +113,8 @@ def test_skinning_is_a_smooth_blend_across_each_joint(right):
 
 
 @pytest.mark.parametrize("k, name", [(0, "size"), (1, "palm_width"), (2, "finger_length"), (3, "thickness"),
-                                     (4, "thumb_length"), (7, "little_length")])
+                                     (4, "thumb_length"), (5, "palm_length"), (6, "index_ring_ratio"),
+                                     (7, "little_length"), (8, "finger_girth"), (9, "wrist_width")])
 def test_shape_components_change_what_they_are_named_for(right, k, name):
     b = np.zeros(10)
     b[k] = 1.0
@@ -142,6 +143,19 @@ def test_shape_components_change_what_they_are_named_for(right, k, name):
         assert thumb == pytest.approx(1.06, abs=0.003) and abs(length - 1) < 1e-9
     elif name == "little_length":
         assert pinky == pytest.approx(1.06, abs=0.003) and abs(finger - 1) < 1e-9
+    elif name == "palm_length":
+        assert seg(J1, 0, 4) / seg(J0, 0, 4) == pytest.approx(1.04, abs=0.003) and abs(finger - 1) < 1e-9
+    elif name == "index_ring_ratio":
+        assert seg(J1, 1, 17) / seg(J0, 1, 17) == pytest.approx(1.03, abs=0.002)
+        assert seg(J1, 10, 19) / seg(J0, 10, 19) == pytest.approx(0.97, abs=0.002) and abs(finger - 1) < 1e-9
+    elif name == "finger_girth":
+        ring = np.flatnonzero(right.J_regressor[5])  # the middle finger's PIP ring
+        girth = np.ptp(out.vertices[ring, 2]) / np.ptp(base.vertices[ring, 2])
+        assert girth == pytest.approx(1.07, abs=0.005) and abs(thick) < 1e-9 and abs(length - 1) < 1e-5
+    elif name == "wrist_width":
+        ring = np.flatnonzero(right.J_regressor[0])  # the wrist ring
+        assert np.ptp(out.vertices[ring, 2]) / np.ptp(base.vertices[ring, 2]) == pytest.approx(1.06, abs=0.003)
+        assert abs(breadth) < 1e-9 and abs(length - 1) < 1e-9
     # the wrist joint stays put for every shape; the other joints follow the vertices
     np.testing.assert_allclose(J1[0], WRIST, atol=1e-12)
 
