@@ -117,3 +117,17 @@ def test_vertex_normals_of_a_sphere_are_radial_and_batched():
     assert np.einsum("vc,vc->v", n, radial).min() > 0.999  # within 2.6 degrees of radial
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-12)
     np.testing.assert_allclose(vertex_normals(np.stack([sphere.vertices] * 2), sphere.faces)[1], n, atol=1e-15)
+
+
+def test_one_frame_inputs_give_unbatched_outputs(rng):
+    m = blended_model(rng)
+    pose = rng.normal(scale=0.5, size=15)
+    pts, jac, jac_s = forward_with_jacobian(m, pose, np.ones(3), [0.0, 0.1, 0.0], [1, 2], shape_jacobian=True)
+    assert pts.shape == (2, 3) and jac.shape == (2, 3, 18) and jac_s.shape == (2, 3, 3)
+    many, jac_many = forward_with_jacobian(m, pose[None].repeat(3, 0), np.ones(3), [0.0, 0.1, 0.0], [1, 2])
+    np.testing.assert_allclose(many[2], pts, atol=1e-15)
+    np.testing.assert_allclose(jac_many[1], jac, atol=1e-15)
+    with pytest.raises(ModelError, match="vertex ids must lie in"):
+        forward_with_jacobian(m, pose, None, None, [40])
+    with pytest.raises(ModelError, match=r"point_weights has shape \(2, 3\), expected \(2, 5\)"):
+        forward_points(m, pose, None, None, np.zeros((2, 3)), np.zeros((2, 3)))
