@@ -185,8 +185,18 @@ def _write_mocap4r2(w, stream: MarkerStream, topic: str) -> None:
 
 
 # --------------------------------------------------------------------------- reading: container
-def _scan(path: Path, data: bytes):
-    """All schemas, channels and messages (grouped by channel id) of an MCAP file, CRCs checked."""
+def _readable(ch, schemas) -> bool:
+    """A channel articap can read markers from."""
+    s = schemas.get(ch.schema_id)
+    name = s.name if s is not None else ""
+    return ch.message_encoding == ARTICAP_ENCODING or (
+        ch.message_encoding == "cdr" and name in ROS2_MARKER_SCHEMAS) or (
+        ch.message_encoding == "ros1" and name in ROS1_MARKER_SCHEMAS)
+
+
+def _scan(path: Path, f, size: int, topic: str | None):
+    """Schemas, channels and the messages (by channel id) of marker channels (or of `topic`), CRCs
+    checked. Messages of other channels (camera images...) are not kept."""
     from mcap.records import Channel, Chunk, DataEnd, Message, Schema
     from mcap.stream_reader import StreamReader, breakup_chunk
 
@@ -197,11 +207,14 @@ def _scan(path: Path, data: bytes):
             schemas[rec.id] = rec
         elif isinstance(rec, Channel):
             channels[rec.id] = rec
+            if rec.topic == topic or _readable(rec, schemas):
+                messages.setdefault(rec.id, [])
         elif isinstance(rec, Message):
-            messages.setdefault(rec.channel_id, []).append(rec)
+            kept = messages.get(rec.channel_id)
+            if kept is not None:
+                kept.append(rec)
 
-    reader = StreamReader(io.BytesIO(data), emit_chunks=True, validate_crcs=True,
-                          record_size_limit=len(data))
+    reader = StreamReader(f, emit_chunks=True, validate_crcs=True, record_size_limit=size)
     in_data = True
     for rec in reader.records:
         if isinstance(rec, DataEnd):
@@ -220,29 +233,33 @@ def _scan(path: Path, data: bytes):
     return schemas, channels, messages
 
 
-def _load(path: Path):
+def _load(path: Path, topic: str | None):
     if path.suffix.lower() != ".mcap":
         raise CaptureFormatError(f"{path}: not an MCAP file name (extension {path.suffix or '(none)'!r}, "
                                  "expected .mcap)")
     try:
-        data = path.read_bytes()
+        f = open(path, "rb")
     except FileNotFoundError:
         raise CaptureFormatError(f"{path}: no such file") from None
     except OSError as exc:
         raise CaptureFormatError(f"{path}: cannot read: {_one_line(exc)}") from None
-    if not data:
-        raise CaptureFormatError(f"{path}: empty file")
-    if not data.startswith(_MCAP_MAGIC):
-        raise CaptureFormatError(f"{path}: not an MCAP file (bad magic bytes at the start)")
-    if len(data) < 2 * len(_MCAP_MAGIC) + 9 or not data.endswith(_MCAP_MAGIC):
-        raise CaptureFormatError(f"{path}: truncated MCAP file ({len(data)} bytes, no end magic): the "
-                                 "recording was cut short; `mcap recover` can salvage its messages")
-    try:
-        return _scan(path, data)
-    except ArticapError:
-        raise
-    except Exception as exc:  # the mcap parser raises many kinds on damaged bytes
-        raise CaptureFormatError(f"{path}: corrupt MCAP file ({_one_line(exc)})") from None
+    with f:
+        size = os.fstat(f.fileno()).st_size
+        if size == 0:
+            raise CaptureFormatError(f"{path}: empty file")
+        if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+            raise CaptureFormatError(f"{path}: not an MCAP file (bad magic bytes at the start)")
+        f.seek(max(0, size - len(_MCAP_MAGIC)))
+        if size < 2 * len(_MCAP_MAGIC) + 9 or f.read() != _MCAP_MAGIC:
+            raise CaptureFormatError(f"{path}: truncated MCAP file ({size} bytes, no end magic): the "
+                                     "recording was cut short; `mcap recover` can salvage its messages")
+        f.seek(0)
+        try:
+            return _scan(path, f, size, topic)
+        except ArticapError:
+            raise
+        except Exception as exc:  # the mcap parser raises many kinds on damaged bytes
+            raise CaptureFormatError(f"{path}: corrupt MCAP file ({_one_line(exc)})") from None
 
 
 def _pick_topic(path: Path, schemas, channels, messages, topic: str | None):
@@ -256,9 +273,7 @@ def _pick_topic(path: Path, schemas, channels, messages, topic: str | None):
         return s.name if s is not None else "(no schema)"
 
     def readable(ch) -> bool:
-        return ch.message_encoding == ARTICAP_ENCODING or (
-            ch.message_encoding == "cdr" and schema_name(ch) in ROS2_MARKER_SCHEMAS) or (
-            ch.message_encoding == "ros1" and schema_name(ch) in ROS1_MARKER_SCHEMAS)
+        return _readable(ch, schemas)
 
     def listing(chs) -> str:
         return ", ".join(f"{c.topic} ({schema_name(c)})" for c in chs) or "none"
@@ -311,7 +326,7 @@ def read_mcap(path: str | os.PathLike, *, topic: str | None = None, rate: float 
     path = Path(path)
     if rate is not None and not (isinstance(rate, numbers.Real) and math.isfinite(rate) and rate > 0):
         raise MarkerDataError(f"{path}: rate must be a positive number of Hz, got {rate!r}")
-    schemas, channels, messages = _load(path)
+    schemas, channels, messages = _load(path, topic)
     topic, name, ch, msgs = _pick_topic(path, schemas, channels, messages, topic)
     try:
         header = _articap_header(path, ch.metadata, rate)
