@@ -452,7 +452,8 @@ def _ros_messages(path: Path, schema, family: str, msgs):
     else:
         from mcap_ros2._dynamic import generate_dynamic
 
-        with contextlib.redirect_stdout(io.StringIO()):  # its msg parser prints on bad schema text
+        quiet = io.StringIO()  # its msg parser prints to stderr on bad schema text; we raise instead
+        with contextlib.redirect_stderr(quiet), contextlib.redirect_stdout(quiet):
             decode = generate_dynamic(schema.name, text)[schema.name]
     for m in msgs:
         msg = decode(m.data)
