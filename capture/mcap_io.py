@@ -541,15 +541,14 @@ def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) ->
                               "corrupt timestamps")
     # two messages on one row: keep one copy of identical repeats, refuse conflicting ones
     keep_msg = np.ones(n, bool)
-    uniq, first_idx, counts = np.unique(rows, return_index=True, return_counts=True)
-    for r in uniq[counts > 1]:
-        idx = np.flatnonzero(rows == r)
-        a = idx[0]
-        for b in idx[1:]:
-            if not (np.array_equal(per_cols[a], per_cols[b]) and np.array_equal(per_xyz[a], per_xyz[b])):
-                raise MarkerDataError(f"{path}: messages {a} and {b} fall on the same frame (timestamps "
-                                      f"{t[a]} and {t[b]} ns at {rate_hz:g} Hz) with different markers")
-            keep_msg[b] = False
+    by_row = np.argsort(rows, kind="stable")
+    for j in np.flatnonzero(rows[by_row][1:] == rows[by_row][:-1]):
+        a, b = by_row[j], by_row[j + 1]  # b repeats a's frame (chains compare neighbour to neighbour)
+        if not (np.array_equal(per_cols[a], per_cols[b]) and np.array_equal(per_xyz[a], per_xyz[b])):
+            raise MarkerDataError(f"{path}: two messages fall on frame row {rows[a]} (frame_number {fnum[a]} "
+                                  f"and {fnum[b]}, stamps {t[a]} and {t[b]} ns at {rate_hz:g} Hz) with "
+                                  "different markers")
+        keep_msg[b] = False
     # scatter everything once
     final_cols, final_labels = _column_order(labels, h)
     pos = np.full((T, len(final_labels), 3), np.nan)

@@ -221,7 +221,7 @@ def test_identical_repeated_message_is_merged_but_conflict_is_an_error(tmp_path)
     s = read_mcap(ros_file(tmp_path / "a.mcap", MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, msgs(2.0)))
     assert s.n_frames == 5 and s.positions[2, 0, 0] == 2.0
     p = ros_file(tmp_path / "b.mcap", MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, msgs(9.0))
-    with pytest.raises(MarkerDataError, match=r"b\.mcap: messages .* same frame"):
+    with pytest.raises(MarkerDataError, match=r"b\.mcap: two messages fall on frame row 2 .*different markers"):
         read_mcap(p)
 
 
