@@ -15,7 +15,9 @@ log time when any stamp is zero). The rate is the one articap recorded in the ch
 else the ``rate`` argument, else estimated: 1 / median timestamp step, refined by the slope of
 frame index against time over the whole file (so clock jitter averages out), snapped to a whole Hz
 when within 0.1%. Row = round((t - t0) * rate), the grid placed through the middle of the jitter;
-``meta["mcap_timestamp_jitter_frames"]`` is the largest distance of a stamp from its row. A dropped
+``meta["mcap_timestamp_jitter_frames"]`` is the largest distance of a stamp from its row and
+``meta["mcap_frame_number_mismatches"]`` counts messages whose ``frame_number`` step disagrees with
+their row (a rate or clock problem worth a look). A dropped
 message is an all-gap frame, a marker missing from a message (or NaN, or occluded) is a gap there. Two messages on one row must be identical (a repeated message), otherwise it
 is an error. ``first_frame`` is the ``frame_number`` of the earliest message.
 
@@ -561,8 +563,10 @@ def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) ->
         pos[rr, cc] = np.concatenate([per_xyz[i] for i in sel])
         vis[rr, cc] = True
     meta = dict(h["meta"]) if h is not None else {}
-    if h is None:
+    if h is None:  # quality signals: stamps off their frame, frame counters that disagree with stamps
         meta["mcap_timestamp_jitter_frames"] = float(np.max(np.abs(exact - rows)))
+        if fnum.any():
+            meta["mcap_frame_number_mismatches"] = int(np.count_nonzero(fnum - fnum[order[0]] != rows))
     first_frame = h["first_frame"] if h is not None else int(fnum[order[0]])
     return dict(positions=pos, visible=vis, residual=None, filled=None, labels=tuple(final_labels),
                 rate=rate_hz, first_frame=first_frame, meta=meta)

@@ -177,6 +177,7 @@ def test_mocap4r2_timestamps_become_frames_with_gaps(tmp_path):
             else:
                 assert not s.visible[k, j] and np.isnan(s.positions[k, j]).all()
     assert 0 < s.meta["mcap_timestamp_jitter_frames"] < 0.1
+    assert s.meta["mcap_frame_number_mismatches"] == 0
 
 
 def test_mocap4r2_rate_argument_and_index_labels(tmp_path):
@@ -187,7 +188,9 @@ def test_mocap4r2_rate_argument_and_index_labels(tmp_path):
     s = read_mcap(p, rate=100.0)
     assert s.labels == ("M007",) and s.n_frames == 9 and s.rate == 100.0
     assert s.visible[:, 0].tolist() == [True, False] * 4 + [True]
-    assert read_mcap(p).rate == 50.0        # without rate=: the median step
+    assert s.meta["mcap_frame_number_mismatches"] == 0  # frame_number steps by 2 like the rows
+    guessed = read_mcap(p)                   # without rate=: the median step, 50 Hz...
+    assert guessed.rate == 50.0 and guessed.meta["mcap_frame_number_mismatches"] == 4  # ...which they flag
 
 
 def test_vicon_bridge_millimetres_occlusion_and_labels(tmp_path):
