@@ -44,7 +44,8 @@ def generic_write(stream, path):
             msg = {"header": {"stamp": {"sec": tt // 10**9, "nanosec": tt % 10**9}, "frame_id": "world"},
                    "frame_number": t,
                    "markers": [{"id_type": 2, "marker_index": int(i), "marker_name": stream.labels[i],
-                                "translation": dict(zip("xyz", p))} for i, p in zip(idx, stream.positions[t, idx].tolist())]}
+                                "translation": dict(zip("xyz", p))}
+                               for i, p in zip(idx, stream.positions[t, idx].tolist())]}
             w.add_message(cid, log_time=tt, data=enc(msg), publish_time=tt, sequence=t)
         w.finish()
 

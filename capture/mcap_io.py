@@ -17,9 +17,10 @@ frame index against time over the whole file (so clock jitter averages out), sna
 when within 0.1%. Row = round((t - t0) * rate), the grid placed through the middle of the jitter;
 ``meta["mcap_timestamp_jitter_frames"]`` is the largest distance of a stamp from its row and
 ``meta["mcap_frame_number_mismatches"]`` counts messages whose ``frame_number`` step disagrees with
-their row (a rate or clock problem worth a look). A dropped
-message is an all-gap frame, a marker missing from a message (or NaN, or occluded) is a gap there. Two messages on one row must be identical (a repeated message), otherwise it
-is an error. ``first_frame`` is the ``frame_number`` of the earliest message.
+their row (a rate or clock problem worth a look). A dropped message is an all-gap frame; a marker
+missing from a message (or NaN, or occluded) is a gap there. Two messages on one row must be
+identical (a repeated message), otherwise it is an error. ``first_frame`` is the ``frame_number`` of
+the earliest message.
 
 Marker labels. mocap4r2: ``marker_name`` (``id_type`` USE_NAME or USE_BOTH), else
 ``f"M{marker_index:03d}"``. vicon_bridge: ``marker_name`` when marker names are unique across all
@@ -74,7 +75,8 @@ _FLAG_RESIDUAL, _FLAG_FILLED = 1, 2
 _CHUNK_FRAMES = 2048  # frames per articap message: ~1 MB at 20 markers
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _MAX_CHUNK_BYTES = 1 << 30  # refuse decompressing a chunk that claims more (corrupt header)
-_SCHEMA_TEXT = (__doc__.split("articap's chunk schema", 1)[1]).encode()
+# the schema record carries the layout description above (python -OO strips docstrings: a pointer then)
+_SCHEMA_TEXT = ((__doc__ or "").partition("articap's chunk schema")[2] or "see articap capture/mcap_io.py").encode()
 
 _USE_NAME, _USE_INDEX, _USE_BOTH = 0, 1, 2
 
