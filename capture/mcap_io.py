@@ -15,9 +15,12 @@ log time when any stamp is zero). The rate is the one articap recorded in the ch
 else the ``rate`` argument, else estimated: 1 / median timestamp step, refined by the slope of
 frame index against time over the whole file (so clock jitter averages out), snapped to a whole Hz
 when within 0.1%. Row = round((t - t0) * rate), the grid placed through the middle of the jitter;
-``meta["mcap_timestamp_jitter_frames"]`` is the largest distance of a stamp from its row. A dropped
-message is an all-gap frame, a marker missing from a message (or NaN, or occluded) is a gap there. Two messages on one row must be identical (a repeated message), otherwise it
-is an error. ``first_frame`` is the ``frame_number`` of the earliest message.
+``meta["mcap_timestamp_jitter_frames"]`` is the largest distance of a stamp from its row and
+``meta["mcap_frame_number_mismatches"]`` counts messages whose ``frame_number`` step disagrees with
+their row (a rate or clock problem worth a look). A dropped message is an all-gap frame; a marker
+missing from a message (or NaN, or occluded) is a gap there. Two messages on one row must be
+identical (a repeated message), otherwise it is an error. ``first_frame`` is the ``frame_number`` of
+the earliest message.
 
 Marker labels. mocap4r2: ``marker_name`` (``id_type`` USE_NAME or USE_BOTH), else
 ``f"M{marker_index:03d}"``. vicon_bridge: ``marker_name`` when marker names are unique across all
@@ -72,7 +75,8 @@ _FLAG_RESIDUAL, _FLAG_FILLED = 1, 2
 _CHUNK_FRAMES = 2048  # frames per articap message: ~1 MB at 20 markers
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _MAX_CHUNK_BYTES = 1 << 30  # refuse decompressing a chunk that claims more (corrupt header)
-_SCHEMA_TEXT = (__doc__.split("articap's chunk schema", 1)[1]).encode()
+# the schema record carries the layout description above (python -OO strips docstrings: a pointer then)
+_SCHEMA_TEXT = ((__doc__ or "").partition("articap's chunk schema")[2] or "see articap capture/mcap_io.py").encode()
 
 _USE_NAME, _USE_INDEX, _USE_BOTH = 0, 1, 2
 
@@ -185,8 +189,18 @@ def _write_mocap4r2(w, stream: MarkerStream, topic: str) -> None:
 
 
 # --------------------------------------------------------------------------- reading: container
-def _scan(path: Path, data: bytes):
-    """All schemas, channels and messages (grouped by channel id) of an MCAP file, CRCs checked."""
+def _readable(ch, schemas) -> bool:
+    """A channel articap can read markers from."""
+    s = schemas.get(ch.schema_id)
+    name = s.name if s is not None else ""
+    return ch.message_encoding == ARTICAP_ENCODING or (
+        ch.message_encoding == "cdr" and name in ROS2_MARKER_SCHEMAS) or (
+        ch.message_encoding == "ros1" and name in ROS1_MARKER_SCHEMAS)
+
+
+def _scan(path: Path, f, size: int, topic: str | None):
+    """Schemas, channels and the messages (by channel id) of marker channels (or of `topic`), CRCs
+    checked. Messages of other channels (camera images...) are not kept."""
     from mcap.records import Channel, Chunk, DataEnd, Message, Schema
     from mcap.stream_reader import StreamReader, breakup_chunk
 
@@ -197,11 +211,14 @@ def _scan(path: Path, data: bytes):
             schemas[rec.id] = rec
         elif isinstance(rec, Channel):
             channels[rec.id] = rec
+            if rec.topic == topic or _readable(rec, schemas):
+                messages.setdefault(rec.id, [])
         elif isinstance(rec, Message):
-            messages.setdefault(rec.channel_id, []).append(rec)
+            kept = messages.get(rec.channel_id)
+            if kept is not None:
+                kept.append(rec)
 
-    reader = StreamReader(io.BytesIO(data), emit_chunks=True, validate_crcs=True,
-                          record_size_limit=len(data))
+    reader = StreamReader(f, emit_chunks=True, validate_crcs=True, record_size_limit=size)
     in_data = True
     for rec in reader.records:
         if isinstance(rec, DataEnd):
@@ -220,29 +237,33 @@ def _scan(path: Path, data: bytes):
     return schemas, channels, messages
 
 
-def _load(path: Path):
+def _load(path: Path, topic: str | None):
     if path.suffix.lower() != ".mcap":
         raise CaptureFormatError(f"{path}: not an MCAP file name (extension {path.suffix or '(none)'!r}, "
                                  "expected .mcap)")
     try:
-        data = path.read_bytes()
+        f = open(path, "rb")
     except FileNotFoundError:
         raise CaptureFormatError(f"{path}: no such file") from None
     except OSError as exc:
         raise CaptureFormatError(f"{path}: cannot read: {_one_line(exc)}") from None
-    if not data:
-        raise CaptureFormatError(f"{path}: empty file")
-    if not data.startswith(_MCAP_MAGIC):
-        raise CaptureFormatError(f"{path}: not an MCAP file (bad magic bytes at the start)")
-    if len(data) < 2 * len(_MCAP_MAGIC) + 9 or not data.endswith(_MCAP_MAGIC):
-        raise CaptureFormatError(f"{path}: truncated MCAP file ({len(data)} bytes, no end magic): the "
-                                 "recording was cut short; `mcap recover` can salvage its messages")
-    try:
-        return _scan(path, data)
-    except ArticapError:
-        raise
-    except Exception as exc:  # the mcap parser raises many kinds on damaged bytes
-        raise CaptureFormatError(f"{path}: corrupt MCAP file ({_one_line(exc)})") from None
+    with f:
+        size = os.fstat(f.fileno()).st_size
+        if size == 0:
+            raise CaptureFormatError(f"{path}: empty file")
+        if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+            raise CaptureFormatError(f"{path}: not an MCAP file (bad magic bytes at the start)")
+        f.seek(max(0, size - len(_MCAP_MAGIC)))
+        if size < 2 * len(_MCAP_MAGIC) + 9 or f.read() != _MCAP_MAGIC:
+            raise CaptureFormatError(f"{path}: truncated MCAP file ({size} bytes, no end magic): the "
+                                     "recording was cut short; `mcap recover` can salvage its messages")
+        f.seek(0)
+        try:
+            return _scan(path, f, size, topic)
+        except ArticapError:
+            raise
+        except Exception as exc:  # the mcap parser raises many kinds on damaged bytes
+            raise CaptureFormatError(f"{path}: corrupt MCAP file ({_one_line(exc)})") from None
 
 
 def _pick_topic(path: Path, schemas, channels, messages, topic: str | None):
@@ -256,9 +277,7 @@ def _pick_topic(path: Path, schemas, channels, messages, topic: str | None):
         return s.name if s is not None else "(no schema)"
 
     def readable(ch) -> bool:
-        return ch.message_encoding == ARTICAP_ENCODING or (
-            ch.message_encoding == "cdr" and schema_name(ch) in ROS2_MARKER_SCHEMAS) or (
-            ch.message_encoding == "ros1" and schema_name(ch) in ROS1_MARKER_SCHEMAS)
+        return _readable(ch, schemas)
 
     def listing(chs) -> str:
         return ", ".join(f"{c.topic} ({schema_name(c)})" for c in chs) or "none"
@@ -311,7 +330,7 @@ def read_mcap(path: str | os.PathLike, *, topic: str | None = None, rate: float 
     path = Path(path)
     if rate is not None and not (isinstance(rate, numbers.Real) and math.isfinite(rate) and rate > 0):
         raise MarkerDataError(f"{path}: rate must be a positive number of Hz, got {rate!r}")
-    schemas, channels, messages = _load(path)
+    schemas, channels, messages = _load(path, topic)
     topic, name, ch, msgs = _pick_topic(path, schemas, channels, messages, topic)
     try:
         header = _articap_header(path, ch.metadata, rate)
@@ -437,7 +456,8 @@ def _ros_messages(path: Path, schema, family: str, msgs):
     else:
         from mcap_ros2._dynamic import generate_dynamic
 
-        with contextlib.redirect_stdout(io.StringIO()):  # its msg parser prints on bad schema text
+        quiet = io.StringIO()  # its msg parser prints to stderr on bad schema text; we raise instead
+        with contextlib.redirect_stderr(quiet), contextlib.redirect_stdout(quiet):
             decode = generate_dynamic(schema.name, text)[schema.name]
     for m in msgs:
         msg = decode(m.data)
@@ -525,15 +545,14 @@ def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) ->
                               "corrupt timestamps")
     # two messages on one row: keep one copy of identical repeats, refuse conflicting ones
     keep_msg = np.ones(n, bool)
-    uniq, first_idx, counts = np.unique(rows, return_index=True, return_counts=True)
-    for r in uniq[counts > 1]:
-        idx = np.flatnonzero(rows == r)
-        a = idx[0]
-        for b in idx[1:]:
-            if not (np.array_equal(per_cols[a], per_cols[b]) and np.array_equal(per_xyz[a], per_xyz[b])):
-                raise MarkerDataError(f"{path}: messages {a} and {b} fall on the same frame (timestamps "
-                                      f"{t[a]} and {t[b]} ns at {rate_hz:g} Hz) with different markers")
-            keep_msg[b] = False
+    by_row = np.argsort(rows, kind="stable")
+    for j in np.flatnonzero(rows[by_row][1:] == rows[by_row][:-1]):
+        a, b = by_row[j], by_row[j + 1]  # b repeats a's frame (chains compare neighbour to neighbour)
+        if not (np.array_equal(per_cols[a], per_cols[b]) and np.array_equal(per_xyz[a], per_xyz[b])):
+            raise MarkerDataError(f"{path}: two messages fall on frame row {rows[a]} (frame_number {fnum[a]} "
+                                  f"and {fnum[b]}, stamps {t[a]} and {t[b]} ns at {rate_hz:g} Hz) with "
+                                  "different markers")
+        keep_msg[b] = False
     # scatter everything once
     final_cols, final_labels = _column_order(labels, h)
     pos = np.full((T, len(final_labels), 3), np.nan)
@@ -546,8 +565,10 @@ def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) ->
         pos[rr, cc] = np.concatenate([per_xyz[i] for i in sel])
         vis[rr, cc] = True
     meta = dict(h["meta"]) if h is not None else {}
-    if h is None:
+    if h is None:  # quality signals: stamps off their frame, frame counters that disagree with stamps
         meta["mcap_timestamp_jitter_frames"] = float(np.max(np.abs(exact - rows)))
+        if fnum.any():
+            meta["mcap_frame_number_mismatches"] = int(np.count_nonzero(fnum - fnum[order[0]] != rows))
     first_frame = h["first_frame"] if h is not None else int(fnum[order[0]])
     return dict(positions=pos, visible=vis, residual=None, filled=None, labels=tuple(final_labels),
                 rate=rate_hz, first_frame=first_frame, meta=meta)
