@@ -1,0 +1,103 @@
+"""Geometric primitives for axis calibration: plane, circle and 3D line fits.
+
+Every function takes metres and returns metres; residuals are per point.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Circle3D:
+    """centre : (3,) metres ; normal : (3,) unit ; radius : float metres
+    residual : (N,) float metres, distance of each point to the circle (in-plane and out-of-plane)
+    arc : float radians, angle the points span about the centre
+    """
+
+    centre: np.ndarray
+    normal: np.ndarray
+    radius: float
+    residual: np.ndarray
+    arc: float
+
+    @property
+    def rms(self) -> float:
+        return float(np.sqrt(np.mean(self.residual**2)))
+
+
+def fit_plane(points):
+    """points (N, 3) -> centroid (3,), unit normal (3,) (smallest singular direction), singular values (3,)."""
+    points = np.asarray(points, dtype=np.float64)
+    c = points.mean(axis=0)
+    _, s, vt = np.linalg.svd(points - c, full_matrices=False)
+    return c, vt[2], s
+
+
+def fit_circle_2d(xy, *, iterations: int = 20):
+    """Least-squares circle through (N, 2) points: algebraic (Kasa) start, then geometric Gauss-Newton.
+
+    Returns centre (2,), radius float. The geometric step removes the Kasa bias on short arcs.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    A = np.column_stack([xy, np.ones(len(xy))])
+    b = -(xy**2).sum(axis=1)
+    (D, E, F), *_ = np.linalg.lstsq(A, b, rcond=None)
+    c = -0.5 * np.array([D, E])
+    r = np.sqrt(max(c @ c - F, 0.0))
+    for _ in range(iterations):
+        diff = xy - c
+        dist = np.linalg.norm(diff, axis=1)
+        dist = np.where(dist > 0, dist, 1e-12)
+        res = dist - r
+        J = np.column_stack([-diff / dist[:, None], -np.ones(len(xy))])  # d res / d (cx, cy, r)
+        step, *_ = np.linalg.lstsq(J, -res, rcond=None)
+        c = c + step[:2]
+        r = r + step[2]
+        if np.abs(step).max() < 1e-12:
+            break
+    return c, abs(float(r))
+
+
+def fit_circle_3d(points) -> Circle3D:
+    """Circle through (N, 3) points: plane by SVD, circle least squares in that plane, centre back in 3D."""
+    points = np.asarray(points, dtype=np.float64)
+    c0, n, _ = fit_plane(points)
+    e1 = np.linalg.svd(points - c0, full_matrices=False)[2][0]
+    e2 = np.cross(n, e1)
+    xy = np.column_stack([(points - c0) @ e1, (points - c0) @ e2])
+    cc, r = fit_circle_2d(xy)
+    centre = c0 + cc[0] * e1 + cc[1] * e2
+    rel = points - centre
+    h = rel @ n
+    radial = np.linalg.norm(rel - h[:, None] * n, axis=1) - r
+    ang = np.unwrap(np.sort(np.arctan2(xy[:, 1] - cc[1], xy[:, 0] - cc[0])))
+    # arc spanned = 2 pi minus the largest empty gap between sorted angles
+    gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi]))
+    arc = float(2 * np.pi - gaps.max()) if len(ang) > 1 else 0.0
+    return Circle3D(centre=centre, normal=n, radius=r, residual=np.hypot(radial, h), arc=arc)
+
+
+def fit_line(points, weights=None):
+    """3D line through (K, 3) points (principal direction): point (3,) centroid, direction (3,) unit,
+    and the RMS spread of the points along the line (metres)."""
+    points = np.asarray(points, dtype=np.float64)
+    w = np.ones(len(points)) if weights is None else np.asarray(weights, dtype=np.float64)
+    c = (w[:, None] * points).sum(0) / w.sum()
+    _, s, vt = np.linalg.svd(np.sqrt(w)[:, None] * (points - c), full_matrices=False)
+    return c, vt[0], float(s[0] / np.sqrt(w.sum()))
+
+
+def closest_point_on_line(point, direction, reference):
+    """The point of the line (point, unit direction) closest to `reference` (3,)."""
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    p = np.asarray(point, dtype=np.float64)
+    return p + ((np.asarray(reference, dtype=np.float64) - p) @ d) * d
+
+
+def line_distance_at(point_a, dir_a, point_b, dir_b, reference):
+    """Distance (metres) from line A's point closest to `reference` to line B: how far apart the lines are there."""
+    qa = closest_point_on_line(point_a, dir_a, reference)
+    return float(np.linalg.norm(qa - closest_point_on_line(point_b, dir_b, qa)))
