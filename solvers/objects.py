@@ -104,7 +104,11 @@ def _check_part_markers(obj: ArticulatedObject, part: str, path: Path) -> None:
     s = np.linalg.svd(pts - pts.mean(0), compute_uv=False)
     if s[1] < 1e-3 * max(s[0], 1e-12) or s[1] < 1e-4:
         raise LayoutError(f"{path}: the markers of part {part} are collinear; the pose is undetermined")
-    dist = np.abs(obj.meshes[part].nearest.signed_distance(pts)) if len(obj.meshes[part].faces) else np.zeros(len(pts))
+    # brute-force point-triangle distance: trimesh's nearest queries need rtree, which articap does not depend on
+    from capture.synth_objects import point_mesh_distance
+
+    mesh = obj.meshes[part]
+    dist = point_mesh_distance(pts, mesh) if len(mesh.faces) else np.zeros(len(pts))
     far = [lab for lab, d in zip(obj.labels_of(part), dist) if d > 0.02]
     if far:
         warnings.warn(f"{path}: markers {far} lie more than 2 cm from the {part} mesh")
