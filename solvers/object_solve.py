@@ -215,25 +215,41 @@ def _posed_moving(R, t, rest, p, d, arti):
     return np.where(np.isfinite(arti)[:, None, None], out, np.nan)
 
 
+def match_labels(wanted, labels):
+    """Column of each wanted label in `labels`: exact match first, else the unique label whose part
+    after the last ':' matches (Vicon writes "Subject:marker"). -> dict wanted label -> column."""
+    exact = {s: i for i, s in enumerate(labels)}
+    short: dict = {}
+    for i, s in enumerate(labels):
+        short.setdefault(s.rsplit(":", 1)[-1], []).append(i)
+    out = {}
+    for w in wanted:
+        if w in exact:
+            out[w] = exact[w]
+        elif len(short.get(w, [])) == 1:
+            out[w] = short[w][0]
+    return out
+
+
 def stream_positions(obj, stream):
     """Columns of a MarkerStream in obj.marker_labels order: (T, M, 3) metres, NaN where unseen.
 
-    A marker of the object absent from the capture is treated as never seen (warned by the caller);
-    fewer than 3 base markers present at all is an error naming the missing labels.
-    Returns positions, missing labels (list).
+    Labels match exactly or after a "Subject:" prefix (match_labels). A marker of the object absent
+    from the capture is never seen (the caller warns); fewer than 3 base markers present at all is
+    an error naming the missing labels. Returns positions, missing labels (list).
     """
-    where = {s: i for i, s in enumerate(stream.labels)}
-    missing = [s for s in obj.marker_labels if s not in where]
-    base_missing = [s for s in obj.labels_of("base") if s not in where]
+    cols = match_labels(obj.marker_labels, stream.labels)
+    missing = [s for s in obj.marker_labels if s not in cols]
+    base_missing = [s for s in obj.labels_of("base") if s not in cols]
     if len(obj.labels_of("base")) - len(base_missing) < 3:
         src = stream.meta.get("source", "capture")
         raise LayoutError(f"{src}: object {obj.name}: base markers {base_missing} are not in the capture "
-                          f"(it has {len(stream.labels)} labels, e.g. {list(stream.labels[:4])}); check the labels or --prefix")
+                          f"(it has {len(stream.labels)} labels, e.g. {list(stream.labels[:4])}); check the marker labels")
     T = stream.n_frames
     out = np.full((T, len(obj.marker_labels), 3), np.nan)
     for j, s in enumerate(obj.marker_labels):   # loop over labels (a dozen), not frames
-        if s in where:
-            i = where[s]
+        if s in cols:
+            i = cols[s]
             out[:, j] = np.where(stream.visible[:, i, None], stream.positions[:, i], np.nan)
     return out, missing
 

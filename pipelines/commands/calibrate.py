@@ -1,0 +1,40 @@
+"""`articap calibrate OBJECT_DIR CAPTURE`: calibrate an articulated object's rotation axis, write calib.json."""
+from __future__ import annotations
+
+HELP = "calibrate the rotation axis of an articulated object from a calibration capture (writes OBJECT_DIR/calib.json)"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("object_dir", help="object folder with object.json and the part meshes")
+    parser.add_argument("capture", help="calibration capture (.c3d or .mcap) articulating the object through its range")
+    parser.add_argument("--rest-frame", type=int, default=None, metavar="N",
+                        help="take the moving markers' rest positions from row N of the capture "
+                             "(default: their canonical positions in object.json)")
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from calib.axis import calibrate_object
+    from capture.errors import CalibrationError
+    from pipelines.object_files import object_positions, save_calibration
+    from solvers.objects import load_object
+
+    obj = load_object(args.object_dir)
+    if obj.is_rigid:
+        raise CalibrationError(f"{args.object_dir}: object {obj.name} has only a base part; a rigid object needs no calibration")
+    pos, stream = object_positions(obj, args.capture)
+    cal = calibrate_object(obj, pos, rest_frame=args.rest_frame, where=str(args.capture))
+    path = save_calibration(args.object_dir, cal)
+    p, d = cal.axis_point, cal.axis_direction
+    print(f"object {obj.name}: axis through ({p[0]*1000:.2f}, {p[1]*1000:.2f}, {p[2]*1000:.2f}) mm "
+          f"along ({d[0]:.5f}, {d[1]:.5f}, {d[2]:.5f})")
+    a = cal.angles[cal.frames_used]
+    print(f"articulation range {cal.range_deg:.1f} deg ({np.degrees(a.min()):.1f} .. {np.degrees(a.max()):.1f}), "
+          f"{int(cal.frames_used.sum())} of {stream.n_frames} frames used, RMS residual {cal.rms_mm:.3f} mm, "
+          f"{cal.iterations} iterations")
+    for lab in cal.marker_circle_rms_mm:
+        print(f"  {lab}: radius {cal.marker_radius_mm[lab]:.1f} mm, circle RMS {cal.marker_circle_rms_mm[lab]:.3f} mm, "
+              f"fit RMS {cal.marker_rms_mm.get(lab, float('nan')):.3f} mm")
+    print(f"wrote {path}")
+    return 0

@@ -1,0 +1,60 @@
+"""`articap object OBJECT_DIR CAPTURE --out DIR`: solve an object's pose and articulation per frame."""
+from __future__ import annotations
+
+HELP = "solve an object's base pose and articulation per frame; writes DIR/object.npz and DIR/<capture>.object.npy (ARCTIC)"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("object_dir", help="object folder with object.json (and calib.json for an articulated object)")
+    parser.add_argument("capture", help="capture file (.c3d or .mcap)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--outlier-mm", type=float, default=3.0,
+                        help="drop a marker for a frame when it is farther than this from the solved object (default 3)")
+    parser.add_argument("--truth", default=None, metavar="NPZ",
+                        help="simulated ground truth (truth/<subject>/<capture>.npz) to print errors against")
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from capture.errors import ArticapError
+    from pipelines.object_files import capture_stem, load_calibration, object_positions, save_solution
+    from solvers.object_solve import object_errors, solve_object
+    from solvers.objects import load_object
+
+    if not args.outlier_mm > 0:
+        raise ArticapError(f"--outlier-mm must be > 0, got {args.outlier_mm}")
+    obj = load_object(args.object_dir)
+    cal = load_calibration(args.object_dir, obj)
+    pos, stream = object_positions(obj, args.capture)
+    sol = solve_object(obj, pos, calib=cal, outlier_mm=args.outlier_mm)
+    npz, npy = save_solution(args.out, capture_stem(args.capture), sol, cal)
+    s = sol.summary()
+    print(f"object {obj.name}: {s['valid']} of {s['frames']} frames valid; marker residual median "
+          f"{s['residual_mm_median']:.3f} mm, 95% {s['residual_mm_p95']:.3f} mm, max {s['residual_mm_max']:.3f} mm; "
+          f"{s['rejected_markers']} outlier marker samples dropped")
+    bad = np.flatnonzero(~sol.valid)
+    if len(bad):
+        print(f"  invalid frames (rows): {_ranges(bad)}")
+    if args.truth:
+        from capture.synth import load_truth
+
+        e = object_errors(obj, sol, cal, load_truth(args.truth))
+        print("  against truth: " + format_errors(e))
+    print(f"wrote {npz}\nwrote {npy}")
+    return 0
+
+
+def _ranges(idx) -> str:
+    import numpy as np
+
+    runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
+    txt = ", ".join(f"{r[0]}" if len(r) == 1 else f"{r[0]}-{r[-1]}" for r in runs[:20])
+    return txt + (" ..." if len(runs) > 20 else "")
+
+
+def format_errors(e: dict) -> str:
+    keys = [("axis_direction_deg", "axis direction {:.3f} deg"), ("axis_distance_mm", "axis offset {:.3f} mm"),
+            ("arti_mae_deg", "articulation {:.3f} deg"), ("vertex_mean_mm", "vertices {:.3f} mm"),
+            ("rot_mean_deg", "rotation {:.3f} deg"), ("trans_mean_mm", "translation {:.3f} mm")]
+    return ", ".join(f.format(e[k]) for k, f in keys if k in e) + f" ({e['valid']} of {e['frames']} frames valid)"

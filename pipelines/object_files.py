@@ -1,0 +1,78 @@
+"""File edge of the object stages: calib.json, object.npz and the ARCTIC object.npy (atomic writes)."""
+from __future__ import annotations
+
+import io
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from capture.errors import CalibrationError
+
+CALIB_NAME = "calib.json"
+
+
+def save_calibration(object_dir, calibration) -> Path:
+    """Write OBJECT_DIR/calib.json atomically; returns its path."""
+    from capture.atomic import write_text
+
+    path = Path(object_dir) / CALIB_NAME
+    write_text(path, json.dumps(calibration.to_dict(), indent=2) + "\n")
+    return path
+
+
+def load_calibration(object_dir, obj=None):
+    """Read OBJECT_DIR/calib.json -> AxisCalibration, or None for a rigid object (a calib.json there is ignored)."""
+    from calib.axis import AxisCalibration
+
+    path = Path(object_dir) / CALIB_NAME
+    if obj is not None and obj.is_rigid:
+        return None
+    try:
+        spec = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise CalibrationError(f"{path}: no axis calibration for this articulated object; "
+                               f"run `articap calibrate {object_dir} CALIBRATION_CAPTURE` first") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CalibrationError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(spec, dict):
+        raise CalibrationError(f"{path}: expected a JSON object")
+    return AxisCalibration.from_dict(spec, where=str(path))
+
+
+def save_solution(out_dir, stem: str, solution, calibration) -> tuple[Path, Path]:
+    """Write OUT/object.npz (arti, rot, trans, valid, residual_mm, rejected, labels) and
+    OUT/<stem>.object.npy (ARCTIC float32 (T, 7)), each atomically."""
+    from capture.atomic import write_bytes
+    from solvers.object_solve import arctic_rows
+
+    out_dir = Path(out_dir)
+    buf = io.BytesIO()
+    np.savez(buf, arti=solution.arti, rot=solution.rot, trans=solution.trans, valid=solution.valid,
+             residual_mm=solution.residual_mm, rejected=solution.rejected, labels=np.array(solution.labels, dtype=str))
+    npz = out_dir / "object.npz"
+    write_bytes(npz, buf.getvalue())
+    buf = io.BytesIO()
+    np.save(buf, arctic_rows(solution, calibration))
+    npy = out_dir / f"{stem}.object.npy"
+    write_bytes(npy, buf.getvalue())
+    return npz, npy
+
+
+def capture_stem(path) -> str:
+    """Capture file name without its extension (box_use_01.c3d -> box_use_01)."""
+    return Path(path).name.split(".")[0] if Path(path).suffix else Path(path).name
+
+
+def object_positions(obj, capture_path):
+    """Read a capture and take the object's marker columns; warns about markers absent from it.
+    -> (positions (T, M, 3) metres, MarkerStream)."""
+    from capture.io import read_markers
+    from solvers.object_solve import stream_positions
+
+    stream = read_markers(capture_path)
+    pos, missing = stream_positions(obj, stream)
+    if missing:
+        warnings.warn(f"{capture_path}: object {obj.name}: markers {missing} are not in the capture; solving without them")
+    return pos, stream
