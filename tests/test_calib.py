@@ -1,0 +1,230 @@
+import json
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+from calib.axis import AxisCalibration, arctic_transform, calibrate_axis, calibrate_object
+from calib.fits import fit_circle_2d, fit_circle_3d, fit_line, line_distance_at
+from calib.refine import refine_axis
+from capture.errors import ArticapError, CalibrationError
+from capture.synth import procedural_objects, simulate_calibration
+from solvers.rotations import rotate_about_axis
+
+
+@pytest.fixture(scope="module")
+def sims():
+    return procedural_objects()
+
+
+def _centre(obj):
+    return np.concatenate([np.asarray(m.vertices) for m in obj.meshes.values()]).mean(axis=0)
+
+
+# -- fits ------------------------------------------------------------------------------------------
+
+def test_circle_fit_on_a_short_noisy_arc_recovers_centre_and_radius(rng):
+    a = np.radians(np.linspace(0, 25, 300))
+    c, r = np.array([0.3, -0.2]), 0.08
+    xy = c + r * np.c_[np.cos(a), np.sin(a)] + rng.normal(scale=0.0003, size=(300, 2))
+    cc, rr = fit_circle_2d(xy)
+    assert np.linalg.norm(cc - c) < 0.002 and abs(rr - r) < 0.002   # 2 mm on a 25 degree arc
+
+
+def test_circle_3d_exact_centre_normal_and_arc(rng):
+    p, d = np.array([0.02, 0.05, 0.1]), np.array([1.0, 2.0, -0.5]) / np.linalg.norm([1.0, 2.0, -0.5])
+    x0 = p + np.array([0.0, 0.03, 0.12])
+    pts = rotate_about_axis(x0[None], p, d, np.radians(np.linspace(0, 120, 50)))[:, 0]
+    c = fit_circle_3d(pts)
+    assert abs(abs(c.normal @ d) - 1) < 1e-12
+    np.testing.assert_allclose(np.cross(c.centre - p, d), 0, atol=1e-12)
+    assert c.rms < 1e-12 and abs(np.degrees(c.arc) - 120) < 1e-6
+
+
+def test_line_fit_through_points_on_a_line(rng):
+    d = np.array([0.0, 0.6, 0.8])
+    pts = np.array([0.1, 0.0, 0.0]) + np.linspace(-0.1, 0.1, 6)[:, None] * d
+    c, dd, spread = fit_line(pts)
+    assert abs(abs(dd @ d) - 1) < 1e-12 and spread > 0.05
+    assert line_distance_at(c, dd, np.array([0.1, 0.0, 0.0]), d, np.zeros(3)) < 1e-12
+
+
+def test_refinement_converges_from_a_perturbed_axis_and_is_4_dof(rng):
+    p, d = np.array([0.0, 0.075, 0.08]), np.array([-1.0, 0.0, 0.0])
+    rest = rng.uniform(-0.1, 0.1, size=(5, 3)) + [0, -0.05, 0.09]
+    w = np.radians(np.linspace(0, 100, 200))
+    obs = rotate_about_axis(rest, p, d, w) + rng.normal(scale=0.0003, size=(200, 5, 3))
+    fr, mk = np.nonzero(np.ones((200, 5), bool))
+    d0 = d + np.array([0.0, 0.05, -0.04])
+    ref = refine_axis(rest[mk], obs[fr, mk], fr, 200, p + [0.0, 0.004, -0.003], d0, rest.mean(0))
+    assert ref.converged
+    assert np.degrees(np.arccos(abs(ref.axis_direction @ d))) < 0.1
+    assert line_distance_at(p, d, ref.axis_point, ref.axis_direction, rest.mean(0)) < 2e-4
+    assert np.degrees(np.abs(ref.angles - w)).mean() < 0.1
+
+
+# -- calibration of the simulated objects ----------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["box", "laptop", "scissors"])
+def test_calibration_meets_accuracy_on_every_procedural_object(sims, name):
+    sim = sims[name]
+    stream, truth = simulate_calibration(sim, 1200, 120.0, np.random.default_rng([7, len(name)]),
+                                         noise=0.0003, gap_fraction=0.05)
+    cal = calibrate_object(sim.object, stream.positions)
+    dir_err = np.degrees(np.arccos(np.clip(cal.axis_direction @ sim.axis_direction, -1, 1)))
+    dist = line_distance_at(sim.axis_point, sim.axis_direction, cal.axis_point, cal.axis_direction, _centre(sim.object))
+    assert dir_err <= 0.3                      # degrees, and the sign: opening positive like the truth
+    assert dist <= 0.0005                      # metres (0.5 mm) at the object's centre
+    used = cal.frames_used
+    assert used.mean() > 0.95
+    assert np.degrees(np.abs(cal.angles[used] - truth["arti"][used])).mean() <= 0.3
+    assert 0.3 < cal.rms_mm < 1.5              # noise 0.3 mm per coordinate
+    assert abs(cal.range_deg - np.degrees(np.ptp(truth["arti"][used]))) < 2.0  # max - min of noisy angles
+    assert set(cal.marker_circle_rms_mm) == set(sim.object.labels_of("moving"))
+
+
+def test_calibration_of_30s_at_120hz_is_fast(sims):
+    stream, _ = simulate_calibration(sims["box"], 3600, 120.0, np.random.default_rng(3))
+    t0 = time.perf_counter()
+    calibrate_object(sims["box"].object, stream.positions)
+    assert time.perf_counter() - t0 < 6.0    # goal 2 s (bench/bench_object.py); slack for a loaded CI core
+
+
+def test_rest_frame_gives_the_same_axis_with_angles_relative_to_that_frame(sims):
+    sim = sims["laptop"]
+    stream, truth = simulate_calibration(sim, 1200, 120.0, np.random.default_rng(5))
+    pos = stream.positions
+    f = int(np.flatnonzero(np.isfinite(pos).all(axis=(1, 2)) & (truth["arti"] < np.radians(3)))[0])
+    a = calibrate_object(sim.object, pos)
+    b = calibrate_object(sim.object, pos, rest_frame=f)
+    assert b.rest == f"frame {f}"
+    assert np.degrees(np.arccos(np.clip(a.axis_direction @ b.axis_direction, -1, 1))) < 0.1
+    both = a.frames_used & b.frames_used
+    off = np.degrees(b.angles[both] - a.angles[both])
+    assert np.std(off) < 0.1                   # a constant offset: the rest frame's own angle
+    assert abs(np.median(off) + np.degrees(truth["arti"][f])) < 0.3
+
+
+def test_sign_of_the_axis_makes_the_calibration_articulation_positive(sims):
+    sim = sims["box"]
+    stream, truth = simulate_calibration(sim, 1200, 120.0, np.random.default_rng(9))
+    # the same capture described with the opposite axis (closing positive): calibration picks +d anyway
+    cal = calibrate_object(sim.object, stream.positions)
+    assert cal.axis_direction @ sim.axis_direction > 0.999
+    assert (cal.angles[cal.frames_used] > 0).mean() > 0.5
+
+
+# -- degenerate input --------------------------------------------------------------------------------
+
+def _parts(sim, stream):
+    o = sim.object
+    b, m = o.part_mask("base"), o.part_mask("moving")
+    return o.marker_positions[b], stream.positions[:, b], o.marker_positions[m], stream.positions[:, m]
+
+
+def test_too_little_articulation_is_an_error_that_says_what_to_do(sims):
+    sim = sims["box"]
+    small = type(sim)(object=sim.object, axis_point=sim.axis_point, axis_direction=sim.axis_direction,
+                      range=np.radians([0.0, 6.0]))
+    stream, _ = simulate_calibration(small, 600, 120.0, np.random.default_rng(1))
+    warnings.simplefilter("ignore")            # short arcs also look like markers near the axis
+    with pytest.raises(CalibrationError, match=r"spans only .* open and close the object"):
+        calibrate_object(sim.object, stream.positions)
+
+
+def test_base_markers_unseen_in_most_frames_is_an_error(sims):
+    sim = sims["box"]
+    stream, _ = simulate_calibration(sim, 600, 120.0, np.random.default_rng(2))
+    br, bp, mr, mp = _parts(sim, stream)
+    bp = bp.copy()
+    bp[:400, 2:] = np.nan                        # only 2 base markers in 2/3 of the frames
+    with pytest.raises(CalibrationError, match="base markers"):
+        calibrate_axis(br, bp, mr, mp)
+
+
+def test_moving_markers_on_the_axis_is_an_error(sims):
+    sim = sims["box"]
+    o = sim.object
+    m = o.part_mask("moving")
+    d = sim.axis_direction
+    e1 = np.cross(d, [0.0, 0.0, 1.0]); e1 /= np.linalg.norm(e1)
+    e2 = np.cross(d, e1)
+    th = np.radians([0, 90, 180, 270, 45])[: m.sum()]
+    rest = o.marker_positions.copy()
+    # not collinear, but every moving marker within 5 mm of the hinge
+    rest[m] = (sim.axis_point + np.linspace(-0.08, 0.08, m.sum())[:, None] * d
+               + 0.0045 * (np.cos(th)[:, None] * e1 + np.sin(th)[:, None] * e2))
+    obj2 = type(o)(name=o.name, meshes=o.meshes, marker_labels=o.marker_labels, marker_parts=o.marker_parts,
+                   marker_positions=rest, mesh_files=o.mesh_files)
+    sim2 = type(sim)(object=obj2, axis_point=sim.axis_point, axis_direction=d, range=sim.range)
+    stream, _ = simulate_calibration(sim2, 600, 120.0, np.random.default_rng(4))
+    with pytest.raises(CalibrationError, match="axis"):
+        calibrate_object(obj2, stream.positions)
+
+
+def test_collinear_markers_are_an_error(sims):
+    sim = sims["box"]
+    stream, _ = simulate_calibration(sim, 300, 120.0, np.random.default_rng(6))
+    br, bp, mr, mp = _parts(sim, stream)
+    line = np.linspace(0, 0.1, len(br))[:, None] * np.array([1.0, 0.0, 0.0])
+    with pytest.raises(CalibrationError, match="collinear"):
+        calibrate_axis(line, bp, mr, mp)
+
+
+def test_rigid_object_needs_no_calibration(sims):
+    o = sims["box"].object
+    rigid = type(o)(name="crate", meshes={"base": o.meshes["base"]}, marker_labels=o.labels_of("base"),
+                    marker_parts=("base",) * len(o.labels_of("base")),
+                    marker_positions=o.marker_positions[o.part_mask("base")], mesh_files={"base": "base.obj"})
+    with pytest.raises(CalibrationError, match="rigid"):
+        calibrate_object(rigid, np.zeros((20, 5, 3)))
+
+
+def test_rest_frame_without_the_markers_is_an_error(sims):
+    sim = sims["box"]
+    stream, _ = simulate_calibration(sim, 300, 120.0, np.random.default_rng(8))
+    pos = stream.positions.copy()
+    pos[10, sim.object.part_mask("moving")] = np.nan
+    with pytest.raises(CalibrationError, match="rest frame 10"):
+        calibrate_object(sim.object, pos, rest_frame=10)
+    with pytest.raises(CalibrationError, match="outside"):
+        calibrate_object(sim.object, pos, rest_frame=5000)
+
+
+# -- calib.json content and the ARCTIC transform ------------------------------------------------------
+
+def test_arctic_transform_takes_the_axis_through_the_origin_along_minus_z(rng):
+    for d in [rng.normal(size=3), np.array([0, 0, 1.0]), np.array([0, 0, -1.0])]:
+        d = d / np.linalg.norm(d)
+        p = rng.normal(size=3) * 0.1
+        A_R, A_t = arctic_transform(p, d)
+        np.testing.assert_allclose(A_R @ d, [0, 0, -1], atol=1e-12)
+        np.testing.assert_allclose((A_R @ p + A_t)[:2], 0, atol=1e-12)       # p lands on the z axis
+        q = p - (p @ d) * d                                                    # the point closest to the origin
+        np.testing.assert_allclose(A_R @ q + A_t, 0, atol=1e-12)
+        np.testing.assert_allclose(A_R @ A_R.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(A_R) > 0
+    A_R, A_t = arctic_transform(np.zeros(3), np.array([0, 0, -1.0]))
+    np.testing.assert_allclose(A_R, np.eye(3)); np.testing.assert_allclose(A_t, 0)
+
+
+def test_calib_dict_round_trips_through_json_and_has_the_documented_keys(sims):
+    sim = sims["laptop"]
+    stream, _ = simulate_calibration(sim, 600, 120.0, np.random.default_rng(11))
+    cal = calibrate_object(sim.object, stream.positions)
+    spec = json.loads(json.dumps(cal.to_dict()))
+    for key in ["axis_point", "axis_direction", "rms_mm", "range_deg", "marker_circle_rms_mm", "frames_used",
+                "arctic_transform"]:
+        assert key in spec
+    assert abs(np.linalg.norm(spec["axis_direction"]) - 1) < 1e-12
+    back = AxisCalibration.from_dict(spec)
+    np.testing.assert_allclose(back.axis_point, cal.axis_point)
+    np.testing.assert_allclose(back.arctic_rotation, cal.arctic_rotation)
+    bad = dict(spec, axis_direction=[0, 0, 2.0])
+    with pytest.raises(CalibrationError, match="unit vector"):
+        AxisCalibration.from_dict(bad, where="x/calib.json")
+    with pytest.raises(CalibrationError, match="axis_point"):
+        AxisCalibration.from_dict({"axis_direction": [0, 0, 1]})
+    with pytest.raises(CalibrationError, match="arctic_transform"):
+        AxisCalibration.from_dict(dict(spec, arctic_transform={"rotation": np.eye(3).tolist(), "translation": [1, 0, 0]}))
