@@ -1,0 +1,177 @@
+import numpy as np
+import pytest
+
+from calib.axis import calibrate_object
+from capture.errors import ArticapError, CalibrationError, LayoutError
+from capture.stream import MarkerStream
+from capture.synth import procedural_objects, simulate_calibration, simulate_object_capture, simulate_sequence
+from solvers.object_solve import (arctic_rows, filled_positions, object_errors, pose_arctic, posed_vertices,
+                                  solve_object, stream_positions, to_arctic_frame)
+from solvers.objects import ArticulatedObject
+from solvers.rigid import solve_rigid
+from tests.conftest import shared_data
+
+
+@pytest.fixture(scope="module")
+def sims():
+    return procedural_objects()
+
+
+@pytest.fixture(scope="module")
+def calibrated(sims):
+    out = {}
+    for i, (name, sim) in enumerate(sims.items()):
+        stream, _ = simulate_calibration(sim, 1200, 120.0, np.random.default_rng([21, i]))
+        out[name] = calibrate_object(sim.object, stream.positions)
+    return out
+
+
+def _rigid(obj, name="crate"):
+    b = obj.part_mask("base")
+    return ArticulatedObject(name=name, meshes={"base": obj.meshes["base"]}, marker_labels=tuple(obj.labels_of("base")),
+                             marker_parts=("base",) * int(b.sum()), marker_positions=obj.marker_positions[b],
+                             mesh_files={"base": "base.obj"})
+
+
+@pytest.mark.parametrize("name", ["box", "laptop", "scissors"])
+def test_object_solve_meets_accuracy_on_every_procedural_object(sims, calibrated, name):
+    sim, cal = sims[name], calibrated[name]
+    stream, truth = simulate_sequence(sim, 1200, 120.0, np.random.default_rng([5, len(name)]),
+                                      noise=0.0003, gap_fraction=0.05)
+    sol = solve_object(sim.object, stream.positions, calib=cal)
+    e = object_errors(sim.object, sol, cal, truth)
+    assert e["axis_direction_deg"] <= 0.3
+    assert e["axis_distance_mm"] <= 0.5
+    assert e["arti_mae_deg"] <= 0.3
+    assert e["vertex_mean_mm"] <= 0.5
+    assert e["valid"] >= 0.95 * e["frames"]
+    assert np.nanmedian(sol.residual_mm) < 0.8        # noise 0.3 mm per coordinate -> ~0.5 mm 3D
+    # invalid frames are NaN, never guessed
+    assert np.isnan(sol.arti[~sol.valid]).all()
+    assert np.isnan(sol.trans[~sol.base_valid]).all()
+
+
+def test_joint_polish_beats_kabsch_alone_on_nearly_collinear_base_markers(sims, calibrated):
+    sim, cal = sims["scissors"], calibrated["scissors"]
+    stream, truth = simulate_sequence(sim, 600, 120.0, np.random.default_rng(8))
+    e0 = object_errors(sim.object, solve_object(sim.object, stream.positions, calib=cal, refine=0), cal, truth)
+    e2 = object_errors(sim.object, solve_object(sim.object, stream.positions, calib=cal), cal, truth)
+    assert e2["vertex_mean_mm"] < 0.75 * e0["vertex_mean_mm"]
+    assert e2["rot_mean_deg"] < e0["rot_mean_deg"]
+
+
+def test_spikes_and_swaps_are_dropped_and_reported(sims, calibrated):
+    sim, cal = sims["box"], calibrated["box"]
+    stream, truth = simulate_sequence(sim, 1200, 120.0, np.random.default_rng(31), spikes=6, swaps=1)
+    sol = solve_object(sim.object, stream.positions, calib=cal)
+    col = {s: i for i, s in enumerate(sim.object.marker_labels)}
+    for label, frame in truth["spikes"]:
+        if sol.valid[frame]:
+            assert sol.rejected[frame, col[label]], (label, frame)
+    e = object_errors(sim.object, sol, cal, truth)
+    assert e["vertex_mean_mm"] <= 0.5 and e["arti_mae_deg"] <= 0.3
+    assert np.nanmax(sol.residual_mm) < 2.0           # the outliers do not reach the fit
+
+
+def test_rigid_object_has_zero_articulation_and_flags_frames_without_three_markers(sims, rng):
+    sim = sims["box"]
+    obj = _rigid(sim.object)
+    rot = rng.normal(scale=0.4, size=(100, 3))
+    trans = rng.normal(scale=0.2, size=(100, 3))
+    stream, truth = simulate_object_capture(obj, np.zeros(100), rot, trans, 120.0, rng, gap_fraction=0.0)
+    pos = stream.positions.copy()
+    pos[40:45, 2:] = np.nan                           # two markers left
+    sol = solve_object(obj, pos)
+    assert not sol.valid[40:45].any() and sol.valid.sum() == 95
+    assert np.isnan(sol.arti[40:45]).all() and (sol.arti[sol.valid] == 0).all()
+    assert np.isnan(sol.rot[40:45]).all()
+    e = object_errors(obj, sol, None, truth)
+    assert e["vertex_mean_mm"] < 0.4
+    rows = arctic_rows(sol)
+    assert rows.dtype == np.float32 and rows.shape == (100, 7) and np.isnan(rows[40:45]).all()
+    # rigid-body gap fill puts the missing markers back on the body in valid frames only
+    filled, mask = filled_positions(obj, pos, sol)
+    assert not mask[40:45].any()
+    hole = np.isnan(pos).any(axis=2) & sol.valid[:, None]
+    assert (mask == hole).all()
+    np.testing.assert_allclose(filled[hole], truth["markers"][hole], atol=0.0015)
+
+
+def test_articulated_object_without_calibration_is_an_error(sims):
+    sim = sims["box"]
+    with pytest.raises(CalibrationError, match="calibrat"):
+        solve_object(sim.object, np.full((3, len(sim.object.marker_labels), 3), np.nan))
+
+
+def test_wrong_shape_is_an_error(sims):
+    with pytest.raises(ArticapError, match="shape"):
+        solve_object(sims["box"].object, np.zeros((3, 2, 3)))
+
+
+def test_export_poses_arctic_frame_meshes_exactly_like_our_posed_vertices(sims, calibrated, rng):
+    sim, cal = sims["scissors"], calibrated["scissors"]   # an oblique axis off the origin: A is far from identity
+    stream, truth = simulate_sequence(sim, 200, 120.0, rng, noise=0.0, gap_fraction=0.0)
+    sol = solve_object(sim.object, stream.positions, calib=cal)
+    rows = arctic_rows(sol, cal).astype(np.float64)
+    for part, apart in (("moving", "top"), ("base", "bottom")):
+        ours = posed_vertices(sim.object, sol, cal, part)
+        theirs = pose_arctic(rows, to_arctic_frame(sim.object.meshes[part].vertices, cal), apart)
+        np.testing.assert_allclose(theirs, ours, atol=2e-5)   # metres; float32 rows (trans in mm) limit it
+
+
+def test_labels_match_with_a_vicon_subject_prefix(sims, rng):
+    sim = sims["box"]
+    stream, _ = simulate_sequence(sim, 50, 120.0, rng)
+    pref = stream.replace(labels=tuple(f"box:{s}" for s in stream.labels))
+    pos, missing = stream_positions(sim.object, pref)
+    assert not missing
+    np.testing.assert_array_equal(np.isnan(pos), np.isnan(stream.positions))
+    few = stream.select(stream.labels[:2])
+    with pytest.raises(LayoutError, match="base markers"):
+        stream_positions(sim.object, few)
+
+
+# -- real data ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("seq", ["box_grab_01", "box_use_01", "laptop_use_01"])
+def test_real_arctic_meshes_and_trajectories_meet_accuracy_and_export_matches_arctic(seq):
+    from pipelines.object_demo import arctic_sim_object, replay_arctic_sequence
+
+    folder = shared_data("arctic")
+    name = seq.split("_")[0]
+    rows = np.load(folder / "sequences" / "s1" / f"{seq}.object.npy")
+    sim = arctic_sim_object(folder / "objects" / name)
+    e = replay_arctic_sequence(sim, rows, np.random.default_rng(len(seq)))
+    assert e["axis_direction_deg"] <= 0.3
+    assert e["axis_distance_mm"] <= 0.5
+    assert e["arti_mae_deg"] <= 0.3
+    assert e["vertex_mean_mm"] <= 0.5
+    # our float32 export, posed the way ARCTIC poses its own meshes, lands on ARCTIC's real rows
+    assert e["arctic_vertex_mm"] <= 0.5 and e["arctic_arti_deg"] <= 0.3
+    assert e["export_dtype"] == "float32"
+
+
+def test_vicon_boite_solved_as_a_rigid_object_is_sub_millimetre():
+    import trimesh
+
+    from capture.io import read_markers
+
+    stream = read_markers(shared_data("c3d", "Vicon.c3d"))
+    labels = [s for s in stream.labels if s.startswith("boite:")]
+    assert len(labels) == 8
+    box = stream.select(labels)
+    full = np.flatnonzero(box.visible.all(axis=1))
+    ref = box.positions[full[0]]
+    canon = ref - ref.mean(axis=0)
+    obj = ArticulatedObject(name="boite", meshes={"base": trimesh.convex.convex_hull(canon)},
+                            marker_labels=tuple(s.split(":")[1] for s in labels), marker_parts=("base",) * 8,
+                            marker_positions=canon, mesh_files={"base": "hull.obj"})
+    pos, missing = stream_positions(obj, stream)          # "boite:" prefix matched
+    assert not missing
+    sol = solve_object(obj, pos)
+    assert sol.valid.all()                                # every frame sees >= 3 non-collinear markers
+    all_seen = box.visible.all(axis=1)
+    r = sol.residual_mm[all_seen]
+    assert np.median(r) < 0.4 and np.mean(r < 1.0) > 0.99 and r.max() < 2.0    # mm
+    # the rejected samples are real outliers: > 3 mm from the rigid body
+    assert (sol.marker_residual[sol.rejected] > 0.003).all()
