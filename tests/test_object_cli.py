@@ -1,0 +1,81 @@
+import json
+
+import numpy as np
+import pytest
+
+from capture.synth import write_dataset
+from pipelines.cli import main
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("ds")
+    write_dataset(folder, seed=1, seconds=5.0, objects=["box"], formats=(".c3d",))
+    return folder
+
+
+def test_calibrate_then_object_writes_calib_npz_and_arctic_npy(dataset, tmp_path, capsys):
+    obj = dataset / "objects" / "box"
+    assert main(["calibrate", str(obj), str(dataset / "captures" / "sim" / "box_calib.c3d")]) == 0
+    out = capsys.readouterr().out
+    assert "axis through" in out and "RMS residual" in out and "box_m1" in out
+    spec = json.loads((obj / "calib.json").read_text())
+    assert abs(np.linalg.norm(spec["axis_direction"]) - 1) < 1e-9 and spec["range_deg"] > 10
+    assert main(["object", str(obj), str(dataset / "captures" / "sim" / "box_use.c3d"), "--out", str(tmp_path),
+                 "--truth", str(dataset / "truth" / "sim" / "box_use.npz")]) == 0
+    out = capsys.readouterr().out
+    assert "frames valid" in out and "against truth" in out
+    with np.load(tmp_path / "object.npz") as z:
+        assert {"arti", "rot", "trans", "valid", "residual_mm"} <= set(z.files)
+        T = len(z["arti"])
+        assert z["rot"].shape == (T, 3) and z["trans"].shape == (T, 3) and z["valid"].dtype == bool
+    rows = np.load(tmp_path / "box_use.object.npy")
+    assert rows.dtype == np.float32 and rows.shape == (T, 7)
+    assert not list(tmp_path.glob(".*.part"))          # atomic writes leave no temporary file
+
+
+def test_object_without_calibration_is_a_one_line_error(dataset, tmp_path, capsys):
+    import shutil
+
+    obj = tmp_path / "box"
+    shutil.copytree(dataset / "objects" / "box", obj)
+    (obj / "calib.json").unlink(missing_ok=True)
+    code = main(["object", str(obj), str(dataset / "captures" / "sim" / "box_use.c3d"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and "articap calibrate" in err and err.count("\n") == 1
+
+
+def test_calibrate_with_a_bad_capture_or_rest_frame_exits_2(dataset, tmp_path, capsys):
+    obj = dataset / "objects" / "box"
+    assert main(["calibrate", str(obj), str(tmp_path / "nothing.c3d")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    code = main(["calibrate", str(obj), str(dataset / "captures" / "sim" / "box_calib.c3d"), "--rest-frame", "99999"])
+    assert code == 2 and "rest frame" in capsys.readouterr().err
+
+
+def test_calibrate_a_rigid_object_exits_2(dataset, tmp_path, capsys):
+    spec = json.loads((dataset / "objects" / "box" / "object.json").read_text())
+    spec["parts"] = {"base": spec["parts"]["base"]}
+    spec["markers"] = {k: v for k, v in spec["markers"].items() if v["part"] == "base"}
+    import shutil
+
+    rigid = tmp_path / "crate"
+    rigid.mkdir()
+    shutil.copy(dataset / "objects" / "box" / spec["parts"]["base"], rigid / spec["parts"]["base"])
+    (rigid / "object.json").write_text(json.dumps(spec))
+    assert main(["calibrate", str(rigid), str(dataset / "captures" / "sim" / "box_calib.c3d")]) == 2
+    assert "rigid" in capsys.readouterr().err
+    # ...and solves without calib.json, articulation 0
+    assert main(["object", str(rigid), str(dataset / "captures" / "sim" / "box_use.c3d"), "--out", str(tmp_path / "r")]) == 0
+    with np.load(tmp_path / "r" / "object.npz") as z:
+        assert (z["arti"][z["valid"]] == 0).all()
+
+
+def test_demo_objects_prints_errors_against_truth(dataset, tmp_path):
+    from pipelines.object_demo import demo_objects
+
+    lines = []
+    res = demo_objects(dataset, tmp_path, out=lines.append)
+    assert set(res) == {"box"} and res["box"]["vertex_mean_mm"] < 0.5
+    assert any("against truth" in s for s in lines)
+    assert (tmp_path / "box_use" / "box_use.object.npy").is_file() and (tmp_path / "errors.json").is_file()
