@@ -37,12 +37,13 @@ def marker_angles(canonical, rest, axis_point, axis_direction, *, min_radius: fl
     d = _unit(axis_direction)
     u = np.asarray(rest, dtype=np.float64) - p
     u = u - (u @ d)[:, None] * d                     # (K, 3) in the plane normal to d
-    v = np.asarray(canonical, dtype=np.float64) - p
-    v = v - (v @ d)[..., None] * d                   # (T, K, 3)
-    sin = np.cross(u, v) @ d
-    cos = (v * u).sum(axis=-1)
+    du = np.cross(d, u)
+    v = np.asarray(canonical, dtype=np.float64) - p  # (T, K, 3); its axial part drops out of both products:
+    sin = (v * du).sum(axis=-1)                      # d.(u x v) = v.(d x u)
+    cos = (v * u).sum(axis=-1)                       # u is normal to d
     ang = np.arctan2(sin, cos)
-    far = (np.linalg.norm(u, axis=-1) >= min_radius) & (np.linalg.norm(v, axis=-1) >= min_radius)
+    r_v2 = (v * v).sum(axis=-1) - (v @ d) ** 2       # squared distance to the axis
+    far = ((u * u).sum(axis=-1) >= min_radius**2) & (r_v2 >= min_radius**2)
     return np.where(far & np.isfinite(ang), ang, np.nan)
 
 

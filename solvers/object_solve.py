@@ -18,8 +18,8 @@ import numpy as np
 
 from capture.errors import CalibrationError, LayoutError, MarkerDataError
 
-from .articulation import solve_articulation
-from .rigid import fill_from_rigid, solve_rigid
+from .articulation import combine_angles, marker_angles, solve_articulation
+from .rigid import fill_from_rigid, solve_rigid, to_canonical
 from .rotations import axis_angle_to_matrix, matrix_to_axis_angle, rotate_about_axis
 
 
@@ -62,7 +62,7 @@ class ObjectSolution:
 
 
 def solve_object(obj, positions, visible=None, calib=None, *, outlier_mm: float = 3.0,
-                 refine: int = 2) -> ObjectSolution:
+                 refine: int = 1) -> ObjectSolution:
     """Solve base pose and articulation per frame.
 
     obj : solvers.objects.ArticulatedObject ; calib : calib.axis.AxisCalibration (None for a rigid object)
@@ -104,25 +104,37 @@ def solve_object(obj, positions, visible=None, calib=None, *, outlier_mm: float 
         if refine:
             # Kabsch on the base alone can be a few mm off at the far end of the moving part: gate loosely
             use_m = seen_m & (r_m <= 4 * thr)
+            todo = np.flatnonzero(valid & base.valid)
+            r_b = _distance(xb, base_rest, R, t)
             for _ in range(3):
-                R, t, arti = refine_pose(base_rest, np.where(use_b[..., None], xb, np.nan), rest,
-                                         np.where(use_m[..., None], mov, np.nan), R, t,
-                                         np.where(valid & base.valid, arti, np.nan), p, d, iterations=refine)
-                r_b = _distance(xb, base_rest, R, t)
-                r_m = np.linalg.norm(mov - _posed_moving(R, t, rest, p, d, arti), axis=2)
-                # inliers judged against the joint fit; a base marker Kabsch dropped may come back
-                new_b = seen_b & (r_b <= thr) & base.valid[:, None]
-                new_b = np.where((new_b.sum(axis=1) >= 3)[:, None], new_b, use_b)
-                new_m = seen_m & (r_m <= thr)
-                if (new_b == use_b).all() and (new_m == use_m).all():
+                if not len(todo):
                     break
-                use_b, use_m = new_b, new_m
+                R[todo], t[todo], arti[todo] = refine_pose(
+                    base_rest, np.where(use_b[todo, :, None], xb[todo], np.nan), rest,
+                    np.where(use_m[todo, :, None], mov[todo], np.nan), R[todo], t[todo], arti[todo], p, d,
+                    iterations=refine)
+                r_b[todo] = _distance(xb[todo], base_rest, R[todo], t[todo])
+                r_m[todo] = np.linalg.norm(mov[todo] - _posed_moving(R[todo], t[todo], rest, p, d, arti[todo]), axis=2)
+                # inliers judged against the joint fit; a base marker Kabsch dropped may come back
+                new_b = seen_b[todo] & (r_b[todo] <= thr)
+                new_b = np.where((new_b.sum(axis=1) >= 3)[:, None], new_b, use_b[todo])
+                new_m = seen_m[todo] & (r_m[todo] <= thr)
+                changed = (new_b != use_b[todo]).any(axis=1) | (new_m != use_m[todo]).any(axis=1)
+                use_b[todo], use_m[todo] = new_b, new_m
+                todo = todo[changed]
             resid[:, b] = np.where(base.valid[:, None] & seen_b, r_b, np.nan)
         else:
             use_m = seen_m & (r_m <= thr)
-            if (seen_m & ~use_m).any():
-                arti, valid, _ = solve_articulation(np.where(use_m[..., None], mov, np.nan), None, R, t, rest, p, d)
-                r_m = np.linalg.norm(mov - _posed_moving(R, t, rest, p, d, arti), axis=2)
+            redo = np.flatnonzero((seen_m & ~use_m).any(axis=1))
+            if len(redo):   # the angle again without the dropped markers, on those frames only
+                per = marker_angles(to_canonical(R[redo], t[redo], np.where(use_m[redo, :, None], mov[redo], np.nan)),
+                                    rest, p, d)
+                raw = combine_angles(per)
+                # stay on the branch the unwrapped sequence chose for that frame
+                arti[redo] = np.where(np.isfinite(arti[redo]), arti[redo] + np.angle(np.exp(1j * (raw - arti[redo]))), np.nan)
+                arti[redo] = np.where(np.isfinite(raw), arti[redo], np.nan)
+                valid[redo] &= np.isfinite(raw)
+                r_m[redo] = np.linalg.norm(mov[redo] - _posed_moving(R[redo], t[redo], rest, p, d, arti[redo]), axis=2)
         valid = valid & base.valid & use_m.any(axis=1)
         used[:, b] = use_b & valid[:, None]
         rejected[:, b] = seen_b & ~use_b & base.valid[:, None]
@@ -138,6 +150,37 @@ def solve_object(obj, positions, visible=None, calib=None, *, outlier_mm: float 
                           used=used & valid[:, None], rejected=rejected, labels=tuple(obj.marker_labels))
 
 
+def _cross(a, b):
+    """Cross product over the last axis (np.cross is several times slower on (T, M, 3) arrays)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def _solve_spd(H, g, damping=0.0):
+    """Solve H x = g for many small symmetric positive (semi)definite H (n, k, k) by a vectorised
+    Cholesky (np.linalg.solve pays a LAPACK call per 7x7 matrix). A pivot that vanishes (an unseen
+    direction) gets `damping` and its unknown comes out ~0 instead of inf."""
+    n, k = g.shape
+    Lc = np.zeros((k, k, n))
+    A = H.transpose(1, 2, 0)
+    scale = np.maximum(np.abs(np.einsum("tii->t", H)), 1e-300)
+    for j in range(k):
+        dj = A[j, j] - (Lc[j, :j] ** 2).sum(axis=0)
+        dj = np.sqrt(np.maximum(dj, damping * scale + 1e-300))
+        Lc[j, j] = dj
+        if j + 1 < k:
+            Lc[j + 1:, j] = (A[j + 1:, j] - (Lc[j + 1:, :j] * Lc[j, :j][None]).sum(axis=1)) / dj
+    yv = np.zeros((k, n))
+    gt = g.T
+    for j in range(k):
+        yv[j] = (gt[j] - (Lc[j, :j] * yv[:j]).sum(axis=0)) / Lc[j, j]
+    xv = np.zeros((k, n))
+    for j in range(k - 1, -1, -1):
+        xv[j] = (yv[j] - (Lc[j + 1:, j] * xv[j + 1:]).sum(axis=0)) / Lc[j, j]
+    return xv.T
+
+
 def refine_pose(base_rest, base_obs, moving_rest, moving_obs, R, t, arti, axis_point, axis_direction, *,
                 iterations: int = 2, damping: float = 1e-9):
     """Joint Gauss-Newton polish of (R, t, arti) per frame on all markers, batched over frames.
@@ -145,59 +188,102 @@ def refine_pose(base_rest, base_obs, moving_rest, moving_obs, R, t, arti, axis_p
     Minimises sum_base |x - (R s + t)|^2 + sum_moving |x - (R rot(d, p, w) s + t)|^2: the maximum
     likelihood pose under isotropic noise. Kabsch on the base alone cannot see a rotation about the
     line of nearly collinear base markers (a scissors half); the moving markers can, through the axis.
+
     base_rest (B, 3), moving_rest (K, 3) canonical ; base_obs (T, B, 3), moving_obs (T, K, 3) world with
     NaN where unused ; R (T, 3, 3), t (T, 3), arti (T,) the start (frames with NaN arti are left alone).
-    Update: R <- exp(dw) R (about the object origin), t <- t + dt, w <- w + dw_arti; the 7x7 normal
-    equations are built from per-marker sums (no (T, M, 3, 7) Jacobian) and solved batched.
-    Returns R, t, arti.
+    Returns R, t, arti (new arrays).
+
+    Residuals are taken in the object frame, y = R^T (x - t) against the model q(w), with the update
+    R <- R exp(dw), t <- t + R dt, w <- w + dw_arti. Every model point is q = alpha + cos(w) beta +
+    sin(w) gamma (beta = gamma = 0 on the base), so the 7x7 normal matrix is a sum of constant per-marker
+    tensors weighted by visibility and by 1, c, s, c^2, s^2, cs: a few (T, M) @ (M, 9) products; only the
+    gradient touches every observation.
     """
     p = np.asarray(axis_point, dtype=np.float64)
     d = np.asarray(axis_direction, dtype=np.float64)
     d = d / np.linalg.norm(d)
-    ok = np.isfinite(arti) & np.isfinite(t).all(axis=1)
-    idx = np.flatnonzero(ok)
+    R, t, arti = R.copy(), t.copy(), arti.copy()
+    idx = np.flatnonzero(np.isfinite(arti) & np.isfinite(t).all(axis=1))
     if not len(idx):
         return R, t, arti
-    R, t, arti = R.copy(), t.copy(), arti.copy()
+    v = np.asarray(moving_rest, dtype=np.float64) - p
+    al = np.concatenate([np.asarray(base_rest, dtype=np.float64), p + (v @ d)[:, None] * d])   # (M, 3)
+    be = np.concatenate([np.zeros_like(base_rest), v - (v @ d)[:, None] * d])
+    ga = np.concatenate([np.zeros_like(base_rest), np.cross(d, v)])
+    eye = np.eye(3).ravel()
+
+    def outer(x, y):     # (M, 3), (M, 3) -> (M, 9) of x y^T + y x^T (symmetrised)
+        return (x[:, :, None] * y[:, None, :] + y[:, :, None] * x[:, None, :]).reshape(-1, 9)
+
+    dot = lambda x, y: (x * y).sum(axis=1)
+    # |q|^2 I - q q^T = sum_j f_j N_j with f = (1, c, s, c^2, s^2, cs)
+    N = np.stack([
+        dot(al, al)[:, None] * eye - outer(al, al) / 2,
+        2 * dot(al, be)[:, None] * eye - outer(al, be),
+        2 * dot(al, ga)[:, None] * eye - outer(al, ga),
+        dot(be, be)[:, None] * eye - outer(be, be) / 2,
+        dot(ga, ga)[:, None] * eye - outer(ga, ga) / 2,
+        2 * dot(be, ga)[:, None] * eye - outer(be, ga),
+    ])                                                                   # (6, M, 9)
+    axg, axb, bxg = np.cross(al, ga), np.cross(al, be), np.cross(be, ga)  # q x b = c axg - s axb + bxg
+    # |b|^2 = c^2 |g|^2 + s^2 |b|^2 - 2 cs b.g ; b.q = c g.a - s b.a + c^2 g.b - s^2 b.g + cs (|g|^2 - |b|^2)
+    ww = np.stack([dot(ga, ga), dot(be, be), -2 * dot(be, ga)], axis=1)
+    bq = np.stack([dot(ga, al), -dot(be, al), dot(ga, be), -dot(be, ga), dot(ga, ga) - dot(be, be)], axis=1)
+
+    x = np.concatenate([base_obs[idx], moving_obs[idx]], axis=1)          # (n, M, 3)
+    um = np.isfinite(x[..., 0] + x[..., 1] + x[..., 2])
+    x = np.where(um[..., None], x, 0.0)
+    u = um.astype(np.float64)
     Rk, tk, wk = R[idx], t[idx], arti[idx]
-    xb, xm = base_obs[idx], moving_obs[idx]
-    ub = np.isfinite(xb).all(axis=2)
-    um = np.isfinite(xm).all(axis=2)
-    xb = np.where(ub[..., None], xb, 0.0)
-    xm = np.where(um[..., None], xm, 0.0)
-    n = len(idx)
+    n, M = u.shape
+    # everything linear in the observations y_m: one (n, 3M) @ (3M, 14) product per iteration gives
+    # sum alpha_m x y_m, sum beta_m x y_m, sum gamma_m x y_m (9), sum gamma.y, sum beta.y (2), sum y (3)
+    def skew_rows(v):    # (M, 3) -> (3M, 3) with  y_flat @ out = sum_m v_m x y_m
+        out = np.zeros((M, 3, 3))
+        out[:, 1, 0], out[:, 2, 0] = -v[:, 2], v[:, 1]
+        out[:, 0, 1], out[:, 2, 1] = v[:, 2], -v[:, 0]
+        out[:, 0, 2], out[:, 1, 2] = -v[:, 1], v[:, 0]
+        return out.reshape(3 * M, 3)
+    G = np.hstack([skew_rows(al), skew_rows(be), skew_rows(ga), ga.reshape(-1, 1), be.reshape(-1, 1),
+                   np.tile(np.eye(3), (M, 1))])
+    Su_al, Su_be, Su_ga = u @ al, u @ be, u @ ga
+    Hww_c = u @ ww
+    Hwq_c = u @ bq
+    Hwx = (u @ axg, u @ axb, u @ bxg)
+    NN = [u @ N[j] for j in range(6)]                                      # each (n, 9)
+    nu = np.maximum(u.sum(axis=1), 1e-300)
+    eye3 = np.eye(3)
     for _ in range(iterations):
-        qm = rotate_about_axis(moving_rest, p, d, wk)                  # (n, K, 3) canonical
-        ab = np.einsum("tij,bj->tbi", Rk, base_rest)                   # R s, base
-        am = np.einsum("tij,tkj->tki", Rk, qm)                         # R q(w), moving
-        bm = np.einsum("tij,tkj->tki", Rk, np.cross(d, qm - p))        # d y / d w
-        eb = np.where(ub[..., None], xb - ab - tk[:, None], 0.0)
-        em = np.where(um[..., None], xm - am - tk[:, None], 0.0)
-        a = np.concatenate([ab, am], axis=1)
-        e = np.concatenate([eb, em], axis=1)
-        u = np.concatenate([ub, um], axis=1).astype(np.float64)
-        b = np.concatenate([np.zeros_like(ab), bm], axis=1)
-        ua = u[..., None] * a
-        H = np.zeros((n, 7, 7))
-        aa = (ua * a).sum(axis=(1, 2))
-        H[:, :3, :3] = aa[:, None, None] * np.eye(3) - np.einsum("tmi,tmj->tij", ua, a)
-        S = ua.sum(axis=1)                                             # sum u a -> skew block
-        K = np.zeros((n, 3, 3))
-        K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -S[:, 2], S[:, 1], -S[:, 0]
-        K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = S[:, 2], -S[:, 1], S[:, 0]
-        H[:, :3, 3:6] = K
-        H[:, 3:6, :3] = K.transpose(0, 2, 1)
-        H[:, 3:6, 3:6] = u.sum(axis=1)[:, None, None] * np.eye(3)
-        ub_ = u[..., None] * b
-        H[:, :3, 6] = H[:, 6, :3] = np.cross(ua, b).sum(axis=1)
-        H[:, 3:6, 6] = H[:, 6, 3:6] = ub_.sum(axis=1)
-        H[:, 6, 6] = (ub_ * b).sum(axis=(1, 2))
-        g = np.concatenate([np.cross(ua, e).sum(axis=1), (u[..., None] * e).sum(axis=1),
-                            (ub_ * e).sum(axis=(1, 2))[:, None]], axis=1)
-        H += damping * np.eye(7)
-        step = np.linalg.solve(H, g[..., None])[..., 0]
-        Rk = np.matmul(axis_angle_to_matrix(step[:, :3]), Rk)
-        tk = tk + step[:, 3:6]
+        c, s_ = np.cos(wk), np.sin(wk)
+        z = np.einsum("tij,ti->tj", Rk, tk)                                 # R^T t: y_m = R^T x_m - z
+        L = np.matmul(x, Rk).reshape(n, 3 * M) @ G                          # sums over R^T x_m
+        Sq = Su_al + c[:, None] * Su_be + s_[:, None] * Su_ga               # sum u q
+        Sb = c[:, None] * Su_ga - s_[:, None] * Su_be                       # sum u b
+        Hoo = (NN[0] + c[:, None] * NN[1] + s_[:, None] * NN[2] + (c * c)[:, None] * NN[3]
+               + (s_ * s_)[:, None] * NN[4] + (c * s_)[:, None] * NN[5]).reshape(n, 3, 3)
+        How = c[:, None] * Hwx[0] - s_[:, None] * Hwx[1] + Hwx[2]
+        Hww = c * c * Hww_c[:, 0] + s_ * s_ * Hww_c[:, 1] + c * s_ * Hww_c[:, 2]
+        # gradient: sum u q x y = sum q x (R^T x) - (sum u q) x z, and so on
+        go = L[:, 0:3] + c[:, None] * L[:, 3:6] + s_[:, None] * L[:, 6:9] - _cross(Sq, z)
+        gt = L[:, 11:14] - nu[:, None] * z - Sq
+        bdotq = (c * Hwq_c[:, 0] + s_ * Hwq_c[:, 1] + c * c * Hwq_c[:, 2] + s_ * s_ * Hwq_c[:, 3]
+                 + c * s_ * Hwq_c[:, 4])
+        gw = c * L[:, 9] - s_ * L[:, 10] - (Sb * z).sum(axis=1) - bdotq
+        # the translation block is nu I with coupling skew(Sq) (rotation) and Sb (angle): eliminate it
+        # and solve the 4x4 Schur system in (rotation, angle); skew(a) skew(a)^T = |a|^2 I - a a^T
+        S4 = np.empty((n, 4, 4))
+        S4[:, :3, :3] = Hoo - ((Sq * Sq).sum(axis=1)[:, None, None] * eye3 - Sq[:, :, None] * Sq[:, None, :]) / nu[:, None, None]
+        S4[:, :3, 3] = S4[:, 3, :3] = How - _cross(Sq, Sb) / nu[:, None]
+        S4[:, 3, 3] = Hww - (Sb * Sb).sum(axis=1) / nu
+        r4 = np.empty((n, 4))
+        r4[:, :3] = go - _cross(Sq, gt) / nu[:, None]
+        r4[:, 3] = gw - (Sb * gt).sum(axis=1) / nu
+        dx = _solve_spd(S4, r4, damping)
+        step = np.empty((n, 7))
+        step[:, :3], step[:, 6] = dx[:, :3], dx[:, 3]
+        step[:, 3:6] = (gt - _cross(dx[:, :3], Sq) - Sb * dx[:, 3:4]) / nu[:, None]
+        tk = tk + np.einsum("tij,tj->ti", Rk, step[:, 3:6])
+        Rk = np.matmul(Rk, axis_angle_to_matrix(step[:, :3]))
         wk = wk + step[:, 6]
     R[idx], t[idx], arti[idx] = Rk, tk, wk
     return R, t, arti
@@ -205,14 +291,25 @@ def refine_pose(base_rest, base_obs, moving_rest, moving_obs, R, t, arti, axis_p
 
 def _distance(x, source, R, t):
     """(T, M) distance between world points x and the rigidly posed source (NaN where x is missing)."""
-    return np.linalg.norm(x - (np.einsum("tij,mj->tmi", R, source) + t[:, None]), axis=2)
+    return np.linalg.norm(x - (np.matmul(source, R.transpose(0, 2, 1)) + t[:, None]), axis=2)
 
 
 def _posed_moving(R, t, rest, p, d, arti):
     """(T, K, 3) world positions of the moving markers at the solved pose and articulation."""
-    can = rotate_about_axis(rest, p, d, np.where(np.isfinite(arti), arti, 0.0))
-    out = np.einsum("tij,tkj->tki", R, can) + t[:, None]
-    return np.where(np.isfinite(arti)[:, None, None], out, np.nan)
+    ok = np.isfinite(arti)
+    can = _rotate_fixed(rest, p, d, np.where(ok, arti, 0.0))
+    out = np.matmul(can, R.transpose(0, 2, 1)) + t[:, None]
+    return np.where(ok[:, None, None], out, np.nan)
+
+
+def _rotate_fixed(points, p, d, w):
+    """rotate_about_axis for fixed points (K, 3) and angles (T,) -> (T, K, 3), without building matrices."""
+    d = np.asarray(d, dtype=np.float64) / np.linalg.norm(d)
+    v = np.asarray(points, dtype=np.float64) - p
+    along = p + (v @ d)[:, None] * d
+    v_perp = v - (v @ d)[:, None] * d
+    dxv = np.cross(d, v)
+    return along + np.cos(w)[:, None, None] * v_perp + np.sin(w)[:, None, None] * dxv
 
 
 def match_labels(wanted, labels):

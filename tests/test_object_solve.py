@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from calib.axis import calibrate_object
 from capture.errors import ArticapError, CalibrationError, LayoutError
@@ -175,3 +176,42 @@ def test_vicon_boite_solved_as_a_rigid_object_is_sub_millimetre():
     assert np.median(r) < 0.4 and np.mean(r < 1.0) > 0.99 and r.max() < 2.0    # mm
     # the rejected samples are real outliers: > 3 mm from the rigid body
     assert (sol.marker_residual[sol.rejected] > 0.003).all()
+
+
+def test_joint_polish_reaches_the_least_squares_optimum_of_all_markers(sims, rng):
+    from scipy.optimize import least_squares
+
+    from solvers.object_solve import _solve_spd, refine_pose
+    from solvers.rotations import axis_angle_to_matrix, rotate_about_axis
+
+    sim = sims["laptop"]
+    o = sim.object
+    b, m = o.part_mask("base"), o.part_mask("moving")
+    T = 6
+    rv, tt, w = rng.normal(scale=0.5, size=(T, 3)), rng.normal(scale=0.3, size=(T, 3)), rng.uniform(0, 2, T)
+    R = axis_angle_to_matrix(rv)
+    xb = np.einsum("tij,mj->tmi", R, o.marker_positions[b]) + tt[:, None] + rng.normal(scale=0.001, size=(T, b.sum(), 3))
+    can = rotate_about_axis(o.marker_positions[m], sim.axis_point, sim.axis_direction, w)
+    xm = np.einsum("tij,tmj->tmi", R, can) + tt[:, None] + rng.normal(scale=0.001, size=(T, m.sum(), 3))
+    xm[0, :2] = np.nan
+    R0 = np.matmul(axis_angle_to_matrix(rng.normal(scale=0.02, size=(T, 3))), R)
+    R1, t1, w1 = refine_pose(o.marker_positions[b], xb, o.marker_positions[m], xm, R0, tt + 0.003, w + 0.02,
+                             sim.axis_point, sim.axis_direction, iterations=6)
+    for f in range(T):   # the reference: scipy's least squares on the same 7 unknowns, frame by frame
+        def res(z):
+            Rz = axis_angle_to_matrix(z[:3])
+            cz = rotate_about_axis(o.marker_positions[m], sim.axis_point, sim.axis_direction, z[6])
+            rb = xb[f] - (o.marker_positions[b] @ Rz.T + z[3:6])
+            rm = xm[f] - (cz @ Rz.T + z[3:6])
+            return np.concatenate([rb.ravel(), rm[np.isfinite(rm).all(axis=1)].ravel()])
+        ref = least_squares(res, np.concatenate([rv[f], tt[f], [w[f]]]), xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        ours = np.concatenate([Rotation.from_matrix(R1[f]).as_rotvec(), t1[f], [w1[f]]])
+        assert (res(ours) ** 2).sum() <= (ref.cost * 2) * (1 + 1e-9)     # at least as low a cost
+        np.testing.assert_allclose(R1[f], axis_angle_to_matrix(ref.x[:3]), atol=1e-7)
+        np.testing.assert_allclose(t1[f], ref.x[3:6], atol=1e-8)       # metres
+        assert abs(w1[f] - ref.x[6]) < 1e-7
+    # the batched Cholesky against numpy's solver
+    A = rng.normal(size=(50, 4, 4))
+    A = np.matmul(A, A.transpose(0, 2, 1)) + 0.1 * np.eye(4)
+    g = rng.normal(size=(50, 4))
+    np.testing.assert_allclose(_solve_spd(A, g), np.linalg.solve(A, g[..., None])[..., 0], rtol=1e-9, atol=1e-12)

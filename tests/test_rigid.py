@@ -101,3 +101,18 @@ def test_gap_fill_puts_missing_markers_on_the_solved_body(rng):
     assert mask.sum() == 4 and mask[5:9, 1].all()
     np.testing.assert_allclose(filled, truth, atol=1e-10)
     np.testing.assert_allclose(to_canonical(Rf, tf, filled), np.broadcast_to(src, filled.shape), atol=1e-10)
+
+
+def test_quaternion_and_svd_methods_agree_on_coplanar_markers_and_half_turns(rng):
+    T, M = 400, 5
+    src = rng.uniform(-0.1, 0.1, size=(M, 3))
+    src[:, 2] = 0.0                                            # all markers on one face
+    rv = Rotation.random(T, random_state=3).as_rotvec()
+    rv[:50] *= np.pi / np.linalg.norm(rv[:50], axis=1, keepdims=True)   # exact half turns
+    R = Rotation.from_rotvec(rv).as_matrix()
+    tgt = apply_rigid(R, rng.normal(size=(T, 3)), src) + rng.normal(scale=0.0003, size=(T, M, 3))
+    Rq, tq = fit_rigid(src, tgt)
+    Rs, ts = fit_rigid(src, tgt, method="svd")
+    np.testing.assert_allclose(Rq, Rs, atol=1e-9)
+    np.testing.assert_allclose(tq, ts, atol=1e-10)              # metres
+    np.testing.assert_allclose(np.linalg.det(Rq), 1.0, atol=1e-12)
