@@ -7,7 +7,10 @@ From a calibration capture in which the object is articulated through its range:
    squares in that plane), its centre brought back to 3D;
 3. a 3D line is fitted through the centres (or, when the centres bunch together along the axis,
    through their mean along the mean circle normal);
-4. axis and per-frame angles are refined jointly (calib.refine, casadi + Gauss-Newton).
+4. axis and per-frame angles are refined jointly (calib.refine, casadi + Gauss-Newton);
+5. (polish) the frames are canonicalised again by the joint pose of all markers about that axis, and
+   step 4 is repeated: block-coordinate descent on the full problem, which matters when the base
+   markers are nearly collinear (a scissors half).
 The sign of d is chosen so the calibration's articulation is mostly positive (opening positive).
 
 Pure functions: arrays in, an AxisCalibration out; pipelines/ reads and writes calib.json.
@@ -20,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from capture.errors import CalibrationError
+from solvers.object_solve import refine_pose
 from solvers.rigid import MIN_SPREAD, fit_rigid, to_canonical
 
 from .fits import closest_point_on_line, fit_circle_3d, fit_line
@@ -167,7 +171,8 @@ def _check_not_collinear(points, what):
 
 def calibrate_axis(base_rest, base_positions, moving_rest, moving_positions, *, moving_labels=None,
                    rest_frame: int | None = None, min_range_deg: float = MIN_RANGE_DEG,
-                   outlier_mm: float = 3.0, where: str = "calibration capture") -> AxisCalibration:
+                   outlier_mm: float = 3.0, polish_passes: int = 1,
+                   where: str = "calibration capture") -> AxisCalibration:
     """Calibrate the rotation axis from a capture articulating the object.
 
     base_rest : (B, 3) canonical base marker positions, metres
@@ -175,6 +180,8 @@ def calibrate_axis(base_rest, base_positions, moving_rest, moving_positions, *, 
     moving_rest : (K, 3) canonical moving marker positions at articulation 0 (object.json), metres
     moving_positions : (T, K, 3) world, metres, NaN where unseen
     rest_frame : use the canonicalised moving markers of this row as rest positions instead
+    polish_passes : times the frames are re-canonicalised by the joint 7-dof pose (all markers, the
+        current axis) before refining the axis again; 0 keeps the base-only Kabsch canonicalisation
     Raises CalibrationError, saying what to do, for degenerate input (too little articulation, base
     markers unseen in most frames, moving markers on the axis, collinear markers).
     """
@@ -265,6 +272,19 @@ def calibrate_axis(base_rest, base_positions, moving_rest, moving_positions, *, 
         fr, mk = fr[keep], mk[keep]
         ref = refine_axis(moving_rest[mk], canon[fr, mk], fr, T, ref.axis_point, ref.axis_direction, centre_ref,
                           angles=ref.angles)
+    # 5. re-canonicalise with the joint pose (base and moving markers, the axis just found) and refine
+    # again: Kabsch on the base alone is noisy about the line of elongated base marker sets
+    for _ in range(polish_passes):
+        obs_m = np.full_like(moving_positions, np.nan)
+        obs_m[fr, mk] = moving_positions[fr, mk]
+        w0 = np.where(np.bincount(fr, minlength=T) > 0, ref.angles, np.nan)
+        R, t, w0 = refine_pose(base_rest, base_positions, moving_rest, obs_m, R, t, w0, ref.axis_point,
+                               ref.axis_direction, iterations=2)
+        canon = to_canonical(R, t, moving_positions)
+        ok = np.isfinite(canon[fr, mk]).all(axis=1)
+        fr, mk = fr[ok], mk[ok]
+        ref = refine_axis(moving_rest[mk], canon[fr, mk], fr, T, ref.axis_point, ref.axis_direction, centre_ref,
+                          angles=np.where(np.isfinite(w0), w0, ref.angles))
     used = np.bincount(fr, minlength=T) > 0
     d, p = ref.axis_direction, ref.axis_point
     w = np.where(used, ref.angles, np.nan)
