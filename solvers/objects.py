@@ -53,8 +53,15 @@ def load_object(folder: str | Path) -> ArticulatedObject:
 
     folder = Path(folder)
     path = folder / "object.json"
+    def no_duplicates(pairs):
+        keys = [k for k, _ in pairs]
+        dup = sorted({k for k in keys if keys.count(k) > 1})
+        if dup:
+            raise LayoutError(f"{path}: duplicate keys {dup} (each marker label must appear once)")
+        return dict(pairs)
+
     try:
-        spec = json.loads(path.read_text())
+        spec = json.loads(path.read_text(), object_pairs_hook=no_duplicates)
     except FileNotFoundError:
         raise LayoutError(f"{path}: no object description (expected object.json in {folder})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:

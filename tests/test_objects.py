@@ -1,0 +1,78 @@
+import json
+import shutil
+
+import numpy as np
+import pytest
+import trimesh
+
+from capture.errors import ArticapError
+from solvers.objects import load_object, save_object
+
+
+def _write(folder, markers, parts=None):
+    folder.mkdir(parents=True, exist_ok=True)
+    trimesh.creation.box(extents=(0.2, 0.1, 0.05)).export(folder / "bottom.obj")
+    lid = trimesh.creation.box(extents=(0.2, 0.1, 0.01))
+    lid.apply_translation((0, 0, 0.03))
+    lid.export(folder / "top.obj")
+    spec = {"name": "box", "parts": parts or {"base": "bottom.obj", "moving": "top.obj"}, "markers": markers}
+    (folder / "object.json").write_text(json.dumps(spec))
+    return folder
+
+
+GOOD = {
+    "b1": {"part": "base", "position": [0.1, 0.05, 0.0]}, "b2": {"part": "base", "position": [-0.1, 0.05, 0.0]},
+    "b3": {"part": "base", "position": [0.0, -0.05, 0.02]},
+    "m1": {"part": "moving", "position": [0.1, 0.05, 0.035]}, "m2": {"part": "moving", "position": [-0.1, 0.0, 0.035]},
+    "m3": {"part": "moving", "position": [0.0, -0.05, 0.035]},
+}
+
+
+def test_object_json_loads_and_round_trips(tmp_path):
+    obj = load_object(_write(tmp_path / "box", GOOD))
+    assert obj.labels_of("moving") == ["m1", "m2", "m3"] and not obj.is_rigid
+    save_object(obj, tmp_path / "copy")
+    back = load_object(tmp_path / "copy")
+    np.testing.assert_allclose(back.marker_positions, obj.marker_positions)
+    assert back.mesh_files == obj.mesh_files
+
+
+def test_part_with_two_markers_is_an_error(tmp_path):
+    bad = {k: v for k, v in GOOD.items() if k != "m3"}
+    with pytest.raises(ArticapError, match="part moving has 2 markers"):
+        load_object(_write(tmp_path / "box", bad))
+
+
+def test_collinear_markers_are_an_error(tmp_path):
+    bad = dict(GOOD, b3={"part": "base", "position": [0.0, 0.05, 0.0]})
+    with pytest.raises(ArticapError, match="collinear"):
+        load_object(_write(tmp_path / "box", bad))
+
+
+def test_marker_far_from_its_part_warns(tmp_path):
+    far = dict(GOOD, m2={"part": "moving", "position": [-0.1, 0.0, 0.09]})
+    with pytest.warns(UserWarning, match=r"\['m2'\].*2 cm"):
+        load_object(_write(tmp_path / "box", far))
+
+
+def test_missing_mesh_unknown_part_and_duplicate_labels_are_errors(tmp_path):
+    folder = _write(tmp_path / "box", GOOD)
+    (folder / "top.obj").unlink()
+    with pytest.raises(ArticapError, match="top.obj"):
+        load_object(folder)
+    folder = _write(tmp_path / "b2", GOOD, parts={"base": "bottom.obj", "lid": "top.obj"})
+    with pytest.raises(ArticapError, match="parts must be"):
+        load_object(folder)
+    folder = _write(tmp_path / "b3", GOOD)
+    text = (folder / "object.json").read_text().replace('"b2"', '"b1"')
+    (folder / "object.json").write_text(text)
+    with pytest.raises(ArticapError, match="duplicate"):
+        load_object(folder)
+    with pytest.raises(ArticapError, match="no object description"):
+        load_object(tmp_path / "nowhere")
+
+
+def test_rigid_object_has_only_a_base(tmp_path):
+    base_only = {k: v for k, v in GOOD.items() if v["part"] == "base"}
+    obj = load_object(_write(tmp_path / "crate", base_only, parts={"base": "bottom.obj"}))
+    assert obj.is_rigid and obj.part_mask("moving").sum() == 0
