@@ -1,7 +1,9 @@
 """Object solve speed: 100 000 frames of a 10-marker object, and a 30 s / 120 Hz axis calibration.
 
 Figures are ratios against a per-frame loop (scipy Rotation.align_vectors for the base pose,
-projection for the angle) timed in the same run. One core: BLAS threads pinned to 1.
+projection for the angle) timed in the same run. One core: BLAS threads pinned to 1, and times are
+the process's CPU time (time.process_time, best of 3), so other jobs on a shared machine inflate
+them less than wall-clock time would.
 Exit 1 if an answer is wrong (not on timing alone).
 """
 import os
@@ -65,7 +67,7 @@ def main() -> int:
     rng = np.random.default_rng(0)
     cal_stream, _ = simulate_calibration(sim, 3600, 120.0, rng)
     t_cal, cal = best_of(lambda: calibrate_object(obj, cal_stream.positions))
-    print(f"calibration, 30 s at 120 Hz ({len(obj.labels_of('moving'))} moving markers): {t_cal:.3f} s "
+    print(f"calibration (CPU s), 30 s at 120 Hz ({len(obj.labels_of('moving'))} moving markers): {t_cal:.3f} s "
           f"(goal < 2 s) {'ok' if t_cal < 2 else 'SLOW'}")
 
     rot, trans = random_motion(N, 120.0, rng)
