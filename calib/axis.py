@@ -24,7 +24,7 @@ import numpy as np
 
 from capture.errors import CalibrationError
 from solvers.object_solve import refine_pose
-from solvers.rigid import MIN_SPREAD, fit_rigid, to_canonical
+from solvers.rigid import MIN_SPREAD, solve_rigid, to_canonical
 
 from .fits import closest_point_on_line, fit_circle_3d, fit_line
 from .refine import best_angles, refine_axis
@@ -197,8 +197,10 @@ def calibrate_axis(base_rest, base_positions, moving_rest, moving_positions, *, 
         raise CalibrationError(f"{where}: {T} frames; record the object articulated through its range (a few seconds)")
 
     # 1. canonicalise by the base
-    R, t = fit_rigid(base_rest, base_positions)
-    base_ok = np.isfinite(t).all(axis=1)
+    base = solve_rigid(base_rest, base_positions, outlier_mm=outlier_mm)   # drops spikes / swapped labels
+    R, t = base.R, base.t
+    base_positions = np.where(base.used[..., None], base_positions, np.nan)
+    base_ok = base.valid
     if base_ok.mean() < MIN_BASE_FRACTION:
         seen = np.isfinite(base_positions).all(axis=2).sum(axis=1)
         raise CalibrationError(
@@ -230,7 +232,7 @@ def calibrate_axis(base_rest, base_positions, moving_rest, moving_positions, *, 
     for k in range(K):
         if seen[:, k].sum() < 10 or spread[k] < 0.0005:
             continue
-        c = fit_circle_3d(canon[seen[:, k], k])
+        c = fit_circle_3d(canon[seen[:, k], k], outlier=outlier_mm / 1000.0)
         circles[labels[k]] = c
         if c.radius >= ON_AXIS_RADIUS:
             good.append(k)

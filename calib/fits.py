@@ -53,6 +53,8 @@ def fit_circle_2d(xy, *, iterations: int = 20):
         res = dist - r
         J = np.column_stack([-diff / dist[:, None], -np.ones(len(xy))])  # d res / d (cx, cy, r)
         step, *_ = np.linalg.lstsq(J, -res, rcond=None)
+        if not np.isfinite(step).all():
+            break
         c = c + step[:2]
         r = r + step[2]
         if np.abs(step).max() < 1e-12:
@@ -60,9 +62,34 @@ def fit_circle_2d(xy, *, iterations: int = 20):
     return c, abs(float(r))
 
 
-def fit_circle_3d(points) -> Circle3D:
-    """Circle through (N, 3) points: plane by SVD, circle least squares in that plane, centre back in 3D."""
+def fit_circle_3d(points, *, outlier: float | None = None, rounds: int = 2) -> Circle3D:
+    """Circle through (N, 3) points: plane by SVD, circle least squares in that plane, centre back in 3D.
+
+    outlier : metres or None; when given, points farther than max(outlier, 5 x the median residual)
+        from the fitted circle are dropped and the circle refitted (`rounds` times): spikes and label
+        swaps in a calibration capture must not pull the circle. Residuals are reported for all points.
+    """
     points = np.asarray(points, dtype=np.float64)
+    keep = np.ones(len(points), bool)
+    c = _circle_3d(points)
+    for _ in range(rounds if outlier is not None else 0):
+        res = _circle_residual(points, c)
+        new = res <= max(outlier, 5 * np.median(res))
+        if new.sum() < max(5, len(points) // 2) or (new == keep).all():
+            break
+        keep = new
+        c = _circle_3d(points[keep])
+    return Circle3D(centre=c.centre, normal=c.normal, radius=c.radius, residual=_circle_residual(points, c), arc=c.arc)
+
+
+def _circle_residual(points, c):
+    rel = points - c.centre
+    h = rel @ c.normal
+    radial = np.linalg.norm(rel - h[:, None] * c.normal, axis=1) - c.radius
+    return np.hypot(radial, h)
+
+
+def _circle_3d(points) -> Circle3D:
     c0, n, _ = fit_plane(points)
     e1 = np.linalg.svd(points - c0, full_matrices=False)[2][0]
     e2 = np.cross(n, e1)

@@ -228,3 +228,14 @@ def test_calib_dict_round_trips_through_json_and_has_the_documented_keys(sims):
         AxisCalibration.from_dict({"axis_direction": [0, 0, 1]})
     with pytest.raises(CalibrationError, match="arctic_transform"):
         AxisCalibration.from_dict(dict(spec, arctic_transform={"rotation": np.eye(3).tolist(), "translation": [1, 0, 0]}))
+
+
+def test_calibration_survives_spikes_and_label_swaps(sims):
+    sim = sims["laptop"]
+    stream, truth = simulate_calibration(sim, 1800, 120.0, np.random.default_rng(4), spikes=15, swaps=2)
+    assert truth["swaps"]
+    cal = calibrate_object(sim.object, stream.positions)
+    assert np.degrees(np.arccos(np.clip(cal.axis_direction @ sim.axis_direction, -1, 1))) <= 0.3
+    assert line_distance_at(sim.axis_point, sim.axis_direction, cal.axis_point, cal.axis_direction,
+                            _centre(sim.object)) <= 0.0005
+    assert cal.rms_mm < 1.0
