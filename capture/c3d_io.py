@@ -1,8 +1,9 @@
 """C3D marker files: `read_c3d` into a MarkerStream (metres, NaN at gaps) and `write_c3d` back.
 
 Header and parameters come from the `c3d` package (see `_c3d_params` for the lenient fallback
-used when it refuses an odd but readable file); the point block is decoded here with numpy in
-one pass over the whole data section (the `c3d` package decodes frame by frame in Python).
+used when it refuses an odd but readable file); the point block is decoded here with numpy over
+the whole data section at once, slab by slab of ~1 MB for cache locality (the `c3d` package
+decodes frame by frame in Python).
 Analog data is skipped, never decoded.
 
 Conventions of the format handled here:
@@ -17,6 +18,14 @@ Conventions of the format handled here:
   POINT:LONG_FRAMES when the 16-bit header frame fields cannot hold the range;
 * model outputs (POINT:ANGLES, FORCES, MOMENTS, POWERS, SCALARS, REACTIONS) are stored as
   points; they are dropped unless asked for.
+
+Decisions on odd files (each one also a warning in meta['warnings']):
+
+* a data section shorter than the header claims is read as far as it goes, minus all-zero
+  frames in the last 512-byte block (padding, not markers at the origin);
+* when header and parameters disagree on the frame layout, the layout that fits the data wins;
+* empty labels become M000.. (by column); true duplicate labels are an error naming them;
+* a marker never seen stays a NaN column; a file in which no marker is ever seen is an error.
 """
 from __future__ import annotations
 
@@ -208,21 +217,19 @@ def _writer(params) -> str:
 
 def _decode(buf, where, proc, header, params, parser, notes, keep_model_outputs) -> MarkerStream:
     # -- layout ----------------------------------------------------------------------------
-    n_points = _scalar_uint(params, "POINT:USED", proc)
-    if n_points is None:
-        n_points = header.point_count
-    elif n_points != header.point_count:
-        _warn(notes, f"{where}: header says {header.point_count} points, POINT:USED {n_points}; using POINT:USED")
-    if n_points == 0:
+    used = _scalar_uint(params, "POINT:USED", proc)
+    if header.point_count == 0 and not used:
         raise MarkerDataError(f"{where}: the file holds no 3D points (POINT:USED is 0)")
-    scale = _scalar_float(params, "POINT:SCALE", proc)
-    scale = header.scale if scale is None else scale
-    if not (math.isfinite(scale) and scale != 0):
-        raise CaptureFormatError(f"{where}: corrupt POINT:SCALE {scale}")
-    rate = _scalar_float(params, "POINT:RATE", proc)
-    rate = header.rate if rate is None else rate
-    if not (math.isfinite(rate) and rate > 0):
-        raise CaptureFormatError(f"{where}: frame rate POINT:RATE is {rate}; it must be a positive number of Hz")
+    # POINT:SCALE and POINT:RATE, the header's copy when the parameter is absent or unusable
+    scale = _usable(_scalar_float(params, "POINT:SCALE", proc), header.scale, lambda v: v != 0,
+                    "POINT:SCALE", where, notes)
+    if scale is None:
+        raise CaptureFormatError(f"{where}: corrupt POINT:SCALE {_scalar_float(params, 'POINT:SCALE', proc)}")
+    rate = _usable(_scalar_float(params, "POINT:RATE", proc), header.rate, lambda v: v > 0,
+                   "POINT:RATE", where, notes)
+    if rate is None:
+        raise CaptureFormatError(f"{where}: frame rate POINT:RATE is "
+                                 f"{_scalar_float(params, 'POINT:RATE', proc)}; it must be a positive number of Hz")
     is_float = scale < 0
     word = 4 if is_float else 2
 
@@ -237,29 +244,34 @@ def _decode(buf, where, proc, header, params, parser, notes, keep_model_outputs)
         else:
             raise CaptureFormatError(
                 f"{where}: truncated or corrupt: the data section (block {block}) lies past the end of the file")
-    if block <= header.parameter_block:
-        raise CaptureFormatError(f"{where}: corrupt header: data section (block {block}) before the parameters")
+    if block < 2:
+        raise CaptureFormatError(f"{where}: corrupt header: data section at block {block}, inside the header")
     offset = (block - 1) * 512
 
     first, count = _frame_range(params, proc, header, where, notes)
 
-    # Words per frame: prefer the parameters' analog count, unless only the header's fits the data.
-    frame_words = 4 * n_points + analog_words[0]
+    # Frame layout (points, analog words): the parameters' unless only the header's fits the data.
+    layouts = [(header.point_count if used is None else used, analog_words[0]),
+               (header.point_count, analog_words[1])]
+    n_points, n_analog = layouts[0]
+    if layouts[0] != layouts[1]:
+        fits = [count is not None and p > 0 and (len(buf) - offset) // ((4 * p + a) * word) >= count
+                for p, a in layouts]
+        n_points, n_analog = layouts[1] if fits[1] and not fits[0] else layouts[0]
+        _warn(notes, f"{where}: points, analog words per frame: parameters say {layouts[0]}, header "
+                     f"{layouts[1]}; using {(n_points, n_analog)}")
+    if n_points == 0:
+        raise MarkerDataError(f"{where}: the file holds no 3D points (POINT:USED is 0)")
+    frame_words = 4 * n_points + n_analog
     avail = (len(buf) - offset) // (frame_words * word)
-    if analog_words[0] != analog_words[1]:
-        alt_words = 4 * n_points + analog_words[1]
-        alt_avail = (len(buf) - offset) // (alt_words * word)
-        if count is not None and avail < count <= alt_avail:
-            frame_words, avail = alt_words, alt_avail
-        _warn(notes, f"{where}: analog words per frame: parameters say {analog_words[0]}, header "
-                     f"{analog_words[1]}; using {frame_words - 4 * n_points}")
     claimed = count
-    if count is None:
-        count = avail
-    elif avail < count:
-        _warn(notes, f"{where}: the data section holds {avail} of the {count} frames the header claims; "
-                     f"read those {avail}")
-        count = avail
+    if count is None or avail < count:
+        # the frames held, less the zero padding of the last 512-byte block
+        held = _drop_padding(buf, offset, avail, frame_words * word)
+        if count is not None:
+            _warn(notes, f"{where}: the data section holds {held} of the {count} frames the header claims; "
+                         f"read those {held}")
+        count = held
     if count <= 0:
         raise CaptureFormatError(f"{where}: no frames of point data (the data section is empty or truncated)")
 
@@ -284,24 +296,21 @@ def _decode(buf, where, proc, header, params, parser, notes, keep_model_outputs)
             seen.add(lab)
         raise MarkerDataError(f"{where}: duplicate marker labels {dup}")
 
-    # -- the point block, one pass ----------------------------------------------------------
+    # -- the point block: whole-array numpy, in cache-sized slabs of frames ------------------------
     units, unit = _units(params, where, notes)
     words = _point_words(buf, offset, count, frame_words, n_points, proc, is_float)  # (T, P, 4) view
-    if not keep.all():
-        words = words[:, keep]
-    if is_float:
-        xyz = words[..., :3].astype(np.float64)
-        xyz *= unit
-        w4 = words[..., 3]
-        with np.errstate(invalid="ignore", over="ignore"):
-            last = np.where(np.isfinite(w4) & (np.abs(w4) < 2.0**31), w4, -1.0).astype(np.int32)
-    else:
-        xyz = words[..., :3] * (abs(scale) * unit)  # int16 -> float64
-        last = words[..., 3].astype(np.int32)
-    visible = (last >= 0) & np.isfinite(xyz).all(axis=2)
+    cols = None if keep.all() else np.flatnonzero(keep)
+    K = len(kept_labels)
     step = abs(scale) * unit  # metres per residual unit
-    residual = np.where(visible, (last & 0xFF) * step, np.nan)
-    xyz[~visible] = np.nan
+    xyz = np.empty((count, K, 3))
+    residual = np.empty((count, K))
+    visible = np.empty((count, K), dtype=bool)
+    slab = max(1, (1 << 18) // (4 * n_points))  # ~1 MB of words per slab
+    for a in range(0, count, slab):
+        w = words[a:a + slab] if cols is None else words[a:a + slab, cols]
+        if is_float and proc == "dec":
+            w = cp.dec_to_float32(w)
+        _decode_slab(w, is_float, unit, step, xyz[a:a + slab], residual[a:a + slab], visible[a:a + slab])
     if not visible.any():
         raise MarkerDataError(f"{where}: no marker is visible in any frame ({count} frames x {len(kept_labels)} "
                               f"markers, all gaps)")
@@ -326,6 +335,18 @@ def _decode(buf, where, proc, header, params, parser, notes, keep_model_outputs)
     }
     return MarkerStream(positions=xyz, visible=visible, labels=tuple(kept_labels), rate=rate,
                         first_frame=first, residual=residual, meta=meta)
+
+
+def _usable(param, from_header, ok, name, where, notes):
+    """The parameter's value if finite and ok, else the header's (with a warning), else None."""
+    good = lambda v: v is not None and math.isfinite(v) and ok(v)  # noqa: E731
+    if good(param):
+        return param
+    if good(from_header):
+        if param is not None:
+            _warn(notes, f"{where}: {name} is {param}; using the header's {from_header}")
+        return from_header
+    return None
 
 
 def _analog_words(params, proc, header, rate) -> tuple[int, int]:
@@ -365,14 +386,57 @@ def _frame_range(params, proc, header, where, notes) -> tuple[int, int | None]:
     return first, count
 
 
+def _drop_padding(buf, offset, n_frames, frame_bytes) -> int:
+    """Frames held, not counting all-zero frames that lie in the final 512-byte block (its padding).
+
+    Only used when the header's frame count is missing or exceeds the data: then an all-zero
+    frame in the last block is padding, not a frame of markers at the origin.
+    """
+    tail = len(buf) - 512
+    while n_frames > 0:
+        start = offset + (n_frames - 1) * frame_bytes
+        if start < tail or any(buf[start:start + frame_bytes]):
+            break
+        n_frames -= 1
+    return n_frames
+
+
+def _decode_slab(w, is_float, unit, step, xyz, residual, visible) -> None:
+    """Decode (t, K, 4) point words into xyz (t, K, 3) metres, residual (t, K) metres, visible (t, K).
+
+    Float files: the fourth word is the float of an integer, residual = low byte x step;
+    int(w4) >= 0 exactly when -1 < w4 < 2^31 (NaN fails both), the c3d package's gap test.
+    Integer files: 16-bit words, coordinates = int x scale. NaN / inf coordinates are gaps too.
+    """
+    # dtype=float64: with NumPy >= 2, float32 x Python float would otherwise compute in float32
+    np.multiply(w[..., :3], unit if is_float else step, out=xyz, dtype=np.float64)
+    w4 = w[..., 3]
+    if is_float:
+        np.greater(w4, -1.0, out=visible)
+        visible &= w4 < 2.0**31
+        with np.errstate(invalid="ignore"):  # casts of gap words are masked below
+            last = w4.astype(np.int32)
+        if not np.isfinite(xyz.sum()):  # float32 x unit cannot overflow float64: a NaN/inf is there
+            with np.errstate(invalid="ignore"):
+                visible &= np.isfinite(xyz[..., 0] + xyz[..., 1] + xyz[..., 2])
+    else:
+        np.greater_equal(w4, 0, out=visible)
+        last = w4
+    np.multiply(np.bitwise_and(last, 0xFF), step, out=residual, dtype=np.float64)
+    gaps = ~visible
+    residual[gaps] = np.nan
+    for c in range(3):  # per coordinate: a (t, K) mask on a (t, K) view is ~2x faster than on (t, K, 3)
+        xyz[..., c][gaps] = np.nan
+
+
 def _point_words(buf, offset, count, frame_words, n_points, proc, is_float) -> np.ndarray:
-    """(T, P, 4) view (float32 or int16) of the point words, skipping analog words between frames."""
+    """(T, P, 4) view of the point words, skipping analog words between frames.
+
+    float32 (INTEL / MIPS floats), uint32 (DEC floats, converted slab by slab), or int16.
+    """
     n = count * frame_words
     if is_float:
-        if proc == "dec":
-            raw = np.frombuffer(buf, dtype="<u4", count=n, offset=offset).reshape(count, frame_words)
-            return cp.dec_to_float32(raw[:, :4 * n_points]).reshape(count, n_points, 4)
-        dtype = ">f4" if proc == "mips" else "<f4"
+        dtype = {"dec": "<u4", "mips": ">f4"}.get(proc, "<f4")
     else:
         dtype = ">i2" if proc == "mips" else "<i2"
     flat = np.frombuffer(buf, dtype=dtype, count=n, offset=offset).reshape(count, frame_words)
@@ -409,17 +473,22 @@ def write_c3d(stream: MarkerStream, path: str | os.PathLike) -> None:
         raise MarkerDataError(f"{where}: marker labels longer than 255 bytes: {long_labels[:3]}")
 
     present = stream.present
-    pos_mm = stream.positions * 1000.0
-    with np.errstate(invalid="ignore"):
-        too_far = present & ~(np.abs(pos_mm) < 1e30).all(axis=2)
+    if not present.any():  # read_c3d refuses such a file; never write one
+        raise MarkerDataError(f"{where}: every marker is missing in every frame; nothing to write")
+    gaps = ~present
+    data = np.empty((T, M, 4), dtype="<f4")  # x, y, z in mm; the fourth word
+    for c in range(3):  # per coordinate: long inner loops, no (T, M, 3) temporaries
+        col = data[..., c]
+        np.multiply(stream.positions[..., c], 1000.0, out=col, casting="same_kind")
+        col[gaps] = 0.0  # a gap is stored as 0, 0, 0 with a fourth word of -1
+    with np.errstate(over="ignore", invalid="ignore"):
+        too_far = present & ~np.isfinite(data[..., 0] + data[..., 1] + data[..., 2])  # past float32 mm
     if too_far.any():
         t, m = np.argwhere(too_far)[0]
         raise MarkerDataError(f"{where}: marker {stream.labels[m]} at frame {t} is too far out to store")
-
     step_mm, res_byte = _residual_bytes(stream)
-    data = np.zeros((T, M, 4), dtype="<f4")
-    data[..., :3] = np.where(present[..., None], pos_mm, 0.0)
-    data[..., 3] = np.where(present, res_byte, -1.0)
+    res_byte[gaps] = -1.0
+    data[..., 3] = res_byte
 
     scale = np.float32(-step_mm)
     rate = np.float32(stream.rate)
@@ -429,9 +498,9 @@ def write_c3d(stream: MarkerStream, path: str | os.PathLike) -> None:
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         fh.write(header)
         fh.write(params)
+        # No padding after the last frame: readers that count frames from the file size
+        # (ezc3d past 65535 frames) would read padding as frames; C3D readers accept a short last block.
         fh.write(memoryview(data).cast("B"))
-        pad = (-data.nbytes) % 512
-        fh.write(b"\x00" * pad)
 
 
 def _residual_bytes(stream: MarkerStream) -> tuple[float, np.ndarray]:
