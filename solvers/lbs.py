@@ -1,0 +1,365 @@
+"""Linear blend skinning for any kinematic tree (MANO, SMPL-X, the open hand): model arrays and forward pass.
+
+Pure functions of the model arrays, the chain walked once by parent index, skinning as one batched
+product (after smplx's lbs.py, in numpy, batched over frames).
+
+For fitting: `forward_with_jacobian` (chosen vertices) and `forward_points` (extra rest points such as
+markers, skinned with given weights) return positions with their exact derivatives with respect to
+the axis-angle pose numbers, the translation and (on request) the shape coefficients. Pose derivative:
+d R / d theta_a = [J_l(theta) e_a]x R (J_l the left Jacobian of SO(3)), which makes
+d x / d theta_k,a = w_k x (s_k - m_k o_k), with w_k the world axis of that increment, o_k joint k's
+posed position, m_k the point's skinning weight on k's subtree and s_k the matching weighted sum of the
+per-bone transformed point; pose correctives are differentiated too. For a fixed pose the points are
+affine in shape, so d x / d shape is exact as well.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from capture.errors import ModelError
+
+from .rotations import axis_angle_to_matrix
+
+
+@dataclass(frozen=True, eq=False)
+class LBSModel:
+    """A skinned mesh model.
+
+    v_template  : (V, 3) float, metres, rest vertices
+    shapedirs   : (V, 3, S) float, metres per unit shape coefficient
+    posedirs    : (V, 3, P) float, P = 9 (J - 1): pose correctives driven by (R_j - I) of joints 1..J-1
+    J_regressor : (J, V) float, rows sum to 1
+    weights     : (V, J) float, skinning weights, rows sum to 1
+    parents     : (J,) int, parents[0] == -1 and parents[j] < j
+    faces       : (F, 3) int
+    tip_vertices: (K,) int, vertices appended as extra joints (hands: thumb, index, middle, ring, pinky)
+    pose_mean   : (3 J,) float, radians, added to every pose (MANO's hands_mean when flat_hand_mean=False)
+    name, side  : e.g. "open", "right"; side is None for a body
+    """
+
+    v_template: np.ndarray
+    shapedirs: np.ndarray
+    posedirs: np.ndarray
+    J_regressor: np.ndarray
+    weights: np.ndarray
+    parents: np.ndarray
+    faces: np.ndarray
+    tip_vertices: np.ndarray
+    pose_mean: np.ndarray
+    name: str = "model"
+    side: str | None = None
+
+    def __post_init__(self):
+        V = np.shape(self.v_template)[0]
+        J = np.shape(self.J_regressor)[0]
+        checks = {
+            "v_template": (np.shape(self.v_template), (V, 3)),
+            "shapedirs": (np.shape(self.shapedirs)[:2], (V, 3)),
+            "posedirs": (np.shape(self.posedirs), (V, 3, 9 * (J - 1))),
+            "J_regressor": (np.shape(self.J_regressor), (J, V)),
+            "weights": (np.shape(self.weights), (V, J)),
+            "parents": (np.shape(self.parents), (J,)),
+            "pose_mean": (np.shape(self.pose_mean), (3 * J,)),
+        }
+        for key, (got, want) in checks.items():
+            if tuple(got) != tuple(want):
+                raise ModelError(f"model {self.name}: {key} has shape {tuple(got)}, expected {want}")
+        parents = np.asarray(self.parents)
+        if parents[0] != -1 or np.any(parents[1:] >= np.arange(1, J)) or np.any(parents[1:] < 0):
+            raise ModelError(f"model {self.name}: parents must start with -1 and list each parent before its child")
+
+    @property
+    def n_joints(self) -> int:
+        return self.J_regressor.shape[0]
+
+    @property
+    def n_shape(self) -> int:
+        return self.shapedirs.shape[2]
+
+    @property
+    def n_vertices(self) -> int:
+        return self.v_template.shape[0]
+
+
+@dataclass(frozen=True, eq=False)
+class LBSOutput:
+    """vertices : (T, V, 3) metres; joints : (T, J + K, 3) metres (tips appended);
+    transforms : (T, J, 4, 4) world transforms of the joints (rotation and posed joint position)."""
+
+    vertices: np.ndarray
+    joints: np.ndarray
+    transforms: np.ndarray
+
+
+def shaped_rest(model: LBSModel, shape: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Rest vertices and joints for shape coefficients.
+
+    shape : (S,) or (T, S) float (fewer than S coefficients are zero-padded), or None
+    returns v_shaped (T or 1, V, 3), joints (T or 1, J, 3)
+    """
+    S = model.n_shape
+    beta = np.zeros((1, S)) if shape is None else np.atleast_2d(np.asarray(shape, dtype=np.float64))
+    if beta.shape[1] > S:
+        raise ModelError(f"model {model.name}: {beta.shape[1]} shape coefficients given, the model has {S}")
+    beta = np.pad(beta, ((0, 0), (0, S - beta.shape[1])))
+    v_shaped = model.v_template + np.einsum("vcs,ts->tvc", model.shapedirs, beta)
+    joints = np.einsum("jv,tvc->tjc", model.J_regressor, v_shaped)
+    return v_shaped, joints
+
+
+def forward(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None = None,
+            trans: np.ndarray | None = None) -> LBSOutput:
+    """Pose the model.
+
+    pose  : (T, 3 J) or (3 J,) float, axis-angle radians (global orientation first); pose_mean is added
+    shape : (S,) or (T, S) float, or None for the mean shape
+    trans : (T, 3) or (3,) float, metres, or None
+    """
+    pose = np.asarray(pose, dtype=np.float64)
+    single = pose.ndim == 1
+    pose = np.atleast_2d(pose)
+    T, J = pose.shape[0], model.n_joints
+    if pose.shape[1] != 3 * J:
+        raise ModelError(f"model {model.name}: pose has {pose.shape[1]} numbers, expected {3 * J} (axis-angle per joint)")
+    R = axis_angle_to_matrix((pose + model.pose_mean).reshape(T, J, 3))  # (T, J, 3, 3)
+    v_shaped, rest_joints = shaped_rest(model, shape)
+    pose_feature = (R[:, 1:] - np.eye(3)).reshape(T, -1)
+    v_posed = v_shaped + np.einsum("vcp,tp->tvc", model.posedirs, pose_feature)
+
+    # walk the chain once: G_j = G_parent(j) @ [R_j | J_j - J_parent(j)]
+    rest_joints = np.broadcast_to(rest_joints, (T, J, 3))
+    G = np.zeros((T, J, 4, 4))
+    G[..., 3, 3] = 1.0
+    G[:, 0, :3, :3] = R[:, 0]
+    G[:, 0, :3, 3] = rest_joints[:, 0]
+    for j in range(1, J):
+        p = model.parents[j]
+        local_t = rest_joints[:, j] - rest_joints[:, p]
+        G[:, j, :3, :3] = G[:, p, :3, :3] @ R[:, j]
+        G[:, j, :3, 3] = np.einsum("tab,tb->ta", G[:, p, :3, :3], local_t) + G[:, p, :3, 3]
+
+    # skinning transforms move rest-pose points: A_j = G_j with translation G_t - G_R J_rest
+    A_R = G[:, :, :3, :3]
+    A_t = G[:, :, :3, 3] - np.einsum("tjab,tjb->tja", A_R, rest_joints)
+    W_R = np.einsum("vj,tjab->tvab", model.weights, A_R)
+    W_t = np.einsum("vj,tja->tva", model.weights, A_t)
+    verts = np.einsum("tvab,tvb->tva", W_R, v_posed) + W_t
+    joints = np.concatenate([G[:, :, :3, 3], verts[:, model.tip_vertices]], axis=1)
+    if trans is not None:
+        offset = np.broadcast_to(np.asarray(trans, dtype=np.float64).reshape(-1, 3), (T, 3))[:, None]
+        verts = verts + offset
+        joints = joints + offset
+        G = G.copy()
+        G[:, :, :3, 3] += offset
+    if single:
+        return LBSOutput(verts[0], joints[0], G[0])
+    return LBSOutput(verts, joints, G)
+
+
+# --------------------------------------------------------------------------------------------------
+# Points with analytic derivatives (for marker fitting)
+# --------------------------------------------------------------------------------------------------
+
+def so3_left_jacobian(rotvec: np.ndarray) -> np.ndarray:
+    """Left Jacobian of SO(3) at rotvec: d exp(theta) = [J_l(theta) d theta]x exp(theta).
+
+    rotvec : (..., 3) float, radians -> (..., 3, 3)
+    J_l = I + (1 - cos t) / t^2 K + (t - sin t) / t^3 K^2 with K = [theta]x (series below 1e-4 rad).
+    """
+    rotvec = np.asarray(rotvec, dtype=np.float64)
+    t = np.linalg.norm(rotvec, axis=-1)[..., None, None]
+    K = _cross_matrix(rotvec)
+    small = t < 1e-4
+    safe = np.where(small, 1.0, t)
+    a = np.where(small, 0.5 - t**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    b = np.where(small, 1.0 / 6.0 - t**2 / 120.0, (safe - np.sin(safe)) / safe**3)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def _cross_matrix(v: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (..., 3, 3) with _cross_matrix(a) @ b == cross(a, b)."""
+    z = np.zeros(v.shape[:-1])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack([z, -w, y, w, z, -x, -y, x, z], axis=-1).reshape(v.shape[:-1] + (3, 3))
+
+
+def _descendants(parents: np.ndarray) -> np.ndarray:
+    """(J, J) float: D[k, j] = 1 when joint j is k or one of its descendants."""
+    J = len(parents)
+    D = np.eye(J)
+    for j in range(1, J):  # parents[j] < j: the parent's row already holds its ancestors' marks
+        D[:, j] = np.maximum(D[:, j], D[:, parents[j]])
+    return D
+
+
+def _prepare(model: LBSModel, pose, shape, trans):
+    pose = np.atleast_2d(np.asarray(pose, dtype=np.float64))
+    T, J = pose.shape[0], model.n_joints
+    if pose.shape[1] != 3 * J:
+        raise ModelError(f"model {model.name}: pose has {pose.shape[1]} numbers, expected {3 * J} (axis-angle per joint)")
+    theta = (pose + model.pose_mean).reshape(T, J, 3)
+    R = axis_angle_to_matrix(theta)
+    v_shaped, rest_joints = shaped_rest(model, shape)
+    rest_joints = np.broadcast_to(rest_joints, (T, J, 3))
+    G_R = np.zeros((T, J, 3, 3))
+    G_t = np.zeros((T, J, 3))
+    G_R[:, 0] = R[:, 0]
+    G_t[:, 0] = rest_joints[:, 0]
+    for j in range(1, J):
+        p = model.parents[j]
+        G_R[:, j] = G_R[:, p] @ R[:, j]
+        G_t[:, j] = np.einsum("tab,tb->ta", G_R[:, p], rest_joints[:, j] - rest_joints[:, p]) + G_t[:, p]
+    if trans is None:
+        offset = np.zeros((T, 3))
+    else:
+        offset = np.broadcast_to(np.asarray(trans, dtype=np.float64).reshape(-1, 3), (T, 3))
+    return pose, theta, R, v_shaped, rest_joints, G_R, G_t, offset
+
+
+def _skin(model: LBSModel, pose, shape, trans, base, weights, point_shapedirs, point_posedirs,
+          jacobian: bool, shape_jacobian: bool):
+    """Skin N rest points; see forward_points. base (N, 3) rest points at shape 0 (shape added here
+    through point_shapedirs (N, 3, S) when given), point_posedirs (N, 3, P) or None."""
+    pose, theta, R, v_shaped, rest_joints, G_R, G_t, offset = _prepare(model, pose, shape, trans)
+    T, J = theta.shape[:2]
+    S = model.n_shape
+    beta = np.zeros((1, S)) if shape is None else np.atleast_2d(np.asarray(shape, dtype=np.float64))
+    beta = np.pad(beta, ((0, 0), (0, S - beta.shape[1])))
+    pts = np.broadcast_to(base, (T,) + base.shape).copy()  # (T, N, 3)
+    if point_shapedirs is not None:
+        pts = pts + np.einsum("ncs,ts->tnc", point_shapedirs, beta)
+    if point_posedirs is not None and not point_posedirs.any():
+        point_posedirs = None  # the open hand has no correctives: skip their cost
+    if point_posedirs is not None:
+        feat = (R[:, 1:] - np.eye(3)).reshape(T, -1)
+        pts = pts + np.einsum("ncp,tp->tnc", point_posedirs, feat)
+    A_t = G_t - np.einsum("tjab,tjb->tja", G_R, rest_joints)
+    # per-joint transformed copies of each point, weighted: (T, N, J, 3)
+    per_joint = weights[None, :, :, None] * (np.einsum("tjab,tnb->tnja", G_R, pts, optimize=True) + A_t[:, None])
+    points = per_joint.sum(axis=2) + offset[:, None]
+    if not jacobian and not shape_jacobian:
+        return (points,)
+    out = [points]
+    W_R = np.einsum("nj,tjab->tnab", weights, G_R)  # blended rotation of each point
+    if jacobian:
+        N = base.shape[0]
+        # world rotation axes of each joint's increments: G_R[parent] J_l(theta) e_a  (T, J, 3(a), 3)
+        G_Rp = np.concatenate([np.broadcast_to(np.eye(3), (T, 1, 3, 3)), G_R[:, model.parents[1:]]], axis=1)
+        omega = np.swapaxes(G_Rp @ so3_left_jacobian(theta), -1, -2)  # row a = world axis of theta_a
+        D = _descendants(model.parents)
+        sub = np.einsum("kj,tnjc->tnkc", D, per_joint, optimize=True)  # sum over the subtree of k of w_j x_j
+        wsub = weights @ D.T  # (N, J): weight carried by the subtree of k
+        lever = sub - wsub[None, :, :, None] * G_t[:, None]  # (T, N, J, 3)
+        d_pose = np.cross(omega[:, None], lever[:, :, :, None, :])  # (T, N, J, 3(a), 3(c))
+        if point_posedirs is not None:
+            # d R_k / d theta_a = [J_l e_a]x R_k (local axes) drives the correctives of joints 1..J-1
+            local = np.swapaxes(so3_left_jacobian(theta[:, 1:]), -1, -2)  # (T, J-1, 3(a), 3)
+            dR = _cross_matrix(local) @ R[:, 1:, None]  # (T, J-1, 3(a), 3, 3)
+            dpts = np.einsum("nckq,tkaq->tnkac", point_posedirs.reshape(N, 3, J - 1, 9),
+                             dR.reshape(T, J - 1, 3, 9), optimize=True)  # rest-frame motion (T, N, J-1, 3(a), 3)
+            d_pose[:, :, 1:] += np.einsum("tncb,tnkab->tnkac", W_R, dpts, optimize=True)
+        d_pose = np.moveaxis(d_pose, -1, 2).reshape(T, N, 3, 3 * J)
+        d_trans = np.broadcast_to(np.eye(3), (T, N, 3, 3))
+        out.append(np.concatenate([d_pose, d_trans], axis=-1))
+    if shape_jacobian:
+        out.append(_shape_jacobian(model, G_R, weights, point_shapedirs))
+    return tuple(out)
+
+
+def _shape_jacobian(model: LBSModel, G_R, weights, point_shapedirs):
+    """d points / d shape (T, N, 3, S): for a fixed pose the skinned points are affine in shape.
+
+    A_t_j = G_t_j - G_R_j J_j and G_t_j = G_t_parent + G_R_parent (J_j - J_parent) are linear in the
+    rest joints J = J_regressor (v_template + shapedirs beta)."""
+    T, J = G_R.shape[:2]
+    dJ = np.einsum("jv,vcs->jcs", model.J_regressor, model.shapedirs)  # (J, 3, S)
+    dGt = np.zeros((T, J, 3, dJ.shape[2]))
+    dGt[:, 0] = dJ[0]
+    for j in range(1, J):
+        p = model.parents[j]
+        dGt[:, j] = dGt[:, p] + np.einsum("tab,bs->tas", G_R[:, p], dJ[j] - dJ[p])
+    dAt = dGt - np.einsum("tjab,jbs->tjas", G_R, dJ)
+    out = np.einsum("nj,tjas->tnas", weights, dAt)
+    if point_shapedirs is not None:
+        W_R = np.einsum("nj,tjab->tnab", weights, G_R)
+        out = out + np.einsum("tnab,nbs->tnas", W_R, point_shapedirs)
+    return out
+
+
+def forward_points(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None, trans: np.ndarray | None,
+                   rest_points: np.ndarray, point_weights: np.ndarray, *, point_shapedirs: np.ndarray | None = None,
+                   jacobian: bool = False, shape_jacobian: bool = False):
+    """Skin arbitrary rest points (e.g. markers: a rest vertex plus an offset along its normal).
+
+    pose          : (T, 3 J) or (3 J,) float, axis-angle radians (pose_mean added as in `forward`)
+    shape         : (S,) or (T, S) float or None; moves the joints (and the points via point_shapedirs)
+    trans         : (T, 3) or (3,) float, metres, or None
+    rest_points   : (N, 3) float, metres, in the rest frame at shape 0 (no pose correctives applied)
+    point_weights : (N, J) float, skinning weights of each point (rows should sum to 1)
+    point_shapedirs : (N, 3, S) float or None, how each rest point moves per shape coefficient
+    returns points (T, N, 3); with jacobian=True also d points / d [pose, trans] (T, N, 3, 3 J + 3);
+    with shape_jacobian=True also d points / d shape (T, N, 3, S), in that order.
+
+    The pose derivative is exact: the derivative of Rodrigues' formula, d R / d theta_a =
+    [J_l(theta) e_a]x R with J_l the left Jacobian of SO(3), taken with respect to the axis-angle
+    numbers themselves (pose_mean included in theta), not a tangent-space increment.
+    """
+    rest_points = np.asarray(rest_points, dtype=np.float64)
+    point_weights = np.asarray(point_weights, dtype=np.float64)
+    N = rest_points.shape[0] if rest_points.ndim == 2 else -1
+    if rest_points.ndim != 2 or rest_points.shape[1] != 3:
+        raise ModelError(f"model {model.name}: rest_points has shape {rest_points.shape}, expected (N, 3)")
+    if point_weights.shape != (N, model.n_joints):
+        raise ModelError(f"model {model.name}: point_weights has shape {point_weights.shape}, expected {(N, model.n_joints)}")
+    if point_shapedirs is not None:
+        point_shapedirs = np.asarray(point_shapedirs, dtype=np.float64)
+        if point_shapedirs.shape != (N, 3, model.n_shape):
+            raise ModelError(f"model {model.name}: point_shapedirs has shape {point_shapedirs.shape}, "
+                             f"expected {(N, 3, model.n_shape)}")
+    single = np.ndim(pose) == 1
+    out = _skin(model, pose, shape, trans, rest_points, point_weights, point_shapedirs, None,
+                jacobian, shape_jacobian)
+    if single:
+        out = tuple(o[0] for o in out)
+    return out[0] if len(out) == 1 else out
+
+
+def forward_with_jacobian(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None, trans: np.ndarray | None,
+                          vertex_ids: np.ndarray, *, shape_jacobian: bool = False):
+    """Posed positions of some vertices and their exact derivatives (pose correctives included).
+
+    pose : (T, 3 J) or (3 J,) ; shape : (S,) or (T, S) or None ; trans : (T, 3) or (3,) or None
+    vertex_ids : (N,) int
+    returns points (T, N, 3) metres, d points / d [pose (3 J), trans (3)] (T, N, 3, 3 J + 3) and, with
+    shape_jacobian=True, d points / d shape (T, N, 3, S). Same numbers as forward(...).vertices[:, ids].
+    """
+    ids = np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
+    if ids.size and (ids.min() < 0 or ids.max() >= model.n_vertices):
+        raise ModelError(f"model {model.name}: vertex ids must lie in [0, {model.n_vertices}), got {ids.min()}..{ids.max()}")
+    single = np.ndim(pose) == 1
+    out = _skin(model, pose, shape, trans, model.v_template[ids], model.weights[ids], model.shapedirs[ids],
+                model.posedirs[ids], True, shape_jacobian)
+    if single:
+        out = tuple(o[0] for o in out)
+    return out
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals.
+
+    vertices : (V, 3) or (T, V, 3) float ; faces : (F, 3) int, counter-clockwise seen from outside
+    returns unit normals, the same shape as vertices
+    """
+    from scipy.sparse import csr_matrix
+
+    v = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    V, F = v.shape[-2], faces.shape[0]
+    tri = v[..., faces, :]  # (..., F, 3, 3)
+    fn = np.cross(tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :])  # (..., F, 3)
+    incidence = csr_matrix((np.ones(3 * F), (faces.ravel(), np.repeat(np.arange(F), 3))), shape=(V, F))
+    flat = np.moveaxis(fn, -2, 0).reshape(F, -1)
+    n = np.moveaxis((incidence @ flat).reshape((V,) + fn.shape[:-2] + (3,)), 0, -2)
+    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-20)
