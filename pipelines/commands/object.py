@@ -33,6 +33,9 @@ def run(args) -> int:
     print(f"object {obj.name}: {s['valid']} of {s['frames']} frames valid; marker residual median "
           f"{s['residual_mm_median']:.3f} mm, 95% {s['residual_mm_p95']:.3f} mm, max {s['residual_mm_max']:.3f} mm; "
           f"{s['rejected_markers']} outlier marker samples dropped")
+    counts = sol.rejected.sum(axis=0)
+    if counts.any():
+        print("  outliers dropped per marker: " + ", ".join(f"{lab} {int(c)}" for lab, c in zip(sol.labels, counts) if c))
     bad = np.flatnonzero(~sol.valid)
     if len(bad):
         print(f"  invalid frames (rows): {_ranges(bad)}")
