@@ -225,6 +225,10 @@ def calibrate_axis(base_rest, base_positions, moving_rest, moving_positions, *, 
     circles, good = {}, []
     spread = np.array([np.sqrt(np.nanmean(((canon[:, k] - np.nanmean(canon[:, k], 0)) ** 2).sum(1)))
                        if seen[:, k].sum() >= 3 else 0.0 for k in range(K)])
+    if (seen.sum(axis=0) < 10).all():
+        raise CalibrationError(
+            f"{where}: the moving markers {labels} are seen (with the base) in fewer than 10 frames; "
+            f"check their labels in the capture")
     if (spread < 0.001).all():
         raise CalibrationError(
             f"{where}: the moving markers do not move relative to the base (RMS < 1 mm): articulate the object "

@@ -239,3 +239,11 @@ def test_calibration_survives_spikes_and_label_swaps(sims):
     assert line_distance_at(sim.axis_point, sim.axis_direction, cal.axis_point, cal.axis_direction,
                             _centre(sim.object)) <= 0.0005
     assert cal.rms_mm < 1.0
+
+
+def test_moving_markers_never_seen_is_an_error_naming_them(sims):
+    sim = sims["box"]
+    stream, _ = simulate_calibration(sim, 300, 120.0, np.random.default_rng(12))
+    br, bp, mr, mp = _parts(sim, stream)
+    with pytest.raises(CalibrationError, match=r"moving markers \['a', 'b', 'c', 'd', 'e'\]"):
+        calibrate_axis(br, bp, mr, np.full_like(mp, np.nan), moving_labels=list("abcde"))
