@@ -29,7 +29,7 @@ import numpy as np
 from capture.errors import CalibrationError, LayoutError, MarkerDataError
 
 from .articulation import combine_angles, marker_angles, solve_articulation
-from .rigid import fill_from_rigid, solve_rigid, to_canonical
+from .rigid import _finite3, _norm3, fill_from_rigid, solve_rigid, to_canonical
 from .rotations import axis_angle_to_matrix, matrix_to_axis_angle, rotate_about_axis
 
 
@@ -105,11 +105,11 @@ def solve_object(obj, positions, visible=None, calib=None, *, outlier_mm: float 
         p, d = calib.axis_point, calib.axis_direction
         rest, base_rest = obj.marker_positions[m], obj.marker_positions[b]
         mov, xb = positions[:, m], positions[:, b]
-        seen_m = np.isfinite(mov).all(axis=2)
-        seen_b = np.isfinite(xb).all(axis=2)
+        seen_m = _finite3(mov)
+        seen_b = _finite3(xb)
         thr = outlier_mm / 1000.0
         arti, valid, _ = solve_articulation(mov, None, R, t, rest, p, d)  # median: robust to a bad marker
-        r_m = np.linalg.norm(mov - _posed_moving(R, t, rest, p, d, arti), axis=2)
+        r_m = _norm3(mov - _posed_moving(R, t, rest, p, d, arti))
         use_b = base.used.copy()
         if refine:
             # Kabsch on the base alone can be a few mm off at the far end of the moving part: gate loosely
@@ -119,12 +119,10 @@ def solve_object(obj, positions, visible=None, calib=None, *, outlier_mm: float 
             for _ in range(3):
                 if not len(todo):
                     break
-                R[todo], t[todo], arti[todo] = refine_pose(
-                    base_rest, np.where(use_b[todo, :, None], xb[todo], np.nan), rest,
-                    np.where(use_m[todo, :, None], mov[todo], np.nan), R[todo], t[todo], arti[todo], p, d,
-                    iterations=refine)
+                R, t, arti = refine_pose(base_rest, xb, rest, mov, R, t, arti, p, d, iterations=refine,
+                                         base_used=use_b, moving_used=use_m, frames=todo)
                 r_b[todo] = _distance(xb[todo], base_rest, R[todo], t[todo])
-                r_m[todo] = np.linalg.norm(mov[todo] - _posed_moving(R[todo], t[todo], rest, p, d, arti[todo]), axis=2)
+                r_m[todo] = _norm3(mov[todo] - _posed_moving(R[todo], t[todo], rest, p, d, arti[todo]))
                 # inliers judged against the joint fit; a base marker Kabsch dropped may come back
                 new_b = seen_b[todo] & (r_b[todo] <= thr)
                 new_b = np.where((new_b.sum(axis=1) >= 3)[:, None], new_b, use_b[todo])
@@ -144,7 +142,7 @@ def solve_object(obj, positions, visible=None, calib=None, *, outlier_mm: float 
                 arti[redo] = np.where(np.isfinite(arti[redo]), arti[redo] + np.angle(np.exp(1j * (raw - arti[redo]))), np.nan)
                 arti[redo] = np.where(np.isfinite(raw), arti[redo], np.nan)
                 valid[redo] &= np.isfinite(raw)
-                r_m[redo] = np.linalg.norm(mov[redo] - _posed_moving(R[redo], t[redo], rest, p, d, arti[redo]), axis=2)
+                r_m[redo] = _norm3(mov[redo] - _posed_moving(R[redo], t[redo], rest, p, d, arti[redo]))
         valid = valid & base.valid & use_m.any(axis=1)
         used[:, b] = use_b & valid[:, None]
         rejected[:, b] = seen_b & ~use_b & base.valid[:, None]
@@ -155,9 +153,25 @@ def solve_object(obj, positions, visible=None, calib=None, *, outlier_mm: float 
     r2 = np.where(used, resid, 0.0) ** 2
     n = used.sum(axis=1)
     residual_mm = np.where(valid, 1000.0 * np.sqrt(r2.sum(axis=1) / np.maximum(n, 1)), np.nan)
-    return ObjectSolution(arti=arti, rot=matrix_to_axis_angle(R), R=R, trans=t, valid=valid,
+    return ObjectSolution(arti=arti, rot=_rotvec(R), R=R, trans=t, valid=valid,
                           base_valid=base.valid, residual_mm=residual_mm, marker_residual=resid,
                           used=used & valid[:, None], rejected=rejected, labels=tuple(obj.marker_labels))
+
+
+def _rotvec(R):
+    """(T, 3, 3) rotation matrices -> (T, 3) axis-angle: the skew-part formula, with scipy (via
+    matrix_to_axis_angle) only where it loses precision (angles near pi); NaN stays NaN."""
+    v = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
+    cos = np.clip((R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2] - 1) / 2, -1, 1)
+    ang = np.arccos(cos)
+    sin = np.sin(ang)
+    small = ang < 1e-4
+    scale = np.where(small, 0.5 + ang**2 / 12, ang / (2 * np.where(small, 1.0, sin)))
+    out = v * scale[:, None]
+    far = np.flatnonzero(ang > 3.0)
+    if len(far):
+        out[far] = matrix_to_axis_angle(R[far])
+    return out
 
 
 def _cross(a, b):
@@ -192,7 +206,7 @@ def _solve_spd(H, g, damping=0.0):
 
 
 def refine_pose(base_rest, base_obs, moving_rest, moving_obs, R, t, arti, axis_point, axis_direction, *,
-                iterations: int = 2, damping: float = 1e-9):
+                iterations: int = 2, damping: float = 1e-9, base_used=None, moving_used=None, frames=None):
     """Joint Gauss-Newton polish of (R, t, arti) per frame on all markers, batched over frames.
 
     Minimises sum_base |x - (R s + t)|^2 + sum_moving |x - (R rot(d, p, w) s + t)|^2: the maximum
@@ -201,6 +215,8 @@ def refine_pose(base_rest, base_obs, moving_rest, moving_obs, R, t, arti, axis_p
 
     base_rest (B, 3), moving_rest (K, 3) canonical ; base_obs (T, B, 3), moving_obs (T, K, 3) world with
     NaN where unused ; R (T, 3, 3), t (T, 3), arti (T,) the start (frames with NaN arti are left alone).
+    base_used (T, B), moving_used (T, K) bool : optional masks of the observations to use (saves NaN copies)
+    frames : optional (n,) int rows to polish (default: every frame with a finite start)
     Returns R, t, arti (new arrays).
 
     Residuals are taken in the object frame, y = R^T (x - t) against the model q(w), with the update
@@ -213,7 +229,8 @@ def refine_pose(base_rest, base_obs, moving_rest, moving_obs, R, t, arti, axis_p
     d = np.asarray(axis_direction, dtype=np.float64)
     d = d / np.linalg.norm(d)
     R, t, arti = R.copy(), t.copy(), arti.copy()
-    idx = np.flatnonzero(np.isfinite(arti) & np.isfinite(t).all(axis=1))
+    ok = np.isfinite(arti) & np.isfinite(t).all(axis=1)
+    idx = np.flatnonzero(ok) if frames is None else np.asarray(frames)[ok[np.asarray(frames)]]
     if not len(idx):
         return R, t, arti
     v = np.asarray(moving_rest, dtype=np.float64) - p
@@ -242,6 +259,12 @@ def refine_pose(base_rest, base_obs, moving_rest, moving_obs, R, t, arti, axis_p
 
     x = np.concatenate([base_obs[idx], moving_obs[idx]], axis=1)          # (n, M, 3)
     um = np.isfinite(x[..., 0] + x[..., 1] + x[..., 2])
+    if base_used is not None or moving_used is not None:
+        B = len(base_rest)
+        if base_used is not None:
+            um[:, :B] &= base_used[idx]
+        if moving_used is not None:
+            um[:, B:] &= moving_used[idx]
     x = np.where(um[..., None], x, 0.0)
     u = um.astype(np.float64)
     Rk, tk, wk = R[idx], t[idx], arti[idx]
@@ -301,7 +324,7 @@ def refine_pose(base_rest, base_obs, moving_rest, moving_obs, R, t, arti, axis_p
 
 def _distance(x, source, R, t):
     """(T, M) distance between world points x and the rigidly posed source (NaN where x is missing)."""
-    return np.linalg.norm(x - (np.matmul(source, R.transpose(0, 2, 1)) + t[:, None]), axis=2)
+    return _norm3(x - (np.matmul(source, R.transpose(0, 2, 1)) + t[:, None]))
 
 
 def _posed_moving(R, t, rest, p, d, arti):

@@ -16,6 +16,16 @@ from capture.errors import MarkerDataError
 MIN_SPREAD = 0.003
 
 
+def _finite3(x):
+    """(..., 3) -> (...) bool, all three coordinates finite (faster than isfinite().all(-1))."""
+    return np.isfinite(x[..., 0] + x[..., 1] + x[..., 2])
+
+
+def _norm3(v):
+    """(..., 3) -> (...) Euclidean norm (faster than np.linalg.norm(axis=-1) on many short vectors)."""
+    return np.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2 + v[..., 2] ** 2)
+
+
 def _as_frames(source, target, weights, *, broadcast=True):
     """Convert and shape-check; returns source ((M,3) kept when broadcast=False, else (T,M,3)),
     target (T,M,3), w (T,M) with 0 where unusable."""
@@ -29,9 +39,9 @@ def _as_frames(source, target, weights, *, broadcast=True):
             source = np.broadcast_to(source, (T, M, 3))
     elif source.shape != (T, M, 3):
         raise MarkerDataError(f"Expected `source` to have shape ({M}, 3) or ({T}, {M}, 3), got {source.shape}")
-    finite = np.isfinite(target).all(axis=2)
+    finite = _finite3(target)
     if source.ndim == 3:
-        finite &= np.isfinite(source).all(axis=2)
+        finite &= _finite3(source)
     elif not np.isfinite(source).all():
         raise MarkerDataError("`source` positions must be finite")
     if weights is None:
@@ -320,7 +330,7 @@ def solve_rigid(source, target, visible=None, *, outlier_mm: float = 3.0, outlie
             used[f, j] = False
             R[f], t[f], res[f] = Rj[sel], tj[sel], rj[sel]
     valid = np.isfinite(t).all(axis=1)
-    present = np.isfinite(target).all(axis=2)
+    present = _finite3(target)
     res = np.where(present & valid[:, None], res, np.nan)
     rejected = present & (w > 0) & ~used & valid[:, None]
     return RigidSolution(R=R, t=t, valid=valid, residual=res, used=used & valid[:, None], rejected=rejected)
@@ -329,7 +339,7 @@ def solve_rigid(source, target, visible=None, *, outlier_mm: float = 3.0, outlie
 def _residual(source, target, R, t):
     """(T, M) distance between target and the posed source (NaN where either is missing)."""
     pred = np.matmul(source, R.transpose(0, 2, 1)) + t[:, None]
-    return np.linalg.norm(target - pred, axis=2)
+    return _norm3(target - pred)
 
 
 def fill_from_rigid(source, target, R, t):
@@ -340,6 +350,6 @@ def fill_from_rigid(source, target, R, t):
     """
     target = np.asarray(target, dtype=np.float64)
     pred = apply_rigid(R, t, source)
-    missing = ~np.isfinite(target).all(axis=2) & np.isfinite(t).all(axis=1)[:, None]
+    missing = ~_finite3(target) & np.isfinite(t).all(axis=1)[:, None]
     out = np.where(missing[..., None], pred, target)
     return out, missing
