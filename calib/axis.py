@@ -46,6 +46,8 @@ class AxisCalibration:
     angles : (T,) float radians, per-frame articulation of the calibration capture (NaN unused)
     marker_circle_rms_mm / marker_rms_mm / marker_radius_mm : dict label -> float
     frames_used : (T,) bool ; rest : "object.json" or "frame N"
+    moving_rest : dict label -> (3,) canonical rest position the angles are measured from (object.json's,
+        or the rest frame's); the per-frame solve uses the same ones so its angles agree with the calibration
     arctic_rotation (3,3), arctic_translation (3,): A(x) = A_R x + A_t takes the axis to ARCTIC's
         convention (through the origin, along -z)
     """
@@ -61,6 +63,7 @@ class AxisCalibration:
     frames_used: np.ndarray
     rest: str
     iterations: int
+    moving_rest: dict = field(default_factory=dict)
     arctic_rotation: np.ndarray = field(default=None)
     arctic_translation: np.ndarray = field(default=None)
 
@@ -89,6 +92,7 @@ class AxisCalibration:
             "frames_used": int(used.sum()),
             "frames_unused": _ranges(~used),
             "rest": self.rest,
+            "moving_rest": {k: [float(x) for x in v] for k, v in self.moving_rest.items()},
             "iterations": int(self.iterations),
             "arctic_transform": {
                 "rotation": [[float(x) for x in row] for row in self.arctic_rotation],
@@ -122,7 +126,12 @@ class AxisCalibration:
                 raise CalibrationError(f"{where}: 'arctic_transform.rotation' is not a rotation matrix")
             if np.abs(A_R @ d - [0, 0, -1]).max() > 1e-6 or np.abs(A_R @ p + A_t).max() > 1e-6:
                 raise CalibrationError(f"{where}: 'arctic_transform' does not take the axis to the origin along -z")
-        return cls(axis_point=p, axis_direction=d, rms_mm=float(spec.get("rms_mm", np.nan)),
+        rest = spec.get("moving_rest", {})
+        try:
+            rest = {str(k): np.asarray(v, dtype=np.float64).reshape(3) for k, v in dict(rest).items()}
+        except (TypeError, ValueError):
+            raise CalibrationError(f"{where}: 'moving_rest' must map marker labels to 3 numbers (metres)") from None
+        return cls(moving_rest=rest, axis_point=p, axis_direction=d, rms_mm=float(spec.get("rms_mm", np.nan)),
                    range_deg=float(spec.get("range_deg", np.nan)), angles=np.zeros(0),
                    marker_circle_rms_mm=dict(spec.get("marker_circle_rms_mm", {})),
                    marker_rms_mm=dict(spec.get("marker_rms_mm", {})),
@@ -297,8 +306,9 @@ def calibrate_axis(base_rest, base_positions, moving_rest, moving_positions, *, 
     w_unwrapped = np.full(T, np.nan)
     u = np.unwrap(w[used])
     u -= 2 * np.pi * np.round(np.median(u) / (2 * np.pi))  # the rest pose is 0: stay on its branch
-    # sign of d: opening (away from the rest pose) positive
-    if (u > 0).sum() < (u < 0).sum():
+    # sign of d: the calibration's articulation positive on average (opening positive). Counting signs
+    # instead would let the noise of the many frames at rest decide when the rest frame is nearly closed.
+    if u.mean() < 0:
         d, u = -d, -u
     w_unwrapped[used] = u
     rng = float(np.degrees(np.nanmax(w_unwrapped) - np.nanmin(w_unwrapped)))
@@ -315,7 +325,8 @@ def calibrate_axis(base_rest, base_positions, moving_rest, moving_positions, *, 
         marker_circle_rms_mm={k: 1000 * c.rms for k, c in circles.items()},
         marker_rms_mm=marker_rms,
         marker_radius_mm={k: 1000 * c.radius for k, c in circles.items()},
-        frames_used=used, rest=rest_desc, iterations=ref.iterations)
+        frames_used=used, rest=rest_desc, iterations=ref.iterations,
+        moving_rest={lab: moving_rest[k].copy() for k, lab in enumerate(labels)})
 
 
 def calibrate_object(obj, positions, *, rest_frame: int | None = None, where: str = "calibration capture",

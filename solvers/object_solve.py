@@ -103,7 +103,10 @@ def solve_object(obj, positions, visible=None, calib=None, *, outlier_mm: float 
         if calib is None:
             raise CalibrationError(f"object {obj.name} has a moving part: it needs its axis calibration (run articap calibrate)")
         p, d = calib.axis_point, calib.axis_direction
-        rest, base_rest = obj.marker_positions[m], obj.marker_positions[b]
+        rest, base_rest = obj.marker_positions[m].copy(), obj.marker_positions[b]
+        for k, lab in enumerate(obj.labels_of("moving")):   # the rest positions the calibration measured from
+            if lab in getattr(calib, "moving_rest", {}):
+                rest[k] = calib.moving_rest[lab]
         mov, xb = positions[:, m], positions[:, b]
         seen_m = _finite3(mov)
         seen_b = _finite3(xb)

@@ -229,3 +229,22 @@ def test_fast_rotation_vector_matches_scipy_near_zero_and_near_pi():
     assert np.isnan(out[5]).all()
     ok = np.isfinite(out).all(axis=1)
     np.testing.assert_allclose(out[ok], r[ok], atol=1e-12)
+
+
+def test_a_rest_frame_calibration_measures_the_solve_from_that_frame_too(sims):
+    sim = sims["box"]
+    stream, truth = simulate_calibration(sim, 1200, 120.0, np.random.default_rng(17))
+    pos = stream.positions
+    # a nearly closed frame (3-6 degrees): the calibration's angles, and the solve's, start there
+    open_ = np.flatnonzero(np.isfinite(pos).all(axis=(1, 2)) & (truth["arti"] > np.radians(3))
+                           & (truth["arti"] < np.radians(6)))[0]
+    cal = calibrate_object(sim.object, pos, rest_frame=int(open_))
+    assert cal.rest == f"frame {open_}" and set(cal.moving_rest) == set(sim.object.labels_of("moving"))
+    from calib.axis import AxisCalibration
+    import json
+    cal = AxisCalibration.from_dict(json.loads(json.dumps(cal.to_dict())))     # through calib.json
+    use, tu = simulate_sequence(sim, 600, 120.0, np.random.default_rng(18))
+    sol = solve_object(sim.object, use.positions, calib=cal)
+    off = np.degrees(sol.arti[sol.valid] - (tu["arti"][sol.valid] - truth["arti"][open_]))
+    off = (off + 180) % 360 - 180
+    assert np.abs(off).mean() < 0.3     # degrees: zero is the rest frame's articulation
