@@ -39,4 +39,9 @@ def run(args) -> int:
             print(f"{rel.split('/')[-1]:28s} {s['frames']:6d} {s['markers']:7d} {s['visible']:8.1%} "
                   f"{np.median(err) * 1e3:10.3f} mm {c['spikes']:>10d}/{len(truth['spikes'])} "
                   f"{c['swaps']:>14d}/{len(truth['swaps'])} {c['gaps_filled']:>5d}/{c['gaps']}")
+
+    from pipelines.object_demo import demo_objects
+
+    print("\n== objects: axis calibration and per-frame solve, errors against truth")
+    demo_objects(data, args.dir / "out" / "objects")
     return 0
