@@ -66,6 +66,8 @@ def load_object(folder: str | Path) -> ArticulatedObject:
         raise LayoutError(f"{path}: no object description (expected object.json in {folder})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise LayoutError(f"{path}: not valid JSON ({e})") from None
+    except OSError as e:  # a directory named object.json, a file given as the folder, no permission
+        raise LayoutError(f"{path}: cannot read the object description ({e.strerror or e})") from None
     if not isinstance(spec, dict) or not isinstance(spec.get("parts"), dict) or not isinstance(spec.get("markers"), dict):
         raise LayoutError(f"{path}: expected keys 'parts' and 'markers' (objects)")
     parts = spec["parts"]
@@ -73,9 +75,16 @@ def load_object(folder: str | Path) -> ArticulatedObject:
         raise LayoutError(f"{path}: parts must be 'base' and optionally 'moving', got {sorted(parts)}")
     meshes = {}
     for part, fname in parts.items():
-        mesh_path = folder / str(fname)
+        if not isinstance(fname, str) or not fname.strip():
+            raise LayoutError(f"{path}: part {part} must name its mesh file (a path relative to {folder}), got {fname!r}")
+        mesh_path = folder / fname
+        if not mesh_path.is_file():
+            what = "is not a file" if mesh_path.exists() else "does not exist"
+            raise LayoutError(f"{mesh_path}: the {part} mesh file named in {path.name} {what}")
         try:
             mesh = trimesh.load(mesh_path, force="mesh", process=False)
+        except ImportError:  # trimesh guesses a binary file's text encoding with an optional package
+            raise LayoutError(f"{mesh_path}: cannot load the {part} mesh (not a mesh file trimesh can read)") from None
         except Exception as e:  # trimesh raises many types for a bad file
             raise LayoutError(f"{mesh_path}: cannot load the {part} mesh ({e})") from None
         if len(mesh.vertices) == 0:
@@ -87,7 +96,10 @@ def load_object(folder: str | Path) -> ArticulatedObject:
     for label, m in spec["markers"].items():
         if not isinstance(m, dict) or m.get("part") not in parts:
             raise LayoutError(f"{path}: marker {label} must name a part among {sorted(parts)}")
-        pos = np.asarray(m.get("position", []), dtype=np.float64)
+        try:
+            pos = np.asarray(m.get("position", []), dtype=np.float64)
+        except (TypeError, ValueError):
+            pos = np.zeros(0)
         if pos.shape != (3,) or not np.isfinite(pos).all():
             raise LayoutError(f"{path}: marker {label} needs a finite 3D position in metres")
         labels.append(str(label)); mparts.append(m["part"]); positions.append(pos)

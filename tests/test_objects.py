@@ -76,3 +76,30 @@ def test_rigid_object_has_only_a_base(tmp_path):
     base_only = {k: v for k, v in GOOD.items() if v["part"] == "base"}
     obj = load_object(_write(tmp_path / "crate", base_only, parts={"base": "bottom.obj"}))
     assert obj.is_rigid and obj.part_mask("moving").sum() == 0
+
+
+def test_non_numeric_position_names_the_marker(tmp_path):
+    bad = {**GOOD, "b1": {"part": "base", "position": ["a", "b", "c"]}}
+    with pytest.raises(ArticapError, match="marker b1 needs a finite 3D position"):
+        load_object(_write(tmp_path / "box", bad))
+
+
+def test_mesh_entry_not_a_file_name_or_not_a_file_is_an_error(tmp_path):
+    folder = _write(tmp_path / "box", GOOD, parts={"base": "bottom.obj", "moving": None})
+    with pytest.raises(ArticapError, match="part moving must name its mesh file"):
+        load_object(folder)
+    folder = _write(tmp_path / "b2", GOOD)
+    (folder / "top.obj").unlink()
+    (folder / "top.obj").mkdir()
+    with pytest.raises(ArticapError, match="top.obj: the moving mesh file named in object.json is not a file"):
+        load_object(folder)
+
+
+def test_unreadable_object_json_is_an_error_not_a_traceback(tmp_path):
+    (tmp_path / "box").mkdir()
+    (tmp_path / "box" / "object.json").mkdir()             # a directory where the file should be
+    with pytest.raises(ArticapError, match="object.json: cannot read"):
+        load_object(tmp_path / "box")
+    (tmp_path / "plain").write_text("not a folder")
+    with pytest.raises(ArticapError, match="cannot read"):
+        load_object(tmp_path / "plain")
