@@ -101,10 +101,23 @@ def _warn(notes: list[str], message: str) -> None:
     warnings.warn(message, C3DWarning, stacklevel=3)
 
 
+_SIGNATURES = ((b"\x89PNG", "a PNG image"), (b"\x89MCAP", "an MCAP file"), (b"\x93NUMPY", "a NumPy .npy file"),
+               (b"PK\x03\x04", "a zip archive (.npz?)"), (b"\x1f\x8b", "a gzip file"), (b"%PDF", "a PDF document"),
+               (b"\xff\xd8\xff", "a JPEG image"))
+
+
+def _foreign_kind(buf: bytes) -> str | None:
+    """What a non-C3D file looks like, from its first bytes (None if it could be a C3D)."""
+    return next((kind for magic, kind in _SIGNATURES if buf.startswith(magic)), None)
+
+
 def _read_metadata(buf: bytes, where: str, notes: list[str]):
     """Validate the header block, then parse header + parameters (c3d package, else lenient)."""
     if not buf:
         raise CaptureFormatError(f"{where}: empty file")
+    kind = _foreign_kind(buf)
+    if kind:  # a renamed file: say what it is rather than "truncated" (a PNG has 0x50 at byte 2 too)
+        raise CaptureFormatError(f"{where}: not a C3D file (it starts like {kind})")
     if len(buf) < 512:
         raise CaptureFormatError(f"{where}: truncated: {len(buf)} bytes, shorter than the 512-byte C3D header")
     if buf[1] != 0x50:
@@ -114,7 +127,8 @@ def _read_metadata(buf: bytes, where: str, notes: list[str]):
         raise CaptureFormatError(f"{where}: corrupt header: parameter section at block {block}")
     if (block - 1) * 512 + 4 > len(buf):
         raise CaptureFormatError(
-            f"{where}: truncated: the parameter section (block {block}) lies past the end of the file ({len(buf)} bytes)")
+            f"{where}: truncated or not a C3D file: the parameter section (block {block}) lies past the end "
+            f"of the file ({len(buf)} bytes)")
     proc_byte = cp.processor_of(buf, block)
     proc = cp.PROCESSORS.get(proc_byte)
     if proc is None:

@@ -18,6 +18,8 @@ _FORMATS = {
 
 def _lookup(path: Path, kind: str):
     ext = path.suffix.lower()
+    if kind == "read" and ext not in _FORMATS and path.is_dir():
+        raise CaptureFormatError(f"{path}: is a directory, not a capture file")
     if ext not in _FORMATS:
         known = ", ".join(sorted(_FORMATS))
         raise CaptureFormatError(f"{path}: unsupported capture extension {ext or '(none)'!r}; articap reads {known}")
@@ -33,7 +35,7 @@ def read_markers(path: str | os.PathLike, **options) -> MarkerStream:
     path = Path(path)
     reader = _lookup(path, "read")
     if not path.is_file():
-        raise CaptureFormatError(f"{path}: no such file")
+        raise CaptureFormatError(f"{path}: " + ("is a directory, not a capture file" if path.is_dir() else "no such file"))
     return reader(path, **options)
 
 

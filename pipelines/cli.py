@@ -46,6 +46,13 @@ def main(argv: list[str] | None = None) -> int:
         import os
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except (FileNotFoundError, NotADirectoryError, IsADirectoryError, FileExistsError, PermissionError) as e:
+        if not e.filename:
+            raise
+        # a path the user gave that cannot be read or written: their error, not ours (no traceback)
+        from capture.atomic import path_problem
+        print(f"articap {args.command}: error: {path_problem(e)}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("articap: interrupted", file=sys.stderr)
         return 130

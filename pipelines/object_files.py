@@ -1,7 +1,6 @@
 """File edge of the object stages: calib.json, object.npz and the ARCTIC object.npy (atomic writes)."""
 from __future__ import annotations
 
-import io
 import json
 import warnings
 from pathlib import Path
@@ -36,27 +35,37 @@ def load_calibration(object_dir, obj=None):
                                f"run `articap calibrate {object_dir} CALIBRATION_CAPTURE` first") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise CalibrationError(f"{path}: not valid JSON ({e})") from None
+    except OSError as e:
+        raise CalibrationError(f"{path}: cannot read the calibration ({e.strerror or e})") from None
     if not isinstance(spec, dict):
         raise CalibrationError(f"{path}: expected a JSON object")
-    return AxisCalibration.from_dict(spec, where=str(path))
+    cal = AxisCalibration.from_dict(spec, where=str(path))
+    if obj is not None and cal.moving_rest:
+        # a calib.json copied from another object, or an object.json edited since: its axis is meaningless here
+        ours = set(obj.labels_of("moving"))
+        if not ours & set(cal.moving_rest):
+            raise CalibrationError(f"{path}: calibrated for moving markers {sorted(cal.moving_rest)}, but object "
+                                   f"{obj.name} has {sorted(ours)}; recalibrate with `articap calibrate {object_dir} "
+                                   f"CALIBRATION_CAPTURE`")
+    return cal
 
 
 def save_solution(out_dir, stem: str, solution, calibration) -> tuple[Path, Path]:
     """Write OUT/object.npz (arti, rot, trans, valid, residual_mm, rejected, labels) and
-    OUT/<stem>.object.npy (ARCTIC float32 (T, 7)), each atomically."""
-    from capture.atomic import write_bytes
+    OUT/<stem>.object.npy (ARCTIC float32 (T, 7)), atomically and together (both or neither)."""
+    from capture.atomic import atomic_paths
     from solvers.object_solve import arctic_rows
 
     out_dir = Path(out_dir)
-    buf = io.BytesIO()
-    np.savez(buf, arti=solution.arti, rot=solution.rot, trans=solution.trans, valid=solution.valid,
-             residual_mm=solution.residual_mm, rejected=solution.rejected, labels=np.array(solution.labels, dtype=str))
-    npz = out_dir / "object.npz"
-    write_bytes(npz, buf.getvalue())
-    buf = io.BytesIO()
-    np.save(buf, arctic_rows(solution, calibration))
-    npy = out_dir / f"{stem}.object.npy"
-    write_bytes(npy, buf.getvalue())
+    npz, npy = out_dir / "object.npz", out_dir / f"{stem}.object.npy"
+    rows = arctic_rows(solution, calibration)
+    with atomic_paths(npz, npy) as (tmp_npz, tmp_npy):   # both or neither: never a new npz beside an old npy
+        with open(tmp_npz, "wb") as f:
+            np.savez(f, arti=solution.arti, rot=solution.rot, trans=solution.trans, valid=solution.valid,
+                     residual_mm=solution.residual_mm, rejected=solution.rejected,
+                     labels=np.array(solution.labels, dtype=str))
+        with open(tmp_npy, "wb") as f:
+            np.save(f, rows)
     return npz, npy
 
 

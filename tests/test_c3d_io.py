@@ -688,3 +688,12 @@ def test_header_claiming_huge_counts_does_not_allocate(tmp_path, rng):
     except ArticapError:
         return
     assert s.positions.nbytes < 50 * len(good)
+
+
+@pytest.mark.parametrize("magic, kind", [(b"\x89PNG\r\n\x1a\n", "a PNG image"), (b"\x89MCAP0\r\n", "an MCAP file"),
+                                         (b"PK\x03\x04", "a zip archive")])
+def test_renamed_foreign_file_is_named_for_what_it_is(tmp_path, magic, kind):
+    p = tmp_path / "take.c3d"
+    p.write_bytes(magic + bytes(range(256)) * 20)     # long enough to pass for a C3D header otherwise
+    with pytest.raises(CaptureFormatError, match=f"take.c3d: not a C3D file \\(it starts like {kind}"):
+        read_c3d(p)

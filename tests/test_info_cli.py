@@ -75,10 +75,15 @@ def test_info_on_the_real_vicon_file(capsys):
     ("notes.txt", b"hello", "unsupported capture extension '.txt'"),
     ("broken.c3d", b"\x00\x01garbage" * 10, "broken.c3d"),
     ("broken.mcap", b"\x89MCAP0\r\nnot really", "broken.mcap"),
+    ("take.c3d", "dir", "take.c3d: is a directory, not a capture file"),
+    ("session", "dir", "session: is a directory, not a capture file"),
+    ("png.c3d", b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 20, "png.c3d: not a C3D file"),
 ])
 def test_bad_input_prints_one_line_and_exits_2(tmp_path, capsys, name, content, message):
     path = tmp_path / name
-    if content is not None:
+    if content == "dir":
+        path.mkdir()
+    elif content is not None:
         path.write_bytes(content)
     assert main(["info", str(path)]) == 2
     captured = capsys.readouterr()

@@ -79,3 +79,39 @@ def test_demo_objects_prints_errors_against_truth(dataset, tmp_path):
     assert set(res) == {"box"} and res["box"]["vertex_mean_mm"] < 0.5
     assert any("against truth" in s for s in lines)
     assert (tmp_path / "box_use" / "box_use.object.npy").is_file() and (tmp_path / "errors.json").is_file()
+
+
+def _calibrated_copy(dataset, tmp_path):
+    import shutil
+
+    obj = tmp_path / "box"
+    shutil.copytree(dataset / "objects" / "box", obj)
+    if not (obj / "calib.json").exists():
+        assert main(["calibrate", str(obj), str(dataset / "captures" / "sim" / "box_calib.c3d")]) == 0
+    return obj
+
+
+def test_object_with_output_folder_that_is_a_file_exits_2_and_writes_nothing(dataset, tmp_path, capsys):
+    obj = _calibrated_copy(dataset, tmp_path)
+    capsys.readouterr()
+    (tmp_path / "out").write_text("a file")
+    code = main(["object", str(obj), str(dataset / "captures" / "sim" / "box_use.c3d"), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "out is a file, not a folder" in err
+    assert (tmp_path / "out").read_text() == "a file"
+
+
+def test_calibration_of_another_object_is_refused(dataset, tmp_path, capsys):
+    obj = _calibrated_copy(dataset, tmp_path)
+    spec = json.loads((obj / "calib.json").read_text())
+    spec["moving_rest"] = {"lid_" + k: v for k, v in spec["moving_rest"].items()}   # written for other markers
+    (obj / "calib.json").write_text(json.dumps(spec))
+    capsys.readouterr()
+    code = main(["object", str(obj), str(dataset / "captures" / "sim" / "box_use.c3d"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and "calibrated for moving markers" in err and "recalibrate" in err
+    assert not (tmp_path / "o").exists()
+    (obj / "calib.json").unlink()
+    (obj / "calib.json").mkdir()
+    code = main(["object", str(obj), str(dataset / "captures" / "sim" / "box_use.c3d"), "--out", str(tmp_path / "o")])
+    assert code == 2 and "calib.json: cannot read the calibration" in capsys.readouterr().err
