@@ -360,6 +360,9 @@ def _toml_str(s: str) -> str:
     return '"' + str(s).replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
+MAX_FRAMES = 500_000   # per simulated capture: ~70 min at 120 Hz, a few hundred MB of arrays
+
+
 def simulate_dataset(*, seed: int = 0, rate: float = 120.0, seconds: float = 10.0,
                      calib_seconds: float | None = None, objects=None, noise: float = 0.0003,
                      gap_fraction: float = 0.05, spikes: int = 2, swaps: int = 1) -> list[dict]:
@@ -376,6 +379,10 @@ def simulate_dataset(*, seed: int = 0, rate: float = 120.0, seconds: float = 10.
         raise MarkerDataError(f"simulated dataset: need rate > 0 and durations > 0, got rate {rate}, "
                               f"seconds {seconds}, calib_seconds {calib_seconds}")
     calib_seconds = seconds if calib_seconds is None else calib_seconds
+    longest = max(seconds, calib_seconds) * rate
+    if longest > MAX_FRAMES:   # refuse before allocating: --seconds 1e9 was a MemoryError traceback
+        raise MarkerDataError(f"simulated dataset: {longest:.3g} frames per capture ({rate:g} Hz x "
+                              f"{max(seconds, calib_seconds):g} s); at most {MAX_FRAMES} are simulated")
     sims = procedural_objects()
     names = list(sims) if objects is None else list(objects)
     unknown = [n for n in names if n not in sims]

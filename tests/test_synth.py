@@ -406,6 +406,24 @@ def test_synth_command_rejects_an_unknown_object(tmp_path, capsys):
     assert rc == 2 and "teapot" in capsys.readouterr().err
 
 
+def test_synth_command_refuses_captures_too_long_to_hold_in_memory(tmp_path, capsys):
+    from pipelines.cli import main
+
+    rc = main(["synth", str(tmp_path / "ds"), "--seconds", "1e9", "--objects", "box", "--formats", "mcap"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "frames per capture" in err and err.count("\n") == 1
+    assert not (tmp_path / "ds").exists()
+
+
+def test_synth_command_into_a_path_under_a_file_exits_2(tmp_path, capsys):
+    from pipelines.cli import main
+
+    (tmp_path / "notes.txt").write_text("x")
+    rc = main(["synth", str(tmp_path / "notes.txt" / "ds"), "--seconds", "0.5", "--objects", "box", "--formats", "mcap"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "notes.txt is a file, not a folder" in err and err.count("\n") == 1
+
+
 def test_real_arctic_motion_replays_through_markers_on_arctic_meshes(rng):
     import trimesh
 
