@@ -21,7 +21,10 @@ def _commands():
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="articap", description="Capture-side processing for hand-object datasets.")
+    parser = argparse.ArgumentParser(
+        prog="articap", description="Capture-side processing for hand-object datasets.",
+        epilog="`articap COMMAND --help` shows a command's options. Bad input (a missing, empty, truncated or "
+               "foreign file, an unknown marker) prints one line naming it and exits with status 2.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, module in _commands():
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)

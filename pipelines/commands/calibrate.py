@@ -5,8 +5,8 @@ HELP = "calibrate the rotation axis of an articulated object from a calibration 
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("object_dir", help="object folder with object.json and the part meshes")
-    parser.add_argument("capture", help="calibration capture (.c3d or .mcap) articulating the object through its range")
+    parser.add_argument("object_dir", metavar="OBJECT_DIR", help="object folder with object.json and the part meshes")
+    parser.add_argument("capture", metavar="CAPTURE", help="calibration capture (.c3d, .mcap or ARCTIC .npy) articulating the object through its range")
     parser.add_argument("--rest-frame", type=int, default=None, metavar="N",
                         help="take the moving markers' rest positions from row N of the capture "
                              "(default: their canonical positions in object.json)")

@@ -7,7 +7,7 @@ HELP = "simulate a small capture dataset in DIR, process it and print errors aga
 
 
 def add_arguments(p):
-    p.add_argument("dir", type=Path, help="output folder (dataset in DIR/data, results in DIR/out)")
+    p.add_argument("dir", type=Path, metavar="DIR", help="output folder (dataset in DIR/data, results in DIR/out)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated dataset (default 0)")
 
 

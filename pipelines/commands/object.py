@@ -5,10 +5,10 @@ HELP = "solve an object's base pose and articulation per frame; writes DIR/objec
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("object_dir", help="object folder with object.json (and calib.json for an articulated object)")
-    parser.add_argument("capture", help="capture file (.c3d or .mcap)")
+    parser.add_argument("object_dir", metavar="OBJECT_DIR", help="object folder with object.json (and calib.json for an articulated object)")
+    parser.add_argument("capture", metavar="CAPTURE", help="capture file (.c3d, .mcap or ARCTIC .npy)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--outlier-mm", type=float, default=3.0,
+    parser.add_argument("--outlier-mm", type=float, default=3.0, metavar="MM",
                         help="drop a marker for a frame when it is farther than this from the solved object (default 3)")
     parser.add_argument("--truth", default=None, metavar="NPZ",
                         help="simulated ground truth (truth/<subject>/<capture>.npz) to print errors against")

@@ -5,7 +5,7 @@ HELP = "write a small simulated dataset with exact ground truth (the demo's and 
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("dir", help="dataset folder to write (created if missing)")
+    parser.add_argument("dir", metavar="DIR", help="dataset folder to write (created if missing)")
     parser.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same files (default 0)")
     parser.add_argument("--rate", type=float, default=120.0, help="capture rate in Hz (default 120)")
     parser.add_argument("--seconds", type=float, default=10.0, help="length of each capture in seconds (default 10)")
