@@ -348,19 +348,25 @@ def _rotate_fixed(points, p, d, w):
     return along + np.cos(w)[:, None, None] * v_perp + np.sin(w)[:, None, None] * dxv
 
 
-def match_labels(wanted, labels):
+def match_labels(wanted, labels, *, subject: str | None = None):
     """Column of each wanted label in `labels`: exact match first, else the unique label whose part
-    after the last ':' matches (Vicon writes "Subject:marker"). -> dict wanted label -> column."""
+    after the last ':' matches (Vicon writes "Subject:marker"); when several subjects have that marker,
+    the one of `subject` (the object's name). -> dict wanted label -> column."""
     exact = {s: i for i, s in enumerate(labels)}
     short: dict = {}
     for i, s in enumerate(labels):
         short.setdefault(s.rsplit(":", 1)[-1], []).append(i)
     out = {}
     for w in wanted:
+        cands = short.get(w, [])
         if w in exact:
             out[w] = exact[w]
-        elif len(short.get(w, [])) == 1:
-            out[w] = short[w][0]
+        elif len(cands) == 1:
+            out[w] = cands[0]
+        elif subject is not None:
+            mine = [i for i in cands if labels[i].rsplit(":", 1)[0] == subject]
+            if len(mine) == 1:
+                out[w] = mine[0]
     return out
 
 
@@ -371,11 +377,16 @@ def stream_positions(obj, stream):
     from the capture is never seen (the caller warns); fewer than 3 base markers present at all is
     an error naming the missing labels. Returns positions, missing labels (list).
     """
-    cols = match_labels(obj.marker_labels, stream.labels)
+    cols = match_labels(obj.marker_labels, stream.labels, subject=obj.name)
+    src = stream.meta.get("source", "capture")
+    for s in obj.marker_labels:   # two subjects carrying the marker: taking neither silently would lose it
+        cands = [c for c in stream.labels if c.rsplit(":", 1)[-1] == s]
+        if s not in cols and len(cands) > 1:
+            raise LayoutError(f"{src}: object {obj.name}: marker {s} matches {cands}; name the Vicon subject "
+                              f"{obj.name!r} or give the object's markers unique labels")
     missing = [s for s in obj.marker_labels if s not in cols]
     base_missing = [s for s in obj.labels_of("base") if s not in cols]
     if len(obj.labels_of("base")) - len(base_missing) < 3:
-        src = stream.meta.get("source", "capture")
         raise LayoutError(f"{src}: object {obj.name}: base markers {base_missing} are not in the capture "
                           f"(it has {len(stream.labels)} labels, e.g. {list(stream.labels[:4])}); check the marker labels")
     T = stream.n_frames

@@ -132,6 +132,20 @@ def test_labels_match_with_a_vicon_subject_prefix(sims, rng):
         stream_positions(sim.object, few)
 
 
+def test_marker_on_two_vicon_subjects_is_taken_from_the_objects_subject_or_is_an_error(sims, rng):
+    sim = sims["box"]
+    stream, _ = simulate_sequence(sim, 20, 120.0, rng)
+    other = stream.positions + 1.0                       # a second subject carrying the same marker names
+    both = np.concatenate([other, stream.positions], axis=1)
+    labels = tuple(f"spare:{s}" for s in stream.labels) + tuple(f"box:{s}" for s in stream.labels)
+    pos, missing = stream_positions(sim.object, MarkerStream(both, labels=labels, rate=120.0))
+    assert not missing
+    np.testing.assert_array_equal(pos, np.where(stream.visible[..., None], stream.positions, np.nan))
+    labels = tuple(f"spare:{s}" for s in stream.labels) + tuple(f"crate:{s}" for s in stream.labels)
+    with pytest.raises(LayoutError, match=r"marker box_b1 matches \['spare:box_b1', 'crate:box_b1'\]"):
+        stream_positions(sim.object, MarkerStream(both, labels=labels, rate=120.0))
+
+
 # -- real data ------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("seq", ["box_grab_01", "box_use_01", "laptop_use_01"])
