@@ -115,3 +115,18 @@ def test_calibration_of_another_object_is_refused(dataset, tmp_path, capsys):
     (obj / "calib.json").mkdir()
     code = main(["object", str(obj), str(dataset / "captures" / "sim" / "box_use.c3d"), "--out", str(tmp_path / "o")])
     assert code == 2 and "calib.json: cannot read the calibration" in capsys.readouterr().err
+
+
+def test_object_with_no_solvable_frame_exits_2_and_writes_nothing(dataset, tmp_path, capsys):
+    from capture.io import read_markers, write_markers
+
+    obj = _calibrated_copy(dataset, tmp_path)
+    s = read_markers(dataset / "captures" / "sim" / "box_use.c3d")
+    pos = s.positions.copy()
+    pos[:, s.index(["box_b3", "box_b4", "box_b5"])] = np.nan          # labelled but never seen: 2 base markers left
+    write_markers(s.replace(positions=pos, visible=None, filled=None, residual=None), tmp_path / "two_base.c3d")
+    capsys.readouterr()
+    code = main(["object", str(obj), str(tmp_path / "two_base.c3d"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and "none of the" in err[-1] and "at most 2 of the base markers" in err[-1]
+    assert not (tmp_path / "o").exists()

@@ -17,7 +17,7 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     import numpy as np
 
-    from capture.errors import ArticapError
+    from capture.errors import ArticapError, MarkerDataError
     from pipelines.object_files import capture_stem, load_calibration, object_positions, save_solution
     from solvers.object_solve import object_errors, solve_object
     from solvers.objects import load_object
@@ -28,6 +28,13 @@ def run(args) -> int:
     cal = load_calibration(args.object_dir, obj)
     pos, stream = object_positions(obj, args.capture)
     sol = solve_object(obj, pos, calib=cal, outlier_mm=args.outlier_mm)
+    if not sol.valid.any():   # an all-NaN result is a failed run, not an output: say why, write nothing
+        b, m = obj.part_mask("base"), obj.part_mask("moving")
+        seen = np.isfinite(pos[..., 0])
+        nb = int(seen[:, b].sum(axis=1).max()) if len(pos) else 0
+        why = (f"at most {nb} of the base markers {obj.labels_of('base')} are seen in one frame (3 are needed)"
+               if nb < 3 else "no frame has 3 non-collinear base markers" + (" and a moving marker" if m.any() else ""))
+        raise MarkerDataError(f"{args.capture}: object {obj.name}: none of the {len(pos)} frames could be solved: {why}")
     npz, npy = save_solution(args.out, capture_stem(args.capture), sol, cal)
     s = sol.summary()
     print(f"object {obj.name}: {s['valid']} of {s['frames']} frames valid; marker residual median "
