@@ -108,11 +108,16 @@ def test_rest_frame_gives_the_same_axis_with_angles_relative_to_that_frame(sims)
 
 def test_sign_of_the_axis_makes_the_calibration_articulation_positive(sims):
     sim = sims["box"]
-    stream, truth = simulate_calibration(sim, 1200, 120.0, np.random.default_rng(9))
-    # the same capture described with the opposite axis (closing positive): calibration picks +d anyway
-    cal = calibrate_object(sim.object, stream.positions)
-    assert cal.axis_direction @ sim.axis_direction > 0.999
-    assert (cal.angles[cal.frames_used] > 0).mean() > 0.5
+    for sign in (1.0, -1.0):
+        # the same object articulated the other way about its hinge: the calibration must follow the
+        # motion (opening positive), not a fixed orientation of the hinge line
+        flipped = type(sim)(object=sim.object, axis_point=sim.axis_point, axis_direction=sign * sim.axis_direction,
+                            range=sim.range)
+        stream, truth = simulate_calibration(flipped, 1200, 120.0, np.random.default_rng(9))
+        cal = calibrate_object(sim.object, stream.positions)
+        assert cal.axis_direction @ (sign * sim.axis_direction) > 0.999
+        assert np.degrees(np.mean(cal.angles[cal.frames_used])) > 10
+        assert np.degrees(np.abs(cal.angles - truth["arti"])[cal.frames_used]).mean() < 0.3
 
 
 # -- degenerate input --------------------------------------------------------------------------------
@@ -159,7 +164,7 @@ def test_moving_markers_on_the_axis_is_an_error(sims):
                    marker_positions=rest, mesh_files=o.mesh_files)
     sim2 = type(sim)(object=obj2, axis_point=sim.axis_point, axis_direction=d, range=sim.range)
     stream, _ = simulate_calibration(sim2, 600, 120.0, np.random.default_rng(4))
-    with pytest.raises(CalibrationError, match="axis"):
+    with pytest.raises(CalibrationError, match="every moving marker lies on the rotation axis"):
         calibrate_object(obj2, stream.positions)
 
 
@@ -220,6 +225,10 @@ def test_calib_dict_round_trips_through_json_and_has_the_documented_keys(sims):
     assert abs(np.linalg.norm(spec["axis_direction"]) - 1) < 1e-12
     back = AxisCalibration.from_dict(spec)
     np.testing.assert_allclose(back.axis_point, cal.axis_point)
+    np.testing.assert_allclose(back.axis_direction, cal.axis_direction)
+    assert set(back.moving_rest) == set(sim.object.labels_of("moving"))     # the solve measures angles from these
+    for lab, v in cal.moving_rest.items():
+        np.testing.assert_allclose(back.moving_rest[lab], v)
     np.testing.assert_allclose(back.arctic_rotation, cal.arctic_rotation)
     bad = dict(spec, axis_direction=[0, 0, 2.0])
     with pytest.raises(CalibrationError, match="unit vector"):

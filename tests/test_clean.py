@@ -309,6 +309,7 @@ def test_real_vicon_capture_cleans_without_flags():
     out, rep = clean(s)  # Nexus output: smooth, ~1% gaps
     assert rep.spikes == [] and rep.swaps == [] and rep.jumps == []
     short = [g for g in rep.gaps if 0 < g.start and g.start + g.length < s.n_frames and g.length <= 10]
+    assert len(short) > 10                      # not vacuous: Nexus leaves short gaps
     assert all(g.filled for g in short) and rep.n_filled == sum(g.length for g in short) == out.filled.sum()
 
 

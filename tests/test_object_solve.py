@@ -66,9 +66,10 @@ def test_spikes_and_swaps_are_dropped_and_reported(sims, calibrated):
     stream, truth = simulate_sequence(sim, 1200, 120.0, np.random.default_rng(31), spikes=6, swaps=1)
     sol = solve_object(sim.object, stream.positions, calib=cal)
     col = {s: i for i, s in enumerate(sim.object.marker_labels)}
-    for label, frame in truth["spikes"]:
-        if sol.valid[frame]:
-            assert sol.rejected[frame, col[label]], (label, frame)
+    checked = [(label, frame) for label, frame in truth["spikes"] if sol.valid[frame]]
+    assert len(checked) >= len(truth["spikes"]) - 1 >= 4          # not vacuous: the spike frames are solved
+    for label, frame in checked:
+        assert sol.rejected[frame, col[label]], (label, frame)
     e = object_errors(sim.object, sol, cal, truth)
     assert e["vertex_mean_mm"] <= 0.5 and e["arti_mae_deg"] <= 0.3
     assert np.nanmax(sol.residual_mm) < 2.0           # the outliers do not reach the fit
