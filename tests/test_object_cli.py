@@ -130,3 +130,16 @@ def test_object_with_no_solvable_frame_exits_2_and_writes_nothing(dataset, tmp_p
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and "none of the" in err[-1] and "at most 2 of the base markers" in err[-1]
     assert not (tmp_path / "o").exists()
+
+
+def test_truth_of_another_capture_is_refused_before_solving(dataset, tmp_path, capsys):
+    obj = _calibrated_copy(dataset, tmp_path)
+    capsys.readouterr()
+    code = main(["object", str(obj), str(dataset / "captures" / "sim" / "box_use.c3d"), "--out", str(tmp_path / "o"),
+                 "--truth", str(dataset / "truth" / "sim" / "box_calib.npz")])      # the calibration take's truth
+    captured = capsys.readouterr()
+    assert code == 2 and "truth is not of this capture" in captured.err
+    assert captured.out == "" and not (tmp_path / "o").exists()
+    code = main(["object", str(obj), str(dataset / "captures" / "sim" / "box_use.c3d"), "--out", str(tmp_path / "o"),
+                 "--truth", str(tmp_path / "missing.npz")])
+    assert code == 2 and "missing.npz: not a readable truth npz" in capsys.readouterr().err

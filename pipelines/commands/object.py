@@ -27,6 +27,7 @@ def run(args) -> int:
     obj = load_object(args.object_dir)
     cal = load_calibration(args.object_dir, obj)
     pos, stream = object_positions(obj, args.capture)
+    truth = _load_truth(args.truth, obj, pos) if args.truth else None   # before solving: fail fast, write nothing
     sol = solve_object(obj, pos, calib=cal, outlier_mm=args.outlier_mm)
     if not sol.valid.any():   # an all-NaN result is a failed run, not an output: say why, write nothing
         b, m = obj.part_mask("base"), obj.part_mask("moving")
@@ -46,13 +47,36 @@ def run(args) -> int:
     bad = np.flatnonzero(~sol.valid)
     if len(bad):
         print(f"  invalid frames (rows): {_ranges(bad)}")
-    if args.truth:
-        from capture.synth import load_truth
-
-        e = object_errors(obj, sol, cal, load_truth(args.truth))
+    if truth is not None:
+        e = object_errors(obj, sol, cal, truth)
         print("  against truth: " + format_errors(e))
     print(f"wrote {npz}\nwrote {npy}")
     return 0
+
+
+def _load_truth(path, obj, pos):
+    """The truth npz of this very capture, or a MarkerDataError: errors against another capture's truth
+    (same length, other object or take) would print confident nonsense."""
+    import numpy as np
+
+    from capture.errors import MarkerDataError
+    from capture.synth import load_truth
+
+    truth = load_truth(path)
+    labels = [str(s) for s in truth["labels"]]
+    lacking = [s for s in obj.marker_labels if s not in labels]
+    if lacking:
+        raise MarkerDataError(f"{path}: truth of markers {labels[:4]}..., not of object {obj.name} (lacks {lacking})")
+    ideal = np.asarray(truth["markers"], dtype=np.float64)
+    if ideal.shape[0] != len(pos):
+        raise MarkerDataError(f"{path}: truth has {ideal.shape[0]} frames, the capture {len(pos)}")
+    ideal = ideal[:, [labels.index(s) for s in obj.marker_labels]]
+    d = np.linalg.norm(pos - ideal, axis=-1)
+    gap = float(np.nanmedian(d)) if np.isfinite(d).any() else float("nan")
+    if not gap < 0.01:   # measurement noise is ~0.5 mm; another take is decimetres off
+        raise MarkerDataError(f"{path}: truth is not of this capture (its markers lie a median {gap * 1000:.0f} mm "
+                              f"from the captured ones)")
+    return truth
 
 
 def _ranges(idx) -> str:
