@@ -223,7 +223,10 @@ def calibrate_axis(base_rest, base_positions, moving_rest, moving_positions, *, 
             raise CalibrationError(f"{where}: rest frame {rest_frame} is outside the capture (0..{T - 1})")
         if not seen[rest_frame].all():
             miss = [labels[i] for i in np.flatnonzero(~seen[rest_frame])]
-            raise CalibrationError(f"{where}: rest frame {rest_frame} does not see moving markers {miss} (or the base); choose another frame")
+            full = np.flatnonzero(seen.all(axis=1))   # frames that see the base and every moving marker
+            hint = (f"the nearest frame that sees them all is {int(full[np.argmin(np.abs(full - rest_frame))])}"
+                    if len(full) else "no frame sees them all; leave --rest-frame out to use object.json's positions")
+            raise CalibrationError(f"{where}: rest frame {rest_frame} does not see moving markers {miss} (or the base); {hint}")
         moving_rest = canon[rest_frame].copy()
         rest_desc = f"frame {rest_frame}"
     else:

@@ -191,8 +191,11 @@ def test_rest_frame_without_the_markers_is_an_error(sims):
     stream, _ = simulate_calibration(sim, 300, 120.0, np.random.default_rng(8))
     pos = stream.positions.copy()
     pos[10, sim.object.part_mask("moving")] = np.nan
-    with pytest.raises(CalibrationError, match="rest frame 10"):
+    with pytest.raises(CalibrationError, match=r"rest frame 10 .* nearest frame that sees them all is (\d+)") as e:
         calibrate_object(sim.object, pos, rest_frame=10)
+    hint = int(str(e.value).rsplit(" ", 1)[1])
+    assert hint != 10 and np.isfinite(pos[hint]).all()          # the suggested frame does work
+    calibrate_object(sim.object, pos, rest_frame=hint)
     with pytest.raises(CalibrationError, match="outside"):
         calibrate_object(sim.object, pos, rest_frame=5000)
 
