@@ -32,16 +32,30 @@ def run(args) -> int:
             s = summarize(stream)
             seen = stream.visible
             ideal = truth["markers"][:, [list(truth["labels"]).index(lab) for lab in stream.labels]]
-            # median erroror is measurement noise plus format resolution: the truth is noiseless
+            # median error is measurement noise plus format resolution: the truth is noiseless
             err = np.linalg.norm(stream.positions[seen] - ideal[seen], axis=-1)
             _, report = clean(stream)
             c = report.counts()
+            hit_sp, hit_sw = matched_detections(report, truth)
+            extra = (c["spikes"] - hit_sp) + (c["swaps"] - hit_sw)
             print(f"{rel.split('/')[-1]:28s} {s['frames']:6d} {s['markers']:7d} {s['visible']:8.1%} "
-                  f"{np.median(err) * 1e3:10.3f} mm {c['spikes']:>10d}/{len(truth['spikes'])} "
-                  f"{c['swaps']:>14d}/{len(truth['swaps'])} {c['gaps_filled']:>5d}/{c['gaps']}")
+                  f"{np.median(err) * 1e3:10.3f} mm {hit_sp:>10d}/{len(truth['spikes'])} "
+                  f"{hit_sw:>14d}/{len(truth['swaps'])} {c['gaps_filled']:>5d}/{c['gaps']}"
+                  + (f"  (false detections: {extra})" if extra else ""))
 
     from pipelines.object_demo import demo_objects
 
     print("\n== objects: axis calibration and per-frame solve, errors against truth")
     demo_objects(data, args.dir / "out" / "objects")
     return 0
+
+
+def matched_detections(report, truth) -> tuple[int, int]:
+    """How many of clean's spikes and swaps ARE true ones: same marker and frame; same pair with start
+    and stop within 2 frames. Counting detections alone would score a swap found at the wrong frames
+    as found."""
+    true_spikes = {(lab, int(f)) for lab, f in truth["spikes"]}
+    spikes = sum((sp.label, sp.frame) in true_spikes for sp in report.spikes)
+    swaps = sum(any({w.label_a, w.label_b} == {a, b} and abs(w.start - s0) <= 2 and abs(w.stop - s1) <= 2
+                    for a, b, s0, s1 in truth["swaps"]) for w in report.swaps)
+    return spikes, swaps
