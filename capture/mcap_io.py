@@ -224,6 +224,12 @@ def _scan(path: Path, f, size: int, topic: str | None):
         if isinstance(rec, DataEnd):
             in_data = False  # the summary repeats schemas and channels outside the data CRC: skip them
         elif not in_data:
+            # ...unless the data section never had them: a recording stopped before its first message
+            # has its channels only here, and should say "no messages", not "no marker topic"
+            if isinstance(rec, Schema) and rec.id not in schemas:
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel) and rec.id not in channels:
+                take(rec)
             continue
         elif isinstance(rec, Chunk):
             if rec.compression not in ("", "zstd", "lz4"):
@@ -315,7 +321,7 @@ def _pick_topic(path: Path, schemas, channels, messages, topic: str | None):
                                  "(ROS 1 or 2)")
     msgs = [m for c in chs for m in messages.get(c.id, [])]
     if not msgs:
-        raise MarkerDataError(f"{path}: topic {topic!r} has no messages")
+        raise MarkerDataError(f"{path}: topic {topic!r} has no messages: the recording holds zero frames")
     msgs.sort(key=lambda m: (m.log_time, m.sequence))
     return topic, name, ch, msgs
 

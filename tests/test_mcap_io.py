@@ -573,3 +573,25 @@ def test_real_c3d_through_both_mcap_schemas_and_back(tmp_path, name):
     back = read_markers(write_markers(r, tmp_path / "back.c3d"))
     assert np.array_equal(back.visible, src.visible)
     np.testing.assert_array_equal(back.positions[back.visible], src.positions[src.visible])
+
+
+@pytest.mark.parametrize("schema", ["articap", "mocap4r2"])
+def test_recording_stopped_before_its_first_message_says_zero_frames(tmp_path, schema):
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    one = tmp_path / "one.mcap"
+    write_mcap(MarkerStream(np.zeros((1, 2, 3)), labels=["a", "b"], rate=100.0), one, schema=schema)
+    with open(one, "rb") as f:
+        summary = make_reader(f).get_summary()
+    empty = tmp_path / "empty.mcap"
+    with open(empty, "wb") as f:     # same schema and channel, no message: they exist only in the summary
+        w = Writer(f)
+        w.start()
+        for s in summary.schemas.values():
+            w.register_schema(s.name, s.encoding, s.data)
+        for c in summary.channels.values():
+            w.register_channel(c.topic, c.message_encoding, c.schema_id, c.metadata)
+        w.finish()
+    with pytest.raises(MarkerDataError, match="empty.mcap: topic '/markers' has no messages: the recording holds zero frames"):
+        read_mcap(empty)
