@@ -255,6 +255,10 @@ def _decode(buf, where, proc, header, params, parser, notes, keep_model_outputs)
         if alt is not None and 1 <= alt and (alt - 1) * 512 < len(buf):
             _warn(notes, f"{where}: header data block {block} is invalid; using POINT:DATA_START {alt}")
             block = alt
+        elif header.last_frame < header.first_frame or _scalar_uint(params, "POINT:FRAMES", proc) == 0:
+            # a take stopped before its first frame: nothing is missing, there is nothing
+            raise CaptureFormatError(f"{where}: no frames of point data (the header's frame range "
+                                     f"{header.first_frame}..{header.last_frame} is empty)")
         else:
             raise CaptureFormatError(
                 f"{where}: truncated or corrupt: the data section (block {block}) lies past the end of the file")

@@ -697,3 +697,13 @@ def test_renamed_foreign_file_is_named_for_what_it_is(tmp_path, magic, kind):
     p.write_bytes(magic + bytes(range(256)) * 20)     # long enough to pass for a C3D header otherwise
     with pytest.raises(CaptureFormatError, match=f"take.c3d: not a C3D file \\(it starts like {kind}"):
         read_c3d(p)
+
+
+def test_take_with_zero_frames_says_so_rather_than_truncated(tmp_path, rng):
+    good = bytearray(_valid_bytes(tmp_path, rng))
+    block = good[16] | good[17] << 8
+    struct.pack_into("<HH", good, 6, 1, 0)            # header frame range 1..0, and no data section
+    p = tmp_path / "stopped.c3d"
+    p.write_bytes(bytes(good[:(block - 1) * 512]))
+    with pytest.raises(CaptureFormatError, match=r"stopped.c3d: no frames of point data .*1\.\.0 is empty"):
+        _read_quiet(p)
