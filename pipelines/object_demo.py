@@ -111,7 +111,7 @@ def demo_objects(dataset_dir, out_dir=None, *, out=print) -> dict:
     from capture.errors import LayoutError
     from capture.synth import load_truth
     from pipelines.commands.object import format_errors
-    from pipelines.object_files import object_positions, save_calibration, save_solution
+    from pipelines.object_files import capture_stem, object_positions, save_calibration, save_solution
     from solvers.object_solve import object_errors, solve_object
     from solvers.objects import load_object
 
@@ -140,7 +140,7 @@ def demo_objects(dataset_dir, out_dir=None, *, out=print) -> dict:
             out(f"{name}: calibrated from {caps['calib'].name}: range {cal.range_deg:.1f} deg, RMS {cal.rms_mm:.3f} mm")
         pos, _ = object_positions(obj, caps["use"])
         sol = solve_object(obj, pos, calib=cal)
-        stem = caps["use"].name.split(".")[0]
+        stem = capture_stem(caps["use"])
         save_solution(out_dir / stem, stem, sol, cal)
         truth_path = _first(dataset_dir.glob(f"truth/*/{stem}.npz"))
         s = sol.summary()

@@ -70,8 +70,9 @@ def save_solution(out_dir, stem: str, solution, calibration) -> tuple[Path, Path
 
 
 def capture_stem(path) -> str:
-    """Capture file name without its extension (box_use_01.c3d -> box_use_01)."""
-    return Path(path).name.split(".")[0] if Path(path).suffix else Path(path).name
+    """Capture file name without its extension (box_use_01.c3d -> box_use_01; 2024.05.01_take.c3d ->
+    2024.05.01_take: only the extension goes, or takes named by date would share one output name)."""
+    return Path(path).stem
 
 
 def object_positions(obj, capture_path):

@@ -143,3 +143,11 @@ def test_truth_of_another_capture_is_refused_before_solving(dataset, tmp_path, c
     code = main(["object", str(obj), str(dataset / "captures" / "sim" / "box_use.c3d"), "--out", str(tmp_path / "o"),
                  "--truth", str(tmp_path / "missing.npz")])
     assert code == 2 and "missing.npz: not a readable truth npz" in capsys.readouterr().err
+
+
+def test_output_name_keeps_the_dots_of_a_dated_take():
+    from pipelines.object_files import capture_stem
+
+    assert capture_stem("caps/box_use_01.c3d") == "box_use_01"
+    assert capture_stem("caps/2024.05.01_take.c3d") != capture_stem("caps/2024.05.02_take.c3d")
+    assert capture_stem("caps/2024.05.01_take.mcap") == "2024.05.01_take"
