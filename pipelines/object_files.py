@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from capture.errors import CalibrationError
+from capture.errors import ArticapError, CalibrationError
 
 CALIB_NAME = "calib.json"
 
@@ -51,22 +51,39 @@ def load_calibration(object_dir, obj=None):
 
 
 def save_solution(out_dir, stem: str, solution, calibration) -> tuple[Path, Path]:
-    """Write OUT/object.npz (arti, rot, trans, valid, residual_mm, rejected, labels) and
+    """Write OUT/object.npz (arti, rot, trans, valid, residual_mm, rejected, labels, capture = stem) and
     OUT/<stem>.object.npy (ARCTIC float32 (T, 7)), atomically and together (both or neither)."""
     from capture.atomic import atomic_paths
     from solvers.object_solve import arctic_rows
 
     out_dir = Path(out_dir)
+    check_output(out_dir, stem)
     npz, npy = out_dir / "object.npz", out_dir / f"{stem}.object.npy"
     rows = arctic_rows(solution, calibration)
     with atomic_paths(npz, npy) as (tmp_npz, tmp_npy):   # both or neither: never a new npz beside an old npy
         with open(tmp_npz, "wb") as f:
             np.savez(f, arti=solution.arti, rot=solution.rot, trans=solution.trans, valid=solution.valid,
                      residual_mm=solution.residual_mm, rejected=solution.rejected,
-                     labels=np.array(solution.labels, dtype=str))
+                     labels=np.array(solution.labels, dtype=str), capture=np.array(stem))
         with open(tmp_npy, "wb") as f:
             np.save(f, rows)
     return npz, npy
+
+
+def check_output(out_dir, stem: str) -> None:
+    """Refuse to replace OUT/object.npz of another capture: a loop writing every take into one folder
+    would keep only the last take's solution, beside every take's .object.npy."""
+    npz = Path(out_dir) / "object.npz"
+    if not npz.is_file():
+        return
+    try:
+        with np.load(npz, allow_pickle=False) as z:
+            owner = str(z["capture"]) if "capture" in z.files else None
+    except Exception:  # noqa: BLE001 - an unreadable old file is replaced like any half-written one
+        return
+    if owner is not None and owner != stem:
+        raise ArticapError(f"{npz}: holds the solution of capture {owner}; give {stem} its own output folder "
+                           f"(e.g. --out {Path(out_dir) / stem})")
 
 
 def capture_stem(path) -> str:

@@ -151,3 +151,22 @@ def test_output_name_keeps_the_dots_of_a_dated_take():
     assert capture_stem("caps/box_use_01.c3d") == "box_use_01"
     assert capture_stem("caps/2024.05.01_take.c3d") != capture_stem("caps/2024.05.02_take.c3d")
     assert capture_stem("caps/2024.05.01_take.mcap") == "2024.05.01_take"
+
+
+def test_second_capture_into_the_same_output_folder_is_refused(dataset, tmp_path, capsys):
+    import shutil
+
+    obj = _calibrated_copy(dataset, tmp_path)
+    use = dataset / "captures" / "sim" / "box_use.c3d"
+    other = tmp_path / "box_use_02.c3d"
+    shutil.copy(use, other)
+    out = tmp_path / "o"
+    assert main(["object", str(obj), str(use), "--out", str(out)]) == 0
+    assert main(["object", str(obj), str(use), "--out", str(out)]) == 0          # the same take again: fine
+    before = (out / "object.npz").read_bytes()
+    capsys.readouterr()
+    assert main(["object", str(obj), str(other), "--out", str(out)]) == 2
+    assert "holds the solution of capture box_use; give box_use_02 its own output folder" in capsys.readouterr().err
+    assert (out / "object.npz").read_bytes() == before and not (out / "box_use_02.object.npy").exists()
+    with np.load(out / "object.npz") as z:
+        assert str(z["capture"]) == "box_use"

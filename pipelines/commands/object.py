@@ -18,12 +18,13 @@ def run(args) -> int:
     import numpy as np
 
     from capture.errors import ArticapError, MarkerDataError
-    from pipelines.object_files import capture_stem, load_calibration, object_positions, save_solution
+    from pipelines.object_files import capture_stem, check_output, load_calibration, object_positions, save_solution
     from solvers.object_solve import object_errors, solve_object
     from solvers.objects import load_object
 
     if not args.outlier_mm > 0:
         raise ArticapError(f"--outlier-mm must be > 0, got {args.outlier_mm}")
+    check_output(args.out, capture_stem(args.capture))   # before the work: fail fast
     obj = load_object(args.object_dir)
     cal = load_calibration(args.object_dir, obj)
     pos, stream = object_positions(obj, args.capture)
