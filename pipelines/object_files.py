@@ -96,10 +96,11 @@ def object_positions(obj, capture_path):
     """Read a capture and take the object's marker columns; warns about markers absent from it.
     -> (positions (T, M, 3) metres, MarkerStream)."""
     from capture.io import read_markers
-    from solvers.object_solve import stream_positions
+    from solvers.object_solve import check_marker_scale, stream_positions
 
     stream = read_markers(capture_path)
     pos, missing = stream_positions(obj, stream)
     if missing:
         warnings.warn(f"{capture_path}: object {obj.name}: markers {missing} are not in the capture; solving without them")
+    check_marker_scale(obj, pos, str(capture_path))
     return pos, stream

@@ -398,6 +398,40 @@ def stream_positions(obj, stream):
     return out, missing
 
 
+def check_marker_scale(obj, positions, where: str = "capture", *, tolerance: float = 0.1) -> float:
+    """The capture's marker spacing against object.json's: the median over frames and marker pairs of
+    each part of observed / canonical distance. Off by more than `tolerance` (10 %) is a LayoutError
+    (positions in mm in object.json, a capture in other units, another object): without this check the
+    solve rejects every marker and calibration writes an axis metres away. -> the ratio.
+
+    positions : (T, M, 3) float metres in obj.marker_labels order, NaN where unseen.
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    positions = positions[:: max(1, len(positions) // 2000)]   # a median: 2000 frames say as much as all
+    ratios = []
+    for part in obj.meshes:
+        k = obj.part_mask(part)
+        can = obj.marker_positions[k]
+        dc = np.linalg.norm(can[:, None] - can[None], axis=-1)
+        iu = np.triu_indices(len(can), 1)
+        keep = dc[iu] > 0.005                           # pairs a few mm apart say nothing about scale
+        x = positions[:, k]
+        do = np.linalg.norm(x[:, :, None] - x[:, None], axis=-1)[:, iu[0], iu[1]][:, keep]   # (T, pairs)
+        ratios.append((do / dc[iu][keep]).ravel())
+    r = np.concatenate(ratios) if ratios else np.zeros(0)
+    r = r[np.isfinite(r)]
+    if not len(r):
+        return float("nan")
+    ratio = float(np.median(r))
+    if abs(ratio - 1) > tolerance:
+        units = 5e-4 < ratio < 2e-3 or 500 < ratio < 2000
+        hint = (" (a unit mix-up: object.json positions are metres, the capture's units come from the file)"
+                if units else " (another object's markers or object.json, or mislabelled markers?)")
+        raise LayoutError(f"{where}: object {obj.name}: the captured markers are spaced {float(f'{ratio:.2g}'):g} times as far "
+                          f"apart as in object.json{hint}")
+    return ratio
+
+
 def filled_positions(obj, positions, solution):
     """Rigid-body gap fill of the base markers: (T, M, 3) with missing base markers of valid frames
     placed on the solved body, and the (T, M) bool mask of what was filled."""

@@ -170,3 +170,21 @@ def test_second_capture_into_the_same_output_folder_is_refused(dataset, tmp_path
     assert (out / "object.npz").read_bytes() == before and not (out / "box_use_02.object.npy").exists()
     with np.load(out / "object.npz") as z:
         assert str(z["capture"]) == "box_use"
+
+
+def test_calibrate_with_object_json_in_mm_exits_2_and_writes_no_calibration(dataset, tmp_path, capsys):
+    import shutil
+    import warnings
+
+    obj = tmp_path / "box"
+    shutil.copytree(dataset / "objects" / "box", obj)
+    (obj / "calib.json").unlink(missing_ok=True)
+    spec = json.loads((obj / "object.json").read_text())
+    for m in spec["markers"].values():
+        m["position"] = [1000 * x for x in m["position"]]
+    (obj / "object.json").write_text(json.dumps(spec))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")                 # "markers lie more than 2 cm from the mesh"
+        code = main(["calibrate", str(obj), str(dataset / "captures" / "sim" / "box_calib.c3d")])
+    assert code == 2 and "unit mix-up" in capsys.readouterr().err
+    assert not (obj / "calib.json").exists()

@@ -263,3 +263,15 @@ def test_a_rest_frame_calibration_measures_the_solve_from_that_frame_too(sims):
     off = np.degrees(sol.arti[sol.valid] - (tu["arti"][sol.valid] - truth["arti"][open_]))
     off = (off + 180) % 360 - 180
     assert np.abs(off).mean() < 0.3     # degrees: zero is the rest frame's articulation
+
+
+def test_markers_in_other_units_than_object_json_are_an_error(sims, rng):
+    from solvers.object_solve import check_marker_scale
+
+    sim = sims["laptop"]
+    stream, _ = simulate_sequence(sim, 60, 120.0, rng)
+    assert abs(check_marker_scale(sim.object, stream.positions) - 1) < 0.01
+    with pytest.raises(LayoutError, match=r"spaced 1000 times as far apart as in object.json \(a unit mix-up"):
+        check_marker_scale(sim.object, stream.positions * 1000, "take.c3d")
+    with pytest.raises(LayoutError, match=r"take.c3d: object laptop: the captured markers are spaced 0.5 times"):
+        check_marker_scale(sim.object, stream.positions * 0.5, "take.c3d")
