@@ -34,6 +34,9 @@ MIN_RANGE_DEG = 10.0
 ON_AXIS_RADIUS = 0.005
 #: fraction of frames that must see >= 3 base markers
 MIN_BASE_FRACTION = 0.5
+#: RMS marker residual (mm) above which the motion is not one rigid hinge: a wrong object.json or
+#: mislabelled markers. Optical noise gives 0.3-1 mm; spikes and swaps are rejected before the RMS.
+MAX_RMS_MM = 3.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -180,7 +183,7 @@ def _check_not_collinear(points, what):
 
 def calibrate_axis(base_rest, base_positions, moving_rest, moving_positions, *, moving_labels=None,
                    rest_frame: int | None = None, min_range_deg: float = MIN_RANGE_DEG,
-                   outlier_mm: float = 3.0, polish_passes: int = 1,
+                   outlier_mm: float = 3.0, polish_passes: int = 1, max_rms_mm: float = MAX_RMS_MM,
                    where: str = "calibration capture") -> AxisCalibration:
     """Calibrate the rotation axis from a capture articulating the object.
 
@@ -191,6 +194,7 @@ def calibrate_axis(base_rest, base_positions, moving_rest, moving_positions, *, 
     rest_frame : use the canonicalised moving markers of this row as rest positions instead
     polish_passes : times the frames are re-canonicalised by the joint 7-dof pose (all markers, the
         current axis) before refining the axis again; 0 keeps the base-only Kabsch canonicalisation
+    max_rms_mm : a fit worse than this is an error naming the worst markers, never a calib.json
     Raises CalibrationError, saying what to do, for degenerate input (too little articulation, base
     markers unseen in most frames, moving markers on the axis, collinear markers).
     """
@@ -322,9 +326,17 @@ def calibrate_axis(base_rest, base_positions, moving_rest, moving_positions, *, 
     p = closest_point_on_line(p, d, np.zeros(3))
     res = ref.residual
     marker_rms = {labels[k]: float(1000 * np.sqrt(np.mean(res[mk == k] ** 2))) for k in good if (mk == k).any()}
+    rms_mm = float(1000 * np.sqrt(np.mean(res**2)))
+    if not rms_mm <= max_rms_mm:
+        worst = sorted(marker_rms, key=marker_rms.get, reverse=True)[:3]
+        listing = ", ".join(f"{k} {marker_rms[k]:.1f} mm" for k in worst)
+        raise CalibrationError(
+            f"{where}: the markers do not move as a rigid base and a part turning about one axis: RMS "
+            f"residual {rms_mm:.1f} mm (> {max_rms_mm:g}), worst {listing}; check object.json's labels and "
+            f"positions of both parts against the capture's")
     return AxisCalibration(
         axis_point=p, axis_direction=d / np.linalg.norm(d),
-        rms_mm=float(1000 * np.sqrt(np.mean(res**2))), range_deg=rng, angles=w_unwrapped,
+        rms_mm=rms_mm, range_deg=rng, angles=w_unwrapped,
         marker_circle_rms_mm={k: 1000 * c.rms for k, c in circles.items()},
         marker_rms_mm=marker_rms,
         marker_radius_mm={k: 1000 * c.radius for k, c in circles.items()},

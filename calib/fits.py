@@ -99,7 +99,9 @@ def _circle_3d(points) -> Circle3D:
     rel = points - centre
     h = rel @ n
     radial = np.linalg.norm(rel - h[:, None] * n, axis=1) - r
-    ang = np.unwrap(np.sort(np.arctan2(xy[:, 1] - cc[1], xy[:, 0] - cc[0])))
+    # sorted angles in (-pi, pi]; no unwrap: it shifts values past a gap > pi and breaks the order
+    # (negative gaps, then a negative arc and negative weights downstream)
+    ang = np.sort(np.arctan2(xy[:, 1] - cc[1], xy[:, 0] - cc[0]))
     # arc spanned = 2 pi minus the largest empty gap between sorted angles
     gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi]))
     arc = float(2 * np.pi - gaps.max()) if len(ang) > 1 else 0.0

@@ -42,6 +42,14 @@ def test_circle_3d_exact_centre_normal_and_arc(rng):
     assert c.rms < 1e-12 and abs(np.degrees(c.arc) - 120) < 1e-6
 
 
+def test_circle_arc_across_the_angle_wrap_with_a_wide_empty_gap():
+    # two clusters of angles with 3.5 rad empty between them and the +-pi seam inside the arc
+    a = np.concatenate([np.linspace(-3.1, -2.0, 20), np.linspace(1.5, 3.1, 20)])
+    pts = np.c_[0.1 * np.cos(a), 0.1 * np.sin(a), np.zeros_like(a)] + [0.01, 0.02, 0.03]
+    c = fit_circle_3d(pts)
+    assert abs(c.arc - (2 * np.pi - 3.5)) < 1e-9          # was negative: unwrap broke the sorted order
+
+
 def test_line_fit_through_points_on_a_line(rng):
     d = np.array([0.0, 0.6, 0.8])
     pts = np.array([0.1, 0.0, 0.0]) + np.linspace(-0.1, 0.1, 6)[:, None] * d
@@ -259,3 +267,17 @@ def test_moving_markers_never_seen_is_an_error_naming_them(sims):
     br, bp, mr, mp = _parts(sim, stream)
     with pytest.raises(CalibrationError, match=r"moving markers \['a', 'b', 'c', 'd', 'e'\]"):
         calibrate_axis(br, bp, mr, np.full_like(mp, np.nan), moving_labels=list("abcde"))
+
+
+@pytest.mark.parametrize("swap", [("box_m2", "box_m4"), ("box_b1", "box_b2")])
+def test_mislabelled_object_json_is_an_error_not_a_calibration(sims, swap):
+    sim = sims["box"]
+    o = sim.object
+    stream, _ = simulate_calibration(sim, 600, 120.0, np.random.default_rng(13))
+    pos = o.marker_positions.copy()
+    i, j = (o.marker_labels.index(s) for s in swap)
+    pos[[i, j]] = pos[[j, i]]                       # object.json with two labels exchanged
+    wrong = type(o)(name=o.name, meshes=o.meshes, marker_labels=o.marker_labels, marker_parts=o.marker_parts,
+                    marker_positions=pos, mesh_files=o.mesh_files)
+    with pytest.raises(CalibrationError, match=r"do not move as a rigid base .* RMS residual \d+\.\d mm \(> 3\)"):
+        calibrate_object(wrong, stream.positions)
