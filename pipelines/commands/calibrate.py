@@ -10,6 +10,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--rest-frame", type=int, default=None, metavar="N",
                         help="take the moving markers' rest positions from row N of the capture "
                              "(default: their canonical positions in object.json)")
+    parser.add_argument("--max-rms-mm", type=float, default=3.0, metavar="MM",
+                        help="refuse a calibration whose RMS marker residual exceeds this (default 3: a wrong "
+                             "object.json or mislabelled markers, not noise)")
 
 
 def run(args) -> int:
@@ -24,7 +27,9 @@ def run(args) -> int:
     if obj.is_rigid:
         raise CalibrationError(f"{args.object_dir}: object {obj.name} has only a base part; a rigid object needs no calibration")
     pos, stream = object_positions(obj, args.capture)
-    cal = calibrate_object(obj, pos, rest_frame=args.rest_frame, where=str(args.capture))
+    if not args.max_rms_mm > 0:
+        raise CalibrationError(f"--max-rms-mm must be > 0, got {args.max_rms_mm}")
+    cal = calibrate_object(obj, pos, rest_frame=args.rest_frame, max_rms_mm=args.max_rms_mm, where=str(args.capture))
     path = save_calibration(args.object_dir, cal)
     p, d = cal.axis_point, cal.axis_direction
     print(f"object {obj.name}: axis through ({p[0]*1000:.2f}, {p[1]*1000:.2f}, {p[2]*1000:.2f}) mm "
