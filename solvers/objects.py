@@ -94,7 +94,7 @@ def load_object(folder: str | Path) -> ArticulatedObject:
         meshes[part] = mesh
     labels, mparts, positions = [], [], []
     for label, m in spec["markers"].items():
-        if not isinstance(m, dict) or m.get("part") not in parts:
+        if not isinstance(m, dict) or not isinstance(m.get("part"), str) or m["part"] not in parts:
             raise LayoutError(f"{path}: marker {label} must name a part among {sorted(parts)}")
         try:
             pos = np.asarray(m.get("position", []), dtype=np.float64)

@@ -103,3 +103,9 @@ def test_unreadable_object_json_is_an_error_not_a_traceback(tmp_path):
     (tmp_path / "plain").write_text("not a folder")
     with pytest.raises(ArticapError, match="cannot read"):
         load_object(tmp_path / "plain")
+
+
+def test_part_that_is_not_a_string_names_the_marker(tmp_path):
+    bad = {**GOOD, "m2": {"part": ["moving"], "position": [-0.1, 0.0, 0.035]}}
+    with pytest.raises(ArticapError, match="marker m2 must name a part"):
+        load_object(_write(tmp_path / "box", bad))
