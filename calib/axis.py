@@ -134,13 +134,26 @@ class AxisCalibration:
             rest = {str(k): np.asarray(v, dtype=np.float64).reshape(3) for k, v in dict(rest).items()}
         except (TypeError, ValueError):
             raise CalibrationError(f"{where}: 'moving_rest' must map marker labels to 3 numbers (metres)") from None
-        return cls(moving_rest=rest, axis_point=p, axis_direction=d, rms_mm=float(spec.get("rms_mm", np.nan)),
-                   range_deg=float(spec.get("range_deg", np.nan)), angles=np.zeros(0),
-                   marker_circle_rms_mm=dict(spec.get("marker_circle_rms_mm", {})),
-                   marker_rms_mm=dict(spec.get("marker_rms_mm", {})),
-                   marker_radius_mm=dict(spec.get("marker_radius_mm", {})),
-                   frames_used=np.zeros(0, bool), rest=str(spec.get("rest", "")),
-                   iterations=int(spec.get("iterations", 0)), arctic_rotation=A_R, arctic_translation=A_t)
+        bad = sorted(k for k, v in rest.items() if not np.isfinite(v).all())
+        if bad:
+            raise CalibrationError(f"{where}: 'moving_rest' of markers {bad} is not finite")
+        # the rest is report, not needed to solve: an edited or damaged value becomes NaN / empty, not a crash
+        def number(key):
+            v = spec.get(key)
+            return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else float("nan")
+
+        def table(key):
+            v = spec.get(key)
+            ok = lambda x: isinstance(x, (int, float)) and not isinstance(x, bool)
+            return {str(k): float(x) for k, x in v.items() if ok(x)} if isinstance(v, dict) else {}
+
+        its = spec.get("iterations")
+        return cls(moving_rest=rest, axis_point=p, axis_direction=d, rms_mm=number("rms_mm"),
+                   range_deg=number("range_deg"), angles=np.zeros(0),
+                   marker_circle_rms_mm=table("marker_circle_rms_mm"), marker_rms_mm=table("marker_rms_mm"),
+                   marker_radius_mm=table("marker_radius_mm"), frames_used=np.zeros(0, bool),
+                   rest=str(spec.get("rest", "")), iterations=its if isinstance(its, int) else 0,
+                   arctic_rotation=A_R, arctic_translation=A_t)
 
 
 def _ranges(mask):

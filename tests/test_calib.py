@@ -244,6 +244,14 @@ def test_calib_dict_round_trips_through_json_and_has_the_documented_keys(sims):
     bad = dict(spec, axis_direction=[0, 0, 2.0])
     with pytest.raises(CalibrationError, match="unit vector"):
         AxisCalibration.from_dict(bad, where="x/calib.json")
+    # report fields edited by hand are not needed to solve: they read as NaN / empty, never a TypeError
+    odd = dict(spec, rms_mm=None, range_deg="wide", iterations=[], marker_rms_mm={"m": "x"}, marker_radius_mm=[])
+    back = AxisCalibration.from_dict(odd)
+    assert np.isnan(back.rms_mm) and np.isnan(back.range_deg) and back.marker_rms_mm == {}
+    assert back.to_dict()["iterations"] == 0
+    lab = next(iter(spec["moving_rest"]))
+    with pytest.raises(CalibrationError, match=f"'moving_rest' of markers \\['{lab}'\\] is not finite"):
+        AxisCalibration.from_dict(dict(spec, moving_rest={**spec["moving_rest"], lab: [0, float("nan"), 0]}))
     with pytest.raises(CalibrationError, match="axis_point"):
         AxisCalibration.from_dict({"axis_direction": [0, 0, 1]})
     with pytest.raises(CalibrationError, match="arctic_transform"):
