@@ -331,6 +331,14 @@ def calibrate_axis(base_rest, base_positions, moving_rest, moving_positions, *, 
     if u.mean() < 0:
         d, u = -d, -u
     w_unwrapped[used] = u
+    # an articulation is a smooth motion; angles that jump frame to frame like white noise (median step
+    # ~1.1 std) are the fit of noise: a static lid, or a base pose spinning about nearly collinear markers
+    steps = np.abs(np.diff(u))[np.diff(np.flatnonzero(used)) == 1]
+    if len(steps) >= 10 and np.median(steps) > 0.5 * np.std(u):
+        raise CalibrationError(
+            f"{where}: the fitted articulation jumps {np.degrees(np.median(steps)):.1f} degrees from frame to frame "
+            f"(spread {np.degrees(np.std(u)):.1f}): noise, not motion; the moving part does not turn relative to the "
+            f"base. Open and close the object through its full range during the calibration capture")
     rng = float(np.degrees(np.nanmax(w_unwrapped) - np.nanmin(w_unwrapped)))
     if rng < min_range_deg:
         raise CalibrationError(

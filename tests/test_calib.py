@@ -289,3 +289,16 @@ def test_mislabelled_object_json_is_an_error_not_a_calibration(sims, swap):
                     marker_positions=pos, mesh_files=o.mesh_files)
     with pytest.raises(CalibrationError, match=r"do not move as a rigid base .* RMS residual \d+\.\d mm \(> 3\)"):
         calibrate_object(wrong, stream.positions)
+
+
+def test_static_lid_on_nearly_collinear_base_markers_is_not_calibrated_from_noise(sims):
+    from capture.synth import pose_markers
+
+    sim = sims["scissors"]                           # base markers nearly collinear: the base pose jitters
+    T = 240
+    rng = np.random.default_rng(0)
+    pos = pose_markers(sim.object, np.full(T, 0.3), np.tile([0.1, 0.2, 0.3], (T, 1)), np.tile([0.1, 0.2, 0.8], (T, 1)),
+                       sim.axis_point, sim.axis_direction) + rng.normal(0, 3e-4, (T, len(sim.object.marker_labels), 3))
+    warnings.simplefilter("ignore")                  # "markers near the axis" of the noise circles
+    with pytest.raises(CalibrationError, match="noise, not motion.*Open and close the object"):
+        calibrate_object(sim.object, pos)            # wrote a calib.json with a 30 degree 'range' before
