@@ -34,8 +34,13 @@ def run(args) -> int:
         b, m = obj.part_mask("base"), obj.part_mask("moving")
         seen = np.isfinite(pos[..., 0])
         nb = int(seen[:, b].sum(axis=1).max()) if len(pos) else 0
-        why = (f"at most {nb} of the base markers {obj.labels_of('base')} are seen in one frame (3 are needed)"
-               if nb < 3 else "no frame has 3 non-collinear base markers" + (" and a moving marker" if m.any() else ""))
+        if nb < 3:
+            why = f"at most {nb} of the base markers {obj.labels_of('base')} are seen in one frame (3 are needed)"
+        elif sol.base_valid.any():
+            why = (f"the base is solved in {int(sol.base_valid.sum())} frames, but none of them sees a moving "
+                   f"marker of {obj.labels_of('moving')} that fits the calibration")
+        else:
+            why = "no frame has 3 non-collinear base markers that fit object.json"
         raise MarkerDataError(f"{args.capture}: object {obj.name}: none of the {len(pos)} frames could be solved: {why}")
     npz, npy = save_solution(args.out, capture_stem(args.capture), sol, cal)
     s = sol.summary()
