@@ -30,12 +30,19 @@ def _lookup(path: Path, kind: str):
     return getattr(importlib.import_module(module), name)
 
 
-def read_markers(path: str | os.PathLike, **options) -> MarkerStream:
-    """Read a capture file (.c3d, .mcap, ARCTIC mocap .npy) into a MarkerStream in metres."""
+def read_markers(path: str | os.PathLike, *, topic: str | None = None, **options) -> MarkerStream:
+    """Read a capture file (.c3d, .mcap, ARCTIC mocap .npy) into a MarkerStream in metres.
+
+    topic : the MCAP topic to read when the file has several marker topics (MCAP only).
+    """
     path = Path(path)
     reader = _lookup(path, "read")
     if not path.is_file():
         raise CaptureFormatError(f"{path}: " + ("is a directory, not a capture file" if path.is_dir() else "no such file"))
+    if topic is not None:
+        if path.suffix.lower() != ".mcap":
+            raise CaptureFormatError(f"{path}: a topic ({topic!r}) applies to MCAP files only")
+        options["topic"] = topic
     return reader(path, **options)
 
 

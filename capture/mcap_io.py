@@ -298,7 +298,7 @@ def _pick_topic(path: Path, schemas, channels, messages, topic: str | None):
         if len(cands) > 1:
             raise CaptureFormatError(f"{path}: several marker topics: "
                                      f"{listing([c for c in all_channels if c.topic in cands])}; "
-                                     "choose one with topic=")
+                                     "choose one (--topic on the command line, topic= in Python)")
         if not cands:
             clouds = [c for c in all_channels if schema_name(c) in POINTCLOUD2]
             if clouds:

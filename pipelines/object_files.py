@@ -92,13 +92,13 @@ def capture_stem(path) -> str:
     return Path(path).stem
 
 
-def object_positions(obj, capture_path):
+def object_positions(obj, capture_path, topic=None):
     """Read a capture and take the object's marker columns; warns about markers absent from it.
     -> (positions (T, M, 3) metres, MarkerStream)."""
     from capture.io import read_markers
     from solvers.object_solve import check_marker_scale, stream_positions
 
-    stream = read_markers(capture_path)
+    stream = read_markers(capture_path, topic=topic)
     pos, missing = stream_positions(obj, stream)
     if missing:
         warnings.warn(f"{capture_path}: object {obj.name}: markers {missing} are not in the capture; solving without them")

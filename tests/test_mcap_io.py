@@ -301,6 +301,13 @@ def test_several_marker_topics_need_topic_and_list_them(tmp_path):
         read_mcap(p, topic="/c")
     with pytest.raises(CaptureFormatError, match="labelling is not supported"):
         read_mcap(p, topic="/cloud")
+    # and from the command line, which the error message points to
+    from pipelines.cli import main
+
+    assert main(["info", str(p), "--topic", "/b", "--json"]) == 0
+    (tmp_path / "x.c3d").write_bytes(b"x")
+    with pytest.raises(CaptureFormatError, match="x.c3d: a topic .* applies to MCAP files only"):
+        read_markers(tmp_path / "x.c3d", topic="/b")
 
 
 def test_file_without_marker_topic_lists_its_topics(tmp_path):

@@ -10,6 +10,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--rest-frame", type=int, default=None, metavar="N",
                         help="take the moving markers' rest positions from row N of the capture "
                              "(default: their canonical positions in object.json)")
+    parser.add_argument("--topic", default=None, help="MCAP topic to read when the file has several marker topics")
     parser.add_argument("--max-rms-mm", type=float, default=3.0, metavar="MM",
                         help="refuse a calibration whose RMS marker residual exceeds this (default 3: a wrong "
                              "object.json or mislabelled markers, not noise)")
@@ -26,7 +27,7 @@ def run(args) -> int:
     obj = load_object(args.object_dir)
     if obj.is_rigid:
         raise CalibrationError(f"{args.object_dir}: object {obj.name} has only a base part; a rigid object needs no calibration")
-    pos, stream = object_positions(obj, args.capture)
+    pos, stream = object_positions(obj, args.capture, args.topic)
     if not args.max_rms_mm > 0:
         raise CalibrationError(f"--max-rms-mm must be > 0, got {args.max_rms_mm}")
     cal = calibrate_object(obj, pos, rest_frame=args.rest_frame, max_rms_mm=args.max_rms_mm, where=str(args.capture))

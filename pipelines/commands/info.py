@@ -7,6 +7,7 @@ HELP = "show a capture's rate, frames, markers, units, writer and per-marker vis
 def add_arguments(parser) -> None:
     parser.add_argument("file", metavar="FILE", help="capture file (.c3d, .mcap, ARCTIC mocap .npy)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    parser.add_argument("--topic", default=None, help="MCAP topic to read when the file has several marker topics")
 
 
 def run(args) -> int:
@@ -15,7 +16,7 @@ def run(args) -> int:
     from capture.io import read_markers
     from capture.summary import format_summary, summarize
 
-    summary = summarize(read_markers(args.file))
+    summary = summarize(read_markers(args.file, topic=args.topic))
     if args.json:
         print(json.dumps(summary, indent=2))
     else:

@@ -10,6 +10,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
     parser.add_argument("--outlier-mm", type=float, default=3.0, metavar="MM",
                         help="drop a marker for a frame when it is farther than this from the solved object (default 3)")
+    parser.add_argument("--topic", default=None, help="MCAP topic to read when the file has several marker topics")
     parser.add_argument("--truth", default=None, metavar="NPZ",
                         help="simulated ground truth (truth/<subject>/<capture>.npz) to print errors against")
 
@@ -27,7 +28,7 @@ def run(args) -> int:
     check_output(args.out, capture_stem(args.capture))   # before the work: fail fast
     obj = load_object(args.object_dir)
     cal = load_calibration(args.object_dir, obj)
-    pos, stream = object_positions(obj, args.capture)
+    pos, stream = object_positions(obj, args.capture, args.topic)
     truth = _load_truth(args.truth, obj, pos) if args.truth else None   # before solving: fail fast, write nothing
     sol = solve_object(obj, pos, calib=cal, outlier_mm=args.outlier_mm)
     if not sol.valid.any():   # an all-NaN result is a failed run, not an output: say why, write nothing
