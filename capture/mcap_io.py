@@ -527,8 +527,8 @@ def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) ->
     else:
         steps = np.diff(np.unique(t_sorted))
         if not len(steps):
-            raise MarkerDataError(f"{path}: cannot infer the frame rate from {n} message(s) at one time; "
-                                  "pass rate=")
+            raise MarkerDataError(f"{path}: cannot infer the frame rate from {n} message(s) at one time "
+                                  "(a single frame, and the file records no rate); in Python pass read_mcap(..., rate=HZ)")
         t0 = int(t_sorted[0])
         rate_hz = _fit_rate(t_sorted - t0, 1e9 / float(np.median(steps)))
     exact = (t - t0).astype(np.float64) * (rate_hz / 1e9)

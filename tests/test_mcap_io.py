@@ -602,3 +602,12 @@ def test_recording_stopped_before_its_first_message_says_zero_frames(tmp_path, s
         w.finish()
     with pytest.raises(MarkerDataError, match="empty.mcap: topic '/markers' has no messages: the recording holds zero frames"):
         read_mcap(empty)
+
+
+def test_single_ros_message_without_a_rate_says_why_the_rate_is_unknown(tmp_path):
+    msgs = [(10**9, m4_msg(10**9, 0, [(0, "A", (0.1, 0.0, 0.0))]))]
+    p = ros_file(tmp_path / "one.mcap", MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, msgs, topic="/markers")
+    with pytest.raises(MarkerDataError, match=r"one\.mcap: cannot infer the frame rate .*a single frame"):
+        read_mcap(p)
+    s = read_mcap(p, rate=100.0)
+    assert s.n_frames == 1 and s.rate == 100.0
