@@ -220,7 +220,8 @@ def calibrate_axis(base_rest, base_positions, moving_rest, moving_positions, *, 
     _check_not_collinear(base_rest, f"{where}: base part")
     _check_not_collinear(moving_rest, f"{where}: moving part")
     if T < 10:
-        raise CalibrationError(f"{where}: {T} frames; record the object articulated through its range (a few seconds)")
+        raise CalibrationError(f"{where}: only {T} frame{'' if T == 1 else 's'} (at least 10 are needed); record the "
+                               f"object articulated through its range (a few seconds)")
 
     # 1. canonicalise by the base
     base = solve_rigid(base_rest, base_positions, outlier_mm=outlier_mm)   # drops spikes / swapped labels

@@ -302,3 +302,9 @@ def test_static_lid_on_nearly_collinear_base_markers_is_not_calibrated_from_nois
     warnings.simplefilter("ignore")                  # "markers near the axis" of the noise circles
     with pytest.raises(CalibrationError, match="noise, not motion.*Open and close the object"):
         calibrate_object(sim.object, pos)            # wrote a calib.json with a 30 degree 'range' before
+
+
+def test_one_frame_capture_is_an_error_that_says_what_to_do(sims):
+    o = sims["box"].object
+    with pytest.raises(CalibrationError, match=r"take.c3d: only 1 frame \(at least 10 are needed\); record the object"):
+        calibrate_object(o, o.marker_positions[None], where="take.c3d")
