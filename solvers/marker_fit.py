@@ -330,21 +330,20 @@ class _Problem:
         Jp = _right_jacobian_inv(phi + kin.pose_mean[1:]) if np.any(kin.pose_mean) else _right_jacobian_inv(phi)
         Hp = self.wp ** 2 * np.swapaxes(Jp, -1, -2) @ Jp
         gp = self.wp ** 2 * np.einsum("bjca,bjc->bja", Jp, phi)
-        idx = np.arange(3, 3 * J).reshape(J - 1, 3)
-        for j in range(J - 1):
-            sl = slice(idx[j, 0], idx[j, 0] + 3)
-            H[:, sl, sl] += Hp[:, j]
-            g[:, sl] += gp[:, j]
+        Hb = H.reshape(B, J + 1, 3, J + 1, 3)  # a view: 3x3 blocks, joints then translation
+        gb = g.reshape(B, J + 1, 3)
+        ar = np.arange(1, J)
+        Hb[:, ar, :, ar, :] += np.moveaxis(Hp, 1, 0)
+        gb[:, 1:J] += gp
         for Ra, ta, wa in self.anchors:
             dphi = log_so3(np.swapaxes(Ra, -1, -2) @ R)
             Jv = _right_jacobian_inv(dphi)
             wv = (wa * cfg.velocity ** 2)[:, None, None, None]
             Hv = wv * np.swapaxes(Jv, -1, -2) @ Jv
             gv = wv[..., 0] * np.einsum("bjca,bjc->bja", Jv, dphi)
-            for j in range(J):
-                sl = slice(3 * j, 3 * j + 3)
-                H[:, sl, sl] += Hv[:, j]
-                g[:, sl] += gv[:, j]
+            ar = np.arange(J)
+            Hb[:, ar, :, ar, :] += np.moveaxis(Hv, 1, 0)
+            gb[:, :J] += gv
             wt = wa * cfg.velocity_trans ** 2
             H[:, 3 * J:, 3 * J:] += wt[:, None, None] * np.eye(3)
             g[:, 3 * J:] += wt[:, None] * (t - ta)
@@ -542,11 +541,14 @@ def _repair(kin, obs, cfg, R_all, t_all, valid, first, ends) -> bool:
         if len(use):
             fu = f[use]
             prob = _Problem(kin, obs[fu], cfg, prev=(R_cur[use], t_cur[use], np.ones(len(use))))
-            Rn, tn, cn = solve_frames(prob, R_cur[use], t_cur[use], cfg.iterations)
-            c_old, _ = prob.cost(R_all[fu], t_all[fu])
-            better = cn < c_old - 1e-12
-            agree = (np.abs(log_so3(np.swapaxes(Rn, -1, -2) @ R_all[fu])).max((-1, -2)) < 1e-3) & \
-                    (np.abs(tn - t_all[fu]).max(-1) < 1e-5)
+            Rn, tn, _ = solve_frames(prob, R_cur[use], t_cur[use], cfg.iterations)
+            # compare the two solutions on data and pose prior alone: clearly better or keep the old
+            judge = _Problem(kin, obs[fu], cfg)
+            cn, _ = judge.cost(Rn, tn)
+            c_old, _ = judge.cost(R_all[fu], t_all[fu])
+            better = cn < 0.7 * c_old - 1e-12
+            agree = (np.abs(log_so3(np.swapaxes(Rn, -1, -2) @ R_all[fu])).max((-1, -2)) < 0.02) & \
+                    (np.abs(tn - t_all[fu]).max(-1) < 5e-4)
             if better.any():
                 changed = True
                 R_all[fu[better]], t_all[fu[better]] = Rn[better], tn[better]
@@ -590,7 +592,7 @@ class ShapeConfig:
     n_frames: int = 12
     shape_prior: float = 1e-4
     offset_normal: float = 1.0
-    offset_tangent: float = 0.1
+    offset_tangent: float = 1.0
     iterations: int = 40
     tolerance: float = 1e-9
 
@@ -663,34 +665,33 @@ def fit_rig(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig(), shape
         G = np.concatenate([Gs, Go.reshape(F, 3 * M, 3 * M)], axis=2)  # (F, 3M, ng)
         wm = np.repeat(w * prob.seen, 3, axis=1)[..., None]
         r = ((x - prob.obs) * prob.seen[..., None]).reshape(F, 3 * M)
-        # per-frame pose blocks (data + pose prior) from the stage II machinery, lam = 0
-        H = np.zeros((ng + F * n, ng + F * n))
-        gvec = np.zeros(ng + F * n)
-        Hpp, gp = _pose_normal(prob, R, t, cache)
+        # per-frame pose blocks (data + pose prior) from the stage II machinery
+        Hpp, gp = prob.normal(R, t, cache)
         Gw = G * wm
-        H[:ng, :ng] = np.einsum("fkg,fkh->gh", Gw, G)
-        gvec[:ng] = np.einsum("fkg,fk->g", Gw, r)
+        Hgg = np.einsum("fkg,fkh->gh", Gw, G)
+        gg = np.einsum("fkg,fk->g", Gw, r)
         Hgp = np.einsum("fkg,fkn->fgn", Gw, A)
-        for f in range(F):
-            sl = slice(ng + f * n, ng + (f + 1) * n)
-            H[sl, sl] = Hpp[f]
-            gvec[sl] = gp[f]
-            H[:ng, sl] = Hgp[f]
-            H[sl, :ng] = Hgp[f].T
-        H[:S, :S] += shape_cfg.shape_prior ** 2 * np.eye(S)
-        gvec[:S] += shape_cfg.shape_prior ** 2 * beta
+        Hgg[:S, :S] += shape_cfg.shape_prior ** 2 * np.eye(S)
+        gg[:S] += shape_cfg.shape_prior ** 2 * beta
         dd = off - rig.offset0
         for m in range(M):
             sl = slice(S + 3 * m, S + 3 * m + 3)
-            H[sl, sl] += PtP[m]
-            gvec[sl] += PtP[m] @ dd[m]
+            Hgg[sl, sl] += PtP[m]
+            gg[sl] += PtP[m] @ dd[m]
         improved = False
         for _ in range(8):  # raise the damping until the step lowers the cost
-            Hd = H + (lam * np.diag(H) + 1e-15) * np.eye(len(H))
-            delta = -np.linalg.solve(Hd, gvec)
-            nb = beta + delta[:S]
-            no = off + delta[S:ng].reshape(M, 3)
-            Rn, tn = _apply(R, t, delta[ng:].reshape(F, n))
+            # Schur complement: eliminate the per-frame pose blocks, solve the small global system
+            Hppd = Hpp + (lam * np.einsum("fii->fi", Hpp) + 1e-15)[:, :, None] * np.eye(n)
+            Hggd = Hgg + (lam * np.diag(Hgg) + 1e-15) * np.eye(ng)
+            X = np.linalg.solve(Hppd, np.concatenate([np.swapaxes(Hgp, 1, 2), gp[..., None]], axis=2))
+            Sred = Hggd - np.einsum("fgn,fnh->gh", Hgp, X[..., :ng])
+            rhs = gg - np.einsum("fgn,fn->g", Hgp, X[..., ng])
+            dg = -np.linalg.solve(Sred, rhs)
+            dp = -(X[..., ng] + X[..., :ng] @ dg)
+            delta = np.concatenate([dg, dp.ravel()])
+            nb = beta + dg[:S]
+            no = off + dg[S:].reshape(M, 3)
+            Rn, tn = _apply(R, t, dp)
             cn, kin_n, prob_n, cache_n = total(nb, no, Rn, tn)
             if cn <= c:
                 beta, off, R, t, c, kin, prob, cache = nb, no, Rn, tn, cn, kin_n, prob_n, cache_n
@@ -705,8 +706,3 @@ def fit_rig(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig(), shape
     d = np.linalg.norm(res.residual, axis=-1)
     rms = float(np.sqrt(np.nanmean(d ** 2)))
     return fitted, {"R": R, "t": t, "rms": rms, "iterations": it}
-
-
-def _pose_normal(prob: _Problem, R, t, cache):
-    """Undamped per-frame normal equations (H (B, n, n), g (B, n)) of the stage II cost."""
-    return prob.normal(R, t, cache)
