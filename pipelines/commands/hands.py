@@ -1,0 +1,108 @@
+"""`articap hands SUBJECT_DIR CAPTURE --out DIR [--model open|PATH]`: fit the hand model to the hand markers.
+
+Runs stage I (shape and marker offsets) when the subject has no fitted shape for a hand yet and stores
+it in subject.json, then stage II on every frame. Writes DIR/hands.npz (per side <side>_rot, _pose,
+_trans, _shape, _joints, _valid, _fitting_err) and DIR/<capture stem>.mano.npy (ARCTIC's pickled dict),
+both atomically, and prints each hand's marker RMS and valid frames.
+"""
+from __future__ import annotations
+
+HELP = "fit hand models to a capture's hand markers (stage I once per subject, then every frame)"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("subject", metavar="SUBJECT_DIR", help="subject folder holding subject.json")
+    parser.add_argument("capture", metavar="CAPTURE", help="capture file (.c3d, .mcap)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--model", default=None, metavar="open|PATH",
+                        help="hand model: 'open' or a MANO file/folder (default: the subject's)")
+    parser.add_argument("--refit", action="store_true", help="run stage I again even if the subject has a shape")
+    parser.add_argument("--smooth", type=int, default=0, metavar="N", help="temporal smoothing sweeps (default 0)")
+
+
+def run(args) -> int:
+    result = run_hands(args.subject, args.capture, args.out, model=args.model, refit=args.refit,
+                       smooth=args.smooth)
+    for side, fit in result["fits"].items():
+        n = len(fit.valid)
+        extra = ""
+        info = result["stage1"].get(side)
+        if info is not None:
+            extra = f"; stage I on {len(info['frames'])} frames, rms {info['rms'] * 1e3:.2f} mm, {info['seconds']:.1f} s"
+        print(f"{side} hand: marker RMS {fit.marker_rms * 1e3:.2f} mm, valid frames {int(fit.valid.sum())}/{n}{extra}")
+    for path in result["written"]:
+        print(f"wrote {path}")
+    return 0
+
+
+def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smooth: int = 0) -> dict:
+    """The command as a function: returns {"fits": {side: HandFit}, "stage1": {side: info or None},
+    "subject": Subject (updated), "written": [paths]}."""
+    import time
+    from dataclasses import replace
+    from pathlib import Path
+
+    import numpy as np
+
+    from capture.atomic import atomic_path
+    from capture.errors import LayoutError
+    from capture.io import read_markers
+    from pipelines.subject import read_subject, write_subject
+    from solvers.hand_fit import SIDES, fit_sequence, fit_shape, hand_observations, hand_rig
+    from solvers.hand_layout import layout_markers
+    from solvers.hand_models import load_hand_model
+    from solvers.marker_fit import FitConfig
+
+    subject = read_subject(subject_dir)
+    spec = model if model is not None else subject.model
+    sides = [s for s in SIDES if any(m["side"] == s for m in subject.markers.values())]
+    models = {}
+    for side in sides:
+        # ARCTIC's convention: poses relative to the mean hand (MANO's hands_mean, the open hand's relaxed pose)
+        models[side] = load_hand_model(spec, side, flat_hand_mean=False)
+        own = {lab: m for lab, m in subject.markers.items() if m["side"] == side}
+        try:
+            layout_markers(models[side], own)
+        except LayoutError as e:
+            raise LayoutError(f"{subject.path}: {e}") from None
+    stream = read_markers(capture)
+    present = set(stream.labels) & set(subject.markers)
+    if not present:
+        some = ", ".join(sorted(subject.markers)[:3])
+        raise LayoutError(f"{capture}: none of the subject's {len(subject.markers)} hand markers ({some}, ...) "
+                          f"is in the capture (it has {', '.join(stream.labels[:3])}{', ...' if stream.n_markers > 3 else ''})")
+    fitted = {} if refit else subject.fitted()
+    cfg = replace(FitConfig(), smooth_passes=int(smooth))
+    fits, stage1 = {}, {}
+    for side in sides:
+        own = [lab for lab, m in subject.markers.items() if m["side"] == side]
+        if not set(own) & present:
+            continue  # this hand is not in the capture
+        prev = fitted.get(side) or {}
+        rig = hand_rig(models[side], subject.markers, side, shape=prev.get("shape"), offsets=prev.get("offsets"))
+        obs = hand_observations(stream, rig)
+        info = None
+        if prev.get("shape") is None:
+            t0 = time.perf_counter()
+            rig, info = fit_shape(rig, [obs], cfg)
+            info["seconds"] = time.perf_counter() - t0
+            subject = subject.with_fit(side, rig.shape, rig.offsets_by_label())
+        fits[side] = fit_sequence(rig, obs, cfg, side)
+        stage1[side] = info
+    written = []
+    if any(v is not None for v in stage1.values()):
+        written.append(write_subject(subject))
+    out = Path(out)
+    arrays = {}
+    for side, fit in fits.items():
+        arrays.update({f"{side}_rot": fit.rot, f"{side}_pose": fit.pose, f"{side}_trans": fit.trans,
+                       f"{side}_shape": fit.shape, f"{side}_joints": fit.joints, f"{side}_valid": fit.valid,
+                       f"{side}_fitting_err": fit.fitting_err})
+    npz = out / "hands.npz"
+    with atomic_path(npz) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+    mano = out / f"{Path(capture).stem}.mano.npy"
+    with atomic_path(mano) as tmp, open(tmp, "wb") as fh:
+        np.save(fh, np.array({side: fit.to_arctic() for side, fit in fits.items()}, dtype=object), allow_pickle=True)
+    written += [npz, mano]
+    return {"fits": fits, "stage1": stage1, "subject": subject, "written": written}

@@ -1,0 +1,151 @@
+"""Two-stage hand marker fit (MoSh++'s scheme, fast): stage I shape + marker offsets once per subject,
+stage II pose per frame; outputs in ARCTIC's `mano.npy` convention.
+
+Pure functions of arrays and settings (no files). The generic solver lives in solvers.marker_fit and
+fits bodies the same way; this module adds the hand-specific parts: a rig per side, picking a hand's
+columns from a MarkerStream, the MANO joints (21, fingertips appended) and the ARCTIC dict.
+
+Conventions: `rot` (T, 3) global orientation and `pose` (T, 45) the 15 finger joints, axis-angle,
+relative to the model's pose_mean (ARCTIC poses are relative to MANO's hands_mean: load the model with
+flat_hand_mean=False to match); `trans` (T, 3) metres as MANO/smplx `transl`; frames with fewer than
+`FitConfig.min_markers` (6) seen markers of that hand are invalid: NaN outputs, valid False.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from capture.errors import LayoutError
+from capture.stream import MarkerStream
+
+from .lbs import LBSModel, forward
+from .marker_fit import FitConfig, MarkerRig, ShapeConfig, TrackResult, fit_rig, make_rig, select_frames, track
+
+SIDES = ("left", "right")
+
+
+@dataclass(frozen=True, eq=False)
+class HandFit:
+    """Stage II result for one hand.
+
+    rot (T, 3), pose (T, 45): axis-angle radians relative to the model's pose_mean; trans (T, 3) metres
+    shape (S,); joints (T, 21, 3) metres (MANO order, fingertips thumb..pinky appended)
+    valid (T,) bool; fitting_err (T,) metres, mean distance of the seen markers to the fitted ones
+    n_seen (T,) int; residual (T, M, 3) metres fitted minus observed (NaN unseen / invalid)
+    """
+
+    side: str
+    rot: np.ndarray
+    pose: np.ndarray
+    trans: np.ndarray
+    shape: np.ndarray
+    joints: np.ndarray
+    valid: np.ndarray
+    fitting_err: np.ndarray
+    n_seen: np.ndarray
+    residual: np.ndarray
+
+    @property
+    def marker_rms(self) -> float:
+        """metres, root mean square of every seen marker's distance to its fitted position (valid frames)."""
+        d2 = (self.residual ** 2).sum(-1)
+        return float(np.sqrt(np.nanmean(d2))) if np.isfinite(d2).any() else float("nan")
+
+    def to_arctic(self) -> dict:
+        """ARCTIC mano.npy entry: rot, pose, trans (float32), shape (10,), fitting_err (T,) metres."""
+        return {"rot": self.rot.astype(np.float32), "pose": self.pose.astype(np.float32),
+                "trans": self.trans.astype(np.float32), "shape": self.shape.astype(np.float32),
+                "fitting_err": self.fitting_err.astype(np.float64)}
+
+
+def hand_rig(model: LBSModel, markers: dict, side: str, *, shape=None, offsets=None) -> MarkerRig:
+    """Rig of one side from a layout {label: {"side", "vertex", "offset"}}; shape / fitted offsets
+    ({label: (3,)}) from a subject's stage I when given."""
+    if side not in SIDES:
+        raise LayoutError(f"hand side must be 'left' or 'right', got {side!r}")
+    return make_rig(model, markers, side, shape=shape, offsets=offsets)
+
+
+def hand_observations(stream: MarkerStream, rig: MarkerRig) -> np.ndarray:
+    """(T, M, 3) positions of the rig's markers in rig order, NaN columns for labels the capture lacks."""
+    where = {lab: i for i, lab in enumerate(stream.labels)}
+    obs = np.full((stream.n_frames, rig.n_markers, 3), np.nan)
+    for i, lab in enumerate(rig.labels):
+        if lab in where:
+            obs[:, i] = stream.positions[:, where[lab]]
+    return obs
+
+
+def fit_shape(rig: MarkerRig, captures: list[np.ndarray], cfg: FitConfig = FitConfig(),
+              shape_cfg: ShapeConfig = ShapeConfig()) -> tuple[MarkerRig, dict]:
+    """Stage I: shape and marker offsets from shape_cfg.n_frames well-seen frames spread over one or
+    more captures (each (T_i, M, 3) in rig order), jointly with those frames' poses.
+
+    returns the fitted rig and {"frames": [(capture index, frame)], "rms": metres, "iterations"}
+    """
+    obs = np.concatenate([np.asarray(c, float) for c in captures], axis=0)
+    owner = np.concatenate([np.full(len(c), i) for i, c in enumerate(captures)])
+    frame = np.concatenate([np.arange(len(c)) for c in captures])
+    idx = select_frames(obs, shape_cfg.n_frames, max(cfg.min_markers, rig.n_markers // 2))
+    if len(idx) == 0:
+        raise LayoutError(f"stage I: no frame sees {max(cfg.min_markers, rig.n_markers // 2)} or more of the "
+                          f"{rig.n_markers} markers of model {rig.model.name} ({rig.model.side or 'body'})")
+    fitted, info = fit_rig(rig, obs[idx], cfg, shape_cfg)
+    info = dict(info, frames=[(int(owner[i]), int(frame[i])) for i in idx])
+    return fitted, info
+
+
+def fit_sequence(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig(), side: str | None = None) -> HandFit:
+    """Stage II on one hand's observations (T, M, 3) -> HandFit (joints by the model's forward pass)."""
+    res = track(rig, obs, cfg)
+    return _hand_fit(rig, res, side or rig.model.side or "right")
+
+
+def _hand_fit(rig: MarkerRig, res: TrackResult, side: str) -> HandFit:
+    model = rig.model
+    T = len(res.valid)
+    full = np.full((T, 3 * model.n_joints), np.nan)
+    joints = np.full((T, model.n_joints + len(model.tip_vertices), 3), np.nan)
+    trans = np.full((T, 3), np.nan)
+    v = res.valid
+    if v.any():
+        full[v] = res.rotvecs(model.pose_mean)[v]
+        trans[v] = res.t[v]
+        joints[v] = forward(model, full[v], rig.shape, trans[v]).joints
+    return HandFit(side, full[:, :3], full[:, 3:], trans, rig.shape.copy(), joints, v.copy(),
+                   res.fitting_err, res.n_seen, res.residual)
+
+
+def fit_hands(models: dict, markers: dict, stream: MarkerStream, *, fitted: dict | None = None,
+              cfg: FitConfig = FitConfig(), shape_cfg: ShapeConfig = ShapeConfig()):
+    """Both stages for every side of the layout present in the capture.
+
+    models  : {side: LBSModel}; markers : layout {label: {"side", "vertex", "offset"}}
+    fitted  : {side: {"shape": (S,), "offsets": {label: (3,)}}} from an earlier stage I, or None
+    returns ({side: HandFit}, {side: fitted MarkerRig}, {side: stage I info or None})
+    A side whose labels are all absent from the capture is skipped; LayoutError when no side is present.
+    """
+    fitted = fitted or {}
+    fits, rigs, infos = {}, {}, {}
+    labels = set(stream.labels)
+    for side in SIDES:
+        own = [lab for lab, m in markers.items() if m.get("side") == side]
+        if not own or side not in models:
+            continue
+        present = [lab for lab in own if lab in labels]
+        if not present:
+            continue
+        prev = fitted.get(side) or {}
+        rig = hand_rig(models[side], markers, side, shape=prev.get("shape"), offsets=prev.get("offsets"))
+        obs = hand_observations(stream, rig)
+        info = None
+        if prev.get("shape") is None:
+            rig, info = fit_shape(rig, [obs], cfg, shape_cfg)
+        fits[side] = fit_sequence(rig, obs, cfg, side)
+        rigs[side], infos[side] = rig, info
+    if not fits:
+        src = stream.meta.get("source", "capture")
+        some = sorted(markers)[:4]
+        raise LayoutError(f"{src}: none of the subject's hand markers ({', '.join(some)}, ...) is in the capture")
+    return fits, rigs, infos
