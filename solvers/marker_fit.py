@@ -257,10 +257,12 @@ class FitConfig:
     min_markers    : frames with fewer seen markers are invalid (NaN output)
     chunk          : frames tracked sequentially per chunk; chunks run as one batch
     smooth_passes  : temporal smoothing sweeps over the whole sequence after tracking (0: none)
+    predict        : warm-start from, and tie the temporal term to, a constant-velocity prediction
+                     from the two previous frames (else the previous frame itself)
     """
 
     pose_prior: float = 0.0005
-    velocity: float = 0.0005
+    velocity: float = 0.003
     velocity_trans: float = 0.05
     robust_scale: float | None = 0.004
     iterations: int = 4
@@ -268,6 +270,7 @@ class FitConfig:
     min_markers: int = 6
     chunk: int = 48
     smooth_passes: int = 0
+    predict: bool = False
     tolerance: float = 1e-7
 
 
@@ -350,9 +353,14 @@ class _Problem:
         return H, g
 
 
+def _orthonormalise(R):
+    """One Newton step of the polar decomposition: keeps long products of rotations orthonormal."""
+    return 1.5 * R - 0.5 * R @ np.swapaxes(R, -1, -2) @ R
+
+
 def _apply(R, t, delta):
     B, J = R.shape[:2]
-    Rn = R @ axis_angle_to_matrix(delta[:, :3 * J].reshape(B, J, 3))
+    Rn = _orthonormalise(R @ axis_angle_to_matrix(delta[:, :3 * J].reshape(B, J, 3)))
     return Rn, t + delta[:, 3 * J:]
 
 
@@ -494,6 +502,8 @@ def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> Trac
     R0, t0 = init_frames(rig, obs[first], cfg, kin)
     R_all[first], t_all[first] = R0, t0
     R_cur, t_cur = R0, t0
+    R_old, t_old = R0.copy(), t0.copy()  # the solution before R_cur, for the constant-velocity prediction
+    has_old = np.zeros(len(first), bool)
     gap = np.ones(len(first))  # frames since the chunk's last valid solution
     for s in range(1, L):
         f = first + s
@@ -502,12 +512,22 @@ def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> Trac
             break
         f = np.where(live, f, ends - 1)
         ok = live & valid[f]
-        gap = np.where(live & ~valid[f], gap + 1, gap)
+        lost = live & ~valid[f]
+        gap = np.where(lost, gap + 1, gap)
+        has_old &= ~lost  # after a gap, predict from the last solution alone
         if ok.any():
             idx = np.flatnonzero(ok)
+            Rp, tp = R_cur[idx], t_cur[idx]
+            if cfg.predict:
+                # constant velocity: R_pred = R_cur (R_old^T R_cur), t_pred = 2 t_cur - t_old
+                h = has_old[idx]
+                Rp = np.where(h[:, None, None, None], _orthonormalise(Rp @ (np.swapaxes(R_old[idx], -1, -2) @ Rp)), Rp)
+                tp = np.where(h[:, None], 2 * tp - t_old[idx], tp)
             wv = 1.0 / gap[idx] ** 2  # a longer gap ties the frame less to the last solution
-            prob = _Problem(kin, obs[f[idx]], cfg, prev=(R_cur[idx], t_cur[idx], wv))
-            Rn, tn, _ = solve_frames(prob, R_cur[idx], t_cur[idx], cfg.iterations)
+            prob = _Problem(kin, obs[f[idx]], cfg, prev=(Rp, tp, wv))
+            Rn, tn, _ = solve_frames(prob, Rp, tp, cfg.iterations)
+            R_old[idx], t_old[idx] = R_cur[idx], t_cur[idx]
+            has_old[idx] = gap[idx] == 1.0
             R_cur[idx], t_cur[idx] = Rn, tn
             R_all[f[idx]], t_all[f[idx]] = Rn, tn
             gap[idx] = 1.0
