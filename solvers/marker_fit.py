@@ -524,8 +524,7 @@ def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> Trac
                 Rp = np.where(h[:, None, None, None], _orthonormalise(Rp @ (np.swapaxes(R_old[idx], -1, -2) @ Rp)), Rp)
                 tp = np.where(h[:, None], 2 * tp - t_old[idx], tp)
             wv = 1.0 / gap[idx] ** 2  # a longer gap ties the frame less to the last solution
-            prob = _Problem(kin, obs[f[idx]], cfg, prev=(Rp, tp, wv))
-            Rn, tn, _ = solve_frames(prob, Rp, tp, cfg.iterations)
+            Rn, tn = _solve_rescued(kin, obs[f[idx]], cfg, Rp, tp, wv)
             R_old[idx], t_old[idx] = R_cur[idx], t_cur[idx]
             has_old[idx] = gap[idx] == 1.0
             R_cur[idx], t_cur[idx] = Rn, tn
@@ -537,6 +536,33 @@ def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> Trac
     if cfg.smooth_passes:
         R_all, t_all = _smooth(kin, obs, cfg, R_all, t_all, valid)
     return _finish(rig, kin, obs, R_all, t_all, valid, n_seen)
+
+
+def _solve_rescued(kin, obs, cfg, R, t, wv):
+    """Warm-started robust LM; frames left with a rejected marker (residual > 2.5 robust scales) are
+    solved again from a plain least-squares pass, and that answer is kept where its robust cost is
+    lower. A marker that reappears far from a drifted finger is then taken back, while a mislabelled
+    one (whose plain fit costs more) stays rejected."""
+    prob = _Problem(kin, obs, cfg, prev=(R, t, wv))
+    Rn, tn, cn = solve_frames(prob, R, t, cfg.iterations)
+    if cfg.robust_scale is None:
+        return Rn, tn
+    x = marker_positions_kin(kin, Rn, tn)
+    d2 = np.where(prob.seen, ((x - prob.obs) ** 2).sum(-1), 0.0)
+    bad = np.flatnonzero((d2 > (2.5 * cfg.robust_scale) ** 2).any(-1))
+    if len(bad):
+        sub = _Problem(kin, obs[bad], cfg, prev=(R[bad], t[bad], wv[bad]))
+        plain = _Problem(kin, obs[bad], cfg, prev=(R[bad], t[bad], wv[bad]), robust=False)
+        Ra, ta, _ = solve_frames(plain, R[bad], t[bad], cfg.iterations)
+        Ra, ta, ca = solve_frames(sub, Ra, ta, cfg.iterations)
+        win = ca < cn[bad]
+        Rn[bad[win]], tn[bad[win]] = Ra[win], ta[win]
+    return Rn, tn
+
+
+def marker_positions_kin(kin: _Kin, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    Rg, o = _chain(kin, R, t)
+    return _points(kin, R, Rg, o)[0]
 
 
 def _repair(kin, obs, cfg, R_all, t_all, valid, first, ends) -> bool:

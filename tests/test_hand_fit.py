@@ -1,0 +1,266 @@
+"""Hand (and body) marker fit: exact kinematics and Jacobians, accuracy on simulated captures driven by
+real ARCTIC hand poses and by procedural grasps, graceful degradation, invalid frames, a body tree."""
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from capture.synth_hands import arctic_hand_poses, grasp_release_motion, resample_hand_poses, simulate_hands
+from solvers import marker_fit as mf
+from solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig
+from solvers.hand_layout import default_hand_layout
+from solvers.hand_models import load_hand_model
+from solvers.lbs import LBSModel, forward
+from solvers.rotations import axis_angle_to_matrix
+from conftest import shared_data
+from tree_models import tree_hand, tree_layout, tree_model
+
+MM = 1e-3
+RATE = 120.0
+
+
+@pytest.fixture(scope="module")
+def hands():
+    models = {s: load_hand_model("open", s, flat_hand_mean=False) for s in ("left", "right")}
+    layout = {}
+    for s, m in models.items():
+        layout.update(default_hand_layout(m, s))
+    return models, layout
+
+
+def rest_vertex_error(model, beta_fit, beta_true):
+    """Mean distance (m) between the rest-pose hands of two shapes, each relative to its wrist joint."""
+    def rel(b):
+        v = model.v_template + model.shapedirs @ b
+        return v - (model.J_regressor @ v)[0]
+    return float(np.linalg.norm(rel(beta_fit) - rel(beta_true), axis=1).mean())
+
+
+def mpjpe(joints, truth, valid):
+    """Mean root-relative joint error (m) over valid frames and the 21 joints."""
+    e = np.linalg.norm((joints - joints[:, :1]) - (truth - truth[:, :1]), axis=-1)
+    return float(e[valid].mean()), e
+
+
+def fit_and_score(models, layout, stream, truth, shapes, side, cfg=mf.FitConfig()):
+    rig = hand_rig(models[side], layout, side)
+    obs = hand_observations(stream, rig)
+    rig, info = fit_shape(rig, [obs], cfg)
+    fit = fit_sequence(rig, obs, cfg, side)
+    err, per = mpjpe(fit.joints, truth[side]["joints"], fit.valid)
+    return {"rms": fit.marker_rms, "mpjpe": err, "shape": rest_vertex_error(models[side], rig.shape, shapes[side]),
+            "fit": fit, "per": per, "info": info}
+
+
+def grasp_capture(models, layout, seed, seconds=3.0, sides=("right",), **sim):
+    rng = np.random.default_rng(seed)
+    T = int(seconds * RATE)
+    pose, trans, shape = {}, {}, {}
+    for s in sides:
+        pose[s], trans[s] = grasp_release_motion(T, RATE, rng, side=s)
+        shape[s] = rng.normal(size=10)
+    lay = {k: v for k, v in layout.items() if v["side"] in sides}
+    stream, truth = simulate_hands(models, lay, pose, shape, trans, RATE, rng, **sim)
+    return stream, truth, shape
+
+
+# ----------------------------------------------------------------------------- kinematics and Jacobians
+def _tree_with_correctives(rng):
+    m = tree_hand(rng, posedirs=2e-3)
+    W = m.weights + 0.05 * rng.random(m.weights.shape) * (m.weights > 0)  # denser blends
+    W /= W.sum(1, keepdims=True)
+    return LBSModel(m.v_template, m.shapedirs, m.posedirs, m.J_regressor, W, m.parents, m.faces,
+                    m.tip_vertices, rng.normal(scale=0.2, size=48), "tree")
+
+
+def test_rig_markers_are_skinned_vertices_plus_turned_offsets(rng):
+    m = _tree_with_correctives(rng)
+    layout = tree_layout(m)
+    rig = mf.make_rig(m, layout, shape=rng.normal(size=10))
+    pose, trans = rng.normal(scale=0.5, size=(5, 48)), rng.normal(size=(5, 3))
+    out = forward(m, pose, rig.shape, trans)
+    WR = np.einsum("mj,tjab->tmab", m.weights[rig.vertex], out.transforms[:, :, :3, :3])
+    want = out.vertices[:, rig.vertex] + np.einsum("tmab,mb->tma", WR, rig.offsets)
+    R = axis_angle_to_matrix((pose + m.pose_mean).reshape(5, 16, 3))
+    np.testing.assert_allclose(mf.marker_positions(rig, R, trans), want, atol=1e-12)  # metres
+
+
+def test_pose_jacobian_matches_central_differences(rng):
+    m = _tree_with_correctives(rng)
+    rig = mf.make_rig(m, tree_layout(m), shape=rng.normal(size=10))
+    kin = mf._kin(rig)
+    R = axis_angle_to_matrix(rng.normal(scale=0.6, size=(3, 16, 3)))
+    t = rng.normal(size=(3, 3))
+    Rg, o = mf._chain(kin, R, t)
+    A = mf._jacobian(kin, R, Rg, o, mf._points(kin, R, Rg, o)[1])
+    eps = 1e-6
+    for i in range(A.shape[-1]):
+        d = np.zeros((3, A.shape[-1]))
+        d[:, i] = eps
+        xp = mf.marker_positions(rig, *mf._apply(R, t, d))
+        xm = mf.marker_positions(rig, *mf._apply(R, t, -d))
+        np.testing.assert_allclose(A[..., i], (xp - xm) / (2 * eps), atol=1e-8)
+
+
+def test_shape_jacobian_matches_central_differences(rng):
+    m = _tree_with_correctives(rng)
+    rig = mf.make_rig(m, tree_layout(m))
+    R = axis_angle_to_matrix(rng.normal(scale=0.6, size=(2, 16, 3)))
+    t = rng.normal(size=(2, 3))
+    G = mf._shape_jacobian(mf._kin(rig), mf._chain(mf._kin(rig), R, t)[0])
+    eps = 1e-6
+    for s in range(10):
+        b = np.zeros(10)
+        b[s] = eps
+        xp = mf.marker_positions(rig.with_fit(b, rig.offsets), R, t)
+        xm = mf.marker_positions(rig.with_fit(-b, rig.offsets), R, t)
+        np.testing.assert_allclose(G[..., s], (xp - xm) / (2 * eps), atol=1e-9)
+
+
+def test_log_so3_inverts_rodrigues_including_near_pi(rng):
+    v = rng.normal(size=(200, 3))
+    v *= (rng.uniform(0, np.pi - 1e-6, 200) / np.linalg.norm(v, axis=1))[:, None]
+    v[:3] = [[0, 0, 0], [1e-9, 0, 0], [0, np.pi - 1e-5, 0]]
+    np.testing.assert_allclose(mf.log_so3(axis_angle_to_matrix(v)), v, atol=1e-7)
+
+
+# ----------------------------------------------------------------------------- accuracy (the issue's bounds)
+def test_real_arctic_hand_poses_are_recovered_within_the_issue_bounds(hands):
+    """Open hand driven by ARCTIC's laptop_use_01 hand poses (3 s from frame 100, resampled 30 -> 120 Hz
+    by rotation splines) and ARCTIC's shape coefficients; 0.3 mm noise, 10% gaps; both stages."""
+    models, layout = hands
+    arctic = arctic_hand_poses(shared_data("arctic", "sequences", "s1", "laptop_use_01.mano.npy"))
+    rng = np.random.default_rng(7)
+    pose, trans, shape = {}, {}, {}
+    for s in ("left", "right"):
+        pose[s], trans[s] = resample_hand_poses(arctic[s]["pose"][100:191], arctic[s]["trans"][100:191], 30, RATE)
+        shape[s] = arctic[s]["shape"]
+    stream, truth = simulate_hands(models, layout, pose, shape, trans, RATE, rng, noise=0.0003, gap_fraction=0.1)
+    for s in ("left", "right"):
+        t0 = time.perf_counter()
+        r = fit_and_score(models, layout, stream, truth, shape, s)
+        assert time.perf_counter() - t0 < 10.0
+        assert r["fit"].valid.all()
+        assert r["rms"] <= 1.0 * MM, s
+        assert r["mpjpe"] <= 3.0 * MM, s
+        assert r["shape"] <= 2.0 * MM, s
+
+
+def test_procedural_grasp_and_release_is_recovered_within_the_issue_bounds(hands):
+    models, layout = hands
+    stream, truth, shape = grasp_capture(models, layout, seed=3, sides=("left", "right"))
+    for s in ("left", "right"):
+        r = fit_and_score(models, layout, stream, truth, shape, s)
+        assert r["rms"] <= 1.0 * MM and r["mpjpe"] <= 3.0 * MM and r["shape"] <= 2.0 * MM, (s, r["rms"], r["mpjpe"], r["shape"])
+
+
+# ----------------------------------------------------------------------------- graceful degradation
+def test_thirty_percent_gaps_degrade_gracefully(hands):
+    models, layout = hands
+    stream, truth, shape = grasp_capture(models, layout, seed=4, gap_fraction=0.3)
+    r = fit_and_score(models, layout, stream, truth, shape, "right")
+    assert r["fit"].valid.mean() > 0.9
+    assert r["rms"] <= 1.0 * MM and r["mpjpe"] <= 4.5 * MM and r["shape"] <= 3.0 * MM
+
+
+def test_one_swapped_label_does_not_pull_the_hand_away(hands):
+    models, layout = hands
+    stream, truth, shape = grasp_capture(models, layout, seed=5, swaps=1)
+    a, b, s0, s1 = truth["swaps"][0]
+    robust = fit_and_score(models, layout, stream, truth, shape, "right")
+    plain = fit_and_score(models, layout, stream, truth, shape, "right", cfg=replace(mf.FitConfig(), robust_scale=None))
+    in_swap = np.zeros(len(robust["per"]), bool)
+    in_swap[s0:s1] = True
+    err_robust = robust["per"][in_swap].mean()
+    err_plain = plain["per"][in_swap].mean()
+    assert err_robust <= 4.5 * MM            # while the two labels are swapped
+    assert err_robust < 0.6 * err_plain      # plain least squares is pulled away
+    assert robust["mpjpe"] <= 4.0 * MM
+
+
+def test_one_second_finger_dropout_keeps_the_hand_and_the_other_fingers(hands):
+    models, layout = hands
+    stream, truth, shape = grasp_capture(models, layout, seed=6, finger_dropout=("right", "index", 1.0, 1.0))
+    r = fit_and_score(models, layout, stream, truth, shape, "right")
+    out = slice(int(1.0 * RATE), int(2.0 * RATE))
+    assert r["fit"].valid[out].all()  # 17 markers remain: the frames are still solved
+    index = [1, 2, 3, 17]
+    others = [j for j in range(21) if j not in index]
+    assert r["per"][out][:, others].mean() <= 3.5 * MM
+    assert r["per"][out][:, index].mean() <= 25 * MM  # the unseen finger follows prior and velocity only
+    assert r["mpjpe"] <= 4.5 * MM
+
+
+def test_frames_with_too_few_markers_are_invalid_and_nan(hands):
+    models, layout = hands
+    stream, truth, shape = grasp_capture(models, layout, seed=8, seconds=1.0, gap_fraction=0.05)
+    pos = stream.positions.copy()
+    pos[40:50, 5:] = np.nan  # frames 40..49 keep 5 markers of 20
+    stream = stream.replace(positions=pos, visible=np.isfinite(pos).all(-1))
+    rig = hand_rig(models["right"], layout, "right", shape=shape["right"],
+                   offsets={k: v for k, v in truth["right"]["offsets"].items()})
+    fit = fit_sequence(rig, hand_observations(stream, rig), mf.FitConfig(), "right")
+    assert not fit.valid[40:50].any() and fit.valid[:40].all() and fit.valid[50:].all()
+    assert np.isnan(fit.pose[40:50]).all() and np.isnan(fit.joints[40:50]).all() and np.isnan(fit.fitting_err[40:50]).all()
+    err, _ = mpjpe(fit.joints, truth["right"]["joints"], fit.valid)
+    assert err <= 3.0 * MM  # tracking resumes after the invalid stretch
+
+
+def test_smoothing_pass_keeps_accuracy(hands):
+    models, layout = hands
+    stream, truth, shape = grasp_capture(models, layout, seed=9, seconds=2.0)
+    rig = hand_rig(models["right"], layout, "right", shape=shape["right"], offsets=truth["right"]["offsets"])
+    obs = hand_observations(stream, rig)
+    a = fit_sequence(rig, obs, mf.FitConfig(), "right")
+    b = fit_sequence(rig, obs, replace(mf.FitConfig(), smooth_passes=2), "right")
+    ea, _ = mpjpe(a.joints, truth["right"]["joints"], a.valid)
+    eb, _ = mpjpe(b.joints, truth["right"]["joints"], b.valid)
+    jerk = lambda f: np.nanmean(np.abs(np.diff(f.joints, 2, axis=0)))
+    assert eb <= ea + 0.2 * MM and jerk(b) <= jerk(a)
+
+
+# ----------------------------------------------------------------------------- body on a synthetic tree
+def body_tree(rng):
+    """A 14-joint body: pelvis, spine, chest, neck, head, 2 x (shoulder, elbow, wrist), 2 x (hip, knee)."""
+    parents = np.array([-1, 0, 1, 2, 3, 2, 5, 6, 2, 8, 9, 0, 11, 0, 13])[:15]
+    J = np.array([[0, 0, 1.0], [0, 0, 1.15], [0, 0, 1.35], [0, 0, 1.5], [0, 0, 1.62],
+                  [0.18, 0, 1.42], [0.45, 0, 1.42], [0.7, 0, 1.42],
+                  [-0.18, 0, 1.42], [-0.45, 0, 1.42], [-0.7, 0, 1.42],
+                  [0.1, 0, 0.95], [0.1, 0, 0.5], [-0.1, 0, 0.95], [-0.1, 0, 0.5]])
+    return tree_model(parents, J, rng, radius=0.05, leaf_length=0.12, posedirs=2e-3, name="body")
+
+
+def test_body_fits_on_a_synthetic_kinematic_tree(rng):
+    m = body_tree(rng)
+    owner = m.weights.argmax(1)
+    rigid = m.weights.max(1) > 0.99
+    markers = {}
+    for j in range(m.n_joints):  # three markers per bone, spread round it
+        cand = np.flatnonzero((owner == j) & rigid)
+        cand = cand[len(cand) // 10:]  # skip the regressor vertices
+        for k, v in enumerate(cand[np.linspace(0, len(cand) - 1, 3).astype(int)]):
+            markers[f"B{j:02d}_{k}"] = {"vertex": int(v), "offset": 0.01}
+    T = 240
+    t = np.arange(T) / RATE
+    pose = np.zeros((T, 45))
+    pose[:, 3:] = 0.4 * np.sin(2 * np.pi * np.outer(t, rng.uniform(0.2, 0.6, 42)) + rng.uniform(0, 6, 42))
+    pose[:, :3] = [0.2, -0.1, 0.5] + 0.3 * np.sin(2 * np.pi * 0.3 * t)[:, None]
+    trans = np.c_[0.5 * t, 0.1 * np.sin(t), np.zeros(T)]
+    beta = rng.normal(size=10)
+    truth_rig = mf.make_rig(m, markers, shape=beta)
+    truth_rig = truth_rig.with_fit(beta, truth_rig.offsets + rng.normal(scale=0.002, size=truth_rig.offsets.shape))
+    R = axis_angle_to_matrix(pose.reshape(T, 15, 3))
+    obs = mf.marker_positions(truth_rig, R, trans) + rng.normal(scale=0.0005, size=(T, len(markers), 3))
+    obs[rng.random(obs.shape[:2]) < 0.1] = np.nan
+    rig0 = mf.make_rig(m, markers)
+    idx = mf.select_frames(obs, 12, 20)
+    rig, info = mf.fit_rig(rig0, obs[idx])
+    res = mf.track(rig, obs)
+    joints = forward(m, res.rotvecs(m.pose_mean), rig.shape, res.t).joints
+    truth = forward(m, pose, beta, trans).joints
+    e = np.linalg.norm(joints - truth, axis=-1)
+    assert res.valid.all()
+    assert np.sqrt(np.nanmean((res.residual ** 2).sum(-1))) <= 1.0 * MM
+    assert e.mean() <= 5.0 * MM  # metres: joints of a 1.7 m body from 45 markers
+    assert rest_vertex_error(m, rig.shape, beta) <= 5.0 * MM
