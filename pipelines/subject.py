@@ -132,7 +132,7 @@ def read_subject(path: str | Path) -> Subject:
     for side, beta in (spec.get("shape") or {}).items():
         if side not in SIDES:
             raise LayoutError(f"{src}: shape has side {side!r}, expected left or right")
-        arr = np.asarray(beta, dtype=float) if isinstance(beta, list) else None
+        arr = _numbers(beta)
         if arr is None or arr.ndim != 1 or not np.isfinite(arr).all():
             raise LayoutError(f"{src}: shape of the {side} hand must be a list of finite numbers")
         shape[side] = arr
@@ -140,11 +140,18 @@ def read_subject(path: str | Path) -> Subject:
     for lab, v in (spec.get("marker_offsets") or {}).items():
         if lab not in markers:
             raise LayoutError(f"{src}: marker_offsets has marker {lab}, which is not in the layout")
-        arr = np.asarray(v, dtype=float) if isinstance(v, list) else None
+        arr = _numbers(v)
         if arr is None or arr.shape != (3,) or not np.isfinite(arr).all():
             raise LayoutError(f"{src}: marker_offsets of marker {lab} must be 3 finite numbers (metres)")
         offsets[lab] = arr
     return Subject(f, model, markers, shape, offsets, spec)
+
+
+def _numbers(v):
+    """A JSON list of numbers as a float array, or None."""
+    if not isinstance(v, list) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+        return None
+    return np.asarray(v, dtype=float)
 
 
 def subject_json(subject: Subject) -> dict:
