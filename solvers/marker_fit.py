@@ -264,13 +264,14 @@ class FitConfig:
     pose_prior: float = 0.0005
     velocity: float = 0.003
     velocity_trans: float = 0.05
-    robust_scale: float | None = 0.004
+    robust_scale: float | None = 0.008
     iterations: int = 4
     init_iterations: int = 40
     min_markers: int = 6
     chunk: int = 48
     smooth_passes: int = 0
     predict: bool = False
+    rescue: float = 2.0
     tolerance: float = 1e-7
 
 
@@ -539,7 +540,7 @@ def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> Trac
 
 
 def _solve_rescued(kin, obs, cfg, R, t, wv):
-    """Warm-started robust LM; frames left with a rejected marker (residual > 2.5 robust scales) are
+    """Warm-started robust LM; frames left with a rejected marker (residual > cfg.rescue robust scales) are
     solved again from a plain least-squares pass, and that answer is kept where its robust cost is
     lower. A marker that reappears far from a drifted finger is then taken back, while a mislabelled
     one (whose plain fit costs more) stays rejected."""
@@ -549,7 +550,7 @@ def _solve_rescued(kin, obs, cfg, R, t, wv):
         return Rn, tn
     x = marker_positions_kin(kin, Rn, tn)
     d2 = np.where(prob.seen, ((x - prob.obs) ** 2).sum(-1), 0.0)
-    bad = np.flatnonzero((d2 > (2.5 * cfg.robust_scale) ** 2).any(-1))
+    bad = np.flatnonzero((d2 > (cfg.rescue * cfg.robust_scale) ** 2).any(-1))
     if len(bad):
         sub = _Problem(kin, obs[bad], cfg, prev=(R[bad], t[bad], wv[bad]))
         plain = _Problem(kin, obs[bad], cfg, prev=(R[bad], t[bad], wv[bad]), robust=False)
