@@ -15,6 +15,13 @@ Cost per frame (all terms squared and summed):
             (metres) or plain squares when robust_scale is None; IRLS weights inside LM
   prior     pose_prior^2 * |log R_j - mean_j|^2 for joints 1..J-1 (metres per radian)
   temporal  velocity^2 * |log(Rprev_j^T R_j)|^2 for every joint and velocity_trans^2 |t - tprev|^2
+
+Sequences (`track`): the frames are cut into chunks that advance together as one batch, each frame
+warm-started from the previous one of its chunk; a chunk's first frame is initialised from scratch
+(rigid alignment of the palm, then LM relaxing a strong pose prior), and each chunk is then re-tracked
+from its predecessor's last frame where that gives a clearly lower cost (a wrong scratch start does
+not survive). Stage I (`fit_rig`) solves shape, offsets and a few frames' poses jointly by LM on the
+Schur complement of the per-frame pose blocks.
 """
 from __future__ import annotations
 
@@ -77,6 +84,8 @@ class MarkerRig:
     offsets : (M, 3) float, metres, current latent offsets (== offset0 until stage I fits them)
     shape   : (S,) float, shape coefficients
     normal  : (M, 3) float, unit rest-pose normals at the vertices (the offset prior's directions)
+    prior_P : (J-1, 3, 3) float or None, per-joint pose-prior precision in the joint's rest frame
+              (None: isotropic); see twist_prior
     """
 
     model: LBSModel
@@ -86,6 +95,7 @@ class MarkerRig:
     offsets: np.ndarray
     shape: np.ndarray
     normal: np.ndarray
+    prior_P: np.ndarray | None = None
 
     @property
     def n_markers(self) -> int:
@@ -93,7 +103,12 @@ class MarkerRig:
 
     def with_fit(self, shape: np.ndarray, offsets: np.ndarray) -> "MarkerRig":
         return MarkerRig(self.model, self.labels, self.vertex, self.offset0,
-                         np.asarray(offsets, float).reshape(-1, 3).copy(), np.asarray(shape, float).copy(), self.normal)
+                         np.asarray(offsets, float).reshape(-1, 3).copy(), np.asarray(shape, float).copy(), self.normal,
+                         self.prior_P)
+
+    def with_prior(self, prior_P: np.ndarray | None) -> "MarkerRig":
+        return MarkerRig(self.model, self.labels, self.vertex, self.offset0, self.offsets, self.shape, self.normal,
+                         None if prior_P is None else np.asarray(prior_P, float))
 
     def offsets_by_label(self) -> dict:
         """{label: (3,) rest-frame offset, metres}"""
@@ -124,6 +139,28 @@ def rest_normals(model: LBSModel, vertex: np.ndarray) -> np.ndarray:
         d = model.v_template[vertex[bad]] - model.weights[vertex[bad]] @ joints
         n[bad] = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
     return n
+
+
+def twist_prior(model: LBSModel, twist: float = 4.0) -> np.ndarray:
+    """(J-1, 3, 3) pose-prior precisions that penalise rotation about each bone's own axis `twist` times
+    more than bending (a bone's twist moves a marker sitting near that axis little, so the markers
+    leave it to the prior). The axis runs from the joint to its first child, or for a leaf to the
+    model's nearest tip vertex (else along the parent bone)."""
+    J = model.n_joints
+    joints = model.J_regressor @ model.v_template
+    tips = model.v_template[model.tip_vertices] if len(model.tip_vertices) else np.zeros((0, 3))
+    out = np.tile(np.eye(3), (J - 1, 1, 1))
+    for j in range(1, J):
+        kids = np.flatnonzero(model.parents == j)
+        if len(kids):
+            b = joints[kids[0]] - joints[j]
+        elif len(tips):
+            b = tips[np.argmin(np.linalg.norm(tips - joints[j], axis=1))] - joints[j]
+        else:
+            b = joints[j] - joints[model.parents[j]]
+        b = b / max(np.linalg.norm(b), 1e-12)
+        out[j - 1] += (twist - 1.0) * np.outer(b, b)
+    return out
 
 
 def make_rig(model: LBSModel, markers: dict, side: str | None = None, *, shape=None, offsets=None) -> MarkerRig:
@@ -166,6 +203,7 @@ class _Kin:
     shapedirs: np.ndarray     # (M, 3, S) marker shape directions
     J_shapedirs: np.ndarray   # (J, 3, S)
     pose_mean: np.ndarray     # (J, 3)
+    prior_P: np.ndarray       # (J-1, 3, 3) pose prior precision per joint (relative to FitConfig.pose_prior)
 
 
 def _kin(rig: MarkerRig, shape=None, offsets=None) -> _Kin:
@@ -184,8 +222,9 @@ def _kin(rig: MarkerRig, shape=None, offsets=None) -> _Kin:
         while j >= 0:
             sub[j, k] = 1.0
             j = m.parents[j]
+    P = np.tile(np.eye(3), (J - 1, 1, 1)) if rig.prior_P is None else rig.prior_P
     return _Kin(np.asarray(m.parents), m.weights[rig.vertex], sub, p_base, J_rest,
-                pd if np.any(pd) else None, sd, Jsd, m.pose_mean.reshape(J, 3))
+                pd if np.any(pd) else None, sd, Jsd, m.pose_mean.reshape(J, 3), P)
 
 
 def _chain(kin: _Kin, R: np.ndarray, t: np.ndarray):
@@ -258,7 +297,10 @@ class FitConfig:
     chunk          : frames tracked sequentially per chunk; chunks run as one batch
     smooth_passes  : temporal smoothing sweeps over the whole sequence after tracking (0: none)
     predict        : warm-start from, and tie the temporal term to, a constant-velocity prediction
-                     from the two previous frames (else the previous frame itself)
+                     from the two previous frames (else the previous frame itself); off by default,
+                     it amplified noise into overshoot on the ARCTIC-driven captures
+    rescue         : a frame left with a marker farther than rescue * robust_scale is solved again
+                     from a plain least-squares pass (kept where its robust cost is lower)
     """
 
     pose_prior: float = 0.0005
@@ -303,7 +345,7 @@ class _Problem:
         rho, w = _gm(sq, self.scale)
         c = rho.sum(-1)
         phi = log_so3(R[:, 1:]) - self.kin.pose_mean[1:]
-        c = c + self.wp ** 2 * (phi ** 2).sum((-1, -2))
+        c = c + self.wp ** 2 * np.einsum("bjx,jxy,bjy->b", phi, self.kin.prior_P, phi)
         for Ra, ta, wa in self.anchors:
             dphi = log_so3(np.swapaxes(Ra, -1, -2) @ R)
             c = c + wa * (self.cfg.velocity ** 2 * (dphi ** 2).sum((-1, -2))
@@ -332,8 +374,9 @@ class _Problem:
         g = np.einsum("bkn,bk->bn", Aw, r)
         # pose prior on joints 1..J-1
         Jp = _right_jacobian_inv(phi + kin.pose_mean[1:]) if np.any(kin.pose_mean) else _right_jacobian_inv(phi)
-        Hp = self.wp ** 2 * np.swapaxes(Jp, -1, -2) @ Jp
-        gp = self.wp ** 2 * np.einsum("bjca,bjc->bja", Jp, phi)
+        PJ = kin.prior_P @ Jp  # prior precision (J-1, 3, 3), identity unless the rig sets axes
+        Hp = self.wp ** 2 * np.swapaxes(Jp, -1, -2) @ PJ
+        gp = self.wp ** 2 * np.einsum("bjca,bjc->bja", PJ, phi)
         Hb = H.reshape(B, J + 1, 3, J + 1, 3)  # a view: 3x3 blocks, joints then translation
         gb = g.reshape(B, J + 1, 3)
         ar = np.arange(1, J)
@@ -583,7 +626,6 @@ def _repair(kin, obs, cfg, R_all, t_all, valid, first, ends) -> bool:
             break
         fi = f[idx]
         ok = valid[fi]
-        live[idx[~ok]] &= True  # invalid frames keep the state and move on
         use = idx[ok]
         if len(use):
             fu = f[use]
