@@ -264,3 +264,29 @@ def test_body_fits_on_a_synthetic_kinematic_tree(rng):
     assert np.sqrt(np.nanmean((res.residual ** 2).sum(-1))) <= 1.0 * MM
     assert e.mean() <= 5.0 * MM  # metres: joints of a 1.7 m body from 45 markers
     assert rest_vertex_error(m, rig.shape, beta) <= 5.0 * MM
+
+
+def test_select_frames_takes_well_seen_frames_spread_over_the_capture():
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(1000, 20, 3))
+    obs[rng.random((1000, 20)) < 0.3] = np.nan
+    obs[:100] = np.nan  # nothing seen in the first 100 frames
+    idx = mf.select_frames(obs, 12, 6)
+    seen = np.isfinite(obs).all(-1).sum(1)
+    assert len(idx) == 12 and np.all(np.diff(idx) > 0) and idx[0] >= 100
+    assert idx[0] < 100 + 900 / 12 + 1 and idx[-1] > 1000 - 900 / 12 - 1  # one per twelfth of the valid span
+    assert seen[idx].min() >= np.percentile(seen[100:], 90)
+
+
+def test_fit_hands_fits_the_sides_present_and_skips_an_absent_hand(hands):
+    from solvers.hand_fit import fit_hands
+    models, layout = hands
+    stream, truth, shape = grasp_capture(models, layout, seed=12, seconds=1.5)
+    fits, rigs, infos = fit_hands(models, layout, stream)
+    assert set(fits) == {"right"} and infos["right"] is not None
+    err, _ = mpjpe(fits["right"].joints, truth["right"]["joints"], fits["right"].valid)
+    assert err <= 3.5 * MM
+    again, _, infos2 = fit_hands(models, layout, stream, fitted={"right": {"shape": rigs["right"].shape,
+                                                                          "offsets": rigs["right"].offsets_by_label()}})
+    assert infos2["right"] is None  # stage I skipped when the subject has a fit
+    np.testing.assert_allclose(again["right"].joints, fits["right"].joints, atol=1e-9)
