@@ -313,6 +313,7 @@ class FitConfig:
     chunk: int = 48
     smooth_passes: int = 0
     predict: bool = False
+    bidirectional: bool = False
     rescue: float = 2.0
     tolerance: float = 1e-7
 
@@ -454,7 +455,7 @@ def init_frames(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig, kin: _Kin | Non
     obs : (B, M, 3) metres, NaN unseen -> R (B, J, 3, 3), t (B, 3)
     """
     kin = _kin(rig) if kin is None else kin
-    B, J = obs.shape[0], rig.model.n_joints
+    B, J = obs.shape[0], len(kin.parents)
     R = np.tile(axis_angle_to_matrix(kin.pose_mean), (B, 1, 1, 1))
     Rg, o = _chain(kin, R, np.zeros((B, 3)))
     x0 = _points(kin, R, Rg, o)[0]
@@ -516,11 +517,9 @@ def _finish(rig: MarkerRig, kin: _Kin, obs, R, t, valid, n_seen) -> TrackResult:
 
 
 def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> TrackResult:
-    """Stage II over a sequence: per-frame pose and translation, warm-started from the previous frame.
-
-    The sequence is cut into chunks of cfg.chunk frames; all chunks advance together (one batched LM
-    per step), each frame warm-started from, and tied by the velocity term to, the previous frame of
-    its chunk. A chunk's first valid frame is initialised from scratch (init_frames).
+    """Stage II over a sequence (see _track_pass); with cfg.bidirectional the sequence is also tracked
+    backwards in time and each frame keeps the solution of lower data + prior cost, which escapes a
+    wrong minimum that one direction carried along (then cfg.smooth_passes reconcile neighbours).
 
     obs : (T, M, 3) metres, NaN where unseen -> TrackResult
     """
@@ -529,13 +528,38 @@ def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> Trac
     if M != rig.n_markers:
         raise ModelError(f"model {rig.model.name}: {M} marker columns for {rig.n_markers} rig markers")
     kin = _kin(rig)
-    J = rig.model.n_joints
     n_seen = np.isfinite(obs).all(-1).sum(1)
     valid = n_seen >= cfg.min_markers
+    R, t = _track_pass(kin, obs, valid, cfg)
+    if cfg.bidirectional and valid.any():
+        Rb, tb = _track_pass(kin, obs[::-1], valid[::-1], cfg)
+        Rb, tb = Rb[::-1], tb[::-1]
+        idx = np.flatnonzero(valid)
+        judge = _Problem(kin, obs[idx], cfg)
+        cf, _ = judge.cost(R[idx], t[idx])
+        cb, _ = judge.cost(Rb[idx], tb[idx])
+        back = idx[cb < cf]
+        R[back], t[back] = Rb[back], tb[back]
+    if cfg.smooth_passes and valid.any():
+        R, t = _smooth(kin, obs, cfg, R, t, valid)
+    return _finish(rig, kin, obs, R, t, valid, n_seen)
+
+
+def _track_pass(kin: _Kin, obs: np.ndarray, valid: np.ndarray, cfg: FitConfig):
+    """One forward pass: per-frame pose and translation, warm-started from the previous frame.
+
+    The sequence is cut into chunks of cfg.chunk frames; all chunks advance together (one batched LM
+    per step), each frame warm-started from, and tied by the velocity term to, the previous frame of
+    its chunk. A chunk's first valid frame is initialised from scratch (init_frames), then chunks are
+    re-tracked from their predecessor (_repair). returns R (T, J, 3, 3), t (T, 3) (identity / 0 where
+    invalid)
+    """
+    T = obs.shape[0]
+    J = len(kin.parents)
     R_all = np.tile(np.eye(3), (T, J, 1, 1))
     t_all = np.zeros((T, 3))
     if not valid.any():
-        return _finish(rig, kin, obs, R_all, t_all, valid, n_seen)
+        return R_all, t_all
     L = max(int(cfg.chunk), 1)
     starts = np.arange(0, T, L)
     ends = np.minimum(starts + L, T)
@@ -543,7 +567,7 @@ def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> Trac
     first = np.array([s + np.argmax(valid[s:e]) if valid[s:e].any() else -1 for s, e in zip(starts, ends)])
     keep = first >= 0
     starts, ends, first = starts[keep], ends[keep], first[keep]
-    R0, t0 = init_frames(rig, obs[first], cfg, kin)
+    R0, t0 = init_frames(None, obs[first], cfg, kin)
     R_all[first], t_all[first] = R0, t0
     R_cur, t_cur = R0, t0
     R_old, t_old = R0.copy(), t0.copy()  # the solution before R_cur, for the constant-velocity prediction
@@ -577,9 +601,7 @@ def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> Trac
     for _ in range(3):  # a chunk whose scratch start fell in a wrong minimum is re-tracked from its neighbour
         if not _repair(kin, obs, cfg, R_all, t_all, valid, first, ends):
             break
-    if cfg.smooth_passes:
-        R_all, t_all = _smooth(kin, obs, cfg, R_all, t_all, valid)
-    return _finish(rig, kin, obs, R_all, t_all, valid, n_seen)
+    return R_all, t_all
 
 
 def _solve_rescued(kin, obs, cfg, R, t, wv):
