@@ -290,3 +290,42 @@ def test_fit_hands_fits_the_sides_present_and_skips_an_absent_hand(hands):
                                                                           "offsets": rigs["right"].offsets_by_label()}})
     assert infos2["right"] is None  # stage I skipped when the subject has a fit
     np.testing.assert_allclose(again["right"].joints, fits["right"].joints, atol=1e-9)
+
+
+def test_batched_lm_reaches_the_minimum_scipy_finds_for_the_same_cost(hands):
+    """The slow obvious reference: scipy least_squares (2-point differences) on the same per-frame cost
+    (Geman-McClure data term as rescaled residuals, pose prior, velocity term), same starts."""
+    from scipy.optimize import least_squares
+
+    models, layout = hands
+    stream, truth, shape = grasp_capture(models, layout, seed=13, seconds=0.1)
+    rig = hand_rig(models["right"], layout, "right", shape=shape["right"], offsets=truth["right"]["offsets"])
+    obs = hand_observations(stream, rig)[:4]
+    cfg = mf.FitConfig()
+    kin = mf._kin(rig)
+    m = rig.model
+    R0 = axis_angle_to_matrix((truth["right"]["pose"][:4] + m.pose_mean).reshape(4, 16, 3))
+    R0 = R0 @ axis_angle_to_matrix(np.random.default_rng(0).normal(scale=0.05, size=(4, 16, 3)))  # perturbed start
+    t0 = truth["right"]["trans"][:4] + 0.003
+    Rprev, tprev = R0[[0, 0, 1, 2]], t0[[0, 0, 1, 2]]
+    prob = mf._Problem(kin, obs, cfg, prev=(Rprev, tprev, np.ones(4)))
+    R, t, c = mf.solve_frames(prob, R0, t0, 30)
+    c2 = cfg.robust_scale ** 2
+    for f in range(4):
+        seen = np.isfinite(obs[f]).all(-1)
+
+        def fun(x):
+            Rx = axis_angle_to_matrix(x[:48].reshape(1, 16, 3))
+            r = mf.marker_positions_kin(kin, Rx, x[48:].reshape(1, 3))[0][seen] - obs[f][seen]
+            w = np.sqrt(c2 / (c2 + (r ** 2).sum(-1)))
+            return np.concatenate([(r * w[:, None]).ravel(),
+                                   cfg.pose_prior * (mf.log_so3(Rx[0, 1:]) - kin.pose_mean[1:]).ravel(),
+                                   cfg.velocity * mf.log_so3(Rprev[f].swapaxes(-1, -2) @ Rx[0]).ravel(),
+                                   cfg.velocity_trans * (x[48:] - tprev[f])])
+
+        x0 = np.concatenate([mf.log_so3(R0[f]).ravel(), t0[f]])
+        ref = least_squares(fun, x0, method="lm", xtol=1e-12, ftol=1e-12)
+        assert c[f] <= 2 * ref.cost * (1 + 1e-6) + 1e-14  # scipy's cost is half the sum of squares
+        j_ours = forward(m, mf.log_so3(R[f]).ravel() - m.pose_mean, shape["right"], t[f]).joints
+        j_ref = forward(m, ref.x[:48] - m.pose_mean, shape["right"], ref.x[48:]).joints
+        assert np.abs(j_ours - j_ref).max() < 0.05 * MM
