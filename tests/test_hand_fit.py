@@ -329,3 +329,18 @@ def test_batched_lm_reaches_the_minimum_scipy_finds_for_the_same_cost(hands):
         j_ours = forward(m, mf.log_so3(R[f]).ravel() - m.pose_mean, shape["right"], t[f]).joints
         j_ref = forward(m, ref.x[:48] - m.pose_mean, shape["right"], ref.x[48:]).joints
         assert np.abs(j_ours - j_ref).max() < 0.05 * MM
+
+
+def test_real_arctic_hand_poses_at_their_own_30_hz_are_recovered(hands):
+    """ARCTIC's frames as they are (30 Hz, 6 s of box_use_01), no resampling: larger steps between frames."""
+    models, layout = hands
+    arctic = arctic_hand_poses(shared_data("arctic", "sequences", "s1", "box_use_01.mano.npy"))
+    rng = np.random.default_rng(17)
+    sl = slice(300, 480)
+    pose = {s: arctic[s]["pose"][sl] for s in arctic}
+    trans = {s: arctic[s]["trans"][sl] for s in arctic}
+    shape = {s: arctic[s]["shape"] for s in arctic}
+    stream, truth = simulate_hands(models, layout, pose, shape, trans, 30.0, rng)
+    for s in ("left", "right"):
+        r = fit_and_score(models, layout, stream, truth, shape, s)
+        assert r["rms"] <= 1.0 * MM and r["mpjpe"] <= 3.0 * MM and r["shape"] <= 2.0 * MM, (s, r["rms"], r["mpjpe"], r["shape"])
