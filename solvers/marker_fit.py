@@ -448,11 +448,13 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray):
     return Rb, cd - np.einsum("bac,bc->ba", Rb, cs)
 
 
-def init_frames(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig, kin: _Kin | None = None):
-    """Fit frames with no previous solution: rigid alignment of the rest hand on the markers of
-    the root-weighted (palm) markers, then LM from a strong pose prior relaxed to cfg's (continuation).
+def init_frames(rig: MarkerRig | None, obs: np.ndarray, cfg: FitConfig, kin: _Kin | None = None):
+    """Fit frames with no previous solution: rigid alignment of the mean-pose model on the
+    root-weighted (palm) markers, then LM from a strong pose prior relaxed to cfg's (continuation),
+    plain least squares first and the robust loss last.
 
-    obs : (B, M, 3) metres, NaN unseen -> R (B, J, 3, 3), t (B, 3)
+    rig : the rig (or None when its constants `kin` are given); obs : (B, M, 3) metres, NaN unseen
+    returns R (B, J, 3, 3) local joint rotations, t (B, 3) metres
     """
     kin = _kin(rig) if kin is None else kin
     B, J = obs.shape[0], len(kin.parents)
@@ -498,7 +500,7 @@ class TrackResult:
         return matrix_to_axis_angle(self.R).reshape(T, 3 * J) - pose_mean
 
 
-def _finish(rig: MarkerRig, kin: _Kin, obs, R, t, valid, n_seen) -> TrackResult:
+def _finish(kin: _Kin, obs, R, t, valid, n_seen) -> TrackResult:
     T = obs.shape[0]
     R = R.copy()
     t = t.copy()
@@ -542,7 +544,7 @@ def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> Trac
         R[back], t[back] = Rb[back], tb[back]
     if cfg.smooth_passes and valid.any():
         R, t = _smooth(kin, obs, cfg, R, t, valid)
-    return _finish(rig, kin, obs, R, t, valid, n_seen)
+    return _finish(kin, obs, R, t, valid, n_seen)
 
 
 def _track_pass(kin: _Kin, obs: np.ndarray, valid: np.ndarray, cfg: FitConfig):
@@ -813,7 +815,7 @@ def fit_rig(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig(), shape
         if not improved or np.abs(delta).max() < shape_cfg.tolerance:
             break
     fitted = rig.with_fit(beta, off)
-    res = _finish(fitted, _kin(fitted), obs, R, t, np.ones(F, bool), np.isfinite(obs).all(-1).sum(1))
+    res = _finish(_kin(fitted), obs, R, t, np.ones(F, bool), np.isfinite(obs).all(-1).sum(1))
     d = np.linalg.norm(res.residual, axis=-1)
     rms = float(np.sqrt(np.nanmean(d ** 2)))
     return fitted, {"R": R, "t": t, "rms": rms, "iterations": it}
