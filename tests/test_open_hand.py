@@ -113,7 +113,8 @@ def test_skinning_is_a_smooth_blend_across_each_joint(right):
 
 
 @pytest.mark.parametrize("k, name", [(0, "size"), (1, "palm_width"), (2, "finger_length"), (3, "thickness"),
-                                     (4, "thumb_length"), (7, "little_length")])
+                                     (4, "thumb_length"), (5, "palm_length"), (6, "index_ring_ratio"),
+                                     (7, "little_length"), (8, "finger_girth"), (9, "wrist_width")])
 def test_shape_components_change_what_they_are_named_for(right, k, name):
     b = np.zeros(10)
     b[k] = 1.0
@@ -142,8 +143,35 @@ def test_shape_components_change_what_they_are_named_for(right, k, name):
         assert thumb == pytest.approx(1.06, abs=0.003) and abs(length - 1) < 1e-9
     elif name == "little_length":
         assert pinky == pytest.approx(1.06, abs=0.003) and abs(finger - 1) < 1e-9
+    elif name == "palm_length":
+        assert seg(J1, 0, 4) / seg(J0, 0, 4) == pytest.approx(1.04, abs=0.003) and abs(finger - 1) < 1e-9
+    elif name == "index_ring_ratio":
+        assert seg(J1, 1, 17) / seg(J0, 1, 17) == pytest.approx(1.03, abs=0.002)
+        assert seg(J1, 10, 19) / seg(J0, 10, 19) == pytest.approx(0.97, abs=0.002) and abs(finger - 1) < 1e-9
+    elif name == "finger_girth":
+        ring = np.flatnonzero(right.J_regressor[5])  # the middle finger's PIP ring
+        girth = np.ptp(out.vertices[ring, 2]) / np.ptp(base.vertices[ring, 2])
+        assert girth == pytest.approx(1.07, abs=0.005) and abs(thick) < 1e-9 and abs(length - 1) < 1e-5
+    elif name == "wrist_width":
+        ring = np.flatnonzero(right.J_regressor[0])  # the wrist ring
+        assert np.ptp(out.vertices[ring, 2]) / np.ptp(base.vertices[ring, 2]) == pytest.approx(1.06, abs=0.003)
+        assert abs(breadth) < 1e-9 and abs(length - 1) < 1e-9
     # the wrist joint stays put for every shape; the other joints follow the vertices
     np.testing.assert_allclose(J1[0], WRIST, atol=1e-12)
+
+
+def test_shapes_within_three_sd_stay_valid_hands(right, rng):
+    betas = rng.uniform(-3, 3, size=(8, 10))
+    out = forward(right, np.zeros((8, 48)), betas)
+    for v, J in zip(out.vertices, out.joints):
+        shells = trimesh.Trimesh(v, right.faces, process=False).split(only_watertight=False)
+        assert all(s.is_watertight and s.volume > 5e-6 for s in shells)  # none turns inside out
+        assert 0.15 < np.linalg.norm(J[MIDDLE_TIP] - J[0]) < 0.23
+    # shape is linear: coefficients add
+    a, b = betas[0], betas[1]
+    np.testing.assert_allclose(forward(right, np.zeros(48), a + b).vertices - right.v_template,
+                               (forward(right, np.zeros(48), a).vertices - right.v_template)
+                               + (forward(right, np.zeros(48), b).vertices - right.v_template), atol=1e-12)
 
 
 def test_left_hand_is_the_mirror_of_the_right(right, left, rng):
@@ -184,3 +212,51 @@ def test_real_arctic_poses_keep_the_open_hand_in_one_piece(sequence):
         assert np.ptp(out.vertices, axis=1).max() < 0.25
         r = stretch(model, out.vertices)
         assert np.quantile(r, 0.999) < 3.0 and r.max() < 6.0
+
+
+def point_mesh_distance(points, mesh):
+    """(N,) unsigned distance, metres, from points (N, 3) to a triangle mesh (python-fcl BVH)."""
+    import fcl
+
+    bvh = fcl.BVHModel()
+    bvh.beginModel(len(mesh.vertices), len(mesh.faces))
+    bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int32))
+    bvh.endModel()
+    target = fcl.CollisionObject(bvh, fcl.Transform())
+    out = []
+    for p in points:
+        probe = fcl.CollisionObject(fcl.Sphere(1e-9), fcl.Transform(np.asarray(p, dtype=np.float64)))
+        out.append(fcl.distance(probe, target, fcl.DistanceRequest(), fcl.DistanceResult()))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("sequence, obj", [("box_grab_01", "box"), ("box_use_01", "box"), ("laptop_use_01", "laptop")])
+def test_real_arctic_grasps_put_open_hand_fingertips_on_the_object(sequence, obj):
+    """ARCTIC's MANO poses drive the open hand onto the real object: its rest frame and proportions match
+    MANO's. RELAXED_POSE was fitted on box_use_01 and laptop_use_01; box_grab_01 is held out."""
+    from solvers.rotations import axis_angle_to_matrix
+
+    data = np.load(shared_data("arctic", "sequences", "s1", f"{sequence}.mano.npy"), allow_pickle=True).item()
+    motion = np.load(shared_data("arctic", "sequences", "s1", f"{sequence}.object.npy"))
+    parts = {p: trimesh.load(shared_data("arctic", "objects", obj, f"{p}.obj")) for p in ("top", "bottom")}
+    frames = np.arange(0, len(motion), 15)
+    R = axis_angle_to_matrix(motion[frames, 1:4])
+    t = motion[frames, 4:] / 1000.0  # ARCTIC's object translation is in millimetres
+    R_top = axis_angle_to_matrix(motion[frames, :1] * np.array([0.0, 0.0, -1.0]))  # top about (0, 0, -1)
+
+    def tip_distances(side, flat):
+        h = data[side]
+        pose = np.concatenate([h["rot"][frames], h["pose"][frames]], axis=1)
+        tips = forward(open_hand(side, flat_hand_mean=flat), pose, None, h["trans"][frames]).joints[:, 16:21]
+        canon = np.einsum("tba,tnb->tna", R, tips - t[:, None])  # world -> object frame
+        d_bottom = point_mesh_distance(canon.reshape(-1, 3), parts["bottom"])
+        d_top = point_mesh_distance(np.einsum("tba,tnb->tna", R_top, canon).reshape(-1, 3), parts["top"])
+        return np.minimum(d_bottom, d_top).reshape(len(frames), 5)  # (frames, thumb..pinky), metres
+
+    for side in ("right", "left"):
+        d = tip_distances(side, flat=False)
+        nearest = d.min(axis=1)
+        assert np.quantile(d[:, 0], 0.2) < 0.006 and np.quantile(d[:, 1], 0.2) < 0.006, side  # thumb, index
+        assert np.quantile(nearest, 0.25) < 0.003 and np.median(nearest) < 0.012, side
+        # the same poses on the flat hand miss the object: ARCTIC's poses are relative to a mean hand
+        assert np.median(tip_distances(side, flat=True).min(axis=1)) > 0.025, side
