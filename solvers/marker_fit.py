@@ -295,6 +295,7 @@ class FitConfig:
     init_iterations: LM iterations per frame initialised from scratch (split over a prior continuation)
     min_markers    : frames with fewer seen markers are invalid (NaN output)
     chunk          : frames tracked sequentially per chunk; chunks run as one batch
+    overlap        : burn-in frames a chunk tracks before its own first frame (dropped afterwards)
     smooth_passes  : temporal smoothing sweeps over the whole sequence after tracking (0: none)
     predict        : warm-start from, and tie the temporal term to, a constant-velocity prediction
                      from the two previous frames (else the previous frame itself); off by default,
@@ -311,6 +312,7 @@ class FitConfig:
     init_iterations: int = 40
     min_markers: int = 6
     chunk: int = 48
+    overlap: int = 12
     smooth_passes: int = 0
     predict: bool = False
     bidirectional: bool = False
@@ -565,17 +567,21 @@ def _track_pass(kin: _Kin, obs: np.ndarray, valid: np.ndarray, cfg: FitConfig):
     L = max(int(cfg.chunk), 1)
     starts = np.arange(0, T, L)
     ends = np.minimum(starts + L, T)
-    # first valid frame of each chunk, initialised from scratch in one batch
-    first = np.array([s + np.argmax(valid[s:e]) if valid[s:e].any() else -1 for s, e in zip(starts, ends)])
+    # each chunk after the first begins cfg.overlap frames early: the burn-in gives its first own
+    # frame a warm start and a velocity anchor, as in a sequential pass; burn-in results are dropped
+    begin = np.maximum(starts - max(int(cfg.overlap), 0), 0)
+    # first valid frame of each (extended) chunk, initialised from scratch in one batch
+    first = np.array([s + np.argmax(valid[s:e]) if valid[s:e].any() else -1 for s, e in zip(begin, ends)])
     keep = first >= 0
     starts, ends, first = starts[keep], ends[keep], first[keep]
     R0, t0 = init_frames(None, obs[first], cfg, kin)
-    R_all[first], t_all[first] = R0, t0
+    own = first >= starts
+    R_all[first[own]], t_all[first[own]] = R0[own], t0[own]
     R_cur, t_cur = R0, t0
     R_old, t_old = R0.copy(), t0.copy()  # the solution before R_cur, for the constant-velocity prediction
     has_old = np.zeros(len(first), bool)
     gap = np.ones(len(first))  # frames since the chunk's last valid solution
-    for s in range(1, L):
+    for s in range(1, L + max(int(cfg.overlap), 0)):
         f = first + s
         live = f < ends
         if not live.any():
@@ -598,10 +604,12 @@ def _track_pass(kin: _Kin, obs: np.ndarray, valid: np.ndarray, cfg: FitConfig):
             R_old[idx], t_old[idx] = R_cur[idx], t_cur[idx]
             has_old[idx] = gap[idx] == 1.0
             R_cur[idx], t_cur[idx] = Rn, tn
-            R_all[f[idx]], t_all[f[idx]] = Rn, tn
+            mine = f[idx] >= starts[idx]
+            R_all[f[idx][mine]], t_all[f[idx][mine]] = Rn[mine], tn[mine]
             gap[idx] = 1.0
+    own_first = np.maximum(first, starts)
     for _ in range(3):  # a chunk whose scratch start fell in a wrong minimum is re-tracked from its neighbour
-        if not _repair(kin, obs, cfg, R_all, t_all, valid, first, ends):
+        if not _repair(kin, obs, cfg, R_all, t_all, valid, own_first, ends):
             break
     return R_all, t_all
 
@@ -633,7 +641,7 @@ def marker_positions_kin(kin: _Kin, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return _points(kin, R, Rg, o)[0]
 
 
-def _repair(kin, obs, cfg, R_all, t_all, valid, first, ends) -> bool:
+def _repair(kin, obs, cfg, R_all, t_all, valid, first, ends, self_accept=0.7) -> bool:
     """Re-track every chunk from the last solution before it (in place), all chunks in one batch,
     keeping a re-tracked frame where it has the lower cost; a chunk stops once both agree.
     returns whether any frame changed."""
@@ -659,7 +667,7 @@ def _repair(kin, obs, cfg, R_all, t_all, valid, first, ends) -> bool:
             judge = _Problem(kin, obs[fu], cfg)
             cn, _ = judge.cost(Rn, tn)
             c_old, _ = judge.cost(R_all[fu], t_all[fu])
-            better = cn < 0.7 * c_old - 1e-12
+            better = cn < self_accept * c_old - 1e-12
             agree = (np.abs(log_so3(np.swapaxes(Rn, -1, -2) @ R_all[fu])).max((-1, -2)) < 0.02) & \
                     (np.abs(tn - t_all[fu]).max(-1) < 5e-4)
             if better.any():
