@@ -43,14 +43,14 @@ def make_demo_hands(dataset_dir: str | Path, *, seconds: float = 4.0, seed: int 
     return paths
 
 
-def demo_hands(dataset_dir: str | Path) -> None:
+def demo_hands(dataset_dir: str | Path, out_dir: str | Path | None = None) -> None:
     """Simulate the demo hands capture if needed, run `articap hands` on it into
-    <dataset>/out/demo_hands/grasp_01/, and print marker RMS, MPJPE and shape error per hand."""
+    out_dir (default <dataset>/out/<subject>/<sequence>), and print marker RMS, MPJPE and shape error per hand."""
     from pipelines.commands.hands import run_hands
     from solvers.hand_models import load_hand_model
 
     paths = make_demo_hands(dataset_dir)
-    out = Path(dataset_dir) / "out" / SUBJECT / SEQUENCE
+    out = Path(dataset_dir) / "out" / SUBJECT / SEQUENCE if out_dir is None else Path(out_dir)
     result = run_hands(paths["subject"], paths["capture"], out)
     truth = np.load(paths["truth"])
     for side, fit in result["fits"].items():

@@ -44,4 +44,9 @@ def run(args) -> int:
 
     print("\n== objects: axis calibration and per-frame solve, errors against truth")
     demo_objects(data, args.dir / "out" / "objects")
+
+    from pipelines.hand_demo import demo_hands
+
+    print("\n== hands: stage I (shape, marker offsets) and stage II (every frame), errors against truth")
+    demo_hands(data, args.dir / "out" / "hands")
     return 0
