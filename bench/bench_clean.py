@@ -7,6 +7,7 @@ Baselines, run in the same process:
 Exits 1 if the least-squares fill is not better on noisy data, a spike of >= 8 mm is missed, or clean
 noisy data raises a false spike, swap or jump.
 """
+import importlib
 import sys
 import time
 from pathlib import Path
@@ -15,7 +16,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from capture import clean as C  # noqa: E402
+C = importlib.import_module("capture.clean")  # the module: the name `capture.clean` is the function
 from capture.stream import MarkerStream  # noqa: E402
 
 RATE, NOISE = 120.0, 3e-4
