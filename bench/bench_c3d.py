@@ -13,6 +13,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _timing import best_of  # noqa: E402
+
 import numpy as np  # noqa: E402
 
 from capture.c3d_io import read_c3d, write_c3d  # noqa: E402
@@ -47,13 +49,6 @@ def read_with_c3d_package(path):
     return points[:n]
 
 
-def best_of(fn, repeat):
-    times, out = [], None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return min(times), out
 
 
 def main() -> int:

@@ -17,6 +17,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _timing import best_of  # noqa: E402
+
+
+def best_of_cpu(fn, n=3):  # CPU time: this bench reports one-core throughput
+    return best_of(fn, n, clock=time.process_time)
+
 import numpy as np  # noqa: E402
 
 from calib.axis import calibrate_object  # noqa: E402
@@ -51,13 +57,6 @@ def loop_solve(obj, pos, p, d):
     return arti
 
 
-def best_of(fn, n=3):
-    times = []
-    for _ in range(n):
-        t0 = time.process_time()
-        out = fn()
-        times.append(time.process_time() - t0)
-    return min(times), out
 
 
 def main() -> int:
@@ -66,7 +65,7 @@ def main() -> int:
     obj = sim.object
     rng = np.random.default_rng(0)
     cal_stream, _ = simulate_calibration(sim, 3600, 120.0, rng)
-    t_cal, cal = best_of(lambda: calibrate_object(obj, cal_stream.positions))
+    t_cal, cal = best_of_cpu(lambda: calibrate_object(obj, cal_stream.positions))
     print(f"calibration (CPU s), 30 s at 120 Hz ({len(obj.labels_of('moving'))} moving markers): {t_cal:.3f} s "
           f"(goal < 2 s) {'ok' if t_cal < 2 else 'SLOW'}")
 
@@ -76,12 +75,12 @@ def main() -> int:
     pos = stream.positions
     print(f"{N} frames x {pos.shape[1]} markers, 0.3 mm noise, {1 - stream.visible.mean():.1%} gaps")
 
-    t_loop, arti_loop = best_of(lambda: loop_solve(obj, pos[:N_LOOP], cal.axis_point, cal.axis_direction), n=1)
+    t_loop, arti_loop = best_of_cpu(lambda: loop_solve(obj, pos[:N_LOOP], cal.axis_point, cal.axis_direction), n=1)
     fps_loop = N_LOOP / t_loop
     print(f"per-frame loop (align_vectors + projection), {N_LOOP} frames: {fps_loop:,.0f} frames/s")
     for label, kw in (("Kabsch + projection (refine=0)", dict(refine=0)),
                       ("default: + joint 7-dof polish", {})):
-        t, sol = best_of(lambda: solve_object(obj, pos, calib=cal, **kw))
+        t, sol = best_of_cpu(lambda: solve_object(obj, pos, calib=cal, **kw))
         fps = N / t
         e = object_errors(obj, sol, cal, truth)
         print(f"{label}: {t:.3f} s, {fps:,.0f} frames/s, {fps / fps_loop:.1f}x the loop "

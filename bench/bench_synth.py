@@ -9,6 +9,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _timing import best_of  # noqa: E402
+
 import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
 
@@ -16,13 +18,6 @@ from capture.synth import simulate_dataset  # noqa: E402
 from capture.synth_objects import _sample_surface, point_mesh_distance, point_mesh_distance_naive  # noqa: E402
 
 
-def best_of(fn, repeat=3):
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return min(times), out
 
 
 def main() -> int:

@@ -239,6 +239,17 @@ def _sibling_right(path: Path) -> Path | None:
     return None
 
 
+def _skinning_arrays(path: Path, a: dict):
+    """The arrays every SMPL-family file holds, as float64 / int64 with their dimensions checked."""
+    return (_need(path, a, "v_template", 2).astype(np.float64),
+            _need(path, a, "shapedirs", 3).astype(np.float64),
+            _need(path, a, "posedirs", 3).astype(np.float64),
+            _need(path, a, "J_regressor", 2).astype(np.float64),
+            _need(path, a, "weights", 2).astype(np.float64),
+            _need(path, a, "f", 2).astype(np.int64),
+            _parents_from_kintree(path, _need(path, a, "kintree_table", 2)))
+
+
 def load_mano(path, side: str | None = None, *, flat_hand_mean: bool = True, n_shape: int = 10,
               fix_left_shapedirs: bool | None = None) -> LBSModel:
     """A MANO hand from MANO_RIGHT.pkl / MANO_LEFT.pkl (chumpy pickle), a cleaned .pkl or an .npz.
@@ -251,13 +262,7 @@ def load_mano(path, side: str | None = None, *, flat_hand_mean: bool = True, n_s
     """
     path = Path(path)
     a = read_model_arrays(path)
-    v = _need(path, a, "v_template", 2).astype(np.float64)
-    shapedirs = _need(path, a, "shapedirs", 3).astype(np.float64)
-    posedirs = _need(path, a, "posedirs", 3).astype(np.float64)
-    J_reg = _need(path, a, "J_regressor", 2).astype(np.float64)
-    weights = _need(path, a, "weights", 2).astype(np.float64)
-    faces = _need(path, a, "f", 2).astype(np.int64)
-    parents = _parents_from_kintree(path, _need(path, a, "kintree_table", 2))
+    v, shapedirs, posedirs, J_reg, weights, faces, parents = _skinning_arrays(path, a)
     if v.shape[1] != 3 or J_reg.shape[1] != v.shape[0]:
         raise _fail(path, f"v_template {v.shape} and J_regressor {J_reg.shape} do not fit")
     found = _hand_side(v, J_reg)
@@ -299,13 +304,7 @@ def load_smplx(path, *, n_shape: int = 10) -> LBSModel:
     """
     path = Path(path)
     a = read_model_arrays(path)
-    v = _need(path, a, "v_template", 2).astype(np.float64)
-    shapedirs = _need(path, a, "shapedirs", 3).astype(np.float64)
-    posedirs = _need(path, a, "posedirs", 3).astype(np.float64)
-    J_reg = _need(path, a, "J_regressor", 2).astype(np.float64)
-    weights = _need(path, a, "weights", 2).astype(np.float64)
-    faces = _need(path, a, "f", 2).astype(np.int64)
-    parents = _parents_from_kintree(path, _need(path, a, "kintree_table", 2))
+    v, shapedirs, posedirs, J_reg, weights, faces, parents = _skinning_arrays(path, a)
     n_body = min(shapedirs.shape[2], 300)
     if n_shape > n_body:
         raise _fail(path, f"n_shape={n_shape} asked, the file has {n_body} shape components")
