@@ -8,7 +8,7 @@ import pytest
 from pipelines.cli import build_parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
-VERBS = ["calibrate", "demo", "info", "object", "synth"]
+VERBS = ["calibrate", "demo", "hands", "info", "object", "synth"]
 
 
 def test_every_verb_has_a_one_line_help_and_upper_case_placeholders(capsys):
