@@ -188,3 +188,14 @@ def test_calibrate_with_object_json_in_mm_exits_2_and_writes_no_calibration(data
         code = main(["calibrate", str(obj), str(dataset / "captures" / "sim" / "box_calib.c3d")])
     assert code == 2 and "unit mix-up" in capsys.readouterr().err
     assert not (obj / "calib.json").exists()
+
+
+def test_rest_frame_given_as_a_file_frame_number_says_which_row_it_is(dataset, tmp_path, capsys):
+    from capture.io import read_markers, write_markers
+
+    obj = _calibrated_copy(dataset, tmp_path)
+    s = read_markers(dataset / "captures" / "sim" / "box_calib.c3d")
+    write_markers(s.replace(first_frame=705), tmp_path / "qtm.c3d")            # Qualisys numbers from 705
+    capsys.readouterr()
+    code = main(["calibrate", str(obj), str(tmp_path / "qtm.c3d"), "--rest-frame", "710"])
+    assert code == 2 and "numbers its frames from 705, so its frame 710 is --rest-frame 5" in capsys.readouterr().err

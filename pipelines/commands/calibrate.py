@@ -28,6 +28,10 @@ def run(args) -> int:
     if obj.is_rigid:
         raise CalibrationError(f"{args.object_dir}: object {obj.name} has only a base part; a rigid object needs no calibration")
     pos, stream = object_positions(obj, args.capture, args.topic)
+    n, first = args.rest_frame, stream.first_frame
+    if n is not None and not 0 <= n < stream.n_frames and first <= n < first + stream.n_frames:
+        raise CalibrationError(f"{args.capture}: --rest-frame {n} is a row (0..{stream.n_frames - 1}); this file numbers "
+                               f"its frames from {first}, so its frame {n} is --rest-frame {n - first}")
     if not args.max_rms_mm > 0:
         raise CalibrationError(f"--max-rms-mm must be > 0, got {args.max_rms_mm}")
     cal = calibrate_object(obj, pos, rest_frame=args.rest_frame, max_rms_mm=args.max_rms_mm, where=str(args.capture))
