@@ -351,7 +351,8 @@ def _rotate_fixed(points, p, d, w):
 def match_labels(wanted, labels, *, subject: str | None = None):
     """Column of each wanted label in `labels`: exact match first, else the unique label whose part
     after the last ':' matches (Vicon writes "Subject:marker"); when several subjects have that marker,
-    the one of `subject` (the object's name). -> dict wanted label -> column."""
+    the one of `subject` (the object's name); and a wanted "Subject:marker" matches a bare "marker".
+    -> dict wanted label -> column."""
     exact = {s: i for i, s in enumerate(labels)}
     short: dict = {}
     for i, s in enumerate(labels):
@@ -363,10 +364,12 @@ def match_labels(wanted, labels, *, subject: str | None = None):
             out[w] = exact[w]
         elif len(cands) == 1:
             out[w] = cands[0]
-        elif subject is not None:
+        elif subject is not None and len(cands) > 1:
             mine = [i for i in cands if labels[i].rsplit(":", 1)[0] == subject]
             if len(mine) == 1:
                 out[w] = mine[0]
+        elif ":" in w and w.rsplit(":", 1)[-1] in exact:   # "Subject:marker" asked, the capture has "marker"
+            out[w] = exact[w.rsplit(":", 1)[-1]]
     return out
 
 

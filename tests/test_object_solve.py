@@ -128,6 +128,12 @@ def test_labels_match_with_a_vicon_subject_prefix(sims, rng):
     pos, missing = stream_positions(sim.object, pref)
     assert not missing
     np.testing.assert_array_equal(np.isnan(pos), np.isnan(stream.positions))
+    prefixed = ArticulatedObject(name="box", meshes=sim.object.meshes, marker_parts=sim.object.marker_parts,
+                                 marker_labels=tuple(f"box:{s}" for s in sim.object.marker_labels),
+                                 marker_positions=sim.object.marker_positions, mesh_files=sim.object.mesh_files)
+    pos2, missing = stream_positions(prefixed, stream)            # object.json from a Vicon export, bare capture
+    assert not missing
+    np.testing.assert_array_equal(pos2, pos)
     few = stream.select(stream.labels[:2])
     with pytest.raises(LayoutError, match="base markers"):
         stream_positions(sim.object, few)
