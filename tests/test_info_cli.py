@@ -90,3 +90,16 @@ def test_bad_input_prints_one_line_and_exits_2(tmp_path, capsys, name, content, 
     err = captured.err.strip().splitlines()
     assert captured.out == "" and len(err) == 1 and err[0].startswith("articap info: error: ")
     assert message in err[0]
+
+
+def test_info_json_carries_the_readers_warnings(tmp_path, rng, capsys):
+    path = write_markers(_stream(rng), tmp_path / "cap.c3d")
+    raw = path.read_bytes()
+    (tmp_path / "cut.c3d").write_bytes(raw[: len(raw) - 3000])      # a take cut short: the reader warns
+    assert main(["info", str(tmp_path / "cut.c3d"), "--json"]) == 0
+    captured = capsys.readouterr()
+    out = json.loads(captured.out)
+    assert any("frames the header claims" in w for w in out["warnings"])
+    assert "frames the header claims" in captured.err                 # and still on stderr
+    assert main(["info", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["warnings"] == [f"{path}: 1 marker(s) never seen: ['c']"]

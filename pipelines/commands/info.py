@@ -12,11 +12,18 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     import json
+    import warnings
 
     from capture.io import read_markers
     from capture.summary import format_summary, summarize
 
-    summary = summarize(read_markers(args.file, topic=args.topic))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        stream = read_markers(args.file, topic=args.topic)
+    for w in caught:   # still on stderr, and in the JSON: a script reading --json must not miss them
+        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    summary = summarize(stream)
+    summary["warnings"] = [str(w.message) for w in caught]
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
