@@ -4,8 +4,13 @@ Baselines, run in the same process:
   * fill: scipy CubicSpline through 4 seen frames each side (interpolating the neighbours exactly);
     prints rms / max error of both against the noise-free truth and the ratio.
   * speed: the same jump scores with numpy's np.nanmedian instead of the sort-based median.
-Exits 1 if the least-squares fill is not better on noisy data, a spike of >= 8 mm is missed, or clean
-noisy data raises a false spike, swap or jump.
+  * swaps: 50 seeded single swaps in simulated hand-held object captures (capture.synth, procedural
+    objects, 5% gaps, 0.3 mm noise), found with the right pair and frames within +-1, against the
+    shorter-side rule for unpaired events (`_unpaired_run` switched off), and false swaps on 50
+    swap-free captures of the same kind.
+Exits 1 if the least-squares fill is not better on noisy data, a spike of >= 8 mm is missed, clean
+noisy data raises a false spike, swap or jump, swap recall is below 90%, or a swap-free capture raises
+a swap.
 """
 import importlib
 import sys
@@ -90,6 +95,49 @@ def spike_rates(rng, failures):
             failures.append(f"spikes of {size * 1e3:.0f} mm: recall {recall:.3f}, {len(found - truth_set)} false")
 
 
+def swap_rates(failures, n=50, T=1200):
+    from capture import synth
+
+    sims = synth.procedural_objects()
+    names = sorted(sims)
+    cases = []
+    for seed in range(n):
+        sim = sims[names[seed % len(names)]]
+        s, truth = synth.simulate_sequence(sim, T, RATE, np.random.default_rng([11, seed]), noise=NOISE,
+                                           gap_fraction=0.05, swaps=1)
+        free, _ = synth.simulate_sequence(sim, T, RATE, np.random.default_rng([12, seed]), noise=NOISE,
+                                          gap_fraction=0.05, swaps=0)
+        cases.append((s, truth["swaps"][0], free))
+
+    def score():
+        hit = wrong = false_free = 0
+        for s, (a, b, s0, s1), free in cases:
+            _, rep = C.clean(s)
+            ok = [w for w in rep.swaps if {w.label_a, w.label_b} == {a, b} and abs(w.start - s0) <= 1
+                  and abs(w.stop - s1) <= 1]
+            hit += bool(ok)
+            wrong += len(rep.swaps) - len(ok)
+            false_free += len(C.clean(free)[1].swaps)
+        return hit, wrong, false_free
+
+    t = time.perf_counter()
+    ours = score()
+    t_ours = time.perf_counter() - t
+    orig = C._unpaired_run
+    C._unpaired_run = lambda *a, **k: None  # the shorter-side rule alone
+    try:
+        base = score()
+    finally:
+        C._unpaired_run = orig
+    print(f"swaps: {n} seeded single swaps ({T} frames, 5% gaps, 0.3 mm noise, procedural objects), "
+          f"right pair and frames +-1; false swaps on {n} swap-free captures")
+    for name, (hit, wrong, free) in (("shorter-side rule", base), ("return across gaps", ours)):
+        print(f"  {name:18s}: recall {hit}/{n} = {hit / n:.2f}, wrong detections {wrong}, false on swap-free {free}")
+    print(f"  recall ratio {ours[0] / max(base[0], 1):.2f}, {2 * n} cleans in {t_ours:.1f} s")
+    if ours[0] < 0.9 * n or ours[2]:
+        failures.append(f"swaps: recall {ours[0]}/{n}, {ours[2]} false on swap-free captures")
+
+
 def speed(rng):
     T, M = 12000, 40  # 100 s at 120 Hz
     pos = motion(rng, T, M) + rng.normal(scale=NOISE, size=(T, M, 3))
@@ -130,6 +178,7 @@ def main():
     failures = []
     fill_accuracy(rng, failures)
     spike_rates(rng, failures)
+    swap_rates(failures)
     speed(rng)
     for f in failures:
         print("FAIL:", f)

@@ -235,7 +235,7 @@ def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | N
         thresholds = {lab: float(t) for lab, t in zip(labels, thr)}
         if detect_swaps:
             events = _swap_events(pos, vhat, score, thr)
-            for i, j, start, stop in _swap_runs(events, vis):
+            for i, j, start, stop in _swap_runs(events, vis, pos, score, thr):
                 if swap_action == "repair":
                     for arr in (pos, vis) + ((res,) if res is not None else ()):
                         arr[start:stop, [i, j]] = arr[start:stop, [j, i]]
@@ -375,10 +375,14 @@ def _swap_events(pos, vhat, score, thr) -> list[tuple[int, int, int]]:
     return events
 
 
-def _swap_runs(events, vis) -> list[tuple[int, int, int, int]]:
+def _swap_runs(events, vis, pos=None, score=None, thr=None) -> list[tuple[int, int, int, int]]:
     """(i, j, start, stop) runs: each swap event pairs with the next one of the same markers.
 
-    An unpaired event at s splits the span where both markers are seen without a break (a tracker
+    An event left unpaired usually has its other end where one of the two markers is unseen, so no
+    double jump shows there.  With `pos`, `score` and `thr` given, each frame on either side where
+    neither marker steps smoothly into the frame is tried as that other end (`_return_evidence`):
+    the nearest one whose exchange joins both markers' tracks up and whose absence does not, is taken.
+    Failing that, the event splits the span where both markers are seen without a break (a tracker
     re-identifies markers after an occlusion) into [a, s) and [s, b); the shorter side is taken as
     the swapped one (label errors are the exception), the part after s on a tie.
     """
@@ -393,6 +397,12 @@ def _swap_runs(events, vis) -> list[tuple[int, int, int, int]]:
             if k + 1 < len(ts):
                 runs.append((i, j, start, ts[k + 1]))
                 continue
+            if pos is not None:
+                lo = runs[-1][3] if runs and runs[-1][:2] == (i, j) else 0
+                run = _unpaired_run(pos, vis, score, thr, i, j, start, lo)
+                if run is not None:
+                    runs.append((i, j) + run)
+                    continue
             both = vis[:, i] & vis[:, j]
             before = np.flatnonzero(~both[:start])
             after = np.flatnonzero(~both[start:])
@@ -400,6 +410,111 @@ def _swap_runs(events, vis) -> list[tuple[int, int, int, int]]:
             b = start + int(after[0]) if len(after) else len(both)
             runs.append((i, j, a, start) if start - a < b - start else (i, j, start, b))
     return runs
+
+
+def _unpaired_run(pos, vis, score, thr, i, j, s, lo) -> tuple[int, int] | None:
+    """The run (start, stop) of an unpaired swap event at s, from a return found in or next to a gap.
+
+    The other end of the run can only be a frame t where neither marker steps smoothly into t (a
+    marker seen at t-1 and t without a jump keeps its identity, so the labels cannot change there);
+    candidates are taken nearest first on each side (after s; before s, not before row lo), and one is
+    accepted when `_return_evidence` says the exchange ending (or starting) there explains the data.
+    When both sides have one, the stronger evidence wins.  None when no candidate is accepted.
+    """
+    T = vis.shape[0]
+    smooth = np.zeros((T, 2), bool)  # column steps smoothly into row t
+    cols = [i, j]
+    smooth[1:] = vis[1:, cols] & vis[:-1, cols] & ~(np.nan_to_num(score[1:, cols], nan=np.inf) > thr[cols])
+    cand = np.flatnonzero(~smooth.any(axis=1))
+    cand = cand[cand > 0]
+    best = None
+    for side, ts in (("after", cand[cand > s]), ("before", cand[(cand < s) & (cand > lo)][::-1])):
+        for t in ts[:_MAX_RETURN_TRIES]:
+            a, b = (s, int(t)) if side == "after" else (int(t), s)
+            ev = _return_evidence(pos, vis, thr, i, j, a, b, int(t), side)
+            if ev is not None:
+                if best is None or ev > best[0]:
+                    best = (ev, (a, b))
+                break
+    return None if best is None else best[1]
+
+
+_MAX_RETURN_TRIES = 12      # candidate frames tried on each side of an unpaired swap event
+
+
+def _return_evidence(pos, vis, thr, i, j, a, b, t, side) -> float | None:
+    """How much better markers i and j join up across row t when they are exchanged over [a, b) than
+    when the exchange goes on past t (side "after") or back before t ("before").
+
+    Each joint across t (a marker's last seen row before t to its first at or after t) costs
+    `_link_cost`, in [0, 1].  Returns cost(going on) - cost(ending at t) when the ending costs at most
+    0.5 in all and the gain is at least 0.75, else None.
+    """
+    T = vis.shape[0]
+    ours = (a, b)
+    goes_on = (a, T) if side == "after" else (0, b)
+    costs = []
+    for lo, hi in (ours, goes_on):
+        p = pos[:, [i, j]].copy()
+        p[lo:hi] = p[lo:hi, ::-1]
+        total, n = 0.0, 0
+        for c in range(2):
+            seen = np.isfinite(p[:, c, 0])
+            e = np.flatnonzero(seen[:t])
+            f = np.flatnonzero(seen[t:])
+            if len(e) == 0 or len(f) == 0:
+                continue
+            total += _link_cost(pos, p[:, c], seen, int(e[-1]), t + int(f[0]), (i, j), min(thr[i], thr[j]))
+            n += 1
+        if n == 0:
+            return None
+        costs.append(total)
+    gain = costs[1] - costs[0]
+    return gain if costs[0] <= 0.5 and gain >= 0.75 else None
+
+
+def _link_cost(pos, x, seen, e, f, pair, thr) -> float:
+    """Cost in [0, 1] of one marker track x (T, 3) going from its sample at row e to its next at row f.
+
+    n = f - e.  The better of two tests counts (the smaller ratio, squared and capped at 1):
+    kinematic: |x_f - x_e - n (v_e + v_f) / 2| (v_e, v_f the mean steps over up to 3 seen steps next to
+        e and f: exact for constant acceleration) against thr * max(1, n / 4) * max(1, n / 12), as noise
+        and jerk grow with the gap (on simulated hand-held objects at 0.3 mm noise the 99.9th
+        percentile of true links is 0.3-0.8 of that for n = 1..32);
+    rigid, for n > 2: the other markers (not the pair) whose distance to x stays within thr / 4 (std)
+        over up to `_RIGID_WINDOW` seen rows before e and after f are its rigid partners; the 3rd
+        smallest change of mean distance from before to after, against thr / 3.  Markers on one rigid
+        part keep their distances over any gap, where motion over 20 frames defeats the kinematic test.
+    """
+    n = f - e
+    W = _RIGID_WINDOW
+    lo = np.arange(e, max(-1, e - W), -1)
+    lo = lo[np.cumprod(seen[lo]).astype(bool)]                     # seen rows e, e-1, ... without a break
+    hi = np.arange(f, min(len(x), f + W))
+    hi = hi[np.cumprod(seen[hi]).astype(bool)]
+    ratio = np.inf
+    if n > 2 and len(lo) >= 3 and len(hi) >= 3:
+        others = np.delete(pos, list(pair), axis=1)
+        d_lo = np.linalg.norm(others[lo] - x[lo, None], axis=2)     # (w, K), NaN where unseen
+        d_hi = np.linalg.norm(others[hi] - x[hi, None], axis=2)
+        ok = (np.isfinite(d_lo).sum(axis=0) >= 3) & (np.isfinite(d_hi).sum(axis=0) >= 3)
+        if ok.sum() >= 3:
+            d_lo, d_hi = d_lo[:, ok], d_hi[:, ok]
+            rigid = (np.nanstd(d_lo, axis=0) < thr / 4) & (np.nanstd(d_hi, axis=0) < thr / 4)
+            if rigid.sum() >= 3:
+                change = np.abs(np.nanmean(d_hi[:, rigid], axis=0) - np.nanmean(d_lo[:, rigid], axis=0))
+                ratio = np.sort(change)[2] / (thr / 3)
+    ve = (x[lo[0]] - x[lo[min(3, len(lo) - 1)]]) / min(3, len(lo) - 1) if len(lo) >= 2 else None
+    vf = (x[hi[min(3, len(hi) - 1)]] - x[hi[0]]) / min(3, len(hi) - 1) if len(hi) >= 2 else None
+    if ve is None and vf is None:
+        v = np.zeros(3)
+    else:
+        v = ve if vf is None else vf if ve is None else 0.5 * (ve + vf)
+    kin = np.linalg.norm(x[f] - x[e] - n * v) / (thr * max(1.0, n / 4) * max(1.0, n / 12))
+    return float(min(1.0, min(ratio, kin) ** 2))
+
+
+_RIGID_WINDOW = 8           # rows each side of a gap over which rigid partners are found
 
 
 def _spike_segments(pos, vis, before, jump, score, thr, max_len, context) -> tuple[np.ndarray, np.ndarray]:
