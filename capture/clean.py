@@ -13,8 +13,12 @@
    metres so that noise-free data never flags.  At 0.3 mm noise and 120 Hz the threshold is ~4.3 mm.
 2. Swaps.  Two markers jumping at the same frame where each lands where the other was headed
    (x_i(t) ~ 2 x_j(t-1) - x_j(t-2) and vice versa; see `_swap_events`) have exchanged labels.  The
-   swapped run lasts until the next swap of the same pair; an unpaired swap splits the span where both
-   markers are seen without a break, and the shorter side is taken as swapped.  With
+   swapped run lasts until the next swap of the same pair.  An unpaired swap usually has its other end
+   where one of the two is unseen (one marker vanishes as the other reappears), so no double jump
+   shows: rows on either side where neither marker steps smoothly are tried as that end, and the
+   nearest one where exchanging the run joins both tracks up (one-step continuity, or over a gap
+   unchanged distances to rigid partners; `_unpaired_run`) is taken.  Failing that, the event splits
+   the span where both markers are seen without a break, and the shorter side is taken as swapped.  With
    ``swap_action="unseen"`` (default, as the issue asks) both markers' samples in the run are marked
    unseen; with ``"repair"`` the two columns are exchanged back over the run and stay visible.
 3. Spikes.  Jumps cut each marker's seen track into runs; a run of at most `max_spike` seconds with
@@ -33,7 +37,9 @@
 
 Measured (bench/bench_clean.py, 120 Hz, 0.3 mm noise, peak 14 m/s^2): single-frame spikes of 5 mm
 are found 97.5% of the time, 6 mm and more 100%, no false spike, swap or jump on clean data; a
-12-frame gap fills to 0.40 mm rms (0.08 mm on noise-free data).
+12-frame gap fills to 0.40 mm rms (0.08 mm on noise-free data).  Of 50 seeded swaps in simulated
+hand-held object captures (5% gaps, 0.3 mm noise) 49 are found with the right pair and rows +-1 (37 with
+the shorter-side rule alone), none on 50 swap-free captures.
 
 All frame numbers in the report are 0-based rows of the stream; add `first_frame` for the file's.
 """
@@ -448,7 +454,7 @@ def _return_evidence(pos, vis, thr, i, j, a, b, t, side) -> float | None:
 
     Each joint across t (a marker's last seen row before t to its first at or after t) costs
     `_link_cost`, in [0, 1].  Returns cost(going on) - cost(ending at t) when the ending costs at most
-    0.5 in all and the gain is at least 0.75, else None.
+    0.5 per joint and the gain is at least 0.75, else None.
     """
     T = vis.shape[0]
     ours = (a, b)
@@ -468,9 +474,9 @@ def _return_evidence(pos, vis, thr, i, j, a, b, t, side) -> float | None:
             n += 1
         if n == 0:
             return None
-        costs.append(total)
-    gain = costs[1] - costs[0]
-    return gain if costs[0] <= 0.5 and gain >= 0.75 else None
+        costs.append((total, n))
+    gain = costs[1][0] - costs[0][0]
+    return gain if costs[0][0] <= 0.5 * costs[0][1] and gain >= 0.75 else None
 
 
 def _link_cost(pos, x, seen, e, f, pair, thr) -> float:
@@ -494,9 +500,10 @@ def _link_cost(pos, x, seen, e, f, pair, thr) -> float:
     hi = hi[np.cumprod(seen[hi]).astype(bool)]
     ratio = np.inf
     if n > 2 and len(lo) >= 3 and len(hi) >= 3:
-        others = np.delete(pos, list(pair), axis=1)
-        d_lo = np.linalg.norm(others[lo] - x[lo, None], axis=2)     # (w, K), NaN where unseen
-        d_hi = np.linalg.norm(others[hi] - x[hi, None], axis=2)
+        keep = np.ones(pos.shape[1], bool)
+        keep[list(pair)] = False
+        d_lo = np.linalg.norm(pos[lo][:, keep] - x[lo, None], axis=2)  # (w, K), NaN where unseen
+        d_hi = np.linalg.norm(pos[hi][:, keep] - x[hi, None], axis=2)
         ok = (np.isfinite(d_lo).sum(axis=0) >= 3) & (np.isfinite(d_hi).sum(axis=0) >= 3)
         if ok.sum() >= 3:
             d_lo, d_hi = d_lo[:, ok], d_hi[:, ok]

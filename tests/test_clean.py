@@ -328,3 +328,81 @@ def test_real_qualisys_reconstruction_steps_are_not_eaten_whole():
         bad[sp.frame, s.labels.index(sp.label)] = True
     _, _, runs = find_gaps(bad)
     assert runs.max() <= 10 and bad.sum() < 0.01 * bad.size and len(rep.jumps) > 0
+
+
+# -- swaps whose other end is hidden by a gap ---------------------------------------------------------
+def _swap_with_hidden_end(rng, end):
+    """m3 and m7 exchanged over rows 400:460 of a noisy 12-marker capture; at the `end` ("return" or
+    "start") of the run one marker vanishes and the other reappears in the same row, so no double
+    jump shows there."""
+    truth = _motion(rng, T=1200, M=12)
+    noisy = truth + rng.normal(scale=NOISE, size=truth.shape)
+    swapped = noisy.copy()
+    swapped[400:460, [3, 7]] = noisy[400:460, [7, 3]]
+    if end == "return":
+        swapped[440:460, 3] = np.nan   # m7's track, seen under label m3, ends 20 rows before the return
+        swapped[460:475, 7] = np.nan   # and m3 is unseen for 15 rows after it
+    else:
+        swapped[385:400, 3] = np.nan
+        swapped[400:412, 7] = np.nan
+    return noisy, swapped
+
+
+@pytest.mark.parametrize("end", ["return", "start"])
+def test_swap_with_an_end_hidden_by_gaps_is_found_with_its_true_rows(rng, end):
+    noisy, swapped = _swap_with_hidden_end(rng, end)
+    out, rep = clean(_stream(swapped), swap_action="repair")
+    assert [(s.label_a, s.label_b, s.start, s.stop) for s in rep.swaps] == [("m3", "m7", 400, 460)]
+    np.testing.assert_array_equal(out.positions[400:460][out.visible[400:460]],
+                                  noisy[400:460][out.visible[400:460]])  # put back, not guessed
+    assert rep.spikes == [] and rep.jumps == []
+
+
+def test_demo_box_use_swap_is_found_at_its_true_rows():
+    from capture import synth
+
+    cap = next(c for c in synth.simulate_dataset(seed=0, objects=["box"]) if c["name"] == "box_use")
+    s, truth = cap["stream"], cap["truth"]
+    assert truth["swaps"] == [("box_b1", "box_m1", 43, 92)]  # the demo's case: the return is at a gap
+    out, rep = clean(s)
+    assert [(w.label_a, w.label_b, w.start, w.stop) for w in rep.swaps] == [("box_b1", "box_m1", 43, 92)]
+    i, j = s.labels.index("box_b1"), s.labels.index("box_m1")
+    assert not out.visible[43:92, [i, j]].any()
+    fixed, rep = clean(s, swap_action="repair")
+    err = np.linalg.norm(fixed.positions - truth["markers"], axis=2)[fixed.visible]
+    assert err.max() < 3e-3  # every sample left visible is the right marker (0.3 mm noise, 10 sigma)
+
+
+def _object_captures(seed0, n, swaps, T=600):
+    from capture import synth
+
+    sims = synth.procedural_objects()
+    names = sorted(sims)
+    for seed in range(n):
+        yield synth.simulate_sequence(sims[names[seed % len(names)]], T, RATE,
+                                      np.random.default_rng([seed0, seed]), noise=NOISE, gap_fraction=0.05,
+                                      swaps=swaps)
+
+
+def test_injected_swaps_in_object_captures_are_found_with_pair_and_frames():
+    found = wrong = total = 0
+    for s, truth in _object_captures(31, 40, swaps=1):
+        _, rep = clean(s)
+        (a, b, s0, s1), = truth["swaps"]
+        hit = [w for w in rep.swaps if {w.label_a, w.label_b} == {a, b} and abs(w.start - s0) <= 1
+               and abs(w.stop - s1) <= 1]
+        found += bool(hit)
+        wrong += len(rep.swaps) - len(hit)
+        total += 1
+    assert total == 40 and found >= 38 and wrong == 0, (found, wrong)
+    # measured: 39/40, 0 wrong (the miss shows no jump at either end); the shorter-side rule alone for
+    # unpaired events found 34/40 and put 5 swaps at the wrong rows
+
+
+def test_swap_free_object_captures_raise_no_swap():
+    n = 0
+    for s, _ in _object_captures(32, 40, swaps=0):
+        _, rep = clean(s)
+        assert rep.swaps == []
+        n += 1
+    assert n == 40
