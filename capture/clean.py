@@ -485,8 +485,8 @@ def _link_cost(pos, x, seen, e, f, pair, thr) -> float:
     n = f - e.  The better of two tests counts (the smaller ratio, squared and capped at 1):
     kinematic: |x_f - x_e - n (v_e + v_f) / 2| (v_e, v_f the mean steps over up to 3 seen steps next to
         e and f: exact for constant acceleration) against thr * max(1, n / 4) * max(1, n / 12), as noise
-        and jerk grow with the gap (on simulated hand-held objects at 0.3 mm noise the 99.9th
-        percentile of true links is 0.3-0.8 of that for n = 1..32);
+        and jerk grow with the gap (true links of 30 simulated hand-held object captures at 0.3 mm
+        noise, n = 1..32: 99.9th percentile 0.47-0.72 of that, beyond it in under 0.1%);
     rigid, for n > 2: the other markers (not the pair) whose distance to x stays within thr / 4 (std)
         over up to `_RIGID_WINDOW` seen rows before e and after f are its rigid partners; the 3rd
         smallest change of mean distance from before to after, against thr / 3.  Markers on one rigid
