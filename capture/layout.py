@@ -189,7 +189,7 @@ class Layout:
         for ent in needed:
             self.entries_for(ent)  # unknown entity -> LayoutError
         where = stream.meta.get("source", "capture")
-        mapping = _match_labels(self.labels, stream.labels)
+        mapping = {lab: stream.labels[i] for lab, i in match_labels(self.labels, stream.labels).items()}
         lacking = [e.label for e in self.entries if e.entity in needed and e.label not in mapping]
         if lacking:
             ents = sorted({self.entry(s).entity for s in lacking})
@@ -408,17 +408,32 @@ def _offset(m: dict, key, src, what, required: bool = False) -> float:
     return float(val)
 
 
-def _match_labels(layout_labels, capture_labels) -> dict:
-    """layout label -> capture label: exact first, else by the text after the last ':' when unique."""
-    exact = set(capture_labels)
+def match_labels(wanted, labels, *, subject: str | None = None) -> dict:
+    """Column of each wanted label in a capture's `labels` -> dict wanted label -> column index.
+
+    Exact match first; else the unique capture label whose part after the last ':' is the wanted label
+    (Vicon writes "Subject:marker") and that no other wanted label claims exactly; when several subjects
+    carry that marker, the one of `subject`; and a wanted "Subject:marker" matches a bare "marker".
+    Labels that match nothing are absent from the result (the caller decides whether that is an error).
+    """
+    labels = list(labels)
+    exact = {s: i for i, s in enumerate(labels)}
+    claimed = set(wanted) & set(exact)
     by_suffix: dict[str, list] = {}
-    for s in capture_labels:
-        if ":" in s:
-            by_suffix.setdefault(s.rsplit(":", 1)[1], []).append(s)
-    mapping = {}
-    for lab in layout_labels:
-        if lab in exact:
-            mapping[lab] = lab
-        elif len(by_suffix.get(lab, ())) == 1 and by_suffix[lab][0] not in layout_labels:
-            mapping[lab] = by_suffix[lab][0]
-    return mapping
+    for i, s in enumerate(labels):
+        if ":" in s and s not in claimed:
+            by_suffix.setdefault(s.rsplit(":", 1)[1], []).append(i)
+    out = {}
+    for w in wanted:
+        cands = by_suffix.get(w, [])
+        if w in exact:
+            out[w] = exact[w]
+        elif len(cands) == 1:
+            out[w] = cands[0]
+        elif subject is not None and len(cands) > 1:
+            mine = [i for i in cands if labels[i].rsplit(":", 1)[0] == subject]
+            if len(mine) == 1:
+                out[w] = mine[0]
+        elif ":" in w and w.rsplit(":", 1)[1] in exact:  # "Subject:marker" asked, the capture has "marker"
+            out[w] = exact[w.rsplit(":", 1)[1]]
+    return out

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from capture.errors import CalibrationError, LayoutError, MarkerDataError
+from capture.layout import match_labels
 
 from .articulation import combine_angles, marker_angles, solve_articulation
 from .rigid import _finite3, _norm3, fill_from_rigid, solve_rigid, to_canonical
@@ -346,31 +347,6 @@ def _rotate_fixed(points, p, d, w):
     v_perp = v - (v @ d)[:, None] * d
     dxv = np.cross(d, v)
     return along + np.cos(w)[:, None, None] * v_perp + np.sin(w)[:, None, None] * dxv
-
-
-def match_labels(wanted, labels, *, subject: str | None = None):
-    """Column of each wanted label in `labels`: exact match first, else the unique label whose part
-    after the last ':' matches (Vicon writes "Subject:marker"); when several subjects have that marker,
-    the one of `subject` (the object's name); and a wanted "Subject:marker" matches a bare "marker".
-    -> dict wanted label -> column."""
-    exact = {s: i for i, s in enumerate(labels)}
-    short: dict = {}
-    for i, s in enumerate(labels):
-        short.setdefault(s.rsplit(":", 1)[-1], []).append(i)
-    out = {}
-    for w in wanted:
-        cands = short.get(w, [])
-        if w in exact:
-            out[w] = exact[w]
-        elif len(cands) == 1:
-            out[w] = cands[0]
-        elif subject is not None and len(cands) > 1:
-            mine = [i for i in cands if labels[i].rsplit(":", 1)[0] == subject]
-            if len(mine) == 1:
-                out[w] = mine[0]
-        elif ":" in w and w.rsplit(":", 1)[-1] in exact:   # "Subject:marker" asked, the capture has "marker"
-            out[w] = exact[w.rsplit(":", 1)[-1]]
-    return out
 
 
 def stream_positions(obj, stream):

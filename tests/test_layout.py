@@ -178,3 +178,12 @@ def test_combine_joins_layouts_and_rejects_a_repeated_label(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert both.check(_stream(list(both.labels))).unknown == ()
+
+
+def test_match_labels_exact_then_vicon_prefix_then_subject_then_bare():
+    from capture.layout import match_labels
+
+    labels = ["box:b1", "lid:b2", "box:b2", "m9", "b3", "hand:b3"]
+    got = match_labels(["b1", "b2", "box:m9", "b3", "zz"], labels, subject="box")
+    assert got == {"b1": 0, "b2": 2, "box:m9": 3, "b3": 4}   # b3 exact wins over hand:b3; zz absent
+    assert "b2" not in match_labels(["b2"], labels)          # two subjects carry b2 and none is named
