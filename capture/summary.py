@@ -64,10 +64,11 @@ def format_summary(summary: dict) -> str:
         f"markers     {s['markers']}, {s['visible']:.1%} of samples visible",
         "",
     ]
-    width = max([len("label")] + [len(lab) for lab in s["labels"]])
+    shown = {lab: lab if lab.isprintable() else ascii(lab) for lab in s["labels"]}  # no raw control codes
+    width = max([len("label")] + [len(v) for v in shown.values()])
     rows = [f"{'label':<{width}}  {'visible':>8}  {'gaps':>5}  {'longest gap':>20}"]
     for lab in s["labels"]:
         g = s["longest_gap"][lab]
         gap = f"{g['frames']} fr / {g['seconds']:.3f} s" if g["frames"] else "-"
-        rows.append(f"{lab:<{width}}  {s['visible_fraction'][lab]:>8.1%}  {s['n_gaps'][lab]:>5}  {gap:>20}")
+        rows.append(f"{shown[lab]:<{width}}  {s['visible_fraction'][lab]:>8.1%}  {s['n_gaps'][lab]:>5}  {gap:>20}")
     return "\n".join(head + rows)

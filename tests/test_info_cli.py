@@ -103,3 +103,12 @@ def test_info_json_carries_the_readers_warnings(tmp_path, rng, capsys):
     assert "frames the header claims" in captured.err                 # and still on stderr
     assert main(["info", str(path), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["warnings"] == [f"{path}: 1 marker(s) never seen: ['c']"]
+
+
+def test_info_table_escapes_control_characters_in_labels(rng):
+    from capture.stream import MarkerStream
+    from capture.summary import format_summary, summarize
+
+    s = MarkerStream(rng.normal(size=(5, 2, 3)), labels=["ok", "bad\x1b[2J"], rate=100.0)
+    text = format_summary(summarize(s))
+    assert "\x1b" not in text and "'bad\\x1b[2J'" in text
