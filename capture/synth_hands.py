@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import LayoutError, MarkerDataError
+from .errors import ArticapError, LayoutError, MarkerDataError
 from .stream import MarkerStream
 
 # MANO joint order: 1-3 index, 4-6 middle, 7-9 pinky, 10-12 ring, 13-15 thumb
@@ -76,11 +76,16 @@ def arctic_hand_poses(path: str | Path) -> dict:
     returns {side: {"pose": (T, 48) global orientation then 15 joints, axis-angle radians,
                     "trans": (T, 3) metres, "shape": (10,), "rate": 30.0}}
     """
+    from .arctic_io import _load_npy  # restricted unpickler: a hostile .npy cannot run code
+
     path = Path(path)
     try:
-        d = np.load(path, allow_pickle=True).item()
-    except Exception as e:  # numpy raises many kinds on a bad pickle
-        raise MarkerDataError(f"{path}: not an ARCTIC mano.npy pickle ({e})") from None
+        d = _load_npy(path)
+    except ArticapError as e:  # damaged / not a pickle: the caller asked for hand poses
+        raise MarkerDataError(str(e)) from None
+    if not isinstance(d, dict):
+        raise MarkerDataError(f"{path}: not an ARCTIC mano.npy (a pickled dict with left/right), "
+                              f"found {type(d).__name__}")
     out = {}
     for side in ("left", "right"):
         if side not in d:

@@ -133,3 +133,28 @@ def test_a_file_that_is_not_a_mano_pickle_is_a_marker_data_error(tmp_path):
     np.save(bad, np.zeros(3))
     with pytest.raises(MarkerDataError, match="x.mano.npy"):
         arctic_hand_poses(bad)
+
+
+class _Hostile:
+    def __init__(self, target):
+        self.target = target
+
+    def __reduce__(self):
+        import os
+        return (os.mkdir, (self.target,))
+
+
+def test_a_hostile_mano_npy_is_refused_without_running_code(tmp_path):
+    bad = tmp_path / "evil.mano.npy"
+    np.save(bad, np.array({"right": _Hostile(str(tmp_path / "pwned"))}, dtype=object), allow_pickle=True)
+    with pytest.raises(MarkerDataError, match="evil.mano.npy"):
+        arctic_hand_poses(bad)
+    assert not (tmp_path / "pwned").exists()
+
+
+def test_arctic_fitting_err_is_in_millimetres():
+    """Why articap writes fitting_err in mm into <stem>.mano.npy: ARCTIC's own values are 2-3 (mm);
+    in metres they would be impossible."""
+    d = np.load(shared_data("arctic", "sequences", "s1", "box_use_01.mano.npy"), allow_pickle=True).item()
+    for s in ("left", "right"):
+        assert 0.5 < np.nanmedian(np.asarray(d[s]["fitting_err"], float)) < 20.0
