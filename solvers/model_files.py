@@ -51,6 +51,7 @@ def _where_to_get(path: Path) -> str:
 
 
 def _fail(path: Path, what: str) -> ModelError:
+    what = " ".join(str(what).split())  # one line: some unpickling errors span two
     return ModelError(f"{path}: {what}; {_where_to_get(path)}")
 
 
@@ -267,7 +268,9 @@ def load_mano(path, side: str | None = None, *, flat_hand_mean: bool = True, n_s
         raise _fail(path, f"v_template {v.shape} and J_regressor {J_reg.shape} do not fit")
     found = _hand_side(v, J_reg)
     if side is not None and side != found:
-        raise ModelError(f"{path}: holds a {found} hand, but it was given as the {side} hand")
+        raise ModelError(f"{path}: holds a {found} hand, but it was given as the {side} hand (for both hands "
+                         "give a folder holding MANO_LEFT.pkl and MANO_RIGHT.pkl, or subject.json "
+                         '{"model": {"left": ..., "right": ...}})')
     if found == "left":
         fix = fix_left_shapedirs
         if fix is None:

@@ -194,6 +194,13 @@ def test_missing_or_unreadable_model_files_say_where_to_get_mano(tmp_path, rng, 
     (tmp_path / "evil.pkl").write_bytes(b"cos\nsystem\n(S'echo hacked'\ntR.")
     with pytest.raises(ModelError, match="refusing to load os.system"):
         load_mano(tmp_path / "evil.pkl")
+    (tmp_path / "MANO_RIGHT.png.pkl").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(64))  # an image renamed
+    with pytest.raises(ModelError, match="MANO_RIGHT.png.pkl: unreadable model pickle") as e:
+        load_mano(tmp_path / "MANO_RIGHT.png.pkl")
+    assert "\n" not in str(e.value)  # the CLI prints one line
+    (tmp_path / "text.pkl").write_text("hello world\n")
+    with pytest.raises(ModelError, match="text.pkl: unreadable model pickle"):
+        load_mano(tmp_path / "text.pkl")
     (tmp_path / "bad.npz").write_bytes(b"PK\x03\x04 truncated")
     with pytest.raises(ModelError, match="bad.npz: unreadable .npz"):
         load_mano(tmp_path / "bad.npz")
