@@ -25,6 +25,7 @@ from .lbs import LBSModel, shaped_rest, vertex_normals
 MARKER_RADIUS = 0.0015  # metres
 MARKER_BASE = 0.0005  # metres: the base plate between skin and sphere
 DEFAULT_OFFSET = MARKER_RADIUS + MARKER_BASE
+MAX_OFFSET = 0.05  # metres: a marker further than this from the skin is a typo (mm for m), not a marker
 
 _DORSAL = np.array([0.0, 1.0, 0.0])
 # thumb nail faces partly radial (+z on both sides in MANO's frame)
@@ -120,8 +121,11 @@ def layout_markers(model: LBSModel, markers: dict[str, dict]) -> tuple[np.ndarra
         if side is not None and model.side is not None and side != model.side:
             raise LayoutError(f"marker {label}: belongs to the {side} hand, the model is the {model.side} hand")
         off = m.get("offset", DEFAULT_OFFSET)
-        if not np.isfinite(off):
+        if isinstance(off, bool) or not isinstance(off, (int, float, np.number)) or not np.isfinite(off):
             raise LayoutError(f"marker {label}: offset {off!r} is not a finite number")
+        if not 0.0 <= off <= MAX_OFFSET:
+            raise LayoutError(f"marker {label}: offset {off!r} m is outside 0..{MAX_OFFSET} m "
+                              "(metres from the skin: 0.002 is a 2 mm marker centre)")
         ids.append(int(vid))
         offs.append(float(off))
     ids_a = np.array(ids, dtype=np.int64)

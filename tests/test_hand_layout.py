@@ -70,3 +70,13 @@ def test_bad_marker_vertex_ids_name_the_label():
         layout_markers(model, {"L_PLM1": {"vertex": 3, "side": "left"}})
     with pytest.raises(LayoutError, match="marker R_Z: needs a 'vertex' id"):
         layout_markers(model, {"R_Z": {"offset": 0.002}})
+
+
+def test_offsets_outside_0_to_5_cm_are_refused_naming_the_label():
+    model = open_hand("right")
+    with pytest.raises(LayoutError, match=r"marker R_MM: offset 2.0 m is outside 0..0.05 m"):
+        layout_markers(model, {"R_MM": {"vertex": 3, "offset": 2.0}})  # millimetres typed as metres
+    with pytest.raises(LayoutError, match="marker R_N: offset -0.002 m is outside"):
+        layout_markers(model, {"R_N": {"vertex": 3, "offset": -0.002}})
+    with pytest.raises(LayoutError, match="marker R_S: offset '2' is not a finite number"):
+        layout_markers(model, {"R_S": {"vertex": 3, "offset": "2"}})
