@@ -104,6 +104,9 @@ def read_subject(path: str | Path) -> Subject:
         bad = sorted(set(model) - set(SIDES))
         if bad or not model:
             raise LayoutError(f"{src}: model must map 'left'/'right' to MANO files, got keys {sorted(model)}")
+        for s, p in model.items():
+            if not isinstance(p, str) or not p.strip():
+                raise LayoutError(f"{src}: model of the {s} hand must be a file path (a string), got {p!r}")
         model = {s: _resolve(folder, p) for s, p in model.items()}
     else:
         raise LayoutError(f"{src}: model must be \"open\" or {{\"left\": <file>, \"right\": <file>}}")

@@ -53,10 +53,13 @@ class HandFit:
         return float(np.sqrt(np.nanmean(d2))) if np.isfinite(d2).any() else float("nan")
 
     def to_arctic(self) -> dict:
-        """ARCTIC mano.npy entry: rot, pose, trans (float32), shape (10,), fitting_err (T,) metres."""
+        """ARCTIC mano.npy entry: rot, pose, trans (float32), shape (10,), fitting_err (T,) in MILLIMETRES.
+
+        ARCTIC's own files hold fitting_err in millimetres (their values are 2-3, a MoSh marker error of
+        2-3 mm; as metres they would be impossible), so the edge converts: metres everywhere else."""
         return {"rot": self.rot.astype(np.float32), "pose": self.pose.astype(np.float32),
                 "trans": self.trans.astype(np.float32), "shape": self.shape.astype(np.float32),
-                "fitting_err": self.fitting_err.astype(np.float64)}
+                "fitting_err": self.fitting_err.astype(np.float64) * 1e3}
 
 
 def hand_rig(model: LBSModel, markers: dict, side: str, *, shape=None, offsets=None) -> MarkerRig:
@@ -87,10 +90,18 @@ def fit_shape(rig: MarkerRig, captures: list[np.ndarray], cfg: FitConfig = FitCo
     obs = np.concatenate([np.asarray(c, float) for c in captures], axis=0)
     owner = np.concatenate([np.full(len(c), i) for i, c in enumerate(captures)])
     frame = np.concatenate([np.arange(len(c)) for c in captures])
-    idx = select_frames(obs, shape_cfg.n_frames, max(cfg.min_markers, rig.n_markers // 2))
+    # half of the markers the captures have (a layout marker never recorded cannot count against a frame)
+    seen = np.isfinite(obs).all(-1)
+    n_have = int(seen.any(0).sum())
+    need = max(cfg.min_markers, n_have // 2)
+    idx = select_frames(obs, shape_cfg.n_frames, need)
     if len(idx) == 0:
-        raise LayoutError(f"stage I: no frame sees {max(cfg.min_markers, rig.n_markers // 2)} or more of the "
-                          f"{rig.n_markers} markers of model {rig.model.name} ({rig.model.side or 'body'})")
+        what = f"{rig.model.side} hand (model {rig.model.name})" if rig.model.side else f"model {rig.model.name}"
+        if n_have < cfg.min_markers:
+            raise LayoutError(f"stage I: only {n_have} of the {rig.n_markers} markers of the {what} are ever "
+                              f"seen, {cfg.min_markers} are needed")
+        raise LayoutError(f"stage I: no frame sees {need} or more of the {rig.n_markers} markers of the {what} "
+                          f"(most seen in one frame: {int(seen.sum(1).max(initial=0))})")
     fitted, info = fit_rig(rig, obs[idx], cfg, shape_cfg)
     info = dict(info, frames=[(int(owner[i]), int(frame[i])) for i in idx])
     return fitted, info

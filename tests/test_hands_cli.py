@@ -9,6 +9,7 @@ from capture.errors import LayoutError
 from capture.io import write_markers
 from capture.synth_hands import arctic_hand_poses, grasp_release_motion, simulate_hands
 from pipelines.cli import main
+from pipelines.commands.hands import run_hands
 from pipelines.subject import new_subject, read_subject, write_subject
 from solvers.hand_layout import default_hand_layout
 from solvers.hand_models import load_hand_model
@@ -70,6 +71,12 @@ def test_mano_npy_is_arctic_compatible_and_reposes_the_joints(dataset, first_run
     d = np.load(out / "grasp_01.mano.npy", allow_pickle=True).item()
     assert set(d) == {"left", "right"}
     assert set(d["right"]) == {"rot", "pose", "trans", "shape", "fitting_err"}
+    z = np.load(out / "hands.npz")
+    for s in ("left", "right"):
+        assert d[s]["rot"].shape == (240, 3) and d[s]["pose"].shape == (240, 45) and d[s]["trans"].shape == (240, 3)
+        assert d[s]["shape"].shape == (10,) and d[s]["fitting_err"].shape == (240,)
+        # ARCTIC's fitting_err is in millimetres (its files hold 2-3); hands.npz keeps metres
+        np.testing.assert_allclose(d[s]["fitting_err"], z[f"{s}_fitting_err"] * 1e3)
     seq = arctic_hand_poses(out / "grasp_01.mano.npy")  # the reader of ARCTIC's files reads it
     z = np.load(out / "hands.npz")
     for s in ("left", "right"):
@@ -84,7 +91,8 @@ def test_stage_one_is_stored_in_the_subject_and_reused(dataset, first_run, tmp_p
     assert raw["model"] == "open" and len(raw["shape"]["right"]) == 10 and len(raw["marker_offsets"]["R_IDX3"]) == 3
     rc = main(["hands", str(dataset["subject"]), str(dataset["capture"]), "--out", str(tmp_path)])
     text = capsys.readouterr().out
-    assert rc == 0 and "stage I" not in text
+    assert rc == 0 and "stage I on" not in text
+    assert text.count("stage I skipped: shape and marker offsets from subject.json") == 2
     a = np.load(first_run[2] / "hands.npz")
     b = np.load(tmp_path / "hands.npz")
     np.testing.assert_array_equal(a["right_shape"], b["right_shape"])
@@ -133,6 +141,83 @@ def test_vertex_outside_the_model_names_the_file_and_label(dataset, tmp_path, ca
     assert "subject.json" in err
 
 
+def _short_capture(dataset, tmp_path, frames=24, drop=(), hide=()):
+    """The dataset's capture cut to `frames`, labels in `drop` removed, labels in `hide` never seen."""
+    from capture.io import read_markers
+    from capture.stream import MarkerStream
+    s = read_markers(dataset["capture"])
+    keep = [i for i, lab in enumerate(s.labels) if lab not in drop]
+    pos = s.positions[:frames, keep].copy()
+    labels = tuple(s.labels[i] for i in keep)
+    pos[:, [labels.index(lab) for lab in hide]] = np.nan
+    path = tmp_path / "short.c3d"
+    write_markers(MarkerStream(pos, labels=labels, rate=s.rate), path)
+    return path
+
+
+def _fresh_subject(dataset, tmp_path):
+    sub = tmp_path / "subj"
+    write_subject(new_subject(sub, dataset["layout"]))
+    return sub
+
+
+def test_out_that_is_an_existing_file_is_one_line_before_any_fitting(dataset, tmp_path, capsys):
+    sub = _fresh_subject(dataset, tmp_path)
+    before = (sub / "subject.json").read_text()
+    (tmp_path / "taken").write_text("x")
+    _one_line_error(capsys, ["hands", str(sub), str(dataset["capture"]), "--out", str(tmp_path / "taken")],
+                    "taken: --out must be a folder")
+    _one_line_error(capsys, ["hands", str(sub), str(dataset["capture"]), "--out", str(tmp_path / "taken" / "x")],
+                    "is a file")
+    assert (sub / "subject.json").read_text() == before  # nothing fitted, nothing written
+
+
+def test_a_hand_whose_markers_are_never_seen_is_skipped_and_the_other_fitted(dataset, tmp_path, capsys):
+    right = [lab for lab in dataset["layout"] if lab.startswith("R_")]
+    cap = _short_capture(dataset, tmp_path, hide=right)
+    sub = _fresh_subject(dataset, tmp_path)
+    assert main(["hands", str(sub), str(cap), "--out", str(tmp_path / "o")]) == 0
+    assert "right hand: none of its markers is seen in the capture; not fitted" in capsys.readouterr().out
+    d = np.load(tmp_path / "o" / "short.mano.npy", allow_pickle=True).item()
+    assert set(d) == {"left"} and set(read_subject(sub).shape) == {"left"}
+
+
+def test_stage_one_on_a_hand_with_half_its_labels_recorded_still_fits(dataset, tmp_path, capsys):
+    """7 of the 20 right-hand labels in the capture: stage I needs half of what is recorded, not of the layout."""
+    keep = {"R_WRR", "R_WRU", "R_DOR1", "R_DOR2", "R_IDX1", "R_MID1", "R_MID2"}
+    drop = [lab for lab in dataset["layout"] if lab.startswith("R_") and lab not in keep]
+    cap = _short_capture(dataset, tmp_path, drop=drop)
+    res = run_hands(_fresh_subject(dataset, tmp_path), cap, tmp_path / "o")
+    assert res["stage1"]["right"] is not None and res["fits"]["right"].valid.sum() >= 12
+    assert res["fits"]["right"].marker_rms < 1.0 * MM
+
+
+def test_stage_one_impossible_names_capture_and_hand_and_keeps_the_other_hands_fit(dataset, tmp_path, capsys):
+    drop = [lab for lab in dataset["layout"] if lab.startswith("R_") and lab not in ("R_WRR", "R_WRU", "R_DOR1")]
+    cap = _short_capture(dataset, tmp_path, drop=drop)
+    sub = _fresh_subject(dataset, tmp_path)
+    _one_line_error(capsys, ["hands", str(sub), str(cap), "--out", str(tmp_path / "o")],
+                    "short.c3d: right hand: stage I: only 3 of the 20 markers of the right hand")
+    assert set(read_subject(sub).shape) == {"left"}  # left's stage I ran first and is stored
+    assert not (tmp_path / "o").exists()
+
+
+def test_stage_one_on_fewer_frames_than_wanted_warns_that_the_stored_shape_is_weak(dataset, tmp_path, capsys):
+    cap = _short_capture(dataset, tmp_path, frames=5)
+    assert main(["hands", str(_fresh_subject(dataset, tmp_path)), str(cap), "--out", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    assert "stage I had only 5 usable frames (12 wanted)" in err and "--refit" in err
+
+
+def test_a_stored_shape_of_the_wrong_length_names_the_subject_file(dataset, tmp_path, capsys):
+    sub = _fresh_subject(dataset, tmp_path)
+    raw = json.loads((sub / "subject.json").read_text())
+    raw["shape"] = {"left": [0.0, 0.0, 0.0]}
+    (sub / "subject.json").write_text(json.dumps(raw))
+    _one_line_error(capsys, ["hands", str(sub), str(_short_capture(dataset, tmp_path)), "--out", str(tmp_path / "o")],
+                    "subject.json: model open: 3 shape coefficients given, the model has 10")
+
+
 # ----------------------------------------------------------------------------- subject.json
 def test_subject_round_trip_keeps_layout_and_fit(tmp_path):
     lay = {"R_A": {"side": "right", "vertex": 3, "offset": 0.002}, "L_B": {"side": "left", "vertex": 4, "offset": 0.003}}
@@ -176,6 +261,7 @@ def test_subject_reads_a_moshpp_layout_file(tmp_path):
     ({"model": {"right": "MANO_RIGHT.pkl"}, "markers": {"L_A": {"side": "left", "vertex": 3, "offset": 0.002}}}, "no left model"),
     ({"model": "open", "markers": {"R_A": {"side": "right", "vertex": 3, "offset": 0.002}}, "shape": {"right": [1, "a"]}}, "shape of the right hand"),
     ({"model": "open", "markers": {"R_A": {"side": "right", "vertex": 3, "offset": 0.002}}, "marker_offsets": {"R_Z": [0, 0, 0]}}, "marker R_Z"),
+    ({"model": {"right": 3}, "markers": {"R_A": {"side": "right", "vertex": 3, "offset": 0.002}}}, "must be a file path"),
 ])
 def test_bad_subject_json_names_the_file_and_what_is_wrong(tmp_path, spec, match):
     (tmp_path / "subject.json").write_text(json.dumps(spec))

@@ -2,8 +2,8 @@
 
 Runs stage I (shape and marker offsets) when the subject has no fitted shape for a hand yet and stores
 it in subject.json, then stage II on every frame. Writes DIR/hands.npz (per side <side>_rot, _pose,
-_trans, _shape, _joints, _valid, _fitting_err) and DIR/<capture stem>.mano.npy (ARCTIC's pickled dict),
-both atomically, and prints each hand's marker RMS and valid frames.
+_trans, _shape, _joints, _valid, _fitting_err metres) and DIR/<capture stem>.mano.npy (ARCTIC's pickled
+dict; fitting_err in millimetres there, as in ARCTIC's files), both atomically, and prints each hand's marker RMS and valid frames.
 """
 from __future__ import annotations
 
@@ -25,35 +25,60 @@ def run(args) -> int:
                        smooth=args.smooth)
     for side, fit in result["fits"].items():
         n = len(fit.valid)
-        extra = ""
         info = result["stage1"].get(side)
         if info is not None:
             extra = f"; stage I on {len(info['frames'])} frames, rms {info['rms'] * 1e3:.2f} mm, {info['seconds']:.1f} s"
+        else:
+            extra = "; stage I skipped: shape and marker offsets from subject.json (--refit to fit them again)"
         print(f"{side} hand: marker RMS {fit.marker_rms * 1e3:.2f} mm, valid frames {int(fit.valid.sum())}/{n}{extra}")
+    for side in result["absent"]:
+        print(f"{side} hand: none of its markers is seen in the capture; not fitted")
     for path in result["written"]:
         print(f"wrote {path}")
     return 0
 
 
+def _check_out(out) -> None:
+    """Fail before any fitting when the output folder cannot be made or written."""
+    import os
+
+    from capture.errors import ArticapError
+
+    if out.exists() and not out.is_dir():
+        raise ArticapError(f"{out}: --out must be a folder, this is an existing file")
+    p = out
+    while not p.exists():
+        p = p.parent
+    if not p.is_dir():
+        raise ArticapError(f"{out}: cannot make this folder, {p} is a file")
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise ArticapError(f"{out}: cannot write there ({p} is not writable)")
+
+
 def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smooth: int = 0) -> dict:
     """The command as a function: returns {"fits": {side: HandFit}, "stage1": {side: info or None},
-    "subject": Subject (updated), "written": [paths]}."""
+    "absent": [sides of the subject with no marker seen], "subject": Subject (updated), "written": [paths]}.
+
+    subject.json is rewritten (atomically) right after each hand's stage I, so a later failure keeps it."""
     import time
+    import warnings
     from dataclasses import replace
     from pathlib import Path
 
     import numpy as np
 
     from capture.atomic import atomic_path
-    from capture.errors import LayoutError
+    from capture.errors import ArticapError, LayoutError
     from capture.io import read_markers
     from pipelines.subject import read_subject, write_subject
     from solvers.hand_fit import SIDES, fit_sequence, fit_shape, hand_observations, hand_rig
     from solvers.hand_layout import layout_markers
     from solvers.hand_models import load_hand_model
-    from solvers.marker_fit import FitConfig
+    from solvers.marker_fit import FitConfig, ShapeConfig
 
     subject = read_subject(subject_dir)
+    out = Path(out)
+    _check_out(out)
     spec = model if model is not None else subject.model
     sides = [s for s in SIDES if any(m["side"] == s for m in subject.markers.values())]
     models = {}
@@ -66,33 +91,47 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
         except LayoutError as e:
             raise LayoutError(f"{subject.path}: {e}") from None
     stream = read_markers(capture)
-    present = set(stream.labels) & set(subject.markers)
+    # a label recorded but never seen counts as absent
+    seen = {lab for lab, any_ in zip(stream.labels, np.isfinite(stream.positions).all(-1).any(0)) if any_}
+    present = seen & set(subject.markers)
     if not present:
         some = ", ".join(sorted(subject.markers)[:3])
         raise LayoutError(f"{capture}: none of the subject's {len(subject.markers)} hand markers ({some}, ...) "
-                          f"is in the capture (it has {', '.join(stream.labels[:3])}{', ...' if stream.n_markers > 3 else ''})")
+                          f"is seen in the capture (it has {', '.join(stream.labels[:3])}"
+                          f"{', ...' if stream.n_markers > 3 else ''})")
     fitted = {} if refit else subject.fitted()
     cfg = replace(FitConfig(), smooth_passes=int(smooth))
-    fits, stage1 = {}, {}
+    fits, stage1, absent, written = {}, {}, [], []
     for side in sides:
         own = [lab for lab, m in subject.markers.items() if m["side"] == side]
         if not set(own) & present:
-            continue  # this hand is not in the capture
+            absent.append(side)
+            continue
         prev = fitted.get(side) or {}
-        rig = hand_rig(models[side], subject.markers, side, shape=prev.get("shape"), offsets=prev.get("offsets"))
+        try:
+            rig = hand_rig(models[side], subject.markers, side, shape=prev.get("shape"), offsets=prev.get("offsets"))
+        except ArticapError as e:  # e.g. a stored shape of the wrong length for this model
+            raise type(e)(f"{subject.path}: {e}") from None
         obs = hand_observations(stream, rig)
         info = None
         if prev.get("shape") is None:
             t0 = time.perf_counter()
-            rig, info = fit_shape(rig, [obs], cfg)
+            try:
+                rig, info = fit_shape(rig, [obs], cfg)
+            except ArticapError as e:
+                raise type(e)(f"{capture}: {side} hand: {e}") from None
             info["seconds"] = time.perf_counter() - t0
             subject = subject.with_fit(side, rig.shape, rig.offsets_by_label())
+            if subject.path not in written:
+                written.append(subject.path)
+            write_subject(subject)  # now: stage II of this or the other hand failing must not lose it
+            wanted = ShapeConfig().n_frames
+            if len(info["frames"]) < wanted:
+                warnings.warn(f"{capture}: {side} hand: stage I had only {len(info['frames'])} usable frames "
+                              f"({wanted} wanted); the shape stored in {subject.path} is weak, fit it again on a "
+                              "longer capture with --refit")
         fits[side] = fit_sequence(rig, obs, cfg, side)
         stage1[side] = info
-    written = []
-    if any(v is not None for v in stage1.values()):
-        written.append(write_subject(subject))
-    out = Path(out)
     arrays = {}
     for side, fit in fits.items():
         arrays.update({f"{side}_rot": fit.rot, f"{side}_pose": fit.pose, f"{side}_trans": fit.trans,
@@ -105,4 +144,4 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     with atomic_path(mano) as tmp, open(tmp, "wb") as fh:
         np.save(fh, np.array({side: fit.to_arctic() for side, fit in fits.items()}, dtype=object), allow_pickle=True)
     written += [npz, mano]
-    return {"fits": fits, "stage1": stage1, "subject": subject, "written": written}
+    return {"fits": fits, "stage1": stage1, "absent": absent, "subject": subject, "written": written}
