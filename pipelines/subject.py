@@ -7,7 +7,8 @@ Shape of the file (the issue's, plus what stage I adds):
      "markers": {"<label>": {"side": "left"|"right", "vertex": <int>, "offset": <metres>}, ...}
         or "layout": "<MoSh++/SOMA or articap layout json>",                     # relative to the folder or absolute
      "shape": {"left": [10 floats], "right": [10 floats]},                        # after stage I
-     "marker_offsets": {"<label>": [dx, dy, dz], ...}}                            # after stage I, metres, rest frame
+     "marker_offsets": {"<label>": [dx, dy, dz], ...},                            # after stage I, metres, rest frame
+     "fit_model": {"left": "open", "right": "mano:MANO_RIGHT.pkl"}}              # after stage I: the model it fits
 
 Errors are LayoutError naming the file and, where it applies, the label.
 """
@@ -34,6 +35,8 @@ class Subject:
     markers : {label: {"side", "vertex", "offset"}} (resolved from "layout" when given that way)
     shape   : {side: (S,) float array}, empty before stage I
     offsets : {label: (3,) float array} fitted rest-frame offsets, metres, empty before stage I
+    fit_model : {side: model name (LBSModel.name)} the stage I fit belongs to; a side missing here
+              (files written before it was recorded) was fitted with the subject's own model
     raw     : the JSON object as read (kept so that writing preserves "layout" and unknown keys)
     """
 
@@ -43,6 +46,7 @@ class Subject:
     shape: dict = field(default_factory=dict)
     offsets: dict = field(default_factory=dict)
     raw: dict = field(default_factory=dict)
+    fit_model: dict = field(default_factory=dict)
 
     @property
     def folder(self) -> Path:
@@ -60,13 +64,18 @@ class Subject:
                 out[side] = {"shape": self.shape[side], "offsets": {lab: self.offsets[lab] for lab in labs if lab in self.offsets}}
         return out
 
-    def with_fit(self, side: str, shape: np.ndarray, offsets: dict) -> "Subject":
-        """A copy with one side's stage I result (shape (S,), {label: (3,)} offsets)."""
+    def with_fit(self, side: str, shape: np.ndarray, offsets: dict, model_name: str | None = None) -> "Subject":
+        """A copy with one side's stage I result (shape (S,), {label: (3,)} offsets) for model `model_name`."""
         sh = dict(self.shape)
         sh[side] = np.asarray(shape, float).copy()
         off = dict(self.offsets)
         off.update({lab: np.asarray(v, float).copy() for lab, v in offsets.items()})
-        return replace(self, shape=sh, offsets=off)
+        fm = dict(self.fit_model)
+        if model_name is not None:
+            fm[side] = str(model_name)
+        else:
+            fm.pop(side, None)
+        return replace(self, shape=sh, offsets=off, fit_model=fm)
 
 
 def subject_file(path: str | Path) -> Path:
@@ -147,7 +156,10 @@ def read_subject(path: str | Path) -> Subject:
         if arr is None or arr.shape != (3,) or not np.isfinite(arr).all():
             raise LayoutError(f"{src}: marker_offsets of marker {lab} must be 3 finite numbers (metres)")
         offsets[lab] = arr
-    return Subject(f, model, markers, shape, offsets, spec)
+    fit_model = spec.get("fit_model") or {}
+    if not isinstance(fit_model, dict) or not all(s in SIDES and isinstance(v, str) for s, v in fit_model.items()):
+        raise LayoutError(f"{src}: fit_model must map left/right to model names, got {fit_model!r}")
+    return Subject(f, model, markers, shape, offsets, spec, dict(fit_model))
 
 
 def _numbers(v):
@@ -166,6 +178,10 @@ def subject_json(subject: Subject) -> dict:
         out["markers"] = subject.markers
     if subject.shape:
         out["shape"] = {s: [float(x) for x in subject.shape[s]] for s in SIDES if s in subject.shape}
+    if subject.fit_model:
+        out["fit_model"] = {s: subject.fit_model[s] for s in SIDES if s in subject.fit_model}
+    else:
+        out.pop("fit_model", None)
     if subject.offsets:
         out["marker_offsets"] = {lab: [float(x) for x in subject.offsets[lab]] for lab in subject.markers
                                  if lab in subject.offsets}
@@ -175,7 +191,10 @@ def subject_json(subject: Subject) -> dict:
 def write_subject(subject: Subject, path: str | Path | None = None) -> Path:
     """Write subject.json atomically (to subject.path unless path is given); returns the path."""
     f = subject_file(path) if path is not None else subject.path
-    write_text(f, json.dumps(subject_json(subject), indent=1) + "\n")
+    try:
+        write_text(f, json.dumps(subject_json(subject), indent=1) + "\n")
+    except OSError as e:  # read-only folder, disk full: the old file is untouched (atomic write)
+        raise LayoutError(f"{f}: cannot write ({e.strerror or e})") from None
     return f
 
 

@@ -87,6 +87,7 @@ def test_mano_npy_is_arctic_compatible_and_reposes_the_joints(dataset, first_run
 def test_stage_one_is_stored_in_the_subject_and_reused(dataset, first_run, tmp_path, capsys):
     sub = read_subject(dataset["subject"])
     assert set(sub.shape) == {"left", "right"} and len(sub.offsets) == len(dataset["layout"])
+    assert sub.fit_model == {"left": "open", "right": "open"}
     raw = json.loads((dataset["subject"] / "subject.json").read_text())
     assert raw["model"] == "open" and len(raw["shape"]["right"]) == 10 and len(raw["marker_offsets"]["R_IDX3"]) == 3
     rc = main(["hands", str(dataset["subject"]), str(dataset["capture"]), "--out", str(tmp_path)])
@@ -141,15 +142,15 @@ def test_vertex_outside_the_model_names_the_file_and_label(dataset, tmp_path, ca
     assert "subject.json" in err
 
 
-def _short_capture(dataset, tmp_path, frames=24, drop=(), hide=()):
-    """The dataset's capture cut to `frames`, labels in `drop` removed, labels in `hide` never seen."""
+def _short_capture(dataset, tmp_path, frames=24, drop=(), hide=(), rows=slice(None)):
+    """The dataset's capture cut to `frames`, labels in `drop` removed, labels in `hide` unseen in `rows`."""
     from capture.io import read_markers
     from capture.stream import MarkerStream
     s = read_markers(dataset["capture"])
     keep = [i for i, lab in enumerate(s.labels) if lab not in drop]
     pos = s.positions[:frames, keep].copy()
     labels = tuple(s.labels[i] for i in keep)
-    pos[:, [labels.index(lab) for lab in hide]] = np.nan
+    pos[rows, [[labels.index(lab) for lab in hide]]] = np.nan
     path = tmp_path / "short.c3d"
     write_markers(MarkerStream(pos, labels=labels, rate=s.rate), path)
     return path
@@ -180,6 +181,28 @@ def test_a_hand_whose_markers_are_never_seen_is_skipped_and_the_other_fitted(dat
     assert "right hand: none of its markers is seen in the capture; not fitted" in capsys.readouterr().out
     d = np.load(tmp_path / "o" / "short.mano.npy", allow_pickle=True).item()
     assert set(d) == {"left"} and set(read_subject(sub).shape) == {"left"}
+
+
+def test_a_hand_vanishing_for_a_stretch_gives_invalid_nan_frames_and_says_which(dataset, first_run, tmp_path, capsys):
+    right = [lab for lab in dataset["layout"] if lab.startswith("R_")]
+    cap = _short_capture(dataset, tmp_path, hide=right, rows=slice(10, 18))
+    assert main(["hands", str(dataset["subject"]), str(cap), "--out", str(tmp_path / "o")]) == 0  # stage I stored
+    text = capsys.readouterr().out
+    assert "right hand: invalid frames (fewer than 6 markers seen; NaN in the outputs): 10-17" in text, text
+    z = np.load(tmp_path / "o" / "hands.npz")
+    assert np.flatnonzero(~z["right_valid"]).tolist() == list(range(10, 18)) and z["left_valid"].all()
+    for key in ("rot", "pose", "trans", "joints", "fitting_err"):
+        assert np.isnan(z[f"right_{key}"][10:18]).all() and np.isfinite(z[f"right_{key}"][:10]).all(), key
+
+
+def test_a_stored_fit_for_another_model_is_not_reused(dataset, tmp_path, capsys):
+    sub = _fresh_subject(dataset, tmp_path)
+    raw = json.loads((sub / "subject.json").read_text())
+    raw["shape"] = {"left": [0.0] * 10}
+    raw["fit_model"] = {"left": "mano:MANO_LEFT.pkl"}
+    (sub / "subject.json").write_text(json.dumps(raw))
+    _one_line_error(capsys, ["hands", str(sub), str(dataset["capture"]), "--out", str(tmp_path / "o")],
+                    "stored stage I fit is for model mano:MANO_LEFT.pkl, this run uses open; add --refit")
 
 
 def test_stage_one_on_a_hand_with_half_its_labels_recorded_still_fits(dataset, tmp_path, capsys):

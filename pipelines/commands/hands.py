@@ -31,11 +31,24 @@ def run(args) -> int:
         else:
             extra = "; stage I skipped: shape and marker offsets from subject.json (--refit to fit them again)"
         print(f"{side} hand: marker RMS {fit.marker_rms * 1e3:.2f} mm, valid frames {int(fit.valid.sum())}/{n}{extra}")
+        if not fit.valid.all():
+            print(f"{side} hand: invalid frames (fewer than {result['min_markers']} markers seen; NaN in the outputs): "
+                  f"{_runs(~fit.valid)}")
     for side in result["absent"]:
         print(f"{side} hand: none of its markers is seen in the capture; not fitted")
     for path in result["written"]:
         print(f"wrote {path}")
     return 0
+
+
+def _runs(mask, most: int = 8) -> str:
+    """'3, 40-79, 100-119' for the True runs of a (T,) bool mask (row numbers), the first `most` of them."""
+    import numpy as np
+
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    edges = np.flatnonzero(m[1:] != m[:-1])
+    runs = [f"{a}" if b - a == 1 else f"{a}-{b - 1}" for a, b in zip(edges[::2], edges[1::2])]
+    return ", ".join(runs[:most]) + (f", ... ({len(runs)} runs)" if len(runs) > most else "")
 
 
 def _check_out(out) -> None:
@@ -108,6 +121,8 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
             absent.append(side)
             continue
         prev = fitted.get(side) or {}
+        if prev.get("shape") is not None:
+            _check_fit_model(subject, side, models[side], model)
         try:
             rig = hand_rig(models[side], subject.markers, side, shape=prev.get("shape"), offsets=prev.get("offsets"))
         except ArticapError as e:  # e.g. a stored shape of the wrong length for this model
@@ -121,7 +136,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
             except ArticapError as e:
                 raise type(e)(f"{capture}: {side} hand: {e}") from None
             info["seconds"] = time.perf_counter() - t0
-            subject = subject.with_fit(side, rig.shape, rig.offsets_by_label())
+            subject = subject.with_fit(side, rig.shape, rig.offsets_by_label(), models[side].name)
             if subject.path not in written:
                 written.append(subject.path)
             write_subject(subject)  # now: stage II of this or the other hand failing must not lose it
@@ -138,10 +153,33 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
                        f"{side}_shape": fit.shape, f"{side}_joints": fit.joints, f"{side}_valid": fit.valid,
                        f"{side}_fitting_err": fit.fitting_err})
     npz = out / "hands.npz"
-    with atomic_path(npz) as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
     mano = out / f"{Path(capture).stem}.mano.npy"
-    with atomic_path(mano) as tmp, open(tmp, "wb") as fh:
-        np.save(fh, np.array({side: fit.to_arctic() for side, fit in fits.items()}, dtype=object), allow_pickle=True)
+    try:
+        with atomic_path(npz) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+        with atomic_path(mano) as tmp, open(tmp, "wb") as fh:
+            np.save(fh, np.array({side: fit.to_arctic() for side, fit in fits.items()}, dtype=object), allow_pickle=True)
+    except OSError as e:  # disk full, permissions: no half file is left (atomic), say which
+        raise ArticapError(f"{out}: cannot write the outputs ({e.strerror or e})") from None
     written += [npz, mano]
-    return {"fits": fits, "stage1": stage1, "absent": absent, "subject": subject, "written": written}
+    return {"fits": fits, "stage1": stage1, "absent": absent, "subject": subject, "written": written,
+            "min_markers": cfg.min_markers}
+
+
+def _check_fit_model(subject, side: str, model, override) -> None:
+    """A stored stage I fit is reused only with the model it was fitted for (a MANO shape on the open hand,
+    or the reverse, would be silently wrong)."""
+    from capture.errors import ArticapError, LayoutError
+    from solvers.hand_models import load_hand_model
+
+    stored = subject.fit_model.get(side)
+    if stored is None:  # written before fit_model was recorded: fitted with the subject's own model
+        if override is None:
+            return
+        try:
+            stored = load_hand_model(subject.model, side).name
+        except ArticapError:
+            stored = f"the subject's model ({subject.model!r})"
+    if stored != model.name:
+        raise LayoutError(f"{subject.path}: the {side} hand's stored stage I fit is for model {stored}, this run uses "
+                          f"{model.name}; add --refit to fit it (and store it) for {model.name}")
