@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from capture.synth_hands import arctic_hand_poses, grasp_release_motion, resample_hand_poses, simulate_hands  # noqa: E402
 from solvers import marker_fit as mf  # noqa: E402
-from solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig  # noqa: E402
+from solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig, mpjpe  # noqa: E402
 from solvers.hand_layout import default_hand_layout  # noqa: E402
 from solvers.hand_models import load_hand_model  # noqa: E402
 from solvers.lbs import forward  # noqa: E402
@@ -61,9 +61,7 @@ def scores(model, rig, R_or_pose, t, obs, truth_joints, *, is_pose=False):
     R = axis_angle_to_matrix((pose + model.pose_mean).reshape(T, -1, 3))
     x = mf.marker_positions(rig, R, t)
     rms = float(np.sqrt(np.nanmean(((x - obs) ** 2).sum(-1))))
-    j = forward(model, pose, rig.shape, t).joints
-    e = np.linalg.norm((j - j[:, :1]) - (truth_joints - truth_joints[:, :1]), axis=-1)
-    return rms, float(e.mean())
+    return rms, mpjpe(forward(model, pose, rig.shape, t).joints, truth_joints)[0]
 
 
 def baseline(rig, obs, cfg, x_init):

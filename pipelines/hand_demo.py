@@ -47,6 +47,7 @@ def demo_hands(dataset_dir: str | Path, out_dir: str | Path | None = None) -> No
     """Simulate the demo hands capture if needed, run `articap hands` on it into
     out_dir (default <dataset>/out/<subject>/<sequence>), and print marker RMS, MPJPE and shape error per hand."""
     from pipelines.commands.hands import run_hands
+    from solvers.hand_fit import mpjpe, rest_shape_error
     from solvers.hand_models import load_hand_model
 
     paths = make_demo_hands(dataset_dir)
@@ -54,17 +55,11 @@ def demo_hands(dataset_dir: str | Path, out_dir: str | Path | None = None) -> No
     result = run_hands(paths["subject"], paths["capture"], out)
     truth = np.load(paths["truth"])
     for side, fit in result["fits"].items():
-        jt = truth[f"{side}_joints"]
-        e = np.linalg.norm((fit.joints - fit.joints[:, :1]) - (jt - jt[:, :1]), axis=-1)[fit.valid]
-        m = load_hand_model("open", side, flat_hand_mean=False)
-
-        def rest(b):
-            v = m.v_template + m.shapedirs @ b
-            return v - (m.J_regressor @ v)[0]
-
-        shape_err = np.linalg.norm(rest(fit.shape) - rest(truth[f"{side}_shape"]), axis=1).mean()
+        err, _ = mpjpe(fit.joints, truth[f"{side}_joints"], fit.valid)
+        shape_err = rest_shape_error(load_hand_model("open", side, flat_hand_mean=False), fit.shape,
+                                     truth[f"{side}_shape"])
         info = result["stage1"].get(side)
         s1 = f", stage I {info['seconds']:.1f} s" if info else " (subject shape reused)"
-        print(f"hands {side}: marker RMS {fit.marker_rms * 1e3:.2f} mm, MPJPE {e.mean() * 1e3:.2f} mm, "
+        print(f"hands {side}: marker RMS {fit.marker_rms * 1e3:.2f} mm, MPJPE {err * 1e3:.2f} mm, "
               f"shape (rest vertices) {shape_err * 1e3:.2f} mm, valid {int(fit.valid.sum())}/{len(fit.valid)}{s1}")
     print(f"hands: wrote {', '.join(str(p) for p in result['written'])}")

@@ -31,20 +31,11 @@ import numpy as np
 
 from capture.errors import ModelError
 
-from .lbs import LBSModel
-from .rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from .lbs import LBSModel, vertex_normals
+from .rotations import _skew, axis_angle_to_matrix, matrix_to_axis_angle
 
 
 # --------------------------------------------------------------------------- small SO(3) helpers
-def _skew(v: np.ndarray) -> np.ndarray:
-    """(..., 3) -> (..., 3, 3) with skew(a) @ b == cross(a, b)."""
-    out = np.zeros(v.shape + (3,))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
-
-
 def log_so3(R: np.ndarray) -> np.ndarray:
     """(..., 3, 3) rotation matrices -> (..., 3) axis-angle, angle in [0, pi]; near pi via scipy."""
     tr = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
@@ -115,24 +106,12 @@ class MarkerRig:
         return {lab: self.offsets[i].copy() for i, lab in enumerate(self.labels)}
 
 
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals. vertices (V, 3), faces (F, 3) int -> (V, 3)."""
-    v = np.asarray(vertices, float)
-    f = np.asarray(faces, int).reshape(-1, 3)
-    n = np.zeros_like(v)
-    if len(f):
-        fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-        for k in range(3):
-            np.add.at(n, f[:, k], fn)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-
-
 def rest_normals(model: LBSModel, vertex: np.ndarray) -> np.ndarray:
     """(M, 3) unit rest-pose normals at `vertex`; models without faces use the direction away from
     the vertex's skinning-weighted joint (a cylinder-like limb normal)."""
     vertex = np.asarray(vertex, int)
-    n = vertex_normals(model.v_template, model.faces)[vertex]
+    faces = np.asarray(model.faces).reshape(-1, 3)
+    n = vertex_normals(model.v_template, faces)[vertex] if len(faces) else np.zeros((len(vertex), 3))
     joints = model.J_regressor @ model.v_template
     bad = np.linalg.norm(n, axis=1) < 0.5
     if bad.any():

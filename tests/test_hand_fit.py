@@ -8,7 +8,7 @@ import pytest
 
 from capture.synth_hands import arctic_hand_poses, grasp_release_motion, resample_hand_poses, simulate_hands
 from solvers import marker_fit as mf
-from solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig
+from solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig, mpjpe, rest_shape_error
 from solvers.hand_layout import default_hand_layout
 from solvers.hand_models import load_hand_model
 from solvers.lbs import LBSModel, forward
@@ -29,18 +29,27 @@ def hands():
     return models, layout
 
 
-def rest_vertex_error(model, beta_fit, beta_true):
-    """Mean distance (m) between the rest-pose hands of two shapes, each relative to its wrist joint."""
-    def rel(b):
-        v = model.v_template + model.shapedirs @ b
-        return v - (model.J_regressor @ v)[0]
-    return float(np.linalg.norm(rel(beta_fit) - rel(beta_true), axis=1).mean())
+def test_mpjpe_is_root_relative_over_every_joint_and_the_valid_frames(rng):
+    truth = rng.normal(scale=0.05, size=(4, 21, 3))
+    moved = truth + [0.1, -0.2, 0.3]  # a translated hand has no root-relative error
+    assert mpjpe(moved, truth)[0] < 1e-12
+    moved[:, 20] += [0.0, 0.0, 0.003]  # a fingertip 3 mm off counts as 1 of 21 joints
+    moved[2] += 1.0  # frame 2 is invalid: a translation there would not count anyway; make it a real error
+    moved[2, 5] += 0.1
+    err, per = mpjpe(moved, truth, np.array([True, True, False, True]))
+    assert abs(err - 0.003 / 21) < 1e-12 and per.shape == (4, 21) and per[2, 5] > 0.09
+    assert np.isnan(mpjpe(moved, truth, np.zeros(4, bool))[0])
 
 
-def mpjpe(joints, truth, valid):
-    """Mean root-relative joint error (m) over valid frames and the 21 joints."""
-    e = np.linalg.norm((joints - joints[:, :1]) - (truth - truth[:, :1]), axis=-1)
-    return float(e[valid].mean()), e
+def test_rest_shape_error_is_the_mean_vertex_distance_of_the_rest_hands(hands):
+    m = hands[0]["right"]
+    b = np.zeros(10)
+    b2 = b.copy()
+    b2[0] = 1.0
+    v1, v2 = m.v_template, m.v_template + m.shapedirs[:, :, 0]
+    naive = np.mean([np.linalg.norm((v2[i] - (m.J_regressor @ v2)[0]) - (v1[i] - (m.J_regressor @ v1)[0]))
+                     for i in range(m.n_vertices)])
+    assert abs(rest_shape_error(m, b2, b) - naive) < 1e-12 and rest_shape_error(m, b, b) == 0.0
 
 
 def fit_and_score(models, layout, stream, truth, shapes, side, cfg=mf.FitConfig()):
@@ -49,7 +58,7 @@ def fit_and_score(models, layout, stream, truth, shapes, side, cfg=mf.FitConfig(
     rig, info = fit_shape(rig, [obs], cfg)
     fit = fit_sequence(rig, obs, cfg, side)
     err, per = mpjpe(fit.joints, truth[side]["joints"], fit.valid)
-    return {"rms": fit.marker_rms, "mpjpe": err, "shape": rest_vertex_error(models[side], rig.shape, shapes[side]),
+    return {"rms": fit.marker_rms, "mpjpe": err, "shape": rest_shape_error(models[side], rig.shape, shapes[side]),
             "fit": fit, "per": per, "info": info}
 
 
@@ -263,7 +272,7 @@ def test_body_fits_on_a_synthetic_kinematic_tree(rng):
     assert res.valid.all()
     assert np.sqrt(np.nanmean((res.residual ** 2).sum(-1))) <= 1.0 * MM
     assert e.mean() <= 5.0 * MM  # metres: joints of a 1.7 m body from 45 markers
-    assert rest_vertex_error(m, rig.shape, beta) <= 5.0 * MM
+    assert rest_shape_error(m, rig.shape, beta) <= 5.0 * MM
 
 
 def test_select_frames_takes_well_seen_frames_spread_over_the_capture():

@@ -10,6 +10,7 @@ from capture.io import write_markers
 from capture.synth_hands import arctic_hand_poses, grasp_release_motion, simulate_hands
 from pipelines.cli import main
 from pipelines.commands.hands import run_hands
+from solvers.hand_fit import mpjpe
 from pipelines.subject import new_subject, read_subject, write_subject
 from solvers.hand_layout import default_hand_layout
 from solvers.hand_models import load_hand_model
@@ -61,9 +62,7 @@ def test_hands_command_writes_npz_and_mano_npy_and_reports_rms(dataset, first_ru
         assert z[f"{s}_trans"].shape == (240, 3) and z[f"{s}_shape"].shape == (10,)
         assert z[f"{s}_joints"].shape == (240, 21, 3) and z[f"{s}_valid"].dtype == bool
         assert np.nanmean(z[f"{s}_fitting_err"]) < 1.0 * MM
-        j, jt = z[f"{s}_joints"], dataset["truth"][s]["joints"]
-        e = np.linalg.norm((j - j[:, :1]) - (jt - jt[:, :1]), axis=-1)
-        assert e.mean() <= 3.0 * MM, s
+        assert mpjpe(z[f"{s}_joints"], dataset["truth"][s]["joints"])[0] <= 3.0 * MM, s
 
 
 def test_mano_npy_is_arctic_compatible_and_reposes_the_joints(dataset, first_run):
