@@ -38,6 +38,8 @@ class Subject:
     fit_model : {side: model name (LBSModel.name)} the stage I fit belongs to; a side missing here
               (files written before it was recorded) was fitted with the subject's own model
     raw     : the JSON object as read (kept so that writing preserves "layout" and unknown keys)
+    layout_model : the surface model a MoSh++ / SOMA "layout" file's vertex ids index ("mano", "smplx"),
+              None for articap's own layouts
     """
 
     path: Path
@@ -47,6 +49,7 @@ class Subject:
     offsets: dict = field(default_factory=dict)
     raw: dict = field(default_factory=dict)
     fit_model: dict = field(default_factory=dict)
+    layout_model: str | None = None
 
     @property
     def folder(self) -> Path:
@@ -122,10 +125,13 @@ def read_subject(path: str | Path) -> Subject:
 
     if "markers" in spec and "layout" in spec:
         raise LayoutError(f"{src}: give either 'markers' or 'layout', not both")
+    layout_model = None
     if "markers" in spec:
         lay = layout_from_dict({"model": model, "markers": spec["markers"]}, source=src)
     elif "layout" in spec:
         lay = load_layout(_resolve(folder, spec["layout"]))
+        if lay.meta.get("format") == "moshpp":
+            layout_model = str(lay.meta.get("surface_model") or "smplx")
     else:
         raise LayoutError(f"{src}: no 'markers' and no 'layout'")
     markers = {}
@@ -159,7 +165,7 @@ def read_subject(path: str | Path) -> Subject:
     fit_model = spec.get("fit_model") or {}
     if not isinstance(fit_model, dict) or not all(s in SIDES and isinstance(v, str) for s, v in fit_model.items()):
         raise LayoutError(f"{src}: fit_model must map left/right to model names, got {fit_model!r}")
-    return Subject(f, model, markers, shape, offsets, spec, dict(fit_model))
+    return Subject(f, model, markers, shape, offsets, spec, dict(fit_model), layout_model)
 
 
 def _numbers(v):

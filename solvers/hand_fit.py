@@ -158,11 +158,12 @@ def fit_hands(models: dict, markers: dict, stream: MarkerStream, *, fitted: dict
     models  : {side: LBSModel}; markers : layout {label: {"side", "vertex", "offset"}}
     fitted  : {side: {"shape": (S,), "offsets": {label: (3,)}}} from an earlier stage I, or None
     returns ({side: HandFit}, {side: fitted MarkerRig}, {side: stage I info or None})
-    A side whose labels are all absent from the capture is skipped; LayoutError when no side is present.
+    A side none of whose labels is ever seen in the capture is skipped; LayoutError when no side is seen.
     """
     fitted = fitted or {}
     fits, rigs, infos = {}, {}, {}
-    labels = set(stream.labels)
+    seen = np.isfinite(stream.positions).all(-1).any(0)
+    labels = {lab for lab, ok in zip(stream.labels, seen) if ok}  # recorded but never seen counts as absent
     for side in SIDES:
         own = [lab for lab, m in markers.items() if m.get("side") == side]
         if not own or side not in models:

@@ -299,6 +299,17 @@ def test_fit_hands_fits_the_sides_present_and_skips_an_absent_hand(hands):
                                                                           "offsets": rigs["right"].offsets_by_label()}})
     assert infos2["right"] is None  # stage I skipped when the subject has a fit
     np.testing.assert_allclose(again["right"].joints, fits["right"].joints, atol=1e-9)
+    # the left hand's labels recorded but never seen: skipped too; nothing seen at all: an error naming the capture
+    from capture.errors import LayoutError
+    from capture.stream import MarkerStream
+    left = [lab for lab in layout if layout[lab]["side"] == "left"]
+    pos = np.concatenate([stream.positions[:20], np.full((20, len(left), 3), np.nan)], axis=1)
+    blind = MarkerStream(pos, labels=stream.labels + tuple(left), rate=RATE)
+    stored = {"right": {"shape": rigs["right"].shape, "offsets": rigs["right"].offsets_by_label()}}
+    assert set(fit_hands(models, layout, blind, fitted=stored)[0]) == {"right"}
+    dark = MarkerStream(np.full_like(pos, np.nan), labels=blind.labels, rate=RATE, meta={"source": "dark.c3d"})
+    with pytest.raises(LayoutError, match="dark.c3d: none of the subject's hand markers"):
+        fit_hands(models, layout, dark, fitted=stored)
 
 
 def test_batched_lm_reaches_the_minimum_scipy_finds_for_the_same_cost(hands):

@@ -275,6 +275,18 @@ def test_subject_reads_a_moshpp_layout_file(tmp_path):
                          "RTHM3": {"side": "right", "vertex": 745, "offset": 0.004}}
 
 
+def test_a_moshpp_layout_of_mano_vertex_ids_is_refused_on_the_open_hand(tmp_path, capsys):
+    """MANO's vertex 320 is the index tip; the open hand's vertex 320 is elsewhere: never fit silently."""
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / "hand_layout.json").write_text(json.dumps(
+        {"surface_model_type": "mano", "markersets": [
+            {"type": "finger_right", "distance_from_skin": 0.004, "indices": {"RIDX3": 320, "RTHM3": 745}}]}))
+    (tmp_path / "s" / "subject.json").write_text(json.dumps({"model": "open", "layout": "hand_layout.json"}))
+    assert read_subject(tmp_path / "s").layout_model == "mano"
+    _one_line_error(capsys, ["hands", str(tmp_path / "s"), str(tmp_path / "none.c3d"), "--out", str(tmp_path / "o")],
+                    "holds mano vertex ids, which are not the open hand's")
+
+
 @pytest.mark.parametrize("spec, match", [
     ({"model": "open", "markers": {"R_A": {"side": "up", "vertex": 3, "offset": 0.002}}}, "marker R_A needs 'side'"),
     ({"model": "open", "markers": {"R_A": {"side": "right", "vertex": "x", "offset": 0.002}}}, "R_A"),

@@ -98,6 +98,11 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     for side in sides:
         # ARCTIC's convention: poses relative to the mean hand (MANO's hands_mean, the open hand's relaxed pose)
         models[side] = load_hand_model(spec, side, flat_hand_mean=False)
+        if subject.layout_model is not None and models[side].name == "open":
+            # a MoSh++ / SOMA layout's ids index MANO's (or SMPL-X's) mesh: on the open hand they are other places
+            raise LayoutError(f"{subject.path}: its layout {subject.raw.get('layout')!r} holds {subject.layout_model} "
+                              "vertex ids, which are not the open hand's: give a MANO model (subject.json \"model\" "
+                              "or --model PATH) or inline \"markers\" on the open hand")
         own = {lab: m for lab, m in subject.markers.items() if m["side"] == side}
         try:
             layout_markers(models[side], own)
