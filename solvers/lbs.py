@@ -69,6 +69,14 @@ class LBSModel:
         parents = np.asarray(self.parents)
         if parents[0] != -1 or np.any(parents[1:] >= np.arange(1, J)) or np.any(parents[1:] < 0):
             raise ModelError(f"model {self.name}: parents must start with -1 and list each parent before its child")
+        for key in ("v_template", "shapedirs", "posedirs", "J_regressor", "weights", "pose_mean"):
+            if not np.isfinite(getattr(self, key)).all():  # a damaged file: NaN would spread into every fit
+                raise ModelError(f"model {self.name}: {key} holds NaN or infinite values")
+        for key in ("faces", "tip_vertices"):
+            ids = np.asarray(getattr(self, key))
+            if ids.size and (ids.min() < 0 or ids.max() >= V):
+                raise ModelError(f"model {self.name}: {key} refers to vertex {int(ids.max() if ids.max() >= V else ids.min())}, "
+                                 f"the model has {V} vertices")
 
     @property
     def n_joints(self) -> int:

@@ -213,6 +213,15 @@ def test_missing_or_unreadable_model_files_say_where_to_get_mano(tmp_path, rng, 
         load_smplx(tmp_path / "SMPLX_MALE.npz")
 
 
+def test_a_model_file_with_nan_or_faces_outside_its_vertices_is_a_model_error(tmp_path, rng):
+    for key, bad, match in (("v_template", np.nan, "v_template holds NaN"), ("f", 99999, "faces refers to vertex 99999")):
+        arrays = fake_mano_arrays(rng)
+        arrays[key] = np.full_like(arrays[key], bad)
+        np.savez(tmp_path / f"{key}.npz", **{k: v for k, v in arrays.items() if not isinstance(v, str)})
+        with pytest.raises(ModelError, match=match):
+            load_mano(tmp_path / f"{key}.npz")
+
+
 def test_a_file_of_the_other_hand_is_refused(tmp_path, rng, old_modules):
     path = write_chumpy_pickle(tmp_path / "MANO_RIGHT.pkl", fake_mano_arrays(rng), old_modules)
     with pytest.raises(ModelError, match="holds a right hand, but it was given as the left hand"):
