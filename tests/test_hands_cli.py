@@ -194,6 +194,16 @@ def test_a_hand_vanishing_for_a_stretch_gives_invalid_nan_frames_and_says_which(
         assert np.isnan(z[f"right_{key}"][10:18]).all() and np.isfinite(z[f"right_{key}"][:10]).all(), key
 
 
+def test_vicon_subject_prefixed_labels_are_matched_to_the_layout(dataset, first_run, tmp_path, capsys):
+    from capture.io import read_markers
+    cap = _short_capture(dataset, tmp_path, frames=12)
+    s = read_markers(cap)
+    write_markers(s.replace(labels=tuple(f"s01:{lab}" for lab in s.labels)), tmp_path / "prefixed.c3d")
+    assert main(["hands", str(dataset["subject"]), str(tmp_path / "prefixed.c3d"), "--out", str(tmp_path / "o")]) == 0
+    z = np.load(tmp_path / "o" / "hands.npz")
+    assert z["right_valid"].all() and z["left_valid"].all() and np.nanmax(z["right_fitting_err"]) < 1.0 * MM
+
+
 def test_a_stored_fit_for_another_model_is_not_reused(dataset, tmp_path, capsys):
     sub = _fresh_subject(dataset, tmp_path)
     raw = json.loads((sub / "subject.json").read_text())

@@ -17,7 +17,19 @@ def add_arguments(parser) -> None:
     parser.add_argument("--model", default=None, metavar="open|PATH",
                         help="hand model: 'open' or a MANO file/folder (default: the subject's)")
     parser.add_argument("--refit", action="store_true", help="run stage I again even if the subject has a shape")
-    parser.add_argument("--smooth", type=int, default=0, metavar="N", help="temporal smoothing sweeps (default 0)")
+    parser.add_argument("--smooth", type=_sweeps, default=0, metavar="N", help="temporal smoothing sweeps (default 0)")
+
+
+def _sweeps(text: str) -> int:
+    import argparse
+
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if not 0 <= n <= 100:
+        raise argparse.ArgumentTypeError(f"expected a whole number 0..100, got {text!r}")
+    return n
 
 
 def run(args) -> int:
@@ -108,7 +120,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
             layout_markers(models[side], own)
         except LayoutError as e:
             raise LayoutError(f"{subject.path}: {e}") from None
-    stream = read_markers(capture)
+    stream = _layout_labels(read_markers(capture), subject.markers)
     # a label recorded but never seen counts as absent
     seen = {lab for lab, any_ in zip(stream.labels, np.isfinite(stream.positions).all(-1).any(0)) if any_}
     present = seen & set(subject.markers)
@@ -169,6 +181,15 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     written += [npz, mano]
     return {"fits": fits, "stage1": stage1, "absent": absent, "subject": subject, "written": written,
             "min_markers": cfg.min_markers}
+
+
+def _layout_labels(stream, markers: dict):
+    """The stream with Vicon-style "<subject>:<label>" labels renamed to the layout's labels where the part
+    after the last ':' is a layout label (and unique), so prefixed captures fit as they are."""
+    from capture.layout import _match_labels
+
+    back = {cap: lab for lab, cap in _match_labels(list(markers), stream.labels).items() if cap != lab}
+    return stream.replace(labels=tuple(back.get(s, s) for s in stream.labels)) if back else stream
 
 
 def _check_fit_model(subject, side: str, model, override) -> None:
