@@ -204,6 +204,32 @@ def test_vicon_subject_prefixed_labels_are_matched_to_the_layout(dataset, first_
     assert z["right_valid"].all() and z["left_valid"].all() and np.nanmax(z["right_fitting_err"]) < 1.0 * MM
 
 
+def test_a_poor_fit_from_a_wrong_stored_shape_is_warned_about(dataset, tmp_path, capsys):
+    sub = _fresh_subject(dataset, tmp_path)
+    raw = json.loads((sub / "subject.json").read_text())
+    raw["shape"] = {"left": [4.0] * 10, "right": [-4.0] * 10}  # another person's hands
+    (sub / "subject.json").write_text(json.dumps(raw))
+    assert main(["hands", str(sub), str(_short_capture(dataset, tmp_path, frames=12)), "--out", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    assert err.count("is far above marker noise; the stored stage I fit may be another person's (--refit)") == 2
+
+
+def test_stage_two_failing_after_stage_one_keeps_the_subject_fit_and_writes_no_outputs(dataset, tmp_path, monkeypatch):
+    import solvers.hand_fit
+    sub = _fresh_subject(dataset, tmp_path)
+
+    def broken(*a, **k):
+        raise RuntimeError("stage II died")
+
+    monkeypatch.setattr(solvers.hand_fit, "fit_sequence", broken)
+    right = [lab for lab in dataset["layout"] if lab.startswith("R_")]
+    with pytest.raises(RuntimeError, match="stage II died"):
+        run_hands(sub, _short_capture(dataset, tmp_path, frames=12, drop=right), tmp_path / "o")
+    r = read_subject(sub)  # still valid JSON, layout intact, stage I stored
+    assert set(r.shape) == {"left"} and len(r.markers) == len(dataset["layout"]) and r.fit_model == {"left": "open"}
+    assert not (tmp_path / "o").exists()
+
+
 def test_a_stored_fit_for_another_model_is_not_reused(dataset, tmp_path, capsys):
     sub = _fresh_subject(dataset, tmp_path)
     raw = json.loads((sub / "subject.json").read_text())

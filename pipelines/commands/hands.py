@@ -7,6 +7,8 @@ dict; fitting_err in millimetres there, as in ARCTIC's files), both atomically, 
 """
 from __future__ import annotations
 
+POOR_FIT_RMS = 0.003  # metres: a good fit's marker RMS is near the capture's noise (~0.3-1 mm)
+
 HELP = "fit hand models to a capture's hand markers (stage I once per subject, then every frame)"
 
 
@@ -164,6 +166,11 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
                               "longer capture with --refit")
         fits[side] = fit_sequence(rig, obs, cfg, side)
         stage1[side] = info
+        if fits[side].marker_rms > POOR_FIT_RMS:
+            why = ("the stored stage I fit may be another person's (--refit)" if info is None else
+                   "check the layout's vertex ids and offsets")
+            warnings.warn(f"{capture}: {side} hand: marker RMS {fits[side].marker_rms * 1e3:.1f} mm is far above "
+                          f"marker noise; {why}, and that the capture's labels are this subject's")
     arrays = {}
     for side, fit in fits.items():
         arrays.update({f"{side}_rot": fit.rot, f"{side}_pose": fit.pose, f"{side}_trans": fit.trans,
