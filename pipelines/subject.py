@@ -8,7 +8,8 @@ Shape of the file (the issue's, plus what stage I adds):
         or "layout": "<MoSh++/SOMA or articap layout json>",                     # relative to the folder or absolute
      "shape": {"left": [10 floats], "right": [10 floats]},                        # after stage I
      "marker_offsets": {"<label>": [dx, dy, dz], ...},                            # after stage I, metres, rest frame
-     "fit_model": {"left": "open", "right": "mano:MANO_RIGHT.pkl"}}              # after stage I: the model it fits
+     "fit_model": {"left": "open", "right": "mano:MANO_RIGHT.pkl"},              # after stage I: the model it fits
+     "fit_layout": {"left": "<digest>", ...}}                                     # after stage I: the layout it fits
 
 Errors are LayoutError naming the file and, where it applies, the label.
 """
@@ -38,6 +39,7 @@ class Subject:
     fit_model : {side: model name (LBSModel.name)} the stage I fit belongs to; a side missing here
               (files written before it was recorded) was fitted with the subject's own model
     raw     : the JSON object as read (kept so that writing preserves "layout" and unknown keys)
+    fit_layout : {side: layout_digest(side)} at stage I; a side missing here is not checked
     layout_model : the surface model a MoSh++ / SOMA "layout" file's vertex ids index ("mano", "smplx"),
               None for articap's own layouts
     """
@@ -50,6 +52,7 @@ class Subject:
     raw: dict = field(default_factory=dict)
     fit_model: dict = field(default_factory=dict)
     layout_model: str | None = None
+    fit_layout: dict = field(default_factory=dict)
 
     @property
     def folder(self) -> Path:
@@ -78,7 +81,17 @@ class Subject:
             fm[side] = str(model_name)
         else:
             fm.pop(side, None)
-        return replace(self, shape=sh, offsets=off, fit_model=fm)
+        fl = dict(self.fit_layout)
+        fl[side] = self.layout_digest(side)
+        return replace(self, shape=sh, offsets=off, fit_model=fm, fit_layout=fl)
+
+    def layout_digest(self, side: str) -> str:
+        """A short hash of one hand's markers (label, vertex, offset): a stage I fit is stale when it changes."""
+        import hashlib
+
+        rows = sorted((lab, int(m["vertex"]), round(float(m["offset"]), 9)) for lab, m in self.markers.items()
+                      if m["side"] == side)
+        return hashlib.sha1(json.dumps(rows).encode()).hexdigest()[:16]
 
 
 def subject_file(path: str | Path) -> Path:
@@ -165,7 +178,10 @@ def read_subject(path: str | Path) -> Subject:
     fit_model = spec.get("fit_model") or {}
     if not isinstance(fit_model, dict) or not all(s in SIDES and isinstance(v, str) for s, v in fit_model.items()):
         raise LayoutError(f"{src}: fit_model must map left/right to model names, got {fit_model!r}")
-    return Subject(f, model, markers, shape, offsets, spec, dict(fit_model), layout_model)
+    fit_layout = spec.get("fit_layout") or {}
+    if not isinstance(fit_layout, dict) or not all(s in SIDES and isinstance(v, str) for s, v in fit_layout.items()):
+        raise LayoutError(f"{src}: fit_layout must map left/right to layout digests, got {fit_layout!r}")
+    return Subject(f, model, markers, shape, offsets, spec, dict(fit_model), layout_model, dict(fit_layout))
 
 
 def _numbers(v):
@@ -184,10 +200,11 @@ def subject_json(subject: Subject) -> dict:
         out["markers"] = subject.markers
     if subject.shape:
         out["shape"] = {s: [float(x) for x in subject.shape[s]] for s in SIDES if s in subject.shape}
-    if subject.fit_model:
-        out["fit_model"] = {s: subject.fit_model[s] for s in SIDES if s in subject.fit_model}
-    else:
-        out.pop("fit_model", None)
+    for key, value in (("fit_model", subject.fit_model), ("fit_layout", subject.fit_layout)):
+        if value:
+            out[key] = {s: value[s] for s in SIDES if s in value}
+        else:
+            out.pop(key, None)
     if subject.offsets:
         out["marker_offsets"] = {lab: [float(x) for x in subject.offsets[lab]] for lab in subject.markers
                                  if lab in subject.offsets}

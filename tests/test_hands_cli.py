@@ -230,6 +230,18 @@ def test_stage_two_failing_after_stage_one_keeps_the_subject_fit_and_writes_no_o
     assert not (tmp_path / "o").exists()
 
 
+def test_a_stored_fit_is_not_reused_after_the_layout_changed(dataset, first_run, tmp_path, capsys):
+    import shutil
+    sub = tmp_path / "moved"
+    shutil.copytree(dataset["subject"], sub)
+    raw = json.loads((sub / "subject.json").read_text())
+    assert set(raw["fit_layout"]) == {"left", "right"}
+    raw["markers"]["L_IDX1"]["vertex"] += 1  # a marker moved after stage I
+    (sub / "subject.json").write_text(json.dumps(raw))
+    _one_line_error(capsys, ["hands", str(sub), str(dataset["capture"]), "--out", str(tmp_path / "o")],
+                    "the left hand's markers (vertex ids, offsets or labels) changed since its stored stage I fit")
+
+
 def test_a_stored_fit_for_another_model_is_not_reused(dataset, tmp_path, capsys):
     sub = _fresh_subject(dataset, tmp_path)
     raw = json.loads((sub / "subject.json").read_text())

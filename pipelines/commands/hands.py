@@ -200,11 +200,15 @@ def _layout_labels(stream, markers: dict):
 
 
 def _check_fit_model(subject, side: str, model, override) -> None:
-    """A stored stage I fit is reused only with the model it was fitted for (a MANO shape on the open hand,
-    or the reverse, would be silently wrong)."""
+    """A stored stage I fit is reused only with the model and the layout it was fitted for (a MANO shape on
+    the open hand, or an offset fitted for another vertex, would be silently wrong)."""
     from capture.errors import ArticapError, LayoutError
     from solvers.hand_models import load_hand_model
 
+    digest = subject.fit_layout.get(side)
+    if digest is not None and digest != subject.layout_digest(side):
+        raise LayoutError(f"{subject.path}: the {side} hand's markers (vertex ids, offsets or labels) changed since its "
+                          "stored stage I fit; add --refit to fit it again for this layout")
     stored = subject.fit_model.get(side)
     if stored is None:  # written before fit_model was recorded: fitted with the subject's own model
         if override is None:
