@@ -5,8 +5,9 @@ The MANO .pkl as distributed is a Python 2 pickle (read with encoding latin1) of
 `shapedirs` (and sometimes other arrays) are chumpy `Ch` objects and whose `J_regressor` is a scipy
 sparse matrix. chumpy is not needed: a restricted unpickler maps every chumpy class to a stand-in that
 keeps the pickled state (a `Ch` stores its value as `x`) and maps scipy's sparse matrices to a stand-in
-that keeps `data`, `indices`, `indptr` and the shape; both become plain ndarrays. Only numpy, these
-stand-ins and a few builtins may be referenced: a model file cannot run code.
+that keeps `data`, `indices`, `indptr` and the shape; both become plain ndarrays. Only numpy's array
+names, these stand-ins and a few builtins may be referenced, through capture._safe_pickle's pure-Python
+unpickler that rebuilds arrays itself: a model file cannot run code, and a damaged one is a ModelError.
 
 Two known pitfalls are handled:
 
@@ -24,6 +25,7 @@ Two known pitfalls are handled:
 """
 from __future__ import annotations
 
+import builtins
 import io
 import pickle
 import zipfile
@@ -31,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from capture import _safe_pickle
 from capture.errors import ModelError
 
 from .lbs import LBSModel
@@ -72,6 +75,7 @@ class _ChumpyStandIn:
         return obj
 
     def __setstate__(self, state):
+        state = _safe_pickle._materialise(state)
         self.state = state if isinstance(state, dict) else {"x": state}
 
     def to_array(self, key: str) -> np.ndarray:
@@ -96,7 +100,7 @@ class _SparseStandIn:
         return obj
 
     def __setstate__(self, state):
-        self.state = dict(state)
+        self.state = _safe_pickle._materialise(dict(state))
 
     def to_array(self, key: str) -> np.ndarray:
         s = self.state
@@ -124,7 +128,34 @@ _BUILTINS = {"set", "frozenset", "object", "list", "dict", "tuple", "slice", "co
              "bytearray", "bytes", "str", "bool", "range"}
 
 
-class _ModelUnpickler(pickle.Unpickler):
+class _Py2Array(_safe_pickle._Array):
+    """numpy array stand-in that also takes Python 2's array bytes, which arrive as latin1 str."""
+
+    def __setstate__(self, state):
+        if isinstance(state, tuple) and len(state) == 5 and isinstance(state[4], str):
+            state = state[:4] + (state[4].encode("latin1"),)
+        super().__setstate__(state)
+
+
+def _py2_scalar(dtype, data=None):
+    return _safe_pickle._scalar(dtype, data.encode("latin1") if isinstance(data, str) else data)
+
+
+def _reconstructor(cls, base, state=None):
+    """copy_reg._reconstructor, for the stand-ins only (it would call any class's __new__)."""
+    if not (isinstance(cls, type) and issubclass(cls, (_ChumpyStandIn, _SparseStandIn))):
+        raise pickle.UnpicklingError(f"refusing to rebuild {cls!r} from a model file")
+    return cls.__new__(cls)
+
+
+_NUMPY = {"_reconstruct": _Py2Array, "ndarray": _Py2Array, "scalar": _py2_scalar}
+
+
+class _ModelUnpickler(_safe_pickle._Unpickler):
+    """capture._safe_pickle's pure-Python, allow-list unpickler (arrays rebuilt with frombuffer after their
+    shape, dtype and byte count agree; a damaged file cannot reach numpy's C __setstate__ or run code),
+    plus the chumpy / scipy.sparse stand-ins and the builtins of Python 2 era pickles."""
+
     def find_class(self, module, name):
         root = module.split(".")[0]
         if root == "chumpy":
@@ -134,23 +165,20 @@ class _ModelUnpickler(pickle.Unpickler):
                 if name == f"{kind}_matrix" or name == f"{kind}_array":
                     return _sparse_class(kind)
             raise pickle.UnpicklingError(f"unsupported scipy object {module}.{name}")
-        if root == "numpy":
-            module = module.replace("numpy.core", "numpy._core", 1) if module.startswith("numpy.core") else module
-            if name in ("_reconstruct", "scalar", "dtype", "ndarray", "_frombuffer", "frombuffer") \
-                    or module == "numpy" and name in ("dtype", "ndarray", "float64", "float32", "int64", "int32", "uint32"):
-                return super().find_class(module, name)
+        if root == "numpy" and name in _NUMPY:
+            return _NUMPY[name]
         if module in ("copy_reg", "copyreg") and name == "_reconstructor":
-            return super().find_class("copyreg", name)
+            return _reconstructor
         if module in ("__builtin__", "builtins") and name in _BUILTINS:
-            return super().find_class("builtins", name)
-        if module == "_codecs" and name == "encode":  # how protocol 2 stores bytes written by Python 3
+            return getattr(builtins, name)
+        try:
             return super().find_class(module, name)
-        if module == "collections" and name == "OrderedDict":
-            return super().find_class(module, name)
-        raise pickle.UnpicklingError(f"refusing to load {module}.{name} from a model file")
+        except pickle.UnpicklingError:
+            raise pickle.UnpicklingError(f"refusing to load {module}.{name} from a model file") from None
 
 
 def _to_array(value, key: str) -> np.ndarray:
+    value = _safe_pickle._materialise(value)
     if isinstance(value, (_ChumpyStandIn, _SparseStandIn)):
         return value.to_array(key)
     if hasattr(value, "toarray"):  # a real scipy sparse matrix (cleaned pickles written today)
@@ -161,9 +189,8 @@ def _to_array(value, key: str) -> np.ndarray:
 def _read_pickle(path: Path) -> dict:
     data = path.read_bytes()
     try:
-        obj = _ModelUnpickler(io.BytesIO(data), encoding="latin1").load()
-    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, ImportError,
-            IndexError, KeyError, OverflowError, MemoryError) as exc:
+        obj = _safe_pickle._materialise(_ModelUnpickler(io.BytesIO(data), encoding="latin1").load())
+    except Exception as exc:  # a damaged pickle raises all sorts (LookupError, struct.error, RecursionError...)
         raise _fail(path, f"unreadable model pickle ({exc})") from None
     if not isinstance(obj, dict):
         raise _fail(path, f"expected a pickled dict of model arrays, found {type(obj).__name__}")

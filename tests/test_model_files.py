@@ -1,7 +1,9 @@
 """MANO / SMPL-X loaders on small fake files written with the real files' structure (the licensed
 models are not here): MANO_*.pkl as distributed is a Python 2 era pickle whose arrays are chumpy `Ch`
 objects and whose J_regressor is an old scipy.sparse.csc.csc_matrix."""
+import io
 import pickle
+import struct
 import sys
 import types
 
@@ -83,14 +85,33 @@ def old_modules(monkeypatch):
     return types.SimpleNamespace(Ch=Ch, csc_matrix=csc_matrix, install=install, remove=remove)
 
 
-def write_chumpy_pickle(path, arrays, old):
-    """Write like the distributed file: Ch objects, old sparse class, numpy.core globals, protocol 2."""
+class _Py2Pickler(pickle._Pickler):
+    """Writes bytes as Python 2 did (SHORT_BINSTRING / BINSTRING: a `str` of latin1 when read back)."""
+
+    def save_bytes(self, obj):
+        n = len(obj)
+        self.write((pickle.SHORT_BINSTRING + bytes([n])) if n < 256 else (pickle.BINSTRING + struct.pack("<i", n)))
+        self.write(obj)
+        self.memoize(obj)
+
+    dispatch = dict(pickle._Pickler.dispatch)
+    dispatch[bytes] = save_bytes
+
+
+def write_chumpy_pickle(path, arrays, old, *, py2_strings=False):
+    """Write like the distributed file: Ch objects, old sparse class, numpy.core globals, protocol 2
+    (py2_strings: array bytes as Python 2 str, as the distributed MANO_*.pkl holds them)."""
     old.install()
     d = dict(arrays)
     for key in ("v_template", "shapedirs", "J"):
         d[key] = old.Ch(d[key])
     d["J_regressor"] = old.csc_matrix(d["J_regressor"])
-    data = pickle.dumps(d, protocol=2)
+    if py2_strings:
+        buf = io.BytesIO()
+        _Py2Pickler(buf, protocol=2).dump(d)
+        data = buf.getvalue()
+    else:
+        data = pickle.dumps(d, protocol=2)
     old.remove()
     assert "chumpy" not in sys.modules
     path.write_bytes(data.replace(b"numpy._core.multiarray", b"numpy.core.multiarray"))
@@ -112,6 +133,40 @@ def test_distributed_mano_pickle_loads_without_chumpy(tmp_path, rng, old_modules
     np.testing.assert_array_equal(m.pose_mean, 0.0)  # flat_hand_mean=True by default
     raw = read_model_arrays(path)
     assert raw["bs_style"] == "lbs" and raw["hands_components"].shape == (45, 45)
+
+
+def test_python2_era_pickle_with_array_bytes_as_latin1_str_loads_the_same(tmp_path, rng, old_modules):
+    arrays = fake_mano_arrays(rng)
+    (tmp_path / "a").mkdir()
+    a = load_mano(write_chumpy_pickle(tmp_path / "a" / "MANO_RIGHT.pkl", arrays, old_modules))
+    (tmp_path / "b").mkdir()
+    path = write_chumpy_pickle(tmp_path / "b" / "MANO_RIGHT.pkl", arrays, old_modules, py2_strings=True)
+    assert b"_codecs" not in path.read_bytes()  # no Python 3 bytes in it
+    b = load_mano(path)
+    for key in ("v_template", "shapedirs", "posedirs", "J_regressor", "weights", "faces", "parents"):
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+
+
+def test_damaged_model_pickles_are_model_errors_never_crashes(tmp_path, rng, old_modules):
+    """Byte-flipped and truncated copies of a small MANO-like pickle (a fuzzer found LookupError,
+    SystemError and numpy-internal RuntimeErrors through the C unpickler and numpy's __setstate__)."""
+    arrays = {k: v for k, v in fake_mano_arrays(rng).items() if k in ("v_template", "shapedirs", "J", "J_regressor", "f", "kintree_table")}
+    arrays.update(v_template=arrays["v_template"][:40], shapedirs=arrays["shapedirs"][:40, :, :2], J_regressor=arrays["J_regressor"][:, :40])
+    good = bytearray(write_chumpy_pickle(tmp_path / "MANO_RIGHT.pkl", arrays, old_modules).read_bytes())
+    bad = tmp_path / "bad.pkl"
+    assert b"latin1" in good
+    bad.write_bytes(bytes(good).replace(b"latin1", b"latinB", 1))  # was an uncaught LookupError
+    with pytest.raises(ModelError, match="bad.pkl: unreadable model pickle"):
+        load_mano(bad)
+    for i in range(150):
+        d = bytearray(good)
+        for _ in range(int(rng.integers(1, 5))):
+            d[int(rng.integers(min(len(d), 400)))] = int(rng.integers(256))  # the opcodes and headers
+        bad.write_bytes(bytes(d[:int(rng.integers(len(d) // 2, len(d) + 1))]))
+        try:
+            load_mano(bad)
+        except ModelError:
+            pass
 
 
 def test_flat_hand_mean_false_adds_hands_mean(tmp_path, rng, old_modules):
