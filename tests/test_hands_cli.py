@@ -1,6 +1,7 @@
 """`articap hands` end to end on a simulated C3D capture, subject.json reading/writing, and bad input
 (one line on stderr, exit 2)."""
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -209,7 +210,9 @@ def test_a_poor_fit_from_a_wrong_stored_shape_is_warned_about(dataset, tmp_path,
     raw = json.loads((sub / "subject.json").read_text())
     raw["shape"] = {"left": [4.0] * 10, "right": [-4.0] * 10}  # another person's hands
     (sub / "subject.json").write_text(json.dumps(raw))
-    assert main(["hands", str(sub), str(_short_capture(dataset, tmp_path, frames=12)), "--out", str(tmp_path / "o")]) == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")  # whatever filters other tests left behind
+        assert main(["hands", str(sub), str(_short_capture(dataset, tmp_path, frames=12)), "--out", str(tmp_path / "o")]) == 0
     err = capsys.readouterr().err
     assert err.count("is far above marker noise; the stored stage I fit may be another person's (--refit)") == 2
 
@@ -274,7 +277,9 @@ def test_stage_one_impossible_names_capture_and_hand_and_keeps_the_other_hands_f
 
 def test_stage_one_on_fewer_frames_than_wanted_warns_that_the_stored_shape_is_weak(dataset, tmp_path, capsys):
     cap = _short_capture(dataset, tmp_path, frames=5)
-    assert main(["hands", str(_fresh_subject(dataset, tmp_path)), str(cap), "--out", str(tmp_path / "o")]) == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")  # whatever filters other tests left behind
+        assert main(["hands", str(_fresh_subject(dataset, tmp_path)), str(cap), "--out", str(tmp_path / "o")]) == 0
     err = capsys.readouterr().err
     assert "stage I had only 5 usable frames (12 wanted)" in err and "--refit" in err
 
