@@ -112,7 +112,9 @@ def read_subject(path: str | Path) -> Subject:
     f = subject_file(path)
     src = str(f)
     try:
-        spec = json.loads(f.read_text())
+        spec = json.loads(f.read_text(), object_pairs_hook=_unique_keys)
+    except _DuplicateKey as e:
+        raise LayoutError(f"{src}: key {e.args[0]!r} appears twice in one object (JSON keeps only the last)") from None
     except FileNotFoundError:
         raise LayoutError(f"{src}: no subject.json (a subject folder needs one: "
                           '{"model": "open", "markers": {...}} or "layout": "<file>")') from None
@@ -182,6 +184,19 @@ def read_subject(path: str | Path) -> Subject:
     if not isinstance(fit_layout, dict) or not all(s in SIDES and isinstance(v, str) for s, v in fit_layout.items()):
         raise LayoutError(f"{src}: fit_layout must map left/right to layout digests, got {fit_layout!r}")
     return Subject(f, model, markers, shape, offsets, spec, dict(fit_model), layout_model, dict(fit_layout))
+
+
+class _DuplicateKey(Exception):
+    pass
+
+
+def _unique_keys(pairs):
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise _DuplicateKey(k)
+        out[k] = v
+    return out
 
 
 def _numbers(v):

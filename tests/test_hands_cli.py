@@ -340,6 +340,13 @@ def test_a_moshpp_layout_of_mano_vertex_ids_is_refused_on_the_open_hand(tmp_path
                     "holds mano vertex ids, which are not the open hand's")
 
 
+def test_a_marker_label_given_twice_in_subject_json_is_refused(tmp_path):
+    m = '{"side": "right", "vertex": 3, "offset": 0.002}'
+    (tmp_path / "subject.json").write_text('{"model": "open", "markers": {"R_A": %s, "R_A": %s}}' % (m, m))
+    with pytest.raises(LayoutError, match="subject.json: key 'R_A' appears twice"):
+        read_subject(tmp_path)
+
+
 @pytest.mark.parametrize("spec, match", [
     ({"model": "open", "markers": {"R_A": {"side": "up", "vertex": 3, "offset": 0.002}}}, "marker R_A needs 'side'"),
     ({"model": "open", "markers": {"R_A": {"side": "right", "vertex": "x", "offset": 0.002}}}, "R_A"),
