@@ -1,9 +1,12 @@
 """`articap hands SUBJECT_DIR CAPTURE --out DIR [--model open|PATH]`: fit the hand model to the hand markers.
 
 Runs stage I (shape and marker offsets) when the subject has no fitted shape for a hand yet and stores
-it in subject.json, then stage II on every frame. Writes DIR/hands.npz (per side <side>_rot, _pose,
-_trans, _shape, _joints, _valid, _fitting_err metres) and DIR/<capture stem>.mano.npy (ARCTIC's pickled
-dict; fitting_err in millimetres there, as in ARCTIC's files), both atomically, and prints each hand's marker RMS and valid frames.
+it in subject.json right away (with the model and a digest of the layout it belongs to: a stored fit is
+reused only with both unchanged, else --refit), then stage II on every frame. Writes DIR/hands.npz (per
+side <side>_rot, _pose, _trans, _shape, _joints, _valid, _fitting_err metres) and DIR/<capture
+stem>.mano.npy (ARCTIC's pickled dict; fitting_err in millimetres there, as in ARCTIC's files), both
+atomically, and prints each hand's marker RMS, valid frames and the runs of invalid ones. A hand none of
+whose markers is ever seen is skipped; Vicon "<subject>:<label>" labels match the layout's.
 """
 from __future__ import annotations
 
