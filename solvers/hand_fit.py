@@ -93,6 +93,12 @@ def hand_rig(model: LBSModel, markers: dict, side: str, *, shape=None, offsets=N
     return make_rig(model, markers, side, shape=shape, offsets=offsets)
 
 
+def seen_labels(stream: MarkerStream) -> set:
+    """Labels seen in at least one frame (a label recorded but never seen counts as absent)."""
+    seen = np.isfinite(stream.positions).all(-1).any(0)
+    return {lab for lab, ok in zip(stream.labels, seen) if ok}
+
+
 def hand_observations(stream: MarkerStream, rig: MarkerRig) -> np.ndarray:
     """(T, M, 3) positions of the rig's markers in rig order, NaN columns for labels the capture lacks."""
     where = {lab: i for i, lab in enumerate(stream.labels)}
@@ -162,8 +168,7 @@ def fit_hands(models: dict, markers: dict, stream: MarkerStream, *, fitted: dict
     """
     fitted = fitted or {}
     fits, rigs, infos = {}, {}, {}
-    seen = np.isfinite(stream.positions).all(-1).any(0)
-    labels = {lab for lab, ok in zip(stream.labels, seen) if ok}  # recorded but never seen counts as absent
+    labels = seen_labels(stream)
     for side in SIDES:
         own = [lab for lab, m in markers.items() if m.get("side") == side]
         if not own or side not in models:

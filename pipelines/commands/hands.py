@@ -101,7 +101,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     from capture.errors import ArticapError, LayoutError
     from capture.io import read_markers
     from pipelines.subject import read_subject, write_subject
-    from solvers.hand_fit import SIDES, fit_sequence, fit_shape, hand_observations, hand_rig
+    from solvers.hand_fit import SIDES, fit_sequence, fit_shape, hand_observations, hand_rig, seen_labels
     from solvers.hand_layout import layout_markers
     from solvers.hand_models import load_hand_model
     from solvers.marker_fit import FitConfig, ShapeConfig
@@ -126,9 +126,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
         except LayoutError as e:
             raise LayoutError(f"{subject.path}: {e}") from None
     stream = _layout_labels(read_markers(capture), subject.markers)
-    # a label recorded but never seen counts as absent
-    seen = {lab for lab, any_ in zip(stream.labels, np.isfinite(stream.positions).all(-1).any(0)) if any_}
-    present = seen & set(subject.markers)
+    present = seen_labels(stream) & set(subject.markers)
     if not present:
         some = ", ".join(sorted(subject.markers)[:3])
         raise LayoutError(f"{capture}: none of the subject's {len(subject.markers)} hand markers ({some}, ...) "
