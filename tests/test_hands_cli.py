@@ -162,6 +162,13 @@ def _fresh_subject(dataset, tmp_path):
     return sub
 
 
+def _edit_subject(sub, **keys):
+    """Set top-level keys of sub/subject.json (as a user editing it by hand would)."""
+    raw = json.loads((sub / "subject.json").read_text())
+    raw.update(keys)
+    (sub / "subject.json").write_text(json.dumps(raw))
+
+
 def test_out_that_is_an_existing_file_is_one_line_before_any_fitting(dataset, tmp_path, capsys):
     sub = _fresh_subject(dataset, tmp_path)
     before = (sub / "subject.json").read_text()
@@ -207,9 +214,7 @@ def test_vicon_subject_prefixed_labels_are_matched_to_the_layout(dataset, first_
 
 def test_a_poor_fit_from_a_wrong_stored_shape_is_warned_about(dataset, tmp_path, capsys):
     sub = _fresh_subject(dataset, tmp_path)
-    raw = json.loads((sub / "subject.json").read_text())
-    raw["shape"] = {"left": [4.0] * 10, "right": [-4.0] * 10}  # another person's hands
-    (sub / "subject.json").write_text(json.dumps(raw))
+    _edit_subject(sub, shape={"left": [4.0] * 10, "right": [-4.0] * 10})  # another person's hands
     with warnings.catch_warnings():
         warnings.simplefilter("always")  # whatever filters other tests left behind
         assert main(["hands", str(sub), str(_short_capture(dataset, tmp_path, frames=12)), "--out", str(tmp_path / "o")]) == 0
@@ -247,10 +252,7 @@ def test_a_stored_fit_is_not_reused_after_the_layout_changed(dataset, first_run,
 
 def test_a_stored_fit_for_another_model_is_not_reused(dataset, tmp_path, capsys):
     sub = _fresh_subject(dataset, tmp_path)
-    raw = json.loads((sub / "subject.json").read_text())
-    raw["shape"] = {"left": [0.0] * 10}
-    raw["fit_model"] = {"left": "mano:MANO_LEFT.pkl"}
-    (sub / "subject.json").write_text(json.dumps(raw))
+    _edit_subject(sub, shape={"left": [0.0] * 10}, fit_model={"left": "mano:MANO_LEFT.pkl"})
     _one_line_error(capsys, ["hands", str(sub), str(dataset["capture"]), "--out", str(tmp_path / "o")],
                     "stored stage I fit is for model mano:MANO_LEFT.pkl, this run uses open; add --refit")
 
@@ -286,9 +288,7 @@ def test_stage_one_on_fewer_frames_than_wanted_warns_that_the_stored_shape_is_we
 
 def test_a_stored_shape_of_the_wrong_length_names_the_subject_file(dataset, tmp_path, capsys):
     sub = _fresh_subject(dataset, tmp_path)
-    raw = json.loads((sub / "subject.json").read_text())
-    raw["shape"] = {"left": [0.0, 0.0, 0.0]}
-    (sub / "subject.json").write_text(json.dumps(raw))
+    _edit_subject(sub, shape={"left": [0.0, 0.0, 0.0]})
     _one_line_error(capsys, ["hands", str(sub), str(_short_capture(dataset, tmp_path)), "--out", str(tmp_path / "o")],
                     "subject.json: model open: 3 shape coefficients given, the model has 10")
 
