@@ -32,7 +32,7 @@ class Subject:
     """A parsed subject.json.
 
     path    : Path of the subject.json
-    model   : "open" or {side: absolute path str}
+    model   : "open" or {side: absolute path str or "open"}
     markers : {label: {"side", "vertex", "offset"}} (resolved from "layout" when given that way)
     shape   : {side: (S,) float array}, empty before stage I
     offsets : {label: (3,) float array} fitted rest-frame offsets, metres, empty before stage I
@@ -134,7 +134,7 @@ def read_subject(path: str | Path) -> Subject:
         for s, p in model.items():
             if not isinstance(p, str) or not p.strip():
                 raise LayoutError(f"{src}: model of the {s} hand must be a file path (a string), got {p!r}")
-        model = {s: _resolve(folder, p) for s, p in model.items()}
+        model = {s: "open" if p.strip().lower() == "open" else _resolve(folder, p) for s, p in model.items()}
     else:
         raise LayoutError(f"{src}: model must be \"open\" or {{\"left\": <file>, \"right\": <file>}}")
 

@@ -317,6 +317,15 @@ def test_subject_with_mano_files_resolves_paths_relative_to_its_folder(tmp_path)
     assert r.model == {"left": str(tmp_path / "s" / "MANO_LEFT.pkl"), "right": "/abs/MANO_RIGHT.pkl"}
 
 
+def test_subject_model_may_mix_a_mano_file_and_the_open_hand(tmp_path):
+    (tmp_path / "subject.json").write_text(json.dumps(
+        {"model": {"right": "MANO_RIGHT.pkl", "left": "open"},
+         "markers": {"L_A": {"side": "left", "vertex": 3, "offset": 0.002}}}))
+    r = read_subject(tmp_path)
+    assert r.model == {"right": str(tmp_path / "MANO_RIGHT.pkl"), "left": "open"}
+    assert load_hand_model(r.model, "left").name == "open"
+
+
 def test_subject_reads_a_moshpp_layout_file(tmp_path):
     (tmp_path / "s").mkdir()
     (tmp_path / "s" / "hand_layout.json").write_text(json.dumps(
