@@ -180,12 +180,16 @@ def test_out_that_is_an_existing_file_is_one_line_before_any_fitting(dataset, tm
     assert (sub / "subject.json").read_text() == before  # nothing fitted, nothing written
 
 
-def test_a_hand_whose_markers_are_never_seen_is_skipped_and_the_other_fitted(dataset, tmp_path, capsys):
+def test_a_hand_never_seen_is_skipped_and_stage_one_on_few_frames_warns(dataset, tmp_path, capsys):
     right = [lab for lab in dataset["layout"] if lab.startswith("R_")]
-    cap = _short_capture(dataset, tmp_path, hide=right)
+    cap = _short_capture(dataset, tmp_path, frames=5, hide=right)
     sub = _fresh_subject(dataset, tmp_path)
-    assert main(["hands", str(sub), str(cap), "--out", str(tmp_path / "o")]) == 0
-    assert "right hand: none of its markers is seen in the capture; not fitted" in capsys.readouterr().out
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")  # whatever filters other tests left behind
+        assert main(["hands", str(sub), str(cap), "--out", str(tmp_path / "o")]) == 0
+    out, err = capsys.readouterr()
+    assert "right hand: none of its markers is seen in the capture; not fitted" in out
+    assert "left hand: stage I had only 5 usable frames (12 wanted)" in err and "--refit" in err
     d = np.load(tmp_path / "o" / "short.mano.npy", allow_pickle=True).item()
     assert set(d) == {"left"} and set(read_subject(sub).shape) == {"left"}
 
@@ -275,15 +279,6 @@ def test_stage_one_impossible_names_capture_and_hand_and_keeps_the_other_hands_f
                     "short.c3d: right hand: stage I: only 3 of the 20 markers of the right hand")
     assert set(read_subject(sub).shape) == {"left"}  # left's stage I ran first and is stored
     assert not (tmp_path / "o").exists()
-
-
-def test_stage_one_on_fewer_frames_than_wanted_warns_that_the_stored_shape_is_weak(dataset, tmp_path, capsys):
-    cap = _short_capture(dataset, tmp_path, frames=5)
-    with warnings.catch_warnings():
-        warnings.simplefilter("always")  # whatever filters other tests left behind
-        assert main(["hands", str(_fresh_subject(dataset, tmp_path)), str(cap), "--out", str(tmp_path / "o")]) == 0
-    err = capsys.readouterr().err
-    assert "stage I had only 5 usable frames (12 wanted)" in err and "--refit" in err
 
 
 def test_a_stored_shape_of_the_wrong_length_names_the_subject_file(dataset, tmp_path, capsys):
