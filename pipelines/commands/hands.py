@@ -180,10 +180,13 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     npz = out / "hands.npz"
     mano = out / f"{Path(capture).stem}.mano.npy"
     try:
-        with atomic_path(npz) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-        with atomic_path(mano) as tmp, open(tmp, "wb") as fh:
-            np.save(fh, np.array({side: fit.to_arctic() for side, fit in fits.items()}, dtype=object), allow_pickle=True)
+        # both written before either is renamed into place: a failure leaves the old pair, never a mixed one
+        with atomic_path(npz) as tmp_npz, atomic_path(mano) as tmp_mano:
+            with open(tmp_npz, "wb") as fh:
+                np.savez(fh, **arrays)
+            with open(tmp_mano, "wb") as fh:
+                np.save(fh, np.array({side: fit.to_arctic() for side, fit in fits.items()}, dtype=object),
+                        allow_pickle=True)
     except OSError as e:  # disk full, permissions: no half file is left (atomic), say which
         raise ArticapError(f"{out}: cannot write the outputs ({e.strerror or e})") from None
     written += [npz, mano]
