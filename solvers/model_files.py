@@ -188,10 +188,12 @@ def _to_array(value, key: str) -> np.ndarray:
 
 def _read_pickle(path: Path) -> dict:
     data = path.read_bytes()
+    if not data:
+        raise _fail(path, "empty file")
     try:
         obj = _safe_pickle._materialise(_ModelUnpickler(io.BytesIO(data), encoding="latin1").load())
     except Exception as exc:  # a damaged pickle raises all sorts (LookupError, struct.error, RecursionError...)
-        raise _fail(path, f"unreadable model pickle ({exc})") from None
+        raise _fail(path, f"unreadable model pickle ({exc or type(exc).__name__})") from None
     if not isinstance(obj, dict):
         raise _fail(path, f"expected a pickled dict of model arrays, found {type(obj).__name__}")
     return {str(k): v for k, v in obj.items()}
@@ -278,6 +280,14 @@ def _skinning_arrays(path: Path, a: dict):
             _parents_from_kintree(path, _need(path, a, "kintree_table", 2)))
 
 
+def _model(path: Path, **arrays) -> LBSModel:
+    """LBSModel(**arrays), its consistency errors naming the file."""
+    try:
+        return LBSModel(**arrays)
+    except ModelError as e:
+        raise ModelError(f"{path}: {e}") from None
+
+
 def load_mano(path, side: str | None = None, *, flat_hand_mean: bool = True, n_shape: int = 10,
               fix_left_shapedirs: bool | None = None) -> LBSModel:
     """A MANO hand from MANO_RIGHT.pkl / MANO_LEFT.pkl (chumpy pickle), a cleaned .pkl or an .npz.
@@ -321,7 +331,7 @@ def load_mano(path, side: str | None = None, *, flat_hand_mean: bool = True, n_s
             raise _fail(path, f"hands_mean has {hm.size} numbers, expected {3 * (J - 1)}")
         pose_mean[3:] = hm
     tips = MANO_TIP_VERTICES if v.shape[0] == 778 else np.zeros(0, dtype=np.int64)
-    return LBSModel(v_template=v, shapedirs=shapedirs[:, :, :n_shape], posedirs=posedirs, J_regressor=J_reg,
+    return _model(path, v_template=v, shapedirs=shapedirs[:, :, :n_shape], posedirs=posedirs, J_regressor=J_reg,
                     weights=weights, parents=parents, faces=faces, tip_vertices=tips, pose_mean=pose_mean,
                     name=f"mano:{path.name}", side=found)
 
@@ -339,6 +349,6 @@ def load_smplx(path, *, n_shape: int = 10) -> LBSModel:
     if n_shape > n_body:
         raise _fail(path, f"n_shape={n_shape} asked, the file has {n_body} shape components")
     J = J_reg.shape[0]
-    return LBSModel(v_template=v, shapedirs=shapedirs[:, :, :n_shape], posedirs=posedirs, J_regressor=J_reg,
+    return _model(path, v_template=v, shapedirs=shapedirs[:, :, :n_shape], posedirs=posedirs, J_regressor=J_reg,
                     weights=weights, parents=parents, faces=faces, tip_vertices=np.zeros(0, dtype=np.int64),
                     pose_mean=np.zeros(3 * J), name=f"smplx:{path.name}", side=None)

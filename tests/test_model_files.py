@@ -273,8 +273,11 @@ def test_a_model_file_with_nan_or_faces_outside_its_vertices_is_a_model_error(tm
         arrays = fake_mano_arrays(rng)
         arrays[key] = np.full_like(arrays[key], bad)
         np.savez(tmp_path / f"{key}.npz", **{k: v for k, v in arrays.items() if not isinstance(v, str)})
-        with pytest.raises(ModelError, match=match):
+        with pytest.raises(ModelError, match=f"{key}.npz: .*{match}"):
             load_mano(tmp_path / f"{key}.npz")
+    (tmp_path / "empty.pkl").write_bytes(b"")
+    with pytest.raises(ModelError, match="empty.pkl: empty file"):
+        load_mano(tmp_path / "empty.pkl")
 
 
 def test_a_file_of_the_other_hand_is_refused(tmp_path, rng, old_modules):
