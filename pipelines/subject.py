@@ -7,7 +7,9 @@ Shape of the file (the issue's, plus what stage I adds):
      "markers": {"<label>": {"side": "left"|"right", "vertex": <int>, "offset": <metres>}, ...}
         or "layout": "<MoSh++/SOMA or articap layout json>",                     # relative to the folder or absolute
      "shape": {"left": [10 floats], "right": [10 floats]},                        # after stage I
-     "marker_offsets": {"<label>": [dx, dy, dz], ...}}                            # after stage I, metres, rest frame
+     "marker_offsets": {"<label>": [dx, dy, dz], ...},                            # after stage I, metres, rest frame
+     "fit_model": {"left": "open", "right": "mano:MANO_RIGHT.pkl"},              # after stage I: the model it fits
+     "fit_layout": {"left": "<digest>", ...}}                                     # after stage I: the layout it fits
 
 Errors are LayoutError naming the file and, where it applies, the label.
 """
@@ -30,11 +32,16 @@ class Subject:
     """A parsed subject.json.
 
     path    : Path of the subject.json
-    model   : "open" or {side: absolute path str}
+    model   : "open" or {side: absolute path str or "open"}
     markers : {label: {"side", "vertex", "offset"}} (resolved from "layout" when given that way)
     shape   : {side: (S,) float array}, empty before stage I
     offsets : {label: (3,) float array} fitted rest-frame offsets, metres, empty before stage I
+    fit_model : {side: model name (LBSModel.name)} the stage I fit belongs to; a side missing here
+              (files written before it was recorded) was fitted with the subject's own model
     raw     : the JSON object as read (kept so that writing preserves "layout" and unknown keys)
+    fit_layout : {side: layout_digest(side)} at stage I; a side missing here is not checked
+    layout_model : the surface model a MoSh++ / SOMA "layout" file's vertex ids index ("mano", "smplx"),
+              None for articap's own layouts
     """
 
     path: Path
@@ -43,6 +50,9 @@ class Subject:
     shape: dict = field(default_factory=dict)
     offsets: dict = field(default_factory=dict)
     raw: dict = field(default_factory=dict)
+    fit_model: dict = field(default_factory=dict)
+    layout_model: str | None = None
+    fit_layout: dict = field(default_factory=dict)
 
     @property
     def folder(self) -> Path:
@@ -60,13 +70,28 @@ class Subject:
                 out[side] = {"shape": self.shape[side], "offsets": {lab: self.offsets[lab] for lab in labs if lab in self.offsets}}
         return out
 
-    def with_fit(self, side: str, shape: np.ndarray, offsets: dict) -> "Subject":
-        """A copy with one side's stage I result (shape (S,), {label: (3,)} offsets)."""
+    def with_fit(self, side: str, shape: np.ndarray, offsets: dict, model_name: str | None = None) -> "Subject":
+        """A copy with one side's stage I result (shape (S,), {label: (3,)} offsets) for model `model_name`."""
         sh = dict(self.shape)
         sh[side] = np.asarray(shape, float).copy()
         off = dict(self.offsets)
         off.update({lab: np.asarray(v, float).copy() for lab, v in offsets.items()})
-        return replace(self, shape=sh, offsets=off)
+        fm = dict(self.fit_model)
+        if model_name is not None:
+            fm[side] = str(model_name)
+        else:
+            fm.pop(side, None)
+        fl = dict(self.fit_layout)
+        fl[side] = self.layout_digest(side)
+        return replace(self, shape=sh, offsets=off, fit_model=fm, fit_layout=fl)
+
+    def layout_digest(self, side: str) -> str:
+        """A short hash of one hand's markers (label, vertex, offset): a stage I fit is stale when it changes."""
+        import hashlib
+
+        rows = sorted((lab, int(m["vertex"]), round(float(m["offset"]), 9)) for lab, m in self.markers.items()
+                      if m["side"] == side)
+        return hashlib.sha1(json.dumps(rows).encode()).hexdigest()[:16]
 
 
 def subject_file(path: str | Path) -> Path:
@@ -87,7 +112,9 @@ def read_subject(path: str | Path) -> Subject:
     f = subject_file(path)
     src = str(f)
     try:
-        spec = json.loads(f.read_text())
+        spec = json.loads(f.read_text(), object_pairs_hook=_unique_keys)
+    except _DuplicateKey as e:
+        raise LayoutError(f"{src}: key {e.args[0]!r} appears twice in one object (JSON keeps only the last)") from None
     except FileNotFoundError:
         raise LayoutError(f"{src}: no subject.json (a subject folder needs one: "
                           '{"model": "open", "markers": {...}} or "layout": "<file>")') from None
@@ -104,16 +131,22 @@ def read_subject(path: str | Path) -> Subject:
         bad = sorted(set(model) - set(SIDES))
         if bad or not model:
             raise LayoutError(f"{src}: model must map 'left'/'right' to MANO files, got keys {sorted(model)}")
-        model = {s: _resolve(folder, p) for s, p in model.items()}
+        for s, p in model.items():
+            if not isinstance(p, str) or not p.strip():
+                raise LayoutError(f"{src}: model of the {s} hand must be a file path (a string), got {p!r}")
+        model = {s: "open" if p.strip().lower() == "open" else _resolve(folder, p) for s, p in model.items()}
     else:
         raise LayoutError(f"{src}: model must be \"open\" or {{\"left\": <file>, \"right\": <file>}}")
 
     if "markers" in spec and "layout" in spec:
         raise LayoutError(f"{src}: give either 'markers' or 'layout', not both")
+    layout_model = None
     if "markers" in spec:
         lay = layout_from_dict({"model": model, "markers": spec["markers"]}, source=src)
     elif "layout" in spec:
         lay = load_layout(_resolve(folder, spec["layout"]))
+        if lay.meta.get("format") == "moshpp":
+            layout_model = str(lay.meta.get("surface_model") or "smplx")
     else:
         raise LayoutError(f"{src}: no 'markers' and no 'layout'")
     markers = {}
@@ -144,7 +177,26 @@ def read_subject(path: str | Path) -> Subject:
         if arr is None or arr.shape != (3,) or not np.isfinite(arr).all():
             raise LayoutError(f"{src}: marker_offsets of marker {lab} must be 3 finite numbers (metres)")
         offsets[lab] = arr
-    return Subject(f, model, markers, shape, offsets, spec)
+    fit_model = spec.get("fit_model") or {}
+    if not isinstance(fit_model, dict) or not all(s in SIDES and isinstance(v, str) for s, v in fit_model.items()):
+        raise LayoutError(f"{src}: fit_model must map left/right to model names, got {fit_model!r}")
+    fit_layout = spec.get("fit_layout") or {}
+    if not isinstance(fit_layout, dict) or not all(s in SIDES and isinstance(v, str) for s, v in fit_layout.items()):
+        raise LayoutError(f"{src}: fit_layout must map left/right to layout digests, got {fit_layout!r}")
+    return Subject(f, model, markers, shape, offsets, spec, dict(fit_model), layout_model, dict(fit_layout))
+
+
+class _DuplicateKey(Exception):
+    pass
+
+
+def _unique_keys(pairs):
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise _DuplicateKey(k)
+        out[k] = v
+    return out
 
 
 def _numbers(v):
@@ -163,6 +215,11 @@ def subject_json(subject: Subject) -> dict:
         out["markers"] = subject.markers
     if subject.shape:
         out["shape"] = {s: [float(x) for x in subject.shape[s]] for s in SIDES if s in subject.shape}
+    for key, value in (("fit_model", subject.fit_model), ("fit_layout", subject.fit_layout)):
+        if value:
+            out[key] = {s: value[s] for s in SIDES if s in value}
+        else:
+            out.pop(key, None)
     if subject.offsets:
         out["marker_offsets"] = {lab: [float(x) for x in subject.offsets[lab]] for lab in subject.markers
                                  if lab in subject.offsets}
@@ -172,7 +229,10 @@ def subject_json(subject: Subject) -> dict:
 def write_subject(subject: Subject, path: str | Path | None = None) -> Path:
     """Write subject.json atomically (to subject.path unless path is given); returns the path."""
     f = subject_file(path) if path is not None else subject.path
-    write_text(f, json.dumps(subject_json(subject), indent=1) + "\n")
+    try:
+        write_text(f, json.dumps(subject_json(subject), indent=1) + "\n")
+    except OSError as e:  # read-only folder, disk full: the old file is untouched (atomic write)
+        raise LayoutError(f"{f}: cannot write ({e.strerror or e})") from None
     return f
 
 

@@ -53,10 +53,36 @@ class HandFit:
         return float(np.sqrt(np.nanmean(d2))) if np.isfinite(d2).any() else float("nan")
 
     def to_arctic(self) -> dict:
-        """ARCTIC mano.npy entry: rot, pose, trans (float32), shape (10,), fitting_err (T,) metres."""
+        """ARCTIC mano.npy entry: rot, pose, trans (float32), shape (10,), fitting_err (T,) in MILLIMETRES.
+
+        ARCTIC's own files hold fitting_err in millimetres (their values are 2-3, a MoSh marker error of
+        2-3 mm; as metres they would be impossible), so the edge converts: metres everywhere else."""
         return {"rot": self.rot.astype(np.float32), "pose": self.pose.astype(np.float32),
                 "trans": self.trans.astype(np.float32), "shape": self.shape.astype(np.float32),
-                "fitting_err": self.fitting_err.astype(np.float64)}
+                "fitting_err": self.fitting_err.astype(np.float64) * 1e3}
+
+
+def mpjpe(joints: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+    """Root-relative mean per-joint position error, as the issue (and ARCTIC's eval) defines it: both hands
+    translated to their wrist (joint 0), then the distance averaged over every joint (all 21 with the
+    fingertips) and the valid frames.
+
+    joints, truth : (T, K, 3) float, metres ; valid : (T,) bool or None (all frames)
+    returns (mean error, metres; NaN when no frame is valid), (T, K) per-joint errors, metres
+    """
+    joints, truth = np.asarray(joints, float), np.asarray(truth, float)
+    e = np.linalg.norm((joints - joints[:, :1]) - (truth - truth[:, :1]), axis=-1)
+    sel = e if valid is None else e[np.asarray(valid, bool)]
+    return (float(sel.mean()) if sel.size else float("nan")), e
+
+
+def rest_shape_error(model: LBSModel, shape_fit: np.ndarray, shape_true: np.ndarray) -> float:
+    """Mean distance (metres) between the vertices of two shapes' rest-pose (zero pose) hands, each
+    relative to its own wrist joint: the shape error of the issue, free of the fit's translation."""
+    def rel(b):
+        v = model.v_template + model.shapedirs @ np.asarray(b, float)
+        return v - (model.J_regressor @ v)[0]
+    return float(np.linalg.norm(rel(shape_fit) - rel(shape_true), axis=1).mean())
 
 
 def hand_rig(model: LBSModel, markers: dict, side: str, *, shape=None, offsets=None) -> MarkerRig:
@@ -65,6 +91,12 @@ def hand_rig(model: LBSModel, markers: dict, side: str, *, shape=None, offsets=N
     if side not in SIDES:
         raise LayoutError(f"hand side must be 'left' or 'right', got {side!r}")
     return make_rig(model, markers, side, shape=shape, offsets=offsets)
+
+
+def seen_labels(stream: MarkerStream) -> set:
+    """Labels seen in at least one frame (a label recorded but never seen counts as absent)."""
+    seen = np.isfinite(stream.positions).all(-1).any(0)
+    return {lab for lab, ok in zip(stream.labels, seen) if ok}
 
 
 def hand_observations(stream: MarkerStream, rig: MarkerRig) -> np.ndarray:
@@ -87,10 +119,18 @@ def fit_shape(rig: MarkerRig, captures: list[np.ndarray], cfg: FitConfig = FitCo
     obs = np.concatenate([np.asarray(c, float) for c in captures], axis=0)
     owner = np.concatenate([np.full(len(c), i) for i, c in enumerate(captures)])
     frame = np.concatenate([np.arange(len(c)) for c in captures])
-    idx = select_frames(obs, shape_cfg.n_frames, max(cfg.min_markers, rig.n_markers // 2))
+    # half of the markers the captures have (a layout marker never recorded cannot count against a frame)
+    seen = np.isfinite(obs).all(-1)
+    n_have = int(seen.any(0).sum())
+    need = max(cfg.min_markers, n_have // 2)
+    idx = select_frames(obs, shape_cfg.n_frames, need)
     if len(idx) == 0:
-        raise LayoutError(f"stage I: no frame sees {max(cfg.min_markers, rig.n_markers // 2)} or more of the "
-                          f"{rig.n_markers} markers of model {rig.model.name} ({rig.model.side or 'body'})")
+        what = f"{rig.model.side} hand (model {rig.model.name})" if rig.model.side else f"model {rig.model.name}"
+        if n_have < cfg.min_markers:
+            raise LayoutError(f"stage I: only {n_have} of the {rig.n_markers} markers of the {what} are ever "
+                              f"seen, {cfg.min_markers} are needed")
+        raise LayoutError(f"stage I: no frame sees {need} or more of the {rig.n_markers} markers of the {what} "
+                          f"(most seen in one frame: {int(seen.sum(1).max(initial=0))})")
     fitted, info = fit_rig(rig, obs[idx], cfg, shape_cfg)
     info = dict(info, frames=[(int(owner[i]), int(frame[i])) for i in idx])
     return fitted, info
@@ -124,11 +164,11 @@ def fit_hands(models: dict, markers: dict, stream: MarkerStream, *, fitted: dict
     models  : {side: LBSModel}; markers : layout {label: {"side", "vertex", "offset"}}
     fitted  : {side: {"shape": (S,), "offsets": {label: (3,)}}} from an earlier stage I, or None
     returns ({side: HandFit}, {side: fitted MarkerRig}, {side: stage I info or None})
-    A side whose labels are all absent from the capture is skipped; LayoutError when no side is present.
+    A side none of whose labels is ever seen in the capture is skipped; LayoutError when no side is seen.
     """
     fitted = fitted or {}
     fits, rigs, infos = {}, {}, {}
-    labels = set(stream.labels)
+    labels = seen_labels(stream)
     for side in SIDES:
         own = [lab for lab, m in markers.items() if m.get("side") == side]
         if not own or side not in models:

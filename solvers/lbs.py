@@ -20,7 +20,7 @@ import numpy as np
 
 from capture.errors import ModelError
 
-from .rotations import axis_angle_to_matrix
+from .rotations import _skew, axis_angle_to_matrix
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,6 +69,14 @@ class LBSModel:
         parents = np.asarray(self.parents)
         if parents[0] != -1 or np.any(parents[1:] >= np.arange(1, J)) or np.any(parents[1:] < 0):
             raise ModelError(f"model {self.name}: parents must start with -1 and list each parent before its child")
+        for key in ("v_template", "shapedirs", "posedirs", "J_regressor", "weights", "pose_mean"):
+            if not np.isfinite(getattr(self, key)).all():  # a damaged file: NaN would spread into every fit
+                raise ModelError(f"model {self.name}: {key} holds NaN or infinite values")
+        for key in ("faces", "tip_vertices"):
+            ids = np.asarray(getattr(self, key))
+            if ids.size and (ids.min() < 0 or ids.max() >= V):
+                raise ModelError(f"model {self.name}: {key} refers to vertex {int(ids.max() if ids.max() >= V else ids.min())}, "
+                                 f"the model has {V} vertices")
 
     @property
     def n_joints(self) -> int:
@@ -170,19 +178,12 @@ def so3_left_jacobian(rotvec: np.ndarray) -> np.ndarray:
     """
     rotvec = np.asarray(rotvec, dtype=np.float64)
     t = np.linalg.norm(rotvec, axis=-1)[..., None, None]
-    K = _cross_matrix(rotvec)
+    K = _skew(rotvec)
     small = t < 1e-4
     safe = np.where(small, 1.0, t)
     a = np.where(small, 0.5 - t**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
     b = np.where(small, 1.0 / 6.0 - t**2 / 120.0, (safe - np.sin(safe)) / safe**3)
     return np.eye(3) + a * K + b * (K @ K)
-
-
-def _cross_matrix(v: np.ndarray) -> np.ndarray:
-    """(..., 3) -> (..., 3, 3) with _cross_matrix(a) @ b == cross(a, b)."""
-    z = np.zeros(v.shape[:-1])
-    x, y, w = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack([z, -w, y, w, z, -x, -y, x, z], axis=-1).reshape(v.shape[:-1] + (3, 3))
 
 
 def _descendants(parents: np.ndarray) -> np.ndarray:
@@ -256,7 +257,7 @@ def _skin(model: LBSModel, pose, shape, trans, base, weights, point_shapedirs, p
         if point_posedirs is not None:
             # d R_k / d theta_a = [J_l e_a]x R_k (local axes) drives the correctives of joints 1..J-1
             local = np.swapaxes(so3_left_jacobian(theta[:, 1:]), -1, -2)  # (T, J-1, 3(a), 3)
-            dR = _cross_matrix(local) @ R[:, 1:, None]  # (T, J-1, 3(a), 3, 3)
+            dR = _skew(local) @ R[:, 1:, None]  # (T, J-1, 3(a), 3, 3)
             dpts = np.einsum("nckq,tkaq->tnkac", point_posedirs.reshape(N, 3, J - 1, 9),
                              dR.reshape(T, J - 1, 3, 9), optimize=True)  # rest-frame motion (T, N, J-1, 3(a), 3)
             d_pose[:, :, 1:] += np.einsum("tncb,tnkab->tnkac", W_R, dpts, optimize=True)

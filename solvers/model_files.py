@@ -5,8 +5,9 @@ The MANO .pkl as distributed is a Python 2 pickle (read with encoding latin1) of
 `shapedirs` (and sometimes other arrays) are chumpy `Ch` objects and whose `J_regressor` is a scipy
 sparse matrix. chumpy is not needed: a restricted unpickler maps every chumpy class to a stand-in that
 keeps the pickled state (a `Ch` stores its value as `x`) and maps scipy's sparse matrices to a stand-in
-that keeps `data`, `indices`, `indptr` and the shape; both become plain ndarrays. Only numpy, these
-stand-ins and a few builtins may be referenced: a model file cannot run code.
+that keeps `data`, `indices`, `indptr` and the shape; both become plain ndarrays. Only numpy's array
+names, these stand-ins and a few builtins may be referenced, through capture._safe_pickle's pure-Python
+unpickler that rebuilds arrays itself: a model file cannot run code, and a damaged one is a ModelError.
 
 Two known pitfalls are handled:
 
@@ -24,6 +25,7 @@ Two known pitfalls are handled:
 """
 from __future__ import annotations
 
+import builtins
 import io
 import pickle
 import zipfile
@@ -31,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from capture import _safe_pickle
 from capture.errors import ModelError
 
 from .lbs import LBSModel
@@ -51,6 +54,7 @@ def _where_to_get(path: Path) -> str:
 
 
 def _fail(path: Path, what: str) -> ModelError:
+    what = " ".join(str(what).split())  # one line: some unpickling errors span two
     return ModelError(f"{path}: {what}; {_where_to_get(path)}")
 
 
@@ -71,6 +75,7 @@ class _ChumpyStandIn:
         return obj
 
     def __setstate__(self, state):
+        state = _safe_pickle._materialise(state)
         self.state = state if isinstance(state, dict) else {"x": state}
 
     def to_array(self, key: str) -> np.ndarray:
@@ -95,7 +100,7 @@ class _SparseStandIn:
         return obj
 
     def __setstate__(self, state):
-        self.state = dict(state)
+        self.state = _safe_pickle._materialise(dict(state))
 
     def to_array(self, key: str) -> np.ndarray:
         s = self.state
@@ -123,7 +128,34 @@ _BUILTINS = {"set", "frozenset", "object", "list", "dict", "tuple", "slice", "co
              "bytearray", "bytes", "str", "bool", "range"}
 
 
-class _ModelUnpickler(pickle.Unpickler):
+class _Py2Array(_safe_pickle._Array):
+    """numpy array stand-in that also takes Python 2's array bytes, which arrive as latin1 str."""
+
+    def __setstate__(self, state):
+        if isinstance(state, tuple) and len(state) == 5 and isinstance(state[4], str):
+            state = state[:4] + (state[4].encode("latin1"),)
+        super().__setstate__(state)
+
+
+def _py2_scalar(dtype, data=None):
+    return _safe_pickle._scalar(dtype, data.encode("latin1") if isinstance(data, str) else data)
+
+
+def _reconstructor(cls, base, state=None):
+    """copy_reg._reconstructor, for the stand-ins only (it would call any class's __new__)."""
+    if not (isinstance(cls, type) and issubclass(cls, (_ChumpyStandIn, _SparseStandIn))):
+        raise pickle.UnpicklingError(f"refusing to rebuild {cls!r} from a model file")
+    return cls.__new__(cls)
+
+
+_NUMPY = {"_reconstruct": _Py2Array, "ndarray": _Py2Array, "scalar": _py2_scalar}
+
+
+class _ModelUnpickler(_safe_pickle._Unpickler):
+    """capture._safe_pickle's pure-Python, allow-list unpickler (arrays rebuilt with frombuffer after their
+    shape, dtype and byte count agree; a damaged file cannot reach numpy's C __setstate__ or run code),
+    plus the chumpy / scipy.sparse stand-ins and the builtins of Python 2 era pickles."""
+
     def find_class(self, module, name):
         root = module.split(".")[0]
         if root == "chumpy":
@@ -133,23 +165,20 @@ class _ModelUnpickler(pickle.Unpickler):
                 if name == f"{kind}_matrix" or name == f"{kind}_array":
                     return _sparse_class(kind)
             raise pickle.UnpicklingError(f"unsupported scipy object {module}.{name}")
-        if root == "numpy":
-            module = module.replace("numpy.core", "numpy._core", 1) if module.startswith("numpy.core") else module
-            if name in ("_reconstruct", "scalar", "dtype", "ndarray", "_frombuffer", "frombuffer") \
-                    or module == "numpy" and name in ("dtype", "ndarray", "float64", "float32", "int64", "int32", "uint32"):
-                return super().find_class(module, name)
+        if root == "numpy" and name in _NUMPY:
+            return _NUMPY[name]
         if module in ("copy_reg", "copyreg") and name == "_reconstructor":
-            return super().find_class("copyreg", name)
+            return _reconstructor
         if module in ("__builtin__", "builtins") and name in _BUILTINS:
-            return super().find_class("builtins", name)
-        if module == "_codecs" and name == "encode":  # how protocol 2 stores bytes written by Python 3
+            return getattr(builtins, name)
+        try:
             return super().find_class(module, name)
-        if module == "collections" and name == "OrderedDict":
-            return super().find_class(module, name)
-        raise pickle.UnpicklingError(f"refusing to load {module}.{name} from a model file")
+        except pickle.UnpicklingError:
+            raise pickle.UnpicklingError(f"refusing to load {module}.{name} from a model file") from None
 
 
 def _to_array(value, key: str) -> np.ndarray:
+    value = _safe_pickle._materialise(value)
     if isinstance(value, (_ChumpyStandIn, _SparseStandIn)):
         return value.to_array(key)
     if hasattr(value, "toarray"):  # a real scipy sparse matrix (cleaned pickles written today)
@@ -159,11 +188,12 @@ def _to_array(value, key: str) -> np.ndarray:
 
 def _read_pickle(path: Path) -> dict:
     data = path.read_bytes()
+    if not data:
+        raise _fail(path, "empty file")
     try:
-        obj = _ModelUnpickler(io.BytesIO(data), encoding="latin1").load()
-    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, ImportError,
-            IndexError, KeyError, OverflowError, MemoryError) as exc:
-        raise _fail(path, f"unreadable model pickle ({exc})") from None
+        obj = _safe_pickle._materialise(_ModelUnpickler(io.BytesIO(data), encoding="latin1").load())
+    except Exception as exc:  # a damaged pickle raises all sorts (LookupError, struct.error, RecursionError...)
+        raise _fail(path, f"unreadable model pickle ({exc or type(exc).__name__})") from None
     if not isinstance(obj, dict):
         raise _fail(path, f"expected a pickled dict of model arrays, found {type(obj).__name__}")
     return {str(k): v for k, v in obj.items()}
@@ -250,6 +280,14 @@ def _skinning_arrays(path: Path, a: dict):
             _parents_from_kintree(path, _need(path, a, "kintree_table", 2)))
 
 
+def _model(path: Path, **arrays) -> LBSModel:
+    """LBSModel(**arrays), its consistency errors naming the file."""
+    try:
+        return LBSModel(**arrays)
+    except ModelError as e:
+        raise ModelError(f"{path}: {e}") from None
+
+
 def load_mano(path, side: str | None = None, *, flat_hand_mean: bool = True, n_shape: int = 10,
               fix_left_shapedirs: bool | None = None) -> LBSModel:
     """A MANO hand from MANO_RIGHT.pkl / MANO_LEFT.pkl (chumpy pickle), a cleaned .pkl or an .npz.
@@ -267,7 +305,9 @@ def load_mano(path, side: str | None = None, *, flat_hand_mean: bool = True, n_s
         raise _fail(path, f"v_template {v.shape} and J_regressor {J_reg.shape} do not fit")
     found = _hand_side(v, J_reg)
     if side is not None and side != found:
-        raise ModelError(f"{path}: holds a {found} hand, but it was given as the {side} hand")
+        raise ModelError(f"{path}: holds a {found} hand, but it was given as the {side} hand (for both hands "
+                         "give a folder holding MANO_LEFT.pkl and MANO_RIGHT.pkl, or subject.json "
+                         '{"model": {"left": ..., "right": ...}})')
     if found == "left":
         fix = fix_left_shapedirs
         if fix is None:
@@ -291,7 +331,7 @@ def load_mano(path, side: str | None = None, *, flat_hand_mean: bool = True, n_s
             raise _fail(path, f"hands_mean has {hm.size} numbers, expected {3 * (J - 1)}")
         pose_mean[3:] = hm
     tips = MANO_TIP_VERTICES if v.shape[0] == 778 else np.zeros(0, dtype=np.int64)
-    return LBSModel(v_template=v, shapedirs=shapedirs[:, :, :n_shape], posedirs=posedirs, J_regressor=J_reg,
+    return _model(path, v_template=v, shapedirs=shapedirs[:, :, :n_shape], posedirs=posedirs, J_regressor=J_reg,
                     weights=weights, parents=parents, faces=faces, tip_vertices=tips, pose_mean=pose_mean,
                     name=f"mano:{path.name}", side=found)
 
@@ -309,6 +349,6 @@ def load_smplx(path, *, n_shape: int = 10) -> LBSModel:
     if n_shape > n_body:
         raise _fail(path, f"n_shape={n_shape} asked, the file has {n_body} shape components")
     J = J_reg.shape[0]
-    return LBSModel(v_template=v, shapedirs=shapedirs[:, :, :n_shape], posedirs=posedirs, J_regressor=J_reg,
+    return _model(path, v_template=v, shapedirs=shapedirs[:, :, :n_shape], posedirs=posedirs, J_regressor=J_reg,
                     weights=weights, parents=parents, faces=faces, tip_vertices=np.zeros(0, dtype=np.int64),
                     pose_mean=np.zeros(3 * J), name=f"smplx:{path.name}", side=None)

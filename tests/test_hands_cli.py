@@ -1,6 +1,7 @@
 """`articap hands` end to end on a simulated C3D capture, subject.json reading/writing, and bad input
 (one line on stderr, exit 2)."""
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -9,6 +10,8 @@ from capture.errors import LayoutError
 from capture.io import write_markers
 from capture.synth_hands import arctic_hand_poses, grasp_release_motion, simulate_hands
 from pipelines.cli import main
+from pipelines.commands.hands import run_hands
+from solvers.hand_fit import mpjpe
 from pipelines.subject import new_subject, read_subject, write_subject
 from solvers.hand_layout import default_hand_layout
 from solvers.hand_models import load_hand_model
@@ -60,9 +63,7 @@ def test_hands_command_writes_npz_and_mano_npy_and_reports_rms(dataset, first_ru
         assert z[f"{s}_trans"].shape == (240, 3) and z[f"{s}_shape"].shape == (10,)
         assert z[f"{s}_joints"].shape == (240, 21, 3) and z[f"{s}_valid"].dtype == bool
         assert np.nanmean(z[f"{s}_fitting_err"]) < 1.0 * MM
-        j, jt = z[f"{s}_joints"], dataset["truth"][s]["joints"]
-        e = np.linalg.norm((j - j[:, :1]) - (jt - jt[:, :1]), axis=-1)
-        assert e.mean() <= 3.0 * MM, s
+        assert mpjpe(z[f"{s}_joints"], dataset["truth"][s]["joints"])[0] <= 3.0 * MM, s
 
 
 def test_mano_npy_is_arctic_compatible_and_reposes_the_joints(dataset, first_run):
@@ -70,6 +71,12 @@ def test_mano_npy_is_arctic_compatible_and_reposes_the_joints(dataset, first_run
     d = np.load(out / "grasp_01.mano.npy", allow_pickle=True).item()
     assert set(d) == {"left", "right"}
     assert set(d["right"]) == {"rot", "pose", "trans", "shape", "fitting_err"}
+    z = np.load(out / "hands.npz")
+    for s in ("left", "right"):
+        assert d[s]["rot"].shape == (240, 3) and d[s]["pose"].shape == (240, 45) and d[s]["trans"].shape == (240, 3)
+        assert d[s]["shape"].shape == (10,) and d[s]["fitting_err"].shape == (240,)
+        # ARCTIC's fitting_err is in millimetres (its files hold 2-3); hands.npz keeps metres
+        np.testing.assert_allclose(d[s]["fitting_err"], z[f"{s}_fitting_err"] * 1e3)
     seq = arctic_hand_poses(out / "grasp_01.mano.npy")  # the reader of ARCTIC's files reads it
     z = np.load(out / "hands.npz")
     for s in ("left", "right"):
@@ -80,11 +87,13 @@ def test_mano_npy_is_arctic_compatible_and_reposes_the_joints(dataset, first_run
 def test_stage_one_is_stored_in_the_subject_and_reused(dataset, first_run, tmp_path, capsys):
     sub = read_subject(dataset["subject"])
     assert set(sub.shape) == {"left", "right"} and len(sub.offsets) == len(dataset["layout"])
+    assert sub.fit_model == {"left": "open", "right": "open"}
     raw = json.loads((dataset["subject"] / "subject.json").read_text())
     assert raw["model"] == "open" and len(raw["shape"]["right"]) == 10 and len(raw["marker_offsets"]["R_IDX3"]) == 3
     rc = main(["hands", str(dataset["subject"]), str(dataset["capture"]), "--out", str(tmp_path)])
     text = capsys.readouterr().out
-    assert rc == 0 and "stage I" not in text
+    assert rc == 0 and "stage I on" not in text
+    assert text.count("stage I skipped: shape and marker offsets from subject.json") == 2
     a = np.load(first_run[2] / "hands.npz")
     b = np.load(tmp_path / "hands.npz")
     np.testing.assert_array_equal(a["right_shape"], b["right_shape"])
@@ -133,6 +142,152 @@ def test_vertex_outside_the_model_names_the_file_and_label(dataset, tmp_path, ca
     assert "subject.json" in err
 
 
+def _short_capture(dataset, tmp_path, frames=24, drop=(), hide=(), rows=slice(None)):
+    """The dataset's capture cut to `frames`, labels in `drop` removed, labels in `hide` unseen in `rows`."""
+    from capture.io import read_markers
+    from capture.stream import MarkerStream
+    s = read_markers(dataset["capture"])
+    keep = [i for i, lab in enumerate(s.labels) if lab not in drop]
+    pos = s.positions[:frames, keep].copy()
+    labels = tuple(s.labels[i] for i in keep)
+    pos[rows, [[labels.index(lab) for lab in hide]]] = np.nan
+    path = tmp_path / "short.c3d"
+    write_markers(MarkerStream(pos, labels=labels, rate=s.rate), path)
+    return path
+
+
+def _fresh_subject(dataset, tmp_path):
+    sub = tmp_path / "subj"
+    write_subject(new_subject(sub, dataset["layout"]))
+    return sub
+
+
+def _edit_subject(sub, **keys):
+    """Set top-level keys of sub/subject.json (as a user editing it by hand would)."""
+    raw = json.loads((sub / "subject.json").read_text())
+    raw.update(keys)
+    (sub / "subject.json").write_text(json.dumps(raw))
+
+
+def test_out_that_is_an_existing_file_is_one_line_before_any_fitting(dataset, tmp_path, capsys):
+    sub = _fresh_subject(dataset, tmp_path)
+    before = (sub / "subject.json").read_text()
+    (tmp_path / "taken").write_text("x")
+    _one_line_error(capsys, ["hands", str(sub), str(dataset["capture"]), "--out", str(tmp_path / "taken")],
+                    "taken: --out must be a folder")
+    _one_line_error(capsys, ["hands", str(sub), str(dataset["capture"]), "--out", str(tmp_path / "taken" / "x")],
+                    "is a file")
+    assert (sub / "subject.json").read_text() == before  # nothing fitted, nothing written
+
+
+def test_a_hand_never_seen_is_skipped_and_stage_one_on_few_frames_warns(dataset, tmp_path, capsys):
+    right = [lab for lab in dataset["layout"] if lab.startswith("R_")]
+    cap = _short_capture(dataset, tmp_path, frames=5, hide=right)
+    sub = _fresh_subject(dataset, tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")  # whatever filters other tests left behind
+        assert main(["hands", str(sub), str(cap), "--out", str(tmp_path / "o")]) == 0
+    out, err = capsys.readouterr()
+    assert "right hand: none of its markers is seen in the capture; not fitted" in out
+    assert "left hand: stage I had only 5 usable frames (12 wanted)" in err and "--refit" in err
+    d = np.load(tmp_path / "o" / "short.mano.npy", allow_pickle=True).item()
+    assert set(d) == {"left"} and set(read_subject(sub).shape) == {"left"}
+
+
+def test_a_hand_vanishing_for_a_stretch_gives_invalid_nan_frames_and_says_which(dataset, first_run, tmp_path, capsys):
+    right = [lab for lab in dataset["layout"] if lab.startswith("R_")]
+    cap = _short_capture(dataset, tmp_path, hide=right, rows=slice(10, 18))
+    assert main(["hands", str(dataset["subject"]), str(cap), "--out", str(tmp_path / "o")]) == 0  # stage I stored
+    text = capsys.readouterr().out
+    assert "right hand: invalid frames (fewer than 6 markers seen; NaN in the outputs): 10-17" in text, text
+    z = np.load(tmp_path / "o" / "hands.npz")
+    assert np.flatnonzero(~z["right_valid"]).tolist() == list(range(10, 18)) and z["left_valid"].all()
+    for key in ("rot", "pose", "trans", "joints", "fitting_err"):
+        assert np.isnan(z[f"right_{key}"][10:18]).all() and np.isfinite(z[f"right_{key}"][:10]).all(), key
+
+
+def test_vicon_subject_prefixed_labels_are_matched_to_the_layout(dataset, first_run, tmp_path, capsys):
+    from capture.io import read_markers
+    cap = _short_capture(dataset, tmp_path, frames=12)
+    s = read_markers(cap)
+    write_markers(s.replace(labels=tuple(f"s01:{lab}" for lab in s.labels)), tmp_path / "prefixed.c3d")
+    assert main(["hands", str(dataset["subject"]), str(tmp_path / "prefixed.c3d"), "--out", str(tmp_path / "o")]) == 0
+    z = np.load(tmp_path / "o" / "hands.npz")
+    assert z["right_valid"].all() and z["left_valid"].all() and np.nanmax(z["right_fitting_err"]) < 1.0 * MM
+
+
+def test_a_poor_fit_from_a_wrong_stored_shape_is_warned_about(dataset, tmp_path, capsys):
+    sub = _fresh_subject(dataset, tmp_path)
+    _edit_subject(sub, shape={"left": [4.0] * 10, "right": [-4.0] * 10})  # another person's hands
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")  # whatever filters other tests left behind
+        assert main(["hands", str(sub), str(_short_capture(dataset, tmp_path, frames=12)), "--out", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    assert err.count("is far above marker noise; the stored stage I fit may be another person's (--refit)") == 2
+
+
+def test_stage_two_failing_after_stage_one_keeps_the_subject_fit_and_writes_no_outputs(dataset, tmp_path, monkeypatch):
+    import solvers.hand_fit
+    sub = _fresh_subject(dataset, tmp_path)
+
+    def broken(*a, **k):
+        raise RuntimeError("stage II died")
+
+    monkeypatch.setattr(solvers.hand_fit, "fit_sequence", broken)
+    right = [lab for lab in dataset["layout"] if lab.startswith("R_")]
+    with pytest.raises(RuntimeError, match="stage II died"):
+        run_hands(sub, _short_capture(dataset, tmp_path, frames=12, drop=right), tmp_path / "o")
+    r = read_subject(sub)  # still valid JSON, layout intact, stage I stored
+    assert set(r.shape) == {"left"} and len(r.markers) == len(dataset["layout"]) and r.fit_model == {"left": "open"}
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_stored_fit_is_not_reused_after_the_layout_changed(dataset, first_run, tmp_path, capsys):
+    import shutil
+    sub = tmp_path / "moved"
+    shutil.copytree(dataset["subject"], sub)
+    raw = json.loads((sub / "subject.json").read_text())
+    assert set(raw["fit_layout"]) == {"left", "right"}
+    raw["markers"]["L_IDX1"]["vertex"] += 1  # a marker moved after stage I
+    (sub / "subject.json").write_text(json.dumps(raw))
+    _one_line_error(capsys, ["hands", str(sub), str(dataset["capture"]), "--out", str(tmp_path / "o")],
+                    "the left hand's markers (vertex ids, offsets or labels) changed since its stored stage I fit")
+
+
+def test_a_stored_fit_for_another_model_is_not_reused(dataset, tmp_path, capsys):
+    sub = _fresh_subject(dataset, tmp_path)
+    _edit_subject(sub, shape={"left": [0.0] * 10}, fit_model={"left": "mano:MANO_LEFT.pkl"})
+    _one_line_error(capsys, ["hands", str(sub), str(dataset["capture"]), "--out", str(tmp_path / "o")],
+                    "stored stage I fit is for model mano:MANO_LEFT.pkl, this run uses open; add --refit")
+
+
+def test_stage_one_on_a_hand_with_half_its_labels_recorded_still_fits(dataset, tmp_path, capsys):
+    """7 of the 20 right-hand labels in the capture: stage I needs half of what is recorded, not of the layout."""
+    keep = {"R_WRR", "R_WRU", "R_DOR1", "R_DOR2", "R_IDX1", "R_MID1", "R_MID2"}
+    drop = [lab for lab in dataset["layout"] if lab.startswith("R_") and lab not in keep]
+    cap = _short_capture(dataset, tmp_path, drop=drop)
+    res = run_hands(_fresh_subject(dataset, tmp_path), cap, tmp_path / "o")
+    assert res["stage1"]["right"] is not None and res["fits"]["right"].valid.sum() >= 12
+    assert res["fits"]["right"].marker_rms < 1.0 * MM
+
+
+def test_stage_one_impossible_names_capture_and_hand_and_keeps_the_other_hands_fit(dataset, tmp_path, capsys):
+    drop = [lab for lab in dataset["layout"] if lab.startswith("R_") and lab not in ("R_WRR", "R_WRU", "R_DOR1")]
+    cap = _short_capture(dataset, tmp_path, drop=drop)
+    sub = _fresh_subject(dataset, tmp_path)
+    _one_line_error(capsys, ["hands", str(sub), str(cap), "--out", str(tmp_path / "o")],
+                    "short.c3d: right hand: stage I: only 3 of the 20 markers of the right hand")
+    assert set(read_subject(sub).shape) == {"left"}  # left's stage I ran first and is stored
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_stored_shape_of_the_wrong_length_names_the_subject_file(dataset, tmp_path, capsys):
+    sub = _fresh_subject(dataset, tmp_path)
+    _edit_subject(sub, shape={"left": [0.0, 0.0, 0.0]})
+    _one_line_error(capsys, ["hands", str(sub), str(_short_capture(dataset, tmp_path)), "--out", str(tmp_path / "o")],
+                    "subject.json: model open: 3 shape coefficients given, the model has 10")
+
+
 # ----------------------------------------------------------------------------- subject.json
 def test_subject_round_trip_keeps_layout_and_fit(tmp_path):
     lay = {"R_A": {"side": "right", "vertex": 3, "offset": 0.002}, "L_B": {"side": "left", "vertex": 4, "offset": 0.003}}
@@ -157,6 +312,15 @@ def test_subject_with_mano_files_resolves_paths_relative_to_its_folder(tmp_path)
     assert r.model == {"left": str(tmp_path / "s" / "MANO_LEFT.pkl"), "right": "/abs/MANO_RIGHT.pkl"}
 
 
+def test_subject_model_may_mix_a_mano_file_and_the_open_hand(tmp_path):
+    (tmp_path / "subject.json").write_text(json.dumps(
+        {"model": {"right": "MANO_RIGHT.pkl", "left": "open"},
+         "markers": {"L_A": {"side": "left", "vertex": 3, "offset": 0.002}}}))
+    r = read_subject(tmp_path)
+    assert r.model == {"right": str(tmp_path / "MANO_RIGHT.pkl"), "left": "open"}
+    assert load_hand_model(r.model, "left").name == "open"
+
+
 def test_subject_reads_a_moshpp_layout_file(tmp_path):
     (tmp_path / "s").mkdir()
     (tmp_path / "s" / "hand_layout.json").write_text(json.dumps(
@@ -168,6 +332,25 @@ def test_subject_reads_a_moshpp_layout_file(tmp_path):
                          "RTHM3": {"side": "right", "vertex": 745, "offset": 0.004}}
 
 
+def test_a_moshpp_layout_of_mano_vertex_ids_is_refused_on_the_open_hand(tmp_path, capsys):
+    """MANO's vertex 320 is the index tip; the open hand's vertex 320 is elsewhere: never fit silently."""
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / "hand_layout.json").write_text(json.dumps(
+        {"surface_model_type": "mano", "markersets": [
+            {"type": "finger_right", "distance_from_skin": 0.004, "indices": {"RIDX3": 320, "RTHM3": 745}}]}))
+    (tmp_path / "s" / "subject.json").write_text(json.dumps({"model": "open", "layout": "hand_layout.json"}))
+    assert read_subject(tmp_path / "s").layout_model == "mano"
+    _one_line_error(capsys, ["hands", str(tmp_path / "s"), str(tmp_path / "none.c3d"), "--out", str(tmp_path / "o")],
+                    "holds mano vertex ids, which are not the open hand's")
+
+
+def test_a_marker_label_given_twice_in_subject_json_is_refused(tmp_path):
+    m = '{"side": "right", "vertex": 3, "offset": 0.002}'
+    (tmp_path / "subject.json").write_text('{"model": "open", "markers": {"R_A": %s, "R_A": %s}}' % (m, m))
+    with pytest.raises(LayoutError, match="subject.json: key 'R_A' appears twice"):
+        read_subject(tmp_path)
+
+
 @pytest.mark.parametrize("spec, match", [
     ({"model": "open", "markers": {"R_A": {"side": "up", "vertex": 3, "offset": 0.002}}}, "marker R_A needs 'side'"),
     ({"model": "open", "markers": {"R_A": {"side": "right", "vertex": "x", "offset": 0.002}}}, "R_A"),
@@ -176,6 +359,7 @@ def test_subject_reads_a_moshpp_layout_file(tmp_path):
     ({"model": {"right": "MANO_RIGHT.pkl"}, "markers": {"L_A": {"side": "left", "vertex": 3, "offset": 0.002}}}, "no left model"),
     ({"model": "open", "markers": {"R_A": {"side": "right", "vertex": 3, "offset": 0.002}}, "shape": {"right": [1, "a"]}}, "shape of the right hand"),
     ({"model": "open", "markers": {"R_A": {"side": "right", "vertex": 3, "offset": 0.002}}, "marker_offsets": {"R_Z": [0, 0, 0]}}, "marker R_Z"),
+    ({"model": {"right": 3}, "markers": {"R_A": {"side": "right", "vertex": 3, "offset": 0.002}}}, "must be a file path"),
 ])
 def test_bad_subject_json_names_the_file_and_what_is_wrong(tmp_path, spec, match):
     (tmp_path / "subject.json").write_text(json.dumps(spec))
