@@ -197,9 +197,10 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
 def _layout_labels(stream, markers: dict):
     """The stream with Vicon-style "<subject>:<label>" labels renamed to the layout's labels where the part
     after the last ':' is a layout label (and unique), so prefixed captures fit as they are."""
-    from capture.layout import _match_labels
+    from capture.layout import match_labels
 
-    back = {cap: lab for lab, cap in _match_labels(list(markers), stream.labels).items() if cap != lab}
+    back = {stream.labels[i]: lab for lab, i in match_labels(list(markers), stream.labels).items()
+            if stream.labels[i] != lab}
     return stream.replace(labels=tuple(back.get(s, s) for s in stream.labels)) if back else stream
 
 
