@@ -141,8 +141,8 @@ def test_too_little_articulation_is_an_error_that_says_what_to_do(sims):
     small = type(sim)(object=sim.object, axis_point=sim.axis_point, axis_direction=sim.axis_direction,
                       range=np.radians([0.0, 6.0]))
     stream, _ = simulate_calibration(small, 600, 120.0, np.random.default_rng(1))
-    warnings.simplefilter("ignore")            # short arcs also look like markers near the axis
-    with pytest.raises(CalibrationError, match=r"spans only .* open and close the object"):
+    with warnings.catch_warnings(), pytest.raises(CalibrationError, match=r"spans only .* open and close the object"):
+        warnings.simplefilter("ignore")        # short arcs also look like markers near the axis
         calibrate_object(sim.object, stream.positions)
 
 
@@ -299,8 +299,8 @@ def test_static_lid_on_nearly_collinear_base_markers_is_not_calibrated_from_nois
     rng = np.random.default_rng(0)
     pos = pose_markers(sim.object, np.full(T, 0.3), np.tile([0.1, 0.2, 0.3], (T, 1)), np.tile([0.1, 0.2, 0.8], (T, 1)),
                        sim.axis_point, sim.axis_direction) + rng.normal(0, 3e-4, (T, len(sim.object.marker_labels), 3))
-    warnings.simplefilter("ignore")                  # "markers near the axis" of the noise circles
-    with pytest.raises(CalibrationError, match="noise, not motion.*Open and close the object"):
+    with warnings.catch_warnings(), pytest.raises(CalibrationError, match="noise, not motion.*Open and close the object"):
+        warnings.simplefilter("ignore")              # "markers near the axis" of the noise circles
         calibrate_object(sim.object, pos)            # wrote a calib.json with a 30 degree 'range' before
 
 
