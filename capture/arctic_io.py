@@ -32,7 +32,9 @@ from .stream import MarkerStream
 
 ARCTIC_MOCAP_RATE = 30.0
 
-def _load_npy(path: Path):
+def load_pickled_npy(path: Path):
+    """The object in a pickled .npy file (ARCTIC's dicts), through an allow-list unpickler: a hostile
+    file cannot run code. Bad files raise CaptureFormatError naming the path."""
     fmt = np.lib.format
     try:
         with open(path, "rb") as f:
@@ -104,7 +106,7 @@ def read_arctic_npy(path: str | os.PathLike, *, rate: float = ARCTIC_MOCAP_RATE)
         raise CaptureFormatError(f"{path}: an ARCTIC mocap file ends in .npy, not {path.suffix or '(none)'!r}")
     if not (isinstance(rate, numbers.Real) and np.isfinite(rate) and rate > 0):
         raise MarkerDataError(f"{path}: rate must be a positive number of Hz, got {rate!r}")
-    data = _load_npy(path)
+    data = load_pickled_npy(path)
     if not isinstance(data, dict):
         raise CaptureFormatError(f"{path}: holds a pickled {type(data).__name__}, not ARCTIC's dict of "
                                  "entities {name: {'labels', 'points'}}")

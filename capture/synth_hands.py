@@ -76,11 +76,11 @@ def arctic_hand_poses(path: str | Path) -> dict:
     returns {side: {"pose": (T, 48) global orientation then 15 joints, axis-angle radians,
                     "trans": (T, 3) metres, "shape": (10,), "rate": 30.0}}
     """
-    from .arctic_io import _load_npy  # restricted unpickler: a hostile .npy cannot run code
+    from .arctic_io import load_pickled_npy  # restricted unpickler: a hostile .npy cannot run code
 
     path = Path(path)
     try:
-        d = _load_npy(path)
+        d = load_pickled_npy(path)
     except ArticapError as e:  # damaged / not a pickle: the caller asked for hand poses
         raise MarkerDataError(str(e)) from None
     if not isinstance(d, dict):

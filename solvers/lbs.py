@@ -20,7 +20,7 @@ import numpy as np
 
 from capture.errors import ModelError
 
-from .rotations import _skew, axis_angle_to_matrix
+from .rotations import skew, axis_angle_to_matrix
 
 
 @dataclass(frozen=True, eq=False)
@@ -178,7 +178,7 @@ def so3_left_jacobian(rotvec: np.ndarray) -> np.ndarray:
     """
     rotvec = np.asarray(rotvec, dtype=np.float64)
     t = np.linalg.norm(rotvec, axis=-1)[..., None, None]
-    K = _skew(rotvec)
+    K = skew(rotvec)
     small = t < 1e-4
     safe = np.where(small, 1.0, t)
     a = np.where(small, 0.5 - t**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
@@ -257,7 +257,7 @@ def _skin(model: LBSModel, pose, shape, trans, base, weights, point_shapedirs, p
         if point_posedirs is not None:
             # d R_k / d theta_a = [J_l e_a]x R_k (local axes) drives the correctives of joints 1..J-1
             local = np.swapaxes(so3_left_jacobian(theta[:, 1:]), -1, -2)  # (T, J-1, 3(a), 3)
-            dR = _skew(local) @ R[:, 1:, None]  # (T, J-1, 3(a), 3, 3)
+            dR = skew(local) @ R[:, 1:, None]  # (T, J-1, 3(a), 3, 3)
             dpts = np.einsum("nckq,tkaq->tnkac", point_posedirs.reshape(N, 3, J - 1, 9),
                              dR.reshape(T, J - 1, 3, 9), optimize=True)  # rest-frame motion (T, N, J-1, 3(a), 3)
             d_pose[:, :, 1:] += np.einsum("tncb,tnkab->tnkac", W_R, dpts, optimize=True)

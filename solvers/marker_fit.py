@@ -32,7 +32,7 @@ import numpy as np
 from capture.errors import ModelError
 
 from .lbs import LBSModel, vertex_normals
-from .rotations import _skew, axis_angle_to_matrix, matrix_to_axis_angle
+from .rotations import skew, axis_angle_to_matrix, matrix_to_axis_angle
 
 
 # --------------------------------------------------------------------------- small SO(3) helpers
@@ -55,7 +55,7 @@ def log_so3(R: np.ndarray) -> np.ndarray:
 def _right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
     """(..., 3) -> (..., 3, 3): d log(exp(phi) exp(delta)) / d delta at delta = 0."""
     theta = np.linalg.norm(phi, axis=-1)
-    K = _skew(phi)
+    K = skew(phi)
     small = theta < 1e-4
     t = np.where(small, 1.0, theta)
     c = np.where(small, 1.0 / 12.0 + theta**2 / 720.0,
@@ -247,10 +247,10 @@ def _jacobian(kin: _Kin, R, Rg, o, xk):
     s = np.einsum("jk,bkmc->bjmc", kin.subtree, wx)           # subtree sums
     msum = kin.subtree @ kin.W.T                              # (J, M)
     lever = s - msum[None, :, :, None] * o[:, :, None]        # (B, J, M, 3)
-    Jrot = -np.einsum("bjmac,bjcd->bmajd", _skew(lever), Rg)  # (B, M, 3, J, 3)
+    Jrot = -np.einsum("bjmac,bjcd->bmajd", skew(lever), Rg)  # (B, M, 3, J, 3)
     if kin.posedirs is not None:
         # d p / d delta_{j,i} = posedirs_j : vec(R_j [e_i]x), carried to the world by the blended rotation
-        E = _skew(np.eye(3))                                  # (3 i, 3, 3)
+        E = skew(np.eye(3))                                  # (3 i, 3, 3)
         dfeat = np.einsum("bjae,iec->bjiac", R[:, 1:], E).reshape(B, J - 1, 3, 9)
         dp = np.einsum("mcjk,bjik->bmcji", kin.posedirs, dfeat)
         WR = np.einsum("mk,bkac->bmac", kin.W, Rg)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
+def skew(v: np.ndarray) -> np.ndarray:
     """(..., 3) -> (..., 3, 3) cross-product matrices."""
     z = np.zeros(v.shape[:-1])
     x, y, w = v[..., 0], v[..., 1], v[..., 2]
@@ -18,7 +18,7 @@ def axis_angle_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     """rotvec : (..., 3) float, radians -> (..., 3, 3) rotation matrices."""
     rotvec = np.asarray(rotvec, dtype=np.float64)
     theta = np.linalg.norm(rotvec, axis=-1)[..., None, None]
-    K = _skew(rotvec)
+    K = skew(rotvec)
     small = theta < 1e-8
     safe = np.where(small, 1.0, theta)
     a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
