@@ -36,20 +36,7 @@ from .rotations import skew, axis_angle_to_matrix, matrix_to_axis_angle
 
 
 # --------------------------------------------------------------------------- small SO(3) helpers
-def log_so3(R: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotation matrices -> (..., 3) axis-angle, angle in [0, pi]; near pi via scipy."""
-    tr = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
-    cos = np.clip((tr - 1.0) / 2.0, -1.0, 1.0)
-    theta = np.arccos(cos)
-    w = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
-    sin = np.sin(theta)
-    small = theta < 1e-6
-    scale = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * np.where(small, 1.0, sin)))
-    out = w * scale[..., None]
-    near_pi = theta > np.pi - 1e-3
-    if np.any(near_pi):
-        out[near_pi] = matrix_to_axis_angle(R[near_pi])
-    return out
+log_so3 = matrix_to_axis_angle  # the SO(3) logarithm, named as the Lie-group maths here reads
 
 
 def _right_jacobian_inv(phi: np.ndarray) -> np.ndarray:

@@ -157,25 +157,9 @@ def solve_object(obj, positions, visible=None, calib=None, *, outlier_mm: float 
     r2 = np.where(used, resid, 0.0) ** 2
     n = used.sum(axis=1)
     residual_mm = np.where(valid, 1000.0 * np.sqrt(r2.sum(axis=1) / np.maximum(n, 1)), np.nan)
-    return ObjectSolution(arti=arti, rot=_rotvec(R), R=R, trans=t, valid=valid,
+    return ObjectSolution(arti=arti, rot=matrix_to_axis_angle(R), R=R, trans=t, valid=valid,
                           base_valid=base.valid, residual_mm=residual_mm, marker_residual=resid,
                           used=used & valid[:, None], rejected=rejected, labels=tuple(obj.marker_labels))
-
-
-def _rotvec(R):
-    """(T, 3, 3) rotation matrices -> (T, 3) axis-angle: the skew-part formula, with scipy (via
-    matrix_to_axis_angle) only where it loses precision (angles near pi); NaN stays NaN."""
-    v = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
-    cos = np.clip((R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2] - 1) / 2, -1, 1)
-    ang = np.arccos(cos)
-    sin = np.sin(ang)
-    small = ang < 1e-4
-    scale = np.where(small, 0.5 + ang**2 / 12, ang / (2 * np.where(small, 1.0, sin)))
-    out = v * scale[:, None]
-    far = np.flatnonzero(ang > 3.0)
-    if len(far):
-        out[far] = matrix_to_axis_angle(R[far])
-    return out
 
 
 def _cross(a, b):

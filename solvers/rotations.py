@@ -27,16 +27,22 @@ def axis_angle_to_matrix(rotvec: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_axis_angle(R: np.ndarray) -> np.ndarray:
-    """R : (..., 3, 3) rotation matrices -> (..., 3) axis-angle, angle in [0, pi]."""
-    from scipy.spatial.transform import Rotation
+    """R : (..., 3, 3) rotation matrices -> (..., 3) axis-angle, angle in [0, pi]; NaN stays NaN.
 
+    The skew-part formula (fast, vectorised), with scipy only near pi where it loses precision.
+    """
     R = np.asarray(R, dtype=np.float64)
-    flat = R.reshape(-1, 3, 3)
-    out = np.full((flat.shape[0], 3), np.nan)
-    ok = np.isfinite(flat).all(axis=(1, 2))
-    if ok.any():
-        out[ok] = Rotation.from_matrix(flat[ok]).as_rotvec()
-    return out.reshape(R.shape[:-2] + (3,))
+    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    angle = np.arccos(np.clip((R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0) / 2.0, -1.0, 1.0))
+    small = angle < 1e-4
+    scale = np.where(small, 0.5 + angle**2 / 12.0, angle / (2.0 * np.sin(np.where(small, 1.0, angle))))
+    out = v * scale[..., None]
+    near_pi = angle > 3.0  # sin(angle) small: v carries too little of the axis
+    if np.any(near_pi):
+        from scipy.spatial.transform import Rotation
+
+        out[near_pi] = Rotation.from_matrix(R[near_pi]).as_rotvec()
+    return out
 
 
 def rotate_about_axis(points: np.ndarray, axis_point: np.ndarray, axis_direction: np.ndarray,

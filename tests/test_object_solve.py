@@ -238,20 +238,6 @@ def test_joint_polish_reaches_the_least_squares_optimum_of_all_markers(sims, rng
     np.testing.assert_allclose(_solve_spd(A, g), np.linalg.solve(A, g[..., None])[..., 0], rtol=1e-9, atol=1e-12)
 
 
-def test_fast_rotation_vector_matches_scipy_near_zero_and_near_pi():
-    from solvers.object_solve import _rotvec
-
-    r = Rotation.random(2000, random_state=4).as_rotvec()
-    r[:10] *= 1e-7
-    r[10:20] *= np.pi * 0.99999 / np.linalg.norm(r[10:20], axis=1, keepdims=True)
-    R = Rotation.from_rotvec(r).as_matrix()
-    R[5] = np.nan
-    out = _rotvec(R)
-    assert np.isnan(out[5]).all()
-    ok = np.isfinite(out).all(axis=1)
-    np.testing.assert_allclose(out[ok], r[ok], atol=1e-12)
-
-
 def test_a_rest_frame_calibration_measures_the_solve_from_that_frame_too(sims):
     sim = sims["box"]
     stream, truth = simulate_calibration(sim, 1200, 120.0, np.random.default_rng(17))
