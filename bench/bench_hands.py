@@ -1,4 +1,4 @@
-"""Stage II throughput for one hand (20 markers) against scipy.optimize.least_squares with 2-point
+"""Stage II throughput for one hand (23 markers) against scipy.optimize.least_squares with 2-point
 finite-difference Jacobians on the same frames and the same cost, in one run; plus stage I time.
 
 Capture: the open hand (relaxed mean pose) driven by ARCTIC's laptop_use_01 right-hand poses

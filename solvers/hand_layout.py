@@ -1,4 +1,4 @@
-"""Default hand marker layout (20 markers a hand, in the spirit of the GRAB / ARCTIC hand marker sets)
+"""Default hand marker layout (23 markers a hand, in the spirit of the GRAB / ARCTIC hand marker sets)
 and the marker arrays a fitter needs (vertex ids, offsets, rest positions).
 
 A marker sits on a model vertex, `offset` metres out along that vertex's rest normal: its centre for
@@ -7,8 +7,15 @@ a 1.5 mm radius marker on a 0.5 mm base is 2 mm above the skin. Labels are "<R|L
   WRR, WRU      wrist, back of the hand, radial and ulnar sides
   DOR1..DOR3    back of the hand over the index, middle and ring/pinky metacarpals
   THM1..THM3    thumb: metacarpal, proximal phalanx, nail (distal phalanx)
+  THM1R..THM3R  thumb: the same three segments on their radial side (away from the index finger)
   IDX1..IDX3, MID1..MID3, RNG1..RNG3, PNK1..PNK3
                 finger: proximal phalanx, middle phalanx, nail (distal phalanx), on the back
+
+Why two markers on each thumb segment: with one marker a segment, a segment's twist about the line
+from its joint to its marker is unobserved, and the thumb's joints are far from that line (the thumb
+nail faces sideways): on ARCTIC poses the thumb IP joint (15) came out 3-14 mm off with 20 markers.
+A second marker off the nail line fixes each thumb segment's orientation (IP joint ~1.5 mm); the
+fingers flex mostly about one axis, which their single markers and the pose prior determine.
 
 The sites are found from the model's geometry (joints from J_regressor, the back of the hand along +y
 in MANO's rest frame), so the same layout places itself on the open hand and on MANO alike. MoSh++ /
@@ -47,7 +54,7 @@ def _pick(v, n, candidates, target, direction):
 
 
 def default_hand_layout(model: LBSModel, side: str | None = None) -> dict[str, dict]:
-    """20 markers for a hand model in MANO's rest frame and joint order (the open hand or MANO).
+    """23 markers for a hand model in MANO's rest frame and joint order (the open hand or MANO).
 
     side : "right" / "left" (default model.side); labels are prefixed "R_" / "L_"
     returns label -> {"side": side, "vertex": int, "offset": float metres}
@@ -83,7 +90,13 @@ def default_hand_layout(model: LBSModel, side: str | None = None) -> dict[str, d
             cand = np.flatnonzero(model.weights[:, bone] > 0.9)
             if cand.size == 0:
                 raise LayoutError(f"hand layout: model {model.name} has no vertex skinned to joint {bone}")
-            add(f"{name}{k}", _pick(v, n, cand, J[a] + f * (J[b] - J[a]), up))
+            target = J[a] + f * (J[b] - J[a])
+            add(f"{name}{k}", _pick(v, n, cand, target, up))
+            if name == "THM":  # a second marker on the radial side observes the segment's twist
+                axis = J[b] - J[a]
+                radial = np.cross(axis, up)
+                radial *= np.sign(radial @ (J[a] - J[1])) / np.linalg.norm(radial)  # away from the index
+                add(f"{name}{k}R", _pick(v, n, cand, target, radial))
     return out
 
 

@@ -205,7 +205,7 @@ def test_frames_with_too_few_markers_are_invalid_and_nan(hands):
     models, layout = hands
     stream, truth, shape = grasp_capture(models, layout, seed=8, seconds=1.0, gap_fraction=0.05)
     pos = stream.positions.copy()
-    pos[40:50, 5:] = np.nan  # frames 40..49 keep 5 markers of 20
+    pos[40:50, 5:] = np.nan  # frames 40..49 keep 5 markers of 23
     stream = stream.replace(positions=pos, visible=np.isfinite(pos).all(-1))
     rig = hand_rig(models["right"], layout, "right", shape=shape["right"],
                    offsets={k: v for k, v in truth["right"]["offsets"].items()})

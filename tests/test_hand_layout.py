@@ -10,19 +10,28 @@ DIGITS = {"THM": (13, 14, 15), "IDX": (1, 2, 3), "MID": (4, 5, 6), "RNG": (10, 1
 
 
 @pytest.mark.parametrize("side, prefix", [("right", "R_"), ("left", "L_")])
-def test_default_layout_puts_20_markers_on_the_back_of_the_hand(side, prefix):
+def test_default_layout_puts_23_markers_on_the_back_of_the_hand_and_the_thumb_edge(side, prefix):
     model = open_hand(side)
     layout = default_hand_layout(model)
-    assert len(layout) == 20 and all(label.startswith(prefix) for label in layout)
+    assert len(layout) == 23 and all(label.startswith(prefix) for label in layout)
     assert {m["side"] for m in layout.values()} == {side}
     ids = np.array([m["vertex"] for m in layout.values()])
-    assert len(set(ids.tolist())) == 20
+    assert len(set(ids.tolist())) == 23
     assert all(m["offset"] == pytest.approx(0.002) for m in layout.values())  # 1.5 mm radius + 0.5 mm base
     n = vertex_normals(model.v_template, model.faces)
+    v = model.v_template
+    J = model.J_regressor @ v
+    thumb_up = np.array([0, 0.5, np.sqrt(3) / 2])
     for label, m in layout.items():
         site = label[2:]
-        facing = n[m["vertex"]] @ ([0, 0.5, np.sqrt(3) / 2] if site.startswith("THM") else [0, 1, 0])
-        assert facing > 0.5, label  # on the back of the hand / finger (thumb: nail side)
+        if site.startswith("THM") and site.endswith("R"):  # thumb radial edge: off the nail line, away from the index
+            nail = layout[label[:-1]]["vertex"]
+            assert n[m["vertex"]] @ thumb_up < 0.3, label
+            assert n[m["vertex"]] @ (J[13] - J[1]) > 0, label
+            assert np.linalg.norm(v[m["vertex"]] - v[nail]) > 0.008, label  # far enough to see the twist
+        else:
+            facing = n[m["vertex"]] @ (thumb_up if site.startswith("THM") else [0, 1, 0])
+            assert facing > 0.5, label  # on the back of the hand / finger (thumb: nail side)
         if site[:3] in DIGITS:  # on its own segment: skinned to that bone
             bone = DIGITS[site[:3]][int(site[3]) - 1]
             assert model.weights[m["vertex"], bone] > 0.9, label
@@ -38,7 +47,7 @@ def test_layout_markers_returns_offset_rest_positions():
     model = open_hand("right")
     layout = default_hand_layout(model)
     ids, offsets, rest = layout_markers(model, layout)
-    assert ids.shape == (20,) and offsets.shape == (20,) and rest.shape == (20, 3)
+    assert ids.shape == (23,) and offsets.shape == (23,) and rest.shape == (23, 3)
     n = vertex_normals(model.v_template, model.faces)
     np.testing.assert_allclose(rest, model.v_template[ids] + DEFAULT_OFFSET * n[ids], atol=1e-15)
     gap = np.linalg.norm(rest - model.v_template[ids], axis=1)

@@ -262,7 +262,7 @@ def test_a_stored_fit_for_another_model_is_not_reused(dataset, tmp_path, capsys)
 
 
 def test_stage_one_on_a_hand_with_half_its_labels_recorded_still_fits(dataset, tmp_path, capsys):
-    """7 of the 20 right-hand labels in the capture: stage I needs half of what is recorded, not of the layout."""
+    """7 of the 23 right-hand labels in the capture: stage I needs half of what is recorded, not of the layout."""
     keep = {"R_WRR", "R_WRU", "R_DOR1", "R_DOR2", "R_IDX1", "R_MID1", "R_MID2"}
     drop = [lab for lab in dataset["layout"] if lab.startswith("R_") and lab not in keep]
     cap = _short_capture(dataset, tmp_path, drop=drop)
@@ -276,7 +276,7 @@ def test_stage_one_impossible_names_capture_and_hand_and_keeps_the_other_hands_f
     cap = _short_capture(dataset, tmp_path, drop=drop)
     sub = _fresh_subject(dataset, tmp_path)
     _one_line_error(capsys, ["hands", str(sub), str(cap), "--out", str(tmp_path / "o")],
-                    "short.c3d: right hand: stage I: only 3 of the 20 markers of the right hand")
+                    "short.c3d: right hand: stage I: only 3 of the 23 markers of the right hand")
     assert set(read_subject(sub).shape) == {"left"}  # left's stage I ran first and is stored
     assert not (tmp_path / "o").exists()
 
