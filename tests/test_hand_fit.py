@@ -154,6 +154,8 @@ def test_real_arctic_hand_poses_are_recovered_within_the_issue_bounds(hands):
         assert r["rms"] <= 1.0 * MM, s
         assert r["mpjpe"] <= 3.0 * MM, s
         assert r["shape"] <= 2.0 * MM, s
+        # thumb joints 13-15 and its tip: two markers a segment see its twist (20 markers: ~2 mm)
+        assert r["per"][:, 13:17].mean() <= 1.5 * MM, s
 
 
 def test_procedural_grasp_and_release_is_recovered_within_the_issue_bounds(hands):
@@ -364,3 +366,4 @@ def test_real_arctic_hand_poses_at_their_own_30_hz_are_recovered(hands):
     for s in ("left", "right"):
         r = fit_and_score(models, layout, stream, truth, shape, s)
         assert r["rms"] <= 1.0 * MM and r["mpjpe"] <= 3.0 * MM and r["shape"] <= 2.0 * MM, (s, r["rms"], r["mpjpe"], r["shape"])
+        assert r["per"][:, 13:17].mean() <= 1.5 * MM, s  # thumb (20 markers: 3-4 mm at 30 Hz)
