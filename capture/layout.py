@@ -279,7 +279,7 @@ def _from_native(markers: dict, src: str) -> Layout:
         _check_entity(entity, src, label)
         if entity.startswith("object:"):
             entries.append(LayoutEntry(label, entity, part=_part(m, src, label, PARTS),
-                                       position=_position(m, src, label)))
+                                       position=marker_position(m, src, label)))
         else:
             entries.append(LayoutEntry(label, entity, vertex=_vertex(m.get("vertex"), src, label),
                                        offset=_offset(m, "offset", src, f"marker {label}", required=True)))
@@ -300,7 +300,7 @@ def _from_object(spec: dict, markers: dict, src: str, folder_name: str) -> Layou
         if not isinstance(m, dict):
             raise LayoutError(f"{src}: marker {label} must be an object with 'part' and 'position'")
         entries.append(LayoutEntry(label, f"object:{name}", part=_part(m, src, label, tuple(parts)),
-                                   position=_position(m, src, label)))
+                                   position=marker_position(m, src, label)))
     return Layout(tuple(entries), source=src, meta={"format": "object", "object": name})
 
 
@@ -380,13 +380,14 @@ def _part(m: dict, src, label, allowed) -> str:
     return part
 
 
-def _position(m: dict, src, label) -> np.ndarray:
+def marker_position(m: dict, src, label) -> np.ndarray:
+    """A marker entry's 'position' as a read-only (3,) float array (metres); anything else is a LayoutError."""
     try:
         pos = np.asarray(m.get("position", []), dtype=np.float64)
     except (TypeError, ValueError):
         pos = np.zeros(0)
     if pos.shape != (3,) or not np.isfinite(pos).all():
-        raise LayoutError(f"{src}: marker {label} needs a finite 3D 'position' in metres, got {m.get('position')!r}")
+        raise LayoutError(f"{src}: marker {label} needs a finite 3D position in metres, got {m.get('position')!r}")
     pos.setflags(write=False)
     return pos
 

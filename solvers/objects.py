@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from capture.errors import LayoutError
+from capture.layout import marker_position
 
 PARTS = ("base", "moving")
 
@@ -96,12 +97,7 @@ def load_object(folder: str | Path) -> ArticulatedObject:
     for label, m in spec["markers"].items():
         if not isinstance(m, dict) or not isinstance(m.get("part"), str) or m["part"] not in parts:
             raise LayoutError(f"{path}: marker {label} must name a part among {sorted(parts)}")
-        try:
-            pos = np.asarray(m.get("position", []), dtype=np.float64)
-        except (TypeError, ValueError):
-            pos = np.zeros(0)
-        if pos.shape != (3,) or not np.isfinite(pos).all():
-            raise LayoutError(f"{path}: marker {label} needs a finite 3D position in metres")
+        pos = marker_position(m, path, label)
         labels.append(str(label)); mparts.append(m["part"]); positions.append(pos)
     obj = ArticulatedObject(
         name=str(spec.get("name", folder.name)),
