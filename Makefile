@@ -6,7 +6,7 @@ ARTICAP := $(VENV)/bin/articap
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: setup demo test bench calibrate clean
+.PHONY: setup demo test lint bench calibrate clean
 
 setup: $(STAMP)
 
@@ -19,8 +19,13 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(ARTICAP) demo $(OUT)/demo
 
-test: $(STAMP)
-	$(PY) -m pytest
+test: lint
+	$(VENV)/bin/pytest
+
+# the floors (import-linter's contracts in pyproject.toml) and ruff, before the tests
+lint: $(STAMP)
+	$(VENV)/bin/lint-imports
+	$(VENV)/bin/ruff check .
 
 bench: $(STAMP)
 	@for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

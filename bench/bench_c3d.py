@@ -11,14 +11,13 @@ import time
 import warnings
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _timing import best_of  # noqa: E402
+from _timing import best_of
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from capture.c3d_io import read_c3d, write_c3d  # noqa: E402
-from capture.stream import MarkerStream  # noqa: E402
+from articap.capture.c3d_io import read_c3d, write_c3d
+from articap.capture.stream import MarkerStream
 
 T, M = 60_000, 60
 GOAL = 5.0

@@ -1,10 +1,10 @@
-"""capture.clean: gap-fill accuracy, spike detection rates and speed, on simulated 120 Hz captures.
+"""articap.capture.clean: gap-fill accuracy, spike detection rates and speed, on simulated 120 Hz captures.
 
 Baselines, run in the same process:
   * fill: scipy CubicSpline through 4 seen frames each side (interpolating the neighbours exactly);
     prints rms / max error of both against the noise-free truth and the ratio.
   * speed: the same jump scores with numpy's np.nanmedian instead of the sort-based median.
-  * swaps: 50 seeded single swaps in simulated hand-held object captures (capture.synth, procedural
+  * swaps: 50 seeded single swaps in simulated hand-held object captures (articap.sim.captures, procedural
     objects, 5% gaps, 0.3 mm noise), found with the right pair and frames within +-1, against the
     shorter-side rule for unpaired events (`_unpaired_run` switched off), and false swaps on 50
     swap-free captures of the same kind.
@@ -19,10 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-C = importlib.import_module("capture.clean")  # the module: the name `capture.clean` is the function
-from capture.stream import MarkerStream  # noqa: E402
+C = importlib.import_module("articap.capture.clean")  # the module: the name `articap.capture.clean` is the function
+from articap.capture.stream import MarkerStream
 
 RATE, NOISE = 120.0, 3e-4
 
@@ -96,9 +95,10 @@ def spike_rates(rng, failures):
 
 
 def swap_rates(failures, n=50, T=1200):
-    from capture import synth
+    from articap.sim import captures as synth
+    from articap.sim.objects import procedural_objects
 
-    sims = synth.procedural_objects()
+    sims = procedural_objects()
     names = sorted(sims)
     cases = []
     for seed in range(n):

@@ -1,4 +1,4 @@
-"""Analytic marker Jacobian (solvers.lbs.forward_with_jacobian) against central finite differences of
+"""Analytic marker Jacobian (articap.solvers.lbs.forward_with_jacobian) against central finite differences of
 the same forward pass, on the open hand: 200 frames x 20 marker vertices, d points / d [pose, trans].
 
 Prints the time of each and the ratio; exits 1 if the two Jacobians disagree (relative 1e-5)."""
@@ -8,10 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from solvers.lbs import forward_with_jacobian  # noqa: E402
-from solvers.open_hand import open_hand  # noqa: E402
+from articap.solvers.lbs import forward_with_jacobian
+from articap.solvers.open_hand import open_hand
 
 
 def finite_difference(model, pose, trans, ids, h=1e-6):

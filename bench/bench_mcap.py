@@ -11,10 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from capture import _cdr_markers, mcap_io  # noqa: E402
-from capture.stream import MarkerStream  # noqa: E402
+from articap.capture import _cdr_markers, mcap_io
+from articap.capture.stream import MarkerStream
 
 T, M = 20000, 20
 
@@ -30,7 +29,7 @@ def generic_write(stream, path):
     from mcap.writer import CompressionType, Writer
     from mcap_ros2._dynamic import serialize_dynamic
 
-    from capture._ros2_schemas import MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF
+    from articap.capture._ros2_schemas import MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF
 
     enc = serialize_dynamic(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF)[MOCAP4R2_MARKERS]
     with open(path, "wb") as f:

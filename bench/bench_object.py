@@ -15,20 +15,20 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _timing import best_of  # noqa: E402
+from _timing import best_of
 
 
 def best_of_cpu(fn, n=3):  # CPU time: this bench reports one-core throughput
     return best_of(fn, n, clock=time.process_time)
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from calib.axis import calibrate_object  # noqa: E402
-from capture.synth import procedural_objects, random_motion, simulate_calibration, simulate_object_capture  # noqa: E402
-from solvers.articulation import marker_angles  # noqa: E402
-from solvers.object_solve import object_errors, solve_object  # noqa: E402
+from articap.calib.axis import calibrate_object
+from articap.sim.objects import procedural_objects
+from articap.sim.captures import random_motion, simulate_calibration, simulate_object_capture
+from articap.solvers.articulation import marker_angles
+from articap.solvers.object_solve import object_errors, solve_object
 
 N = 100_000
 N_LOOP = 5_000

@@ -1,4 +1,4 @@
-"""Benchmark capture.synth: culled vs naive point-mesh distance, and the cost of the default dataset.
+"""Benchmark articap.sim.captures: culled vs naive point-mesh distance, and the cost of the default dataset.
 
 Run from the repo root: python bench/bench_synth.py. Exits 1 if the fast distance disagrees with the
 naive one (timing alone never fails).
@@ -7,15 +7,15 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _timing import best_of  # noqa: E402
+from _timing import best_of
 
-import numpy as np  # noqa: E402
-import trimesh  # noqa: E402
+import numpy as np
+import trimesh
 
-from capture.synth import simulate_dataset  # noqa: E402
-from capture.synth_objects import _sample_surface, point_mesh_distance, point_mesh_distance_naive  # noqa: E402
+from articap.sim.captures import simulate_dataset
+from articap.sim.objects import _sample_surface, point_mesh_distance_naive
+from articap.geometry.meshes import point_mesh_distance
 
 
 

@@ -7,7 +7,7 @@ From a calibration capture in which the object is articulated through its range:
    squares in that plane), its centre brought back to 3D;
 3. a 3D line is fitted through the centres (or, when the centres bunch together along the axis,
    through their mean along the mean circle normal);
-4. axis and per-frame angles are refined jointly (calib.refine, casadi + Gauss-Newton);
+4. axis and per-frame angles are refined jointly (articap.calib.refine, casadi + Gauss-Newton);
 5. (polish) the frames are canonicalised again by the joint pose of all markers about that axis, and
    step 4 is repeated: block-coordinate descent on the full problem, which matters when the base
    markers are nearly collinear (a scissors half).
@@ -22,11 +22,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from capture.errors import CalibrationError
-from solvers.object_solve import refine_pose
-from solvers.rigid import MIN_SPREAD, solve_rigid, to_canonical
+from articap.errors import CalibrationError
+from articap.solvers.object_solve import refine_pose
+from articap.geometry.kabsch import MIN_SPREAD, to_canonical
+from articap.solvers.rigid import solve_rigid
 
-from .fits import closest_point_on_line, fit_circle_3d, fit_line
+from articap.geometry.fits import closest_point_on_line, fit_circle_3d, fit_line
 from .refine import best_angles, refine_axis
 
 MIN_RANGE_DEG = 10.0
@@ -368,7 +369,7 @@ def calibrate_axis(base_rest, base_positions, moving_rest, moving_positions, *, 
 
 def calibrate_object(obj, positions, *, rest_frame: int | None = None, where: str = "calibration capture",
                      **options) -> AxisCalibration:
-    """Calibrate `obj` (solvers.objects.ArticulatedObject) from positions (T, M, 3) in obj.marker_labels order."""
+    """Calibrate `obj` (articap.solvers.objects.ArticulatedObject) from positions (T, M, 3) in obj.marker_labels order."""
     if obj.is_rigid:
         raise CalibrationError(f"{where}: object {obj.name} has only a base part; a rigid object needs no calibration")
     positions = np.asarray(positions, dtype=np.float64)

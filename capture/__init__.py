@@ -1,5 +1,5 @@
 """Marker data: MarkerStream, capture readers and writers, marker layouts, cleaning, simulated captures."""
-from .errors import (ArticapError, CalibrationError, CaptureFormatError, LayoutError, MarkerDataError,
+from articap.errors import (ArticapError, CalibrationError, CaptureFormatError, LayoutError, MarkerDataError,
                      ModelError)
 from .clean import CleanReport, clean
 from .io import read_markers, write_markers

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _safe_pickle
-from .errors import CaptureFormatError, MarkerDataError
+from articap.errors import CaptureFormatError, MarkerDataError
 from .stream import MarkerStream
 
 ARCTIC_MOCAP_RATE = 30.0

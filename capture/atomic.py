@@ -6,7 +6,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from .errors import ArticapError
+from articap.errors import ArticapError
 
 
 @contextlib.contextmanager

@@ -40,7 +40,7 @@ import numpy as np
 
 from . import _c3d_params as cp
 from .atomic import atomic_path
-from .errors import CaptureFormatError, MarkerDataError
+from articap.errors import CaptureFormatError, MarkerDataError
 from .stream import MarkerStream
 
 __all__ = ["read_c3d", "write_c3d", "C3DWarning"]

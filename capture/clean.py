@@ -49,7 +49,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .errors import ArticapError
+from articap.errors import ArticapError
 from .stream import MarkerStream
 
 _CHI3_MEDIAN = 1.5381722  # median of the norm of a standard 3D normal vector
@@ -179,7 +179,7 @@ class CleanReport:
         }
 
 
-# -- gap runs (shared with capture.summary) ------------------------------------------
+# -- gap runs (shared with articap.capture.summary) ------------------------------------------
 def find_gaps(missing: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Runs of True per column.
 

@@ -5,14 +5,14 @@ import importlib
 import os
 from pathlib import Path
 
-from .errors import CaptureFormatError
+from articap.errors import CaptureFormatError
 from .stream import MarkerStream
 
 # extension -> (module, reader, writer); writer None where the format is read-only
 _FORMATS = {
-    ".c3d": ("capture.c3d_io", "read_c3d", "write_c3d"),
-    ".mcap": ("capture.mcap_io", "read_mcap", "write_mcap"),
-    ".npy": ("capture.arctic_io", "read_arctic_npy", None),
+    ".c3d": ("articap.capture.c3d_io", "read_c3d", "write_c3d"),
+    ".mcap": ("articap.capture.mcap_io", "read_mcap", "write_mcap"),
+    ".npy": ("articap.capture.arctic_io", "read_arctic_npy", None),
 }
 
 

@@ -51,7 +51,7 @@ from typing import Iterable
 
 import numpy as np
 
-from .errors import LayoutError
+from articap.errors import LayoutError
 
 PARTS = ("base", "moving")
 HAND_ENTITIES = ("hand:left", "hand:right")

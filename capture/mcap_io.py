@@ -64,7 +64,7 @@ from ._ros2_schemas import (MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, POINTCLOU
                             ROS2_MARKER_SCHEMAS)
 from . import _cdr_markers as _cdr
 from .atomic import atomic_path
-from .errors import ArticapError, CaptureFormatError, MarkerDataError
+from articap.errors import ArticapError, CaptureFormatError, MarkerDataError
 from .stream import MarkerStream
 
 ARTICAP_SCHEMA = "articap/MarkerChunk"

@@ -7,7 +7,7 @@ from typing import Iterable
 
 import numpy as np
 
-from .errors import MarkerDataError
+from articap.errors import MarkerDataError
 
 
 @dataclass(frozen=True, eq=False)
@@ -127,7 +127,7 @@ class MarkerStream:
 
     def select_entity(self, layout, entity: str) -> "MarkerStream":
         """The markers of one layout entity (e.g. 'object:box', 'hand:right'), in layout order and named
-        as in the layout; a missing marker is a LayoutError naming it (see capture.layout.Layout.select)."""
+        as in the layout; a missing marker is a LayoutError naming it (see articap.capture.layout.Layout.select)."""
         return layout.select(self, entity)
 
     def frames(self, start: int = 0, stop: int | None = None) -> "MarkerStream":

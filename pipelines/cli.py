@@ -10,14 +10,14 @@ import pkgutil
 import sys
 import warnings
 
-from capture.errors import ArticapError
-from pipelines import commands
+from articap.errors import ArticapError
+from articap.pipelines import commands
 
 
 def _commands():
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda i: i.name):
         if not info.name.startswith("_"):
-            yield info.name, importlib.import_module(f"pipelines.commands.{info.name}")
+            yield info.name, importlib.import_module(f"articap.pipelines.commands.{info.name}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         if not e.filename:
             raise
         # a path the user gave that cannot be read or written: their error, not ours (no traceback)
-        from capture.atomic import path_problem
+        from articap.capture.atomic import path_problem
         print(f"articap {args.command}: error: {path_problem(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -13,12 +13,12 @@ SEQUENCE = "grasp_01"
 def make_demo_hands(dataset_dir: str | Path, *, seconds: float = 4.0, seed: int = 0) -> dict:
     """Simulate (when absent) subjects/demo_hands/subject.json, captures/demo_hands/grasp_01.c3d and its
     ground truth grasp_01.truth.npz (per side joints (T, 21, 3), shape (10,)). Returns their paths."""
-    from capture.atomic import atomic_path
-    from capture.io import write_markers
-    from capture.synth_hands import grasp_release_motion, simulate_hands
-    from pipelines.subject import new_subject, write_subject
-    from solvers.hand_layout import default_hand_layout
-    from solvers.hand_models import load_hand_model
+    from articap.capture.atomic import atomic_path
+    from articap.capture.io import write_markers
+    from articap.sim.hands import grasp_release_motion, simulate_hands
+    from articap.pipelines.subject import new_subject, write_subject
+    from articap.solvers.hand_layout import default_hand_layout
+    from articap.solvers.hand_models import load_hand_model
 
     root = Path(dataset_dir)
     subject = root / "subjects" / SUBJECT
@@ -46,9 +46,9 @@ def make_demo_hands(dataset_dir: str | Path, *, seconds: float = 4.0, seed: int 
 def demo_hands(dataset_dir: str | Path, out_dir: str | Path | None = None) -> None:
     """Simulate the demo hands capture if needed, run `articap hands` on it into
     out_dir (default <dataset>/out/<subject>/<sequence>), and print marker RMS, MPJPE and shape error per hand."""
-    from pipelines.commands.hands import run_hands
-    from solvers.hand_fit import mpjpe, rest_shape_error
-    from solvers.hand_models import load_hand_model
+    from articap.pipelines.commands.hands import run_hands
+    from articap.solvers.hand_fit import mpjpe, rest_shape_error
+    from articap.solvers.hand_models import load_hand_model
 
     paths = make_demo_hands(dataset_dir)
     out = Path(dataset_dir) / "out" / SUBJECT / SEQUENCE if out_dir is None else Path(out_dir)

@@ -37,7 +37,7 @@ def arctic_sim_object(object_dir, *, n_per_part: int = 5, seed: int = 7, range_r
     """SimObject for an ARCTIC object folder (bottom.obj = base, top.obj = moving, ARCTIC's axis)."""
     import trimesh
 
-    from capture.synth import SimObject, place_markers
+    from articap.sim.objects import SimObject, place_markers
 
     object_dir = Path(object_dir)
     top = trimesh.load(object_dir / "top.obj", force="mesh", process=False)
@@ -55,9 +55,9 @@ def replay_arctic_sequence(sim, rows, rng, *, calib_frames: int = 1200, noise: f
     """Calibrate `sim` from a simulated sweep, replay `rows` (ARCTIC, 30 Hz) at 120 Hz, solve, and
     return object_errors plus `arctic_vertex_mm`: mean vertex distance (both parts, valid frames at
     the original 30 Hz) between ARCTIC's rows and our export, both posed ARCTIC's way."""
-    from calib.axis import calibrate_object
-    from capture.synth import simulate_calibration, simulate_object_capture
-    from solvers.object_solve import arctic_rows, object_errors, pose_arctic, solve_object
+    from articap.calib.axis import calibrate_object
+    from articap.sim.captures import simulate_calibration, simulate_object_capture
+    from articap.solvers.object_solve import arctic_rows, object_errors, pose_arctic, solve_object
 
     stream_c, _ = simulate_calibration(sim, calib_frames, 120.0, rng, noise=noise, gap_fraction=gap_fraction)
     cal = calibrate_object(sim.object, stream_c.positions)
@@ -80,7 +80,7 @@ def replay_arctic_sequence(sim, rows, rng, *, calib_frames: int = 1200, noise: f
 
 def replay_arctic(arctic_dir, *, seed: int = 0, out=print) -> dict:
     """Every sequences/*/*.object.npy under arctic_dir whose object folder exists -> errors dict per sequence."""
-    from pipelines.commands.object import format_errors
+    from articap.pipelines.commands.object import format_errors
 
     arctic_dir = Path(arctic_dir)
     results, sims = {}, {}
@@ -107,13 +107,13 @@ def demo_objects(dataset_dir, out_dir=None, *, out=print) -> dict:
     import json
     import warnings
 
-    from calib.axis import calibrate_object
-    from capture.errors import LayoutError
-    from capture.synth import load_truth
-    from pipelines.commands.object import format_errors
-    from pipelines.object_files import capture_stem, object_positions, save_calibration, save_solution
-    from solvers.object_solve import object_errors, solve_object
-    from solvers.objects import load_object
+    from articap.calib.axis import calibrate_object
+    from articap.errors import LayoutError
+    from articap.sim.captures import load_truth
+    from articap.pipelines.commands.object import format_errors
+    from articap.pipelines.object_files import capture_stem, object_positions, save_calibration, save_solution
+    from articap.solvers.object_solve import object_errors, solve_object
+    from articap.solvers.objects import load_object
 
     dataset_dir = Path(dataset_dir)
     out_dir = dataset_dir / "out" / "objects" if out_dir is None else Path(out_dir)
@@ -152,7 +152,7 @@ def demo_objects(dataset_dir, out_dir=None, *, out=print) -> dict:
             line += "\n  against truth: " + format_errors(e)
         out(line)
     summary = out_dir / "errors.json"
-    from capture.atomic import write_text
+    from articap.capture.atomic import write_text
 
     write_text(summary, json.dumps(results, indent=2) + "\n")
     return results

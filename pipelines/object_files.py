@@ -7,14 +7,14 @@ from pathlib import Path
 
 import numpy as np
 
-from capture.errors import ArticapError, CalibrationError
+from articap.errors import ArticapError, CalibrationError
 
 CALIB_NAME = "calib.json"
 
 
 def save_calibration(object_dir, calibration) -> Path:
     """Write OBJECT_DIR/calib.json atomically; returns its path."""
-    from capture.atomic import write_text
+    from articap.capture.atomic import write_text
 
     path = Path(object_dir) / CALIB_NAME
     write_text(path, json.dumps(calibration.to_dict(), indent=2) + "\n")
@@ -23,7 +23,7 @@ def save_calibration(object_dir, calibration) -> Path:
 
 def load_calibration(object_dir, obj=None):
     """Read OBJECT_DIR/calib.json -> AxisCalibration, or None for a rigid object (a calib.json there is ignored)."""
-    from calib.axis import AxisCalibration
+    from articap.calib.axis import AxisCalibration
 
     path = Path(object_dir) / CALIB_NAME
     if obj is not None and obj.is_rigid:
@@ -53,8 +53,8 @@ def load_calibration(object_dir, obj=None):
 def save_solution(out_dir, stem: str, solution, calibration) -> tuple[Path, Path]:
     """Write OUT/object.npz (arti, rot, trans, valid, residual_mm, rejected, labels, capture = stem) and
     OUT/<stem>.object.npy (ARCTIC float32 (T, 7)), atomically and together (both or neither)."""
-    from capture.atomic import atomic_paths
-    from solvers.object_solve import arctic_rows
+    from articap.capture.atomic import atomic_paths
+    from articap.solvers.object_solve import arctic_rows
 
     out_dir = Path(out_dir)
     check_output(out_dir, stem)
@@ -95,8 +95,8 @@ def capture_stem(path) -> str:
 def object_positions(obj, capture_path, topic=None):
     """Read a capture and take the object's marker columns; warns about markers absent from it.
     -> (positions (T, M, 3) metres, MarkerStream)."""
-    from capture.io import read_markers
-    from solvers.object_solve import check_marker_scale, stream_positions
+    from articap.capture.io import read_markers
+    from articap.solvers.object_solve import check_marker_scale, stream_positions
 
     stream = read_markers(capture_path, topic=topic)
     pos, missing = stream_positions(obj, stream)

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from capture.atomic import write_text
-from capture.errors import LayoutError
+from articap.capture.atomic import write_text
+from articap.errors import LayoutError
 
 SIDES = ("left", "right")
 
@@ -62,7 +62,7 @@ class Subject:
         return side in self.shape
 
     def fitted(self) -> dict:
-        """{side: {"shape", "offsets"}} for solvers.hand_fit.fit_hands."""
+        """{side: {"shape", "offsets"}} for articap.solvers.hand_fit.fit_hands."""
         out = {}
         for side in SIDES:
             if side in self.shape:
@@ -107,7 +107,7 @@ def _resolve(folder: Path, p) -> str:
 
 def read_subject(path: str | Path) -> Subject:
     """Read and validate subjects/<id>/subject.json (path: the folder or the file)."""
-    from capture.layout import layout_from_dict, load_layout
+    from articap.capture.layout import layout_from_dict, load_layout
 
     f = subject_file(path)
     src = str(f)

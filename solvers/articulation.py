@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from capture.errors import CalibrationError, MarkerDataError
+from articap.errors import CalibrationError, MarkerDataError
 
-from .rigid import to_canonical
+from articap.geometry.kabsch import to_canonical
 
 #: markers closer than this to the axis (metres) carry no angle information and are ignored
 MIN_RADIUS = 0.005

@@ -1,7 +1,7 @@
 """Two-stage hand marker fit (MoSh++'s scheme, fast): stage I shape + marker offsets once per subject,
 stage II pose per frame; outputs in ARCTIC's `mano.npy` convention.
 
-Pure functions of arrays and settings (no files). The generic solver lives in solvers.marker_fit and
+Pure functions of arrays and settings (no files). The generic solver lives in articap.solvers.marker_fit and
 fits bodies the same way; this module adds the hand-specific parts: a rig per side, picking a hand's
 columns from a MarkerStream, the MANO joints (21, fingertips appended) and the ARCTIC dict.
 
@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from capture.errors import LayoutError
-from capture.stream import MarkerStream
+from articap.errors import LayoutError
+from articap.capture.stream import MarkerStream
 
 from .lbs import LBSModel, forward
 from .marker_fit import FitConfig, MarkerRig, ShapeConfig, TrackResult, fit_rig, make_rig, select_frames, track

@@ -19,13 +19,13 @@ fingers flex mostly about one axis, which their single markers and the pose prio
 
 The sites are found from the model's geometry (joints from J_regressor, the back of the hand along +y
 in MANO's rest frame), so the same layout places itself on the open hand and on MANO alike. MoSh++ /
-SOMA layouts (vertex ids on MANO) load in capture.layout; `layout_markers` checks their ids here.
+SOMA layouts (vertex ids on MANO) load in articap.capture.layout; `layout_markers` checks their ids here.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from capture.errors import LayoutError
+from articap.errors import LayoutError
 
 from .lbs import LBSModel, shaped_rest, vertex_normals
 

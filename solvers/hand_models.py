@@ -6,7 +6,7 @@ from dataclasses import replace
 from os import PathLike
 from pathlib import Path
 
-from capture.errors import ModelError
+from articap.errors import ModelError
 
 from .lbs import LBSModel
 from .model_files import load_mano
@@ -27,7 +27,7 @@ def load_hand_model(spec: str | PathLike | Mapping | None, side: str, *, flat_ha
     flat_hand_mean : True -> zero pose is the flat hand; False -> pose_mean is MANO's hands_mean
            (the open hand: its RELAXED_POSE), the convention of ARCTIC's data
     n_shape : shape components kept (both models have 10)
-    fix_left_shapedirs : MANO left-hand shape-basis fix, see solvers.model_files (None = automatic)
+    fix_left_shapedirs : MANO left-hand shape-basis fix, see articap.solvers.model_files (None = automatic)
     Raises ModelError (naming the file and where to get MANO) when a file is missing or unreadable.
     """
     if side not in SIDES:

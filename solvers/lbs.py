@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from capture.errors import ModelError
+from articap.errors import ModelError
 
-from .rotations import skew, axis_angle_to_matrix
+from articap.geometry.rotations import skew, axis_angle_to_matrix
 
 
 @dataclass(frozen=True, eq=False)

@@ -29,10 +29,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from capture.errors import ModelError
+from articap.errors import ModelError
 
 from .lbs import LBSModel, vertex_normals
-from .rotations import skew, axis_angle_to_matrix, matrix_to_axis_angle
+from articap.geometry.rotations import skew, axis_angle_to_matrix, matrix_to_axis_angle
 
 
 # --------------------------------------------------------------------------- small SO(3) helpers

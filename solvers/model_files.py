@@ -6,7 +6,7 @@ The MANO .pkl as distributed is a Python 2 pickle (read with encoding latin1) of
 sparse matrix. chumpy is not needed: a restricted unpickler maps every chumpy class to a stand-in that
 keeps the pickled state (a `Ch` stores its value as `x`) and maps scipy's sparse matrices to a stand-in
 that keeps `data`, `indices`, `indptr` and the shape; both become plain ndarrays. Only numpy's array
-names, these stand-ins and a few builtins may be referenced, through capture._safe_pickle's pure-Python
+names, these stand-ins and a few builtins may be referenced, through articap.capture._safe_pickle's pure-Python
 unpickler that rebuilds arrays itself: a model file cannot run code, and a damaged one is a ModelError.
 
 Two known pitfalls are handled:
@@ -33,8 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from capture import _safe_pickle
-from capture.errors import ModelError
+from articap.capture import _safe_pickle
+from articap.errors import ModelError
 
 from .lbs import LBSModel
 
@@ -152,7 +152,7 @@ _NUMPY = {"_reconstruct": _Py2Array, "ndarray": _Py2Array, "scalar": _py2_scalar
 
 
 class _ModelUnpickler(_safe_pickle._Unpickler):
-    """capture._safe_pickle's pure-Python, allow-list unpickler (arrays rebuilt with frombuffer after their
+    """articap.capture._safe_pickle's pure-Python, allow-list unpickler (arrays rebuilt with frombuffer after their
     shape, dtype and byte count agree; a damaged file cannot reach numpy's C __setstate__ or run code),
     plus the chumpy / scipy.sparse stand-ins and the builtins of Python 2 era pickles."""
 

@@ -4,9 +4,9 @@ Pure functions of arrays and an ArticulatedObject (+ its AxisCalibration for a t
 pipelines/commands/object.py is the file edge.
 
 Per frame, batched over frames (no per-frame Python loop):
-1. base pose by weighted Kabsch (solvers.rigid: closed-form quaternion, leave-one-out outlier
+1. base pose by weighted Kabsch (articap.solvers.rigid: closed-form quaternion, leave-one-out outlier
    rejection); fewer than 3 non-collinear base markers -> invalid, NaN, never guessed;
-2. articulation by projection (solvers.articulation: median over the moving markers, unwrapped);
+2. articulation by projection (articap.solvers.articulation: median over the moving markers, unwrapped);
 3. a joint Gauss-Newton polish of the 7 unknowns (R, t, w) on every inlier marker (`refine_pose`,
    `refine=1` iteration by default), then inliers re-judged against it. This goes beyond the
    Kabsch + projection of the issue: it is the least-squares answer of the whole object and halves
@@ -18,7 +18,7 @@ canonical frame, where the top part turns about the line through the origin alon
     top:    R(rot) @ rotz(-arti) @ v + trans / 1000,     bottom: R(rot) @ v + trans / 1000
 (zc-alexfan/arctic, common/object_tensors.py: quat_arti from z_axis = (0, 0, -1) times the angle).
 Our canonical frame has the axis (p, d) from the calibration; A(x) = A_R x + A_t takes it to ARCTIC's
-(calib.axis.arctic_transform), so the exported pose is R_arc = R A_R^T, t_arc = t - R_arc A_t.
+(articap.calib.axis.arctic_transform), so the exported pose is R_arc = R A_R^T, t_arc = t - R_arc A_t.
 """
 from __future__ import annotations
 
@@ -26,12 +26,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from capture.errors import CalibrationError, LayoutError, MarkerDataError
-from capture.layout import match_labels
+from articap.errors import CalibrationError, LayoutError, MarkerDataError
+from articap.capture.layout import match_labels
 
 from .articulation import combine_angles, marker_angles, solve_articulation
-from .rigid import _finite3, _norm3, fill_from_rigid, solve_rigid, to_canonical
-from .rotations import axis_angle_to_matrix, matrix_to_axis_angle, rotate_about_axis
+from articap.geometry.kabsch import finite3, norm3, to_canonical
+
+from .rigid import fill_from_rigid, solve_rigid
+from articap.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle, rotate_about_axis
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,7 +78,7 @@ def solve_object(obj, positions, visible=None, calib=None, *, outlier_mm: float 
                  refine: int = 1) -> ObjectSolution:
     """Solve base pose and articulation per frame.
 
-    obj : solvers.objects.ArticulatedObject ; calib : calib.axis.AxisCalibration (None for a rigid object)
+    obj : articap.solvers.objects.ArticulatedObject ; calib : articap.calib.axis.AxisCalibration (None for a rigid object)
     positions : (T, M, 3) float metres in obj.marker_labels order, NaN where unseen ; visible : (T, M) bool or None
     outlier_mm : a marker farther than this from the solved object is dropped for that frame (reported)
     refine : Gauss-Newton iterations of the joint 7-dof polish on all inlier markers (`refine_pose`),
@@ -109,11 +111,11 @@ def solve_object(obj, positions, visible=None, calib=None, *, outlier_mm: float 
             if lab in getattr(calib, "moving_rest", {}):
                 rest[k] = calib.moving_rest[lab]
         mov, xb = positions[:, m], positions[:, b]
-        seen_m = _finite3(mov)
-        seen_b = _finite3(xb)
+        seen_m = finite3(mov)
+        seen_b = finite3(xb)
         thr = outlier_mm / 1000.0
         arti, valid, _ = solve_articulation(mov, None, R, t, rest, p, d)  # median: robust to a bad marker
-        r_m = _norm3(mov - _posed_moving(R, t, rest, p, d, arti))
+        r_m = norm3(mov - _posed_moving(R, t, rest, p, d, arti))
         use_b = base.used.copy()
         if refine:
             # Kabsch on the base alone can be a few mm off at the far end of the moving part: gate loosely
@@ -126,7 +128,7 @@ def solve_object(obj, positions, visible=None, calib=None, *, outlier_mm: float 
                 R, t, arti = refine_pose(base_rest, xb, rest, mov, R, t, arti, p, d, iterations=refine,
                                          base_used=use_b, moving_used=use_m, frames=todo)
                 r_b[todo] = _distance(xb[todo], base_rest, R[todo], t[todo])
-                r_m[todo] = _norm3(mov[todo] - _posed_moving(R[todo], t[todo], rest, p, d, arti[todo]))
+                r_m[todo] = norm3(mov[todo] - _posed_moving(R[todo], t[todo], rest, p, d, arti[todo]))
                 # inliers judged against the joint fit; a base marker Kabsch dropped may come back
                 new_b = seen_b[todo] & (r_b[todo] <= thr)
                 new_b = np.where((new_b.sum(axis=1) >= 3)[:, None], new_b, use_b[todo])
@@ -146,7 +148,7 @@ def solve_object(obj, positions, visible=None, calib=None, *, outlier_mm: float 
                 arti[redo] = np.where(np.isfinite(arti[redo]), arti[redo] + np.angle(np.exp(1j * (raw - arti[redo]))), np.nan)
                 arti[redo] = np.where(np.isfinite(raw), arti[redo], np.nan)
                 valid[redo] &= np.isfinite(raw)
-                r_m[redo] = _norm3(mov[redo] - _posed_moving(R[redo], t[redo], rest, p, d, arti[redo]))
+                r_m[redo] = norm3(mov[redo] - _posed_moving(R[redo], t[redo], rest, p, d, arti[redo]))
         valid = valid & base.valid & use_m.any(axis=1)
         used[:, b] = use_b & valid[:, None]
         rejected[:, b] = seen_b & ~use_b & base.valid[:, None]
@@ -312,7 +314,7 @@ def refine_pose(base_rest, base_obs, moving_rest, moving_obs, R, t, arti, axis_p
 
 def _distance(x, source, R, t):
     """(T, M) distance between world points x and the rigidly posed source (NaN where x is missing)."""
-    return _norm3(x - (np.matmul(source, R.transpose(0, 2, 1)) + t[:, None]))
+    return norm3(x - (np.matmul(source, R.transpose(0, 2, 1)) + t[:, None]))
 
 
 def _posed_moving(R, t, rest, p, d, arti):
@@ -488,11 +490,11 @@ def object_errors(obj, solution, calib, truth) -> dict:
     """Errors of a solution against simulated ground truth (arrays, no files).
 
     truth : dict with arti (T,), rot (T, 3), trans (T, 3) metres, and for articulated objects
-        axis_point (3,), axis_direction (3,) (capture.synth's truth dict)
+        axis_point (3,), axis_direction (3,) (articap.sim.captures's truth dict)
     Returns dict: valid, axis_direction_deg, axis_distance_mm (at the object's centre),
     arti_mae_deg, vertex_mean_mm (both parts, valid frames), vertex_max_mm, trans_mean_mm, rot_mean_deg.
     """
-    from calib.fits import line_distance_at
+    from articap.geometry.fits import line_distance_at
 
     v = solution.valid
     R_true = axis_angle_to_matrix(np.asarray(truth["rot"], dtype=np.float64))

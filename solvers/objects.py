@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from capture.errors import LayoutError
-from capture.layout import marker_position
+from articap.errors import LayoutError
+from articap.capture.layout import marker_position
 
 PARTS = ("base", "moving")
 
@@ -120,7 +120,7 @@ def _check_part_markers(obj: ArticulatedObject, part: str, path: Path) -> None:
     if s[1] < 1e-3 * max(s[0], 1e-12) or s[1] < 1e-4:
         raise LayoutError(f"{path}: the markers of part {part} are collinear; the pose is undetermined")
     # brute-force point-triangle distance: trimesh's nearest queries need rtree, which articap does not depend on
-    from capture.synth_objects import point_mesh_distance
+    from articap.geometry.meshes import point_mesh_distance
 
     mesh = obj.meshes[part]
     dist = point_mesh_distance(pts, mesh) if len(mesh.faces) else np.zeros(len(pts))
@@ -131,7 +131,7 @@ def _check_part_markers(obj: ArticulatedObject, part: str, path: Path) -> None:
 
 def save_object(obj: ArticulatedObject, folder: str | Path) -> Path:
     """Write the meshes and object.json into `folder` (atomically per file); returns the json path."""
-    from capture.atomic import atomic_path, write_text
+    from articap.capture.atomic import atomic_path, write_text
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

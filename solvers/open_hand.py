@@ -327,7 +327,7 @@ def open_hand(side: str = "right", *, flat_hand_mean: bool = True) -> LBSModel:
     flat_hand_mean=False sets pose_mean to RELAXED_POSE (mirrored for the left hand)."""
     from dataclasses import replace
 
-    from capture.errors import ModelError
+    from articap.errors import ModelError
 
     if side not in ("right", "left"):
         raise ModelError(f"open hand: side must be 'right' or 'left', got {side!r}")

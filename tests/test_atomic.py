@@ -2,8 +2,8 @@ import os
 
 import pytest
 
-from capture.atomic import atomic_path, atomic_paths, write_text
-from capture.errors import ArticapError
+from articap.capture.atomic import atomic_path, atomic_paths, write_text
+from articap.errors import ArticapError
 
 
 def test_output_folder_that_is_a_file_is_an_error_naming_it(tmp_path):

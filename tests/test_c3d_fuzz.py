@@ -11,9 +11,9 @@ import warnings
 import numpy as np
 import pytest
 
-from capture.c3d_io import read_c3d
-from capture.errors import ArticapError
-from capture.stream import MarkerStream
+from articap.capture.c3d_io import read_c3d
+from articap.errors import ArticapError
+from articap.capture.stream import MarkerStream
 from conftest import shared_data
 
 FILES = ["Vicon.c3d", "Qualisys.c3d", "BTS.c3d", "Optotrak.c3d", "read_NOTworking2.c3d"]

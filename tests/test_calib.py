@@ -5,12 +5,13 @@ import warnings
 import numpy as np
 import pytest
 
-from calib.axis import AxisCalibration, arctic_transform, calibrate_axis, calibrate_object
-from calib.fits import fit_circle_2d, fit_circle_3d, fit_line, line_distance_at
-from calib.refine import refine_axis
-from capture.errors import ArticapError, CalibrationError
-from capture.synth import procedural_objects, simulate_calibration
-from solvers.rotations import rotate_about_axis
+from articap.calib.axis import AxisCalibration, arctic_transform, calibrate_axis, calibrate_object
+from articap.geometry.fits import fit_circle_2d, fit_circle_3d, fit_line, line_distance_at
+from articap.calib.refine import refine_axis
+from articap.errors import ArticapError, CalibrationError
+from articap.sim.objects import procedural_objects
+from articap.sim.captures import simulate_calibration
+from articap.geometry.rotations import rotate_about_axis
 
 
 @pytest.fixture(scope="module")
@@ -292,7 +293,7 @@ def test_mislabelled_object_json_is_an_error_not_a_calibration(sims, swap):
 
 
 def test_static_lid_on_nearly_collinear_base_markers_is_not_calibrated_from_noise(sims):
-    from capture.synth import pose_markers
+    from articap.sim.captures import pose_markers
 
     sim = sims["scissors"]                           # base markers nearly collinear: the base pose jitters
     T = 240

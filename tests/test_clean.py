@@ -3,9 +3,9 @@ import json
 import numpy as np
 import pytest
 
-from capture.clean import clean, find_gaps
-from capture.errors import ArticapError
-from capture.stream import MarkerStream
+from articap.capture.clean import clean, find_gaps
+from articap.errors import ArticapError
+from articap.capture.stream import MarkerStream
 
 RATE = 120.0
 NOISE = 3e-4  # metres: 0.3 mm per axis, a good Vicon day
@@ -300,7 +300,7 @@ def test_tiny_streams_are_fine():
 def test_real_vicon_capture_cleans_without_flags():
     import warnings
 
-    from capture.io import read_markers
+    from articap.capture.io import read_markers
     from conftest import shared_data
 
     with warnings.catch_warnings():
@@ -316,7 +316,7 @@ def test_real_vicon_capture_cleans_without_flags():
 def test_real_qualisys_reconstruction_steps_are_not_eaten_whole():
     import warnings
 
-    from capture.io import read_markers
+    from articap.capture.io import read_markers
     from conftest import shared_data
 
     with warnings.catch_warnings():
@@ -359,7 +359,8 @@ def test_swap_with_an_end_hidden_by_gaps_is_found_with_its_true_rows(rng, end):
 
 
 def test_demo_box_use_swap_is_found_at_its_true_rows():
-    from capture import synth
+    from articap.sim import captures as synth
+    from articap.sim.objects import procedural_objects
 
     cap = next(c for c in synth.simulate_dataset(seed=0, objects=["box"]) if c["name"] == "box_use")
     s, truth = cap["stream"], cap["truth"]
@@ -374,9 +375,10 @@ def test_demo_box_use_swap_is_found_at_its_true_rows():
 
 
 def _object_captures(seed0, n, swaps, T=600):
-    from capture import synth
+    from articap.sim import captures as synth
+    from articap.sim.objects import procedural_objects
 
-    sims = synth.procedural_objects()
+    sims = procedural_objects()
     names = sorted(sims)
     for seed in range(n):
         yield synth.simulate_sequence(sims[names[seed % len(names)]], T, RATE,

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from pipelines.cli import build_parser, main
+from articap.pipelines.cli import build_parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
 VERBS = ["calibrate", "demo", "hands", "info", "object", "synth"]
@@ -35,7 +35,7 @@ def test_top_level_help_lists_the_verbs_and_the_exit_status(capsys):
 
 def test_a_path_error_from_any_verb_is_one_line_and_exit_2(tmp_path):
     (tmp_path / "notes.txt").write_text("x")
-    r = subprocess.run([sys.executable, "-m", "pipelines.cli", "demo", str(tmp_path / "notes.txt" / "d")],
+    r = subprocess.run([sys.executable, "-m", "articap.pipelines.cli", "demo", str(tmp_path / "notes.txt" / "d")],
                        capture_output=True, text=True, cwd=ROOT, env={"PYTHONPATH": str(ROOT), "PATH": ""})
     assert r.returncode == 2, r.stderr
     assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
@@ -45,8 +45,8 @@ def test_a_path_error_from_any_verb_is_one_line_and_exit_2(tmp_path):
 def test_info_json_is_exactly_one_strict_json_object(tmp_path, capsys):
     import numpy as np
 
-    from capture.io import write_markers
-    from capture.stream import MarkerStream
+    from articap.capture.io import write_markers
+    from articap.capture.stream import MarkerStream
 
     pos = np.full((5, 2, 3), np.nan)          # one marker never seen: no NaN may leak into the JSON
     pos[:, 0] = 0.1

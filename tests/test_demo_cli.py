@@ -1,5 +1,5 @@
-from capture.clean import Spike, Swap
-from pipelines.commands.demo import matched_detections
+from articap.capture.clean import Spike, Swap
+from articap.pipelines.commands.demo import matched_detections
 
 
 class _Report:

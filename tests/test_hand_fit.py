@@ -6,13 +6,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from capture.synth_hands import arctic_hand_poses, grasp_release_motion, resample_hand_poses, simulate_hands
-from solvers import marker_fit as mf
-from solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig, mpjpe, rest_shape_error
-from solvers.hand_layout import default_hand_layout
-from solvers.hand_models import load_hand_model
-from solvers.lbs import LBSModel, forward
-from solvers.rotations import axis_angle_to_matrix
+from articap.sim.hands import arctic_hand_poses, grasp_release_motion, resample_hand_poses, simulate_hands
+from articap.solvers import marker_fit as mf
+from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig, mpjpe, rest_shape_error
+from articap.solvers.hand_layout import default_hand_layout
+from articap.solvers.hand_models import load_hand_model
+from articap.solvers.lbs import LBSModel, forward
+from articap.geometry.rotations import axis_angle_to_matrix
 from conftest import shared_data
 from tree_models import tree_hand, tree_layout, tree_model
 
@@ -290,7 +290,7 @@ def test_select_frames_takes_well_seen_frames_spread_over_the_capture():
 
 
 def test_fit_hands_fits_the_sides_present_and_skips_an_absent_hand(hands):
-    from solvers.hand_fit import fit_hands
+    from articap.solvers.hand_fit import fit_hands
     models, layout = hands
     stream, truth, shape = grasp_capture(models, layout, seed=12, seconds=1.5)
     fits, rigs, infos = fit_hands(models, layout, stream)
@@ -302,8 +302,8 @@ def test_fit_hands_fits_the_sides_present_and_skips_an_absent_hand(hands):
     assert infos2["right"] is None  # stage I skipped when the subject has a fit
     np.testing.assert_allclose(again["right"].joints, fits["right"].joints, atol=1e-9)
     # the left hand's labels recorded but never seen: skipped too; nothing seen at all: an error naming the capture
-    from capture.errors import LayoutError
-    from capture.stream import MarkerStream
+    from articap.errors import LayoutError
+    from articap.capture.stream import MarkerStream
     left = [lab for lab in layout if layout[lab]["side"] == "left"]
     pos = np.concatenate([stream.positions[:20], np.full((20, len(left), 3), np.nan)], axis=1)
     blind = MarkerStream(pos, labels=stream.labels + tuple(left), rate=RATE)

@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from capture.errors import LayoutError
-from solvers.hand_layout import DEFAULT_OFFSET, default_hand_layout, layout_markers, marker_rest_points
-from solvers.lbs import forward, forward_points, forward_with_jacobian, vertex_normals
-from solvers.open_hand import open_hand
+from articap.errors import LayoutError
+from articap.solvers.hand_layout import DEFAULT_OFFSET, default_hand_layout, layout_markers, marker_rest_points
+from articap.solvers.lbs import forward, forward_points, forward_with_jacobian, vertex_normals
+from articap.solvers.open_hand import open_hand
 
 DIGITS = {"THM": (13, 14, 15), "IDX": (1, 2, 3), "MID": (4, 5, 6), "RNG": (10, 11, 12), "PNK": (7, 8, 9)}
 

@@ -6,16 +6,16 @@ import warnings
 import numpy as np
 import pytest
 
-from capture.errors import LayoutError
-from capture.io import write_markers
-from capture.synth_hands import arctic_hand_poses, grasp_release_motion, simulate_hands
-from pipelines.cli import main
-from pipelines.commands.hands import run_hands
-from solvers.hand_fit import mpjpe
-from pipelines.subject import new_subject, read_subject, write_subject
-from solvers.hand_layout import default_hand_layout
-from solvers.hand_models import load_hand_model
-from solvers.lbs import forward
+from articap.errors import LayoutError
+from articap.capture.io import write_markers
+from articap.sim.hands import arctic_hand_poses, grasp_release_motion, simulate_hands
+from articap.pipelines.cli import main
+from articap.pipelines.commands.hands import run_hands
+from articap.solvers.hand_fit import mpjpe
+from articap.pipelines.subject import new_subject, read_subject, write_subject
+from articap.solvers.hand_layout import default_hand_layout
+from articap.solvers.hand_models import load_hand_model
+from articap.solvers.lbs import forward
 
 MM = 1e-3
 
@@ -126,7 +126,7 @@ def test_unknown_model_name_in_subject_is_one_line_and_exit_2(dataset, tmp_path,
 
 
 def test_capture_without_the_layouts_markers_is_one_line_and_exit_2(dataset, tmp_path, capsys):
-    from capture.stream import MarkerStream
+    from articap.capture.stream import MarkerStream
     other = MarkerStream(np.zeros((10, 2, 3)), labels=("box_1", "box_2"), rate=100.0)
     path = tmp_path / "objects_only.c3d"
     write_markers(other, path)
@@ -144,8 +144,8 @@ def test_vertex_outside_the_model_names_the_file_and_label(dataset, tmp_path, ca
 
 def _short_capture(dataset, tmp_path, frames=24, drop=(), hide=(), rows=slice(None)):
     """The dataset's capture cut to `frames`, labels in `drop` removed, labels in `hide` unseen in `rows`."""
-    from capture.io import read_markers
-    from capture.stream import MarkerStream
+    from articap.capture.io import read_markers
+    from articap.capture.stream import MarkerStream
     s = read_markers(dataset["capture"])
     keep = [i for i, lab in enumerate(s.labels) if lab not in drop]
     pos = s.positions[:frames, keep].copy()
@@ -207,7 +207,7 @@ def test_a_hand_vanishing_for_a_stretch_gives_invalid_nan_frames_and_says_which(
 
 
 def test_vicon_subject_prefixed_labels_are_matched_to_the_layout(dataset, first_run, tmp_path, capsys):
-    from capture.io import read_markers
+    from articap.capture.io import read_markers
     cap = _short_capture(dataset, tmp_path, frames=12)
     s = read_markers(cap)
     write_markers(s.replace(labels=tuple(f"s01:{lab}" for lab in s.labels)), tmp_path / "prefixed.c3d")
@@ -227,13 +227,13 @@ def test_a_poor_fit_from_a_wrong_stored_shape_is_warned_about(dataset, tmp_path,
 
 
 def test_stage_two_failing_after_stage_one_keeps_the_subject_fit_and_writes_no_outputs(dataset, tmp_path, monkeypatch):
-    import solvers.hand_fit
+    import articap.solvers.hand_fit
     sub = _fresh_subject(dataset, tmp_path)
 
     def broken(*a, **k):
         raise RuntimeError("stage II died")
 
-    monkeypatch.setattr(solvers.hand_fit, "fit_sequence", broken)
+    monkeypatch.setattr(articap.solvers.hand_fit, "fit_sequence", broken)
     right = [lab for lab in dataset["layout"] if lab.startswith("R_")]
     with pytest.raises(RuntimeError, match="stage II died"):
         run_hands(sub, _short_capture(dataset, tmp_path, frames=12, drop=right), tmp_path / "o")

@@ -3,11 +3,11 @@ import json
 import numpy as np
 import pytest
 
-from capture.io import write_markers
-from capture.stream import MarkerStream
-from capture.summary import format_summary, summarize
+from articap.capture.io import write_markers
+from articap.capture.stream import MarkerStream
+from articap.capture.summary import format_summary, summarize
 from conftest import shared_data
-from pipelines.cli import main
+from articap.pipelines.cli import main
 
 
 def _stream(rng):
@@ -106,8 +106,8 @@ def test_info_json_carries_the_readers_warnings(tmp_path, rng, capsys):
 
 
 def test_info_table_escapes_control_characters_in_labels(rng):
-    from capture.stream import MarkerStream
-    from capture.summary import format_summary, summarize
+    from articap.capture.stream import MarkerStream
+    from articap.capture.summary import format_summary, summarize
 
     s = MarkerStream(rng.normal(size=(5, 2, 3)), labels=["ok", "bad\x1b[2J"], rate=100.0)
     text = format_summary(summarize(s))

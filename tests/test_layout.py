@@ -4,9 +4,9 @@ import warnings
 import numpy as np
 import pytest
 
-from capture.errors import ArticapError, LayoutError
-from capture.layout import DEFAULT_OFFSET, Layout, LayoutEntry, combine, load_layout
-from capture.stream import MarkerStream
+from articap.errors import ArticapError, LayoutError
+from articap.capture.layout import DEFAULT_OFFSET, Layout, LayoutEntry, combine, load_layout
+from articap.capture.stream import MarkerStream
 
 NATIVE = {"markers": {
     "box_b1": {"entity": "object:box", "part": "base", "position": [0.1, 0.0, 0.0]},
@@ -181,7 +181,7 @@ def test_combine_joins_layouts_and_rejects_a_repeated_label(tmp_path):
 
 
 def test_match_labels_exact_then_vicon_prefix_then_subject_then_bare():
-    from capture.layout import match_labels
+    from articap.capture.layout import match_labels
 
     labels = ["box:b1", "lid:b2", "box:b2", "m9", "b3", "hand:b3"]
     got = match_labels(["b1", "b2", "box:m9", "b3", "zz"], labels, subject="box")

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from capture.errors import ModelError
-from solvers.lbs import LBSModel, forward, forward_points, forward_with_jacobian, vertex_normals
-from solvers.rotations import axis_angle_to_matrix
+from articap.errors import ModelError
+from articap.solvers.lbs import LBSModel, forward, forward_points, forward_with_jacobian, vertex_normals
+from articap.geometry.rotations import axis_angle_to_matrix
 
 
 def chain_model(rng, V=30, J=3, S=2):

@@ -5,11 +5,11 @@ import time
 import numpy as np
 import pytest
 
-from capture import ArticapError, CaptureFormatError, MarkerDataError, MarkerStream, read_markers, write_markers
-from capture import mcap_io
-from capture._ros2_schemas import (MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, VICON_BRIDGE_MARKERS,
+from articap.capture import ArticapError, CaptureFormatError, MarkerDataError, MarkerStream, read_markers, write_markers
+from articap.capture import mcap_io
+from articap.capture._ros2_schemas import (MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, VICON_BRIDGE_MARKERS,
                                    VICON_BRIDGE_MARKERS_MSGDEF)
-from capture.mcap_io import read_mcap, write_mcap
+from articap.capture.mcap_io import read_mcap, write_mcap
 
 READER_KEYS = ("source", "mcap_topic", "mcap_schema")
 
@@ -302,7 +302,7 @@ def test_several_marker_topics_need_topic_and_list_them(tmp_path):
     with pytest.raises(CaptureFormatError, match="labelling is not supported"):
         read_mcap(p, topic="/cloud")
     # and from the command line, which the error message points to
-    from pipelines.cli import main
+    from articap.pipelines.cli import main
 
     assert main(["info", str(p), "--topic", "/b", "--json"]) == 0
     (tmp_path / "x.c3d").write_bytes(b"x")
@@ -424,7 +424,7 @@ def test_fuzzed_files_raise_only_articap_errors(tmp_path):
 def test_fast_cdr_codec_matches_mcap_ros2_byte_for_byte():
     from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 
-    from capture import _cdr_markers as cdr
+    from articap.capture import _cdr_markers as cdr
 
     enc = serialize_dynamic(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF)[MOCAP4R2_MARKERS]
     dec = generate_dynamic(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF)[MOCAP4R2_MARKERS]
@@ -451,7 +451,7 @@ def test_fast_cdr_codec_matches_mcap_ros2_byte_for_byte():
 
 
 def test_schema_layout_check_accepts_rosbag2_comments_and_rejects_other_layouts():
-    from capture import _cdr_markers as cdr
+    from articap.capture import _cdr_markers as cdr
 
     commented = MOCAP4R2_MARKERS_MSGDEF.replace("uint32 frame_number", "uint32 frame_number  # Vicon frame") \
         .replace("int8 USE_NAME=0", "# A marker\nint8 USE_NAME = 0")
@@ -490,7 +490,7 @@ def ros1_vicon_message(k, markers, quality=False):
 def write_ros1_vicon(p, quality=False):
     from mcap.writer import Writer
 
-    from capture._ros2_schemas import VICON_BRIDGE_MARKERS_ROS1_MSGDEF
+    from articap.capture._ros2_schemas import VICON_BRIDGE_MARKERS_ROS1_MSGDEF
 
     msgdef = VICON_BRIDGE_MARKERS_ROS1_MSGDEF
     if quality:
@@ -567,7 +567,7 @@ def test_big_endian_cdr_is_read_by_the_generic_decoder(tmp_path):
 @pytest.mark.parametrize("name", ["Vicon.c3d", "BTS.c3d"])
 def test_real_c3d_through_both_mcap_schemas_and_back(tmp_path, name):
     """Real Vicon / BTS captures (51 and 22 markers, 1% and 52% gaps): C3D -> MCAP -> C3D exact."""
-    pytest.importorskip("capture.c3d_io", reason="capture.c3d_io (the C3D reader) is not in this tree")
+    pytest.importorskip("articap.capture.c3d_io", reason="articap.capture.c3d_io (the C3D reader) is not in this tree")
     from conftest import shared_data
 
     src = read_markers(shared_data("c3d", name))

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 import scipy.sparse
 
-from capture.errors import ArticapError, ModelError
-from solvers.hand_models import load_hand_model
-from solvers.lbs import forward
-from solvers.model_files import MANO_TIP_VERTICES, load_mano, load_smplx, read_model_arrays
-from solvers.open_hand import open_hand
+from articap.errors import ArticapError, ModelError
+from articap.solvers.hand_models import load_hand_model
+from articap.solvers.lbs import forward
+from articap.solvers.model_files import MANO_TIP_VERTICES, load_mano, load_smplx, read_model_arrays
+from articap.solvers.open_hand import open_hand
 
 FLIP = np.array([-1.0, 1.0, 1.0])
 MANO_PARENTS = np.array([-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14])

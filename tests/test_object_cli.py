@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 
-from capture.synth import write_dataset
-from pipelines.cli import main
+from articap.sim.captures import write_dataset
+from articap.pipelines.cli import main
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +72,7 @@ def test_calibrate_a_rigid_object_exits_2(dataset, tmp_path, capsys):
 
 
 def test_demo_objects_prints_errors_against_truth(dataset, tmp_path):
-    from pipelines.object_demo import demo_objects
+    from articap.pipelines.object_demo import demo_objects
 
     lines = []
     res = demo_objects(dataset, tmp_path, out=lines.append)
@@ -118,7 +118,7 @@ def test_calibration_of_another_object_is_refused(dataset, tmp_path, capsys):
 
 
 def test_object_with_no_solvable_frame_exits_2_and_writes_nothing(dataset, tmp_path, capsys):
-    from capture.io import read_markers, write_markers
+    from articap.capture.io import read_markers, write_markers
 
     obj = _calibrated_copy(dataset, tmp_path)
     s = read_markers(dataset / "captures" / "sim" / "box_use.c3d")
@@ -146,7 +146,7 @@ def test_truth_of_another_capture_is_refused_before_solving(dataset, tmp_path, c
 
 
 def test_output_name_keeps_the_dots_of_a_dated_take():
-    from pipelines.object_files import capture_stem
+    from articap.pipelines.object_files import capture_stem
 
     assert capture_stem("caps/box_use_01.c3d") == "box_use_01"
     assert capture_stem("caps/2024.05.01_take.c3d") != capture_stem("caps/2024.05.02_take.c3d")
@@ -191,7 +191,7 @@ def test_calibrate_with_object_json_in_mm_exits_2_and_writes_no_calibration(data
 
 
 def test_rest_frame_given_as_a_file_frame_number_says_which_row_it_is(dataset, tmp_path, capsys):
-    from capture.io import read_markers, write_markers
+    from articap.capture.io import read_markers, write_markers
 
     obj = _calibrated_copy(dataset, tmp_path)
     s = read_markers(dataset / "captures" / "sim" / "box_calib.c3d")

@@ -2,14 +2,15 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from calib.axis import calibrate_object
-from capture.errors import ArticapError, CalibrationError, LayoutError
-from capture.stream import MarkerStream
-from capture.synth import procedural_objects, simulate_calibration, simulate_object_capture, simulate_sequence
-from solvers.object_solve import (arctic_rows, filled_positions, object_errors, pose_arctic, posed_vertices,
+from articap.calib.axis import calibrate_object
+from articap.errors import ArticapError, CalibrationError, LayoutError
+from articap.capture.stream import MarkerStream
+from articap.sim.objects import procedural_objects
+from articap.sim.captures import simulate_calibration, simulate_object_capture, simulate_sequence
+from articap.solvers.object_solve import (arctic_rows, filled_positions, object_errors, pose_arctic, posed_vertices,
                                   solve_object, stream_positions, to_arctic_frame)
-from solvers.objects import ArticulatedObject
-from solvers.rigid import solve_rigid
+from articap.solvers.objects import ArticulatedObject
+from articap.solvers.rigid import solve_rigid
 from tests.conftest import shared_data
 
 
@@ -157,7 +158,7 @@ def test_marker_on_two_vicon_subjects_is_taken_from_the_objects_subject_or_is_an
 
 @pytest.mark.parametrize("seq", ["box_grab_01", "box_use_01", "laptop_use_01"])
 def test_real_arctic_meshes_and_trajectories_meet_accuracy_and_export_matches_arctic(seq):
-    from pipelines.object_demo import arctic_sim_object, replay_arctic_sequence
+    from articap.pipelines.object_demo import arctic_sim_object, replay_arctic_sequence
 
     folder = shared_data("arctic")
     name = seq.split("_")[0]
@@ -176,7 +177,7 @@ def test_real_arctic_meshes_and_trajectories_meet_accuracy_and_export_matches_ar
 def test_vicon_boite_solved_as_a_rigid_object_is_sub_millimetre():
     import trimesh
 
-    from capture.io import read_markers
+    from articap.capture.io import read_markers
 
     stream = read_markers(shared_data("c3d", "Vicon.c3d"))
     labels = [s for s in stream.labels if s.startswith("boite:")]
@@ -202,8 +203,8 @@ def test_vicon_boite_solved_as_a_rigid_object_is_sub_millimetre():
 def test_joint_polish_reaches_the_least_squares_optimum_of_all_markers(sims, rng):
     from scipy.optimize import least_squares
 
-    from solvers.object_solve import _solve_spd, refine_pose
-    from solvers.rotations import axis_angle_to_matrix, rotate_about_axis
+    from articap.solvers.object_solve import _solve_spd, refine_pose
+    from articap.geometry.rotations import axis_angle_to_matrix, rotate_about_axis
 
     sim = sims["laptop"]
     o = sim.object
@@ -247,7 +248,7 @@ def test_a_rest_frame_calibration_measures_the_solve_from_that_frame_too(sims):
                            & (truth["arti"] < np.radians(6)))[0]
     cal = calibrate_object(sim.object, pos, rest_frame=int(open_))
     assert cal.rest == f"frame {open_}" and set(cal.moving_rest) == set(sim.object.labels_of("moving"))
-    from calib.axis import AxisCalibration
+    from articap.calib.axis import AxisCalibration
     import json
     cal = AxisCalibration.from_dict(json.loads(json.dumps(cal.to_dict())))     # through calib.json
     use, tu = simulate_sequence(sim, 600, 120.0, np.random.default_rng(18))
@@ -258,7 +259,7 @@ def test_a_rest_frame_calibration_measures_the_solve_from_that_frame_too(sims):
 
 
 def test_markers_in_other_units_than_object_json_are_an_error(sims, rng):
-    from solvers.object_solve import check_marker_scale
+    from articap.solvers.object_solve import check_marker_scale
 
     sim = sims["laptop"]
     stream, _ = simulate_sequence(sim, 60, 120.0, rng)

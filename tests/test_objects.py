@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from capture.errors import ArticapError
-from solvers.objects import load_object, save_object
+from articap.errors import ArticapError
+from articap.solvers.objects import load_object, save_object
 
 
 def _write(folder, markers, parts=None):

@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from capture.errors import ModelError
+from articap.errors import ModelError
 from conftest import shared_data
-from solvers.lbs import forward
-from solvers.open_hand import N_SHAPE, PALM_VERTICES, RELAXED_POSE, WRIST, open_hand
+from articap.solvers.lbs import forward
+from articap.solvers.open_hand import N_SHAPE, PALM_VERTICES, RELAXED_POSE, WRIST, open_hand
 
 MIDDLE_TIP, THUMB_TIP = 18, 16
 
@@ -234,7 +234,7 @@ def point_mesh_distance(points, mesh):
 def test_real_arctic_grasps_put_open_hand_fingertips_on_the_object(sequence, obj):
     """ARCTIC's MANO poses drive the open hand onto the real object: its rest frame and proportions match
     MANO's. RELAXED_POSE was fitted on box_use_01 and laptop_use_01; box_grab_01 is held out."""
-    from solvers.rotations import axis_angle_to_matrix
+    from articap.geometry.rotations import axis_angle_to_matrix
 
     data = np.load(shared_data("arctic", "sequences", "s1", f"{sequence}.mano.npy"), allow_pickle=True).item()
     motion = np.load(shared_data("arctic", "sequences", "s1", f"{sequence}.object.npy"))

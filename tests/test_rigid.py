@@ -2,8 +2,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from capture.errors import ArticapError
-from solvers.rigid import apply_rigid, fill_from_rigid, fit_rigid, fit_rigid_naive, solve_rigid, to_canonical
+from articap.errors import ArticapError
+from articap.geometry.kabsch import apply_rigid, fit_rigid, fit_rigid_naive, to_canonical
+from articap.solvers.rigid import fill_from_rigid, solve_rigid
 
 
 def _scene(rng, T=200, M=6, noise=0.0):
@@ -61,10 +62,10 @@ def test_too_few_or_collinear_markers_give_nan_never_a_guess(rng):
     np.testing.assert_allclose(t2[2], t[2], atol=1e-10)
 
 
-def test_fit_rigid_rejects_bad_shapes():
-    with pytest.raises(ArticapError, match="target"):
+def test_fit_rigid_bad_shapes_are_bugs_not_user_errors():
+    with pytest.raises(ValueError, match="target"):
         fit_rigid(np.zeros((4, 3)), np.zeros((4, 3)))
-    with pytest.raises(ArticapError, match="source"):
+    with pytest.raises(ValueError, match="source"):
         fit_rigid(np.zeros((5, 3)), np.zeros((2, 4, 3)))
 
 

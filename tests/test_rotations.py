@@ -1,7 +1,7 @@
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from solvers.rotations import axis_angle_to_matrix, matrix_to_axis_angle, rotate_about_axis
+from articap.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle, rotate_about_axis
 
 
 def test_axis_angle_matches_scipy_one_and_many(rng):

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from capture import ArticapError, MarkerStream
+from articap.capture import ArticapError, MarkerStream
 
 
 def _stream(rng, T=20, M=4):

@@ -1,7 +1,7 @@
 """Small synthetic kinematic-tree LBS models for the fitter's tests (no mesh files needed)."""
 import numpy as np
 
-from solvers.lbs import LBSModel
+from articap.solvers.lbs import LBSModel
 
 HAND_PARENTS = np.array([-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14])
 

@@ -19,10 +19,10 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     import numpy as np
 
-    from calib.axis import calibrate_object
-    from capture.errors import CalibrationError
-    from pipelines.object_files import object_positions, save_calibration
-    from solvers.objects import load_object
+    from articap.calib.axis import calibrate_object
+    from articap.errors import CalibrationError
+    from articap.pipelines.object_files import object_positions, save_calibration
+    from articap.solvers.objects import load_object
 
     obj = load_object(args.object_dir)
     if obj.is_rigid:

@@ -16,8 +16,8 @@ def run(args) -> int:
 
     import numpy as np
 
-    from capture import clean, read_markers, summarize
-    from capture.synth import load_truth, write_dataset
+    from articap.capture import clean, read_markers, summarize
+    from articap.sim.captures import load_truth, write_dataset
 
     data = args.dir / "data"
     written = write_dataset(data, seed=args.seed)
@@ -43,12 +43,12 @@ def run(args) -> int:
                   f"{hit_sw:>14d}/{len(truth['swaps'])} {c['gaps_filled']:>5d}/{c['gaps']}"
                   + (f"  (false detections: {extra})" if extra else ""))
 
-    from pipelines.object_demo import demo_objects
+    from articap.pipelines.object_demo import demo_objects
 
     print("\n== objects: axis calibration and per-frame solve, errors against truth")
     demo_objects(data, args.dir / "out" / "objects")
 
-    from pipelines.hand_demo import demo_hands
+    from articap.pipelines.hand_demo import demo_hands
 
     print("\n== hands: stage I (shape, marker offsets) and stage II (every frame), errors against truth")
     demo_hands(data, args.dir / "out" / "hands")

@@ -72,7 +72,7 @@ def _check_out(out) -> None:
     """Fail before any fitting when the output folder cannot be made or written."""
     import os
 
-    from capture.errors import ArticapError
+    from articap.errors import ArticapError
 
     if out.exists() and not out.is_dir():
         raise ArticapError(f"{out}: --out must be a folder, this is an existing file")
@@ -97,14 +97,14 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
 
     import numpy as np
 
-    from capture.atomic import atomic_path
-    from capture.errors import ArticapError, LayoutError
-    from capture.io import read_markers
-    from pipelines.subject import read_subject, write_subject
-    from solvers.hand_fit import SIDES, fit_sequence, fit_shape, hand_observations, hand_rig, seen_labels
-    from solvers.hand_layout import layout_markers
-    from solvers.hand_models import load_hand_model
-    from solvers.marker_fit import FitConfig, ShapeConfig
+    from articap.capture.atomic import atomic_path
+    from articap.errors import ArticapError, LayoutError
+    from articap.capture.io import read_markers
+    from articap.pipelines.subject import read_subject, write_subject
+    from articap.solvers.hand_fit import SIDES, fit_sequence, fit_shape, hand_observations, hand_rig, seen_labels
+    from articap.solvers.hand_layout import layout_markers
+    from articap.solvers.hand_models import load_hand_model
+    from articap.solvers.marker_fit import FitConfig, ShapeConfig
 
     subject = read_subject(subject_dir)
     out = Path(out)
@@ -197,7 +197,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
 def _layout_labels(stream, markers: dict):
     """The stream with Vicon-style "<subject>:<label>" labels renamed to the layout's labels where the part
     after the last ':' is a layout label (and unique), so prefixed captures fit as they are."""
-    from capture.layout import match_labels
+    from articap.capture.layout import match_labels
 
     back = {stream.labels[i]: lab for lab, i in match_labels(list(markers), stream.labels).items()
             if stream.labels[i] != lab}
@@ -207,8 +207,8 @@ def _layout_labels(stream, markers: dict):
 def _check_fit_model(subject, side: str, model, override) -> None:
     """A stored stage I fit is reused only with the model and the layout it was fitted for (a MANO shape on
     the open hand, or an offset fitted for another vertex, would be silently wrong)."""
-    from capture.errors import ArticapError, LayoutError
-    from solvers.hand_models import load_hand_model
+    from articap.errors import ArticapError, LayoutError
+    from articap.solvers.hand_models import load_hand_model
 
     digest = subject.fit_layout.get(side)
     if digest is not None and digest != subject.layout_digest(side):

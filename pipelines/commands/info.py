@@ -14,8 +14,8 @@ def run(args) -> int:
     import json
     import warnings
 
-    from capture.io import read_markers
-    from capture.summary import format_summary, summarize
+    from articap.capture.io import read_markers
+    from articap.capture.summary import format_summary, summarize
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

@@ -18,10 +18,10 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     import numpy as np
 
-    from capture.errors import ArticapError, MarkerDataError
-    from pipelines.object_files import capture_stem, check_output, load_calibration, object_positions, save_solution
-    from solvers.object_solve import object_errors, solve_object
-    from solvers.objects import load_object
+    from articap.errors import ArticapError, MarkerDataError
+    from articap.pipelines.object_files import capture_stem, check_output, load_calibration, object_positions, save_solution
+    from articap.solvers.object_solve import object_errors, solve_object
+    from articap.solvers.objects import load_object
 
     if not args.outlier_mm > 0:
         raise ArticapError(f"--outlier-mm must be > 0, got {args.outlier_mm}")
@@ -66,8 +66,8 @@ def _load_truth(path, obj, pos):
     (same length, other object or take) would print confident nonsense."""
     import numpy as np
 
-    from capture.errors import MarkerDataError
-    from capture.synth import load_truth
+    from articap.errors import MarkerDataError
+    from articap.sim.captures import load_truth
 
     truth = load_truth(path)
     labels = [str(s) for s in truth["labels"]]

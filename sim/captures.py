@@ -12,16 +12,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from capture.errors import ArticapError, MarkerDataError
-from capture.stream import MarkerStream
-from capture.synth_objects import (MARKER_RADIUS, SimObject, place_markers, point_axis_distance,
-                                   point_mesh_distance, points_inside, procedural_objects)
-from solvers.objects import ArticulatedObject
-from solvers.rotations import axis_angle_to_matrix, rotate_about_axis
+from articap.errors import ArticapError, MarkerDataError
+from articap.capture.stream import MarkerStream
+from articap.geometry.meshes import point_axis_distance, point_mesh_distance, points_inside
+from articap.sim.objects import MARKER_RADIUS, SimObject, place_markers, procedural_objects
+from articap.solvers.objects import ArticulatedObject
+from articap.geometry.rotations import axis_angle_to_matrix, rotate_about_axis
 
 __all__ = [
-    "MARKER_RADIUS", "SimObject", "procedural_objects", "place_markers", "point_mesh_distance",
-    "points_inside", "point_axis_distance", "random_motion", "articulation_profile", "calibration_profile",
+    "random_motion", "articulation_profile", "calibration_profile",
     "pose_markers", "simulate_object_capture", "simulate_sequence", "simulate_calibration",
     "truth_arrays", "save_truth", "load_truth", "simulate_dataset", "write_dataset",
 ]
@@ -313,7 +312,7 @@ def save_truth(path, truth: dict):
     import zipfile
     from pathlib import Path
 
-    from capture.atomic import atomic_path
+    from articap.capture.atomic import atomic_path
 
     path = Path(path)
     with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
@@ -420,9 +419,9 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
     """
     from pathlib import Path
 
-    from capture.atomic import write_text
-    from capture.io import write_markers
-    from solvers.objects import save_object
+    from articap.capture.atomic import write_text
+    from articap.capture.io import write_markers
+    from articap.solvers.objects import save_object
 
     folder = Path(folder)
     caps = simulate_dataset(seed=seed, rate=rate, seconds=seconds, calib_seconds=calib_seconds, objects=objects,

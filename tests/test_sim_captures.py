@@ -2,12 +2,11 @@
 import numpy as np
 import pytest
 
-from capture.errors import ArticapError
-from capture.synth import (MARKER_RADIUS, articulation_profile, calibration_profile, place_markers,
-                           point_axis_distance, point_mesh_distance, points_inside, pose_markers,
-                           procedural_objects, random_motion, simulate_calibration, simulate_object_capture,
-                           simulate_sequence)
-from solvers.rotations import axis_angle_to_matrix
+from articap.errors import ArticapError
+from articap.sim.objects import MARKER_RADIUS, place_markers, procedural_objects
+from articap.sim.captures import articulation_profile, calibration_profile, pose_markers, random_motion, simulate_calibration, simulate_object_capture, simulate_sequence
+from articap.geometry.meshes import point_axis_distance, point_mesh_distance, points_inside
+from articap.geometry.rotations import axis_angle_to_matrix
 from tests.conftest import shared_data
 
 RATE = 120.0
@@ -74,7 +73,7 @@ def test_markers_sit_one_radius_off_the_surface_and_away_from_the_axis(objects):
 
 
 def test_opening_is_a_positive_rotation_that_lifts_the_lid(objects):
-    from solvers.rotations import rotate_about_axis
+    from articap.geometry.rotations import rotate_about_axis
 
     sim = objects["box"]
     lid = sim.object.meshes["moving"].vertices
@@ -88,7 +87,7 @@ def test_opening_is_a_positive_rotation_that_lifts_the_lid(objects):
 def test_point_mesh_distance_matches_per_triangle_reference(objects, rng):
     from trimesh.triangles import closest_point
 
-    from capture.synth_objects import point_mesh_distance_naive
+    from articap.geometry.meshes import point_mesh_distance_naive
 
     mesh = objects["scissors"].object.meshes["moving"]
     P = np.vstack([mesh.vertices.mean(0) + rng.normal(scale=0.05, size=(60, 3)),
@@ -320,7 +319,7 @@ def _files(folder):
 
 @pytest.fixture(scope="module")
 def small_dataset(tmp_path_factory):
-    from capture.synth import write_dataset
+    from articap.sim.captures import write_dataset
 
     folder = tmp_path_factory.mktemp("synth") / "ds"
     written = write_dataset(folder, seed=3, seconds=1.0, formats=FORMATS)
@@ -357,8 +356,8 @@ def test_dataset_has_objects_captures_truth_and_config(small_dataset):
 
 
 def test_dataset_captures_read_back_as_simulated(small_dataset):
-    from capture import read_markers
-    from capture.synth import load_truth, simulate_dataset
+    from articap.capture import read_markers
+    from articap.sim.captures import load_truth, simulate_dataset
 
     folder, _ = small_dataset
     for cap in simulate_dataset(seed=3, seconds=1.0):
@@ -375,7 +374,7 @@ def test_dataset_captures_read_back_as_simulated(small_dataset):
 
 
 def test_dataset_is_byte_identical_for_a_seed(small_dataset, tmp_path):
-    from capture.synth import write_dataset
+    from articap.sim.captures import write_dataset
 
     folder, _ = small_dataset
     again = tmp_path / "again"
@@ -390,7 +389,7 @@ def test_dataset_is_byte_identical_for_a_seed(small_dataset, tmp_path):
 
 
 def test_synth_command_writes_the_dataset_and_says_so(tmp_path, capsys):
-    from pipelines.cli import main
+    from articap.pipelines.cli import main
 
     rc = main(["synth", str(tmp_path / "ds"), "--seed", "1", "--seconds", "0.5", "--objects", "box",
                "--formats", *[f.lstrip(".") for f in FORMATS]])
@@ -400,14 +399,14 @@ def test_synth_command_writes_the_dataset_and_says_so(tmp_path, capsys):
 
 
 def test_synth_command_rejects_an_unknown_object(tmp_path, capsys):
-    from pipelines.cli import main
+    from articap.pipelines.cli import main
 
     rc = main(["synth", str(tmp_path / "ds"), "--objects", "teapot", "--formats", "mcap"])
     assert rc == 2 and "teapot" in capsys.readouterr().err
 
 
 def test_synth_command_refuses_captures_too_long_to_hold_in_memory(tmp_path, capsys):
-    from pipelines.cli import main
+    from articap.pipelines.cli import main
 
     rc = main(["synth", str(tmp_path / "ds"), "--seconds", "1e9", "--objects", "box", "--formats", "mcap"])
     err = capsys.readouterr().err
@@ -416,7 +415,7 @@ def test_synth_command_refuses_captures_too_long_to_hold_in_memory(tmp_path, cap
 
 
 def test_synth_command_into_a_path_under_a_file_exits_2(tmp_path, capsys):
-    from pipelines.cli import main
+    from articap.pipelines.cli import main
 
     (tmp_path / "notes.txt").write_text("x")
     rc = main(["synth", str(tmp_path / "notes.txt" / "ds"), "--seconds", "0.5", "--objects", "box", "--formats", "mcap"])

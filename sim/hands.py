@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ArticapError, LayoutError, MarkerDataError
-from .stream import MarkerStream
+from articap.errors import ArticapError, LayoutError, MarkerDataError
+from articap.capture.stream import MarkerStream
 
 # MANO joint order: 1-3 index, 4-6 middle, 7-9 pinky, 10-12 ring, 13-15 thumb
 FINGERS = ("index", "middle", "pinky", "ring", "thumb")
@@ -76,7 +76,7 @@ def arctic_hand_poses(path: str | Path) -> dict:
     returns {side: {"pose": (T, 48) global orientation then 15 joints, axis-angle radians,
                     "trans": (T, 3) metres, "shape": (10,), "rate": 30.0}}
     """
-    from .arctic_io import load_pickled_npy  # restricted unpickler: a hostile .npy cannot run code
+    from articap.capture.arctic_io import load_pickled_npy  # restricted unpickler: a hostile .npy cannot run code
 
     path = Path(path)
     try:
@@ -126,8 +126,8 @@ def resample_hand_poses(pose: np.ndarray, trans: np.ndarray, rate: float, new_ra
 # ----------------------------------------------------------------------------- markers
 def _true_markers(model, vertex: np.ndarray, offsets: np.ndarray, pose, shape, trans):
     """Markers as extra vertices: the posed vertex plus its rest-frame offset turned by the vertex's
-    blended skinning rotation. Uses solvers.lbs.forward only, independent of the fitter's kinematics."""
-    from solvers.lbs import forward
+    blended skinning rotation. Uses articap.solvers.lbs.forward only, independent of the fitter's kinematics."""
+    from articap.solvers.lbs import forward
 
     out = forward(model, pose, shape, trans)
     WR = np.einsum("mj,tjab->tmab", model.weights[vertex], out.transforms[:, :, :3, :3])
@@ -167,7 +167,7 @@ def simulate_hands(models: dict, layout: dict, pose: dict, shape: dict, trans: d
               "offsets" {label: (3,) rest-frame offset, metres}, "markers" (T, M_side, 3) noise-free}}
       plus truth["swaps"] = [(label_a, label_b, start, stop)] and truth["hidden"] (T, M) bool
     """
-    from solvers.marker_fit import rest_normals
+    from articap.solvers.marker_fit import rest_normals
 
     labels = list(layout)
     sides = [s for s in ("left", "right") if s in pose]

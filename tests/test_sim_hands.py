@@ -3,13 +3,13 @@ and swaps do what they say, ARCTIC poses load and resample, a seed repeats the c
 import numpy as np
 import pytest
 
-from capture.errors import LayoutError, MarkerDataError
-from capture.synth_hands import (arctic_hand_poses, grasp_release_motion, marker_fingers, resample_hand_poses,
+from articap.errors import LayoutError, MarkerDataError
+from articap.sim.hands import (arctic_hand_poses, grasp_release_motion, marker_fingers, resample_hand_poses,
                                  simulate_hands)
 from conftest import shared_data
-from solvers.hand_layout import default_hand_layout
-from solvers.hand_models import load_hand_model
-from solvers.lbs import forward, vertex_normals
+from articap.solvers.hand_layout import default_hand_layout
+from articap.solvers.hand_models import load_hand_model
+from articap.solvers.lbs import forward, vertex_normals
 
 RATE = 120.0
 
