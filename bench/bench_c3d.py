@@ -11,10 +11,8 @@ import time
 import warnings
 from pathlib import Path
 
-
-from _timing import best_of
-
 import numpy as np
+from _timing import best_of
 
 from articap.capture.c3d_io import read_c3d, write_c3d
 from articap.capture.stream import MarkerStream

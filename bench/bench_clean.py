@@ -15,10 +15,8 @@ a swap.
 import importlib
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
-
 
 C = importlib.import_module("articap.capture.clean")  # the module: the name `articap.capture.clean` is the function
 from articap.capture.stream import MarkerStream

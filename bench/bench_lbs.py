@@ -4,10 +4,8 @@ the same forward pass, on the open hand: 200 frames x 20 marker vertices, d poin
 Prints the time of each and the ratio; exits 1 if the two Jacobians disagree (relative 1e-5)."""
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
-
 
 from articap.solvers.lbs import forward_with_jacobian
 from articap.solvers.open_hand import open_hand

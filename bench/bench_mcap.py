@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 
-
 from articap.capture import _cdr_markers, mcap_io
 from articap.capture.stream import MarkerStream
 

@@ -13,8 +13,6 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import sys
 import time
-from pathlib import Path
-
 
 from _timing import best_of
 
@@ -25,8 +23,8 @@ def best_of_cpu(fn, n=3):  # CPU time: this bench reports one-core throughput
 import numpy as np
 
 from articap.calib.axis import calibrate_object
-from articap.sim.objects import procedural_objects
 from articap.sim.captures import random_motion, simulate_calibration, simulate_object_capture
+from articap.sim.objects import procedural_objects
 from articap.solvers.articulation import marker_angles
 from articap.solvers.object_solve import object_errors, solve_object
 

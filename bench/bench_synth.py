@@ -4,20 +4,14 @@ Run from the repo root: python bench/bench_synth.py. Exits 1 if the fast distanc
 naive one (timing alone never fails).
 """
 import sys
-import time
-from pathlib import Path
-
-
-from _timing import best_of
 
 import numpy as np
 import trimesh
+from _timing import best_of
 
+from articap.geometry.meshes import point_mesh_distance
 from articap.sim.captures import simulate_dataset
 from articap.sim.objects import _sample_surface, point_mesh_distance_naive
-from articap.geometry.meshes import point_mesh_distance
-
-
 
 
 def main() -> int:

@@ -23,12 +23,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from articap.errors import CalibrationError
-from articap.solvers.object_solve import refine_pose
+from articap.geometry.fits import closest_point_on_line, fit_circle_3d, fit_line
 from articap.geometry.kabsch import MIN_SPREAD, to_canonical
+from articap.solvers.object_solve import refine_pose
 from articap.solvers.rigid import solve_rigid
 
-from articap.geometry.fits import closest_point_on_line, fit_circle_3d, fit_line
-from .refine import best_angles, refine_axis
+from .refine import refine_axis
 
 MIN_RANGE_DEG = 10.0
 #: a moving marker closer than this to the axis carries no angle: metres

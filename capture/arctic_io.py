@@ -26,8 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _safe_pickle
 from articap.errors import CaptureFormatError, MarkerDataError
+
+from . import _safe_pickle
 from .stream import MarkerStream
 
 ARCTIC_MOCAP_RATE = 30.0

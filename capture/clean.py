@@ -50,6 +50,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from articap.errors import ArticapError
+
 from .stream import MarkerStream
 
 _CHI3_MEDIAN = 1.5381722  # median of the norm of a standard 3D normal vector

@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 
 from articap.errors import CaptureFormatError
+
 from .stream import MarkerStream
 
 # extension -> (module, reader, writer); writer None where the format is read-only

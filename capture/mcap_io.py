@@ -60,11 +60,17 @@ from pathlib import Path
 
 import numpy as np
 
-from ._ros2_schemas import (MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, POINTCLOUD2, ROS1_MARKER_SCHEMAS,
-                            ROS2_MARKER_SCHEMAS)
-from . import _cdr_markers as _cdr
-from .atomic import atomic_path
 from articap.errors import ArticapError, CaptureFormatError, MarkerDataError
+
+from . import _cdr_markers as _cdr
+from ._ros2_schemas import (
+    MOCAP4R2_MARKERS,
+    MOCAP4R2_MARKERS_MSGDEF,
+    POINTCLOUD2,
+    ROS1_MARKER_SCHEMAS,
+    ROS2_MARKER_SCHEMAS,
+)
+from .atomic import atomic_path
 from .stream import MarkerStream
 
 ARTICAP_SCHEMA = "articap/MarkerChunk"

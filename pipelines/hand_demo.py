@@ -15,8 +15,8 @@ def make_demo_hands(dataset_dir: str | Path, *, seconds: float = 4.0, seed: int 
     ground truth grasp_01.truth.npz (per side joints (T, 21, 3), shape (10,)). Returns their paths."""
     from articap.capture.atomic import atomic_path
     from articap.capture.io import write_markers
-    from articap.sim.hands import grasp_release_motion, simulate_hands
     from articap.pipelines.subject import new_subject, write_subject
+    from articap.sim.hands import grasp_release_motion, simulate_hands
     from articap.solvers.hand_layout import default_hand_layout
     from articap.solvers.hand_models import load_hand_model
 

@@ -109,9 +109,9 @@ def demo_objects(dataset_dir, out_dir=None, *, out=print) -> dict:
 
     from articap.calib.axis import calibrate_object
     from articap.errors import LayoutError
-    from articap.sim.captures import load_truth
     from articap.pipelines.commands.object import format_errors
     from articap.pipelines.object_files import capture_stem, object_positions, save_calibration, save_solution
+    from articap.sim.captures import load_truth
     from articap.solvers.object_solve import object_errors, solve_object
     from articap.solvers.objects import load_object
 

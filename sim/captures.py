@@ -12,12 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from articap.errors import ArticapError, MarkerDataError
 from articap.capture.stream import MarkerStream
-from articap.geometry.meshes import point_axis_distance, point_mesh_distance, points_inside
-from articap.sim.objects import MARKER_RADIUS, SimObject, place_markers, procedural_objects
-from articap.solvers.objects import ArticulatedObject
+from articap.errors import ArticapError, MarkerDataError
 from articap.geometry.rotations import axis_angle_to_matrix, rotate_about_axis
+from articap.sim.objects import SimObject, procedural_objects
+from articap.solvers.objects import ArticulatedObject
 
 __all__ = [
     "random_motion", "articulation_profile", "calibration_profile",

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from articap.errors import ArticapError, LayoutError, MarkerDataError
 from articap.capture.stream import MarkerStream
+from articap.errors import ArticapError, LayoutError, MarkerDataError
 
 # MANO joint order: 1-3 index, 4-6 middle, 7-9 pinky, 10-12 ring, 13-15 thumb
 FINGERS = ("index", "middle", "pinky", "ring", "thumb")

@@ -10,7 +10,6 @@ from __future__ import annotations
 import numpy as np
 
 from articap.errors import CalibrationError, MarkerDataError
-
 from articap.geometry.kabsch import to_canonical
 
 #: markers closer than this to the axis (metres) carry no angle information and are ignored

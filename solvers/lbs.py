@@ -19,8 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from articap.errors import ModelError
-
-from articap.geometry.rotations import skew, axis_angle_to_matrix
+from articap.geometry.rotations import axis_angle_to_matrix, skew
 
 
 @dataclass(frozen=True, eq=False)

@@ -30,10 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from articap.errors import ModelError
+from articap.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle, skew
 
 from .lbs import LBSModel, vertex_normals
-from articap.geometry.rotations import skew, axis_angle_to_matrix, matrix_to_axis_angle
-
 
 # --------------------------------------------------------------------------- small SO(3) helpers
 log_so3 = matrix_to_axis_angle  # the SO(3) logarithm, named as the Lie-group maths here reads

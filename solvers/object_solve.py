@@ -26,14 +26,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from articap.errors import CalibrationError, LayoutError, MarkerDataError
 from articap.capture.layout import match_labels
+from articap.errors import CalibrationError, LayoutError, MarkerDataError
+from articap.geometry.kabsch import finite3, norm3, to_canonical
+from articap.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle, rotate_about_axis
 
 from .articulation import combine_angles, marker_angles, solve_articulation
-from articap.geometry.kabsch import finite3, norm3, to_canonical
-
 from .rigid import fill_from_rigid, solve_rigid
-from articap.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle, rotate_about_axis
 
 
 @dataclass(frozen=True, eq=False)

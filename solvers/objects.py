@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from articap.errors import LayoutError
 from articap.capture.layout import marker_position
+from articap.errors import LayoutError
 
 PARTS = ("base", "moving")
 

@@ -2,9 +2,8 @@ import numpy as np
 import pytest
 
 from articap.errors import ArticapError
-from articap.solvers.articulation import combine_angles, marker_angles, masked_median, solve_articulation, unwrap_valid
-from articap.geometry.kabsch import apply_rigid
 from articap.geometry.rotations import axis_angle_to_matrix, rotate_about_axis
+from articap.solvers.articulation import combine_angles, marker_angles, masked_median, solve_articulation, unwrap_valid
 
 P = np.array([0.01, 0.07, 0.08])
 D = np.array([-1.0, 0.0, 0.0])

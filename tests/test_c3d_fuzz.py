@@ -10,11 +10,11 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import shared_data
 
 from articap.capture.c3d_io import read_c3d
-from articap.errors import ArticapError
 from articap.capture.stream import MarkerStream
-from conftest import shared_data
+from articap.errors import ArticapError
 
 FILES = ["Vicon.c3d", "Qualisys.c3d", "BTS.c3d", "Optotrak.c3d", "read_NOTworking2.c3d"]
 N_MUTATIONS = 80  # per file and parser; a few seconds in total

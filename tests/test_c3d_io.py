@@ -13,12 +13,12 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import shared_data
 
 from articap.capture.c3d_io import C3DWarning, read_c3d, write_c3d
-from articap.errors import ArticapError, CaptureFormatError, MarkerDataError
 from articap.capture.io import read_markers, write_markers
 from articap.capture.stream import MarkerStream
-from conftest import shared_data
+from articap.errors import ArticapError, CaptureFormatError, MarkerDataError
 
 c3d = pytest.importorskip("c3d")
 try:

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from articap.calib.axis import AxisCalibration, arctic_transform, calibrate_axis, calibrate_object
-from articap.geometry.fits import fit_circle_2d, fit_circle_3d, fit_line, line_distance_at
 from articap.calib.refine import refine_axis
-from articap.errors import ArticapError, CalibrationError
-from articap.sim.objects import procedural_objects
-from articap.sim.captures import simulate_calibration
+from articap.errors import CalibrationError
+from articap.geometry.fits import fit_circle_2d, fit_circle_3d, fit_line, line_distance_at
 from articap.geometry.rotations import rotate_about_axis
+from articap.sim.captures import simulate_calibration
+from articap.sim.objects import procedural_objects
 
 
 @pytest.fixture(scope="module")

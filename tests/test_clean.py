@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from articap.capture.clean import clean, find_gaps
-from articap.errors import ArticapError
 from articap.capture.stream import MarkerStream
+from articap.errors import ArticapError
 
 RATE = 120.0
 NOISE = 3e-4  # metres: 0.3 mm per axis, a good Vicon day
@@ -300,8 +300,9 @@ def test_tiny_streams_are_fine():
 def test_real_vicon_capture_cleans_without_flags():
     import warnings
 
-    from articap.capture.io import read_markers
     from conftest import shared_data
+
+    from articap.capture.io import read_markers
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -316,8 +317,9 @@ def test_real_vicon_capture_cleans_without_flags():
 def test_real_qualisys_reconstruction_steps_are_not_eaten_whole():
     import warnings
 
-    from articap.capture.io import read_markers
     from conftest import shared_data
+
+    from articap.capture.io import read_markers
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -360,7 +362,6 @@ def test_swap_with_an_end_hidden_by_gaps_is_found_with_its_true_rows(rng, end):
 
 def test_demo_box_use_swap_is_found_at_its_true_rows():
     from articap.sim import captures as synth
-    from articap.sim.objects import procedural_objects
 
     cap = next(c for c in synth.simulate_dataset(seed=0, objects=["box"]) if c["name"] == "box_use")
     s, truth = cap["stream"], cap["truth"]

@@ -5,16 +5,16 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import shared_data
+from tree_models import tree_hand, tree_layout, tree_model
 
+from articap.geometry.rotations import axis_angle_to_matrix
 from articap.sim.hands import arctic_hand_poses, grasp_release_motion, resample_hand_poses, simulate_hands
 from articap.solvers import marker_fit as mf
 from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig, mpjpe, rest_shape_error
 from articap.solvers.hand_layout import default_hand_layout
 from articap.solvers.hand_models import load_hand_model
 from articap.solvers.lbs import LBSModel, forward
-from articap.geometry.rotations import axis_angle_to_matrix
-from conftest import shared_data
-from tree_models import tree_hand, tree_layout, tree_model
 
 MM = 1e-3
 RATE = 120.0
@@ -302,8 +302,8 @@ def test_fit_hands_fits_the_sides_present_and_skips_an_absent_hand(hands):
     assert infos2["right"] is None  # stage I skipped when the subject has a fit
     np.testing.assert_allclose(again["right"].joints, fits["right"].joints, atol=1e-9)
     # the left hand's labels recorded but never seen: skipped too; nothing seen at all: an error naming the capture
-    from articap.errors import LayoutError
     from articap.capture.stream import MarkerStream
+    from articap.errors import LayoutError
     left = [lab for lab in layout if layout[lab]["side"] == "left"]
     pos = np.concatenate([stream.positions[:20], np.full((20, len(left), 3), np.nan)], axis=1)
     blind = MarkerStream(pos, labels=stream.labels + tuple(left), rate=RATE)

@@ -2,11 +2,11 @@ import json
 
 import numpy as np
 import pytest
+from conftest import shared_data
 
 from articap.capture.io import write_markers
 from articap.capture.stream import MarkerStream
 from articap.capture.summary import format_summary, summarize
-from conftest import shared_data
 from articap.pipelines.cli import main
 
 

@@ -4,9 +4,9 @@ import warnings
 import numpy as np
 import pytest
 
-from articap.errors import ArticapError, LayoutError
 from articap.capture.layout import DEFAULT_OFFSET, Layout, LayoutEntry, combine, load_layout
 from articap.capture.stream import MarkerStream
+from articap.errors import ArticapError, LayoutError
 
 NATIVE = {"markers": {
     "box_b1": {"entity": "object:box", "part": "base", "position": [0.1, 0.0, 0.0]},

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from articap.errors import ModelError
-from articap.solvers.lbs import LBSModel, forward, forward_points, forward_with_jacobian, vertex_normals
 from articap.geometry.rotations import axis_angle_to_matrix
+from articap.solvers.lbs import LBSModel, forward, forward_points, forward_with_jacobian, vertex_normals
 
 
 def chain_model(rng, V=30, J=3, S=2):

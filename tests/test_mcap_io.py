@@ -5,10 +5,21 @@ import time
 import numpy as np
 import pytest
 
-from articap.capture import ArticapError, CaptureFormatError, MarkerDataError, MarkerStream, read_markers, write_markers
-from articap.capture import mcap_io
-from articap.capture._ros2_schemas import (MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, VICON_BRIDGE_MARKERS,
-                                   VICON_BRIDGE_MARKERS_MSGDEF)
+from articap.capture import (
+    ArticapError,
+    CaptureFormatError,
+    MarkerDataError,
+    MarkerStream,
+    mcap_io,
+    read_markers,
+    write_markers,
+)
+from articap.capture._ros2_schemas import (
+    MOCAP4R2_MARKERS,
+    MOCAP4R2_MARKERS_MSGDEF,
+    VICON_BRIDGE_MARKERS,
+    VICON_BRIDGE_MARKERS_MSGDEF,
+)
 from articap.capture.mcap_io import read_mcap, write_mcap
 
 READER_KEYS = ("source", "mcap_topic", "mcap_schema")

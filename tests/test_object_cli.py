@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 
-from articap.sim.captures import write_dataset
 from articap.pipelines.cli import main
+from articap.sim.captures import write_dataset
 
 
 @pytest.fixture(scope="module")

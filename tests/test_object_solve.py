@@ -3,14 +3,21 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from articap.calib.axis import calibrate_object
-from articap.errors import ArticapError, CalibrationError, LayoutError
 from articap.capture.stream import MarkerStream
-from articap.sim.objects import procedural_objects
+from articap.errors import ArticapError, CalibrationError, LayoutError
 from articap.sim.captures import simulate_calibration, simulate_object_capture, simulate_sequence
-from articap.solvers.object_solve import (arctic_rows, filled_positions, object_errors, pose_arctic, posed_vertices,
-                                  solve_object, stream_positions, to_arctic_frame)
+from articap.sim.objects import procedural_objects
+from articap.solvers.object_solve import (
+    arctic_rows,
+    filled_positions,
+    object_errors,
+    pose_arctic,
+    posed_vertices,
+    solve_object,
+    stream_positions,
+    to_arctic_frame,
+)
 from articap.solvers.objects import ArticulatedObject
-from articap.solvers.rigid import solve_rigid
 from tests.conftest import shared_data
 
 
@@ -203,8 +210,8 @@ def test_vicon_boite_solved_as_a_rigid_object_is_sub_millimetre():
 def test_joint_polish_reaches_the_least_squares_optimum_of_all_markers(sims, rng):
     from scipy.optimize import least_squares
 
-    from articap.solvers.object_solve import _solve_spd, refine_pose
     from articap.geometry.rotations import axis_angle_to_matrix, rotate_about_axis
+    from articap.solvers.object_solve import _solve_spd, refine_pose
 
     sim = sims["laptop"]
     o = sim.object
@@ -248,8 +255,9 @@ def test_a_rest_frame_calibration_measures_the_solve_from_that_frame_too(sims):
                            & (truth["arti"] < np.radians(6)))[0]
     cal = calibrate_object(sim.object, pos, rest_frame=int(open_))
     assert cal.rest == f"frame {open_}" and set(cal.moving_rest) == set(sim.object.labels_of("moving"))
-    from articap.calib.axis import AxisCalibration
     import json
+
+    from articap.calib.axis import AxisCalibration
     cal = AxisCalibration.from_dict(json.loads(json.dumps(cal.to_dict())))     # through calib.json
     use, tu = simulate_sequence(sim, 600, 120.0, np.random.default_rng(18))
     sol = solve_object(sim.object, use.positions, calib=cal)

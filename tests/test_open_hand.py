@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 import trimesh
+from conftest import shared_data
 
 from articap.errors import ModelError
-from conftest import shared_data
 from articap.solvers.lbs import forward
 from articap.solvers.open_hand import N_SHAPE, PALM_VERTICES, RELAXED_POSE, WRIST, open_hand
 

@@ -2,7 +2,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from articap.errors import ArticapError
 from articap.geometry.kabsch import apply_rigid, fit_rigid, fit_rigid_naive, to_canonical
 from articap.solvers.rigid import fill_from_rigid, solve_rigid
 

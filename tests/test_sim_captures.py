@@ -3,10 +3,17 @@ import numpy as np
 import pytest
 
 from articap.errors import ArticapError
-from articap.sim.objects import MARKER_RADIUS, place_markers, procedural_objects
-from articap.sim.captures import articulation_profile, calibration_profile, pose_markers, random_motion, simulate_calibration, simulate_object_capture, simulate_sequence
 from articap.geometry.meshes import point_axis_distance, point_mesh_distance, points_inside
 from articap.geometry.rotations import axis_angle_to_matrix
+from articap.sim.captures import (
+    articulation_profile,
+    calibration_profile,
+    random_motion,
+    simulate_calibration,
+    simulate_object_capture,
+    simulate_sequence,
+)
+from articap.sim.objects import MARKER_RADIUS, place_markers, procedural_objects
 from tests.conftest import shared_data
 
 RATE = 120.0

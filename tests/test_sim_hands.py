@@ -2,11 +2,16 @@
 and swaps do what they say, ARCTIC poses load and resample, a seed repeats the capture."""
 import numpy as np
 import pytest
+from conftest import shared_data
 
 from articap.errors import LayoutError, MarkerDataError
-from articap.sim.hands import (arctic_hand_poses, grasp_release_motion, marker_fingers, resample_hand_poses,
-                                 simulate_hands)
-from conftest import shared_data
+from articap.sim.hands import (
+    arctic_hand_poses,
+    grasp_release_motion,
+    marker_fingers,
+    resample_hand_poses,
+    simulate_hands,
+)
 from articap.solvers.hand_layout import default_hand_layout
 from articap.solvers.hand_models import load_hand_model
 from articap.solvers.lbs import forward, vertex_normals

@@ -19,7 +19,13 @@ def run(args) -> int:
     import numpy as np
 
     from articap.errors import ArticapError, MarkerDataError
-    from articap.pipelines.object_files import capture_stem, check_output, load_calibration, object_positions, save_solution
+    from articap.pipelines.object_files import (
+        capture_stem,
+        check_output,
+        load_calibration,
+        object_positions,
+        save_solution,
+    )
     from articap.solvers.object_solve import object_errors, solve_object
     from articap.solvers.objects import load_object
 
