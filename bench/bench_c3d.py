@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from _timing import best_of
 
-from articap.capture.c3d_io import read_c3d, write_c3d
+from articap.capture.formats.c3d import read_c3d, write_c3d
 from articap.capture.stream import MarkerStream
 
 T, M = 60_000, 60

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from articap.capture import _cdr_markers, mcap_io
+from articap.capture.formats import cdr_markers
+from articap.capture.formats import mcap as mcap_io
 from articap.capture.stream import MarkerStream
 
 T, M = 20000, 20
@@ -28,7 +29,7 @@ def generic_write(stream, path):
     from mcap.writer import CompressionType, Writer
     from mcap_ros2._dynamic import serialize_dynamic
 
-    from articap.capture._ros2_schemas import MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF
+    from articap.capture.formats.ros2_schemas import MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF
 
     enc = serialize_dynamic(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF)[MOCAP4R2_MARKERS]
     with open(path, "wb") as f:
@@ -58,12 +59,12 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         w_base, _ = timed(generic_write, s, d / "base.mcap")
-        real = _cdr_markers.layout_matches
-        _cdr_markers.layout_matches = lambda text: False  # force mcap_ros2's generic decoder
+        real = cdr_markers.layout_matches
+        cdr_markers.layout_matches = lambda text: False  # force mcap_ros2's generic decoder
         try:
             r_base, rb = timed(mcap_io.read_mcap, d / "base.mcap")
         finally:
-            _cdr_markers.layout_matches = real
+            cdr_markers.layout_matches = real
         figures = {}
         for schema in ("articap", "mocap4r2"):
             p = d / f"{schema}.mcap"

@@ -1,14 +1,17 @@
-"""Marker data: MarkerStream, capture readers and writers, marker layouts, cleaning, simulated captures."""
-from articap.errors import ArticapError, CalibrationError, CaptureFormatError, LayoutError, MarkerDataError, ModelError
+"""Marker data and capture files.
+
+The marker data model: `stream` (MarkerStream), `layout` (marker layouts and label matching), `clean`
+(gaps, spikes, swaps), `summary`. The file formats, in `formats`: C3D, MCAP (ROS 2 / ROS 1 / articap
+schemas), ARCTIC mocap npy, with `read_markers` / `write_markers` choosing by extension.
+"""
 
 from .clean import CleanReport, clean
-from .io import read_markers, write_markers
+from .formats import read_markers, write_markers
 from .layout import Layout, LayoutMatch, combine, load_layout
 from .stream import MarkerStream
 from .summary import summarize
 
 __all__ = [
-    "ArticapError", "CalibrationError", "CaptureFormatError", "LayoutError", "MarkerDataError", "ModelError",
     "MarkerStream", "read_markers", "write_markers", "Layout", "LayoutMatch", "load_layout", "combine",
     "clean", "CleanReport", "summarize",
 ]

@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         if not e.filename:
             raise
         # a path the user gave that cannot be read or written: their error, not ours (no traceback)
-        from articap.capture.atomic import path_problem
+        from articap.capture.formats.atomic import path_problem
         print(f"articap {args.command}: error: {path_problem(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

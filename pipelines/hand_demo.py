@@ -13,8 +13,8 @@ SEQUENCE = "grasp_01"
 def make_demo_hands(dataset_dir: str | Path, *, seconds: float = 4.0, seed: int = 0) -> dict:
     """Simulate (when absent) subjects/demo_hands/subject.json, captures/demo_hands/grasp_01.c3d and its
     ground truth grasp_01.truth.npz (per side joints (T, 21, 3), shape (10,)). Returns their paths."""
-    from articap.capture.atomic import atomic_path
-    from articap.capture.io import write_markers
+    from articap.capture.formats import write_markers
+    from articap.capture.formats.atomic import atomic_path
     from articap.pipelines.subject import new_subject, write_subject
     from articap.sim.hands import grasp_release_motion, simulate_hands
     from articap.solvers.hand_layout import default_hand_layout

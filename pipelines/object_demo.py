@@ -152,7 +152,7 @@ def demo_objects(dataset_dir, out_dir=None, *, out=print) -> dict:
             line += "\n  against truth: " + format_errors(e)
         out(line)
     summary = out_dir / "errors.json"
-    from articap.capture.atomic import write_text
+    from articap.capture.formats.atomic import write_text
 
     write_text(summary, json.dumps(results, indent=2) + "\n")
     return results

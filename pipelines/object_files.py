@@ -14,7 +14,7 @@ CALIB_NAME = "calib.json"
 
 def save_calibration(object_dir, calibration) -> Path:
     """Write OBJECT_DIR/calib.json atomically; returns its path."""
-    from articap.capture.atomic import write_text
+    from articap.capture.formats.atomic import write_text
 
     path = Path(object_dir) / CALIB_NAME
     write_text(path, json.dumps(calibration.to_dict(), indent=2) + "\n")
@@ -53,7 +53,7 @@ def load_calibration(object_dir, obj=None):
 def save_solution(out_dir, stem: str, solution, calibration) -> tuple[Path, Path]:
     """Write OUT/object.npz (arti, rot, trans, valid, residual_mm, rejected, labels, capture = stem) and
     OUT/<stem>.object.npy (ARCTIC float32 (T, 7)), atomically and together (both or neither)."""
-    from articap.capture.atomic import atomic_paths
+    from articap.capture.formats.atomic import atomic_paths
     from articap.solvers.object_solve import arctic_rows
 
     out_dir = Path(out_dir)
@@ -95,7 +95,7 @@ def capture_stem(path) -> str:
 def object_positions(obj, capture_path, topic=None):
     """Read a capture and take the object's marker columns; warns about markers absent from it.
     -> (positions (T, M, 3) metres, MarkerStream)."""
-    from articap.capture.io import read_markers
+    from articap.capture.formats import read_markers
     from articap.solvers.object_solve import check_marker_scale, stream_positions
 
     stream = read_markers(capture_path, topic=topic)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from articap.capture.atomic import write_text
+from articap.capture.formats.atomic import write_text
 from articap.errors import LayoutError
 
 SIDES = ("left", "right")

@@ -311,7 +311,7 @@ def save_truth(path, truth: dict):
     import zipfile
     from pathlib import Path
 
-    from articap.capture.atomic import atomic_path
+    from articap.capture.formats.atomic import atomic_path
 
     path = Path(path)
     with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
@@ -418,8 +418,8 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
     """
     from pathlib import Path
 
-    from articap.capture.atomic import write_text
-    from articap.capture.io import write_markers
+    from articap.capture.formats import write_markers
+    from articap.capture.formats.atomic import write_text
     from articap.solvers.objects import save_object
 
     folder = Path(folder)

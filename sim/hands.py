@@ -76,7 +76,7 @@ def arctic_hand_poses(path: str | Path) -> dict:
     returns {side: {"pose": (T, 48) global orientation then 15 joints, axis-angle radians,
                     "trans": (T, 3) metres, "shape": (10,), "rate": 30.0}}
     """
-    from articap.capture.arctic_io import load_pickled_npy  # restricted unpickler: a hostile .npy cannot run code
+    from articap.capture.formats.arctic import load_pickled_npy  # restricted unpickler: a hostile .npy cannot run code
 
     path = Path(path)
     try:

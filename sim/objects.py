@@ -127,7 +127,9 @@ def place_markers(name: str, base_mesh, moving_mesh, n_per_part, rng: np.random.
         if sv[1] < 0.1 * sv[0]:
             raise LayoutError(f"object {name}: markers on the {part} part came out nearly collinear")
         for i, c in enumerate(sel, 1):
-            labels.append(f"{name}_{tag}{i}"); parts.append(part); positions.append(c)
+            labels.append(f"{name}_{tag}{i}")
+            parts.append(part)
+            positions.append(c)
     return ArticulatedObject(
         name=name,
         meshes=meshes,

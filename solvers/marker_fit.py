@@ -424,7 +424,7 @@ def init_frames(rig: MarkerRig | None, obs: np.ndarray, cfg: FitConfig, kin: _Ki
     returns R (B, J, 3, 3) local joint rotations, t (B, 3) metres
     """
     kin = _kin(rig) if kin is None else kin
-    B, J = obs.shape[0], len(kin.parents)
+    B = obs.shape[0]
     R = np.tile(axis_angle_to_matrix(kin.pose_mean), (B, 1, 1, 1))
     Rg, o = _chain(kin, R, np.zeros((B, 3)))
     x0 = _points(kin, R, Rg, o)[0]

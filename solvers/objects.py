@@ -98,7 +98,9 @@ def load_object(folder: str | Path) -> ArticulatedObject:
         if not isinstance(m, dict) or not isinstance(m.get("part"), str) or m["part"] not in parts:
             raise LayoutError(f"{path}: marker {label} must name a part among {sorted(parts)}")
         pos = marker_position(m, path, label)
-        labels.append(str(label)); mparts.append(m["part"]); positions.append(pos)
+        labels.append(str(label))
+        mparts.append(m["part"])
+        positions.append(pos)
     obj = ArticulatedObject(
         name=str(spec.get("name", folder.name)),
         meshes=meshes,
@@ -131,7 +133,7 @@ def _check_part_markers(obj: ArticulatedObject, part: str, path: Path) -> None:
 
 def save_object(obj: ArticulatedObject, folder: str | Path) -> Path:
     """Write the meshes and object.json into `folder` (atomically per file); returns the json path."""
-    from articap.capture.atomic import atomic_path, write_text
+    from articap.capture.formats.atomic import atomic_path, write_text
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -2,8 +2,9 @@
 import numpy as np
 import pytest
 
-from articap.capture import CaptureFormatError, MarkerDataError, read_markers
-from articap.capture.arctic_io import ARCTIC_MOCAP_RATE, read_arctic_npy
+from articap.capture import read_markers
+from articap.capture.formats.arctic import ARCTIC_MOCAP_RATE, read_arctic_npy
+from articap.errors import CaptureFormatError, MarkerDataError
 
 
 def arctic_dict(rng, T=50):
@@ -128,7 +129,7 @@ def test_fuzzed_npy_files_raise_only_articap_errors(tmp_path):
     """Seeded byte mutations (about a second): a stream or an ArticapError, never another exception."""
     import time
 
-    from articap.capture import ArticapError
+    from articap.errors import ArticapError
 
     rng = np.random.default_rng(77)
     seed = save(tmp_path / "seed.npy", arctic_dict(rng, T=10)).read_bytes()

@@ -2,7 +2,7 @@ import os
 
 import pytest
 
-from articap.capture.atomic import atomic_path, atomic_paths, write_text
+from articap.capture.formats.atomic import atomic_path, atomic_paths, write_text
 from articap.errors import ArticapError
 
 

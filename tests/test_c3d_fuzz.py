@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from conftest import shared_data
 
-from articap.capture.c3d_io import read_c3d
+from articap.capture.formats.c3d import read_c3d
 from articap.capture.stream import MarkerStream
 from articap.errors import ArticapError
 

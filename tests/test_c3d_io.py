@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from conftest import shared_data
 
-from articap.capture.c3d_io import C3DWarning, read_c3d, write_c3d
-from articap.capture.io import read_markers, write_markers
+from articap.capture.formats import read_markers, write_markers
+from articap.capture.formats.c3d import C3DWarning, read_c3d, write_c3d
 from articap.capture.stream import MarkerStream
 from articap.errors import ArticapError, CaptureFormatError, MarkerDataError
 
@@ -273,7 +273,7 @@ def test_truncated_optotrak_reads_what_is_there_and_warns():
 
 @pytest.mark.parametrize("name", [r[0] for r in REAL])
 def test_lenient_parser_matches_the_c3d_package_on_real_files(name):
-    from articap.capture import _c3d_params as cp
+    from articap.capture.formats import c3d_params as cp
 
     raw = shared_data("c3d", name).read_bytes()
     proc = cp.PROCESSORS[cp.processor_of(raw, raw[0])]
@@ -333,7 +333,7 @@ def test_processor_and_format_variants_agree_with_c3d_and_ezc3d(proc, fmt, tmp_p
 
 
 def test_dec_float_bits_decode_to_known_values():
-    from articap.capture._c3d_params import dec_to_float32
+    from articap.capture.formats.c3d_params import dec_to_float32
 
     # DEC F-floats as stored (little-endian 16-bit words): 1.0 = 0x4080 0x0000, -2.5 = 0xC120 0x0000
     raw = np.frombuffer(b"\x80\x40\x00\x00" + b"\x20\xc1\x00\x00", dtype="<u4")

@@ -302,7 +302,7 @@ def test_real_vicon_capture_cleans_without_flags():
 
     from conftest import shared_data
 
-    from articap.capture.io import read_markers
+    from articap.capture.formats import read_markers
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -319,7 +319,7 @@ def test_real_qualisys_reconstruction_steps_are_not_eaten_whole():
 
     from conftest import shared_data
 
-    from articap.capture.io import read_markers
+    from articap.capture.formats import read_markers
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -45,7 +45,7 @@ def test_a_path_error_from_any_verb_is_one_line_and_exit_2(tmp_path):
 def test_info_json_is_exactly_one_strict_json_object(tmp_path, capsys):
     import numpy as np
 
-    from articap.capture.io import write_markers
+    from articap.capture.formats import write_markers
     from articap.capture.stream import MarkerStream
 
     pos = np.full((5, 2, 3), np.nan)          # one marker never seen: no NaN may leak into the JSON

@@ -6,7 +6,7 @@ import warnings
 import numpy as np
 import pytest
 
-from articap.capture.io import write_markers
+from articap.capture.formats import write_markers
 from articap.errors import LayoutError
 from articap.pipelines.cli import main
 from articap.pipelines.commands.hands import run_hands
@@ -144,7 +144,7 @@ def test_vertex_outside_the_model_names_the_file_and_label(dataset, tmp_path, ca
 
 def _short_capture(dataset, tmp_path, frames=24, drop=(), hide=(), rows=slice(None)):
     """The dataset's capture cut to `frames`, labels in `drop` removed, labels in `hide` unseen in `rows`."""
-    from articap.capture.io import read_markers
+    from articap.capture.formats import read_markers
     from articap.capture.stream import MarkerStream
     s = read_markers(dataset["capture"])
     keep = [i for i, lab in enumerate(s.labels) if lab not in drop]
@@ -207,7 +207,7 @@ def test_a_hand_vanishing_for_a_stretch_gives_invalid_nan_frames_and_says_which(
 
 
 def test_vicon_subject_prefixed_labels_are_matched_to_the_layout(dataset, first_run, tmp_path, capsys):
-    from articap.capture.io import read_markers
+    from articap.capture.formats import read_markers
     cap = _short_capture(dataset, tmp_path, frames=12)
     s = read_markers(cap)
     write_markers(s.replace(labels=tuple(f"s01:{lab}" for lab in s.labels)), tmp_path / "prefixed.c3d")

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from conftest import shared_data
 
-from articap.capture.io import write_markers
+from articap.capture.formats import write_markers
 from articap.capture.stream import MarkerStream
 from articap.capture.summary import format_summary, summarize
 from articap.pipelines.cli import main

@@ -5,22 +5,16 @@ import time
 import numpy as np
 import pytest
 
-from articap.capture import (
-    ArticapError,
-    CaptureFormatError,
-    MarkerDataError,
-    MarkerStream,
-    mcap_io,
-    read_markers,
-    write_markers,
-)
-from articap.capture._ros2_schemas import (
+from articap.capture import MarkerStream, read_markers, write_markers
+from articap.capture.formats import mcap as mcap_io
+from articap.capture.formats.mcap import read_mcap, write_mcap
+from articap.capture.formats.ros2_schemas import (
     MOCAP4R2_MARKERS,
     MOCAP4R2_MARKERS_MSGDEF,
     VICON_BRIDGE_MARKERS,
     VICON_BRIDGE_MARKERS_MSGDEF,
 )
-from articap.capture.mcap_io import read_mcap, write_mcap
+from articap.errors import ArticapError, CaptureFormatError, MarkerDataError
 
 READER_KEYS = ("source", "mcap_topic", "mcap_schema")
 
@@ -435,7 +429,7 @@ def test_fuzzed_files_raise_only_articap_errors(tmp_path):
 def test_fast_cdr_codec_matches_mcap_ros2_byte_for_byte():
     from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 
-    from articap.capture import _cdr_markers as cdr
+    from articap.capture.formats import cdr_markers as cdr
 
     enc = serialize_dynamic(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF)[MOCAP4R2_MARKERS]
     dec = generate_dynamic(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF)[MOCAP4R2_MARKERS]
@@ -462,7 +456,7 @@ def test_fast_cdr_codec_matches_mcap_ros2_byte_for_byte():
 
 
 def test_schema_layout_check_accepts_rosbag2_comments_and_rejects_other_layouts():
-    from articap.capture import _cdr_markers as cdr
+    from articap.capture.formats import cdr_markers as cdr
 
     commented = MOCAP4R2_MARKERS_MSGDEF.replace("uint32 frame_number", "uint32 frame_number  # Vicon frame") \
         .replace("int8 USE_NAME=0", "# A marker\nint8 USE_NAME = 0")
@@ -501,7 +495,7 @@ def ros1_vicon_message(k, markers, quality=False):
 def write_ros1_vicon(p, quality=False):
     from mcap.writer import Writer
 
-    from articap.capture._ros2_schemas import VICON_BRIDGE_MARKERS_ROS1_MSGDEF
+    from articap.capture.formats.ros2_schemas import VICON_BRIDGE_MARKERS_ROS1_MSGDEF
 
     msgdef = VICON_BRIDGE_MARKERS_ROS1_MSGDEF
     if quality:
@@ -578,7 +572,7 @@ def test_big_endian_cdr_is_read_by_the_generic_decoder(tmp_path):
 @pytest.mark.parametrize("name", ["Vicon.c3d", "BTS.c3d"])
 def test_real_c3d_through_both_mcap_schemas_and_back(tmp_path, name):
     """Real Vicon / BTS captures (51 and 22 markers, 1% and 52% gaps): C3D -> MCAP -> C3D exact."""
-    pytest.importorskip("articap.capture.c3d_io", reason="articap.capture.c3d_io (the C3D reader) is not in this tree")
+    pytest.importorskip("articap.capture.formats.c3d", reason="articap.capture.formats.c3d (the C3D reader) is not in this tree")
     from conftest import shared_data
 
     src = read_markers(shared_data("c3d", name))

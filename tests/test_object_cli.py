@@ -118,7 +118,7 @@ def test_calibration_of_another_object_is_refused(dataset, tmp_path, capsys):
 
 
 def test_object_with_no_solvable_frame_exits_2_and_writes_nothing(dataset, tmp_path, capsys):
-    from articap.capture.io import read_markers, write_markers
+    from articap.capture.formats import read_markers, write_markers
 
     obj = _calibrated_copy(dataset, tmp_path)
     s = read_markers(dataset / "captures" / "sim" / "box_use.c3d")
@@ -191,7 +191,7 @@ def test_calibrate_with_object_json_in_mm_exits_2_and_writes_no_calibration(data
 
 
 def test_rest_frame_given_as_a_file_frame_number_says_which_row_it_is(dataset, tmp_path, capsys):
-    from articap.capture.io import read_markers, write_markers
+    from articap.capture.formats import read_markers, write_markers
 
     obj = _calibrated_copy(dataset, tmp_path)
     s = read_markers(dataset / "captures" / "sim" / "box_calib.c3d")

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from conftest import shared_data
 from scipy.spatial.transform import Rotation
 
 from articap.calib.axis import calibrate_object
@@ -18,7 +19,6 @@ from articap.solvers.object_solve import (
     to_arctic_frame,
 )
 from articap.solvers.objects import ArticulatedObject
-from tests.conftest import shared_data
 
 
 @pytest.fixture(scope="module")
@@ -184,7 +184,7 @@ def test_real_arctic_meshes_and_trajectories_meet_accuracy_and_export_matches_ar
 def test_vicon_boite_solved_as_a_rigid_object_is_sub_millimetre():
     import trimesh
 
-    from articap.capture.io import read_markers
+    from articap.capture.formats import read_markers
 
     stream = read_markers(shared_data("c3d", "Vicon.c3d"))
     labels = [s for s in stream.labels if s.startswith("boite:")]

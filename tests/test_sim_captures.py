@@ -1,6 +1,7 @@
 """Simulated captures: objects, marker placement, motion, measurement effects, determinism, dataset files."""
 import numpy as np
 import pytest
+from conftest import shared_data
 
 from articap.errors import ArticapError
 from articap.geometry.meshes import point_axis_distance, point_mesh_distance, points_inside
@@ -14,7 +15,6 @@ from articap.sim.captures import (
     simulate_sequence,
 )
 from articap.sim.objects import MARKER_RADIUS, place_markers, procedural_objects
-from tests.conftest import shared_data
 
 RATE = 120.0
 

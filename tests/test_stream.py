@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from articap.capture import ArticapError, MarkerStream
+from articap.capture import MarkerStream
+from articap.errors import ArticapError
 
 
 def _stream(rng, T=20, M=4):

@@ -97,8 +97,8 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
 
     import numpy as np
 
-    from articap.capture.atomic import atomic_path
-    from articap.capture.io import read_markers
+    from articap.capture.formats import read_markers
+    from articap.capture.formats.atomic import atomic_path
     from articap.errors import ArticapError, LayoutError
     from articap.pipelines.subject import read_subject, write_subject
     from articap.solvers.hand_fit import SIDES, fit_sequence, fit_shape, hand_observations, hand_rig, seen_labels

@@ -14,7 +14,7 @@ def run(args) -> int:
     import json
     import warnings
 
-    from articap.capture.io import read_markers
+    from articap.capture.formats import read_markers
     from articap.capture.summary import format_summary, summarize
 
     with warnings.catch_warnings(record=True) as caught:

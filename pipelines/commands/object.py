@@ -38,7 +38,7 @@ def run(args) -> int:
     truth = _load_truth(args.truth, obj, pos) if args.truth else None   # before solving: fail fast, write nothing
     sol = solve_object(obj, pos, calib=cal, outlier_mm=args.outlier_mm)
     if not sol.valid.any():   # an all-NaN result is a failed run, not an output: say why, write nothing
-        b, m = obj.part_mask("base"), obj.part_mask("moving")
+        b = obj.part_mask("base")
         seen = np.isfinite(pos[..., 0])
         nb = int(seen[:, b].sum(axis=1).max()) if len(pos) else 0
         if nb < 3:

@@ -1,19 +1,19 @@
-"""read_markers / write_markers: one entry point per direction, the format chosen by the extension."""
+"""Capture file formats (C3D, MCAP, ARCTIC npy) and atomic writes; `read_markers` / `write_markers` are the
+one entry point per direction, the format chosen by the extension."""
 from __future__ import annotations
 
 import importlib
 import os
 from pathlib import Path
 
+from articap.capture.stream import MarkerStream
 from articap.errors import CaptureFormatError
-
-from .stream import MarkerStream
 
 # extension -> (module, reader, writer); writer None where the format is read-only
 _FORMATS = {
-    ".c3d": ("articap.capture.c3d_io", "read_c3d", "write_c3d"),
-    ".mcap": ("articap.capture.mcap_io", "read_mcap", "write_mcap"),
-    ".npy": ("articap.capture.arctic_io", "read_arctic_npy", None),
+    ".c3d": ("articap.capture.formats.c3d", "read_c3d", "write_c3d"),
+    ".mcap": ("articap.capture.formats.mcap", "read_mcap", "write_mcap"),
+    ".npy": ("articap.capture.formats.arctic", "read_arctic_npy", None),
 }
 
 

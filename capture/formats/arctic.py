@@ -15,7 +15,7 @@ Conventions chosen here:
 - Missing markers: NaN, and also an exact (0, 0, 0) triple, which exporters write for an unseen
   marker and which a real marker never measures exactly. ``meta["zero_points_as_missing"]`` counts
   them.
-- The pickle is loaded by capture/_safe_pickle.py, which builds numpy arrays itself and refuses
+- The pickle is loaded by capture/safe_pickle.py, which builds numpy arrays itself and refuses
   everything else: a pickle can run code (or crash numpy), and this is a user file.
 """
 from __future__ import annotations
@@ -26,10 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+from articap.capture.stream import MarkerStream
 from articap.errors import CaptureFormatError, MarkerDataError
 
-from . import _safe_pickle
-from .stream import MarkerStream
+from . import safe_pickle
 
 ARCTIC_MOCAP_RATE = 30.0
 
@@ -48,11 +48,11 @@ def load_pickled_npy(path: Path):
             except Exception as exc:  # numpy's header parser raises ValueError, SyntaxError, TokenError...
                 raise CaptureFormatError(f"{path}: not a .npy file ({type(exc).__name__}: "
                                          f"{' '.join(str(exc).split())})") from None
-            if dtype != object:
+            if dtype != np.dtype(object):
                 raise CaptureFormatError(f"{path}: holds a plain {dtype} array of shape {shape}, not ARCTIC's "
                                          "pickled dict of entities")
             try:
-                obj = _safe_pickle.load(f)
+                obj = safe_pickle.load(f)
             except Exception as exc:  # damaged pickles raise all sorts (also from numpy's __setstate__)
                 raise CaptureFormatError(f"{path}: unreadable pickle ({type(exc).__name__}: "
                                          f"{' '.join(str(exc).split())})") from None

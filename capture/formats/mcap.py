@@ -60,18 +60,18 @@ from pathlib import Path
 
 import numpy as np
 
+from articap.capture.stream import MarkerStream
 from articap.errors import ArticapError, CaptureFormatError, MarkerDataError
 
-from . import _cdr_markers as _cdr
-from ._ros2_schemas import (
+from . import cdr_markers as _cdr
+from .atomic import atomic_path
+from .ros2_schemas import (
     MOCAP4R2_MARKERS,
     MOCAP4R2_MARKERS_MSGDEF,
     POINTCLOUD2,
     ROS1_MARKER_SCHEMAS,
     ROS2_MARKER_SCHEMAS,
 )
-from .atomic import atomic_path
-from .stream import MarkerStream
 
 ARTICAP_SCHEMA = "articap/MarkerChunk"
 ARTICAP_ENCODING = "articap.chunk.v1"
@@ -457,7 +457,7 @@ def _ros_messages(path: Path, schema, family: str, msgs):
     unit, seen (k,) bool). mocap4r2 files with the standard layout use the fast codec."""
     text = schema.data.decode()
     if schema.encoding == "ros1msg":
-        from ._ros1 import make_decoder
+        from .ros1 import make_decoder
 
         decode = make_decoder(schema.name, text)
     elif family == "mocap4r2" and _cdr.layout_matches(text) and all(m.data[1:2] == b"\x01" for m in msgs):

@@ -18,7 +18,7 @@ import struct
 
 import numpy as np
 
-from ._ros2_schemas import MOCAP4R2_MARKERS_MSGDEF
+from .ros2_schemas import MOCAP4R2_MARKERS_MSGDEF
 
 _ENCAP_LE = b"\x00\x01\x00\x00"
 _II = struct.Struct("<iI")

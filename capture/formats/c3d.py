@@ -38,11 +38,11 @@ from pathlib import Path
 
 import numpy as np
 
+from articap.capture.stream import MarkerStream
 from articap.errors import CaptureFormatError, MarkerDataError
 
-from . import _c3d_params as cp
+from . import c3d_params as cp
 from .atomic import atomic_path
-from .stream import MarkerStream
 
 __all__ = ["read_c3d", "write_c3d", "C3DWarning"]
 
