@@ -18,3 +18,16 @@ def shared_data(*parts: str) -> Path:
     if not path.exists():
         pytest.skip(f"real data not available: {path} (../shared/data is absent on this machine)")
     return path
+
+
+def rigid_scene(rng, T=200, M=6, noise=0.0):
+    """A rigid marker cluster: source (M, 3), target (T, M, 3) = source posed by R (T, 3, 3), t (T, 3) + noise."""
+    from scipy.spatial.transform import Rotation
+
+    from articap.geometry.kabsch import apply_rigid
+
+    src = rng.uniform(-0.08, 0.08, size=(M, 3))
+    R = Rotation.random(T, random_state=1).as_matrix()
+    t = rng.uniform(-1, 1, size=(T, 3))
+    tgt = apply_rigid(R, t, src) + rng.normal(scale=noise, size=(T, M, 3))
+    return src, tgt, R, t

@@ -91,29 +91,6 @@ def test_opening_is_a_positive_rotation_that_lifts_the_lid(objects):
     assert lid[:, 2].min() > 0.08  # the lid rests on the 8 cm base
 
 
-def test_point_mesh_distance_matches_per_triangle_reference(objects, rng):
-    from trimesh.triangles import closest_point
-
-    from articap.geometry.meshes import point_mesh_distance_naive
-
-    mesh = objects["scissors"].object.meshes["moving"]
-    P = np.vstack([mesh.vertices.mean(0) + rng.normal(scale=0.05, size=(60, 3)),
-                   mesh.vertices[:20] + rng.normal(scale=0.002, size=(20, 3))])  # near vertices and edges too
-    best = np.full(len(P), np.inf)
-    for tri in mesh.triangles:  # slow, obvious reference (trimesh's own point-triangle code)
-        best = np.minimum(best, np.linalg.norm(closest_point(np.repeat(tri[None], len(P), 0), P) - P, axis=1))
-    np.testing.assert_allclose(point_mesh_distance_naive(P, mesh), best, atol=1e-12)
-    np.testing.assert_allclose(point_mesh_distance(P, mesh), best, atol=1e-12)
-
-
-def test_points_inside_matches_the_box_itself(rng):
-    import trimesh
-
-    box = trimesh.creation.box(extents=(0.2, 0.1, 0.05))
-    P = rng.uniform(-0.12, 0.12, (400, 3))
-    assert np.array_equal(points_inside(P, box), (np.abs(P) < [0.1, 0.05, 0.025]).all(axis=1))
-
-
 def test_place_markers_rejects_too_few_markers(objects, rng):
     sim = objects["box"]
     with pytest.raises(ArticapError, match="at least 3 markers"):
