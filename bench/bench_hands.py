@@ -28,7 +28,8 @@ ROOT = Path(__file__).resolve().parents[1]
 from articap.geometry.rotations import axis_angle_to_matrix
 from articap.sim.hands import arctic_hand_poses, grasp_release_motion, resample_hand_poses, simulate_hands
 from articap.solvers import marker_fit as mf
-from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig, mpjpe
+from articap.solvers.evaluation import mpjpe
+from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig
 from articap.solvers.hand_layout import default_hand_layout
 from articap.solvers.hand_models import load_hand_model
 from articap.solvers.lbs import forward

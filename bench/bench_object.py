@@ -26,7 +26,8 @@ from articap.calib.axis import calibrate_object
 from articap.sim.captures import random_motion, simulate_calibration, simulate_object_capture
 from articap.sim.objects import procedural_objects
 from articap.solvers.articulation import marker_angles
-from articap.solvers.object_solve import object_errors, solve_object
+from articap.solvers.evaluation import object_errors
+from articap.solvers.object_solve import solve_object
 
 N = 100_000
 N_LOOP = 5_000

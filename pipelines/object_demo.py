@@ -57,7 +57,8 @@ def replay_arctic_sequence(sim, rows, rng, *, calib_frames: int = 1200, noise: f
     the original 30 Hz) between ARCTIC's rows and our export, both posed ARCTIC's way."""
     from articap.calib.axis import calibrate_object
     from articap.sim.captures import simulate_calibration, simulate_object_capture
-    from articap.solvers.object_solve import arctic_rows, object_errors, pose_arctic, solve_object
+    from articap.solvers.evaluation import object_errors
+    from articap.solvers.object_solve import arctic_rows, pose_arctic, solve_object
 
     stream_c, _ = simulate_calibration(sim, calib_frames, 120.0, rng, noise=noise, gap_fraction=gap_fraction)
     cal = calibrate_object(sim.object, stream_c.positions)
@@ -112,7 +113,8 @@ def demo_objects(dataset_dir, out_dir=None, *, out=print) -> dict:
     from articap.pipelines.commands.object import format_errors
     from articap.pipelines.object_files import capture_stem, object_positions, save_calibration, save_solution
     from articap.sim.captures import load_truth
-    from articap.solvers.object_solve import object_errors, solve_object
+    from articap.solvers.evaluation import object_errors
+    from articap.solvers.object_solve import solve_object
     from articap.solvers.objects import load_object
 
     dataset_dir = Path(dataset_dir)

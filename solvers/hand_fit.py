@@ -62,29 +62,6 @@ class HandFit:
                 "fitting_err": self.fitting_err.astype(np.float64) * 1e3}
 
 
-def mpjpe(joints: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> tuple[float, np.ndarray]:
-    """Root-relative mean per-joint position error, as the issue (and ARCTIC's eval) defines it: both hands
-    translated to their wrist (joint 0), then the distance averaged over every joint (all 21 with the
-    fingertips) and the valid frames.
-
-    joints, truth : (T, K, 3) float, metres ; valid : (T,) bool or None (all frames)
-    returns (mean error, metres; NaN when no frame is valid), (T, K) per-joint errors, metres
-    """
-    joints, truth = np.asarray(joints, float), np.asarray(truth, float)
-    e = np.linalg.norm((joints - joints[:, :1]) - (truth - truth[:, :1]), axis=-1)
-    sel = e if valid is None else e[np.asarray(valid, bool)]
-    return (float(sel.mean()) if sel.size else float("nan")), e
-
-
-def rest_shape_error(model: LBSModel, shape_fit: np.ndarray, shape_true: np.ndarray) -> float:
-    """Mean distance (metres) between the vertices of two shapes' rest-pose (zero pose) hands, each
-    relative to its own wrist joint: the shape error of the issue, free of the fit's translation."""
-    def rel(b):
-        v = model.v_template + model.shapedirs @ np.asarray(b, float)
-        return v - (model.J_regressor @ v)[0]
-    return float(np.linalg.norm(rel(shape_fit) - rel(shape_true), axis=1).mean())
-
-
 def hand_rig(model: LBSModel, markers: dict, side: str, *, shape=None, offsets=None) -> MarkerRig:
     """Rig of one side from a layout {label: {"side", "vertex", "offset"}}; shape / fitted offsets
     ({label: (3,)}) from a subject's stage I when given."""

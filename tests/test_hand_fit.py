@@ -11,7 +11,8 @@ from tree_models import tree_hand, tree_layout, tree_model
 from articap.geometry.rotations import axis_angle_to_matrix
 from articap.sim.hands import arctic_hand_poses, grasp_release_motion, resample_hand_poses, simulate_hands
 from articap.solvers import marker_fit as mf
-from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig, mpjpe, rest_shape_error
+from articap.solvers.evaluation import mpjpe, rest_shape_error
+from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig
 from articap.solvers.hand_layout import default_hand_layout
 from articap.solvers.hand_models import load_hand_model
 from articap.solvers.lbs import LBSModel, forward
@@ -27,29 +28,6 @@ def hands():
     for s, m in models.items():
         layout.update(default_hand_layout(m, s))
     return models, layout
-
-
-def test_mpjpe_is_root_relative_over_every_joint_and_the_valid_frames(rng):
-    truth = rng.normal(scale=0.05, size=(4, 21, 3))
-    moved = truth + [0.1, -0.2, 0.3]  # a translated hand has no root-relative error
-    assert mpjpe(moved, truth)[0] < 1e-12
-    moved[:, 20] += [0.0, 0.0, 0.003]  # a fingertip 3 mm off counts as 1 of 21 joints
-    moved[2] += 1.0  # frame 2 is invalid: a translation there would not count anyway; make it a real error
-    moved[2, 5] += 0.1
-    err, per = mpjpe(moved, truth, np.array([True, True, False, True]))
-    assert abs(err - 0.003 / 21) < 1e-12 and per.shape == (4, 21) and per[2, 5] > 0.09
-    assert np.isnan(mpjpe(moved, truth, np.zeros(4, bool))[0])
-
-
-def test_rest_shape_error_is_the_mean_vertex_distance_of_the_rest_hands(hands):
-    m = hands[0]["right"]
-    b = np.zeros(10)
-    b2 = b.copy()
-    b2[0] = 1.0
-    v1, v2 = m.v_template, m.v_template + m.shapedirs[:, :, 0]
-    naive = np.mean([np.linalg.norm((v2[i] - (m.J_regressor @ v2)[0]) - (v1[i] - (m.J_regressor @ v1)[0]))
-                     for i in range(m.n_vertices)])
-    assert abs(rest_shape_error(m, b2, b) - naive) < 1e-12 and rest_shape_error(m, b, b) == 0.0
 
 
 def fit_and_score(models, layout, stream, truth, shapes, side, cfg=mf.FitConfig()):

@@ -12,7 +12,7 @@ from articap.pipelines.cli import main
 from articap.pipelines.commands.hands import run_hands
 from articap.pipelines.subject import new_subject, read_subject, write_subject
 from articap.sim.hands import arctic_hand_poses, grasp_release_motion, simulate_hands
-from articap.solvers.hand_fit import mpjpe
+from articap.solvers.evaluation import mpjpe
 from articap.solvers.hand_layout import default_hand_layout
 from articap.solvers.hand_models import load_hand_model
 from articap.solvers.lbs import forward

@@ -8,10 +8,10 @@ from articap.capture.stream import MarkerStream
 from articap.errors import ArticapError, CalibrationError, LayoutError
 from articap.sim.captures import simulate_calibration, simulate_object_capture, simulate_sequence
 from articap.sim.objects import procedural_objects
+from articap.solvers.evaluation import object_errors
 from articap.solvers.object_solve import (
     arctic_rows,
     filled_positions,
-    object_errors,
     pose_arctic,
     posed_vertices,
     solve_object,

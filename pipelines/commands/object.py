@@ -26,7 +26,8 @@ def run(args) -> int:
         object_positions,
         save_solution,
     )
-    from articap.solvers.object_solve import object_errors, solve_object
+    from articap.solvers.evaluation import object_errors
+    from articap.solvers.object_solve import solve_object
     from articap.solvers.objects import load_object
 
     if not args.outlier_mm > 0:
