@@ -56,9 +56,10 @@ def replay_arctic_sequence(sim, rows, rng, *, calib_frames: int = 1200, noise: f
     return object_errors plus `arctic_vertex_mm`: mean vertex distance (both parts, valid frames at
     the original 30 Hz) between ARCTIC's rows and our export, both posed ARCTIC's way."""
     from articap.calib.axis import calibrate_object
+    from articap.capture.formats.arctic_export import arctic_rows, pose_arctic
     from articap.sim.captures import simulate_calibration, simulate_object_capture
     from articap.solvers.evaluation import object_errors
-    from articap.solvers.object_solve import arctic_rows, pose_arctic, solve_object
+    from articap.solvers.object_solve import solve_object
 
     stream_c, _ = simulate_calibration(sim, calib_frames, 120.0, rng, noise=noise, gap_fraction=gap_fraction)
     cal = calibrate_object(sim.object, stream_c.positions)

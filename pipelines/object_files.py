@@ -53,8 +53,8 @@ def load_calibration(object_dir, obj=None):
 def save_solution(out_dir, stem: str, solution, calibration) -> tuple[Path, Path]:
     """Write OUT/object.npz (arti, rot, trans, valid, residual_mm, rejected, labels, capture = stem) and
     OUT/<stem>.object.npy (ARCTIC float32 (T, 7)), atomically and together (both or neither)."""
+    from articap.capture.formats.arctic_export import arctic_rows
     from articap.capture.formats.atomic import atomic_paths
-    from articap.solvers.object_solve import arctic_rows
 
     out_dir = Path(out_dir)
     check_output(out_dir, stem)

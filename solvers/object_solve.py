@@ -1,7 +1,7 @@
-"""Whole-object solve: base 6D pose by Kabsch, articulation by projection, posed meshes, ARCTIC export.
+"""Whole-object solve: base 6D pose by Kabsch, articulation by projection, posed meshes.
 
 Pure functions of arrays and an ArticulatedObject (+ its AxisCalibration for a two-part object);
-pipelines/commands/object.py is the file edge.
+the files are read and written in pipelines/.
 
 Per frame, batched over frames (no per-frame Python loop):
 1. base pose by weighted Kabsch (articap.solvers.rigid: closed-form quaternion, leave-one-out outlier
@@ -13,12 +13,8 @@ Per frame, batched over frames (no per-frame Python loop):
    the vertex error where the base markers are nearly collinear (the procedural scissors: 0.6 -> 0.3
    mm); `refine=0` returns steps 1-2 alone.
 
-ARCTIC's object.npy row is [arti, rot (3), trans (3, mm)] and poses its meshes (given in ARCTIC's
-canonical frame, where the top part turns about the line through the origin along -z) as
-    top:    R(rot) @ rotz(-arti) @ v + trans / 1000,     bottom: R(rot) @ v + trans / 1000
-(zc-alexfan/arctic, common/object_tensors.py: quat_arti from z_axis = (0, 0, -1) times the angle).
-Our canonical frame has the axis (p, d) from the calibration; A(x) = A_R x + A_t takes it to ARCTIC's
-(articap.calib.axis.arctic_transform), so the exported pose is R_arc = R A_R^T, t_arc = t - R_arc A_t.
+The ARCTIC export of a solution (object.npy rows) is articap.capture.formats.arctic_export; errors
+against ground truth are articap.solvers.evaluation.
 """
 from __future__ import annotations
 
@@ -432,52 +428,3 @@ def pose_part(vertices, part, R, t, arti, calib=None, axis_point=None, axis_dire
         out = np.einsum("tij,vj->tvi", R, vertices) + t[:, None]
     ok = np.isfinite(arti) & np.isfinite(t).all(axis=1)
     return np.where(ok[:, None, None], out, np.nan)
-
-
-# -- ARCTIC export -------------------------------------------------------------------------------
-
-def arctic_rows(solution, calib=None):
-    """ARCTIC object.npy rows: float32 (T, 7) [arti, rot (3), trans (3, mm)], NaN in invalid frames.
-
-    The pose is expressed for meshes in ARCTIC's frame (the canonical meshes moved by the calibration's
-    arctic transform A); a rigid object (calib None) is exported as is with arti 0.
-    """
-    if calib is None:
-        A_R, A_t = np.eye(3), np.zeros(3)
-    else:
-        A_R, A_t = calib.arctic_rotation, calib.arctic_translation
-    R_arc = solution.R @ A_R.T
-    t_arc = solution.trans - np.einsum("tij,j->ti", R_arc, A_t)
-    out = np.column_stack([solution.arti, matrix_to_axis_angle(R_arc), 1000.0 * t_arc])
-    out[~solution.valid] = np.nan
-    return out.astype(np.float32)
-
-
-def to_arctic_frame(vertices, calib=None):
-    """Canonical points (V, 3) -> ARCTIC's object frame (V, 3): A_R v + A_t (identity for rigid)."""
-    vertices = np.asarray(vertices, dtype=np.float64)
-    if calib is None:
-        return vertices.copy()
-    return vertices @ calib.arctic_rotation.T + calib.arctic_translation
-
-
-def pose_arctic(rows, vertices, part):
-    """Pose points given in ARCTIC's object frame the way ARCTIC does (common/object_tensors.py).
-
-    rows : (T, 7) [arti, rot, trans mm] ; vertices : (V, 3) metres ; part : "top"/"moving" or "bottom"/"base"
-    -> (T, V, 3) metres.
-    """
-    rows = np.asarray(rows, dtype=np.float64)
-    v = np.asarray(vertices, dtype=np.float64)
-    R = axis_angle_to_matrix(rows[:, 1:4])
-    if part in ("top", "moving"):
-        Ra = axis_angle_to_matrix(rows[:, :1] * np.array([0.0, 0.0, -1.0]))
-        v = np.einsum("tij,vj->tvi", Ra, v)
-        return np.einsum("tij,tvj->tvi", R, v) + rows[:, None, 4:7] / 1000.0
-    return np.einsum("tij,vj->tvi", R, v) + rows[:, None, 4:7] / 1000.0
-
-
-def solution_from_arctic(rows):
-    """ARCTIC rows (T, 7) -> (arti (T,), R (T,3,3), trans (T,3) metres) in ARCTIC's frame (for truth)."""
-    rows = np.asarray(rows, dtype=np.float64)
-    return rows[:, 0].copy(), axis_angle_to_matrix(rows[:, 1:4]), rows[:, 4:7] / 1000.0

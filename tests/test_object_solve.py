@@ -4,19 +4,17 @@ from conftest import shared_data
 from scipy.spatial.transform import Rotation
 
 from articap.calib.axis import calibrate_object
+from articap.capture.formats.arctic_export import arctic_rows, pose_arctic, to_arctic_frame
 from articap.capture.stream import MarkerStream
 from articap.errors import ArticapError, CalibrationError, LayoutError
 from articap.sim.captures import simulate_calibration, simulate_object_capture, simulate_sequence
 from articap.sim.objects import procedural_objects
 from articap.solvers.evaluation import object_errors
 from articap.solvers.object_solve import (
-    arctic_rows,
     filled_positions,
-    pose_arctic,
     posed_vertices,
     solve_object,
     stream_positions,
-    to_arctic_frame,
 )
 from articap.solvers.objects import ArticulatedObject
 
