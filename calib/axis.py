@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from articap.capture.summary import frame_ranges
 from articap.errors import CalibrationError
 from articap.geometry.fits import closest_point_on_line, fit_circle_3d, fit_line
 from articap.geometry.kabsch import MIN_SPREAD, to_canonical
@@ -94,7 +95,7 @@ class AxisCalibration:
             "marker_radius_mm": {k: float(v) for k, v in self.marker_radius_mm.items()},
             "frames_total": int(len(used)),
             "frames_used": int(used.sum()),
-            "frames_unused": _ranges(~used),
+            "frames_unused": frame_ranges(~used),
             "rest": self.rest,
             "moving_rest": {k: [float(x) for x in v] for k, v in self.moving_rest.items()},
             "iterations": int(self.iterations),
@@ -155,13 +156,6 @@ class AxisCalibration:
                    marker_radius_mm=table("marker_radius_mm"), frames_used=np.zeros(0, bool),
                    rest=str(spec.get("rest", "")), iterations=its if isinstance(its, int) else 0,
                    arctic_rotation=A_R, arctic_translation=A_t)
-
-
-def _ranges(mask):
-    """(T,) bool -> [[start, stop), ...] of the True runs (compact list for JSON)."""
-    m = np.concatenate([[False], np.asarray(mask, bool), [False]]).astype(np.int8)
-    edges = np.flatnonzero(np.diff(m))
-    return [[int(a), int(b)] for a, b in zip(edges[::2], edges[1::2])]
 
 
 def arctic_transform(axis_point, axis_direction):

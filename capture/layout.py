@@ -53,8 +53,10 @@ import numpy as np
 
 from articap.errors import LayoutError
 
+#: the parts of an articulated object, the sides of the hands: the one definition of each
 PARTS = ("base", "moving")
-HAND_ENTITIES = ("hand:left", "hand:right")
+SIDES = ("left", "right")
+HAND_ENTITIES = tuple(f"hand:{s}" for s in SIDES)
 DEFAULT_OFFSET = 0.0095  # metres; MoSh++'s default distance_from_skin (MoSh++ layouts only)
 
 
@@ -311,7 +313,7 @@ def _from_subject(markers: dict, src: str) -> Layout:
         if not isinstance(m, dict):
             raise LayoutError(f"{src}: marker {label} must be an object with 'side', 'vertex' and 'offset'")
         s = m.get("side")
-        if s not in ("left", "right"):
+        if s not in SIDES:
             raise LayoutError(f"{src}: marker {label} needs 'side' left or right, got {s!r}")
         entries.append(LayoutEntry(label, f"hand:{s}", vertex=_vertex(m.get("vertex"), src, label),
                                    offset=_offset(m, "offset", src, f"marker {label}", required=True)))
@@ -322,7 +324,7 @@ def _from_moshpp(spec: dict, src: str, side: str | None) -> Layout:
     model = spec.get("surface_model_type", "smplx")
     if not isinstance(model, str) or not model:
         raise LayoutError(f"{src}: surface_model_type must be a model name, got {model!r}")
-    if side is not None and side not in ("left", "right"):
+    if side is not None and side not in SIDES:
         raise LayoutError(f"side must be 'left' or 'right', got {side!r}")
     sets = spec["markersets"]
     if not isinstance(sets, list) or not sets:

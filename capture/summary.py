@@ -1,4 +1,5 @@
-"""Per-marker statistics of a MarkerStream (visibility, gaps), shared by `articap info` and reports."""
+"""Per-marker statistics of a MarkerStream (visibility, gaps) and runs of frames, shared by `articap info`,
+calib.json and the commands' reports."""
 from __future__ import annotations
 
 import numpy as np
@@ -72,3 +73,19 @@ def format_summary(summary: dict) -> str:
         gap = f"{g['frames']} fr / {g['seconds']:.3f} s" if g["frames"] else "-"
         rows.append(f"{shown[lab]:<{width}}  {s['visible_fraction'][lab]:>8.1%}  {s['n_gaps'][lab]:>5}  {gap:>20}")
     return "\n".join(head + rows)
+
+
+def frame_ranges(mask) -> list[list[int]]:
+    """The runs of True in a (T,) bool mask: [[start, stop), ...] rows (stop exclusive), JSON-ready ints."""
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]]).astype(np.int8)
+    edges = np.flatnonzero(np.diff(m))
+    return [[int(a), int(b)] for a, b in zip(edges[::2], edges[1::2])]
+
+
+def format_ranges(mask, most: int = 8, more: str = ", ... ({n} runs)") -> str:
+    """The runs of True in a (T,) bool mask as text, rows with inclusive ends: '3, 40-79, 100-119'.
+
+    most : runs shown; when there are more, `more` is appended with {n} the number of runs.
+    """
+    runs = [f"{a}" if b - a == 1 else f"{a}-{b - 1}" for a, b in frame_ranges(mask)]
+    return ", ".join(runs[:most]) + (more.format(n=len(runs)) if len(runs) > most else "")

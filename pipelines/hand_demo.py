@@ -15,6 +15,7 @@ def make_demo_hands(dataset_dir: str | Path, *, seconds: float = 4.0, seed: int 
     ground truth grasp_01.truth.npz (per side joints (T, 21, 3), shape (10,)). Returns their paths."""
     from articap.capture.formats import write_markers
     from articap.capture.formats.atomic import atomic_path
+    from articap.capture.layout import SIDES
     from articap.pipelines.subject import new_subject, write_subject
     from articap.sim.hands import grasp_release_motion, simulate_hands
     from articap.solvers.hand_layout import default_hand_layout
@@ -28,7 +29,7 @@ def make_demo_hands(dataset_dir: str | Path, *, seconds: float = 4.0, seed: int 
     if capture.is_file() and truth_file.is_file() and (subject / "subject.json").is_file():
         return paths
     rng = np.random.default_rng(seed)
-    models = {s: load_hand_model("open", s, flat_hand_mean=False) for s in ("left", "right")}
+    models = {s: load_hand_model("open", s, flat_hand_mean=False) for s in SIDES}
     layout, pose, trans, shape = {}, {}, {}, {}
     T = int(seconds * 120)
     for s, m in models.items():

@@ -22,9 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from articap.capture.formats.atomic import write_text
+from articap.capture.layout import SIDES
 from articap.errors import LayoutError
-
-SIDES = ("left", "right")
 
 
 @dataclass(frozen=True)

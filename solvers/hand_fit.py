@@ -16,13 +16,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from articap.capture.layout import SIDES
 from articap.capture.stream import MarkerStream
 from articap.errors import LayoutError
 
 from .lbs import LBSModel, forward
 from .marker_fit import FitConfig, MarkerRig, ShapeConfig, TrackResult, fit_rig, make_rig, select_frames, track
-
-SIDES = ("left", "right")
 
 
 @dataclass(frozen=True, eq=False)

@@ -6,13 +6,12 @@ from dataclasses import replace
 from os import PathLike
 from pathlib import Path
 
+from articap.capture.layout import SIDES
 from articap.errors import ModelError
 
 from .lbs import LBSModel
 from .model_files import load_mano
 from .open_hand import open_hand
-
-SIDES = ("right", "left")
 
 
 def load_hand_model(spec: str | PathLike | Mapping | None, side: str, *, flat_hand_mean: bool = True,

@@ -15,10 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from articap.capture.layout import marker_position
+from articap.capture.layout import PARTS, marker_position
 from articap.errors import LayoutError
-
-PARTS = ("base", "moving")
 
 
 @dataclass(frozen=True, eq=False)

@@ -38,6 +38,8 @@ def _sweeps(text: str) -> int:
 
 
 def run(args) -> int:
+    from articap.capture.summary import format_ranges
+
     result = run_hands(args.subject, args.capture, args.out, model=args.model, refit=args.refit,
                        smooth=args.smooth)
     for side, fit in result["fits"].items():
@@ -50,22 +52,12 @@ def run(args) -> int:
         print(f"{side} hand: marker RMS {fit.marker_rms * 1e3:.2f} mm, valid frames {int(fit.valid.sum())}/{n}{extra}")
         if not fit.valid.all():
             print(f"{side} hand: invalid frames (fewer than {result['min_markers']} markers seen; NaN in the outputs): "
-                  f"{_runs(~fit.valid)}")
+                  f"{format_ranges(~fit.valid)}")
     for side in result["absent"]:
         print(f"{side} hand: none of its markers is seen in the capture; not fitted")
     for path in result["written"]:
         print(f"wrote {path}")
     return 0
-
-
-def _runs(mask, most: int = 8) -> str:
-    """'3, 40-79, 100-119' for the True runs of a (T,) bool mask (row numbers), the first `most` of them."""
-    import numpy as np
-
-    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
-    edges = np.flatnonzero(m[1:] != m[:-1])
-    runs = [f"{a}" if b - a == 1 else f"{a}-{b - 1}" for a, b in zip(edges[::2], edges[1::2])]
-    return ", ".join(runs[:most]) + (f", ... ({len(runs)} runs)" if len(runs) > most else "")
 
 
 def _check_out(out) -> None:
@@ -99,9 +91,10 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
 
     from articap.capture.formats import read_markers
     from articap.capture.formats.atomic import atomic_path
+    from articap.capture.layout import SIDES
     from articap.errors import ArticapError, LayoutError
     from articap.pipelines.subject import read_subject, write_subject
-    from articap.solvers.hand_fit import SIDES, fit_sequence, fit_shape, hand_observations, hand_rig, seen_labels
+    from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig, seen_labels
     from articap.solvers.hand_layout import layout_markers
     from articap.solvers.hand_models import load_hand_model
     from articap.solvers.marker_fit import FitConfig, ShapeConfig

@@ -18,6 +18,7 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     import numpy as np
 
+    from articap.capture.summary import format_ranges
     from articap.errors import ArticapError, MarkerDataError
     from articap.pipelines.object_files import (
         capture_stem,
@@ -58,9 +59,8 @@ def run(args) -> int:
     counts = sol.rejected.sum(axis=0)
     if counts.any():
         print("  outliers dropped per marker: " + ", ".join(f"{lab} {int(c)}" for lab, c in zip(sol.labels, counts) if c))
-    bad = np.flatnonzero(~sol.valid)
-    if len(bad):
-        print(f"  invalid frames (rows): {_ranges(bad)}")
+    if not sol.valid.all():
+        print(f"  invalid frames (rows): {format_ranges(~sol.valid, most=20, more=' ...')}")
     if truth is not None:
         e = object_errors(obj, sol, cal, truth)
         print("  against truth: " + format_errors(e))
@@ -91,14 +91,6 @@ def _load_truth(path, obj, pos):
         raise MarkerDataError(f"{path}: truth is not of this capture (its markers lie a median {gap * 1000:.0f} mm "
                               f"from the captured ones)")
     return truth
-
-
-def _ranges(idx) -> str:
-    import numpy as np
-
-    runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
-    txt = ", ".join(f"{r[0]}" if len(r) == 1 else f"{r[0]}-{r[-1]}" for r in runs[:20])
-    return txt + (" ..." if len(runs) > 20 else "")
 
 
 def format_errors(e: dict) -> str:
