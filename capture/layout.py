@@ -292,18 +292,33 @@ def _from_object(spec: dict, markers: dict, src: str, folder_name: str) -> Layou
     name = str(spec.get("name") or folder_name).strip()
     if not name:
         raise LayoutError(f"{src}: the object has no 'name'")
-    parts = spec["parts"]
+    parts = object_parts(spec["parts"], src)
+    entries = tuple(LayoutEntry(label, f"object:{name}", part=part, position=pos)
+                    for label, part, pos in object_markers(markers, parts, src))
+    return Layout(entries, source=src, meta={"format": "object", "object": name})
+
+
+def object_parts(parts, src) -> dict:
+    """object.json's "parts" checked: a dict part -> mesh file with 'base' and optionally 'moving'."""
     if not isinstance(parts, dict) or "base" not in parts or set(parts) - set(PARTS):
         got = sorted(parts) if isinstance(parts, dict) else type(parts).__name__
         raise LayoutError(f"{src}: parts must be 'base' and optionally 'moving', got {got}")
-    entries = []
+    return parts
+
+
+def object_markers(markers: dict, parts, src) -> list[tuple[str, str, np.ndarray]]:
+    """object.json's "markers" {label: {"part", "position"}} -> [(label, part, position (3,) metres)] in
+    file order; the one parser of object marker entries (`load_layout` and the object.json reader).
+
+    parts : the object's parts (a marker must be on one of them). Errors (LayoutError) name src and the label.
+    """
+    out = []
     for label, m in markers.items():
         label = _label(label, src)
         if not isinstance(m, dict):
             raise LayoutError(f"{src}: marker {label} must be an object with 'part' and 'position'")
-        entries.append(LayoutEntry(label, f"object:{name}", part=_part(m, src, label, tuple(parts)),
-                                   position=marker_position(m, src, label)))
-    return Layout(tuple(entries), source=src, meta={"format": "object", "object": name})
+        out.append((label, _part(m, src, label, sorted(parts)), marker_position(m, src, label)))
+    return out
 
 
 def _from_subject(markers: dict, src: str) -> Layout:
@@ -357,6 +372,27 @@ def _from_moshpp(spec: dict, src: str, side: str | None) -> Layout:
             entries.append(LayoutEntry(label, entity, vertex=_vertex(vid, src, label), offset=offset, kind=kind))
     return Layout(tuple(entries), source=src,
                   meta={"format": "moshpp", "surface_model": model, "marker_radius": radius})
+
+
+class DuplicateKeyError(LayoutError):
+    """A JSON object with a key twice; `keys` lists the repeated keys in the order they repeat."""
+
+    def __init__(self, keys):
+        self.keys = list(keys)
+        super().__init__(f"key {self.keys[0]!r} appears twice in one object (JSON keeps only the last)")
+
+
+def unique_keys(pairs) -> dict:
+    """`json.loads(..., object_pairs_hook=unique_keys)`: a dict, or DuplicateKeyError when a key repeats in
+    one object (plain JSON would keep only the last one, silently: a marker label written twice)."""
+    out, repeated = {}, []
+    for k, v in pairs:
+        if k in out and k not in repeated:
+            repeated.append(k)
+        out[k] = v
+    if repeated:
+        raise DuplicateKeyError(repeated)
+    return out
 
 
 # -- field checks ----------------------------------------------------------------

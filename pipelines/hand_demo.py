@@ -16,7 +16,7 @@ def make_demo_hands(dataset_dir: str | Path, *, seconds: float = 4.0, seed: int 
     from articap.capture.formats import write_markers
     from articap.capture.formats.atomic import atomic_path
     from articap.capture.layout import SIDES
-    from articap.pipelines.subject import new_subject, write_subject
+    from articap.pipelines.project_files import new_subject, write_subject
     from articap.sim.hands import grasp_release_motion, simulate_hands
     from articap.solvers.hand_layout import default_hand_layout
     from articap.solvers.hand_models import load_hand_model

@@ -112,11 +112,11 @@ def demo_objects(dataset_dir, out_dir=None, *, out=print) -> dict:
     from articap.calib.axis import calibrate_object
     from articap.errors import LayoutError
     from articap.pipelines.commands.object import format_errors
-    from articap.pipelines.object_files import capture_stem, object_positions, save_calibration, save_solution
+    from articap.pipelines.object_files import capture_stem, object_positions, save_solution
+    from articap.pipelines.project_files import load_object, save_calibration
     from articap.sim.captures import load_truth
     from articap.solvers.evaluation import object_errors
     from articap.solvers.object_solve import solve_object
-    from articap.solvers.objects import load_object
 
     dataset_dir = Path(dataset_dir)
     out_dir = dataset_dir / "out" / "objects" if out_dir is None else Path(out_dir)

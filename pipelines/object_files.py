@@ -1,53 +1,14 @@
-"""File edge of the object stages: calib.json, object.npz and the ARCTIC object.npy (atomic writes)."""
+"""Outputs of the object solve: OUT/object.npz and the ARCTIC <capture>.object.npy (atomic writes), and the
+capture side of the object stages (reading an object's marker columns). The project's own files (object.json,
+calib.json) are articap.pipelines.project_files."""
 from __future__ import annotations
 
-import json
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from articap.errors import ArticapError, CalibrationError
-
-CALIB_NAME = "calib.json"
-
-
-def save_calibration(object_dir, calibration) -> Path:
-    """Write OBJECT_DIR/calib.json atomically; returns its path."""
-    from articap.capture.formats.atomic import write_text
-
-    path = Path(object_dir) / CALIB_NAME
-    write_text(path, json.dumps(calibration.to_dict(), indent=2) + "\n")
-    return path
-
-
-def load_calibration(object_dir, obj=None):
-    """Read OBJECT_DIR/calib.json -> AxisCalibration, or None for a rigid object (a calib.json there is ignored)."""
-    from articap.calib.axis import AxisCalibration
-
-    path = Path(object_dir) / CALIB_NAME
-    if obj is not None and obj.is_rigid:
-        return None
-    try:
-        spec = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise CalibrationError(f"{path}: no axis calibration for this articulated object; "
-                               f"run `articap calibrate {object_dir} CALIBRATION_CAPTURE` first") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CalibrationError(f"{path}: not valid JSON ({e})") from None
-    except OSError as e:
-        raise CalibrationError(f"{path}: cannot read the calibration ({e.strerror or e})") from None
-    if not isinstance(spec, dict):
-        raise CalibrationError(f"{path}: expected a JSON object")
-    cal = AxisCalibration.from_dict(spec, where=str(path))
-    if obj is not None and cal.moving_rest:
-        # a calib.json copied from another object, or an object.json edited since: its axis is meaningless here
-        ours = set(obj.labels_of("moving"))
-        if not ours & set(cal.moving_rest):
-            raise CalibrationError(f"{path}: calibrated for moving markers {sorted(cal.moving_rest)}, but object "
-                                   f"{obj.name} has {sorted(ours)}; recalibrate with `articap calibrate {object_dir} "
-                                   f"CALIBRATION_CAPTURE`")
-    return cal
+from articap.errors import ArticapError
 
 
 def save_solution(out_dir, stem: str, solution, calibration) -> tuple[Path, Path]:

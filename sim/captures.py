@@ -2,10 +2,11 @@
 
 Motion (smooth random base pose, articulation open/hold/close or calibration sweeps) -> noiseless
 marker trajectories -> measurement effects (Gaussian noise, occlusion gaps, spikes, label swaps)
--> MarkerStream + truth dict. `write_dataset` writes it all as C3D / MCAP captures, object.json
-folders and ground-truth npz files. Randomness comes only from the numpy Generator passed in.
+-> MarkerStream + truth dict; `simulate_dataset` makes the embedded default dataset in memory, and
+articap.pipelines.demo_dataset writes it as files. Truth dicts are saved and loaded here (`save_truth`,
+`load_truth`). Randomness comes only from the numpy Generator passed in.
 
-Conventions (DESIGN.md): metres, radians, seconds; frames first; the base pose maps canonical to world,
+Conventions: metres, radians, seconds; frames first; the base pose maps canonical to world,
 x_world = R @ x_can + t, with rot stored as axis-angle (T, 3) and trans (T, 3) in metres.
 """
 from __future__ import annotations
@@ -21,7 +22,7 @@ from articap.solvers.objects import ArticulatedObject
 __all__ = [
     "random_motion", "articulation_profile", "calibration_profile",
     "pose_markers", "simulate_object_capture", "simulate_sequence", "simulate_calibration",
-    "truth_arrays", "save_truth", "load_truth", "simulate_dataset", "write_dataset",
+    "truth_arrays", "save_truth", "load_truth", "simulate_dataset",
 ]
 
 
@@ -291,7 +292,7 @@ def simulate_calibration(sim: SimObject, n_frames: int, rate: float, rng: np.ran
     return simulate_object_capture(sim, arti, rot, trans, rate, rng, **capture)
 
 
-# -- the embedded default dataset (file edge) ------------------------------------------------------
+# -- the embedded default dataset, truth files ------------------------------------------------------
 
 def truth_arrays(truth: dict) -> dict[str, np.ndarray]:
     """The truth dict as plain arrays for an npz (no pickles): spikes and swaps become
@@ -354,17 +355,13 @@ def _capture_rng(seed: int, name: str, kind: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), zlib.crc32(name.encode()), kind])
 
 
-def _toml_str(s: str) -> str:
-    return '"' + str(s).replace("\\", "\\\\").replace('"', '\\"') + '"'
-
-
 MAX_FRAMES = 500_000   # per simulated capture: ~70 min at 120 Hz, a few hundred MB of arrays
 
 
 def simulate_dataset(*, seed: int = 0, rate: float = 120.0, seconds: float = 10.0,
                      calib_seconds: float | None = None, objects=None, noise: float = 0.0003,
                      gap_fraction: float = 0.05, spikes: int = 2, swaps: int = 1) -> list[dict]:
-    """The captures of the default dataset, in memory (what write_dataset writes).
+    """The captures of the default dataset, in memory (what articap.pipelines.demo_dataset writes).
 
     -> list of dicts, per object a calibration then a use capture:
        {"name": "<obj>_calib" | "<obj>_use", "object": SimObject, "kind": "calibration" | "use",
@@ -400,69 +397,3 @@ def simulate_dataset(*, seed: int = 0, rate: float = 120.0, seconds: float = 10.
             out.append({"name": stem, "object": sim, "kind": "calibration" if tag == "calib" else "use",
                         "stream": stream, "truth": truth})
     return out
-
-
-def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float = 10.0,
-                  calib_seconds: float | None = None, objects=None, formats=(".c3d", ".mcap"),
-                  noise: float = 0.0003, gap_fraction: float = 0.05, spikes: int = 2, swaps: int = 1,
-                  subject: str = "sim", name: str = "synth") -> dict:
-    """Write a small simulated dataset; -> dict relative path (str) -> absolute Path, in writing order.
-
-    folder/articap.toml                         dataset name, rate, seed, objects and captures
-    folder/objects/<obj>/object.json + meshes   (save_object)
-    folder/captures/<subject>/<obj>_calib.<ext> calibration: sweeps through the range, base nearly still
-    folder/captures/<subject>/<obj>_use.<ext>   use: hand-held motion, one open/hold/close, with
-                                                `spikes` spikes and `swaps` label swaps
-    folder/truth/<subject>/<obj>_{calib,use}.npz  the truth dict (save_truth / load_truth)
-    Captures as simulate_dataset; deterministic for a seed (byte-identical truth and capture files).
-    """
-    from pathlib import Path
-
-    from articap.capture.formats import write_markers
-    from articap.capture.formats.atomic import write_text
-    from articap.solvers.objects import save_object
-
-    folder = Path(folder)
-    caps = simulate_dataset(seed=seed, rate=rate, seconds=seconds, calib_seconds=calib_seconds, objects=objects,
-                            noise=noise, gap_fraction=gap_fraction, spikes=spikes, swaps=swaps)
-    formats = [f if f.startswith(".") else f".{f}" for f in formats]
-    written: dict = {}
-
-    def note(p: Path):
-        written[p.relative_to(folder).as_posix()] = p.resolve()
-
-    names = []
-    for cap in caps:
-        obj_name = cap["object"].name
-        if obj_name not in names:
-            names.append(obj_name)
-            obj = cap["object"].object
-            note(save_object(obj, folder / "objects" / obj_name))
-            for part in obj.meshes:
-                note(folder / "objects" / obj_name / obj.mesh_files.get(part, f"{part}.obj"))
-        files = []
-        for ext in formats:
-            p = folder / "captures" / subject / f"{cap['name']}{ext}"
-            p.parent.mkdir(parents=True, exist_ok=True)
-            write_markers(cap["stream"], p)
-            note(p)
-            files.append(p)
-        cap["files"] = files
-        cap["truth_path"] = save_truth(folder / "truth" / subject / f"{cap['name']}.npz", cap["truth"])
-        note(cap["truth_path"])
-
-    lines = [f"# Simulated articap dataset written by `articap synth` (seed {seed}); ground truth in truth/.",
-             "[dataset]", f"name = {_toml_str(name)}", f"rate = {float(rate)!r}", f"seed = {int(seed)}",
-             "simulated = true", "", "[objects]"]
-    lines += [f"{n} = {_toml_str(f'objects/{n}')}" for n in names]
-    for cap in caps:
-        rel = [f.relative_to(folder).as_posix() for f in cap["files"]]
-        lines += ["", "[[captures]]", f"name = {_toml_str(cap['name'])}", f"subject = {_toml_str(subject)}",
-                  f"object = {_toml_str(cap['object'].name)}", f"kind = {_toml_str(cap['kind'])}",
-                  f"frames = {cap['stream'].n_frames}",
-                  f"files = [{', '.join(_toml_str(r) for r in rel)}]",
-                  f"truth = {_toml_str(cap['truth_path'].relative_to(folder).as_posix())}"]
-    config = folder / "articap.toml"
-    write_text(config, "\n".join(lines) + "\n")
-    note(config)
-    return written

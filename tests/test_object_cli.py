@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from articap.pipelines.cli import main
-from articap.sim.captures import write_dataset
+from articap.pipelines.demo_dataset import write_dataset
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from articap.errors import ArticapError
-from articap.solvers.objects import load_object, save_object
+from articap.pipelines.project_files import load_object, save_object
 
 
 def _write(folder, markers, parts=None):
@@ -108,3 +108,34 @@ def test_part_that_is_not_a_string_names_the_marker(tmp_path):
     bad = {**GOOD, "m2": {"part": ["moving"], "position": [-0.1, 0.0, 0.035]}}
     with pytest.raises(ArticapError, match="marker m2 must name a part"):
         load_object(_write(tmp_path / "box", bad))
+
+
+def test_a_damaged_mesh_file_is_an_error_naming_it(tmp_path):
+    folder = _write(tmp_path / "box", GOOD, parts={"base": "bottom.obj", "moving": "top.ply"})
+    (folder / "top.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 8\nend_header\n\x01\x02")
+    with pytest.raises(ArticapError, match=r"top\.ply: cannot load the moving mesh"):
+        load_object(folder)
+
+
+def test_object_json_and_the_layout_loader_read_the_markers_alike(tmp_path):
+    from articap.capture.layout import load_layout
+
+    folder = _write(tmp_path / "box", GOOD)
+    obj, lay = load_object(folder), load_layout(folder)
+    assert lay.labels == obj.marker_labels
+    assert tuple(e.part for e in lay.entries) == obj.marker_parts
+    np.testing.assert_array_equal(lay.positions("object:box"), obj.marker_positions)
+    bad = {**GOOD, "m2": "moving"}        # the same message from both readers
+    folder = _write(tmp_path / "b2", bad)
+    for read in (load_object, load_layout):
+        with pytest.raises(ArticapError, match="marker m2 must be an object with 'part' and 'position'"):
+            read(folder)
+
+
+def test_duplicate_key_hook_names_the_repeated_keys_in_order():
+    from articap.capture.layout import DuplicateKeyError, unique_keys
+
+    assert json.loads('{"a": 1, "b": {"c": 2}}', object_pairs_hook=unique_keys) == {"a": 1, "b": {"c": 2}}
+    with pytest.raises(DuplicateKeyError) as e:
+        json.loads('{"z": 1, "y": 2, "z": 3, "y": 4, "z": 5}', object_pairs_hook=unique_keys)
+    assert e.value.keys == ["z", "y"] and "key 'z' appears twice" in str(e.value)

@@ -326,7 +326,7 @@ def _files(folder):
 
 @pytest.fixture(scope="module")
 def small_dataset(tmp_path_factory):
-    from articap.sim.captures import write_dataset
+    from articap.pipelines.demo_dataset import write_dataset
 
     folder = tmp_path_factory.mktemp("synth") / "ds"
     written = write_dataset(folder, seed=3, seconds=1.0, formats=FORMATS)
@@ -381,7 +381,7 @@ def test_dataset_captures_read_back_as_simulated(small_dataset):
 
 
 def test_dataset_is_byte_identical_for_a_seed(small_dataset, tmp_path):
-    from articap.sim.captures import write_dataset
+    from articap.pipelines.demo_dataset import write_dataset
 
     folder, _ = small_dataset
     again = tmp_path / "again"

@@ -21,8 +21,8 @@ def run(args) -> int:
 
     from articap.calib.axis import calibrate_object
     from articap.errors import CalibrationError
-    from articap.pipelines.object_files import object_positions, save_calibration
-    from articap.solvers.objects import load_object
+    from articap.pipelines.object_files import object_positions
+    from articap.pipelines.project_files import load_object, save_calibration
 
     obj = load_object(args.object_dir)
     if obj.is_rigid:

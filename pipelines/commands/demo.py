@@ -17,7 +17,8 @@ def run(args) -> int:
     import numpy as np
 
     from articap.capture import clean, read_markers, summarize
-    from articap.sim.captures import load_truth, write_dataset
+    from articap.pipelines.demo_dataset import write_dataset
+    from articap.sim.captures import load_truth
 
     data = args.dir / "data"
     written = write_dataset(data, seed=args.seed)

@@ -93,7 +93,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     from articap.capture.formats.atomic import atomic_path
     from articap.capture.layout import SIDES
     from articap.errors import ArticapError, LayoutError
-    from articap.pipelines.subject import read_subject, write_subject
+    from articap.pipelines.project_files import read_subject, write_subject
     from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig, seen_labels
     from articap.solvers.hand_layout import layout_markers
     from articap.solvers.hand_models import load_hand_model

@@ -23,13 +23,12 @@ def run(args) -> int:
     from articap.pipelines.object_files import (
         capture_stem,
         check_output,
-        load_calibration,
         object_positions,
         save_solution,
     )
+    from articap.pipelines.project_files import load_calibration, load_object
     from articap.solvers.evaluation import object_errors
     from articap.solvers.object_solve import solve_object
-    from articap.solvers.objects import load_object
 
     if not args.outlier_mm > 0:
         raise ArticapError(f"--outlier-mm must be > 0, got {args.outlier_mm}")

@@ -23,7 +23,7 @@ def run(args) -> int:
     from pathlib import Path
 
     from articap.errors import ArticapError
-    from articap.sim.captures import write_dataset
+    from articap.pipelines.demo_dataset import write_dataset
 
     if not args.rate > 0 or not args.seconds > 0 or args.noise < 0 or not 0 <= args.gaps < 1 or args.spikes < 0 or args.swaps < 0:
         raise ArticapError("need --rate > 0, --seconds > 0, --noise >= 0, 0 <= --gaps < 1, --spikes/--swaps >= 0")
