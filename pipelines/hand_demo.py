@@ -47,7 +47,7 @@ def make_demo_hands(dataset_dir: str | Path, *, seconds: float = 4.0, seed: int 
 def demo_hands(dataset_dir: str | Path, out_dir: str | Path | None = None) -> None:
     """Simulate the demo hands capture if needed, run `articap hands` on it into
     out_dir (default <dataset>/out/<subject>/<sequence>), and print marker RMS, MPJPE and shape error per hand."""
-    from articap.pipelines.commands.hands import run_hands
+    from articap.pipelines.hands_run import run_hands
     from articap.solvers.evaluation import mpjpe, rest_shape_error
     from articap.solvers.hand_models import load_hand_model
 

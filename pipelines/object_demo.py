@@ -82,7 +82,7 @@ def replay_arctic_sequence(sim, rows, rng, *, calib_frames: int = 1200, noise: f
 
 def replay_arctic(arctic_dir, *, seed: int = 0, out=print) -> dict:
     """Every sequences/*/*.object.npy under arctic_dir whose object folder exists -> errors dict per sequence."""
-    from articap.pipelines.commands.object import format_errors
+    from articap.pipelines.reports import format_errors
 
     arctic_dir = Path(arctic_dir)
     results, sims = {}, {}
@@ -111,9 +111,9 @@ def demo_objects(dataset_dir, out_dir=None, *, out=print) -> dict:
 
     from articap.calib.axis import calibrate_object
     from articap.errors import LayoutError
-    from articap.pipelines.commands.object import format_errors
     from articap.pipelines.object_files import capture_stem, object_positions, save_solution
     from articap.pipelines.project_files import load_object, save_calibration
+    from articap.pipelines.reports import format_errors
     from articap.sim.captures import load_truth
     from articap.solvers.evaluation import object_errors
     from articap.solvers.object_solve import solve_object

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from articap.errors import ArticapError
+from articap.errors import ArticapError, MarkerDataError
 
 
 def save_solution(out_dir, stem: str, solution, calibration) -> tuple[Path, Path]:
@@ -65,3 +65,28 @@ def object_positions(obj, capture_path, topic=None):
         warnings.warn(f"{capture_path}: object {obj.name}: markers {missing} are not in the capture; solving without them")
     check_marker_scale(obj, pos, str(capture_path))
     return pos, stream
+
+
+def capture_truth(path, obj, pos) -> dict:
+    """The simulated ground truth (articap.sim.captures.load_truth) of this very capture, or a MarkerDataError:
+    errors against another capture's truth (same length, other object or take) would print confident nonsense.
+
+    obj : the ArticulatedObject ; pos : (T, M, 3) metres, the capture's columns of obj (object_positions)
+    """
+    from articap.sim.captures import load_truth
+
+    truth = load_truth(path)
+    labels = [str(s) for s in truth["labels"]]
+    lacking = [s for s in obj.marker_labels if s not in labels]
+    if lacking:
+        raise MarkerDataError(f"{path}: truth of markers {labels[:4]}..., not of object {obj.name} (lacks {lacking})")
+    ideal = np.asarray(truth["markers"], dtype=np.float64)
+    if ideal.shape[0] != len(pos):
+        raise MarkerDataError(f"{path}: truth has {ideal.shape[0]} frames, the capture {len(pos)}")
+    ideal = ideal[:, [labels.index(s) for s in obj.marker_labels]]
+    d = np.linalg.norm(pos - ideal, axis=-1)
+    gap = float(np.nanmedian(d)) if np.isfinite(d).any() else float("nan")
+    if not gap < 0.01:   # measurement noise is ~0.5 mm; another take is decimetres off
+        raise MarkerDataError(f"{path}: truth is not of this capture (its markers lie a median {gap * 1000:.0f} mm "
+                              f"from the captured ones)")
+    return truth

@@ -1,5 +1,5 @@
 from articap.capture.clean import Spike, Swap
-from articap.pipelines.commands.demo import matched_detections
+from articap.pipelines.capture_demo import matched_detections
 
 
 class _Report:

@@ -9,7 +9,7 @@ import pytest
 from articap.capture.formats import write_markers
 from articap.errors import LayoutError
 from articap.pipelines.cli import main
-from articap.pipelines.commands.hands import run_hands
+from articap.pipelines.hands_run import run_hands
 from articap.pipelines.project_files import new_subject, read_subject, write_subject
 from articap.sim.hands import arctic_hand_poses, grasp_release_motion, simulate_hands
 from articap.solvers.evaluation import mpjpe

@@ -22,11 +22,13 @@ def run(args) -> int:
     from articap.errors import ArticapError, MarkerDataError
     from articap.pipelines.object_files import (
         capture_stem,
+        capture_truth,
         check_output,
         object_positions,
         save_solution,
     )
     from articap.pipelines.project_files import load_calibration, load_object
+    from articap.pipelines.reports import format_errors
     from articap.solvers.evaluation import object_errors
     from articap.solvers.object_solve import solve_object
 
@@ -36,7 +38,7 @@ def run(args) -> int:
     obj = load_object(args.object_dir)
     cal = load_calibration(args.object_dir, obj)
     pos, stream = object_positions(obj, args.capture, args.topic)
-    truth = _load_truth(args.truth, obj, pos) if args.truth else None   # before solving: fail fast, write nothing
+    truth = capture_truth(args.truth, obj, pos) if args.truth else None   # before solving: fail fast, write nothing
     sol = solve_object(obj, pos, calib=cal, outlier_mm=args.outlier_mm)
     if not sol.valid.any():   # an all-NaN result is a failed run, not an output: say why, write nothing
         b = obj.part_mask("base")
@@ -65,35 +67,3 @@ def run(args) -> int:
         print("  against truth: " + format_errors(e))
     print(f"wrote {npz}\nwrote {npy}")
     return 0
-
-
-def _load_truth(path, obj, pos):
-    """The truth npz of this very capture, or a MarkerDataError: errors against another capture's truth
-    (same length, other object or take) would print confident nonsense."""
-    import numpy as np
-
-    from articap.errors import MarkerDataError
-    from articap.sim.captures import load_truth
-
-    truth = load_truth(path)
-    labels = [str(s) for s in truth["labels"]]
-    lacking = [s for s in obj.marker_labels if s not in labels]
-    if lacking:
-        raise MarkerDataError(f"{path}: truth of markers {labels[:4]}..., not of object {obj.name} (lacks {lacking})")
-    ideal = np.asarray(truth["markers"], dtype=np.float64)
-    if ideal.shape[0] != len(pos):
-        raise MarkerDataError(f"{path}: truth has {ideal.shape[0]} frames, the capture {len(pos)}")
-    ideal = ideal[:, [labels.index(s) for s in obj.marker_labels]]
-    d = np.linalg.norm(pos - ideal, axis=-1)
-    gap = float(np.nanmedian(d)) if np.isfinite(d).any() else float("nan")
-    if not gap < 0.01:   # measurement noise is ~0.5 mm; another take is decimetres off
-        raise MarkerDataError(f"{path}: truth is not of this capture (its markers lie a median {gap * 1000:.0f} mm "
-                              f"from the captured ones)")
-    return truth
-
-
-def format_errors(e: dict) -> str:
-    keys = [("axis_direction_deg", "axis direction {:.3f} deg"), ("axis_distance_mm", "axis offset {:.3f} mm"),
-            ("arti_mae_deg", "articulation {:.3f} deg"), ("vertex_mean_mm", "vertices {:.3f} mm"),
-            ("rot_mean_deg", "rotation {:.3f} deg"), ("trans_mean_mm", "translation {:.3f} mm")]
-    return ", ".join(f.format(e[k]) for k, f in keys if k in e) + f" ({e['valid']} of {e['frames']} frames valid)"

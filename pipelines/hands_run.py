@@ -1,0 +1,165 @@
+"""`articap hands` as a function: stage I (shape, marker offsets) when the subject has no usable fit for a
+hand, stored in subject.json right away, then stage II on every frame, and the outputs written.
+
+Outputs: OUT/hands.npz (per side <side>_rot, _pose, _trans, _shape, _joints, _valid, _fitting_err metres)
+and OUT/<capture stem>.mano.npy (ARCTIC's pickled dict; fitting_err in millimetres there, as in ARCTIC's
+files), both atomically. A stored fit is reused only with the model and the layout it was fitted for.
+"""
+from __future__ import annotations
+
+import os
+import time
+import warnings
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from articap.capture.formats import read_markers
+from articap.capture.formats.atomic import atomic_path
+from articap.capture.layout import SIDES, match_labels
+from articap.errors import ArticapError, LayoutError
+from articap.solvers.hand_layout import layout_markers
+from articap.solvers.hand_models import load_hand_model
+from articap.solvers.marker_fit import FitConfig, ShapeConfig
+
+from .project_files import read_subject, write_subject
+
+POOR_FIT_RMS = 0.003  # metres: a good fit's marker RMS is near the capture's noise (~0.3-1 mm)
+
+
+def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smooth: int = 0) -> dict:
+    """The command as a function: returns {"fits": {side: HandFit}, "stage1": {side: info or None},
+    "absent": [sides of the subject with no marker seen], "subject": Subject (updated), "written": [paths]}.
+
+    subject.json is rewritten (atomically) right after each hand's stage I, so a later failure keeps it."""
+    # looked up at each call, not at import (tests stand in for the solvers)
+    from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig, seen_labels
+
+    subject = read_subject(subject_dir)
+    out = Path(out)
+    _check_out(out)
+    spec = model if model is not None else subject.model
+    sides = [s for s in SIDES if any(m["side"] == s for m in subject.markers.values())]
+    models = {}
+    for side in sides:
+        # ARCTIC's convention: poses relative to the mean hand (MANO's hands_mean, the open hand's relaxed pose)
+        models[side] = load_hand_model(spec, side, flat_hand_mean=False)
+        if subject.layout_model is not None and models[side].name == "open":
+            # a MoSh++ / SOMA layout's ids index MANO's (or SMPL-X's) mesh: on the open hand they are other places
+            raise LayoutError(f"{subject.path}: its layout {subject.raw.get('layout')!r} holds {subject.layout_model} "
+                              "vertex ids, which are not the open hand's: give a MANO model (subject.json \"model\" "
+                              "or --model PATH) or inline \"markers\" on the open hand")
+        own = {lab: m for lab, m in subject.markers.items() if m["side"] == side}
+        try:
+            layout_markers(models[side], own)
+        except LayoutError as e:
+            raise LayoutError(f"{subject.path}: {e}") from None
+    stream = _layout_labels(read_markers(capture), subject.markers)
+    present = seen_labels(stream) & set(subject.markers)
+    if not present:
+        some = ", ".join(sorted(subject.markers)[:3])
+        raise LayoutError(f"{capture}: none of the subject's {len(subject.markers)} hand markers ({some}, ...) "
+                          f"is seen in the capture (it has {', '.join(stream.labels[:3])}"
+                          f"{', ...' if stream.n_markers > 3 else ''})")
+    fitted = {} if refit else subject.fitted()
+    cfg = replace(FitConfig(), smooth_passes=int(smooth))
+    fits, stage1, absent, written = {}, {}, [], []
+    for side in sides:
+        own = [lab for lab, m in subject.markers.items() if m["side"] == side]
+        if not set(own) & present:
+            absent.append(side)
+            continue
+        prev = fitted.get(side) or {}
+        if prev.get("shape") is not None:
+            _check_fit_model(subject, side, models[side], model)
+        try:
+            rig = hand_rig(models[side], subject.markers, side, shape=prev.get("shape"), offsets=prev.get("offsets"))
+        except ArticapError as e:  # e.g. a stored shape of the wrong length for this model
+            raise type(e)(f"{subject.path}: {e}") from None
+        obs = hand_observations(stream, rig)
+        info = None
+        if prev.get("shape") is None:
+            t0 = time.perf_counter()
+            try:
+                rig, info = fit_shape(rig, [obs], cfg)
+            except ArticapError as e:
+                raise type(e)(f"{capture}: {side} hand: {e}") from None
+            info["seconds"] = time.perf_counter() - t0
+            subject = subject.with_fit(side, rig.shape, rig.offsets_by_label(), models[side].name)
+            if subject.path not in written:
+                written.append(subject.path)
+            write_subject(subject)  # now: stage II of this or the other hand failing must not lose it
+            wanted = ShapeConfig().n_frames
+            if len(info["frames"]) < wanted:
+                warnings.warn(f"{capture}: {side} hand: stage I had only {len(info['frames'])} usable frames "
+                              f"({wanted} wanted); the shape stored in {subject.path} is weak, fit it again on a "
+                              "longer capture with --refit")
+        fits[side] = fit_sequence(rig, obs, cfg, side)
+        stage1[side] = info
+        if fits[side].marker_rms > POOR_FIT_RMS:
+            why = ("the stored stage I fit may be another person's (--refit)" if info is None else
+                   "check the layout's vertex ids and offsets")
+            warnings.warn(f"{capture}: {side} hand: marker RMS {fits[side].marker_rms * 1e3:.1f} mm is far above "
+                          f"marker noise; {why}, and that the capture's labels are this subject's")
+    arrays = {}
+    for side, fit in fits.items():
+        arrays.update({f"{side}_rot": fit.rot, f"{side}_pose": fit.pose, f"{side}_trans": fit.trans,
+                       f"{side}_shape": fit.shape, f"{side}_joints": fit.joints, f"{side}_valid": fit.valid,
+                       f"{side}_fitting_err": fit.fitting_err})
+    npz = out / "hands.npz"
+    mano = out / f"{Path(capture).stem}.mano.npy"
+    try:
+        # both written before either is renamed into place: a failure leaves the old pair, never a mixed one
+        with atomic_path(npz) as tmp_npz, atomic_path(mano) as tmp_mano:
+            with open(tmp_npz, "wb") as fh:
+                np.savez(fh, **arrays)
+            with open(tmp_mano, "wb") as fh:
+                np.save(fh, np.array({side: fit.to_arctic() for side, fit in fits.items()}, dtype=object),
+                        allow_pickle=True)
+    except OSError as e:  # disk full, permissions: no half file is left (atomic), say which
+        raise ArticapError(f"{out}: cannot write the outputs ({e.strerror or e})") from None
+    written += [npz, mano]
+    return {"fits": fits, "stage1": stage1, "absent": absent, "subject": subject, "written": written,
+            "min_markers": cfg.min_markers}
+
+
+def _check_out(out) -> None:
+    """Fail before any fitting when the output folder cannot be made or written."""
+    if out.exists() and not out.is_dir():
+        raise ArticapError(f"{out}: --out must be a folder, this is an existing file")
+    p = out
+    while not p.exists():
+        p = p.parent
+    if not p.is_dir():
+        raise ArticapError(f"{out}: cannot make this folder, {p} is a file")
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise ArticapError(f"{out}: cannot write there ({p} is not writable)")
+
+
+def _layout_labels(stream, markers: dict):
+    """The stream with Vicon-style "<subject>:<label>" labels renamed to the layout's labels where the part
+    after the last ':' is a layout label (and unique), so prefixed captures fit as they are."""
+    back = {stream.labels[i]: lab for lab, i in match_labels(list(markers), stream.labels).items()
+            if stream.labels[i] != lab}
+    return stream.replace(labels=tuple(back.get(s, s) for s in stream.labels)) if back else stream
+
+
+def _check_fit_model(subject, side: str, model, override) -> None:
+    """A stored stage I fit is reused only with the model and the layout it was fitted for (a MANO shape on
+    the open hand, or an offset fitted for another vertex, would be silently wrong)."""
+    digest = subject.fit_layout.get(side)
+    if digest is not None and digest != subject.layout_digest(side):
+        raise LayoutError(f"{subject.path}: the {side} hand's markers (vertex ids, offsets or labels) changed since its "
+                          "stored stage I fit; add --refit to fit it again for this layout")
+    stored = subject.fit_model.get(side)
+    if stored is None:  # written before fit_model was recorded: fitted with the subject's own model
+        if override is None:
+            return
+        try:
+            stored = load_hand_model(subject.model, side).name
+        except ArticapError:
+            stored = f"the subject's model ({subject.model!r})"
+    if stored != model.name:
+        raise LayoutError(f"{subject.path}: the {side} hand's stored stage I fit is for model {stored}, this run uses "
+                          f"{model.name}; add --refit to fit it (and store it) for {model.name}")
