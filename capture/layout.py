@@ -16,8 +16,9 @@ A `Layout` is a tuple of `LayoutEntry`, one per label.  Entities are strings:
                      "R_idx3": {"entity": "hand:right", "vertex": 123, "offset": 0.0095}, ...}}
 
       (`offset` is required: hand markers are ~2 mm off the skin, body markers ~9.5 mm, no default fits both)
-  (b) an object.json (see solvers/objects.py): ``{"name", "parts", "markers": {label: {"part", "position"}}}``
-      -> entity ``object:<name>`` (name defaults to the folder's name, as `load_object` does)
+  (b) an object.json (see pipelines/project_files.py): ``{"name", "parts", "markers": {label: {"part", "position"}}}``
+      -> entity ``object:<name>`` (name defaults to the folder's name); the marker entries are parsed by
+      `object_markers`, the same function the object.json reader uses
   (c) a subject.json: ``{"model": ..., "markers": {label: {"side": "left"|"right", "vertex", "offset"}}}``
       -> entity ``hand:<side>``
   (d) a MoSh++ / SOMA marker layout, as those tools write it::

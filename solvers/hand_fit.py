@@ -3,7 +3,8 @@ stage II pose per frame; outputs in ARCTIC's `mano.npy` convention.
 
 Pure functions of arrays and settings (no files). The generic solver lives in articap.solvers.marker_fit and
 fits bodies the same way; this module adds the hand-specific parts: a rig per side, picking a hand's
-columns from a MarkerStream, the MANO joints (21, fingertips appended) and the ARCTIC dict.
+columns from a MarkerStream, the MANO joints (21, fingertips appended) and the ARCTIC dict. Errors against
+ground truth (MPJPE, rest shape) are articap.solvers.evaluation.
 
 Conventions: `rot` (T, 3) global orientation and `pose` (T, 45) the 15 finger joints, axis-angle,
 relative to the model's pose_mean (ARCTIC poses are relative to MANO's hands_mean: load the model with

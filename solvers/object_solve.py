@@ -8,8 +8,8 @@ Per frame, batched over frames (no per-frame Python loop):
    rejection); fewer than 3 non-collinear base markers -> invalid, NaN, never guessed;
 2. articulation by projection (articap.solvers.articulation: median over the moving markers, unwrapped);
 3. a joint Gauss-Newton polish of the 7 unknowns (R, t, w) on every inlier marker (`refine_pose`,
-   `refine=1` iteration by default), then inliers re-judged against it. This goes beyond the
-   Kabsch + projection of the issue: it is the least-squares answer of the whole object and halves
+   `refine=1` iteration by default), then inliers re-judged against it. This goes beyond
+   Kabsch + projection: it is the least-squares answer of the whole object and halves
    the vertex error where the base markers are nearly collinear (the procedural scissors: 0.6 -> 0.3
    mm); `refine=0` returns steps 1-2 alone.
 
