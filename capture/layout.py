@@ -16,8 +16,9 @@ A `Layout` is a tuple of `LayoutEntry`, one per label.  Entities are strings:
                      "R_idx3": {"entity": "hand:right", "vertex": 123, "offset": 0.0095}, ...}}
 
       (`offset` is required: hand markers are ~2 mm off the skin, body markers ~9.5 mm, no default fits both)
-  (b) an object.json (see solvers/objects.py): ``{"name", "parts", "markers": {label: {"part", "position"}}}``
-      -> entity ``object:<name>`` (name defaults to the folder's name, as `load_object` does)
+  (b) an object.json (see pipelines/project_files.py): ``{"name", "parts", "markers": {label: {"part", "position"}}}``
+      -> entity ``object:<name>`` (name defaults to the folder's name); the marker entries are parsed by
+      `object_markers`, the same function the object.json reader uses
   (c) a subject.json: ``{"model": ..., "markers": {label: {"side": "left"|"right", "vertex", "offset"}}}``
       -> entity ``hand:<side>``
   (d) a MoSh++ / SOMA marker layout, as those tools write it::
@@ -53,8 +54,10 @@ import numpy as np
 
 from articap.errors import LayoutError
 
+#: the parts of an articulated object, the sides of the hands: the one definition of each
 PARTS = ("base", "moving")
-HAND_ENTITIES = ("hand:left", "hand:right")
+SIDES = ("left", "right")
+HAND_ENTITIES = tuple(f"hand:{s}" for s in SIDES)
 DEFAULT_OFFSET = 0.0095  # metres; MoSh++'s default distance_from_skin (MoSh++ layouts only)
 
 
@@ -290,18 +293,33 @@ def _from_object(spec: dict, markers: dict, src: str, folder_name: str) -> Layou
     name = str(spec.get("name") or folder_name).strip()
     if not name:
         raise LayoutError(f"{src}: the object has no 'name'")
-    parts = spec["parts"]
+    parts = object_parts(spec["parts"], src)
+    entries = tuple(LayoutEntry(label, f"object:{name}", part=part, position=pos)
+                    for label, part, pos in object_markers(markers, parts, src))
+    return Layout(entries, source=src, meta={"format": "object", "object": name})
+
+
+def object_parts(parts, src) -> dict:
+    """object.json's "parts" checked: a dict part -> mesh file with 'base' and optionally 'moving'."""
     if not isinstance(parts, dict) or "base" not in parts or set(parts) - set(PARTS):
         got = sorted(parts) if isinstance(parts, dict) else type(parts).__name__
         raise LayoutError(f"{src}: parts must be 'base' and optionally 'moving', got {got}")
-    entries = []
+    return parts
+
+
+def object_markers(markers: dict, parts, src) -> list[tuple[str, str, np.ndarray]]:
+    """object.json's "markers" {label: {"part", "position"}} -> [(label, part, position (3,) metres)] in
+    file order; the one parser of object marker entries (`load_layout` and the object.json reader).
+
+    parts : the object's parts (a marker must be on one of them). Errors (LayoutError) name src and the label.
+    """
+    out = []
     for label, m in markers.items():
         label = _label(label, src)
         if not isinstance(m, dict):
             raise LayoutError(f"{src}: marker {label} must be an object with 'part' and 'position'")
-        entries.append(LayoutEntry(label, f"object:{name}", part=_part(m, src, label, tuple(parts)),
-                                   position=marker_position(m, src, label)))
-    return Layout(tuple(entries), source=src, meta={"format": "object", "object": name})
+        out.append((label, _part(m, src, label, sorted(parts)), marker_position(m, src, label)))
+    return out
 
 
 def _from_subject(markers: dict, src: str) -> Layout:
@@ -311,7 +329,7 @@ def _from_subject(markers: dict, src: str) -> Layout:
         if not isinstance(m, dict):
             raise LayoutError(f"{src}: marker {label} must be an object with 'side', 'vertex' and 'offset'")
         s = m.get("side")
-        if s not in ("left", "right"):
+        if s not in SIDES:
             raise LayoutError(f"{src}: marker {label} needs 'side' left or right, got {s!r}")
         entries.append(LayoutEntry(label, f"hand:{s}", vertex=_vertex(m.get("vertex"), src, label),
                                    offset=_offset(m, "offset", src, f"marker {label}", required=True)))
@@ -322,7 +340,7 @@ def _from_moshpp(spec: dict, src: str, side: str | None) -> Layout:
     model = spec.get("surface_model_type", "smplx")
     if not isinstance(model, str) or not model:
         raise LayoutError(f"{src}: surface_model_type must be a model name, got {model!r}")
-    if side is not None and side not in ("left", "right"):
+    if side is not None and side not in SIDES:
         raise LayoutError(f"side must be 'left' or 'right', got {side!r}")
     sets = spec["markersets"]
     if not isinstance(sets, list) or not sets:
@@ -355,6 +373,27 @@ def _from_moshpp(spec: dict, src: str, side: str | None) -> Layout:
             entries.append(LayoutEntry(label, entity, vertex=_vertex(vid, src, label), offset=offset, kind=kind))
     return Layout(tuple(entries), source=src,
                   meta={"format": "moshpp", "surface_model": model, "marker_radius": radius})
+
+
+class DuplicateKeyError(LayoutError):
+    """A JSON object with a key twice; `keys` lists the repeated keys in the order they repeat."""
+
+    def __init__(self, keys):
+        self.keys = list(keys)
+        super().__init__(f"key {self.keys[0]!r} appears twice in one object (JSON keeps only the last)")
+
+
+def unique_keys(pairs) -> dict:
+    """`json.loads(..., object_pairs_hook=unique_keys)`: a dict, or DuplicateKeyError when a key repeats in
+    one object (plain JSON would keep only the last one, silently: a marker label written twice)."""
+    out, repeated = {}, []
+    for k, v in pairs:
+        if k in out and k not in repeated:
+            repeated.append(k)
+        out[k] = v
+    if repeated:
+        raise DuplicateKeyError(repeated)
+    return out
 
 
 # -- field checks ----------------------------------------------------------------

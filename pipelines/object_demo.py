@@ -56,8 +56,10 @@ def replay_arctic_sequence(sim, rows, rng, *, calib_frames: int = 1200, noise: f
     return object_errors plus `arctic_vertex_mm`: mean vertex distance (both parts, valid frames at
     the original 30 Hz) between ARCTIC's rows and our export, both posed ARCTIC's way."""
     from articap.calib.axis import calibrate_object
+    from articap.capture.formats.arctic_export import arctic_rows, pose_arctic
     from articap.sim.captures import simulate_calibration, simulate_object_capture
-    from articap.solvers.object_solve import arctic_rows, object_errors, pose_arctic, solve_object
+    from articap.solvers.evaluation import object_errors
+    from articap.solvers.object_solve import solve_object
 
     stream_c, _ = simulate_calibration(sim, calib_frames, 120.0, rng, noise=noise, gap_fraction=gap_fraction)
     cal = calibrate_object(sim.object, stream_c.positions)
@@ -80,7 +82,7 @@ def replay_arctic_sequence(sim, rows, rng, *, calib_frames: int = 1200, noise: f
 
 def replay_arctic(arctic_dir, *, seed: int = 0, out=print) -> dict:
     """Every sequences/*/*.object.npy under arctic_dir whose object folder exists -> errors dict per sequence."""
-    from articap.pipelines.commands.object import format_errors
+    from articap.pipelines.reports import format_errors
 
     arctic_dir = Path(arctic_dir)
     results, sims = {}, {}
@@ -109,11 +111,12 @@ def demo_objects(dataset_dir, out_dir=None, *, out=print) -> dict:
 
     from articap.calib.axis import calibrate_object
     from articap.errors import LayoutError
-    from articap.pipelines.commands.object import format_errors
-    from articap.pipelines.object_files import capture_stem, object_positions, save_calibration, save_solution
+    from articap.pipelines.object_files import capture_stem, object_positions, save_solution
+    from articap.pipelines.project_files import load_object, save_calibration
+    from articap.pipelines.reports import format_errors
     from articap.sim.captures import load_truth
-    from articap.solvers.object_solve import object_errors, solve_object
-    from articap.solvers.objects import load_object
+    from articap.solvers.evaluation import object_errors
+    from articap.solvers.object_solve import solve_object
 
     dataset_dir = Path(dataset_dir)
     out_dir = dataset_dir / "out" / "objects" if out_dir is None else Path(out_dir)

@@ -1,60 +1,21 @@
-"""File edge of the object stages: calib.json, object.npz and the ARCTIC object.npy (atomic writes)."""
+"""Outputs of the object solve: OUT/object.npz and the ARCTIC <capture>.object.npy (atomic writes), and the
+capture side of the object stages (reading an object's marker columns). The project's own files (object.json,
+calib.json) are articap.pipelines.project_files."""
 from __future__ import annotations
 
-import json
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from articap.errors import ArticapError, CalibrationError
-
-CALIB_NAME = "calib.json"
-
-
-def save_calibration(object_dir, calibration) -> Path:
-    """Write OBJECT_DIR/calib.json atomically; returns its path."""
-    from articap.capture.formats.atomic import write_text
-
-    path = Path(object_dir) / CALIB_NAME
-    write_text(path, json.dumps(calibration.to_dict(), indent=2) + "\n")
-    return path
-
-
-def load_calibration(object_dir, obj=None):
-    """Read OBJECT_DIR/calib.json -> AxisCalibration, or None for a rigid object (a calib.json there is ignored)."""
-    from articap.calib.axis import AxisCalibration
-
-    path = Path(object_dir) / CALIB_NAME
-    if obj is not None and obj.is_rigid:
-        return None
-    try:
-        spec = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise CalibrationError(f"{path}: no axis calibration for this articulated object; "
-                               f"run `articap calibrate {object_dir} CALIBRATION_CAPTURE` first") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CalibrationError(f"{path}: not valid JSON ({e})") from None
-    except OSError as e:
-        raise CalibrationError(f"{path}: cannot read the calibration ({e.strerror or e})") from None
-    if not isinstance(spec, dict):
-        raise CalibrationError(f"{path}: expected a JSON object")
-    cal = AxisCalibration.from_dict(spec, where=str(path))
-    if obj is not None and cal.moving_rest:
-        # a calib.json copied from another object, or an object.json edited since: its axis is meaningless here
-        ours = set(obj.labels_of("moving"))
-        if not ours & set(cal.moving_rest):
-            raise CalibrationError(f"{path}: calibrated for moving markers {sorted(cal.moving_rest)}, but object "
-                                   f"{obj.name} has {sorted(ours)}; recalibrate with `articap calibrate {object_dir} "
-                                   f"CALIBRATION_CAPTURE`")
-    return cal
+from articap.errors import ArticapError, MarkerDataError
 
 
 def save_solution(out_dir, stem: str, solution, calibration) -> tuple[Path, Path]:
     """Write OUT/object.npz (arti, rot, trans, valid, residual_mm, rejected, labels, capture = stem) and
     OUT/<stem>.object.npy (ARCTIC float32 (T, 7)), atomically and together (both or neither)."""
+    from articap.capture.formats.arctic_export import arctic_rows
     from articap.capture.formats.atomic import atomic_paths
-    from articap.solvers.object_solve import arctic_rows
 
     out_dir = Path(out_dir)
     check_output(out_dir, stem)
@@ -104,3 +65,28 @@ def object_positions(obj, capture_path, topic=None):
         warnings.warn(f"{capture_path}: object {obj.name}: markers {missing} are not in the capture; solving without them")
     check_marker_scale(obj, pos, str(capture_path))
     return pos, stream
+
+
+def capture_truth(path, obj, pos) -> dict:
+    """The simulated ground truth (articap.sim.captures.load_truth) of this very capture, or a MarkerDataError:
+    errors against another capture's truth (same length, other object or take) would print confident nonsense.
+
+    obj : the ArticulatedObject ; pos : (T, M, 3) metres, the capture's columns of obj (object_positions)
+    """
+    from articap.sim.captures import load_truth
+
+    truth = load_truth(path)
+    labels = [str(s) for s in truth["labels"]]
+    lacking = [s for s in obj.marker_labels if s not in labels]
+    if lacking:
+        raise MarkerDataError(f"{path}: truth of markers {labels[:4]}..., not of object {obj.name} (lacks {lacking})")
+    ideal = np.asarray(truth["markers"], dtype=np.float64)
+    if ideal.shape[0] != len(pos):
+        raise MarkerDataError(f"{path}: truth has {ideal.shape[0]} frames, the capture {len(pos)}")
+    ideal = ideal[:, [labels.index(s) for s in obj.marker_labels]]
+    d = np.linalg.norm(pos - ideal, axis=-1)
+    gap = float(np.nanmedian(d)) if np.isfinite(d).any() else float("nan")
+    if not gap < 0.01:   # measurement noise is ~0.5 mm; another take is decimetres off
+        raise MarkerDataError(f"{path}: truth is not of this capture (its markers lie a median {gap * 1000:.0f} mm "
+                              f"from the captured ones)")
+    return truth

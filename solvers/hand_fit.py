@@ -3,7 +3,8 @@ stage II pose per frame; outputs in ARCTIC's `mano.npy` convention.
 
 Pure functions of arrays and settings (no files). The generic solver lives in articap.solvers.marker_fit and
 fits bodies the same way; this module adds the hand-specific parts: a rig per side, picking a hand's
-columns from a MarkerStream, the MANO joints (21, fingertips appended) and the ARCTIC dict.
+columns from a MarkerStream, the MANO joints (21, fingertips appended) and the ARCTIC dict. Errors against
+ground truth (MPJPE, rest shape) are articap.solvers.evaluation.
 
 Conventions: `rot` (T, 3) global orientation and `pose` (T, 45) the 15 finger joints, axis-angle,
 relative to the model's pose_mean (ARCTIC poses are relative to MANO's hands_mean: load the model with
@@ -16,13 +17,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from articap.capture.layout import SIDES
 from articap.capture.stream import MarkerStream
 from articap.errors import LayoutError
 
 from .lbs import LBSModel, forward
 from .marker_fit import FitConfig, MarkerRig, ShapeConfig, TrackResult, fit_rig, make_rig, select_frames, track
-
-SIDES = ("left", "right")
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,29 +60,6 @@ class HandFit:
         return {"rot": self.rot.astype(np.float32), "pose": self.pose.astype(np.float32),
                 "trans": self.trans.astype(np.float32), "shape": self.shape.astype(np.float32),
                 "fitting_err": self.fitting_err.astype(np.float64) * 1e3}
-
-
-def mpjpe(joints: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> tuple[float, np.ndarray]:
-    """Root-relative mean per-joint position error, as the issue (and ARCTIC's eval) defines it: both hands
-    translated to their wrist (joint 0), then the distance averaged over every joint (all 21 with the
-    fingertips) and the valid frames.
-
-    joints, truth : (T, K, 3) float, metres ; valid : (T,) bool or None (all frames)
-    returns (mean error, metres; NaN when no frame is valid), (T, K) per-joint errors, metres
-    """
-    joints, truth = np.asarray(joints, float), np.asarray(truth, float)
-    e = np.linalg.norm((joints - joints[:, :1]) - (truth - truth[:, :1]), axis=-1)
-    sel = e if valid is None else e[np.asarray(valid, bool)]
-    return (float(sel.mean()) if sel.size else float("nan")), e
-
-
-def rest_shape_error(model: LBSModel, shape_fit: np.ndarray, shape_true: np.ndarray) -> float:
-    """Mean distance (metres) between the vertices of two shapes' rest-pose (zero pose) hands, each
-    relative to its own wrist joint: the shape error of the issue, free of the fit's translation."""
-    def rel(b):
-        v = model.v_template + model.shapedirs @ np.asarray(b, float)
-        return v - (model.J_regressor @ v)[0]
-    return float(np.linalg.norm(rel(shape_fit) - rel(shape_true), axis=1).mean())
 
 
 def hand_rig(model: LBSModel, markers: dict, side: str, *, shape=None, offsets=None) -> MarkerRig:

@@ -1,24 +1,20 @@
-"""Whole-object solve: base 6D pose by Kabsch, articulation by projection, posed meshes, ARCTIC export.
+"""Whole-object solve: base 6D pose by Kabsch, articulation by projection, posed meshes.
 
 Pure functions of arrays and an ArticulatedObject (+ its AxisCalibration for a two-part object);
-pipelines/commands/object.py is the file edge.
+the files are read and written in pipelines/.
 
 Per frame, batched over frames (no per-frame Python loop):
 1. base pose by weighted Kabsch (articap.solvers.rigid: closed-form quaternion, leave-one-out outlier
    rejection); fewer than 3 non-collinear base markers -> invalid, NaN, never guessed;
 2. articulation by projection (articap.solvers.articulation: median over the moving markers, unwrapped);
 3. a joint Gauss-Newton polish of the 7 unknowns (R, t, w) on every inlier marker (`refine_pose`,
-   `refine=1` iteration by default), then inliers re-judged against it. This goes beyond the
-   Kabsch + projection of the issue: it is the least-squares answer of the whole object and halves
+   `refine=1` iteration by default), then inliers re-judged against it. This goes beyond
+   Kabsch + projection: it is the least-squares answer of the whole object and halves
    the vertex error where the base markers are nearly collinear (the procedural scissors: 0.6 -> 0.3
    mm); `refine=0` returns steps 1-2 alone.
 
-ARCTIC's object.npy row is [arti, rot (3), trans (3, mm)] and poses its meshes (given in ARCTIC's
-canonical frame, where the top part turns about the line through the origin along -z) as
-    top:    R(rot) @ rotz(-arti) @ v + trans / 1000,     bottom: R(rot) @ v + trans / 1000
-(zc-alexfan/arctic, common/object_tensors.py: quat_arti from z_axis = (0, 0, -1) times the angle).
-Our canonical frame has the axis (p, d) from the calibration; A(x) = A_R x + A_t takes it to ARCTIC's
-(articap.calib.axis.arctic_transform), so the exported pose is R_arc = R A_R^T, t_arc = t - R_arc A_t.
+The ARCTIC export of a solution (object.npy rows) is articap.capture.formats.arctic_export; errors
+against ground truth are articap.solvers.evaluation.
 """
 from __future__ import annotations
 
@@ -432,97 +428,3 @@ def pose_part(vertices, part, R, t, arti, calib=None, axis_point=None, axis_dire
         out = np.einsum("tij,vj->tvi", R, vertices) + t[:, None]
     ok = np.isfinite(arti) & np.isfinite(t).all(axis=1)
     return np.where(ok[:, None, None], out, np.nan)
-
-
-# -- ARCTIC export -------------------------------------------------------------------------------
-
-def arctic_rows(solution, calib=None):
-    """ARCTIC object.npy rows: float32 (T, 7) [arti, rot (3), trans (3, mm)], NaN in invalid frames.
-
-    The pose is expressed for meshes in ARCTIC's frame (the canonical meshes moved by the calibration's
-    arctic transform A); a rigid object (calib None) is exported as is with arti 0.
-    """
-    if calib is None:
-        A_R, A_t = np.eye(3), np.zeros(3)
-    else:
-        A_R, A_t = calib.arctic_rotation, calib.arctic_translation
-    R_arc = solution.R @ A_R.T
-    t_arc = solution.trans - np.einsum("tij,j->ti", R_arc, A_t)
-    out = np.column_stack([solution.arti, matrix_to_axis_angle(R_arc), 1000.0 * t_arc])
-    out[~solution.valid] = np.nan
-    return out.astype(np.float32)
-
-
-def to_arctic_frame(vertices, calib=None):
-    """Canonical points (V, 3) -> ARCTIC's object frame (V, 3): A_R v + A_t (identity for rigid)."""
-    vertices = np.asarray(vertices, dtype=np.float64)
-    if calib is None:
-        return vertices.copy()
-    return vertices @ calib.arctic_rotation.T + calib.arctic_translation
-
-
-def pose_arctic(rows, vertices, part):
-    """Pose points given in ARCTIC's object frame the way ARCTIC does (common/object_tensors.py).
-
-    rows : (T, 7) [arti, rot, trans mm] ; vertices : (V, 3) metres ; part : "top"/"moving" or "bottom"/"base"
-    -> (T, V, 3) metres.
-    """
-    rows = np.asarray(rows, dtype=np.float64)
-    v = np.asarray(vertices, dtype=np.float64)
-    R = axis_angle_to_matrix(rows[:, 1:4])
-    if part in ("top", "moving"):
-        Ra = axis_angle_to_matrix(rows[:, :1] * np.array([0.0, 0.0, -1.0]))
-        v = np.einsum("tij,vj->tvi", Ra, v)
-        return np.einsum("tij,tvj->tvi", R, v) + rows[:, None, 4:7] / 1000.0
-    return np.einsum("tij,vj->tvi", R, v) + rows[:, None, 4:7] / 1000.0
-
-
-def solution_from_arctic(rows):
-    """ARCTIC rows (T, 7) -> (arti (T,), R (T,3,3), trans (T,3) metres) in ARCTIC's frame (for truth)."""
-    rows = np.asarray(rows, dtype=np.float64)
-    return rows[:, 0].copy(), axis_angle_to_matrix(rows[:, 1:4]), rows[:, 4:7] / 1000.0
-
-
-# -- evaluation against ground truth ---------------------------------------------------------------
-
-def object_errors(obj, solution, calib, truth) -> dict:
-    """Errors of a solution against simulated ground truth (arrays, no files).
-
-    truth : dict with arti (T,), rot (T, 3), trans (T, 3) metres, and for articulated objects
-        axis_point (3,), axis_direction (3,) (articap.sim.captures's truth dict)
-    Returns dict: valid, axis_direction_deg, axis_distance_mm (at the object's centre),
-    arti_mae_deg, vertex_mean_mm (both parts, valid frames), vertex_max_mm, trans_mean_mm, rot_mean_deg.
-    """
-    from articap.geometry.fits import line_distance_at
-
-    v = solution.valid
-    R_true = axis_angle_to_matrix(np.asarray(truth["rot"], dtype=np.float64))
-    t_true = np.asarray(truth["trans"], dtype=np.float64)
-    out = {"frames": int(len(v)), "valid": int(v.sum())}
-    dR = np.einsum("tji,tjk->tik", R_true[v], solution.R[v])
-    cosang = np.clip((np.trace(dR, axis1=1, axis2=2) - 1) / 2, -1, 1)
-    out["rot_mean_deg"] = float(np.degrees(np.arccos(cosang)).mean())
-    out["trans_mean_mm"] = float(1000 * np.linalg.norm(solution.trans[v] - t_true[v], axis=1).mean())
-    errs = []
-    for part in obj.meshes:
-        verts = np.asarray(obj.meshes[part].vertices, dtype=np.float64)
-        if part == "moving":
-            est = pose_part(verts, part, solution.R[v], solution.trans[v], solution.arti[v], calib)
-            tru = pose_part(verts, part, R_true[v], t_true[v], np.asarray(truth["arti"])[v],
-                            axis_point=truth["axis_point"], axis_direction=truth["axis_direction"])
-        else:
-            est = pose_part(verts, part, solution.R[v], solution.trans[v], np.zeros(v.sum()))
-            tru = pose_part(verts, part, R_true[v], t_true[v], np.zeros(v.sum()))
-        errs.append(np.linalg.norm(est - tru, axis=2))
-    e = np.concatenate(errs, axis=1) if errs else np.zeros((0, 0))
-    out["vertex_mean_mm"] = float(1000 * e.mean()) if e.size else float("nan")
-    out["vertex_max_mm"] = float(1000 * e.max()) if e.size else float("nan")
-    if not obj.is_rigid:
-        dt = np.asarray(truth["axis_direction"], dtype=np.float64)
-        dt = dt / np.linalg.norm(dt)
-        out["axis_direction_deg"] = float(np.degrees(np.arccos(np.clip(calib.axis_direction @ dt, -1, 1))))
-        centre = np.concatenate([np.asarray(m.vertices) for m in obj.meshes.values()]).mean(axis=0)
-        out["axis_distance_mm"] = 1000 * line_distance_at(truth["axis_point"], dt, calib.axis_point,
-                                                          calib.axis_direction, centre)
-        out["arti_mae_deg"] = float(np.degrees(np.abs(solution.arti[v] - np.asarray(truth["arti"])[v])).mean())
-    return out
