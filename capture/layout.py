@@ -36,7 +36,7 @@ A `Layout` is a tuple of `LayoutEntry`, one per label.  Entities are strings:
           ``body``, because its vertex ids index the body model's mesh, not a MANO hand; the set's `type`
           is kept as `LayoutEntry.kind` so a fitter can pick the finger markers
           (``layout.labels_for("body", kind="finger")``).
-      `distance_from_skin` becomes each marker's `offset` (0.0095 m when absent, MoSh++'s own default).
+      `distance_from_skin` becomes each marker's `offset` (MOSHPP_SKIN_DISTANCE, 0.0095 m, when absent: MoSh++'s own default).
 
 Capture labels are matched to layout labels exactly, or else by the part after the last ``:`` (Vicon
 writes ``Subject:Label``) when that is unambiguous.
@@ -58,7 +58,8 @@ from articap.errors import LayoutError
 PARTS = ("base", "moving")
 SIDES = ("left", "right")
 HAND_ENTITIES = tuple(f"hand:{s}" for s in SIDES)
-DEFAULT_OFFSET = 0.0095  # metres; MoSh++'s default distance_from_skin (MoSh++ layouts only)
+MOSHPP_SKIN_DISTANCE = 0.0095  # metres; MoSh++'s default distance_from_skin (MoSh++ layouts only)
+MARKER_RADIUS = 0.0015  # metres: the 3 mm markers of the simulated objects and the default hand layout
 
 
 @dataclass(frozen=True, eq=False)
@@ -442,7 +443,7 @@ def _vertex(vid, src, label) -> int:
 def _offset(m: dict, key, src, what, required: bool = False) -> float:
     if required and key not in m:
         raise LayoutError(f"{src}: {what} needs {key!r}, metres from the skin to the marker centre")
-    val = m.get(key, DEFAULT_OFFSET)
+    val = m.get(key, MOSHPP_SKIN_DISTANCE)
     if isinstance(val, bool) or not isinstance(val, (int, float)) or not np.isfinite(val) or val < 0:
         raise LayoutError(f"{src}: {what} needs a finite non-negative {key!r} in metres, got {val!r}")
     return float(val)

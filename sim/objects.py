@@ -11,12 +11,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from articap.capture.layout import MARKER_RADIUS
 from articap.errors import LayoutError
 from articap.geometry.meshes import point_axis_distance, point_mesh_distance, points_inside
 from articap.geometry.rotations import axis_angle_to_matrix
 from articap.solvers.objects import ArticulatedObject
 
-MARKER_RADIUS = 0.0015  # m, hemispherical markers of 1.5 mm radius
 MIN_AXIS_DISTANCE = 0.02  # m, markers closer than this to the axis barely see the articulation
 
 

@@ -25,13 +25,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from articap.capture.layout import MARKER_RADIUS
 from articap.errors import LayoutError
 
 from .lbs import LBSModel, shaped_rest, vertex_normals
 
-MARKER_RADIUS = 0.0015  # metres
 MARKER_BASE = 0.0005  # metres: the base plate between skin and sphere
-DEFAULT_OFFSET = MARKER_RADIUS + MARKER_BASE
+HAND_MARKER_OFFSET = MARKER_RADIUS + MARKER_BASE  # metres from the skin to a hand marker's centre
 MAX_OFFSET = 0.05  # metres: a marker further than this from the skin is a typo (mm for m), not a marker
 
 _DORSAL = np.array([0.0, 1.0, 0.0])
@@ -71,7 +71,7 @@ def default_hand_layout(model: LBSModel, side: str | None = None) -> dict[str, d
     out: dict[str, dict] = {}
 
     def add(label, vid):
-        out[pre + label] = {"side": side, "vertex": vid, "offset": DEFAULT_OFFSET}
+        out[pre + label] = {"side": side, "vertex": vid, "offset": HAND_MARKER_OFFSET}
 
     # back of the hand: candidates skinned mostly to the wrist
     palm = np.flatnonzero(model.weights[:, 0] > 0.9)
@@ -133,7 +133,7 @@ def layout_markers(model: LBSModel, markers: dict[str, dict]) -> tuple[np.ndarra
         side = m.get("side")
         if side is not None and model.side is not None and side != model.side:
             raise LayoutError(f"marker {label}: belongs to the {side} hand, the model is the {model.side} hand")
-        off = m.get("offset", DEFAULT_OFFSET)
+        off = m.get("offset", HAND_MARKER_OFFSET)
         if isinstance(off, bool) or not isinstance(off, (int, float, np.number)) or not np.isfinite(off):
             raise LayoutError(f"marker {label}: offset {off!r} is not a finite number")
         if not 0.0 <= off <= MAX_OFFSET:

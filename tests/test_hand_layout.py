@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from articap.errors import LayoutError
-from articap.solvers.hand_layout import DEFAULT_OFFSET, default_hand_layout, layout_markers, marker_rest_points
+from articap.solvers.hand_layout import HAND_MARKER_OFFSET, default_hand_layout, layout_markers, marker_rest_points
 from articap.solvers.lbs import forward, forward_points, forward_with_jacobian, vertex_normals
 from articap.solvers.open_hand import open_hand
 
@@ -49,7 +49,7 @@ def test_layout_markers_returns_offset_rest_positions():
     ids, offsets, rest = layout_markers(model, layout)
     assert ids.shape == (23,) and offsets.shape == (23,) and rest.shape == (23, 3)
     n = vertex_normals(model.v_template, model.faces)
-    np.testing.assert_allclose(rest, model.v_template[ids] + DEFAULT_OFFSET * n[ids], atol=1e-15)
+    np.testing.assert_allclose(rest, model.v_template[ids] + HAND_MARKER_OFFSET * n[ids], atol=1e-15)
     gap = np.linalg.norm(rest - model.v_template[ids], axis=1)
     np.testing.assert_allclose(gap, 0.002, atol=1e-12)  # 2 mm off the skin, in metres
     # markers skinned with their vertex's weights follow the posed surface at the same 2 mm

@@ -4,7 +4,7 @@ import warnings
 import numpy as np
 import pytest
 
-from articap.capture.layout import DEFAULT_OFFSET, Layout, LayoutEntry, combine, load_layout
+from articap.capture.layout import MOSHPP_SKIN_DISTANCE, Layout, LayoutEntry, combine, load_layout
 from articap.capture.stream import MarkerStream
 from articap.errors import ArticapError, LayoutError
 
@@ -92,7 +92,7 @@ def test_moshpp_mano_layout_maps_to_the_hand_named_by_set_type_or_side_argument(
     spec = {"surface_model_type": "mano", "markersets": [
         {"type": "finger_left", "indices": {"a": 1, "b": 2}}]}
     lay = load_layout(_write(tmp_path, spec))
-    assert lay.entities() == ("hand:left",) and lay.entry("a").offset == DEFAULT_OFFSET
+    assert lay.entities() == ("hand:left",) and lay.entry("a").offset == MOSHPP_SKIN_DISTANCE
     spec["markersets"][0]["type"] = "finger"
     p = _write(tmp_path, spec)
     with pytest.raises(LayoutError, match="does not say which hand; pass side="):

@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 from conftest import shared_data
 
+from articap.capture.layout import MARKER_RADIUS
 from articap.errors import ArticapError
 from articap.geometry.meshes import point_axis_distance, point_mesh_distance, points_inside
 from articap.geometry.rotations import axis_angle_to_matrix
@@ -14,7 +15,7 @@ from articap.sim.captures import (
     simulate_object_capture,
     simulate_sequence,
 )
-from articap.sim.objects import MARKER_RADIUS, place_markers, procedural_objects
+from articap.sim.objects import place_markers, procedural_objects
 
 RATE = 120.0
 
