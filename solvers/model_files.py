@@ -75,7 +75,7 @@ class _ChumpyStandIn:
         return obj
 
     def __setstate__(self, state):
-        state = safe_pickle._materialise(state)
+        state = safe_pickle.materialise(state)
         self.state = state if isinstance(state, dict) else {"x": state}
 
     def to_array(self, key: str) -> np.ndarray:
@@ -100,7 +100,7 @@ class _SparseStandIn:
         return obj
 
     def __setstate__(self, state):
-        self.state = safe_pickle._materialise(dict(state))
+        self.state = safe_pickle.materialise(dict(state))
 
     def to_array(self, key: str) -> np.ndarray:
         s = self.state
@@ -128,7 +128,7 @@ _BUILTINS = {"set", "frozenset", "object", "list", "dict", "tuple", "slice", "co
              "bytearray", "bytes", "str", "bool", "range"}
 
 
-class _Py2Array(safe_pickle._Array):
+class _Py2Array(safe_pickle.ArrayStandIn):
     """numpy array stand-in that also takes Python 2's array bytes, which arrive as latin1 str."""
 
     def __setstate__(self, state):
@@ -138,7 +138,7 @@ class _Py2Array(safe_pickle._Array):
 
 
 def _py2_scalar(dtype, data=None):
-    return safe_pickle._scalar(dtype, data.encode("latin1") if isinstance(data, str) else data)
+    return safe_pickle.scalar(dtype, data.encode("latin1") if isinstance(data, str) else data)
 
 
 def _reconstructor(cls, base, state=None):
@@ -151,7 +151,7 @@ def _reconstructor(cls, base, state=None):
 _NUMPY = {"_reconstruct": _Py2Array, "ndarray": _Py2Array, "scalar": _py2_scalar}
 
 
-class _ModelUnpickler(safe_pickle._Unpickler):
+class _ModelUnpickler(safe_pickle.Unpickler):
     """articap.capture.formats.safe_pickle's pure-Python, allow-list unpickler (arrays rebuilt with frombuffer after their
     shape, dtype and byte count agree; a damaged file cannot reach numpy's C __setstate__ or run code),
     plus the chumpy / scipy.sparse stand-ins and the builtins of Python 2 era pickles."""
@@ -178,7 +178,7 @@ class _ModelUnpickler(safe_pickle._Unpickler):
 
 
 def _to_array(value, key: str) -> np.ndarray:
-    value = safe_pickle._materialise(value)
+    value = safe_pickle.materialise(value)
     if isinstance(value, (_ChumpyStandIn, _SparseStandIn)):
         return value.to_array(key)
     if hasattr(value, "toarray"):  # a real scipy sparse matrix (cleaned pickles written today)
@@ -191,7 +191,7 @@ def _read_pickle(path: Path) -> dict:
     if not data:
         raise _fail(path, "empty file")
     try:
-        obj = safe_pickle._materialise(_ModelUnpickler(io.BytesIO(data), encoding="latin1").load())
+        obj = safe_pickle.materialise(_ModelUnpickler(io.BytesIO(data), encoding="latin1").load())
     except Exception as exc:  # a damaged pickle raises all sorts (LookupError, struct.error, RecursionError...)
         raise _fail(path, f"unreadable model pickle ({exc or type(exc).__name__})") from None
     if not isinstance(obj, dict):

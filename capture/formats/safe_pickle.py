@@ -8,6 +8,19 @@ is used: fuzzing the C one with damaged bytes crashed the interpreter (bytearray
 
 Supported: numeric, bool, str (U/S) and object arrays; numpy scalars; dict, list, tuple, set, str,
 bytes, int, float, bool, None.
+
+Public API, for readers of other pickled formats (articap.solvers.model_files reads MANO pickles):
+
+- `load(f)`: the object in `f`, arrays as real ndarrays.
+- `Unpickler`: the allow-list unpickler. A subclass may override `find_class` to allow more names
+  (stand-ins of its own, never the real classes) and must end with ``super().find_class(...)`` so
+  that numpy's names keep their stand-ins and everything else is still refused.
+- `ArrayStandIn`: what a pickled ndarray becomes until `materialise`; a subclass may override
+  `__setstate__` to normalise a state (e.g. Python 2's latin1 str bytes) before ``super().__setstate__``.
+- `scalar(dtype, data)`: the numpy scalar of `data` bytes; wrap it to normalise `data` the same way.
+- `materialise(obj)`: `obj` with every stand-in inside (arrays, dtypes; through dict, list, tuple)
+  replaced by the real numpy value; call it on whatever a subclass's own stand-ins receive as state.
+Every refusal is a `pickle.UnpicklingError`.
 """
 from __future__ import annotations
 
@@ -16,6 +29,8 @@ import math
 import pickle
 
 import numpy as np
+
+__all__ = ["load", "Unpickler", "ArrayStandIn", "scalar", "materialise"]
 
 _KINDS = "biufcUS?O"
 _MAX_ITEMS = 1 << 31
@@ -64,8 +79,12 @@ def _from_bytes(data, dtype: np.dtype, shape, fortran: bool) -> np.ndarray:
     return np.frombuffer(bytes(data), dtype=dtype, count=n).reshape(shape, order="F" if fortran else "C").copy()
 
 
-class _Array:
-    """Stand-in for numpy._core.multiarray._reconstruct(ndarray, (0,), b'b') + __setstate__."""
+class ArrayStandIn:
+    """Stand-in for numpy._core.multiarray._reconstruct(ndarray, (0,), b'b') + __setstate__.
+
+    `array` is None until `__setstate__((version, shape, dtype, fortran, data))` checks the state
+    and builds the ndarray (`materialise` then returns it); subclasses may normalise `state` first.
+    """
 
     def __init__(self, *args):
         self.array = None
@@ -90,7 +109,8 @@ def _object_array(items: list) -> np.ndarray:
     return out
 
 
-def _scalar(dtype, data=None):
+def scalar(dtype, data=None):
+    """numpy._core.multiarray.scalar(dtype, data): one value of `dtype` from its `data` bytes."""
     dt = _to_dtype(dtype)
     if dt.kind == "O":
         raise pickle.UnpicklingError("object scalar")
@@ -98,7 +118,7 @@ def _scalar(dtype, data=None):
 
 
 def _frombuffer(buf, dtype, shape, order):
-    arr = _Array()
+    arr = ArrayStandIn()
     arr.array = _from_bytes(bytes(buf), _to_dtype(dtype) if isinstance(dtype, _Dtype) else np.dtype("u1"),
                             _shape(tuple(shape)), order == "F")
     return arr
@@ -113,10 +133,10 @@ def _latin1(text, encoding="latin1"):
 
 _NAMES = {
     ("_codecs", "encode"): _latin1,
-    ("numpy._core.multiarray", "_reconstruct"): _Array,
-    ("numpy._core.multiarray", "scalar"): _scalar,
+    ("numpy._core.multiarray", "_reconstruct"): ArrayStandIn,
+    ("numpy._core.multiarray", "scalar"): scalar,
     ("numpy._core.numeric", "_frombuffer"): _frombuffer,
-    ("numpy", "ndarray"): _Array,
+    ("numpy", "ndarray"): ArrayStandIn,
     ("numpy", "dtype"): _Dtype,
     ("builtins", "set"): set,
     ("builtins", "frozenset"): frozenset,
@@ -124,7 +144,12 @@ _NAMES = {
 }
 
 
-class _Unpickler(pickle._Unpickler):  # the pure-Python one: damaged input cannot reach C code paths
+class Unpickler(pickle._Unpickler):  # the pure-Python one: damaged input cannot reach C code paths
+    """Allow-list unpickler: numpy's array names map to stand-ins, a few builtins pass, all else is refused.
+
+    Subclasses extend `find_class` (see the module docstring) and pass ``encoding=`` as pickle does.
+    """
+
     def find_class(self, module, name):
         if module.startswith("numpy.core"):  # numpy 1 wrote numpy.core.*
             module = "numpy._core" + module[len("numpy.core"):]
@@ -135,27 +160,28 @@ class _Unpickler(pickle._Unpickler):  # the pure-Python one: damaged input canno
                                          "(a pickle can run code)") from None
 
 
-def _materialise(obj, depth=0):
+def materialise(obj, depth=0):
+    """`obj` with stand-ins replaced by real numpy arrays / dtypes, through dict, list and tuple."""
     if depth > 50:
         raise pickle.UnpicklingError("nesting too deep")
-    if isinstance(obj, _Array):
+    if isinstance(obj, ArrayStandIn):
         if obj.array is None:
             raise pickle.UnpicklingError("array without state")
         obj = obj.array
         if obj.dtype == object:
-            return _object_array([_materialise(v, depth + 1) for v in obj.ravel().tolist()]).reshape(obj.shape)
+            return _object_array([materialise(v, depth + 1) for v in obj.ravel().tolist()]).reshape(obj.shape)
         return obj
     if isinstance(obj, _Dtype):
         return obj.real()
     if isinstance(obj, dict):
-        return {_materialise(k, depth + 1): _materialise(v, depth + 1) for k, v in obj.items()}
+        return {materialise(k, depth + 1): materialise(v, depth + 1) for k, v in obj.items()}
     if isinstance(obj, list):
-        return [_materialise(v, depth + 1) for v in obj]
+        return [materialise(v, depth + 1) for v in obj]
     if isinstance(obj, tuple):
-        return tuple(_materialise(v, depth + 1) for v in obj)
+        return tuple(materialise(v, depth + 1) for v in obj)
     return obj
 
 
 def load(f: io.BufferedIOBase):
     """The object pickled in `f` (numpy arrays as real arrays); raises on anything else."""
-    return _materialise(_Unpickler(f).load())
+    return materialise(Unpickler(f).load())
