@@ -1,10 +1,10 @@
 """MCAP marker files: read and write MarkerStreams as articap's own chunk schema or ROS 2 messages.
 
 Reads
-- ``articap/MarkerChunk`` (articap's own schema, below): exact float64, fast, everything kept.
+- ``articap/MarkerChunk`` (articap's own schema, `ARTICAP_SCHEMA_TEXT`): exact float64, fast, everything kept.
 - ``mocap4r2_msgs/msg/Markers`` (ROS 2, CDR; metres) and its older name ``mocap_msgs/msg/Markers``.
 - ``vicon_bridge/msg/Markers`` (ROS 2, CDR) and ``vicon_bridge/Markers`` (ROS 1 bags converted to
-  MCAP; capture/_ros1.py): millimetres, ``occluded`` markers are gaps.
+  MCAP; decoded by articap.capture.formats.ros1): millimetres, ``occluded`` markers are gaps.
 
 Writes ``schema="articap"`` (default, fast, lossless) or ``schema="mocap4r2"`` (ROS tools open it;
 only what a ROS message can hold: visible positions, float64, so exact; filled gaps and residuals
@@ -26,23 +26,8 @@ Marker labels. mocap4r2: ``marker_name`` (``id_type`` USE_NAME or USE_BOTH), els
 ``f"M{marker_index:03d}"``. vicon_bridge: ``marker_name`` when marker names are unique across all
 subjects of the file, otherwise ``"subject:marker"`` for every marker (Vicon's own C3D convention).
 
-articap's chunk schema (channel ``message_encoding`` = schema encoding = ``articap.chunk.v1``).
-Channel metadata (all str): ``articap.version`` "1", ``articap.labels`` JSON list of str,
-``articap.rate`` repr(float) (exact), ``articap.first_frame``, ``articap.n_frames``,
-``articap.residual`` / ``articap.filled`` "0"|"1", ``articap.meta`` JSON (numpy values become lists,
-other non-JSON values their str()). Each message holds rows [row0, row0 + n) of the stream,
-little-endian::
-
-    header   24 bytes: magic b"ACM1", u16 version=1, u16 flags (1 residual, 2 filled), i64 row0,
-             u32 n, u32 M
-    positions  f8[n, M, 3]   metres, NaN where absent
-    residual   f8[n, M]      if flags & 1
-    visible    packbits(bool[n, M]) (ceil(n*M/8) bytes, big-endian bit order as np.packbits)
-    filled     packbits(bool[n, M])  if flags & 2
-
-The messages must tile [0, n_frames) exactly. Files written with schema="mocap4r2" carry the same
-channel metadata (plus ``articap.t0_ns``, the stamp of row 0) so that labels of never-seen markers,
-the rate, first_frame and meta come back; ROS tools ignore it.
+articap's chunk schema: `ARTICAP_SCHEMA_TEXT` below is its specification (channel metadata,
+message layout); every file written with schema="articap" carries it in its schema record.
 
 Reader-owned meta keys: ``source`` (the file read), ``mcap_topic``, ``mcap_schema``; every other
 key of ``meta`` round-trips unchanged.
@@ -75,14 +60,34 @@ from .ros2_schemas import (
 
 ARTICAP_SCHEMA = "articap/MarkerChunk"
 ARTICAP_ENCODING = "articap.chunk.v1"
+# The specification of the schema, written into every articap-schema file's schema record (so a
+# file documents itself) and the reference for readers in other languages.
+ARTICAP_SCHEMA_TEXT = """\
+articap/MarkerChunk, articap's chunk schema (version 1)
+
+Channel ``message_encoding`` = schema encoding = ``articap.chunk.v1``. Channel metadata (all str): ``articap.version`` "1", ``articap.labels`` JSON list of str,
+``articap.rate`` repr(float) (exact), ``articap.first_frame``, ``articap.n_frames``,
+``articap.residual`` / ``articap.filled`` "0"|"1", ``articap.meta`` JSON (numpy values become lists,
+other non-JSON values their str()). Each message holds rows [row0, row0 + n) of the stream,
+little-endian::
+
+    header   24 bytes: magic b"ACM1", u16 version=1, u16 flags (1 residual, 2 filled), i64 row0,
+             u32 n, u32 M
+    positions  f8[n, M, 3]   metres, NaN where absent
+    residual   f8[n, M]      if flags & 1
+    visible    packbits(bool[n, M]) (ceil(n*M/8) bytes, big-endian bit order as np.packbits)
+    filled     packbits(bool[n, M])  if flags & 2
+
+The messages must tile [0, n_frames) exactly. Files written with schema="mocap4r2" carry the same
+channel metadata (plus ``articap.t0_ns``, the stamp of row 0) so that labels of never-seen markers,
+the rate, first_frame and meta come back; ROS tools ignore it.
+"""
 _MAGIC = b"ACM1"
 _HEAD = struct.Struct("<4sHHqII")  # 24 bytes, keeps the float64 block 8-aligned
 _FLAG_RESIDUAL, _FLAG_FILLED = 1, 2
 _CHUNK_FRAMES = 2048  # frames per articap message: ~1 MB at 20 markers
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _MAX_CHUNK_BYTES = 1 << 30  # refuse decompressing a chunk that claims more (corrupt header)
-# the schema record carries the layout description above (python -OO strips docstrings: a pointer then)
-_SCHEMA_TEXT = ((__doc__ or "").partition("articap's chunk schema")[2] or "see articap capture/mcap_io.py").encode()
 
 _USE_NAME, _USE_INDEX, _USE_BOTH = 0, 1, 2
 
@@ -157,7 +162,7 @@ def write_mcap(stream: MarkerStream, path: str | os.PathLike, *, schema: str = "
 
 
 def _write_articap(w, stream: MarkerStream, topic: str) -> None:
-    sid = w.register_schema(ARTICAP_SCHEMA, ARTICAP_ENCODING, _SCHEMA_TEXT)
+    sid = w.register_schema(ARTICAP_SCHEMA, ARTICAP_ENCODING, ARTICAP_SCHEMA_TEXT.encode())
     cid = w.register_channel(topic, ARTICAP_ENCODING, sid, _stream_metadata(stream))
     T, M = stream.n_frames, stream.n_markers
     flags = (_FLAG_RESIDUAL if stream.residual is not None else 0) | \
