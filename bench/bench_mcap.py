@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from articap.capture.formats import cdr_markers
-from articap.capture.formats import mcap as mcap_io
+from articap.capture.formats import mcap as mcap_format
 from articap.capture.stream import MarkerStream
 
 T, M = 20000, 20
@@ -36,7 +36,7 @@ def generic_write(stream, path):
         w = Writer(f, chunk_size=4 << 20, compression=CompressionType.ZSTD)
         w.start(profile="ros2")
         sid = w.register_schema(MOCAP4R2_MARKERS, "ros2msg", MOCAP4R2_MARKERS_MSGDEF.encode())
-        cid = w.register_channel("/markers", "cdr", sid, mcap_io._stream_metadata(stream, {"articap.t0_ns": "0"}))
+        cid = w.register_channel("/markers", "cdr", sid, mcap_format._stream_metadata(stream, {"articap.t0_ns": "0"}))
         for t in range(stream.n_frames):
             idx = np.flatnonzero(stream.visible[t])
             tt = int(round(t * 1e9 / stream.rate))
@@ -62,14 +62,14 @@ def main() -> int:
         real = cdr_markers.layout_matches
         cdr_markers.layout_matches = lambda text: False  # force mcap_ros2's generic decoder
         try:
-            r_base, rb = timed(mcap_io.read_mcap, d / "base.mcap")
+            r_base, rb = timed(mcap_format.read_mcap, d / "base.mcap")
         finally:
             cdr_markers.layout_matches = real
         figures = {}
         for schema in ("articap", "mocap4r2"):
             p = d / f"{schema}.mcap"
-            tw, _ = timed(mcap_io.write_mcap, s, p, schema=schema)
-            tr, r = timed(mcap_io.read_mcap, p)
+            tw, _ = timed(mcap_format.write_mcap, s, p, schema=schema)
+            tr, r = timed(mcap_format.read_mcap, p)
             exact = np.array_equal(r.positions, s.positions, equal_nan=True) and np.array_equal(r.visible, s.visible)
             ok &= exact
             figures[schema] = (tw, tr, p.stat().st_size)

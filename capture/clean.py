@@ -19,7 +19,7 @@
    nearest one where exchanging the run joins both tracks up (one-step continuity, or over a gap
    unchanged distances to rigid partners; `_unpaired_run`) is taken.  Failing that, the event splits
    the span where both markers are seen without a break, and the shorter side is taken as swapped.  With
-   ``swap_action="unseen"`` (default, as the issue asks) both markers' samples in the run are marked
+   ``swap_action="unseen"`` (default) both markers' samples in the run are marked
    unseen; with ``"repair"`` the two columns are exchanged back over the run and stay visible.
 3. Spikes.  Jumps cut each marker's seen track into runs; a run of at most `max_spike` seconds with
    a jump on at least one side is a spike (a single-frame spike at t is the run [t, t] between the

@@ -6,8 +6,9 @@ The MANO .pkl as distributed is a Python 2 pickle (read with encoding latin1) of
 sparse matrix. chumpy is not needed: a restricted unpickler maps every chumpy class to a stand-in that
 keeps the pickled state (a `Ch` stores its value as `x`) and maps scipy's sparse matrices to a stand-in
 that keeps `data`, `indices`, `indptr` and the shape; both become plain ndarrays. Only numpy's array
-names, these stand-ins and a few builtins may be referenced, through articap.capture.formats.safe_pickle's pure-Python
-unpickler that rebuilds arrays itself: a model file cannot run code, and a damaged one is a ModelError.
+names, these stand-ins and a few builtins may be referenced, through the pure-Python unpickler of
+articap.capture.formats.safe_pickle that rebuilds arrays itself: a model file cannot run code, and a
+damaged one is a ModelError.
 
 Two known pitfalls are handled:
 
@@ -16,8 +17,8 @@ Two known pitfalls are handled:
   [0, 0, 0, hands_mean]; with True it is zero, so a zero pose is the flat template hand.
 * the left-hand shape basis: the distributed MANO_LEFT.pkl carries the right hand's `shapedirs`
   unchanged although its template is mirrored (x -> -x), so the same betas give different left and
-  right shapes (smplx issue 48, ARCTIC issue 50). The fix, as ARCTIC's and InterHand2.6M's code apply
-  it, negates the x rows: shapedirs[:, 0, :] *= -1. `fix_left_shapedirs=None` (default) applies it
+  right shapes (a known defect of the release). The fix, as ARCTIC's and InterHand2.6M's code
+  apply it, negates the x rows: shapedirs[:, 0, :] *= -1. `fix_left_shapedirs=None` (default) applies it
   when the file holds a left hand whose shapedirs are not already mirrored: if a right-hand file lies
   beside it (MANO_RIGHT.pkl / .npz) the two are compared as ARCTIC does (fix when the x rows agree),
   otherwise the fix is applied. True forces it, False leaves the file's basis untouched (to replay
@@ -152,7 +153,7 @@ _NUMPY = {"_reconstruct": _Py2Array, "ndarray": _Py2Array, "scalar": _py2_scalar
 
 
 class _ModelUnpickler(safe_pickle.Unpickler):
-    """articap.capture.formats.safe_pickle's pure-Python, allow-list unpickler (arrays rebuilt with frombuffer after their
+    """safe_pickle's pure-Python, allow-list unpickler (arrays rebuilt with frombuffer after their
     shape, dtype and byte count agree; a damaged file cannot reach numpy's C __setstate__ or run code),
     plus the chumpy / scipy.sparse stand-ins and the builtins of Python 2 era pickles."""
 

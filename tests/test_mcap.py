@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from articap.capture import MarkerStream, read_markers, write_markers
-from articap.capture.formats import mcap as mcap_io
+from articap.capture.formats import mcap as mcap_format
 from articap.capture.formats.mcap import read_mcap, write_mcap
 from articap.capture.formats.ros2_schemas import (
     MOCAP4R2_MARKERS,
@@ -56,7 +56,7 @@ def test_articap_schema_round_trip_is_exact(tmp_path, rng):
     assert np.array_equal(r.residual, s.residual, equal_nan=True)
     assert r.labels == s.labels and r.rate == s.rate and r.first_frame == s.first_frame
     assert user_meta(r) == s.meta
-    assert r.meta["source"] == str(p) and r.meta["mcap_schema"] == mcap_io.ARTICAP_SCHEMA
+    assert r.meta["source"] == str(p) and r.meta["mcap_schema"] == mcap_format.ARTICAP_SCHEMA
 
 
 def test_articap_schema_without_residual_or_fill(tmp_path, rng):
@@ -123,7 +123,7 @@ def test_failed_write_leaves_the_old_file_untouched(tmp_path, rng, monkeypatch):
     def boom(*a, **k):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(mcap_io, "_write_articap", boom)
+    monkeypatch.setattr(mcap_format, "_write_articap", boom)
     with pytest.raises(RuntimeError):
         write_mcap(s.frames(0, 10), p)
     assert p.read_bytes() == before

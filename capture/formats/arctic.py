@@ -1,9 +1,9 @@
 """ARCTIC raw mocap .npy files (ARCTIC's `mocap_npy` release) -> one MarkerStream.
 
 The file is `np.save` of a pickled dict ``{entity: {"labels": [M str], "points": (T, M, 3) mm}}``;
-ARCTIC's entities are ``subject``, ``object``, ``egocam``, ``table`` and ``support``
-(zc-alexfan/arctic scripts_data/mocap_viewer.py loads it with ``np.load(...).item()`` and divides
-``points`` by 1000; docs/data/data_doc.md: "MoCap marker locations in xyz is in millimeter").
+ARCTIC's entities are ``subject``, ``object``, ``egocam``, ``table`` and ``support``. ARCTIC's own
+viewer loads it with ``np.load(...).item()`` and divides ``points`` by 1000: marker positions are in
+millimetres, as its data documentation states.
 
 Rate: ARCTIC's code plays these files at 30 fps and indexes their frames with the 30 fps image
 frames (frame + ``ioi_offset``), so the default is 30 Hz; pass ``rate=`` if your files differ.
@@ -15,8 +15,8 @@ Conventions chosen here:
 - Missing markers: NaN, and also an exact (0, 0, 0) triple, which exporters write for an unseen
   marker and which a real marker never measures exactly. ``meta["zero_points_as_missing"]`` counts
   them.
-- The pickle is loaded by capture/safe_pickle.py, which builds numpy arrays itself and refuses
-  everything else: a pickle can run code (or crash numpy), and this is a user file.
+- The pickle is loaded by articap.capture.formats.safe_pickle, which builds numpy arrays itself and
+  refuses everything else: a pickle can run code (or crash numpy), and this is a user file.
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """C3D marker files: `read_c3d` into a MarkerStream (metres, NaN at gaps) and `write_c3d` back.
 
-Header and parameters come from the `c3d` package (see `_c3d_params` for the lenient fallback
+Header and parameters come from the `c3d` package (see `c3d_params` for the lenient fallback
 used when it refuses an odd but readable file); the point block is decoded here with numpy over
 the whole data section at once, slab by slab of ~1 MB for cache locality (the `c3d` package
 decodes frame by frame in Python).

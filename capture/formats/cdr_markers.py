@@ -1,7 +1,7 @@
 """Fast CDR (XCDR1, little-endian) codec for mocap4r2_msgs/msg/Markers, the exact bytes of mcap_ros2.
 
 mcap_ros2's generic codec builds a Python object per field (~6 us per marker); this one walks the
-fixed layout with struct and gathers the float64 triples with numpy. tests/test_mcap_io.py checks it
+fixed layout with struct and gathers the float64 triples with numpy. tests/test_mcap.py checks it
 byte for byte against mcap_ros2 (the slow, obvious reference), which is also used whenever a file's
 schema text differs from the layout below.
 
