@@ -49,8 +49,6 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from articap.errors import ArticapError
-
 from .stream import MarkerStream
 
 _CHI3_MEDIAN = 1.5381722  # median of the norm of a standard 3D normal vector
@@ -213,19 +211,20 @@ def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | N
     context         : seen frames each side of a gap that the spline goes through
                       (default 0.1 s worth, at least 4)
     returns (cleaned MarkerStream, CleanReport)
+    Settings out of range are the caller's bug (no command exposes them): ValueError.
     """
     if swap_action not in ("unseen", "repair"):
-        raise ArticapError(f"clean: swap_action must be 'unseen' or 'repair', got {swap_action!r}")
+        raise ValueError(f"clean: swap_action must be 'unseen' or 'repair', got {swap_action!r}")
     if max_gap_frames is None:
         if not (np.isfinite(max_gap) and max_gap >= 0):
-            raise ArticapError(f"clean: max_gap must be >= 0 seconds, got {max_gap}")
+            raise ValueError(f"clean: max_gap must be >= 0 seconds, got {max_gap}")
         max_gap_frames = int(np.floor(max_gap * stream.rate + 1e-9))
     elif int(max_gap_frames) < 0:
-        raise ArticapError(f"clean: max_gap_frames must be >= 0, got {max_gap_frames}")
+        raise ValueError(f"clean: max_gap_frames must be >= 0, got {max_gap_frames}")
     max_gap_frames = int(max_gap_frames)
     context = max(4, int(round(0.1 * stream.rate))) if context is None else int(context)
     if not (spike_threshold > 0 and spike_floor >= 0 and max_spike >= 0 and context >= 1):
-        raise ArticapError("clean: spike_threshold must be > 0, spike_floor and max_spike >= 0, context >= 1")
+        raise ValueError("clean: spike_threshold must be > 0, spike_floor and max_spike >= 0, context >= 1")
     max_spike_frames = max(1, int(round(max_spike * stream.rate)))
 
     labels = stream.labels

@@ -22,6 +22,10 @@ class MarkerStream:
     residual  : (T, M) float64 metres or None; NaN where not visible
     filled    : (T, M) bool, True where a gap was filled by cleaning (positions finite, visible False)
     meta      : dict, e.g. source file, writer, units found
+
+    Arrays of the wrong shape, or visible samples without a finite position, are the caller's bug:
+    ValueError. Label and rate values come from files and settings: MarkerDataError (a user error).
+    Readers check their files first, so a corrupt file is a CaptureFormatError naming it.
     """
 
     positions: np.ndarray
@@ -37,11 +41,11 @@ class MarkerStream:
         where = self.meta.get("source", "marker stream")
         pos = np.asarray(self.positions, dtype=np.float64)
         if pos.ndim != 3 or pos.shape[2] != 3:
-            raise MarkerDataError(f"{where}: expected positions of shape (T, M, 3), got {pos.shape}")
+            raise ValueError(f"{where}: expected positions of shape (T, M, 3), got {pos.shape}")
         T, M, _ = pos.shape
         labels = tuple(str(s) for s in self.labels) if len(self.labels) else tuple(f"M{i:03d}" for i in range(M))
         if len(labels) != M:
-            raise MarkerDataError(f"{where}: {len(labels)} labels for {M} markers")
+            raise ValueError(f"{where}: {len(labels)} labels for {M} markers")
         for lab in labels:
             if not lab.strip():
                 raise MarkerDataError(f"{where}: empty marker label")
@@ -54,14 +58,14 @@ class MarkerStream:
         finite = fin[..., 0] & fin[..., 1] & fin[..., 2]  # 3x faster than .all(axis=2) on big captures
         vis = finite if self.visible is None else np.asarray(self.visible, dtype=bool)
         if vis.shape != (T, M):
-            raise MarkerDataError(f"{where}: expected visible of shape {(T, M)}, got {vis.shape}")
+            raise ValueError(f"{where}: expected visible of shape {(T, M)}, got {vis.shape}")
         bad = vis & ~finite
         if bad.any():
             t, m = np.argwhere(bad)[0]
-            raise MarkerDataError(f"{where}: marker {labels[m]} is visible at frame {t} but its position is not finite")
+            raise ValueError(f"{where}: marker {labels[m]} is visible at frame {t} but its position is not finite")
         filled = np.zeros((T, M), bool) if self.filled is None else np.asarray(self.filled, dtype=bool)
         if filled.shape != (T, M):
-            raise MarkerDataError(f"{where}: expected filled of shape {(T, M)}, got {filled.shape}")
+            raise ValueError(f"{where}: expected filled of shape {(T, M)}, got {filled.shape}")
         stray = finite & ~vis & ~filled
         if stray.any():  # a position nobody vouches for is missing, never data
             pos = pos.copy()
@@ -70,7 +74,7 @@ class MarkerStream:
         if res is not None:
             res = np.asarray(res, dtype=np.float64)
             if res.shape != (T, M):
-                raise MarkerDataError(f"{where}: expected residual of shape {(T, M)}, got {res.shape}")
+                raise ValueError(f"{where}: expected residual of shape {(T, M)}, got {res.shape}")
         set_ = object.__setattr__
         set_(self, "positions", pos)
         set_(self, "visible", vis)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from articap.errors import CalibrationError, MarkerDataError
 from articap.geometry.kabsch import to_canonical
 
 #: markers closer than this to the axis (metres) carry no angle information and are ignored
@@ -20,7 +19,7 @@ def _unit(v):
     v = np.asarray(v, dtype=np.float64)
     n = np.linalg.norm(v)
     if not (np.isfinite(n) and n > 0):
-        raise CalibrationError(f"axis direction must be a finite non-zero vector, got {v.tolist()}")
+        raise ValueError(f"axis direction must be a finite non-zero vector, got {v.tolist()}")
     return v / n
 
 
@@ -106,11 +105,11 @@ def solve_articulation(positions, visible, R, t, rest, axis_point, axis_directio
     """
     positions = np.asarray(positions, dtype=np.float64)
     if positions.ndim != 3 or positions.shape[2] != 3:
-        raise MarkerDataError(f"Expected moving `positions` of shape (T, K, 3), got {positions.shape}")
+        raise ValueError(f"Expected moving `positions` of shape (T, K, 3), got {positions.shape}")
     T, K, _ = positions.shape
     rest = np.asarray(rest, dtype=np.float64)
     if rest.shape != (K, 3):
-        raise MarkerDataError(f"Expected `rest` of shape ({K}, 3), got {rest.shape}")
+        raise ValueError(f"Expected `rest` of shape ({K}, 3), got {rest.shape}")
     if visible is not None:
         positions = np.where(np.asarray(visible, bool)[..., None], positions, np.nan)
     canon = to_canonical(R, t, positions)

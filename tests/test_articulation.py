@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
 
-from articap.errors import ArticapError
 from articap.geometry.rotations import axis_angle_to_matrix, rotate_about_axis
 from articap.solvers.articulation import combine_angles, marker_angles, masked_median, solve_articulation, unwrap_valid
 
@@ -76,7 +75,12 @@ def test_solve_articulation_from_world_markers_with_noise_and_gaps(rng):
     assert per.shape == (T, K)
 
 
+def test_a_zero_axis_direction_is_a_value_error():
+    with pytest.raises(ValueError, match="axis direction must be a finite non-zero vector"):
+        marker_angles(np.zeros((2, 1, 3)), np.ones((1, 3)), P, np.zeros(3))
+
+
 def test_solve_articulation_rejects_bad_shapes(rng):
-    with pytest.raises(ArticapError, match="rest"):
+    with pytest.raises(ValueError, match=r"Expected `rest` of shape \(4, 3\), got \(5, 3\)"):
         solve_articulation(np.zeros((3, 4, 3)), None, np.broadcast_to(np.eye(3), (3, 3, 3)), np.zeros((3, 3)),
                            np.zeros((5, 3)), P, D)

@@ -5,7 +5,6 @@ import pytest
 
 from articap.capture.clean import clean, find_gaps
 from articap.capture.stream import MarkerStream
-from articap.errors import ArticapError
 
 RATE = 120.0
 NOISE = 3e-4  # metres: 0.3 mm per axis, a good Vicon day
@@ -285,8 +284,8 @@ def test_find_gaps_matches_the_naive_loop(rng):
 
 @pytest.mark.parametrize("kw, msg", [({"max_gap": -1}, "max_gap"), ({"max_gap_frames": -2}, "max_gap_frames"),
                                      ({"swap_action": "delete"}, "swap_action"), ({"spike_threshold": 0}, "spike")])
-def test_bad_settings_are_articap_errors(rng, kw, msg):
-    with pytest.raises(ArticapError, match=msg):
+def test_bad_settings_are_value_errors(rng, kw, msg):
+    with pytest.raises(ValueError, match=msg):
         clean(_stream(_motion(rng, T=20, M=2)), **kw)
 
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from articap.capture import MarkerStream
-from articap.errors import ArticapError
+from articap.errors import ArticapError, MarkerDataError
 
 
 def _stream(rng, T=20, M=4):
@@ -24,7 +24,7 @@ def test_duplicate_labels_are_named(rng):
 def test_visible_sample_must_be_finite(rng):
     pos = rng.normal(size=(5, 2, 3))
     pos[2, 0] = np.nan
-    with pytest.raises(ArticapError, match="marker a is visible at frame 2"):
+    with pytest.raises(ValueError, match="marker a is visible at frame 2"):
         MarkerStream(pos, visible=np.ones((5, 2), bool), labels=["a", "b"])
 
 
@@ -37,10 +37,16 @@ def test_unvouched_positions_become_missing_without_touching_input(rng):
 
 
 def test_bad_rate_and_shapes(rng):
-    with pytest.raises(ArticapError, match="rate"):
+    with pytest.raises(MarkerDataError, match="rate"):
         MarkerStream(rng.normal(size=(2, 1, 3)), rate=0)
-    with pytest.raises(ArticapError, match=r"\(T, M, 3\)"):
+    # a wrong array shape is the caller's bug, not bad input
+    with pytest.raises(ValueError, match=r"expected positions of shape \(T, M, 3\), got \(2, 3\)"):
         MarkerStream(rng.normal(size=(2, 3)))
+    with pytest.raises(ValueError, match=r"2 labels for 1 markers"):
+        MarkerStream(rng.normal(size=(2, 1, 3)), labels=["a", "b"])
+    for field in ("visible", "filled", "residual"):
+        with pytest.raises(ValueError, match=rf"expected {field} of shape \(2, 1\), got \(3,\)"):
+            MarkerStream(rng.normal(size=(2, 1, 3)), **{field: np.zeros(3)})
 
 
 def test_select_contiguous_is_a_view_and_missing_label_is_named(rng):
