@@ -154,3 +154,25 @@ def test_fuzzed_npy_files_raise_only_articap_errors(tmp_path):
             errors += 1
         n += 1
     assert n > 50 and errors > 0
+
+
+def test_a_bug_inside_the_guarded_parsers_escapes_as_itself(tmp_path, rng, monkeypatch):
+    """Only what numpy's header parser and the pickle machinery raise on damaged bytes is 'corrupt'."""
+    from articap.capture.formats import safe_pickle
+
+    p = save(tmp_path / "a.npy", arctic_dict(rng, T=10))
+
+    def bug(*args, **kwargs):
+        raise ZeroDivisionError("a bug in articap")
+
+    with monkeypatch.context() as m:
+        m.setattr(safe_pickle, "materialise", bug)  # runs inside the guarded pickle load
+        with pytest.raises(ZeroDivisionError, match="a bug in articap"):
+            read_arctic_npy(p)
+
+    def name_error(f):
+        raise NameError("name 'x' is not defined")
+
+    monkeypatch.setattr(np.lib.format, "read_magic", name_error)  # inside the guarded header parse
+    with pytest.raises(NameError):
+        read_arctic_npy(p)

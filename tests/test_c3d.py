@@ -611,11 +611,16 @@ def test_write_markers_dispatches_and_leaves_no_temporary_file(tmp_path, rng):
     (lambda s: s.select([]), "without markers"),
     (lambda s: s.frames(0, 0), "without frames"),
     (lambda s: MarkerStream(np.full((5, 2, 3), np.nan), labels=s.labels), "every marker is missing"),
-    (lambda s: "not a stream", "expected a MarkerStream"),
 ])
 def test_writer_refuses_empty_streams(make, match, tmp_path, rng):
     with pytest.raises(MarkerDataError, match=match):
         write_c3d(make(_stream(rng, T=5, M=2)), tmp_path / "bad.c3d")
+    assert not list(tmp_path.iterdir())
+
+
+def test_writing_something_else_than_a_stream_is_a_type_error(tmp_path):
+    with pytest.raises(TypeError, match="bad.c3d: expected a MarkerStream to write, got str"):
+        write_c3d("not a stream", tmp_path / "bad.c3d")
     assert not list(tmp_path.iterdir())
 
 
@@ -707,3 +712,28 @@ def test_take_with_zero_frames_says_so_rather_than_truncated(tmp_path, rng):
     p.write_bytes(bytes(good[:(block - 1) * 512]))
     with pytest.raises(CaptureFormatError, match=r"stopped.c3d: no frames of point data .*1\.\.0 is empty"):
         _read_quiet(p)
+
+
+def test_a_bug_after_the_c3d_package_read_escapes_as_itself(monkeypatch):
+    """Only what c3d.Reader raises sends a file to the lenient parser; our own code's errors escape."""
+    from articap.capture.formats import c3d_params as cp
+
+    def bug(reader):
+        raise ZeroDivisionError("a bug in articap")
+
+    monkeypatch.setattr(cp, "from_c3d_reader", bug)
+    with warnings.catch_warnings(), pytest.raises(ZeroDivisionError, match="a bug in articap"):
+        warnings.simplefilter("ignore")
+        read_c3d(shared_data("c3d", "Vicon.c3d"))
+
+
+def test_version_falls_back_only_when_articap_is_not_installed(monkeypatch):
+    import importlib.metadata
+
+    from articap.capture.formats import c3d as c3d_format
+
+    def missing(name):
+        raise importlib.metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(importlib.metadata, "version", missing)
+    assert c3d_format._version() == "0.1.0"

@@ -616,3 +616,75 @@ def test_single_ros_message_without_a_rate_says_why_the_rate_is_unknown(tmp_path
         read_mcap(p)
     s = read_mcap(p, rate=100.0)
     assert s.n_frames == 1 and s.rate == 100.0
+
+
+# --------------------------------------------------------------------------- bugs are not "corrupt file"
+def test_a_bug_inside_the_mcap_scan_escapes_as_itself(tmp_path, rng, monkeypatch):
+    p = tmp_path / "a.mcap"
+    write_mcap(random_stream(rng, T=20), p)
+
+    def bug(*args):
+        raise ZeroDivisionError("a bug in articap")
+
+    monkeypatch.setattr(mcap_format, "_readable", bug)  # called inside the guarded mcap parse
+    with pytest.raises(ZeroDivisionError, match="a bug in articap"):
+        read_mcap(p)
+
+
+@pytest.mark.parametrize("where", ["_cdr.decode", "_marker_fields"])
+def test_a_bug_inside_message_decoding_escapes_as_itself(tmp_path, rng, monkeypatch, where):
+    p = tmp_path / "m.mcap"
+    write_mcap(random_stream(rng, T=20), p, schema="mocap4r2")
+
+    def bug(*args):
+        raise ZeroDivisionError("a bug in articap")
+
+    if where == "_cdr.decode":
+        monkeypatch.setattr(mcap_format._cdr, "decode", bug)
+    else:  # the generic (mcap_ros2) decoder, then our field extraction
+        monkeypatch.setattr(mcap_format._cdr, "layout_matches", lambda text: False)
+        monkeypatch.setattr(mcap_format, "_marker_fields", bug)
+    with pytest.raises(ZeroDivisionError, match="a bug in articap"):
+        read_mcap(p)
+
+
+def test_a_visible_marker_without_a_position_in_an_articap_chunk_is_a_format_error(tmp_path):
+    from mcap.writer import Writer
+
+    s = MarkerStream(np.ones((2, 1, 3)), labels=["a"], rate=100.0)
+    p = tmp_path / "nan.mcap"
+    pos = np.ones((2, 1, 3))
+    pos[1, 0, 2] = np.nan
+    chunk = mcap_format._HEAD.pack(b"ACM1", 1, 0, 0, 2, 1) + pos.tobytes() + np.packbits([1, 1]).tobytes()
+    with open(p, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="test")
+        sid = w.register_schema(mcap_format.ARTICAP_SCHEMA, mcap_format.ARTICAP_ENCODING, b"")
+        cid = w.register_channel("/m", mcap_format.ARTICAP_ENCODING, sid, mcap_format._stream_metadata(s))
+        w.add_message(cid, log_time=0, data=chunk, publish_time=0)
+        w.finish()
+    with pytest.raises(CaptureFormatError, match=r"nan\.mcap: corrupt articap chunk: marker a is visible at frame row 1"):
+        read_mcap(p)
+
+
+def test_articap_files_carry_the_schema_specification(tmp_path, rng):
+    from mcap.reader import make_reader
+
+    p = tmp_path / "s.mcap"
+    write_mcap(random_stream(rng, T=10), p)
+    with open(p, "rb") as f:
+        (schema,) = make_reader(f).get_summary().schemas.values()
+    assert schema.data.decode() == mcap_format.ARTICAP_SCHEMA_TEXT and "ACM1" in schema.data.decode()
+
+
+def test_cdr_layout_check_has_no_try_a_bug_escapes(monkeypatch):
+    from articap.capture.formats import cdr_markers as cdr
+
+    assert not cdr.layout_matches("\x00\xff garbage ===\nMSG:")
+
+    def bug(text):
+        raise ZeroDivisionError("a bug in articap")
+
+    monkeypatch.setattr(cdr, "_normalise", bug)
+    with pytest.raises(ZeroDivisionError):
+        cdr.layout_matches(MOCAP4R2_MARKERS_MSGDEF)

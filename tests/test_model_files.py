@@ -299,3 +299,17 @@ def test_load_hand_model_switches_between_open_and_mano_by_one_setting(tmp_path,
         load_hand_model(tmp_path, "left")
     with pytest.raises(ArticapError, match="side must be 'right' or 'left'"):
         load_hand_model("open", "both")
+
+
+def test_a_bug_inside_the_guarded_unpickling_escapes_as_itself(tmp_path, monkeypatch):
+    from articap.capture.formats import safe_pickle
+
+    p = tmp_path / "MANO_RIGHT.pkl"
+    p.write_bytes(pickle.dumps({"v_template": np.zeros((3, 3))}, protocol=2))
+
+    def bug(*args, **kwargs):
+        raise ZeroDivisionError("a bug in articap")
+
+    monkeypatch.setattr(safe_pickle, "materialise", bug)
+    with pytest.raises(ZeroDivisionError, match="a bug in articap"):
+        read_model_arrays(p)

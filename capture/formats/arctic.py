@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numbers
 import os
+import tokenize
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,12 @@ from articap.errors import CaptureFormatError, MarkerDataError
 from . import safe_pickle
 
 ARCTIC_MOCAP_RATE = 30.0
+# What numpy's .npy header parser (read_magic, read_array_header_*) raises on a damaged header,
+# measured on ~70000 truncated, byte-flipped and random-byte headers: ValueError (its own checks and
+# ast.literal_eval's), tokenize.TokenError, SyntaxError (from ast), TypeError (a header dict of the
+# wrong types).
+_NPY_HEADER_ERRORS = (ValueError, tokenize.TokenError, SyntaxError, TypeError)
+
 
 def load_pickled_npy(path: Path):
     """The object in a pickled .npy file (ARCTIC's dicts), through an allow-list unpickler: a hostile
@@ -45,7 +52,7 @@ def load_pickled_npy(path: Path):
                 if reader is None:
                     raise ValueError(f"npy version {version}")
                 shape, _, dtype = reader(f)
-            except Exception as exc:  # numpy's header parser raises ValueError, SyntaxError, TokenError...
+            except _NPY_HEADER_ERRORS as exc:
                 raise CaptureFormatError(f"{path}: not a .npy file ({type(exc).__name__}: "
                                          f"{' '.join(str(exc).split())})") from None
             if dtype != np.dtype(object):
@@ -53,7 +60,7 @@ def load_pickled_npy(path: Path):
                                          "pickled dict of entities")
             try:
                 obj = safe_pickle.load(f)
-            except Exception as exc:  # damaged pickles raise all sorts (also from numpy's __setstate__)
+            except safe_pickle.LOAD_ERRORS as exc:  # measured, see there
                 raise CaptureFormatError(f"{path}: unreadable pickle ({type(exc).__name__}: "
                                          f"{' '.join(str(exc).split())})") from None
     except FileNotFoundError:

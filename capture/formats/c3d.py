@@ -59,6 +59,12 @@ _UNITS = {
 }
 _MODEL_OUTPUTS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS")
 _U16 = 65535
+# What c3d.Reader raises on odd or damaged files, measured on ~12000 mutated copies of the five real
+# files (tests/test_c3d_fuzz.py's mutations and byte runs over header and parameters): AssertionError
+# (its header / parameter consistency checks), struct.error and IndexError (records cut short),
+# OverflowError (a corrupt count). ValueError, KeyError, TypeError: its parser's own raises (a
+# duplicate group or parameter name, an unsupported element size), read in its source.
+_C3D_READER_ERRORS = (AssertionError, struct.error, IndexError, OverflowError, ValueError, KeyError, TypeError)
 
 
 # ============================================================================ reading
@@ -135,16 +141,17 @@ def _read_metadata(buf: bytes, where: str, notes: list[str]):
     if proc is None:
         raise CaptureFormatError(
             f"{where}: corrupt parameter section: processor type {proc_byte} (expected 84 INTEL, 85 DEC or 86 MIPS)")
-    try:
-        import c3d  # the project's C3D dependency; imported here to keep `import capture` light
+    import c3d  # the project's C3D dependency; imported here to keep `import capture` light
 
+    try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # its consistency chatter; we report our own findings
             reader = c3d.Reader(io.BytesIO(buf))
-        header, params = cp.from_c3d_reader(reader)
-        return proc, header, params, "c3d"
-    except Exception as exc:  # noqa: BLE001 - c3d asserts/raises on odd files; we parse leniently
+    except _C3D_READER_ERRORS as exc:  # c3d refuses odd files: we parse them leniently
         reason = f"{type(exc).__name__}: {exc}".strip()
+    else:
+        header, params = cp.from_c3d_reader(reader)  # outside the try: a failure here is our bug
+        return proc, header, params, "c3d"
     # The c3d package refused the file (strict header/parameter consistency assertions, a
     # duplicate parameter, ...): parse the parameter section ourselves, keep what is readable.
     header = cp.parse_header(buf, proc)
@@ -477,7 +484,7 @@ def write_c3d(stream: MarkerStream, path: str | os.PathLike) -> None:
     path = Path(path)
     where = str(path)
     if not isinstance(stream, MarkerStream):
-        raise MarkerDataError(f"{where}: expected a MarkerStream to write, got {type(stream).__name__}")
+        raise TypeError(f"{where}: expected a MarkerStream to write, got {type(stream).__name__}")
     T, M = stream.n_frames, stream.n_markers
     if M == 0:
         raise MarkerDataError(f"{where}: cannot write a C3D file without markers")
@@ -618,9 +625,9 @@ def _parameter_section(stream, labels, n_frames, first, scale, rate, where, data
 
 
 def _version() -> str:
-    try:
-        from importlib.metadata import version
+    from importlib.metadata import PackageNotFoundError, version
 
+    try:
         return version("articap")
-    except Exception:  # noqa: BLE001 - not installed (running from a checkout)
+    except PackageNotFoundError:  # not installed (running from a checkout)
         return "0.1.0"

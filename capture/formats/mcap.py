@@ -35,6 +35,7 @@ key of ``meta`` round-trips unchanged.
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import json
 import math
@@ -91,6 +92,36 @@ _MAX_CHUNK_BYTES = 1 << 30  # refuse decompressing a chunk that claims more (cor
 
 _USE_NAME, _USE_INDEX, _USE_BOTH = 0, 1, 2
 
+# What the third-party parsers raise on damaged bytes, measured by feeding them truncated,
+# byte-flipped, inserted-byte and random-byte files (articap, mocap4r2, vicon_bridge ROS 1 / ROS 2
+# seeds; zstd and uncompressed chunks). Anything else raised inside these calls is a bug in articap.
+# Message decoders on damaged message bytes (~24000 messages): mcap_ros2's generic CDR decoder
+# raises struct.error, ValueError and UnicodeDecodeError (a ValueError); so do our cdr_markers and
+# ros1 codecs (their contract).
+_MESSAGE_ERRORS = (ValueError, struct.error)
+
+
+@functools.cache
+def _mcap_parse_errors() -> tuple:
+    """mcap's StreamReader / breakup_chunk, measured on ~14000 damaged files: its McapError family
+    (EndOfFile, InvalidMagic, RecordLengthLimitExceeded...), CRCValidationError (a ValueError),
+    zstandard's ZstdError, lz4.frame's RuntimeError, struct.error, UnicodeDecodeError (record
+    strings), MemoryError and OverflowError (a corrupt record length). Imported with the parser."""
+    from mcap.exceptions import McapError
+    from zstandard import ZstdError
+
+    return (McapError, ZstdError, RuntimeError, ValueError, struct.error, MemoryError, OverflowError)
+
+
+@functools.cache
+def _ros2_schema_errors() -> tuple:
+    """mcap_ros2's msg parser (generate_dynamic), measured on ~4000 damaged schema texts: its
+    InvalidSpecification family and InvalidValue, and NameError, TypeError, NotImplementedError,
+    IndexError, ValueError from inside its parser."""
+    from mcap_ros2._vendor.rosidl_adapter.parser import InvalidSpecification, InvalidValue
+
+    return (InvalidSpecification, InvalidValue, NameError, TypeError, NotImplementedError, IndexError, ValueError)
+
 
 # --------------------------------------------------------------------------- helpers
 def _one_line(exc: BaseException) -> str:
@@ -126,7 +157,7 @@ def _stream_metadata(stream: MarkerStream, extra: dict | None = None) -> dict[st
 
 def _check_writable(stream: MarkerStream, path: Path) -> None:
     if not isinstance(stream, MarkerStream):
-        raise MarkerDataError(f"{path}: write_mcap needs a MarkerStream, got {type(stream).__name__}")
+        raise TypeError(f"{path}: write_mcap needs a MarkerStream, got {type(stream).__name__}")
     if stream.n_markers == 0:
         raise MarkerDataError(f"{path}: nothing to write: the stream has zero markers")
     if stream.n_frames == 0:
@@ -277,9 +308,7 @@ def _load(path: Path, topic: str | None):
         f.seek(0)
         try:
             return _scan(path, f, size, topic)
-        except ArticapError:
-            raise
-        except Exception as exc:  # the mcap parser raises many kinds on damaged bytes
+        except _mcap_parse_errors() as exc:
             raise CaptureFormatError(f"{path}: corrupt MCAP file ({_one_line(exc)})") from None
 
 
@@ -349,18 +378,13 @@ def read_mcap(path: str | os.PathLike, *, topic: str | None = None, rate: float 
         raise MarkerDataError(f"{path}: rate must be a positive number of Hz, got {rate!r}")
     schemas, channels, messages = _load(path, topic)
     topic, name, ch, msgs = _pick_topic(path, schemas, channels, messages, topic)
-    try:
-        header = _articap_header(path, ch.metadata, rate)
-        if ch.message_encoding == ARTICAP_ENCODING:
-            if header is None:
-                raise CaptureFormatError(f"{path}: articap channel {topic!r} lacks its articap.* metadata")
-            fields = _decode_articap(path, header, msgs)
-        else:
-            fields = _decode_ros(path, schemas[ch.schema_id], msgs, header, rate)
-    except ArticapError:
-        raise
-    except Exception as exc:
-        raise CaptureFormatError(f"{path}: corrupt {name} messages on {topic} ({_one_line(exc)})") from None
+    header = _articap_header(path, ch.metadata, rate)
+    if ch.message_encoding == ARTICAP_ENCODING:
+        if header is None:
+            raise CaptureFormatError(f"{path}: articap channel {topic!r} lacks its articap.* metadata")
+        fields = _decode_articap(path, header, msgs)
+    else:
+        fields = _decode_ros(path, schemas[ch.schema_id], msgs, header, rate)
     meta = dict(fields.pop("meta"))
     meta.update(source=str(path), mcap_topic=topic, mcap_schema=name)
     if fields["positions"].shape[1] == 0:
@@ -452,6 +476,12 @@ def _decode_articap(path: Path, h: dict, msgs) -> dict:
     if not covered.all():
         gone = np.flatnonzero(~covered)
         raise CaptureFormatError(f"{path}: articap chunks missing for frame rows {gone[0]}..{gone[-1]}")
+    fin = np.isfinite(pos)
+    bad = vis & ~(fin[..., 0] & fin[..., 1] & fin[..., 2])
+    if bad.any():  # checked here, so that a damaged chunk names the file (MarkerStream would say ValueError)
+        t, k = np.argwhere(bad)[0]
+        raise CaptureFormatError(f"{path}: corrupt articap chunk: marker {h['labels'][k]} is visible at frame row "
+                                 f"{t} but its position is not finite")
     return dict(positions=pos, visible=vis, filled=filled, residual=res, labels=tuple(h["labels"]),
                 rate=h["rate"], first_frame=h["first_frame"], meta=h["meta"])
 
@@ -459,39 +489,71 @@ def _decode_articap(path: Path, h: dict, msgs) -> dict:
 # --------------------------------------------------------------------------- reading: ROS 2 messages
 def _ros_messages(path: Path, schema, family: str, msgs):
     """Per message: (sec, nanosec, frame_number, raw marker keys, xyz (k, 3) float64 in the file's
-    unit, seen (k,) bool). mocap4r2 files with the standard layout use the fast codec."""
-    text = schema.data.decode()
+    unit, seen (k,) bool). mocap4r2 files with the standard layout use the fast codec.
+
+    Damaged schema text or message bytes are a CaptureFormatError naming the file and the message."""
+    try:
+        text = schema.data.decode()
+    except UnicodeDecodeError:
+        raise CaptureFormatError(f"{path}: corrupt {schema.name} schema text (not UTF-8)") from None
+
+    def corrupt(i: int, exc: BaseException) -> CaptureFormatError:
+        return CaptureFormatError(f"{path}: corrupt {schema.name} message {i} ({_one_line(exc)})")
+
     if schema.encoding == "ros1msg":
         from .ros1 import make_decoder
 
-        decode = make_decoder(schema.name, text)
+        try:
+            decode = make_decoder(schema.name, text)
+        except ValueError as exc:  # our ros1 parser's contract: ValueError on text it cannot use
+            raise CaptureFormatError(f"{path}: unreadable {schema.name} schema text ({_one_line(exc)})") from None
     elif family == "mocap4r2" and _cdr.layout_matches(text) and all(m.data[1:2] == b"\x01" for m in msgs):
-        for m in msgs:  # little-endian CDR throughout (big-endian ones take the generic decoder)
-            sec, nsec, fn, keys, xyz = _cdr.decode(m.data)
+        for i, m in enumerate(msgs):  # little-endian CDR throughout (big-endian ones take the generic decoder)
+            try:
+                sec, nsec, fn, keys, xyz = _cdr.decode(m.data)
+            except _MESSAGE_ERRORS as exc:
+                raise corrupt(i, exc) from None
             yield sec, nsec, fn, keys, xyz, None
         return
     else:
         from mcap_ros2._dynamic import generate_dynamic
 
         quiet = io.StringIO()  # its msg parser prints to stderr on bad schema text; we raise instead
-        with contextlib.redirect_stderr(quiet), contextlib.redirect_stdout(quiet):
-            decode = generate_dynamic(schema.name, text)[schema.name]
-    for m in msgs:
-        msg = decode(m.data)
-        st = msg.header.stamp
-        keys, xyz, seen = [], [], []
-        for mk in msg.markers:
-            tr = mk.translation
-            if family == "vicon_bridge":
-                keys.append((getattr(mk, "subject_name", ""), getattr(mk, "marker_name", "")))
-            else:
-                keys.append((getattr(mk, "id_type", None),
-                             getattr(mk, "marker_index", getattr(mk, "index", None)),
-                             getattr(mk, "marker_name", "")))
-            xyz.append((tr.x, tr.y, tr.z))
-            seen.append(not getattr(mk, "occluded", False))
-        yield (st.sec, st.nanosec, getattr(msg, "frame_number", 0) or 0, keys,
-               np.asarray(xyz, np.float64).reshape(-1, 3), np.asarray(seen, bool))
+        try:
+            with contextlib.redirect_stderr(quiet), contextlib.redirect_stdout(quiet):
+                decode = generate_dynamic(schema.name, text)[schema.name]
+        except (*_ros2_schema_errors(), KeyError) as exc:  # KeyError: the text does not define schema.name
+            raise CaptureFormatError(f"{path}: unreadable {schema.name} schema text ({_one_line(exc)})") from None
+    for i, m in enumerate(msgs):
+        try:
+            msg = decode(m.data)
+        except _MESSAGE_ERRORS as exc:
+            raise corrupt(i, exc) from None
+        try:
+            fields = _marker_fields(msg, family)
+        except (AttributeError, TypeError, ValueError) as exc:  # fields missing or of other types
+            raise CaptureFormatError(f"{path}: {schema.name} message {i} does not hold Markers as articap reads "
+                                     f"them: its schema text differs ({_one_line(exc)})") from None
+        yield fields
+
+
+def _marker_fields(msg, family: str):
+    """(sec, nanosec, frame_number, raw keys, xyz (k, 3), seen (k,)) of a decoded Markers message;
+    AttributeError / TypeError / ValueError when its schema text lacks the fields or types read here."""
+    st = msg.header.stamp
+    keys, xyz, seen = [], [], []
+    for mk in msg.markers:
+        tr = mk.translation
+        if family == "vicon_bridge":
+            keys.append((getattr(mk, "subject_name", ""), getattr(mk, "marker_name", "")))
+        else:
+            index = getattr(mk, "marker_index", getattr(mk, "index", None))
+            keys.append((getattr(mk, "id_type", None), None if index is None else int(index),
+                         getattr(mk, "marker_name", "")))
+        xyz.append((tr.x, tr.y, tr.z))
+        seen.append(not getattr(mk, "occluded", False))
+    return (int(st.sec), int(st.nanosec), int(getattr(msg, "frame_number", 0) or 0), keys,
+            np.asarray(xyz, np.float64).reshape(-1, 3), np.asarray(seen, bool))
 
 
 def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) -> dict:
@@ -621,7 +683,10 @@ def _marker_key(path: Path, family: str, raw: tuple, i: int):
         return (subject, name)
     id_type, index, name = raw
     if isinstance(name, bytes):
-        name = name.decode("utf-8")
+        try:
+            name = name.decode("utf-8")
+        except UnicodeDecodeError:
+            raise CaptureFormatError(f"{path}: message {i} has a marker name that is not UTF-8") from None
     name = str(name or "")
     if id_type is None:  # older mocap_msgs layouts: a name if there is one, else the index
         id_type = _USE_NAME if name.strip() else _USE_INDEX

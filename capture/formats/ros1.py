@@ -57,6 +57,25 @@ def _resolve(typ: str, pkg: str, types: dict) -> str:
     return f"{pkg}/{typ}" if f"{pkg}/{typ}" in types else typ
 
 
+def _check_acyclic(name: str, types: dict) -> None:
+    """A type that contains itself would recurse without end (RecursionError): ValueError instead."""
+    path, done = [], set()
+
+    def visit(typ: str) -> None:
+        if typ in done or typ not in types:
+            return
+        if typ in path:
+            raise ValueError(f"ros1msg type {typ} contains itself")
+        path.append(typ)
+        pkg = typ.split("/")[0]
+        for ftype, _, _ in types[typ]:
+            visit(_resolve(ftype, pkg, types))
+        path.pop()
+        done.add(typ)
+
+    visit(name)
+
+
 def make_decoder(name: str, text: str):
     """A function bytes -> SimpleNamespace for message type `name` (e.g. vicon_bridge/Markers)."""
     types = parse_msgdef(name, text)
@@ -101,6 +120,7 @@ def make_decoder(name: str, text: str):
 
     if name not in types:
         raise ValueError(f"ros1msg schema does not define {name}")
+    _check_acyclic(name, types)
 
     def decode(buf: bytes):
         msg, o = read(name, buf, 0)

@@ -27,10 +27,20 @@ from __future__ import annotations
 import io
 import math
 import pickle
+import struct
 
 import numpy as np
 
-__all__ = ["load", "Unpickler", "ArrayStandIn", "scalar", "materialise"]
+__all__ = ["load", "Unpickler", "ArrayStandIn", "scalar", "materialise", "LOAD_ERRORS"]
+
+# What `load` (the pure-Python pickle machinery plus the stand-ins here) raises on damaged bytes,
+# measured by feeding it ~55000 truncated, byte-flipped and random-byte pickles of ARCTIC dicts
+# (protocols 2 and 4) and MANO-like chumpy pickles: UnpicklingError, EOFError, KeyError (unknown
+# opcode), IndexError / AttributeError / TypeError (opcodes applied to the wrong objects),
+# ValueError (with UnicodeDecodeError / UnicodeEncodeError), struct.error, MemoryError (a huge
+# claimed length). Anything else from inside `load` is a bug in articap.
+LOAD_ERRORS = (pickle.UnpicklingError, EOFError, KeyError, IndexError, AttributeError, TypeError, ValueError,
+               struct.error, MemoryError)
 
 _KINDS = "biufcUS?O"
 _MAX_ITEMS = 1 << 31
