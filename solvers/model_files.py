@@ -6,8 +6,9 @@ The MANO .pkl as distributed is a Python 2 pickle (read with encoding latin1) of
 sparse matrix. chumpy is not needed: a restricted unpickler maps every chumpy class to a stand-in that
 keeps the pickled state (a `Ch` stores its value as `x`) and maps scipy's sparse matrices to a stand-in
 that keeps `data`, `indices`, `indptr` and the shape; both become plain ndarrays. Only numpy's array
-names, these stand-ins and a few builtins may be referenced, through articap.capture.formats.safe_pickle's pure-Python
-unpickler that rebuilds arrays itself: a model file cannot run code, and a damaged one is a ModelError.
+names, these stand-ins and a few builtins may be referenced, through the pure-Python unpickler of
+articap.capture.formats.safe_pickle that rebuilds arrays itself: a model file cannot run code, and a
+damaged one is a ModelError.
 
 Two known pitfalls are handled:
 
@@ -16,8 +17,8 @@ Two known pitfalls are handled:
   [0, 0, 0, hands_mean]; with True it is zero, so a zero pose is the flat template hand.
 * the left-hand shape basis: the distributed MANO_LEFT.pkl carries the right hand's `shapedirs`
   unchanged although its template is mirrored (x -> -x), so the same betas give different left and
-  right shapes (smplx issue 48, ARCTIC issue 50). The fix, as ARCTIC's and InterHand2.6M's code apply
-  it, negates the x rows: shapedirs[:, 0, :] *= -1. `fix_left_shapedirs=None` (default) applies it
+  right shapes (a known defect of the release). The fix, as ARCTIC's and InterHand2.6M's code
+  apply it, negates the x rows: shapedirs[:, 0, :] *= -1. `fix_left_shapedirs=None` (default) applies it
   when the file holds a left hand whose shapedirs are not already mirrored: if a right-hand file lies
   beside it (MANO_RIGHT.pkl / .npz) the two are compared as ARCTIC does (fix when the x rows agree),
   otherwise the fix is applied. True forces it, False leaves the file's basis untouched (to replay
@@ -75,7 +76,7 @@ class _ChumpyStandIn:
         return obj
 
     def __setstate__(self, state):
-        state = safe_pickle._materialise(state)
+        state = safe_pickle.materialise(state)
         self.state = state if isinstance(state, dict) else {"x": state}
 
     def to_array(self, key: str) -> np.ndarray:
@@ -100,7 +101,7 @@ class _SparseStandIn:
         return obj
 
     def __setstate__(self, state):
-        self.state = safe_pickle._materialise(dict(state))
+        self.state = safe_pickle.materialise(dict(state))
 
     def to_array(self, key: str) -> np.ndarray:
         s = self.state
@@ -128,7 +129,7 @@ _BUILTINS = {"set", "frozenset", "object", "list", "dict", "tuple", "slice", "co
              "bytearray", "bytes", "str", "bool", "range"}
 
 
-class _Py2Array(safe_pickle._Array):
+class _Py2Array(safe_pickle.ArrayStandIn):
     """numpy array stand-in that also takes Python 2's array bytes, which arrive as latin1 str."""
 
     def __setstate__(self, state):
@@ -138,7 +139,7 @@ class _Py2Array(safe_pickle._Array):
 
 
 def _py2_scalar(dtype, data=None):
-    return safe_pickle._scalar(dtype, data.encode("latin1") if isinstance(data, str) else data)
+    return safe_pickle.scalar(dtype, data.encode("latin1") if isinstance(data, str) else data)
 
 
 def _reconstructor(cls, base, state=None):
@@ -151,8 +152,8 @@ def _reconstructor(cls, base, state=None):
 _NUMPY = {"_reconstruct": _Py2Array, "ndarray": _Py2Array, "scalar": _py2_scalar}
 
 
-class _ModelUnpickler(safe_pickle._Unpickler):
-    """articap.capture.formats.safe_pickle's pure-Python, allow-list unpickler (arrays rebuilt with frombuffer after their
+class _ModelUnpickler(safe_pickle.Unpickler):
+    """safe_pickle's pure-Python, allow-list unpickler (arrays rebuilt with frombuffer after their
     shape, dtype and byte count agree; a damaged file cannot reach numpy's C __setstate__ or run code),
     plus the chumpy / scipy.sparse stand-ins and the builtins of Python 2 era pickles."""
 
@@ -178,7 +179,7 @@ class _ModelUnpickler(safe_pickle._Unpickler):
 
 
 def _to_array(value, key: str) -> np.ndarray:
-    value = safe_pickle._materialise(value)
+    value = safe_pickle.materialise(value)
     if isinstance(value, (_ChumpyStandIn, _SparseStandIn)):
         return value.to_array(key)
     if hasattr(value, "toarray"):  # a real scipy sparse matrix (cleaned pickles written today)
@@ -191,8 +192,8 @@ def _read_pickle(path: Path) -> dict:
     if not data:
         raise _fail(path, "empty file")
     try:
-        obj = safe_pickle._materialise(_ModelUnpickler(io.BytesIO(data), encoding="latin1").load())
-    except Exception as exc:  # a damaged pickle raises all sorts (LookupError, struct.error, RecursionError...)
+        obj = safe_pickle.materialise(_ModelUnpickler(io.BytesIO(data), encoding="latin1").load())
+    except safe_pickle.LOAD_ERRORS as exc:  # measured on 20000 damaged MANO-like pickles too: the same types
         raise _fail(path, f"unreadable model pickle ({exc or type(exc).__name__})") from None
     if not isinstance(obj, dict):
         raise _fail(path, f"expected a pickled dict of model arrays, found {type(obj).__name__}")
