@@ -86,7 +86,7 @@ def main() -> int:
               f"(goals 100,000 frames/s and 10x); articulation error {e['arti_mae_deg']:.3f} deg, "
               f"vertices {e['vertex_mean_mm']:.3f} mm, {e['valid']} valid")
         if e["arti_mae_deg"] > 0.3 or e["vertex_mean_mm"] > 0.5 or e["valid"] < 0.95 * N:
-            print("  WRONG: accuracy outside the issue's bounds")
+            print("  WRONG: accuracy outside articulation 0.3 deg, vertices 0.5 mm, 95% of frames valid")
             ok = False
         if kw.get("refine") == 0:
             diff = np.degrees(np.nanmean(np.abs(sol.arti[:N_LOOP] - arti_loop)))

@@ -2,7 +2,7 @@
 
 An object is two watertight part meshes ("base", "moving") in its canonical frame (articulation 0)
 plus a revolute axis (point p, unit direction d): the moving part rotates by w about (p, d),
-right-handed about d, with d's sign chosen so that opening is positive (DESIGN.md).
+right-handed about d, with d's sign chosen so that opening is positive (articap's object convention).
 Everything is in metres and radians.
 """
 from __future__ import annotations

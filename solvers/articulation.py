@@ -3,7 +3,7 @@
 The moving markers are brought into the canonical frame by the base pose, projected on the plane
 normal to the axis (point p, unit direction d), and each gives a signed angle (right-handed about d)
 against its rest position; the frame's angle is the median over visible markers, then the sequence
-is unwrapped over time (never folded into (-pi, pi], DESIGN.md).
+is unwrapped over time, never folded into (-pi, pi]: real sequences open past pi.
 """
 from __future__ import annotations
 
