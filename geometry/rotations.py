@@ -1,6 +1,14 @@
-"""Batched rotation helpers: axis-angle <-> matrix (Rodrigues) and rotation about an arbitrary axis.
+"""Batched rotation helpers: axis-angle <-> matrix (Rodrigues), the SO(3) logarithm and right Jacobians,
+and rotation about an arbitrary axis.
 
-Matrices inside solvers, axis-angle in files (DESIGN.md). All functions take (..., 3) / (..., 3, 3).
+Matrices inside solvers, axis-angle in files. All functions take (..., 3) / (..., 3, 3).
+
+Right Jacobian of SO(3): exp(phi + d) = exp(phi) exp(J_r(phi) d) to first order in d, so a local
+(right) increment delta = J_r(phi) d; its inverse maps increments back, log(exp(phi) exp(delta)) =
+phi + J_r(phi)^-1 delta. With K = [phi]x and t = |phi|:
+  J_r      = I - (1 - cos t) / t^2 K + (t - sin t) / t^3 K^2
+  J_r^-1   = I + K / 2 + (1 / t^2 - (1 + cos t) / (2 t sin t)) K^2
+(series below 1e-4 rad). The left Jacobian is J_r(-phi) = J_r(phi)^T.
 """
 from __future__ import annotations
 
@@ -43,6 +51,32 @@ def matrix_to_axis_angle(R: np.ndarray) -> np.ndarray:
 
         out[near_pi] = Rotation.from_matrix(R[near_pi]).as_rotvec()
     return out
+
+
+log_so3 = matrix_to_axis_angle  # the SO(3) logarithm, named as the Lie-group maths reads
+
+
+def so3_right_jacobian(phi: np.ndarray) -> np.ndarray:
+    """(..., 3) radians -> (..., 3, 3): d exp(phi + d) = exp(phi) [J_r(phi) d]x at d = 0."""
+    phi = np.asarray(phi, dtype=np.float64)
+    t = np.linalg.norm(phi, axis=-1)[..., None, None]
+    K = skew(phi)
+    small = t < 1e-4
+    safe = np.where(small, 1.0, t)
+    a = np.where(small, 0.5 - t**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    b = np.where(small, 1.0 / 6.0 - t**2 / 120.0, (safe - np.sin(safe)) / safe**3)
+    return np.eye(3) - a * K + b * (K @ K)
+
+
+def so3_right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
+    """(..., 3) radians -> (..., 3, 3): d log(exp(phi) exp(delta)) / d delta at delta = 0."""
+    theta = np.linalg.norm(phi, axis=-1)
+    K = skew(phi)
+    small = theta < 1e-4
+    t = np.where(small, 1.0, theta)
+    c = np.where(small, 1.0 / 12.0 + theta**2 / 720.0,
+                 1.0 / t**2 - (1.0 + np.cos(t)) / (2.0 * t * np.sin(np.where(small, 1.0, t))))
+    return np.eye(3) + 0.5 * K + c[..., None, None] * (K @ K)
 
 
 def rotate_about_axis(points: np.ndarray, axis_point: np.ndarray, axis_direction: np.ndarray,

@@ -1,7 +1,14 @@
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from articap.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle, rotate_about_axis
+from articap.geometry.rotations import (
+    axis_angle_to_matrix,
+    log_so3,
+    matrix_to_axis_angle,
+    rotate_about_axis,
+    so3_right_jacobian,
+    so3_right_jacobian_inv,
+)
 
 
 def test_axis_angle_matches_scipy_one_and_many(rng):
@@ -35,3 +42,34 @@ def test_matrix_to_axis_angle_matches_scipy_near_zero_and_near_pi_and_keeps_nan(
     assert np.isnan(out[5]).all()
     ok = np.isfinite(out).all(axis=1)
     np.testing.assert_allclose(out[ok], r[ok], atol=1e-12)
+
+
+def test_log_so3_inverts_rodrigues_including_near_pi(rng):
+    v = rng.normal(size=(200, 3))
+    v *= (rng.uniform(0, np.pi - 1e-6, 200) / np.linalg.norm(v, axis=1))[:, None]
+    v[:3] = [[0, 0, 0], [1e-9, 0, 0], [0, np.pi - 1e-5, 0]]
+    np.testing.assert_allclose(log_so3(axis_angle_to_matrix(v)), v, atol=1e-7)
+
+
+def test_right_jacobians_match_finite_differences_and_invert_each_other(rng):
+    """exp(phi + d) = exp(phi) exp(J_r d) and log(exp(phi) exp(delta)) = phi + J_r^-1 delta, to first
+    order, on both branches (series below 1e-4 rad)."""
+    phi = rng.normal(size=(6, 3))
+    phi *= (rng.uniform(0.1, 2.5, 6) / np.linalg.norm(phi, axis=1))[:, None]  # below pi: log does not wrap
+    phi[0] = 0.0
+    phi[1] = [3e-5, -2e-5, 1e-5]
+    phi[2] *= 2.8 / np.linalg.norm(phi[2])
+    Jr, Jri = so3_right_jacobian(phi), so3_right_jacobian_inv(phi)
+    np.testing.assert_allclose(Jr @ Jri, np.broadcast_to(np.eye(3), (6, 3, 3)), atol=1e-12)
+    h = 1e-6
+    for a in range(3):
+        e = np.zeros(3)
+        e[a] = h
+        # right increment of exp(phi +- h e_a): log(exp(phi)^T exp(phi + h e_a)) / h -> J_r e_a
+        num = (log_so3(np.swapaxes(axis_angle_to_matrix(phi), -1, -2) @ axis_angle_to_matrix(phi + e))
+               - log_so3(np.swapaxes(axis_angle_to_matrix(phi), -1, -2) @ axis_angle_to_matrix(phi - e))) / (2 * h)
+        np.testing.assert_allclose(Jr[..., a], num, atol=1e-8)
+        num_inv = (log_so3(axis_angle_to_matrix(phi) @ axis_angle_to_matrix(e))
+                   - log_so3(axis_angle_to_matrix(phi) @ axis_angle_to_matrix(-e))) / (2 * h)
+        np.testing.assert_allclose(Jri[..., a], num_inv, atol=1e-8)
+
