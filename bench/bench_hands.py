@@ -25,13 +25,16 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from articap.geometry.rotations import axis_angle_to_matrix
+from articap.geometry.rotations import axis_angle_to_matrix, log_so3, matrix_to_axis_angle
 from articap.sim.hands import arctic_hand_poses, grasp_release_motion, resample_hand_poses, simulate_hands
-from articap.solvers import marker_fit as mf
 from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig, mpjpe
 from articap.solvers.hand_layout import default_hand_layout
 from articap.solvers.hand_models import load_hand_model
+from articap.solvers.kinematics import positions
 from articap.solvers.lbs import forward
+from articap.solvers.marker_rig import marker_positions
+from articap.solvers.marker_solve import FitConfig
+from articap.solvers.tracking import init_frames
 
 RATE = 120.0
 ARCTIC = ROOT.parent / "shared" / "data" / "arctic" / "sequences" / "s1" / "laptop_use_01.mano.npy"
@@ -56,9 +59,9 @@ def capture(seconds: float, rng):
 def scores(model, rig, R_or_pose, t, obs, truth_joints, *, is_pose=False):
     """marker RMS (m) over seen markers and MPJPE (m, root-relative, 21 joints)."""
     T = len(obs)
-    pose = R_or_pose if is_pose else mf.matrix_to_axis_angle(R_or_pose).reshape(T, -1) - model.pose_mean
+    pose = R_or_pose if is_pose else matrix_to_axis_angle(R_or_pose).reshape(T, -1) - model.pose_mean
     R = axis_angle_to_matrix((pose + model.pose_mean).reshape(T, -1, 3))
-    x = mf.marker_positions(rig, R, t)
+    x = marker_positions(rig, R, t)
     rms = float(np.sqrt(np.nanmean(((x - obs) ** 2).sum(-1))))
     return rms, mpjpe(forward(model, pose, rig.shape, t).joints, truth_joints)[0]
 
@@ -67,7 +70,7 @@ def baseline(rig, obs, cfg, x_init):
     """Sequential scipy least_squares (method 'lm', 2-point finite differences), warm-started."""
     from scipy.optimize import least_squares
 
-    kin = mf._kin(rig)
+    kin = rig.kinematics()
     J = rig.model.n_joints
     mean = kin.pose_mean
     c2 = cfg.robust_scale ** 2
@@ -85,12 +88,12 @@ def baseline(rig, obs, cfg, x_init):
         def fun(x):
             R = axis_angle_to_matrix(x[:3 * J].reshape(1, J, 3))
             t = x[3 * J:].reshape(1, 3)
-            r = (mf.marker_positions_kin(kin, R, t)[0][seen] - y)
+            r = (positions(kin, R, t)[0][seen] - y)
             s = (r ** 2).sum(-1)
             scale = np.sqrt(c2 / (c2 + s))  # |r| * scale = sqrt(rho_GM(|r|^2))
-            parts = [(r * scale[:, None]).ravel(), cfg.pose_prior * (mf.log_so3(R[0, 1:]) - mean[1:]).ravel()]
+            parts = [(r * scale[:, None]).ravel(), cfg.pose_prior * (log_so3(R[0, 1:]) - mean[1:]).ravel()]
             if has_prev:
-                parts.append(cfg.velocity * mf.log_so3(np.swapaxes(Rprev[0], -1, -2) @ R[0]).ravel())
+                parts.append(cfg.velocity * log_so3(np.swapaxes(Rprev[0], -1, -2) @ R[0]).ravel())
                 parts.append(cfg.velocity_trans * (x[3 * J:] - tprev))
             return np.concatenate(parts)
 
@@ -104,7 +107,7 @@ def baseline(rig, obs, cfg, x_init):
 def main() -> int:
     rng = np.random.default_rng(2024)
     model, layout, stream, truth, shape, source = capture(10.0, rng)
-    cfg = mf.FitConfig()
+    cfg = FitConfig()
     rig0 = hand_rig(model, layout, "right")
     obs_all = hand_observations(stream, rig0)
     print(f"capture: {source}, {len(obs_all)} frames at {RATE:g} Hz, {rig0.n_markers} markers, 0.3 mm noise, "
@@ -139,8 +142,8 @@ def main() -> int:
     ours_rms, ours_mpjpe = ours.marker_rms, float(np.linalg.norm(
         (ours.joints - ours.joints[:, :1]) - (tj - tj[:, :1]), axis=-1).mean())
     # the baseline gets the same start for frame 0 (our scratch initialisation) and warm starts after
-    R0, t0_ = mf.init_frames(rig, obs[:1], cfg)
-    x0 = np.concatenate([mf.log_so3(R0[0]).ravel(), t0_[0]])
+    R0, t0_ = init_frames(rig, obs[:1], cfg)
+    x0 = np.concatenate([log_so3(R0[0]).ravel(), t0_[0]])
     t0 = time.perf_counter()
     xb, nfev = baseline(rig, obs, cfg, x0)
     t_base = time.perf_counter() - t0

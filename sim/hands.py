@@ -167,7 +167,7 @@ def simulate_hands(models: dict, layout: dict, pose: dict, shape: dict, trans: d
               "offsets" {label: (3,) rest-frame offset, metres}, "markers" (T, M_side, 3) noise-free}}
       plus truth["swaps"] = [(label_a, label_b, start, stop)] and truth["hidden"] (T, M) bool
     """
-    from articap.solvers.marker_fit import rest_normals
+    from articap.solvers.marker_rig import rest_normals
 
     labels = list(layout)
     sides = [s for s in ("left", "right") if s in pose]

@@ -1,9 +1,10 @@
 """Two-stage hand marker fit (MoSh++'s scheme, fast): stage I shape + marker offsets once per subject,
 stage II pose per frame; outputs in ARCTIC's `mano.npy` convention.
 
-Pure functions of arrays and settings (no files). The generic solver lives in articap.solvers.marker_fit and
-fits bodies the same way; this module adds the hand-specific parts: a rig per side, picking a hand's
-columns from a MarkerStream, the MANO joints (21, fingertips appended) and the ARCTIC dict.
+Pure functions of arrays and settings (no files). The generic solver (articap.solvers.marker_rig,
+kinematics, marker_solve, tracking, stage_one) fits bodies the same way; this module adds the
+hand-specific parts: a rig per side, picking a hand's columns from a MarkerStream, the MANO joints
+(21, fingertips appended) and the ARCTIC dict.
 
 Conventions: `rot` (T, 3) global orientation and `pose` (T, 45) the 15 finger joints, axis-angle,
 relative to the model's pose_mean (ARCTIC poses are relative to MANO's hands_mean: load the model with
@@ -20,7 +21,10 @@ from articap.capture.stream import MarkerStream
 from articap.errors import LayoutError
 
 from .lbs import LBSModel, forward
-from .marker_fit import FitConfig, MarkerRig, ShapeConfig, TrackResult, fit_rig, make_rig, select_frames, track
+from .marker_rig import MarkerRig, make_rig
+from .marker_solve import FitConfig
+from .stage_one import ShapeConfig, fit_rig, select_frames
+from .tracking import TrackResult, track
 
 SIDES = ("left", "right")
 

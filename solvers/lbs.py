@@ -3,14 +3,12 @@
 Pure functions of the model arrays, the chain walked once by parent index, skinning as one batched
 product (after smplx's lbs.py, in numpy, batched over frames).
 
-For fitting: `forward_with_jacobian` (chosen vertices) and `forward_points` (extra rest points such as
-markers, skinned with given weights) return positions with their exact derivatives with respect to
-the axis-angle pose numbers, the translation and (on request) the shape coefficients. Pose derivative:
-d R / d theta_a = [J_l(theta) e_a]x R (J_l the left Jacobian of SO(3)), which makes
-d x / d theta_k,a = w_k x (s_k - m_k o_k), with w_k the world axis of that increment, o_k joint k's
-posed position, m_k the point's skinning weight on k's subtree and s_k the matching weighted sum of the
-per-bone transformed point; pose correctives are differentiated too. For a fixed pose the points are
-affine in shape, so d x / d shape is exact as well.
+The chain walk, point skinning and their derivatives live in articap.solvers.kinematics (one copy,
+the marker fitter's). `forward_with_jacobian` (chosen vertices) and `forward_points` (extra rest points
+such as markers, skinned with given weights) are its axis-angle face: positions with their exact
+derivatives with respect to the axis-angle pose numbers (pose_mean included), the translation and (on
+request) the shape coefficients, d x / d theta_j = (d x / d delta_j) J_r(theta_j) from the local-increment
+Jacobian and the right Jacobian of SO(3).
 """
 from __future__ import annotations
 
@@ -19,7 +17,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from articap.errors import ModelError
-from articap.geometry.rotations import axis_angle_to_matrix, skew
+from articap.geometry.rotations import axis_angle_to_matrix, so3_right_jacobian
+
+from . import kinematics
+from .kinematics import chain
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,155 +138,69 @@ def forward(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None = None,
 
     # walk the chain once: G_j = G_parent(j) @ [R_j | J_j - J_parent(j)]
     rest_joints = np.broadcast_to(rest_joints, (T, J, 3))
+    G_R, G_t = chain(model.parents, rest_joints, R)
     G = np.zeros((T, J, 4, 4))
     G[..., 3, 3] = 1.0
-    G[:, 0, :3, :3] = R[:, 0]
-    G[:, 0, :3, 3] = rest_joints[:, 0]
-    for j in range(1, J):
-        p = model.parents[j]
-        local_t = rest_joints[:, j] - rest_joints[:, p]
-        G[:, j, :3, :3] = G[:, p, :3, :3] @ R[:, j]
-        G[:, j, :3, 3] = np.einsum("tab,tb->ta", G[:, p, :3, :3], local_t) + G[:, p, :3, 3]
+    G[:, :, :3, :3] = G_R
+    G[:, :, :3, 3] = G_t
 
     # skinning transforms move rest-pose points: A_j = G_j with translation G_t - G_R J_rest
-    A_R = G[:, :, :3, :3]
-    A_t = G[:, :, :3, 3] - np.einsum("tjab,tjb->tja", A_R, rest_joints)
+    A_R = G_R
+    A_t = G_t - np.einsum("tjab,tjb->tja", A_R, rest_joints)
     W_R = np.einsum("vj,tjab->tvab", model.weights, A_R)
     W_t = np.einsum("vj,tja->tva", model.weights, A_t)
     verts = np.einsum("tvab,tvb->tva", W_R, v_posed) + W_t
-    joints = np.concatenate([G[:, :, :3, 3], verts[:, model.tip_vertices]], axis=1)
+    joints = np.concatenate([G_t, verts[:, model.tip_vertices]], axis=1)
     if trans is not None:
         offset = np.broadcast_to(np.asarray(trans, dtype=np.float64).reshape(-1, 3), (T, 3))[:, None]
         verts = verts + offset
         joints = joints + offset
-        G = G.copy()
         G[:, :, :3, 3] += offset
     if single:
         return LBSOutput(verts[0], joints[0], G[0])
     return LBSOutput(verts, joints, G)
 
 
-# --------------------------------------------------------------------------------------------------
-# Points with analytic derivatives (for marker fitting)
-# --------------------------------------------------------------------------------------------------
+def _one_shape(model: LBSModel, shape) -> np.ndarray:
+    """(S,) coefficients from (S,), (1, S) or (T, S) equal rows (fewer than S zero-padded), or None."""
+    S = model.n_shape
+    beta = np.zeros((1, S)) if shape is None else np.atleast_2d(np.asarray(shape, dtype=np.float64))
+    if beta.shape[1] > S:
+        raise ModelError(f"model {model.name}: {beta.shape[1]} shape coefficients given, the model has {S}")
+    if np.any(beta != beta[:1]):
+        raise ModelError(f"model {model.name}: one shape for all frames when differentiating points")
+    return np.pad(beta[0], (0, S - beta.shape[1]))
 
-def so3_left_jacobian(rotvec: np.ndarray) -> np.ndarray:
-    """Left Jacobian of SO(3) at rotvec: d exp(theta) = [J_l(theta) d theta]x exp(theta).
 
-    rotvec : (..., 3) float, radians -> (..., 3, 3)
-    J_l = I + (1 - cos t) / t^2 K + (t - sin t) / t^3 K^2 with K = [theta]x (series below 1e-4 rad).
+def _skin(model: LBSModel, pose, shape, trans, points, weights, shapedirs, posedirs, jacobian: bool,
+          shape_jacobian: bool):
+    """Skin N rest points through the one kinematics (articap.solvers.kinematics); see forward_points.
+
+    points (N, 3) metres at shape 0, weights (N, J), shapedirs (N, 3, S), posedirs (N, 3, P) or None.
+    The axis-angle pose derivative is the local-increment Jacobian times the right Jacobian of SO(3):
+    R_j(theta + d) = R_j exp([J_r(theta_j) d]x) to first order.
     """
-    rotvec = np.asarray(rotvec, dtype=np.float64)
-    t = np.linalg.norm(rotvec, axis=-1)[..., None, None]
-    K = skew(rotvec)
-    small = t < 1e-4
-    safe = np.where(small, 1.0, t)
-    a = np.where(small, 0.5 - t**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
-    b = np.where(small, 1.0 / 6.0 - t**2 / 120.0, (safe - np.sin(safe)) / safe**3)
-    return np.eye(3) + a * K + b * (K @ K)
-
-
-def _descendants(parents: np.ndarray) -> np.ndarray:
-    """(J, J) float: D[k, j] = 1 when joint j is k or one of its descendants."""
-    J = len(parents)
-    D = np.eye(J)
-    for j in range(1, J):  # parents[j] < j: the parent's row already holds its ancestors' marks
-        D[:, j] = np.maximum(D[:, j], D[:, parents[j]])
-    return D
-
-
-def _prepare(model: LBSModel, pose, shape, trans):
     pose = np.atleast_2d(np.asarray(pose, dtype=np.float64))
     T, J = pose.shape[0], model.n_joints
     if pose.shape[1] != 3 * J:
         raise ModelError(f"model {model.name}: pose has {pose.shape[1]} numbers, expected {3 * J} (axis-angle per joint)")
     theta = (pose + model.pose_mean).reshape(T, J, 3)
     R = axis_angle_to_matrix(theta)
-    v_shaped, rest_joints = shaped_rest(model, shape)
-    rest_joints = np.broadcast_to(rest_joints, (T, J, 3))
-    G_R = np.zeros((T, J, 3, 3))
-    G_t = np.zeros((T, J, 3))
-    G_R[:, 0] = R[:, 0]
-    G_t[:, 0] = rest_joints[:, 0]
-    for j in range(1, J):
-        p = model.parents[j]
-        G_R[:, j] = G_R[:, p] @ R[:, j]
-        G_t[:, j] = np.einsum("tab,tb->ta", G_R[:, p], rest_joints[:, j] - rest_joints[:, p]) + G_t[:, p]
-    if trans is None:
-        offset = np.zeros((T, 3))
-    else:
-        offset = np.broadcast_to(np.asarray(trans, dtype=np.float64).reshape(-1, 3), (T, 3))
-    return pose, theta, R, v_shaped, rest_joints, G_R, G_t, offset
-
-
-def _skin(model: LBSModel, pose, shape, trans, base, weights, point_shapedirs, point_posedirs,
-          jacobian: bool, shape_jacobian: bool):
-    """Skin N rest points; see forward_points. base (N, 3) rest points at shape 0 (shape added here
-    through point_shapedirs (N, 3, S) when given), point_posedirs (N, 3, P) or None."""
-    pose, theta, R, v_shaped, rest_joints, G_R, G_t, offset = _prepare(model, pose, shape, trans)
-    T, J = theta.shape[:2]
-    S = model.n_shape
-    beta = np.zeros((1, S)) if shape is None else np.atleast_2d(np.asarray(shape, dtype=np.float64))
-    beta = np.pad(beta, ((0, 0), (0, S - beta.shape[1])))
-    pts = np.broadcast_to(base, (T,) + base.shape).copy()  # (T, N, 3)
-    if point_shapedirs is not None:
-        pts = pts + np.einsum("ncs,ts->tnc", point_shapedirs, beta)
-    if point_posedirs is not None and not point_posedirs.any():
-        point_posedirs = None  # the open hand has no correctives: skip their cost
-    if point_posedirs is not None:
-        feat = (R[:, 1:] - np.eye(3)).reshape(T, -1)
-        pts = pts + np.einsum("ncp,tp->tnc", point_posedirs, feat)
-    A_t = G_t - np.einsum("tjab,tjb->tja", G_R, rest_joints)
-    # per-joint transformed copies of each point, weighted: (T, N, J, 3)
-    per_joint = weights[None, :, :, None] * (np.einsum("tjab,tnb->tnja", G_R, pts, optimize=True) + A_t[:, None])
-    points = per_joint.sum(axis=2) + offset[:, None]
-    if not jacobian and not shape_jacobian:
-        return (points,)
-    out = [points]
-    W_R = np.einsum("nj,tjab->tnab", weights, G_R)  # blended rotation of each point
+    kin = kinematics.make_kinematics(model, points, weights, shapedirs, posedirs, _one_shape(model, shape))
+    Rg, o = chain(kin.parents, kin.J_rest, R)
+    x, xk, _ = kinematics.skin_points(kin, R, Rg, o)
+    if trans is not None:
+        x = x + np.broadcast_to(np.asarray(trans, dtype=np.float64).reshape(-1, 3), (T, 3))[:, None]
+    out = [x]
     if jacobian:
-        N = base.shape[0]
-        # world rotation axes of each joint's increments: G_R[parent] J_l(theta) e_a  (T, J, 3(a), 3)
-        G_Rp = np.concatenate([np.broadcast_to(np.eye(3), (T, 1, 3, 3)), G_R[:, model.parents[1:]]], axis=1)
-        omega = np.swapaxes(G_Rp @ so3_left_jacobian(theta), -1, -2)  # row a = world axis of theta_a
-        D = _descendants(model.parents)
-        sub = np.einsum("kj,tnjc->tnkc", D, per_joint, optimize=True)  # sum over the subtree of k of w_j x_j
-        wsub = weights @ D.T  # (N, J): weight carried by the subtree of k
-        lever = sub - wsub[None, :, :, None] * G_t[:, None]  # (T, N, J, 3)
-        d_pose = np.cross(omega[:, None], lever[:, :, :, None, :])  # (T, N, J, 3(a), 3(c))
-        if point_posedirs is not None:
-            # d R_k / d theta_a = [J_l e_a]x R_k (local axes) drives the correctives of joints 1..J-1
-            local = np.swapaxes(so3_left_jacobian(theta[:, 1:]), -1, -2)  # (T, J-1, 3(a), 3)
-            dR = skew(local) @ R[:, 1:, None]  # (T, J-1, 3(a), 3, 3)
-            dpts = np.einsum("nckq,tkaq->tnkac", point_posedirs.reshape(N, 3, J - 1, 9),
-                             dR.reshape(T, J - 1, 3, 9), optimize=True)  # rest-frame motion (T, N, J-1, 3(a), 3)
-            d_pose[:, :, 1:] += np.einsum("tncb,tnkab->tnkac", W_R, dpts, optimize=True)
-        d_pose = np.moveaxis(d_pose, -1, 2).reshape(T, N, 3, 3 * J)
-        d_trans = np.broadcast_to(np.eye(3), (T, N, 3, 3))
-        out.append(np.concatenate([d_pose, d_trans], axis=-1))
+        A = kinematics.jacobian(kin, R, Rg, o, xk)
+        N = x.shape[1]
+        local = A[..., :3 * J].reshape(T, N, 3, J, 3)
+        A[..., :3 * J] = np.einsum("tnajc,tjcd->tnajd", local, so3_right_jacobian(theta)).reshape(T, N, 3, 3 * J)
+        out.append(A)
     if shape_jacobian:
-        out.append(_shape_jacobian(model, G_R, weights, point_shapedirs))
+        out.append(kinematics.shape_jacobian(kin, Rg))
     return tuple(out)
-
-
-def _shape_jacobian(model: LBSModel, G_R, weights, point_shapedirs):
-    """d points / d shape (T, N, 3, S): for a fixed pose the skinned points are affine in shape.
-
-    A_t_j = G_t_j - G_R_j J_j and G_t_j = G_t_parent + G_R_parent (J_j - J_parent) are linear in the
-    rest joints J = J_regressor (v_template + shapedirs beta)."""
-    T, J = G_R.shape[:2]
-    dJ = np.einsum("jv,vcs->jcs", model.J_regressor, model.shapedirs)  # (J, 3, S)
-    dGt = np.zeros((T, J, 3, dJ.shape[2]))
-    dGt[:, 0] = dJ[0]
-    for j in range(1, J):
-        p = model.parents[j]
-        dGt[:, j] = dGt[:, p] + np.einsum("tab,bs->tas", G_R[:, p], dJ[j] - dJ[p])
-    dAt = dGt - np.einsum("tjab,jbs->tjas", G_R, dJ)
-    out = np.einsum("nj,tjas->tnas", weights, dAt)
-    if point_shapedirs is not None:
-        W_R = np.einsum("nj,tjab->tnab", weights, G_R)
-        out = out + np.einsum("tnab,nbs->tnas", W_R, point_shapedirs)
-    return out
 
 
 def forward_points(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None, trans: np.ndarray | None,
@@ -294,7 +209,8 @@ def forward_points(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None, 
     """Skin arbitrary rest points (e.g. markers: a rest vertex plus an offset along its normal).
 
     pose          : (T, 3 J) or (3 J,) float, axis-angle radians (pose_mean added as in `forward`)
-    shape         : (S,) or (T, S) float or None; moves the joints (and the points via point_shapedirs)
+    shape         : (S,) float or None (or (T, S) with equal rows: one shape for every frame); moves the
+                    joints (and the points via point_shapedirs)
     trans         : (T, 3) or (3,) float, metres, or None
     rest_points   : (N, 3) float, metres, in the rest frame at shape 0 (no pose correctives applied)
     point_weights : (N, J) float, skinning weights of each point (rows should sum to 1)
@@ -302,9 +218,8 @@ def forward_points(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None, 
     returns points (T, N, 3); with jacobian=True also d points / d [pose, trans] (T, N, 3, 3 J + 3);
     with shape_jacobian=True also d points / d shape (T, N, 3, S), in that order.
 
-    The pose derivative is exact: the derivative of Rodrigues' formula, d R / d theta_a =
-    [J_l(theta) e_a]x R with J_l the left Jacobian of SO(3), taken with respect to the axis-angle
-    numbers themselves (pose_mean included in theta), not a tangent-space increment.
+    The pose derivative is exact and taken with respect to the axis-angle numbers themselves (pose_mean
+    included in theta), not a tangent-space increment.
     """
     rest_points = np.asarray(rest_points, dtype=np.float64)
     point_weights = np.asarray(point_weights, dtype=np.float64)
@@ -319,6 +234,8 @@ def forward_points(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None, 
             raise ModelError(f"model {model.name}: point_shapedirs has shape {point_shapedirs.shape}, "
                              f"expected {(N, 3, model.n_shape)}")
     single = np.ndim(pose) == 1
+    if point_shapedirs is None:
+        point_shapedirs = np.zeros((N, 3, model.n_shape))
     out = _skin(model, pose, shape, trans, rest_points, point_weights, point_shapedirs, None,
                 jacobian, shape_jacobian)
     if single:
@@ -330,7 +247,7 @@ def forward_with_jacobian(model: LBSModel, pose: np.ndarray, shape: np.ndarray |
                           vertex_ids: np.ndarray, *, shape_jacobian: bool = False):
     """Posed positions of some vertices and their exact derivatives (pose correctives included).
 
-    pose : (T, 3 J) or (3 J,) ; shape : (S,) or (T, S) or None ; trans : (T, 3) or (3,) or None
+    pose : (T, 3 J) or (3 J,) ; shape : (S,) or None (one shape, see forward_points) ; trans : (T, 3) or (3,) or None
     vertex_ids : (N,) int
     returns points (T, N, 3) metres, d points / d [pose (3 J), trans (3)] (T, N, 3, 3 J + 3) and, with
     shape_jacobian=True, d points / d shape (T, N, 3, S). Same numbers as forward(...).vertices[:, ids].

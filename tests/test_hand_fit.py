@@ -6,15 +6,19 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from conftest import shared_data
-from tree_models import tree_hand, tree_layout, tree_model
+from tree_models import tree_layout, tree_model, tree_with_correctives
 
-from articap.geometry.rotations import axis_angle_to_matrix
+from articap.geometry.rotations import axis_angle_to_matrix, log_so3
 from articap.sim.hands import arctic_hand_poses, grasp_release_motion, resample_hand_poses, simulate_hands
-from articap.solvers import marker_fit as mf
 from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig, mpjpe, rest_shape_error
 from articap.solvers.hand_layout import default_hand_layout
 from articap.solvers.hand_models import load_hand_model
-from articap.solvers.lbs import LBSModel, forward
+from articap.solvers.kinematics import positions
+from articap.solvers.lbs import forward
+from articap.solvers.marker_rig import make_rig, marker_positions
+from articap.solvers.marker_solve import FitConfig, FrameProblem, solve_frames
+from articap.solvers.stage_one import fit_rig, select_frames
+from articap.solvers.tracking import track
 
 MM = 1e-3
 RATE = 120.0
@@ -52,7 +56,7 @@ def test_rest_shape_error_is_the_mean_vertex_distance_of_the_rest_hands(hands):
     assert abs(rest_shape_error(m, b2, b) - naive) < 1e-12 and rest_shape_error(m, b, b) == 0.0
 
 
-def fit_and_score(models, layout, stream, truth, shapes, side, cfg=mf.FitConfig()):
+def fit_and_score(models, layout, stream, truth, shapes, side, cfg=FitConfig()):
     rig = hand_rig(models[side], layout, side)
     obs = hand_observations(stream, rig)
     rig, info = fit_shape(rig, [obs], cfg)
@@ -75,63 +79,16 @@ def grasp_capture(models, layout, seed, seconds=3.0, sides=("right",), **sim):
 
 
 # ----------------------------------------------------------------------------- kinematics and Jacobians
-def _tree_with_correctives(rng):
-    m = tree_hand(rng, posedirs=2e-3)
-    W = m.weights + 0.05 * rng.random(m.weights.shape) * (m.weights > 0)  # denser blends
-    W /= W.sum(1, keepdims=True)
-    return LBSModel(m.v_template, m.shapedirs, m.posedirs, m.J_regressor, W, m.parents, m.faces,
-                    m.tip_vertices, rng.normal(scale=0.2, size=48), "tree")
-
-
 def test_rig_markers_are_skinned_vertices_plus_turned_offsets(rng):
-    m = _tree_with_correctives(rng)
+    m = tree_with_correctives(rng)
     layout = tree_layout(m)
-    rig = mf.make_rig(m, layout, shape=rng.normal(size=10))
+    rig = make_rig(m, layout, shape=rng.normal(size=10))
     pose, trans = rng.normal(scale=0.5, size=(5, 48)), rng.normal(size=(5, 3))
     out = forward(m, pose, rig.shape, trans)
     WR = np.einsum("mj,tjab->tmab", m.weights[rig.vertex], out.transforms[:, :, :3, :3])
     want = out.vertices[:, rig.vertex] + np.einsum("tmab,mb->tma", WR, rig.offsets)
     R = axis_angle_to_matrix((pose + m.pose_mean).reshape(5, 16, 3))
-    np.testing.assert_allclose(mf.marker_positions(rig, R, trans), want, atol=1e-12)  # metres
-
-
-def test_pose_jacobian_matches_central_differences(rng):
-    m = _tree_with_correctives(rng)
-    rig = mf.make_rig(m, tree_layout(m), shape=rng.normal(size=10))
-    kin = mf._kin(rig)
-    R = axis_angle_to_matrix(rng.normal(scale=0.6, size=(3, 16, 3)))
-    t = rng.normal(size=(3, 3))
-    Rg, o = mf._chain(kin, R, t)
-    A = mf._jacobian(kin, R, Rg, o, mf._points(kin, R, Rg, o)[1])
-    eps = 1e-6
-    for i in range(A.shape[-1]):
-        d = np.zeros((3, A.shape[-1]))
-        d[:, i] = eps
-        xp = mf.marker_positions(rig, *mf._apply(R, t, d))
-        xm = mf.marker_positions(rig, *mf._apply(R, t, -d))
-        np.testing.assert_allclose(A[..., i], (xp - xm) / (2 * eps), atol=1e-8)
-
-
-def test_shape_jacobian_matches_central_differences(rng):
-    m = _tree_with_correctives(rng)
-    rig = mf.make_rig(m, tree_layout(m))
-    R = axis_angle_to_matrix(rng.normal(scale=0.6, size=(2, 16, 3)))
-    t = rng.normal(size=(2, 3))
-    G = mf._shape_jacobian(mf._kin(rig), mf._chain(mf._kin(rig), R, t)[0])
-    eps = 1e-6
-    for s in range(10):
-        b = np.zeros(10)
-        b[s] = eps
-        xp = mf.marker_positions(rig.with_fit(b, rig.offsets), R, t)
-        xm = mf.marker_positions(rig.with_fit(-b, rig.offsets), R, t)
-        np.testing.assert_allclose(G[..., s], (xp - xm) / (2 * eps), atol=1e-9)
-
-
-def test_log_so3_inverts_rodrigues_including_near_pi(rng):
-    v = rng.normal(size=(200, 3))
-    v *= (rng.uniform(0, np.pi - 1e-6, 200) / np.linalg.norm(v, axis=1))[:, None]
-    v[:3] = [[0, 0, 0], [1e-9, 0, 0], [0, np.pi - 1e-5, 0]]
-    np.testing.assert_allclose(mf.log_so3(axis_angle_to_matrix(v)), v, atol=1e-7)
+    np.testing.assert_allclose(marker_positions(rig, R, trans), want, atol=1e-12)  # metres
 
 
 # ----------------------------------------------------------------------------- accuracy (the bounds)
@@ -180,7 +137,7 @@ def test_one_swapped_label_does_not_pull_the_hand_away(hands):
     stream, truth, shape = grasp_capture(models, layout, seed=5, swaps=1)
     a, b, s0, s1 = truth["swaps"][0]
     robust = fit_and_score(models, layout, stream, truth, shape, "right")
-    plain = fit_and_score(models, layout, stream, truth, shape, "right", cfg=replace(mf.FitConfig(), robust_scale=None))
+    plain = fit_and_score(models, layout, stream, truth, shape, "right", cfg=replace(FitConfig(), robust_scale=None))
     in_swap = np.zeros(len(robust["per"]), bool)
     in_swap[s0:s1] = True
     err_robust = robust["per"][in_swap].mean()
@@ -211,7 +168,7 @@ def test_frames_with_too_few_markers_are_invalid_and_nan(hands):
     stream = stream.replace(positions=pos, visible=np.isfinite(pos).all(-1))
     rig = hand_rig(models["right"], layout, "right", shape=shape["right"],
                    offsets={k: v for k, v in truth["right"]["offsets"].items()})
-    fit = fit_sequence(rig, hand_observations(stream, rig), mf.FitConfig(), "right")
+    fit = fit_sequence(rig, hand_observations(stream, rig), FitConfig(), "right")
     assert not fit.valid[40:50].any() and fit.valid[:40].all() and fit.valid[50:].all()
     assert np.isnan(fit.pose[40:50]).all() and np.isnan(fit.joints[40:50]).all() and np.isnan(fit.fitting_err[40:50]).all()
     err, _ = mpjpe(fit.joints, truth["right"]["joints"], fit.valid)
@@ -223,8 +180,8 @@ def test_smoothing_pass_keeps_accuracy(hands):
     stream, truth, shape = grasp_capture(models, layout, seed=9, seconds=2.0)
     rig = hand_rig(models["right"], layout, "right", shape=shape["right"], offsets=truth["right"]["offsets"])
     obs = hand_observations(stream, rig)
-    a = fit_sequence(rig, obs, mf.FitConfig(), "right")
-    b = fit_sequence(rig, obs, replace(mf.FitConfig(), smooth_passes=2), "right")
+    a = fit_sequence(rig, obs, FitConfig(), "right")
+    b = fit_sequence(rig, obs, replace(FitConfig(), smooth_passes=2), "right")
     ea, _ = mpjpe(a.joints, truth["right"]["joints"], a.valid)
     eb, _ = mpjpe(b.joints, truth["right"]["joints"], b.valid)
     jerk = lambda f: np.nanmean(np.abs(np.diff(f.joints, 2, axis=0)))
@@ -259,15 +216,15 @@ def test_body_fits_on_a_synthetic_kinematic_tree(rng):
     pose[:, :3] = [0.2, -0.1, 0.5] + 0.3 * np.sin(2 * np.pi * 0.3 * t)[:, None]
     trans = np.c_[0.5 * t, 0.1 * np.sin(t), np.zeros(T)]
     beta = rng.normal(size=10)
-    truth_rig = mf.make_rig(m, markers, shape=beta)
+    truth_rig = make_rig(m, markers, shape=beta)
     truth_rig = truth_rig.with_fit(beta, truth_rig.offsets + rng.normal(scale=0.002, size=truth_rig.offsets.shape))
     R = axis_angle_to_matrix(pose.reshape(T, 15, 3))
-    obs = mf.marker_positions(truth_rig, R, trans) + rng.normal(scale=0.0005, size=(T, len(markers), 3))
+    obs = marker_positions(truth_rig, R, trans) + rng.normal(scale=0.0005, size=(T, len(markers), 3))
     obs[rng.random(obs.shape[:2]) < 0.1] = np.nan
-    rig0 = mf.make_rig(m, markers)
-    idx = mf.select_frames(obs, 12, 20)
-    rig, info = mf.fit_rig(rig0, obs[idx])
-    res = mf.track(rig, obs)
+    rig0 = make_rig(m, markers)
+    idx = select_frames(obs, 12, 20)
+    rig, info = fit_rig(rig0, obs[idx])
+    res = track(rig, obs)
     joints = forward(m, res.rotvecs(m.pose_mean), rig.shape, res.t).joints
     truth = forward(m, pose, beta, trans).joints
     e = np.linalg.norm(joints - truth, axis=-1)
@@ -282,7 +239,7 @@ def test_select_frames_takes_well_seen_frames_spread_over_the_capture():
     obs = rng.normal(size=(1000, 20, 3))
     obs[rng.random((1000, 20)) < 0.3] = np.nan
     obs[:100] = np.nan  # nothing seen in the first 100 frames
-    idx = mf.select_frames(obs, 12, 6)
+    idx = select_frames(obs, 12, 6)
     seen = np.isfinite(obs).all(-1).sum(1)
     assert len(idx) == 12 and np.all(np.diff(idx) > 0) and idx[0] >= 100
     assert idx[0] < 100 + 900 / 12 + 1 and idx[-1] > 1000 - 900 / 12 - 1  # one per twelfth of the valid span
@@ -323,32 +280,32 @@ def test_batched_lm_reaches_the_minimum_scipy_finds_for_the_same_cost(hands):
     stream, truth, shape = grasp_capture(models, layout, seed=13, seconds=0.1)
     rig = hand_rig(models["right"], layout, "right", shape=shape["right"], offsets=truth["right"]["offsets"])
     obs = hand_observations(stream, rig)[:4]
-    cfg = mf.FitConfig()
-    kin = mf._kin(rig)
+    cfg = FitConfig()
+    kin = rig.kinematics()
     m = rig.model
     R0 = axis_angle_to_matrix((truth["right"]["pose"][:4] + m.pose_mean).reshape(4, 16, 3))
     R0 = R0 @ axis_angle_to_matrix(np.random.default_rng(0).normal(scale=0.05, size=(4, 16, 3)))  # perturbed start
     t0 = truth["right"]["trans"][:4] + 0.003
     Rprev, tprev = R0[[0, 0, 1, 2]], t0[[0, 0, 1, 2]]
-    prob = mf._Problem(kin, obs, cfg, prev=(Rprev, tprev, np.ones(4)))
-    R, t, c = mf.solve_frames(prob, R0, t0, 30)
+    prob = FrameProblem(kin, obs, cfg, prev=(Rprev, tprev, np.ones(4)))
+    R, t, c = solve_frames(prob, R0, t0, 30)
     c2 = cfg.robust_scale ** 2
     for f in range(4):
         seen = np.isfinite(obs[f]).all(-1)
 
         def fun(x):
             Rx = axis_angle_to_matrix(x[:48].reshape(1, 16, 3))
-            r = mf.marker_positions_kin(kin, Rx, x[48:].reshape(1, 3))[0][seen] - obs[f][seen]
+            r = positions(kin, Rx, x[48:].reshape(1, 3))[0][seen] - obs[f][seen]
             w = np.sqrt(c2 / (c2 + (r ** 2).sum(-1)))
             return np.concatenate([(r * w[:, None]).ravel(),
-                                   cfg.pose_prior * (mf.log_so3(Rx[0, 1:]) - kin.pose_mean[1:]).ravel(),
-                                   cfg.velocity * mf.log_so3(Rprev[f].swapaxes(-1, -2) @ Rx[0]).ravel(),
+                                   cfg.pose_prior * (log_so3(Rx[0, 1:]) - kin.pose_mean[1:]).ravel(),
+                                   cfg.velocity * log_so3(Rprev[f].swapaxes(-1, -2) @ Rx[0]).ravel(),
                                    cfg.velocity_trans * (x[48:] - tprev[f])])
 
-        x0 = np.concatenate([mf.log_so3(R0[f]).ravel(), t0[f]])
+        x0 = np.concatenate([log_so3(R0[f]).ravel(), t0[f]])
         ref = least_squares(fun, x0, method="lm", xtol=1e-12, ftol=1e-12)
         assert c[f] <= 2 * ref.cost * (1 + 1e-6) + 1e-14  # scipy's cost is half the sum of squares
-        j_ours = forward(m, mf.log_so3(R[f]).ravel() - m.pose_mean, shape["right"], t[f]).joints
+        j_ours = forward(m, log_so3(R[f]).ravel() - m.pose_mean, shape["right"], t[f]).joints
         j_ref = forward(m, ref.x[:48] - m.pose_mean, shape["right"], ref.x[48:]).joints
         assert np.abs(j_ours - j_ref).max() < 0.05 * MM
 

@@ -99,3 +99,12 @@ def tree_layout(model, side="right", *, per_bone=1, offset=0.006, prefix=None):
         for i, v in enumerate(take):
             out[f"{prefix}{j:02d}_{i}"] = {"side": side, "vertex": int(v), "offset": offset}
     return out
+
+
+def tree_with_correctives(rng):
+    """The tree hand with denser blended weights, pose correctives and a non-zero pose mean."""
+    m = tree_hand(rng, posedirs=2e-3)
+    W = m.weights + 0.05 * rng.random(m.weights.shape) * (m.weights > 0)  # denser blends
+    W /= W.sum(1, keepdims=True)
+    return LBSModel(m.v_template, m.shapedirs, m.posedirs, m.J_regressor, W, m.parents, m.faces,
+                    m.tip_vertices, rng.normal(scale=0.2, size=48), "tree")

@@ -104,7 +104,8 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     from articap.solvers.hand_fit import SIDES, fit_sequence, fit_shape, hand_observations, hand_rig, seen_labels
     from articap.solvers.hand_layout import layout_markers
     from articap.solvers.hand_models import load_hand_model
-    from articap.solvers.marker_fit import FitConfig, ShapeConfig
+    from articap.solvers.marker_solve import FitConfig
+    from articap.solvers.stage_one import ShapeConfig
 
     subject = read_subject(subject_dir)
     out = Path(out)

@@ -1,0 +1,136 @@
+"""Stage I: a subject's shape and every marker's rest-frame offset, from a few well-seen frames.
+
+`fit_rig` solves shape, offsets and the chosen frames' poses jointly by LM on the Schur complement of
+the per-frame pose blocks: one dense problem over [shape (S), offsets (3 M), per-frame [delta (3 J),
+t (3)]] whose frames couple only through shape and offsets. The per-frame blocks are stage II's
+(articap.solvers.marker_solve); offsets have an anisotropic prior, firm along the rest normal (the
+distance from the skin is known), loose in the tangent plane (the placement is not).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .kinematics import jacobian, shape_jacobian
+from .marker_rig import MarkerRig
+from .marker_solve import FitConfig, FrameProblem, apply_step
+from .tracking import init_frames, track_result
+
+
+@dataclass(frozen=True)
+class ShapeConfig:
+    """Stage I settings.
+
+    n_frames      : well-seen frames, spread over the captures, fitted jointly
+    shape_prior   : metres per unit shape coefficient (Tikhonov towards the mean shape)
+    offset_normal : metres per metre of offset change along the rest normal (distance from skin is known)
+    offset_tangent: metres per metre of offset change in the tangent plane (placement is not)
+    iterations    : LM iterations of the joint problem
+    """
+
+    n_frames: int = 12
+    shape_prior: float = 1e-4
+    offset_normal: float = 1.0
+    offset_tangent: float = 1.0
+    iterations: int = 40
+    tolerance: float = 1e-9
+
+
+def select_frames(obs: np.ndarray, n: int, min_markers: int) -> np.ndarray:
+    """Indices of n well-seen frames spread over the sequence: the valid frames are cut into n runs of
+    equal count and the frame seeing most markers (the earliest on ties) is taken from each.
+
+    obs : (T, M, 3) NaN unseen -> (<= n,) int, sorted
+    """
+    seen = np.isfinite(obs).all(-1).sum(1)
+    ok = np.flatnonzero(seen >= min_markers)
+    if len(ok) == 0:
+        return ok
+    groups = np.array_split(ok, min(n, len(ok)))
+    return np.array([g[np.argmax(seen[g])] for g in groups], dtype=np.intp)
+
+
+def fit_rig(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig(), shape_cfg: ShapeConfig = ShapeConfig()):
+    """Stage I: shape, every marker's rest-frame offset and the poses of a few frames, jointly.
+
+    obs : (F, M, 3) metres, NaN unseen: the chosen frames (see select_frames)
+    returns (fitted rig, info {"R" (F, J, 3, 3), "t" (F, 3), "rms" metres, "iterations"})
+
+    One dense LM problem over [shape (S), offsets (3 M), per-frame [delta (3 J), t (3)]], the normal
+    equations assembled from per-frame blocks (the frames couple only through shape and offsets).
+    Offsets have an anisotropic prior: firm along the rest normal, loose in the tangent plane.
+    """
+    obs = np.asarray(obs, float)
+    F, M = obs.shape[:2]
+    S, J = rig.model.n_shape, rig.model.n_joints
+    n = 3 * J + 3
+    R, t = init_frames(rig, obs, cfg)
+    beta, off = rig.shape.copy(), rig.offsets.copy()
+    nn = np.einsum("ma,mb->mab", rig.normal, rig.normal)
+    P = (shape_cfg.offset_normal * nn + shape_cfg.offset_tangent * (np.eye(3) - nn))  # (M, 3, 3)
+    PtP = np.swapaxes(P, 1, 2) @ P
+    ng = S + 3 * M
+
+    def total(beta, off, R, t):
+        kin = rig.kinematics(beta, off)
+        prob = FrameProblem(kin, obs, cfg)
+        c, cache = prob.cost(R, t)
+        dd = off - rig.offset0
+        prior = shape_cfg.shape_prior ** 2 * beta @ beta + np.einsum("ma,mab,mb->", dd, PtP, dd)
+        return c.sum() + prior, kin, prob, cache
+
+    c, kin, prob, cache = total(beta, off, R, t)
+    lam = 1e-3
+    it = 0
+    for it in range(1, shape_cfg.iterations + 1):
+        Rg, o, x, xk, w, phi = cache
+        A = jacobian(kin, R, Rg, o, xk).reshape(F, 3 * M, n)
+        Gs = shape_jacobian(kin, Rg).reshape(F, 3 * M, S)
+        WR = np.einsum("mk,bkac->bmac", kin.W, Rg)
+        Go = np.zeros((F, M, 3, M, 3))
+        Go[:, np.arange(M), :, np.arange(M), :] = np.moveaxis(WR, 1, 0)
+        G = np.concatenate([Gs, Go.reshape(F, 3 * M, 3 * M)], axis=2)  # (F, 3M, ng)
+        wm = np.repeat(w * prob.seen, 3, axis=1)[..., None]
+        r = ((x - prob.obs) * prob.seen[..., None]).reshape(F, 3 * M)
+        # per-frame pose blocks (data + pose prior) from the stage II machinery
+        Hpp, gp = prob.normal(R, t, cache)
+        Gw = G * wm
+        Hgg = np.einsum("fkg,fkh->gh", Gw, G)
+        gg = np.einsum("fkg,fk->g", Gw, r)
+        Hgp = np.einsum("fkg,fkn->fgn", Gw, A)
+        Hgg[:S, :S] += shape_cfg.shape_prior ** 2 * np.eye(S)
+        gg[:S] += shape_cfg.shape_prior ** 2 * beta
+        dd = off - rig.offset0
+        for m in range(M):
+            sl = slice(S + 3 * m, S + 3 * m + 3)
+            Hgg[sl, sl] += PtP[m]
+            gg[sl] += PtP[m] @ dd[m]
+        improved = False
+        for _ in range(8):  # raise the damping until the step lowers the cost
+            # Schur complement: eliminate the per-frame pose blocks, solve the small global system
+            Hppd = Hpp + (lam * np.einsum("fii->fi", Hpp) + 1e-15)[:, :, None] * np.eye(n)
+            Hggd = Hgg + (lam * np.diag(Hgg) + 1e-15) * np.eye(ng)
+            X = np.linalg.solve(Hppd, np.concatenate([np.swapaxes(Hgp, 1, 2), gp[..., None]], axis=2))
+            Sred = Hggd - np.einsum("fgn,fnh->gh", Hgp, X[..., :ng])
+            rhs = gg - np.einsum("fgn,fn->g", Hgp, X[..., ng])
+            dg = -np.linalg.solve(Sred, rhs)
+            dp = -(X[..., ng] + X[..., :ng] @ dg)
+            delta = np.concatenate([dg, dp.ravel()])
+            nb = beta + dg[:S]
+            no = off + dg[S:].reshape(M, 3)
+            Rn, tn = apply_step(R, t, dp)
+            cn, kin_n, prob_n, cache_n = total(nb, no, Rn, tn)
+            if cn <= c:
+                beta, off, R, t, c, kin, prob, cache = nb, no, Rn, tn, cn, kin_n, prob_n, cache_n
+                lam = max(lam / 3.0, 1e-9)
+                improved = True
+                break
+            lam *= 4.0
+        if not improved or np.abs(delta).max() < shape_cfg.tolerance:
+            break
+    fitted = rig.with_fit(beta, off)
+    res = track_result(fitted.kinematics(), obs, R, t, np.ones(F, bool), np.isfinite(obs).all(-1).sum(1))
+    d = np.linalg.norm(res.residual, axis=-1)
+    rms = float(np.sqrt(np.nanmean(d ** 2)))
+    return fitted, {"R": R, "t": t, "rms": rms, "iterations": it}

@@ -1,0 +1,277 @@
+"""Stage II over sequences: per-frame poses of one marker rig, warm-started, in chunks that advance as one batch.
+
+The frames are cut into chunks that advance together as one batch, each frame warm-started from the
+previous one of its chunk; a chunk's first frame is initialised from scratch (`init_frames`: rigid
+alignment of the palm, then LM relaxing a strong pose prior), and each chunk is then re-tracked from
+its predecessor's last frame where that gives a clearly lower cost (a wrong scratch start does not
+survive). Optional: a backward pass (the lower-cost direction wins per frame) and Jacobi smoothing
+sweeps tied to both neighbours.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from articap.errors import ModelError
+from articap.geometry.rotations import axis_angle_to_matrix, log_so3, matrix_to_axis_angle
+
+from .kinematics import Kinematics, positions
+from .marker_rig import MarkerRig
+from .marker_solve import FitConfig, FrameProblem, orthonormalise, solve_frames
+
+
+def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray):
+    """Batched weighted rigid fit: dst ~ src @ R.T + t. src, dst (B, M, 3), w (B, M) -> R (B,3,3), t (B,3)."""
+    ws = np.maximum(w.sum(1, keepdims=True), 1e-12)
+    cs = (w[..., None] * src).sum(1) / ws
+    cd = (w[..., None] * dst).sum(1) / ws
+    Hm = np.einsum("bm,bma,bmc->bac", w, src - cs[:, None], dst - cd[:, None])
+    U, _, Vt = np.linalg.svd(Hm)
+    D = np.sign(np.linalg.det(np.swapaxes(Vt, 1, 2) @ np.swapaxes(U, 1, 2)))
+    S = np.tile(np.eye(3), (len(D), 1, 1))
+    S[:, 2, 2] = D
+    Rb = np.swapaxes(Vt, 1, 2) @ S @ np.swapaxes(U, 1, 2)
+    return Rb, cd - np.einsum("bac,bc->ba", Rb, cs)
+
+
+def init_frames(rig: MarkerRig | None, obs: np.ndarray, cfg: FitConfig, kin: Kinematics | None = None):
+    """Fit frames with no previous solution: rigid alignment of the mean-pose model on the
+    root-weighted (palm) markers, then LM from a strong pose prior relaxed to cfg's (continuation),
+    plain least squares first and the robust loss last.
+
+    rig : the rig (or None when its constants `kin` are given); obs : (B, M, 3) metres, NaN unseen
+    returns R (B, J, 3, 3) local joint rotations, t (B, 3) metres
+    """
+    kin = rig.kinematics() if kin is None else kin
+    B = obs.shape[0]
+    R = np.tile(axis_angle_to_matrix(kin.pose_mean), (B, 1, 1, 1))
+    x0 = positions(kin, R, np.zeros((B, 3)))
+    seen = np.isfinite(obs).all(-1)
+    palm = kin.W[:, 0] > 0.5
+    w = (seen & palm).astype(float)
+    few = w.sum(1) < 3  # too few palm markers seen: align on everything seen (rough, LM refines)
+    w[few] = seen[few]
+    Rb, tb = _kabsch(x0, np.where(seen[..., None], obs, 0.0), w)
+    R[:, 0] = Rb @ R[:, 0]
+    t = tb + np.einsum("bac,c->ba", Rb, kin.J_rest[0]) - kin.J_rest[0]
+    n = max(cfg.init_iterations, 4)
+    for scale, frac, robust in ((30.0, 0.25, False), (3.0, 0.25, False), (1.0, 0.3, False), (1.0, 0.2, True)):
+        prob = FrameProblem(kin, obs, cfg, prior_scale=scale, robust=robust)
+        R, t, _ = solve_frames(prob, R, t, max(int(n * frac), 1), lam0=1e-2)
+    return R, t
+
+
+@dataclass(frozen=True, eq=False)
+class TrackResult:
+    """Per-frame fit of one rig.
+
+    R : (T, J, 3, 3) local joint rotations (NaN where invalid); t : (T, 3) metres
+    valid : (T,) bool; n_seen : (T,) int
+    fitting_err : (T,) float, metres, mean distance of seen markers to the fitted markers (NaN invalid)
+    residual : (T, M, 3) fitted minus observed marker positions (NaN where unseen or invalid)
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    valid: np.ndarray
+    n_seen: np.ndarray
+    fitting_err: np.ndarray
+    residual: np.ndarray
+
+    def rotvecs(self, pose_mean: np.ndarray) -> np.ndarray:
+        """(T, 3 J) axis-angle minus the model's pose mean (the model's pose convention)."""
+        T, J = self.R.shape[:2]
+        return matrix_to_axis_angle(self.R).reshape(T, 3 * J) - pose_mean
+
+
+def track_result(kin: Kinematics, obs, R, t, valid, n_seen) -> TrackResult:
+    """TrackResult of solved frames: obs (T, M, 3) metres NaN unseen, R (T, J, 3, 3), t (T, 3),
+    valid (T,) bool, n_seen (T,) int; invalid frames become NaN, residuals and fitting errors added."""
+    T = obs.shape[0]
+    R = R.copy()
+    t = t.copy()
+    R[~valid] = np.nan
+    t[~valid] = np.nan
+    res = np.full(obs.shape, np.nan)
+    err = np.full(T, np.nan)
+    if valid.any():
+        x = positions(kin, R[valid], t[valid])
+        r = x - obs[valid]
+        res[valid] = r
+        d = np.linalg.norm(r, axis=-1)
+        err[valid] = np.nanmean(d, axis=1)
+    return TrackResult(R, t, valid, n_seen, err, res)
+
+
+def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> TrackResult:
+    """Stage II over a sequence (see _track_pass); with cfg.bidirectional the sequence is also tracked
+    backwards in time and each frame keeps the solution of lower data + prior cost, which escapes a
+    wrong minimum that one direction carried along (then cfg.smooth_passes reconcile neighbours).
+
+    obs : (T, M, 3) metres, NaN where unseen -> TrackResult
+    """
+    obs = np.asarray(obs, float)
+    T, M = obs.shape[:2]
+    if M != rig.n_markers:
+        raise ModelError(f"model {rig.model.name}: {M} marker columns for {rig.n_markers} rig markers")
+    kin = rig.kinematics()
+    n_seen = np.isfinite(obs).all(-1).sum(1)
+    valid = n_seen >= cfg.min_markers
+    R, t = _track_pass(kin, obs, valid, cfg)
+    if cfg.bidirectional and valid.any():
+        Rb, tb = _track_pass(kin, obs[::-1], valid[::-1], cfg)
+        Rb, tb = Rb[::-1], tb[::-1]
+        idx = np.flatnonzero(valid)
+        judge = FrameProblem(kin, obs[idx], cfg)
+        cf, _ = judge.cost(R[idx], t[idx])
+        cb, _ = judge.cost(Rb[idx], tb[idx])
+        back = idx[cb < cf]
+        R[back], t[back] = Rb[back], tb[back]
+    if cfg.smooth_passes and valid.any():
+        R, t = _smooth(kin, obs, cfg, R, t, valid)
+    return track_result(kin, obs, R, t, valid, n_seen)
+
+
+def _track_pass(kin: Kinematics, obs: np.ndarray, valid: np.ndarray, cfg: FitConfig):
+    """One forward pass: per-frame pose and translation, warm-started from the previous frame.
+
+    The sequence is cut into chunks of cfg.chunk frames; all chunks advance together (one batched LM
+    per step), each frame warm-started from, and tied by the velocity term to, the previous frame of
+    its chunk. A chunk's first valid frame is initialised from scratch (init_frames), then chunks are
+    re-tracked from their predecessor (_repair). returns R (T, J, 3, 3), t (T, 3) (identity / 0 where
+    invalid)
+    """
+    T = obs.shape[0]
+    J = len(kin.parents)
+    R_all = np.tile(np.eye(3), (T, J, 1, 1))
+    t_all = np.zeros((T, 3))
+    if not valid.any():
+        return R_all, t_all
+    L = max(int(cfg.chunk), 1)
+    starts = np.arange(0, T, L)
+    ends = np.minimum(starts + L, T)
+    # each chunk after the first begins cfg.overlap frames early: the burn-in gives its first own
+    # frame a warm start and a velocity anchor, as in a sequential pass; burn-in results are dropped
+    begin = np.maximum(starts - max(int(cfg.overlap), 0), 0)
+    # first valid frame of each (extended) chunk, initialised from scratch in one batch
+    first = np.array([s + np.argmax(valid[s:e]) if valid[s:e].any() else -1 for s, e in zip(begin, ends)])
+    keep = first >= 0
+    starts, ends, first = starts[keep], ends[keep], first[keep]
+    R0, t0 = init_frames(None, obs[first], cfg, kin)
+    own = first >= starts
+    R_all[first[own]], t_all[first[own]] = R0[own], t0[own]
+    R_cur, t_cur = R0, t0
+    R_old, t_old = R0.copy(), t0.copy()  # the solution before R_cur, for the constant-velocity prediction
+    has_old = np.zeros(len(first), bool)
+    gap = np.ones(len(first))  # frames since the chunk's last valid solution
+    for s in range(1, L + max(int(cfg.overlap), 0)):
+        f = first + s
+        live = f < ends
+        if not live.any():
+            break
+        f = np.where(live, f, ends - 1)
+        ok = live & valid[f]
+        lost = live & ~valid[f]
+        gap = np.where(lost, gap + 1, gap)
+        has_old &= ~lost  # after a gap, predict from the last solution alone
+        if ok.any():
+            idx = np.flatnonzero(ok)
+            Rp, tp = R_cur[idx], t_cur[idx]
+            if cfg.predict:
+                # constant velocity: R_pred = R_cur (R_old^T R_cur), t_pred = 2 t_cur - t_old
+                h = has_old[idx]
+                Rp = np.where(h[:, None, None, None], orthonormalise(Rp @ (np.swapaxes(R_old[idx], -1, -2) @ Rp)), Rp)
+                tp = np.where(h[:, None], 2 * tp - t_old[idx], tp)
+            wv = 1.0 / gap[idx] ** 2  # a longer gap ties the frame less to the last solution
+            Rn, tn = _solve_rescued(kin, obs[f[idx]], cfg, Rp, tp, wv)
+            R_old[idx], t_old[idx] = R_cur[idx], t_cur[idx]
+            has_old[idx] = gap[idx] == 1.0
+            R_cur[idx], t_cur[idx] = Rn, tn
+            mine = f[idx] >= starts[idx]
+            R_all[f[idx][mine]], t_all[f[idx][mine]] = Rn[mine], tn[mine]
+            gap[idx] = 1.0
+    own_first = np.maximum(first, starts)
+    for _ in range(3):  # a chunk whose scratch start fell in a wrong minimum is re-tracked from its neighbour
+        if not _repair(kin, obs, cfg, R_all, t_all, valid, own_first, ends):
+            break
+    return R_all, t_all
+
+
+def _solve_rescued(kin, obs, cfg, R, t, wv):
+    """Warm-started robust LM; frames left with a rejected marker (residual > cfg.rescue robust scales) are
+    solved again from a plain least-squares pass, and that answer is kept where its robust cost is
+    lower. A marker that reappears far from a drifted finger is then taken back, while a mislabelled
+    one (whose plain fit costs more) stays rejected."""
+    prob = FrameProblem(kin, obs, cfg, prev=(R, t, wv))
+    Rn, tn, cn = solve_frames(prob, R, t, cfg.iterations)
+    if cfg.robust_scale is None:
+        return Rn, tn
+    x = positions(kin, Rn, tn)
+    d2 = np.where(prob.seen, ((x - prob.obs) ** 2).sum(-1), 0.0)
+    bad = np.flatnonzero((d2 > (cfg.rescue * cfg.robust_scale) ** 2).any(-1))
+    if len(bad):
+        sub = FrameProblem(kin, obs[bad], cfg, prev=(R[bad], t[bad], wv[bad]))
+        plain = FrameProblem(kin, obs[bad], cfg, prev=(R[bad], t[bad], wv[bad]), robust=False)
+        Ra, ta, _ = solve_frames(plain, R[bad], t[bad], cfg.iterations)
+        Ra, ta, ca = solve_frames(sub, Ra, ta, cfg.iterations)
+        win = ca < cn[bad]
+        Rn[bad[win]], tn[bad[win]] = Ra[win], ta[win]
+    return Rn, tn
+
+
+def _repair(kin, obs, cfg, R_all, t_all, valid, first, ends, self_accept=0.7) -> bool:
+    """Re-track every chunk from the last solution before it (in place), all chunks in one batch,
+    keeping a re-tracked frame where it has the lower cost; a chunk stops once both agree.
+    returns whether any frame changed."""
+    k = np.flatnonzero((first > 0) & valid[np.maximum(first - 1, 0)])
+    if not len(k):
+        return False
+    f = first[k]
+    R_cur, t_cur = R_all[f - 1].copy(), t_all[f - 1].copy()
+    live = np.ones(len(k), bool)
+    changed = False
+    while live.any():
+        idx = np.flatnonzero(live & (f < ends[k]))
+        if not len(idx):
+            break
+        fi = f[idx]
+        ok = valid[fi]
+        use = idx[ok]
+        if len(use):
+            fu = f[use]
+            prob = FrameProblem(kin, obs[fu], cfg, prev=(R_cur[use], t_cur[use], np.ones(len(use))))
+            Rn, tn, _ = solve_frames(prob, R_cur[use], t_cur[use], cfg.iterations)
+            # compare the two solutions on data and pose prior alone: clearly better or keep the old
+            judge = FrameProblem(kin, obs[fu], cfg)
+            cn, _ = judge.cost(Rn, tn)
+            c_old, _ = judge.cost(R_all[fu], t_all[fu])
+            better = cn < self_accept * c_old - 1e-12
+            agree = (np.abs(log_so3(np.swapaxes(Rn, -1, -2) @ R_all[fu])).max((-1, -2)) < 0.02) & \
+                    (np.abs(tn - t_all[fu]).max(-1) < 5e-4)
+            if better.any():
+                changed = True
+                R_all[fu[better]], t_all[fu[better]] = Rn[better], tn[better]
+            keep = np.where(better[:, None, None, None], Rn, R_all[fu])
+            R_cur[use] = keep
+            t_cur[use] = np.where(better[:, None], tn, t_all[fu])
+            live[use[agree | ~better]] = False
+        f[idx] += 1
+        live &= f < ends[k]
+    return changed
+
+
+def _smooth(kin, obs, cfg, R, t, valid):
+    """Jacobi sweeps: every valid frame re-solved at once, tied to both neighbours' last solutions."""
+    T = obs.shape[0]
+    idx = np.flatnonzero(valid)
+    prev_i = np.clip(idx - 1, 0, T - 1)
+    next_i = np.clip(idx + 1, 0, T - 1)
+    wp = (valid[prev_i] & (idx > 0)).astype(float)
+    wn = (valid[next_i] & (idx < T - 1)).astype(float)
+    for _ in range(cfg.smooth_passes):
+        prob = FrameProblem(kin, obs[idx], cfg, prev=(R[prev_i], t[prev_i], wp), nxt=(R[next_i], t[next_i], wn))
+        Rn, tn, _ = solve_frames(prob, R[idx], t[idx], 2)
+        R, t = R.copy(), t.copy()
+        R[idx], t[idx] = Rn, tn
+    return R, t
