@@ -14,25 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from articap.errors import ModelError
+from articap.geometry.kabsch import fit_rigid
 from articap.geometry.rotations import axis_angle_to_matrix, log_so3, matrix_to_axis_angle
 
 from .kinematics import Kinematics, positions
 from .marker_rig import MarkerRig
 from .marker_solve import FitConfig, FrameProblem, orthonormalise, solve_frames
-
-
-def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray):
-    """Batched weighted rigid fit: dst ~ src @ R.T + t. src, dst (B, M, 3), w (B, M) -> R (B,3,3), t (B,3)."""
-    ws = np.maximum(w.sum(1, keepdims=True), 1e-12)
-    cs = (w[..., None] * src).sum(1) / ws
-    cd = (w[..., None] * dst).sum(1) / ws
-    Hm = np.einsum("bm,bma,bmc->bac", w, src - cs[:, None], dst - cd[:, None])
-    U, _, Vt = np.linalg.svd(Hm)
-    D = np.sign(np.linalg.det(np.swapaxes(Vt, 1, 2) @ np.swapaxes(U, 1, 2)))
-    S = np.tile(np.eye(3), (len(D), 1, 1))
-    S[:, 2, 2] = D
-    Rb = np.swapaxes(Vt, 1, 2) @ S @ np.swapaxes(U, 1, 2)
-    return Rb, cd - np.einsum("bac,bc->ba", Rb, cs)
 
 
 def init_frames(rig: MarkerRig | None, obs: np.ndarray, cfg: FitConfig, kin: Kinematics | None = None):
@@ -52,7 +39,9 @@ def init_frames(rig: MarkerRig | None, obs: np.ndarray, cfg: FitConfig, kin: Kin
     w = (seen & palm).astype(float)
     few = w.sum(1) < 3  # too few palm markers seen: align on everything seen (rough, LM refines)
     w[few] = seen[few]
-    Rb, tb = _kabsch(x0, np.where(seen[..., None], obs, 0.0), w)
+    Rb, tb = fit_rigid(x0, obs, w, min_spread=0.0)
+    lost = np.isnan(tb).any(-1)  # fewer than 3 or collinear markers: LM starts from the mean pose at the origin
+    Rb[lost], tb[lost] = np.eye(3), 0.0
     R[:, 0] = Rb @ R[:, 0]
     t = tb + np.einsum("bac,c->ba", Rb, kin.J_rest[0]) - kin.J_rest[0]
     n = max(cfg.init_iterations, 4)
