@@ -1,5 +1,6 @@
-"""Analytic marker Jacobian (articap.solvers.lbs.forward_with_jacobian) against central finite differences of
-the same forward pass, on the open hand: 200 frames x 20 marker vertices, d points / d [pose, trans].
+"""Analytic marker Jacobian (articap.solvers.kinematics.jacobian, the one the fitter uses) against central
+finite differences of the same forward pass, on the open hand: 200 frames x 20 marker vertices,
+d points / d [local rotation increments, trans] (R_j <- R_j exp([delta_j]x)).
 
 Prints the time of each and the ratio; exits 1 if the two Jacobians disagree (relative 1e-5)."""
 import sys
@@ -7,19 +8,26 @@ import time
 
 import numpy as np
 
-from articap.solvers.lbs import forward_with_jacobian
+from articap.geometry.rotations import axis_angle_to_matrix
+from articap.solvers.kinematics import chain, jacobian, positions, skin_points, vertex_kinematics
+from articap.solvers.marker_solve import apply_step
 from articap.solvers.open_hand import open_hand
 
 
-def finite_difference(model, pose, trans, ids, h=1e-6):
-    x = np.concatenate([pose, trans], axis=1)
+def analytic(kin, R, t):
+    """Points and their Jacobian, as one LM iteration of the fitter computes them."""
+    Rg, o = chain(kin.parents, kin.J_rest, R, t)
+    x, xk, _ = skin_points(kin, R, Rg, o)
+    return x, jacobian(kin, R, Rg, o, xk)
+
+
+def finite_difference(kin, R, t, h=1e-6):
+    n = 3 * R.shape[1] + 3
     cols = []
-    for i in range(x.shape[1]):
-        e = np.zeros(x.shape[1])
-        e[i] = h
-        plus, _ = forward_with_jacobian(model, (x + e)[:, :48], None, (x + e)[:, 48:], ids)
-        minus, _ = forward_with_jacobian(model, (x - e)[:, :48], None, (x - e)[:, 48:], ids)
-        cols.append((plus - minus) / (2 * h))
+    for i in range(n):
+        d = np.zeros((len(R), n))
+        d[:, i] = h
+        cols.append((positions(kin, *apply_step(R, t, d)) - positions(kin, *apply_step(R, t, -d))) / (2 * h))
     return np.stack(cols, axis=-1)
 
 
@@ -30,11 +38,13 @@ def main() -> int:
     pose = rng.normal(scale=0.3, size=(T, 48))
     trans = rng.normal(scale=0.1, size=(T, 3))
     ids = np.linspace(0, model.n_vertices - 1, 20).astype(int)
+    kin = vertex_kinematics(model, ids)
+    R = axis_angle_to_matrix((pose + model.pose_mean).reshape(T, 16, 3))
     t0 = time.perf_counter()
-    _, jac = forward_with_jacobian(model, pose, None, trans, ids)
+    _, jac = analytic(kin, R, trans)
     t_analytic = time.perf_counter() - t0
     t0 = time.perf_counter()
-    num = finite_difference(model, pose, trans, ids)
+    num = finite_difference(kin, R, trans)
     t_fd = time.perf_counter() - t0
     err = np.abs(jac - num).max() / np.abs(num).max()
     print(f"analytic Jacobian   {t_analytic * 1e3:8.1f} ms  ({T} frames x {len(ids)} markers x 51 columns)")
