@@ -145,21 +145,32 @@ def positions(kin: Kinematics, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return skin_points(kin, R, Rg, o)[0]
 
 
-def jacobian(kin: Kinematics, R: np.ndarray, Rg: np.ndarray, o: np.ndarray, xk: np.ndarray) -> np.ndarray:
+def jacobian(kin: Kinematics, R: np.ndarray, Rg: np.ndarray, o: np.ndarray, xk: np.ndarray,
+             tangent: np.ndarray | None = None) -> np.ndarray:
     """d x / d [delta_0..delta_{J-1}, t] as (B, M, 3, 3 J + 3): local rotation increments
     R_j <- R_j exp([delta_j]x) (radians) and the root translation (metres), at R, its chain Rg, o and
-    the per-bone points xk of `skin_points`."""
+    the per-bone points xk of `skin_points`.
+
+    tangent : (B, J, 3, 3) or None; with it the columns are those of other coordinates d_j whose
+        increments are delta_j = tangent_j d_j (tangent = J_r(theta) gives d x / d theta for R_j = exp(theta_j)),
+        the product taken on the 3 x 3 blocks before the per-point expansion
+    """
     B, J = R.shape[:2]
     M = kin.W.shape[0]
     wx = kin.W.T[None, :, :, None] * xk                       # (B, J, M, 3)
     s = np.einsum("jk,bkmc->bjmc", kin.subtree, wx)           # subtree sums
     msum = kin.subtree @ kin.W.T                              # (J, M)
     lever = s - msum[None, :, :, None] * o[:, :, None]        # (B, J, M, 3)
-    Jrot = -np.einsum("bjmac,bjcd->bmajd", skew(lever), Rg)  # (B, M, 3, J, 3)
+    Rt = Rg if tangent is None else Rg @ tangent
+    Jrot = -np.einsum("bjmac,bjcd->bmajd", skew(lever), Rt)  # (B, M, 3, J, 3)
     if kin.posedirs is not None:
         # d p / d delta_{j,i} = posedirs_j : vec(R_j [e_i]x), carried to the world by the blended rotation
         E = skew(np.eye(3))                                  # (3 i, 3, 3)
-        dfeat = np.einsum("bjae,iec->bjiac", R[:, 1:], E).reshape(B, J - 1, 3, 9)
+        if tangent is None:
+            dfeat = np.einsum("bjae,iec->bjiac", R[:, 1:], E).reshape(B, J - 1, 3, 9)
+        else:  # column d: R_j sum_i [e_i]x tangent_j[i, d]
+            Et = np.einsum("iec,bjid->bjdec", E, tangent[:, 1:])
+            dfeat = np.einsum("bjae,bjiec->bjiac", R[:, 1:], Et).reshape(B, J - 1, 3, 9)
         dp = np.einsum("mcjk,bjik->bmcji", kin.posedirs, dfeat)
         WR = np.einsum("mk,bkac->bmac", kin.W, Rg)
         Jrot[:, :, :, 1:] += np.einsum("bmac,bmcji->bmaji", WR, dp)

@@ -193,11 +193,7 @@ def _skin(model: LBSModel, pose, shape, trans, points, weights, shapedirs, posed
         x = x + np.broadcast_to(np.asarray(trans, dtype=np.float64).reshape(-1, 3), (T, 3))[:, None]
     out = [x]
     if jacobian:
-        A = kinematics.jacobian(kin, R, Rg, o, xk)
-        N = x.shape[1]
-        local = A[..., :3 * J].reshape(T, N, 3, J, 3)
-        A[..., :3 * J] = np.einsum("tnajc,tjcd->tnajd", local, so3_right_jacobian(theta)).reshape(T, N, 3, 3 * J)
-        out.append(A)
+        out.append(kinematics.jacobian(kin, R, Rg, o, xk, tangent=so3_right_jacobian(theta)))
     if shape_jacobian:
         out.append(kinematics.shape_jacobian(kin, Rg))
     return tuple(out)
