@@ -21,7 +21,8 @@ from articap.capture.layout import SIDES, match_labels
 from articap.errors import ArticapError, LayoutError
 from articap.solvers.hand_layout import layout_markers
 from articap.solvers.hand_models import load_hand_model
-from articap.solvers.marker_fit import FitConfig, ShapeConfig
+from articap.solvers.marker_solve import FitConfig
+from articap.solvers.stage_one import ShapeConfig
 
 from .project_files import read_subject, write_subject
 
