@@ -159,7 +159,7 @@ def main() -> int:
 
     ok = True
     if not (full.marker_rms <= 1.0e-3 and e[full.valid].mean() <= 3.0e-3 and shape_err <= 2.0e-3):
-        print("FAIL: accuracy outside the issue's bounds (RMS <= 1 mm, MPJPE <= 3 mm, shape <= 2 mm)")
+        print("FAIL: accuracy outside RMS <= 1 mm, MPJPE <= 3 mm, shape <= 2 mm")
         ok = False
     if ours_mpjpe > base_mpjpe + 0.5e-3:
         print("FAIL: stage II is less accurate than the baseline on the same frames")

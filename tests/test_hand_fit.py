@@ -69,7 +69,7 @@ def test_rig_markers_are_skinned_vertices_plus_turned_offsets(rng):
     np.testing.assert_allclose(marker_positions(rig, R, trans), want, atol=1e-12)  # metres
 
 
-# ----------------------------------------------------------------------------- accuracy (the issue's bounds)
+# ----------------------------------------------------------------------------- accuracy (RMS <= 1 mm, MPJPE <= 3 mm, shape <= 2 mm)
 def test_real_arctic_hand_poses_are_recovered_within_the_issue_bounds(hands):
     """Open hand driven by ARCTIC's laptop_use_01 hand poses (3 s from frame 100, resampled 30 -> 120 Hz
     by rotation splines) and ARCTIC's shape coefficients; 0.3 mm noise, 10% gaps; both stages."""
