@@ -1,4 +1,4 @@
-"""Benchmark articap.sim.captures: culled vs naive point-mesh distance, and the cost of the default dataset.
+"""Benchmark articap.geometry.meshes (culled vs naive point-mesh distance) and the cost of the default dataset.
 
 Run from the repo root: python bench/bench_synth.py. Exits 1 if the fast distance disagrees with the
 naive one (timing alone never fails).
@@ -9,9 +9,9 @@ import numpy as np
 import trimesh
 from _timing import best_of
 
-from articap.geometry.meshes import point_mesh_distance
+from articap.geometry.meshes import point_mesh_distance, point_mesh_distance_naive
 from articap.sim.captures import simulate_dataset
-from articap.sim.objects import _sample_surface, point_mesh_distance_naive
+from articap.sim.objects import _sample_surface
 
 
 def main() -> int:
