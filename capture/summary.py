@@ -77,9 +77,8 @@ def format_summary(summary: dict) -> str:
 
 def frame_ranges(mask) -> list[list[int]]:
     """The runs of True in a (T,) bool mask: [[start, stop), ...] rows (stop exclusive), JSON-ready ints."""
-    m = np.concatenate([[False], np.asarray(mask, bool), [False]]).astype(np.int8)
-    edges = np.flatnonzero(np.diff(m))
-    return [[int(a), int(b)] for a, b in zip(edges[::2], edges[1::2])]
+    _, start, length = find_gaps(np.asarray(mask, bool)[:, None])
+    return [[int(a), int(a + n)] for a, n in zip(start, length)]
 
 
 def format_ranges(mask, most: int = 8, more: str = ", ... ({n} runs)") -> str:
