@@ -4,11 +4,18 @@ calib.json) are articap.pipelines.project_files."""
 from __future__ import annotations
 
 import warnings
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 from articap.errors import ArticapError, MarkerDataError
+
+#: what np.load raises on a damaged object.npz: truncated and byte-flipped copies (numpy 2) gave
+#: BadZipFile, EOFError, OSError, ValueError, RuntimeError (NotImplementedError); zlib.error for a
+#: compressed member
+NPZ_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, RuntimeError)
 
 
 def save_solution(out_dir, stem: str, solution, calibration) -> tuple[Path, Path]:
@@ -40,7 +47,7 @@ def check_output(out_dir, stem: str) -> None:
     try:
         with np.load(npz, allow_pickle=False) as z:
             owner = str(z["capture"]) if "capture" in z.files else None
-    except Exception:  # noqa: BLE001 - an unreadable old file is replaced like any half-written one
+    except NPZ_ERRORS:  # an unreadable old file is replaced like any half-written one
         return
     if owner is not None and owner != stem:
         raise ArticapError(f"{npz}: holds the solution of capture {owner}; give {stem} its own output folder "

@@ -199,3 +199,16 @@ def test_rest_frame_given_as_a_file_frame_number_says_which_row_it_is(dataset, t
     capsys.readouterr()
     code = main(["calibrate", str(obj), str(tmp_path / "qtm.c3d"), "--rest-frame", "710"])
     assert code == 2 and "numbers its frames from 705, so its frame 710 is --rest-frame 5" in capsys.readouterr().err
+
+
+def test_a_damaged_object_npz_in_out_is_replaced_but_another_captures_is_refused(tmp_path):
+    from articap.errors import ArticapError
+    from articap.pipelines.object_files import check_output
+
+    np.savez(tmp_path / "object.npz", capture=np.array("box_use_01"), arti=np.zeros(3))
+    with pytest.raises(ArticapError, match="holds the solution of capture box_use_01"):
+        check_output(tmp_path, "box_use_02")
+    raw = (tmp_path / "object.npz").read_bytes()
+    for damaged in (b"", b"not a zip file", raw[: len(raw) // 2]):
+        (tmp_path / "object.npz").write_bytes(damaged)
+        check_output(tmp_path, "box_use_02")  # unreadable: replaced like a half-written file
