@@ -131,6 +131,23 @@ def test_failed_write_leaves_the_old_file_untouched(tmp_path, rng, monkeypatch):
 
 
 # --------------------------------------------------------------------------- foreign ROS files
+def raw_mcap(path, schema, channel, messages, *, profile=""):
+    """Write an MCAP file record by record: schema (name, encoding, data bytes), channel (topic,
+    message encoding, metadata dict), messages [(log_time ns, data bytes)]."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile=profile)
+        sid = w.register_schema(*schema)
+        topic, encoding, metadata = channel
+        cid = w.register_channel(topic, encoding, sid, metadata)
+        for t, data in messages:
+            w.add_message(cid, log_time=t, data=data, publish_time=0)
+        w.finish()
+    return path
+
+
 def ros_file(path, schema_name, msgdef, messages, topic="/markers", extra=()):
     """Write CDR messages [(t_ns, dict)] like a ROS 2 recorder (no articap metadata)."""
     from mcap_ros2.writer import Writer
@@ -316,16 +333,7 @@ def test_several_marker_topics_need_topic_and_list_them(tmp_path):
 
 
 def test_file_without_marker_topic_lists_its_topics(tmp_path):
-    from mcap.writer import Writer
-
-    p = tmp_path / "o.mcap"
-    with open(p, "wb") as f:
-        w = Writer(f)
-        w.start()
-        sid = w.register_schema("foo/Bar", "jsonschema", b"{}")
-        cid = w.register_channel("/imu", "json", sid)
-        w.add_message(cid, log_time=1, data=b"{}", publish_time=1)
-        w.finish()
+    p = raw_mcap(tmp_path / "o.mcap", ("foo/Bar", "jsonschema", b"{}"), ("/imu", "json", {}), [(1, b"{}")])
     with pytest.raises(CaptureFormatError, match=r"o\.mcap: no marker topic .*topics: /imu \(foo/Bar\)"):
         read_mcap(p)
 
@@ -553,18 +561,10 @@ def big_endian_markers_cdr(sec, nsec, frame, markers):
 
 
 def test_big_endian_cdr_is_read_by_the_generic_decoder(tmp_path):
-    from mcap.writer import Writer
-
-    p = tmp_path / "be.mcap"
-    with open(p, "wb") as f:
-        w = Writer(f)
-        w.start(profile="ros2")
-        sid = w.register_schema(MOCAP4R2_MARKERS, "ros2msg", MOCAP4R2_MARKERS_MSGDEF.encode())
-        cid = w.register_channel("/markers", "cdr", sid)
-        for k in range(4):
-            data = big_endian_markers_cdr(5, k * 10_000_000, k, [(0, "Abc", (1.5, -2.0, 0.25 * k))])
-            w.add_message(cid, log_time=5 * 10**9 + k * 10**7, data=data, publish_time=0)
-        w.finish()
+    messages = [(5 * 10**9 + k * 10**7, big_endian_markers_cdr(5, k * 10_000_000, k, [(0, "Abc", (1.5, -2.0, 0.25 * k))]))
+                for k in range(4)]
+    p = raw_mcap(tmp_path / "be.mcap", (MOCAP4R2_MARKERS, "ros2msg", MOCAP4R2_MARKERS_MSGDEF.encode()),
+                 ("/markers", "cdr", {}), messages, profile="ros2")
     s = read_mcap(p, rate=np.int64(100))
     assert s.labels == ("Abc",) and s.positions[:, 0].tolist() == [[1.5, -2.0, 0.25 * k] for k in range(4)]
 
@@ -649,20 +649,13 @@ def test_a_bug_inside_message_decoding_escapes_as_itself(tmp_path, rng, monkeypa
 
 
 def test_a_visible_marker_without_a_position_in_an_articap_chunk_is_a_format_error(tmp_path):
-    from mcap.writer import Writer
-
     s = MarkerStream(np.ones((2, 1, 3)), labels=["a"], rate=100.0)
     p = tmp_path / "nan.mcap"
     pos = np.ones((2, 1, 3))
     pos[1, 0, 2] = np.nan
     chunk = mcap_format._HEAD.pack(b"ACM1", 1, 0, 0, 2, 1) + pos.tobytes() + np.packbits([1, 1]).tobytes()
-    with open(p, "wb") as f:
-        w = Writer(f)
-        w.start(profile="", library="test")
-        sid = w.register_schema(mcap_format.ARTICAP_SCHEMA, mcap_format.ARTICAP_ENCODING, b"")
-        cid = w.register_channel("/m", mcap_format.ARTICAP_ENCODING, sid, mcap_format._stream_metadata(s))
-        w.add_message(cid, log_time=0, data=chunk, publish_time=0)
-        w.finish()
+    raw_mcap(p, (mcap_format.ARTICAP_SCHEMA, mcap_format.ARTICAP_ENCODING, b""),
+             ("/m", mcap_format.ARTICAP_ENCODING, mcap_format._stream_metadata(s)), [(0, chunk)])
     with pytest.raises(CaptureFormatError, match=r"nan\.mcap: corrupt articap chunk: marker a is visible at frame row 1"):
         read_mcap(p)
 
