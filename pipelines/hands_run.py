@@ -3,7 +3,8 @@ hand, stored in subject.json right away, then stage II on every frame, and the o
 
 Outputs: OUT/hands.npz (per side <side>_rot, _pose, _trans, _shape, _joints, _valid, _fitting_err metres)
 and OUT/<capture stem>.mano.npy (ARCTIC's pickled dict; fitting_err in millimetres there, as in ARCTIC's
-files), both atomically. A stored fit is reused only with the model and the layout it was fitted for.
+files), both atomically, then OUT/sequence.json (articap.pipelines.sequences: keeps the object an object run
+of the same capture put there; another capture's sequence.json is refused before any fitting). A stored fit is reused only with the model and the layout it was fitted for.
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ from articap.solvers.marker_solve import FitConfig
 from articap.solvers.stage_one import ShapeConfig
 
 from .project_files import read_subject, write_subject
+from .sequences import KEEP, check_sequence_output, update_sequence
 
 POOR_FIT_RMS = 0.003  # metres: a good fit's marker RMS is near the capture's noise (~0.3-1 mm)
 
@@ -40,6 +42,8 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     subject = read_subject(subject_dir)
     out = Path(out)
     _check_out(out)
+    stem = Path(capture).stem
+    check_sequence_output(out, stem)   # another capture's folder: refuse before any fitting
     spec = model if model is not None else subject.model
     sides = [s for s in SIDES if any(m["side"] == s for m in subject.markers.values())]
     models = {}
@@ -57,6 +61,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
         except LayoutError as e:
             raise LayoutError(f"{subject.path}: {e}") from None
     stream = _layout_labels(read_markers(capture), subject.markers)
+    check_sequence_output(out, stem, stream.n_frames)
     present = seen_labels(stream) & set(subject.markers)
     if not present:
         some = ", ".join(sorted(subject.markers)[:3])
@@ -109,7 +114,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
                        f"{side}_shape": fit.shape, f"{side}_joints": fit.joints, f"{side}_valid": fit.valid,
                        f"{side}_fitting_err": fit.fitting_err})
     npz = out / "hands.npz"
-    mano = out / f"{Path(capture).stem}.mano.npy"
+    mano = out / f"{stem}.mano.npy"
     try:
         # both written before either is renamed into place: a failure leaves the old pair, never a mixed one
         with atomic_path(npz) as tmp_npz, atomic_path(mano) as tmp_mano:
@@ -121,6 +126,9 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     except OSError as e:  # disk full, permissions: no half file is left (atomic), say which
         raise ArticapError(f"{out}: cannot write the outputs ({e.strerror or e})") from None
     written += [npz, mano]
+    written.append(update_sequence(out, name=stem, rate=stream.rate, first_frame=stream.first_frame,
+                                   frames=stream.n_frames, subject_dir=subject.path.parent,
+                                   hand_model="subject" if model is None else model, object_dir=KEEP))
     return {"fits": fits, "stage1": stage1, "absent": absent, "subject": subject, "written": written,
             "min_markers": cfg.min_markers}
 

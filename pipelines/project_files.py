@@ -9,8 +9,12 @@ Errors are ArticapErrors naming the file (and, where it applies, the marker labe
 
 object.json, exactly:
   {"name": "box", "parts": {"base": "bottom.obj", "moving": "top.obj"},
-   "markers": {"box_b1": {"part": "base", "position": [x, y, z]}, ...}}
+   "markers": {"box_b1": {"part": "base", "position": [x, y, z]}, ...},      # optional
+   "axis": {"point": [x, y, z], "direction": [x, y, z]}}                     # optional
 mesh paths relative to the folder, positions in metres (marker centres), canonical frame = articulation 0.
+"markers" may be left out (or empty) for an object that is only posed from files (ARCTIC's); such an object
+cannot be solved or calibrated from a capture. "axis" declares the rotation axis of an object known by
+construction (ARCTIC's meshes: point (0, 0, 0), direction (0, 0, -1)); calib.json, when present, wins.
 An object with only a `base` part is rigid. Its marker entries are parsed by the marker layout's own
 parser (articap.capture.layout.object_markers), so `load_layout` reads them the same way.
 
@@ -87,9 +91,12 @@ def load_object(folder: str | Path) -> ArticulatedObject:
     spec = _read_json(path, LayoutError, missing=f"no object description (expected object.json in {folder})",
                       what="the object description",
                       duplicate=lambda keys: f"duplicate keys {sorted(keys)} (each marker label must appear once)")
-    if not isinstance(spec, dict) or not isinstance(spec.get("parts"), dict) or not isinstance(spec.get("markers"), dict):
-        raise LayoutError(f"{path}: expected keys 'parts' and 'markers' (objects)")
+    if not isinstance(spec, dict) or not isinstance(spec.get("parts"), dict) or not isinstance(spec.get("markers", {}), dict):
+        raise LayoutError(f"{path}: expected keys 'parts' and (optionally) 'markers' (objects)")
     parts = object_parts(spec["parts"], path)
+    axis = _declared_axis(spec, path)
+    if axis is not None and "moving" not in parts:
+        raise LayoutError(f"{path}: declares an 'axis' but has no moving part")
     meshes = {}
     for part, fname in parts.items():
         if not isinstance(fname, str) or not fname.strip():
@@ -109,7 +116,7 @@ def load_object(folder: str | Path) -> ArticulatedObject:
         if not mesh.is_watertight:
             warnings.warn(f"{mesh_path}: the {part} mesh is not watertight; contact labels may be wrong")
         meshes[part] = mesh
-    markers = object_markers(spec["markers"], parts, path)
+    markers = object_markers(spec.get("markers") or {}, parts, path)
     obj = ArticulatedObject(
         name=str(spec.get("name", folder.name)),
         meshes=meshes,
@@ -117,10 +124,40 @@ def load_object(folder: str | Path) -> ArticulatedObject:
         marker_parts=tuple(part for _, part, _ in markers),
         marker_positions=np.array([pos for _, _, pos in markers]).reshape(-1, 3),
         mesh_files={k: str(v) for k, v in parts.items()},
+        axis=axis,
     )
-    for part in parts:
-        check_part_markers(obj, part, path)
+    if markers:   # an object without markers can be posed from files (ARCTIC's), not solved from a capture
+        for part in parts:
+            check_part_markers(obj, part, path)
     return obj
+
+
+def _declared_axis(spec: dict, path: Path):
+    """object.json's optional "axis": {"point": [3], "direction": [3]} (canonical frame, metres) ->
+    (point, unit direction) or None."""
+    if "axis" not in spec:
+        return None
+    a = spec["axis"]
+    try:
+        if not isinstance(a, dict):
+            raise TypeError
+        p = np.asarray(a["point"], dtype=np.float64)
+        d = np.asarray(a["direction"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError):
+        raise LayoutError(f"{path}: 'axis' must be {{\"point\": [x, y, z], \"direction\": [x, y, z]}} (metres)") from None
+    if p.shape != (3,) or d.shape != (3,) or not (np.isfinite(p).all() and np.isfinite(d).all()):
+        raise LayoutError(f"{path}: 'axis' point and direction must be 3 finite numbers each")
+    n = np.linalg.norm(d)
+    if n < 1e-9:
+        raise LayoutError(f"{path}: 'axis' direction is the zero vector")
+    return p, d / n
+
+
+def require_markers(obj: ArticulatedObject, folder, what: str = "solved from a capture") -> None:
+    """An object.json without markers describes meshes to pose from files only: say so in one line."""
+    if not obj.has_markers:
+        raise LayoutError(f"{Path(folder) / OBJECT_NAME}: object {obj.name} has no markers, so it cannot be {what} "
+                          "(it can be posed from files, e.g. `articap import-arctic`); add its \"markers\"")
 
 
 def save_object(obj: ArticulatedObject, folder: str | Path) -> Path:
@@ -134,11 +171,14 @@ def save_object(obj: ArticulatedObject, folder: str | Path) -> Path:
     spec = {
         "name": obj.name,
         "parts": {part: obj.mesh_files.get(part, f"{part}.obj") for part in obj.meshes},
-        "markers": {
+    }
+    if obj.has_markers:
+        spec["markers"] = {
             lab: {"part": part, "position": [float(x) for x in pos]}
             for lab, part, pos in zip(obj.marker_labels, obj.marker_parts, obj.marker_positions)
-        },
-    }
+        }
+    if obj.axis is not None:
+        spec["axis"] = {"point": [float(x) for x in obj.axis[0]], "direction": [float(x) for x in obj.axis[1]]}
     path = folder / OBJECT_NAME
     write_text(path, json.dumps(spec, indent=2) + "\n")
     return path
@@ -154,12 +194,18 @@ def save_calibration(object_dir, calibration) -> Path:
 
 
 def load_calibration(object_dir, obj: ArticulatedObject | None = None):
-    """Read OBJECT_DIR/calib.json -> AxisCalibration, or None for a rigid object (a calib.json there is ignored)."""
+    """Read OBJECT_DIR/calib.json -> AxisCalibration, or None for a rigid object (a calib.json there is ignored).
+
+    Without calib.json, the axis object.json declares (`declared_calibration`) stands in."""
     from articap.calib.axis import AxisCalibration
 
     path = Path(object_dir) / CALIB_NAME
     if obj is not None and obj.is_rigid:
         return None
+    if not path.exists():
+        axis = obj.axis if obj is not None else _declared_axis_of(object_dir)
+        if axis is not None:
+            return declared_calibration(*axis)
     spec = _read_json(path, CalibrationError, what="the calibration",
                       missing=("no axis calibration for this articulated object; "
                                f"run `articap calibrate {object_dir} CALIBRATION_CAPTURE` first"))
@@ -176,6 +222,27 @@ def load_calibration(object_dir, obj: ArticulatedObject | None = None):
     return cal
 
 
+def declared_calibration(point, direction):
+    """An AxisCalibration for an axis known by construction (object.json "axis"): no report, no moving_rest;
+    its ARCTIC transform is the identity for ARCTIC's own meshes (point 0, direction -z), so their poses go
+    out and come back unchanged."""
+    from articap.calib.axis import AxisCalibration
+
+    d = np.asarray(direction, dtype=np.float64)
+    return AxisCalibration(axis_point=np.asarray(point, dtype=np.float64), axis_direction=d / np.linalg.norm(d),
+                           rms_mm=float("nan"), range_deg=float("nan"), angles=np.zeros(0), marker_circle_rms_mm={},
+                           marker_rms_mm={}, marker_radius_mm={}, frames_used=np.zeros(0, bool),
+                           rest="object.json axis", iterations=0)
+
+
+def _declared_axis_of(object_dir):
+    path = Path(object_dir) / OBJECT_NAME
+    if not path.is_file():
+        return None
+    spec = _read_json(path, LayoutError, missing="", what="the object description")
+    return _declared_axis(spec, path) if isinstance(spec, dict) else None
+
+
 # -- subject.json --------------------------------------------------------------------------------
 
 def subject_file(path: str | Path) -> Path:
@@ -189,19 +256,8 @@ def _resolve(folder: Path, p) -> str:
     return str(q if q.is_absolute() else folder / q)
 
 
-def read_subject(path: str | Path) -> Subject:
-    """Read and validate subjects/<id>/subject.json (path: the folder or the file)."""
-    from articap.capture.layout import layout_from_dict, load_layout
-
-    f = subject_file(path)
-    src = str(f)
-    spec = _read_json(f, LayoutError, what=None,
-                      missing=('no subject.json (a subject folder needs one: '
-                               '{"model": "open", "markers": {...}} or "layout": "<file>")'),
-                      duplicate=lambda keys: f"key {keys[0]!r} appears twice in one object (JSON keeps only the last)")
-    if not isinstance(spec, dict):
-        raise LayoutError(f"{src}: expected a JSON object at the top")
-    folder = f.parent
+def _subject_model(spec: dict, folder: Path, src: str):
+    """subject.json's "model" ("open" by default), MANO paths resolved against the subject folder."""
     model = spec.get("model", "open")
     if isinstance(model, str):
         if model != "open":
@@ -216,6 +272,35 @@ def read_subject(path: str | Path) -> Subject:
         model = {s: "open" if p.strip().lower() == "open" else _resolve(folder, p) for s, p in model.items()}
     else:
         raise LayoutError(f"{src}: model must be \"open\" or {{\"left\": <file>, \"right\": <file>}}")
+    return model
+
+
+def _read_subject_spec(path) -> tuple[Path, dict]:
+    f = subject_file(path)
+    spec = _read_json(f, LayoutError, what=None,
+                      missing=('no subject.json (a subject folder needs one: '
+                               '{"model": "open", "markers": {...}} or "layout": "<file>")'),
+                      duplicate=lambda keys: f"key {keys[0]!r} appears twice in one object (JSON keeps only the last)")
+    if not isinstance(spec, dict):
+        raise LayoutError(f"{f}: expected a JSON object at the top")
+    return f, spec
+
+
+def read_subject_model(path: str | Path):
+    """Only the hand model of a subject ("open" or {side: MANO path}): posing a subject's solved hands
+    (imported ARCTIC sequences) needs no marker layout, so subject.json may have none for that use."""
+    f, spec = _read_subject_spec(path)
+    return _subject_model(spec, f.parent, str(f))
+
+
+def read_subject(path: str | Path) -> Subject:
+    """Read and validate subjects/<id>/subject.json (path: the folder or the file)."""
+    from articap.capture.layout import layout_from_dict, load_layout
+
+    f, spec = _read_subject_spec(path)
+    src = str(f)
+    folder = f.parent
+    model = _subject_model(spec, folder, src)
 
     if "markers" in spec and "layout" in spec:
         raise LayoutError(f"{src}: give either 'markers' or 'layout', not both")

@@ -19,6 +19,9 @@ class ArticulatedObject:
     meshes : dict part -> trimesh.Trimesh, canonical frame, metres
     marker_labels : (M,) str ; marker_parts : (M,) str in articap.capture.layout.PARTS ; marker_positions : (M, 3) float, metres
     mesh_files : dict part -> file name (relative to the object folder)
+    axis : (point (3,), unit direction (3,)) canonical frame, metres, for an object whose axis is known by
+        construction (object.json "axis"; ARCTIC's meshes: (0, 0, 0), (0, 0, -1)), else None
+    An object may have no markers (posed from files, e.g. ARCTIC's, but never solved from a capture).
     """
 
     name: str
@@ -27,6 +30,11 @@ class ArticulatedObject:
     marker_parts: tuple
     marker_positions: np.ndarray
     mesh_files: dict
+    axis: tuple | None = None
+
+    @property
+    def has_markers(self) -> bool:
+        return len(self.marker_labels) > 0
 
     @property
     def is_rigid(self) -> bool:

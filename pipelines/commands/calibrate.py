@@ -22,9 +22,10 @@ def run(args) -> int:
     from articap.calib.axis import calibrate_object
     from articap.errors import CalibrationError
     from articap.pipelines.object_files import object_positions
-    from articap.pipelines.project_files import load_object, save_calibration
+    from articap.pipelines.project_files import load_object, require_markers, save_calibration
 
     obj = load_object(args.object_dir)
+    require_markers(obj, args.object_dir, "calibrated from a capture")
     if obj.is_rigid:
         raise CalibrationError(f"{args.object_dir}: object {obj.name} has only a base part; a rigid object needs no calibration")
     pos, stream = object_positions(obj, args.capture, args.topic)

@@ -1,7 +1,12 @@
-"""`articap object OBJECT_DIR CAPTURE --out DIR`: solve an object's pose and articulation per frame."""
+"""`articap object OBJECT_DIR CAPTURE --out DIR`: solve an object's pose and articulation per frame.
+
+DIR becomes (or stays) a solved-sequence folder (articap.pipelines.sequences): sequence.json is written
+beside object.npz, keeping the subject and hand model a hands run of the same capture put there; a
+sequence.json of another capture (other name or frame count) is refused before any work."""
 from __future__ import annotations
 
-HELP = "solve an object's base pose and articulation per frame; writes DIR/object.npz and DIR/<capture>.object.npy (ARCTIC)"
+HELP = ("solve an object's base pose and articulation per frame; writes DIR/object.npz, DIR/<capture>.object.npy "
+        "(ARCTIC) and DIR/sequence.json")
 
 
 def add_arguments(parser) -> None:
@@ -27,17 +32,22 @@ def run(args) -> int:
         object_positions,
         save_solution,
     )
-    from articap.pipelines.project_files import load_calibration, load_object
+    from articap.pipelines.project_files import load_calibration, load_object, require_markers
     from articap.pipelines.reports import format_errors
+    from articap.pipelines.sequences import check_sequence_output, update_sequence
     from articap.solvers.evaluation import object_errors
     from articap.solvers.object_solve import solve_object
 
     if not args.outlier_mm > 0:
         raise ArticapError(f"--outlier-mm must be > 0, got {args.outlier_mm}")
-    check_output(args.out, capture_stem(args.capture))   # before the work: fail fast
+    stem = capture_stem(args.capture)
+    check_output(args.out, stem)   # before the work: fail fast
+    check_sequence_output(args.out, stem)
     obj = load_object(args.object_dir)
+    require_markers(obj, args.object_dir)
     cal = load_calibration(args.object_dir, obj)
     pos, stream = object_positions(obj, args.capture, args.topic)
+    check_sequence_output(args.out, stem, stream.n_frames)
     truth = capture_truth(args.truth, obj, pos) if args.truth else None   # before solving: fail fast, write nothing
     sol = solve_object(obj, pos, calib=cal, outlier_mm=args.outlier_mm)
     if not sol.valid.any():   # an all-NaN result is a failed run, not an output: say why, write nothing
@@ -52,7 +62,9 @@ def run(args) -> int:
         else:
             why = "no frame has 3 non-collinear base markers that fit object.json"
         raise MarkerDataError(f"{args.capture}: object {obj.name}: none of the {len(pos)} frames could be solved: {why}")
-    npz, npy = save_solution(args.out, capture_stem(args.capture), sol, cal)
+    npz, npy = save_solution(args.out, stem, sol, cal)
+    seq = update_sequence(args.out, name=stem, rate=stream.rate, first_frame=stream.first_frame,
+                          frames=stream.n_frames, object_dir=args.object_dir)
     s = sol.summary()
     print(f"object {obj.name}: {s['valid']} of {s['frames']} frames valid; marker residual median "
           f"{s['residual_mm_median']:.3f} mm, 95% {s['residual_mm_p95']:.3f} mm, max {s['residual_mm_max']:.3f} mm; "
@@ -65,5 +77,5 @@ def run(args) -> int:
     if truth is not None:
         e = object_errors(obj, sol, cal, truth)
         print("  against truth: " + format_errors(e))
-    print(f"wrote {npz}\nwrote {npy}")
+    print(f"wrote {npz}\nwrote {npy}\nwrote {seq}")
     return 0
