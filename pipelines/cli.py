@@ -1,4 +1,5 @@
-"""The `articap` command line: one subcommand per module in pipelines/commands.
+"""The `articap` command line: one subcommand per module in pipelines/commands, named after the module
+with "_" written "-" (import_arctic.py is `articap import-arctic`).
 
 A user error (ArticapError) prints one line to stderr and exits 2; anything else is a bug and keeps its traceback.
 """
@@ -17,7 +18,7 @@ from articap.pipelines import commands
 def _commands():
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda i: i.name):
         if not info.name.startswith("_"):
-            yield info.name, importlib.import_module(f"articap.pipelines.commands.{info.name}")
+            yield info.name.replace("_", "-"), importlib.import_module(f"articap.pipelines.commands.{info.name}")
 
 
 def build_parser() -> argparse.ArgumentParser:
