@@ -251,3 +251,20 @@ def test_hands_tracks_pose_like_the_fitter(tmp_path):
     assert h.joints().shape == (60, 21, 3) and h.vertices().shape == (60, h.model.n_vertices, 3)
     assert np.nanmax(np.abs(h.joints() - joints)) < 1e-9
     assert np.array_equal(np.isnan(h.joints()[:, 0, 0]), ~h.valid)
+
+
+def test_object_with_a_declared_axis_solves_without_calib_json(dataset, solved, tmp_path):
+    """The declared axis is the calibration's here, so the solve is the calibrated one."""
+    obj = tmp_path / "box"
+    shutil.copytree(dataset / "objects" / "box", obj)
+    cal = json.loads((obj / "calib.json").read_text())
+    (obj / "calib.json").unlink()
+    spec = json.loads((obj / "object.json").read_text())
+    spec["axis"] = {"point": cal["axis_point"], "direction": cal["axis_direction"]}
+    (obj / "object.json").write_text(json.dumps(spec))
+    out = tmp_path / "o"
+    assert main(["object", str(obj), str(dataset / "captures" / "sim" / "box_use.c3d"), "--out", str(out)]) == 0
+    with np.load(out / "object.npz") as a, np.load(solved / "object.npz") as b:
+        assert np.array_equal(a["valid"], b["valid"])
+        assert np.nanmax(np.abs(a["arti"] - b["arti"])) < 1e-9 and np.nanmax(np.abs(a["trans"] - b["trans"])) < 1e-9
+    assert np.allclose(np.load(out / "box_use.object.npy"), np.load(solved / "box_use.object.npy"), atol=1e-5)
