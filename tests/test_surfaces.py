@@ -2,15 +2,13 @@
 import warnings
 
 import numpy as np
-import pytest
 import trimesh
+from conftest import shared_data
 
 from articap.geometry.meshes import point_mesh_distance, points_inside
 from articap.geometry.surfaces import SurfaceTopology, posed_surface, signed_distance
 from articap.solvers.contact import HandSurface, PartSurface
 from articap.solvers.open_hand import open_hand
-
-from conftest import shared_data
 
 MAX_D = 0.02
 
