@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from articap.errors import ArticapError
+from articap.pipelines.sequences import SEQUENCE_FILE, load_hand_tracks, load_object_track, read_sequence
 from articap.solvers.arctic_metrics import (
     SKIP_FRAMES,
     HandFrames,
@@ -32,8 +33,6 @@ from articap.solvers.arctic_metrics import (
     reduce_sequences,
     sequence_metrics,
 )
-
-SEQUENCE_FILE = "sequence.json"
 
 # (metric, column title, unit, format) in the order of ARCTIC's Table 2, then the field columns
 COLUMNS = [("cdev_mm", "CDev", "mm"), ("mrrpe_rl_mm", "MRRPE rl", "mm"), ("mrrpe_ro_mm", "MRRPE ro", "mm"),
@@ -92,8 +91,6 @@ def load_frames(seq, *, with_fields: bool = True) -> tuple[SequenceFrames, objec
     """One solved sequence as the metrics' arrays. seq : articap.pipelines.sequences.Sequence.
     Returns (SequenceFrames, the ArticulatedObject or None). Fields are computed (solvers.fields) when the
     sequence has both an object and a hand and with_fields is set."""
-    from articap.pipelines.sequences import load_hand_tracks, load_object_track
-
     hands_data = load_hand_tracks(seq) if seq.hands_npz is not None else {}
     track = load_object_track(seq) if seq.object_npz is not None else None
     hands = {side: HandFrames(np.asarray(h.joints(), float), np.asarray(h.vertices(), float),
@@ -188,8 +185,6 @@ def evaluate(pred_dir, truth_dir, *, skip: int = SKIP_FRAMES) -> dict:
     ArticapError (one line) when an argument has no sequence, when nothing pairs, or when a pair
     disagrees on its frames."""
     pred, truth = find_sequences(pred_dir), find_sequences(truth_dir)
-    from articap.pipelines.sequences import read_sequence
-
     pred_seq = {k: read_sequence(p) for k, p in pred.items()}
     truth_seq = {k: read_sequence(p) for k, p in truth.items()}
     pairs, lone_p, lone_t = match_sequences({k: s.name for k, s in pred_seq.items()},

@@ -63,3 +63,102 @@ def test_report_levels_are_frame_weighted_and_the_table_has_arctics_columns():
                 "field ho", "field oh", "fACC ho", "fACC oh"):
         assert col in text.splitlines()[0]
     assert "object box" in text and "overall" in text and "prediction without truth (not scored): lonely" in text
+
+
+# ------------------------------------------------------------------ the command on sequence folders
+
+RATE, T = 120.0, 80
+
+
+def _object_folder(root):
+    """A 20 x 10 x 5 cm box with a 1 cm lid hinged along x at its back top edge; the axis declared."""
+    import trimesh
+
+    from articap.pipelines.project_files import save_object
+    from articap.solvers.objects import ArticulatedObject
+
+    lid = trimesh.creation.box(extents=(0.2, 0.1, 0.01))
+    lid.apply_translation((0, 0, 0.03))
+    obj = ArticulatedObject(name="box", meshes={"base": trimesh.creation.box(extents=(0.2, 0.1, 0.05)), "moving": lid},
+                            marker_labels=(), marker_parts=(), marker_positions=np.zeros((0, 3)),
+                            mesh_files={"base": "base.obj", "moving": "lid.obj"},
+                            axis=(np.array([0.0, 0.05, 0.025]), np.array([1.0, 0.0, 0.0])))
+    save_object(obj, root / "objects" / "box")
+    return root / "objects" / "box", obj
+
+
+def _truth_motion():
+    """The object glides (accelerating) with its lid opening; the right hand's vertex 0 rests on the base's
+    corner (-0.1, -0.05, -0.025) except for frames 40..44 where it lifts 2 cm away; the left hand is far."""
+    from articap.solvers.hand_models import load_hand_model
+    from articap.solvers.lbs import forward
+
+    t = np.arange(T) / RATE
+    obj_trans = np.c_[0.2 * t + 0.3 * t ** 2, 0.05 * t, np.zeros(T)] + [0.0, 0.0, 0.8]
+    arti = 0.2 + 0.8 * t
+    hands = {}
+    for side, where in (("right", None), ("left", np.array([0.0, 0.5, 0.8]))):
+        model = load_hand_model("open", side, flat_hand_mean=False)
+        rot, pose, shape = np.array([0.1, -0.2, 0.3]), np.zeros(45), np.zeros(10)
+        v0 = forward(model, np.r_[rot, pose], shape).vertices[0]
+        if where is None:
+            trans = obj_trans + (np.array([-0.1, -0.05, -0.025]) - v0)
+            trans[40:45, 2] -= 0.02
+        else:
+            trans = np.tile(where, (T, 1)) + 0.02 * t[:, None]
+        hands[side] = dict(rot=np.tile(rot, (T, 1)), pose=np.tile(pose, (T, 1)), trans=trans, shape=shape)
+    return dict(arti=arti, rot=np.zeros((T, 3)), trans=obj_trans), hands
+
+
+def _write_sequence(folder, object_dir, obj_motion, hands, name="take1"):
+    from articap.pipelines.sequences import write_sequence
+
+    folder.mkdir(parents=True, exist_ok=True)
+    write_sequence(folder, name=name, rate=RATE, first_frame=0, frames=T, object_dir=object_dir, hand_model="open")
+    np.savez(folder / "object.npz", valid=np.ones(T, bool), residual_mm=np.zeros(T), **obj_motion)
+    arrays = {}
+    for side, h in hands.items():
+        arrays.update({f"{side}_{k}": v for k, v in h.items()})
+        arrays[f"{side}_valid"] = np.ones(T, bool)
+    np.savez(folder / "hands.npz", **arrays)
+
+
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory):
+    pytest.importorskip("articap.solvers.fields", reason="needs solvers/fields.py (branch contact-core, not merged yet)")
+    root = tmp_path_factory.mktemp("eval")
+    object_dir, _ = _object_folder(root)
+    obj_motion, hands = _truth_motion()
+    _write_sequence(root / "truth" / "take1", object_dir, obj_motion, hands)
+    moved = {s: {**h, "trans": h["trans"] + [0.0, 0.003, 0.004]} for s, h in hands.items()}   # 5 mm
+    pred_obj = {**obj_motion, "arti": obj_motion["arti"] + np.radians(1.0)}
+    _write_sequence(root / "pred" / "take1", object_dir, pred_obj, moved)
+    _write_sequence(root / "pred" / "extra", object_dir, pred_obj, moved, name="extra")
+    return root
+
+
+def test_evaluate_hands_translated_5_mm_json(folders, capsys):
+    assert main(["evaluate", str(folders / "pred"), str(folders / "truth"), "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    s = r["sequences"]["take1"]
+    assert s["object"] == "box" and s["frames"] == T - 20 and r["skip_frames"] == 10
+    assert s["mpjpe_mm"] == pytest.approx(0, abs=1e-6) and s["mrrpe_rl_mm"] == pytest.approx(0, abs=1e-6)
+    assert s["mrrpe_ro_mm"] == pytest.approx(5.0) and s["aae_deg"] == pytest.approx(1.0)
+    assert s["success_rate_pct"] == pytest.approx(100.0)
+    assert s["cdev_mm"] == pytest.approx(5.0)            # the one contact pair, 5 mm apart in the prediction
+    assert s["mdev_windows"] == 1 and s["mdev_mm"] == pytest.approx(0, abs=1e-6)   # frames 10..39, moving together
+    assert s["acc_h_ms2"] == pytest.approx(0, abs=1e-6) and s["acc_o_ms2"] < 0.01
+    assert 0 < s["field_ho_mm"] <= 5.0 + 1e-9 and 0 < s["field_oh_mm"] <= 5.0 + 1e-9   # nearest distances move <= 5 mm
+    assert r["overall"]["frames"] == T - 20 and r["objects"]["box"]["mrrpe_ro_mm"] == pytest.approx(5.0)
+    assert r["unmatched"] == {"prediction": ["extra"], "truth": []}
+
+
+def test_evaluate_prints_the_table_and_no_skip_scores_every_frame(folders, capsys):
+    assert main(["evaluate", str(folders / "pred" / "take1"), str(folders / "truth" / "take1"), "--no-skip"]) == 0
+    out = capsys.readouterr().out
+    head, row = out.splitlines()[0], out.splitlines()[1]
+    assert "MPJPE [mm]" in head and "MRRPE ro [mm]" in head and row.split()[:2] == ["take1", str(T)]
+    assert main(["evaluate", str(folders / "pred" / "take1"), str(folders / "truth" / "take1"), "--json",
+                 "--no-skip"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["overall"]["frames"] == T and r["overall"]["mrrpe_ro_mm"] == pytest.approx(5.0)
