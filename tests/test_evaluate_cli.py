@@ -125,7 +125,6 @@ def _write_sequence(folder, object_dir, obj_motion, hands, name="take1"):
 
 @pytest.fixture(scope="module")
 def folders(tmp_path_factory):
-    pytest.importorskip("articap.solvers.fields", reason="needs solvers/fields.py (branch contact-core, not merged yet)")
     root = tmp_path_factory.mktemp("eval")
     object_dir, _ = _object_folder(root)
     obj_motion, hands = _truth_motion()
@@ -162,3 +161,31 @@ def test_evaluate_prints_the_table_and_no_skip_scores_every_frame(folders, capsy
                  "--no-skip"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert r["overall"]["frames"] == T and r["overall"]["mrrpe_ro_mm"] == pytest.approx(5.0)
+
+
+def test_a_hands_only_sequence_with_a_hand_missing_and_unsolved_frames(tmp_path, capsys):
+    from articap.pipelines.sequences import write_sequence
+
+    _, hands = _truth_motion()
+    for who in ("truth", "pred"):
+        folder = tmp_path / who
+        folder.mkdir()
+        write_sequence(folder, name="take", rate=RATE, first_frame=0, frames=T, hand_model="open")
+        sides = ("right", "left") if who == "truth" else ("right",)       # the prediction lost the left hand
+        arrays = {}
+        for side in sides:
+            h = hands[side] if who == "truth" else {**hands[side], "trans": hands[side]["trans"] + [0.005, 0, 0]}
+            arrays.update({f"{side}_{k}": v for k, v in h.items()})
+            valid = np.ones(T, bool)
+            if who == "pred":
+                valid[20:30] = False                                         # 10 frames not solved
+            arrays[f"{side}_valid"] = valid
+        np.savez(folder / "hands.npz", **arrays)
+    assert main(["evaluate", str(tmp_path / "pred"), str(tmp_path / "truth"), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)["sequences"]["take"]
+    assert s["object"] == "-" and s["missing"] == {"right": 10, "left": 60}
+    assert s["mpjpe_mm"] == pytest.approx(0, abs=1e-6) and s["acc_h_ms2"] == pytest.approx(0, abs=1e-6)
+    assert s["mrrpe_rl_mm"] is None and s["mrrpe_ro_mm"] is None and s["cdev_mm"] is None and s["mdev_mm"] is None
+    assert main(["evaluate", str(tmp_path / "pred"), str(tmp_path / "truth")]) == 0
+    out = capsys.readouterr().out
+    assert "take: frames valid in the truth but not in the prediction (not scored): right 10, left 60" in out
