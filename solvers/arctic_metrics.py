@@ -31,6 +31,12 @@ Where articap deliberately differs from ARCTIC's code:
   fields come from fitted meshes and are NaN where a hand is not solved.
 - AAE of an object without a moving part is NaN (no articulation to score), not |0 - 0|.
 - A sequence of at most 2 x 10 frames has nothing left after the end skip: all its metrics are NaN.
+- A contact run that starts at the first frame counts like any other (ARCTIC's own check of its windows
+  reads frame -1, i.e. the last frame, and fails when that one is in contact too).
+
+The end skip crops the sequence BEFORE anything is computed, as ARCTIC's dataset drops those frames
+before its metrics see them: ACC is NaN at the first and last kept frame, and MDev's windows, and the
+reference frame of its sliding test, are found within the kept frames.
 """
 from __future__ import annotations
 
