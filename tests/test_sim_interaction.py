@@ -186,3 +186,39 @@ def test_arctic_replay_reproduces_its_poses():
     assert fast["frames"] == 237
     assert np.abs(o["trans"][::4] - rows[:, 4:7] / 1000.0).max() < 1e-9
     assert np.abs(o["arti"][::4] - rows[:, 0]).max() < 1e-6
+
+
+def test_written_truth_reads_back_as_a_solved_sequence(tmp_path, sims):
+    from articap.capture.formats import read_markers
+    from articap.pipelines.interaction_truth import write_truth_sequence
+    from articap.pipelines.project_files import read_subject
+    from articap.pipelines.sequences import load_hand_tracks, load_object_track, read_sequence
+
+    stream, truth = simulate_interaction(sims["box"], 40, 30.0, np.random.default_rng(5))
+    written = write_truth_sequence(tmp_path / "seq", truth, stream=stream)
+    seq = read_sequence(tmp_path / "seq")
+    assert (seq.name, seq.rate, seq.first_frame, seq.frames) == (truth["name"], 30.0, 0, 40)
+    track = load_object_track(seq)
+    poses = _poses(truth)
+    for part in ("base", "moving"):
+        v = np.asarray(truth["object"].meshes[part].vertices)
+        R, t = poses[part]
+        assert np.abs(track.vertices(part) - (np.einsum("tij,vj->tvi", R, v) + t[:, None])).max() < 1e-6
+    hands = load_hand_tracks(seq)
+    assert set(hands) == {"left", "right"}
+    for side, h in hands.items():
+        assert np.abs(h.joints() - truth["hands_npz"][f"{side}_joints"]).max() < 1e-9
+    assert set(read_subject(seq.subject_dir).markers) == set(truth["layout"])
+    got = read_markers(written["capture"])
+    assert got.labels == stream.labels and got.n_frames == 40
+
+    # the brute-force contact truth: each hand touches its own part while held, nothing on approach
+    c = np.load(written["contact.npz"])
+    held = truth["phase"] == PHASES.index("articulate")
+    for side, part in truth["holds"].items():
+        code = 1 if part == "base" else 2
+        labels = c[f"{side}_part"]
+        assert (labels[held] == code).sum(axis=1).min() >= 3
+        assert not labels[0].any()
+        d = c[f"{side}_distance"][held]
+        assert np.abs(np.nanmin(d, axis=1) - truth["grasps"][side].distance.min()).max() < 1e-5
