@@ -16,7 +16,7 @@ randomness is the Generator passed in. Metres, radians, frames first.
 
 Truth dict (both sources):
   name, rate, first_frame (0), frames (T), source
-  object : ArticulatedObject ; axis_point (3,), axis_direction (3,) canonical frame
+  object : ArticulatedObject with its exact axis (object.json's "axis") ; axis_point (3,), axis_direction (3,) canonical frame
   object_npz : {arti (T,), rot (T, 3), trans (T, 3) m, valid (T,), residual_mm (T,) zeros}
   hands_npz : {<side>_rot (T, 3), _pose (T, 45) relative to the model's pose_mean, _trans (T, 3),
                _shape (10,), _joints (T, 21, 3), _valid (T,), _fitting_err (T,)} per side
@@ -213,6 +213,9 @@ def simulate_interaction(sim: SimObject, n_frames: int, rate: float, rng: np.ran
 
 def _truth(name, rate, T, source, obj, axis, arti, rot, trans, obj_valid, models, layout, pose, shape, htrans,
            valid, fitting_err, stream, markers) -> dict:
+    from dataclasses import replace
+
+    obj = replace(obj, axis=(np.asarray(axis[0], float), np.asarray(axis[1], float)))  # known by construction
     return {
         "name": name, "rate": float(rate), "first_frame": 0, "frames": int(T), "source": source,
         "object": obj, "axis_point": np.asarray(axis[0], float), "axis_direction": np.asarray(axis[1], float),

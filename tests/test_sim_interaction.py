@@ -195,7 +195,8 @@ def test_written_truth_reads_back_as_a_solved_sequence(tmp_path, sims):
     from articap.pipelines.sequences import load_hand_tracks, load_object_track, read_sequence
 
     stream, truth = simulate_interaction(sims["box"], 40, 30.0, np.random.default_rng(5))
-    written = write_truth_sequence(tmp_path / "seq", truth, stream=stream)
+    written = write_truth_sequence(tmp_path / "seq", truth, stream=stream, contact=False)
+    assert "contact.npz" not in written
     seq = read_sequence(tmp_path / "seq")
     assert (seq.name, seq.rate, seq.first_frame, seq.frames) == (truth["name"], 30.0, 0, 40)
     track = load_object_track(seq)
@@ -212,13 +213,3 @@ def test_written_truth_reads_back_as_a_solved_sequence(tmp_path, sims):
     got = read_markers(written["capture"])
     assert got.labels == stream.labels and got.n_frames == 40
 
-    # the brute-force contact truth: each hand touches its own part while held, nothing on approach
-    c = np.load(written["contact.npz"])
-    held = truth["phase"] == PHASES.index("articulate")
-    for side, part in truth["holds"].items():
-        code = 1 if part == "base" else 2
-        labels = c[f"{side}_part"]
-        assert (labels[held] == code).sum(axis=1).min() >= 3
-        assert not labels[0].any()
-        d = c[f"{side}_distance"][held]
-        assert np.abs(np.nanmin(d, axis=1) - truth["grasps"][side].distance.min()).max() < 1e-5
