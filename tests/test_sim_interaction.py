@@ -188,6 +188,23 @@ def test_arctic_replay_reproduces_its_poses():
     assert np.abs(o["arti"][::4] - rows[:, 0]).max() < 1e-6
 
 
+def test_arctic_replay_truth_folder_poses_as_arctic(tmp_path):
+    from articap.capture.formats.arctic_export import pose_arctic
+    from articap.pipelines.interaction_truth import write_truth_sequence
+    from articap.pipelines.sequences import load_object_track, read_sequence
+
+    seq_dir = shared_data("arctic", "sequences", "s1")
+    obj_npy = seq_dir / "laptop_use_01.object.npy"
+    _, truth = replay_arctic(obj_npy, seq_dir / "laptop_use_01.mano.npy", shared_data("arctic", "objects", "laptop"),
+                             np.random.default_rng(1), frames=(0, 30))
+    write_truth_sequence(tmp_path / "seq", truth, contact=False)
+    track = load_object_track(read_sequence(tmp_path / "seq"))
+    rows = np.load(obj_npy)[:30].astype(np.float64)
+    for part in ("base", "moving"):
+        v = np.asarray(truth["object"].meshes[part].vertices)
+        assert np.abs(track.vertices(part) - pose_arctic(rows, v, part)).max() < 1e-6
+
+
 def test_written_truth_reads_back_as_a_solved_sequence(tmp_path, sims):
     from articap.capture.formats import read_markers
     from articap.pipelines.interaction_truth import write_truth_sequence
