@@ -21,6 +21,11 @@ def sims():
 
 
 @pytest.fixture(scope="module")
+def small_box(sims):
+    return simulate_interaction(sims["box"], 24, 30.0, np.random.default_rng(5))
+
+
+@pytest.fixture(scope="module")
 def box_run(sims):
     return simulate_interaction(sims["box"], T, RATE, np.random.default_rng(7))
 
@@ -205,17 +210,17 @@ def test_arctic_replay_truth_folder_poses_as_arctic(tmp_path):
         assert np.abs(track.vertices(part) - pose_arctic(rows, v, part)).max() < 1e-6
 
 
-def test_written_truth_reads_back_as_a_solved_sequence(tmp_path, sims):
+def test_written_truth_reads_back_as_a_solved_sequence(tmp_path, small_box):
     from articap.capture.formats import read_markers
     from articap.pipelines.interaction_truth import write_truth_sequence
     from articap.pipelines.project_files import read_subject
     from articap.pipelines.sequences import load_hand_tracks, load_object_track, read_sequence
 
-    stream, truth = simulate_interaction(sims["box"], 40, 30.0, np.random.default_rng(5))
+    stream, truth = small_box
     written = write_truth_sequence(tmp_path / "seq", truth, stream=stream, contact=False)
     assert "contact.npz" not in written
     seq = read_sequence(tmp_path / "seq")
-    assert (seq.name, seq.rate, seq.first_frame, seq.frames) == (truth["name"], 30.0, 0, 40)
+    assert (seq.name, seq.rate, seq.first_frame, seq.frames) == (truth["name"], 30.0, 0, 24)
     track = load_object_track(seq)
     poses = _poses(truth)
     for part in ("base", "moving"):
@@ -228,5 +233,40 @@ def test_written_truth_reads_back_as_a_solved_sequence(tmp_path, sims):
         assert np.abs(h.joints() - truth["hands_npz"][f"{side}_joints"]).max() < 1e-9
     assert set(read_subject(seq.subject_dir).markers) == set(truth["layout"])
     got = read_markers(written["capture"])
-    assert got.labels == stream.labels and got.n_frames == 40
+    assert got.labels == stream.labels and got.n_frames == 24
 
+
+
+def test_brute_force_contact_truth_sees_the_grasps(tmp_path, small_box):
+    """contact.npz of the truth folder: each hand touches its own part while held, nothing on approach."""
+    from articap.pipelines.interaction_truth import write_truth_sequence
+
+    _, truth = small_box
+    written = write_truth_sequence(tmp_path / "seq", truth)
+    c = np.load(written["contact.npz"])
+    held = truth["phase"] == PHASES.index("articulate")
+    for side, part in truth["holds"].items():
+        code = 1 if part == "base" else 2
+        labels = c[f"{side}_part"]
+        assert (labels[held] == code).sum(axis=1).min() >= 3
+        assert not labels[0].any()
+        d = c[f"{side}_distance"][held]
+        assert np.abs(np.nanmin(d, axis=1) - truth["grasps"][side].distance.min()).max() < 1e-5
+
+
+def test_contact_sequence_agrees_with_the_brute_force_truth_on_a_simulated_interaction(sims):
+    """The issue's accuracy bar on a simulated sequence: labels F1 >= 0.99, signed distances within 1e-5 m."""
+    from articap.pipelines.interaction_truth import truth_tracks
+    from articap.sim.contact_truth import brute_force_contact
+    from articap.solvers.contact import contact_sequence
+
+    _, truth = simulate_interaction(sims["laptop"], 20, 30.0, np.random.default_rng(11))
+    hands, parts = truth_tracks(truth)
+    fast, slow = contact_sequence(hands, parts), brute_force_contact(hands, parts)
+    for side in ("left", "right"):
+        a, b = fast[f"{side}_part"] > 0, slow[f"{side}_part"] > 0
+        tp = (a & b).sum()
+        assert b.sum() > 0 and 2 * tp / (a.sum() + b.sum()) >= 0.99
+        d_fast, d_slow = fast[f"{side}_distance"], slow[f"{side}_distance"]
+        near = np.abs(d_slow) < 0.02
+        assert np.abs(d_fast[near] - d_slow[near]).max() < 1e-5
