@@ -6,7 +6,7 @@ ARTICAP := $(VENV)/bin/articap
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: setup demo test lint bench calibrate clean
+.PHONY: setup demo test lint bench calibrate contact clean
 
 setup: $(STAMP)
 
@@ -33,6 +33,10 @@ bench: $(STAMP)
 calibrate: $(STAMP)
 	@test -n "$(OBJ)" -a -n "$(CAL)" || { echo "usage: make calibrate OBJ=<object dir> CAL=<capture>"; exit 2; }
 	$(ARTICAP) calibrate $(OBJ) $(CAL)
+
+contact: $(STAMP)
+	@test -n "$(SEQ)" || { echo "usage: make contact SEQ=<solved-sequence dir> [THRESHOLD_MM=3]"; exit 2; }
+	$(ARTICAP) contact $(SEQ) $(if $(THRESHOLD_MM),--threshold-mm $(THRESHOLD_MM))
 
 clean:
 	rm -rf $(VENV) $(OUT) *.egg-info
