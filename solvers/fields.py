@@ -118,7 +118,7 @@ def interaction_fields(hands: dict, parts: dict, clamp_m: float = 0.10) -> dict[
     total = sum(len(j[1]) for j in jobs)
     chunk = int(np.clip(-(-total // (4 * n_workers)), 1, CHUNK_MAX))
     tasks = [(job, job[1][s:s + chunk]) for job in jobs for s in range(0, len(job[1]), chunk)]
-    if n_workers == 1 or len(tasks) == 1:
+    if n_workers == 1 or len(tasks) <= 1:
         for job, fr in tasks:
             task(job, fr)
     else:
