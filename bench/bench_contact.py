@@ -87,13 +87,15 @@ def main() -> int:
     trimesh_baseline(hands, parts, range(n_base))
     t_base = (time.perf_counter() - t0) / n_base
     t_fields, _ = best_of(lambda: interaction_fields(hands, parts), repeat=3)
+    cpu_fields, _ = best_of(lambda: interaction_fields(hands, parts), repeat=2, clock=time.process_time)
     fps = T / t_fast
     contact = {k: int((out[k] > 0).sum()) for k in ("left_part", "right_part", "base_hand", "moving_hand")}
     print(f"scene: {where}, {nv} vertices per part, two open hands (806 vertices), {T} frames; labels {contact}")
     print(f"articap contact_sequence  {fps:8.1f} frames/s   (target >= 200)")
     print(f"trimesh closest+contains  {1 / t_base:8.2f} frames/s   ({n_base} frames)")
     print(f"ratio                     {t_base * fps:8.1f} x       (target >= 20)")
-    print(f"interaction fields        {T / t_fields:8.1f} frames/s   (target >= 1000)")
+    print(f"interaction fields        {T / t_fields:8.1f} frames/s   (target >= 1000; "
+          f"{1e3 * cpu_fields / T:.2f} ms CPU per frame over all threads)")
     return 0
 
 
