@@ -21,50 +21,15 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    import numpy as np
-
     from articap.capture.summary import format_ranges
-    from articap.errors import ArticapError, MarkerDataError
-    from articap.pipelines.object_files import (
-        capture_stem,
-        capture_truth,
-        check_output,
-        object_positions,
-        save_solution,
-    )
-    from articap.pipelines.project_files import load_calibration, load_object, require_markers
+    from articap.pipelines.object_run import run_object
     from articap.pipelines.reports import format_errors
-    from articap.pipelines.sequences import check_sequence_output, update_sequence
     from articap.solvers.evaluation import object_errors
-    from articap.solvers.object_solve import solve_object
 
-    if not args.outlier_mm > 0:
-        raise ArticapError(f"--outlier-mm must be > 0, got {args.outlier_mm}")
-    stem = capture_stem(args.capture)
-    check_output(args.out, stem)   # before the work: fail fast
-    check_sequence_output(args.out, stem)
-    obj = load_object(args.object_dir)
-    require_markers(obj, args.object_dir)
-    cal = load_calibration(args.object_dir, obj)
-    pos, stream = object_positions(obj, args.capture, args.topic)
-    check_sequence_output(args.out, stem, stream.n_frames)
-    truth = capture_truth(args.truth, obj, pos) if args.truth else None   # before solving: fail fast, write nothing
-    sol = solve_object(obj, pos, calib=cal, outlier_mm=args.outlier_mm)
-    if not sol.valid.any():   # an all-NaN result is a failed run, not an output: say why, write nothing
-        b = obj.part_mask("base")
-        seen = np.isfinite(pos[..., 0])
-        nb = int(seen[:, b].sum(axis=1).max()) if len(pos) else 0
-        if nb < 3:
-            why = f"at most {nb} of the base markers {obj.labels_of('base')} are seen in one frame (3 are needed)"
-        elif sol.base_valid.any():
-            why = (f"the base is solved in {int(sol.base_valid.sum())} frames, but none of them sees a moving "
-                   f"marker of {obj.labels_of('moving')} that fits the calibration")
-        else:
-            why = "no frame has 3 non-collinear base markers that fit object.json"
-        raise MarkerDataError(f"{args.capture}: object {obj.name}: none of the {len(pos)} frames could be solved: {why}")
-    npz, npy = save_solution(args.out, stem, sol, cal)
-    seq = update_sequence(args.out, name=stem, rate=stream.rate, first_frame=stream.first_frame,
-                          frames=stream.n_frames, object_dir=args.object_dir)
+    result = run_object(args.object_dir, args.capture, args.out, outlier_mm=args.outlier_mm, topic=args.topic,
+                        truth=args.truth)
+
+    obj, sol, truth = result["object"], result["solution"], result["truth"]
     s = sol.summary()
     print(f"object {obj.name}: {s['valid']} of {s['frames']} frames valid; marker residual median "
           f"{s['residual_mm_median']:.3f} mm, 95% {s['residual_mm_p95']:.3f} mm, max {s['residual_mm_max']:.3f} mm; "
@@ -75,7 +40,7 @@ def run(args) -> int:
     if not sol.valid.all():
         print(f"  invalid frames (rows): {format_ranges(~sol.valid, most=20, more=' ...')}")
     if truth is not None:
-        e = object_errors(obj, sol, cal, truth)
+        e = object_errors(obj, sol, result["calib"], truth)
         print("  against truth: " + format_errors(e))
-    print(f"wrote {npz}\nwrote {npy}\nwrote {seq}")
+    print("\n".join(f"wrote {p}" for p in result["written"]))
     return 0
