@@ -10,13 +10,15 @@ to hands and object parts, exactly near the surface and cheaply far from it. The
   shell's signed volume, so faces that all point inward (or a whole inverted component) still give the
   right sign.
 * `posed_surface(topology, vertices)` (per pose; a rigid part is posed once in its canonical frame and
-  queried there): triangles, face normals, angle-weighted pseudo-normals of edges and vertices
-  (Baerentzen & Aanaes 2005), one cKDTree per pose on the triangle centroids with the shells moved
-  1000 m apart (one tree, never a cross-shell neighbour), bounding boxes per shell.
-* `signed_distance(surface, points, frames, max_distance)`: per shell, the k nearest centroids give an
-  upper bound u (exact point-triangle distances) and a certified lower bound |q - c_k| - r_max for every
-  other triangle; a point whose bound does not certify u gets an exact ball query of radius u + r_max.
-  The sign comes from the pseudo-normal at the closest feature (face, edge or vertex) of that shell.
+  queried there): vertices with the cap centres, triangles, each shell's outward orientation, bounding
+  box and half thickness.
+* `signed_distance(surface, points, frames, max_distance)`: per pose and shell, the points inside the
+  shell's box grown by max_distance go to libigl's `signed_distance` (a C++ AABB tree, exact
+  point-triangle distances, the sign from the angle-weighted pseudo-normal of the closest face, edge or
+  vertex, Baerentzen & Aanaes 2005), bounded to +-max_distance so that the tree search stops early.
+  libigl rather than python-fcl or numpy: one batched call per shell costs ~1 us a point, where FCL
+  from Python costs ~20 us a point and a numpy k-nearest search with certified bounds ~10 us
+  (measured on the ARCTIC box at 4000 vertices a part; ring-shaped finger shells defeat its bounds).
 
 Union of shells: the signed distance to the union is taken as the minimum over shells of each shell's
 signed distance. Outside every shell that is the exact distance to the union's surface; inside, it is
@@ -30,8 +32,8 @@ than max_distance from its surface (a line through an interior point leaves the 
 within the extent), so a far point is outside; failing that, an exact query without band decides.
 
 A shell that is not watertight after capping (a non-manifold edge, a loop that cannot be capped) takes
-its sign from the generalized winding number over that shell's triangles (slow, robust), and the
-caller is told so by `SurfaceTopology.watertight`.
+its sign from the generalized winding number over that shell's triangles (libigl's, robust for open
+meshes), and the caller is told so by `SurfaceTopology.watertight`.
 """
 from __future__ import annotations
 
@@ -41,10 +43,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
-
-SHELL_OFFSET = 1000.0  # m: shells sit this far apart along x inside one tree
-_K = 6  # nearest centroids tried before the exact fallback
 
 
 @dataclass(frozen=True, eq=False)
@@ -217,28 +215,22 @@ def _face_components(faces, neighbour):
 class PosedSurface:
     """One surface in B poses (B = 1 for a rigid part queried in its canonical frame).
 
-    tri (B, F, 3, 3); face_n (B, F, 3) unit; edge_n (B, F, 3, 3) edge pseudo-normals; vert_n (B, Vt, 3);
-    orient (B, S) +1 / -1 (outward when the shell's signed volume is positive); box (B, S, 2, 3);
-    thin (B, S) bool: no interior point of the shell is farther than max_distance from it.
+    verts (B, Vt, 3) vertices with the cap centres; tri (B, F, 3, 3); orient (B, S) +1 / -1 (outward when
+    the shell's signed volume is positive); box (B, S, 2, 3); half_thickness (B, S): half the shell's
+    smallest extent along its principal axes (no interior point is farther than this from its surface).
     """
 
     topo: SurfaceTopology
+    verts: np.ndarray
     tri: np.ndarray
-    face_n: np.ndarray
-    edge_n: np.ndarray
-    vert_n: np.ndarray
     orient: np.ndarray
     box: np.ndarray
     half_thickness: np.ndarray
-    r_max: np.ndarray
-    trees: list
 
-    def tree(self, b: int) -> cKDTree:
-        if self.trees[b] is None:
-            c = self.tri[b].mean(axis=1).copy()
-            c[:, 0] += SHELL_OFFSET * self.topo.shell_of_face
-            self.trees[b] = cKDTree(c)
-        return self.trees[b]
+    def shell_faces(self, b: int, s: int) -> np.ndarray:
+        """(n, 3) int64 faces of shell s wound outward in pose b (the pseudo-normal sign needs it)."""
+        f = self.topo.faces[self.topo.shell_of_face == s]
+        return np.ascontiguousarray(f if self.orient[b, s] > 0 else f[:, ::-1], dtype=np.int64)
 
 
 def posed_surface(topo: SurfaceTopology, vertices: np.ndarray) -> PosedSurface:
@@ -246,163 +238,25 @@ def posed_surface(topo: SurfaceTopology, vertices: np.ndarray) -> PosedSurface:
     v = np.asarray(vertices, dtype=np.float64)
     if v.ndim == 2:
         v = v[None]
-    v = topo.with_caps(v)
+    v = np.ascontiguousarray(topo.with_caps(v))
     B = len(v)
     f = topo.faces
     tri = v[:, f]  # (B, F, 3, 3)
-    cross = np.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0])
-    norm = np.linalg.norm(cross, axis=-1, keepdims=True)
-    face_n = np.divide(cross, norm, out=np.zeros_like(cross), where=norm > 0)
-    nb = topo.neighbour
-    other = np.where(nb[None, :, :, None] >= 0, face_n[:, np.maximum(nb, 0)], 0.0)
-    edge_n = face_n[:, :, None] + other  # (B, F, 3, 3)
-    # angle-weighted vertex pseudo-normals
-    angles = np.empty(tri.shape[:3])
-    for k in range(3):
-        e1 = tri[:, :, (k + 1) % 3] - tri[:, :, k]
-        e2 = tri[:, :, (k + 2) % 3] - tri[:, :, k]
-        cosang = (e1 * e2).sum(-1) / np.maximum(np.linalg.norm(e1, axis=-1) * np.linalg.norm(e2, axis=-1), 1e-300)
-        angles[:, :, k] = np.arccos(np.clip(cosang, -1.0, 1.0))
-    Vt = v.shape[1]
-    inc = coo_matrix((np.ones(f.size), (f.ravel(), np.arange(f.size))), shape=(Vt, f.size)).tocsr()
-    contrib = (angles[..., None] * face_n[:, :, None, :]).reshape(B, -1, 3)  # (B, 3F, 3)
-    vert_n = np.stack([inc @ contrib[b] for b in range(B)])
     S = topo.n_shells
     vol = np.einsum("bfi,bfi->bf", tri[:, :, 0], np.cross(tri[:, :, 1], tri[:, :, 2])) / 6.0
     vol_s = np.stack([np.bincount(topo.shell_of_face, weights=vol[b], minlength=S) for b in range(B)])
     orient = np.where(vol_s >= 0, 1.0, -1.0)
     box = np.empty((B, S, 2, 3))
     half = np.empty((B, S))
-    vs = topo.shell_of_face
     for s in range(S):
-        ids = np.unique(f[vs == s])
+        ids = np.unique(f[topo.shell_of_face == s])
         p = v[:, ids]  # (B, n, 3)
         box[:, s, 0], box[:, s, 1] = p.min(axis=1), p.max(axis=1)
         c = p - p.mean(axis=1, keepdims=True)
         _, axes = np.linalg.eigh(np.einsum("bni,bnj->bij", c, c))
         proj = np.einsum("bni,bij->bnj", c, axes)
         half[:, s] = ((proj.max(axis=1) - proj.min(axis=1)) / 2).min(axis=1)
-    centre = tri.mean(axis=2)
-    r_max = np.linalg.norm(tri - centre[:, :, None], axis=-1).max(axis=(1, 2))
-    return PosedSurface(topo=topo, tri=tri, face_n=face_n, edge_n=edge_n, vert_n=vert_n, orient=orient, box=box,
-                        half_thickness=half, r_max=r_max, trees=[None] * B)
-
-
-# -- exact point-triangle queries ------------------------------------------------------------------
-
-def closest_on_triangles(p, a, b, c):
-    """Closest points of triangles abc to p (all (n, 3)) -> (squared distance (n,), closest (n, 3), feature (n,)).
-
-    feature: 0 face interior; 1, 2, 3 edges ab, bc, ca; 4, 5, 6 vertices a, b, c (Ericson's regions,
-    vertices tested last so they win). Written on coordinate rows: numpy's sum(-1) over (n, 3) is slow."""
-    P, A, B, C = (np.ascontiguousarray(np.asarray(x, dtype=np.float64).T) for x in (p, a, b, c))
-    ab, ac, ap, bp, cp = B - A, C - A, P - A, P - B, P - C
-    dot = lambda x, y: x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
-    d1, d2, d3, d4, d5, d6 = dot(ab, ap), dot(ac, ap), dot(ab, bp), dot(ac, bp), dot(ab, cp), dot(ac, cp)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    n = P.shape[1]
-    s = np.empty(n)  # closest = A + s ab + t ac
-    t = np.empty(n)
-    feature = np.zeros(n, dtype=np.int8)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        denom = va + vb + vc
-        s[:] = vb / denom
-        t[:] = vc / denom
-        e_bc = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
-        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        s[e_bc], t[e_bc] = 1 - w[e_bc], w[e_bc]
-        feature[e_bc] = 2
-        e_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
-        w = d2 / (d2 - d6)
-        s[e_ac], t[e_ac] = 0.0, w[e_ac]
-        feature[e_ac] = 3
-        e_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
-        w = d1 / (d1 - d3)
-        s[e_ab], t[e_ab] = w[e_ab], 0.0
-        feature[e_ab] = 1
-    for mask, ss, tt, code in (((d6 >= 0) & (d5 <= d6), 0.0, 1.0, 6), ((d3 >= 0) & (d4 <= d3), 1.0, 0.0, 5),
-                               ((d1 <= 0) & (d2 <= 0), 0.0, 0.0, 4)):
-        s[mask], t[mask] = ss, tt
-        feature[mask] = code
-    bad = ~np.isfinite(s) | ~np.isfinite(t)  # a degenerate triangle: fall back to its first vertex
-    s[bad], t[bad] = 0.0, 0.0
-    closest = A + ab * s + ac * t
-    diff = P - closest
-    return dot(diff, diff), closest.T, feature
-
-
-def winding_number(points: np.ndarray, tri: np.ndarray, chunk: int = 256) -> np.ndarray:
-    """Generalized winding number of triangles tri (F, 3, 3) at points (N, 3) (Van Oosterom-Strackee)."""
-    out = np.empty(len(points))
-    for s in range(0, len(points), chunk):
-        a, b, c = (tri[None, :, k] - points[s:s + chunk, None] for k in range(3))
-        la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
-        num = np.einsum("nfi,nfi->nf", a, np.cross(b, c))
-        den = (la * lb * lc + np.einsum("nfi,nfi->nf", a, b) * lc
-               + np.einsum("nfi,nfi->nf", b, c) * la + np.einsum("nfi,nfi->nf", c, a) * lb)
-        out[s:s + chunk] = 2 * np.arctan2(num, den).sum(axis=1) / (4 * np.pi)
-    return out
-
-
-def _shell_query(surf: PosedSurface, b: int, s: int, q: np.ndarray, max_d: float):
-    """Unsigned distance (clamped to max_d) of q (n, 3) to shell s in pose b, with the closest face and feature.
-
-    -> u (n,), face (n,) int (-1 where far), feature (n,), closest (n, 3)."""
-    tree = surf.tree(b)
-    tri = surf.tri[b]
-    n = len(q)
-    qo = q.copy()
-    qo[:, 0] += SHELL_OFFSET * s
-    r = surf.r_max[b]
-    k = min(_K, tree.n)
-    ub = max_d + r + 1e-9 if np.isfinite(max_d) else np.inf
-    dist, idx = tree.query(qo, k=k, distance_upper_bound=ub)
-    dist, idx = dist.reshape(n, k), idx.reshape(n, k)
-    found = idx < tree.n
-    u2 = np.full((n, k), np.inf)
-    feat = np.zeros((n, k), dtype=np.int8)
-    clo = np.zeros((n, k, 3))
-    pi, ki = np.nonzero(found)
-    fi = idx[pi, ki]
-    sq, cl, fe = closest_on_triangles(q[pi], tri[fi, 0], tri[fi, 1], tri[fi, 2])
-    u2[pi, ki], feat[pi, ki], clo[pi, ki] = sq, fe, cl
-    best = np.argmin(u2, axis=1)
-    rows = np.arange(n)
-    u = np.sqrt(u2[rows, best])
-    face = np.where(found[rows, best], idx[rows, best], -1)
-    feature = feat[rows, best]
-    closest = clo[rows, best]
-    lower = dist[:, -1] - r - 1e-12  # every triangle not among the k is at least this far
-    certified = (u <= lower) | (lower >= max_d)
-    todo = np.nonzero(~certified)[0]
-    if len(todo):
-        radius = np.minimum(u[todo], max_d) + r + 1e-9
-        lists = tree.query_ball_point(qo[todo], radius)
-        lens = np.array([len(x) for x in lists])
-        if lens.sum():
-            pts = np.repeat(np.arange(len(todo)), lens)
-            fi = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists if len(x)])
-            sq, cl, fe = closest_on_triangles(q[todo[pts]], tri[fi, 0], tri[fi, 1], tri[fi, 2])
-            order = np.lexsort((sq, pts))
-            first = order[np.r_[True, pts[order][1:] != pts[order][:-1]]]
-            sel = todo[pts[first]]
-            better = sq[first] < u[sel] ** 2
-            sel, first = sel[better], first[better]
-            u[sel] = np.sqrt(sq[first])
-            face[sel], feature[sel], closest[sel] = fi[first], fe[first], cl[first]
-    return np.minimum(u, max_d), np.where(u <= max_d, face, -1), feature, closest
-
-
-def _pseudo_normal(surf: PosedSurface, b: int, face, feature):
-    f = surf.topo.faces[face]
-    n = surf.face_n[b, face].copy()
-    e = (feature >= 1) & (feature <= 3)
-    n[e] = surf.edge_n[b, face[e], feature[e] - 1]
-    v = feature >= 4
-    n[v] = surf.vert_n[b, f[v, feature[v] - 4]]
-    return n
+    return PosedSurface(topo=topo, verts=v, tri=tri, orient=orient, box=box, half_thickness=half)
 
 
 def signed_distance(surf: PosedSurface, points: np.ndarray, frames: np.ndarray | None, max_distance: float,
@@ -434,36 +288,20 @@ def signed_distance(surf: PosedSurface, points: np.ndarray, frames: np.ndarray |
 
 
 def _shell_signed(surf: PosedSurface, b: int, s: int, q: np.ndarray, max_d: float) -> np.ndarray:
-    u, face, feature, closest = _shell_query(surf, b, s, q, max_d)
-    sign = np.ones(len(q))
-    near = face >= 0
-    if not surf.topo.watertight[s]:
-        inside = _winding_inside(surf, b, s, q, near | ~_certainly_outside(surf, b, s, max_d, len(q)))
-        return np.where(inside, -u, u)
-    if near.any():
-        n = _pseudo_normal(surf, b, face[near], feature[near])
-        dot = ((q[near] - closest[near]) * n).sum(-1) * surf.orient[b, s]
-        sign[near] = np.where(dot < 0, -1.0, 1.0)
-    far = np.nonzero(~near)[0]
-    if len(far) and surf.half_thickness[b, s] > max_d:
-        # a thick shell: an exact query without band decides the side of the far points
-        u2, face2, feature2, closest2 = _shell_query(surf, b, s, q[far], np.inf)
-        n = _pseudo_normal(surf, b, face2, feature2)
-        dot = ((q[far] - closest2) * n).sum(-1) * surf.orient[b, s]
-        sign[far] = np.where(dot < 0, -1.0, 1.0)
-    return sign * u
+    """Signed distance of q (n, 3) to shell s in pose b, clamped to +-max_d: libigl's AABB tree (C++),
+    its sign from the pseudo-normal of the closest feature (a watertight shell) or the winding number."""
+    import igl
 
-
-def _certainly_outside(surf, b, s, max_d, n):
-    if surf.half_thickness[b, s] <= max_d:
-        return np.ones(n, dtype=bool)
-    return np.zeros(n, dtype=bool)
-
-
-def _winding_inside(surf, b, s, q, ask):
-    inside = np.zeros(len(q), dtype=bool)
-    ids = np.nonzero(ask)[0]
-    if len(ids):
-        tri = surf.tri[b, surf.topo.shell_of_face == s]
-        inside[ids] = np.abs(winding_number(q[ids], tri)) > 0.5
-    return inside
+    kind = (igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_PSEUDONORMAL if surf.topo.watertight[s]
+            else igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_WINDING_NUMBER)
+    V, F = surf.verts[b], surf.shell_faces(b, s)
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    bound = max_d if np.isfinite(max_d) else np.inf
+    d = igl.signed_distance(q, V, F, sign_type=kind, lower_bound=-bound, upper_bound=bound)[0]
+    far = np.nonzero(~np.isfinite(d))[0]   # beyond the band: libigl stops early and does not say the side
+    if len(far):
+        if surf.half_thickness[b, s] <= max_d:
+            d[far] = max_d   # no interior point of a shell this thin is farther than max_d from its surface
+        else:
+            d[far] = igl.signed_distance(q[far], V, F, sign_type=kind)[0]
+    return np.clip(d, -max_d, max_d)

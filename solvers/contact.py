@@ -22,9 +22,11 @@ signed distance when it touches both; an object vertex's distance is the minimum
 and its label is a bit mask (1 left, 2 right, 3 both). Rigid parts are queried in their canonical frame
 (points moved by R^T (x - t)), so their trees are built once.
 
-Broad phase for the ring: a hand triangle can meet the part's surface only if one of its vertices is
-within the hand's longest edge of that surface, which the vertex distances already tell; FCL runs only
-on those frames.
+Broad phase for the ring: a hand triangle can meet the part's surface only if each of its corners is
+within the triangle's longest edge of that surface, which the vertex distances already tell; FCL's BVH
+is built of those triangles only, and only on frames where a vertex of either mesh is inside the other
+(without one, the surfaces can cross only where a feature thinner than the other mesh's triangles
+passes through it, e.g. two thin plates in an X; such rings are not looked for).
 """
 from __future__ import annotations
 
@@ -39,6 +41,7 @@ from articap.geometry.surfaces import PosedSurface, SurfaceTopology, posed_surfa
 
 HANDS = ("left", "right")
 PARTS = ("base", "moving")
+CHUNK_FRAMES = 256  # frames posed and queried at once
 
 
 @dataclass(frozen=True)
@@ -111,13 +114,14 @@ class PartTrack:
 
 
 def _bvh(tri_vertices: np.ndarray):
-    """An FCL BVH of triangles given as (3F, 3) corner positions (corner 3f + k of face f)."""
+    """An FCL BVH of triangles given as (3F, 3) corner positions (corner 3f + k of face f); shared corners
+    are merged first (FCL's build time grows with the vertex count)."""
     import fcl
 
+    v, inverse = np.unique(np.asarray(tri_vertices, dtype=np.float64), axis=0, return_inverse=True)
     m = fcl.BVHModel()
-    n = len(tri_vertices)
-    m.beginModel(n, n // 3)
-    m.addSubModel(np.ascontiguousarray(tri_vertices, dtype=np.float64), np.arange(n).reshape(-1, 3))
+    m.beginModel(len(v), len(tri_vertices) // 3)
+    m.addSubModel(np.ascontiguousarray(v), inverse.reshape(-1, 3).astype(np.int64))
     m.endModel()
     return m
 
@@ -135,6 +139,16 @@ def intersecting_faces(hand_tri: np.ndarray, part: PartSurface, R: np.ndarray, t
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     pairs = np.array([(c.b1, c.b2) for c in res.contacts], dtype=np.int64)
     return np.unique(pairs[:, 0]), np.unique(pairs[:, 1])
+
+
+def _faces_within_reach(topo: SurfaceTopology, tri: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(n, F) bool: faces (cap faces included) each of whose input corners has |d| <= the face's longest
+    edge: a triangle that meets the other surface at x has every corner within its longest edge of x."""
+    e = tri - np.roll(tri, 1, axis=2)
+    longest = np.sqrt((e * e).sum(-1).max(axis=2))  # (n, F)
+    dd = np.zeros((len(d), topo.n_total))
+    dd[:, : topo.n_vertices] = np.abs(d)   # a cap centre is no constraint
+    return (dd[:, topo.faces] <= longest[..., None]).all(axis=2)
 
 
 def ring_mask(topo: SurfaceTopology, faces: np.ndarray) -> np.ndarray:
@@ -194,12 +208,6 @@ def contact_mask(d: np.ndarray, ring: np.ndarray, passed: np.ndarray, config: Co
     return under | inside | ((ring | passed) & (np.abs(d) <= config.penetration_cutoff_m))
 
 
-def _longest_edge(tri: np.ndarray) -> np.ndarray:
-    """(B, F, 3, 3) -> (B,) the longest triangle edge in each pose."""
-    e = tri - np.roll(tri, 1, axis=2)
-    return np.sqrt((e * e).sum(-1).max(axis=(1, 2)))
-
-
 def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactConfig()) -> dict[str, np.ndarray]:
     """hands: {"left"|"right": HandTrack}, parts: {"base"|"moving": PartTrack}; either dict may lack entries.
 
@@ -219,7 +227,7 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
     for tr in parts.values():
         obj_valid &= np.asarray(tr.valid, dtype=bool)
     out: dict[str, np.ndarray] = {}
-    part_d = {p: np.full((T, len(s.vertices)), np.inf) for p, s in psurf.items()}
+    part_d = {p: np.full((T, len(s.vertices)), np.inf, dtype=np.float32) for p, s in psurf.items()}
     part_c = {p: np.zeros((T, len(s.vertices)), dtype=np.int8) for p, s in psurf.items()}
     part_seen = {p: np.zeros(T, dtype=bool) for p in psurf}
     for code, side in ((1, "left"), (2, "right")):
@@ -229,13 +237,13 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
         verts = np.asarray(tr.vertices, dtype=np.float64)
         V = verts.shape[1]
         hsurf = tr.surface or HandSurface.from_faces(tr.faces, V, f"{side} hand")
-        fr = np.nonzero(np.asarray(tr.valid, dtype=bool) & obj_valid)[0]
+        valid_rows = np.nonzero(np.asarray(tr.valid, dtype=bool) & obj_valid)[0] if parts else np.zeros(0, int)
         dist = np.full((T, V), np.nan, dtype=np.float32)
         label = np.zeros((T, V), dtype=np.int8)
-        if len(fr) and parts:
+        for start in range(0, len(valid_rows), CHUNK_FRAMES):   # bounded memory for long captures
+            fr = valid_rows[start:start + CHUNK_FRAMES]
             hv = verts[fr]
             hposed = posed_surface(hsurf.topo, hv)
-            edge = _longest_edge(hposed.tri)
             best_d = np.full((len(fr), V), np.inf)
             for pcode, p in ((1, "base"), (2, "moving")):
                 if p not in parts:
@@ -249,9 +257,15 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
                 d_p = signed_distance(hposed, ov.reshape(-1, 3), frames, max_d).reshape(len(fr), -1)
                 ring_h = np.zeros((len(fr), V), dtype=bool)
                 ring_p = np.zeros(d_p.shape, dtype=bool)
-                maybe = np.nonzero(np.abs(d_h).min(axis=1) <= edge)[0]
-                for i in maybe:
-                    fh, fp = intersecting_faces(hposed.tri[i], ps, R[i], t[i])
+                # a hand face meets the part only if every corner is within the face's longest edge of it
+                # and meshes whose vertices are all outside each other meet only where a feature thinner than
+                # the other's triangles crosses it (two thin plates in an X): FCL runs on frames with a vertex inside
+                near = _faces_within_reach(hsurf.topo, hposed.tri, d_h)  # (n, F)
+                inside = (d_h < 0).any(axis=1) | (d_p < 0).any(axis=1)
+                for i in np.nonzero(near.any(axis=1) & inside)[0]:
+                    near_faces = np.nonzero(near[i])[0]
+                    fh, fp = intersecting_faces(hposed.tri[i, near_faces], ps, R[i], t[i])
+                    fh = near_faces[fh]
                     if len(fh):
                         ring_h[i] = ring_mask(hsurf.topo, fh)
                         ring_p[i] = ring_mask(ps.topo, fp)
