@@ -30,9 +30,7 @@ passes through it, e.g. two thin plates in an X; such rings are not looked for).
 """
 from __future__ import annotations
 
-import os
 import warnings
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,7 +42,6 @@ from articap.geometry.surfaces import PosedSurface, SurfaceTopology, posed_surfa
 HANDS = ("left", "right")
 PARTS = ("base", "moving")
 CHUNK_FRAMES = 256  # frames posed and queried at once
-WORKERS = min(2, os.cpu_count() or 1)  # threads over chunks of frames
 
 
 @dataclass(frozen=True)
@@ -226,8 +223,6 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
     parts = {k: v for k, v in parts.items() if v is not None}
     T = len(next(iter(hands.values())).valid) if hands else (len(next(iter(parts.values())).valid) if parts else 0)
     psurf = {p: (tr.surface or PartSurface.from_mesh(tr.mesh, p)) for p, tr in parts.items()}
-    for ps in psurf.values():
-        ps.bvh()   # built once, before the threads share it
     obj_valid = np.ones(T, dtype=bool) if parts else np.zeros(T, dtype=bool)
     for tr in parts.values():
         obj_valid &= np.asarray(tr.valid, dtype=bool)
@@ -245,8 +240,8 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
         valid_rows = np.nonzero(np.asarray(tr.valid, dtype=bool) & obj_valid)[0] if parts else np.zeros(0, int)
         dist = np.full((T, V), np.nan, dtype=np.float32)
         label = np.zeros((T, V), dtype=np.int8)
-        def run(fr, code=code, hsurf=hsurf, verts=verts, V=V, dist=dist, label=label):
-            """One chunk of frames; chunks write disjoint rows, so they run in threads (libigl drops the GIL)."""
+        for start in range(0, len(valid_rows), CHUNK_FRAMES):   # bounded memory for long captures
+            fr = valid_rows[start:start + CHUNK_FRAMES]
             hv = verts[fr]
             hposed = posed_surface(hsurf.topo, hv)
             best_d = np.full((len(fr), V), np.inf)
@@ -284,10 +279,6 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
                 part_c[p][fr] |= np.where(c_p, code, 0).astype(np.int8)
                 part_seen[p][fr] = True
             dist[fr] = best_d
-        n = min(CHUNK_FRAMES, max(1, -(-len(valid_rows) // WORKERS)))   # bounded memory for long captures
-        chunks = [valid_rows[i:i + n] for i in range(0, len(valid_rows), n)]
-        with ThreadPoolExecutor(WORKERS) as pool:
-            list(pool.map(run, chunks))
         out[f"{side}_distance"] = dist
         out[f"{side}_part"] = label
     for p in psurf:
