@@ -92,7 +92,7 @@ class PartSurface:
 
     def bvh(self):
         if not self._bvh:
-            self._bvh.append(_bvh(self.posed.tri[0].reshape(-1, 3)))
+            self._bvh.append(_bvh(self.posed.verts[0], self.topo.faces))
         return self._bvh[0]
 
 
@@ -113,24 +113,25 @@ class PartTrack:
     surface: PartSurface | None = None
 
 
-def _bvh(tri_vertices: np.ndarray):
-    """An FCL BVH of triangles given as (3F, 3) corner positions (corner 3f + k of face f); shared corners
-    are merged first (FCL's build time grows with the vertex count)."""
+def _bvh(vertices: np.ndarray, faces: np.ndarray):
+    """An FCL BVH of the faces (F, 3) among vertices (V, 3); only the vertices the faces use go in (FCL's
+    build time grows with the vertex count)."""
     import fcl
 
-    v, inverse = np.unique(np.asarray(tri_vertices, dtype=np.float64), axis=0, return_inverse=True)
+    used, index = np.unique(np.asarray(faces, dtype=np.int64), return_inverse=True)
     m = fcl.BVHModel()
-    m.beginModel(len(v), len(tri_vertices) // 3)
-    m.addSubModel(np.ascontiguousarray(v), inverse.reshape(-1, 3).astype(np.int64))
+    m.beginModel(len(used), len(faces))
+    m.addSubModel(np.ascontiguousarray(np.asarray(vertices, dtype=np.float64)[used]), index.reshape(-1, 3))
     m.endModel()
     return m
 
 
-def intersecting_faces(hand_tri: np.ndarray, part: PartSurface, R: np.ndarray, t: np.ndarray):
-    """Face ids (hand, part) of every intersecting triangle pair: hand_tri (F, 3, 3) in world, part posed by R, t."""
+def intersecting_faces(vertices: np.ndarray, faces: np.ndarray, part: PartSurface, R: np.ndarray, t: np.ndarray):
+    """Rows of `faces` and part face ids of every intersecting triangle pair: the mesh (vertices (V, 3),
+    faces (F, 3)) in world, the part posed by R, t."""
     import fcl
 
-    o1 = fcl.CollisionObject(_bvh(hand_tri.reshape(-1, 3)))
+    o1 = fcl.CollisionObject(_bvh(vertices, faces))
     o2 = fcl.CollisionObject(part.bvh(), fcl.Transform(np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64)))
     req = fcl.CollisionRequest(num_max_contacts=1_000_000, enable_contact=True)
     res = fcl.CollisionResult()
@@ -264,7 +265,7 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
                 inside = (d_h < 0).any(axis=1) | (d_p < 0).any(axis=1)
                 for i in np.nonzero(near.any(axis=1) & inside)[0]:
                     near_faces = np.nonzero(near[i])[0]
-                    fh, fp = intersecting_faces(hposed.tri[i, near_faces], ps, R[i], t[i])
+                    fh, fp = intersecting_faces(hposed.verts[i], hsurf.topo.faces[near_faces], ps, R[i], t[i])
                     fh = near_faces[fh]
                     if len(fh):
                         ring_h[i] = ring_mask(hsurf.topo, fh)
