@@ -10,8 +10,9 @@ an object the demo has calibrated, run through the stages as a user runs them on
 MarkerStream holding the object's and both hands' markers):
     DATA/subjects/<subject>/subject.json        the hands' marker layout (open hand), no fitted shape yet
     DATA/captures/<subject>/<obj>_use_01.c3d    the capture
-    DATA/truth/<subject>/<obj>_use_01/          its truth as a solved-sequence folder with the brute-force
-                                                contact.npz (articap.pipelines.interaction_truth)
+    DATA/truth/<subject>/<obj>_use_01/          its truth as a solved-sequence folder with contact.npz: articap's
+                                                labels of the TRUE poses (articap.pipelines.interaction_truth;
+                                                their agreement with a brute force is what the tests assert)
 The object is the dataset's own (DATA/objects/<obj>, written by write_dataset from the same procedural
 object), so the solve uses the calib.json the object step wrote there.
 
@@ -31,7 +32,7 @@ from articap.errors import ArticapError
 SUBJECT = "s01"
 OBJECT = "box"
 TAKE = "use_01"
-SECONDS = 4.0   # short: contact labels and the brute-force truth take most of the demo's time
+SECONDS = 4.0   # short: contact labels (of the solve and of the truth) take most of the demo's time
 RATE = 120.0
 CONTACT_KEYS = (("left_part", "left hand"), ("right_part", "right hand"),
                 ("base_hand", "object base"), ("moving_hand", "object moving part"))
@@ -79,7 +80,7 @@ def make_demo_interaction(dataset_dir, *, obj: str = OBJECT, subject: str = SUBJ
     write_markers(stream, capture)
     t1 = time.perf_counter()
     truth_dir = root / "truth" / subject / name
-    write_truth_sequence(truth_dir, truth)
+    write_truth_sequence(truth_dir, truth, contact="articap")   # brute force agrees (tests/test_contact.py)
     t2 = time.perf_counter()
     if timings is not None:
         timings.update({"simulate": t1 - t0, "truth contact": t2 - t1})
@@ -127,7 +128,7 @@ def demo_interaction(dataset_dir, out_dir=None, *, obj: str = OBJECT, subject: s
     paths = make_demo_interaction(root, obj=obj, subject=subject, seconds=seconds, rate=rate, seed=seed,
                                   timings=timings)
     out(f"simulated {paths['capture']}: {obj} and both hands' markers, {seconds:g} s at {rate:g} Hz "
-        f"({timings['simulate']:.1f} s); truth with brute-force contact in {paths['truth']} "
+        f"({timings['simulate']:.1f} s); truth, with contact labels of the true poses, in {paths['truth']} "
         f"({timings['truth contact']:.1f} s)")
     out(f"as commands: articap object {paths['object']} {paths['capture']} --out {seq_dir}; articap hands "
         f"{paths['subject']} {paths['capture']} --out {seq_dir}; articap contact {seq_dir}; "
@@ -174,10 +175,9 @@ def demo_interaction(dataset_dir, out_dir=None, *, obj: str = OBJECT, subject: s
             r = f1[key]
             parts.append(f"{what} {'-' if r['f1'] is None else format(r['f1'], '.3f')} "
                          f"({r['pred']}/{r['truth']} vertex-frames)")
-    out("contact labels against the truth's brute-force labels, F1 (solved/true vertex-frames in contact): "
+    out("contact labels of the solve against those of the true poses, F1 (solved/true vertex-frames in contact): "
         + "; ".join(parts))
     if any(f1[k]["f1"] is None for k in f1):
-        out("  ('-': no vertex in contact on either side; a procedural part's vertices are its corners only, "
-            "which is also why CDev and MDev, taken at object vertices, show '-')")
+        out("  ('-': no vertex in contact on either side)")
     return {"paths": paths, "sequence": seq_dir, "report": report, "contact_f1": f1, "timings": timings,
             "object": o, "hands": h, "contact": c}

@@ -54,12 +54,14 @@ def _savez(path: Path, arrays: dict) -> Path:
     return path
 
 
-def write_truth_sequence(folder, truth: dict, *, stream=None, contact: bool = True, config=None) -> dict:
+def write_truth_sequence(folder, truth: dict, *, stream=None, contact="brute-force", config=None) -> dict:
     """Write the truth of a simulated interaction as a solved-sequence folder (see the module docstring).
 
     truth : the dict articap.sim.interaction.simulate_interaction / replay_arctic returns
     stream : its MarkerStream, written as FOLDER/<name>.c3d when given
-    contact : compute the brute-force contact truth (slow: seconds per hundred frames) into contact.npz
+    contact : "brute-force" (or True): the contact truth by trimesh, slow and exact (seconds per hundred
+              frames); "articap": articap's own labels of the true poses (fast; what the demo uses: its
+              agreement with the brute force is what tests/test_contact.py asserts); False: none
     config : articap.solvers.contact.ContactConfig (default settings when None)
     -> {"sequence", "object.npz", "hands.npz", "object", "subject", "contact.npz", "capture"}: Paths written
     """
@@ -86,10 +88,13 @@ def write_truth_sequence(folder, truth: dict, *, stream=None, contact: bool = Tr
                                          hand_model="subject")
     if contact:
         from articap.sim.contact_truth import brute_force_contact
-        from articap.solvers.contact import ContactConfig
+        from articap.solvers.contact import ContactConfig, contact_sequence
 
+        if contact not in (True, "brute-force", "articap"):
+            raise ValueError(f"contact must be 'brute-force', 'articap' or False, got {contact!r}")
         hands, parts = truth_tracks(truth)
-        labels = brute_force_contact(hands, parts, config or ContactConfig())
+        label = brute_force_contact if contact in (True, "brute-force") else contact_sequence
+        labels = label(hands, parts, config or ContactConfig())
         written["contact.npz"] = _savez(folder / "contact.npz", labels)
     if stream is not None:
         written["capture"] = folder / f"{name}.c3d"

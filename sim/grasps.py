@@ -17,7 +17,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from articap.errors import ArticapError
-from articap.geometry.meshes import point_mesh_distance, points_inside
 from articap.geometry.rotations import matrix_to_axis_angle
 
 __all__ = ["FINGERS", "Grasp", "finger_pose", "signed_distance", "plan_grasp", "grasp_hand_pose"]
@@ -70,15 +69,28 @@ def finger_pose(side: str, flex) -> np.ndarray:
     return out.reshape(flex.shape[:-1] + (45,))
 
 
-def signed_distance(points: np.ndarray, mesh) -> np.ndarray:
-    """(N, 3) points -> (N,) metres to the mesh surface, negative inside (winding number)."""
+def signed_distance(points: np.ndarray, mesh, reach: float = None) -> np.ndarray:
+    """(N, 3) points -> (N,) metres to the mesh surface, negative inside; exact within `reach` (default
+    REACH) of the surface, clamped to +-reach beyond (articap.geometry.surfaces, prepared once per mesh)."""
+    from articap.geometry.surfaces import signed_distance as surface_distance
+
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    d = point_mesh_distance(pts, mesh)
-    near = d < 0.05  # a point further than 5 cm cannot be inside a hand-sized part's thin faces
-    inside = np.zeros(len(pts), dtype=bool)
-    if near.any():
-        inside[near] = points_inside(pts[near], mesh)
-    return np.where(inside, -d, d)
+    return surface_distance(_surface(mesh), pts, None, REACH if reach is None else reach)
+
+
+REACH = 0.05  # m: farther than this, a digit is simply far from the part
+_SURFACES: dict = {}
+
+
+def _surface(mesh):
+    """The posed surface of a rigid mesh, built once per mesh object (kept beside it: ids are reused)."""
+    from articap.geometry.surfaces import SurfaceTopology, posed_surface
+
+    hit = _SURFACES.get(id(mesh))
+    if hit is None or hit[0] is not mesh:
+        topo = SurfaceTopology.from_faces(np.asarray(mesh.faces), len(mesh.vertices), "part")
+        hit = _SURFACES[id(mesh)] = (mesh, posed_surface(topo, np.asarray(mesh.vertices, dtype=np.float64)))
+    return hit[1]
 
 
 def _digit_vertices(model) -> list[np.ndarray]:

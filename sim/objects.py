@@ -7,7 +7,7 @@ Everything is in metres and radians.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -202,6 +202,21 @@ def _scissors_object():
     return lower, upper, R @ p + t, R @ d, np.radians([0.0, 60.0]), (4, 4)
 
 
+#: longest edge of the simulated meshes: a box of 8 corners has no vertex where a fingertip touches, so
+#: contact labels and ARCTIC's vertex metrics (CDev, MDev, SR) need a mesh about as dense as a scan's
+MESH_EDGE = 0.02
+
+
+def _dense(mesh):
+    """The same surface split into triangles no longer than MESH_EDGE (after the markers are placed, so
+    the markers and everything simulated from them are those of the coarse mesh)."""
+    import trimesh
+
+    v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=MESH_EDGE)
+    dense = trimesh.Trimesh(v, f, process=True)
+    return dense
+
+
 _BUILDERS = {"box": _box_object, "laptop": _laptop_object, "scissors": _scissors_object}
 
 
@@ -216,6 +231,7 @@ def procedural_objects(*, seed: int = 2023) -> dict[str, SimObject]:
         base, moving, p, d, rng_range, n = build()
         rng = np.random.default_rng([seed, i])
         obj = place_markers(name, base, moving, n, rng, axis_point=p, axis_direction=d)
+        obj = replace(obj, meshes={part: _dense(m) for part, m in obj.meshes.items()})
         out[name] = SimObject(object=obj, axis_point=np.asarray(p, float),
                               axis_direction=np.asarray(d, float) / np.linalg.norm(d),
                               range=np.asarray(rng_range, float))

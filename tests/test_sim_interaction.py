@@ -75,7 +75,7 @@ def test_hands_touch_their_parts_while_grasping_and_are_far_on_approach(box_run)
         # on approach the whole hand is far from both parts
         for p in ("base", "moving"):
             start = _to_part(V[:3], poses[p][0][:3], poses[p][1][:3]).reshape(-1, 3)
-            assert signed_distance(start, truth["object"].meshes[p]).min() > 0.1
+            assert signed_distance(start, truth["object"].meshes[p], reach=0.5).min() > 0.1
 
 
 def test_both_contact_modes_appear_over_seeds(sims):
