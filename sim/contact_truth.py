@@ -14,7 +14,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from articap.solvers.contact import ContactConfig, HandSurface, PartSurface
+from articap.solvers.contact import ContactConfig, HandSurface, prepare_inputs, settings
 
 
 def _shell_meshes(topo, vertices):
@@ -131,13 +131,7 @@ def brute_force_contact(hands: dict, parts: dict, config: ContactConfig = Contac
     """The same arrays as articap.solvers.contact.contact_sequence, one frame and one pair at a time."""
     cfg = config
     max_d = cfg.max_distance_m
-    hands = {k: v for k, v in hands.items() if v is not None}
-    parts = {k: v for k, v in parts.items() if v is not None}
-    T = len(next(iter(hands.values())).valid) if hands else (len(next(iter(parts.values())).valid) if parts else 0)
-    psurf = {p: (tr.surface or PartSurface.from_mesh(tr.mesh, p)) for p, tr in parts.items()}
-    obj_valid = np.ones(T, dtype=bool) if parts else np.zeros(T, dtype=bool)
-    for tr in parts.values():
-        obj_valid &= np.asarray(tr.valid, dtype=bool)
+    hands, parts, T, psurf, obj_valid = prepare_inputs(hands, parts)
     out = {}
     pd = {p: np.full((T, len(s.vertices)), np.nan) for p, s in psurf.items()}
     pc = {p: np.zeros((T, len(s.vertices)), dtype=np.int8) for p, s in psurf.items()}
@@ -184,7 +178,5 @@ def brute_force_contact(hands: dict, parts: dict, config: ContactConfig = Contac
     for p in psurf:
         out[f"{p}_distance"] = pd[p].astype(np.float32)
         out[f"{p}_hand"] = pc[p]
-    out["threshold_m"] = np.array(cfg.threshold_m, dtype=np.float64)
-    out["penetration_cutoff_m"] = np.array(cfg.penetration_cutoff_m, dtype=np.float64)
-    out["max_distance_m"] = np.array(cfg.max_distance_m, dtype=np.float64)
+    out.update(settings(cfg))
     return out

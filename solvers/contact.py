@@ -209,6 +209,24 @@ def contact_mask(d: np.ndarray, ring: np.ndarray, passed: np.ndarray, config: Co
     return under | inside | ((ring | passed) & (np.abs(d) <= config.penetration_cutoff_m))
 
 
+def prepare_inputs(hands: dict, parts: dict):
+    """The inputs' common reading (shared with the brute force, so both label the same frames):
+    -> (hands, parts without None entries, T, {part: PartSurface}, object valid (T,): every part valid)."""
+    hands = {k: v for k, v in hands.items() if v is not None}
+    parts = {k: v for k, v in parts.items() if v is not None}
+    T = len(next(iter(hands.values())).valid) if hands else (len(next(iter(parts.values())).valid) if parts else 0)
+    psurf = {p: (tr.surface or PartSurface.from_mesh(tr.mesh, p)) for p, tr in parts.items()}
+    obj_valid = np.ones(T, dtype=bool) if parts else np.zeros(T, dtype=bool)
+    for tr in parts.values():
+        obj_valid &= np.asarray(tr.valid, dtype=bool)
+    return hands, parts, T, psurf, obj_valid
+
+
+def settings(cfg: ContactConfig) -> dict[str, np.ndarray]:
+    """The settings stored beside the labels (0-d float64 arrays)."""
+    return {k: np.array(getattr(cfg, k), dtype=np.float64) for k in ("threshold_m", "penetration_cutoff_m", "max_distance_m")}
+
+
 def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactConfig()) -> dict[str, np.ndarray]:
     """hands: {"left"|"right": HandTrack}, parts: {"base"|"moving": PartTrack}; either dict may lack entries.
 
@@ -220,13 +238,7 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
     no parts, the hands are invalid everywhere, and the other way round."""
     cfg = config
     max_d = cfg.max_distance_m
-    hands = {k: v for k, v in hands.items() if v is not None}
-    parts = {k: v for k, v in parts.items() if v is not None}
-    T = len(next(iter(hands.values())).valid) if hands else (len(next(iter(parts.values())).valid) if parts else 0)
-    psurf = {p: (tr.surface or PartSurface.from_mesh(tr.mesh, p)) for p, tr in parts.items()}
-    obj_valid = np.ones(T, dtype=bool) if parts else np.zeros(T, dtype=bool)
-    for tr in parts.values():
-        obj_valid &= np.asarray(tr.valid, dtype=bool)
+    hands, parts, T, psurf, obj_valid = prepare_inputs(hands, parts)
     out: dict[str, np.ndarray] = {}
     part_d = {p: np.full((T, len(s.vertices)), np.inf, dtype=np.float32) for p, s in psurf.items()}
     part_c = {p: np.zeros((T, len(s.vertices)), dtype=np.int8) for p, s in psurf.items()}
@@ -287,7 +299,5 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
         d[~part_seen[p]] = np.nan
         out[f"{p}_distance"] = d
         out[f"{p}_hand"] = part_c[p]
-    out["threshold_m"] = np.array(cfg.threshold_m, dtype=np.float64)
-    out["penetration_cutoff_m"] = np.array(cfg.penetration_cutoff_m, dtype=np.float64)
-    out["max_distance_m"] = np.array(cfg.max_distance_m, dtype=np.float64)
+    out.update(settings(cfg))
     return out

@@ -31,3 +31,14 @@ def rigid_scene(rng, T=200, M=6, noise=0.0):
     t = rng.uniform(-1, 1, size=(T, 3))
     tgt = apply_rigid(R, t, src) + rng.normal(scale=noise, size=(T, M, 3))
     return src, tgt, R, t
+
+
+def calibrated_box(folder: Path, *, seed: int, seconds: float) -> Path:
+    """A simulated box dataset in `folder` (C3D captures only) with the box calibrated: -> its object folder."""
+    from articap.pipelines.cli import main
+    from articap.pipelines.demo_dataset import write_dataset
+
+    write_dataset(folder, seed=seed, seconds=seconds, calib_seconds=6.0, objects=["box"], formats=(".c3d",))
+    obj = folder / "objects" / "box"
+    assert main(["calibrate", str(obj), str(folder / "captures" / "sim" / "box_calib.c3d")]) == 0
+    return obj

@@ -6,10 +6,9 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import shared_data
+from conftest import calibrated_box, shared_data
 
 from articap.pipelines.cli import main
-from articap.pipelines.demo_dataset import write_dataset
 from articap.pipelines.sequences import load_hand_tracks, load_object_track, read_sequence
 
 TOL = 1e-6   # metres
@@ -19,9 +18,7 @@ TOL = 1e-6   # metres
 def sim_object(tmp_path_factory):
     """A calibrated simulated box (its ARCTIC transform is not the identity) and `articap object`'s output."""
     folder = tmp_path_factory.mktemp("ds")
-    write_dataset(folder, seed=4, seconds=2.0, calib_seconds=6.0, objects=["box"], formats=(".c3d",))
-    obj = folder / "objects" / "box"
-    assert main(["calibrate", str(obj), str(folder / "captures" / "sim" / "box_calib.c3d")]) == 0
+    obj = calibrated_box(folder, seed=4, seconds=2.0)
     out = folder / "out"
     assert main(["object", str(obj), str(folder / "captures" / "sim" / "box_use.c3d"), "--out", str(out)]) == 0
     return {"object": obj, "out": out, "npy": out / "box_use.object.npy"}

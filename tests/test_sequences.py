@@ -5,10 +5,10 @@ import shutil
 
 import numpy as np
 import pytest
+from conftest import calibrated_box
 
 from articap.errors import ArticapError
 from articap.pipelines.cli import main
-from articap.pipelines.demo_dataset import write_dataset
 from articap.pipelines.sequences import (
     KEEP,
     SEQUENCE_FILE,
@@ -25,9 +25,7 @@ from articap.pipelines.sequences import (
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     folder = tmp_path_factory.mktemp("ds")
-    write_dataset(folder, seed=3, seconds=3.0, calib_seconds=6.0, objects=["box"], formats=(".c3d",))
-    obj = folder / "objects" / "box"
-    assert main(["calibrate", str(obj), str(folder / "captures" / "sim" / "box_calib.c3d")]) == 0
+    calibrated_box(folder, seed=3, seconds=3.0)
     return folder
 
 
