@@ -14,8 +14,12 @@ to hands and object parts, exactly near the surface and cheaply far from it. The
   box and half thickness.
 * `signed_distance(surface, points, frames, max_distance)`: per pose and shell, the points inside the
   shell's box grown by max_distance go to libigl's `signed_distance` (a C++ AABB tree, exact
-  point-triangle distances, the sign from the angle-weighted pseudo-normal of the closest face, edge or
-  vertex, Baerentzen & Aanaes 2005), bounded to +-max_distance so that the tree search stops early.
+  point-triangle distances), bounded to +-max_distance so that the tree search stops early. The sign
+  is the generalized winding number's (libigl's hierarchical evaluation): the angle-weighted
+  pseudo-normal (Baerentzen & Aanaes 2005) is exact only on a surface that does not cross itself, and a
+  posed hand does, where a bent finger's skin folds into itself at a joint (seen on ARCTIC's box_use_01
+  replayed on the open hand: an object vertex 6 mm inside a finger signed as outside). It costs ~12 %
+  more time, and it also serves meshes that are not watertight.
   libigl rather than python-fcl or numpy: one batched call per shell costs ~1 us a point, where FCL
   from Python costs ~20 us a point and a numpy k-nearest search with certified bounds ~10 us
   (measured on the ARCTIC box at 4000 vertices a part; ring-shaped finger shells defeat its bounds).
@@ -31,9 +35,9 @@ a shell no thicker than 2 max_distance along one of its principal axes has no in
 than max_distance from its surface (a line through an interior point leaves the shell on both sides
 within the extent), so a far point is outside; failing that, an exact query without band decides.
 
-A shell that is not watertight after capping (a non-manifold edge, a loop that cannot be capped) takes
-its sign from the generalized winding number over that shell's triangles (libigl's, robust for open
-meshes), and the caller is told so by `SurfaceTopology.watertight`.
+A shell that is not watertight after capping (a non-manifold edge, a loop that cannot be capped) is
+flagged in `SurfaceTopology.watertight`, so the caller can say which mesh it is; the winding number
+still gives a sensible inside for a small hole.
 """
 from __future__ import annotations
 
@@ -289,19 +293,28 @@ def signed_distance(surf: PosedSurface, points: np.ndarray, frames: np.ndarray |
 
 def _shell_signed(surf: PosedSurface, b: int, s: int, q: np.ndarray, max_d: float) -> np.ndarray:
     """Signed distance of q (n, 3) to shell s in pose b, clamped to +-max_d: libigl's AABB tree (C++),
-    its sign from the pseudo-normal of the closest feature (a watertight shell) or the winding number."""
+    its sign from the generalized winding number (see the module docstring for why not the pseudo-normal)."""
     import igl
 
-    kind = (igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_PSEUDONORMAL if surf.topo.watertight[s]
-            else igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_WINDING_NUMBER)
+    kind = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_WINDING_NUMBER
     V, F = surf.verts[b], surf.shell_faces(b, s)
     q = np.ascontiguousarray(q, dtype=np.float64)
     bound = max_d if np.isfinite(max_d) else np.inf
-    d = igl.signed_distance(q, V, F, sign_type=kind, lower_bound=-bound, upper_bound=bound)[0]
+    d = _winding_signed(q, V, F, kind, bound)
     far = np.nonzero(~np.isfinite(d))[0]   # beyond the band: libigl stops early and does not say the side
     if len(far):
         if surf.half_thickness[b, s] <= max_d:
             d[far] = max_d   # no interior point of a shell this thin is farther than max_d from its surface
         else:
-            d[far] = igl.signed_distance(q[far], V, F, sign_type=kind)[0]
+            d[far] = _winding_signed(q[far], V, F, kind, np.inf)
     return np.clip(d, -max_d, max_d)
+
+
+def _winding_signed(q, V, F, kind, bound):
+    """libigl's winding-number signed distance returns (1 - 2 w) times the distance (w = 2 where a
+    fold covers a point twice: three times too far); keep its sign, take the distance to its closest point."""
+    import igl
+
+    s, _, closest, _ = igl.signed_distance(q, V, F, sign_type=kind, lower_bound=-bound, upper_bound=bound)
+    d = np.linalg.norm(q - closest, axis=1)
+    return np.where(np.isfinite(s), np.where(s < 0, -d, d), np.nan)

@@ -1,8 +1,8 @@
 """Brute-force contact truth for tests and simulated sequences: slow, obvious and independent of the fast path.
 
 Per frame and per pair: trimesh's nearest-point machinery (nearby_faces and triangles.closest_point, the
-minimum taken here; unsigned distance to each closed shell) and contains
-(the inside test, ray parity) on every vertex; the intersection ring by an all-pairs triangle-triangle
+minimum taken here; unsigned distance to each closed shell) and the generalized winding number (the
+inside test, articap.geometry.meshes.points_inside: solid angles summed over every face) on every vertex; the intersection ring by an all-pairs triangle-triangle
 test in numpy (bounding-box prefilter, then each triangle's edges against the other triangle); the
 passed-through region by connected components of each shell's vertex graph, one frame at a time. Only
 the shells and caps (articap.solvers.contact's topology) and the labelling rule's wording are shared
@@ -14,6 +14,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from articap.geometry.meshes import points_inside
 from articap.solvers.contact import ContactConfig, HandSurface, prepare_inputs, settings
 
 
@@ -42,7 +43,8 @@ def brute_signed_distance(shells, points, max_d):
 
 
 def _shell_signed(m, points):
-    """Exact signed distance to one closed trimesh: distance from all of nearby_faces' candidates, sign from contains.
+    """Exact signed distance to one closed trimesh: distance from all of nearby_faces' candidates, sign from
+    the winding number.
 
     trimesh's closest_point breaks near-ties between two faces with a tolerance on SQUARED distances
     (wrong by up to ~2e-5 m within 0.1 mm of the surface), so the minimum over its candidates is taken here."""
@@ -56,7 +58,9 @@ def _shell_signed(m, points):
     sq = ((close - points[rep]) ** 2).sum(-1)
     dist = np.full(len(points), np.inf)
     np.minimum.at(dist, rep, sq)
-    return np.where(m.contains(points), -np.sqrt(dist), np.sqrt(dist))
+    # inside = winding number > 1/2 (solid angles summed over every face): ray parity (trimesh's contains)
+    # calls a point outside where a posed finger's folded skin covers it twice
+    return np.where(points_inside(points, m), -np.sqrt(dist), np.sqrt(dist))
 
 
 def _segments_hit_triangles(p0, p1, a, b, c, eps=1e-15):

@@ -24,9 +24,8 @@ and its label is a bit mask (1 left, 2 right, 3 both). Rigid parts are queried i
 
 Broad phase for the ring: a hand triangle can meet the part's surface only if each of its corners is
 within the triangle's longest edge of that surface, which the vertex distances already tell; FCL's BVH
-is built of those triangles only, and only on frames where a vertex of either mesh is inside the other
-(without one, the surfaces can cross only where a feature thinner than the other mesh's triangles
-passes through it, e.g. two thin plates in an X; such rings are not looked for).
+is built of those triangles only. (Frames where no vertex of either mesh is inside the other still get
+the test: a finger's edge can clip a box's edge, in and out again, with every vertex outside.)
 """
 from __future__ import annotations
 
@@ -271,11 +270,8 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
                 ring_h = np.zeros((len(fr), V), dtype=bool)
                 ring_p = np.zeros(d_p.shape, dtype=bool)
                 # a hand face meets the part only if every corner is within the face's longest edge of it
-                # and meshes whose vertices are all outside each other meet only where a feature thinner than
-                # the other's triangles crosses it (two thin plates in an X): FCL runs on frames with a vertex inside
                 near = _faces_within_reach(hsurf.topo, hposed.tri, d_h)  # (n, F)
-                inside = (d_h < 0).any(axis=1) | (d_p < 0).any(axis=1)
-                for i in np.nonzero(near.any(axis=1) & inside)[0]:
+                for i in np.nonzero(near.any(axis=1))[0]:
                     near_faces = np.nonzero(near[i])[0]
                     fh, fp = intersecting_faces(hposed.verts[i], hsurf.topo.faces[near_faces], ps, R[i], t[i])
                     fh = near_faces[fh]

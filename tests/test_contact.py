@@ -154,3 +154,25 @@ def test_invalid_frames_are_nan_and_zero():
         assert (out[k][[1, 2]] == 0).all()
     assert out["threshold_m"].shape == () and out["right_distance"].dtype == np.float32
     assert out["right_part"].dtype == np.int8
+
+
+def test_folded_finger_skin_on_arctic_replay_is_inside():
+    """ARCTIC's box_use_01 on the open hand: where a bent finger's skin folds into itself, an object
+    vertex is covered twice (winding number 2). Ray parity and libigl's raw winding-number distance
+    (scaled by 1 - 2w) both got it wrong; the labels and signed distances must match the brute force."""
+    from conftest import shared_data
+
+    from articap.pipelines.interaction_truth import truth_tracks
+    from articap.sim.interaction import replay_arctic
+
+    root = shared_data("arctic")
+    seq = root / "sequences" / "s1"
+    _, truth = replay_arctic(seq / "box_use_01.object.npy", seq / "box_use_01.mano.npy", root / "objects" / "box",
+                             np.random.default_rng(0), frames=(100, 103))
+    hands, parts = truth_tracks(truth)
+    fast, slow = contact_sequence(hands, parts), brute_force_contact(hands, parts)
+    for k in ("left_part", "right_part", "base_hand", "moving_hand"):
+        assert np.array_equal(fast[k], slow[k]), k
+    for k in ("left_distance", "right_distance", "base_distance", "moving_distance"):
+        assert np.nanmax(np.abs(fast[k].astype(float) - slow[k])) < 1e-5, k
+    assert fast["moving_distance"][0, 167] == pytest.approx(-0.002015, abs=2e-6)   # the doubly covered vertex
