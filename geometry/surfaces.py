@@ -15,11 +15,12 @@ to hands and object parts, exactly near the surface and cheaply far from it. The
 * `signed_distance(surface, points, frames, max_distance)`: per pose and shell, the points inside the
   shell's box grown by max_distance go to libigl's `signed_distance` (a C++ AABB tree, exact
   point-triangle distances), bounded to +-max_distance so that the tree search stops early. The sign
-  is the generalized winding number's (libigl's hierarchical evaluation): the angle-weighted
-  pseudo-normal (Baerentzen & Aanaes 2005) is exact only on a surface that does not cross itself, and a
-  posed hand does, where a bent finger's skin folds into itself at a joint (seen on ARCTIC's box_use_01
-  replayed on the open hand: an object vertex 6 mm inside a finger signed as outside). It costs ~12 %
-  more time, and it also serves meshes that are not watertight.
+  of a rigid, watertight shell is the angle-weighted pseudo-normal's (Baerentzen & Aanaes 2005). That is
+  exact only on a surface that does not cross itself, and a posed hand does, where a bent finger's skin
+  folds into itself at a joint (seen on ARCTIC's box_use_01 replayed on the open hand: an object vertex
+  6 mm inside a finger signed as outside); a deforming surface (and a shell that is not watertight) takes
+  the generalized winding number's sign instead (libigl's hierarchical evaluation, ~10 us a point on an
+  8000-face part against ~1 us).
   libigl rather than python-fcl or numpy: one batched call per shell costs ~1 us a point, where FCL
   from Python costs ~20 us a point and a numpy k-nearest search with certified bounds ~10 us
   (measured on the ARCTIC box at 4000 vertices a part; ring-shaped finger shells defeat its bounds).
@@ -230,6 +231,7 @@ class PosedSurface:
     orient: np.ndarray
     box: np.ndarray
     half_thickness: np.ndarray
+    deforming: bool = False   # a posed model whose skin may fold into itself: sign by winding number
 
     def shell_faces(self, b: int, s: int) -> np.ndarray:
         """(n, 3) int64 faces of shell s wound outward in pose b (the pseudo-normal sign needs it)."""
@@ -237,8 +239,10 @@ class PosedSurface:
         return np.ascontiguousarray(f if self.orient[b, s] > 0 else f[:, ::-1], dtype=np.int64)
 
 
-def posed_surface(topo: SurfaceTopology, vertices: np.ndarray) -> PosedSurface:
-    """vertices (V, 3) or (B, V, 3) metres (input vertices, caps are added here) -> PosedSurface."""
+def posed_surface(topo: SurfaceTopology, vertices: np.ndarray, *, deforming: bool = False) -> PosedSurface:
+    """vertices (V, 3) or (B, V, 3) metres (input vertices, caps are added here) -> PosedSurface.
+
+    deforming : the poses of a skinned model (a hand), whose surface may cross itself: see the module docstring."""
     v = np.asarray(vertices, dtype=np.float64)
     if v.ndim == 2:
         v = v[None]
@@ -260,7 +264,8 @@ def posed_surface(topo: SurfaceTopology, vertices: np.ndarray) -> PosedSurface:
         _, axes = np.linalg.eigh(np.einsum("bni,bnj->bij", c, c))
         proj = np.einsum("bni,bij->bnj", c, axes)
         half[:, s] = ((proj.max(axis=1) - proj.min(axis=1)) / 2).min(axis=1)
-    return PosedSurface(topo=topo, verts=v, tri=tri, orient=orient, box=box, half_thickness=half)
+    return PosedSurface(topo=topo, verts=v, tri=tri, orient=orient, box=box, half_thickness=half,
+                        deforming=deforming)
 
 
 def signed_distance(surf: PosedSurface, points: np.ndarray, frames: np.ndarray | None, max_distance: float,
@@ -293,10 +298,13 @@ def signed_distance(surf: PosedSurface, points: np.ndarray, frames: np.ndarray |
 
 def _shell_signed(surf: PosedSurface, b: int, s: int, q: np.ndarray, max_d: float) -> np.ndarray:
     """Signed distance of q (n, 3) to shell s in pose b, clamped to +-max_d: libigl's AABB tree (C++),
-    its sign from the generalized winding number (see the module docstring for why not the pseudo-normal)."""
+    its sign from the generalized winding number on a deforming or open shell, else from the pseudo-normal
+    (see the module docstring)."""
     import igl
 
-    kind = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_WINDING_NUMBER
+    folds = surf.deforming or not surf.topo.watertight[s]
+    kind = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_WINDING_NUMBER if folds else \
+        igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_PSEUDONORMAL
     V, F = surf.verts[b], surf.shell_faces(b, s)
     q = np.ascontiguousarray(q, dtype=np.float64)
     bound = max_d if np.isfinite(max_d) else np.inf

@@ -255,7 +255,7 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
         for start in range(0, len(valid_rows), CHUNK_FRAMES):   # bounded memory for long captures
             fr = valid_rows[start:start + CHUNK_FRAMES]
             hv = verts[fr]
-            hposed = posed_surface(hsurf.topo, hv)
+            hposed = posed_surface(hsurf.topo, hv, deforming=True)
             best_d = np.full((len(fr), V), np.inf)
             for pcode, p in ((1, "base"), (2, "moving")):
                 if p not in parts:
