@@ -5,6 +5,7 @@ articap's contact_sequence against trimesh.proximity.closest_point + contains on
 hand vertex against each part, every part vertex against each hand shell; same process, same frames).
 Prints frames/s of each and the ratio; targets: >= 200 frames/s and >= 20x; interaction fields >= 1000
 frames/s."""
+import os
 import sys
 import time
 from pathlib import Path
@@ -19,7 +20,8 @@ from articap.solvers.fields import interaction_fields
 from articap.solvers.lbs import forward
 from articap.solvers.open_hand import open_hand
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "arctic" / "objects" / "box"
+DATA = Path(os.environ.get("ARTICAP_DATA") or Path(__file__).resolve().parents[1].parent / "shared" / "data")
+SHARED = DATA / "arctic" / "objects" / "box"
 
 
 def part_meshes():

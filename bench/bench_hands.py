@@ -38,7 +38,8 @@ from articap.solvers.marker_solve import FitConfig
 from articap.solvers.tracking import init_frames
 
 RATE = 120.0
-ARCTIC = ROOT.parent / "shared" / "data" / "arctic" / "sequences" / "s1" / "laptop_use_01.mano.npy"
+ARCTIC = (Path(os.environ.get("ARTICAP_DATA") or ROOT.parent / "shared" / "data")
+          / "arctic" / "sequences" / "s1" / "laptop_use_01.mano.npy")
 
 
 def capture(seconds: float, rng):

@@ -26,6 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="articap", description="Capture-side processing for hand-object datasets.",
         epilog="`articap COMMAND --help` shows a command's options. Bad input (a missing, empty, truncated or "
                "foreign file, an unknown marker) prints one line naming it and exits with status 2.")
+    from articap import __version__
+
+    parser.add_argument("--version", action="version", version=f"articap {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, module in _commands():
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)

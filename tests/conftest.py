@@ -1,10 +1,12 @@
-"""Shared fixtures: seeded generators and the optional real data in ../shared/data."""
+"""Shared fixtures: seeded generators and the optional real data in ../shared/data (or $ARTICAP_DATA)."""
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+# the real recordings: $ARTICAP_DATA when set, else ../shared/data beside the repository
+SHARED_DATA = Path(os.environ.get("ARTICAP_DATA") or Path(__file__).resolve().parents[1].parent / "shared" / "data")
 
 
 @pytest.fixture
@@ -16,7 +18,7 @@ def shared_data(*parts: str) -> Path:
     """Path under ../shared/data, or skip the test with a reason when it is absent."""
     path = SHARED_DATA.joinpath(*parts)
     if not path.exists():
-        pytest.skip(f"real data not available: {path} (../shared/data is absent on this machine)")
+        pytest.skip(f"real data not available: {path} (set ARTICAP_DATA to the data folder, or put it at ../shared/data)")
     return path
 
 

@@ -59,3 +59,31 @@ def test_info_json_is_exactly_one_strict_json_object(tmp_path, capsys):
     obj, end = json.JSONDecoder(parse_constant=reject).raw_decode(out)
     assert isinstance(obj, dict) and out[end:].strip() == ""
     assert obj["frames"] == 5 and obj["visible_fraction"]["b"] == 0.0
+
+
+def test_version_and_empty_out(capsys):
+    import pytest
+
+    from articap import __version__
+    from articap.pipelines.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"articap {__version__}"
+    for verb in (["object", "o", "c.c3d"], ["hands", "s", "c.c3d"]):
+        with pytest.raises(SystemExit) as e:
+            main([*verb, "--out", " "])
+        assert e.value.code == 2 and "--out: expected a folder, got an empty name" in capsys.readouterr().err
+
+
+def test_real_data_folder_from_the_environment(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = "import conftest; print(conftest.SHARED_DATA)"
+    env = {**os.environ, "ARTICAP_DATA": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).parent, env=env, capture_output=True,
+                         text=True, check=True).stdout.strip()
+    assert out == str(tmp_path)

@@ -2,3 +2,12 @@
 
 Top-level imports stay light (the CLI imports every command to build its parser); heavy imports go in run().
 """
+
+
+def out_folder(text: str) -> str:
+    """argparse type of --out: a folder name, not empty (an empty --out would write into the working folder)."""
+    import argparse
+
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a folder, got an empty name")
+    return text

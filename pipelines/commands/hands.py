@@ -10,13 +10,15 @@ whose markers is ever seen is skipped; Vicon "<subject>:<label>" labels match th
 """
 from __future__ import annotations
 
+from articap.pipelines.commands import out_folder
+
 HELP = "fit hand models to a capture's hand markers (stage I once per subject, then every frame)"
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("subject", metavar="SUBJECT_DIR", help="subject folder holding subject.json")
     parser.add_argument("capture", metavar="CAPTURE", help="capture file (.c3d, .mcap)")
-    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--out", required=True, type=out_folder, metavar="DIR", help="output folder")
     parser.add_argument("--model", default=None, metavar="open|PATH",
                         help="hand model: 'open' or a MANO file/folder (default: the subject's)")
     parser.add_argument("--refit", action="store_true", help="run stage I again even if the subject has a shape")

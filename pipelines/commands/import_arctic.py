@@ -17,6 +17,8 @@ Every input is checked before anything is written; the npz files are written tog
 """
 from __future__ import annotations
 
+from articap.pipelines.commands import out_folder
+
 HELP = "import ARCTIC's <seq>.object.npy and/or <seq>.mano.npy as a solved-sequence folder"
 
 OBJECT_SUFFIX = ".object.npy"
@@ -30,7 +32,7 @@ def add_arguments(parser) -> None:
                         help="object folder (object.json with the meshes; calib.json or a declared \"axis\")")
     parser.add_argument("--subject", dest="subject_dir", default=None, metavar="SUBJECT_DIR",
                         help="subject folder whose subject.json \"model\" gives the hand model (MANO files or open)")
-    parser.add_argument("--out", required=True, metavar="DIR", help="output folder (the solved-sequence folder)")
+    parser.add_argument("--out", required=True, type=out_folder, metavar="DIR", help="output folder (the solved-sequence folder)")
     parser.add_argument("--rate", type=float, default=30.0, metavar="HZ", help="frame rate of the files (default 30)")
 
 

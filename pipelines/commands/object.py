@@ -5,6 +5,8 @@ beside object.npz, keeping the subject and hand model a hands run of the same ca
 sequence.json of another capture (other name or frame count) is refused before any work."""
 from __future__ import annotations
 
+from articap.pipelines.commands import out_folder
+
 HELP = ("solve an object's base pose and articulation per frame; writes DIR/object.npz, DIR/<capture>.object.npy "
         "(ARCTIC) and DIR/sequence.json")
 
@@ -12,7 +14,7 @@ HELP = ("solve an object's base pose and articulation per frame; writes DIR/obje
 def add_arguments(parser) -> None:
     parser.add_argument("object_dir", metavar="OBJECT_DIR", help="object folder with object.json (and calib.json for an articulated object)")
     parser.add_argument("capture", metavar="CAPTURE", help="capture file (.c3d, .mcap or ARCTIC .npy)")
-    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--out", required=True, type=out_folder, metavar="DIR", help="output folder")
     parser.add_argument("--outlier-mm", type=float, default=3.0, metavar="MM",
                         help="drop a marker for a frame when it is farther than this from the solved object (default 3)")
     parser.add_argument("--topic", default=None, help="MCAP topic to read when the file has several marker topics")
