@@ -88,6 +88,8 @@ def _surface(mesh):
 
     hit = _SURFACES.get(id(mesh))
     if hit is None or hit[0] is not mesh:
+        if len(_SURFACES) >= 32:   # a long run simulating many objects keeps only the recent ones
+            _SURFACES.clear()
         topo = SurfaceTopology.from_faces(np.asarray(mesh.faces), len(mesh.vertices), "part")
         hit = _SURFACES[id(mesh)] = (mesh, posed_surface(topo, np.asarray(mesh.vertices, dtype=np.float64)))
     return hit[1]
