@@ -36,6 +36,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from articap.geometry.kabsch import apply_rigid, to_canonical
 from articap.geometry.surfaces import PosedSurface, SurfaceTopology, posed_surface, signed_distance
 
 HANDS = ("left", "right")
@@ -262,9 +263,9 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
                     continue
                 ps, ptr = psurf[p], parts[p]
                 R, t = np.asarray(ptr.R, dtype=np.float64)[fr], np.asarray(ptr.t, dtype=np.float64)[fr]
-                q = np.einsum("fvi,fij->fvj", hv - t[:, None], R)  # R^T (x - t): the part's canonical frame
+                q = to_canonical(R, t, hv)  # the part's canonical frame: its surface is posed once
                 d_h = signed_distance(ps.posed, q.reshape(-1, 3), None, max_d).reshape(len(fr), V)
-                ov = ps.vertices @ R.transpose(0, 2, 1) + t[:, None]  # (n, Vp, 3) world
+                ov = apply_rigid(R, t, ps.vertices)  # (n, Vp, 3) world
                 frames = np.repeat(np.arange(len(fr)), len(ps.vertices))
                 d_p = signed_distance(hposed, ov.reshape(-1, 3), frames, max_d).reshape(len(fr), -1)
                 ring_h = np.zeros((len(fr), V), dtype=bool)

@@ -31,6 +31,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from scipy.spatial import cKDTree
 
+from articap.geometry.kabsch import to_canonical
+
 SIDE_CODE = {"left": "l", "right": "r"}
 # cKDTree build options: 32-point leaves, sliding-midpoint splits, uncompacted nodes measured ~15% (hand
 # trees) and ~45% (part trees) less CPU per query than scipy's defaults on the bench scene; exact either way.
@@ -93,7 +95,7 @@ def interaction_fields(hands: dict, parts: dict, clamp_m: float = 0.10) -> dict[
         best = np.full(x.shape[:2], np.inf)
         arg = np.zeros(x.shape[:2], dtype=np.int64)
         for tree, o, R, t in zip(trees, offsets, Rs, ts):
-            q = np.einsum("fvi,fij->fvj", x - t[fr, None], R[fr])  # R^T (x - t)
+            q = to_canonical(R[fr], t[fr], x)
             d, i = tree.query(q.reshape(-1, 3), k=1)
             d, i = d.reshape(x.shape[:2]), i.reshape(x.shape[:2])
             take = d < best
