@@ -55,7 +55,6 @@ class SurfaceTopology:
     """faces : (F, 3) int, consistently wound per component, cap faces appended (they use cap vertices)
     n_vertices : vertices of the input mesh; cap vertex c (>= n_vertices) is the mean of cap_loops[c - n_vertices]
     shell_of_face : (F,) int; n_shells : int; watertight : (n_shells,) bool
-    neighbour : (F, 3) int, the face across edge k = (f[k], f[k+1]), -1 on a boundary or non-manifold edge
     vertex_shell : (n_vertices,) int, shell of each input vertex (-1 if in no face)
     edges : (E, 2) int, the unique edges between input vertices (the vertex graph)
     name : str; reoriented : int, faces flipped to make the winding consistent
@@ -67,7 +66,6 @@ class SurfaceTopology:
     shell_of_face: np.ndarray
     n_shells: int
     watertight: np.ndarray
-    neighbour: np.ndarray
     vertex_shell: np.ndarray
     edges: np.ndarray
     name: str
@@ -108,7 +106,7 @@ class SurfaceTopology:
         e = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
         edges = np.unique(e, axis=0)
         return cls(faces=all_faces, n_vertices=int(n_vertices), cap_loops=tuple(loops), shell_of_face=shell_of_face,
-                   n_shells=n_shells, watertight=watertight, neighbour=neighbour, vertex_shell=vertex_shell,
+                   n_shells=n_shells, watertight=watertight, vertex_shell=vertex_shell,
                    edges=edges, name=name, reoriented=flipped)
 
 
