@@ -44,3 +44,26 @@ def calibrated_box(folder: Path, *, seed: int, seconds: float) -> Path:
     obj = folder / "objects" / "box"
     assert main(["calibrate", str(obj), str(folder / "captures" / "sim" / "box_calib.c3d")]) == 0
     return obj
+
+
+def hands_capture(root: Path, sides, n_frames: int, rng, name: str):
+    """A simulated grasp-and-release capture of the open hands `sides` at 120 Hz, written as root/<name>.c3d,
+    and its subject (root/subjects/s01, the default layout): -> (subject folder, capture path)."""
+    from articap.capture.formats import write_markers
+    from articap.pipelines.project_files import new_subject, write_subject
+    from articap.sim.hands import grasp_release_motion, simulate_hands
+    from articap.solvers.hand_layout import default_hand_layout
+    from articap.solvers.hand_models import load_hand_model
+
+    models = {s: load_hand_model("open", s, flat_hand_mean=False) for s in sides}
+    layout, pose, trans, shape = {}, {}, {}, {}
+    for s, m in models.items():
+        layout.update(default_hand_layout(m, s))
+        pose[s], trans[s] = grasp_release_motion(n_frames, 120.0, rng, side=s)
+        shape[s] = rng.normal(size=10)
+    stream, _ = simulate_hands(models, layout, pose, shape, trans, 120.0, rng)
+    subject = root / "subjects" / "s01"
+    write_subject(new_subject(subject, layout))
+    capture = root / f"{name}.c3d"
+    write_markers(stream, capture)
+    return subject, capture

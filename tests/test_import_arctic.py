@@ -6,7 +6,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import calibrated_box, shared_data
+from conftest import calibrated_box, hands_capture, shared_data
 
 from articap.pipelines.cli import main
 from articap.pipelines.sequences import load_hand_tracks, load_object_track, read_sequence
@@ -26,25 +26,8 @@ def sim_object(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def sim_hands(tmp_path_factory):
-    from articap.capture.formats import write_markers
-    from articap.pipelines.project_files import new_subject, write_subject
-    from articap.sim.hands import grasp_release_motion, simulate_hands
-    from articap.solvers.hand_layout import default_hand_layout
-    from articap.solvers.hand_models import load_hand_model
-
     root = tmp_path_factory.mktemp("hands")
-    rng = np.random.default_rng(8)
-    models = {s: load_hand_model("open", s, flat_hand_mean=False) for s in ("left", "right")}
-    layout, pose, trans, shape = {}, {}, {}, {}
-    for s, m in models.items():
-        layout.update(default_hand_layout(m, s))
-        pose[s], trans[s] = grasp_release_motion(48, 120.0, rng, side=s)
-        shape[s] = rng.normal(size=10)
-    stream, _ = simulate_hands(models, layout, pose, shape, trans, 120.0, rng)
-    subject = root / "subjects" / "s01"
-    write_subject(new_subject(subject, layout))
-    capture = root / "grasp_01.c3d"
-    write_markers(stream, capture)
+    subject, capture = hands_capture(root, ("left", "right"), 48, np.random.default_rng(8), "grasp_01")
     out = root / "out"
     assert main(["hands", str(subject), str(capture), "--out", str(out)]) == 0
     return {"subject": subject, "out": out, "npy": out / "grasp_01.mano.npy"}

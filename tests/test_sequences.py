@@ -5,7 +5,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import calibrated_box
+from conftest import calibrated_box, hands_capture
 
 from articap.errors import ArticapError
 from articap.pipelines.cli import main
@@ -220,22 +220,7 @@ def test_bad_declared_axis_names_object_json(dataset, tmp_path, axis, message):
 
 def test_hands_tracks_pose_like_the_fitter(tmp_path):
     """A hands run's sequence: HandTrackData joints equal the fitter's _joints in hands.npz."""
-    from articap.capture.formats import write_markers
-    from articap.pipelines.project_files import new_subject, write_subject
-    from articap.sim.hands import grasp_release_motion, simulate_hands
-    from articap.solvers.hand_layout import default_hand_layout
-    from articap.solvers.hand_models import load_hand_model
-
-    rng = np.random.default_rng(5)
-    models = {s: load_hand_model("open", s, flat_hand_mean=False) for s in ("right",)}
-    layout = default_hand_layout(models["right"], "right")
-    pose, trans = grasp_release_motion(60, 120.0, rng, side="right")
-    stream, _ = simulate_hands(models, layout, {"right": pose}, {"right": rng.normal(size=10)}, {"right": trans},
-                               120.0, rng)
-    subject = tmp_path / "subjects" / "s01"
-    write_subject(new_subject(subject, layout))
-    capture = tmp_path / "take.c3d"
-    write_markers(stream, capture)
+    subject, capture = hands_capture(tmp_path, ("right",), 60, np.random.default_rng(5), "take")
     out = tmp_path / "out"
     assert main(["hands", str(subject), str(capture), "--out", str(out)]) == 0
     s = read_sequence(out)
