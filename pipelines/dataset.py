@@ -1,0 +1,278 @@
+"""A dataset folder and its articap.toml: objects, subjects, sequences and the settings of every stage.
+
+    DATASET/articap.toml
+    DATASET/objects/<object>/object.json        (+ meshes; calib.json is written by calibration)
+    DATASET/subjects/<subject>/subject.json     (+ model files; stage I results are stored here)
+    DATASET/captures/<subject>/<sequence>.c3d | .mcap
+    DATASET/out/<subject>/<sequence>/           one solved-sequence folder per sequence (written)
+
+articap.toml:
+    [dataset]  name = "lab2026"
+    [settings] defaults of every stage (SETTINGS below); a run overrides them with --set key=value
+    [objects.<name>]  folder = "objects/<name>" (default), calibration = "captures/s01/<name>_calib.c3d"
+                      (optional when calib.json or a declared axis exists, or the object is rigid)
+    [subjects.<name>] folder = "subjects/<name>" (default), calibration = the capture stage I fits from
+                      (default: the subject's first sequence)
+    [[sequences]]     subject, name, object, capture (paths relative to the dataset folder)
+
+A capture under captures/<subject>/ that no [[sequences]] entry names, and that is no object's or subject's
+calibration, is a sequence by ARCTIC's naming convention <object>_<action>_<nn> (object = the first word);
+an object or subject with a folder under objects/ or subjects/ needs no table. Every error is one line
+naming the entry at fault.
+"""
+from __future__ import annotations
+
+import re
+import tomllib
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from articap.errors import ArticapError
+
+CONFIG = "articap.toml"
+CAPTURE_SUFFIXES = (".c3d", ".mcap")
+ARCTIC_NAME = re.compile(r"^(?P<object>[A-Za-z0-9]+)_(?P<action>[A-Za-z0-9]+)_(?P<nn>\d+)$")
+
+#: every setting a stage reads, with its default and what it means (the README lists them too)
+SETTINGS = {
+    "max_gap_s": (0.1, "clean: longest gap filled, seconds"),
+    "outlier_mm": (3.0, "object: drop a marker sample farther than this from the solved object, mm"),
+    "calibration_max_rms_mm": (3.0, "calibrate: refuse an axis fit with a larger RMS marker residual, mm"),
+    "hand_smooth": (0, "hands: temporal smoothing sweeps of stage II"),
+    "contact_threshold_mm": (3.0, "contact: under-shooting distance that counts as contact, mm"),
+    "penetration_cutoff_mm": (10.0, "contact: deepest penetration labelled as contact, mm"),
+    "export_glb": (False, "export: one animated GLB of the sequence"),
+    "export_ply": (False, "export: PLY meshes of every frame"),
+    "export_rate": (0.0, "export: ARCTIC npy at this rate in Hz (0: the capture's own rate)"),
+}
+
+
+class DatasetError(ArticapError):
+    """A dataset folder or articap.toml that cannot be used as it is."""
+
+
+@dataclass(frozen=True)
+class Entity:
+    """An object or a subject: its folder and the capture it is calibrated from (None: none named)."""
+    name: str
+    folder: Path
+    calibration: Path | None = None
+
+
+@dataclass(frozen=True)
+class SequenceEntry:
+    subject: str
+    name: str
+    object: str
+    capture: Path
+
+    @property
+    def key(self) -> str:
+        """"<subject>/<sequence>": unique in a dataset, and the output folder under out/."""
+        return f"{self.subject}/{self.name}"
+
+
+@dataclass(frozen=True)
+class Dataset:
+    root: Path
+    name: str
+    settings: dict
+    objects: dict = field(default_factory=dict)      # name -> Entity
+    subjects: dict = field(default_factory=dict)     # name -> Entity
+    sequences: tuple = ()                            # SequenceEntry, in config then discovery order
+
+    @property
+    def out(self) -> Path:
+        return self.root / "out"
+
+    def out_dir(self, seq: SequenceEntry) -> Path:
+        return self.out / seq.subject / seq.name
+
+    def sequence(self, key: str) -> SequenceEntry:
+        """The entry of "<subject>/<sequence>", or a one-line error listing a few that exist."""
+        for s in self.sequences:
+            if s.key == key:
+                return s
+        some = ", ".join(s.key for s in self.sequences[:6]) or "none"
+        raise DatasetError(f"{self.root / CONFIG}: no sequence {key!r} (expected SUBJECT/SEQUENCE; the dataset "
+                           f"has {some}{', ...' if len(self.sequences) > 6 else ''})")
+
+    def select(self, pattern: str | None) -> list[SequenceEntry]:
+        """Sequences whose key matches a glob ("s01/*", "*/box_*"); all for None."""
+        from fnmatch import fnmatchcase
+
+        if pattern is None:
+            return list(self.sequences)
+        chosen = [s for s in self.sequences if fnmatchcase(s.key, pattern)]
+        if not chosen:
+            raise DatasetError(f"{self.root}: no sequence matches {pattern!r}")
+        return chosen
+
+    def with_settings(self, overrides: dict) -> "Dataset":
+        from dataclasses import replace
+
+        return replace(self, settings={**self.settings, **overrides})
+
+
+def parse_setting(text: str) -> tuple[str, object]:
+    """"key=value" of --set -> (key, value typed like the setting's default); one-line error otherwise."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or key not in SETTINGS:
+        raise DatasetError(f"--set {text!r}: expected KEY=VALUE with KEY one of {', '.join(SETTINGS)}")
+    return key, _typed(key, raw.strip(), f"--set {text!r}")
+
+
+def _typed(key: str, value, where: str):
+    default = SETTINGS[key][0]
+    kind = type(default)
+    try:
+        if kind is bool:
+            if isinstance(value, bool):
+                return value
+            if str(value).lower() in ("true", "1", "yes", "on"):
+                return True
+            if str(value).lower() in ("false", "0", "no", "off"):
+                return False
+            raise ValueError
+        if isinstance(value, bool):
+            raise ValueError
+        v = kind(value)
+        if kind is int and float(value) != v:
+            raise ValueError
+    except (TypeError, ValueError):
+        raise DatasetError(f"{where}: {key} must be {kind.__name__} like {default!r}, got {value!r}") from None
+    if kind is not bool and v < 0:
+        raise DatasetError(f"{where}: {key} must be >= 0, got {value!r}")
+    return v
+
+
+def load_dataset(root) -> Dataset:
+    """Read DATASET/articap.toml and find the sequences (module docstring)."""
+    root = Path(root)
+    path = root / CONFIG
+    if not root.is_dir():
+        raise DatasetError(f"{root}: no such dataset folder")
+    if not path.is_file():
+        raise DatasetError(f"{root}: not a dataset folder (no {CONFIG}); `articap synth {root}` writes an example")
+    try:
+        cfg = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise DatasetError(f"{path}: not valid TOML ({e})") from None
+    name = str(_table(cfg, "dataset", path).get("name", root.name))
+    settings = {k: v[0] for k, v in SETTINGS.items()}
+    for key, value in _table(cfg, "settings", path).items():
+        if key not in SETTINGS:
+            raise DatasetError(f"{path}: [settings] {key}: unknown setting (known: {', '.join(SETTINGS)})")
+        settings[key] = _typed(key, value, f"{path}: [settings]")
+    objects = _entities(root, path, cfg, "objects")
+    subjects = _entities(root, path, cfg, "subjects")
+    sequences = _sequences(root, path, cfg, objects, subjects)
+    return Dataset(root=root, name=name, settings=settings, objects=objects, subjects=subjects,
+                   sequences=tuple(sequences))
+
+
+def _table(cfg: dict, key: str, path: Path) -> dict:
+    t = cfg.get(key, {})
+    if not isinstance(t, dict):
+        raise DatasetError(f"{path}: [{key}] must be a table")
+    return t
+
+
+def _entities(root: Path, path: Path, cfg: dict, kind: str) -> dict:
+    """objects or subjects: the tables of articap.toml, then the folders under DATASET/<kind>/ no table names."""
+    what = "object.json" if kind == "objects" else "subject.json"
+    out = {}
+    for name, spec in _table(cfg, kind, path).items():
+        if isinstance(spec, str):   # `box = "objects/box"`: a folder only
+            spec = {"folder": spec}
+        if not isinstance(spec, dict):
+            raise DatasetError(f"{path}: [{kind}.{name}] must be a table")
+        folder = _path(root, spec.get("folder", f"{kind}/{name}"))
+        if not (folder / what).is_file():
+            raise DatasetError(f"{path}: [{kind}.{name}]: {folder / what} does not exist")
+        cal = spec.get("calibration")
+        if cal is not None:
+            cal = _path(root, cal)
+            if not cal.is_file():
+                raise DatasetError(f"{path}: [{kind}.{name}] calibration: {cal} does not exist")
+        out[name] = Entity(name, folder, cal)
+    if (root / kind).is_dir():
+        for folder in sorted((root / kind).iterdir()):
+            if folder.name not in out and (folder / what).is_file():
+                out[folder.name] = Entity(folder.name, folder)
+    return out
+
+
+def _path(root: Path, p) -> Path:
+    p = Path(str(p))
+    return p if p.is_absolute() else root / p
+
+
+def _sequences(root, path, cfg, objects, subjects) -> list[SequenceEntry]:
+    entries = cfg.get("sequences", [])
+    if not isinstance(entries, list):
+        raise DatasetError(f"{path}: sequences must be an array of tables ([[sequences]])")
+    seqs, named = [], set()
+    for i, e in enumerate(entries):
+        where = f"{path}: [[sequences]] #{i + 1}"
+        if not isinstance(e, dict):
+            raise DatasetError(f"{where}: must be a table")
+        lacking = [k for k in ("subject", "name", "object", "capture") if k not in e]
+        if lacking:
+            raise DatasetError(f"{where}: lacks {', '.join(lacking)}")
+        where = f"{path}: sequence {e['subject']}/{e['name']}"
+        if e["object"] not in objects:
+            raise DatasetError(f"{where}: object {e['object']!r} is neither an [objects] table nor a folder "
+                               f"objects/{e['object']} with object.json")
+        if e["subject"] not in subjects:
+            raise DatasetError(f"{where}: subject {e['subject']!r} is neither a [subjects] table nor a folder "
+                               f"subjects/{e['subject']} with subject.json")
+        cap = _path(root, e["capture"])
+        if not cap.is_file():
+            raise DatasetError(f"{where}: capture {cap} does not exist")
+        seqs.append(SequenceEntry(str(e["subject"]), str(e["name"]), str(e["object"]), cap))
+        named.add(cap.resolve())
+    keys = [s.key for s in seqs]
+    dup = sorted({k for k in keys if keys.count(k) > 1})
+    if dup:
+        raise DatasetError(f"{path}: sequences {dup} are named twice; give each its own name")
+    calibrations = {e.calibration.resolve() for e in (*objects.values(), *subjects.values()) if e.calibration}
+    seqs += _discovered(root, objects, subjects, named | calibrations, set(keys))
+    return seqs
+
+
+def _discovered(root, objects, subjects, taken: set, keys: set) -> list[SequenceEntry]:
+    """Captures under captures/<subject>/ no entry names, by ARCTIC's <object>_<action>_<nn>; others warned about."""
+    found, skipped = [], []
+    base = root / "captures"
+    if not base.is_dir():
+        return found
+    for folder in sorted(p for p in base.iterdir() if p.is_dir()):
+        for cap in sorted(p for p in folder.iterdir() if p.suffix.lower() in CAPTURE_SUFFIXES):
+            if cap.resolve() in taken:
+                continue
+            m = ARCTIC_NAME.match(cap.stem)
+            key = f"{folder.name}/{cap.stem}"
+            if m is None or m["object"] not in objects or folder.name not in subjects or key in keys:
+                skipped.append(cap.relative_to(root).as_posix())
+                continue
+            keys.add(key)
+            found.append(SequenceEntry(folder.name, cap.stem, m["object"], cap))
+    if skipped:
+        warnings.warn(f"{root}: {len(skipped)} capture(s) are no sequence (not <object>_<action>_<nn> of a known "
+                      f"object and subject, or a second file of one sequence) and no [[sequences]] entry names "
+                      f"them: {', '.join(skipped[:4])}{', ...' if len(skipped) > 4 else ''}")
+    return found
+
+
+def subject_calibration(dataset: Dataset, subject: str) -> Path:
+    """The capture stage I of `subject` fits from: its calibration, else its first sequence."""
+    ent = dataset.subjects[subject]
+    if ent.calibration is not None:
+        return ent.calibration
+    for s in dataset.sequences:
+        if s.subject == subject:
+            return s.capture
+    raise DatasetError(f"{dataset.root / CONFIG}: subject {subject} has no calibration capture and no sequence")

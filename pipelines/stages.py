@@ -1,0 +1,143 @@
+"""The dataset pipeline's stages as pure functions: arrays and settings in, arrays and statistics out.
+
+No file is read or written here (articap.pipelines.runner does that), so a stage runs alike in a test, a
+process pool or a Dask worker. Per object once: `calibrate`; per subject once: `stage_one`; per sequence:
+`check_markers` (read) -> `clean_markers` -> `solve_object_stage` -> `fit_hands_stage`; contact, export and
+report are the functions behind `articap contact` and the report and export modules.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from articap.capture.layout import SIDES, match_labels
+from articap.errors import LayoutError, MarkerDataError
+
+
+def _source(stream) -> str:
+    return stream.meta.get("source", "capture")
+
+
+def measured(stream):
+    """The stream with only measured samples: filled ones dropped (solvers fit what the cameras saw;
+    a cleaned stream's fills are for display and the gap report)."""
+    if not stream.filled.any():
+        return stream
+    pos = np.where(stream.visible[..., None], stream.positions, np.nan)
+    return stream.replace(positions=pos, filled=np.zeros_like(stream.filled))
+
+
+def hand_labelled(stream, markers: dict):
+    """The stream with Vicon "<subject>:<label>" labels renamed to the layout's labels where unambiguous."""
+    back = {stream.labels[i]: lab for lab, i in match_labels(list(markers), stream.labels).items()
+            if stream.labels[i] != lab}
+    return stream.replace(labels=tuple(back.get(s, s) for s in stream.labels)) if back else stream
+
+
+def check_markers(stream, obj, subject) -> dict:
+    """The read stage: which of the object's and the subject's markers the capture holds.
+    A capture holding neither is the wrong capture: MarkerDataError naming it."""
+    seen = stream.visible.any(axis=0)
+    cols = match_labels(obj.marker_labels, stream.labels, subject=obj.name)
+    obj_seen = [lab for lab, i in cols.items() if seen[i]]
+    hand_cols = match_labels(list(subject.markers), stream.labels) if subject is not None else {}
+    hand_seen = [lab for lab, i in hand_cols.items() if seen[i]]
+    if not obj_seen and not hand_seen:
+        raise MarkerDataError(f"{_source(stream)}: none of object {obj.name}'s {len(obj.marker_labels)} markers nor "
+                              f"of the subject's {len(hand_cols) if subject else 0} hand markers is seen in it "
+                              f"(it has {', '.join(stream.labels[:4])}{', ...' if stream.n_markers > 4 else ''}); "
+                              "is it this sequence's capture?")
+    sides = sorted({subject.markers[lab]["side"] for lab in hand_seen}) if subject is not None else []
+    return {"frames": stream.n_frames, "rate": stream.rate, "first_frame": stream.first_frame,
+            "markers": stream.n_markers, "seen_fraction": float(stream.visible.mean()) if stream.visible.size else 0.0,
+            "object_markers": f"{len(obj_seen)}/{len(obj.marker_labels)}",
+            "hand_markers": f"{len(hand_seen)}/{len(subject.markers) if subject else 0}", "hands": sides}
+
+
+def clean_markers(stream, *, max_gap_s: float):
+    """The clean stage: spikes, swaps and short gaps (articap.capture.clean) -> (stream, report)."""
+    from articap.capture.clean import clean
+
+    return clean(stream, max_gap=max_gap_s)
+
+
+def solve_object_stage(obj, calib, stream, *, outlier_mm: float):
+    """The object stage -> (ObjectSolution, stats). No solvable frame at all is a MarkerDataError saying why."""
+    from articap.solvers.object_solve import solve_object, stream_positions
+
+    pos, missing = stream_positions(obj, measured(stream))
+    sol = solve_object(obj, pos, calib=calib, outlier_mm=outlier_mm)
+    if not sol.valid.any():
+        raise MarkerDataError(f"{_source(stream)}: object {obj.name}: none of the {len(pos)} frames could be solved "
+                              "(fewer than 3 base markers fit object.json in every frame)")
+    return sol, {**sol.summary(), "missing_markers": missing}
+
+
+def hand_models(subject, sides=SIDES) -> dict:
+    """The subject's hand model per side, in ARCTIC's convention (flat_hand_mean=False)."""
+    from articap.solvers.hand_models import load_hand_model
+
+    return {s: load_hand_model(subject.model, s, flat_hand_mean=False) for s in sides}
+
+
+def _sides_seen(stream, markers: dict) -> list[str]:
+    seen = {stream.labels[i] for i in np.flatnonzero(stream.visible.any(axis=0))}
+    return [s for s in SIDES if any(m["side"] == s and lab in seen for lab, m in markers.items())]
+
+
+def stage_one(subject, stream, *, refit: bool = False) -> tuple[object, dict]:
+    """Stage I of a subject (shape and marker offsets per hand) on one capture -> (Subject with the fits,
+    {side: {"frames", "rms_mm", "seconds"}}). Sides with a usable stored fit (same layout) are kept unless
+    refit; a side none of whose markers the capture sees is left unfitted."""
+    from articap.solvers.hand_fit import fit_shape, hand_observations, hand_rig
+    from articap.solvers.marker_solve import FitConfig
+
+    stream = measured(hand_labelled(stream, subject.markers))
+    models = hand_models(subject)
+    info = {}
+    for side in _sides_seen(stream, subject.markers):
+        if not refit and subject.has_fit(side) and subject.fit_layout.get(side) in (None, subject.layout_digest(side)) \
+                and subject.fit_model.get(side, models[side].name) == models[side].name:
+            continue
+        rig = hand_rig(models[side], subject.markers, side)
+        t0 = time.perf_counter()
+        rig, i = fit_shape(rig, [hand_observations(stream, rig)], FitConfig())
+        subject = subject.with_fit(side, rig.shape, rig.offsets_by_label(), models[side].name)
+        info[side] = {"frames": len(i["frames"]), "rms_mm": float(i["rms"]) * 1e3,
+                      "seconds": time.perf_counter() - t0}
+    return subject, info
+
+
+def fit_hands_stage(subject, stream, *, smooth: int = 0) -> tuple[dict, dict]:
+    """Stage II of every hand the capture sees, with the subject's stored stage I -> ({side: HandFit}, stats).
+    A seen hand without a stage I fit is a LayoutError (stage_one runs first)."""
+    from dataclasses import replace
+
+    from articap.solvers.hand_fit import fit_sequence, hand_observations, hand_rig
+    from articap.solvers.marker_solve import FitConfig
+
+    stream = measured(hand_labelled(stream, subject.markers))
+    sides = _sides_seen(stream, subject.markers)
+    fitted = subject.fitted()
+    cfg = replace(FitConfig(), smooth_passes=int(smooth))
+    fits, stats = {}, {}
+    for side, model in hand_models(subject, sides).items():
+        if side not in fitted:
+            raise LayoutError(f"{subject.path}: the {side} hand has no stage I fit; run stage I first")
+        rig = hand_rig(model, subject.markers, side, shape=fitted[side]["shape"], offsets=fitted[side]["offsets"])
+        fit = fit_sequence(rig, hand_observations(stream, rig), cfg, side)
+        fits[side] = fit
+        stats[side] = {"valid": int(fit.valid.sum()), "frames": len(fit.valid),
+                       "marker_rms_mm": float(fit.marker_rms) * 1e3}
+    return fits, stats
+
+
+def hands_arrays(fits: dict) -> dict:
+    """hands.npz's arrays of {side: HandFit}."""
+    out = {}
+    for side, fit in fits.items():
+        out.update({f"{side}_rot": fit.rot, f"{side}_pose": fit.pose, f"{side}_trans": fit.trans,
+                    f"{side}_shape": fit.shape, f"{side}_joints": fit.joints, f"{side}_valid": fit.valid,
+                    f"{side}_fitting_err": fit.fitting_err})
+    return out
