@@ -247,9 +247,8 @@ def _contact(ctx):
         for name in (CONTACT_FILE, *HEATMAP_FILES):
             ctx.path(name).unlink(missing_ok=True)
         return [], {"contact": "no hands in this sequence"}
-    cfg = ContactConfig(threshold_m=ctx.settings["contact_threshold_mm"] / 1e3,
-                        penetration_cutoff_m=ctx.settings["penetration_cutoff_mm"] / 1e3)
-    result = run_contact(ctx.folder, config=cfg)
+    cfg = ContactConfig(penetration_cutoff_m=ctx.settings["penetration_cutoff_mm"] / 1e3)
+    result = run_contact(ctx.folder, threshold_mm=ctx.settings["contact_threshold_mm"], config=cfg)
     return result["written"], result["stats"]
 
 
@@ -357,3 +356,18 @@ def _progress(total: int, desc: str, enabled: bool | None):
 
     on = sys.stderr.isatty() if enabled is None else enabled
     return tqdm(total=total, desc=desc, unit="stage", leave=False, disable=not on, file=sys.stderr)
+
+
+def rerun_stage(dataset: Dataset, key: str, stage: str) -> dict:
+    """Run one stage of a sequence again from the artifacts already there (`articap contact DATASET SEQ`:
+    new labels from the cached fits) and record it -> the stage's statistics. The stages before it must
+    have run: a one-line error says to run the pipeline first."""
+    ctx = _Sequence(dataset, key)
+    before = STAGES[:STAGES.index(stage)]
+    missing = [s for s in before if s not in ctx.manifest.stages]
+    if missing:
+        raise DatasetError(f"{ctx.folder}: stage {missing[0]} has not run for {key}; run "
+                           f"`articap pipeline {dataset.root} {key}` first")
+    remove_temporaries(ctx.folder)
+    _run_stage(ctx, stage, True)
+    return ctx.manifest.stages[stage]

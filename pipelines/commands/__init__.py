@@ -11,3 +11,18 @@ def out_folder(text: str) -> str:
     if not text.strip():
         raise argparse.ArgumentTypeError("expected a folder, got an empty name")
     return text
+
+
+def add_run_options(parser) -> None:
+    """--force and --set, shared by `articap pipeline` and `articap batch`."""
+    parser.add_argument("--force", action="append", default=[], metavar="STAGE",
+                        help="rerun STAGE even if up to date (calibrate, stage1, read, clean, object, hands, "
+                             "contact, export, report, or all; repeatable)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="settings",
+                        help="override a setting of articap.toml's [settings] for this run (repeatable)")
+
+
+def run_overrides(args) -> dict:
+    from articap.pipelines.dataset import parse_setting
+
+    return dict(parse_setting(s) for s in args.settings)
