@@ -35,12 +35,36 @@ def rigid_scene(rng, T=200, M=6, noise=0.0):
     return src, tgt, R, t
 
 
-def calibrated_box(folder: Path, *, seed: int, seconds: float) -> Path:
-    """A simulated box dataset in `folder` (C3D captures only) with the box calibrated: -> its object folder."""
-    from articap.pipelines.cli import main
-    from articap.pipelines.demo_dataset import write_dataset
+def object_dataset(folder: Path, *, seed: int = 0, seconds: float = 10.0, calib_seconds: float | None = None,
+                   objects=None, formats=(".c3d",)) -> dict:
+    """The object-only captures of articap.sim.captures.simulate_dataset as files (no articap.toml):
+    folder/objects/<obj>/ (object.json + meshes), folder/captures/sim/<obj>_{calib,use}.<ext> and their truth
+    folder/truth/sim/<obj>_{calib,use}.npz. -> {relative path: Path} of what was written."""
+    from articap.capture.formats import write_markers
+    from articap.pipelines.project_files import save_object
+    from articap.sim.captures import save_truth, simulate_dataset
 
-    write_dataset(folder, seed=seed, seconds=seconds, calib_seconds=6.0, objects=["box"], formats=(".c3d",))
+    written = {}
+    for cap in simulate_dataset(seed=seed, seconds=seconds, calib_seconds=calib_seconds, objects=objects):
+        obj = cap["object"].object
+        obj_dir = folder / "objects" / cap["object"].name
+        if not (obj_dir / "object.json").is_file():
+            written[f"objects/{cap['object'].name}/object.json"] = save_object(obj, obj_dir)
+        for ext in formats:
+            p = folder / "captures" / "sim" / f"{cap['name']}{ext}"
+            p.parent.mkdir(parents=True, exist_ok=True)
+            write_markers(cap["stream"], p)
+            written[p.relative_to(folder).as_posix()] = p
+        p = save_truth(folder / "truth" / "sim" / f"{cap['name']}.npz", cap["truth"])
+        written[p.relative_to(folder).as_posix()] = p
+    return written
+
+
+def calibrated_box(folder: Path, *, seed: int, seconds: float) -> Path:
+    """A simulated box (object_dataset, C3D captures only) with the box calibrated: -> its object folder."""
+    from articap.pipelines.cli import main
+
+    object_dataset(folder, seed=seed, seconds=seconds, calib_seconds=6.0, objects=["box"])
     obj = folder / "objects" / "box"
     assert main(["calibrate", str(obj), str(folder / "captures" / "sim" / "box_calib.c3d")]) == 0
     return obj

@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 
 from articap.pipelines.cli import main
-from articap.pipelines.demo_dataset import write_dataset
+from conftest import object_dataset
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     folder = tmp_path_factory.mktemp("ds")
-    write_dataset(folder, seed=1, seconds=5.0, objects=["box"], formats=(".c3d",))
+    object_dataset(folder, seed=1, seconds=5.0, objects=["box"])
     return folder
 
 
@@ -71,14 +71,17 @@ def test_calibrate_a_rigid_object_exits_2(dataset, tmp_path, capsys):
         assert (z["arti"][z["valid"]] == 0).all()
 
 
-def test_demo_objects_prints_errors_against_truth(dataset, tmp_path):
-    from articap.pipelines.object_demo import demo_objects
+def test_object_with_truth_prints_errors_below_half_a_millimetre(dataset, tmp_path, capsys):
+    import re
 
-    lines = []
-    res = demo_objects(dataset, tmp_path, out=lines.append)
-    assert set(res) == {"box"} and res["box"]["vertex_mean_mm"] < 0.5
-    assert any("against truth" in s for s in lines)
-    assert (tmp_path / "box_use" / "box_use.object.npy").is_file() and (tmp_path / "errors.json").is_file()
+    obj = _calibrated_copy(dataset, tmp_path)
+    rc = main(["object", str(obj), str(dataset / "captures" / "sim" / "box_use.c3d"), "--out", str(tmp_path / "o"),
+               "--truth", str(dataset / "truth" / "sim" / "box_use.npz")])
+    out = capsys.readouterr().out
+    assert rc == 0
+    vertices = float(re.search(r"vertices ([0-9.]+) mm", out).group(1))
+    arti = float(re.search(r"articulation ([0-9.]+) deg", out).group(1))
+    assert vertices < 0.5 and arti < 0.3, out
 
 
 def _calibrated_copy(dataset, tmp_path):

@@ -163,12 +163,14 @@ def test_marker_on_two_vicon_subjects_is_taken_from_the_objects_subject_or_is_an
 
 @pytest.mark.parametrize("seq", ["box_grab_01", "box_use_01", "laptop_use_01"])
 def test_real_arctic_meshes_and_trajectories_meet_accuracy_and_export_matches_arctic(seq):
-    from articap.pipelines.object_demo import arctic_sim_object, replay_arctic_sequence
+    from dataclasses import replace
+
+    from articap.sim.interaction import arctic_object
 
     folder = shared_data("arctic")
     name = seq.split("_")[0]
     rows = np.load(folder / "sequences" / "s1" / f"{seq}.object.npy")
-    sim = arctic_sim_object(folder / "objects" / name)
+    sim = replace(arctic_object(folder / "objects" / name, seed=7), range=np.radians([0.0, 120.0]))
     e = replay_arctic_sequence(sim, rows, np.random.default_rng(len(seq)))
     assert e["axis_direction_deg"] <= 0.3
     assert e["axis_distance_mm"] <= 0.5
@@ -274,3 +276,48 @@ def test_markers_in_other_units_than_object_json_are_an_error(sims, rng):
         check_marker_scale(sim.object, stream.positions * 1000, "take.c3d")
     with pytest.raises(LayoutError, match=r"take.c3d: object laptop: the captured markers are spaced 0.5 times"):
         check_marker_scale(sim.object, stream.positions * 0.5, "take.c3d")
+
+
+def upsample_arctic(rows, rate_in: float = 30.0, rate_out: float = 120.0):
+    """ARCTIC rows (T, 7) [arti, rot, trans mm] at rate_in -> arti (N,), rot (N, 3), trans (N, 3) metres
+    at rate_out, smooth: cubic splines for angle and translation, a rotation spline for the orientation."""
+    from scipy.interpolate import CubicSpline
+    from scipy.spatial.transform import Rotation, RotationSpline
+
+    rows = np.asarray(rows, dtype=np.float64)
+    tk = np.arange(len(rows)) / rate_in
+    tn = np.arange(int(np.floor(tk[-1] * rate_out + 1e-9)) + 1) / rate_out
+    arti = CubicSpline(tk, rows[:, 0])(tn)
+    trans = CubicSpline(tk, rows[:, 4:7] / 1000.0)(tn)
+    rot = RotationSpline(tk, Rotation.from_rotvec(rows[:, 1:4]))(tn).as_rotvec()
+    return arti, rot, trans
+
+
+def replay_arctic_sequence(sim, rows, rng, *, calib_frames: int = 1200, noise: float = 0.0003,
+                           gap_fraction: float = 0.05) -> dict:
+    """Calibrate `sim` from a simulated sweep, replay `rows` (ARCTIC, 30 Hz) at 120 Hz, solve, and
+    return object_errors plus `arctic_vertex_mm`: mean vertex distance (both parts, valid frames at
+    the original 30 Hz) between ARCTIC's rows and our export, both posed ARCTIC's way."""
+    from articap.calib.axis import calibrate_object
+    from articap.capture.formats.arctic_export import arctic_rows, pose_arctic
+    from articap.sim.captures import simulate_calibration, simulate_object_capture
+    from articap.solvers.evaluation import object_errors
+    from articap.solvers.object_solve import solve_object
+
+    stream_c, _ = simulate_calibration(sim, calib_frames, 120.0, rng, noise=noise, gap_fraction=gap_fraction)
+    cal = calibrate_object(sim.object, stream_c.positions)
+    arti, rot, trans = upsample_arctic(rows)
+    stream, truth = simulate_object_capture(sim, arti, rot, trans, 120.0, rng, noise=noise, gap_fraction=gap_fraction)
+    sol = solve_object(sim.object, stream.positions, calib=cal)
+    err = object_errors(sim.object, sol, cal, truth)
+    ours = arctic_rows(sol, cal)[::4].astype(np.float64)   # 120 Hz frame 4k is ARCTIC's frame k
+    rows = np.asarray(rows, dtype=np.float64)[: len(ours)]
+    ok = np.isfinite(ours).all(axis=1)
+    d = []
+    for part, ppart in (("moving", "top"), ("base", "bottom")):
+        v = np.asarray(sim.object.meshes[part].vertices)
+        d.append(np.linalg.norm(pose_arctic(rows[ok], v, ppart) - pose_arctic(ours[ok], v, ppart), axis=2))
+    err["arctic_vertex_mm"] = float(1000 * np.concatenate(d, axis=1).mean())
+    err["arctic_arti_deg"] = float(np.degrees(np.abs(ours[ok, 0] - rows[ok, 0])).mean())
+    err["export_dtype"] = str(arctic_rows(sol, cal).dtype)
+    return err

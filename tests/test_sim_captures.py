@@ -302,60 +302,50 @@ def _files(folder):
     return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
+SMALL = dict(seconds=0.5, calib_seconds=1.0, rom_seconds=0.5, objects=("box",), truth_contact=False)
+
+
 @pytest.fixture(scope="module")
 def small_dataset(tmp_path_factory):
     from articap.pipelines.demo_dataset import write_dataset
 
     folder = tmp_path_factory.mktemp("synth") / "ds"
-    written = write_dataset(folder, seed=3, seconds=1.0, formats=FORMATS)
+    written = write_dataset(folder, seed=3, **SMALL)
     return folder, written
 
 
-FORMATS = (".c3d", ".mcap")
-
-
-def test_dataset_has_objects_captures_truth_and_config(small_dataset):
+def test_dataset_has_objects_subject_captures_truth_and_a_config_the_pipeline_reads(small_dataset):
     import json
-    import tomllib
 
     import trimesh
 
+    from articap.pipelines.dataset import load_dataset
+    from articap.pipelines.project_files import read_subject
+
     folder, written = small_dataset
-    config = tomllib.loads((folder / "articap.toml").read_text())
-    assert config["dataset"]["rate"] == 120.0 and config["dataset"]["seed"] == 3
-    assert set(config["objects"]) == {"box", "laptop", "scissors"}
-    assert len(config["captures"]) == 6
-    for cap in config["captures"]:
-        assert cap["kind"] in ("calibration", "use") and cap["frames"] == 120
-        for rel in cap["files"] + [cap["truth"]]:
-            assert (folder / rel).is_file() and rel in written
-    sims = procedural_objects()
-    for name, rel in config["objects"].items():
-        spec = json.loads((folder / rel / "object.json").read_text())
-        X = np.array([spec["markers"][lab]["position"] for lab in sims[name].object.marker_labels])
-        np.testing.assert_array_equal(X, sims[name].object.marker_positions)
-        for part, fname in spec["parts"].items():
-            mesh = trimesh.load(folder / rel / fname, force="mesh", process=False)  # as load_object
-            assert mesh.is_watertight
-            np.testing.assert_allclose(mesh.bounds, sims[name].object.meshes[part].bounds, atol=1e-6)
-
-
-def test_dataset_captures_read_back_as_simulated(small_dataset):
+    ds = load_dataset(folder)
+    assert [s.key for s in ds.sequences] == ["s01/box_use_01"]
+    assert ds.objects["box"].calibration == folder / "captures/s01/box_calib.c3d"
+    assert ds.subjects["s01"].calibration == folder / "captures/s01/rom_01.c3d"
+    for rel in ("captures/s01/box_use_01.c3d", "truth/s01/box_use_01/sequence.json", "truth/objects/box_calib.npz",
+                "subjects/s01/subject.json", "articap.toml"):
+        assert rel in written and (folder / rel).is_file()
+    sim = procedural_objects()["box"]
+    spec = json.loads((folder / "objects/box/object.json").read_text())
+    X = np.array([spec["markers"][lab]["position"] for lab in sim.object.marker_labels])
+    np.testing.assert_array_equal(X, sim.object.marker_positions)
+    for part, fname in spec["parts"].items():
+        mesh = trimesh.load(folder / "objects/box" / fname, force="mesh", process=False)
+        assert mesh.is_watertight
+        np.testing.assert_allclose(mesh.bounds, sim.object.meshes[part].bounds, atol=1e-6)
+    # one capture holds the object's and both hands' markers; the ROM capture the same hand labels
     from articap.capture import read_markers
-    from articap.sim.captures import load_truth, simulate_dataset
 
-    folder, _ = small_dataset
-    for cap in simulate_dataset(seed=3, seconds=1.0):
-        truth = load_truth(folder / "truth" / "sim" / f"{cap['name']}.npz")
-        for key in ("arti", "rot", "trans", "axis_point", "axis_direction", "markers", "visible", "labels"):
-            np.testing.assert_array_equal(truth[key], cap["truth"][key])
-        assert truth["spikes"] == cap["truth"]["spikes"] and truth["swaps"] == cap["truth"]["swaps"]
-        assert truth["rate"] == 120.0
-        for ext in FORMATS:
-            stream = read_markers(folder / "captures" / "sim" / f"{cap['name']}{ext}")
-            assert stream.labels == cap["stream"].labels and stream.rate == 120.0
-            np.testing.assert_array_equal(stream.visible, cap["stream"].visible)
-            np.testing.assert_allclose(stream.positions, cap["stream"].positions, atol=1e-5, equal_nan=True)
+    use = read_markers(folder / "captures/s01/box_use_01.c3d")
+    rom = read_markers(folder / "captures/s01/rom_01.c3d")
+    hands = set(read_subject(folder / "subjects/s01").markers)
+    assert set(sim.object.marker_labels) | hands == set(use.labels) and set(rom.labels) == hands
+    assert use.n_frames == 60 and use.rate == 120.0
 
 
 def test_dataset_is_byte_identical_for_a_seed(small_dataset, tmp_path):
@@ -363,37 +353,37 @@ def test_dataset_is_byte_identical_for_a_seed(small_dataset, tmp_path):
 
     folder, _ = small_dataset
     again = tmp_path / "again"
-    write_dataset(again, seed=3, seconds=1.0, formats=FORMATS)
+    write_dataset(again, seed=3, **SMALL)
     a, b = _files(folder), _files(again)
     assert a.keys() == b.keys()
     differ = [k for k in a if a[k] != b[k]]
     assert not differ
     other = tmp_path / "other"
-    write_dataset(other, seed=4, seconds=1.0, formats=FORMATS, objects=["box"])
-    assert (other / "truth/sim/box_use.npz").read_bytes() != a["truth/sim/box_use.npz"]
+    write_dataset(other, seed=4, **SMALL)
+    assert (other / "captures/s01/box_use_01.c3d").read_bytes() != a["captures/s01/box_use_01.c3d"]
 
 
 def test_synth_command_writes_the_dataset_and_says_so(tmp_path, capsys):
     from articap.pipelines.cli import main
 
     rc = main(["synth", str(tmp_path / "ds"), "--seed", "1", "--seconds", "0.5", "--objects", "box",
-               "--formats", *[f.lstrip(".") for f in FORMATS]])
+               "--format", "mcap", "--no-truth-contact"])
     out = capsys.readouterr().out
-    assert rc == 0 and "articap.toml" in out and "box_use" in out
-    assert (tmp_path / "ds" / "truth" / "sim" / "box_calib.npz").is_file()
+    assert rc == 0 and "articap.toml" in out and "box_use_01.mcap" in out and "articap batch" in out
+    assert (tmp_path / "ds" / "truth" / "objects" / "box_calib.npz").is_file()
 
 
 def test_synth_command_rejects_an_unknown_object(tmp_path, capsys):
     from articap.pipelines.cli import main
 
-    rc = main(["synth", str(tmp_path / "ds"), "--objects", "teapot", "--formats", "mcap"])
+    rc = main(["synth", str(tmp_path / "ds"), "--objects", "teapot"])
     assert rc == 2 and "teapot" in capsys.readouterr().err
 
 
 def test_synth_command_refuses_captures_too_long_to_hold_in_memory(tmp_path, capsys):
     from articap.pipelines.cli import main
 
-    rc = main(["synth", str(tmp_path / "ds"), "--seconds", "1e9", "--objects", "box", "--formats", "mcap"])
+    rc = main(["synth", str(tmp_path / "ds"), "--seconds", "1e9", "--objects", "box"])
     err = capsys.readouterr().err
     assert rc == 2 and "frames per capture" in err and err.count("\n") == 1
     assert not (tmp_path / "ds").exists()
@@ -403,7 +393,8 @@ def test_synth_command_into_a_path_under_a_file_exits_2(tmp_path, capsys):
     from articap.pipelines.cli import main
 
     (tmp_path / "notes.txt").write_text("x")
-    rc = main(["synth", str(tmp_path / "notes.txt" / "ds"), "--seconds", "0.5", "--objects", "box", "--formats", "mcap"])
+    rc = main(["synth", str(tmp_path / "notes.txt" / "ds"), "--seconds", "0.5", "--objects", "box",
+               "--no-truth-contact"])
     err = capsys.readouterr().err
     assert rc == 2 and "notes.txt is a file, not a folder" in err and err.count("\n") == 1
 

@@ -1,0 +1,124 @@
+"""articap.toml and the dataset folder: entries, discovery by ARCTIC's naming, settings, one-line errors."""
+import shutil
+import warnings
+
+import pytest
+
+from articap.pipelines.dataset import DatasetError, load_dataset, parse_setting, subject_calibration
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory):
+    from articap.pipelines.demo_dataset import write_dataset
+
+    folder = tmp_path_factory.mktemp("ds") / "ds"
+    write_dataset(folder, seed=2, seconds=0.3, calib_seconds=0.5, rom_seconds=0.3, objects=("box",), takes=1,
+                  truth_contact=False)
+    return folder
+
+
+@pytest.fixture
+def ds(source, tmp_path):
+    folder = tmp_path / "ds"
+    shutil.copytree(source, folder)
+    return folder
+
+
+TOML_HEAD = '[dataset]\nname = "lab2026"\n\n[settings]\ncontact_threshold_mm = 2.5\n\n'
+
+
+def _write(ds, body: str):
+    (ds / "articap.toml").write_text(TOML_HEAD + body)
+
+
+def test_the_issues_example_keys_work_as_written(ds):
+    _write(ds, '[objects.box]\ncalibration = "captures/s01/box_calib.c3d"\n\n'
+               '[subjects.s01]\ncalibration = "captures/s01/rom_01.c3d"\n\n'
+               '[[sequences]]\nsubject = "s01"\nname = "box_use_01"\nobject = "box"\n'
+               'capture = "captures/s01/box_use_01.c3d"\n')
+    d = load_dataset(ds)
+    assert d.name == "lab2026" and d.settings["contact_threshold_mm"] == 2.5 and d.settings["outlier_mm"] == 3.0
+    assert [s.key for s in d.sequences] == ["s01/box_use_01"]
+    assert d.objects["box"].folder == ds / "objects" / "box"
+    assert subject_calibration(d, "s01") == ds / "captures/s01/rom_01.c3d"
+    assert d.out_dir(d.sequences[0]) == ds / "out" / "s01" / "box_use_01"
+
+
+def test_captures_no_entry_names_are_found_by_arctics_naming_and_others_are_warned_about(ds):
+    cap = ds / "captures" / "s01"
+    shutil.copy(cap / "box_use_01.c3d", cap / "box_grab_02.c3d")
+    shutil.copy(cap / "box_use_01.c3d", cap / "warmup.c3d")
+    _write(ds, '[objects.box]\ncalibration = "captures/s01/box_calib.c3d"\n')   # no [[sequences]], no [subjects]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        d = load_dataset(ds)
+    keys = [s.key for s in d.sequences]
+    # rom_01 is no object's; box_calib is the box's calibration; warmup is not <object>_<action>_<nn>
+    assert keys == ["s01/box_grab_02", "s01/box_use_01"]
+    assert {s.object for s in d.sequences} == {"box"}
+    assert any("warmup.c3d" in str(w.message) and "rom_01.c3d" in str(w.message) for w in caught)
+    # the subject without a calibration entry is stage-I fitted on its first sequence
+    assert subject_calibration(d, "s01") == cap / "box_grab_02.c3d"
+
+
+def test_two_subjects_with_the_same_sequence_name_get_two_output_folders(ds):
+    shutil.copytree(ds / "subjects" / "s01", ds / "subjects" / "s02")
+    (ds / "captures" / "s02").mkdir()
+    shutil.copy(ds / "captures/s01/box_use_01.c3d", ds / "captures/s02/box_use_01.c3d")
+    _write(ds, '[objects.box]\ncalibration = "captures/s01/box_calib.c3d"\n')
+    d = load_dataset(ds)
+    outs = {d.out_dir(s) for s in d.sequences if s.name == "box_use_01"}
+    assert outs == {ds / "out/s01/box_use_01", ds / "out/s02/box_use_01"}
+
+
+@pytest.mark.parametrize("body, names", [
+    ('[[sequences]]\nsubject = "s01"\nname = "x_use_01"\nobject = "mixer"\ncapture = "captures/s01/box_use_01.c3d"\n',
+     ["sequence s01/x_use_01", "object 'mixer'"]),
+    ('[[sequences]]\nsubject = "s09"\nname = "x_use_01"\nobject = "box"\ncapture = "captures/s01/box_use_01.c3d"\n',
+     ["sequence s09/x_use_01", "subject 's09'"]),
+    ('[[sequences]]\nsubject = "s01"\nname = "x_use_01"\nobject = "box"\ncapture = "captures/s01/nope.c3d"\n',
+     ["sequence s01/x_use_01", "nope.c3d does not exist"]),
+    ('[[sequences]]\nsubject = "s01"\nname = "x_use_01"\n', ["#1", "lacks object, capture"]),
+    ('[objects.mixer]\ncalibration = "captures/s01/m.c3d"\n', ["[objects.mixer]", "object.json does not exist"]),
+    ('[settings.x]\n', ["[settings]"]),
+    ('[[sequences]\n', ["not valid TOML"]),
+])
+def test_a_bad_entry_is_a_one_line_error_naming_it(ds, body, names):
+    (ds / "articap.toml").write_text(body if body.startswith("[settings") else TOML_HEAD + body)
+    with pytest.raises(DatasetError) as e:
+        load_dataset(ds)
+    msg = str(e.value)
+    assert "\n" not in msg and str(ds / "articap.toml") in msg
+    for n in names:
+        assert n in msg
+
+
+def test_settings_are_typed_and_checked_on_the_command_line_and_in_the_file(ds):
+    assert parse_setting("contact_threshold_mm=2") == ("contact_threshold_mm", 2.0)
+    assert parse_setting("export_glb=yes") == ("export_glb", True)
+    assert parse_setting("hand_smooth=3") == ("hand_smooth", 3)
+    for bad in ("nope=1", "contact_threshold_mm", "hand_smooth=1.5", "outlier_mm=-1", "export_glb=maybe"):
+        with pytest.raises(DatasetError, match="--set"):
+            parse_setting(bad)
+    (ds / "articap.toml").write_text('[settings]\ncontact_threshold_mm = "three"\n')
+    with pytest.raises(DatasetError, match="contact_threshold_mm must be float"):
+        load_dataset(ds)
+    (ds / "articap.toml").write_text('[settings]\nthreshold = 3\n')
+    with pytest.raises(DatasetError, match="unknown setting"):
+        load_dataset(ds)
+
+
+def test_a_folder_without_articap_toml_says_so(tmp_path):
+    with pytest.raises(DatasetError, match="no articap.toml"):
+        load_dataset(tmp_path)
+    with pytest.raises(DatasetError, match="no such dataset folder"):
+        load_dataset(tmp_path / "missing")
+
+
+def test_select_and_lookup_say_what_exists(source):
+    d = load_dataset(source)
+    assert [s.key for s in d.select("s01/*")] == ["s01/box_use_01"]
+    with pytest.raises(DatasetError, match="no sequence matches"):
+        d.select("s02/*")
+    with pytest.raises(DatasetError, match="the dataset has s01/box_use_01"):
+        d.sequence("s01/laptop_use_01")
