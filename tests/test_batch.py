@@ -1,0 +1,78 @@
+"""`articap batch`: every sequence in parallel (process pool, Dask LocalCluster), failures contained, reruns skip."""
+import shutil
+
+import numpy as np
+import pytest
+
+from articap.pipelines.batch import format_table, run_batch, summary_line
+from articap.pipelines.cli import main
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory):
+    """Two objects, one take each of 0.5 s (one of them will be corrupted), nothing solved yet."""
+    from articap.pipelines.demo_dataset import write_dataset
+
+    folder = tmp_path_factory.mktemp("batch") / "ds"
+    write_dataset(folder, seed=6, seconds=0.5, calib_seconds=4.0, rom_seconds=3.0, objects=("box", "laptop"),
+                  truth_contact=False)
+    return folder
+
+
+@pytest.fixture
+def ds(source, tmp_path):
+    folder = tmp_path / "ds"
+    shutil.copytree(source, folder)
+    return folder
+
+
+def _corrupt(path):
+    data = path.read_bytes()
+    path.write_bytes(b"\0" * 512 + data[512:])   # the header block zeroed
+
+
+def test_a_corrupt_capture_fails_its_sequence_and_the_others_finish_then_a_rerun_skips_them(ds):
+    _corrupt(ds / "captures" / "s01" / "laptop_use_01.c3d")
+    lines = []
+    result = run_batch(ds, workers=2, echo=lines.append)
+    rows = {r["sequence"]: r for r in result["rows"]}
+    assert rows["s01/box_use_01"]["status"] == "done"
+    bad = rows["s01/laptop_use_01"]
+    assert bad["status"] == "failed" and "laptop_use_01.c3d" in bad["reason"] and "\n" not in bad["reason"]
+    assert any("object box: done" in s for s in lines) and any("subject s01: done" in s for s in lines)
+    table = format_table(result["rows"])
+    assert "failed" in table and "laptop_use_01.c3d" in table
+    assert summary_line(result["rows"]) == "2 sequences: 1 done, 0 up to date, 1 failed"
+    again = {r["sequence"]: r["status"] for r in run_batch(ds, workers=1, echo=lines.append)["rows"]}
+    assert again == {"s01/box_use_01": "up to date", "s01/laptop_use_01": "failed"}
+
+
+def test_an_object_that_cannot_be_calibrated_fails_only_its_sequences(ds):
+    _corrupt(ds / "captures" / "s01" / "laptop_calib.c3d")
+    rows = {r["sequence"]: r for r in run_batch(ds, workers=1, echo=lambda s: None)["rows"]}
+    assert rows["s01/box_use_01"]["status"] == "done"
+    assert rows["s01/laptop_use_01"]["status"] == "failed"
+    assert rows["s01/laptop_use_01"]["reason"].startswith("object laptop: ")
+
+
+def test_dask_local_cluster_gives_the_results_of_the_process_pool(ds, tmp_path):
+    pytest.importorskip("dask.distributed")
+    other = tmp_path / "other"
+    shutil.copytree(ds, other)
+    a = run_batch(ds, "s01/box_*", workers=1, echo=lambda s: None)["rows"]
+    b = run_batch(other, "s01/box_*", executor="dask", workers=2, echo=lambda s: None)["rows"]
+    assert [r["status"] for r in a] == [r["status"] for r in b] == ["done"]
+    with np.load(ds / "out/s01/box_use_01/hands.npz") as x, np.load(other / "out/s01/box_use_01/hands.npz") as y:
+        for k in x.files:
+            np.testing.assert_array_equal(x[k], y[k])
+
+
+def test_batch_options_are_checked(ds, capsys):
+    assert main(["batch", str(ds), "--workers", "0"]) == 2
+    assert "--workers must be >= 1" in capsys.readouterr().err
+    assert main(["batch", str(ds), "--scheduler", "tcp://x:1"]) == 2
+    assert "--scheduler is for --executor dask" in capsys.readouterr().err
+    assert main(["batch", str(ds), "s09/*"]) == 2
+    assert "no sequence matches" in capsys.readouterr().err
+    assert main(["batch", str(ds), "--set", "nope=1"]) == 2
+    assert "KEY one of" in capsys.readouterr().err
