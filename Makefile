@@ -5,8 +5,9 @@ PY := $(VENV)/bin/python
 ARTICAP := $(VENV)/bin/articap
 STAMP := $(VENV)/.installed
 OUT ?= out
+DATASET ?= $(OUT)/demo
 
-.PHONY: setup demo test lint bench calibrate contact clean
+.PHONY: setup demo test lint bench pipeline batch calibrate contact clean
 
 setup: $(STAMP)
 
@@ -18,6 +19,14 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(ARTICAP) demo $(OUT)/demo
+
+# the users' verbs on a dataset folder (DATASET, default the demo's): one sequence, all of them, one object, contact
+pipeline: $(STAMP)
+	@test -n "$(SEQ)" || { echo "usage: make pipeline SEQ=<subject>/<sequence> [DATASET=<dataset dir>]"; exit 2; }
+	$(ARTICAP) pipeline $(DATASET) $(SEQ)
+
+batch: $(STAMP)
+	$(ARTICAP) batch $(DATASET)
 
 test: lint
 	$(VENV)/bin/pytest
@@ -31,12 +40,12 @@ bench: $(STAMP)
 	@for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 calibrate: $(STAMP)
-	@test -n "$(OBJ)" -a -n "$(CAL)" || { echo "usage: make calibrate OBJ=<object dir> CAL=<capture>"; exit 2; }
-	$(ARTICAP) calibrate $(OBJ) $(CAL)
+	@test -n "$(OBJ)" || { echo "usage: make calibrate OBJ=<object name> [DATASET=<dataset dir>], or OBJ=<object dir> CAL=<capture>"; exit 2; }
+	$(ARTICAP) calibrate $(if $(CAL),$(OBJ) $(CAL),$(DATASET) $(OBJ))
 
 contact: $(STAMP)
-	@test -n "$(SEQ)" || { echo "usage: make contact SEQ=<solved-sequence dir> [THRESHOLD_MM=3]"; exit 2; }
-	$(ARTICAP) contact $(SEQ) $(if $(THRESHOLD_MM),--threshold-mm $(THRESHOLD_MM))
+	@test -n "$(SEQ)" || { echo "usage: make contact SEQ=<subject>/<sequence> [DATASET=<dataset dir>] [THRESHOLD_MM=3], or SEQ=<solved-sequence dir>"; exit 2; }
+	$(ARTICAP) contact $$(test -d "$(SEQ)" && echo "$(SEQ)" || echo "$(DATASET) $(SEQ)") $(if $(THRESHOLD_MM),--threshold-mm $(THRESHOLD_MM))
 
 clean:
 	rm -rf $(VENV) $(OUT) *.egg-info
