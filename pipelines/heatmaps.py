@@ -28,9 +28,9 @@ def principal_views(vertices: np.ndarray, *, turn_deg: float = 25.0, tilt_deg: f
     return right, up
 
 
-def draw_mesh(ax, vertices, faces, values, right, up, *, vmax: float = 1.0) -> None:
+def draw_mesh(ax, vertices, faces, values, right, up, *, vmax: float = 1.0, colormap=COLORMAP) -> None:
     """Paint `values` (V,) in [0, vmax] on the mesh seen with screen axes (right, up), looking along
-    right x up (so the viewer sits on the -view side)."""
+    right x up (so the viewer sits on the -view side). colormap: a matplotlib colour map or its name."""
     from matplotlib import colormaps
     from matplotlib.collections import PolyCollection
 
@@ -47,7 +47,8 @@ def draw_mesh(ax, vertices, faces, values, right, up, *, vmax: float = 1.0) -> N
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-18)
     shade = 0.35 + 0.65 * np.abs(normal @ view)         # two-sided: winding does not matter for a picture
     value = np.nan_to_num(np.asarray(values, dtype=np.float64)[f].mean(axis=1), nan=0.0)
-    rgba = colormaps[COLORMAP](np.clip(value / vmax, 0, 1))
+    cmap = colormaps[colormap] if isinstance(colormap, str) else colormap
+    rgba = cmap(np.clip(value / vmax, 0, 1))
     rgba[:, :3] *= shade[:, None]
     order = np.argsort(-depth)                         # far faces first, near ones painted over them
     ax.add_collection(PolyCollection(xy[order], facecolors=rgba[order], edgecolors="none", antialiased=False))

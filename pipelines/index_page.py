@@ -1,0 +1,44 @@
+"""The batch index DATASET/out/index.html: one row per sequence with its status, time and reason, linking
+its QA report (self-contained like the reports: inline style, no external URL)."""
+from __future__ import annotations
+
+import html
+from pathlib import Path
+from urllib.parse import quote
+
+INDEX_FILE = "index.html"
+STATUSES = ("done", "up to date", "failed")
+_STYLE = """
+body{font-family:system-ui,Helvetica,Arial,sans-serif;margin:24px;color:#222}
+table{border-collapse:collapse} td,th{border:1px solid #ccc;padding:4px 10px;text-align:left;font-size:14px}
+th{background:#f0f0f0} .num{text-align:right} .done{background:#e3f4e1} .up-to-date{background:#eef2f7}
+.failed{background:#fbe3e4;color:#8a0010}
+"""
+
+
+def write_index(out_root, rows) -> Path:
+    """Write out_root/index.html atomically for rows, a list of dicts {"sequence": "s01/box_use_01",
+    "status": "done" | "up to date" | "failed", "reason": str, "report": path relative to out_root or None,
+    "seconds": float}; rows keep their order. -> the path."""
+    from articap.capture.formats.atomic import write_text
+
+    e = html.escape
+    counts = {s: sum(r.get("status") == s for r in rows) for s in STATUSES}
+    body = []
+    for r in rows:
+        status = str(r.get("status", ""))
+        name = e(str(r.get("sequence", "")))
+        report = r.get("report")
+        link = f'<a href="{e(quote(Path(report).as_posix()))}">{name}</a>' if report else name
+        seconds = r.get("seconds")
+        sec = "" if seconds is None else f"{float(seconds):.1f}"
+        body.append(f'<tr class="{e(status.replace(" ", "-"))}"><td>{link}</td><td>{e(status)}</td>'
+                    f'<td class="num">{sec}</td><td>{e(str(r.get("reason") or ""))}</td></tr>')
+    summary = ", ".join(f"{n} {s}" for s, n in counts.items())
+    text = (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>articap batch: {len(rows)} '
+            f"sequences</title><style>{_STYLE}</style></head><body>\n<h1>{len(rows)} sequences</h1>\n"
+            f'<p id="summary">{e(summary)}</p>\n<table>\n<tr><th>sequence</th><th>status</th><th>seconds</th>'
+            f"<th>reason</th></tr>\n" + "\n".join(body) + "\n</table>\n</body></html>\n")
+    path = Path(out_root) / INDEX_FILE
+    write_text(path, text)
+    return path

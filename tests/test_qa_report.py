@@ -1,0 +1,151 @@
+"""The QA report and the batch index: numbers and invalid ranges in the page match the folder's files, the
+page is self-contained, renders non-blank in headless Chromium, and says what is missing in partial folders."""
+import json
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from solved_folder import FIRST_FRAME, LEFT_INVALID, OBJECT_INVALID, solved_folder
+
+from articap.pipelines.index_page import write_index
+from articap.pipelines.qa_report import FINGER_ROWS, finger_groups, frame_ranges, write_report
+from articap.solvers.hand_models import load_hand_model
+
+FRAMES = 240
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    return solved_folder(tmp_path_factory.mktemp("seq"), frames=FRAMES)
+
+
+@pytest.fixture(scope="module")
+def page(folder):
+    return write_report(folder).read_text()
+
+
+def cell(page, cell_id):
+    m = re.search(rf'id="{re.escape(cell_id)}">([^<]*)<', page)
+    assert m, f"no element #{cell_id}"
+    return m.group(1)
+
+
+def ranges(slices):
+    return ", ".join(f"{FIRST_FRAME + s.start}" if s.stop - s.start == 1 else
+                     f"{FIRST_FRAME + s.start}-{FIRST_FRAME + s.stop - 1}" for s in slices)
+
+
+def test_invalid_ranges_are_the_capture_frame_numbers_of_the_npz_files(folder, page):
+    assert cell(page, "invalid-object") == ranges(OBJECT_INVALID) == "1040-1059, 1200"
+    assert cell(page, "invalid-left") == ranges(LEFT_INVALID)
+    assert cell(page, "invalid-right") == "none"
+    with np.load(folder / "object.npz") as z:
+        assert int(cell(page, "invalid-count-object")) == int((~z["valid"]).sum()) == 21
+        res = z["residual_mm"][z["valid"]]
+        assert cell(page, "residual-object").startswith(f"median {np.median(res):.2f}, 95% {np.percentile(res, 95):.2f}")
+    with np.load(folder / "hands.npz") as z:
+        assert int(cell(page, "invalid-count-left")) == int((~z["left_valid"]).sum()) == 30
+        err = 1e3 * z["right_fitting_err"]
+        assert cell(page, "residual-right").endswith(f"max {err.max():.2f}")
+
+
+def test_marker_gap_contact_and_stage_numbers_match_the_files(folder, page):
+    counts = json.loads((folder / "clean.json").read_text())["counts"]
+    assert int(cell(page, "gaps-filled")) == counts["gaps_filled"]
+    assert int(cell(page, "gaps-left")) == counts["gaps"] - counts["gaps_filled"]
+    assert int(cell(page, "samples-missing")) == counts["samples_missing"]
+    with np.load(folder / "markers.npz") as z:
+        assert int(cell(page, "markers")) == len(z["labels"])
+    assert int(cell(page, "frames")) == FRAMES
+    with np.load(folder / "contact.npz") as z:
+        touching = (z["left_part"] > 0).any(axis=1) & np.isfinite(z["left_distance"][:, 0])
+        assert int(cell(page, "contact-left")) == int(touching.sum()) > 0
+    stages = json.loads((folder / "manifest.json").read_text())["stages"]
+    assert cell(page, "stage-hands") == f"{stages['hands']['seconds']:.2f}"
+    assert 'id="missing"' not in page
+
+
+def test_the_page_is_self_contained(page):
+    assert not re.search(r"(src|href)=\"(?!data:)", page)        # no file or URL outside the page
+    assert "http://" not in page and "https://" not in page
+    assert len(re.findall(r'<img [^>]*src="data:image/png;base64,', page)) == 4   # plots, 2 heatmaps, stills
+
+
+def screenshot(html_file, png, size=(1200, 2400)):
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        pytest.skip("headless Chromium absent (Debian's `chromium` package; .ci/run installs it)")
+    subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+                    f"--screenshot={png}", f"--window-size={size[0]},{size[1]}", html_file.resolve().as_uri()],
+                   capture_output=True, timeout=120, check=True)
+    from PIL import Image
+
+    return np.asarray(Image.open(png).convert("L"), dtype=np.float64)
+
+
+def test_report_renders_in_headless_chromium_and_is_not_blank(folder, page, tmp_path):
+    img = screenshot(folder / "report.html", tmp_path / "shot.png")
+    assert img.shape == (2400, 1200)
+    ink = img < 250                                      # not white
+    assert ink.mean() > 0.08 and img.std() > 20          # measured: 16.8% not white, std 38
+    # ink all the way down: the images are drawn, not only the table at the top (measured 20.8%)
+    assert ink[1600:].mean() > 0.08
+
+
+def test_index_links_every_report_with_its_status_and_renders(folder, tmp_path):
+    out = tmp_path / "out"
+    (out / "s01").mkdir(parents=True)
+    shutil.copy(folder / "report.html", out / "s01" / "report.html")
+    rows = [{"sequence": "s01/box_use_01", "status": "done", "reason": "", "report": "s01/report.html", "seconds": 12.5},
+            {"sequence": "s01/box_use_02", "status": "up to date", "reason": "", "report": "s01/report.html",
+             "seconds": 0.2},
+            {"sequence": "s02/mixer_use_01", "status": "failed", "report": None, "seconds": 0.1,
+             "reason": "captures/s02/mixer_use_01.c3d: not a C3D file <bad header>"}]
+    path = write_index(out, rows)
+    text = path.read_text()
+    assert path == out / "index.html"
+    assert text.count('href="s01/report.html"') == 2 and "mixer_use_01</td>" in text
+    assert "&lt;bad header&gt;" in text and cell(text, "summary") == "1 done, 1 up to date, 1 failed"
+    img = screenshot(path, tmp_path / "index.png", (900, 400))
+    assert (img < 250).mean() > 0.02 and img.std() > 15
+
+
+def test_partial_folders_say_what_is_missing(folder, tmp_path):
+    def variant(name, remove):
+        d = tmp_path / name
+        shutil.copytree(folder, d, ignore=shutil.ignore_patterns("report.html"))
+        for f in remove:
+            (d / f).unlink()
+        return write_report(d).read_text()
+    heat = ["contact_hands.png", "contact_object.png"]
+    obj_only = variant("object_only", ["hands.npz", "contact.npz", "manifest.json", *heat])
+    assert "hands.npz absent" in obj_only and "manifest.json absent" in obj_only and "contact.npz absent" in obj_only
+    assert cell(obj_only, "invalid-object") == "1040-1059, 1200" and 'id="invalid-left"' not in obj_only
+    hands_only = variant("hands_only", ["object.npz", "markers.npz", "clean.json"])
+    assert "object.npz absent" in hands_only and "markers.npz absent" in hands_only
+    assert cell(hands_only, "invalid-left") == ranges(LEFT_INVALID)
+    bare = variant("bare", ["object.npz", "hands.npz", "contact.npz", "markers.npz", "clean.json", "manifest.json", *heat])
+    assert "Nothing to plot" in bare and "No still" in bare
+    damaged = tmp_path / "damaged"
+    shutil.copytree(folder, damaged)
+    (damaged / "hands.npz").write_bytes(b"not an npz")
+    text = write_report(damaged).read_text()
+    assert "unusable" in text and "hands.npz" in text and cell(text, "invalid-object") == "1040-1059, 1200"
+
+
+def test_frame_ranges_are_inclusive_capture_frame_numbers():
+    bad = np.zeros(20, bool)
+    bad[[0, 5, 6, 7, 19]] = True
+    assert frame_ranges(bad, 100) == "100, 105-107, 119"
+    assert frame_ranges(np.zeros(5, bool), 0) == "none"
+    assert frame_ranges(np.arange(40) % 2 == 0, 0, limit=3) == "0, 2, 4 (+17 more runs)"
+
+
+def test_finger_groups_follow_the_dominant_joint():
+    model = load_hand_model("open", "right", flat_hand_mean=False)
+    groups = finger_groups(model)
+    assert set(groups) == set(range(len(FINGER_ROWS)))            # every finger and the palm has vertices
+    tip = model.tip_vertices                                       # thumb, index, middle, ring, pinky
+    assert [FINGER_ROWS[g] for g in groups[tip]] == ["thumb", "index", "middle", "ring", "pinky"]
