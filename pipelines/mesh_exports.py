@@ -24,8 +24,9 @@ play, written by hand (JSON chunk + binary chunk; trimesh's GLB export has no an
   interpolation with keys only where visibility changes, so they cost almost nothing.
 
 Keyframes are the capture's frames (or every k-th of them for `rate`), times in seconds from the first
-frame, so the animation plays in real time. Sizes: about 1.3 kB per frame with two hands, a two-part object
-and 56 markers at full rate (see bench/bench_exports.py for a measured sequence).
+frame, so the animation plays in real time. Measured (bench/bench_exports.py: 2800 frames, two hands, a
+two-part object, 56 markers): 3.8 MB with every frame a key, 1.1 MB at 30 Hz keyframes, 0.1 s to write.
+tests/test_mesh_exports.py checks the file with the Khronos validator and plays it with three.js.
 """
 from __future__ import annotations
 
@@ -211,12 +212,15 @@ class _Gltf:
         anim["channels"].append({"sampler": len(anim["samplers"]) - 1, "target": {"node": node, "path": path}})
 
     def visibility(self, node: int, visible: np.ndarray, rate: float) -> None:
-        """Scale `node` to 0 where visible (T,) is False: STEP keys at row 0 and at every change only."""
+        """Scale `node` to 0 where visible (T,) is False: STEP keys at row 0 and at every change only,
+        half a frame early so that a viewer sampling at a frame's own time (float32 rounding either way)
+        gets that frame's value."""
         visible = np.asarray(visible, dtype=bool)
         if visible.all():
             return
         keys = np.concatenate([[0], np.flatnonzero(visible[1:] != visible[:-1]) + 1])
-        times = self.accessor((keys / rate).astype(np.float32), "SCALAR", minmax=True)
+        at = np.maximum(keys - 0.5, 0.0) / rate
+        times = self.accessor(at.astype(np.float32), "SCALAR", minmax=True)
         self.channel(node, "scale", times, np.repeat(visible[keys, None].astype(np.float32), 3, axis=1), "STEP")
 
     def glb(self) -> bytes:

@@ -13,7 +13,7 @@ It shows, each when its inputs are there (and says which are not, rather than fa
   stills    the fitted object parts and hands with the observed markers at a few frames, drawn by the
             heatmaps' painter renderer (pipelines/heatmaps.py, matplotlib's Agg canvas).
 
-Time: about 1.5 s for a 2800-frame sequence with both hands, an object and contact (bench/bench_exports.py).
+Time: 0.8-0.9 s for a 2800-frame sequence with both hands, an object and contact (bench/bench_exports.py).
 """
 from __future__ import annotations
 
@@ -93,7 +93,7 @@ class _Inputs:
         lengths += [len(v) for k, v in (self.hands or {}).items() if k.endswith("_valid")]
         self.frames = int(raw.get("frames") or (lengths[0] if lengths else 0) or
                           (len(raw_markers["visible"]) if raw_markers is not None else 0))
-        self.markers = None
+        self.markers, self.source = None, ""
         if raw_markers is not None:
             from .mesh_exports import sequence_markers
 
@@ -166,7 +166,7 @@ def _stats(x) -> str:
 
 def finger_groups(model) -> np.ndarray:
     """(V,) index into FINGER_ROWS of each hand vertex: the finger of its largest skinning weight's joint
-    (MANO order; a non-MANO tree's vertices all count as palm except by that order)."""
+    in MANO's order (the wrist's vertices are the palm; a tree of other than 16 joints is all palm)."""
     from articap.sim.hands import joint_finger
 
     joint = np.argmax(np.asarray(model.weights), axis=1)
@@ -393,7 +393,10 @@ def _stills(inp: _Inputs) -> str:
         posed.append((_ENTITIES.index(side), hand_vertices(d, rows), np.asarray(d.model.faces)))
     cmap = ListedColormap([COLOURS[e][:3] for e in _ENTITIES])
     scene = np.concatenate([v.reshape(-1, 3) for _, v, _ in posed])
-    right, up = principal_views(scene[np.isfinite(scene).all(axis=1)])
+    right, up = principal_views(scene[np.isfinite(scene).all(axis=1)])   # one view for every still
+    right = right / np.linalg.norm(right)
+    up = up - (up @ right) * right
+    up = up / np.linalg.norm(up)              # as draw_mesh makes them, so the markers land on the meshes
     fig = _figure(3.0 * len(rows), 3.4)
     axes = fig.subplots(1, len(rows), squeeze=False)[0]
     for k, (ax, row) in enumerate(zip(axes, rows)):
@@ -414,7 +417,7 @@ def _stills(inp: _Inputs) -> str:
             for mask, style in ((inp.markers["visible"][row], dict(c="k", s=7)),
                                 (inp.markers["filled"][row], dict(facecolors="none", edgecolors="k", s=9, lw=0.6))):
                 q = p[mask & np.isfinite(p).all(axis=1)]
-                ax.scatter(q @ right, q @ (up - (up @ right) * right / (right @ right)), zorder=3, **style)
+                ax.scatter(q @ right, q @ up, zorder=3, **style)
         ax.set_title(f"frame {inp.first_frame + int(row)}", fontsize=9)
     fig.suptitle("fitted meshes (blue base, orange moving part, hands skin-coloured) with the markers: "
                  "dots seen, rings filled", fontsize=9)
@@ -455,8 +458,7 @@ def report_html(seq_dir) -> str:
     if inp.missing:
         missing = ('<div class="missing" id="missing"><b>Missing or unusable inputs</b><ul>'
                    + "".join(f"<li>{_e(m)}</li>" for m in inp.missing) + "</ul></div>")
-    source = getattr(inp, "source", "")
-    meta = f"folder {_e(folder)}" + (f" &middot; capture {_e(source)}" if source else "") + \
+    meta = f"folder {_e(folder)}" + (f" &middot; capture {_e(inp.source)}" if inp.source else "") + \
         f" &middot; articap {_e((inp.manifest or {}).get('articap', __version__))}"
     return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{_e(seq_name)}: QA report</title>'
             f"<style>{CSS}</style></head><body>\n<h1>{_e(seq_name)}</h1><p class=\"meta\">{meta}</p>\n{missing}\n"

@@ -1,11 +1,13 @@
 """Mesh exports: the GLB read back by a small numpy glTF reader (skinning, node animation, visibility)
-matches articap's posed meshes; the Khronos validator (when installed) finds no issue; trimesh loads it;
-per-frame PLY files hold the posed meshes."""
+matches articap's posed meshes, and so does three.js playing it (when installed: npm install -g three); the
+Khronos validator (npm install -g gltf-validator) finds no issue; trimesh loads it; per-frame PLY files hold
+the posed meshes."""
 import json
 import shutil
 import struct
 import subprocess
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -156,22 +158,82 @@ def test_invalid_frames_and_unseen_markers_are_scaled_to_zero(folder, tmp_path):
     np.testing.assert_allclose(W[names.index(f"marker_{labels[m]}")][:3, 3], pos[row_on, m], atol=1e-6)
 
 
-def test_glb_is_valid_for_the_khronos_validator(folder, tmp_path):
-    node = shutil.which("node")
-    npm = shutil.which("npm")
+def node_with(module):
+    """(node, global node_modules folder) when `module` is installed there (npm install -g MODULE), else skip."""
+    node, npm = shutil.which("node"), shutil.which("npm")
     if node is None or npm is None:
-        pytest.skip("node/npm absent: the Khronos glTF validator (npm gltf-validator) cannot run")
+        pytest.skip(f"node/npm absent: {module} cannot run")
     root = subprocess.run([npm, "root", "-g"], capture_output=True, text=True).stdout.strip()
+    if not (root and (Path(root) / module / "package.json").is_file()):
+        pytest.skip(f"{module} is not installed (npm install -g {module}; looked in {root!r})")
+    return node, Path(root)
+
+
+def test_glb_is_valid_for_the_khronos_validator(folder, tmp_path):
+    node, root = node_with("gltf-validator")
     script = ("const v=require('gltf-validator');const d=new Uint8Array(require('fs').readFileSync(process.argv[1]));"
               "v.validateBytes(d).then(r=>console.log(JSON.stringify(r.issues)))")
-    probe = subprocess.run([node, "-e", "require('gltf-validator')"], capture_output=True, env={"NODE_PATH": root})
-    if probe.returncode != 0:
-        pytest.skip(f"the Khronos glTF validator is not installed (npm install -g gltf-validator; looked in {root})")
     path = write_glb(folder, tmp_path / "s.glb", rate=30.0)
-    out = subprocess.run([node, "-e", script, str(path)], capture_output=True, text=True, env={"NODE_PATH": root},
-                         check=True)
+    out = subprocess.run([node, "-e", script, str(path)], capture_output=True, text=True,
+                         env={"NODE_PATH": str(root)}, check=True)
     issues = json.loads(out.stdout)
     assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"][:5]
+
+
+# three.js (a browser glTF viewer's engine) plays the animation and skins the meshes itself
+THREE_PLAY = """
+import fs from 'fs';
+import * as THREE from 'three';
+import { GLTFLoader } from 'three/examples/jsm/loaders/GLTFLoader.js';
+const [,, file, ...times] = process.argv;
+const buf = fs.readFileSync(file);
+new GLTFLoader().parse(buf.buffer.slice(buf.byteOffset, buf.byteOffset + buf.byteLength), '', (gltf) => {
+  const mixer = new THREE.AnimationMixer(gltf.scene);
+  mixer.clipAction(gltf.animations[0]).play();
+  const out = {duration: gltf.animations[0].duration, frames: []};
+  for (const t of times.map(Number)) {
+    mixer.setTime(t);
+    gltf.scene.updateMatrixWorld(true);
+    const f = {};
+    gltf.scene.traverse((o) => {
+      if (!o.isMesh) return;
+      const pos = o.geometry.attributes.position, v = new THREE.Vector3(), xyz = [];
+      for (let i = 0; i < pos.count; i++) {
+        v.fromBufferAttribute(pos, i);
+        if (o.isSkinnedMesh) o.applyBoneTransform(i, v);
+        v.applyMatrix4(o.matrixWorld);
+        xyz.push(v.x, v.y, v.z);
+      }
+      f[o.name] = xyz;
+    });
+    out.frames.push(f);
+  }
+  console.log(JSON.stringify(out));
+}, (e) => { console.error(e); process.exit(1); });
+"""
+
+
+def test_threejs_plays_the_glb_onto_articaps_posed_meshes(folder, tmp_path):
+    node, root = node_with("three")
+    (tmp_path / "node_modules").symlink_to(root)              # ES modules ignore NODE_PATH
+    (tmp_path / "play.mjs").write_text(THREE_PLAY)
+    path = write_glb(folder, tmp_path / "s.glb")
+    seq = read_sequence(folder)
+    rows = [0, OBJECT_INVALID[0].start, LEFT_INVALID[0].start + 3, FRAMES - 1]
+    out = subprocess.run([node, str(tmp_path / "play.mjs"), str(path)] + [str(r / seq.rate) for r in rows],
+                         capture_output=True, text=True, check=True, timeout=120)
+    played = json.loads(out.stdout)
+    assert played["duration"] == pytest.approx((FRAMES - 1) / seq.rate, abs=1e-4)
+    track, hands = load_object_track(seq), load_hand_tracks(seq)
+    want = {"base": track.vertices("base"), "moving": track.vertices("moving"),
+            "left_hand": hands["left"].vertices(), "right_hand": hands["right"].vertices()}
+    for k, row in enumerate(rows):
+        for name, posed in want.items():
+            got = np.asarray(played["frames"][k][name]).reshape(-1, 3)
+            if np.isfinite(posed[row]).all():
+                np.testing.assert_allclose(got, posed[row], atol=1e-5, err_msg=f"{name} at row {row}")
+            else:                                             # hidden: scaled to a point
+                assert np.ptp(got, axis=0).max() < 1e-6, f"{name} visible at invalid row {row}"
 
 
 def test_glb_loads_in_trimesh_and_a_lower_rate_makes_it_smaller(folder, tmp_path):
