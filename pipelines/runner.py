@@ -253,11 +253,28 @@ def _contact(ctx):
 
 
 def _export(ctx):
-    return [], {"exported": []}
+    """What the settings ask for beyond the ARCTIC npy (written with the fits): the animated GLB, PLY per frame.
+    An export the settings no longer ask for is removed, so the folder holds what the manifest says."""
+    import shutil
+
+    from .mesh_exports import write_glb, write_ply_frames
+
+    glb, meshes = ctx.path(f"{ctx.entry.name}.glb"), ctx.path("meshes")
+    outputs = []
+    if ctx.settings["export_glb"]:
+        outputs.append(write_glb(ctx.folder, glb))
+    else:
+        glb.unlink(missing_ok=True)
+    shutil.rmtree(meshes, ignore_errors=True)   # frames of an earlier run (other validity) must not linger
+    if ctx.settings["export_ply"]:
+        outputs += write_ply_frames(ctx.folder, meshes)
+    return outputs, {"glb": bool(ctx.settings["export_glb"]), "ply_frames": len(outputs) - bool(ctx.settings["export_glb"])}
 
 
 def _report(ctx):
-    return [], {}
+    from .qa_report import write_report
+
+    return [write_report(ctx.folder)], {}
 
 
 #: stage -> (settings it reads, the artifacts and files it depends on, the function)

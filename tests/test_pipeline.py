@@ -58,7 +58,7 @@ def _arrays(folder):
 def test_one_run_writes_every_artifact_and_a_manifest_of_every_stage(solved):
     seq = solved / "out" / "s01" / "box_use_01"
     for name in ("sequence.json", "markers.npz", "clean.json", *RESULTS, "box_use_01.object.npy",
-                 "box_use_01.mano.npy", "contact_hands.png", "contact_object.png", "manifest.json", "log.txt"):
+                 "box_use_01.mano.npy", "contact_hands.png", "contact_object.png", "manifest.json", "log.txt", "report.html"):
         assert (seq / name).is_file(), name
     m = json.loads((seq / "manifest.json").read_text())
     assert list(m["stages"]) == list(STAGES) and m["sequence"] == KEY
@@ -180,3 +180,28 @@ def test_a_capture_holding_neither_the_objects_nor_the_subjects_markers_fails_na
     assert row["status"] == "failed" and "box_use_02.c3d" in row["reason"] and "is it this sequence's capture" \
         in row["reason"]
     assert "\n" not in row["reason"]
+
+
+def test_exports_asked_for_are_written_and_removed_when_no_longer_asked_for(solved, tmp_path):
+    import trimesh
+
+    folder = _copy(solved, tmp_path)
+    seq = folder / "out" / "s01" / "box_use_01"
+    ds = load_dataset(folder)
+    row = run_sequence(ds.with_settings({"export_glb": True, "export_ply": True}), KEY)
+    assert row["stages"]["export"] == "ran" and row["stages"]["object"] == "up to date"
+    assert len(list((seq / "meshes").glob("box_use_01_*.ply"))) == 120
+    scene = trimesh.load(seq / "box_use_01.glb")
+    assert len(scene.geometry) >= 4          # both hands, both parts (+ markers)
+    run_sequence(ds, KEY)
+    assert not (seq / "box_use_01.glb").exists() and not (seq / "meshes").exists()
+
+
+def test_batch_command_prints_the_table_and_writes_the_index(solved, tmp_path, capsys):
+    folder = _copy(solved, tmp_path)
+    assert main(["batch", str(folder), "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "s01/box_use_01  up to date" in out and "s01/box_use_02  done" in out
+    assert "2 sequences: 1 done, 1 up to date, 0 failed" in out
+    index = (folder / "out" / "index.html").read_text()
+    assert "s01/box_use_01/report.html" in index and "s01/box_use_02/report.html" in index
