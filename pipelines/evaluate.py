@@ -89,8 +89,9 @@ def _part_order(meshes) -> list[str]:
 
 def load_frames(seq, *, with_fields: bool = True) -> tuple[SequenceFrames, object]:
     """One solved sequence as the metrics' arrays. seq : articap.pipelines.sequences.Sequence.
-    Returns (SequenceFrames, the ArticulatedObject or None). Fields are computed (solvers.fields) when the
-    sequence has both an object and a hand and with_fields is set."""
+    Returns (SequenceFrames, the ArticulatedObject or None). Fields are taken from contact.npz when it holds
+    them for every frame, else computed (solvers.fields), when the sequence has both an object and a hand
+    and with_fields is set."""
     hands_data = load_hand_tracks(seq) if seq.hands_npz is not None else {}
     track = load_object_track(seq) if seq.object_npz is not None else None
     hands = {side: HandFrames(np.asarray(h.joints(), float), np.asarray(h.vertices(), float),
@@ -105,6 +106,8 @@ def load_frames(seq, *, with_fields: bool = True) -> tuple[SequenceFrames, objec
                                   None if obj.is_rigid else np.asarray(track.arti, float), np.asarray(track.valid, bool))
     fields = {}
     if with_fields and track is not None and hands_data:
+        fields = _stored_fields(seq, hands_data)
+    if with_fields and track is not None and hands_data and not fields:
         from articap.solvers.contact import HandTrack, PartTrack
         from articap.solvers.fields import interaction_fields
 
@@ -116,6 +119,23 @@ def load_frames(seq, *, with_fields: bool = True) -> tuple[SequenceFrames, objec
             part_tracks[p] = PartTrack(mesh=obj.meshes[p], R=R, t=t, valid=np.asarray(track.valid, bool))
         fields = {k: np.asarray(v) for k, v in interaction_fields(hand_tracks, part_tracks).items()}
     return SequenceFrames(hands, obj_frames, fields), obj
+
+
+def _stored_fields(seq, hands_data) -> dict:
+    """The interaction fields contact.npz holds, if it covers every frame of the sequence and every hand."""
+    path = Path(seq.folder) / "contact.npz"
+    fits = [p for p in (seq.object_npz, seq.hands_npz) if p is not None]
+    if not path.is_file() or any(p.stat().st_mtime_ns > path.stat().st_mtime_ns for p in fits):
+        return {}   # none, or labelled before the fits were last written: stale
+    with np.load(path, allow_pickle=False) as z:
+        whole = "frame_start" in z.files and int(z["frame_start"]) == seq.first_frame \
+            and int(z["frame_stop"]) == seq.first_frame + seq.frames
+        keys = [k for k in z.files if k.startswith(("field_", "index_"))]
+        sides = {"r": "right", "l": "left"}
+        have = {sides[k[6]] for k in keys if k.startswith("field_") and k[6] in sides and k[7] == "2"}
+        if not whole or have != set(hands_data):
+            return {}
+        return {k: z[k] for k in keys}
 
 
 def _diameter(obj) -> float | None:

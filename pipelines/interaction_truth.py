@@ -6,7 +6,8 @@ so `articap contact` and `articap evaluate` read simulated truth exactly as they
     FOLDER/hands.npz         <side>_rot, _pose, _trans, _shape, _joints, _valid, _fitting_err
     FOLDER/object/           object.json (markers and the exact "axis") + part meshes
     FOLDER/subject/          subject.json: the hand marker layout, model "open"
-    FOLDER/contact.npz       brute-force contact truth (articap.sim.contact_truth, trimesh: slow, exact)
+    FOLDER/contact.npz       brute-force contact truth (articap.sim.contact_truth, trimesh: slow, exact), and
+                             the interaction fields of the true meshes (articap.solvers.fields)
     FOLDER/<name>.c3d        the simulated capture, when a stream is given
 
 Written from the truth dict itself (not read back), so a reader's mistake cannot hide in the truth.
@@ -92,10 +93,15 @@ def write_truth_sequence(folder, truth: dict, *, stream=None, contact="brute-for
 
         if contact not in (True, "brute-force", "articap"):
             raise ValueError(f"contact must be 'brute-force', 'articap' or False, got {contact!r}")
+        from articap.solvers.fields import interaction_fields
+
         hands, parts = truth_tracks(truth)
         label = brute_force_contact if contact in (True, "brute-force") else contact_sequence
         labels = label(hands, parts, config or ContactConfig())
-        written["contact.npz"] = _savez(folder / "contact.npz", labels)
+        first = int(truth["first_frame"])
+        written["contact.npz"] = _savez(folder / "contact.npz", {
+            **labels, **interaction_fields(hands, parts), "frame_start": np.int64(first),
+            "frame_stop": np.int64(first + T)})
     if stream is not None:
         written["capture"] = folder / f"{name}.c3d"
         write_markers(stream, written["capture"])

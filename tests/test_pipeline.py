@@ -205,3 +205,16 @@ def test_batch_command_prints_the_table_and_writes_the_index(solved, tmp_path, c
     assert "2 sequences: 1 done, 1 up to date, 0 failed" in out
     index = (folder / "out" / "index.html").read_text()
     assert "s01/box_use_01/report.html" in index and "s01/box_use_02/report.html" in index
+
+
+def test_evaluate_takes_the_fields_contact_npz_holds_and_they_equal_computed_ones(solved, tmp_path):
+    from articap.pipelines.evaluate import evaluate
+
+    folder = _copy(solved, tmp_path)
+    seq, truth = folder / "out/s01/box_use_01", folder / "truth/s01/box_use_01"
+    stored = evaluate(seq, truth)["overall"]
+    (seq / "contact.npz").unlink()
+    (truth / "contact.npz").unlink()
+    computed = evaluate(seq, truth)["overall"]
+    for k in ("field_ho_mm", "field_oh_mm", "field_acc_ho_ms2", "field_acc_oh_ms2"):
+        assert stored[k] == pytest.approx(computed[k], rel=1e-9), k
