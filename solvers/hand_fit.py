@@ -133,7 +133,7 @@ def _hand_fit(rig: MarkerRig, res: TrackResult, side: str) -> HandFit:
     if v.any():
         full[v] = res.rotvecs(model.pose_mean)[v]
         trans[v] = res.t[v]
-        joints[v] = forward(model, full[v], rig.shape, trans[v]).joints
+        joints[v] = forward(model, full[v], rig.shape, trans[v], vertex_ids=[]).joints   # no mesh: joints only
     return HandFit(side, full[:, :3], full[:, 3:], trans, rig.shape.copy(), joints, v.copy(),
                    res.fitting_err, res.n_seen, res.residual)
 

@@ -129,13 +129,14 @@ def skin_points(kin: Kinematics, R: np.ndarray, Rg: np.ndarray, o: np.ndarray):
     returns world points x (B, M, 3), per-bone points xk (B, J, M, 3) (the point carried rigidly by
     bone k), rest points with pose correctives p (B, M, 3); metres
     """
-    p = np.broadcast_to(kin.p_base, (R.shape[0],) + kin.p_base.shape)
-    if kin.posedirs is not None:
-        feat = (R[:, 1:] - np.eye(3)).reshape(R.shape[0], -1, 9)
-        p = p + np.einsum("mcjk,bjk->bmc", kin.posedirs, feat)
+    B = R.shape[0]
+    p = np.broadcast_to(kin.p_base, (B,) + kin.p_base.shape)
+    if kin.posedirs is not None:   # matmul, not einsum: 3-7x faster on these small batched shapes
+        feat = (R[:, 1:] - np.eye(3)).reshape(B, -1)
+        p = p + (feat @ kin.posedirs.reshape(-1, feat.shape[1]).T).reshape(p.shape)
     # xk[b, k, m] = Rg_k (p_m - J_k) + o_k
-    xk = np.einsum("bkac,bkmc->bkma", Rg, p[:, None] - kin.J_rest[None, :, None]) + o[:, :, None]
-    x = np.einsum("mk,bkma->bma", kin.W, xk)
+    xk = (p[:, None] - kin.J_rest[None, :, None]) @ np.swapaxes(Rg, -1, -2) + o[:, :, None]
+    x = np.einsum("mk,bkma->bma", kin.W, xk, optimize=True)
     return x, xk, p
 
 

@@ -118,12 +118,14 @@ def shaped_rest(model: LBSModel, shape: np.ndarray | None) -> tuple[np.ndarray, 
 
 
 def forward(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None = None,
-            trans: np.ndarray | None = None) -> LBSOutput:
+            trans: np.ndarray | None = None, *, vertex_ids=None) -> LBSOutput:
     """Pose the model.
 
     pose  : (T, 3 J) or (3 J,) float, axis-angle radians (global orientation first); pose_mean is added
     shape : (S,) or (T, S) float, or None for the mean shape
     trans : (T, 3) or (3,) float, metres, or None
+    vertex_ids : None for the whole mesh, else the vertices to pose (the output's vertices are those, in
+                 that order; [] poses none): the joints of a long sequence without its meshes
     """
     pose = np.asarray(pose, dtype=np.float64)
     single = pose.ndim == 1
@@ -133,8 +135,12 @@ def forward(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None = None,
         raise ModelError(f"model {model.name}: pose has {pose.shape[1]} numbers, expected {3 * J} (axis-angle per joint)")
     R = axis_angle_to_matrix((pose + model.pose_mean).reshape(T, J, 3))  # (T, J, 3, 3)
     v_shaped, rest_joints = shaped_rest(model, shape)
+    # the asked vertices, then the fingertips that joints 16-20 are
+    ids = np.arange(model.n_vertices) if vertex_ids is None else np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
+    n = len(ids)
+    ids = np.concatenate([ids, model.tip_vertices])
     pose_feature = (R[:, 1:] - np.eye(3)).reshape(T, -1)
-    v_posed = v_shaped + np.einsum("vcp,tp->tvc", model.posedirs, pose_feature)
+    v_posed = v_shaped[:, ids] + np.einsum("vcp,tp->tvc", model.posedirs[ids], pose_feature)
 
     # walk the chain once: G_j = G_parent(j) @ [R_j | J_j - J_parent(j)]
     rest_joints = np.broadcast_to(rest_joints, (T, J, 3))
@@ -147,10 +153,10 @@ def forward(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None = None,
     # skinning transforms move rest-pose points: A_j = G_j with translation G_t - G_R J_rest
     A_R = G_R
     A_t = G_t - np.einsum("tjab,tjb->tja", A_R, rest_joints)
-    W_R = np.einsum("vj,tjab->tvab", model.weights, A_R)
-    W_t = np.einsum("vj,tja->tva", model.weights, A_t)
-    verts = np.einsum("tvab,tvb->tva", W_R, v_posed) + W_t
-    joints = np.concatenate([G_t, verts[:, model.tip_vertices]], axis=1)
+    W_R = np.einsum("vj,tjab->tvab", model.weights[ids], A_R)
+    W_t = np.einsum("vj,tja->tva", model.weights[ids], A_t)
+    posed = np.einsum("tvab,tvb->tva", W_R, v_posed) + W_t
+    verts, joints = posed[:, :n], np.concatenate([G_t, posed[:, n:]], axis=1)
     if trans is not None:
         offset = np.broadcast_to(np.asarray(trans, dtype=np.float64).reshape(-1, 3), (T, 3))[:, None]
         verts = verts + offset

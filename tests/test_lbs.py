@@ -131,3 +131,18 @@ def test_one_frame_inputs_give_unbatched_outputs(rng):
         forward_with_jacobian(m, pose, None, None, [40])
     with pytest.raises(ModelError, match=r"point_weights has shape \(2, 3\), expected \(2, 5\)"):
         forward_points(m, pose, None, None, np.zeros((2, 3)), np.zeros((2, 3)))
+
+
+def test_forward_of_some_vertices_gives_the_full_meshs_vertices_and_joints():
+    from articap.solvers.hand_models import load_hand_model
+    from articap.solvers.lbs import forward
+
+    model = load_hand_model("open", "right", flat_hand_mean=False)
+    rng = np.random.default_rng(3)
+    pose, shape, trans = rng.normal(scale=0.3, size=(5, 48)), rng.normal(size=10), rng.normal(size=(5, 3))
+    full = forward(model, pose, shape, trans)
+    ids = np.array([7, 3, 700])
+    part = forward(model, pose, shape, trans, vertex_ids=ids)
+    np.testing.assert_allclose(part.vertices, full.vertices[:, ids], atol=1e-12)
+    np.testing.assert_allclose(part.joints, full.joints, atol=1e-12)
+    assert forward(model, pose, shape, trans, vertex_ids=[]).vertices.shape == (5, 0, 3)
