@@ -120,11 +120,14 @@ def prepare_subject(dataset: Dataset, name: str, *, force: bool = False) -> dict
     from articap.capture.formats import read_markers
 
     from .project_files import read_subject, write_subject
-    from .stages import stage_one
+    from .stages import hand_models, has_usable_fit, stage_one
 
     ent = dataset.subjects[name]
     t0 = time.perf_counter()
     subject = read_subject(ent.folder)
+    sides = {m["side"] for m in subject.markers.values()}
+    if not force and all(has_usable_fit(subject, s, m.name) for s, m in hand_models(subject, sorted(sides)).items()):
+        return {"subject": name, "status": "up to date", "reason": "stage I stored in subject.json", "seconds": 0.0}
     capture = subject_calibration(dataset, name)
     fitted, info = stage_one(subject, read_markers(capture), refit=force)
     if not info:

@@ -86,6 +86,12 @@ def _sides_seen(stream, markers: dict) -> list[str]:
     return [s for s in SIDES if any(m["side"] == s and lab in seen for lab, m in markers.items())]
 
 
+def has_usable_fit(subject, side: str, model_name: str) -> bool:
+    """Whether subject.json holds a stage I fit of `side` for this layout and model."""
+    return subject.has_fit(side) and subject.fit_layout.get(side) in (None, subject.layout_digest(side)) \
+        and subject.fit_model.get(side, model_name) == model_name
+
+
 def stage_one(subject, stream, *, refit: bool = False) -> tuple[object, dict]:
     """Stage I of a subject (shape and marker offsets per hand) on one capture -> (Subject with the fits,
     {side: {"frames", "rms_mm", "seconds"}}). Sides with a usable stored fit (same layout) are kept unless
@@ -97,8 +103,7 @@ def stage_one(subject, stream, *, refit: bool = False) -> tuple[object, dict]:
     models = hand_models(subject)
     info = {}
     for side in _sides_seen(stream, subject.markers):
-        if not refit and subject.has_fit(side) and subject.fit_layout.get(side) in (None, subject.layout_digest(side)) \
-                and subject.fit_model.get(side, models[side].name) == models[side].name:
+        if not refit and has_usable_fit(subject, side, models[side].name):
             continue
         rig = hand_rig(models[side], subject.markers, side)
         t0 = time.perf_counter()
