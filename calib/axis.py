@@ -19,10 +19,11 @@ Pure functions: arrays in, an AxisCalibration out; articap.pipelines.project_fil
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from articap.capture.layout import object_markers_digest
 from articap.capture.summary import frame_ranges
 from articap.errors import CalibrationError
 from articap.geometry.fits import closest_point_on_line, fit_circle_3d, fit_line
@@ -56,6 +57,9 @@ class AxisCalibration:
         or the rest frame's); the per-frame solve uses the same ones so its angles agree with the calibration
     arctic_rotation (3,3), arctic_translation (3,): A(x) = A_R x + A_t takes the axis to ARCTIC's
         convention (through the origin, along -z)
+    object_markers : {label: (part, (3,) canonical position)} the object.json markers it was fitted for, and
+    markers_digest : their articap.capture.layout.object_markers_digest ("" when unknown: older calib.json);
+        after object.json changes, `stale_markers` says which markers moved
     """
 
     axis_point: np.ndarray
@@ -72,6 +76,8 @@ class AxisCalibration:
     moving_rest: dict = field(default_factory=dict)
     arctic_rotation: np.ndarray = field(default=None)
     arctic_translation: np.ndarray = field(default=None)
+    object_markers: dict = field(default_factory=dict)
+    markers_digest: str = ""
 
     def __post_init__(self):
         if self.arctic_rotation is None:
@@ -105,7 +111,29 @@ class AxisCalibration:
                 "translation": [float(x) for x in self.arctic_translation],
                 "meaning": "x_arctic = rotation @ x_canonical + translation; the axis becomes the line through the origin along -z",
             },
+            "object_markers": {k: {"part": part, "position": [float(x) for x in pos]}
+                               for k, (part, pos) in self.object_markers.items()},
+            "object_markers_digest": self.markers_digest,
         }
+
+    def stale_markers(self, obj) -> list[str] | None:
+        """None when this calibration was fitted for obj's markers (or does not know what it was fitted for),
+        else what changed, one phrase per marker ("box_m2 moved 10.0 mm", "box_b5 added", ...)."""
+        if not self.markers_digest or self.markers_digest == object_markers_digest(
+                obj.marker_labels, obj.marker_parts, obj.marker_positions):
+            return None
+        now = dict(zip(obj.marker_labels, zip(obj.marker_parts, obj.marker_positions)))
+        out = [f"{k} removed" for k in self.object_markers if k not in now]
+        for k, (part, pos) in now.items():
+            if k not in self.object_markers:
+                out.append(f"{k} added")
+                continue
+            was_part, was = self.object_markers[k]
+            if was_part != part:
+                out.append(f"{k} moved to the {part} part")
+            elif np.linalg.norm(np.asarray(pos) - was) > 1e-6:
+                out.append(f"{k} moved {np.linalg.norm(np.asarray(pos) - was) * 1000:.1f} mm")
+        return out or ["the markers changed"]
 
     @classmethod
     def from_dict(cls, spec: dict, *, where: str = "calib.json") -> "AxisCalibration":
@@ -140,6 +168,14 @@ class AxisCalibration:
         bad = sorted(k for k, v in rest.items() if not np.isfinite(v).all())
         if bad:
             raise CalibrationError(f"{where}: 'moving_rest' of markers {bad} is not finite")
+        digest = spec.get("object_markers_digest") or ""
+        try:
+            known = {str(k): (str(v["part"]), np.asarray(v["position"], dtype=np.float64).reshape(3))
+                     for k, v in dict(spec.get("object_markers") or {}).items()}
+        except (KeyError, TypeError, ValueError):
+            raise CalibrationError(f"{where}: 'object_markers' must map labels to {{\"part\", \"position\"}}") from None
+        if not isinstance(digest, str):
+            raise CalibrationError(f"{where}: 'object_markers_digest' must be a string, got {digest!r}")
         # the rest is report, not needed to solve: an edited or damaged value becomes NaN / empty, not a crash
         def number(key):
             v = spec.get(key)
@@ -156,7 +192,7 @@ class AxisCalibration:
                    marker_circle_rms_mm=table("marker_circle_rms_mm"), marker_rms_mm=table("marker_rms_mm"),
                    marker_radius_mm=table("marker_radius_mm"), frames_used=np.zeros(0, bool),
                    rest=str(spec.get("rest", "")), iterations=its if isinstance(its, int) else 0,
-                   arctic_rotation=A_R, arctic_translation=A_t)
+                   arctic_rotation=A_R, arctic_translation=A_t, object_markers=known, markers_digest=digest)
 
 
 def arctic_transform(axis_point, axis_direction):
@@ -369,5 +405,9 @@ def calibrate_object(obj, positions, *, rest_frame: int | None = None, where: st
         raise CalibrationError(f"{where}: object {obj.name} has only a base part; a rigid object needs no calibration")
     positions = np.asarray(positions, dtype=np.float64)
     b, m = obj.part_mask("base"), obj.part_mask("moving")
-    return calibrate_axis(obj.marker_positions[b], positions[:, b], obj.marker_positions[m], positions[:, m],
-                          moving_labels=obj.labels_of("moving"), rest_frame=rest_frame, where=where, **options)
+    cal = calibrate_axis(obj.marker_positions[b], positions[:, b], obj.marker_positions[m], positions[:, m],
+                         moving_labels=obj.labels_of("moving"), rest_frame=rest_frame, where=where, **options)
+    # remembered so that a later edit of object.json makes this calibration stale (stale_markers)
+    known = {k: (part, np.array(pos)) for k, part, pos in zip(obj.marker_labels, obj.marker_parts, obj.marker_positions)}
+    return replace(cal, object_markers=known,
+                   markers_digest=object_markers_digest(obj.marker_labels, obj.marker_parts, obj.marker_positions))

@@ -478,3 +478,55 @@ def match_labels(wanted, labels, *, subject: str | None = None) -> dict:
         elif ":" in w and w.rsplit(":", 1)[1] in exact:  # "Subject:marker" asked, the capture has "marker"
             out[w] = exact[w.rsplit(":", 1)[1]]
     return out
+
+
+def _bare(label: str) -> str:
+    """A label without its Vicon "Subject:" prefix, lower-cased: what a person means by the marker's name."""
+    return label.rsplit(":", 1)[-1].lower()
+
+
+def suggest_labels(label: str, labels, *, most: int = 3) -> list[str]:
+    """The capture labels closest to a layout label it lacks, best first: the same name in another case
+    or under another Vicon "Subject:" prefix, then difflib's close matches on the bare lower-cased names."""
+    import difflib
+
+    labels = list(labels)
+    want = _bare(label)
+    same = [s for s in labels if _bare(s) == want]
+    bare = {}
+    for s in labels:
+        bare.setdefault(_bare(s), []).append(s)
+    near = [s for b in difflib.get_close_matches(want, list(bare), n=most, cutoff=0.6) for s in bare[b]]
+    return list(dict.fromkeys(same + near))[:most]
+
+
+def check_labels(wanted, labels, *, where: str, owner: str, allow_missing: bool = False,
+                 hint: str = "add --allow-missing to go on without them") -> list[str]:
+    """The wanted labels (a layout's) that `labels` (a capture's) lacks after `match_labels`, or, unless
+    allow_missing, a LayoutError listing each with its closest capture labels (`suggest_labels`).
+
+    where : the capture, named first in the message ; owner : whose markers, e.g. "object box (object.json)"
+    """
+    found = match_labels(list(wanted), labels)
+    missing = [w for w in wanted if w not in found]
+    if missing and not allow_missing:
+        def one(w):
+            near = suggest_labels(w, labels)
+            return f"{w} (closest: {', '.join(near)})" if near else f"{w} (nothing close)"
+        raise LayoutError(f"{where}: markers of {owner} absent from the capture: {'; '.join(one(w) for w in missing)}; "
+                          f"{hint}")
+    return missing
+
+
+def rows_digest(rows) -> str:
+    """A short hash of JSON-able rows (a layout's markers): what a stored fit remembers it was fitted for."""
+    import hashlib
+
+    return hashlib.sha1(json.dumps(rows).encode()).hexdigest()[:16]
+
+
+def object_markers_digest(labels, parts, positions) -> str:
+    """`rows_digest` of an object's markers (label, part, position rounded to 1 micrometre): a calibration
+    fitted for other markers is stale."""
+    pos = np.round(np.asarray(positions, dtype=np.float64).reshape(-1, 3), 6) + 0.0   # + 0.0: no "-0.0"
+    return rows_digest(sorted([str(s), str(p), [float(x) for x in q]] for s, p, q in zip(labels, parts, pos)))

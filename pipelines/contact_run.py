@@ -53,6 +53,9 @@ def sequence_tracks(seq, rows: slice):
     if missing:
         raise ArticapError(f"{seq.folder}: contact needs both hands and object; this sequence lacks "
                            + " and ".join(missing))
+    from .project_files import require_meshes
+
+    require_meshes(obj_track.obj, "contact", seq.object_dir)
     parts = {}
     for part, mesh in obj_track.obj.meshes.items():
         R, t = obj_track.part_pose(part)

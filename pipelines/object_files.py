@@ -18,40 +18,48 @@ from articap.errors import ArticapError, MarkerDataError
 NPZ_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, RuntimeError)
 
 
-def save_solution(out_dir, stem: str, solution, calibration) -> tuple[Path, Path]:
-    """Write OUT/object.npz (arti, rot, trans, valid, residual_mm, rejected, labels, capture = stem) and
-    OUT/<stem>.object.npy (ARCTIC float32 (T, 7)), atomically and together (both or neither)."""
+def save_solution(out_dir, stem: str, solution, calibration, *, provenance: dict | None = None,
+                  export_rate: float | None = None) -> tuple[Path, Path]:
+    """Write OUT/object.npz (arti, rot, trans, valid, residual_mm, rejected, labels, capture = stem, and the
+    provenance keys when given: articap.pipelines.provenance.capture_provenance) and OUT/<stem>.object.npy
+    (ARCTIC float32 (T, 7)), atomically and together (both or neither).
+
+    export_rate : Hz of the .object.npy (articap.pipelines.arctic_rate, slerp); None keeps the capture's rate.
+        Resampling needs the capture's rate, provenance["rate"]. object.npz always keeps every capture row.
+    """
     from articap.capture.formats.arctic_export import arctic_rows
     from articap.capture.formats.atomic import atomic_paths
 
     out_dir = Path(out_dir)
-    check_output(out_dir, stem)
+    check_output(out_dir, stem, provenance)
     npz, npy = out_dir / "object.npz", out_dir / f"{stem}.object.npy"
     rows = arctic_rows(solution, calibration)
+    if export_rate is not None:
+        from .arctic_rate import resample_object_rows
+
+        if provenance is None:
+            raise ArticapError(f"{npy}: resampling to {export_rate:g} Hz needs the capture's rate (provenance)")
+        rows = resample_object_rows(rows, float(provenance["rate"]), export_rate)
     with atomic_paths(npz, npy) as (tmp_npz, tmp_npy):   # both or neither: never a new npz beside an old npy
         with open(tmp_npz, "wb") as f:
             np.savez(f, arti=solution.arti, rot=solution.rot, trans=solution.trans, valid=solution.valid,
                      residual_mm=solution.residual_mm, rejected=solution.rejected,
-                     labels=np.array(solution.labels, dtype=str), capture=np.array(stem))
+                     labels=np.array(solution.labels, dtype=str), capture=np.array(stem), **(provenance or {}))
         with open(tmp_npy, "wb") as f:
             np.save(f, rows)
     return npz, npy
 
 
-def check_output(out_dir, stem: str) -> None:
-    """Refuse to replace OUT/object.npz of another capture: a loop writing every take into one folder
-    would keep only the last take's solution, beside every take's .object.npy."""
-    npz = Path(out_dir) / "object.npz"
-    if not npz.is_file():
-        return
-    try:
-        with np.load(npz, allow_pickle=False) as z:
-            owner = str(z["capture"]) if "capture" in z.files else None
-    except NPZ_ERRORS:  # an unreadable old file is replaced like any half-written one
-        return
-    if owner is not None and owner != stem:
-        raise ArticapError(f"{npz}: holds the solution of capture {owner}; give {stem} its own output folder "
-                           f"(e.g. --out {Path(out_dir) / stem})")
+def check_output(out_dir, stem: str, provenance: dict | None = None) -> None:
+    """Refuse to write into OUT a solution of another capture or another object than the one there: a loop
+    writing every take into one folder would keep only the last take's solution, beside every take's
+    .object.npy. With provenance (capture_provenance's keys) the capture is compared by the file's sha256
+    (object.npz and hands.npz), else by capture name."""
+    from .provenance import check_same_capture, check_same_entity
+
+    check_same_capture(out_dir, provenance or {}, stem=stem)
+    if provenance is not None:
+        check_same_entity(Path(out_dir) / "object.npz", str(provenance["entity"]))
 
 
 def capture_stem(path) -> str:
@@ -60,13 +68,17 @@ def capture_stem(path) -> str:
     return Path(path).stem
 
 
-def object_positions(obj, capture_path, topic=None):
-    """Read a capture and take the object's marker columns; warns about markers absent from it.
+def object_positions(obj, capture_path, topic=None, *, allow_missing: bool = False):
+    """Read a capture and take the object's marker columns. A marker of object.json absent from the capture is
+    a LayoutError listing it with the closest capture labels, unless allow_missing (then a warning).
     -> (positions (T, M, 3) metres, MarkerStream)."""
     from articap.capture.formats import read_markers
+    from articap.capture.layout import check_labels
     from articap.solvers.object_solve import check_marker_scale, stream_positions
 
     stream = read_markers(capture_path, topic=topic)
+    check_labels(obj.marker_labels, stream.labels, where=str(capture_path), owner=f"object {obj.name} (object.json)",
+                 allow_missing=allow_missing)
     pos, missing = stream_positions(obj, stream)
     if missing:
         warnings.warn(f"{capture_path}: object {obj.name}: markers {missing} are not in the capture; solving without them")

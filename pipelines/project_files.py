@@ -12,6 +12,8 @@ object.json, exactly:
    "markers": {"box_b1": {"part": "base", "position": [x, y, z]}, ...},      # optional
    "axis": {"point": [x, y, z], "direction": [x, y, z]}}                     # optional
 mesh paths relative to the folder, positions in metres (marker centres), canonical frame = articulation 0.
+A part's mesh may be null: a pose-only object (`articap new-object` without --mesh) is solved and calibrated
+from its markers; what needs a surface (vertices, contact, --truth) says so (require_meshes).
 "markers" may be left out (or empty) for an object that is only posed from files (ARCTIC's); such an object
 cannot be solved or calibrated from a capture. "axis" declares the rotation axis of an object known by
 construction (ARCTIC's meshes: point (0, 0, 0), direction (0, 0, -1)); calib.json, when present, wins.
@@ -99,8 +101,12 @@ def load_object(folder: str | Path) -> ArticulatedObject:
         raise LayoutError(f"{path}: declares an 'axis' but has no moving part")
     meshes = {}
     for part, fname in parts.items():
+        if fname is None:   # no mesh: the part can be posed from its markers, not drawn or touched
+            meshes[part] = trimesh.Trimesh()
+            continue
         if not isinstance(fname, str) or not fname.strip():
-            raise LayoutError(f"{path}: part {part} must name its mesh file (a path relative to {folder}), got {fname!r}")
+            raise LayoutError(f"{path}: part {part} must name its mesh file (a path relative to {folder}) or be "
+                              f"null (no mesh: pose only), got {fname!r}")
         mesh_path = folder / fname
         if not mesh_path.is_file():
             what = "is not a file" if mesh_path.exists() else "does not exist"
@@ -123,7 +129,7 @@ def load_object(folder: str | Path) -> ArticulatedObject:
         marker_labels=tuple(label for label, _, _ in markers),
         marker_parts=tuple(part for _, part, _ in markers),
         marker_positions=np.array([pos for _, _, pos in markers]).reshape(-1, 3),
-        mesh_files={k: str(v) for k, v in parts.items()},
+        mesh_files={k: None if v is None else str(v) for k, v in parts.items()},
         axis=axis,
     )
     if markers:   # an object without markers can be posed from files (ARCTIC's), not solved from a capture
@@ -160,18 +166,32 @@ def require_markers(obj: ArticulatedObject, folder, what: str = "solved from a c
                           "(it can be posed from files, e.g. `articap import-arctic`); add its \"markers\"")
 
 
+def meshless_parts(obj: ArticulatedObject) -> list[str]:
+    """The parts of obj without a mesh (object.json "parts": {"moving": null}): posed, never drawn."""
+    return [part for part, mesh in obj.meshes.items() if len(mesh.faces) == 0]
+
+
+def require_meshes(obj: ArticulatedObject, what: str, folder=None) -> None:
+    """A LayoutError naming the object.json when a part has no mesh and `what` (an output) needs one."""
+    missing = meshless_parts(obj)
+    if missing:
+        where = f"{Path(folder) / OBJECT_NAME}: " if folder is not None else ""
+        raise LayoutError(f"{where}object {obj.name} has no mesh for part {', '.join(missing)}; {what} needs the "
+                          "part meshes (name them in \"parts\"; a pose-only solve does not)")
+
+
 def save_object(obj: ArticulatedObject, folder: str | Path) -> Path:
-    """Write the meshes and object.json into `folder` (atomically per file); returns the json path."""
+    """Write the meshes and object.json into `folder` (atomically per file); returns the json path.
+    A part without a mesh (meshless_parts) is written as "parts": {part: null}."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    for part, mesh in obj.meshes.items():
-        fname = obj.mesh_files.get(part, f"{part}.obj")
-        with atomic_path(folder / fname) as tmp:
-            mesh.export(tmp, file_type=Path(fname).suffix.lstrip(".") or "obj")
-    spec = {
-        "name": obj.name,
-        "parts": {part: obj.mesh_files.get(part, f"{part}.obj") for part in obj.meshes},
-    }
+    files = {part: None if part in meshless_parts(obj) else (obj.mesh_files.get(part) or f"{part}.obj")
+             for part in obj.meshes}
+    for part, fname in files.items():
+        if fname is not None:
+            with atomic_path(folder / fname) as tmp:
+                obj.meshes[part].export(tmp, file_type=Path(fname).suffix.lstrip(".") or "obj")
+    spec = {"name": obj.name, "parts": files}
     if obj.has_markers:
         spec["markers"] = {
             lab: {"part": part, "position": [float(x) for x in pos]}
@@ -219,6 +239,11 @@ def load_calibration(object_dir, obj: ArticulatedObject | None = None):
             raise CalibrationError(f"{path}: calibrated for moving markers {sorted(cal.moving_rest)}, but object "
                                    f"{obj.name} has {sorted(ours)}; recalibrate with `articap calibrate {object_dir} "
                                    f"CALIBRATION_CAPTURE`")
+    stale = cal.stale_markers(obj) if obj is not None else None
+    if stale:
+        raise CalibrationError(f"{path}: stale, object.json changed since this calibration ({', '.join(stale[:4])}"
+                               f"{', ...' if len(stale) > 4 else ''}); run `articap calibrate {object_dir} "
+                               "CALIBRATION_CAPTURE` again")
     return cal
 
 

@@ -284,13 +284,19 @@ class ObjectTrack:
         return R_m, t_m
 
     def vertices(self, part: str) -> np.ndarray:
-        """(T, V, 3) world vertices of `part`, NaN in invalid frames."""
+        """(T, V, 3) world vertices of `part`, NaN in invalid frames (a LayoutError for a part without a mesh)."""
+        from .project_files import require_meshes
+
+        require_meshes(self.obj, "posing its vertices")
         R, t = self.part_pose(part)
         v = np.asarray(self.obj.meshes[part].vertices, dtype=np.float64)
         return np.einsum("tij,vj->tvi", R, v) + t[:, None]
 
     def root(self) -> np.ndarray:
         """(T, 3) ARCTIC's object root: the mean of the posed BASE vertices (NaN in invalid frames)."""
+        from .project_files import require_meshes
+
+        require_meshes(self.obj, "ARCTIC's object root (the mean base vertex)")
         v = np.asarray(self.obj.meshes["base"].vertices, dtype=np.float64).mean(axis=0)
         R, t = self.part_pose("base")
         return np.einsum("tij,j->ti", R, v) + t

@@ -5,13 +5,12 @@ and writes (atomically) that file.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from articap.capture.layout import SIDES
+from articap.capture.layout import SIDES, rows_digest
 
 
 @dataclass(frozen=True)
@@ -74,8 +73,6 @@ class Subject:
 
     def layout_digest(self, side: str) -> str:
         """A short hash of one hand's markers (label, vertex, offset): a stage I fit is stale when it changes."""
-        import hashlib
-
         rows = sorted((lab, int(m["vertex"]), round(float(m["offset"]), 9)) for lab, m in self.markers.items()
                       if m["side"] == side)
-        return hashlib.sha1(json.dumps(rows).encode()).hexdigest()[:16]
+        return rows_digest(rows)

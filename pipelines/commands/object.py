@@ -1,8 +1,9 @@
 """`articap object OBJECT_DIR CAPTURE --out DIR`: solve an object's pose and articulation per frame.
 
 DIR becomes (or stays) a solved-sequence folder (articap.pipelines.sequences): sequence.json is written
-beside object.npz, keeping the subject and hand model a hands run of the same capture put there; a
-sequence.json of another capture (other name or frame count) is refused before any work."""
+beside object.npz, keeping the subject and hand model a hands run of the same capture put there. One DIR
+holds one sequence: results of another capture (by the file's sha256, or name and frame count) or of
+another object are refused before any work."""
 from __future__ import annotations
 
 from articap.pipelines.commands import out_folder
@@ -16,20 +17,40 @@ def add_arguments(parser) -> None:
     parser.add_argument("capture", metavar="CAPTURE", help="capture file (.c3d, .mcap or ARCTIC .npy)")
     parser.add_argument("--out", required=True, type=out_folder, metavar="DIR", help="output folder")
     parser.add_argument("--outlier-mm", type=float, default=3.0, metavar="MM",
-                        help="drop a marker for a frame when it is farther than this from the solved object (default 3)")
+                        help="drop a marker for a frame when it is farther than this from the solved object "
+                             "(default 3); a base marker is dropped only when it is also more than 5 times as far "
+                             "as the worst of the other base markers (so one bad marker in a noisy frame goes, "
+                             "not the whole frame)")
+    parser.add_argument("--allow-missing", action="store_true",
+                        help="solve without the object.json markers the capture lacks (default: an error naming them)")
+    parser.add_argument("--rate", type=_hz, default=None, metavar="HZ",
+                        help="frame rate of the ARCTIC .object.npy (default: the capture's; 30 is ARCTIC's release "
+                             "rate); rotations resampled by slerp. object.npz keeps every capture frame")
     parser.add_argument("--topic", default=None, help="MCAP topic to read when the file has several marker topics")
     parser.add_argument("--truth", default=None, metavar="NPZ",
                         help="simulated ground truth (truth/<subject>/<capture>.npz) to print errors against")
 
 
+def _hz(text: str) -> float:
+    import argparse
+
+    try:
+        hz = float(text)
+    except ValueError:
+        hz = float("nan")
+    if not hz > 0 or hz == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a frame rate in Hz > 0, got {text!r}")
+    return hz
+
+
 def run(args) -> int:
-    from articap.capture.summary import format_ranges
     from articap.pipelines.object_run import run_object
+    from articap.pipelines.provenance import format_frames
     from articap.pipelines.reports import format_errors
     from articap.solvers.evaluation import object_errors
 
     result = run_object(args.object_dir, args.capture, args.out, outlier_mm=args.outlier_mm, topic=args.topic,
-                        truth=args.truth)
+                        truth=args.truth, allow_missing=args.allow_missing, export_rate=args.rate)
 
     obj, sol, truth = result["object"], result["solution"], result["truth"]
     s = sol.summary()
@@ -40,7 +61,7 @@ def run(args) -> int:
     if counts.any():
         print("  outliers dropped per marker: " + ", ".join(f"{lab} {int(c)}" for lab, c in zip(sol.labels, counts) if c))
     if not sol.valid.all():
-        print(f"  invalid frames (rows): {format_ranges(~sol.valid, most=20, more=' ...')}")
+        print(f"  invalid frames: {format_frames(~sol.valid, result['stream'].first_frame, most=20)}")
     if truth is not None:
         e = object_errors(obj, sol, result["calib"], truth)
         print("  against truth: " + format_errors(e))
