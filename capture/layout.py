@@ -501,21 +501,26 @@ def suggest_labels(label: str, labels, *, most: int = 3) -> list[str]:
 
 
 def check_labels(wanted, labels, *, where: str, owner: str, allow_missing: bool = False,
-                 hint: str = "add --allow-missing to go on without them") -> list[str]:
+                 hint: str = "add --allow-missing to go on without them", most: int = 6) -> list[str]:
     """The wanted labels (a layout's) that `labels` (a capture's) lacks after `match_labels`, or, unless
-    allow_missing, a LayoutError listing each with its closest capture labels (`suggest_labels`).
+    allow_missing, a LayoutError listing them (the first `most`) with their closest capture labels
+    (`suggest_labels`). A capture sharing no label with the layout, nor any close one, is left to the caller
+    to describe (another subject's or object's capture: "none of its markers").
 
     where : the capture, named first in the message ; owner : whose markers, e.g. "object box (object.json)"
     """
-    found = match_labels(list(wanted), labels)
+    wanted = list(wanted)
+    found = match_labels(wanted, labels)
     missing = [w for w in wanted if w not in found]
-    if missing and not allow_missing:
-        def one(w):
-            near = suggest_labels(w, labels)
-            return f"{w} (closest: {', '.join(near)})" if near else f"{w} (nothing close)"
-        raise LayoutError(f"{where}: markers of {owner} absent from the capture: {'; '.join(one(w) for w in missing)}; "
-                          f"{hint}")
-    return missing
+    if not missing or allow_missing:
+        return missing
+    near = {w: suggest_labels(w, labels) for w in missing}
+    if not found and not any(near.values()):
+        return missing
+    text = "; ".join(f"{w} (closest: {', '.join(near[w])})" if near[w] else f"{w} (nothing close)"
+                     for w in missing[:most])
+    more = f"; and {len(missing) - most} more" if len(missing) > most else ""
+    raise LayoutError(f"{where}: markers of {owner} absent from the capture: {text}{more}; {hint}")
 
 
 def rows_digest(rows) -> str:

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from articap.capture.formats import read_markers
-from articap.capture.formats.atomic import atomic_path
-from articap.capture.layout import SIDES, match_labels
+from articap.capture.formats.atomic import atomic_paths
+from articap.capture.layout import SIDES, check_labels, match_labels
 from articap.errors import ArticapError, LayoutError
 from articap.solvers.hand_layout import layout_markers
 from articap.solvers.hand_models import load_hand_model
@@ -26,15 +26,20 @@ from articap.solvers.marker_solve import FitConfig
 from articap.solvers.stage_one import ShapeConfig
 
 from .project_files import read_subject, write_subject
+from .provenance import capture_provenance, check_same_capture, file_sha256
 from .sequences import KEEP, check_sequence_output, update_sequence
 
 POOR_FIT_RMS = 0.003  # metres: a good fit's marker RMS is near the capture's noise (~0.3-1 mm)
 
 
-def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smooth: int = 0) -> dict:
+def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smooth: int = 0,
+              allow_missing: bool = False, export_rate: float | None = None) -> dict:
     """The command as a function: returns {"fits": {side: HandFit}, "stage1": {side: info or None},
-    "absent": [sides of the subject with no marker seen], "subject": Subject (updated), "written": [paths]}.
+    "absent": [sides of the subject with no marker seen], "subject": Subject (updated), "stream",
+    "written": [paths]}.
 
+    allow_missing : fit without subject.json markers the capture lacks (else an error naming them, with the
+    closest capture labels) ; export_rate : Hz of the .mano.npy (None: the capture's).
     subject.json is rewritten (atomically) right after each hand's stage I, so a later failure keeps it."""
     # looked up at each call, not at import (tests stand in for the solvers)
     from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig, seen_labels
@@ -60,8 +65,19 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
             layout_markers(models[side], own)
         except LayoutError as e:
             raise LayoutError(f"{subject.path}: {e}") from None
-    stream = _layout_labels(read_markers(capture), subject.markers)
+    if export_rate is not None and not export_rate > 0:
+        raise ArticapError(f"--rate must be > 0 Hz, got {export_rate:g}")
+    raw = read_markers(capture)
+    # a hand with none of its labels in the capture is not in this take (one-handed trials): skipped and
+    # reported below; a hand with some of them must have all, or the fit silently drops fingers
+    found = match_labels(list(subject.markers), raw.labels)
+    in_take = {m["side"] for lab, m in subject.markers.items() if lab in found}
+    check_labels([lab for lab, m in subject.markers.items() if m["side"] in in_take or not in_take], raw.labels,
+                 where=str(capture), owner=f"subject {subject.folder.name} (subject.json)", allow_missing=allow_missing)
+    stream = _layout_labels(raw, subject.markers)
     check_sequence_output(out, stem, stream.n_frames)
+    prov = capture_provenance(stream, capture, entity=f"subject:{subject.folder.name}", digest=file_sha256(capture))
+    check_same_capture(out, prov, stem=stem)   # another capture's object.npz or hands.npz: before any fitting
     present = seen_labels(stream) & set(subject.markers)
     if not present:
         some = ", ".join(sorted(subject.markers)[:3])
@@ -108,29 +124,46 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
                    "check the layout's vertex ids and offsets")
             warnings.warn(f"{capture}: {side} hand: marker RMS {fits[side].marker_rms * 1e3:.1f} mm is far above "
                           f"marker noise; {why}, and that the capture's labels are this subject's")
-    arrays = {}
-    for side, fit in fits.items():
-        arrays.update({f"{side}_rot": fit.rot, f"{side}_pose": fit.pose, f"{side}_trans": fit.trans,
-                       f"{side}_shape": fit.shape, f"{side}_joints": fit.joints, f"{side}_valid": fit.valid,
-                       f"{side}_fitting_err": fit.fitting_err})
-    npz = out / "hands.npz"
-    mano = out / f"{stem}.mano.npy"
-    try:
-        # both written before either is renamed into place: a failure leaves the old pair, never a mixed one
-        with atomic_path(npz) as tmp_npz, atomic_path(mano) as tmp_mano:
-            with open(tmp_npz, "wb") as fh:
-                np.savez(fh, **arrays)
-            with open(tmp_mano, "wb") as fh:
-                np.save(fh, np.array({side: fit.to_arctic() for side, fit in fits.items()}, dtype=object),
-                        allow_pickle=True)
-    except OSError as e:  # disk full, permissions: no half file is left (atomic), say which
-        raise ArticapError(f"{out}: cannot write the outputs ({e.strerror or e})") from None
+    npz, mano = save_hands(out, stem, fits, provenance=prov, export_rate=export_rate)
     written += [npz, mano]
     written.append(update_sequence(out, name=stem, rate=stream.rate, first_frame=stream.first_frame,
                                    frames=stream.n_frames, subject_dir=subject.path.parent,
                                    hand_model="subject" if model is None else model, object_dir=KEEP))
     return {"fits": fits, "stage1": stage1, "absent": absent, "subject": subject, "written": written,
-            "min_markers": cfg.min_markers}
+            "min_markers": cfg.min_markers, "stream": stream}
+
+
+def save_hands(out_dir, stem: str, fits: dict, *, provenance: dict | None = None,
+               export_rate: float | None = None) -> tuple[Path, Path]:
+    """Write OUT/hands.npz (per side <side>_rot, _pose, _trans, _shape, _joints, _valid, _fitting_err metres;
+    capture = stem; the provenance keys when given) and OUT/<stem>.mano.npy (ARCTIC's pickled dict,
+    fitting_err in mm), both or neither. fits : {side: HandFit}. export_rate : Hz of the .mano.npy
+    (articap.pipelines.arctic_rate, slerp), needing provenance["rate"]; None keeps the capture's rate."""
+    out = Path(out_dir)
+    arrays = {}
+    for side, fit in fits.items():
+        arrays.update({f"{side}_rot": fit.rot, f"{side}_pose": fit.pose, f"{side}_trans": fit.trans,
+                       f"{side}_shape": fit.shape, f"{side}_joints": fit.joints, f"{side}_valid": fit.valid,
+                       f"{side}_fitting_err": fit.fitting_err})
+    arctic = {side: fit.to_arctic() for side, fit in fits.items()}
+    if export_rate is not None:
+        from .arctic_rate import resample_mano
+
+        if provenance is None:
+            raise ArticapError(f"{out}: resampling to {export_rate:g} Hz needs the capture's rate (provenance)")
+        arctic = resample_mano(arctic, float(provenance["rate"]), export_rate)
+    npz = out / "hands.npz"
+    mano = out / f"{stem}.mano.npy"
+    try:
+        # both written before either is renamed into place: a failure leaves the old pair, never a mixed one
+        with atomic_paths(npz, mano) as (tmp_npz, tmp_mano):
+            with open(tmp_npz, "wb") as fh:
+                np.savez(fh, capture=np.array(stem), **arrays, **(provenance or {}))
+            with open(tmp_mano, "wb") as fh:
+                np.save(fh, np.array(arctic, dtype=object), allow_pickle=True)
+    except OSError as e:  # disk full, permissions: no half file is left (atomic), say which
+        raise ArticapError(f"{out}: cannot write the outputs ({e.strerror or e})") from None
+    return npz, mano
 
 
 def _check_out(out) -> None:

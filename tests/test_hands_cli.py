@@ -266,7 +266,7 @@ def test_stage_one_on_a_hand_with_half_its_labels_recorded_still_fits(dataset, t
     keep = {"R_WRR", "R_WRU", "R_DOR1", "R_DOR2", "R_IDX1", "R_MID1", "R_MID2"}
     drop = [lab for lab in dataset["layout"] if lab.startswith("R_") and lab not in keep]
     cap = _short_capture(dataset, tmp_path, drop=drop)
-    res = run_hands(_fresh_subject(dataset, tmp_path), cap, tmp_path / "o")
+    res = run_hands(_fresh_subject(dataset, tmp_path), cap, tmp_path / "o", allow_missing=True)
     assert res["stage1"]["right"] is not None and res["fits"]["right"].valid.sum() >= 12
     assert res["fits"]["right"].marker_rms < 1.0 * MM
 
@@ -275,7 +275,7 @@ def test_stage_one_impossible_names_capture_and_hand_and_keeps_the_other_hands_f
     drop = [lab for lab in dataset["layout"] if lab.startswith("R_") and lab not in ("R_WRR", "R_WRU", "R_DOR1")]
     cap = _short_capture(dataset, tmp_path, drop=drop)
     sub = _fresh_subject(dataset, tmp_path)
-    _one_line_error(capsys, ["hands", str(sub), str(cap), "--out", str(tmp_path / "o")],
+    _one_line_error(capsys, ["hands", str(sub), str(cap), "--out", str(tmp_path / "o"), "--allow-missing"],
                     "short.c3d: right hand: stage I: only 3 of the 23 markers of the right hand")
     assert set(read_subject(sub).shape) == {"left"}  # left's stage I ran first and is stored
     assert not (tmp_path / "o").exists()

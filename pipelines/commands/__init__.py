@@ -11,3 +11,17 @@ def out_folder(text: str) -> str:
     if not text.strip():
         raise argparse.ArgumentTypeError("expected a folder, got an empty name")
     return text
+
+
+def frame_rate(text: str) -> float:
+    """argparse type of --rate: a finite frame rate in Hz, > 0."""
+    import argparse
+    import math
+
+    try:
+        hz = float(text)
+    except ValueError:
+        hz = math.nan
+    if not 0 < hz < math.inf:
+        raise argparse.ArgumentTypeError(f"expected a frame rate in Hz > 0, got {text!r}")
+    return hz

@@ -6,7 +6,7 @@ holds one sequence: results of another capture (by the file's sha256, or name an
 another object are refused before any work."""
 from __future__ import annotations
 
-from articap.pipelines.commands import out_folder
+from articap.pipelines.commands import frame_rate, out_folder
 
 HELP = ("solve an object's base pose and articulation per frame; writes DIR/object.npz, DIR/<capture>.object.npy "
         "(ARCTIC) and DIR/sequence.json")
@@ -23,24 +23,12 @@ def add_arguments(parser) -> None:
                              "not the whole frame)")
     parser.add_argument("--allow-missing", action="store_true",
                         help="solve without the object.json markers the capture lacks (default: an error naming them)")
-    parser.add_argument("--rate", type=_hz, default=None, metavar="HZ",
+    parser.add_argument("--rate", type=frame_rate, default=None, metavar="HZ",
                         help="frame rate of the ARCTIC .object.npy (default: the capture's; 30 is ARCTIC's release "
                              "rate); rotations resampled by slerp. object.npz keeps every capture frame")
     parser.add_argument("--topic", default=None, help="MCAP topic to read when the file has several marker topics")
     parser.add_argument("--truth", default=None, metavar="NPZ",
                         help="simulated ground truth (truth/<subject>/<capture>.npz) to print errors against")
-
-
-def _hz(text: str) -> float:
-    import argparse
-
-    try:
-        hz = float(text)
-    except ValueError:
-        hz = float("nan")
-    if not hz > 0 or hz == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a frame rate in Hz > 0, got {text!r}")
-    return hz
 
 
 def run(args) -> int:
