@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from articap.capture.formats.atomic import atomic_path, write_text
+from articap.capture.formats.atomic import atomic_paths, write_text
 from articap.capture.layout import SIDES, DuplicateKeyError, object_markers, object_parts, unique_keys
 from articap.errors import CalibrationError, LayoutError
 from articap.solvers.objects import ArticulatedObject, check_part_markers
@@ -180,17 +180,17 @@ def require_meshes(obj: ArticulatedObject, what: str, folder=None) -> None:
                           "part meshes (name them in \"parts\"; a pose-only solve does not)")
 
 
-def save_object(obj: ArticulatedObject, folder: str | Path) -> Path:
-    """Write the meshes and object.json into `folder` (atomically per file); returns the json path.
-    A part without a mesh (meshless_parts) is written as "parts": {part: null}."""
+def save_object(obj: ArticulatedObject, folder: str | Path, *, mesh_sources: dict | None = None) -> Path:
+    """Write the meshes and object.json into `folder`, all or none (atomic); returns the json path.
+    A part without a mesh (meshless_parts) is written as "parts": {part: null}.
+    mesh_sources : {part: path} mesh files copied byte for byte (a scan keeps its own file) instead of exported."""
+    import shutil
+
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    sources = mesh_sources or {}
     files = {part: None if part in meshless_parts(obj) else (obj.mesh_files.get(part) or f"{part}.obj")
              for part in obj.meshes}
-    for part, fname in files.items():
-        if fname is not None:
-            with atomic_path(folder / fname) as tmp:
-                obj.meshes[part].export(tmp, file_type=Path(fname).suffix.lstrip(".") or "obj")
     spec = {"name": obj.name, "parts": files}
     if obj.has_markers:
         spec["markers"] = {
@@ -199,8 +199,15 @@ def save_object(obj: ArticulatedObject, folder: str | Path) -> Path:
         }
     if obj.axis is not None:
         spec["axis"] = {"point": [float(x) for x in obj.axis[0]], "direction": [float(x) for x in obj.axis[1]]}
+    meshes = {part: folder / fname for part, fname in files.items() if fname is not None}
     path = folder / OBJECT_NAME
-    write_text(path, json.dumps(spec, indent=2) + "\n")
+    with atomic_paths(*meshes.values(), path) as tmps:
+        for (part, target), tmp in zip(meshes.items(), tmps):
+            if part in sources:
+                shutil.copyfile(sources[part], tmp)
+            else:
+                obj.meshes[part].export(tmp, file_type=target.suffix.lstrip(".") or "obj")
+        tmps[-1].write_text(json.dumps(spec, indent=2) + "\n")
     return path
 
 

@@ -212,3 +212,134 @@ def test_a_damaged_object_npz_in_out_is_replaced_but_another_captures_is_refused
     for damaged in (b"", b"not a zip file", raw[: len(raw) // 2]):
         (tmp_path / "object.npz").write_bytes(damaged)
         check_output(tmp_path, "box_use_02")  # unreadable: replaced like a half-written file
+
+
+# ----------------------------------------------------------------------------- issue 11
+def test_object_npz_says_what_it_is(dataset, tmp_path):
+    import hashlib
+
+    from articap import __version__
+    from articap.pipelines.provenance import read_provenance
+
+    obj = _calibrated_copy(dataset, tmp_path)
+    use = dataset / "captures" / "sim" / "box_use.c3d"
+    assert main(["object", str(obj), str(use), "--out", str(tmp_path / "o")]) == 0
+    p = read_provenance(tmp_path / "o" / "object.npz")
+    assert p["source_sha256"] == hashlib.sha256(use.read_bytes()).hexdigest()
+    assert (p["rate"], p["first_frame"], p["frames"]) == (120.0, 0, 600)
+    assert (p["entity"], p["articap_version"], p["source"]) == ("object:box", __version__, str(use))
+
+
+def test_a_moved_marker_makes_the_calibration_stale(dataset, tmp_path, capsys):
+    obj = _calibrated_copy(dataset, tmp_path)
+    spec = json.loads((obj / "object.json").read_text())
+    spec["markers"]["box_m2"]["position"][0] += 0.010                  # 10 mm along x
+    (obj / "object.json").write_text(json.dumps(spec))
+    capsys.readouterr()
+    code = main(["object", str(obj), str(dataset / "captures" / "sim" / "box_use.c3d"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert "stale, object.json changed since this calibration (box_m2 moved 10.0 mm)" in err and "articap calibrate" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_absent_object_marker_is_an_error_with_suggestions_unless_allowed(dataset, tmp_path, capsys):
+    from articap.capture.formats import read_markers, write_markers
+
+    obj = _calibrated_copy(dataset, tmp_path)
+    s = read_markers(dataset / "captures" / "sim" / "box_use.c3d")
+    labels = ["Box:" + lab.upper() if lab == "box_b3" else lab for lab in s.labels]      # case and a Vicon prefix
+    write_markers(s.replace(labels=tuple(labels)), tmp_path / "renamed.c3d")
+    capsys.readouterr()
+    code = main(["object", str(obj), str(tmp_path / "renamed.c3d"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert "markers of object box (object.json) absent from the capture: box_b3 (closest: Box:BOX_B3" in err
+    assert "--allow-missing" in err and not (tmp_path / "o").exists()
+    assert main(["object", str(obj), str(tmp_path / "renamed.c3d"), "--out", str(tmp_path / "o"), "--allow-missing"]) == 0
+
+
+def test_the_same_trial_name_from_another_session_is_refused_by_digest(dataset, tmp_path, capsys):
+    from articap.capture.formats import read_markers, write_markers
+
+    obj = _calibrated_copy(dataset, tmp_path)
+    use = dataset / "captures" / "sim" / "box_use.c3d"
+    other = tmp_path / "session2" / "box_use.c3d"                       # same name, other bytes
+    other.parent.mkdir()
+    s = read_markers(use)
+    write_markers(s.replace(positions=s.positions + 1e-4), other)
+    out = tmp_path / "o"
+    assert main(["object", str(obj), str(use), "--out", str(out)]) == 0
+    before = (out / "object.npz").read_bytes()
+    capsys.readouterr()
+    assert main(["object", str(obj), str(other), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "object.npz: holds the solution of another capture" in err and "sha256" in err
+    assert (out / "object.npz").read_bytes() == before
+
+
+def test_another_objects_results_are_not_overwritten(dataset, tmp_path, capsys):
+    import shutil
+
+    obj = _calibrated_copy(dataset, tmp_path)
+    use = dataset / "captures" / "sim" / "box_use.c3d"
+    assert main(["object", str(obj), str(use), "--out", str(tmp_path / "o")]) == 0
+    mug = tmp_path / "mug"
+    shutil.copytree(obj, mug)
+    spec = json.loads((mug / "object.json").read_text())
+    spec["name"] = "mug"
+    (mug / "object.json").write_text(json.dumps(spec))
+    capsys.readouterr()
+    assert main(["object", str(mug), str(use), "--out", str(tmp_path / "o")]) == 2
+    assert "holds the results of object:box, not object:mug" in capsys.readouterr().err
+
+
+def test_invalid_frames_are_printed_in_the_captures_numbers_with_rows(dataset, tmp_path, capsys):
+    from articap.capture.formats import read_markers, write_markers
+
+    obj = _calibrated_copy(dataset, tmp_path)
+    s = read_markers(dataset / "captures" / "sim" / "box_use.c3d")
+    vis = s.visible.copy()
+    vis[40:50] = False                                                  # rows 40-49 see nothing
+    write_markers(s.replace(visible=vis, first_frame=1001), tmp_path / "qtm.c3d")
+    capsys.readouterr()
+    assert main(["object", str(obj), str(tmp_path / "qtm.c3d"), "--out", str(tmp_path / "o")]) == 0
+    assert "invalid frames: 1041-1050 (rows 40-49)" in capsys.readouterr().out
+
+
+def test_rate_30_resamples_the_arctic_rows_and_keeps_the_npz_at_the_capture_rate(dataset, tmp_path):
+    obj = _calibrated_copy(dataset, tmp_path)
+    use = dataset / "captures" / "sim" / "box_use.c3d"
+    assert main(["object", str(obj), str(use), "--out", str(tmp_path / "a")]) == 0
+    assert main(["object", str(obj), str(use), "--out", str(tmp_path / "b"), "--rate", "30"]) == 0
+    full = np.load(tmp_path / "a" / "box_use.object.npy")
+    low = np.load(tmp_path / "b" / "box_use.object.npy")
+    assert full.shape == (600, 7) and low.shape == (150, 7) and low.dtype == np.float32
+    both = np.isfinite(low).all(axis=1) & np.isfinite(full[::4]).all(axis=1)
+    assert both.sum() > 140 and np.abs(low[both] - full[::4][both]).max() < 1e-5   # every 4th row exactly
+    with np.load(tmp_path / "b" / "object.npz") as z:
+        assert len(z["arti"]) == 600
+    with pytest.raises(SystemExit) as e:                                 # argparse: usage, status 2
+        main(["object", str(obj), str(use), "--out", str(tmp_path / "c"), "--rate", "0"])
+    assert e.value.code == 2
+
+
+def test_a_pose_only_object_solves_and_contact_says_it_needs_a_mesh(dataset, tmp_path, capsys):
+    from articap.pipelines.sequences import load_object_track, read_sequence
+
+    obj = _calibrated_copy(dataset, tmp_path)
+    spec = json.loads((obj / "object.json").read_text())
+    spec["parts"] = {"base": None, "moving": None}
+    (obj / "object.json").write_text(json.dumps(spec))
+    use = dataset / "captures" / "sim" / "box_use.c3d"
+    assert main(["calibrate", str(obj), str(dataset / "captures" / "sim" / "box_calib.c3d")]) == 0
+    assert main(["object", str(obj), str(use), "--out", str(tmp_path / "o")]) == 0
+    with np.load(tmp_path / "o" / "object.npz") as z:
+        assert z["valid"].mean() > 0.9
+    track = load_object_track(read_sequence(tmp_path / "o"))
+    with pytest.raises(Exception, match="has no mesh for part base, moving; posing its vertices needs the part meshes"):
+        track.vertices("base")
+    capsys.readouterr()
+    code = main(["object", str(obj), str(use), "--out", str(tmp_path / "o2"), "--truth",
+                 str(dataset / "truth" / "sim" / "box_use.npz")])
+    assert code == 2 and "--truth (vertex errors) needs the part meshes" in capsys.readouterr().err
