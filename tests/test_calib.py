@@ -276,3 +276,20 @@ def test_one_frame_capture_is_an_error_that_says_what_to_do(sims):
     o = sims["box"].object
     with pytest.raises(CalibrationError, match=r"take.c3d: only 1 frame \(at least 10 are needed\); record the object"):
         calibrate_object(o, o.marker_positions[None], where="take.c3d")
+
+
+def test_a_calibration_remembers_its_markers_and_a_moved_one_makes_it_stale(sims):
+    from dataclasses import replace
+
+    sim = sims["box"]
+    stream, _ = simulate_calibration(sim, 600, 120.0, np.random.default_rng(3), noise=0.0003)
+    cal = AxisCalibration.from_dict(json.loads(json.dumps(calibrate_object(sim.object, stream.positions).to_dict())))
+    assert len(cal.markers_digest) == 16 and cal.stale_markers(sim.object) is None       # survives calib.json
+    pos = sim.object.marker_positions.copy()
+    pos[sim.object.marker_labels.index("box_m2"), 0] += 0.010                             # 10 mm
+    assert cal.stale_markers(replace(sim.object, marker_positions=pos)) == ["box_m2 moved 10.0 mm"]
+    labels = tuple("box_b9" if s == "box_b5" else s for s in sim.object.marker_labels)
+    assert cal.stale_markers(replace(sim.object, marker_labels=labels)) == ["box_b5 removed", "box_b9 added"]
+    old = dict(cal.to_dict())
+    del old["object_markers_digest"], old["object_markers"]                               # a calib.json of before
+    assert AxisCalibration.from_dict(old).stale_markers(replace(sim.object, marker_positions=pos)) is None

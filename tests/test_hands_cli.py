@@ -366,3 +366,54 @@ def test_bad_subject_json_names_the_file_and_what_is_wrong(tmp_path, spec, match
     with pytest.raises(LayoutError, match=match) as e:
         read_subject(tmp_path)
     assert "subject.json" in str(e.value)
+
+
+# ----------------------------------------------------------------------------- issue 11
+def test_hands_npz_says_what_it_is(dataset, first_run):
+    import hashlib
+
+    from articap.pipelines.provenance import read_provenance
+
+    _, _, out = first_run
+    p = read_provenance(out / "hands.npz")
+    assert p["source_sha256"] == hashlib.sha256(dataset["capture"].read_bytes()).hexdigest()
+    assert (p["rate"], p["first_frame"], p["frames"], p["entity"]) == (120.0, 0, 240, "subject:s01")
+
+
+def test_hands_refuses_an_out_of_another_capture_by_digest_not_name(dataset, tmp_path, capsys):
+    from articap.capture.formats import read_markers
+
+    sub = _fresh_subject(dataset, tmp_path)
+    cap = _short_capture(dataset, tmp_path)
+    out = tmp_path / "o"
+    assert main(["hands", str(sub), str(cap), "--out", str(out)]) == 0
+    s = read_markers(cap)
+    other = tmp_path / "session2" / "short.c3d"                        # the same trial name, another session
+    other.parent.mkdir()
+    write_markers(s.replace(positions=s.positions + 2e-4), other)
+    before = (out / "hands.npz").read_bytes()
+    capsys.readouterr()
+    assert main(["hands", str(sub), str(other), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "hands.npz: holds the solution of another capture" in err and err.count("\n") == 1
+    assert (out / "hands.npz").read_bytes() == before
+
+
+def test_a_hand_with_some_markers_absent_is_an_error_naming_them(dataset, tmp_path, capsys):
+    sub = _fresh_subject(dataset, tmp_path)
+    cap = _short_capture(dataset, tmp_path, drop=["R_IDX3", "R_MID3"])
+    capsys.readouterr()
+    assert main(["hands", str(sub), str(cap), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "markers of subject subj (subject.json) absent from the capture: R_IDX3 (closest: R_IDX2, R_IDX1, L_IDX3)" in err
+    assert "R_MID3 (closest:" in err and "--allow-missing" in err and not (tmp_path / "o").exists()
+
+
+def test_hands_rate_30_resamples_the_mano_npy(dataset, tmp_path):
+    sub = _fresh_subject(dataset, tmp_path)
+    cap = _short_capture(dataset, tmp_path, frames=48)
+    assert main(["hands", str(sub), str(cap), "--out", str(tmp_path / "o"), "--rate", "30"]) == 0
+    d = np.load(tmp_path / "o" / "short.mano.npy", allow_pickle=True).item()
+    z = np.load(tmp_path / "o" / "hands.npz")
+    assert d["right"]["pose"].shape == (12, 45) and len(z["right_valid"]) == 48
+    np.testing.assert_allclose(d["right"]["trans"], z["right_trans"][::4], atol=1e-6)   # on every 4th row

@@ -187,3 +187,24 @@ def test_match_labels_exact_then_vicon_prefix_then_subject_then_bare():
     got = match_labels(["b1", "b2", "box:m9", "b3", "zz"], labels, subject="box")
     assert got == {"b1": 0, "b2": 2, "box:m9": 3, "b3": 4}   # b3 exact wins over hand:b3; zz absent
     assert "b2" not in match_labels(["b2"], labels)          # two subjects carry b2 and none is named
+
+
+def test_suggest_labels_considers_case_and_the_vicon_prefix_first():
+    from articap.capture.layout import suggest_labels
+
+    labels = ["Box:BOX_B1", "box_b2", "box_b10", "R_IDX1", "Lid:box_b1x"]
+    assert suggest_labels("box_b1", labels)[0] == "Box:BOX_B1"          # same name, other case and a prefix
+    assert set(suggest_labels("box_b1", labels)[1:]) == {"box_b10", "Lid:box_b1x"}   # then difflib's nearest
+    assert suggest_labels("zzz", labels) == []
+
+
+def test_check_labels_lists_each_absent_marker_with_suggestions_or_allows_them():
+    from articap.capture.layout import check_labels
+
+    labels = ["Box:BOX_B1", "box_b2", "box_b3"]
+    with pytest.raises(LayoutError, match=r"^cap.c3d: markers of object box absent from the capture: "
+                                          r"box_b1 \(closest: Box:BOX_B1, box_b\d, box_b\d\); add --allow-missing"):
+        check_labels(["box_b1", "box_b2"], labels, where="cap.c3d", owner="object box")
+    assert check_labels(["box_b1", "box_b2"], labels, where="c", owner="o", allow_missing=True) == ["box_b1"]
+    assert check_labels(["Box:box_b2"], labels, where="c", owner="o") == []       # prefixed asked, bare found
+    assert check_labels(["qq1", "qq2"], labels, where="c", owner="o") == ["qq1", "qq2"]   # nothing shared: caller says
