@@ -2,6 +2,8 @@
 with "_" written "-" (import_arctic.py is `articap import-arctic`).
 
 A user error (ArticapError) prints one line to stderr and exits 2; anything else is a bug and keeps its traceback.
+Ctrl-C, wherever it lands (casadi, or trimesh's imports, which catch BaseException), prints "articap:
+interrupted" and exits 130; atomic writes leave no half file behind.
 """
 from __future__ import annotations
 
@@ -41,7 +43,60 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     print(f"warning: {message}", file=sys.stderr if file is None else file)
 
 
+class _Interrupt:
+    """Ctrl-C that cannot be swallowed. SIGINT raises KeyboardInterrupt as Python's own handler does, and is
+    remembered: trimesh wraps its imports (and some of its features) in `except BaseException`, so a Ctrl-C
+    while it loads would vanish and the run go on. The audit hook raises it again at the next module import
+    and main() checks it once the command returns."""
+
+    pending = False
+    hooked = False
+
+    @classmethod
+    def handler(cls, signum, frame):
+        cls.pending = True
+        raise KeyboardInterrupt
+
+    @classmethod
+    def audit(cls, event, args):
+        if cls.pending and event == "import":
+            raise KeyboardInterrupt
+
+    @classmethod
+    def install(cls):
+        """-> the previous SIGINT handler (None when not on the main thread: signals are not ours there)."""
+        import signal
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            return None
+        if not cls.hooked:   # audit hooks cannot be removed: one for the process, idle unless pending
+            sys.addaudithook(cls.audit)
+            cls.hooked = True
+        cls.pending = False
+        return signal.signal(signal.SIGINT, cls.handler)
+
+
 def main(argv: list[str] | None = None) -> int:
+    previous = _Interrupt.install()
+    try:
+        code = _main(argv)
+        if _Interrupt.pending:   # swallowed somewhere (trimesh) and the command went on: still an interrupt
+            raise KeyboardInterrupt
+        return code
+    except KeyboardInterrupt:
+        _Interrupt.pending = False
+        print("articap: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        _Interrupt.pending = False
+        if previous is not None:
+            import signal
+
+            signal.signal(signal.SIGINT, previous)
+
+
+def _main(argv) -> int:
     args = build_parser().parse_args(argv)
     warnings.showwarning = _one_line_warning
     try:
@@ -60,9 +115,6 @@ def main(argv: list[str] | None = None) -> int:
         from articap.capture.formats.atomic import path_problem
         print(f"articap {args.command}: error: {path_problem(e)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("articap: interrupted", file=sys.stderr)
-        return 130
 
 
 if __name__ == "__main__":

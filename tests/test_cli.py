@@ -8,7 +8,7 @@ import pytest
 from articap.pipelines.cli import build_parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
-VERBS = ["calibrate", "demo", "hands", "info", "object", "synth"]
+VERBS = ["calibrate", "demo", "hands", "info", "new-object", "object", "synth"]
 
 
 def test_every_verb_has_a_one_line_help_and_upper_case_placeholders(capsys):
@@ -87,3 +87,74 @@ def test_real_data_folder_from_the_environment(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).parent, env=env, capture_output=True,
                          text=True, check=True).stdout.strip()
     assert out == str(tmp_path)
+
+
+def _send_sigint():
+    import os
+    import signal
+    import time
+
+    os.kill(os.getpid(), signal.SIGINT)
+    time.sleep(0.2)                        # the Python handler runs here, or at the next bytecode
+
+
+def test_ctrl_c_swallowed_by_a_library_during_imports_still_ends_the_run(tmp_path, monkeypatch, capsys):
+    """trimesh wraps its optional imports in `except BaseException`: the run must stop at the next import."""
+    from articap.pipelines.commands import object as object_cmd
+
+    (tmp_path / "fresh_module_for_the_test.py").write_text("X = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+
+    def run(args):
+        try:
+            _send_sigint()
+        except BaseException:              # what trimesh does around its imports
+            pass
+        import fresh_module_for_the_test  # noqa: F401
+        (tmp_path / "written").write_text("the run went on")
+        return 0
+
+    monkeypatch.setattr(object_cmd, "run", run)
+    assert main(["object", "o", "c.c3d", "--out", str(tmp_path / "o")]) == 130
+    assert capsys.readouterr().err == "articap: interrupted\n"
+    assert not (tmp_path / "written").exists()
+
+
+def test_ctrl_c_inside_casadi_during_calibrate_is_status_130_and_writes_nothing(tmp_path, monkeypatch, capsys):
+    from articap.calib import refine
+    from articap.pipelines.demo_dataset import write_dataset
+
+    write_dataset(tmp_path, seed=0, seconds=2.0, calib_seconds=3.0, objects=["box"], formats=(".c3d",))
+    real = refine._residual_function()
+    calls = []
+
+    def interrupting(*args):              # the signal arrives while casadi evaluates
+        calls.append(1)
+        if len(calls) == 3:
+            import os
+            import signal
+            os.kill(os.getpid(), signal.SIGINT)
+        return real(*args)
+
+    monkeypatch.setattr(refine, "_residual_function", lambda: interrupting)
+    obj = tmp_path / "objects" / "box"
+    (obj / "calib.json").unlink(missing_ok=True)
+    code = main(["calibrate", str(obj), str(tmp_path / "captures" / "sim" / "box_calib.c3d")])
+    err = capsys.readouterr().err
+    assert code == 130 and err == "articap: interrupted\n" and len(calls) >= 3
+    assert not (obj / "calib.json").exists()
+
+
+def test_ctrl_c_early_in_object_ends_with_status_130(tmp_path):
+    """A real process interrupted 0.3 s in, while it imports: 130 and one line, no traceback, no output."""
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "articap.pipelines.cli", "object", str(tmp_path), "x.c3d",
+                             "--out", str(tmp_path / "o")], stderr=subprocess.PIPE, text=True)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode in (130, -signal.SIGINT), err        # -2: still starting Python, before articap runs
+    assert "Traceback" not in err or proc.returncode == -signal.SIGINT
+    assert not (tmp_path / "o").exists()
