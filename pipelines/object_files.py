@@ -4,18 +4,13 @@ calib.json) are articap.pipelines.project_files."""
 from __future__ import annotations
 
 import warnings
-import zipfile
-import zlib
 from pathlib import Path
 
 import numpy as np
 
 from articap.errors import ArticapError, MarkerDataError
 
-#: what np.load raises on a damaged object.npz: truncated and byte-flipped copies (numpy 2) gave
-#: BadZipFile, EOFError, OSError, ValueError, RuntimeError (NotImplementedError); zlib.error for a
-#: compressed member
-NPZ_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, RuntimeError)
+from .provenance import NPZ_ERRORS, check_same_capture, check_same_entity  # noqa: F401  (NPZ_ERRORS: its old home)
 
 
 def save_solution(out_dir, stem: str, solution, calibration, *, provenance: dict | None = None,
@@ -55,8 +50,6 @@ def check_output(out_dir, stem: str, provenance: dict | None = None) -> None:
     writing every take into one folder would keep only the last take's solution, beside every take's
     .object.npy. With provenance (capture_provenance's keys) the capture is compared by the file's sha256
     (object.npz and hands.npz), else by capture name."""
-    from .provenance import check_same_capture, check_same_entity
-
     check_same_capture(out_dir, provenance or {}, stem=stem)
     if provenance is not None:
         check_same_entity(Path(out_dir) / "object.npz", str(provenance["entity"]))

@@ -19,6 +19,8 @@ another capture (by digest; by capture name for files written before the digest 
 from __future__ import annotations
 
 import hashlib
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +28,9 @@ import numpy as np
 from articap.errors import ArticapError
 
 KEYS = ("rate", "first_frame", "frames", "source", "source_sha256", "entity", "articap_version")
+#: what np.load raises on a damaged npz: truncated and byte-flipped copies (numpy 2) gave BadZipFile,
+#: EOFError, OSError, ValueError, RuntimeError (NotImplementedError); zlib.error for a compressed member
+NPZ_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, RuntimeError)
 #: the npz files of a solved-sequence folder that carry provenance
 SEQUENCE_NPZ = ("object.npz", "hands.npz")
 
@@ -56,8 +61,6 @@ def read_provenance(npz_path) -> dict | None:
     """The provenance of an npz as plain values ({key: float | int | str}, only the keys it has; a file
     written before provenance was kept has none), or None when the file is absent or unreadable. The old
     "capture" key (capture name) is returned too when present."""
-    from .object_files import NPZ_ERRORS
-
     path = Path(npz_path)
     if not path.is_file():
         return None

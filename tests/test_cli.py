@@ -108,7 +108,7 @@ def test_ctrl_c_swallowed_by_a_library_during_imports_still_ends_the_run(tmp_pat
     def run(args):
         try:
             _send_sigint()
-        except BaseException:              # what trimesh does around its imports
+        except BaseException:  # noqa: BLE001  (what trimesh does around its imports)
             pass
         import fresh_module_for_the_test  # noqa: F401
         (tmp_path / "written").write_text("the run went on")

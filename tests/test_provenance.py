@@ -6,8 +6,13 @@ import pytest
 
 from articap.capture.stream import MarkerStream
 from articap.errors import ArticapError
-from articap.pipelines.provenance import (capture_provenance, check_same_capture, check_same_entity, format_frames,
-                                          read_provenance)
+from articap.pipelines.provenance import (
+    capture_provenance,
+    check_same_capture,
+    check_same_entity,
+    format_frames,
+    read_provenance,
+)
 
 
 @pytest.fixture

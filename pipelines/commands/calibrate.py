@@ -1,4 +1,7 @@
-"""`articap calibrate OBJECT_DIR CAPTURE`: calibrate an articulated object's rotation axis, write calib.json."""
+"""`articap calibrate OBJECT_DIR CAPTURE`: calibrate an articulated object's rotation axis, write calib.json.
+
+calib.json records the object.json markers it was fitted for (positions and their digest), so a later edit
+of object.json makes it stale (articap.calib.axis.AxisCalibration.stale_markers)."""
 from __future__ import annotations
 
 HELP = "calibrate the rotation axis of an articulated object from a calibration capture (writes OBJECT_DIR/calib.json)"
@@ -11,6 +14,8 @@ def add_arguments(parser) -> None:
                         help="take the moving markers' rest positions from row N of the capture "
                              "(default: their canonical positions in object.json)")
     parser.add_argument("--topic", default=None, help="MCAP topic to read when the file has several marker topics")
+    parser.add_argument("--allow-missing", action="store_true",
+                        help="calibrate without the object.json markers the capture lacks (default: an error naming them)")
     parser.add_argument("--max-rms-mm", type=float, default=3.0, metavar="MM",
                         help="refuse a calibration whose RMS marker residual exceeds this (default 3: a wrong "
                              "object.json or mislabelled markers, not noise)")
@@ -28,7 +33,7 @@ def run(args) -> int:
     require_markers(obj, args.object_dir, "calibrated from a capture")
     if obj.is_rigid:
         raise CalibrationError(f"{args.object_dir}: object {obj.name} has only a base part; a rigid object needs no calibration")
-    pos, stream = object_positions(obj, args.capture, args.topic)
+    pos, stream = object_positions(obj, args.capture, args.topic, allow_missing=args.allow_missing)
     n, first = args.rest_frame, stream.first_frame
     if n is not None and not 0 <= n < stream.n_frames and first <= n < first + stream.n_frames:
         raise CalibrationError(f"{args.capture}: --rest-frame {n} is a row (0..{stream.n_frames - 1}); this file numbers "
