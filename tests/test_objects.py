@@ -84,9 +84,11 @@ def test_non_numeric_position_names_the_marker(tmp_path):
 
 
 def test_mesh_entry_not_a_file_name_or_not_a_file_is_an_error(tmp_path):
-    folder = _write(tmp_path / "box", GOOD, parts={"base": "bottom.obj", "moving": None})
-    with pytest.raises(ArticapError, match="part moving must name its mesh file"):
+    folder = _write(tmp_path / "box", GOOD, parts={"base": "bottom.obj", "moving": 3})
+    with pytest.raises(ArticapError, match="part moving must name its mesh file .* or be null"):
         load_object(folder)
+    folder = _write(tmp_path / "b1", GOOD, parts={"base": "bottom.obj", "moving": None})   # null: pose only
+    assert len(load_object(folder).meshes["moving"].faces) == 0
     folder = _write(tmp_path / "b2", GOOD)
     (folder / "top.obj").unlink()
     (folder / "top.obj").mkdir()
