@@ -121,10 +121,11 @@ def test_ctrl_c_swallowed_by_a_library_during_imports_still_ends_the_run(tmp_pat
 
 
 def test_ctrl_c_inside_casadi_during_calibrate_is_status_130_and_writes_nothing(tmp_path, monkeypatch, capsys):
-    from articap.calib import refine
-    from articap.pipelines.demo_dataset import write_dataset
+    from conftest import object_dataset
 
-    write_dataset(tmp_path, seed=0, seconds=2.0, calib_seconds=3.0, objects=["box"], formats=(".c3d",))
+    from articap.calib import refine
+
+    object_dataset(tmp_path, seed=0, seconds=2.0, calib_seconds=3.0, objects=["box"])
     real = refine._residual_function()
     calls = []
 
