@@ -26,3 +26,17 @@ def run_overrides(args) -> dict:
     from articap.pipelines.dataset import parse_setting
 
     return dict(parse_setting(s) for s in args.settings)
+
+
+def frame_rate(text: str) -> float:
+    """argparse type of --rate: a finite frame rate in Hz, > 0."""
+    import argparse
+    import math
+
+    try:
+        hz = float(text)
+    except ValueError:
+        hz = math.nan
+    if not 0 < hz < math.inf:
+        raise argparse.ArgumentTypeError(f"expected a frame rate in Hz > 0, got {text!r}")
+    return hz
