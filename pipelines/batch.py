@@ -108,7 +108,7 @@ def _row_of(future, key: str) -> dict:
     """A finished task's row; a worker that died (killed, out of memory) fails its sequence, not the batch."""
     try:
         return future.result()
-    except Exception as e:
+    except Exception as e:  # noqa: BLE001 - a dead worker fails its sequence, not the batch
         return {"sequence": key, "status": "failed", "reason": f"worker failed ({type(e).__name__}: {e})",
                 "seconds": 0.0, "report": None}
 

@@ -36,6 +36,7 @@ ARCTIC_NAME = re.compile(r"^(?P<object>[A-Za-z0-9]+)_(?P<action>[A-Za-z0-9]+)_(?
 
 #: every setting a stage reads, with its default and what it means (the README lists them too)
 SETTINGS = {
+    "allow_missing_markers": (False, "read: go on when the capture lacks some markers of object.json or subject.json"),
     "max_gap_s": (0.1, "clean: longest gap filled, seconds"),
     "outlier_mm": (3.0, "object: drop a marker sample farther than this from the solved object, mm"),
     "calibration_max_rms_mm": (3.0, "calibrate: refuse an axis fit with a larger RMS marker residual, mm"),
@@ -44,7 +45,7 @@ SETTINGS = {
     "penetration_cutoff_mm": (10.0, "contact: deepest penetration labelled as contact, mm"),
     "export_glb": (False, "export: one animated GLB of the sequence"),
     "export_ply": (False, "export: PLY meshes of every frame"),
-    "export_rate": (0.0, "export: ARCTIC npy at this rate in Hz (0: the capture's own rate)"),
+    "export_rate": (0.0, "object, hands: the ARCTIC npy at this rate in Hz, slerp for rotations (0: the capture's)"),
 }
 
 

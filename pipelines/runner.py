@@ -193,7 +193,7 @@ def _read(ctx):
     from .stages import check_markers
 
     stream = ctx.stream()
-    stats = check_markers(stream, ctx.obj, ctx.subject)
+    stats = check_markers(stream, ctx.obj, ctx.subject, allow_missing=ctx.settings["allow_missing_markers"])
     path = write_sequence(ctx.folder, name=ctx.entry.name, rate=stream.rate, first_frame=stream.first_frame,
                           frames=stream.n_frames, object_dir=ctx.object_dir, subject_dir=ctx.subject_dir)
     return [path], stats
@@ -211,34 +211,41 @@ def _clean(ctx):
     return [save_markers(ctx.path(MARKERS), stream), ctx.path(CLEAN_REPORT)], report.counts()
 
 
+def _provenance(ctx, stream, entity: str) -> dict:
+    from .provenance import capture_provenance
+
+    return capture_provenance(stream, ctx.entry.capture, entity=entity, digest=ctx.capture_digest)
+
+
+def _export_rate(ctx) -> float | None:
+    return ctx.settings["export_rate"] or None
+
+
 def _object(ctx):
     from .object_files import save_solution
     from .project_files import load_calibration
     from .stages import solve_object_stage
 
     cal = load_calibration(ctx.object_dir, ctx.obj)
-    sol, stats = solve_object_stage(ctx.obj, cal, load_markers(ctx.path(MARKERS)),
-                                    outlier_mm=ctx.settings["outlier_mm"])
-    return list(save_solution(ctx.folder, ctx.entry.name, sol, cal)), stats
+    stream = load_markers(ctx.path(MARKERS))
+    sol, stats = solve_object_stage(ctx.obj, cal, stream, outlier_mm=ctx.settings["outlier_mm"])
+    written = save_solution(ctx.folder, ctx.entry.name, sol, cal, export_rate=_export_rate(ctx),
+                            provenance=_provenance(ctx, stream, f"object:{ctx.obj.name}"))
+    return list(written), stats
 
 
 def _hands(ctx):
-    from articap.capture.formats.atomic import atomic_paths
+    from .hands_run import save_hands
+    from .stages import fit_hands_stage
 
-    from .stages import fit_hands_stage, hands_arrays
-
-    fits, stats = fit_hands_stage(ctx.subject, load_markers(ctx.path(MARKERS)), smooth=ctx.settings["hand_smooth"])
-    npz, mano = ctx.path("hands.npz"), ctx.path(f"{ctx.entry.name}.mano.npy")
+    stream = load_markers(ctx.path(MARKERS))
+    fits, stats = fit_hands_stage(ctx.subject, stream, smooth=ctx.settings["hand_smooth"])
     if not fits:
-        for p in (npz, mano):   # no hand seen: an older fit of another capture state must not linger
-            p.unlink(missing_ok=True)
+        for p in (ctx.path("hands.npz"), ctx.path(f"{ctx.entry.name}.mano.npy")):
+            p.unlink(missing_ok=True)   # no hand seen: an older fit must not linger
         return [], {"hands": "none of the subject's hand markers is seen"}
-    with atomic_paths(npz, mano) as (tmp_npz, tmp_mano):   # both or neither
-        with open(tmp_npz, "wb") as fh:
-            np.savez(fh, **hands_arrays(fits))
-        with open(tmp_mano, "wb") as fh:
-            np.save(fh, np.array({s: f.to_arctic() for s, f in fits.items()}, dtype=object), allow_pickle=True)
-    return [npz, mano], stats
+    prov = _provenance(ctx, stream, f"subject:{ctx.subject.folder.name}")
+    return list(save_hands(ctx.folder, ctx.entry.name, fits, provenance=prov, export_rate=_export_rate(ctx))), stats
 
 
 def _contact(ctx):
@@ -282,18 +289,18 @@ def _report(ctx):
 
 #: stage -> (settings it reads, the artifacts and files it depends on, the function)
 _STAGES = {
-    "read": ((), lambda c: {"capture": c.capture_digest, "object": files_digest([c.object_dir / "object.json"]),
+    "read": (("allow_missing_markers",), lambda c: {"capture": c.capture_digest, "object": files_digest([c.object_dir / "object.json"]),
                             "subject": files_digest([c.subject.path])}, _read),
     "clean": (("max_gap_s",), lambda c: {"capture": c.capture_digest}, _clean),
-    "object": (("outlier_mm",), lambda c: {"markers": c.digest(MARKERS),
+    "object": (("outlier_mm", "export_rate"), lambda c: {"markers": c.digest(MARKERS),
                                            "object": files_digest(object_files(c.object_dir))}, _object),
-    "hands": (("hand_smooth",), lambda c: {"markers": c.digest(MARKERS),
+    "hands": (("hand_smooth", "export_rate"), lambda c: {"markers": c.digest(MARKERS),
                                            "subject": files_digest(subject_files(c.subject_dir))}, _hands),
     "contact": (("contact_threshold_mm", "penetration_cutoff_mm"),
                 lambda c: {"sequence": c.digest("sequence.json"), "object_fit": c.digest("object.npz"),
                            "hands_fit": c.digest("hands.npz"), "object": files_digest(object_files(c.object_dir)),
                            "subject": files_digest(subject_files(c.subject_dir))}, _contact),
-    "export": (("export_glb", "export_ply", "export_rate"),
+    "export": (("export_glb", "export_ply"),
                lambda c: {n: c.digest(n) for n in ("sequence.json", "object.npz", "hands.npz", MARKERS)}, _export),
     "report": ((), lambda c: {n: c.digest(n) for n in ("sequence.json", MARKERS, CLEAN_REPORT, "object.npz",
                                                       "hands.npz", "contact.npz")}, _report),
@@ -334,7 +341,7 @@ def run_sequence(dataset: Dataset, key: str, *, force=(), progress: bool | None 
         row["reason"] = f"ran {', '.join(ran)}" if ran else "nothing changed"
     except ArticapError as e:
         row["reason"] = str(e)
-    except Exception as e:   # a bug: keep the batch going, keep the traceback
+    except Exception as e:  # noqa: BLE001 - a bug fails its sequence, not the batch; the traceback goes to the log
         row["reason"] = f"internal error ({type(e).__name__}: {e}); traceback in {LOG}"
         if ctx is not None:
             ctx.log(traceback.format_exc())

@@ -35,9 +35,28 @@ def hand_labelled(stream, markers: dict):
     return stream.replace(labels=tuple(back.get(s, s) for s in stream.labels)) if back else stream
 
 
-def check_markers(stream, obj, subject) -> dict:
+def check_markers(stream, obj, subject, *, allow_missing: bool = False) -> dict:
     """The read stage: which of the object's and the subject's markers the capture holds.
-    A capture holding neither is the wrong capture: MarkerDataError naming it."""
+    A capture holding neither is the wrong capture: MarkerDataError naming it. A marker of object.json, or
+    of a hand in the take, that the capture lacks is a LayoutError listing it with the closest capture labels
+    (articap.capture.layout.check_labels), or with allow_missing a warning; a hand none of whose labels
+    is there is not in this take (one-handed trials)."""
+    import warnings
+
+    from articap.capture.layout import check_labels
+
+    src = _source(stream)
+    hint = "set allow_missing_markers = true (articap.toml [settings] or --set) to go on without them"
+    lacking = check_labels(obj.marker_labels, stream.labels, where=src, owner=f"object {obj.name} (object.json)",
+                           allow_missing=allow_missing, hint=hint)
+    if subject is not None:
+        found = match_labels(list(subject.markers), stream.labels)
+        in_take = {m["side"] for lab, m in subject.markers.items() if lab in found}
+        lacking += check_labels([lab for lab, m in subject.markers.items() if m["side"] in in_take], stream.labels,
+                                where=src, owner=f"subject {subject.folder.name} (subject.json)",
+                                allow_missing=allow_missing, hint=hint)
+    if lacking and len(lacking) < len(obj.marker_labels) + (len(subject.markers) if subject else 0):
+        warnings.warn(f"{src}: markers {lacking} are not in the capture; solving without them")
     seen = stream.visible.any(axis=0)
     cols = match_labels(obj.marker_labels, stream.labels, subject=obj.name)
     obj_seen = [lab for lab, i in cols.items() if seen[i]]
@@ -136,13 +155,3 @@ def fit_hands_stage(subject, stream, *, smooth: int = 0) -> tuple[dict, dict]:
         stats[side] = {"valid": int(fit.valid.sum()), "frames": len(fit.valid),
                        "marker_rms_mm": float(fit.marker_rms) * 1e3}
     return fits, stats
-
-
-def hands_arrays(fits: dict) -> dict:
-    """hands.npz's arrays of {side: HandFit}."""
-    out = {}
-    for side, fit in fits.items():
-        out.update({f"{side}_rot": fit.rot, f"{side}_pose": fit.pose, f"{side}_trans": fit.trans,
-                    f"{side}_shape": fit.shape, f"{side}_joints": fit.joints, f"{side}_valid": fit.valid,
-                    f"{side}_fitting_err": fit.fitting_err})
-    return out

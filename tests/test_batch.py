@@ -63,8 +63,8 @@ def test_dask_local_cluster_gives_the_results_of_the_process_pool(ds, tmp_path):
     b = run_batch(other, "s01/box_*", executor="dask", workers=2, echo=lambda s: None)["rows"]
     assert [r["status"] for r in a] == [r["status"] for r in b] == ["done"]
     with np.load(ds / "out/s01/box_use_01/hands.npz") as x, np.load(other / "out/s01/box_use_01/hands.npz") as y:
-        for k in x.files:
-            np.testing.assert_array_equal(x[k], y[k])
+        for k in set(x.files) - {"source"}:   # the capture's path: the one thing a copied dataset changes
+            np.testing.assert_array_equal(x[k], y[k], err_msg=k)
 
 
 def test_batch_options_are_checked(ds, capsys):

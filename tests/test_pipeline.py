@@ -51,7 +51,8 @@ def _arrays(folder):
     out = {}
     for name in RESULTS:
         with np.load(folder / name) as z:
-            out.update({f"{name}:{k}": z[k] for k in z.files if k != "articap_version"})
+            # a copy of the dataset is the same capture elsewhere: its path is the one thing allowed to differ
+            out.update({f"{name}:{k}": z[k] for k in z.files if k not in ("articap_version", "source")})
     return out
 
 
@@ -218,3 +219,33 @@ def test_evaluate_takes_the_fields_contact_npz_holds_and_they_equal_computed_one
     computed = evaluate(seq, truth)["overall"]
     for k in ("field_ho_mm", "field_oh_mm", "field_acc_ho_ms2", "field_acc_oh_ms2"):
         assert stored[k] == pytest.approx(computed[k], rel=1e-9), k
+
+
+def test_calibrate_command_on_a_dataset_object_recalibrates_from_its_capture(solved, tmp_path, capsys):
+    folder = _copy(solved, tmp_path)
+    cal = folder / "objects" / "box" / "calib.json"
+    cal.unlink()
+    assert main(["calibrate", str(folder), "box"]) == 0
+    out = capsys.readouterr().out
+    assert "object box: done (axis from box_calib.c3d" in out and cal.is_file()
+    assert main(["calibrate", str(folder), "mixer"]) == 2
+    assert "no object 'mixer'" in capsys.readouterr().err
+
+
+def test_export_rate_resamples_the_arctic_files_and_missing_markers_are_named(solved, tmp_path):
+    from articap.capture.formats import read_markers, write_markers
+
+    folder = _copy(solved, tmp_path)
+    seq = folder / "out" / "s01" / "box_use_01"
+    row = run_sequence(load_dataset(folder).with_settings({"export_rate": 30.0}), KEY)
+    assert row["stages"]["object"] == row["stages"]["hands"] == "ran" and row["stages"]["clean"] == "up to date"
+    assert np.load(seq / "box_use_01.object.npy").shape == (30, 7)           # 1 s at 30 Hz
+    assert np.load(seq / "box_use_01.mano.npy", allow_pickle=True).item()["right"]["pose"].shape[0] == 30
+    cap = folder / "captures" / "s01" / "box_use_02.c3d"
+    s = read_markers(cap)
+    write_markers(s.select([lab for lab in s.labels if lab != "box_b2"]), cap)
+    row = run_sequence(load_dataset(folder), "s01/box_use_02")
+    assert row["status"] == "failed" and "box_b2" in row["reason"] and "allow_missing_markers" in row["reason"]
+    row = run_sequence(load_dataset(folder).with_settings({"allow_missing_markers": True}), "s01/box_use_02")
+    assert row["status"] == "done" and row["warnings"] >= 1
+    assert "box_b2" in (folder / "out/s01/box_use_02/log.txt").read_text()

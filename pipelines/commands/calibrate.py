@@ -1,4 +1,6 @@
 """`articap calibrate OBJECT_DIR CAPTURE`: calibrate an articulated object's rotation axis, write calib.json.
+`articap calibrate DATASET OBJECT` does it for an object of a dataset, from the calibration capture its
+articap.toml names ([objects.<name>] calibration), with the dataset's calibration_max_rms_mm.
 
 calib.json records the object.json markers it was fitted for (positions and their digest), so a later edit
 of object.json makes it stale (articap.calib.axis.AxisCalibration.stale_markers)."""
@@ -8,8 +10,11 @@ HELP = "calibrate the rotation axis of an articulated object from a calibration 
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("object_dir", metavar="OBJECT_DIR", help="object folder with object.json and the part meshes")
-    parser.add_argument("capture", metavar="CAPTURE", help="calibration capture (.c3d, .mcap or ARCTIC .npy) articulating the object through its range")
+    parser.add_argument("object_dir", metavar="OBJECT_DIR|DATASET",
+                        help="object folder with object.json and the part meshes, or a dataset folder")
+    parser.add_argument("capture", metavar="CAPTURE|OBJECT",
+                        help="calibration capture (.c3d, .mcap or ARCTIC .npy) articulating the object through its "
+                             "range, or with a dataset folder the object's name")
     parser.add_argument("--rest-frame", type=int, default=None, metavar="N",
                         help="take the moving markers' rest positions from row N of the capture "
                              "(default: their canonical positions in object.json)")
@@ -22,6 +27,10 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    from pathlib import Path
+
+    if (Path(args.object_dir) / "articap.toml").is_file() and not Path(args.capture).is_file():
+        return _run_dataset(args)
     import numpy as np
 
     from articap.calib.axis import calibrate_object
@@ -53,4 +62,19 @@ def run(args) -> int:
         print(f"  {lab}: radius {cal.marker_radius_mm[lab]:.1f} mm, circle RMS {cal.marker_circle_rms_mm[lab]:.3f} mm, "
               f"fit RMS {cal.marker_rms_mm.get(lab, float('nan')):.3f} mm")
     print(f"wrote {path}")
+    return 0
+
+
+def _run_dataset(args) -> int:
+    from articap.pipelines.dataset import DatasetError, load_dataset
+    from articap.pipelines.runner import prepare_object
+
+    dataset = load_dataset(args.object_dir)
+    if args.capture not in dataset.objects:
+        raise DatasetError(f"{args.object_dir}: no object {args.capture!r} (the dataset has "
+                           f"{', '.join(dataset.objects) or 'none'})")
+    row = prepare_object(dataset, args.capture, force=True)
+    print(f"object {args.capture}: {row['status']} ({row['reason']}) in {row['seconds']:.1f} s")
+    if row["status"] == "done":
+        print(f"wrote {dataset.objects[args.capture].folder / 'calib.json'}")
     return 0
