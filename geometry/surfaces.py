@@ -10,20 +10,30 @@ to hands and object parts, exactly near the surface and cheaply far from it. The
   shell's signed volume, so faces that all point inward (or a whole inverted component) still give the
   right sign.
 * `posed_surface(topology, vertices)` (per pose; a rigid part is posed once in its canonical frame and
-  queried there): vertices with the cap centres, triangles, each shell's outward orientation, bounding
-  box and half thickness.
-* `signed_distance(surface, points, frames, max_distance)`: per pose and shell, the points inside the
-  shell's box grown by max_distance go to libigl's `signed_distance` (a C++ AABB tree, exact
-  point-triangle distances), bounded to +-max_distance so that the tree search stops early. The sign
-  of a rigid, watertight shell is the angle-weighted pseudo-normal's (Baerentzen & Aanaes 2005). That is
-  exact only on a surface that does not cross itself, and a posed hand does, where a bent finger's skin
-  folds into itself at a joint (seen on ARCTIC's box_use_01 replayed on the open hand: an object vertex
-  6 mm inside a finger signed as outside); a deforming surface (and a shell that is not watertight) takes
-  the generalized winding number's sign instead (libigl's hierarchical evaluation, ~10 us a point on an
-  8000-face part against ~1 us).
-  libigl rather than python-fcl or numpy: one batched call per shell costs ~1 us a point, where FCL
-  from Python costs ~20 us a point and a numpy k-nearest search with certified bounds ~10 us
-  (measured on the ARCTIC box at 4000 vertices a part; ring-shaped finger shells defeat its bounds).
+  queried there): vertices with the cap centres, each shell's outward orientation, bounding box and half
+  thickness, the faces grouped per shell into clusters of <= 16 (median splits of the first pose's face
+  centroids; the grouping is kept for every pose, only the bounding spheres are recomputed), and for a
+  rigid watertight shell its pseudo-normals.
+* `signed_distance(surface, points, frames, max_distance)`: one compiled kernel (numba) per call. Per pose
+  it bounds every face and cluster by a sphere and lists, in a uniform grid, the clusters whose sphere grown
+  by max_distance reaches each cell; a point looks up its cell (none listed: farther than max_distance from
+  every shell), visits the nearest cluster first and then the others whose sphere can still beat the best
+  distance, and takes the exact point-triangle distance (Ericson's Voronoi-region walk) of every face
+  whose sphere can. The sign:
+  - a rigid, watertight shell posed once: the closest feature's angle-weighted pseudo-normal (Baerentzen &
+    Aanaes 2005; exact on a surface that does not cross itself);
+  - a posed hand (deforming) or several poses of a watertight shell: the winding number, as the signed
+    count of crossings of the ray from the point along +z (exact on a closed shell, which every capped shell
+    is; a face's edges are evaluated with the lower vertex id first and a point on a projected edge is
+    taken as nudged by a fixed infinitesimal, so adjacent faces never both count or both miss it). A posed
+    hand's skin can fold into itself at a bent joint (seen on ARCTIC's box_use_01 replayed on the open
+    hand: an object vertex 6 mm inside a finger, covered twice), where a pseudo-normal says "outside" and
+    the winding number (2) says inside;
+  - a shell that is not watertight: the generalized winding number, solid angles summed over its faces
+    (slow, as the warning says), inside where > 1/2.
+  Measured on the ARCTIC box at 4000 vertices a part against two posed open hands: ~0.1-0.3 us per point
+  near a surface and ~10 ns per point far from it, against 1-3 us a point in libigl's AABB tree
+  (which this replaces) and ~20 us from Python through FCL.
 
 Union of shells: the signed distance to the union is taken as the minimum over shells of each shell's
 signed distance. Outside every shell that is the exact distance to the union's surface; inside, it is
@@ -34,11 +44,13 @@ Band limit: distances are exact where |d| <= max_distance and clamped to +-max_d
 points still get a sign: outside the shell's box grown by max_distance they are outside; otherwise
 a shell no thicker than 2 max_distance along one of its principal axes has no interior point farther
 than max_distance from its surface (a line through an interior point leaves the shell on both sides
-within the extent), so a far point is outside; failing that, an exact query without band decides.
+within the extent), so a far point is outside; failing that, the winding number decides.
 
 A shell that is not watertight after capping (a non-manifold edge, a loop that cannot be capped) is
 flagged in `SurfaceTopology.watertight`, so the caller can say which mesh it is; the winding number
 still gives a sensible inside for a small hole.
+
+The kernels are compiled on first use (numba, cache=True: once per machine, kept in __pycache__).
 """
 from __future__ import annotations
 
@@ -46,6 +58,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
@@ -214,27 +227,34 @@ def _face_components(faces, neighbour):
 
 # -- posed geometry ---------------------------------------------------------------------------------
 
+LEAF = 16        # faces per cluster: the distance kernel's bounding spheres
+GRID_CELLS = 48  # at most this many grid cells along an axis (the per-pose cluster grid)
+PSEUDO, RAY, SOLID = 0, 1, 2   # how a shell's side is decided (see the module docstring)
+
+
 @dataclass(eq=False)
 class PosedSurface:
     """One surface in B poses (B = 1 for a rigid part queried in its canonical frame).
 
-    verts (B, Vt, 3) vertices with the cap centres; tri (B, F, 3, 3); orient (B, S) +1 / -1 (outward when
-    the shell's signed volume is positive); box (B, S, 2, 3); half_thickness (B, S): half the shell's
-    smallest extent along its principal axes (no interior point is farther than this from its surface).
+    verts (B, Vt, 3) vertices with the cap centres; orient (B, S) +1 / -1 (outward when the shell's signed
+    volume is positive); box (B, S, 2, 3); half_thickness (B, S): half the shell's smallest extent along its
+    principal axes (no interior point is farther than this from its surface); mode (S,) PSEUDO / RAY / SOLID;
+    clusters: faces grouped by shell into spatially compact clusters of <= LEAF faces (cl_faces, cl_start,
+    cl_shell), fixed for all poses; normals (pseudo-normal shells only): unit face normals (B, F, 3), edge
+    pseudo-normals per face edge (B, F, 3, 3), vertex pseudo-normals (B, Vt, 3), in the topology's winding.
     """
 
     topo: SurfaceTopology
     verts: np.ndarray
-    tri: np.ndarray
     orient: np.ndarray
     box: np.ndarray
     half_thickness: np.ndarray
+    mode: np.ndarray
+    cl_faces: np.ndarray
+    cl_start: np.ndarray
+    cl_shell: np.ndarray
+    normals: tuple
     deforming: bool = False   # a posed model whose skin may fold into itself: sign by winding number
-
-    def shell_faces(self, b: int, s: int) -> np.ndarray:
-        """(n, 3) int64 faces of shell s wound outward in pose b (the pseudo-normal sign needs it)."""
-        f = self.topo.faces[self.topo.shell_of_face == s]
-        return np.ascontiguousarray(f if self.orient[b, s] > 0 else f[:, ::-1], dtype=np.int64)
 
 
 def posed_surface(topo: SurfaceTopology, vertices: np.ndarray, *, deforming: bool = False) -> PosedSurface:
@@ -247,10 +267,10 @@ def posed_surface(topo: SurfaceTopology, vertices: np.ndarray, *, deforming: boo
     v = np.ascontiguousarray(topo.with_caps(v))
     B = len(v)
     f = topo.faces
-    tri = v[:, f]  # (B, F, 3, 3)
     S = topo.n_shells
-    vol = np.einsum("bfi,bfi->bf", tri[:, :, 0], np.cross(tri[:, :, 1], tri[:, :, 2])) / 6.0
-    vol_s = np.stack([np.bincount(topo.shell_of_face, weights=vol[b], minlength=S) for b in range(B)])
+    a, b, c = v[:, f[:, 0]], v[:, f[:, 1]], v[:, f[:, 2]]
+    vol = np.einsum("bfi,bfi->bf", a, np.cross(b, c)) / 6.0
+    vol_s = np.stack([np.bincount(topo.shell_of_face, weights=vol[k], minlength=S) for k in range(B)])
     orient = np.where(vol_s >= 0, 1.0, -1.0)
     box = np.empty((B, S, 2, 3))
     half = np.empty((B, S))
@@ -258,12 +278,80 @@ def posed_surface(topo: SurfaceTopology, vertices: np.ndarray, *, deforming: boo
         ids = np.unique(f[topo.shell_of_face == s])
         p = v[:, ids]  # (B, n, 3)
         box[:, s, 0], box[:, s, 1] = p.min(axis=1), p.max(axis=1)
-        c = p - p.mean(axis=1, keepdims=True)
-        _, axes = np.linalg.eigh(np.einsum("bni,bnj->bij", c, c))
-        proj = np.einsum("bni,bij->bnj", c, axes)
+        cen = p - p.mean(axis=1, keepdims=True)
+        _, axes = np.linalg.eigh(np.einsum("bni,bnj->bij", cen, cen))
+        proj = np.einsum("bni,bij->bnj", cen, axes)
         half[:, s] = ((proj.max(axis=1) - proj.min(axis=1)) / 2).min(axis=1)
-    return PosedSurface(topo=topo, verts=v, tri=tri, orient=orient, box=box, half_thickness=half,
+    # a rigid, watertight shell posed once: the pseudo-normal; a deforming or multi-pose one: the winding
+    # number by ray crossings (exact on a closed shell); an open one: the winding number by solid angles
+    mode = np.where(~topo.watertight, SOLID, RAY if (deforming or B > 1) else PSEUDO).astype(np.int64)
+    centroid = (a[0] + b[0] + c[0]) / 3.0
+    cl_faces, cl_start, cl_shell = _face_clusters(centroid, topo.shell_of_face, S)
+    normals = _pseudo_normals(v, f) if (mode == PSEUDO).any() else \
+        (np.zeros((B, 0, 3)), np.zeros((B, 0, 3, 3)), np.zeros((B, 0, 3)))
+    return PosedSurface(topo=topo, verts=v, orient=orient, box=box, half_thickness=half, mode=mode,
+                        cl_faces=cl_faces, cl_start=cl_start, cl_shell=cl_shell, normals=normals,
                         deforming=deforming)
+
+
+def _face_clusters(centroid, shell_of_face, S):
+    """Faces of each shell split at the median along the widest axis of their centroids, down to <= LEAF."""
+    faces, starts, shells = [], [0], []
+    for s in range(S):
+        ids = np.nonzero(shell_of_face == s)[0]
+        order, cuts = _median_split(centroid[ids], LEAF)
+        faces.append(ids[order])
+        starts.extend((starts[-1] + cuts[1:]).tolist())
+        shells.extend([s] * (len(cuts) - 1))
+    return (np.concatenate(faces).astype(np.int64), np.array(starts, dtype=np.int64),
+            np.array(shells, dtype=np.int64))
+
+
+def _median_split(points, leaf):
+    """-> (order, cuts): points[order] in runs cuts[k]:cuts[k+1] of <= leaf spatially compact points."""
+    order = np.arange(len(points))
+    runs = [(0, len(points))]
+    done = []
+    while runs:
+        lo, hi = runs.pop()
+        if hi - lo <= leaf:
+            done.append(lo)
+            continue
+        p = points[order[lo:hi]]
+        axis = int(np.argmax(p.max(axis=0) - p.min(axis=0)))
+        mid = (hi - lo) // 2
+        part = np.argpartition(p[:, axis], mid)
+        order[lo:hi] = order[lo:hi][part]
+        runs.append((lo, lo + mid))
+        runs.append((lo + mid, hi))
+    return order, np.array(sorted(done) + [len(points)], dtype=np.int64)
+
+
+def _pseudo_normals(v, f):
+    """Angle-weighted pseudo-normals (Baerentzen & Aanaes 2005) in the faces' winding: unit face normals
+    (B, F, 3), each face edge's (B, F, 3, 3) (the sum of its two faces'), each vertex's (B, Vt, 3)."""
+    tri = v[:, f]  # (B, F, 3, 3)
+    n = np.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0])
+    ln = np.linalg.norm(n, axis=-1, keepdims=True)
+    fn = np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
+    he = np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    _, inv = np.unique(he, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    B, F = fn.shape[:2]
+    en = np.zeros((B, inv.max() + 1, 3))
+    for k in range(B):
+        np.add.at(en[k], inv, np.repeat(fn[k], 3, axis=0))
+    en = en[:, inv].reshape(B, F, 3, 3)
+    vn = np.zeros((B, v.shape[1], 3))
+    for k in range(3):
+        e1 = tri[:, :, (k + 1) % 3] - tri[:, :, k]
+        e2 = tri[:, :, (k + 2) % 3] - tri[:, :, k]
+        cosang = np.einsum("bfi,bfi->bf", e1, e2) / np.maximum(
+            np.linalg.norm(e1, axis=-1) * np.linalg.norm(e2, axis=-1), 1e-300)
+        ang = np.arccos(np.clip(cosang, -1.0, 1.0))
+        for j in range(B):
+            np.add.at(vn[j], f[:, k], ang[j, :, None] * fn[j])
+    return np.ascontiguousarray(fn), np.ascontiguousarray(en), np.ascontiguousarray(vn)
 
 
 def signed_distance(surf: PosedSurface, points: np.ndarray, frames: np.ndarray | None, max_distance: float,
@@ -272,55 +360,375 @@ def signed_distance(surf: PosedSurface, points: np.ndarray, frames: np.ndarray |
 
     Negative inside. Exact where |d| <= max_distance, +-max_distance beyond. With detail=True also
     returns the per-shell signed distances (N, S)."""
-    q = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    q = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
     N = len(q)
     B, S = surf.orient.shape
     fr = np.zeros(N, dtype=np.int64) if frames is None else np.asarray(frames, dtype=np.int64)
-    per = np.full((N, S), max_distance, dtype=np.float64)
-    order = np.argsort(fr, kind="stable")
+    order = np.arange(N) if N < 2 or (fr[1:] >= fr[:-1]).all() else np.argsort(fr, kind="stable")
     bounds = np.searchsorted(fr[order], np.arange(B + 1))
-    for b in range(B):
-        ids = order[bounds[b]:bounds[b + 1]]
-        if not len(ids):
-            continue
-        qb = q[ids]
-        for s in range(S):
-            lo, hi = surf.box[b, s, 0] - max_distance, surf.box[b, s, 1] + max_distance
-            m = np.nonzero(((qb >= lo) & (qb <= hi)).all(axis=1))[0]
-            if not len(m):
-                continue
-            per[ids[m], s] = _shell_signed(surf, b, s, qb[m], max_distance)
+    fn, en, vn = surf.normals
+    per = _signed_kernel(surf.verts, surf.topo.faces, surf.cl_faces, surf.cl_start, surf.cl_shell, S, q, order,
+                         bounds, float(max_distance), surf.box, surf.half_thickness, surf.orient, surf.mode,
+                         fn, en, vn)
     out = per.min(axis=1)
     return (out, per) if detail else out
 
 
-def _shell_signed(surf: PosedSurface, b: int, s: int, q: np.ndarray, max_d: float) -> np.ndarray:
-    """Signed distance of q (n, 3) to shell s in pose b, clamped to +-max_d: libigl's AABB tree (C++),
-    its sign from the generalized winding number on a deforming or open shell, else from the pseudo-normal
-    (see the module docstring)."""
-    import igl
+# -- kernels (numba, compiled on first use and cached beside the module) -----------------------------
 
-    folds = surf.deforming or not surf.topo.watertight[s]
-    kind = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_WINDING_NUMBER if folds else \
-        igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_PSEUDONORMAL
-    V, F = surf.verts[b], surf.shell_faces(b, s)
-    q = np.ascontiguousarray(q, dtype=np.float64)
-    bound = max_d if np.isfinite(max_d) else np.inf
-    d = _winding_signed(q, V, F, kind, bound)
-    far = np.nonzero(~np.isfinite(d))[0]   # beyond the band: libigl stops early and does not say the side
-    if len(far):
-        if surf.half_thickness[b, s] <= max_d:
-            d[far] = max_d   # no interior point of a shell this thin is farther than max_d from its surface
+@njit(cache=True, inline="always")
+def _closest_on_triangle(px, py, pz, V, b, i0, i1, i2):
+    """Closest point on triangle (V[b, i0], V[b, i1], V[b, i2]) to p (Ericson's Voronoi-region walk)
+    -> (squared distance, cx, cy, cz, region): 0 face, 1 + k edge k (corner k to k + 1), 4 + k corner k."""
+    ax, ay, az = V[b, i0, 0], V[b, i0, 1], V[b, i0, 2]
+    abx, aby, abz = V[b, i1, 0] - ax, V[b, i1, 1] - ay, V[b, i1, 2] - az
+    acx, acy, acz = V[b, i2, 0] - ax, V[b, i2, 1] - ay, V[b, i2, 2] - az
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        cx, cy, cz, reg = ax, ay, az, 4
+    else:
+        bpx, bpy, bpz = px - V[b, i1, 0], py - V[b, i1, 1], pz - V[b, i1, 2]
+        d3 = abx * bpx + aby * bpy + abz * bpz
+        d4 = acx * bpx + acy * bpy + acz * bpz
+        vc = d1 * d4 - d3 * d2
+        cpx, cpy, cpz = px - V[b, i2, 0], py - V[b, i2, 1], pz - V[b, i2, 2]
+        d5 = abx * cpx + aby * cpy + abz * cpz
+        d6 = acx * cpx + acy * cpy + acz * cpz
+        vb = d5 * d2 - d1 * d6
+        va = d3 * d6 - d5 * d4
+        if d3 >= 0.0 and d4 <= d3:
+            cx, cy, cz, reg = V[b, i1, 0], V[b, i1, 1], V[b, i1, 2], 5
+        elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+            t = d1 / (d1 - d3)
+            cx, cy, cz, reg = ax + t * abx, ay + t * aby, az + t * abz, 1
+        elif d6 >= 0.0 and d5 <= d6:
+            cx, cy, cz, reg = V[b, i2, 0], V[b, i2, 1], V[b, i2, 2], 6
+        elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+            t = d2 / (d2 - d6)
+            cx, cy, cz, reg = ax + t * acx, ay + t * acy, az + t * acz, 3
+        elif va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+            t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+            bx, by, bz = V[b, i1, 0], V[b, i1, 1], V[b, i1, 2]
+            cx, cy, cz, reg = bx + t * (V[b, i2, 0] - bx), by + t * (V[b, i2, 1] - by), bz + t * (V[b, i2, 2] - bz), 2
         else:
-            d[far] = _winding_signed(q[far], V, F, kind, np.inf)
-    return np.clip(d, -max_d, max_d)
+            den = va + vb + vc
+            if den == 0.0:  # a degenerate triangle: its longest side decides (the corners caught the rest)
+                cx, cy, cz, reg = ax, ay, az, 4
+            else:
+                v = vb / den
+                w = vc / den
+                cx, cy, cz, reg = ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w, 0
+    dx, dy, dz = px - cx, py - cy, pz - cz
+    return dx * dx + dy * dy + dz * dz, cx, cy, cz, reg
 
 
-def _winding_signed(q, V, F, kind, bound):
-    """libigl's winding-number signed distance returns (1 - 2 w) times the distance (w = 2 where a
-    fold covers a point twice: three times too far); keep its sign, take the distance to its closest point."""
-    import igl
+@njit(cache=True, inline="always")
+def _edge_fn(V, b, i, j, px, py):
+    """The 2-D side of p from the directed edge i -> j, computed with the lower vertex id first so that the
+    faces on either side of an edge get exactly opposite values; on the line, p is taken as nudged by
+    (1, epsilon) (the same for every face), so no point is counted twice or missed."""
+    lo, hi, sgn = (i, j, 1.0) if i < j else (j, i, -1.0)
+    ax, ay = V[b, lo, 0], V[b, lo, 1]
+    dx, dy = V[b, hi, 0] - ax, V[b, hi, 1] - ay
+    e = dx * (py - ay) - dy * (px - ax)
+    if e == 0.0:
+        g = -dy if dy != 0.0 else dx
+        e = 0.0 if g == 0.0 else (1e-300 if g > 0.0 else -1e-300)
+    return sgn * e
 
-    s, _, closest, _ = igl.signed_distance(q, V, F, sign_type=kind, lower_bound=-bound, upper_bound=bound)
-    d = np.linalg.norm(q - closest, axis=1)
-    return np.where(np.isfinite(s), np.where(s < 0, -d, d), np.nan)
+
+@njit(cache=True)
+def _ray_grid(V, b, F, faces):
+    """2-D grid over the faces' xy boxes (pose b) -> (lo x, lo y, cell, nx, ny, start, items)."""
+    n = len(faces)
+    fx0 = np.empty(n)
+    fx1 = np.empty(n)
+    fy0 = np.empty(n)
+    fy1 = np.empty(n)
+    for k in range(n):
+        f = faces[k]
+        x0 = min(V[b, F[f, 0], 0], V[b, F[f, 1], 0], V[b, F[f, 2], 0])
+        x1 = max(V[b, F[f, 0], 0], V[b, F[f, 1], 0], V[b, F[f, 2], 0])
+        y0 = min(V[b, F[f, 0], 1], V[b, F[f, 1], 1], V[b, F[f, 2], 1])
+        y1 = max(V[b, F[f, 0], 1], V[b, F[f, 1], 1], V[b, F[f, 2], 1])
+        fx0[k], fx1[k], fy0[k], fy1[k] = x0, x1, y0, y1
+    lx, ly = fx0.min(), fy0.min()
+    ext = max(fx1.max() - lx, fy1.max() - ly, 1e-12)
+    m = max(1, int(np.sqrt(n / 2.0)))
+    cell = ext / m * (1.0 + 1e-9)
+    nx = min(m, int((fx1.max() - lx) / cell) + 1)
+    ny = min(m, int((fy1.max() - ly) / cell) + 1)
+    count = np.zeros(nx * ny + 1, dtype=np.int64)
+    for k in range(n):
+        i0, i1 = min(int((fx0[k] - lx) / cell), nx - 1), min(int((fx1[k] - lx) / cell), nx - 1)
+        j0, j1 = min(int((fy0[k] - ly) / cell), ny - 1), min(int((fy1[k] - ly) / cell), ny - 1)
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                count[i * ny + j + 1] += 1
+    start = np.cumsum(count)
+    fill = start[:-1].copy()
+    items = np.empty(start[-1], dtype=np.int64)
+    for k in range(n):
+        i0, i1 = min(int((fx0[k] - lx) / cell), nx - 1), min(int((fx1[k] - lx) / cell), nx - 1)
+        j0, j1 = min(int((fy0[k] - ly) / cell), ny - 1), min(int((fy1[k] - ly) / cell), ny - 1)
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                items[fill[i * ny + j]] = faces[k]
+                fill[i * ny + j] += 1
+    return lx, ly, cell, nx, ny, start, items
+
+
+@njit(cache=True)
+def _ray_winding(V, b, F, grid, px, py, pz):
+    """Winding number of the closed surface about p: the signed crossings of the ray from p along +z
+    (+1 where it leaves through a face whose normal points up)."""
+    lx, ly, cell, nx, ny, start, items = grid
+    i = int(np.floor((px - lx) / cell))
+    j = int(np.floor((py - ly) / cell))
+    if i < 0 or j < 0 or i >= nx or j >= ny:
+        return 0
+    w = 0
+    c = i * ny + j
+    for t in range(start[c], start[c + 1]):
+        f = items[t]
+        a, bb, cc = F[f, 0], F[f, 1], F[f, 2]
+        ea = _edge_fn(V, b, bb, cc, px, py)
+        eb = _edge_fn(V, b, cc, a, px, py)
+        ec = _edge_fn(V, b, a, bb, px, py)
+        if ea > 0.0 and eb > 0.0 and ec > 0.0:
+            s = 1
+        elif ea < 0.0 and eb < 0.0 and ec < 0.0:
+            s = -1
+        else:
+            continue
+        z = (ea * V[b, a, 2] + eb * V[b, bb, 2] + ec * V[b, cc, 2]) / (ea + eb + ec)
+        if z > pz:
+            w += s
+    return w
+
+
+@njit(cache=True)
+def _solid_winding(V, b, F, faces, px, py, pz):
+    """Generalized winding number about p: solid angles summed over the faces (Van Oosterom-Strackee)."""
+    w = 0.0
+    for f in faces:
+        ax, ay, az = V[b, F[f, 0], 0] - px, V[b, F[f, 0], 1] - py, V[b, F[f, 0], 2] - pz
+        bx, by, bz = V[b, F[f, 1], 0] - px, V[b, F[f, 1], 1] - py, V[b, F[f, 1], 2] - pz
+        cx, cy, cz = V[b, F[f, 2], 0] - px, V[b, F[f, 2], 1] - py, V[b, F[f, 2], 2] - pz
+        la = np.sqrt(ax * ax + ay * ay + az * az)
+        lb = np.sqrt(bx * bx + by * by + bz * bz)
+        lc = np.sqrt(cx * cx + cy * cy + cz * cz)
+        num = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+        den = la * lb * lc + (ax * bx + ay * by + az * bz) * lc + (bx * cx + by * cy + bz * cz) * la \
+            + (cx * ax + cy * ay + cz * az) * lb
+        w += 2.0 * np.arctan2(num, den)
+    return w / (4.0 * np.pi)
+
+
+@njit(cache=True)
+def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, q, order, bounds, max_d, box, half, orient, mode,
+                   fn, en, vn):
+    """(N, S) signed distance of each point to each shell of its pose, clamped to +-max_d (the module
+    docstring); points order[bounds[b]:bounds[b+1]] are in pose b."""
+    N = len(q)
+    B = len(bounds) - 1
+    K = len(cl_start) - 1
+    nF = len(F)
+    out = np.full((N, S), max_d)
+    need = np.zeros((N, S), dtype=np.bool_)
+    fc = np.empty((nF, 3))
+    fr = np.empty(nF)
+    cc = np.empty((K, 3))
+    cr = np.empty(K)
+    cand = np.empty(K, dtype=np.int64)
+    cand_lb = np.empty(K)
+    best = np.empty(S)
+    bface = np.empty(S, dtype=np.int64)
+    breg = np.empty(S, dtype=np.int64)
+    bcp = np.empty((S, 3))
+    # faces of each shell (for the winding numbers)
+    scount = np.zeros(S + 1, dtype=np.int64)
+    for k in range(K):
+        scount[cl_shell[k] + 1] += cl_start[k + 1] - cl_start[k]
+    sstart = np.cumsum(scount)
+    sfaces = np.empty(nF, dtype=np.int64)
+    fill = sstart[:-1].copy()
+    for k in range(K):
+        s = cl_shell[k]
+        for t in range(cl_start[k], cl_start[k + 1]):
+            sfaces[fill[s]] = cl_faces[t]
+            fill[s] += 1
+    for b in range(B):
+        if bounds[b + 1] == bounds[b]:
+            continue
+        # bounding spheres of the faces and of the clusters in this pose
+        for f in range(nF):
+            x = (V[b, F[f, 0], 0] + V[b, F[f, 1], 0] + V[b, F[f, 2], 0]) / 3.0
+            y = (V[b, F[f, 0], 1] + V[b, F[f, 1], 1] + V[b, F[f, 2], 1]) / 3.0
+            z = (V[b, F[f, 0], 2] + V[b, F[f, 1], 2] + V[b, F[f, 2], 2]) / 3.0
+            r = 0.0
+            for k in range(3):
+                dx, dy, dz = V[b, F[f, k], 0] - x, V[b, F[f, k], 1] - y, V[b, F[f, k], 2] - z
+                r = max(r, dx * dx + dy * dy + dz * dz)
+            fc[f, 0], fc[f, 1], fc[f, 2], fr[f] = x, y, z, np.sqrt(r) * (1 + 1e-12) + 1e-15
+        for k in range(K):
+            x = y = z = 0.0
+            for t in range(cl_start[k], cl_start[k + 1]):
+                f = cl_faces[t]
+                x += fc[f, 0]
+                y += fc[f, 1]
+                z += fc[f, 2]
+            n = cl_start[k + 1] - cl_start[k]
+            x, y, z = x / n, y / n, z / n
+            r = 0.0
+            for t in range(cl_start[k], cl_start[k + 1]):
+                f = cl_faces[t]
+                dx, dy, dz = fc[f, 0] - x, fc[f, 1] - y, fc[f, 2] - z
+                r = max(r, np.sqrt(dx * dx + dy * dy + dz * dz) + fr[f])
+            cc[k, 0], cc[k, 1], cc[k, 2], cr[k] = x, y, z, r * (1 + 1e-12)
+        lo, h, nx, ny, nz, gstart, gitems = _cluster_grid(cc, cr, max_d)
+        # distances: the nearest cluster first, then the others whose sphere can still beat the best
+        for t in range(bounds[b], bounds[b + 1]):
+            p = order[t]
+            px, py, pz = q[p, 0], q[p, 1], q[p, 2]
+            for s in range(S):
+                best[s] = max_d
+                bface[s] = -1
+            if nx > 0:
+                i = int(np.floor((px - lo[0]) / h))
+                j = int(np.floor((py - lo[1]) / h))
+                m = int(np.floor((pz - lo[2]) / h))
+                c = -1 if (i < 0 or j < 0 or m < 0 or i >= nx or j >= ny or m >= nz) else (i * ny + j) * nz + m
+            else:
+                c = 0
+            nc = 0
+            if c >= 0:
+                for u in range(gstart[c], gstart[c + 1]):
+                    k = gitems[u]
+                    dx, dy, dz = px - cc[k, 0], py - cc[k, 1], pz - cc[k, 2]
+                    lb = np.sqrt(dx * dx + dy * dy + dz * dz) - cr[k]
+                    if lb <= max_d:
+                        cand[nc] = k
+                        cand_lb[nc] = lb
+                        nc += 1
+            if nc > 1:  # the nearest cluster first: it sets a tight bound for the rest
+                a = np.argmin(cand_lb[:nc])
+                cand[0], cand[a] = cand[a], cand[0]
+                cand_lb[0], cand_lb[a] = cand_lb[a], cand_lb[0]
+            for u in range(nc):
+                k = cand[u]
+                s = cl_shell[k]
+                if cand_lb[u] > best[s]:
+                    continue
+                for v in range(cl_start[k], cl_start[k + 1]):
+                    f = cl_faces[v]
+                    dx, dy, dz = px - fc[f, 0], py - fc[f, 1], pz - fc[f, 2]
+                    lbf = np.sqrt(dx * dx + dy * dy + dz * dz) - fr[f]
+                    if lbf > best[s]:
+                        continue
+                    d2, cx, cy, cz, reg = _closest_on_triangle(px, py, pz, V, b, F[f, 0], F[f, 1], F[f, 2])
+                    d = np.sqrt(d2)
+                    if d <= best[s] and (bface[s] < 0 or d < best[s] or f < bface[s]):
+                        best[s] = d
+                        bface[s] = f
+                        breg[s] = reg
+                        bcp[s, 0], bcp[s, 1], bcp[s, 2] = cx, cy, cz
+            for s in range(S):
+                if bface[s] >= 0:
+                    if mode[s] == 0:   # PSEUDO: the closest feature's pseudo-normal
+                        f = bface[s]
+                        r = breg[s]
+                        if r == 0:
+                            nx_, ny_, nz_ = fn[b, f, 0], fn[b, f, 1], fn[b, f, 2]
+                        elif r <= 3:
+                            nx_, ny_, nz_ = en[b, f, r - 1, 0], en[b, f, r - 1, 1], en[b, f, r - 1, 2]
+                        else:
+                            w = F[f, r - 4]
+                            nx_, ny_, nz_ = vn[b, w, 0], vn[b, w, 1], vn[b, w, 2]
+                        dot = (px - bcp[s, 0]) * nx_ + (py - bcp[s, 1]) * ny_ + (pz - bcp[s, 2]) * nz_
+                        out[p, s] = -best[s] if dot * orient[b, s] < 0.0 else best[s]
+                    else:
+                        out[p, s] = best[s]
+                        need[p, s] = True
+                else:  # farther than max_d: outside, unless inside the box of a shell too thick to tell
+                    if (px >= box[b, s, 0, 0] - max_d and px <= box[b, s, 1, 0] + max_d
+                            and py >= box[b, s, 0, 1] - max_d and py <= box[b, s, 1, 1] + max_d
+                            and pz >= box[b, s, 0, 2] - max_d and pz <= box[b, s, 1, 2] + max_d
+                            and half[b, s] > max_d):
+                        need[p, s] = True
+        # the side where the pseudo-normal cannot tell: winding numbers
+        for s in range(S):
+            any_need = False
+            for t in range(bounds[b], bounds[b + 1]):
+                if need[order[t], s]:
+                    any_need = True
+                    break
+            if not any_need:
+                continue
+            faces = sfaces[sstart[s]:sstart[s + 1]]
+            if mode[s] == 2:
+                for t in range(bounds[b], bounds[b + 1]):
+                    p = order[t]
+                    if need[p, s] and _solid_winding(V, b, F, faces, q[p, 0], q[p, 1], q[p, 2]) * orient[b, s] > 0.5:
+                        out[p, s] = -out[p, s]
+            else:
+                grid = _ray_grid(V, b, F, faces)
+                for t in range(bounds[b], bounds[b + 1]):
+                    p = order[t]
+                    if need[p, s] and _ray_winding(V, b, F, grid, q[p, 0], q[p, 1], q[p, 2]) * orient[b, s] > 0:
+                        out[p, s] = -out[p, s]
+    return out
+
+
+@njit(cache=True)
+def _cluster_grid(cc, cr, max_d):
+    """A uniform grid over the clusters' spheres grown by max_d, each cell listing the clusters whose grown
+    sphere reaches it -> (lo (3,), cell size, nx, ny, nz, start, items); with max_d infinite, nx = 0 and
+    one list of every cluster."""
+    K = len(cr)
+    if not np.isfinite(max_d):
+        return np.zeros(3), 1.0, 0, 0, 0, np.array([0, K], dtype=np.int64), np.arange(K).astype(np.int64)
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for a in range(3):
+        lo[a] = (cc[:, a] - cr).min() - max_d
+        hi[a] = (cc[:, a] + cr).max() + max_d
+    ext = max(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2])
+    h = max(max_d, ext / GRID_CELLS)
+    nx = int((hi[0] - lo[0]) / h) + 1
+    ny = int((hi[1] - lo[1]) / h) + 1
+    nz = int((hi[2] - lo[2]) / h) + 1
+    count = np.zeros(nx * ny * nz + 1, dtype=np.int64)
+    _fill_grid(cc, cr, max_d, lo, h, nx, ny, nz, count, count, count, True)
+    start = np.cumsum(count)
+    fill = start[:-1].copy()
+    items = np.empty(start[-1], dtype=np.int64)
+    _fill_grid(cc, cr, max_d, lo, h, nx, ny, nz, count, fill, items, False)
+    return lo, h, nx, ny, nz, start, items
+
+
+@njit(cache=True)
+def _fill_grid(cc, cr, max_d, lo, h, nx, ny, nz, count, fill, items, counting):
+    for k in range(len(cr)):
+        reach = cr[k] + max_d
+        i0 = max(0, int((cc[k, 0] - reach - lo[0]) / h))
+        i1 = min(nx - 1, int((cc[k, 0] + reach - lo[0]) / h))
+        j0 = max(0, int((cc[k, 1] - reach - lo[1]) / h))
+        j1 = min(ny - 1, int((cc[k, 1] + reach - lo[1]) / h))
+        k0 = max(0, int((cc[k, 2] - reach - lo[2]) / h))
+        k1 = min(nz - 1, int((cc[k, 2] + reach - lo[2]) / h))
+        for i in range(i0, i1 + 1):
+            gx = max(lo[0] + i * h - cc[k, 0], 0.0, cc[k, 0] - (lo[0] + (i + 1) * h))
+            for j in range(j0, j1 + 1):
+                gy = max(lo[1] + j * h - cc[k, 1], 0.0, cc[k, 1] - (lo[1] + (j + 1) * h))
+                for m in range(k0, k1 + 1):
+                    gz = max(lo[2] + m * h - cc[k, 2], 0.0, cc[k, 2] - (lo[2] + (m + 1) * h))
+                    if gx * gx + gy * gy + gz * gz <= reach * reach:
+                        c = (i * ny + j) * nz + m
+                        if counting:
+                            count[c + 1] += 1
+                        else:
+                            items[fill[c]] = k
+                            fill[c] += 1

@@ -4,8 +4,9 @@ Per frame, between each hand (left, right) and each part (base, moving):
 
 * under-shooting: a vertex outside the other mesh whose distance to its SURFACE is <= threshold_m;
 * over-shooting: a vertex inside the other mesh up to penetration_cutoff_m deep; the vertices of the
-  faces that intersect the other mesh (the intersection ring, from FCL's mesh-mesh collision, whose
-  contacts name both triangles) within the cut-off of the other surface; and the vertices of the region that passed through: each shell's
+  faces that intersect the other mesh (the intersection ring: every pair of a hand face and a part face
+  that cross, an edge of one through the other) within the cut-off of the other surface; and the vertices
+  of the region that passed through: each shell's
   vertex graph without the ring vertices splits into components, the one holding the most clearly
   outside vertices (d > cut-off) is the free side, every other component passed through (a fingertip
   pushed through a thin plate comes out the other side, outside again) and counts up to the cut-off.
@@ -22,19 +23,21 @@ signed distance when it touches both; an object vertex's distance is the minimum
 and its label is a bit mask (1 left, 2 right, 3 both). Rigid parts are queried in their canonical frame
 (points moved by R^T (x - t)), so their trees are built once.
 
-Broad phase for the ring: a hand triangle can meet the part's surface only if each of its corners is
-within the triangle's longest edge of that surface, which the vertex distances already tell; FCL's BVH
-is built of those triangles only. (Frames where no vertex of either mesh is inside the other still get
+Broad phase for the ring: a triangle can meet the other surface only if each of its corners is within
+the triangle's longest edge of that surface, which the vertex distances already tell (per shell: the
+smallest |d| over the other mesh's shells), on both sides; only those hand faces and part faces are
+tested against each other, pair by pair (boxes first, then each edge of one against the other triangle by
+signed volumes; a compiled kernel). (Frames where no vertex of either mesh is inside the other still get
 the test: a finger's edge can clip a box's edge, in and out again, with every vertex outside.)
+The passed-through region is found by union-find over each frame's vertex graph without the ring (compiled).
 """
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
+from numba import njit
 
 from articap.geometry.kabsch import apply_rigid, to_canonical
 from articap.geometry.surfaces import PosedSurface, SurfaceTopology, posed_surface, signed_distance
@@ -73,14 +76,15 @@ class HandSurface:
 
 @dataclass(frozen=True, eq=False)
 class PartSurface:
-    """A rigid part, prepared once in its canonical frame: consistent winding, caps, kd-trees, FCL model."""
+    """A rigid part, prepared once in its canonical frame: consistent winding, caps, the distance kernel's
+    clusters and pseudo-normals, each face's longest edge (the ring's broad phase)."""
 
     topo: SurfaceTopology
     vertices: np.ndarray
     posed: PosedSurface
     name: str
     watertight: bool
-    _bvh: list = field(default_factory=list, repr=False)
+    longest_edge: np.ndarray
 
     @classmethod
     def from_mesh(cls, mesh, name: str) -> "PartSurface":
@@ -88,12 +92,8 @@ class PartSurface:
         topo = SurfaceTopology.from_faces(np.asarray(mesh.faces), len(v), name)
         _warn_not_watertight(topo, name)
         posed = posed_surface(topo, v)
-        return cls(topo=topo, vertices=v, posed=posed, name=name, watertight=bool(topo.watertight.all()))
-
-    def bvh(self):
-        if not self._bvh:
-            self._bvh.append(_bvh(self.posed.verts[0], self.topo.faces))
-        return self._bvh[0]
+        return cls(topo=topo, vertices=v, posed=posed, name=name, watertight=bool(topo.watertight.all()),
+                   longest_edge=_longest_edges(posed.verts[0], topo.faces))
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,89 +113,201 @@ class PartTrack:
     surface: PartSurface | None = None
 
 
-def _bvh(vertices: np.ndarray, faces: np.ndarray):
-    """An FCL BVH of the faces (F, 3) among vertices (V, 3); only the vertices the faces use go in (FCL's
-    build time grows with the vertex count)."""
-    import fcl
-
-    used, index = np.unique(np.asarray(faces, dtype=np.int64), return_inverse=True)
-    m = fcl.BVHModel()
-    m.beginModel(len(used), len(faces))
-    m.addSubModel(np.ascontiguousarray(np.asarray(vertices, dtype=np.float64)[used]), index.reshape(-1, 3))
-    m.endModel()
-    return m
+def _longest_edges(v: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    tri = v[faces]
+    return np.sqrt(((tri - np.roll(tri, 1, axis=1)) ** 2).sum(-1).max(axis=1))
 
 
-def intersecting_faces(vertices: np.ndarray, faces: np.ndarray, part: PartSurface, R: np.ndarray, t: np.ndarray):
-    """Rows of `faces` and part face ids of every intersecting triangle pair: the mesh (vertices (V, 3),
-    faces (F, 3)) in world, the part posed by R, t."""
-    import fcl
-
-    o1 = fcl.CollisionObject(_bvh(vertices, faces))
-    o2 = fcl.CollisionObject(part.bvh(), fcl.Transform(np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64)))
-    req = fcl.CollisionRequest(num_max_contacts=1_000_000, enable_contact=True)
-    res = fcl.CollisionResult()
-    fcl.collide(o1, o2, req, res)
-    if not res.contacts:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    pairs = np.array([(c.b1, c.b2) for c in res.contacts], dtype=np.int64)
-    return np.unique(pairs[:, 0]), np.unique(pairs[:, 1])
+def intersection_rings(hand_verts, hand_faces, hand_nv, hand_reach, part: PartSurface, part_reach, R, t):
+    """Ring masks of n frames: hand_verts (n, Vt, 3) world with the cap centres, hand_faces (F, 3),
+    hand_nv input vertices, hand_reach (n, hand_nv) and part_reach (n, V_part): each vertex's smallest |signed
+    distance| to the other mesh's shells; the part posed by R (n, 3, 3), t (n, 3).
+    -> (ring_h (n, hand_nv), ring_p (n, V_part)) bool: the input vertices of every face that crosses a face
+    of the other mesh."""
+    return _ring_kernel(np.ascontiguousarray(hand_verts, dtype=np.float64), np.ascontiguousarray(hand_faces),
+                        int(hand_nv), np.ascontiguousarray(hand_reach, dtype=np.float64), part.posed.verts[0],
+                        part.topo.faces, part.topo.n_vertices, np.ascontiguousarray(part_reach, dtype=np.float64),
+                        part.longest_edge, np.ascontiguousarray(R, dtype=np.float64),
+                        np.ascontiguousarray(t, dtype=np.float64))
 
 
-def _faces_within_reach(topo: SurfaceTopology, tri: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """(n, F) bool: faces (cap faces included) each of whose input corners has |d| <= the face's longest
-    edge: a triangle that meets the other surface at x has every corner within its longest edge of x."""
-    e = tri - np.roll(tri, 1, axis=2)
-    longest = np.sqrt((e * e).sum(-1).max(axis=2))  # (n, F)
-    dd = np.zeros((len(d), topo.n_total))
-    dd[:, : topo.n_vertices] = np.abs(d)   # a cap centre is no constraint
-    return (dd[:, topo.faces] <= longest[..., None]).all(axis=2)
+@njit(cache=True, inline="always")
+def _orient3d(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
+    """Signed volume (x6) of tetrahedron abcd: > 0 when d is below the plane of abc (counter-clockwise seen from above)."""
+    ax, ay, az = ax - dx, ay - dy, az - dz
+    bx, by, bz = bx - dx, by - dy, bz - dz
+    cx, cy, cz = cx - dx, cy - dy, cz - dz
+    return ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
 
 
-def ring_mask(topo: SurfaceTopology, faces: np.ndarray) -> np.ndarray:
-    """(V,) bool: the input vertices of the given faces (cap centres dropped)."""
-    m = np.zeros(topo.n_vertices, dtype=bool)
-    v = topo.faces[faces].ravel()
-    m[v[v < topo.n_vertices]] = True
-    return m
+@njit(cache=True)
+def _segment_crosses(P, i, j, T):
+    """Does segment P[i]-P[j] cross triangle T (3, 3)? Signed volumes: the ends on either side of the
+    triangle's plane (or one on it), and the segment's line on the same side of all three edges."""
+    o0 = _orient3d(T[0, 0], T[0, 1], T[0, 2], T[1, 0], T[1, 1], T[1, 2], T[2, 0], T[2, 1], T[2, 2], P[i, 0], P[i, 1], P[i, 2])
+    o1 = _orient3d(T[0, 0], T[0, 1], T[0, 2], T[1, 0], T[1, 1], T[1, 2], T[2, 0], T[2, 1], T[2, 2], P[j, 0], P[j, 1], P[j, 2])
+    if (o0 > 0.0 and o1 > 0.0) or (o0 < 0.0 and o1 < 0.0) or (o0 == 0.0 and o1 == 0.0):
+        return False
+    pos = neg = False
+    for k in range(3):
+        m = (k + 1) % 3
+        s = _orient3d(P[i, 0], P[i, 1], P[i, 2], P[j, 0], P[j, 1], P[j, 2], T[k, 0], T[k, 1], T[k, 2],
+                      T[m, 0], T[m, 1], T[m, 2])
+        pos |= s > 0.0
+        neg |= s < 0.0
+    return not (pos and neg) and (pos or neg)
+
+
+@njit(cache=True)
+def _reachable(V, F, nv, reach, longest):
+    """Faces each of whose input corners is within the face's longest edge of the other surface."""
+    out = np.empty(len(F), dtype=np.int64)
+    n = 0
+    for f in range(len(F)):
+        ok = True
+        for k in range(3):
+            c = F[f, k]
+            if c < nv and reach[c] > longest[f]:
+                ok = False
+                break
+        if ok:
+            out[n] = f
+            n += 1
+    return out[:n]
+
+
+@njit(cache=True)
+def _ring_kernel(HV, HF, hn, dh, PV, PF, pn, dp, plong, R, t):
+    n = len(HV)
+    ring_h = np.zeros((n, hn), dtype=np.bool_)
+    ring_p = np.zeros((n, dp.shape[1]), dtype=np.bool_)
+    hlong = np.empty(len(HF))
+    A = np.empty((3, 3))
+    Bt = np.empty((3, 3))
+    for i in range(n):
+        for f in range(len(HF)):
+            m = 0.0
+            for k in range(3):
+                a, b = HF[f, k], HF[f, (k + 1) % 3]
+                e = (HV[i, a, 0] - HV[i, b, 0]) ** 2 + (HV[i, a, 1] - HV[i, b, 1]) ** 2 + (HV[i, a, 2] - HV[i, b, 2]) ** 2
+                m = max(m, e)
+            hlong[f] = np.sqrt(m)
+        fh = _reachable(HV[i], HF, hn, dh[i], hlong)
+        if not len(fh):
+            continue
+        fp = _reachable(PV, PF, pn, dp[i], plong)
+        if not len(fp):
+            continue
+        # the candidate part faces' corners in world, and both sides' boxes
+        W = np.empty((len(fp), 3, 3))
+        pb = np.empty((len(fp), 6))
+        for u in range(len(fp)):
+            for k in range(3):
+                c = PF[fp[u], k]
+                for a in range(3):
+                    W[u, k, a] = R[i, a, 0] * PV[c, 0] + R[i, a, 1] * PV[c, 1] + R[i, a, 2] * PV[c, 2] + t[i, a]
+            for a in range(3):
+                pb[u, a] = min(W[u, 0, a], W[u, 1, a], W[u, 2, a])
+                pb[u, 3 + a] = max(W[u, 0, a], W[u, 1, a], W[u, 2, a])
+        hit_p = np.zeros(len(fp), dtype=np.bool_)
+        for v in range(len(fh)):
+            f = fh[v]
+            for k in range(3):
+                for a in range(3):
+                    A[k, a] = HV[i, HF[f, k], a]
+            lo0, hi0 = min(A[0, 0], A[1, 0], A[2, 0]), max(A[0, 0], A[1, 0], A[2, 0])
+            lo1, hi1 = min(A[0, 1], A[1, 1], A[2, 1]), max(A[0, 1], A[1, 1], A[2, 1])
+            lo2, hi2 = min(A[0, 2], A[1, 2], A[2, 2]), max(A[0, 2], A[1, 2], A[2, 2])
+            hit = False
+            for u in range(len(fp)):
+                if (pb[u, 0] > hi0 or pb[u, 3] < lo0 or pb[u, 1] > hi1 or pb[u, 4] < lo1
+                        or pb[u, 2] > hi2 or pb[u, 5] < lo2):
+                    continue
+                Bt[:, :] = W[u]
+                cross = False
+                for k in range(3):
+                    if _segment_crosses(A, k, (k + 1) % 3, Bt) or _segment_crosses(Bt, k, (k + 1) % 3, A):
+                        cross = True
+                        break
+                if cross:
+                    hit = True
+                    hit_p[u] = True
+            if hit:
+                for k in range(3):
+                    if HF[f, k] < hn:
+                        ring_h[i, HF[f, k]] = True
+        for u in range(len(fp)):
+            if hit_p[u]:
+                for k in range(3):
+                    if PF[fp[u], k] < pn:
+                        ring_p[i, PF[fp[u], k]] = True
+    return ring_h, ring_p
 
 
 def passed_through(topo: SurfaceTopology, d: np.ndarray, ring: np.ndarray, cutoff: float) -> np.ndarray:
     """(n, V) bool: vertices in a component (per shell, vertex graph minus the ring) other than the free one.
 
     d, ring : (n, V) signed distances and ring masks of n frames. The free component of a shell holds the
-    most vertices with d > cutoff (ties: the larger component); a shell without such a vertex has none
-    passed through (its inside vertices count by depth alone)."""
+    most vertices with d > cutoff (ties: the larger component, then the one with the lowest vertex id); a
+    shell without such a vertex has none passed through (its inside vertices count by depth alone)."""
+    return _passed_kernel(topo.edges, topo.vertex_shell, topo.n_shells, np.ascontiguousarray(d, dtype=np.float64),
+                          np.ascontiguousarray(ring), float(cutoff))
+
+
+@njit(cache=True)
+def _find(parent, a):
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@njit(cache=True)
+def _passed_kernel(edges, vertex_shell, n_shells, d, ring, cutoff):
     n, V = d.shape
-    out = np.zeros((n, V), dtype=bool)
-    rows = np.nonzero(ring.any(axis=1))[0]
-    if not len(rows):
-        return out
-    e = topo.edges
-    r = ring[rows]
-    keep = ~r[:, e[:, 0]] & ~r[:, e[:, 1]]  # (m, E)
-    fi, ei = np.nonzero(keep)
-    a, b = fi * V + e[ei, 0], fi * V + e[ei, 1]
-    N = len(rows) * V
-    g = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(N, N))
-    _, lab = connected_components(g, directed=False)
-    shell = np.tile(topo.vertex_shell, len(rows))
-    frame = np.repeat(np.arange(len(rows)), V)
-    node_ok = ~r.ravel() & (shell >= 0)
-    clear = (d[rows].ravel() > cutoff) & node_ok
-    n_lab = lab.max() + 1
-    n_clear = np.bincount(lab, weights=clear, minlength=n_lab)
-    size = np.bincount(lab, weights=node_ok, minlength=n_lab)
-    group = np.zeros(n_lab, dtype=np.int64)
-    group[lab[node_ok]] = frame[node_ok] * (topo.n_shells + 1) + shell[node_ok]
-    score = n_clear * (V + 1) + size
-    best = np.zeros(group.max() + 1)
-    np.maximum.at(best, group, score)
-    main = score == best[group]
-    has_clear = np.zeros(group.max() + 1)
-    np.maximum.at(has_clear, group, n_clear)
-    passed_lab = ~main & (has_clear[group] > 0)
-    out[rows] = (passed_lab[lab] & node_ok).reshape(len(rows), V)
+    out = np.zeros((n, V), dtype=np.bool_)
+    parent = np.empty(V, dtype=np.int64)
+    clear = np.zeros(V, dtype=np.int64)
+    size = np.zeros(V, dtype=np.int64)
+    best = np.empty(n_shells, dtype=np.int64)
+    for i in range(n):
+        if not ring[i].any():
+            continue
+        for v in range(V):
+            parent[v] = v
+        for e in range(len(edges)):
+            a, b = edges[e, 0], edges[e, 1]
+            if ring[i, a] or ring[i, b]:
+                continue
+            ra, rb = _find(parent, a), _find(parent, b)
+            if ra != rb:
+                if ra < rb:
+                    parent[rb] = ra
+                else:
+                    parent[ra] = rb
+        clear[:] = 0
+        size[:] = 0
+        for v in range(V):   # roots are each component's lowest vertex id (unions keep the lower root)
+            if ring[i, v] or vertex_shell[v] < 0:
+                continue
+            r = _find(parent, v)
+            size[r] += 1
+            if d[i, v] > cutoff:
+                clear[r] += 1
+        best[:] = -1
+        for r in range(V):
+            if size[r] == 0 or parent[r] != r:
+                continue
+            s = vertex_shell[r]
+            b = best[s]
+            if b < 0 or clear[r] > clear[b] or (clear[r] == clear[b] and size[r] > size[b]):
+                best[s] = r
+        for v in range(V):
+            if ring[i, v] or vertex_shell[v] < 0:
+                continue
+            s = vertex_shell[v]
+            r = _find(parent, v)
+            out[i, v] = r != best[s] and clear[best[s]] > 0
     return out
 
 
@@ -255,30 +367,33 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
         label = np.zeros((T, V), dtype=np.int8)
         for start in range(0, len(valid_rows), CHUNK_FRAMES):   # bounded memory for long captures
             fr = valid_rows[start:start + CHUNK_FRAMES]
+            n = len(fr)
             hv = verts[fr]
             hposed = posed_surface(hsurf.topo, hv, deforming=True)
-            best_d = np.full((len(fr), V), np.inf)
+            names = [p for p in PARTS if p in parts]
+            poses = {p: (np.asarray(parts[p].R, dtype=np.float64)[fr], np.asarray(parts[p].t, dtype=np.float64)[fr])
+                     for p in names}
+            # every part's vertices against this hand in one call (the hand's per-pose grids are built once)
+            ov = np.concatenate([apply_rigid(*poses[p], psurf[p].vertices) for p in names], axis=1)  # (n, Vo, 3)
+            frames = np.repeat(np.arange(n), ov.shape[1])
+            d_o, per_o = signed_distance(hposed, ov.reshape(-1, 3), frames, max_d, detail=True)
+            d_o = d_o.reshape(n, -1)
+            reach_o = np.abs(per_o).min(axis=1).reshape(n, -1)
+            best_d = np.full((n, V), np.inf)
+            off = 0
             for pcode, p in ((1, "base"), (2, "moving")):
                 if p not in parts:
                     continue
-                ps, ptr = psurf[p], parts[p]
-                R, t = np.asarray(ptr.R, dtype=np.float64)[fr], np.asarray(ptr.t, dtype=np.float64)[fr]
+                ps = psurf[p]
+                R, t = poses[p]
+                nvp = len(ps.vertices)
+                d_p, reach_p = d_o[:, off:off + nvp], reach_o[:, off:off + nvp]
+                off += nvp
                 q = to_canonical(R, t, hv)  # the part's canonical frame: its surface is posed once
-                d_h = signed_distance(ps.posed, q.reshape(-1, 3), None, max_d).reshape(len(fr), V)
-                ov = apply_rigid(R, t, ps.vertices)  # (n, Vp, 3) world
-                frames = np.repeat(np.arange(len(fr)), len(ps.vertices))
-                d_p = signed_distance(hposed, ov.reshape(-1, 3), frames, max_d).reshape(len(fr), -1)
-                ring_h = np.zeros((len(fr), V), dtype=bool)
-                ring_p = np.zeros(d_p.shape, dtype=bool)
-                # a hand face meets the part only if every corner is within the face's longest edge of it
-                near = _faces_within_reach(hsurf.topo, hposed.tri, d_h)  # (n, F)
-                for i in np.nonzero(near.any(axis=1))[0]:
-                    near_faces = np.nonzero(near[i])[0]
-                    fh, fp = intersecting_faces(hposed.verts[i], hsurf.topo.faces[near_faces], ps, R[i], t[i])
-                    fh = near_faces[fh]
-                    if len(fh):
-                        ring_h[i] = ring_mask(hsurf.topo, fh)
-                        ring_p[i] = ring_mask(ps.topo, fp)
+                d_h, per_h = signed_distance(ps.posed, q.reshape(-1, 3), None, max_d, detail=True)
+                d_h = d_h.reshape(n, V)
+                reach_h = np.abs(per_h).min(axis=1).reshape(n, V)
+                ring_h, ring_p = intersection_rings(hposed.verts, hsurf.topo.faces, V, reach_h, ps, reach_p, R, t)
                 c_h = contact_mask(d_h, ring_h, passed_through(hsurf.topo, d_h, ring_h, cfg.penetration_cutoff_m), cfg)
                 c_p = contact_mask(d_p, ring_p, passed_through(ps.topo, d_p, ring_p, cfg.penetration_cutoff_m), cfg)
                 nearer = d_h < best_d
