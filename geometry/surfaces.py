@@ -227,8 +227,7 @@ def _face_components(faces, neighbour):
 
 # -- posed geometry ---------------------------------------------------------------------------------
 
-LEAF = 16        # faces per cluster: the distance kernel's bounding spheres
-GRID_CELLS = 48  # at most this many grid cells along an axis (the per-pose cluster grid)
+LEAF = 16       # faces per cluster: the distance kernel's bounding spheres
 PSEUDO, RAY, SOLID = 0, 1, 2   # how a shell's side is decided (see the module docstring)
 
 
@@ -268,30 +267,76 @@ def posed_surface(topo: SurfaceTopology, vertices: np.ndarray, *, deforming: boo
     B = len(v)
     f = topo.faces
     S = topo.n_shells
-    a, b, c = v[:, f[:, 0]], v[:, f[:, 1]], v[:, f[:, 2]]
-    vol = np.einsum("bfi,bfi->bf", a, np.cross(b, c)) / 6.0
-    vol_s = np.stack([np.bincount(topo.shell_of_face, weights=vol[k], minlength=S) for k in range(B)])
-    orient = np.where(vol_s >= 0, 1.0, -1.0)
-    box = np.empty((B, S, 2, 3))
-    half = np.empty((B, S))
-    for s in range(S):
-        ids = np.unique(f[topo.shell_of_face == s])
-        p = v[:, ids]  # (B, n, 3)
-        box[:, s, 0], box[:, s, 1] = p.min(axis=1), p.max(axis=1)
-        cen = p - p.mean(axis=1, keepdims=True)
-        _, axes = np.linalg.eigh(np.einsum("bni,bnj->bij", cen, cen))
-        proj = np.einsum("bni,bij->bnj", cen, axes)
-        half[:, s] = ((proj.max(axis=1) - proj.min(axis=1)) / 2).min(axis=1)
+    orient, box, half = _pose_props(v, f, topo.shell_of_face, S, *_shell_vertices(topo))
     # a rigid, watertight shell posed once: the pseudo-normal; a deforming or multi-pose one: the winding
     # number by ray crossings (exact on a closed shell); an open one: the winding number by solid angles
     mode = np.where(~topo.watertight, SOLID, RAY if (deforming or B > 1) else PSEUDO).astype(np.int64)
-    centroid = (a[0] + b[0] + c[0]) / 3.0
+    centroid = v[0][f].mean(axis=1)
     cl_faces, cl_start, cl_shell = _face_clusters(centroid, topo.shell_of_face, S)
     normals = _pseudo_normals(v, f) if (mode == PSEUDO).any() else \
         (np.zeros((B, 0, 3)), np.zeros((B, 0, 3, 3)), np.zeros((B, 0, 3)))
     return PosedSurface(topo=topo, verts=v, orient=orient, box=box, half_thickness=half, mode=mode,
                         cl_faces=cl_faces, cl_start=cl_start, cl_shell=cl_shell, normals=normals,
                         deforming=deforming)
+
+
+def _shell_vertices(topo):
+    """(vertex ids of every shell concatenated, starts (S + 1,)), cap centres included; cached on the topology."""
+    hit = topo.__dict__.get("_shell_vertices")
+    if hit is None:
+        ids = [np.unique(topo.faces[topo.shell_of_face == s]) for s in range(topo.n_shells)]
+        hit = (np.concatenate(ids).astype(np.int64), np.cumsum([0] + [len(i) for i in ids]).astype(np.int64))
+        object.__setattr__(topo, "_shell_vertices", hit)
+    return hit
+
+
+@njit(cache=True)
+def _pose_props(v, F, shell_of_face, S, sv, sv_start):
+    """Per pose and shell: orientation (+1 when the signed volume is >= 0), box, half the extent along the
+    thinnest principal axis."""
+    B = v.shape[0]
+    orient = np.empty((B, S))
+    box = np.empty((B, S, 2, 3))
+    half = np.empty((B, S))
+    vol = np.zeros(S)
+    for b in range(B):
+        vol[:] = 0.0
+        for f in range(len(F)):
+            a, bb, c = F[f, 0], F[f, 1], F[f, 2]
+            vol[shell_of_face[f]] += (v[b, a, 0] * (v[b, bb, 1] * v[b, c, 2] - v[b, bb, 2] * v[b, c, 1])
+                                      + v[b, a, 1] * (v[b, bb, 2] * v[b, c, 0] - v[b, bb, 0] * v[b, c, 2])
+                                      + v[b, a, 2] * (v[b, bb, 0] * v[b, c, 1] - v[b, bb, 1] * v[b, c, 0]))
+        for s in range(S):
+            orient[b, s] = 1.0 if vol[s] >= 0 else -1.0
+            ids = sv[sv_start[s]:sv_start[s + 1]]
+            m = len(ids)
+            mean = np.zeros(3)
+            for a in range(3):
+                box[b, s, 0, a] = np.inf
+                box[b, s, 1, a] = -np.inf
+            for k in ids:
+                for a in range(3):
+                    x = v[b, k, a]
+                    mean[a] += x
+                    box[b, s, 0, a] = min(box[b, s, 0, a], x)
+                    box[b, s, 1, a] = max(box[b, s, 1, a], x)
+            mean /= m
+            cov = np.zeros((3, 3))
+            for k in ids:
+                for a in range(3):
+                    for c in range(3):
+                        cov[a, c] += (v[b, k, a] - mean[a]) * (v[b, k, c] - mean[c])
+            _, axes = np.linalg.eigh(cov)
+            best = np.inf
+            for c in range(3):
+                lo, hi = np.inf, -np.inf
+                for k in ids:
+                    x = ((v[b, k, 0] - mean[0]) * axes[0, c] + (v[b, k, 1] - mean[1]) * axes[1, c]
+                         + (v[b, k, 2] - mean[2]) * axes[2, c])
+                    lo, hi = min(lo, x), max(hi, x)
+                best = min(best, (hi - lo) / 2)
+            half[b, s] = best
+    return orient, box, half
 
 
 def _face_clusters(centroid, shell_of_face, S):
@@ -354,24 +399,52 @@ def _pseudo_normals(v, f):
     return np.ascontiguousarray(fn), np.ascontiguousarray(en), np.ascontiguousarray(vn)
 
 
+def point_groups(points: np.ndarray, leaf: int = LEAF) -> tuple[np.ndarray, np.ndarray]:
+    """A fixed partition of a mesh's vertices (M, 3) into spatially compact groups of <= leaf (median splits)
+    -> (perm, starts): group k is points[perm[starts[k]:starts[k + 1]]]. The kernel culls a group at once
+    by its bounding sphere (a far group of 16 part vertices costs one test per cluster of faces)."""
+    order, cuts = _median_split(np.asarray(points, dtype=np.float64), leaf)
+    return order.astype(np.int64), cuts
+
+
 def signed_distance(surf: PosedSurface, points: np.ndarray, frames: np.ndarray | None, max_distance: float,
                     *, detail: bool = False):
     """Signed distance (N,) of points (N, 3) to the union of the surface's shells in pose frames[i] (None: pose 0).
 
     Negative inside. Exact where |d| <= max_distance, +-max_distance beyond. With detail=True also
     returns the per-shell signed distances (N, S)."""
-    q = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+    q = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     N = len(q)
-    B, S = surf.orient.shape
     fr = np.zeros(N, dtype=np.int64) if frames is None else np.asarray(frames, dtype=np.int64)
     order = np.arange(N) if N < 2 or (fr[1:] >= fr[:-1]).all() else np.argsort(fr, kind="stable")
-    bounds = np.searchsorted(fr[order], np.arange(B + 1))
+    single = (np.zeros(1, dtype=np.int64), np.array([0, 1], dtype=np.int64))   # each point its own group
+    d, per, _ = _run(surf, q[order][:, None], fr[order], max_distance, single)
+    out, per_out = np.empty(N), np.empty((N, per.shape[2]))
+    out[order], per_out[order] = d[:, 0], per[:, 0]
+    return (out, per_out) if detail else out
+
+
+def signed_distance_blocks(surf: PosedSurface, points: np.ndarray, frames: np.ndarray | None, max_distance: float,
+                           groups: tuple[np.ndarray, np.ndarray]):
+    """points (n, M, 3): block i against pose frames[i] (None: pose 0 for every block; else non-decreasing);
+    groups = point_groups of the M points (any pose of them: only the partition is used).
+    -> (d (n, M), reach (n, M): the distance to the union's surface, i.e. the smallest |per-shell distance|).
+    The per-shell distances are not all computed: over the winding-signed shells one bound is shared, and a
+    shell's own depth is searched only where the point is inside it (the union needs nothing more)."""
+    n = len(points)
+    fr = np.zeros(n, dtype=np.int64) if frames is None else np.asarray(frames, dtype=np.int64)
+    d, _, reach = _run(surf, points, fr, max_distance, groups, union=True)
+    return d, reach
+
+
+def _run(surf, q, pose, max_distance, groups, union=False):
     fn, en, vn = surf.normals
-    per = _signed_kernel(surf.verts, surf.topo.faces, surf.cl_faces, surf.cl_start, surf.cl_shell, S, q, order,
-                         bounds, float(max_distance), surf.box, surf.half_thickness, surf.orient, surf.mode,
-                         fn, en, vn)
-    out = per.min(axis=1)
-    return (out, per) if detail else out
+    perm, starts = groups
+    return _signed_kernel(surf.verts, surf.topo.faces, surf.cl_faces, surf.cl_start, surf.cl_shell,
+                          surf.orient.shape[1], np.ascontiguousarray(q, dtype=np.float64),
+                          np.ascontiguousarray(pose, dtype=np.int64), np.ascontiguousarray(perm, dtype=np.int64),
+                          np.ascontiguousarray(starts, dtype=np.int64), float(max_distance), surf.box,
+                          surf.half_thickness, surf.orient, surf.mode, fn, en, vn, union)
 
 
 # -- kernels (numba, compiled on first use and cached beside the module) -----------------------------
@@ -528,26 +601,98 @@ def _solid_winding(V, b, F, faces, px, py, pz):
 
 
 @njit(cache=True)
-def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, q, order, bounds, max_d, box, half, orient, mode,
-                   fn, en, vn):
-    """(N, S) signed distance of each point to each shell of its pose, clamped to +-max_d (the module
-    docstring); points order[bounds[b]:bounds[b+1]] are in pose b."""
-    N = len(q)
-    B = len(bounds) - 1
+def _pose_bounds(V, b, F, cl_faces, cl_start, fc, fr, fnrm, foff, cc, cr):
+    """Pose b's bounding spheres of the faces (centre, radius, radius squared) and of the clusters, and each
+    face's unit normal and plane offset (the plane's distance is a lower bound of the face's)."""
+    for f in range(len(F)):
+        a, bb, c = F[f, 0], F[f, 1], F[f, 2]
+        x = (V[b, a, 0] + V[b, bb, 0] + V[b, c, 0]) / 3.0
+        y = (V[b, a, 1] + V[b, bb, 1] + V[b, c, 1]) / 3.0
+        z = (V[b, a, 2] + V[b, bb, 2] + V[b, c, 2]) / 3.0
+        r = 0.0
+        for k in range(3):
+            dx, dy, dz = V[b, F[f, k], 0] - x, V[b, F[f, k], 1] - y, V[b, F[f, k], 2] - z
+            r = max(r, dx * dx + dy * dy + dz * dz)
+        fc[f, 0], fc[f, 1], fc[f, 2] = x, y, z
+        fr[f] = np.sqrt(r) * (1 + 1e-12) + 1e-15
+        ux, uy, uz = V[b, bb, 0] - V[b, a, 0], V[b, bb, 1] - V[b, a, 1], V[b, bb, 2] - V[b, a, 2]
+        wx, wy, wz = V[b, c, 0] - V[b, a, 0], V[b, c, 1] - V[b, a, 1], V[b, c, 2] - V[b, a, 2]
+        nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        ln = np.sqrt(nx * nx + ny * ny + nz * nz)
+        if ln > 0.0:
+            nx, ny, nz = nx / ln, ny / ln, nz / ln
+        else:
+            nx = ny = nz = 0.0
+        fnrm[f, 0], fnrm[f, 1], fnrm[f, 2] = nx, ny, nz
+        foff[f] = nx * x + ny * y + nz * z
+    for k in range(len(cl_start) - 1):
+        x = y = z = 0.0
+        for t in range(cl_start[k], cl_start[k + 1]):
+            f = cl_faces[t]
+            x += fc[f, 0]
+            y += fc[f, 1]
+            z += fc[f, 2]
+        n = cl_start[k + 1] - cl_start[k]
+        x, y, z = x / n, y / n, z / n
+        r = 0.0
+        for t in range(cl_start[k], cl_start[k + 1]):
+            f = cl_faces[t]
+            dx, dy, dz = fc[f, 0] - x, fc[f, 1] - y, fc[f, 2] - z
+            r = max(r, np.sqrt(dx * dx + dy * dy + dz * dz) + fr[f])
+        cc[k, 0], cc[k, 1], cc[k, 2], cr[k] = x, y, z, r * (1 + 1e-12) + 1e-15
+
+
+@njit(cache=True)
+def _depth(V, b, F, fc, fr, cc, cr, cl_faces, cl_start, cl_shell, s, x, max_d):
+    """Distance from x to shell s alone, clamped to max_d (every cluster of the shell, sphere-culled)."""
+    px, py, pz = x[0], x[1], x[2]
+    best = max_d
+    for k in range(len(cl_start) - 1):
+        if cl_shell[k] != s:
+            continue
+        dx, dy, dz = px - cc[k, 0], py - cc[k, 1], pz - cc[k, 2]
+        lim = best + cr[k]
+        if dx * dx + dy * dy + dz * dz > lim * lim:
+            continue
+        for v in range(cl_start[k], cl_start[k + 1]):
+            f = cl_faces[v]
+            dx, dy, dz = px - fc[f, 0], py - fc[f, 1], pz - fc[f, 2]
+            lim = best + fr[f]
+            if dx * dx + dy * dy + dz * dz > lim * lim:
+                continue
+            d2 = _closest_on_triangle(px, py, pz, V, b, F[f, 0], F[f, 1], F[f, 2])[0]
+            best = min(best, np.sqrt(d2))
+    return best
+
+
+@njit(cache=True)
+def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts, max_d, box, half, orient, mode,
+                   fn, en, vn, union):
+    """Signed distances of blocks of points Q (n, M, 3), block i in pose pose[i] (non-decreasing), to each
+    shell, clamped to +-max_d (the module docstring); the M points are culled in groups
+    perm[starts[g]:starts[g + 1]]. -> (min over shells (n, M), per shell (n, M, S), min |per shell| (n, M))."""
+    n, M = Q.shape[0], Q.shape[1]
+    G = len(starts) - 1
     K = len(cl_start) - 1
     nF = len(F)
-    out = np.full((N, S), max_d)
-    need = np.zeros((N, S), dtype=np.bool_)
+    out = np.full((n, M, S), max_d)
+    need = np.zeros((M, S), dtype=np.bool_)
+    near = np.full(M, -1, dtype=np.int64)
     fc = np.empty((nF, 3))
     fr = np.empty(nF)
+    fnrm = np.empty((nF, 3))
+    foff = np.empty(nF)
     cc = np.empty((K, 3))
     cr = np.empty(K)
     cand = np.empty(K, dtype=np.int64)
+    gcand = np.empty(K, dtype=np.int64)
     cand_lb = np.empty(K)
     best = np.empty(S)
     bface = np.empty(S, dtype=np.int64)
     breg = np.empty(S, dtype=np.int64)
     bcp = np.empty((S, 3))
+    lo_s = np.empty((S, 3))
+    hi_s = np.empty((S, 3))
     # faces of each shell (for the winding numbers)
     scount = np.zeros(S + 1, dtype=np.int64)
     for k in range(K):
@@ -560,175 +705,152 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, q, order, bounds, max_
         for t in range(cl_start[k], cl_start[k + 1]):
             sfaces[fill[s]] = cl_faces[t]
             fill[s] += 1
-    for b in range(B):
-        if bounds[b + 1] == bounds[b]:
-            continue
-        # bounding spheres of the faces and of the clusters in this pose
-        for f in range(nF):
-            x = (V[b, F[f, 0], 0] + V[b, F[f, 1], 0] + V[b, F[f, 2], 0]) / 3.0
-            y = (V[b, F[f, 0], 1] + V[b, F[f, 1], 1] + V[b, F[f, 2], 1]) / 3.0
-            z = (V[b, F[f, 0], 2] + V[b, F[f, 1], 2] + V[b, F[f, 2], 2]) / 3.0
-            r = 0.0
-            for k in range(3):
-                dx, dy, dz = V[b, F[f, k], 0] - x, V[b, F[f, k], 1] - y, V[b, F[f, k], 2] - z
-                r = max(r, dx * dx + dy * dy + dz * dz)
-            fc[f, 0], fc[f, 1], fc[f, 2], fr[f] = x, y, z, np.sqrt(r) * (1 + 1e-12) + 1e-15
-        for k in range(K):
-            x = y = z = 0.0
-            for t in range(cl_start[k], cl_start[k + 1]):
-                f = cl_faces[t]
-                x += fc[f, 0]
-                y += fc[f, 1]
-                z += fc[f, 2]
-            n = cl_start[k + 1] - cl_start[k]
-            x, y, z = x / n, y / n, z / n
-            r = 0.0
-            for t in range(cl_start[k], cl_start[k + 1]):
-                f = cl_faces[t]
-                dx, dy, dz = fc[f, 0] - x, fc[f, 1] - y, fc[f, 2] - z
-                r = max(r, np.sqrt(dx * dx + dy * dy + dz * dz) + fr[f])
-            cc[k, 0], cc[k, 1], cc[k, 2], cr[k] = x, y, z, r * (1 + 1e-12)
-        lo, h, nx, ny, nz, gstart, gitems = _cluster_grid(cc, cr, max_d)
-        # distances: the nearest cluster first, then the others whose sphere can still beat the best
-        for t in range(bounds[b], bounds[b + 1]):
-            p = order[t]
-            px, py, pz = q[p, 0], q[p, 1], q[p, 2]
+    last = -1
+    for i in range(n):
+        b = pose[i]
+        q = Q[i]
+        o = out[i]
+        if b != last:
+            _pose_bounds(V, b, F, cl_faces, cl_start, fc, fr, fnrm, foff, cc, cr)
             for s in range(S):
-                best[s] = max_d
-                bface[s] = -1
-            if nx > 0:
-                i = int(np.floor((px - lo[0]) / h))
-                j = int(np.floor((py - lo[1]) / h))
-                m = int(np.floor((pz - lo[2]) / h))
-                c = -1 if (i < 0 or j < 0 or m < 0 or i >= nx or j >= ny or m >= nz) else (i * ny + j) * nz + m
-            else:
-                c = 0
-            nc = 0
-            if c >= 0:
-                for u in range(gstart[c], gstart[c + 1]):
-                    k = gitems[u]
+                for a in range(3):
+                    lo_s[s, a] = box[b, s, 0, a] - max_d
+                    hi_s[s, a] = box[b, s, 1, a] + max_d
+            last = b
+        need[:, :] = False
+        for g in range(G):
+            if starts[g + 1] == starts[g]:
+                continue
+            # the group's bounding sphere, and the clusters that can come within max_d of it
+            gx = gy = gz = 0.0
+            for u in range(starts[g], starts[g + 1]):
+                p = perm[u]
+                gx += q[p, 0]
+                gy += q[p, 1]
+                gz += q[p, 2]
+            m = starts[g + 1] - starts[g]
+            gx, gy, gz = gx / m, gy / m, gz / m
+            rho = 0.0
+            for u in range(starts[g], starts[g + 1]):
+                p = perm[u]
+                dx, dy, dz = q[p, 0] - gx, q[p, 1] - gy, q[p, 2] - gz
+                rho = max(rho, dx * dx + dy * dy + dz * dz)
+            rho = np.sqrt(rho)
+            ng = 0
+            for k in range(K):
+                dx, dy, dz = gx - cc[k, 0], gy - cc[k, 1], gz - cc[k, 2]
+                reach = cr[k] + rho + max_d
+                if dx * dx + dy * dy + dz * dz <= reach * reach:
+                    gcand[ng] = k
+                    ng += 1
+            for uu in range(starts[g], starts[g + 1]):
+                p = perm[uu]
+                px, py, pz = q[p, 0], q[p, 1], q[p, 2]
+                for s in range(S):
+                    best[s] = max_d
+                    bface[s] = -1
+                ball = max_d   # union: one bound over the winding-signed shells (the nearest is exact)
+                sball = -1
+                nc = 0
+                for u in range(ng):
+                    k = gcand[u]
                     dx, dy, dz = px - cc[k, 0], py - cc[k, 1], pz - cc[k, 2]
-                    lb = np.sqrt(dx * dx + dy * dy + dz * dz) - cr[k]
-                    if lb <= max_d:
-                        cand[nc] = k
-                        cand_lb[nc] = lb
+                    reach = cr[k] + max_d
+                    d2 = dx * dx + dy * dy + dz * dz
+                    if d2 <= reach * reach:
+                        lb = np.sqrt(d2) - cr[k]
+                        # insertion by lower bound: the nearest cluster first sets a tight bound for the rest
+                        w = nc
+                        while w > 0 and cand_lb[w - 1] > lb:
+                            cand_lb[w] = cand_lb[w - 1]
+                            cand[w] = cand[w - 1]
+                            w -= 1
+                        cand_lb[w] = lb
+                        cand[w] = k
                         nc += 1
-            if nc > 1:  # the nearest cluster first: it sets a tight bound for the rest
-                a = np.argmin(cand_lb[:nc])
-                cand[0], cand[a] = cand[a], cand[0]
-                cand_lb[0], cand_lb[a] = cand_lb[a], cand_lb[0]
-            for u in range(nc):
-                k = cand[u]
-                s = cl_shell[k]
-                if cand_lb[u] > best[s]:
-                    continue
-                for v in range(cl_start[k], cl_start[k + 1]):
-                    f = cl_faces[v]
-                    dx, dy, dz = px - fc[f, 0], py - fc[f, 1], pz - fc[f, 2]
-                    lbf = np.sqrt(dx * dx + dy * dy + dz * dz) - fr[f]
-                    if lbf > best[s]:
+                for u in range(nc):
+                    k = cand[u]
+                    s = cl_shell[k]
+                    shared = union and mode[s] != 0
+                    if cand_lb[u] > (ball if shared else best[s]):
                         continue
-                    d2, cx, cy, cz, reg = _closest_on_triangle(px, py, pz, V, b, F[f, 0], F[f, 1], F[f, 2])
-                    d = np.sqrt(d2)
-                    if d <= best[s] and (bface[s] < 0 or d < best[s] or f < bface[s]):
-                        best[s] = d
-                        bface[s] = f
-                        breg[s] = reg
-                        bcp[s, 0], bcp[s, 1], bcp[s, 2] = cx, cy, cz
-            for s in range(S):
-                if bface[s] >= 0:
-                    if mode[s] == 0:   # PSEUDO: the closest feature's pseudo-normal
-                        f = bface[s]
-                        r = breg[s]
-                        if r == 0:
-                            nx_, ny_, nz_ = fn[b, f, 0], fn[b, f, 1], fn[b, f, 2]
-                        elif r <= 3:
-                            nx_, ny_, nz_ = en[b, f, r - 1, 0], en[b, f, r - 1, 1], en[b, f, r - 1, 2]
+                    for v in range(cl_start[k], cl_start[k + 1]):
+                        f = cl_faces[v]
+                        bs = ball if shared else best[s]
+                        dpl = abs(px * fnrm[f, 0] + py * fnrm[f, 1] + pz * fnrm[f, 2] - foff[f])
+                        if dpl > bs:
+                            continue
+                        dx, dy, dz = px - fc[f, 0], py - fc[f, 1], pz - fc[f, 2]
+                        lim = bs + fr[f]
+                        if dx * dx + dy * dy + dz * dz > lim * lim:
+                            continue
+                        d2, cx, cy, cz, reg = _closest_on_triangle(px, py, pz, V, b, F[f, 0], F[f, 1], F[f, 2])
+                        d = np.sqrt(d2)
+                        if d < bs or (d == bs and bface[s] < 0):
+                            best[s] = d
+                            bface[s] = f
+                            breg[s] = reg
+                            bcp[s, 0], bcp[s, 1], bcp[s, 2] = cx, cy, cz
+                            if shared:
+                                ball = d
+                                sball = s
+                near[p] = sball
+                for s in range(S):
+                    if union and mode[s] != 0:
+                        # the nearest winding-signed shell holds the union's distance; any shell whose box
+                        # holds the point is tested for inside (its own depth is searched only then)
+                        o[p, s] = ball if s == sball else max_d
+                        need[p, s] = (px >= box[b, s, 0, 0] and px <= box[b, s, 1, 0] and py >= box[b, s, 0, 1]
+                                      and py <= box[b, s, 1, 1] and pz >= box[b, s, 0, 2] and pz <= box[b, s, 1, 2])
+                    elif bface[s] >= 0:
+                        if mode[s] == 0:   # PSEUDO: the closest feature's pseudo-normal
+                            f = bface[s]
+                            r = breg[s]
+                            if r == 0:
+                                nx_, ny_, nz_ = fn[b, f, 0], fn[b, f, 1], fn[b, f, 2]
+                            elif r <= 3:
+                                nx_, ny_, nz_ = en[b, f, r - 1, 0], en[b, f, r - 1, 1], en[b, f, r - 1, 2]
+                            else:
+                                w = F[f, r - 4]
+                                nx_, ny_, nz_ = vn[b, w, 0], vn[b, w, 1], vn[b, w, 2]
+                            dot = (px - bcp[s, 0]) * nx_ + (py - bcp[s, 1]) * ny_ + (pz - bcp[s, 2]) * nz_
+                            o[p, s] = -best[s] if dot * orient[b, s] < 0.0 else best[s]
                         else:
-                            w = F[f, r - 4]
-                            nx_, ny_, nz_ = vn[b, w, 0], vn[b, w, 1], vn[b, w, 2]
-                        dot = (px - bcp[s, 0]) * nx_ + (py - bcp[s, 1]) * ny_ + (pz - bcp[s, 2]) * nz_
-                        out[p, s] = -best[s] if dot * orient[b, s] < 0.0 else best[s]
-                    else:
-                        out[p, s] = best[s]
-                        need[p, s] = True
-                else:  # farther than max_d: outside, unless inside the box of a shell too thick to tell
-                    if (px >= box[b, s, 0, 0] - max_d and px <= box[b, s, 1, 0] + max_d
-                            and py >= box[b, s, 0, 1] - max_d and py <= box[b, s, 1, 1] + max_d
-                            and pz >= box[b, s, 0, 2] - max_d and pz <= box[b, s, 1, 2] + max_d
-                            and half[b, s] > max_d):
-                        need[p, s] = True
+                            o[p, s] = best[s]
+                            need[p, s] = True
+                    elif (half[b, s] > max_d and px >= lo_s[s, 0] and px <= hi_s[s, 0] and py >= lo_s[s, 1]
+                          and py <= hi_s[s, 1] and pz >= lo_s[s, 2] and pz <= hi_s[s, 2]):
+                        need[p, s] = True   # farther than max_d inside the box of a shell too thick to tell
         # the side where the pseudo-normal cannot tell: winding numbers
         for s in range(S):
             any_need = False
-            for t in range(bounds[b], bounds[b + 1]):
-                if need[order[t], s]:
+            for p in range(M):
+                if need[p, s]:
                     any_need = True
                     break
             if not any_need:
                 continue
             faces = sfaces[sstart[s]:sstart[s + 1]]
             if mode[s] == 2:
-                for t in range(bounds[b], bounds[b + 1]):
-                    p = order[t]
+                for p in range(M):
                     if need[p, s] and _solid_winding(V, b, F, faces, q[p, 0], q[p, 1], q[p, 2]) * orient[b, s] > 0.5:
-                        out[p, s] = -out[p, s]
+                        o[p, s] = -_depth(V, b, F, fc, fr, cc, cr, cl_faces, cl_start, cl_shell, s, q[p], max_d) \
+                            if union and near[p] != s else -o[p, s]
             else:
                 grid = _ray_grid(V, b, F, faces)
-                for t in range(bounds[b], bounds[b + 1]):
-                    p = order[t]
+                for p in range(M):
                     if need[p, s] and _ray_winding(V, b, F, grid, q[p, 0], q[p, 1], q[p, 2]) * orient[b, s] > 0:
-                        out[p, s] = -out[p, s]
-    return out
-
-
-@njit(cache=True)
-def _cluster_grid(cc, cr, max_d):
-    """A uniform grid over the clusters' spheres grown by max_d, each cell listing the clusters whose grown
-    sphere reaches it -> (lo (3,), cell size, nx, ny, nz, start, items); with max_d infinite, nx = 0 and
-    one list of every cluster."""
-    K = len(cr)
-    if not np.isfinite(max_d):
-        return np.zeros(3), 1.0, 0, 0, 0, np.array([0, K], dtype=np.int64), np.arange(K).astype(np.int64)
-    lo = np.empty(3)
-    hi = np.empty(3)
-    for a in range(3):
-        lo[a] = (cc[:, a] - cr).min() - max_d
-        hi[a] = (cc[:, a] + cr).max() + max_d
-    ext = max(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2])
-    h = max(max_d, ext / GRID_CELLS)
-    nx = int((hi[0] - lo[0]) / h) + 1
-    ny = int((hi[1] - lo[1]) / h) + 1
-    nz = int((hi[2] - lo[2]) / h) + 1
-    count = np.zeros(nx * ny * nz + 1, dtype=np.int64)
-    _fill_grid(cc, cr, max_d, lo, h, nx, ny, nz, count, count, count, True)
-    start = np.cumsum(count)
-    fill = start[:-1].copy()
-    items = np.empty(start[-1], dtype=np.int64)
-    _fill_grid(cc, cr, max_d, lo, h, nx, ny, nz, count, fill, items, False)
-    return lo, h, nx, ny, nz, start, items
-
-
-@njit(cache=True)
-def _fill_grid(cc, cr, max_d, lo, h, nx, ny, nz, count, fill, items, counting):
-    for k in range(len(cr)):
-        reach = cr[k] + max_d
-        i0 = max(0, int((cc[k, 0] - reach - lo[0]) / h))
-        i1 = min(nx - 1, int((cc[k, 0] + reach - lo[0]) / h))
-        j0 = max(0, int((cc[k, 1] - reach - lo[1]) / h))
-        j1 = min(ny - 1, int((cc[k, 1] + reach - lo[1]) / h))
-        k0 = max(0, int((cc[k, 2] - reach - lo[2]) / h))
-        k1 = min(nz - 1, int((cc[k, 2] + reach - lo[2]) / h))
-        for i in range(i0, i1 + 1):
-            gx = max(lo[0] + i * h - cc[k, 0], 0.0, cc[k, 0] - (lo[0] + (i + 1) * h))
-            for j in range(j0, j1 + 1):
-                gy = max(lo[1] + j * h - cc[k, 1], 0.0, cc[k, 1] - (lo[1] + (j + 1) * h))
-                for m in range(k0, k1 + 1):
-                    gz = max(lo[2] + m * h - cc[k, 2], 0.0, cc[k, 2] - (lo[2] + (m + 1) * h))
-                    if gx * gx + gy * gy + gz * gz <= reach * reach:
-                        c = (i * ny + j) * nz + m
-                        if counting:
-                            count[c + 1] += 1
-                        else:
-                            items[fill[c]] = k
-                            fill[c] += 1
+                        o[p, s] = -_depth(V, b, F, fc, fr, cc, cr, cl_faces, cl_start, cl_shell, s, q[p], max_d) \
+                            if union and near[p] != s else -o[p, s]
+    dmin = np.empty((n, M))
+    reach = np.empty((n, M))
+    for i in range(n):
+        for p in range(M):
+            lo_v = out[i, p, 0]
+            ab = abs(lo_v)
+            for s in range(1, S):
+                lo_v = min(lo_v, out[i, p, s])
+                ab = min(ab, abs(out[i, p, s]))
+            dmin[i, p] = lo_v
+            reach[i, p] = ab
+    return dmin, out, reach

@@ -40,7 +40,7 @@ import numpy as np
 from numba import njit
 
 from articap.geometry.kabsch import apply_rigid, to_canonical
-from articap.geometry.surfaces import PosedSurface, SurfaceTopology, posed_surface, signed_distance
+from articap.geometry.surfaces import PosedSurface, SurfaceTopology, point_groups, posed_surface, signed_distance_blocks
 
 HANDS = ("left", "right")
 PARTS = ("base", "moving")
@@ -85,6 +85,7 @@ class PartSurface:
     name: str
     watertight: bool
     longest_edge: np.ndarray
+    groups: tuple
 
     @classmethod
     def from_mesh(cls, mesh, name: str) -> "PartSurface":
@@ -93,7 +94,7 @@ class PartSurface:
         _warn_not_watertight(topo, name)
         posed = posed_surface(topo, v)
         return cls(topo=topo, vertices=v, posed=posed, name=name, watertight=bool(topo.watertight.all()),
-                   longest_edge=_longest_edges(posed.verts[0], topo.faces))
+                   longest_edge=_longest_edges(posed.verts[0], topo.faces), groups=point_groups(v))
 
 
 @dataclass(frozen=True, eq=False)
@@ -355,6 +356,10 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
     part_d = {p: np.full((T, len(s.vertices)), np.inf, dtype=np.float32) for p, s in psurf.items()}
     part_c = {p: np.zeros((T, len(s.vertices)), dtype=np.int8) for p, s in psurf.items()}
     part_seen = {p: np.zeros(T, dtype=bool) for p in psurf}
+    names = [p for p in PARTS if p in parts]
+    offs = np.cumsum([0] + [len(psurf[p].vertices) for p in names])
+    obj_groups = (np.concatenate([psurf[p].groups[0] + o for p, o in zip(names, offs)]) if names else np.zeros(0, np.int64),
+                  np.concatenate([psurf[p].groups[1][:-1] + o for p, o in zip(names, offs)] + [offs[-1:]]))
     for code, side in ((1, "left"), (2, "right")):
         if side not in hands:
             continue
@@ -370,15 +375,12 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
             n = len(fr)
             hv = verts[fr]
             hposed = posed_surface(hsurf.topo, hv, deforming=True)
-            names = [p for p in PARTS if p in parts]
             poses = {p: (np.asarray(parts[p].R, dtype=np.float64)[fr], np.asarray(parts[p].t, dtype=np.float64)[fr])
                      for p in names}
-            # every part's vertices against this hand in one call (the hand's per-pose grids are built once)
+            # every part's vertices against this hand in one call (the hand's per-pose bounds are built once)
             ov = np.concatenate([apply_rigid(*poses[p], psurf[p].vertices) for p in names], axis=1)  # (n, Vo, 3)
-            frames = np.repeat(np.arange(n), ov.shape[1])
-            d_o, per_o = signed_distance(hposed, ov.reshape(-1, 3), frames, max_d, detail=True)
-            d_o = d_o.reshape(n, -1)
-            reach_o = np.abs(per_o).min(axis=1).reshape(n, -1)
+            d_o, reach_o = signed_distance_blocks(hposed, ov, np.arange(n), max_d, obj_groups)
+            hgroups = point_groups(hv[0])
             best_d = np.full((n, V), np.inf)
             off = 0
             for pcode, p in ((1, "base"), (2, "moving")):
@@ -390,9 +392,7 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
                 d_p, reach_p = d_o[:, off:off + nvp], reach_o[:, off:off + nvp]
                 off += nvp
                 q = to_canonical(R, t, hv)  # the part's canonical frame: its surface is posed once
-                d_h, per_h = signed_distance(ps.posed, q.reshape(-1, 3), None, max_d, detail=True)
-                d_h = d_h.reshape(n, V)
-                reach_h = np.abs(per_h).min(axis=1).reshape(n, V)
+                d_h, reach_h = signed_distance_blocks(ps.posed, q, None, max_d, hgroups)
                 ring_h, ring_p = intersection_rings(hposed.verts, hsurf.topo.faces, V, reach_h, ps, reach_p, R, t)
                 c_h = contact_mask(d_h, ring_h, passed_through(hsurf.topo, d_h, ring_h, cfg.penetration_cutoff_m), cfg)
                 c_p = contact_mask(d_p, ring_p, passed_through(ps.topo, d_p, ring_p, cfg.penetration_cutoff_m), cfg)
