@@ -84,6 +84,7 @@ def main() -> int:
     hands, parts, where = scene(T)
     nv = {p: len(tr.mesh.vertices) for p, tr in parts.items()}
     t_fast, out = best_of(lambda: contact_sequence(hands, parts), repeat=2)
+    cpu_fast, _ = best_of(lambda: contact_sequence(hands, parts), repeat=2, clock=time.process_time)
     n_base = 3
     t0 = time.perf_counter()
     trimesh_baseline(hands, parts, range(n_base))
@@ -93,11 +94,12 @@ def main() -> int:
     fps = T / t_fast
     contact = {k: int((out[k] > 0).sum()) for k in ("left_part", "right_part", "base_hand", "moving_hand")}
     print(f"scene: {where}, {nv} vertices per part, two open hands (806 vertices), {T} frames; labels {contact}")
-    print(f"articap contact_sequence  {fps:8.1f} frames/s   (target >= 200)")
+    print(f"articap contact_sequence  {fps:8.1f} frames/s   (target >= 200; {1e3 * cpu_fast / T:.2f} ms CPU per frame, "
+          f"{T / cpu_fast:.1f} frames per CPU second)")
     print(f"trimesh closest+contains  {1 / t_base:8.2f} frames/s   ({n_base} frames)")
     print(f"ratio                     {t_base * fps:8.1f} x       (target >= 20)")
     print(f"interaction fields        {T / t_fields:8.1f} frames/s   (target >= 1000; "
-          f"{1e3 * cpu_fields / T:.2f} ms CPU per frame over all threads)")
+          f"{1e3 * cpu_fields / T:.2f} ms CPU per frame, {T / cpu_fields:.1f} frames per CPU second)")
     return 0
 
 

@@ -449,7 +449,7 @@ def _run(surf, q, pose, max_distance, groups, union=False):
 
 # -- kernels (numba, compiled on first use and cached beside the module) -----------------------------
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _closest_on_triangle(px, py, pz, V, b, i0, i1, i2):
     """Closest point on triangle (V[b, i0], V[b, i1], V[b, i2]) to p (Ericson's Voronoi-region walk)
     -> (squared distance, cx, cy, cz, region): 0 face, 1 + k edge k (corner k to k + 1), 4 + k corner k."""
@@ -497,7 +497,7 @@ def _closest_on_triangle(px, py, pz, V, b, i0, i1, i2):
     return dx * dx + dy * dy + dz * dz, cx, cy, cz, reg
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _edge_fn(V, b, i, j, px, py):
     """The 2-D side of p from the directed edge i -> j, computed with the lower vertex id first so that the
     faces on either side of an edge get exactly opposite values; on the line, p is taken as nudged by

@@ -132,7 +132,7 @@ def intersection_rings(hand_verts, hand_faces, hand_nv, hand_reach, part: PartSu
                         np.ascontiguousarray(t, dtype=np.float64))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _orient3d(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
     """Signed volume (x6) of tetrahedron abcd: > 0 when d is below the plane of abc (counter-clockwise seen from above)."""
     ax, ay, az = ax - dx, ay - dy, az - dz

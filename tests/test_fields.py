@@ -87,12 +87,11 @@ def test_fields_match_brute_force_nearest_vertex():
     assert clamped  # clamped vertices keep their true nearest index (checked above)
 
 
-@pytest.mark.parametrize("workers", [1, 2, 3])
-def test_chunked_and_threaded_paths_agree(monkeypatch, workers):
+@pytest.mark.parametrize("chunk", [1, 2, 256])
+def test_chunked_paths_agree(monkeypatch, chunk):
     hands, parts = grasps(7, 5)
     parts = articulated(parts, 1)
-    monkeypatch.setattr(fields, "_workers", lambda: workers)
-    monkeypatch.setattr(fields, "CHUNK_MAX", 2)
+    monkeypatch.setattr(fields, "CHUNK_MAX", chunk)
     out = interaction_fields(hands, parts)
     n_checked, n_invalid, _ = check(out, hands, parts)
     assert n_checked + n_invalid == 14
