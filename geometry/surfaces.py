@@ -10,20 +10,30 @@ to hands and object parts, exactly near the surface and cheaply far from it. The
   shell's signed volume, so faces that all point inward (or a whole inverted component) still give the
   right sign.
 * `posed_surface(topology, vertices)` (per pose; a rigid part is posed once in its canonical frame and
-  queried there): vertices with the cap centres, triangles, each shell's outward orientation, bounding
-  box and half thickness.
-* `signed_distance(surface, points, frames, max_distance)`: per pose and shell, the points inside the
-  shell's box grown by max_distance go to libigl's `signed_distance` (a C++ AABB tree, exact
-  point-triangle distances), bounded to +-max_distance so that the tree search stops early. The sign
-  of a rigid, watertight shell is the angle-weighted pseudo-normal's (Baerentzen & Aanaes 2005). That is
-  exact only on a surface that does not cross itself, and a posed hand does, where a bent finger's skin
-  folds into itself at a joint (seen on ARCTIC's box_use_01 replayed on the open hand: an object vertex
-  6 mm inside a finger signed as outside); a deforming surface (and a shell that is not watertight) takes
-  the generalized winding number's sign instead (libigl's hierarchical evaluation, ~10 us a point on an
-  8000-face part against ~1 us).
-  libigl rather than python-fcl or numpy: one batched call per shell costs ~1 us a point, where FCL
-  from Python costs ~20 us a point and a numpy k-nearest search with certified bounds ~10 us
-  (measured on the ARCTIC box at 4000 vertices a part; ring-shaped finger shells defeat its bounds).
+  queried there): vertices with the cap centres, each shell's outward orientation, bounding box and half
+  thickness, the faces grouped per shell into clusters of <= 16 (median splits of the first pose's face
+  centroids; the grouping is kept for every pose, only the bounding spheres are recomputed), and for a
+  rigid watertight shell its pseudo-normals.
+* `signed_distance(surface, points, frames, max_distance)`: one compiled kernel (numba) per call. Per pose
+  it bounds every face and cluster by a sphere and lists, in a uniform grid, the clusters whose sphere grown
+  by max_distance reaches each cell; a point looks up its cell (none listed: farther than max_distance from
+  every shell), visits the nearest cluster first and then the others whose sphere can still beat the best
+  distance, and takes the exact point-triangle distance (Ericson's Voronoi-region walk) of every face
+  whose sphere can. The sign:
+  - a rigid, watertight shell posed once: the closest feature's angle-weighted pseudo-normal (Baerentzen &
+    Aanaes 2005; exact on a surface that does not cross itself);
+  - a posed hand (deforming) or several poses of a watertight shell: the winding number, as the signed
+    count of crossings of the ray from the point along +z (exact on a closed shell, which every capped shell
+    is; a face's edges are evaluated with the lower vertex id first and a point on a projected edge is
+    taken as nudged by a fixed infinitesimal, so adjacent faces never both count or both miss it). A posed
+    hand's skin can fold into itself at a bent joint (seen on ARCTIC's box_use_01 replayed on the open
+    hand: an object vertex 6 mm inside a finger, covered twice), where a pseudo-normal says "outside" and
+    the winding number (2) says inside;
+  - a shell that is not watertight: the generalized winding number, solid angles summed over its faces
+    (slow, as the warning says), inside where > 1/2.
+  Measured on the ARCTIC box at 4000 vertices a part against two posed open hands: ~0.1-0.3 us per point
+  near a surface and ~10 ns per point far from it, against 1-3 us a point in libigl's AABB tree
+  (which this replaces) and ~20 us from Python through FCL.
 
 Union of shells: the signed distance to the union is taken as the minimum over shells of each shell's
 signed distance. Outside every shell that is the exact distance to the union's surface; inside, it is
@@ -34,11 +44,13 @@ Band limit: distances are exact where |d| <= max_distance and clamped to +-max_d
 points still get a sign: outside the shell's box grown by max_distance they are outside; otherwise
 a shell no thicker than 2 max_distance along one of its principal axes has no interior point farther
 than max_distance from its surface (a line through an interior point leaves the shell on both sides
-within the extent), so a far point is outside; failing that, an exact query without band decides.
+within the extent), so a far point is outside; failing that, the winding number decides.
 
 A shell that is not watertight after capping (a non-manifold edge, a loop that cannot be capped) is
 flagged in `SurfaceTopology.watertight`, so the caller can say which mesh it is; the winding number
 still gives a sensible inside for a small hole.
+
+The kernels are compiled on first use (numba, cache=True: once per machine, kept in __pycache__).
 """
 from __future__ import annotations
 
@@ -46,6 +58,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
@@ -214,27 +227,33 @@ def _face_components(faces, neighbour):
 
 # -- posed geometry ---------------------------------------------------------------------------------
 
+LEAF = 16       # faces per cluster: the distance kernel's bounding spheres
+PSEUDO, RAY, SOLID = 0, 1, 2   # how a shell's side is decided (see the module docstring)
+
+
 @dataclass(eq=False)
 class PosedSurface:
     """One surface in B poses (B = 1 for a rigid part queried in its canonical frame).
 
-    verts (B, Vt, 3) vertices with the cap centres; tri (B, F, 3, 3); orient (B, S) +1 / -1 (outward when
-    the shell's signed volume is positive); box (B, S, 2, 3); half_thickness (B, S): half the shell's
-    smallest extent along its principal axes (no interior point is farther than this from its surface).
+    verts (B, Vt, 3) vertices with the cap centres; orient (B, S) +1 / -1 (outward when the shell's signed
+    volume is positive); box (B, S, 2, 3); half_thickness (B, S): half the shell's smallest extent along its
+    principal axes (no interior point is farther than this from its surface); mode (S,) PSEUDO / RAY / SOLID;
+    clusters: faces grouped by shell into spatially compact clusters of <= LEAF faces (cl_faces, cl_start,
+    cl_shell), fixed for all poses; normals (pseudo-normal shells only): unit face normals (B, F, 3), edge
+    pseudo-normals per face edge (B, F, 3, 3), vertex pseudo-normals (B, Vt, 3), in the topology's winding.
     """
 
     topo: SurfaceTopology
     verts: np.ndarray
-    tri: np.ndarray
     orient: np.ndarray
     box: np.ndarray
     half_thickness: np.ndarray
+    mode: np.ndarray
+    cl_faces: np.ndarray
+    cl_start: np.ndarray
+    cl_shell: np.ndarray
+    normals: tuple
     deforming: bool = False   # a posed model whose skin may fold into itself: sign by winding number
-
-    def shell_faces(self, b: int, s: int) -> np.ndarray:
-        """(n, 3) int64 faces of shell s wound outward in pose b (the pseudo-normal sign needs it)."""
-        f = self.topo.faces[self.topo.shell_of_face == s]
-        return np.ascontiguousarray(f if self.orient[b, s] > 0 else f[:, ::-1], dtype=np.int64)
 
 
 def posed_surface(topo: SurfaceTopology, vertices: np.ndarray, *, deforming: bool = False) -> PosedSurface:
@@ -247,23 +266,145 @@ def posed_surface(topo: SurfaceTopology, vertices: np.ndarray, *, deforming: boo
     v = np.ascontiguousarray(topo.with_caps(v))
     B = len(v)
     f = topo.faces
-    tri = v[:, f]  # (B, F, 3, 3)
     S = topo.n_shells
-    vol = np.einsum("bfi,bfi->bf", tri[:, :, 0], np.cross(tri[:, :, 1], tri[:, :, 2])) / 6.0
-    vol_s = np.stack([np.bincount(topo.shell_of_face, weights=vol[b], minlength=S) for b in range(B)])
-    orient = np.where(vol_s >= 0, 1.0, -1.0)
+    orient, box, half = _pose_props(v, f, topo.shell_of_face, S, *_shell_vertices(topo))
+    # a rigid, watertight shell posed once: the pseudo-normal; a deforming or multi-pose one: the winding
+    # number by ray crossings (exact on a closed shell); an open one: the winding number by solid angles
+    mode = np.where(~topo.watertight, SOLID, RAY if (deforming or B > 1) else PSEUDO).astype(np.int64)
+    centroid = v[0][f].mean(axis=1)
+    cl_faces, cl_start, cl_shell = _face_clusters(centroid, topo.shell_of_face, S)
+    normals = _pseudo_normals(v, f) if (mode == PSEUDO).any() else \
+        (np.zeros((B, 0, 3)), np.zeros((B, 0, 3, 3)), np.zeros((B, 0, 3)))
+    return PosedSurface(topo=topo, verts=v, orient=orient, box=box, half_thickness=half, mode=mode,
+                        cl_faces=cl_faces, cl_start=cl_start, cl_shell=cl_shell, normals=normals,
+                        deforming=deforming)
+
+
+def _shell_vertices(topo):
+    """(vertex ids of every shell concatenated, starts (S + 1,)), cap centres included; cached on the topology."""
+    hit = topo.__dict__.get("_shell_vertices")
+    if hit is None:
+        ids = [np.unique(topo.faces[topo.shell_of_face == s]) for s in range(topo.n_shells)]
+        hit = (np.concatenate(ids).astype(np.int64), np.cumsum([0] + [len(i) for i in ids]).astype(np.int64))
+        object.__setattr__(topo, "_shell_vertices", hit)
+    return hit
+
+
+@njit(cache=True)
+def _pose_props(v, F, shell_of_face, S, sv, sv_start):
+    """Per pose and shell: orientation (+1 when the signed volume is >= 0), box, half the extent along the
+    thinnest principal axis."""
+    B = v.shape[0]
+    orient = np.empty((B, S))
     box = np.empty((B, S, 2, 3))
     half = np.empty((B, S))
+    vol = np.zeros(S)
+    for b in range(B):
+        vol[:] = 0.0
+        for f in range(len(F)):
+            a, bb, c = F[f, 0], F[f, 1], F[f, 2]
+            vol[shell_of_face[f]] += (v[b, a, 0] * (v[b, bb, 1] * v[b, c, 2] - v[b, bb, 2] * v[b, c, 1])
+                                      + v[b, a, 1] * (v[b, bb, 2] * v[b, c, 0] - v[b, bb, 0] * v[b, c, 2])
+                                      + v[b, a, 2] * (v[b, bb, 0] * v[b, c, 1] - v[b, bb, 1] * v[b, c, 0]))
+        for s in range(S):
+            orient[b, s] = 1.0 if vol[s] >= 0 else -1.0
+            ids = sv[sv_start[s]:sv_start[s + 1]]
+            m = len(ids)
+            mean = np.zeros(3)
+            for a in range(3):
+                box[b, s, 0, a] = np.inf
+                box[b, s, 1, a] = -np.inf
+            for k in ids:
+                for a in range(3):
+                    x = v[b, k, a]
+                    mean[a] += x
+                    box[b, s, 0, a] = min(box[b, s, 0, a], x)
+                    box[b, s, 1, a] = max(box[b, s, 1, a], x)
+            mean /= m
+            cov = np.zeros((3, 3))
+            for k in ids:
+                for a in range(3):
+                    for c in range(3):
+                        cov[a, c] += (v[b, k, a] - mean[a]) * (v[b, k, c] - mean[c])
+            _, axes = np.linalg.eigh(cov)
+            best = np.inf
+            for c in range(3):
+                lo, hi = np.inf, -np.inf
+                for k in ids:
+                    x = ((v[b, k, 0] - mean[0]) * axes[0, c] + (v[b, k, 1] - mean[1]) * axes[1, c]
+                         + (v[b, k, 2] - mean[2]) * axes[2, c])
+                    lo, hi = min(lo, x), max(hi, x)
+                best = min(best, (hi - lo) / 2)
+            half[b, s] = best
+    return orient, box, half
+
+
+def _face_clusters(centroid, shell_of_face, S):
+    """Faces of each shell split at the median along the widest axis of their centroids, down to <= LEAF."""
+    faces, starts, shells = [], [0], []
     for s in range(S):
-        ids = np.unique(f[topo.shell_of_face == s])
-        p = v[:, ids]  # (B, n, 3)
-        box[:, s, 0], box[:, s, 1] = p.min(axis=1), p.max(axis=1)
-        c = p - p.mean(axis=1, keepdims=True)
-        _, axes = np.linalg.eigh(np.einsum("bni,bnj->bij", c, c))
-        proj = np.einsum("bni,bij->bnj", c, axes)
-        half[:, s] = ((proj.max(axis=1) - proj.min(axis=1)) / 2).min(axis=1)
-    return PosedSurface(topo=topo, verts=v, tri=tri, orient=orient, box=box, half_thickness=half,
-                        deforming=deforming)
+        ids = np.nonzero(shell_of_face == s)[0]
+        order, cuts = _median_split(centroid[ids], LEAF)
+        faces.append(ids[order])
+        starts.extend((starts[-1] + cuts[1:]).tolist())
+        shells.extend([s] * (len(cuts) - 1))
+    return (np.concatenate(faces).astype(np.int64), np.array(starts, dtype=np.int64),
+            np.array(shells, dtype=np.int64))
+
+
+def _median_split(points, leaf):
+    """-> (order, cuts): points[order] in runs cuts[k]:cuts[k+1] of <= leaf spatially compact points."""
+    order = np.arange(len(points))
+    runs = [(0, len(points))]
+    done = []
+    while runs:
+        lo, hi = runs.pop()
+        if hi - lo <= leaf:
+            done.append(lo)
+            continue
+        p = points[order[lo:hi]]
+        axis = int(np.argmax(p.max(axis=0) - p.min(axis=0)))
+        mid = (hi - lo) // 2
+        part = np.argpartition(p[:, axis], mid)
+        order[lo:hi] = order[lo:hi][part]
+        runs.append((lo, lo + mid))
+        runs.append((lo + mid, hi))
+    return order, np.array(sorted(done) + [len(points)], dtype=np.int64)
+
+
+def _pseudo_normals(v, f):
+    """Angle-weighted pseudo-normals (Baerentzen & Aanaes 2005) in the faces' winding: unit face normals
+    (B, F, 3), each face edge's (B, F, 3, 3) (the sum of its two faces'), each vertex's (B, Vt, 3)."""
+    tri = v[:, f]  # (B, F, 3, 3)
+    n = np.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0])
+    ln = np.linalg.norm(n, axis=-1, keepdims=True)
+    fn = np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
+    he = np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    _, inv = np.unique(he, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    B, F = fn.shape[:2]
+    en = np.zeros((B, inv.max() + 1, 3))
+    for k in range(B):
+        np.add.at(en[k], inv, np.repeat(fn[k], 3, axis=0))
+    en = en[:, inv].reshape(B, F, 3, 3)
+    vn = np.zeros((B, v.shape[1], 3))
+    for k in range(3):
+        e1 = tri[:, :, (k + 1) % 3] - tri[:, :, k]
+        e2 = tri[:, :, (k + 2) % 3] - tri[:, :, k]
+        cosang = np.einsum("bfi,bfi->bf", e1, e2) / np.maximum(
+            np.linalg.norm(e1, axis=-1) * np.linalg.norm(e2, axis=-1), 1e-300)
+        ang = np.arccos(np.clip(cosang, -1.0, 1.0))
+        for j in range(B):
+            np.add.at(vn[j], f[:, k], ang[j, :, None] * fn[j])
+    return np.ascontiguousarray(fn), np.ascontiguousarray(en), np.ascontiguousarray(vn)
+
+
+def point_groups(points: np.ndarray, leaf: int = LEAF) -> tuple[np.ndarray, np.ndarray]:
+    """A fixed partition of a mesh's vertices (M, 3) into spatially compact groups of <= leaf (median splits)
+    -> (perm, starts): group k is points[perm[starts[k]:starts[k + 1]]]. The kernel culls a group at once
+    by its bounding sphere (a far group of 16 part vertices costs one test per cluster of faces)."""
+    order, cuts = _median_split(np.asarray(points, dtype=np.float64), leaf)
+    return order.astype(np.int64), cuts
 
 
 def signed_distance(surf: PosedSurface, points: np.ndarray, frames: np.ndarray | None, max_distance: float,
@@ -274,53 +415,442 @@ def signed_distance(surf: PosedSurface, points: np.ndarray, frames: np.ndarray |
     returns the per-shell signed distances (N, S)."""
     q = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     N = len(q)
-    B, S = surf.orient.shape
     fr = np.zeros(N, dtype=np.int64) if frames is None else np.asarray(frames, dtype=np.int64)
-    per = np.full((N, S), max_distance, dtype=np.float64)
-    order = np.argsort(fr, kind="stable")
-    bounds = np.searchsorted(fr[order], np.arange(B + 1))
-    for b in range(B):
-        ids = order[bounds[b]:bounds[b + 1]]
-        if not len(ids):
-            continue
-        qb = q[ids]
-        for s in range(S):
-            lo, hi = surf.box[b, s, 0] - max_distance, surf.box[b, s, 1] + max_distance
-            m = np.nonzero(((qb >= lo) & (qb <= hi)).all(axis=1))[0]
-            if not len(m):
-                continue
-            per[ids[m], s] = _shell_signed(surf, b, s, qb[m], max_distance)
-    out = per.min(axis=1)
-    return (out, per) if detail else out
+    order = np.arange(N) if N < 2 or (fr[1:] >= fr[:-1]).all() else np.argsort(fr, kind="stable")
+    single = (np.zeros(1, dtype=np.int64), np.array([0, 1], dtype=np.int64))   # each point its own group
+    d, per, _ = _run(surf, q[order][:, None], fr[order], max_distance, single)
+    out, per_out = np.empty(N), np.empty((N, per.shape[2]))
+    out[order], per_out[order] = d[:, 0], per[:, 0]
+    return (out, per_out) if detail else out
 
 
-def _shell_signed(surf: PosedSurface, b: int, s: int, q: np.ndarray, max_d: float) -> np.ndarray:
-    """Signed distance of q (n, 3) to shell s in pose b, clamped to +-max_d: libigl's AABB tree (C++),
-    its sign from the generalized winding number on a deforming or open shell, else from the pseudo-normal
-    (see the module docstring)."""
-    import igl
+def signed_distance_blocks(surf: PosedSurface, points: np.ndarray, frames: np.ndarray | None, max_distance: float,
+                           groups: tuple[np.ndarray, np.ndarray]):
+    """points (n, M, 3): block i against pose frames[i] (None: pose 0 for every block; else non-decreasing);
+    groups = point_groups of the M points (any pose of them: only the partition is used).
+    -> (d (n, M), reach (n, M): the distance to the union's surface, i.e. the smallest |per-shell distance|).
+    The per-shell distances are not all computed: over the winding-signed shells one bound is shared, and a
+    shell's own depth is searched only where the point is inside it (the union needs nothing more)."""
+    n = len(points)
+    fr = np.zeros(n, dtype=np.int64) if frames is None else np.asarray(frames, dtype=np.int64)
+    d, _, reach = _run(surf, points, fr, max_distance, groups, union=True)
+    return d, reach
 
-    folds = surf.deforming or not surf.topo.watertight[s]
-    kind = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_WINDING_NUMBER if folds else \
-        igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_PSEUDONORMAL
-    V, F = surf.verts[b], surf.shell_faces(b, s)
-    q = np.ascontiguousarray(q, dtype=np.float64)
-    bound = max_d if np.isfinite(max_d) else np.inf
-    d = _winding_signed(q, V, F, kind, bound)
-    far = np.nonzero(~np.isfinite(d))[0]   # beyond the band: libigl stops early and does not say the side
-    if len(far):
-        if surf.half_thickness[b, s] <= max_d:
-            d[far] = max_d   # no interior point of a shell this thin is farther than max_d from its surface
+
+def _run(surf, q, pose, max_distance, groups, union=False):
+    fn, en, vn = surf.normals
+    perm, starts = groups
+    return _signed_kernel(surf.verts, surf.topo.faces, surf.cl_faces, surf.cl_start, surf.cl_shell,
+                          surf.orient.shape[1], np.ascontiguousarray(q, dtype=np.float64),
+                          np.ascontiguousarray(pose, dtype=np.int64), np.ascontiguousarray(perm, dtype=np.int64),
+                          np.ascontiguousarray(starts, dtype=np.int64), float(max_distance), surf.box,
+                          surf.half_thickness, surf.orient, surf.mode, fn, en, vn, union)
+
+
+# -- kernels (numba, compiled on first use and cached beside the module) -----------------------------
+
+@njit(cache=True)
+def _closest_on_triangle(px, py, pz, V, b, i0, i1, i2):
+    """Closest point on triangle (V[b, i0], V[b, i1], V[b, i2]) to p (Ericson's Voronoi-region walk)
+    -> (squared distance, cx, cy, cz, region): 0 face, 1 + k edge k (corner k to k + 1), 4 + k corner k."""
+    ax, ay, az = V[b, i0, 0], V[b, i0, 1], V[b, i0, 2]
+    abx, aby, abz = V[b, i1, 0] - ax, V[b, i1, 1] - ay, V[b, i1, 2] - az
+    acx, acy, acz = V[b, i2, 0] - ax, V[b, i2, 1] - ay, V[b, i2, 2] - az
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        cx, cy, cz, reg = ax, ay, az, 4
+    else:
+        bpx, bpy, bpz = px - V[b, i1, 0], py - V[b, i1, 1], pz - V[b, i1, 2]
+        d3 = abx * bpx + aby * bpy + abz * bpz
+        d4 = acx * bpx + acy * bpy + acz * bpz
+        vc = d1 * d4 - d3 * d2
+        cpx, cpy, cpz = px - V[b, i2, 0], py - V[b, i2, 1], pz - V[b, i2, 2]
+        d5 = abx * cpx + aby * cpy + abz * cpz
+        d6 = acx * cpx + acy * cpy + acz * cpz
+        vb = d5 * d2 - d1 * d6
+        va = d3 * d6 - d5 * d4
+        if d3 >= 0.0 and d4 <= d3:
+            cx, cy, cz, reg = V[b, i1, 0], V[b, i1, 1], V[b, i1, 2], 5
+        elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+            t = d1 / (d1 - d3)
+            cx, cy, cz, reg = ax + t * abx, ay + t * aby, az + t * abz, 1
+        elif d6 >= 0.0 and d5 <= d6:
+            cx, cy, cz, reg = V[b, i2, 0], V[b, i2, 1], V[b, i2, 2], 6
+        elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+            t = d2 / (d2 - d6)
+            cx, cy, cz, reg = ax + t * acx, ay + t * acy, az + t * acz, 3
+        elif va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+            t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+            bx, by, bz = V[b, i1, 0], V[b, i1, 1], V[b, i1, 2]
+            cx, cy, cz, reg = bx + t * (V[b, i2, 0] - bx), by + t * (V[b, i2, 1] - by), bz + t * (V[b, i2, 2] - bz), 2
         else:
-            d[far] = _winding_signed(q[far], V, F, kind, np.inf)
-    return np.clip(d, -max_d, max_d)
+            den = va + vb + vc
+            if den == 0.0:  # a degenerate triangle: its longest side decides (the corners caught the rest)
+                cx, cy, cz, reg = ax, ay, az, 4
+            else:
+                v = vb / den
+                w = vc / den
+                cx, cy, cz, reg = ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w, 0
+    dx, dy, dz = px - cx, py - cy, pz - cz
+    return dx * dx + dy * dy + dz * dz, cx, cy, cz, reg
 
 
-def _winding_signed(q, V, F, kind, bound):
-    """libigl's winding-number signed distance returns (1 - 2 w) times the distance (w = 2 where a
-    fold covers a point twice: three times too far); keep its sign, take the distance to its closest point."""
-    import igl
+@njit(cache=True)
+def _edge_fn(V, b, i, j, px, py):
+    """The 2-D side of p from the directed edge i -> j, computed with the lower vertex id first so that the
+    faces on either side of an edge get exactly opposite values; on the line, p is taken as nudged by
+    (1, epsilon) (the same for every face), so no point is counted twice or missed."""
+    lo, hi, sgn = (i, j, 1.0) if i < j else (j, i, -1.0)
+    ax, ay = V[b, lo, 0], V[b, lo, 1]
+    dx, dy = V[b, hi, 0] - ax, V[b, hi, 1] - ay
+    e = dx * (py - ay) - dy * (px - ax)
+    if e == 0.0:
+        g = -dy if dy != 0.0 else dx
+        e = 0.0 if g == 0.0 else (1e-300 if g > 0.0 else -1e-300)
+    return sgn * e
 
-    s, _, closest, _ = igl.signed_distance(q, V, F, sign_type=kind, lower_bound=-bound, upper_bound=bound)
-    d = np.linalg.norm(q - closest, axis=1)
-    return np.where(np.isfinite(s), np.where(s < 0, -d, d), np.nan)
+
+@njit(cache=True)
+def _ray_grid(V, b, F, faces):
+    """2-D grid over the faces' xy boxes (pose b) -> (lo x, lo y, cell, nx, ny, start, items)."""
+    n = len(faces)
+    fx0 = np.empty(n)
+    fx1 = np.empty(n)
+    fy0 = np.empty(n)
+    fy1 = np.empty(n)
+    for k in range(n):
+        f = faces[k]
+        x0 = min(V[b, F[f, 0], 0], V[b, F[f, 1], 0], V[b, F[f, 2], 0])
+        x1 = max(V[b, F[f, 0], 0], V[b, F[f, 1], 0], V[b, F[f, 2], 0])
+        y0 = min(V[b, F[f, 0], 1], V[b, F[f, 1], 1], V[b, F[f, 2], 1])
+        y1 = max(V[b, F[f, 0], 1], V[b, F[f, 1], 1], V[b, F[f, 2], 1])
+        fx0[k], fx1[k], fy0[k], fy1[k] = x0, x1, y0, y1
+    lx, ly = fx0.min(), fy0.min()
+    ext = max(fx1.max() - lx, fy1.max() - ly, 1e-12)
+    m = max(1, int(np.sqrt(n / 2.0)))
+    cell = ext / m * (1.0 + 1e-9)
+    nx = min(m, int((fx1.max() - lx) / cell) + 1)
+    ny = min(m, int((fy1.max() - ly) / cell) + 1)
+    count = np.zeros(nx * ny + 1, dtype=np.int64)
+    for k in range(n):
+        i0, i1 = min(int((fx0[k] - lx) / cell), nx - 1), min(int((fx1[k] - lx) / cell), nx - 1)
+        j0, j1 = min(int((fy0[k] - ly) / cell), ny - 1), min(int((fy1[k] - ly) / cell), ny - 1)
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                count[i * ny + j + 1] += 1
+    start = np.cumsum(count)
+    fill = start[:-1].copy()
+    items = np.empty(start[-1], dtype=np.int64)
+    for k in range(n):
+        i0, i1 = min(int((fx0[k] - lx) / cell), nx - 1), min(int((fx1[k] - lx) / cell), nx - 1)
+        j0, j1 = min(int((fy0[k] - ly) / cell), ny - 1), min(int((fy1[k] - ly) / cell), ny - 1)
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                items[fill[i * ny + j]] = faces[k]
+                fill[i * ny + j] += 1
+    return lx, ly, cell, nx, ny, start, items
+
+
+@njit(cache=True)
+def _ray_winding(V, b, F, grid, px, py, pz):
+    """Winding number of the closed surface about p: the signed crossings of the ray from p along +z
+    (+1 where it leaves through a face whose normal points up)."""
+    lx, ly, cell, nx, ny, start, items = grid
+    i = int(np.floor((px - lx) / cell))
+    j = int(np.floor((py - ly) / cell))
+    if i < 0 or j < 0 or i >= nx or j >= ny:
+        return 0
+    w = 0
+    c = i * ny + j
+    for t in range(start[c], start[c + 1]):
+        f = items[t]
+        a, bb, cc = F[f, 0], F[f, 1], F[f, 2]
+        ea = _edge_fn(V, b, bb, cc, px, py)
+        eb = _edge_fn(V, b, cc, a, px, py)
+        ec = _edge_fn(V, b, a, bb, px, py)
+        if ea > 0.0 and eb > 0.0 and ec > 0.0:
+            s = 1
+        elif ea < 0.0 and eb < 0.0 and ec < 0.0:
+            s = -1
+        else:
+            continue
+        z = (ea * V[b, a, 2] + eb * V[b, bb, 2] + ec * V[b, cc, 2]) / (ea + eb + ec)
+        if z > pz:
+            w += s
+    return w
+
+
+@njit(cache=True)
+def _solid_winding(V, b, F, faces, px, py, pz):
+    """Generalized winding number about p: solid angles summed over the faces (Van Oosterom-Strackee)."""
+    w = 0.0
+    for f in faces:
+        ax, ay, az = V[b, F[f, 0], 0] - px, V[b, F[f, 0], 1] - py, V[b, F[f, 0], 2] - pz
+        bx, by, bz = V[b, F[f, 1], 0] - px, V[b, F[f, 1], 1] - py, V[b, F[f, 1], 2] - pz
+        cx, cy, cz = V[b, F[f, 2], 0] - px, V[b, F[f, 2], 1] - py, V[b, F[f, 2], 2] - pz
+        la = np.sqrt(ax * ax + ay * ay + az * az)
+        lb = np.sqrt(bx * bx + by * by + bz * bz)
+        lc = np.sqrt(cx * cx + cy * cy + cz * cz)
+        num = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+        den = la * lb * lc + (ax * bx + ay * by + az * bz) * lc + (bx * cx + by * cy + bz * cz) * la \
+            + (cx * ax + cy * ay + cz * az) * lb
+        w += 2.0 * np.arctan2(num, den)
+    return w / (4.0 * np.pi)
+
+
+@njit(cache=True)
+def _pose_bounds(V, b, F, cl_faces, cl_start, fc, fr, fnrm, foff, cc, cr):
+    """Pose b's bounding spheres of the faces (centre, radius, radius squared) and of the clusters, and each
+    face's unit normal and plane offset (the plane's distance is a lower bound of the face's)."""
+    for f in range(len(F)):
+        a, bb, c = F[f, 0], F[f, 1], F[f, 2]
+        x = (V[b, a, 0] + V[b, bb, 0] + V[b, c, 0]) / 3.0
+        y = (V[b, a, 1] + V[b, bb, 1] + V[b, c, 1]) / 3.0
+        z = (V[b, a, 2] + V[b, bb, 2] + V[b, c, 2]) / 3.0
+        r = 0.0
+        for k in range(3):
+            dx, dy, dz = V[b, F[f, k], 0] - x, V[b, F[f, k], 1] - y, V[b, F[f, k], 2] - z
+            r = max(r, dx * dx + dy * dy + dz * dz)
+        fc[f, 0], fc[f, 1], fc[f, 2] = x, y, z
+        fr[f] = np.sqrt(r) * (1 + 1e-12) + 1e-15
+        ux, uy, uz = V[b, bb, 0] - V[b, a, 0], V[b, bb, 1] - V[b, a, 1], V[b, bb, 2] - V[b, a, 2]
+        wx, wy, wz = V[b, c, 0] - V[b, a, 0], V[b, c, 1] - V[b, a, 1], V[b, c, 2] - V[b, a, 2]
+        nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        ln = np.sqrt(nx * nx + ny * ny + nz * nz)
+        if ln > 0.0:
+            nx, ny, nz = nx / ln, ny / ln, nz / ln
+        else:
+            nx = ny = nz = 0.0
+        fnrm[f, 0], fnrm[f, 1], fnrm[f, 2] = nx, ny, nz
+        foff[f] = nx * x + ny * y + nz * z
+    for k in range(len(cl_start) - 1):
+        x = y = z = 0.0
+        for t in range(cl_start[k], cl_start[k + 1]):
+            f = cl_faces[t]
+            x += fc[f, 0]
+            y += fc[f, 1]
+            z += fc[f, 2]
+        n = cl_start[k + 1] - cl_start[k]
+        x, y, z = x / n, y / n, z / n
+        r = 0.0
+        for t in range(cl_start[k], cl_start[k + 1]):
+            f = cl_faces[t]
+            dx, dy, dz = fc[f, 0] - x, fc[f, 1] - y, fc[f, 2] - z
+            r = max(r, np.sqrt(dx * dx + dy * dy + dz * dz) + fr[f])
+        cc[k, 0], cc[k, 1], cc[k, 2], cr[k] = x, y, z, r * (1 + 1e-12) + 1e-15
+
+
+@njit(cache=True)
+def _depth(V, b, F, fc, fr, cc, cr, cl_faces, cl_start, cl_shell, s, x, max_d):
+    """Distance from x to shell s alone, clamped to max_d (every cluster of the shell, sphere-culled)."""
+    px, py, pz = x[0], x[1], x[2]
+    best = max_d
+    for k in range(len(cl_start) - 1):
+        if cl_shell[k] != s:
+            continue
+        dx, dy, dz = px - cc[k, 0], py - cc[k, 1], pz - cc[k, 2]
+        lim = best + cr[k]
+        if dx * dx + dy * dy + dz * dz > lim * lim:
+            continue
+        for v in range(cl_start[k], cl_start[k + 1]):
+            f = cl_faces[v]
+            dx, dy, dz = px - fc[f, 0], py - fc[f, 1], pz - fc[f, 2]
+            lim = best + fr[f]
+            if dx * dx + dy * dy + dz * dz > lim * lim:
+                continue
+            d2 = _closest_on_triangle(px, py, pz, V, b, F[f, 0], F[f, 1], F[f, 2])[0]
+            best = min(best, np.sqrt(d2))
+    return best
+
+
+@njit(cache=True)
+def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts, max_d, box, half, orient, mode,
+                   fn, en, vn, union):
+    """Signed distances of blocks of points Q (n, M, 3), block i in pose pose[i] (non-decreasing), to each
+    shell, clamped to +-max_d (the module docstring); the M points are culled in groups
+    perm[starts[g]:starts[g + 1]]. -> (min over shells (n, M), per shell (n, M, S), min |per shell| (n, M))."""
+    n, M = Q.shape[0], Q.shape[1]
+    G = len(starts) - 1
+    K = len(cl_start) - 1
+    nF = len(F)
+    out = np.full((n, M, S), max_d)
+    need = np.zeros((M, S), dtype=np.bool_)
+    near = np.full(M, -1, dtype=np.int64)
+    fc = np.empty((nF, 3))
+    fr = np.empty(nF)
+    fnrm = np.empty((nF, 3))
+    foff = np.empty(nF)
+    cc = np.empty((K, 3))
+    cr = np.empty(K)
+    cand = np.empty(K, dtype=np.int64)
+    gcand = np.empty(K, dtype=np.int64)
+    cand_lb = np.empty(K)
+    best = np.empty(S)
+    bface = np.empty(S, dtype=np.int64)
+    breg = np.empty(S, dtype=np.int64)
+    bcp = np.empty((S, 3))
+    lo_s = np.empty((S, 3))
+    hi_s = np.empty((S, 3))
+    # faces of each shell (for the winding numbers)
+    scount = np.zeros(S + 1, dtype=np.int64)
+    for k in range(K):
+        scount[cl_shell[k] + 1] += cl_start[k + 1] - cl_start[k]
+    sstart = np.cumsum(scount)
+    sfaces = np.empty(nF, dtype=np.int64)
+    fill = sstart[:-1].copy()
+    for k in range(K):
+        s = cl_shell[k]
+        for t in range(cl_start[k], cl_start[k + 1]):
+            sfaces[fill[s]] = cl_faces[t]
+            fill[s] += 1
+    last = -1
+    for i in range(n):
+        b = pose[i]
+        q = Q[i]
+        o = out[i]
+        if b != last:
+            _pose_bounds(V, b, F, cl_faces, cl_start, fc, fr, fnrm, foff, cc, cr)
+            for s in range(S):
+                for a in range(3):
+                    lo_s[s, a] = box[b, s, 0, a] - max_d
+                    hi_s[s, a] = box[b, s, 1, a] + max_d
+            last = b
+        need[:, :] = False
+        for g in range(G):
+            if starts[g + 1] == starts[g]:
+                continue
+            # the group's bounding sphere, and the clusters that can come within max_d of it
+            gx = gy = gz = 0.0
+            for u in range(starts[g], starts[g + 1]):
+                p = perm[u]
+                gx += q[p, 0]
+                gy += q[p, 1]
+                gz += q[p, 2]
+            m = starts[g + 1] - starts[g]
+            gx, gy, gz = gx / m, gy / m, gz / m
+            rho = 0.0
+            for u in range(starts[g], starts[g + 1]):
+                p = perm[u]
+                dx, dy, dz = q[p, 0] - gx, q[p, 1] - gy, q[p, 2] - gz
+                rho = max(rho, dx * dx + dy * dy + dz * dz)
+            rho = np.sqrt(rho)
+            ng = 0
+            for k in range(K):
+                dx, dy, dz = gx - cc[k, 0], gy - cc[k, 1], gz - cc[k, 2]
+                reach = cr[k] + rho + max_d
+                if dx * dx + dy * dy + dz * dz <= reach * reach:
+                    gcand[ng] = k
+                    ng += 1
+            for uu in range(starts[g], starts[g + 1]):
+                p = perm[uu]
+                px, py, pz = q[p, 0], q[p, 1], q[p, 2]
+                for s in range(S):
+                    best[s] = max_d
+                    bface[s] = -1
+                ball = max_d   # union: one bound over the winding-signed shells (the nearest is exact)
+                sball = -1
+                nc = 0
+                for u in range(ng):
+                    k = gcand[u]
+                    dx, dy, dz = px - cc[k, 0], py - cc[k, 1], pz - cc[k, 2]
+                    reach = cr[k] + max_d
+                    d2 = dx * dx + dy * dy + dz * dz
+                    if d2 <= reach * reach:
+                        lb = np.sqrt(d2) - cr[k]
+                        # insertion by lower bound: the nearest cluster first sets a tight bound for the rest
+                        w = nc
+                        while w > 0 and cand_lb[w - 1] > lb:
+                            cand_lb[w] = cand_lb[w - 1]
+                            cand[w] = cand[w - 1]
+                            w -= 1
+                        cand_lb[w] = lb
+                        cand[w] = k
+                        nc += 1
+                for u in range(nc):
+                    k = cand[u]
+                    s = cl_shell[k]
+                    shared = union and mode[s] != 0
+                    if cand_lb[u] > (ball if shared else best[s]):
+                        continue
+                    for v in range(cl_start[k], cl_start[k + 1]):
+                        f = cl_faces[v]
+                        bs = ball if shared else best[s]
+                        dpl = abs(px * fnrm[f, 0] + py * fnrm[f, 1] + pz * fnrm[f, 2] - foff[f])
+                        if dpl > bs:
+                            continue
+                        dx, dy, dz = px - fc[f, 0], py - fc[f, 1], pz - fc[f, 2]
+                        lim = bs + fr[f]
+                        if dx * dx + dy * dy + dz * dz > lim * lim:
+                            continue
+                        d2, cx, cy, cz, reg = _closest_on_triangle(px, py, pz, V, b, F[f, 0], F[f, 1], F[f, 2])
+                        d = np.sqrt(d2)
+                        if d < bs or (d == bs and bface[s] < 0):
+                            best[s] = d
+                            bface[s] = f
+                            breg[s] = reg
+                            bcp[s, 0], bcp[s, 1], bcp[s, 2] = cx, cy, cz
+                            if shared:
+                                ball = d
+                                sball = s
+                near[p] = sball
+                for s in range(S):
+                    if union and mode[s] != 0:
+                        # the nearest winding-signed shell holds the union's distance; any shell whose box
+                        # holds the point is tested for inside (its own depth is searched only then)
+                        o[p, s] = ball if s == sball else max_d
+                        need[p, s] = (px >= box[b, s, 0, 0] and px <= box[b, s, 1, 0] and py >= box[b, s, 0, 1]
+                                      and py <= box[b, s, 1, 1] and pz >= box[b, s, 0, 2] and pz <= box[b, s, 1, 2])
+                    elif bface[s] >= 0:
+                        if mode[s] == 0:   # PSEUDO: the closest feature's pseudo-normal
+                            f = bface[s]
+                            r = breg[s]
+                            if r == 0:
+                                nx_, ny_, nz_ = fn[b, f, 0], fn[b, f, 1], fn[b, f, 2]
+                            elif r <= 3:
+                                nx_, ny_, nz_ = en[b, f, r - 1, 0], en[b, f, r - 1, 1], en[b, f, r - 1, 2]
+                            else:
+                                w = F[f, r - 4]
+                                nx_, ny_, nz_ = vn[b, w, 0], vn[b, w, 1], vn[b, w, 2]
+                            dot = (px - bcp[s, 0]) * nx_ + (py - bcp[s, 1]) * ny_ + (pz - bcp[s, 2]) * nz_
+                            o[p, s] = -best[s] if dot * orient[b, s] < 0.0 else best[s]
+                        else:
+                            o[p, s] = best[s]
+                            need[p, s] = True
+                    elif (half[b, s] > max_d and px >= lo_s[s, 0] and px <= hi_s[s, 0] and py >= lo_s[s, 1]
+                          and py <= hi_s[s, 1] and pz >= lo_s[s, 2] and pz <= hi_s[s, 2]):
+                        need[p, s] = True   # farther than max_d inside the box of a shell too thick to tell
+        # the side where the pseudo-normal cannot tell: winding numbers
+        for s in range(S):
+            any_need = False
+            for p in range(M):
+                if need[p, s]:
+                    any_need = True
+                    break
+            if not any_need:
+                continue
+            faces = sfaces[sstart[s]:sstart[s + 1]]
+            if mode[s] == 2:
+                for p in range(M):
+                    if need[p, s] and _solid_winding(V, b, F, faces, q[p, 0], q[p, 1], q[p, 2]) * orient[b, s] > 0.5:
+                        o[p, s] = -_depth(V, b, F, fc, fr, cc, cr, cl_faces, cl_start, cl_shell, s, q[p], max_d) \
+                            if union and near[p] != s else -o[p, s]
+            else:
+                grid = _ray_grid(V, b, F, faces)
+                for p in range(M):
+                    if need[p, s] and _ray_winding(V, b, F, grid, q[p, 0], q[p, 1], q[p, 2]) * orient[b, s] > 0:
+                        o[p, s] = -_depth(V, b, F, fc, fr, cc, cr, cl_faces, cl_start, cl_shell, s, q[p], max_d) \
+                            if union and near[p] != s else -o[p, s]
+    dmin = np.empty((n, M))
+    reach = np.empty((n, M))
+    for i in range(n):
+        for p in range(M):
+            lo_v = out[i, p, 0]
+            ab = abs(lo_v)
+            for s in range(1, S):
+                lo_v = min(lo_v, out[i, p, s])
+                ab = min(ab, abs(out[i, p, s]))
+            dmin[i, p] = lo_v
+            reach[i, p] = ab
+    return dmin, out, reach
