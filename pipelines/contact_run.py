@@ -66,7 +66,7 @@ def sequence_tracks(seq, rows: slice):
 
 
 def run_contact(sequence_dir, *, threshold_mm: float | None = None, frames: str | None = None,
-                config: ContactConfig | None = None) -> dict:
+                config: ContactConfig | None = None, progress=None) -> dict:
     """Compute and write contact.npz and the heatmaps. -> {"written": [paths], "stats": {...}}."""
     cfg = config or ContactConfig()
     if threshold_mm is not None:
@@ -79,7 +79,7 @@ def run_contact(sequence_dir, *, threshold_mm: float | None = None, frames: str 
     hands, parts, hand_data, obj_track = sequence_tracks(seq, rows)
 
     t0 = time.perf_counter()
-    labels = contact_sequence(hands, parts, cfg)
+    labels = contact_sequence(hands, parts, cfg, progress=progress)
     t1 = time.perf_counter()
     fields = interaction_fields(hands, parts)
     t2 = time.perf_counter()

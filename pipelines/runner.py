@@ -155,6 +155,7 @@ class _Sequence:
         self.obj = load_object(self.object_dir)
         self.subject = read_subject(self.subject_dir)
         self.manifest = Manifest(self.folder, key)
+        self.progress = None   # bars: None = when stderr is a terminal
         self._stream = self._capture_digest = None
 
     def path(self, name: str) -> Path:
@@ -177,6 +178,12 @@ class _Sequence:
 
             self._stream = read_markers(self.entry.capture)
         return self._stream
+
+    def stream_frames(self) -> int:
+        """Frames of the capture, from sequence.json (the read stage's) without reading the capture again."""
+        from .sequences import read_sequence
+
+        return read_sequence(self.folder).frames
 
     def log(self, message: str) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -258,7 +265,14 @@ def _contact(ctx):
             ctx.path(name).unlink(missing_ok=True)
         return [], {"contact": "no hands in this sequence"}
     cfg = ContactConfig(penetration_cutoff_m=ctx.settings["penetration_cutoff_mm"] / 1e3)
-    result = run_contact(ctx.folder, threshold_mm=ctx.settings["contact_threshold_mm"], config=cfg)
+    with np.load(ctx.path("hands.npz")) as z:
+        hands = sum(k.endswith("_valid") for k in z.files)
+    bar = _progress(hands * ctx.stream_frames(), f"{ctx.entry.key} contact", ctx.progress, unit="frame")
+    try:
+        result = run_contact(ctx.folder, threshold_mm=ctx.settings["contact_threshold_mm"], config=cfg,
+                             progress=bar.update)
+    finally:
+        bar.close()
     return result["written"], result["stats"]
 
 
@@ -328,6 +342,7 @@ def run_sequence(dataset: Dataset, key: str, *, force=(), progress: bool | None 
     ctx = None
     try:
         ctx = _Sequence(dataset, key)
+        ctx.progress = progress
         remove_temporaries(ctx.folder)
         bar = _progress(len(STAGES), key, progress)
         for stage in STAGES:
@@ -377,12 +392,12 @@ def _brief(stats: dict) -> str:
     return ", ".join(f"{k} {v}" for k, v in stats.items() if not isinstance(v, (dict, list))) or "-"
 
 
-def _progress(total: int, desc: str, enabled: bool | None):
-    """A tqdm bar on stderr when it is a terminal (or when asked); a silent stand-in otherwise."""
+def _progress(total: int, desc: str, enabled: bool | None, unit: str = "stage"):
+    """A tqdm bar on stderr when it is a terminal (or when asked); silent otherwise."""
     from tqdm import tqdm
 
     on = sys.stderr.isatty() if enabled is None else enabled
-    return tqdm(total=total, desc=desc, unit="stage", leave=False, disable=not on, file=sys.stderr)
+    return tqdm(total=total, desc=desc, unit=unit, leave=False, disable=not on, file=sys.stderr)
 
 
 def rerun_stage(dataset: Dataset, key: str, stage: str) -> dict:

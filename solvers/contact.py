@@ -340,8 +340,11 @@ def settings(cfg: ContactConfig) -> dict[str, np.ndarray]:
     return {k: np.array(getattr(cfg, k), dtype=np.float64) for k in ("threshold_m", "penetration_cutoff_m", "max_distance_m")}
 
 
-def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactConfig()) -> dict[str, np.ndarray]:
+def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactConfig(), *,
+                     progress=None) -> dict[str, np.ndarray]:
     """hands: {"left"|"right": HandTrack}, parts: {"base"|"moving": PartTrack}; either dict may lack entries.
+    progress : None or a callable given the number of hand-frames done after each chunk (a progress bar's
+    update; 2 T in all with both hands), so a long capture shows it is moving.
 
     Returns the contact.npz arrays for the entries given: <side>_distance (T, V_hand) float32 m and
     <side>_part int8 (0 none, 1 base, 2 moving) per hand given; <part>_distance (T, V_part) float32 and
@@ -404,6 +407,8 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
                 part_c[p][fr] |= np.where(c_p, code, 0).astype(np.int8)
                 part_seen[p][fr] = True
             dist[fr] = best_d
+            if progress is not None:
+                progress(n)
         out[f"{side}_distance"] = dist
         out[f"{side}_part"] = label
     for p in psurf:

@@ -249,3 +249,12 @@ def test_export_rate_resamples_the_arctic_files_and_missing_markers_are_named(so
     row = run_sequence(load_dataset(folder).with_settings({"allow_missing_markers": True}), "s01/box_use_02")
     assert row["status"] == "done" and row["warnings"] >= 1
     assert "box_b2" in (folder / "out/s01/box_use_02/log.txt").read_text()
+
+
+def test_progress_bars_show_the_stages_and_the_contact_frames_only_when_asked(solved, tmp_path, capsys):
+    folder = _copy(solved, tmp_path)
+    run_sequence(load_dataset(folder), KEY, force={"contact"}, progress=True)
+    err = capsys.readouterr().err
+    assert "s01/box_use_01 contact" in err and "240/240" in err     # both hands x 120 frames
+    run_sequence(load_dataset(folder), KEY, force={"contact"}, progress=False)
+    assert capsys.readouterr().err == ""
