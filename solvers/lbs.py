@@ -140,7 +140,9 @@ def forward(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None = None,
     n = len(ids)
     ids = np.concatenate([ids, model.tip_vertices])
     pose_feature = (R[:, 1:] - np.eye(3)).reshape(T, -1)
-    v_posed = v_shaped[:, ids] + np.einsum("vcp,tp->tvc", model.posedirs[ids], pose_feature)
+    # matmuls, not einsums: several times faster on a long sequence's (T, V, ...) arrays
+    posedirs = model.posedirs[ids]
+    v_posed = v_shaped[:, ids] + (pose_feature @ posedirs.reshape(-1, posedirs.shape[-1]).T).reshape(T, -1, 3)
 
     # walk the chain once: G_j = G_parent(j) @ [R_j | J_j - J_parent(j)]
     rest_joints = np.broadcast_to(rest_joints, (T, J, 3))
@@ -153,9 +155,9 @@ def forward(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None = None,
     # skinning transforms move rest-pose points: A_j = G_j with translation G_t - G_R J_rest
     A_R = G_R
     A_t = G_t - np.einsum("tjab,tjb->tja", A_R, rest_joints)
-    W_R = np.einsum("vj,tjab->tvab", model.weights[ids], A_R)
-    W_t = np.einsum("vj,tja->tva", model.weights[ids], A_t)
-    posed = np.einsum("tvab,tvb->tva", W_R, v_posed) + W_t
+    w = model.weights[ids]
+    W_R = (w @ A_R.reshape(T, J, 9)).reshape(T, -1, 3, 3)
+    posed = (W_R @ v_posed[..., None])[..., 0] + w @ A_t
     verts, joints = posed[:, :n], np.concatenate([G_t, posed[:, n:]], axis=1)
     if trans is not None:
         offset = np.broadcast_to(np.asarray(trans, dtype=np.float64).reshape(-1, 3), (T, 3))[:, None]
