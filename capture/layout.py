@@ -52,6 +52,7 @@ from typing import Iterable
 
 import numpy as np
 
+from articap.capture.stream import label_twins
 from articap.errors import LayoutError
 
 #: the parts of an articulated object, the sides of the hands: the one definition of each
@@ -193,7 +194,7 @@ class Layout:
         for ent in needed:
             self.entries_for(ent)  # unknown entity -> LayoutError
         where = stream.meta.get("source", "capture")
-        mapping = {lab: stream.labels[i] for lab, i in match_labels(self.labels, stream.labels).items()}
+        mapping = {lab: stream.labels[i] for lab, i in match_labels(self.labels, stream.labels, where=where).items()}
         lacking = [e.label for e in self.entries if e.entity in needed and e.label not in mapping]
         if lacking:
             ents = sorted({self.entry(s).entity for s in lacking})
@@ -449,13 +450,15 @@ def _offset(m: dict, key, src, what, required: bool = False) -> float:
     return float(val)
 
 
-def match_labels(wanted, labels, *, subject: str | None = None) -> dict:
+def match_labels(wanted, labels, *, subject: str | None = None, where: str = "capture") -> dict:
     """Column of each wanted label in a capture's `labels` -> dict wanted label -> column index.
 
     Exact match first; else the unique capture label whose part after the last ':' is the wanted label
     (Vicon writes "Subject:marker") and that no other wanted label claims exactly; when several subjects
     carry that marker, the one of `subject`; and a wanted "Subject:marker" matches a bare "marker".
     Labels that match nothing are absent from the result (the caller decides whether that is an error).
+    A wanted label that the file repeats (read as X, X~2, ...) is a LayoutError naming the columns it could
+    mean, unless the other columns are wanted by their own names too.
     """
     labels = list(labels)
     exact = {s: i for i, s in enumerate(labels)}
@@ -477,7 +480,17 @@ def match_labels(wanted, labels, *, subject: str | None = None) -> dict:
                 out[w] = mine[0]
         elif ":" in w and w.rsplit(":", 1)[1] in exact:  # "Subject:marker" asked, the capture has "marker"
             out[w] = exact[w.rsplit(":", 1)[1]]
+    _refuse_ambiguous(out, labels, set(wanted), where)
     return out
+
+
+def _refuse_ambiguous(found: dict, labels: list, wanted: set, where: str) -> None:
+    for w, i in found.items():
+        twins = [j for j in label_twins(i, labels) if j == i or labels[j] not in wanted]
+        if len(twins) > 1:
+            cols = ", ".join(f"{j} ({labels[j]!r})" for j in twins)
+            raise LayoutError(f"{where}: marker {w!r} is ambiguous: the file repeats its label, read as columns "
+                              f"{cols}; name the column meant (e.g. {labels[twins[1]]!r})")
 
 
 def _bare(label: str) -> str:
@@ -510,7 +523,7 @@ def check_labels(wanted, labels, *, where: str, owner: str, allow_missing: bool 
     where : the capture, named first in the message ; owner : whose markers, e.g. "object box (object.json)"
     """
     wanted = list(wanted)
-    found = match_labels(wanted, labels)
+    found = match_labels(wanted, labels, where=where)
     missing = [w for w in wanted if w not in found]
     if not missing or allow_missing:
         return missing
@@ -535,3 +548,4 @@ def object_markers_digest(labels, parts, positions) -> str:
     fitted for other markers is stale."""
     pos = np.round(np.asarray(positions, dtype=np.float64).reshape(-1, 3), 6) + 0.0   # + 0.0: no "-0.0"
     return rows_digest(sorted([str(s), str(p), [float(x) for x in q]] for s, p, q in zip(labels, parts, pos)))
+

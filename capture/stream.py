@@ -9,18 +9,54 @@ import numpy as np
 
 from articap.errors import MarkerDataError
 
+DUPLICATE_MARK = "~"  # a file's second RANK is read as RANK~2
+
+
+def unique_labels(labels: Iterable[str]) -> tuple[list[str], dict[str, str]]:
+    """A file's labels made unique, stable for the file: the first of equal labels keeps its name, the
+    later ones become X~2, X~3, ... (skipping names the file already uses). -> (labels, {new name: original})."""
+    labels = list(labels)
+    taken = set(labels)
+    count: dict[str, int] = {}
+    out, renamed = [], {}
+    for lab in labels:
+        k = count.get(lab, 0) + 1
+        name = lab
+        if k > 1:
+            while f"{lab}{DUPLICATE_MARK}{k}" in taken:
+                k += 1
+            name = f"{lab}{DUPLICATE_MARK}{k}"
+            taken.add(name)
+            renamed[name] = lab
+        count[lab] = k
+        out.append(name)
+    return out, renamed
+
+
+def label_twins(column: int, labels) -> list[int]:
+    """Columns of `labels` that carry the same file label as `column` (X and the X~2, X~3.. of
+    `unique_labels`), `column` included."""
+    base = labels[column]
+    mark = base + DUPLICATE_MARK
+    return [j for j, s in enumerate(labels)
+            if j == column or (s.startswith(mark) and s[len(mark):].isdigit())]
+
 
 @dataclass(frozen=True, eq=False)
 class MarkerStream:
     """Marker positions over time.
 
     positions : (T, M, 3) float64, metres, NaN where neither seen nor filled
-    visible   : (T, M) bool, True where the marker was measured
-    labels    : (M,) unique non-empty str
+    visible   : (T, M) bool, True where the capture holds the marker (measured, or interpolated by the
+                file's writer: see filled)
+    labels    : (M,) unique non-empty str (a file's repeated label X is read as X, X~2, ...: `unique_labels`)
     rate      : float, Hz
-    first_frame : int, frame number of row 0 in the source file
+    first_frame : int, frame number of row 0 in the source file; 1 (C3D's and Vicon's first frame) for a
+                stream that does not come from a file, so the files written from it number from 1
     residual  : (T, M) float64 metres or None; NaN where not visible
-    filled    : (T, M) bool, True where a gap was filled by cleaning (positions finite, visible False)
+    filled    : (T, M) bool, True where the position was interpolated, not measured: a gap filled by
+                cleaning (visible False), or a sample the file's writer marked interpolated (C3D residual 0,
+                visible True)
     meta      : dict, e.g. source file, writer, units found
 
     Arrays of the wrong shape, or visible samples without a finite position, are the caller's bug:
@@ -32,7 +68,7 @@ class MarkerStream:
     visible: np.ndarray | None = None
     labels: tuple[str, ...] = ()
     rate: float = 120.0
-    first_frame: int = 0
+    first_frame: int = 1
     residual: np.ndarray | None = None
     filled: np.ndarray | None = None
     meta: dict = field(default_factory=dict)

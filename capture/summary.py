@@ -12,7 +12,8 @@ def summarize(stream: MarkerStream) -> dict:
     """A JSON-ready summary of a stream.
 
     Keys: source, rate (Hz), frames, first_frame, duration (s, frames / rate), markers (count),
-    labels (list), units (as found in the file, meta['units'], or None), writer (meta['writer'] or None),
+    labels (list), units (as found in the file, meta['units'], or None), writer (str, the software that wrote
+    the file, meta['writer']; '' when unknown, for every format),
     visible (fraction of all samples), visible_fraction {label: float in [0, 1]},
     filled_fraction {label: float}, n_gaps {label: int} (runs of unseen frames, the leading and trailing
     ones included), longest_gap {label: {"frames": int, "seconds": float, "start": int row or None}}.
@@ -41,7 +42,7 @@ def summarize(stream: MarkerStream) -> dict:
         "markers": M,
         "labels": labels,
         "units": stream.meta.get("units"),
-        "writer": stream.meta.get("writer"),
+        "writer": str(stream.meta.get("writer") or ""),
         "visible": float(vis.mean()) if vis.size else 0.0,
         "visible_fraction": {lab: float(v) for lab, v in zip(labels, vf)},
         "filled_fraction": {lab: float(v) for lab, v in zip(labels, ff)},

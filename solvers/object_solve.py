@@ -337,8 +337,8 @@ def stream_positions(obj, stream):
     from the capture is never seen (the caller warns); fewer than 3 base markers present at all is
     an error naming the missing labels. Returns positions, missing labels (list).
     """
-    cols = match_labels(obj.marker_labels, stream.labels, subject=obj.name)
     src = stream.meta.get("source", "capture")
+    cols = match_labels(obj.marker_labels, stream.labels, subject=obj.name, where=src)
     for s in obj.marker_labels:   # two subjects carrying the marker: taking neither silently would lose it
         cands = [c for c in stream.labels if c.rsplit(":", 1)[-1] == s]
         if s not in cols and len(cands) > 1:

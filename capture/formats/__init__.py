@@ -9,6 +9,11 @@ from pathlib import Path
 from articap.capture.stream import MarkerStream
 from articap.errors import CaptureFormatError
 
+
+class CaptureWarning(UserWarning):
+    """A capture file was read, but something in it was odd (the message names the file)."""
+
+
 # extension -> (module, reader, writer); writer None where the format is read-only
 _FORMATS = {
     ".c3d": ("articap.capture.formats.c3d", "read_c3d", "write_c3d"),

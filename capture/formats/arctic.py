@@ -107,7 +107,7 @@ def read_arctic_npy(path: str | os.PathLike, *, rate: float = ARCTIC_MOCAP_RATE)
     """Read an ARCTIC mocap .npy file into a MarkerStream in metres.
 
     Returns positions (T, sum M_e, 3) float64 m, NaN where missing; columns entity by entity in the
-    file's order.
+    file's order; first_frame 0; meta units "mm" (the file's), writer "" (unknown).
     """
     path = Path(path)
     if path.suffix.lower() != ".npy":
@@ -143,7 +143,8 @@ def read_arctic_npy(path: str | os.PathLike, *, rate: float = ARCTIC_MOCAP_RATE)
         raise MarkerDataError(f"{path}: zero frames")
     if not vis.any():
         raise MarkerDataError(f"{path}: all markers are NaN (no marker seen in any frame)")
-    meta = {"source": str(path), "format": "arctic-mocap-npy", "units_in_file": "mm",
+    meta = {"source": str(path), "format": "arctic-mocap-npy", "units": "mm", "writer": "",
             "entities": {n: list(labels) for n, labels in zip(names, per_labels)},
             "zero_points_as_missing": int(zero.sum())}
-    return MarkerStream(pos, vis, labels=tuple(flat), rate=float(rate), meta=meta)
+    # ARCTIC numbers its frames from 0 (its image frames, frame + ioi_offset)
+    return MarkerStream(pos, vis, labels=tuple(flat), rate=float(rate), first_frame=0, meta=meta)

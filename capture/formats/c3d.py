@@ -19,13 +19,20 @@ Conventions of the format handled here:
 * model outputs (POINT:ANGLES, FORCES, MOMENTS, POWERS, SCALARS, REACTIONS) are stored as
   points; they are dropped unless asked for.
 
-Decisions on odd files (each one also a warning in meta['warnings']):
+Decisions on odd files (all but the residual-0 reading also a warning in meta['warnings']):
 
 * a data section shorter than the header claims is read as far as it goes, minus all-zero
   frames in the last 512-byte block (padding, not markers at the origin);
-* when header and parameters disagree on the frame layout, the layout that fits the data wins;
-* empty labels become M000.. (by column); true duplicate labels are an error naming them;
-* a marker never seen stays a NaN column; a file in which no marker is ever seen is an error.
+* when header and parameters disagree on the frame layout (header 11 points, POINT:USED 12), the
+  reading whose frames fill the data section wins (`_frame_layout`);
+* empty labels become M000.. (by column); a repeated label X is read as X, X~2, ... (the file's
+  labels in meta['renamed_labels']); a layout naming X is then an error naming the columns;
+* a residual of 0 marks an interpolated point (the c3d package's "modelled data"): seen and
+  filled, unless the file leaves every residual 0 (it records none);
+* a file whose every sample is flagged invalid but whose coordinates vary like measured data is
+  read as seen (strict_residuals=True refuses that reading);
+* a marker never seen stays a NaN column; a file in which no marker is ever seen is a capture
+  without data (every frame of a solve is then invalid); a file without 3D points is an error.
 """
 from __future__ import annotations
 
@@ -38,16 +45,18 @@ from pathlib import Path
 
 import numpy as np
 
-from articap.capture.stream import MarkerStream
+from articap.capture.stream import MarkerStream, unique_labels
 from articap.errors import CaptureFormatError, MarkerDataError
 
+from . import CaptureWarning
 from . import c3d_params as cp
 from .atomic import atomic_path
+from .sniff import C3D, file_kind
 
 __all__ = ["read_c3d", "write_c3d", "C3DWarning"]
 
 
-class C3DWarning(UserWarning):
+class C3DWarning(CaptureWarning):
     """A C3D file was read, but something in it was odd (listed in `meta['warnings']` too)."""
 
 
@@ -69,24 +78,32 @@ _C3D_READER_ERRORS = (AssertionError, struct.error, IndexError, OverflowError, V
 
 # ============================================================================ reading
 
-def read_c3d(path: str | os.PathLike, *, model_outputs: bool = False) -> MarkerStream:
+def read_c3d(path: str | os.PathLike, *, model_outputs: bool = False, strict_residuals: bool = False) -> MarkerStream:
     """Read the 3D points of a C3D file.
 
     Returns a MarkerStream with
       positions : (T, M, 3) float64, metres, NaN at gaps (fourth word < 0 or non-finite xyz)
       visible   : (T, M) bool
-      residual  : (T, M) float64, metres (residual byte x |POINT:SCALE| x unit), NaN at gaps
+      filled    : (T, M) bool, seen with residual 0 (interpolated), in files that record residuals
+      residual  : (T, M) float64, metres (residual byte x |POINT:SCALE| x unit), NaN at gaps; None
+                  when every sample is flagged and read as seen (below)
+      labels    : POINT:LABELS, a repeated label's later columns as X~2, X~3.. (`unique_labels`)
       rate      : POINT:RATE, Hz;  first_frame : header first frame (TRIAL:ACTUAL_START_FIELD
                   when the 16-bit header cannot hold it)
-      meta      : source, writer, units, processor ('intel'|'dec'|'mips'), format ('float'|'int'),
-                  point_scale, residual_resolution (m), parameter_parser ('c3d'|'lenient'),
-                  frames_claimed, model_outputs (labels), never_seen (labels), warnings (list)
+      meta      : source, writer (str, '' unknown), units, processor ('intel'|'dec'|'mips'), format
+                  ('float'|'int'), point_scale, residual_resolution (m), parameter_parser ('c3d'|'lenient'),
+                  frames_claimed, analog_words_per_frame, model_outputs (labels), renamed_labels
+                  {label read: label in the file}, never_seen (labels), warnings (list)
 
     model_outputs : keep points listed in POINT:ANGLES/FORCES/MOMENTS/POWERS/... (scaled by the
       POINT:UNITS factor like the markers, whatever their true unit); dropped by default.
+    strict_residuals : a negative fourth word is always a gap. By default a file in which every sample
+      is flagged so while the coordinates vary like measured data (writers that put -1 in every
+      residual) is read with its finite, non-zero samples seen, and a warning.
 
     Raises CaptureFormatError for empty, truncated, corrupt or non-C3D files and MarkerDataError
-    for files without usable points (none, all gaps, duplicate labels); the message names the file.
+    for files without markers (no 3D point, only model outputs); the message names the file.
+    A file in which no marker is ever seen is read, with a warning.
     """
     path = Path(path)
     where = str(path)
@@ -100,7 +117,7 @@ def read_c3d(path: str | os.PathLike, *, model_outputs: bool = False) -> MarkerS
         raise CaptureFormatError(f"{where}: cannot read the file ({exc.strerror or exc})") from None
     notes: list[str] = []
     proc, header, params, parser = _read_metadata(buf, where, notes)
-    return _decode(buf, where, proc, header, params, parser, notes, model_outputs)
+    return _decode(buf, where, proc, header, params, parser, notes, model_outputs, strict_residuals)
 
 
 def _warn(notes: list[str], message: str) -> None:
@@ -108,22 +125,12 @@ def _warn(notes: list[str], message: str) -> None:
     warnings.warn(message, C3DWarning, stacklevel=3)
 
 
-_SIGNATURES = ((b"\x89PNG", "a PNG image"), (b"\x89MCAP", "an MCAP file"), (b"\x93NUMPY", "a NumPy .npy file"),
-               (b"PK\x03\x04", "a zip archive (.npz?)"), (b"\x1f\x8b", "a gzip file"), (b"%PDF", "a PDF document"),
-               (b"\xff\xd8\xff", "a JPEG image"))
-
-
-def _foreign_kind(buf: bytes) -> str | None:
-    """What a non-C3D file looks like, from its first bytes (None if it could be a C3D)."""
-    return next((kind for magic, kind in _SIGNATURES if buf.startswith(magic)), None)
-
-
 def _read_metadata(buf: bytes, where: str, notes: list[str]):
     """Validate the header block, then parse header + parameters (c3d package, else lenient)."""
     if not buf:
         raise CaptureFormatError(f"{where}: empty file")
-    kind = _foreign_kind(buf)
-    if kind:  # a renamed file: say what it is rather than "truncated" (a PNG has 0x50 at byte 2 too)
+    kind = file_kind(buf)
+    if kind not in (None, C3D):  # a renamed file: say what it is rather than "truncated" (a PNG has 0x50 at byte 2 too)
         raise CaptureFormatError(f"{where}: not a C3D file (it starts like {kind})")
     if len(buf) < 512:
         raise CaptureFormatError(f"{where}: truncated: {len(buf)} bytes, shorter than the 512-byte C3D header")
@@ -237,7 +244,7 @@ def _writer(params) -> str:
     return ""
 
 
-def _decode(buf, where, proc, header, params, parser, notes, keep_model_outputs) -> MarkerStream:
+def _decode(buf, where, proc, header, params, parser, notes, keep_model_outputs, strict_residuals) -> MarkerStream:
     # -- layout ----------------------------------------------------------------------------
     used = _scalar_uint(params, "POINT:USED", proc)
     if header.point_count == 0 and not used:
@@ -254,38 +261,11 @@ def _decode(buf, where, proc, header, params, parser, notes, keep_model_outputs)
                                  f"{_scalar_float(params, 'POINT:RATE', proc)}; it must be a positive number of Hz")
     is_float = scale < 0
     word = 4 if is_float else 2
-
-    analog_words = _analog_words(params, proc, header, rate)
-
-    block = header.data_block
-    if block < 1 or (block - 1) * 512 >= len(buf):
-        alt = _scalar_uint(params, "POINT:DATA_START", proc)
-        if alt is not None and 1 <= alt and (alt - 1) * 512 < len(buf):
-            _warn(notes, f"{where}: header data block {block} is invalid; using POINT:DATA_START {alt}")
-            block = alt
-        elif header.last_frame < header.first_frame or _scalar_uint(params, "POINT:FRAMES", proc) == 0:
-            # a take stopped before its first frame: nothing is missing, there is nothing
-            raise CaptureFormatError(f"{where}: no frames of point data (the header's frame range "
-                                     f"{header.first_frame}..{header.last_frame} is empty)")
-        else:
-            raise CaptureFormatError(
-                f"{where}: truncated or corrupt: the data section (block {block}) lies past the end of the file")
-    if block < 2:
-        raise CaptureFormatError(f"{where}: corrupt header: data section at block {block}, inside the header")
-    offset = (block - 1) * 512
-
+    offset = (_data_block(buf, params, proc, header, where, notes) - 1) * 512
     first, count = _frame_range(params, proc, header, where, notes)
-
-    # Frame layout (points, analog words): the parameters' unless only the header's fits the data.
-    layouts = [(header.point_count if used is None else used, analog_words[0]),
-               (header.point_count, analog_words[1])]
-    n_points, n_analog = layouts[0]
-    if layouts[0] != layouts[1]:
-        fits = [count is not None and p > 0 and (len(buf) - offset) // ((4 * p + a) * word) >= count
-                for p, a in layouts]
-        n_points, n_analog = layouts[1] if fits[1] and not fits[0] else layouts[0]
-        _warn(notes, f"{where}: points, analog words per frame: parameters say {layouts[0]}, header "
-                     f"{layouts[1]}; using {(n_points, n_analog)}")
+    n_points, n_analog, count = _frame_layout(len(buf) - offset, word, header, used,
+                                              _analog_words(params, proc, header, rate),
+                                              _scalar_uint(params, "POINT:FRAMES", proc), count, where, notes)
     if n_points == 0:
         raise MarkerDataError(f"{where}: the file holds no 3D points (POINT:USED is 0)")
     frame_words = 4 * n_points + n_analog
@@ -301,47 +281,30 @@ def _decode(buf, where, proc, header, params, parser, notes, keep_model_outputs)
     if count <= 0:
         raise CaptureFormatError(f"{where}: no frames of point data (the data section is empty or truncated)")
 
-    # -- labels, model outputs ------------------------------------------------------------------
-    labels = _labels(params, n_points, where, notes)
-    outputs: set[str] = set()
-    for name in _MODEL_OUTPUTS:
-        p = params.get(f"POINT:{name}")
-        if p is not None:
-            outputs.update(s for s in cp.strings(p) if s)
-    is_output = np.array([lab in outputs for lab in labels], dtype=bool)
+    labels, renamed, is_output = _point_labels(params, n_points, where, notes)
     keep = np.ones(n_points, bool) if keep_model_outputs else ~is_output
     if not keep.any():
         raise MarkerDataError(f"{where}: all {n_points} points are model outputs (POINT:ANGLES etc.), no markers; "
                               f"read with model_outputs=True to keep them")
     kept_labels = [lab for lab, k in zip(labels, keep) if k]
-    if len(set(kept_labels)) != len(kept_labels):
-        seen, dup = set(), []
-        for lab in kept_labels:
-            if lab in seen and lab not in dup:
-                dup.append(lab)
-            seen.add(lab)
-        raise MarkerDataError(f"{where}: duplicate marker labels {dup}")
-
-    # -- the point block: whole-array numpy, in cache-sized slabs of frames ------------------------
     units, unit = _units(params, where, notes)
+    step = abs(scale) * unit  # metres per residual unit
     words = _point_words(buf, offset, count, frame_words, n_points, proc, is_float)  # (T, P, 4) view
     cols = None if keep.all() else np.flatnonzero(keep)
-    K = len(kept_labels)
-    step = abs(scale) * unit  # metres per residual unit
-    xyz = np.empty((count, K, 3))
-    residual = np.empty((count, K))
-    visible = np.empty((count, K), dtype=bool)
-    slab = max(1, (1 << 18) // (4 * n_points))  # ~1 MB of words per slab
-    for a in range(0, count, slab):
-        w = words[a:a + slab] if cols is None else words[a:a + slab, cols]
-        if is_float and proc == "dec":
-            w = cp.dec_to_float32(w)
-        _decode_slab(w, is_float, unit, step, xyz[a:a + slab], residual[a:a + slab], visible[a:a + slab])
-    if not visible.any():
-        raise MarkerDataError(f"{where}: no marker is visible in any frame ({count} frames x {len(kept_labels)} "
-                              f"markers, all gaps)")
+    xyz, residual, visible, filled = _decode_points(words, cols, is_float, proc, unit, step)
+    if not visible.any() and not strict_residuals:
+        trusted = _flagged_but_measured(words if cols is None else words[:, cols], is_float, proc, unit, step)
+        if trusted is not None:
+            xyz, visible = trusted
+            residual = None
+            _warn(notes, f"{where}: every sample is flagged invalid (negative residual word) yet the coordinates "
+                         f"vary like measured data: read the {int(visible.sum())} samples with finite, non-zero "
+                         f"coordinates as seen (read_c3d(..., strict_residuals=True) reads them as gaps)")
     never = [lab for lab, v in zip(kept_labels, visible.any(axis=0)) if not v]
-    if never:
+    if not visible.any():
+        _warn(notes, f"{where}: no marker is seen in any frame ({count} frames x {len(kept_labels)} markers, "
+                     f"all gaps); read as a capture without data")
+    elif never:
         _warn(notes, f"{where}: {len(never)} marker(s) never seen: {never[:5]}{' ...' if len(never) > 5 else ''}")
 
     meta = {
@@ -354,13 +317,123 @@ def _decode(buf, where, proc, header, params, parser, notes, keep_model_outputs)
         "residual_resolution": float(step),
         "parameter_parser": parser,
         "frames_claimed": claimed,
-        "analog_words_per_frame": int(frame_words - 4 * n_points),
+        "analog_words_per_frame": int(n_analog),
         "model_outputs": [lab for lab, o in zip(labels, is_output) if o],
+        "renamed_labels": {new: old for new, old in renamed.items() if new in kept_labels},
         "never_seen": never,
         "warnings": list(notes),
     }
     return MarkerStream(positions=xyz, visible=visible, labels=tuple(kept_labels), rate=rate,
-                        first_frame=first, residual=residual, meta=meta)
+                        first_frame=first, residual=residual, filled=filled, meta=meta)
+
+
+def _data_block(buf, params, proc, header, where, notes) -> int:
+    """The 1-based block where point data starts: the header's, else POINT:DATA_START."""
+    block = header.data_block
+    if block < 1 or (block - 1) * 512 >= len(buf):
+        alt = _scalar_uint(params, "POINT:DATA_START", proc)
+        if alt is not None and 1 <= alt and (alt - 1) * 512 < len(buf):
+            _warn(notes, f"{where}: header data block {block} is invalid; using POINT:DATA_START {alt}")
+            block = alt
+        elif header.last_frame < header.first_frame or _scalar_uint(params, "POINT:FRAMES", proc) == 0:
+            # a take stopped before its first frame: nothing is missing, there is nothing
+            raise CaptureFormatError(f"{where}: no frames of point data (the header's frame range "
+                                     f"{header.first_frame}..{header.last_frame} is empty)")
+        else:
+            raise CaptureFormatError(
+                f"{where}: truncated or corrupt: the data section (block {block}) lies past the end of the file")
+    if block < 2:
+        raise CaptureFormatError(f"{where}: corrupt header: data section at block {block}, inside the header")
+    return block
+
+
+def _frame_layout(data_bytes, word, header, used, analog_words, param_frames, count, where, notes):
+    """(points, analog words per frame, frames or None) of the data section.
+
+    The parameters (POINT:USED, ANALOG:USED x samples per frame, POINT:FRAMES) and the header (point
+    count, analog words, frame range) each describe the frames. When they disagree, the reading whose
+    frames fill the data section to its last 512-byte block is taken, else one whose frames the data
+    section holds; the parameters' first, as ezc3d reads POINT:USED.
+    """
+    frames = count if param_frames in (None, 0, _U16) else param_frames  # 65535: a saturated 16-bit count
+    ours = (header.point_count if used is None else used, analog_words[0], frames)
+    theirs = (header.point_count, analog_words[1], count)
+    if ours[:2] == theirs[:2]:
+        return ours[0], ours[1], count
+    blocks = -(-data_bytes // 512)
+
+    def fills(r):
+        return r[2] is not None and r[0] > 0 and -(-r[2] * (4 * r[0] + r[1]) * word // 512) == blocks
+
+    def holds(r):
+        return r[2] is not None and r[0] > 0 and data_bytes // ((4 * r[0] + r[1]) * word) >= r[2]
+
+    chosen, how = next(((r, how) for test, how in ((fills, "fill"), (holds, "fit in")) for r in (ours, theirs)
+                        if test(r)), (ours, None))
+    why = f"the reading whose frames {how} the data section" if how else "neither fits the data section"
+    _warn(notes, f"{where}: points, analog words per frame, frames: parameters say {ours}, header {theirs}; "
+                 f"read {chosen[0]} points x {chosen[2]} frames ({why})")
+    return chosen
+
+
+def _point_labels(params, n_points, where, notes):
+    """(unique labels, {renamed: label in the file}, (P,) bool model output) of the points."""
+    found = _labels(params, n_points, where, notes)
+    labels, renamed = unique_labels(found)
+    if renamed:  # files from several vendors repeat labels (two RANK, unlabelled 100000s): read, not refused
+        _warn(notes, f"{where}: repeated point labels {sorted(set(renamed.values()))}; read the later ones as "
+                     f"{list(renamed)} (meta['renamed_labels'])")
+    outputs: set[str] = set()
+    for name in _MODEL_OUTPUTS:
+        p = params.get(f"POINT:{name}")
+        if p is not None:
+            outputs.update(s for s in cp.strings(p) if s)
+    return labels, renamed, np.array([lab in outputs for lab in found], dtype=bool)
+
+
+def _decode_points(words, cols, is_float, proc, unit, step):
+    """xyz (T, K, 3) m, residual (T, K) m, visible (T, K), filled (T, K) of the kept columns, whole-array
+    numpy in cache-sized slabs of frames.
+
+    filled: seen with residual 0, the C3D mark of an interpolated (modelled) point, when the file records
+    residuals at all (some seen sample has one above 0); writers that leave the residual 0 everywhere
+    mark nothing.
+    """
+    count, n_points = words.shape[:2]
+    K = n_points if cols is None else len(cols)
+    xyz = np.empty((count, K, 3))
+    residual = np.empty((count, K))
+    visible = np.empty((count, K), dtype=bool)
+    filled = np.empty((count, K), dtype=bool)
+    slab = max(1, (1 << 18) // (4 * n_points))  # ~1 MB of words per slab
+    for a in range(0, count, slab):
+        w = words[a:a + slab] if cols is None else words[a:a + slab, cols]
+        if is_float and proc == "dec":
+            w = cp.dec_to_float32(w)
+        _decode_slab(w, is_float, unit, step, xyz[a:a + slab], residual[a:a + slab], visible[a:a + slab],
+                     filled[a:a + slab])
+    if not np.greater(visible, filled).any():  # no seen sample with a residual: none recorded
+        filled[:] = False
+    return xyz, residual, visible, filled
+
+
+def _flagged_but_measured(w, is_float, proc, unit, step):
+    """(positions (T, K, 3) m, seen (T, K)) of a file whose every fourth word is negative while its
+    coordinates look measured: finite, not a gap's (0, 0, 0), and moving between frames for every
+    marker seen twice or more (a writer's -1 in every residual). None when they do not look measured."""
+    if is_float and proc == "dec":
+        w = cp.dec_to_float32(w)
+    if len(w) < 2 or not (w[..., 3] < 0).all():
+        return None
+    xyz = w[..., :3].astype(np.float64) * (unit if is_float else step)
+    with np.errstate(invalid="ignore"):
+        seen = np.isfinite(xyz).all(axis=2) & (xyz != 0).any(axis=2)
+    lo = np.where(seen[..., None], xyz, np.inf).min(axis=0)
+    hi = np.where(seen[..., None], xyz, -np.inf).max(axis=0)
+    moves = (hi > lo).any(axis=1)  # (K,)
+    if not moves.any() or not (moves | (seen.sum(axis=0) < 2)).all():
+        return None
+    return np.where(seen[..., None], xyz, np.nan), seen
 
 
 def _usable(param, from_header, ok, name, where, notes):
@@ -427,8 +500,9 @@ def _drop_padding(buf, offset, n_frames, frame_bytes) -> int:
     return n_frames
 
 
-def _decode_slab(w, is_float, unit, step, xyz, residual, visible) -> None:
-    """Decode (t, K, 4) point words into xyz (t, K, 3) metres, residual (t, K) metres, visible (t, K).
+def _decode_slab(w, is_float, unit, step, xyz, residual, visible, zero) -> None:
+    """Decode (t, K, 4) point words into xyz (t, K, 3) metres, residual (t, K) metres, visible (t, K) and
+    zero (t, K): seen with a residual of 0.
 
     Float files: the fourth word is the float of an integer, residual = low byte x step;
     int(w4) >= 0 exactly when -1 < w4 < 2^31 (NaN fails both), the c3d package's gap test.
@@ -451,6 +525,7 @@ def _decode_slab(w, is_float, unit, step, xyz, residual, visible) -> None:
     np.multiply(np.bitwise_and(last, 0xFF), step, out=residual, dtype=np.float64)
     gaps = ~visible
     residual[gaps] = np.nan
+    np.equal(residual, 0.0, out=zero)  # NaN at the gaps: seen samples only
     for c in range(3):  # per coordinate: a (t, K) mask on a (t, K) view is ~2x faster than on (t, K, 3)
         xyz[..., c][gaps] = np.nan
 
@@ -474,10 +549,13 @@ def _point_words(buf, offset, count, frame_words, n_points, proc, is_float) -> n
 def write_c3d(stream: MarkerStream, path: str | os.PathLike) -> None:
     """Write a MarkerStream as a C3D file (INTEL, float format, POINT:UNITS mm), atomically.
 
-    Gaps are written as xyz 0 with a fourth word of -1; filled points (cleaning) are written as
-    valid with residual 0, the C3D mark for interpolated data. Residuals keep their resolution:
-    |POINT:SCALE| is the stream's own residual step (meta['residual_resolution'], e.g. from a C3D
-    it was read from) when the residuals fit in 8 bits of it, else max residual / 255.
+    Gaps are written as xyz 0 with a fourth word of -1; filled points (cleaning, or read as
+    interpolated) with residual 0, the C3D mark for interpolated data, so `filled` survives a round
+    trip. Residuals keep their resolution: |POINT:SCALE| is the stream's own residual step
+    (meta['residual_resolution'], e.g. from a C3D it was read from) when the residuals fit in 8 bits
+    of it, else max residual / 255; a measured residual below half a step is written as one step, as
+    0 means interpolated (unless the stream has neither residuals nor filled points: then all are 0).
+    The first frame is the stream's (1 unless it says otherwise). A stream never seen is written too.
     More than 255 points use POINT:LABELS2..; more than 65535 frames (or frame numbers) use
     TRIAL:ACTUAL_START_FIELD / ACTUAL_END_FIELD and POINT:LONG_FRAMES.
     """
@@ -498,17 +576,14 @@ def write_c3d(stream: MarkerStream, path: str | os.PathLike) -> None:
     if long_labels:
         raise MarkerDataError(f"{where}: marker labels longer than 255 bytes: {long_labels[:3]}")
 
-    present = stream.present
-    if not present.any():  # read_c3d refuses such a file; never write one
-        raise MarkerDataError(f"{where}: every marker is missing in every frame; nothing to write")
-    gaps = ~present
+    gaps = ~stream.present
     data = np.empty((T, M, 4), dtype="<f4")  # x, y, z in mm; the fourth word
     for c in range(3):  # per coordinate: long inner loops, no (T, M, 3) temporaries
         col = data[..., c]
         np.multiply(stream.positions[..., c], 1000.0, out=col, casting="same_kind")
         col[gaps] = 0.0  # a gap is stored as 0, 0, 0 with a fourth word of -1
     with np.errstate(over="ignore", invalid="ignore"):
-        too_far = present & ~np.isfinite(data[..., 0] + data[..., 1] + data[..., 2])  # past float32 mm
+        too_far = ~gaps & ~np.isfinite(data[..., 0] + data[..., 1] + data[..., 2])  # past float32 mm
     if too_far.any():
         t, m = np.argwhere(too_far)[0]
         raise MarkerDataError(f"{where}: marker {stream.labels[m]} at frame {t} is too far out to store")
@@ -530,12 +605,14 @@ def write_c3d(stream: MarkerStream, path: str | os.PathLike) -> None:
 
 
 def _residual_bytes(stream: MarkerStream) -> tuple[float, np.ndarray]:
-    """(|POINT:SCALE| in mm, (T, M) float32 residual counts 0..255) that keep the residuals."""
+    """(|POINT:SCALE| in mm, (T, M) float32 residual counts 0..255) that keep the residuals; filled
+    samples 0, measured ones 1..255 whenever a 0 would otherwise be read as interpolated."""
     T, M = stream.n_frames, stream.n_markers
+    measured = stream.visible & ~stream.filled
     if stream.residual is None:
         r_mm = np.zeros((T, M))
     else:
-        ok = stream.visible & np.isfinite(stream.residual)
+        ok = measured & np.isfinite(stream.residual)
         r_mm = np.where(ok, np.maximum(stream.residual, 0.0) * 1000.0, 0.0)
     biggest = float(r_mm.max()) if r_mm.size else 0.0
     own = stream.meta.get("residual_resolution")
@@ -550,6 +627,8 @@ def _residual_bytes(stream: MarkerStream) -> tuple[float, np.ndarray]:
         step = own_mm or 0.01
     step = float(np.float32(step))
     counts = np.clip(np.rint(r_mm / step), 0, 255).astype(np.float32)
+    if stream.filled.any() or counts.any():  # a reader takes residual 0 for interpolated
+        np.maximum(counts, measured, out=counts)
     return step, counts
 
 

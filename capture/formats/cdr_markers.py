@@ -1,9 +1,11 @@
-"""Fast CDR (XCDR1, little-endian) codec for mocap4r2_msgs/msg/Markers, the exact bytes of mcap_ros2.
+"""Fast CDR (XCDR1) codec for mocap4r2_msgs/msg/Markers, the exact bytes of mcap_ros2: encodes
+little-endian, decodes either byte order.
 
 mcap_ros2's generic codec builds a Python object per field (~6 us per marker); this one walks the
 fixed layout with struct and gathers the float64 triples with numpy. tests/test_mcap.py checks it
-byte for byte against mcap_ros2 (the slow, obvious reference), which is also used whenever a file's
-schema text differs from the layout below.
+byte for byte against mcap_ros2 (the slow, obvious reference), whose DecoderFactory decodes a file
+whose schema text differs from the layout below (articap.capture.formats.mcap.MarkerDecoderFactory
+registers this one for the layout).
 
 Layout (offsets after the 4-byte encapsulation header; CDR aligns each primitive to its size)::
 
@@ -91,31 +93,35 @@ def encode(prefixes: MarkerPrefixes, sec: int, nanosec: int, frame_id: bytes, fr
     return b"".join(parts)
 
 
-_B = struct.Struct("<b").unpack_from
+# encapsulation kind (second byte of the 4-byte header) -> byte order: 0x00 CDR big-endian, 0x01 little-endian
+_ORDER = {0: ">", 1: "<"}
+_READ = {k: (struct.Struct(o + "iI").unpack_from, struct.Struct(o + "I").unpack_from,
+             struct.Struct(o + "II").unpack_from, np.dtype(o + "f8")) for k, o in _ORDER.items()}
 
 
 def decode(buf: bytes):
-    """(sec, nanosec, frame_number, raw keys [(id_type, marker_index, name bytes)], xyz (k, 3) float64).
+    """(sec, nanosec, frame_number, raw keys [(id_type, marker_index, name bytes)], xyz (k, 3) float64),
+    from plain CDR in either byte order.
 
     Raises ValueError (or struct.error) on bytes that do not hold a whole message.
     """
-    if len(buf) < 24 or buf[1] != 1:
-        raise ValueError("not little-endian CDR")
-    sec, nsec = _II.unpack_from(buf, 4)
-    (L,) = _U32.unpack_from(buf, 12)
+    if len(buf) < 24 or buf[0] != 0 or buf[1] not in _READ:
+        raise ValueError("not plain CDR (encapsulation 0x0000 or 0x0001)")
+    ii, u32, uu, f8 = _READ[buf[1]]
+    sec, nsec = ii(buf, 4)
+    (L,) = u32(buf, 12)
     o = 16 + L
     o += (-(o - 4)) % 4
-    frame_number, n = _UU.unpack_from(buf, o)
+    frame_number, n = uu(buf, o)
     o += 8
     if n * 36 > len(buf):  # each marker takes at least 36 bytes: a corrupt count
         raise ValueError(f"{n} markers cannot fit in {len(buf)} bytes")
     keys, offs = [], []
-    unpack = _II.unpack_from
     try:
         for _ in range(n):
             id_type = buf[o]
             o = (o + 4) & ~3  # past the int8, aligned to 4 (the 4-byte header keeps 4-alignment absolute)
-            index, L = unpack(buf, o)
+            index, L = ii(buf, o)
             keys.append((id_type - 256 if id_type > 127 else id_type, index, buf[o + 8:o + 7 + L] if L > 1 else b""))
             o = ((o + 4 + L + 7) & ~7) + 4  # o + 8 + L, aligned to 8 relative to the header
             offs.append(o)
@@ -125,5 +131,5 @@ def decode(buf: bytes):
     if o > len(buf):
         raise ValueError(f"message of {len(buf)} bytes ends inside marker data")
     offs = np.asarray(offs, np.intp)
-    xyz = np.frombuffer(buf, np.uint8)[offs[:, None] + np.arange(24)].view("<f8").reshape(n, 3)
-    return sec, nsec, frame_number, keys, xyz
+    xyz = np.frombuffer(buf, np.uint8)[offs[:, None] + np.arange(24)].view(f8).reshape(n, 3)
+    return sec, nsec, frame_number, keys, xyz.astype(np.float64, copy=False)

@@ -29,8 +29,13 @@ subjects of the file, otherwise ``"subject:marker"`` for every marker (Vicon's o
 articap's chunk schema: `ARTICAP_SCHEMA_TEXT` below is its specification (channel metadata,
 message layout); every file written with schema="articap" carries it in its schema record.
 
-Reader-owned meta keys: ``source`` (the file read), ``mcap_topic``, ``mcap_schema``; every other
-key of ``meta`` round-trips unchanged.
+Decoding: ROS messages go through mcap's ``DecoderFactory`` interface: `MarkerDecoderFactory`
+(articap's fast CDR decoder for the two mocap4r2 Markers schema names, and the ROS 1 decoder) first,
+then mcap-ros2-support's DecoderFactory for any other ROS 2 layout.
+
+Reader-owned meta keys: ``source`` (the file read), ``mcap_topic``, ``mcap_schema``, ``units`` of the
+file ("m"; "mm" for vicon_bridge), ``writer`` (the MCAP header's library, '' if none); every other
+key of ``meta`` round-trips unchanged. A topic on which no marker is ever seen is read, with a warning.
 """
 from __future__ import annotations
 
@@ -42,13 +47,17 @@ import math
 import numbers
 import os
 import struct
+import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
+from mcap.decoder import DecoderFactory
 
 from articap.capture.stream import MarkerStream
 from articap.errors import ArticapError, CaptureFormatError, MarkerDataError
 
+from . import CaptureWarning
 from . import cdr_markers as _cdr
 from .atomic import atomic_path
 from .ros2_schemas import (
@@ -58,6 +67,7 @@ from .ros2_schemas import (
     ROS1_MARKER_SCHEMAS,
     ROS2_MARKER_SCHEMAS,
 )
+from .sniff import HEAD_BYTES, file_kind
 
 ARTICAP_SCHEMA = "articap/MarkerChunk"
 ARTICAP_ENCODING = "articap.chunk.v1"
@@ -91,6 +101,7 @@ _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _MAX_CHUNK_BYTES = 1 << 30  # refuse decompressing a chunk that claims more (corrupt header)
 
 _USE_NAME, _USE_INDEX, _USE_BOTH = 0, 1, 2
+_READER_KEYS = ("source", "mcap_topic", "mcap_schema", "units", "writer")  # describe the file read, not the stream
 
 # What the third-party parsers raise on damaged bytes, measured by feeding them truncated,
 # byte-flipped, inserted-byte and random-byte files (articap, mocap4r2, vicon_bridge ROS 1 / ROS 2
@@ -113,14 +124,16 @@ def _mcap_parse_errors() -> tuple:
     return (McapError, ZstdError, RuntimeError, ValueError, struct.error, MemoryError, OverflowError)
 
 
-@functools.cache
-def _ros2_schema_errors() -> tuple:
-    """mcap_ros2's msg parser (generate_dynamic), measured on ~4000 damaged schema texts: its
-    InvalidSpecification family and InvalidValue, and NameError, TypeError, NotImplementedError,
-    IndexError, ValueError from inside its parser."""
-    from mcap_ros2._vendor.rosidl_adapter.parser import InvalidSpecification, InvalidValue
+# What mcap-ros2-support's DecoderFactory raises on schema text it cannot use, measured on ~4000
+# damaged texts: its msg parser's own classes (InvalidSpecification, InvalidValue; they live in its
+# private mcap_ros2._vendor, so they are matched by package, never imported), McapROS2DecodeError
+# (the text does not define the schema's name), and NameError, TypeError, NotImplementedError,
+# IndexError, ValueError from inside its parser.
+_ROS2_SCHEMA_ERRORS = (NameError, TypeError, NotImplementedError, IndexError, ValueError)
 
-    return (InvalidSpecification, InvalidValue, NameError, TypeError, NotImplementedError, IndexError, ValueError)
+
+def _is_ros2_schema_error(exc: BaseException) -> bool:
+    return isinstance(exc, _ROS2_SCHEMA_ERRORS) or type(exc).__module__.split(".")[0] == "mcap_ros2"
 
 
 # --------------------------------------------------------------------------- helpers
@@ -140,7 +153,7 @@ def _json_default(obj):
 
 
 def _stream_metadata(stream: MarkerStream, extra: dict | None = None) -> dict[str, str]:
-    meta = {k: v for k, v in stream.meta.items() if k not in ("source", "mcap_topic", "mcap_schema")}
+    meta = {k: v for k, v in stream.meta.items() if k not in _READER_KEYS}
     md = {
         "articap.version": "1",
         "articap.labels": json.dumps(list(stream.labels)),
@@ -241,15 +254,18 @@ def _readable(ch, schemas) -> bool:
 
 
 def _scan(path: Path, f, size: int, topic: str | None):
-    """Schemas, channels and the messages (by channel id) of marker channels (or of `topic`), CRCs
-    checked. Messages of other channels (camera images...) are not kept."""
-    from mcap.records import Channel, Chunk, DataEnd, Message, Schema
+    """Schemas, channels, the messages (by channel id) of marker channels (or of `topic`), CRCs
+    checked, and the header's library (the writer). Messages of other channels (camera images...) are
+    not kept."""
+    from mcap.records import Channel, Chunk, DataEnd, Header, Message, Schema
     from mcap.stream_reader import StreamReader, breakup_chunk
 
-    schemas, channels, messages = {}, {}, {}
+    schemas, channels, messages, header = {}, {}, {}, {}
 
     def take(rec):
-        if isinstance(rec, Schema):
+        if isinstance(rec, Header):
+            header["library"] = rec.library
+        elif isinstance(rec, Schema):
             schemas[rec.id] = rec
         elif isinstance(rec, Channel):
             channels[rec.id] = rec
@@ -282,7 +298,7 @@ def _scan(path: Path, f, size: int, topic: str | None):
                 take(inner)
         else:
             take(rec)
-    return schemas, channels, messages
+    return schemas, channels, messages, header.get("library", "")
 
 
 def _load(path: Path, topic: str | None):
@@ -300,7 +316,9 @@ def _load(path: Path, topic: str | None):
         if size == 0:
             raise CaptureFormatError(f"{path}: empty file")
         if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
-            raise CaptureFormatError(f"{path}: not an MCAP file (bad magic bytes at the start)")
+            f.seek(0)
+            kind = file_kind(f.read(HEAD_BYTES))  # a renamed file: say what it is
+            raise CaptureFormatError(f"{path}: not an MCAP file ({f'it starts like {kind}' if kind else 'bad magic bytes at the start'})")
         f.seek(max(0, size - len(_MCAP_MAGIC)))
         if size < 2 * len(_MCAP_MAGIC) + 9 or f.read() != _MCAP_MAGIC:
             raise CaptureFormatError(f"{path}: truncated MCAP file ({size} bytes, no end magic): the "
@@ -376,7 +394,7 @@ def read_mcap(path: str | os.PathLike, *, topic: str | None = None, rate: float 
     path = Path(path)
     if rate is not None and not (isinstance(rate, numbers.Real) and math.isfinite(rate) and rate > 0):
         raise MarkerDataError(f"{path}: rate must be a positive number of Hz, got {rate!r}")
-    schemas, channels, messages = _load(path, topic)
+    schemas, channels, messages, library = _load(path, topic)
     topic, name, ch, msgs = _pick_topic(path, schemas, channels, messages, topic)
     header = _articap_header(path, ch.metadata, rate)
     if ch.message_encoding == ARTICAP_ENCODING:
@@ -384,13 +402,15 @@ def read_mcap(path: str | os.PathLike, *, topic: str | None = None, rate: float 
             raise CaptureFormatError(f"{path}: articap channel {topic!r} lacks its articap.* metadata")
         fields = _decode_articap(path, header, msgs)
     else:
-        fields = _decode_ros(path, schemas[ch.schema_id], msgs, header, rate)
+        fields = _decode_ros(path, ch, schemas[ch.schema_id], msgs, header, rate)
     meta = dict(fields.pop("meta"))
-    meta.update(source=str(path), mcap_topic=topic, mcap_schema=name)
+    units = "mm" if ROS2_MARKER_SCHEMAS.get(name, ROS1_MARKER_SCHEMAS.get(name)) == "vicon_bridge" else "m"
+    meta.update(source=str(path), mcap_topic=topic, mcap_schema=name, units=units, writer=library)
     if fields["positions"].shape[1] == 0:
         raise MarkerDataError(f"{path}: zero markers on {topic}")
     if not (fields["visible"].any() or (fields.get("filled") is not None and fields["filled"].any())):
-        raise MarkerDataError(f"{path}: all markers are NaN on {topic} (no marker seen in any frame)")
+        warnings.warn(f"{path}: no marker is seen in any frame on {topic} (all NaN); read as a capture without "
+                      "data", CaptureWarning, stacklevel=2)
     return MarkerStream(meta=meta, **fields)
 
 
@@ -487,59 +507,94 @@ def _decode_articap(path: Path, h: dict, msgs) -> dict:
 
 
 # --------------------------------------------------------------------------- reading: ROS 2 messages
-def _ros_messages(path: Path, schema, family: str, msgs):
-    """Per message: (sec, nanosec, frame_number, raw marker keys, xyz (k, 3) float64 in the file's
-    unit, seen (k,) bool). mocap4r2 files with the standard layout use the fast codec.
+class MarkerFrame(NamedTuple):
+    """One Markers message as articap reads it."""
 
-    Damaged schema text or message bytes are a CaptureFormatError naming the file and the message."""
+    sec: int
+    nanosec: int
+    frame_number: int
+    keys: list          # raw marker keys: (id_type, marker_index, name) or (subject, marker name)
+    xyz: np.ndarray     # (k, 3) float64, the file's unit
+    seen: np.ndarray | None = None  # (k,) bool; None: all seen
+
+
+def _decode_fast_cdr(data: bytes) -> MarkerFrame:
+    return MarkerFrame(*_cdr.decode(data))
+
+
+class MarkerDecoderFactory(DecoderFactory):
+    """mcap's decoder plug-in for the marker messages articap decodes itself: mocap4r2 Markers (both
+    schema names) in the layout `cdr_markers` codes, decoded to a MarkerFrame, and ROS 1 vicon_bridge
+    Markers (`ros1`). Any other schema gets None, for the next factory (mcap-ros2-support's)::
+
+        make_reader(f, decoder_factories=[MarkerDecoderFactory(), mcap_ros2.decoder.DecoderFactory()])
+
+    decoder_for raises ValueError on schema text that is not UTF-8 or that the ROS 1 parser refuses.
+    """
+
+    def decoder_for(self, message_encoding, schema):
+        if schema is None:
+            return None
+        if (message_encoding == "cdr" and schema.encoding == "ros2msg"
+                and ROS2_MARKER_SCHEMAS.get(schema.name) == "mocap4r2" and _cdr.layout_matches(schema.data.decode())):
+            return _decode_fast_cdr
+        if message_encoding == "ros1" and schema.encoding == "ros1msg" and schema.name in ROS1_MARKER_SCHEMAS:
+            from .ros1 import make_decoder
+
+            return make_decoder(schema.name, schema.data.decode())
+        return None
+
+
+def _decoder(path: Path, channel, schema):
+    """The decoder of the channel's messages: MarkerDecoderFactory's, else mcap-ros2-support's."""
     try:
-        text = schema.data.decode()
+        schema.data.decode()
     except UnicodeDecodeError:
         raise CaptureFormatError(f"{path}: corrupt {schema.name} schema text (not UTF-8)") from None
+    try:
+        decode = MarkerDecoderFactory().decoder_for(channel.message_encoding, schema)
+    except ValueError as exc:  # the ros1 parser's contract on text it cannot use
+        raise CaptureFormatError(f"{path}: unreadable {schema.name} schema text ({_one_line(exc)})") from None
+    if decode is not None:
+        return decode
+    from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
-    def corrupt(i: int, exc: BaseException) -> CaptureFormatError:
-        return CaptureFormatError(f"{path}: corrupt {schema.name} message {i} ({_one_line(exc)})")
+    quiet = io.StringIO()  # its msg parser prints to stderr on bad schema text; we raise instead
+    try:
+        with contextlib.redirect_stderr(quiet), contextlib.redirect_stdout(quiet):
+            decode = Ros2DecoderFactory().decoder_for(channel.message_encoding, schema)
+    except Exception as exc:  # its parser's classes are private: told apart by _is_ros2_schema_error
+        if not _is_ros2_schema_error(exc):
+            raise
+        raise CaptureFormatError(f"{path}: unreadable {schema.name} schema text ({_one_line(exc)})") from None
+    if decode is None:  # not ros2msg schema text under a ROS 2 marker schema name
+        raise CaptureFormatError(f"{path}: {schema.name} schema is {schema.encoding!r} text; articap decodes "
+                                 "ros2msg (CDR) and ros1msg")
+    return decode
 
-    if schema.encoding == "ros1msg":
-        from .ros1 import make_decoder
 
-        try:
-            decode = make_decoder(schema.name, text)
-        except ValueError as exc:  # our ros1 parser's contract: ValueError on text it cannot use
-            raise CaptureFormatError(f"{path}: unreadable {schema.name} schema text ({_one_line(exc)})") from None
-    elif family == "mocap4r2" and _cdr.layout_matches(text) and all(m.data[1:2] == b"\x01" for m in msgs):
-        for i, m in enumerate(msgs):  # little-endian CDR throughout (big-endian ones take the generic decoder)
-            try:
-                sec, nsec, fn, keys, xyz = _cdr.decode(m.data)
-            except _MESSAGE_ERRORS as exc:
-                raise corrupt(i, exc) from None
-            yield sec, nsec, fn, keys, xyz, None
-        return
-    else:
-        from mcap_ros2._dynamic import generate_dynamic
+def _ros_messages(path: Path, channel, schema, family: str, msgs):
+    """A MarkerFrame per message, decoded through mcap's DecoderFactory interface (`_decoder`).
 
-        quiet = io.StringIO()  # its msg parser prints to stderr on bad schema text; we raise instead
-        try:
-            with contextlib.redirect_stderr(quiet), contextlib.redirect_stdout(quiet):
-                decode = generate_dynamic(schema.name, text)[schema.name]
-        except (*_ros2_schema_errors(), KeyError) as exc:  # KeyError: the text does not define schema.name
-            raise CaptureFormatError(f"{path}: unreadable {schema.name} schema text ({_one_line(exc)})") from None
+    Damaged schema text or message bytes are a CaptureFormatError naming the file and the message."""
+    decode = _decoder(path, channel, schema)
     for i, m in enumerate(msgs):
         try:
             msg = decode(m.data)
         except _MESSAGE_ERRORS as exc:
-            raise corrupt(i, exc) from None
-        try:
-            fields = _marker_fields(msg, family)
-        except (AttributeError, TypeError, ValueError) as exc:  # fields missing or of other types
-            raise CaptureFormatError(f"{path}: {schema.name} message {i} does not hold Markers as articap reads "
-                                     f"them: its schema text differs ({_one_line(exc)})") from None
-        yield fields
+            raise CaptureFormatError(f"{path}: corrupt {schema.name} message {i} ({_one_line(exc)})") from None
+        if not isinstance(msg, MarkerFrame):
+            try:
+                msg = _marker_fields(msg, family)
+            except (AttributeError, TypeError, ValueError) as exc:  # fields missing or of other types
+                raise CaptureFormatError(f"{path}: {schema.name} message {i} does not hold Markers as articap "
+                                         f"reads them: its schema text differs ({_one_line(exc)})") from None
+        yield msg
 
 
-def _marker_fields(msg, family: str):
-    """(sec, nanosec, frame_number, raw keys, xyz (k, 3), seen (k,)) of a decoded Markers message;
-    AttributeError / TypeError / ValueError when its schema text lacks the fields or types read here."""
+def _marker_fields(msg, family: str) -> MarkerFrame:
+    """The MarkerFrame of a decoded Markers message (a ROS message object); AttributeError /
+    TypeError / ValueError when its schema text lacks the fields or types read here."""
     st = msg.header.stamp
     keys, xyz, seen = [], [], []
     for mk in msg.markers:
@@ -552,11 +607,11 @@ def _marker_fields(msg, family: str):
                          getattr(mk, "marker_name", "")))
         xyz.append((tr.x, tr.y, tr.z))
         seen.append(not getattr(mk, "occluded", False))
-    return (int(st.sec), int(st.nanosec), int(getattr(msg, "frame_number", 0) or 0), keys,
-            np.asarray(xyz, np.float64).reshape(-1, 3), np.asarray(seen, bool))
+    return MarkerFrame(int(st.sec), int(st.nanosec), int(getattr(msg, "frame_number", 0) or 0), keys,
+                       np.asarray(xyz, np.float64).reshape(-1, 3), np.asarray(seen, bool))
 
 
-def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) -> dict:
+def _decode_ros(path: Path, channel, schema, msgs, h: dict | None, rate: float | None) -> dict:
     family = (ROS1_MARKER_SCHEMAS if schema.encoding == "ros1msg" else ROS2_MARKER_SCHEMAS)[schema.name]
     n = len(msgs)
     stamps = np.zeros(n, np.int64)
@@ -566,7 +621,7 @@ def _decode_ros(path: Path, schema, msgs, h: dict | None, rate: float | None) ->
     col_of: dict = {}       # marker key (str, or (subject, name) for vicon_bridge) -> column
     per_cols, per_xyz = [], []  # per message: visible columns (int array), positions (k, 3)
     mm = family == "vicon_bridge"  # millimetres; x / 1000 is the correctly rounded metre value
-    for i, (sec, nsec, fn, keys, xyz, seen) in enumerate(_ros_messages(path, schema, family, msgs)):
+    for i, (sec, nsec, fn, keys, xyz, seen) in enumerate(_ros_messages(path, channel, schema, family, msgs)):
         stamps[i] = int(sec) * 1_000_000_000 + int(nsec)
         fnum[i] = int(fn)
         get = col_of_raw.get
