@@ -1,7 +1,8 @@
 """MCAP read/write speed, 20 markers x 20000 frames with 5% gaps, both schemas.
 
-Baseline, run in the same process: mcap_ros2's generic CDR codec (what a ROS 2 user would get from
-mcap-ros2-support) writing and reading the same mocap4r2_msgs/msg/Markers file. Prints seconds and
+Baseline, run in the same process: mcap-ros2-support's generic CDR codec (its Writer, and its
+DecoderFactory under read_mcap: what a ROS 2 user would get) writing and reading the same
+mocap4r2_msgs/msg/Markers file. Prints seconds and
 the speed-up of each path over that baseline; exits 1 if a round trip is not exact.
 """
 import sys
@@ -25,18 +26,14 @@ def timed(fn, *a, **k):
 
 
 def generic_write(stream, path):
-    """The baseline writer: one dict per marker through mcap_ros2's dynamic encoder."""
-    from mcap.writer import CompressionType, Writer
-    from mcap_ros2._dynamic import serialize_dynamic
+    """The baseline writer: mcap-ros2-support's Writer, one dict per marker through its generic CDR encoder."""
+    from mcap_ros2.writer import Writer
 
     from articap.capture.formats.ros2_schemas import MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF
 
-    enc = serialize_dynamic(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF)[MOCAP4R2_MARKERS]
     with open(path, "wb") as f:
-        w = Writer(f, chunk_size=4 << 20, compression=CompressionType.ZSTD)
-        w.start(profile="ros2")
-        sid = w.register_schema(MOCAP4R2_MARKERS, "ros2msg", MOCAP4R2_MARKERS_MSGDEF.encode())
-        cid = w.register_channel("/markers", "cdr", sid, mcap_format._stream_metadata(stream, {"articap.t0_ns": "0"}))
+        w = Writer(f, chunk_size=4 << 20)
+        schema = w.register_msgdef(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF)
         for t in range(stream.n_frames):
             idx = np.flatnonzero(stream.visible[t])
             tt = int(round(t * 1e9 / stream.rate))
@@ -45,7 +42,7 @@ def generic_write(stream, path):
                    "markers": [{"id_type": 2, "marker_index": int(i), "marker_name": stream.labels[i],
                                 "translation": dict(zip("xyz", p))}
                                for i, p in zip(idx, stream.positions[t, idx].tolist())]}
-            w.add_message(cid, log_time=tt, data=enc(msg), publish_time=tt, sequence=t)
+            w.write_message("/markers", schema, msg, log_time=tt, publish_time=tt, sequence=t)
         w.finish()
 
 
@@ -60,7 +57,7 @@ def main() -> int:
         d = Path(d)
         w_base, _ = timed(generic_write, s, d / "base.mcap")
         real = cdr_markers.layout_matches
-        cdr_markers.layout_matches = lambda text: False  # force mcap_ros2's generic decoder
+        cdr_markers.layout_matches = lambda text: False  # MarkerDecoderFactory declines: mcap_ros2's decodes
         try:
             r_base, rb = timed(mcap_format.read_mcap, d / "base.mcap")
         finally:
@@ -73,7 +70,7 @@ def main() -> int:
             exact = np.array_equal(r.positions, s.positions, equal_nan=True) and np.array_equal(r.visible, s.visible)
             ok &= exact
             figures[schema] = (tw, tr, p.stat().st_size)
-        ok &= np.array_equal(rb.positions, s.positions, equal_nan=True)
+        ok &= np.array_equal(rb.select(s.labels).positions, s.positions, equal_nan=True)  # labels as first seen
     n = T * M
     print(f"{M} markers x {T} frames ({n} marker samples, 5% gaps)")
     print(f"baseline mcap_ros2 generic codec: write {w_base:.2f} s, read {r_base:.2f} s")

@@ -294,7 +294,7 @@ def test_real_file_round_trip_is_exact_and_references_read_it_back(name, tmp_pat
     write_c3d(s, out)
     b = read_c3d(out)
     assert b.labels == s.labels and b.rate == s.rate and b.first_frame == s.first_frame
-    assert np.array_equal(b.visible, s.visible)
+    assert np.array_equal(b.visible, s.visible) and np.array_equal(b.filled, s.filled)
     # float32 mm in the source file: metres -> mm -> float32 gives the same float32 back;
     # an integer file's ints x scale are stored to float32 resolution
     tol = 0 if s.meta["format"] == "float" else F32
@@ -592,9 +592,10 @@ def test_writer_without_residuals_and_with_filled_points(tmp_path, rng):
     s = s.replace(positions=pos, filled=filled)
     write_c3d(s, tmp_path / "filled.c3d")
     b = read_c3d(tmp_path / "filled.c3d")
-    # a filled point is stored as valid with residual 0, the C3D mark for interpolated data
-    assert np.array_equal(b.visible, s.visible | filled)
-    assert (b.residual[b.visible] == 0).all()
+    # a filled point is stored as valid with residual 0, the C3D mark for interpolated data, and read back
+    # as seen and filled; measured points without a residual take one step, so that 0 stays unambiguous
+    assert np.array_equal(b.visible, s.visible | filled) and np.array_equal(b.filled, filled)
+    assert (b.residual[filled] == 0).all() and (b.residual[s.visible] == b.meta["residual_resolution"]).all()
     np.testing.assert_allclose(b.positions[filled], 0.5)
 
 
@@ -610,7 +611,6 @@ def test_write_markers_dispatches_and_leaves_no_temporary_file(tmp_path, rng):
 @pytest.mark.parametrize("make,match", [
     (lambda s: s.select([]), "without markers"),
     (lambda s: s.frames(0, 0), "without frames"),
-    (lambda s: MarkerStream(np.full((5, 2, 3), np.nan), labels=s.labels), "every marker is missing"),
 ])
 def test_writer_refuses_empty_streams(make, match, tmp_path, rng):
     with pytest.raises(MarkerDataError, match=match):
@@ -663,17 +663,15 @@ def test_wrong_extension_and_missing_file(tmp_path, rng):
         read_c3d(tmp_path / "dir.c3d")
 
 
-def test_zero_points_duplicate_labels_all_gaps_and_bad_rate(tmp_path, rng):
+def test_zero_points_and_bad_rate(tmp_path, rng):
+    # repeated labels and files never seen are read: tests/test_c3d_quirks.py
     xyz, word4 = _scene(rng, T=10, P=3)
     cases = [
-        (dict(labels=["A", "B", "A"]), MarkerDataError, r"duplicate marker labels \['A'\]"),
-        (dict(word4=np.full((10, 3), -1)), MarkerDataError, "no marker is visible in any frame"),
         (dict(rate=-25.0), CaptureFormatError, "frame rate POINT:RATE is -25"),
         (dict(rate=0.0), CaptureFormatError, "frame rate POINT:RATE is 0"),
     ]
     for i, (kw, err, match) in enumerate(cases):
-        w = kw.pop("word4", word4)
-        p = _build(tmp_path / f"case{i}.c3d", xyz, w, **kw)
+        p = _build(tmp_path / f"case{i}.c3d", xyz, word4, **kw)
         with pytest.raises(err, match=f"case{i}.c3d: {match}"):
             _read_quiet(p)
     p = _build(tmp_path / "zero.c3d", np.zeros((10, 0, 3)), np.zeros((10, 0)), labels=None)

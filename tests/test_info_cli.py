@@ -112,3 +112,42 @@ def test_info_table_escapes_control_characters_in_labels(rng):
     s = MarkerStream(rng.normal(size=(5, 2, 3)), labels=["ok", "bad\x1b[2J"], rate=100.0)
     text = format_summary(summarize(s))
     assert "\x1b" not in text and "'bad\\x1b[2J'" in text
+
+
+def _arctic_npy(path, rng):
+    pts = rng.normal(scale=300.0, size=(20, 2, 3))   # mm, as ARCTIC's release
+    np.save(path, {"object": {"labels": ["top", "bottom"], "points": pts}}, allow_pickle=True)
+    return path
+
+
+def test_info_gives_units_and_a_str_writer_for_every_format(tmp_path, rng, capsys):
+    s = MarkerStream(_stream(rng).positions, labels=["a", "b", "c"], rate=120.0)   # from memory: no meta
+    files = [write_markers(s, tmp_path / "cap.c3d"), write_markers(s, tmp_path / "cap.mcap"),
+             write_markers(s, tmp_path / "ros.mcap", schema="mocap4r2"), _arctic_npy(tmp_path / "take.npy", rng)]
+    assert main(["info", *map(str, files), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)   # several files: one JSON list, in their order
+    assert [o["source"] for o in out] == [str(f) for f in files]
+    assert [o["units"] for o in out] == ["mm", "m", "m", "mm"]
+    assert [o["writer"] for o in out] == ["articap", "articap", "articap", ""]
+    assert [o["first_frame"] for o in out] == [1, 1, 1, 0]  # in-memory streams are written from frame 1
+
+
+def test_info_of_several_files_prints_one_table_each(tmp_path, rng, capsys):
+    a = write_markers(_stream(rng), tmp_path / "a.c3d")
+    b = _arctic_npy(tmp_path / "b.npy", rng)
+    assert main(["info", str(a), str(b)]) == 0
+    out = capsys.readouterr().out
+    tables = out.split("\n\nfile")
+    assert len(tables) == 2 and tables[0].startswith(f"file        {a}") and tables[1].startswith(f"        {b}")
+    assert "units       mm (read as metres)" in tables[1] and "writer      unknown" in tables[1]
+
+
+def test_info_of_several_files_stops_at_a_bad_one_with_one_line(tmp_path, rng, capsys):
+    good = write_markers(_stream(rng), tmp_path / "good.c3d")
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(good.read_bytes())           # a C3D renamed .mcap
+    assert main(["info", str(good), str(bad), "--json"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    (line,) = captured.err.strip().splitlines()
+    assert line == f"articap info: error: {bad}: not an MCAP file (it starts like a C3D file)"

@@ -1,4 +1,5 @@
 """MCAP reader/writer: exact round trips (both schemas), ROS message semantics, bad input."""
+import io
 import struct
 import time
 
@@ -6,6 +7,7 @@ import numpy as np
 import pytest
 
 from articap.capture import MarkerStream, read_markers, write_markers
+from articap.capture.formats import CaptureWarning
 from articap.capture.formats import mcap as mcap_format
 from articap.capture.formats.mcap import read_mcap, write_mcap
 from articap.capture.formats.ros2_schemas import (
@@ -16,7 +18,7 @@ from articap.capture.formats.ros2_schemas import (
 )
 from articap.errors import ArticapError, CaptureFormatError, MarkerDataError
 
-READER_KEYS = ("source", "mcap_topic", "mcap_schema")
+READER_KEYS = ("source", "mcap_topic", "mcap_schema", "units", "writer")
 
 
 def random_stream(rng, T=300, M=7, *, residual=True, filled=True, rate=119.88, first_frame=17):
@@ -57,6 +59,7 @@ def test_articap_schema_round_trip_is_exact(tmp_path, rng):
     assert r.labels == s.labels and r.rate == s.rate and r.first_frame == s.first_frame
     assert user_meta(r) == s.meta
     assert r.meta["source"] == str(p) and r.meta["mcap_schema"] == mcap_format.ARTICAP_SCHEMA
+    assert r.meta["units"] == "m" and r.meta["writer"] == "articap"  # the file's, not the stream's
 
 
 def test_articap_schema_without_residual_or_fill(tmp_path, rng):
@@ -258,7 +261,7 @@ def test_duplicate_label_in_one_message_is_an_error(tmp_path):
         read_mcap(p)
 
 
-def test_zero_markers_and_all_nan_markers_are_errors(tmp_path):
+def test_zero_markers_is_an_error_but_markers_never_seen_are_a_capture(tmp_path):
     msgs = [(10**9 + k * 10**7, m4_msg(10**9 + k * 10**7, k, [])) for k in range(3)]
     p = ros_file(tmp_path / "z.mcap", MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, msgs)
     with pytest.raises(MarkerDataError, match=r"z\.mcap: zero markers"):
@@ -266,8 +269,17 @@ def test_zero_markers_and_all_nan_markers_are_errors(tmp_path):
     nan = float("nan")
     msgs = [(10**9 + k * 10**7, m4_msg(10**9 + k * 10**7, k, [(0, "A", (nan, nan, nan))])) for k in range(3)]
     p = ros_file(tmp_path / "n.mcap", MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF, msgs)
-    with pytest.raises(MarkerDataError, match=r"n\.mcap: all markers are NaN"):
-        read_mcap(p)
+    with pytest.warns(CaptureWarning, match=r"n\.mcap: no marker is seen in any frame on /markers"):
+        s = read_mcap(p)
+    assert s.labels == ("A",) and s.n_frames == 3 and not s.visible.any()
+
+
+def test_articap_file_of_a_stream_never_seen_round_trips_with_a_warning(tmp_path):
+    p = tmp_path / "empty.mcap"
+    write_mcap(MarkerStream(np.full((4, 2, 3), np.nan), labels=["a", "b"], rate=50.0), p)
+    with pytest.warns(CaptureWarning, match="empty.mcap: no marker is seen"):
+        s = read_mcap(p)
+    assert (s.n_frames, s.labels, s.first_frame) == (4, ("a", "b"), 1)
 
 
 POINTCLOUD2_MSGDEF = """std_msgs/Header header
@@ -347,6 +359,15 @@ def test_recorded_rate_must_agree_with_rate_argument(tmp_path, rng):
 
 
 # --------------------------------------------------------------------------- bad files
+def test_a_c3d_renamed_mcap_says_it_looks_like_a_c3d_file(tmp_path, rng):
+    from articap.capture.formats.c3d import write_c3d
+
+    write_c3d(random_stream(rng, T=10), tmp_path / "take.c3d")
+    (tmp_path / "take.mcap").write_bytes((tmp_path / "take.c3d").read_bytes())
+    with pytest.raises(CaptureFormatError, match=r"^\S*take\.mcap: not an MCAP file \(it starts like a C3D file\)$"):
+        read_mcap(tmp_path / "take.mcap")
+
+
 def test_empty_missing_and_wrong_extension(tmp_path, rng):
     (tmp_path / "e.mcap").write_bytes(b"")
     with pytest.raises(CaptureFormatError, match=r"e\.mcap: empty file"):
@@ -434,33 +455,85 @@ def test_fuzzed_files_raise_only_articap_errors(tmp_path):
 
 
 # --------------------------------------------------------------------------- fast CDR codec vs mcap_ros2
-def test_fast_cdr_codec_matches_mcap_ros2_byte_for_byte():
-    from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
+def _mcap_ros2_cdr(messages):
+    """[(raw CDR bytes, decoded message)] of Markers dicts, by mcap-ros2-support's public writer and
+    DecoderFactory (the slow, obvious reference)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from mcap_ros2.writer import Writer
 
+    buf = io.BytesIO()
+    w = Writer(buf)
+    schema = w.register_msgdef(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF)
+    for k, msg in enumerate(messages):
+        w.write_message("/m", schema, msg, log_time=k, publish_time=k)
+    w.finish()
+    buf.seek(0)
+    factory = DecoderFactory()
+    return [(m.data, factory.decoder_for(c.message_encoding, sch)(m.data))
+            for sch, c, m in make_reader(buf).iter_messages()]
+
+
+def test_fast_cdr_codec_matches_mcap_ros2_byte_for_byte():
     from articap.capture.formats import cdr_markers as cdr
 
-    enc = serialize_dynamic(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF)[MOCAP4R2_MARKERS]
-    dec = generate_dynamic(MOCAP4R2_MARKERS, MOCAP4R2_MARKERS_MSGDEF)[MOCAP4R2_MARKERS]
     rng = np.random.default_rng(99)
-    labels = ["A", "", "Box:top", "ΔLH-ünï", "x" * 9, "RTHUMB", "a1b"]
-    labels[1] = "bc"
+    labels = ["A", "bc", "Box:top", "ΔLH-ünï", "x" * 9, "RTHUMB", "a1b"]
     prefixes = cdr.MarkerPrefixes(labels, 2)
+    cases, dicts = [], []
     for trial in range(60):
         fid = "w" * int(rng.integers(0, 9))
         idx = sorted(rng.choice(len(labels), size=int(rng.integers(0, len(labels) + 1)), replace=False).tolist())
         xyz = rng.normal(size=(len(idx), 3))
         sec, nsec, fn = int(rng.integers(0, 2**31)), int(rng.integers(0, 10**9)), int(rng.integers(0, 2**32))
-        fast = cdr.encode(prefixes, sec, nsec, fid.encode(), fn, idx, xyz)
-        ref = enc({"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": fid}, "frame_number": fn,
-                   "markers": [{"id_type": 2, "marker_index": i, "marker_name": labels[i],
-                                "translation": {"x": p[0], "y": p[1], "z": p[2]}} for i, p in zip(idx, xyz.tolist())]})
+        cases.append(cdr.encode(prefixes, sec, nsec, fid.encode(), fn, idx, xyz))
+        dicts.append({"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": fid}, "frame_number": fn,
+                      "markers": [{"id_type": 2, "marker_index": i, "marker_name": labels[i],
+                                   "translation": {"x": p[0], "y": p[1], "z": p[2]}}
+                                  for i, p in zip(idx, xyz.tolist())]})
+    for fast, (ref, msg) in zip(cases, _mcap_ros2_cdr(dicts)):
         assert fast == ref
         s2, n2, f2, keys, got = cdr.decode(ref)
-        msg = dec(ref)
         assert (s2, n2, f2) == (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.frame_number)
         assert keys == [(m.id_type, m.marker_index, m.marker_name.encode()) for m in msg.markers]
         assert np.array_equal(got, np.array([[m.translation.x, m.translation.y, m.translation.z]
                                              for m in msg.markers]).reshape(-1, 3))
+
+
+def test_marker_decoder_factory_plugs_into_mcaps_reader(tmp_path, rng):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from articap.capture.formats.mcap import MarkerDecoderFactory, MarkerFrame
+
+    s = random_stream(rng, T=12, M=3)
+    p = tmp_path / "ros.mcap"
+    write_mcap(s, p, schema="mocap4r2")
+    v = ros_file(tmp_path / "v.mcap", VICON_BRIDGE_MARKERS, VICON_BRIDGE_MARKERS_MSGDEF,
+                 [(10**9, {"header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": "w"}, "frame_number": 3,
+                           "markers": [{"marker_name": "m", "subject_name": "s", "segment_name": "r",
+                                        "translation": {"x": 1.0, "y": 2.0, "z": 3.0}, "occluded": False}]})])
+    factories = [MarkerDecoderFactory(), DecoderFactory()]
+    with open(p, "rb") as f:
+        decoded = [d.decoded_message for d in make_reader(f, decoder_factories=factories).iter_decoded_messages()]
+    assert all(isinstance(m, MarkerFrame) for m in decoded) and len(decoded) == 12
+    seen = np.flatnonzero(s.visible[5])
+    assert decoded[5].frame_number == s.first_frame + 5 and [k[1] for k in decoded[5].keys] == seen.tolist()
+    assert np.array_equal(decoded[5].xyz, s.positions[5, seen])
+    with open(v, "rb") as f:  # a schema articap does not decode itself: the next factory does
+        (d,) = make_reader(f, decoder_factories=factories).iter_decoded_messages()
+    assert not isinstance(d.decoded_message, MarkerFrame) and d.decoded_message.markers[0].translation.z == 3.0
+    assert read_mcap(v, rate=100.0).positions[0, 0].tolist() == [0.001, 0.002, 0.003]   # mm -> m
+
+
+def test_articap_imports_no_private_module_of_another_package():
+    import re
+    from pathlib import Path
+
+    root = Path(mcap_format.__file__).resolve().parents[2]
+    sources = [*root.glob("capture/formats/*.py"), root / "bench" / "bench_mcap.py", Path(__file__)]
+    private = re.compile(r"^\s*(from|import)\s+(mcap\w*|c3d|ezc3d)\.(\w+\.)*_\w", re.M)
+    assert [str(f) for f in sources if private.search(f.read_text())] == []
 
 
 def test_schema_layout_check_accepts_rosbag2_comments_and_rejects_other_layouts():
@@ -560,13 +633,15 @@ def big_endian_markers_cdr(sec, nsec, frame, markers):
     return bytes(out)
 
 
-def test_big_endian_cdr_is_read_by_the_generic_decoder(tmp_path):
+def test_big_endian_cdr_is_read_by_the_fast_decoder_as_by_mcap_ros2(tmp_path, monkeypatch):
     messages = [(5 * 10**9 + k * 10**7, big_endian_markers_cdr(5, k * 10_000_000, k, [(0, "Abc", (1.5, -2.0, 0.25 * k))]))
                 for k in range(4)]
     p = raw_mcap(tmp_path / "be.mcap", (MOCAP4R2_MARKERS, "ros2msg", MOCAP4R2_MARKERS_MSGDEF.encode()),
                  ("/markers", "cdr", {}), messages, profile="ros2")
     s = read_mcap(p, rate=np.int64(100))
     assert s.labels == ("Abc",) and s.positions[:, 0].tolist() == [[1.5, -2.0, 0.25 * k] for k in range(4)]
+    monkeypatch.setattr(mcap_format._cdr, "layout_matches", lambda text: False)  # mcap_ros2's decoder
+    assert np.array_equal(read_mcap(p, rate=100).positions, s.positions)
 
 
 @pytest.mark.parametrize("name", ["Vicon.c3d", "BTS.c3d"])

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from articap.capture import MarkerStream
+from articap.capture.stream import label_twins, unique_labels
 from articap.errors import ArticapError, MarkerDataError
 
 
@@ -63,3 +64,15 @@ def test_frames_moves_first_frame(rng):
     sub = s.frames(5, 8)
     assert sub.n_frames == 3 and sub.first_frame == 15
     np.testing.assert_allclose(sub.times, (15 + np.arange(3)) / 100.0)
+
+
+def test_repeated_file_labels_are_renamed_stably_skipping_names_in_use():
+    assert unique_labels(["A", "A", "A~2", "A"]) == (["A", "A~3", "A~2", "A~4"], {"A~3": "A", "A~4": "A"})
+    assert unique_labels(["A", "B"]) == (["A", "B"], {})
+    labels = ["A", "A~3", "B", "A~x", "A~4"]
+    assert label_twins(0, labels) == [0, 1, 4] and label_twins(2, labels) == [2] and label_twins(1, labels) == [1]
+
+
+def test_a_stream_from_memory_numbers_its_frames_from_1(rng):
+    s = MarkerStream(rng.normal(size=(3, 1, 3)), rate=100.0)
+    assert s.first_frame == 1 and s.times[0] == pytest.approx(0.01)

@@ -13,8 +13,13 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     import json
+    import warnings
 
-    summaries = [_summary(path, args.topic) for path in args.files]  # every file read before any output
+    read = [_summary(path, args.topic) for path in args.files]  # every file read before any output
+    for _, caught in read:   # still on stderr, and in the JSON: a script reading --json must not miss them
+        for w in caught:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    summaries = [s for s, _ in read]
     if args.json:
         print(json.dumps(summaries[0] if len(summaries) == 1 else summaries, indent=2))
     else:
@@ -24,8 +29,8 @@ def run(args) -> int:
     return 0
 
 
-def _summary(path, topic) -> dict:
-    """summarize() of one capture, with the warnings its reader gave (also shown on stderr)."""
+def _summary(path, topic):
+    """(summarize() of one capture with its reader's warnings under "warnings", the warnings caught)."""
     import warnings
 
     from articap.capture.formats import read_markers
@@ -34,8 +39,6 @@ def _summary(path, topic) -> dict:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         stream = read_markers(path, topic=topic)
-    for w in caught:   # still on stderr, and in the JSON: a script reading --json must not miss them
-        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     summary = summarize(stream)
     summary["warnings"] = [str(w.message) for w in caught]
-    return summary
+    return summary, caught
