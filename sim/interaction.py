@@ -15,7 +15,7 @@ Pure: no files are written (articap.pipelines.interaction_truth writes the truth
 randomness is the Generator passed in. Metres, radians, frames first.
 
 Truth dict (both sources):
-  name, rate, first_frame (0), frames (T), source
+  name, rate, first_frame (the stream's: 1), frames (T), source
   object : ArticulatedObject with its exact axis (object.json's "axis") ; axis_point (3,), axis_direction (3,) canonical frame
   object_npz : {arti (T,), rot (T, 3), trans (T, 3) m, valid (T,), residual_mm (T,) zeros}
   hands_npz : {<side>_rot (T, 3), _pose (T, 45) relative to the model's pose_mean, _trans (T, 3),
@@ -217,7 +217,7 @@ def _truth(name, rate, T, source, obj, axis, arti, rot, trans, obj_valid, models
 
     obj = replace(obj, axis=(np.asarray(axis[0], float), np.asarray(axis[1], float)))  # known by construction
     return {
-        "name": name, "rate": float(rate), "first_frame": 0, "frames": int(T), "source": source,
+        "name": name, "rate": float(rate), "first_frame": stream.first_frame, "frames": int(T), "source": source,
         "object": obj, "axis_point": np.asarray(axis[0], float), "axis_direction": np.asarray(axis[1], float),
         "object_npz": {"arti": np.asarray(arti, float), "rot": np.asarray(rot, float),
                        "trans": np.asarray(trans, float), "valid": np.asarray(obj_valid, bool),

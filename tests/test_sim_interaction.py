@@ -220,7 +220,7 @@ def test_written_truth_reads_back_as_a_solved_sequence(tmp_path, small_box):
     written = write_truth_sequence(tmp_path / "seq", truth, stream=stream, contact=False)
     assert "contact.npz" not in written
     seq = read_sequence(tmp_path / "seq")
-    assert (seq.name, seq.rate, seq.first_frame, seq.frames) == (truth["name"], 30.0, 0, 24)
+    assert (seq.name, seq.rate, seq.first_frame, seq.frames) == (truth["name"], 30.0, 1, 24)
     track = load_object_track(seq)
     poses = _poses(truth)
     for part in ("base", "moving"):
