@@ -95,17 +95,19 @@ class MarkerStream:
         vis = finite if self.visible is None else np.asarray(self.visible, dtype=bool)
         if vis.shape != (T, M):
             raise ValueError(f"{where}: expected visible of shape {(T, M)}, got {vis.shape}")
-        bad = vis & ~finite
-        if bad.any():
-            t, m = np.argwhere(bad)[0]
-            raise ValueError(f"{where}: marker {labels[m]} is visible at frame {t} but its position is not finite")
         filled = np.zeros((T, M), bool) if self.filled is None else np.asarray(self.filled, dtype=bool)
         if filled.shape != (T, M):
             raise ValueError(f"{where}: expected filled of shape {(T, M)}, got {filled.shape}")
-        stray = finite & ~vis & ~filled
-        if stray.any():  # a position nobody vouches for is missing, never data
-            pos = pos.copy()
-            pos[stray] = np.nan
+        present = vis | filled
+        if not np.array_equal(finite, present):  # readers give NaN exactly where absent: one pass decides
+            bad = vis & ~finite
+            if bad.any():
+                t, m = np.argwhere(bad)[0]
+                raise ValueError(f"{where}: marker {labels[m]} is visible at frame {t} but its position is not finite")
+            stray = finite & ~present
+            if stray.any():  # a position nobody vouches for is missing, never data
+                pos = pos.copy()
+                pos[stray] = np.nan
         res = self.residual
         if res is not None:
             res = np.asarray(res, dtype=np.float64)

@@ -412,7 +412,7 @@ def _decode_points(words, cols, is_float, proc, unit, step):
             w = cp.dec_to_float32(w)
         _decode_slab(w, is_float, unit, step, xyz[a:a + slab], residual[a:a + slab], visible[a:a + slab],
                      filled[a:a + slab])
-    if not np.greater(visible, filled).any():  # no seen sample with a residual: none recorded
+    if np.count_nonzero(visible) == np.count_nonzero(filled):  # no seen sample with a residual: none recorded
         filled[:] = False
     return xyz, residual, visible, filled
 

@@ -318,7 +318,8 @@ def _load(path: Path, topic: str | None):
         if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
             f.seek(0)
             kind = file_kind(f.read(HEAD_BYTES))  # a renamed file: say what it is
-            raise CaptureFormatError(f"{path}: not an MCAP file ({f'it starts like {kind}' if kind else 'bad magic bytes at the start'})")
+            why = f"it starts like {kind}" if kind else "bad magic bytes at the start"
+            raise CaptureFormatError(f"{path}: not an MCAP file ({why})")
         f.seek(max(0, size - len(_MCAP_MAGIC)))
         if size < 2 * len(_MCAP_MAGIC) + 9 or f.read() != _MCAP_MAGIC:
             raise CaptureFormatError(f"{path}: truncated MCAP file ({size} bytes, no end magic): the "
