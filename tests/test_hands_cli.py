@@ -199,7 +199,7 @@ def test_a_hand_vanishing_for_a_stretch_gives_invalid_nan_frames_and_says_which(
     cap = _short_capture(dataset, tmp_path, hide=right, rows=slice(10, 18))
     assert main(["hands", str(dataset["subject"]), str(cap), "--out", str(tmp_path / "o")]) == 0  # stage I stored
     text = capsys.readouterr().out
-    assert "right hand: invalid frames (fewer than 6 markers seen; NaN in the outputs): 10-17" in text, text
+    assert "right hand: invalid frames (fewer than 6 markers seen; NaN in the outputs): 11-18 (rows 10-17)" in text, text
     z = np.load(tmp_path / "o" / "hands.npz")
     assert np.flatnonzero(~z["right_valid"]).tolist() == list(range(10, 18)) and z["left_valid"].all()
     for key in ("rot", "pose", "trans", "joints", "fitting_err"):
@@ -377,7 +377,7 @@ def test_hands_npz_says_what_it_is(dataset, first_run):
     _, _, out = first_run
     p = read_provenance(out / "hands.npz")
     assert p["source_sha256"] == hashlib.sha256(dataset["capture"].read_bytes()).hexdigest()
-    assert (p["rate"], p["first_frame"], p["frames"], p["entity"]) == (120.0, 0, 240, "subject:s01")
+    assert (p["rate"], p["first_frame"], p["frames"], p["entity"]) == (120.0, 1, 240, "subject:s01")
 
 
 def test_hands_refuses_an_out_of_another_capture_by_digest_not_name(dataset, tmp_path, capsys):

@@ -44,7 +44,7 @@ def test_without_meshes_the_markers_are_the_truth_in_the_base_markers_frame(scis
     assert spec["parts"] == {"base": None, "moving": None}
     assert np.allclose(got[: 4].mean(axis=0), 0, atol=1e-12)           # origin: the base markers' mean
     assert got[0, 1] == pytest.approx(0, abs=1e-12) and got[0, 0] > 0  # x towards the first base marker
-    assert "frame 13 (row 13)" in capsys.readouterr().out
+    assert "frame 14 (row 13)" in capsys.readouterr().out
     again = load_object(tmp_path / "new")                              # a pose-only object loads
     assert again.meshes["base"].faces.shape[0] == 0 and not again.is_rigid
 

@@ -229,7 +229,7 @@ def test_object_npz_says_what_it_is(dataset, tmp_path):
     assert main(["object", str(obj), str(use), "--out", str(tmp_path / "o")]) == 0
     p = read_provenance(tmp_path / "o" / "object.npz")
     assert p["source_sha256"] == hashlib.sha256(use.read_bytes()).hexdigest()
-    assert (p["rate"], p["first_frame"], p["frames"]) == (120.0, 0, 600)
+    assert (p["rate"], p["first_frame"], p["frames"]) == (120.0, 1, 600)
     assert (p["entity"], p["articap_version"], p["source"]) == ("object:box", __version__, str(use))
 
 
