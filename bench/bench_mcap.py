@@ -65,8 +65,9 @@ def main() -> int:
         figures = {}
         for schema in ("articap", "mocap4r2"):
             p = d / f"{schema}.mcap"
-            tw, _ = timed(mcap_format.write_mcap, s, p, schema=schema)
-            tr, r = timed(mcap_format.read_mcap, p)
+            # best of 5: a 30 ms read timed once is mostly the machine's noise (the baseline takes seconds)
+            tw = min(timed(mcap_format.write_mcap, s, p, schema=schema)[0] for _ in range(5))
+            tr, r = min((timed(mcap_format.read_mcap, p) for _ in range(5)), key=lambda x: x[0])
             exact = np.array_equal(r.positions, s.positions, equal_nan=True) and np.array_equal(r.visible, s.visible)
             ok &= exact
             figures[schema] = (tw, tr, p.stat().st_size)

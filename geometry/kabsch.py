@@ -241,10 +241,8 @@ def fit_rigid_naive(source, target, weights=None, *, min_spread: float = MIN_SPR
 
 def apply_rigid(R, t, points):
     """points (M, 3) or (T, M, 3) canonical -> (T, M, 3) world: points @ R.T + t."""
-    points = np.asarray(points, dtype=np.float64)
-    if points.ndim == 2:
-        return np.einsum("tij,mj->tmi", R, points) + t[:, None]
-    return np.einsum("tij,tmj->tmi", R, points) + t[:, None]
+    # matmul, not einsum: 3-6x faster on a chunk of frames x thousands of vertices
+    return np.asarray(points, dtype=np.float64) @ np.swapaxes(R, -1, -2) + t[:, None]
 
 
 def to_canonical(R, t, points):
