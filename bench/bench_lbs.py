@@ -40,12 +40,15 @@ def main() -> int:
     ids = np.linspace(0, model.n_vertices - 1, 20).astype(int)
     kin = vertex_kinematics(model, ids)
     R = axis_angle_to_matrix((pose + model.pose_mean).reshape(T, 16, 3))
-    t0 = time.perf_counter()
-    _, jac = analytic(kin, R, trans)
-    t_analytic = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    num = finite_difference(kin, R, trans)
-    t_fd = time.perf_counter() - t0
+    # best of 3 each, interleaved: single shots of 20 ms on a shared machine are mostly its noise
+    t_analytic = t_fd = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        _, jac = analytic(kin, R, trans)
+        t_analytic = min(t_analytic, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        num = finite_difference(kin, R, trans)
+        t_fd = min(t_fd, time.perf_counter() - t0)
     err = np.abs(jac - num).max() / np.abs(num).max()
     print(f"analytic Jacobian   {t_analytic * 1e3:8.1f} ms  ({T} frames x {len(ids)} markers x 51 columns)")
     print(f"finite differences  {t_fd * 1e3:8.1f} ms  (102 forward passes)")
