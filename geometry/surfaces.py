@@ -626,20 +626,27 @@ def _pose_bounds(V, b, F, cl_faces, cl_start, fc, fr, fnrm, foff, cc, cr):
         fnrm[f, 0], fnrm[f, 1], fnrm[f, 2] = nx, ny, nz
         foff[f] = nx * x + ny * y + nz * z
     for k in range(len(cl_start) - 1):
-        x = y = z = 0.0
-        for t in range(cl_start[k], cl_start[k + 1]):
-            f = cl_faces[t]
-            x += fc[f, 0]
-            y += fc[f, 1]
-            z += fc[f, 2]
-        n = cl_start[k + 1] - cl_start[k]
-        x, y, z = x / n, y / n, z / n
-        r = 0.0
-        for t in range(cl_start[k], cl_start[k + 1]):
-            f = cl_faces[t]
-            dx, dy, dz = fc[f, 0] - x, fc[f, 1] - y, fc[f, 2] - z
-            r = max(r, np.sqrt(dx * dx + dy * dy + dz * dz) + fr[f])
+        x, y, z, r = bounding_sphere(fc, cl_faces, cl_start[k], cl_start[k + 1], fr)
         cc[k, 0], cc[k, 1], cc[k, 2], cr[k] = x, y, z, r * (1 + 1e-12) + 1e-15
+
+
+@njit(cache=True)
+def bounding_sphere(X, idx, a, b, pad):
+    """Centre (the mean) and radius of the points X[idx[a:b]], each a ball of radius pad[idx] (zeros for points)."""
+    x = y = z = 0.0
+    for u in range(a, b):
+        k = idx[u]
+        x += X[k, 0]
+        y += X[k, 1]
+        z += X[k, 2]
+    n = max(b - a, 1)
+    x, y, z = x / n, y / n, z / n
+    r = 0.0
+    for u in range(a, b):
+        k = idx[u]
+        dx, dy, dz = X[k, 0] - x, X[k, 1] - y, X[k, 2] - z
+        r = max(r, np.sqrt(dx * dx + dy * dy + dz * dz) + pad[k])
+    return x, y, z, r
 
 
 @njit(cache=True)
@@ -706,6 +713,7 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
             sfaces[fill[s]] = cl_faces[t]
             fill[s] += 1
     last = -1
+    nopad = np.zeros(Q.shape[1])
     for i in range(n):
         b = pose[i]
         q = Q[i]
@@ -722,20 +730,7 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
             if starts[g + 1] == starts[g]:
                 continue
             # the group's bounding sphere, and the clusters that can come within max_d of it
-            gx = gy = gz = 0.0
-            for u in range(starts[g], starts[g + 1]):
-                p = perm[u]
-                gx += q[p, 0]
-                gy += q[p, 1]
-                gz += q[p, 2]
-            m = starts[g + 1] - starts[g]
-            gx, gy, gz = gx / m, gy / m, gz / m
-            rho = 0.0
-            for u in range(starts[g], starts[g + 1]):
-                p = perm[u]
-                dx, dy, dz = q[p, 0] - gx, q[p, 1] - gy, q[p, 2] - gz
-                rho = max(rho, dx * dx + dy * dy + dz * dz)
-            rho = np.sqrt(rho)
+            gx, gy, gz, rho = bounding_sphere(q, perm, starts[g], starts[g + 1], nopad)
             ng = 0
             for k in range(K):
                 dx, dy, dz = gx - cc[k, 0], gy - cc[k, 1], gz - cc[k, 2]

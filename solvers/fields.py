@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 
 from articap.geometry.kabsch import apply_rigid, to_canonical
-from articap.geometry.surfaces import point_groups
+from articap.geometry.surfaces import bounding_sphere, point_groups
 
 SIDE_CODE = {"left": "l", "right": "r"}
 CHUNK_MAX = 256  # frames per kernel call: bounds the working memory (~ CHUNK_MAX x V_object x 3 x 8 bytes)
@@ -100,22 +100,10 @@ def nearest_vertices(queries, query_groups, points, point_groups_):
 
 
 @njit(cache=True)
-def _spheres(X, perm, starts, cen, rad):
+def _spheres(X, perm, starts, cen, rad, pad):
     for g in range(len(starts) - 1):
-        x = y = z = 0.0
-        for u in range(starts[g], starts[g + 1]):
-            k = perm[u]
-            x += X[k, 0]
-            y += X[k, 1]
-            z += X[k, 2]
-        m = max(starts[g + 1] - starts[g], 1)
-        x, y, z = x / m, y / m, z / m
-        r = 0.0
-        for u in range(starts[g], starts[g + 1]):
-            k = perm[u]
-            r = max(r, (X[k, 0] - x) ** 2 + (X[k, 1] - y) ** 2 + (X[k, 2] - z) ** 2)
-        cen[g, 0], cen[g, 1], cen[g, 2] = x, y, z
-        rad[g] = np.sqrt(r) * (1 + 1e-12) + 1e-15
+        cen[g, 0], cen[g, 1], cen[g, 2], r = bounding_sphere(X, perm, starts[g], starts[g + 1], pad)
+        rad[g] = r * (1 + 1e-12) + 1e-15
 
 
 @njit(cache=True)
@@ -136,15 +124,16 @@ def _nearest_kernel(Q, qperm, qstarts, P, pperm, pstarts):
     # the points' coordinates in group order (contiguous scans)
     L = P.shape[1]
     Ps = np.empty((P.shape[0], L, 3))
+    ppad, qpad = np.zeros(L), np.zeros(M)   # points, not balls
     for b in range(P.shape[0]):
         for u in range(L):
             Ps[b, u] = P[b, pperm[u]]
     for i in range(n):
         b = i if P.shape[0] > 1 else 0
         if i == 0 or P.shape[0] > 1:
-            _spheres(P[b], pperm, pstarts, pc, pr)
+            _spheres(P[b], pperm, pstarts, pc, pr, ppad)
         X = Ps[b]
-        _spheres(Q[i], qperm, qstarts, qc, qr)
+        _spheres(Q[i], qperm, qstarts, qc, qr, qpad)
         for g in range(Gq):
             gx, gy, gz, rho = qc[g, 0], qc[g, 1], qc[g, 2], qr[g]
             U = np.inf

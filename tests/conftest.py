@@ -91,3 +91,13 @@ def hands_capture(root: Path, sides, n_frames: int, rng, name: str):
     capture = root / f"{name}.c3d"
     write_markers(stream, capture)
     return subject, capture
+
+
+@pytest.fixture
+def ds(source, tmp_path):
+    """A fresh copy of the module's `source` dataset folder (a module defines `source`), for a test to change."""
+    import shutil
+
+    folder = tmp_path / "ds"
+    shutil.copytree(source, folder)
+    return folder

@@ -19,13 +19,6 @@ def source(tmp_path_factory):
     return folder
 
 
-@pytest.fixture
-def ds(source, tmp_path):
-    folder = tmp_path / "ds"
-    shutil.copytree(source, folder)
-    return folder
-
-
 def _corrupt(path):
     data = path.read_bytes()
     path.write_bytes(b"\0" * 512 + data[512:])   # the header block zeroed

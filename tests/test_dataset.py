@@ -17,13 +17,6 @@ def source(tmp_path_factory):
     return folder
 
 
-@pytest.fixture
-def ds(source, tmp_path):
-    folder = tmp_path / "ds"
-    shutil.copytree(source, folder)
-    return folder
-
-
 TOML_HEAD = '[dataset]\nname = "lab2026"\n\n[settings]\ncontact_threshold_mm = 2.5\n\n'
 
 
