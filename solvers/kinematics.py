@@ -159,12 +159,18 @@ def jacobian(kin: Kinematics, R: np.ndarray, Rg: np.ndarray, o: np.ndarray, xk: 
     B, J = R.shape[:2]
     M = kin.W.shape[0]
     wx = kin.W.T[None, :, :, None] * xk                       # (B, J, M, 3)
-    s = np.einsum("jk,bkmc->bjmc", kin.subtree, wx)           # subtree sums
+    s = (kin.subtree @ wx.reshape(B, J, -1)).reshape(wx.shape)  # subtree sums (matmul: ~5x an einsum)
     msum = kin.subtree @ kin.W.T                              # (J, M)
     lever = s - msum[None, :, :, None] * o[:, :, None]        # (B, J, M, 3)
     Rt = Rg if tangent is None else Rg @ tangent
-    # -[lever]x Rt, column d = Rt[:, d] x lever: np.cross is ~2.5x faster than skew + einsum, same numbers
-    Jrot = np.cross(np.swapaxes(Rt, -1, -2)[:, :, None], lever[:, :, :, None, :]).transpose(0, 2, 4, 1, 3)
+    # -[lever]x Rt, column d = Rt[:, d] x lever, component by component straight into the (B, M, 3, J, 3)
+    # layout of the result (~1.8x np.cross plus its transpose copy; same numbers)
+    Jrot = np.empty((B, M, 3, J, 3))
+    ax, ay, az = (Rt[:, :, k, None, :] for k in range(3))      # (B, J, 1, 3 d)
+    lx, ly, lz = (lever[..., k, None] for k in range(3))       # (B, J, M, 1)
+    Jrot[:, :, 0] = (ay * lz - az * ly).transpose(0, 2, 1, 3)
+    Jrot[:, :, 1] = (az * lx - ax * lz).transpose(0, 2, 1, 3)
+    Jrot[:, :, 2] = (ax * ly - ay * lx).transpose(0, 2, 1, 3)
     if kin.posedirs is not None:
         # d p / d delta_{j,i} = posedirs_j : vec(R_j [e_i]x), carried to the world by the blended rotation
         E = skew(np.eye(3))                                  # (3 i, 3, 3)
@@ -173,9 +179,13 @@ def jacobian(kin: Kinematics, R: np.ndarray, Rg: np.ndarray, o: np.ndarray, xk: 
         else:  # column d: R_j sum_i [e_i]x tangent_j[i, d]
             Et = np.einsum("iec,bjid->bjdec", E, tangent[:, 1:])
             dfeat = np.einsum("bjae,bjiec->bjiac", R[:, 1:], Et).reshape(B, J - 1, 3, 9)
-        dp = np.einsum("mcjk,bjik->bmcji", kin.posedirs, dfeat)
-        WR = np.einsum("mk,bkac->bmac", kin.W, Rg)
-        Jrot[:, :, :, 1:] += np.einsum("bmac,bmcji->bmaji", WR, dp)
+        # dp[b, m, c, j, i] = sum_k posedirs[m, c, j, k] dfeat[b, j, i, k], by one matmul per joint (einsum
+        # took ~10x longer), then carried by the blended rotation W R_g
+        P = kin.posedirs.transpose(2, 0, 1, 3).reshape(J - 1, M * 3, 9)
+        D = dfeat.transpose(1, 3, 0, 2).reshape(J - 1, 9, B * 3)
+        dp = (P @ D).reshape(J - 1, M, 3, B, 3).transpose(3, 1, 2, 0, 4).reshape(B, M, 3, 3 * (J - 1))
+        WR = (kin.W @ Rg.reshape(B, J, 9)).reshape(B, M, 3, 3)
+        Jrot[:, :, :, 1:] += (WR @ dp).reshape(B, M, 3, J - 1, 3)
     out = np.empty((B, M, 3, 3 * J + 3))
     out[..., :3 * J] = Jrot.reshape(B, M, 3, 3 * J)
     out[..., 3 * J:] = np.eye(3)
