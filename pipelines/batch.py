@@ -29,8 +29,8 @@ def _one(root: str, key: str, overrides: dict, force: tuple) -> dict:
     return run_sequence(dataset, key, force=force, progress=False)
 
 
-def prepare(dataset, sequences, force=()) -> tuple[list[dict], dict]:
-    """Calibrate the objects and fit stage I of the subjects these sequences need.
+def prepare(dataset, sequences, force=(), echo=print) -> tuple[list[dict], dict]:
+    """Calibrate the objects and fit stage I of the subjects these sequences need, saying a line for each.
     -> (one row per object and subject, {sequence key: reason} for sequences whose object or subject failed)."""
     rows, blocked = [], {}
     needs = [("object", o, prepare_object, "calibrate") for o in dict.fromkeys(s.object for s in sequences)]
@@ -44,6 +44,7 @@ def prepare(dataset, sequences, force=()) -> tuple[list[dict], dict]:
                 if getattr(s, kind) == name:
                     blocked.setdefault(s.key, f"{kind} {name}: {e}")
         rows.append(row)
+        echo(f"{kind} {name}: {row['status']} ({row['reason']})")
     return rows, blocked
 
 
@@ -61,10 +62,7 @@ def run_batch(root, pattern: str | None = None, *, executor: str = "local", sche
     overrides = dict(overrides or {})
     dataset = load_dataset(root).with_settings(overrides)
     sequences = dataset.select(pattern)
-    prepared, blocked = prepare(dataset, sequences, force)
-    for row in prepared:
-        what = f"object {row['object']}" if "object" in row else f"subject {row['subject']}"
-        echo(f"{what}: {row['status']} ({row['reason']})")
+    prepared, blocked = prepare(dataset, sequences, force, echo)
     todo = [s.key for s in sequences if s.key not in blocked]
     results = {k: {"sequence": k, "status": "failed", "reason": r, "seconds": 0.0, "report": None}
                for k, r in blocked.items()}

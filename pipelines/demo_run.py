@@ -36,22 +36,6 @@ def contact_f1(pred_npz, truth_npz) -> dict:
     return out
 
 
-def axis_errors(object_dir, truth_npz) -> dict:
-    """The calibrated axis (calib.json) against a calibration capture's truth: direction (deg), offset (mm)."""
-    from articap.geometry.fits import line_distance_at
-    from articap.sim.captures import load_truth
-
-    from .project_files import load_calibration, load_object
-
-    obj = load_object(object_dir)
-    cal, truth = load_calibration(object_dir, obj), load_truth(truth_npz)
-    d = np.asarray(truth["axis_direction"], float)
-    d /= np.linalg.norm(d)
-    centre = np.concatenate([np.asarray(m.vertices) for m in obj.meshes.values()]).mean(axis=0)
-    return {"direction_deg": float(np.degrees(np.arccos(np.clip(cal.axis_direction @ d, -1, 1)))),
-            "offset_mm": 1000 * line_distance_at(truth["axis_point"], d, cal.axis_point, cal.axis_direction, centre)}
-
-
 def _same_dataset(folder: Path, seed: int) -> bool:
     try:
         cfg = tomllib.loads((folder / "articap.toml").read_text())
@@ -64,9 +48,13 @@ def run_demo(folder, *, seed: int = 0, workers: int | None = None, out=print, **
     """The demo (module docstring); dataset : write_dataset's keywords (tests make it small).
     -> {"batch": run_batch's result, "report": evaluate's, "axes": {object: axis_errors}, "contact_f1",
         "timings": {step: seconds}}."""
+    from articap.sim.captures import load_truth
+    from articap.solvers.evaluation import axis_errors
+
     from .batch import format_table, run_batch, summary_line, write_batch_index
     from .demo_dataset import write_dataset
     from .evaluate import evaluate, format_report
+    from .project_files import load_calibration, load_object
 
     folder = Path(folder)
     timings = {}
@@ -92,8 +80,9 @@ def run_demo(folder, *, seed: int = 0, workers: int | None = None, out=print, **
     axes = {}
     for cal_truth in sorted((folder / "truth" / "objects").glob("*_calib.npz")):
         name = cal_truth.name[: -len("_calib.npz")]
-        axes[name] = e = axis_errors(folder / "objects" / name, cal_truth)
-        out(f"object {name}: axis direction {e['direction_deg']:.3f} deg, offset {e['offset_mm']:.3f} mm")
+        obj = load_object(folder / "objects" / name)
+        axes[name] = e = axis_errors(obj, load_calibration(folder / "objects" / name, obj), load_truth(cal_truth))
+        out(f"object {name}: axis direction {e['axis_direction_deg']:.3f} deg, offset {e['axis_distance_mm']:.3f} mm")
     t = time.perf_counter()
     report = evaluate(folder / "out", folder / "truth")
     timings["evaluate"] = time.perf_counter() - t

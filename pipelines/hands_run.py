@@ -28,6 +28,7 @@ from articap.solvers.stage_one import ShapeConfig
 from .project_files import read_subject, write_subject
 from .provenance import capture_provenance, check_same_capture, file_sha256
 from .sequences import KEEP, check_sequence_output, update_sequence
+from .stages import hand_labelled
 
 POOR_FIT_RMS = 0.003  # metres: a good fit's marker RMS is near the capture's noise (~0.3-1 mm)
 
@@ -74,7 +75,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     in_take = {m["side"] for lab, m in subject.markers.items() if lab in found}
     check_labels([lab for lab, m in subject.markers.items() if m["side"] in in_take or not in_take], raw.labels,
                  where=str(capture), owner=f"subject {subject.folder.name} (subject.json)", allow_missing=allow_missing)
-    stream = _layout_labels(raw, subject.markers)
+    stream = hand_labelled(raw, subject.markers)
     check_sequence_output(out, stem, stream.n_frames)
     prov = capture_provenance(stream, capture, entity=f"subject:{subject.folder.name}", digest=file_sha256(capture))
     check_same_capture(out, prov, stem=stem)   # another capture's object.npz or hands.npz: before any fitting
@@ -177,14 +178,6 @@ def _check_out(out) -> None:
         raise ArticapError(f"{out}: cannot make this folder, {p} is a file")
     if not os.access(p, os.W_OK | os.X_OK):
         raise ArticapError(f"{out}: cannot write there ({p} is not writable)")
-
-
-def _layout_labels(stream, markers: dict):
-    """The stream with Vicon-style "<subject>:<label>" labels renamed to the layout's labels where the part
-    after the last ':' is a layout label (and unique), so prefixed captures fit as they are."""
-    back = {stream.labels[i]: lab for lab, i in match_labels(list(markers), stream.labels).items()
-            if stream.labels[i] != lab}
-    return stream.replace(labels=tuple(back.get(s, s) for s in stream.labels)) if back else stream
 
 
 def _check_fit_model(subject, side: str, model, override) -> None:

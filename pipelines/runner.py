@@ -11,6 +11,7 @@ run. A sequence's log (log.txt) gets one line per stage and every warning.
 from __future__ import annotations
 
 import contextlib
+import functools
 import sys
 import time
 import traceback
@@ -34,9 +35,11 @@ CLEAN_REPORT = "clean.json"
 # -- files of the per-sequence folder -------------------------------------------------------------
 
 def remove_temporaries(folder) -> list[Path]:
-    """Delete the temporaries (atomic_path's ".<name>.*.part") a killed run left in folder and below."""
+    """Delete the temporaries of atomic_path a killed run left in folder and below."""
+    from articap.capture.formats.atomic import TEMPORARY_GLOB
+
     folder = Path(folder)
-    gone = sorted(folder.rglob(".*.part")) if folder.is_dir() else []
+    gone = sorted(folder.rglob(TEMPORARY_GLOB)) if folder.is_dir() else []
     for p in gone:
         with contextlib.suppress(FileNotFoundError):
             p.unlink()
@@ -63,23 +66,17 @@ def load_markers(path):
                             first_frame=int(z["first_frame"]), meta={"source": str(z["source"])})
 
 
-def object_files(folder) -> list[Path]:
-    """What an object's solve depends on: object.json, calib.json and the part meshes."""
-    from .project_files import load_object
-
+def object_files(folder, obj) -> list[Path]:
+    """What an object's solve depends on: object.json, calib.json and the part meshes (obj: its loaded object)."""
     folder = Path(folder)
-    obj = load_object(folder)
     meshes = [folder / obj.mesh_files.get(p, f"{p}.obj") for p in obj.meshes]
     return [folder / "object.json", folder / "calib.json", *meshes]
 
 
-def subject_files(folder) -> list[Path]:
+def subject_files(subject) -> list[Path]:
     """What a subject's fits depend on: subject.json (stage I is stored there) and model files it names."""
-    from .project_files import read_subject
-
-    sub = read_subject(folder)
-    files = [sub.path]
-    specs = sub.model.values() if isinstance(sub.model, dict) else [sub.model]
+    files = [subject.path]
+    specs = subject.model.values() if isinstance(subject.model, dict) else [subject.model]
     for spec in specs:
         p = Path(str(spec))
         if str(spec).lower() != "open" and p.exists():
@@ -130,8 +127,9 @@ def prepare_subject(dataset: Dataset, name: str, *, force: bool = False) -> dict
         return {"subject": name, "status": "up to date", "reason": "stage I stored in subject.json", "seconds": 0.0}
     capture = subject_calibration(dataset, name)
     fitted, info = stage_one(subject, read_markers(capture), refit=force)
-    if not info:
-        return {"subject": name, "status": "up to date", "reason": "stage I stored in subject.json", "seconds": 0.0}
+    if not info:   # the hands still lacking a fit are not in this capture: their sequences will say so
+        return {"subject": name, "status": "up to date", "seconds": 0.0,
+                "reason": f"{capture.name} sees no hand that lacks a stage I fit"}
     write_subject(fitted)
     what = ", ".join(f"{s} {i['frames']} frames rms {i['rms_mm']:.2f} mm" for s, i in info.items())
     return {"subject": name, "status": "done", "reason": f"stage I on {capture.name}: {what}",
@@ -156,7 +154,6 @@ class _Sequence:
         self.subject = read_subject(self.subject_dir)
         self.manifest = Manifest(self.folder, key)
         self.progress = None   # bars: None = when stderr is a terminal
-        self._stream = self._capture_digest = None
 
     def path(self, name: str) -> Path:
         return self.folder / name
@@ -166,18 +163,25 @@ class _Sequence:
         p = self.path(name)
         return self.manifest.digest(p) if p.is_file() else None
 
-    @property
+    @functools.cached_property
+    def object_digest(self) -> str:
+        """One hash of the object's files: a stage's input, hashed once per run."""
+        return files_digest(object_files(self.object_dir, self.obj))
+
+    @functools.cached_property
+    def subject_digest(self) -> str:
+        return files_digest(subject_files(self.subject))
+
+    @functools.cached_property
     def capture_digest(self) -> str:
-        if self._capture_digest is None:
-            self._capture_digest = self.manifest.digest(self.entry.capture)
-        return self._capture_digest
+        return self.manifest.digest(self.entry.capture)
 
+    @functools.cached_property
     def stream(self):
-        if self._stream is None:
-            from articap.capture.formats import read_markers
+        """The capture as read (by the read and clean stages; the later ones load markers.npz)."""
+        from articap.capture.formats import read_markers
 
-            self._stream = read_markers(self.entry.capture)
-        return self._stream
+        return read_markers(self.entry.capture)
 
     def stream_frames(self) -> int:
         """Frames of the capture, from sequence.json (the read stage's) without reading the capture again."""
@@ -199,7 +203,7 @@ def _read(ctx):
     from .sequences import write_sequence
     from .stages import check_markers
 
-    stream = ctx.stream()
+    stream = ctx.stream
     stats = check_markers(stream, ctx.obj, ctx.subject, allow_missing=ctx.settings["allow_missing_markers"])
     path = write_sequence(ctx.folder, name=ctx.entry.name, rate=stream.rate, first_frame=stream.first_frame,
                           frames=stream.n_frames, object_dir=ctx.object_dir, subject_dir=ctx.subject_dir)
@@ -213,7 +217,7 @@ def _clean(ctx):
 
     from .stages import clean_markers
 
-    stream, report = clean_markers(ctx.stream(), max_gap_s=ctx.settings["max_gap_s"])
+    stream, report = clean_markers(ctx.stream, max_gap_s=ctx.settings["max_gap_s"])
     write_text(ctx.path(CLEAN_REPORT), json.dumps(report.to_dict(), indent=1) + "\n")
     return [save_markers(ctx.path(MARKERS), stream), ctx.path(CLEAN_REPORT)], report.counts()
 
@@ -307,13 +311,13 @@ _STAGES = {
                             "subject": files_digest([c.subject.path])}, _read),
     "clean": (("max_gap_s",), lambda c: {"capture": c.capture_digest}, _clean),
     "object": (("outlier_mm", "export_rate"), lambda c: {"markers": c.digest(MARKERS),
-                                           "object": files_digest(object_files(c.object_dir))}, _object),
+                                           "object": c.object_digest}, _object),
     "hands": (("hand_smooth", "export_rate"), lambda c: {"markers": c.digest(MARKERS),
-                                           "subject": files_digest(subject_files(c.subject_dir))}, _hands),
+                                           "subject": c.subject_digest}, _hands),
     "contact": (("contact_threshold_mm", "penetration_cutoff_mm"),
                 lambda c: {"sequence": c.digest("sequence.json"), "object_fit": c.digest("object.npz"),
-                           "hands_fit": c.digest("hands.npz"), "object": files_digest(object_files(c.object_dir)),
-                           "subject": files_digest(subject_files(c.subject_dir))}, _contact),
+                           "hands_fit": c.digest("hands.npz"), "object": c.object_digest,
+                           "subject": c.subject_digest}, _contact),
     "export": (("export_glb", "export_ply"),
                lambda c: {n: c.digest(n) for n in ("sequence.json", "object.npz", "hands.npz", MARKERS)}, _export),
     "report": ((), lambda c: {n: c.digest(n) for n in ("sequence.json", MARKERS, CLEAN_REPORT, "object.npz",

@@ -101,7 +101,9 @@ def hand_models(subject, sides=SIDES) -> dict:
 
 
 def _sides_seen(stream, markers: dict) -> list[str]:
-    seen = {stream.labels[i] for i in np.flatnonzero(stream.visible.any(axis=0))}
+    from articap.solvers.hand_fit import seen_labels
+
+    seen = seen_labels(stream)
     return [s for s in SIDES if any(m["side"] == s and lab in seen for lab, m in markers.items())]
 
 

@@ -52,14 +52,20 @@ def object_errors(obj, solution, calib, truth) -> dict:
     out["vertex_mean_mm"] = float(1000 * e.mean()) if e.size else float("nan")
     out["vertex_max_mm"] = float(1000 * e.max()) if e.size else float("nan")
     if not obj.is_rigid:
-        dt = np.asarray(truth["axis_direction"], dtype=np.float64)
-        dt = dt / np.linalg.norm(dt)
-        out["axis_direction_deg"] = float(np.degrees(np.arccos(np.clip(calib.axis_direction @ dt, -1, 1))))
-        centre = np.concatenate([np.asarray(m.vertices) for m in obj.meshes.values()]).mean(axis=0)
-        out["axis_distance_mm"] = 1000 * line_distance_at(truth["axis_point"], dt, calib.axis_point,
-                                                          calib.axis_direction, centre)
+        out.update(axis_errors(obj, calib, truth))
         out["arti_mae_deg"] = float(np.degrees(np.abs(solution.arti[v] - np.asarray(truth["arti"])[v])).mean())
     return out
+
+
+def axis_errors(obj, calib, truth) -> dict:
+    """A calibrated axis against the true one (truth: axis_point, axis_direction): axis_direction_deg, and
+    axis_distance_mm, the axes' distance at the object's centre (mean of its mesh vertices)."""
+    dt = np.asarray(truth["axis_direction"], dtype=np.float64)
+    dt = dt / np.linalg.norm(dt)
+    centre = np.concatenate([np.asarray(m.vertices) for m in obj.meshes.values()]).mean(axis=0)
+    return {"axis_direction_deg": float(np.degrees(np.arccos(np.clip(calib.axis_direction @ dt, -1, 1)))),
+            "axis_distance_mm": 1000 * line_distance_at(truth["axis_point"], dt, calib.axis_point,
+                                                        calib.axis_direction, centre)}
 
 
 def mpjpe(joints: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> tuple[float, np.ndarray]:

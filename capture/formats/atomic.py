@@ -8,6 +8,9 @@ from pathlib import Path
 
 from articap.errors import ArticapError
 
+#: what a temporary of atomic_path looks like (".<name>.<random>.part"): a killed run may leave one behind
+TEMPORARY_GLOB = ".*.part"
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike):

@@ -22,10 +22,7 @@ def run(args) -> int:
     force = check_force(args.force)
     dataset = load_dataset(args.dataset).with_settings(run_overrides(args))
     entry = dataset.sequence(args.sequence)
-    prepared, blocked = prepare(dataset, [entry], force)
-    for row in prepared:
-        what = f"object {row['object']}" if "object" in row else f"subject {row['subject']}"
-        print(f"{what}: {row['status']} ({row['reason']})")
+    _, blocked = prepare(dataset, [entry], force)
     if blocked:
         raise ArticapError(blocked[entry.key])
     row = run_sequence(dataset, entry.key, force=force)
