@@ -9,14 +9,13 @@ ends with one row per sequence: done, up to date, or failed with its one-line re
 from __future__ import annotations
 
 import os
-import sys
 import warnings
 from pathlib import Path
 
 from articap.errors import ArticapError
 
 from .dataset import load_dataset
-from .runner import prepare_object, prepare_subject, run_sequence
+from .runner import prepare_object, prepare_subject, progress_bar, run_sequence
 
 EXECUTORS = ("local", "dask")
 
@@ -73,19 +72,12 @@ def run_batch(root, pattern: str | None = None, *, executor: str = "local", sche
     return {"prepared": prepared, "rows": rows}
 
 
-def _bar(total: int, enabled: bool | None):
-    from tqdm import tqdm
-
-    on = sys.stderr.isatty() if enabled is None else enabled
-    return tqdm(total=total, desc="batch", unit="seq", disable=not on, file=sys.stderr)
-
-
 def _local(root, keys, overrides, force, workers, scheduler, progress):
     """A process pool (spawned: no inherited threads or locks); one worker runs in this process."""
     if scheduler is not None:
         raise ArticapError("--scheduler is for --executor dask")
     workers = min(workers or os.cpu_count() or 1, max(len(keys), 1))
-    bar = _bar(len(keys), progress)
+    bar = progress_bar(len(keys), "batch", progress, unit="seq", leave=True)
     if workers == 1:
         for k in keys:
             yield _one(root, k, overrides, force)
@@ -123,7 +115,7 @@ def _dask(root, keys, overrides, force, workers, scheduler, progress):
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
                                dashboard_address=None)
         client = Client(cluster)
-    bar = _bar(len(keys), progress)
+    bar = progress_bar(len(keys), "batch", progress, unit="seq", leave=True)
     try:
         futures = client.map(_one, [root] * len(keys), keys, [overrides] * len(keys), [force] * len(keys),
                              pure=False)

@@ -271,7 +271,7 @@ def _contact(ctx):
     cfg = ContactConfig(penetration_cutoff_m=ctx.settings["penetration_cutoff_mm"] / 1e3)
     with np.load(ctx.path("hands.npz")) as z:
         hands = sum(k.endswith("_valid") for k in z.files)
-    bar = _progress(hands * ctx.stream_frames(), f"{ctx.entry.key} contact", ctx.progress, unit="frame")
+    bar = progress_bar(hands * ctx.stream_frames(), f"{ctx.entry.key} contact", ctx.progress, unit="frame")
     try:
         result = run_contact(ctx.folder, threshold_mm=ctx.settings["contact_threshold_mm"], config=cfg,
                              progress=bar.update)
@@ -348,7 +348,7 @@ def run_sequence(dataset: Dataset, key: str, *, force=(), progress: bool | None 
         ctx = _Sequence(dataset, key)
         ctx.progress = progress
         remove_temporaries(ctx.folder)
-        bar = _progress(len(STAGES), key, progress)
+        bar = progress_bar(len(STAGES), key, progress)
         for stage in STAGES:
             bar.set_postfix_str(stage)
             row["stages"][stage], n_warn = _run_stage(ctx, stage, stage in force)
@@ -396,12 +396,12 @@ def _brief(stats: dict) -> str:
     return ", ".join(f"{k} {v}" for k, v in stats.items() if not isinstance(v, (dict, list))) or "-"
 
 
-def _progress(total: int, desc: str, enabled: bool | None, unit: str = "stage"):
-    """A tqdm bar on stderr when it is a terminal (or when asked); silent otherwise."""
+def progress_bar(total: int, desc: str, enabled: bool | None, unit: str = "stage", leave: bool = False):
+    """A tqdm bar on stderr when it is a terminal (enabled None) or when asked; silent otherwise."""
     from tqdm import tqdm
 
     on = sys.stderr.isatty() if enabled is None else enabled
-    return tqdm(total=total, desc=desc, unit=unit, leave=False, disable=not on, file=sys.stderr)
+    return tqdm(total=total, desc=desc, unit=unit, leave=leave, disable=not on, file=sys.stderr)
 
 
 def rerun_stage(dataset: Dataset, key: str, stage: str) -> dict:

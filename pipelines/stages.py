@@ -47,31 +47,28 @@ def check_markers(stream, obj, subject, *, allow_missing: bool = False) -> dict:
 
     src = _source(stream)
     hint = "set allow_missing_markers = true (articap.toml [settings] or --set) to go on without them"
+    hand_cols = match_labels(list(subject.markers), stream.labels)
+    in_take = {subject.markers[lab]["side"] for lab in hand_cols}
     lacking = check_labels(obj.marker_labels, stream.labels, where=src, owner=f"object {obj.name} (object.json)",
                            allow_missing=allow_missing, hint=hint)
-    if subject is not None:
-        found = match_labels(list(subject.markers), stream.labels)
-        in_take = {m["side"] for lab, m in subject.markers.items() if lab in found}
-        lacking += check_labels([lab for lab, m in subject.markers.items() if m["side"] in in_take], stream.labels,
-                                where=src, owner=f"subject {subject.folder.name} (subject.json)",
-                                allow_missing=allow_missing, hint=hint)
-    if lacking and len(lacking) < len(obj.marker_labels) + (len(subject.markers) if subject else 0):
+    lacking += check_labels([lab for lab, m in subject.markers.items() if m["side"] in in_take], stream.labels,
+                            where=src, owner=f"subject {subject.folder.name} (subject.json)",
+                            allow_missing=allow_missing, hint=hint)
+    if lacking and len(lacking) < len(obj.marker_labels) + len(subject.markers):
         warnings.warn(f"{src}: markers {lacking} are not in the capture; solving without them")
     seen = stream.visible.any(axis=0)
-    cols = match_labels(obj.marker_labels, stream.labels, subject=obj.name)
-    obj_seen = [lab for lab, i in cols.items() if seen[i]]
-    hand_cols = match_labels(list(subject.markers), stream.labels) if subject is not None else {}
+    obj_seen = [lab for lab, i in match_labels(obj.marker_labels, stream.labels, subject=obj.name).items() if seen[i]]
     hand_seen = [lab for lab, i in hand_cols.items() if seen[i]]
     if not obj_seen and not hand_seen:
-        raise MarkerDataError(f"{_source(stream)}: none of object {obj.name}'s {len(obj.marker_labels)} markers nor "
-                              f"of the subject's {len(hand_cols) if subject else 0} hand markers is seen in it "
-                              f"(it has {', '.join(stream.labels[:4])}{', ...' if stream.n_markers > 4 else ''}); "
+        raise MarkerDataError(f"{src}: none of object {obj.name}'s {len(obj.marker_labels)} markers nor of the "
+                              f"subject's {len(subject.markers)} hand markers is seen in it (it has "
+                              f"{', '.join(stream.labels[:4])}{', ...' if stream.n_markers > 4 else ''}); "
                               "is it this sequence's capture?")
-    sides = sorted({subject.markers[lab]["side"] for lab in hand_seen}) if subject is not None else []
     return {"frames": stream.n_frames, "rate": stream.rate, "first_frame": stream.first_frame,
             "markers": stream.n_markers, "seen_fraction": float(stream.visible.mean()) if stream.visible.size else 0.0,
             "object_markers": f"{len(obj_seen)}/{len(obj.marker_labels)}",
-            "hand_markers": f"{len(hand_seen)}/{len(subject.markers) if subject else 0}", "hands": sides}
+            "hand_markers": f"{len(hand_seen)}/{len(subject.markers)}",
+            "hands": sorted({subject.markers[lab]["side"] for lab in hand_seen})}
 
 
 def clean_markers(stream, *, max_gap_s: float):
