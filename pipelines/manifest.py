@@ -21,16 +21,9 @@ from pathlib import Path
 from articap import __version__
 from articap.capture.formats.atomic import write_text
 
+from .provenance import file_sha256
+
 MANIFEST = "manifest.json"
-
-
-def file_digest(path) -> str:
-    """sha256 of a file's bytes (hex)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def files_digest(paths) -> str:
@@ -39,7 +32,7 @@ def files_digest(paths) -> str:
     for p in paths:
         p = Path(p)
         h.update(p.name.encode() + b"\0")
-        h.update(file_digest(p).encode() if p.is_file() else b"absent")
+        h.update(file_sha256(p).encode() if p.is_file() else b"absent")
     return h.hexdigest()
 
 
@@ -61,14 +54,14 @@ class Manifest:
                 self.stages, self.files = {}, {}
 
     def digest(self, path) -> str:
-        """file_digest, remembered with the file's size and mtime: a rerun with nothing changed reads no
+        """file_sha256, remembered with the file's size and mtime: a rerun with nothing changed reads no
         big artifact again (a file rewritten keeps neither its mtime_ns nor, mostly, its size)."""
         p = Path(path).resolve()
         st = p.stat()
         hit = self.files.get(str(p))
         if isinstance(hit, list) and len(hit) == 3 and hit[:2] == [st.st_size, st.st_mtime_ns]:
             return hit[2]
-        d = file_digest(p)
+        d = file_sha256(p)
         self.files[str(p)] = [st.st_size, st.st_mtime_ns, d]
         return d
 
