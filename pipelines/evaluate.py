@@ -130,9 +130,10 @@ def _stored_fields(seq, hands_data) -> dict:
     with np.load(path, allow_pickle=False) as z:
         whole = "frame_start" in z.files and int(z["frame_start"]) == seq.first_frame \
             and int(z["frame_stop"]) == seq.first_frame + seq.frames
+        from articap.solvers.fields import SIDE_CODE
+
         keys = [k for k in z.files if k.startswith(("field_", "index_"))]
-        sides = {"r": "right", "l": "left"}
-        have = {sides[k[6]] for k in keys if k.startswith("field_") and k[6] in sides and k[7] == "2"}
+        have = {side for side, c in SIDE_CODE.items() if f"field_{c}2o" in z.files}
         if not whole or have != set(hands_data):
             return {}
         return {k: z[k] for k in keys}
