@@ -177,6 +177,110 @@ def _reachable(V, F, nv, reach, longest):
     return out[:n]
 
 
+PLANE_EPS = 1e-12  # m: a corner nearer a plane than this is left to the exact test (signed volumes)
+
+
+@njit(cache=True)
+def _triangle_frame(T, box, plane):
+    """Triangle T (3, 3)'s box [lo, hi] (6,) and plane [unit normal, offset] (4,) (a zero normal if degenerate)."""
+    for a in range(3):
+        box[a] = min(T[0, a], T[1, a], T[2, a])
+        box[3 + a] = max(T[0, a], T[1, a], T[2, a])
+    ux, uy, uz = T[1, 0] - T[0, 0], T[1, 1] - T[0, 1], T[1, 2] - T[0, 2]
+    wx, wy, wz = T[2, 0] - T[0, 0], T[2, 1] - T[0, 1], T[2, 2] - T[0, 2]
+    nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+    ln = np.sqrt(nx * nx + ny * ny + nz * nz)
+    if ln > 0.0:
+        nx, ny, nz = nx / ln, ny / ln, nz / ln
+    plane[0], plane[1], plane[2] = nx, ny, nz
+    plane[3] = nx * T[0, 0] + ny * T[0, 1] + nz * T[0, 2]
+
+
+@njit(cache=True)
+def _plane_sides(plane, P, side):
+    """side[k] = +1 / -1 when corner k of P is clearly above / below the plane, 0 when near it; -> True when
+    all three are clearly on one side (then neither triangle has an edge through the other)."""
+    for k in range(3):
+        s = plane[0] * P[k, 0] + plane[1] * P[k, 1] + plane[2] * P[k, 2] - plane[3]
+        side[k] = 1 if s > PLANE_EPS else (-1 if s < -PLANE_EPS else 0)
+    if plane[0] == 0.0 and plane[1] == 0.0 and plane[2] == 0.0:
+        return False
+    return side[0] != 0 and side[0] == side[1] and side[1] == side[2]
+
+
+@njit(cache=True)
+def _triangles_cross(A, sa, B, sb):
+    """Does an edge of A cross triangle B or an edge of B cross A? sa, sb: the corners' sides of the other's
+    plane (_plane_sides); an edge with both ends clearly on one side cannot cross and is not tested."""
+    for k in range(3):
+        m = (k + 1) % 3
+        if not (sa[k] != 0 and sa[k] == sa[m]) and _segment_crosses(A, k, m, B):
+            return True
+        if not (sb[k] != 0 and sb[k] == sb[m]) and _segment_crosses(B, k, m, A):
+            return True
+    return False
+
+
+@njit(cache=True)
+def _cell(x, lo, cell, n):
+    """The grid cell of coordinate x along one axis, clipped to the grid (boxes outside it meet nothing)."""
+    return min(max(int((x - lo) / cell), 0), n - 1)
+
+
+@njit(cache=True)
+def _cell_range(box, lo, cell, nc, r):
+    """The cells [r[0]..r[1]] x [r[2]..r[3]] x [r[4]..r[5]] that box (6,) overlaps."""
+    for a in range(3):
+        r[2 * a] = _cell(box[a], lo[a], cell, nc[a])
+        r[2 * a + 1] = _cell(box[3 + a], lo[a], cell, nc[a])
+
+
+@njit(cache=True)
+def _box_grid(boxes, lo, nc):
+    """A uniform grid over boxes (n, 6) [lo, hi], each box listed in every cell it overlaps (the ring's broad
+    phase: a hand face meets only the part faces of its own cells). The cell side is about the mean box's
+    largest side, grown until there are at most a few cells a box. Fills lo (3,) and nc (3,)
+    -> (cell side, CSR starts, box ids)."""
+    n = len(boxes)
+    side = 0.0
+    for a in range(3):
+        lo[a] = boxes[:, a].min()
+    for u in range(n):
+        side += max(boxes[u, 3] - boxes[u, 0], boxes[u, 4] - boxes[u, 1], boxes[u, 5] - boxes[u, 2])
+    cell = max(side / max(n, 1), 1e-9)
+    while True:
+        for a in range(3):
+            nc[a] = int((boxes[:, 3 + a].max() - lo[a]) / cell) + 1
+        if nc[0] * nc[1] * nc[2] <= 4 * n + 64:
+            break
+        cell *= 1.5
+    r = np.empty(6, dtype=np.int64)
+    count = np.zeros(nc[0] * nc[1] * nc[2] + 1, dtype=np.int64)
+    for u in range(n):
+        _cell_range(boxes[u], lo, cell, nc, r)
+        for cx in range(r[0], r[1] + 1):
+            for cy in range(r[2], r[3] + 1):
+                for cz in range(r[4], r[5] + 1):
+                    count[(cx * nc[1] + cy) * nc[2] + cz + 1] += 1
+    start = np.cumsum(count)
+    fill = start[:-1].copy()
+    items = np.empty(start[-1], dtype=np.int64)
+    for u in range(n):
+        _cell_range(boxes[u], lo, cell, nc, r)
+        for cx in range(r[0], r[1] + 1):
+            for cy in range(r[2], r[3] + 1):
+                for cz in range(r[4], r[5] + 1):
+                    c = (cx * nc[1] + cy) * nc[2] + cz
+                    items[fill[c]] = u
+                    fill[c] += 1
+    return cell, start, items
+
+
+@njit(cache=True)
+def _overlap(a, b):
+    return not (a[0] > b[3] or a[3] < b[0] or a[1] > b[4] or a[4] < b[1] or a[2] > b[5] or a[5] < b[2])
+
+
 @njit(cache=True)
 def _ring_kernel(HV, HF, hn, dh, PV, PF, pn, dp, plong, R, t):
     n = len(HV)
@@ -184,7 +288,13 @@ def _ring_kernel(HV, HF, hn, dh, PV, PF, pn, dp, plong, R, t):
     ring_p = np.zeros((n, dp.shape[1]), dtype=np.bool_)
     hlong = np.empty(len(HF))
     A = np.empty((3, 3))
-    Bt = np.empty((3, 3))
+    abox = np.empty(6)
+    aplane = np.empty(4)
+    sa = np.empty(3, dtype=np.int64)
+    sb = np.empty(3, dtype=np.int64)
+    lo = np.empty(3)
+    nc = np.empty(3, dtype=np.int64)
+    r = np.empty(6, dtype=np.int64)
     for i in range(n):
         for f in range(len(HF)):
             m = 0.0
@@ -199,40 +309,42 @@ def _ring_kernel(HV, HF, hn, dh, PV, PF, pn, dp, plong, R, t):
         fp = _reachable(PV, PF, pn, dp[i], plong)
         if not len(fp):
             continue
-        # the candidate part faces' corners in world, and both sides' boxes
+        # the candidate part faces in world: corners, boxes, planes
         W = np.empty((len(fp), 3, 3))
-        pb = np.empty((len(fp), 6))
+        pbox = np.empty((len(fp), 6))
+        pplane = np.empty((len(fp), 4))
         for u in range(len(fp)):
             for k in range(3):
                 c = PF[fp[u], k]
                 for a in range(3):
                     W[u, k, a] = R[i, a, 0] * PV[c, 0] + R[i, a, 1] * PV[c, 1] + R[i, a, 2] * PV[c, 2] + t[i, a]
-            for a in range(3):
-                pb[u, a] = min(W[u, 0, a], W[u, 1, a], W[u, 2, a])
-                pb[u, 3 + a] = max(W[u, 0, a], W[u, 1, a], W[u, 2, a])
+            _triangle_frame(W[u], pbox[u], pplane[u])
+        cell, cell_start, cell_items = _box_grid(pbox, lo, nc)
         hit_p = np.zeros(len(fp), dtype=np.bool_)
+        seen = np.full(len(fp), -1, dtype=np.int64)
         for v in range(len(fh)):
             f = fh[v]
             for k in range(3):
                 for a in range(3):
                     A[k, a] = HV[i, HF[f, k], a]
-            lo0, hi0 = min(A[0, 0], A[1, 0], A[2, 0]), max(A[0, 0], A[1, 0], A[2, 0])
-            lo1, hi1 = min(A[0, 1], A[1, 1], A[2, 1]), max(A[0, 1], A[1, 1], A[2, 1])
-            lo2, hi2 = min(A[0, 2], A[1, 2], A[2, 2]), max(A[0, 2], A[1, 2], A[2, 2])
+            _triangle_frame(A, abox, aplane)
+            _cell_range(abox, lo, cell, nc, r)
             hit = False
-            for u in range(len(fp)):
-                if (pb[u, 0] > hi0 or pb[u, 3] < lo0 or pb[u, 1] > hi1 or pb[u, 4] < lo1
-                        or pb[u, 2] > hi2 or pb[u, 5] < lo2):
-                    continue
-                Bt[:, :] = W[u]
-                cross = False
-                for k in range(3):
-                    if _segment_crosses(A, k, (k + 1) % 3, Bt) or _segment_crosses(Bt, k, (k + 1) % 3, A):
-                        cross = True
-                        break
-                if cross:
-                    hit = True
-                    hit_p[u] = True
+            for cx in range(r[0], r[1] + 1):
+                for cy in range(r[2], r[3] + 1):
+                    for cz in range(r[4], r[5] + 1):
+                        c = (cx * nc[1] + cy) * nc[2] + cz
+                        for w in range(cell_start[c], cell_start[c + 1]):
+                            u = cell_items[w]
+                            if seen[u] == f or not _overlap(abox, pbox[u]):
+                                seen[u] = f
+                                continue
+                            seen[u] = f
+                            if _plane_sides(pplane[u], A, sa) or _plane_sides(aplane, W[u], sb):
+                                continue
+                            if _triangles_cross(A, sa, W[u], sb):
+                                hit = True
+                                hit_p[u] = True
             if hit:
                 for k in range(3):
                     if HF[f, k] < hn:
