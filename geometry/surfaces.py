@@ -601,10 +601,13 @@ def _solid_winding(V, b, F, faces, px, py, pz):
 
 
 @njit(cache=True)
-def _pose_bounds(V, b, F, cl_faces, cl_start, fc, fr, fnrm, foff, cc, cr):
-    """Pose b's bounding spheres of the faces (centre, radius, radius squared) and of the clusters, and each
-    face's unit normal and plane offset (the plane's distance is a lower bound of the face's)."""
-    for f in range(len(F)):
+def _pose_bounds(V, b, F, cl_faces, cl_start, fb, cb):
+    """Pose b's bounds, in cluster order so a cluster's faces are scanned contiguously (vectorised):
+    fb (8, F) per face position v (face cl_faces[v]): bounding sphere centre x, y, z and radius, unit normal
+    x, y, z and plane offset (the plane's distance is a lower bound of the face's); cb (4, K) per cluster:
+    bounding sphere centre and radius."""
+    for v in range(len(cl_faces)):
+        f = cl_faces[v]
         a, bb, c = F[f, 0], F[f, 1], F[f, 2]
         x = (V[b, a, 0] + V[b, bb, 0] + V[b, c, 0]) / 3.0
         y = (V[b, a, 1] + V[b, bb, 1] + V[b, c, 1]) / 3.0
@@ -613,8 +616,8 @@ def _pose_bounds(V, b, F, cl_faces, cl_start, fc, fr, fnrm, foff, cc, cr):
         for k in range(3):
             dx, dy, dz = V[b, F[f, k], 0] - x, V[b, F[f, k], 1] - y, V[b, F[f, k], 2] - z
             r = max(r, dx * dx + dy * dy + dz * dz)
-        fc[f, 0], fc[f, 1], fc[f, 2] = x, y, z
-        fr[f] = np.sqrt(r) * (1 + 1e-12) + 1e-15
+        fb[0, v], fb[1, v], fb[2, v] = x, y, z
+        fb[3, v] = np.sqrt(r) * (1 + 1e-12) + 1e-15
         ux, uy, uz = V[b, bb, 0] - V[b, a, 0], V[b, bb, 1] - V[b, a, 1], V[b, bb, 2] - V[b, a, 2]
         wx, wy, wz = V[b, c, 0] - V[b, a, 0], V[b, c, 1] - V[b, a, 1], V[b, c, 2] - V[b, a, 2]
         nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
@@ -623,11 +626,31 @@ def _pose_bounds(V, b, F, cl_faces, cl_start, fc, fr, fnrm, foff, cc, cr):
             nx, ny, nz = nx / ln, ny / ln, nz / ln
         else:
             nx = ny = nz = 0.0
-        fnrm[f, 0], fnrm[f, 1], fnrm[f, 2] = nx, ny, nz
-        foff[f] = nx * x + ny * y + nz * z
+        fb[4, v], fb[5, v], fb[6, v] = nx, ny, nz
+        fb[7, v] = nx * x + ny * y + nz * z
     for k in range(len(cl_start) - 1):
-        x, y, z, r = bounding_sphere(fc, cl_faces, cl_start[k], cl_start[k + 1], fr)
-        cc[k, 0], cc[k, 1], cc[k, 2], cr[k] = x, y, z, r * (1 + 1e-12) + 1e-15
+        x = y = z = 0.0
+        for v in range(cl_start[k], cl_start[k + 1]):
+            x += fb[0, v]
+            y += fb[1, v]
+            z += fb[2, v]
+        m = max(cl_start[k + 1] - cl_start[k], 1)
+        x, y, z = x / m, y / m, z / m
+        r = 0.0
+        for v in range(cl_start[k], cl_start[k + 1]):
+            dx, dy, dz = fb[0, v] - x, fb[1, v] - y, fb[2, v] - z
+            r = max(r, np.sqrt(dx * dx + dy * dy + dz * dz) + fb[3, v])
+        cb[0, k], cb[1, k], cb[2, k], cb[3, k] = x, y, z, r * (1 + 1e-12) + 1e-15
+
+
+@njit(cache=True)
+def _face_bounds(fb, a, b, px, py, pz, out):
+    """Lower bounds of the distance from p to the faces at positions a..b-1 (the plane's distance and the
+    sphere's), into out[0 : b - a]: one vectorised pass before the exact tests."""
+    for v in range(a, b):
+        dpl = abs(px * fb[4, v] + py * fb[5, v] + pz * fb[6, v] - fb[7, v])
+        dx, dy, dz = px - fb[0, v], py - fb[1, v], pz - fb[2, v]
+        out[v - a] = max(dpl, np.sqrt(dx * dx + dy * dy + dz * dz) - fb[3, v])
 
 
 @njit(cache=True)
@@ -650,23 +673,22 @@ def bounding_sphere(X, idx, a, b, pad):
 
 
 @njit(cache=True)
-def _depth(V, b, F, fc, fr, cc, cr, cl_faces, cl_start, cl_shell, s, x, max_d):
+def _depth(V, b, F, fb, cb, cl_faces, cl_start, cl_shell, s, x, max_d, flb):
     """Distance from x to shell s alone, clamped to max_d (every cluster of the shell, sphere-culled)."""
     px, py, pz = x[0], x[1], x[2]
     best = max_d
     for k in range(len(cl_start) - 1):
         if cl_shell[k] != s:
             continue
-        dx, dy, dz = px - cc[k, 0], py - cc[k, 1], pz - cc[k, 2]
-        lim = best + cr[k]
+        dx, dy, dz = px - cb[0, k], py - cb[1, k], pz - cb[2, k]
+        lim = best + cb[3, k]
         if dx * dx + dy * dy + dz * dz > lim * lim:
             continue
+        _face_bounds(fb, cl_start[k], cl_start[k + 1], px, py, pz, flb)
         for v in range(cl_start[k], cl_start[k + 1]):
-            f = cl_faces[v]
-            dx, dy, dz = px - fc[f, 0], py - fc[f, 1], pz - fc[f, 2]
-            lim = best + fr[f]
-            if dx * dx + dy * dy + dz * dz > lim * lim:
+            if flb[v - cl_start[k]] > best:
                 continue
+            f = cl_faces[v]
             d2 = _closest_on_triangle(px, py, pz, V, b, F[f, 0], F[f, 1], F[f, 2])[0]
             best = min(best, np.sqrt(d2))
     return best
@@ -685,14 +707,13 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
     out = np.full((n, M, S), max_d)
     need = np.zeros((M, S), dtype=np.bool_)
     near = np.full(M, -1, dtype=np.int64)
-    fc = np.empty((nF, 3))
-    fr = np.empty(nF)
-    fnrm = np.empty((nF, 3))
-    foff = np.empty(nF)
-    cc = np.empty((K, 3))
-    cr = np.empty(K)
+    fb = np.empty((8, nF))
+    cb = np.empty((4, K))
+    flb = np.empty(LEAF)
     cand = np.empty(K, dtype=np.int64)
     gcand = np.empty(K, dtype=np.int64)
+    gc = np.empty((5, K))   # the group's candidate clusters: centre, radius, (radius + max_d)^2 (SoA: vectorised)
+    pd2 = np.empty(K)
     cand_lb = np.empty(K)
     best = np.empty(S)
     bface = np.empty(S, dtype=np.int64)
@@ -714,12 +735,15 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
             fill[s] += 1
     last = -1
     nopad = np.zeros(Q.shape[1])
+    # each shell's ray grid, kept while the pose stays (a rigid part: every block in pose 0)
+    grids = [_ray_grid(V, pose[0] if n else 0, F, sfaces[sstart[s]:sstart[s] + 1]) for s in range(S)]
+    grid_pose = np.full(S, -1, dtype=np.int64)
     for i in range(n):
         b = pose[i]
         q = Q[i]
         o = out[i]
         if b != last:
-            _pose_bounds(V, b, F, cl_faces, cl_start, fc, fr, fnrm, foff, cc, cr)
+            _pose_bounds(V, b, F, cl_faces, cl_start, fb, cb)
             for s in range(S):
                 for a in range(3):
                     lo_s[s, a] = box[b, s, 0, a] - max_d
@@ -733,10 +757,13 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
             gx, gy, gz, rho = bounding_sphere(q, perm, starts[g], starts[g + 1], nopad)
             ng = 0
             for k in range(K):
-                dx, dy, dz = gx - cc[k, 0], gy - cc[k, 1], gz - cc[k, 2]
-                reach = cr[k] + rho + max_d
+                dx, dy, dz = gx - cb[0, k], gy - cb[1, k], gz - cb[2, k]
+                reach = cb[3, k] + rho + max_d
                 if dx * dx + dy * dy + dz * dz <= reach * reach:
                     gcand[ng] = k
+                    for a in range(4):
+                        gc[a, ng] = cb[a, k]
+                    gc[4, ng] = (cb[3, k] + max_d) ** 2
                     ng += 1
             for uu in range(starts[g], starts[g + 1]):
                 p = perm[uu]
@@ -747,13 +774,13 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                 ball = max_d   # union: one bound over the winding-signed shells (the nearest is exact)
                 sball = -1
                 nc = 0
+                for u in range(ng):   # vectorised: most points of a group near a surface are far from it
+                    pd2[u] = (px - gc[0, u]) ** 2 + (py - gc[1, u]) ** 2 + (pz - gc[2, u]) ** 2
                 for u in range(ng):
-                    k = gcand[u]
-                    dx, dy, dz = px - cc[k, 0], py - cc[k, 1], pz - cc[k, 2]
-                    reach = cr[k] + max_d
-                    d2 = dx * dx + dy * dy + dz * dz
-                    if d2 <= reach * reach:
-                        lb = np.sqrt(d2) - cr[k]
+                    d2 = pd2[u]
+                    if d2 <= gc[4, u]:
+                        k = gcand[u]
+                        lb = np.sqrt(d2) - gc[3, u]
                         # insertion by lower bound: the nearest cluster first sets a tight bound for the rest
                         w = nc
                         while w > 0 and cand_lb[w - 1] > lb:
@@ -769,16 +796,13 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                     shared = union and mode[s] != 0
                     if cand_lb[u] > (ball if shared else best[s]):
                         continue
-                    for v in range(cl_start[k], cl_start[k + 1]):
-                        f = cl_faces[v]
+                    a0 = cl_start[k]
+                    _face_bounds(fb, a0, cl_start[k + 1], px, py, pz, flb)
+                    for v in range(a0, cl_start[k + 1]):
                         bs = ball if shared else best[s]
-                        dpl = abs(px * fnrm[f, 0] + py * fnrm[f, 1] + pz * fnrm[f, 2] - foff[f])
-                        if dpl > bs:
+                        if flb[v - a0] > bs:
                             continue
-                        dx, dy, dz = px - fc[f, 0], py - fc[f, 1], pz - fc[f, 2]
-                        lim = bs + fr[f]
-                        if dx * dx + dy * dy + dz * dz > lim * lim:
-                            continue
+                        f = cl_faces[v]
                         d2, cx, cy, cz, reg = _closest_on_triangle(px, py, pz, V, b, F[f, 0], F[f, 1], F[f, 2])
                         d = np.sqrt(d2)
                         if d < bs or (d == bs and bface[s] < 0):
@@ -792,10 +816,11 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                 near[p] = sball
                 for s in range(S):
                     if union and mode[s] != 0:
-                        # the nearest winding-signed shell holds the union's distance; any shell whose box
-                        # holds the point is tested for inside (its own depth is searched only then)
+                        # the nearest winding-signed shell holds the union's distance; a shell whose box holds
+                        # the point is tested for inside (its own depth is searched only then), unless the point
+                        # is farther from every shell than this one's interior reaches (half its thickness)
                         o[p, s] = ball if s == sball else max_d
-                        need[p, s] = (px >= box[b, s, 0, 0] and px <= box[b, s, 1, 0] and py >= box[b, s, 0, 1]
+                        need[p, s] = ball <= half[b, s] and (px >= box[b, s, 0, 0] and px <= box[b, s, 1, 0] and py >= box[b, s, 0, 1]
                                       and py <= box[b, s, 1, 1] and pz >= box[b, s, 0, 2] and pz <= box[b, s, 1, 2])
                     elif bface[s] >= 0:
                         if mode[s] == 0:   # PSEUDO: the closest feature's pseudo-normal
@@ -829,13 +854,16 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
             if mode[s] == 2:
                 for p in range(M):
                     if need[p, s] and _solid_winding(V, b, F, faces, q[p, 0], q[p, 1], q[p, 2]) * orient[b, s] > 0.5:
-                        o[p, s] = -_depth(V, b, F, fc, fr, cc, cr, cl_faces, cl_start, cl_shell, s, q[p], max_d) \
+                        o[p, s] = -_depth(V, b, F, fb, cb, cl_faces, cl_start, cl_shell, s, q[p], max_d, flb) \
                             if union and near[p] != s else -o[p, s]
             else:
-                grid = _ray_grid(V, b, F, faces)
+                if grid_pose[s] != b:
+                    grids[s] = _ray_grid(V, b, F, faces)
+                    grid_pose[s] = b
+                grid = grids[s]
                 for p in range(M):
                     if need[p, s] and _ray_winding(V, b, F, grid, q[p, 0], q[p, 1], q[p, 2]) * orient[b, s] > 0:
-                        o[p, s] = -_depth(V, b, F, fc, fr, cc, cr, cl_faces, cl_start, cl_shell, s, q[p], max_d) \
+                        o[p, s] = -_depth(V, b, F, fb, cb, cl_faces, cl_start, cl_shell, s, q[p], max_d, flb) \
                             if union and near[p] != s else -o[p, s]
     dmin = np.empty((n, M))
     reach = np.empty((n, M))
