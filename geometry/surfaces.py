@@ -605,7 +605,8 @@ def _pose_bounds(V, b, F, cl_faces, cl_start, fb, cb):
     """Pose b's bounds, in cluster order so a cluster's faces are scanned contiguously (vectorised):
     fb (8, F) per face position v (face cl_faces[v]): bounding sphere centre x, y, z and radius, unit normal
     x, y, z and plane offset (the plane's distance is a lower bound of the face's); cb (4, K) per cluster:
-    bounding sphere centre and radius."""
+    bounding sphere centre and radius, then its box lo x, y, z, hi x, y, z (rows 4-9; both bound a point's
+    distance to the cluster from below: the box is the tighter one on a flat patch)."""
     for v in range(len(cl_faces)):
         f = cl_faces[v]
         a, bb, c = F[f, 0], F[f, 1], F[f, 2]
@@ -641,6 +642,15 @@ def _pose_bounds(V, b, F, cl_faces, cl_start, fb, cb):
             dx, dy, dz = fb[0, v] - x, fb[1, v] - y, fb[2, v] - z
             r = max(r, np.sqrt(dx * dx + dy * dy + dz * dz) + fb[3, v])
         cb[0, k], cb[1, k], cb[2, k], cb[3, k] = x, y, z, r * (1 + 1e-12) + 1e-15
+        for a in range(3):
+            cb[4 + a, k] = np.inf
+            cb[7 + a, k] = -np.inf
+        for v in range(cl_start[k], cl_start[k + 1]):
+            f = cl_faces[v]
+            for c in range(3):
+                for a in range(3):
+                    cb[4 + a, k] = min(cb[4 + a, k], V[b, F[f, c], a])
+                    cb[7 + a, k] = max(cb[7 + a, k], V[b, F[f, c], a])
 
 
 @njit(cache=True)
@@ -695,6 +705,16 @@ def _depth(V, b, F, fb, cb, cl_faces, cl_start, cl_shell, s, x, max_d, flb):
 
 
 @njit(cache=True)
+def _sphere_box_d2(x, y, z, box):
+    """Squared distance from point (x, y, z) to the box (2, 3) [lo, hi] (0 inside)."""
+    d2 = 0.0
+    for a, c in ((0, x), (1, y), (2, z)):
+        e = max(box[0, a] - c, 0.0, c - box[1, a])
+        d2 += e * e
+    return d2
+
+
+@njit(cache=True)
 def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts, max_d, box, half, orient, mode,
                    fn, en, vn, union):
     """Signed distances of blocks of points Q (n, M, 3), block i in pose pose[i] (non-decreasing), to each
@@ -708,11 +728,11 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
     need = np.zeros((M, S), dtype=np.bool_)
     near = np.full(M, -1, dtype=np.int64)
     fb = np.empty((8, nF))
-    cb = np.empty((4, K))
+    cb = np.empty((10, K))
     flb = np.empty(LEAF)
     cand = np.empty(K, dtype=np.int64)
     gcand = np.empty(K, dtype=np.int64)
-    gc = np.empty((5, K))   # the group's candidate clusters: centre, radius, (radius + max_d)^2 (SoA: vectorised)
+    gc = np.empty((11, K))   # the group's candidate clusters: centre, radius, (radius + max_d)^2, box (SoA)
     pd2 = np.empty(K)
     cand_lb = np.empty(K)
     best = np.empty(S)
@@ -755,8 +775,14 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                 continue
             # the group's bounding sphere, and the clusters that can come within max_d of it
             gx, gy, gz, rho = bounding_sphere(q, perm, starts[g], starts[g + 1], nopad)
+            near_box = False   # within max_d of some shell's box (most groups far from a hand are not)
+            far_need = False   # a point farther than max_d may still need an inside test (a thick shell)
+            for s in range(S):
+                if _sphere_box_d2(gx, gy, gz, box[b, s]) <= (rho + max_d) ** 2:
+                    near_box = True
+                    far_need = far_need or half[b, s] >= max_d
             ng = 0
-            for k in range(K):
+            for k in range(K if near_box else 0):
                 dx, dy, dz = gx - cb[0, k], gy - cb[1, k], gz - cb[2, k]
                 reach = cb[3, k] + rho + max_d
                 if dx * dx + dy * dy + dz * dz <= reach * reach:
@@ -764,7 +790,11 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                     for a in range(4):
                         gc[a, ng] = cb[a, k]
                     gc[4, ng] = (cb[3, k] + max_d) ** 2
+                    for a in range(6):
+                        gc[5 + a, ng] = cb[4 + a, k]
                     ng += 1
+            if ng == 0 and not far_need:
+                continue   # every point farther than max_d from every shell, and outside: the defaults hold
             for uu in range(starts[g], starts[g + 1]):
                 p = perm[uu]
                 px, py, pz = q[p, 0], q[p, 1], q[p, 2]
@@ -779,8 +809,13 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                 for u in range(ng):
                     d2 = pd2[u]
                     if d2 <= gc[4, u]:
+                        e0 = max(gc[5, u] - px, 0.0, px - gc[8, u])
+                        e1 = max(gc[6, u] - py, 0.0, py - gc[9, u])
+                        e2 = max(gc[7, u] - pz, 0.0, pz - gc[10, u])
+                        lb = max(np.sqrt(d2) - gc[3, u], np.sqrt(e0 * e0 + e1 * e1 + e2 * e2))
+                        if lb > max_d:
+                            continue
                         k = gcand[u]
-                        lb = np.sqrt(d2) - gc[3, u]
                         # insertion by lower bound: the nearest cluster first sets a tight bound for the rest
                         w = nc
                         while w > 0 and cand_lb[w - 1] > lb:
