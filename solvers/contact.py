@@ -75,9 +75,35 @@ class HandSurface:
 
 
 @dataclass(frozen=True, eq=False)
+class FaceGrid:
+    """A part's faces in its canonical frame for the ring's broad phase: corners (F, 3, 3), boxes (F, 6),
+    planes (F, 4), and a uniform grid (cell side the median face's longest edge) listing each face in every
+    cell its box overlaps: a hand face meets only the part faces of its own cells."""
+
+    corners: np.ndarray
+    boxes: np.ndarray
+    planes: np.ndarray
+    cell: float
+    lo: np.ndarray
+    counts: np.ndarray
+    start: np.ndarray
+    items: np.ndarray
+
+    @classmethod
+    def build(cls, vertices: np.ndarray, faces: np.ndarray, longest_edge: np.ndarray) -> "FaceGrid":
+        corners, boxes, planes = _face_frames(np.ascontiguousarray(vertices, dtype=np.float64), faces)
+        cell = float(max(np.median(longest_edge), 1e-6))
+        extent = boxes[:, 3:].max(axis=0) - boxes[:, :3].min(axis=0)
+        while np.prod(extent // cell + 1) > 8 * len(faces) + 4096:   # bounded memory for a large object
+            cell *= 1.5
+        lo, counts, start, items = _box_grid(boxes, cell)
+        return cls(corners, boxes, planes, cell, lo, counts, start, items)
+
+
+@dataclass(frozen=True, eq=False)
 class PartSurface:
     """A rigid part, prepared once in its canonical frame: consistent winding, caps, the distance kernel's
-    clusters and pseudo-normals, each face's longest edge (the ring's broad phase)."""
+    clusters and pseudo-normals, each face's longest edge and the face grid (the ring's broad phase)."""
 
     topo: SurfaceTopology
     vertices: np.ndarray
@@ -86,6 +112,7 @@ class PartSurface:
     watertight: bool
     longest_edge: np.ndarray
     groups: tuple
+    face_grid: FaceGrid
 
     @classmethod
     def from_mesh(cls, mesh, name: str) -> "PartSurface":
@@ -93,8 +120,10 @@ class PartSurface:
         topo = SurfaceTopology.from_faces(np.asarray(mesh.faces), len(v), name)
         _warn_not_watertight(topo, name)
         posed = posed_surface(topo, v)
+        longest = _longest_edges(posed.verts[0], topo.faces)
         return cls(topo=topo, vertices=v, posed=posed, name=name, watertight=bool(topo.watertight.all()),
-                   longest_edge=_longest_edges(posed.verts[0], topo.faces), groups=point_groups(v))
+                   longest_edge=longest, groups=point_groups(v),
+                   face_grid=FaceGrid.build(posed.verts[0], topo.faces, longest))
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,17 +148,17 @@ def _longest_edges(v: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.sqrt(((tri - np.roll(tri, 1, axis=1)) ** 2).sum(-1).max(axis=1))
 
 
-def intersection_rings(hand_verts, hand_faces, hand_nv, hand_reach, part: PartSurface, part_reach, R, t):
-    """Ring masks of n frames: hand_verts (n, Vt, 3) world with the cap centres, hand_faces (F, 3),
-    hand_nv input vertices, hand_reach (n, hand_nv) and part_reach (n, V_part): each vertex's smallest |signed
-    distance| to the other mesh's shells; the part posed by R (n, 3, 3), t (n, 3).
+def intersection_rings(hand_canonical, hand_faces, hand_nv, hand_reach, part: PartSurface, part_reach):
+    """Ring masks of n frames: hand_canonical (n, Vt, 3) the hand with its cap centres in the part's canonical
+    frame, hand_faces (F, 3), hand_nv input vertices, hand_reach (n, hand_nv) and part_reach (n, V_part): each
+    vertex's smallest |signed distance| to the other mesh's shells.
     -> (ring_h (n, hand_nv), ring_p (n, V_part)) bool: the input vertices of every face that crosses a face
     of the other mesh."""
-    return _ring_kernel(np.ascontiguousarray(hand_verts, dtype=np.float64), np.ascontiguousarray(hand_faces),
-                        int(hand_nv), np.ascontiguousarray(hand_reach, dtype=np.float64), part.posed.verts[0],
+    g = part.face_grid
+    return _ring_kernel(np.ascontiguousarray(hand_canonical, dtype=np.float64), np.ascontiguousarray(hand_faces),
+                        int(hand_nv), np.ascontiguousarray(hand_reach, dtype=np.float64), g.corners,
                         part.topo.faces, part.topo.n_vertices, np.ascontiguousarray(part_reach, dtype=np.float64),
-                        part.longest_edge, np.ascontiguousarray(R, dtype=np.float64),
-                        np.ascontiguousarray(t, dtype=np.float64))
+                        part.longest_edge, g.boxes, g.planes, g.cell, g.lo, g.counts, g.start, g.items)
 
 
 @njit(cache=True)
@@ -157,24 +186,6 @@ def _segment_crosses(P, i, j, T):
         pos |= s > 0.0
         neg |= s < 0.0
     return not (pos and neg) and (pos or neg)
-
-
-@njit(cache=True)
-def _reachable(V, F, nv, reach, longest):
-    """Faces each of whose input corners is within the face's longest edge of the other surface."""
-    out = np.empty(len(F), dtype=np.int64)
-    n = 0
-    for f in range(len(F)):
-        ok = True
-        for k in range(3):
-            c = F[f, k]
-            if c < nv and reach[c] > longest[f]:
-                ok = False
-                break
-        if ok:
-            out[n] = f
-            n += 1
-    return out[:n]
 
 
 PLANE_EPS = 1e-12  # m: a corner nearer a plane than this is left to the exact test (signed volumes)
@@ -236,24 +247,15 @@ def _cell_range(box, lo, cell, nc, r):
 
 
 @njit(cache=True)
-def _box_grid(boxes, lo, nc):
-    """A uniform grid over boxes (n, 6) [lo, hi], each box listed in every cell it overlaps (the ring's broad
-    phase: a hand face meets only the part faces of its own cells). The cell side is about the mean box's
-    largest side, grown until there are at most a few cells a box. Fills lo (3,) and nc (3,)
-    -> (cell side, CSR starts, box ids)."""
+def _box_grid(boxes, cell):
+    """A uniform grid of side `cell` over boxes (n, 6) [lo, hi], each box listed in every cell it overlaps
+    -> (lo (3,), counts (3,), CSR starts, box ids)."""
     n = len(boxes)
-    side = 0.0
+    lo = np.empty(3)
+    nc = np.empty(3, dtype=np.int64)
     for a in range(3):
         lo[a] = boxes[:, a].min()
-    for u in range(n):
-        side += max(boxes[u, 3] - boxes[u, 0], boxes[u, 4] - boxes[u, 1], boxes[u, 5] - boxes[u, 2])
-    cell = max(side / max(n, 1), 1e-9)
-    while True:
-        for a in range(3):
-            nc[a] = int((boxes[:, 3 + a].max() - lo[a]) / cell) + 1
-        if nc[0] * nc[1] * nc[2] <= 4 * n + 64:
-            break
-        cell *= 1.5
+        nc[a] = int((boxes[:, 3 + a].max() - lo[a]) / cell) + 1
     r = np.empty(6, dtype=np.int64)
     count = np.zeros(nc[0] * nc[1] * nc[2] + 1, dtype=np.int64)
     for u in range(n):
@@ -273,7 +275,20 @@ def _box_grid(boxes, lo, nc):
                     c = (cx * nc[1] + cy) * nc[2] + cz
                     items[fill[c]] = u
                     fill[c] += 1
-    return cell, start, items
+    return lo, nc, start, items
+
+
+@njit(cache=True)
+def _face_frames(V, F):
+    """Every face's corners (F, 3, 3), box (F, 6) and plane (F, 4) (_triangle_frame)."""
+    T = np.empty((len(F), 3, 3))
+    box = np.empty((len(F), 6))
+    plane = np.empty((len(F), 4))
+    for f in range(len(F)):
+        for k in range(3):
+            T[f, k] = V[F[f, k]]
+        _triangle_frame(T[f], box[f], plane[f])
+    return T, box, plane
 
 
 @njit(cache=True)
@@ -282,53 +297,42 @@ def _overlap(a, b):
 
 
 @njit(cache=True)
-def _ring_kernel(HV, HF, hn, dh, PV, PF, pn, dp, plong, R, t):
+def _ring_kernel(HV, HF, hn, dh, PT, PF, pn, dp, plong, pbox, pplane, cell, lo, nc, cell_start, cell_items):
+    """HV (n, Vt, 3): the hand in the part's canonical frame, where the part's faces PT (corners), boxes,
+    planes and grid are fixed."""
     n = len(HV)
     ring_h = np.zeros((n, hn), dtype=np.bool_)
     ring_p = np.zeros((n, dp.shape[1]), dtype=np.bool_)
-    hlong = np.empty(len(HF))
     A = np.empty((3, 3))
     abox = np.empty(6)
     aplane = np.empty(4)
     sa = np.empty(3, dtype=np.int64)
     sb = np.empty(3, dtype=np.int64)
-    lo = np.empty(3)
-    nc = np.empty(3, dtype=np.int64)
     r = np.empty(6, dtype=np.int64)
+    seen = np.full(len(PF), -1, dtype=np.int64)
+    reach = np.zeros(len(PF), dtype=np.int8)   # per frame: 0 not yet known, 1 reachable, 2 not
     for i in range(n):
+        reach[:] = 0
         for f in range(len(HF)):
+            # the hand face's corners all within its longest edge of the part (else it cannot meet it)
             m = 0.0
             for k in range(3):
                 a, b = HF[f, k], HF[f, (k + 1) % 3]
                 e = (HV[i, a, 0] - HV[i, b, 0]) ** 2 + (HV[i, a, 1] - HV[i, b, 1]) ** 2 + (HV[i, a, 2] - HV[i, b, 2]) ** 2
                 m = max(m, e)
-            hlong[f] = np.sqrt(m)
-        fh = _reachable(HV[i], HF, hn, dh[i], hlong)
-        if not len(fh):
-            continue
-        fp = _reachable(PV, PF, pn, dp[i], plong)
-        if not len(fp):
-            continue
-        # the candidate part faces in world: corners, boxes, planes
-        W = np.empty((len(fp), 3, 3))
-        pbox = np.empty((len(fp), 6))
-        pplane = np.empty((len(fp), 4))
-        for u in range(len(fp)):
+            m = np.sqrt(m)
+            ok = True
             for k in range(3):
-                c = PF[fp[u], k]
-                for a in range(3):
-                    W[u, k, a] = R[i, a, 0] * PV[c, 0] + R[i, a, 1] * PV[c, 1] + R[i, a, 2] * PV[c, 2] + t[i, a]
-            _triangle_frame(W[u], pbox[u], pplane[u])
-        cell, cell_start, cell_items = _box_grid(pbox, lo, nc)
-        hit_p = np.zeros(len(fp), dtype=np.bool_)
-        seen = np.full(len(fp), -1, dtype=np.int64)
-        for v in range(len(fh)):
-            f = fh[v]
+                if HF[f, k] < hn and dh[i, HF[f, k]] > m:
+                    ok = False
+            if not ok:
+                continue
             for k in range(3):
                 for a in range(3):
                     A[k, a] = HV[i, HF[f, k], a]
             _triangle_frame(A, abox, aplane)
             _cell_range(abox, lo, cell, nc, r)
+            key = i * len(HF) + f
             hit = False
             for cx in range(r[0], r[1] + 1):
                 for cy in range(r[2], r[3] + 1):
@@ -336,24 +340,27 @@ def _ring_kernel(HV, HF, hn, dh, PV, PF, pn, dp, plong, R, t):
                         c = (cx * nc[1] + cy) * nc[2] + cz
                         for w in range(cell_start[c], cell_start[c + 1]):
                             u = cell_items[w]
-                            if seen[u] == f or not _overlap(abox, pbox[u]):
-                                seen[u] = f
+                            if seen[u] == key:
                                 continue
-                            seen[u] = f
-                            if _plane_sides(pplane[u], A, sa) or _plane_sides(aplane, W[u], sb):
+                            seen[u] = key
+                            if reach[u] == 0:   # the same rule for the part face, once a frame
+                                reach[u] = 1
+                                for k in range(3):
+                                    if PF[u, k] < pn and dp[i, PF[u, k]] > plong[u]:
+                                        reach[u] = 2
+                            if reach[u] == 2 or not _overlap(abox, pbox[u]):
                                 continue
-                            if _triangles_cross(A, sa, W[u], sb):
+                            if _plane_sides(pplane[u], A, sa) or _plane_sides(aplane, PT[u], sb):
+                                continue
+                            if _triangles_cross(A, sa, PT[u], sb):
                                 hit = True
-                                hit_p[u] = True
+                                for k in range(3):
+                                    if PF[u, k] < pn:
+                                        ring_p[i, PF[u, k]] = True
             if hit:
                 for k in range(3):
                     if HF[f, k] < hn:
                         ring_h[i, HF[f, k]] = True
-        for u in range(len(fp)):
-            if hit_p[u]:
-                for k in range(3):
-                    if PF[fp[u], k] < pn:
-                        ring_p[i, PF[fp[u], k]] = True
     return ring_h, ring_p
 
 
@@ -508,7 +515,7 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
                 off += nvp
                 q = to_canonical(R, t, hv)  # the part's canonical frame: its surface is posed once
                 d_h, reach_h = signed_distance_blocks(ps.posed, q, None, max_d, hgroups)
-                ring_h, ring_p = intersection_rings(hposed.verts, hsurf.topo.faces, V, reach_h, ps, reach_p, R, t)
+                ring_h, ring_p = intersection_rings(hsurf.topo.with_caps(q), hsurf.topo.faces, V, reach_h, ps, reach_p)
                 c_h = contact_mask(d_h, ring_h, passed_through(hsurf.topo, d_h, ring_h, cfg.penetration_cutoff_m), cfg)
                 c_p = contact_mask(d_p, ring_p, passed_through(ps.topo, d_p, ring_p, cfg.penetration_cutoff_m), cfg)
                 nearer = d_h < best_d
