@@ -444,7 +444,7 @@ def _run(surf, q, pose, max_distance, groups, union=False):
                           surf.orient.shape[1], np.ascontiguousarray(q, dtype=np.float64),
                           np.ascontiguousarray(pose, dtype=np.int64), np.ascontiguousarray(perm, dtype=np.int64),
                           np.ascontiguousarray(starts, dtype=np.int64), float(max_distance), surf.box,
-                          surf.half_thickness, surf.orient, surf.mode, fn, en, vn, union)
+                          surf.half_thickness, surf.orient, surf.mode, fn, en, vn, union, not union)
 
 
 # -- kernels (numba, compiled on first use and cached beside the module) -----------------------------
@@ -716,15 +716,18 @@ def _sphere_box_d2(x, y, z, box):
 
 @njit(cache=True)
 def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts, max_d, box, half, orient, mode,
-                   fn, en, vn, union):
+                   fn, en, vn, union, per_shell):
     """Signed distances of blocks of points Q (n, M, 3), block i in pose pose[i] (non-decreasing), to each
     shell, clamped to +-max_d (the module docstring); the M points are culled in groups
-    perm[starts[g]:starts[g + 1]]. -> (min over shells (n, M), per shell (n, M, S), min |per shell| (n, M))."""
+    perm[starts[g]:starts[g + 1]]. -> (min over shells (n, M), per shell (n, M, S) if per_shell else a scratch
+    (1, M, S), min |per shell| (n, M))."""
     n, M = Q.shape[0], Q.shape[1]
     G = len(starts) - 1
     K = len(cl_start) - 1
     nF = len(F)
-    out = np.full((n, M, S), max_d)
+    out = np.full((n if per_shell else 1, M, S), max_d)   # per shell: only when asked (n x M x S is large)
+    dmin = np.empty((n, M))
+    dabs = np.empty((n, M))
     need = np.zeros((M, S), dtype=np.bool_)
     near = np.full(M, -1, dtype=np.int64)
     fb = np.empty((8, nF))
@@ -761,7 +764,9 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
     for i in range(n):
         b = pose[i]
         q = Q[i]
-        o = out[i]
+        o = out[i if per_shell else 0]
+        if not per_shell and i > 0:
+            o[:, :] = max_d
         if b != last:
             _pose_bounds(V, b, F, cl_faces, cl_start, fb, cb)
             for s in range(S):
@@ -900,15 +905,12 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                     if need[p, s] and _ray_winding(V, b, F, grid, q[p, 0], q[p, 1], q[p, 2]) * orient[b, s] > 0:
                         o[p, s] = -_depth(V, b, F, fb, cb, cl_faces, cl_start, cl_shell, s, q[p], max_d, flb) \
                             if union and near[p] != s else -o[p, s]
-    dmin = np.empty((n, M))
-    reach = np.empty((n, M))
-    for i in range(n):
         for p in range(M):
-            lo_v = out[i, p, 0]
+            lo_v = o[p, 0]
             ab = abs(lo_v)
             for s in range(1, S):
-                lo_v = min(lo_v, out[i, p, s])
-                ab = min(ab, abs(out[i, p, s]))
+                lo_v = min(lo_v, o[p, s])
+                ab = min(ab, abs(o[p, s]))
             dmin[i, p] = lo_v
-            reach[i, p] = ab
-    return dmin, out, reach
+            dabs[i, p] = ab
+    return dmin, out, dabs
