@@ -228,6 +228,7 @@ def _face_components(faces, neighbour):
 # -- posed geometry ---------------------------------------------------------------------------------
 
 LEAF = 16       # faces per cluster: the distance kernel's bounding spheres
+SUPER = 16      # clusters per run bounded together (the kernel's first cull of a group of points)
 PSEUDO, RAY, SOLID = 0, 1, 2   # how a shell's side is decided (see the module docstring)
 
 
@@ -654,6 +655,25 @@ def _pose_bounds(V, b, F, cl_faces, cl_start, fb, cb):
 
 
 @njit(cache=True)
+def _super_bounds(cb, sb):
+    """Bounding spheres sb (4, ceil(K / SUPER)) of runs of SUPER consecutive clusters (siblings of the median
+    splits, so spatially compact): a group of points far from a run skips its clusters at once."""
+    K = cb.shape[1]
+    for h in range(sb.shape[1]):
+        a, b = h * SUPER, min(K, (h + 1) * SUPER)
+        x = y = z = 0.0
+        for k in range(a, b):
+            x += cb[0, k]
+            y += cb[1, k]
+            z += cb[2, k]
+        x, y, z = x / (b - a), y / (b - a), z / (b - a)
+        r = 0.0
+        for k in range(a, b):
+            r = max(r, np.sqrt((cb[0, k] - x) ** 2 + (cb[1, k] - y) ** 2 + (cb[2, k] - z) ** 2) + cb[3, k])
+        sb[0, h], sb[1, h], sb[2, h], sb[3, h] = x, y, z, r * (1 + 1e-12) + 1e-15
+
+
+@njit(cache=True)
 def _face_bounds(fb, a, b, px, py, pz, out):
     """Lower bounds of the distance from p to the faces at positions a..b-1 (the plane's distance and the
     sphere's), into out[0 : b - a]: one vectorised pass before the exact tests."""
@@ -732,6 +752,7 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
     near = np.full(M, -1, dtype=np.int64)
     fb = np.empty((8, nF))
     cb = np.empty((10, K))
+    sb = np.empty((4, (K + SUPER - 1) // SUPER))
     flb = np.empty(LEAF)
     cand = np.empty(K, dtype=np.int64)
     gcand = np.empty(K, dtype=np.int64)
@@ -769,6 +790,7 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
             o[:, :] = max_d
         if b != last:
             _pose_bounds(V, b, F, cl_faces, cl_start, fb, cb)
+            _super_bounds(cb, sb)
             for s in range(S):
                 for a in range(3):
                     lo_s[s, a] = box[b, s, 0, a] - max_d
@@ -787,17 +809,22 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                     near_box = True
                     far_need = far_need or half[b, s] >= max_d
             ng = 0
-            for k in range(K if near_box else 0):
-                dx, dy, dz = gx - cb[0, k], gy - cb[1, k], gz - cb[2, k]
-                reach = cb[3, k] + rho + max_d
-                if dx * dx + dy * dy + dz * dz <= reach * reach:
-                    gcand[ng] = k
-                    for a in range(4):
-                        gc[a, ng] = cb[a, k]
-                    gc[4, ng] = (cb[3, k] + max_d) ** 2
-                    for a in range(6):
-                        gc[5 + a, ng] = cb[4 + a, k]
-                    ng += 1
+            for h in range(len(sb[0]) if near_box else 0):
+                dx, dy, dz = gx - sb[0, h], gy - sb[1, h], gz - sb[2, h]
+                reach = sb[3, h] + rho + max_d
+                if dx * dx + dy * dy + dz * dz > reach * reach:
+                    continue   # the whole run of SUPER clusters is too far
+                for k in range(h * SUPER, min(K, (h + 1) * SUPER)):
+                    dx, dy, dz = gx - cb[0, k], gy - cb[1, k], gz - cb[2, k]
+                    reach = cb[3, k] + rho + max_d
+                    if dx * dx + dy * dy + dz * dz <= reach * reach:
+                        gcand[ng] = k
+                        for a in range(4):
+                            gc[a, ng] = cb[a, k]
+                        gc[4, ng] = (cb[3, k] + max_d) ** 2
+                        for a in range(6):
+                            gc[5 + a, ng] = cb[4 + a, k]
+                        ng += 1
             if ng == 0 and not far_need:
                 continue   # every point farther than max_d from every shell, and outside: the defaults hold
             for uu in range(starts[g], starts[g + 1]):
