@@ -675,12 +675,17 @@ def _super_bounds(cb, sb):
 
 @njit(cache=True)
 def _face_bounds(fb, a, b, px, py, pz, out):
-    """Lower bounds of the distance from p to the faces at positions a..b-1 (the plane's distance and the
-    sphere's), into out[0 : b - a]: one vectorised pass before the exact tests."""
+    """Lower bounds of the distance from p to the faces at positions a..b-1, into out[0 : b - a]: one
+    vectorised pass before the exact tests. A face lies in its plane within the disc of its bounding sphere
+    (radius r about its centroid c), so with h = p's distance to the plane and l = the distance from p's
+    projection to c, no point of the face is nearer than sqrt(h^2 + max(l - r, 0)^2) (a degenerate face,
+    normal 0: h = 0, the sphere's bound)."""
     for v in range(a, b):
-        dpl = abs(px * fb[4, v] + py * fb[5, v] + pz * fb[6, v] - fb[7, v])
+        h = abs(px * fb[4, v] + py * fb[5, v] + pz * fb[6, v] - fb[7, v])
         dx, dy, dz = px - fb[0, v], py - fb[1, v], pz - fb[2, v]
-        out[v - a] = max(dpl, np.sqrt(dx * dx + dy * dy + dz * dz) - fb[3, v])
+        l = np.sqrt(max(dx * dx + dy * dy + dz * dz - h * h, 0.0))
+        e = max(l - fb[3, v], 0.0)
+        out[v - a] = np.sqrt(h * h + e * e) * (1.0 - 1e-12)   # a hair low: rounding never skips the nearest
 
 
 @njit(cache=True)
@@ -864,12 +869,18 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                     if cand_lb[u] > (ball if shared else best[s]):
                         continue
                     a0 = cl_start[k]
+                    nf = cl_start[k + 1] - a0
                     _face_bounds(fb, a0, cl_start[k + 1], px, py, pz, flb)
-                    for v in range(a0, cl_start[k + 1]):
+                    first = 0   # the face with the lowest bound first: usually the nearest, it sets a tight bound
+                    for j in range(1, nf):
+                        if flb[j] < flb[first]:
+                            first = j
+                    for jj in range(nf):
+                        j = first if jj == 0 else (jj - 1 if jj <= first else jj)
                         bs = ball if shared else best[s]
-                        if flb[v - a0] > bs:
+                        if flb[j] > bs:
                             continue
-                        f = cl_faces[v]
+                        f = cl_faces[a0 + j]
                         d2, cx, cy, cz, reg = _closest_on_triangle(px, py, pz, V, b, F[f, 0], F[f, 1], F[f, 2])
                         d = np.sqrt(d2)
                         if d < bs or (d == bs and bface[s] < 0):
