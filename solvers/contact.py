@@ -482,41 +482,51 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
     offs = np.cumsum([0] + [len(psurf[p].vertices) for p in names])
     obj_groups = (np.concatenate([psurf[p].groups[0] + o for p, o in zip(names, offs)]) if names else np.zeros(0, np.int64),
                   np.concatenate([psurf[p].groups[1][:-1] + o for p, o in zip(names, offs)] + [offs[-1:]]))
-    for code, side in ((1, "left"), (2, "right")):
-        if side not in hands:
-            continue
-        tr = hands[side]
-        verts = np.asarray(tr.vertices, dtype=np.float64)
-        V = verts.shape[1]
-        hsurf = tr.surface or HandSurface.from_faces(tr.faces, V, f"{side} hand")
-        valid_rows = np.nonzero(np.asarray(tr.valid, dtype=bool) & obj_valid)[0] if parts else np.zeros(0, int)
-        dist = np.full((T, V), np.nan, dtype=np.float32)
-        label = np.zeros((T, V), dtype=np.int8)
-        for start in range(0, len(valid_rows), CHUNK_FRAMES):   # bounded memory for long captures
-            fr = valid_rows[start:start + CHUNK_FRAMES]
+    sides = [(code, side) for code, side in ((1, "left"), (2, "right")) if side in hands]
+    verts = {side: np.asarray(hands[side].vertices, dtype=np.float64) for _, side in sides}
+    hsurf = {side: hands[side].surface or HandSurface.from_faces(hands[side].faces, verts[side].shape[1], f"{side} hand")
+             for _, side in sides}
+    valid = {side: np.asarray(hands[side].valid, dtype=bool) & obj_valid for _, side in sides}
+    for _, side in sides:
+        out[f"{side}_distance"] = np.full(verts[side].shape[:2], np.nan, dtype=np.float32)
+        out[f"{side}_part"] = np.zeros(verts[side].shape[:2], dtype=np.int8)
+    rows_any = np.nonzero(np.logical_or.reduce([valid[side] for _, side in sides]))[0] if sides and parts else []
+    for start in range(0, len(rows_any), CHUNK_FRAMES):   # bounded memory for long captures
+        rows = rows_any[start:start + CHUNK_FRAMES]
+        poses = {p: (np.asarray(parts[p].R, dtype=np.float64)[rows], np.asarray(parts[p].t, dtype=np.float64)[rows])
+                 for p in names}
+        # every part's vertices in world, once for both hands (n, Vo, 3)
+        ov_rows = np.concatenate([apply_rigid(*poses[p], psurf[p].vertices) for p in names], axis=1)
+        for code, side in sides:
+            keep = valid[side][rows]
+            if not keep.any():
+                continue
+            every = keep.all()
+            fr = rows[keep]
             n = len(fr)
-            hv = verts[fr]
-            hposed = posed_surface(hsurf.topo, hv, deforming=True)
-            poses = {p: (np.asarray(parts[p].R, dtype=np.float64)[fr], np.asarray(parts[p].t, dtype=np.float64)[fr])
-                     for p in names}
+            V = verts[side].shape[1]
+            hv = verts[side][fr]
+            hposed = posed_surface(hsurf[side].topo, hv, deforming=True)
+            ov = ov_rows if every else ov_rows[keep]
             # every part's vertices against this hand in one call (the hand's per-pose bounds are built once)
-            ov = np.concatenate([apply_rigid(*poses[p], psurf[p].vertices) for p in names], axis=1)  # (n, Vo, 3)
             d_o, reach_o = signed_distance_blocks(hposed, ov, np.arange(n), max_d, obj_groups)
             hgroups = point_groups(hv[0])
             best_d = np.full((n, V), np.inf)
+            label = out[f"{side}_part"]
             off = 0
             for pcode, p in ((1, "base"), (2, "moving")):
                 if p not in parts:
                     continue
                 ps = psurf[p]
-                R, t = poses[p]
+                R, t = poses[p] if every else (poses[p][0][keep], poses[p][1][keep])
                 nvp = len(ps.vertices)
                 d_p, reach_p = d_o[:, off:off + nvp], reach_o[:, off:off + nvp]
                 off += nvp
                 q = to_canonical(R, t, hv)  # the part's canonical frame: its surface is posed once
                 d_h, reach_h = signed_distance_blocks(ps.posed, q, None, max_d, hgroups)
-                ring_h, ring_p = intersection_rings(hsurf.topo.with_caps(q), hsurf.topo.faces, V, reach_h, ps, reach_p)
-                c_h = contact_mask(d_h, ring_h, passed_through(hsurf.topo, d_h, ring_h, cfg.penetration_cutoff_m), cfg)
+                topo = hsurf[side].topo
+                ring_h, ring_p = intersection_rings(topo.with_caps(q), topo.faces, V, reach_h, ps, reach_p)
+                c_h = contact_mask(d_h, ring_h, passed_through(topo, d_h, ring_h, cfg.penetration_cutoff_m), cfg)
                 c_p = contact_mask(d_p, ring_p, passed_through(ps.topo, d_p, ring_p, cfg.penetration_cutoff_m), cfg)
                 nearer = d_h < best_d
                 label[fr] = np.where(c_h & (nearer | (label[fr] == 0)), pcode, label[fr])
@@ -525,11 +535,9 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
                 part_d[p][fr] = np.minimum(cur, d_p)
                 part_c[p][fr] |= np.where(c_p, code, 0).astype(np.int8)
                 part_seen[p][fr] = True
-            dist[fr] = best_d
+            out[f"{side}_distance"][fr] = best_d
             if progress is not None:
                 progress(n)
-        out[f"{side}_distance"] = dist
-        out[f"{side}_part"] = label
     for p in psurf:
         d = part_d[p].astype(np.float32)
         d[~part_seen[p]] = np.nan
