@@ -754,6 +754,8 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
     dmin = np.empty((n, M))
     dabs = np.empty((n, M))
     need = np.zeros((M, S), dtype=np.bool_)
+    touched = np.empty(M, dtype=np.int64)   # the points of the current block whose groups were searched
+    nt = 0
     near = np.full(M, -1, dtype=np.int64)
     fb = np.empty((8, nF))
     cb = np.empty((10, K))
@@ -791,8 +793,12 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
         b = pose[i]
         q = Q[i]
         o = out[i if per_shell else 0]
-        if not per_shell and i > 0:
-            o[:, :] = max_d
+        for j in range(nt):   # only the points the last block touched differ from the defaults
+            p = touched[j]
+            for s in range(S):
+                o[p, s] = max_d
+                need[p, s] = False
+        nt = 0
         if b != last:
             _pose_bounds(V, b, F, cl_faces, cl_start, fb, cb)
             _super_bounds(cb, sb)
@@ -801,7 +807,6 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                     lo_s[s, a] = box[b, s, 0, a] - max_d
                     hi_s[s, a] = box[b, s, 1, a] + max_d
             last = b
-        need[:, :] = False
         for g in range(G):
             if starts[g + 1] == starts[g]:
                 continue
@@ -834,6 +839,8 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                 continue   # every point farther than max_d from every shell, and outside: the defaults hold
             for uu in range(starts[g], starts[g + 1]):
                 p = perm[uu]
+                touched[nt] = p
+                nt += 1
                 px, py, pz = q[p, 0], q[p, 1], q[p, 2]
                 for s in range(S):
                     best[s] = max_d
@@ -922,15 +929,16 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
         # the side where the pseudo-normal cannot tell: winding numbers
         for s in range(S):
             any_need = False
-            for p in range(M):
-                if need[p, s]:
+            for j in range(nt):
+                if need[touched[j], s]:
                     any_need = True
                     break
             if not any_need:
                 continue
             faces = sfaces[sstart[s]:sstart[s + 1]]
             if mode[s] == 2:
-                for p in range(M):
+                for j in range(nt):
+                    p = touched[j]
                     if need[p, s] and _solid_winding(V, b, F, faces, q[p, 0], q[p, 1], q[p, 2]) * orient[b, s] > 0.5:
                         o[p, s] = -_depth(V, b, F, fb, cb, cl_faces, cl_start, cl_shell, s, q[p], max_d, flb) \
                             if union and near[p] != s else -o[p, s]
@@ -939,11 +947,15 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                     grids[s] = _ray_grid(V, b, F, faces)
                     grid_pose[s] = b
                 grid = grids[s]
-                for p in range(M):
+                for j in range(nt):
+                    p = touched[j]
                     if need[p, s] and _ray_winding(V, b, F, grid, q[p, 0], q[p, 1], q[p, 2]) * orient[b, s] > 0:
                         o[p, s] = -_depth(V, b, F, fb, cb, cl_faces, cl_start, cl_shell, s, q[p], max_d, flb) \
                             if union and near[p] != s else -o[p, s]
-        for p in range(M):
+        dmin[i, :] = max_d   # untouched points: farther than max_d from every shell, outside
+        dabs[i, :] = max_d
+        for j in range(nt):
+            p = touched[j]
             lo_v = o[p, 0]
             ab = abs(lo_v)
             for s in range(1, S):

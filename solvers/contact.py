@@ -292,11 +292,6 @@ def _face_frames(V, F):
 
 
 @njit(cache=True)
-def _overlap(a, b):
-    return not (a[0] > b[3] or a[3] < b[0] or a[1] > b[4] or a[4] < b[1] or a[2] > b[5] or a[5] < b[2])
-
-
-@njit(cache=True)
 def _ring_kernel(HV, HF, hn, dh, PT, PF, pn, dp, plong, pbox, pplane, cell, lo, nc, cell_start, cell_items):
     """HV (n, Vt, 3): the hand in the part's canonical frame, where the part's faces PT (corners), boxes,
     planes and grid are fixed."""
@@ -340,6 +335,9 @@ def _ring_kernel(HV, HF, hn, dh, PT, PF, pn, dp, plong, pbox, pplane, cell, lo, 
                         c = (cx * nc[1] + cy) * nc[2] + cz
                         for w in range(cell_start[c], cell_start[c + 1]):
                             u = cell_items[w]
+                            if (pbox[u, 0] > abox[3] or pbox[u, 3] < abox[0] or pbox[u, 1] > abox[4]
+                                    or pbox[u, 4] < abox[1] or pbox[u, 2] > abox[5] or pbox[u, 5] < abox[2]):
+                                continue   # the boxes first: most candidates of a cell miss
                             if seen[u] == key:
                                 continue
                             seen[u] = key
@@ -348,7 +346,7 @@ def _ring_kernel(HV, HF, hn, dh, PT, PF, pn, dp, plong, pbox, pplane, cell, lo, 
                                 for k in range(3):
                                     if PF[u, k] < pn and dp[i, PF[u, k]] > plong[u]:
                                         reach[u] = 2
-                            if reach[u] == 2 or not _overlap(abox, pbox[u]):
+                            if reach[u] == 2:
                                 continue
                             if _plane_sides(pplane[u], A, sa) or _plane_sides(aplane, PT[u], sb):
                                 continue
