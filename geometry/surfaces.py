@@ -12,7 +12,8 @@ to hands and object parts, exactly near the surface and cheaply far from it. The
 * `posed_surface(topology, vertices)` (per pose; a rigid part is posed once in its canonical frame and
   queried there): vertices with the cap centres, each shell's outward orientation, bounding box and half
   thickness, the faces grouped per shell into clusters of <= 16 (median splits of the first pose's face
-  centroids; the grouping is kept for every pose, only the bounding spheres are recomputed), and for a
+  centroids; the grouping is kept for every pose, and a deforming model's for every later call; only the
+  bounds are recomputed: spheres and boxes of faces and clusters, and of runs of 16 clusters), and for a
   rigid watertight shell its pseudo-normals.
 * `signed_distance(surface, points, frames, max_distance)`: one compiled kernel (numba) per call. Per pose
   it bounds every face and cluster by a sphere and lists, in a uniform grid, the clusters whose sphere grown
@@ -272,8 +273,14 @@ def posed_surface(topo: SurfaceTopology, vertices: np.ndarray, *, deforming: boo
     # a rigid, watertight shell posed once: the pseudo-normal; a deforming or multi-pose one: the winding
     # number by ray crossings (exact on a closed shell); an open one: the winding number by solid angles
     mode = np.where(~topo.watertight, SOLID, RAY if (deforming or B > 1) else PSEUDO).astype(np.int64)
-    centroid = v[0][f].mean(axis=1)
-    cl_faces, cl_start, cl_shell = _face_clusters(centroid, topo.shell_of_face, S)
+    # a deforming model keeps the clusters of the first pose it was posed in (any grouping gives the same
+    # exact distances; skinning keeps a cluster compact), so the next chunks of frames skip the splits
+    clusters = topo.__dict__.get("_deforming_clusters") if deforming else None
+    if clusters is None:
+        clusters = _face_clusters(v[0][f].mean(axis=1), topo.shell_of_face, S)
+        if deforming:
+            object.__setattr__(topo, "_deforming_clusters", clusters)
+    cl_faces, cl_start, cl_shell = clusters
     normals = _pseudo_normals(v, f) if (mode == PSEUDO).any() else \
         (np.zeros((B, 0, 3)), np.zeros((B, 0, 3, 3)), np.zeros((B, 0, 3)))
     return PosedSurface(topo=topo, verts=v, orient=orient, box=box, half_thickness=half, mode=mode,
