@@ -737,13 +737,21 @@ def _depth(V, b, F, fb, cb, cl_faces, cl_start, cl_shell, s, x, max_d, flb):
 
 
 @njit(cache=True)
-def _sphere_box_d2(x, y, z, box):
-    """Squared distance from point (x, y, z) to the box (2, 3) [lo, hi] (0 inside)."""
-    d2 = 0.0
-    for a, c in ((0, x), (1, y), (2, z)):
-        e = max(box[0, a] - c, 0.0, c - box[1, a])
-        d2 += e * e
-    return d2
+def _point_sphere(X, idx, a, b):
+    """Centre (the mean) and radius of the points X[idx[a:b]] (one square root: the largest squared distance)."""
+    x = y = z = 0.0
+    for u in range(a, b):
+        k = idx[u]
+        x += X[k, 0]
+        y += X[k, 1]
+        z += X[k, 2]
+    n = max(b - a, 1)
+    x, y, z = x / n, y / n, z / n
+    r2 = 0.0
+    for u in range(a, b):
+        k = idx[u]
+        r2 = max(r2, (X[k, 0] - x) ** 2 + (X[k, 1] - y) ** 2 + (X[k, 2] - z) ** 2)
+    return x, y, z, np.sqrt(r2) * (1 + 1e-12) + 1e-15
 
 
 @njit(cache=True)
@@ -792,7 +800,6 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
             sfaces[fill[s]] = cl_faces[t]
             fill[s] += 1
     last = -1
-    nopad = np.zeros(Q.shape[1])
     # each shell's ray grid, kept while the pose stays (a rigid part: every block in pose 0)
     grids = [_ray_grid(V, pose[0] if n else 0, F, sfaces[sstart[s]:sstart[s] + 1]) for s in range(S)]
     grid_pose = np.full(S, -1, dtype=np.int64)
@@ -818,11 +825,12 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
             if starts[g + 1] == starts[g]:
                 continue
             # the group's bounding sphere, and the clusters that can come within max_d of it
-            gx, gy, gz, rho = bounding_sphere(q, perm, starts[g], starts[g + 1], nopad)
-            near_box = False   # within max_d of some shell's box (most groups far from a hand are not)
+            gx, gy, gz, rho = _point_sphere(q, perm, starts[g], starts[g + 1])
+            near_box = False   # near some shell's box grown by max_d (most groups far from a hand are not)
             far_need = False   # a point farther than max_d may still need an inside test (a thick shell)
             for s in range(S):
-                if _sphere_box_d2(gx, gy, gz, box[b, s]) <= (rho + max_d) ** 2:
+                if (gx + rho >= lo_s[s, 0] and gx - rho <= hi_s[s, 0] and gy + rho >= lo_s[s, 1]
+                        and gy - rho <= hi_s[s, 1] and gz + rho >= lo_s[s, 2] and gz - rho <= hi_s[s, 2]):
                     near_box = True
                     far_need = far_need or half[b, s] >= max_d
             ng = 0
@@ -855,28 +863,22 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                 ball = max_d   # union: one bound over the winding-signed shells (the nearest is exact)
                 sball = -1
                 nc = 0
-                for u in range(ng):   # vectorised: most points of a group near a surface are far from it
-                    pd2[u] = (px - gc[0, u]) ** 2 + (py - gc[1, u]) ** 2 + (pz - gc[2, u]) ** 2
+                for u in range(ng):   # vectorised: each listed cluster's lower bound (its sphere's and its box's)
+                    d = np.sqrt((px - gc[0, u]) ** 2 + (py - gc[1, u]) ** 2 + (pz - gc[2, u]) ** 2)
+                    e0 = max(gc[5, u] - px, 0.0, px - gc[8, u])
+                    e1 = max(gc[6, u] - py, 0.0, py - gc[9, u])
+                    e2 = max(gc[7, u] - pz, 0.0, pz - gc[10, u])
+                    pd2[u] = max(d - gc[3, u], np.sqrt(e0 * e0 + e1 * e1 + e2 * e2))
+                kfirst = 0   # the cluster with the lowest bound first: it sets a tight bound for the rest
                 for u in range(ng):
-                    d2 = pd2[u]
-                    if d2 <= gc[4, u]:
-                        e0 = max(gc[5, u] - px, 0.0, px - gc[8, u])
-                        e1 = max(gc[6, u] - py, 0.0, py - gc[9, u])
-                        e2 = max(gc[7, u] - pz, 0.0, pz - gc[10, u])
-                        lb = max(np.sqrt(d2) - gc[3, u], np.sqrt(e0 * e0 + e1 * e1 + e2 * e2))
-                        if lb > max_d:
-                            continue
-                        k = gcand[u]
-                        # insertion by lower bound: the nearest cluster first sets a tight bound for the rest
-                        w = nc
-                        while w > 0 and cand_lb[w - 1] > lb:
-                            cand_lb[w] = cand_lb[w - 1]
-                            cand[w] = cand[w - 1]
-                            w -= 1
-                        cand_lb[w] = lb
-                        cand[w] = k
+                    if pd2[u] <= max_d:
+                        cand[nc] = gcand[u]
+                        cand_lb[nc] = pd2[u]
+                        if cand_lb[nc] < cand_lb[kfirst]:
+                            kfirst = nc
                         nc += 1
-                for u in range(nc):
+                for uu in range(nc):
+                    u = kfirst if uu == 0 else (uu - 1 if uu <= kfirst else uu)
                     k = cand[u]
                     s = cl_shell[k]
                     shared = union and mode[s] != 0
