@@ -16,11 +16,17 @@ to hands and object parts, exactly near the surface and cheaply far from it. The
   bounds are recomputed: spheres and boxes of faces and clusters, and of runs of 16 clusters), and for a
   rigid watertight shell its pseudo-normals.
 * `signed_distance(surface, points, frames, max_distance)`: one compiled kernel (numba) per call. Per pose
-  it bounds every face and cluster by a sphere and lists, in a uniform grid, the clusters whose sphere grown
-  by max_distance reaches each cell; a point looks up its cell (none listed: farther than max_distance from
-  every shell), visits the nearest cluster first and then the others whose sphere can still beat the best
-  distance, and takes the exact point-triangle distance (Ericson's Voronoi-region walk) of every face
-  whose sphere can. The sign:
+  it bounds every face (sphere, plane), every cluster (sphere and box) and every run of 16 clusters
+  (sphere). The points come in compact groups of <= 16 (`point_groups`): a group outside every shell's box
+  grown by max_distance is skipped whole (its points keep the defaults: +max_distance, outside); else the
+  clusters that can come within max_distance of its sphere are listed once, runs first. Each point of the
+  group bounds those clusters in one vectorised pass (the larger of the sphere's and the box's bound),
+  visits the lowest first and then every other whose bound can still beat its best distance; in a cluster
+  it bounds all faces in one pass (a face lies in its plane within its sphere's disc: sqrt(h^2 + max(l -
+  r, 0)^2) for plane distance h, in-plane distance l to the centroid, radius r) and takes the exact
+  point-triangle distance (Ericson's Voronoi-region walk) first of the face with the lowest bound, then of
+  every face whose bound can still beat it. Only the points of searched groups are reset, inside-tested
+  and reduced per block. The sign:
   - a rigid, watertight shell posed once: the closest feature's angle-weighted pseudo-normal (Baerentzen &
     Aanaes 2005; exact on a surface that does not cross itself);
   - a posed hand (deforming) or several poses of a watertight shell: the winding number, as the signed
@@ -32,9 +38,11 @@ to hands and object parts, exactly near the surface and cheaply far from it. The
     the winding number (2) says inside;
   - a shell that is not watertight: the generalized winding number, solid angles summed over its faces
     (slow, as the warning says), inside where > 1/2.
-  Measured on the ARCTIC box at 4000 vertices a part against two posed open hands: ~0.1-0.3 us per point
-  near a surface and ~10 ns per point far from it, against 1-3 us a point in libigl's AABB tree
-  (which this replaces) and ~20 us from Python through FCL.
+  Measured (bench/bench_contact.py: the ARCTIC box at 4000 vertices a part, two posed open hands touching
+  it, one thread): both directions of every hand-part pair, 7.3-7.6 ms of CPU a frame before the changes
+  of 2026-12-15 and 3.2 ms after them, with distances bit-identical; ~0.5-1 us per point near a
+  surface, a far group of 16 points one box test per shell; libigl's AABB tree (which this replaced) took
+  1-3 us a point and FCL from Python ~20 us.
 
 Union of shells: the signed distance to the union is taken as the minimum over shells of each shell's
 signed distance. Outside every shell that is the exact distance to the union's surface; inside, it is
@@ -932,8 +940,9 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                         else:
                             o[p, s] = best[s]
                             need[p, s] = True
-                    elif (half[b, s] > max_d and px >= lo_s[s, 0] and px <= hi_s[s, 0] and py >= lo_s[s, 1]
-                          and py <= hi_s[s, 1] and pz >= lo_s[s, 2] and pz <= hi_s[s, 2]):
+                    elif (half[b, s] > max_d and px >= box[b, s, 0, 0] and px <= box[b, s, 1, 0]
+                          and py >= box[b, s, 0, 1] and py <= box[b, s, 1, 1] and pz >= box[b, s, 0, 2]
+                          and pz <= box[b, s, 1, 2]):
                         need[p, s] = True   # farther than max_d inside the box of a shell too thick to tell
         # the side where the pseudo-normal cannot tell: winding numbers
         for s in range(S):

@@ -502,6 +502,8 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
             every = keep.all()
             fr = rows[keep]
             n = len(fr)
+            if fr[-1] - fr[0] + 1 == n:   # a run of frames (the usual case): views, not copies, below
+                fr = slice(int(fr[0]), int(fr[-1]) + 1)
             V = verts[side].shape[1]
             hv = verts[side][fr]
             hposed = posed_surface(hsurf[side].topo, hv, deforming=True)
