@@ -1,10 +1,11 @@
 """Interaction fields against a brute-force numpy nearest-vertex search (every vertex pair, float64)."""
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 from test_contact import grasps
 
-from articap.solvers import fields
 from articap.solvers.contact import HandTrack, PartTrack
 from articap.solvers.fields import interaction_fields
 
@@ -87,14 +88,53 @@ def test_fields_match_brute_force_nearest_vertex():
     assert clamped  # clamped vertices keep their true nearest index (checked above)
 
 
-@pytest.mark.parametrize("chunk", [1, 2, 256])
-def test_chunked_paths_agree(monkeypatch, chunk):
+def test_articulated_parts_over_more_frames():
     hands, parts = grasps(7, 5)
     parts = articulated(parts, 1)
-    monkeypatch.setattr(fields, "CHUNK_MAX", chunk)
-    out = interaction_fields(hands, parts)
-    n_checked, n_invalid, _ = check(out, hands, parts)
+    n_checked, n_invalid, _ = check(interaction_fields(hands, parts), hands, parts)
     assert n_checked + n_invalid == 14
+
+
+def cloud(n, seed, scale=0.05):
+    return SimpleNamespace(vertices=np.random.default_rng(seed).normal(scale=scale, size=(n, 3)))
+
+
+@pytest.mark.parametrize("n_base, n_moving, n_hand", [(1, 2, 2), (5, 17, 16), (33, 200, 47), (300, 1, 129)])
+def test_groups_of_any_size(n_base, n_moving, n_hand):
+    """Meshes not a multiple of 16 (short groups and halves repeat a point), down to a single vertex."""
+    T = 3
+    R = Rotation.random(T, random_state=n_hand).as_matrix()
+    t = np.random.default_rng(n_base).normal(scale=0.1, size=(T, 3))
+    parts = {p: PartTrack(cloud(n, k), R, t, np.ones(T, bool)) for k, (p, n) in enumerate(
+        (("base", n_base), ("moving", n_moving)))}
+    hv = np.random.default_rng(n_moving).normal(scale=0.08, size=(T, n_hand, 3)) + t[:, None]
+    hands = {"right": HandTrack(hv, np.zeros((0, 3), int), np.ones(T, bool))}
+    assert check(interaction_fields(hands, parts), hands, parts)[:2] == (T, 0)
+
+
+def test_ties_keep_the_lowest_index():
+    """Exact ties (a duplicated object vertex, vertices on a grid): the lowest index, as a dense argmin."""
+    grid = np.stack(np.meshgrid(*[np.arange(4) / 8] * 3, indexing="ij"), -1).reshape(-1, 3)
+    base = np.concatenate([grid[::-1], grid[:5]])          # vertices 64..68 repeat 63..59
+    moving = grid + [0.5, 0, 0]
+    eye, zero, one = np.eye(3)[None], np.zeros((1, 3)), np.ones(1, bool)
+    parts = {"base": PartTrack(SimpleNamespace(vertices=base), eye, zero, one),
+             "moving": PartTrack(SimpleNamespace(vertices=moving), eye, zero, one)}
+    hv = grid[None] + 1 / 16                                 # cell centres: 8 corners at one distance
+    hands = {"left": HandTrack(hv, np.zeros((0, 3), int), one)}
+    out = interaction_fields(hands, parts)
+    D = dense(hv[0], np.concatenate([base, moving]))
+    np.testing.assert_array_equal(out["index_l2o"][0], D.argmin(1))
+    np.testing.assert_array_equal(out["index_o2l"][0], D.argmin(0))
+    assert (np.sort(D, 1)[:, 1] == D.min(1)).sum() > 20 and (np.sort(D, 0)[1] == D.min(0)).sum() > 20  # ties
+
+
+def test_hand_far_from_the_object():
+    """Everything beyond the clamp, coordinates of metres: still the true nearest."""
+    hands, parts = grasps(3, 9)
+    far = {s: HandTrack(h.vertices + [3.0, -2.0, 1.5], h.faces, np.ones(3, bool)) for s, h in hands.items()}
+    n_checked, _, clamped = check(interaction_fields(far, parts), far, parts)
+    assert n_checked == 6 and clamped
 
 
 def test_invalid_object_frames_and_a_missing_hand():
@@ -108,6 +148,18 @@ def test_invalid_object_frames_and_a_missing_hand():
     assert np.isnan(out["field_r2o"][1]).all() and (out["index_o2r"][1] == -1).all()
     assert not np.isnan(out["field_o2r"][[0, 2]]).any()
     assert check(out, only_right, parts)[:2] == (2, 1)
+
+
+def test_one_part_and_no_hand():
+    hands, parts = grasps(2, 6)
+    base = {"base": parts["base"], "moving": None}
+    out = interaction_fields(hands, base)
+    for side, c in (("left", "l"), ("right", "r")):
+        for f in np.nonzero(hands[side].valid)[0]:
+            D = dense(hands[side].vertices[f], parts["base"].mesh.vertices @ parts["base"].R[f].T + parts["base"].t[f])
+            assert_field(out[f"field_{c}2o"][f], out[f"index_{c}2o"][f], D, axis=1)
+            assert_field(out[f"field_o2{c}"][f], out[f"index_o2{c}"][f], D, axis=0)
+    assert interaction_fields({}, parts) == {}
 
 
 def test_no_valid_frame():
