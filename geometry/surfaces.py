@@ -704,25 +704,6 @@ def _face_bounds(fb, a, b, px, py, pz, out):
 
 
 @njit(cache=True)
-def bounding_sphere(X, idx, a, b, pad):
-    """Centre (the mean) and radius of the points X[idx[a:b]], each a ball of radius pad[idx] (zeros for points)."""
-    x = y = z = 0.0
-    for u in range(a, b):
-        k = idx[u]
-        x += X[k, 0]
-        y += X[k, 1]
-        z += X[k, 2]
-    n = max(b - a, 1)
-    x, y, z = x / n, y / n, z / n
-    r = 0.0
-    for u in range(a, b):
-        k = idx[u]
-        dx, dy, dz = X[k, 0] - x, X[k, 1] - y, X[k, 2] - z
-        r = max(r, np.sqrt(dx * dx + dy * dy + dz * dz) + pad[k])
-    return x, y, z, r
-
-
-@njit(cache=True)
 def _depth(V, b, F, fb, cb, cl_faces, cl_start, cl_shell, s, x, max_d, flb):
     """Distance from x to shell s alone, clamped to max_d (every cluster of the shell, sphere-culled)."""
     px, py, pz = x[0], x[1], x[2]
