@@ -25,10 +25,15 @@ and its label is a bit mask (1 left, 2 right, 3 both). Rigid parts are queried i
 
 Broad phase for the ring: a triangle can meet the other surface only if each of its corners is within
 the triangle's longest edge of that surface, which the vertex distances already tell (per shell: the
-smallest |d| over the other mesh's shells), on both sides; only those hand faces and part faces are
-tested against each other, pair by pair (boxes first, then each edge of one against the other triangle by
-signed volumes; a compiled kernel). (Frames where no vertex of either mesh is inside the other still get
-the test: a finger's edge can clip a box's edge, in and out again, with every vertex outside.)
+smallest |d| over the other mesh's shells), on both sides. The test runs in the part's canonical frame,
+where a grid of the part's faces (cell: the median longest edge) is built once per part: each candidate
+hand face meets only the part faces listed in the cells its box overlaps, then their boxes, then both
+planes (a triangle whose corners are all clearly on one side of the other's plane cannot cross it), and
+last each edge of one against the other triangle by signed volumes (a compiled kernel). (Frames where no
+vertex of either mesh is inside the other still get the test: a finger's edge can clip a box's edge, in
+and out again, with every vertex outside.) Measured (bench/bench_contact.py): 3.0-3.1 ms of CPU a frame
+for the four hand-part pairs before 2026-12-15 (every candidate hand face against every candidate part
+face, in world), 1.06-1.1 ms after, the same rings.
 The passed-through region is found by union-find over each frame's vertex graph without the ring (compiled).
 """
 from __future__ import annotations
