@@ -646,18 +646,7 @@ def _pose_bounds(V, b, F, cl_faces, cl_start, fb, cb):
         fb[4, v], fb[5, v], fb[6, v] = nx, ny, nz
         fb[7, v] = nx * x + ny * y + nz * z
     for k in range(len(cl_start) - 1):
-        x = y = z = 0.0
-        for v in range(cl_start[k], cl_start[k + 1]):
-            x += fb[0, v]
-            y += fb[1, v]
-            z += fb[2, v]
-        m = max(cl_start[k + 1] - cl_start[k], 1)
-        x, y, z = x / m, y / m, z / m
-        r = 0.0
-        for v in range(cl_start[k], cl_start[k + 1]):
-            dx, dy, dz = fb[0, v] - x, fb[1, v] - y, fb[2, v] - z
-            r = max(r, np.sqrt(dx * dx + dy * dy + dz * dz) + fb[3, v])
-        cb[0, k], cb[1, k], cb[2, k], cb[3, k] = x, y, z, r * (1 + 1e-12) + 1e-15
+        cb[0, k], cb[1, k], cb[2, k], cb[3, k] = _ball_of_balls(fb, cl_start[k], cl_start[k + 1])
         for a in range(3):
             cb[4 + a, k] = np.inf
             cb[7 + a, k] = -np.inf
@@ -675,17 +664,30 @@ def _super_bounds(cb, sb):
     splits, so spatially compact): a group of points far from a run skips its clusters at once."""
     K = cb.shape[1]
     for h in range(sb.shape[1]):
-        a, b = h * SUPER, min(K, (h + 1) * SUPER)
-        x = y = z = 0.0
-        for k in range(a, b):
-            x += cb[0, k]
-            y += cb[1, k]
-            z += cb[2, k]
-        x, y, z = x / (b - a), y / (b - a), z / (b - a)
-        r = 0.0
-        for k in range(a, b):
-            r = max(r, np.sqrt((cb[0, k] - x) ** 2 + (cb[1, k] - y) ** 2 + (cb[2, k] - z) ** 2) + cb[3, k])
-        sb[0, h], sb[1, h], sb[2, h], sb[3, h] = x, y, z, r * (1 + 1e-12) + 1e-15
+        sb[0, h], sb[1, h], sb[2, h], sb[3, h] = _ball_of_balls(cb, h * SUPER, min(K, (h + 1) * SUPER))
+
+
+@njit(cache=True)
+def _ball_of_balls(X, a, b):
+    """A sphere (centre: the mean, radius) holding the balls a..b-1 of X (rows centre x, y, z, radius)."""
+    x = y = z = 0.0
+    for v in range(a, b):
+        x += X[0, v]
+        y += X[1, v]
+        z += X[2, v]
+    m = max(b - a, 1)
+    x, y, z = x / m, y / m, z / m
+    r = 0.0
+    for v in range(a, b):
+        dx, dy, dz = X[0, v] - x, X[1, v] - y, X[2, v] - z
+        r = max(r, np.sqrt(dx * dx + dy * dy + dz * dz) + X[3, v])
+    return x, y, z, r * (1 + 1e-12) + 1e-15
+
+
+@njit(cache=True)
+def _lowest_first(j, first):
+    """The j-th position to visit when position `first` goes first and the others keep their order."""
+    return first if j == 0 else (j - 1 if j <= first else j)
 
 
 @njit(cache=True)
@@ -767,8 +769,8 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
     flb = np.empty(LEAF)
     cand = np.empty(K, dtype=np.int64)
     gcand = np.empty(K, dtype=np.int64)
-    gc = np.empty((11, K))   # the group's candidate clusters: centre, radius, (radius + max_d)^2, box (SoA)
-    pd2 = np.empty(K)
+    gc = np.empty((10, K))   # the group's candidate clusters: centre, radius, box lo, hi (SoA: vectorised)
+    glb = np.empty(K)        # a point's lower bound of each
     cand_lb = np.empty(K)
     best = np.empty(S)
     bface = np.empty(S, dtype=np.int64)
@@ -833,11 +835,8 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                     reach = cb[3, k] + rho + max_d
                     if dx * dx + dy * dy + dz * dz <= reach * reach:
                         gcand[ng] = k
-                        for a in range(4):
+                        for a in range(10):
                             gc[a, ng] = cb[a, k]
-                        gc[4, ng] = (cb[3, k] + max_d) ** 2
-                        for a in range(6):
-                            gc[5 + a, ng] = cb[4 + a, k]
                         ng += 1
             if ng == 0 and not far_need:
                 continue   # every point farther than max_d from every shell, and outside: the defaults hold
@@ -854,20 +853,20 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                 nc = 0
                 for u in range(ng):   # vectorised: each listed cluster's lower bound (its sphere's and its box's)
                     d = np.sqrt((px - gc[0, u]) ** 2 + (py - gc[1, u]) ** 2 + (pz - gc[2, u]) ** 2)
-                    e0 = max(gc[5, u] - px, 0.0, px - gc[8, u])
-                    e1 = max(gc[6, u] - py, 0.0, py - gc[9, u])
-                    e2 = max(gc[7, u] - pz, 0.0, pz - gc[10, u])
-                    pd2[u] = max(d - gc[3, u], np.sqrt(e0 * e0 + e1 * e1 + e2 * e2))
+                    e0 = max(gc[4, u] - px, 0.0, px - gc[7, u])
+                    e1 = max(gc[5, u] - py, 0.0, py - gc[8, u])
+                    e2 = max(gc[6, u] - pz, 0.0, pz - gc[9, u])
+                    glb[u] = max(d - gc[3, u], np.sqrt(e0 * e0 + e1 * e1 + e2 * e2))
                 kfirst = 0   # the cluster with the lowest bound first: it sets a tight bound for the rest
                 for u in range(ng):
-                    if pd2[u] <= max_d:
+                    if glb[u] <= max_d:
                         cand[nc] = gcand[u]
-                        cand_lb[nc] = pd2[u]
+                        cand_lb[nc] = glb[u]
                         if cand_lb[nc] < cand_lb[kfirst]:
                             kfirst = nc
                         nc += 1
                 for uu in range(nc):
-                    u = kfirst if uu == 0 else (uu - 1 if uu <= kfirst else uu)
+                    u = _lowest_first(uu, kfirst)
                     k = cand[u]
                     s = cl_shell[k]
                     shared = union and mode[s] != 0
@@ -881,7 +880,7 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
                         if flb[j] < flb[first]:
                             first = j
                     for jj in range(nf):
-                        j = first if jj == 0 else (jj - 1 if jj <= first else jj)
+                        j = _lowest_first(jj, first)
                         bs = ball if shared else best[s]
                         if flb[j] > bs:
                             continue
