@@ -4,7 +4,8 @@ part (ARCTIC's box meshes from ../shared/data subdivided, else the procedural bo
 articap's contact_sequence against trimesh.proximity.closest_point + contains on the same queries (every
 hand vertex against each part, every part vertex against each hand shell; same process, same frames).
 Prints frames/s of each and the ratio; targets: >= 200 frames/s and >= 20x; interaction fields >= 1000
-frames/s."""
+frames/s. articap runs on every core (as `articap contact` does; ARTICAP_THREADS=1 for one), and on one
+thread in the same run; trimesh on one."""
 import os
 import sys
 import time
@@ -17,6 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from articap.solvers.contact import HandSurface, HandTrack, PartSurface, PartTrack, contact_sequence
 from articap.solvers.fields import interaction_fields
+from articap.solvers.frame_threads import thread_count
 from articap.solvers.lbs import forward
 from articap.solvers.open_hand import open_hand
 
@@ -83,23 +85,30 @@ def main() -> int:
     T = 60
     hands, parts, where = scene(T)
     nv = {p: len(tr.mesh.vertices) for p, tr in parts.items()}
-    t_fast, out = best_of(lambda: contact_sequence(hands, parts), repeat=2)
-    cpu_fast, _ = best_of(lambda: contact_sequence(hands, parts), repeat=2, clock=time.process_time)
+    n = thread_count()   # every core (or $ARTICAP_THREADS): what `articap contact` uses
+    labels = lambda k: contact_sequence(hands, parts, threads=k)
+    fields = lambda k: interaction_fields(hands, parts, threads=k)
+    t_fast, out = best_of(lambda: labels(n), repeat=3)
+    t_one, _ = best_of(lambda: labels(1), repeat=2)
+    cpu_one, _ = best_of(lambda: labels(1), repeat=2, clock=time.process_time)
     n_base = 3
     t0 = time.perf_counter()
     trimesh_baseline(hands, parts, range(n_base))
     t_base = (time.perf_counter() - t0) / n_base
-    t_fields, _ = best_of(lambda: interaction_fields(hands, parts), repeat=3)
-    cpu_fields, _ = best_of(lambda: interaction_fields(hands, parts), repeat=2, clock=time.process_time)
+    t_fields, _ = best_of(lambda: fields(n), repeat=3)
+    t_fields_one, _ = best_of(lambda: fields(1), repeat=3)
+    cpu_fields, _ = best_of(lambda: fields(1), repeat=2, clock=time.process_time)
     fps = T / t_fast
     contact = {k: int((out[k] > 0).sum()) for k in ("left_part", "right_part", "base_hand", "moving_hand")}
     print(f"scene: {where}, {nv} vertices per part, two open hands (806 vertices), {T} frames; labels {contact}")
-    print(f"articap contact_sequence  {fps:8.1f} frames/s   (target >= 200; {1e3 * cpu_fast / T:.2f} ms CPU per frame, "
-          f"{T / cpu_fast:.1f} frames per CPU second)")
-    print(f"trimesh closest+contains  {1 / t_base:8.2f} frames/s   ({n_base} frames)")
-    print(f"ratio                     {t_base * fps:8.1f} x       (target >= 20)")
-    print(f"interaction fields        {T / t_fields:8.1f} frames/s   (target >= 1000; "
-          f"{1e3 * cpu_fields / T:.2f} ms CPU per frame, {T / cpu_fields:.1f} frames per CPU second)")
+    print(f"articap contact_sequence  {fps:8.1f} frames/s   on {n} thread(s) (target >= 200); one thread "
+          f"{T / t_one:.1f} frames/s ({1e3 * cpu_one / T:.2f} ms CPU per frame), x{t_one / t_fast:.2f} on {n}")
+    print(f"trimesh closest+contains  {1 / t_base:8.2f} frames/s   ({n_base} frames, one thread)")
+    print(f"ratio                     {t_base * fps:8.1f} x       (target >= 20; one thread against one: "
+          f"{t_base * T / t_one:.0f} x)")
+    print(f"interaction fields        {T / t_fields:8.1f} frames/s   on {n} thread(s) (target >= 1000); one thread "
+          f"{T / t_fields_one:.1f} frames/s ({1e3 * cpu_fields / T:.2f} ms CPU per frame), x{t_fields_one / t_fields:.2f} "
+          f"on {n}")
     return 0
 
 

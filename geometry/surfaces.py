@@ -306,7 +306,7 @@ def _shell_vertices(topo):
     return hit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _pose_props(v, F, shell_of_face, S, sv, sv_start):
     """Per pose and shell: orientation (+1 when the signed volume is >= 0), box, half the extent along the
     thinnest principal axis."""
@@ -465,7 +465,7 @@ def _run(surf, q, pose, max_distance, groups, union=False):
 
 # -- kernels (numba, compiled on first use and cached beside the module) -----------------------------
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _closest_on_triangle(px, py, pz, V, b, i0, i1, i2):
     """Closest point on triangle (V[b, i0], V[b, i1], V[b, i2]) to p (Ericson's Voronoi-region walk)
     -> (squared distance, cx, cy, cz, region): 0 face, 1 + k edge k (corner k to k + 1), 4 + k corner k."""
@@ -513,7 +513,7 @@ def _closest_on_triangle(px, py, pz, V, b, i0, i1, i2):
     return dx * dx + dy * dy + dz * dz, cx, cy, cz, reg
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _edge_fn(V, b, i, j, px, py):
     """The 2-D side of p from the directed edge i -> j, computed with the lower vertex id first so that the
     faces on either side of an edge get exactly opposite values; on the line, p is taken as nudged by
@@ -528,7 +528,7 @@ def _edge_fn(V, b, i, j, px, py):
     return sgn * e
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _ray_grid(V, b, F, faces):
     """2-D grid over the faces' xy boxes (pose b) -> (lo x, lo y, cell, nx, ny, start, items)."""
     n = len(faces)
@@ -569,7 +569,7 @@ def _ray_grid(V, b, F, faces):
     return lx, ly, cell, nx, ny, start, items
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _ray_winding(V, b, F, grid, px, py, pz):
     """Winding number of the closed surface about p: the signed crossings of the ray from p along +z
     (+1 where it leaves through a face whose normal points up)."""
@@ -598,7 +598,7 @@ def _ray_winding(V, b, F, grid, px, py, pz):
     return w
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _solid_winding(V, b, F, faces, px, py, pz):
     """Generalized winding number about p: solid angles summed over the faces (Van Oosterom-Strackee)."""
     w = 0.0
@@ -616,7 +616,7 @@ def _solid_winding(V, b, F, faces, px, py, pz):
     return w / (4.0 * np.pi)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _pose_bounds(V, b, F, cl_faces, cl_start, fb, cb):
     """Pose b's bounds, in cluster order so a cluster's faces are scanned contiguously (vectorised):
     fb (8, F) per face position v (face cl_faces[v]): bounding sphere centre x, y, z and radius, unit normal
@@ -658,7 +658,7 @@ def _pose_bounds(V, b, F, cl_faces, cl_start, fb, cb):
                     cb[7 + a, k] = max(cb[7 + a, k], V[b, F[f, c], a])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _super_bounds(cb, sb):
     """Bounding spheres sb (4, ceil(K / SUPER)) of runs of SUPER consecutive clusters (siblings of the median
     splits, so spatially compact): a group of points far from a run skips its clusters at once."""
@@ -667,7 +667,7 @@ def _super_bounds(cb, sb):
         sb[0, h], sb[1, h], sb[2, h], sb[3, h] = _ball_of_balls(cb, h * SUPER, min(K, (h + 1) * SUPER))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _ball_of_balls(X, a, b):
     """A sphere (centre: the mean, radius) holding the balls a..b-1 of X (rows centre x, y, z, radius)."""
     x = y = z = 0.0
@@ -684,13 +684,13 @@ def _ball_of_balls(X, a, b):
     return x, y, z, r * (1 + 1e-12) + 1e-15
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _lowest_first(j, first):
     """The j-th position to visit when position `first` goes first and the others keep their order."""
     return first if j == 0 else (j - 1 if j <= first else j)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _face_bounds(fb, a, b, px, py, pz, out):
     """Lower bounds of the distance from p to the faces at positions a..b-1, into out[0 : b - a]: one
     vectorised pass before the exact tests. A face lies in its plane within the disc of its bounding sphere
@@ -705,7 +705,7 @@ def _face_bounds(fb, a, b, px, py, pz, out):
         out[v - a] = np.sqrt(h * h + e * e) * (1.0 - 1e-12)   # a hair low: rounding never skips the nearest
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _depth(V, b, F, fb, cb, cl_faces, cl_start, cl_shell, s, x, max_d, flb):
     """Distance from x to shell s alone, clamped to max_d (every cluster of the shell, sphere-culled)."""
     px, py, pz = x[0], x[1], x[2]
@@ -727,7 +727,7 @@ def _depth(V, b, F, fb, cb, cl_faces, cl_start, cl_shell, s, x, max_d, flb):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _point_sphere(X, idx, a, b):
     """Centre (the mean) and radius of the points X[idx[a:b]] (one square root: the largest squared distance)."""
     x = y = z = 0.0
@@ -745,7 +745,7 @@ def _point_sphere(X, idx, a, b):
     return x, y, z, np.sqrt(r2) * (1 + 1e-12) + 1e-15
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts, max_d, box, half, orient, mode,
                    fn, en, vn, union, per_shell):
     """Signed distances of blocks of points Q (n, M, 3), block i in pose pose[i] (non-decreasing), to each

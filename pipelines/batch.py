@@ -13,6 +13,7 @@ import warnings
 from pathlib import Path
 
 from articap.errors import ArticapError
+from articap.solvers.frame_threads import ENV, available_cores
 
 from .dataset import load_dataset
 from .runner import prepare_object, prepare_subject, progress_bar, run_sequence
@@ -20,8 +21,11 @@ from .runner import prepare_object, prepare_subject, progress_bar, run_sequence
 EXECUTORS = ("local", "dask")
 
 
-def _one(root: str, key: str, overrides: dict, force: tuple) -> dict:
-    """One sequence in a worker: the dataset is read there (a path and a key travel, not the data)."""
+def _one(root: str, key: str, overrides: dict, force: tuple, threads: int | None = None) -> dict:
+    """One sequence in a worker: the dataset is read there (a path and a key travel, not the data).
+    threads: the worker's share of the cores for the contact stage's threads, unless $ARTICAP_THREADS says."""
+    if threads is not None:
+        os.environ.setdefault(ENV, str(threads))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # the main process already said what the dataset warns about
         dataset = load_dataset(root).with_settings(overrides)
@@ -86,8 +90,9 @@ def _local(root, keys, overrides, force, workers, scheduler, progress):
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
+        share = max(1, available_cores() // workers)   # workers x threads within the cores
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = {pool.submit(_one, root, k, overrides, force): k for k in keys}
+            futures = {pool.submit(_one, root, k, overrides, force, share): k for k in keys}
             for f in as_completed(futures):
                 yield _row_of(f, futures[f])
                 bar.update()
@@ -117,8 +122,11 @@ def _dask(root, keys, overrides, force, workers, scheduler, progress):
         client = Client(cluster)
     bar = progress_bar(len(keys), "batch", progress, unit="seq", leave=True)
     try:
+        # a LocalCluster's worker: its share of this machine's cores; a remote worker's task: one thread
+        # (its worker runs as many tasks as it has threads), unless $ARTICAP_THREADS there says otherwise
+        share = 1 if cluster is None else max(1, available_cores() // (workers or available_cores()))
         futures = client.map(_one, [root] * len(keys), keys, [overrides] * len(keys), [force] * len(keys),
-                             pure=False)
+                             [share] * len(keys), pure=False)
         key_of = {f.key: k for f, k in zip(futures, keys)}
         for f in as_completed(futures):
             yield _row_of(f, key_of[f.key])

@@ -17,6 +17,7 @@ from articap.capture.formats.atomic import atomic_paths
 from articap.errors import ArticapError
 from articap.solvers.contact import ContactConfig, HandTrack, PartTrack, contact_sequence
 from articap.solvers.fields import interaction_fields
+from articap.solvers.frame_threads import thread_count
 from articap.solvers.lbs import shaped_rest
 
 from .heatmaps import write_heatmap
@@ -66,9 +67,11 @@ def sequence_tracks(seq, rows: slice):
 
 
 def run_contact(sequence_dir, *, threshold_mm: float | None = None, frames: str | None = None,
-                config: ContactConfig | None = None, progress=None) -> dict:
-    """Compute and write contact.npz and the heatmaps. -> {"written": [paths], "stats": {...}}."""
+                config: ContactConfig | None = None, progress=None, threads: int | None = None) -> dict:
+    """Compute and write contact.npz and the heatmaps. -> {"written": [paths], "stats": {...}}.
+    threads: frames split across this many threads (None: $ARTICAP_THREADS, else every core)."""
     cfg = config or ContactConfig()
+    threads = thread_count(threads)   # a bad --threads or $ARTICAP_THREADS fails before any reading
     if threshold_mm is not None:
         if not 0 < threshold_mm < 1000 * cfg.max_distance_m:
             raise ArticapError(f"--threshold-mm must be > 0 and below the distance cap "
@@ -79,9 +82,9 @@ def run_contact(sequence_dir, *, threshold_mm: float | None = None, frames: str 
     hands, parts, hand_data, obj_track = sequence_tracks(seq, rows)
 
     t0 = time.perf_counter()
-    labels = contact_sequence(hands, parts, cfg, progress=progress)
+    labels = contact_sequence(hands, parts, cfg, progress=progress, threads=threads)
     t1 = time.perf_counter()
-    fields = interaction_fields(hands, parts)
+    fields = interaction_fields(hands, parts, threads=threads)
     t2 = time.perf_counter()
 
     n = rows.stop - rows.start

@@ -35,6 +35,9 @@ and out again, with every vertex outside.) Measured (bench/bench_contact.py): 3.
 for the four hand-part pairs before 2026-12-15 (every candidate hand face against every candidate part
 face, in world), 1.06-1.1 ms after, the same rings.
 The passed-through region is found by union-find over each frame's vertex graph without the ring (compiled).
+
+Frames are independent: pieces of them run on threads (articap.solvers.frame_threads; the kernels release
+the GIL), each writing its own rows, with the same arrays for any number of threads.
 """
 from __future__ import annotations
 
@@ -46,10 +49,11 @@ from numba import njit
 
 from articap.geometry.kabsch import apply_rigid, to_canonical
 from articap.geometry.surfaces import PosedSurface, SurfaceTopology, point_groups, posed_surface, signed_distance_blocks
+from articap.solvers.frame_threads import run_pieces, thread_count
 
 HANDS = ("left", "right")
 PARTS = ("base", "moving")
-CHUNK_FRAMES = 256  # frames posed and queried at once
+CHUNK_FRAMES = 256  # frames posed and queried at once, at most (bounded memory for long captures)
 
 
 @dataclass(frozen=True)
@@ -166,7 +170,7 @@ def intersection_rings(hand_canonical, hand_faces, hand_nv, hand_reach, part: Pa
                         part.longest_edge, g.boxes, g.planes, g.cell, g.lo, g.counts, g.start, g.items)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _orient3d(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
     """Signed volume (x6) of tetrahedron abcd: > 0 when d is below the plane of abc (counter-clockwise seen from above)."""
     ax, ay, az = ax - dx, ay - dy, az - dz
@@ -175,7 +179,7 @@ def _orient3d(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
     return ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _segment_crosses(P, i, j, T):
     """Does segment P[i]-P[j] cross triangle T (3, 3)? Signed volumes: the ends on either side of the
     triangle's plane (or one on it), and the segment's line on the same side of all three edges."""
@@ -196,7 +200,7 @@ def _segment_crosses(P, i, j, T):
 PLANE_EPS = 1e-12  # m: a corner nearer a plane than this is left to the exact test (signed volumes)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _triangle_frame(T, box, plane):
     """Triangle T (3, 3)'s box [lo, hi] (6,) and plane [unit normal, offset] (4,) (a zero normal if degenerate)."""
     for a in range(3):
@@ -212,7 +216,7 @@ def _triangle_frame(T, box, plane):
     plane[3] = nx * T[0, 0] + ny * T[0, 1] + nz * T[0, 2]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _plane_sides(plane, P, side):
     """side[k] = +1 / -1 when corner k of P is clearly above / below the plane, 0 when near it; -> True when
     all three are clearly on one side (then neither triangle has an edge through the other)."""
@@ -224,7 +228,7 @@ def _plane_sides(plane, P, side):
     return side[0] != 0 and side[0] == side[1] and side[1] == side[2]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _triangles_cross(A, sa, B, sb):
     """Does an edge of A cross triangle B or an edge of B cross A? sa, sb: the corners' sides of the other's
     plane (_plane_sides); an edge with both ends clearly on one side cannot cross and is not tested."""
@@ -237,13 +241,13 @@ def _triangles_cross(A, sa, B, sb):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cell(x, lo, cell, n):
     """The grid cell of coordinate x along one axis, clipped to the grid (boxes outside it meet nothing)."""
     return min(max(int((x - lo) / cell), 0), n - 1)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cell_range(box, lo, cell, nc, r):
     """The cells [r[0]..r[1]] x [r[2]..r[3]] x [r[4]..r[5]] that box (6,) overlaps."""
     for a in range(3):
@@ -251,7 +255,7 @@ def _cell_range(box, lo, cell, nc, r):
         r[2 * a + 1] = _cell(box[3 + a], lo[a], cell, nc[a])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _box_grid(boxes, cell):
     """A uniform grid of side `cell` over boxes (n, 6) [lo, hi], each box listed in every cell it overlaps
     -> (lo (3,), counts (3,), CSR starts, box ids)."""
@@ -283,7 +287,7 @@ def _box_grid(boxes, cell):
     return lo, nc, start, items
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _face_frames(V, F):
     """Every face's corners (F, 3, 3), box (F, 6) and plane (F, 4) (_triangle_frame)."""
     T = np.empty((len(F), 3, 3))
@@ -296,7 +300,7 @@ def _face_frames(V, F):
     return T, box, plane
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _ring_kernel(HV, HF, hn, dh, PT, PF, pn, dp, plong, pbox, pplane, cell, lo, nc, cell_start, cell_items):
     """HV (n, Vt, 3): the hand in the part's canonical frame, where the part's faces PT (corners), boxes,
     planes and grid are fixed."""
@@ -377,7 +381,7 @@ def passed_through(topo: SurfaceTopology, d: np.ndarray, ring: np.ndarray, cutof
                           np.ascontiguousarray(ring), float(cutoff))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _find(parent, a):
     while parent[a] != a:
         parent[a] = parent[parent[a]]
@@ -385,7 +389,7 @@ def _find(parent, a):
     return a
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _passed_kernel(edges, vertex_shell, n_shells, d, ring, cutoff):
     n, V = d.shape
     out = np.zeros((n, V), dtype=np.bool_)
@@ -463,10 +467,12 @@ def settings(cfg: ContactConfig) -> dict[str, np.ndarray]:
 
 
 def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactConfig(), *,
-                     progress=None) -> dict[str, np.ndarray]:
+                     progress=None, threads: int | None = None) -> dict[str, np.ndarray]:
     """hands: {"left"|"right": HandTrack}, parts: {"base"|"moving": PartTrack}; either dict may lack entries.
     progress : None or a callable given the number of hand-frames done after each chunk (a progress bar's
     update; 2 T in all with both hands), so a long capture shows it is moving.
+    threads : frames split across this many threads (None: $ARTICAP_THREADS, else every core this process
+    may use; articap.solvers.frame_threads); the arrays are the same for any number.
 
     Returns the contact.npz arrays for the entries given: <side>_distance (T, V_hand) float32 m and
     <side>_part int8 (0 none, 1 base, 2 moving) per hand given; <part>_distance (T, V_part) float32 and
@@ -494,8 +500,13 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
         out[f"{side}_distance"] = np.full(verts[side].shape[:2], np.nan, dtype=np.float32)
         out[f"{side}_part"] = np.zeros(verts[side].shape[:2], dtype=np.int8)
     rows_any = np.nonzero(np.logical_or.reduce([valid[side] for _, side in sides]))[0] if sides and parts else []
-    for start in range(0, len(rows_any), CHUNK_FRAMES):   # bounded memory for long captures
-        rows = rows_any[start:start + CHUNK_FRAMES]
+    for _, side in sides:   # the hand's face clusters (kept on its topology) from its first labelled pose,
+        first = np.flatnonzero(valid[side])   # whichever thread would pose it first
+        if len(first) and parts:
+            posed_surface(hsurf[side].topo, verts[side][first[0]], deforming=True)
+
+    def label_rows(piece):
+        rows = rows_any[piece]
         poses = {p: (np.asarray(parts[p].R, dtype=np.float64)[rows], np.asarray(parts[p].t, dtype=np.float64)[rows])
                  for p in names}
         # every part's vertices in world, once for both hands (n, Vo, 3)
@@ -541,8 +552,11 @@ def contact_sequence(hands: dict, parts: dict, config: ContactConfig = ContactCo
                 part_c[p][fr] |= np.where(c_p, code, 0).astype(np.int8)
                 part_seen[p][fr] = True
             out[f"{side}_distance"][fr] = best_d
-            if progress is not None:
-                progress(n)
+
+    # pieces of frames on threads (articap.solvers.frame_threads): each writes only its own rows
+    report = None if progress is None else \
+        (lambda piece: progress(sum(int(valid[side][rows_any[piece]].sum()) for _, side in sides)))
+    run_pieces(label_rows, len(rows_any), thread_count(threads), CHUNK_FRAMES, report)
     for p in psurf:
         d = part_d[p].astype(np.float32)
         d[~part_seen[p]] = np.nan

@@ -7,7 +7,8 @@ between equidistant vertices the lowest index is kept (ARCTIC's knn may pick ano
 vertices are the parts' vertices concatenated, base first. NaN fields and index -1 on frames where the
 hand or the object (any part) is invalid.
 
-How it is computed (exact, float64 distances, no distance bound; compiled kernels, numba, one thread):
+How it is computed (exact, float64 distances, no distance bound; compiled kernels, numba; pieces of frames
+on threads, articap.solvers.frame_threads, with the same arrays for any number):
 - each mesh's vertices are split once into spatially compact groups of 16 (median splits at multiples
   of 16; a part's in its canonical frame, a hand's in its first valid pose -- skinning keeps a group
   compact), each group as two halves of 8. Both directions run in each part's canonical frame: the
@@ -36,8 +37,8 @@ costs more than it saves); a first scan over runs of 8 groups' boxes; quarter bl
 calls cost what the skipped distances save); a bound along the direction to the nearest group (n.p -
 n.q <= |p - q|: it rejects 2/3 of the tests but costs as much in scalar code); a float32 pass over a
 half's points before its block; a strict < without the tie rule, and an inlined block (the compiler
-turns them into branches or masked stores: slower); FMA ('contract' changes the distances); threads
-(the pipeline's budget is one core). distance_upper_bound at the clamp would lose the true nearest
+turns them into branches or masked stores: slower); FMA ('contract' changes the distances).
+distance_upper_bound at the clamp would lose the true nearest
 index beyond it, which ARCTIC keeps.
 """
 from __future__ import annotations
@@ -45,13 +46,19 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from articap.solvers.frame_threads import run_pieces, thread_count
+
 SIDE_CODE = {"left": "l", "right": "r"}
 G = 16  # queries per group (SIMD lanes)
 H = 8   # points per half (a block is G x H)
+PIECE_FRAMES = 4096   # frames a thread takes at once, at most (one thread: every frame in one call)
 
 
-def interaction_fields(hands: dict, parts: dict, clamp_m: float = 0.10) -> dict[str, np.ndarray]:
+def interaction_fields(hands: dict, parts: dict, clamp_m: float = 0.10, *,
+                       threads: int | None = None) -> dict[str, np.ndarray]:
     """hands {"left"|"right": HandTrack}, parts {"base"|"moving": PartTrack} (articap.solvers.contact).
+    threads : frames split across this many threads (None: $ARTICAP_THREADS, else every core this process
+    may use; articap.solvers.frame_threads); the arrays are the same for any number.
 
     -> field_r2o, field_l2o (T, V_hand) float32; field_o2r, field_o2l (T, V_object) float32; index_* int32
     beside each (nearest vertex: object vertex index for *2o, hand vertex index for o2*). Keys only for
@@ -76,6 +83,7 @@ def interaction_fields(hands: dict, parts: dict, clamp_m: float = 0.10) -> dict[
         Rs[i], ts[i] = parts[names[k]].R, parts[names[k]].t
 
     out = {}
+    n_threads = thread_count(threads)
     for side, tr in hands.items():
         c = SIDE_CODE[side]
         hv = np.ascontiguousarray(tr.vertices, dtype=np.float64)
@@ -90,11 +98,12 @@ def interaction_fields(hands: dict, parts: dict, clamp_m: float = 0.10) -> dict[
         if not len(valid) or n_obj == 0 or V == 0:
             continue
         slots = group_slots(hv[valid[0]])
-        _fields_frames(hv, valid, slots, Rs, ts, *obj, clamp_m, f_h2o, i_h2o, f_o2h, i_o2h)
+        run_pieces(lambda piece: _fields_frames(hv, valid[piece], slots, Rs, ts, *obj, clamp_m, f_h2o, i_h2o, f_o2h,
+                                                i_o2h), len(valid), n_threads, PIECE_FRAMES)
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def group_slots(points):
     """-> (n_groups, 16) point indices: spatially compact groups of 16 (median splits at multiples of 16,
     all full but one), each as two halves of 8 (slots 0-7, 8-15, split along its widest axis); a short
@@ -130,7 +139,7 @@ def group_slots(points):
     return slots
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _split_widest(points, idx, k):
     """idx reordered in place so that its first k points are the lowest along their widest axis."""
     axis, widest = 0, -1.0
@@ -187,7 +196,7 @@ def _halves(B):
     return np.ascontiguousarray(B.reshape(n, c, 2, H).transpose(0, 2, 1, 3).reshape(2 * n, c, H))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _boxes(B, box):
     """box[:, k]: (x0, x1, y0, y1, z0, z1) of block k's points."""
     for k in range(B.shape[0]):
@@ -200,7 +209,7 @@ def _boxes(B, box):
             box[2 * c + 1, k] = hi
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _fields_frames(hv, frames, slots, Rs, ts, OQ, oqid, OP, opid, oqbox, opbox, ohalf_of, OQ32, opbox32, clamp,
                    f_h2o, i_h2o, f_o2h, i_o2h):
     """Every valid frame: the hand moved into each part's frame, both directions searched there.
@@ -235,7 +244,7 @@ def _fields_frames(hv, frames, slots, Rs, ts, OQ, oqid, OP, opid, oqbox, opbox, 
         _write(hd2, harg, slots, clamp, f_h2o[f], i_h2o[f])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _write(d2, arg, ids, clamp, field, index):
     """A frame's results by slot (squared distance, nearest id) to the vertices' field and index."""
     for g in range(ids.shape[0]):
@@ -244,7 +253,7 @@ def _write(d2, arg, ids, clamp, field, index):
             index[ids[g, u]] = int(arg[g, u])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _move_in(x, slots, R, t, Q, P):
     """The hand's vertices x (V, 3) in a part's canonical frame, R^T (x - t), as query and point blocks."""
     for g in range(slots.shape[0]):
@@ -257,7 +266,7 @@ def _move_in(x, slots, R, t, Q, P):
                 P[2 * g + j // H, c, j % H] = y
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _search(Q, Q32, qbox, P, pid, pbox, pbox32, gbox, half_of, seeded, out_d2, out_arg):
     """Nearest point to every query: Q (n, 3, 16) query groups with boxes qbox (6, n); P (2m, 3, 8) the
     point groups' halves, pid their ids (half_of: id -> half), pbox their boxes, gbox (6, m) the groups'
@@ -307,7 +316,7 @@ def _search(Q, Q32, qbox, P, pid, pbox, pbox32, gbox, half_of, seeded, out_d2, o
             prev = half_of[int(arg[0])]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _argmin(a):
     k0 = 0
     for k in range(1, len(a)):
@@ -316,7 +325,7 @@ def _argmin(a):
     return k0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _pair_bound(qbox, g, pbox, k):
     """Squared distance between box g of qbox and box k of pbox."""
     gx = max(max(qbox[0, g] - pbox[1, k], pbox[0, k] - qbox[1, g]), 0.0)
@@ -325,7 +334,7 @@ def _pair_bound(qbox, g, pbox, k):
     return gx * gx + gy * gy + gz * gz
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _box_bounds(qbox, g, pbox, lb):
     """lb[k]: squared distance between box g of qbox and box k of pbox, a lower bound of every pair in them
     (as computed: the rounding of a difference is monotone, so never above a pair's computed distance)."""
@@ -337,7 +346,7 @@ def _box_bounds(qbox, g, pbox, lb):
         lb[k] = gx * gx + gy * gy + gz * gz
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _float32_slack(qbox, pbox):
     """2**-20 (max |coordinate|)**2: with a relative 2**-20 it covers what rounding the queries and boxes
     to float32 and the float32 arithmetic can take off a query-to-box bound (a few 2**-24 R a gap)."""
@@ -350,14 +359,14 @@ def _float32_slack(qbox, pbox):
     return r * r * 2.0 ** -20
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _reach32(best, slack, reach):
     """float32 thresholds for the query-to-box test, never below the float64 best it stands for."""
     for u in range(G):
         reach[u] = (best[u] + slack) * (1.0 + 2.0 ** -20)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _can_improve(Q, g, pbox, k, best):
     """Is box k within the current best of any query of group g (<=: a tie may have a lower id)?
     In float32 (Q, pbox, best: _reach32): a bound a little low, never above the float64 one."""
@@ -371,7 +380,7 @@ def _can_improve(Q, g, pbox, k, best):
     return near
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _block(Q, g, P, pid, k, best, arg):
     """The 16 x 8 block: each query of group g keeps the nearer of its best and half k's points.
     Not inlined: on its own the compiler keeps best/arg in registers over the 8 points."""
@@ -384,7 +393,7 @@ def _block(Q, g, P, pid, k, best, arg):
             arg[u] = i if take else arg[u]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _lane_max(best):
     m = best[0]
     for u in range(1, G):

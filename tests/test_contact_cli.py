@@ -59,7 +59,7 @@ def test_frames_and_threshold(sequence, tmp_path):
 
 
 @pytest.mark.parametrize("args, words", [(["--frames", "5:2"], "--frames"), (["--frames", "x"], "--frames"),
-                                         (["--threshold-mm", "0"], "--threshold-mm")])
+                                         (["--threshold-mm", "0"], "--threshold-mm"), (["--threads", "0"], "--threads")])
 def test_bad_options_are_one_line_errors(sequence, capsys, args, words):
     folder, _ = sequence
     assert main(["contact", str(folder), *args]) == 2

@@ -1,9 +1,12 @@
-"""`articap contact SEQUENCE_DIR [--threshold-mm X] [--frames A:B]`: contact labels and interaction fields
-of a solved sequence from its cached fits (object.npz, hands.npz), without refitting.
+"""`articap contact SEQUENCE_DIR [--threshold-mm X] [--frames A:B] [--threads N]`: contact labels and interaction
+fields of a solved sequence from its cached fits (object.npz, hands.npz), without refitting. The frames are
+split across N threads (default: $ARTICAP_THREADS, else every core); the labels are the same for any N.
 
 `articap contact DATASET SUBJECT/SEQUENCE [--threshold-mm X]` does the same for a sequence of a dataset as
 its pipeline's contact stage, recorded in the manifest (the threshold defaults to articap.toml's)."""
 from __future__ import annotations
+
+import os
 
 HELP = "label hand-object contact and interaction fields of a solved sequence (writes contact.npz and heatmaps)"
 
@@ -18,6 +21,8 @@ def add_arguments(parser) -> None:
                              "(default 3, ARCTIC's)")
     parser.add_argument("--frames", default=None, metavar="A:B",
                         help="only the capture's frames A to B-1 (its own frame numbers; default all)")
+    parser.add_argument("--threads", type=int, default=None, metavar="N",
+                        help="frames split across N threads (default: $ARTICAP_THREADS, else every core)")
 
 
 def run(args) -> int:
@@ -25,7 +30,7 @@ def run(args) -> int:
         return _run_dataset(args)
     from articap.pipelines.contact_run import run_contact
 
-    result = run_contact(args.sequence, threshold_mm=args.threshold_mm, frames=args.frames)
+    result = run_contact(args.sequence, threshold_mm=args.threshold_mm, frames=args.frames, threads=args.threads)
     s, cfg = result["stats"], result["config"]
     _print_stats(s, cfg.threshold_m * 1e3, cfg.penetration_cutoff_m * 1e3)
     for path in result["written"]:
@@ -40,6 +45,10 @@ def _run_dataset(args) -> int:
 
     if args.frames is not None:
         raise ArticapError("--frames is for a solved-sequence folder; a dataset's contact stage labels every frame")
+    if args.threads is not None:   # the stage reads it as every other run of the pipeline does
+        from articap.solvers.frame_threads import ENV, thread_count
+
+        os.environ[ENV] = str(thread_count(args.threads))
     dataset = load_dataset(args.sequence)
     if args.threshold_mm is not None:
         dataset = dataset.with_settings({"contact_threshold_mm": args.threshold_mm})
