@@ -43,10 +43,12 @@ index beyond it, which ARCTIC keeps.
 """
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 from numba import njit
 
-from articap.solvers.frame_threads import run_pieces, thread_count
+from articap.solvers.frame_threads import pieces, run_tasks, thread_count
 
 SIDE_CODE = {"left": "l", "right": "r"}
 G = 16  # queries per group (SIMD lanes)
@@ -82,7 +84,7 @@ def interaction_fields(hands: dict, parts: dict, clamp_m: float = 0.10, *,
     for i, k in enumerate(searched):
         Rs[i], ts[i] = parts[names[k]].R, parts[names[k]].t
 
-    out = {}
+    out, tasks = {}, []
     n_threads = thread_count(threads)
     for side, tr in hands.items():
         c = SIDE_CODE[side]
@@ -98,8 +100,9 @@ def interaction_fields(hands: dict, parts: dict, clamp_m: float = 0.10, *,
         if not len(valid) or n_obj == 0 or V == 0:
             continue
         slots = group_slots(hv[valid[0]])
-        run_pieces(lambda piece: _fields_frames(hv, valid[piece], slots, Rs, ts, *obj, clamp_m, f_h2o, i_h2o, f_o2h,
-                                                i_o2h), len(valid), n_threads, PIECE_FRAMES)
+        tasks += [partial(_fields_frames, hv, valid[piece], slots, Rs, ts, *obj, clamp_m, f_h2o, i_h2o, f_o2h, i_o2h)
+                  for piece in pieces(len(valid), n_threads, PIECE_FRAMES)]
+    run_tasks(tasks, n_threads)   # both hands' pieces in one pool: the threads stay busy to the end
     return out
 
 

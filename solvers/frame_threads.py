@@ -14,7 +14,7 @@ from concurrent.futures import ThreadPoolExecutor
 from articap.errors import ArticapError
 
 ENV = "ARTICAP_THREADS"
-MIN_PIECE = 16   # frames: a piece's fixed costs (posing, grouping, the calls) stay small against its kernels
+MIN_PIECE = 8   # frames: a piece's fixed costs (posing, grouping, the calls) stay small against its kernels
 
 
 def available_cores() -> int:
@@ -42,29 +42,35 @@ def thread_count(threads: int | None = None) -> int:
 
 def pieces(n: int, threads: int, most: int) -> list[slice]:
     """Contiguous pieces of range(n), none longer than `most`: one thread takes them `most` at a time;
-    several take about four pieces each (of at least MIN_PIECE frames), so one slow piece does not
-    leave the other threads idle at the end."""
+    several take about four pieces each (of at least MIN_PIECE frames): frames differ in cost (a hand
+    touching the object costs more than one far from it), so one slow piece must not leave the other
+    threads idle at the end."""
     size = most if threads == 1 else min(most, max(MIN_PIECE, -(-n // (4 * threads))))
     return [slice(a, min(a + size, n)) for a in range(0, n, size)]
 
 
-def run_pieces(work, n: int, threads: int, most: int, done=None) -> None:
-    """work(piece) for pieces(n, threads, most), on `threads` threads (this one when 1); done(piece), if
-    given, is called in this thread as each piece finishes (a progress bar's update). The first error
-    raised in a piece is raised here, once the pieces already running finish."""
-    parts = pieces(n, threads, most)
-    if threads == 1 or len(parts) == 1:
-        for p in parts:
-            work(p)
+def run_tasks(tasks: list, threads: int, done=None) -> None:
+    """Each task() (no arguments) on `threads` threads (in this thread when 1), in the order given; done(i),
+    if given, is called in this thread as task i finishes (a progress bar's update). The first error raised
+    in a task is raised here, once the tasks already running finish; the tasks not started are dropped."""
+    if threads == 1 or len(tasks) <= 1:
+        for i, task in enumerate(tasks):
+            task()
             if done is not None:
-                done(p)
+                done(i)
         return
-    pool = ThreadPoolExecutor(min(threads, len(parts)))
+    pool = ThreadPoolExecutor(min(threads, len(tasks)))
     try:
-        futures = [(p, pool.submit(work, p)) for p in parts]
-        for p, f in futures:
+        futures = [pool.submit(task) for task in tasks]
+        for i, f in enumerate(futures):
             f.result()
             if done is not None:
-                done(p)
-    finally:   # after an error the pieces not started are dropped
+                done(i)
+    finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def run_pieces(work, n: int, threads: int, most: int, done=None) -> None:
+    """work(piece) for each of pieces(n, threads, most) on `threads` threads; done(piece) as each finishes."""
+    parts = pieces(n, threads, most)
+    run_tasks([lambda p=p: work(p) for p in parts], threads, None if done is None else (lambda i: done(parts[i])))
