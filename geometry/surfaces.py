@@ -728,6 +728,21 @@ def _depth(V, b, F, fb, cb, cl_faces, cl_start, cl_shell, s, x, max_d, flb):
 
 
 @njit(cache=True, nogil=True)
+def _point_box(X, idx, a, b):
+    """Box (x0, x1, y0, y1, z0, z1) of the points X[idx[a:b]] (b > a)."""
+    k = idx[a]
+    x0 = x1 = X[k, 0]
+    y0 = y1 = X[k, 1]
+    z0 = z1 = X[k, 2]
+    for u in range(a + 1, b):
+        k = idx[u]
+        x0, x1 = min(x0, X[k, 0]), max(x1, X[k, 0])
+        y0, y1 = min(y0, X[k, 1]), max(y1, X[k, 1])
+        z0, z1 = min(z0, X[k, 2]), max(z1, X[k, 2])
+    return x0, x1, y0, y1, z0, z1
+
+
+@njit(cache=True, nogil=True)
 def _point_sphere(X, idx, a, b):
     """Centre (the mean) and radius of the points X[idx[a:b]] (one square root: the largest squared distance)."""
     x = y = z = 0.0
@@ -815,17 +830,21 @@ def _signed_kernel(V, F, cl_faces, cl_start, cl_shell, S, Q, pose, perm, starts,
         for g in range(G):
             if starts[g + 1] == starts[g]:
                 continue
-            # the group's bounding sphere, and the clusters that can come within max_d of it
-            gx, gy, gz, rho = _point_sphere(q, perm, starts[g], starts[g + 1])
-            near_box = False   # near some shell's box grown by max_d (most groups far from a hand are not)
+            # the group's box against each shell's box grown by max_d (most groups far from a hand miss all)
+            x0, x1, y0, y1, z0, z1 = _point_box(q, perm, starts[g], starts[g + 1])
+            near_box = False
             far_need = False   # a point farther than max_d may still need an inside test (a thick shell)
             for s in range(S):
-                if (gx + rho >= lo_s[s, 0] and gx - rho <= hi_s[s, 0] and gy + rho >= lo_s[s, 1]
-                        and gy - rho <= hi_s[s, 1] and gz + rho >= lo_s[s, 2] and gz - rho <= hi_s[s, 2]):
+                if (x1 >= lo_s[s, 0] and x0 <= hi_s[s, 0] and y1 >= lo_s[s, 1] and y0 <= hi_s[s, 1]
+                        and z1 >= lo_s[s, 2] and z0 <= hi_s[s, 2]):
                     near_box = True
                     far_need = far_need or half[b, s] >= max_d
+            if not near_box:
+                continue   # every point farther than max_d from every shell, and outside: the defaults hold
+            # the group's bounding sphere, and the clusters that can come within max_d of it
+            gx, gy, gz, rho = _point_sphere(q, perm, starts[g], starts[g + 1])
             ng = 0
-            for h in range(len(sb[0]) if near_box else 0):
+            for h in range(len(sb[0])):
                 dx, dy, dz = gx - sb[0, h], gy - sb[1, h], gz - sb[2, h]
                 reach = sb[3, h] + rho + max_d
                 if dx * dx + dy * dy + dz * dz > reach * reach:

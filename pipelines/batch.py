@@ -122,11 +122,10 @@ def _dask(root, keys, overrides, force, workers, scheduler, progress):
         client = Client(cluster)
     bar = progress_bar(len(keys), "batch", progress, unit="seq", leave=True)
     try:
-        # a LocalCluster's worker: its share of this machine's cores; a remote worker's task: one thread
-        # (its worker runs as many tasks as it has threads), unless $ARTICAP_THREADS there says otherwise
-        share = 1 if cluster is None else max(1, available_cores() // (workers or available_cores()))
+        # a task takes one thread (a Dask worker runs as many tasks at once as it has threads, a LocalCluster's
+        # one), unless $ARTICAP_THREADS on the worker says otherwise
         futures = client.map(_one, [root] * len(keys), keys, [overrides] * len(keys), [force] * len(keys),
-                             [share] * len(keys), pure=False)
+                             [1] * len(keys), pure=False)
         key_of = {f.key: k for f, k in zip(futures, keys)}
         for f in as_completed(futures):
             yield _row_of(f, key_of[f.key])

@@ -92,3 +92,16 @@ def test_thread_count_from_the_argument_the_environment_or_the_cores(monkeypatch
         thread_count()
     with pytest.raises(ArticapError, match="--threads must be >= 1, got -1"):
         thread_count(-1)
+
+
+def test_a_batch_worker_takes_its_share_of_the_cores_unless_the_environment_says(monkeypatch, tmp_path):
+    from articap.pipelines.batch import _one
+
+    monkeypatch.delenv(ENV, raising=False)
+    with pytest.raises(ArticapError):
+        _one(str(tmp_path / "no dataset"), "s01/x", {}, (), 3)
+    assert thread_count() == 3
+    monkeypatch.setenv(ENV, "1")
+    with pytest.raises(ArticapError):
+        _one(str(tmp_path / "no dataset"), "s01/x", {}, (), 3)
+    assert thread_count() == 1
