@@ -95,8 +95,8 @@ def main() -> int:
     t0 = time.perf_counter()
     trimesh_baseline(hands, parts, range(n_base))
     t_base = (time.perf_counter() - t0) / n_base
-    t_fields, _ = best_of(lambda: fields(n), repeat=3)
-    t_fields_one, _ = best_of(lambda: fields(1), repeat=3)
+    t_fields, _ = best_of(lambda: fields(n), repeat=6)   # 0.1 s a run: more runs, a steadier minimum
+    t_fields_one, _ = best_of(lambda: fields(1), repeat=6)
     cpu_fields, _ = best_of(lambda: fields(1), repeat=2, clock=time.process_time)
     fps = T / t_fast
     contact = {k: int((out[k] > 0).sum()) for k in ("left_part", "right_part", "base_hand", "moving_hand")}

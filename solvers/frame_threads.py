@@ -14,7 +14,7 @@ from concurrent.futures import ThreadPoolExecutor
 from articap.errors import ArticapError
 
 ENV = "ARTICAP_THREADS"
-MIN_PIECE = 8   # frames: a piece's fixed costs (posing, grouping, the calls) stay small against its kernels
+MIN_PIECE = 16   # frames: a piece's fixed costs (posing, grouping, the calls) stay small against its kernels
 
 
 def available_cores() -> int:
