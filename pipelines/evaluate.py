@@ -123,6 +123,8 @@ def load_frames(seq, *, with_fields: bool = True) -> tuple[SequenceFrames, objec
 
 def _stored_fields(seq, hands_data) -> dict:
     """The interaction fields contact.npz holds, if it covers every frame of the sequence and every hand."""
+    from articap.solvers.fields import SIDE_CODE
+
     path = Path(seq.folder) / "contact.npz"
     fits = [p for p in (seq.object_npz, seq.hands_npz) if p is not None]
     if not path.is_file() or any(p.stat().st_mtime_ns > path.stat().st_mtime_ns for p in fits):
@@ -130,8 +132,6 @@ def _stored_fields(seq, hands_data) -> dict:
     with np.load(path, allow_pickle=False) as z:
         whole = "frame_start" in z.files and int(z["frame_start"]) == seq.first_frame \
             and int(z["frame_stop"]) == seq.first_frame + seq.frames
-        from articap.solvers.fields import SIDE_CODE
-
         keys = [k for k in z.files if k.startswith(("field_", "index_"))]
         have = {side for side, c in SIDE_CODE.items() if f"field_{c}2o" in z.files}
         if not whole or have != set(hands_data):

@@ -257,6 +257,6 @@ def test_progress_bars_show_the_stages_and_the_contact_frames_only_when_asked(so
     err = capsys.readouterr().err
     # the contact bar counts both hands x 120 frames ("0/240" when it opens: a stage this short can end
     # before tqdm's first refresh, so the final "240/240" is not always drawn before the bar is cleared)
-    assert "s01/box_use_01 contact" in err and "/240" in err
+    assert "s01/box_use_01 contact" in err and "0/240" in err
     run_sequence(load_dataset(folder), KEY, force={"contact"}, progress=False)
     assert capsys.readouterr().err == ""
