@@ -14,8 +14,8 @@ from _timing import best_of
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from solved_folder import solved_folder  # noqa: E402
 
-from articap.pipelines.mesh_exports import write_glb, write_ply_frames  # noqa: E402
-from articap.pipelines.qa_report import write_report  # noqa: E402
+from articap.pipelines.outputs.meshes import write_glb, write_ply_frames  # noqa: E402
+from articap.pipelines.outputs.report_page import write_report  # noqa: E402
 
 FRAMES = 2800
 

@@ -13,7 +13,7 @@ From a calibration capture in which the object is articulated through its range:
    markers are nearly collinear (a scissors half).
 The sign of d is chosen so the calibration's articulation is mostly positive (opening positive).
 
-Pure functions: arrays in, an AxisCalibration out; articap.pipelines.project_files reads and writes calib.json
+Pure functions: arrays in, an AxisCalibration out; articap.pipelines.files.project reads and writes calib.json
 (AxisCalibration.to_dict / from_dict are its content).
 """
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Motion (smooth random base pose, articulation open/hold/close or calibration sweeps) -> noiseless
 marker trajectories -> measurement effects (Gaussian noise, occlusion gaps, spikes, label swaps)
 -> MarkerStream + truth dict; `simulate_dataset` makes the embedded default dataset in memory, and
-articap.pipelines.demo_dataset writes it as files. Truth dicts are saved and loaded here (`save_truth`,
+articap.pipelines.demo.dataset writes it as files. Truth dicts are saved and loaded here (`save_truth`,
 `load_truth`). Randomness comes only from the numpy Generator passed in.
 
 Conventions: metres, radians, seconds; frames first; the base pose maps canonical to world,
@@ -361,7 +361,7 @@ MAX_FRAMES = 500_000   # per simulated capture: ~70 min at 120 Hz, a few hundred
 def simulate_dataset(*, seed: int = 0, rate: float = 120.0, seconds: float = 10.0,
                      calib_seconds: float | None = None, objects=None, noise: float = 0.0003,
                      gap_fraction: float = 0.05, spikes: int = 2, swaps: int = 1) -> list[dict]:
-    """The captures of the default dataset, in memory (what articap.pipelines.demo_dataset writes).
+    """The captures of the default dataset, in memory (what articap.pipelines.demo.dataset writes).
 
     -> list of dicts, per object a calibration then a use capture:
        {"name": "<obj>_calib" | "<obj>_use", "object": SimObject, "kind": "calibration" | "use",

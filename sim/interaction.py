@@ -11,7 +11,7 @@ Two sources of motion:
   driving ARCTIC's part meshes and the open hand (flat_hand_mean=False, as ARCTIC posed MANO), with
   markers placed on those meshes (sim/objects.place_markers).
 
-Pure: no files are written (articap.pipelines.interaction_truth writes the truth folder). The only
+Pure: no files are written (articap.pipelines.demo.truth writes the truth folder). The only
 randomness is the Generator passed in. Metres, radians, frames first.
 
 Truth dict (both sources):

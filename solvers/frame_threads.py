@@ -5,7 +5,7 @@ are the same for any number of threads (tests/test_frame_threads.py checks it bi
 
 The number of threads: the caller's, else ARTICAP_THREADS, else every core this process may run on.
 A batch of sequences in several worker processes sets ARTICAP_THREADS so that workers x threads does
-not exceed the cores (articap.pipelines.batch)."""
+not exceed the cores (articap.pipelines.runner.batch)."""
 from __future__ import annotations
 
 import os

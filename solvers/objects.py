@@ -1,7 +1,7 @@
 """Articulated objects: part meshes in the canonical frame and the markers on them.
 
 Positions in metres (marker centres), canonical frame = articulation 0; an object with only a `base`
-part is rigid. The file edge (object.json and the meshes) is articap.pipelines.project_files.
+part is rigid. The file edge (object.json and the meshes) is articap.pipelines.files.project.
 """
 from __future__ import annotations
 

@@ -41,7 +41,7 @@ def object_dataset(folder: Path, *, seed: int = 0, seconds: float = 10.0, calib_
     folder/objects/<obj>/ (object.json + meshes), folder/captures/sim/<obj>_{calib,use}.<ext> and their truth
     folder/truth/sim/<obj>_{calib,use}.npz. -> {relative path: Path} of what was written."""
     from articap.capture.formats import write_markers
-    from articap.pipelines.project_files import save_object
+    from articap.pipelines.files.project import save_object
     from articap.sim.captures import save_truth, simulate_dataset
 
     written = {}
@@ -74,7 +74,7 @@ def hands_capture(root: Path, sides, n_frames: int, rng, name: str):
     """A simulated grasp-and-release capture of the open hands `sides` at 120 Hz, written as root/<name>.c3d,
     and its subject (root/subjects/s01, the default layout): -> (subject folder, capture path)."""
     from articap.capture.formats import write_markers
-    from articap.pipelines.project_files import new_subject, write_subject
+    from articap.pipelines.files.project import new_subject, write_subject
     from articap.sim.hands import grasp_release_motion, simulate_hands
     from articap.solvers.hand_layout import default_hand_layout
     from articap.solvers.hand_models import load_hand_model

@@ -21,8 +21,8 @@ def _savez(path: Path, arrays: dict) -> None:
 def solved_folder(folder: Path, *, frames: int = 240, seed: int = 7, contact: bool = True) -> Path:
     """Write the folder (module docstring); -> folder."""
     from articap.capture.clean import clean
-    from articap.pipelines.contact_run import run_contact
-    from articap.pipelines.interaction_truth import write_truth_sequence
+    from articap.pipelines.demo.truth import write_truth_sequence
+    from articap.pipelines.operations.contact import run_contact
     from articap.sim.interaction import simulate_interaction
     from articap.sim.objects import procedural_objects
 

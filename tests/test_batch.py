@@ -4,14 +4,14 @@ import shutil
 import numpy as np
 import pytest
 
-from articap.pipelines.batch import format_table, run_batch, summary_line
 from articap.pipelines.cli import main
+from articap.pipelines.runner.batch import format_table, run_batch, summary_line
 
 
 @pytest.fixture(scope="module")
 def source(tmp_path_factory):
     """Two objects, one take each of 0.5 s (one of them will be corrupted), nothing solved yet."""
-    from articap.pipelines.demo_dataset import write_dataset
+    from articap.pipelines.demo.dataset import write_dataset
 
     folder = tmp_path_factory.mktemp("batch") / "ds"
     write_dataset(folder, seed=6, seconds=0.5, calib_seconds=4.0, rom_seconds=3.0, objects=("box", "laptop"),

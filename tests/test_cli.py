@@ -100,7 +100,7 @@ def _send_sigint():
 
 def test_ctrl_c_swallowed_by_a_library_during_imports_still_ends_the_run(tmp_path, monkeypatch, capsys):
     """trimesh wraps its optional imports in `except BaseException`: the run must stop at the next import."""
-    from articap.pipelines.commands import object as object_cmd
+    from articap.pipelines.cli import object as object_cmd
 
     (tmp_path / "fresh_module_for_the_test.py").write_text("X = 1\n")
     monkeypatch.syspath_prepend(str(tmp_path))

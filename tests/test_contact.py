@@ -162,7 +162,7 @@ def test_folded_finger_skin_on_arctic_replay_is_inside():
     (scaled by 1 - 2w) both got it wrong; the labels and signed distances must match the brute force."""
     from conftest import shared_data
 
-    from articap.pipelines.interaction_truth import truth_tracks
+    from articap.pipelines.demo.truth import truth_tracks
     from articap.sim.interaction import replay_arctic
 
     root = shared_data("arctic")

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from articap.pipelines.cli import main
-from articap.pipelines.interaction_truth import truth_tracks, write_truth_sequence
+from articap.pipelines.demo.truth import truth_tracks, write_truth_sequence
 from articap.sim.interaction import simulate_interaction
 from articap.sim.objects import procedural_objects
 from articap.solvers.contact import contact_sequence

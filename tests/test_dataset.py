@@ -4,12 +4,12 @@ import warnings
 
 import pytest
 
-from articap.pipelines.dataset import DatasetError, load_dataset, parse_setting, subject_calibration
+from articap.pipelines.runner.dataset import DatasetError, load_dataset, parse_setting, subject_calibration
 
 
 @pytest.fixture(scope="module")
 def source(tmp_path_factory):
-    from articap.pipelines.demo_dataset import write_dataset
+    from articap.pipelines.demo.dataset import write_dataset
 
     folder = tmp_path_factory.mktemp("ds") / "ds"
     write_dataset(folder, seed=2, seconds=0.3, calib_seconds=0.5, rom_seconds=0.3, objects=("box",), takes=1,

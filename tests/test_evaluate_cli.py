@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from articap.pipelines.cli import main
-from articap.pipelines.evaluate import build_report, find_sequences, format_report, match_sequences
+from articap.pipelines.operations.evaluate import build_report, find_sequences, format_report, match_sequences
 from articap.solvers.arctic_metrics import METRICS
 
 
@@ -74,7 +74,7 @@ def _object_folder(root):
     """A 20 x 10 x 5 cm box with a 1 cm lid hinged along x at its back top edge; the axis declared."""
     import trimesh
 
-    from articap.pipelines.project_files import save_object
+    from articap.pipelines.files.project import save_object
     from articap.solvers.objects import ArticulatedObject
 
     lid = trimesh.creation.box(extents=(0.2, 0.1, 0.01))
@@ -111,7 +111,7 @@ def _truth_motion():
 
 
 def _write_sequence(folder, object_dir, obj_motion, hands, name="take1"):
-    from articap.pipelines.sequences import write_sequence
+    from articap.pipelines.files.sequence_folder import write_sequence
 
     folder.mkdir(parents=True, exist_ok=True)
     write_sequence(folder, name=name, rate=RATE, first_frame=0, frames=T, object_dir=object_dir, hand_model="open")
@@ -164,7 +164,7 @@ def test_evaluate_prints_the_table_and_no_skip_scores_every_frame(folders, capsy
 
 
 def test_a_hands_only_sequence_with_a_hand_missing_and_unsolved_frames(tmp_path, capsys):
-    from articap.pipelines.sequences import write_sequence
+    from articap.pipelines.files.sequence_folder import write_sequence
 
     _, hands = _truth_motion()
     for who in ("truth", "pred"):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from articap.errors import ArticapError
-from articap.pipelines.interaction_truth import truth_tracks
+from articap.pipelines.demo.truth import truth_tracks
 from articap.sim.interaction import simulate_interaction
 from articap.sim.objects import procedural_objects
 from articap.solvers.contact import contact_sequence
@@ -95,7 +95,7 @@ def test_thread_count_from_the_argument_the_environment_or_the_cores(monkeypatch
 
 
 def test_a_batch_worker_takes_its_share_of_the_cores_unless_the_environment_says(monkeypatch, tmp_path):
-    from articap.pipelines.batch import _one
+    from articap.pipelines.runner.batch import _one
 
     monkeypatch.delenv(ENV, raising=False)
     with pytest.raises(ArticapError):

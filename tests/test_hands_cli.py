@@ -9,8 +9,8 @@ import pytest
 from articap.capture.formats import write_markers
 from articap.errors import LayoutError
 from articap.pipelines.cli import main
-from articap.pipelines.hands_run import run_hands
-from articap.pipelines.project_files import new_subject, read_subject, write_subject
+from articap.pipelines.files.project import new_subject, read_subject, write_subject
+from articap.pipelines.operations.hands import run_hands
 from articap.sim.hands import arctic_hand_poses, grasp_release_motion, simulate_hands
 from articap.solvers.evaluation import mpjpe
 from articap.solvers.hand_layout import default_hand_layout
@@ -372,7 +372,7 @@ def test_bad_subject_json_names_the_file_and_what_is_wrong(tmp_path, spec, match
 def test_hands_npz_says_what_it_is(dataset, first_run):
     import hashlib
 
-    from articap.pipelines.provenance import read_provenance
+    from articap.pipelines.files.provenance import read_provenance
 
     _, _, out = first_run
     p = read_provenance(out / "hands.npz")

@@ -3,7 +3,7 @@ import numpy as np
 import trimesh
 from matplotlib.image import imread
 
-from articap.pipelines.heatmaps import write_heatmap
+from articap.pipelines.outputs.heatmaps import write_heatmap
 
 
 def test_hot_half_is_drawn_hot(tmp_path):

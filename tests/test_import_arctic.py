@@ -9,7 +9,7 @@ import pytest
 from conftest import calibrated_box, hands_capture, shared_data
 
 from articap.pipelines.cli import main
-from articap.pipelines.sequences import load_hand_tracks, load_object_track, read_sequence
+from articap.pipelines.files.sequence_folder import load_hand_tracks, load_object_track, read_sequence
 
 TOL = 1e-6   # metres
 

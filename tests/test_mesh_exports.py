@@ -15,8 +15,8 @@ import trimesh
 from solved_folder import FIRST_FRAME, LEFT_INVALID, OBJECT_INVALID, solved_folder
 from tree_models import tree_with_correctives
 
-from articap.pipelines.mesh_exports import glb_bytes, hand_skin, write_glb, write_ply_frames
-from articap.pipelines.sequences import HandTrackData, load_hand_tracks, load_object_track, read_sequence
+from articap.pipelines.files.sequence_folder import HandTrackData, load_hand_tracks, load_object_track, read_sequence
+from articap.pipelines.outputs.meshes import glb_bytes, hand_skin, write_glb, write_ply_frames
 
 FRAMES = 240
 COMPONENT = {5126: np.float32, 5121: np.uint8, 5123: np.uint16, 5125: np.uint32}

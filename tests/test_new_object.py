@@ -9,7 +9,7 @@ from articap.calib.new_object import base_frame, static_pose
 from articap.capture.formats import write_markers
 from articap.errors import CalibrationError
 from articap.pipelines.cli import main
-from articap.pipelines.project_files import load_object, save_object
+from articap.pipelines.files.project import load_object, save_object
 from articap.sim.captures import simulate_object_capture
 from articap.sim.objects import procedural_objects
 

@@ -149,7 +149,7 @@ def test_truth_of_another_capture_is_refused_before_solving(dataset, tmp_path, c
 
 
 def test_output_name_keeps_the_dots_of_a_dated_take():
-    from articap.pipelines.object_files import capture_stem
+    from articap.pipelines.files.solutions import capture_stem
 
     assert capture_stem("caps/box_use_01.c3d") == "box_use_01"
     assert capture_stem("caps/2024.05.01_take.c3d") != capture_stem("caps/2024.05.02_take.c3d")
@@ -206,7 +206,7 @@ def test_rest_frame_given_as_a_file_frame_number_says_which_row_it_is(dataset, t
 
 def test_a_damaged_object_npz_in_out_is_replaced_but_another_captures_is_refused(tmp_path):
     from articap.errors import ArticapError
-    from articap.pipelines.object_files import check_output
+    from articap.pipelines.files.solutions import check_output
 
     np.savez(tmp_path / "object.npz", capture=np.array("box_use_01"), arti=np.zeros(3))
     with pytest.raises(ArticapError, match="holds the solution of capture box_use_01"):
@@ -222,7 +222,7 @@ def test_object_npz_says_what_it_is(dataset, tmp_path):
     import hashlib
 
     from articap import __version__
-    from articap.pipelines.provenance import read_provenance
+    from articap.pipelines.files.provenance import read_provenance
 
     obj = _calibrated_copy(dataset, tmp_path)
     use = dataset / "captures" / "sim" / "box_use.c3d"
@@ -328,7 +328,7 @@ def test_rate_30_resamples_the_arctic_rows_and_keeps_the_npz_at_the_capture_rate
 
 
 def test_a_pose_only_object_solves_and_contact_says_it_needs_a_mesh(dataset, tmp_path, capsys):
-    from articap.pipelines.sequences import load_object_track, read_sequence
+    from articap.pipelines.files.sequence_folder import load_object_track, read_sequence
 
     obj = _calibrated_copy(dataset, tmp_path)
     spec = json.loads((obj / "object.json").read_text())

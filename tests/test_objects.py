@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from articap.errors import ArticapError
-from articap.pipelines.project_files import load_object, save_object
+from articap.pipelines.files.project import load_object, save_object
 
 
 def _write(folder, markers, parts=None):

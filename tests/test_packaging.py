@@ -30,7 +30,7 @@ def test_wheel_installs_articap_and_nothing_else_at_top_level(wheel):
     top = {n.split("/")[0] for n in names}
     dist_info = {t for t in top if t.endswith(".dist-info")}
     assert top - dist_info == {"articap"}, sorted(top)
-    for package in ("capture", "capture/formats", "solvers", "calib", "pipelines", "pipelines/commands",
+    for package in ("capture", "capture/formats", "solvers", "calib", "pipelines", *(f"pipelines/{s}" for s in ("cli", "runner", "operations", "files", "outputs", "demo")),
                     "geometry", "sim"):
         assert f"articap/{package}/__init__.py" in names
     assert "articap/__init__.py" in names and "articap/errors.py" in names

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from articap.pipelines.cli import main
-from articap.pipelines.dataset import load_dataset
-from articap.pipelines.runner import STAGES, prepare_object, prepare_subject, run_sequence
+from articap.pipelines.runner.dataset import load_dataset
+from articap.pipelines.runner.sequence import STAGES, prepare_object, prepare_subject, run_sequence
 
 KEY = "s01/box_use_01"
 RESULTS = ("object.npz", "hands.npz", "contact.npz")
@@ -21,7 +21,7 @@ RESULTS = ("object.npz", "hands.npz", "contact.npz")
 @pytest.fixture(scope="module")
 def prepared(tmp_path_factory):
     """A one-object dataset (two takes of 1 s) with the box calibrated and stage I fitted."""
-    from articap.pipelines.demo_dataset import write_dataset
+    from articap.pipelines.demo.dataset import write_dataset
 
     folder = tmp_path_factory.mktemp("pipe") / "ds"
     write_dataset(folder, seed=5, seconds=1.0, calib_seconds=4.0, rom_seconds=3.0, objects=("box",), takes=2)
@@ -72,8 +72,8 @@ def test_one_run_writes_every_artifact_and_a_manifest_of_every_stage(solved):
 
 
 def test_the_solve_meets_its_accuracy_against_the_simulated_truth(solved):
-    from articap.pipelines.demo_run import contact_f1
-    from articap.pipelines.evaluate import evaluate
+    from articap.pipelines.demo.run import contact_f1
+    from articap.pipelines.operations.evaluate import evaluate
 
     report = evaluate(solved / "out" / "s01" / "box_use_01", solved / "truth" / "s01" / "box_use_01")
     overall = report["overall"]
@@ -105,7 +105,7 @@ def test_a_changed_threshold_reruns_contact_onwards_only(solved, tmp_path):
 def test_a_recalibrated_object_reruns_the_object_onwards(solved, tmp_path):
     from dataclasses import replace
 
-    from articap.pipelines.project_files import load_calibration, save_calibration
+    from articap.pipelines.files.project import load_calibration, save_calibration
 
     folder = _copy(solved, tmp_path)
     obj_dir = folder / "objects" / "box"
@@ -209,7 +209,7 @@ def test_batch_command_prints_the_table_and_writes_the_index(solved, tmp_path, c
 
 
 def test_evaluate_takes_the_fields_contact_npz_holds_and_they_equal_computed_ones(solved, tmp_path):
-    from articap.pipelines.evaluate import evaluate
+    from articap.pipelines.operations.evaluate import evaluate
 
     folder = _copy(solved, tmp_path)
     seq, truth = folder / "out/s01/box_use_01", folder / "truth/s01/box_use_01"

@@ -1,4 +1,4 @@
-"""articap.pipelines.provenance: the keys an npz carries, read back, and the one-capture-per-folder checks."""
+"""articap.pipelines.files.provenance: the keys an npz carries, read back, and the one-capture-per-folder checks."""
 import hashlib
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 
 from articap.capture.stream import MarkerStream
 from articap.errors import ArticapError
-from articap.pipelines.provenance import (
+from articap.pipelines.files.provenance import (
     capture_provenance,
     check_same_capture,
     check_same_entity,

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from solved_folder import FIRST_FRAME, LEFT_INVALID, OBJECT_INVALID, solved_folder
 
-from articap.pipelines.index_page import write_index
-from articap.pipelines.qa_report import FINGER_ROWS, finger_groups, frame_ranges, write_report
+from articap.pipelines.outputs.index_page import write_index
+from articap.pipelines.outputs.report_page import FINGER_ROWS, finger_groups, frame_ranges, write_report
 from articap.solvers.hand_models import load_hand_model
 
 FRAMES = 240

@@ -1,4 +1,4 @@
-"""The solved-sequence folder (articap.pipelines.sequences): sequence.json written and read, refusals naming
+"""The solved-sequence folder (articap.pipelines.files.sequence_folder): sequence.json written and read, refusals naming
 the file, object and hands runs writing it, and tracks posed from it matching the solver's own numbers."""
 import json
 import shutil
@@ -9,7 +9,7 @@ from conftest import calibrated_box, hands_capture
 
 from articap.errors import ArticapError
 from articap.pipelines.cli import main
-from articap.pipelines.sequences import (
+from articap.pipelines.files.sequence_folder import (
     KEEP,
     SEQUENCE_FILE,
     _stored_path,
@@ -132,8 +132,8 @@ def test_update_keeps_the_other_runs_entries_and_refuses_another_capture(tmp_pat
 
 
 def test_object_run_writes_a_sequence_whose_vertices_are_the_solutions(dataset, solved):
-    from articap.pipelines.object_files import object_positions
-    from articap.pipelines.project_files import load_calibration, load_object
+    from articap.pipelines.files.project import load_calibration, load_object
+    from articap.pipelines.files.solutions import object_positions
     from articap.solvers.object_solve import posed_vertices, solve_object
 
     s = read_sequence(solved)
@@ -183,7 +183,7 @@ def test_object_without_markers_cannot_be_solved_but_can_be_posed(dataset, tmp_p
 
 
 def test_declared_axis_stands_in_for_calib_json(dataset, tmp_path):
-    from articap.pipelines.project_files import load_calibration, load_object, save_object
+    from articap.pipelines.files.project import load_calibration, load_object, save_object
 
     obj = load_object(dataset / "objects" / "box")
     cal = load_calibration(dataset / "objects" / "box", obj)
@@ -206,7 +206,7 @@ def test_declared_axis_stands_in_for_calib_json(dataset, tmp_path):
 ])
 def test_bad_declared_axis_names_object_json(dataset, tmp_path, axis, message):
     from articap.errors import LayoutError
-    from articap.pipelines.project_files import load_object
+    from articap.pipelines.files.project import load_object
 
     obj = tmp_path / "box"
     shutil.copytree(dataset / "objects" / "box", obj)

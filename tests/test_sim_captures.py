@@ -307,7 +307,7 @@ SMALL = dict(seconds=0.5, calib_seconds=1.0, rom_seconds=0.5, objects=("box",), 
 
 @pytest.fixture(scope="module")
 def small_dataset(tmp_path_factory):
-    from articap.pipelines.demo_dataset import write_dataset
+    from articap.pipelines.demo.dataset import write_dataset
 
     folder = tmp_path_factory.mktemp("synth") / "ds"
     written = write_dataset(folder, seed=3, **SMALL)
@@ -319,8 +319,8 @@ def test_dataset_has_objects_subject_captures_truth_and_a_config_the_pipeline_re
 
     import trimesh
 
-    from articap.pipelines.dataset import load_dataset
-    from articap.pipelines.project_files import read_subject
+    from articap.pipelines.files.project import read_subject
+    from articap.pipelines.runner.dataset import load_dataset
 
     folder, written = small_dataset
     ds = load_dataset(folder)
@@ -349,7 +349,7 @@ def test_dataset_has_objects_subject_captures_truth_and_a_config_the_pipeline_re
 
 
 def test_dataset_is_byte_identical_for_a_seed(small_dataset, tmp_path):
-    from articap.pipelines.demo_dataset import write_dataset
+    from articap.pipelines.demo.dataset import write_dataset
 
     folder, _ = small_dataset
     again = tmp_path / "again"

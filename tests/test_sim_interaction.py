@@ -195,8 +195,8 @@ def test_arctic_replay_reproduces_its_poses():
 
 def test_arctic_replay_truth_folder_poses_as_arctic(tmp_path):
     from articap.capture.formats.arctic_export import pose_arctic
-    from articap.pipelines.interaction_truth import write_truth_sequence
-    from articap.pipelines.sequences import load_object_track, read_sequence
+    from articap.pipelines.demo.truth import write_truth_sequence
+    from articap.pipelines.files.sequence_folder import load_object_track, read_sequence
 
     seq_dir = shared_data("arctic", "sequences", "s1")
     obj_npy = seq_dir / "laptop_use_01.object.npy"
@@ -212,9 +212,9 @@ def test_arctic_replay_truth_folder_poses_as_arctic(tmp_path):
 
 def test_written_truth_reads_back_as_a_solved_sequence(tmp_path, small_box):
     from articap.capture.formats import read_markers
-    from articap.pipelines.interaction_truth import write_truth_sequence
-    from articap.pipelines.project_files import read_subject
-    from articap.pipelines.sequences import load_hand_tracks, load_object_track, read_sequence
+    from articap.pipelines.demo.truth import write_truth_sequence
+    from articap.pipelines.files.project import read_subject
+    from articap.pipelines.files.sequence_folder import load_hand_tracks, load_object_track, read_sequence
 
     stream, truth = small_box
     written = write_truth_sequence(tmp_path / "seq", truth, stream=stream, contact=False)
@@ -239,7 +239,7 @@ def test_written_truth_reads_back_as_a_solved_sequence(tmp_path, small_box):
 
 def test_brute_force_contact_truth_sees_the_grasps(tmp_path, small_box):
     """contact.npz of the truth folder: each hand touches its own part while held, nothing on approach."""
-    from articap.pipelines.interaction_truth import write_truth_sequence
+    from articap.pipelines.demo.truth import write_truth_sequence
 
     _, truth = small_box
     written = write_truth_sequence(tmp_path / "seq", truth)
@@ -256,7 +256,7 @@ def test_brute_force_contact_truth_sees_the_grasps(tmp_path, small_box):
 
 def test_contact_sequence_agrees_with_the_brute_force_truth_on_a_simulated_interaction(sims):
     """The issue's accuracy bar on a simulated sequence: labels F1 >= 0.99, signed distances within 1e-5 m."""
-    from articap.pipelines.interaction_truth import truth_tracks
+    from articap.pipelines.demo.truth import truth_tracks
     from articap.sim.contact_truth import brute_force_contact
     from articap.solvers.contact import contact_sequence
 

@@ -1,0 +1,74 @@
+"""`articap contact SEQUENCE_DIR [--threshold-mm X] [--frames A:B] [--threads N]`: contact labels and interaction
+fields of a solved sequence from its cached fits (object.npz, hands.npz), without refitting. The frames are
+split across N threads (default: $ARTICAP_THREADS, else every core); the labels are the same for any N.
+
+`articap contact DATASET SUBJECT/SEQUENCE [--threshold-mm X]` does the same for a sequence of a dataset as
+its pipeline's contact stage, recorded in the manifest (the threshold defaults to articap.toml's)."""
+from __future__ import annotations
+
+import os
+
+HELP = "label hand-object contact and interaction fields of a solved sequence (writes contact.npz and heatmaps)"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("sequence", metavar="SEQUENCE_DIR|DATASET",
+                        help="solved-sequence folder (sequence.json, object.npz, hands.npz), or a dataset folder")
+    parser.add_argument("name", nargs="?", default=None, metavar="SUBJECT/SEQUENCE",
+                        help="with a dataset folder: the sequence, e.g. s01/box_use_01")
+    parser.add_argument("--threshold-mm", type=float, default=None, metavar="MM",
+                        help="a vertex outside the other mesh is in contact within this distance of its surface "
+                             "(default 3, ARCTIC's)")
+    parser.add_argument("--frames", default=None, metavar="A:B",
+                        help="only the capture's frames A to B-1 (its own frame numbers; default all)")
+    parser.add_argument("--threads", type=int, default=None, metavar="N",
+                        help="frames split across N threads (default: $ARTICAP_THREADS, else every core)")
+
+
+def run(args) -> int:
+    if args.name is not None:
+        return _run_dataset(args)
+    from articap.pipelines.operations.contact import run_contact
+
+    result = run_contact(args.sequence, threshold_mm=args.threshold_mm, frames=args.frames, threads=args.threads)
+    s, cfg = result["stats"], result["config"]
+    _print_stats(s, cfg.threshold_m * 1e3, cfg.penetration_cutoff_m * 1e3)
+    for path in result["written"]:
+        print(f"wrote {path}")
+    return 0
+
+
+def _run_dataset(args) -> int:
+    from articap.errors import ArticapError
+    from articap.pipelines.runner.dataset import load_dataset
+    from articap.pipelines.runner.sequence import rerun_stage
+
+    if args.frames is not None:
+        raise ArticapError("--frames is for a solved-sequence folder; a dataset's contact stage labels every frame")
+    if args.threads is not None:   # the stage reads it as every other run of the pipeline does
+        from articap.solvers.frame_threads import ENV, thread_count
+
+        os.environ[ENV] = str(thread_count(args.threads))
+    dataset = load_dataset(args.sequence)
+    if args.threshold_mm is not None:
+        dataset = dataset.with_settings({"contact_threshold_mm": args.threshold_mm})
+    entry = rerun_stage(dataset, args.name, "contact")
+    s = entry["stats"]
+    if "frames" not in s:
+        print(f"contact: {s.get('contact', 'nothing to label')}")
+        return 0
+    _print_stats(s, entry["settings"]["contact_threshold_mm"], entry["settings"]["penetration_cutoff_mm"])
+    for rel in entry["outputs"]:
+        print(f"wrote {dataset.root / 'out' / args.name / rel}")
+    return 0
+
+
+def _print_stats(s: dict, threshold_mm: float, cutoff_mm: float) -> None:
+    print(f"contact: {s['frames']} frames, threshold {threshold_mm:g} mm, penetration cut-off "
+          f"{cutoff_mm:g} mm; labels {s['frames'] / max(s['label_seconds'], 1e-9):.0f} "
+          f"frames/s, fields {s['frames'] / max(s['field_seconds'], 1e-9):.0f} frames/s")
+    for side in ("left", "right"):
+        if side in s:
+            h = s[side]
+            print(f"  {side} hand: {h['contact_frames']} of {h['valid']} valid frames in contact, "
+                  f"{h['mean_vertices']:.0f} vertices on average when touching")

@@ -1,0 +1,57 @@
+"""`articap object OBJECT_DIR CAPTURE --out DIR`: solve an object's pose and articulation per frame.
+
+DIR becomes (or stays) a solved-sequence folder (articap.pipelines.files.sequence_folder): sequence.json is written
+beside object.npz, keeping the subject and hand model a hands run of the same capture put there. One DIR
+holds one sequence: results of another capture (by the file's sha256, or name and frame count) or of
+another object are refused before any work."""
+from __future__ import annotations
+
+from articap.pipelines.cli._options import frame_rate, out_folder
+
+HELP = ("solve an object's base pose and articulation per frame; writes DIR/object.npz, DIR/<capture>.object.npy "
+        "(ARCTIC) and DIR/sequence.json")
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("object_dir", metavar="OBJECT_DIR", help="object folder with object.json (and calib.json for an articulated object)")
+    parser.add_argument("capture", metavar="CAPTURE", help="capture file (.c3d, .mcap or ARCTIC .npy)")
+    parser.add_argument("--out", required=True, type=out_folder, metavar="DIR", help="output folder")
+    parser.add_argument("--outlier-mm", type=float, default=3.0, metavar="MM",
+                        help="drop a marker for a frame when it is farther than this from the solved object "
+                             "(default 3); a base marker is dropped only when it is also more than 5 times as far "
+                             "as the worst of the other base markers (so one bad marker in a noisy frame goes, "
+                             "not the whole frame)")
+    parser.add_argument("--allow-missing", action="store_true",
+                        help="solve without the object.json markers the capture lacks (default: an error naming them)")
+    parser.add_argument("--rate", type=frame_rate, default=None, metavar="HZ",
+                        help="frame rate of the ARCTIC .object.npy (default: the capture's; 30 is ARCTIC's release "
+                             "rate); rotations resampled by slerp. object.npz keeps every capture frame")
+    parser.add_argument("--topic", default=None, help="MCAP topic to read when the file has several marker topics")
+    parser.add_argument("--truth", default=None, metavar="NPZ",
+                        help="simulated ground truth (truth/<subject>/<capture>.npz) to print errors against")
+
+
+def run(args) -> int:
+    from articap.pipelines.files.provenance import format_frames
+    from articap.pipelines.operations.object import run_object
+    from articap.pipelines.outputs.text import format_errors
+    from articap.solvers.evaluation import object_errors
+
+    result = run_object(args.object_dir, args.capture, args.out, outlier_mm=args.outlier_mm, topic=args.topic,
+                        truth=args.truth, allow_missing=args.allow_missing, export_rate=args.rate)
+
+    obj, sol, truth = result["object"], result["solution"], result["truth"]
+    s = sol.summary()
+    print(f"object {obj.name}: {s['valid']} of {s['frames']} frames valid; marker residual median "
+          f"{s['residual_mm_median']:.3f} mm, 95% {s['residual_mm_p95']:.3f} mm, max {s['residual_mm_max']:.3f} mm; "
+          f"{s['rejected_markers']} outlier marker samples dropped")
+    counts = sol.rejected.sum(axis=0)
+    if counts.any():
+        print("  outliers dropped per marker: " + ", ".join(f"{lab} {int(c)}" for lab, c in zip(sol.labels, counts) if c))
+    if not sol.valid.all():
+        print(f"  invalid frames: {format_frames(~sol.valid, result['stream'].first_frame, most=20)}")
+    if truth is not None:
+        e = object_errors(obj, sol, result["calib"], truth)
+        print("  against truth: " + format_errors(e))
+    print("\n".join(f"wrote {p}" for p in result["written"]))
+    return 0

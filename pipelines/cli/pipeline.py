@@ -1,0 +1,38 @@
+"""`articap pipeline DATASET SUBJECT/SEQUENCE`: one sequence of a dataset through every stage, each only
+when its inputs, settings or articap's version changed (articap.pipelines.runner.sequence)."""
+from __future__ import annotations
+
+from articap.pipelines.cli._options import add_run_options, run_overrides
+
+HELP = "run one sequence of a dataset through every stage (cached: only what changed reruns)"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("dataset", metavar="DATASET", help="dataset folder holding articap.toml")
+    parser.add_argument("sequence", metavar="SUBJECT/SEQUENCE", help="the sequence, e.g. s01/box_use_01")
+    add_run_options(parser)
+
+
+def run(args) -> int:
+    from articap.errors import ArticapError
+    from articap.pipelines.runner.batch import prepare
+    from articap.pipelines.runner.dataset import load_dataset
+    from articap.pipelines.runner.sequence import check_force, run_sequence
+
+    force = check_force(args.force)
+    dataset = load_dataset(args.dataset).with_settings(run_overrides(args))
+    entry = dataset.sequence(args.sequence)
+    _, blocked = prepare(dataset, [entry], force)
+    if blocked:
+        raise ArticapError(blocked[entry.key])
+    row = run_sequence(dataset, entry.key, force=force)
+    for stage, status in row["stages"].items():
+        print(f"  {stage}: {status}")
+    folder = dataset.out_dir(entry)
+    if row["status"] == "failed":
+        print(f"{entry.key}: failed after {row['seconds']:.1f} s; log in {folder / 'log.txt'}")
+        raise ArticapError(row["reason"])
+    print(f"{entry.key}: {row['status']} ({row['reason']}) in {row['seconds']:.1f} s; outputs in {folder}")
+    if row["report"]:
+        print(f"report: {row['report']}")
+    return 0

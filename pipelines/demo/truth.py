@@ -1,0 +1,107 @@
+"""Ground truth of a simulated interaction (articap.sim.interaction) written as a solved-sequence folder,
+so `articap contact` and `articap evaluate` read simulated truth exactly as they read a solve:
+
+    FOLDER/sequence.json     name, rate, first_frame, frames, object -> object/, subject -> subject/
+    FOLDER/object.npz        arti, rot, trans (m), valid, residual_mm (zeros), rejected, labels, capture
+    FOLDER/hands.npz         <side>_rot, _pose, _trans, _shape, _joints, _valid, _fitting_err
+    FOLDER/object/           object.json (markers and the exact "axis") + part meshes
+    FOLDER/subject/          subject.json: the hand marker layout, model "open"
+    FOLDER/contact.npz       brute-force contact truth (articap.sim.contact_truth, trimesh: slow, exact), and
+                             the interaction fields of the true meshes (articap.solvers.fields)
+    FOLDER/<name>.c3d        the simulated capture, when a stream is given
+
+Written from the truth dict itself (not read back), so a reader's mistake cannot hide in the truth.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["truth_tracks", "write_truth_sequence"]
+
+
+def truth_tracks(truth: dict) -> tuple[dict, dict]:
+    """The truth's posed meshes as contact inputs: ({side: HandTrack}, {part: PartTrack})."""
+    from articap.sim.interaction import part_poses
+    from articap.solvers.contact import HandTrack, PartTrack
+    from articap.solvers.lbs import forward
+
+    o = truth["object_npz"]
+    obj_valid = np.asarray(o["valid"], bool)
+    poses = part_poses(np.nan_to_num(o["arti"]), np.nan_to_num(o["rot"]), np.nan_to_num(o["trans"]),
+                       truth["axis_point"], truth["axis_direction"])
+    parts = {p: PartTrack(mesh=truth["object"].meshes[p], R=poses[p][0], t=poses[p][1], valid=obj_valid)
+             for p in ("base", "moving") if p in truth["object"].meshes}
+    h = truth["hands_npz"]
+    hands = {}
+    for side, model in truth["models"].items():
+        if f"{side}_rot" not in h:
+            continue
+        pose = np.concatenate([h[f"{side}_rot"], h[f"{side}_pose"]], axis=1)
+        V = forward(model, np.nan_to_num(pose), h[f"{side}_shape"], np.nan_to_num(h[f"{side}_trans"])).vertices
+        valid = np.asarray(h[f"{side}_valid"], bool)
+        V[~valid] = np.nan
+        hands[side] = HandTrack(vertices=V, faces=np.asarray(model.faces), valid=valid)
+    return hands, parts
+
+
+def _savez(path: Path, arrays: dict) -> Path:
+    from articap.capture.formats.atomic import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+    return path
+
+
+def write_truth_sequence(folder, truth: dict, *, stream=None, contact="brute-force", config=None) -> dict:
+    """Write the truth of a simulated interaction as a solved-sequence folder (see the module docstring).
+
+    truth : the dict articap.sim.interaction.simulate_interaction / replay_arctic returns
+    stream : its MarkerStream, written as FOLDER/<name>.c3d when given
+    contact : "brute-force" (or True): the contact truth by trimesh, slow and exact (seconds per hundred
+              frames); "articap": articap's own labels of the true poses (fast; what the demo uses: its
+              agreement with the brute force is what tests/test_contact.py asserts); False: none
+    config : articap.solvers.contact.ContactConfig (default settings when None)
+    -> {"sequence", "object.npz", "hands.npz", "object", "subject", "contact.npz", "capture"}: Paths written
+    """
+    from articap.capture.formats import write_markers
+    from articap.pipelines.files.project import new_subject, save_object, write_subject
+    from articap.pipelines.files.sequence_folder import write_sequence
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    name, T = str(truth["name"]), int(truth["frames"])
+    obj = replace(truth["object"], axis=(np.asarray(truth["axis_point"], float),
+                                         np.asarray(truth["axis_direction"], float)))
+    written = {"object": save_object(obj, folder / "object").parent}
+    written["subject"] = write_subject(new_subject(folder / "subject", truth["layout"], model=truth["hand_model"])).parent
+    o = truth["object_npz"]
+    written["object.npz"] = _savez(folder / "object.npz", {
+        **o, "rejected": np.zeros((T, len(obj.marker_labels)), bool),
+        "labels": np.array(obj.marker_labels, dtype=str), "capture": np.array(name)})
+    written["hands.npz"] = _savez(folder / "hands.npz", truth["hands_npz"])
+    written["sequence"] = write_sequence(folder, name=name, rate=float(truth["rate"]),
+                                         first_frame=int(truth["first_frame"]), frames=T,
+                                         object_dir=written["object"], subject_dir=written["subject"],
+                                         hand_model="subject")
+    if contact:
+        from articap.sim.contact_truth import brute_force_contact
+        from articap.solvers.contact import ContactConfig, contact_sequence
+
+        if contact not in (True, "brute-force", "articap"):
+            raise ValueError(f"contact must be 'brute-force', 'articap' or False, got {contact!r}")
+        from articap.solvers.fields import interaction_fields
+
+        hands, parts = truth_tracks(truth)
+        label = brute_force_contact if contact in (True, "brute-force") else contact_sequence
+        labels = label(hands, parts, config or ContactConfig())
+        first = int(truth["first_frame"])
+        written["contact.npz"] = _savez(folder / "contact.npz", {
+            **labels, **interaction_fields(hands, parts), "frame_start": np.int64(first),
+            "frame_stop": np.int64(first + T)})
+    if stream is not None:
+        written["capture"] = folder / f"{name}.c3d"
+        write_markers(stream, written["capture"])
+    return written

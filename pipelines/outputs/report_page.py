@@ -1,0 +1,475 @@
+"""The QA report of one solved-sequence folder: report.html, self-contained (images embedded as base64 PNG,
+no external URL), for a person deciding whether a sequence is good enough for the dataset.
+
+It shows, each when its inputs are there (and says which are not, rather than failing):
+  summary   markers and cleaning (markers.npz, clean.json), invalid frames per entity with their ranges
+            in the capture's own frame numbers (object.npz, hands.npz), residuals, contact, stage times
+            (manifest.json), and a per-marker gap table;
+  plots     over the capture's frames: object marker residual, articulation angle (degrees), hand
+            fitting error per side, markers seen, and contact per finger (the share of each finger's
+            vertices in contact per frame; a vertex belongs to the joint of its largest skinning weight,
+            the joint to a finger by MANO's order, articap.sim.hands.joint_finger);
+  heatmaps  contact_hands.png and contact_object.png as `articap contact` drew them;
+  stills    the fitted object parts and hands with the observed markers at a few frames, drawn by the
+            heatmaps' painter renderer (pipelines/heatmaps.py, matplotlib's Agg canvas).
+
+Time: 0.8-0.9 s for a 2800-frame sequence with both hands, an object and contact (bench/bench_exports.py).
+"""
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from articap.errors import ArticapError
+
+REPORT_FILE = "report.html"
+STILLS = 4
+#: finger groups in the contact plot, top to bottom
+FINGER_ROWS = ("thumb", "index", "middle", "ring", "pinky", "palm")
+_ENTITIES = ("base", "moving", "left", "right")
+
+CSS = """
+body{font-family:system-ui,Helvetica,Arial,sans-serif;margin:24px;color:#222;max-width:1200px}
+h1{font-size:22px;margin-bottom:4px} h2{font-size:17px;margin-top:28px;border-bottom:1px solid #ccc}
+table{border-collapse:collapse;margin:8px 0} td,th{border:1px solid #ccc;padding:3px 8px;text-align:left;
+vertical-align:top;font-size:13px} th{background:#f0f0f0} .num{text-align:right;font-variant-numeric:tabular-nums}
+.missing{background:#fff4d6;border:1px solid #e0b84c;padding:8px 12px;margin:12px 0}
+.bad{color:#b00020} img{max-width:100%;border:1px solid #ddd;margin:6px 0} .meta{color:#666;font-size:13px}
+"""
+
+
+# -- reading what is there -------------------------------------------------------------------------
+
+def _npz(path: Path) -> dict | None:
+    """All arrays of an npz file, or None when it is absent; ArticapError when damaged."""
+    from articap.pipelines.files.solutions import NPZ_ERRORS
+
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except NPZ_ERRORS as e:
+        raise ArticapError(f"{path}: cannot read ({type(e).__name__}: {' '.join(str(e).split())})") from None
+
+
+def _json(path: Path) -> dict | None:
+    if not path.is_file():
+        return None
+    try:
+        out = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as e:
+        raise ArticapError(f"{path}: not readable JSON ({e})") from None
+    if not isinstance(out, dict):
+        raise ArticapError(f"{path}: expected a JSON object")
+    return out
+
+
+class _Inputs:
+    """What the folder holds; every reader's failure becomes a line in `missing`."""
+
+    def __init__(self, folder: Path):
+        self.folder = folder
+        self.missing: list[str] = []
+        self.seq = self._try("sequence.json", self._sequence)
+        raw = self._try("sequence.json", lambda: _json(folder / "sequence.json"), quiet=True) or {}
+        self.clean = self._try("clean.json", lambda: _json(folder / "clean.json"))
+        self.manifest = self._try("manifest.json", lambda: _json(folder / "manifest.json"))
+        self.object = self._try("object.npz", lambda: _npz(folder / "object.npz"))
+        self.hands = self._try("hands.npz", lambda: _npz(folder / "hands.npz"))
+        self.contact = self._try("contact.npz", lambda: _npz(folder / "contact.npz"))
+        raw_markers = self._try("markers.npz", lambda: _npz(folder / "markers.npz"))
+        # the capture's frame numbers and rate: sequence.json, else the cleaned capture, else rows
+        src = [raw, raw_markers or {}, self.clean or {}]
+        self.name = str(raw.get("name") or folder.name)
+        self.first_frame = next((int(s["first_frame"]) for s in src if "first_frame" in s), 0)
+        self.rate = next((float(s["rate"]) for s in src if "rate" in s), None)
+        lengths = [len(a["valid"]) for a in [self.object] if a is not None and "valid" in a]
+        lengths += [len(v) for k, v in (self.hands or {}).items() if k.endswith("_valid")]
+        self.frames = int(raw.get("frames") or (lengths[0] if lengths else 0) or
+                          (len(raw_markers["visible"]) if raw_markers is not None else 0))
+        self.markers, self.source = None, ""
+        if raw_markers is not None:
+            from articap.pipelines.outputs.meshes import sequence_markers
+
+            self.markers = self._try("markers.npz", lambda: sequence_markers(folder, self.first_frame, self.frames))
+            self.source = str(raw_markers.get("source", ""))
+        self.sides = [s for s in ("left", "right") if self.hands is not None and f"{s}_valid" in self.hands]
+        self.track, self.hand_tracks = None, {}
+        if self.seq is not None:
+            from articap.pipelines.files.sequence_folder import load_hand_tracks, load_object_track
+
+            self.track = self._try("the object model", lambda: load_object_track(self.seq))
+            self.hand_tracks = self._try("the hand model", lambda: load_hand_tracks(self.seq)) or {}
+        for name, what, present in (
+                ("markers.npz", "no marker counts, markers-seen plot or observed markers in the stills",
+                 raw_markers is not None),
+                ("clean.json", "no gap, spike and swap counts", self.clean is not None),
+                ("object.npz", "no object rows, residual and articulation plots or object in the stills",
+                 self.object is not None),
+                ("hands.npz", "no hand rows, fitting-error plot or hands in the stills", self.hands is not None),
+                ("contact.npz", "no contact rows or contact-per-finger plot", self.contact is not None),
+                ("manifest.json", "no stage times", self.manifest is not None)):
+            if not present and not any(m.startswith(name) for m in self.missing):
+                self.missing.append(f"{name} absent: {what}")
+        for png in ("contact_hands.png", "contact_object.png"):
+            if not (folder / png).is_file():
+                self.missing.append(f"{png} absent: no heatmap")
+
+    def _sequence(self):
+        from articap.pipelines.files.sequence_folder import read_sequence
+
+        return read_sequence(self.folder)
+
+    def _try(self, what: str, read, quiet: bool = False):
+        try:
+            return read()
+        except ArticapError as e:
+            if not quiet:
+                self.missing.append(f"{what} unusable: {e}")
+            return None
+
+    def valid(self, entity: str) -> np.ndarray | None:
+        """(T,) bool of "object" or a side, None when absent."""
+        if entity == "object":
+            return None if self.object is None else self.object["valid"].astype(bool)
+        return None if self.hands is None else self.hands[f"{entity}_valid"].astype(bool)
+
+
+# -- numbers ---------------------------------------------------------------------------------------
+
+def frame_ranges(bad: np.ndarray, first_frame: int, limit: int = 12) -> str:
+    """Runs of True in bad (T,) as the capture's frame numbers, inclusive: "1040-1059, 1200"; "none"."""
+    from articap.capture.clean import find_gaps
+
+    _, start, length = find_gaps(np.asarray(bad, dtype=bool)[:, None])
+    if not len(start):
+        return "none"
+    parts = [f"{first_frame + s}" if n == 1 else f"{first_frame + s}-{first_frame + s + n - 1}"
+             for s, n in zip(start[:limit], length[:limit])]
+    more = f" (+{len(start) - limit} more runs)" if len(start) > limit else ""
+    return ", ".join(parts) + more
+
+
+def _stats(x) -> str:
+    x = np.asarray(x, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    if not x.size:
+        return "no valid frame"
+    return f"median {np.median(x):.2f}, 95% {np.percentile(x, 95):.2f}, max {x.max():.2f}"
+
+
+def finger_groups(model) -> np.ndarray:
+    """(V,) index into FINGER_ROWS of each hand vertex: the finger of its largest skinning weight's joint
+    in MANO's order (the wrist's vertices are the palm; a tree of other than 16 joints is all palm)."""
+    from articap.sim.hands import joint_finger
+
+    joint = np.argmax(np.asarray(model.weights), axis=1)
+    names = [joint_finger(j) if model.n_joints == 16 else None for j in range(model.n_joints)]
+    lookup = np.array([FINGER_ROWS.index(n) if n else FINGER_ROWS.index("palm") for n in names])
+    return lookup[joint]
+
+
+def finger_contact(label: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """(T, len(FINGER_ROWS)) share of each group's vertices in contact (label > 0) per frame."""
+    onehot = np.zeros((len(groups), len(FINGER_ROWS)))
+    onehot[np.arange(len(groups)), groups] = 1.0
+    sizes = np.maximum(onehot.sum(axis=0), 1.0)
+    return ((np.asarray(label) > 0).astype(np.float32) @ onehot) / sizes
+
+
+# -- HTML pieces -----------------------------------------------------------------------------------
+
+def _e(x) -> str:
+    return html.escape(str(x))
+
+
+def _table(rows, header=None) -> str:
+    """rows: lists of cells, already HTML."""
+    out = ["<table>"]
+    if header:
+        out.append("<tr>" + "".join(f"<th>{_e(h)}</th>" for h in header) + "</tr>")
+    out += ["<tr>" + "".join(f"<td>{c}</td>" for c in row) + "</tr>" for row in rows]
+    return "\n".join(out + ["</table>"])
+
+
+def _png(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return _img(buf.getvalue())
+
+
+def _img(data: bytes, alt: str = "") -> str:
+    return f'<img alt="{_e(alt)}" src="data:image/png;base64,{base64.b64encode(data).decode()}">'
+
+
+def _summary(inp: _Inputs) -> str:
+    rows = []
+
+    def add(what, value):
+        rows.append([_e(what), value])
+    T = inp.frames
+    add("frames", f'<span id="frames">{T}</span> (capture frames {inp.first_frame}-{inp.first_frame + T - 1}'
+        + (f", {T / inp.rate:.1f} s at {inp.rate:g} Hz)" if inp.rate else ")"))
+    if inp.markers is not None:
+        vis = inp.markers["visible"]
+        obj_labels = set(str(s) for s in inp.object["labels"]) if inp.object is not None and "labels" in inp.object else set()
+        n_obj = sum(lab in obj_labels for lab in inp.markers["labels"])
+        add("markers", f'<span id="markers">{len(inp.markers["labels"])}</span> ({n_obj} on the object, '
+            f'{len(inp.markers["labels"]) - n_obj} other); seen in {100 * vis.mean():.1f}% of samples, '
+            f'filled in {100 * inp.markers["filled"].mean():.1f}%')
+    if inp.clean is not None:
+        c = inp.clean.get("counts", {})
+        add("gaps filled", f'<span id="gaps-filled">{c.get("gaps_filled", 0)}</span> gaps, '
+            f'{c.get("samples_filled", 0)} samples (up to {inp.clean.get("max_gap_frames", "?")} frames)')
+        add("gaps left", f'<span id="gaps-left">{c.get("gaps", 0) - c.get("gaps_filled", 0)}</span> gaps, '
+            f'<span id="samples-missing">{c.get("samples_missing", 0)}</span> samples')
+        add("spikes / swaps / jumps", f'{c.get("spikes", 0)} / {c.get("swaps", 0)} / {c.get("jumps", 0)}')
+    for entity in (["object"] if inp.object is not None else []) + inp.sides:
+        ok = inp.valid(entity)
+        n_bad = int((~ok).sum())
+        cls = ' class="bad"' if n_bad else ""
+        add(f"invalid frames: {entity if entity == 'object' else entity + ' hand'}",
+            f'<span{cls} id="invalid-count-{entity}">{n_bad}</span> of {len(ok)}: '
+            f'<span id="invalid-{entity}">{_e(frame_ranges(~ok, inp.first_frame))}</span>')
+    if inp.object is not None and "residual_mm" in inp.object:
+        res = np.where(inp.valid("object"), inp.object["residual_mm"], np.nan)
+        add("object marker residual (mm)", f'<span id="residual-object">{_stats(res)}</span>')
+    for side in inp.sides:
+        key = f"{side}_fitting_err"
+        if key in inp.hands:
+            err = np.where(inp.valid(side), 1e3 * inp.hands[key], np.nan)
+            add(f"{side} hand fitting error (mm)", f'<span id="residual-{side}">{_stats(err)}</span>')
+    if inp.contact is not None:
+        for side in ("left", "right"):
+            if f"{side}_part" in inp.contact:
+                lab, dist = inp.contact[f"{side}_part"], inp.contact[f"{side}_distance"]
+                ok = np.isfinite(dist[:, 0]) if dist.size else np.zeros(len(lab), bool)
+                touching = (lab > 0).any(axis=1) & ok
+                add(f"{side} hand in contact", f'<span id="contact-{side}">{int(touching.sum())}</span> of '
+                    f'{int(ok.sum())} valid frames (threshold {1e3 * float(inp.contact.get("threshold_m", np.nan)):g} mm)')
+    return _table(rows, ["", "value"])
+
+
+def _stage_times(inp: _Inputs) -> str:
+    if inp.manifest is None:
+        return "<p>No manifest.json: stage times unknown.</p>"
+    stages = inp.manifest.get("stages") or {}
+    rows = [[_e(name), f'<span class="num" id="stage-{_e(name)}">{float(s.get("seconds", np.nan)):.2f}</span>',
+             _e(s.get("version", "")), _e(s.get("finished", ""))] for name, s in stages.items()]
+    total = sum(float(s.get("seconds", 0)) for s in stages.values())
+    rows.append(["<b>total</b>", f"<b>{total:.2f}</b>", "", ""])
+    return _table(rows, ["stage", "seconds", "version", "finished"])
+
+
+def _marker_table(inp: _Inputs) -> str:
+    if inp.clean is None or not inp.clean.get("markers"):
+        return ""
+    seen = {}
+    if inp.markers is not None:
+        seen = dict(zip(inp.markers["labels"], 100 * inp.markers["visible"].mean(axis=0)))
+    per = inp.clean["markers"]
+    order = sorted(per, key=lambda k: -per[k].get("samples_missing", 0))
+    rows = [[_e(lab), f'{seen.get(lab, float("nan")):.1f}'] +
+            [str(per[lab].get(k, 0)) for k in ("gaps", "samples_filled", "samples_missing", "longest_missing",
+                                                 "spikes", "swaps", "jumps")] for lab in order]
+    head = ["marker", "seen %", "gaps", "filled", "missing", "longest gap left", "spikes", "swaps", "jumps"]
+    return f"<details><summary>per marker ({len(rows)}, most missing first)</summary>{_table(rows, head)}</details>"
+
+
+# -- figures ---------------------------------------------------------------------------------------
+
+def _figure(width, height):
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(width, height), dpi=90)
+
+
+def _shade_invalid(ax, frames, ok):
+    if ok is not None and not ok.all():
+        ax.fill_between(frames, 0, 1, where=~ok, transform=ax.get_xaxis_transform(), color="#b00020",
+                        alpha=0.12, step="mid", linewidth=0)
+
+
+def _plots(inp: _Inputs) -> str:
+    frames = inp.first_frame + np.arange(inp.frames)
+    panels = []    # (title, draw(ax))
+    if inp.object is not None:
+        ok = inp.valid("object")
+        if "residual_mm" in inp.object:
+            def residual(ax, ok=ok):
+                ax.plot(frames, np.where(ok, inp.object["residual_mm"], np.nan), lw=0.8)
+                ax.set_ylabel("mm")
+                _shade_invalid(ax, frames, ok)
+            panels.append(("object marker residual (red: invalid frames)", residual))
+
+        def arti(ax, ok=ok):
+            ax.plot(frames, np.degrees(np.where(ok, inp.object["arti"], np.nan)), lw=0.8, color="tab:orange")
+            ax.set_ylabel("deg")
+            _shade_invalid(ax, frames, ok)
+        panels.append(("articulation angle", arti))
+    if any(f"{s}_fitting_err" in inp.hands for s in inp.sides):
+        def fit(ax):
+            for side in inp.sides:
+                ax.plot(frames, np.where(inp.valid(side), 1e3 * inp.hands[f"{side}_fitting_err"], np.nan), lw=0.8,
+                        label=f"{side} hand")
+            ax.set_ylabel("mm")
+            ax.legend(fontsize=8, loc="upper right")
+        panels.append(("hand fitting error", fit))
+    if inp.markers is not None:
+        def seen(ax):
+            ax.plot(frames, inp.markers["visible"].sum(axis=1), lw=0.8, color="k", label="seen")
+            ax.plot(frames, (inp.markers["visible"] | inp.markers["filled"]).sum(axis=1), lw=0.8, color="tab:green",
+                    label="seen or filled")
+            ax.axhline(len(inp.markers["labels"]), color="#999", lw=0.5)
+            ax.set_ylabel("markers")
+            ax.legend(fontsize=8, loc="lower right")
+        panels.append(("markers seen per frame", seen))
+    if inp.contact is not None:
+        for side in inp.sides:
+            if f"{side}_part" not in inp.contact or side not in inp.hand_tracks:
+                continue
+            share = finger_contact(inp.contact[f"{side}_part"], finger_groups(inp.hand_tracks[side].model))
+
+            def contact(ax, share=share):
+                ax.imshow(share.T, aspect="auto", cmap="YlOrRd", vmin=0, vmax=max(share.max(), 1e-6),
+                          interpolation="nearest", extent=(frames[0] - 0.5, frames[-1] + 0.5, len(FINGER_ROWS) - 0.5,
+                                                           -0.5))
+                ax.set_yticks(range(len(FINGER_ROWS)), FINGER_ROWS, fontsize=8)
+            panels.append((f"{side} hand: share of each finger's vertices in contact (max "
+                           f"{share.max():.2f})", contact))
+    if not panels:
+        return "<p>Nothing to plot: no object.npz, hands.npz, markers.npz or contact.npz.</p>"
+    fig = _figure(11, 1.8 * len(panels) + 0.6)
+    axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, (title, draw) in zip(axes, panels):
+        draw(ax)
+        ax.set_title(title, fontsize=9, loc="left")
+        ax.tick_params(labelsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlim(frames[0], frames[-1])
+    axes[-1].set_xlabel("capture frame")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def still_rows(inp: _Inputs, n: int = STILLS) -> np.ndarray:
+    """Up to n rows, spread over the capture, among those where the most entities are valid."""
+    oks = [inp.track.valid] if inp.track is not None else []
+    oks += [d.valid for d in inp.hand_tracks.values()]
+    if not oks or inp.frames == 0:
+        return np.zeros(0, int)
+    score = np.sum(oks, axis=0)
+    best = np.flatnonzero(score == score.max())
+    if score.max() == 0:
+        return np.zeros(0, int)
+    return np.unique(best[np.linspace(0, len(best) - 1, min(n, len(best))).round().astype(int)])
+
+
+def _stills(inp: _Inputs) -> str:
+    from matplotlib.colors import ListedColormap
+
+    from articap.pipelines.outputs.heatmaps import draw_mesh, principal_views
+    from articap.pipelines.outputs.meshes import COLOURS, hand_vertices
+
+    rows = still_rows(inp)
+    if not len(rows):
+        return "<p>No still: no fitted object or hand (or no valid frame).</p>"
+    posed = []   # (entity index, (n, V, 3), faces)
+    if inp.track is not None:
+        for part, mesh in inp.track.obj.meshes.items():
+            R, t = inp.track.part_pose(part)
+            v = np.einsum("nij,vj->nvi", R[rows], np.asarray(mesh.vertices, dtype=np.float64)) + t[rows, None]
+            posed.append((_ENTITIES.index(part), v, np.asarray(mesh.faces)))
+    for side, d in inp.hand_tracks.items():
+        posed.append((_ENTITIES.index(side), hand_vertices(d, rows), np.asarray(d.model.faces)))
+    cmap = ListedColormap([COLOURS[e][:3] for e in _ENTITIES])
+    scene = np.concatenate([v.reshape(-1, 3) for _, v, _ in posed])
+    right, up = principal_views(scene[np.isfinite(scene).all(axis=1)])   # one view for every still
+    right = right / np.linalg.norm(right)
+    up = up - (up @ right) * right
+    up = up / np.linalg.norm(up)              # as draw_mesh makes them, so the markers land on the meshes
+    fig = _figure(3.0 * len(rows), 3.4)
+    axes = fig.subplots(1, len(rows), squeeze=False)[0]
+    for k, (ax, row) in enumerate(zip(axes, rows)):
+        verts, faces, values, n = [], [], [], 0
+        for code, v, f in posed:
+            if np.isfinite(v[k]).all():
+                verts.append(v[k])
+                faces.append(f + n)
+                values.append(np.full(len(v[k]), (code + 0.5) / len(_ENTITIES)))
+                n += len(v[k])
+        if verts:
+            draw_mesh(ax, np.concatenate(verts), np.concatenate(faces), np.concatenate(values), right, up,
+                      colormap=cmap)
+        else:
+            ax.set_axis_off()
+        if inp.markers is not None:
+            p = inp.markers["positions"][row]
+            for mask, style in ((inp.markers["visible"][row], dict(c="k", s=7)),
+                                (inp.markers["filled"][row], dict(facecolors="none", edgecolors="k", s=9, lw=0.6))):
+                q = p[mask & np.isfinite(p).all(axis=1)]
+                ax.scatter(q @ right, q @ up, zorder=3, **style)
+        ax.set_title(f"frame {inp.first_frame + int(row)}", fontsize=9)
+    fig.suptitle("fitted meshes (blue base, orange moving part, hands skin-coloured) with the markers: "
+                 "dots seen, rings filled", fontsize=9)
+    return _png(fig)
+
+
+# -- the page --------------------------------------------------------------------------------------
+
+def _section(inp: _Inputs, title: str, build) -> str:
+    """A section; an ArticapError while building it becomes its text (the report still gets written)."""
+    try:
+        body = build(inp)
+    except ArticapError as e:
+        inp.missing.append(f"{title}: {e}")
+        body = f"<p>{_e(title)} unavailable: {_e(e)}</p>"
+    return f"<h2>{_e(title)}</h2>\n{body}"
+
+
+def _heatmaps(inp: _Inputs) -> str:
+    imgs = [_img((inp.folder / png).read_bytes(), png) for png in ("contact_hands.png", "contact_object.png")
+            if (inp.folder / png).is_file()]
+    return "\n".join(imgs) if imgs else "<p>No contact heatmap in this folder (run <code>articap contact</code>).</p>"
+
+
+def report_html(seq_dir) -> str:
+    """The report page of a solved-sequence folder as one HTML string (module docstring)."""
+    from articap import __version__
+
+    folder = Path(seq_dir)
+    if not folder.is_dir():
+        raise ArticapError(f"{folder}: not a folder (a solved-sequence folder)")
+    inp = _Inputs(folder)
+    body = [_section(inp, "Summary", _summary), _section(inp, "Stage times", _stage_times),
+            _marker_table(inp), _section(inp, "Over time", _plots),
+            _section(inp, "Contact heatmaps", _heatmaps), _section(inp, "Stills", _stills)]
+    seq_name = (inp.manifest or {}).get("sequence") or inp.name
+    missing = ""
+    if inp.missing:
+        missing = ('<div class="missing" id="missing"><b>Missing or unusable inputs</b><ul>'
+                   + "".join(f"<li>{_e(m)}</li>" for m in inp.missing) + "</ul></div>")
+    meta = f"folder {_e(folder)}" + (f" &middot; capture {_e(inp.source)}" if inp.source else "") + \
+        f" &middot; articap {_e((inp.manifest or {}).get('articap', __version__))}"
+    return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{_e(seq_name)}: QA report</title>'
+            f"<style>{CSS}</style></head><body>\n<h1>{_e(seq_name)}</h1><p class=\"meta\">{meta}</p>\n{missing}\n"
+            + "\n".join(body) + "\n</body></html>\n")
+
+
+def write_report(seq_dir, path=None) -> Path:
+    """Write the QA report of a solved-sequence folder (default seq_dir/report.html) atomically; -> its path."""
+    from articap.capture.formats.atomic import write_text
+
+    text = report_html(seq_dir)
+    path = Path(seq_dir) / REPORT_FILE if path is None else Path(path)
+    write_text(path, text)
+    return path
