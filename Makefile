@@ -23,10 +23,10 @@ demo: $(STAMP)
 # the users' verbs on a dataset folder (DATASET, default the demo's): one sequence, all of them, one object, contact
 pipeline: $(STAMP)
 	@test -n "$(SEQ)" || { echo "usage: make pipeline SEQ=<subject>/<sequence> [DATASET=<dataset dir>]"; exit 2; }
-	$(ARTICAP) pipeline $(DATASET) $(SEQ)
+	$(ARTICAP) pipeline "$(DATASET)" "$(SEQ)"
 
 batch: $(STAMP)
-	$(ARTICAP) batch $(DATASET)
+	$(ARTICAP) batch "$(DATASET)"
 
 test: lint
 	$(VENV)/bin/pytest
@@ -41,11 +41,12 @@ bench: $(STAMP)
 
 calibrate: $(STAMP)
 	@test -n "$(OBJ)" || { echo "usage: make calibrate OBJ=<object name> [DATASET=<dataset dir>], or OBJ=<object dir> CAL=<capture>"; exit 2; }
-	$(ARTICAP) calibrate $(if $(CAL),$(OBJ) $(CAL),$(DATASET) $(OBJ))
+	$(ARTICAP) calibrate $(if $(CAL),"$(OBJ)" "$(CAL)",--dataset "$(DATASET)" "$(OBJ)")
 
 contact: $(STAMP)
 	@test -n "$(SEQ)" || { echo "usage: make contact SEQ=<subject>/<sequence> [DATASET=<dataset dir>] [THRESHOLD_MM=3], or SEQ=<solved-sequence dir>"; exit 2; }
-	$(ARTICAP) contact $$(test -d "$(SEQ)" && echo "$(SEQ)" || echo "$(DATASET) $(SEQ)") $(if $(THRESHOLD_MM),--threshold-mm $(THRESHOLD_MM))
+	if test -d "$(SEQ)"; then $(ARTICAP) contact "$(SEQ)" $(if $(THRESHOLD_MM),--threshold-mm $(THRESHOLD_MM)); \
+	else $(ARTICAP) contact --dataset "$(DATASET)" "$(SEQ)" $(if $(THRESHOLD_MM),--threshold-mm $(THRESHOLD_MM)); fi
 
 clean:
 	rm -rf $(VENV) $(OUT) *.egg-info

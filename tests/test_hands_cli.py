@@ -9,8 +9,8 @@ import pytest
 from articap.capture.formats import write_markers
 from articap.errors import LayoutError
 from articap.pipelines.cli import main
+from articap.pipelines.cli.hands import run_hands
 from articap.pipelines.files.project import new_subject, read_subject, write_subject
-from articap.pipelines.operations.hands import run_hands
 from articap.sim.hands import arctic_hand_poses, grasp_release_motion, simulate_hands
 from articap.solvers.evaluation import mpjpe
 from articap.solvers.hand_layout import default_hand_layout

@@ -160,13 +160,13 @@ def test_pipeline_command_prints_each_stage_and_contact_reruns_from_the_cached_f
     assert main(["pipeline", str(folder), KEY, "--set", "contact_threshold_mm=2"]) == 0
     out = capsys.readouterr().out
     assert "contact: ran" in out and "object: up to date" in out and "outputs in" in out
-    assert main(["contact", str(folder), KEY, "--threshold-mm", "4"]) == 0
+    assert main(["contact", "--dataset", str(folder), KEY, "--threshold-mm", "4"]) == 0
     out = capsys.readouterr().out
     assert "threshold 4 mm" in out and "contact.npz" in out
     m = json.loads((folder / "out/s01/box_use_01/manifest.json").read_text())
     assert m["stages"]["contact"]["settings"]["contact_threshold_mm"] == 4.0
     # a sequence not run yet: say to run the pipeline first
-    assert main(["contact", str(folder), "s01/box_use_02"]) == 2
+    assert main(["contact", "--dataset", str(folder), "s01/box_use_02"]) == 2
     assert "articap pipeline" in capsys.readouterr().err
 
 
@@ -225,10 +225,10 @@ def test_calibrate_command_on_a_dataset_object_recalibrates_from_its_capture(sol
     folder = _copy(solved, tmp_path)
     cal = folder / "objects" / "box" / "calib.json"
     cal.unlink()
-    assert main(["calibrate", str(folder), "box"]) == 0
+    assert main(["calibrate", "--dataset", str(folder), "box"]) == 0
     out = capsys.readouterr().out
     assert "object box: done (axis from box_calib.c3d" in out and cal.is_file()
-    assert main(["calibrate", str(folder), "mixer"]) == 2
+    assert main(["calibrate", "--dataset", str(folder), "mixer"]) == 2
     assert "no object 'mixer'" in capsys.readouterr().err
 
 

@@ -2,8 +2,8 @@
 fields of a solved sequence from its cached fits (object.npz, hands.npz), without refitting. The frames are
 split across N threads (default: $ARTICAP_THREADS, else every core); the labels are the same for any N.
 
-`articap contact DATASET SUBJECT/SEQUENCE [--threshold-mm X]` does the same for a sequence of a dataset as
-its pipeline's contact stage, recorded in the manifest (the threshold defaults to articap.toml's)."""
+`articap contact --dataset DATASET SUBJECT/SEQUENCE [--threshold-mm X]` does the same for a sequence of a
+dataset as its pipeline's contact stage, recorded in the manifest (the threshold defaults to articap.toml's)."""
 from __future__ import annotations
 
 import os
@@ -12,10 +12,10 @@ HELP = "label hand-object contact and interaction fields of a solved sequence (w
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("sequence", metavar="SEQUENCE_DIR|DATASET",
-                        help="solved-sequence folder (sequence.json, object.npz, hands.npz), or a dataset folder")
-    parser.add_argument("name", nargs="?", default=None, metavar="SUBJECT/SEQUENCE",
-                        help="with a dataset folder: the sequence, e.g. s01/box_use_01")
+    parser.add_argument("sequence", metavar="SEQUENCE",
+                        help="the sequence: a solved-sequence folder (sequence.json, object.npz, hands.npz), or with "
+                             "--dataset its SUBJECT/SEQUENCE name, e.g. s01/box_use_01")
+    parser.add_argument("--dataset", default=None, metavar="DATASET", help="dataset folder holding articap.toml")
     parser.add_argument("--threshold-mm", type=float, default=None, metavar="MM",
                         help="a vertex outside the other mesh is in contact within this distance of its surface "
                              "(default 3, ARCTIC's)")
@@ -26,7 +26,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    if args.name is not None:
+    if args.dataset is not None:
         return _run_dataset(args)
     from articap.pipelines.operations.contact import run_contact
 
@@ -49,17 +49,17 @@ def _run_dataset(args) -> int:
         from articap.solvers.frame_threads import ENV, thread_count
 
         os.environ[ENV] = str(thread_count(args.threads))
-    dataset = load_dataset(args.sequence)
+    dataset = load_dataset(args.dataset)
     if args.threshold_mm is not None:
         dataset = dataset.with_settings({"contact_threshold_mm": args.threshold_mm})
-    entry = rerun_stage(dataset, args.name, "contact")
+    entry = rerun_stage(dataset, args.sequence, "contact")
     s = entry["stats"]
     if "frames" not in s:
         print(f"contact: {s.get('contact', 'nothing to label')}")
         return 0
     _print_stats(s, entry["settings"]["contact_threshold_mm"], entry["settings"]["penetration_cutoff_mm"])
     for rel in entry["outputs"]:
-        print(f"wrote {dataset.root / 'out' / args.name / rel}")
+        print(f"wrote {dataset.root / 'out' / args.sequence / rel}")
     return 0
 
 

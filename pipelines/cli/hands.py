@@ -11,6 +11,8 @@ whose markers is ever seen is skipped; Vicon "<subject>:<label>" labels match th
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 from articap.pipelines.cli._options import frame_rate, out_folder
 
 HELP = "fit hand models to a capture's hand markers (stage I once per subject, then every frame)"
@@ -45,7 +47,7 @@ def _sweeps(text: str) -> int:
 
 def run(args) -> int:
     from articap.pipelines.files.provenance import format_frames
-    from articap.pipelines.operations.hands import run_hands
+    from articap.solvers.marker_solve import FitConfig
 
     result = run_hands(args.subject, args.capture, args.out, model=args.model, refit=args.refit,
                        smooth=args.smooth, allow_missing=args.allow_missing, export_rate=args.rate)
@@ -54,15 +56,80 @@ def run(args) -> int:
         n = len(fit.valid)
         info = result["stage1"].get(side)
         if info is not None:
-            extra = f"; stage I on {len(info['frames'])} frames, rms {info['rms'] * 1e3:.2f} mm, {info['seconds']:.1f} s"
+            extra = f"; stage I on {info['frames']} frames, rms {info['rms_mm']:.2f} mm, {info['seconds']:.1f} s"
         else:
             extra = "; stage I skipped: shape and marker offsets from subject.json (--refit to fit them again)"
         print(f"{side} hand: marker RMS {fit.marker_rms * 1e3:.2f} mm, valid frames {int(fit.valid.sum())}/{n}{extra}")
         if not fit.valid.all():
-            print(f"{side} hand: invalid frames (fewer than {result['min_markers']} markers seen; NaN in the outputs): "
-                  f"{format_frames(~fit.valid, first)}")
+            print(f"{side} hand: invalid frames (fewer than {FitConfig().min_markers} markers seen; NaN in the "
+                  f"outputs): {format_frames(~fit.valid, first)}")
     for side in result["absent"]:
         print(f"{side} hand: none of its markers is seen in the capture; not fitted")
     for path in result["written"]:
         print(f"wrote {path}")
     return 0
+
+
+def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smooth: int = 0,
+              allow_missing: bool = False, export_rate: float | None = None) -> dict:
+    """The command's files around the hands operation (articap.pipelines.operations.hands): stage I where
+    the subject has no usable fit, stored in subject.json after each hand (a later failure keeps it), then
+    stage II; OUT/hands.npz, OUT/<capture>.mano.npy and OUT/sequence.json (keeping the object an object run
+    of the same capture put there; another capture's folder is refused before any fitting).
+    -> {"fits": {side: HandFit}, "stage1": {side: info or None}, "absent": [sides], "subject", "stream",
+        "written": [paths]}."""
+    from articap.capture.formats import read_markers
+    from articap.errors import ArticapError
+    from articap.pipelines.files.project import read_subject, write_subject
+    from articap.pipelines.files.provenance import capture_provenance, check_same_capture, file_sha256
+    from articap.pipelines.files.sequence_folder import KEEP, check_sequence_output, update_sequence
+    from articap.pipelines.files.solutions import capture_stem, save_hands
+    from articap.pipelines.operations.hands import hand_models, stage_one, stage_two
+    from articap.solvers.marker_solve import FitConfig
+
+    subject = read_subject(subject_dir)
+    out = Path(out)
+    _check_out(out)
+    stem = capture_stem(capture)
+    check_sequence_output(out, stem)   # another capture's folder: refuse before any fitting
+    sides = [s for s in ("left", "right") if any(m["side"] == s for m in subject.markers.values())]
+    hand_models(subject, sides, model)   # the model and the layout agree, before reading the capture
+    if export_rate is not None and not export_rate > 0:
+        raise ArticapError(f"--rate must be > 0 Hz, got {export_rate:g}")
+    stream = read_markers(capture)
+    check_sequence_output(out, stem, stream.n_frames)
+    prov = capture_provenance(stream, capture, entity=f"subject:{subject.folder.name}", digest=file_sha256(capture))
+    check_same_capture(out, prov, stem=stem)   # another capture's object.npz or hands.npz: before any fitting
+    written = []
+
+    def store(fitted):
+        write_subject(fitted)
+        if fitted.path not in written:
+            written.append(fitted.path)
+
+    subject, stage1 = stage_one(subject, stream, model=model, refit=refit, cfg=FitConfig(smooth_passes=int(smooth)), allow_missing=allow_missing,
+                                on_fit=store)
+    fits, _ = stage_two(subject, stream, model=model, smooth=smooth, allow_missing=allow_missing, fresh=stage1)
+    written += save_hands(out, stem, fits, provenance=prov, export_rate=export_rate)
+    written.append(update_sequence(out, name=stem, rate=stream.rate, first_frame=stream.first_frame,
+                                   frames=stream.n_frames, subject_dir=subject.path.parent,
+                                   hand_model="subject" if model is None else model, object_dir=KEEP))
+    return {"fits": fits, "stage1": {s: stage1.get(s) for s in fits}, "subject": subject, "written": written,
+            "absent": [s for s in sides if s not in fits], "stream": stream}
+
+
+def _check_out(out) -> None:
+    """Fail before any fitting when the output folder cannot be made or written."""
+    import os
+
+    from articap.errors import ArticapError
+
+    if out.exists() and not out.is_dir():
+        raise ArticapError(f"{out}: --out must be a folder, this is an existing file")
+    p = out
+    while not p.exists():
+        p = p.parent
+    if not p.is_dir():
+        raise ArticapError(f"{out}: cannot make this folder, {p} is a file")
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise ArticapError(f"{out}: cannot write there ({p} is not writable)")

@@ -88,7 +88,7 @@ def read_object_rows(path):
     import numpy as np
 
     from articap.errors import CaptureFormatError
-    from articap.pipelines.files.solutions import NPZ_ERRORS
+    from articap.pipelines.files.npz import NPZ_ERRORS
 
     try:
         rows = np.load(path, allow_pickle=False)

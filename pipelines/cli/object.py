@@ -33,7 +33,6 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from articap.pipelines.files.provenance import format_frames
-    from articap.pipelines.operations.object import run_object
     from articap.pipelines.outputs.text import format_errors
     from articap.solvers.evaluation import object_errors
 
@@ -55,3 +54,41 @@ def run(args) -> int:
         print("  against truth: " + format_errors(e))
     print("\n".join(f"wrote {p}" for p in result["written"]))
     return 0
+
+
+def run_object(object_dir, capture, out, *, outlier_mm: float = 3.0, topic=None, truth=None,
+               allow_missing: bool = False, export_rate: float | None = None) -> dict:
+    """The command's files around the object operation (articap.pipelines.operations.object.solve): another
+    capture's or object's folder is refused before any work; the outputs are OUT/object.npz,
+    OUT/<capture>.object.npy and OUT/sequence.json (keeping the subject a hands run of the same capture put there).
+    -> {"object", "calib", "solution", "stream", "truth" (dict or None), "provenance", "written"}."""
+    from articap.capture.formats import read_markers
+    from articap.errors import ArticapError
+    from articap.pipelines.files.project import load_calibration, load_object, require_meshes
+    from articap.pipelines.files.provenance import capture_provenance, file_sha256
+    from articap.pipelines.files.sequence_folder import check_sequence_output, update_sequence
+    from articap.pipelines.files.solutions import capture_stem, check_output, save_solution
+    from articap.pipelines.operations.object import capture_truth, solve
+    from articap.solvers.object_solve import stream_positions
+
+    if export_rate is not None and not export_rate > 0:
+        raise ArticapError(f"--rate must be > 0 Hz, got {export_rate:g}")
+    stem = capture_stem(capture)
+    check_output(out, stem)   # before the work: fail fast
+    check_sequence_output(out, stem)
+    obj = load_object(object_dir)
+    if truth:   # the truth errors include vertex errors on the part meshes
+        require_meshes(obj, "--truth (vertex errors)", object_dir)
+    cal = load_calibration(object_dir, obj)
+    stream = read_markers(capture, topic=topic)
+    check_sequence_output(out, stem, stream.n_frames)
+    prov = capture_provenance(stream, capture, entity=f"object:{obj.name}", digest=file_sha256(capture))
+    check_output(out, stem, prov)   # the same capture (by digest) and the same object, before solving
+    if truth:   # before solving: fail fast, write nothing
+        truth = capture_truth(truth, obj, stream_positions(obj, stream)[0])
+    sol, _ = solve(obj, cal, stream, outlier_mm=outlier_mm, allow_missing=allow_missing, folder=object_dir)
+    npz, npy = save_solution(out, stem, sol, cal, provenance=prov, export_rate=export_rate)
+    seq = update_sequence(out, name=stem, rate=stream.rate, first_frame=stream.first_frame,
+                          frames=stream.n_frames, object_dir=object_dir)
+    return {"object": obj, "calib": cal, "solution": sol, "stream": stream, "truth": truth or None,
+            "provenance": prov, "written": [npz, npy, seq]}

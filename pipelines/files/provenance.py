@@ -19,18 +19,16 @@ another capture (by digest; by capture name for files written before the digest 
 from __future__ import annotations
 
 import hashlib
-import zipfile
-import zlib
 from pathlib import Path
 
 import numpy as np
 
 from articap.errors import ArticapError
+from articap.pipelines.files.npz import NPZ_ERRORS
 
 KEYS = ("rate", "first_frame", "frames", "source", "source_sha256", "entity", "articap_version")
 #: what np.load raises on a damaged npz: truncated and byte-flipped copies (numpy 2) gave BadZipFile,
 #: EOFError, OSError, ValueError, RuntimeError (NotImplementedError); zlib.error for a compressed member
-NPZ_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, RuntimeError)
 #: the npz files of a solved-sequence folder that carry provenance
 SEQUENCE_NPZ = ("object.npz", "hands.npz")
 

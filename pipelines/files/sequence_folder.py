@@ -29,7 +29,7 @@ import numpy as np
 from articap.capture.formats.atomic import write_text
 from articap.capture.layout import SIDES
 from articap.errors import ArticapError, LayoutError
-from articap.pipelines.files.solutions import NPZ_ERRORS
+from articap.pipelines.files.npz import npz_keys, read_npz
 
 SEQUENCE_FILE = "sequence.json"
 OBJECT_NPZ = "object.npz"
@@ -40,7 +40,9 @@ KEEP = object()
 
 @dataclass(frozen=True)
 class Sequence:
-    """A solved-sequence folder as read from its sequence.json (paths resolved, npz paths None when absent)."""
+    """A solved-sequence folder, opened once: its sequence.json as read (paths resolved, npz paths None when
+    absent), and its tracks loaded on first use and kept (object_track, hand_tracks: the posed vertices of
+    the hands are computed once for contact, export, the report and evaluation alike)."""
 
     folder: Path
     name: str
@@ -52,6 +54,21 @@ class Sequence:
     hand_model: object
     object_npz: Path | None
     hands_npz: Path | None
+
+    @cached_property
+    def object_track(self) -> "ObjectTrack | None":
+        """The object's motion with its object and axis (None without object.npz)."""
+        return load_object_track(self)
+
+    @cached_property
+    def hand_tracks(self) -> "dict[str, HandTrackData]":
+        """{side: HandTrackData} of hands.npz ({} without it)."""
+        return load_hand_tracks(self)
+
+
+def opened(folder_or_sequence) -> Sequence:
+    """A Sequence as it is, or the folder opened (read_sequence)."""
+    return folder_or_sequence if isinstance(folder_or_sequence, Sequence) else read_sequence(folder_or_sequence)
 
 
 # -- sequence.json ---------------------------------------------------------------------------------
@@ -161,11 +178,7 @@ def _resolve_model(folder: Path, spec):
 
 def _npz_frames(npz: Path, keys_of) -> dict:
     """{key: length of axis 0} for the keys keys_of(files) chooses; ArticapError naming a damaged npz."""
-    try:
-        with np.load(npz, allow_pickle=False) as z:
-            return {k: (np.shape(z[k])[0] if np.ndim(z[k]) else None) for k in keys_of(z.files)}
-    except NPZ_ERRORS as e:
-        raise ArticapError(f"{npz}: cannot read ({type(e).__name__}: {' '.join(str(e).split())})") from None
+    return {k: (np.shape(v)[0] if np.ndim(v) else None) for k, v in read_npz(npz, keys_of(npz_keys(npz))).items()}
 
 
 def read_sequence(folder) -> Sequence:
@@ -301,17 +314,6 @@ class ObjectTrack:
         return np.einsum("tij,j->ti", R, v) + t
 
 
-def _npz_arrays(npz: Path, keys) -> dict:
-    try:
-        with np.load(npz, allow_pickle=False) as z:
-            missing = [k for k in keys if k not in z.files]
-            if missing:
-                raise ArticapError(f"{npz}: lacks {missing}")
-            return {k: np.asarray(z[k]) for k in keys}
-    except NPZ_ERRORS as e:
-        raise ArticapError(f"{npz}: cannot read ({type(e).__name__}: {' '.join(str(e).split())})") from None
-
-
 def load_object_track(seq: Sequence) -> ObjectTrack | None:
     """The sequence's object motion with its object and axis, or None when object.npz is absent."""
     from articap.geometry.rotations import axis_angle_to_matrix
@@ -319,7 +321,7 @@ def load_object_track(seq: Sequence) -> ObjectTrack | None:
 
     if seq.object_npz is None:
         return None
-    a = _npz_arrays(seq.object_npz, ("arti", "rot", "trans", "valid"))
+    a = read_npz(seq.object_npz, ("arti", "rot", "trans", "valid"))
     T = seq.frames
     want = {"arti": (T,), "rot": (T, 3), "trans": (T, 3), "valid": (T,)}
     for k, shape in want.items():
@@ -388,11 +390,7 @@ def load_hand_tracks(seq: Sequence) -> dict[str, HandTrackData]:
 
     if seq.hands_npz is None:
         return {}
-    try:
-        with np.load(seq.hands_npz, allow_pickle=False) as z:
-            files = set(z.files)
-    except NPZ_ERRORS as e:
-        raise ArticapError(f"{seq.hands_npz}: cannot read ({type(e).__name__}: {' '.join(str(e).split())})") from None
+    files = set(npz_keys(seq.hands_npz))
     sides = [s for s in SIDES if f"{s}_rot" in files]
     if not sides:
         return {}
@@ -401,7 +399,7 @@ def load_hand_tracks(seq: Sequence) -> dict[str, HandTrackData]:
     out = {}
     for side in sides:
         keys = [f"{side}_{k}" for k in ("rot", "pose", "trans", "shape", "valid")]
-        a = _npz_arrays(seq.hands_npz, keys)
+        a = read_npz(seq.hands_npz, keys)
         rot, pose, trans, shape, valid = (a[k] for k in keys)
         for k, arr, want in ((keys[0], rot, (T, 3)), (keys[1], pose, (T, 45)), (keys[2], trans, (T, 3)),
                              (keys[4], valid, (T,))):

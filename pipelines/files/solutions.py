@@ -1,15 +1,15 @@
-"""Outputs of the object solve: OUT/object.npz and the ARCTIC <capture>.object.npy (atomic writes), and the
-capture side of the object stages (reading an object's marker columns). The project's own files (object.json,
-calib.json) are articap.pipelines.files.project."""
+"""The solutions of a solved-sequence folder, written atomically: object.npz with the ARCTIC
+<capture>.object.npy (save_solution), hands.npz with the ARCTIC <capture>.mano.npy (save_hands), and the
+check that keeps one folder to one capture and one object (check_output)."""
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import numpy as np
 
-from articap.errors import ArticapError, MarkerDataError
-from articap.pipelines.files.provenance import NPZ_ERRORS, check_same_capture, check_same_entity  # noqa: F401  (NPZ_ERRORS: its old home)
+from articap.capture.formats.atomic import atomic_paths
+from articap.errors import ArticapError
+from articap.pipelines.files.provenance import check_same_capture, check_same_entity
 
 
 def save_solution(out_dir, stem: str, solution, calibration, *, provenance: dict | None = None,
@@ -22,7 +22,6 @@ def save_solution(out_dir, stem: str, solution, calibration, *, provenance: dict
         Resampling needs the capture's rate, provenance["rate"]. object.npz always keeps every capture row.
     """
     from articap.capture.formats.arctic_export import arctic_rows
-    from articap.capture.formats.atomic import atomic_paths
 
     out_dir = Path(out_dir)
     check_output(out_dir, stem, provenance)
@@ -60,44 +59,34 @@ def capture_stem(path) -> str:
     return Path(path).stem
 
 
-def object_positions(obj, capture_path, topic=None, *, allow_missing: bool = False):
-    """Read a capture and take the object's marker columns. A marker of object.json absent from the capture is
-    a LayoutError listing it with the closest capture labels, unless allow_missing (then a warning).
-    -> (positions (T, M, 3) metres, MarkerStream)."""
-    from articap.capture.formats import read_markers
-    from articap.capture.layout import check_labels
-    from articap.solvers.object_solve import check_marker_scale, stream_positions
+def save_hands(out_dir, stem: str, fits: dict, *, provenance: dict | None = None,
+               export_rate: float | None = None) -> tuple[Path, Path]:
+    """Write OUT/hands.npz (per side <side>_rot, _pose, _trans, _shape, _joints, _valid, _fitting_err metres;
+    capture = stem; the provenance keys when given) and OUT/<stem>.mano.npy (ARCTIC's pickled dict,
+    fitting_err in mm), both or neither. fits : {side: HandFit}. export_rate : Hz of the .mano.npy
+    (articap.pipelines.files.arctic, slerp), needing provenance["rate"]; None keeps the capture's rate."""
+    out = Path(out_dir)
+    arrays = {}
+    for side, fit in fits.items():
+        arrays.update({f"{side}_rot": fit.rot, f"{side}_pose": fit.pose, f"{side}_trans": fit.trans,
+                       f"{side}_shape": fit.shape, f"{side}_joints": fit.joints, f"{side}_valid": fit.valid,
+                       f"{side}_fitting_err": fit.fitting_err})
+    arctic = {side: fit.to_arctic() for side, fit in fits.items()}
+    if export_rate is not None:
+        from articap.pipelines.files.arctic import resample_mano
 
-    stream = read_markers(capture_path, topic=topic)
-    check_labels(obj.marker_labels, stream.labels, where=str(capture_path), owner=f"object {obj.name} (object.json)",
-                 allow_missing=allow_missing)
-    pos, missing = stream_positions(obj, stream)
-    if missing:
-        warnings.warn(f"{capture_path}: object {obj.name}: markers {missing} are not in the capture; solving without them")
-    check_marker_scale(obj, pos, str(capture_path))
-    return pos, stream
-
-
-def capture_truth(path, obj, pos) -> dict:
-    """The simulated ground truth (articap.sim.captures.load_truth) of this very capture, or a MarkerDataError:
-    errors against another capture's truth (same length, other object or take) would print confident nonsense.
-
-    obj : the ArticulatedObject ; pos : (T, M, 3) metres, the capture's columns of obj (object_positions)
-    """
-    from articap.sim.captures import load_truth
-
-    truth = load_truth(path)
-    labels = [str(s) for s in truth["labels"]]
-    lacking = [s for s in obj.marker_labels if s not in labels]
-    if lacking:
-        raise MarkerDataError(f"{path}: truth of markers {labels[:4]}..., not of object {obj.name} (lacks {lacking})")
-    ideal = np.asarray(truth["markers"], dtype=np.float64)
-    if ideal.shape[0] != len(pos):
-        raise MarkerDataError(f"{path}: truth has {ideal.shape[0]} frames, the capture {len(pos)}")
-    ideal = ideal[:, [labels.index(s) for s in obj.marker_labels]]
-    d = np.linalg.norm(pos - ideal, axis=-1)
-    gap = float(np.nanmedian(d)) if np.isfinite(d).any() else float("nan")
-    if not gap < 0.01:   # measurement noise is ~0.5 mm; another take is decimetres off
-        raise MarkerDataError(f"{path}: truth is not of this capture (its markers lie a median {gap * 1000:.0f} mm "
-                              f"from the captured ones)")
-    return truth
+        if provenance is None:
+            raise ArticapError(f"{out}: resampling to {export_rate:g} Hz needs the capture's rate (provenance)")
+        arctic = resample_mano(arctic, float(provenance["rate"]), export_rate)
+    npz = out / "hands.npz"
+    mano = out / f"{stem}.mano.npy"
+    try:
+        # both written before either is renamed into place: a failure leaves the old pair, never a mixed one
+        with atomic_paths(npz, mano) as (tmp_npz, tmp_mano):
+            with open(tmp_npz, "wb") as fh:
+                np.savez(fh, capture=np.array(stem), **arrays, **(provenance or {}))
+            with open(tmp_mano, "wb") as fh:
+                np.save(fh, np.array(arctic, dtype=object), allow_pickle=True)
+    except OSError as e:  # disk full, permissions: no half file is left (atomic), say which
+        raise ArticapError(f"{out}: cannot write the outputs ({e.strerror or e})") from None
+    return npz, mano

@@ -15,7 +15,7 @@ import numpy as np
 from articap import __version__
 from articap.capture.formats.atomic import atomic_paths
 from articap.errors import ArticapError
-from articap.pipelines.files.sequence_folder import load_hand_tracks, load_object_track, read_sequence
+from articap.pipelines.files.sequence_folder import opened
 from articap.pipelines.outputs.heatmaps import write_heatmap
 from articap.solvers.contact import ContactConfig, HandTrack, PartTrack, contact_sequence
 from articap.solvers.fields import interaction_fields
@@ -46,8 +46,8 @@ def parse_frames(text: str | None, first_frame: int, frames: int) -> slice:
 def sequence_tracks(seq, rows: slice):
     """(hands {side: HandTrack}, parts {part: PartTrack}, hand data, object track) of a sequence's rows,
     or an ArticapError saying which half is missing."""
-    obj_track = load_object_track(seq)
-    hand_data = load_hand_tracks(seq)
+    obj_track = seq.object_track
+    hand_data = seq.hand_tracks
     missing = [what for what, absent in (("the object (object.npz: run `articap object`)", obj_track is None),
                                          ("the hands (hands.npz: run `articap hands`)", not hand_data)) if absent]
     if missing:
@@ -76,7 +76,7 @@ def run_contact(sequence_dir, *, threshold_mm: float | None = None, frames: str 
             raise ArticapError(f"--threshold-mm must be > 0 and below the distance cap "
                                f"{1000 * cfg.max_distance_m:g} mm, got {threshold_mm}")
         cfg = ContactConfig(**{**cfg.__dict__, "threshold_m": threshold_mm / 1000.0})
-    seq = read_sequence(sequence_dir)
+    seq = opened(sequence_dir)
     rows = parse_frames(frames, seq.first_frame, seq.frames)
     hands, parts, hand_data, obj_track = sequence_tracks(seq, rows)
 

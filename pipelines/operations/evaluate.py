@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from articap.errors import ArticapError
-from articap.pipelines.files.sequence_folder import SEQUENCE_FILE, load_hand_tracks, load_object_track, read_sequence
+from articap.pipelines.files.sequence_folder import SEQUENCE_FILE, read_sequence
 from articap.solvers.arctic_metrics import (
     SKIP_FRAMES,
     HandFrames,
@@ -92,8 +92,8 @@ def load_frames(seq, *, with_fields: bool = True) -> tuple[SequenceFrames, objec
     Returns (SequenceFrames, the ArticulatedObject or None). Fields are taken from contact.npz when it holds
     them for every frame, else computed (solvers.fields), when the sequence has both an object and a hand
     and with_fields is set."""
-    hands_data = load_hand_tracks(seq) if seq.hands_npz is not None else {}
-    track = load_object_track(seq) if seq.object_npz is not None else None
+    hands_data = seq.hand_tracks
+    track = seq.object_track
     hands = {side: HandFrames(np.asarray(h.joints(), float), np.asarray(h.vertices(), float),
                               np.asarray(h.valid, bool)) for side, h in hands_data.items()}
     obj_frames, obj = None, None

@@ -1,195 +1,181 @@
-"""`articap hands` as a function: stage I (shape, marker offsets) when the subject has no usable fit for a
-hand, stored in subject.json right away, then stage II on every frame, and the outputs written.
+"""The hands verb: stage I (shape and marker offsets, once per subject) and stage II (every frame's pose),
+with every check, warning and refusal of `articap hands` and of the pipeline's stage1 and hands stages.
 
-Outputs: OUT/hands.npz (per side <side>_rot, _pose, _trans, _shape, _joints, _valid, _fitting_err metres)
-and OUT/<capture stem>.mano.npy (ARCTIC's pickled dict; fitting_err in millimetres there, as in ARCTIC's
-files), both atomically, then OUT/sequence.json (articap.pipelines.files.sequence_folder: keeps the object an object run
-of the same capture put there; another capture's sequence.json is refused before any fitting). A stored fit is reused only with the model and the layout it was fitted for.
+`stage_one(subject, stream)` -> the subject with its new fits; `stage_two(subject, stream)` -> {side: HandFit}.
+Both take a loaded Subject and a MarkerStream and touch no file: `articap hands` and the dataset runner
+write subject.json, hands.npz and <capture>.mano.npy (articap.pipelines.files.solutions).
+
+Refusals (LayoutError, one line naming subject.json or the capture): a MoSh++ / SOMA layout (MANO vertex ids)
+on the open hand; a layout vertex the model does not have; a stored stage I fit for another model or layout;
+a hand in the take lacking some of its labels (unless allow_missing); no hand marker seen at all
+(NoHandMarkers: the runner makes an object-only sequence of it). Warnings: stage I on fewer frames than
+it wants, and a marker RMS far above marker noise.
 """
 from __future__ import annotations
 
-import os
 import time
 import warnings
 from dataclasses import replace
-from pathlib import Path
 
-import numpy as np
-
-from articap.capture.formats import read_markers
-from articap.capture.formats.atomic import atomic_paths
 from articap.capture.layout import SIDES, check_labels, match_labels
 from articap.errors import ArticapError, LayoutError
-from articap.pipelines.files.project import read_subject, write_subject
-from articap.pipelines.files.provenance import capture_provenance, check_same_capture, file_sha256
-from articap.pipelines.files.sequence_folder import KEEP, check_sequence_output, update_sequence
-from articap.pipelines.operations.stages import hand_labelled
-from articap.solvers.hand_layout import layout_markers
-from articap.solvers.hand_models import load_hand_model
-from articap.solvers.marker_solve import FitConfig
-from articap.solvers.stage_one import ShapeConfig
 
+MISSING_HINT = ("add --allow-missing (in a dataset: allow_missing_markers = true in articap.toml [settings], "
+                "or --set) to go on without them")
 POOR_FIT_RMS = 0.003  # metres: a good fit's marker RMS is near the capture's noise (~0.3-1 mm)
 
 
-def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smooth: int = 0,
-              allow_missing: bool = False, export_rate: float | None = None) -> dict:
-    """The command as a function: returns {"fits": {side: HandFit}, "stage1": {side: info or None},
-    "absent": [sides of the subject with no marker seen], "subject": Subject (updated), "stream",
-    "written": [paths]}.
+class NoHandMarkers(LayoutError):
+    """The capture sees none of the subject's hand markers."""
 
-    allow_missing : fit without subject.json markers the capture lacks (else an error naming them, with the
-    closest capture labels) ; export_rate : Hz of the .mano.npy (None: the capture's).
-    subject.json is rewritten (atomically) right after each hand's stage I, so a later failure keeps it."""
-    # looked up at each call, not at import (tests stand in for the solvers)
-    from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig, seen_labels
 
-    subject = read_subject(subject_dir)
-    out = Path(out)
-    _check_out(out)
-    stem = Path(capture).stem
-    check_sequence_output(out, stem)   # another capture's folder: refuse before any fitting
-    spec = model if model is not None else subject.model
-    sides = [s for s in SIDES if any(m["side"] == s for m in subject.markers.values())]
+def hand_labelled(stream, markers: dict):
+    """The stream with Vicon "<subject>:<label>" labels renamed to the layout's labels where unambiguous."""
+    back = {stream.labels[i]: lab for lab, i in match_labels(list(markers), stream.labels).items()
+            if stream.labels[i] != lab}
+    return stream.replace(labels=tuple(back.get(s, s) for s in stream.labels)) if back else stream
+
+
+def hand_models(subject, sides=SIDES, model=None) -> dict:
+    """{side: LBSModel} in ARCTIC's convention (flat_hand_mean=False: poses relative to the mean hand), from
+    `model` (a spec as --model takes it) or the subject's own; a layout the model cannot carry is refused."""
+    from articap.solvers.hand_layout import layout_markers
+    from articap.solvers.hand_models import load_hand_model
+
+    spec = subject.model if model is None else model
     models = {}
     for side in sides:
-        # ARCTIC's convention: poses relative to the mean hand (MANO's hands_mean, the open hand's relaxed pose)
-        models[side] = load_hand_model(spec, side, flat_hand_mean=False)
-        if subject.layout_model is not None and models[side].name == "open":
+        models[side] = m = load_hand_model(spec, side, flat_hand_mean=False)
+        if subject.layout_model is not None and m.name == "open":
             # a MoSh++ / SOMA layout's ids index MANO's (or SMPL-X's) mesh: on the open hand they are other places
             raise LayoutError(f"{subject.path}: its layout {subject.raw.get('layout')!r} holds {subject.layout_model} "
                               "vertex ids, which are not the open hand's: give a MANO model (subject.json \"model\" "
                               "or --model PATH) or inline \"markers\" on the open hand")
-        own = {lab: m for lab, m in subject.markers.items() if m["side"] == side}
         try:
-            layout_markers(models[side], own)
+            layout_markers(m, {lab: mk for lab, mk in subject.markers.items() if mk["side"] == side})
         except LayoutError as e:
             raise LayoutError(f"{subject.path}: {e}") from None
-    if export_rate is not None and not export_rate > 0:
-        raise ArticapError(f"--rate must be > 0 Hz, got {export_rate:g}")
-    raw = read_markers(capture)
-    # a hand with none of its labels in the capture is not in this take (one-handed trials): skipped and
-    # reported below; a hand with some of them must have all, or the fit silently drops fingers
-    found = match_labels(list(subject.markers), raw.labels)
+    return models
+
+
+def has_usable_fit(subject, side: str, model_name: str) -> bool:
+    """Whether subject.json holds a stage I fit of `side` for this layout and model."""
+    return subject.has_fit(side) and subject.fit_layout.get(side) in (None, subject.layout_digest(side)) \
+        and subject.fit_model.get(side, model_name) == model_name
+
+
+def sides_in_take(subject, stream, *, allow_missing: bool = False) -> list[str]:
+    """The hands the capture sees (a hand none of whose labels is there is not in this take: one-handed
+    trials). A hand in the take must have all its labels, or the fit silently drops fingers: LayoutError
+    listing the missing ones with the closest capture labels, or with allow_missing a warning."""
+    from articap.solvers.hand_fit import seen_labels
+
+    src = stream.meta.get("source", "capture")
+    found = match_labels(list(subject.markers), stream.labels)
     in_take = {m["side"] for lab, m in subject.markers.items() if lab in found}
-    check_labels([lab for lab, m in subject.markers.items() if m["side"] in in_take or not in_take], raw.labels,
-                 where=str(capture), owner=f"subject {subject.folder.name} (subject.json)", allow_missing=allow_missing)
-    stream = hand_labelled(raw, subject.markers)
-    check_sequence_output(out, stem, stream.n_frames)
-    prov = capture_provenance(stream, capture, entity=f"subject:{subject.folder.name}", digest=file_sha256(capture))
-    check_same_capture(out, prov, stem=stem)   # another capture's object.npz or hands.npz: before any fitting
-    present = seen_labels(stream) & set(subject.markers)
-    if not present:
+    wanted = [lab for lab, m in subject.markers.items() if m["side"] in in_take or not in_take]
+    lacking = check_labels(wanted, stream.labels, where=src, owner=f"subject {subject.folder.name} (subject.json)",
+                           allow_missing=allow_missing, hint=MISSING_HINT)
+    if lacking and len(lacking) < len(wanted):
+        warnings.warn(f"{src}: markers {lacking} are not in the capture; fitting without them")
+    seen = seen_labels(hand_labelled(stream, subject.markers)) & set(subject.markers)
+    if not seen:
         some = ", ".join(sorted(subject.markers)[:3])
-        raise LayoutError(f"{capture}: none of the subject's {len(subject.markers)} hand markers ({some}, ...) "
-                          f"is seen in the capture (it has {', '.join(stream.labels[:3])}"
-                          f"{', ...' if stream.n_markers > 3 else ''})")
-    fitted = {} if refit else subject.fitted()
-    cfg = replace(FitConfig(), smooth_passes=int(smooth))
-    fits, stage1, absent, written = {}, {}, [], []
+        raise NoHandMarkers(f"{src}: none of the subject's {len(subject.markers)} hand markers ({some}, ...) is seen "
+                            f"in the capture (it has {', '.join(stream.labels[:3])}{', ...' if stream.n_markers > 3 else ''})")
+    return [s for s in SIDES if any(m["side"] == s and lab in seen for lab, m in subject.markers.items())]
+
+
+def stage_one(subject, stream, *, model=None, refit=False, cfg=None, allow_missing: bool = False,
+              on_fit=None) -> tuple[object, dict]:
+    """Stage I of the hands the capture sees that have no stored fit -> (Subject with the fits, {side:
+    {"frames", "rms_mm", "seconds"}}). A stored fit for another model or layout is refused (fit it again
+    with refit: True for every hand, or a collection of sides). on_fit(subject) is called after each hand's
+    fit, so a caller can store it before the next one fails."""
+    from articap.solvers.hand_fit import fit_shape, hand_observations, hand_rig
+    from articap.solvers.marker_solve import FitConfig
+    from articap.solvers.stage_one import ShapeConfig
+
+    from .markers import measured
+
+    cfg = FitConfig() if cfg is None else cfg
+    src = stream.meta.get("source", "capture")
+    with warnings.catch_warnings():   # stage II says which markers are missing, once
+        warnings.simplefilter("ignore")
+        sides = sides_in_take(subject, stream, allow_missing=allow_missing)
+    stream = measured(hand_labelled(stream, subject.markers))
+    models = hand_models(subject, sides, model)
+    info = {}
     for side in sides:
-        own = [lab for lab, m in subject.markers.items() if m["side"] == side]
-        if not set(own) & present:
-            absent.append(side)
+        again = refit is True or (refit is not False and side in refit)
+        if subject.has_fit(side) and not again:
+            _check_fit_model(subject, side, models[side])
             continue
-        prev = fitted.get(side) or {}
-        if prev.get("shape") is not None:
-            _check_fit_model(subject, side, models[side], model)
+        rig = hand_rig(models[side], subject.markers, side)
+        t0 = time.perf_counter()
         try:
-            rig = hand_rig(models[side], subject.markers, side, shape=prev.get("shape"), offsets=prev.get("offsets"))
+            rig, i = fit_shape(rig, [hand_observations(stream, rig)], cfg)
+        except ArticapError as e:
+            raise type(e)(f"{src}: {side} hand: {e}") from None
+        subject = subject.with_fit(side, rig.shape, rig.offsets_by_label(), models[side].name)
+        info[side] = {"frames": len(i["frames"]), "rms_mm": float(i["rms"]) * 1e3,
+                      "seconds": time.perf_counter() - t0}
+        if on_fit is not None:
+            on_fit(subject)
+        wanted = ShapeConfig().n_frames
+        if len(i["frames"]) < wanted:
+            warnings.warn(f"{src}: {side} hand: stage I had only {len(i['frames'])} usable frames ({wanted} wanted); "
+                          f"the shape stored in {subject.path} is weak, fit it again on a longer capture with --refit "
+                          "(in a dataset: --force stage1)")
+    return subject, info
+
+
+def stage_two(subject, stream, *, model=None, smooth: int = 0, allow_missing: bool = False,
+              fresh=()) -> tuple[dict, dict]:
+    """Stage II of every hand the capture sees, with the subject's stored stage I -> ({side: HandFit},
+    {side: {"valid", "frames", "marker_rms_mm"}}). A seen hand without a usable stage I fit is refused.
+    fresh : the sides whose stage I was fitted on this very capture (a poor fit then is the layout's fault)."""
+    from articap.solvers.hand_fit import fit_sequence, hand_observations, hand_rig
+    from articap.solvers.marker_solve import FitConfig
+
+    from .markers import measured
+
+    src = stream.meta.get("source", "capture")
+    sides = sides_in_take(subject, stream, allow_missing=allow_missing)
+    stream = measured(hand_labelled(stream, subject.markers))
+    fitted = subject.fitted()
+    cfg = replace(FitConfig(), smooth_passes=int(smooth))
+    fits, stats = {}, {}
+    for side, m in hand_models(subject, sides, model).items():
+        if side not in fitted:
+            raise LayoutError(f"{subject.path}: the {side} hand has no stage I fit; run stage I first")
+        _check_fit_model(subject, side, m)
+        try:
+            rig = hand_rig(m, subject.markers, side, shape=fitted[side]["shape"], offsets=fitted[side]["offsets"])
         except ArticapError as e:  # e.g. a stored shape of the wrong length for this model
             raise type(e)(f"{subject.path}: {e}") from None
-        obs = hand_observations(stream, rig)
-        info = None
-        if prev.get("shape") is None:
-            t0 = time.perf_counter()
-            try:
-                rig, info = fit_shape(rig, [obs], cfg)
-            except ArticapError as e:
-                raise type(e)(f"{capture}: {side} hand: {e}") from None
-            info["seconds"] = time.perf_counter() - t0
-            subject = subject.with_fit(side, rig.shape, rig.offsets_by_label(), models[side].name)
-            if subject.path not in written:
-                written.append(subject.path)
-            write_subject(subject)  # now: stage II of this or the other hand failing must not lose it
-            wanted = ShapeConfig().n_frames
-            if len(info["frames"]) < wanted:
-                warnings.warn(f"{capture}: {side} hand: stage I had only {len(info['frames'])} usable frames "
-                              f"({wanted} wanted); the shape stored in {subject.path} is weak, fit it again on a "
-                              "longer capture with --refit")
-        fits[side] = fit_sequence(rig, obs, cfg, side)
-        stage1[side] = info
-        if fits[side].marker_rms > POOR_FIT_RMS:
-            why = ("the stored stage I fit may be another person's (--refit)" if info is None else
-                   "check the layout's vertex ids and offsets")
-            warnings.warn(f"{capture}: {side} hand: marker RMS {fits[side].marker_rms * 1e3:.1f} mm is far above "
-                          f"marker noise; {why}, and that the capture's labels are this subject's")
-    npz, mano = save_hands(out, stem, fits, provenance=prov, export_rate=export_rate)
-    written += [npz, mano]
-    written.append(update_sequence(out, name=stem, rate=stream.rate, first_frame=stream.first_frame,
-                                   frames=stream.n_frames, subject_dir=subject.path.parent,
-                                   hand_model="subject" if model is None else model, object_dir=KEEP))
-    return {"fits": fits, "stage1": stage1, "absent": absent, "subject": subject, "written": written,
-            "min_markers": cfg.min_markers, "stream": stream}
+        fits[side] = fit = fit_sequence(rig, hand_observations(stream, rig), cfg, side)
+        stats[side] = {"valid": int(fit.valid.sum()), "frames": len(fit.valid),
+                       "marker_rms_mm": float(fit.marker_rms) * 1e3}
+        if fit.marker_rms > POOR_FIT_RMS:
+            why = ("check the layout's vertex ids and offsets" if side in fresh else
+                   "the stored stage I fit may be another person's (--refit)")
+            warnings.warn(f"{src}: {side} hand: marker RMS {fit.marker_rms * 1e3:.1f} mm is far above marker noise; "
+                          f"{why}, and that the capture's labels are this subject's")
+    return fits, stats
 
 
-def save_hands(out_dir, stem: str, fits: dict, *, provenance: dict | None = None,
-               export_rate: float | None = None) -> tuple[Path, Path]:
-    """Write OUT/hands.npz (per side <side>_rot, _pose, _trans, _shape, _joints, _valid, _fitting_err metres;
-    capture = stem; the provenance keys when given) and OUT/<stem>.mano.npy (ARCTIC's pickled dict,
-    fitting_err in mm), both or neither. fits : {side: HandFit}. export_rate : Hz of the .mano.npy
-    (articap.pipelines.files.arctic, slerp), needing provenance["rate"]; None keeps the capture's rate."""
-    out = Path(out_dir)
-    arrays = {}
-    for side, fit in fits.items():
-        arrays.update({f"{side}_rot": fit.rot, f"{side}_pose": fit.pose, f"{side}_trans": fit.trans,
-                       f"{side}_shape": fit.shape, f"{side}_joints": fit.joints, f"{side}_valid": fit.valid,
-                       f"{side}_fitting_err": fit.fitting_err})
-    arctic = {side: fit.to_arctic() for side, fit in fits.items()}
-    if export_rate is not None:
-        from articap.pipelines.files.arctic import resample_mano
-
-        if provenance is None:
-            raise ArticapError(f"{out}: resampling to {export_rate:g} Hz needs the capture's rate (provenance)")
-        arctic = resample_mano(arctic, float(provenance["rate"]), export_rate)
-    npz = out / "hands.npz"
-    mano = out / f"{stem}.mano.npy"
-    try:
-        # both written before either is renamed into place: a failure leaves the old pair, never a mixed one
-        with atomic_paths(npz, mano) as (tmp_npz, tmp_mano):
-            with open(tmp_npz, "wb") as fh:
-                np.savez(fh, capture=np.array(stem), **arrays, **(provenance or {}))
-            with open(tmp_mano, "wb") as fh:
-                np.save(fh, np.array(arctic, dtype=object), allow_pickle=True)
-    except OSError as e:  # disk full, permissions: no half file is left (atomic), say which
-        raise ArticapError(f"{out}: cannot write the outputs ({e.strerror or e})") from None
-    return npz, mano
-
-
-def _check_out(out) -> None:
-    """Fail before any fitting when the output folder cannot be made or written."""
-    if out.exists() and not out.is_dir():
-        raise ArticapError(f"{out}: --out must be a folder, this is an existing file")
-    p = out
-    while not p.exists():
-        p = p.parent
-    if not p.is_dir():
-        raise ArticapError(f"{out}: cannot make this folder, {p} is a file")
-    if not os.access(p, os.W_OK | os.X_OK):
-        raise ArticapError(f"{out}: cannot write there ({p} is not writable)")
-
-
-def _check_fit_model(subject, side: str, model, override) -> None:
-    """A stored stage I fit is reused only with the model and the layout it was fitted for (a MANO shape on
+def _check_fit_model(subject, side: str, model) -> None:
+    """A stored stage I fit is used only with the model and the layout it was fitted for (a MANO shape on
     the open hand, or an offset fitted for another vertex, would be silently wrong)."""
+    from articap.solvers.hand_models import load_hand_model
+
     digest = subject.fit_layout.get(side)
     if digest is not None and digest != subject.layout_digest(side):
         raise LayoutError(f"{subject.path}: the {side} hand's markers (vertex ids, offsets or labels) changed since its "
                           "stored stage I fit; add --refit to fit it again for this layout")
     stored = subject.fit_model.get(side)
     if stored is None:  # written before fit_model was recorded: fitted with the subject's own model
-        if override is None:
-            return
         try:
             stored = load_hand_model(subject.model, side).name
         except ArticapError:

@@ -1,59 +1,94 @@
-"""`articap object` as a function: solve an object's base pose and articulation per frame of a capture and
-write OUT/object.npz, OUT/<capture>.object.npy (ARCTIC) and OUT/sequence.json (keeping the subject and hand
-model a hands run of the same capture put there; another capture's folder, by the capture file's sha256, or
-another object's object.npz is refused before any work)."""
+"""The object verb: an object's base pose and articulation in every frame of a capture, with every check,
+warning and refusal of `articap object` and of the pipeline's object stage.
+
+`solve(obj, calib, stream)` -> (ObjectSolution, statistics); it touches no file (the CLI and the runner
+write object.npz and <capture>.object.npy, articap.pipelines.files.solutions). Refusals (one line naming the
+capture): an object without markers, a marker of object.json the capture lacks (unless allow_missing, then a
+warning), marker spacing off object.json's (another unit, another object), and a capture of which no frame
+can be solved, saying why.
+"""
 from __future__ import annotations
+
+import warnings
 
 import numpy as np
 
 from articap.errors import ArticapError, MarkerDataError
-from articap.pipelines.files.project import load_calibration, load_object, require_markers, require_meshes
-from articap.pipelines.files.provenance import capture_provenance, file_sha256
-from articap.pipelines.files.sequence_folder import check_sequence_output, update_sequence
-from articap.pipelines.files.solutions import capture_stem, capture_truth, check_output, object_positions, save_solution
+
+MISSING_HINT = ("add --allow-missing (in a dataset: allow_missing_markers = true in articap.toml [settings], or "
+                "--set) to go on without them")
 
 
-def run_object(object_dir, capture, out, *, outlier_mm: float = 3.0, topic=None, truth=None,
-               allow_missing: bool = False, export_rate: float | None = None) -> dict:
-    """The command as a function. truth : simulated truth npz (articap.sim.captures.save_truth) of this
-    capture, checked before solving, or None. allow_missing : solve without object.json markers the capture
-    lacks (else an error naming them). export_rate : Hz of the .object.npy (None: the capture's).
-    -> {"object", "calib" (None for a rigid object), "solution", "stream", "truth" (dict or None),
-        "provenance" (the npz's provenance keys), "written": [object.npz, <stem>.object.npy, sequence.json]}."""
+def object_positions(obj, stream, *, allow_missing: bool = False) -> tuple[np.ndarray, list[str]]:
+    """The capture's columns of the object's markers: (T, M, 3) metres in obj.marker_labels order, NaN where
+    unseen, and the labels of object.json the capture lacks. A marker of object.json absent from the capture is a LayoutError listing it with the closest
+    capture labels, unless allow_missing (then a warning); marker spacing off object.json's is refused."""
+    from articap.capture.layout import check_labels
+    from articap.solvers.object_solve import check_marker_scale, stream_positions
+
+    src = stream.meta.get("source", "capture")
+    check_labels(obj.marker_labels, stream.labels, where=src, owner=f"object {obj.name} (object.json)",
+                 allow_missing=allow_missing, hint=MISSING_HINT)
+    pos, missing = stream_positions(obj, stream)
+    if missing:
+        warnings.warn(f"{src}: object {obj.name}: markers {missing} are not in the capture; solving without them")
+    check_marker_scale(obj, pos, src)
+    return pos, missing
+
+
+def solve(obj, calib, stream, *, outlier_mm: float = 3.0, allow_missing: bool = False, folder=None):
+    """The object's pose and articulation per frame of `stream` (measured samples only) -> (ObjectSolution,
+    stats). calib : AxisCalibration, None for a rigid object ; folder : the object's, named in errors."""
+    from articap.pipelines.files.project import require_markers
     from articap.solvers.object_solve import solve_object
 
+    from .markers import measured
+
     if not outlier_mm > 0:
-        raise ArticapError(f"--outlier-mm must be > 0, got {outlier_mm}")
-    if export_rate is not None and not export_rate > 0:
-        raise ArticapError(f"--rate must be > 0 Hz, got {export_rate:g}")
-    stem = capture_stem(capture)
-    check_output(out, stem)   # before the work: fail fast
-    check_sequence_output(out, stem)
-    obj = load_object(object_dir)
-    require_markers(obj, object_dir)
-    if truth:   # the truth errors include vertex errors on the part meshes
-        require_meshes(obj, "--truth (vertex errors)", object_dir)
-    cal = load_calibration(object_dir, obj)
-    pos, stream = object_positions(obj, capture, topic, allow_missing=allow_missing)
-    check_sequence_output(out, stem, stream.n_frames)
-    prov = capture_provenance(stream, capture, entity=f"object:{obj.name}", digest=file_sha256(capture))
-    check_output(out, stem, prov)   # the same capture (by digest) and the same object, before solving
-    truth = capture_truth(truth, obj, pos) if truth else None   # before solving: fail fast, write nothing
-    sol = solve_object(obj, pos, calib=cal, outlier_mm=outlier_mm)
+        raise ArticapError(f"outlier_mm (--outlier-mm) must be > 0, got {outlier_mm}")
+    require_markers(obj, folder if folder is not None else obj.name)
+    src = stream.meta.get("source", "capture")
+    stream = measured(stream)
+    pos, missing = object_positions(obj, stream, allow_missing=allow_missing)
+    sol = solve_object(obj, pos, calib=calib, outlier_mm=outlier_mm)
     if not sol.valid.any():   # an all-NaN result is a failed run, not an output: say why, write nothing
-        b = obj.part_mask("base")
-        seen = np.isfinite(pos[..., 0])
-        nb = int(seen[:, b].sum(axis=1).max()) if len(pos) else 0
-        if nb < 3:
-            why = f"at most {nb} of the base markers {obj.labels_of('base')} are seen in one frame (3 are needed)"
-        elif sol.base_valid.any():
-            why = (f"the base is solved in {int(sol.base_valid.sum())} frames, but none of them sees a moving "
-                   f"marker of {obj.labels_of('moving')} that fits the calibration")
-        else:
-            why = "no frame has 3 non-collinear base markers that fit object.json"
-        raise MarkerDataError(f"{capture}: object {obj.name}: none of the {len(pos)} frames could be solved: {why}")
-    npz, npy = save_solution(out, stem, sol, cal, provenance=prov, export_rate=export_rate)
-    seq = update_sequence(out, name=stem, rate=stream.rate, first_frame=stream.first_frame,
-                          frames=stream.n_frames, object_dir=object_dir)
-    return {"object": obj, "calib": cal, "solution": sol, "stream": stream, "truth": truth, "provenance": prov,
-            "written": [npz, npy, seq]}
+        raise MarkerDataError(f"{src}: object {obj.name}: none of the {len(pos)} frames could be solved: "
+                              f"{_why_unsolved(obj, pos, sol)}")
+    return sol, {**sol.summary(), "missing_markers": missing}
+
+
+def _why_unsolved(obj, pos, sol) -> str:
+    b = obj.part_mask("base")
+    seen = np.isfinite(pos[..., 0])
+    nb = int(seen[:, b].sum(axis=1).max()) if len(pos) else 0
+    if nb < 3:
+        return f"at most {nb} of the base markers {obj.labels_of('base')} are seen in one frame (3 are needed)"
+    if sol.base_valid.any():
+        return (f"the base is solved in {int(sol.base_valid.sum())} frames, but none of them sees a moving "
+                f"marker of {obj.labels_of('moving')} that fits the calibration")
+    return "no frame has 3 non-collinear base markers that fit object.json"
+
+
+def capture_truth(path, obj, pos) -> dict:
+    """The simulated ground truth (articap.sim.captures.load_truth) of this very capture, or a MarkerDataError:
+    errors against another capture's truth (same length, other object or take) would print confident nonsense.
+
+    obj : the ArticulatedObject ; pos : (T, M, 3) metres, the capture's columns of obj (object_positions)
+    """
+    from articap.sim.captures import load_truth
+
+    truth = load_truth(path)
+    labels = [str(s) for s in truth["labels"]]
+    lacking = [s for s in obj.marker_labels if s not in labels]
+    if lacking:
+        raise MarkerDataError(f"{path}: truth of markers {labels[:4]}..., not of object {obj.name} (lacks {lacking})")
+    ideal = np.asarray(truth["markers"], dtype=np.float64)
+    if ideal.shape[0] != len(pos):
+        raise MarkerDataError(f"{path}: truth has {ideal.shape[0]} frames, the capture {len(pos)}")
+    ideal = ideal[:, [labels.index(s) for s in obj.marker_labels]]
+    d = np.linalg.norm(pos - ideal, axis=-1)
+    gap = float(np.nanmedian(d)) if np.isfinite(d).any() else float("nan")
+    if not gap < 0.01:   # measurement noise is ~0.5 mm; another take is decimetres off
+        raise MarkerDataError(f"{path}: truth is not of this capture (its markers lie a median {gap * 1000:.0f} mm "
+                              f"from the captured ones)")
+    return truth

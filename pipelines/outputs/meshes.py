@@ -75,15 +75,14 @@ def sequence_markers(folder, first_frame: int, frames: int) -> dict | None:
     path = Path(folder) / MARKERS_NPZ
     if not path.is_file():
         return None
-    from articap.pipelines.files.solutions import NPZ_ERRORS
+    from articap.pipelines.files.npz import read_npz
 
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            pos, vis, labels = z["positions"], z["visible"].astype(bool), [str(s) for s in z["labels"]]
-            filled = z["filled"].astype(bool) if "filled" in z.files else np.zeros_like(vis)
-            first = int(z["first_frame"]) if "first_frame" in z.files else first_frame
-    except (*NPZ_ERRORS, KeyError) as e:
-        raise ArticapError(f"{path}: cannot read ({type(e).__name__}: {' '.join(str(e).split())})") from None
+    z = read_npz(path)
+    if missing := [k for k in ("positions", "visible", "labels") if k not in z]:
+        raise ArticapError(f"{path}: lacks {missing}")
+    pos, vis, labels = z["positions"], z["visible"].astype(bool), [str(s) for s in z["labels"]]
+    filled = z["filled"].astype(bool) if "filled" in z else np.zeros_like(vis)
+    first = int(z["first_frame"]) if "first_frame" in z else first_frame
     if pos.ndim != 3 or pos.shape[2] != 3 or vis.shape != pos.shape[:2] or len(labels) != pos.shape[1]:
         raise ArticapError(f"{path}: positions {pos.shape}, visible {vis.shape} and {len(labels)} labels disagree")
     M = pos.shape[1]
@@ -96,10 +95,10 @@ def sequence_markers(folder, first_frame: int, frames: int) -> dict | None:
 
 
 def _load(seq_dir):
-    from articap.pipelines.files.sequence_folder import load_hand_tracks, load_object_track, read_sequence
+    from articap.pipelines.files.sequence_folder import opened
 
-    seq = read_sequence(seq_dir)
-    return seq, load_object_track(seq), load_hand_tracks(seq)
+    seq = opened(seq_dir)
+    return seq, seq.object_track, seq.hand_tracks
 
 
 # -- PLY -------------------------------------------------------------------------------------------

@@ -47,15 +47,9 @@ vertical-align:top;font-size:13px} th{background:#f0f0f0} .num{text-align:right;
 
 def _npz(path: Path) -> dict | None:
     """All arrays of an npz file, or None when it is absent; ArticapError when damaged."""
-    from articap.pipelines.files.solutions import NPZ_ERRORS
+    from articap.pipelines.files.npz import read_npz
 
-    if not path.is_file():
-        return None
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except NPZ_ERRORS as e:
-        raise ArticapError(f"{path}: cannot read ({type(e).__name__}: {' '.join(str(e).split())})") from None
+    return read_npz(path, absent_ok=True)
 
 
 def _json(path: Path) -> dict | None:
@@ -73,10 +67,10 @@ def _json(path: Path) -> dict | None:
 class _Inputs:
     """What the folder holds; every reader's failure becomes a line in `missing`."""
 
-    def __init__(self, folder: Path):
+    def __init__(self, folder: Path, seq=None):
         self.folder = folder
         self.missing: list[str] = []
-        self.seq = self._try("sequence.json", self._sequence)
+        self.seq = seq if seq is not None else self._try("sequence.json", self._sequence)
         raw = self._try("sequence.json", lambda: _json(folder / "sequence.json"), quiet=True) or {}
         self.clean = self._try("clean.json", lambda: _json(folder / "clean.json"))
         self.manifest = self._try("manifest.json", lambda: _json(folder / "manifest.json"))
@@ -102,10 +96,8 @@ class _Inputs:
         self.sides = [s for s in ("left", "right") if self.hands is not None and f"{s}_valid" in self.hands]
         self.track, self.hand_tracks = None, {}
         if self.seq is not None:
-            from articap.pipelines.files.sequence_folder import load_hand_tracks, load_object_track
-
-            self.track = self._try("the object model", lambda: load_object_track(self.seq))
-            self.hand_tracks = self._try("the hand model", lambda: load_hand_tracks(self.seq)) or {}
+            self.track = self._try("the object model", lambda: self.seq.object_track)
+            self.hand_tracks = self._try("the hand model", lambda: self.seq.hand_tracks) or {}
         for name, what, present in (
                 ("markers.npz", "no marker counts, markers-seen plot or observed markers in the stills",
                  raw_markers is not None),
@@ -443,13 +435,16 @@ def _heatmaps(inp: _Inputs) -> str:
 
 
 def report_html(seq_dir) -> str:
-    """The report page of a solved-sequence folder as one HTML string (module docstring)."""
+    """The report page of a solved-sequence folder (or of a Sequence opened already) as one HTML string
+    (module docstring)."""
     from articap import __version__
+    from articap.pipelines.files.sequence_folder import Sequence
 
-    folder = Path(seq_dir)
+    seq = seq_dir if isinstance(seq_dir, Sequence) else None
+    folder = seq.folder if seq is not None else Path(seq_dir)
     if not folder.is_dir():
         raise ArticapError(f"{folder}: not a folder (a solved-sequence folder)")
-    inp = _Inputs(folder)
+    inp = _Inputs(folder, seq)
     body = [_section(inp, "Summary", _summary), _section(inp, "Stage times", _stage_times),
             _marker_table(inp), _section(inp, "Over time", _plots),
             _section(inp, "Contact heatmaps", _heatmaps), _section(inp, "Stills", _stills)]
@@ -470,6 +465,6 @@ def write_report(seq_dir, path=None) -> Path:
     from articap.capture.formats.atomic import write_text
 
     text = report_html(seq_dir)
-    path = Path(seq_dir) / REPORT_FILE if path is None else Path(path)
+    path = Path(getattr(seq_dir, "folder", seq_dir)) / REPORT_FILE if path is None else Path(path)
     write_text(path, text)
     return path

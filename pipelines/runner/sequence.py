@@ -26,6 +26,7 @@ from articap.pipelines.runner.manifest import Manifest, files_digest
 
 STAGES = ("read", "clean", "object", "hands", "contact", "export", "report")
 ONCE = ("calibrate", "stage1")        # per object, per subject
+FITS = ("read", "clean", "object", "hands")   # the stages that write what the later ones open
 LOG = "log.txt"
 MARKERS = "markers.npz"
 CLEAN_REPORT = "clean.json"
@@ -85,49 +86,62 @@ def subject_files(subject) -> list[Path]:
 
 # -- once per object and per subject ----------------------------------------------------------------
 
-def prepare_object(dataset: Dataset, name: str, *, force: bool = False) -> dict:
-    """Calibrate an object's axis when it needs one -> {"object", "status", "reason", "seconds"}."""
-    from articap.calib.axis import calibrate_object
+def prepare_object(dataset: Dataset, name: str, *, force: bool = False, capture=None, rest_frame=None,
+                   topic=None) -> dict:
+    """Calibrate an object's axis when it needs one (articap.pipelines.operations.calibrate) -> {"object",
+    "status", "reason", "seconds", "calibration" (None when nothing ran), "frames"}. capture : instead of
+    the one articap.toml names."""
+    from articap.capture.formats import read_markers
     from articap.pipelines.files.project import load_calibration, load_object, save_calibration
-    from articap.pipelines.files.solutions import object_positions
+    from articap.pipelines.operations.calibrate import calibrate
 
+    if name not in dataset.objects:
+        raise DatasetError(f"{dataset.root}: no object {name!r} (the dataset has {', '.join(dataset.objects) or 'none'})")
     ent = dataset.objects[name]
     t0 = time.perf_counter()
     obj = load_object(ent.folder)
+    row = {"object": name, "status": "up to date", "seconds": 0.0, "calibration": None, "frames": 0}
     if obj.is_rigid:
-        return {"object": name, "status": "up to date", "reason": "rigid: no axis to calibrate", "seconds": 0.0}
+        return {**row, "reason": "rigid: no axis to calibrate"}
     if not force:
         with contextlib.suppress(ArticapError):
             if load_calibration(ent.folder, obj) is not None:
-                return {"object": name, "status": "up to date", "reason": "has its calibration", "seconds": 0.0}
-    if ent.calibration is None:
+                return {**row, "reason": "has its calibration"}
+    capture = ent.calibration if capture is None else Path(capture)
+    if capture is None:
         raise DatasetError(f"{dataset.root}: object {name} has no calib.json and no calibration capture "
                            f"([objects.{name}] calibration = \"captures/<subject>/{name}_calib.c3d\")")
-    pos, _ = object_positions(obj, ent.calibration)
-    cal = calibrate_object(obj, pos, max_rms_mm=dataset.settings["calibration_max_rms_mm"], where=str(ent.calibration))
+    stream = read_markers(capture, topic=topic)
+    cal = calibrate(obj, stream, rest_frame=rest_frame, max_rms_mm=dataset.settings["calibration_max_rms_mm"],
+                    allow_missing=dataset.settings["allow_missing_markers"], folder=ent.folder)
     save_calibration(ent.folder, cal)
-    return {"object": name, "status": "done", "seconds": time.perf_counter() - t0,
-            "reason": f"axis from {ent.calibration.name}, RMS {cal.rms_mm:.3f} mm"}
+    return {**row, "status": "done", "seconds": time.perf_counter() - t0, "calibration": cal,
+            "frames": stream.n_frames, "reason": f"axis from {capture.name}, RMS {cal.rms_mm:.3f} mm"}
 
 
 def prepare_subject(dataset: Dataset, name: str, *, force: bool = False) -> dict:
-    """Stage I of a subject's hands when not stored yet -> {"subject", "status", "reason", "seconds"}."""
+    """Stage I of a subject's hands when not stored yet (articap.pipelines.operations.hands.stage_one),
+    stored in subject.json after each hand -> {"subject", "status", "reason", "seconds"}."""
     from articap.capture.formats import read_markers
     from articap.pipelines.files.project import read_subject, write_subject
-    from articap.pipelines.operations.stages import hand_models, has_usable_fit, stage_one
+    from articap.pipelines.operations.hands import NoHandMarkers, hand_models, has_usable_fit, stage_one
 
     ent = dataset.subjects[name]
     t0 = time.perf_counter()
     subject = read_subject(ent.folder)
     sides = {m["side"] for m in subject.markers.values()}
-    if not force and all(has_usable_fit(subject, s, m.name) for s, m in hand_models(subject, sorted(sides)).items()):
+    stale = {s for s, m in hand_models(subject, sorted(sides)).items() if not has_usable_fit(subject, s, m.name)}
+    if not force and not stale:
         return {"subject": name, "status": "up to date", "reason": "stage I stored in subject.json", "seconds": 0.0}
     capture = subject_calibration(dataset, name)
-    fitted, info = stage_one(subject, read_markers(capture), refit=force)
+    try:   # a stored fit of another layout or model is stale: the runner fits it again
+        _, info = stage_one(subject, read_markers(capture), refit=force or stale, on_fit=write_subject,
+                            allow_missing=dataset.settings["allow_missing_markers"])
+    except NoHandMarkers as e:
+        raise DatasetError(f"subject {name}: stage I: {e}") from None
     if not info:   # the hands still lacking a fit are not in this capture: their sequences will say so
         return {"subject": name, "status": "up to date", "seconds": 0.0,
                 "reason": f"{capture.name} sees no hand that lacks a stage I fit"}
-    write_subject(fitted)
     what = ", ".join(f"{s} {i['frames']} frames rms {i['rms_mm']:.2f} mm" for s, i in info.items())
     return {"subject": name, "status": "done", "reason": f"stage I on {capture.name}: {what}",
             "seconds": time.perf_counter() - t0}
@@ -151,6 +165,7 @@ class _Sequence:
         self.subject = read_subject(self.subject_dir)
         self.manifest = Manifest(self.folder, key)
         self.progress = None   # bars: None = when stderr is a terminal
+        self._solved = None
 
     def path(self, name: str) -> Path:
         return self.folder / name
@@ -180,11 +195,15 @@ class _Sequence:
 
         return read_markers(self.entry.capture)
 
-    def stream_frames(self) -> int:
-        """Frames of the capture, from sequence.json (the read stage's) without reading the capture again."""
+    @property
+    def solved(self):
+        """The solved-sequence folder opened once for the stages after the fits (contact, export, report): its
+        tracks and posed hands are loaded once. Reopened when a stage before them wrote the folder again."""
         from articap.pipelines.files.sequence_folder import read_sequence
 
-        return read_sequence(self.folder).frames
+        if self._solved is None:
+            self._solved = read_sequence(self.folder)
+        return self._solved
 
     def log(self, message: str) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -198,10 +217,10 @@ def _settings(ctx, keys) -> dict:
 
 def _read(ctx):
     from articap.pipelines.files.sequence_folder import write_sequence
-    from articap.pipelines.operations.stages import check_markers
+    from articap.pipelines.operations.markers import check_markers
 
     stream = ctx.stream
-    stats = check_markers(stream, ctx.obj, ctx.subject, allow_missing=ctx.settings["allow_missing_markers"])
+    stats = check_markers(stream, ctx.obj, ctx.subject)
     path = write_sequence(ctx.folder, name=ctx.entry.name, rate=stream.rate, first_frame=stream.first_frame,
                           frames=stream.n_frames, object_dir=ctx.object_dir, subject_dir=ctx.subject_dir)
     return [path], stats
@@ -211,7 +230,7 @@ def _clean(ctx):
     import json
 
     from articap.capture.formats.atomic import write_text
-    from articap.pipelines.operations.stages import clean_markers
+    from articap.pipelines.operations.markers import clean_markers
 
     stream, report = clean_markers(ctx.stream, max_gap_s=ctx.settings["max_gap_s"])
     write_text(ctx.path(CLEAN_REPORT), json.dumps(report.to_dict(), indent=1) + "\n")
@@ -231,25 +250,29 @@ def _export_rate(ctx) -> float | None:
 def _object(ctx):
     from articap.pipelines.files.project import load_calibration
     from articap.pipelines.files.solutions import save_solution
-    from articap.pipelines.operations.stages import solve_object_stage
+    from articap.pipelines.operations.object import solve
 
     cal = load_calibration(ctx.object_dir, ctx.obj)
     stream = load_markers(ctx.path(MARKERS))
-    sol, stats = solve_object_stage(ctx.obj, cal, stream, outlier_mm=ctx.settings["outlier_mm"])
+    sol, stats = solve(ctx.obj, cal, stream, outlier_mm=ctx.settings["outlier_mm"], folder=ctx.object_dir,
+                       allow_missing=ctx.settings["allow_missing_markers"])
     written = save_solution(ctx.folder, ctx.entry.name, sol, cal, export_rate=_export_rate(ctx),
                             provenance=_provenance(ctx, stream, f"object:{ctx.obj.name}"))
     return list(written), stats
 
 
 def _hands(ctx):
-    from articap.pipelines.operations.hands import save_hands
-    from articap.pipelines.operations.stages import fit_hands_stage
+    from articap.pipelines.files.solutions import save_hands
+    from articap.pipelines.operations.hands import NoHandMarkers, stage_two
 
     stream = load_markers(ctx.path(MARKERS))
-    fits, stats = fit_hands_stage(ctx.subject, stream, smooth=ctx.settings["hand_smooth"])
-    if not fits:
+    try:
+        fits, stats = stage_two(ctx.subject, stream, smooth=ctx.settings["hand_smooth"],
+                                allow_missing=ctx.settings["allow_missing_markers"])
+    except NoHandMarkers as e:   # an object-only take: said, not failed
         for p in (ctx.path("hands.npz"), ctx.path(f"{ctx.entry.name}.mano.npy")):
-            p.unlink(missing_ok=True)   # no hand seen: an older fit must not linger
+            p.unlink(missing_ok=True)   # an older fit must not linger
+        warnings.warn(f"hands skipped: {e}")
         return [], {"hands": "none of the subject's hand markers is seen"}
     prov = _provenance(ctx, stream, f"subject:{ctx.subject.folder.name}")
     return list(save_hands(ctx.folder, ctx.entry.name, fits, provenance=prov, export_rate=_export_rate(ctx))), stats
@@ -266,9 +289,9 @@ def _contact(ctx):
     cfg = ContactConfig(penetration_cutoff_m=ctx.settings["penetration_cutoff_mm"] / 1e3)
     with np.load(ctx.path("hands.npz")) as z:
         hands = sum(k.endswith("_valid") for k in z.files)
-    bar = progress_bar(hands * ctx.stream_frames(), f"{ctx.entry.key} contact", ctx.progress, unit="frame")
+    bar = progress_bar(hands * ctx.solved.frames, f"{ctx.entry.key} contact", ctx.progress, unit="frame")
     try:
-        result = run_contact(ctx.folder, threshold_mm=ctx.settings["contact_threshold_mm"], config=cfg,
+        result = run_contact(ctx.solved, threshold_mm=ctx.settings["contact_threshold_mm"], config=cfg,
                              progress=bar.update)
     finally:
         bar.close()
@@ -285,29 +308,29 @@ def _export(ctx):
     glb, meshes = ctx.path(f"{ctx.entry.name}.glb"), ctx.path("meshes")
     outputs = []
     if ctx.settings["export_glb"]:
-        outputs.append(write_glb(ctx.folder, glb))
+        outputs.append(write_glb(ctx.solved, glb))
     else:
         glb.unlink(missing_ok=True)
     shutil.rmtree(meshes, ignore_errors=True)   # frames of an earlier run (other validity) must not linger
     if ctx.settings["export_ply"]:
-        outputs += write_ply_frames(ctx.folder, meshes)
+        outputs += write_ply_frames(ctx.solved, meshes)
     return outputs, {"glb": bool(ctx.settings["export_glb"]), "ply_frames": len(outputs) - bool(ctx.settings["export_glb"])}
 
 
 def _report(ctx):
     from articap.pipelines.outputs.report_page import write_report
 
-    return [write_report(ctx.folder)], {}
+    return [write_report(ctx.solved)], {}
 
 
 #: stage -> (settings it reads, the artifacts and files it depends on, the function)
 _STAGES = {
-    "read": (("allow_missing_markers",), lambda c: {"capture": c.capture_digest, "object": files_digest([c.object_dir / "object.json"]),
+    "read": ((), lambda c: {"capture": c.capture_digest, "object": files_digest([c.object_dir / "object.json"]),
                             "subject": files_digest([c.subject.path])}, _read),
     "clean": (("max_gap_s",), lambda c: {"capture": c.capture_digest}, _clean),
-    "object": (("outlier_mm", "export_rate"), lambda c: {"markers": c.digest(MARKERS),
+    "object": (("outlier_mm", "export_rate", "allow_missing_markers"), lambda c: {"markers": c.digest(MARKERS),
                                            "object": c.object_digest}, _object),
-    "hands": (("hand_smooth", "export_rate"), lambda c: {"markers": c.digest(MARKERS),
+    "hands": (("hand_smooth", "export_rate", "allow_missing_markers"), lambda c: {"markers": c.digest(MARKERS),
                                            "subject": c.subject_digest}, _hands),
     "contact": (("contact_threshold_mm", "penetration_cutoff_mm"),
                 lambda c: {"sequence": c.digest("sequence.json"), "object_fit": c.digest("object.npz"),
@@ -378,6 +401,8 @@ def _run_stage(ctx, stage: str, forced: bool) -> tuple[str, int]:
         warnings.simplefilter("always")
         try:
             outputs, stats = fn(ctx)
+            if stage in FITS:
+                ctx._solved = None   # the folder the later stages open changed
         finally:
             for w in caught:
                 ctx.log(f"{stage}: warning: {w.message}")
@@ -400,7 +425,7 @@ def progress_bar(total: int, desc: str, enabled: bool | None, unit: str = "stage
 
 
 def rerun_stage(dataset: Dataset, key: str, stage: str) -> dict:
-    """Run one stage of a sequence again from the artifacts already there (`articap contact DATASET SEQ`:
+    """Run one stage of a sequence again from the artifacts already there (`articap contact --dataset DATASET SEQ`:
     new labels from the cached fits) and record it -> the stage's statistics. The stages before it must
     have run: a one-line error says to run the pipeline first."""
     ctx = _Sequence(dataset, key)
