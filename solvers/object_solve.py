@@ -13,7 +13,7 @@ Per frame, batched over frames (no per-frame Python loop):
    the vertex error where the base markers are nearly collinear (the procedural scissors: 0.6 -> 0.3
    mm); `refine=0` returns steps 1-2 alone.
 
-The ARCTIC export of a solution (object.npy rows) is articap.capture.formats.arctic_export; errors
+The ARCTIC export of a solution (object.npy rows) is articap.capture.formats.arctic; errors
 against ground truth are articap.solvers.evaluation.
 """
 from __future__ import annotations

@@ -1,10 +1,10 @@
-"""ARCTIC exports resampled (articap.pipelines.files.arctic): slerp against analytic motions, in degrees."""
+"""ARCTIC exports resampled (articap.capture.formats.arctic): slerp against analytic motions, in degrees."""
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
+from articap.capture.formats.arctic import resample_mano, resample_object_rows, sample_rows
 from articap.errors import ArticapError
-from articap.pipelines.files.arctic import resample_mano, resample_object_rows, sample_rows
 
 
 def _angle_deg(a, b):

@@ -146,7 +146,7 @@ def _arctic_object(tmp_path, name):
 def test_arctic_sequences_import_and_round_trip(sequence, tmp_path):
     import trimesh
 
-    from articap.capture.formats.arctic_export import arctic_rows, pose_arctic
+    from articap.capture.formats.arctic import arctic_rows, pose_arctic
     from articap.solvers.hand_fit import HandFit
     from articap.solvers.hand_models import load_hand_model
     from articap.solvers.lbs import forward

@@ -4,7 +4,7 @@ from conftest import shared_data
 from scipy.spatial.transform import Rotation
 
 from articap.calib.axis import calibrate_object
-from articap.capture.formats.arctic_export import arctic_rows, pose_arctic, to_arctic_frame
+from articap.capture.formats.arctic import arctic_rows, pose_arctic, to_arctic_frame
 from articap.capture.stream import MarkerStream
 from articap.errors import ArticapError, CalibrationError, LayoutError
 from articap.sim.captures import simulate_calibration, simulate_object_capture, simulate_sequence
@@ -299,7 +299,7 @@ def replay_arctic_sequence(sim, rows, rng, *, calib_frames: int = 1200, noise: f
     return object_errors plus `arctic_vertex_mm`: mean vertex distance (both parts, valid frames at
     the original 30 Hz) between ARCTIC's rows and our export, both posed ARCTIC's way."""
     from articap.calib.axis import calibrate_object
-    from articap.capture.formats.arctic_export import arctic_rows, pose_arctic
+    from articap.capture.formats.arctic import arctic_rows, pose_arctic
     from articap.sim.captures import simulate_calibration, simulate_object_capture
     from articap.solvers.evaluation import object_errors
     from articap.solvers.object_solve import solve_object

@@ -158,7 +158,7 @@ def test_bad_requests_say_so(sims):
 
 
 def test_arctic_replay_reproduces_its_poses():
-    from articap.capture.formats.arctic_export import pose_arctic
+    from articap.capture.formats.arctic import pose_arctic
     from articap.sim.hands import arctic_hand_poses
     from articap.solvers.hand_models import load_hand_model
 
@@ -194,7 +194,7 @@ def test_arctic_replay_reproduces_its_poses():
 
 
 def test_arctic_replay_truth_folder_poses_as_arctic(tmp_path):
-    from articap.capture.formats.arctic_export import pose_arctic
+    from articap.capture.formats.arctic import pose_arctic
     from articap.pipelines.demo.truth import write_truth_sequence
     from articap.pipelines.files.sequence_folder import load_object_track, read_sequence
 

@@ -18,17 +18,17 @@ def save_solution(out_dir, stem: str, solution, calibration, *, provenance: dict
     provenance keys when given: articap.pipelines.files.provenance.capture_provenance) and OUT/<stem>.object.npy
     (ARCTIC float32 (T, 7)), atomically and together (both or neither).
 
-    export_rate : Hz of the .object.npy (articap.pipelines.files.arctic, slerp); None keeps the capture's rate.
+    export_rate : Hz of the .object.npy (articap.capture.formats.arctic, slerp); None keeps the capture's rate.
         Resampling needs the capture's rate, provenance["rate"]. object.npz always keeps every capture row.
     """
-    from articap.capture.formats.arctic_export import arctic_rows
+    from articap.capture.formats.arctic import arctic_rows
 
     out_dir = Path(out_dir)
     check_output(out_dir, stem, provenance)
     npz, npy = out_dir / "object.npz", out_dir / f"{stem}.object.npy"
     rows = arctic_rows(solution, calibration)
     if export_rate is not None:
-        from articap.pipelines.files.arctic import resample_object_rows
+        from articap.capture.formats.arctic import resample_object_rows
 
         if provenance is None:
             raise ArticapError(f"{npy}: resampling to {export_rate:g} Hz needs the capture's rate (provenance)")
@@ -64,7 +64,7 @@ def save_hands(out_dir, stem: str, fits: dict, *, provenance: dict | None = None
     """Write OUT/hands.npz (per side <side>_rot, _pose, _trans, _shape, _joints, _valid, _fitting_err metres;
     capture = stem; the provenance keys when given) and OUT/<stem>.mano.npy (ARCTIC's pickled dict,
     fitting_err in mm), both or neither. fits : {side: HandFit}. export_rate : Hz of the .mano.npy
-    (articap.pipelines.files.arctic, slerp), needing provenance["rate"]; None keeps the capture's rate."""
+    (articap.capture.formats.arctic, slerp), needing provenance["rate"]; None keeps the capture's rate."""
     out = Path(out_dir)
     arrays = {}
     for side, fit in fits.items():
@@ -73,7 +73,7 @@ def save_hands(out_dir, stem: str, fits: dict, *, provenance: dict | None = None
                        f"{side}_fitting_err": fit.fitting_err})
     arctic = {side: fit.to_arctic() for side, fit in fits.items()}
     if export_rate is not None:
-        from articap.pipelines.files.arctic import resample_mano
+        from articap.capture.formats.arctic import resample_mano
 
         if provenance is None:
             raise ArticapError(f"{out}: resampling to {export_rate:g} Hz needs the capture's rate (provenance)")
