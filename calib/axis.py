@@ -139,16 +139,10 @@ class AxisCalibration:
     def from_dict(cls, spec: dict, *, where: str = "calib.json") -> "AxisCalibration":
         """Read back `to_dict`'s output (only axis and ARCTIC transform are needed to solve)."""
         try:
-            p = np.asarray(spec["axis_point"], dtype=np.float64)
-            d = np.asarray(spec["axis_direction"], dtype=np.float64)
-        except (KeyError, TypeError, ValueError):
+            p, d = spec["axis_point"], spec["axis_direction"]
+        except (KeyError, TypeError):
             raise CalibrationError(f"{where}: needs numeric 'axis_point' and 'axis_direction'") from None
-        if p.shape != (3,) or d.shape != (3,) or not (np.isfinite(p).all() and np.isfinite(d).all()):
-            raise CalibrationError(f"{where}: 'axis_point' and 'axis_direction' must be 3 finite numbers")
-        nd = np.linalg.norm(d)
-        if abs(nd - 1) > 1e-3:
-            raise CalibrationError(f"{where}: 'axis_direction' must be a unit vector, its norm is {nd:.6g}")
-        d = d / nd
+        p, d = axis_line(p, d, where=where, names=("'axis_point'", "'axis_direction'"), unit=True)
         A_R = A_t = None
         if isinstance(spec.get("arctic_transform"), dict):
             try:
@@ -193,6 +187,25 @@ class AxisCalibration:
                    marker_radius_mm=table("marker_radius_mm"), frames_used=np.zeros(0, bool),
                    rest=str(spec.get("rest", "")), iterations=its if isinstance(its, int) else 0,
                    arctic_rotation=A_R, arctic_translation=A_t, object_markers=known, markers_digest=digest)
+
+
+def axis_line(point, direction, *, where: str, names=("'axis' point", "direction"), unit: bool = False,
+              error=CalibrationError) -> tuple[np.ndarray, np.ndarray]:
+    """A rotation axis as given in a file -> (point (3,), unit direction (3,)), or `error` naming the file:
+    3 finite numbers each, a direction that is not the zero vector (with unit, one of norm 1)."""
+    try:
+        p = np.asarray(point, dtype=np.float64)
+        d = np.asarray(direction, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise error(f"{where}: {names[0]} and {names[1]} must be 3 finite numbers each") from None
+    if p.shape != (3,) or d.shape != (3,) or not (np.isfinite(p).all() and np.isfinite(d).all()):
+        raise error(f"{where}: {names[0]} and {names[1]} must be 3 finite numbers each")
+    n = np.linalg.norm(d)
+    if unit and abs(n - 1) > 1e-3:
+        raise error(f"{where}: {names[1]} must be a unit vector, its norm is {n:.6g}")
+    if n < 1e-9:
+        raise error(f"{where}: {names[1]} is the zero vector")
+    return p, d / n
 
 
 def arctic_transform(axis_point, axis_direction):

@@ -82,10 +82,14 @@ def frame_ranges(mask) -> list[list[int]]:
     return [[int(a), int(a + n)] for a, n in zip(start, length)]
 
 
-def format_ranges(mask, most: int = 8, more: str = ", ... ({n} runs)") -> str:
-    """The runs of True in a (T,) bool mask as text, rows with inclusive ends: '3, 40-79, 100-119'.
+def format_ranges(mask, most: int = 8, more: str = ", ... ({n} runs)", *, first: int = 0, none: str = "") -> str:
+    """The runs of True in a (T,) bool mask as text with inclusive ends, numbered from `first` (0: rows; a
+    capture's first frame number: its frames): '3, 40-79, 100-119'; `none` when there is no run.
 
-    most : runs shown; when there are more, `more` is appended with {n} the number of runs.
+    most : runs shown; when there are more, `more` is appended with {n} the number of runs and {extra}
+    the number not shown.
     """
-    runs = [f"{a}" if b - a == 1 else f"{a}-{b - 1}" for a, b in frame_ranges(mask)]
-    return ", ".join(runs[:most]) + (more.format(n=len(runs)) if len(runs) > most else "")
+    runs = [f"{a + first}" if b - a == 1 else f"{a + first}-{b - 1 + first}" for a, b in frame_ranges(mask)]
+    if not runs:
+        return none
+    return ", ".join(runs[:most]) + (more.format(n=len(runs), extra=len(runs) - most) if len(runs) > most else "")

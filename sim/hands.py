@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from articap.capture.layout import SIDES
 from articap.capture.stream import MarkerStream
 from articap.errors import ArticapError, LayoutError, MarkerDataError
 
@@ -87,7 +88,7 @@ def arctic_hand_poses(path: str | Path) -> dict:
         raise MarkerDataError(f"{path}: not an ARCTIC mano.npy (a pickled dict with left/right), "
                               f"found {type(d).__name__}")
     out = {}
-    for side in ("left", "right"):
+    for side in SIDES:
         if side not in d:
             continue
         h = d[side]
@@ -170,7 +171,7 @@ def simulate_hands(models: dict, layout: dict, pose: dict, shape: dict, trans: d
     from articap.solvers.marker_rig import rest_normals
 
     labels = list(layout)
-    sides = [s for s in ("left", "right") if s in pose]
+    sides = [s for s in SIDES if s in pose]
     for lab in labels:
         if layout[lab]["side"] not in models:
             raise LayoutError(f"marker {lab}: side {layout[lab]['side']!r} has no model")

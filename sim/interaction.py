@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from articap.capture.layout import SIDES
 from articap.capture.stream import MarkerStream
 from articap.errors import ArticapError, MarkerDataError
 from articap.geometry.rotations import axis_angle_to_matrix
@@ -45,7 +46,6 @@ __all__ = ["PHASES", "part_poses", "hand_models", "simulate_interaction", "arcti
 
 PHASES = ("approach", "grasp", "articulate", "release", "retreat")
 DEFAULT_PHASE_FRACTIONS = (0.2, 0.1, 0.4, 0.1, 0.2)
-SIDES = ("left", "right")
 ARCTIC_RATE = 30.0
 ARCTIC_AXIS = (np.zeros(3), np.array([0.0, 0.0, -1.0]))  # ARCTIC's canonical axis (spec: object posing)
 
@@ -55,16 +55,11 @@ def part_poses(arti, rot, trans, axis_point, axis_direction) -> dict:
 
     The moving part turns by arti about (axis_point, axis_direction) in the canonical frame first, so
     posed moving vertices are v @ R.T + t with the articulation included (contact.PartTrack's R, t)."""
-    arti = np.asarray(arti, dtype=np.float64).reshape(-1)
+    from articap.solvers.objects import moving_part_pose
+
     Rb = axis_angle_to_matrix(np.asarray(rot, dtype=np.float64))
     tb = np.asarray(trans, dtype=np.float64)
-    p = np.asarray(axis_point, dtype=np.float64)
-    d = np.asarray(axis_direction, dtype=np.float64)
-    d = d / np.linalg.norm(d)
-    Ra = axis_angle_to_matrix(arti[:, None] * d)
-    Rm = Rb @ Ra
-    tm = np.einsum("tij,tj->ti", Rb, p - np.einsum("tij,j->ti", Ra, p)) + tb
-    return {"base": (Rb, tb), "moving": (Rm, tm)}
+    return {"base": (Rb, tb), "moving": moving_part_pose(Rb, tb, arti, axis_point, axis_direction)}
 
 
 def hand_models(sides=SIDES) -> dict:

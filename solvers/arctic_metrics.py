@@ -44,6 +44,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from articap.capture.layout import SIDES
+
 from .evaluation import mpjpe
 
 CONTACT_M = 0.003        # contact threshold of CDev and MDev (strict "<" for MDev, "<=" for CDev, as ARCTIC)
@@ -51,7 +53,6 @@ WINDOW_FRAMES = 15       # MDev: least run length, and the side of the masked bl
 SKIP_FRAMES = 10         # ARCTIC evaluates range(10, N - 10) of each sequence
 SR_ALPHA = 0.05          # success: vertex error < 5 % of the object's diameter
 FIELD_CLAMP_M = 0.10     # interaction fields saturate at 10 cm (ground truth clamped, prediction not)
-SIDES = ("right", "left")
 
 METRICS = ("mpjpe_mm", "mrrpe_rl_mm", "mrrpe_ro_mm", "aae_deg", "success_rate_pct", "cdev_mm", "mdev_mm",
            "acc_h_ms2", "acc_o_ms2", "field_ho_mm", "field_oh_mm", "field_acc_ho_ms2", "field_acc_oh_ms2")

@@ -47,12 +47,11 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from articap.capture.layout import PARTS
 from articap.geometry.kabsch import apply_rigid, to_canonical
 from articap.geometry.surfaces import PosedSurface, SurfaceTopology, point_groups, posed_surface, signed_distance_blocks
 from articap.solvers.frame_threads import run_pieces, thread_count
 
-HANDS = ("left", "right")
-PARTS = ("base", "moving")
 CHUNK_FRAMES = 256  # frames posed and queried at once, at most (bounded memory for long captures)
 
 

@@ -48,6 +48,7 @@ from functools import partial
 import numpy as np
 from numba import njit
 
+from articap.capture.layout import PARTS
 from articap.solvers.frame_threads import pieces, run_tasks, thread_count
 
 SIDE_CODE = {"left": "l", "right": "r"}
@@ -65,7 +66,7 @@ def interaction_fields(hands: dict, parts: dict, clamp_m: float = 0.10, *,
     -> field_r2o, field_l2o (T, V_hand) float32; field_o2r, field_o2l (T, V_object) float32; index_* int32
     beside each (nearest vertex: object vertex index for *2o, hand vertex index for o2*). Keys only for
     the hands given."""
-    names = [p for p in ("base", "moving") if parts.get(p) is not None]
+    names = [p for p in PARTS if parts.get(p) is not None]
     hands = {k: v for k, v in hands.items() if v is not None}
     if not hands:
         return {}

@@ -65,3 +65,17 @@ def check_part_markers(obj: ArticulatedObject, part: str, where) -> None:
     far = [lab for lab, d in zip(obj.labels_of(part), dist) if d > 0.02]
     if far:
         warnings.warn(f"{where}: markers {far} lie more than 2 cm from the {part} mesh")
+
+
+def moving_part_pose(R, t, arti, axis_point, axis_direction) -> tuple[np.ndarray, np.ndarray]:
+    """The moving part's canonical -> world pose per frame from the base's (R (T, 3, 3), t (T, 3)) and the
+    articulation arti (T,) radians about the line (axis_point, axis_direction) of the canonical frame:
+    x -> R (Ra (x - p) + p) + t, returned as (R Ra, R (p - Ra p) + t), so posed moving vertices are
+    v @ R_m.T + t_m like the base's."""
+    from articap.geometry.rotations import axis_angle_to_matrix
+
+    p = np.asarray(axis_point, dtype=np.float64)
+    d = np.asarray(axis_direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    Ra = axis_angle_to_matrix(np.asarray(arti, dtype=np.float64).reshape(-1)[:, None] * d)
+    return R @ Ra, np.einsum("tij,tj->ti", R, p - np.einsum("tij,j->ti", Ra, p)) + t

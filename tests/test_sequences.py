@@ -133,14 +133,16 @@ def test_update_keeps_the_other_runs_entries_and_refuses_another_capture(tmp_pat
 
 def test_object_run_writes_a_sequence_whose_vertices_are_the_solutions(dataset, solved):
     from articap.pipelines.files.project import load_calibration, load_object
-    from articap.pipelines.files.solutions import object_positions
+    from articap.capture.formats import read_markers
+    from articap.pipelines.operations.object import object_positions
     from articap.solvers.object_solve import posed_vertices, solve_object
 
     s = read_sequence(solved)
     cap = dataset / "captures" / "sim" / "box_use.c3d"
     obj = load_object(dataset / "objects" / "box")
     cal = load_calibration(dataset / "objects" / "box", obj)
-    pos, stream = object_positions(obj, cap)
+    stream = read_markers(cap)
+    pos, _ = object_positions(obj, stream)
     assert (s.name, s.rate, s.first_frame, s.frames) == ("box_use", stream.rate, stream.first_frame, stream.n_frames)
     assert s.object_dir.resolve() == (dataset / "objects" / "box").resolve() and s.subject_dir is None
     sol = solve_object(obj, pos, calib=cal)

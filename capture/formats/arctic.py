@@ -59,6 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
+from articap.capture.layout import SIDES
 from articap.capture.stream import MarkerStream
 from articap.errors import ArticapError, CaptureFormatError, MarkerDataError
 from articap.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
@@ -260,7 +261,7 @@ def read_mano(path) -> dict:
     if not isinstance(d, dict) or not set(d) & {"left", "right"}:
         raise CaptureFormatError(f"{path}: not ARCTIC's MANO parameters (a pickled dict with 'left'/'right')")
     out, T = {}, None
-    for side in ("left", "right"):
+    for side in SIDES:
         if side not in d:
             continue
         h = d[side]

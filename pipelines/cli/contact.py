@@ -67,7 +67,9 @@ def _print_stats(s: dict, threshold_mm: float, cutoff_mm: float) -> None:
     print(f"contact: {s['frames']} frames, threshold {threshold_mm:g} mm, penetration cut-off "
           f"{cutoff_mm:g} mm; labels {s['frames'] / max(s['label_seconds'], 1e-9):.0f} "
           f"frames/s, fields {s['frames'] / max(s['field_seconds'], 1e-9):.0f} frames/s")
-    for side in ("left", "right"):
+    from articap.capture.layout import SIDES
+
+    for side in SIDES:
         if side in s:
             h = s[side]
             print(f"  {side} hand: {h['contact_frames']} of {h['valid']} valid frames in contact, "

@@ -79,6 +79,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     -> {"fits": {side: HandFit}, "stage1": {side: info or None}, "absent": [sides], "subject", "stream",
         "written": [paths]}."""
     from articap.capture.formats import read_markers
+    from articap.capture.layout import SIDES
     from articap.errors import ArticapError
     from articap.pipelines.files.project import read_subject, write_subject
     from articap.pipelines.files.provenance import capture_provenance, check_same_capture, file_sha256
@@ -92,7 +93,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     _check_out(out)
     stem = capture_stem(capture)
     check_sequence_output(out, stem)   # another capture's folder: refuse before any fitting
-    sides = [s for s in ("left", "right") if any(m["side"] == s for m in subject.markers.values())]
+    sides = [s for s in SIDES if any(m["side"] == s for m in subject.markers.values())]
     hand_models(subject, sides, model)   # the model and the layout agree, before reading the capture
     if export_rate is not None and not export_rate > 0:
         raise ArticapError(f"--rate must be > 0 Hz, got {export_rate:g}")

@@ -64,7 +64,7 @@ def run_object(object_dir, capture, out, *, outlier_mm: float = 3.0, topic=None,
     -> {"object", "calib", "solution", "stream", "truth" (dict or None), "provenance", "written"}."""
     from articap.capture.formats import read_markers
     from articap.errors import ArticapError
-    from articap.pipelines.files.project import load_calibration, load_object, require_meshes
+    from articap.pipelines.files.project import load_calibration, load_object, require_markers, require_meshes
     from articap.pipelines.files.provenance import capture_provenance, file_sha256
     from articap.pipelines.files.sequence_folder import check_sequence_output, update_sequence
     from articap.pipelines.files.solutions import capture_stem, check_output, save_solution
@@ -77,6 +77,7 @@ def run_object(object_dir, capture, out, *, outlier_mm: float = 3.0, topic=None,
     check_output(out, stem)   # before the work: fail fast
     check_sequence_output(out, stem)
     obj = load_object(object_dir)
+    require_markers(obj, object_dir)
     if truth:   # the truth errors include vertex errors on the part meshes
         require_meshes(obj, "--truth (vertex errors)", object_dir)
     cal = load_calibration(object_dir, obj)

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from articap.capture.layout import PARTS
+
 __all__ = ["truth_tracks", "write_truth_sequence"]
 
 
@@ -33,7 +35,7 @@ def truth_tracks(truth: dict) -> tuple[dict, dict]:
     poses = part_poses(np.nan_to_num(o["arti"]), np.nan_to_num(o["rot"]), np.nan_to_num(o["trans"]),
                        truth["axis_point"], truth["axis_direction"])
     parts = {p: PartTrack(mesh=truth["object"].meshes[p], R=poses[p][0], t=poses[p][1], valid=obj_valid)
-             for p in ("base", "moving") if p in truth["object"].meshes}
+             for p in PARTS if p in truth["object"].meshes}
     h = truth["hands_npz"]
     hands = {}
     for side, model in truth["models"].items():

@@ -142,20 +142,12 @@ def _declared_axis(spec: dict, path: Path):
     (point, unit direction) or None."""
     if "axis" not in spec:
         return None
+    from articap.calib.axis import axis_line
+
     a = spec["axis"]
-    try:
-        if not isinstance(a, dict):
-            raise TypeError
-        p = np.asarray(a["point"], dtype=np.float64)
-        d = np.asarray(a["direction"], dtype=np.float64)
-    except (KeyError, TypeError, ValueError):
-        raise LayoutError(f"{path}: 'axis' must be {{\"point\": [x, y, z], \"direction\": [x, y, z]}} (metres)") from None
-    if p.shape != (3,) or d.shape != (3,) or not (np.isfinite(p).all() and np.isfinite(d).all()):
-        raise LayoutError(f"{path}: 'axis' point and direction must be 3 finite numbers each")
-    n = np.linalg.norm(d)
-    if n < 1e-9:
-        raise LayoutError(f"{path}: 'axis' direction is the zero vector")
-    return p, d / n
+    if not isinstance(a, dict) or "point" not in a or "direction" not in a:
+        raise LayoutError(f"{path}: 'axis' must be {{\"point\": [x, y, z], \"direction\": [x, y, z]}} (metres)")
+    return axis_line(a["point"], a["direction"], where=str(path), error=LayoutError)
 
 
 def require_markers(obj: ArticulatedObject, folder, what: str = "solved from a capture") -> None:

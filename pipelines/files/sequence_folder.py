@@ -277,7 +277,7 @@ class ObjectTrack:
     def part_pose(self, part: str) -> tuple[np.ndarray, np.ndarray]:
         """(R (T, 3, 3), t (T, 3)) taking `part`'s canonical vertices to the world (v @ R.T + t); the moving
         part's includes the turn by arti about the axis. NaN in invalid frames."""
-        from articap.geometry.rotations import axis_angle_to_matrix
+        from articap.solvers.objects import moving_part_pose
 
         if part not in self.obj.meshes:
             raise LayoutError(f"object {self.obj.name} has no part {part!r} (parts: {sorted(self.obj.meshes)})")
@@ -286,14 +286,8 @@ class ObjectTrack:
         t = np.where(ok[:, None], self.trans, np.nan)
         if part != "moving":
             return R, t
-        p = np.asarray(self.calib.axis_point, dtype=np.float64)
-        d = np.asarray(self.calib.axis_direction, dtype=np.float64)
-        d = d / np.linalg.norm(d)
         w = np.where(ok & np.isfinite(self.arti), self.arti, 0.0)
-        Ra = axis_angle_to_matrix(w[:, None] * d)                # about the line (p, d): x -> Ra (x - p) + p
-        R_m = R @ Ra
-        t_m = np.einsum("tij,tj->ti", R, p - np.einsum("tij,j->ti", Ra, p)) + t
-        return R_m, t_m
+        return moving_part_pose(R, t, w, self.calib.axis_point, self.calib.axis_direction)
 
     def vertices(self, part: str) -> np.ndarray:
         """(T, V, 3) world vertices of `part`, NaN in invalid frames (a LayoutError for a part without a mesh)."""

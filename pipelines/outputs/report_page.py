@@ -25,13 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
+from articap.capture.layout import PARTS, SIDES
 from articap.errors import ArticapError
 
 REPORT_FILE = "report.html"
 STILLS = 4
 #: finger groups in the contact plot, top to bottom
 FINGER_ROWS = ("thumb", "index", "middle", "ring", "pinky", "palm")
-_ENTITIES = ("base", "moving", "left", "right")
+_ENTITIES = (*PARTS, *SIDES)
 
 CSS = """
 body{font-family:system-ui,Helvetica,Arial,sans-serif;margin:24px;color:#222;max-width:1200px}
@@ -93,7 +94,7 @@ class _Inputs:
 
             self.markers = self._try("markers.npz", lambda: sequence_markers(folder, self.first_frame, self.frames))
             self.source = str(raw_markers.get("source", ""))
-        self.sides = [s for s in ("left", "right") if self.hands is not None and f"{s}_valid" in self.hands]
+        self.sides = [s for s in SIDES if self.hands is not None and f"{s}_valid" in self.hands]
         self.track, self.hand_tracks = None, {}
         if self.seq is not None:
             self.track = self._try("the object model", lambda: self.seq.object_track)
@@ -137,15 +138,9 @@ class _Inputs:
 
 def frame_ranges(bad: np.ndarray, first_frame: int, limit: int = 12) -> str:
     """Runs of True in bad (T,) as the capture's frame numbers, inclusive: "1040-1059, 1200"; "none"."""
-    from articap.capture.clean import find_gaps
+    from articap.capture.summary import format_ranges
 
-    _, start, length = find_gaps(np.asarray(bad, dtype=bool)[:, None])
-    if not len(start):
-        return "none"
-    parts = [f"{first_frame + s}" if n == 1 else f"{first_frame + s}-{first_frame + s + n - 1}"
-             for s, n in zip(start[:limit], length[:limit])]
-    more = f" (+{len(start) - limit} more runs)" if len(start) > limit else ""
-    return ", ".join(parts) + more
+    return format_ranges(bad, limit, " (+{extra} more runs)", first=first_frame, none="none")
 
 
 def _stats(x) -> str:
@@ -238,7 +233,7 @@ def _summary(inp: _Inputs) -> str:
             err = np.where(inp.valid(side), 1e3 * inp.hands[key], np.nan)
             add(f"{side} hand fitting error (mm)", f'<span id="residual-{side}">{_stats(err)}</span>')
     if inp.contact is not None:
-        for side in ("left", "right"):
+        for side in SIDES:
             if f"{side}_part" in inp.contact:
                 lab, dist = inp.contact[f"{side}_part"], inp.contact[f"{side}_distance"]
                 ok = np.isfinite(dist[:, 0]) if dist.size else np.zeros(len(lab), bool)
