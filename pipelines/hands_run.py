@@ -5,6 +5,8 @@ Outputs: OUT/hands.npz (per side <side>_rot, _pose, _trans, _shape, _joints, _va
 and OUT/<capture stem>.mano.npy (ARCTIC's pickled dict; fitting_err in millimetres there, as in ARCTIC's
 files), both atomically, then OUT/sequence.json (articap.pipelines.sequences: keeps the object an object run
 of the same capture put there; another capture's sequence.json is refused before any fitting). A stored fit is reused only with the model and the layout it was fitted for.
+A MANO left hand's shapedirs fix (subject.json "fix_left_shapedirs", else compared with the right model) is
+recorded in sequence.json ("left_shapedirs_fix") and in the result ("left_fix").
 """
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ from articap.capture.formats.atomic import atomic_paths
 from articap.capture.layout import SIDES, check_labels, match_labels
 from articap.errors import ArticapError, LayoutError
 from articap.solvers.hand_layout import layout_markers
-from articap.solvers.hand_models import load_hand_model
+from articap.solvers.hand_models import left_shapedirs_fix, load_hand_model
 from articap.solvers.marker_solve import FitConfig
 from articap.solvers.stage_one import ShapeConfig
 
@@ -53,9 +55,12 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     spec = model if model is not None else subject.model
     sides = [s for s in SIDES if any(m["side"] == s for m in subject.markers.values())]
     models = {}
+    # None: no MANO left hand (the open hand has no shapedirs fix)
+    left_fix = left_shapedirs_fix(spec, fix_left_shapedirs=subject.fix_left_shapedirs) if "left" in sides else None
     for side in sides:
         # ARCTIC's convention: poses relative to the mean hand (MANO's hands_mean, the open hand's relaxed pose)
-        models[side] = load_hand_model(spec, side, flat_hand_mean=False)
+        models[side] = load_hand_model(spec, side, flat_hand_mean=False,
+                                       fix_left_shapedirs=left_fix.applied if side == "left" and left_fix else None)
         if subject.layout_model is not None and models[side].name == "open":
             # a MoSh++ / SOMA layout's ids index MANO's (or SMPL-X's) mesh: on the open hand they are other places
             raise LayoutError(f"{subject.path}: its layout {subject.raw.get('layout')!r} holds {subject.layout_model} "
@@ -127,11 +132,13 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
                           f"marker noise; {why}, and that the capture's labels are this subject's")
     npz, mano = save_hands(out, stem, fits, provenance=prov, export_rate=export_rate)
     written += [npz, mano]
+    left_fix = left_fix if "left" in fits else None   # what hands.npz's left hand was fitted with
     written.append(update_sequence(out, name=stem, rate=stream.rate, first_frame=stream.first_frame,
                                    frames=stream.n_frames, subject_dir=subject.path.parent,
-                                   hand_model="subject" if model is None else model, object_dir=KEEP))
+                                   hand_model="subject" if model is None else model, object_dir=KEEP,
+                                   left_shapedirs_fix=None if left_fix is None else left_fix.to_dict()))
     return {"fits": fits, "stage1": stage1, "absent": absent, "subject": subject, "written": written,
-            "min_markers": cfg.min_markers, "stream": stream}
+            "min_markers": cfg.min_markers, "stream": stream, "left_fix": left_fix}
 
 
 def save_hands(out_dir, stem: str, fits: dict, *, provenance: dict | None = None,
@@ -191,8 +198,8 @@ def _check_fit_model(subject, side: str, model, override) -> None:
     if stored is None:  # written before fit_model was recorded: fitted with the subject's own model
         if override is None:
             return
-        try:
-            stored = load_hand_model(subject.model, side).name
+        try:   # only the name is wanted: the left-hand fix is not decided (nor warned about) again
+            stored = load_hand_model(subject.model, side, fix_left_shapedirs=False).name
         except ArticapError:
             stored = f"the subject's model ({subject.model!r})"
     if stored != model.name:

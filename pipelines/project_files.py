@@ -27,7 +27,10 @@ subject.json (stage I adds shape, marker_offsets, fit_model, fit_layout):
      "shape": {"left": [10 floats], "right": [10 floats]},                        # after stage I
      "marker_offsets": {"<label>": [dx, dy, dz], ...},                            # after stage I, metres, rest frame
      "fit_model": {"left": "open", "right": "mano:MANO_RIGHT.pkl"},              # after stage I: the model it fits
-     "fit_layout": {"left": "<digest>", ...}}                                     # after stage I: the layout it fits
+     "fit_layout": {"left": "<digest>", ...},                                     # after stage I: the layout it fits
+     "fix_left_shapedirs": true | false}                                          # optional, see below
+"fix_left_shapedirs" decides the MANO left-hand shapedirs fix (articap.solvers.model_files) for the subject's
+runs; left out, it is decided by comparing the left model with the right one (else applied with a warning).
 
 calib.json is AxisCalibration.to_dict's output (axis, ARCTIC transform, the calibration's report).
 
@@ -325,6 +328,21 @@ def read_subject_model(path: str | Path):
     return _subject_model(spec, f.parent, str(f))
 
 
+def read_subject_left_fix(path: str | Path) -> bool | None:
+    """Only subject.json's "fix_left_shapedirs" (True / False, None when absent), as read_subject_model."""
+    f, spec = _read_subject_spec(path)
+    return _left_fix(spec, str(f))
+
+
+def _left_fix(spec: dict, src: str) -> bool | None:
+    """subject.json's optional "fix_left_shapedirs": true | false."""
+    v = spec.get("fix_left_shapedirs")
+    if "fix_left_shapedirs" in spec and not isinstance(v, bool):
+        raise LayoutError(f"{src}: \"fix_left_shapedirs\" must be true (negate the left MANO model's shapedirs x "
+                          f"rows) or false (keep them); leave it out to decide by the right model, got {v!r}")
+    return v
+
+
 def read_subject(path: str | Path) -> Subject:
     """Read and validate subjects/<id>/subject.json (path: the folder or the file)."""
     from articap.capture.layout import layout_from_dict, load_layout
@@ -379,7 +397,8 @@ def read_subject(path: str | Path) -> Subject:
     fit_layout = spec.get("fit_layout") or {}
     if not isinstance(fit_layout, dict) or not all(s in SIDES and isinstance(v, str) for s, v in fit_layout.items()):
         raise LayoutError(f"{src}: fit_layout must map left/right to layout digests, got {fit_layout!r}")
-    return Subject(f, model, markers, shape, offsets, spec, dict(fit_model), layout_model, dict(fit_layout))
+    return Subject(f, model, markers, shape, offsets, spec, dict(fit_model), layout_model, dict(fit_layout),
+                   _left_fix(spec, src))
 
 
 def _numbers(v):

@@ -201,12 +201,14 @@ def _settings(ctx, keys) -> dict:
 
 def _read(ctx):
     from .sequences import write_sequence
-    from .stages import check_markers
+    from .stages import check_markers, left_fix_record
 
     stream = ctx.stream
     stats = check_markers(stream, ctx.obj, ctx.subject, allow_missing=ctx.settings["allow_missing_markers"])
+    # the hands stage fits the left hand with this same decision (stages.hand_models)
     path = write_sequence(ctx.folder, name=ctx.entry.name, rate=stream.rate, first_frame=stream.first_frame,
-                          frames=stream.n_frames, object_dir=ctx.object_dir, subject_dir=ctx.subject_dir)
+                          frames=stream.n_frames, object_dir=ctx.object_dir, subject_dir=ctx.subject_dir,
+                          left_shapedirs_fix=left_fix_record(ctx.subject))
     return [path], stats
 
 
@@ -307,8 +309,9 @@ def _report(ctx):
 
 #: stage -> (settings it reads, the artifacts and files it depends on, the function)
 _STAGES = {
+    # read's subject: subject.json and its model files (sequence.json records the left-hand fix they decide)
     "read": (("allow_missing_markers",), lambda c: {"capture": c.capture_digest, "object": files_digest([c.object_dir / "object.json"]),
-                            "subject": files_digest([c.subject.path])}, _read),
+                            "subject": c.subject_digest}, _read),
     "clean": (("max_gap_s",), lambda c: {"capture": c.capture_digest}, _clean),
     "object": (("outlier_mm", "export_rate"), lambda c: {"markers": c.digest(MARKERS),
                                            "object": c.object_digest}, _object),

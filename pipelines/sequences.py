@@ -2,7 +2,8 @@
 `articap contact` and `articap evaluate` read, so every stage after the solve needs one path only.
 
     sequence.json  {"name", "rate" (Hz), "first_frame", "frames", "object": <object folder> | null,
-                    "subject": <subject folder> | null, "hand_model": "subject" | <model spec>}
+                    "subject": <subject folder> | null, "hand_model": "subject" | <model spec>,
+                    "left_shapedirs_fix": {"applied": bool, "why": str}}   # only with a MANO left hand
     object.npz     arti (T,) rad, rot (T, 3) axis-angle, trans (T, 3) m, valid (T,), residual_mm (T,) ...
     hands.npz      <side>_rot (T, 3), _pose (T, 45), _trans (T, 3) m, _shape (S,), _joints (T, 21, 3),
                    _valid (T,), _fitting_err (T,) m, for the sides that were fitted
@@ -12,6 +13,9 @@ system root (a dataset moved as a whole still resolves), else absolute. "hand_mo
 subject.json's own "model"; anything else is a model spec as --model takes it ("open", a MANO file or
 folder, or {"left": .., "right": ..}). Hands are always posed with flat_hand_mean=False (ARCTIC's
 convention, the one the fitter writes). Either npz may be absent (object-only or hands-only sequence).
+"left_shapedirs_fix" is the MANO left-hand shapedirs fix the hands were fitted or imported with (why:
+"override", "compared with <right model file>" or "heuristic", articap.solvers.model_files); readers pose the
+left hand with it, and decide it afresh where it is absent (older folders; the open hand has no such fix).
 
 Errors are one-line ArticapErrors naming the file.
 """
@@ -53,6 +57,7 @@ class Sequence:
     hand_model: object
     object_npz: Path | None
     hands_npz: Path | None
+    left_shapedirs_fix: dict | None = None
 
 
 # -- sequence.json ---------------------------------------------------------------------------------
@@ -81,24 +86,29 @@ def _stored_model(folder: Path, spec):
 
 
 def sequence_dict(folder, *, name, rate, first_frame, frames, object_dir=None, subject_dir=None,
-                  hand_model="subject") -> dict:
-    """The JSON object of sequence.json for `folder` (paths stored as write_sequence stores them)."""
+                  hand_model="subject", left_shapedirs_fix=None) -> dict:
+    """The JSON object of sequence.json for `folder` (paths stored as write_sequence stores them).
+    left_shapedirs_fix : {"applied", "why"} (LeftShapedirsFix.to_dict()) or None (not written)."""
     folder = Path(folder)
-    return {"name": str(name), "rate": float(rate), "first_frame": int(first_frame), "frames": int(frames),
-            "object": None if object_dir is None else _stored_path(folder, object_dir),
-            "subject": None if subject_dir is None else _stored_path(folder, subject_dir),
-            "hand_model": _stored_model(folder, hand_model)}
+    out = {"name": str(name), "rate": float(rate), "first_frame": int(first_frame), "frames": int(frames),
+           "object": None if object_dir is None else _stored_path(folder, object_dir),
+           "subject": None if subject_dir is None else _stored_path(folder, subject_dir),
+           "hand_model": _stored_model(folder, hand_model)}
+    if left_shapedirs_fix is not None:
+        out["left_shapedirs_fix"] = {"applied": bool(left_shapedirs_fix["applied"]), "why": str(left_shapedirs_fix["why"])}
+    return out
 
 
 def write_sequence(folder, *, name, rate, first_frame, frames, object_dir=None, subject_dir=None,
-                   hand_model="subject") -> Path:
+                   hand_model="subject", left_shapedirs_fix=None) -> Path:
     """Write folder/sequence.json atomically; returns its path."""
     if not (isinstance(rate, (int, float, np.floating, np.integer)) and float(rate) > 0 and np.isfinite(rate)):
         raise ArticapError(f"{Path(folder) / SEQUENCE_FILE}: rate must be a positive number (Hz), got {rate!r}")
     if int(frames) < 0:
         raise ArticapError(f"{Path(folder) / SEQUENCE_FILE}: frames must be >= 0, got {frames!r}")
     spec = sequence_dict(folder, name=name, rate=rate, first_frame=first_frame, frames=frames,
-                         object_dir=object_dir, subject_dir=subject_dir, hand_model=hand_model)
+                         object_dir=object_dir, subject_dir=subject_dir, hand_model=hand_model,
+                         left_shapedirs_fix=left_shapedirs_fix)
     path = Path(folder) / SEQUENCE_FILE
     write_text(path, json.dumps(spec, indent=2) + "\n")
     return path
@@ -145,6 +155,11 @@ def _check_spec(spec: dict, path: Path) -> None:
     if not ok:
         raise ArticapError(f"{path}: 'hand_model' must be \"subject\", \"open\", a model path or "
                            f"{{\"left\": .., \"right\": ..}}, got {hm!r}")
+    fix = spec.get("left_shapedirs_fix")   # absent in older folders
+    if fix is not None and not (isinstance(fix, dict) and isinstance(fix.get("applied"), bool)
+                                and isinstance(fix.get("why"), str)):
+        raise ArticapError(f"{path}: 'left_shapedirs_fix' must be {{\"applied\": true|false, \"why\": \"...\"}} "
+                           f"or left out, got {fix!r}")
 
 
 def _resolve(folder: Path, p: str) -> Path:
@@ -208,7 +223,7 @@ def read_sequence(folder) -> Sequence:
                 raise ArticapError(f"{hands_npz}: {k} holds {t} frames, {SEQUENCE_FILE} says {frames}")
     return Sequence(folder=folder, name=spec["name"], rate=float(spec["rate"]), first_frame=int(spec["first_frame"]),
                     frames=frames, object_dir=object_dir, subject_dir=subject_dir, hand_model=hand_model,
-                    object_npz=obj_npz, hands_npz=hands_npz)
+                    object_npz=obj_npz, hands_npz=hands_npz, left_shapedirs_fix=spec.get("left_shapedirs_fix"))
 
 
 def check_sequence_output(folder, name: str, frames: int | None = None) -> None:
@@ -226,13 +241,18 @@ def check_sequence_output(folder, name: str, frames: int | None = None) -> None:
 
 
 def update_sequence(folder, *, name, rate, first_frame, frames, object_dir=KEEP, subject_dir=KEEP,
-                    hand_model=KEEP) -> Path:
+                    hand_model=KEEP, left_shapedirs_fix=KEEP) -> Path:
     """Write folder/sequence.json, keeping from an existing one (of the same capture, else ArticapError)
-    the entries given as KEEP: an object run keeps the hands' subject and model, a hands run the object."""
+    the entries given as KEEP: an object run keeps the hands' subject, model and left-hand fix, a hands run
+    the object."""
     folder = Path(folder)
     check_sequence_output(folder, name, frames)
     path = folder / SEQUENCE_FILE
     old = _read_spec(path) if path.is_file() else {}
+    if left_shapedirs_fix is KEEP:
+        left_shapedirs_fix = old.get("left_shapedirs_fix")
+        if not (isinstance(left_shapedirs_fix, dict) and {"applied", "why"} <= set(left_shapedirs_fix)):
+            left_shapedirs_fix = None
     keep = {"object_dir": object_dir, "subject_dir": subject_dir, "hand_model": hand_model}
     stored = {"object_dir": old.get("object"), "subject_dir": old.get("subject"),
               "hand_model": old.get("hand_model", "subject")}
@@ -245,7 +265,8 @@ def update_sequence(folder, *, name, rate, first_frame, frames, object_dir=KEEP,
                 continue
             v = _resolve_model(folder, v) if key == "hand_model" else _resolve(folder, v)
         values[key] = v
-    return write_sequence(folder, name=name, rate=rate, first_frame=first_frame, frames=frames, **values)
+    return write_sequence(folder, name=name, rate=rate, first_frame=first_frame, frames=frames,
+                          left_shapedirs_fix=left_shapedirs_fix, **values)
 
 
 # -- object track ----------------------------------------------------------------------------------
@@ -384,6 +405,19 @@ def sequence_hand_model(seq: Sequence):
     return read_subject_model(seq.subject_dir)
 
 
+def sequence_left_fix(seq: Sequence) -> bool | None:
+    """The left-hand shapedirs fix to pose the sequence's left hand with: the one sequence.json records, else
+    (older folders) the subject's "fix_left_shapedirs" when the hands use the subject's model, else None
+    (decided again, articap.solvers.hand_models.left_shapedirs_fix)."""
+    if seq.left_shapedirs_fix is not None:
+        return bool(seq.left_shapedirs_fix["applied"])
+    if seq.hand_model != "subject":
+        return None
+    from .project_files import read_subject_left_fix
+
+    return read_subject_left_fix(seq.subject_dir)
+
+
 def load_hand_tracks(seq: Sequence) -> dict[str, HandTrackData]:
     """{side: HandTrackData} for the sides present in hands.npz ({} when it is absent)."""
     from articap.solvers.hand_models import load_hand_model
@@ -399,6 +433,7 @@ def load_hand_tracks(seq: Sequence) -> dict[str, HandTrackData]:
     if not sides:
         return {}
     spec = sequence_hand_model(seq)
+    left_fix = sequence_left_fix(seq) if "left" in sides else None
     T = seq.frames
     out = {}
     for side in sides:
@@ -411,7 +446,8 @@ def load_hand_tracks(seq: Sequence) -> dict[str, HandTrackData]:
                 raise ArticapError(f"{seq.hands_npz}: {k} has shape {arr.shape}, expected {want}")
         if shape.ndim != 1:
             raise ArticapError(f"{seq.hands_npz}: {keys[3]} has shape {shape.shape}, expected one vector (S,)")
-        model = load_hand_model(spec, side, flat_hand_mean=False)
+        model = load_hand_model(spec, side, flat_hand_mean=False,
+                                fix_left_shapedirs=left_fix if side == "left" else None)
         valid = valid.astype(bool) & np.isfinite(rot).all(1) & np.isfinite(pose).all(1) & np.isfinite(trans).all(1)
         out[side] = HandTrackData(model=model, rot=rot.astype(np.float64), pose=pose.astype(np.float64),
                                   trans=trans.astype(np.float64), shape=shape.astype(np.float64), valid=valid)

@@ -91,10 +91,23 @@ def solve_object_stage(obj, calib, stream, *, outlier_mm: float):
 
 
 def hand_models(subject, sides=SIDES) -> dict:
-    """The subject's hand model per side, in ARCTIC's convention (flat_hand_mean=False)."""
+    """The subject's hand model per side, in ARCTIC's convention (flat_hand_mean=False); the left one with
+    subject.json's "fix_left_shapedirs" when given (else decided by comparing with the right model)."""
     from articap.solvers.hand_models import load_hand_model
 
-    return {s: load_hand_model(subject.model, s, flat_hand_mean=False) for s in sides}
+    return {s: load_hand_model(subject.model, s, flat_hand_mean=False,
+                               fix_left_shapedirs=subject.fix_left_shapedirs if s == "left" else None) for s in sides}
+
+
+def left_fix_record(subject) -> dict | None:
+    """sequence.json's "left_shapedirs_fix" for a subject's hands ({"applied", "why"}), None when the subject
+    has no left-hand markers or its left model is not a MANO file."""
+    from articap.solvers.hand_models import left_shapedirs_fix
+
+    if not any(m["side"] == "left" for m in subject.markers.values()):
+        return None
+    fix = left_shapedirs_fix(subject.model, fix_left_shapedirs=subject.fix_left_shapedirs)
+    return None if fix is None else fix.to_dict()
 
 
 def _sides_seen(stream, markers: dict) -> list[str]:

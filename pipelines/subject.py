@@ -28,6 +28,9 @@ class Subject:
     fit_layout : {side: layout_digest(side)} at stage I; a side missing here is not checked
     layout_model : the surface model a MoSh++ / SOMA "layout" file's vertex ids index ("mano", "smplx"),
               None for articap's own layouts
+    fix_left_shapedirs : subject.json's "fix_left_shapedirs" (True / False: whether the left MANO model's
+              shapedirs x rows are negated, see articap.solvers.model_files), None when absent (decided by
+              comparing with the right model)
     """
 
     path: Path
@@ -39,6 +42,7 @@ class Subject:
     fit_model: dict = field(default_factory=dict)
     layout_model: str | None = None
     fit_layout: dict = field(default_factory=dict)
+    fix_left_shapedirs: bool | None = None
 
     @property
     def folder(self) -> Path:

@@ -18,18 +18,25 @@ Two known pitfalls are handled:
 * the left-hand shape basis: the distributed MANO_LEFT.pkl carries the right hand's `shapedirs`
   unchanged although its template is mirrored (x -> -x), so the same betas give different left and
   right shapes (a known defect of the release). The fix, as ARCTIC's and InterHand2.6M's code
-  apply it, negates the x rows: shapedirs[:, 0, :] *= -1. `fix_left_shapedirs=None` (default) applies it
-  when the file holds a left hand whose shapedirs are not already mirrored: if a right-hand file lies
-  beside it (MANO_RIGHT.pkl / .npz) the two are compared as ARCTIC does (fix when the x rows agree),
-  otherwise the fix is applied. True forces it, False leaves the file's basis untouched (to replay
-  data fitted with the unfixed left basis).
+  apply it, negates the x rows: shapedirs[:, 0, :] *= -1. Whether a left file needs it is decided by
+  `decide_left_fix` from the left model's arrays and the subject's right model's (or None), in this
+  order: an explicit choice (subject.json "fix_left_shapedirs": true | false) wins; else the x rows are
+  compared with the right model's, whatever its file is called (fix when they agree more than they
+  oppose: an already mirrored basis is never flipped twice); else, with no right model to compare
+  with, the fix is applied (the file is taken to be the distributed one) with a one-line warning
+  saying how to override it. articap.solvers.hand_models finds the subject's right model (the
+  "right" of subject.json's "model", MANO_RIGHT in a model folder, or a MANO_RIGHT file beside a
+  lone left file); `load_mano(fix_left_shapedirs=None)` compares with `right` or such a sibling file.
+  False leaves the file's basis untouched (to replay data fitted with the unfixed left basis).
 """
 from __future__ import annotations
 
 import builtins
 import io
 import pickle
+import warnings
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -262,12 +269,100 @@ def _hand_side(v_template: np.ndarray, J_regressor: np.ndarray) -> str:
     return "right" if J[4, 0] - J[0, 0] < 0 else "left"
 
 
+def _wrong_side(path: Path, found: str, side: str) -> ModelError:
+    return ModelError(f"{path}: holds a {found} hand, but it was given as the {side} hand (for both hands "
+                      "give a folder holding MANO_LEFT.pkl and MANO_RIGHT.pkl, or subject.json "
+                      '{"model": {"left": ..., "right": ...}})')
+
+
 def _sibling_right(path: Path) -> Path | None:
+    """A right-hand MANO file beside a left one (MANO_RIGHT.pkl / .npz), or None."""
     for name in ("MANO_RIGHT.pkl", "MANO_RIGHT.npz", "mano_right.pkl", "mano_right.npz"):
         p = path.with_name(name)
         if p.is_file() and p != path:
             return p
     return None
+
+
+#: how to decide the left-hand fix by hand, for the messages
+FIX_HINT = 'set "fix_left_shapedirs": true (negate) or false (keep) in subject.json to decide it'
+
+
+@dataclass(frozen=True)
+class LeftShapedirsFix:
+    """Whether a left MANO model's shapedirs x rows were negated, and why: "override" (the subject's
+    explicit "fix_left_shapedirs"), "compared with <right model file>", or "heuristic" (nothing to
+    compare with: the file is taken to be the distributed MANO_LEFT.pkl)."""
+
+    applied: bool
+    why: str
+
+    def to_dict(self) -> dict:
+        """The JSON of sequence.json's "left_shapedirs_fix"."""
+        return {"applied": bool(self.applied), "why": str(self.why)}
+
+
+def decide_left_fix(left: dict, right: dict | None = None, *, override: bool | None = None,
+                    left_name: str = "the left hand model", right_name: str = "the right hand model") -> LeftShapedirsFix:
+    """Whether the left model's shapedirs need the fix (their x rows negated), see the module docstring.
+
+    left, right : the arrays of the left model and of the subject's right model (None: no right model);
+        only "shapedirs" (V, 3, S) is used
+    override : True / False decide it (subject.json "fix_left_shapedirs"); None: compare, else the heuristic
+    left_name, right_name : the files, for the warning and the reason recorded
+    """
+    if override is not None:
+        if not isinstance(override, (bool, np.bool_)):
+            raise ModelError(f"{left_name}: fix_left_shapedirs must be True, False or None, got {override!r}")
+        return LeftShapedirsFix(bool(override), "override")
+    ls = np.asarray(left["shapedirs"], dtype=np.float64)
+    if right is None:
+        reason = "no right hand model to compare its shapedirs with"
+    else:
+        rs = np.asarray(right.get("shapedirs"), dtype=np.float64)
+        if ls.ndim == 3 and rs.ndim == 3 and rs.shape[:2] == ls.shape[:2]:
+            k = min(ls.shape[2], rs.shape[2])
+            lx, rx = ls[:, 0, :k], rs[:, 0, :k]
+            # ARCTIC's test (fix when sum |left x - right x| < 1), made scale-free: the distributed left file
+            # repeats the right hand's x rows (agree 0), a mirrored one negates them (oppose 0)
+            agree, oppose = np.abs(lx - rx).sum(), np.abs(lx + rx).sum()
+            return LeftShapedirsFix(bool(agree < oppose), f"compared with {right_name}")
+        reason = f"the right hand model {right_name} has shapedirs {rs.shape}, not comparable with {ls.shape}"
+    warnings.warn(f"{left_name}: {reason}: its x rows are negated, taking it for the distributed MANO_LEFT.pkl; "
+                  f"{FIX_HINT}", stacklevel=2)
+    return LeftShapedirsFix(True, "heuristic")
+
+
+def right_model_arrays(path, *, for_left=None) -> dict:
+    """The arrays of a right-hand model file read to decide a left file's fix; a ModelError when it is
+    unreadable or holds a left hand (the message says how to decide the fix without it)."""
+    path = Path(path)
+    why = (f" (read to decide the shapedirs fix of {for_left}; {FIX_HINT})" if for_left is not None else "")
+    try:
+        r = read_model_arrays(path)
+        v, J_reg = _need(path, r, "v_template", 2), _need(path, r, "J_regressor", 2)
+        side = _hand_side(v.astype(np.float64), J_reg.astype(np.float64)) if J_reg.shape[1] == v.shape[0] else None
+    except ModelError as e:
+        raise ModelError(f"{e}{why}") from None
+    if side == "left":
+        raise ModelError(f"{_wrong_side(path, 'left', 'right')}{why}")
+    return r
+
+
+def mano_left_fix(path, right=None, *, override: bool | None = None, arrays: dict | None = None) -> LeftShapedirsFix:
+    """The fix decision for the left MANO file `path` against the right-hand file `right` (None: a MANO_RIGHT
+    file beside it, if any; else the heuristic). arrays : the left file's arrays when already read."""
+    path = Path(path)
+    if override is not None:
+        return decide_left_fix({}, override=override, left_name=str(path))
+    a = arrays if arrays is not None else read_model_arrays(path)
+    _need(path, a, "shapedirs", 3)
+    v, J_reg = _need(path, a, "v_template", 2), _need(path, a, "J_regressor", 2)
+    if J_reg.shape[1] == v.shape[0] and _hand_side(v.astype(np.float64), J_reg.astype(np.float64)) == "right":
+        raise _wrong_side(path, "right", "left")
+    right = Path(right) if right is not None else _sibling_right(path)
+    r = right_model_arrays(right, for_left=path) if right is not None else None
+    return decide_left_fix(a, r, left_name=str(path), right_name=str(right))
 
 
 def _skinning_arrays(path: Path, a: dict):
@@ -290,14 +385,16 @@ def _model(path: Path, **arrays) -> LBSModel:
 
 
 def load_mano(path, side: str | None = None, *, flat_hand_mean: bool = True, n_shape: int = 10,
-              fix_left_shapedirs: bool | None = None) -> LBSModel:
+              fix_left_shapedirs: bool | None = None, right=None) -> LBSModel:
     """A MANO hand from MANO_RIGHT.pkl / MANO_LEFT.pkl (chumpy pickle), a cleaned .pkl or an .npz.
 
     side : "right", "left" or None (read from the geometry: the right hand's fingers point along -x);
            a file holding the other hand is a ModelError
     flat_hand_mean : True -> pose_mean zero; False -> pose_mean = [0, 0, 0, hands_mean]
     n_shape : number of shape components kept (MANO has 10)
-    fix_left_shapedirs : see the module docstring (None = automatic)
+    fix_left_shapedirs : see the module docstring (None = decided by mano_left_fix)
+    right : for a left file with fix_left_shapedirs None, the right-hand file to compare with (None: a
+           MANO_RIGHT file beside it, else the heuristic with a warning)
     """
     path = Path(path)
     a = read_model_arrays(path)
@@ -306,19 +403,13 @@ def load_mano(path, side: str | None = None, *, flat_hand_mean: bool = True, n_s
         raise _fail(path, f"v_template {v.shape} and J_regressor {J_reg.shape} do not fit")
     found = _hand_side(v, J_reg)
     if side is not None and side != found:
-        raise ModelError(f"{path}: holds a {found} hand, but it was given as the {side} hand (for both hands "
-                         "give a folder holding MANO_LEFT.pkl and MANO_RIGHT.pkl, or subject.json "
-                         '{"model": {"left": ..., "right": ...}})')
+        raise _wrong_side(path, found, side)
     if found == "left":
         fix = fix_left_shapedirs
         if fix is None:
-            fix = True
-            right = _sibling_right(path)
-            if right is not None:
-                r = read_model_arrays(right)
-                rs = np.asarray(r.get("shapedirs"), dtype=np.float64)
-                if rs.shape == shapedirs.shape:  # ARCTIC's test: the x rows agree -> the file is unfixed
-                    fix = bool(np.abs(rs[:, 0, :] - shapedirs[:, 0, :]).sum() < 1.0)
+            fix = mano_left_fix(path, right, arrays=a).applied
+        elif not isinstance(fix, (bool, np.bool_)):
+            raise ModelError(f"{path}: fix_left_shapedirs must be True, False or None, got {fix!r}")
         if fix:
             shapedirs = shapedirs.copy()
             shapedirs[:, 0, :] *= -1.0

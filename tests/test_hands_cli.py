@@ -417,3 +417,34 @@ def test_hands_rate_30_resamples_the_mano_npy(dataset, tmp_path):
     z = np.load(tmp_path / "o" / "hands.npz")
     assert d["right"]["pose"].shape == (12, 45) and len(z["right_valid"]) == 48
     np.testing.assert_allclose(d["right"]["trans"], z["right_trans"][::4], atol=1e-6)   # on every 4th row
+
+
+def test_a_mano_left_hand_under_other_names_is_fitted_and_recorded_with_the_right_models_decision(tmp_path, capsys):
+    """subject.json names lh.npz (basis already mirrored) and rh.npz: the run compares them (no flip), fits with
+    that basis, says so, records it in sequence.json, and contact's reader poses the same joints."""
+    from test_model_files import FLIP, _save_npz, fake_mano_arrays
+
+    from articap.pipelines.sequences import load_hand_tracks, read_sequence
+
+    rng = np.random.default_rng(5)
+    left_a = fake_mano_arrays(np.random.default_rng(6), side="left")
+    left_a["shapedirs"] = left_a["shapedirs"] * FLIP[None, :, None]
+    spec = {"left": str(_save_npz(tmp_path / "m" / "lh.npz", left_a)),
+            "right": str(_save_npz(tmp_path / "m" / "rh.npz", fake_mano_arrays(rng)))}
+    model = load_hand_model(spec, "left", flat_hand_mean=False, fix_left_shapedirs=False)
+    layout = default_hand_layout(model, "left")
+    pose, trans = grasp_release_motion(24, 120.0, rng, side="left")
+    stream, _ = simulate_hands({"left": model}, layout, {"left": pose}, {"left": rng.normal(size=10)},
+                               {"left": trans}, 120.0, rng)
+    write_subject(new_subject(tmp_path / "s", layout, model=spec))
+    write_markers(stream, tmp_path / "c.c3d")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)   # compared: nothing to warn about
+        assert main(["hands", str(tmp_path / "s"), str(tmp_path / "c.c3d"), "--out", str(tmp_path / "o")]) == 0
+    assert f"left hand: shapedirs x rows kept (compared with {spec['right']})" in capsys.readouterr().out
+    seq = json.loads((tmp_path / "o" / "sequence.json").read_text())
+    assert seq["left_shapedirs_fix"] == {"applied": False, "why": f"compared with {spec['right']}"}
+    with np.load(tmp_path / "o" / "hands.npz") as z:
+        assert z["left_fitting_err"].max() < 1.0 * MM
+        reposed = load_hand_tracks(read_sequence(tmp_path / "o"))["left"].joints()
+        assert np.abs(reposed - z["left_joints"]).max() < 1e-9   # the same basis, to 1e-6 mm

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from conftest import calibrated_box, hands_capture, shared_data
 
+from articap.errors import ArticapError
 from articap.pipelines.cli import main
 from articap.pipelines.sequences import load_hand_tracks, load_object_track, read_sequence
 
@@ -198,3 +199,62 @@ def test_arctic_sequences_import_and_round_trip(sequence, tmp_path):
         assert np.nanmax(np.abs(v - verts[part])) < TOL
     for side, h in load_hand_tracks(read_sequence(out2)).items():
         assert np.abs(h.vertices() - hands[side].vertices()).max() < TOL
+
+
+def test_a_mano_subject_under_other_names_records_the_left_fix_and_readers_pose_with_it(tmp_path, capsys):
+    """subject.json names lh.npz (its basis already mirrored) and rh.npz: the left hand is compared with rh.npz
+    (not flipped), sequence.json records it, and contact's reader poses the left hand with the record; an older
+    folder without the record is decided again the same way."""
+    from test_model_files import FLIP, _save_npz, fake_mano_arrays
+
+    from articap.solvers.hand_models import load_hand_model
+    from articap.solvers.lbs import forward
+
+    rng = np.random.default_rng(21)
+    left_a = fake_mano_arrays(np.random.default_rng(1), side="left")
+    left_a["shapedirs"] = left_a["shapedirs"] * FLIP[None, :, None]
+    lh = _save_npz(tmp_path / "models" / "lh.npz", left_a)
+    rh = _save_npz(tmp_path / "models" / "rh.npz", fake_mano_arrays(rng))
+    subject = tmp_path / "subject"
+    subject.mkdir()
+    (subject / "subject.json").write_text(json.dumps({"model": {"left": str(lh), "right": str(rh)}}))
+    T = 6
+    hands = {s: {"rot": rng.normal(scale=0.3, size=(T, 3)), "pose": rng.normal(scale=0.2, size=(T, 45)),
+                 "trans": rng.normal(scale=0.1, size=(T, 3)), "shape": 2.0 * rng.normal(size=10),
+                 "fitting_err": np.ones(T)} for s in ("left", "right")}
+    npy = tmp_path / "grasp_01.mano.npy"
+    np.save(npy, np.array(hands, dtype=object), allow_pickle=True)
+    out = tmp_path / "out"
+    assert main(["import-arctic", str(npy), "--subject", str(subject), "--out", str(out)]) == 0
+    assert f"shapedirs x rows kept (compared with {rh})" in capsys.readouterr().out
+    spec = json.loads((out / "sequence.json").read_text())
+    assert spec["left_shapedirs_fix"] == {"applied": False, "why": f"compared with {rh}"}
+    h = hands["left"]
+    pose = np.concatenate([h["rot"], h["pose"]], 1)
+    right_basis = forward(load_hand_model({"left": str(lh)}, "left", flat_hand_mean=False, fix_left_shapedirs=False),
+                          pose, h["shape"], h["trans"]).joints
+    flipped = forward(load_hand_model({"left": str(lh)}, "left", flat_hand_mean=False, fix_left_shapedirs=True),
+                      pose, h["shape"], h["trans"]).joints
+    assert np.abs(flipped - right_basis).max() > 0.020    # what ignoring rh.npz did: tens of mm
+    with np.load(out / "hands.npz") as z:
+        assert np.abs(z["left_joints"] - right_basis).max() < 1e-9   # the file's own basis, to 1e-6 mm
+    assert np.abs(load_hand_tracks(read_sequence(out))["left"].joints() - right_basis).max() < 1e-9
+    # an older folder (no record): decided again, by the same comparison
+    del spec["left_shapedirs_fix"]
+    (out / "sequence.json").write_text(json.dumps(spec))
+    s = read_sequence(out)
+    assert s.left_shapedirs_fix is None
+    assert np.abs(load_hand_tracks(s)["left"].joints() - right_basis).max() < 1e-9
+    # the record wins over a later subject.json edit (the hands were imported with it), until imported again
+    spec["left_shapedirs_fix"] = {"applied": False, "why": f"compared with {rh}"}
+    (out / "sequence.json").write_text(json.dumps(spec))
+    (subject / "subject.json").write_text(json.dumps({"model": {"left": str(lh), "right": str(rh)},
+                                                      "fix_left_shapedirs": True}))
+    assert np.abs(load_hand_tracks(read_sequence(out))["left"].joints() - right_basis).max() < 1e-9
+    assert main(["import-arctic", str(npy), "--subject", str(subject), "--out", str(out)]) == 0
+    assert json.loads((out / "sequence.json").read_text())["left_shapedirs_fix"] == {"applied": True, "why": "override"}
+    assert np.abs(load_hand_tracks(read_sequence(out))["left"].joints() - flipped).max() < 1e-9
+    spec["left_shapedirs_fix"] = {"applied": "no"}
+    (out / "sequence.json").write_text(json.dumps(spec))
+    with pytest.raises(ArticapError, match="sequence.json: 'left_shapedirs_fix' must be"):
+        read_sequence(out)

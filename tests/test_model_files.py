@@ -2,17 +2,20 @@
 models are not here): MANO_*.pkl as distributed is a Python 2 era pickle whose arrays are chumpy `Ch`
 objects and whose J_regressor is an old scipy.sparse.csc.csc_matrix."""
 import io
+import json
 import pickle
 import struct
 import sys
 import types
+import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.sparse
 
 from articap.errors import ArticapError, ModelError
-from articap.solvers.hand_models import load_hand_model
+from articap.solvers.hand_models import left_shapedirs_fix, load_hand_model
 from articap.solvers.lbs import forward
 from articap.solvers.model_files import MANO_TIP_VERTICES, load_mano, load_smplx, read_model_arrays
 from articap.solvers.open_hand import open_hand
@@ -202,7 +205,154 @@ def test_left_hand_shapedirs_fix_mirrors_the_right_shape(tmp_path, rng, old_modu
     alone = tmp_path / "alone"
     alone.mkdir()
     write_chumpy_pickle(alone / "MANO_LEFT.pkl", left_arrays, old_modules)
-    np.testing.assert_array_equal(load_mano(alone / "MANO_LEFT.pkl").shapedirs[:, 0], -left_arrays["shapedirs"][:, 0])
+    with pytest.warns(UserWarning, match="no right hand model to compare"):
+        np.testing.assert_array_equal(load_mano(alone / "MANO_LEFT.pkl").shapedirs[:, 0], -left_arrays["shapedirs"][:, 0])
+
+
+# -- the left-hand shapedirs fix: decided against the subject's right model, whatever its file name (issue 18)
+MM = 1e-3
+BETA = 2.0 * np.random.default_rng(3).normal(size=10)   # a MANO-sized shape: the wrong basis moves joints 30-80 mm
+
+
+def _rest_joints(model, beta=BETA):
+    """The 21 joints (fingertips too) of the shaped hand in its rest pose (whatever its pose_mean), metres."""
+    return forward(model, -model.pose_mean, beta).joints
+
+
+def _mirror_mm(left, right, beta=BETA) -> float:
+    """Largest distance (mm) between the left hand's rest joints and the right hand's mirrored, same betas:
+    0 when the left basis is the right one's mirror image."""
+    return float(np.abs(_rest_joints(left, beta) - _rest_joints(right, beta) * FLIP).max() / MM)
+
+
+def _save_npz(path, arrays):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, **{k: v for k, v in arrays.items() if not isinstance(v, str)})
+    return path
+
+
+def _mano_pair(rng):
+    """A MANO-layout pair: the right hand's arrays, the left as distributed (the right's shapedirs with a mirrored
+    template) and the left already mirrored (its shapedirs' x rows negated, as a cleaned release has them)."""
+    right = fake_mano_arrays(rng)
+    left = fake_mano_arrays(np.random.default_rng(1), side="left")
+    return right, left, dict(left, shapedirs=left["shapedirs"] * FLIP[None, :, None])
+
+
+def test_left_fix_with_the_standard_names_compares_with_mano_right(tmp_path, rng, old_modules):
+    right_a, distributed, mirrored = _mano_pair(rng)
+    for name, left_a, applied in (("dist", distributed, True), ("clean", mirrored, False)):
+        folder = tmp_path / name
+        folder.mkdir()
+        write_chumpy_pickle(folder / "MANO_RIGHT.pkl", right_a, old_modules)
+        write_chumpy_pickle(folder / "MANO_LEFT.pkl", left_a, old_modules)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")   # a comparison made is not warned about
+            fix = left_shapedirs_fix(folder)
+            left, right = load_hand_model(folder, "left"), load_hand_model(folder, "right")
+        assert fix.to_dict() == {"applied": applied, "why": f"compared with {folder / 'MANO_RIGHT.pkl'}"}
+        assert _mirror_mm(left, right) < 1e-6   # the left hand is the right one mirrored, to 1e-6 mm
+        # the other choice would have moved the left joints by tens of millimetres
+        assert _mirror_mm(load_hand_model(folder, "left", fix_left_shapedirs=not applied), right) > 20.0
+
+
+def test_left_fix_under_other_names_compares_with_the_right_model_given(tmp_path, rng, old_modules):
+    """subject.json names lh.pkl / rh.npz: the right model given is the one compared with (was: ignored, and an
+    already mirrored left basis flipped, moving the left joints by tens of millimetres)."""
+    from articap.pipelines.project_files import read_subject
+    from articap.pipelines.stages import hand_models, left_fix_record
+
+    right_a, distributed, mirrored = _mano_pair(rng)
+    rh = _save_npz(tmp_path / "right_models" / "rh.npz", right_a)
+    broken = dict(right_a, shapedirs=right_a["shapedirs"] * FLIP[None, :, None])
+    for name, left_a, applied in (("clean", mirrored, False), ("dist", distributed, True)):
+        (tmp_path / name).mkdir()
+        write_chumpy_pickle(tmp_path / name / "lh.pkl", left_a, old_modules)
+        # a decoy beside the left file (x rows negated): the subject's own right model wins over it
+        _save_npz(tmp_path / name / "MANO_RIGHT.npz", broken)
+        sub = tmp_path / name / "subject"
+        sub.mkdir()
+        (sub / "subject.json").write_text(json.dumps({"model": {"left": "../lh.pkl", "right": str(rh)}, "markers": {
+            "L_A": {"side": "left", "vertex": 3, "offset": 0.002}, "R_A": {"side": "right", "vertex": 3, "offset": 0.002}}}))
+        subject = read_subject(sub)
+        assert subject.fix_left_shapedirs is None
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            record = left_fix_record(subject)
+            models = hand_models(subject)
+        assert record == {"applied": applied, "why": f"compared with {rh}"}
+        assert _mirror_mm(models["left"], models["right"]) < 1e-6
+        wrong = load_hand_model(subject.model, "left", fix_left_shapedirs=not applied)
+        assert _mirror_mm(wrong, models["right"]) > 20.0
+        assert np.abs(_rest_joints(wrong) - _rest_joints(models["left"])).max() / MM > 20.0   # the other choice
+    # the right model named must be there and be a right hand: else one line saying how to decide by hand
+    lh = str(tmp_path / "clean" / "lh.pkl")
+    with pytest.raises(ModelError, match=r"nowhere\.npz: not found.*decide the shapedirs fix of .*lh\.pkl.*"
+                                         r"\"fix_left_shapedirs\": true"):
+        left_shapedirs_fix({"left": lh, "right": str(tmp_path / "nowhere.npz")})
+    with pytest.raises(ModelError, match=r"lh\.pkl: holds a left hand, but it was given as the right hand"):
+        load_hand_model({"left": lh, "right": lh}, "left")
+
+
+def test_a_left_model_alone_gets_the_fix_with_a_warning_saying_how_to_override(tmp_path, rng, old_modules):
+    right_a, distributed, _ = _mano_pair(rng)
+    right = load_mano(_save_npz(tmp_path / "elsewhere" / "rh.npz", right_a))
+    (tmp_path / "alone").mkdir()
+    lh = write_chumpy_pickle(tmp_path / "alone" / "left_hand.pkl", distributed, old_modules)
+    for spec in ({"left": str(lh), "right": "open"}, {"left": str(lh)}, lh, tmp_path / "alone"):
+        if isinstance(spec, Path) and spec.is_dir():
+            (spec / "MANO_LEFT.pkl").write_bytes(lh.read_bytes())
+        with pytest.warns(UserWarning) as caught:
+            fix = left_shapedirs_fix(spec)
+        assert fix.to_dict() == {"applied": True, "why": "heuristic"}
+        (w,) = caught
+        msg = str(w.message)
+        assert "\n" not in msg and "no right hand model to compare" in msg and "negated" in msg
+        assert '"fix_left_shapedirs": true' in msg and "false" in msg and "subject.json" in msg
+        with pytest.warns(UserWarning, match="fix_left_shapedirs"):
+            left = load_hand_model(spec, "left")
+        assert _mirror_mm(left, right) < 1e-6   # right for the distributed file
+
+
+def test_subject_json_fix_left_shapedirs_overrides_the_comparison_and_the_heuristic(tmp_path, rng, old_modules):
+    from articap.errors import LayoutError
+    from articap.pipelines.project_files import read_subject, read_subject_left_fix, subject_json
+    from articap.pipelines.stages import hand_models, left_fix_record
+
+    right_a, distributed, mirrored = _mano_pair(rng)
+    write_chumpy_pickle(tmp_path / "MANO_RIGHT.pkl", right_a, old_modules)
+    write_chumpy_pickle(tmp_path / "MANO_LEFT.pkl", distributed, old_modules)
+    (tmp_path / "alone").mkdir()
+    write_chumpy_pickle(tmp_path / "alone" / "mirrored.pkl", mirrored, old_modules)
+    write_chumpy_pickle(tmp_path / "alone" / "distributed.pkl", distributed, old_modules)
+    right = load_mano(tmp_path / "MANO_RIGHT.pkl")
+    markers = {"L_A": {"side": "left", "vertex": 3, "offset": 0.002}}
+    cases = (({"left": "../MANO_LEFT.pkl", "right": "../MANO_RIGHT.pkl"}, False, distributed),   # compare says True
+             ({"left": "../alone/mirrored.pkl"}, False, mirrored),      # the heuristic would say True (and warn)
+             ({"left": "../alone/distributed.pkl"}, True, distributed))  # as the heuristic, without its warning
+    for i, (model, override, left_a) in enumerate(cases):
+        sub = tmp_path / f"s{i}"
+        sub.mkdir()
+        (sub / "subject.json").write_text(json.dumps({"model": model, "markers": markers, "fix_left_shapedirs": override}))
+        subject = read_subject(sub)
+        assert subject.fix_left_shapedirs is override and read_subject_left_fix(sub) is override
+        assert subject_json(subject)["fix_left_shapedirs"] is override   # kept when subject.json is rewritten
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")   # an explicit choice is not warned about
+            assert left_fix_record(subject) == {"applied": override, "why": "override"}
+            left = hand_models(subject, ("left",))["left"]
+        np.testing.assert_array_equal(left.shapedirs, left_a["shapedirs"] * (FLIP[None, :, None] if override else 1.0))
+        # as asked, even against the comparison: false keeps the distributed file's unfixed basis (to replay fits
+        # made with it), tens of mm from the mirrored right hand; the other two are the right hand mirrored
+        assert _mirror_mm(left, right) > 20.0 if i == 0 else _mirror_mm(left, right) < 1e-6
+    for bad in ('"yes"', "1", "null", "[true]"):
+        (tmp_path / "s0" / "subject.json").write_text(
+            '{"model": {"left": "../MANO_LEFT.pkl"}, "markers": %s, "fix_left_shapedirs": %s}' % (json.dumps(markers), bad))
+        for read in (read_subject, read_subject_left_fix):
+            with pytest.raises(LayoutError, match=r"s0/subject\.json: \"fix_left_shapedirs\" must be true .* or false"
+                               ) as e:
+                read(tmp_path / "s0")
+            assert "\n" not in str(e.value)
 
 
 def test_cleaned_pickle_and_npz_load_to_the_same_model(tmp_path, rng, old_modules):

@@ -61,6 +61,9 @@ def run(args) -> int:
         if not fit.valid.all():
             print(f"{side} hand: invalid frames (fewer than {result['min_markers']} markers seen; NaN in the outputs): "
                   f"{format_frames(~fit.valid, first)}")
+    fix = result.get("left_fix")
+    if fix is not None:   # a MANO left hand: which shape basis it was fitted with
+        print(f"left hand: shapedirs x rows {'negated' if fix.applied else 'kept'} ({fix.why})")
     for side in result["absent"]:
         print(f"{side} hand: none of its markers is seen in the capture; not fitted")
     for path in result["written"]:

@@ -11,7 +11,9 @@ Object: a row [arti, rot, trans mm] poses ARCTIC's meshes; articap's canonical f
 by the calibration's transform A (calib.json, or the axis object.json declares: the identity for ARCTIC's
 own meshes), so the imported pose is the inverse of articap.capture.formats.arctic_export.arctic_rows:
 R = R_arc A_R, t = t_arc + R_arc A_t. Hands: rot, pose (flat_hand_mean=False, as ARCTIC), trans metres,
-shape, fitting_err (millimetres in ARCTIC's files, metres in hands.npz); _joints by the subject's model.
+shape, fitting_err (millimetres in ARCTIC's files, metres in hands.npz); _joints by the subject's model, a
+MANO left hand with the shapedirs fix decided as articap.solvers.model_files says (subject.json
+"fix_left_shapedirs", else compared with the subject's right model), printed and recorded in sequence.json.
 Rows with NaN are invalid frames (valid False, NaN values). Frames are numbered from 0 at --rate (ARCTIC: 30).
 Every input is checked before anything is written; the npz files are written together (atomic).
 """
@@ -176,9 +178,9 @@ def import_arctic(files, *, object_dir=None, subject_dir=None, out, rate: float 
     from articap.errors import ArticapError, ModelError
     from articap.geometry.rotations import matrix_to_axis_angle
     from articap.pipelines.object_files import check_output
-    from articap.pipelines.project_files import load_calibration, load_object, read_subject_model
+    from articap.pipelines.project_files import load_calibration, load_object, read_subject_left_fix, read_subject_model
     from articap.pipelines.sequences import HANDS_NPZ, KEEP, OBJECT_NPZ, check_sequence_output, update_sequence
-    from articap.solvers.hand_models import load_hand_model
+    from articap.solvers.hand_models import left_shapedirs_fix, load_hand_model
     from articap.solvers.lbs import forward
 
     if not (np.isfinite(rate) and rate > 0):
@@ -195,7 +197,7 @@ def import_arctic(files, *, object_dir=None, subject_dir=None, out, rate: float 
     if len(set(names.values())) > 1:
         warnings.warn(f"{mano_npy}: named for sequence {names[mano_npy]}, the object file for {name}; using {name}")
 
-    arrays_obj = arrays_hands = None
+    arrays_obj = arrays_hands = left_fix = None
     summary, T = [], {}
     # a folder given without its file is still recorded in sequence.json (and must exist)
     obj_dir = _folder(object_dir, "--object", object_npy)
@@ -213,9 +215,13 @@ def import_arctic(files, *, object_dir=None, subject_dir=None, out, rate: float 
     if mano_npy is not None:
         hands = read_mano(mano_npy)
         spec = read_subject_model(subj_dir)
+        # a MANO left hand: subject.json's "fix_left_shapedirs", else compared with its right model (None: open)
+        if "left" in hands:
+            left_fix = left_shapedirs_fix(spec, fix_left_shapedirs=read_subject_left_fix(subj_dir))
         arrays_hands = {}
         for side, h in hands.items():
-            model = load_hand_model(spec, side, flat_hand_mean=False)
+            model = load_hand_model(spec, side, flat_hand_mean=False,
+                                    fix_left_shapedirs=left_fix.applied if side == "left" and left_fix else None)
             n = len(h["rot"])
             ok = np.isfinite(h["rot"]).all(1) & np.isfinite(h["pose"]).all(1) & np.isfinite(h["trans"]).all(1)
             joints = np.full((n, model.n_joints + len(model.tip_vertices), 3), np.nan)
@@ -234,7 +240,9 @@ def import_arctic(files, *, object_dir=None, subject_dir=None, out, rate: float 
                                  f"{side}_joints": joints, f"{side}_valid": ok,
                                  f"{side}_fitting_err": nan(h["fitting_err"] / 1000.0)})
             T[mano_npy] = n
-            summary.append(f"{side} hand ({model.name}): {int(ok.sum())} of {n} frames valid")
+            summary.append(f"{side} hand ({model.name}): {int(ok.sum())} of {n} frames valid"
+                           + (f"; shapedirs x rows {'negated' if left_fix.applied else 'kept'} ({left_fix.why})"
+                              if side == "left" and left_fix else ""))
     if len(set(T.values())) > 1:
         raise ArticapError(f"{object_npy}: {T[object_npy]} frames, but {mano_npy} has {T[mano_npy]}; "
                            "they are not the same sequence")
@@ -250,5 +258,6 @@ def import_arctic(files, *, object_dir=None, subject_dir=None, out, rate: float 
     seq = update_sequence(out, name=name, rate=rate, first_frame=0, frames=frames,
                           object_dir=KEEP if obj_dir is None else obj_dir,
                           subject_dir=KEEP if subj_dir is None else subj_dir,
-                          hand_model="subject" if subj_dir is not None else KEEP)
+                          hand_model="subject" if subj_dir is not None else KEEP,
+                          left_shapedirs_fix=KEEP if mano_npy is None else None if left_fix is None else left_fix.to_dict())
     return {"written": [*targets, seq], "summary": summary, "frames": frames, "name": name}
