@@ -132,8 +132,8 @@ def test_update_keeps_the_other_runs_entries_and_refuses_another_capture(tmp_pat
 
 
 def test_object_run_writes_a_sequence_whose_vertices_are_the_solutions(dataset, solved):
-    from articap.pipelines.files.project import load_calibration, load_object
     from articap.capture.formats import read_markers
+    from articap.pipelines.files.project import load_calibration, load_object
     from articap.pipelines.operations.object import object_positions
     from articap.solvers.object_solve import posed_vertices, solve_object
 

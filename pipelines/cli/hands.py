@@ -63,6 +63,9 @@ def run(args) -> int:
         if not fit.valid.all():
             print(f"{side} hand: invalid frames (fewer than {FitConfig().min_markers} markers seen; NaN in the "
                   f"outputs): {format_frames(~fit.valid, first)}")
+    fix = result.get("left_fix")
+    if fix is not None:   # a MANO left hand: which shape basis it was fitted with
+        print(f"left hand: shapedirs x rows {'negated' if fix['applied'] else 'kept'} ({fix['why']})")
     for side in result["absent"]:
         print(f"{side} hand: none of its markers is seen in the capture; not fitted")
     for path in result["written"]:
@@ -85,7 +88,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     from articap.pipelines.files.provenance import capture_provenance, check_same_capture, file_sha256
     from articap.pipelines.files.sequence_folder import KEEP, check_sequence_output, update_sequence
     from articap.pipelines.files.solutions import capture_stem, save_hands
-    from articap.pipelines.operations.hands import hand_models, stage_one, stage_two
+    from articap.pipelines.operations.hands import hand_models, left_fix_record, stage_one, stage_two
     from articap.solvers.marker_solve import FitConfig
 
     subject = read_subject(subject_dir)
@@ -112,11 +115,13 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
                                 on_fit=store)
     fits, _ = stage_two(subject, stream, model=model, smooth=smooth, allow_missing=allow_missing, fresh=stage1)
     written += save_hands(out, stem, fits, provenance=prov, export_rate=export_rate)
+    left_fix = left_fix_record(subject, model) if "left" in fits else None   # what hands.npz's left hand was fitted with
     written.append(update_sequence(out, name=stem, rate=stream.rate, first_frame=stream.first_frame,
                                    frames=stream.n_frames, subject_dir=subject.path.parent,
-                                   hand_model="subject" if model is None else model, object_dir=KEEP))
+                                   hand_model="subject" if model is None else model, object_dir=KEEP,
+                                   left_shapedirs_fix=left_fix))
     return {"fits": fits, "stage1": {s: stage1.get(s) for s in fits}, "subject": subject, "written": written,
-            "absent": [s for s in sides if s not in fits], "stream": stream}
+            "absent": [s for s in sides if s not in fits], "stream": stream, "left_fix": left_fix}
 
 
 def _check_out(out) -> None:

@@ -38,14 +38,18 @@ def hand_labelled(stream, markers: dict):
 
 def hand_models(subject, sides=SIDES, model=None) -> dict:
     """{side: LBSModel} in ARCTIC's convention (flat_hand_mean=False: poses relative to the mean hand), from
-    `model` (a spec as --model takes it) or the subject's own; a layout the model cannot carry is refused."""
+    `model` (a spec as --model takes it) or the subject's own; a layout the model cannot carry is refused.
+    A MANO left hand gets the shapedirs fix subject.json's "fix_left_shapedirs" asks for, else the one the
+    comparison with the subject's right model decides (articap.solvers.model_files)."""
     from articap.solvers.hand_layout import layout_markers
-    from articap.solvers.hand_models import load_hand_model
+    from articap.solvers.hand_models import left_shapedirs_fix, load_hand_model
 
     spec = subject.model if model is None else model
+    left_fix = left_shapedirs_fix(spec, fix_left_shapedirs=subject.fix_left_shapedirs) if "left" in sides else None
     models = {}
     for side in sides:
-        models[side] = m = load_hand_model(spec, side, flat_hand_mean=False)
+        fix = left_fix.applied if side == "left" and left_fix is not None else None   # decided once, above
+        models[side] = m = load_hand_model(spec, side, flat_hand_mean=False, fix_left_shapedirs=fix)
         if subject.layout_model is not None and m.name == "open":
             # a MoSh++ / SOMA layout's ids index MANO's (or SMPL-X's) mesh: on the open hand they are other places
             raise LayoutError(f"{subject.path}: its layout {subject.raw.get('layout')!r} holds {subject.layout_model} "
@@ -56,6 +60,17 @@ def hand_models(subject, sides=SIDES, model=None) -> dict:
         except LayoutError as e:
             raise LayoutError(f"{subject.path}: {e}") from None
     return models
+
+
+def left_fix_record(subject, model=None) -> dict | None:
+    """sequence.json's "left_shapedirs_fix" for a subject's hands ({"applied", "why"}), None when the subject
+    has no left-hand markers or its left model is not a MANO file."""
+    from articap.solvers.hand_models import left_shapedirs_fix
+
+    if not any(m["side"] == "left" for m in subject.markers.values()):
+        return None
+    fix = left_shapedirs_fix(subject.model if model is None else model, fix_left_shapedirs=subject.fix_left_shapedirs)
+    return None if fix is None else fix.to_dict()
 
 
 def has_usable_fit(subject, side: str, model_name: str) -> bool:
@@ -176,8 +191,8 @@ def _check_fit_model(subject, side: str, model) -> None:
                           "stored stage I fit; add --refit to fit it again for this layout")
     stored = subject.fit_model.get(side)
     if stored is None:  # written before fit_model was recorded: fitted with the subject's own model
-        try:
-            stored = load_hand_model(subject.model, side).name
+        try:   # only the name is wanted: the left-hand fix is not decided (nor warned about) again
+            stored = load_hand_model(subject.model, side, fix_left_shapedirs=False).name
         except ArticapError:
             stored = f"the subject's model ({subject.model!r})"
     if stored != model.name:

@@ -217,12 +217,15 @@ def _settings(ctx, keys) -> dict:
 
 def _read(ctx):
     from articap.pipelines.files.sequence_folder import write_sequence
+    from articap.pipelines.operations.hands import left_fix_record
     from articap.pipelines.operations.markers import check_markers
 
     stream = ctx.stream
     stats = check_markers(stream, ctx.obj, ctx.subject)
+    # the hands stage fits the left hand with this same decision (operations.hands.hand_models)
     path = write_sequence(ctx.folder, name=ctx.entry.name, rate=stream.rate, first_frame=stream.first_frame,
-                          frames=stream.n_frames, object_dir=ctx.object_dir, subject_dir=ctx.subject_dir)
+                          frames=stream.n_frames, object_dir=ctx.object_dir, subject_dir=ctx.subject_dir,
+                          left_shapedirs_fix=left_fix_record(ctx.subject))
     return [path], stats
 
 
@@ -325,8 +328,9 @@ def _report(ctx):
 
 #: stage -> (settings it reads, the artifacts and files it depends on, the function)
 _STAGES = {
+    # read's subject: subject.json and its model files (sequence.json records the left-hand fix they decide)
     "read": ((), lambda c: {"capture": c.capture_digest, "object": files_digest([c.object_dir / "object.json"]),
-                            "subject": files_digest([c.subject.path])}, _read),
+                            "subject": c.subject_digest}, _read),
     "clean": (("max_gap_s",), lambda c: {"capture": c.capture_digest}, _clean),
     "object": (("outlier_mm", "export_rate", "allow_missing_markers"), lambda c: {"markers": c.digest(MARKERS),
                                            "object": c.object_digest}, _object),
