@@ -83,9 +83,14 @@ def _read_json(path: Path, error, *, missing: str, what: str | None, duplicate=N
 
 # -- object.json ---------------------------------------------------------------------------------
 
-def load_object(folder: str | Path) -> ArticulatedObject:
-    """Read `folder/object.json` and its meshes; errors name the file and what is wrong."""
-    import trimesh
+def load_object(folder: str | Path, *, meshes: bool = True) -> ArticulatedObject:
+    """Read `folder/object.json` and its meshes; errors name the file and what is wrong.
+
+    meshes=False: object.json alone (parts, axis, markers; each mesh file must exist but is not parsed, its
+    part maps to None, and the markers are not checked against the meshes), without importing trimesh:
+    enough to tell whether calib.json is current or which files to hash, not to solve or draw."""
+    if meshes:
+        import trimesh
 
     folder = Path(folder)
     path = folder / OBJECT_NAME
@@ -98,10 +103,10 @@ def load_object(folder: str | Path) -> ArticulatedObject:
     axis = _declared_axis(spec, path)
     if axis is not None and "moving" not in parts:
         raise LayoutError(f"{path}: declares an 'axis' but has no moving part")
-    meshes = {}
+    part_meshes = {}
     for part, fname in parts.items():
         if fname is None:   # no mesh: the part can be posed from its markers, not drawn or touched
-            meshes[part] = trimesh.Trimesh()
+            part_meshes[part] = trimesh.Trimesh() if meshes else None
             continue
         if not isinstance(fname, str) or not fname.strip():
             raise LayoutError(f"{path}: part {part} must name its mesh file (a path relative to {folder}) or be "
@@ -110,6 +115,9 @@ def load_object(folder: str | Path) -> ArticulatedObject:
         if not mesh_path.is_file():
             what = "is not a file" if mesh_path.exists() else "does not exist"
             raise LayoutError(f"{mesh_path}: the {part} mesh file named in {path.name} {what}")
+        if not meshes:
+            part_meshes[part] = None
+            continue
         try:
             mesh = trimesh.load(mesh_path, force="mesh", process=False)
         except ImportError:  # trimesh guesses a binary file's text encoding with an optional package
@@ -120,18 +128,18 @@ def load_object(folder: str | Path) -> ArticulatedObject:
             raise LayoutError(f"{mesh_path}: the {part} mesh is empty")
         if not mesh.is_watertight:
             warnings.warn(f"{mesh_path}: the {part} mesh is not watertight; contact labels may be wrong")
-        meshes[part] = mesh
+        part_meshes[part] = mesh
     markers = object_markers(spec.get("markers") or {}, parts, path)
     obj = ArticulatedObject(
         name=str(spec.get("name", folder.name)),
-        meshes=meshes,
+        meshes=part_meshes,
         marker_labels=tuple(label for label, _, _ in markers),
         marker_parts=tuple(part for _, part, _ in markers),
         marker_positions=np.array([pos for _, _, pos in markers]).reshape(-1, 3),
         mesh_files={k: None if v is None else str(v) for k, v in parts.items()},
         axis=axis,
     )
-    if markers:   # an object without markers can be posed from files (ARCTIC's), not solved from a capture
+    if markers and meshes:   # an object without markers can be posed from files (ARCTIC's), not solved from a capture
         for part in parts:
             check_part_markers(obj, part, path)
     return obj

@@ -64,6 +64,19 @@ def has_usable_fit(subject, side: str, model_name: str) -> bool:
         and subject.fit_model.get(side, model_name) == model_name
 
 
+def open_fits_stored(subject, sides) -> bool:
+    """Whether subject.json alone shows a current stage I fit of every side: fitted on the open hand (which
+    needs no file) for exactly this layout, as recorded. Then hand_models would accept the layout (stage I
+    did, for the same markers) and has_usable_fit hold, without building a model; False: ask them."""
+    def on_open(side):
+        spec = subject.model.get(side) if isinstance(subject.model, dict) else subject.model
+        return isinstance(spec, str) and spec.strip().lower() == "open"
+
+    return subject.layout_model is None and all(
+        on_open(s) and subject.has_fit(s) and subject.fit_model.get(s) == "open"
+        and subject.fit_layout.get(s) == subject.layout_digest(s) for s in sides)
+
+
 def sides_in_take(subject, stream, *, allow_missing: bool = False) -> list[str]:
     """The hands the capture sees (a hand none of whose labels is there is not in this take: one-handed
     trials). A hand in the take must have all its labels, or the fit silently drops fingers: LayoutError

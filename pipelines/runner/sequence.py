@@ -93,13 +93,12 @@ def prepare_object(dataset: Dataset, name: str, *, force: bool = False, capture=
     the one articap.toml names."""
     from articap.capture.formats import read_markers
     from articap.pipelines.files.project import load_calibration, load_object, save_calibration
-    from articap.pipelines.operations.calibrate import calibrate
 
     if name not in dataset.objects:
         raise DatasetError(f"{dataset.root}: no object {name!r} (the dataset has {', '.join(dataset.objects) or 'none'})")
     ent = dataset.objects[name]
     t0 = time.perf_counter()
-    obj = load_object(ent.folder)
+    obj = load_object(ent.folder, meshes=False)   # whether calib.json is current: the markers, not the meshes
     row = {"object": name, "status": "up to date", "seconds": 0.0, "calibration": None, "frames": 0}
     if obj.is_rigid:
         return {**row, "reason": "rigid: no axis to calibrate"}
@@ -107,10 +106,13 @@ def prepare_object(dataset: Dataset, name: str, *, force: bool = False, capture=
         with contextlib.suppress(ArticapError):
             if load_calibration(ent.folder, obj) is not None:
                 return {**row, "reason": "has its calibration"}
+    obj = load_object(ent.folder)
     capture = ent.calibration if capture is None else Path(capture)
     if capture is None:
         raise DatasetError(f"{dataset.root}: object {name} has no calib.json and no calibration capture "
                            f"([objects.{name}] calibration = \"captures/<subject>/{name}_calib.c3d\")")
+    from articap.pipelines.operations.calibrate import calibrate
+
     stream = read_markers(capture, topic=topic)
     cal = calibrate(obj, stream, rest_frame=rest_frame, max_rms_mm=dataset.settings["calibration_max_rms_mm"],
                     allow_missing=dataset.settings["allow_missing_markers"], folder=ent.folder)
@@ -124,13 +126,22 @@ def prepare_subject(dataset: Dataset, name: str, *, force: bool = False) -> dict
     stored in subject.json after each hand -> {"subject", "status", "reason", "seconds"}."""
     from articap.capture.formats import read_markers
     from articap.pipelines.files.project import read_subject, write_subject
-    from articap.pipelines.operations.hands import NoHandMarkers, hand_models, has_usable_fit, stage_one
+    from articap.pipelines.operations.hands import (
+        NoHandMarkers,
+        hand_models,
+        has_usable_fit,
+        open_fits_stored,
+        stage_one,
+    )
 
     ent = dataset.subjects[name]
     t0 = time.perf_counter()
     subject = read_subject(ent.folder)
     sides = {m["side"] for m in subject.markers.values()}
-    stale = {s for s, m in hand_models(subject, sorted(sides)).items() if not has_usable_fit(subject, s, m.name)}
+    if not force and open_fits_stored(subject, sorted(sides)):   # known from subject.json: no hand model built
+        stale = set()
+    else:
+        stale = {s for s, m in hand_models(subject, sorted(sides)).items() if not has_usable_fit(subject, s, m.name)}
     if not force and not stale:
         return {"subject": name, "status": "up to date", "reason": "stage I stored in subject.json", "seconds": 0.0}
     capture = subject_calibration(dataset, name)
@@ -153,7 +164,7 @@ class _Sequence:
     """What the stages of one sequence share: its entry, folder, manifest and lazily read inputs."""
 
     def __init__(self, dataset: Dataset, key: str):
-        from articap.pipelines.files.project import load_object, read_subject
+        from articap.pipelines.files.project import read_subject
 
         self.dataset = dataset
         self.entry = dataset.sequence(key)
@@ -161,7 +172,6 @@ class _Sequence:
         self.folder = dataset.out_dir(self.entry)
         self.object_dir = dataset.objects[self.entry.object].folder
         self.subject_dir = dataset.subjects[self.entry.subject].folder
-        self.obj = load_object(self.object_dir)
         self.subject = read_subject(self.subject_dir)
         self.manifest = Manifest(self.folder, key)
         self.progress = None   # bars: None = when stderr is a terminal
@@ -176,9 +186,19 @@ class _Sequence:
         return self.manifest.digest(p) if p.is_file() else None
 
     @functools.cached_property
+    def obj(self):
+        """The object with its meshes, loaded when a stage runs (_run_stage): checking what is up to date
+        needs only content hashes."""
+        from articap.pipelines.files.project import load_object
+
+        return load_object(self.object_dir)
+
+    @functools.cached_property
     def object_digest(self) -> str:
-        """One hash of the object's files: a stage's input, hashed once per run."""
-        return files_digest(object_files(self.object_dir, self.obj))
+        """One hash of the object's files: a stage's input, hashed once per run (no mesh parsed for it)."""
+        from articap.pipelines.files.project import load_object
+
+        return files_digest(object_files(self.object_dir, load_object(self.object_dir, meshes=False)))
 
     @functools.cached_property
     def subject_digest(self) -> str:
@@ -395,6 +415,7 @@ def _run_stage(ctx, stage: str, forced: bool) -> tuple[str, int]:
     inputs, settings = inputs_of(ctx), _settings(ctx, keys)
     if not forced and ctx.manifest.current(stage, inputs, settings):
         return "up to date", 0
+    ctx.obj   # loaded (its warnings said, its errors raised) before the stage, as when every run loaded it
     ctx.manifest.drop(stage)   # from here until recorded, the stage is not done
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
@@ -418,10 +439,25 @@ def _brief(stats: dict) -> str:
 
 def progress_bar(total: int, desc: str, enabled: bool | None, unit: str = "stage", leave: bool = False):
     """A tqdm bar on stderr when it is a terminal (enabled None) or when asked; silent otherwise."""
+    on = sys.stderr.isatty() if enabled is None else enabled
+    if not on:
+        return _NoBar()
     from tqdm import tqdm
 
-    on = sys.stderr.isatty() if enabled is None else enabled
-    return tqdm(total=total, desc=desc, unit=unit, leave=leave, disable=not on, file=sys.stderr)
+    return tqdm(total=total, desc=desc, unit=unit, leave=leave, file=sys.stderr)
+
+
+class _NoBar:
+    """A bar that is off: what tqdm(disable=True) does for the calls made here (nothing), without importing tqdm."""
+
+    def update(self, n=1):
+        pass
+
+    def set_postfix_str(self, s="", refresh=True):
+        pass
+
+    def close(self):
+        pass
 
 
 def rerun_stage(dataset: Dataset, key: str, stage: str) -> dict:
