@@ -188,4 +188,4 @@ def test_a_hands_only_sequence_with_a_hand_missing_and_unsolved_frames(tmp_path,
     assert s["mrrpe_rl_mm"] is None and s["mrrpe_ro_mm"] is None and s["cdev_mm"] is None and s["mdev_mm"] is None
     assert main(["evaluate", str(tmp_path / "pred"), str(tmp_path / "truth")]) == 0
     out = capsys.readouterr().out
-    assert "take: frames valid in the truth but not in the prediction (not scored): right 10, left 60" in out
+    assert "take: frames valid in the truth but not in the prediction (not scored): left 60, right 10" in out
