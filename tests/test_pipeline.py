@@ -183,7 +183,7 @@ def test_a_capture_holding_neither_the_objects_nor_the_subjects_markers_fails_na
     assert "\n" not in row["reason"]
 
 
-def test_exports_asked_for_are_written_and_removed_when_no_longer_asked_for(solved, tmp_path):
+def test_exports_asked_for_are_written_and_kept_by_later_runs_that_did_not_ask(solved, tmp_path):
     import trimesh
 
     folder = _copy(solved, tmp_path)
@@ -194,8 +194,14 @@ def test_exports_asked_for_are_written_and_removed_when_no_longer_asked_for(solv
     assert len(list((seq / "meshes").glob("box_use_01_*.ply"))) == 120
     scene = trimesh.load(seq / "box_use_01.glb")
     assert len(scene.geometry) >= 4          # both hands, both parts (+ markers)
-    run_sequence(ds, KEY)
-    assert not (seq / "box_use_01.glb").exists() and not (seq / "meshes").exists()
+    glb = (seq / "box_use_01.glb").read_bytes()
+    row = run_sequence(ds, KEY)                       # a run that does not ask for them: nothing to do
+    assert row["stages"]["export"] == "ran" and row["warnings"] == 0
+    assert (seq / "box_use_01.glb").read_bytes() == glb and len(list((seq / "meshes").glob("*.ply"))) == 120
+    row = run_sequence(ds, KEY, force=["all"])        # the fits are made again: the exports stay, with a warning
+    assert (seq / "box_use_01.glb").read_bytes() == glb and len(list((seq / "meshes").glob("*.ply"))) == 120
+    said = [w for w in row["warning_lines"] if w.startswith("export: ")]
+    assert len(said) == 2 and "kept from an earlier run" in said[0] and "export_glb is off" in said[0], said
 
 
 def test_batch_command_prints_the_table_and_writes_the_index(solved, tmp_path, capsys):

@@ -3,7 +3,9 @@ fields of a solved sequence from its cached fits (object.npz, hands.npz), withou
 split across N threads (default: $ARTICAP_THREADS, else every core); the labels are the same for any N.
 
 `articap contact --dataset DATASET SUBJECT/SEQUENCE [--threshold-mm X]` does the same for a sequence of a
-dataset as its pipeline's contact stage, recorded in the manifest (the threshold defaults to articap.toml's)."""
+dataset as its pipeline's contact stage, recorded in the manifest, then the stages after it (export, report).
+A threshold given here is kept for that sequence (its settings.json): later pipeline and batch runs use it
+until it is given again (articap.toml's value unpins it); without one, the dataset's applies."""
 from __future__ import annotations
 
 import os
@@ -50,9 +52,13 @@ def _run_dataset(args) -> int:
 
         os.environ[ENV] = str(thread_count(args.threads))
     dataset = load_dataset(args.dataset)
-    if args.threshold_mm is not None:
-        dataset = dataset.with_settings({"contact_threshold_mm": args.threshold_mm})
-    entry = rerun_stage(dataset, args.sequence, "contact")
+    pin = None if args.threshold_mm is None else {"contact_threshold_mm": args.threshold_mm}
+    entry = rerun_stage(dataset, args.sequence, "contact", pin=pin, echo=_warn)
+    if pin is not None:
+        toml = dataset.settings["contact_threshold_mm"]
+        print(f"contact_threshold_mm {args.threshold_mm:g} mm kept for {args.sequence}: later pipeline and batch runs "
+              + ("follow articap.toml again" if args.threshold_mm == toml else
+                 f"use it, not articap.toml's {toml:g} mm (give --threshold-mm {toml:g} to follow articap.toml again)"))
     s = entry["stats"]
     if "frames" not in s:
         print(f"contact: {s.get('contact', 'nothing to label')}")
@@ -61,6 +67,13 @@ def _run_dataset(args) -> int:
     for rel in entry["outputs"]:
         print(f"wrote {dataset.root / 'out' / args.sequence / rel}")
     return 0
+
+
+def _warn(line: str, warning: bool) -> None:
+    import sys
+
+    if warning:
+        print(f"warning: {line}", file=sys.stderr)
 
 
 def _print_stats(s: dict, threshold_mm: float, cutoff_mm: float) -> None:

@@ -17,7 +17,7 @@ def run(args) -> int:
     from articap.errors import ArticapError
     from articap.pipelines.runner.batch import prepare
     from articap.pipelines.runner.dataset import load_dataset
-    from articap.pipelines.runner.sequence import check_force, run_sequence
+    from articap.pipelines.runner.sequence import check_force, read_pinned, run_sequence
 
     force = check_force(args.force)
     dataset = load_dataset(args.dataset).with_settings(run_overrides(args))
@@ -25,10 +25,12 @@ def run(args) -> int:
     _, blocked = prepare(dataset, [entry], force)
     if blocked:
         raise ArticapError(blocked[entry.key])
-    row = run_sequence(dataset, entry.key, force=force)
-    for stage, status in row["stages"].items():
-        print(f"  {stage}: {status}")
     folder = dataset.out_dir(entry)
+    pinned = {k: v for k, v in read_pinned(folder).items() if k not in dataset.run_settings}
+    if pinned:
+        print(f"{entry.key}: settings kept for this sequence ({folder / 'settings.json'}): "
+              + ", ".join(f"{k} = {v}" for k, v in pinned.items()))
+    row = run_sequence(dataset, entry.key, force=force, echo=_say)
     if row["status"] == "failed":
         print(f"{entry.key}: failed after {row['seconds']:.1f} s; log in {folder / 'log.txt'}")
         raise ArticapError(row["reason"])
@@ -36,3 +38,13 @@ def run(args) -> int:
     if row["report"]:
         print(f"report: {row['report']}")
     return 0
+
+
+def _say(line: str, warning: bool) -> None:
+    """A stage's line as it finishes (stdout), a warning as it is raised (stderr)."""
+    import sys
+
+    if warning:
+        print(f"warning: {line}", file=sys.stderr)
+    else:
+        print(line, flush=True)

@@ -13,18 +13,21 @@ from articap.pipelines.files.provenance import check_same_capture, check_same_en
 
 
 def save_solution(out_dir, stem: str, solution, calibration, *, provenance: dict | None = None,
-                  export_rate: float | None = None) -> tuple[Path, Path]:
+                  export_rate: float | None = None, owned: bool = False) -> tuple[Path, Path]:
     """Write OUT/object.npz (arti, rot, trans, valid, residual_mm, rejected, labels, capture = stem, and the
     provenance keys when given: articap.pipelines.files.provenance.capture_provenance) and OUT/<stem>.object.npy
     (ARCTIC float32 (T, 7)), atomically and together (both or neither).
 
+    owned : the folder is the dataset runner's (out/<subject>/<sequence>/): the results of an earlier version
+        of the capture are replaced, not refused as another capture's.
     export_rate : Hz of the .object.npy (articap.capture.formats.arctic, slerp); None keeps the capture's rate.
         Resampling needs the capture's rate, provenance["rate"]. object.npz always keeps every capture row.
     """
     from articap.capture.formats.arctic import arctic_rows
 
     out_dir = Path(out_dir)
-    check_output(out_dir, stem, provenance)
+    if not owned:   # a dataset's runner owns its sequence folders: a re-exported capture replaces the solution
+        check_output(out_dir, stem, provenance)
     npz, npy = out_dir / "object.npz", out_dir / f"{stem}.object.npy"
     rows = arctic_rows(solution, calibration)
     if export_rate is not None:

@@ -19,7 +19,7 @@ th{background:#f0f0f0} .num{text-align:right} .done{background:#e3f4e1} .up-to-d
 def write_index(out_root, rows) -> Path:
     """Write out_root/index.html atomically for rows, a list of dicts {"sequence": "s01/box_use_01",
     "status": "done" | "up to date" | "failed", "reason": str, "report": path relative to out_root or None,
-    "seconds": float}; rows keep their order. -> the path."""
+    "seconds": float, "warnings": int}; rows keep their order. -> the path."""
     from articap.capture.formats.atomic import write_text
 
     e = html.escape
@@ -32,13 +32,18 @@ def write_index(out_root, rows) -> Path:
         link = f'<a href="{e(quote(Path(report).as_posix()))}">{name}</a>' if report else name
         seconds = r.get("seconds")
         sec = "" if seconds is None else f"{float(seconds):.1f}"
+        n_warn = int(r.get("warnings") or 0)
         body.append(f'<tr class="{e(status.replace(" ", "-"))}"><td>{link}</td><td>{e(status)}</td>'
-                    f'<td class="num">{sec}</td><td>{e(str(r.get("reason") or ""))}</td></tr>')
+                    f'<td class="num">{sec}</td><td class="num">{n_warn}</td>'
+                    f'<td>{e(str(r.get("reason") or ""))}</td></tr>')
     summary = ", ".join(f"{n} {s}" for s, n in counts.items())
+    total_warn = sum(int(r.get("warnings") or 0) for r in rows)
+    if total_warn:
+        summary += f"; {total_warn} warnings (listed in each sequence's report)"
     text = (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>articap batch: {len(rows)} '
             f"sequences</title><style>{_STYLE}</style></head><body>\n<h1>{len(rows)} sequences</h1>\n"
             f'<p id="summary">{e(summary)}</p>\n<table>\n<tr><th>sequence</th><th>status</th><th>seconds</th>'
-            f"<th>reason</th></tr>\n" + "\n".join(body) + "\n</table>\n</body></html>\n")
+            f"<th>warnings</th><th>reason</th></tr>\n" + "\n".join(body) + "\n</table>\n</body></html>\n")
     path = Path(out_root) / INDEX_FILE
     write_text(path, text)
     return path

@@ -243,6 +243,15 @@ def _summary(inp: _Inputs) -> str:
     return _table(rows, ["", "value"])
 
 
+def _warnings(inp: _Inputs) -> str:
+    """Every warning the stages on record raised (the manifest keeps them with the stage)."""
+    stages = (inp.manifest or {}).get("stages") or {}
+    rows = [[_e(name), _e(w)] for name, s in stages.items() for w in s.get("warnings", ())]
+    if not rows:
+        return '<p id="warnings">No stage raised a warning.</p>'
+    return f'<p id="warnings">{len(rows)} warning{"s" if len(rows) != 1 else ""}:</p>' + _table(rows, ["stage", "warning"])
+
+
 def _stage_times(inp: _Inputs) -> str:
     if inp.manifest is None:
         return "<p>No manifest.json: stage times unknown.</p>"
@@ -440,7 +449,8 @@ def report_html(seq_dir) -> str:
     if not folder.is_dir():
         raise ArticapError(f"{folder}: not a folder (a solved-sequence folder)")
     inp = _Inputs(folder, seq)
-    body = [_section(inp, "Summary", _summary), _section(inp, "Stage times", _stage_times),
+    body = [_section(inp, "Summary", _summary), _section(inp, "Warnings", _warnings),
+            _section(inp, "Stage times", _stage_times),
             _marker_table(inp), _section(inp, "Over time", _plots),
             _section(inp, "Contact heatmaps", _heatmaps), _section(inp, "Stills", _stills)]
     seq_name = (inp.manifest or {}).get("sequence") or inp.name

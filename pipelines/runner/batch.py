@@ -52,8 +52,12 @@ def prepare(dataset, sequences, force=(), echo=print) -> tuple[list[dict], dict]
 
 def run_batch(root, pattern: str | None = None, *, executor: str = "local", scheduler: str | None = None,
               workers: int | None = None, force=(), overrides: dict | None = None, progress: bool | None = None,
-              echo=print) -> dict:
-    """-> {"prepared": rows of objects and subjects, "rows": one row per sequence (runner.run_sequence's)}."""
+              echo=print, warn=None) -> dict:
+    """-> {"prepared": rows of objects and subjects, "rows": one row per sequence (runner.run_sequence's)}.
+    echo(line) says what is prepared; warn(line) each warning a sequence's stages raised (default: stderr)."""
+    import sys
+
+    warn = warn or (lambda line: print(line, file=sys.stderr))
     from articap.pipelines.runner.sequence import check_force
 
     if executor not in EXECUTORS:
@@ -71,6 +75,8 @@ def run_batch(root, pattern: str | None = None, *, executor: str = "local", sche
     run = _dask if executor == "dask" else _local
     for row in run(str(dataset.root), todo, overrides, force, workers, scheduler, progress):
         results[row["sequence"]] = row
+        for line in row.get("warning_lines", ()):   # said once, when its sequence is done, with its name
+            warn(f"warning: {row['sequence']}: {line}")
     rows = [results[s.key] for s in sequences]
     return {"prepared": prepared, "rows": rows}
 
@@ -139,14 +145,17 @@ def _dask(root, keys, overrides, force, workers, scheduler, progress):
 def format_table(rows: list[dict]) -> str:
     """One line per sequence: name, status, seconds, reason."""
     w = max([len("sequence")] + [len(r["sequence"]) for r in rows])
-    lines = [f"{'sequence':<{w}}  {'status':<10}  {'seconds':>7}  reason"]
-    lines += [f"{r['sequence']:<{w}}  {r['status']:<10}  {r['seconds']:7.1f}  {r['reason']}" for r in rows]
+    lines = [f"{'sequence':<{w}}  {'status':<10}  {'seconds':>7}  {'warnings':>8}  reason"]
+    lines += [f"{r['sequence']:<{w}}  {r['status']:<10}  {r['seconds']:7.1f}  {r.get('warnings', 0):8d}  {r['reason']}"
+              for r in rows]
     return "\n".join(lines)
 
 
 def summary_line(rows: list[dict]) -> str:
     counts = {s: sum(r["status"] == s for r in rows) for s in ("done", "up to date", "failed")}
-    return f"{len(rows)} sequences: " + ", ".join(f"{n} {s}" for s, n in counts.items())
+    n_warn = sum(r.get("warnings", 0) for r in rows)
+    return f"{len(rows)} sequences: " + ", ".join(f"{n} {s}" for s, n in counts.items()) + \
+        (f"; {n_warn} warning{'s' if n_warn != 1 else ''} (printed above, and in each report)" if n_warn else "")
 
 
 def write_batch_index(dataset_root, rows: list[dict]) -> Path:

@@ -82,6 +82,7 @@ class Dataset:
     objects: dict = field(default_factory=dict)      # name -> Entity
     subjects: dict = field(default_factory=dict)     # name -> Entity
     sequences: tuple = ()                            # SequenceEntry, in config then discovery order
+    run_settings: dict = field(default_factory=dict)  # the --set overrides of this run (with_settings)
 
     @property
     def out(self) -> Path:
@@ -113,7 +114,7 @@ class Dataset:
     def with_settings(self, overrides: dict) -> "Dataset":
         from dataclasses import replace
 
-        return replace(self, settings={**self.settings, **overrides})
+        return replace(self, settings={**self.settings, **overrides}, run_settings={**self.run_settings, **overrides})
 
 
 def parse_setting(text: str) -> tuple[str, object]:

@@ -76,13 +76,21 @@ class Manifest:
                 return False
         return True
 
-    def record(self, stage: str, inputs: dict, settings: dict, seconds: float, stats: dict, outputs) -> None:
+    def record(self, stage: str, inputs: dict, settings: dict, seconds: float, stats: dict, outputs,
+               warnings=()) -> None:
+        """A stage done: what it ran on and with, its statistics, its outputs' hashes and the warnings it
+        raised (kept, so the report lists them however many runs later it is drawn)."""
         self.stages[stage] = {
             "inputs": inputs, "settings": _jsonable(settings), "version": __version__,
             "seconds": round(float(seconds), 4), "stats": _jsonable(stats),
             "outputs": {Path(p).relative_to(self.folder).as_posix(): self.digest(p) for p in outputs},
+            "warnings": [str(w) for w in warnings],
             "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
         self.save()
+
+    def warnings(self) -> list[tuple[str, str]]:
+        """(stage, message) of every warning the stages on record raised, in stage order."""
+        return [(s, w) for s, e in self.stages.items() for w in e.get("warnings", ())]
 
     def drop(self, stage: str) -> None:
         if self.stages.pop(stage, None) is not None:

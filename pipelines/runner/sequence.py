@@ -28,6 +28,8 @@ STAGES = ("read", "clean", "object", "hands", "contact", "export", "report")
 ONCE = ("calibrate", "stage1")        # per object, per subject
 FITS = ("read", "clean", "object", "hands")   # the stages that write what the later ones open
 LOG = "log.txt"
+LOCK = ".lock"   # held while a run works in the folder (sequence_lock)
+PINNED = "settings.json"   # settings given for this sequence alone (articap contact --threshold-mm)
 MARKERS = "markers.npz"
 CLEAN_REPORT = "clean.json"
 
@@ -168,14 +170,16 @@ class _Sequence:
 
         self.dataset = dataset
         self.entry = dataset.sequence(key)
-        self.settings = dataset.settings
         self.folder = dataset.out_dir(self.entry)
+        self.pinned = {k: v for k, v in read_pinned(self.folder).items() if k not in dataset.run_settings}
+        self.settings = {**dataset.settings, **self.pinned}
         self.object_dir = dataset.objects[self.entry.object].folder
         self.subject_dir = dataset.subjects[self.entry.subject].folder
         self.subject = read_subject(self.subject_dir)
         self.manifest = Manifest(self.folder, key)
         self.progress = None   # bars: None = when stderr is a terminal
         self._solved = None
+        self.previous = None   # the manifest entry of the stage running, as it was before (_run_stage)
 
     def path(self, name: str) -> Path:
         return self.folder / name
@@ -279,7 +283,7 @@ def _object(ctx):
     stream = load_markers(ctx.path(MARKERS))
     sol, stats = solve(ctx.obj, cal, stream, outlier_mm=ctx.settings["outlier_mm"], folder=ctx.object_dir,
                        allow_missing=ctx.settings["allow_missing_markers"])
-    written = save_solution(ctx.folder, ctx.entry.name, sol, cal, export_rate=_export_rate(ctx),
+    written = save_solution(ctx.folder, ctx.entry.name, sol, cal, export_rate=_export_rate(ctx), owned=True,
                             provenance=_provenance(ctx, stream, f"object:{ctx.obj.name}"))
     return list(written), stats
 
@@ -323,20 +327,27 @@ def _contact(ctx):
 
 def _export(ctx):
     """What the settings ask for beyond the ARCTIC npy (written with the fits): the animated GLB, PLY per frame.
-    An export the settings no longer ask for is removed, so the folder holds what the manifest says."""
+    An export this run does not ask for is left as it is (a GLB made once with --set export_glb=true stays),
+    with a warning when the fits changed since it was made (it shows the earlier ones)."""
     import shutil
 
     from articap.pipelines.outputs.meshes import write_glb, write_ply_frames
 
     glb, meshes = ctx.path(f"{ctx.entry.name}.glb"), ctx.path("meshes")
     outputs = []
+    # the fits changed since the exports there were made (not only which exports are asked for)
+    stale = (ctx.previous or {}).get("inputs") != _STAGES["export"][1](ctx)
     if ctx.settings["export_glb"]:
         outputs.append(write_glb(ctx.solved, glb))
-    else:
-        glb.unlink(missing_ok=True)
-    shutil.rmtree(meshes, ignore_errors=True)   # frames of an earlier run (other validity) must not linger
+    elif glb.is_file() and stale:
+        warnings.warn(f"{glb}: kept from an earlier run, not made again from today's fits (export_glb is off; "
+                      "--set export_glb=true to refresh it, or delete it)")
     if ctx.settings["export_ply"]:
+        shutil.rmtree(meshes, ignore_errors=True)   # frames of an earlier run (other validity) must not linger
         outputs += write_ply_frames(ctx.solved, meshes)
+    elif stale and meshes.is_dir() and any(meshes.iterdir()):
+        warnings.warn(f"{meshes}: PLY frames kept from an earlier run, not made again from today's fits "
+                      "(export_ply is off; --set export_ply=true to refresh them, or delete the folder)")
     return outputs, {"glb": bool(ctx.settings["export_glb"]), "ply_frames": len(outputs) - bool(ctx.settings["export_glb"])}
 
 
@@ -376,27 +387,37 @@ def check_force(force) -> set:
     return set(STAGES) | set(ONCE) if "all" in force else force
 
 
-def run_sequence(dataset: Dataset, key: str, *, force=(), progress: bool | None = None) -> dict:
+def run_sequence(dataset: Dataset, key: str, *, force=(), progress: bool | None = None, echo=None) -> dict:
     """Run one sequence's stages -> {"sequence", "status": "done" | "up to date" | "failed", "reason",
-    "seconds", "stages": {stage: "ran" | "up to date"}, "report": path or None, "warnings": n}.
+    "seconds", "stages": {stage: "ran" | "up to date"}, "report": path or None, "warnings": n,
+    "warning_lines": ["<stage>: <message>", ...]}.
+    echo(line, warning) is called as each stage finishes (warning False: "  <stage>: ran") and for each
+    warning a stage raises (warning True: "<key>: <stage>: <message>"); None says nothing.
     A user error (ArticapError) fails the sequence with its one line; a bug too, with its traceback in
     the log. Nothing is raised: one failing sequence must not stop a batch."""
     t0 = time.perf_counter()
     row = {"sequence": key, "status": "failed", "reason": "", "seconds": 0.0, "stages": {}, "report": None,
-           "warnings": 0}
+           "warnings": 0, "warning_lines": []}
+    say = echo or (lambda line, warning: None)
     force = check_force(force)
     ctx = None
     try:
         ctx = _Sequence(dataset, key)
         ctx.progress = progress
-        remove_temporaries(ctx.folder)
-        bar = progress_bar(len(STAGES), key, progress)
-        for stage in STAGES:
-            bar.set_postfix_str(stage)
-            row["stages"][stage], n_warn = _run_stage(ctx, stage, stage in force)
-            row["warnings"] += n_warn
-            bar.update()
-        bar.close()
+        writable_folder(ctx.folder)
+        with sequence_lock(ctx.folder, key):
+            remove_temporaries(ctx.folder)
+            bar = progress_bar(len(STAGES), key, progress)
+            for stage in STAGES:
+                bar.set_postfix_str(stage)
+                row["stages"][stage], caught = _run_stage(ctx, stage, stage in force)
+                row["warnings"] += len(caught)
+                row["warning_lines"] += [f"{stage}: {m}" for m in caught]
+                for m in caught:
+                    say(f"{key}: {stage}: {m}", True)
+                say(f"  {stage}: {row['stages'][stage]}", False)
+                bar.update()
+            bar.close()
         ran = [s for s, v in row["stages"].items() if v == "ran"]
         row["status"] = "done" if ran else "up to date"
         row["reason"] = f"ran {', '.join(ran)}" if ran else "nothing changed"
@@ -405,21 +426,66 @@ def run_sequence(dataset: Dataset, key: str, *, force=(), progress: bool | None 
     except Exception as e:  # noqa: BLE001 - a bug fails its sequence, not the batch; the traceback goes to the log
         row["reason"] = f"internal error ({type(e).__name__}: {e}); traceback in {LOG}"
         if ctx is not None:
-            ctx.log(traceback.format_exc())
+            with contextlib.suppress(OSError):
+                ctx.log(traceback.format_exc())
     row["seconds"] = time.perf_counter() - t0
     if ctx is not None:
-        ctx.log(f"sequence {row['status']}: {row['reason']} ({row['seconds']:.1f} s)")
+        with contextlib.suppress(OSError):   # an unwritable folder already said so in the row's reason
+            ctx.log(f"sequence {row['status']}: {row['reason']} ({row['seconds']:.1f} s)")
         if ctx.path("report.html").is_file():
             row["report"] = str(ctx.path("report.html"))
     return row
 
 
-def _run_stage(ctx, stage: str, forced: bool) -> tuple[str, int]:
+def writable_folder(folder: Path) -> None:
+    """Make the sequence's folder, or one line naming it when it cannot be written (read-only, a file)."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / LOG
+        with open(probe, "a", encoding="utf-8"):
+            pass
+    except OSError as e:
+        raise DatasetError(f"{folder}: cannot write the sequence's output folder ({e.strerror or e})") from None
+
+
+@contextlib.contextmanager
+def sequence_lock(folder: Path, key: str):
+    """One run of a sequence at a time: a second one exits with a line naming the process that holds it.
+    The lock is the kernel's (flock): a killed run releases it."""
+    try:
+        import fcntl
+    except ImportError:   # no flock on this system: no lock
+        yield
+        return
+    import os
+
+    path = folder / LOCK
+    fh = open(path, "a+", encoding="utf-8")
+    try:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            other = fh.read().strip() or "another process"
+            raise DatasetError(f"{folder}: {key} is being run by process {other}; wait for it to finish "
+                               "(or stop it), then run again") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(str(os.getpid()))
+        fh.flush()
+        yield
+    finally:
+        fh.close()
+
+
+def _run_stage(ctx, stage: str, forced: bool) -> tuple[str, list[str]]:
+    """Run a stage unless it is up to date -> ("ran" | "up to date", the messages of the warnings it raised)."""
     keys, inputs_of, fn = _STAGES[stage]
     inputs, settings = inputs_of(ctx), _settings(ctx, keys)
     if not forced and ctx.manifest.current(stage, inputs, settings):
-        return "up to date", 0
+        return "up to date", []
     ctx.obj   # loaded (its warnings said, its errors raised) before the stage, as when every run loaded it
+    ctx.previous = ctx.manifest.stages.get(stage)   # what the stage last ran on (the export compares)
     ctx.manifest.drop(stage)   # from here until recorded, the stage is not done
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
@@ -429,12 +495,13 @@ def _run_stage(ctx, stage: str, forced: bool) -> tuple[str, int]:
             if stage in FITS:
                 ctx._solved = None   # the folder the later stages open changed
         finally:
-            for w in caught:
-                ctx.log(f"{stage}: warning: {w.message}")
+            said = list(dict.fromkeys(str(w.message) for w in caught))   # each once
+            for m in said:
+                ctx.log(f"{stage}: warning: {m}")
     seconds = time.perf_counter() - t0
-    ctx.manifest.record(stage, inputs, settings, seconds, stats, outputs)
+    ctx.manifest.record(stage, inputs, settings, seconds, stats, outputs, warnings=said)
     ctx.log(f"{stage}: ran in {seconds:.2f} s; {_brief(stats)}")
-    return "ran", len(caught)
+    return "ran", said
 
 
 def _brief(stats: dict) -> str:
@@ -464,16 +531,60 @@ class _NoBar:
         pass
 
 
-def rerun_stage(dataset: Dataset, key: str, stage: str) -> dict:
+def rerun_stage(dataset: Dataset, key: str, stage: str, *, pin: dict | None = None, echo=None) -> dict:
     """Run one stage of a sequence again from the artifacts already there (`articap contact --dataset DATASET SEQ`:
-    new labels from the cached fits) and record it -> the stage's statistics. The stages before it must
-    have run: a one-line error says to run the pipeline first."""
-    ctx = _Sequence(dataset, key)
+    new labels from the cached fits), then the stages after it as the pipeline would (the report shows the
+    new labels), and record them -> the stage's manifest entry. pin : settings given for this sequence
+    (e.g. {"contact_threshold_mm": 2.0}) kept in its settings.json, so later runs of the pipeline or the
+    batch honour them until they are given again (a value equal to articap.toml's removes the pin).
+    The stages before it must have run: a one-line error says to run the pipeline first."""
+    ctx = _Sequence(dataset.with_settings(pin) if pin else dataset, key)
     before = STAGES[:STAGES.index(stage)]
     missing = [s for s in before if s not in ctx.manifest.stages]
     if missing:
         raise DatasetError(f"{ctx.folder}: stage {missing[0]} has not run for {key}; run "
                            f"`articap pipeline {dataset.root} {key}` first")
-    remove_temporaries(ctx.folder)
-    _run_stage(ctx, stage, True)
+    writable_folder(ctx.folder)
+    say = echo or (lambda line, warning: None)
+    with sequence_lock(ctx.folder, key):
+        remove_temporaries(ctx.folder)
+        for s in STAGES[STAGES.index(stage):]:
+            status, caught = _run_stage(ctx, s, s == stage)
+            for m in caught:
+                say(f"{key}: {s}: {m}", True)
+        if pin:   # it ran with them: keep them for the runs to come
+            pin_settings(ctx.folder, {k: v for k, v in pin.items() if v != dataset.settings[k]},
+                         drop=[k for k, v in pin.items() if v == dataset.settings[k]])
     return ctx.manifest.stages[stage]
+
+
+def read_pinned(folder: Path) -> dict:
+    """The settings pinned for one sequence (its settings.json), {} when none; a damaged file is an error."""
+    import json
+
+    from articap.pipelines.runner.dataset import SETTINGS
+
+    path = Path(folder) / PINNED
+    if not path.is_file():
+        return {}
+    try:
+        spec = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError, OSError) as e:
+        raise DatasetError(f"{path}: not readable JSON ({e}); delete it to follow articap.toml's settings") from None
+    if not isinstance(spec, dict) or not set(spec) <= set(SETTINGS):
+        raise DatasetError(f"{path}: expected {{setting: value}} of articap.toml's settings, got {spec!r}")
+    return spec
+
+
+def pin_settings(folder: Path, values: dict, drop=()) -> None:
+    """Keep `values` for this sequence (settings.json beside its outputs), and forget the `drop` keys."""
+    import json
+
+    from articap.capture.formats.atomic import write_text
+
+    spec = {**{k: v for k, v in read_pinned(folder).items() if k not in drop}, **values}
+    path = Path(folder) / PINNED
+    if spec:
+        write_text(path, json.dumps(spec, indent=1) + "\n")
+    else:
+        path.unlink(missing_ok=True)
