@@ -1,0 +1,170 @@
+"""A lab's everyday faults in a dataset: a re-exported capture, warnings, a read-only folder, two runs at once,
+a contact threshold given once, a partial contact run."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from articap.pipelines.cli import main
+from articap.pipelines.runner.dataset import load_dataset
+from articap.pipelines.runner.sequence import prepare_object, prepare_subject, run_sequence
+
+KEY = "s01/box_use_01"
+
+
+@pytest.fixture(scope="module")
+def solved(tmp_path_factory):
+    """A one-object dataset (one take of 1 s), calibrated, stage I fitted and KEY run once."""
+    from articap.pipelines.demo.dataset import write_dataset
+
+    folder = tmp_path_factory.mktemp("faults") / "ds"
+    write_dataset(folder, seed=7, seconds=1.0, calib_seconds=4.0, rom_seconds=3.0, objects=("box",), takes=1)
+    ds = load_dataset(folder)
+    prepare_object(ds, "box")
+    prepare_subject(ds, "s01")
+    assert run_sequence(ds, KEY)["status"] == "done"
+    return folder
+
+
+@pytest.fixture
+def ds(solved, tmp_path):
+    dst = tmp_path / "ds"
+    shutil.copytree(solved, dst)
+    return dst
+
+
+def _rewrite_capture(path, edit):
+    from articap.capture.formats import read_markers, write_markers
+
+    s = read_markers(path)
+    pos, vis = edit(s.positions.copy(), s.visible.copy())
+    write_markers(s.replace(positions=pos, visible=vis), path)
+
+
+def test_a_re_exported_capture_reruns_its_sequence(ds, capsys):
+    seq = ds / "out" / KEY
+    before = np.load(seq / "object.npz")["trans"].copy()
+
+    def nudge(pos, vis):   # one sample 0.5 mm off: another file, the same take
+        m = int(np.argmax(vis[10]))
+        pos[10, m, 0] += 0.0005
+        return pos, vis
+
+    _rewrite_capture(ds / "captures" / "s01" / "box_use_01.c3d", nudge)
+    assert main(["pipeline", str(ds), KEY]) == 0, capsys.readouterr().err
+    out = capsys.readouterr().out
+    assert "  read: ran" in out and "  object: ran" in out and "  hands: ran" in out
+    after = np.load(seq / "object.npz")["trans"]
+    assert after.shape == before.shape and np.nanmax(np.abs(after - before)) < 0.001   # metres: the same take
+    # the guard against mixing captures stays for the per-file verb
+    other = ds / "captures" / "s01" / "box_use_01.c3d"
+    assert main(["object", str(ds / "objects" / "box"), str(ds / "captures" / "s01" / "box_calib.c3d"),
+                 "--out", str(seq)]) == 2
+    assert "box_use_01" in capsys.readouterr().err and other.is_file()
+
+
+def test_a_short_capture_warns_on_the_console_in_the_table_and_in_the_report(ds, capsys):
+    from articap.capture.formats import read_markers, write_markers
+
+    cap = ds / "captures" / "s01" / "box_use_01.c3d"
+    write_markers(read_markers(cap).frames(0, 80), cap)
+    with open(cap, "r+b") as f:   # cut the file itself: the reader warns that it ends early
+        f.truncate(os.path.getsize(cap) - 2000)
+    assert main(["pipeline", str(ds), KEY]) == 0
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.startswith(f"warning: {KEY}: read: ")]
+    assert len(lines) == 1, err
+    report = (ds / "out" / KEY / "report.html").read_text()
+    assert 'id="warnings">1 warning' in report or 'id="warnings">2 warnings' in report
+    manifest = json.loads((ds / "out" / KEY / "manifest.json").read_text())
+    assert manifest["stages"]["read"]["warnings"], manifest["stages"]["read"]
+    from articap.pipelines.runner.batch import format_table, run_batch, summary_line, write_batch_index
+
+    rows = run_batch(ds, KEY, workers=1, force=["read"], echo=lambda s: None, warn=lambda s: None)["rows"]
+    assert rows[0]["warnings"] >= 1 and "warning" in summary_line(rows) and "warnings" in format_table(rows)
+    assert "<th>warnings</th>" in write_batch_index(ds, rows).read_text()
+
+
+def test_missing_markers_allowed_are_a_warning_on_the_console(ds, capsys):
+    from articap.pipelines.files.project import load_object
+
+    lab = load_object(ds / "objects" / "box").labels_of("moving")[0]
+    from articap.capture.formats import read_markers, write_markers
+
+    cap = ds / "captures" / "s01" / "box_use_01.c3d"
+    s = read_markers(cap)
+    write_markers(s.select([name for name in s.labels if name.rsplit(":", 1)[-1] != lab]), cap)
+    assert main(["pipeline", str(ds), KEY]) == 2
+    assert lab in capsys.readouterr().err
+    assert main(["pipeline", str(ds), KEY, "--set", "allow_missing_markers=true"]) == 0
+    err = capsys.readouterr().err
+    assert f"warning: {KEY}: object: " in err and lab in err
+
+
+def test_a_read_only_output_folder_is_one_line_and_exit_2(ds, capsys):
+    if os.geteuid() == 0:
+        pytest.skip("root writes into read-only folders")
+    seq = ds / "out" / KEY
+    os.chmod(seq, 0o555)
+    try:
+        assert main(["pipeline", str(ds), KEY, "--force", "report"]) == 2
+    finally:
+        os.chmod(seq, 0o755)
+    err = capsys.readouterr().err.strip()
+    assert "Traceback" not in err and str(seq) in err and "cannot write" in err
+
+
+def test_an_unwritable_output_folder_is_one_line_and_exit_2(ds, capsys):
+    """As root a read-only folder is still writable: a file where the folder should be cannot be."""
+    seq = ds / "out" / KEY
+    shutil.rmtree(seq)
+    seq.write_text("not a folder")
+    assert main(["pipeline", str(ds), KEY]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "Traceback" not in err and len(err.splitlines()) == 1 and str(seq) in err, err
+
+
+def test_two_runs_of_one_sequence_at_once_the_second_says_who_holds_it(ds, capsys):
+    import fcntl
+
+    seq = ds / "out" / KEY
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import fcntl, sys, time\n"
+        f"f = open({str(seq / '.lock')!r}, 'a+'); fcntl.flock(f, fcntl.LOCK_EX); f.seek(0); f.truncate()\n"
+        "f.write('4242'); f.flush(); print('held', flush=True); time.sleep(30)\n")], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert main(["pipeline", str(ds), KEY, "--force", "report"]) == 2
+        err = capsys.readouterr().err
+        assert "being run by process 4242" in err and KEY in err
+    finally:
+        holder.kill()
+        holder.wait()
+    # a killed holder releases it
+    with open(seq / ".lock", "a+") as f:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(f, fcntl.LOCK_UN)
+    assert main(["pipeline", str(ds), KEY, "--force", "report"]) == 0
+
+
+def test_a_contact_threshold_given_once_stays_until_given_again(ds, capsys):
+    seq = ds / "out" / KEY
+    assert main(["contact", "--dataset", str(ds), KEY, "--threshold-mm", "2"]) == 0
+    assert "kept for" in capsys.readouterr().out
+    m = json.loads((seq / "manifest.json").read_text())
+    assert m["stages"]["contact"]["settings"]["contact_threshold_mm"] == 2.0
+    assert "report" in m["stages"] and m["stages"]["report"]["finished"] >= m["stages"]["contact"]["finished"]
+    labels = np.load(seq / "contact.npz")["right_part"].copy()
+    assert main(["pipeline", str(ds), KEY]) == 0           # does not silently undo it
+    out = capsys.readouterr().out
+    assert "contact_threshold_mm = 2.0" in out and "  contact: up to date" in out
+    assert np.array_equal(np.load(seq / "contact.npz")["right_part"], labels)
+    assert main(["pipeline", str(ds), KEY, "--set", "contact_threshold_mm=3"]) == 0   # one run may say otherwise
+    capsys.readouterr()
+    assert json.loads((seq / "manifest.json").read_text())["stages"]["contact"]["settings"]["contact_threshold_mm"] == 3
+    assert main(["contact", "--dataset", str(ds), KEY, "--threshold-mm", "3"]) == 0   # articap.toml's: unpinned
+    assert "follow articap.toml again" in capsys.readouterr().out and not (seq / "settings.json").exists()
