@@ -46,15 +46,21 @@ def test_writes_contact_npz_and_heatmaps_matching_the_solver(sequence, capsys):
 
 
 def test_frames_and_threshold(sequence, tmp_path):
+    """A part of the frames is written beside contact.npz: the whole sequence's labels are never dropped."""
     folder, truth = sequence
     f0 = int(truth["first_frame"])
+    whole = (folder / "contact.npz").read_bytes() if (folder / "contact.npz").is_file() else None
     assert main(["contact", str(folder), "--frames", f"{f0 + 10}:{f0 + 30}", "--threshold-mm", "6"]) == 0
-    with np.load(folder / "contact.npz") as z:
+    part = folder / f"contact_{f0 + 10}-{f0 + 29}.npz"
+    assert (folder / f"contact_hands_{f0 + 10}-{f0 + 29}.png").is_file()
+    if whole is not None:
+        assert (folder / "contact.npz").read_bytes() == whole
+    with np.load(part) as z:
         assert z["left_part"].shape[0] == 20 and int(z["frame_start"]) == f0 + 10
         assert float(z["threshold_m"]) == pytest.approx(0.006)
         wide = (z["left_part"] > 0).sum()
     assert main(["contact", str(folder), "--frames", f"{f0 + 10}:{f0 + 30}"]) == 0
-    with np.load(folder / "contact.npz") as z:
+    with np.load(part) as z:
         assert (z["left_part"] > 0).sum() < wide   # a 6 mm gap counts more vertices than a 3 mm one
 
 

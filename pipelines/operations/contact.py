@@ -65,9 +65,19 @@ def sequence_tracks(seq, rows: slice):
     return hands, parts, hand_data, obj_track
 
 
+def output_names(seq, rows: slice) -> list[str]:
+    """contact.npz and its heatmaps for every frame; for a part of the frames (--frames A:B) the same names
+    with "_A-B" before the suffix, beside them: a partial run never replaces the whole sequence's labels."""
+    if rows.start == 0 and rows.stop == seq.frames:
+        return [CONTACT_FILE, *HEATMAP_FILES]
+    tag = f"_{seq.first_frame + rows.start}-{seq.first_frame + rows.stop - 1}"
+    return [f"{Path(n).stem}{tag}{Path(n).suffix}" for n in (CONTACT_FILE, *HEATMAP_FILES)]
+
+
 def run_contact(sequence_dir, *, threshold_mm: float | None = None, frames: str | None = None,
                 config: ContactConfig | None = None, progress=None, threads: int | None = None) -> dict:
-    """Compute and write contact.npz and the heatmaps. -> {"written": [paths], "stats": {...}}.
+    """Compute and write contact.npz and the heatmaps (for --frames A:B, contact_A-<B-1>.npz and its heatmaps
+    beside them: output_names). -> {"written": [paths], "stats": {...}}.
     threads: frames split across this many threads (None: $ARTICAP_THREADS, else every core)."""
     cfg = config or ContactConfig()
     threads = thread_count(threads)   # a bad --threads or $ARTICAP_THREADS fails before any reading
@@ -93,7 +103,7 @@ def run_contact(sequence_dir, *, threshold_mm: float | None = None, frames: str 
               "articap_version": np.array(__version__)}
     stats = contact_stats(labels, n)
     stats.update(frames=n, label_seconds=t1 - t0, field_seconds=t2 - t1)
-    paths = [out / CONTACT_FILE] + [out / name for name in HEATMAP_FILES]
+    paths = [out / name for name in output_names(seq, rows)]
     with atomic_paths(*paths) as (tmp_npz, tmp_hands, tmp_obj):
         with open(tmp_npz, "wb") as fh:
             np.savez(fh, **arrays)
