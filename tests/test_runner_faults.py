@@ -168,3 +168,21 @@ def test_a_contact_threshold_given_once_stays_until_given_again(ds, capsys):
     assert json.loads((seq / "manifest.json").read_text())["stages"]["contact"]["settings"]["contact_threshold_mm"] == 3
     assert main(["contact", "--dataset", str(ds), KEY, "--threshold-mm", "3"]) == 0   # articap.toml's: unpinned
     assert "follow articap.toml again" in capsys.readouterr().out and not (seq / "settings.json").exists()
+
+
+def test_a_pose_only_object_runs_every_stage_that_needs_no_mesh(ds, capsys):
+    """object.json as `articap new-object` writes it without --mesh: parts null."""
+    spec_path = ds / "objects" / "box" / "object.json"
+    spec = json.loads(spec_path.read_text())
+    spec["parts"] = {part: None for part in spec["parts"]}
+    spec_path.write_text(json.dumps(spec))
+    assert main(["pipeline", str(ds), KEY, "--set", "export_glb=true"]) == 0, capsys.readouterr().err
+    captured = capsys.readouterr()
+    seq = ds / "out" / KEY
+    said = [line for line in captured.err.splitlines() if line.startswith("warning: ")]
+    assert any("contact and interaction fields skipped" in line and "no mesh for part" in line for line in said), said
+    assert any("mesh exports skipped" in line for line in said), said
+    assert (seq / "object.npz").is_file() and (seq / "hands.npz").is_file() and (seq / "report.html").is_file()
+    assert not (seq / "contact.npz").exists() and not (seq / "box_use_01.glb").exists()
+    with np.load(seq / "object.npz") as z:
+        assert z["valid"].mean() > 0.9

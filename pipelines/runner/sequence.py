@@ -69,9 +69,10 @@ def load_markers(path):
 
 
 def object_files(folder, obj) -> list[Path]:
-    """What an object's solve depends on: object.json, calib.json and the part meshes (obj: its loaded object)."""
+    """What an object's solve depends on: object.json, calib.json and the part meshes (obj: its loaded object;
+    a pose-only part has none)."""
     folder = Path(folder)
-    meshes = [folder / obj.mesh_files.get(p, f"{p}.obj") for p in obj.meshes]
+    meshes = [folder / f for p in obj.meshes if (f := obj.mesh_files.get(p, f"{p}.obj")) is not None]
     return [folder / "object.json", folder / "calib.json", *meshes]
 
 
@@ -309,10 +310,19 @@ def _contact(ctx):
     from articap.pipelines.operations.contact import CONTACT_FILE, HEATMAP_FILES, run_contact
     from articap.solvers.contact import ContactConfig
 
+    from articap.pipelines.files.project import meshless_parts
+
+    why = None
     if not ctx.path("hands.npz").is_file():
+        why = "no hands in this sequence"
+    elif meshless_parts(ctx.obj):
+        why = (f"object {ctx.obj.name} has no mesh for part {', '.join(meshless_parts(ctx.obj))} (a pose-only "
+               "object.json: name the meshes in its \"parts\" for contact and interaction fields)")
+        warnings.warn(f"contact and interaction fields skipped: {why}")
+    if why is not None:
         for name in (CONTACT_FILE, *HEATMAP_FILES):
-            ctx.path(name).unlink(missing_ok=True)
-        return [], {"contact": "no hands in this sequence"}
+            ctx.path(name).unlink(missing_ok=True)   # labels of an earlier run must not linger
+        return [], {"contact": why}
     cfg = ContactConfig(penetration_cutoff_m=ctx.settings["penetration_cutoff_mm"] / 1e3)
     with np.load(ctx.path("hands.npz")) as z:
         hands = sum(k.endswith("_valid") for k in z.files)
@@ -337,6 +347,12 @@ def _export(ctx):
     outputs = []
     # the fits changed since the exports there were made (not only which exports are asked for)
     stale = (ctx.previous or {}).get("inputs") != _STAGES["export"][1](ctx)
+    from articap.pipelines.files.project import meshless_parts
+
+    if (ctx.settings["export_glb"] or ctx.settings["export_ply"]) and meshless_parts(ctx.obj):
+        warnings.warn(f"mesh exports skipped: object {ctx.obj.name} has no mesh for part "
+                      f"{', '.join(meshless_parts(ctx.obj))} (a pose-only object.json)")
+        return [], {"glb": False, "ply_frames": 0}
     if ctx.settings["export_glb"]:
         outputs.append(write_glb(ctx.solved, glb))
     elif glb.is_file() and stale:
