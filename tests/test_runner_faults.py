@@ -186,3 +186,14 @@ def test_a_pose_only_object_runs_every_stage_that_needs_no_mesh(ds, capsys):
     assert not (seq / "contact.npz").exists() and not (seq / "box_use_01.glb").exists()
     with np.load(seq / "object.npz") as z:
         assert z["valid"].mean() > 0.9
+
+
+def test_a_subject_without_hand_markers_makes_object_only_sequences(ds, capsys):
+    """A capture of the object and a subject's arm markers, no hand layout: the hand stages say why they skip."""
+    (ds / "subjects" / "s01" / "subject.json").write_text(json.dumps({"model": "open", "markers": {}}))
+    assert main(["pipeline", str(ds), KEY]) == 0, capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"warning: {KEY}: hands: hands skipped" in err and "has no hand markers" in err, err
+    seq = ds / "out" / KEY
+    assert (seq / "object.npz").is_file() and not (seq / "hands.npz").exists() and not (seq / "contact.npz").exists()
+    assert (seq / "report.html").is_file()

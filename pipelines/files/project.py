@@ -342,8 +342,10 @@ def _left_fix(spec: dict, src: str) -> bool | None:
     return v
 
 
-def read_subject(path: str | Path) -> Subject:
-    """Read and validate subjects/<id>/subject.json (path: the folder or the file)."""
+def read_subject(path: str | Path, *, hands_optional: bool = False) -> Subject:
+    """Read and validate subjects/<id>/subject.json (path: the folder or the file). hands_optional: a layout
+    without hand markers (a subject captured for the object, or the body, alone) is a Subject with none, not
+    an error (a dataset's object-only sequences)."""
     from articap.capture.layout import layout_from_dict, load_layout
 
     f, spec = _read_subject_spec(path)
@@ -367,7 +369,7 @@ def read_subject(path: str | Path) -> Subject:
         if not e.entity.startswith("hand:"):
             continue  # objects / body markers in a shared layout are not the hands'
         markers[e.label] = {"side": e.entity.split(":", 1)[1], "vertex": int(e.vertex), "offset": float(e.offset)}
-    if not markers:
+    if not markers and not hands_optional:
         raise LayoutError(f"{src}: the layout has no hand markers")
     if isinstance(model, dict):
         missing = sorted({m["side"] for m in markers.values()} - set(model))

@@ -139,7 +139,10 @@ def prepare_subject(dataset: Dataset, name: str, *, force: bool = False) -> dict
 
     ent = dataset.subjects[name]
     t0 = time.perf_counter()
-    subject = read_subject(ent.folder)
+    subject = read_subject(ent.folder, hands_optional=True)
+    if not subject.markers:
+        return {"subject": name, "status": "up to date", "seconds": 0.0,
+                "reason": "subject.json has no hand markers: its sequences are object-only"}
     sides = {m["side"] for m in subject.markers.values()}
     if not force and open_fits_stored(subject, sorted(sides)):   # known from subject.json: no hand model built
         stale = set()
@@ -176,7 +179,7 @@ class _Sequence:
         self.settings = {**dataset.settings, **self.pinned}
         self.object_dir = dataset.objects[self.entry.object].folder
         self.subject_dir = dataset.subjects[self.entry.subject].folder
-        self.subject = read_subject(self.subject_dir)
+        self.subject = read_subject(self.subject_dir, hands_optional=True)
         self.manifest = Manifest(self.folder, key)
         self.progress = None   # bars: None = when stderr is a terminal
         self._solved = None
@@ -294,6 +297,11 @@ def _hands(ctx):
     from articap.pipelines.operations.hands import NoHandMarkers, stage_two
 
     stream = load_markers(ctx.path(MARKERS))
+    if not ctx.subject.markers:
+        for p in (ctx.path("hands.npz"), ctx.path(f"{ctx.entry.name}.mano.npy")):
+            p.unlink(missing_ok=True)
+        warnings.warn(f"hands skipped: {ctx.subject.path} has no hand markers (an object-only sequence)")
+        return [], {"hands": "the subject has no hand markers"}
     try:
         fits, stats = stage_two(ctx.subject, stream, smooth=ctx.settings["hand_smooth"],
                                 allow_missing=ctx.settings["allow_missing_markers"])
@@ -307,10 +315,9 @@ def _hands(ctx):
 
 
 def _contact(ctx):
+    from articap.pipelines.files.project import meshless_parts
     from articap.pipelines.operations.contact import CONTACT_FILE, HEATMAP_FILES, run_contact
     from articap.solvers.contact import ContactConfig
-
-    from articap.pipelines.files.project import meshless_parts
 
     why = None
     if not ctx.path("hands.npz").is_file():
