@@ -273,7 +273,8 @@ def posed_surface(topo: SurfaceTopology, vertices: np.ndarray, *, deforming: boo
     v = np.asarray(vertices, dtype=np.float64)
     if v.ndim == 2:
         v = v[None]
-    v = np.ascontiguousarray(topo.with_caps(v))
+    # a read-only input (a model's template) is copied: the kernels see one array type, compiled once
+    v = np.require(topo.with_caps(v), np.float64, ("C", "W"))
     B = len(v)
     f = topo.faces
     S = topo.n_shells

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from articap.errors import ArticapError
 from articap.solvers.frame_threads import ENV, available_cores
+from articap.solvers.kernels import warm_kernels
 
 from .dataset import load_dataset
 from .runner import prepare_object, prepare_subject, progress_bar, run_sequence
@@ -91,6 +92,7 @@ def _local(root, keys, overrides, force, workers, scheduler, progress):
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         share = max(1, available_cores() // workers)   # workers x threads within the cores
+        warm_kernels()   # compiled here once (or loaded): the workers load numba's cache instead of each compiling
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             futures = {pool.submit(_one, root, k, overrides, force, share): k for k in keys}
             for f in as_completed(futures):
@@ -117,6 +119,7 @@ def _dask(root, keys, overrides, force, workers, scheduler, progress):
     if scheduler is not None:
         cluster, client = None, Client(scheduler, timeout="10s")
     else:
+        warm_kernels()   # as _local: the cluster's workers share this machine's numba cache
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
                                dashboard_address=None)
         client = Client(cluster)

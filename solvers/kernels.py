@@ -1,0 +1,45 @@
+"""The compiled kernels (numba, cache=True) made ready at once: `warm_kernels()`.
+
+The kernels of articap.geometry.surfaces, articap.solvers.contact and articap.solvers.fields compile on
+first use (about a minute on one core) and are then kept in numba's cache (beside the modules, in
+__pycache__, or under $NUMBA_CACHE_DIR), keyed by each module file's time stamp and the argument types.
+Whoever calls one first pays the compilation: a test, or every worker of a batch at the same time.
+`warm_kernels()` calls each public entry point once on a tiny scene (a cube against an octahedron, two
+frames), with the argument types the library's own calls give them, so that the machine code is compiled
+and written to the cache once (or only loaded from it: a fraction of a second). The test session runs it
+first (tests/conftest.py); `articap batch` runs it before it starts worker processes, which then load
+the cache instead of each compiling."""
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+
+import numpy as np
+
+_CUBE_V = np.array([[x, y, z] for x in (-0.01, 0.01) for y in (-0.01, 0.01) for z in (-0.01, 0.01)])
+_CUBE_F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                    [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]], dtype=np.int64)
+_OCTA_V = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]) * 0.008
+_OCTA_F = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]],
+                   dtype=np.int64)
+
+
+def warm_kernels() -> float:
+    """Compile (or load from numba's cache) every kernel of surfaces, contact and fields. -> seconds taken."""
+    from articap.solvers.contact import HandTrack, PartTrack, contact_sequence
+    from articap.solvers.fields import interaction_fields
+
+    start = time.perf_counter()
+    T = 2
+    hand = HandTrack(vertices=np.stack([_OCTA_V + [0.012, 0.0, 0.0]] * T), faces=_OCTA_F, valid=np.ones(T, bool))
+    R, t = np.broadcast_to(np.eye(3), (T, 3, 3)).copy(), np.zeros((T, 3))
+
+    def part(shift):
+        mesh = SimpleNamespace(vertices=_CUBE_V + shift, faces=_CUBE_F)
+        return PartTrack(mesh=mesh, R=R, t=t, valid=np.ones(T, bool))
+
+    parts = {"base": part(0.0), "moving": part([0.0, 0.0, 0.02])}
+    contact_sequence({"right": hand}, parts, threads=1)
+    interaction_fields({"right": hand}, parts, threads=1)                    # an articulated object: two parts
+    interaction_fields({"right": hand}, {"base": parts["base"]}, threads=1)  # a rigid one: one part
+    return time.perf_counter() - start
