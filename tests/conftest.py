@@ -9,6 +9,19 @@ import pytest
 SHARED_DATA = Path(os.environ.get("ARTICAP_DATA") or Path(__file__).resolve().parents[1].parent / "shared" / "data")
 
 
+def pytest_collection_finish(session):
+    """The numba kernels compiled (or loaded from numba's cache) once, before the first test: no test pays for
+    them, and the batch tests' spawned workers load the cache this writes (articap.solvers.kernels)."""
+    if not session.items or session.config.option.collectonly:
+        return
+    from articap.solvers.kernels import warm_kernels
+
+    seconds = warm_kernels()
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    if reporter is not None:
+        reporter.write_line(f"numba kernels ready in {seconds:.1f} s (articap.solvers.kernels.warm_kernels)")
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
