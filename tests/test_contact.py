@@ -130,6 +130,7 @@ def f1(a, b):
     return 2 * (a & b).sum() / max(a.sum() + b.sum(), 1)
 
 
+@pytest.mark.slow
 def test_posed_open_hands_against_brute_force():
     hands, parts = grasps(8, 7)
     fast, truth = contact_sequence(hands, parts), brute_force_contact(hands, parts)
@@ -156,6 +157,7 @@ def test_invalid_frames_are_nan_and_zero():
     assert out["right_part"].dtype == np.int8
 
 
+@pytest.mark.slow
 def test_folded_finger_skin_on_arctic_replay_is_inside():
     """ARCTIC's box_use_01 on the open hand: where a bent finger's skin folds into itself, an object
     vertex is covered twice (winding number 2). Ray parity and libigl's raw winding-number distance

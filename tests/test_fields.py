@@ -78,6 +78,7 @@ def articulated(parts, seed):
     return {**parts, "moving": PartTrack(m.mesh, Rm, tm, m.valid)}
 
 
+@pytest.mark.slow
 def test_fields_match_brute_force_nearest_vertex():
     hands, parts = grasps(6, 11)
     parts = articulated(parts, 3)
@@ -88,6 +89,7 @@ def test_fields_match_brute_force_nearest_vertex():
     assert clamped  # clamped vertices keep their true nearest index (checked above)
 
 
+@pytest.mark.slow
 def test_articulated_parts_over_more_frames():
     hands, parts = grasps(7, 5)
     parts = articulated(parts, 1)

@@ -237,6 +237,7 @@ def test_written_truth_reads_back_as_a_solved_sequence(tmp_path, small_box):
 
 
 
+@pytest.mark.slow
 def test_brute_force_contact_truth_sees_the_grasps(tmp_path, small_box):
     """contact.npz of the truth folder: each hand touches its own part while held, nothing on approach."""
     from articap.pipelines.interaction_truth import write_truth_sequence
@@ -254,6 +255,7 @@ def test_brute_force_contact_truth_sees_the_grasps(tmp_path, small_box):
         assert np.abs(np.nanmin(d, axis=1) - truth["grasps"][side].distance.min()).max() < 1e-5
 
 
+@pytest.mark.slow
 def test_contact_sequence_agrees_with_the_brute_force_truth_on_a_simulated_interaction(sims):
     """The issue's accuracy bar on a simulated sequence: labels F1 >= 0.99, signed distances within 1e-5 m."""
     from articap.pipelines.interaction_truth import truth_tracks

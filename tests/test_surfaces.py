@@ -2,6 +2,7 @@
 import warnings
 
 import numpy as np
+import pytest
 import trimesh
 from conftest import shared_data
 
@@ -19,6 +20,7 @@ def reference(points, mesh, max_d=MAX_D):
     return np.clip(np.where(points_inside(points, mesh), -u, u), -max_d, max_d)
 
 
+@pytest.mark.slow
 def test_sphere_matches_reference_and_clamps(rng):
     m = trimesh.creation.icosphere(3, radius=0.05)
     surf = posed_surface(SurfaceTopology.from_faces(m.faces, len(m.vertices), "sphere"), m.vertices)
@@ -104,6 +106,7 @@ def test_non_watertight_mesh_warns_once_naming_it(rng):
     assert (d[inside] < 0).all() and (d[~inside] > 0).all()  # winding number fallback keeps the sign right
 
 
+@pytest.mark.slow
 def test_open_hand_shells_and_union(rng):
     model = open_hand("right")
     hs = HandSurface.from_faces(model.faces, model.n_vertices)
