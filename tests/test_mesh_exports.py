@@ -293,5 +293,6 @@ def test_ply_frames_hold_the_valid_posed_meshes_named_by_capture_frame(folder, t
                            hands["right"].vertices()[0]])
     np.testing.assert_allclose(meshes[0].vertices, want, atol=1e-6)
     assert not list((tmp_path / "meshes").glob(".*.part"))
-    with pytest.raises(Exception, match="frames must lie in"):
+    from articap.errors import ArticapError
+    with pytest.raises(ArticapError, match="frames must lie in"):
         write_ply_frames(folder, tmp_path / "meshes", [0])

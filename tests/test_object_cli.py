@@ -340,7 +340,8 @@ def test_a_pose_only_object_solves_and_contact_says_it_needs_a_mesh(dataset, tmp
     with np.load(tmp_path / "o" / "object.npz") as z:
         assert z["valid"].mean() > 0.9
     track = load_object_track(read_sequence(tmp_path / "o"))
-    with pytest.raises(Exception, match="has no mesh for part base, moving; posing its vertices needs the part meshes"):
+    from articap.errors import LayoutError
+    with pytest.raises(LayoutError, match="has no mesh for part base, moving; posing its vertices needs the part meshes"):
         track.vertices("base")
     capsys.readouterr()
     code = main(["object", str(obj), str(use), "--out", str(tmp_path / "o2"), "--truth",
