@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
@@ -58,6 +58,8 @@ class Sequence:
     hand_model: object
     object_npz: Path | None
     hands_npz: Path | None
+    #: the object of object_dir when the caller has it loaded already (the runner): not read again
+    loaded_object: object = field(default=None, compare=False, repr=False)
     left_shapedirs_fix: dict | None = None
 
     @cached_property
@@ -342,7 +344,7 @@ def load_object_track(seq: Sequence) -> ObjectTrack | None:
     for k, shape in want.items():
         if a[k].shape != shape:
             raise ArticapError(f"{seq.object_npz}: {k} has shape {a[k].shape}, expected {shape}")
-    obj = load_object(seq.object_dir)
+    obj = seq.loaded_object if seq.loaded_object is not None else load_object(seq.object_dir)
     calib = load_calibration(seq.object_dir, obj)
     rot = a["rot"].astype(np.float64)
     valid = a["valid"].astype(bool) & np.isfinite(rot).all(1) & np.isfinite(a["trans"]).all(1)

@@ -230,7 +230,11 @@ class _Sequence:
         from articap.pipelines.files.sequence_folder import read_sequence
 
         if self._solved is None:
-            self._solved = read_sequence(self.folder)
+            from dataclasses import replace
+
+            seq = read_sequence(self.folder)
+            same = seq.object_dir is not None and seq.object_dir.resolve() == Path(self.object_dir).resolve()
+            self._solved = replace(seq, loaded_object=self.obj) if same else seq
         return self._solved
 
     def log(self, message: str) -> None:
