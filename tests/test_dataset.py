@@ -86,6 +86,35 @@ def test_a_bad_entry_is_a_one_line_error_naming_it(ds, body, names):
         assert n in msg
 
 
+def _entry(name="x_use_01", subject="s01", object="box", capture="captures/s01/box_use_01.c3d") -> str:
+    return f'[[sequences]]\nsubject = "{subject}"\nname = "{name}"\nobject = "{object}"\ncapture = "{capture}"\n\n'
+
+
+GOOD = _entry("box_use_01")
+
+
+@pytest.mark.parametrize("body, names", [
+    ('[setings]\ncontact_threshold_mm = 2\n', ["[setings]", "unknown table", "did you mean [settings]?"]),
+    ('[dataset.extra]\nx = 1\n', ["[dataset] extra", "unknown key", "known: name, seed, simulated"]),
+    ('[dataset]\nnmae = "x"\n', ["[dataset] nmae", "unknown key", "did you mean name?"]),
+    ('[objects.box]\ncalibraton = "captures/s01/box_calib.c3d"\n',
+     ["[objects.box] calibraton", "unknown key", "did you mean calibration?"]),
+    ('[subjects.s01]\nfoldr = "subjects/s01"\n', ["[subjects.s01] foldr", "did you mean folder?"]),
+    (GOOD.replace("capture =", "captur ="), ["[[sequences]] #1 captur", "did you mean capture?"]),
+    ('[settings]\ncontact_treshold_mm = 2\n',
+     ["[settings] contact_treshold_mm", "unknown setting", "did you mean contact_threshold_mm?"]),
+    ('object = "box"\n', ["object", "unknown key", "did you mean [objects]?"]),
+])
+def test_a_typo_anywhere_is_a_one_line_error_with_the_closest_known_name(ds, body, names):
+    (ds / "articap.toml").write_text(body)
+    with pytest.raises(DatasetError) as e:
+        load_dataset(ds)
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"{ds / 'articap.toml'}: ")
+    for n in names:
+        assert n in msg, msg
+
+
 def test_settings_are_typed_and_checked_on_the_command_line_and_in_the_file(ds):
     assert parse_setting("contact_threshold_mm=2") == ("contact_threshold_mm", 2.0)
     assert parse_setting("export_glb=yes") == ("export_glb", True)

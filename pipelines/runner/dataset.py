@@ -18,10 +18,12 @@ articap.toml:
 A capture under captures/<subject>/ that no [[sequences]] entry names, and that is no object's or subject's
 calibration, is a sequence by ARCTIC's naming convention <object>_<action>_<nn> (object = the first word);
 an object or subject with a folder under objects/ or subjects/ needs no table. Every error is one line
-naming the entry at fault.
+naming the entry at fault; an unknown table or key anywhere in articap.toml (a typo: [setings], calibraton =
+under [objects.box]) is one too, with the closest known name.
 """
 from __future__ import annotations
 
+import difflib
 import re
 import tomllib
 import warnings
@@ -33,6 +35,12 @@ from articap.errors import ArticapError
 CONFIG = "articap.toml"
 CAPTURE_SUFFIXES = (".c3d", ".mcap")
 ARCTIC_NAME = re.compile(r"^(?P<object>[A-Za-z0-9]+)_(?P<action>[A-Za-z0-9]+)_(?P<nn>\d+)$")
+
+#: what articap.toml may hold: its tables, and the keys of each ([settings]: SETTINGS below)
+TABLES = ("dataset", "settings", "objects", "subjects", "sequences")
+DATASET_KEYS = ("name", "seed", "simulated")   # seed, simulated: what `articap synth` records of its dataset
+ENTITY_KEYS = ("folder", "calibration")        # [objects.<name>], [subjects.<name>]
+SEQUENCE_KEYS = ("subject", "name", "object", "capture")
 
 #: every setting a stage reads, with its default and what it means (the README lists them too)
 SETTINGS = {
@@ -161,11 +169,13 @@ def load_dataset(root) -> Dataset:
         cfg = tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise DatasetError(f"{path}: not valid TOML ({e})") from None
-    name = str(_table(cfg, "dataset", path).get("name", root.name))
+    _check_tables(cfg, path)
+    info = _table(cfg, "dataset", path)
+    _check_keys(info, DATASET_KEYS, path, "[dataset]")
+    name = str(info.get("name", root.name))
     settings = {k: v[0] for k, v in SETTINGS.items()}
+    _check_keys(_table(cfg, "settings", path), tuple(SETTINGS), path, "[settings]", "setting")
     for key, value in _table(cfg, "settings", path).items():
-        if key not in SETTINGS:
-            raise DatasetError(f"{path}: [settings] {key}: unknown setting (known: {', '.join(SETTINGS)})")
         settings[key] = _typed(key, value, f"{path}: [settings]")
     objects = _entities(root, path, cfg, "objects")
     subjects = _entities(root, path, cfg, "subjects")
@@ -181,6 +191,34 @@ def _table(cfg: dict, key: str, path: Path) -> dict:
     return t
 
 
+def _closest(key: str, known) -> str:
+    """"did you mean X?" with the closest known name (difflib's), else the known names."""
+    close = difflib.get_close_matches(str(key), list(known), n=1)
+    return f"did you mean {close[0]}?" if close else f"known: {', '.join(known) or 'none'}"
+
+
+def _check_tables(cfg: dict, path: Path) -> None:
+    """An unknown table (a typo: [setings]) or key at the top of articap.toml: a one-line error."""
+    shown = {t: "[[sequences]]" if t == "sequences" else f"[{t}]" for t in TABLES}
+    for key, value in cfg.items():
+        if key in TABLES:
+            continue
+        close = difflib.get_close_matches(key, TABLES, n=1)
+        hint = f"did you mean {shown[close[0]]}?" if close else f"known: {', '.join(shown.values())}"
+        if isinstance(value, dict):
+            raise DatasetError(f"{path}: [{key}]: unknown table ({hint})")
+        if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+            raise DatasetError(f"{path}: [[{key}]]: unknown table ({hint})")
+        raise DatasetError(f"{path}: {key}: unknown key at the top, outside any table ({hint})")
+
+
+def _check_keys(table: dict, known: tuple, path: Path, where: str, what: str = "key") -> None:
+    """An unknown key of a table (a typo: calibraton = under [objects.box]): a one-line error."""
+    for key in table:
+        if key not in known:
+            raise DatasetError(f"{path}: {where} {key}: unknown {what} ({_closest(key, known)})")
+
+
 def _entities(root: Path, path: Path, cfg: dict, kind: str) -> dict:
     """objects or subjects: the tables of articap.toml, then the folders under DATASET/<kind>/ no table names."""
     what = "object.json" if kind == "objects" else "subject.json"
@@ -190,6 +228,7 @@ def _entities(root: Path, path: Path, cfg: dict, kind: str) -> dict:
             spec = {"folder": spec}
         if not isinstance(spec, dict):
             raise DatasetError(f"{path}: [{kind}.{name}] must be a table")
+        _check_keys(spec, ENTITY_KEYS, path, f"[{kind}.{name}]")
         folder = _path(root, spec.get("folder", f"{kind}/{name}"))
         if not (folder / what).is_file():
             raise DatasetError(f"{path}: [{kind}.{name}]: {folder / what} does not exist")
@@ -220,7 +259,8 @@ def _sequences(root, path, cfg, objects, subjects) -> list[SequenceEntry]:
         where = f"{path}: [[sequences]] #{i + 1}"
         if not isinstance(e, dict):
             raise DatasetError(f"{where}: must be a table")
-        lacking = [k for k in ("subject", "name", "object", "capture") if k not in e]
+        _check_keys(e, SEQUENCE_KEYS, path, f"[[sequences]] #{i + 1}")
+        lacking = [k for k in SEQUENCE_KEYS if k not in e]
         if lacking:
             raise DatasetError(f"{where}: lacks {', '.join(lacking)}")
         where = f"{path}: sequence {e['subject']}/{e['name']}"
