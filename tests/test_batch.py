@@ -1,4 +1,5 @@
 """`articap batch`: every sequence in parallel (process pool, Dask LocalCluster), failures contained, reruns skip."""
+import html
 import shutil
 
 import numpy as np
@@ -69,3 +70,33 @@ def test_batch_options_are_checked(ds, capsys):
     assert "no sequence matches" in capsys.readouterr().err
     assert main(["batch", str(ds), "--set", "nope=1"]) == 2
     assert "KEY one of" in capsys.readouterr().err
+
+
+def test_one_bad_entry_fails_only_its_row_and_a_run_of_another_sequence_warns(ds, capsys):
+    """A missing capture beside a good one and an unknown object in another entry: the box runs."""
+    (ds / "captures" / "s01" / "laptop_use_01.c3d").unlink()
+    toml = ds / "articap.toml"
+    toml.write_text(toml.read_text() + '\n[[sequences]]\nsubject = "s01"\nname = "mixer_use_01"\nobject = "mixer"\n'
+                                        'capture = "captures/s01/box_use_01.c3d"\n')
+    missing = (f"{toml}: sequence s01/laptop_use_01: capture {ds / 'captures/s01/laptop_use_01.c3d'} "
+               "does not exist")
+    unknown = (f"{toml}: sequence s01/mixer_use_01: object 'mixer' is neither an [objects] table nor a folder "
+               "objects/mixer with object.json")
+    assert main(["batch", str(ds), "--workers", "1"]) == 1
+    out = capsys.readouterr().out
+    rows = {line.split()[0]: line for line in out.splitlines() if line.startswith("s01/")}
+    assert " done " in rows["s01/box_use_01"]
+    assert rows["s01/laptop_use_01"].endswith(missing) and " failed " in rows["s01/laptop_use_01"]
+    assert rows["s01/mixer_use_01"].endswith(unknown) and " failed " in rows["s01/mixer_use_01"]
+    assert "object laptop" not in out   # nothing runs needs it: not calibrated
+    index = (ds / "out" / "index.html").read_text()
+    assert html.escape(missing) in index and html.escape(unknown) in index
+    # the glob that leaves them out and the pipeline of the box: each other entry's problem is one warning
+    for argv in (["batch", str(ds), "s01/box*", "--workers", "1"], ["pipeline", str(ds), "s01/box_use_01"]):
+        assert main(argv) == 0
+        err = capsys.readouterr().err
+        assert err.splitlines() == [f"warning: {missing}", f"warning: {unknown}"], err
+    # the pipeline of exactly that sequence fails on its line
+    for key, line in (("s01/laptop_use_01", missing), ("s01/mixer_use_01", unknown)):
+        assert main(["pipeline", str(ds), key]) == 2
+        assert capsys.readouterr().err == f"articap pipeline: error: {line}\n"

@@ -1,4 +1,5 @@
 """articap.toml and the dataset folder: entries, discovery by ARCTIC's naming, settings, one-line errors."""
+import re
 import shutil
 import warnings
 
@@ -64,33 +65,117 @@ def test_two_subjects_with_the_same_sequence_name_get_two_output_folders(ds):
     assert outs == {ds / "out/s01/box_use_01", ds / "out/s02/box_use_01"}
 
 
-@pytest.mark.parametrize("body, names", [
-    ('[[sequences]]\nsubject = "s01"\nname = "x_use_01"\nobject = "mixer"\ncapture = "captures/s01/box_use_01.c3d"\n',
-     ["sequence s01/x_use_01", "object 'mixer'"]),
-    ('[[sequences]]\nsubject = "s09"\nname = "x_use_01"\nobject = "box"\ncapture = "captures/s01/box_use_01.c3d"\n',
-     ["sequence s09/x_use_01", "subject 's09'"]),
-    ('[[sequences]]\nsubject = "s01"\nname = "x_use_01"\nobject = "box"\ncapture = "captures/s01/nope.c3d"\n',
-     ["sequence s01/x_use_01", "nope.c3d does not exist"]),
-    ('[[sequences]]\nsubject = "s01"\nname = "x_use_01"\n', ["#1", "lacks object, capture"]),
-    ('[objects.mixer]\ncalibration = "captures/s01/m.c3d"\n', ["[objects.mixer]", "object.json does not exist"]),
-    ('[settings.x]\n', ["[settings]"]),
-    ('[[sequences]\n', ["not valid TOML"]),
-])
-def test_a_bad_entry_is_a_one_line_error_naming_it(ds, body, names):
-    (ds / "articap.toml").write_text(body if body.startswith("[settings") else TOML_HEAD + body)
-    with pytest.raises(DatasetError) as e:
-        load_dataset(ds)
-    msg = str(e.value)
-    assert "\n" not in msg and str(ds / "articap.toml") in msg
-    for n in names:
-        assert n in msg
-
-
 def _entry(name="x_use_01", subject="s01", object="box", capture="captures/s01/box_use_01.c3d") -> str:
     return f'[[sequences]]\nsubject = "{subject}"\nname = "{name}"\nobject = "{object}"\ncapture = "{capture}"\n\n'
 
 
 GOOD = _entry("box_use_01")
+
+
+def _problem_free_load(ds):
+    """load_dataset records the entries' problems and warns nothing about them (a run says them, or fails on them)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        d = load_dataset(ds)
+    problems = [e.problem for e in (*d.sequences, *d.objects.values(), *d.subjects.values()) if e.problem]
+    assert not [w for w in caught if any(p in str(w.message) for p in problems)]
+    return d
+
+
+def test_a_missing_capture_beside_a_good_one_is_that_entrys_problem(ds):
+    _write(ds, _entry("box_use_02", capture="captures/s01/box_use_02.c3d") + GOOD)
+    d = _problem_free_load(ds)
+    bad, good = d.sequences
+    assert (bad.key, good.key) == ("s01/box_use_02", "s01/box_use_01") and good.problem is None
+    line = f"{ds / 'articap.toml'}: sequence s01/box_use_02: capture {ds / 'captures/s01/box_use_02.c3d'} does not exist"
+    assert bad.problem == line
+    assert d.sequence("s01/box_use_01") is good
+    with pytest.raises(DatasetError) as e:   # running exactly that sequence fails on its line
+        d.sequence("s01/box_use_02")
+    assert str(e.value) == line
+    with warnings.catch_warnings(record=True) as caught:   # running the other one: a warning, once
+        warnings.simplefilter("always")
+        assert d.warn_problems([good]) == [line]
+        assert d.warn_problems([bad]) == []
+    assert [str(w.message) for w in caught] == [line]
+    # the subject without a calibration entry is stage-I fitted on its first sequence with a capture
+    assert subject_calibration(d, "s01") == ds / "captures/s01/box_use_01.c3d"
+
+
+def test_an_unknown_object_in_another_entry_is_that_entrys_problem(ds):
+    _write(ds, _entry("mixer_use_01", object="mixer") + GOOD)
+    d = _problem_free_load(ds)
+    assert [(s.key, s.problem) for s in d.sequences] == [
+        ("s01/mixer_use_01", f"{ds / 'articap.toml'}: sequence s01/mixer_use_01: object 'mixer' is neither an "
+                             "[objects] table nor a folder objects/mixer with object.json"),
+        ("s01/box_use_01", None)]
+    assert d.warn_problems([d.sequence("s01/box_use_01")]) == [d.sequences[0].problem]
+
+
+@pytest.mark.parametrize("body, key, names", [
+    (_entry(object="mixer"), "s01/x_use_01", ["sequence s01/x_use_01", "object 'mixer'"]),
+    (_entry(subject="s09"), "s09/x_use_01", ["sequence s09/x_use_01", "subject 's09'"]),
+    (_entry(capture="captures/s01/nope.c3d"), "s01/x_use_01", ["sequence s01/x_use_01", "nope.c3d does not exist"]),
+    ('[[sequences]]\nsubject = "s01"\nname = "x_use_01"\n', "s01/x_use_01", ["#2", "lacks object, capture"]),
+    ('[[sequences]]\nobject = "box"\ncapture = "captures/s01/box_use_01.c3d"\n', "[[sequences]] #2",
+     ["#2", "lacks subject, name"]),
+    (GOOD, "s01/box_use_01", ["s01/box_use_01", "#1 and #2", "give each its own name"]),
+])
+def test_a_bad_sequence_entry_is_a_one_line_problem_naming_it_and_the_good_one_runs(ds, body, key, names):
+    _write(ds, GOOD + body)
+    d = _problem_free_load(ds)
+    entry = {s.key: s for s in d.sequences}[key]
+    msg = entry.problem
+    assert msg and "\n" not in msg and str(ds / "articap.toml") in msg
+    for n in names:
+        assert n in msg
+    if key != "s01/box_use_01":
+        assert d.sequence("s01/box_use_01").problem is None
+    with pytest.raises(DatasetError, match=re.escape(msg)):
+        d.sequence(key)
+
+
+@pytest.mark.parametrize("body, kind, name, names", [
+    ('[objects.mixer]\ncalibration = "captures/s01/m.c3d"\n', "objects", "mixer",
+     ["[objects.mixer]", "object.json does not exist"]),
+    ('[objects.box]\ncalibration = "captures/s01/nope.c3d"\n', "objects", "box",
+     ["[objects.box] calibration", "nope.c3d does not exist"]),
+    ('[subjects.s01]\ncalibration = "captures/s01/nope.c3d"\n', "subjects", "s01",
+     ["[subjects.s01] calibration", "nope.c3d does not exist"]),
+    ('[objects]\nbox = 3\n', "objects", "box", ["[objects.box] must be a table"]),
+])
+def test_a_bad_object_or_subject_fails_only_the_sequences_that_need_it(ds, body, kind, name, names):
+    from articap.pipelines.runner.batch import prepare
+
+    _write(ds, body + GOOD)
+    d = _problem_free_load(ds)
+    msg = getattr(d, kind)[name].problem
+    assert msg and "\n" not in msg and str(ds / "articap.toml") in msg
+    for n in names:
+        assert n in msg
+    entry = d.sequence("s01/box_use_01")
+    assert entry.problem is None
+    needed = name in (entry.object, entry.subject)
+    assert d.warn_problems([entry]) == ([] if needed else [msg])
+    if needed:   # the run that needs it fails on it at once (nothing calibrated or fitted)
+        rows, blocked = prepare(d, [entry], echo=lambda s: None)
+        assert [(r["status"], r["reason"]) for r in rows if r.get(kind[:-1]) == name] == [("failed", msg)]
+        assert list(blocked) == [entry.key]
+
+
+@pytest.mark.parametrize("body", [
+    '[settings.x]\n',
+    '[[sequences]\n',
+    'dataset = 3\n',
+    'sequences = 3\n',
+    '[settings]\ncontact_threshold_mm = "three"\n',
+])
+def test_a_bad_file_is_still_a_one_line_error(ds, body):
+    (ds / "articap.toml").write_text(body)
+    with pytest.raises(DatasetError) as e:
+        load_dataset(ds)
+    msg = str(e.value)
+    assert "\n" not in msg and str(ds / "articap.toml") in msg
 
 
 @pytest.mark.parametrize("body, names", [

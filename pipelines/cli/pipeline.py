@@ -21,7 +21,8 @@ def run(args) -> int:
 
     force = check_force(args.force)
     dataset = load_dataset(args.dataset).with_settings(run_overrides(args))
-    entry = dataset.sequence(args.sequence)
+    entry = dataset.sequence(args.sequence)   # its problem in articap.toml, if any, is the error
+    dataset.warn_problems([entry])             # the other entries' problems: a warning each
     _, blocked = prepare(dataset, [entry], force)
     if blocked:
         raise ArticapError(blocked[entry.key])

@@ -4,7 +4,9 @@ First, in this process, what sequences share: each object's calibration and each
 write the object's and subject's folders, so they must not race). Then the sequences, each in its own
 output folder, on a local process pool (default) or a Dask distributed cluster (`articap[dask]`). A
 failing sequence (or object, or subject) fails only the sequences that need it; the batch goes on, and
-ends with one row per sequence: done, up to date, or failed with its one-line reason.
+ends with one row per sequence: done, up to date, or failed with its one-line reason. So does a problem of
+one entry of articap.toml (runner.dataset): a sequence with one is a failed row with it, and the problems
+of what the batch leaves out (sequences its GLOB does not match, objects no sequence of it needs) are warnings.
 """
 from __future__ import annotations
 
@@ -34,11 +36,16 @@ def _one(root: str, key: str, overrides: dict, force: tuple, threads: int | None
 def prepare(dataset, sequences, force=(), echo=print) -> tuple[list[dict], dict]:
     """Calibrate the objects and fit stage I of the subjects these sequences need, saying a line for each.
     -> (one row per object and subject, {sequence key: reason} for sequences whose object or subject failed)."""
+    from articap.pipelines.runner.dataset import DatasetError
+
     rows, blocked = [], {}
     needs = [("object", o, prepare_object, "calibrate") for o in dict.fromkeys(s.object for s in sequences)]
     needs += [("subject", s, prepare_subject, "stage1") for s in dict.fromkeys(s.subject for s in sequences)]
     for kind, name, fn, stage in needs:
+        ent = (dataset.objects if kind == "object" else dataset.subjects).get(name)
         try:
+            if ent is not None and ent.problem:   # articap.toml's: [objects.<name>] calibration that does not exist...
+                raise DatasetError(ent.problem)
             row = fn(dataset, name, force=stage in force)
         except ArticapError as e:
             row = {kind: name, "status": "failed", "reason": str(e), "seconds": 0.0}
@@ -64,8 +71,11 @@ def run_batch(root, pattern: str | None = None, *, executor: str = "local", sche
     overrides = dict(overrides or {})
     dataset = load_dataset(root).with_settings(overrides)
     sequences = dataset.select(pattern)
-    prepared, blocked = prepare(dataset, sequences, force, echo)
-    todo = [s.key for s in sequences if s.key not in blocked]
+    dataset.warn_problems(sequences)   # what this batch leaves out; its own sequences' problems are rows
+    runnable = [s for s in sequences if not s.problem]
+    prepared, blocked = prepare(dataset, runnable, force, echo)
+    blocked = {**{s.key: s.problem for s in sequences if s.problem}, **blocked}
+    todo = [s.key for s in runnable if s.key not in blocked]
     results = {k: {"sequence": k, "status": "failed", "reason": r, "seconds": 0.0, "report": None}
                for k, r in blocked.items()}
     run = _dask if executor == "dask" else _local

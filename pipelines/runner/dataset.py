@@ -12,14 +12,19 @@ articap.toml:
     [objects.<name>]  folder = "objects/<name>" (default), calibration = "captures/s01/<name>_calib.c3d"
                       (optional when calib.json or a declared axis exists, or the object is rigid)
     [subjects.<name>] folder = "subjects/<name>" (default), calibration = the capture stage I fits from
-                      (default: the subject's first sequence)
+                      (default: the subject's first sequence whose capture exists)
     [[sequences]]     subject, name, object, capture (paths relative to the dataset folder)
 
 A capture under captures/<subject>/ that no [[sequences]] entry names, and that is no object's or subject's
 calibration, is a sequence by ARCTIC's naming convention <object>_<action>_<nn> (object = the first word);
-an object or subject with a folder under objects/ or subjects/ needs no table. Every error is one line
-naming the entry at fault; an unknown table or key anywhere in articap.toml (a typo: [setings], calibraton =
-under [objects.box]) is one too, with the closest known name.
+an object or subject with a folder under objects/ or subjects/ needs no table.
+
+What is wrong with one entry (a [[sequences]] entry's missing capture, unknown object or subject or missing
+key; an object's or subject's missing folder or calibration capture) is that entry's `problem`, one line
+naming it: a run fails only on what it runs (Dataset.sequence raises it, runner.batch gives the sequence a
+failed row, and the problems of what a run leaves out are warnings, Dataset.warn_problems). What is wrong
+with the file (unreadable, not TOML, a table of the wrong type, a bad setting, an unknown table or key
+anywhere, with the closest known name) is an error, one line naming articap.toml.
 """
 from __future__ import annotations
 
@@ -27,7 +32,7 @@ import difflib
 import re
 import tomllib
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from articap.errors import ArticapError
@@ -63,23 +68,31 @@ class DatasetError(ArticapError):
 
 @dataclass(frozen=True)
 class Entity:
-    """An object or a subject: its folder and the capture it is calibrated from (None: none named)."""
+    """An object or a subject: its folder and the capture it is calibrated from (None: none named).
+    problem: why the sequences needing it cannot run, one line naming it (None: nothing wrong seen)."""
     name: str
     folder: Path
     calibration: Path | None = None
+    problem: str | None = None
 
 
 @dataclass(frozen=True)
 class SequenceEntry:
+    """A sequence. problem: why it cannot run, one line naming it (None: nothing wrong seen); an entry with a
+    problem may lack its object ("") or capture (None). entry: its number among the [[sequences]] (1 for the
+    first), 0 when found by ARCTIC's naming."""
     subject: str
     name: str
     object: str
-    capture: Path
+    capture: Path | None
+    problem: str | None = None
+    entry: int = 0
 
     @property
     def key(self) -> str:
-        """"<subject>/<sequence>": unique in a dataset, and the output folder under out/."""
-        return f"{self.subject}/{self.name}"
+        """"<subject>/<sequence>": unique in a dataset, and the output folder under out/ ("[[sequences]] #<n>"
+        for an entry lacking its subject or name)."""
+        return f"{self.subject}/{self.name}" if self.subject and self.name else f"[[sequences]] #{self.entry}"
 
 
 @dataclass(frozen=True)
@@ -99,9 +112,11 @@ class Dataset:
         return self.out / seq.subject / seq.name
 
     def sequence(self, key: str) -> SequenceEntry:
-        """The entry of "<subject>/<sequence>", or a one-line error listing a few that exist."""
+        """The entry of "<subject>/<sequence>", or a one-line error: its problem, or listing a few that exist."""
         for s in self.sequences:
             if s.key == key:
+                if s.problem:
+                    raise DatasetError(s.problem)
                 return s
         some = ", ".join(s.key for s in self.sequences[:6]) or "none"
         raise DatasetError(f"{self.root / CONFIG}: no sequence {key!r} (expected SUBJECT/SEQUENCE; the dataset "
@@ -119,9 +134,26 @@ class Dataset:
         return chosen
 
     def with_settings(self, overrides: dict) -> "Dataset":
-        from dataclasses import replace
-
         return replace(self, settings={**self.settings, **overrides})
+
+    def problems(self, running=()) -> list[str]:
+        """The problems (one line each) of what a run of the sequences `running` leaves out: the other
+        sequences, and the objects and subjects that none of its sequences without a problem needs. (The run
+        fails on the problems of its own sequences and of what they need.)"""
+        keys = {s.key for s in running}
+        needed = {("objects", s.object) for s in running if not s.problem}
+        needed |= {("subjects", s.subject) for s in running if not s.problem}
+        lines = [s.problem for s in self.sequences if s.problem and s.key not in keys]
+        for kind in ("objects", "subjects"):
+            lines += [e.problem for name, e in getattr(self, kind).items() if e.problem and (kind, name) not in needed]
+        return lines
+
+    def warn_problems(self, running=()) -> list[str]:
+        """One warning for each of problems(running) -> those lines."""
+        lines = self.problems(running)
+        for line in lines:
+            warnings.warn(line, stacklevel=2)
+        return lines
 
 
 def parse_setting(text: str) -> tuple[str, object]:
@@ -227,17 +259,19 @@ def _entities(root: Path, path: Path, cfg: dict, kind: str) -> dict:
         if isinstance(spec, str):   # `box = "objects/box"`: a folder only
             spec = {"folder": spec}
         if not isinstance(spec, dict):
-            raise DatasetError(f"{path}: [{kind}.{name}] must be a table")
+            out[name] = Entity(name, root / kind / name,
+                               problem=f"{path}: [{kind}.{name}] must be a table (or the folder, a string)")
+            continue
         _check_keys(spec, ENTITY_KEYS, path, f"[{kind}.{name}]")
         folder = _path(root, spec.get("folder", f"{kind}/{name}"))
-        if not (folder / what).is_file():
-            raise DatasetError(f"{path}: [{kind}.{name}]: {folder / what} does not exist")
         cal = spec.get("calibration")
-        if cal is not None:
-            cal = _path(root, cal)
-            if not cal.is_file():
-                raise DatasetError(f"{path}: [{kind}.{name}] calibration: {cal} does not exist")
-        out[name] = Entity(name, folder, cal)
+        cal = None if cal is None else _path(root, cal)
+        problem = None
+        if not (folder / what).is_file():
+            problem = f"{path}: [{kind}.{name}]: {folder / what} does not exist"
+        elif cal is not None and not cal.is_file():
+            problem = f"{path}: [{kind}.{name}] calibration: {cal} does not exist"
+        out[name] = Entity(name, folder, cal, problem)
     if (root / kind).is_dir():
         for folder in sorted((root / kind).iterdir()):
             if folder.name not in out and (folder / what).is_file():
@@ -254,33 +288,42 @@ def _sequences(root, path, cfg, objects, subjects) -> list[SequenceEntry]:
     entries = cfg.get("sequences", [])
     if not isinstance(entries, list):
         raise DatasetError(f"{path}: sequences must be an array of tables ([[sequences]])")
-    seqs, named = [], set()
-    for i, e in enumerate(entries):
-        where = f"{path}: [[sequences]] #{i + 1}"
+    seqs, named, numbers = [], set(), {}   # numbers: key -> the [[sequences]] naming it
+    for i, e in enumerate(entries, 1):
+        where = f"{path}: [[sequences]] #{i}"
         if not isinstance(e, dict):
-            raise DatasetError(f"{where}: must be a table")
-        _check_keys(e, SEQUENCE_KEYS, path, f"[[sequences]] #{i + 1}")
+            seqs.append(SequenceEntry("", "", "", None, f"{where}: must be a table", i))
+            continue
+        _check_keys(e, SEQUENCE_KEYS, path, f"[[sequences]] #{i}")
+        subject, name, obj = (str(e.get(k, "")) for k in ("subject", "name", "object"))
+        cap = _path(root, e["capture"]) if "capture" in e else None
+        if cap is not None:
+            named.add(cap.resolve())   # no second sequence by discovery, whatever is wrong with this one
+        if subject and name:
+            where = f"{path}: sequence {subject}/{name}"
         lacking = [k for k in SEQUENCE_KEYS if k not in e]
         if lacking:
-            raise DatasetError(f"{where}: lacks {', '.join(lacking)}")
-        where = f"{path}: sequence {e['subject']}/{e['name']}"
-        if e["object"] not in objects:
-            raise DatasetError(f"{where}: object {e['object']!r} is neither an [objects] table nor a folder "
-                               f"objects/{e['object']} with object.json")
-        if e["subject"] not in subjects:
-            raise DatasetError(f"{where}: subject {e['subject']!r} is neither a [subjects] table nor a folder "
-                               f"subjects/{e['subject']} with subject.json")
-        cap = _path(root, e["capture"])
-        if not cap.is_file():
-            raise DatasetError(f"{where}: capture {cap} does not exist")
-        seqs.append(SequenceEntry(str(e["subject"]), str(e["name"]), str(e["object"]), cap))
-        named.add(cap.resolve())
-    keys = [s.key for s in seqs]
-    dup = sorted({k for k in keys if keys.count(k) > 1})
-    if dup:
-        raise DatasetError(f"{path}: sequences {dup} are named twice; give each its own name")
+            problem = f"{where}{f' ([[sequences]] #{i})' if subject and name else ''}: lacks {', '.join(lacking)}"
+        elif obj not in objects:
+            problem = (f"{where}: object {obj!r} is neither an [objects] table nor a folder objects/{obj} with "
+                       "object.json")
+        elif subject not in subjects:
+            problem = (f"{where}: subject {subject!r} is neither a [subjects] table nor a folder "
+                       f"subjects/{subject} with subject.json")
+        elif not cap.is_file():
+            problem = f"{where}: capture {cap} does not exist"
+        else:
+            problem = None
+        entry = SequenceEntry(subject, name, obj, cap, problem, i)
+        numbers.setdefault(entry.key, []).append(i)
+        if len(numbers[entry.key]) == 1:
+            seqs.append(entry)
+    for n, s in enumerate(seqs):   # one sequence named by two entries: neither is run
+        if len(numbers[s.key]) > 1:
+            seqs[n] = replace(s, problem=f"{path}: sequence {s.key}: named by [[sequences]] "
+                                         f"{' and '.join(f'#{i}' for i in numbers[s.key])}; give each its own name")
     calibrations = {e.calibration.resolve() for e in (*objects.values(), *subjects.values()) if e.calibration}
-    seqs += _discovered(root, objects, subjects, named | calibrations, set(keys))
+    seqs += _discovered(root, objects, subjects, named | calibrations, set(numbers))
     return seqs
 
 
@@ -309,11 +352,12 @@ def _discovered(root, objects, subjects, taken: set, keys: set) -> list[Sequence
 
 
 def subject_calibration(dataset: Dataset, subject: str) -> Path:
-    """The capture stage I of `subject` fits from: its calibration, else its first sequence."""
+    """The capture stage I of `subject` fits from: its calibration, else its first sequence whose capture exists."""
     ent = dataset.subjects[subject]
     if ent.calibration is not None:
         return ent.calibration
     for s in dataset.sequences:
-        if s.subject == subject:
+        if s.subject == subject and s.capture is not None and s.capture.is_file():
             return s.capture
-    raise DatasetError(f"{dataset.root / CONFIG}: subject {subject} has no calibration capture and no sequence")
+    raise DatasetError(f"{dataset.root / CONFIG}: subject {subject} has no calibration capture and no sequence "
+                       f"with a capture ([subjects.{subject}] calibration = \"captures/{subject}/<capture>.c3d\")")
