@@ -100,3 +100,58 @@ def test_one_bad_entry_fails_only_its_row_and_a_run_of_another_sequence_warns(ds
     for key, line in (("s01/laptop_use_01", missing), ("s01/mixer_use_01", unknown)):
         assert main(["pipeline", str(ds), key]) == 2
         assert capsys.readouterr().err == f"articap pipeline: error: {line}\n"
+
+
+def _read_only(monkeypatch, folder):
+    """Writing under folder fails as on a read-only mount (EROFS; chmod does not stop root)."""
+    import builtins
+    import errno
+    import io
+    import os
+    import tempfile
+    from pathlib import Path
+
+    folder = folder.resolve()
+    real = {"mkdir": Path.mkdir, "open": builtins.open, "mkstemp": tempfile.mkstemp, "os_open": os.open}
+
+    def inside(p) -> bool:
+        return isinstance(p, (str, os.PathLike)) and Path(os.path.abspath(p)).is_relative_to(folder)
+
+    def refuse(p):
+        raise OSError(errno.EROFS, "Read-only file system", str(p))
+
+    def mkdir(self, *a, **k):
+        if inside(self) and not self.is_dir():
+            refuse(self)
+        return real["mkdir"](self, *a, **k)
+
+    def open_(f, mode="r", *a, **k):
+        if inside(f) and any(c in mode for c in "wax+"):
+            refuse(f)
+        return real["open"](f, mode, *a, **k)
+
+    def mkstemp(*a, dir=None, **k):
+        if dir is not None and inside(dir):
+            refuse(os.path.join(dir, "x.part"))
+        return real["mkstemp"](*a, dir=dir, **k)
+
+    def os_open(p, flags, *a, **k):
+        if inside(p) and flags & (os.O_WRONLY | os.O_RDWR | os.O_CREAT):
+            refuse(p)
+        return real["os_open"](p, flags, *a, **k)
+
+    monkeypatch.setattr(Path, "mkdir", mkdir)
+    monkeypatch.setattr(builtins, "open", open_)
+    monkeypatch.setattr(io, "open", open_)
+    monkeypatch.setattr(tempfile, "mkstemp", mkstemp)
+    monkeypatch.setattr(os, "open", os_open)
+
+
+def test_a_read_only_output_folder_is_one_line_naming_it_before_any_work(ds, capsys, monkeypatch):
+    (ds / "out").mkdir()
+    _read_only(monkeypatch, ds / "out")
+    assert main(["batch", str(ds), "s01/box_use_01"]) == 2
+    cap = capsys.readouterr()
+    assert cap.err == f"articap batch: error: {ds / 'out'}: cannot write there (Read-only file system)\n"
+    assert "object box" not in cap.out   # nothing calibrated or fitted first
+    assert not (ds / "objects" / "box" / "calib.json").exists()
