@@ -197,3 +197,20 @@ def test_a_subject_without_hand_markers_makes_object_only_sequences(ds, capsys):
     seq = ds / "out" / KEY
     assert (seq / "object.npz").is_file() and not (seq / "hands.npz").exists() and not (seq / "contact.npz").exists()
     assert (seq / "report.html").is_file()
+
+
+def test_a_sequence_naming_no_subject_is_object_only(ds, capsys):
+    """The real Vicon box capture's case: a box and a subject's arm markers, no hand layout, no subject."""
+    toml = ds / "articap.toml"
+    toml.write_text(toml.read_text() + '\n[[sequences]]\nname = "box_take"\nobject = "box"\n'
+                                       'capture = "captures/s01/box_use_01.c3d"\n')
+    assert main(["pipeline", str(ds), "box_take"]) == 0, capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "warning: box_take: hands: hands skipped: the sequence names no subject" in err, err
+    seq = ds / "out" / "box_take"
+    assert (seq / "object.npz").is_file() and not (seq / "hands.npz").exists() and (seq / "report.html").is_file()
+    assert json.loads((seq / "sequence.json").read_text())["subject"] is None
+    from articap.pipelines.runner.batch import run_batch
+
+    rows = run_batch(ds, "box_take", workers=1, echo=lambda s: None, warn=lambda s: None)["rows"]
+    assert [r["status"] for r in rows] == ["up to date"], rows

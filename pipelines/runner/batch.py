@@ -41,7 +41,7 @@ def prepare(dataset, sequences, force=(), echo=print) -> tuple[list[dict], dict]
 
     rows, blocked = [], {}
     needs = [("object", o, prepare_object, "calibrate") for o in dict.fromkeys(s.object for s in sequences)]
-    needs += [("subject", s, prepare_subject, "stage1") for s in dict.fromkeys(s.subject for s in sequences)]
+    needs += [("subject", s, prepare_subject, "stage1") for s in dict.fromkeys(s.subject for s in sequences) if s]
     for kind, name, fn, stage in needs:
         ent = (dataset.objects if kind == "object" else dataset.subjects).get(name)
         try:

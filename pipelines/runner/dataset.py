@@ -13,7 +13,8 @@ articap.toml:
                       (optional when calib.json or a declared axis exists, or the object is rigid)
     [subjects.<name>] folder = "subjects/<name>" (default), calibration = the capture stage I fits from
                       (default: the subject's first sequence whose capture exists)
-    [[sequences]]     subject, name, object, capture (paths relative to the dataset folder)
+    [[sequences]]     subject, name, object, capture (paths relative to the dataset folder); an entry
+                      naming no subject is an object-only take, its folder out/<name>/
 
 A capture under captures/<subject>/ that no [[sequences]] entry names, and that is no object's or subject's
 calibration, is a sequence by ARCTIC's naming convention <object>_<action>_<nn> (object = the first word);
@@ -92,7 +93,14 @@ class SequenceEntry:
     def key(self) -> str:
         """"<subject>/<sequence>": unique in a dataset, and the output folder under out/ ("[[sequences]] #<n>"
         for an entry lacking its subject or name)."""
-        return f"{self.subject}/{self.name}" if self.subject and self.name else f"[[sequences]] #{self.entry}"
+        if self.subject and self.name:
+            return f"{self.subject}/{self.name}"
+        return self.name if self.name and self.entry and self.has_no_subject else f"[[sequences]] #{self.entry}"
+
+    @property
+    def has_no_subject(self) -> bool:
+        """A [[sequences]] entry naming no subject: an object-only take, its folder out/<name>/."""
+        return not self.subject
 
 
 @dataclass(frozen=True)
@@ -110,7 +118,7 @@ class Dataset:
         return self.root / "out"
 
     def out_dir(self, seq: SequenceEntry) -> Path:
-        return self.out / seq.subject / seq.name
+        return self.out / seq.name if seq.has_no_subject else self.out / seq.subject / seq.name
 
     def sequence(self, key: str) -> SequenceEntry:
         """The entry of "<subject>/<sequence>", or a one-line error: its problem, or listing a few that exist."""
@@ -143,7 +151,7 @@ class Dataset:
         fails on the problems of its own sequences and of what they need.)"""
         keys = {s.key for s in running}
         needed = {("objects", s.object) for s in running if not s.problem}
-        needed |= {("subjects", s.subject) for s in running if not s.problem}
+        needed |= {("subjects", s.subject) for s in running if not s.problem and s.subject}
         lines = [s.problem for s in self.sequences if s.problem and s.key not in keys]
         for kind in ("objects", "subjects"):
             lines += [e.problem for name, e in getattr(self, kind).items() if e.problem and (kind, name) not in needed]
@@ -302,13 +310,15 @@ def _sequences(root, path, cfg, objects, subjects) -> list[SequenceEntry]:
             named.add(cap.resolve())   # no second sequence by discovery, whatever is wrong with this one
         if subject and name:
             where = f"{path}: sequence {subject}/{name}"
-        lacking = [k for k in SEQUENCE_KEYS if k not in e]
+        if not subject and name:   # no subject: an object-only take (no hands to fit)
+            where = f"{path}: sequence {name}"
+        lacking = [k for k in SEQUENCE_KEYS if k not in e and k != "subject"]
         if lacking:
             problem = f"{where}{f' ([[sequences]] #{i})' if subject and name else ''}: lacks {', '.join(lacking)}"
         elif obj not in objects:
             problem = (f"{where}: object {obj!r} is neither an [objects] table nor a folder objects/{obj} with "
                        "object.json")
-        elif subject not in subjects:
+        elif subject and subject not in subjects:
             problem = (f"{where}: subject {subject!r} is neither a [subjects] table nor a folder "
                        f"subjects/{subject} with subject.json")
         elif not cap.is_file():

@@ -178,8 +178,14 @@ class _Sequence:
         self.pinned = {k: v for k, v in read_pinned(self.folder).items() if k not in dataset.run_settings}
         self.settings = {**dataset.settings, **self.pinned}
         self.object_dir = dataset.objects[self.entry.object].folder
-        self.subject_dir = dataset.subjects[self.entry.subject].folder
-        self.subject = read_subject(self.subject_dir, hands_optional=True)
+        if self.entry.has_no_subject:   # an object-only take: a subject without hand markers, and no file
+            from articap.pipelines.files.subject import Subject
+
+            self.subject_dir = None
+            self.subject = Subject(self.folder / "(no subject)" / "subject.json", "open", {})
+        else:
+            self.subject_dir = dataset.subjects[self.entry.subject].folder
+            self.subject = read_subject(self.subject_dir, hands_optional=True)
         self.manifest = Manifest(self.folder, key)
         self.progress = None   # bars: None = when stderr is a terminal
         self._solved = None
@@ -210,7 +216,7 @@ class _Sequence:
 
     @functools.cached_property
     def subject_digest(self) -> str:
-        return files_digest(subject_files(self.subject))
+        return "no subject" if self.subject_dir is None else files_digest(subject_files(self.subject))
 
     @functools.cached_property
     def capture_digest(self) -> str:
@@ -304,7 +310,8 @@ def _hands(ctx):
     if not ctx.subject.markers:
         for p in (ctx.path("hands.npz"), ctx.path(f"{ctx.entry.name}.mano.npy")):
             p.unlink(missing_ok=True)
-        warnings.warn(f"hands skipped: {ctx.subject.path} has no hand markers (an object-only sequence)")
+        whose = "the sequence names no subject" if ctx.subject_dir is None else f"{ctx.subject.path} has no hand markers"
+        warnings.warn(f"hands skipped: {whose} (an object-only sequence)")
         return [], {"hands": "the subject has no hand markers"}
     try:
         fits, stats = stage_two(ctx.subject, stream, smooth=ctx.settings["hand_smooth"],
