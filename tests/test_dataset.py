@@ -118,7 +118,7 @@ def test_an_unknown_object_in_another_entry_is_that_entrys_problem(ds):
     (_entry(capture="captures/s01/nope.c3d"), "s01/x_use_01", ["sequence s01/x_use_01", "nope.c3d does not exist"]),
     ('[[sequences]]\nsubject = "s01"\nname = "x_use_01"\n', "s01/x_use_01", ["#2", "lacks object, capture"]),
     ('[[sequences]]\nobject = "box"\ncapture = "captures/s01/box_use_01.c3d"\n', "[[sequences]] #2",
-     ["#2", "lacks subject, name"]),
+     ["#2", "lacks name"]),
     (GOOD, "s01/box_use_01", ["s01/box_use_01", "#1 and #2", "give each its own name"]),
 ])
 def test_a_bad_sequence_entry_is_a_one_line_problem_naming_it_and_the_good_one_runs(ds, body, key, names):
