@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(ARTICAP) demo $(OUT)/demo
+	$(ARTICAP) demo "$(OUT)/demo"
 
 # the users' verbs on a dataset folder (DATASET, default the demo's): one sequence, all of them, one object, contact
 pipeline: $(STAMP)
@@ -49,4 +49,4 @@ contact: $(STAMP)
 	else $(ARTICAP) contact --dataset "$(DATASET)" "$(SEQ)" $(if $(THRESHOLD_MM),--threshold-mm $(THRESHOLD_MM)); fi
 
 clean:
-	rm -rf $(VENV) $(OUT) *.egg-info
+	rm -rf "$(VENV)" "$(OUT)" *.egg-info
