@@ -38,3 +38,28 @@ def test_a_readme_python_example_runs_as_printed(workdir, index):
     assert r.returncode == 0, f"README example {index} failed:\n{BLOCKS[index]}\n--- stderr:\n{r.stderr[-4000:]}"
     assert "Traceback" not in r.stderr, r.stderr[-4000:]
     assert "failed" not in r.stdout, r.stdout[-4000:]      # e.g. a batch row: the example ran but did not work
+
+
+def _verbs():
+    from articap.pipelines.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.choices and isinstance(a.choices, dict))
+    return sub.choices
+
+
+def test_every_verb_is_in_the_readme_with_its_required_options():
+    """`articap NAME ...` appears for every verb, on a line naming the verb's required options (--help's usage)."""
+    text = README.read_text(encoding="utf-8")
+    for name, parser in _verbs().items():
+        lines = [line for line in text.splitlines() if re.search(rf"articap {re.escape(name)}\b(?!-)", line)]
+        assert lines, f"`articap {name}` is not in README.md"
+        required = [a.option_strings[0] for a in parser._actions if a.option_strings and a.required]
+        assert any(all(o in line for o in required) for line in lines), (name, required)
+
+
+def test_new_object_is_documented_as_its_help_says():
+    text = README.read_text(encoding="utf-8")
+    start = text.index("articap new-object OBJECT_DIR CAPTURE")
+    block = text[start: text.index("\n.venv/bin/articap", start + 1)]
+    options = [o for a in _verbs()["new-object"]._actions for o in a.option_strings if o.startswith("--") and o != "--help"]
+    assert [o for o in options if o not in block] == []
