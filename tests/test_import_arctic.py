@@ -42,7 +42,8 @@ def _object_vertices(folder):
 def test_sim_object_export_then_import_gives_the_same_meshes(sim_object, tmp_path, capsys):
     out = tmp_path / "imp"
     assert main(["import-arctic", str(sim_object["npy"]), "--object", str(sim_object["object"]), "--out", str(out)]) == 0
-    assert "wrote" in capsys.readouterr().out
+    said = capsys.readouterr()
+    assert "wrote" in said.out and "open hand" not in said.err    # no hand, no open-hand warning
     s = read_sequence(out)
     assert s.name == "box_use" and s.rate == 30.0 and s.hands_npz is None and s.subject_dir is None
     cal = load_object_track(s).calib
@@ -65,6 +66,17 @@ def test_sim_hands_export_then_import_gives_the_same_meshes(sim_hands, tmp_path)
             assert np.nanmax(np.abs(mine[side].vertices() - theirs[side].vertices())) < TOL
             assert np.nanmax(np.abs(a[f"{side}_joints"] - b[f"{side}_joints"])) < TOL
             assert np.nanmax(np.abs(a[f"{side}_fitting_err"] - b[f"{side}_fitting_err"])) < 1e-9   # mm -> m back
+
+
+def test_hands_posed_on_the_open_hand_say_so_in_one_warning(sim_hands, tmp_path, capsys):
+    """ARCTIC's MANO parameters on the open hand give other hands than MANO's: one line says so and what to give."""
+    capsys.readouterr()
+    out = tmp_path / "imp"
+    assert main(["import-arctic", str(sim_hands["npy"]), "--subject", str(sim_hands["subject"]), "--out", str(out)]) == 0
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(lines) == 1, lines
+    assert lines[0].startswith(f"warning: {sim_hands['npy']}: posed on articap's open hand (left and right")
+    assert "not MANO's hands" in lines[0] and f"give a MANO model in {sim_hands['subject']}/subject.json" in lines[0]
 
 
 def test_nan_rows_become_invalid_frames(sim_object, tmp_path):
@@ -226,7 +238,9 @@ def test_a_mano_subject_under_other_names_records_the_left_fix_and_readers_pose_
     np.save(npy, np.array(hands, dtype=object), allow_pickle=True)
     out = tmp_path / "out"
     assert main(["import-arctic", str(npy), "--subject", str(subject), "--out", str(out)]) == 0
-    assert f"shapedirs x rows kept (compared with {rh})" in capsys.readouterr().out
+    said = capsys.readouterr()
+    assert f"shapedirs x rows kept (compared with {rh})" in said.out
+    assert "open hand" not in said.err    # MANO models: nothing to warn about
     spec = json.loads((out / "sequence.json").read_text())
     assert spec["left_shapedirs_fix"] == {"applied": False, "why": f"compared with {rh}"}
     h = hands["left"]

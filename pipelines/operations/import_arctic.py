@@ -98,6 +98,7 @@ def import_arctic(files, *, object_dir=None, subject_dir=None, out, rate: float 
         warnings.warn(f"{mano_npy}: named for sequence {names[mano_npy]}, the object file for {name}; using {name}")
 
     arrays_obj = arrays_hands = left_fix = None
+    open_sides = []   # hands posed on the open hand
     summary, T = [], {}
     # a folder given without its file is still recorded in sequence.json (and must exist)
     obj_dir = _folder(object_dir, "--object", object_npy)
@@ -122,6 +123,8 @@ def import_arctic(files, *, object_dir=None, subject_dir=None, out, rate: float 
         for side, h in hands.items():
             model = load_hand_model(spec, side, flat_hand_mean=False,
                                     fix_left_shapedirs=left_fix.applied if side == "left" and left_fix else None)
+            if model.name == "open":
+                open_sides.append(side)
             n = len(h["rot"])
             ok = np.isfinite(h["rot"]).all(1) & np.isfinite(h["pose"]).all(1) & np.isfinite(h["trans"]).all(1)
             joints = np.full((n, model.n_joints + len(model.tip_vertices), 3), np.nan)
@@ -149,6 +152,11 @@ def import_arctic(files, *, object_dir=None, subject_dir=None, out, rate: float 
     frames = next(iter(T.values()))
     check_output(out, name)
     check_sequence_output(out, name, frames)
+    if arrays_hands and open_sides:   # said once every input passed its checks: an error stays one line
+        warnings.warn(f"{mano_npy}: posed on articap's open hand ({' and '.join(open_sides)}, the subject's "
+                      f"\"model\"); ARCTIC's MANO numbers on the open hand are not MANO's hands (other shapes, "
+                      f"joints and vertices): give a MANO model in {subj_dir}/subject.json, \"model\": {{\"left\": "
+                      f"\"MANO_LEFT.pkl\", \"right\": \"MANO_RIGHT.pkl\"}}")
 
     targets = ([out / OBJECT_NPZ] if arrays_obj is not None else []) + ([out / HANDS_NPZ] if arrays_hands else [])
     with atomic_paths(*targets) as tmps:
