@@ -135,6 +135,31 @@ def test_partial_folders_say_what_is_missing(folder, tmp_path):
     assert "unusable" in text and "hands.npz" in text and cell(text, "invalid-object") == "1040-1059, 1200"
 
 
+def test_an_imported_sequence_says_it_has_no_markers_not_no_valid_frame(folder, tmp_path):
+    """import-arctic's folder has poses but no markers (residual_mm all NaN): the residual row says so; a folder
+    whose frames are all invalid still says 'no valid frame'."""
+    from articap.capture.formats.arctic import arctic_rows
+    from articap.pipelines.cli import main
+    from articap.pipelines.files.sequence_folder import load_object_track, read_sequence
+    from articap.pipelines.outputs.report_page import NO_MARKERS
+
+    track = load_object_track(read_sequence(folder))
+    np.save(tmp_path / "box_use_01.object.npy", arctic_rows(track, track.calib))
+    out = tmp_path / "imported"
+    assert main(["import-arctic", str(tmp_path / "box_use_01.object.npy"), "--object", str(folder / "object"),
+                 "--out", str(out)]) == 0
+    page = write_report(out).read_text()
+    assert cell(page, "invalid-count-object") == "21"
+    assert cell(page, "residual-object") == NO_MARKERS
+    assert "object marker residual (red" not in page          # no empty residual plot either
+    with np.load(out / "object.npz") as z:
+        arrays = dict(z)
+    arrays["valid"][:] = False
+    with open(out / "object.npz", "wb") as fh:
+        np.savez(fh, **arrays)
+    assert cell(write_report(out).read_text(), "residual-object") == "no valid frame"
+
+
 def test_frame_ranges_are_inclusive_capture_frame_numbers():
     bad = np.zeros(20, bool)
     bad[[0, 5, 6, 7, 19]] = True

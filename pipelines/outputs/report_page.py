@@ -143,11 +143,20 @@ def frame_ranges(bad: np.ndarray, first_frame: int, limit: int = 12) -> str:
     return format_ranges(bad, limit, " (+{extra} more runs)", first=first_frame, none="none")
 
 
-def _stats(x) -> str:
+NO_MARKERS = "none: the sequence has no markers (poses imported, not solved from markers)"
+
+
+def _stats(x, valid=None) -> str:
+    """Median, 95th percentile and max of x over the valid frames. Valid frames without any value are a
+    sequence without markers (import-arctic's residual_mm, a MANO file without fitting_err), not invalid ones."""
     x = np.asarray(x, dtype=np.float64)
+    if valid is not None:
+        if not valid.any():
+            return "no valid frame"
+        x = x[valid]
     x = x[np.isfinite(x)]
     if not x.size:
-        return "no valid frame"
+        return "no valid frame" if valid is None else NO_MARKERS
     return f"median {np.median(x):.2f}, 95% {np.percentile(x, 95):.2f}, max {x.max():.2f}"
 
 
@@ -225,13 +234,13 @@ def _summary(inp: _Inputs) -> str:
             f'<span{cls} id="invalid-count-{entity}">{n_bad}</span> of {len(ok)}: '
             f'<span id="invalid-{entity}">{_e(frame_ranges(~ok, inp.first_frame))}</span>')
     if inp.object is not None and "residual_mm" in inp.object:
-        res = np.where(inp.valid("object"), inp.object["residual_mm"], np.nan)
-        add("object marker residual (mm)", f'<span id="residual-object">{_stats(res)}</span>')
+        res = _stats(inp.object["residual_mm"], inp.valid("object"))
+        add("object marker residual (mm)", f'<span id="residual-object">{res}</span>')
     for side in inp.sides:
         key = f"{side}_fitting_err"
         if key in inp.hands:
-            err = np.where(inp.valid(side), 1e3 * inp.hands[key], np.nan)
-            add(f"{side} hand fitting error (mm)", f'<span id="residual-{side}">{_stats(err)}</span>')
+            err = _stats(1e3 * inp.hands[key], inp.valid(side))
+            add(f"{side} hand fitting error (mm)", f'<span id="residual-{side}">{err}</span>')
     if inp.contact is not None:
         for side in SIDES:
             if f"{side}_part" in inp.contact:
@@ -291,7 +300,7 @@ def _plots(inp: _Inputs) -> str:
     panels = []    # (title, draw(ax))
     if inp.object is not None:
         ok = inp.valid("object")
-        if "residual_mm" in inp.object:
+        if "residual_mm" in inp.object and np.isfinite(inp.object["residual_mm"]).any():   # none: no markers
             def residual(ax, ok=ok):
                 ax.plot(frames, np.where(ok, inp.object["residual_mm"], np.nan), lw=0.8)
                 ax.set_ylabel("mm")
