@@ -295,3 +295,17 @@ def test_ply_frames_hold_the_valid_posed_meshes_named_by_capture_frame(folder, t
     assert not list((tmp_path / "meshes").glob(".*.part"))
     with pytest.raises(Exception, match="frames must lie in"):
         write_ply_frames(folder, tmp_path / "meshes", [0])
+
+
+def test_ply_names_are_zero_padded_to_the_last_frame_number(folder, tmp_path):
+    """Frames 0..239: 000 .. 239, so a file browser's (or glob's) order is the frame order."""
+    seq = tmp_path / "from_zero"
+    shutil.copytree(folder, seq)
+    spec = json.loads((seq / "sequence.json").read_text())
+    spec["first_frame"] = 0
+    (seq / "sequence.json").write_text(json.dumps(spec))
+    frames = [0, 7, 95, 100, 239]
+    paths = write_ply_frames(seq, tmp_path / "meshes", frames)
+    assert [p.name for p in paths] == ["box_use_01_000.ply", "box_use_01_007.ply", "box_use_01_095.ply",
+                                       "box_use_01_100.ply", "box_use_01_239.ply"]
+    assert sorted(p.name for p in paths) == [p.name for p in paths]

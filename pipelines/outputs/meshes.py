@@ -105,7 +105,8 @@ def _load(seq_dir):
 
 def write_ply_frames(seq_dir, folder, frames=None) -> list[Path]:
     """Write folder/<sequence>_<frame>.ply per frame: the valid hands and object parts of that frame in one
-    mesh, vertex-coloured by entity (COLOURS), metres, world frame. frames: the capture's own frame
+    mesh, vertex-coloured by entity (COLOURS), metres, world frame. <frame> is zero-padded to the width of
+    the capture's last frame number, so the names sort in frame order. frames: the capture's own frame
     numbers (an iterable of int) or None for all. Each file is written atomically; a frame where nothing
     is valid is skipped. -> the paths written, in frame order."""
     import trimesh
@@ -126,6 +127,7 @@ def write_ply_frames(seq_dir, folder, frames=None) -> list[Path]:
     for side, d in hands.items():
         entities.append((side, hand_vertices(d, rows), np.asarray(d.model.faces)))
     folder = Path(folder)
+    width = len(str(seq.first_frame + seq.frames - 1))
     written = []
     for i, row in enumerate(rows):
         verts, faces, colours, n = [], [], [], 0
@@ -140,7 +142,7 @@ def write_ply_frames(seq_dir, folder, frames=None) -> list[Path]:
             continue
         mesh = trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces),
                                vertex_colors=np.concatenate(colours), process=False)
-        path = folder / f"{seq.name}_{seq.first_frame + int(row)}.ply"
+        path = folder / f"{seq.name}_{seq.first_frame + int(row):0{width}d}.ply"
         write_bytes(path, mesh.export(file_type="ply"))
         written.append(path)
     return written
