@@ -346,3 +346,30 @@ def test_a_pose_only_object_solves_and_contact_says_it_needs_a_mesh(dataset, tmp
     code = main(["object", str(obj), str(use), "--out", str(tmp_path / "o2"), "--truth",
                  str(dataset / "truth" / "sim" / "box_use.npz")])
     assert code == 2 and "--truth (vertex errors) needs the part meshes" in capsys.readouterr().err
+
+
+def test_the_truth_path_in_the_help_is_one_synth_writes_and_object_scores_against(tmp_path, capsys):
+    """`object --truth`'s help names a file of `articap synth`'s truth/ folder; given it, the object of that
+    capture prints its errors against the truth."""
+    import re
+
+    from articap.pipelines.cli import build_parser
+    from articap.pipelines.demo.dataset import write_dataset
+
+    sub = next(a for a in build_parser()._actions if a.choices and isinstance(a.choices, dict))
+    help_text = next(a.help for a in sub.choices["object"]._actions if "--truth" in a.option_strings)
+    named = re.findall(r"truth/[^\s,;)]+\.npz", help_text)
+    assert named, help_text
+    ds = tmp_path / "ds"
+    write_dataset(ds, seed=2, seconds=1.0, calib_seconds=4.0, rom_seconds=3.0, objects=("box",),
+                  truth_contact=False)
+    fill = {"<object>": "box", "<subject>": "s01", "<capture>": "box_calib"}
+    for pattern in named:
+        path = ds / re.sub(r"<[a-z]+>", lambda m: fill[m.group(0)], pattern)
+        assert path.is_file(), (pattern, sorted(p.relative_to(ds).as_posix() for p in (ds / "truth").rglob("*")))
+    truth = ds / re.sub(r"<[a-z]+>", lambda m: fill[m.group(0)], named[0])
+    obj, capture = ds / "objects" / "box", ds / "captures" / "s01" / f"{truth.stem}.c3d"
+    assert main(["calibrate", str(obj), str(capture)]) == 0
+    capsys.readouterr()
+    assert main(["object", str(obj), str(capture), "--out", str(tmp_path / "o"), "--truth", str(truth)]) == 0
+    assert "against truth" in capsys.readouterr().out

@@ -28,7 +28,9 @@ def add_arguments(parser) -> None:
                              "rate); rotations resampled by slerp. object.npz keeps every capture frame")
     parser.add_argument("--topic", default=None, help="MCAP topic to read when the file has several marker topics")
     parser.add_argument("--truth", default=None, metavar="NPZ",
-                        help="simulated ground truth (truth/<subject>/<capture>.npz) to print errors against")
+                        help="simulated ground truth of this capture to print errors against: `articap synth` "
+                             "writes truth/objects/<object>_calib.npz for each calibration capture (its interactions' "
+                             "truth is a solved-sequence folder, truth/<subject>/<capture>/, for `articap evaluate`)")
 
 
 def run(args) -> int:
