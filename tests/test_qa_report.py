@@ -112,6 +112,26 @@ def test_index_links_every_report_with_its_status_and_renders(folder, tmp_path):
     assert (img < 250).mean() > 0.02 and img.std() > 15
 
 
+def test_a_failed_row_does_not_link_a_stale_or_missing_report(folder, page, tmp_path):
+    """A failed sequence's report.html is from an earlier run: linked only as that, beside the reason; a
+    report that is not there is not linked at all."""
+    out = tmp_path / "out"
+    (out / "s01" / "box_use_01").mkdir(parents=True)
+    shutil.copy(folder / "report.html", out / "s01" / "box_use_01" / "report.html")
+    rows = [{"sequence": "s01/box_use_01", "status": "failed", "reason": "captures/s01/box_use_01.c3d: truncated",
+             "report": "s01/box_use_01/report.html", "seconds": 0.3},
+            {"sequence": "s01/box_use_02", "status": "failed", "reason": "object box: no calib",
+             "report": "s01/box_use_02/report.html", "seconds": 0.0},
+            {"sequence": "s01/box_use_03", "status": "done", "reason": "ran report",
+             "report": "s01/box_use_03/report.html", "seconds": 1.0}]
+    text = write_index(out, rows).read_text()
+    row = {r["sequence"]: line for r in rows for line in text.splitlines() if f">{r['sequence']}<" in line}
+    assert '<td>s01/box_use_01</td>' in row["s01/box_use_01"]                       # the name links nothing
+    assert 'truncated <a class="earlier" href="s01/box_use_01/report.html">(report of an earlier run)</a>' \
+        in row["s01/box_use_01"]
+    assert "href" not in row["s01/box_use_02"] and "href" not in row["s01/box_use_03"]   # missing: no link
+
+
 def test_partial_folders_say_what_is_missing(folder, tmp_path):
     def variant(name, remove):
         d = tmp_path / name

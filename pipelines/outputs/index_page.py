@@ -19,7 +19,9 @@ th{background:#f0f0f0} .num{text-align:right} .done{background:#e3f4e1} .up-to-d
 def write_index(out_root, rows) -> Path:
     """Write out_root/index.html atomically for rows, a list of dicts {"sequence": "s01/box_use_01",
     "status": "done" | "up to date" | "failed", "reason": str, "report": path relative to out_root or None,
-    "seconds": float}; rows keep their order. -> the path."""
+    "seconds": float}; rows keep their order. A report that is not there is not linked; a failed row's report
+    is from an earlier run (this run did not reach its report stage), so it is linked as such beside the
+    reason, not from the sequence's name. -> the path."""
     from articap.capture.formats.atomic import write_text
 
     e = html.escape
@@ -29,11 +31,18 @@ def write_index(out_root, rows) -> Path:
         status = str(r.get("status", ""))
         name = e(str(r.get("sequence", "")))
         report = r.get("report")
-        link = f'<a href="{e(quote(Path(report).as_posix()))}">{name}</a>' if report else name
+        if report and not (Path(out_root) / report).is_file():
+            report = None
+        href = f'href="{e(quote(Path(report).as_posix()))}"' if report else ""
+        stale = report and status == "failed"
+        link = f"<a {href}>{name}</a>" if report and not stale else name
+        reason = e(str(r.get("reason") or ""))
+        if stale:
+            reason += f' <a class="earlier" {href}>(report of an earlier run)</a>'
         seconds = r.get("seconds")
         sec = "" if seconds is None else f"{float(seconds):.1f}"
         body.append(f'<tr class="{e(status.replace(" ", "-"))}"><td>{link}</td><td>{e(status)}</td>'
-                    f'<td class="num">{sec}</td><td>{e(str(r.get("reason") or ""))}</td></tr>')
+                    f'<td class="num">{sec}</td><td>{reason}</td></tr>')
     summary = ", ".join(f"{n} {s}" for s, n in counts.items())
     text = (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>articap batch: {len(rows)} '
             f"sequences</title><style>{_STYLE}</style></head><body>\n<h1>{len(rows)} sequences</h1>\n"
