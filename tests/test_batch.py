@@ -69,3 +69,75 @@ def test_batch_options_are_checked(ds, capsys):
     assert "no sequence matches" in capsys.readouterr().err
     assert main(["batch", str(ds), "--set", "nope=1"]) == 2
     assert "KEY one of" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def prepared(source, tmp_path_factory):
+    """The source dataset with its objects calibrated and stage I fitted: a batch goes straight to its workers."""
+    from articap.pipelines.runner.batch import prepare
+    from articap.pipelines.runner.dataset import load_dataset
+
+    folder = tmp_path_factory.mktemp("prepared") / "ds"
+    shutil.copytree(source, folder)
+    dataset = load_dataset(folder)
+    rows, blocked = prepare(dataset, dataset.select(None), echo=lambda s: None)
+    assert not blocked and all(r["status"] == "done" for r in rows), rows
+    return folder
+
+
+def _pool_workers(pid: int) -> list[int]:
+    """The process pool's workers of process pid (spawned children running multiprocessing's spawn_main)."""
+    from pathlib import Path
+
+    found = []
+    for d in Path("/proc").iterdir():
+        try:
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            if ppid == pid and b"spawn_main" in (d / "cmdline").read_bytes():
+                found.append(int(d.name))
+        except (OSError, ValueError, IndexError):
+            continue
+    return found
+
+
+@pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="reads /proc for the worker processes")
+@pytest.mark.parametrize("when", ["spawned", "importing", "in a stage"])   # 0 s, 0.5 s (numba, llvmlite), hands
+def test_ctrl_c_in_a_batch_prints_one_line_exits_130_and_leaves_no_worker(prepared, tmp_path, when):
+    """Ctrl-C at a terminal signals the whole process group: the pool's workers ignore it (no KeyboardInterrupt
+    traceback from each), the parent says 'articap: interrupted', stops its workers and exits 130."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    ds = tmp_path / "ds"
+    shutil.copytree(prepared, ds)
+    proc = subprocess.Popen([sys.executable, "-m", "articap.pipelines.cli", "batch", str(ds), "--workers", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env={**os.environ, "ARTICAP_THREADS": "1"})
+    try:
+        deadline = time.monotonic() + 120
+        while len(_pool_workers(proc.pid)) < 2 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        workers = _pool_workers(proc.pid)
+        assert len(workers) == 2, proc.poll()
+        if when == "importing":
+            time.sleep(0.5)
+        elif when == "in a stage":   # a sequence's object stage logged: its hands stage (seconds) is running
+            logs = ds / "out" / "s01"
+            while proc.poll() is None and time.monotonic() < deadline and not any(
+                    "object: ran" in p.read_text() for p in logs.glob("*/log.txt")):
+                time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)     # what the terminal does on Ctrl-C
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    assert err.endswith("articap: interrupted\n") and "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    deadline = time.monotonic() + 10
+    while any(os.path.exists(f"/proc/{w}") and "Z" != open(f"/proc/{w}/stat").read().rsplit(")", 1)[1].split()[0]
+              for w in workers if os.path.exists(f"/proc/{w}")) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [w for w in workers if os.path.exists(f"/proc/{w}")], "workers left running"

@@ -90,12 +90,59 @@ def _local(root, keys, overrides, force, workers, scheduler, progress):
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         share = max(1, available_cores() // workers)   # workers x threads within the cores
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = {pool.submit(_one, root, k, overrides, force, share): k for k in keys}
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_ignore_sigint)
+        try:
+            with _sigint_blocked():   # the workers start (spawned in submit) with Ctrl-C blocked
+                futures = {pool.submit(_one, root, k, overrides, force, share): k for k in keys}
             for f in as_completed(futures):
                 yield _row_of(f, futures[f])
                 bar.update()
+        except BaseException:   # Ctrl-C here: the workers ignore it, so they are stopped, not waited for
+            _stop_workers(pool)
+            raise
+        pool.shutdown()
     bar.close()
+
+
+def _ignore_sigint() -> None:
+    """A pool worker ignores SIGINT: Ctrl-C at a terminal signals the whole process group, and each worker
+    would print its own KeyboardInterrupt traceback (in numba's llvmlite, mid-import). The parent says
+    'articap: interrupted' and stops them. Spawned with SIGINT blocked, the worker unblocks it once ignored."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+class _sigint_blocked:
+    """SIGINT blocked in this thread while the pool spawns its workers (a child inherits the mask, so a Ctrl-C
+    before its initializer runs waits, then is ignored); here one that came meanwhile is raised at the exit."""
+
+    def __enter__(self):
+        import signal
+
+        self.mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+
+    def __exit__(self, *exc):
+        import signal
+
+        signal.pthread_sigmask(signal.SIG_SETMASK, self.mask)
+
+
+def _stop_workers(pool) -> None:
+    """Terminate the pool's workers (SIGTERM; their writes are atomic, a rerun clears what they left) and drop
+    its queued tasks."""
+    stop = getattr(pool, "terminate_workers", None)   # Python >= 3.14
+    if stop is not None:
+        stop()
+        return
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for p in procs:
+        p.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        p.join(timeout=5)
 
 
 def _row_of(future, key: str) -> dict:
