@@ -189,3 +189,26 @@ def test_a_hands_only_sequence_with_a_hand_missing_and_unsolved_frames(tmp_path,
     assert main(["evaluate", str(tmp_path / "pred"), str(tmp_path / "truth")]) == 0
     out = capsys.readouterr().out
     assert "take: frames valid in the truth but not in the prediction (not scored): left 60, right 10" in out
+
+
+def test_the_truth_against_itself_has_cdev_and_mdev_above_0_and_the_table_says_why(tmp_path, capsys):
+    """ARCTIC's CDev and MDev measure the contact of the prediction, not its distance to the truth: a hand vertex
+    2 mm below the box's corner and circling 1 mm around that spot gives CDev sqrt(5) mm and MDev above 0 when the
+    truth is scored against itself; every error column is 0, and the footnote says why these two are not."""
+    from articap.pipelines.operations.evaluate import CONTACT_NOTE
+
+    object_dir, _ = _object_folder(tmp_path)
+    obj_motion, hands = _truth_motion()
+    phase = 2 * np.pi * np.arange(T) / 20
+    hands["right"]["trans"] = hands["right"]["trans"] + np.c_[0.001 * np.cos(phase), 0.001 * np.sin(phase),
+                                                              np.full(T, -0.002)]
+    _write_sequence(tmp_path / "truth" / "take1", object_dir, obj_motion, hands)
+    assert main(["evaluate", str(tmp_path / "truth"), str(tmp_path / "truth"), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)["sequences"]["take1"]
+    assert s["cdev_mm"] == pytest.approx(np.hypot(2.0, 1.0))      # the vertex's distance to the box corner
+    assert s["mdev_windows"] >= 1 and s["mdev_mm"] > 0.1
+    for k in ("mpjpe_mm", "mrrpe_rl_mm", "mrrpe_ro_mm", "aae_deg", "field_ho_mm", "field_oh_mm"):
+        assert s[k] == pytest.approx(0, abs=1e-4), k     # float32 fields: 1e-6 mm
+    assert main(["evaluate", str(tmp_path / "truth"), str(tmp_path / "truth")]) == 0
+    out = capsys.readouterr().out
+    assert CONTACT_NOTE in out and "not 0" in CONTACT_NOTE and "3 mm" in CONTACT_NOTE

@@ -172,6 +172,12 @@ def build_report(scored: list[tuple[str, str, dict]], unmatched_pred=(), unmatch
             "unmatched": {"prediction": list(unmatched_pred), "truth": list(unmatched_truth)}}
 
 
+CONTACT_NOTE = ("(CDev and MDev are ARCTIC's, and not errors against the truth: CDev is the predicted distance between "
+                "the hand and object vertices the truth has within 3 mm, MDev their predicted relative motion per frame "
+                "over the truth's contact windows; so the truth against itself gives its own contact gaps and sliding, "
+                "not 0)")
+
+
 def format_report(report: dict) -> str:
     """The report as a table: one row per sequence, per object and overall, ARCTIC's Table 2 columns."""
     head = ["", "frames"] + [f"{title} [{unit}]" for _, title, unit in COLUMNS]
@@ -189,6 +195,7 @@ def format_report(report: dict) -> str:
     lines.append(f"(frames {skip} .. N-{skip} of each sequence; MDev over {report['overall']['mdev_windows']} "
                  "windows; '-' = nothing to score)" if skip else
                  f"(all frames; MDev over {report['overall']['mdev_windows']} windows; '-' = nothing to score)")
+    lines.append(CONTACT_NOTE)
     for k, r in report["sequences"].items():
         gaps = {t: n for t, n in r["missing"].items() if n}
         if gaps:
