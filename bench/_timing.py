@@ -10,3 +10,14 @@ def best_of(fn, repeat=3, *, clock=time.perf_counter):
         out = fn()
         times.append(clock() - t0)
     return min(times), out
+
+
+_OPS = {">=": lambda a, b: a >= b, "<=": lambda a, b: a <= b, "<": lambda a, b: a < b, ">": lambda a, b: a > b}
+
+
+def target(value: float, op: str, goal: float, unit: str = "") -> str:
+    """A measured figure against its target, to print beside it: 'target >= 200: pass' (or FAIL).
+    op: '>=', '<=', '<' or '>'; unit is printed after the goal ('x', ' s'). Timing alone never fails a bench
+    script (shared machines are noisy): this only says."""
+    ok = _OPS[op](value, goal)
+    return f"target {op} {goal:g}{unit}: {'pass' if ok else 'FAIL'}"

@@ -12,7 +12,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from _timing import best_of
+from _timing import best_of, target
 
 from articap.capture.formats.c3d import read_c3d, write_c3d
 from articap.capture.stream import MarkerStream
@@ -84,7 +84,7 @@ def main() -> int:
     print(f"C3D {M} markers x {T} frames ({size_mb:.1f} MB, {1 - vis.mean():.1%} gaps); write {t_write:.2f} s")
     print(f"  articap read_c3d        {t_ours * 1e3:8.1f} ms (best of 6)")
     print(f"  c3d read_frames loop    {t_base * 1e3:8.1f} ms (best of 2)")
-    print(f"  speed-up                {ratio:8.1f}x (goal >= {GOAL:g}x){'' if ratio >= GOAL else '  BELOW GOAL'}")
+    print(f"  speed-up                {ratio:8.1f}x ({target(ratio, '>=', GOAL, 'x')})")
     print(f"  values identical to float32: {'yes' if ok else 'NO'}")
     return 0 if ok else 1
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-from _timing import best_of
+from _timing import best_of, target
 from scipy.spatial.transform import Rotation
 
 from articap.solvers.contact import HandSurface, HandTrack, PartSurface, PartTrack, contact_sequence
@@ -101,12 +101,12 @@ def main() -> int:
     fps = T / t_fast
     contact = {k: int((out[k] > 0).sum()) for k in ("left_part", "right_part", "base_hand", "moving_hand")}
     print(f"scene: {where}, {nv} vertices per part, two open hands (806 vertices), {T} frames; labels {contact}")
-    print(f"articap contact_sequence  {fps:8.1f} frames/s   on {n} thread(s) (target >= 200); one thread "
+    print(f"articap contact_sequence  {fps:8.1f} frames/s   on {n} thread(s) ({target(fps, '>=', 200)}); one thread "
           f"{T / t_one:.1f} frames/s ({1e3 * cpu_one / T:.2f} ms CPU per frame), x{t_one / t_fast:.2f} on {n}")
     print(f"trimesh closest+contains  {1 / t_base:8.2f} frames/s   ({n_base} frames, one thread)")
-    print(f"ratio                     {t_base * fps:8.1f} x       (target >= 20; one thread against one: "
+    print(f"ratio                     {t_base * fps:8.1f} x       ({target(t_base * fps, '>=', 20, 'x')}; one thread against one: "
           f"{t_base * T / t_one:.0f} x)")
-    print(f"interaction fields        {T / t_fields:8.1f} frames/s   on {n} thread(s) (target >= 1000); one thread "
+    print(f"interaction fields        {T / t_fields:8.1f} frames/s   on {n} thread(s) ({target(T / t_fields, '>=', 1000)}); one thread "
           f"{T / t_fields_one:.1f} frames/s ({1e3 * cpu_fields / T:.2f} ms CPU per frame), x{t_fields_one / t_fields:.2f} "
           f"on {n}")
     return 0

@@ -9,7 +9,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _timing import best_of
+from _timing import best_of, target
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from solved_folder import solved_folder  # noqa: E402
@@ -32,7 +32,7 @@ def main():
         cold = time.perf_counter() - t0
         t, path = best_of(lambda: write_report(folder))
         print(f"report.html: {t:.2f} s ({cold:.2f} s the first time in the process, imports included), "
-              f"{path.stat().st_size / 1e3:.0f} kB (target <= ~3 s)")
+              f"{path.stat().st_size / 1e3:.0f} kB ({target(t, '<=', 3, ' s')})")
         for rate in (None, 30.0):
             t, glb = best_of(lambda rate=rate: write_glb(folder, folder / "s.glb", rate=rate))
             size = glb.stat().st_size

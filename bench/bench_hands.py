@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _timing import target
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -121,7 +122,8 @@ def main() -> int:
     v = model.v_template
     rel = lambda b: (v + model.shapedirs @ b) - (model.J_regressor @ (v + model.shapedirs @ b))[0]
     shape_err = float(np.linalg.norm(rel(rig.shape) - rel(shape), axis=1).mean())
-    print(f"stage I: {t_stage1:.2f} s ({len(info['frames'])} frames, {info['iterations']} iterations), "
+    print(f"stage I: {t_stage1:.2f} s ({target(t_stage1, '<', 10, ' s')}; {len(info['frames'])} frames, "
+          f"{info['iterations']} iterations), "
           f"rest-pose vertex error {shape_err * 1e3:.2f} mm")
 
     # stage II on the whole capture (throughput at a realistic length)
@@ -131,7 +133,7 @@ def main() -> int:
     t_full = time.perf_counter() - t0
     e = np.linalg.norm((full.joints - full.joints[:, :1]) - (truth["joints"] - truth["joints"][:, :1]), axis=-1)
     fps_full = len(obs_all) / t_full
-    print(f"stage II, whole capture: {fps_full:.0f} frames/s, marker RMS {full.marker_rms * 1e3:.3f} mm, "
+    print(f"stage II, whole capture: {fps_full:.0f} frames/s ({target(fps_full, '>=', 200)}), marker RMS {full.marker_rms * 1e3:.3f} mm, "
           f"MPJPE {e[full.valid].mean() * 1e3:.2f} mm, valid {full.valid.mean():.1%}")
 
     # head to head on the same frames: the first N frames
@@ -156,7 +158,8 @@ def main() -> int:
     print(f"same {N} frames: ours {fps_ours:.0f} frames/s (RMS {ours_rms * 1e3:.3f} mm, MPJPE {ours_mpjpe * 1e3:.2f} mm) | "
           f"scipy least_squares lm 2-point {fps_base:.1f} frames/s (RMS {base_rms * 1e3:.3f} mm, "
           f"MPJPE {base_mpjpe * 1e3:.2f} mm, {nfev / N:.0f} evaluations/frame)")
-    print(f"ratio (same frames): {fps_ours / fps_base:.1f}x ; whole-capture throughput vs baseline: {fps_full / fps_base:.1f}x")
+    print(f"ratio (same frames): {fps_ours / fps_base:.1f}x ({target(fps_ours / fps_base, '>=', 10, 'x')}); "
+          f"whole-capture throughput vs baseline: {fps_full / fps_base:.1f}x")
 
     ok = True
     if not (full.marker_rms <= 1.0e-3 and e[full.valid].mean() <= 3.0e-3 and shape_err <= 2.0e-3):
@@ -165,8 +168,6 @@ def main() -> int:
     if ours_mpjpe > base_mpjpe + 0.5e-3:
         print("FAIL: stage II is less accurate than the baseline on the same frames")
         ok = False
-    if fps_full < 200 or fps_ours / fps_base < 10 or t_stage1 > 10:
-        print("note: below the speed goal (>= 200 frames/s, >= 10x, stage I < 10 s) on this run; timing is noisy on a shared machine")
     return 0 if ok else 1
 
 

@@ -14,7 +14,7 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import sys
 import time
 
-from _timing import best_of
+from _timing import best_of, target
 
 
 def best_of_cpu(fn, n=3):  # CPU time: this bench reports one-core throughput
@@ -66,7 +66,7 @@ def main() -> int:
     cal_stream, _ = simulate_calibration(sim, 3600, 120.0, rng)
     t_cal, cal = best_of_cpu(lambda: calibrate_object(obj, cal_stream.positions))
     print(f"calibration (CPU s), 30 s at 120 Hz ({len(obj.labels_of('moving'))} moving markers): {t_cal:.3f} s "
-          f"(goal < 2 s) {'ok' if t_cal < 2 else 'SLOW'}")
+          f"({target(t_cal, '<', 2, ' s')})")
 
     rot, trans = random_motion(N, 120.0, rng)
     arti = np.radians(50) * (1 - np.cos(np.arange(N) / 120.0)) + 0.1
@@ -82,8 +82,8 @@ def main() -> int:
         t, sol = best_of_cpu(lambda: solve_object(obj, pos, calib=cal, **kw))
         fps = N / t
         e = object_errors(obj, sol, cal, truth)
-        print(f"{label}: {t:.3f} s, {fps:,.0f} frames/s, {fps / fps_loop:.1f}x the loop "
-              f"(goals 100,000 frames/s and 10x); articulation error {e['arti_mae_deg']:.3f} deg, "
+        print(f"{label}: {t:.3f} s, {fps:,.0f} frames/s ({target(fps, '>=', 100_000)}), {fps / fps_loop:.1f}x the "
+              f"loop ({target(fps / fps_loop, '>=', 10, 'x')}); articulation error {e['arti_mae_deg']:.3f} deg, "
               f"vertices {e['vertex_mean_mm']:.3f} mm, {e['valid']} valid")
         if e["arti_mae_deg"] > 0.3 or e["vertex_mean_mm"] > 0.5 or e["valid"] < 0.95 * N:
             print("  WRONG: accuracy outside articulation 0.3 deg, vertices 0.5 mm, 95% of frames valid")

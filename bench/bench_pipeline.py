@@ -18,6 +18,8 @@ import time
 import warnings
 from pathlib import Path
 
+from _timing import target
+
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_v] = "1"
 
@@ -92,19 +94,20 @@ def main() -> int:
         if cores >= 2:
             scale = batch_scaling(tmp / "batch")
             print(f"batch of 4 sequences (4 s each) on Dask: 1 worker {scale[1]:.1f} s, 2 workers {scale[2]:.1f} s: "
-                  f"x{scale[1] / scale[2]:.2f} (target >= 1.7)")
+                  f"x{scale[1] / scale[2]:.2f} ({target(scale[1] / scale[2], '>=', 1.7, 'x')})")
         else:
             print("batch scaling: skipped, this machine gives one core")
         one_core()
         r = long_sequence(tmp / "long")
     rt = r["first"] / r["seconds"]
     print(f"one {r['seconds']:.0f} s sequence ({r['frames']} frames at 120 Hz, both hands and the box) on one core: "
-          f"{r['first']:.1f} s = {rt:.2f} x its duration (target <= 1.00)")
+          f"{r['first']:.1f} s = {rt:.2f} x its duration (faster than real time: {target(rt, '<=', 1.0, 'x')})")
     total = sum(r["shares"].values())
     print("  stage shares: " + ", ".join(f"{s} {t:.1f} s ({100 * t / total:.0f}%)" for s, t in r["shares"].items()))
     print(f"  once per object / subject: calibration {r['calibrate']:.1f} s, stage I {r['stage1']:.1f} s; "
           f"simulating the capture {r['simulate']:.1f} s")
-    print(f"second run, nothing changed: {r['second']:.2f} s: x{r['first'] / r['second']:.0f} faster (target >= 20)")
+    print(f"second run, nothing changed: {r['second']:.2f} s: x{r['first'] / r['second']:.0f} faster "
+          f"({target(r['first'] / r['second'], '>=', 20, 'x')})")
     per_core = r["frames"] / r["first"]
     hours = ARCTIC_FRAMES / per_core / 3600
     print(f"ARCTIC's scale on paper: {ARCTIC_FRAMES / 1e6:.2f}M frames at {per_core:.0f} frames/s per core = "

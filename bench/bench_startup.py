@@ -22,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _timing import target
+
 GOAL_S = 0.3
 RUNS = 5
 KEY = "s01/box_use_01"
@@ -48,9 +50,8 @@ def wall(cmd: list[str], env: dict, runs: int = RUNS, expect: str | None = None)
 
 def line(what: str, times: list[float], base: float) -> str:
     med = statistics.median(times)
-    verdict = "pass" if med <= GOAL_S else "FAIL"
     return (f"{what:<34} median {med:.3f} s (min {min(times):.3f}, max {max(times):.3f}; {len(times)} runs) "
-            f"= x{med / base:.1f} a bare interpreter; goal <= {GOAL_S} s: {verdict}")
+            f"= x{med / base:.1f} a bare interpreter; {target(med, '<=', GOAL_S, ' s')}")
 
 
 def main() -> int:
