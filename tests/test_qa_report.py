@@ -112,6 +112,26 @@ def test_index_links_every_report_with_its_status_and_renders(folder, tmp_path):
     assert (img < 250).mean() > 0.02 and img.std() > 15
 
 
+def test_a_failed_row_does_not_link_a_stale_or_missing_report(folder, page, tmp_path):
+    """A failed sequence's report.html is from an earlier run: linked only as that, beside the reason; a
+    report that is not there is not linked at all."""
+    out = tmp_path / "out"
+    (out / "s01" / "box_use_01").mkdir(parents=True)
+    shutil.copy(folder / "report.html", out / "s01" / "box_use_01" / "report.html")
+    rows = [{"sequence": "s01/box_use_01", "status": "failed", "reason": "captures/s01/box_use_01.c3d: truncated",
+             "report": "s01/box_use_01/report.html", "seconds": 0.3},
+            {"sequence": "s01/box_use_02", "status": "failed", "reason": "object box: no calib",
+             "report": "s01/box_use_02/report.html", "seconds": 0.0},
+            {"sequence": "s01/box_use_03", "status": "done", "reason": "ran report",
+             "report": "s01/box_use_03/report.html", "seconds": 1.0}]
+    text = write_index(out, rows).read_text()
+    row = {r["sequence"]: line for r in rows for line in text.splitlines() if f">{r['sequence']}<" in line}
+    assert '<td>s01/box_use_01</td>' in row["s01/box_use_01"]                       # the name links nothing
+    assert 'truncated <a class="earlier" href="s01/box_use_01/report.html">(report of an earlier run)</a>' \
+        in row["s01/box_use_01"]
+    assert "href" not in row["s01/box_use_02"] and "href" not in row["s01/box_use_03"]   # missing: no link
+
+
 def test_partial_folders_say_what_is_missing(folder, tmp_path):
     def variant(name, remove):
         d = tmp_path / name
@@ -133,6 +153,31 @@ def test_partial_folders_say_what_is_missing(folder, tmp_path):
     (damaged / "hands.npz").write_bytes(b"not an npz")
     text = write_report(damaged).read_text()
     assert "unusable" in text and "hands.npz" in text and cell(text, "invalid-object") == "1040-1059, 1200"
+
+
+def test_an_imported_sequence_says_it_has_no_markers_not_no_valid_frame(folder, tmp_path):
+    """import-arctic's folder has poses but no markers (residual_mm all NaN): the residual row says so; a folder
+    whose frames are all invalid still says 'no valid frame'."""
+    from articap.capture.formats.arctic import arctic_rows
+    from articap.pipelines.cli import main
+    from articap.pipelines.files.sequence_folder import load_object_track, read_sequence
+    from articap.pipelines.outputs.report_page import NO_MARKERS
+
+    track = load_object_track(read_sequence(folder))
+    np.save(tmp_path / "box_use_01.object.npy", arctic_rows(track, track.calib))
+    out = tmp_path / "imported"
+    assert main(["import-arctic", str(tmp_path / "box_use_01.object.npy"), "--object", str(folder / "object"),
+                 "--out", str(out)]) == 0
+    page = write_report(out).read_text()
+    assert cell(page, "invalid-count-object") == "21"
+    assert cell(page, "residual-object") == NO_MARKERS
+    assert "object marker residual (red" not in page          # no empty residual plot either
+    with np.load(out / "object.npz") as z:
+        arrays = dict(z)
+    arrays["valid"][:] = False
+    with open(out / "object.npz", "wb") as fh:
+        np.savez(fh, **arrays)
+    assert cell(write_report(out).read_text(), "residual-object") == "no valid frame"
 
 
 def test_frame_ranges_are_inclusive_capture_frame_numbers():
