@@ -33,7 +33,8 @@ def one_core():
 def long_sequence(root: Path) -> dict:
     from articap.pipelines.demo.dataset import write_dataset
     from articap.pipelines.runner.dataset import load_dataset
-    from articap.pipelines.runner.sequence import prepare_object, prepare_subject, run_sequence
+    from articap.pipelines.runner.prepare import prepare_object, prepare_subject
+    from articap.pipelines.runner.sequence import run_sequence
 
     seconds = 23.0
     t = time.perf_counter()
@@ -67,7 +68,7 @@ def long_sequence(root: Path) -> dict:
 def batch_scaling(root: Path) -> dict:
     from articap.pipelines.demo.dataset import write_dataset
     from articap.pipelines.runner.batch import run_batch
-    from articap.pipelines.runner.sequence import prepare_object, prepare_subject
+    from articap.pipelines.runner.prepare import prepare_object, prepare_subject
 
     write_dataset(root, seed=12, seconds=4.0, objects=("box", "laptop"), takes=2, truth_contact=False)
     from articap.pipelines.runner.dataset import load_dataset

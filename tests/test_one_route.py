@@ -97,12 +97,13 @@ def test_a_capture_without_the_subjects_markers_is_refused_by_hands_and_skipped_
     cli = _error(capsys, ["hands", str(ds / "subjects" / "s01"), str(cap), "--out", str(tmp_path / "o")])
     assert "none of the subject's" in cli
     from articap.pipelines.runner.dataset import load_dataset
-    from articap.pipelines.runner.sequence import prepare_object, run_sequence
+    from articap.pipelines.runner.prepare import prepare_object
+    from articap.pipelines.runner.sequence import run_sequence
 
     dataset = load_dataset(ds)
     prepare_object(dataset, "box")
     # stage I is fitted from the ROM capture; this take is object-only: its hands stage says why, once
-    from articap.pipelines.runner.sequence import prepare_subject
+    from articap.pipelines.runner.prepare import prepare_subject
 
     prepare_subject(dataset, "s01")
     row = run_sequence(dataset, KEY)

@@ -12,7 +12,9 @@ import pytest
 
 from articap.pipelines.cli import main
 from articap.pipelines.runner.dataset import load_dataset
-from articap.pipelines.runner.sequence import STAGES, prepare_object, prepare_subject, run_sequence
+from articap.pipelines.runner.prepare import prepare_object, prepare_subject
+from articap.pipelines.runner.sequence import run_sequence
+from articap.pipelines.runner.stages import STAGES
 
 KEY = "s01/box_use_01"
 RESULTS = ("object.npz", "hands.npz", "contact.npz")

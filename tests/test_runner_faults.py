@@ -11,7 +11,8 @@ import pytest
 
 from articap.pipelines.cli import main
 from articap.pipelines.runner.dataset import load_dataset
-from articap.pipelines.runner.sequence import prepare_object, prepare_subject, run_sequence
+from articap.pipelines.runner.prepare import prepare_object, prepare_subject
+from articap.pipelines.runner.sequence import run_sequence
 
 KEY = "s01/box_use_01"
 

@@ -67,7 +67,7 @@ def _print(name: str, cal, frames: int) -> None:
 
 def _run_dataset(args) -> int:
     from articap.pipelines.runner.dataset import load_dataset
-    from articap.pipelines.runner.sequence import prepare_object
+    from articap.pipelines.runner.prepare import prepare_object
 
     dataset = load_dataset(args.dataset)
     over = {k: v for k, v in (("calibration_max_rms_mm", args.max_rms_mm),

@@ -17,7 +17,8 @@ def run(args) -> int:
     from articap.errors import ArticapError
     from articap.pipelines.runner.batch import prepare
     from articap.pipelines.runner.dataset import load_dataset
-    from articap.pipelines.runner.sequence import check_force, read_pinned, run_sequence
+    from articap.pipelines.runner.sequence import read_pinned, run_sequence
+    from articap.pipelines.runner.stages import check_force
 
     force = check_force(args.force)
     dataset = load_dataset(args.dataset).with_settings(run_overrides(args))

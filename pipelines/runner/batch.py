@@ -16,7 +16,9 @@ from pathlib import Path
 
 from articap.errors import ArticapError
 from articap.pipelines.runner.dataset import load_dataset
-from articap.pipelines.runner.sequence import prepare_object, prepare_subject, progress_bar, run_sequence
+from articap.pipelines.runner.prepare import prepare_object, prepare_subject
+from articap.pipelines.runner.progress import progress_bar
+from articap.pipelines.runner.sequence import run_sequence
 from articap.solvers.frame_threads import ENV, available_cores
 from articap.solvers.kernels import warm_kernels
 
@@ -66,7 +68,7 @@ def run_batch(root, pattern: str | None = None, *, executor: str = "local", sche
     import sys
 
     warn = warn or (lambda line: print(line, file=sys.stderr))
-    from articap.pipelines.runner.sequence import check_force
+    from articap.pipelines.runner.stages import check_force
 
     if executor not in EXECUTORS:
         raise ArticapError(f"--executor {executor!r}: expected one of {', '.join(EXECUTORS)}")
