@@ -84,7 +84,8 @@ _SURFACES: dict = {}
 
 def _surface(mesh):
     """The posed surface of a rigid mesh, built once per mesh object (kept beside it: ids are reused)."""
-    from articap.geometry.surfaces import SurfaceTopology, posed_surface
+    from articap.geometry.surfaces import posed_surface
+    from articap.geometry.topology import SurfaceTopology
 
     hit = _SURFACES.get(id(mesh))
     if hit is None or hit[0] is not mesh:

@@ -48,7 +48,8 @@ import numpy as np
 from numba import njit
 
 from articap.geometry.kabsch import apply_rigid, to_canonical
-from articap.geometry.surfaces import PosedSurface, SurfaceTopology, point_groups, posed_surface, signed_distance_blocks
+from articap.geometry.surfaces import PosedSurface, point_groups, posed_surface, signed_distance_blocks
+from articap.geometry.topology import SurfaceTopology
 from articap.solvers.frame_threads import run_pieces, thread_count
 
 HANDS = ("left", "right")

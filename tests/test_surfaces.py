@@ -6,7 +6,8 @@ import trimesh
 from conftest import shared_data
 
 from articap.geometry.meshes import point_mesh_distance, points_inside
-from articap.geometry.surfaces import SurfaceTopology, posed_surface, signed_distance
+from articap.geometry.surfaces import posed_surface, signed_distance
+from articap.geometry.topology import SurfaceTopology
 from articap.solvers.contact import HandSurface, PartSurface
 from articap.solvers.open_hand import open_hand
 
