@@ -66,7 +66,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from articap.geometry.surface_kernels import LEAF, PSEUDO, RAY, SOLID, _pose_props, _signed_kernel
+from articap.geometry import surface_kernels as kern
+from articap.geometry.surface_kernels import LEAF, PSEUDO, RAY, SOLID
 from articap.geometry.topology import SurfaceTopology
 
 
@@ -106,7 +107,7 @@ def posed_surface(topo: SurfaceTopology, vertices: np.ndarray, *, deforming: boo
     B = len(v)
     f = topo.faces
     S = topo.n_shells
-    orient, box, half = _pose_props(v, f, topo.shell_of_face, S, *_shell_vertices(topo))
+    orient, box, half = kern.pose_props(kern.Mesh(v, f), topo.shell_of_face, *_shell_vertices(topo))
     # a rigid, watertight shell posed once: the pseudo-normal; a deforming or multi-pose one: the winding
     # number by ray crossings (exact on a closed shell); an open one: the winding number by solid angles
     mode = np.where(~topo.watertight, SOLID, RAY if (deforming or B > 1) else PSEUDO).astype(np.int64)
@@ -234,11 +235,10 @@ def signed_distance_blocks(surf: PosedSurface, points: np.ndarray, frames: np.nd
 
 
 def _run(surf, q, pose, max_distance, groups, union=False):
-    fn, en, vn = surf.normals
     perm, starts = groups
-    return _signed_kernel(surf.verts, surf.topo.faces, surf.cl_faces, surf.cl_start, surf.cl_shell,
-                          surf.orient.shape[1], np.ascontiguousarray(q, dtype=np.float64),
-                          np.ascontiguousarray(pose, dtype=np.int64), np.ascontiguousarray(perm, dtype=np.int64),
-                          np.ascontiguousarray(starts, dtype=np.int64), float(max_distance), surf.box,
-                          surf.half_thickness, surf.orient, surf.mode, fn, en, vn, union, not union)
-
+    surface = kern.Surface(kern.Mesh(surf.verts, surf.topo.faces),
+                           kern.Clusters(surf.cl_faces, surf.cl_start, surf.cl_shell),
+                           kern.Shells(surf.box, surf.half_thickness, surf.orient, surf.mode), kern.Normals(*surf.normals))
+    queries = kern.Queries(np.ascontiguousarray(q, dtype=np.float64), np.ascontiguousarray(pose, dtype=np.int64),
+                           np.ascontiguousarray(perm, dtype=np.int64), np.ascontiguousarray(starts, dtype=np.int64))
+    return kern.signed_kernel(surface, queries, float(max_distance), union)
