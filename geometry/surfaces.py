@@ -13,10 +13,11 @@ to hands and object parts, exactly near the surface and cheaply far from it. The
   centroids; the grouping is kept for every pose, and a deforming model's for every later call; only the
   bounds are recomputed: spheres and boxes of faces and clusters, and of runs of 16 clusters), and for a
   rigid watertight shell its pseudo-normals.
-* `signed_distance(surface, points, frames, max_distance)`: one compiled kernel (numba) per call. Per pose
-  it bounds every face (sphere, plane), every cluster (sphere and box) and every run of 16 clusters
-  (sphere). The points come in compact groups of <= 16 (`point_groups`): a group outside every shell's box
-  grown by max_distance is skipped whole (its points keep the defaults: +max_distance, outside); else the
+* `signed_distance(surface, points, frames, max_distance)` and `signed_distance_blocks`: one compiled
+  kernel (articap.geometry.surface_kernels) per call. Per pose it bounds every face (sphere, plane), every
+  cluster (sphere and box) and every run of 16 clusters (sphere). The points come in compact groups of
+  <= 16 (`point_groups`): a group outside every shell's box grown by max_distance is skipped whole (its
+  points keep the defaults: +max_distance, outside), so a far group costs one box test per shell; else the
   clusters that can come within max_distance of its sphere are listed once, runs first. Each point of the
   group bounds those clusters in one vectorised pass (the larger of the sphere's and the box's bound),
   visits the lowest first and then every other whose bound can still beat its best distance; in a cluster
@@ -31,16 +32,10 @@ to hands and object parts, exactly near the surface and cheaply far from it. The
     count of crossings of the ray from the point along +z (exact on a closed shell, which every capped shell
     is; a face's edges are evaluated with the lower vertex id first and a point on a projected edge is
     taken as nudged by a fixed infinitesimal, so adjacent faces never both count or both miss it). A posed
-    hand's skin can fold into itself at a bent joint (seen on ARCTIC's box_use_01 replayed on the open
-    hand: an object vertex 6 mm inside a finger, covered twice), where a pseudo-normal says "outside" and
-    the winding number (2) says inside;
+    hand's skin can fold into itself at a bent joint, so that a point inside a finger is covered twice:
+    there a pseudo-normal says "outside" and the winding number (2) says inside;
   - a shell that is not watertight: the generalized winding number, solid angles summed over its faces
     (slow, as the warning says), inside where > 1/2.
-  Measured (bench/bench_contact.py: the ARCTIC box at 4000 vertices a part, two posed open hands touching
-  it, one thread): both directions of every hand-part pair, 7.3-7.6 ms of CPU a frame before the changes
-  of 2026-12-15 and 3.2 ms after them, with distances bit-identical; ~0.5-1 us per point near a
-  surface, a far group of 16 points one box test per shell; libigl's AABB tree (which this replaced) took
-  1-3 us a point and FCL from Python ~20 us.
 
 Union of shells: the signed distance to the union is taken as the minimum over shells of each shell's
 signed distance. Outside every shell that is the exact distance to the union's surface; inside, it is
@@ -57,8 +52,7 @@ A shell that is not watertight after capping (a non-manifold edge, a loop that c
 flagged in `SurfaceTopology.watertight`, so the caller can say which mesh it is; the winding number
 still gives a sensible inside for a small hole.
 
-The kernels (articap.geometry.surface_kernels) are compiled on first use (numba, cache=True: once per
-machine, kept in __pycache__).
+The kernels are compiled on first use (numba, cache=True: once per machine, kept in __pycache__).
 """
 from __future__ import annotations
 

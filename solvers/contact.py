@@ -31,9 +31,7 @@ hand face meets only the part faces listed in the cells its box overlaps, then t
 planes (a triangle whose corners are all clearly on one side of the other's plane cannot cross it), and
 last each edge of one against the other triangle by signed volumes (a compiled kernel). (Frames where no
 vertex of either mesh is inside the other still get the test: a finger's edge can clip a box's edge, in
-and out again, with every vertex outside.) Measured (bench/bench_contact.py): 3.0-3.1 ms of CPU a frame
-for the four hand-part pairs before 2026-12-15 (every candidate hand face against every candidate part
-face, in world), 1.06-1.1 ms after, the same rings.
+and out again, with every vertex outside.)
 The passed-through region is found by union-find over each frame's vertex graph without the ring (compiled).
 
 Frames are independent: pieces of them run on threads (articap.solvers.frame_threads; the kernels release

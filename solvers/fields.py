@@ -26,20 +26,8 @@ on threads, articap.solvers.frame_threads, with the same arrays for any number):
 - hand -> object: the parts in turn, the second seeded with the first's nearest (kept on a tie: lower
   indices); object -> hand: each part's vertices against the hand moved into that part's frame.
 
-Measured (bench/bench_contact.py scene(60): two hands of 806 vertices, two parts of 4002; CPU time on
-the 2 shared cores with another job running, so +-10 %): 1.22-1.31 ms per frame (770-820 frames/s); a
-hand per frame: hand -> object 0.16 ms, object -> hand 0.42 ms, moving in and laying out 0.08 ms. The
-kernel this replaced (a query at a time against sphere-bounded groups, the object posed in world each
-frame): 8.3 ms per frame (120 frames/s; 0.95 and 2.9 ms a hand). Before it, per-frame cKDTrees: 77-140
-frames/s. About 40 % of the time is the blocks, 20 % the float32 tests.
-Measured and left out (no faster here, or slower): candidates sorted nearest-first (the insertion sort
-costs more than it saves); a first scan over runs of 8 groups' boxes; quarter blocks of 16 x 4 (the
-calls cost what the skipped distances save); a bound along the direction to the nearest group (n.p -
-n.q <= |p - q|: it rejects 2/3 of the tests but costs as much in scalar code); a float32 pass over a
-half's points before its block; a strict < without the tie rule, and an inlined block (the compiler
-turns them into branches or masked stores: slower); FMA ('contract' changes the distances).
-distance_upper_bound at the clamp would lose the true nearest
-index beyond it, which ARCTIC keeps.
+The search has no distance bound: one at the clamp would lose the true nearest index beyond it, which
+ARCTIC keeps. The kernels are compiled without fastmath: contracting to FMA would change the distances.
 """
 from __future__ import annotations
 

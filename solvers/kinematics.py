@@ -179,8 +179,8 @@ def jacobian(kin: Kinematics, R: np.ndarray, Rg: np.ndarray, o: np.ndarray, xk: 
         else:  # column d: R_j sum_i [e_i]x tangent_j[i, d]
             Et = np.einsum("iec,bjid->bjdec", E, tangent[:, 1:])
             dfeat = np.einsum("bjae,bjiec->bjiac", R[:, 1:], Et).reshape(B, J - 1, 3, 9)
-        # dp[b, m, c, j, i] = sum_k posedirs[m, c, j, k] dfeat[b, j, i, k], by one matmul per joint (einsum
-        # took ~10x longer), then carried by the blended rotation W R_g
+        # dp[b, m, c, j, i] = sum_k posedirs[m, c, j, k] dfeat[b, j, i, k], by one matmul per joint (~10x
+        # faster than an einsum), then carried by the blended rotation W R_g
         P = kin.posedirs.transpose(2, 0, 1, 3).reshape(J - 1, M * 3, 9)
         D = dfeat.transpose(1, 3, 0, 2).reshape(J - 1, 9, B * 3)
         dp = (P @ D).reshape(J - 1, M, 3, B, 3).transpose(3, 1, 2, 0, 4).reshape(B, M, 3, 3 * (J - 1))

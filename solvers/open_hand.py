@@ -297,11 +297,11 @@ def _frozen(model: LBSModel) -> LBSModel:
     return model
 
 
-# a relaxed hand (radians, 48 numbers, right hand). Started from an anatomical guess (finger flexion
-# about +z growing toward the pinky), then the thumb (7 numbers) and finger flexions (12, kept >= 0 and
-# pulled toward the guess) were fitted so that ARCTIC's s1 grasps (box_use_01, laptop_use_01), posed
-# on the open hand, touch the real objects with the fingertips. On the held-out box_grab_01 the 20 %
-# quantile of thumb-tip-to-object distance fell from 33 mm to 3 mm (see tests/test_open_hand.py).
+# a relaxed hand (radians, 48 numbers, right hand): an anatomical guess (finger flexion about +z growing
+# toward the pinky) with the thumb (7 numbers) and finger flexions (12, kept >= 0 and pulled toward the
+# guess) fitted so that ARCTIC's s1 grasps (box_use_01, laptop_use_01), posed on the open hand, touch the
+# real objects with the fingertips; tests/test_open_hand.py checks the thumb and index tips on the
+# held-out box_grab_01 too.
 RELAXED_POSE = np.zeros(48)
 for _j, _z in zip(range(1, 13), (0.49, 0.61, 0.25, 0.55, 0.70, 0.30, 0.86, 0.73, 0.35, 0.74, 0.77, 0.31)):
     RELAXED_POSE[3 * _j + 2] = _z
