@@ -1,12 +1,15 @@
 """Geometric primitives for axis calibration: plane, circle and 3D line fits.
 
-Every function takes metres and returns metres; residuals are per point.
+Every function takes metres and returns metres; residuals are per point. Wrong shapes are refused with a
+ValueError naming the argument (articap.geometry.checks).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+
+from articap.geometry.checks import checked
 
 
 @dataclass(frozen=True)
@@ -29,7 +32,7 @@ class Circle3D:
 
 def fit_plane(points):
     """points (N, 3) -> centroid (3,), unit normal (3,) (smallest singular direction), singular values (3,)."""
-    points = np.asarray(points, dtype=np.float64)
+    points = checked(points, "points", ("N", 3))
     c = points.mean(axis=0)
     _, s, vt = np.linalg.svd(points - c, full_matrices=False)
     return c, vt[2], s
@@ -40,7 +43,7 @@ def fit_circle_2d(xy, *, iterations: int = 20):
 
     Returns centre (2,), radius float. The geometric step removes the Kasa bias on short arcs.
     """
-    xy = np.asarray(xy, dtype=np.float64)
+    xy = checked(xy, "xy", ("N", 2))
     A = np.column_stack([xy, np.ones(len(xy))])
     b = -(xy**2).sum(axis=1)
     (D, E, F), *_ = np.linalg.lstsq(A, b, rcond=None)
@@ -69,7 +72,7 @@ def fit_circle_3d(points, *, outlier: float | None = None, rounds: int = 2) -> C
         from the fitted circle are dropped and the circle refitted (`rounds` times): spikes and label
         swaps in a calibration capture must not pull the circle. Residuals are reported for all points.
     """
-    points = np.asarray(points, dtype=np.float64)
+    points = checked(points, "points", ("N", 3))
     keep = np.ones(len(points), bool)
     c = _circle_3d(points)
     for _ in range(rounds if outlier is not None else 0):
@@ -111,8 +114,8 @@ def _circle_3d(points) -> Circle3D:
 def fit_line(points, weights=None):
     """3D line through (K, 3) points (principal direction): point (3,) centroid, direction (3,) unit,
     and the RMS spread of the points along the line (metres)."""
-    points = np.asarray(points, dtype=np.float64)
-    w = np.ones(len(points)) if weights is None else np.asarray(weights, dtype=np.float64)
+    points = checked(points, "points", ("K", 3))
+    w = np.ones(len(points)) if weights is None else checked(weights, "weights", (len(points),))
     c = (w[:, None] * points).sum(0) / w.sum()
     _, s, vt = np.linalg.svd(np.sqrt(w)[:, None] * (points - c), full_matrices=False)
     return c, vt[0], float(s[0] / np.sqrt(w.sum()))
@@ -120,13 +123,15 @@ def fit_line(points, weights=None):
 
 def closest_point_on_line(point, direction, reference):
     """The point of the line (point, unit direction) closest to `reference` (3,)."""
-    d = np.asarray(direction, dtype=np.float64)
+    d = checked(direction, "direction", (3,))
     d = d / np.linalg.norm(d)
-    p = np.asarray(point, dtype=np.float64)
-    return p + ((np.asarray(reference, dtype=np.float64) - p) @ d) * d
+    p = checked(point, "point", (3,))
+    return p + ((checked(reference, "reference", (3,)) - p) @ d) * d
 
 
 def line_distance_at(point_a, dir_a, point_b, dir_b, reference):
     """Distance (metres) from line A's point closest to `reference` to line B: how far apart the lines are there."""
-    qa = closest_point_on_line(point_a, dir_a, reference)
+    point_a, dir_a = checked(point_a, "point_a", (3,)), checked(dir_a, "dir_a", (3,))
+    point_b, dir_b = checked(point_b, "point_b", (3,)), checked(dir_b, "dir_b", (3,))
+    qa = closest_point_on_line(point_a, dir_a, checked(reference, "reference", (3,)))
     return float(np.linalg.norm(qa - closest_point_on_line(point_b, dir_b, qa)))

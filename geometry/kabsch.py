@@ -8,17 +8,21 @@ from __future__ import annotations
 
 import numpy as np
 
+from articap.geometry.checks import check_shape, checked
+
 #: second principal spread (RMS, metres) below which a frame's markers count as collinear
 MIN_SPREAD = 0.003
 
 
 def finite3(x):
     """(..., 3) -> (...) bool, all three coordinates finite (faster than isfinite().all(-1))."""
+    check_shape(np.shape(x), "x", ("...", 3))
     return np.isfinite(x[..., 0] + x[..., 1] + x[..., 2])
 
 
 def norm3(v):
     """(..., 3) -> (...) Euclidean norm (faster than np.linalg.norm(axis=-1) on many short vectors)."""
+    check_shape(np.shape(v), "v", ("...", 3))
     return np.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2 + v[..., 2] ** 2)
 
 
@@ -240,11 +244,20 @@ def fit_rigid_naive(source, target, weights=None, *, min_spread: float = MIN_SPR
 
 
 def apply_rigid(R, t, points):
-    """points (M, 3) or (T, M, 3) canonical -> (T, M, 3) world: points @ R.T + t."""
+    """R (T, 3, 3), t (T, 3); points (M, 3) or (T, M, 3) canonical -> (T, M, 3) world: points @ R.T + t."""
+    R, t, points = _rigid_args(R, t, points)
     # matmul, not einsum: 3-6x faster on a chunk of frames x thousands of vertices
-    return np.asarray(points, dtype=np.float64) @ np.swapaxes(R, -1, -2) + t[:, None]
+    return points @ np.swapaxes(R, -1, -2) + t[:, None]
 
 
 def to_canonical(R, t, points):
-    """points (T, M, 3) world -> (T, M, 3) canonical: R^T (x - t)."""
-    return np.matmul(np.asarray(points, dtype=np.float64) - t[:, None], R)
+    """R (T, 3, 3), t (T, 3); points (T, M, 3) (or (M, 3), the same in every frame) world -> (T, M, 3)
+    canonical: R^T (x - t)."""
+    R, t, points = _rigid_args(R, t, points)
+    return np.matmul(points - t[:, None], R)
+
+
+def _rigid_args(R, t, points):
+    R = checked(R, "R", ("T", 3, 3), dtype=None)
+    t = checked(t, "t", (len(R), 3), dtype=None)
+    return R, t, checked(points, "points", ("M", 3), (len(R), "M", 3))

@@ -1,11 +1,14 @@
 """Distances and inside tests between points and triangle meshes, and point-to-line distance.
 
 Every function takes metres and returns metres. Written out with numpy because trimesh's nearest-point
-and containment queries need rtree, which articap does not depend on.
+and containment queries need rtree, which articap does not depend on. Wrong shapes are refused with a
+ValueError naming the argument (articap.geometry.checks).
 """
 from __future__ import annotations
 
 import numpy as np
+
+from articap.geometry.checks import checked
 
 
 def point_mesh_distance(points: np.ndarray, mesh, *, chunk: int = 512) -> np.ndarray:
@@ -15,8 +18,8 @@ def point_mesh_distance(points: np.ndarray, mesh, *, chunk: int = 512) -> np.nda
     Exact: each point is tested only against the triangles whose bounding sphere could beat the
     nearest vertex distance (a cheap cull), then by exact point-triangle distance.
     """
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    tri = np.asarray(mesh.triangles, dtype=np.float64)  # (F, 3, 3)
+    pts = checked(points, "points", ("N", 3))
+    tri = _triangles(mesh)  # (F, 3, 3)
     verts = np.asarray(mesh.vertices, dtype=np.float64)
     centre = tri.mean(axis=1)
     radius = np.linalg.norm(tri - centre[:, None], axis=2).max(axis=1)
@@ -35,9 +38,14 @@ def point_mesh_distance(points: np.ndarray, mesh, *, chunk: int = 512) -> np.nda
 
 def point_mesh_distance_naive(points: np.ndarray, mesh) -> np.ndarray:
     """The slow, obvious reference for point_mesh_distance: every point against every triangle."""
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    tri = np.asarray(mesh.triangles, dtype=np.float64)
+    pts = checked(points, "points", ("N", 3))
+    tri = _triangles(mesh)
     return np.sqrt(_point_triangle_sq(pts[:, None], tri[None, :, 0], tri[None, :, 1], tri[None, :, 2]).min(axis=1))
+
+
+def _triangles(mesh) -> np.ndarray:
+    """The mesh's triangles (F, 3, 3) float64, checked."""
+    return checked(mesh.triangles, "mesh.triangles", ("F", 3, 3))
 
 
 def _point_triangle_sq(p, a, b, c):
@@ -78,8 +86,8 @@ def points_inside(points: np.ndarray, mesh, *, chunk: int = 256) -> np.ndarray:
     """(N, 3) points -> (N,) bool, inside the closed mesh, by the winding number (solid angles summed).
 
     Robust for watertight meshes and needs no spatial index (trimesh's `contains` needs rtree)."""
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    tri = np.asarray(mesh.triangles, dtype=np.float64)
+    pts = checked(points, "points", ("N", 3))
+    tri = _triangles(mesh)
     out = np.empty(len(pts), dtype=bool)
     for s in range(0, len(pts), chunk):
         a, b, c = (tri[None, :, k] - pts[s:s + chunk, None] for k in range(3))  # (n, F, 3)
@@ -94,7 +102,7 @@ def points_inside(points: np.ndarray, mesh, *, chunk: int = 256) -> np.ndarray:
 
 def point_axis_distance(points: np.ndarray, axis_point: np.ndarray, axis_direction: np.ndarray) -> np.ndarray:
     """(..., 3) points -> (...) distance to the line (p, d), metres."""
-    d = np.asarray(axis_direction, dtype=np.float64)
+    d = checked(axis_direction, "axis_direction", (3,))
     d = d / np.linalg.norm(d)
-    v = np.asarray(points, dtype=np.float64) - np.asarray(axis_point, dtype=np.float64)
+    v = checked(points, "points", ("...", 3)) - checked(axis_point, "axis_point", (3,))
     return np.linalg.norm(v - (v @ d)[..., None] * d, axis=-1)

@@ -1,7 +1,8 @@
 """Batched rotation helpers: axis-angle <-> matrix (Rodrigues), the SO(3) logarithm and right Jacobians,
 and rotation about an arbitrary axis.
 
-Matrices inside solvers, axis-angle in files. All functions take (..., 3) / (..., 3, 3).
+Matrices inside solvers, axis-angle in files. All functions take (..., 3) / (..., 3, 3); other shapes
+are refused with a ValueError naming the argument (articap.geometry.checks).
 
 Right Jacobian of SO(3): exp(phi + d) = exp(phi) exp(J_r(phi) d) to first order in d, so a local
 (right) increment delta = J_r(phi) d; its inverse maps increments back, log(exp(phi) exp(delta)) =
@@ -14,9 +15,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from articap.geometry.checks import check_shape, checked
+
 
 def skew(v: np.ndarray) -> np.ndarray:
     """(..., 3) -> (..., 3, 3) cross-product matrices."""
+    check_shape(np.shape(v), "v", ("...", 3))
     z = np.zeros(v.shape[:-1])
     x, y, w = v[..., 0], v[..., 1], v[..., 2]
     return np.stack([z, -w, y, w, z, -x, -y, x, z], axis=-1).reshape(v.shape[:-1] + (3, 3))
@@ -24,7 +28,7 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 def axis_angle_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     """rotvec : (..., 3) float, radians -> (..., 3, 3) rotation matrices."""
-    rotvec = np.asarray(rotvec, dtype=np.float64)
+    rotvec = checked(rotvec, "rotvec", ("...", 3))
     theta = np.linalg.norm(rotvec, axis=-1)[..., None, None]
     K = skew(rotvec)
     small = theta < 1e-8
@@ -39,7 +43,7 @@ def matrix_to_axis_angle(R: np.ndarray) -> np.ndarray:
 
     The skew-part formula (fast, vectorised), with scipy only near pi where it loses precision.
     """
-    R = np.asarray(R, dtype=np.float64)
+    R = checked(R, "R", ("...", 3, 3))
     v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
     angle = np.arccos(np.clip((R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0) / 2.0, -1.0, 1.0))
     small = angle < 1e-4
@@ -58,7 +62,7 @@ log_so3 = matrix_to_axis_angle  # the SO(3) logarithm, named as the Lie-group ma
 
 def so3_right_jacobian(phi: np.ndarray) -> np.ndarray:
     """(..., 3) radians -> (..., 3, 3): d exp(phi + d) = exp(phi) [J_r(phi) d]x at d = 0."""
-    phi = np.asarray(phi, dtype=np.float64)
+    phi = checked(phi, "phi", ("...", 3))
     t = np.linalg.norm(phi, axis=-1)[..., None, None]
     K = skew(phi)
     small = t < 1e-4
@@ -70,6 +74,7 @@ def so3_right_jacobian(phi: np.ndarray) -> np.ndarray:
 
 def so3_right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
     """(..., 3) radians -> (..., 3, 3): d log(exp(phi) exp(delta)) / d delta at delta = 0."""
+    check_shape(np.shape(phi), "phi", ("...", 3))
     theta = np.linalg.norm(phi, axis=-1)
     K = skew(phi)
     small = theta < 1e-4
@@ -83,16 +88,20 @@ def rotate_about_axis(points: np.ndarray, axis_point: np.ndarray, axis_direction
                       angle: np.ndarray) -> np.ndarray:
     """Rotate points about the line (p, d) by angle (right-handed about d).
 
-    points : (N, 3) or (T, N, 3) float, metres
+    points : (N, 3) or (T, N, 3) float, metres ((..., 3) with a scalar angle)
     axis_point : (3,) ; axis_direction : (3,) (normalised here)
     angle : scalar or (T,) float, radians -> (T, N, 3) when angle is (T,), else points' shape
     """
-    p = np.asarray(axis_point, dtype=np.float64)
-    d = np.asarray(axis_direction, dtype=np.float64)
+    p = checked(axis_point, "axis_point", (3,))
+    d = checked(axis_direction, "axis_direction", (3,))
     d = d / np.linalg.norm(d)
-    angle = np.asarray(angle, dtype=np.float64)
+    angle = checked(angle, "angle", (), ("T",))
+    if angle.ndim == 0:
+        points = checked(points, "points", ("...", 3))
+    else:
+        points = checked(points, "points", ("N", 3), (len(angle), "N", 3))
     R = axis_angle_to_matrix(angle[..., None] * d)  # (..., 3, 3)
-    pts = np.asarray(points, dtype=np.float64) - p
+    pts = points - p
     if angle.ndim == 0:
         return pts @ R.T + p
     if pts.ndim == 2:  # the same points at every angle

@@ -52,7 +52,8 @@ A shell that is not watertight after capping (a non-manifold edge, a loop that c
 flagged in `SurfaceTopology.watertight`, so the caller can say which mesh it is; the winding number
 still gives a sensible inside for a small hole.
 
-The kernels are compiled on first use (numba, cache=True: once per machine, kept in __pycache__).
+Arguments are converted and their shapes checked here (a ValueError names the argument), never in the
+kernels. The kernels are compiled on first use (numba, cache=True: once per machine, kept in __pycache__).
 """
 from __future__ import annotations
 
@@ -61,6 +62,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from articap.geometry import surface_kernels as kern
+from articap.geometry.checks import checked
 from articap.geometry.surface_kernels import LEAF, PSEUDO, RAY, SOLID
 from articap.geometry.topology import SurfaceTopology
 
@@ -94,9 +96,12 @@ def posed_surface(topo: SurfaceTopology, vertices: np.ndarray, *, deforming: boo
     """vertices (V, 3) or (B, V, 3) metres (input vertices, caps are added here) -> PosedSurface.
 
     deforming : the poses of a skinned model (a hand), whose surface may cross itself: see the module docstring."""
-    v = np.asarray(vertices, dtype=np.float64)
+    nv = topo.n_vertices
+    v = checked(vertices, "vertices", (nv, 3), ("B", nv, 3))
     if v.ndim == 2:
         v = v[None]
+    if len(v) == 0:
+        raise ValueError(f"Expected `vertices` to hold at least one pose, got {v.shape}")
     v = np.ascontiguousarray(topo.with_caps(v))
     B = len(v)
     f = topo.faces
@@ -194,7 +199,9 @@ def point_groups(points: np.ndarray, leaf: int = LEAF) -> tuple[np.ndarray, np.n
     """A fixed partition of a mesh's vertices (M, 3) into spatially compact groups of <= leaf (median splits)
     -> (perm, starts): group k is points[perm[starts[k]:starts[k + 1]]]. The kernel culls a group at once
     by its bounding sphere (a far group of 16 part vertices costs one test per cluster of faces)."""
-    order, cuts = _median_split(np.asarray(points, dtype=np.float64), leaf)
+    if leaf < 1:
+        raise ValueError(f"`leaf` must be >= 1, got {leaf}")
+    order, cuts = _median_split(checked(points, "points", ("M", 3)), leaf)
     return order.astype(np.int64), cuts
 
 
@@ -204,9 +211,9 @@ def signed_distance(surf: PosedSurface, points: np.ndarray, frames: np.ndarray |
 
     Negative inside. Exact where |d| <= max_distance, +-max_distance beyond. With detail=True also
     returns the per-shell signed distances (N, S)."""
-    q = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    q = checked(points, "points", ("N", 3))
     N = len(q)
-    fr = np.zeros(N, dtype=np.int64) if frames is None else np.asarray(frames, dtype=np.int64)
+    fr = _frames(surf, frames, N)
     order = np.arange(N) if N < 2 or (fr[1:] >= fr[:-1]).all() else np.argsort(fr, kind="stable")
     single = (np.zeros(1, dtype=np.int64), np.array([0, 1], dtype=np.int64))   # each point its own group
     d, per, _ = _run(surf, q[order][:, None], fr[order], max_distance, single)
@@ -222,13 +229,39 @@ def signed_distance_blocks(surf: PosedSurface, points: np.ndarray, frames: np.nd
     -> (d (n, M), reach (n, M): the distance to the union's surface, i.e. the smallest |per-shell distance|).
     The per-shell distances are not all computed: over the winding-signed shells one bound is shared, and a
     shell's own depth is searched only where the point is inside it (the union needs nothing more)."""
-    n = len(points)
-    fr = np.zeros(n, dtype=np.int64) if frames is None else np.asarray(frames, dtype=np.int64)
-    d, _, reach = _run(surf, points, fr, max_distance, groups, union=True)
+    points = checked(points, "points", ("n", "M", 3))
+    fr = _frames(surf, frames, len(points))
+    d, _, reach = _run(surf, points, fr, max_distance, _groups(groups, points.shape[1]), union=True)
     return d, reach
 
 
+def _frames(surf, frames, n):
+    """The pose index of each of n points or blocks, checked: (n,) ints in [0, B)."""
+    if frames is None:
+        return np.zeros(n, dtype=np.int64)
+    fr = checked(frames, "frames", (n,), dtype=np.int64)
+    B = len(surf.verts)
+    if n and (fr.min() < 0 or fr.max() >= B):
+        raise ValueError(f"`frames` must be pose indices in [0, {B}), got {fr.min()}..{fr.max()}")
+    return fr
+
+
+def _groups(groups, M):
+    """point_groups of M points, checked: perm (M,) a permutation's range, starts rising from 0 to M."""
+    perm, starts = groups
+    perm = checked(perm, "groups[0]", (M,), dtype=np.int64)
+    starts = checked(starts, "groups[1]", ("G",), dtype=np.int64)
+    if M and (perm.min() < 0 or perm.max() >= M):
+        raise ValueError(f"`groups[0]` must index the {M} points, got {perm.min()}..{perm.max()}")
+    if len(starts) == 0 or starts[0] != 0 or starts[-1] != M or (np.diff(starts) < 0).any():
+        raise ValueError(f"`groups[1]` must rise from 0 to {M}, got {starts}")
+    return perm, starts
+
+
 def _run(surf, q, pose, max_distance, groups, union=False):
+    max_distance = float(max_distance)
+    if not max_distance > 0:
+        raise ValueError(f"`max_distance` must be > 0, got {max_distance}")
     perm, starts = groups
     surface = kern.Surface(kern.Mesh(surf.verts, surf.topo.faces),
                            kern.Clusters(surf.cl_faces, surf.cl_start, surf.cl_shell),

@@ -21,6 +21,8 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from articap.geometry.checks import checked
+
 
 @dataclass(frozen=True, eq=False)
 class SurfaceTopology:
@@ -49,7 +51,7 @@ class SurfaceTopology:
 
     def with_caps(self, vertices: np.ndarray) -> np.ndarray:
         """(..., V, 3) -> (..., V + caps, 3): the cap centres appended."""
-        v = np.asarray(vertices, dtype=np.float64)
+        v = checked(vertices, "vertices", ("...", self.n_vertices, 3))
         if not self.cap_loops:
             return v
         caps = np.stack([v[..., loop, :].mean(axis=-2) for loop in self.cap_loops], axis=-2)
@@ -57,7 +59,13 @@ class SurfaceTopology:
 
     @classmethod
     def from_faces(cls, faces, n_vertices: int, name: str = "mesh") -> "SurfaceTopology":
-        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3).copy()
+        """faces (F, 3) int, vertex ids in [0, n_vertices); name: the mesh's, for messages."""
+        faces = checked(faces, "faces", ("F", 3), dtype=np.int64).copy()
+        if len(faces) == 0:
+            raise ValueError(f"Expected `faces` to hold at least one face, got {faces.shape}")
+        if faces.min() < 0 or faces.max() >= n_vertices:
+            raise ValueError(f"`faces` must hold vertex ids in [0, {n_vertices}) (`n_vertices`), "
+                             f"got {faces.min()}..{faces.max()}")
         faces, flipped = _consistent_winding(faces)
         loops, ok = _boundary_loops(faces)
         cap_faces = []

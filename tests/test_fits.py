@@ -37,3 +37,30 @@ def test_line_fit_through_points_on_a_line(rng):
     c, dd, spread = fit_line(pts)
     assert abs(abs(dd @ d) - 1) < 1e-12 and spread > 0.05
     assert line_distance_at(c, dd, np.array([0.1, 0.0, 0.0]), d, np.zeros(3)) < 1e-12
+
+
+def test_wrong_shapes_are_refused_naming_the_argument():
+    import pytest
+
+    from articap.geometry.fits import closest_point_on_line, fit_plane
+
+    pts = np.random.default_rng(0).normal(size=(10, 3))
+    with pytest.raises(ValueError, match=r"`points`.*\(N, 3\), got \(10, 2\)"):
+        fit_plane(pts[:, :2])
+    with pytest.raises(ValueError, match="`xy`"):
+        fit_circle_2d(pts)
+    with pytest.raises(ValueError, match="`points`"):
+        fit_circle_3d(pts.T)
+    with pytest.raises(ValueError, match="`points`"):
+        fit_line(pts[:, :2])
+    with pytest.raises(ValueError, match=r"`weights`.*\(10,\), got \(9,\)"):
+        fit_line(pts, np.ones(9))
+    with pytest.raises(ValueError, match="`direction`"):
+        closest_point_on_line(np.zeros(3), np.ones(2), np.zeros(3))
+    with pytest.raises(ValueError, match="`reference`"):
+        closest_point_on_line(np.zeros(3), np.ones(3), np.zeros((2, 3)))
+    for k, name in enumerate(("point_a", "dir_a", "point_b", "dir_b", "reference")):
+        args = [np.ones(3)] * 5
+        args[k] = np.ones(4)
+        with pytest.raises(ValueError, match=f"`{name}`"):
+            line_distance_at(*args)

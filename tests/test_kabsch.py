@@ -74,3 +74,24 @@ def test_quaternion_and_svd_methods_agree_on_coplanar_markers_and_half_turns(rng
     np.testing.assert_allclose(Rq, Rs, atol=1e-9)
     np.testing.assert_allclose(tq, ts, atol=1e-10)              # metres
     np.testing.assert_allclose(np.linalg.det(Rq), 1.0, atol=1e-12)
+
+
+def test_apply_and_undo_refuse_wrong_shapes_naming_the_argument(rng):
+    from articap.geometry.kabsch import finite3, norm3, to_canonical
+
+    src, tgt, R, t = rigid_scene(rng, T=5)
+    for f in (apply_rigid, to_canonical):
+        with pytest.raises(ValueError, match=r"`R`.*\(T, 3, 3\), got \(5, 3\)"):
+            f(R[:, 0], t, src)
+        with pytest.raises(ValueError, match=r"`t`.*\(5, 3\), got \(4, 3\)"):
+            f(R, t[:4], src)
+        with pytest.raises(ValueError, match="`points`"):
+            f(R, t, src[:, :2])
+        with pytest.raises(ValueError, match="`points`"):
+            f(R, t, tgt[:4])   # 4 frames of points for 5 poses
+    with pytest.raises(ValueError, match="`x`"):
+        finite3(np.zeros((4, 2)))
+    with pytest.raises(ValueError, match="`v`"):
+        norm3(np.zeros(4))
+    with pytest.raises(ValueError, match="`weights`"):
+        fit_rigid(src, tgt, np.ones((5, 2)))

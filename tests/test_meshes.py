@@ -39,3 +39,21 @@ def test_point_axis_distance_is_the_perpendicular_distance_one_and_many():
     assert point_axis_distance(np.array([3.0, 4.0, -7.0]), p, d) == pytest.approx(5.0)
     pts = np.array([[[1.0, 0.0, 0.0], [0.0, -2.0, 5.0]]] * 3)  # (3, 2, 3) -> (3, 2)
     np.testing.assert_allclose(point_axis_distance(pts, p, d), np.tile([1.0, 2.0], (3, 1)))
+
+
+def test_wrong_shapes_are_refused_naming_the_argument(objects):
+    from articap.geometry.meshes import point_mesh_distance_naive
+
+    mesh = objects["box"].object.meshes["base"]
+    bad = np.zeros((3, 2))   # reshaped, this would pass as two points
+    for f in (point_mesh_distance, point_mesh_distance_naive, points_inside):
+        with pytest.raises(ValueError, match=r"`points`.*\(N, 3\), got \(3, 2\)"):
+            f(bad, mesh)
+    with pytest.raises(ValueError, match="`points`"):
+        point_mesh_distance(np.zeros(3), mesh)   # one point is (1, 3)
+    with pytest.raises(ValueError, match="`axis_point`"):
+        point_axis_distance(np.zeros((4, 3)), np.zeros(2), np.array([0.0, 0, 1]))
+    with pytest.raises(ValueError, match="`axis_direction`"):
+        point_axis_distance(np.zeros((4, 3)), np.zeros(3), np.ones((1, 3)))
+    with pytest.raises(ValueError, match="`points`"):
+        point_axis_distance(np.zeros((4, 2)), np.zeros(3), np.array([0.0, 0, 1]))

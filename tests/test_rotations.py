@@ -73,3 +73,32 @@ def test_right_jacobians_match_finite_differences_and_invert_each_other(rng):
                    - log_so3(axis_angle_to_matrix(phi) @ axis_angle_to_matrix(-e))) / (2 * h)
         np.testing.assert_allclose(Jri[..., a], num_inv, atol=1e-8)
 
+
+
+def test_wrong_shapes_are_refused_naming_the_argument():
+    import pytest
+
+    from articap.geometry.rotations import skew
+
+    with pytest.raises(ValueError, match=r"`rotvec`.*\(\.\.\., 3\), got \(4,\)"):
+        axis_angle_to_matrix(np.zeros(4))
+    with pytest.raises(ValueError, match="`R`"):
+        matrix_to_axis_angle(np.eye(4))
+    with pytest.raises(ValueError, match="`R`"):
+        log_so3(np.zeros((5, 3)))
+    with pytest.raises(ValueError, match="`v`"):
+        skew(np.zeros((5, 2)))
+    for f in (so3_right_jacobian, so3_right_jacobian_inv):
+        with pytest.raises(ValueError, match="`phi`"):
+            f(np.zeros((5, 4)))
+    p, d = np.zeros(3), np.array([0.0, 0, 1])
+    with pytest.raises(ValueError, match="`axis_point`"):
+        rotate_about_axis(np.zeros((4, 3)), np.zeros(2), d, 0.5)
+    with pytest.raises(ValueError, match="`axis_direction`"):
+        rotate_about_axis(np.zeros((4, 3)), p, np.ones(4), 0.5)
+    with pytest.raises(ValueError, match="`angle`"):
+        rotate_about_axis(np.zeros((4, 3)), p, d, np.zeros((2, 2)))
+    with pytest.raises(ValueError, match=r"`points`.*\(N, 3\) or \(7, N, 3\), got \(6, 4, 3\)"):
+        rotate_about_axis(np.zeros((6, 4, 3)), p, d, np.zeros(7))   # 6 frames of points, 7 angles
+    with pytest.raises(ValueError, match="`points`"):
+        rotate_about_axis(np.zeros((4, 2)), p, d, 0.5)

@@ -132,3 +132,35 @@ def test_frames_are_kept_apart(rng):
     d1 = signed_distance(surf, q + shift[1], np.ones(50, int), MAX_D)
     np.testing.assert_allclose(d0, d1, atol=1e-12)
     assert np.abs(signed_distance(surf, q, np.ones(50, int), MAX_D)).min() == MAX_D  # pose 1 is far away
+
+
+def test_wrong_shapes_are_refused_naming_the_argument():
+    import pytest
+
+    from articap.geometry.surfaces import point_groups, signed_distance_blocks
+
+    m = trimesh.creation.icosphere(2, radius=0.05)
+    topo = SurfaceTopology.from_faces(m.faces, len(m.vertices), "sphere")
+    surf = posed_surface(topo, m.vertices)
+    with pytest.raises(ValueError, match=r"`points`.*\(N, 3\), got \(3, 2\)"):
+        signed_distance(surf, np.zeros((3, 2)), None, MAX_D)   # reshaped, this would pass as two points
+    with pytest.raises(ValueError, match=r"`frames`.*\(4,\), got \(3,\)"):
+        signed_distance(surf, np.zeros((4, 3)), np.zeros(3, int), MAX_D)
+    with pytest.raises(ValueError, match="`frames`"):
+        signed_distance(surf, np.zeros((4, 3)), np.ones(4, int), MAX_D)   # one pose only
+    with pytest.raises(ValueError, match="`max_distance`"):
+        signed_distance(surf, np.zeros((4, 3)), None, 0.0)
+    with pytest.raises(ValueError, match=r"`vertices`.*\(162, 3\) or \(B, 162, 3\), got \(161, 3\)"):
+        posed_surface(topo, m.vertices[:-1])
+    with pytest.raises(ValueError, match="`points`"):
+        point_groups(np.zeros((10, 2)))
+    q = np.zeros((2, 10, 3))
+    groups = point_groups(q[0])
+    with pytest.raises(ValueError, match=r"`points`.*\(n, M, 3\), got \(10, 3\)"):
+        signed_distance_blocks(surf, q[0], None, MAX_D, groups)
+    with pytest.raises(ValueError, match="`frames`"):
+        signed_distance_blocks(surf, q, np.zeros(3, int), MAX_D, groups)
+    with pytest.raises(ValueError, match=r"`groups\[0\]`"):
+        signed_distance_blocks(surf, q[:, :9], None, MAX_D, groups)   # the groups of 10 points, not 9
+    with pytest.raises(ValueError, match=r"`groups\[1\]`"):
+        signed_distance_blocks(surf, q, None, MAX_D, (groups[0], groups[1][:-1]))
