@@ -58,10 +58,13 @@ PIECE_FRAMES = 4096   # frames a thread takes at once, at most (one thread: ever
 
 
 def interaction_fields(hands: dict, parts: dict, clamp_m: float = 0.10, *,
-                       threads: int | None = None) -> dict[str, np.ndarray]:
+                       threads: int | None = None, hand_slots: dict | None = None) -> dict[str, np.ndarray]:
     """hands {"left"|"right": HandTrack}, parts {"base"|"moving": PartTrack} (articap.solvers.contact).
     threads : frames split across this many threads (None: $ARTICAP_THREADS, else every core this process
     may use; articap.solvers.frame_threads); the arrays are the same for any number.
+    hand_slots : {side: group_slots of a pose} to use instead of the groups of this call's first valid pose
+    (a long capture in windows keeps the groups of its first window; the nearest vertices are the same
+    for any grouping, this keeps even the order of the search).
 
     -> field_r2o, field_l2o (T, V_hand) float32; field_o2r, field_o2l (T, V_object) float32; index_* int32
     beside each (nearest vertex: object vertex index for *2o, hand vertex index for o2*). Keys only for
@@ -100,7 +103,9 @@ def interaction_fields(hands: dict, parts: dict, clamp_m: float = 0.10, *,
         valid = np.nonzero(np.asarray(tr.valid, dtype=bool) & obj_valid)[0]
         if not len(valid) or n_obj == 0 or V == 0:
             continue
-        slots = group_slots(hv[valid[0]])
+        slots = (hand_slots or {}).get(side)
+        if slots is None:
+            slots = group_slots(hv[valid[0]])
         tasks += [partial(_fields_frames, hv, valid[piece], slots, Rs, ts, *obj, clamp_m, f_h2o, i_h2o, f_o2h, i_o2h)
                   for piece in pieces(len(valid), n_threads, PIECE_FRAMES)]
     run_tasks(tasks, n_threads)   # both hands' pieces in one pool: the threads stay busy to the end

@@ -4,6 +4,7 @@ import pytest
 
 from articap.pipelines.cli import main
 from articap.pipelines.demo.truth import truth_tracks, write_truth_sequence
+from articap.pipelines.files.contact_file import read_contact
 from articap.sim.interaction import simulate_interaction
 from articap.sim.objects import procedural_objects
 from articap.solvers.contact import contact_sequence
@@ -27,9 +28,8 @@ def test_writes_contact_npz_and_heatmaps_matching_the_solver(sequence, capsys):
     folder, truth = sequence
     assert main(["contact", str(folder)]) == 0
     assert "left hand:" in capsys.readouterr().out
-    with np.load(folder / "contact.npz") as z:
-        assert set(KEYS) <= set(z.files)
-        got = {k: z[k] for k in z.files}
+    got = read_contact(folder / "contact.npz")
+    assert set(KEYS) <= set(got)
     hands, parts = truth_tracks(truth)
     want = contact_sequence(hands, parts)
     T, V = hands["left"].vertices.shape[:2]
@@ -49,13 +49,13 @@ def test_frames_and_threshold(sequence, tmp_path):
     folder, truth = sequence
     f0 = int(truth["first_frame"])
     assert main(["contact", str(folder), "--frames", f"{f0 + 10}:{f0 + 30}", "--threshold-mm", "6"]) == 0
-    with np.load(folder / "contact.npz") as z:
-        assert z["left_part"].shape[0] == 20 and int(z["frame_start"]) == f0 + 10
-        assert float(z["threshold_m"]) == pytest.approx(0.006)
-        wide = (z["left_part"] > 0).sum()
+    z = read_contact(folder / "contact.npz")
+    assert z["left_part"].shape[0] == 20 and int(z["frame_start"]) == f0 + 10
+    assert float(z["threshold_m"]) == pytest.approx(0.006)
+    wide = (z["left_part"] > 0).sum()
     assert main(["contact", str(folder), "--frames", f"{f0 + 10}:{f0 + 30}"]) == 0
-    with np.load(folder / "contact.npz") as z:
-        assert (z["left_part"] > 0).sum() < wide   # a 6 mm gap counts more vertices than a 3 mm one
+    z = read_contact(folder / "contact.npz")
+    assert (z["left_part"] > 0).sum() < wide   # a 6 mm gap counts more vertices than a 3 mm one
 
 
 @pytest.mark.parametrize("args, words", [(["--frames", "5:2"], "--frames"), (["--frames", "x"], "--frames"),

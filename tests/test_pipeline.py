@@ -48,11 +48,13 @@ def _copy(src, tmp_path):
 
 
 def _arrays(folder):
+    from articap.pipelines.files.contact_file import read_contact
+
     out = {}
     for name in RESULTS:
-        with np.load(folder / name) as z:
-            # a copy of the dataset is the same capture elsewhere: its path is the one thing allowed to differ
-            out.update({f"{name}:{k}": z[k] for k in z.files if k not in ("articap_version", "source")})
+        z = read_contact(folder / name) if name == "contact.npz" else dict(np.load(folder / name))
+        # a copy of the dataset is the same capture elsewhere: its path is the one thing allowed to differ
+        out.update({f"{name}:{k}": v for k, v in z.items() if k not in ("articap_version", "source")})
     return out
 
 

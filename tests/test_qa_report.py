@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from solved_folder import FIRST_FRAME, LEFT_INVALID, OBJECT_INVALID, solved_folder
 
+from articap.pipelines.files.contact_file import read_contact
 from articap.pipelines.outputs.index_page import write_index
 from articap.pipelines.outputs.report_page import FINGER_ROWS, finger_groups, frame_ranges, write_report
 from articap.solvers.hand_models import load_hand_model
@@ -59,9 +60,9 @@ def test_marker_gap_contact_and_stage_numbers_match_the_files(folder, page):
     with np.load(folder / "markers.npz") as z:
         assert int(cell(page, "markers")) == len(z["labels"])
     assert int(cell(page, "frames")) == FRAMES
-    with np.load(folder / "contact.npz") as z:
-        touching = (z["left_part"] > 0).any(axis=1) & np.isfinite(z["left_distance"][:, 0])
-        assert int(cell(page, "contact-left")) == int(touching.sum()) > 0
+    z = read_contact(folder / "contact.npz")
+    touching = (z["left_part"] > 0).any(axis=1) & np.isfinite(z["left_distance"][:, 0])
+    assert int(cell(page, "contact-left")) == int(touching.sum()) > 0
     stages = json.loads((folder / "manifest.json").read_text())["stages"]
     assert cell(page, "stage-hands") == f"{stages['hands']['seconds']:.2f}"
     assert 'id="missing"' not in page

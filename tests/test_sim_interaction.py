@@ -240,10 +240,11 @@ def test_written_truth_reads_back_as_a_solved_sequence(tmp_path, small_box):
 def test_brute_force_contact_truth_sees_the_grasps(tmp_path, small_box):
     """contact.npz of the truth folder: each hand touches its own part while held, nothing on approach."""
     from articap.pipelines.demo.truth import write_truth_sequence
+    from articap.pipelines.files.contact_file import read_contact
 
     _, truth = small_box
     written = write_truth_sequence(tmp_path / "seq", truth)
-    c = np.load(written["contact.npz"])
+    c = read_contact(written["contact.npz"])
     held = truth["phase"] == PHASES.index("articulate")
     for side, part in truth["holds"].items():
         code = 1 if part == "base" else 2

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from articap.errors import ArticapError
+
 CONTACT_KEYS = (("left_part", "left hand"), ("right_part", "right hand"),
                 ("base_hand", "object base"), ("moving_hand", "object moving part"))
 
@@ -21,16 +23,22 @@ CONTACT_KEYS = (("left_part", "left hand"), ("right_part", "right hand"),
 def contact_f1(pred_npz, truth_npz) -> dict:
     """F1 of the contact labels (label > 0) of two contact.npz files, per CONTACT_KEYS entry both hold,
     over the frames valid in both (distance not NaN): {key: {"f1", "pred", "truth", "both"}}, f1 None
-    when neither has a vertex in contact."""
+    when neither has a vertex in contact. Read a piece of frames at a time (contact_file.ContactFile)."""
+    from articap.pipelines.files.contact_file import ContactFile
+
     out = {}
-    with np.load(pred_npz) as p, np.load(truth_npz) as t:
+    with ContactFile(pred_npz) as p, ContactFile(truth_npz) as t:
+        if p.frames != t.frames:
+            raise ArticapError(f"{pred_npz}: {p.frames} frames, its truth {truth_npz} {t.frames}")
         for key, _ in CONTACT_KEYS:
-            if key not in p.files or key not in t.files:
+            if key not in p.keys or key not in t.keys:
                 continue
             dist = key.split("_")[0] + "_distance"
-            ok = np.isfinite(p[dist][:, 0]) & np.isfinite(t[dist][:, 0])
-            a, b = p[key][ok] > 0, t[key][ok] > 0
-            n_a, n_b, both = int(a.sum()), int(b.sum()), int((a & b).sum())
+            n_a = n_b = both = 0
+            for rows in p.chunk_rows():
+                ok = np.isfinite(p.read(dist, rows)[:, 0]) & np.isfinite(t.read(dist, rows)[:, 0])
+                a, b = p.read(key, rows)[ok] > 0, t.read(key, rows)[ok] > 0
+                n_a, n_b, both = n_a + int(a.sum()), n_b + int(b.sum()), both + int((a & b).sum())
             out[key] = {"f1": 2 * both / (n_a + n_b) if n_a + n_b else None, "pred": n_a, "truth": n_b,
                         "both": both}
     return out

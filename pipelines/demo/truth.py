@@ -7,7 +7,8 @@ so `articap contact` and `articap evaluate` read simulated truth exactly as they
     FOLDER/object/           object.json (markers and the exact "axis") + part meshes
     FOLDER/subject/          subject.json: the hand marker layout, model "open"
     FOLDER/contact.npz       brute-force contact truth (articap.sim.contact_truth, trimesh: slow, exact), and
-                             the interaction fields of the true meshes (articap.solvers.fields)
+                             the interaction fields of the true meshes (articap.solvers.fields), labelled and
+                             written a window of frames at a time (articap.pipelines.files.contact_file)
     FOLDER/<name>.c3d        the simulated capture, when a stream is given
 
 Written from the truth dict itself (not read back), so a reader's mistake cannot hide in the truth.
@@ -21,7 +22,8 @@ import numpy as np
 
 from articap.capture.layout import PARTS
 
-__all__ = ["truth_tracks", "write_truth_sequence"]
+__all__ = ["truth_sources", "truth_tracks", "write_truth_sequence"]
+POSE_PIECE = 256   # frames of a hand posed at once (truth_sources)
 
 
 def truth_tracks(truth: dict) -> tuple[dict, dict]:
@@ -46,6 +48,35 @@ def truth_tracks(truth: dict) -> tuple[dict, dict]:
         valid = np.asarray(h[f"{side}_valid"], bool)
         V[~valid] = np.nan
         hands[side] = HandTrack(vertices=V, faces=np.asarray(model.faces), valid=valid)
+    return hands, parts
+
+
+def truth_sources(truth: dict) -> tuple[dict, dict]:
+    """The truth as the contact windows pose it (articap.pipelines.operations.contact.labelled_windows):
+    ({side: HandSource}, {part: PartTrack}); a window's hands are posed from the truth's pose when asked,
+    the same numbers as truth_tracks'."""
+    from articap.pipelines.operations.contact import HandSource
+    from articap.solvers.lbs import forward
+
+    _, parts = truth_tracks({**truth, "models": {}})
+    h = truth["hands_npz"]
+    hands = {}
+    for side, model in truth["models"].items():
+        if f"{side}_rot" not in h:
+            continue
+        pose = np.nan_to_num(np.concatenate([h[f"{side}_rot"], h[f"{side}_pose"]], axis=1))
+        trans = np.nan_to_num(h[f"{side}_trans"])
+        valid = np.asarray(h[f"{side}_valid"], bool)
+
+        def posed(rows, model=model, pose=pose, shape=h[f"{side}_shape"], trans=trans, valid=valid):
+            rows = np.asarray(rows, dtype=np.int64)
+            out = np.empty((len(rows), model.n_vertices, 3))
+            for a in range(0, len(rows), POSE_PIECE):
+                r = rows[a:a + POSE_PIECE]
+                out[a:a + len(r)] = forward(model, pose[r], shape, trans[r]).vertices
+            out[~valid[rows]] = np.nan
+            return out
+        hands[side] = HandSource(faces=np.asarray(model.faces), n_vertices=model.n_vertices, valid=valid, pose=posed)
     return hands, parts
 
 
@@ -90,19 +121,25 @@ def write_truth_sequence(folder, truth: dict, *, stream=None, contact="brute-for
                                          hand_model="subject")
     if contact:
         from articap.sim.contact_truth import brute_force_contact
-        from articap.solvers.contact import ContactConfig, contact_sequence
+        from articap.solvers.contact import ContactConfig, contact_sequence, settings
 
         if contact not in (True, "brute-force", "articap"):
             raise ValueError(f"contact must be 'brute-force', 'articap' or False, got {contact!r}")
-        from articap.solvers.fields import interaction_fields
+        from articap.capture.formats.atomic import atomic_path
+        from articap.pipelines.files.contact_file import ContactWriter
+        from articap.pipelines.operations.contact import labelled_windows
 
-        hands, parts = truth_tracks(truth)
-        label = brute_force_contact if contact in (True, "brute-force") else contact_sequence
-        labels = label(hands, parts, config or ContactConfig())
+        cfg = config or ContactConfig()
+        hands, parts = truth_sources(truth)
+        brute = contact in (True, "brute-force")
+        label = (lambda h, p: brute_force_contact(h, p, cfg)) if brute else (lambda h, p: contact_sequence(h, p, cfg))
         first = int(truth["first_frame"])
-        written["contact.npz"] = _savez(folder / "contact.npz", {
-            **labels, **interaction_fields(hands, parts), "frame_start": np.int64(first),
-            "frame_stop": np.int64(first + T)})
+        path = folder / "contact.npz"
+        with atomic_path(path) as tmp, ContactWriter(tmp, T, {**settings(cfg), "frame_start": np.int64(first),
+                                                               "frame_stop": np.int64(first + T)}) as out:
+            for _, arrays, _ in labelled_windows(hands, parts, label):   # a window of frames at a time
+                out.add(arrays)
+        written["contact.npz"] = path
     if stream is not None:
         written["capture"] = folder / f"{name}.c3d"
         write_markers(stream, written["capture"])

@@ -40,6 +40,7 @@ OBJECT_NPZ = "object.npz"
 HANDS_NPZ = "hands.npz"
 #: "keep what sequence.json already says" for update_sequence
 KEEP = object()
+POSE_PIECE = 256   # frames a hand is posed at once by HandTrackData.vertices_at
 
 
 @dataclass(frozen=True)
@@ -382,8 +383,24 @@ class HandTrackData:
         return verts, joints
 
     def vertices(self) -> np.ndarray:
-        """(T, V, 3) posed mesh vertices, metres, NaN in invalid frames."""
+        """(T, V, 3) posed mesh vertices, metres, NaN in invalid frames (every frame posed at once and kept:
+        vertices_at for a piece of a long capture)."""
         return self._posed[0]
+
+    def vertices_at(self, rows) -> np.ndarray:
+        """(n, V, 3) posed vertices, metres, of the frames `rows` (row indices), NaN in invalid frames, posed
+        POSE_PIECE frames at a time and not kept; the same numbers as vertices()[rows]."""
+        from articap.solvers.lbs import forward
+
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        out = np.full((len(rows), self.model.n_vertices, 3), np.nan)
+        ok = np.flatnonzero(self.valid[rows])
+        for start in range(0, len(ok), POSE_PIECE):     # (n, V, 3, 3) intermediates: bounded memory
+            i = ok[start:start + POSE_PIECE]
+            r = rows[i]
+            out[i] = forward(self.model, np.concatenate([self.rot[r], self.pose[r]], axis=1), self.shape,
+                             self.trans[r]).vertices
+        return out
 
     def joints(self) -> np.ndarray:
         """(T, 21, 3): the 16 joints and the 5 fingertips (lbs.forward), metres, NaN in invalid frames."""

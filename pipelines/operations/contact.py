@@ -2,12 +2,16 @@
 cached fits (object.npz, hands.npz), without refitting.
 
 Writes SEQUENCE/contact.npz (articap.solvers.contact's labels and signed distances, articap.solvers.fields's
-interaction fields, the settings and the frames they cover) and the contact-frequency heatmaps
-contact_hands.png and contact_object.png beside it, all three atomically and together.
+interaction fields, the settings and the frames they cover; articap.pipelines.files.contact_file) and the
+contact-frequency heatmaps contact_hands.png and contact_object.png beside it, all three atomically and
+together. The capture is labelled WINDOW_FRAMES frames at a time (labelled_windows), each window written
+to contact.npz as it is done, so the memory does not grow with the capture's length.
 """
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -15,15 +19,25 @@ import numpy as np
 from articap import __version__
 from articap.capture.formats.atomic import atomic_paths
 from articap.errors import ArticapError
+from articap.pipelines.files.contact_file import CHUNK_FRAMES, ContactWriter
 from articap.pipelines.files.sequence_folder import opened
 from articap.pipelines.outputs.heatmaps import write_heatmap
-from articap.solvers.contact import ContactConfig, HandTrack, PartTrack, contact_sequence
-from articap.solvers.fields import interaction_fields
+from articap.solvers.contact import (
+    ContactConfig,
+    HandSurface,
+    HandTrack,
+    PartSurface,
+    PartTrack,
+    contact_sequence,
+    settings,
+)
+from articap.solvers.fields import group_slots, interaction_fields
 from articap.solvers.frame_threads import thread_count
 from articap.solvers.lbs import shaped_rest
 
 CONTACT_FILE = "contact.npz"
 HEATMAP_FILES = ("contact_hands.png", "contact_object.png")
+WINDOW_FRAMES = CHUNK_FRAMES   # frames posed and labelled at once (one chunk of contact.npz)
 
 
 def parse_frames(text: str | None, first_frame: int, frames: int) -> slice:
@@ -43,9 +57,20 @@ def parse_frames(text: str | None, first_frame: int, frames: int) -> slice:
     return slice(start - first_frame, stop - first_frame)
 
 
-def sequence_tracks(seq, rows: slice):
-    """(hands {side: HandTrack}, parts {part: PartTrack}, hand data, object track) of a sequence's rows,
-    or an ArticapError saying which half is missing."""
+@dataclass(frozen=True, eq=False)
+class HandSource:
+    """One hand as the windows pose it: faces, vertex count, valid (T,) and pose(rows) -> (n, V, 3) metres,
+    NaN in invalid frames (any rows give the same numbers as posing them all at once)."""
+
+    faces: np.ndarray
+    n_vertices: int
+    valid: np.ndarray
+    pose: Callable[[np.ndarray], np.ndarray]
+
+
+def sequence_scene(seq, rows: slice):
+    """({side: HandSource}, {part: PartTrack}, hand data, object track) of a sequence's rows, or an
+    ArticapError saying which half is missing. Nothing is posed here: the windows pose their own rows."""
     obj_track = seq.object_track
     hand_data = seq.hand_tracks
     missing = [what for what, absent in (("the object (object.npz: run `articap object`)", obj_track is None),
@@ -60,14 +85,91 @@ def sequence_tracks(seq, rows: slice):
     for part, mesh in obj_track.obj.meshes.items():
         R, t = obj_track.part_pose(part)
         parts[part] = PartTrack(mesh=mesh, R=R[rows], t=t[rows], valid=obj_track.valid[rows])
-    hands = {side: HandTrack(vertices=d.vertices()[rows], faces=d.model.faces, valid=d.valid[rows])
+    hands = {side: HandSource(faces=d.model.faces, n_vertices=d.model.n_vertices, valid=d.valid[rows],
+                              pose=lambda r, d=d: d.vertices_at(np.asarray(r) + rows.start))
              for side, d in hand_data.items()}
     return hands, parts, hand_data, obj_track
 
 
+def labelled_windows(hands: dict, parts: dict, label, *, fields: bool = True, threads: int | None = None,
+                     window: int | None = None):
+    """Contact labels and interaction fields of a capture, WINDOW_FRAMES frames at a time: each window's
+    hands are posed, labelled and dropped before the next, so memory does not grow with the capture.
+
+    hands {side: HandSource}, parts {part: PartTrack} over the whole capture; label(hands, parts) -> the
+    labels of a window (articap.solvers.contact.contact_sequence or the brute force). Frames are labelled
+    independently, and what a call keeps from its first frame is kept across the windows (the parts'
+    and hands' prepared surfaces, the hands' face clusters and the fields' vertex groups of the first
+    valid pose), so the arrays equal one call over every frame, bit for bit.
+    Yields (rows slice, {key: (n, V) array}, (label seconds, field seconds)) per window of `window` frames
+    (default WINDOW_FRAMES)."""
+    window = window or WINDOW_FRAMES
+    T = len(next(iter(hands.values())).valid) if hands else 0
+    psurf = {p: tr.surface or PartSurface.from_mesh(tr.mesh, p) for p, tr in parts.items()}
+    hsurf = {side: HandSurface.from_faces(h.faces, h.n_vertices, f"{side} hand") for side, h in hands.items()}
+    obj_valid = np.ones(T, dtype=bool) if parts else np.zeros(T, dtype=bool)
+    for tr in parts.values():
+        obj_valid &= np.asarray(tr.valid, dtype=bool)
+    slots = {}
+    for side, h in hands.items():   # the fields' groups from the hand's first valid pose, as one call makes them
+        first = np.flatnonzero(np.asarray(h.valid, dtype=bool) & obj_valid)[:1]
+        if len(first):
+            slots[side] = group_slots(np.ascontiguousarray(h.pose(first)[0], dtype=np.float64))
+    for a in range(0, max(T, 1), window):
+        b = min(a + window, T)
+        rows = np.arange(a, b)
+        win_hands = {side: HandTrack(vertices=h.pose(rows), faces=h.faces, valid=np.asarray(h.valid)[a:b],
+                                     surface=hsurf[side]) for side, h in hands.items()}
+        win_parts = {p: PartTrack(mesh=tr.mesh, R=tr.R[a:b], t=tr.t[a:b], valid=np.asarray(tr.valid)[a:b],
+                                  surface=psurf[p]) for p, tr in parts.items()}
+        t0 = time.perf_counter()
+        labels = label(win_hands, win_parts)
+        t1 = time.perf_counter()
+        more = interaction_fields(win_hands, win_parts, threads=threads, hand_slots=slots) if fields else {}
+        t2 = time.perf_counter()
+        yield slice(a, b), {k: v for k, v in {**labels, **more}.items() if np.ndim(v) == 2}, (t1 - t0, t2 - t1)
+
+
+class ContactTally:
+    """What the heatmaps and the statistics need, summed window by window: per label array the frames valid
+    (distance not NaN) and, per vertex, those in contact; per hand the frames touching and the vertices."""
+
+    def __init__(self):
+        self.valid, self.hits, self.touch = {}, {}, {}
+
+    def add(self, arrays: dict) -> None:
+        for key, label in arrays.items():
+            if not key.endswith(("_part", "_hand")):
+                continue
+            dist = arrays[key.rsplit("_", 1)[0] + "_distance"]
+            ok = np.isfinite(dist[:, 0]) if dist.size else np.zeros(len(label), bool)
+            self.valid[key] = self.valid.get(key, 0) + int(ok.sum())
+            self.hits[key] = self.hits.get(key, 0) + (label[ok] > 0).sum(axis=0)
+            if key.endswith("_part"):
+                touching = (label > 0).sum(axis=1)
+                frames, vertices = self.touch.get(key, (0, 0))
+                self.touch[key] = (frames + int((touching > 0).sum()), vertices + int(touching.sum()))
+
+    def frequency(self, key: str, n_vertices: int) -> np.ndarray:
+        """Fraction of the valid frames in which each vertex is in contact (label > 0)."""
+        if not self.valid.get(key):
+            return np.zeros(n_vertices)
+        return self.hits[key] / self.valid[key]
+
+    def stats(self) -> dict:
+        """Per hand: valid frames, frames with any vertex in contact, mean contact vertices in those frames."""
+        out = {}
+        for key in sorted(self.touch):
+            frames, vertices = self.touch[key]
+            out[key[: -len("_part")]] = {"valid": self.valid[key], "contact_frames": frames,
+                                         "mean_vertices": vertices / frames if frames else 0.0}
+        return out
+
+
 def run_contact(sequence_dir, *, threshold_mm: float | None = None, frames: str | None = None,
                 config: ContactConfig | None = None, progress=None, threads: int | None = None) -> dict:
-    """Compute and write contact.npz and the heatmaps. -> {"written": [paths], "stats": {...}}.
+    """Compute and write contact.npz and the heatmaps, window by window (labelled_windows: the memory
+    stays that of one window however long the capture). -> {"written": [paths], "stats": {...}}.
     threads: frames split across this many threads (None: $ARTICAP_THREADS, else every core)."""
     cfg = config or ContactConfig()
     threads = thread_count(threads)   # a bad --threads or $ARTICAP_THREADS fails before any reading
@@ -78,54 +180,33 @@ def run_contact(sequence_dir, *, threshold_mm: float | None = None, frames: str 
         cfg = ContactConfig(**{**cfg.__dict__, "threshold_m": threshold_mm / 1000.0})
     seq = opened(sequence_dir)
     rows = parse_frames(frames, seq.first_frame, seq.frames)
-    hands, parts, hand_data, obj_track = sequence_tracks(seq, rows)
-
-    t0 = time.perf_counter()
-    labels = contact_sequence(hands, parts, cfg, progress=progress, threads=threads)
-    t1 = time.perf_counter()
-    fields = interaction_fields(hands, parts, threads=threads)
-    t2 = time.perf_counter()
+    hands, parts, hand_data, obj_track = sequence_scene(seq, rows)
 
     n = rows.stop - rows.start
     out = Path(seq.folder)
-    arrays = {**labels, **fields,
-              "frame_start": np.int64(seq.first_frame + rows.start), "frame_stop": np.int64(seq.first_frame + rows.stop),
-              "articap_version": np.array(__version__)}
-    stats = contact_stats(labels, n)
-    stats.update(frames=n, label_seconds=t1 - t0, field_seconds=t2 - t1)
+    scalars = {**settings(cfg), "frame_start": np.int64(seq.first_frame + rows.start),
+               "frame_stop": np.int64(seq.first_frame + rows.stop), "articap_version": np.array(__version__)}
+    tally = ContactTally()
+    seconds = [0.0, 0.0]
+    label = lambda h, p: contact_sequence(h, p, cfg, progress=progress, threads=threads)
     paths = [out / CONTACT_FILE] + [out / name for name in HEATMAP_FILES]
     with atomic_paths(*paths) as (tmp_npz, tmp_hands, tmp_obj):
-        with open(tmp_npz, "wb") as fh:
-            np.savez(fh, **arrays)
-        hand_meshes = [(f"{side} hand", _rest_hand(d), d.model.faces, frequency(labels[f"{side}_part"],
-                                                                                labels[f"{side}_distance"]))
-                       for side, d in hand_data.items()]
+        with ContactWriter(tmp_npz, n, scalars, chunk_frames=WINDOW_FRAMES) as writer:
+            for _, arrays, (t_label, t_fields) in labelled_windows(hands, parts, label, threads=threads):
+                writer.add(arrays)
+                tally.add(arrays)
+                seconds[0] += t_label
+                seconds[1] += t_fields
+        hand_meshes = [(f"{side} hand", _rest_hand(d), d.model.faces,
+                        tally.frequency(f"{side}_part", d.model.n_vertices)) for side, d in hand_data.items()]
         write_heatmap(tmp_hands, hand_meshes, f"{seq.name}: hand vertices in contact with the object")
         obj_meshes = [(f"{obj_track.obj.name} {part}", np.asarray(mesh.vertices), np.asarray(mesh.faces),
-                       frequency(labels[f"{part}_hand"], labels[f"{part}_distance"]))
+                       tally.frequency(f"{part}_hand", len(mesh.vertices)))
                       for part, mesh in obj_track.obj.meshes.items()]
         write_heatmap(tmp_obj, obj_meshes, f"{seq.name}: object vertices in contact with a hand")
+    stats = tally.stats()
+    stats.update(frames=n, label_seconds=seconds[0], field_seconds=seconds[1])
     return {"written": paths, "stats": stats, "config": cfg}
-
-
-def frequency(label: np.ndarray, distance: np.ndarray) -> np.ndarray:
-    """Fraction of the valid frames (distance not NaN) in which each vertex is in contact (label > 0)."""
-    valid = np.isfinite(distance[:, 0]) if distance.size else np.zeros(0, bool)
-    if not valid.any():
-        return np.zeros(label.shape[1])
-    return (label[valid] > 0).mean(axis=0)
-
-
-def contact_stats(labels: dict, n: int) -> dict:
-    """Per hand: valid frames, frames with any vertex in contact, mean contact vertices in those frames."""
-    stats = {}
-    for key in sorted(k for k in labels if k.endswith("_part")):
-        side = key[: -len("_part")]
-        valid = np.isfinite(labels[f"{side}_distance"][:, 0])
-        touching = (labels[key] > 0).sum(axis=1)
-        stats[side] = {"valid": int(valid.sum()), "contact_frames": int((touching > 0).sum()),
-                       "mean_vertices": float(touching[touching > 0].mean()) if (touching > 0).any() else 0.0}
-    return stats
 
 
 def _rest_hand(data) -> np.ndarray:

@@ -122,21 +122,23 @@ def load_frames(seq, *, with_fields: bool = True) -> tuple[SequenceFrames, objec
 
 
 def _stored_fields(seq, hands_data) -> dict:
-    """The interaction fields contact.npz holds, if it covers every frame of the sequence and every hand."""
+    """The interaction fields contact.npz holds, if it covers every frame of the sequence and every hand
+    (only the field_* and index_* arrays are decoded, articap.pipelines.files.contact_file)."""
+    from articap.pipelines.files.contact_file import ContactFile
     from articap.solvers.fields import SIDE_CODE
 
     path = Path(seq.folder) / "contact.npz"
     fits = [p for p in (seq.object_npz, seq.hands_npz) if p is not None]
     if not path.is_file() or any(p.stat().st_mtime_ns > path.stat().st_mtime_ns for p in fits):
         return {}   # none, or labelled before the fits were last written: stale
-    with np.load(path, allow_pickle=False) as z:
-        whole = "frame_start" in z.files and int(z["frame_start"]) == seq.first_frame \
-            and int(z["frame_stop"]) == seq.first_frame + seq.frames
-        keys = [k for k in z.files if k.startswith(("field_", "index_"))]
-        have = {side for side, c in SIDE_CODE.items() if f"field_{c}2o" in z.files}
+    with ContactFile(path) as z:
+        whole = "frame_start" in z.scalars and int(z.scalars["frame_start"]) == seq.first_frame \
+            and int(z.scalars.get("frame_stop", -1)) == seq.first_frame + seq.frames
+        keys = [k for k in z.keys if k.startswith(("field_", "index_"))]
+        have = {side for side, c in SIDE_CODE.items() if f"field_{c}2o" in z.keys}
         if not whole or have != set(hands_data):
             return {}
-        return {k: z[k] for k in keys}
+        return {k: z.read(k) for k in keys}
 
 
 def _diameter(obj) -> float | None:

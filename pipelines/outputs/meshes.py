@@ -54,18 +54,8 @@ _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
 def hand_vertices(track, rows) -> np.ndarray:
     """(n, V, 3) posed vertices, metres, of a HandTrackData (articap.pipelines.files.sequence_folder) at `rows`, NaN
     in invalid frames. HandTrackData.vertices() poses every frame at once; this poses only the rows asked
-    for, in chunks, so a few stills of a long capture stay cheap."""
-    from articap.solvers.lbs import forward
-
-    rows = np.asarray(rows, dtype=np.int64).reshape(-1)
-    out = np.full((len(rows), track.model.n_vertices, 3), np.nan)
-    ok = np.flatnonzero(track.valid[rows])
-    for start in range(0, len(ok), 256):     # (n, V, 3, 3) intermediates: bounded memory
-        i = ok[start:start + 256]
-        r = rows[i]
-        pose = np.concatenate([track.rot[r], track.pose[r]], axis=1)
-        out[i] = forward(track.model, pose, track.shape, track.trans[r]).vertices
-    return out
+    for, in chunks (HandTrackData.vertices_at), so a few stills of a long capture stay cheap."""
+    return track.vertices_at(rows)
 
 
 def sequence_markers(folder, first_frame: int, frames: int) -> dict | None:

@@ -53,6 +53,43 @@ def _npz(path: Path) -> dict | None:
     return read_npz(path, absent_ok=True)
 
 
+class _Contact:
+    """What the report shows of contact.npz, read a piece of frames at a time (articap.pipelines.files.contact_file):
+    only the hands' labels and their distances' first column are decoded, never the whole file."""
+
+    def __init__(self, path: Path):
+        from articap.pipelines.files.contact_file import ContactFile
+
+        self.path = path
+        with ContactFile(path) as f:
+            self.threshold_m = float(f.scalars.get("threshold_m", np.nan))
+            self.sides = [s for s in SIDES if f"{s}_part" in f.keys and f"{s}_distance" in f.keys]
+            self.valid = {s: 0 for s in self.sides}
+            self.touching = {s: 0 for s in self.sides}
+            keys = [f"{s}_{k}" for s in self.sides for k in ("part", "distance")]
+            for _, a in f.pieces(keys):
+                for s in self.sides:
+                    lab, dist = a[f"{s}_part"], a[f"{s}_distance"]
+                    ok = np.isfinite(dist[:, 0]) if dist.size else np.zeros(len(lab), bool)
+                    self.valid[s] += int(ok.sum())
+                    self.touching[s] += int(((lab > 0).any(axis=1) & ok).sum())
+
+    def __contains__(self, key) -> bool:
+        return key in {f"{s}_part" for s in self.sides}
+
+    def finger_share(self, side: str, groups: np.ndarray) -> np.ndarray:
+        """finger_contact of a hand's labels, (T, len(FINGER_ROWS)), a piece of frames at a time."""
+        from articap.pipelines.files.contact_file import ContactFile
+
+        with ContactFile(self.path) as f:
+            parts = [finger_contact(a[f"{side}_part"], groups) for _, a in f.pieces([f"{side}_part"])]
+        return np.concatenate(parts) if parts else np.zeros((0, len(FINGER_ROWS)), np.float32)
+
+
+def _contact(path: Path) -> _Contact | None:
+    return _Contact(path) if path.is_file() else None
+
+
 def _json(path: Path) -> dict | None:
     if not path.is_file():
         return None
@@ -77,7 +114,7 @@ class _Inputs:
         self.manifest = self._try("manifest.json", lambda: _json(folder / "manifest.json"))
         self.object = self._try("object.npz", lambda: _npz(folder / "object.npz"))
         self.hands = self._try("hands.npz", lambda: _npz(folder / "hands.npz"))
-        self.contact = self._try("contact.npz", lambda: _npz(folder / "contact.npz"))
+        self.contact = self._try("contact.npz", lambda: _contact(folder / "contact.npz"))
         raw_markers = self._try("markers.npz", lambda: _npz(folder / "markers.npz"))
         # the capture's frame numbers and rate: sequence.json, else the cleaned capture, else rows
         src = [raw, raw_markers or {}, self.clean or {}]
@@ -233,13 +270,9 @@ def _summary(inp: _Inputs) -> str:
             err = np.where(inp.valid(side), 1e3 * inp.hands[key], np.nan)
             add(f"{side} hand fitting error (mm)", f'<span id="residual-{side}">{_stats(err)}</span>')
     if inp.contact is not None:
-        for side in SIDES:
-            if f"{side}_part" in inp.contact:
-                lab, dist = inp.contact[f"{side}_part"], inp.contact[f"{side}_distance"]
-                ok = np.isfinite(dist[:, 0]) if dist.size else np.zeros(len(lab), bool)
-                touching = (lab > 0).any(axis=1) & ok
-                add(f"{side} hand in contact", f'<span id="contact-{side}">{int(touching.sum())}</span> of '
-                    f'{int(ok.sum())} valid frames (threshold {1e3 * float(inp.contact.get("threshold_m", np.nan)):g} mm)')
+        for side in inp.contact.sides:
+            add(f"{side} hand in contact", f'<span id="contact-{side}">{inp.contact.touching[side]}</span> of '
+                f'{inp.contact.valid[side]} valid frames (threshold {1e3 * inp.contact.threshold_m:g} mm)')
     return _table(rows, ["", "value"])
 
 
@@ -324,7 +357,7 @@ def _plots(inp: _Inputs) -> str:
         for side in inp.sides:
             if f"{side}_part" not in inp.contact or side not in inp.hand_tracks:
                 continue
-            share = finger_contact(inp.contact[f"{side}_part"], finger_groups(inp.hand_tracks[side].model))
+            share = inp.contact.finger_share(side, finger_groups(inp.hand_tracks[side].model))
 
             def contact(ax, share=share):
                 ax.imshow(share.T, aspect="auto", cmap="YlOrRd", vmin=0, vmax=max(share.max(), 1e-6),

@@ -1,0 +1,214 @@
+"""contact.npz in pieces of frames (articap.pipelines.files.contact_file): every coding round-trips bit for bit,
+the windowed contact stage writes exactly the arrays of one call over every frame, and its readers (evaluate,
+the report, the demo's F1) read the new format as they read the format before."""
+import re
+import shutil
+import zipfile
+
+import numpy as np
+import pytest
+from solved_folder import solved_folder
+
+from articap.errors import ArticapError
+from articap.pipelines.files.contact_file import ContactFile, ContactWriter, read_contact, write_contact
+
+MAX_D = 0.02
+
+
+def assert_same(got, want, what=""):
+    """Equal dtype, shape and bits (NaN where NaN, -0.0 where -0.0)."""
+    got, want = np.asarray(got), np.asarray(want)
+    assert got.dtype == want.dtype and got.shape == want.shape, (what, got.dtype, got.shape, want.dtype, want.shape)
+    if want.ndim and want.dtype.kind == "f":
+        got, want = got.view(np.uint8), want.view(np.uint8)
+    assert np.array_equal(got, want), what
+
+
+def _arrays(T=37, seed=0):
+    rng = np.random.default_rng(seed)
+    d = np.full((T, 50), MAX_D, np.float32)            # beyond the band: the clamp
+    near = rng.random((T, 50)) < 0.3
+    d[near] = rng.uniform(-0.015, 0.0199, near.sum()).astype(np.float32)
+    d[3, 7], d[4, :5], d[5, 0] = -MAX_D, -0.0, 0.0     # clamped inside, signed zeros
+    d[10:13] = np.nan                                  # invalid frames
+    field = rng.uniform(0, 0.1, (T, 50)).astype(np.float32)
+    field[rng.random((T, 50)) < 0.4] = np.float32(0.1)
+    field[10:13] = np.nan
+    index = rng.integers(0, 1500, (T, 50)).astype(np.int32)
+    index[10:13] = -1
+    wide = rng.integers(-1, 70_000, (T, 9)).astype(np.int32)   # more than 16 bits: stored wide
+    label = np.where(rng.random((T, 50)) < 0.05, rng.integers(1, 4, (T, 50)), 0).astype(np.int8)
+    return {"left_distance": d, "left_part": label, "field_l2o": field, "index_l2o": index, "index_o2l": wide,
+            "extra": rng.normal(size=(T, 4))}
+
+
+SCALARS = {"threshold_m": np.float64(0.003), "max_distance_m": np.float64(MAX_D), "frame_start": np.int64(100),
+           "frame_stop": np.int64(137), "articap_version": np.array("0.1.0")}
+
+
+def test_every_coding_round_trips_bit_for_bit(tmp_path):
+    arrays = _arrays()
+    path = tmp_path / "contact.npz"
+    with ContactWriter(path, 37, SCALARS, chunk_frames=8) as w:
+        for a, b in ((0, 5), (5, 18), (18, 37)):      # pieces that are not the file's chunks
+            w.add({k: v[a:b] for k, v in arrays.items()})
+    back = read_contact(path)
+    assert set(back) == set(arrays) | set(SCALARS)
+    for k, v in {**arrays, **SCALARS}.items():
+        assert_same(back[k], v, k)
+    with ContactFile(path) as f:
+        assert f.frames == 37 and f.chunk == 8 and f.shape("left_distance") == (37, 50)
+        for rows in (slice(0, 1), slice(7, 9), slice(3, 30), slice(36, 37), slice(20, 20), slice(None)):
+            for k, v in arrays.items():
+                assert_same(f.read(k, rows), v[rows], (k, rows))
+        got = [(rows, a) for rows, a in f.pieces(["left_part", "field_l2o", "absent"])]
+        assert [r for r, _ in got] == f.chunk_rows() and set(got[0][1]) == {"left_part", "field_l2o"}
+        assert_same(np.concatenate([a["field_l2o"] for _, a in got]), arrays["field_l2o"])
+    with np.load(path) as z:   # still an npz: the settings are plain members
+        assert float(z["threshold_m"]) == 0.003 and int(z["frame_stop"]) == 137
+
+
+def test_the_distances_are_stored_only_within_the_band(tmp_path):
+    arrays = _arrays(T=64)
+    write_contact(tmp_path / "c.npz", {"left_distance": arrays["left_distance"], **SCALARS}, chunk_frames=64)
+    with np.load(tmp_path / "c.npz") as z:
+        kept = z["left_distance.00000.count"].sum()
+    d = arrays["left_distance"]
+    assert kept == (d != np.float32(MAX_D)).sum() < 0.5 * d.size
+
+
+def test_a_file_in_the_format_before_reads_the_same(tmp_path):
+    arrays = _arrays()
+    np.savez(tmp_path / "old.npz", **arrays, **SCALARS)
+    with ContactFile(tmp_path / "old.npz") as f:
+        assert f.frames == 37 and set(f.keys) == set(arrays) and set(f.scalars) == set(SCALARS)
+        assert_same(f.read("field_l2o", slice(5, 20)), arrays["field_l2o"][5:20])
+        assert_same(np.concatenate([a["left_part"] for _, a in f.pieces(["left_part"])]), arrays["left_part"])
+    for k, v in read_contact(tmp_path / "old.npz").items():
+        assert_same(v, {**arrays, **SCALARS}[k], k)
+
+
+def test_a_damaged_or_foreign_file_is_one_line(tmp_path):
+    path = write_contact(tmp_path / "c.npz", {**_arrays(), **SCALARS}, chunk_frames=8)
+    data = path.read_bytes()
+    (tmp_path / "cut.npz").write_bytes(data[: len(data) // 2])
+    (tmp_path / "text.npz").write_text("not a zip")
+    for name in ("cut.npz", "text.npz"):
+        with pytest.raises(ArticapError, match=name) as e:
+            read_contact(tmp_path / name)
+        assert "\n" not in str(e.value)
+    with zipfile.ZipFile(tmp_path / "gap.npz", "w") as out, zipfile.ZipFile(path) as src:   # a chunk missing
+        for info in src.infolist():
+            if info.filename != "field_l2o.00002.npy":
+                out.writestr(info, src.read(info))
+    with ContactFile(tmp_path / "gap.npz") as f:
+        f.read("field_l2o", slice(0, 8))
+        with pytest.raises(ArticapError, match="field_l2o.00002"):
+            f.read("field_l2o")
+
+
+def test_a_capture_without_frames(tmp_path):
+    empty = {k: v[:0] for k, v in _arrays().items()}
+    path = write_contact(tmp_path / "c.npz", {**empty, **SCALARS})
+    for k, v in read_contact(path).items():
+        assert_same(v, {**empty, **SCALARS}[k], k)
+
+
+# -- the contact stage in windows ------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def windowed(tmp_path_factory):
+    """solved_folder's 240 frames (with invalid runs of the object and the left hand) labelled in windows of
+    50 frames, which the invalid runs straddle."""
+    import articap.pipelines.operations.contact as op
+
+    folder = solved_folder(tmp_path_factory.mktemp("win") / "box_use_01", contact=False)
+    saved = op.WINDOW_FRAMES
+    op.WINDOW_FRAMES = 50
+    try:
+        result = op.run_contact(folder)
+    finally:
+        op.WINDOW_FRAMES = saved
+    return folder, result
+
+
+def _one_call(folder):
+    """The arrays as the contact stage computed them before its windows: every frame posed, one call each."""
+    from articap.pipelines.files.sequence_folder import read_sequence
+    from articap.solvers.contact import HandTrack, PartTrack, contact_sequence
+    from articap.solvers.fields import interaction_fields
+
+    seq = read_sequence(folder)
+    hands = {s: HandTrack(vertices=d.vertices(), faces=d.model.faces, valid=d.valid) for s, d in seq.hand_tracks.items()}
+    track = seq.object_track
+    parts = {p: PartTrack(mesh=m, R=track.part_pose(p)[0], t=track.part_pose(p)[1], valid=track.valid)
+             for p, m in track.obj.meshes.items()}
+    return {**contact_sequence(hands, parts), **interaction_fields(hands, parts)}
+
+
+def test_the_windowed_contact_stage_equals_one_call_over_every_frame(windowed):
+    folder, result = windowed
+    want = _one_call(folder)
+    got = read_contact(folder / "contact.npz")
+    assert set(want) <= set(got)
+    for k, v in want.items():
+        assert_same(got[k], v, k)
+    with ContactFile(folder / "contact.npz") as f:
+        assert f.chunk == 50 and f.frames == 240
+    left = want["left_part"]
+    ok = np.isfinite(want["left_distance"][:, 0])
+    assert 0 < (~ok).sum() and result["stats"]["left"]["valid"] == ok.sum()
+    assert result["stats"]["left"]["contact_frames"] == int(((left > 0).sum(axis=1) > 0).sum()) > 0
+
+
+def _legacy_copy(folder, dst):
+    """The folder with its contact.npz rewritten in the format before (every array whole, np.savez)."""
+    shutil.copytree(folder, dst)
+    arrays = read_contact(folder / "contact.npz")
+    (dst / "contact.npz").unlink()
+    np.savez(dst / "contact.npz", **arrays)
+    return dst
+
+
+def test_evaluate_and_the_report_read_the_new_format_as_the_old(windowed, tmp_path):
+    from articap.pipelines.demo.run import contact_f1
+    from articap.pipelines.files.sequence_folder import read_sequence
+    from articap.pipelines.operations.evaluate import _stored_fields
+    from articap.pipelines.outputs.report_page import report_html
+
+    folder, _ = windowed
+    old = _legacy_copy(folder, tmp_path / "old")
+    want = {k: v for k, v in _one_call(folder).items() if k.startswith(("field_", "index_"))}
+    for f in (folder, old):
+        seq = read_sequence(f)
+        got = _stored_fields(seq, seq.hand_tracks)
+        assert set(got) == set(want)
+        for k, v in want.items():
+            assert_same(got[k], v, k)
+    pages = [re.sub(r"<p class=\"meta\">.*?</p>", "", report_html(f)) for f in (folder, old)]
+    assert pages[0] == pages[1] and 'id="contact-left"' in pages[0]
+    f1 = contact_f1(folder / "contact.npz", old / "contact.npz")
+    assert all(v["f1"] in (None, 1.0) for v in f1.values()) and f1["left_part"]["f1"] == 1.0
+
+
+def test_the_truth_is_labelled_in_windows_as_in_one_call(tmp_path):
+    import articap.pipelines.operations.contact as op
+    from articap.pipelines.demo.truth import truth_tracks, write_truth_sequence
+    from articap.sim.interaction import simulate_interaction
+    from articap.sim.objects import procedural_objects
+    from articap.solvers.contact import contact_sequence
+    from articap.solvers.fields import interaction_fields
+
+    _, truth = simulate_interaction(procedural_objects()["box"], 70, 60.0, np.random.default_rng(3))
+    truth["hands_npz"]["right_valid"][20:30] = False
+    saved = op.WINDOW_FRAMES
+    op.WINDOW_FRAMES = 32
+    try:
+        written = write_truth_sequence(tmp_path / "seq", truth, contact="articap")
+    finally:
+        op.WINDOW_FRAMES = saved
+    hands, parts = truth_tracks(truth)
+    want = {**contact_sequence(hands, parts), **interaction_fields(hands, parts)}
+    got = read_contact(written["contact.npz"])
+    for k, v in want.items():
+        assert_same(got[k], v, k)
