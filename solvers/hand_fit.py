@@ -21,12 +21,15 @@ import numpy as np
 from articap.capture.layout import SIDES
 from articap.capture.stream import MarkerStream
 from articap.errors import LayoutError
+from articap.geometry.rotations import matrix_to_axis_angle
 
 from .lbs import LBSModel, forward
 from .marker_rig import MarkerRig, make_rig
 from .marker_solve import FitConfig
 from .stage_one import ShapeConfig, fit_rig, select_frames
 from .tracking import TrackResult, track
+
+POSE_PIECE = 1024   # frames whose rotations and joints are computed at once (bounded memory)
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,10 +133,13 @@ def _hand_fit(rig: MarkerRig, res: TrackResult, side: str) -> HandFit:
     joints = np.full((T, model.n_joints + len(model.tip_vertices), 3), np.nan)
     trans = np.full((T, 3), np.nan)
     v = res.valid
-    if v.any():
-        full[v] = res.rotvecs(model.pose_mean)[v]
-        trans[v] = res.t[v]
-        joints[v] = forward(model, full[v], rig.shape, trans[v], vertex_ids=[]).joints   # no mesh: joints only
+    J = res.R.shape[1]
+    ok = np.flatnonzero(v)
+    for a in range(0, len(ok), POSE_PIECE):   # a piece of frames at a time: (n, J, 4, 4) transforms and the rest
+        i = ok[a:a + POSE_PIECE]
+        full[i] = matrix_to_axis_angle(res.R[i]).reshape(len(i), 3 * J) - model.pose_mean
+        trans[i] = res.t[i]
+        joints[i] = forward(model, full[i], rig.shape, trans[i], vertex_ids=[]).joints   # no mesh: joints only
     return HandFit(side, full[:, :3], full[:, 3:], trans, rig.shape.copy(), joints, v.copy(),
                    res.fitting_err, res.n_seen, res.residual)
 

@@ -21,6 +21,12 @@ from .kinematics import Kinematics, positions
 from .marker_rig import MarkerRig
 from .marker_solve import FitConfig, FrameProblem, orthonormalise, solve_frames
 
+PIECE_FRAMES = 1024   # frames evaluated at once where a step covers the whole sequence (bounded memory)
+# chunks that advance as one batch (256 of 48 frames: 102 s at 120 Hz); a longer sequence runs its groups one
+# after the other, so the batch's arrays do not grow with it. A group's LM stops when all its frames have
+# converged: beyond one group the frames are equal to one batch's within the LM's tolerance, not bit for bit
+CHUNK_GROUP = 256
+
 
 def init_frames(rig: MarkerRig | None, obs: np.ndarray, cfg: FitConfig, kin: Kinematics | None = None):
     """Fit frames with no previous solution: rigid alignment of the mean-pose model on the
@@ -84,13 +90,23 @@ def track_result(kin: Kinematics, obs, R, t, valid, n_seen) -> TrackResult:
     t[~valid] = np.nan
     res = np.full(obs.shape, np.nan)
     err = np.full(T, np.nan)
-    if valid.any():
-        x = positions(kin, R[valid], t[valid])
-        r = x - obs[valid]
-        res[valid] = r
-        d = np.linalg.norm(r, axis=-1)
-        err[valid] = np.nanmean(d, axis=1)
+    for i in _pieces(np.flatnonzero(valid)):   # per-bone points (B, J, M, 3): a piece of frames at a time
+        r = positions(kin, R[i], t[i]) - obs[i]
+        res[i] = r
+        err[i] = np.nanmean(np.linalg.norm(r, axis=-1), axis=1)
     return TrackResult(R, t, valid, n_seen, err, res)
+
+
+def _pieces(idx: np.ndarray) -> list[np.ndarray]:
+    """idx (frame indices) in pieces of at most PIECE_FRAMES: what a whole sequence evaluates at once (the
+    per-frame numbers do not depend on the piece; the memory then does not grow with the sequence)."""
+    return [idx[a:a + PIECE_FRAMES] for a in range(0, len(idx), PIECE_FRAMES)]
+
+
+def _cost(kin, obs, cfg, R, t, idx) -> np.ndarray:
+    """FrameProblem(kin, obs[idx], cfg).cost(R[idx], t[idx]) a piece of frames at a time -> (len(idx),)."""
+    return np.concatenate([FrameProblem(kin, obs[i], cfg).cost(R[i], t[i])[0] for i in _pieces(idx)]) \
+        if len(idx) else np.zeros(0)
 
 
 def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> TrackResult:
@@ -112,9 +128,8 @@ def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> Trac
         Rb, tb = _track_pass(kin, obs[::-1], valid[::-1], cfg)
         Rb, tb = Rb[::-1], tb[::-1]
         idx = np.flatnonzero(valid)
-        judge = FrameProblem(kin, obs[idx], cfg)
-        cf, _ = judge.cost(R[idx], t[idx])
-        cb, _ = judge.cost(Rb[idx], tb[idx])
+        cf = _cost(kin, obs, cfg, R, t, idx)
+        cb = _cost(kin, obs, cfg, Rb, tb, idx)
         back = idx[cb < cf]
         R[back], t[back] = Rb[back], tb[back]
     if cfg.smooth_passes and valid.any():
@@ -125,9 +140,9 @@ def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> Trac
 def _track_pass(kin: Kinematics, obs: np.ndarray, valid: np.ndarray, cfg: FitConfig):
     """One forward pass: per-frame pose and translation, warm-started from the previous frame.
 
-    The sequence is cut into chunks of cfg.chunk frames; all chunks advance together (one batched LM
-    per step), each frame warm-started from, and tied by the velocity term to, the previous frame of
-    its chunk. A chunk's first valid frame is initialised from scratch (init_frames), then chunks are
+    The sequence is cut into chunks of cfg.chunk frames; the chunks advance together (one batched LM
+    per step, CHUNK_GROUP chunks a batch), each frame warm-started from, and tied by the velocity term to,
+    the previous frame of its chunk. A chunk's first valid frame is initialised from scratch (init_frames), then chunks are
     re-tracked from their predecessor (_repair). returns R (T, J, 3, 3), t (T, 3) (identity / 0 where
     invalid)
     """
@@ -143,10 +158,24 @@ def _track_pass(kin: Kinematics, obs: np.ndarray, valid: np.ndarray, cfg: FitCon
     # each chunk after the first begins cfg.overlap frames early: the burn-in gives its first own
     # frame a warm start and a velocity anchor, as in a sequential pass; burn-in results are dropped
     begin = np.maximum(starts - max(int(cfg.overlap), 0), 0)
-    # first valid frame of each (extended) chunk, initialised from scratch in one batch
+    # first valid frame of each (extended) chunk, initialised from scratch in one batch (per group)
     first = np.array([s + np.argmax(valid[s:e]) if valid[s:e].any() else -1 for s, e in zip(begin, ends)])
     keep = first >= 0
     starts, ends, first = starts[keep], ends[keep], first[keep]
+    for g in range(0, len(first), CHUNK_GROUP):   # the chunks of a group advance as one batch
+        c = slice(g, g + CHUNK_GROUP)
+        _advance(kin, obs, valid, cfg, starts[c], ends[c], first[c], R_all, t_all)
+    own_first = np.maximum(first, starts)
+    for _ in range(3):  # a chunk whose scratch start fell in a wrong minimum is re-tracked from its neighbour
+        if not _repair(kin, obs, cfg, R_all, t_all, valid, own_first, ends):
+            break
+    return R_all, t_all
+
+
+def _advance(kin, obs, valid, cfg, starts, ends, first, R_all, t_all) -> None:
+    """Track a group of chunks (their own frames starts..ends, the first valid one `first`) in one batch:
+    init_frames on the first frames, then a frame a step; each chunk writes only its own frames."""
+    L = max(int(cfg.chunk), 1)
     R0, t0 = init_frames(None, obs[first], cfg, kin)
     own = first >= starts
     R_all[first[own]], t_all[first[own]] = R0[own], t0[own]
@@ -180,11 +209,6 @@ def _track_pass(kin: Kinematics, obs: np.ndarray, valid: np.ndarray, cfg: FitCon
             mine = f[idx] >= starts[idx]
             R_all[f[idx][mine]], t_all[f[idx][mine]] = Rn[mine], tn[mine]
             gap[idx] = 1.0
-    own_first = np.maximum(first, starts)
-    for _ in range(3):  # a chunk whose scratch start fell in a wrong minimum is re-tracked from its neighbour
-        if not _repair(kin, obs, cfg, R_all, t_all, valid, own_first, ends):
-            break
-    return R_all, t_all
 
 
 def _solve_rescued(kin, obs, cfg, R, t, wv):
@@ -210,18 +234,28 @@ def _solve_rescued(kin, obs, cfg, R, t, wv):
 
 
 def _repair(kin, obs, cfg, R_all, t_all, valid, first, ends, self_accept=0.7) -> bool:
-    """Re-track every chunk from the last solution before it (in place), all chunks in one batch,
-    keeping a re-tracked frame where it has the lower cost; a chunk stops once both agree.
-    returns whether any frame changed."""
+    """Re-track every chunk from the last solution before it (in place), CHUNK_GROUP chunks in one batch,
+    each from that solution as it was before this pass, keeping a re-tracked frame where it has the lower
+    cost; a chunk stops once both agree. returns whether any frame changed."""
     k = np.flatnonzero((first > 0) & valid[np.maximum(first - 1, 0)])
     if not len(k):
         return False
-    f = first[k]
-    R_cur, t_cur = R_all[f - 1].copy(), t_all[f - 1].copy()
-    live = np.ones(len(k), bool)
+    start = first[k]
+    R_from, t_from = R_all[start - 1].copy(), t_all[start - 1].copy()
+    changed = False
+    for g in range(0, len(k), CHUNK_GROUP):
+        c = slice(g, g + CHUNK_GROUP)
+        changed |= _repair_group(kin, obs, cfg, R_all, t_all, valid, start[c].copy(), ends[k[c]], R_from[c].copy(),
+                                 t_from[c].copy(), self_accept)
+    return changed
+
+
+def _repair_group(kin, obs, cfg, R_all, t_all, valid, f, ends, R_cur, t_cur, self_accept) -> bool:
+    """_repair's batch: chunks whose first own frames are f, last ends - 1, re-tracked from R_cur, t_cur."""
+    live = np.ones(len(f), bool)
     changed = False
     while live.any():
-        idx = np.flatnonzero(live & (f < ends[k]))
+        idx = np.flatnonzero(live & (f < ends))
         if not len(idx):
             break
         fi = f[idx]
@@ -246,7 +280,7 @@ def _repair(kin, obs, cfg, R_all, t_all, valid, first, ends, self_accept=0.7) ->
             t_cur[use] = np.where(better[:, None], tn, t_all[fu])
             live[use[agree | ~better]] = False
         f[idx] += 1
-        live &= f < ends[k]
+        live &= f < ends
     return changed
 
 
@@ -259,8 +293,10 @@ def _smooth(kin, obs, cfg, R, t, valid):
     wp = (valid[prev_i] & (idx > 0)).astype(float)
     wn = (valid[next_i] & (idx < T - 1)).astype(float)
     for _ in range(cfg.smooth_passes):
-        prob = FrameProblem(kin, obs[idx], cfg, prev=(R[prev_i], t[prev_i], wp), nxt=(R[next_i], t[next_i], wn))
-        Rn, tn, _ = solve_frames(prob, R[idx], t[idx], 2)
-        R, t = R.copy(), t.copy()
-        R[idx], t[idx] = Rn, tn
+        Rs, ts = R.copy(), t.copy()
+        for k in _pieces(np.arange(len(idx))):   # each frame from the last sweep's neighbours: pieces are exact
+            i, p, q = idx[k], prev_i[k], next_i[k]
+            prob = FrameProblem(kin, obs[i], cfg, prev=(R[p], t[p], wp[k]), nxt=(R[q], t[q], wn[k]))
+            Rs[i], ts[i], _ = solve_frames(prob, R[i], t[i], 2)
+        R, t = Rs, ts
     return R, t
