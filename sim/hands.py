@@ -130,9 +130,9 @@ def _true_markers(model, vertex: np.ndarray, offsets: np.ndarray, pose, shape, t
     blended skinning rotation. Uses articap.solvers.lbs.forward only, independent of the fitter's kinematics."""
     from articap.solvers.lbs import forward
 
-    out = forward(model, pose, shape, trans)
+    out = forward(model, pose, shape, trans, vertex_ids=vertex)   # the marked vertices only, not the mesh
     WR = np.einsum("mj,tjab->tmab", model.weights[vertex], out.transforms[:, :, :3, :3])
-    return out.vertices[:, vertex] + np.einsum("tmab,mb->tma", WR, offsets), out.joints
+    return out.vertices + np.einsum("tmab,mb->tma", WR, offsets), out.joints
 
 
 def _gaps(T: int, fractions: np.ndarray, rate: float, rng, mean_gap_s: float = 0.15) -> np.ndarray:

@@ -86,7 +86,7 @@ def _hands_npz(models, pose, shape, trans, valid, fitting_err) -> dict:
     for s in SIDES:
         if s not in pose:
             continue
-        joints = forward(models[s], np.nan_to_num(pose[s]), shape[s], np.nan_to_num(trans[s])).joints
+        joints = forward(models[s], np.nan_to_num(pose[s]), shape[s], np.nan_to_num(trans[s]), vertex_ids=[]).joints
         joints[~valid[s]] = np.nan
         out.update({f"{s}_rot": pose[s][:, :3].copy(), f"{s}_pose": pose[s][:, 3:].copy(),
                     f"{s}_trans": np.asarray(trans[s], float).copy(), f"{s}_shape": np.asarray(shape[s], float),

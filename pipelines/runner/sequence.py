@@ -210,7 +210,8 @@ class _Sequence:
 
     @functools.cached_property
     def stream(self):
-        """The capture as read (by the read and clean stages; the later ones load markers.npz)."""
+        """The capture as read (by the read and clean stages, which lets it go: the later ones load
+        markers.npz)."""
         from articap.capture.formats import read_markers
 
         return read_markers(self.entry.capture)
@@ -255,7 +256,9 @@ def _clean(ctx):
     from articap.capture.formats.atomic import write_text
     from articap.pipelines.operations.markers import clean_markers
 
-    stream, report = clean_markers(ctx.stream, max_gap_s=ctx.settings["max_gap_s"])
+    raw = ctx.stream
+    ctx.__dict__.pop("stream", None)   # not kept for the later stages (a long capture's largest input)
+    stream, report = clean_markers(raw, max_gap_s=ctx.settings["max_gap_s"])
     write_text(ctx.path(CLEAN_REPORT), json.dumps(report.to_dict(), indent=1) + "\n")
     return [save_markers(ctx.path(MARKERS), stream), ctx.path(CLEAN_REPORT)], report.counts()
 
