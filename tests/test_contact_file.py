@@ -161,6 +161,26 @@ def test_the_windowed_contact_stage_equals_one_call_over_every_frame(windowed):
     assert result["stats"]["left"]["contact_frames"] == int(((left > 0).sum(axis=1) > 0).sum()) > 0
 
 
+def test_a_range_of_frames_in_windows_equals_one_call_over_those_frames(windowed, tmp_path):
+    from solved_folder import FIRST_FRAME
+
+    import articap.pipelines.operations.contact as op
+
+    folder, _ = windowed
+    part = tmp_path / "part"
+    shutil.copytree(folder, part)
+    saved = op.WINDOW_FRAMES
+    op.WINDOW_FRAMES = 64
+    try:
+        op.run_contact(part, frames=f"{FIRST_FRAME + 17}:{FIRST_FRAME + 230}")
+    finally:
+        op.WINDOW_FRAMES = saved
+    got = read_contact(part / "contact.npz")
+    assert int(got["frame_start"]) == FIRST_FRAME + 17 and int(got["frame_stop"]) == FIRST_FRAME + 230
+    for k, v in _one_call(folder).items():
+        assert_same(got[k], v[17:230] if np.ndim(v) == 2 else v, k)
+
+
 def _legacy_copy(folder, dst):
     """The folder with its contact.npz rewritten in the format before (every array whole, np.savez)."""
     shutil.copytree(folder, dst)
