@@ -159,11 +159,13 @@ def test_a_contact_threshold_given_once_stays_until_given_again(ds, capsys):
     m = json.loads((seq / "manifest.json").read_text())
     assert m["stages"]["contact"]["settings"]["contact_threshold_mm"] == 2.0
     assert "report" in m["stages"] and m["stages"]["report"]["finished"] >= m["stages"]["contact"]["finished"]
-    labels = np.load(seq / "contact.npz")["right_part"].copy()
+    from articap.pipelines.files.contact_file import read_contact
+
+    labels = read_contact(seq / "contact.npz")["right_part"]
     assert main(["pipeline", str(ds), KEY]) == 0           # does not silently undo it
     out = capsys.readouterr().out
     assert "contact_threshold_mm = 2.0" in out and "  contact: up to date" in out
-    assert np.array_equal(np.load(seq / "contact.npz")["right_part"], labels)
+    assert np.array_equal(read_contact(seq / "contact.npz")["right_part"], labels)
     assert main(["pipeline", str(ds), KEY, "--set", "contact_threshold_mm=3"]) == 0   # one run may say otherwise
     capsys.readouterr()
     assert json.loads((seq / "manifest.json").read_text())["stages"]["contact"]["settings"]["contact_threshold_mm"] == 3
