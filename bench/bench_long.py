@@ -25,6 +25,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _timing import target
+
 GOAL_MB = 2000.0
 GOAL_MINUTES = 20.0
 CONTACT_GOAL_MB_PER_MIN = 100.0
@@ -140,12 +142,11 @@ def main() -> int:
     print("  " + ", ".join(f"{s} {ext[s]:.0f} ({growth[s]:+.0f}/min)" for s in stages))
     pipe_20 = max(line(a, b, ra["pipe_mb"], rb["pipe_mb"], at), max(ext.values()))
     synth_20 = line(a, b, ra["synth_mb"], rb["synth_mb"], at)
-    verdict = lambda ok: "pass" if ok else "FAIL"
-    print(f"pipeline peak at {GOAL_MINUTES:g} min: {pipe_20:.0f} MB (goal < {GOAL_MB:.0f}): {verdict(pipe_20 < GOAL_MB)}")
-    print(f"synth peak at {GOAL_MINUTES:g} min: {synth_20:.0f} MB (goal < {GOAL_MB:.0f}): {verdict(synth_20 < GOAL_MB)}")
+    print(f"pipeline peak at {GOAL_MINUTES:g} min: {pipe_20:.0f} MB, {target(pipe_20, '<', GOAL_MB, ' MB')}")
+    print(f"synth peak at {GOAL_MINUTES:g} min: {synth_20:.0f} MB, {target(synth_20, '<', GOAL_MB, ' MB')}")
     worst = max(ra["sizes"]["contact.npz"], rb["sizes"]["contact.npz"])
     print(f"contact.npz: {ra['sizes']['contact.npz']:.1f} and {rb['sizes']['contact.npz']:.1f} MB per minute of "
-          f"capture (goal <= {CONTACT_GOAL_MB_PER_MIN:.0f}): {verdict(worst <= CONTACT_GOAL_MB_PER_MIN)}")
+          f"capture, {target(worst, '<=', CONTACT_GOAL_MB_PER_MIN, ' MB')}")
     return 0
 
 

@@ -175,7 +175,7 @@ def test_a_range_of_frames_in_windows_equals_one_call_over_those_frames(windowed
         op.run_contact(part, frames=f"{FIRST_FRAME + 17}:{FIRST_FRAME + 230}")
     finally:
         op.WINDOW_FRAMES = saved
-    got = read_contact(part / "contact.npz")
+    got = read_contact(part / f"contact_{FIRST_FRAME + 17}-{FIRST_FRAME + 229}.npz")   # beside contact.npz
     assert int(got["frame_start"]) == FIRST_FRAME + 17 and int(got["frame_stop"]) == FIRST_FRAME + 230
     for k, v in _one_call(folder).items():
         assert_same(got[k], v[17:230] if np.ndim(v) == 2 else v, k)
