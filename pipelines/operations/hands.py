@@ -20,8 +20,8 @@ from dataclasses import replace
 from articap.capture.layout import SIDES, check_labels, match_labels
 from articap.errors import ArticapError, LayoutError
 
-MISSING_HINT = ("add --allow-missing (in a dataset: allow_missing_markers = true in articap.toml [settings], "
-                "or --set) to go on without them")
+from .markers import MISSING_HINT
+
 POOR_FIT_RMS = 0.003  # metres: a good fit's marker RMS is near the capture's noise (~0.3-1 mm)
 
 

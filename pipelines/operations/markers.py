@@ -7,6 +7,10 @@ import numpy as np
 from articap.capture.layout import match_labels
 from articap.errors import MarkerDataError
 
+#: how to go on without a marker of object.json or subject.json the capture lacks (object and hands alike)
+MISSING_HINT = ("add --allow-missing (in a dataset: allow_missing_markers = true in articap.toml [settings], or "
+                "--set) to go on without them")
+
 
 def measured(stream):
     """The stream with only measured samples: filled ones dropped (solvers fit what the cameras saw;

@@ -15,8 +15,7 @@ import numpy as np
 
 from articap.errors import ArticapError, MarkerDataError
 
-MISSING_HINT = ("add --allow-missing (in a dataset: allow_missing_markers = true in articap.toml [settings], or "
-                "--set) to go on without them")
+from .markers import MISSING_HINT
 
 
 def object_positions(obj, stream, *, allow_missing: bool = False) -> tuple[np.ndarray, list[str]]:

@@ -18,7 +18,7 @@ from articap.errors import ArticapError
 from articap.pipelines.runner.dataset import load_dataset
 from articap.pipelines.runner.prepare import prepare_object, prepare_subject
 from articap.pipelines.runner.progress import progress_bar
-from articap.pipelines.runner.sequence import run_sequence
+from articap.pipelines.runner.sequence import run_sequence, writable_folder
 from articap.solvers.frame_threads import ENV, available_cores
 from articap.solvers.kernels import warm_kernels
 
@@ -78,7 +78,7 @@ def run_batch(root, pattern: str | None = None, *, executor: str = "local", sche
     overrides = dict(overrides or {})
     dataset = load_dataset(root).with_settings(overrides)
     sequences = dataset.select(pattern)
-    check_writable(dataset.out)   # before any work: every sequence and the index are written there
+    writable_folder(dataset.out)   # before any work: every sequence and the index are written there
     dataset.warn_problems(sequences)   # what this batch leaves out; its own sequences' problems are rows
     runnable = [s for s in sequences if not s.problem]
     prepared, blocked = prepare(dataset, runnable, force, echo)
@@ -93,25 +93,6 @@ def run_batch(root, pattern: str | None = None, *, executor: str = "local", sche
             warn(f"warning: {row['sequence']}: {line}")
     rows = [results[s.key] for s in sequences]
     return {"prepared": prepared, "rows": rows}
-
-
-def check_writable(folder) -> None:
-    """A folder the batch writes into (DATASET/out) that cannot be written (a read-only mount, a file in the
-    way, no permission): one line naming it."""
-    import tempfile
-
-    from articap.capture.formats.atomic import path_problem
-
-    folder = Path(folder)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(prefix=".write-check.", suffix=".part", dir=folder)
-    except OSError as e:
-        in_the_way = isinstance(e, (FileExistsError, NotADirectoryError))
-        reason = path_problem(e) if in_the_way else e.strerror or str(e)
-        raise ArticapError(f"{folder}: cannot write there ({reason})") from None
-    os.close(fd)
-    os.remove(probe)
 
 
 def _local(root, keys, overrides, force, workers, scheduler, progress):

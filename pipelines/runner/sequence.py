@@ -170,15 +170,24 @@ def run_sequence(dataset: Dataset, key: str, *, force=(), progress: bool | None 
     return row
 
 
-def writable_folder(folder: Path) -> None:
-    """Make the sequence's folder, or one line naming it when it cannot be written (read-only, a file)."""
+def writable_folder(folder) -> None:
+    """Make a folder a run writes into (a sequence's, or DATASET/out for a batch), or one line naming it when
+    it cannot be written (a read-only mount, a file in the way, no permission)."""
+    import os
+    import tempfile
+
+    from articap.capture.formats.atomic import path_problem
+
+    folder = Path(folder)
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / LOG
-        with open(probe, "a", encoding="utf-8"):
-            pass
+        fd, probe = tempfile.mkstemp(prefix=".write-check.", suffix=".part", dir=folder)
     except OSError as e:
-        raise DatasetError(f"{folder}: cannot write the sequence's output folder ({e.strerror or e})") from None
+        in_the_way = isinstance(e, (FileExistsError, NotADirectoryError))
+        reason = path_problem(e) if in_the_way else e.strerror or str(e)
+        raise DatasetError(f"{folder}: cannot write there ({reason})") from None
+    os.close(fd)
+    os.remove(probe)
 
 
 @contextlib.contextmanager
