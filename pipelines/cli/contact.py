@@ -2,6 +2,9 @@
 fields of a solved sequence from its cached fits (object.npz, hands.npz), without refitting. The frames are
 split across N threads (default: $ARTICAP_THREADS, else every core); the labels are the same for any N.
 
+`articap contact SEQUENCE_DIR --check N` writes nothing: N frames of its contact.npz are recomputed with python-fcl
+and compared (articap.pipelines.operations.contact.check_contact); exit 1 when they differ.
+
 `articap contact --dataset DATASET SUBJECT/SEQUENCE [--threshold-mm X]` does the same for a sequence of a
 dataset as its pipeline's contact stage, recorded in the manifest, then the stages after it (export, report).
 A threshold given here is kept for that sequence (its settings.json): later pipeline and batch runs use it
@@ -25,6 +28,9 @@ def add_arguments(parser) -> None:
                         help="only the capture's frames A to B-1 (its own frame numbers; default all)")
     parser.add_argument("--threads", type=int, default=None, metavar="N",
                         help="frames split across N threads (default: $ARTICAP_THREADS, else every core)")
+    parser.add_argument("--check", type=int, default=None, metavar="N",
+                        help="write nothing: recompute N frames of contact.npz with python-fcl (distances, crossing "
+                             "triangles; pip install 'articap[fcl]') and report the agreement; exit 1 if it differs")
 
 
 def run(args) -> int:
@@ -32,6 +38,9 @@ def run(args) -> int:
         return _run_dataset(args)
     from articap.pipelines.operations.contact import run_contact
 
+    if args.check is not None:
+        result = run_contact(args.sequence, threshold_mm=args.threshold_mm, frames=args.frames, check=args.check)
+        return _print_check(result["check"])
     result = run_contact(args.sequence, threshold_mm=args.threshold_mm, frames=args.frames, threads=args.threads)
     s, cfg = result["stats"], result["config"]
     _print_stats(s, cfg.threshold_m * 1e3, cfg.penetration_cutoff_m * 1e3)
@@ -40,11 +49,32 @@ def run(args) -> int:
     return 0
 
 
+def _print_check(c: dict) -> int:
+    """A line per frame (distance difference, labels, rings per hand-part pair), then the verdict."""
+    print(f"check of {c['file']} with python-fcl ({len(c['frames'])} frames; unsigned distances and crossing "
+          "triangles by FCL, signs by articap's inside test):")
+    for x in c["frames"]:
+        crossing = {k: v for k, v in x["pairs"].items() if v["fcl_vertices"] or v["articap_vertices"]}
+        rings = ", ".join(f"{k} {v['fcl_pairs']} triangle pairs, ring vertices {v['fcl_vertices']} fcl / "
+                          f"{v['articap_vertices']} articap" + (f" ({v['differ']} differ)" if v["differ"] else "")
+                          for k, v in crossing.items())
+        rest = [k for k in x["pairs"] if k not in crossing]
+        print(f"  frame {x['frame']}: max |distance difference| {x['max_diff_m']:.2e} m, labels "
+              f"{x['labels'] - x['label_diffs']}/{x['labels']} agree; " + "; ".join(
+                  ([rings] if rings else []) + ([f"{', '.join(rest)} not crossing (both)"] if rest else [])))
+    verdict = "agree" if c["ok"] else "DISAGREE"
+    print(f"{verdict}: max |distance difference| {c['max_diff_m']:.2e} m (tolerance {c['tolerance_m']:g} m), "
+          f"{c['label_diffs']} labels and {c['ring_diffs']} ring vertices differ")
+    return 0 if c["ok"] else 1
+
+
 def _run_dataset(args) -> int:
     from articap.errors import ArticapError
     from articap.pipelines.runner.dataset import load_dataset
     from articap.pipelines.runner.sequence import rerun_stage
 
+    if args.check is not None:
+        raise ArticapError(f"--check is for a solved-sequence folder: give {args.dataset}/out/{args.sequence}")
     if args.frames is not None:
         raise ArticapError("--frames is for a solved-sequence folder; a dataset's contact stage labels every frame")
     if args.threads is not None:   # the stage reads it as every other run of the pipeline does
