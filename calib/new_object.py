@@ -13,7 +13,8 @@ frame from the base markers, and the registration of the markers to the part mes
 3. With meshes, the canonical frame is the meshes' own (as scanned, articulation 0): one rigid transform
    puts every marker centre `offset` (the marker radius, 1.5 mm by default) outside its part's surface,
    found by ICP from many starting rotations (point to offset surface, Gauss-Newton on the point-to-plane
-   distances, closest points and normals by libigl's signed distance), all starts batched. The fit RMS is |distance - offset| over
+   distances, closest points and normals by libigl's signed distance, which is faster on this call than
+   articap's own kernel: bench/bench_new_object.py), all starts batched. The fit RMS is |distance - offset| over
    the markers. A mesh that looks the same after a rotation (a plain box) fits its markers in several
    poses equally well; `Registration.ambiguous_mm` says how far apart the two best distinct fits put them.
 """
@@ -128,17 +129,22 @@ class Registration:
 
 
 def register_to_meshes(points, parts, meshes: dict, *, offset: float, iterations: int = 60,
-                       starts: int = 96, seed: int = 0) -> Registration:
+                       starts: int = 96, seed: int = 0, residual=None) -> Registration:
     """Rigidly register markers to part meshes (module doc, step 3).
 
     points : (M, 3) float world metres ; parts : (M,) part of each marker ; meshes : {part: trimesh.Trimesh}
     for every part in `parts` (canonical frame) ; offset : metres from surface to marker centre.
     starts : initial rotations (the 24 of the cube, then random ones, from `seed`), each run `iterations` times.
+    residual : None (libigl's, igl_residual) or a callable (x (S, M, 3), parts, offset) -> (signed distance
+    minus offset (S, M), unit outward normals (S, M, 3)) (bench/bench_new_object.py gives articap's kernel, to
+    compare).
     """
     from scipy.spatial.transform import Rotation
 
     p = np.asarray(points, dtype=np.float64)
     parts = np.asarray(parts)
+    _offset_residual = residual or igl_residual(meshes)
+    meshes = {q: meshes[q] for q in np.unique(parts)}
     R0 = Rotation.create_group("O").as_matrix()
     if starts > len(R0):
         R0 = np.concatenate([R0, Rotation.random(starts - len(R0), random_state=seed).as_matrix()])
@@ -146,7 +152,7 @@ def register_to_meshes(points, parts, meshes: dict, *, offset: float, iterations
     R, t = R0, centre - (p.mean(axis=0) @ R0.transpose(0, 2, 1))     # marker centroid on the mesh centre
     for _ in range(iterations):   # Gauss-Newton, point to offset surface (point-to-plane: fast, lets markers slide)
         x = p @ R.transpose(0, 2, 1) + t[:, None]                     # (S, M, 3) canonical guesses
-        r, n = _offset_residual(x, parts, meshes, offset)
+        r, n = _offset_residual(x, parts, offset)
         J = np.concatenate([np.cross(x, n), n], axis=2)               # d r / d (omega, delta), (S, M, 6)
         H = np.einsum("smi,smj->sij", J, J)
         lam = 1e-4 * np.trace(H, axis1=1, axis2=2) / 6 + 1e-12         # damping: few markers may leave a slide free
@@ -159,7 +165,7 @@ def register_to_meshes(points, parts, meshes: dict, *, offset: float, iterations
         if np.abs(step).max() < 1e-9:
             break
     x = p @ R.transpose(0, 2, 1) + t[:, None]
-    res, _ = _offset_residual(x, parts, meshes, offset)
+    res, _ = _offset_residual(x, parts, offset)
     rms = np.sqrt(np.mean(res**2, axis=1))
     order = np.argsort(rms)
     best = order[0]
@@ -170,19 +176,23 @@ def register_to_meshes(points, parts, meshes: dict, *, offset: float, iterations
                         ambiguous_mm=ambiguous)
 
 
-def _offset_residual(x, parts, meshes, offset):
+def igl_residual(meshes: dict):
     """For guesses x (S, M, 3): signed distance to each marker's part minus offset (S, M) metres (negative: too
-    close or inside) and the unit outward normal at the closest surface point (S, M, 3)."""
-    import igl
+    close or inside) and the unit outward normal at the closest surface point (S, M, 3), by libigl's
+    signed_distance (pseudonormal). Kept over articap's own kernel here because it is faster on this call
+    (bench/bench_new_object.py; README, new-object)."""
+    def residual(x, parts, offset):
+        import igl
 
-    res = np.empty(x.shape[:2])
-    nrm = np.empty_like(x)
-    for q in np.unique(parts):
-        m = parts == q
-        V = np.asarray(meshes[q].vertices, dtype=np.float64)
-        F = np.asarray(meshes[q].faces, dtype=np.int64)
-        d, _, _, normal = igl.signed_distance(x[:, m].reshape(-1, 3), V, F,
-                                              sign_type=igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL)
-        nrm[:, m] = (normal / np.linalg.norm(normal, axis=1, keepdims=True)).reshape(len(x), -1, 3)
-        res[:, m] = (d - offset).reshape(len(x), -1)
-    return res, nrm
+        res = np.empty(x.shape[:2])
+        nrm = np.empty_like(x)
+        for q in np.unique(parts):
+            m = parts == q
+            V = np.asarray(meshes[q].vertices, dtype=np.float64)
+            F = np.asarray(meshes[q].faces, dtype=np.int64)
+            d, _, _, normal = igl.signed_distance(x[:, m].reshape(-1, 3), V, F,
+                                                  sign_type=igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL)
+            nrm[:, m] = (normal / np.linalg.norm(normal, axis=1, keepdims=True)).reshape(len(x), -1, 3)
+            res[:, m] = (d - offset).reshape(len(x), -1)
+        return res, nrm
+    return residual
