@@ -348,11 +348,13 @@ PEER_SAYS = {
     "libigl fast winding": "unsigned distance exact; sign by the fast winding number, right in overlapping shells "
                            "and at the open wrist; depth to the nearest face of any shell, not the union's",
     "Open3D raycasting": "float32; one scene per shell so the union is right (minimum over shells); sign by ray "
-                         "parity, which assumes closed shells (the open wrist is not); no band",
+                         "parity, which assumes closed shells (the open palm is not: a ray out through the wrist "
+                         "would miscount); no band",
     "python-fcl per point": "unsigned distance only (sign borrowed from articap's inside test), per shell and "
                             "point; no band, no union (taken here as articap takes it)",
     "trimesh": "closest_point + contains (ray parity) per capped shell: right sign and union as given here, "
-               "caps and shells from articap's topology; no band",
+               "caps and shells from articap's topology; closest_point breaks near-ties with a tolerance on squared "
+               "distances (off by up to ~20 um within 0.1 mm of the surface); no band",
 }
 
 
