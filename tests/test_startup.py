@@ -7,7 +7,8 @@ import sys
 
 import pytest
 
-HEAVY = ("trimesh", "scipy.spatial", "scipy.optimize", "scipy.sparse", "numba", "casadi", "matplotlib")
+HEAVY = ("trimesh", "scipy.spatial", "scipy.optimize", "scipy.sparse", "numba", "casadi", "matplotlib", "rerun",
+         "pyarrow")
 KEY = "s01/box_use_01"
 
 # main(argv) in a fresh interpreter, then the heavy modules it left in sys.modules, as the last line

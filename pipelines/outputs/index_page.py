@@ -1,5 +1,6 @@
 """The batch index DATASET/out/index.html: one row per sequence with its status, time and reason, linking
-its QA report (self-contained like the reports: inline style, no external URL)."""
+its QA report and, when one was written (`--set export_rrd=true`), its Rerun recording (self-contained like
+the reports: inline style, no external URL)."""
 from __future__ import annotations
 
 import html
@@ -19,7 +20,8 @@ th{background:#f0f0f0} .num{text-align:right} .done{background:#e3f4e1} .up-to-d
 def write_index(out_root, rows) -> Path:
     """Write out_root/index.html atomically for rows, a list of dicts {"sequence": "s01/box_use_01",
     "status": "done" | "up to date" | "failed", "reason": str, "report": path relative to out_root or None,
-    "seconds": float, "warnings": int}; rows keep their order. A report that is not there is not linked; a
+    "seconds": float, "warnings": int, "recording": the .rrd relative to out_root or None (optional)}; rows keep
+    their order; a "recording" column is there when some row's recording is. A report that is not there is not linked; a
     failed row's report is from an earlier run (this run did not reach its report stage), so it is linked as
     such beside the reason, not from the sequence's name. -> the path."""
     from articap.capture.formats.atomic import write_text
@@ -27,7 +29,9 @@ def write_index(out_root, rows) -> Path:
     e = html.escape
     counts = {s: sum(r.get("status") == s for r in rows) for s in STATUSES}
     body = []
-    for r in rows:
+    recordings = [r.get("recording") if r.get("recording") and (Path(out_root) / r["recording"]).is_file() else None
+                  for r in rows]
+    for r, rrd in zip(rows, recordings):
         status = str(r.get("status", ""))
         name = e(str(r.get("sequence", "")))
         report = r.get("report")
@@ -43,7 +47,8 @@ def write_index(out_root, rows) -> Path:
         sec = "" if seconds is None else f"{float(seconds):.1f}"
         n_warn = int(r.get("warnings") or 0)
         body.append(f'<tr class="{e(status.replace(" ", "-"))}"><td>{link}</td><td>{e(status)}</td>'
-                    f'<td class="num">{sec}</td><td class="num">{n_warn}</td><td>{reason}</td></tr>')
+                    f'<td class="num">{sec}</td><td class="num">{n_warn}</td><td>{reason}</td>'
+                    + (_recording_cell(rrd) if any(recordings) else "") + "</tr>")
     summary = ", ".join(f"{n} {s}" for s, n in counts.items())
     total_warn = sum(int(r.get("warnings") or 0) for r in rows)
     if total_warn:
@@ -51,7 +56,17 @@ def write_index(out_root, rows) -> Path:
     text = (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>articap batch: {len(rows)} '
             f"sequences</title><style>{_STYLE}</style></head><body>\n<h1>{len(rows)} sequences</h1>\n"
             f'<p id="summary">{e(summary)}</p>\n<table>\n<tr><th>sequence</th><th>status</th><th>seconds</th>'
-            f"<th>warnings</th><th>reason</th></tr>\n" + "\n".join(body) + "\n</table>\n</body></html>\n")
+            f"<th>warnings</th><th>reason</th>{'<th>recording</th>' if any(recordings) else ''}</tr>\n" + "\n".join(body) + "\n</table>\n</body></html>\n")
     path = Path(out_root) / INDEX_FILE
     write_text(path, text)
     return path
+
+
+def _recording_cell(rrd) -> str:
+    """The Rerun recording's link (a browser downloads it; `rerun FILE.rrd` opens it), or an empty cell."""
+    if not rrd:
+        return "<td></td>"
+    e = html.escape
+    name = Path(rrd).name
+    return (f'<td><a class="rrd" href="{e(quote(Path(rrd).as_posix()))}" title="open with: rerun {e(name)}">'
+            f"{e(name)}</a></td>")

@@ -222,9 +222,10 @@ def summary_line(rows: list[dict]) -> str:
 
 
 def write_batch_index(dataset_root, rows: list[dict]) -> Path:
-    """DATASET/out/index.html linking every sequence's report (paths relative to out/) with its status."""
+    """DATASET/out/index.html linking every sequence's report and recording (paths relative to out/) with its
+    status."""
     from articap.pipelines.outputs.index_page import write_index
 
     out = Path(dataset_root) / "out"
-    return write_index(out, [{**r, "report": os.path.relpath(r["report"], out) if r.get("report") else None}
+    return write_index(out, [{**r, **{k: os.path.relpath(r[k], out) if r.get(k) else None for k in ("report", "recording")}}
                              for r in rows])

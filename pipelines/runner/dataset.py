@@ -59,6 +59,7 @@ SETTINGS = {
     "penetration_cutoff_mm": (10.0, "contact: deepest penetration labelled as contact, mm"),
     "export_glb": (False, "export: one animated GLB of the sequence"),
     "export_ply": (False, "export: PLY meshes of every frame"),
+    "export_rrd": (False, "export: a Rerun recording <sequence>.rrd (pip install 'articap[view]')"),
     "export_rate": (0.0, "object, hands: the ARCTIC npy at this rate in Hz, slerp for rotations (0: the capture's)"),
 }
 

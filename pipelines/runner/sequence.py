@@ -122,15 +122,15 @@ class _Sequence:
 
 def run_sequence(dataset: Dataset, key: str, *, force=(), progress: bool | None = None, echo=None) -> dict:
     """Run one sequence's stages -> {"sequence", "status": "done" | "up to date" | "failed", "reason",
-    "seconds", "stages": {stage: "ran" | "up to date"}, "report": path or None, "warnings": n,
-    "warning_lines": ["<stage>: <message>", ...]}.
+    "seconds", "stages": {stage: "ran" | "up to date"}, "report": path or None, "recording": the
+    <sequence>.rrd when the folder holds one (export_rrd), "warnings": n, "warning_lines": ["<stage>: <message>", ...]}.
     echo(line, warning) is called as each stage finishes (warning False: "  <stage>: ran") and for each
     warning a stage raises (warning True: "<key>: <stage>: <message>"); None says nothing.
     A user error (ArticapError) fails the sequence with its one line; a bug too, with its traceback in
     the log. Nothing is raised: one failing sequence must not stop a batch."""
     t0 = time.perf_counter()
     row = {"sequence": key, "status": "failed", "reason": "", "seconds": 0.0, "stages": {}, "report": None,
-           "warnings": 0, "warning_lines": []}
+           "recording": None, "warnings": 0, "warning_lines": []}
     say = echo or (lambda line, warning: None)
     force = check_force(force)
     ctx = None
@@ -167,6 +167,8 @@ def run_sequence(dataset: Dataset, key: str, *, force=(), progress: bool | None 
             ctx.log(f"sequence {row['status']}: {row['reason']} ({row['seconds']:.1f} s)")
         if ctx.path("report.html").is_file():
             row["report"] = str(ctx.path("report.html"))
+        if ctx.path(f"{ctx.entry.name}.rrd").is_file():   # this run's or an earlier one's (export_rrd)
+            row["recording"] = str(ctx.path(f"{ctx.entry.name}.rrd"))
     return row
 
 

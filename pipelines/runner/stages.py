@@ -180,35 +180,55 @@ def _contact(ctx):
 
 
 def _export(ctx):
-    """What the settings ask for beyond the ARCTIC npy (written with the fits): the animated GLB, PLY per frame.
-    An export this run does not ask for is left as it is (a GLB made once with --set export_glb=true stays),
-    with a warning when the fits changed since it was made (it shows the earlier ones)."""
+    """What the settings ask for beyond the ARCTIC npy (written with the fits): the animated GLB, PLY per frame,
+    the Rerun recording. An export this run does not ask for is left as it is (a GLB made once with --set
+    export_glb=true stays), with a warning when what it shows changed since it was made (the fits; for the
+    recording also the contact labels)."""
     import shutil
 
+    from articap.errors import ArticapError
+    from articap.pipelines.files.project import meshless_parts
+    from articap.pipelines.operations.view import record
     from articap.pipelines.outputs.meshes import write_glb, write_ply_frames
 
-    glb, meshes = ctx.path(f"{ctx.entry.name}.glb"), ctx.path("meshes")
+    glb, meshes, rrd = ctx.path(f"{ctx.entry.name}.glb"), ctx.path("meshes"), ctx.path(f"{ctx.entry.name}.rrd")
     outputs = []
-    # the fits changed since the exports there were made (not only which exports are asked for)
-    stale = (ctx.previous or {}).get("inputs") != STAGE_TABLE["export"][1](ctx)
-    from articap.pipelines.files.project import meshless_parts
-
+    before, now = (ctx.previous or {}).get("inputs") or {}, STAGE_TABLE["export"][1](ctx)
+    # the fits changed since the exports there were made (not only which exports are asked for); the contact
+    # labels are only in the recording
+    stale = {k: v for k, v in before.items() if k != "contact.npz"} != {k: v for k, v in now.items() if k != "contact.npz"}
+    stale_rrd = before != now
+    stats = {"glb": False, "ply_frames": 0, "rrd": False}
     if (ctx.settings["export_glb"] or ctx.settings["export_ply"]) and meshless_parts(ctx.obj):
         warnings.warn(f"mesh exports skipped: object {ctx.obj.name} has no mesh for part "
                       f"{', '.join(meshless_parts(ctx.obj))} (a pose-only object.json)")
-        return [], {"glb": False, "ply_frames": 0}
-    if ctx.settings["export_glb"]:
-        outputs.append(write_glb(ctx.solved, glb))
-    elif glb.is_file() and stale:
-        warnings.warn(f"{glb}: kept from an earlier run, not made again from today's fits (export_glb is off; "
-                      "--set export_glb=true to refresh it, or delete it)")
-    if ctx.settings["export_ply"]:
-        shutil.rmtree(meshes, ignore_errors=True)   # frames of an earlier run (other validity) must not linger
-        outputs += write_ply_frames(ctx.solved, meshes)
-    elif stale and meshes.is_dir() and any(meshes.iterdir()):
-        warnings.warn(f"{meshes}: PLY frames kept from an earlier run, not made again from today's fits "
-                      "(export_ply is off; --set export_ply=true to refresh them, or delete the folder)")
-    return outputs, {"glb": bool(ctx.settings["export_glb"]), "ply_frames": len(outputs) - bool(ctx.settings["export_glb"])}
+    else:
+        if ctx.settings["export_glb"]:
+            outputs.append(write_glb(ctx.solved, glb))
+            stats["glb"] = True
+        elif glb.is_file() and stale:
+            warnings.warn(f"{glb}: kept from an earlier run, not made again from today's fits (export_glb is off; "
+                          "--set export_glb=true to refresh it, or delete it)")
+        if ctx.settings["export_ply"]:
+            shutil.rmtree(meshes, ignore_errors=True)   # frames of an earlier run (other validity) must not linger
+            frames = write_ply_frames(ctx.solved, meshes)
+            outputs += frames
+            stats["ply_frames"] = len(frames)
+        elif stale and meshes.is_dir() and any(meshes.iterdir()):
+            warnings.warn(f"{meshes}: PLY frames kept from an earlier run, not made again from today's fits "
+                          "(export_ply is off; --set export_ply=true to refresh them, or delete the folder)")
+    if ctx.settings["export_rrd"]:
+        try:
+            outputs.append(record(ctx.solved, rrd)["path"])
+            stats["rrd"] = True
+        except ArticapError as e:   # the extra not installed: said, the other stages still run
+            if "articap[view]" not in str(e):
+                raise
+            warnings.warn(f"Rerun recording skipped: {e}")
+    elif rrd.is_file() and stale_rrd:
+        warnings.warn(f"{rrd}: kept from an earlier run, not made again from today's fits and contact labels "
+                      "(export_rrd is off; --set export_rrd=true to refresh it, or delete it)")
+    return outputs, stats
 
 
 def _report(ctx):
@@ -231,8 +251,9 @@ STAGE_TABLE = {
                 lambda c: {"sequence": c.digest("sequence.json"), "object_fit": c.digest("object.npz"),
                            "hands_fit": c.digest("hands.npz"), "object": c.object_digest,
                            "subject": c.subject_digest}, _contact),
-    "export": (("export_glb", "export_ply"),
-               lambda c: {n: c.digest(n) for n in ("sequence.json", "object.npz", "hands.npz", MARKERS)}, _export),
+    "export": (("export_glb", "export_ply", "export_rrd"),
+               lambda c: {n: c.digest(n) for n in ("sequence.json", "object.npz", "hands.npz", MARKERS, "contact.npz")},
+               _export),
     "report": ((), lambda c: {n: c.digest(n) for n in ("sequence.json", MARKERS, CLEAN_REPORT, "object.npz",
                                                       "hands.npz", "contact.npz")}, _report),
 }
