@@ -1,9 +1,10 @@
 """The QA report and the mesh exports of one simulated solved sequence of 2800 frames (23 s at 120 Hz, both
 hands and the box, contact labelled): seconds per report, GLB (full rate and 30 Hz keyframes) and PLY
-frame, and the GLB's size. Target: the report in at most ~3 s.
+frame, the GLB's size, and the Rerun recording (`articap view`, when rerun-sdk is installed). Target: the report in at most ~3 s.
 
 The folder is the tests' (tests/solved_folder.py: the simulated truth with invalid runs put in, contact by
 `articap contact`, markers.npz and clean.json by articap.capture.clean); building it takes about a minute."""
+import importlib.util
 import sys
 import tempfile
 import time
@@ -14,6 +15,7 @@ from _timing import best_of, target
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from solved_folder import solved_folder  # noqa: E402
 
+from articap.pipelines.operations.view import record  # noqa: E402
 from articap.pipelines.outputs.meshes import write_glb, write_ply_frames  # noqa: E402
 from articap.pipelines.outputs.report_page import write_report  # noqa: E402
 
@@ -41,6 +43,12 @@ def main():
         frames = range(1000, 1100)
         t, paths = best_of(lambda: write_ply_frames(folder, folder / "meshes", frames), repeat=1)
         print(f"PLY: {1e3 * t / len(paths):.1f} ms per frame ({len(paths)} frames)")
+        if importlib.util.find_spec("rerun") is None:
+            print("Rerun recording: skipped (pip install 'articap[view]')")
+            return
+        t, stats = best_of(lambda: record(folder, folder / "s.rrd"))
+        print(f"Rerun recording: {t:.2f} s ({FRAMES / t:.0f} frames/s), {stats['bytes'] / 1e6:.1f} MB "
+              f"({stats['bytes'] / FRAMES / 1e3:.1f} kB per capture frame)")
 
 
 if __name__ == "__main__":

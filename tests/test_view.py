@@ -253,3 +253,20 @@ def test_export_rrd_in_the_pipeline_kept_and_linked_from_the_index(dataset, caps
     assert main(["contact", "--dataset", str(dataset), KEY, "--threshold-mm", "2"]) == 0
     err = capsys.readouterr().err
     assert rrd.read_bytes() == data and "box_use_01.rrd: kept from an earlier run" in err and "export_rrd is off" in err
+
+
+def test_mesh_rate_poses_the_hands_at_fewer_frames(folder, recording, tmp_path):
+    from articap.pipelines.files.sequence_folder import read_sequence
+    from articap.pipelines.operations.view import record
+
+    stats = record(folder, tmp_path / "30.rrd", mesh_rate=30.0)
+    rec = Recording(stats["path"])
+    frame, _, verts = rec.rows("/world/hands/left", "Mesh3D:vertex_positions")
+    valid = read_sequence(folder).hand_tracks["left"].valid
+    changes = np.flatnonzero(valid[1:] != valid[:-1]) + 1
+    assert stats["hand_step"] == 4 and changes.size
+    assert np.array_equal(frame - FIRST_FRAME, np.union1d(np.arange(0, FRAMES, 4), changes))
+    assert all(len(v) == 0 for f, v in zip(frame - FIRST_FRAME, verts) if not valid[f])
+    # the markers and plots keep every frame; the file is smaller
+    assert rec.rows("/plots/markers/seen", "Scalars:scalars")[0].size == FRAMES
+    assert stats["bytes"] < 0.6 * recording[0]["bytes"]

@@ -19,16 +19,17 @@ def recording_path(seq) -> Path:
     return Path(seq.folder) / f"{seq.name}{RRD_SUFFIX}"
 
 
-def record(seq_dir, out=None) -> dict:
+def record(seq_dir, out=None, *, mesh_rate: float | None = None) -> dict:
     """Write the recording of a solved-sequence folder (or an opened Sequence) to `out` (default
-    recording_path) -> write_recording's stats plus "bytes". The extra missing, a folder that is no
+    recording_path; mesh_rate: the hands posed at that many Hz, else every frame) -> write_recording's stats
+    plus "bytes". The extra missing, a folder that is no
     solved sequence, a missing or damaged file: one-line ArticapErrors naming it."""
     from articap.pipelines.files.sequence_folder import opened
 
     import_rerun()   # before any work: the one line naming the extra
     seq = opened(seq_dir)
     path = recording_path(seq) if out is None else Path(out)
-    stats = write_recording(seq, path)
+    stats = write_recording(seq, path, mesh_rate=mesh_rate)
     stats["bytes"] = path.stat().st_size
     return stats
 

@@ -231,7 +231,9 @@ class _Writer:
                                                            colors=[(255, 60, 60, 255)], radii=0.002,
                                                            labels=["rotation axis"]), static=True)
 
-    def hand(self, side, d, labels) -> None:
+    def hand(self, side, d, labels, step: int = 1) -> None:
+        """The posed hand at every `step`-th frame and wherever its validity changes (the viewer holds the
+        last pose in between); contact colours at every frame they change."""
         rr = self.rr
         path = f"world/hands/{side}"
         faces = np.asarray(d.model.faces, dtype=np.uint32)
@@ -242,8 +244,9 @@ class _Writer:
         self.coloured_mesh(path, d.valid, labels, HAND_CONTACT, ENTITY_RGBA.get(side, (220, 180, 150, 255)))
         vk = _changes(d.valid.astype(np.int8))
         self.triangles(path, vk, d.valid[vk], faces)
-        for a in range(0, T, POSE_PIECE):
-            rows = np.arange(a, min(a + POSE_PIECE, T))
+        keyed = np.union1d(np.arange(0, T, step), vk)
+        for a in range(0, len(keyed), POSE_PIECE):
+            rows = keyed[a:a + POSE_PIECE]
             ok = d.valid[rows]
             v = d.vertices_at(rows[ok]).astype(np.float32).reshape(-1, 3)
             self.columns(path, rows, rr.Mesh3D.columns(vertex_positions=v).partition(np.where(ok, V, 0)))
@@ -276,8 +279,10 @@ def _contact_labels(seq) -> tuple[dict, str | None]:
     return out, str(path)
 
 
-def write_recording(seq_dir, path, *, application_id: str = "articap") -> dict:
+def write_recording(seq_dir, path, *, mesh_rate: float | None = None, application_id: str = "articap") -> dict:
     """Write the Rerun recording of a solved-sequence folder (module docstring) atomically to `path`.
+    mesh_rate : the hands posed at this many frames per second (every k-th frame, k = round(rate / mesh_rate),
+    and wherever a hand's validity changes); None: every frame. Markers, parts, colours and plots keep every frame.
     -> {"path", "frames", "markers", "entities": [entity paths], "contact": bool, "seconds"}."""
     import time
 
@@ -294,6 +299,9 @@ def write_recording(seq_dir, path, *, application_id: str = "articap") -> dict:
     markers = sequence_markers(seq.folder, seq.first_frame, seq.frames)
     if track is None and not hands and markers is None:
         raise ArticapError(f"{seq.folder}: no object.npz, hands.npz or markers.npz; nothing to record")
+    if mesh_rate is not None and not (np.isfinite(mesh_rate) and mesh_rate > 0):
+        raise ArticapError(f"Rerun recording: mesh rate must be a positive number (Hz), got {mesh_rate!r}")
+    step = 1 if mesh_rate is None else max(1, int(round(seq.rate / mesh_rate)))
     contact, contact_path = _contact_labels(seq)
     if track is not None and any(contact.get(f"{p}_hand") is not None and contact[f"{p}_hand"].shape[1] !=
                                  len(track.obj.meshes[p].vertices) for p in track.obj.meshes):
@@ -310,7 +318,7 @@ def write_recording(seq_dir, path, *, application_id: str = "articap") -> dict:
         rec.save(str(tmp))
         w = _Writer(rr, rec, seq)
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        stats = {"frames": seq.frames, "markers": 0, "contact": bool(contact)}
+        stats = {"frames": seq.frames, "markers": 0, "contact": bool(contact), "hand_step": step}
         if markers is not None:
             residual = np.full(markers["visible"].shape, np.nan)
             if track is not None and track.obj.has_markers:
@@ -336,7 +344,7 @@ def write_recording(seq_dir, path, *, application_id: str = "articap") -> dict:
             w.scalar("plots/object/valid", track.valid.astype(np.float64), "object valid")
         for side, d in hands.items():
             lab = contact.get(f"{side}_part")
-            w.hand(side, d, lab)
+            w.hand(side, d, lab, step)
             with np.load(seq.hands_npz) as z:
                 if f"{side}_fitting_err" in z.files:
                     w.scalar(f"plots/{side}/fitting_err_mm", 1e3 * z[f"{side}_fitting_err"].astype(np.float64),
