@@ -126,13 +126,16 @@ def resample_hand_poses(pose: np.ndarray, trans: np.ndarray, rate: float, new_ra
 
 # ----------------------------------------------------------------------------- markers
 def _true_markers(model, vertex: np.ndarray, offsets: np.ndarray, pose, shape, trans):
-    """Markers as extra vertices: the posed vertex plus its rest-frame offset turned by the vertex's
-    blended skinning rotation. Uses articap.solvers.lbs.forward only, independent of the fitter's kinematics."""
+    """Markers as extra vertices: the posed vertex plus its rest-frame offset ((M, 3), or (T, M, 3) when it
+    moves over the skin) turned by the vertex's blended skinning rotation. Uses articap.solvers.lbs.forward
+    only, independent of the fitter's kinematics."""
     from articap.solvers.lbs import forward
 
     out = forward(model, pose, shape, trans, vertex_ids=vertex)   # the marked vertices only, not the mesh
     WR = np.einsum("mj,tjab->tmab", model.weights[vertex], out.transforms[:, :, :3, :3])
-    return out.vertices + np.einsum("tmab,mb->tma", WR, offsets), out.joints
+    offsets = np.asarray(offsets, float)
+    turned = np.einsum("tmab,mb->tma", WR, offsets) if offsets.ndim == 2 else np.einsum("tmab,tmb->tma", WR, offsets)
+    return out.vertices + turned, out.joints
 
 
 def _gaps(T: int, fractions: np.ndarray, rate: float, rng, mean_gap_s: float = 0.15) -> np.ndarray:

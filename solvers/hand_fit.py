@@ -21,15 +21,15 @@ import numpy as np
 from articap.capture.layout import SIDES
 from articap.capture.stream import MarkerStream
 from articap.errors import LayoutError
-from articap.geometry.rotations import matrix_to_axis_angle
 
-from .lbs import LBSModel, forward
+from .lbs import LBSModel
 from .marker_rig import MarkerRig, make_rig
 from .marker_solve import FitConfig
-from .stage_one import ShapeConfig, fit_rig, select_frames
+from .rig_fit import fit_stage_one, marker_rms, observations, seen_labels, solved_pose
+from .stage_one import ShapeConfig
 from .tracking import TrackResult, track
 
-POSE_PIECE = 1024   # frames whose rotations and joints are computed at once (bounded memory)
+__all__ = ["HandFit", "hand_rig", "seen_labels", "hand_observations", "fit_shape", "fit_sequence", "fit_hands"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,8 +56,7 @@ class HandFit:
     @property
     def marker_rms(self) -> float:
         """metres, root mean square of every seen marker's distance to its fitted position (valid frames)."""
-        d2 = (self.residual ** 2).sum(-1)
-        return float(np.sqrt(np.nanmean(d2))) if np.isfinite(d2).any() else float("nan")
+        return marker_rms(self.residual)
 
     def to_arctic(self) -> dict:
         """ARCTIC mano.npy entry: rot, pose, trans (float32), shape (10,), fitting_err (T,) in MILLIMETRES.
@@ -77,20 +76,7 @@ def hand_rig(model: LBSModel, markers: dict, side: str, *, shape=None, offsets=N
     return make_rig(model, markers, side, shape=shape, offsets=offsets)
 
 
-def seen_labels(stream: MarkerStream) -> set:
-    """Labels seen in at least one frame (a label recorded but never seen counts as absent)."""
-    seen = np.isfinite(stream.positions).all(-1).any(0)
-    return {lab for lab, ok in zip(stream.labels, seen) if ok}
-
-
-def hand_observations(stream: MarkerStream, rig: MarkerRig) -> np.ndarray:
-    """(T, M, 3) positions of the rig's markers in rig order, NaN columns for labels the capture lacks."""
-    where = {lab: i for i, lab in enumerate(stream.labels)}
-    obs = np.full((stream.n_frames, rig.n_markers, 3), np.nan)
-    for i, lab in enumerate(rig.labels):
-        if lab in where:
-            obs[:, i] = stream.positions[:, where[lab]]
-    return obs
+hand_observations = observations   # (T, M, 3) the rig's columns of a stream (articap.solvers.rig_fit)
 
 
 def fit_shape(rig: MarkerRig, captures: list[np.ndarray], cfg: FitConfig = FitConfig(),
@@ -100,24 +86,8 @@ def fit_shape(rig: MarkerRig, captures: list[np.ndarray], cfg: FitConfig = FitCo
 
     returns the fitted rig and {"frames": [(capture index, frame)], "rms": metres, "iterations"}
     """
-    obs = np.concatenate([np.asarray(c, float) for c in captures], axis=0)
-    owner = np.concatenate([np.full(len(c), i) for i, c in enumerate(captures)])
-    frame = np.concatenate([np.arange(len(c)) for c in captures])
-    # half of the markers the captures have (a layout marker never recorded cannot count against a frame)
-    seen = np.isfinite(obs).all(-1)
-    n_have = int(seen.any(0).sum())
-    need = max(cfg.min_markers, n_have // 2)
-    idx = select_frames(obs, shape_cfg.n_frames, need)
-    if len(idx) == 0:
-        what = f"{rig.model.side} hand (model {rig.model.name})" if rig.model.side else f"model {rig.model.name}"
-        if n_have < cfg.min_markers:
-            raise LayoutError(f"stage I: only {n_have} of the {rig.n_markers} markers of the {what} are ever "
-                              f"seen, {cfg.min_markers} are needed")
-        raise LayoutError(f"stage I: no frame sees {need} or more of the {rig.n_markers} markers of the {what} "
-                          f"(most seen in one frame: {int(seen.sum(1).max(initial=0))})")
-    fitted, info = fit_rig(rig, obs[idx], cfg, shape_cfg)
-    info = dict(info, frames=[(int(owner[i]), int(frame[i])) for i in idx])
-    return fitted, info
+    what = f"{rig.model.side} hand (model {rig.model.name})" if rig.model.side else f"model {rig.model.name}"
+    return fit_stage_one(rig, captures, what, cfg, shape_cfg)
 
 
 def fit_sequence(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig(), side: str | None = None) -> HandFit:
@@ -127,20 +97,8 @@ def fit_sequence(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig(), 
 
 
 def _hand_fit(rig: MarkerRig, res: TrackResult, side: str) -> HandFit:
-    model = rig.model
-    T = len(res.valid)
-    full = np.full((T, 3 * model.n_joints), np.nan)
-    joints = np.full((T, model.n_joints + len(model.tip_vertices), 3), np.nan)
-    trans = np.full((T, 3), np.nan)
-    v = res.valid
-    J = res.R.shape[1]
-    ok = np.flatnonzero(v)
-    for a in range(0, len(ok), POSE_PIECE):   # a piece of frames at a time: (n, J, 4, 4) transforms and the rest
-        i = ok[a:a + POSE_PIECE]
-        full[i] = matrix_to_axis_angle(res.R[i]).reshape(len(i), 3 * J) - model.pose_mean
-        trans[i] = res.t[i]
-        joints[i] = forward(model, full[i], rig.shape, trans[i], vertex_ids=[]).joints   # no mesh: joints only
-    return HandFit(side, full[:, :3], full[:, 3:], trans, rig.shape.copy(), joints, v.copy(),
+    full, trans, joints = solved_pose(rig.model, res, rig.shape)
+    return HandFit(side, full[:, :3], full[:, 3:], trans, rig.shape.copy(), joints, res.valid.copy(),
                    res.fitting_err, res.n_seen, res.residual)
 
 

@@ -27,6 +27,8 @@ class ShapeConfig:
     offset_normal : metres per metre of offset change along the rest normal (distance from skin is known)
     offset_tangent: metres per metre of offset change in the tangent plane (placement is not)
     iterations    : LM iterations of the joint problem
+    cover         : frames are added until every marker the captures see is seen in this many chosen frames
+                    (its latent offset is then fitted from data, not from the prior alone)
     """
 
     n_frames: int = 12
@@ -35,20 +37,34 @@ class ShapeConfig:
     offset_tangent: float = 1.0
     iterations: int = 40
     tolerance: float = 1e-9
+    cover: int = 0
 
 
-def select_frames(obs: np.ndarray, n: int, min_markers: int) -> np.ndarray:
-    """Indices of n well-seen frames spread over the sequence: the valid frames are cut into n runs of
-    equal count and the frame seeing most markers (the earliest on ties) is taken from each.
+def select_frames(obs: np.ndarray, n: int, min_markers: int, *, cover: int = 0) -> np.ndarray:
+    """Indices of n well-seen frames spread over the sequence: the valid frames (seeing min_markers or more)
+    are cut into n runs of equal count and the frame seeing most markers (the earliest on ties) is taken
+    from each. With cover > 0, a marker seen in fewer than `cover` chosen frames adds the valid frames
+    seeing it (most markers first) until it is in `cover` of them or none is left: a marker that the best
+    frames miss (a shoulder marker hidden while the arm is raised) still gets its offset from data.
 
-    obs : (T, M, 3) NaN unseen -> (<= n,) int, sorted
+    obs : (T, M, 3) NaN unseen -> (<= n + M cover,) int, sorted
     """
-    seen = np.isfinite(obs).all(-1).sum(1)
+    seen_m = np.isfinite(obs).all(-1)
+    seen = seen_m.sum(1)
     ok = np.flatnonzero(seen >= min_markers)
     if len(ok) == 0:
         return ok
     groups = np.array_split(ok, min(n, len(ok)))
-    return np.array([g[np.argmax(seen[g])] for g in groups], dtype=np.intp)
+    idx = [int(g[np.argmax(seen[g])]) for g in groups]
+    if cover > 0:
+        for m in range(obs.shape[1]):
+            cand = ok[seen_m[ok, m]]
+            short = cover - int(seen_m[idx, m].sum())
+            if short <= 0 or not len(cand):
+                continue
+            cand = cand[~np.isin(cand, idx)]
+            idx += [int(f) for f in cand[np.argsort(-seen[cand], kind="stable")[:short]]]
+    return np.array(sorted(idx), dtype=np.intp)
 
 
 def fit_rig(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig(), shape_cfg: ShapeConfig = ShapeConfig()):

@@ -1,0 +1,202 @@
+"""articap.solvers.body_fit against simulated ground truth (articap.sim.bodies) on the stand-in body and, once
+it is in the package, the open body: accuracy in mm, invalid frames, unmarked sub-trees, the reduced model."""
+import numpy as np
+import pytest
+
+from articap.errors import LayoutError, ModelError
+from articap.geometry.rotations import axis_angle_to_matrix
+from articap.sim.bodies import reach_hold_motion, segment_layout, simulate_body
+from articap.sim.stand_in_body import LEG_JOINTS, stand_in_body, stand_in_layout
+from articap.solvers.body_fit import (
+    BODY_FIT,
+    body_rig,
+    fit_body,
+    fit_body_sequence,
+    joint_names,
+    marked_joints,
+    sub_model,
+)
+from articap.solvers.evaluation import mpjpe, rest_shape_error
+from articap.solvers.kinematics import positions
+from articap.solvers.lbs import forward
+from articap.solvers.rig_fit import observations
+from articap.solvers.stage_one import select_frames
+
+RATE = 120.0
+
+
+def _open_body():
+    mod = pytest.importorskip("articap.solvers.open_body", reason="the open body is not in this build yet")
+    return mod.open_body()
+
+
+def _model_and_layout(name, rng):
+    if name == "standin":
+        m = stand_in_body()
+        return m, stand_in_layout(m)
+    m = _open_body()
+    return m, segment_layout(m, rng)
+
+
+def _capture(model, layout, seed, frames=360, **kw):
+    rng = np.random.default_rng(seed)
+    shape = rng.normal(scale=1.0, size=model.n_shape)
+    pose, trans = reach_hold_motion(model, frames, RATE, rng, still=kw.pop("still", ()))
+    stream, truth = simulate_body(model, layout, pose, shape, trans, RATE, rng, noise=0.0005, **kw)
+    return stream, truth
+
+
+def _vertex_error(model, fit, truth):
+    v = fit.valid
+    est = forward(model, fit.pose[v], fit.shape, fit.trans[v]).vertices
+    tru = forward(model, truth["pose"][v], truth["shape"], truth["trans"][v]).vertices
+    return float(np.linalg.norm(est - tru, axis=-1).mean())
+
+
+@pytest.fixture(scope="module", params=["standin", "open"])
+def solved(request):
+    rng = np.random.default_rng(7)
+    model, layout = _model_and_layout(request.param, rng)
+    stream, truth = _capture(model, layout, 11)
+    fit, brig, info = fit_body(model, layout, stream)
+    return model, layout, stream, truth, fit, brig, info
+
+
+def test_exact_model_with_half_mm_noise_recovers_pose_within_5_mm(solved):
+    model, _, _, truth, fit, _, _ = solved
+    assert fit.valid.all()
+    err, _ = mpjpe(fit.joints, truth["joints"], fit.valid)
+    assert err <= 0.005                                    # 5 mm root-relative MPJPE
+    assert _vertex_error(model, fit, truth) <= 0.005       # 5 mm mean vertex error, world frame
+    assert np.abs(fit.trans - truth["trans"]).max() < 0.01
+
+
+def test_marker_rms_is_at_the_noise_level(solved):
+    *_, fit, _, _ = solved
+    assert 0.0003 < fit.marker_rms <= 0.001   # 0.5 mm per coordinate: ~0.87 mm in 3D before the fit absorbs some
+
+
+def test_stage_one_recovers_the_shape_within_3_mm(solved):
+    model, _, _, truth, fit, _, info = solved
+    assert rest_shape_error(model, fit.shape, truth["shape"]) <= 0.003
+    assert len(info["frames"]) >= 12 and info["rms"] < 0.001
+
+
+def test_stage_one_recovers_the_marker_placements(solved):
+    _, _, _, truth, _, brig, _ = solved
+    got = brig.offsets_by_label()
+    err = [np.linalg.norm(got[lab] - truth["offsets"][lab]) for lab in brig.labels]
+    assert np.median(err) < 0.002   # 2 mm, from a 9.5 mm offset with 0.5 mm placement jitter
+
+
+def test_frames_below_the_marker_count_are_invalid_and_nan():
+    model = stand_in_body()
+    layout = stand_in_layout(model)
+    stream, truth = _capture(model, layout, 3, frames=240)
+    pos = stream.positions.copy()
+    pos[100:120, 6:] = np.nan               # 6 markers left: below BODY_FIT.min_markers (10)
+    pos[150, :] = np.nan                    # nothing seen
+    fit, _, _ = fit_body(model, layout, stream.replace(positions=pos, visible=np.isfinite(pos).all(-1)))
+    bad = np.zeros(240, bool)
+    bad[100:120] = bad[150] = True
+    assert BODY_FIT.min_markers == 10
+    np.testing.assert_array_equal(fit.valid, ~bad)
+    for a in (fit.pose, fit.trans, fit.joints, fit.fitting_err, fit.residual):
+        assert np.isnan(a[bad]).all()
+    for a in (fit.pose, fit.trans, fit.joints, fit.fitting_err):
+        assert np.isfinite(a[~bad]).all()
+    seen = np.isfinite(pos).all(-1)
+    assert np.isfinite(fit.residual[~bad][seen[~bad]]).all() and np.isnan(fit.residual[~seen]).all()
+    err, _ = mpjpe(fit.joints, truth["joints"], fit.valid)
+    assert err <= 0.005   # the frames after the hole are tracked again
+
+
+def test_unmarked_legs_stay_at_rest_and_the_upper_body_is_fitted():
+    model = stand_in_body()
+    layout = stand_in_layout(model, legs=False)
+    legs = [joint_names(model).index(n) for n in LEG_JOINTS]
+    stream, truth = _capture(model, layout, 5, frames=240, still=legs)
+    fit, brig, _ = fit_body(model, layout, stream)
+    assert not set(legs) & set(brig.keep.tolist())          # the legs are not in the solve
+    cols = (3 * np.array(legs)[:, None] + np.arange(3)).ravel()
+    assert np.all(fit.pose[:, cols] == 0.0)                 # exactly at the mean pose
+    upper = [j for j in range(model.n_joints) if j not in legs]
+    err, _ = mpjpe(fit.joints[:, upper], truth["joints"][:, upper], fit.valid)
+    assert err <= 0.005
+    assert fit.marker_rms <= 0.001
+
+
+def test_sub_model_moves_the_markers_as_the_whole_model_does():
+    rng = np.random.default_rng(0)
+    model = stand_in_body()
+    J = model.n_joints
+    layout = stand_in_layout(model, legs=False)
+    keep = body_rig(model, layout).keep
+    assert len(keep) < J and 0 in keep
+    pm = np.zeros((J, 3))
+    pm[keep] = rng.normal(scale=0.2, size=(len(keep), 3))   # a mean pose on the kept joints is carried over
+    from dataclasses import replace
+    model = replace(model, pose_mean=pm.ravel())
+    brig = body_rig(model, layout)
+    np.testing.assert_array_equal(brig.keep, keep)
+    pose = np.zeros((5, 3 * J))
+    cols = (3 * keep[:, None] + np.arange(3)).ravel()
+    pose[:, cols] = rng.normal(scale=0.4, size=(5, len(cols)))
+    full = forward(model, pose, None, None, vertex_ids=brig.rig.vertex).vertices
+    R = axis_angle_to_matrix((pose + pm.ravel()).reshape(5, J, 3)[:, keep])
+    sub = positions(brig.rig.kinematics(offsets=np.zeros((len(layout), 3))), R, np.zeros((5, 3)))
+    np.testing.assert_allclose(sub, full, atol=1e-12)
+    assert sub_model(model, np.arange(J)) is model
+    # a leg with a mean pose moves the markers through its correctives: it is kept
+    pm[joint_names(stand_in_body()).index("left_knee")] = 0.1
+    assert len(body_rig(replace(model, pose_mean=pm.ravel()), layout).keep) == len(keep) + 2
+
+
+def test_marked_joints_are_closed_under_parents():
+    model = stand_in_body()
+    names = joint_names(model)
+    wrist = names.index("left_wrist")
+    v = np.flatnonzero(model.weights[:, wrist] == 1.0)[:1]
+    keep = marked_joints(model, v)
+    assert [names[j] for j in keep] == ["pelvis", "spine", "chest", "left_clavicle", "left_shoulder", "left_elbow",
+                                        "left_wrist"]
+
+
+def test_select_frames_covers_a_marker_the_best_frames_miss():
+    rng = np.random.default_rng(1)
+    obs = rng.normal(size=(200, 20, 3))
+    obs[:, 19] = np.nan
+    obs[[5, 77, 140], 19] = 0.0             # marker 19 seen in three frames only
+    obs[[5, 77, 140], :10] = np.nan         # ... which see few other markers
+    plain = select_frames(obs, 12, 8)
+    assert not np.isin([5, 77, 140], plain).any()
+    covered = select_frames(obs, 12, 8, cover=3)
+    assert np.isin([5, 77, 140], covered).all() and len(covered) == 15
+
+
+def test_stage_two_with_the_stage_one_of_another_capture():
+    model = stand_in_body()
+    layout = stand_in_layout(model)
+    s1, truth = _capture(model, layout, 21, frames=240)
+    _, brig, _ = fit_body(model, layout, s1)
+    # the same subject (shape, placements) in another take: only stage II runs
+    rng = np.random.default_rng(22)
+    pose, trans = reach_hold_motion(model, 120, RATE, rng)
+    s2, t2 = simulate_body(model, layout, pose, truth["shape"], trans, RATE, rng, noise=0.0005, offset_jitter=0.0)
+    fit = fit_body_sequence(brig, observations(s2, brig.rig))
+    err, _ = mpjpe(fit.joints, t2["joints"], fit.valid)
+    assert err <= 0.005
+
+
+def test_a_layout_vertex_the_model_lacks_names_the_marker():
+    model = stand_in_body()
+    with pytest.raises(ModelError, match="marker chest_9 sits on vertex 100000"):
+        body_rig(model, {**stand_in_layout(model), "chest_9": {"vertex": 100000, "offset": 0.01}})
+
+
+def test_a_capture_without_body_markers_is_one_line():
+    model = stand_in_body()
+    stream, _ = _capture(model, stand_in_layout(model), 2, frames=20)
+    stream = stream.replace(labels=tuple(f"other{i}" for i in range(stream.n_markers)))
+    with pytest.raises(LayoutError, match="none of the body's 57 markers"):
+        fit_body(model, stand_in_layout(model), stream)
