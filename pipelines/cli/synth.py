@@ -16,6 +16,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--format", default="c3d", choices=["c3d", "mcap"], help="capture file format (default c3d)")
     parser.add_argument("--noise", type=float, default=0.3, help="marker noise std per coordinate in mm (default 0.3)")
     parser.add_argument("--gaps", type=float, default=0.05, help="fraction of object marker samples occluded (default 0.05)")
+    parser.add_argument("--body", action="store_true",
+                        help="the subject's whole body too: body markers in every capture beside the hands' and the "
+                             "object's, subject.json's \"body\", body.npz in the truth")
     parser.add_argument("--no-truth-contact", action="store_true",
                         help="skip the contact labels of the true poses in truth/ (the slow part of writing)")
 
@@ -30,7 +33,7 @@ def run(args) -> int:
         raise ArticapError("need --noise >= 0 and 0 <= --gaps < 1")
     written = write_dataset(Path(args.dir), seed=args.seed, rate=args.rate, seconds=args.seconds, takes=args.takes,
                             objects=tuple(args.objects), capture_format=args.format, noise=args.noise * 1e-3,
-                            gap_fraction=args.gaps, truth_contact=not args.no_truth_contact)
+                            gap_fraction=args.gaps, truth_contact=not args.no_truth_contact, body=args.body)
     for rel in written:
         print(f"wrote {Path(args.dir) / rel}")
     print(f"{len(written)} files in {args.dir} (seed {args.seed}, {args.rate:g} Hz, {args.seconds:g} s per "

@@ -16,6 +16,7 @@ Deterministic for a seed: each capture has its own generator from (seed, capture
 from __future__ import annotations
 
 import zlib
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -38,9 +39,13 @@ def _rng(seed: int, name: str) -> np.random.Generator:
 def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float = 4.0, calib_seconds: float = 6.0,
                   rom_seconds: float = 4.0, objects=OBJECTS, takes: int = 1, subject: str = SUBJECT,
                   capture_format: str = ".c3d", noise: float = 0.0003, gap_fraction: float = 0.05,
-                  name: str = "synth", truth_contact: bool = True) -> dict:
+                  name: str = "synth", truth_contact: bool = True, body: bool = False) -> dict:
     """Write the dataset (module docstring) -> {relative path: absolute Path} of every file, in writing order.
-    truth_contact : write contact.npz into the truth folders (what `articap evaluate` scores contact by)."""
+    truth_contact : write contact.npz into the truth folders (what `articap evaluate` scores contact by).
+    body : the subject's whole body too (articap.sim.bodies): body markers in the ROM and interaction
+        captures beside the hands' and the object's, subject.json's "body" (the model file written beside it
+        when it is not the open body), body.npz in the truth folders. The body moves on its own (reach and
+        hold); its wrists are not tied to the simulated hands."""
     from articap.capture.formats import write_markers
     from articap.pipelines.demo.truth import write_truth_sequence
     from articap.pipelines.files.project import new_subject, save_object, write_subject
@@ -76,6 +81,9 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
 
     models = hand_models()
     shapes = {s: _rng(seed, f"{subject}:{s}").normal(scale=0.5, size=10) for s in models}
+    sim_body = _SimBody(folder / "subjects" / subject, seed, subject, noise, rate) if body else None
+    if sim_body is not None:
+        note(sim_body.write_model())
     toml = ["# Simulated articap dataset written by `articap synth` (seed %d); ground truth in truth/." % seed,
             "[dataset]", f"name = {_toml_str(name)}", f"seed = {int(seed)}", "simulated = true", ""]
     layout = None
@@ -97,19 +105,27 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
             stream, truth = simulate_interaction(sim, int(round(seconds * rate)), rate, _rng(seed, stem),
                                                  shapes=shapes, noise=noise, gap_fraction=gap_fraction, name=stem)
             layout = truth["layout"]
+            if sim_body is not None:
+                stream, body_truth = sim_body.add(stream, stem)
             cap = capture(stream, stem)
             for p in write_truth_sequence(folder / "truth" / subject / stem, truth,
                                           contact="articap" if truth_contact else False).values():
                 if p.is_file():
                     note(p)
+            if sim_body is not None:
+                note(sim_body.save_truth(folder / "truth" / subject / stem, body_truth))
             sequences.append((stem, obj_name, cap))
     sub = new_subject(folder / "subjects" / subject, layout, model="open")
+    if sim_body is not None:
+        sub = replace(sub, raw={**sub.raw, "body": sim_body.entry()})
     note(write_subject(sub))
     pose, trans = {}, {}
     rng = _rng(seed, f"{subject}:rom")
     for s in models:
         pose[s], trans[s] = grasp_release_motion(int(round(rom_seconds * rate)), rate, rng, side=s)
     stream, _ = simulate_hands(models, layout, pose, shapes, trans, rate, rng, noise=noise, gap_fraction=0.1)
+    if sim_body is not None:
+        stream, _ = sim_body.add(stream, "rom_01")
     rom = capture(stream, "rom_01")
     toml += [f"[subjects.{subject}]", f"calibration = {_toml_str(rom.relative_to(folder).as_posix())}", ""]
     for stem, obj_name, cap in sequences:
@@ -120,3 +136,63 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
     write_text(folder / "articap.toml", "\n".join(toml))
     note(folder / "articap.toml")
     return written
+
+
+BODY_MODEL_FILE = "body_model.npz"
+
+
+class _SimBody:
+    """The simulated subject's body: one shape, a reach-and-hold per capture, its markers joined to a capture."""
+
+    def __init__(self, subject_dir: Path, seed: int, subject: str, noise: float, rate: float):
+        from articap.sim.bodies import body_model
+
+        self.model, self.layout = body_model()
+        self.dir, self.seed, self.noise, self.rate = Path(subject_dir), seed, noise, rate
+        self.shape = _rng(seed, f"{subject}:body").normal(scale=1.0, size=self.model.n_shape)
+
+    @property
+    def spec(self) -> str:
+        return "open" if self.model.name == "open" else str((self.dir / BODY_MODEL_FILE).resolve())
+
+    def write_model(self) -> Path:
+        """The body as an SMPL-X-layout .npz beside subject.json (a model that is not the open body has no other
+        way into the pipeline); the open body needs no file."""
+        from articap.capture.formats.atomic import atomic_path
+
+        m = self.model
+        path = self.dir / BODY_MODEL_FILE
+        path.parent.mkdir(parents=True, exist_ok=True)
+        kintree = np.stack([m.parents, np.arange(m.n_joints)]).astype(np.int64)
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, v_template=m.v_template, shapedirs=m.shapedirs, posedirs=m.posedirs,
+                     J_regressor=m.J_regressor, weights=m.weights, f=np.asarray(m.faces, np.int64).reshape(-1, 3),
+                     kintree_table=kintree)
+        return path
+
+    def entry(self) -> dict:
+        """subject.json's "body"."""
+        return {"model": "open" if self.model.name == "open" else BODY_MODEL_FILE,
+                "markers": {lab: {"vertex": int(v["vertex"]), "offset": float(v["offset"])}
+                            for lab, v in self.layout.items()}}
+
+    def add(self, stream, stem: str):
+        """The capture with the body's markers appended (the body behind the table, facing it) -> (stream, truth)."""
+        from articap.capture.stream import MarkerStream
+        from articap.sim.bodies import reach_hold_motion, simulate_body
+
+        rng = _rng(self.seed, f"{stem}:body")
+        pose, trans = reach_hold_motion(self.model, stream.n_frames, self.rate, rng, stand=(0.0, 0.45, -0.1))
+        body, truth = simulate_body(self.model, self.layout, pose, self.shape, trans, self.rate, rng,
+                                    noise=self.noise, soft_tissue=0.001)
+        pos = np.concatenate([stream.positions, body.positions], axis=1)
+        vis = np.concatenate([stream.visible, body.visible], axis=1)
+        joined = MarkerStream(pos, vis, tuple(stream.labels) + tuple(body.labels), stream.rate,
+                              first_frame=stream.first_frame, meta=dict(stream.meta))
+        return joined, truth
+
+    def save_truth(self, folder: Path, truth: dict) -> Path:
+        from articap.pipelines.files.body_file import save_body
+        from articap.sim.bodies import body_npz
+
+        return save_body(folder, {**body_npz(self.model, truth), "body_model_spec": np.array(self.spec)})

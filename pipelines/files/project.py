@@ -40,6 +40,7 @@ A key written twice in one JSON object of object.json or subject.json is an erro
 from __future__ import annotations
 
 import json
+import math
 import struct
 import warnings
 from pathlib import Path
@@ -399,7 +400,50 @@ def read_subject(path: str | Path, *, hands_optional: bool = False) -> Subject:
     if not isinstance(fit_layout, dict) or not all(s in SIDES and isinstance(v, str) for s, v in fit_layout.items()):
         raise LayoutError(f"{src}: fit_layout must map left/right to layout digests, got {fit_layout!r}")
     return Subject(f, model, markers, shape, offsets, spec, dict(fit_model), layout_model, dict(fit_layout),
-                   _left_fix(spec, src))
+                   _left_fix(spec, src), _body(spec, folder, src))
+
+
+def _body(spec: dict, folder: Path, src: str):
+    """subject.json's optional "body" entry -> BodySpec (None when absent); each bad value one line."""
+    from articap.pipelines.files.subject import BodySpec
+
+    b = spec.get("body")
+    if b is None:
+        return None
+    if not isinstance(b, dict):
+        raise LayoutError(f"{src}: \"body\" must be an object {{\"model\": \"open\", \"markers\": {{...}}}}")
+    unknown = sorted(set(b) - {"model", "markers", "shape", "marker_offsets", "fit_model", "fit_layout"})
+    if unknown:
+        raise LayoutError(f"{src}: body has unknown key {unknown[0]!r}")
+    model = b.get("model", "open")
+    if not isinstance(model, str) or not model.strip():
+        raise LayoutError(f"{src}: body model must be \"open\" or the path of a SMPL-X .npz, got {model!r}")
+    model = "open" if model.strip().lower() == "open" else _resolve(folder, model)
+    markers = {}
+    raw = b.get("markers")
+    if not isinstance(raw, dict) or not raw:
+        raise LayoutError(f"{src}: body markers must be an object {{label: {{\"vertex\": id, \"offset\": metres}}}}")
+    for lab, m in raw.items():
+        v, off = (m.get("vertex"), m.get("offset", 0.0)) if isinstance(m, dict) else (None, None)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0 or not isinstance(off, (int, float)) \
+                or not math.isfinite(off):
+            raise LayoutError(f"{src}: body marker {lab} needs a vertex id (an integer >= 0) and an offset in metres")
+        markers[lab] = {"vertex": int(v), "offset": float(off)}
+    shape = None
+    if "shape" in b:
+        shape = _numbers(b["shape"])
+        if shape is None or shape.ndim != 1 or not np.isfinite(shape).all():
+            raise LayoutError(f"{src}: body shape must be a list of finite numbers")
+    offsets = {}
+    for lab, v in (b.get("marker_offsets") or {}).items():
+        arr = _numbers(v)
+        if lab not in markers or arr is None or arr.shape != (3,) or not np.isfinite(arr).all():
+            raise LayoutError(f"{src}: body marker_offsets of {lab} must be 3 finite numbers (metres) of a body marker")
+        offsets[lab] = arr
+    fm, fl = b.get("fit_model"), b.get("fit_layout")
+    if not all(x is None or isinstance(x, str) for x in (fm, fl)):
+        raise LayoutError(f"{src}: body fit_model and fit_layout must be strings")
+    return BodySpec(model, markers, shape, offsets, fm, fl)
 
 
 def _numbers(v):
@@ -426,6 +470,12 @@ def subject_json(subject: Subject) -> dict:
     if subject.offsets:
         out["marker_offsets"] = {lab: [float(x) for x in subject.offsets[lab]] for lab in subject.markers
                                  if lab in subject.offsets}
+    if subject.body is not None and subject.body.shape is not None:
+        b = subject.body
+        out["body"] = {**out.get("body", {}), "shape": [float(x) for x in b.shape],
+                       "marker_offsets": {lab: [float(x) for x in b.offsets[lab]] for lab in b.markers
+                                          if lab in b.offsets},
+                       "fit_model": b.fit_model, "fit_layout": b.fit_layout}
     return out
 
 

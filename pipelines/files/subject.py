@@ -31,6 +31,7 @@ class Subject:
     fix_left_shapedirs : subject.json's "fix_left_shapedirs" (True / False: whether the left MANO model's
               shapedirs x rows are negated, see articap.solvers.model_files), None when absent (decided by
               comparing with the right model)
+    body    : subject.json's "body" entry, None when the subject has no body markers: BodySpec
     """
 
     path: Path
@@ -43,6 +44,7 @@ class Subject:
     layout_model: str | None = None
     fit_layout: dict = field(default_factory=dict)
     fix_left_shapedirs: bool | None = None
+    body: "BodySpec | None" = None
 
     @property
     def folder(self) -> Path:
@@ -80,3 +82,35 @@ class Subject:
         rows = sorted((lab, int(m["vertex"]), round(float(m["offset"]), 9)) for lab, m in self.markers.items()
                       if m["side"] == side)
         return rows_digest(rows)
+
+
+@dataclass(frozen=True)
+class BodySpec:
+    """subject.json's "body": {"model": "open" or a SMPL-X .npz path, "markers": {label: {"vertex", "offset"}}}
+    and, after stage I, "shape", "marker_offsets", "fit_model" and "fit_layout".
+
+    model   : "open" or an absolute path str (resolved against the subject folder)
+    markers : {label: {"vertex": int, "offset": metres along the rest normal}}
+    shape   : (S,) float or None before stage I; offsets : {label: (3,) metres}
+    fit_model, fit_layout : the model name and layout digest stage I was fitted for (None before it)
+    """
+
+    model: str
+    markers: dict
+    shape: np.ndarray | None = None
+    offsets: dict = field(default_factory=dict)
+    fit_model: str | None = None
+    fit_layout: str | None = None
+
+    def layout_digest(self) -> str:
+        rows = sorted((lab, int(m["vertex"]), round(float(m["offset"]), 9)) for lab, m in self.markers.items())
+        return rows_digest(rows)
+
+    def with_fit(self, shape: np.ndarray, offsets: dict, model_name: str) -> "BodySpec":
+        return replace(self, shape=np.asarray(shape, float).copy(),
+                       offsets={lab: np.asarray(v, float).copy() for lab, v in offsets.items()},
+                       fit_model=str(model_name), fit_layout=self.layout_digest())
+
+    def has_fit(self, model_name: str) -> bool:
+        """A stage I fit for this model and exactly this layout."""
+        return self.shape is not None and self.fit_model == model_name and self.fit_layout == self.layout_digest()

@@ -203,6 +203,10 @@ def format_report(report: dict) -> str:
         if gaps:
             lines.append(f"{k}: frames valid in the truth but not in the prediction (not scored): "
                          + ", ".join(f"{t} {n}" for t, n in gaps.items()))
+    for k, b in (report.get("body") or {}).items():
+        got = "-" if b["mpjpe_mm"] is None else f"MPJPE {b['mpjpe_mm']:.2f} mm, mean vertex error {b['vertex_mm']:.2f} mm"
+        lines.append(f"{k}: body {got} over {b['frames']} frames" + (f" ({b['missing']} valid in the truth only)"
+                                                                     if b["missing"] else ""))
     for side, keys in report["unmatched"].items():
         if keys:
             other = "truth" if side == "prediction" else "prediction"
@@ -221,7 +225,7 @@ def evaluate(pred_dir, truth_dir, *, skip: int = SKIP_FRAMES) -> dict:
                                             {k: s.name for k, s in truth_seq.items()})
     if not pairs:
         raise ArticapError(f"{pred_dir}: no sequence pairs with one of {truth_dir} (by relative path or name)")
-    scored = []
+    scored, bodies = [], {}
     for kp, kt in pairs:
         ps, ts = pred_seq[kp], truth_seq[kt]
         if (ps.frames, ps.first_frame) != (ts.frames, ts.first_frame):
@@ -233,5 +237,46 @@ def evaluate(pred_dir, truth_dir, *, skip: int = SKIP_FRAMES) -> dict:
             raise ArticapError(f"{ts.folder}: neither hands.npz nor object.npz to score against")
         m = sequence_metrics(pf, tf, float(ts.rate), diameter=_diameter(obj), skip=skip)
         scored.append((_seq_label(kt, ts.name), obj.name if obj is not None else "-", m))
-    return build_report(scored, [_seq_label(k, pred_seq[k].name) for k in lone_p],
-                        [_seq_label(k, truth_seq[k].name) for k in lone_t], skip=skip)
+        b = body_scores(ps.folder, ts.folder)
+        if b is not None:
+            bodies[_seq_label(kt, ts.name)] = b
+    report = build_report(scored, [_seq_label(k, pred_seq[k].name) for k in lone_p],
+                          [_seq_label(k, truth_seq[k].name) for k in lone_t], skip=skip)
+    report["body"] = bodies
+    return report
+
+
+def body_scores(pred_folder, truth_folder) -> dict | None:
+    """Body errors of a prediction against a truth that has body.npz: {"mpjpe_mm" (root-relative),
+    "vertex_mm" (mean vertex distance, world frame, the truth's model posed with both), "frames" scored,
+    "missing" (valid in the truth, not in the prediction)}; None when the truth has no body. A prediction
+    without body.npz scores nothing (every truth frame missing)."""
+    from articap.pipelines.files.body_file import read_body
+    from articap.solvers.body_models import load_body_model
+    from articap.solvers.evaluation import mpjpe
+    from articap.solvers.lbs import forward
+
+    truth = read_body(Path(truth_folder), absent_ok=True)
+    if truth is None:
+        return None
+    pred = read_body(Path(pred_folder), absent_ok=True)
+    tv = np.asarray(truth["body_valid"], bool)
+    if pred is None:
+        return {"mpjpe_mm": None, "vertex_mm": None, "frames": 0, "missing": int(tv.sum())}
+    if pred["body_pose"].shape != truth["body_pose"].shape:
+        raise ArticapError(f"{pred_folder}: body pose {pred['body_pose'].shape}, its truth {truth['body_pose'].shape} "
+                           "(another body model?)")
+    v = tv & np.asarray(pred["body_valid"], bool)
+    if not v.any():
+        return {"mpjpe_mm": None, "vertex_mm": None, "frames": 0, "missing": int(tv.sum())}
+    err, _ = mpjpe(pred["body_joints"], truth["body_joints"], v)
+    model = load_body_model(str(truth["body_model_spec"]))
+    idx = np.flatnonzero(v)
+    total = 0.0
+    for a in range(0, len(idx), 256):   # a piece of frames at a time: (n, V, 3) meshes
+        i = idx[a:a + 256]
+        est = forward(model, pred["body_pose"][i], pred["body_shape"], pred["body_trans"][i]).vertices
+        tru = forward(model, truth["body_pose"][i], truth["body_shape"], truth["body_trans"][i]).vertices
+        total += np.linalg.norm(est - tru, axis=-1).mean(-1).sum()
+    return {"mpjpe_mm": err * 1e3, "vertex_mm": total / len(idx) * 1e3, "frames": int(len(idx)),
+            "missing": int((tv & ~v).sum())}

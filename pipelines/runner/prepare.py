@@ -50,8 +50,46 @@ def prepare_object(dataset: Dataset, name: str, *, force: bool = False, capture=
 def prepare_subject(dataset: Dataset, name: str, *, force: bool = False) -> dict:
     """Stage I of a subject's hands when not stored yet (articap.pipelines.operations.hands.stage_one),
     stored in subject.json after each hand -> {"subject", "status", "reason", "seconds"}."""
+    from articap.pipelines.files.project import read_subject
+
+    ent = dataset.subjects[name]
+    t0 = time.perf_counter()
+    subject = read_subject(ent.folder, hands_optional=True)
+    body = _prepare_body(dataset, name, subject, force=force)
+    if body is not None:
+        subject = read_subject(ent.folder, hands_optional=True)
+    row = _prepare_hands(dataset, name, subject, force=force, t0=t0)
+    if body is not None:
+        row = {**row, "status": "done", "reason": f"{row['reason']}; {body}", "seconds": time.perf_counter() - t0}
+    return row
+
+
+def _prepare_body(dataset: Dataset, name: str, subject, *, force: bool) -> str | None:
+    """Stage I of the subject's body (articap.pipelines.operations.body) when subject.json has a body entry
+    without a fit for its model and layout, stored in subject.json -> what was done, or None."""
     from articap.capture.formats import read_markers
-    from articap.pipelines.files.project import read_subject, write_subject
+    from articap.pipelines.files.project import write_subject
+    from articap.pipelines.operations.body import stage_one
+
+    if subject.body is None:
+        return None
+    if not force and subject.body.shape is not None and subject.body.fit_layout == subject.body.layout_digest():
+        return None   # recorded for this layout; stage II checks the model again
+    capture = subject_calibration(dataset, name)
+    try:
+        fitted, info = stage_one(subject, read_markers(capture), refit=force)
+    except ArticapError as e:
+        raise DatasetError(f"subject {name}: {e}") from None
+    if info is None:
+        return None
+    write_subject(fitted)
+    return f"body stage I on {capture.name}: {info['frames']} frames rms {info['rms_mm']:.2f} mm"
+
+
+def _prepare_hands(dataset: Dataset, name: str, subject, *, force: bool, t0: float) -> dict:
+    """prepare_subject's hands: stage I of the hands lacking a fit."""
+    from articap.capture.formats import read_markers
+    from articap.pipelines.files.project import write_subject
     from articap.pipelines.operations.hands import (
         NoHandMarkers,
         hand_models,
@@ -60,9 +98,6 @@ def prepare_subject(dataset: Dataset, name: str, *, force: bool = False) -> dict
         stage_one,
     )
 
-    ent = dataset.subjects[name]
-    t0 = time.perf_counter()
-    subject = read_subject(ent.folder, hands_optional=True)
     if not subject.markers:
         return {"subject": name, "status": "up to date", "seconds": 0.0,
                 "reason": "subject.json has no hand markers: its sequences are object-only"}

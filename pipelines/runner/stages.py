@@ -14,9 +14,9 @@ from articap.pipelines.runner.dataset import DatasetError
 from articap.pipelines.runner.manifest import files_digest
 from articap.pipelines.runner.progress import progress_bar
 
-STAGES = ("read", "clean", "object", "hands", "contact", "export", "report")
+STAGES = ("read", "clean", "object", "hands", "body", "contact", "export", "report")
 ONCE = ("calibrate", "stage1")        # per object, per subject
-FITS = ("read", "clean", "object", "hands")   # the stages that write what the later ones open
+FITS = ("read", "clean", "object", "hands", "body")   # the stages that write what the later ones open
 MARKERS = "markers.npz"
 CLEAN_REPORT = "clean.json"
 
@@ -66,7 +66,9 @@ def object_files(folder, obj) -> list[Path]:
 def subject_files(subject) -> list[Path]:
     """What a subject's fits depend on: subject.json (stage I is stored there) and model files it names."""
     files = [subject.path]
-    specs = subject.model.values() if isinstance(subject.model, dict) else [subject.model]
+    specs = list(subject.model.values()) if isinstance(subject.model, dict) else [subject.model]
+    if subject.body is not None:
+        specs.append(subject.body.model)
     for spec in specs:
         p = Path(str(spec))
         if str(spec).lower() != "open" and p.exists():
@@ -151,6 +153,24 @@ def _hands(ctx):
     return list(save_hands(ctx.folder, ctx.entry.name, fits, provenance=prov, export_rate=_export_rate(ctx))), stats
 
 
+def _body(ctx):
+    """body.npz from the subject's body markers (articap.pipelines.operations.body); a sequence without them
+    says why in one warning, and an older body.npz does not linger."""
+    from articap.pipelines.files.body_file import BODY_FILE, body_arrays, save_body
+    from articap.pipelines.operations.body import skip_reason, stage_two
+
+    stream = load_markers(ctx.path(MARKERS))
+    why = skip_reason(ctx.subject, stream)
+    if why is not None:
+        ctx.path(BODY_FILE).unlink(missing_ok=True)
+        if ctx.subject.body is not None:   # a subject without a body is the usual case: no warning for it
+            warnings.warn(f"body skipped: {why}")
+        return [], {"body": why}
+    fit, stats = stage_two(ctx.subject, stream)
+    prov = _provenance(ctx, stream, f"subject:{ctx.subject.folder.name}")
+    return [save_body(ctx.folder, body_arrays(fit, ctx.subject.body.model), provenance=prov)], stats
+
+
 def _contact(ctx):
     from articap.pipelines.files.project import meshless_parts
     from articap.pipelines.operations.contact import CONTACT_FILE, HEATMAP_FILES, run_contact
@@ -227,6 +247,7 @@ STAGE_TABLE = {
                                            "object": c.object_digest}, _object),
     "hands": (("hand_smooth", "export_rate", "allow_missing_markers"), lambda c: {"markers": c.digest(MARKERS),
                                            "subject": c.subject_digest}, _hands),
+    "body": ((), lambda c: {"markers": c.digest(MARKERS), "subject": c.subject_digest}, _body),
     "contact": (("contact_threshold_mm", "penetration_cutoff_mm"),
                 lambda c: {"sequence": c.digest("sequence.json"), "object_fit": c.digest("object.npz"),
                            "hands_fit": c.digest("hands.npz"), "object": c.object_digest,
@@ -234,7 +255,7 @@ STAGE_TABLE = {
     "export": (("export_glb", "export_ply"),
                lambda c: {n: c.digest(n) for n in ("sequence.json", "object.npz", "hands.npz", MARKERS)}, _export),
     "report": ((), lambda c: {n: c.digest(n) for n in ("sequence.json", MARKERS, CLEAN_REPORT, "object.npz",
-                                                      "hands.npz", "contact.npz")}, _report),
+                                                      "hands.npz", "body.npz", "contact.npz")}, _report),
 }
 
 
