@@ -115,6 +115,7 @@ class _Inputs:
         self.object = self._try("object.npz", lambda: _npz(folder / "object.npz"))
         self.hands = self._try("hands.npz", lambda: _npz(folder / "hands.npz"))
         self.contact = self._try("contact.npz", lambda: _contact(folder / "contact.npz"))
+        self.body = self._try("body.npz", lambda: _npz(folder / "body.npz")) if (folder / "body.npz").is_file() else None
         raw_markers = self._try("markers.npz", lambda: _npz(folder / "markers.npz"))
         # the capture's frame numbers and rate: sequence.json, else the cleaned capture, else rows
         src = [raw, raw_markers or {}, self.clean or {}]
@@ -305,6 +306,34 @@ def _stage_times(inp: _Inputs) -> str:
     return _table(rows, ["stage", "seconds", "version", "finished"])
 
 
+def body_marker_rows(body: dict) -> list[tuple]:
+    """Per body marker (worst median first): (label, seen % of the valid frames, median, 95th percentile and
+    max of its residual distance in mm) from body.npz's body_labels and body_residual (T, M, 3) metres."""
+    d = np.linalg.norm(np.asarray(body["body_residual"], float), axis=-1) * 1e3   # (T, M) mm, NaN unseen
+    v = np.asarray(body["body_valid"], bool)
+    d = d[v]
+    rows = []
+    for m, lab in enumerate(body["body_labels"]):
+        x = d[:, m][np.isfinite(d[:, m])]
+        seen = 100.0 * len(x) / max(len(d), 1)
+        rows.append((str(lab), seen) + ((float(np.median(x)), float(np.percentile(x, 95)), float(x.max()))
+                                        if len(x) else (np.nan, np.nan, np.nan)))
+    return sorted(rows, key=lambda r: -np.nan_to_num(r[2], nan=np.inf))
+
+
+def _body(inp: _Inputs) -> str:
+    """The body fit: valid frames, fitting error over frames and the residual per marker."""
+    b = inp.body
+    v = np.asarray(b["body_valid"], bool)
+    head = (f"<p>model {_e(str(b['body_model']))}, {int(v.sum())} of {len(v)} frames valid; fitting error (mm) per "
+            f'frame: <span id="residual-body">{_stats(np.asarray(b["body_fitting_err"], float) * 1e3, v)}</span></p>')
+    if "body_residual" not in b:
+        return head
+    rows = [[_e(lab), f"{seen:.1f}"] + [f"{x:.2f}" for x in r] for lab, seen, *r in body_marker_rows(b)]
+    return head + (f"<details open><summary>residual per body marker ({len(rows)}, worst first)</summary>"
+                   + _table(rows, ["marker", "seen %", "median mm", "95% mm", "max mm"]) + "</details>")
+
+
 def _marker_table(inp: _Inputs) -> str:
     if inp.clean is None or not inp.clean.get("markers"):
         return ""
@@ -493,7 +522,8 @@ def report_html(seq_dir) -> str:
     inp = _Inputs(folder, seq)
     body = [_section(inp, "Summary", _summary), _section(inp, "Warnings", _warnings),
             _section(inp, "Stage times", _stage_times),
-            _marker_table(inp), _section(inp, "Over time", _plots),
+            _marker_table(inp), *([_section(inp, "Body", _body)] if inp.body is not None else []),
+            _section(inp, "Over time", _plots),
             _section(inp, "Contact heatmaps", _heatmaps), _section(inp, "Stills", _stills)]
     seq_name = (inp.manifest or {}).get("sequence") or inp.name
     missing = ""

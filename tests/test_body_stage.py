@@ -1,0 +1,92 @@
+"""The body through the pipeline: `articap synth --body`, body stage I in prepare_subject, the body stage and
+body.npz, `articap evaluate`'s body errors against the truth, the report's per-marker residuals, refusals."""
+import json
+
+import numpy as np
+import pytest
+
+from articap.errors import ArticapError, LayoutError
+from articap.pipelines.files.body_file import BODY_KEYS, read_body
+from articap.pipelines.files.project import read_subject
+from articap.pipelines.runner.dataset import load_dataset
+from articap.pipelines.runner.prepare import prepare_object, prepare_subject
+from articap.pipelines.runner.sequence import run_sequence
+
+KEY = "s01/box_use_01"
+
+
+@pytest.fixture(scope="module")
+def solved(tmp_path_factory):
+    from articap.pipelines.demo.dataset import write_dataset
+
+    folder = tmp_path_factory.mktemp("body") / "ds"
+    write_dataset(folder, seed=3, seconds=1.0, calib_seconds=4.0, rom_seconds=3.0, objects=("box",),
+                  truth_contact=False, body=True)
+    ds = load_dataset(folder)
+    assert prepare_object(ds, "box")["status"] == "done"
+    row = prepare_subject(ds, "s01")
+    assert row["status"] == "done" and "body stage I on rom_01" in row["reason"], row
+    row = run_sequence(load_dataset(folder), KEY)
+    assert row["status"] == "done", row
+    return folder
+
+
+def test_body_stage_writes_body_npz_that_scores_within_5_mm_of_the_truth(solved):
+    from articap.pipelines.operations.evaluate import evaluate, format_report
+
+    out = solved / "out" / KEY
+    body = read_body(out)
+    assert set(BODY_KEYS) <= set(body)
+    assert body["body_valid"].all() and str(body["body_model"]).startswith("smplx:")
+    assert len(body["body_joint_names"]) == body["body_joints"].shape[1]
+    report = evaluate(solved / "out", solved / "truth")
+    b = report["body"][KEY]
+    assert b["frames"] == 120 and b["mpjpe_mm"] <= 5.0 and b["vertex_mm"] <= 5.0
+    assert f"{KEY}: body MPJPE" in format_report(report)
+
+
+def test_body_stage_one_is_stored_in_subject_json(solved):
+    sub = read_subject(solved / "subjects" / "s01")
+    assert sub.body.has_fit(sub.body.fit_model) and len(sub.body.shape) == 10
+    assert set(sub.body.offsets) == set(sub.body.markers)
+    # a second prepare finds it stored
+    assert "body" not in prepare_subject(load_dataset(solved), "s01")["reason"]
+
+
+def test_report_lists_the_residual_of_every_body_marker(solved):
+    html = (solved / "out" / KEY / "report.html").read_text()
+    assert 'id="residual-body"' in html and "residual per body marker (57" in html
+
+
+def test_a_sequence_whose_subject_has_no_body_skips_the_stage_in_one_line(solved, tmp_path):
+    import shutil
+
+    folder = tmp_path / "ds"
+    shutil.copytree(solved, folder)
+    f = folder / "subjects" / "s01" / "subject.json"
+    spec = json.loads(f.read_text())
+    del spec["body"]
+    f.write_text(json.dumps(spec))
+    run_sequence(load_dataset(folder), KEY)
+    m = json.loads((folder / "out" / KEY / "manifest.json").read_text())
+    assert m["stages"]["body"]["stats"] == {"body": "subject.json has no body markers"}
+    assert not (folder / "out" / KEY / "body.npz").exists()
+
+
+def test_a_bad_body_entry_is_one_line_naming_subject_json(tmp_path):
+    f = tmp_path / "subject.json"
+    f.write_text(json.dumps({"model": "open", "markers": {}, "body": {"markers": {"C7": {"vertex": -3}}}}))
+    with pytest.raises(LayoutError, match=r"subject.json: body marker C7 needs a vertex id"):
+        read_subject(tmp_path, hands_optional=True)
+    f.write_text(json.dumps({"model": "open", "markers": {}, "body": {"markers": {"C7": {"vertex": 3}}, "modle": 1}}))
+    with pytest.raises(LayoutError, match="body has unknown key 'modle'"):
+        read_subject(tmp_path, hands_optional=True)
+
+
+def test_a_damaged_body_npz_is_the_folder_s_one_message(tmp_path):
+    (tmp_path / "body.npz").write_bytes(b"not a zip")
+    with pytest.raises(ArticapError, match=r"body.npz: cannot read"):
+        read_body(tmp_path)
+    np.savez(tmp_path / "body.npz", body_pose=np.zeros((2, 3)))
+    with pytest.raises(ArticapError, match=r"body.npz: lacks \['body_trans'"):
+        read_body(tmp_path)
