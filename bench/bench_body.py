@@ -1,7 +1,7 @@
-"""Body fit speed (articap.solvers.body_fit): stage II frames/s on one core (goal: real time at 120 Hz),
-stage I seconds (goal < 60 s), and stage II against scipy.optimize.least_squares with 2-point
-finite-difference Jacobians per frame on the same frames and the same cost (bench_hands.baseline; goal
->= 20x), with the accuracy of both against the truth.
+"""Body fit speed (articap.solvers.body_fit): stage II frames/s on one core, stage I seconds, and stage II
+against scipy.optimize.least_squares with 2-point finite-difference Jacobians per frame on the same frames
+and the same cost (bench_hands.baseline), with the accuracy of both against the truth; each figure is
+printed with its target and verdict (_timing.target).
 
 Capture: the simulated subjects' body (articap.sim.bodies.body_model: the stand-in body until the open body
 is in the package), a sampled shape, 20 s of reach-and-hold at 120 Hz, 0.5 mm noise, 5 % gaps. One core

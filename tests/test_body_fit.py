@@ -57,7 +57,7 @@ def _vertex_error(model, fit, truth):
 def solved(request):
     rng = np.random.default_rng(7)
     model, layout = _model_and_layout(request.param, rng)
-    stream, truth = _capture(model, layout, 11, frames=240)
+    stream, truth = _capture(model, layout, 11)
     fit, brig, info = fit_body(model, layout, stream)
     return model, layout, stream, truth, fit, brig, info
 
