@@ -75,7 +75,8 @@ def make_kinematics(model, points: np.ndarray, weights: np.ndarray, shapedirs: n
     points    : (M, 3) float, metres, rest points at shape 0
     weights   : (M, J) float, their skinning weights
     shapedirs : (M, 3, S) float, how each point moves per shape coefficient
-    posedirs  : (M, 3, 9 (J-1)) float or None, the points' pose correctives (all-zero ones are dropped)
+    posedirs  : (M, 3, 9 (J-1)) float or None, the points' pose correctives (all-zero ones, and a model's
+                (M, 3, 0) "none", are dropped)
     shape     : (S,) float or None (mean shape)
     offsets   : (M, 3) float, metres, rest-frame offsets added after the shape (marker offsets), or None
     prior_P   : (J-1, 3, 3) float or None (isotropic), per-joint pose-prior precisions
@@ -88,7 +89,7 @@ def make_kinematics(model, points: np.ndarray, weights: np.ndarray, shapedirs: n
     if offsets is not None:
         p_base = p_base + offsets
     J_rest = model.J_regressor @ model.v_template + Jsd @ beta
-    pd = None if posedirs is None else posedirs.reshape(M, 3, J - 1, 9)
+    pd = None if posedirs is None or posedirs.shape[-1] == 0 else posedirs.reshape(M, 3, J - 1, 9)
     P = np.tile(np.eye(3), (J - 1, 1, 1)) if prior_P is None else prior_P
     return Kinematics(np.asarray(model.parents), weights, subtree_matrix(model.parents), p_base, J_rest,
                       pd if pd is not None and np.any(pd) else None, shapedirs, Jsd,

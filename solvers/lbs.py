@@ -29,7 +29,8 @@ class LBSModel:
 
     v_template  : (V, 3) float, metres, rest vertices
     shapedirs   : (V, 3, S) float, metres per unit shape coefficient
-    posedirs    : (V, 3, P) float, P = 9 (J - 1): pose correctives driven by (R_j - I) of joints 1..J-1
+    posedirs    : (V, 3, P) float, P = 9 (J - 1): pose correctives driven by (R_j - I) of joints 1..J-1;
+                  or P = 0: the model has none (the open body: a full zero array would be hundreds of MB)
     J_regressor : (J, V) float, rows sum to 1
     weights     : (V, J) float, skinning weights, rows sum to 1
     parents     : (J,) int, parents[0] == -1 and parents[j] < j
@@ -37,6 +38,7 @@ class LBSModel:
     tip_vertices: (K,) int, vertices appended as extra joints (hands: thumb, index, middle, ring, pinky)
     pose_mean   : (3 J,) float, radians, added to every pose (MANO's hands_mean when flat_hand_mean=False)
     name, side  : e.g. "open", "right"; side is None for a body
+    joint_names : (J,) str or () when the model does not name its joints
     """
 
     v_template: np.ndarray
@@ -50,6 +52,7 @@ class LBSModel:
     pose_mean: np.ndarray
     name: str = "model"
     side: str | None = None
+    joint_names: tuple = ()
 
     def __post_init__(self):
         V = np.shape(self.v_template)[0]
@@ -57,7 +60,7 @@ class LBSModel:
         checks = {
             "v_template": (np.shape(self.v_template), (V, 3)),
             "shapedirs": (np.shape(self.shapedirs)[:2], (V, 3)),
-            "posedirs": (np.shape(self.posedirs), (V, 3, 9 * (J - 1))),
+            "posedirs": (np.shape(self.posedirs), (V, 3, 9 * (J - 1) if (np.shape(self.posedirs) or (0,))[-1] else 0)),
             "J_regressor": (np.shape(self.J_regressor), (J, V)),
             "weights": (np.shape(self.weights), (V, J)),
             "parents": (np.shape(self.parents), (J,)),
@@ -66,6 +69,8 @@ class LBSModel:
         for key, (got, want) in checks.items():
             if tuple(got) != tuple(want):
                 raise ModelError(f"model {self.name}: {key} has shape {tuple(got)}, expected {want}")
+        if self.joint_names and len(self.joint_names) != J:
+            raise ModelError(f"model {self.name}: {len(self.joint_names)} joint names for {J} joints")
         parents = np.asarray(self.parents)
         if parents[0] != -1 or np.any(parents[1:] >= np.arange(1, J)) or np.any(parents[1:] < 0):
             raise ModelError(f"model {self.name}: parents must start with -1 and list each parent before its child")
@@ -89,6 +94,11 @@ class LBSModel:
     @property
     def n_vertices(self) -> int:
         return self.v_template.shape[0]
+
+    @property
+    def has_posedirs(self) -> bool:
+        """False when the model carries no pose correctives (posedirs with P = 0)."""
+        return self.posedirs.shape[-1] > 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,10 +149,13 @@ def forward(model: LBSModel, pose: np.ndarray, shape: np.ndarray | None = None,
     ids = np.arange(model.n_vertices) if vertex_ids is None else np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
     n = len(ids)
     ids = np.concatenate([ids, model.tip_vertices])
-    pose_feature = (R[:, 1:] - np.eye(3)).reshape(T, -1)
-    # matmuls, not einsums: several times faster on a long sequence's (T, V, ...) arrays
-    posedirs = model.posedirs[ids]
-    v_posed = v_shaped[:, ids] + (pose_feature @ posedirs.reshape(-1, posedirs.shape[-1]).T).reshape(T, -1, 3)
+    if model.has_posedirs:
+        pose_feature = (R[:, 1:] - np.eye(3)).reshape(T, -1)
+        # matmuls, not einsums: several times faster on a long sequence's (T, V, ...) arrays
+        posedirs = model.posedirs[ids]
+        v_posed = v_shaped[:, ids] + (pose_feature @ posedirs.reshape(-1, posedirs.shape[-1]).T).reshape(T, -1, 3)
+    else:
+        v_posed = np.broadcast_to(v_shaped[:, ids], (T, len(ids), 3))
 
     # walk the chain once: G_j = G_parent(j) @ [R_j | J_j - J_parent(j)]
     rest_joints = np.broadcast_to(rest_joints, (T, J, 3))

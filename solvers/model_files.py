@@ -48,6 +48,14 @@ from .lbs import LBSModel
 
 MANO_URL = "https://mano.is.tue.mpg.de"
 SMPLX_URL = "https://smpl-x.is.tue.mpg.de"
+#: SMPL-X's 55 joints in its order (smplx's JOINT_NAMES): body 0-21, jaw and eyes 22-24, then the left and
+#: right hands' 15 joints each in MANO order (index, middle, pinky, ring, thumb; 1 = the knuckle)
+_FINGERS = [f"{f}{k}" for f in ("index", "middle", "pinky", "ring", "thumb") for k in (1, 2, 3)]
+SMPLX_JOINT_NAMES = (
+    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle", "right_ankle",
+    "spine3", "left_foot", "right_foot", "neck", "left_collar", "right_collar", "head", "left_shoulder",
+    "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist", "jaw", "left_eye_smplhf",
+    "right_eye_smplhf", *(f"left_{f}" for f in _FINGERS), *(f"right_{f}" for f in _FINGERS))
 # fingertip vertices of MANO (both sides), order thumb, index, middle, ring, pinky (as smplx's vertex_ids)
 MANO_TIP_VERTICES = np.array([744, 320, 443, 554, 671])
 
@@ -443,4 +451,5 @@ def load_smplx(path, *, n_shape: int = 10) -> LBSModel:
     J = J_reg.shape[0]
     return _model(path, v_template=v, shapedirs=shapedirs[:, :, :n_shape], posedirs=posedirs, J_regressor=J_reg,
                     weights=weights, parents=parents, faces=faces, tip_vertices=np.zeros(0, dtype=np.int64),
-                    pose_mean=np.zeros(3 * J), name=f"smplx:{path.name}", side=None)
+                    pose_mean=np.zeros(3 * J), name=f"smplx:{path.name}", side=None,
+                    joint_names=SMPLX_JOINT_NAMES if J == len(SMPLX_JOINT_NAMES) else ())
