@@ -23,12 +23,22 @@ targets; see that folder's README and vendor.py), by articap.solvers.mpfb's read
 * tip_vertices: 10 surface vertices, the left hand's fingertips then the right's, each in the order
   thumb, index, middle, ring, pinky (joints J..J+9 of lbs.forward).
 * J_regressor: each row reproduces the rig's own joint (the mean of its MPFB joint-cube vertices, helper
-  geometry that the targets move) from the 64 body vertices nearest to it, exactly at the mean shape
-  and along every shape direction (the smallest change from inverse-distance weights that does so), so
-  the joints follow shape as MakeHuman's do.
-* shape: SHAPE_DIRECTIONS principal components of the adult macro shapes (the population of
-  POPULATION), coefficient 1 = one standard deviation of that population; v_template is its mean.
-  `phenotype_shape(...)` gives the coefficients of a macro setting (gender, age, ...).
+  geometry that the targets move; the thoracic and lumbar ones moved deeper, see _DEEP_SPINE) from the
+  256 body vertices nearest to it: exactly at the mean shape, and along the shape directions to 2.3 mm
+  at one standard deviation (see _regressor), so the joints follow shape as MakeHuman's do.
+* shape: up to 20 principal components of the adult macro shapes (the population of POPULATION),
+  coefficient 1 = one standard deviation of that population, its sign chosen so that +1 enlarges the
+  body; v_template is the population mean (1.665 m tall). What each coefficient does (largest vertex
+  move at +1, and its correlation with the macro settings over the population):
+    0  stature: +110 mm taller (height r = 0.91, gender 0.37), shoulders and hips scale with it
+    1  sex: 19 mm; male build (gender r = 0.86), broader shoulders, flatter chest
+    2  proportions: 14 mm; uncommon vs ideal proportions (r = -0.82), some weight (0.38)
+    3  girth: 17 mm; body weight (r = 0.72) and proportions (0.45): belly, thighs, upper arms
+    4  muscularity: 9 mm; less muscle (muscle r = -0.78), some weight (-0.38)
+    5-9  3-6 mm each; the mixed muscle-by-weight terms of the macro targets
+  The PCA reproduces macro settings drawn from the population to 1.3 mm RMS vertex error on average
+  (3.4 mm at worst in 20 draws) with 10 coefficients (tests/test_open_body.py).
+  `phenotype_shape(...)` gives the coefficients of a macro setting (gender, muscle, ...).
 * no pose correctives (posedirs has P = 0); pose_mean is zero.
 """
 from __future__ import annotations
@@ -82,6 +92,10 @@ LEFT_WRIST, RIGHT_WRIST = JOINT_NAMES.index("left_wrist"), JOINT_NAMES.index("ri
 #: the 15 finger joints of each hand, in MANO order (MANO joints 1..15; MANO's joint 0 is the wrist)
 LEFT_FINGERS = np.arange(JOINT_NAMES.index("left_index1"), JOINT_NAMES.index("left_index1") + 15)
 RIGHT_FINGERS = np.arange(JOINT_NAMES.index("right_index1"), JOINT_NAMES.index("right_index1") + 15)
+# MPFB's thoracic and lumbar joint cubes sit 2-4 cm under the back skin and do not follow the weight
+# targets, so a thin body's back passes them: these joints are taken halfway between the cube and the
+# middle of the trunk (the mean of its midline skin, front and back, at the cube's height), ~6 cm deep
+_DEEP_SPINE = ("spine2", "spine3", "spine4", "spine5")
 # the root bone's own head is a ground vertex; the pelvis pivots at the pelvis joint cube
 _HEAD_OVERRIDE = {"root": {"strategy": "CUBE", "cube_name": "joint-pelvis"}}
 
@@ -133,26 +147,24 @@ def _kept_ancestor(rig: dict, src) -> dict[str, int]:
 
 
 def _parents(rig: dict, src) -> np.ndarray:
-    kept = {bone: j for j, (_, bone) in enumerate(JOINTS)}
     anc = _kept_ancestor(rig, src)
-    parents = np.array([-1] + [anc[rig[bone]["parent"]] for _, bone in JOINTS[1:]])
-    return parents
+    return np.array([-1] + [anc[rig[bone]["parent"]] for _, bone in JOINTS[1:]])
 
 
 def _sample_macros(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
     return {k: rng.uniform(lo, hi, n) for k, (lo, hi) in POPULATION.items()}
 
 
-def _regressor(v_full, dirs_full, body, centre_ids, support=256, ridge=1e-6):
-    """(J, len(body)) rows that give each rig joint (the mean of its centre_ids vertices) from the
+def _regressor(v_full, dirs_full, body, centres, support=256, ridge=1e-6):
+    """(J, len(body)) rows that give each rig joint (centres: (vertex ids, weights summing to 1)) from the
     `support` body vertices nearest to it: exact at the mean shape (sum 1, affine), and along the shape
     directions dirs_full (N, 3, S) as closely as a ridge of `ridge` (per unit weight squared, m^2) towards
     those rest-exact weights allows: 2.3 mm at one standard deviation of the first component, 4.6 mm at
     two (the rig's joint cubes follow shape less smoothly than any local mean of skin vertices can)."""
     vb = v_full[body]
-    R = np.zeros((len(centre_ids), len(body)))
-    for j, ids in enumerate(centre_ids):
-        c, cd = v_full[ids].mean(0), dirs_full[ids].mean(0)  # (3,), (3, S)
+    R = np.zeros((len(centres), len(body)))
+    for j, (ids, wc) in enumerate(centres):
+        c, cd = wc @ v_full[ids], np.einsum("i,ics->cs", wc, dirs_full[ids])  # (3,), (3, S)
         d = np.linalg.norm(vb - c, axis=1)
         near = np.argpartition(d, support)[:support]
         r0 = 1.0 / np.maximum(d[near], 1e-4)
@@ -226,6 +238,10 @@ def _build():
     directions = (P / np.sqrt(d)) @ E * np.sqrt(lam)  # (K, S): one standard deviation each
     v_full = v_full + np.einsum("k,knc->nc", mean, B)
     dirs_full = (B.reshape(len(names), -1).T @ directions).reshape(N, 3, -1)  # (N, 3, S)
+    # sign: +1 makes the body bigger (its displacement points away from the body's centroid)
+    vb = v_full[body]
+    sign = np.sign(np.einsum("nc,ncs->s", vb - vb.mean(0), dirs_full[body]))
+    directions, dirs_full = directions * sign, dirs_full * sign
 
     # skinning weights, merged onto the kept joints
     anc = _kept_ancestor(rig, src_rig)
@@ -247,11 +263,16 @@ def _build():
         raise ModelError(f"{src_w}: {int(np.sum(s <= 0))} body vertices have no skinning weight")
     W /= s
 
-    centre_ids = []
-    for _, bone in JOINTS:
-        spec = _HEAD_OVERRIDE.get(bone, rig[bone]["head"])
-        centre_ids.append(_ids(spec, groups, src_rig))
-    J_reg = _regressor(v_full, dirs_full, body, centre_ids)
+    centres = []
+    for name, bone in JOINTS:
+        ids = _ids(_HEAD_OVERRIDE.get(bone, rig[bone]["head"]), groups, src_rig)
+        c = np.full(len(ids), 1.0 / len(ids))
+        if name in _DEEP_SPINE:  # halfway to the middle of the trunk's midline slice (see _DEEP_SPINE)
+            z = v_full[ids, 2].mean()
+            sl = body[(np.abs(v_full[body, 2] - z) < 0.015) & (np.abs(v_full[body, 0]) < 0.04)]
+            ids, c = np.concatenate([ids, sl]), np.concatenate([c / 2, np.full(len(sl), 0.5 / len(sl))])
+        centres.append((ids, c))
+    J_reg = _regressor(v_full, dirs_full, body, centres)
     # the body's own vertex numbering: body ids are 0..n-1 in the base mesh, so the faces keep theirs
     remap = np.full(N, -1)
     remap[body] = np.arange(len(body))
@@ -296,14 +317,14 @@ def phenotype_shape(n_shape: int = 10, **macros) -> tuple[np.ndarray, float]:
     """Shape coefficients (n_shape,) nearest to a MakeHuman macro setting, and the RMS vertex distance
     (metres) between that setting's body and the coefficients' body.
 
-    macros : gender (0 female .. 1 male), age (0.5 = 25 years .. 1 = 90; below 0.5 is clipped: the
-             vendored targets are the adult ones), muscle, weight, height, proportions (each 0 .. 1, 0.5
-             is MakeHuman's neutral); unspecified ones are 0.5 (age 0.5)
+    macros : gender (0 female .. 1 male), muscle, weight, height, proportions (each 0 .. 1, 0.5 is
+             MakeHuman's neutral; unspecified ones are 0.5); age is 25 years (the vendored targets)
     """
     space = shape_space()
-    unknown = set(macros) - set(POPULATION)
+    known = set(POPULATION) - {"age"}
+    unknown = set(macros) - known
     if unknown:
-        raise ModelError(f"open body: unknown macro setting(s) {sorted(unknown)}; known {sorted(POPULATION)}")
+        raise ModelError(f"open body: unknown macro setting(s) {sorted(unknown)}; known {sorted(known)}")
     vals = {k: np.atleast_1d(np.asarray(macros.get(k, 0.5), dtype=np.float64)) for k in POPULATION}
     c = mpfb.target_weights(space.names, vals, space.anchors)[0] - space.mean
     Dk = space.directions[:, :n_shape]
