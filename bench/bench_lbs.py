@@ -14,8 +14,8 @@ import numpy as np
 
 from articap.geometry.rotations import axis_angle_to_matrix
 from articap.solvers.kinematics import chain, jacobian, positions, skin_points, vertex_kinematics
-from articap.solvers.marker_solve import apply_step
 from articap.solvers.lbs import forward, forward_points
+from articap.solvers.marker_solve import apply_step
 from articap.solvers.open_body import open_body
 from articap.solvers.open_hand import open_hand
 
