@@ -50,3 +50,10 @@ def test_every_package_folder_is_listed_in_pyproject(wheel):
     folders = {f for f in folders if not f.startswith((".", "tests", "bench", "out", "build"))}
     shipped = {n.rsplit("/", 1)[0].removeprefix("articap/") for n in wheel.namelist() if n.endswith("/__init__.py")}
     assert folders <= shipped, sorted(folders - shipped)
+
+
+def test_wheel_ships_the_open_body_assets_and_their_licence(wheel):
+    names = set(wheel.namelist())
+    for f in ("mpfb2.tar.xz", "macro_targets.npz.xz", "LICENSE.md", "README.md"):
+        assert f"articap/solvers/data/open_body/{f}" in names, f
+    assert "CC0" in wheel.read("articap/solvers/data/open_body/LICENSE.md").decode()
