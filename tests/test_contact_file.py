@@ -1,6 +1,7 @@
-"""contact.npz in pieces of frames (articap.pipelines.files.contact_file): every coding round-trips bit for bit,
-the windowed contact stage writes exactly the arrays of one call over every frame, and its readers (evaluate,
-the report, the demo's F1) read the new format as they read the format before."""
+"""contact.npz in pieces of frames (articap.pipelines.files.contact_file): every coding round-trips bit for bit
+but the fields', which are kept to whole micrometres (within 0.5 um, exactly as field_as_stored says), the
+windowed contact stage writes exactly the arrays of one call over every frame (fields as stored), and its
+readers (evaluate, the report, the demo's F1) read the new format as they read the format before."""
 import re
 import shutil
 import zipfile
@@ -10,18 +11,42 @@ import pytest
 from solved_folder import solved_folder
 
 from articap.errors import ArticapError
-from articap.pipelines.files.contact_file import ContactFile, ContactWriter, read_contact, write_contact
+from articap.pipelines.files.contact_file import (
+    FIELD_STEP_M,
+    ContactFile,
+    ContactWriter,
+    field_as_stored,
+    read_contact,
+    write_contact,
+)
 
 MAX_D = 0.02
 
 
-def assert_same(got, want, what=""):
-    """Equal dtype, shape and bits (NaN where NaN, -0.0 where -0.0)."""
+def assert_same(got, want, what="", *, exact=False):
+    """Equal dtype, shape and bits (NaN where NaN, -0.0 where -0.0); a field (`what` names it) equal to what
+    the file keeps of it (field_as_stored), which is within half a micrometre of it; exact: every array bit
+    for bit (a file in a format that kept the fields exactly)."""
     got, want = np.asarray(got), np.asarray(want)
+    key = what[0] if isinstance(what, tuple) else str(what)
+    if key.startswith("field_") and want.dtype == np.float32 and not exact:
+        assert_within_precision(got, want, what)
+        want = field_as_stored(want)
     assert got.dtype == want.dtype and got.shape == want.shape, (what, got.dtype, got.shape, want.dtype, want.shape)
     if want.ndim and want.dtype.kind == "f":
         got, want = got.view(np.uint8), want.view(np.uint8)
     assert np.array_equal(got, want), what
+
+
+def assert_within_precision(got, want, what=""):
+    """got is want to FIELD_STEP_M: NaN where NaN, every other value within half a step (plus float32's
+    rounding of the result)."""
+    got, want = np.asarray(got), np.asarray(want)
+    assert got.dtype == want.dtype and got.shape == want.shape, what
+    nan = np.isnan(want)
+    assert np.array_equal(np.isnan(got), nan), what
+    err = np.abs(got[~nan].astype(np.float64) - want[~nan].astype(np.float64))
+    assert np.all(err <= FIELD_STEP_M / 2 + np.spacing(np.abs(want[~nan]))), (what, err.max())
 
 
 def _arrays(T=37, seed=0):
@@ -63,9 +88,48 @@ def test_every_coding_round_trips_bit_for_bit(tmp_path):
                 assert_same(f.read(k, rows), v[rows], (k, rows))
         got = [(rows, a) for rows, a in f.pieces(["left_part", "field_l2o", "absent"])]
         assert [r for r, _ in got] == f.chunk_rows() and set(got[0][1]) == {"left_part", "field_l2o"}
-        assert_same(np.concatenate([a["field_l2o"] for _, a in got]), arrays["field_l2o"])
+        assert_same(np.concatenate([a["field_l2o"] for _, a in got]), arrays["field_l2o"], "field_l2o")
     with np.load(path) as z:   # still an npz: the settings are plain members
         assert float(z["threshold_m"]) == 0.003 and int(z["frame_stop"]) == 137
+
+
+def test_the_fields_are_kept_to_a_micrometre_and_the_rest_bit_for_bit(tmp_path):
+    arrays = _arrays()
+    f = arrays["field_l2o"]
+    f[0, :4] = [0.0, np.float32(0.1), 0.1234564, 0.1234566]
+    path = write_contact(tmp_path / "contact.npz", {**arrays, **SCALARS}, chunk_frames=8)
+    back = read_contact(path)
+    assert_within_precision(back["field_l2o"], f, "field_l2o")
+    assert back["field_l2o"][0, 0] == 0.0 and back["field_l2o"][0, 1] == np.float32(0.1)   # zero, the clamp
+    assert back["field_l2o"][0, 2] == np.float32(0.123456) and back["field_l2o"][0, 3] == np.float32(0.123457)
+    assert np.isnan(back["field_l2o"][10:13]).all()
+    assert not np.array_equal(back["field_l2o"], f)              # rounded, not exact
+    for k in ("left_distance", "index_l2o", "index_o2l", "left_part", "extra"):
+        assert back[k].view(np.uint8).tobytes() == arrays[k].view(np.uint8).tobytes(), k
+    with ContactFile(path) as c:
+        assert c.layout["field_step_m"] == FIELD_STEP_M and c.layout["arrays"]["field_l2o"]["coding"] == "micro"
+        assert any(n.endswith(".um.npy") for n in c._z.zip.namelist())
+
+
+def test_a_field_micrometres_cannot_hold_is_kept_exactly(tmp_path):
+    arrays = _arrays()
+    arrays["field_l2o"][20, 3] = np.inf            # in the third chunk of 8 rows: that chunk stored exactly
+    back = read_contact(write_contact(tmp_path / "contact.npz", {**arrays, **SCALARS}, chunk_frames=8))["field_l2o"]
+    want = arrays["field_l2o"]
+    assert back[16:24].view(np.uint32).tobytes() == want[16:24].view(np.uint32).tobytes()
+    assert_within_precision(back[:16], want[:16]) and not np.array_equal(back[:16], want[:16])
+
+
+def test_a_file_of_format_2_with_exact_fields_reads_the_same(tmp_path, monkeypatch):
+    import articap.pipelines.files.contact_file as cf
+
+    arrays, coding = _arrays(), cf.coding
+    monkeypatch.setattr(cf, "FORMAT", "articap-contact-2")      # what the writer of format 2 stored
+    monkeypatch.setattr(cf, "coding", lambda key, dtype: "delta" if key.startswith("field_") else coding(key, dtype))
+    path = write_contact(tmp_path / "contact.npz", {**arrays, **SCALARS}, chunk_frames=8)
+    monkeypatch.undo()
+    back = read_contact(path)
+    assert back["field_l2o"].view(np.uint32).tobytes() == arrays["field_l2o"].view(np.uint32).tobytes()
 
 
 def test_the_distances_are_stored_only_within_the_band(tmp_path):
@@ -85,7 +149,7 @@ def test_a_file_in_the_format_before_reads_the_same(tmp_path):
         assert_same(f.read("field_l2o", slice(5, 20)), arrays["field_l2o"][5:20])
         assert_same(np.concatenate([a["left_part"] for _, a in f.pieces(["left_part"])]), arrays["left_part"])
     for k, v in read_contact(tmp_path / "old.npz").items():
-        assert_same(v, {**arrays, **SCALARS}[k], k)
+        assert_same(v, {**arrays, **SCALARS}[k], k, exact=True)
 
 
 def test_a_damaged_or_foreign_file_is_one_line(tmp_path):
@@ -99,7 +163,7 @@ def test_a_damaged_or_foreign_file_is_one_line(tmp_path):
         assert "\n" not in str(e.value)
     with zipfile.ZipFile(tmp_path / "gap.npz", "w") as out, zipfile.ZipFile(path) as src:   # a chunk missing
         for info in src.infolist():
-            if info.filename != "field_l2o.00002.npy":
+            if info.filename != "field_l2o.00002.um.npy":
                 out.writestr(info, src.read(info))
     with ContactFile(tmp_path / "gap.npz") as f:
         f.read("field_l2o", slice(0, 8))

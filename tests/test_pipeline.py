@@ -227,8 +227,14 @@ def test_evaluate_takes_the_fields_contact_npz_holds_and_they_equal_computed_one
     (seq / "contact.npz").unlink()
     (truth / "contact.npz").unlink()
     computed = evaluate(seq, truth)["overall"]
-    for k in ("field_ho_mm", "field_oh_mm", "field_acc_ho_ms2", "field_acc_oh_ms2"):
-        assert stored[k] == pytest.approx(computed[k], rel=1e-9), k
+    # contact.npz keeps the fields to a micrometre (both the prediction's and the truth's): an error moves by
+    # at most a step, an acceleration (a second difference at 120 Hz) by at most 4 half steps * 120**2
+    from articap.pipelines.files.contact_file import FIELD_STEP_M
+
+    for k in ("field_ho_mm", "field_oh_mm"):
+        assert stored[k] == pytest.approx(computed[k], abs=FIELD_STEP_M * 1e3), k
+    for k in ("field_acc_ho_ms2", "field_acc_oh_ms2"):
+        assert stored[k] == pytest.approx(computed[k], abs=2 * FIELD_STEP_M * 120.0 ** 2), k
 
 
 def test_calibrate_command_on_a_dataset_object_recalibrates_from_its_capture(solved, tmp_path, capsys):

@@ -2,8 +2,8 @@
 
 The file is a zip of .npy members (np.load opens it and lists them), every (T, V) array cut into chunks of
 `chunk_frames` rows (1024) and each chunk stored on its own, deflated, so that a writer holds one piece of
-the capture at a time and a reader decodes only the pieces and the arrays it asks for. Every array comes
-back exactly as it was computed (bit for bit); what differs is only how it is laid out:
+the capture at a time and a reader decodes only the pieces and the arrays it asks for. Every array but the
+fields comes back exactly as it was computed (bit for bit); the fields to a micrometre:
 
 * labels (int8: `<side>_part`, `<part>_hand`): the rows as they are (`<key>.<chunk>`; mostly zeros, they
   deflate ~50x).
@@ -12,18 +12,27 @@ back exactly as it was computed (bit for bit); what differs is only how it is la
   inside): per row their count (`.count`), their columns as differences within the row (`.col`) and
   their float32 bytes split into byte planes (`.value`, low byte first). The rest of the row is
   +max_distance_m, which is what the solver stores beyond the band anyway.
-* interaction fields (float32) and nearest-vertex indices (int32): each vertex's series over the chunk's
-  frames as differences from the frame before (of the bits, modulo 2**32; a field or index changes
-  little from one frame to the next at 120 Hz); fields split into byte planes, indices as index + 1 in
-  16 bits when they fit (`<key>.<chunk>`, uint8 (4, V, n) or uint16 / uint32 (V, n)).
+* interaction fields (float32: `field_*`), the one array not kept bit for bit: rounded to whole micrometres
+  (FIELD_STEP_M; every value within 0.5 um of the computed one plus float32's rounding, far below the
+  markers' noise; 0, the 0.10 m clamp and NaN come back exactly): each vertex's series over the chunk's
+  frames as integer micrometres, differences from the frame before, zigzag-coded and split into byte
+  planes (`<key>.<chunk>.um`, uint8 (4, V, n)). A chunk holding a value that cannot be (an infinity, or
+  beyond FIELD_LIMIT_M) is stored exactly as the indices are (`<key>.<chunk>`). Exact fields cost ~2.2 bytes
+  a value, the noise of the fit in float32's low bits; micrometres ~1.1.
+* nearest-vertex indices (int32: `index_*`): each vertex's series over the chunk's frames as differences
+  from the frame before (modulo 2**32; an index changes little from one frame to the next at 120 Hz), as
+  index + 1 in 16 bits when they fit (`<key>.<chunk>`, uint16 (V, n)), else as uint32 (V, n).
 
 `layout` (a JSON string) names the format, the frames, the chunk length and each array's columns, dtype
 and coding; the settings and the frame range (`threshold_m`, `penetration_cutoff_m`, `max_distance_m`,
-`frame_start`, `frame_stop`, `articap_version`) are plain 0-d members as before. Files written before
-this format (every array whole) are read by the same reader.
+`frame_start`, `frame_stop`, `articap_version`) are plain 0-d members as before; `field_step_m` in the
+layout is the fields' step. Files written before this format (every array whole) are read by the same
+reader.
 
 Size (the box of `articap synth`, two hands of 806 vertices, two parts of 930 and 626): 25.7 MB for 4 s
-before (386 MB per minute of capture at 120 Hz), see the README for after.
+before (386 MB per minute of capture at 120 Hz); the laptop (2704 object vertices) 7.9 MB with the fields
+exact (119 MB a minute), 5.1 MB in micrometres (77 MB a minute). Files of format
+"articap-contact-2" (the fields kept exactly, as byte planes of their bit differences) read the same.
 """
 from __future__ import annotations
 
@@ -38,7 +47,13 @@ import numpy as np
 from articap.errors import ArticapError
 from articap.pipelines.files.npz import NPZ_ERRORS, unreadable
 
-FORMAT = "articap-contact-2"
+FORMAT = "articap-contact-3"
+#: the formats this reader reads: every array whole (no layout), -2 (fields exact), -3 (fields in micrometres)
+READS = ("articap-contact-2", FORMAT)
+#: the step the fields are stored to (whole micrometres) and the largest |value| stored so (else exactly)
+FIELD_STEP_M = 1e-6
+FIELD_LIMIT_M = 1000.0
+_NAN = np.int32(-2**31)   # a NaN field, in micrometres
 CHUNK_FRAMES = 1024
 LAYOUT = "layout"
 #: zlib level of the members: 1 is ~2x faster than 6 here and the file ~5 % larger
@@ -46,13 +61,41 @@ LEVEL = 1
 
 
 def coding(key: str, dtype) -> str:
-    """How an array is stored: "sparse" (signed distances), "delta" (fields and indices), "rows" (the rest)."""
+    """How an array is stored: "sparse" (signed distances), "micro" (fields, in micrometres), "delta"
+    (indices), "rows" (the rest)."""
     dtype = np.dtype(dtype)
     if key.endswith("_distance") and dtype == np.float32:
         return "sparse"
+    if key.startswith("field_") and dtype == np.float32:
+        return "micro"
     if key.startswith(("field_", "index_")) and dtype in (np.dtype(np.float32), np.dtype(np.int32)):
         return "delta"
     return "rows"
+
+
+def _micrometres(a: np.ndarray) -> np.ndarray | None:
+    """float32 (...) -> int32 whole micrometres (NaN -> _NAN), or None if a value cannot be stored so."""
+    a64 = np.asarray(a, dtype=np.float64)
+    nan = np.isnan(a64)
+    if not np.all(nan | (np.abs(a64) <= FIELD_LIMIT_M)):
+        return None
+    q = np.rint(np.where(nan, 0.0, a64) / FIELD_STEP_M).astype(np.int32)
+    q[nan] = _NAN
+    return q
+
+
+def _from_micrometres(q: np.ndarray) -> np.ndarray:
+    out = (q / (1.0 / FIELD_STEP_M)).astype(np.float32)
+    out[q == _NAN] = np.nan
+    return out
+
+
+def field_as_stored(a) -> np.ndarray:
+    """What contact.npz keeps of a field array (float32): its values rounded to whole micrometres (as read
+    back); the array itself if a value is beyond FIELD_LIMIT_M or infinite (then stored exactly)."""
+    a = np.asarray(a, dtype=np.float32)
+    q = _micrometres(a)
+    return a.copy() if q is None else _from_micrometres(q)
 
 
 # -- writing -----------------------------------------------------------------------------------------
@@ -160,7 +203,8 @@ class ContactWriter:
             self._wait()
             for k, v in self.scalars.items():
                 self._member(k, v)
-            layout = {"format": FORMAT, "frames": self.frames, "chunk_frames": self.chunk, "arrays": self.arrays}
+            layout = {"format": FORMAT, "frames": self.frames, "chunk_frames": self.chunk, "arrays": self.arrays,
+                      "field_step_m": FIELD_STEP_M}
             if self.fill is not None:
                 layout["fill"] = float(self.fill)
             self._member(LAYOUT, np.array(json.dumps(layout)))
@@ -199,6 +243,11 @@ def encode(chunk: np.ndarray, code: str, fill) -> dict[str, np.ndarray]:
         wide = chunk.shape[1] > 65536
         return {".count": count, ".col": col.astype(np.uint32 if wide else np.uint16),
                 ".value": _planes(bits[keep])}
+    if code == "micro":
+        q = _micrometres(chunk)
+        if q is None:   # a value micrometres cannot hold: this chunk exactly
+            return encode(chunk, "delta", fill)
+        return {".um": _planes(_zigzag(_steps(np.ascontiguousarray(q.T).view(np.uint32))))}
     if code == "delta":
         bits = chunk.view(np.uint32).T
         if chunk.dtype == np.int32:
@@ -215,6 +264,16 @@ def _steps(u: np.ndarray) -> np.ndarray:
     d = u.copy()
     d[:, 1:] -= u[:, :-1]
     return d
+
+
+def _zigzag(u: np.ndarray) -> np.ndarray:
+    """uint32 read as int32 -> uint32 with small magnitudes small (0, -1, 1, -2 -> 0, 1, 2, 3)."""
+    s = u.view(np.int32)
+    return ((s << 1) ^ (s >> 31)).view(np.uint32)
+
+
+def _unzigzag(z: np.ndarray) -> np.ndarray:
+    return (z >> np.uint32(1)) ^ (np.uint32(0) - (z & np.uint32(1)))
 
 
 def _planes(u: np.ndarray) -> np.ndarray:
@@ -240,7 +299,10 @@ def decode(members: dict, code: str, n: int, columns: int, dtype, fill) -> np.nd
         out = np.full((n, columns), np.float32(fill).view(np.uint32), dtype=np.uint32)
         out[row, col] = _unplanes(members[".value"])
         return out.view(dtype)
-    if code == "delta":
+    if code == "micro" and ".um" in members:
+        q = np.cumsum(_unzigzag(_unplanes(members[".um"])), axis=1, dtype=np.uint32).view(np.int32)
+        return np.ascontiguousarray(_from_micrometres(q).T).reshape(n, columns)
+    if code in ("delta", "micro"):   # a micro chunk stored exactly is a delta one
         m = members[""]
         if m.dtype == np.uint8:    # byte planes of a float32 field
             u = np.cumsum(_unplanes(m), axis=1, dtype=np.uint32)
@@ -263,14 +325,15 @@ class ContactFile:
         self.path = Path(path)
         try:
             self._z = np.load(self.path, allow_pickle=False)
-            names = set(self._z.files)
+            names = self._names = set(self._z.files)
             self.layout = json.loads(str(self._z[LAYOUT])) if LAYOUT in names else None
         except NPZ_ERRORS as e:
             raise unreadable(self.path, e) from None
         except json.JSONDecodeError as e:
             raise ArticapError(f"{self.path}: its layout is not JSON ({e})") from None
-        if self.layout is not None and self.layout.get("format") != FORMAT:
-            raise ArticapError(f"{self.path}: format {self.layout.get('format')!r}, this articap reads {FORMAT!r}")
+        if self.layout is not None and self.layout.get("format") not in READS:
+            raise ArticapError(f"{self.path}: format {self.layout.get('format')!r}, this articap reads "
+                               f"{' and '.join(map(repr, READS))}")
         if self.layout is None:    # every array whole (before the chunked format)
             shapes = {k: self._header(k) for k in names}
             self.keys = [k for k in self._z.files if len(shapes[k][0]) == 2]
@@ -330,7 +393,12 @@ class ContactFile:
             return self._whole(key)[k * self.chunk:(k + 1) * self.chunk]
         spec = self.layout["arrays"][key]
         n = min(self.chunk, self.frames - k * self.chunk)
-        suffixes = (".count", ".col", ".value") if spec["coding"] == "sparse" else ("",)
+        if spec["coding"] == "sparse":
+            suffixes = (".count", ".col", ".value")
+        elif spec["coding"] == "micro" and f"{key}.{k:05d}.um" in self._names:
+            suffixes = (".um",)
+        else:
+            suffixes = ("",)
         members = {s: self._get(f"{key}.{k:05d}{s}") for s in suffixes}
         try:
             return decode(members, spec["coding"], n, int(spec["columns"]), spec["dtype"], self.layout.get("fill"))
