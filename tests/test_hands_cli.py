@@ -66,6 +66,23 @@ def test_hands_command_writes_npz_and_mano_npy_and_reports_rms(dataset, first_ru
         assert mpjpe(z[f"{s}_joints"], dataset["truth"][s]["joints"])[0] <= 3.0 * MM, s
 
 
+def test_hands_npz_is_deflated_with_the_same_keys_and_mano_npy_is_not(first_run):
+    import zipfile
+
+    _, _, out = first_run
+    with zipfile.ZipFile(out / "hands.npz") as z:
+        infos = z.infolist()
+        assert infos and all(i.compress_type == zipfile.ZIP_DEFLATED for i in infos)
+        assert sum(i.compress_size for i in infos) < 0.97 * sum(i.file_size for i in infos)   # float64 fits: ~6 %
+    keys = {f"{s}_{k}" for s in ("left", "right")
+            for k in ("rot", "pose", "trans", "shape", "joints", "valid", "fitting_err")}
+    with np.load(out / "hands.npz") as z:
+        assert keys | {"capture"} <= set(z.files)
+    mano = next(out.glob("*.mano.npy"))
+    assert not zipfile.is_zipfile(mano)
+    assert set(np.load(mano, allow_pickle=True).item()) == {"left", "right"}   # ARCTIC's pickled dict, as before
+
+
 def test_mano_npy_is_arctic_compatible_and_reposes_the_joints(dataset, first_run):
     _, _, out = first_run
     d = np.load(out / "grasp_01.mano.npy", allow_pickle=True).item()

@@ -79,7 +79,7 @@ def import_arctic(files, *, object_dir=None, subject_dir=None, out, rate: float 
         check_sequence_output,
         update_sequence,
     )
-    from articap.pipelines.files.solutions import check_output
+    from articap.pipelines.files.solutions import check_output, write_hands_npz
     from articap.solvers.hand_models import left_shapedirs_fix, load_hand_model
     from articap.solvers.lbs import forward
 
@@ -158,11 +158,16 @@ def import_arctic(files, *, object_dir=None, subject_dir=None, out, rate: float 
                       f"joints and vertices): give a MANO model in {subj_dir}/subject.json, \"model\": {{\"left\": "
                       f"\"MANO_LEFT.pkl\", \"right\": \"MANO_RIGHT.pkl\"}}")
 
-    targets = ([out / OBJECT_NPZ] if arrays_obj is not None else []) + ([out / HANDS_NPZ] if arrays_hands else [])
+    files = {}
+    if arrays_obj is not None:
+        files[out / OBJECT_NPZ] = lambda fh: np.savez(fh, **arrays_obj)
+    if arrays_hands:
+        files[out / HANDS_NPZ] = lambda fh: write_hands_npz(fh, arrays_hands)
+    targets = list(files)
     with atomic_paths(*targets) as tmps:
-        for tmp, arrays in zip(tmps, [a for a in (arrays_obj, arrays_hands) if a]):
+        for tmp, write in zip(tmps, files.values()):
             with open(tmp, "wb") as fh:
-                np.savez(fh, **arrays)
+                write(fh)
     seq = update_sequence(out, name=name, rate=rate, first_frame=0, frames=frames,
                           object_dir=KEEP if obj_dir is None else obj_dir,
                           subject_dir=KEEP if subj_dir is None else subj_dir,
