@@ -436,9 +436,10 @@ def test_hands_rate_30_resamples_the_mano_npy(dataset, tmp_path):
     np.testing.assert_allclose(d["right"]["trans"], z["right_trans"][::4], atol=1e-6)   # on every 4th row
 
 
-def test_a_mano_left_hand_under_other_names_is_fitted_and_recorded_with_the_right_models_decision(tmp_path, capsys):
-    """subject.json names lh.npz (basis already mirrored) and rh.npz: the run compares them (no flip), fits with
-    that basis, says so, records it in sequence.json, and contact's reader poses the same joints."""
+def test_a_mano_left_hand_under_other_names_is_fitted_and_recorded_with_the_right_models_decision(tmp_path, capsys,
+                                                                                                  monkeypatch):
+    """subject.json names lh.npz (basis already mirrored) and rh.npz: the run compares them once (no flip), fits
+    with that basis, says so, records it in sequence.json, and contact's reader poses the same joints."""
     from test_model_files import FLIP, _save_npz, fake_mano_arrays
 
     from articap.pipelines.files.sequence_folder import load_hand_tracks, read_sequence
@@ -455,10 +456,19 @@ def test_a_mano_left_hand_under_other_names_is_fitted_and_recorded_with_the_righ
                                {"left": trans}, 120.0, rng)
     write_subject(new_subject(tmp_path / "s", layout, model=spec))
     write_markers(stream, tmp_path / "c.c3d")
+    import articap.solvers.hand_models as hm
+    import articap.solvers.model_files as mf
+
+    decided = []   # the decision reads both model files: once a run, handed to every step after it
+    for module in (hm, mf):
+        monkeypatch.setattr(module, "mano_left_fix",
+                            lambda *a, _real=module.mano_left_fix, **k: decided.append(a) or _real(*a, **k))
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)   # compared: nothing to warn about
         assert main(["hands", str(tmp_path / "s"), str(tmp_path / "c.c3d"), "--out", str(tmp_path / "o")]) == 0
     assert f"left hand: shapedirs x rows kept (compared with {spec['right']})" in capsys.readouterr().out
+    assert len(decided) == 1, decided
+    monkeypatch.undo()
     seq = json.loads((tmp_path / "o" / "sequence.json").read_text())
     assert seq["left_shapedirs_fix"] == {"applied": False, "why": f"compared with {spec['right']}"}
     with np.load(tmp_path / "o" / "hands.npz") as z:

@@ -46,6 +46,18 @@ def _rewrite_capture(path, edit):
     write_markers(s.replace(positions=pos, visible=vis), path)
 
 
+def test_the_left_hand_fix_is_decided_once_a_run_and_handed_to_the_hands_stage(ds, monkeypatch):
+    """The read stage records the left hand's shapedirs fix and the hands stage fits with it: one decision (it
+    reads the model files), not one per stage."""
+    import articap.solvers.hand_models as hm
+
+    calls, decide = [], hm.left_shapedirs_fix
+    monkeypatch.setattr(hm, "left_shapedirs_fix", lambda *a, **k: calls.append(a) or decide(*a, **k))
+    row = run_sequence(load_dataset(ds), KEY, force=("read", "hands"))
+    assert row["status"] == "done" and row["stages"]["read"] == row["stages"]["hands"] == "ran", row
+    assert len(calls) == 1, calls
+
+
 def test_a_re_exported_capture_reruns_its_sequence(ds, capsys):
     seq = ds / "out" / KEY
     before = np.load(seq / "object.npz")["trans"].copy()

@@ -88,7 +88,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     from articap.pipelines.files.provenance import capture_provenance, check_same_capture, file_sha256
     from articap.pipelines.files.sequence_folder import KEEP, check_sequence_output, update_sequence
     from articap.pipelines.files.solutions import capture_stem, save_hands
-    from articap.pipelines.operations.hands import hand_models, left_fix_record, stage_one, stage_two
+    from articap.pipelines.operations.hands import decide_left_fix, hand_models, left_fix_record, stage_one, stage_two
     from articap.solvers.marker_solve import FitConfig
 
     subject = read_subject(subject_dir)
@@ -97,7 +97,8 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     stem = capture_stem(capture)
     check_sequence_output(out, stem)   # another capture's folder: refuse before any fitting
     sides = [s for s in SIDES if any(m["side"] == s for m in subject.markers.values())]
-    hand_models(subject, sides, model)   # the model and the layout agree, before reading the capture
+    left_fix = decide_left_fix(subject, model)   # once: every step below fits and records with it
+    hand_models(subject, sides, model, left_fix=left_fix)   # the model and the layout agree, before reading the capture
     if export_rate is not None and not export_rate > 0:
         raise ArticapError(f"--rate must be > 0 Hz, got {export_rate:g}")
     stream = read_markers(capture)
@@ -111,11 +112,13 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
         if fitted.path not in written:
             written.append(fitted.path)
 
-    subject, stage1 = stage_one(subject, stream, model=model, refit=refit, cfg=FitConfig(smooth_passes=int(smooth)), allow_missing=allow_missing,
-                                on_fit=store)
-    fits, _ = stage_two(subject, stream, model=model, smooth=smooth, allow_missing=allow_missing, fresh=stage1)
+    subject, stage1 = stage_one(subject, stream, model=model, refit=refit, cfg=FitConfig(smooth_passes=int(smooth)),
+                                allow_missing=allow_missing, on_fit=store, left_fix=left_fix)
+    fits, _ = stage_two(subject, stream, model=model, smooth=smooth, allow_missing=allow_missing, fresh=stage1,
+                        left_fix=left_fix)
     written += save_hands(out, stem, fits, provenance=prov, export_rate=export_rate)
-    left_fix = left_fix_record(subject, model) if "left" in fits else None   # what hands.npz's left hand was fitted with
+    # what hands.npz's left hand was fitted with
+    left_fix = left_fix_record(subject, model, left_fix=left_fix) if "left" in fits else None
     written.append(update_sequence(out, name=stem, rate=stream.rate, first_frame=stream.first_frame,
                                    frames=stream.n_frames, subject_dir=subject.path.parent,
                                    hand_model="subject" if model is None else model, object_dir=KEEP,

@@ -24,6 +24,9 @@ from .markers import MISSING_HINT
 
 POOR_FIT_RMS = 0.003  # metres: a good fit's marker RMS is near the capture's noise (~0.3-1 mm)
 
+#: a left_fix argument not given: the function decides the left-hand shapedirs fix itself (decide_left_fix)
+DECIDE = "decide"
+
 
 class NoHandMarkers(LayoutError):
     """The capture sees none of the subject's hand markers."""
@@ -36,16 +39,30 @@ def hand_labelled(stream, markers: dict):
     return stream.replace(labels=tuple(back.get(s, s) for s in stream.labels)) if back else stream
 
 
-def hand_models(subject, sides=SIDES, model=None) -> dict:
+def decide_left_fix(subject, model=None):
+    """The left-hand shapedirs fix for a subject's hands (a LeftShapedirsFix: subject.json's
+    "fix_left_shapedirs", else the comparison with the subject's right model, else the heuristic with its
+    warning; articap.solvers.model_files), None when the subject has no left-hand markers or its left model is
+    not a MANO file. Deciding reads the model files: a run decides once and hands the result on (left_fix= of
+    hand_models, stage_one, stage_two and left_fix_record)."""
+    from articap.solvers.hand_models import left_shapedirs_fix
+
+    if not any(m["side"] == "left" for m in subject.markers.values()):
+        return None
+    return left_shapedirs_fix(subject.model if model is None else model, fix_left_shapedirs=subject.fix_left_shapedirs)
+
+
+def hand_models(subject, sides=SIDES, model=None, *, left_fix=DECIDE) -> dict:
     """{side: LBSModel} in ARCTIC's convention (flat_hand_mean=False: poses relative to the mean hand), from
     `model` (a spec as --model takes it) or the subject's own; a layout the model cannot carry is refused.
-    A MANO left hand gets the shapedirs fix subject.json's "fix_left_shapedirs" asks for, else the one the
-    comparison with the subject's right model decides (articap.solvers.model_files)."""
+    A MANO left hand gets the shapedirs fix `left_fix` holds (decide_left_fix's result for this subject and
+    model), decided here when not given."""
     from articap.solvers.hand_layout import layout_markers
-    from articap.solvers.hand_models import left_shapedirs_fix, load_hand_model
+    from articap.solvers.hand_models import load_hand_model
 
     spec = subject.model if model is None else model
-    left_fix = left_shapedirs_fix(spec, fix_left_shapedirs=subject.fix_left_shapedirs) if "left" in sides else None
+    if left_fix is DECIDE:
+        left_fix = decide_left_fix(subject, model) if "left" in sides else None
     models = {}
     for side in sides:
         fix = left_fix.applied if side == "left" and left_fix is not None else None   # decided once, above
@@ -62,14 +79,11 @@ def hand_models(subject, sides=SIDES, model=None) -> dict:
     return models
 
 
-def left_fix_record(subject, model=None) -> dict | None:
+def left_fix_record(subject, model=None, *, left_fix=DECIDE) -> dict | None:
     """sequence.json's "left_shapedirs_fix" for a subject's hands ({"applied", "why"}), None when the subject
-    has no left-hand markers or its left model is not a MANO file."""
-    from articap.solvers.hand_models import left_shapedirs_fix
-
-    if not any(m["side"] == "left" for m in subject.markers.values()):
-        return None
-    fix = left_shapedirs_fix(subject.model if model is None else model, fix_left_shapedirs=subject.fix_left_shapedirs)
+    has no left-hand markers or its left model is not a MANO file. left_fix : decide_left_fix's result, when
+    decided already."""
+    fix = decide_left_fix(subject, model) if left_fix is DECIDE else left_fix
     return None if fix is None else fix.to_dict()
 
 
@@ -115,11 +129,12 @@ def sides_in_take(subject, stream, *, allow_missing: bool = False) -> list[str]:
 
 
 def stage_one(subject, stream, *, model=None, refit=False, cfg=None, allow_missing: bool = False,
-              on_fit=None) -> tuple[object, dict]:
+              on_fit=None, left_fix=DECIDE) -> tuple[object, dict]:
     """Stage I of the hands the capture sees that have no stored fit -> (Subject with the fits, {side:
     {"frames", "rms_mm", "seconds"}}). A stored fit for another model or layout is refused (fit it again
     with refit: True for every hand, or a collection of sides). on_fit(subject) is called after each hand's
-    fit, so a caller can store it before the next one fails."""
+    fit, so a caller can store it before the next one fails. left_fix : the left-hand shapedirs fix, when
+    decided already (decide_left_fix)."""
     from articap.solvers.hand_fit import fit_shape, hand_observations, hand_rig
     from articap.solvers.marker_solve import FitConfig
     from articap.solvers.stage_one import ShapeConfig
@@ -132,7 +147,7 @@ def stage_one(subject, stream, *, model=None, refit=False, cfg=None, allow_missi
         warnings.simplefilter("ignore")
         sides = sides_in_take(subject, stream, allow_missing=allow_missing)
     stream = measured(hand_labelled(stream, subject.markers))
-    models = hand_models(subject, sides, model)
+    models = hand_models(subject, sides, model, left_fix=left_fix)
     info = {}
     for side in sides:
         again = refit is True or (refit is not False and side in refit)
@@ -159,10 +174,11 @@ def stage_one(subject, stream, *, model=None, refit=False, cfg=None, allow_missi
 
 
 def stage_two(subject, stream, *, model=None, smooth: int = 0, allow_missing: bool = False,
-              fresh=()) -> tuple[dict, dict]:
+              fresh=(), left_fix=DECIDE) -> tuple[dict, dict]:
     """Stage II of every hand the capture sees, with the subject's stored stage I -> ({side: HandFit},
     {side: {"valid", "frames", "marker_rms_mm"}}). A seen hand without a usable stage I fit is refused.
-    fresh : the sides whose stage I was fitted on this very capture (a poor fit then is the layout's fault)."""
+    fresh : the sides whose stage I was fitted on this very capture (a poor fit then is the layout's fault).
+    left_fix : the left-hand shapedirs fix, when decided already (decide_left_fix)."""
     from articap.solvers.hand_fit import fit_sequence, hand_observations, hand_rig
     from articap.solvers.marker_solve import FitConfig
 
@@ -174,7 +190,7 @@ def stage_two(subject, stream, *, model=None, smooth: int = 0, allow_missing: bo
     fitted = subject.fitted()
     cfg = replace(FitConfig(), smooth_passes=int(smooth))
     fits, stats = {}, {}
-    for side, m in hand_models(subject, sides, model).items():
+    for side, m in hand_models(subject, sides, model, left_fix=left_fix).items():
         if side not in fitted:
             raise LayoutError(f"{subject.path}: the {side} hand has no stage I fit; run stage I first")
         _check_fit_model(subject, side, m)

@@ -80,6 +80,14 @@ class _Sequence:
         return load_object(self.object_dir)
 
     @functools.cached_property
+    def left_fix(self):
+        """The subject's left-hand shapedirs fix (operations.hands.decide_left_fix), decided once a run when a
+        stage first needs it: the read stage records it in sequence.json, the hands stage fits with it."""
+        from articap.pipelines.operations.hands import decide_left_fix
+
+        return decide_left_fix(self.subject)
+
+    @functools.cached_property
     def object_digest(self) -> str:
         """One hash of the object's files: a stage's input, hashed once per run (no mesh parsed for it)."""
         from articap.pipelines.files.project import load_object

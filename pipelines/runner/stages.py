@@ -84,10 +84,10 @@ def _read(ctx):
 
     stream = ctx.stream
     stats = check_markers(stream, ctx.obj, ctx.subject)
-    # the hands stage fits the left hand with this same decision (operations.hands.hand_models)
+    # the hands stage fits the left hand with this same decision (ctx.left_fix, decided once a run)
     path = write_sequence(ctx.folder, name=ctx.entry.name, rate=stream.rate, first_frame=stream.first_frame,
                           frames=stream.n_frames, object_dir=ctx.object_dir, subject_dir=ctx.subject_dir,
-                          left_shapedirs_fix=left_fix_record(ctx.subject))
+                          left_shapedirs_fix=left_fix_record(ctx.subject, left_fix=ctx.left_fix))
     return [path], stats
 
 
@@ -141,7 +141,7 @@ def _hands(ctx):
         return [], {"hands": "the subject has no hand markers"}
     try:
         fits, stats = stage_two(ctx.subject, stream, smooth=ctx.settings["hand_smooth"],
-                                allow_missing=ctx.settings["allow_missing_markers"])
+                                allow_missing=ctx.settings["allow_missing_markers"], left_fix=ctx.left_fix)
     except NoHandMarkers as e:   # an object-only take: said, not failed
         for p in (ctx.path("hands.npz"), ctx.path(f"{ctx.entry.name}.mano.npy")):
             p.unlink(missing_ok=True)   # an older fit must not linger
