@@ -191,7 +191,7 @@ def test_out_that_is_an_existing_file_is_one_line_before_any_fitting(dataset, tm
     before = (sub / "subject.json").read_text()
     (tmp_path / "taken").write_text("x")
     _one_line_error(capsys, ["hands", str(sub), str(dataset["capture"]), "--out", str(tmp_path / "taken")],
-                    "taken: --out must be a folder")
+                    f"taken: cannot write there ({tmp_path / 'taken'} is a file, not a folder)")
     _one_line_error(capsys, ["hands", str(sub), str(dataset["capture"]), "--out", str(tmp_path / "taken" / "x")],
                     "is a file")
     assert (sub / "subject.json").read_text() == before  # nothing fitted, nothing written

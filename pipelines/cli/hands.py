@@ -84,6 +84,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     from articap.capture.formats import read_markers
     from articap.capture.layout import SIDES
     from articap.errors import ArticapError
+    from articap.pipelines.files.folders import writable_folder
     from articap.pipelines.files.project import read_subject, write_subject
     from articap.pipelines.files.provenance import capture_provenance, check_same_capture, file_sha256
     from articap.pipelines.files.sequence_folder import KEEP, check_sequence_output, update_sequence
@@ -93,7 +94,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
 
     subject = read_subject(subject_dir)
     out = Path(out)
-    _check_out(out)
+    writable_folder(out, create=False)   # before any fitting; made when the outputs are written
     stem = capture_stem(capture)
     check_sequence_output(out, stem)   # another capture's folder: refuse before any fitting
     sides = [s for s in SIDES if any(m["side"] == s for m in subject.markers.values())]
@@ -125,20 +126,3 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
                                    left_shapedirs_fix=left_fix))
     return {"fits": fits, "stage1": {s: stage1.get(s) for s in fits}, "subject": subject, "written": written,
             "absent": [s for s in sides if s not in fits], "stream": stream, "left_fix": left_fix}
-
-
-def _check_out(out) -> None:
-    """Fail before any fitting when the output folder cannot be made or written."""
-    import os
-
-    from articap.errors import ArticapError
-
-    if out.exists() and not out.is_dir():
-        raise ArticapError(f"{out}: --out must be a folder, this is an existing file")
-    p = out
-    while not p.exists():
-        p = p.parent
-    if not p.is_dir():
-        raise ArticapError(f"{out}: cannot make this folder, {p} is a file")
-    if not os.access(p, os.W_OK | os.X_OK):
-        raise ArticapError(f"{out}: cannot write there ({p} is not writable)")

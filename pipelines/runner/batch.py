@@ -15,10 +15,11 @@ import warnings
 from pathlib import Path
 
 from articap.errors import ArticapError
+from articap.pipelines.files.folders import writable_folder
 from articap.pipelines.runner.dataset import load_dataset
 from articap.pipelines.runner.prepare import prepare_object, prepare_subject
 from articap.pipelines.runner.progress import progress_bar
-from articap.pipelines.runner.sequence import run_sequence, writable_folder
+from articap.pipelines.runner.sequence import run_sequence
 from articap.solvers.frame_threads import ENV, available_cores
 from articap.solvers.kernels import warm_kernels
 

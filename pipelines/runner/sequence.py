@@ -17,6 +17,7 @@ import warnings
 from pathlib import Path
 
 from articap.errors import ArticapError
+from articap.pipelines.files.folders import writable_folder
 from articap.pipelines.runner.dataset import Dataset, DatasetError
 from articap.pipelines.runner.manifest import Manifest, files_digest
 from articap.pipelines.runner.progress import progress_bar
@@ -176,26 +177,6 @@ def run_sequence(dataset: Dataset, key: str, *, force=(), progress: bool | None 
         if ctx.path("report.html").is_file():
             row["report"] = str(ctx.path("report.html"))
     return row
-
-
-def writable_folder(folder) -> None:
-    """Make a folder a run writes into (a sequence's, or DATASET/out for a batch), or one line naming it when
-    it cannot be written (a read-only mount, a file in the way, no permission)."""
-    import os
-    import tempfile
-
-    from articap.capture.formats.atomic import path_problem
-
-    folder = Path(folder)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(prefix=".write-check.", suffix=".part", dir=folder)
-    except OSError as e:
-        in_the_way = isinstance(e, (FileExistsError, NotADirectoryError))
-        reason = path_problem(e) if in_the_way else e.strerror or str(e)
-        raise DatasetError(f"{folder}: cannot write there ({reason})") from None
-    os.close(fd)
-    os.remove(probe)
 
 
 @contextlib.contextmanager
