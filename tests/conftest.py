@@ -106,6 +106,24 @@ def hands_capture(root: Path, sides, n_frames: int, rng, name: str):
     return subject, capture
 
 
+def box_takes_dataset(folder: Path, *, seed: int, takes: int = 1, solve: str | None = None) -> Path:
+    """A one-object dataset as `articap synth` writes it: the box, `takes` takes of 1 s at 120 Hz (a 4 s
+    calibration capture and a 3 s range of motion). solve : a sequence key ("s01/box_use_01") run once, after
+    the box is calibrated and the subject's stage I fitted. -> folder."""
+    from articap.pipelines.demo.dataset import write_dataset
+    from articap.pipelines.runner.dataset import load_dataset
+    from articap.pipelines.runner.prepare import prepare_object, prepare_subject
+    from articap.pipelines.runner.sequence import run_sequence
+
+    write_dataset(folder, seed=seed, seconds=1.0, calib_seconds=4.0, rom_seconds=3.0, objects=("box",), takes=takes)
+    if solve is not None:
+        ds = load_dataset(folder)
+        prepare_object(ds, "box")
+        prepare_subject(ds, "s01")
+        assert run_sequence(ds, solve)["status"] == "done"
+    return folder
+
+
 @pytest.fixture
 def ds(source, tmp_path):
     """A fresh copy of the module's `source` dataset folder (a module defines `source`), for a test to change."""

@@ -1,10 +1,10 @@
 """One set of rules per verb: the same bad input through a per-file command and through `articap pipeline`
 gets the same refusal (or, where a dataset may go on without it, the same line as a warning)."""
 import json
-import shutil
 
 import numpy as np
 import pytest
+from conftest import box_takes_dataset
 
 from articap.pipelines.cli import main
 
@@ -12,20 +12,9 @@ KEY = "s01/box_use_01"
 
 
 @pytest.fixture(scope="module")
-def fresh(tmp_path_factory):
-    """A one-object dataset (one take of 1 s), nothing run yet."""
-    from articap.pipelines.demo.dataset import write_dataset
-
-    folder = tmp_path_factory.mktemp("route") / "ds"
-    write_dataset(folder, seed=3, seconds=1.0, calib_seconds=4.0, rom_seconds=3.0, objects=("box",), takes=1)
-    return folder
-
-
-@pytest.fixture
-def ds(fresh, tmp_path):
-    dst = tmp_path / "ds"
-    shutil.copytree(fresh, dst)
-    return dst
+def source(tmp_path_factory):
+    """A one-object dataset (one take of 1 s), nothing run yet; `ds` (conftest) is a fresh copy per test."""
+    return box_takes_dataset(tmp_path_factory.mktemp("route") / "ds", seed=3)
 
 
 def _error(capsys, argv) -> str:

@@ -8,34 +8,20 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import box_takes_dataset
 
 from articap.pipelines.cli import main
 from articap.pipelines.runner.dataset import load_dataset
-from articap.pipelines.runner.prepare import prepare_object, prepare_subject
 from articap.pipelines.runner.sequence import run_sequence
 
 KEY = "s01/box_use_01"
 
 
 @pytest.fixture(scope="module")
-def solved(tmp_path_factory):
-    """A one-object dataset (one take of 1 s), calibrated, stage I fitted and KEY run once."""
-    from articap.pipelines.demo.dataset import write_dataset
-
-    folder = tmp_path_factory.mktemp("faults") / "ds"
-    write_dataset(folder, seed=7, seconds=1.0, calib_seconds=4.0, rom_seconds=3.0, objects=("box",), takes=1)
-    ds = load_dataset(folder)
-    prepare_object(ds, "box")
-    prepare_subject(ds, "s01")
-    assert run_sequence(ds, KEY)["status"] == "done"
-    return folder
-
-
-@pytest.fixture
-def ds(solved, tmp_path):
-    dst = tmp_path / "ds"
-    shutil.copytree(solved, dst)
-    return dst
+def source(tmp_path_factory):
+    """A one-object dataset (one take of 1 s), calibrated, stage I fitted and KEY run once; `ds` (conftest) is
+    a fresh copy per test."""
+    return box_takes_dataset(tmp_path_factory.mktemp("faults") / "ds", seed=7, solve=KEY)
 
 
 def _rewrite_capture(path, edit):
