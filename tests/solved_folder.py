@@ -21,8 +21,8 @@ def _savez(path: Path, arrays: dict) -> None:
 def solved_folder(folder: Path, *, frames: int = 240, seed: int = 7, contact: bool = True) -> Path:
     """Write the folder (module docstring); -> folder."""
     from articap.capture.clean import clean
+    from articap.pipelines.cli.contact import contact_folder
     from articap.pipelines.demo.truth import write_truth_sequence
-    from articap.pipelines.operations.contact import run_contact
     from articap.sim.interaction import simulate_interaction
     from articap.sim.objects import procedural_objects
 
@@ -39,7 +39,7 @@ def solved_folder(folder: Path, *, frames: int = 240, seed: int = 7, contact: bo
         h[f"{side}_fitting_err"] = np.where(h[f"{side}_valid"], rng.gamma(4.0, 0.0003, frames), np.nan)
     write_truth_sequence(folder, truth, contact=False)
     if contact:
-        run_contact(folder)
+        contact_folder(folder)
 
     stream = stream.replace(first_frame=FIRST_FRAME)
     cleaned, report = clean(stream)

@@ -185,15 +185,16 @@ def windowed(tmp_path_factory):
     """solved_folder's 240 frames (with invalid runs of the object and the left hand) labelled in windows of
     50 frames, which the invalid runs straddle."""
     import articap.pipelines.operations.contact as op
+    from articap.pipelines.cli.contact import contact_folder
 
     folder = solved_folder(tmp_path_factory.mktemp("win") / "box_use_01", contact=False)
     saved = op.WINDOW_FRAMES
     op.WINDOW_FRAMES = 50
     try:
-        result = op.run_contact(folder)
+        _, stats, _ = contact_folder(folder)
     finally:
         op.WINDOW_FRAMES = saved
-    return folder, result
+    return folder, stats
 
 
 def _one_call(folder):
@@ -211,7 +212,7 @@ def _one_call(folder):
 
 
 def test_the_windowed_contact_stage_equals_one_call_over_every_frame(windowed):
-    folder, result = windowed
+    folder, stats = windowed
     want = _one_call(folder)
     got = read_contact(folder / "contact.npz")
     assert set(want) <= set(got)
@@ -221,14 +222,15 @@ def test_the_windowed_contact_stage_equals_one_call_over_every_frame(windowed):
         assert f.chunk == 50 and f.frames == 240
     left = want["left_part"]
     ok = np.isfinite(want["left_distance"][:, 0])
-    assert 0 < (~ok).sum() and result["stats"]["left"]["valid"] == ok.sum()
-    assert result["stats"]["left"]["contact_frames"] == int(((left > 0).sum(axis=1) > 0).sum()) > 0
+    assert 0 < (~ok).sum() and stats["left"]["valid"] == ok.sum()
+    assert stats["left"]["contact_frames"] == int(((left > 0).sum(axis=1) > 0).sum()) > 0
 
 
 def test_a_range_of_frames_in_windows_equals_one_call_over_those_frames(windowed, tmp_path):
     from solved_folder import FIRST_FRAME
 
     import articap.pipelines.operations.contact as op
+    from articap.pipelines.cli.contact import contact_folder
 
     folder, _ = windowed
     part = tmp_path / "part"
@@ -236,7 +238,7 @@ def test_a_range_of_frames_in_windows_equals_one_call_over_those_frames(windowed
     saved = op.WINDOW_FRAMES
     op.WINDOW_FRAMES = 64
     try:
-        op.run_contact(part, frames=f"{FIRST_FRAME + 17}:{FIRST_FRAME + 230}")
+        contact_folder(part, frames=f"{FIRST_FRAME + 17}:{FIRST_FRAME + 230}")
     finally:
         op.WINDOW_FRAMES = saved
     got = read_contact(part / f"contact_{FIRST_FRAME + 17}-{FIRST_FRAME + 229}.npz")   # beside contact.npz
@@ -296,3 +298,28 @@ def test_the_truth_is_labelled_in_windows_as_in_one_call(tmp_path):
     got = read_contact(written["contact.npz"])
     for k, v in want.items():
         assert_same(got[k], v, k)
+
+
+def test_the_contact_operation_reads_and_writes_nothing_its_callers_write_what_it_yields(windowed, tmp_path):
+    """operations.contact.contact takes an opened sequence and yields the windows' arrays; the CLI and the runner
+    write them (outputs.contact_outputs): reading them all leaves the folder as it was, and they are the
+    arrays contact.npz holds (as stored)."""
+    from articap.pipelines.files.sequence_folder import read_sequence
+    from articap.pipelines.operations.contact import contact
+
+    folder, stats = windowed
+    before = {p.name: p.stat().st_mtime_ns for p in folder.iterdir()}
+    run = contact(read_sequence(folder))
+    got = {}
+    for arrays in run.windows():
+        for k, v in arrays.items():
+            got.setdefault(k, []).append(v)
+    assert {p.name: p.stat().st_mtime_ns for p in folder.iterdir()} == before
+    stored = read_contact(folder / "contact.npz")
+    for k, parts in got.items():
+        assert_same(stored[k], np.concatenate(parts), k)
+    assert run.stats()["left"] == stats["left"] and run.names[0] == "contact.npz"
+    assert [title for title, _ in run.heatmaps()] == [f"{run.name}: hand vertices in contact with the object",
+                                                      f"{run.name}: object vertices in contact with a hand"]
+    with pytest.raises(RuntimeError, match="read once"):
+        next(run.windows())

@@ -272,3 +272,42 @@ def test_a_mano_subject_under_other_names_records_the_left_fix_and_readers_pose_
     (out / "sequence.json").write_text(json.dumps(spec))
     with pytest.raises(ArticapError, match="sequence.json: 'left_shapedirs_fix' must be"):
         read_sequence(out)
+
+
+def test_the_operation_takes_loaded_numbers_writes_nothing_and_gives_what_the_command_writes(sim_object, sim_hands,
+                                                                                            tmp_path, capsys):
+    """operations.import_arctic takes ARCTIC's numbers loaded and returns the folder's arrays; the command reads
+    and writes (issue 18 item 1). Its arrays are those the command's npz files hold, bit for bit."""
+    import os
+    import warnings
+
+    from articap.capture.formats.arctic import read_mano, read_object_rows
+    from articap.pipelines.files.project import load_calibration, load_object, read_subject_model
+    from articap.pipelines.operations.import_arctic import import_arctic
+
+    obj = load_object(sim_object["object"])
+    rows, mano = read_object_rows(sim_object["npy"]), read_mano(sim_hands["npy"])
+    model = read_subject_model(sim_hands["subject"])
+    here = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            got = {"object": import_arctic("box_use", rows=rows, obj=obj,
+                                           calibration=load_calibration(sim_object["object"], obj)),
+                   "hands": import_arctic("grasp_01", mano=mano, model=model)}
+    finally:
+        os.chdir(here)
+    assert list(tmp_path.iterdir()) == []                                  # nothing written
+    assert any("posed on articap's open hand" in str(w.message) for w in caught)   # the verb's warning
+    for what, npy, flag, folder in (("object", sim_object["npy"], "--object", sim_object["object"]),
+                                    ("hands", sim_hands["npy"], "--subject", sim_hands["subject"])):
+        out = tmp_path / what
+        assert main(["import-arctic", str(npy), flag, str(folder), "--out", str(out)]) == 0
+        arrays = got[what][what]
+        assert got[what]["frames"] == len(next(v for v in arrays.values() if np.ndim(v)))
+        with np.load(out / f"{what}.npz") as z:
+            assert set(z.files) == set(arrays)
+            for k, v in arrays.items():
+                assert z[k].dtype == np.asarray(v).dtype and z[k].tobytes() == np.asarray(v).tobytes(), (what, k)
+    capsys.readouterr()

@@ -30,14 +30,24 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     if args.dataset is not None:
         return _run_dataset(args)
-    from articap.pipelines.operations.contact import run_contact
-
-    result = run_contact(args.sequence, threshold_mm=args.threshold_mm, frames=args.frames, threads=args.threads)
-    s, cfg = result["stats"], result["config"]
+    written, s, cfg = contact_folder(args.sequence, threshold_mm=args.threshold_mm, frames=args.frames,
+                                     threads=args.threads)
     _print_stats(s, cfg.threshold_m * 1e3, cfg.penetration_cutoff_m * 1e3)
-    for path in result["written"]:
+    for path in written:
         print(f"wrote {path}")
     return 0
+
+
+def contact_folder(folder, **options) -> tuple[list, dict, object]:
+    """The command on a solved-sequence folder: opened (read_sequence), labelled (operations.contact.contact,
+    with its options), contact.npz and the heatmaps written into it -> (paths, stats, ContactConfig)."""
+    from articap.pipelines.files.sequence_folder import read_sequence
+    from articap.pipelines.operations.contact import contact
+    from articap.pipelines.outputs.contact_outputs import write_contact_outputs
+
+    seq = read_sequence(folder)
+    run = contact(seq, **options)
+    return write_contact_outputs(seq.folder, run), run.stats(), run.config
 
 
 def _run_dataset(args) -> int:

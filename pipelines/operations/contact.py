@@ -1,11 +1,14 @@
-"""`articap contact` as a function: contact labels and interaction fields of a solved sequence, from its
-cached fits (object.npz, hands.npz), without refitting.
+"""The contact verb: contact labels and interaction fields of a solved sequence, from its cached fits
+(object.npz, hands.npz), without refitting.
 
-Writes SEQUENCE/contact.npz (articap.solvers.contact's labels and signed distances, articap.solvers.fields's
-interaction fields, the settings and the frames they cover; articap.pipelines.files.contact_file) and the
-contact-frequency heatmaps contact_hands.png and contact_object.png beside it, all three atomically and
-together. The capture is labelled WINDOW_FRAMES frames at a time (labelled_windows), each window written
-to contact.npz as it is done, so the memory does not grow with the capture's length.
+`contact(seq, ...)` takes an opened sequence (articap.pipelines.files.sequence_folder.Sequence), checks the
+settings, the frames and that the sequence has both hands and a meshed object, and returns a ContactRun:
+its windows() label WINDOW_FRAMES frames at a time (labelled_windows) and yield each window's arrays
+(articap.solvers.contact's labels and signed distances, articap.solvers.fields's interaction fields), so a
+caller writes them as they come and the memory does not grow with the capture's length; then its stats()
+and heatmaps() (the contact frequency per vertex). Nothing is read or written here beyond the sequence
+given: `articap contact` and the runner's contact stage write contact.npz and the heatmaps
+(articap.pipelines.outputs.contact_outputs), with the names output_names gives.
 """
 from __future__ import annotations
 
@@ -17,11 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from articap import __version__
-from articap.capture.formats.atomic import atomic_paths
 from articap.errors import ArticapError
-from articap.pipelines.files.contact_file import CHUNK_FRAMES, ContactWriter
-from articap.pipelines.files.sequence_folder import opened
-from articap.pipelines.outputs.heatmaps import write_heatmap
+from articap.pipelines.files.contact_file import CHUNK_FRAMES
 from articap.solvers.contact import (
     ContactConfig,
     HandSurface,
@@ -175,12 +175,59 @@ class ContactTally:
         return out
 
 
-def run_contact(sequence_dir, *, threshold_mm: float | None = None, frames: str | None = None,
-                config: ContactConfig | None = None, progress=None, threads: int | None = None) -> dict:
-    """Compute and write contact.npz and the heatmaps, window by window (labelled_windows: the memory
-    stays that of one window however long the capture); for --frames A:B, contact_A-<B-1>.npz and its
-    heatmaps beside them (output_names). -> {"written": [paths], "stats": {...}}.
-    threads: frames split across this many threads (None: $ARTICAP_THREADS, else every core)."""
+class ContactRun:
+    """The contact verb's result for rows of a sequence, made as it is read (contact() builds it).
+
+    frames, scalars (contact.npz's 0-d members: the settings, frame_start, frame_stop, articap_version),
+    names (the output file names, output_names), window (frames a window holds), config (ContactConfig);
+    windows() yields {key: (n, V) array} per window of frames, in order, once; after them stats() (per hand:
+    valid frames, frames in contact, mean vertices; frames; label and field seconds) and heatmaps() ->
+    [(title, [(name, vertices, faces, frequency)])] for the hands and the object, in HEATMAP_FILES' order."""
+
+    def __init__(self, seq, rows: slice, cfg: ContactConfig, *, threads: int, progress=None):
+        self.name = seq.name
+        self.config, self.threads, self.progress = cfg, threads, progress
+        self.hands, self.parts, self.hand_data, self.obj_track = sequence_scene(seq, rows)
+        self.frames = rows.stop - rows.start
+        self.names = output_names(seq, rows)
+        self.window = WINDOW_FRAMES
+        self.scalars = {**settings(cfg), "frame_start": np.int64(seq.first_frame + rows.start),
+                        "frame_stop": np.int64(seq.first_frame + rows.stop), "articap_version": np.array(__version__)}
+        self.tally = ContactTally()
+        self.seconds = [0.0, 0.0]
+        self._read = False
+
+    def windows(self):
+        if self._read:
+            raise RuntimeError("a ContactRun's windows are read once")
+        self._read = True
+        label = lambda h, p: contact_sequence(h, p, self.config, progress=self.progress, threads=self.threads)
+        for _, arrays, (t_label, t_fields) in labelled_windows(self.hands, self.parts, label, threads=self.threads,
+                                                               window=self.window):
+            self.tally.add(arrays)
+            self.seconds[0] += t_label
+            self.seconds[1] += t_fields
+            yield arrays
+
+    def stats(self) -> dict:
+        return {**self.tally.stats(), "frames": self.frames, "label_seconds": self.seconds[0],
+                "field_seconds": self.seconds[1]}
+
+    def heatmaps(self) -> list:
+        hands = [(f"{side} hand", _rest_hand(d), d.model.faces, self.tally.frequency(f"{side}_part", d.model.n_vertices))
+                 for side, d in self.hand_data.items()]
+        obj = [(f"{self.obj_track.obj.name} {part}", np.asarray(mesh.vertices), np.asarray(mesh.faces),
+                self.tally.frequency(f"{part}_hand", len(mesh.vertices)))
+               for part, mesh in self.obj_track.obj.meshes.items()]
+        return [(f"{self.name}: hand vertices in contact with the object", hands),
+                (f"{self.name}: object vertices in contact with a hand", obj)]
+
+
+def contact(seq, *, threshold_mm: float | None = None, frames: str | None = None,
+            config: ContactConfig | None = None, progress=None, threads: int | None = None) -> ContactRun:
+    """The verb's checks, then its run over a sequence's rows (ContactRun; the labelling happens as its
+    windows are read). seq : an opened Sequence; frames : --frames A:B (None: every frame);
+    threads : frames split across this many threads (None: $ARTICAP_THREADS, else every core)."""
     cfg = config or ContactConfig()
     threads = thread_count(threads)   # a bad --threads or $ARTICAP_THREADS fails before any reading
     if threshold_mm is not None:
@@ -188,35 +235,8 @@ def run_contact(sequence_dir, *, threshold_mm: float | None = None, frames: str 
             raise ArticapError(f"--threshold-mm must be > 0 and below the distance cap "
                                f"{1000 * cfg.max_distance_m:g} mm, got {threshold_mm}")
         cfg = ContactConfig(**{**cfg.__dict__, "threshold_m": threshold_mm / 1000.0})
-    seq = opened(sequence_dir)
     rows = parse_frames(frames, seq.first_frame, seq.frames)
-    hands, parts, hand_data, obj_track = sequence_scene(seq, rows)
-
-    n = rows.stop - rows.start
-    out = Path(seq.folder)
-    scalars = {**settings(cfg), "frame_start": np.int64(seq.first_frame + rows.start),
-               "frame_stop": np.int64(seq.first_frame + rows.stop), "articap_version": np.array(__version__)}
-    tally = ContactTally()
-    seconds = [0.0, 0.0]
-    label = lambda h, p: contact_sequence(h, p, cfg, progress=progress, threads=threads)
-    paths = [out / name for name in output_names(seq, rows)]
-    with atomic_paths(*paths) as (tmp_npz, tmp_hands, tmp_obj):
-        with ContactWriter(tmp_npz, n, scalars, chunk_frames=WINDOW_FRAMES) as writer:
-            for _, arrays, (t_label, t_fields) in labelled_windows(hands, parts, label, threads=threads):
-                writer.add(arrays)
-                tally.add(arrays)
-                seconds[0] += t_label
-                seconds[1] += t_fields
-        hand_meshes = [(f"{side} hand", _rest_hand(d), d.model.faces,
-                        tally.frequency(f"{side}_part", d.model.n_vertices)) for side, d in hand_data.items()]
-        write_heatmap(tmp_hands, hand_meshes, f"{seq.name}: hand vertices in contact with the object")
-        obj_meshes = [(f"{obj_track.obj.name} {part}", np.asarray(mesh.vertices), np.asarray(mesh.faces),
-                       tally.frequency(f"{part}_hand", len(mesh.vertices)))
-                      for part, mesh in obj_track.obj.meshes.items()]
-        write_heatmap(tmp_obj, obj_meshes, f"{seq.name}: object vertices in contact with a hand")
-    stats = tally.stats()
-    stats.update(frames=n, label_seconds=seconds[0], field_seconds=seconds[1])
-    return {"written": paths, "stats": stats, "config": cfg}
+    return ContactRun(seq, rows, cfg, threads=threads, progress=progress)
 
 
 def _rest_hand(data) -> np.ndarray:

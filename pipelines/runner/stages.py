@@ -153,7 +153,8 @@ def _hands(ctx):
 
 def _contact(ctx):
     from articap.pipelines.files.project import meshless_parts
-    from articap.pipelines.operations.contact import CONTACT_FILE, HEATMAP_FILES, run_contact
+    from articap.pipelines.operations.contact import CONTACT_FILE, HEATMAP_FILES, contact
+    from articap.pipelines.outputs.contact_outputs import write_contact_outputs
     from articap.solvers.contact import ContactConfig
 
     why = None
@@ -172,11 +173,11 @@ def _contact(ctx):
         hands = sum(k.endswith("_valid") for k in z.files)
     bar = progress_bar(hands * ctx.solved.frames, f"{ctx.entry.key} contact", ctx.progress, unit="frame")
     try:
-        result = run_contact(ctx.solved, threshold_mm=ctx.settings["contact_threshold_mm"], config=cfg,
-                             progress=bar.update)
+        run = contact(ctx.solved, threshold_mm=ctx.settings["contact_threshold_mm"], config=cfg, progress=bar.update)
+        written = write_contact_outputs(ctx.folder, run)
     finally:
         bar.close()
-    return result["written"], result["stats"]
+    return written, run.stats()
 
 
 def _export(ctx):
