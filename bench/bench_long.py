@@ -48,6 +48,7 @@ def child_pipeline(folder: str) -> dict:
 
     import articap.pipelines.runner.sequence as runner
     from articap.pipelines.runner.dataset import load_dataset
+    from articap.pipelines.runner.prepare import prepare_object, prepare_subject
 
     def rss_mb() -> float:
         with open("/proc/self/statm") as f:
@@ -79,8 +80,8 @@ def child_pipeline(folder: str) -> dict:
     ds = load_dataset(Path(folder))
     now["stage"] = "calibrate, stage I"
     t = time.perf_counter()
-    runner.prepare_object(ds, "box")
-    runner.prepare_subject(ds, "s01")
+    prepare_object(ds, "box")
+    prepare_subject(ds, "s01")
     t_prepare = time.perf_counter() - t
     t = time.perf_counter()
     row = runner.run_sequence(ds, KEY, progress=False)
