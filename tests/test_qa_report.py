@@ -195,22 +195,3 @@ def test_finger_groups_follow_the_dominant_joint():
     assert set(groups) == set(range(len(FINGER_ROWS)))            # every finger and the palm has vertices
     tip = model.tip_vertices                                       # thumb, index, middle, ring, pinky
     assert [FINGER_ROWS[g] for g in groups[tip]] == ["thumb", "index", "middle", "ring", "pinky"]
-
-
-def test_the_report_reads_the_markers_positions_once_and_copies_them_not(folder, page, tmp_path, monkeypatch):
-    """The report's memory: markers.npz's positions (a long capture's largest array) are read once, by
-    sequence_markers, and used as read when the rows are the sequence's; the page is the same."""
-    import articap.pipelines.files.npz as npz
-    from articap.pipelines.outputs.meshes import sequence_markers
-
-    whole, read = [], npz.read_npz
-    monkeypatch.setattr(npz, "read_npz", lambda path, keys=None, **k: (
-        whole.append(path) if path.name == "markers.npz" and (keys is None or "positions" in keys) else None)
-        or read(path, keys, **k))
-    again = write_report(folder, tmp_path / "report.html").read_text()
-    assert len(whole) == 1, whole
-    meta = re.compile(r'<p class="meta">.*?</p>')
-    assert meta.sub("", again) == meta.sub("", page)
-    with np.load(folder / "markers.npz") as z:
-        m = sequence_markers(folder, int(z["first_frame"]), len(z["visible"]))
-        assert m["positions"].tobytes() == z["positions"].tobytes() and m["visible"].dtype == bool

@@ -76,8 +76,6 @@ def sequence_markers(folder, first_frame: int, frames: int) -> dict | None:
     if pos.ndim != 3 or pos.shape[2] != 3 or vis.shape != pos.shape[:2] or len(labels) != pos.shape[1]:
         raise ArticapError(f"{path}: positions {pos.shape}, visible {vis.shape} and {len(labels)} labels disagree")
     M = pos.shape[1]
-    if first == first_frame and len(pos) == frames and pos.dtype == np.float64:   # the same rows: no aligned copy
-        return {"positions": pos, "visible": vis, "filled": filled, "labels": labels}
     out = {"positions": np.full((frames, M, 3), np.nan), "visible": np.zeros((frames, M), bool),
            "filled": np.zeros((frames, M), bool), "labels": labels}
     src = np.arange(frames) + (first_frame - first)        # the capture's row of each sequence row

@@ -53,17 +53,6 @@ def _npz(path: Path) -> dict | None:
     return read_npz(path, absent_ok=True)
 
 
-def _markers_meta(path: Path) -> dict | None:
-    """markers.npz's small members (first_frame, rate, source, and visible for its frame count), or None when
-    it is absent; ArticapError when damaged."""
-    from articap.pipelines.files.npz import npz_keys, read_npz
-
-    if not path.is_file():
-        return None
-    keys = npz_keys(path)
-    return read_npz(path, [k for k in ("first_frame", "rate", "source", "visible") if k in keys])
-
-
 class _Contact:
     """What the report shows of contact.npz, read a piece of frames at a time (articap.pipelines.files.contact_file):
     only the hands' labels and their distances' first column are decoded, never the whole file."""
@@ -126,8 +115,7 @@ class _Inputs:
         self.object = self._try("object.npz", lambda: _npz(folder / "object.npz"))
         self.hands = self._try("hands.npz", lambda: _npz(folder / "hands.npz"))
         self.contact = self._try("contact.npz", lambda: _contact(folder / "contact.npz"))
-        # markers.npz's frame numbers, rate and source (not its positions: sequence_markers reads those once)
-        raw_markers = self._try("markers.npz", lambda: _markers_meta(folder / "markers.npz"))
+        raw_markers = self._try("markers.npz", lambda: _npz(folder / "markers.npz"))
         # the capture's frame numbers and rate: sequence.json, else the cleaned capture, else rows
         src = [raw, raw_markers or {}, self.clean or {}]
         self.name = str(raw.get("name") or folder.name)
