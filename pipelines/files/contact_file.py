@@ -31,7 +31,7 @@ reader.
 
 Size (the box of `articap synth`, two hands of 806 vertices, two parts of 930 and 626): 25.7 MB for 4 s
 before (386 MB per minute of capture at 120 Hz); the laptop (2704 object vertices) 7.9 MB with the fields
-exact (119 MB a minute), 5.1 MB in micrometres (77 MB a minute). Files of format
+exact (119 MB a minute), 5.1 MB in micrometres (77 MB a minute; 70 MB a minute on a 60 s take). Files of format
 "articap-contact-2" (the fields kept exactly, as byte planes of their bit differences) read the same.
 """
 from __future__ import annotations
