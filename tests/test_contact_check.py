@@ -5,9 +5,11 @@ import numpy as np
 import pytest
 
 from articap.pipelines.cli import main
+from articap.pipelines.cli.contact import contact_folder
 from articap.pipelines.demo.truth import write_truth_sequence
 from articap.pipelines.files.contact_file import read_contact, write_contact
-from articap.pipelines.operations.contact import run_contact
+from articap.pipelines.files.sequence_folder import read_sequence
+from articap.pipelines.operations.contact_check import check
 from articap.sim.interaction import simulate_interaction
 from articap.sim.objects import procedural_objects
 
@@ -18,12 +20,12 @@ def labelled(tmp_path_factory):
     _, truth = simulate_interaction(procedural_objects()["laptop"], 40, 30.0, np.random.default_rng(5))
     folder = tmp_path_factory.mktemp("check") / "laptop_use_01"
     write_truth_sequence(folder, truth, contact=False)
-    run_contact(folder, threads=1)
+    contact_folder(folder, threads=1)
     return folder
 
 
 def test_fcl_agrees_with_contact_npz_to_a_micrometre(labelled, capsys):
-    c = run_contact(labelled, check=3)["check"]
+    c = check(read_sequence(labelled), 3)
     assert len(c["frames"]) == 3
     assert c["max_diff_m"] <= 1e-6 and c["label_diffs"] == 0 and c["ring_diffs"] == 0 and c["ok"]
     # not a vacuous agreement: a frame where the hands hold the laptop has crossing triangles on both sides
@@ -45,7 +47,7 @@ def test_a_changed_distance_or_label_is_reported(labelled, tmp_path, capsys):
     d[band] += 2e-6                                     # two micrometres off, in every frame
     z["moving_hand"][:, 0] = 3 - z["moving_hand"][:, 0].clip(0, 3)   # one object vertex's label changed
     write_contact(folder / "contact.npz", z)
-    c = run_contact(folder, check=3)["check"]
+    c = check(read_sequence(folder), 3)
     assert not c["ok"] and 1.9e-6 < c["max_diff_m"] < 2.1e-6 and c["label_diffs"] == 3
     assert main(["contact", str(folder), "--check", "3"]) == 1
     assert "DISAGREE" in capsys.readouterr().out

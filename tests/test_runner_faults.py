@@ -8,34 +8,20 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import box_takes_dataset
 
 from articap.pipelines.cli import main
 from articap.pipelines.runner.dataset import load_dataset
-from articap.pipelines.runner.prepare import prepare_object, prepare_subject
 from articap.pipelines.runner.sequence import run_sequence
 
 KEY = "s01/box_use_01"
 
 
 @pytest.fixture(scope="module")
-def solved(tmp_path_factory):
-    """A one-object dataset (one take of 1 s), calibrated, stage I fitted and KEY run once."""
-    from articap.pipelines.demo.dataset import write_dataset
-
-    folder = tmp_path_factory.mktemp("faults") / "ds"
-    write_dataset(folder, seed=7, seconds=1.0, calib_seconds=4.0, rom_seconds=3.0, objects=("box",), takes=1)
-    ds = load_dataset(folder)
-    prepare_object(ds, "box")
-    prepare_subject(ds, "s01")
-    assert run_sequence(ds, KEY)["status"] == "done"
-    return folder
-
-
-@pytest.fixture
-def ds(solved, tmp_path):
-    dst = tmp_path / "ds"
-    shutil.copytree(solved, dst)
-    return dst
+def source(tmp_path_factory):
+    """A one-object dataset (one take of 1 s), calibrated, stage I fitted and KEY run once; `ds` (conftest) is
+    a fresh copy per test."""
+    return box_takes_dataset(tmp_path_factory.mktemp("faults") / "ds", seed=7, solve=KEY)
 
 
 def _rewrite_capture(path, edit):
@@ -44,6 +30,18 @@ def _rewrite_capture(path, edit):
     s = read_markers(path)
     pos, vis = edit(s.positions.copy(), s.visible.copy())
     write_markers(s.replace(positions=pos, visible=vis), path)
+
+
+def test_the_left_hand_fix_is_decided_once_a_run_and_handed_to_the_hands_stage(ds, monkeypatch):
+    """The read stage records the left hand's shapedirs fix and the hands stage fits with it: one decision (it
+    reads the model files), not one per stage."""
+    import articap.solvers.hand_models as hm
+
+    calls, decide = [], hm.left_shapedirs_fix
+    monkeypatch.setattr(hm, "left_shapedirs_fix", lambda *a, **k: calls.append(a) or decide(*a, **k))
+    row = run_sequence(load_dataset(ds), KEY, force=("read", "hands"))
+    assert row["status"] == "done" and row["stages"]["read"] == row["stages"]["hands"] == "ran", row
+    assert len(calls) == 1, calls
 
 
 def test_a_re_exported_capture_reruns_its_sequence(ds, capsys):

@@ -2,13 +2,13 @@
 fields of a solved sequence from its cached fits (object.npz, hands.npz), without refitting. The frames are
 split across N threads (default: $ARTICAP_THREADS, else every core); the labels are the same for any N.
 
-`articap contact SEQUENCE_DIR --check N` writes nothing: N frames of its contact.npz are recomputed with python-fcl
-and compared (articap.pipelines.operations.contact.check_contact); exit 1 when they differ.
-
 `articap contact --dataset DATASET SUBJECT/SEQUENCE [--threshold-mm X]` does the same for a sequence of a
 dataset as its pipeline's contact stage, recorded in the manifest, then the stages after it (export, report).
 A threshold given here is kept for that sequence (its settings.json): later pipeline and batch runs use it
-until it is given again (articap.toml's value unpins it); without one, the dataset's applies."""
+until it is given again (articap.toml's value unpins it); without one, the dataset's applies.
+
+`articap contact SEQUENCE_DIR --check N` writes nothing: N frames of its contact.npz are recomputed with python-fcl
+and compared (articap.pipelines.operations.contact_check); exit 1 when they differ."""
 from __future__ import annotations
 
 import os
@@ -36,17 +36,30 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     if args.dataset is not None:
         return _run_dataset(args)
-    from articap.pipelines.operations.contact import run_contact
-
     if args.check is not None:
-        result = run_contact(args.sequence, threshold_mm=args.threshold_mm, frames=args.frames, check=args.check)
-        return _print_check(result["check"])
-    result = run_contact(args.sequence, threshold_mm=args.threshold_mm, frames=args.frames, threads=args.threads)
-    s, cfg = result["stats"], result["config"]
+        from articap.pipelines.files.sequence_folder import read_sequence
+        from articap.pipelines.operations.contact_check import check
+
+        seq = read_sequence(args.sequence)
+        return _print_check(check(seq, args.check, threshold_mm=args.threshold_mm, frames=args.frames))
+    written, s, cfg = contact_folder(args.sequence, threshold_mm=args.threshold_mm, frames=args.frames,
+                                     threads=args.threads)
     _print_stats(s, cfg.threshold_m * 1e3, cfg.penetration_cutoff_m * 1e3)
-    for path in result["written"]:
+    for path in written:
         print(f"wrote {path}")
     return 0
+
+
+def contact_folder(folder, **options) -> tuple[list, dict, object]:
+    """The command on a solved-sequence folder: opened (read_sequence), labelled (operations.contact.contact,
+    with its options), contact.npz and the heatmaps written into it -> (paths, stats, ContactConfig)."""
+    from articap.pipelines.files.sequence_folder import read_sequence
+    from articap.pipelines.operations.contact import contact
+    from articap.pipelines.outputs.contact_outputs import write_contact_outputs
+
+    seq = read_sequence(folder)
+    run = contact(seq, **options)
+    return write_contact_outputs(seq.folder, run), run.stats(), run.config
 
 
 def _print_check(c: dict) -> int:
@@ -73,10 +86,10 @@ def _run_dataset(args) -> int:
     from articap.pipelines.runner.dataset import load_dataset
     from articap.pipelines.runner.sequence import rerun_stage
 
-    if args.check is not None:
-        raise ArticapError(f"--check is for a solved-sequence folder: give {args.dataset}/out/{args.sequence}")
     if args.frames is not None:
         raise ArticapError("--frames is for a solved-sequence folder; a dataset's contact stage labels every frame")
+    if args.check is not None:
+        raise ArticapError(f"--check is for a solved-sequence folder: give {args.dataset}/out/{args.sequence}")
     if args.threads is not None:   # the stage reads it as every other run of the pipeline does
         from articap.solvers.frame_threads import ENV, thread_count
 

@@ -1,11 +1,14 @@
-"""`articap contact` as a function: contact labels and interaction fields of a solved sequence, from its
-cached fits (object.npz, hands.npz), without refitting.
+"""The contact verb: contact labels and interaction fields of a solved sequence, from its cached fits
+(object.npz, hands.npz), without refitting.
 
-Writes SEQUENCE/contact.npz (articap.solvers.contact's labels and signed distances, articap.solvers.fields's
-interaction fields, the settings and the frames they cover; articap.pipelines.files.contact_file) and the
-contact-frequency heatmaps contact_hands.png and contact_object.png beside it, all three atomically and
-together. The capture is labelled WINDOW_FRAMES frames at a time (labelled_windows), each window written
-to contact.npz as it is done, so the memory does not grow with the capture's length.
+`contact(seq, ...)` takes an opened sequence (articap.pipelines.files.sequence_folder.Sequence), checks the
+settings, the frames and that the sequence has both hands and a meshed object, and returns a ContactRun:
+its windows() label WINDOW_FRAMES frames at a time (labelled_windows) and yield each window's arrays
+(articap.solvers.contact's labels and signed distances, articap.solvers.fields's interaction fields), so a
+caller writes them as they come and the memory does not grow with the capture's length; then its stats()
+and heatmaps() (the contact frequency per vertex). Nothing is read or written here beyond the sequence
+given: `articap contact` and the runner's contact stage write contact.npz and the heatmaps
+(articap.pipelines.outputs.contact_outputs), with the names output_names gives.
 """
 from __future__ import annotations
 
@@ -17,11 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from articap import __version__
-from articap.capture.formats.atomic import atomic_paths
 from articap.errors import ArticapError
-from articap.pipelines.files.contact_file import CHUNK_FRAMES, ContactWriter
-from articap.pipelines.files.sequence_folder import opened
-from articap.pipelines.outputs.heatmaps import write_heatmap
+from articap.pipelines.files.contact_file import CHUNK_FRAMES
 from articap.solvers.contact import (
     ContactConfig,
     HandSurface,
@@ -175,21 +175,59 @@ class ContactTally:
         return out
 
 
-def run_contact(sequence_dir, *, threshold_mm: float | None = None, frames: str | None = None,
-                config: ContactConfig | None = None, progress=None, threads: int | None = None,
-                check: int | None = None) -> dict:
-    """Compute and write contact.npz and the heatmaps, window by window (labelled_windows: the memory
-    stays that of one window however long the capture); for --frames A:B, contact_A-<B-1>.npz and its
-    heatmaps beside them (output_names). -> {"written": [paths], "stats": {...}}.
-    threads: frames split across this many threads (None: $ARTICAP_THREADS, else every core).
-    check: instead, recompute that many frames of the existing file with python-fcl and compare
-    (check_contact; nothing is written) -> {"check": report, "config": the file's settings}."""
-    if check is not None:
-        if isinstance(check, bool) or not isinstance(check, int) or check < 1:
-            raise ArticapError(f"--check must be a number of frames >= 1, got {check!r}")
-        if threshold_mm is not None:
-            raise ArticapError("--check compares with contact.npz as written, at its own threshold: "
-                               "give no --threshold-mm")
+class ContactRun:
+    """The contact verb's result for rows of a sequence, made as it is read (contact() builds it).
+
+    frames, scalars (contact.npz's 0-d members: the settings, frame_start, frame_stop, articap_version),
+    names (the output file names, output_names), window (frames a window holds), config (ContactConfig);
+    windows() yields {key: (n, V) array} per window of frames, in order, once; after them stats() (per hand:
+    valid frames, frames in contact, mean vertices; frames; label and field seconds) and heatmaps() ->
+    [(title, [(name, vertices, faces, frequency)])] for the hands and the object, in HEATMAP_FILES' order."""
+
+    def __init__(self, seq, rows: slice, cfg: ContactConfig, *, threads: int, progress=None):
+        self.name = seq.name
+        self.config, self.threads, self.progress = cfg, threads, progress
+        self.hands, self.parts, self.hand_data, self.obj_track = sequence_scene(seq, rows)
+        self.frames = rows.stop - rows.start
+        self.names = output_names(seq, rows)
+        self.window = WINDOW_FRAMES
+        self.scalars = {**settings(cfg), "frame_start": np.int64(seq.first_frame + rows.start),
+                        "frame_stop": np.int64(seq.first_frame + rows.stop), "articap_version": np.array(__version__)}
+        self.tally = ContactTally()
+        self.seconds = [0.0, 0.0]
+        self._read = False
+
+    def windows(self):
+        if self._read:
+            raise RuntimeError("a ContactRun's windows are read once")
+        self._read = True
+        label = lambda h, p: contact_sequence(h, p, self.config, progress=self.progress, threads=self.threads)
+        for _, arrays, (t_label, t_fields) in labelled_windows(self.hands, self.parts, label, threads=self.threads,
+                                                               window=self.window):
+            self.tally.add(arrays)
+            self.seconds[0] += t_label
+            self.seconds[1] += t_fields
+            yield arrays
+
+    def stats(self) -> dict:
+        return {**self.tally.stats(), "frames": self.frames, "label_seconds": self.seconds[0],
+                "field_seconds": self.seconds[1]}
+
+    def heatmaps(self) -> list:
+        hands = [(f"{side} hand", _rest_hand(d), d.model.faces, self.tally.frequency(f"{side}_part", d.model.n_vertices))
+                 for side, d in self.hand_data.items()]
+        obj = [(f"{self.obj_track.obj.name} {part}", np.asarray(mesh.vertices), np.asarray(mesh.faces),
+                self.tally.frequency(f"{part}_hand", len(mesh.vertices)))
+               for part, mesh in self.obj_track.obj.meshes.items()]
+        return [(f"{self.name}: hand vertices in contact with the object", hands),
+                (f"{self.name}: object vertices in contact with a hand", obj)]
+
+
+def contact(seq, *, threshold_mm: float | None = None, frames: str | None = None,
+            config: ContactConfig | None = None, progress=None, threads: int | None = None) -> ContactRun:
+    """The verb's checks, then its run over a sequence's rows (ContactRun; the labelling happens as its
+    windows are read). seq : an opened Sequence; frames : --frames A:B (None: every frame);
+    threads : frames split across this many threads (None: $ARTICAP_THREADS, else every core)."""
     cfg = config or ContactConfig()
     threads = thread_count(threads)   # a bad --threads or $ARTICAP_THREADS fails before any reading
     if threshold_mm is not None:
@@ -197,115 +235,11 @@ def run_contact(sequence_dir, *, threshold_mm: float | None = None, frames: str 
             raise ArticapError(f"--threshold-mm must be > 0 and below the distance cap "
                                f"{1000 * cfg.max_distance_m:g} mm, got {threshold_mm}")
         cfg = ContactConfig(**{**cfg.__dict__, "threshold_m": threshold_mm / 1000.0})
-    seq = opened(sequence_dir)
     rows = parse_frames(frames, seq.first_frame, seq.frames)
-    hands, parts, hand_data, obj_track = sequence_scene(seq, rows)
-    if check is not None:
-        report = check_contact(Path(seq.folder) / output_names(seq, rows)[0], seq, rows, hands, parts, check)
-        return {"check": report, "config": report["config"]}
-
-    n = rows.stop - rows.start
-    out = Path(seq.folder)
-    scalars = {**settings(cfg), "frame_start": np.int64(seq.first_frame + rows.start),
-               "frame_stop": np.int64(seq.first_frame + rows.stop), "articap_version": np.array(__version__)}
-    tally = ContactTally()
-    seconds = [0.0, 0.0]
-    label = lambda h, p: contact_sequence(h, p, cfg, progress=progress, threads=threads)
-    paths = [out / name for name in output_names(seq, rows)]
-    with atomic_paths(*paths) as (tmp_npz, tmp_hands, tmp_obj):
-        with ContactWriter(tmp_npz, n, scalars, chunk_frames=WINDOW_FRAMES) as writer:
-            for _, arrays, (t_label, t_fields) in labelled_windows(hands, parts, label, threads=threads):
-                writer.add(arrays)
-                tally.add(arrays)
-                seconds[0] += t_label
-                seconds[1] += t_fields
-        hand_meshes = [(f"{side} hand", _rest_hand(d), d.model.faces,
-                        tally.frequency(f"{side}_part", d.model.n_vertices)) for side, d in hand_data.items()]
-        write_heatmap(tmp_hands, hand_meshes, f"{seq.name}: hand vertices in contact with the object")
-        obj_meshes = [(f"{obj_track.obj.name} {part}", np.asarray(mesh.vertices), np.asarray(mesh.faces),
-                       tally.frequency(f"{part}_hand", len(mesh.vertices)))
-                      for part, mesh in obj_track.obj.meshes.items()]
-        write_heatmap(tmp_obj, obj_meshes, f"{seq.name}: object vertices in contact with a hand")
-    stats = tally.stats()
-    stats.update(frames=n, label_seconds=seconds[0], field_seconds=seconds[1])
-    return {"written": paths, "stats": stats, "config": cfg}
+    return ContactRun(seq, rows, cfg, threads=threads, progress=progress)
 
 
 def _rest_hand(data) -> np.ndarray:
     """The hand's own shape in the flat rest pose (where a heatmap reads best)."""
     v, _ = shaped_rest(data.model, data.shape)
     return v[0]
-
-
-CHECK_TOL_M = 1e-6   # --check: largest distance difference that agrees (contact.npz holds float32 metres)
-
-
-def check_contact(path: Path, seq, rows: slice, hands: dict, parts: dict, n: int) -> dict:
-    """`articap contact SEQ --check N`: N frames of contact.npz (evenly spread over the frames with a valid
-    hand) recomputed with python-fcl (articap.solvers.fcl_engine: unsigned distances by FCL, signs by
-    articap's inside test, crossing triangle pairs by FCL's collide) at the file's own settings, and
-    compared: the largest distance difference, the labels that differ, and per hand-part pair the ring
-    vertices FCL's pairs give against articap's rings of the same frame.
-    -> {"file", "config", "frames": [per frame], "max_diff_m", "label_diffs", "ring_diffs", "ok"}."""
-    try:
-        from articap.solvers import fcl_engine
-        fcl_engine.bvh(np.zeros((3, 3)), np.array([[0, 1, 2]]))
-    except ImportError:
-        raise ArticapError("--check needs python-fcl: pip install 'articap[fcl]'") from None
-    from articap.pipelines.files.contact_file import ContactFile
-
-    if not path.is_file():
-        raise ArticapError(f"{path}: no contact file to check; run `articap contact {seq.folder}` first")
-    with ContactFile(path) as f:
-        sc = f.scalars
-        try:
-            cfg = ContactConfig(threshold_m=float(sc["threshold_m"]), penetration_cutoff_m=float(sc["penetration_cutoff_m"]),
-                                max_distance_m=float(sc["max_distance_m"]))
-            span = (int(sc["frame_start"]), int(sc["frame_stop"]))
-        except KeyError as e:
-            raise ArticapError(f"{path}: lacks {e.args[0]!r} (a damaged contact.npz?)") from None
-        want = (seq.first_frame + rows.start, seq.first_frame + rows.stop)
-        if span != want or f.frames != rows.stop - rows.start:
-            raise ArticapError(f"{path}: covers frames {span[0]}..{span[1] - 1}, the sequence's "
-                               f"{want[0]}..{want[1] - 1}: written from other fits? run `articap contact` again")
-        obj_valid = np.logical_and.reduce([np.asarray(tr.valid, bool) for tr in parts.values()])
-        hand_valid = {side: np.asarray(h.valid, bool) & obj_valid for side, h in hands.items()}
-        usable = np.flatnonzero(np.logical_or.reduce(list(hand_valid.values())))
-        if not len(usable):
-            raise ArticapError(f"{seq.folder}: no frame with a valid hand and object to check")
-        picks = usable[np.unique(np.linspace(0, len(usable) - 1, min(n, len(usable))).round().astype(int))]
-        hsurf = {side: HandSurface.from_faces(h.faces, h.n_vertices, f"{side} hand") for side, h in hands.items()}
-        prepared = {p: fcl_engine.PreparedPart(PartSurface.from_mesh(tr.mesh, p)) for p, tr in parts.items()}
-        report = []
-        for r in picks:
-            frame_hands = {side: (np.asarray(h.pose(np.array([r]))[0], dtype=np.float64), hsurf[side])
-                           for side, h in hands.items() if hand_valid[side][r]}
-            frame_parts = {p: (prepared[p], np.asarray(tr.R[r], np.float64), np.asarray(tr.t[r], np.float64))
-                           for p, tr in parts.items()}
-            got = fcl_engine.fcl_frame(frame_hands, frame_parts, cfg)
-            row = slice(int(r), int(r) + 1)
-            diff, labels, total = 0.0, 0, 0
-            for key in [f"{s}_distance" for s in frame_hands] + [f"{p}_distance" for p in parts]:
-                stored = f.read(key, row)[0].astype(np.float64)
-                mine = got[key]
-                both = np.isfinite(stored) & np.isfinite(mine)
-                if (np.isfinite(stored) != np.isfinite(mine)).any():
-                    diff = float("inf")
-                elif both.any():
-                    diff = max(diff, float(np.abs(stored[both] - mine[both]).max()))
-                lab = key.replace("_distance", "_part" if key.split("_")[0] in hands else "_hand")
-                labels += int((f.read(lab, row)[0] != got[lab]).sum())
-                total += len(mine)
-            pairs = {}
-            for (side, p), ((fh, fp, k), (ah, ap)) in got["rings"].items():
-                pairs[f"{side}-{p}"] = {"fcl_pairs": k, "fcl_vertices": int(fh.sum() + fp.sum()),
-                                        "articap_vertices": int(ah.sum() + ap.sum()),
-                                        "differ": int((fh != ah).sum() + (fp != ap).sum())}
-            report.append({"frame": int(seq.first_frame + rows.start + r), "max_diff_m": diff,
-                           "label_diffs": labels, "labels": total, "pairs": pairs})
-    max_diff = max(x["max_diff_m"] for x in report)
-    label_diffs = sum(x["label_diffs"] for x in report)
-    ring_diffs = sum(v["differ"] for x in report for v in x["pairs"].values())
-    return {"file": path, "config": cfg, "frames": report, "max_diff_m": max_diff, "label_diffs": label_diffs,
-            "ring_diffs": ring_diffs, "ok": max_diff <= CHECK_TOL_M and label_diffs == 0 and ring_diffs == 0,
-            "tolerance_m": CHECK_TOL_M}
