@@ -79,10 +79,12 @@ def sub_model(model: LBSModel, keep: np.ndarray) -> LBSModel:
     if np.any(np.delete(mean, keep, axis=0)) or np.any(parents[1:] < 0):
         raise ModelError(f"model {model.name}: a sub-tree keeps the parents of its joints and drops only joints "
                          "whose mean pose is zero")
-    pd = model.posedirs.reshape(model.n_vertices, 3, J - 1, 9)
+    posedirs = model.posedirs
+    if posedirs.shape[-1]:   # a model without pose correctives (the open body: P = 0) keeps its empty posedirs
+        posedirs = posedirs.reshape(model.n_vertices, 3, J - 1, 9)[:, :, keep[1:] - 1].reshape(model.n_vertices, 3, -1)
     kept = {f.name: getattr(model, f.name) for f in fields(model)
             if f.name not in ("posedirs", "J_regressor", "weights", "parents", "pose_mean", "name", "joint_names")}
-    return LBSModel(**kept, posedirs=pd[:, :, keep[1:] - 1].reshape(model.n_vertices, 3, -1),
+    return LBSModel(**kept, posedirs=posedirs,
                     J_regressor=model.J_regressor[keep], weights=model.weights[:, keep], parents=parents,
                     pose_mean=mean[keep].ravel(), name=f"{model.name}[{len(keep)} of {J} joints]")
 

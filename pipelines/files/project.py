@@ -412,7 +412,7 @@ def _body(spec: dict, folder: Path, src: str):
         return None
     if not isinstance(b, dict):
         raise LayoutError(f"{src}: \"body\" must be an object {{\"model\": \"open\", \"markers\": {{...}}}}")
-    unknown = sorted(set(b) - {"model", "markers", "shape", "marker_offsets", "fit_model", "fit_layout"})
+    unknown = sorted(set(b) - {"model", "layout", "markers", "shape", "marker_offsets", "fit_model", "fit_layout"})
     if unknown:
         raise LayoutError(f"{src}: body has unknown key {unknown[0]!r}")
     model = b.get("model", "open")
@@ -420,8 +420,18 @@ def _body(spec: dict, folder: Path, src: str):
         raise LayoutError(f"{src}: body model must be \"open\" or the path of a SMPL-X .npz, got {model!r}")
     model = "open" if model.strip().lower() == "open" else _resolve(folder, model)
     markers = {}
-    raw = b.get("markers")
-    if not isinstance(raw, dict) or not raw:
+    raw = b.get("markers", {} if "layout" in b else None)
+    if "layout" in b:   # a layout shipped for the open body; "markers" add to it or move its markers
+        from articap.solvers.body_landmarks import open_layout
+
+        if model != "open":
+            raise LayoutError(f"{src}: body layout {b['layout']!r} is placed on the open body; with model {model!r} "
+                              "give the markers' vertex ids as body \"markers\"")
+        try:
+            markers.update(open_layout(b["layout"]))
+        except LayoutError as e:
+            raise LayoutError(f"{src}: {e}") from None
+    if not isinstance(raw, dict) or not (raw or markers):
         raise LayoutError(f"{src}: body markers must be an object {{label: {{\"vertex\": id, \"offset\": metres}}}}")
     for lab, m in raw.items():
         v, off = (m.get("vertex"), m.get("offset", 0.0)) if isinstance(m, dict) else (None, None)
