@@ -4,7 +4,7 @@ object's markers), and its use to correct a layout's clearly misplaced markers.
 `bootstrap_layout(model, stream, known_layout, unknown_labels)`: the body is fitted to the markers whose
 place is known (articap.solvers.body_fit.fit_body: stage I shape and offsets, stage II pose), then each
 unknown marker is let free on the surface: over the fitted frames it takes the vertex whose marker (the
-vertex plus `offset` along its posed normal) is nearest to it, by the median distance over the frames
+rest vertex plus `offset` along its rest normal, skinned as the rig skins a marker) is nearest to it, by the median distance over the frames
 (discrete over every vertex: 13 380 on the open body, 5-10 mm apart on the trunk; stage I's latent offsets
 place it finer once it is pinned). A labelled static trial is the intended input; any capture whose body
 the known markers determine will do.
@@ -22,7 +22,8 @@ from articap.capture.stream import MarkerStream
 from articap.errors import LayoutError
 
 from .body_fit import BODY_FIT, BODY_SHAPE, fit_body
-from .lbs import LBSModel, forward, vertex_normals
+from .lbs import LBSModel, forward_points
+from .marker_rig import rest_normals
 from .marker_solve import FitConfig
 from .stage_one import ShapeConfig
 
@@ -75,8 +76,11 @@ def bootstrap_layout(model: LBSModel, stream: MarkerStream, known_layout: dict, 
         raise LayoutError(f"{stream.meta.get('source', 'capture')}: bootstrap: no frame sees {cfg.min_markers} of the "
                           "known markers; the body cannot be fitted to place the others")
     pick = valid[np.unique(np.linspace(0, len(valid) - 1, min(frames, len(valid))).round().astype(int))]
-    V = forward(model, fit.pose[pick], fit.shape, fit.trans[pick]).vertices        # (F, N, 3)
-    cand = V + offset * vertex_normals(V, np.asarray(model.faces))                 # markers over every vertex
+    # a marker over every vertex, as the rig models one: the rest vertex plus `offset` along its rest normal,
+    # skinned with the vertex's weights (F, N, 3)
+    rest = np.asarray(model.v_template) + offset * rest_normals(model, np.arange(model.n_vertices))
+    cand = forward_points(model, fit.pose[pick], fit.shape, fit.trans[pick], rest, np.asarray(model.weights),
+                          point_shapedirs=np.asarray(model.shapedirs))
     obs = stream.positions[pick][:, [cols[s] for s in unknown]]                    # (F, U, 3)
     never = [s for k, s in enumerate(unknown) if not np.isfinite(obs[:, k]).all(-1).any()]
     if never:
