@@ -9,8 +9,8 @@ import pytest
 
 from articap.capture.layout import layout_from_dict
 from articap.errors import LayoutError
-from articap.solvers.body_layout import SMPLX_GRAB, SMPLX_PLUGIN_GAIT
 from articap.solvers.body_landmarks import DATA, LAYOUT_NAMES, build_layouts, layout_json, open_layout
+from articap.solvers.body_layout import SMPLX_GRAB, SMPLX_PLUGIN_GAIT
 from articap.solvers.lbs import vertex_normals
 
 VICON = Path(__file__).resolve().parents[2] / "shared" / "data" / "c3d" / "Vicon.c3d"
