@@ -79,10 +79,14 @@ def sub_model(model: LBSModel, keep: np.ndarray) -> LBSModel:
     if np.any(np.delete(mean, keep, axis=0)) or np.any(parents[1:] < 0):
         raise ModelError(f"model {model.name}: a sub-tree keeps the parents of its joints and drops only joints "
                          "whose mean pose is zero")
-    pd = model.posedirs.reshape(model.n_vertices, 3, J - 1, 9)
+    if model.has_posedirs:
+        pd = model.posedirs.reshape(model.n_vertices, 3, J - 1, 9)[:, :, keep[1:] - 1].reshape(model.n_vertices, 3, -1)
+    else:   # P = 0 (the open body): no correctives to restrict
+        pd = model.posedirs
     kept = {f.name: getattr(model, f.name) for f in fields(model)
             if f.name not in ("posedirs", "J_regressor", "weights", "parents", "pose_mean", "name", "joint_names")}
-    return LBSModel(**kept, posedirs=pd[:, :, keep[1:] - 1].reshape(model.n_vertices, 3, -1),
+    names = tuple(model.joint_names[j] for j in keep) if model.joint_names else ()
+    return LBSModel(**kept, posedirs=pd, joint_names=names,
                     J_regressor=model.J_regressor[keep], weights=model.weights[:, keep], parents=parents,
                     pose_mean=mean[keep].ravel(), name=f"{model.name}[{len(keep)} of {J} joints]")
 
