@@ -16,6 +16,7 @@ For a fixed pose the skinned points are affine in the rest geometry, so d x / d 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -56,6 +57,13 @@ class Kinematics:
     @property
     def n_points(self) -> int:
         return self.W.shape[0]
+
+    @cached_property
+    def sparsity(self):
+        """The Jacobian's non-zero blocks per point (articap.solvers.rig_kernels.Sparsity), built once."""
+        from .rig_kernels import sparsity
+
+        return sparsity(self.W, self.subtree)
 
 
 def subtree_matrix(parents: np.ndarray) -> np.ndarray:

@@ -21,6 +21,11 @@ import numpy as np
 from articap.geometry.rotations import axis_angle_to_matrix, log_so3, so3_right_jacobian_inv
 
 from .kinematics import Kinematics, chain, jacobian, skin_points
+from .rig_kernels import data_normal
+
+#: the data term's normal equations over each marker's chain blocks only (rig_kernels) for rigs without pose
+#: correctives; False: the dense product over every block (the reference the tests compare against)
+SPARSE_NORMAL = True
 
 
 @dataclass(frozen=True)
@@ -119,12 +124,17 @@ class FrameProblem:
         Rg, o, x, xk, w, phi = cache
         B, J = R.shape[:2]
         n = 3 * J + 3
-        A = jacobian(kin, R, Rg, o, xk).reshape(B, -1, n)
-        wm = np.repeat(w * self.seen, 3, axis=1)                 # (B, 3M)
-        r = ((x - self.obs) * self.seen[..., None]).reshape(B, -1)
-        Aw = A * wm[..., None]
-        H = np.swapaxes(Aw, 1, 2) @ A
-        g = np.einsum("bkn,bk->bn", Aw, r)
+        if kin.posedirs is None and SPARSE_NORMAL:
+            # no pose correctives: each marker's Jacobian row is non-zero only on its chain to the root
+            r = (x - self.obs) * self.seen[..., None]
+            H, g = data_normal(kin.sparsity, Rg, o, xk, w * self.seen, r)
+        else:
+            A = jacobian(kin, R, Rg, o, xk).reshape(B, -1, n)
+            wm = np.repeat(w * self.seen, 3, axis=1)                 # (B, 3M)
+            r = ((x - self.obs) * self.seen[..., None]).reshape(B, -1)
+            Aw = A * wm[..., None]
+            H = np.swapaxes(Aw, 1, 2) @ A
+            g = np.einsum("bkn,bk->bn", Aw, r)
         # pose prior on joints 1..J-1
         Jp = so3_right_jacobian_inv(phi + kin.pose_mean[1:]) if np.any(kin.pose_mean) else so3_right_jacobian_inv(phi)
         PJ = kin.prior_P @ Jp  # prior precision (J-1, 3, 3), identity unless the rig sets axes

@@ -1,0 +1,136 @@
+"""Compiled kernels (numba, cache=True) of the marker solver's hot loop: the data term's Gauss-Newton normal
+equations J^T W J and J^T W r assembled over the Jacobian's non-zero blocks only.
+
+A marker depends only on the joints on its chain to the root (the joints with skinning weight on it and
+their ancestors); every other 3 x 3 block of its Jacobian row is structurally zero. `Sparsity` lists, per
+marker, its weighted joints and its chain once per rig (Kinematics.sparsity); `data_normal` then builds each
+marker's chain blocks d x_m / d delta_j = -[s_j - m_j o_j]x Rg_j (articap.solvers.kinematics.jacobian's
+formula, points without pose correctives) and adds their products into H and g. Same numbers as the dense
+product over every block up to the order of the floating-point sums.
+
+Compiled on first use (a few seconds on one core) and then loaded from numba's cache;
+articap.solvers.kernels.warm_kernels warms it with the others.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+
+@dataclass(frozen=True, eq=False)
+class Sparsity:
+    """Per-marker structure of a rig's Jacobian (M markers, J joints).
+
+    w_idx (M, K) int, w_val (M, K) float, w_n (M,) int : the joints with skinning weight on each marker
+        and those weights (padded)
+    c_idx (M, L) int, c_n (M,) int : each marker's chain: the joints any of whose subtree carries its weight
+        (every joint its Jacobian row depends on), ascending
+    c_sum (M, L) float : the marker's weight on each chain joint's subtree (m_j)
+    c_sub (M, L, K) float : 1 where weighted joint w_idx[m, i] is in the subtree of chain joint c_idx[m, a]
+    """
+
+    w_idx: np.ndarray
+    w_val: np.ndarray
+    w_n: np.ndarray
+    c_idx: np.ndarray
+    c_n: np.ndarray
+    c_sum: np.ndarray
+    c_sub: np.ndarray
+
+
+def sparsity(W: np.ndarray, subtree: np.ndarray) -> Sparsity:
+    """The structure of a rig: W (M, J) skinning weights, subtree (J, J) (kinematics.subtree_matrix)."""
+    M, J = W.shape
+    msum = W @ subtree.T                                   # (M, J): weight on each joint's subtree
+    w_sets = [np.flatnonzero(W[m] != 0) for m in range(M)]
+    c_sets = [np.flatnonzero((W[m][None, :] * subtree != 0).any(1)) for m in range(M)]
+    K = max([len(s) for s in w_sets] + [1])
+    L = max([len(s) for s in c_sets] + [1])
+    w_idx = np.zeros((M, K), np.int64)
+    w_val = np.zeros((M, K))
+    c_idx = np.zeros((M, L), np.int64)
+    c_sum = np.zeros((M, L))
+    c_sub = np.zeros((M, L, K))
+    for m in range(M):
+        w, c = w_sets[m], c_sets[m]
+        w_idx[m, :len(w)] = w
+        w_val[m, :len(w)] = W[m, w]
+        c_idx[m, :len(c)] = c
+        c_sum[m, :len(c)] = msum[m, c]
+        c_sub[m, :len(c), :len(w)] = subtree[np.ix_(c, w)]
+    return Sparsity(w_idx, w_val, np.array([len(s) for s in w_sets], np.int64), c_idx,
+                    np.array([len(s) for s in c_sets], np.int64), c_sum, c_sub)
+
+
+@njit(cache=True, nogil=True)
+def _data_normal(Rg, o, xk, wm, r, w_idx, w_val, w_n, c_idx, c_n, c_sum, c_sub, H, g):
+    B, J = Rg.shape[0], Rg.shape[1]
+    M = wm.shape[1]
+    L = c_idx.shape[1]
+    T0 = 3 * J
+    Jb = np.empty((L, 3, 3))
+    for b in range(B):
+        for m in range(M):
+            w = wm[b, m]
+            if w == 0.0:
+                continue
+            n = c_n[m]
+            for a in range(n):
+                j = c_idx[m, a]
+                l0 = -c_sum[m, a] * o[b, j, 0]
+                l1 = -c_sum[m, a] * o[b, j, 1]
+                l2 = -c_sum[m, a] * o[b, j, 2]
+                for i in range(w_n[m]):
+                    if c_sub[m, a, i] != 0.0:
+                        k = w_idx[m, i]
+                        wv = w_val[m, i]
+                        l0 += wv * xk[b, k, m, 0]
+                        l1 += wv * xk[b, k, m, 1]
+                        l2 += wv * xk[b, k, m, 2]
+                for d in range(3):   # column d: Rg_j[:, d] x lever
+                    ax, ay, az = Rg[b, j, 0, d], Rg[b, j, 1, d], Rg[b, j, 2, d]
+                    Jb[a, 0, d] = ay * l2 - az * l1
+                    Jb[a, 1, d] = az * l0 - ax * l2
+                    Jb[a, 2, d] = ax * l1 - ay * l0
+            r0, r1, r2 = r[b, m, 0], r[b, m, 1], r[b, m, 2]
+            for a in range(n):
+                ja = 3 * c_idx[m, a]
+                for p in range(3):
+                    u0, u1, u2 = w * Jb[a, 0, p], w * Jb[a, 1, p], w * Jb[a, 2, p]
+                    g[b, ja + p] += u0 * r0 + u1 * r1 + u2 * r2
+                    for c in range(n):
+                        jc = 3 * c_idx[m, c]
+                        for q in range(3):
+                            H[b, ja + p, jc + q] += u0 * Jb[c, 0, q] + u1 * Jb[c, 1, q] + u2 * Jb[c, 2, q]
+                    # translation columns (d x / d t = I) and their mirror rows
+                    H[b, ja + p, T0] += u0
+                    H[b, ja + p, T0 + 1] += u1
+                    H[b, ja + p, T0 + 2] += u2
+                    H[b, T0, ja + p] += u0
+                    H[b, T0 + 1, ja + p] += u1
+                    H[b, T0 + 2, ja + p] += u2
+            H[b, T0, T0] += w
+            H[b, T0 + 1, T0 + 1] += w
+            H[b, T0 + 2, T0 + 2] += w
+            g[b, T0] += w * r0
+            g[b, T0 + 1] += w * r1
+            g[b, T0 + 2] += w * r2
+
+
+def data_normal(sp: Sparsity, Rg: np.ndarray, o: np.ndarray, xk: np.ndarray, wm: np.ndarray, r: np.ndarray):
+    """The data term's normal equations over the non-zero Jacobian blocks.
+
+    Rg (B, J, 3, 3), o (B, J, 3) : the chain (kinematics.chain); xk (B, J, M, 3) : per-bone points
+    (kinematics.skin_points); wm (B, M) : per-marker weights (0 unseen); r (B, M, 3) metres, residuals
+    returns H (B, n, n), g (B, n), n = 3 J + 3: sum_m J_m^T wm J_m and sum_m J_m^T wm r_m
+    """
+    B, J = Rg.shape[:2]
+    n = 3 * J + 3
+    H = np.zeros((B, n, n))
+    g = np.zeros((B, n))
+    _data_normal(np.ascontiguousarray(Rg), np.ascontiguousarray(o), np.ascontiguousarray(xk),
+                 np.ascontiguousarray(wm, dtype=np.float64), np.ascontiguousarray(r), sp.w_idx, sp.w_val, sp.w_n,
+                 sp.c_idx, sp.c_n, sp.c_sum, sp.c_sub, H, g)
+    return H, g
