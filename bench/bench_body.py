@@ -3,9 +3,14 @@ against scipy.optimize.least_squares with 2-point finite-difference Jacobians pe
 and the same cost (bench_hands.baseline), with the accuracy of both against the truth; each figure is
 printed with its target and verdict (_timing.target).
 
-Capture: the simulated subjects' body (articap.sim.bodies.body_model: the stand-in body until the open body
-is in the package), a sampled shape, 20 s of reach-and-hold at 120 Hz, 0.5 mm noise, 5 % gaps. One core
-(BLAS threads pinned to 1).
+Bodies, one after the other in the same run: the open body (articap.solvers.open_body, 54 joints with
+fingers, no pose correctives) with markers on the torso, head, arms and legs (sim.bodies.segment_layout on
+its non-finger segments: 42 markers; the fingers carry none and drop out of the solve), the joints of
+segments without a marker of their own (fingers, collars, scapulae, the spine below the chest, the neck)
+held at rest in the motion (the markers cannot tell a collar's turn from a shoulder's: the prior decides),
+then the stand-in body (sim.stand_in_body: 19 joints, 57 markers, dense random pose correctives).
+Capture: a sampled shape, 20 s of reach-and-hold at 120 Hz, 0.5 mm noise, 5 % gaps. One core (BLAS
+threads pinned to 1).
 """
 from __future__ import annotations
 
@@ -22,8 +27,9 @@ from _timing import target
 from bench_hands import baseline
 
 from articap.geometry.rotations import axis_angle_to_matrix, log_so3
-from articap.sim.bodies import body_model, reach_hold_motion, simulate_body
-from articap.solvers.body_fit import BODY_FIT, body_rig, fit_body_sequence, fit_body_shape
+from articap.sim.bodies import reach_hold_motion, segment_layout, simulate_body
+from articap.solvers import marker_solve
+from articap.solvers.body_fit import BODY_FIT, body_rig, fit_body_sequence, fit_body_shape, joint_names
 from articap.solvers.evaluation import mpjpe, rest_shape_error
 from articap.solvers.kinematics import positions
 from articap.solvers.lbs import forward
@@ -31,19 +37,37 @@ from articap.solvers.rig_fit import observations, solved_pose
 from articap.solvers.tracking import TrackResult, init_frames
 
 RATE = 120.0
+FINGERS = ("thumb", "index", "middle", "ring", "pinky")
 
 
-def main() -> int:
-    rng = np.random.default_rng(2026)
-    model, layout = body_model()
-    shape = rng.normal(size=model.n_shape)
-    pose, trans = reach_hold_motion(model, int(20 * RATE), RATE, rng)
-    stream, truth = simulate_body(model, layout, pose, shape, trans, RATE, rng, noise=0.0005)
+def open_body_and_layout(rng):
+    """The open body and markers on its torso, head, arms and legs (every non-finger segment big enough)."""
+    from articap.solvers.open_body import open_body
+
+    model = open_body()
+    names = joint_names(model)
+    body = [j for j, n in enumerate(names) if not any(f in n for f in FINGERS)]
+    layout = segment_layout(model, rng, joints=body)
+    marked = {names.index(lab.rsplit("_", 1)[0]) for lab in layout} | {0}
+    return model, layout, [j for j in range(model.n_joints) if j not in marked]
+
+
+def stand_in_and_layout(rng):
+    from articap.sim.stand_in_body import stand_in_body, stand_in_layout
+
+    model = stand_in_body()
+    return model, stand_in_layout(model), []
+
+
+def run(what: str, model, layout, still, rng) -> bool:
     brig0 = body_rig(model, layout)
+    shape = rng.normal(size=model.n_shape)
+    pose, trans = reach_hold_motion(model, int(20 * RATE), RATE, rng, still=still)
+    stream, truth = simulate_body(model, layout, pose, shape, trans, RATE, rng, noise=0.0005)
     obs_all = observations(stream, brig0.rig)
-    print(f"capture: body {model.name} ({model.n_joints} joints, {len(brig0.keep)} in the solve), {len(obs_all)} frames "
-          f"at {RATE:g} Hz, {brig0.rig.n_markers} markers, 0.5 mm noise, {(~np.isfinite(obs_all).all(-1)).mean():.0%} "
-          "gaps; one core")
+    print(f"== {what}: body {model.name} ({model.n_joints} joints, {len(brig0.keep)} in the solve), {len(obs_all)} "
+          f"frames at {RATE:g} Hz, {brig0.rig.n_markers} markers, 0.5 mm noise, "
+          f"{(~np.isfinite(obs_all).all(-1)).mean():.0%} gaps; one core")
 
     t0 = time.perf_counter()
     brig, info = fit_body_shape(brig0, [obs_all])
@@ -51,7 +75,7 @@ def main() -> int:
     print(f"stage I: {t1:.2f} s ({target(t1, '<', 60, ' s')}; {len(info['frames'])} frames, {info['iterations']} "
           f"iterations), shape error {rest_shape_error(model, brig.shape, shape) * 1e3:.2f} mm")
 
-    fit_body_sequence(brig, obs_all[:120])   # warm-up (imports, caches)
+    fit_body_sequence(brig, obs_all[:120])   # warm-up (imports, caches, compiled kernels)
     t0 = time.perf_counter()
     fit = fit_body_sequence(brig, obs_all)
     t2 = time.perf_counter() - t0
@@ -63,7 +87,18 @@ def main() -> int:
     print(f"stage II, whole capture: {fps:.0f} frames/s ({target(fps, '>=', 120)}), marker RMS "
           f"{fit.marker_rms * 1e3:.3f} mm, MPJPE {err * 1e3:.2f} mm, vertex {vert * 1e3:.2f} mm, valid {v.mean():.1%}")
 
-    N = 240   # head to head on the same frames, the same warm start for frame 0
+    if brig.rig.kinematics().posedirs is None:   # the sparse assembly against the dense one, same frames
+        marker_solve.SPARSE_NORMAL = False
+        try:
+            t0 = time.perf_counter()
+            dense = fit_body_sequence(brig, obs_all)
+            t3 = time.perf_counter() - t0
+        finally:
+            marker_solve.SPARSE_NORMAL = True
+        d = np.nanmax(np.abs(dense.joints - fit.joints))
+        print(f"  dense normal equations (every Jacobian block): {len(obs_all) / t3:.0f} frames/s; chain blocks only "
+              f"{t3 / t2:.1f}x faster, joints within {d * 1e3:.1e} mm")
+    N = 120   # head to head on the same frames (1 s), the same warm start for frame 0
     obs = obs_all[:N]
     t0 = time.perf_counter()
     ours = fit_body_sequence(brig, obs)
@@ -84,10 +119,23 @@ def main() -> int:
     print(f"same {N} frames: ours {N / t_ours:.0f} frames/s (RMS {ours.marker_rms * 1e3:.3f} mm, MPJPE "
           f"{e_ours * 1e3:.2f} mm) | scipy least_squares lm 2-point {N / t_base:.1f} frames/s (RMS "
           f"{base_rms * 1e3:.3f} mm, MPJPE {e_base * 1e3:.2f} mm, {nfev / N:.0f} evaluations/frame)")
-    print(f"ratio (same frames): {ratio:.1f}x ({target(ratio, '>=', 20, 'x')})")
+    print(f"ratio (same frames): {ratio:.1f}x ({target(ratio, '>=', 20, 'x')}); whole-capture throughput vs "
+          f"baseline: {fps / (N / t_base):.0f}x")
     ok = fit.marker_rms <= 1e-3 and err <= 5e-3 and e_ours <= e_base + 0.5e-3
     if not ok:
         print("FAIL: accuracy outside RMS <= 1 mm, MPJPE <= 5 mm, or worse than the baseline on the same frames")
+    return ok
+
+
+def main() -> int:
+    which = sys.argv[1:] or ["open", "standin"]
+    ok = True
+    if "open" in which:
+        rng = np.random.default_rng(2026)
+        ok &= run("open body", *open_body_and_layout(rng), rng)
+    if "standin" in which:
+        rng = np.random.default_rng(2026)
+        ok &= run("stand-in body", *stand_in_and_layout(rng), rng)
     return 0 if ok else 1
 
 

@@ -122,7 +122,8 @@ def body_rig(model: LBSModel, layout: dict, *, shape=None, offsets=None) -> Body
         raise LayoutError(f"model {model.name}: the body layout has no markers")
     full = make_rig(model, layout, None)   # checks the vertex ids against the whole model
     keep = marked_joints(model, full.vertex)
-    return BodyRig(model, make_rig(sub_model(model, keep), layout, None, shape=shape, offsets=offsets), keep)
+    rig = make_rig(sub_model(model, keep), layout, None, shape=shape, offsets=offsets)
+    return BodyRig(model, replace(rig, compiled=True), keep)   # the solver's compiled path (rig_kernels)
 
 
 @dataclass(frozen=True, eq=False)

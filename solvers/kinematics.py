@@ -37,6 +37,8 @@ class Kinematics:
     J_shapedirs : (J, 3, S) float, metres per unit shape coefficient, of the joints
     pose_mean   : (J, 3) float, radians, the model's mean pose (axis-angle)
     prior_P     : (J-1, 3, 3) float, pose-prior precision per joint (relative to the solver's weight)
+    compiled    : the marker solver takes its compiled path (articap.solvers.rig_kernels) when the points have
+                  no pose correctives (the bodies' rigs; the hands keep the numpy path, bit for bit)
     """
 
     parents: np.ndarray
@@ -49,6 +51,7 @@ class Kinematics:
     J_shapedirs: np.ndarray
     pose_mean: np.ndarray
     prior_P: np.ndarray
+    compiled: bool = False
 
     @property
     def n_joints(self) -> int:
@@ -77,7 +80,8 @@ def subtree_matrix(parents: np.ndarray) -> np.ndarray:
 
 def make_kinematics(model, points: np.ndarray, weights: np.ndarray, shapedirs: np.ndarray,
                     posedirs: np.ndarray | None = None, shape: np.ndarray | None = None,
-                    offsets: np.ndarray | None = None, prior_P: np.ndarray | None = None) -> Kinematics:
+                    offsets: np.ndarray | None = None, prior_P: np.ndarray | None = None,
+                    compiled: bool = False) -> Kinematics:
     """Constants for skinning M rest points of an LBS model (see lbs.LBSModel).
 
     points    : (M, 3) float, metres, rest points at shape 0
@@ -88,6 +92,7 @@ def make_kinematics(model, points: np.ndarray, weights: np.ndarray, shapedirs: n
     shape     : (S,) float or None (mean shape)
     offsets   : (M, 3) float, metres, rest-frame offsets added after the shape (marker offsets), or None
     prior_P   : (J-1, 3, 3) float or None (isotropic), per-joint pose-prior precisions
+    compiled  : see Kinematics.compiled
     """
     J = model.n_joints
     M = len(points)
@@ -101,15 +106,16 @@ def make_kinematics(model, points: np.ndarray, weights: np.ndarray, shapedirs: n
     P = np.tile(np.eye(3), (J - 1, 1, 1)) if prior_P is None else prior_P
     return Kinematics(np.asarray(model.parents), weights, subtree_matrix(model.parents), p_base, J_rest,
                       pd if pd is not None and np.any(pd) else None, shapedirs, Jsd,
-                      model.pose_mean.reshape(J, 3), P)
+                      model.pose_mean.reshape(J, 3), P, bool(compiled))
 
 
 def vertex_kinematics(model, vertex: np.ndarray, shape: np.ndarray | None = None,
-                      offsets: np.ndarray | None = None, prior_P: np.ndarray | None = None) -> Kinematics:
+                      offsets: np.ndarray | None = None, prior_P: np.ndarray | None = None,
+                    compiled: bool = False) -> Kinematics:
     """Constants for skinning the model's vertices `vertex` (M,) int, each moved by a rest-frame offset
     (M, 3) metres (None: the vertices themselves), with their own weights, shape directions and correctives."""
     return make_kinematics(model, model.v_template[vertex], model.weights[vertex], model.shapedirs[vertex],
-                           model.posedirs[vertex], shape, offsets, prior_P)
+                           model.posedirs[vertex], shape, offsets, prior_P, compiled)
 
 
 def chain(parents: np.ndarray, J_rest: np.ndarray, R: np.ndarray, t: np.ndarray | None = None):

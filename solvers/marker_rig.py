@@ -30,6 +30,8 @@ class MarkerRig:
     normal  : (M, 3) float, unit rest-pose normals at the vertices (the offset prior's directions)
     prior_P : (J-1, 3, 3) float or None, per-joint pose-prior precision in the joint's rest frame
               (None: isotropic); see twist_prior
+    compiled: the solver's compiled path for rigs without pose correctives (Kinematics.compiled); the
+              bodies' rigs set it
     """
 
     model: LBSModel
@@ -40,6 +42,7 @@ class MarkerRig:
     shape: np.ndarray
     normal: np.ndarray
     prior_P: np.ndarray | None = None
+    compiled: bool = False
 
     @property
     def n_markers(self) -> int:
@@ -48,11 +51,11 @@ class MarkerRig:
     def with_fit(self, shape: np.ndarray, offsets: np.ndarray) -> "MarkerRig":
         return MarkerRig(self.model, self.labels, self.vertex, self.offset0,
                          np.asarray(offsets, float).reshape(-1, 3).copy(), np.asarray(shape, float).copy(), self.normal,
-                         self.prior_P)
+                         self.prior_P, self.compiled)
 
     def with_prior(self, prior_P: np.ndarray | None) -> "MarkerRig":
         return MarkerRig(self.model, self.labels, self.vertex, self.offset0, self.offsets, self.shape, self.normal,
-                         None if prior_P is None else np.asarray(prior_P, float))
+                         None if prior_P is None else np.asarray(prior_P, float), self.compiled)
 
     def offsets_by_label(self) -> dict:
         """{label: (3,) rest-frame offset, metres}"""
@@ -62,7 +65,7 @@ class MarkerRig:
         """The batched forward pass's constants for these markers, at the rig's shape (S,) and offsets
         (M, 3) metres unless others are given."""
         return vertex_kinematics(self.model, self.vertex, self.shape if shape is None else shape,
-                                 self.offsets if offsets is None else offsets, self.prior_P)
+                                 self.offsets if offsets is None else offsets, self.prior_P, self.compiled)
 
 
 def rest_normals(model: LBSModel, vertex: np.ndarray) -> np.ndarray:

@@ -21,10 +21,12 @@ import numpy as np
 from articap.geometry.rotations import axis_angle_to_matrix, log_so3, so3_right_jacobian_inv
 
 from .kinematics import Kinematics, chain, jacobian, skin_points
-from .rig_kernels import data_normal
+from .rig_kernels import damped_solve, data_normal, skin_rigid
 
-#: the data term's normal equations over each marker's chain blocks only (rig_kernels) for rigs without pose
-#: correctives; False: the dense product over every block (the reference the tests compare against)
+#: rigs marked compiled (Kinematics.compiled, the bodies') without pose correctives take the compiled path
+#: (rig_kernels): points skinned over their weighted joints, the data term's normal equations over each
+#: marker's chain blocks only, the damped step by a Cholesky factorisation leaves first; False: the dense
+#: numpy path for every rig (the reference the tests compare against)
 SPARSE_NORMAL = True
 
 
@@ -93,12 +95,16 @@ class FrameProblem:
         self.anchors = [a for a in (prev, nxt) if a is not None]  # each (R (B,J,3,3), t (B,3), weight (B,))
         self.wp = cfg.pose_prior * prior_scale
         self.scale = cfg.robust_scale if robust else None
+        self.compiled = kin.compiled and kin.posedirs is None and SPARSE_NORMAL
 
     def cost(self, R, t):
         """Per-frame cost (B,) at R (B, J, 3, 3), t (B, 3), and the cache (Rg, o, x, xk, IRLS weights,
         pose-prior residual phi) that `normal` reuses."""
         Rg, o = chain(self.kin.parents, self.kin.J_rest, R, t)
-        x, xk, _ = skin_points(self.kin, R, Rg, o)
+        if self.compiled:
+            x, xk = skin_rigid(self.kin.sparsity, Rg, o, self.kin.p_base, self.kin.J_rest)
+        else:
+            x, xk, _ = skin_points(self.kin, R, Rg, o)
         sq = np.where(self.seen, ((x - self.obs) ** 2).sum(-1), 0.0)
         rho, w = _gm(sq, self.scale)
         c = rho.sum(-1)
@@ -113,6 +119,8 @@ class FrameProblem:
     def step(self, R, t, cache, lam):
         """Solve the damped normal equations; returns delta (B, n)."""
         H, g = self.normal(R, t, cache)
+        if self.compiled:
+            return damped_solve(H, g, lam)
         n = H.shape[1]
         d = np.einsum("bii->bi", H)
         Hd = H + (lam[:, None] * d + 1e-12)[:, :, None] * np.eye(n)
@@ -124,7 +132,7 @@ class FrameProblem:
         Rg, o, x, xk, w, phi = cache
         B, J = R.shape[:2]
         n = 3 * J + 3
-        if kin.posedirs is None and SPARSE_NORMAL:
+        if self.compiled:
             # no pose correctives: each marker's Jacobian row is non-zero only on its chain to the root
             r = (x - self.obs) * self.seen[..., None]
             H, g = data_normal(kin.sparsity, Rg, o, xk, w * self.seen, r)

@@ -134,3 +134,103 @@ def data_normal(sp: Sparsity, Rg: np.ndarray, o: np.ndarray, xk: np.ndarray, wm:
                  np.ascontiguousarray(wm, dtype=np.float64), np.ascontiguousarray(r), sp.w_idx, sp.w_val, sp.w_n,
                  sp.c_idx, sp.c_n, sp.c_sum, sp.c_sub, H, g)
     return H, g
+
+
+@njit(cache=True, nogil=True)
+def _skin_rigid(Rg, o, p, J_rest, w_idx, w_val, w_n, x, xk):
+    B, J = Rg.shape[0], Rg.shape[1]
+    M = p.shape[0]
+    for b in range(B):
+        for k in range(J):
+            for m in range(M):
+                d0 = p[m, 0] - J_rest[k, 0]
+                d1 = p[m, 1] - J_rest[k, 1]
+                d2 = p[m, 2] - J_rest[k, 2]
+                for c in range(3):
+                    xk[b, k, m, c] = Rg[b, k, c, 0] * d0 + Rg[b, k, c, 1] * d1 + Rg[b, k, c, 2] * d2 + o[b, k, c]
+        for m in range(M):
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            for i in range(w_n[m]):
+                k = w_idx[m, i]
+                wv = w_val[m, i]
+                s0 += wv * xk[b, k, m, 0]
+                s1 += wv * xk[b, k, m, 1]
+                s2 += wv * xk[b, k, m, 2]
+            x[b, m, 0] = s0
+            x[b, m, 1] = s1
+            x[b, m, 2] = s2
+
+
+def skin_rigid(sp: Sparsity, Rg: np.ndarray, o: np.ndarray, p: np.ndarray, J_rest: np.ndarray):
+    """Skinned points of rest points p (M, 3) without pose correctives: x (B, M, 3) over each point's weighted
+    joints and the per-bone points xk (B, J, M, 3) = Rg_k (p_m - J_k) + o_k (kinematics.skin_points)."""
+    B, J = Rg.shape[:2]
+    M = p.shape[0]
+    x = np.empty((B, M, 3))
+    xk = np.empty((B, J, M, 3))
+    _skin_rigid(np.ascontiguousarray(Rg), np.ascontiguousarray(o), np.ascontiguousarray(p, dtype=np.float64),
+                np.ascontiguousarray(J_rest, dtype=np.float64), sp.w_idx, sp.w_val, sp.w_n, x, xk)
+    return x, xk
+
+
+@njit(cache=True, nogil=True)
+def _damped_solve(H, g, lam, order, out):
+    B, n = H.shape[0], H.shape[1]
+    A = np.empty((n, n))
+    y = np.empty(n)
+    ok = np.ones(B, np.bool_)
+    for b in range(B):
+        for i in range(n):   # A = (H + diag(lam d + 1e-12)) in the elimination order (leaves first, no fill)
+            for j in range(n):
+                A[i, j] = H[b, order[i], order[j]]
+            A[i, i] += lam[b] * H[b, order[i], order[i]] + 1e-12
+        for k in range(n):   # Cholesky, lower triangle, skipping the tree's zero blocks
+            piv = A[k, k]
+            if not piv > 0.0:
+                ok[b] = False
+                break
+            piv = np.sqrt(piv)
+            A[k, k] = piv
+            for i in range(k + 1, n):
+                A[i, k] /= piv
+            for j in range(k + 1, n):
+                ljk = A[j, k]
+                if ljk != 0.0:
+                    for i in range(j, n):
+                        A[i, j] -= A[i, k] * ljk
+        if not ok[b]:
+            continue
+        for i in range(n):   # L y = g, L^T z = y
+            s = g[b, order[i]]
+            for k in range(i):
+                s -= A[i, k] * y[k]
+            y[i] = s / A[i, i]
+        for i in range(n - 1, -1, -1):
+            s = y[i]
+            for k in range(i + 1, n):
+                s -= A[k, i] * y[k]
+            y[i] = s / A[i, i]
+        for i in range(n):
+            out[b, order[i]] = -y[i]
+    return ok
+
+
+def damped_solve(H: np.ndarray, g: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """-(H + diag(lam diag(H) + 1e-12))^-1 g per frame, H (B, n, n) symmetric positive semi-definite, g (B, n),
+    n = 3 J + 3, by a Cholesky factorisation in the order leaves first (joints J-1 .. 0, translation last): a
+    tree's normal matrix (blocks only between a joint and its ancestors) then fills in nothing. A frame whose
+    factorisation breaks down is solved by LU."""
+    B, n = g.shape
+    J = (n - 3) // 3
+    order = np.concatenate([(3 * np.arange(J - 1, -1, -1)[:, None] + np.arange(3)).ravel(), np.arange(3 * J, n)])
+    out = np.zeros((B, n))
+    ok = _damped_solve(np.ascontiguousarray(H), np.ascontiguousarray(g), np.ascontiguousarray(lam, dtype=np.float64),
+                       order.astype(np.int64), out)
+    if not ok.all():
+        bad = ~ok
+        d = np.einsum("bii->bi", H[bad])
+        Hd = H[bad] + (lam[bad, None] * d + 1e-12)[:, :, None] * np.eye(n)
+        out[bad] = -np.linalg.solve(Hd, g[bad][..., None])[..., 0]
+    return out
