@@ -1,6 +1,7 @@
 """The compiled kernels (numba, cache=True) made ready at once: `warm_kernels()`.
 
-The kernels of articap.geometry.surfaces, articap.solvers.contact and articap.solvers.fields compile on
+The kernels of articap.geometry.surfaces, articap.solvers.contact, articap.solvers.fields and
+articap.solvers.rig_kernels (the body fit's solver) compile on
 first use (about a minute on one core) and are then kept in numba's cache (beside the modules, in
 __pycache__, or under $NUMBA_CACHE_DIR), keyed by each module file's time stamp and the argument types.
 Whoever calls one first pays the compilation: a test, or every worker of a batch at the same time.
@@ -25,11 +26,19 @@ _OCTA_F = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2
 
 
 def warm_kernels() -> float:
-    """Compile (or load from numba's cache) every kernel of surfaces, contact and fields. -> seconds taken."""
+    """Compile (or load from numba's cache) every kernel of surfaces, contact, fields and rig_kernels.
+    -> seconds taken."""
     from articap.solvers.contact import HandTrack, PartTrack, contact_sequence
     from articap.solvers.fields import interaction_fields
+    from articap.solvers.kinematics import subtree_matrix
+    from articap.solvers.rig_kernels import damped_solve, data_normal, skin_rigid, sparsity
 
     start = time.perf_counter()
+    sp = sparsity(np.array([[1.0, 0.0], [0.5, 0.5]]), subtree_matrix(np.array([-1, 0])))   # two joints, two points
+    Rg, o = np.tile(np.eye(3), (1, 2, 1, 1)), np.zeros((1, 2, 3))
+    x, xk = skin_rigid(sp, Rg, o, np.array([[0.0, 0.1, 0.0], [0.0, 0.2, 0.0]]), np.array([[0.0, 0.0, 0.0], [0.0, 0.1, 0.0]]))
+    H, g = data_normal(sp, Rg, o, xk, np.ones((1, 2)), x)
+    damped_solve(H + np.eye(9), g, np.full(1, 1e-3))
     T = 2
     hand = HandTrack(vertices=np.stack([_OCTA_V + [0.012, 0.0, 0.0]] * T), faces=_OCTA_F, valid=np.ones(T, bool))
     R, t = np.broadcast_to(np.eye(3), (T, 3, 3)).copy(), np.zeros((T, 3))

@@ -200,3 +200,53 @@ def test_a_capture_without_body_markers_is_one_line():
     stream = stream.replace(labels=tuple(f"other{i}" for i in range(stream.n_markers)))
     with pytest.raises(LayoutError, match="none of the body's 57 markers"):
         fit_body(model, stand_in_layout(model), stream)
+
+
+def test_compiled_stage_two_matches_the_dense_path_on_the_open_body(monkeypatch):
+    """The compiled path (chain blocks only, rig_kernels) against the dense numpy product over every Jacobian
+    block, on a short open-body capture with markers on the torso, arms, legs, head and fingertips: the same
+    joints to 1e-6 m, and the same normal equations block by block (a dropped block would show)."""
+    from articap.solvers import marker_solve
+    from articap.solvers.marker_solve import FrameProblem
+    from articap.solvers.tracking import init_frames
+
+    model = _open_body()
+    rng = np.random.default_rng(3)
+    layout = segment_layout(model, rng)
+    stream, _ = _capture(model, layout, 4, frames=60)
+    brig = body_rig(model, layout, shape=rng.normal(scale=0.5, size=model.n_shape))
+    kin = brig.rig.kinematics()
+    assert kin.compiled and kin.posedirs is None and len(brig.keep) == model.n_joints
+    obs = observations(stream, brig.rig)
+    fast = fit_body_sequence(brig, obs)
+    R, t = init_frames(brig.rig, obs[:8], BODY_FIT)
+    R = R @ axis_angle_to_matrix(rng.normal(scale=0.1, size=R.shape[:2] + (3,)))   # off the optimum
+    prob = FrameProblem(kin, obs[:8], BODY_FIT, prev=(R, t + 0.01, np.ones(8)))
+    assert prob.compiled
+    _, cache = prob.cost(R, t)
+    H, g = prob.normal(R, t, cache)
+    step = prob.step(R, t, cache, np.full(8, 1e-3))
+    monkeypatch.setattr(marker_solve, "SPARSE_NORMAL", False)
+    dense_prob = FrameProblem(kin, obs[:8], BODY_FIT, prev=(R, t + 0.01, np.ones(8)))
+    assert not dense_prob.compiled
+    c_dense, cache_d = dense_prob.cost(R, t)
+    np.testing.assert_allclose(prob.cost(R, t)[0], c_dense, rtol=1e-12)
+    Hd, gd = dense_prob.normal(R, t, cache_d)
+    assert np.abs(Hd).max() > 0
+    np.testing.assert_allclose(H, Hd, rtol=0, atol=1e-9 * np.abs(Hd).max())
+    np.testing.assert_allclose(g, gd, rtol=0, atol=1e-9 * np.abs(gd).max())
+    np.testing.assert_allclose(step, dense_prob.step(R, t, cache_d, np.full(8, 1e-3)), rtol=0, atol=1e-9)
+    slow = fit_body_sequence(brig, obs)
+    np.testing.assert_array_equal(fast.valid, slow.valid)
+    assert np.nanmax(np.abs(fast.joints - slow.joints)) < 1e-6
+    assert np.nanmax(np.abs(fast.residual - slow.residual)) < 1e-6
+
+
+def test_open_body_sub_tree_without_fingers_drops_them():
+    model = _open_body()
+    names = joint_names(model)
+    body = [j for j, n in enumerate(names) if not any(f in n for f in ("thumb", "index", "middle", "ring", "pinky"))]
+    layout = segment_layout(model, np.random.default_rng(0), joints=body)
+    brig = body_rig(model, layout)
+    assert len(brig.keep) < model.n_joints and brig.rig.model.joint_names == tuple(names[j] for j in brig.keep)
+    assert not brig.rig.model.has_posedirs
