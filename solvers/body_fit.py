@@ -79,12 +79,14 @@ def sub_model(model: LBSModel, keep: np.ndarray) -> LBSModel:
     if np.any(np.delete(mean, keep, axis=0)) or np.any(parents[1:] < 0):
         raise ModelError(f"model {model.name}: a sub-tree keeps the parents of its joints and drops only joints "
                          "whose mean pose is zero")
-    posedirs = model.posedirs
-    if posedirs.shape[-1]:   # a model without pose correctives (the open body: P = 0) keeps its empty posedirs
-        posedirs = posedirs.reshape(model.n_vertices, 3, J - 1, 9)[:, :, keep[1:] - 1].reshape(model.n_vertices, 3, -1)
+    if model.has_posedirs:
+        pd = model.posedirs.reshape(model.n_vertices, 3, J - 1, 9)[:, :, keep[1:] - 1].reshape(model.n_vertices, 3, -1)
+    else:   # P = 0 (the open body): no correctives to restrict
+        pd = model.posedirs
     kept = {f.name: getattr(model, f.name) for f in fields(model)
             if f.name not in ("posedirs", "J_regressor", "weights", "parents", "pose_mean", "name", "joint_names")}
-    return LBSModel(**kept, posedirs=posedirs,
+    names = tuple(model.joint_names[j] for j in keep) if model.joint_names else ()
+    return LBSModel(**kept, posedirs=pd, joint_names=names,
                     J_regressor=model.J_regressor[keep], weights=model.weights[:, keep], parents=parents,
                     pose_mean=mean[keep].ravel(), name=f"{model.name}[{len(keep)} of {J} joints]")
 
@@ -120,7 +122,8 @@ def body_rig(model: LBSModel, layout: dict, *, shape=None, offsets=None) -> Body
         raise LayoutError(f"model {model.name}: the body layout has no markers")
     full = make_rig(model, layout, None)   # checks the vertex ids against the whole model
     keep = marked_joints(model, full.vertex)
-    return BodyRig(model, make_rig(sub_model(model, keep), layout, None, shape=shape, offsets=offsets), keep)
+    rig = make_rig(sub_model(model, keep), layout, None, shape=shape, offsets=offsets)
+    return BodyRig(model, replace(rig, compiled=True), keep)   # the solver's compiled path (rig_kernels)
 
 
 @dataclass(frozen=True, eq=False)
