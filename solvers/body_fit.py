@@ -14,6 +14,19 @@ Priors (no licensed data needed): an isotropic pose prior towards the model's me
 twist of a segment with two markers), the velocity terms of stage II, and stage I's Tikhonov prior on
 shape and the offsets' anisotropic prior (firm along the rest normal, loose across it).
 
+Hands (`hand_joints`): where the hands' fits (hands.npz, MANO joint order, (T, 21, 3) metres, NaN where a
+hand is not fitted) exist for a frame, stage II adds them as one more observation set: virtual markers at
+the body's wrist joints, finger joints (MANO joints 1-15, matched by joint name, e.g. left_index1) and
+fingertips (MANO joints 16-20, where the body has 10 tip vertices: the open body), each observed at the
+hand's joint. A joint marker sits at the rest joint and is carried by its parent's bone, so it lands
+exactly on the posed joint; its residual is scaled by MARKER_ERROR / coupling, i.e. a hand joint counts as
+a body marker measured to `coupling` metres (HAND_COUPLING, 1 mm: as one more body marker; 0.25 mm: as 16).
+The targets share the data term's robust loss, so a hand joint farther than about robust_scale * coupling /
+MARKER_ERROR from the body's is down-weighted like a mislabelled marker. The joints that move the targets
+(the wrists' and fingers' ancestors) join the solve even where no body marker is on them; in frames with no
+hand fit they are held by the velocity and pose-prior terms. The targets never make a frame valid: validity
+counts body markers only, and the residual, fitting_err and n_seen of a BodyFit are the body markers'.
+
 Conventions: pose (T, 3 J) axis-angle radians, the root's global orientation first, relative to the
 model's pose_mean; trans (T, 3) metres as smplx's `transl`; joints (T, J + K, 3) metres (tips, if the model
 has any, appended); frames with fewer than cfg.min_markers seen body markers are invalid: NaN, valid False.
@@ -27,20 +40,27 @@ import numpy as np
 from articap.capture.stream import MarkerStream
 from articap.errors import LayoutError, ModelError
 
+from .kinematics import Kinematics, make_kinematics
 from .lbs import LBSModel
 from .marker_rig import MarkerRig, make_rig
 from .marker_solve import FitConfig
 from .rig_fit import fit_stage_one, marker_rms, observations, seen_labels, solved_pose
 from .stage_one import ShapeConfig
-from .tracking import track
+from .tracking import track, track_result
 
 __all__ = ["BODY_FIT", "BODY_SHAPE", "BodyFit", "BodyRig", "joint_names", "marked_joints", "sub_model",
-           "body_rig", "fit_body_shape", "fit_body_sequence", "fit_body"]
+           "body_rig", "hand_targets", "HAND_COUPLING", "fit_body_shape", "fit_body_sequence", "fit_body"]
 
 #: stage II settings of a body: a frame needs 10 seen body markers (a pelvis and a limb or two)
 BODY_FIT = FitConfig(min_markers=10)
 #: stage I settings of a body: every marker's offset from at least 3 frames that see it
 BODY_SHAPE = ShapeConfig(cover=3)
+#: metres: a body marker's error the coupling is measured against (the residual unit of the data term)
+MARKER_ERROR = 0.001
+#: metres of equivalent marker error of a hand joint target (see the module docstring): one body marker's
+HAND_COUPLING = 0.001
+#: MANO's 21 joints by name (0 wrist, 1-15 fingers in MANO order; 16-20 the tips thumb..pinky)
+MANO_JOINTS = ("wrist", *(f"{f}{k}" for f in ("index", "middle", "pinky", "ring", "thumb") for k in (1, 2, 3)))
 
 
 def joint_names(model: LBSModel) -> tuple:
@@ -79,10 +99,12 @@ def sub_model(model: LBSModel, keep: np.ndarray) -> LBSModel:
     if np.any(np.delete(mean, keep, axis=0)) or np.any(parents[1:] < 0):
         raise ModelError(f"model {model.name}: a sub-tree keeps the parents of its joints and drops only joints "
                          "whose mean pose is zero")
-    pd = model.posedirs.reshape(model.n_vertices, 3, J - 1, 9)
+    P = model.posedirs.shape[-1]   # 0: a model without pose correctives (the open body)
+    pd = model.posedirs.reshape(model.n_vertices, 3, J - 1, 9) if P else None
     kept = {f.name: getattr(model, f.name) for f in fields(model)
             if f.name not in ("posedirs", "J_regressor", "weights", "parents", "pose_mean", "name", "joint_names")}
-    return LBSModel(**kept, posedirs=pd[:, :, keep[1:] - 1].reshape(model.n_vertices, 3, -1),
+    return LBSModel(**kept, posedirs=model.posedirs if pd is None else
+                    pd[:, :, keep[1:] - 1].reshape(model.n_vertices, 3, -1),
                     J_regressor=model.J_regressor[keep], weights=model.weights[:, keep], parents=parents,
                     pose_mean=mean[keep].ravel(), name=f"{model.name}[{len(keep)} of {J} joints]")
 
@@ -150,6 +172,105 @@ class BodyFit:
         return marker_rms(self.residual)
 
 
+def hand_targets(model: LBSModel, hands: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The hands' fitted joints as targets of the body's joints.
+
+    hands : {"left" | "right": (T, 21, 3) metres, MANO joint order with the tips appended, NaN where the hand
+        is not fitted}
+    returns ids (K,) int, the body's joints in lbs.forward's numbering (J + k: the k-th tip vertex), and
+    targets (T, K, 3) metres. A body joint is matched by name (<side>_wrist, <side>_index1, ...); a body
+    without finger joints (or names) couples what it has; tips when the body has 10 tip vertices (left then
+    right, thumb..pinky, the open body's order)."""
+    from articap.capture.layout import SIDES
+
+    index = {n: j for j, n in enumerate(joint_names(model))} if model.joint_names else {}
+    tips = len(model.tip_vertices) == 10
+    ids, cols, T = [], [], None
+    for side, h in (hands or {}).items():
+        if side not in SIDES:
+            raise LayoutError(f"hand targets: side must be 'left' or 'right', got {side!r}")
+        h = np.asarray(h, float)
+        if h.ndim != 3 or h.shape[1:] != (21, 3) or (T is not None and len(h) != T):
+            raise LayoutError(f"hand targets: the {side} hand's joints must be (T, 21, 3) with one T, got {h.shape}")
+        T = len(h)
+        for k, name in enumerate(MANO_JOINTS):
+            j = index.get(f"{side}_{name}")
+            if j is not None:
+                ids.append(j)
+                cols.append(h[:, k])
+        if tips:
+            first = model.n_joints + 5 * ("left", "right").index(side)
+            ids += [first + k for k in range(5)]
+            cols += [h[:, 16 + k] for k in range(5)]
+    if not ids:
+        return np.zeros(0, np.intp), np.zeros((0 if T is None else T, 0, 3))
+    return np.array(ids, np.intp), np.stack(cols, axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class _TargetRig(MarkerRig):
+    """A body rig whose kinematics carry K virtual markers after the M real ones: the targets' points
+    (`extra`, Kinematics of K points on the same sub-model), their weights scaled by `scale`."""
+
+    extra: Kinematics | None = None
+
+    @property
+    def n_markers(self) -> int:
+        return len(self.labels) + self.extra.n_points
+
+    def kinematics(self, shape=None, offsets=None) -> Kinematics:
+        a, b = super().kinematics(shape, offsets), self.extra
+        pd = None
+        if a.posedirs is not None or b.posedirs is not None:
+            P = (a.posedirs if a.posedirs is not None else b.posedirs).shape[1:]
+            pd = np.concatenate([k.posedirs if k.posedirs is not None else np.zeros((k.n_points,) + P) for k in (a, b)])
+        return replace(a, W=np.concatenate([a.W, b.W]), p_base=np.concatenate([a.p_base, b.p_base]),
+                       posedirs=pd, shapedirs=np.concatenate([a.shapedirs, b.shapedirs]))
+
+
+def _coupled_rig(brig: BodyRig, ids: np.ndarray, scale: float) -> tuple[_TargetRig, np.ndarray]:
+    """The body rig widened to the joints that move the targets `ids` (hand_targets' numbering), with one
+    virtual marker per target -> (rig, keep)."""
+    model, J = brig.model, brig.model.n_joints
+    parents = np.asarray(model.parents)
+    W = np.asarray(model.weights)
+    need = np.zeros(J, bool)
+    need[brig.keep] = True
+    for j in ids:
+        if j < J:
+            need[parents[j]] = True   # a joint's position is its parent bone's
+        else:
+            need |= W[model.tip_vertices[j - J]] > 0
+    for j in range(J - 1, 0, -1):
+        if need[j]:
+            need[parents[j]] = True
+    keep = np.flatnonzero(need)
+    sub = sub_model(model, keep)
+    at = np.full(J, -1)
+    at[keep] = np.arange(len(keep))
+    r = brig.rig
+    prior = None
+    if r.prior_P is not None:   # per joint of the old sub-tree -> of the new one (identity for the new joints)
+        prior = np.tile(np.eye(3), (len(keep) - 1, 1, 1))
+        prior[at[brig.keep[1:]] - 1] = r.prior_P
+    # the points: a joint target is its rest joint carried rigidly by its parent bone; a tip its vertex
+    Jreg = np.asarray(model.J_regressor)
+    K, S = len(ids), model.n_shape
+    pts, wts, sds = np.zeros((K, 3)), np.zeros((K, len(keep))), np.zeros((K, 3, S))
+    pds = np.zeros((K, 3, sub.posedirs.shape[-1]))
+    for i, j in enumerate(ids):
+        if j < J:
+            pts[i] = Jreg[j] @ model.v_template
+            sds[i] = np.einsum("v,vcs->cs", Jreg[j], model.shapedirs)
+            wts[i, at[parents[j]]] = 1.0
+        else:
+            v = int(model.tip_vertices[j - J])
+            pts[i], sds[i], wts[i], pds[i] = sub.v_template[v], sub.shapedirs[v], sub.weights[v], sub.posedirs[v]
+    extra = make_kinematics(sub, pts, wts * scale, sds, pds if pds.size else None, r.shape)
+    rig = _TargetRig(sub, r.labels, r.vertex, r.offset0, r.offsets, r.shape, r.normal, prior, extra=extra)
+    return rig, keep
+
+
 def fit_body_shape(brig: BodyRig, captures: list[np.ndarray], cfg: FitConfig = BODY_FIT,
                    shape_cfg: ShapeConfig = BODY_SHAPE) -> tuple[BodyRig, dict]:
     """Stage I: the body's shape and every marker's offset from frames chosen over the captures (each
@@ -158,18 +279,43 @@ def fit_body_shape(brig: BodyRig, captures: list[np.ndarray], cfg: FitConfig = B
     return brig.with_rig(rig), info
 
 
-def fit_body_sequence(brig: BodyRig, obs: np.ndarray, cfg: FitConfig = BODY_FIT) -> BodyFit:
-    """Stage II on the body's observations (T, M, 3) metres in rig order -> BodyFit."""
-    res = track(brig.rig, obs, cfg)
-    pose, trans, joints = solved_pose(brig.model, res, brig.shape, brig.keep)
+def fit_body_sequence(brig: BodyRig, obs: np.ndarray, cfg: FitConfig = BODY_FIT, *, hand_joints: dict | None = None,
+                      coupling: float = HAND_COUPLING) -> BodyFit:
+    """Stage II on the body's observations (T, M, 3) metres in rig order -> BodyFit.
+
+    hand_joints : {side: (T, 21, 3) metres} the hands' fitted joints (MANO order, NaN where a hand is not
+        fitted), coupled to the body's wrists and fingers (module docstring); None: the body alone
+    coupling : metres of equivalent marker error of a hand joint target (HAND_COUPLING)"""
+    obs = np.asarray(obs, float)
+    ids, targets = hand_targets(brig.model, hand_joints or {})
+    if len(ids) and len(targets) != len(obs):
+        raise LayoutError(f"body (model {brig.model.name}): the hands' joints hold {len(targets)} frames, the "
+                          f"body's markers {len(obs)}")
+    if not len(ids) or not np.isfinite(targets).any():
+        res = track(brig.rig, obs, cfg)
+        pose, trans, joints = solved_pose(brig.model, res, brig.shape, brig.keep)
+    else:
+        if not coupling > 0:
+            raise LayoutError(f"body: the hands' coupling must be > 0 metres, got {coupling}")
+        scale = MARKER_ERROR / float(coupling)
+        rig, keep = _coupled_rig(brig, ids, scale)
+        n_seen = np.isfinite(obs).all(-1).sum(1)
+        body_ok = n_seen >= cfg.min_markers
+        # targets only where the body's own markers make the frame valid (they never make one valid)
+        tgt = np.where(body_ok[:, None, None], targets * scale, np.nan)
+        res = track(rig, np.concatenate([obs, tgt], axis=1), cfg)
+        # the body markers' residuals alone (MarkerRig.kinematics: the real markers on the widened sub-tree)
+        res = track_result(MarkerRig.kinematics(rig), obs, res.R, res.t, res.valid & body_ok, n_seen)
+        pose, trans, joints = solved_pose(brig.model, res, brig.shape, keep)
     return BodyFit(brig.model.name, joint_names(brig.model), brig.labels, pose, trans, brig.shape.copy(), joints,
                    res.valid.copy(), res.fitting_err, res.n_seen, res.residual)
 
 
 def fit_body(model: LBSModel, layout: dict, stream: MarkerStream, *, fitted: dict | None = None,
-             cfg: FitConfig = BODY_FIT, shape_cfg: ShapeConfig = BODY_SHAPE) -> tuple[BodyFit, BodyRig, dict | None]:
+             cfg: FitConfig = BODY_FIT, shape_cfg: ShapeConfig = BODY_SHAPE, hand_joints: dict | None = None,
+             coupling: float = HAND_COUPLING) -> tuple[BodyFit, BodyRig, dict | None]:
     """Both stages on one capture: stage I unless `fitted` ({"shape": (S,), "offsets": {label: (3,)}}) gives
-    it, then stage II. returns (BodyFit, fitted BodyRig, stage I info or None). LayoutError when the capture
+    it, then stage II (coupled to the hands' joints `hand_joints`, see fit_body_sequence). returns (BodyFit, fitted BodyRig, stage I info or None). LayoutError when the capture
     sees none of the layout's markers."""
     if not seen_labels(stream) & set(layout):
         src = stream.meta.get("source", "capture")
@@ -181,4 +327,4 @@ def fit_body(model: LBSModel, layout: dict, stream: MarkerStream, *, fitted: dic
     info = None
     if fitted.get("shape") is None:
         brig, info = fit_body_shape(brig, [obs], cfg, shape_cfg)
-    return fit_body_sequence(brig, obs, cfg), brig, info
+    return fit_body_sequence(brig, obs, cfg, hand_joints=hand_joints, coupling=coupling), brig, info

@@ -27,7 +27,8 @@ class Kinematics:
     """Per-rig constants for the batched forward pass of M points on a J-joint tree with S shape numbers.
 
     parents     : (J,) int, parents[0] == -1, parents[j] < j
-    W           : (M, J) float, skinning weights of the points
+    W           : (M, J) float, skinning weights of the points (a row summing to s != 1 scales its point by s:
+                  articap.solvers.body_fit's weighted hand targets)
     subtree     : (J, J) float, 1 where k is in the subtree of j (j itself included)
     p_base      : (M, 3) float, metres, rest points without pose correctives (shape and offsets applied)
     J_rest      : (J, 3) float, metres, rest joints (shape applied)
@@ -189,7 +190,7 @@ def jacobian(kin: Kinematics, R: np.ndarray, Rg: np.ndarray, o: np.ndarray, xk: 
         Jrot[:, :, :, 1:] += (WR @ dp).reshape(B, M, 3, J - 1, 3)
     out = np.empty((B, M, 3, 3 * J + 3))
     out[..., :3 * J] = Jrot.reshape(B, M, 3, 3 * J)
-    out[..., 3 * J:] = np.eye(3)
+    out[..., 3 * J:] = kin.W.sum(1)[:, None, None] * np.eye(3)   # 1 for a skinned point; a scaled one's weight
     return out
 
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 import time
 import warnings
 
+import numpy as np
+
 from articap.capture.layout import match_labels
 from articap.errors import ArticapError, LayoutError
 
@@ -82,9 +84,33 @@ def stage_one(subject, stream, *, refit: bool = False) -> tuple[object, dict | N
     return subject, {"frames": len(info["frames"]), "rms_mm": info["rms"] * 1e3, "seconds": time.perf_counter() - t0}
 
 
-def stage_two(subject, stream):
+def hand_joints(path) -> dict:
+    """{side: (T, 21, 3) metres} the fitted hands' joints of a hands.npz (NaN where a hand is invalid); {} when
+    the file is absent."""
+    from pathlib import Path
+
+    from articap.pipelines.files.npz import read_npz
+
+    z = read_npz(Path(path), None, absent_ok=True)
+    if z is None:
+        return {}
+    out = {}
+    for side in ("left", "right"):
+        if f"{side}_joints" in z:
+            j = np.array(z[f"{side}_joints"], float)
+            if j.ndim != 3 or j.shape[1:] != (21, 3):
+                raise LayoutError(f"{path}: {side}_joints must be (T, 21, 3), got {j.shape}")
+            if f"{side}_valid" in z:
+                j[~np.asarray(z[f"{side}_valid"], bool)] = np.nan
+            out[side] = j
+    return out
+
+
+def stage_two(subject, stream, *, hands: dict | None = None, coupling: float | None = None):
     """Stage II of the body with the subject's stored stage I -> (BodyFit, {"valid", "frames", "marker_rms_mm",
-    "model"}). A body without a stage I fit for its model and layout is refused."""
+    "model", "hands_coupled"}). A body without a stage I fit for its model and layout is refused.
+    hands : {side: (T, 21, 3) metres} the hands' fitted joints (hand_joints of hands.npz): the body's wrists and
+    fingers are coupled to them (articap.solvers.body_fit); coupling : metres (HAND_COUPLING when None)."""
     from articap.solvers.body_fit import fit_body_sequence
     from articap.solvers.rig_fit import observations
 
@@ -98,9 +124,16 @@ def stage_two(subject, stream):
     if not subject.body.has_fit(model.name):
         raise LayoutError(f"{subject.path}: the body has no stage I fit for model {model.name} and this layout; "
                           "run stage I first (in a dataset: --force stage1)")
-    fit = fit_body_sequence(brig, observations(measured(body_labelled(stream, subject.body.markers)), brig.rig))
+    from articap.solvers.body_fit import HAND_COUPLING
+
+    hands = {k: v for k, v in (hands or {}).items() if np.isfinite(v).any()}
+    if hands and any(len(v) != stream.n_frames for v in hands.values()):
+        raise LayoutError(f"{src}: the hands' fit holds {len(next(iter(hands.values())))} frames, the capture "
+                          f"{stream.n_frames}; solve the hands again")
+    fit = fit_body_sequence(brig, observations(measured(body_labelled(stream, subject.body.markers)), brig.rig),
+                            hand_joints=hands, coupling=HAND_COUPLING if coupling is None else coupling)
     if fit.marker_rms > POOR_FIT_RMS:
         warnings.warn(f"{src}: body: marker RMS {fit.marker_rms * 1e3:.1f} mm is far above marker noise; check the "
                       "body layout's vertex ids and that the capture's labels are this subject's")
     return fit, {"valid": int(fit.valid.sum()), "frames": len(fit.valid), "marker_rms_mm": fit.marker_rms * 1e3,
-                 "model": model.name}
+                 "model": model.name, "hands_coupled": sorted(hands)}

@@ -157,7 +157,7 @@ def _body(ctx):
     """body.npz from the subject's body markers (articap.pipelines.operations.body); a sequence without them
     says why in one warning, and an older body.npz does not linger."""
     from articap.pipelines.files.body_file import BODY_FILE, body_arrays, save_body
-    from articap.pipelines.operations.body import skip_reason, stage_two
+    from articap.pipelines.operations.body import hand_joints, skip_reason, stage_two
 
     stream = load_markers(ctx.path(MARKERS))
     why = skip_reason(ctx.subject, stream)
@@ -166,7 +166,7 @@ def _body(ctx):
         if ctx.subject.body is not None:   # a subject without a body is the usual case: no warning for it
             warnings.warn(f"body skipped: {why}")
         return [], {"body": why}
-    fit, stats = stage_two(ctx.subject, stream)
+    fit, stats = stage_two(ctx.subject, stream, hands=hand_joints(ctx.path("hands.npz")))
     prov = _provenance(ctx, stream, f"subject:{ctx.subject.folder.name}")
     return [save_body(ctx.folder, body_arrays(fit, ctx.subject.body.model), provenance=prov)], stats
 
@@ -267,7 +267,8 @@ STAGE_TABLE = {
                                            "object": c.object_digest}, _object),
     "hands": (("hand_smooth", "export_rate", "allow_missing_markers"), lambda c: {"markers": c.digest(MARKERS),
                                            "subject": c.subject_digest}, _hands),
-    "body": ((), lambda c: {"markers": c.digest(MARKERS), "subject": c.subject_digest}, _body),
+    "body": ((), lambda c: {"markers": c.digest(MARKERS), "subject": c.subject_digest,
+                            "hands_fit": c.digest("hands.npz")}, _body),
     "contact": (("contact_threshold_mm", "penetration_cutoff_mm"),
                 lambda c: {"sequence": c.digest("sequence.json"), "object_fit": c.digest("object.npz"),
                            "hands_fit": c.digest("hands.npz"), "object": c.object_digest,
