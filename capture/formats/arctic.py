@@ -4,6 +4,8 @@
 * object pose rows `<sequence>.object.npy`: written from a solution (arctic_rows), read (read_object_rows),
   turned back into a pose (object_pose_from_rows), posing meshes (pose_arctic);
 * MANO parameters `<sequence>.mano.npy` read and checked (read_mano);
+* SMPL-X bodies `<sequence>.smplx.npy` written from body.npz's arrays (smplx_dict, write_smplx) and read back
+  (read_smplx);
 * both resampled to another frame rate (resample_object_rows, resample_mano).
 
 Raw mocap files:
@@ -42,6 +44,19 @@ calibration type:
              (an articap.solvers.object_solve.ObjectSolution)
   calib    : anything with arctic_rotation (3, 3) and arctic_translation (3,) metres
              (an articap.calib.axis.AxisCalibration), or None for a rigid object (A = identity)
+
+SMPL-X bodies:
+
+ARCTIC's `<sequence>.smplx.npy` is `np.save` of a pickled dict of per-frame arrays (zc-alexfan/arctic,
+src/arctic/preprocess_dataset.py, construct_loader: np.load(...).item(), each key to a FloatTensor): transl
+(T, 3) metres, global_orient (T, 3), body_pose (T, 63) (SMPL-X joints 1-21), jaw_pose, leye_pose, reye_pose
+(T, 3) each, left_hand_pose and right_hand_pose (T, 45) (joints 25-39 and 40-54), axis-angle radians, posed by
+smplx with use_pca=False and flat_hand_mean=True (common/body_models.py, build_smplx). It holds no betas:
+ARCTIC poses a per-subject v_template (meta/subject_vtemplates/<subject>.obj). articap writes float32 arrays
+under those keys, plus `betas` (S,) float32 (its fitted shape coefficients; ARCTIC's loader ignores the extra
+key) and `fitting_err` (T,) millimetres as in mano.npy; invalid frames are NaN. body.npz's body_pose is
+relative to the model's pose_mean, which is zero for SMPL-X loaded by articap (flat hands): the numbers carry
+over unchanged.
 
 Resampling:
 Pure functions of arrays. Sample k of the output is at time k / new_rate from the capture's row 0 (rows
@@ -286,6 +301,70 @@ def read_mano(path) -> dict:
             raise CaptureFormatError(f"{path}: the left hand has {T} frames, the right {n}")
         T = n
         out[side] = dict(a, fitting_err=err)
+    return out
+
+
+#: ARCTIC smplx.npy keys -> (first SMPL-X joint, joints), in SMPL-X's 55-joint order
+SMPLX_NPY_POSES = {"global_orient": (0, 1), "body_pose": (1, 21), "jaw_pose": (22, 1), "leye_pose": (23, 1),
+                   "reye_pose": (24, 1), "left_hand_pose": (25, 15), "right_hand_pose": (40, 15)}
+SMPLX_N_JOINTS = 55
+
+
+def smplx_dict(body: dict, source="body.npz") -> dict:
+    """body.npz's arrays of an SMPL-X body (body_pose (T, 165), body_trans (T, 3) m, body_shape (S,),
+    body_fitting_err (T,) m) -> ARCTIC's smplx.npy dict (module docstring), float32. A body that is not
+    SMPL-X's 55 joints is refused naming `source`."""
+    try:
+        pose = np.asarray(body["body_pose"], dtype=np.float64)
+        trans = np.asarray(body["body_trans"], dtype=np.float64)
+    except KeyError as e:
+        raise ArticapError(f"{source}: lacks {e}") from None
+    T = len(pose)
+    if pose.shape != (T, 3 * SMPLX_N_JOINTS) or trans.shape != (T, 3):
+        raise ArticapError(f"{source}: an SMPL-X body has body_pose ({T}, {3 * SMPLX_N_JOINTS}) and body_trans "
+                           f"({T}, 3), got {pose.shape} and {trans.shape} (model {body.get('body_model', '?')})")
+    out = {k: pose[:, 3 * j0:3 * (j0 + n)].astype(np.float32) for k, (j0, n) in SMPLX_NPY_POSES.items()}
+    out["transl"] = trans.astype(np.float32)
+    out["betas"] = np.asarray(body.get("body_shape", np.zeros(0)), dtype=np.float32).reshape(-1)
+    err = np.asarray(body.get("body_fitting_err", np.full(T, np.nan)), dtype=np.float64).reshape(-1)
+    out["fitting_err"] = err * 1e3 if err.shape == (T,) else np.full(T, np.nan)
+    return out
+
+
+def write_smplx(path, body: dict, source="body.npz") -> Path:
+    """Write ARCTIC's `<sequence>.smplx.npy` from body.npz's arrays (smplx_dict), atomically."""
+    from .atomic import atomic_path
+
+    path = Path(path)
+    d = smplx_dict(body, source)
+    try:
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.save(fh, np.array(d, dtype=object), allow_pickle=True)
+    except OSError as e:
+        raise ArticapError(f"{path}: cannot write ({e.strerror or e})") from None
+    return path
+
+
+def read_smplx(path) -> dict:
+    """ARCTIC smplx.npy -> {key: float64 array} (the SMPL-X pose keys and transl, checked; betas and
+    fitting_err when present) and "body_pose_full" (T, 165): the 55 joints' axis-angle in SMPL-X order."""
+    d = load_pickled_npy(path)
+    need = set(SMPLX_NPY_POSES) | {"transl"}
+    if not isinstance(d, dict) or not need <= set(d):
+        have = sorted(d) if isinstance(d, dict) else type(d).__name__
+        raise CaptureFormatError(f"{path}: not ARCTIC's SMPL-X parameters (needs {sorted(need)}, has {have})")
+    try:
+        out = {k: np.asarray(d[k], dtype=np.float64) for k in d if k in need | {"betas", "fitting_err"}}
+    except (TypeError, ValueError) as e:
+        raise CaptureFormatError(f"{path}: the SMPL-X arrays are not numbers ({e})") from None
+    T = len(out["transl"]) if out["transl"].ndim == 2 else -1
+    for k, (_, n) in [*SMPLX_NPY_POSES.items(), ("transl", (0, 1))]:
+        if out[k].shape != (T, 3 * n):
+            raise CaptureFormatError(f"{path}: {k} has shape {out[k].shape}, expected ({max(T, 0)}, {3 * n})")
+    full = np.empty((T, 3 * SMPLX_N_JOINTS))
+    for k, (j0, n) in SMPLX_NPY_POSES.items():
+        full[:, 3 * j0:3 * (j0 + n)] = out[k]
+    out["body_pose_full"] = full
     return out
 
 

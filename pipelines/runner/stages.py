@@ -156,6 +156,7 @@ def _hands(ctx):
 def _body(ctx):
     """body.npz from the subject's body markers (articap.pipelines.operations.body); a sequence without them
     says why in one warning, and an older body.npz does not linger."""
+    from articap.capture.formats.arctic import SMPLX_N_JOINTS, write_smplx
     from articap.pipelines.files.body_file import BODY_FILE, body_arrays, save_body
     from articap.pipelines.operations.body import hand_joints, skip_reason, stage_two
 
@@ -163,12 +164,20 @@ def _body(ctx):
     why = skip_reason(ctx.subject, stream)
     if why is not None:
         ctx.path(BODY_FILE).unlink(missing_ok=True)
+        ctx.path(f"{ctx.entry.name}.smplx.npy").unlink(missing_ok=True)
         if ctx.subject.body is not None:   # a subject without a body is the usual case: no warning for it
             warnings.warn(f"body skipped: {why}")
         return [], {"body": why}
     fit, stats = stage_two(ctx.subject, stream, hands=hand_joints(ctx.path("hands.npz")))
     prov = _provenance(ctx, stream, f"subject:{ctx.subject.folder.name}")
-    return [save_body(ctx.folder, body_arrays(fit, ctx.subject.body.model), provenance=prov)], stats
+    arrays = body_arrays(fit, ctx.subject.body.model)
+    written = [save_body(ctx.folder, arrays, provenance=prov)]
+    smplx = ctx.path(f"{ctx.entry.name}.smplx.npy")
+    if fit.model.startswith("smplx:") and len(fit.joint_names) == SMPLX_N_JOINTS:   # ARCTIC's layout
+        written.append(write_smplx(smplx, arrays, source=str(written[0])))
+    else:
+        smplx.unlink(missing_ok=True)   # another model's body: an older SMPL-X file must not linger
+    return written, stats
 
 
 def _contact(ctx):
