@@ -1,7 +1,9 @@
 """Mesh exports of a solved-sequence folder: per-frame PLY meshes and one animated glTF 2.0 binary (GLB).
 
-`write_ply_frames` writes one PLY per frame holding the posed hands and object parts (vertex colours tell
-them apart; an invalid entity is left out of its frame, a frame with nothing valid is not written).
+`write_ply_frames` writes one PLY per frame holding the posed hands, object parts and, when the folder has a
+body.npz, the posed body mesh (`body_vertices`: its model's forward pass at the fitted pose, shape and
+translation; vertex colours tell them apart; an invalid entity is left out of its frame, a frame with nothing
+valid is not written). The GLB does not carry the body yet.
 
 `write_glb` writes the whole sequence as one small animated GLB that Blender and browser glTF viewers
 play, written by hand (JSON chunk + binary chunk; trimesh's GLB export has no animation):
@@ -43,7 +45,7 @@ MARKERS_NPZ = "markers.npz"
 #: RGBA 0..1 of each entity, the same in the PLY vertex colours and the GLB materials
 COLOURS = {"base": (0.45, 0.58, 0.78, 1.0), "moving": (0.92, 0.56, 0.22, 1.0), "left": (0.86, 0.67, 0.55, 1.0),
            "right": (0.80, 0.60, 0.50, 1.0), "object marker": (0.10, 0.75, 0.30, 1.0),
-           "hand marker": (0.85, 0.15, 0.55, 1.0)}
+           "hand marker": (0.85, 0.15, 0.55, 1.0), "body": (0.70, 0.70, 0.66, 1.0)}
 MARKER_RADIUS_M = 0.004
 _FLOAT, _UBYTE, _USHORT, _UINT = 5126, 5121, 5123, 5125
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
@@ -56,6 +58,42 @@ def hand_vertices(track, rows) -> np.ndarray:
     in invalid frames. HandTrackData.vertices() poses every frame at once; this poses only the rows asked
     for, in chunks (HandTrackData.vertices_at), so a few stills of a long capture stay cheap."""
     return track.vertices_at(rows)
+
+
+def body_mesh(seq) -> tuple | None:
+    """(model, body.npz arrays) of a sequence folder with a body.npz, None without one. The model is the one
+    body.npz names (body_model_spec: "open" or a model file, relative to the subject folder when not absolute)."""
+    from articap.pipelines.files.body_file import read_body
+    from articap.solvers.body_models import load_body_model
+
+    body = read_body(seq.folder, absent_ok=True)
+    if body is None:
+        return None
+    spec = str(body["body_model_spec"])
+    if spec.strip().lower() != "open" and not Path(spec).is_absolute() and seq.subject_dir is not None:
+        spec = str(Path(seq.subject_dir) / spec)
+    try:
+        model = load_body_model(spec)
+    except ArticapError as e:
+        raise ArticapError(f"{seq.folder / 'body.npz'}: {e}") from None
+    if np.asarray(body["body_pose"]).shape[1:] != (3 * model.n_joints,):
+        raise ArticapError(f"{seq.folder / 'body.npz'}: body_pose {np.asarray(body['body_pose']).shape} does not fit "
+                           f"model {model.name} ({model.n_joints} joints)")
+    return model, body
+
+
+def body_vertices(model, body: dict, rows) -> np.ndarray:
+    """(n, V, 3) metres, the posed body mesh at rows (NaN where the body is invalid), in pieces of frames."""
+    from articap.solvers.lbs import forward
+
+    rows = np.asarray(rows, dtype=np.int64)
+    out = np.full((len(rows), model.n_vertices, 3), np.nan)
+    ok = np.flatnonzero(np.asarray(body["body_valid"], bool)[rows])
+    for a in range(0, len(ok), 64):
+        i = ok[a:a + 64]
+        r = rows[i]
+        out[i] = forward(model, body["body_pose"][r], body["body_shape"], body["body_trans"][r]).vertices
+    return out
 
 
 def sequence_markers(folder, first_frame: int, frames: int) -> dict | None:
@@ -116,6 +154,9 @@ def write_ply_frames(seq_dir, folder, frames=None) -> list[Path]:
             entities.append((part, v, np.asarray(mesh.faces)))
     for side, d in hands.items():
         entities.append((side, hand_vertices(d, rows), np.asarray(d.model.faces)))
+    body = body_mesh(seq)
+    if body is not None:
+        entities.append(("body", body_vertices(body[0], body[1], rows), np.asarray(body[0].faces)))
     folder = Path(folder)
     width = len(str(seq.first_frame + seq.frames - 1))
     written = []
