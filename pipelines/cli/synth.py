@@ -19,6 +19,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--body", action="store_true",
                         help="the subject's whole body too: body markers in every capture beside the hands' and the "
                              "object's, subject.json's \"body\", body.npz in the truth")
+    parser.add_argument("--raw", action="store_true",
+                        help="write the interaction captures raw, as a lab's system gives them before labelling: every "
+                             "trajectory in pieces in anonymous slots (*0, *1, ...), swaps, ghosts near the hands and the "
+                             "object; their true labels in truth/<subject>/<capture>/raw_labels.npz")
     parser.add_argument("--no-truth-contact", action="store_true",
                         help="skip the contact labels of the true poses in truth/ (the slow part of writing)")
 
@@ -33,7 +37,8 @@ def run(args) -> int:
         raise ArticapError("need --noise >= 0 and 0 <= --gaps < 1")
     written = write_dataset(Path(args.dir), seed=args.seed, rate=args.rate, seconds=args.seconds, takes=args.takes,
                             objects=tuple(args.objects), capture_format=args.format, noise=args.noise * 1e-3,
-                            gap_fraction=args.gaps, truth_contact=not args.no_truth_contact, body=args.body)
+                            gap_fraction=args.gaps, truth_contact=not args.no_truth_contact, body=args.body,
+                            raw=args.raw)
     for rel in written:
         print(f"wrote {Path(args.dir) / rel}")
     print(f"{len(written)} files in {args.dir} (seed {args.seed}, {args.rate:g} Hz, {args.seconds:g} s per "

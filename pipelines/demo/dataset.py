@@ -26,6 +26,7 @@ from articap.errors import ArticapError
 SUBJECT = "s01"
 OBJECTS = ("box", "laptop")
 MAX_FRAMES = 100_000   # per simulated capture (~14 min at 120 Hz)
+RAW_TRUTH = "raw_labels.npz"   # the true labels of a raw interaction capture (write_dataset(raw=True))
 
 
 def _toml_str(s) -> str:
@@ -39,13 +40,16 @@ def _rng(seed: int, name: str) -> np.random.Generator:
 def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float = 4.0, calib_seconds: float = 6.0,
                   rom_seconds: float = 4.0, objects=OBJECTS, takes: int = 1, subject: str = SUBJECT,
                   capture_format: str = ".c3d", noise: float = 0.0003, gap_fraction: float = 0.05,
-                  name: str = "synth", truth_contact: bool = True, body: bool = False) -> dict:
+                  name: str = "synth", truth_contact: bool = True, body: bool = False, raw: bool = False) -> dict:
     """Write the dataset (module docstring) -> {relative path: absolute Path} of every file, in writing order.
     truth_contact : write contact.npz into the truth folders (what `articap evaluate` scores contact by).
     body : the subject's whole body too (articap.sim.bodies): body markers in the ROM and interaction
         captures beside the hands' and the object's, subject.json's "body" (the model file written beside it
         when it is not the open body), body.npz in the truth folders. The body moves on its own (reach and
-        hold); its wrists are not tied to the simulated hands."""
+        hold); its wrists are not tied to the simulated hands.
+    raw : the interaction captures written raw (articap.sim.raw_captures: every trajectory in pieces in anonymous
+        slots, swaps, ghosts; the calibration and ROM captures stay labelled), their true labels in
+        truth/<subject>/<capture>/raw_labels.npz; the pipeline's label stage names them."""
     from articap.capture.formats import write_markers
     from articap.pipelines.demo.truth import write_truth_sequence
     from articap.pipelines.files.project import new_subject, save_object, write_subject
@@ -107,6 +111,12 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
             layout = truth["layout"]
             if sim_body is not None:
                 stream, body_truth = sim_body.add(stream, stem)
+            if raw:
+                from articap.sim.raw_captures import make_raw, save_raw_truth
+
+                stream, raw_truth = make_raw(stream, _rng(seed, f"{stem}:raw"))
+                (folder / "truth" / subject / stem).mkdir(parents=True, exist_ok=True)
+                note(save_raw_truth(folder / "truth" / subject / stem / RAW_TRUTH, raw_truth))
             cap = capture(stream, stem)
             for p in write_truth_sequence(folder / "truth" / subject / stem, truth,
                                           contact="articap" if truth_contact else False).values():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from articap.capture.anonymous import anonymous_columns
 from articap.capture.layout import match_labels
 from articap.errors import MarkerDataError
 
@@ -30,7 +31,8 @@ def check_markers(stream, obj, subject) -> dict:
     obj_seen = [lab for lab, i in match_labels(obj.marker_labels, stream.labels, subject=obj.name).items() if seen[i]]
     hand_cols = match_labels(list(subject.markers), stream.labels)
     hand_seen = [lab for lab, i in hand_cols.items() if seen[i]]
-    if not obj_seen and not hand_seen:
+    unlabelled = len(anonymous_columns(stream))
+    if not obj_seen and not hand_seen and not unlabelled:
         raise MarkerDataError(f"{src}: none of object {obj.name}'s {len(obj.marker_labels)} markers nor of the "
                               f"subject's {len(subject.markers)} hand markers is seen in it (it has "
                               f"{', '.join(stream.labels[:4])}{', ...' if stream.n_markers > 4 else ''}); "
@@ -39,7 +41,7 @@ def check_markers(stream, obj, subject) -> dict:
             "markers": stream.n_markers, "seen_fraction": float(stream.visible.mean()) if stream.visible.size else 0.0,
             "object_markers": f"{len(obj_seen)}/{len(obj.marker_labels)}",
             "hand_markers": f"{len(hand_seen)}/{len(subject.markers)}",
-            "hands": sorted({subject.markers[lab]["side"] for lab in hand_seen})}
+            "hands": sorted({subject.markers[lab]["side"] for lab in hand_seen}), "unlabelled_trajectories": unlabelled}
 
 
 def clean_markers(stream, *, max_gap_s: float):

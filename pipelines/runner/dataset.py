@@ -51,6 +51,7 @@ SEQUENCE_KEYS = ("subject", "name", "object", "capture")
 #: every setting a stage reads, with its default and what it means (the README lists them too)
 SETTINGS = {
     "allow_missing_markers": (False, "read: go on when the capture lacks some markers of object.json or subject.json"),
+    "label": (False, "label: label the capture even when every trajectory is named (swaps fixed, ghosts left out)"),
     "max_gap_s": (0.1, "clean: longest gap filled, seconds"),
     "outlier_mm": (3.0, "object: drop a marker sample farther than this from the solved object, mm"),
     "calibration_max_rms_mm": (3.0, "calibrate: refuse an axis fit with a larger RMS marker residual, mm"),

@@ -14,10 +14,11 @@ from articap.pipelines.runner.dataset import DatasetError
 from articap.pipelines.runner.manifest import files_digest
 from articap.pipelines.runner.progress import progress_bar
 
-STAGES = ("read", "clean", "object", "hands", "body", "contact", "export", "report")
+STAGES = ("read", "label", "clean", "object", "hands", "body", "contact", "export", "report")
 ONCE = ("calibrate", "stage1")        # per object, per subject
-FITS = ("read", "clean", "object", "hands", "body")   # the stages that write what the later ones open
+FITS = ("read", "label", "clean", "object", "hands", "body")   # the stages that write what the later ones open
 MARKERS = "markers.npz"
+LABELLED = "labelled.npz"   # the label stage's capture (a raw capture's trajectories named), what clean reads
 CLEAN_REPORT = "clean.json"
 
 
@@ -93,13 +94,37 @@ def _read(ctx):
     return [path], stats
 
 
+def _label(ctx):
+    """labelled.npz and labels.json when the capture has unlabelled trajectories or the `label` setting asks;
+    else nothing (an older labelling must not linger) and clean reads the capture itself."""
+    import json
+
+    from articap.capture.formats.atomic import write_text
+    from articap.pipelines.files.project import load_calibration
+    from articap.pipelines.operations.label import REPORT_FILE, label_capture, needs_labelling, summary_lines
+
+    stream = ctx.stream
+    if not (ctx.settings["label"] or needs_labelling(stream)):
+        for name in (LABELLED, REPORT_FILE):
+            ctx.path(name).unlink(missing_ok=True)
+        return [], {"label": "not needed: every trajectory is named"}
+    calib = None if ctx.obj.is_rigid else load_calibration(ctx.object_dir, ctx.obj)
+    labelled, report = label_capture(stream, ctx.obj, calib, ctx.subject if ctx.subject.markers else None,
+                                     left_fix=ctx.left_fix)
+    write_text(ctx.path(REPORT_FILE), json.dumps(report, indent=1) + "\n")
+    for line in summary_lines(report):
+        ctx.log(f"label: {line.strip()}")
+    return [save_markers(ctx.path(LABELLED), labelled), ctx.path(REPORT_FILE)], {
+        k: v for k, v in report["totals"].items()}
+
+
 def _clean(ctx):
     import json
 
     from articap.capture.formats.atomic import write_text
     from articap.pipelines.operations.markers import clean_markers
 
-    raw = ctx.stream
+    raw = load_markers(ctx.path(LABELLED)) if ctx.path(LABELLED).is_file() else ctx.stream
     ctx.__dict__.pop("stream", None)   # not kept for the later stages (a long capture's largest input)
     stream, report = clean_markers(raw, max_gap_s=ctx.settings["max_gap_s"])
     write_text(ctx.path(CLEAN_REPORT), json.dumps(report.to_dict(), indent=1) + "\n")
@@ -272,7 +297,9 @@ STAGE_TABLE = {
     # read's subject: subject.json and its model files (sequence.json records the left-hand fix they decide)
     "read": ((), lambda c: {"capture": c.capture_digest, "object": files_digest([c.object_dir / "object.json"]),
                             "subject": c.subject_digest}, _read),
-    "clean": (("max_gap_s",), lambda c: {"capture": c.capture_digest}, _clean),
+    "label": (("label",), lambda c: {"capture": c.capture_digest, "object": c.object_digest,
+                                     "subject": c.subject_digest}, _label),
+    "clean": (("max_gap_s",), lambda c: {"capture": c.capture_digest, "labelled": c.digest(LABELLED)}, _clean),
     "object": (("outlier_mm", "export_rate", "allow_missing_markers"), lambda c: {"markers": c.digest(MARKERS),
                                            "object": c.object_digest}, _object),
     "hands": (("hand_smooth", "export_rate", "allow_missing_markers"), lambda c: {"markers": c.digest(MARKERS),

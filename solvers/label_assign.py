@@ -1,0 +1,96 @@
+"""What the labellers of articap.solvers.labelling share: the settings, the reasons a sample is left out,
+one frame's points and predictions, and the gated Hungarian assignment with its runner-up costs."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+#: why a marker's sample is not labelled (Labelling.why)
+LABELLED, NONE_NEAR, AMBIGUOUS, NEARER_OTHER, NOT_FOUND, BAD_FIT = range(6)
+WHY = {NONE_NEAR: "no point near its prediction", AMBIGUOUS: "two points as near (ambiguous)",
+       NEARER_OTHER: "as near another marker's prediction", NOT_FOUND: "its part or hand not found",
+       BAD_FIT: "off the fitted pose"}
+BIG = 1e6
+
+
+@dataclass(frozen=True)
+class LabelConfig:
+    """Labelling settings, metres.
+
+    gate        : a tracked marker's gate around its constant-velocity prediction
+    fit_gate    : a rigid part's marker around its fitted pose
+    margin      : a second candidate this much farther than the best (at most) makes the sample ambiguous
+    continuity  : the bonus (cost lowered) for staying on the same trajectory or on the input's label
+    signature_tol : a point pair's distance against a marker pair's rest distance, when searching a part
+    min_found   : markers a part must show to be found from scratch (all of them when it has fewer)
+    hand_gate   : a hand marker's gate around its constant-velocity prediction
+    carry_gate  : a hand marker's gate around its position carried by its neighbours (after a gap)
+    carry_sigma : how far (rest pose) a hand marker's neighbours count for carrying it
+    refind_every: frames between searches for a lost part or hand (every frame while it was just lost)
+    """
+
+    gate: float = 0.012
+    fit_gate: float = 0.003
+    margin: float = 0.0015
+    continuity: float = 0.001
+    signature_tol: float = 0.004
+    min_found: int = 4
+    hand_gate: float = 0.008
+    carry_gate: float = 0.015
+    carry_sigma: float = 0.03
+    refind_every: int = 4
+
+
+def pairwise(a, b):
+    return np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1))
+
+
+class Frame:
+    """One frame's points, which of them are still free, and every marker's prediction."""
+
+    def __init__(self, pts, present):
+        self.pts = pts
+        self.free = present.copy()
+        self.pred = None   # (K, 3) every entity's prediction, NaN none
+
+    def others_near(self, cols, ks, d1, margin) -> np.ndarray:
+        """(n,) bool: another marker's prediction is as near point cols[i] as marker ks[i]'s is (d1[i], metres)."""
+        if not len(cols):
+            return np.zeros(0, bool)
+        D = pairwise(self.pts[cols], self.pred)
+        D[np.arange(len(cols)), ks] = np.inf
+        D[np.isnan(D)] = np.inf
+        return D.min(1) < np.asarray(d1) + margin
+
+
+def assign_gated(pred, gate, pts, cand, cont, cfg):
+    """Hungarian assignment of predictions (M, 3) (NaN rows: none) to points pts[cand], each within its
+    gate (M,), with the continuity bonus for cont (M,) (the column a marker is expected on, -1 none).
+    -> (rows, cols into pts, distances, second-best distance for the row, nearest other row for the col)"""
+    ok = np.isfinite(pred[:, 0])
+    if not ok.any() or not len(cand):
+        return np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0), np.zeros(0)
+    rows = np.flatnonzero(ok)
+    D = pairwise(pred[rows], pts[cand])
+    inside = D < gate[rows, None]
+    keep_c = inside.any(0)
+    if not keep_c.any():
+        return np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0), np.zeros(0)
+    keep_r = inside.any(1)
+    rows, D, inside, cc = rows[keep_r], D[keep_r][:, keep_c], inside[keep_r][:, keep_c], cand[keep_c]
+    cost = np.where(inside, D, BIG)
+    same = cc[None, :] == cont[rows][:, None]
+    cost = cost - cfg.continuity * (same & inside)
+    r, c = linear_sum_assignment(cost)
+    good = cost[r, c] < BIG / 2
+    r, c = r[good], c[good]
+    # runner-up costs: the same marker on another point, another marker on the same point
+    cr = cost.copy()
+    cr[r, c] = np.inf
+    second_row = cr[r].min(1) if cr.shape[1] > 1 else np.full(len(r), np.inf)
+    second_col = cr[:, c].min(0) if cr.shape[0] > 1 else np.full(len(r), np.inf)
+    return rows[r], cc[c], cost[r, c], second_row, second_col
+
+

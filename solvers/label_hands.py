@@ -1,0 +1,318 @@
+"""Labelling a hand's markers among anonymous points (articap.solvers.labelling runs it after the rigid parts).
+
+Prediction per marker, best first: constant velocity from its two previous frames (gate `hand_gate`); its
+previous position (1.5 x); its position when last seen carried by the rigid motion of its neighbours on the
+hand (the markers nearest it on the rest hand, seen both then and now: `carry_gate`); the subject's stage-I
+rig fitted to the hand's labelled markers of the frame (a gap the neighbours cannot bridge: a finger that
+bent meanwhile). A hand lost (too few markers left) is found again from its pose relative to the object's
+base when it was last seen, else by a coarse search: the wrist and back-of-hand markers (those skinned to
+the root joint alone, rigid) by their rest geometry (articap.solvers.label_rigid), then the rig posed there,
+assigned, fitted and assigned again in narrowing gates.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .label_assign import AMBIGUOUS, BAD_FIT, LABELLED, NEARER_OTHER, NONE_NEAR, NOT_FOUND, assign_gated
+from .label_rigid import find_rigid, kabsch, spread
+
+#: a hand with fewer labelled markers than this in the previous frame is searched for again
+LOST_BELOW = 4
+#: frames between rig refits for markers the neighbours cannot bring back
+RIG_EVERY = 6
+#: the coarse search's gates, widest first (metres)
+COARSE_GATES = (0.03, 0.02, 0.012)
+#: a rig-predicted marker's gate, and the residual at which the rig disowns a labelled marker (metres)
+RIG_GATE = 0.012
+RIG_DISOWN = 0.008
+#: core hypotheses judged by the rig when finding a hand
+HYPOTHESES = 4
+
+
+@dataclass(frozen=True, eq=False)
+class HandEntity:
+    """name ("hand:right"), labels (M,), rest (M, 3) metres: the markers on the subject's rig at its mean
+    pose, root at the origin; core (M,) bool: markers skinned to the root joint alone (wrist, back of the
+    hand), rigid with it; rig : the articap.solvers.marker_rig.MarkerRig (stage I), or None."""
+
+    name: str
+    labels: tuple
+    rest: np.ndarray
+    core: np.ndarray
+    rig: object = None
+
+
+def hand_entity(rig, name: str) -> HandEntity:
+    """A HandEntity from a MarkerRig (its shape and offsets: the subject's stage I when fitted)."""
+    from articap.geometry.rotations import axis_angle_to_matrix
+
+    from .kinematics import positions
+
+    kin = rig.kinematics()
+    R = axis_angle_to_matrix(kin.pose_mean)[None]
+    rest = positions(kin, R, np.zeros((1, 3)))[0]
+    core = kin.W[:, 0] > 0.99
+    return HandEntity(name, tuple(rig.labels), rest, core, rig)
+
+
+def _wkabsch(src, dst, w):
+    """Weighted rigid fit dst ≈ src @ R.T + t (n, 3), weights (n,) > 0."""
+    w = w / w.sum()
+    sc, dc = w @ src, w @ dst
+    H = ((src - sc) * w[:, None]).T @ (dst - dc)
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    return R, dc - R @ sc
+
+
+class HandTracker:
+    """One hand over the frames (see the module docstring)."""
+
+    def __init__(self, hand: HandEntity, index, cfg, T: int, base=None):
+        self.hand, self.index, self.cfg = hand, np.asarray(index, int), cfg
+        self.rest = np.asarray(hand.rest, float)
+        self.M = len(self.rest)
+        self.core = np.asarray(hand.core, bool)
+        self.last = np.full(self.M, -1)        # frame each marker was last labelled
+        d = np.sqrt(((self.rest[:, None] - self.rest[None]) ** 2).sum(-1))
+        self.W = np.exp(-(d / cfg.carry_sigma) ** 2)
+        np.fill_diagonal(self.W, 0.0)
+        self.base = base                        # the object's base tracker (object-relative re-finding)
+        self.rel = None                         # hand core pose in the base's frame, when last both seen
+        self.rig_fit = None                     # (R, t) of the last rig fit, for warm starts
+        self.rig_at = -RIG_EVERY
+        self.lost_at = 0
+        self.searches = 0
+        self.rig_fits = 0
+        self.disowned = 0
+
+    # -- prediction ---------------------------------------------------------------------------------
+    def predict(self, f, lab_pos):
+        cfg = self.cfg
+        pred = np.full((self.M, 3), np.nan)
+        gate = np.zeros(self.M)
+        if f == 0:
+            return pred, gate
+        p1 = lab_pos[f - 1, self.index]
+        s1 = np.isfinite(p1[:, 0])
+        if s1.sum() < LOST_BELOW:
+            return pred, gate
+        if f >= 2:
+            p2 = lab_pos[f - 2, self.index]
+            cv = s1 & np.isfinite(p2[:, 0])
+        else:
+            p2, cv = p1, np.zeros(self.M, bool)
+        pred[cv] = 2 * p1[cv] - p2[cv]
+        gate[cv] = cfg.hand_gate
+        st = s1 & ~cv
+        pred[st] = p1[st]
+        gate[st] = 1.5 * cfg.hand_gate
+        gone = np.flatnonzero(~s1 & (self.last >= 0))
+        for m in gone:
+            p = self._carry(m, self.last[m], f - 1, lab_pos, s1, p1)
+            if p is not None:
+                pred[m] = p
+                gate[m] = cfg.carry_gate
+        return pred, gate
+
+    def _carry(self, m, s, now, lab_pos, s_now, p_now):
+        """Marker m's position at s carried to `now` by its neighbours' rigid motion (None: too few)."""
+        ps = lab_pos[s, self.index]
+        both = s_now & np.isfinite(ps[:, 0])
+        w = self.W[m] * both
+        use = np.flatnonzero(w > 1e-3)
+        if len(use) < 3:
+            return None
+        if len(use) > 6:
+            use = use[np.argsort(-w[use])[:6]]
+        if spread(ps[use]) < 2e-3:
+            return None
+        R, t = _wkabsch(ps[use], p_now[use], w[use])
+        return R @ ps[m] + t
+
+    # -- assignment ---------------------------------------------------------------------------------
+    def step(self, f, frame, pred, gate, cont, prior, column, why, lab_pos):
+        cfg = self.cfg
+        got = self._assign(frame, pred, gate, cont, column, why)
+        if got < LOST_BELOW and (prior >= 0).any():
+            got += self._take_prior(f, frame, prior, column, why)
+        if got < LOST_BELOW:
+            if f - self.lost_at < 8 or (f - self.lost_at) % cfg.refind_every == 0:
+                got += self._refind(f, frame, cont, column, why)
+            if got == 0:
+                if self.last.max() >= f - 1:
+                    self.lost_at = f
+                why[self.index[column[self.index] < 0]] = NOT_FOUND
+        elif f - self.rig_at >= RIG_EVERY and self.hand.rig is not None:
+            missing = (column[self.index] < 0) & np.isfinite(frame.pred[self.index, 0]) | \
+                      ((column[self.index] < 0) & (self.last < 0))
+            if missing.any() and got >= 6:
+                self._rig_pass(f, frame, cont, column, why, cfg.hand_gate)
+        done = column[self.index] >= 0
+        self.last[done] = f
+        self._relate(f, frame, column)
+
+    def _accept(self, frame, rows, cols, d, s_row, s_col, column, why):
+        cfg = self.cfg
+        ks = self.index[rows]
+        amb = (s_row - d < cfg.margin) | (s_col - d < cfg.margin)
+        why[ks[amb]] = AMBIGUOUS
+        ks, cols, d = ks[~amb], cols[~amb], d[~amb]
+        near = frame.others_near(cols, ks, np.maximum(d, 0.0), cfg.margin)
+        why[ks[near]] = NEARER_OTHER
+        ks, cols = ks[~near], cols[~near]
+        column[ks] = cols
+        why[ks] = LABELLED
+        frame.free[cols] = False
+        frame.pred[ks] = frame.pts[cols]
+        return len(ks)
+
+    def _assign(self, frame, pred, gate, cont, column, why):
+        rows, cols, d, s_row, s_col = assign_gated(pred, gate, frame.pts, np.flatnonzero(frame.free), cont, self.cfg)
+        return self._accept(frame, rows, cols, d, s_row, s_col, column, why)
+
+    def _take_prior(self, f, frame, prior, column, why):
+        """The input's own labels where they are free: a hand found again from them (checked by the rig)."""
+        rows = np.flatnonzero((prior >= 0) & (column[self.index] < 0))
+        rows = rows[frame.free[prior[rows]]]
+        if len(rows) < 3:
+            return 0
+        pred = np.full((self.M, 3), np.nan)
+        pred[rows] = frame.pts[prior[rows]]
+        return self._assign(frame, pred, np.full(self.M, 1e-4), prior, column, why)
+
+    def _refind(self, f, frame, cont, column, why):
+        """Find the hand again: relative to the object's base, or its core by geometry (the wrist and back of
+        the hand of either hand look alike: each hypothesis is judged by how many markers the rig posed there
+        gathers), then the rig fitted. Two hypotheses gathering as many markers: left alone."""
+        cfg = self.cfg
+        self.searches += 1
+        poses = []
+        if self.rel is not None and self.base is not None and np.isfinite(self.base.t[f, 0]):
+            Rr, tr = self.rel
+            Rb, tb = self.base.R[f], self.base.t[f]
+            poses.append((Rb @ Rr, Rb @ tr + tb))
+        core = np.flatnonzero(self.core)
+        cand = np.flatnonzero(frame.free)
+        if len(core) >= 3 and len(cand) >= 3:
+            hits = find_rigid(self.rest[core], frame.pts[cand], tol=cfg.signature_tol, fit_gate=cfg.signature_tol,
+                              min_found=min(cfg.min_found, len(core)))
+            poses += [(h.R, h.t) for h in hits[:HYPOTHESES]]
+        scored = []
+        for pose in poses:
+            got = self._coarse(frame, pose, cont)
+            if got is not None:
+                scored.append(got)
+        if not scored:
+            return 0
+        scored.sort(key=lambda s: (-s[0], s[1]))
+        if len(scored) > 1 and scored[1][0] >= scored[0][0] - 1 and \
+                not np.allclose(scored[1][2], scored[0][2], atol=cfg.hand_gate):
+            return 0
+        return self._assign(frame, scored[0][2], np.full(self.M, cfg.hand_gate), cont, column, why)
+
+    def _coarse(self, frame, pose, cont):
+        """The rig at its mean pose where `pose` puts the root, assigned in narrowing gates and fitted to what it
+        gathered -> (markers gathered, rms metres, (M, 3) the fitted rig's markers) or None."""
+        R, t = pose
+        pred = self.rest @ R.T + t
+        sub = _Scratch(frame)
+        K = len(frame.pred)
+        for g in (*COARSE_GATES, self.cfg.hand_gate):
+            sub.reset()
+            col = np.full(K, -1)
+            got = self._assign(sub, pred, np.full(self.M, g), cont, col, np.zeros(K, np.int8))
+            if g == self.cfg.hand_gate:
+                break
+            if got < 6:
+                return None
+            obs = np.full((self.M, 3), np.nan)
+            rows = np.flatnonzero(col[self.index] >= 0)
+            obs[rows] = frame.pts[col[self.index[rows]]]
+            pred = self._rig_predict(obs, cold=g == COARSE_GATES[0], check=False)
+            if pred is None:
+                return None
+        rows = np.flatnonzero(col[self.index] >= 0)
+        d = pred[rows] - frame.pts[col[self.index[rows]]]
+        rms = float(np.sqrt(np.mean(np.sum(d ** 2, -1)))) if len(rows) else 1.0
+        return got, rms, pred
+
+    def _rig_predict(self, obs, cold=False, check=True):
+        """All markers from the rig fitted to obs (M, 3) (NaN unseen); None when the fit fails."""
+        from .kinematics import positions
+        from .marker_solve import FitConfig, FrameProblem, solve_frames
+        from .tracking import init_frames
+
+        self.rig_fits += 1
+        rig = self.hand.rig
+        kin = rig.kinematics() if not hasattr(self, "_kin") else self._kin
+        self._kin = kin
+        cfg = FitConfig()
+        if cold or self.rig_fit is None:
+            R, t = init_frames(None, obs[None], cfg, kin=kin)
+        else:
+            R, t = self.rig_fit
+            R, t, _ = solve_frames(FrameProblem(kin, obs[None], cfg), R, t, 6)
+        if not np.isfinite(t).all():
+            return None
+        self.rig_fit = (R, t)
+        x = positions(kin, R, t)[0]
+        res = np.linalg.norm(x - obs, axis=1)
+        if check and np.nanmax(res) > 0.01:   # the fit does not explain what was gathered: no prediction from it
+            return None
+        return x
+
+    def _rig_pass(self, f, frame, cont, column, why, gate):
+        """The rig fitted to this frame's labels: a labelled marker it leaves far off is disowned (a wrong
+        label the tracking carried), and markers the neighbours could not bring back are predicted by it."""
+        self.rig_at = f
+        obs = np.full((self.M, 3), np.nan)
+        rows = np.flatnonzero(column[self.index] >= 0)
+        obs[rows] = frame.pts[column[self.index[rows]]]
+        pred = self._rig_predict(obs, check=False)
+        if pred is None:
+            return 0
+        off = rows[np.linalg.norm(pred[rows] - obs[rows], axis=1) > RIG_DISOWN]
+        if len(off) and len(off) <= 2:
+            k = self.index[off]
+            frame.free[column[k]] = True
+            column[k] = -1
+            why[k] = BAD_FIT
+            self.last[off] = -1
+            self.disowned += len(off)
+            rows = np.setdiff1d(rows, off)
+        pred[rows] = np.nan
+        return self._assign(frame, pred, np.full(self.M, RIG_GATE), cont, column, why)
+
+    def _relate(self, f, frame, column):
+        """The hand core's pose in the object's base frame, kept for finding the hand again."""
+        if self.base is None or not np.isfinite(self.base.t[f, 0]):
+            return
+        rows = np.flatnonzero(self.core & (column[self.index] >= 0))
+        if len(rows) < 3 or spread(self.rest[rows]) < 2e-3:
+            return
+        R, t = kabsch(self.rest[rows], frame.pts[column[self.index[rows]]])
+        Rb, tb = self.base.R[f], self.base.t[f]
+        self.rel = (Rb.T @ R, Rb.T @ (t - tb))
+
+
+class _Scratch:
+    """A frame's view whose claims are undone (the coarse search's trial assignments)."""
+
+    def __init__(self, frame):
+        self.frame = frame
+        self.pts = frame.pts
+        self.reset()
+
+    def reset(self):
+        self.free = self.frame.free.copy()
+        self.pred = self.frame.pred.copy()
+
+    def others_near(self, cols, ks, d1, margin):
+        return np.zeros(len(cols), bool)
+
+
+__all__ = ["HandEntity", "HandTracker", "hand_entity", "LABELLED", "NONE_NEAR"]

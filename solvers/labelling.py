@@ -1,0 +1,305 @@
+"""Labelling raw captures: anonymous points (trajectory pieces, swaps, ghosts) become the markers of an
+object's rigid parts and of the hands, frame by frame.
+
+Each entity (a rigid part, a hand) predicts where its markers are in the next frame from the frames
+labelled so far; the free points of that frame within a marker's gate are assigned to its markers by the
+Hungarian method (scipy's linear_sum_assignment), a small bonus keeping a marker on the trajectory it was
+on (or on the column the input's own label gives). An assignment is kept only when it is clear: when a
+second point is within `margin` of the best for that marker, or the point is as near another marker's
+prediction (of any entity), the sample is left unlabelled rather than guessed. Rigid parts go first (their
+fitted pose predicts to a fraction of a millimetre and they claim their points), then the hands.
+
+* Rigid part: constant-velocity prediction of its markers from the two previous poses, assignment in the
+  prediction gate, Kabsch on the assigned markers with the residual check, then every marker's nearest
+  point within the fit gate of the fitted pose. A part not found (too few markers, or a lost track) is
+  searched for among the free points by its rest geometry (articap.solvers.label_rigid.find_rigid); a
+  symmetric match is left alone. The moving part of an articulated object is tied to the base by the
+  calibrated axis: with fewer than three of its markers assigned, its angle is fitted to those it has.
+* Hand: articap.solvers.label_hands.
+
+Pure: arrays in, a Labelling out. Metres, frames first.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .label_assign import (
+    AMBIGUOUS,
+    BAD_FIT,
+    LABELLED,
+    NEARER_OTHER,
+    NONE_NEAR,
+    NOT_FOUND,
+    Frame,
+    LabelConfig,
+    assign_gated,
+    pairwise,
+)
+from .label_hands import HandTracker
+from .label_rigid import best_unique, find_rigid, kabsch, model_triples, spread
+
+
+@dataclass(frozen=True, eq=False)
+class RigidPart:
+    """A rigid cluster of markers: name ("box:base"), labels (M,), rest (M, 3) metres in the part's frame."""
+
+    name: str
+    labels: tuple
+    rest: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Hinge:
+    """The axis tying an object's moving part to its base: both part names, axis point (3,) and unit
+    direction (3,) in the canonical frame (the parts' rest positions are canonical, articulation 0)."""
+
+    base: str
+    moving: str
+    point: np.ndarray
+    direction: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Labelling:
+    """What labelling found.
+
+    labels : (K,) the markers ; column : (T, K) int, the point (column of the input) each marker is at,
+    -1 where unlabelled ; why : (T, K) int8, LABELLED or the reason (WHY) it was left out
+    poses : {part name: (R (T, 3, 3), t (T, 3))} NaN where the part was not found
+    """
+
+    labels: tuple
+    column: np.ndarray
+    why: np.ndarray
+    poses: dict = field(default_factory=dict)
+
+    def positions(self, points: np.ndarray) -> np.ndarray:
+        """(T, K, 3) metres of the labelled markers, NaN where unlabelled; points : (T, P, 3) as labelled."""
+        T = len(points)
+        out = np.full((T, len(self.labels), 3), np.nan)
+        t, k = np.nonzero(self.column >= 0)
+        out[t, k] = points[t, self.column[t, k]]
+        return out
+
+
+class RigidTracker:
+    """One rigid part over the frames (see the module docstring)."""
+
+    def __init__(self, part: RigidPart, index: np.ndarray, cfg: LabelConfig, T: int):
+        self.part, self.index, self.cfg = part, np.asarray(index, int), cfg
+        self.rest = np.asarray(part.rest, float)
+        self.M = len(self.rest)
+        self.min_found = min(cfg.min_found, self.M)
+        self.triples = model_triples(self.rest)
+        self.R = np.full((T, 3, 3), np.nan)
+        self.t = np.full((T, 3), np.nan)
+        self.hinge = None        # (Hinge, base tracker) for a moving part
+        self.angle = None        # last articulation angle (radians) of a moving part
+        self.lost_at = 0
+        self.searches = 0
+
+    def _posed(self, f):
+        return self.rest @ self.R[f].T + self.t[f]
+
+    def predict(self, f):
+        """(M, 3) predicted positions and (M,) gates (NaN rows when the part was not found at f-1)."""
+        if f >= 1 and np.isfinite(self.t[f - 1, 0]):
+            x1 = self._posed(f - 1)
+            if f >= 2 and np.isfinite(self.t[f - 2, 0]):
+                return 2 * x1 - self._posed(f - 2), np.full(self.M, self.cfg.gate)
+            return x1, np.full(self.M, 1.5 * self.cfg.gate)
+        return np.full((self.M, 3), np.nan), np.zeros(self.M)
+
+    def step(self, f, frame: Frame, cont, prior, column, why):
+        cfg = self.cfg
+        pred, gate = self.predict(f)
+        pts = frame.pts
+        pose = None
+        cand = np.flatnonzero(frame.free)
+        if np.isfinite(pred[0, 0]):
+            r, c, d, _, _ = assign_gated(pred, gate, pts, cand, cont, cfg)
+            pose = self._fit(r, c, pts)
+        if pose is None and (prior >= 0).sum() >= 3:
+            ok = np.flatnonzero((prior >= 0) & frame.free[np.maximum(prior, 0)])
+            pose = self._fit(ok, prior[ok], pts)
+        if pose is None and self.hinge is not None:
+            pose = self._hinged(f, frame, cont)
+        due = f - self.lost_at < 8 or (f - self.lost_at) % cfg.refind_every == 0
+        if pose is None and due and len(cand) >= self.min_found:
+            self.searches += 1
+            hits = find_rigid(self.rest, pts[cand], tol=cfg.signature_tol, fit_gate=cfg.fit_gate,
+                              min_found=self.min_found, triples=self.triples)
+            hit = best_unique(hits, margin=cfg.margin)
+            if hit is not None:
+                pose = (hit.R, hit.t, None)
+        if pose is None:
+            if f and np.isfinite(self.t[f - 1, 0]):
+                self.lost_at = f
+            why[self.index] = NOT_FOUND
+            return
+        self._final(f, frame, pose, column, why)
+
+    def _fit(self, rows, cols, pts):
+        """Kabsch on (rows, cols), dropping the worst marker while any is off by more than the fit gate."""
+        rows, cols = np.asarray(rows), np.asarray(cols)
+        while len(rows) >= 3 and (len(rows) > 4 or spread(self.rest[rows]) > 1e-3):
+            R, t = kabsch(self.rest[rows], pts[cols])
+            res = np.linalg.norm(self.rest[rows] @ R.T + t - pts[cols], axis=1)
+            if res.max() <= self.cfg.fit_gate:
+                return R, t, rows
+            worst = np.argmax(res)
+            rows, cols = np.delete(rows, worst), np.delete(cols, worst)
+        return None
+
+    def _final(self, f, frame, pose, column, why):
+        """Every marker's nearest free point within the fit gate of `pose`, when clear; the pose refitted."""
+        cfg = self.cfg
+        R, t, fitted = pose
+        pred = self.rest @ R.T + t
+        cand = np.flatnonzero(frame.free)
+        D = pairwise(pred, frame.pts[cand])
+        if D.shape[1] == 0:
+            why[self.index] = NONE_NEAR
+            return
+        j = D.argmin(1)
+        d1 = D[np.arange(self.M), j]
+        D[np.arange(self.M), j] = np.inf
+        d2 = D.min(1) if D.shape[1] > 1 else np.full(self.M, np.inf)
+        k = self.index
+        far = ~(d1 < cfg.fit_gate)
+        why[k[far]] = np.where(d1[far] < cfg.gate, BAD_FIT, NONE_NEAR)
+        amb = ~far & (d2 - d1 < cfg.margin)
+        why[k[amb]] = AMBIGUOUS
+        ok = np.flatnonzero(~far & ~amb)
+        near = frame.others_near(cand[j[ok]], k[ok], d1[ok], cfg.margin)
+        why[k[ok[near]]] = NEARER_OTHER
+        rows = ok[~near]
+        cols = cand[j[rows]] if len(rows) else np.zeros(0, int)
+        if len(rows) >= 3 and (fitted is None or not np.array_equal(rows, fitted)) and (len(rows) > 4 or spread(self.rest[rows]) > 1e-3):
+            R, t = kabsch(self.rest[rows], frame.pts[cols])
+        elif len(rows) == 0:
+            return
+        self.R[f], self.t[f] = R, t
+        column[self.index[rows]] = cols
+        why[self.index[rows]] = LABELLED
+        frame.free[cols] = False
+        if self.hinge is not None:
+            self.angle = self._angle(f)
+
+    # -- the moving part of an articulated object --------------------------------------------------
+    def _angle(self, f):
+        hinge, base = self.hinge
+        if not np.isfinite(base.t[f, 0]):
+            return self.angle
+        Rrel = base.R[f].T @ self.R[f]
+        d = hinge.direction
+        s = 0.5 * d @ np.array([Rrel[2, 1] - Rrel[1, 2], Rrel[0, 2] - Rrel[2, 0], Rrel[1, 0] - Rrel[0, 1]])
+        c = 0.5 * (np.trace(Rrel) - 1)
+        return float(np.arctan2(s, c))
+
+    def _hinge_pose(self, Rb, tb, angle):
+        from articap.geometry.rotations import axis_angle_to_matrix
+
+        hinge, _ = self.hinge
+        Ra = axis_angle_to_matrix(angle * hinge.direction)
+        return Rb @ Ra, Rb @ (hinge.point - Ra @ hinge.point) + tb
+
+    def _hinged(self, f, frame, cont):
+        """The moving part from the base's pose at f and the axis: the last angle predicts its markers, the
+        angle is fitted to those assigned (one suffices)."""
+        hinge, base = self.hinge
+        if self.angle is None or not np.isfinite(base.t[f, 0]):
+            return None
+        Rb, tb = base.R[f], base.t[f]
+        R, t = self._hinge_pose(Rb, tb, self.angle)
+        pred = self.rest @ R.T + t
+        r, c, d, s_row, s_col = assign_gated(pred, np.full(self.M, self.cfg.gate), frame.pts,
+                                             np.flatnonzero(frame.free), cont, self.cfg)
+        clear = (s_row - d > self.cfg.margin) & (s_col - d > self.cfg.margin)
+        r, c = r[clear], c[clear]
+        if not len(r):
+            return None
+        # the angle about the axis that best carries the rest markers onto the assigned points (closed form)
+        p, dirn = hinge.point, hinge.direction
+        x = self.rest[r] - p
+        y = (frame.pts[c] - tb) @ Rb - p
+        xp = x - np.outer(x @ dirn, dirn)
+        A = (y * xp).sum()
+        B = (y * np.cross(dirn, xp)).sum()
+        angle = float(np.arctan2(B, A))
+        R, t = self._hinge_pose(Rb, tb, angle)
+        res = np.linalg.norm(self.rest[r] @ R.T + t - frame.pts[c], axis=1)
+        if res.max() > self.cfg.fit_gate:
+            return None
+        self.angle = angle
+        return R, t, None
+
+
+def candidate_prior(n_frames, labels, prior):
+    """(T, K) int of the input's own labels: prior {label: column} -> -1 where none."""
+    out = np.full((n_frames, len(labels)), -1, int)
+    for k, lab in enumerate(labels):
+        if lab in prior:
+            out[:, k] = prior[lab]
+    return out
+
+
+def label_points(points: np.ndarray, parts=(), hinges=(), hands=(), *, prior=None,
+                 cfg: LabelConfig = LabelConfig()) -> Labelling:
+    """Label anonymous points.
+
+    points : (T, P, 3) metres, NaN where a column holds no point (the candidate columns of a capture)
+    parts : RigidPart per rigid part (an object's base and moving part), labelled first
+    hinges : Hinge per articulated object (its parts among `parts`)
+    hands : articap.solvers.label_hands.HandEntity per hand
+    prior : (T, K) int, the column the input's own label puts each marker on (-1 none), K = the markers of
+        parts then hands in order; kept where it agrees with the geometry
+    -> Labelling
+    """
+    points = np.asarray(points, float)
+    T, P, _ = points.shape
+    labels = tuple(lab for e in (*parts, *hands) for lab in e.labels)
+    K = len(labels)
+    if len(set(labels)) != K:
+        raise ValueError("a marker label belongs to two entities")
+    prior = np.full((T, K), -1, int) if prior is None else np.asarray(prior, int)
+    column = np.full((T, K), -1, int)
+    why = np.full((T, K), NONE_NEAR, np.int8)
+    present = np.isfinite(points[..., 0])
+    trackers, at = [], 0
+    by_name = {}
+    for part in parts:
+        tr = RigidTracker(part, np.arange(at, at + len(part.labels)), cfg, T)
+        by_name[part.name] = tr
+        trackers.append(tr)
+        at += len(part.labels)
+    for h in hinges:
+        if h.moving in by_name and h.base in by_name:
+            by_name[h.moving].hinge = (h, by_name[h.base])
+    base_of = by_name[hinges[0].base] if hinges else (trackers[0] if trackers else None)
+    for hand in hands:
+        trackers.append(HandTracker(hand, np.arange(at, at + len(hand.labels)), cfg, T, base=base_of))
+        at += len(hand.labels)
+    lab_pos = np.full((T, K, 3), np.nan)
+    for f in range(T):
+        frame = Frame(points[f], present[f])
+        frame.pred = np.full((K, 3), np.nan)
+        preds = [tr.predict(f) if isinstance(tr, RigidTracker) else tr.predict(f, lab_pos) for tr in trackers]
+        for tr, (p, _) in zip(trackers, preds):
+            frame.pred[tr.index] = p
+        cont = column[f - 1] if f else np.full(K, -1)
+        cont = np.where(prior[f] >= 0, prior[f], cont)
+        col_f, why_f = column[f], why[f]
+        for tr, (p, g) in zip(trackers, preds):
+            if isinstance(tr, RigidTracker):
+                tr.step(f, frame, cont[tr.index], prior[f, tr.index], col_f, why_f)
+            else:
+                tr.step(f, frame, p, g, cont[tr.index], prior[f, tr.index], col_f, why_f, lab_pos)
+            got = tr.index[col_f[tr.index] >= 0]
+            frame.pred[got] = points[f, col_f[got]]   # found: the others compare with where it is
+        k = np.flatnonzero(col_f >= 0)
+        lab_pos[f, k] = points[f, col_f[k]]
+    poses = {tr.part.name: (tr.R, tr.t) for tr in trackers if isinstance(tr, RigidTracker)}
+    return Labelling(labels, column, why, poses)
