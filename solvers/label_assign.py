@@ -29,6 +29,7 @@ class LabelConfig:
     carry_gate  : a hand marker's gate around its position carried by its neighbours (after a gap)
     carry_sigma : how far (rest pose) a hand marker's neighbours count for carrying it
     refind_every: frames between searches for a lost part or hand (every frame while it was just lost)
+    tie_rms     : two hypotheses of a part whose RMS differ by less than this are as good (ambiguous)
     """
 
     gate: float = 0.012
@@ -41,6 +42,7 @@ class LabelConfig:
     carry_gate: float = 0.015
     carry_sigma: float = 0.03
     refind_every: int = 4
+    tie_rms: float = 0.0005
 
 
 def pairwise(a, b):

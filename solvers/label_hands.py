@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .label_assign import AMBIGUOUS, BAD_FIT, LABELLED, NEARER_OTHER, NONE_NEAR, NOT_FOUND, assign_gated
+from .label_assign import AMBIGUOUS, BAD_FIT, LABELLED, NEARER_OTHER, NONE_NEAR, NOT_FOUND, assign_gated, pairwise
 from .label_rigid import find_rigid, kabsch, spread
 
 #: a hand with fewer labelled markers than this in the previous frame is searched for again
@@ -27,6 +27,8 @@ COARSE_GATES = (0.03, 0.02, 0.012)
 #: a rig-predicted marker's gate, and the residual at which the rig disowns a labelled marker (metres)
 RIG_GATE = 0.012
 RIG_DISOWN = 0.008
+#: a point nobody claimed this near a labelled marker of the hand (metres) calls for the rig pass
+NEAR_HAND = 0.04
 #: core hypotheses judged by the rig when finding a hand
 HYPOTHESES = 4
 
@@ -88,6 +90,8 @@ class HandTracker:
         self.searches = 0
         self.rig_fits = 0
         self.disowned = 0
+        self.need_search = True
+        self.points = None   # (T, P, 3) the points labelled (set by label_points)
 
     # -- prediction ---------------------------------------------------------------------------------
     def predict(self, f, lab_pos):
@@ -134,26 +138,42 @@ class HandTracker:
         return R @ ps[m] + t
 
     # -- assignment ---------------------------------------------------------------------------------
-    def step(self, f, frame, pred, gate, cont, prior, column, why, lab_pos):
-        cfg = self.cfg
+    def step(self, f, frame, pred, gate, cont, prior, column, why):
+        """Tracking: the predicted markers assigned (else the input's own labels where they are free)."""
         got = self._assign(frame, pred, gate, cont, column, why)
         if got < LOST_BELOW and (prior >= 0).any():
             got += self._take_prior(f, frame, prior, column, why)
-        if got < LOST_BELOW:
-            if f - self.lost_at < 8 or (f - self.lost_at) % cfg.refind_every == 0:
-                got += self._refind(f, frame, cont, column, why)
-            if got == 0:
-                if self.last.max() >= f - 1:
-                    self.lost_at = f
-                why[self.index[column[self.index] < 0]] = NOT_FOUND
-        elif f - self.rig_at >= RIG_EVERY and self.hand.rig is not None:
-            missing = (column[self.index] < 0) & np.isfinite(frame.pred[self.index, 0]) | \
-                      ((column[self.index] < 0) & (self.last < 0))
-            if missing.any() and got >= 6:
-                self._rig_pass(f, frame, cont, column, why, cfg.hand_gate)
+        self.need_search = got < LOST_BELOW
+
+    def search(self, f, frame, cont, column, why):
+        """A hand (nearly) lost: found again among the points nobody claimed (`_refind`), at a slowing pace."""
+        since = f - self.lost_at
+        if since < 8 or since % self.cfg.refind_every == 0:
+            self._refind(f, frame, cont, column, why)
+        if not (column[self.index] >= 0).any():
+            if self.last.max() >= f - 1:
+                self.lost_at = f
+            why[self.index] = NOT_FOUND
+
+    def late(self, f, frame, cont, column, why):
+        """The rig pass, every RIG_EVERY frames while a marker of the hand is unlabelled and a point nobody claimed
+        lies near the hand."""
+        if self.hand.rig is None or f - self.rig_at < RIG_EVERY:
+            return
+        mine = column[self.index]
+        if (mine >= 0).sum() < 6 or (mine >= 0).all():
+            return
+        free = np.flatnonzero(frame.free)
+        if not len(free):
+            return
+        near = pairwise(frame.pts[free], frame.pts[mine[mine >= 0]]).min(1) < NEAR_HAND
+        if near.any():
+            self._rig_pass(f, frame, cont, column, why, RIG_GATE)
+
+    def finish(self, f, column):
         done = column[self.index] >= 0
         self.last[done] = f
-        self._relate(f, frame, column)
+        self._relate(f, column)
 
     def _accept(self, frame, rows, cols, d, s_row, s_col, column, why):
         cfg = self.cfg
@@ -287,14 +307,14 @@ class HandTracker:
         pred[rows] = np.nan
         return self._assign(frame, pred, np.full(self.M, RIG_GATE), cont, column, why)
 
-    def _relate(self, f, frame, column):
+    def _relate(self, f, column):
         """The hand core's pose in the object's base frame, kept for finding the hand again."""
         if self.base is None or not np.isfinite(self.base.t[f, 0]):
             return
         rows = np.flatnonzero(self.core & (column[self.index] >= 0))
         if len(rows) < 3 or spread(self.rest[rows]) < 2e-3:
             return
-        R, t = kabsch(self.rest[rows], frame.pts[column[self.index[rows]]])
+        R, t = kabsch(self.rest[rows], self.points[f, column[self.index[rows]]])
         Rb, tb = self.base.R[f], self.base.t[f]
         self.rel = (Rb.T @ R, Rb.T @ (t - tb))
 

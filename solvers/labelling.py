@@ -53,12 +53,14 @@ class RigidPart:
 @dataclass(frozen=True, eq=False)
 class Hinge:
     """The axis tying an object's moving part to its base: both part names, axis point (3,) and unit
-    direction (3,) in the canonical frame (the parts' rest positions are canonical, articulation 0)."""
+    direction (3,) in the canonical frame (the parts' rest positions are canonical, articulation 0), and the
+    articulation range (radians) a part is looked for in (what tells congruent halves, scissors', apart)."""
 
     base: str
     moving: str
     point: np.ndarray
     direction: np.ndarray
+    range: tuple = (-np.pi, np.pi)
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,6 +101,7 @@ class RigidTracker:
         self.angle = None        # last articulation angle (radians) of a moving part
         self.lost_at = 0
         self.searches = 0
+        self.need_search = True
 
     def _posed(self, f):
         return self.rest @ self.R[f].T + self.t[f]
@@ -126,20 +129,60 @@ class RigidTracker:
             pose = self._fit(ok, prior[ok], pts)
         if pose is None and self.hinge is not None:
             pose = self._hinged(f, frame, cont)
-        due = f - self.lost_at < 8 or (f - self.lost_at) % cfg.refind_every == 0
-        if pose is None and due and len(cand) >= self.min_found:
-            self.searches += 1
-            hits = find_rigid(self.rest, pts[cand], tol=cfg.signature_tol, fit_gate=cfg.fit_gate,
-                              min_found=self.min_found, triples=self.triples)
-            hit = best_unique(hits, margin=cfg.margin)
-            if hit is not None:
-                pose = (hit.R, hit.t, None)
+        self.need_search = pose is None
         if pose is None:
             if f and np.isfinite(self.t[f - 1, 0]):
                 self.lost_at = f
             why[self.index] = NOT_FOUND
             return
         self._final(f, frame, pose, column, why)
+
+    def search(self, f, frame: Frame, cont, column, why, others=()):
+        """A part not tracked into this frame, looked for among the points nobody tracked claimed. A match that
+        fits another part of the same object as well (congruent halves) is left alone while that part is lost."""
+        cfg = self.cfg
+        cand = np.flatnonzero(frame.free)
+        partner = self.hinge_partner()
+        if partner is not None and np.isfinite(partner.t[f, 0]):
+            pose = self._from_partner(f, frame)   # the other part is found: the hinge's angles say where this is
+            if pose is not None:
+                self.need_search = False
+                self._final(f, frame, pose, column, why)
+                return
+        due = f - self.lost_at < 8 or (f - self.lost_at) % cfg.refind_every == 0
+        if not due or len(cand) < self.min_found:
+            return
+        self.searches += 1
+        hits = find_rigid(self.rest, frame.pts[cand], tol=cfg.signature_tol, fit_gate=cfg.fit_gate,
+                          min_found=self.min_found, triples=self.triples)
+        hit = best_unique(hits, margin=cfg.tie_rms)
+        if hit is None and hits and self.hinge_partner() is not None:
+            # as good hypotheses (congruent halves): the one whose partner part sits where the hinge says
+            alike = [h for h in hits if h.n == hits[0].n and h.rms - hits[0].rms <= cfg.tie_rms]
+            counts = [self.partner_count(h.R, h.t, frame.pts[np.setdiff1d(cand, cand[h.points[h.points >= 0]])])
+                      for h in alike]
+            order = np.argsort(counts)[::-1]
+            if counts[order[0]] > (counts[order[1]] if len(order) > 1 else 0):
+                hit = alike[order[0]]
+        if hit is None:
+            return
+        mine = cand[hit.points[hit.points >= 0]]
+        for other in others:
+            if other is self or not other.need_search or other.M < hit.n:
+                continue
+            twin = find_rigid(other.rest, frame.pts[mine], tol=cfg.signature_tol, fit_gate=cfg.fit_gate,
+                              min_found=hit.n, triples=other.triples)
+            if twin and twin[0].rms <= hit.rms + cfg.tie_rms:
+                # congruent parts: the hinge tells them apart, when the rest of the object is where it says
+                if self.hinge_partner() is not other:
+                    return
+                free = np.setdiff1d(cand, mine)
+                as_me = self.partner_count(hit.R, hit.t, frame.pts[free])
+                as_other = other.partner_count(twin[0].R, twin[0].t, frame.pts[free])
+                if not as_me > as_other:
+                    return
+        self.need_search = False
+        self._final(f, frame, (hit.R, hit.t, None), column, why)
 
     def _fit(self, rows, cols, pts):
         """Kabsch on (rows, cols), dropping the worst marker while any is off by more than the fit gate."""
@@ -189,6 +232,54 @@ class RigidTracker:
             self.angle = self._angle(f)
 
     # -- the moving part of an articulated object --------------------------------------------------
+    def hinge_partner(self):
+        """The other part of this part's articulated object (None for a rigid part)."""
+        if self.hinge is not None:
+            return self.hinge[1]
+        return getattr(self, "moving_part", None)
+
+    def _from_partner(self, f, frame, steps: int = 720):
+        """This part's pose from its hinge partner's at f: the articulation angle at which most of this part's
+        markers land on free points (at least two, or all of a part of fewer), None when no angle does."""
+        partner = self.hinge_partner()
+        cand = np.flatnonzero(frame.free)
+        if not len(cand):
+            return None
+        n, R, t = partner._partner_poses(partner.R[f], partner.t[f], frame.pts[cand], steps)
+        if n < min(2, self.M):
+            return None
+        return R, t, None
+
+    def _partner_poses(self, R, t, pts, steps):
+        """(most partner markers on pts, the partner's R, t at that angle) over a grid of angles."""
+        from articap.geometry.rotations import axis_angle_to_matrix
+
+        partner = self.hinge_partner()
+        hinge = (self.hinge or partner.hinge)[0]
+        p, d = hinge.point, hinge.direction
+        lo, hi = hinge.range
+        Ra = axis_angle_to_matrix(np.linspace(lo, hi, steps)[:, None] * d)
+        if self.hinge is not None:
+            Rq = R @ np.swapaxes(Ra, 1, 2)
+            tq = t - np.einsum("sij,sj->si", Rq, p - Ra @ p)
+        else:
+            Rq = R @ Ra
+            tq = (p - Ra @ p) @ R.T + t
+        x = np.einsum("sij,mj->smi", Rq, partner.rest) + tq[:, None]
+        dist = np.sqrt(((x[:, :, None] - pts[None, None]) ** 2).sum(-1)).min(-1)
+        within = dist < 2 * self.cfg.fit_gate
+        count = within.sum(1)
+        score = count - 1e-3 * np.where(within, dist, 0).sum(1) / np.maximum(count, 1)
+        s = int(np.argmax(score))
+        return int(count[s]), Rq[s], tq[s]
+
+    def partner_count(self, R, t, pts, steps: int = 180) -> int:
+        """With this part at (R, t): the most markers of its hinge partner that land within twice the fit gate
+        of `pts` (N, 3) over the articulation angles (a grid of `steps`)."""
+        if self.hinge_partner() is None or not len(pts):
+            return 0
+        return self._partner_poses(R, t, pts, steps)[0]
+
     def _angle(self, f):
         hinge, base = self.hinge
         if not np.isfinite(base.t[f, 0]):
@@ -278,9 +369,12 @@ def label_points(points: np.ndarray, parts=(), hinges=(), hands=(), *, prior=Non
     for h in hinges:
         if h.moving in by_name and h.base in by_name:
             by_name[h.moving].hinge = (h, by_name[h.base])
+            by_name[h.base].moving_part = by_name[h.moving]
+    rigid = list(trackers)
     base_of = by_name[hinges[0].base] if hinges else (trackers[0] if trackers else None)
     for hand in hands:
         trackers.append(HandTracker(hand, np.arange(at, at + len(hand.labels)), cfg, T, base=base_of))
+        trackers[-1].points = points
         at += len(hand.labels)
     lab_pos = np.full((T, K, 3), np.nan)
     for f in range(T):
@@ -292,13 +386,31 @@ def label_points(points: np.ndarray, parts=(), hinges=(), hands=(), *, prior=Non
         cont = column[f - 1] if f else np.full(K, -1)
         cont = np.where(prior[f] >= 0, prior[f], cont)
         col_f, why_f = column[f], why[f]
+
+        def found(tr):
+            got = tr.index[col_f[tr.index] >= 0]
+            frame.pred[got] = points[f, col_f[got]]   # found: the others compare with where it is
+
+        # tracked entities first, each claiming its points; then the lost ones search what is left; then the
+        # hands' rig passes bring back markers among the points nobody claimed
         for tr, (p, g) in zip(trackers, preds):
             if isinstance(tr, RigidTracker):
                 tr.step(f, frame, cont[tr.index], prior[f, tr.index], col_f, why_f)
             else:
-                tr.step(f, frame, p, g, cont[tr.index], prior[f, tr.index], col_f, why_f, lab_pos)
-            got = tr.index[col_f[tr.index] >= 0]
-            frame.pred[got] = points[f, col_f[got]]   # found: the others compare with where it is
+                tr.step(f, frame, p, g, cont[tr.index], prior[f, tr.index], col_f, why_f)
+            found(tr)
+        for tr in trackers:
+            if tr.need_search:
+                if isinstance(tr, RigidTracker):
+                    tr.search(f, frame, cont[tr.index], col_f, why_f, others=rigid)
+                else:
+                    tr.search(f, frame, cont[tr.index], col_f, why_f)
+                found(tr)
+        for tr in trackers[len(rigid):]:
+            tr.late(f, frame, cont[tr.index], col_f, why_f)
+            found(tr)
+        for tr in trackers[len(rigid):]:
+            tr.finish(f, col_f)
         k = np.flatnonzero(col_f >= 0)
         lab_pos[f, k] = points[f, col_f[k]]
     poses = {tr.part.name: (tr.R, tr.t) for tr in trackers if isinstance(tr, RigidTracker)}

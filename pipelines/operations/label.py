@@ -41,7 +41,12 @@ def entities(obj, calib, subject, *, left_fix=None):
         axis = (calib.axis_point, calib.axis_direction) if calib is not None else obj.axis
         if axis is not None:
             d = np.asarray(axis[1], float)
-            hinges.append(Hinge(parts[0].name, parts[1].name, np.asarray(axis[0], float), d / np.linalg.norm(d)))
+            seen = np.asarray(calib.angles, float) if calib is not None else np.zeros(0)
+            seen = seen[np.isfinite(seen)]
+            # the calibration's range, widened by 20 degrees each way (the full turn when unknown)
+            span = (float(seen.min()) - 0.35, float(seen.max()) + 0.35) if len(seen) else (-np.pi, np.pi)
+            hinges.append(Hinge(parts[0].name, parts[1].name, np.asarray(axis[0], float), d / np.linalg.norm(d),
+                                span))
     hands = []
     if subject is not None and subject.markers:
         sides = sorted({m["side"] for m in subject.markers.values()})

@@ -78,6 +78,26 @@ def run_new_object(folder: Path, capture, *, base, moving=(), row=None, meshes=(
         mesh_files={part: Path(p).name for part, p in zip(parts, meshes)})
     for part in obj.meshes:
         check_part_markers(obj, part, f"{capture}: --{part}")
+    warn_symmetries(obj, capture)
     written = save_object(obj, folder, mesh_sources=dict(zip(parts, meshes)))
     return {"object": obj, "row": row, "rows": min(len(x), row + HALF_WINDOW + 1) - max(0, row - HALF_WINDOW),
             "first_frame": stream.first_frame, "frame": how, "registration": reg, "written": written}
+
+
+def warn_symmetries(obj, where) -> list[dict]:
+    """A warning per part whose markers a rigid motion maps onto each other within 3 mm (a symmetric layout):
+    a raw capture's trajectories cannot be labelled by their geometry there (`articap label` leaves them out)."""
+    from articap.solvers.label_rigid import layout_symmetries
+
+    found = []
+    for part in obj.meshes:
+        labels = obj.labels_of(part)
+        if len(labels) < 3:
+            continue
+        for sym in layout_symmetries(obj.marker_positions[obj.part_mask(part)], labels):
+            pairs = ", ".join(f"{a}<->{b}" for a, b in sym["swaps"])
+            warnings.warn(f"{where}: the {part} markers are symmetric ({pairs} within {sym['max_mm']:.1f} mm): "
+                          f"labelling cannot tell them apart by geometry; move one of them 1-2 cm (or add one off the "
+                          "symmetry) and run new-object again")
+            found.append(sym)
+    return found

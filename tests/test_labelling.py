@@ -1,0 +1,117 @@
+"""Labelling raw captures (articap.solvers.labelling, label_rigid): anonymous pieces, swaps and ghosts made from
+simulated and real labelled captures (articap.sim.raw_captures) get their true labels back."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from articap.sim.raw_captures import make_raw, score_labels
+from articap.solvers.label_rigid import best_unique, find_rigid, kabsch, layout_symmetries
+from articap.solvers.labelling import Hinge, RigidPart, label_points
+
+
+def _parts(obj, axis=None):
+    parts = [RigidPart(f"{obj.name}:{p}", tuple(obj.labels_of(p)), obj.marker_positions[obj.part_mask(p)])
+             for p in ("base", "moving") if obj.part_mask(p).any()]
+    hinges = [Hinge(parts[0].name, parts[1].name, *axis)] if axis is not None else []
+    return parts, hinges
+
+
+def _truth_columns(lab, truth):
+    names = list(truth["labels"])
+    return truth["column"][:, [names.index(s) for s in lab.labels]]
+
+
+def test_kabsch_agrees_with_fit_rigid(rng):
+    from articap.geometry.kabsch import fit_rigid
+    from tests.conftest import rigid_scene
+
+    src, tgt, R, t = rigid_scene(rng, T=5, M=5, noise=0.0005)
+    for f in range(5):
+        Rk, tk = kabsch(src, tgt[f])
+        Rf, tf = fit_rigid(src, tgt[f:f + 1])
+        np.testing.assert_allclose(Rk, Rf[0], atol=1e-9)
+        np.testing.assert_allclose(tk, tf[0], atol=1e-9)   # metres
+
+
+def test_part_found_among_other_points_by_its_geometry(rng):
+    from scipy.spatial.transform import Rotation
+
+    rest = rng.uniform(-0.06, 0.06, size=(6, 3))
+    R = Rotation.random(random_state=3).as_matrix()
+    pts = rest @ R.T + [0.3, -0.2, 0.9] + rng.normal(scale=0.0003, size=(6, 3))
+    clutter = rng.uniform(-0.3, 0.3, size=(40, 3)) + [0.3, -0.2, 0.9]
+    cloud = np.concatenate([clutter[:20], pts[[3, 1, 5, 0, 4]], clutter[20:]])   # marker 2 unseen
+    hit = best_unique(find_rigid(rest, cloud, tol=0.004, fit_gate=0.003, min_found=4), margin=0.0015)
+    assert hit is not None
+    assert hit.points.tolist() == [23, 21, -1, 20, 24, 22]
+    np.testing.assert_allclose(hit.R, R, atol=0.02)
+
+
+def test_symmetric_layouts_are_named_with_the_markers_they_exchange():
+    square = np.array([[0.05, 0.05, 0], [-0.05, 0.05, 0], [-0.05, -0.05, 0], [0.05, -0.05, 0]])
+    sym = layout_symmetries(square, ["a", "b", "c", "d"])
+    assert sym and any(("a", "c") in s["swaps"] for s in sym)
+    skew = square + np.array([[0.0, 0, 0], [0.012, 0, 0.01], [0, -0.02, 0], [0, 0, 0.03]])
+    assert layout_symmetries(skew, ["a", "b", "c", "d"]) == []
+    # a symmetric part is left alone, never guessed
+    assert best_unique(find_rigid(square, square + 0.5, tol=0.004, fit_gate=0.003, min_found=4), margin=0.0015) is None
+
+
+def _object_capture(name, seed, frames=360):
+    from articap.sim.captures import simulate_sequence
+    from articap.sim.objects import procedural_objects
+
+    sim = procedural_objects()[name]
+    rng = np.random.default_rng(seed)
+    stream, truth = simulate_sequence(sim, frames, 120.0, rng, noise=0.0003, gap_fraction=0.08)
+    return sim, stream, rng
+
+
+@pytest.mark.parametrize("name,seed,recall", [("laptop", 1, 0.995), ("box", 3, 0.995),
+                                              # closed, its congruent halves overlap within 8 mm: some samples
+                                              # of the two nearest markers are left out as ambiguous
+                                              ("scissors", 2, 0.99)])
+def test_articulated_object_labelled_from_pieces_swaps_and_ghosts(name, seed, recall):
+    sim, stream, rng = _object_capture(name, seed)
+    raw, truth = make_raw(stream, rng, swaps=6, ghosts_per_s=6.0, ghost_distance=(0.005, 0.03))
+    assert raw.n_markers > stream.n_markers and truth["ghosts"].sum() > 100
+    parts, hinges = _parts(sim.object, (sim.axis_point, sim.axis_direction, tuple(sim.range)))
+    lab = label_points(raw.positions, parts, hinges)
+    score = score_labels(lab.column, _truth_columns(lab, truth))
+    assert score["recall"] >= recall, score
+    assert score["wrong_rate"] <= 0.0005, score
+
+
+def test_existing_labels_kept_and_a_contradicting_one_swapped_back():
+    sim, stream, rng = _object_capture("box", 4, frames=240)
+    parts, hinges = _parts(sim.object, (sim.axis_point, sim.axis_direction))
+    pos = np.where(stream.visible[..., None], stream.positions, np.nan)
+    prior = np.tile(np.arange(stream.n_markers), (stream.n_frames, 1))
+    a, b = stream.labels.index("box_b1"), stream.labels.index("box_b3")
+    prior[100:150, [a, b]] = prior[100:150, [b, a]]    # the input's labels swapped for 50 frames
+    prior[~stream.visible] = -1
+    lab = label_points(pos, parts, hinges, prior=prior)
+    truth = np.where(stream.visible, np.arange(stream.n_markers), -1)
+    score = score_labels(lab.column, truth)
+    assert score["wrong"] == 0 and score["recall"] >= 0.999, score
+
+
+def test_ghost_and_another_copy_of_the_object_are_never_taken(rng):
+    """A second box (another take's, labelled as another subject's) beside ours, and ghosts: none of its
+    points is taken for ours."""
+    from articap.capture.stream import MarkerStream
+    from articap.pipelines.files.project import declared_calibration
+    from articap.pipelines.operations.label import label_capture
+
+    sim, stream, rng = _object_capture("box", 5, frames=200)
+    raw, truth = make_raw(stream, rng)
+    other = stream.positions + np.array([0.25, 0.0, 0.0])
+    joined = MarkerStream(np.concatenate([raw.positions, other], axis=1),
+                          labels=raw.labels + tuple(f"S2:{s}x" for s in stream.labels), rate=120.0)
+    out, report = label_capture(joined, sim.object, declared_calibration(sim.axis_point, sim.axis_direction), None)
+    ours = out.select(sim.object.marker_labels)
+    d = np.linalg.norm(ours.positions - stream.positions, axis=-1)
+    assert np.nanmax(d) < 1e-9   # every labelled sample is the true marker's, metres
+    assert np.isfinite(d).sum() >= 0.995 * stream.visible.sum()
+    assert report["totals"]["labelled"] == int(np.isfinite(d).sum())
