@@ -509,6 +509,21 @@ def _heatmaps(inp: _Inputs) -> str:
     return "\n".join(imgs) if imgs else "<p>No contact heatmap in this folder (run <code>articap contact</code>).</p>"
 
 
+def _labelling(inp: _Inputs) -> str:
+    """The label stage's report (labels.json): the totals, the parts found, a row per marker."""
+    rep = _json(inp.folder / "labels.json")
+    tot, T = rep.get("totals", {}), rep.get("frames", 0)
+    head = (f"<p>{tot.get('labelled', 0)} samples labelled over {T} frames: {tot.get('kept', 0)} kept from the "
+            f"capture's labels, {tot.get('swaps_fixed', 0)} swaps fixed, {tot.get('pieces_joined', 0)} pieces joined, "
+            f"{tot.get('left_out', 0)} left out; " + ", ".join(f"{_e(p)} found in {n}/{T} frames"
+                                                              for p, n in rep.get("parts", {}).items()) + ".</p>")
+    rows = "".join(f"<tr><td>{_e(lab)}</td><td>{m['labelled']}</td><td>{m['kept']}</td><td>{m['swaps_fixed']}</td>"
+                   f"<td>{m['pieces_joined']}</td><td>{_e(', '.join(f'{n} {w}' for w, n in m['left_out'].items()))}</td></tr>"
+                   for lab, m in rep.get("markers", {}).items())
+    return head + ("<table><tr><th>marker</th><th>labelled</th><th>kept</th><th>swaps fixed</th><th>pieces joined</th>"
+                   f"<th>left out (why)</th></tr>{rows}</table>")
+
+
 def report_html(seq_dir) -> str:
     """The report page of a solved-sequence folder (or of a Sequence opened already) as one HTML string
     (module docstring)."""
@@ -522,6 +537,7 @@ def report_html(seq_dir) -> str:
     inp = _Inputs(folder, seq)
     body = [_section(inp, "Summary", _summary), _section(inp, "Warnings", _warnings),
             _section(inp, "Stage times", _stage_times),
+            *([_section(inp, "Labelling", _labelling)] if (folder / "labels.json").is_file() else []),
             _marker_table(inp), *([_section(inp, "Body", _body)] if inp.body is not None else []),
             _section(inp, "Over time", _plots),
             _section(inp, "Contact heatmaps", _heatmaps), _section(inp, "Stills", _stills)]

@@ -1,0 +1,64 @@
+"""Labelling speed: a raw capture of both hands and the laptop (120 Hz, 0.3 mm noise, pieces, swaps, ghosts)
+labelled on one core, as a multiple of real time, against a brute-force assignment per frame (every marker's
+previous position against every point of the frame, one Hungarian assignment) in the same process; the labels'
+recall and wrong rate against the truth beside it."""
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import numpy as np
+from _timing import best_of, target
+from scipy.optimize import linear_sum_assignment
+
+from articap.sim.interaction import hand_models, simulate_interaction
+from articap.sim.objects import procedural_objects
+from articap.sim.raw_captures import make_raw, score_labels
+from articap.solvers.hand_fit import hand_rig
+from articap.solvers.label_hands import hand_entity
+from articap.solvers.labelling import Hinge, RigidPart, label_points
+
+RATE, FRAMES = 120.0, 960
+
+
+def brute_force(points, start):
+    """Per frame: every marker's last position against every point, one Hungarian assignment (no gate)."""
+    T, P, _ = points.shape
+    last = start.copy()
+    for f in range(T):
+        ok = np.flatnonzero(np.isfinite(points[f, :, 0]))
+        have = np.flatnonzero(np.isfinite(last[:, 0]))
+        D = np.sqrt(((last[have, None] - points[f, ok][None]) ** 2).sum(-1))
+        r, c = linear_sum_assignment(D)
+        last[have[r]] = points[f, ok[c]]
+
+
+def main():
+    sim = procedural_objects()["laptop"]
+    rng = np.random.default_rng(0)
+    models = hand_models()
+    shapes = {k: rng.normal(scale=0.5, size=10) for k in models}
+    stream, tr = simulate_interaction(sim, FRAMES, RATE, rng, shapes=shapes, noise=0.0003, gap_fraction=0.05, name="b")
+    raw, truth = make_raw(stream, rng)
+    obj = sim.object
+    parts = [RigidPart(f"{obj.name}:{p}", tuple(obj.labels_of(p)), obj.marker_positions[obj.part_mask(p)])
+             for p in ("base", "moving")]
+    hinge = Hinge(parts[0].name, parts[1].name, sim.axis_point, sim.axis_direction, tuple(sim.range))
+    hands = [hand_entity(hand_rig(models[s], tr["layout"], s, shape=shapes[s]), f"hand:{s}") for s in ("left", "right")]
+    t_lab, lab = best_of(lambda: label_points(raw.positions, parts, [hinge], hands), repeat=2)
+    start = np.where(stream.visible[0][:, None], stream.positions[0], np.nan)
+    t_bf, _ = best_of(lambda: brute_force(raw.positions, start), repeat=2)
+    names = list(truth["labels"])
+    score = score_labels(lab.column, truth["column"][:, [names.index(s) for s in lab.labels]])
+    seconds = FRAMES / RATE
+    rt = seconds / t_lab
+    print(f"label {FRAMES} frames ({seconds:.0f} s at {RATE:g} Hz, 2 hands + laptop, {raw.n_markers} raw columns): "
+          f"{t_lab:.2f} s, {rt:.1f}x real time ({target(rt, '>=', 10, 'x')}); brute-force assignment per frame "
+          f"{t_bf:.2f} s ({t_bf / t_lab:.2f}x labelling's speed)")
+    print(f"  recall {score['recall']:.2%} ({target(score['recall'], '>=', 0.995)}), wrong {score['wrong_rate']:.3%} "
+          f"({target(score['wrong_rate'], '<=', 0.0005)})")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,137 @@
+"""`articap label` on files, the pipeline's label stage on a raw simulated take, and a real Vicon capture made raw."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from articap.pipelines.cli import main
+from articap.sim.raw_captures import make_raw, score_labels
+from conftest import shared_data
+
+
+def _hands_take(root, frames=180, seed=1):
+    from articap.capture.formats import write_markers
+    from articap.pipelines.files.project import new_subject, save_object, write_subject
+    from articap.sim.interaction import hand_models, simulate_interaction
+    from articap.sim.objects import procedural_objects
+
+    sim = procedural_objects()["box"]
+    rng = np.random.default_rng(seed)
+    shapes = {k: rng.normal(scale=0.5, size=10) for k in hand_models()}
+    stream, truth = simulate_interaction(sim, frames, 120.0, rng, shapes=shapes, noise=0.0003, gap_fraction=0.05,
+                                         name="take")
+    save_object(truth["object"], root / "box")
+    write_subject(new_subject(root / "s01", truth["layout"]))
+    raw, raw_truth = make_raw(stream, rng)
+    write_markers(raw, root / "raw.c3d")
+    return stream, raw_truth
+
+
+def test_label_cli_writes_a_capture_whose_samples_are_the_true_markers(tmp_path, capsys):
+    from articap.capture.formats import read_markers
+
+    stream, _ = _hands_take(tmp_path)
+    out = tmp_path / "labelled.c3d"
+    assert main(["label", str(tmp_path / "raw.c3d"), "--object", str(tmp_path / "box"), "--subject",
+                 str(tmp_path / "s01"), "--out", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "box:base: found in" in said and "labels.json" in said
+    got = read_markers(out)
+    ours = [s for s in stream.labels if s in got.labels]
+    assert len(ours) == stream.n_markers
+    a = got.select(ours).positions
+    b = np.where(stream.visible[..., None], stream.positions, np.nan)
+    d = np.linalg.norm(a - b, axis=-1)
+    labelled = np.isfinite(a[..., 0])
+    wrong = labelled & ~(d < 1e-5)           # C3D float32 mm: a right sample is within 0.01 mm
+    obj = slice(0, 10)
+    assert wrong[:, obj].sum() == 0 and labelled[:, obj].sum() >= 0.995 * stream.visible[:, obj].sum()
+    # the hands (both, stage I absent: the layout's mean shape): measured, not yet at the objects' rates
+    assert labelled.sum() >= 0.95 * stream.visible.sum()
+    assert wrong.sum() <= 0.01 * labelled.sum()
+
+
+def test_label_refuses_writing_over_its_input(tmp_path):
+    _hands_take(tmp_path, frames=30)
+    assert main(["label", str(tmp_path / "raw.c3d"), "--object", str(tmp_path / "box"),
+                 "--out", str(tmp_path / "raw.c3d")]) == 2
+
+
+def test_real_vicon_box_made_raw_gets_its_labels_back(tmp_path):
+    """Vicon.c3d's box (8 markers, rigid) beside Daphnee's 43 body markers: every label removed, trajectories cut
+    into anonymous pieces with swaps and ghosts; the box's labels come back, none taken from her markers."""
+    import warnings
+
+    from articap.capture.formats import read_markers
+    from articap.pipelines.operations.label import label_capture
+    from articap.pipelines.operations.new_object import run_new_object
+
+    path = shared_data("c3d", "Vicon.c3d")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        stream = read_markers(path)
+        box = [s for s in stream.labels if s.startswith("boite:")]
+        made = run_new_object(tmp_path / "boite", path, base=box)
+    obj = made["object"]
+    rng = np.random.default_rng(7)
+    raw, truth = make_raw(stream, rng, swaps=6, ghosts_per_s=4.0)
+    assert not any(s.startswith(("boite:", "Daphnee:")) for s in raw.labels)
+    labelled, report = label_capture(raw, obj, None, None)
+    names = list(truth["labels"])
+    # our labels are the new object's (object.json names them as given: the capture's)
+    tc = truth["column"][:, [names.index(s) for s in obj.marker_labels]]
+    cand = [raw.labels.index(s) for s in raw.labels]
+    assert cand == list(range(raw.n_markers))
+    from articap.capture.layout import match_labels
+
+    got = labelled.select(list(match_labels(obj.marker_labels, labelled.labels)))
+    raw_pos = np.where(raw.visible[..., None], raw.positions, np.nan)
+    col = np.full(tc.shape, -1)
+    for k in range(len(obj.marker_labels)):
+        for t in np.flatnonzero(np.isfinite(got.positions[:, k, 0])):
+            hit = np.flatnonzero(np.all(raw_pos[t] == got.positions[t, k], axis=1))
+            col[t, k] = hit[0]
+    score = score_labels(col, tc)
+    assert score["recall"] >= 0.995, score
+    assert score["wrong_rate"] <= 0.0005, score
+
+
+@pytest.fixture(scope="module")
+def raw_dataset(tmp_path_factory):
+    """A box dataset as `articap synth --raw` writes it (a 1 s take), box calibrated and stage I fitted."""
+    from articap.pipelines.demo.dataset import write_dataset
+    from articap.pipelines.runner.dataset import load_dataset
+    from articap.pipelines.runner.prepare import prepare_object, prepare_subject
+
+    folder = tmp_path_factory.mktemp("raw") / "ds"
+    write_dataset(folder, seed=3, seconds=1.0, calib_seconds=4.0, rom_seconds=3.0, objects=("box",), raw=True,
+                  truth_contact=False)
+    ds = load_dataset(folder)
+    prepare_object(ds, "box")
+    prepare_subject(ds, "s01")
+    return folder
+
+
+def test_pipeline_labels_a_raw_take_and_solves_the_object_within_noise(raw_dataset):
+    import json
+
+    from articap.pipelines.runner.dataset import load_dataset
+    from articap.pipelines.runner.sequence import run_sequence
+    from articap.sim.raw_captures import load_raw_truth
+
+    row = run_sequence(load_dataset(raw_dataset), "s01/box_use_01")
+    assert row["status"] == "done", row
+    assert row["stages"]["label"] == "ran"
+    out = raw_dataset / "out" / "s01" / "box_use_01"
+    report = json.loads((out / "labels.json").read_text())
+    assert report["parts"]["box:base"] == report["frames"]
+    assert "label: labelled" in (out / "log.txt").read_text()
+    assert "<h2>Labelling</h2>" in (out / "report.html").read_text()
+    truth = load_raw_truth(raw_dataset / "truth" / "s01" / "box_use_01" / "raw_labels.npz")
+    assert truth["column"].shape[0] == report["frames"]
+    with np.load(out / "object.npz") as z, np.load(raw_dataset / "truth" / "s01" / "box_use_01" / "object.npz") as t:
+        ok = z["valid"]
+        assert ok.mean() > 0.99
+        d = np.linalg.norm(z["trans"][ok] - t["trans"][ok], axis=1)
+        assert np.median(d) < 0.0005          # metres: within the 0.3 mm marker noise's effect on the pose
+        assert np.degrees(np.abs(z["arti"][ok] - t["arti"][ok])).max() < 1.0
