@@ -3,10 +3,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import shared_data
 
 from articap.pipelines.cli import main
 from articap.sim.raw_captures import make_raw, score_labels
-from conftest import shared_data
 
 
 def _hands_take(root, frames=180, seed=1):

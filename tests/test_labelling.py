@@ -23,8 +23,9 @@ def _truth_columns(lab, truth):
 
 
 def test_kabsch_agrees_with_fit_rigid(rng):
-    from articap.geometry.kabsch import fit_rigid
     from conftest import rigid_scene
+
+    from articap.geometry.kabsch import fit_rigid
 
     src, tgt, R, t = rigid_scene(rng, T=5, M=5, noise=0.0005)
     for f in range(5):
