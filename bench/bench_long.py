@@ -12,8 +12,9 @@ and then run through every stage in ONE process, as `articap pipeline` runs them
 
 Memory that grows with a capture grows linearly with its frames, so each stage's peak at 20 minutes is
 extrapolated from the two lengths (a + b * minutes through both points); the goals: the pipeline's peak
-under 2 GB for a 20-minute capture, synth's too, and contact.npz at most 100 MB per minute of capture.
-Pass or fail is printed; only a run that fails exits 1.
+under 2 GB for a 20-minute capture, synth's too, each stage's growth under 50 MB per minute of capture (half
+of the 100 MB a minute that alone would fill 2 GB in 20 minutes), and contact.npz at most 100 MB per minute of
+capture. Pass or fail is printed; only a run that fails exits 1.
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ from _timing import target
 
 GOAL_MB = 2000.0
 GOAL_MINUTES = 20.0
+GROWTH_GOAL_MB_PER_MIN = 50.0
 CONTACT_GOAL_MB_PER_MIN = 100.0
 KEY = "s01/box_use_01"
 FILES = ("contact.npz", "hands.npz", "markers.npz")
@@ -141,6 +143,9 @@ def main() -> int:
     ext = {s: line(a, b, ra["pipe"]["peaks"][s], rb["pipe"]["peaks"][s], at) for s in stages}
     growth = {s: (rb["pipe"]["peaks"][s] - ra["pipe"]["peaks"][s]) / ((b - a) / 60) for s in stages}
     print("  " + ", ".join(f"{s} {ext[s]:.0f} ({growth[s]:+.0f}/min)" for s in stages))
+    worst = max(stages, key=growth.get)
+    print(f"largest growth: {worst} {growth[worst]:+.0f} MB per minute, "
+          f"{target(growth[worst], '<', GROWTH_GOAL_MB_PER_MIN, ' MB/min')}")
     pipe_20 = max(line(a, b, ra["pipe_mb"], rb["pipe_mb"], at), max(ext.values()))
     synth_20 = line(a, b, ra["synth_mb"], rb["synth_mb"], at)
     print(f"pipeline peak at {GOAL_MINUTES:g} min: {pipe_20:.0f} MB, {target(pipe_20, '<', GOAL_MB, ' MB')}")

@@ -53,6 +53,8 @@ from .stream import MarkerStream
 
 _CHI3_MEDIAN = 1.5381722  # median of the norm of a standard 3D normal vector
 _WINDOW = 3               # frames each side in the robust step estimate
+_PIECE = 1 << 16          # samples (frames x markers) per piece of the whole-capture passes: bounds their
+                          # temporaries, so a long capture costs its arrays and no multiple of them
 
 
 @dataclass(frozen=True)
@@ -236,11 +238,11 @@ def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | N
     thresholds = {lab: float("nan") for lab in labels}
 
     if T >= 3:  # jumps are always reported; spikes and swaps only acted on when asked
-        score, vhat = _jump_scores(pos)
+        score = _jump_scores(pos)
         thr = _thresholds(score, spike_threshold, spike_floor)
         thresholds = {lab: float(t) for lab, t in zip(labels, thr)}
         if detect_swaps:
-            events = _swap_events(pos, vhat, score, thr)
+            events = _swap_events(pos, score, thr)
             for i, j, start, stop in _swap_runs(events, vis, pos, score, thr):
                 if swap_action == "repair":
                     for arr in (pos, vis) + ((res,) if res is not None else ()):
@@ -250,25 +252,24 @@ def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | N
                     pos[start:stop, [i, j]] = np.nan
                 swaps.append(Swap(labels[i], labels[j], int(start), int(stop), swap_action == "repair"))
             if swaps:
-                score, vhat = _jump_scores(pos)
+                score = _jump_scores(pos)
         if detect_spikes:
-            size = np.zeros((T, M))
+            taken = []   # (marker, first row, rows, size m) of each spike run, in the order passes took them
             before = vis.copy()
             for _ in range(2 * max_spike_frames + 2):  # each pass takes the shortest spikes, then rescores
-                bad, sz = _spike_segments(pos, vis, before, np.nan_to_num(score, nan=0.0) > thr, score, thr,
-                                          max_spike_frames, context)
-                if not bad.any():
+                runs = _spike_segments(pos, vis, before, score, thr, max_spike_frames, context)
+                if not runs:
                     break
-                size[bad] = sz[bad]
-                vis[bad] = False
-                pos[bad] = np.nan
-                cols = np.flatnonzero(bad.any(axis=0))
-                score[:, cols], vhat[:, cols] = _jump_scores(pos[:, cols])
-            t_idx, m_idx = np.nonzero(~vis & stream.visible & (size > 0))
-            order = np.lexsort((t_idx, m_idx))
-            spikes = [Spike(labels[m], int(t), float(size[t, m])) for t, m in zip(t_idx[order], m_idx[order])]
-        jump = np.nan_to_num(score, nan=0.0) > thr
-        t_idx, m_idx = np.nonzero(jump)
+                for m, t0, n, _sz in runs:
+                    vis[t0:t0 + n, m] = False
+                    pos[t0:t0 + n, m] = np.nan
+                taken += runs
+                cols = np.unique([m for m, *_ in runs])
+                score[:, cols] = _jump_scores(pos, cols)
+            rows = [(m, t, sz) for m, t0, n, sz in taken for t in range(t0, t0 + n)
+                    if sz > 0 and not vis[t, m] and stream.visible[t, m]]
+            spikes = [Spike(labels[m], t, float(sz)) for m, t, sz in sorted(rows)]
+        t_idx, m_idx = _jump_rows(score, thr)
         order = np.lexsort((t_idx, m_idx))
         jumps = [Jump(labels[m], int(t), float(score[t, m])) for t, m in zip(t_idx[order], m_idx[order])]
 
@@ -296,35 +297,69 @@ def clean(stream: MarkerStream, *, max_gap: float = 0.1, max_gap_frames: int | N
 
 
 # -- detection helpers ------------------------------------------------------------------
-def _jump_scores(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _jump_scores(pos: np.ndarray, cols=None) -> np.ndarray:
     """Robust step outliers.
 
-    pos : (T, M, 3) float, NaN where unseen
-    returns score (T, M) metres |v_t - v^_t| (NaN where undefined) and v^ (T, M, 3) metres per frame.
-
-    v^_t is the component-wise median of the three symmetric pair means (v_{t-o} + v_{t+o}) / 2,
-    o = 1, 2, 3: each is exact for a linear trend in v (constant acceleration), one outlying step spoils
-    only one pair, and the two opposite steps of a spike fall on opposite sides of the median.  Where
-    a gap leaves fewer than three pairs, the median of the (at least three) single steps is used.
+    pos  : (T, M, 3) float, NaN where unseen
+    cols : (C,) int, the markers to score (default all)
+    returns score (T, C) metres |v_t - v^_t|, NaN where undefined, v_t = x_t - x_{t-1} the step and v^_t
+    the robust step (`_robust_step`).  Worked out `_PIECE` samples of frames at a time (each piece with the
+    _WINDOW + 1 rows around it that its steps need), so its temporaries do not grow with the capture.
     """
     T, M, _ = pos.shape
-    v = np.full_like(pos, np.nan)
-    v[1:] = pos[1:] - pos[:-1]
-    vhat = np.empty_like(pos)
-    chunk = max(1, 1_000_000 // max(1, T * 3 * 2 * _WINDOW))  # bound the (T, chunk, 3, 6) stacks
-    for c0 in range(0, M, chunk):
-        vc = v[:, c0:c0 + chunk]
-        before = np.full(vc.shape + (_WINDOW,), np.nan)
-        after = np.full(vc.shape + (_WINDOW,), np.nan)
-        for k, o in enumerate(range(1, _WINDOW + 1)):
-            before[o:, ..., k] = vc[:-o]
-            after[:-o, ..., k] = vc[o:]
-        pairs = 0.5 * (before + after)
-        est = _nanmedian(pairs, min_count=_WINDOW)
-        single = _nanmedian(np.concatenate([before, after], axis=-1), min_count=3)
-        vhat[:, c0:c0 + chunk] = np.where(np.isnan(est), single, est)
-    score = np.linalg.norm(v - vhat, axis=2)
-    return score, vhat
+    cols = np.arange(M) if cols is None else np.asarray(cols, dtype=np.intp)
+    score = np.empty((T, len(cols)))
+    rows = max(256, _PIECE // max(1, len(cols)))
+    for a in range(0, T, rows):
+        b = min(T, a + rows)
+        lo, hi = max(0, a - _WINDOW - 1), min(T, b + _WINDOW)
+        v = _steps(pos[lo:hi][:, cols])
+        score[a:b] = np.linalg.norm(v[a - lo:b - lo] - _robust_step(v)[a - lo:b - lo], axis=2)
+    return score
+
+
+def _steps(p: np.ndarray) -> np.ndarray:
+    """(n, C, 3) frame-to-frame steps x_t - x_{t-1} of rows p (n, C, 3); the first row NaN."""
+    v = np.full_like(p, np.nan)
+    v[1:] = p[1:] - p[:-1]
+    return v
+
+
+def _robust_step(v: np.ndarray) -> np.ndarray:
+    """v^ (n, C, 3) of steps v (n, C, 3) (NaN where unseen), metres per frame: the component-wise median of the
+    three symmetric pair means (v_{t-o} + v_{t+o}) / 2, o = 1, 2, 3: each is exact for a linear trend in v
+    (constant acceleration), one outlying step spoils only one pair, and the two opposite steps of a spike
+    fall on opposite sides of the median.  Where a gap (or the rows given) leaves fewer than three pairs, the
+    median of the (at least three) single steps is used."""
+    before = np.full(v.shape + (_WINDOW,), np.nan)
+    after = np.full(v.shape + (_WINDOW,), np.nan)
+    for k, o in enumerate(range(1, _WINDOW + 1)):
+        before[o:, ..., k] = v[:-o]
+        after[:-o, ..., k] = v[o:]
+    est = _nanmedian(0.5 * (before + after), min_count=_WINDOW)
+    single = _nanmedian(np.concatenate([before, after], axis=-1), min_count=3)
+    return np.where(np.isnan(est), single, est)
+
+
+def _robust_step_at(pos: np.ndarray, t: int, cols) -> np.ndarray:
+    """(C, 3) v^ of markers cols at row t, from the rows around t alone (the same numbers as over all rows)."""
+    lo, hi = max(0, t - _WINDOW - 1), min(len(pos), t + _WINDOW + 1)
+    return _robust_step(_steps(pos[lo:hi][:, cols]))[t - lo]
+
+
+def _jumps(score: np.ndarray, thr: np.ndarray) -> np.ndarray:
+    """(T, M) bool: score above the marker's threshold (NaN is not), `_PIECE` samples of markers at a time."""
+    T, M = score.shape
+    out = np.empty((T, M), bool)
+    step = max(1, _PIECE // max(1, T))
+    for c in range(0, M, step):
+        out[:, c:c + step] = np.nan_to_num(score[:, c:c + step], nan=0.0) > thr[c:c + step]
+    return out
+
+
+def _jump_rows(score: np.ndarray, thr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, markers) of every jump (np.nonzero of `_jumps`)."""
+    return np.nonzero(_jumps(score, thr))
 
 
 def _nanmedian(a: np.ndarray, min_count: int) -> np.ndarray:
@@ -340,15 +375,20 @@ def _nanmedian(a: np.ndarray, min_count: int) -> np.ndarray:
 
 def _thresholds(score: np.ndarray, k: float, floor: float) -> np.ndarray:
     """(M,) metres: max(k * robust scale, floor) per marker; floor where a marker has no scores."""
-    finite = np.isfinite(score)
-    scale = np.full(score.shape[1], np.nan)
-    has = finite.any(axis=0)
-    if has.any():
-        scale[has] = np.nanmedian(np.where(finite[:, has], score[:, has], np.nan), axis=0) / _CHI3_MEDIAN
+    T, M = score.shape
+    scale = np.full(M, np.nan)
+    step = max(1, _PIECE // max(1, T))
+    for c in range(0, M, step):   # pieces of markers (the median of each is its own)
+        sc = score[:, c:c + step]
+        finite = np.isfinite(sc)
+        has = finite.any(axis=0)
+        if has.any():
+            scale[c + np.flatnonzero(has)] = np.nanmedian(np.where(finite[:, has], sc[:, has], np.nan),
+                                                          axis=0) / _CHI3_MEDIAN
     return np.fmax(k * scale, floor)
 
 
-def _swap_events(pos, vhat, score, thr) -> list[tuple[int, int, int]]:
+def _swap_events(pos, score, thr) -> list[tuple[int, int, int]]:
     """(frame, i, j), i < j, where markers i and j both jump and each lands where the other was headed.
 
     The prediction is one-sided, x(t-1) + (x(t-1) - x(t-2)) (v^ would mix the two markers' speeds
@@ -356,7 +396,7 @@ def _swap_events(pos, vhat, score, thr) -> list[tuple[int, int, int]]:
     within the marker's threshold or a quarter of the jump, and the crossed errors must be less than half
     the direct ones.
     """
-    jump = np.nan_to_num(score, nan=0.0) > thr
+    jump = _jumps(score, thr)
     frames = np.flatnonzero(jump.sum(axis=1) >= 2)
     events = []
     for t in frames:  # few frames: only where two or more markers jump together
@@ -364,7 +404,8 @@ def _swap_events(pos, vhat, score, thr) -> list[tuple[int, int, int]]:
             continue
         c = np.flatnonzero(jump[t])
         step = pos[t - 1, c] - pos[t - 2, c] if t >= 2 else np.full((len(c), 3), np.nan)
-        step = np.where(np.isnan(step), vhat[t, c], step)
+        if np.isnan(step).any():
+            step = np.where(np.isnan(step), _robust_step_at(pos, int(t), c), step)
         pred = pos[t - 1, c] + step                                   # (k, 3) where each was headed
         cross = np.linalg.norm(pos[t, c][:, None] - pred[None], axis=2)  # [a, b]: a landed where b was headed
         direct = np.diag(cross)
@@ -524,7 +565,7 @@ def _link_cost(pos, x, seen, e, f, pair, thr) -> float:
 _RIGID_WINDOW = 8           # rows each side of a gap over which rigid partners are found
 
 
-def _spike_segments(pos, vis, before, jump, score, thr, max_len, context) -> tuple[np.ndarray, np.ndarray]:
+def _spike_segments(pos, vis, before, score, thr, max_len, context) -> list[tuple[int, int, int, float]]:
     """Seen runs cut at jumps; the shortest ones bounded by a jump (both sides first) are spikes.
 
     A run with a jump on both sides must also stand off the bridge: a spline through the seen frames
@@ -534,44 +575,51 @@ def _spike_segments(pos, vis, before, jump, score, thr, max_len, context) -> tup
     and goes on length alone, but only a gap of the input (`before`), not one left by an earlier
     spike pass, or a stretch of reconstruction steps would be eaten from the edge inwards.
 
-    pos : (T, M, 3) metres, NaN where unseen ; vis, before, jump : (T, M) bool ; score : (T, M) metres
+    pos : (T, M, 3) metres, NaN where unseen ; vis, before : (T, M) bool ; score : (T, M) metres
     thr : (M,) metres ; max_len, context : frames
-    returns bad (T, M) bool and size (T, M) metres (largest bounding jump, for the report)
+    returns the spikes of this pass, (marker, first row, rows, size) each, size in metres the larger jump
+    bounding the run (for the report).  Runs are found `_PIECE` samples of markers at a time; the class
+    taken (shortest, then bounded on both sides) is the smallest over all markers.
     """
     T, M = vis.shape
-    bad = np.zeros(T * M, bool)
-    size = np.zeros(T * M)
-    prev = np.vstack([np.zeros((1, M), bool), vis[:-1]])
-    jump = jump & vis & prev
-    start = vis & (~prev | jump)
-    S = start.T.ravel()
-    V = vis.T.ravel()
-    J = jump.T.ravel()
-    first = np.flatnonzero(S)
-    if len(first) == 0:
-        return bad.reshape(M, T).T, size.reshape(M, T).T
-    seg = np.cumsum(S) - 1
-    length = np.bincount(seg[V], minlength=len(first))
-    last = first + length - 1
-    left = J[first]
-    nxt = np.minimum(last + 1, T * M - 1)
-    right = ((last % T) < T - 1) & J[nxt]
-    B = before.T.ravel()
-    gap_left = ((first % T) == 0) | ~B[np.maximum(first - 1, 0)]
-    gap_right = ((last % T) == T - 1) | ~B[nxt]
-    spike = (length <= max_len) & ((left & right) | (left & gap_right) | (right & gap_left))
-    for k in np.flatnonzero(spike & left & right):  # few: only short runs between two jumps
-        m, t0, n = first[k] // T, first[k] % T, length[k]
-        spike[k] = _stands_off(pos[:, m], vis[:, m], t0, n, thr[m], context)
-    if spike.any():  # only the most certain class this pass: shortest, then bounded on both sides
+    found = []   # per piece: marker, first row, length, key, size of its spike candidates
+    step = max(1, _PIECE // max(1, T))
+    for c in range(0, M, step):
+        v = vis[:, c:c + step]
+        k = v.shape[1]
+        prev = np.vstack([np.zeros((1, k), bool), v[:-1]])
+        jump = (np.nan_to_num(score[:, c:c + step], nan=0.0) > thr[c:c + step]) & v & prev
+        start = v & (~prev | jump)
+        S = start.T.ravel()
+        first = np.flatnonzero(S)
+        if len(first) == 0:
+            continue
+        V = v.T.ravel()
+        J = jump.T.ravel()
+        seg = np.cumsum(S) - 1
+        length = np.bincount(seg[V], minlength=len(first))
+        last = first + length - 1
+        left = J[first]
+        nxt = np.minimum(last + 1, T * k - 1)
+        right = ((last % T) < T - 1) & J[nxt]
+        B = before[:, c:c + step].T.ravel()
+        gap_left = ((first % T) == 0) | ~B[np.maximum(first - 1, 0)]
+        gap_right = ((last % T) == T - 1) | ~B[nxt]
+        spike = (length <= max_len) & ((left & right) | (left & gap_right) | (right & gap_left))
+        for i in np.flatnonzero(spike & left & right):  # few: only short runs between two jumps
+            m, t0, n = c + first[i] // T, first[i] % T, length[i]
+            spike[i] = _stands_off(pos[:, m], vis[:, m], t0, n, thr[m], context)
+        if not spike.any():
+            continue
+        sc = score[:, c:c + step].T.ravel()
+        size = np.maximum(np.where(left, sc[first], 0.0), np.where(right, sc[nxt], 0.0))
         key = 2 * length + ~(left & right)
-        spike &= key == key[spike].min()
-    sc = score.T.ravel()
-    size_seg = np.maximum(np.where(left, sc[first], 0.0), np.where(right, sc[nxt], 0.0))
-    for f, n, sz in zip(first[spike], length[spike], size_seg[spike]):  # few: only the spikes
-        bad[f:f + n] = True
-        size[f:f + n] = sz
-    return bad.reshape(M, T).T, size.reshape(M, T).T
+        found.append((c + first[spike] // T, first[spike] % T, length[spike], key[spike], size[spike]))
+    if not found:
+        return []
+    m, t0, n, key, size = (np.concatenate(a) for a in zip(*found))
+    take = key == key.min()   # only the most certain class this pass: shortest, then bounded on both sides
+    return [(int(a), int(b), int(c), float(d)) for a, b, c, d in zip(m[take], t0[take], n[take], size[take])]
 
 
 def _stands_off(p, seen, t0, n, thr, context) -> bool:
@@ -625,11 +673,10 @@ def _bridge(knots, y, s, n, n_left, n_right):
 
 def _fill_gaps(pos, vis, gm, gs, gl, context) -> None:
     """Fill the given interior gaps in place with `_bridge` splines through nearby seen frames."""
-    seen = {}
-    for m, s, n in zip(gm, gs, gl):  # a loop over gaps, each a small spline
-        if m not in seen:
-            seen[m] = np.flatnonzero(vis[:, m])
-        idx = seen[m]
+    marker, idx = None, None
+    for m, s, n in zip(gm, gs, gl):  # a loop over gaps (by marker), each a small spline
+        if m != marker:              # one marker's seen rows at a time
+            marker, idx = m, np.flatnonzero(vis[:, m])
         left, right = _context(idx, np.searchsorted(idx, s), s, n, context)  # interior: both sides exist
         knots = np.concatenate([left, right])
         pos[s:s + n, m] = _bridge(knots, pos[knots, m], s, n, len(left), len(right))[0]

@@ -113,6 +113,8 @@ def sequence_markers(folder, first_frame: int, frames: int) -> dict | None:
     first = int(z["first_frame"]) if "first_frame" in z else first_frame
     if pos.ndim != 3 or pos.shape[2] != 3 or vis.shape != pos.shape[:2] or len(labels) != pos.shape[1]:
         raise ArticapError(f"{path}: positions {pos.shape}, visible {vis.shape} and {len(labels)} labels disagree")
+    if first == first_frame and len(pos) == frames:   # the rows already: no aligned copy of a long capture
+        return {"positions": pos.astype(np.float64, copy=False), "visible": vis, "filled": filled, "labels": labels}
     M = pos.shape[1]
     out = {"positions": np.full((frames, M, 3), np.nan), "visible": np.zeros((frames, M), bool),
            "filled": np.zeros((frames, M), bool), "labels": labels}

@@ -46,11 +46,15 @@ vertical-align:top;font-size:13px} th{background:#f0f0f0} .num{text-align:right;
 
 # -- reading what is there -------------------------------------------------------------------------
 
-def _npz(path: Path) -> dict | None:
-    """All arrays of an npz file, or None when it is absent; ArticapError when damaged."""
-    from articap.pipelines.files.npz import read_npz
+def _npz(path: Path, wanted=None) -> dict | None:
+    """The arrays of an npz file (those whose names `wanted(name)` accepts, when given), or None when it is
+    absent; ArticapError when damaged. The page reads only what it shows, so a long capture's per-frame
+    joints and marker positions are not held twice."""
+    from articap.pipelines.files.npz import npz_keys, read_npz
 
-    return read_npz(path, absent_ok=True)
+    if wanted is None or not path.is_file():
+        return read_npz(path, absent_ok=True)
+    return read_npz(path, [k for k in npz_keys(path) if wanted(k)])
 
 
 class _Contact:
@@ -113,10 +117,13 @@ class _Inputs:
         self.clean = self._try("clean.json", lambda: _json(folder / "clean.json"))
         self.manifest = self._try("manifest.json", lambda: _json(folder / "manifest.json"))
         self.object = self._try("object.npz", lambda: _npz(folder / "object.npz"))
-        self.hands = self._try("hands.npz", lambda: _npz(folder / "hands.npz"))
+        self.hands = self._try("hands.npz", lambda: _npz(folder / "hands.npz",
+                                                         lambda k: k.endswith(("_valid", "_fitting_err"))))
         self.contact = self._try("contact.npz", lambda: _contact(folder / "contact.npz"))
         self.body = self._try("body.npz", lambda: _npz(folder / "body.npz")) if (folder / "body.npz").is_file() else None
-        raw_markers = self._try("markers.npz", lambda: _npz(folder / "markers.npz"))
+        # its frame numbers, rate and source here; its samples aligned to the rows below (sequence_markers)
+        raw_markers = self._try("markers.npz", lambda: _npz(folder / "markers.npz",
+                                                            lambda k: k in ("first_frame", "rate", "source")))
         # the capture's frame numbers and rate: sequence.json, else the cleaned capture, else rows
         src = [raw, raw_markers or {}, self.clean or {}]
         self.name = str(raw.get("name") or folder.name)
@@ -125,7 +132,7 @@ class _Inputs:
         lengths = [len(a["valid"]) for a in [self.object] if a is not None and "valid" in a]
         lengths += [len(v) for k, v in (self.hands or {}).items() if k.endswith("_valid")]
         self.frames = int(raw.get("frames") or (lengths[0] if lengths else 0) or
-                          (len(raw_markers["visible"]) if raw_markers is not None else 0))
+                          (self._marker_rows(folder) if raw_markers is not None else 0))
         self.markers, self.source = None, ""
         if raw_markers is not None:
             from articap.pipelines.outputs.meshes import sequence_markers
@@ -151,6 +158,11 @@ class _Inputs:
         for png in ("contact_hands.png", "contact_object.png"):
             if not (folder / png).is_file():
                 self.missing.append(f"{png} absent: no heatmap")
+
+    def _marker_rows(self, folder: Path) -> int:
+        """The rows of markers.npz (only when no other file says how many frames the sequence has)."""
+        z = self._try("markers.npz", lambda: _npz(folder / "markers.npz", lambda k: k == "visible")) or {}
+        return len(z["visible"]) if "visible" in z else 0
 
     def _sequence(self):
         from articap.pipelines.files.sequence_folder import read_sequence

@@ -105,10 +105,12 @@ class _Sequence:
 
     @functools.cached_property
     def stream(self):
-        """The capture as read (by the read and clean stages; the later ones load markers.npz)."""
+        """The capture as read (by the read and clean stages; the later ones load markers.npz), without the
+        per-sample residuals: markers.npz does not keep them, so the clean stage need not carry a copy."""
         from articap.capture.formats import read_markers
 
-        return read_markers(self.entry.capture)
+        stream = read_markers(self.entry.capture)
+        return stream if stream.residual is None else stream.replace(residual=None)
 
     @property
     def solved(self):

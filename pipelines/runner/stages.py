@@ -55,6 +55,17 @@ def load_markers(path):
                             first_frame=int(z["first_frame"]), meta={"source": str(z["source"])})
 
 
+def load_measured(path):
+    """markers.npz with its measured samples only (fills NaN, `filled` all False: what the fits see,
+    articap.pipelines.operations.markers.measured), made on the arrays just loaded, so a fit stage holds one
+    copy of a long capture's positions, not two."""
+    stream = load_markers(path)
+    if stream.filled.any():
+        stream.positions[~stream.visible] = np.nan
+        stream.filled[:] = False
+    return stream
+
+
 def object_files(folder, obj) -> list[Path]:
     """What an object's solve depends on: object.json, calib.json and the part meshes (obj: its loaded object;
     a pose-only part has none)."""
@@ -122,7 +133,7 @@ def _object(ctx):
     from articap.pipelines.operations.object import solve
 
     cal = load_calibration(ctx.object_dir, ctx.obj)
-    stream = load_markers(ctx.path(MARKERS))
+    stream = load_measured(ctx.path(MARKERS))
     sol, stats = solve(ctx.obj, cal, stream, outlier_mm=ctx.settings["outlier_mm"], folder=ctx.object_dir,
                        allow_missing=ctx.settings["allow_missing_markers"])
     written = save_solution(ctx.folder, ctx.entry.name, sol, cal, export_rate=_export_rate(ctx), owned=True,
@@ -134,7 +145,7 @@ def _hands(ctx):
     from articap.pipelines.files.solutions import save_hands
     from articap.pipelines.operations.hands import NoHandMarkers, stage_two
 
-    stream = load_markers(ctx.path(MARKERS))
+    stream = load_measured(ctx.path(MARKERS))
     if not ctx.subject.markers:
         for p in (ctx.path("hands.npz"), ctx.path(f"{ctx.entry.name}.mano.npy")):
             p.unlink(missing_ok=True)
@@ -160,7 +171,7 @@ def _body(ctx):
     from articap.pipelines.files.body_file import BODY_FILE, body_arrays, save_body
     from articap.pipelines.operations.body import hand_joints, skip_reason, stage_two
 
-    stream = load_markers(ctx.path(MARKERS))
+    stream = load_measured(ctx.path(MARKERS))
     why = skip_reason(ctx.subject, stream)
     if why is not None:
         ctx.path(BODY_FILE).unlink(missing_ok=True)
