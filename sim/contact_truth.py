@@ -60,7 +60,12 @@ def _shell_signed(m, points):
     np.minimum.at(dist, rep, sq)
     # inside = winding number > 1/2 (solid angles summed over every face): ray parity (trimesh's contains)
     # calls a point outside where a posed finger's folded skin covers it twice
-    return np.where(points_inside(points, m), -np.sqrt(dist), np.sqrt(dist))
+    # outside its bounding box a point is outside a closed shell (winding number 0): only those within it are summed
+    inside = np.zeros(len(points), dtype=bool)
+    box = np.flatnonzero(((points >= m.bounds[0]) & (points <= m.bounds[1])).all(axis=1))
+    if len(box):
+        inside[box] = points_inside(points[box], m)
+    return np.where(inside, -np.sqrt(dist), np.sqrt(dist))
 
 
 def _segments_hit_triangles(p0, p1, a, b, c, eps=1e-15):
@@ -81,15 +86,21 @@ def _segments_hit_triangles(p0, p1, a, b, c, eps=1e-15):
 
 def triangle_pairs_intersecting(tri1: np.ndarray, tri2: np.ndarray, chunk: int = 200):
     """All intersecting pairs of triangles tri1 (F1, 3, 3) x tri2 (F2, 3, 3) -> (faces of 1, faces of 2) unique."""
+    if not len(tri1) or not len(tri2):
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     lo1, hi1 = tri1.min(axis=1), tri1.max(axis=1)
     lo2, hi2 = tri2.min(axis=1), tri2.max(axis=1)
+    # a triangle whose box misses the other mesh's whole box meets none of its triangles: only the rest are paired
+    near1 = np.flatnonzero(((lo1 <= hi2.max(axis=0)) & (hi1 >= lo2.min(axis=0))).all(axis=1))
+    near2 = np.flatnonzero(((lo2 <= hi1.max(axis=0)) & (hi2 >= lo1.min(axis=0))).all(axis=1))
     hit1, hit2 = [], []
-    for s in range(0, len(tri1), chunk):
-        over = ((lo1[s:s + chunk, None] <= hi2[None]) & (hi1[s:s + chunk, None] >= lo2[None])).all(axis=-1)
+    for s in range(0, len(near1), chunk):
+        rows = near1[s:s + chunk]
+        over = ((lo1[rows, None] <= hi2[None, near2]) & (hi1[rows, None] >= lo2[None, near2])).all(axis=-1)
         i, j = np.nonzero(over)
         if not len(i):
             continue
-        i = i + s
+        i, j = rows[i], near2[j]
         A, B = tri1[i], tri2[j]
         hit = np.zeros(len(i), dtype=bool)
         for k in range(3):
