@@ -2,7 +2,10 @@
 input): sequence.json, object.npz, hands.npz (the simulated truth, with invalid runs and residuals put
 in), contact.npz and its heatmaps (articap contact on it), markers.npz and clean.json (articap.capture.clean
 on the simulated capture) and a manifest.json, following the s14 folder contract."""
+import atexit
 import json
+import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -18,8 +21,23 @@ def _savez(path: Path, arrays: dict) -> None:
         np.savez(fh, **arrays)
 
 
+_BUILT: dict = {}   # (frames, seed, contact) -> the folder built for it once this session
+
+
 def solved_folder(folder: Path, *, frames: int = 240, seed: int = 7, contact: bool = True) -> Path:
-    """Write the folder (module docstring); -> folder."""
+    """Write the folder (module docstring); -> folder. It is seeded, so each (frames, seed, contact) is built
+    once a session (a simulation, a clean and a contact run) and copied for every module that asks; its
+    paths are stored relative to it."""
+    key = (int(frames), int(seed), bool(contact))
+    if key not in _BUILT:
+        root = Path(tempfile.mkdtemp(prefix="articap-solved-"))
+        atexit.register(shutil.rmtree, root, ignore_errors=True)
+        _BUILT[key] = _build(root / "box_use_01", frames=frames, seed=seed, contact=contact)
+    shutil.copytree(_BUILT[key], folder, dirs_exist_ok=True)
+    return Path(folder)
+
+
+def _build(folder: Path, *, frames: int, seed: int, contact: bool) -> Path:
     from articap.capture.clean import clean
     from articap.pipelines.cli.contact import contact_folder
     from articap.pipelines.demo.truth import write_truth_sequence
