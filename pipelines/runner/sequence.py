@@ -230,6 +230,7 @@ def _run_stage(ctx, stage: str, forced: bool) -> tuple[str, list[str]]:
             if stage in FITS:
                 ctx._solved = None   # the folder the later stages open changed
         finally:
+            release_heap()
             said = list(dict.fromkeys(str(w.message) for w in caught))   # each once
             for m in said:
                 ctx.log(f"{stage}: warning: {m}")
@@ -237,6 +238,25 @@ def _run_stage(ctx, stage: str, forced: bool) -> tuple[str, list[str]]:
     ctx.manifest.record(stage, inputs, settings, seconds, stats, outputs, warnings=said)
     ctx.log(f"{stage}: ran in {seconds:.2f} s; {_brief(stats)}")
     return "ran", said
+
+
+@functools.cache
+def _malloc_trim():
+    import ctypes
+
+    try:
+        return ctypes.CDLL("libc.so.6").malloc_trim   # glibc
+    except (OSError, AttributeError):
+        return None
+
+
+def release_heap() -> None:
+    """Give the memory a stage freed back to the system. glibc keeps freed blocks below its mmap threshold in
+    the heap, so without this the stages after the contact stage would go on holding its peak, which on a long
+    capture grows with its length. Nothing where the C library is not glibc."""
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
 
 
 def _brief(stats: dict) -> str:
