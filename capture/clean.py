@@ -307,13 +307,14 @@ def _jump_scores(pos: np.ndarray, cols=None) -> np.ndarray:
     _WINDOW + 1 rows around it that its steps need), so its temporaries do not grow with the capture.
     """
     T, M, _ = pos.shape
-    cols = np.arange(M) if cols is None else np.asarray(cols, dtype=np.intp)
-    score = np.empty((T, len(cols)))
-    rows = max(256, _PIECE // max(1, len(cols)))
+    cols = slice(None) if cols is None else np.asarray(cols, dtype=np.intp)
+    C = M if isinstance(cols, slice) else len(cols)
+    score = np.empty((T, C))
+    rows = max(256, _PIECE // max(1, C))
     for a in range(0, T, rows):
         b = min(T, a + rows)
         lo, hi = max(0, a - _WINDOW - 1), min(T, b + _WINDOW)
-        v = _steps(pos[lo:hi][:, cols])
+        v = _steps(pos[lo:hi, cols])
         score[a:b] = np.linalg.norm(v[a - lo:b - lo] - _robust_step(v)[a - lo:b - lo], axis=2)
     return score
 
@@ -337,8 +338,10 @@ def _robust_step(v: np.ndarray) -> np.ndarray:
         before[o:, ..., k] = v[:-o]
         after[:-o, ..., k] = v[o:]
     est = _nanmedian(0.5 * (before + after), min_count=_WINDOW)
-    single = _nanmedian(np.concatenate([before, after], axis=-1), min_count=3)
-    return np.where(np.isnan(est), single, est)
+    short = np.isnan(est)   # few (next to gaps and the ends): the single steps' median only there
+    if short.any():
+        est[short] = _nanmedian(np.concatenate([before[short], after[short]], axis=-1), min_count=3)
+    return est
 
 
 def _robust_step_at(pos: np.ndarray, t: int, cols) -> np.ndarray:
