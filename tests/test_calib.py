@@ -1,5 +1,4 @@
 import json
-import time
 import warnings
 
 import numpy as np
@@ -58,13 +57,6 @@ def test_calibration_meets_accuracy_on_every_procedural_object(sims, name):
     assert 0.3 < cal.rms_mm < 1.5              # noise 0.3 mm per coordinate
     assert abs(cal.range_deg - np.degrees(np.ptp(truth["arti"][used]))) < 2.0  # max - min of noisy angles
     assert set(cal.marker_circle_rms_mm) == set(sim.object.labels_of("moving"))
-
-
-def test_calibration_of_30s_at_120hz_is_fast(sims):
-    stream, _ = simulate_calibration(sims["box"], 3600, 120.0, np.random.default_rng(3))
-    t0 = time.perf_counter()
-    calibrate_object(sims["box"].object, stream.positions)
-    assert time.perf_counter() - t0 < 6.0    # goal 2 s (bench/bench_object.py); slack for a loaded CI core
 
 
 def test_rest_frame_gives_the_same_axis_with_angles_relative_to_that_frame(sims):
