@@ -31,6 +31,9 @@ RIG_DISOWN = 0.008
 NEAR_HAND = 0.04
 #: core hypotheses judged by the rig when finding a hand
 HYPOTHESES = 4
+#: markers nearer than this on the rest hand (metres) may be taken for each other (thumb-tip pairs): the rig
+#: tests each exchange when it finds a hand
+SWAP_NEAR = 0.026
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,6 +95,8 @@ class HandTracker:
         self.disowned = 0
         self.need_search = True
         self.points = None   # (T, P, 3) the points labelled (set by label_points)
+        a, b = np.nonzero((d < SWAP_NEAR) & ~np.eye(self.M, dtype=bool))
+        self.pairs = np.stack([a, b], 1)        # (n, 2) both orders: a's point tried as b's
 
     # -- prediction ---------------------------------------------------------------------------------
     def predict(self, f, lab_pos):
@@ -256,9 +261,60 @@ class HandTracker:
             if pred is None:
                 return None
         rows = np.flatnonzero(col[self.index] >= 0)
-        d = pred[rows] - frame.pts[col[self.index[rows]]]
-        rms = float(np.sqrt(np.mean(np.sum(d ** 2, -1)))) if len(rows) else 1.0
-        return got, rms, pred
+        obs = np.full((self.M, 3), np.nan)
+        obs[rows] = frame.pts[col[self.index[rows]]]
+        return self._unswap(frame, cont, obs)[:3]
+
+    def _gathered(self, frame, pred, cont):
+        """(markers the prediction (M, 3) gathers within the hand gate, their rms metres, their points (M, 3))."""
+        sub = _Scratch(frame)
+        K = len(frame.pred)
+        col = np.full(K, -1)
+        got = self._assign(sub, pred, np.full(self.M, self.cfg.hand_gate), cont, col, np.zeros(K, np.int8))
+        rows = np.flatnonzero(col[self.index] >= 0)
+        obs = np.full((self.M, 3), np.nan)
+        obs[rows] = frame.pts[col[self.index[rows]]]
+        rms = float(np.sqrt(np.mean(np.sum((pred[rows] - obs[rows]) ** 2, -1)))) if len(rows) else 1.0
+        return got, rms, obs
+
+    def _unswap(self, frame, cont, obs, ties=True):
+        """The rig fitted to what it gathered can explain a marker on its neighbour's point (a thumb tip's two
+        markers) as well as the truth: the labels as they are (obs (M, 3), NaN unseen) and each exchange of near
+        markers (self.pairs) are fitted in one batch from the last fit, each judged by the markers its fit gathers
+        within the hand gate and their rms. -> (gathered, rms, (M, 3) prediction, changed); a hypothesis as good
+        as the best that labels a pair otherwise leaves that pair out (NaN in the prediction) when `ties`."""
+        from .kinematics import positions
+        from .marker_solve import FitConfig, FrameProblem, solve_frames
+
+        seen = np.isfinite(obs[:, 0])
+        a, b = self.pairs.T
+        pairs = self.pairs[seen[a] & (~seen[b] | (a < b))]   # an exchange of two seen markers once
+        B = len(pairs) + 1
+        hyp = np.repeat(obs[None], B, 0)
+        n = np.arange(1, B)
+        hyp[n, pairs[:, 1]] = obs[pairs[:, 0]]
+        hyp[n, pairs[:, 0]] = obs[pairs[:, 1]]
+        R, t = self.rig_fit
+        R, t, _ = solve_frames(FrameProblem(self._kin, hyp, FitConfig()), np.repeat(R[:1], B, 0),
+                               np.repeat(t[:1], B, 0), 12)
+        self.rig_fits += 1
+        preds = positions(self._kin, R, t)
+        scores = [self._gathered(frame, p, cont)[:2] for p in preds]
+        g0, r0 = scores[0]
+        best = 0
+        for i in range(1, B):
+            g, r = scores[i]
+            if g > scores[best][0] or (g == scores[best][0] and r < 0.5 * scores[best][1]):
+                best = i
+        g, r = scores[best]
+        # another exchange as good as the best: that pair could be either way, left out
+        out = pairs[[i - 1 for i in range(1, B) if ties and i != best and scores[i][0] >= g and scores[i][1] < 2 * r]]
+        self.rig_fit = (R[best:best + 1], t[best:best + 1])
+        pred = preds[best]
+        if len(out):
+            pred = pred.copy()
+            pred[out.ravel()] = np.nan
+        return g, r, pred, bool(best) or bool(len(out))
 
     def _rig_predict(self, obs, cold=False, check=True):
         """All markers from the rig fitted to obs (M, 3) (NaN unseen); None when the fit fails."""
@@ -305,7 +361,27 @@ class HandTracker:
             self.disowned += len(off)
             rows = np.setdiff1d(rows, off)
         pred[rows] = np.nan
-        return self._assign(frame, pred, np.full(self.M, RIG_GATE), cont, column, why)
+        got = self._assign(frame, pred, np.full(self.M, RIG_GATE), cont, column, why)
+        self._check_swaps(frame, cont, column, why)
+        return got
+
+    def _check_swaps(self, frame, cont, column, why):
+        """The hand's labels of this frame tested against their near markers' exchanges (`_unswap`): an exchange
+        whose fit gathers more relabels the hand from that fit (an as good one keeps the labels tracked so far)."""
+        k = self.index[column[self.index] >= 0]
+        if len(k) < 6 or not len(self.pairs):
+            return
+        cols = column[k]
+        obs = np.full((self.M, 3), np.nan)
+        obs[k - self.index[0]] = frame.pts[cols]
+        frame.free[cols] = True
+        _, _, pred, changed = self._unswap(frame, cont, obs, ties=False)
+        if not changed:
+            frame.free[cols] = False
+            return
+        column[k] = -1
+        why[k] = AMBIGUOUS
+        self._assign(frame, pred, np.full(self.M, self.cfg.hand_gate), cont, column, why)
 
     def _relate(self, f, column):
         """The hand core's pose in the object's base frame, kept for finding the hand again."""
