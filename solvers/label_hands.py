@@ -11,7 +11,7 @@ assigned, fitted and assigned again in narrowing gates.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -29,6 +29,8 @@ RIG_GATE = 0.012
 RIG_DISOWN = 0.008
 #: a point nobody claimed this near a labelled marker of the hand (metres) calls for the rig pass
 NEAR_HAND = 0.04
+#: frames between updates of the hand's pose relative to the object (what finds a lost hand again)
+RELATE_EVERY = 4
 #: core hypotheses judged by the rig when finding a hand
 HYPOTHESES = 4
 #: markers nearer than this on the rest hand (metres) may be taken for each other (thumb-tip pairs): the rig
@@ -60,17 +62,6 @@ def hand_entity(rig, name: str) -> HandEntity:
     rest = positions(kin, R, np.zeros((1, 3)))[0]
     core = kin.W[:, 0] > 0.99
     return HandEntity(name, tuple(rig.labels), rest, core, rig)
-
-
-def _wkabsch(src, dst, w):
-    """Weighted rigid fit dst ≈ src @ R.T + t (n, 3), weights (n,) > 0."""
-    w = w / w.sum()
-    sc, dc = w @ src, w @ dst
-    H = ((src - sc) * w[:, None]).T @ (dst - dc)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
-    return R, dc - R @ sc
 
 
 class HandTracker:
@@ -120,27 +111,42 @@ class HandTracker:
         pred[st] = p1[st]
         gate[st] = 1.5 * cfg.hand_gate
         gone = np.flatnonzero(~s1 & (self.last >= 0))
-        for m in gone:
-            p = self._carry(m, self.last[m], f - 1, lab_pos, s1, p1)
-            if p is not None:
-                pred[m] = p
-                gate[m] = cfg.carry_gate
+        if len(gone):
+            p, ok = self._carry(gone, lab_pos, s1, p1)
+            pred[gone[ok]] = p[ok]
+            gate[gone[ok]] = cfg.carry_gate
         return pred, gate
 
-    def _carry(self, m, s, now, lab_pos, s_now, p_now):
-        """Marker m's position at s carried to `now` by its neighbours' rigid motion (None: too few)."""
-        ps = lab_pos[s, self.index]
-        both = s_now & np.isfinite(ps[:, 0])
-        w = self.W[m] * both
-        use = np.flatnonzero(w > 1e-3)
-        if len(use) < 3:
-            return None
-        if len(use) > 6:
-            use = use[np.argsort(-w[use])[:6]]
-        if spread(ps[use]) < 2e-3:
-            return None
-        R, t = _wkabsch(ps[use], p_now[use], w[use])
-        return R @ ps[m] + t
+    def _carry(self, gone, lab_pos, s_now, p_now):
+        """Markers `gone` (G,) at the frame each was last seen, carried to now by the rigid motion of their
+        neighbours (the 6 nearest on the rest hand seen both then and now, weighted by W), all at once ->
+        (G, 3) positions, (G,) bool: enough neighbours, not collinear."""
+        G = len(gone)
+        ps = lab_pos[self.last[gone]][:, self.index]                        # (G, M, 3) then
+        both = s_now[None] & np.isfinite(ps[..., 0])
+        w = np.where(both, self.W[gone], 0.0)
+        w[w <= 1e-3] = 0.0
+        if self.M > 6:
+            w[np.arange(G)[:, None], np.argsort(-w, 1)[:, 6:]] = 0.0
+        n = (w > 0).sum(1)
+        ok = n >= 3
+        ps0 = np.where(both[..., None], ps, 0.0)
+        pn = np.where(s_now[:, None], p_now, 0.0)
+        use = (w > 0)[..., None]
+        mean = (ps0 * use).sum(1) / np.maximum(n, 1)[:, None]
+        sv = np.linalg.svd((ps0 - mean[:, None]) * use, compute_uv=False)   # second spread: not collinear
+        ok &= sv[:, 1] / np.sqrt(np.maximum(n, 1)) >= 2e-3
+        wn = w / np.maximum(w.sum(1, keepdims=True), 1e-12)
+        sc = np.einsum("gm,gmi->gi", wn, ps0)
+        dc = wn @ pn
+        H = np.einsum("gm,gmi,gmj->gij", wn, ps0 - sc[:, None], pn[None] - dc[:, None])
+        U, _, Vt = np.linalg.svd(H)
+        V = np.swapaxes(Vt, 1, 2)
+        d = np.sign(np.linalg.det(V @ np.swapaxes(U, 1, 2)))
+        V[:, :, 2] *= np.where(d == 0, 1.0, d)[:, None]
+        R = V @ np.swapaxes(U, 1, 2)
+        pm = ps[np.arange(G), gone]
+        return np.einsum("gij,gj->gi", R, pm - sc) + dc, ok
 
     # -- assignment ---------------------------------------------------------------------------------
     def step(self, f, frame, pred, gate, cont, prior, column, why):
@@ -324,8 +330,9 @@ class HandTracker:
 
         self.rig_fits += 1
         rig = self.hand.rig
-        kin = rig.kinematics() if not hasattr(self, "_kin") else self._kin
-        self._kin = kin
+        if not hasattr(self, "_kin"):   # the solver's compiled path (rig_kernels): the hand rigs have no correctives
+            self._kin = replace(rig, compiled=True).kinematics()
+        kin = self._kin
         cfg = FitConfig()
         if cold or self.rig_fit is None:
             R, t = init_frames(None, obs[None], cfg, kin=kin)
@@ -361,8 +368,11 @@ class HandTracker:
             self.disowned += len(off)
             rows = np.setdiff1d(rows, off)
         pred[rows] = np.nan
+        before = column[self.index] >= 0
         got = self._assign(frame, pred, np.full(self.M, RIG_GATE), cont, column, why)
-        self._check_swaps(frame, cont, column, why)
+        new = np.flatnonzero((column[self.index] >= 0) & ~before)
+        if np.isin(new, self.pairs[:, 0]).any():   # a marker brought back beside its near twin: exchanges tested
+            self._check_swaps(frame, cont, column, why)
         return got
 
     def _check_swaps(self, frame, cont, column, why):
@@ -385,7 +395,7 @@ class HandTracker:
 
     def _relate(self, f, column):
         """The hand core's pose in the object's base frame, kept for finding the hand again."""
-        if self.base is None or not np.isfinite(self.base.t[f, 0]):
+        if self.base is None or not np.isfinite(self.base.t[f, 0]) or (f % RELATE_EVERY and self.rel is not None):
             return
         rows = np.flatnonzero(self.core & (column[self.index] >= 0))
         if len(rows) < 3 or spread(self.rest[rows]) < 2e-3:
