@@ -315,11 +315,55 @@ def cloud_msg(t):
             "fields": [], "is_bigendian": False, "point_step": 12, "row_step": 0, "data": b"", "is_dense": True}
 
 
-def test_point_cloud_only_says_labelling_is_not_supported(tmp_path):
+def cloud_points_msg(t_ns, pts, *, dtype="<f4", shuffle=None):
+    """A PointCloud2 message of points (n, 3) metres, x y z fields of `dtype` after a 4-byte intensity field."""
+    pts = np.asarray(pts, float)
+    if shuffle is not None:
+        pts = pts[shuffle.permutation(len(pts))]
+    code = {"f4": 7, "f8": 8}[dtype[1:]]
+    size = np.dtype(dtype).itemsize
+    rec = np.zeros(len(pts), np.dtype({"names": ["i", "x", "y", "z"], "formats": ["<u4", dtype, dtype, dtype],
+                                       "offsets": [0, 4, 4 + size, 4 + 2 * size], "itemsize": 4 + 3 * size}))
+    rec["x"], rec["y"], rec["z"] = pts.T
+    return {"header": {"stamp": {"sec": t_ns // 10**9, "nanosec": t_ns % 10**9}, "frame_id": "world"},
+            "height": 1, "width": len(pts),
+            "fields": [{"name": n, "offset": o, "datatype": c, "count": 1}
+                       for n, o, c in (("intensity", 0, 6), ("x", 4, code), ("y", 4 + size, code),
+                                       ("z", 4 + 2 * size, code))],
+            "is_bigendian": dtype[0] == ">", "point_step": 4 + 3 * size, "row_step": (4 + 3 * size) * len(pts),
+            "data": rec.tobytes(), "is_dense": True}
+
+
+def test_point_cloud_topic_reads_as_anonymous_trajectories(tmp_path, rng):
+    """A ROS 2 Vicon bridge's /vicon/markers: points in no order, no names -> `*N` trajectories, linked frame to
+    frame, at the positions written (float32)."""
+    T = 12
+    a = np.array([[0.1, 0.2, 0.3], [0.15, 0.2, 0.3], [0.5, 0.1, 0.9]])
+    traj = a[None] + np.arange(T)[:, None, None] * np.array([0.002, 0.0, 0.001])
+    msgs = []
+    for k in range(T):
+        pts = traj[k] if k != 5 else traj[k, :2]         # the third point unseen at frame 5
+        msgs.append((10**9 + k * 10**7, cloud_points_msg(10**9 + k * 10**7, pts, shuffle=rng)))
+    p = ros_file(tmp_path / "pc.mcap", "sensor_msgs/msg/PointCloud2", POINTCLOUD2_MSGDEF, msgs, topic="/vicon/markers")
+    s = read_mcap(p)
+    assert s.meta["mcap_topic"] == "/vicon/markers" and s.rate == 100.0 and s.n_frames == T
+    assert all(lab.startswith("*") for lab in s.labels) and s.visible.sum() == 3 * T - 1
+    for m in range(3):   # each true trajectory is in one column before its gap (and in one after it)
+        d = np.linalg.norm(s.positions[:5] - traj[:5, m][:, None], axis=-1)
+        col = np.nanargmin(d[0])
+        assert np.nanmax(d[:, col]) < 1e-6   # metres (float32)
+    # big-endian float64 fields, written by another driver
+    p2 = ros_file(tmp_path / "pc2.mcap", "sensor_msgs/msg/PointCloud2", POINTCLOUD2_MSGDEF,
+                  [(10**9 + k * 10**7, cloud_points_msg(10**9 + k * 10**7, traj[k], dtype=">f8")) for k in range(T)])
+    s2 = read_mcap(p2)
+    np.testing.assert_allclose(np.sort(s2.positions[3, :, 0]), np.sort(traj[3, :, 0]), atol=1e-12)
+
+
+def test_point_cloud_without_xyz_is_a_clear_error(tmp_path):
     p = ros_file(tmp_path / "pc.mcap", "sensor_msgs/msg/PointCloud2", POINTCLOUD2_MSGDEF,
                  [(10**9, cloud_msg(0))], topic="/vicon/markers")
-    with pytest.raises(CaptureFormatError, match=r"pc\.mcap: unlabelled point cloud \(sensor_msgs/msg/"
-                                                 r"PointCloud2\).*labelling is not supported"):
+    with pytest.raises(CaptureFormatError, match=r"pc\.mcap: sensor_msgs/msg/PointCloud2 message 0 does not hold "
+                                                 r"Markers.*no x, y, z fields"):
         read_mcap(p)
 
 
@@ -333,7 +377,7 @@ def test_several_marker_topics_need_topic_and_list_them(tmp_path):
     assert read_mcap(p, topic="/b").meta["mcap_topic"] == "/b"
     with pytest.raises(CaptureFormatError, match=r"no topic '/c'; topics: /a"):
         read_mcap(p, topic="/c")
-    with pytest.raises(CaptureFormatError, match="labelling is not supported"):
+    with pytest.raises(CaptureFormatError, match="no x, y, z fields"):   # an empty cloud of no fields
         read_mcap(p, topic="/cloud")
     # and from the command line, which the error message points to
     from articap.pipelines.cli import main

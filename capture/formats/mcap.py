@@ -54,6 +54,7 @@ from typing import NamedTuple
 import numpy as np
 from mcap.decoder import DecoderFactory
 
+from articap.capture.anonymous import anonymous_name, link_points
 from articap.capture.stream import MarkerStream
 from articap.errors import ArticapError, CaptureFormatError, MarkerDataError
 
@@ -63,7 +64,6 @@ from .atomic import atomic_path
 from .ros2_schemas import (
     MOCAP4R2_MARKERS,
     MOCAP4R2_MARKERS_MSGDEF,
-    POINTCLOUD2,
     ROS1_MARKER_SCHEMAS,
     ROS2_MARKER_SCHEMAS,
 )
@@ -359,10 +359,6 @@ def _pick_topic(path: Path, schemas, channels, messages, topic: str | None):
                                      f"{listing([c for c in all_channels if c.topic in cands])}; "
                                      "choose one (--topic on the command line, topic= in Python)")
         if not cands:
-            clouds = [c for c in all_channels if schema_name(c) in POINTCLOUD2]
-            if clouds:
-                raise CaptureFormatError(f"{path}: unlabelled point cloud ({schema_name(clouds[0])}) on "
-                                         f"{clouds[0].topic}: labelling is not supported")
             raise CaptureFormatError(f"{path}: no marker topic (articap/MarkerChunk, mocap4r2_msgs/msg/Markers "
                                      f"or vicon_bridge Markers); topics: {listing(all_channels)}")
         topic = cands.pop()
@@ -372,8 +368,6 @@ def _pick_topic(path: Path, schemas, channels, messages, topic: str | None):
         raise CaptureFormatError(f"{path}: topic {topic!r} mixes schemas {sorted(names)}")
     name = names.pop()
     ch = chs[0]
-    if name in POINTCLOUD2:
-        raise CaptureFormatError(f"{path}: unlabelled point cloud ({name}) on {topic}: labelling is not supported")
     if not readable(ch):
         raise CaptureFormatError(f"{path}: topic {topic!r} holds {name} ({ch.message_encoding}); articap reads "
                                  "articap/MarkerChunk, mocap4r2_msgs/msg/Markers and vicon_bridge Markers "
@@ -597,6 +591,8 @@ def _marker_fields(msg, family: str) -> MarkerFrame:
     """The MarkerFrame of a decoded Markers message (a ROS message object); AttributeError /
     TypeError / ValueError when its schema text lacks the fields or types read here."""
     st = msg.header.stamp
+    if family == "points":
+        return MarkerFrame(int(st.sec), int(st.nanosec), 0, None, _cloud_xyz(msg), None)
     keys, xyz, seen = [], [], []
     for mk in msg.markers:
         tr = mk.translation
@@ -612,6 +608,32 @@ def _marker_fields(msg, family: str) -> MarkerFrame:
                        np.asarray(xyz, np.float64).reshape(-1, 3), np.asarray(seen, bool))
 
 
+#: PointField datatypes (sensor_msgs/PointField constants) -> numpy kinds
+_POINT_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+
+
+def _cloud_xyz(msg) -> np.ndarray:
+    """(n, 3) float64 of a PointCloud2 message's x, y, z fields (any order, offsets, endianness); points with a
+    non-finite coordinate dropped (a cloud that is not dense)."""
+    fields = {f.name: f for f in msg.fields}
+    if not all(k in fields for k in "xyz"):
+        raise ValueError(f"no x, y, z fields (fields: {sorted(fields)})")
+    order = ">" if msg.is_bigendian else "<"
+    try:
+        fmt = [order + _POINT_TYPES[fields[k].datatype] for k in "xyz"]
+    except KeyError as exc:
+        raise ValueError(f"unknown PointField datatype {exc.args[0]}") from None
+    n = int(msg.width) * int(msg.height)
+    dt = np.dtype({"names": list("xyz"), "formats": fmt, "offsets": [int(fields[k].offset) for k in "xyz"],
+                   "itemsize": int(msg.point_step)})
+    data = bytes(msg.data)
+    if n * dt.itemsize > len(data):
+        raise ValueError(f"{n} points of {dt.itemsize} bytes in {len(data)} bytes of data")
+    rec = np.frombuffer(data, dt, count=n)
+    xyz = np.stack([rec[k].astype(np.float64) for k in "xyz"], 1)
+    return xyz[np.isfinite(xyz).all(1)]
+
+
 def _decode_ros(path: Path, channel, schema, msgs, h: dict | None, rate: float | None) -> dict:
     family = (ROS1_MARKER_SCHEMAS if schema.encoding == "ros1msg" else ROS2_MARKER_SCHEMAS)[schema.name]
     n = len(msgs)
@@ -625,6 +647,10 @@ def _decode_ros(path: Path, channel, schema, msgs, h: dict | None, rate: float |
     for i, (sec, nsec, fn, keys, xyz, seen) in enumerate(_ros_messages(path, channel, schema, family, msgs)):
         stamps[i] = int(sec) * 1_000_000_000 + int(nsec)
         fnum[i] = int(fn)
+        if family == "points":   # no identities: linked into trajectories once the frames are in order
+            per_cols.append(np.arange(len(xyz)))
+            per_xyz.append(xyz)
+            continue
         get = col_of_raw.get
         cols = [get(raw) for raw in keys]
         if None in cols:
@@ -688,6 +714,13 @@ def _decode_ros(path: Path, channel, schema, msgs, h: dict | None, rate: float |
                                   f"and {fnum[b]}, stamps {t[a]} and {t[b]} ns at {rate_hz:g} Hz) with "
                                   "different markers")
         keep_msg[b] = False
+    if family == "points":
+        sel = np.flatnonzero(keep_msg)
+        sel = sel[np.argsort(rows[sel], kind="stable")]
+        linked, P = link_points([per_xyz[i] for i in sel])
+        for i, c in zip(sel, linked):
+            per_cols[i] = c
+        labels = [anonymous_name(c) for c in range(P)]
     # scatter everything once
     final_cols, final_labels = _column_order(labels, h)
     pos = np.full((T, len(final_labels), 3), np.nan)

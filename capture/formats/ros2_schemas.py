@@ -92,12 +92,41 @@ float64 y
 float64 z
 """
 
+# sensor_msgs/msg/PointCloud2 (ROS 2 common_interfaces): header, height, width, PointField[] fields (name, offset,
+# datatype INT8=1 .. FLOAT32=7, FLOAT64=8, count), is_bigendian, point_step, row_step, uint8[] data, is_dense;
+# what ROS 2 Vicon bridges publish their unlabelled markers as (`/vicon/markers`), metres (REP 103)
 POINTCLOUD2 = ("sensor_msgs/msg/PointCloud2", "sensor_msgs/PointCloud2")
+POINTCLOUD2_MSGDEF = "\n".join([
+    "std_msgs/Header header",
+    "uint32 height",
+    "uint32 width",
+    "sensor_msgs/PointField[] fields",
+    "bool is_bigendian",
+    "uint32 point_step",
+    "uint32 row_step",
+    "uint8[] data",
+    "bool is_dense",
+    _SEP, _HEADER, _SEP, _TIME, _SEP,
+    "MSG: sensor_msgs/PointField",
+    "uint8 INT8=1",
+    "uint8 UINT8=2",
+    "uint8 INT16=3",
+    "uint8 UINT16=4",
+    "uint8 INT32=5",
+    "uint8 UINT32=6",
+    "uint8 FLOAT32=7",
+    "uint8 FLOAT64=8",
+    "string name",
+    "uint32 offset",
+    "uint8 datatype",
+    "uint32 count",
+]) + "\n"
 
 # schema name -> reader family; older mocap4r2 releases called the package mocap_msgs
 ROS2_MARKER_SCHEMAS = {
     MOCAP4R2_MARKERS: "mocap4r2",
     "mocap_msgs/msg/Markers": "mocap4r2",
     VICON_BRIDGE_MARKERS: "vicon_bridge",
+    POINTCLOUD2[0]: "points",   # anonymous points: linked into `*N` trajectories when read
 }
 ROS1_MARKER_SCHEMAS = {VICON_BRIDGE_MARKERS_ROS1: "vicon_bridge"}
