@@ -135,3 +135,34 @@ def test_pipeline_labels_a_raw_take_and_solves_the_object_within_noise(raw_datas
         d = np.linalg.norm(z["trans"][ok] - t["trans"][ok], axis=1)
         assert np.median(d) < 0.0005          # metres: within the 0.3 mm marker noise's effect on the pose
         assert np.degrees(np.abs(z["arti"][ok] - t["arti"][ok])).max() < 1.0
+
+
+def test_point_cloud_mcap_of_a_raw_take_is_labelled_back(tmp_path):
+    """A raw take as a ROS 2 Vicon bridge records it (sensor_msgs/PointCloud2, points in no order, float32): read
+    as anonymous trajectories and labelled, every labelled sample the true marker's."""
+    from test_mcap import POINTCLOUD2_MSGDEF, cloud_points_msg, ros_file
+
+    from articap.capture.formats import read_markers
+    from articap.pipelines.files.project import declared_calibration
+    from articap.pipelines.operations.label import label_capture
+    from articap.sim.captures import simulate_sequence
+    from articap.sim.objects import procedural_objects
+
+    sim = procedural_objects()["laptop"]
+    rng = np.random.default_rng(6)
+    stream, _ = simulate_sequence(sim, 240, 120.0, rng, noise=0.0003, gap_fraction=0.08)
+    raw, _ = make_raw(stream, rng, ghosts_per_s=6.0, ghost_distance=(0.005, 0.03))
+    msgs = []
+    for f in range(raw.n_frames):
+        t = 10**9 + round(f * 1e9 / 120.0)
+        pts = raw.positions[f][np.isfinite(raw.positions[f, :, 0])]
+        msgs.append((t, cloud_points_msg(t, pts, shuffle=rng)))
+    p = ros_file(tmp_path / "raw.mcap", "sensor_msgs/msg/PointCloud2", POINTCLOUD2_MSGDEF, msgs,
+                 topic="/vicon/markers")
+    cloud = read_markers(p)
+    assert cloud.n_frames == stream.n_frames and cloud.rate == 120.0
+    out, report = label_capture(cloud, sim.object, declared_calibration(sim.axis_point, sim.axis_direction), None)
+    ours = out.select(sim.object.marker_labels)
+    d = np.linalg.norm(ours.positions - stream.positions, axis=-1)
+    assert np.nanmax(d) < 1e-6   # every labelled sample is the true marker's (float32 in the file), metres
+    assert np.isfinite(d).sum() >= 0.995 * stream.visible.sum()
