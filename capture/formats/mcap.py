@@ -5,6 +5,8 @@ Reads
 - ``mocap4r2_msgs/msg/Markers`` (ROS 2, CDR; metres) and its older name ``mocap_msgs/msg/Markers``.
 - ``vicon_bridge/msg/Markers`` (ROS 2, CDR) and ``vicon_bridge/Markers`` (ROS 1 bags converted to
   MCAP; decoded by articap.capture.formats.ros1): millimetres, ``occluded`` markers are gaps.
+- ``sensor_msgs/msg/PointCloud2`` (ROS 2, CDR; metres): anonymous points with no identity, linked frame to
+  frame into trajectories named ``*0``, ``*1``, ... (articap.capture.anonymous.link_points) for labelling.
 
 Writes ``schema="articap"`` (default, fast, lossless) or ``schema="mocap4r2"`` (ROS tools open it;
 only what a ROS message can hold: visible positions, float64, so exact; filled gaps and residuals
