@@ -1,7 +1,7 @@
 """The compiled kernels (numba, cache=True) made ready at once: `warm_kernels()`.
 
 The kernels of articap.geometry.surfaces, articap.solvers.contact, articap.solvers.fields and
-articap.solvers.rig_kernels (the body fit's solver) compile on
+articap.solvers.rig_kernels (the body fit's solver) and articap.solvers.label_kernels compile on
 first use (about a minute on one core) and are then kept in numba's cache (beside the modules, in
 __pycache__, or under $NUMBA_CACHE_DIR), keyed by each module file's time stamp and the argument types.
 Whoever calls one first pays the compilation: a test, or every worker of a batch at the same time.
@@ -31,6 +31,7 @@ def warm_kernels() -> float:
     from articap.solvers.contact import HandTrack, PartTrack, contact_sequence
     from articap.solvers.fields import interaction_fields
     from articap.solvers.kinematics import subtree_matrix
+    from articap.solvers.label_kernels import carry, kabsch, pairwise, spread
     from articap.solvers.rig_kernels import damped_solve, data_normal, skin_rigid, sparsity
 
     start = time.perf_counter()
@@ -39,6 +40,11 @@ def warm_kernels() -> float:
     x, xk = skin_rigid(sp, Rg, o, np.array([[0.0, 0.1, 0.0], [0.0, 0.2, 0.0]]), np.array([[0.0, 0.0, 0.0], [0.0, 0.1, 0.0]]))
     H, g = data_normal(sp, Rg, o, xk, np.ones((1, 2)), x)
     damped_solve(H + np.eye(9), g, np.full(1, 1e-3))
+    pts = _CUBE_V[:4].copy()
+    kabsch(pts, pts + 0.01)
+    spread(pts)
+    pairwise(pts, _OCTA_V)
+    carry(np.stack([_CUBE_V, _CUBE_V]), _CUBE_V + 0.01, np.ones((8, 8)), np.array([0, 1]))
     T = 2
     hand = HandTrack(vertices=np.stack([_OCTA_V + [0.012, 0.0, 0.0]] * T), faces=_OCTA_F, valid=np.ones(T, bool))
     R, t = np.broadcast_to(np.eye(3), (T, 3, 3)).copy(), np.zeros((T, 3))

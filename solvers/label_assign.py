@@ -7,6 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from .label_kernels import pairwise  # noqa: F401  (compiled; used here and by the labellers)
+
 #: why a marker's sample is not labelled (Labelling.why)
 LABELLED, NONE_NEAR, AMBIGUOUS, NEARER_OTHER, NOT_FOUND, BAD_FIT = range(6)
 WHY = {NONE_NEAR: "no point near its prediction", AMBIGUOUS: "two points as near (ambiguous)",
@@ -43,10 +45,6 @@ class LabelConfig:
     carry_sigma: float = 0.03
     refind_every: int = 4
     tie_rms: float = 0.0005
-
-
-def pairwise(a, b):
-    return np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1))
 
 
 class Frame:

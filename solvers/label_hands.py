@@ -16,6 +16,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .label_assign import AMBIGUOUS, BAD_FIT, LABELLED, NEARER_OTHER, NONE_NEAR, NOT_FOUND, assign_gated, pairwise
+from .label_kernels import carry
 from .label_rigid import find_rigid, kabsch, spread
 
 #: a hand with fewer labelled markers than this in the previous frame is searched for again
@@ -121,32 +122,8 @@ class HandTracker:
         """Markers `gone` (G,) at the frame each was last seen, carried to now by the rigid motion of their
         neighbours (the 6 nearest on the rest hand seen both then and now, weighted by W), all at once ->
         (G, 3) positions, (G,) bool: enough neighbours, not collinear."""
-        G = len(gone)
-        ps = lab_pos[self.last[gone]][:, self.index]                        # (G, M, 3) then
-        both = s_now[None] & np.isfinite(ps[..., 0])
-        w = np.where(both, self.W[gone], 0.0)
-        w[w <= 1e-3] = 0.0
-        if self.M > 6:
-            w[np.arange(G)[:, None], np.argsort(-w, 1)[:, 6:]] = 0.0
-        n = (w > 0).sum(1)
-        ok = n >= 3
-        ps0 = np.where(both[..., None], ps, 0.0)
-        pn = np.where(s_now[:, None], p_now, 0.0)
-        use = (w > 0)[..., None]
-        mean = (ps0 * use).sum(1) / np.maximum(n, 1)[:, None]
-        sv = np.linalg.svd((ps0 - mean[:, None]) * use, compute_uv=False)   # second spread: not collinear
-        ok &= sv[:, 1] / np.sqrt(np.maximum(n, 1)) >= 2e-3
-        wn = w / np.maximum(w.sum(1, keepdims=True), 1e-12)
-        sc = np.einsum("gm,gmi->gi", wn, ps0)
-        dc = wn @ pn
-        H = np.einsum("gm,gmi,gmj->gij", wn, ps0 - sc[:, None], pn[None] - dc[:, None])
-        U, _, Vt = np.linalg.svd(H)
-        V = np.swapaxes(Vt, 1, 2)
-        d = np.sign(np.linalg.det(V @ np.swapaxes(U, 1, 2)))
-        V[:, :, 2] *= np.where(d == 0, 1.0, d)[:, None]
-        R = V @ np.swapaxes(U, 1, 2)
-        pm = ps[np.arange(G), gone]
-        return np.einsum("gij,gj->gi", R, pm - sc) + dc, ok
+        then = lab_pos[self.last[gone]][:, self.index]                      # (G, M, 3)
+        return carry(then, np.where(s_now[:, None], p_now, np.nan), self.W, gone)
 
     # -- assignment ---------------------------------------------------------------------------------
     def step(self, f, frame, pred, gate, cont, prior, column, why):

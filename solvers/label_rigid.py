@@ -13,6 +13,8 @@ from itertools import combinations
 
 import numpy as np
 
+from .label_kernels import kabsch, spread  # noqa: F401  (one-frame Kabsch, compiled; used here and by the labellers)
+
 #: most model triples tried per search (the widest ones first): enough for a part of 8-10 markers
 MAX_TRIPLES = 24
 
@@ -33,26 +35,6 @@ class RigidHit:
     @property
     def n(self) -> int:
         return int((self.points >= 0).sum())
-
-
-def kabsch(src: np.ndarray, dst: np.ndarray):
-    """One frame's rigid fit, dst ≈ src @ R.T + t (src, dst (n, 3), n >= 3) -> (R, t); a small twin of
-    articap.geometry.kabsch.fit_rigid for the per-frame loop of labelling, where its batch overhead would
-    dominate (tests compare the two)."""
-    sc, dc = src.mean(0), dst.mean(0)
-    H = (src - sc).T @ (dst - dc)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
-    return R, dc - R @ sc
-
-
-def spread(points: np.ndarray) -> float:
-    """Second principal spread (RMS, metres) of (n, 3) points: ~0 when collinear."""
-    if len(points) < 3:
-        return 0.0
-    s = np.linalg.svd(points - points.mean(0), compute_uv=False)
-    return float(s[1] / np.sqrt(len(points)))
 
 
 def model_triples(rest: np.ndarray, most: int = MAX_TRIPLES) -> list[tuple[int, int, int]]:

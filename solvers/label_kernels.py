@@ -1,0 +1,116 @@
+"""Compiled kernels (numba, cache=True) of labelling's per-frame loop, where each call is on a handful of points and
+numpy's per-call overhead would dominate: a one-frame Kabsch, the second principal spread, point distances, and the
+hands' carried predictions (each hidden marker moved by its neighbours' weighted rigid motion). Warmed with the
+others by articap.solvers.kernels.warm_kernels."""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def kabsch(src, dst):
+    """dst ≈ src @ R.T + t for (n, 3) src, dst, n >= 3 -> R (3, 3), t (3,)."""
+    n = src.shape[0]
+    sc = np.zeros(3)
+    dc = np.zeros(3)
+    for i in range(n):
+        sc += src[i]
+        dc += dst[i]
+    sc /= n
+    dc /= n
+    H = np.zeros((3, 3))
+    for i in range(n):
+        for a in range(3):
+            for b in range(3):
+                H[a, b] += (src[i, a] - sc[a]) * (dst[i, b] - dc[b])
+    U, _, Vt = np.linalg.svd(H)
+    V = Vt.T.copy()
+    if np.linalg.det(V @ U.T) < 0:
+        V[:, 2] = -V[:, 2]
+    R = V @ U.T
+    return R, dc - R @ sc
+
+
+@njit(cache=True)
+def spread(points):
+    """Second principal spread (RMS, metres) of (n, 3) points: ~0 when collinear."""
+    n = points.shape[0]
+    if n < 3:
+        return 0.0
+    c = np.zeros(3)
+    for i in range(n):
+        c += points[i]
+    c /= n
+    C = np.zeros((3, 3))
+    for i in range(n):
+        for a in range(3):
+            for b in range(3):
+                C[a, b] += (points[i, a] - c[a]) * (points[i, b] - c[b])
+    ev = np.linalg.eigvalsh(C / n)
+    return np.sqrt(max(ev[1], 0.0))
+
+
+@njit(cache=True)
+def pairwise(a, b):
+    """(n, m) distances between the rows of a (n, 3) and b (m, 3); NaN where either is NaN."""
+    out = np.empty((a.shape[0], b.shape[0]))
+    for i in range(a.shape[0]):
+        for j in range(b.shape[0]):
+            dx = a[i, 0] - b[j, 0]
+            dy = a[i, 1] - b[j, 1]
+            dz = a[i, 2] - b[j, 2]
+            out[i, j] = np.sqrt(dx * dx + dy * dy + dz * dz)
+    return out
+
+
+@njit(cache=True)
+def carry(then, now, W, gone, most=6, min_spread=2e-3):
+    """Hidden markers carried by their neighbours' rigid motion.
+
+    then : (G, M, 3) the hand's markers at the frame each gone marker was last seen (NaN unseen); now (M, 3) the
+    previous frame's (NaN unseen); W (M, M) neighbour weights; gone (G,) the markers -> (G, 3) positions, (G,)
+    bool: at least 3 neighbours seen both then and now (the `most` heaviest used), not collinear."""
+    G, M = then.shape[0], then.shape[1]
+    out = np.full((G, 3), np.nan)
+    ok = np.zeros(G, np.bool_)
+    for g in range(G):
+        m = gone[g]
+        w = np.zeros(M)
+        for j in range(M):
+            if np.isfinite(then[g, j, 0]) and np.isfinite(now[j, 0]) and W[m, j] > 1e-3:
+                w[j] = W[m, j]
+        order = np.argsort(-w)
+        use = order[:most]
+        use = use[w[use] > 0]
+        n = len(use)
+        if n < 3:
+            continue
+        src = np.empty((n, 3))
+        dst = np.empty((n, 3))
+        ww = np.empty(n)
+        for i in range(n):
+            src[i] = then[g, use[i]]
+            dst[i] = now[use[i]]
+            ww[i] = w[use[i]]
+        if spread(src) < min_spread:
+            continue
+        ww /= ww.sum()
+        sc = np.zeros(3)
+        dc = np.zeros(3)
+        for i in range(n):
+            sc += ww[i] * src[i]
+            dc += ww[i] * dst[i]
+        H = np.zeros((3, 3))
+        for i in range(n):
+            for a in range(3):
+                for b in range(3):
+                    H[a, b] += ww[i] * (src[i, a] - sc[a]) * (dst[i, b] - dc[b])
+        U, _, Vt = np.linalg.svd(H)
+        V = Vt.T.copy()
+        if np.linalg.det(V @ U.T) < 0:
+            V[:, 2] = -V[:, 2]
+        R = V @ U.T
+        out[g] = R @ (then[g, m] - sc) + dc
+        ok[g] = True
+    return out, ok
