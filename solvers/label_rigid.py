@@ -59,7 +59,7 @@ def find_rigid(rest: np.ndarray, points: np.ndarray, *, tol: float, fit_gate: fl
     Dp = np.sqrt(((pts[:, None] - pts[None]) ** 2).sum(-1))
     Dr = np.sqrt(((rest[:, None] - rest[None]) ** 2).sum(-1))
     near = [np.abs(Dp - Dr[i, j]) < tol for i, j in np.ndindex(M, M)]   # (M*M) of (N, N) bool, lazily small
-    seen: dict = {}
+    hyp = []   # (model triple, point triple) whose three distances match
     tried = 0
     for i, j, k in (triples or model_triples(rest)):
         A = near[i * M + j].copy()
@@ -75,16 +75,43 @@ def find_rigid(rest: np.ndarray, points: np.ndarray, *, tol: float, fit_gate: fl
             continue
         tri_pts = np.stack([a[h], b[h], c], axis=1)[: max(limit - tried, 0)]
         tried += len(tri_pts)
-        for p3 in tri_pts:
-            R, t = kabsch(rest[[i, j, k]], pts[p3])
-            hit = _grow(rest, pts, R, t, fit_gate)
-            if hit is not None and hit.n >= min_found:
-                key = tuple(hit.points)
-                if key not in seen:
-                    seen[key] = hit
+        hyp.append((np.tile([i, j, k], (len(tri_pts), 1)), tri_pts))
         if tried >= limit:
             break
+    seen: dict = {}
+    if not hyp:
+        return []
+    # every hypothesis posed at once (batched Kabsch on its three markers); only those placing enough markers
+    # near points, once per first assignment, are grown (the same assignment grows the same hit)
+    mt = np.concatenate([m for m, _ in hyp])
+    pt = np.concatenate([q for _, q in hyp])
+    R, t = _kabsch_batch(rest[mt], pts[pt])
+    pred = np.einsum("hij,mj->hmi", R, rest) + t[:, None]
+    D = np.sqrt(((pred[:, :, None] - pts[None, None]) ** 2).sum(-1))     # (H, M, N)
+    jn = D.argmin(2)
+    ok = np.take_along_axis(D, jn[..., None], 2)[..., 0] < fit_gate
+    firsts: dict = {}
+    for h in np.flatnonzero(ok.sum(1) >= max(min_found, 3)):
+        firsts.setdefault(tuple(np.where(ok[h], jn[h], -1)), h)
+    for h in firsts.values():
+        hit = _grow(rest, pts, R[h], t[h], fit_gate)
+        if hit is not None and hit.n >= min_found:
+            key = tuple(hit.points)
+            if key not in seen:
+                seen[key] = hit
     return sorted(seen.values(), key=lambda h: (-h.n, h.rms))
+
+
+def _kabsch_batch(src, dst):
+    """Rigid fits dst ≈ src @ R.T + t of a batch: src, dst (H, n, 3) -> R (H, 3, 3), t (H, 3)."""
+    sc, dc = src.mean(1), dst.mean(1)
+    H = np.einsum("hni,hnj->hij", src - sc[:, None], dst - dc[:, None])
+    U, _, Vt = np.linalg.svd(H)
+    V = np.swapaxes(Vt, 1, 2).copy()
+    flip = np.linalg.det(V @ np.swapaxes(U, 1, 2)) < 0
+    V[flip, :, 2] *= -1
+    R = V @ np.swapaxes(U, 1, 2)
+    return R, dc - np.einsum("hij,hj->hi", R, sc)
 
 
 def _grow(rest, pts, R, t, fit_gate, rounds: int = 2):
