@@ -209,44 +209,69 @@ class HandTracker:
             hits = find_rigid(self.rest[core], frame.pts[cand], tol=cfg.signature_tol, fit_gate=cfg.signature_tol,
                               min_found=min(cfg.min_found, len(core)))
             poses += [(h.R, h.t) for h in hits[:HYPOTHESES]]
-        scored = []
-        for pose in poses:
-            got = self._coarse(frame, pose, cont)
-            if got is not None:
-                scored.append(got)
+        scored = self._coarse(frame, poses, cont)
         if not scored:
             return 0
         scored.sort(key=lambda s: (-s[0], s[1]))
         if len(scored) > 1 and scored[1][0] >= scored[0][0] - 1 and \
                 not np.allclose(scored[1][2], scored[0][2], atol=cfg.hand_gate):
             return 0
+        self.rig_fit = scored[0][3]
         return self._assign(frame, scored[0][2], np.full(self.M, cfg.hand_gate), cont, column, why)
 
-    def _coarse(self, frame, pose, cont):
-        """The rig at its mean pose where `pose` puts the root, assigned in narrowing gates and fitted to what it
-        gathered -> (markers gathered, rms metres, (M, 3) the fitted rig's markers) or None."""
-        R, t = pose
-        pred = self.rest @ R.T + t
-        sub = _Scratch(frame)
+    def _coarse(self, frame, poses, cont):
+        """The rig at its mean pose where each of `poses` puts the root, assigned in narrowing gates and fitted to
+        what it gathered (all hypotheses in one batch per gate) -> per hypothesis that holds (markers gathered,
+        rms metres, (M, 3) the fitted rig's markers, its fit (R, t))."""
+        from .kinematics import positions
+        from .marker_solve import FitConfig, FrameProblem, solve_frames
+        from .tracking import init_frames
+
+        if not poses or self.hand.rig is None:
+            return []
+        kin = self._kinematics()
+        cfg = FitConfig()
+        preds = np.stack([self.rest @ R.T + t for R, t in poses])
+        alive = np.arange(len(poses))
+        R = t = None
+        for level, g in enumerate(COARSE_GATES):
+            obs, got = self._gather_all(frame, preds, g, cont)
+            keep = got >= 6
+            alive, obs = alive[keep], obs[keep]
+            if not len(alive):
+                return []
+            self.rig_fits += 1
+            if level == 0:
+                R, t = init_frames(None, obs, cfg, kin=kin)
+            else:
+                R, t, _ = solve_frames(FrameProblem(kin, obs, cfg), R[keep], t[keep], 6)
+            fine = np.isfinite(t).all(1)
+            alive, R, t = alive[fine], R[fine], t[fine]
+            if not len(alive):
+                return []
+            preds = positions(kin, R, t)
+        obs, _ = self._gather_all(frame, preds, self.cfg.hand_gate, cont)
+        out = []
+        for h in range(len(alive)):
+            self.rig_fit = (R[h:h + 1], t[h:h + 1])
+            got, rms, pred, _ = self._unswap(frame, cont, obs[h])
+            out.append((got, rms, pred, self.rig_fit))
+        return out
+
+    def _gather_all(self, frame, preds, gate, cont):
+        """Each prediction (H, M, 3) assigned within `gate` among the frame's free points, nothing claimed ->
+        ((H, M, 3) the points gathered, NaN none; (H,) how many)."""
+        obs = np.full(preds.shape, np.nan)
+        got = np.zeros(len(preds), int)
         K = len(frame.pred)
-        for g in (*COARSE_GATES, self.cfg.hand_gate):
+        sub = _Scratch(frame)
+        for h, pred in enumerate(preds):
             sub.reset()
             col = np.full(K, -1)
-            got = self._assign(sub, pred, np.full(self.M, g), cont, col, np.zeros(K, np.int8))
-            if g == self.cfg.hand_gate:
-                break
-            if got < 6:
-                return None
-            obs = np.full((self.M, 3), np.nan)
+            got[h] = self._assign(sub, pred, np.full(self.M, gate), cont, col, np.zeros(K, np.int8))
             rows = np.flatnonzero(col[self.index] >= 0)
-            obs[rows] = frame.pts[col[self.index[rows]]]
-            pred = self._rig_predict(obs, cold=g == COARSE_GATES[0], check=False)
-            if pred is None:
-                return None
-        rows = np.flatnonzero(col[self.index] >= 0)
-        obs = np.full((self.M, 3), np.nan)
-        obs[rows] = frame.pts[col[self.index[rows]]]
-        return self._unswap(frame, cont, obs)[:3]
+            obs[h, rows] = frame.pts[col[self.index[rows]]]
+        return obs, got
 
     def _gathered(self, frame, pred, cont):
         """(markers the prediction (M, 3) gathers within the hand gate, their rms metres, their points (M, 3))."""
@@ -278,10 +303,10 @@ class HandTracker:
         hyp[n, pairs[:, 1]] = obs[pairs[:, 0]]
         hyp[n, pairs[:, 0]] = obs[pairs[:, 1]]
         R, t = self.rig_fit
-        R, t, _ = solve_frames(FrameProblem(self._kin, hyp, FitConfig()), np.repeat(R[:1], B, 0),
+        R, t, _ = solve_frames(FrameProblem(self._kinematics(), hyp, FitConfig()), np.repeat(R[:1], B, 0),
                                np.repeat(t[:1], B, 0), 12)
         self.rig_fits += 1
-        preds = positions(self._kin, R, t)
+        preds = positions(self._kinematics(), R, t)
         scores = [self._gathered(frame, p, cont)[:2] for p in preds]
         g0, r0 = scores[0]
         best = 0
@@ -299,6 +324,11 @@ class HandTracker:
             pred[out.ravel()] = np.nan
         return g, r, pred, bool(best) or bool(len(out))
 
+    def _kinematics(self):
+        if not hasattr(self, "_kin"):   # the solver's compiled path (rig_kernels): the hand rigs have no correctives
+            self._kin = replace(self.hand.rig, compiled=True).kinematics()
+        return self._kin
+
     def _rig_predict(self, obs, cold=False, check=True):
         """All markers from the rig fitted to obs (M, 3) (NaN unseen); None when the fit fails."""
         from .kinematics import positions
@@ -306,10 +336,7 @@ class HandTracker:
         from .tracking import init_frames
 
         self.rig_fits += 1
-        rig = self.hand.rig
-        if not hasattr(self, "_kin"):   # the solver's compiled path (rig_kernels): the hand rigs have no correctives
-            self._kin = replace(rig, compiled=True).kinematics()
-        kin = self._kin
+        kin = self._kinematics()
         cfg = FitConfig()
         if cold or self.rig_fit is None:
             R, t = init_frames(None, obs[None], cfg, kin=kin)
