@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .label_kernels import pairwise  # noqa: F401  (compiled; used here and by the labellers)
+from .label_kernels import gated_cost, pairwise, runner_up  # noqa: F401  (pairwise: used by the labellers too)
 
 #: why a marker's sample is not labelled (Labelling.why)
 LABELLED, NONE_NEAR, AMBIGUOUS, NEARER_OTHER, NOT_FOUND, BAD_FIT = range(6)
@@ -69,28 +69,18 @@ def assign_gated(pred, gate, pts, cand, cont, cfg):
     """Hungarian assignment of predictions (M, 3) (NaN rows: none) to points pts[cand], each within its
     gate (M,), with the continuity bonus for cont (M,) (the column a marker is expected on, -1 none).
     -> (rows, cols into pts, distances, second-best distance for the row, nearest other row for the col)"""
-    ok = np.isfinite(pred[:, 0])
-    if not ok.any() or not len(cand):
-        return np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0), np.zeros(0)
-    rows = np.flatnonzero(ok)
-    D = pairwise(pred[rows], pts[cand])
-    inside = D < gate[rows, None]
-    keep_c = inside.any(0)
-    if not keep_c.any():
-        return np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0), np.zeros(0)
-    keep_r = inside.any(1)
-    rows, D, inside, cc = rows[keep_r], D[keep_r][:, keep_c], inside[keep_r][:, keep_c], cand[keep_c]
-    cost = np.where(inside, D, BIG)
-    same = cc[None, :] == cont[rows][:, None]
-    cost = cost - cfg.continuity * (same & inside)
+    none = np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0), np.zeros(0)
+    if not len(cand):
+        return none
+    cont = np.full(len(pred), -1) if cont is None else cont
+    rows, cc, cost = gated_cost(pred, gate, pts, cand, cont, cfg.continuity, BIG)
+    if not len(rows):
+        return none
     r, c = linear_sum_assignment(cost)
     good = cost[r, c] < BIG / 2
     r, c = r[good], c[good]
     # runner-up costs: the same marker on another point, another marker on the same point
-    cr = cost.copy()
-    cr[r, c] = np.inf
-    second_row = cr[r].min(1) if cr.shape[1] > 1 else np.full(len(r), np.inf)
-    second_col = cr[:, c].min(0) if cr.shape[0] > 1 else np.full(len(r), np.inf)
+    second_row, second_col = runner_up(cost, r, c)
     return rows[r], cc[c], cost[r, c], second_row, second_col
 
 

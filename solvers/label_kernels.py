@@ -114,3 +114,51 @@ def carry(then, now, W, gone, most=6, min_spread=2e-3):
         out[g] = R @ (then[g, m] - sc) + dc
         ok[g] = True
     return out, ok
+
+
+@njit(cache=True)
+def gated_cost(pred, gate, pts, cand, cont, bonus, big):
+    """The gated assignment's cost matrix: predictions pred (M, 3) (NaN rows: none) against points pts[cand],
+    distance where within the row's gate (M,) less `bonus` on the column cont (M,) names, `big` elsewhere;
+    rows and columns with nothing inside dropped -> (rows (r,), cols into pts (c,), cost (r, c))."""
+    M, C = pred.shape[0], cand.shape[0]
+    D = np.full((M, C), big)
+    row_in = np.zeros(M, np.bool_)
+    col_in = np.zeros(C, np.bool_)
+    for i in range(M):
+        if not np.isfinite(pred[i, 0]):
+            continue
+        for j in range(C):
+            p = pts[cand[j]]
+            dx = pred[i, 0] - p[0]
+            dy = pred[i, 1] - p[1]
+            dz = pred[i, 2] - p[2]
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+            if d < gate[i]:
+                D[i, j] = d - bonus if cand[j] == cont[i] else d
+                row_in[i] = True
+                col_in[j] = True
+    rows = np.flatnonzero(row_in)
+    cols = np.flatnonzero(col_in)
+    out = np.empty((len(rows), len(cols)))
+    for a in range(len(rows)):
+        for b in range(len(cols)):
+            out[a, b] = D[rows[a], cols[b]]
+    return rows, cand[cols], out
+
+
+@njit(cache=True)
+def runner_up(cost, r, c):
+    """For each assigned pair (r[i], c[i]) of a cost matrix: the row's next best cost on another column, and the
+    column's best cost from another row (inf when there is none)."""
+    n = len(r)
+    s_row = np.full(n, np.inf)
+    s_col = np.full(n, np.inf)
+    for i in range(n):
+        for j in range(cost.shape[1]):
+            if j != c[i] and cost[r[i], j] < s_row[i]:
+                s_row[i] = cost[r[i], j]
+        for k in range(cost.shape[0]):
+            if k != r[i] and cost[k, c[i]] < s_col[i]:
+                s_col[i] = cost[k, c[i]]
+    return s_row, s_col
