@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .label_assign import AMBIGUOUS, BAD_FIT, LABELLED, NEARER_OTHER, NONE_NEAR, NOT_FOUND, assign_gated, pairwise
-from .label_kernels import carry
+from .label_kernels import hand_predict
 from .label_rigid import find_rigid, kabsch, spread
 
 #: a hand with fewer labelled markers than this in the previous frame is searched for again
@@ -93,37 +93,7 @@ class HandTracker:
     # -- prediction ---------------------------------------------------------------------------------
     def predict(self, f, lab_pos):
         cfg = self.cfg
-        pred = np.full((self.M, 3), np.nan)
-        gate = np.zeros(self.M)
-        if f == 0:
-            return pred, gate
-        p1 = lab_pos[f - 1, self.index]
-        s1 = np.isfinite(p1[:, 0])
-        if s1.sum() < LOST_BELOW:
-            return pred, gate
-        if f >= 2:
-            p2 = lab_pos[f - 2, self.index]
-            cv = s1 & np.isfinite(p2[:, 0])
-        else:
-            p2, cv = p1, np.zeros(self.M, bool)
-        pred[cv] = 2 * p1[cv] - p2[cv]
-        gate[cv] = cfg.hand_gate
-        st = s1 & ~cv
-        pred[st] = p1[st]
-        gate[st] = 1.5 * cfg.hand_gate
-        gone = np.flatnonzero(~s1 & (self.last >= 0))
-        if len(gone):
-            p, ok = self._carry(gone, lab_pos, s1, p1)
-            pred[gone[ok]] = p[ok]
-            gate[gone[ok]] = cfg.carry_gate
-        return pred, gate
-
-    def _carry(self, gone, lab_pos, s_now, p_now):
-        """Markers `gone` (G,) at the frame each was last seen, carried to now by the rigid motion of their
-        neighbours (the 6 nearest on the rest hand seen both then and now, weighted by W), all at once ->
-        (G, 3) positions, (G,) bool: enough neighbours, not collinear."""
-        then = lab_pos[self.last[gone]][:, self.index]                      # (G, M, 3)
-        return carry(then, np.where(s_now[:, None], p_now, np.nan), self.W, gone)
+        return hand_predict(lab_pos, f, self.index, self.last, self.W, cfg.hand_gate, cfg.carry_gate, LOST_BELOW)
 
     # -- assignment ---------------------------------------------------------------------------------
     def step(self, f, frame, pred, gate, cont, prior, column, why):

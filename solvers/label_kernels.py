@@ -65,55 +65,100 @@ def pairwise(a, b):
 
 
 @njit(cache=True)
+def _carried(then, now, wrow, m, most, min_spread):
+    """Marker m at `then` (M, 3) moved by the weighted rigid motion of its neighbours (weights wrow (M,)) seen both
+    then and in `now` (M, 3), NaN unseen -> ((3,) position, whether at least 3 non-collinear neighbours)."""
+    M = then.shape[0]
+    w = np.zeros(M)
+    for j in range(M):
+        if np.isfinite(then[j, 0]) and np.isfinite(now[j, 0]) and wrow[j] > 1e-3:
+            w[j] = wrow[j]
+    order = np.argsort(-w)
+    use = order[:most]
+    use = use[w[use] > 0]
+    n = len(use)
+    out = np.full(3, np.nan)
+    if n < 3:
+        return out, False
+    src = np.empty((n, 3))
+    dst = np.empty((n, 3))
+    ww = np.empty(n)
+    for i in range(n):
+        src[i] = then[use[i]]
+        dst[i] = now[use[i]]
+        ww[i] = w[use[i]]
+    if spread(src) < min_spread:
+        return out, False
+    ww /= ww.sum()
+    sc = np.zeros(3)
+    dc = np.zeros(3)
+    for i in range(n):
+        sc += ww[i] * src[i]
+        dc += ww[i] * dst[i]
+    H = np.zeros((3, 3))
+    for i in range(n):
+        for a in range(3):
+            for b in range(3):
+                H[a, b] += ww[i] * (src[i, a] - sc[a]) * (dst[i, b] - dc[b])
+    U, _, Vt = np.linalg.svd(H)
+    V = Vt.T.copy()
+    if np.linalg.det(V @ U.T) < 0:
+        V[:, 2] = -V[:, 2]
+    R = V @ U.T
+    return R @ (then[m] - sc) + dc, True
+
+
+@njit(cache=True)
 def carry(then, now, W, gone, most=6, min_spread=2e-3):
     """Hidden markers carried by their neighbours' rigid motion.
 
     then : (G, M, 3) the hand's markers at the frame each gone marker was last seen (NaN unseen); now (M, 3) the
     previous frame's (NaN unseen); W (M, M) neighbour weights; gone (G,) the markers -> (G, 3) positions, (G,)
     bool: at least 3 neighbours seen both then and now (the `most` heaviest used), not collinear."""
-    G, M = then.shape[0], then.shape[1]
+    G = then.shape[0]
     out = np.full((G, 3), np.nan)
     ok = np.zeros(G, np.bool_)
     for g in range(G):
-        m = gone[g]
-        w = np.zeros(M)
-        for j in range(M):
-            if np.isfinite(then[g, j, 0]) and np.isfinite(now[j, 0]) and W[m, j] > 1e-3:
-                w[j] = W[m, j]
-        order = np.argsort(-w)
-        use = order[:most]
-        use = use[w[use] > 0]
-        n = len(use)
-        if n < 3:
-            continue
-        src = np.empty((n, 3))
-        dst = np.empty((n, 3))
-        ww = np.empty(n)
-        for i in range(n):
-            src[i] = then[g, use[i]]
-            dst[i] = now[use[i]]
-            ww[i] = w[use[i]]
-        if spread(src) < min_spread:
-            continue
-        ww /= ww.sum()
-        sc = np.zeros(3)
-        dc = np.zeros(3)
-        for i in range(n):
-            sc += ww[i] * src[i]
-            dc += ww[i] * dst[i]
-        H = np.zeros((3, 3))
-        for i in range(n):
-            for a in range(3):
-                for b in range(3):
-                    H[a, b] += ww[i] * (src[i, a] - sc[a]) * (dst[i, b] - dc[b])
-        U, _, Vt = np.linalg.svd(H)
-        V = Vt.T.copy()
-        if np.linalg.det(V @ U.T) < 0:
-            V[:, 2] = -V[:, 2]
-        R = V @ U.T
-        out[g] = R @ (then[g, m] - sc) + dc
-        ok[g] = True
+        out[g], ok[g] = _carried(then[g], now, W[gone[g]], gone[g], most, min_spread)
     return out, ok
+
+
+@njit(cache=True)
+def hand_predict(lab_pos, f, index, last, W, hand_gate, carry_gate, lost_below):
+    """A hand's markers predicted at frame f from the labelled positions lab_pos (T, K, 3) (NaN unlabelled) of its
+    markers `index` (M,): constant velocity from f-1 and f-2 (gate hand_gate), else the position at f-1 (1.5 x),
+    else (a marker last seen at last[m] >= 0) carried there by its neighbours (carry_gate) -> pred (M, 3) NaN
+    none, gate (M,); nothing when fewer than lost_below markers were labelled at f-1."""
+    M = len(index)
+    pred = np.full((M, 3), np.nan)
+    gate = np.zeros(M)
+    if f == 0:
+        return pred, gate
+    p1 = np.empty((M, 3))
+    n1 = 0
+    for m in range(M):
+        p1[m] = lab_pos[f - 1, index[m]]
+        if np.isfinite(p1[m, 0]):
+            n1 += 1
+    if n1 < lost_below:
+        return pred, gate
+    for m in range(M):
+        if np.isfinite(p1[m, 0]):
+            if f >= 2 and np.isfinite(lab_pos[f - 2, index[m], 0]):
+                pred[m] = 2 * p1[m] - lab_pos[f - 2, index[m]]
+                gate[m] = hand_gate
+            else:
+                pred[m] = p1[m]
+                gate[m] = 1.5 * hand_gate
+        elif last[m] >= 0:
+            then = np.empty((M, 3))
+            for j in range(M):
+                then[j] = lab_pos[last[m], index[j]]
+            p, ok = _carried(then, p1, W[m], m, 6, 2e-3)
+            if ok:
+                pred[m] = p
+                gate[m] = carry_gate
+    return pred, gate
 
 
 @njit(cache=True)
