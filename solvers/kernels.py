@@ -31,7 +31,16 @@ def warm_kernels() -> float:
     from articap.solvers.contact import HandTrack, PartTrack, contact_sequence
     from articap.solvers.fields import interaction_fields
     from articap.solvers.kinematics import subtree_matrix
-    from articap.solvers.label_kernels import carry, gated_cost, hand_predict, kabsch, pairwise, runner_up, spread
+    from articap.solvers.label_kernels import (
+        fit_dropping,
+        gated_cost,
+        hand_predict,
+        kabsch,
+        nearest2,
+        pairwise,
+        runner_up,
+        spread,
+    )
     from articap.solvers.rig_kernels import damped_solve, data_normal, skin_rigid, sparsity
 
     start = time.perf_counter()
@@ -44,10 +53,11 @@ def warm_kernels() -> float:
     kabsch(pts, pts + 0.01)
     spread(pts)
     pairwise(pts, _OCTA_V)
-    carry(np.stack([_CUBE_V, _CUBE_V]), _CUBE_V + 0.01, np.ones((8, 8)), np.array([0, 1]))
     hand_predict(np.stack([_CUBE_V] * 3), 2, np.arange(8), np.full(8, 1), np.ones((8, 8)), 0.008, 0.015, 4)
     rows, cols, cost = gated_cost(pts, np.full(4, 0.02), _CUBE_V, np.arange(8), np.full(4, -1), 0.001, 1e6)
     runner_up(cost, np.arange(2), np.arange(2))
+    nearest2(pts, _CUBE_V, np.arange(8))
+    fit_dropping(_CUBE_V, _CUBE_V + 0.01, np.arange(8), np.arange(8), 0.003, 1e-3)
     T = 2
     hand = HandTrack(vertices=np.stack([_OCTA_V + [0.012, 0.0, 0.0]] * T), faces=_OCTA_F, valid=np.ones(T, bool))
     R, t = np.broadcast_to(np.eye(3), (T, 3, 3)).copy(), np.zeros((T, 3))

@@ -109,21 +109,6 @@ def _carried(then, now, wrow, m, most, min_spread):
 
 
 @njit(cache=True)
-def carry(then, now, W, gone, most=6, min_spread=2e-3):
-    """Hidden markers carried by their neighbours' rigid motion.
-
-    then : (G, M, 3) the hand's markers at the frame each gone marker was last seen (NaN unseen); now (M, 3) the
-    previous frame's (NaN unseen); W (M, M) neighbour weights; gone (G,) the markers -> (G, 3) positions, (G,)
-    bool: at least 3 neighbours seen both then and now (the `most` heaviest used), not collinear."""
-    G = then.shape[0]
-    out = np.full((G, 3), np.nan)
-    ok = np.zeros(G, np.bool_)
-    for g in range(G):
-        out[g], ok[g] = _carried(then[g], now, W[gone[g]], gone[g], most, min_spread)
-    return out, ok
-
-
-@njit(cache=True)
 def hand_predict(lab_pos, f, index, last, W, hand_gate, carry_gate, lost_below):
     """A hand's markers predicted at frame f from the labelled positions lab_pos (T, K, 3) (NaN unlabelled) of its
     markers `index` (M,): constant velocity from f-1 and f-2 (gate hand_gate), else the position at f-1 (1.5 x),
@@ -207,3 +192,62 @@ def runner_up(cost, r, c):
             if k != r[i] and cost[k, c[i]] < s_col[i]:
                 s_col[i] = cost[k, c[i]]
     return s_row, s_col
+
+
+@njit(cache=True)
+def nearest2(pred, pts, cand):
+    """For each row of pred (M, 3): the nearest of the points pts[cand] (its index into cand), its distance and
+    the second nearest's distance (inf when there is none)."""
+    M = pred.shape[0]
+    j = np.zeros(M, np.int64)
+    d1 = np.full(M, np.inf)
+    d2 = np.full(M, np.inf)
+    for i in range(M):
+        for c in range(len(cand)):
+            p = pts[cand[c]]
+            dx = pred[i, 0] - p[0]
+            dy = pred[i, 1] - p[1]
+            dz = pred[i, 2] - p[2]
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+            if d < d1[i]:
+                d2[i] = d1[i]
+                d1[i] = d
+                j[i] = c
+            elif d < d2[i]:
+                d2[i] = d
+    return j, d1, d2
+
+
+@njit(cache=True)
+def fit_dropping(rest, pts, rows, cols, fit_gate, min_spread):
+    """Kabsch of rest[rows] onto pts[cols], dropping the worst marker while any is off by more than fit_gate (a
+    fit of 3 or 4 markers also needs their second spread above min_spread) -> (R, t, kept (n,) bool, ok)."""
+    keep = np.ones(len(rows), np.bool_)
+    n = len(rows)
+    R = np.eye(3)
+    t = np.zeros(3)
+    while n >= 3:
+        src = np.empty((n, 3))
+        dst = np.empty((n, 3))
+        at = np.empty(n, np.int64)
+        k = 0
+        for i in range(len(rows)):
+            if keep[i]:
+                src[k] = rest[rows[i]]
+                dst[k] = pts[cols[i]]
+                at[k] = i
+                k += 1
+        if n <= 4 and spread(src) <= min_spread:
+            break
+        R, t = kabsch(src, dst)
+        worst, wd = -1, -1.0
+        for i in range(n):
+            r = R @ src[i] + t - dst[i]
+            d = np.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+            if d > wd:
+                wd, worst = d, i
+        if wd <= fit_gate:
+            return R, t, keep, True
+        keep[at[worst]] = False
+        n -= 1
+    return R, t, keep, False

@@ -35,9 +35,9 @@ from .label_assign import (
     Frame,
     LabelConfig,
     assign_gated,
-    pairwise,
 )
 from .label_hands import HandTracker
+from .label_kernels import fit_dropping, nearest2
 from .label_rigid import best_unique, find_rigid, kabsch, model_triples, spread
 
 
@@ -186,15 +186,11 @@ class RigidTracker:
 
     def _fit(self, rows, cols, pts):
         """Kabsch on (rows, cols), dropping the worst marker while any is off by more than the fit gate."""
-        rows, cols = np.asarray(rows), np.asarray(cols)
-        while len(rows) >= 3 and (len(rows) > 4 or spread(self.rest[rows]) > 1e-3):
-            R, t = kabsch(self.rest[rows], pts[cols])
-            res = np.linalg.norm(self.rest[rows] @ R.T + t - pts[cols], axis=1)
-            if res.max() <= self.cfg.fit_gate:
-                return R, t, rows
-            worst = np.argmax(res)
-            rows, cols = np.delete(rows, worst), np.delete(cols, worst)
-        return None
+        rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
+        if len(rows) < 3:
+            return None
+        R, t, keep, ok = fit_dropping(self.rest, pts, rows, cols, self.cfg.fit_gate, 1e-3)
+        return (R, t, rows[keep]) if ok else None
 
     def _final(self, f, frame, pose, column, why):
         """Every marker's nearest free point within the fit gate of `pose`, when clear; the pose refitted."""
@@ -202,14 +198,10 @@ class RigidTracker:
         R, t, fitted = pose
         pred = self.rest @ R.T + t
         cand = np.flatnonzero(frame.free)
-        D = pairwise(pred, frame.pts[cand])
-        if D.shape[1] == 0:
+        if not len(cand):
             why[self.index] = NONE_NEAR
             return
-        j = D.argmin(1)
-        d1 = D[np.arange(self.M), j]
-        D[np.arange(self.M), j] = np.inf
-        d2 = D.min(1) if D.shape[1] > 1 else np.full(self.M, np.inf)
+        j, d1, d2 = nearest2(pred, frame.pts, cand)
         k = self.index
         far = ~(d1 < cfg.fit_gate)
         why[k[far]] = np.where(d1[far] < cfg.gate, BAD_FIT, NONE_NEAR)
