@@ -32,7 +32,8 @@ def warm_kernels() -> float:
     from articap.solvers.fields import interaction_fields
     from articap.solvers.kinematics import subtree_matrix
     from articap.solvers.label_kernels import (
-        fit_dropping,
+        clear_nearest,
+    fit_dropping,
         gated_cost,
         hand_predict,
         kabsch,
@@ -57,6 +58,7 @@ def warm_kernels() -> float:
     rows, cols, cost = gated_cost(pts, np.full(4, 0.02), _CUBE_V, np.arange(8), np.full(4, -1), 0.001, 1e6)
     runner_up(cost, np.arange(2), np.arange(2))
     nearest2(pts, _CUBE_V, np.arange(8))
+    clear_nearest(pts, _CUBE_V, np.arange(8), np.arange(4), _CUBE_V, 0.003, 0.012, 0.0015, np.arange(4, dtype=np.int8))
     fit_dropping(_CUBE_V, _CUBE_V + 0.01, np.arange(8), np.arange(8), 0.003, 1e-3)
     T = 2
     hand = HandTrack(vertices=np.stack([_OCTA_V + [0.012, 0.0, 0.0]] * T), faces=_OCTA_F, valid=np.ones(T, bool))

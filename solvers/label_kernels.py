@@ -251,3 +251,38 @@ def fit_dropping(rest, pts, rows, cols, fit_gate, min_spread):
         keep[at[worst]] = False
         n -= 1
     return R, t, keep, False
+
+
+@njit(cache=True)
+def clear_nearest(pred, pts, cand, index, allpred, fit_gate, gate, margin, codes):
+    """Each marker's nearest point among pts[cand] to its posed position pred (M, 3), kept when clear: within
+    fit_gate, no second point within `margin` as near, and no other marker's prediction (allpred (K, 3), NaN none;
+    this part's markers are allpred[index]) as near the point -> (cols (M,) the point or -1, why (M,) int8: 0, or
+    codes = (bad fit: within `gate` only, none near, ambiguous, nearer another marker))."""
+    M, K = pred.shape[0], allpred.shape[0]
+    cols = np.full(M, -1, np.int64)
+    why = np.zeros(M, np.int8)
+    j, d1, d2 = nearest2(pred, pts, cand)
+    for m in range(M):
+        if not d1[m] < fit_gate:
+            why[m] = codes[0] if d1[m] < gate else codes[1]
+            continue
+        if d2[m] - d1[m] < margin:
+            why[m] = codes[2]
+            continue
+        p = pts[cand[j[m]]]
+        other = False
+        for k in range(K):
+            if k == index[m] or not np.isfinite(allpred[k, 0]):
+                continue
+            dx = allpred[k, 0] - p[0]
+            dy = allpred[k, 1] - p[1]
+            dz = allpred[k, 2] - p[2]
+            if np.sqrt(dx * dx + dy * dy + dz * dz) < d1[m] + margin:
+                other = True
+                break
+        if other:
+            why[m] = codes[3]
+            continue
+        cols[m] = cand[j[m]]
+    return cols, why

@@ -37,8 +37,11 @@ from .label_assign import (
     assign_gated,
 )
 from .label_hands import HandTracker
-from .label_kernels import fit_dropping, nearest2
+from .label_kernels import clear_nearest, fit_dropping
 from .label_rigid import best_unique, find_rigid, kabsch, model_triples, spread
+
+#: the reasons clear_nearest gives, in its order
+_CODES = np.array([BAD_FIT, NONE_NEAR, AMBIGUOUS, NEARER_OTHER], np.int8)
 
 
 @dataclass(frozen=True, eq=False)
@@ -201,17 +204,11 @@ class RigidTracker:
         if not len(cand):
             why[self.index] = NONE_NEAR
             return
-        j, d1, d2 = nearest2(pred, frame.pts, cand)
-        k = self.index
-        far = ~(d1 < cfg.fit_gate)
-        why[k[far]] = np.where(d1[far] < cfg.gate, BAD_FIT, NONE_NEAR)
-        amb = ~far & (d2 - d1 < cfg.margin)
-        why[k[amb]] = AMBIGUOUS
-        ok = np.flatnonzero(~far & ~amb)
-        near = frame.others_near(cand[j[ok]], k[ok], d1[ok], cfg.margin)
-        why[k[ok[near]]] = NEARER_OTHER
-        rows = ok[~near]
-        cols = cand[j[rows]] if len(rows) else np.zeros(0, int)
+        cols, why_m = clear_nearest(pred, frame.pts, cand, self.index, frame.pred, cfg.fit_gate, cfg.gate, cfg.margin,
+                                    _CODES)
+        why[self.index] = why_m
+        rows = np.flatnonzero(cols >= 0)
+        cols = cols[rows]
         if len(rows) >= 3 and (fitted is None or not np.array_equal(rows, fitted)) and (len(rows) > 4 or spread(self.rest[rows]) > 1e-3):
             R, t = kabsch(self.rest[rows], frame.pts[cols])
         elif len(rows) == 0:
