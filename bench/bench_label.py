@@ -1,8 +1,9 @@
 """Labelling speed: a raw capture of both hands and the laptop (120 Hz, 0.3 mm noise, pieces, swaps, ghosts)
-labelled on one core, as a multiple of real time, against a brute-force assignment per frame (every marker's
+labelled on one core (CPU seconds of the process), as a multiple of real time, against a brute-force assignment per frame (every marker's
 previous position against every point of the frame, one Hungarian assignment) in the same process; the labels'
 recall and wrong rate against the truth beside it."""
 import os
+import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -46,16 +47,19 @@ def main():
              for p in ("base", "moving")]
     hinge = Hinge(parts[0].name, parts[1].name, sim.axis_point, sim.axis_direction, tuple(sim.range))
     hands = [hand_entity(hand_rig(models[s], tr["layout"], s, shape=shapes[s]), f"hand:{s}") for s in ("left", "right")]
-    t_lab, lab = best_of(lambda: label_points(raw.positions, parts, [hinge], hands), repeat=2)
+    # CPU seconds of this process (one thread): what one core spends, the same on a machine others share
+    run = lambda: label_points(raw.positions, parts, [hinge], hands)   # noqa: E731
+    t_lab, lab = best_of(run, repeat=2, clock=time.process_time)
+    wall, _ = best_of(run, repeat=1)
     start = np.where(stream.visible[0][:, None], stream.positions[0], np.nan)
-    t_bf, _ = best_of(lambda: brute_force(raw.positions, start), repeat=2)
+    t_bf, _ = best_of(lambda: brute_force(raw.positions, start), repeat=2, clock=time.process_time)
     names = list(truth["labels"])
     score = score_labels(lab.column, truth["column"][:, [names.index(s) for s in lab.labels]])
     seconds = FRAMES / RATE
     rt = seconds / t_lab
     print(f"label {FRAMES} frames ({seconds:.0f} s at {RATE:g} Hz, 2 hands + laptop, {raw.n_markers} raw columns): "
-          f"{t_lab:.2f} s, {rt:.1f}x real time ({target(rt, '>=', 10, 'x')}); brute-force assignment per frame "
-          f"{t_bf:.2f} s ({t_bf / t_lab:.2f}x labelling's speed)")
+          f"{t_lab:.2f} s of CPU ({wall:.2f} s wall), {rt:.1f}x real time ({target(rt, '>=', 10, 'x')}); brute-force "
+          f"assignment per frame {t_bf:.2f} s ({t_bf / t_lab:.2f}x labelling's speed)")
     print(f"  recall {score['recall']:.2%} ({target(score['recall'], '>=', 0.995)}), wrong {score['wrong_rate']:.3%} "
           f"({target(score['wrong_rate'], '<=', 0.0005)})")
 
