@@ -186,13 +186,13 @@ class HandTracker:
         if len(scored) > 1 and scored[1][0] >= scored[0][0] - 1 and \
                 not np.allclose(scored[1][2], scored[0][2], atol=cfg.hand_gate):
             return 0
-        self.rig_fit = scored[0][3]
-        return self._assign(frame, scored[0][2], np.full(self.M, cfg.hand_gate), cont, column, why)
+        _, _, pred, self.rig_fit = self._settle(frame, cont, scored[0])
+        return self._assign(frame, pred, np.full(self.M, cfg.hand_gate), cont, column, why)
 
     def _coarse(self, frame, poses, cont):
         """The rig at its mean pose where each of `poses` puts the root, assigned in narrowing gates and fitted to
-        what it gathered (all hypotheses in one batch per gate) -> per hypothesis that holds (markers gathered,
-        rms metres, (M, 3) the fitted rig's markers, its fit (R, t))."""
+        what it gathered (all hypotheses in one batch per gate) -> per hypothesis that holds [markers gathered,
+        rms metres, (M, 3) the fitted rig's markers, its fit (R, t), (M, 3) the points gathered]."""
         from .kinematics import positions
         from .marker_solve import FitConfig, FrameProblem, solve_frames
         from .tracking import init_frames
@@ -220,13 +220,17 @@ class HandTracker:
             if not len(alive):
                 return []
             preds = positions(kin, R, t)
-        obs, _ = self._gather_all(frame, preds, self.cfg.hand_gate, cont)
-        out = []
-        for h in range(len(alive)):
-            self.rig_fit = (R[h:h + 1], t[h:h + 1])
-            got, rms, pred, _ = self._unswap(frame, cont, obs[h])
-            out.append((got, rms, pred, self.rig_fit))
+        obs, got = self._gather_all(frame, preds, self.cfg.hand_gate, cont)
+        rows = np.isfinite(obs[..., 0])
+        rms = np.sqrt(np.nansum(((preds - obs) ** 2).sum(-1), 1) / np.maximum(rows.sum(1), 1))
+        out = [[int(got[h]), float(rms[h]), preds[h], (R[h:h + 1], t[h:h + 1]), obs[h]] for h in range(len(alive))]
         return out
+
+    def _settle(self, frame, cont, hyp):
+        """The chosen hypothesis of `_coarse` with its near markers' exchanges tested (`_unswap`)."""
+        self.rig_fit = hyp[3]
+        got, rms, pred, _ = self._unswap(frame, cont, hyp[4])
+        return got, rms, pred, self.rig_fit
 
     def _gather_all(self, frame, preds, gate, cont):
         """Each prediction (H, M, 3) assigned within `gate` among the frame's free points, nothing claimed ->
