@@ -28,6 +28,8 @@ COARSE_GATES = (0.03, 0.02, 0.012)
 #: a rig-predicted marker's gate, and the residual at which the rig disowns a labelled marker (metres)
 RIG_GATE = 0.012
 RIG_DISOWN = 0.008
+#: LM iterations of the rig pass's fit, warm from the hand's last fit
+RIG_ITERATIONS = 4
 #: a point nobody claimed this near a labelled marker of the hand (metres) calls for the rig pass
 NEAR_HAND = 0.04
 #: frames between updates of the hand's pose relative to the object (what finds a lost hand again)
@@ -316,7 +318,7 @@ class HandTracker:
             R, t = init_frames(None, obs[None], cfg, kin=kin)
         else:
             R, t = self.rig_fit
-            R, t, _ = solve_frames(FrameProblem(kin, obs[None], cfg), R, t, 6)
+            R, t, _ = solve_frames(FrameProblem(kin, obs[None], cfg), R, t, RIG_ITERATIONS)
         if not np.isfinite(t).all():
             return None
         self.rig_fit = (R, t)

@@ -105,17 +105,22 @@ class RigidTracker:
         self.lost_at = 0
         self.searches = 0
         self.need_search = True
+        self._gate = np.full(self.M, cfg.gate)
+        self._at, self._x = (-1, -1), (None, None)
 
     def _posed(self, f):
-        return self.rest @ self.R[f].T + self.t[f]
+        if self._at[0] != f:   # the last two frames' posed markers are kept: each is asked for twice
+            self._at = (f, self._at[0])
+            self._x = (self.rest @ self.R[f].T + self.t[f], self._x[0])
+        return self._x[0]
 
     def predict(self, f):
         """(M, 3) predicted positions and (M,) gates (NaN rows when the part was not found at f-1)."""
         if f >= 1 and np.isfinite(self.t[f - 1, 0]):
-            x1 = self._posed(f - 1)
             if f >= 2 and np.isfinite(self.t[f - 2, 0]):
-                return 2 * x1 - self._posed(f - 2), np.full(self.M, self.cfg.gate)
-            return x1, np.full(self.M, 1.5 * self.cfg.gate)
+                x2 = self._x[0] if self._at[0] == f - 2 else self.rest @ self.R[f - 2].T + self.t[f - 2]
+                return 2 * self._posed(f - 1) - x2, self._gate
+            return self._posed(f - 1), 1.5 * self._gate
         return np.full((self.M, 3), np.nan), np.zeros(self.M)
 
     def step(self, f, frame: Frame, cont, prior, column, why):
