@@ -37,7 +37,8 @@ def warm_kernels() -> float:
         gated_cost,
         hand_predict,
         kabsch,
-        nearest2,
+        nearer_other,
+    nearest2,
         pairwise,
         runner_up,
         spread,
@@ -58,6 +59,7 @@ def warm_kernels() -> float:
     rows, cols, cost = gated_cost(pts, np.full(4, 0.02), _CUBE_V, np.arange(8), np.full(4, -1), 0.001, 1e6)
     runner_up(cost, np.arange(2), np.arange(2))
     nearest2(pts, _CUBE_V, np.arange(8))
+    nearer_other(_CUBE_V, np.arange(2), np.arange(2), np.full(2, 0.001), 0.0015, pts)
     clear_nearest(pts, _CUBE_V, np.arange(8), np.arange(4), _CUBE_V, 0.003, 0.012, 0.0015, np.arange(4, dtype=np.int8))
     fit_dropping(_CUBE_V, _CUBE_V + 0.01, np.arange(8), np.arange(8), 0.003, 1e-3)
     T = 2

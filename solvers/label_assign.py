@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .label_kernels import gated_cost, pairwise, runner_up  # noqa: F401  (pairwise: used by the labellers too)
+from .label_kernels import gated_cost, nearer_other, pairwise, runner_up  # noqa: F401  (pairwise: the labellers')
 
 #: why a marker's sample is not labelled (Labelling.why)
 LABELLED, NONE_NEAR, AMBIGUOUS, NEARER_OTHER, NOT_FOUND, BAD_FIT = range(6)
@@ -59,10 +59,8 @@ class Frame:
         """(n,) bool: another marker's prediction is as near point cols[i] as marker ks[i]'s is (d1[i], metres)."""
         if not len(cols):
             return np.zeros(0, bool)
-        D = pairwise(self.pts[cols], self.pred)
-        D[np.arange(len(cols)), ks] = np.inf
-        D[np.isnan(D)] = np.inf
-        return D.min(1) < np.asarray(d1) + margin
+        return nearer_other(self.pts, np.asarray(cols, np.int64), np.asarray(ks, np.int64),
+                            np.asarray(d1, float), margin, self.pred)
 
 
 def assign_gated(pred, gate, pts, cand, cont, cfg):

@@ -123,7 +123,7 @@ class HandTracker:
         mine = column[self.index]
         if (mine >= 0).sum() < 6 or (mine >= 0).all():
             return
-        free = np.flatnonzero(frame.free)
+        free = frame.free.nonzero()[0]
         if not len(free):
             return
         near = pairwise(frame.pts[free], frame.pts[mine[mine >= 0]]).min(1) < NEAR_HAND
@@ -151,12 +151,12 @@ class HandTracker:
         return len(ks)
 
     def _assign(self, frame, pred, gate, cont, column, why):
-        rows, cols, d, s_row, s_col = assign_gated(pred, gate, frame.pts, np.flatnonzero(frame.free), cont, self.cfg)
+        rows, cols, d, s_row, s_col = assign_gated(pred, gate, frame.pts, frame.free.nonzero()[0], cont, self.cfg)
         return self._accept(frame, rows, cols, d, s_row, s_col, column, why)
 
     def _take_prior(self, f, frame, prior, column, why):
         """The input's own labels where they are free: a hand found again from them (checked by the rig)."""
-        rows = np.flatnonzero((prior >= 0) & (column[self.index] < 0))
+        rows = ((prior >= 0) & (column[self.index] < 0)).nonzero()[0]
         rows = rows[frame.free[prior[rows]]]
         if len(rows) < 3:
             return 0
@@ -175,8 +175,8 @@ class HandTracker:
             Rr, tr = self.rel
             Rb, tb = self.base.R[f], self.base.t[f]
             poses.append((Rb @ Rr, Rb @ tr + tb))
-        core = np.flatnonzero(self.core)
-        cand = np.flatnonzero(frame.free)
+        core = self.core.nonzero()[0]
+        cand = frame.free.nonzero()[0]
         if len(core) >= 3 and len(cand) >= 3:
             hits = find_rigid(self.rest[core], frame.pts[cand], tol=cfg.signature_tol, fit_gate=cfg.signature_tol,
                               min_found=min(cfg.min_found, len(core)))
@@ -245,7 +245,7 @@ class HandTracker:
             sub.reset()
             col = np.full(K, -1)
             got[h] = self._assign(sub, pred, np.full(self.M, gate), cont, col, np.zeros(K, np.int8))
-            rows = np.flatnonzero(col[self.index] >= 0)
+            rows = (col[self.index] >= 0).nonzero()[0]
             obs[h, rows] = frame.pts[col[self.index[rows]]]
         return obs, got
 
@@ -255,7 +255,7 @@ class HandTracker:
         K = len(frame.pred)
         col = np.full(K, -1)
         got = self._assign(sub, pred, np.full(self.M, self.cfg.hand_gate), cont, col, np.zeros(K, np.int8))
-        rows = np.flatnonzero(col[self.index] >= 0)
+        rows = (col[self.index] >= 0).nonzero()[0]
         obs = np.full((self.M, 3), np.nan)
         obs[rows] = frame.pts[col[self.index[rows]]]
         rms = float(np.sqrt(np.mean(np.sum((pred[rows] - obs[rows]) ** 2, -1)))) if len(rows) else 1.0
@@ -333,7 +333,7 @@ class HandTracker:
         label the tracking carried), and markers the neighbours could not bring back are predicted by it."""
         self.rig_at = f
         obs = np.full((self.M, 3), np.nan)
-        rows = np.flatnonzero(column[self.index] >= 0)
+        rows = (column[self.index] >= 0).nonzero()[0]
         obs[rows] = frame.pts[column[self.index[rows]]]
         pred = self._rig_predict(obs, check=False)
         if pred is None:
@@ -350,7 +350,7 @@ class HandTracker:
         pred[rows] = np.nan
         before = column[self.index] >= 0
         got = self._assign(frame, pred, np.full(self.M, RIG_GATE), cont, column, why)
-        new = np.flatnonzero((column[self.index] >= 0) & ~before)
+        new = ((column[self.index] >= 0) & ~before).nonzero()[0]
         if np.isin(new, self.pairs[:, 0]).any():   # a marker brought back beside its near twin: exchanges tested
             self._check_swaps(frame, cont, column, why)
         return got
@@ -377,7 +377,7 @@ class HandTracker:
         """The hand core's pose in the object's base frame, kept for finding the hand again."""
         if self.base is None or not np.isfinite(self.base.t[f, 0]) or (f % RELATE_EVERY and self.rel is not None):
             return
-        rows = np.flatnonzero(self.core & (column[self.index] >= 0))
+        rows = (self.core & (column[self.index] >= 0)).nonzero()[0]
         if len(rows) < 3 or spread(self.rest[rows]) < 2e-3:
             return
         R, t = kabsch(self.rest[rows], self.points[f, column[self.index[rows]]])

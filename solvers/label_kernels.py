@@ -286,3 +286,23 @@ def clear_nearest(pred, pts, cand, index, allpred, fit_gate, gate, margin, codes
             continue
         cols[m] = cand[j[m]]
     return cols, why
+
+
+@njit(cache=True)
+def nearer_other(pts, cols, ks, d1, margin, allpred):
+    """(n,) bool: another marker's prediction (allpred (K, 3), NaN none) is within d1[i] + margin of point
+    pts[cols[i]], marker ks[i]'s own excepted."""
+    n, K = len(cols), allpred.shape[0]
+    out = np.zeros(n, np.bool_)
+    for i in range(n):
+        p = pts[cols[i]]
+        for k in range(K):
+            if k == ks[i] or not np.isfinite(allpred[k, 0]):
+                continue
+            dx = allpred[k, 0] - p[0]
+            dy = allpred[k, 1] - p[1]
+            dz = allpred[k, 2] - p[2]
+            if np.sqrt(dx * dx + dy * dy + dz * dz) < d1[i] + margin:
+                out[i] = True
+                break
+    return out

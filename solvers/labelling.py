@@ -128,12 +128,12 @@ class RigidTracker:
         pred, gate = self.predict(f)
         pts = frame.pts
         pose = None
-        cand = np.flatnonzero(frame.free)
+        cand = frame.free.nonzero()[0]
         if np.isfinite(pred[0, 0]):
             r, c, d, _, _ = assign_gated(pred, gate, pts, cand, cont, cfg)
             pose = self._fit(r, c, pts)
         if pose is None and (prior >= 0).sum() >= 3:
-            ok = np.flatnonzero((prior >= 0) & frame.free[np.maximum(prior, 0)])
+            ok = ((prior >= 0) & frame.free[np.maximum(prior, 0)]).nonzero()[0]
             pose = self._fit(ok, prior[ok], pts)
         if pose is None and self.hinge is not None:
             pose = self._hinged(f, frame, cont)
@@ -149,7 +149,7 @@ class RigidTracker:
         """A part not tracked into this frame, looked for among the points nobody tracked claimed. A match that
         fits another part of the same object as well (congruent halves) is left alone while that part is lost."""
         cfg = self.cfg
-        cand = np.flatnonzero(frame.free)
+        cand = frame.free.nonzero()[0]
         partner = self.hinge_partner()
         if partner is not None and np.isfinite(partner.t[f, 0]):
             pose = self._from_partner(f, frame)   # the other part is found: the hinge's angles say where this is
@@ -205,14 +205,14 @@ class RigidTracker:
         cfg = self.cfg
         R, t, fitted = pose
         pred = self.rest @ R.T + t
-        cand = np.flatnonzero(frame.free)
+        cand = frame.free.nonzero()[0]
         if not len(cand):
             why[self.index] = NONE_NEAR
             return
         cols, why_m = clear_nearest(pred, frame.pts, cand, self.index, frame.pred, cfg.fit_gate, cfg.gate, cfg.margin,
                                     _CODES)
         why[self.index] = why_m
-        rows = np.flatnonzero(cols >= 0)
+        rows = (cols >= 0).nonzero()[0]
         cols = cols[rows]
         if len(rows) >= 3 and (fitted is None or not np.array_equal(rows, fitted)) and (len(rows) > 4 or spread(self.rest[rows]) > 1e-3):
             R, t = kabsch(self.rest[rows], frame.pts[cols])
@@ -236,7 +236,7 @@ class RigidTracker:
         """This part's pose from its hinge partner's at f: the articulation angle at which most of this part's
         markers land on free points (at least two, or all of a part of fewer), None when no angle does."""
         partner = self.hinge_partner()
-        cand = np.flatnonzero(frame.free)
+        cand = frame.free.nonzero()[0]
         if not len(cand):
             return None
         n, R, t = partner._partner_poses(partner.R[f], partner.t[f], frame.pts[cand], steps)
@@ -301,7 +301,7 @@ class RigidTracker:
         R, t = self._hinge_pose(Rb, tb, self.angle)
         pred = self.rest @ R.T + t
         r, c, d, s_row, s_col = assign_gated(pred, np.full(self.M, self.cfg.gate), frame.pts,
-                                             np.flatnonzero(frame.free), cont, self.cfg)
+                                             frame.free.nonzero()[0], cont, self.cfg)
         clear = (s_row - d > self.cfg.margin) & (s_col - d > self.cfg.margin)
         r, c = r[clear], c[clear]
         if not len(r):
@@ -405,7 +405,7 @@ def label_points(points: np.ndarray, parts=(), hinges=(), hands=(), *, prior=Non
             found(tr)
         for tr in trackers[len(rigid):]:
             tr.finish(f, col_f)
-        k = np.flatnonzero(col_f >= 0)
+        k = (col_f >= 0).nonzero()[0]
         lab_pos[f, k] = points[f, col_f[k]]
     poses = {tr.part.name: (tr.R, tr.t) for tr in trackers if isinstance(tr, RigidTracker)}
     return Labelling(labels, column, why, poses)
