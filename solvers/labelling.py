@@ -128,6 +128,8 @@ class RigidTracker:
         pred, gate = self.predict(f)
         pts = frame.pts
         pose = None
+        if gate is self._gate and not (prior >= 0).any() and self._quick(f, frame, pred, column, why):
+            return   # (the input's own labels, where it has them, go through the assignment's continuity)
         cand = frame.free.nonzero()[0]
         if np.isfinite(pred[0, 0]):
             r, c, d, _, _ = assign_gated(pred, gate, pts, cand, cont, cfg)
@@ -144,6 +146,35 @@ class RigidTracker:
             why[self.index] = NOT_FOUND
             return
         self._final(f, frame, pose, column, why)
+
+    def _quick(self, f, frame, pred, column, why) -> bool:
+        """Tracked with a constant-velocity prediction: each marker's clear nearest point (`_final`'s rule) taken
+        straight from the prediction, kept when enough markers are found and their fit leaves none beyond the fit
+        gate; else False and the gated assignment decides."""
+        cfg = self.cfg
+        cand = frame.free.nonzero()[0]
+        if not len(cand):
+            return False
+        cols, why_m = clear_nearest(pred, frame.pts, cand, self.index, frame.pred, cfg.fit_gate, cfg.gate, cfg.margin,
+                                    _CODES)
+        rows = (cols >= 0).nonzero()[0]
+        if len(rows) < self.min_found:
+            return False
+        R, t, keep, ok = fit_dropping(self.rest, frame.pts, rows, cols[rows], cfg.fit_gate, 1e-3)
+        if not (ok and keep.all()):
+            return False
+        self.need_search = False
+        self.R[f], self.t[f] = R, t
+        why[self.index] = why_m
+        self._claim(f, frame, rows, cols[rows], column, why)
+        return True
+
+    def _claim(self, f, frame, rows, cols, column, why):
+        column[self.index[rows]] = cols
+        why[self.index[rows]] = LABELLED
+        frame.free[cols] = False
+        if self.hinge is not None:
+            self.angle = self._angle(f)
 
     def search(self, f, frame: Frame, cont, column, why, others=()):
         """A part not tracked into this frame, looked for among the points nobody tracked claimed. A match that
@@ -219,11 +250,7 @@ class RigidTracker:
         elif len(rows) == 0:
             return
         self.R[f], self.t[f] = R, t
-        column[self.index[rows]] = cols
-        why[self.index[rows]] = LABELLED
-        frame.free[cols] = False
-        if self.hinge is not None:
-            self.angle = self._angle(f)
+        self._claim(f, frame, rows, cols, column, why)
 
     # -- the moving part of an articulated object --------------------------------------------------
     def hinge_partner(self):
