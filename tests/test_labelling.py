@@ -116,3 +116,41 @@ def test_ghost_and_another_copy_of_the_object_are_never_taken(rng):
     assert np.nanmax(d) < 1e-9   # every labelled sample is the true marker's, metres
     assert np.isfinite(d).sum() >= 0.995 * stream.visible.sum()
     assert report["totals"]["labelled"] == int(np.isfinite(d).sum())
+
+
+def test_a_hands_thumb_tip_markers_taken_for_each_other_are_exchanged_by_the_rig():
+    """The rig fitted to a thumb tip's marker on its twin's point explains it as well as the truth (its twin then
+    left out): the exchange's fit gathers both, and wins. (With the layout's mean shape instead of the subject's,
+    the exchange and the labels as they were gather as many: that pair is left out, never guessed.)"""
+    from articap.sim.interaction import hand_models, simulate_interaction
+    from articap.sim.objects import procedural_objects
+    from articap.solvers.hand_fit import hand_rig
+    from articap.solvers.label_assign import Frame, LabelConfig
+    from articap.solvers.label_hands import HandTracker, hand_entity
+    from articap.solvers.marker_solve import FitConfig
+    from articap.solvers.tracking import init_frames
+
+    rng = np.random.default_rng(3)
+    models = hand_models()
+    shapes = {k: rng.normal(scale=0.5, size=10) for k in models}
+    stream, tr = simulate_interaction(procedural_objects()["box"], 12, 120.0, rng, shapes=shapes, noise=0.0003,
+                                      gap_fraction=0.0, hand_gap_fraction=0.0, name="t")
+    hand = hand_entity(hand_rig(models["left"], tr["layout"], "left", shape=shapes["left"]), "hand:left")  # stage I
+    x = stream.positions[10, stream.index(list(hand.labels))]
+    tracker = HandTracker(hand, np.arange(len(hand.labels)), LabelConfig(), 12)
+    frame = Frame(x, np.ones(len(x), bool))
+    frame.pred = np.full((len(x), 3), np.nan)
+    a, b = hand.labels.index("L_THM3"), hand.labels.index("L_THM3R")
+    assert [a, b] in tracker.pairs.tolist()
+    obs = x.copy()
+    obs[a], obs[b] = x[b], np.nan          # THM3 on THM3R's point, THM3R left out
+    tracker.rig_fit = init_frames(None, obs[None], FitConfig(), kin=tracker._kinematics())
+    got, rms, pred, changed = tracker._unswap(frame, np.full(len(x), -1), obs)
+    assert changed and got == len(x)
+    assert np.linalg.norm(pred[a] - x[a]) < 0.003 and np.linalg.norm(pred[b] - x[b]) < 0.003   # metres
+    mean = HandTracker(hand_entity(hand_rig(models["left"], tr["layout"], "left"), "hand:left"),
+                       np.arange(len(hand.labels)), LabelConfig(), 12)
+    mean.rig_fit = init_frames(None, obs[None], FitConfig(), kin=mean._kinematics())
+    pred = mean._unswap(frame, np.full(len(x), -1), obs)[2]
+    for m in (a, b):
+        assert not np.isfinite(pred[m, 0]) or np.linalg.norm(pred[m] - x[m]) < 0.003
