@@ -166,3 +166,49 @@ def test_point_cloud_mcap_of_a_raw_take_is_labelled_back(tmp_path):
     d = np.linalg.norm(ours.positions - stream.positions, axis=-1)
     assert np.nanmax(d) < 1e-6   # every labelled sample is the true marker's (float32 in the file), metres
     assert np.isfinite(d).sum() >= 0.995 * stream.visible.sum()
+
+
+def test_a_raw_calibration_capture_is_labelled_before_its_axis_is_fitted():
+    """The calibration verb on a raw capture (anonymous pieces, swaps, ghosts): its markers are named first and the
+    axis comes out as from the labelled capture."""
+    from articap.pipelines.operations.calibrate import calibrate
+    from articap.sim.captures import simulate_calibration
+    from articap.sim.objects import procedural_objects
+
+    sim = procedural_objects()["laptop"]
+    rng = np.random.default_rng(7)
+    stream, _ = simulate_calibration(sim, 480, 120.0, rng, noise=0.0003, gap_fraction=0.05)
+    raw, _ = make_raw(stream, rng, ghosts_per_s=4.0)
+    assert sim.object.axis is None   # nothing tells the labeller where the hinge is
+    cal = calibrate(sim.object, raw)
+    ref = calibrate(sim.object, stream)
+    d = np.asarray(sim.axis_direction)
+    angle = np.degrees(np.arccos(min(1.0, abs(float(cal.axis_direction @ d)))))
+    assert angle < 0.5 and abs(cal.rms_mm - ref.rms_mm) < 0.1, (angle, cal.rms_mm, ref.rms_mm)
+
+
+def test_a_raw_range_of_motion_capture_is_labelled_for_stage_one():
+    """A hands-only take (the subject's range of motion) made raw: labelled with no object and no stage I yet (the
+    layout's mean shape); a capture whose hand markers are all named is left as it is."""
+    from articap.pipelines.files.project import new_subject
+    from articap.pipelines.operations.label import label_if_raw
+    from articap.sim.interaction import hand_models, simulate_interaction
+    from articap.sim.objects import procedural_objects
+
+    rng = np.random.default_rng(8)
+    shapes = {k: rng.normal(scale=0.5, size=10) for k in hand_models()}
+    take, tr = simulate_interaction(procedural_objects()["box"], 180, 120.0, rng, shapes=shapes, noise=0.0003,
+                                    gap_fraction=0.05, name="rom")
+    subject = new_subject("s01", tr["layout"])
+    hands = take.select([s for s in take.labels if s in subject.markers])
+    assert label_if_raw(hands, None, subject, wanted=list(subject.markers))[1] is None
+    raw, _ = make_raw(hands, rng)
+    got, report = label_if_raw(raw, None, subject, wanted=list(subject.markers))
+    a = got.select(hands.labels).positions
+    b = np.where(hands.visible[..., None], hands.positions, np.nan)
+    labelled = np.isfinite(a[..., 0])
+    wrong = labelled & ~(np.linalg.norm(a - b, axis=-1) < 1e-9)
+    assert report["totals"]["labelled"] == labelled.sum()
+    # the mean shape's rates (stage I, robust and on its best-seen frames, fits them as well as the true labels:
+    # 0.27-0.32 mm rms against 0.27-0.30 measured on two seeds)
+    assert labelled.sum() - wrong.sum() >= 0.85 * hands.visible.sum() and wrong.sum() <= 0.03 * labelled.sum()

@@ -4,7 +4,8 @@ every check and refusal of `articap calibrate` and of the dataset runner's per-o
 `calibrate(obj, stream)` -> AxisCalibration (articap.calib.axis); it touches no file (the caller writes
 calib.json, articap.pipelines.files.project.save_calibration). Refusals (CalibrationError, one line): an
 object without markers or without a moving part, a --rest-frame given as the file's frame number, a
-residual above max_rms_mm (a wrong object.json or mislabelled markers, not noise).
+residual above max_rms_mm (a wrong object.json or mislabelled markers, not noise). A raw capture (unlabelled
+trajectories, the object's markers not all named) is labelled first (articap.pipelines.operations.label).
 """
 from __future__ import annotations
 
@@ -31,5 +32,8 @@ def calibrate(obj, stream, *, rest_frame: int | None = None, max_rms_mm: float =
     if n is not None and not 0 <= n < stream.n_frames and first <= n < first + stream.n_frames:
         raise CalibrationError(f"{src}: --rest-frame {n} is a row (0..{stream.n_frames - 1}); this file numbers "
                                f"its frames from {first}, so its frame {n} is --rest-frame {n - first}")
+    from .label import label_if_raw
+
+    stream, _ = label_if_raw(stream, obj, wanted=obj.marker_labels)   # a raw capture: its markers named first
     pos, _ = object_positions(obj, stream, allow_missing=allow_missing)
     return calibrate_object(obj, pos, rest_frame=rest_frame, max_rms_mm=max_rms_mm, where=src)

@@ -34,10 +34,11 @@ def entities(obj, calib, subject, *, left_fix=None):
 
     from .hands import DECIDE, hand_models
 
-    parts = [RigidPart(f"{obj.name}:{p}", tuple(obj.labels_of(p)), obj.marker_positions[obj.part_mask(p)])
-             for p in ("base", "moving") if obj.part_mask(p).any()]
+    parts = [] if obj is None else [
+        RigidPart(f"{obj.name}:{p}", tuple(obj.labels_of(p)), obj.marker_positions[obj.part_mask(p)])
+        for p in ("base", "moving") if obj.part_mask(p).any()]
     hinges = []
-    if not obj.is_rigid and len(parts) == 2:
+    if obj is not None and not obj.is_rigid and len(parts) == 2:
         axis = (calib.axis_point, calib.axis_direction) if calib is not None else obj.axis
         if axis is not None:
             d = np.asarray(axis[1], float)
@@ -63,19 +64,37 @@ def entities(obj, calib, subject, *, left_fix=None):
     return parts, hinges, hands
 
 
+def label_if_raw(stream, obj=None, subject=None, *, wanted=()):
+    """A capture that stage I or the calibration reads, labelled first when it is raw: it has unlabelled trajectories
+    and lacks some of the `wanted` labels by name (a capture whose markers are all named is read as it is, its
+    stray anonymous trajectories ignored) -> (stream, label report or None). The hands are predicted from the
+    layout's mean shape here (stage I is what this capture is for)."""
+    from articap.capture.layout import match_labels
+
+    wanted = list(wanted)
+    if not needs_labelling(stream) or len(match_labels(wanted, stream.labels)) == len(wanted):
+        return stream, None
+    with warnings.catch_warnings():   # no stage I fit yet: expected, this capture is the one it is made from
+        warnings.filterwarnings("ignore", message=".*has no stage I fit.*")
+        return label_capture(stream, obj, None, subject)
+
+
 def label_capture(stream, obj, calib=None, subject=None, *, config=None, left_fix=None):
-    """Label a capture (module docstring) -> (MarkerStream, report dict: articap.solvers.label_report)."""
+    """Label a capture (module docstring) -> (MarkerStream, report dict: articap.solvers.label_report). obj None:
+    the subject's hands alone (a range-of-motion capture)."""
     from articap.capture.layout import match_labels
     from articap.solvers.label_assign import LabelConfig
     from articap.solvers.label_report import label_report
     from articap.solvers.labelling import label_points
 
     src = stream.meta.get("source", "capture")
-    if not obj.has_markers:
+    if obj is None and (subject is None or not subject.markers):
+        raise MarkerDataError(f"{src}: neither an object nor a subject's hand markers: nothing to label it by")
+    if obj is not None and not obj.has_markers:
         raise MarkerDataError(f"{src}: object {obj.name} has no markers in object.json: nothing to label it by")
     parts, hinges, hands = entities(obj, calib, subject, left_fix=left_fix)
     ours = [lab for e in (*parts, *hands) for lab in e.labels]
-    named = match_labels(ours, stream.labels, subject=obj.name)
+    named = match_labels(ours, stream.labels, subject=None if obj is None else obj.name)
     anon = anonymous_columns(stream)
     cand = np.array(sorted(set(anon.tolist()) | set(named.values())), int)
     if not len(cand):
@@ -92,9 +111,10 @@ def label_capture(stream, obj, calib=None, subject=None, *, config=None, left_fi
     report = label_report(lab, [stream.labels[c] for c in cand], prior, rate=stream.rate)
     out = _labelled_stream(stream, lab, pos, cand, ours)
     if not report["totals"]["labelled"]:
-        raise MarkerDataError(f"{src}: labelling found none of object {obj.name}'s {len(obj.marker_labels)} markers"
-                              + (f" nor of the subject's {len(subject.markers)} hand markers" if hands else "")
-                              + " in any frame: is it this take's object (and subject)?")
+        what = [] if obj is None else [f"object {obj.name}'s {len(obj.marker_labels)} markers"]
+        what += [f"the subject's {len(subject.markers)} hand markers"] if hands else []
+        raise MarkerDataError(f"{src}: labelling found none of {' nor of '.join(what)} in any frame: is it this "
+                              "take's " + ("object (and subject)?" if obj is not None else "subject?"))
     lost = [p for p, n in report["parts"].items() if n == 0]
     if lost:
         warnings.warn(f"{src}: part {', '.join(lost)} was found in no frame (too few of its markers seen, or "

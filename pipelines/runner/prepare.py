@@ -1,6 +1,7 @@
 """What a dataset does once per object and once per subject, before their sequences: the object's axis
 calibration (calib.json, unless rigid, declared or already there) and the subject's stage I (stored in
-subject.json), each through its verb's operation."""
+subject.json), each through its verb's operation; a raw calibration or range-of-motion capture is labelled first
+(articap.pipelines.operations.label.label_if_raw)."""
 from __future__ import annotations
 
 import contextlib
@@ -108,9 +109,12 @@ def _prepare_hands(dataset: Dataset, name: str, subject, *, force: bool, t0: flo
         stale = {s for s, m in hand_models(subject, sorted(sides)).items() if not has_usable_fit(subject, s, m.name)}
     if not force and not stale:
         return {"subject": name, "status": "up to date", "reason": "stage I stored in subject.json", "seconds": 0.0}
+    from articap.pipelines.operations.label import label_if_raw
+
     capture = subject_calibration(dataset, name)
+    stream, _ = label_if_raw(read_markers(capture), None, subject, wanted=list(subject.markers))   # a raw ROM take
     try:   # a stored fit of another layout or model is stale: the runner fits it again
-        _, info = stage_one(subject, read_markers(capture), refit=force or stale, on_fit=write_subject,
+        _, info = stage_one(subject, stream, refit=force or stale, on_fit=write_subject,
                             allow_missing=dataset.settings["allow_missing_markers"])
     except NoHandMarkers as e:
         raise DatasetError(f"subject {name}: stage I: {e}") from None
