@@ -800,3 +800,26 @@ def test_cdr_layout_check_has_no_try_a_bug_escapes(monkeypatch):
     monkeypatch.setattr(cdr, "_normalise", bug)
     with pytest.raises(ZeroDivisionError):
         cdr.layout_matches(MOCAP4R2_MARKERS_MSGDEF)
+
+
+def test_vicon_receiver_marker_positions_read_in_millimetres(tmp_path):
+    """vicon_receiver's MarkerPositions (a ROS 2 Vicon receiver's `vicon/<subject>/markers`): float32 millimetres,
+    named markers, `occluded` ones gaps."""
+    from articap.capture.formats.ros2_schemas import VICON_RECEIVER_MARKERS, VICON_RECEIVER_MARKERS_MSGDEF
+
+    def msg(k):
+        t = 10**9 + k * 10**7
+        mk = [{"x_trans": 100.0 + k, "y_trans": 200.0, "z_trans": 300.0, "marker_name": "a", "subject_name": "S",
+               "segment_name": "hand", "occluded": False},
+              {"x_trans": -50.5, "y_trans": 0.0, "z_trans": 12.25, "marker_name": "b", "subject_name": "S",
+               "segment_name": "hand", "occluded": k == 1}]
+        return t, {"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "world"},
+                   "frame_number": 40 + k, "markers": mk}
+
+    p = ros_file(tmp_path / "vr.mcap", VICON_RECEIVER_MARKERS, VICON_RECEIVER_MARKERS_MSGDEF, [msg(k) for k in range(3)],
+                 topic="/vicon/S/markers")
+    s = read_mcap(p)
+    assert s.labels == ("a", "b") and s.meta["units"] == "mm" and s.rate == 100.0 and s.first_frame == 40
+    np.testing.assert_allclose(s.positions[2, 0], [0.102, 0.2, 0.3], atol=1e-12)      # metres
+    np.testing.assert_allclose(s.positions[0, 1], [-0.0505, 0.0, 0.01225], atol=1e-12)
+    assert s.visible.tolist() == [[True, True], [True, False], [True, True]]

@@ -5,6 +5,8 @@ Reads
 - ``mocap4r2_msgs/msg/Markers`` (ROS 2, CDR; metres) and its older name ``mocap_msgs/msg/Markers``.
 - ``vicon_bridge/msg/Markers`` (ROS 2, CDR) and ``vicon_bridge/Markers`` (ROS 1 bags converted to
   MCAP; decoded by articap.capture.formats.ros1): millimetres, ``occluded`` markers are gaps.
+- ``vicon_receiver/msg/MarkerPositions`` (ROS 2 Vicon receivers, CDR): float32 millimetres, names as
+  vicon_bridge's, ``occluded`` markers are gaps.
 - ``sensor_msgs/msg/PointCloud2`` (ROS 2, CDR; metres): anonymous points with no identity, linked frame to
   frame into trajectories named ``*0``, ``*1``, ... (articap.capture.anonymous.link_points) for labelling.
 
@@ -103,6 +105,7 @@ _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _MAX_CHUNK_BYTES = 1 << 30  # refuse decompressing a chunk that claims more (corrupt header)
 
 _USE_NAME, _USE_INDEX, _USE_BOTH = 0, 1, 2
+_MM_FAMILIES = ("vicon_bridge", "vicon_receiver")   # Vicon's DataStream SDK millimetres
 _READER_KEYS = ("source", "mcap_topic", "mcap_schema", "units", "writer")  # describe the file read, not the stream
 
 # What the third-party parsers raise on damaged bytes, measured by feeding them truncated,
@@ -401,7 +404,7 @@ def read_mcap(path: str | os.PathLike, *, topic: str | None = None, rate: float 
     else:
         fields = _decode_ros(path, ch, schemas[ch.schema_id], msgs, header, rate)
     meta = dict(fields.pop("meta"))
-    units = "mm" if ROS2_MARKER_SCHEMAS.get(name, ROS1_MARKER_SCHEMAS.get(name)) == "vicon_bridge" else "m"
+    units = "mm" if ROS2_MARKER_SCHEMAS.get(name, ROS1_MARKER_SCHEMAS.get(name)) in _MM_FAMILIES else "m"
     meta.update(source=str(path), mcap_topic=topic, mcap_schema=name, units=units, writer=library)
     if fields["positions"].shape[1] == 0:
         raise MarkerDataError(f"{path}: zero markers on {topic}")
@@ -597,6 +600,11 @@ def _marker_fields(msg, family: str) -> MarkerFrame:
         return MarkerFrame(int(st.sec), int(st.nanosec), 0, None, _cloud_xyz(msg), None)
     keys, xyz, seen = [], [], []
     for mk in msg.markers:
+        if family == "vicon_receiver":   # float32 x_trans, y_trans, z_trans beside the names
+            keys.append((getattr(mk, "subject_name", ""), getattr(mk, "marker_name", "")))
+            xyz.append((mk.x_trans, mk.y_trans, mk.z_trans))
+            seen.append(not getattr(mk, "occluded", False))
+            continue
         tr = mk.translation
         if family == "vicon_bridge":
             keys.append((getattr(mk, "subject_name", ""), getattr(mk, "marker_name", "")))
@@ -645,7 +653,7 @@ def _decode_ros(path: Path, channel, schema, msgs, h: dict | None, rate: float |
     col_of_raw: dict = {}   # raw marker key -> column
     col_of: dict = {}       # marker key (str, or (subject, name) for vicon_bridge) -> column
     per_cols, per_xyz = [], []  # per message: visible columns (int array), positions (k, 3)
-    mm = family == "vicon_bridge"  # millimetres; x / 1000 is the correctly rounded metre value
+    mm = family in _MM_FAMILIES  # millimetres; x / 1000 is the correctly rounded metre value
     for i, (sec, nsec, fn, keys, xyz, seen) in enumerate(_ros_messages(path, channel, schema, family, msgs)):
         stamps[i] = int(sec) * 1_000_000_000 + int(nsec)
         fnum[i] = int(fn)
@@ -767,7 +775,7 @@ def _fit_rate(dt_ns: np.ndarray, rate0: float) -> float:
 
 def _marker_key(path: Path, family: str, raw: tuple, i: int):
     """The label key of a raw marker key: (subject, name) for vicon_bridge, a str for mocap4r2."""
-    if family == "vicon_bridge":
+    if family in _MM_FAMILIES:
         subject, name = (str(v or "") for v in raw)
         if not name.strip():
             raise MarkerDataError(f"{path}: message {i} has a marker without a marker_name")
@@ -789,7 +797,7 @@ def _marker_key(path: Path, family: str, raw: tuple, i: int):
 
 
 def _labels(path: Path, family: str, keys: list) -> list[str]:
-    if family != "vicon_bridge":
+    if family not in _MM_FAMILIES:
         return keys
     names = [k[1] for k in keys]
     if len(set(names)) == len(names):

@@ -67,6 +67,25 @@ VICON_BRIDGE_MARKERS_MSGDEF = "\n".join([
     _SEP, _POINT,
 ]) + "\n"
 
+# vicon_receiver (ROS 2 Vicon receivers of the OPT4SMART/ros2-vicon-receiver family, `<namespace>/<subject>/markers`):
+# MarkerPositions = header, frame_number, MarkerPosition[] markers; MarkerPosition = float32 x_trans, y_trans,
+# z_trans (millimetres, as the DataStream SDK gives them), marker_name, subject_name, segment_name, bool occluded
+VICON_RECEIVER_MARKERS = "vicon_receiver/msg/MarkerPositions"
+VICON_RECEIVER_MARKERS_MSGDEF = "\n".join([
+    "std_msgs/Header header",
+    "uint32 frame_number",
+    "vicon_receiver/MarkerPosition[] markers",
+    _SEP, _HEADER, _SEP, _TIME, _SEP,
+    "MSG: vicon_receiver/MarkerPosition",
+    "float32 x_trans",
+    "float32 y_trans",
+    "float32 z_trans",
+    "string marker_name",
+    "string subject_name",
+    "string segment_name",
+    "bool occluded",
+]) + "\n"
+
 # The same message as ROS 1 (ethz-asl/vicon_bridge), as `mcap convert` stores a ROS 1 bag's schema
 VICON_BRIDGE_MARKERS_ROS1 = "vicon_bridge/Markers"
 VICON_BRIDGE_MARKERS_ROS1_MSGDEF = """\
@@ -127,6 +146,7 @@ ROS2_MARKER_SCHEMAS = {
     MOCAP4R2_MARKERS: "mocap4r2",
     "mocap_msgs/msg/Markers": "mocap4r2",
     VICON_BRIDGE_MARKERS: "vicon_bridge",
+    VICON_RECEIVER_MARKERS: "vicon_receiver",
     POINTCLOUD2[0]: "points",   # anonymous points: linked into `*N` trajectories when read
 }
 ROS1_MARKER_SCHEMAS = {VICON_BRIDGE_MARKERS_ROS1: "vicon_bridge"}
