@@ -7,7 +7,10 @@ rig fitted to the hand's labelled markers of the frame (a gap the neighbours can
 bent meanwhile). A hand lost (too few markers left) is found again from its pose relative to the object's
 base when it was last seen, else by a coarse search: the wrist and back-of-hand markers (those skinned to
 the root joint alone, rigid) by their rest geometry (articap.solvers.label_rigid), then the rig posed there,
-assigned, fitted and assigned again in narrowing gates.
+assigned, fitted and assigned again in narrowing gates (all hypotheses in one batch). Markers near each other on
+the rest hand (a thumb tip's two) can be explained by the rig either way round: when a hand is found, and when
+the rig brings one back beside its twin, each exchange is fitted too (`_unswap`) and kept when it gathers more;
+an exchange as good leaves that pair out. The per-frame arithmetic is in articap.solvers.label_kernels.
 """
 from __future__ import annotations
 

@@ -11,7 +11,8 @@ fitted pose predicts to a fraction of a millimetre and they claim their points),
 
 * Rigid part: constant-velocity prediction of its markers from the two previous poses, assignment in the
   prediction gate, Kabsch on the assigned markers with the residual check, then every marker's nearest
-  point within the fit gate of the fitted pose. A part not found (too few markers, or a lost track) is
+  point within the fit gate of the fitted pose (on raw columns the clear nearest points of the prediction itself
+  are taken when their fit holds, the assignment skipped). A part not found (too few markers, or a lost track) is
   searched for among the free points by its rest geometry (articap.solvers.label_rigid.find_rigid); a
   symmetric match is left alone. The moving part of an articulated object is tied to the base by the
   calibrated axis: with fewer than three of its markers assigned, its angle is fitted to those it has.
