@@ -7,6 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from .label_kernels import gated_cost, nearer_other, pairwise, runner_up  # noqa: F401  (pairwise: the labellers')
+
 #: why a marker's sample is not labelled (Labelling.why)
 LABELLED, NONE_NEAR, AMBIGUOUS, NEARER_OTHER, NOT_FOUND, BAD_FIT = range(6)
 WHY = {NONE_NEAR: "no point near its prediction", AMBIGUOUS: "two points as near (ambiguous)",
@@ -45,10 +47,6 @@ class LabelConfig:
     tie_rms: float = 0.0005
 
 
-def pairwise(a, b):
-    return np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1))
-
-
 class Frame:
     """One frame's points, which of them are still free, and every marker's prediction."""
 
@@ -61,38 +59,26 @@ class Frame:
         """(n,) bool: another marker's prediction is as near point cols[i] as marker ks[i]'s is (d1[i], metres)."""
         if not len(cols):
             return np.zeros(0, bool)
-        D = pairwise(self.pts[cols], self.pred)
-        D[np.arange(len(cols)), ks] = np.inf
-        D[np.isnan(D)] = np.inf
-        return D.min(1) < np.asarray(d1) + margin
+        return nearer_other(self.pts, np.asarray(cols, np.int64), np.asarray(ks, np.int64),
+                            np.asarray(d1, float), margin, self.pred)
 
 
 def assign_gated(pred, gate, pts, cand, cont, cfg):
     """Hungarian assignment of predictions (M, 3) (NaN rows: none) to points pts[cand], each within its
     gate (M,), with the continuity bonus for cont (M,) (the column a marker is expected on, -1 none).
     -> (rows, cols into pts, distances, second-best distance for the row, nearest other row for the col)"""
-    ok = np.isfinite(pred[:, 0])
-    if not ok.any() or not len(cand):
-        return np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0), np.zeros(0)
-    rows = np.flatnonzero(ok)
-    D = pairwise(pred[rows], pts[cand])
-    inside = D < gate[rows, None]
-    keep_c = inside.any(0)
-    if not keep_c.any():
-        return np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0), np.zeros(0)
-    keep_r = inside.any(1)
-    rows, D, inside, cc = rows[keep_r], D[keep_r][:, keep_c], inside[keep_r][:, keep_c], cand[keep_c]
-    cost = np.where(inside, D, BIG)
-    same = cc[None, :] == cont[rows][:, None]
-    cost = cost - cfg.continuity * (same & inside)
+    none = np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0), np.zeros(0)
+    if not len(cand):
+        return none
+    cont = np.full(len(pred), -1) if cont is None else cont
+    rows, cc, cost = gated_cost(pred, gate, pts, cand, cont, cfg.continuity, BIG)
+    if not len(rows):
+        return none
     r, c = linear_sum_assignment(cost)
     good = cost[r, c] < BIG / 2
     r, c = r[good], c[good]
     # runner-up costs: the same marker on another point, another marker on the same point
-    cr = cost.copy()
-    cr[r, c] = np.inf
-    second_row = cr[r].min(1) if cr.shape[1] > 1 else np.full(len(r), np.inf)
-    second_col = cr[:, c].min(0) if cr.shape[0] > 1 else np.full(len(r), np.inf)
+    second_row, second_col = runner_up(cost, r, c)
     return rows[r], cc[c], cost[r, c], second_row, second_col
 
 

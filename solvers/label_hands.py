@@ -7,15 +7,19 @@ rig fitted to the hand's labelled markers of the frame (a gap the neighbours can
 bent meanwhile). A hand lost (too few markers left) is found again from its pose relative to the object's
 base when it was last seen, else by a coarse search: the wrist and back-of-hand markers (those skinned to
 the root joint alone, rigid) by their rest geometry (articap.solvers.label_rigid), then the rig posed there,
-assigned, fitted and assigned again in narrowing gates.
+assigned, fitted and assigned again in narrowing gates (all hypotheses in one batch). Markers near each other on
+the rest hand (a thumb tip's two) can be explained by the rig either way round: when a hand is found, and when
+the rig brings one back beside its twin, each exchange is fitted too (`_unswap`) and kept when it gathers more;
+an exchange as good leaves that pair out. The per-frame arithmetic is in articap.solvers.label_kernels.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .label_assign import AMBIGUOUS, BAD_FIT, LABELLED, NEARER_OTHER, NONE_NEAR, NOT_FOUND, assign_gated, pairwise
+from .label_kernels import hand_predict
 from .label_rigid import find_rigid, kabsch, spread
 
 #: a hand with fewer labelled markers than this in the previous frame is searched for again
@@ -27,10 +31,17 @@ COARSE_GATES = (0.03, 0.02, 0.012)
 #: a rig-predicted marker's gate, and the residual at which the rig disowns a labelled marker (metres)
 RIG_GATE = 0.012
 RIG_DISOWN = 0.008
+#: LM iterations of the rig pass's fit, warm from the hand's last fit
+RIG_ITERATIONS = 4
 #: a point nobody claimed this near a labelled marker of the hand (metres) calls for the rig pass
 NEAR_HAND = 0.04
+#: frames between updates of the hand's pose relative to the object (what finds a lost hand again)
+RELATE_EVERY = 4
 #: core hypotheses judged by the rig when finding a hand
 HYPOTHESES = 4
+#: markers nearer than this on the rest hand (metres) may be taken for each other (thumb-tip pairs): the rig
+#: tests each exchange when it finds a hand
+SWAP_NEAR = 0.026
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,17 +70,6 @@ def hand_entity(rig, name: str) -> HandEntity:
     return HandEntity(name, tuple(rig.labels), rest, core, rig)
 
 
-def _wkabsch(src, dst, w):
-    """Weighted rigid fit dst ≈ src @ R.T + t (n, 3), weights (n,) > 0."""
-    w = w / w.sum()
-    sc, dc = w @ src, w @ dst
-    H = ((src - sc) * w[:, None]).T @ (dst - dc)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
-    return R, dc - R @ sc
-
-
 class HandTracker:
     """One hand over the frames (see the module docstring)."""
 
@@ -92,50 +92,13 @@ class HandTracker:
         self.disowned = 0
         self.need_search = True
         self.points = None   # (T, P, 3) the points labelled (set by label_points)
+        a, b = np.nonzero((d < SWAP_NEAR) & ~np.eye(self.M, dtype=bool))
+        self.pairs = np.stack([a, b], 1)        # (n, 2) both orders: a's point tried as b's
 
     # -- prediction ---------------------------------------------------------------------------------
     def predict(self, f, lab_pos):
         cfg = self.cfg
-        pred = np.full((self.M, 3), np.nan)
-        gate = np.zeros(self.M)
-        if f == 0:
-            return pred, gate
-        p1 = lab_pos[f - 1, self.index]
-        s1 = np.isfinite(p1[:, 0])
-        if s1.sum() < LOST_BELOW:
-            return pred, gate
-        if f >= 2:
-            p2 = lab_pos[f - 2, self.index]
-            cv = s1 & np.isfinite(p2[:, 0])
-        else:
-            p2, cv = p1, np.zeros(self.M, bool)
-        pred[cv] = 2 * p1[cv] - p2[cv]
-        gate[cv] = cfg.hand_gate
-        st = s1 & ~cv
-        pred[st] = p1[st]
-        gate[st] = 1.5 * cfg.hand_gate
-        gone = np.flatnonzero(~s1 & (self.last >= 0))
-        for m in gone:
-            p = self._carry(m, self.last[m], f - 1, lab_pos, s1, p1)
-            if p is not None:
-                pred[m] = p
-                gate[m] = cfg.carry_gate
-        return pred, gate
-
-    def _carry(self, m, s, now, lab_pos, s_now, p_now):
-        """Marker m's position at s carried to `now` by its neighbours' rigid motion (None: too few)."""
-        ps = lab_pos[s, self.index]
-        both = s_now & np.isfinite(ps[:, 0])
-        w = self.W[m] * both
-        use = np.flatnonzero(w > 1e-3)
-        if len(use) < 3:
-            return None
-        if len(use) > 6:
-            use = use[np.argsort(-w[use])[:6]]
-        if spread(ps[use]) < 2e-3:
-            return None
-        R, t = _wkabsch(ps[use], p_now[use], w[use])
-        return R @ ps[m] + t
+        return hand_predict(lab_pos, f, self.index, self.last, self.W, cfg.hand_gate, cfg.carry_gate, LOST_BELOW)
 
     # -- assignment ---------------------------------------------------------------------------------
     def step(self, f, frame, pred, gate, cont, prior, column, why):
@@ -163,7 +126,7 @@ class HandTracker:
         mine = column[self.index]
         if (mine >= 0).sum() < 6 or (mine >= 0).all():
             return
-        free = np.flatnonzero(frame.free)
+        free = frame.free.nonzero()[0]
         if not len(free):
             return
         near = pairwise(frame.pts[free], frame.pts[mine[mine >= 0]]).min(1) < NEAR_HAND
@@ -191,12 +154,12 @@ class HandTracker:
         return len(ks)
 
     def _assign(self, frame, pred, gate, cont, column, why):
-        rows, cols, d, s_row, s_col = assign_gated(pred, gate, frame.pts, np.flatnonzero(frame.free), cont, self.cfg)
+        rows, cols, d, s_row, s_col = assign_gated(pred, gate, frame.pts, frame.free.nonzero()[0], cont, self.cfg)
         return self._accept(frame, rows, cols, d, s_row, s_col, column, why)
 
     def _take_prior(self, f, frame, prior, column, why):
         """The input's own labels where they are free: a hand found again from them (checked by the rig)."""
-        rows = np.flatnonzero((prior >= 0) & (column[self.index] < 0))
+        rows = ((prior >= 0) & (column[self.index] < 0)).nonzero()[0]
         rows = rows[frame.free[prior[rows]]]
         if len(rows) < 3:
             return 0
@@ -215,50 +178,135 @@ class HandTracker:
             Rr, tr = self.rel
             Rb, tb = self.base.R[f], self.base.t[f]
             poses.append((Rb @ Rr, Rb @ tr + tb))
-        core = np.flatnonzero(self.core)
-        cand = np.flatnonzero(frame.free)
+        core = self.core.nonzero()[0]
+        cand = frame.free.nonzero()[0]
         if len(core) >= 3 and len(cand) >= 3:
             hits = find_rigid(self.rest[core], frame.pts[cand], tol=cfg.signature_tol, fit_gate=cfg.signature_tol,
                               min_found=min(cfg.min_found, len(core)))
             poses += [(h.R, h.t) for h in hits[:HYPOTHESES]]
-        scored = []
-        for pose in poses:
-            got = self._coarse(frame, pose, cont)
-            if got is not None:
-                scored.append(got)
+        scored = self._coarse(frame, poses, cont)
         if not scored:
             return 0
         scored.sort(key=lambda s: (-s[0], s[1]))
         if len(scored) > 1 and scored[1][0] >= scored[0][0] - 1 and \
                 not np.allclose(scored[1][2], scored[0][2], atol=cfg.hand_gate):
             return 0
-        return self._assign(frame, scored[0][2], np.full(self.M, cfg.hand_gate), cont, column, why)
+        _, _, pred, self.rig_fit = self._settle(frame, cont, scored[0])
+        return self._assign(frame, pred, np.full(self.M, cfg.hand_gate), cont, column, why)
 
-    def _coarse(self, frame, pose, cont):
-        """The rig at its mean pose where `pose` puts the root, assigned in narrowing gates and fitted to what it
-        gathered -> (markers gathered, rms metres, (M, 3) the fitted rig's markers) or None."""
-        R, t = pose
-        pred = self.rest @ R.T + t
-        sub = _Scratch(frame)
+    def _coarse(self, frame, poses, cont):
+        """The rig at its mean pose where each of `poses` puts the root, assigned in narrowing gates and fitted to
+        what it gathered (all hypotheses in one batch per gate) -> per hypothesis that holds [markers gathered,
+        rms metres, (M, 3) the fitted rig's markers, its fit (R, t), (M, 3) the points gathered]."""
+        from .kinematics import positions
+        from .marker_solve import FitConfig, FrameProblem, solve_frames
+        from .tracking import init_frames
+
+        if not poses or self.hand.rig is None:
+            return []
+        kin = self._kinematics()
+        cfg = FitConfig()
+        preds = np.stack([self.rest @ R.T + t for R, t in poses])
+        alive = np.arange(len(poses))
+        R = t = None
+        for level, g in enumerate(COARSE_GATES):
+            obs, got = self._gather_all(frame, preds, g, cont)
+            keep = got >= 6
+            alive, obs = alive[keep], obs[keep]
+            if not len(alive):
+                return []
+            self.rig_fits += 1
+            if level == 0:
+                R, t = init_frames(None, obs, cfg, kin=kin)
+            else:
+                R, t, _ = solve_frames(FrameProblem(kin, obs, cfg), R[keep], t[keep], 6)
+            fine = np.isfinite(t).all(1)
+            alive, R, t = alive[fine], R[fine], t[fine]
+            if not len(alive):
+                return []
+            preds = positions(kin, R, t)
+        obs, got = self._gather_all(frame, preds, self.cfg.hand_gate, cont)
+        rows = np.isfinite(obs[..., 0])
+        rms = np.sqrt(np.nansum(((preds - obs) ** 2).sum(-1), 1) / np.maximum(rows.sum(1), 1))
+        out = [[int(got[h]), float(rms[h]), preds[h], (R[h:h + 1], t[h:h + 1]), obs[h]] for h in range(len(alive))]
+        return out
+
+    def _settle(self, frame, cont, hyp):
+        """The chosen hypothesis of `_coarse` with its near markers' exchanges tested (`_unswap`)."""
+        self.rig_fit = hyp[3]
+        got, rms, pred, _ = self._unswap(frame, cont, hyp[4])
+        return got, rms, pred, self.rig_fit
+
+    def _gather_all(self, frame, preds, gate, cont):
+        """Each prediction (H, M, 3) assigned within `gate` among the frame's free points, nothing claimed ->
+        ((H, M, 3) the points gathered, NaN none; (H,) how many)."""
+        obs = np.full(preds.shape, np.nan)
+        got = np.zeros(len(preds), int)
         K = len(frame.pred)
-        for g in (*COARSE_GATES, self.cfg.hand_gate):
+        sub = _Scratch(frame)
+        for h, pred in enumerate(preds):
             sub.reset()
             col = np.full(K, -1)
-            got = self._assign(sub, pred, np.full(self.M, g), cont, col, np.zeros(K, np.int8))
-            if g == self.cfg.hand_gate:
-                break
-            if got < 6:
-                return None
-            obs = np.full((self.M, 3), np.nan)
-            rows = np.flatnonzero(col[self.index] >= 0)
-            obs[rows] = frame.pts[col[self.index[rows]]]
-            pred = self._rig_predict(obs, cold=g == COARSE_GATES[0], check=False)
-            if pred is None:
-                return None
-        rows = np.flatnonzero(col[self.index] >= 0)
-        d = pred[rows] - frame.pts[col[self.index[rows]]]
-        rms = float(np.sqrt(np.mean(np.sum(d ** 2, -1)))) if len(rows) else 1.0
-        return got, rms, pred
+            got[h] = self._assign(sub, pred, np.full(self.M, gate), cont, col, np.zeros(K, np.int8))
+            rows = (col[self.index] >= 0).nonzero()[0]
+            obs[h, rows] = frame.pts[col[self.index[rows]]]
+        return obs, got
+
+    def _gathered(self, frame, pred, cont):
+        """(markers the prediction (M, 3) gathers within the hand gate, their rms metres, their points (M, 3))."""
+        sub = _Scratch(frame)
+        K = len(frame.pred)
+        col = np.full(K, -1)
+        got = self._assign(sub, pred, np.full(self.M, self.cfg.hand_gate), cont, col, np.zeros(K, np.int8))
+        rows = (col[self.index] >= 0).nonzero()[0]
+        obs = np.full((self.M, 3), np.nan)
+        obs[rows] = frame.pts[col[self.index[rows]]]
+        rms = float(np.sqrt(np.mean(np.sum((pred[rows] - obs[rows]) ** 2, -1)))) if len(rows) else 1.0
+        return got, rms, obs
+
+    def _unswap(self, frame, cont, obs, ties=True):
+        """The rig fitted to what it gathered can explain a marker on its neighbour's point (a thumb tip's two
+        markers) as well as the truth: the labels as they are (obs (M, 3), NaN unseen) and each exchange of near
+        markers (self.pairs) are fitted in one batch from the last fit, each judged by the markers its fit gathers
+        within the hand gate and their rms. -> (gathered, rms, (M, 3) prediction, changed); a hypothesis as good
+        as the best that labels a pair otherwise leaves that pair out (NaN in the prediction) when `ties`."""
+        from .kinematics import positions
+        from .marker_solve import FitConfig, FrameProblem, solve_frames
+
+        seen = np.isfinite(obs[:, 0])
+        a, b = self.pairs.T
+        pairs = self.pairs[seen[a] & (~seen[b] | (a < b))]   # an exchange of two seen markers once
+        B = len(pairs) + 1
+        hyp = np.repeat(obs[None], B, 0)
+        n = np.arange(1, B)
+        hyp[n, pairs[:, 1]] = obs[pairs[:, 0]]
+        hyp[n, pairs[:, 0]] = obs[pairs[:, 1]]
+        R, t = self.rig_fit
+        R, t, _ = solve_frames(FrameProblem(self._kinematics(), hyp, FitConfig()), np.repeat(R[:1], B, 0),
+                               np.repeat(t[:1], B, 0), 12)
+        self.rig_fits += 1
+        preds = positions(self._kinematics(), R, t)
+        scores = [self._gathered(frame, p, cont)[:2] for p in preds]
+        g0, r0 = scores[0]
+        best = 0
+        for i in range(1, B):
+            g, r = scores[i]
+            if g > scores[best][0] or (g == scores[best][0] and r < 0.5 * scores[best][1]):
+                best = i
+        g, r = scores[best]
+        # another exchange as good as the best: that pair could be either way, left out
+        out = pairs[[i - 1 for i in range(1, B) if ties and i != best and scores[i][0] >= g and scores[i][1] < 2 * r]]
+        self.rig_fit = (R[best:best + 1], t[best:best + 1])
+        pred = preds[best]
+        if len(out):
+            pred = pred.copy()
+            pred[out.ravel()] = np.nan
+        return g, r, pred, bool(best) or bool(len(out))
+
+    def _kinematics(self):
+        if not hasattr(self, "_kin"):   # the solver's compiled path (rig_kernels): the hand rigs have no correctives
+            self._kin = replace(self.hand.rig, compiled=True).kinematics()
+        return self._kin
 
     def _rig_predict(self, obs, cold=False, check=True):
         """All markers from the rig fitted to obs (M, 3) (NaN unseen); None when the fit fails."""
@@ -267,15 +315,13 @@ class HandTracker:
         from .tracking import init_frames
 
         self.rig_fits += 1
-        rig = self.hand.rig
-        kin = rig.kinematics() if not hasattr(self, "_kin") else self._kin
-        self._kin = kin
+        kin = self._kinematics()
         cfg = FitConfig()
         if cold or self.rig_fit is None:
             R, t = init_frames(None, obs[None], cfg, kin=kin)
         else:
             R, t = self.rig_fit
-            R, t, _ = solve_frames(FrameProblem(kin, obs[None], cfg), R, t, 6)
+            R, t, _ = solve_frames(FrameProblem(kin, obs[None], cfg), R, t, RIG_ITERATIONS)
         if not np.isfinite(t).all():
             return None
         self.rig_fit = (R, t)
@@ -290,7 +336,7 @@ class HandTracker:
         label the tracking carried), and markers the neighbours could not bring back are predicted by it."""
         self.rig_at = f
         obs = np.full((self.M, 3), np.nan)
-        rows = np.flatnonzero(column[self.index] >= 0)
+        rows = (column[self.index] >= 0).nonzero()[0]
         obs[rows] = frame.pts[column[self.index[rows]]]
         pred = self._rig_predict(obs, check=False)
         if pred is None:
@@ -305,13 +351,36 @@ class HandTracker:
             self.disowned += len(off)
             rows = np.setdiff1d(rows, off)
         pred[rows] = np.nan
-        return self._assign(frame, pred, np.full(self.M, RIG_GATE), cont, column, why)
+        before = column[self.index] >= 0
+        got = self._assign(frame, pred, np.full(self.M, RIG_GATE), cont, column, why)
+        new = ((column[self.index] >= 0) & ~before).nonzero()[0]
+        if np.isin(new, self.pairs[:, 0]).any():   # a marker brought back beside its near twin: exchanges tested
+            self._check_swaps(frame, cont, column, why)
+        return got
+
+    def _check_swaps(self, frame, cont, column, why):
+        """The hand's labels of this frame tested against their near markers' exchanges (`_unswap`): an exchange
+        whose fit gathers more relabels the hand from that fit (an as good one keeps the labels tracked so far)."""
+        k = self.index[column[self.index] >= 0]
+        if len(k) < 6 or not len(self.pairs):
+            return
+        cols = column[k]
+        obs = np.full((self.M, 3), np.nan)
+        obs[k - self.index[0]] = frame.pts[cols]
+        frame.free[cols] = True
+        _, _, pred, changed = self._unswap(frame, cont, obs, ties=False)
+        if not changed:
+            frame.free[cols] = False
+            return
+        column[k] = -1
+        why[k] = AMBIGUOUS
+        self._assign(frame, pred, np.full(self.M, self.cfg.hand_gate), cont, column, why)
 
     def _relate(self, f, column):
         """The hand core's pose in the object's base frame, kept for finding the hand again."""
-        if self.base is None or not np.isfinite(self.base.t[f, 0]):
+        if self.base is None or not np.isfinite(self.base.t[f, 0]) or (f % RELATE_EVERY and self.rel is not None):
             return
-        rows = np.flatnonzero(self.core & (column[self.index] >= 0))
+        rows = (self.core & (column[self.index] >= 0)).nonzero()[0]
         if len(rows) < 3 or spread(self.rest[rows]) < 2e-3:
             return
         R, t = kabsch(self.rest[rows], self.points[f, column[self.index[rows]]])

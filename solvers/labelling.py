@@ -11,7 +11,8 @@ fitted pose predicts to a fraction of a millimetre and they claim their points),
 
 * Rigid part: constant-velocity prediction of its markers from the two previous poses, assignment in the
   prediction gate, Kabsch on the assigned markers with the residual check, then every marker's nearest
-  point within the fit gate of the fitted pose. A part not found (too few markers, or a lost track) is
+  point within the fit gate of the fitted pose (on raw columns the clear nearest points of the prediction itself
+  are taken when their fit holds, the assignment skipped). A part not found (too few markers, or a lost track) is
   searched for among the free points by its rest geometry (articap.solvers.label_rigid.find_rigid); a
   symmetric match is left alone. The moving part of an articulated object is tied to the base by the
   calibrated axis: with fewer than three of its markers assigned, its angle is fitted to those it has.
@@ -35,10 +36,13 @@ from .label_assign import (
     Frame,
     LabelConfig,
     assign_gated,
-    pairwise,
 )
 from .label_hands import HandTracker
+from .label_kernels import clear_nearest, fit_dropping
 from .label_rigid import best_unique, find_rigid, kabsch, model_triples, spread
+
+#: the reasons clear_nearest gives, in its order
+_CODES = np.array([BAD_FIT, NONE_NEAR, AMBIGUOUS, NEARER_OTHER], np.int8)
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,17 +106,22 @@ class RigidTracker:
         self.lost_at = 0
         self.searches = 0
         self.need_search = True
+        self._gate = np.full(self.M, cfg.gate)
+        self._at, self._x = (-1, -1), (None, None)
 
     def _posed(self, f):
-        return self.rest @ self.R[f].T + self.t[f]
+        if self._at[0] != f:   # the last two frames' posed markers are kept: each is asked for twice
+            self._at = (f, self._at[0])
+            self._x = (self.rest @ self.R[f].T + self.t[f], self._x[0])
+        return self._x[0]
 
     def predict(self, f):
         """(M, 3) predicted positions and (M,) gates (NaN rows when the part was not found at f-1)."""
         if f >= 1 and np.isfinite(self.t[f - 1, 0]):
-            x1 = self._posed(f - 1)
             if f >= 2 and np.isfinite(self.t[f - 2, 0]):
-                return 2 * x1 - self._posed(f - 2), np.full(self.M, self.cfg.gate)
-            return x1, np.full(self.M, 1.5 * self.cfg.gate)
+                x2 = self._x[0] if self._at[0] == f - 2 else self.rest @ self.R[f - 2].T + self.t[f - 2]
+                return 2 * self._posed(f - 1) - x2, self._gate
+            return self._posed(f - 1), 1.5 * self._gate
         return np.full((self.M, 3), np.nan), np.zeros(self.M)
 
     def step(self, f, frame: Frame, cont, prior, column, why):
@@ -120,12 +129,14 @@ class RigidTracker:
         pred, gate = self.predict(f)
         pts = frame.pts
         pose = None
-        cand = np.flatnonzero(frame.free)
+        if gate is self._gate and not (prior >= 0).any() and self._quick(f, frame, pred, column, why):
+            return   # (the input's own labels, where it has them, go through the assignment's continuity)
+        cand = frame.free.nonzero()[0]
         if np.isfinite(pred[0, 0]):
             r, c, d, _, _ = assign_gated(pred, gate, pts, cand, cont, cfg)
             pose = self._fit(r, c, pts)
         if pose is None and (prior >= 0).sum() >= 3:
-            ok = np.flatnonzero((prior >= 0) & frame.free[np.maximum(prior, 0)])
+            ok = ((prior >= 0) & frame.free[np.maximum(prior, 0)]).nonzero()[0]
             pose = self._fit(ok, prior[ok], pts)
         if pose is None and self.hinge is not None:
             pose = self._hinged(f, frame, cont)
@@ -137,11 +148,40 @@ class RigidTracker:
             return
         self._final(f, frame, pose, column, why)
 
+    def _quick(self, f, frame, pred, column, why) -> bool:
+        """Tracked with a constant-velocity prediction: each marker's clear nearest point (`_final`'s rule) taken
+        straight from the prediction, kept when enough markers are found and their fit leaves none beyond the fit
+        gate; else False and the gated assignment decides."""
+        cfg = self.cfg
+        cand = frame.free.nonzero()[0]
+        if not len(cand):
+            return False
+        cols, why_m = clear_nearest(pred, frame.pts, cand, self.index, frame.pred, cfg.fit_gate, cfg.gate, cfg.margin,
+                                    _CODES)
+        rows = (cols >= 0).nonzero()[0]
+        if len(rows) < self.min_found:
+            return False
+        R, t, keep, ok = fit_dropping(self.rest, frame.pts, rows, cols[rows], cfg.fit_gate, 1e-3)
+        if not (ok and keep.all()):
+            return False
+        self.need_search = False
+        self.R[f], self.t[f] = R, t
+        why[self.index] = why_m
+        self._claim(f, frame, rows, cols[rows], column, why)
+        return True
+
+    def _claim(self, f, frame, rows, cols, column, why):
+        column[self.index[rows]] = cols
+        why[self.index[rows]] = LABELLED
+        frame.free[cols] = False
+        if self.hinge is not None:
+            self.angle = self._angle(f)
+
     def search(self, f, frame: Frame, cont, column, why, others=()):
         """A part not tracked into this frame, looked for among the points nobody tracked claimed. A match that
         fits another part of the same object as well (congruent halves) is left alone while that part is lost."""
         cfg = self.cfg
-        cand = np.flatnonzero(frame.free)
+        cand = frame.free.nonzero()[0]
         partner = self.hinge_partner()
         if partner is not None and np.isfinite(partner.t[f, 0]):
             pose = self._from_partner(f, frame)   # the other part is found: the hinge's angles say where this is
@@ -186,50 +226,32 @@ class RigidTracker:
 
     def _fit(self, rows, cols, pts):
         """Kabsch on (rows, cols), dropping the worst marker while any is off by more than the fit gate."""
-        rows, cols = np.asarray(rows), np.asarray(cols)
-        while len(rows) >= 3 and (len(rows) > 4 or spread(self.rest[rows]) > 1e-3):
-            R, t = kabsch(self.rest[rows], pts[cols])
-            res = np.linalg.norm(self.rest[rows] @ R.T + t - pts[cols], axis=1)
-            if res.max() <= self.cfg.fit_gate:
-                return R, t, rows
-            worst = np.argmax(res)
-            rows, cols = np.delete(rows, worst), np.delete(cols, worst)
-        return None
+        rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
+        if len(rows) < 3:
+            return None
+        R, t, keep, ok = fit_dropping(self.rest, pts, rows, cols, self.cfg.fit_gate, 1e-3)
+        return (R, t, rows[keep]) if ok else None
 
     def _final(self, f, frame, pose, column, why):
         """Every marker's nearest free point within the fit gate of `pose`, when clear; the pose refitted."""
         cfg = self.cfg
         R, t, fitted = pose
         pred = self.rest @ R.T + t
-        cand = np.flatnonzero(frame.free)
-        D = pairwise(pred, frame.pts[cand])
-        if D.shape[1] == 0:
+        cand = frame.free.nonzero()[0]
+        if not len(cand):
             why[self.index] = NONE_NEAR
             return
-        j = D.argmin(1)
-        d1 = D[np.arange(self.M), j]
-        D[np.arange(self.M), j] = np.inf
-        d2 = D.min(1) if D.shape[1] > 1 else np.full(self.M, np.inf)
-        k = self.index
-        far = ~(d1 < cfg.fit_gate)
-        why[k[far]] = np.where(d1[far] < cfg.gate, BAD_FIT, NONE_NEAR)
-        amb = ~far & (d2 - d1 < cfg.margin)
-        why[k[amb]] = AMBIGUOUS
-        ok = np.flatnonzero(~far & ~amb)
-        near = frame.others_near(cand[j[ok]], k[ok], d1[ok], cfg.margin)
-        why[k[ok[near]]] = NEARER_OTHER
-        rows = ok[~near]
-        cols = cand[j[rows]] if len(rows) else np.zeros(0, int)
+        cols, why_m = clear_nearest(pred, frame.pts, cand, self.index, frame.pred, cfg.fit_gate, cfg.gate, cfg.margin,
+                                    _CODES)
+        why[self.index] = why_m
+        rows = (cols >= 0).nonzero()[0]
+        cols = cols[rows]
         if len(rows) >= 3 and (fitted is None or not np.array_equal(rows, fitted)) and (len(rows) > 4 or spread(self.rest[rows]) > 1e-3):
             R, t = kabsch(self.rest[rows], frame.pts[cols])
         elif len(rows) == 0:
             return
         self.R[f], self.t[f] = R, t
-        column[self.index[rows]] = cols
-        why[self.index[rows]] = LABELLED
-        frame.free[cols] = False
-        if self.hinge is not None:
-            self.angle = self._angle(f)
+        self._claim(f, frame, rows, cols, column, why)
 
     # -- the moving part of an articulated object --------------------------------------------------
     def hinge_partner(self):
@@ -242,7 +264,7 @@ class RigidTracker:
         """This part's pose from its hinge partner's at f: the articulation angle at which most of this part's
         markers land on free points (at least two, or all of a part of fewer), None when no angle does."""
         partner = self.hinge_partner()
-        cand = np.flatnonzero(frame.free)
+        cand = frame.free.nonzero()[0]
         if not len(cand):
             return None
         n, R, t = partner._partner_poses(partner.R[f], partner.t[f], frame.pts[cand], steps)
@@ -307,7 +329,7 @@ class RigidTracker:
         R, t = self._hinge_pose(Rb, tb, self.angle)
         pred = self.rest @ R.T + t
         r, c, d, s_row, s_col = assign_gated(pred, np.full(self.M, self.cfg.gate), frame.pts,
-                                             np.flatnonzero(frame.free), cont, self.cfg)
+                                             frame.free.nonzero()[0], cont, self.cfg)
         clear = (s_row - d > self.cfg.margin) & (s_col - d > self.cfg.margin)
         r, c = r[clear], c[clear]
         if not len(r):
@@ -411,7 +433,7 @@ def label_points(points: np.ndarray, parts=(), hinges=(), hands=(), *, prior=Non
             found(tr)
         for tr in trackers[len(rigid):]:
             tr.finish(f, col_f)
-        k = np.flatnonzero(col_f >= 0)
+        k = (col_f >= 0).nonzero()[0]
         lab_pos[f, k] = points[f, col_f[k]]
     poses = {tr.part.name: (tr.R, tr.t) for tr in trackers if isinstance(tr, RigidTracker)}
     return Labelling(labels, column, why, poses)
