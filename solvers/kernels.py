@@ -25,24 +25,13 @@ _OCTA_F = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2
                    dtype=np.int64)
 
 
-def warm_kernels() -> float:
-    """Compile (or load from numba's cache) every kernel of surfaces, contact, fields and rig_kernels.
+def warm_kernels(labelling: bool = True) -> float:
+    """Compile (or load from numba's cache) every kernel of surfaces, contact, fields and rig_kernels, and of
+    label_kernels unless `labelling` is False (a batch of labelled captures: about 30 s less on a cold cache).
     -> seconds taken."""
     from articap.solvers.contact import HandTrack, PartTrack, contact_sequence
     from articap.solvers.fields import interaction_fields
     from articap.solvers.kinematics import subtree_matrix
-    from articap.solvers.label_kernels import (
-        clear_nearest,
-    fit_dropping,
-        gated_cost,
-        hand_predict,
-        kabsch,
-        nearer_other,
-    nearest2,
-        pairwise,
-        runner_up,
-        spread,
-    )
     from articap.solvers.rig_kernels import damped_solve, data_normal, skin_rigid, sparsity
 
     start = time.perf_counter()
@@ -51,17 +40,8 @@ def warm_kernels() -> float:
     x, xk = skin_rigid(sp, Rg, o, np.array([[0.0, 0.1, 0.0], [0.0, 0.2, 0.0]]), np.array([[0.0, 0.0, 0.0], [0.0, 0.1, 0.0]]))
     H, g = data_normal(sp, Rg, o, xk, np.ones((1, 2)), x)
     damped_solve(H + np.eye(9), g, np.full(1, 1e-3))
-    pts = _CUBE_V[:4].copy()
-    kabsch(pts, pts + 0.01)
-    spread(pts)
-    pairwise(pts, _OCTA_V)
-    hand_predict(np.stack([_CUBE_V] * 3), 2, np.arange(8), np.full(8, 1), np.ones((8, 8)), 0.008, 0.015, 4)
-    rows, cols, cost = gated_cost(pts, np.full(4, 0.02), _CUBE_V, np.arange(8), np.full(4, -1), 0.001, 1e6)
-    runner_up(cost, np.arange(2), np.arange(2))
-    nearest2(pts, _CUBE_V, np.arange(8))
-    nearer_other(_CUBE_V, np.arange(2), np.arange(2), np.full(2, 0.001), 0.0015, pts)
-    clear_nearest(pts, _CUBE_V, np.arange(8), np.arange(4), _CUBE_V, 0.003, 0.012, 0.0015, np.arange(4, dtype=np.int8))
-    fit_dropping(_CUBE_V, _CUBE_V + 0.01, np.arange(8), np.arange(8), 0.003, 1e-3)
+    if labelling:
+        _warm_label_kernels()
     T = 2
     hand = HandTrack(vertices=np.stack([_OCTA_V + [0.012, 0.0, 0.0]] * T), faces=_OCTA_F, valid=np.ones(T, bool))
     R, t = np.broadcast_to(np.eye(3), (T, 3, 3)).copy(), np.zeros((T, 3))
@@ -75,3 +55,21 @@ def warm_kernels() -> float:
     interaction_fields({"right": hand}, parts, threads=1)                    # an articulated object: two parts
     interaction_fields({"right": hand}, {"base": parts["base"]}, threads=1)  # a rigid one: one part
     return time.perf_counter() - start
+
+
+def _warm_label_kernels() -> None:
+    from articap.solvers.label_kernels import (
+        clear_nearest, fit_dropping, gated_cost, hand_predict, kabsch, nearer_other, nearest2, pairwise, runner_up,
+        spread)
+
+    pts = _CUBE_V[:4].copy()
+    kabsch(pts, pts + 0.01)
+    spread(pts)
+    pairwise(pts, _OCTA_V)
+    hand_predict(np.stack([_CUBE_V] * 3), 2, np.arange(8), np.full(8, 1), np.ones((8, 8)), 0.008, 0.015, 4)
+    rows, cols, cost = gated_cost(pts, np.full(4, 0.02), _CUBE_V, np.arange(8), np.full(4, -1), 0.001, 1e6)
+    runner_up(cost, np.arange(2), np.arange(2))
+    nearest2(pts, _CUBE_V, np.arange(8))
+    nearer_other(_CUBE_V, np.arange(2), np.arange(2), np.full(2, 0.001), 0.0015, pts)
+    clear_nearest(pts, _CUBE_V, np.arange(8), np.arange(4), _CUBE_V, 0.003, 0.012, 0.0015, np.arange(4, dtype=np.int8))
+    fit_dropping(_CUBE_V, _CUBE_V + 0.01, np.arange(8), np.arange(8), 0.003, 1e-3)

@@ -111,7 +111,8 @@ def _local(root, keys, overrides, force, workers, scheduler, progress):
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         share = max(1, available_cores() // workers)   # workers x threads within the cores
-        warm_kernels()   # compiled here once (or loaded): the workers load numba's cache instead of each compiling
+        warm_kernels(labelling=False)   # compiled here once (or loaded): the workers load numba's cache instead of
+        # each compiling; the label kernels only where a raw capture needs them (a worker compiles them then)
         pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
                                    initializer=_ignore_sigint)
         try:
@@ -185,7 +186,7 @@ def _dask(root, keys, overrides, force, workers, scheduler, progress):
     if scheduler is not None:
         cluster, client = None, Client(scheduler, timeout="10s")
     else:
-        warm_kernels()   # as _local: the cluster's workers share this machine's numba cache
+        warm_kernels(labelling=False)   # as _local: the cluster's workers share this machine's numba cache
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
                                dashboard_address=None)
         client = Client(cluster)
