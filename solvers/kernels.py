@@ -59,8 +59,17 @@ def warm_kernels(labelling: bool = True) -> float:
 
 def _warm_label_kernels() -> None:
     from articap.solvers.label_kernels import (
-        clear_nearest, fit_dropping, gated_cost, hand_predict, kabsch, nearer_other, nearest2, pairwise, runner_up,
-        spread)
+        clear_nearest,
+        fit_dropping,
+        gated_cost,
+        hand_predict,
+        kabsch,
+        nearer_other,
+        nearest2,
+        pairwise,
+        runner_up,
+        spread,
+    )
 
     pts = _CUBE_V[:4].copy()
     kabsch(pts, pts + 0.01)
