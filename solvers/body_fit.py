@@ -270,7 +270,7 @@ def _coupled_rig(brig: BodyRig, ids: np.ndarray, scale: float) -> tuple[_TargetR
             v = int(model.tip_vertices[j - J])
             pts[i], sds[i], wts[i], pds[i] = sub.v_template[v], sub.shapedirs[v], sub.weights[v], sub.posedirs[v]
     extra = make_kinematics(sub, pts, wts * scale, sds, pds if pds.size else None, r.shape)
-    rig = _TargetRig(sub, r.labels, r.vertex, r.offset0, r.offsets, r.shape, r.normal, prior, extra=extra)
+    rig = _TargetRig(sub, r.labels, r.vertex, r.offset0, r.offsets, r.shape, r.normal, prior, r.compiled, extra=extra)
     return rig, keep
 
 
