@@ -1,6 +1,7 @@
 """Simulated whole-body captures with ground truth, for any LBS body: a sampled shape, a reach-and-hold
 motion (smooth joint trajectories), markers from a layout with noise, occlusion gaps, placement jitter and
-soft-tissue-like motion of each marker over its segment.
+soft-tissue-like motion of each marker over its segment. A body that follows simulated hands (reaching
+for and holding an object) is articap.sim.reach's.
 
 Everything random is drawn from the Generator passed in: a seed gives the same capture twice. Metres,
 radians, frames first. The truth holds what a solved-sequence folder's body.npz holds (`body_npz`).
@@ -14,16 +15,20 @@ from articap.errors import MarkerDataError
 
 from .hands import _gaps, _true_markers
 
-__all__ = ["body_model", "segment_layout", "reach_hold_motion", "simulate_body", "body_npz"]
+__all__ = ["BODY_LAYOUT", "body_model", "segment_layout", "reach_hold_motion", "simulate_body", "body_npz"]
+
+
+#: the simulated subjects' body marker layout (a shipped layout of articap.solvers.body_landmarks)
+BODY_LAYOUT = "plugin-gait"
 
 
 def body_model():
-    """(model, layout) of the simulated subjects' bodies: the stand-in body (articap.sim.stand_in_body)
-    until the open body is in the package."""
-    from .stand_in_body import stand_in_body, stand_in_layout
+    """(model, layout) of the simulated subjects' bodies: the open body (articap.solvers.open_body) with the
+    Vicon Plug-in Gait full-body markers (BODY_LAYOUT, 39)."""
+    from articap.solvers.body_landmarks import open_layout
+    from articap.solvers.open_body import open_body
 
-    model = stand_in_body()
-    return model, stand_in_layout(model)
+    return open_body(), open_layout(BODY_LAYOUT)
 
 
 def segment_layout(model, rng: np.random.Generator, *, per_joint: int = 3, min_vertices: int = 30,

@@ -190,8 +190,42 @@ def _tips(v, weights, joints, parents) -> np.ndarray:
     return np.array(out, dtype=np.int64)
 
 
+#: the files the open body is built from: its cache entry's key (articap.solvers.model_cache)
+_SOURCES = (DATA / "mpfb2.tar.xz", DATA / "macro_targets.npz.xz", Path(__file__), Path(mpfb.__file__))
+
+
 @lru_cache(maxsize=1)
 def _build():
+    """(v, shapedirs, J_regressor, weights, parents, faces, tips, ShapeSpace), from the user's cache folder
+    when an earlier process built them from the same assets and code, else built (_construct) and kept."""
+    import json
+
+    from .model_cache import cached_arrays, source_key
+
+    def build():
+        v, dirs, J_reg, W, parents, faces, tips, space = _construct()
+        jr, jc = np.nonzero(J_reg)
+        wr, wc = np.nonzero(W)   # both sparse: 2 % and 0.3 % non-zero
+        return {"v": v, "dirs": dirs, "J_reg_rc": np.stack([jr, jc]), "J_reg_val": J_reg[jr, jc],
+                "W_rc": np.stack([wr, wc]), "W_val": W[wr, wc], "parents": parents, "faces": faces, "tips": tips,
+                "space_names": np.array(space.names, dtype=str), "space_mean": space.mean,
+                "space_directions": space.directions, "space_gram": space.gram, "space_variance": space.variance,
+                "space_anchors": np.array(json.dumps(space.anchors))}
+
+    a = cached_arrays("open_body", source_key(*_SOURCES), build)
+    V, J = len(a["v"]), len(a["parents"])
+    J_reg, W = np.zeros((J, V)), np.zeros((V, J))
+    J_reg[tuple(a["J_reg_rc"])] = a["J_reg_val"]
+    W[tuple(a["W_rc"])] = a["W_val"]
+    anchors = {k: [tuple(x) for x in rows] for k, rows in json.loads(str(a["space_anchors"])).items()}
+    space = ShapeSpace(tuple(str(n) for n in a["space_names"]), a["space_mean"], a["space_directions"],
+                       a["space_gram"], a["space_variance"], anchors)
+    return (a["v"], a["dirs"], J_reg, W, a["parents"].astype(np.int64), a["faces"].astype(np.int64),
+            a["tips"].astype(np.int64), space)
+
+
+def _construct():
+    """The open body's arrays built from the vendored assets (the module docstring)."""
     assets = mpfb.Assets(DATA / "mpfb2.tar.xz", DATA / "macro_targets.npz.xz")
     src_obj, src_rig = f"{assets.raw}:3dobjs/base.obj", f"{assets.raw}:rigs/standard/rig.default.json"
     src_w = f"{assets.raw}:rigs/standard/weights.default.json"

@@ -42,10 +42,11 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
                   name: str = "synth", truth_contact: bool = True, body: bool = False) -> dict:
     """Write the dataset (module docstring) -> {relative path: absolute Path} of every file, in writing order.
     truth_contact : write contact.npz into the truth folders (what `articap evaluate` scores contact by).
-    body : the subject's whole body too (articap.sim.bodies): body markers in the ROM and interaction
-        captures beside the hands' and the object's, subject.json's "body" (the model file written beside it
-        when it is not the open body), body.npz in the truth folders. The body moves on its own (reach and
-        hold); its wrists are not tied to the simulated hands."""
+    body : the subject's whole body too: the open body with one sampled shape and the Plug-in Gait markers
+        (articap.sim.bodies.body_model) in the ROM and interaction captures beside the hands' and the
+        object's, subject.json's "body", body.npz in the truth folders. The body follows the simulated
+        hands (articap.sim.reach): its wrist joints are the hands' wrist joints in every frame, its fingers
+        aim along the hands'."""
     from articap.capture.formats import write_markers
     from articap.pipelines.demo.truth import write_truth_sequence
     from articap.pipelines.files.project import new_subject, save_object, write_subject
@@ -81,9 +82,9 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
 
     models = hand_models()
     shapes = {s: _rng(seed, f"{subject}:{s}").normal(scale=0.5, size=10) for s in models}
-    sim_body = _SimBody(folder / "subjects" / subject, seed, subject, noise, rate) if body else None
-    if sim_body is not None:
-        note(sim_body.write_model())
+    sim_body = _SimBody(seed, subject, noise, rate) if body else None
+    if sim_body is not None:   # one person: the hands' proportions are the body's own hands'
+        shapes = sim_body.hand_shapes(models)
     toml = ["# Simulated articap dataset written by `articap synth` (seed %d); ground truth in truth/." % seed,
             "[dataset]", f"name = {_toml_str(name)}", f"seed = {int(seed)}", "simulated = true", ""]
     layout = None
@@ -106,7 +107,10 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
                                                  shapes=shapes, noise=noise, gap_fraction=gap_fraction, name=stem)
             layout = truth["layout"]
             if sim_body is not None:
-                stream, body_truth = sim_body.add(stream, stem)
+                h = truth["hands_npz"]
+                stream, body_truth = sim_body.add(stream, stem, {
+                    s: (truth["models"][s], np.concatenate([h[f"{s}_rot"], h[f"{s}_pose"]], 1), h[f"{s}_shape"],
+                        h[f"{s}_trans"]) for s in models})
             cap = capture(stream, stem)
             for p in write_truth_sequence(folder / "truth" / subject / stem, truth,
                                           contact="articap" if truth_contact else False).values():
@@ -125,7 +129,7 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
         pose[s], trans[s] = grasp_release_motion(int(round(rom_seconds * rate)), rate, rng, side=s)
     stream, _ = simulate_hands(models, layout, pose, shapes, trans, rate, rng, noise=noise, gap_fraction=0.1)
     if sim_body is not None:
-        stream, _ = sim_body.add(stream, "rom_01")
+        stream, _ = sim_body.add(stream, "rom_01", {s: (models[s], pose[s], shapes[s], trans[s]) for s in models})
     rom = capture(stream, "rom_01")
     toml += [f"[subjects.{subject}]", f"calibration = {_toml_str(rom.relative_to(folder).as_posix())}", ""]
     for stem, obj_name, cap in sequences:
@@ -138,51 +142,38 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
     return written
 
 
-BODY_MODEL_FILE = "body_model.npz"
-
-
 class _SimBody:
-    """The simulated subject's body: one shape, a reach-and-hold per capture, its markers joined to a capture."""
+    """The simulated subject's body: one shape, following the hands of each capture, its markers joined to it."""
 
-    def __init__(self, subject_dir: Path, seed: int, subject: str, noise: float, rate: float):
+    def __init__(self, seed: int, subject: str, noise: float, rate: float):
         from articap.sim.bodies import body_model
 
         self.model, self.layout = body_model()
-        self.dir, self.seed, self.noise, self.rate = Path(subject_dir), seed, noise, rate
+        self.seed, self.noise, self.rate = seed, noise, rate
         self.shape = _rng(seed, f"{subject}:body").normal(scale=1.0, size=self.model.n_shape)
 
-    @property
-    def spec(self) -> str:
-        return "open" if self.model.name == "open" else str((self.dir / BODY_MODEL_FILE).resolve())
+    def hand_shapes(self, models: dict) -> dict:
+        """{side: (S,)} the shapes of the hand models nearest the body's own hands (articap.sim.reach)."""
+        from articap.sim.reach import matching_hand_shape
 
-    def write_model(self) -> Path:
-        """The body as an SMPL-X-layout .npz beside subject.json (a model that is not the open body has no other
-        way into the pipeline); the open body needs no file."""
-        from articap.capture.formats.atomic import atomic_path
-
-        m = self.model
-        path = self.dir / BODY_MODEL_FILE
-        path.parent.mkdir(parents=True, exist_ok=True)
-        kintree = np.stack([m.parents, np.arange(m.n_joints)]).astype(np.int64)
-        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, v_template=m.v_template, shapedirs=m.shapedirs, posedirs=m.posedirs,
-                     J_regressor=m.J_regressor, weights=m.weights, f=np.asarray(m.faces, np.int64).reshape(-1, 3),
-                     kintree_table=kintree)
-        return path
+        return {s: matching_hand_shape(self.model, self.shape, m, s) for s, m in models.items()}
 
     def entry(self) -> dict:
-        """subject.json's "body"."""
-        return {"model": "open" if self.model.name == "open" else BODY_MODEL_FILE,
-                "markers": {lab: {"vertex": int(v["vertex"]), "offset": float(v["offset"])}
-                            for lab, v in self.layout.items()}}
+        """subject.json's "body": the open body and the shipped layout by name."""
+        from articap.sim.bodies import BODY_LAYOUT
 
-    def add(self, stream, stem: str):
-        """The capture with the body's markers appended (the body behind the table, facing it) -> (stream, truth)."""
+        return {"model": "open", "layout": BODY_LAYOUT}
+
+    def add(self, stream, stem: str, hands: dict):
+        """The capture with the body's markers appended -> (stream, truth). hands : {side: (MANO-convention
+        model, pose (T, 48) relative to its pose_mean, shape, trans (T, 3))}, the hands the body reaches with."""
         from articap.capture.stream import MarkerStream
-        from articap.sim.bodies import reach_hold_motion, simulate_body
+        from articap.sim.bodies import simulate_body
+        from articap.sim.reach import hand_frames, reach_motion
 
         rng = _rng(self.seed, f"{stem}:body")
-        pose, trans = reach_hold_motion(self.model, stream.n_frames, self.rate, rng, stand=(0.0, 0.45, -0.1))
+        frames = {s: hand_frames(*h) for s, h in hands.items()}
+        pose, trans, _ = reach_motion(self.model, self.shape, frames, self.rate, rng)
         body, truth = simulate_body(self.model, self.layout, pose, self.shape, trans, self.rate, rng,
                                     noise=self.noise, soft_tissue=0.001)
         pos = np.concatenate([stream.positions, body.positions], axis=1)
@@ -195,4 +186,4 @@ class _SimBody:
         from articap.pipelines.files.body_file import save_body
         from articap.sim.bodies import body_npz
 
-        return save_body(folder, {**body_npz(self.model, truth), "body_model_spec": np.array(self.spec)})
+        return save_body(folder, {**body_npz(self.model, truth), "body_model_spec": np.array("open")})
