@@ -3,15 +3,18 @@ hands' motion, by inverse kinematics of its arms and fingers (the truth of a bod
 
 The hands (MANO-convention models, MANO joint order, sim.hands / sim.interaction) lead; the body follows:
 * it sits facing the hands, its left side toward the left hand, its shoulders behind and above where the
-  hands work (`seat`); the trunk, neck, head, collars, scapulae and legs sway a little (a reach-and-hold
-  motion of small amplitude, sim.bodies.reach_hold_motion) and the pelvis drifts after the hands; where a
-  hand would be out of reach the pelvis moves toward it until it is not;
-* each arm by two-bone IK: the wrist joint exactly at the hand's wrist joint, the elbow pointing down and
-  out, the forearm's twist shared between the elbow and the wrist joints;
-* the hand: the body's wrist turns as the MANO hand's palm does (the rotation aligning the two rest palms,
-  fitted once per side), each finger bone then aims at the MANO hand's next joint (its fingertip for the
-  last bone), twisting as the MANO bone does. Positions then agree at the wrist (to float rounding) and
-  along each finger up to the two hands' different proportions.
+  hands work (SEAT, LEAN, BEHIND, ABOVE); the trunk, neck, head and legs sway a little (a reach-and-hold
+  motion of small amplitude, SWAY; the collars and scapulae, which body markers barely see, stay) and the
+  pelvis drifts after the hands; where a hand would be out of reach the pelvis moves toward it;
+* each hand is placed first (`_place_hand`): the body's wrist, fifteen finger joints and five fingertips
+  as near the MANO hand's 21 joints as the body's own proportions allow, in least squares (what the body
+  fit's coupling to hands.npz minimises, articap.solvers.body_fit): a rigid fit of the whole hand
+  alternating with a Gauss-Newton fit of each digit's bones, each bone turned about its length as the MANO
+  bone is. Two hand models never agree exactly (the open body's MakeHuman digit bases sit ~1 cm from
+  MANO's, the thumb's more), so the wrists agree to the palms' best compromise, 5-8 mm;
+  `matching_hand_shape` gives the MANO-convention hand the body's own proportions (one person);
+* each arm by two-bone IK: the wrist joint exactly where the hand was placed, the elbow pointing down and
+  out, the forearm's twist shared between the elbow and the wrist joints.
 
 Works on a body whose joints are named as the open body's (articap.solvers.open_body: <side>_collar,
 _scapula, _shoulder, _elbow, _wrist, _index1.., _thumb3) with 10 tip vertices. Metres, radians, frames
@@ -24,13 +27,13 @@ import numpy as np
 from articap.errors import ModelError
 from articap.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 
-__all__ = ["hand_frames", "reach_motion"]
+__all__ = ["hand_frames", "reach_motion", "matching_hand_shape"]
 
 SIDES = ("left", "right")
 FINGERS = ("index", "middle", "pinky", "ring", "thumb")   # MANO's order of joints 1..15
 TIPS = ("thumb", "index", "middle", "ring", "pinky")      # MANO's joints 16..20, the body's tip order
 #: radians: the sway of the joints the hands do not drive (one standard deviation per axis per key pose)
-SWAY = {"spine": 0.04, "neck": 0.10, "head": 0.12, "collar": 0.04, "scapula": 0.03, "hip": 0.05, "knee": 0.06,
+SWAY = {"spine": 0.04, "neck": 0.10, "head": 0.12, "hip": 0.05, "knee": 0.06,
         "ankle": 0.08}
 SEAT = {"hip": -np.pi / 2, "knee": np.pi / 2}   # radians about the body's left axis: seated, shanks down
 LEAN = 0.06          # radians of forward lean per spine joint (five: ~17 degrees in all)
@@ -151,6 +154,31 @@ PALM = (0, 1, 4, 7, 10, 13)   # MANO joints: wrist, index1, middle1, pinky1, rin
 PLACE_ROUNDS = 6
 
 
+def _fit_finger(base, bones, R_bones, targets, iterations: int = 8, damping: float = 1e-6):
+    """One digit's bones turned (Gauss-Newton over the world rotation of each) so that its three joints past
+    the base (the tip last) come nearest `targets` (T, 3, 3) metres in least squares; base (T, 3), bones
+    [(3,)] rest vectors, R_bones [(T, 3, 3)] the start. damping : m^2, holds each bone's turn about its own
+    length (which moves no joint) -> (R_bones, joints (T, 3, 3))."""
+    from articap.geometry.rotations import skew
+
+    T = len(base)
+    R = np.stack(R_bones, axis=1)                                    # (T, 3, 3, 3)
+    eye = damping * np.eye(9)
+    for _ in range(iterations + 1):
+        vec = np.einsum("tkab,kb->tka", R, np.asarray(bones))        # world bone vectors
+        pts = base[:, None] + np.cumsum(vec, axis=1)
+        if _ == iterations:
+            break
+        Jac = np.zeros((T, 3, 3, 3, 3))                              # d joint_i / d turn_k, k <= i
+        for k in range(3):
+            Jac[:, k:, :, k] = -skew(vec[:, k])[:, None]
+        Jac = Jac.reshape(T, 9, 9)
+        r = (pts - targets).reshape(T, 9)
+        step = np.linalg.solve(np.swapaxes(Jac, 1, 2) @ Jac + eye, -(np.swapaxes(Jac, 1, 2) @ r[..., None]))[..., 0]
+        R = axis_angle_to_matrix(step.reshape(T, 3, 3)) @ R
+    return list(np.swapaxes(R, 0, 1)), pts
+
+
 def _place_hand(ids: _Ids, side: str, J_rest, tips_rest, Jm, Rm, mano_rest, rounds: int = PLACE_ROUNDS):
     """The body's `side` hand placed on a MANO hand: the pose nearest (least squares over the 21 joints, MANO
     order with the tips: what the body fit's coupling to hands.npz minimises) that keeps the body's own
@@ -172,24 +200,30 @@ def _place_hand(ids: _Ids, side: str, J_rest, tips_rest, Jm, Rm, mano_rest, roun
     tip_of = {f: tips_rest[5 * SIDES.index(side) + TIPS.index(f)] for f in FINGERS}
     R_w, t = fit_rigid(J_rest[palm_b], Jm[:, list(PALM)])   # the palm alone to start
     p = J_rest[wr] @ np.swapaxes(R_w, -1, -2) + t
-    for _ in range(rounds):
+    for r in range(rounds + 1):   # fingers, then the whole hand rigidly, ...; fingers last
         points, local = [p], {}
         for f, chain_ids in enumerate(chains):
             m = [1 + 3 * f, 2 + 3 * f, 3 + 3 * f, 16 + TIPS.index(FINGERS[f])]
             ends = [J_rest[chain_ids[1]], J_rest[chain_ids[2]], tip_of[FINGERS[f]]]
-            R_parent, at = R_w, p + (J_rest[chain_ids[0]] - J_rest[wr]) @ np.swapaxes(R_w, -1, -2)
-            points.append(at)
-            for k, j in enumerate(chain_ids):
+            bones = [e - J_rest[j] for e, j in zip(ends, chain_ids)]
+            base = p + (J_rest[chain_ids[0]] - J_rest[wr]) @ np.swapaxes(R_w, -1, -2)
+            R_bones, at = [], base
+            for k, bone in enumerate(bones):   # aimed at the next MANO joint, turned as the MANO bone
                 R0 = Rm[:, m[k]] @ A.T
-                bone = ends[k] - J_rest[j]
-                R_j = _min_rotation(_unit(R0 @ bone), _unit(Jm[:, m[k + 1]] - at)) @ R0
+                R_bones.append(_min_rotation(_unit(R0 @ bone), _unit(Jm[:, m[k + 1]] - at)) @ R0)
+                at = at + R_bones[-1] @ bone
+            R_bones, chain_pts = _fit_finger(base, bones, R_bones, Jm[:, m[1:]])
+            R_parent = R_w
+            for j, R_j in zip(chain_ids, R_bones):
                 local[j] = np.swapaxes(R_parent, -1, -2) @ R_j
-                R_parent, at = R_j, at + R_j @ bone
-                points.append(at)
+                R_parent = R_j
+            points += [base] + list(np.swapaxes(chain_pts, 0, 1))
         # points in MANO order: wrist, per finger its three joints, then the tips (the last of each chain)
         body = np.stack(points, axis=1)                                     # (T, 1 + 5 * 4, 3)
         order = [0] + [1 + 4 * f + k for f in range(5) for k in range(3)] + \
             [1 + 4 * FINGERS.index(f) + 3 for f in TIPS]
+        if r == rounds:
+            break
         body = body[:, order]
         in_hand = (body - p[:, None]) @ R_w + J_rest[wr]                   # the hand's own (rest) frame
         R_w, t = fit_rigid(in_hand, Jm)

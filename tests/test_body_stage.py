@@ -31,18 +31,34 @@ def solved(tmp_path_factory):
     return folder
 
 
-def test_body_stage_writes_body_npz_that_scores_within_5_mm_of_the_truth(solved):
+def test_body_stage_writes_body_npz_that_scores_within_7_mm_of_the_truth(solved):
+    """The open body seated, reaching with the simulated hands, Plug-in Gait markers, its wrists and fingers
+    coupled to the fitted hands: MPJPE 6.0 mm (root-relative over 64 joints, 40 of them the hands' whose fits
+    are 2-3 mm off; one knee lost for 10 frames while its markers are hidden), mean vertex error 3.6 mm."""
     from articap.pipelines.operations.evaluate import evaluate, format_report
 
     out = solved / "out" / KEY
     body = read_body(out)
     assert set(BODY_KEYS) <= set(body)
-    assert body["body_valid"].all() and str(body["body_model"]).startswith("smplx:")
-    assert len(body["body_joint_names"]) == body["body_joints"].shape[1]
+    assert body["body_valid"].all() and str(body["body_model"]) == "open-body"
+    assert len(body["body_joint_names"]) + 10 == body["body_joints"].shape[1]   # the open body's 10 fingertips
+    rms = np.sqrt(np.nanmean(np.sum(body["body_residual"] ** 2, axis=-1)))
+    assert rms <= 0.0015                                                        # metres: body markers
     report = evaluate(solved / "out", solved / "truth")
     b = report["body"][KEY]
-    assert b["frames"] == 120 and b["mpjpe_mm"] <= 5.0 and b["vertex_mm"] <= 5.0
+    assert b["frames"] == 120 and b["mpjpe_mm"] <= 7.0 and b["vertex_mm"] <= 5.0
     assert f"{KEY}: body MPJPE" in format_report(report)
+
+
+def test_the_fitted_body_holds_the_fitted_hands_by_their_wrists(solved):
+    from articap.pipelines.files.npz import read_npz
+
+    body = read_body(solved / "out" / KEY)
+    hands = read_npz(solved / "out" / KEY / "hands.npz", None)
+    names = list(body["body_joint_names"])
+    for side in ("left", "right"):
+        d = np.linalg.norm(body["body_joints"][:, names.index(f"{side}_wrist")] - hands[f"{side}_joints"][:, 0], axis=-1)
+        assert np.median(d) <= 0.010   # metres: the two hand models' palms agree to ~7 mm (articap.sim.reach)
 
 
 def test_body_stage_one_is_stored_in_subject_json(solved):
@@ -55,7 +71,7 @@ def test_body_stage_one_is_stored_in_subject_json(solved):
 
 def test_report_lists_the_residual_of_every_body_marker(solved):
     html = (solved / "out" / KEY / "report.html").read_text()
-    assert 'id="residual-body"' in html and "residual per body marker (57" in html
+    assert 'id="residual-body"' in html and "residual per body marker (39" in html
 
 
 def test_a_sequence_whose_subject_has_no_body_skips_the_stage_in_one_line(solved, tmp_path):
