@@ -98,8 +98,9 @@ def node_vertices(doc, accessor, name, time):
     skin = doc["skins"][node["skin"]]
     ibm = accessor(skin["inverseBindMatrices"]).reshape(-1, 4, 4).transpose(0, 2, 1).astype(float)
     joint_m = W[skin["joints"]] @ ibm                                     # (J, 4, 4)
-    ids = accessor(prim["attributes"]["JOINTS_0"]).astype(int)
-    w = accessor(prim["attributes"]["WEIGHTS_0"]).astype(float)
+    sets = [k for k in range(8) if f"JOINTS_{k}" in prim["attributes"]]   # every weight set (a body has two)
+    ids = np.concatenate([accessor(prim["attributes"][f"JOINTS_{k}"]).astype(int) for k in sets], axis=1)
+    w = np.concatenate([accessor(prim["attributes"][f"WEIGHTS_{k}"]).astype(float) for k in sets], axis=1)
     blended = np.einsum("vk,vkab->vab", w, joint_m[ids])
     return np.einsum("vab,vb->va", blended, vh)[:, :3]
 

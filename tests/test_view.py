@@ -270,3 +270,34 @@ def test_mesh_rate_poses_the_hands_at_fewer_frames(folder, recording, tmp_path):
     # the markers and plots keep every frame; the file is smaller
     assert rec.rows("/plots/markers/seen", "Scalars:scalars")[0].size == FRAMES
     assert stats["bytes"] < 0.6 * recording[0]["bytes"]
+
+
+def test_the_body_is_posed_at_its_mesh_rate_and_its_markers_coloured_by_residual(tmp_path):
+    """A folder with body.npz (the open body, a few frames): world/body holds the posed mesh at every
+    BODY_MESH_RATE frame and where validity changes, empty where invalid; the body markers' colours are their
+    body.npz residuals'; the body's plots are there."""
+    from test_body_exports import _body_folder
+
+    from articap.pipelines.files.body_file import read_body, save_body
+    from articap.pipelines.operations.view import record
+    from articap.pipelines.outputs.recording import residual_colours
+    from articap.solvers.lbs import forward
+
+    model, pose, shape, trans, stream = _body_folder(tmp_path, T=12)
+    body = read_body(tmp_path)
+    residual = np.random.default_rng(0).normal(scale=0.002, size=(12, len(stream.labels), 3))
+    save_body(tmp_path, {**body, "body_residual": residual})
+    stats = record(tmp_path, tmp_path / "b.rrd")
+    rec = Recording(stats["path"])
+    assert stats["body_step"] == 4 and "/world/body" in rec.entities()
+    frame, _, verts = rec.rows("/world/body", "Mesh3D:vertex_positions")
+    assert list(frame - 1) == [0, 3, 4, 8]                       # every 4th frame, and frame 3 where invalid
+    assert len(verts[1]) == 0
+    for f, v in zip(frame - 1, verts):
+        if f != 3:
+            np.testing.assert_allclose(v, forward(model, pose[f], shape, trans[f]).vertices, atol=1e-6)
+    lab = stream.labels[0]
+    c = rgba(rec.at(f"/world/markers/{lab}", "Points3D:colors", 1))
+    want = residual_colours(np.linalg.norm(residual[0, 0]))
+    assert (c[0] == want).all()
+    assert rec.rows("/plots/body/valid", "Scalars:scalars")[0].size == 12

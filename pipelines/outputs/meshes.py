@@ -3,7 +3,7 @@
 `write_ply_frames` writes one PLY per frame holding the posed hands, object parts and, when the folder has a
 body.npz, the posed body mesh (`body_vertices`: its model's forward pass at the fitted pose, shape and
 translation; vertex colours tell them apart; an invalid entity is left out of its frame, a frame with nothing
-valid is not written). The GLB does not carry the body yet.
+valid is not written).
 
 `write_glb` writes the whole sequence as one small animated GLB that Blender and browser glTF viewers
 play, written by hand (JSON chunk + binary chunk; trimesh's GLB export has no animation):
@@ -20,8 +20,12 @@ play, written by hand (JSON chunk + binary chunk; trimesh's GLB export has no an
   file's asset.extras.pose_correctives_max_mm states the largest corrective offset dropped for the
   sequence, an upper bound of the skinned error it causes (skinning rotations do not stretch), and
   asset.extras.top4_weight_dropped the largest skinning weight the top-4 rule dropped;
-* markers (markers.npz) are small spheres, one node each with a translation channel; a marker neither
-  seen nor filled in a frame is scaled to 0 there;
+* the body (body.npz) is a glTF skin as the hands are, on its model's shaped template (the open body: 54
+  joint nodes named body_<joint>, 13 380 vertices; it has no pose correctives, so the viewer's skinning is
+  articap's to float32 rounding), keyed at the same keyframes as the hands;
+* markers (markers.npz) are small spheres, one node each with a translation channel, coloured as the
+  object's, the hands' or the body's (body.npz's body_labels); a marker neither seen nor filled in a frame
+  is scaled to 0 there;
 * an invalid frame of an entity scales its node (a hand: its root joint) to 0; scale channels use STEP
   interpolation with keys only where visibility changes, so they cost almost nothing.
 
@@ -45,7 +49,8 @@ MARKERS_NPZ = "markers.npz"
 #: RGBA 0..1 of each entity, the same in the PLY vertex colours and the GLB materials
 COLOURS = {"base": (0.45, 0.58, 0.78, 1.0), "moving": (0.92, 0.56, 0.22, 1.0), "left": (0.86, 0.67, 0.55, 1.0),
            "right": (0.80, 0.60, 0.50, 1.0), "object marker": (0.10, 0.75, 0.30, 1.0),
-           "hand marker": (0.85, 0.15, 0.55, 1.0), "body": (0.70, 0.70, 0.66, 1.0)}
+           "hand marker": (0.85, 0.15, 0.55, 1.0), "body": (0.70, 0.70, 0.66, 1.0),
+           "body marker": (0.20, 0.45, 0.90, 1.0)}
 MARKER_RADIUS_M = 0.004
 _FLOAT, _UBYTE, _USHORT, _UINT = 5126, 5121, 5123, 5125
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
@@ -79,6 +84,9 @@ def body_mesh(seq) -> tuple | None:
     if np.asarray(body["body_pose"]).shape[1:] != (3 * model.n_joints,):
         raise ArticapError(f"{seq.folder / 'body.npz'}: body_pose {np.asarray(body['body_pose']).shape} does not fit "
                            f"model {model.name} ({model.n_joints} joints)")
+    if len(body["body_valid"]) != seq.frames:
+        raise ArticapError(f"{seq.folder / 'body.npz'}: {len(body['body_valid'])} frames, the sequence {seq.frames}; "
+                           "solve the body again")
     return model, body
 
 
@@ -301,19 +309,26 @@ def joint_names(model) -> list[str]:
 
 
 def hand_skin(model, shape) -> dict:
-    """The glTF skin of a hand model with shape coefficients (S,):
+    """The glTF skin of a hand or body model with shape coefficients (S,):
     rest (V, 3) float64 m, the shaped template (no pose correctives); joints (J, 3) its rest joints;
-    joint_ids (V, 4) uint8 and weights (V, 4) float32 (top 4 LBS weights, renormalised so the float32 sum
-    is 1; an unused slot: joint 0, weight 0); dropped: the largest weight the top-4 rule dropped; inverse_bind (J, 4, 4): translation by
-    -joint (rest rotations are the identity)."""
+    joint_ids (V, K) uint8 and weights (V, K) float32, K = 4 when no vertex has more than 4 LBS weights, else
+    8 (two glTF sets, JOINTS_0/WEIGHTS_0 then JOINTS_1/WEIGHTS_1: the open body has up to 7 per vertex, and
+    its top 4 alone misplace vertices by up to 2 cm in a seated pose); the heaviest first, renormalised over
+    the K kept so the float32 sum is 1; an unused slot: joint 0, weight 0. A viewer that reads only the first
+    set and normalises it (three.js does) skins with the top 4. dropped: the largest weight beyond K;
+    inverse_bind (J, 4, 4): translation by -joint (rest rotations are the identity)."""
     from articap.solvers.lbs import shaped_rest
 
     v, J = shaped_rest(model, shape)
     W = np.asarray(model.weights, dtype=np.float64)
+    K = 4 if (W > 0).sum(axis=1).max() <= 4 else 8
     order = np.argsort(-W, axis=1, kind="stable")
-    ids = order[:, :4]
+    if W.shape[1] < K:
+        order = np.pad(order, ((0, 0), (0, K - W.shape[1])))
+    ids = order[:, :K].copy()
     w = np.take_along_axis(W, ids, axis=1)
-    dropped = float(np.take_along_axis(W, order[:, 4:], axis=1).max()) if W.shape[1] > 4 else 0.0
+    w[:, W.shape[1]:] = 0.0
+    dropped = float(np.take_along_axis(W, order[:, K:], axis=1).max()) if W.shape[1] > K else 0.0
     w32 = (w / w.sum(axis=1, keepdims=True)).astype(np.float32)
     w32[:, 0] = np.float32(1) - w32[:, 1:].sum(axis=1, dtype=np.float32)
     ids[w32 == 0] = 0                        # glTF: an unused joint slot names joint 0
@@ -339,26 +354,24 @@ def pose_correctives_max_mm(model, rot, pose, valid) -> float:
     return 1e3 * best
 
 
-def _add_hand(g: _Gltf, side: str, d, rows, rate: float, times: int) -> tuple[float, float]:
-    """The hand of HandTrackData d as a skinned mesh and its joint tree; -> (the corrective bound (mm),
-    the largest weight dropped)."""
+def _add_skinned(g: _Gltf, name: str, material: str, model, shape, theta, trans, valid, rows, rate: float,
+                 times: int, names) -> float:
+    """A skinned mesh node `name` and its joint tree (one node per joint, named `names`); theta (T, 3 J) absolute
+    axis-angle (pose_mean added), trans (T, 3) metres, valid (T,) -> the largest weight the top-4 rule dropped."""
     from scipy.spatial.transform import Rotation
 
     from articap.solvers.lbs import vertex_normals
 
-    model = d.model
-    skin = hand_skin(model, d.shape)
+    skin = hand_skin(model, shape)
     Jn = model.n_joints
-    valid = d.valid
-    theta = _held(np.concatenate([d.rot, d.pose], axis=1), valid)[rows] + model.pose_mean
-    quat = _continuous(Rotation.from_rotvec(theta.reshape(-1, 3)).as_quat().reshape(len(rows), Jn, 4))
-    root_t = skin["joints"][0] + _held(d.trans, valid)[rows]
-    names = joint_names(model)
+    quat = _continuous(Rotation.from_rotvec(_held(theta, valid)[rows].reshape(-1, 3)).as_quat()
+                       .reshape(len(rows), Jn, 4))
+    root_t = skin["joints"][0] + _held(trans, valid)[rows]
     first = len(g.doc["nodes"])               # joint j is node first + j
     parents = np.asarray(model.parents)
     for j in range(Jn):
         offset = skin["joints"][j] - (skin["joints"][parents[j]] if j else 0.0)
-        node = {"name": f"{side}_{names[j]}", "translation": (root_t[0] if j == 0 else offset).tolist(),
+        node = {"name": names[j], "translation": (root_t[0] if j == 0 else offset).tolist(),
                 "rotation": quat[0, j].tolist()}
         children = [first + k for k in np.flatnonzero(parents == j)]
         if children:
@@ -368,14 +381,40 @@ def _add_hand(g: _Gltf, side: str, d, rows, rate: float, times: int) -> tuple[fl
         g.channel(first + j, "rotation", times, quat[:, j])
     g.channel(first, "translation", times, root_t)
     g.visibility(first, valid, rate)
-    g.doc["skins"].append({"name": f"{side}_hand", "joints": list(range(first, first + Jn)), "skeleton": first,
+    g.doc["skins"].append({"name": name, "joints": list(range(first, first + Jn)), "skeleton": first,
                            "inverseBindMatrices": g.accessor(np.transpose(skin["inverse_bind"], (0, 2, 1))
                                                              .reshape(Jn, 16).astype(np.float32), "MAT4")})
     normals = vertex_normals(skin["rest"], model.faces)
-    mesh = g.mesh(f"{side}_hand", skin["rest"], model.faces, normals, side,
-                  {"JOINTS_0": (skin["joint_ids"], "VEC4"), "WEIGHTS_0": (skin["weights"], "VEC4")})
-    g.node({"name": f"{side}_hand", "mesh": mesh, "skin": len(g.doc["skins"]) - 1}, root=True)
-    return pose_correctives_max_mm(model, d.rot, d.pose, valid), skin["dropped"]
+    sets = {}
+    for k in range(skin["weights"].shape[1] // 4):
+        sets[f"JOINTS_{k}"] = (np.ascontiguousarray(skin["joint_ids"][:, 4 * k:4 * k + 4]), "VEC4")
+        sets[f"WEIGHTS_{k}"] = (np.ascontiguousarray(skin["weights"][:, 4 * k:4 * k + 4]), "VEC4")
+    mesh = g.mesh(name, skin["rest"], model.faces, normals, material, sets)
+    g.node({"name": name, "mesh": mesh, "skin": len(g.doc["skins"]) - 1}, root=True)
+    return skin["dropped"]
+
+
+def _add_hand(g: _Gltf, side: str, d, rows, rate: float, times: int) -> tuple[float, float]:
+    """The hand of HandTrackData d as a skinned mesh and its joint tree; -> (the corrective bound (mm),
+    the largest weight dropped)."""
+    model = d.model
+    theta = np.concatenate([d.rot, d.pose], axis=1) + model.pose_mean
+    dropped = _add_skinned(g, f"{side}_hand", side, model, d.shape, theta, d.trans, d.valid, rows, rate, times,
+                           [f"{side}_{n}" for n in joint_names(model)])
+    return pose_correctives_max_mm(model, d.rot, d.pose, d.valid), dropped
+
+
+def _add_body(g: _Gltf, model, body: dict, rows, rate: float, times: int) -> tuple[float, float]:
+    """The body of body.npz as a skinned mesh (node "body") and its joint tree (body_<joint>); -> (the
+    corrective bound (mm), the largest weight dropped)."""
+    from articap.solvers.body_fit import joint_names as body_joint_names
+
+    valid = np.asarray(body["body_valid"], bool)
+    pose = np.nan_to_num(np.asarray(body["body_pose"], float))
+    dropped = _add_skinned(g, "body", "body", model, body["body_shape"], pose + model.pose_mean,
+                           np.nan_to_num(np.asarray(body["body_trans"], float)), valid, rows, rate, times,
+                           [f"body_{n}" for n in body_joint_names(model)])
+    return pose_correctives_max_mm(model, pose[:, :3], pose[:, 3:], valid), dropped
 
 
 def _add_part(g: _Gltf, part: str, mesh, R, t, valid, rows, rate: float, times: int) -> None:
@@ -391,26 +430,29 @@ def _add_part(g: _Gltf, part: str, mesh, R, t, valid, rows, rate: float, times: 
     g.visibility(node, valid, rate)
 
 
-def _add_markers(g: _Gltf, markers: dict, object_labels, rows, rate: float, times: int) -> None:
+def _add_markers(g: _Gltf, markers: dict, object_labels, rows, rate: float, times: int, body_labels=()) -> None:
     import trimesh
 
     sphere = trimesh.creation.icosphere(subdivisions=1, radius=MARKER_RADIUS_M)
     meshes = {}
-    for kind in ("object marker", "hand marker"):
+    body_labels = set(body_labels)
+    for kind in ("object marker", "hand marker") + (("body marker",) if body_labels else ()):
         meshes[kind] = g.mesh(kind, sphere.vertices, sphere.faces, sphere.vertex_normals, kind)
     pos = markers["positions"]
     seen = np.isfinite(pos).all(axis=2)
     for m, label in enumerate(markers["labels"]):
-        kind = "object marker" if label in object_labels else "hand marker"
+        kind = "object marker" if label in object_labels else "body marker" if label in body_labels else "hand marker"
         p = _held(pos[:, m], seen[:, m])[rows]
         node = g.node({"name": f"marker_{label}", "mesh": meshes[kind], "translation": p[0].tolist()}, root=True)
         g.channel(node, "translation", times, p)
         g.visibility(node, seen[:, m], rate)
 
 
-def glb_bytes(seq, track, hands: dict, markers: dict | None, *, rate: float | None = None) -> bytes:
+def glb_bytes(seq, track, hands: dict, markers: dict | None, *, rate: float | None = None,
+              body: tuple | None = None) -> bytes:
     """The GLB of a sequence (read_sequence's Sequence, its ObjectTrack or None, {side: HandTrackData},
-    sequence_markers' dict or None); keyframes at `rate` Hz (default: every frame)."""
+    sequence_markers' dict or None, body_mesh's (model, body.npz arrays) or None); keyframes at `rate` Hz
+    (default: every frame)."""
     T = seq.frames
     if T == 0:
         raise ArticapError(f"{seq.folder}: the sequence has no frames; nothing to export")
@@ -429,9 +471,12 @@ def glb_bytes(seq, track, hands: dict, markers: dict | None, *, rate: float | No
     correctives, dropped = {}, {}
     for side, d in hands.items():
         correctives[side], dropped[side] = _add_hand(g, side, d, rows, seq.rate, times)
+    if body is not None:
+        correctives["body"], dropped["body"] = _add_body(g, body[0], body[1], rows, seq.rate, times)
     if markers is not None:
         labels = set(track.obj.marker_labels) if track is not None else set()
-        _add_markers(g, markers, labels, rows, seq.rate, times)
+        body_labels = [str(x) for x in body[1].get("body_labels", ())] if body is not None else ()
+        _add_markers(g, markers, labels, rows, seq.rate, times, body_labels)
     g.doc["asset"]["extras"] = {"sequence": seq.name, "first_frame": seq.first_frame, "rate": seq.rate,
                                 "keyframe_step": step, "pose_correctives_max_mm": correctives,
                                 "top4_weight_dropped": dropped}
@@ -441,13 +486,14 @@ def glb_bytes(seq, track, hands: dict, markers: dict | None, *, rate: float | No
 def write_glb(seq_dir, path, *, rate: float | None = None) -> Path:
     """Write the animated GLB of a solved-sequence folder (module docstring) atomically to `path`.
     rate : keyframes per second (every k-th capture frame, k = round(capture rate / rate)); None: every
-    frame. The parts, hands and markers absent from the folder are simply not in the file."""
+    frame. The parts, hands, body and markers absent from the folder are simply not in the file."""
     from articap.capture.formats.atomic import write_bytes
 
     seq, track, hands = _load(seq_dir)
     markers = sequence_markers(seq.folder, seq.first_frame, seq.frames)
-    if track is None and not hands and markers is None:
-        raise ArticapError(f"{seq.folder}: no object.npz, hands.npz or markers.npz; nothing to export")
+    body = body_mesh(seq)
+    if track is None and not hands and markers is None and body is None:
+        raise ArticapError(f"{seq.folder}: no object.npz, hands.npz, body.npz or markers.npz; nothing to export")
     path = Path(path)
-    write_bytes(path, glb_bytes(seq, track, hands, markers, rate=rate))
+    write_bytes(path, glb_bytes(seq, track, hands, markers, rate=rate, body=body))
     return path

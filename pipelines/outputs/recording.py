@@ -13,9 +13,12 @@ the rate). Entities:
     world/object/base/axis      the calibrated rotation axis (an arrow in the base's canonical frame)
     world/hands/<side>          the posed hand mesh every valid frame, vertex-coloured by contact (touching
                                 the base or the moving part); absent where the hand is invalid
+    world/body                  the posed body mesh (body.npz and its model) at the mesh rate (BODY_MESH_RATE
+                                unless one is asked for: 13 380 vertices are 160 kB a frame); absent where
+                                the body is invalid; its markers are coloured by body.npz's residuals
     plots/...                   per-frame scalars: object residual (mm), articulation (degrees), validity
-                                (0/1), each hand's fitting error (mm), markers seen and filled, hand vertices
-                                in contact
+                                (0/1), each hand's and the body's fitting error (mm), markers seen and filled,
+                                hand vertices in contact
 
 Everything is sent with `send_columns`: one call per entity and component for the whole capture (the
 hands in pieces of POSE_PIECE frames), no per-frame Python loop. Mesh topology and vertex colours are sent
@@ -33,6 +36,8 @@ from articap.errors import ArticapError
 EXTRA_HINT = "the Rerun recording needs rerun-sdk: pip install 'articap[view]'"
 RESIDUAL_RED_MM = 5.0
 POSE_PIECE = 1024           # hand frames posed and sent at once (bounded memory)
+BODY_PIECE = 128            # body frames posed and sent at once (13 380 vertices each)
+BODY_MESH_RATE = 30.0       # Hz: the body's mesh when no mesh rate is asked for
 MARKER_RADIUS_M = 0.004
 FILLED_RGBA = (150, 150, 150, 255)
 UNMODELLED_RGBA = (60, 120, 230, 255)
@@ -41,7 +46,7 @@ UNMODELLED_RGBA = (60, 120, 230, 255)
 HAND_CONTACT = {1: (230, 40, 40, 255), 2: (250, 200, 30, 255)}
 PART_CONTACT = {1: (230, 40, 160, 255), 2: (40, 200, 230, 255), 3: (250, 250, 250, 255)}
 ENTITY_RGBA = {"base": (115, 148, 199, 255), "moving": (235, 143, 56, 255), "left": (219, 171, 140, 255),
-               "right": (204, 153, 128, 255)}
+               "right": (204, 153, 128, 255), "body": (178, 178, 168, 255)}
 
 
 def import_rerun():
@@ -115,6 +120,21 @@ def hand_marker_residuals(hands: dict, subject, labels, positions) -> np.ndarray
             R = axis_angle_to_matrix(theta.reshape(len(i), d.model.n_joints, 3))
             predicted = skinned(kin, R, d.trans[i])[:, keep]
             out[i[:, None], cols[None]] = np.linalg.norm(positions[i][:, cols] - predicted, axis=-1)
+    return out
+
+
+def body_marker_residuals(body: dict, labels) -> np.ndarray:
+    """(T, M) distance (m) of each measured body marker to the fitted body's (body.npz's body_residual, what
+    stage II minimised) in the columns of `labels`, NaN elsewhere."""
+    T = len(np.asarray(body["body_valid"]))
+    out = np.full((T, len(labels)), np.nan)
+    if "body_residual" not in body or "body_labels" not in body:
+        return out
+    column = {lab: i for i, lab in enumerate(labels)}
+    d = np.linalg.norm(np.asarray(body["body_residual"], float), axis=-1)
+    for m, lab in enumerate(body["body_labels"]):
+        if str(lab) in column:
+            out[:, column[str(lab)]] = d[:, m]
     return out
 
 
@@ -252,6 +272,26 @@ class _Writer:
             self.columns(path, rows, rr.Mesh3D.columns(vertex_positions=v).partition(np.where(ok, V, 0)))
 
 
+    def body(self, model, body: dict, step: int = 1) -> None:
+        """The posed body at every `step`-th frame and wherever its validity changes (the viewer holds the
+        last pose in between), in one colour."""
+        from articap.pipelines.outputs.meshes import body_vertices
+
+        rr = self.rr
+        path = "world/body"
+        valid = np.asarray(body["body_valid"], bool)
+        V, T = model.n_vertices, self.seq.frames
+        self.rec.log(path, rr.Mesh3D.from_fields(albedo_factor=ENTITY_RGBA["body"]), static=True)
+        vk = _changes(valid.astype(np.int8))
+        self.triangles(path, vk, valid[vk], np.asarray(model.faces, dtype=np.uint32))
+        keyed = np.union1d(np.arange(0, T, step), vk)
+        for a in range(0, len(keyed), BODY_PIECE):
+            rows = keyed[a:a + BODY_PIECE]
+            ok = valid[rows]
+            v = body_vertices(model, body, rows[ok]).astype(np.float32).reshape(-1, 3)
+            self.columns(path, rows, rr.Mesh3D.columns(vertex_positions=v).partition(np.where(ok, V, 0)))
+
+
 def _contact_labels(seq) -> tuple[dict, str | None]:
     """{key: (T, V) int8 over the sequence's rows} of contact.npz (rows outside its frames 0), and its path."""
     from articap.pipelines.files.contact_file import read_contact
@@ -281,14 +321,15 @@ def _contact_labels(seq) -> tuple[dict, str | None]:
 
 def write_recording(seq_dir, path, *, mesh_rate: float | None = None, application_id: str = "articap") -> dict:
     """Write the Rerun recording of a solved-sequence folder (module docstring) atomically to `path`.
-    mesh_rate : the hands posed at this many frames per second (every k-th frame, k = round(rate / mesh_rate),
-    and wherever a hand's validity changes); None: every frame. Markers, parts, colours and plots keep every frame.
-    -> {"path", "frames", "markers", "entities": [entity paths], "contact": bool, "seconds"}."""
+    mesh_rate : the hands and the body posed at this many frames per second (every k-th frame, k = round(rate /
+    mesh_rate), and wherever validity changes); None: the hands every frame, the body at BODY_MESH_RATE. Markers,
+    parts, colours and plots keep every frame.
+    -> {"path", "frames", "markers", "contact": bool, "hand_step", "body_step" (None: no body), "seconds"}."""
     import time
 
     from articap.capture.formats.atomic import atomic_path
     from articap.pipelines.files.sequence_folder import opened
-    from articap.pipelines.outputs.meshes import sequence_markers
+    from articap.pipelines.outputs.meshes import body_mesh, sequence_markers
 
     rr = import_rerun()
     t0 = time.perf_counter()
@@ -297,11 +338,13 @@ def write_recording(seq_dir, path, *, mesh_rate: float | None = None, applicatio
         raise ArticapError(f"{seq.folder}: the sequence has no frames; nothing to record")
     track, hands = seq.object_track, seq.hand_tracks
     markers = sequence_markers(seq.folder, seq.first_frame, seq.frames)
-    if track is None and not hands and markers is None:
-        raise ArticapError(f"{seq.folder}: no object.npz, hands.npz or markers.npz; nothing to record")
+    body = body_mesh(seq)
+    if track is None and not hands and markers is None and body is None:
+        raise ArticapError(f"{seq.folder}: no object.npz, hands.npz, body.npz or markers.npz; nothing to record")
     if mesh_rate is not None and not (np.isfinite(mesh_rate) and mesh_rate > 0):
         raise ArticapError(f"Rerun recording: mesh rate must be a positive number (Hz), got {mesh_rate!r}")
     step = 1 if mesh_rate is None else max(1, int(round(seq.rate / mesh_rate)))
+    body_step = max(1, int(round(seq.rate / (BODY_MESH_RATE if mesh_rate is None else mesh_rate))))
     contact, contact_path = _contact_labels(seq)
     if track is not None and any(contact.get(f"{p}_hand") is not None and contact[f"{p}_hand"].shape[1] !=
                                  len(track.obj.meshes[p].vertices) for p in track.obj.meshes):
@@ -318,7 +361,8 @@ def write_recording(seq_dir, path, *, mesh_rate: float | None = None, applicatio
         rec.save(str(tmp))
         w = _Writer(rr, rec, seq)
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        stats = {"frames": seq.frames, "markers": 0, "contact": bool(contact), "hand_step": step}
+        stats = {"frames": seq.frames, "markers": 0, "contact": bool(contact), "hand_step": step,
+                 "body_step": None if body is None else body_step}
         if markers is not None:
             residual = np.full(markers["visible"].shape, np.nan)
             if track is not None and track.obj.has_markers:
@@ -328,6 +372,8 @@ def write_recording(seq_dir, path, *, mesh_rate: float | None = None, applicatio
             if subject is not None:
                 r = hand_marker_residuals(hands, subject, markers["labels"], markers["positions"])
                 residual = np.where(np.isnan(residual), r, residual)
+            if body is not None:
+                residual = np.where(np.isnan(residual), body_marker_residuals(body[1], markers["labels"]), residual)
             stats.update(w.markers(markers, residual))
         if track is not None:
             from articap.pipelines.files.project import meshless_parts
@@ -353,6 +399,13 @@ def write_recording(seq_dir, path, *, mesh_rate: float | None = None, applicatio
             if lab is not None:
                 w.scalar(f"plots/contact/{side}_vertices", np.where(d.valid, (lab > 0).sum(axis=1), np.nan),
                          f"{side} hand vertices in contact")
+        if body is not None:
+            model, b = body
+            w.body(model, b, body_step)
+            valid = np.asarray(b["body_valid"], bool)
+            w.scalar("plots/body/fitting_err_mm", np.where(valid, 1e3 * np.asarray(b["body_fitting_err"], float), np.nan),
+                     "body fitting error (mm)")
+            w.scalar("plots/body/valid", valid.astype(np.float64), "body valid")
         rec.flush()
         rec.disconnect()
     stats.update(path=path, seconds=time.perf_counter() - t0)
