@@ -106,3 +106,28 @@ def test_a_damaged_body_npz_is_the_folder_s_one_message(tmp_path):
     np.savez(tmp_path / "body.npz", body_pose=np.zeros((2, 3)))
     with pytest.raises(ArticapError, match=r"body.npz: lacks \['body_trans'"):
         read_body(tmp_path)
+
+
+def test_report_flags_invalid_and_badly_fitted_body_frames_and_draws_the_residuals(tmp_path):
+    from test_body_exports import _body_folder
+
+    from articap.pipelines.files.body_file import save_body
+    from articap.pipelines.outputs.report_page import report_html
+
+    _body_folder(tmp_path, T=12)                       # frame 4 (row 3) invalid
+    body = read_body(tmp_path)
+    rng = np.random.default_rng(1)
+    M = len(body["body_labels"])
+    residual = rng.normal(scale=0.0005, size=(12, M, 3))
+    residual[:, 2] *= 8                                # one marker far worse than the others
+    err = np.linalg.norm(residual, axis=-1).mean(1)
+    err[8] = 0.02                                      # row 8 (frame 9): a limb lost
+    save_body(tmp_path, {**body, "body_residual": residual, "body_fitting_err": err})
+    html = report_html(tmp_path)
+    assert '<span class="bad" id="invalid-count-body">1</span>: <span id="invalid-body">4</span>' in html
+    assert '<span class="bad" id="suspect-count-body">1</span>: <span id="suspect-body">9</span>' in html
+    worst = str(body["body_labels"][2])
+    assert html.index(f"<td>{worst}</td>") < min(html.index(f"<td>{lab}</td>") for lab in body["body_labels"]
+                                                 if str(lab) != worst)
+    section = html[html.index("<h2>Body</h2>"):html.index("<h2>Over time</h2>")]
+    assert section.count("data:image/png;base64") == 1

@@ -321,17 +321,75 @@ def body_marker_rows(body: dict) -> list[tuple]:
     return sorted(rows, key=lambda r: -np.nan_to_num(r[2], nan=np.inf))
 
 
+#: mm: a valid body frame whose fitting error is above this and BODY_SUSPECT_RATIO x the median is flagged
+BODY_SUSPECT_MM = 5.0
+BODY_SUSPECT_RATIO = 3.0
+
+
+def body_suspect(body: dict) -> np.ndarray:
+    """(T,) bool: valid body frames fitted far worse than the rest (fitting error above BODY_SUSPECT_MM and
+    BODY_SUSPECT_RATIO times the median of the valid frames): a limb lost while its markers were hidden, a
+    swapped label."""
+    v = np.asarray(body["body_valid"], bool)
+    err = np.asarray(body["body_fitting_err"], float) * 1e3
+    if not v.any():
+        return np.zeros(len(v), bool)
+    med = float(np.nanmedian(err[v]))
+    return v & (err > max(BODY_SUSPECT_MM, BODY_SUSPECT_RATIO * med))
+
+
+def _body_figure(inp: _Inputs, b: dict, order: list) -> str:
+    """Per frame: the body's fitting error (red: invalid frames, orange: flagged ones) and every marker's
+    residual distance (rows worst median first), mm."""
+    frames = inp.first_frame + np.arange(len(b["body_valid"]))
+    v = np.asarray(b["body_valid"], bool)
+    fig = _figure(11, 1.8 + 0.11 * len(order) + 0.8)
+    top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [1.8, 0.11 * len(order) + 0.2]})
+    top.plot(frames, np.where(v, np.asarray(b["body_fitting_err"], float) * 1e3, np.nan), lw=0.8, color="k")
+    _shade_invalid(top, frames, v)
+    sus = body_suspect(b)
+    if sus.any():
+        top.fill_between(frames, 0, 1, where=sus, transform=top.get_xaxis_transform(), color="tab:orange",
+                         alpha=0.3, step="mid", linewidth=0)
+    top.set_ylabel("mm")
+    top.set_title("body fitting error per frame (red: invalid, orange: flagged)", fontsize=9, loc="left")
+    labels = [str(x) for x in b["body_labels"]]
+    d = np.linalg.norm(np.asarray(b["body_residual"], float), axis=-1) * 1e3
+    img = d[:, [labels.index(lab) for lab in order]].T
+    finite = img[np.isfinite(img)]
+    im = bottom.imshow(img, aspect="auto", cmap="viridis", interpolation="nearest", vmin=0,
+                       vmax=float(np.percentile(finite, 99)) if finite.size else 1.0,
+                       extent=(frames[0] - 0.5, frames[-1] + 0.5, len(order) - 0.5, -0.5))
+    bottom.set_yticks(range(len(order)), order, fontsize=6)
+    bottom.set_title("residual per marker and frame, mm (white: unseen or invalid)", fontsize=9, loc="left")
+    bottom.set_xlabel("capture frame")
+    fig.colorbar(im, ax=bottom, fraction=0.02, pad=0.01)
+    for ax in (top, bottom):
+        ax.tick_params(labelsize=8)
+    return _png(fig)
+
+
 def _body(inp: _Inputs) -> str:
-    """The body fit: valid frames, fitting error over frames and the residual per marker."""
+    """The body fit: valid, invalid and flagged frames, fitting error over frames, the residual per marker
+    (median, 95 %, max; and per frame, as a picture)."""
     b = inp.body
     v = np.asarray(b["body_valid"], bool)
+    sus = body_suspect(b)
+    cls, cls_sus = (' class="bad"' if x.any() else "" for x in (~v, sus))
     head = (f"<p>model {_e(str(b['body_model']))}, {int(v.sum())} of {len(v)} frames valid; fitting error (mm) per "
-            f'frame: <span id="residual-body">{_stats(np.asarray(b["body_fitting_err"], float) * 1e3, v)}</span></p>')
+            f'frame: <span id="residual-body">{_stats(np.asarray(b["body_fitting_err"], float) * 1e3, v)}</span></p>'
+            f'<p>invalid frames (too few body markers): <span{cls} id="invalid-count-body">{int((~v).sum())}</span>'
+            f': <span id="invalid-body">{_e(frame_ranges(~v, inp.first_frame))}</span><br>'
+            f'frames flagged (fitting error above {BODY_SUSPECT_MM:g} mm and {BODY_SUSPECT_RATIO:g}x the median): '
+            f'<span{cls_sus} id="suspect-count-body">{int(sus.sum())}</span>: '
+            f'<span id="suspect-body">{_e(frame_ranges(sus, inp.first_frame))}</span></p>')
     if "body_residual" not in b:
         return head
-    rows = [[_e(lab), f"{seen:.1f}"] + [f"{x:.2f}" for x in r] for lab, seen, *r in body_marker_rows(b)]
-    return head + (f"<details open><summary>residual per body marker ({len(rows)}, worst first)</summary>"
-                   + _table(rows, ["marker", "seen %", "median mm", "95% mm", "max mm"]) + "</details>")
+    marker_rows = body_marker_rows(b)
+    rows = [[_e(lab), f"{seen:.1f}"] + [f"{x:.2f}" for x in r] for lab, seen, *r in marker_rows]
+    figure = _body_figure(inp, b, [r[0] for r in marker_rows]) if v.any() else ""
+    return head + figure + (f"<details open><summary>residual per body marker ({len(rows)}, worst first)</summary>"
+                            + _table(rows, ["marker", "seen %", "median mm", "95% mm", "max mm"]) + "</details>")
 
 
 def _marker_table(inp: _Inputs) -> str:
