@@ -1,16 +1,17 @@
-"""Body fit speed (articap.solvers.body_fit): stage II frames/s on one core, stage I seconds, and stage II
-against scipy.optimize.least_squares with 2-point finite-difference Jacobians per frame on the same frames
-and the same cost (bench_hands.baseline), with the accuracy of both against the truth; each figure is
-printed with its target and verdict (_timing.target).
+"""Body fit accuracy and speed (articap.solvers.body_fit) against the issue's goals, each figure printed with its
+target and verdict (_timing.target): at 0.5 mm marker noise on the exact model, body MPJPE <= 5 mm, mean vertex
+error <= 5 mm, marker RMS <= 1 mm, shape <= 3 mm vertex error (rest pose); stage II >= 120 frames/s (real time
+at 120 Hz) on one core; stage I < 60 s; stage II >= 20x scipy.optimize.least_squares with 2-point
+finite-difference Jacobians per frame on the same frames and the same cost (bench_hands.baseline), with the
+accuracy of both against the truth.
 
 Bodies, one after the other in the same run: the open body (articap.solvers.open_body, 54 joints with
-fingers, no pose correctives) with markers on the torso, head, arms and legs (sim.bodies.segment_layout on
-its non-finger segments: 42 markers; the fingers carry none and drop out of the solve), the joints of
-segments without a marker of their own (fingers, collars, scapulae, the spine below the chest, the neck)
-held at rest in the motion (the markers cannot tell a collar's turn from a shoulder's: the prior decides),
-then the stand-in body (sim.stand_in_body: 19 joints, 57 markers, dense random pose correctives).
-Capture: a sampled shape, 20 s of reach-and-hold at 120 Hz, 0.5 mm noise, 5 % gaps. One core (BLAS
-threads pinned to 1).
+fingers, no pose correctives) with the shipped Vicon Plug-in Gait layout (39 markers: head, trunk, arms,
+hands, pelvis, legs; articap.sim.bodies.body_model), the joints of segments that carry no marker of their own
+(fingers, collars, scapulae, the spine joints between T10 and the pelvis: the markers cannot tell a collar's
+turn from a shoulder's, the prior decides) held at rest in the motion; then the stand-in body (sim.stand_in_body: 19 joints, 57 markers,
+dense random pose correctives). Capture: a sampled shape, 20 s of reach-and-hold at 120 Hz, 0.5 mm noise, 5 %
+gaps. One core (BLAS threads pinned to 1).
 """
 from __future__ import annotations
 
@@ -27,9 +28,9 @@ from _timing import target
 from bench_hands import baseline
 
 from articap.geometry.rotations import axis_angle_to_matrix, log_so3
-from articap.sim.bodies import reach_hold_motion, segment_layout, simulate_body
+from articap.sim.bodies import reach_hold_motion, simulate_body
 from articap.solvers import marker_solve
-from articap.solvers.body_fit import BODY_FIT, body_rig, fit_body_sequence, fit_body_shape, joint_names
+from articap.solvers.body_fit import BODY_FIT, body_rig, fit_body_sequence, fit_body_shape
 from articap.solvers.evaluation import mpjpe, rest_shape_error
 from articap.solvers.kinematics import positions
 from articap.solvers.lbs import forward
@@ -41,15 +42,14 @@ FINGERS = ("thumb", "index", "middle", "ring", "pinky")
 
 
 def open_body_and_layout(rng):
-    """The open body and markers on its torso, head, arms and legs (every non-finger segment big enough)."""
-    from articap.solvers.open_body import open_body
+    """The open body, its Plug-in Gait markers, and the joints no marker's vertex mostly follows (held still)."""
+    from articap.sim.bodies import body_model
 
-    model = open_body()
-    names = joint_names(model)
-    body = [j for j, n in enumerate(names) if not any(f in n for f in FINGERS)]
-    layout = segment_layout(model, rng, joints=body)
-    marked = {names.index(lab.rsplit("_", 1)[0]) for lab in layout} | {0}
-    return model, layout, [j for j in range(model.n_joints) if j not in marked]
+    model, layout = body_model()
+    W = np.asarray(model.weights)
+    own = {int(np.argmax(W[int(m["vertex"])])) for m in layout.values()}   # segments with a marker of their own
+    still = [j for j in range(1, model.n_joints) if j not in own]
+    return model, layout, still
 
 
 def stand_in_and_layout(rng):
@@ -59,7 +59,7 @@ def stand_in_and_layout(rng):
     return model, stand_in_layout(model), []
 
 
-def run(what: str, model, layout, still, rng, strict_mpjpe: bool = True) -> bool:
+def run(what: str, model, layout, still, rng) -> bool:
     brig0 = body_rig(model, layout)
     shape = rng.normal(size=model.n_shape)
     pose, trans = reach_hold_motion(model, int(20 * RATE), RATE, rng, still=still)
@@ -72,8 +72,9 @@ def run(what: str, model, layout, still, rng, strict_mpjpe: bool = True) -> bool
     t0 = time.perf_counter()
     brig, info = fit_body_shape(brig0, [obs_all])
     t1 = time.perf_counter() - t0
+    shape_err = rest_shape_error(model, brig.shape, shape)
     print(f"stage I: {t1:.2f} s ({target(t1, '<', 60, ' s')}; {len(info['frames'])} frames, {info['iterations']} "
-          f"iterations), shape error {rest_shape_error(model, brig.shape, shape) * 1e3:.2f} mm")
+          f"iterations), shape error {shape_err * 1e3:.2f} mm ({target(shape_err * 1e3, '<=', 3, ' mm')})")
 
     fit_body_sequence(brig, obs_all[:120])   # warm-up (imports, caches, compiled kernels)
     t0 = time.perf_counter()
@@ -84,8 +85,10 @@ def run(what: str, model, layout, still, rng, strict_mpjpe: bool = True) -> bool
     v = fit.valid
     vert = np.linalg.norm(forward(model, fit.pose[v][::10], fit.shape, fit.trans[v][::10]).vertices
                           - forward(model, pose[v][::10], shape, trans[v][::10]).vertices, axis=-1).mean()
-    print(f"stage II, whole capture: {fps:.0f} frames/s ({target(fps, '>=', 120)}), marker RMS "
-          f"{fit.marker_rms * 1e3:.3f} mm, MPJPE {err * 1e3:.2f} mm, vertex {vert * 1e3:.2f} mm, valid {v.mean():.1%}")
+    print(f"stage II, whole capture: {fps:.0f} frames/s ({target(fps, '>=', 120)}), valid {v.mean():.1%}")
+    print(f"accuracy: MPJPE {err * 1e3:.2f} mm ({target(err * 1e3, '<=', 5, ' mm')}), mean vertex error "
+          f"{vert * 1e3:.2f} mm ({target(vert * 1e3, '<=', 5, ' mm')}), marker RMS {fit.marker_rms * 1e3:.3f} mm "
+          f"({target(fit.marker_rms * 1e3, '<=', 1, ' mm')})")
 
     if brig.rig.kinematics().posedirs is None:   # the sparse assembly against the dense one, same frames
         marker_solve.SPARSE_NORMAL = False
@@ -121,12 +124,11 @@ def run(what: str, model, layout, still, rng, strict_mpjpe: bool = True) -> bool
           f"{base_rms * 1e3:.3f} mm, MPJPE {e_base * 1e3:.2f} mm, {nfev / N:.0f} evaluations/frame)")
     print(f"ratio (same frames): {ratio:.1f}x ({target(ratio, '>=', 20, 'x')}); whole-capture throughput vs "
           f"baseline: {fps / (N / t_base):.0f}x")
-    ok = fit.marker_rms <= 1e-3 and e_ours <= e_base + 0.5e-3 and (err <= 5e-3 or not strict_mpjpe)
+    ok = (fit.marker_rms <= 1e-3 and e_ours <= e_base + 0.5e-3 and err <= 5e-3 and vert <= 5e-3
+          and shape_err <= 3e-3)
     if not ok:
-        print("FAIL: accuracy outside RMS <= 1 mm, MPJPE <= 5 mm, or worse than the baseline on the same frames")
-    elif err > 5e-3:
-        print(f"MPJPE {err * 1e3:.2f} mm over the 5 mm goal: the layout's unmarked collars, scapulae and lower spine "
-              "are left to the prior (tests/test_body_fit.py holds the goal with every segment marked)")
+        print("FAIL: accuracy outside MPJPE <= 5 mm, vertex <= 5 mm, RMS <= 1 mm, shape <= 3 mm, or worse than the "
+              "baseline on the same frames")
     return ok
 
 
@@ -135,7 +137,7 @@ def main() -> int:
     ok = True
     if "open" in which:
         rng = np.random.default_rng(2026)
-        ok &= run("open body", *open_body_and_layout(rng), rng, strict_mpjpe=False)
+        ok &= run("open body, Plug-in Gait", *open_body_and_layout(rng), rng)
     if "standin" in which:
         rng = np.random.default_rng(2026)
         ok &= run("stand-in body", *stand_in_and_layout(rng), rng)
