@@ -54,7 +54,7 @@ __all__ = ["BODY_FIT", "BODY_SHAPE", "BodyFit", "BodyRig", "joint_names", "marke
 #: stage II settings of a body: a frame needs 10 seen body markers (a pelvis and a limb or two)
 BODY_FIT = FitConfig(min_markers=10)
 #: stage I settings of a body: every marker's offset from at least 3 frames that see it
-BODY_SHAPE = ShapeConfig(cover=3)
+BODY_SHAPE = ShapeConfig(cover=3, shape_prior=0.002)
 #: metres: a body marker's error the coupling is measured against (the residual unit of the data term)
 MARKER_ERROR = 0.001
 #: metres of equivalent marker error of a hand joint target (see the module docstring): one body marker's

@@ -2,6 +2,7 @@
 the shipped files against the rules, subject.json's "layout", and the static-frame bootstrap; the real capture
 Vicon.c3d fitted with the shipped layout of its subject."""
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -140,24 +141,39 @@ def test_the_bootstrap_places_a_marker_at_its_true_vertex():
         bootstrap_layout(model, stream, layout, unknown[:1])
 
 
-@pytest.mark.skipif(not VICON.is_file(), reason=f"the real capture {VICON} is not on this machine")
-def test_vicon_c3d_fits_the_shipped_layout_of_its_subject_within_8_mm():
-    """Daphnee's upper body and right arm, every 10th frame of Vicon.c3d (58 frames, 100 Hz), the shipped
-    bootstrapped layout: the median over the markers of each marker's median residual is at most 8 mm."""
-    from dataclasses import replace
+#: mm, each marker's median residual on Vicon.c3d, every frame, with the default stage I (README's table)
+VICON_MEDIAN_MM = {
+    "ARMm": 13.7, "ARMp_do": 11.9, "ARMp_up": 9.2, "ACRO_tip": 6.7, "ARMl": 6.3, "LARMm": 5.5, "EPICl": 4.9,
+    "LARMl": 4.6, "LARM_elb": 4.1, "EPICm": 3.8, "STYLr": 3.7, "DELT": 3.6, "SCAP_IA": 3.2, "CLAVm": 3.2,
+    "WRIST": 3.0, "MEDH": 2.8, "T10": 2.7, "CLAV_ant": 2.6, "SCAPl": 2.6, "LARM_ant": 2.6, "SCAP_AA": 2.6,
+    "SCAP_RS": 2.5, "T1": 2.5, "SCAP_CP": 2.3, "STYLr_up": 2.2, "SCAPm": 2.1, "LATH": 2.0, "CLAV_AC": 1.7,
+    "INDEX": 1.7, "STYLu": 1.7, "STER": 1.6, "STERr": 1.5, "SCAP_SA": 1.5, "CLAV_SC": 1.4, "XIPH": 1.4,
+    "CLAV_post": 1.4, "CLAVl": 1.2, "STERl": 0.8, "LASTC": 0.7, "PSISl": 0.5, "PSISr": 0.4, "ASISr": 0.3,
+    "ASISl": 0.3}
 
+
+@pytest.mark.skipif(not VICON.is_file(), reason=f"the real capture {VICON} is not on this machine")
+def test_vicon_c3d_every_frame_fits_the_shipped_layout_of_its_subject_within_8_mm():
+    """Daphnee's upper body and right arm, all 580 frames of Vicon.c3d (100 Hz), the shipped bootstrapped
+    layout, the default stage I (its shape prior 2 mm per coefficient): the median over the markers of each
+    marker's median residual is 2.5 mm (goal <= 8 mm), every marker within half as much again (+1 mm) of
+    its figure in VICON_MEDIAN_MM; the upper-arm markers, sliding over the humerus, are the worst."""
     from articap.capture.formats.c3d import read_c3d
     from articap.pipelines.operations.body import body_labelled
     from articap.solvers.body_bootstrap import per_marker_median
-    from articap.solvers.body_fit import BODY_SHAPE, fit_body
+    from articap.solvers.body_fit import fit_body
     from articap.solvers.open_body import open_body
 
     lay = open_layout("daphnee-vicon")
-    s = body_labelled(read_c3d(VICON), lay)
-    s = s.replace(positions=s.positions[::10], visible=s.visible[::10], filled=s.filled[::10],
-                  residual=None if s.residual is None else s.residual[::10], rate=s.rate / 10)
-    fit, _, _ = fit_body(open_body(), lay, s, shape_cfg=replace(BODY_SHAPE, shape_prior=0.003))
-    med = per_marker_median(fit)
-    assert fit.valid.all() and set(med) == set(lay)
-    assert np.median(list(med.values())) <= 0.008
-    assert sum(r > 0.02 for r in med.values()) <= 4
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")   # the file's own quirks (read_c3d says them; tests/test_c3d.py checks)
+        s = body_labelled(read_c3d(VICON), lay)
+    fit, brig, _ = fit_body(open_body(), lay, s)
+    med = {k: v * 1e3 for k, v in per_marker_median(fit).items()}
+    assert fit.valid.all() and len(fit.valid) == 580 and set(med) == set(VICON_MEDIAN_MM)
+    assert np.median(list(med.values())) <= 3.5
+    bad = {k: round(v, 1) for k, v in med.items() if v > 1.5 * VICON_MEDIAN_MM[k] + 1.0}
+    assert not bad, bad
+    arm = min(med[k] for k in ("ARMm", "ARMp_do", "ARMp_up"))
+    assert arm > 2 * np.median(list(med.values()))
+    assert np.abs(brig.shape).max() < 6          # standard deviations: the prior keeps the shape a person's
