@@ -53,7 +53,10 @@ __all__ = ["BODY_FIT", "BODY_SHAPE", "BodyFit", "BodyRig", "joint_names", "marke
 
 #: stage II settings of a body: a frame needs 10 seen body markers (a pelvis and a limb or two)
 BODY_FIT = FitConfig(min_markers=10)
-#: stage I settings of a body: every marker's offset from at least 3 frames that see it
+#: stage I settings of a body: every marker's offset from at least 3 frames that see it; the shape prior 2 mm
+#: per coefficient (a coefficient is one standard deviation of a population: the open body's, SMPL-X's), about
+#: the error of a skin marker, so that coefficients the markers barely see stay a person's (0.1 mm let a real
+#: capture's, Vicon.c3d's, run to 12 standard deviations; simulated shapes are still recovered to ~1 mm)
 BODY_SHAPE = ShapeConfig(cover=3, shape_prior=0.002)
 #: metres: a body marker's error the coupling is measured against (the residual unit of the data term)
 MARKER_ERROR = 0.001

@@ -55,10 +55,17 @@ def _vertex_error(model, fit, truth):
 
 @pytest.fixture(scope="module", params=["standin", "open"])
 def solved(request):
+    from dataclasses import replace
+
+    from articap.solvers.body_fit import BODY_SHAPE
+
     rng = np.random.default_rng(7)
     model, layout = _model_and_layout(request.param, rng)
     stream, truth = _capture(model, layout, 11)
-    fit, brig, info = fit_body(model, layout, stream)
+    # BODY_SHAPE's prior is per standard deviation of a population (the open body's, SMPL-X's coefficients);
+    # the stand-in's random shape fields have no population, their coefficients move its markers by less
+    cfg = replace(BODY_SHAPE, shape_prior=1e-4) if request.param == "standin" else BODY_SHAPE
+    fit, brig, info = fit_body(model, layout, stream, shape_cfg=cfg)
     return model, layout, stream, truth, fit, brig, info
 
 
