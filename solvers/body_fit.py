@@ -73,12 +73,19 @@ def joint_names(model: LBSModel) -> tuple:
         tuple(f"joint{j}" for j in range(model.n_joints))
 
 
-def marked_joints(model: LBSModel, vertex: np.ndarray) -> np.ndarray:
+#: a joint whose skinning weight on every marker's vertex is below this is left out of the solve: its turn
+#: moves the markers too little to be seen (the open body's Plug-in Gait FIN marker carries 8 % of the index
+#: finger's first joint, which then swung the finger by a centimetre at its tip, fitted to noise)
+MIN_MARKED_WEIGHT = 0.1
+
+
+def marked_joints(model: LBSModel, vertex: np.ndarray, min_weight: float = MIN_MARKED_WEIGHT) -> np.ndarray:
     """(J_r,) int, sorted: the joints that move at least one of the vertices `vertex` (M,) int, i.e. every
-    joint with skinning weight on one of them, every joint whose mean pose is not zero (its pose correctives
+    joint with a skinning weight of at least `min_weight` on one of them (a lighter one is held at rest,
+    sub_model gives its share to its parent), every joint whose mean pose is not zero (its pose correctives
     at the mean pose move every vertex), and all their ancestors (closed under parents, root included)."""
     parents = np.asarray(model.parents)
-    mark = (np.asarray(model.weights)[np.asarray(vertex, np.intp)] > 0).any(0)
+    mark = (np.asarray(model.weights)[np.asarray(vertex, np.intp)] >= max(min_weight, 1e-12)).any(0)
     mark |= np.asarray(model.pose_mean).reshape(-1, 3).any(1)
     mark[0] = True
     for j in range(model.n_joints - 1, 0, -1):   # parents[j] < j: one backward sweep marks the ancestors
@@ -89,8 +96,9 @@ def marked_joints(model: LBSModel, vertex: np.ndarray) -> np.ndarray:
 
 def sub_model(model: LBSModel, keep: np.ndarray) -> LBSModel:
     """The model restricted to the joints `keep` (closed under parents, see marked_joints), the others held
-    at rest: the same positions as `model` for every vertex with no skinning weight on a dropped joint (the
-    dropped joints' pose correctives vanish at rest, R - I = 0). A dropped joint must have a zero mean pose."""
+    at rest: a dropped joint's skinning weights go to its nearest kept ancestor (at rest the two move a vertex
+    alike), so every vertex is where `model` puts it with the dropped joints at rest (their pose correctives
+    vanish there, R - I = 0). A dropped joint must have a zero mean pose."""
     keep = np.asarray(keep, np.intp)
     J = model.n_joints
     if len(keep) == J:
@@ -109,8 +117,16 @@ def sub_model(model: LBSModel, keep: np.ndarray) -> LBSModel:
     kept = {f.name: getattr(model, f.name) for f in fields(model)
             if f.name not in ("posedirs", "J_regressor", "weights", "parents", "pose_mean", "name", "joint_names")}
     names = tuple(model.joint_names[j] for j in keep) if model.joint_names else ()
+    W = np.asarray(model.weights)
+    weights = W[:, keep].copy()
+    for j in np.flatnonzero(index < 0):   # a dropped joint's share to its nearest kept ancestor
+        a = int(model.parents[j])
+        while index[a] < 0:
+            a = int(model.parents[a])
+        if W[:, j].any():
+            weights[:, index[a]] += W[:, j]
     return LBSModel(**kept, posedirs=pd, joint_names=names,
-                    J_regressor=model.J_regressor[keep], weights=model.weights[:, keep], parents=parents,
+                    J_regressor=model.J_regressor[keep], weights=weights, parents=parents,
                     pose_mean=mean[keep].ravel(), name=f"{model.name}[{len(keep)} of {J} joints]")
 
 

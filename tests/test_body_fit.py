@@ -169,6 +169,29 @@ def test_marked_joints_are_closed_under_parents():
                                         "left_wrist"]
 
 
+def test_a_joint_a_marker_barely_moves_is_held_at_rest_and_its_weight_goes_to_its_parent():
+    """The open body's Plug-in Gait RFIN carries 8 % of right_index1: that finger stays out of the solve, and the
+    sub-model puts the marker's vertex where the whole body does with the finger at rest."""
+    from articap.sim.bodies import body_model
+    from articap.solvers.body_fit import MIN_MARKED_WEIGHT, sub_model
+
+    model, layout = body_model()
+    names = joint_names(model)
+    fin = layout["RFIN"]["vertex"]
+    index1 = names.index("right_index1")
+    assert 0 < model.weights[fin, index1] < MIN_MARKED_WEIGHT
+    keep = marked_joints(model, np.array([fin]))
+    assert index1 not in keep and index1 in marked_joints(model, np.array([fin]), min_weight=0.0)
+    sub = sub_model(model, keep)
+    assert np.allclose(sub.weights.sum(1), 1.0)
+    rng = np.random.default_rng(5)
+    pose = np.zeros((3, model.n_joints, 3))
+    pose[:, keep] = rng.normal(scale=0.3, size=(3, len(keep), 3))
+    want = forward(model, pose.reshape(3, -1), vertex_ids=[fin]).vertices
+    got = forward(sub, pose[:, keep].reshape(3, -1), vertex_ids=[fin]).vertices
+    assert np.abs(got - want).max() < 1e-12
+
+
 def test_select_frames_covers_a_marker_the_best_frames_miss():
     rng = np.random.default_rng(1)
     obs = rng.normal(size=(200, 20, 3))
