@@ -9,8 +9,8 @@ The hands (MANO-convention models, MANO joint order, sim.hands / sim.interaction
 * each hand is placed first (`_place_hand`): the body's wrist, fifteen finger joints and five fingertips
   as near the MANO hand's 21 joints as the body's own proportions allow, in least squares (what the body
   fit's coupling to hands.npz minimises, articap.solvers.body_fit): a rigid fit of the whole hand
-  alternating with a Gauss-Newton fit of each digit's bones, each bone turned about its length as the MANO
-  bone is. Two hand models never agree exactly (the open body's MakeHuman digit bases sit ~1 cm from
+  alternating with a Gauss-Newton fit of each digit's bones (held near each bone aimed at the MANO hand's
+  next joint, so that no digit flips between frames), each bone turned about its length as the MANO bone is. Two hand models never agree exactly (the open body's MakeHuman digit bases sit ~1 cm from
   MANO's, the thumb's more), so the wrists agree to the palms' best compromise, 5-8 mm;
   `matching_hand_shape` gives the MANO-convention hand the body's own proportions (one person);
 * each arm by two-bone IK: the wrist joint exactly where the hand was placed, the elbow pointing down and
@@ -154,27 +154,35 @@ PALM = (0, 1, 4, 7, 10, 13)   # MANO joints: wrist, index1, middle1, pinky1, rin
 PLACE_ROUNDS = 6
 
 
-def _fit_finger(base, bones, R_bones, targets, iterations: int = 8, damping: float = 1e-6):
+def _fit_finger(base, bones, R_bones, targets, iterations: int = 8, stiffness: float = 0.01,
+                damping: float = 1e-6):
     """One digit's bones turned (Gauss-Newton over the world rotation of each) so that its three joints past
-    the base (the tip last) come nearest `targets` (T, 3, 3) metres in least squares; base (T, 3), bones
-    [(3,)] rest vectors, R_bones [(T, 3, 3)] the start. damping : m^2, holds each bone's turn about its own
-    length (which moves no joint) -> (R_bones, joints (T, 3, 3))."""
+    the base (the tip last) come nearest `targets` (T, 3, 3) metres in least squares, each turn away from the
+    start costing `stiffness` metres per radian: two hands' digits of other proportions can meet the targets
+    about as well bent one way or the other, and the start (each bone aimed at its MANO joint, continuous in
+    time) keeps every frame on the same side (at 2 mm per radian a pinky flipped by 18 degrees in a frame).
+    base (T, 3); bones [(3,)] rest vectors; R_bones [(T, 3, 3)] the start; damping : m^2, holds each bone's
+    turn about its own length (which moves no joint)
+    -> (R_bones, joints (T, 3, 3))."""
     from articap.geometry.rotations import skew
 
     T = len(base)
     R = np.stack(R_bones, axis=1)                                    # (T, 3, 3, 3)
-    eye = damping * np.eye(9)
-    for _ in range(iterations + 1):
+    turned = np.zeros((T, 9))                                        # the turns so far (summed steps)
+    reg = (stiffness ** 2 + damping) * np.eye(9)
+    for it in range(iterations + 1):
         vec = np.einsum("tkab,kb->tka", R, np.asarray(bones))        # world bone vectors
         pts = base[:, None] + np.cumsum(vec, axis=1)
-        if _ == iterations:
+        if it == iterations:
             break
         Jac = np.zeros((T, 3, 3, 3, 3))                              # d joint_i / d turn_k, k <= i
         for k in range(3):
             Jac[:, k:, :, k] = -skew(vec[:, k])[:, None]
         Jac = Jac.reshape(T, 9, 9)
         r = (pts - targets).reshape(T, 9)
-        step = np.linalg.solve(np.swapaxes(Jac, 1, 2) @ Jac + eye, -(np.swapaxes(Jac, 1, 2) @ r[..., None]))[..., 0]
+        rhs = np.swapaxes(Jac, 1, 2) @ r[..., None] + stiffness ** 2 * turned[..., None]
+        step = np.linalg.solve(np.swapaxes(Jac, 1, 2) @ Jac + reg, -rhs)[..., 0]
+        turned += step
         R = axis_angle_to_matrix(step.reshape(T, 3, 3)) @ R
     return list(np.swapaxes(R, 0, 1)), pts
 
@@ -318,7 +326,8 @@ def reach_motion(model, shape, hands: dict, rate: float, rng: np.random.Generato
         R_fore = _frame(v, h) @ _frame(v0, h0).T
         R_w, _, fingers = placed[s]
         # the forearm's twist, half in the elbow joint and half in the wrist's
-        phi = _twist_angle(np.swapaxes(R_fore, -1, -2) @ R_w, v0)
+        phi = np.unwrap(_twist_angle(np.swapaxes(R_fore, -1, -2) @ R_w, v0))   # continuous: halves never flip
+        phi -= 2 * np.pi * np.round(np.median(phi) / (2 * np.pi))
         R_fore = R_fore @ axis_angle_to_matrix(v0 * 0.5 * phi[:, None])
         local[:, sh] = np.swapaxes(Rg[:, parents[sh]], -1, -2) @ R_up
         local[:, el] = np.swapaxes(R_up, -1, -2) @ R_fore

@@ -106,3 +106,14 @@ def test_a_body_without_the_open_body_joints_is_refused():
         reach_motion(stand_in_body(), np.zeros(10), hands, RATE, np.random.default_rng(0))
     with pytest.raises(ModelError, match="both hands are needed"):
         reach_motion(open_body(), np.zeros(10), {"left": hands["left"]}, RATE, np.random.default_rng(0))
+
+
+def test_no_joint_turns_by_more_than_a_few_degrees_between_frames(reached):
+    """The forearm's twist is split between the elbow and the wrist from its unwrapped angle: where the twist
+    the hand needs passes a half turn, neither joint flips."""
+    from articap.geometry.rotations import axis_angle_to_matrix
+
+    body, _, _, pose, _, _, _ = reached
+    R = axis_angle_to_matrix(pose.reshape(len(pose), -1, 3))
+    step = np.degrees(np.arccos(np.clip((np.einsum("tjab,tjab->tj", R[1:], R[:-1]) - 1) / 2, -1, 1)))
+    assert step.max() < 10.0
