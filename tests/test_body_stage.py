@@ -31,10 +31,10 @@ def solved(tmp_path_factory):
     return folder
 
 
-def test_body_stage_writes_body_npz_that_scores_within_7_mm_of_the_truth(solved):
+def test_body_stage_writes_body_npz_that_scores_within_6_mm_of_the_truth(solved):
     """The open body seated, reaching with the simulated hands, Plug-in Gait markers, its wrists and fingers
-    coupled to the fitted hands: MPJPE 6.0 mm (root-relative over 64 joints, 40 of them the hands' whose fits
-    are 2-3 mm off; one knee lost for 10 frames while its markers are hidden), mean vertex error 3.6 mm."""
+    coupled to the fitted hands: MPJPE 4.9 mm (root-relative over 64 joints, 40 of them the hands' whose fits
+    are 2-3 mm off), mean vertex error 3.5 mm, body marker RMS 1.2 mm."""
     from articap.pipelines.operations.evaluate import evaluate, format_report
 
     out = solved / "out" / KEY
@@ -46,7 +46,7 @@ def test_body_stage_writes_body_npz_that_scores_within_7_mm_of_the_truth(solved)
     assert rms <= 0.0015                                                        # metres: body markers
     report = evaluate(solved / "out", solved / "truth")
     b = report["body"][KEY]
-    assert b["frames"] == 120 and b["mpjpe_mm"] <= 7.0 and b["vertex_mm"] <= 5.0
+    assert b["frames"] == 120 and b["mpjpe_mm"] <= 6.0 and b["vertex_mm"] <= 5.0
     assert f"{KEY}: body MPJPE" in format_report(report)
 
 
