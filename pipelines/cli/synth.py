@@ -17,8 +17,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--noise", type=float, default=0.3, help="marker noise std per coordinate in mm (default 0.3)")
     parser.add_argument("--gaps", type=float, default=0.05, help="fraction of object marker samples occluded (default 0.05)")
     parser.add_argument("--body", action="store_true",
-                        help="the subject's whole body too: body markers in every capture beside the hands' and the "
-                             "object's, subject.json's \"body\", body.npz in the truth")
+                        help="the subject's whole body too: the open body (a sampled shape, Plug-in Gait markers) "
+                             "seated and reaching with the simulated hands, its markers in every capture beside the "
+                             "hands' and the object's, subject.json's \"body\", body.npz in the truth")
     parser.add_argument("--no-truth-contact", action="store_true",
                         help="skip the contact labels of the true poses in truth/ (the slow part of writing)")
 
