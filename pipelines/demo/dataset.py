@@ -45,8 +45,9 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
     body : the subject's whole body too: the open body with one sampled shape and the Plug-in Gait markers
         (articap.sim.bodies.body_model) in the ROM and interaction captures beside the hands' and the
         object's, subject.json's "body", body.npz in the truth folders. The body follows the simulated
-        hands (articap.sim.reach): its wrist joints are the hands' wrist joints in every frame, its fingers
-        aim along the hands'."""
+        hands (articap.sim.reach): seated facing them, each of its hands placed on a simulated hand where
+        the two agree best (their wrists 5-8 mm apart: the two hand models' proportions differ), its arms
+        reaching there; the simulated hands get the body's own hand proportions."""
     from articap.capture.formats import write_markers
     from articap.pipelines.demo.truth import write_truth_sequence
     from articap.pipelines.files.project import new_subject, save_object, write_subject
