@@ -53,8 +53,11 @@ __all__ = ["BODY_FIT", "BODY_SHAPE", "BodyFit", "BodyRig", "joint_names", "marke
 
 #: stage II settings of a body: a frame needs 10 seen body markers (a pelvis and a limb or two)
 BODY_FIT = FitConfig(min_markers=10)
-#: stage I settings of a body: every marker's offset from at least 3 frames that see it
-BODY_SHAPE = ShapeConfig(cover=3)
+#: stage I settings of a body: every marker's offset from at least 3 frames that see it; the shape prior 2 mm
+#: per coefficient (a coefficient is one standard deviation of a population: the open body's, SMPL-X's), about
+#: the error of a skin marker, so that coefficients the markers barely see stay a person's (0.1 mm let a real
+#: capture's, Vicon.c3d's, run to 12 standard deviations; simulated shapes are still recovered to ~1 mm)
+BODY_SHAPE = ShapeConfig(cover=3, shape_prior=0.002)
 #: metres: a body marker's error the coupling is measured against (the residual unit of the data term)
 MARKER_ERROR = 0.001
 #: metres of equivalent marker error of a hand joint target (see the module docstring): one body marker's
@@ -70,12 +73,19 @@ def joint_names(model: LBSModel) -> tuple:
         tuple(f"joint{j}" for j in range(model.n_joints))
 
 
-def marked_joints(model: LBSModel, vertex: np.ndarray) -> np.ndarray:
+#: a joint whose skinning weight on every marker's vertex is below this is left out of the solve: its turn
+#: moves the markers too little to be seen (the open body's Plug-in Gait FIN marker carries 8 % of the index
+#: finger's first joint, which then swung the finger by a centimetre at its tip, fitted to noise)
+MIN_MARKED_WEIGHT = 0.1
+
+
+def marked_joints(model: LBSModel, vertex: np.ndarray, min_weight: float = MIN_MARKED_WEIGHT) -> np.ndarray:
     """(J_r,) int, sorted: the joints that move at least one of the vertices `vertex` (M,) int, i.e. every
-    joint with skinning weight on one of them, every joint whose mean pose is not zero (its pose correctives
+    joint with a skinning weight of at least `min_weight` on one of them (a lighter one is held at rest,
+    sub_model gives its share to its parent), every joint whose mean pose is not zero (its pose correctives
     at the mean pose move every vertex), and all their ancestors (closed under parents, root included)."""
     parents = np.asarray(model.parents)
-    mark = (np.asarray(model.weights)[np.asarray(vertex, np.intp)] > 0).any(0)
+    mark = (np.asarray(model.weights)[np.asarray(vertex, np.intp)] >= max(min_weight, 1e-12)).any(0)
     mark |= np.asarray(model.pose_mean).reshape(-1, 3).any(1)
     mark[0] = True
     for j in range(model.n_joints - 1, 0, -1):   # parents[j] < j: one backward sweep marks the ancestors
@@ -86,8 +96,9 @@ def marked_joints(model: LBSModel, vertex: np.ndarray) -> np.ndarray:
 
 def sub_model(model: LBSModel, keep: np.ndarray) -> LBSModel:
     """The model restricted to the joints `keep` (closed under parents, see marked_joints), the others held
-    at rest: the same positions as `model` for every vertex with no skinning weight on a dropped joint (the
-    dropped joints' pose correctives vanish at rest, R - I = 0). A dropped joint must have a zero mean pose."""
+    at rest: a dropped joint's skinning weights go to its nearest kept ancestor (at rest the two move a vertex
+    alike), so every vertex is where `model` puts it with the dropped joints at rest (their pose correctives
+    vanish there, R - I = 0). A dropped joint must have a zero mean pose."""
     keep = np.asarray(keep, np.intp)
     J = model.n_joints
     if len(keep) == J:
@@ -106,8 +117,16 @@ def sub_model(model: LBSModel, keep: np.ndarray) -> LBSModel:
     kept = {f.name: getattr(model, f.name) for f in fields(model)
             if f.name not in ("posedirs", "J_regressor", "weights", "parents", "pose_mean", "name", "joint_names")}
     names = tuple(model.joint_names[j] for j in keep) if model.joint_names else ()
+    W = np.asarray(model.weights)
+    weights = W[:, keep].copy()
+    for j in np.flatnonzero(index < 0):   # a dropped joint's share to its nearest kept ancestor
+        a = int(model.parents[j])
+        while index[a] < 0:
+            a = int(model.parents[a])
+        if W[:, j].any():
+            weights[:, index[a]] += W[:, j]
     return LBSModel(**kept, posedirs=pd, joint_names=names,
-                    J_regressor=model.J_regressor[keep], weights=model.weights[:, keep], parents=parents,
+                    J_regressor=model.J_regressor[keep], weights=weights, parents=parents,
                     pose_mean=mean[keep].ravel(), name=f"{model.name}[{len(keep)} of {J} joints]")
 
 
@@ -270,7 +289,7 @@ def _coupled_rig(brig: BodyRig, ids: np.ndarray, scale: float) -> tuple[_TargetR
             v = int(model.tip_vertices[j - J])
             pts[i], sds[i], wts[i], pds[i] = sub.v_template[v], sub.shapedirs[v], sub.weights[v], sub.posedirs[v]
     extra = make_kinematics(sub, pts, wts * scale, sds, pds if pds.size else None, r.shape)
-    rig = _TargetRig(sub, r.labels, r.vertex, r.offset0, r.offsets, r.shape, r.normal, prior, extra=extra)
+    rig = _TargetRig(sub, r.labels, r.vertex, r.offset0, r.offsets, r.shape, r.normal, prior, r.compiled, extra=extra)
     return rig, keep
 
 

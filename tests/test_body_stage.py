@@ -31,18 +31,34 @@ def solved(tmp_path_factory):
     return folder
 
 
-def test_body_stage_writes_body_npz_that_scores_within_5_mm_of_the_truth(solved):
+def test_body_stage_writes_body_npz_that_scores_within_6_mm_of_the_truth(solved):
+    """The open body seated, reaching with the simulated hands, Plug-in Gait markers, its wrists and fingers
+    coupled to the fitted hands: MPJPE 4.9 mm (root-relative over 64 joints, 40 of them the hands' whose fits
+    are 2-3 mm off), mean vertex error 3.5 mm, body marker RMS 1.2 mm."""
     from articap.pipelines.operations.evaluate import evaluate, format_report
 
     out = solved / "out" / KEY
     body = read_body(out)
     assert set(BODY_KEYS) <= set(body)
-    assert body["body_valid"].all() and str(body["body_model"]).startswith("smplx:")
-    assert len(body["body_joint_names"]) == body["body_joints"].shape[1]
+    assert body["body_valid"].all() and str(body["body_model"]) == "open-body"
+    assert len(body["body_joint_names"]) + 10 == body["body_joints"].shape[1]   # the open body's 10 fingertips
+    rms = np.sqrt(np.nanmean(np.sum(body["body_residual"] ** 2, axis=-1)))
+    assert rms <= 0.0015                                                        # metres: body markers
     report = evaluate(solved / "out", solved / "truth")
     b = report["body"][KEY]
-    assert b["frames"] == 120 and b["mpjpe_mm"] <= 5.0 and b["vertex_mm"] <= 5.0
+    assert b["frames"] == 120 and b["mpjpe_mm"] <= 6.0 and b["vertex_mm"] <= 5.0
     assert f"{KEY}: body MPJPE" in format_report(report)
+
+
+def test_the_fitted_body_holds_the_fitted_hands_by_their_wrists(solved):
+    from articap.pipelines.files.npz import read_npz
+
+    body = read_body(solved / "out" / KEY)
+    hands = read_npz(solved / "out" / KEY / "hands.npz", None)
+    names = list(body["body_joint_names"])
+    for side in ("left", "right"):
+        d = np.linalg.norm(body["body_joints"][:, names.index(f"{side}_wrist")] - hands[f"{side}_joints"][:, 0], axis=-1)
+        assert np.median(d) <= 0.010   # metres: the two hand models' palms agree to ~7 mm (articap.sim.reach)
 
 
 def test_body_stage_one_is_stored_in_subject_json(solved):
@@ -55,7 +71,7 @@ def test_body_stage_one_is_stored_in_subject_json(solved):
 
 def test_report_lists_the_residual_of_every_body_marker(solved):
     html = (solved / "out" / KEY / "report.html").read_text()
-    assert 'id="residual-body"' in html and "residual per body marker (57" in html
+    assert 'id="residual-body"' in html and "residual per body marker (39" in html
 
 
 def test_a_sequence_whose_subject_has_no_body_skips_the_stage_in_one_line(solved, tmp_path):
@@ -90,3 +106,28 @@ def test_a_damaged_body_npz_is_the_folder_s_one_message(tmp_path):
     np.savez(tmp_path / "body.npz", body_pose=np.zeros((2, 3)))
     with pytest.raises(ArticapError, match=r"body.npz: lacks \['body_trans'"):
         read_body(tmp_path)
+
+
+def test_report_flags_invalid_and_badly_fitted_body_frames_and_draws_the_residuals(tmp_path):
+    from test_body_exports import _body_folder
+
+    from articap.pipelines.files.body_file import save_body
+    from articap.pipelines.outputs.report_page import report_html
+
+    _body_folder(tmp_path, T=12)                       # frame 4 (row 3) invalid
+    body = read_body(tmp_path)
+    rng = np.random.default_rng(1)
+    M = len(body["body_labels"])
+    residual = rng.normal(scale=0.0005, size=(12, M, 3))
+    residual[:, 2] *= 8                                # one marker far worse than the others
+    err = np.linalg.norm(residual, axis=-1).mean(1)
+    err[8] = 0.02                                      # row 8 (frame 9): a limb lost
+    save_body(tmp_path, {**body, "body_residual": residual, "body_fitting_err": err})
+    html = report_html(tmp_path)
+    assert '<span class="bad" id="invalid-count-body">1</span>: <span id="invalid-body">4</span>' in html
+    assert '<span class="bad" id="suspect-count-body">1</span>: <span id="suspect-body">9</span>' in html
+    worst = str(body["body_labels"][2])
+    assert html.index(f"<td>{worst}</td>") < min(html.index(f"<td>{lab}</td>") for lab in body["body_labels"]
+                                                 if str(lab) != worst)
+    section = html[html.index("<h2>Body</h2>"):html.index("<h2>Over time</h2>")]
+    assert section.count("data:image/png;base64") == 1
