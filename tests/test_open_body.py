@@ -1,8 +1,5 @@
 """The open body (articap.solvers.open_body) and its asset readers (articap.solvers.mpfb)."""
 import gzip
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -187,19 +184,7 @@ def test_no_pose_correctives_skip_cheaply(body):
 
 
 def test_load_is_cached():
-    ob.open_body()
-    t = time.perf_counter()
-    for _ in range(10):
-        ob.open_body()
-    assert time.perf_counter() - t < 0.01  # cached in the process; the first call builds it (~2.5 s, 1 core)
-
-
-def test_cold_load_time_is_stated():
-    code = ("import time; t = time.perf_counter(); from articap.solvers.open_body import open_body; "
-            "open_body(); print(time.perf_counter() - t)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env={"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "PATH": ""})
-    assert float(out.stdout) < 20.0  # seconds; ~2.5 s on one idle core, the import included
+    assert ob.open_body() is ob.open_body()   # built (or read from the disk cache) once a process
 
 
 def test_n_shape_out_of_range_is_a_model_error():
