@@ -1,7 +1,7 @@
 """The compiled kernels (numba, cache=True) made ready at once: `warm_kernels()`.
 
-The kernels of articap.geometry.surfaces, articap.solvers.contact, articap.solvers.fields and
-articap.solvers.rig_kernels (the body fit's solver) compile on
+The kernels of articap.geometry.surfaces, articap.solvers.contact, articap.solvers.fields,
+articap.solvers.rig_kernels (the body fit's solver) and articap.solvers.banded (the sequence estimates) compile on
 first use (about a minute on one core) and are then kept in numba's cache (beside the modules, in
 __pycache__, or under $NUMBA_CACHE_DIR), keyed by each module file's time stamp and the argument types.
 Whoever calls one first pays the compilation: a test, or every worker of a batch at the same time.
@@ -28,12 +28,16 @@ _OCTA_F = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2
 def warm_kernels() -> float:
     """Compile (or load from numba's cache) every kernel of surfaces, contact, fields and rig_kernels.
     -> seconds taken."""
+    from articap.solvers.banded import solve_banded_spd, zero_blocks
     from articap.solvers.contact import HandTrack, PartTrack, contact_sequence
     from articap.solvers.fields import interaction_fields
     from articap.solvers.kinematics import subtree_matrix
     from articap.solvers.rig_kernels import damped_solve, data_normal, skin_rigid, sparsity
 
     start = time.perf_counter()
+    blocks = zero_blocks(3, 2)
+    blocks[0][:] = np.eye(2)
+    solve_banded_spd(blocks, np.ones((3, 2)))
     sp = sparsity(np.array([[1.0, 0.0], [0.5, 0.5]]), subtree_matrix(np.array([-1, 0])))   # two joints, two points
     Rg, o = np.tile(np.eye(3), (1, 2, 1, 1)), np.zeros((1, 2, 3))
     x, xk = skin_rigid(sp, Rg, o, np.array([[0.0, 0.1, 0.0], [0.0, 0.2, 0.0]]), np.array([[0.0, 0.0, 0.0], [0.0, 0.1, 0.0]]))

@@ -42,6 +42,9 @@ class ObjectSolution:
     residual_mm : (T,) float, RMS distance (mm) of the markers used to the solved object; NaN if invalid
     marker_residual : (T, M) float metres per marker (NaN where unseen) ; used, rejected : (T, M) bool
     labels : (M,) marker labels in column order (the object's)
+    bridged : (T,) bool or None, frames the sequence estimate bridged (articap.solvers.object_sequence):
+        not valid, yet their pose is estimated (finite) ; uncertainty_mm : (T,) float or None, there the RMS
+        over the object's markers of their position's standard deviation, NaN elsewhere
     """
 
     arti: np.ndarray
@@ -55,6 +58,8 @@ class ObjectSolution:
     used: np.ndarray
     rejected: np.ndarray
     labels: tuple
+    bridged: np.ndarray | None = None
+    uncertainty_mm: np.ndarray | None = None
 
     def summary(self) -> dict:
         """Counts and residual statistics for reports."""
@@ -66,6 +71,7 @@ class ObjectSolution:
             "residual_mm_p95": float(np.percentile(r, 95)) if len(r) else float("nan"),
             "residual_mm_max": float(r.max()) if len(r) else float("nan"),
             "rejected_markers": int(self.rejected.sum()),
+            **({"bridged": int(self.bridged.sum())} if self.bridged is not None else {}),
         }
 
 

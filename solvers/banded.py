@@ -1,0 +1,158 @@
+"""Block-banded symmetric positive definite systems over frames, and motion priors that build them.
+
+A sequence estimate with per-frame unknowns (n per frame) and a prior on second differences couples each
+frame with its two neighbours on either side: its normal matrix is block-banded with K = 2 off-diagonal
+blocks. It is stored as `blocks = [D, O1, O2]`, D (T, n, n) the diagonal blocks and Ok (T - k, n, n) the
+blocks H[t, t + k] (the lower ones are their transposes), and solved by a banded Cholesky compiled with
+numba (`solve_banded_spd`): O(T n (Kn)^2), no Python loop over frames. LAPACK's (scipy.linalg.solveh_banded)
+gives the same numbers but, under a multi-threaded BLAS, spends 50x longer on thread hand-offs than on
+the arithmetic of so narrow a band; the kernel releases the GIL, so sequences solve on threads at once.
+
+`add_second_differences` adds a motion prior term sum_t |r_t|^2 w_t, r_t a residual of frames
+(t, t+1, t+2) with its three Jacobians, in Gauss-Newton form.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+def zero_blocks(T: int, n: int, K: int = 2) -> list[np.ndarray]:
+    """[D (T, n, n), O1 (T-1, n, n), ..., OK (T-K, n, n)] of zeros."""
+    return [np.zeros((max(T - k, 0), n, n)) for k in range(K + 1)]
+
+
+def lower_band_rows(blocks) -> np.ndarray:
+    """blocks -> (T n, u + 1) rows of the lower band: band[i, c] = H[i, i - u + c] (c = u: the diagonal)."""
+    D = blocks[0]
+    T, n, _ = D.shape
+    K = len(blocks) - 1
+    u = n * K + n - 1
+    band = np.zeros((T * n, u + 1))
+    for k, B in enumerate(blocks):
+        if not len(B):
+            continue
+        for a in range(n):            # row a of frame t + k, column b of frame t: H = B[t][b, a]
+            for b in range(n if k else a + 1):
+                band[n * k + a::n, u - n * k + b - a][: T - k] = B[:, b, a]
+    return band
+
+
+@njit(cache=True, nogil=True)
+def banded_cholesky(band):
+    """In place: the lower band rows of an SPD matrix -> those of its Cholesky factor L (H = L L^T).
+    A pivot <= 0 (not positive definite) raises."""
+    N, w = band.shape
+    u = w - 1
+    for i in range(N):
+        for c in range(max(0, u - i), u + 1):     # L[i, j], j = i - u + c, left to right
+            j = i - u + c
+            s = band[i, c]
+            k0 = max(i - u, j - u, 0)
+            for k in range(k0, j):
+                s -= band[i, k - i + u] * band[j, k - j + u]
+            if c == u:
+                if s <= 0.0:
+                    raise ValueError("banded_cholesky: the matrix is not positive definite")
+                band[i, u] = np.sqrt(s)
+            else:
+                band[i, c] = s / band[j, u]
+    return band
+
+
+@njit(cache=True, nogil=True)
+def banded_cholesky_solve(L, rhs):
+    """L from banded_cholesky, rhs (N, r) -> x (N, r) with L L^T x = rhs."""
+    N, w = L.shape
+    u = w - 1
+    r = rhs.shape[1]
+    y = rhs.copy()
+    for i in range(N):
+        for c in range(max(0, u - i), u):
+            j = i - u + c
+            for q in range(r):
+                y[i, q] -= L[i, c] * y[j, q]
+        for q in range(r):
+            y[i, q] /= L[i, u]
+    for i in range(N - 1, -1, -1):
+        for q in range(r):
+            y[i, q] /= L[i, u]
+        for c in range(max(0, u - i), u):
+            j = i - u + c
+            for q in range(r):
+                y[j, q] -= L[i, c] * y[i, q]
+    return y
+
+
+def to_upper_banded(blocks) -> np.ndarray:
+    """blocks -> the (u + 1, T n) upper banded storage scipy.linalg.solveh_banded reads (ab[u + i - j, j] =
+    H[i, j]): the reference the tests hold the kernel to."""
+    D = blocks[0]
+    T, n, _ = D.shape
+    K = len(blocks) - 1
+    u = n * K + n - 1
+    ab = np.zeros((u + 1, T * n))
+    for k, B in enumerate(blocks):
+        if not len(B):
+            continue
+        for a in range(n):
+            for b in range(n):
+                off = n * k + b - a          # column - row of this entry
+                if off < 0:
+                    continue
+                ab[u - off, n * k + b::n][: T - k] = B[:, a, b]
+    return ab
+
+
+def solve_banded_spd(blocks, rhs) -> np.ndarray:
+    """Solve H x = rhs for block-banded SPD H. rhs (T, n) or (T, n, r) -> x of the same shape."""
+    rhs = np.asarray(rhs, dtype=np.float64)
+    T, n = rhs.shape[:2]
+    L = banded_cholesky(lower_band_rows(blocks))
+    return banded_cholesky_solve(L, np.ascontiguousarray(rhs.reshape(T * n, -1))).reshape(rhs.shape)
+
+
+def banded_matvec(blocks, x) -> np.ndarray:
+    """H x for block-banded H (blocks as above) and x (T, n): the cost's quadratic model, and tests."""
+    out = np.einsum("tab,tb->ta", blocks[0], x)
+    for k, B in enumerate(blocks[1:], start=1):
+        if len(B):
+            out[:-k] += np.einsum("tab,tb->ta", B, x[k:])
+            out[k:] += np.einsum("tba,tb->ta", B, x[:-k])
+    return out
+
+
+def dense(blocks) -> np.ndarray:
+    """The full (T n, T n) matrix (tests, small windows)."""
+    D = blocks[0]
+    T, n, _ = D.shape
+    H = np.zeros((T * n, T * n))
+    for k, B in enumerate(blocks):
+        for t in range(len(B)):
+            H[t * n:(t + 1) * n, (t + k) * n:(t + k + 1) * n] = B[t]
+            if k:
+                H[(t + k) * n:(t + k + 1) * n, t * n:(t + 1) * n] = B[t].T
+    return H
+
+
+def add_second_differences(blocks, grad, r, J, cols, weight) -> float:
+    """Add the term sum_k w_k |r_k|^2 over frame triples (k, k+1, k+2) in Gauss-Newton form.
+
+    blocks : as above, updated in place ; grad : (T, n) gradient (J^T W r), updated in place
+    r : (T-2, g) residuals ; J : sequence of three (T-2, g, c) Jacobians with respect to the unknowns
+    `cols` (c,) of frames k, k+1, k+2 ; weight : (T-2,) or scalar (1 / variance; 0 drops a triple)
+    Returns the term's value sum w |r|^2.
+    """
+    cols = np.asarray(cols)
+    N = len(r)
+    if N <= 0:
+        return 0.0
+    w = np.broadcast_to(np.asarray(weight, dtype=np.float64), (N,))
+    WJ = [Ji * w[:, None, None] for Ji in J]
+    ci, cj = cols[:, None], cols[None, :]
+    for i in range(3):
+        grad[i:i + N, cols] += np.einsum("kgc,kg->kc", WJ[i], r)
+        for j in range(i, 3):
+            Bk = blocks[j - i][i:i + N]
+            Bk[:, ci, cj] += np.einsum("kga,kgb->kab", WJ[i], J[j])
+    return float((w * (r * r).sum(axis=1)).sum())
