@@ -306,7 +306,18 @@ def test_invalid_frames_are_printed_in_the_captures_numbers_with_rows(dataset, t
     vis[40:50] = False                                                  # rows 40-49 see nothing
     write_markers(s.replace(visible=vis, first_frame=1001), tmp_path / "qtm.c3d")
     capsys.readouterr()
+    assert main(["object", str(obj), str(tmp_path / "qtm.c3d"), "--out", str(tmp_path / "o"), "--per-frame"]) == 0
+    assert "invalid frames: 1041-1050 (rows 40-49)" in capsys.readouterr().out
+    # the sequence estimate bridges the 10 frames (83 ms, under --bridge-s) and says so; a shorter limit does not
     assert main(["object", str(obj), str(tmp_path / "qtm.c3d"), "--out", str(tmp_path / "o")]) == 0
+    out = capsys.readouterr().out
+    assert "bridged frames" in out and "1041-1050 (rows 40-49)" in out and "invalid frames" not in out
+    with np.load(tmp_path / "o" / "object.npz") as z:
+        assert z["bridged"][40:50].all() and not z["valid"][40:50].any() and np.isfinite(z["uncertainty_mm"][40:50]).all()
+        assert np.isfinite(z["trans"][40:50]).all() and np.isnan(z["uncertainty_mm"][:40]).all()
+    rows = np.load(tmp_path / "o" / "qtm.object.npy")
+    assert np.isfinite(rows[40:50]).all()                              # exported: object.npz flags them
+    assert main(["object", str(obj), str(tmp_path / "qtm.c3d"), "--out", str(tmp_path / "o"), "--bridge-s", "0.05"]) == 0
     assert "invalid frames: 1041-1050 (rows 40-49)" in capsys.readouterr().out
 
 

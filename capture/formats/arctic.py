@@ -210,7 +210,8 @@ def _arctic_transform(calib):
 
 
 def arctic_rows(solution, calib=None) -> np.ndarray:
-    """ARCTIC object.npy rows: float32 (T, 7) [arti, rot (3), trans (3, mm)], NaN in invalid frames.
+    """ARCTIC object.npy rows: float32 (T, 7) [arti, rot (3), trans (3, mm)], NaN in invalid frames (a frame
+    the sequence estimate bridged, solution.bridged, is exported: object.npz says which they are).
 
     The pose is expressed for meshes in ARCTIC's frame (the canonical meshes moved by the calibration's
     arctic transform A); a rigid object (calib None) is exported as is with arti 0.
@@ -219,7 +220,10 @@ def arctic_rows(solution, calib=None) -> np.ndarray:
     R_arc = solution.R @ A_R.T
     t_arc = solution.trans - np.einsum("tij,j->ti", R_arc, A_t)
     out = np.column_stack([solution.arti, matrix_to_axis_angle(R_arc), 1000.0 * t_arc])
-    out[~np.asarray(solution.valid, bool)] = np.nan
+    shown = np.asarray(solution.valid, bool)
+    if getattr(solution, "bridged", None) is not None:
+        shown = shown | np.asarray(solution.bridged, bool)
+    out[~shown] = np.nan
     return out.astype(np.float32)
 
 

@@ -1,4 +1,5 @@
-"""`articap object OBJECT_DIR CAPTURE --out DIR`: solve an object's pose and articulation per frame.
+"""`articap object OBJECT_DIR CAPTURE --out DIR`: solve an object's pose and articulation in every frame (the
+sequence estimate, or each frame on its own with --per-frame).
 
 DIR becomes (or stays) a solved-sequence folder (articap.pipelines.files.sequence_folder): sequence.json is written
 beside object.npz, keeping the subject and hand model a hands run of the same capture put there. One DIR
@@ -26,6 +27,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--rate", type=frame_rate, default=None, metavar="HZ",
                         help="frame rate of the ARCTIC .object.npy (default: the capture's; 30 is ARCTIC's release "
                              "rate); rotations resampled by slerp. object.npz keeps every capture frame")
+    parser.add_argument("--per-frame", action="store_true",
+                        help="solve each frame on its own (default: the whole sequence at once under a motion prior "
+                             "learnt from the capture, bridging short occlusions)")
+    parser.add_argument("--bridge-s", type=float, default=0.25, metavar="S",
+                        help="longest run of frames without enough markers that the sequence estimate bridges, "
+                             "seconds (default 0.25); bridged frames are flagged in object.npz, longer runs stay invalid")
     parser.add_argument("--topic", default=None, help="MCAP topic to read when the file has several marker topics")
     parser.add_argument("--truth", default=None, metavar="NPZ",
                         help="simulated ground truth of this capture to print errors against: `articap synth` "
@@ -34,12 +41,15 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    import numpy as np
+
     from articap.pipelines.files.provenance import format_frames
     from articap.pipelines.outputs.text import format_errors
     from articap.solvers.evaluation import object_errors
 
     result = run_object(args.object_dir, args.capture, args.out, outlier_mm=args.outlier_mm, topic=args.topic,
-                        truth=args.truth, allow_missing=args.allow_missing, export_rate=args.rate)
+                        truth=args.truth, allow_missing=args.allow_missing, export_rate=args.rate,
+                        sequence=not args.per_frame, bridge_s=args.bridge_s)
 
     obj, sol, truth = result["object"], result["solution"], result["truth"]
     s = sol.summary()
@@ -49,8 +59,12 @@ def run(args) -> int:
     counts = sol.rejected.sum(axis=0)
     if counts.any():
         print("  outliers dropped per marker: " + ", ".join(f"{lab} {int(c)}" for lab, c in zip(sol.labels, counts) if c))
-    if not sol.valid.all():
-        print(f"  invalid frames: {format_frames(~sol.valid, result['stream'].first_frame, most=20)}")
+    shown = sol.valid if sol.bridged is None else sol.valid | sol.bridged
+    if sol.bridged is not None and sol.bridged.any():
+        print(f"  bridged frames (too few markers, estimated by the sequence; uncertainty up to "
+              f"{np.nanmax(sol.uncertainty_mm):.2f} mm): {format_frames(sol.bridged, result['stream'].first_frame, most=20)}")
+    if not shown.all():
+        print(f"  invalid frames: {format_frames(~shown, result['stream'].first_frame, most=20)}")
     if truth is not None:
         e = object_errors(obj, sol, result["calib"], truth)
         print("  against truth: " + format_errors(e))
@@ -59,7 +73,8 @@ def run(args) -> int:
 
 
 def run_object(object_dir, capture, out, *, outlier_mm: float = 3.0, topic=None, truth=None,
-               allow_missing: bool = False, export_rate: float | None = None) -> dict:
+               allow_missing: bool = False, export_rate: float | None = None, sequence: bool = True,
+               bridge_s: float = 0.25) -> dict:
     """The command's files around the object operation (articap.pipelines.operations.object.solve): another
     capture's or object's folder is refused before any work; the outputs are OUT/object.npz,
     OUT/<capture>.object.npy and OUT/sequence.json (keeping the subject a hands run of the same capture put there).
@@ -89,7 +104,8 @@ def run_object(object_dir, capture, out, *, outlier_mm: float = 3.0, topic=None,
     check_output(out, stem, prov)   # the same capture (by digest) and the same object, before solving
     if truth:   # before solving: fail fast, write nothing
         truth = capture_truth(truth, obj, stream_positions(obj, stream)[0])
-    sol, _ = solve(obj, cal, stream, outlier_mm=outlier_mm, allow_missing=allow_missing, folder=object_dir)
+    sol, _ = solve(obj, cal, stream, outlier_mm=outlier_mm, allow_missing=allow_missing, folder=object_dir,
+                   sequence=sequence, bridge_s=bridge_s)
     npz, npy = save_solution(out, stem, sol, cal, provenance=prov, export_rate=export_rate)
     seq = update_sequence(out, name=stem, rate=stream.rate, first_frame=stream.first_frame,
                           frames=stream.n_frames, object_dir=object_dir)

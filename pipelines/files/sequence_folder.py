@@ -348,7 +348,10 @@ def load_object_track(seq: Sequence) -> ObjectTrack | None:
     obj = seq.loaded_object if seq.loaded_object is not None else load_object(seq.object_dir)
     calib = load_calibration(seq.object_dir, obj)
     rot = a["rot"].astype(np.float64)
-    valid = a["valid"].astype(bool) & np.isfinite(rot).all(1) & np.isfinite(a["trans"]).all(1)
+    shown = a["valid"].astype(bool)
+    if "bridged" in npz_keys(seq.object_npz):   # frames the sequence estimate bridged are shown and used too
+        shown = shown | read_npz(seq.object_npz, ("bridged",))["bridged"].astype(bool)
+    valid = shown & np.isfinite(rot).all(1) & np.isfinite(a["trans"]).all(1)
     if not obj.is_rigid:
         valid &= np.isfinite(a["arti"])
     R = axis_angle_to_matrix(np.where(np.isfinite(rot), rot, 0.0))

@@ -14,7 +14,8 @@ from articap.pipelines.files.provenance import check_same_capture, check_same_en
 
 def save_solution(out_dir, stem: str, solution, calibration, *, provenance: dict | None = None,
                   export_rate: float | None = None, owned: bool = False) -> tuple[Path, Path]:
-    """Write OUT/object.npz (arti, rot, trans, valid, residual_mm, rejected, labels, capture = stem, and the
+    """Write OUT/object.npz (arti, rot, trans, valid, residual_mm, rejected, labels, capture = stem, bridged and
+    uncertainty_mm from a sequence estimate, and the
     provenance keys when given: articap.pipelines.files.provenance.capture_provenance) and OUT/<stem>.object.npy
     (ARCTIC float32 (T, 7)), atomically and together (both or neither).
 
@@ -38,8 +39,11 @@ def save_solution(out_dir, stem: str, solution, calibration, *, provenance: dict
         rows = resample_object_rows(rows, float(provenance["rate"]), export_rate)
     with atomic_paths(npz, npy) as (tmp_npz, tmp_npy):   # both or neither: never a new npz beside an old npy
         with open(tmp_npz, "wb") as f:
+            extra = {}
+            if solution.bridged is not None:   # the sequence estimate's bridged frames, with their uncertainty
+                extra = {"bridged": solution.bridged, "uncertainty_mm": solution.uncertainty_mm}
             np.savez(f, arti=solution.arti, rot=solution.rot, trans=solution.trans, valid=solution.valid,
-                     residual_mm=solution.residual_mm, rejected=solution.rejected,
+                     residual_mm=solution.residual_mm, rejected=solution.rejected, **extra,
                      labels=np.array(solution.labels, dtype=str), capture=np.array(stem), **(provenance or {}))
         with open(tmp_npy, "wb") as f:
             np.save(f, rows)

@@ -35,9 +35,12 @@ def object_positions(obj, stream, *, allow_missing: bool = False) -> tuple[np.nd
     return pos, missing
 
 
-def solve(obj, calib, stream, *, outlier_mm: float = 3.0, allow_missing: bool = False, folder=None):
-    """The object's pose and articulation per frame of `stream` (measured samples only) -> (ObjectSolution,
-    stats). calib : AxisCalibration, None for a rigid object ; folder : the object's, named in errors."""
+def solve(obj, calib, stream, *, outlier_mm: float = 3.0, allow_missing: bool = False, folder=None,
+          sequence: bool = True, bridge_s: float = 0.25):
+    """The object's pose and articulation in every frame of `stream` (measured samples only) -> (ObjectSolution,
+    stats). calib : AxisCalibration, None for a rigid object ; folder : the object's, named in errors.
+    sequence : the sequence estimate (articap.solvers.object_sequence) from the per-frame solve, bridging runs
+    of unsolvable frames up to bridge_s seconds (flagged `bridged`); False keeps the per-frame solve."""
     from articap.pipelines.files.project import require_markers
     from articap.solvers.object_solve import solve_object
 
@@ -45,6 +48,8 @@ def solve(obj, calib, stream, *, outlier_mm: float = 3.0, allow_missing: bool = 
 
     if not outlier_mm > 0:
         raise ArticapError(f"outlier_mm (--outlier-mm) must be > 0, got {outlier_mm}")
+    if not bridge_s >= 0:
+        raise ArticapError(f"bridge_s (--bridge-s) must be >= 0 seconds, got {bridge_s}")
     require_markers(obj, folder if folder is not None else obj.name)
     src = stream.meta.get("source", "capture")
     stream = measured(stream)
@@ -53,7 +58,14 @@ def solve(obj, calib, stream, *, outlier_mm: float = 3.0, allow_missing: bool = 
     if not sol.valid.any():   # an all-NaN result is a failed run, not an output: say why, write nothing
         raise MarkerDataError(f"{src}: object {obj.name}: none of the {len(pos)} frames could be solved: "
                               f"{_why_unsolved(obj, pos, sol)}")
-    return sol, {**sol.summary(), "missing_markers": missing}
+    stats = {}
+    if sequence:
+        from articap.solvers.object_sequence import SequenceConfig, solve_object_sequence
+
+        sol, report = solve_object_sequence(obj, pos, calib, rate=float(stream.rate), outlier_mm=outlier_mm,
+                                            config=SequenceConfig(bridge_s=bridge_s), per_frame=sol)
+        stats = report.summary()
+    return sol, {**sol.summary(), **stats, "missing_markers": missing}
 
 
 def _why_unsolved(obj, pos, sol) -> str:

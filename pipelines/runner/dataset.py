@@ -53,6 +53,8 @@ SETTINGS = {
     "allow_missing_markers": (False, "read: go on when the capture lacks some markers of object.json or subject.json"),
     "max_gap_s": (0.1, "clean: longest gap filled, seconds"),
     "outlier_mm": (3.0, "object: drop a marker sample farther than this from the solved object, mm"),
+    "object_sequence": (True, "object: estimate the whole sequence at once (false: each frame on its own)"),
+    "bridge_s": (0.25, "object: longest run of unsolvable frames the sequence estimate bridges, seconds"),
     "calibration_max_rms_mm": (3.0, "calibrate: refuse an axis fit with a larger RMS marker residual, mm"),
     "hand_smooth": (0, "hands: temporal smoothing sweeps of stage II"),
     "contact_threshold_mm": (3.0, "contact: under-shooting distance that counts as contact, mm"),

@@ -124,7 +124,8 @@ def _object(ctx):
     cal = load_calibration(ctx.object_dir, ctx.obj)
     stream = load_markers(ctx.path(MARKERS))
     sol, stats = solve(ctx.obj, cal, stream, outlier_mm=ctx.settings["outlier_mm"], folder=ctx.object_dir,
-                       allow_missing=ctx.settings["allow_missing_markers"])
+                       allow_missing=ctx.settings["allow_missing_markers"],
+                       sequence=ctx.settings["object_sequence"], bridge_s=ctx.settings["bridge_s"])
     written = save_solution(ctx.folder, ctx.entry.name, sol, cal, export_rate=_export_rate(ctx), owned=True,
                             provenance=_provenance(ctx, stream, f"object:{ctx.obj.name}"))
     return list(written), stats
@@ -273,7 +274,7 @@ STAGE_TABLE = {
     "read": ((), lambda c: {"capture": c.capture_digest, "object": files_digest([c.object_dir / "object.json"]),
                             "subject": c.subject_digest}, _read),
     "clean": (("max_gap_s",), lambda c: {"capture": c.capture_digest}, _clean),
-    "object": (("outlier_mm", "export_rate", "allow_missing_markers"), lambda c: {"markers": c.digest(MARKERS),
+    "object": (("outlier_mm", "export_rate", "allow_missing_markers", "object_sequence", "bridge_s"), lambda c: {"markers": c.digest(MARKERS),
                                            "object": c.object_digest}, _object),
     "hands": (("hand_smooth", "export_rate", "allow_missing_markers"), lambda c: {"markers": c.digest(MARKERS),
                                            "subject": c.subject_digest}, _hands),

@@ -1,0 +1,196 @@
+"""Object sequence estimate (articap.solvers.object_sequence): accuracy against the per-frame solve on held-out
+ARCTIC motions, and speed.
+
+Accuracy: each ARCTIC sequence of ../shared/data (box_grab_01, box_use_01, laptop_use_01; skipped when absent)
+replayed at 120 Hz through simulated markers (0.3 mm noise, 5 % gaps), per frame and as a sequence: mean
+vertex error (both parts), articulation error, ARCTIC's ACC (object vertices relative to the base's centroid,
+h = 1/120 s), the error on the fastest 5 % of frames (by angular speed), and a 0.2 s drop-out of every base
+marker at the fastest moment of the motion (the largest vertex error over the gap).
+
+Speed, one core (BLAS threads pinned to 1; CPU time, best of 3): the banded Gauss-Newton against scipy's
+least_squares with finite differences on the same stacked problem (sequence_residuals, 1 s of frames), and the
+whole estimate (cross-validation included) in frames per second against the capture's 120 Hz.
+Exit 1 if an answer is wrong (not on timing alone).
+"""
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_v] = "1"
+
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from _timing import best_of, target
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from articap.calib.axis import calibrate_object
+from articap.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from articap.sim.captures import simulate_calibration, simulate_object_capture, simulate_sequence
+from articap.sim.objects import procedural_objects
+from articap.solvers.arctic_metrics import acc_error
+from articap.solvers.object_sequence import (
+    object_model,
+    refine_sequence,
+    sequence_residuals,
+    solve_object_sequence,
+)
+from articap.solvers.object_solve import pose_part, solve_object
+
+RATE = 120.0
+DATA = Path(os.environ.get("ARTICAP_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+SEQS = ("box_grab_01", "box_use_01", "laptop_use_01")
+
+
+def cpu(fn, n=3):
+    return best_of(fn, n, clock=time.process_time)
+
+
+def vertices(obj, R, t, arti, calib=None, axis=None):
+    out = []
+    for part in obj.meshes:
+        v = np.asarray(obj.meshes[part].vertices, dtype=np.float64)
+        if part == "moving" and axis is not None:
+            out.append(pose_part(v, part, R, t, arti, axis_point=axis[0], axis_direction=axis[1]))
+        else:
+            out.append(pose_part(v, part, R, t, arti if part == "moving" else np.zeros(len(t)), calib))
+    return np.concatenate(out, axis=1)
+
+
+def scores(sim, sol, cal, truth, frames):
+    """(T,) vertex error (m), mean articulation error (deg), ACC (m/s^2) over `frames`."""
+    o = sim.object
+    est = vertices(o, sol.R, sol.trans, sol.arti, cal)
+    tru = vertices(o, axis_angle_to_matrix(truth["rot"]), truth["trans"], truth["arti"],
+                   axis=(truth["axis_point"], truth["axis_direction"]))
+    nb = len(o.meshes["base"].vertices)
+    err = np.linalg.norm(est - tru, axis=2).mean(axis=1)
+    acc = acc_error(est - est[:, :nb].mean(1, keepdims=True), tru - tru[:, :nb].mean(1, keepdims=True), RATE, frames)
+    arti = np.degrees(np.abs(sol.arti - truth["arti"]))[frames].mean()
+    return np.where(frames, err, np.nan), float(arti), float(np.nanmean(acc))
+
+
+def angular_speed(rot):
+    R = axis_angle_to_matrix(rot)
+    om = np.linalg.norm(matrix_to_axis_angle(R[1:] @ R[:-1].transpose(0, 2, 1)), axis=1) * RATE
+    return np.concatenate([[om[0]], np.maximum(om[1:], om[:-1]), [om[-1]]])
+
+
+def held_out(seq):
+    from test_object_solve import upsample_arctic
+
+    from articap.sim.interaction import arctic_object
+
+    name = seq.split("_")[0]
+    rows = np.load(DATA / "arctic" / "sequences" / "s1" / f"{seq}.object.npy")
+    sim = replace(arctic_object(DATA / "arctic" / "objects" / name, seed=7), range=np.radians([0.0, 120.0]))
+    rng = np.random.default_rng(len(seq))
+    stream_c, _ = simulate_calibration(sim, 1200, RATE, rng, noise=0.0003, gap_fraction=0.05)
+    cal = calibrate_object(sim.object, stream_c.positions)
+    stream, truth = simulate_object_capture(sim, *upsample_arctic(rows), RATE, rng, noise=0.0003, gap_fraction=0.05)
+    pf = solve_object(sim.object, stream.positions, calib=cal)
+    (sol, rep) = solve_object_sequence(sim.object, stream.positions, cal, rate=RATE, per_frame=pf)
+    v = pf.valid
+    e0, a0, acc0 = scores(sim, pf, cal, truth, v)
+    e1, a1, acc1 = scores(sim, sol, cal, truth, v)
+    speed = angular_speed(truth["rot"])
+    fast = np.argsort(np.where(v, speed, -1))[::-1][: int(0.05 * v.sum())]
+    # a 0.2 s drop-out of every base marker where the motion is fastest
+    s0 = int(np.argmax(speed[100:-100])) + 100 - 12
+    pos = stream.positions.copy()
+    pos[s0:s0 + 24][:, sim.object.part_mask("base")] = np.nan
+    drop, _ = solve_object_sequence(sim.object, pos, cal, rate=RATE)
+    gap = np.zeros(len(pos), bool)
+    gap[s0:s0 + 24] = True
+    eg, _, _ = scores(sim, drop, cal, truth, gap)
+    return dict(v0=1e3 * np.nanmean(e0), v1=1e3 * np.nanmean(e1), a0=a0, a1=a1, acc0=acc0, acc1=acc1,
+                f0=1e3 * np.mean(e0[fast]), f1=1e3 * np.mean(e1[fast]), gap=1e3 * np.nanmax(eg[gap]),
+                gap_bridged=bool(drop.bridged[gap].all()), gap_unc=float(np.nanmax(drop.uncertainty_mm[gap])),
+                factor=rep.factor, sigma=rep.sigma_mm, frames=len(v))
+
+
+def speed_vs_scipy():
+    """The banded Gauss-Newton and scipy's least_squares (finite differences) on one stacked problem."""
+    from scipy.optimize import least_squares
+
+    sim = procedural_objects()["laptop"]
+    rng = np.random.default_rng(5)
+    stream_c, _ = simulate_calibration(sim, 1200, RATE, rng)
+    cal = calibrate_object(sim.object, stream_c.positions)
+    T = 120
+    stream, truth = simulate_sequence(sim, T, RATE, rng, noise=0.0003, gap_fraction=0.05)
+    model = object_model(sim.object, cal)
+    pf = solve_object(sim.object, stream.positions, calib=cal)
+    x = np.nan_to_num(stream.positions)
+    used = pf.used.copy()
+    W = np.tile([1e7, 1e9, 1e6], (T - 2, 1))
+    act = np.ones(T, bool)
+    start = np.column_stack([pf.rot, pf.trans, pf.arti])
+    ok = np.isfinite(start).all(axis=1)
+    start[~ok] = start[ok][0]
+    R0, t0, w0 = axis_angle_to_matrix(start[:, :3]), start[:, 3:6], start[:, 6]
+
+    def ours():
+        return refine_sequence(model, R0, t0, w0, x, used, 0.0003, W, act, iterations=6, huber=np.inf)
+
+    def theirs():
+        return least_squares(lambda p: sequence_residuals(model, p.reshape(T, 7), x, used, 0.0003, W), start.ravel(),
+                             method="trf")
+
+    t_ours, (R, t, w) = cpu(ours)
+    t_ref, ref = cpu(theirs, 1)
+    c_ours = float((sequence_residuals(model, np.column_stack([matrix_to_axis_angle(R), t, w]), x, used, 0.0003, W) ** 2).sum())
+    c_ref = 2 * float(ref.cost)
+    return t_ours, t_ref, c_ours, c_ref, T
+
+
+def main() -> int:
+    bad = 0
+    t_ours, t_ref, c_ours, c_ref, T = speed_vs_scipy()
+    print(f"stacked problem, {T} frames x 7 unknowns: banded Gauss-Newton {1e3 * t_ours:.1f} ms, scipy least_squares "
+          f"(finite differences) {t_ref:.2f} s: {t_ref / t_ours:.0f}x  {target(t_ref / t_ours, '>=', 20, 'x')}")
+    print(f"  cost: ours {c_ours:.6g}, scipy {c_ref:.6g}")
+    if not c_ours <= c_ref * (1 + 1e-6):
+        print("  WRONG: the banded Gauss-Newton stops above scipy's minimum")
+        bad = 1
+    # whole estimate, frames per second (a procedural 30 s capture)
+    sim = procedural_objects()["laptop"]
+    rng = np.random.default_rng(6)
+    stream_c, _ = simulate_calibration(sim, 1200, RATE, rng)
+    cal = calibrate_object(sim.object, stream_c.positions)
+    stream, _ = simulate_sequence(sim, 3600, RATE, rng, noise=0.0003, gap_fraction=0.05)
+    t_pf, pf = cpu(lambda: solve_object(sim.object, stream.positions, calib=cal))
+    t_seq, _ = cpu(lambda: solve_object_sequence(sim.object, stream.positions, cal, rate=RATE, per_frame=pf))
+    fps = 3600 / (t_pf + t_seq)
+    print(f"30 s at 120 Hz, one core: per-frame solve {t_pf:.2f} s, sequence estimate {t_seq:.2f} s "
+          f"(cross-validation included): {fps:.0f} frames/s  {target(fps / RATE, '>=', 1, 'x real time')}")
+    if not (DATA / "arctic").is_dir():
+        print(f"held-out ARCTIC motions: skipped ({DATA / 'arctic'} is absent)")
+        return bad
+    worst = {}
+    for seq in SEQS:
+        r = held_out(seq)
+        print(f"{seq} ({r['frames']} frames, noise {r['sigma']:.3f} mm, factor {r['factor']:.3g}): vertex "
+              f"{r['v0']:.3f} -> {r['v1']:.3f} mm, arti {r['a0']:.3f} -> {r['a1']:.3f} deg, ACC {r['acc0']:.2f} -> "
+              f"{r['acc1']:.2f} m/s2 ({r['acc0'] / r['acc1']:.1f}x), fastest 5 % {r['f0']:.3f} -> {r['f1']:.3f} mm; "
+              f"0.2 s base drop-out: max {r['gap']:.2f} mm (uncertainty said {r['gap_unc']:.2f} mm), "
+              f"bridged {r['gap_bridged']}")
+        for k, f in (("v1", max), ("a1", max), ("gap", max)):
+            worst[k] = f(worst.get(k, -np.inf), r[k])
+        worst["acc"] = min(worst.get("acc", np.inf), r["acc0"] / r["acc1"])
+        worst["fast"] = max(worst.get("fast", -np.inf), r["f1"] - r["f0"])
+        if not r["gap_bridged"]:
+            bad = 1
+    print(f"worst vertex {worst['v1']:.3f} mm  {target(worst['v1'], '<=', 0.15, ' mm')}")
+    print(f"worst articulation {worst['a1']:.3f} deg  {target(worst['a1'], '<=', 0.15, ' deg')}")
+    print(f"least ACC gain {worst['acc']:.1f}x  {target(worst['acc'], '>=', 3, 'x')}")
+    print(f"fastest 5 %: sequence minus per-frame at worst {worst['fast']:+.3f} mm  {target(worst['fast'], '<=', 0, ' mm')}")
+    print(f"0.2 s base drop-out, worst vertex error over the gap {worst['gap']:.2f} mm  {target(worst['gap'], '<=', 2, ' mm')}")
+    return bad
+
+
+if __name__ == "__main__":
+    sys.exit(main())
