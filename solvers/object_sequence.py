@@ -460,7 +460,8 @@ def _solution(obj, sol, R, t, w, active, bridged, res, seen, used, unc, articula
     rms = np.where(active & (n > 0), 1000 * np.sqrt(r2.sum(axis=1) / np.maximum(n, 1)), nan)
     return replace(sol, arti=arti, rot=matrix_to_axis_angle(R), R=R, trans=t, valid=sol.valid.copy(),
                    base_valid=sol.base_valid | bridged, residual_mm=rms, marker_residual=resid, used=used,
-                   rejected=seen & ~used & active[:, None], bridged=bridged, uncertainty_mm=unc)
+                   rejected=seen & ~used & active[:, None], bridged=bridged, uncertainty_mm=unc,
+                   per_frame=np.column_stack([sol.arti, sol.rot, sol.trans]))
 
 
 def _bridge_uncertainty(model, R, t, w, used, sigma, W, active, bridged, pad: int = 30):

@@ -45,6 +45,8 @@ class ObjectSolution:
     bridged : (T,) bool or None, frames the sequence estimate bridged (articap.solvers.object_sequence):
         not valid, yet their pose is estimated (finite) ; uncertainty_mm : (T,) float or None, there the RMS
         over the object's markers of their position's standard deviation, NaN elsewhere
+    per_frame : (T, 7) float or None, the per-frame solve a sequence estimate started from: [arti, rot (3),
+        trans (3) metres], NaN where it had no answer (kept for the report's comparison)
     """
 
     arti: np.ndarray
@@ -60,6 +62,7 @@ class ObjectSolution:
     labels: tuple
     bridged: np.ndarray | None = None
     uncertainty_mm: np.ndarray | None = None
+    per_frame: np.ndarray | None = None
 
     def summary(self) -> dict:
         """Counts and residual statistics for reports."""

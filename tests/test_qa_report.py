@@ -195,3 +195,27 @@ def test_finger_groups_follow_the_dominant_joint():
     assert set(groups) == set(range(len(FINGER_ROWS)))            # every finger and the palm has vertices
     tip = model.tip_vertices                                       # thumb, index, middle, ring, pinky
     assert [FINGER_ROWS[g] for g in groups[tip]] == ["thumb", "index", "middle", "ring", "pinky"]
+
+
+def test_a_sequence_estimate_shows_one_marker_per_frame_against_the_sequence(folder, tmp_path):
+    """object.npz with the per-frame solve the sequence estimate started from (here the solution moved 0.5 mm
+    along x) and bridged frames: the report plots the marker's distance and says which frames were bridged."""
+    from articap.pipelines.outputs.report_page import _Inputs, marker_comparison
+
+    d = tmp_path / "seq"
+    shutil.copytree(folder, d, ignore=shutil.ignore_patterns("report.html"))
+    with np.load(d / "object.npz") as z:
+        arrays = dict(z)
+    per = np.column_stack([arrays["arti"], arrays["rot"], arrays["trans"] + [0.0005, 0.0, 0.0]])
+    bridged = np.zeros(len(arrays["valid"]), bool)
+    bridged[40:60] = True                                                     # the folder's invalid rows 40-59
+    arrays.update(per_frame=per, bridged=bridged, uncertainty_mm=np.where(bridged, 0.4, np.nan))
+    np.savez(d / "object.npz", **arrays)
+    label, rows, dist, observed = marker_comparison(_Inputs(d))
+    ok = np.isfinite(dist)
+    assert ok.sum() > 0.8 * len(rows) and len(rows) == 240                   # 2 s at the folder's 120 Hz
+    np.testing.assert_allclose(dist[ok], 0.5, atol=1e-6)                      # mm
+    text = write_report(d).read_text()
+    assert f'alt="marker {label}: distance from the sequence estimate, per-frame RMS 0.50 mm' in text
+    assert cell(text, "bridged-object") == "1040-1059" and cell(text, "invalid-object") == "1200"
+    assert marker_comparison(_Inputs(folder)) is None                         # a per-frame folder: no panel

@@ -15,7 +15,7 @@ from articap.pipelines.files.provenance import check_same_capture, check_same_en
 def save_solution(out_dir, stem: str, solution, calibration, *, provenance: dict | None = None,
                   export_rate: float | None = None, owned: bool = False) -> tuple[Path, Path]:
     """Write OUT/object.npz (arti, rot, trans, valid, residual_mm, rejected, labels, capture = stem, bridged and
-    uncertainty_mm from a sequence estimate, and the
+    uncertainty_mm from a sequence estimate with per_frame (T, 7), the per-frame solve it started from, and the
     provenance keys when given: articap.pipelines.files.provenance.capture_provenance) and OUT/<stem>.object.npy
     (ARCTIC float32 (T, 7)), atomically and together (both or neither).
 
@@ -42,6 +42,8 @@ def save_solution(out_dir, stem: str, solution, calibration, *, provenance: dict
             extra = {}
             if solution.bridged is not None:   # the sequence estimate's bridged frames, with their uncertainty
                 extra = {"bridged": solution.bridged, "uncertainty_mm": solution.uncertainty_mm}
+            if solution.per_frame is not None:
+                extra["per_frame"] = solution.per_frame
             np.savez(f, arti=solution.arti, rot=solution.rot, trans=solution.trans, valid=solution.valid,
                      residual_mm=solution.residual_mm, rejected=solution.rejected, **extra,
                      labels=np.array(solution.labels, dtype=str), capture=np.array(stem), **(provenance or {}))

@@ -232,10 +232,10 @@ def _table(rows, header=None) -> str:
     return "\n".join(out + ["</table>"])
 
 
-def _png(fig) -> str:
+def _png(fig, alt: str = "") -> str:
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
-    return _img(buf.getvalue())
+    return _img(buf.getvalue(), alt)
 
 
 def _img(data: bytes, alt: str = "") -> str:
@@ -264,13 +264,21 @@ def _summary(inp: _Inputs) -> str:
         add("gaps left", f'<span id="gaps-left">{c.get("gaps", 0) - c.get("gaps_filled", 0)}</span> gaps, '
             f'<span id="samples-missing">{c.get("samples_missing", 0)}</span> samples')
         add("spikes / swaps / jumps", f'{c.get("spikes", 0)} / {c.get("swaps", 0)} / {c.get("jumps", 0)}')
+    bridged = inp.object["bridged"].astype(bool) if inp.object is not None and "bridged" in inp.object else None
     for entity in (["object"] if inp.object is not None else []) + inp.sides:
         ok = inp.valid(entity)
+        if entity == "object" and bridged is not None:
+            ok = ok | bridged
         n_bad = int((~ok).sum())
         cls = ' class="bad"' if n_bad else ""
         add(f"invalid frames: {entity if entity == 'object' else entity + ' hand'}",
             f'<span{cls} id="invalid-count-{entity}">{n_bad}</span> of {len(ok)}: '
             f'<span id="invalid-{entity}">{_e(frame_ranges(~ok, inp.first_frame))}</span>')
+    if bridged is not None and bridged.any():
+        unc = inp.object["uncertainty_mm"][bridged] if "uncertainty_mm" in inp.object else np.full(1, np.nan)
+        add("bridged frames: object", f'<span id="bridged-count-object">{int(bridged.sum())}</span>: '
+            f'<span id="bridged-object">{_e(frame_ranges(bridged, inp.first_frame))}</span> (too few markers, estimated '
+            f'by the sequence; uncertainty up to {np.nanmax(unc):.2f} mm)')
     if inp.object is not None and "residual_mm" in inp.object:
         res = _stats(inp.object["residual_mm"], inp.valid("object"))
         add("object marker residual (mm)", f'<span id="residual-object">{res}</span>')
@@ -366,11 +374,55 @@ def _shade_invalid(ax, frames, ok):
                         alpha=0.12, step="mid", linewidth=0)
 
 
+def marker_comparison(inp: _Inputs, seconds: float = 2.0):
+    """One object marker (the one farthest from the markers' centre, on the moving part when there is one) as
+    the sequence estimate and the per-frame solve place it, and as observed, over `seconds` around the
+    marker's fastest motion -> (label, rows (W,), per_frame - sequence (W,) mm, observed - sequence (W,) mm),
+    or None without a sequence estimate in object.npz."""
+    from articap.geometry.rotations import axis_angle_to_matrix
+    from articap.solvers.object_solve import pose_part
+
+    track = inp.track
+    if inp.object is None or "per_frame" not in inp.object or track is None or not track.valid.any():
+        return None
+    obj, calib = track.obj, track.calib
+    part = "moving" if not obj.is_rigid and obj.part_mask("moving").any() and calib is not None else "base"
+    idx = np.flatnonzero(obj.part_mask(part))
+    X = np.asarray(obj.marker_positions, dtype=np.float64)
+    k = int(idx[np.argmax(np.linalg.norm(X[idx] - X.mean(axis=0), axis=1))])
+    label = obj.marker_labels[k]
+    s = X[k:k + 1].copy()
+    if part == "moving" and label in getattr(calib, "moving_rest", {}):
+        s[0] = calib.moving_rest[label]
+    pf = np.asarray(inp.object["per_frame"], dtype=np.float64)
+    seq = pose_part(s, part, np.where(track.valid[:, None, None], track.R, np.nan), track.trans, track.arti, calib)[:, 0]
+    okp = np.isfinite(pf).all(axis=1)
+    per = pose_part(s, part, axis_angle_to_matrix(np.where(okp[:, None], pf[:, 1:4], 0.0)), np.where(okp[:, None], pf[:, 4:7], np.nan),
+                    np.where(okp, pf[:, 0], np.nan), calib)[:, 0]
+    obs = np.full_like(seq, np.nan)
+    if inp.markers is not None:
+        names = [str(n) for n in inp.markers["labels"]]
+        col = next((i for i, n in enumerate(names) if n == label or n.rsplit(":", 1)[-1] == label), None)
+        if col is not None:
+            obs = np.where(inp.markers["visible"][:, col, None], inp.markers["positions"][:, col], np.nan)
+    speed = np.linalg.norm(np.diff(seq, axis=0), axis=1)
+    if not np.isfinite(speed).any():
+        return None
+    W = max(int(seconds * (inp.rate or 120.0)), 3)
+    mid = int(np.nanargmax(speed))
+    lo = int(np.clip(mid - W // 2, 0, max(len(seq) - W, 0)))
+    sl = slice(lo, lo + W)
+    return (label, np.arange(len(seq))[sl], 1e3 * np.linalg.norm(per[sl] - seq[sl], axis=1),
+            1e3 * np.linalg.norm(obs[sl] - seq[sl], axis=1))
+
+
 def _plots(inp: _Inputs) -> str:
     frames = inp.first_frame + np.arange(inp.frames)
     panels = []    # (title, draw(ax))
+    window = []    # the same, on their own time axis
     if inp.object is not None:
         ok = inp.valid("object")
+        bridged = inp.object["bridged"].astype(bool) if "bridged" in inp.object else np.zeros_like(ok)
         if "residual_mm" in inp.object and np.isfinite(inp.object["residual_mm"]).any():   # none: no markers
             def residual(ax, ok=ok):
                 ax.plot(frames, np.where(ok, inp.object["residual_mm"], np.nan), lw=0.8)
@@ -379,10 +431,26 @@ def _plots(inp: _Inputs) -> str:
             panels.append(("object marker residual (red: invalid frames)", residual))
 
         def arti(ax, ok=ok):
-            ax.plot(frames, np.degrees(np.where(ok, inp.object["arti"], np.nan)), lw=0.8, color="tab:orange")
+            ax.plot(frames, np.degrees(np.where(ok | bridged, inp.object["arti"], np.nan)), lw=0.8, color="tab:orange")
             ax.set_ylabel("deg")
-            _shade_invalid(ax, frames, ok)
-        panels.append(("articulation angle", arti))
+            _shade_invalid(ax, frames, ok | bridged)
+            if bridged.any():
+                ax.fill_between(frames, 0, 1, where=bridged, transform=ax.get_xaxis_transform(), color="tab:blue",
+                                alpha=0.15, step="mid", linewidth=0)
+        panels.append(("articulation angle" + (" (blue: bridged frames)" if bridged.any() else ""), arti))
+        cmp = inp._try("the per-frame comparison", lambda: marker_comparison(inp))
+        if cmp is not None:
+            label, rows, per, obs = cmp
+
+            def compare(ax, rows=rows, per=per, obs=obs):
+                ax.plot(inp.first_frame + rows, obs, ".", ms=2, color="#888", label="observed")
+                ax.plot(inp.first_frame + rows, per, lw=0.8, color="tab:red", label="per-frame solve")
+                ax.axhline(0.0, lw=1.2, color="tab:blue", label="sequence estimate")
+                ax.set_ylabel("mm")
+                ax.legend(fontsize=8, loc="upper right", ncol=3)
+            window.append((f"marker {label}: distance from the sequence estimate, per-frame RMS "
+                           f"{np.sqrt(np.nanmean(per ** 2)):.2f} mm (its fastest {len(rows) / (inp.rate or 120.0):.0f} s)",
+                           compare))
     if any(f"{s}_fitting_err" in inp.hands for s in inp.sides):
         def fit(ax):
             for side in inp.sides:
@@ -425,7 +493,18 @@ def _plots(inp: _Inputs) -> str:
     axes[-1].set_xlim(frames[0], frames[-1])
     axes[-1].set_xlabel("capture frame")
     fig.tight_layout()
-    return _png(fig)
+    out = _png(fig)
+    for title, draw in window:
+        fig = _figure(11, 2.2)
+        ax = fig.subplots()
+        draw(ax)
+        ax.set_title(title, fontsize=9, loc="left")
+        ax.tick_params(labelsize=8)
+        ax.grid(alpha=0.3)
+        ax.set_xlabel("capture frame")
+        fig.tight_layout()
+        out += _png(fig, title)
+    return out
 
 
 def still_rows(inp: _Inputs, n: int = STILLS) -> np.ndarray:
