@@ -147,6 +147,45 @@ def speed_vs_scipy():
     return t_ours, t_ref, c_ours, c_ref, T
 
 
+def held_out_hands(seq):
+    """Both hands of `seq` (3 s from ARCTIC frame 100, 30 -> 120 Hz), stage I fitted on the capture, open hand:
+    per side (MPJPE mm, joint ACC m/s2) tracked per frame and as a sequence, and the seconds each took."""
+    from articap.sim.hands import arctic_hand_poses, resample_hand_poses, simulate_hands
+    from articap.solvers.evaluation import mpjpe
+    from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig
+    from articap.solvers.hand_layout import default_hand_layout
+    from articap.solvers.hand_models import load_hand_model
+    from articap.solvers.marker_solve import FitConfig
+
+    models = {s: load_hand_model("open", s, flat_hand_mean=False) for s in ("left", "right")}
+    layout = {}
+    for s, m in models.items():
+        layout.update(default_hand_layout(m, s))
+    arctic = arctic_hand_poses(DATA / "arctic" / "sequences" / "s1" / f"{seq}.mano.npy")
+    pose, trans, shape = {}, {}, {}
+    for s in models:
+        pose[s], trans[s] = resample_hand_poses(arctic[s]["pose"][100:191], arctic[s]["trans"][100:191], 30, RATE)
+        shape[s] = arctic[s]["shape"]
+    stream, truth = simulate_hands(models, layout, pose, shape, trans, RATE, np.random.default_rng(7), noise=0.0003,
+                                   gap_fraction=0.05)
+    out = {}
+    for s in models:
+        rig = hand_rig(models[s], layout, s)
+        obs = hand_observations(stream, rig)
+        rig, _ = fit_shape(rig, [obs], FitConfig())
+        row = []
+        for cfg in (FitConfig(), replace(FitConfig(), sequence=True)):
+            t0 = time.process_time()
+            fit = fit_sequence(rig, obs, cfg, s)
+            dt = time.process_time() - t0
+            e, per = mpjpe(fit.joints, truth[s]["joints"], fit.valid)
+            rel, rel_t = fit.joints - fit.joints[:, :1], truth[s]["joints"] - truth[s]["joints"][:, :1]
+            acc = float(np.nanmean(acc_error(rel, rel_t, RATE, fit.valid)))
+            row.append((1e3 * e, acc, dt))
+        out[s] = row
+    return out
+
+
 def main() -> int:
     bad = 0
     t_ours, t_ref, c_ours, c_ref, T = speed_vs_scipy()
@@ -189,6 +228,15 @@ def main() -> int:
     print(f"least ACC gain {worst['acc']:.1f}x  {target(worst['acc'], '>=', 3, 'x')}")
     print(f"fastest 5 %: sequence minus per-frame at worst {worst['fast']:+.3f} mm  {target(worst['fast'], '<=', 0, ' mm')}")
     print(f"0.2 s base drop-out, worst vertex error over the gap {worst['gap']:.2f} mm  {target(worst['gap'], '<=', 2, ' mm')}")
+    hw = {"e": -np.inf, "acc": np.inf, "worse": -np.inf}
+    for seq in SEQS:
+        for side, ((e0, a0, t0), (e1, a1, t1)) in held_out_hands(seq).items():
+            print(f"{seq} {side} hand (360 frames): MPJPE {e0:.2f} -> {e1:.2f} mm, joint ACC {a0:.1f} -> {a1:.1f} m/s2 "
+                  f"({a0 / a1:.1f}x); stage II {t0:.1f} s tracked, {t1:.1f} s with the sequence estimate")
+            hw["e"], hw["acc"], hw["worse"] = max(hw["e"], e1), min(hw["acc"], a0 / a1), max(hw["worse"], e1 - e0)
+    print(f"hands: worst MPJPE {hw['e']:.2f} mm  {target(hw['e'], '<=', 1.5, ' mm')} (stage I's shape and offsets "
+          f"dominate it); least ACC gain {hw['acc']:.1f}x  {target(hw['acc'], '>=', 3, 'x')}; sequence minus "
+          f"per-frame MPJPE at worst {hw['worse']:+.2f} mm  {target(hw['worse'], '<=', 0, ' mm')}")
     return bad
 
 

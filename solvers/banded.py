@@ -7,6 +7,8 @@ blocks H[t, t + k] (the lower ones are their transposes), and solved by a banded
 numba (`solve_banded_spd`): O(T n (Kn)^2), no Python loop over frames. LAPACK's (scipy.linalg.solveh_banded)
 gives the same numbers but, under a multi-threaded BLAS, spends 50x longer on thread hand-offs than on
 the arithmetic of so narrow a band; the kernel releases the GIL, so sequences solve on threads at once.
+Large blocks (a hand's 51 unknowns a frame) take a block Cholesky instead, frame by frame through BLAS on
+one thread (threadpoolctl), several times faster than the scalar kernel there.
 
 `add_second_differences` adds a motion prior term sum_t |r_t|^2 w_t, r_t a residual of frames
 (t, t+1, t+2) with its three Jacobians, in Gauss-Newton form.
@@ -38,7 +40,7 @@ def lower_band_rows(blocks) -> np.ndarray:
     return band
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=True)
 def banded_cholesky(band):
     """In place: the lower band rows of an SPD matrix -> those of its Cholesky factor L (H = L L^T).
     A pivot <= 0 (not positive definite) raises."""
@@ -47,10 +49,12 @@ def banded_cholesky(band):
     for i in range(N):
         for c in range(max(0, u - i), u + 1):     # L[i, j], j = i - u + c, left to right
             j = i - u + c
-            s = band[i, c]
-            k0 = max(i - u, j - u, 0)
-            for k in range(k0, j):
-                s -= band[i, k - i + u] * band[j, k - j + u]
+            k0 = max(i - u, 0)             # L[i, k] L[j, k] over the columns both rows reach (i >= j)
+            a0, b0 = k0 - i + u, k0 - j + u
+            s = 0.0
+            for q in range(j - k0):
+                s += band[i, a0 + q] * band[j, b0 + q]
+            s = band[i, c] - s
             if c == u:
                 if s <= 0.0:
                     raise ValueError("banded_cholesky: the matrix is not positive definite")
@@ -104,10 +108,67 @@ def to_upper_banded(blocks) -> np.ndarray:
     return ab
 
 
+#: block size from which the block Cholesky (dense n x n blocks through BLAS, a loop over frames) beats the
+#: compiled scalar one: the BLAS products of 51 x 51 blocks (a hand) run several times faster than the kernel's
+#: dot products, while for 7 x 7 blocks (an object) the call overhead per frame dominates
+BLOCK_FROM = 16
+
+
+def _block_cholesky_solve(blocks, rhs):
+    """solve_banded_spd for two blocks each side by block Cholesky: L_tt, L_{t+1,t}, L_{t+2,t} frame by frame
+    (LAPACK potrf, BLAS trsm), then the two triangular sweeps."""
+    from scipy.linalg.blas import dtrsm
+    from scipy.linalg.lapack import dpotrf
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):   # blocks this small: threads only hand off
+        return _block_cholesky_loop(blocks, rhs, dtrsm, dpotrf)
+
+
+def _block_cholesky_loop(blocks, rhs, dtrsm, dpotrf):
+    D, O1, O2 = blocks
+    T, n, _ = D.shape
+    Ld = np.empty_like(D)
+    L1, L2 = np.zeros_like(O1), np.zeros_like(O2)
+    for t in range(T):             # frames, in order: the factorisation is a recursion
+        S = D[t].copy()
+        if t >= 1:
+            S -= L1[t - 1] @ L1[t - 1].T
+        if t >= 2:
+            S -= L2[t - 2] @ L2[t - 2].T
+        c, info = dpotrf(S, lower=1, clean=1, overwrite_a=1)
+        if info:
+            raise ValueError("block Cholesky: the matrix is not positive definite")
+        Ld[t] = c
+        if t + 1 < T:
+            A = O1[t].T - L2[t - 1] @ L1[t - 1].T if t >= 1 else O1[t].T.copy()
+            L1[t] = dtrsm(1.0, c, A, side=1, lower=1, trans_a=1)       # A c^-T
+        if t + 2 < T:
+            L2[t] = dtrsm(1.0, c, O2[t].T.copy(), side=1, lower=1, trans_a=1)
+    y = rhs.reshape(T, n, -1).copy()
+    for t in range(T):
+        b = y[t]
+        if t >= 1:
+            b = b - L1[t - 1] @ y[t - 1]
+        if t >= 2:
+            b = b - L2[t - 2] @ y[t - 2]
+        y[t] = dtrsm(1.0, Ld[t], b, lower=1)
+    for t in range(T - 1, -1, -1):
+        b = y[t]
+        if t + 1 < T:
+            b = b - L1[t].T @ y[t + 1]
+        if t + 2 < T:
+            b = b - L2[t].T @ y[t + 2]
+        y[t] = dtrsm(1.0, Ld[t], b, lower=1, trans_a=1)
+    return y.reshape(rhs.shape)
+
+
 def solve_banded_spd(blocks, rhs) -> np.ndarray:
     """Solve H x = rhs for block-banded SPD H. rhs (T, n) or (T, n, r) -> x of the same shape."""
     rhs = np.asarray(rhs, dtype=np.float64)
     T, n = rhs.shape[:2]
+    if n >= BLOCK_FROM and len(blocks) == 3 and T >= 3:
+        return _block_cholesky_solve(blocks, rhs)
     L = banded_cholesky(lower_band_rows(blocks))
     return banded_cholesky_solve(L, np.ascontiguousarray(rhs.reshape(T * n, -1))).reshape(rhs.shape)
 

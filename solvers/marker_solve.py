@@ -44,6 +44,8 @@ class FitConfig:
     chunk          : frames tracked sequentially per chunk; chunks run as one batch
     overlap        : burn-in frames a chunk tracks before its own first frame (dropped afterwards)
     smooth_passes  : temporal smoothing sweeps over the whole sequence after tracking (0: none)
+    sequence       : after tracking, the sequence estimate of all frames at once under an acceleration prior
+                     (articap.solvers.hand_sequence; the smoothing sweeps then have nothing left to do)
     predict        : warm-start from, and tie the temporal term to, a constant-velocity prediction
                      from the two previous frames (else the previous frame itself); off by default,
                      it amplified noise into overshoot on the ARCTIC-driven captures
@@ -61,6 +63,7 @@ class FitConfig:
     chunk: int = 48
     overlap: int = 12
     smooth_passes: int = 0
+    sequence: bool = False
     predict: bool = False
     bidirectional: bool = False
     rescue: float = 2.0

@@ -5,7 +5,8 @@ previous one of its chunk; a chunk's first frame is initialised from scratch (`i
 alignment of the palm, then LM relaxing a strong pose prior), and each chunk is then re-tracked from
 its predecessor's last frame where that gives a clearly lower cost (a wrong scratch start does not
 survive). Optional: a backward pass (the lower-cost direction wins per frame) and Jacobi smoothing
-sweeps tied to both neighbours.
+sweeps tied to both neighbours, or (cfg.sequence) the sequence estimate of all frames at once
+(articap.solvers.hand_sequence).
 """
 from __future__ import annotations
 
@@ -134,6 +135,13 @@ def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> Trac
         R[back], t[back] = Rb[back], tb[back]
     if cfg.smooth_passes and valid.any():
         R, t = _smooth(kin, obs, cfg, R, t, valid)
+    if cfg.sequence and valid.sum() >= 3:
+        from threadpoolctl import threadpool_limits
+
+        from .hand_sequence import hand_sequence
+
+        with threadpool_limits(limits=1, user_api="blas"):   # its products are of 51 x 51 blocks
+            R, t, _ = hand_sequence(kin, obs, cfg, R, t, valid)
     return track_result(kin, obs, R, t, valid, n_seen)
 
 

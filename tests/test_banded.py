@@ -27,7 +27,7 @@ def _random_blocks(rng, T, n):
     return blocks, H
 
 
-@pytest.mark.parametrize("T,n", [(1, 7), (2, 3), (40, 7)])
+@pytest.mark.parametrize("T,n", [(1, 7), (2, 3), (40, 7), (12, 20)])   # 20: the block Cholesky
 def test_banded_cholesky_solves_like_numpy_and_lapack(rng, T, n):
     blocks, H = _random_blocks(rng, T, n)
     np.testing.assert_array_equal(dense(blocks), H)

@@ -25,7 +25,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--model", default=None, metavar="open|PATH",
                         help="hand model: 'open' or a MANO file/folder (default: the subject's)")
     parser.add_argument("--refit", action="store_true", help="run stage I again even if the subject has a shape")
-    parser.add_argument("--smooth", type=_sweeps, default=0, metavar="N", help="temporal smoothing sweeps (default 0)")
+    parser.add_argument("--smooth", type=_sweeps, default=0, metavar="N",
+                        help="temporal smoothing sweeps of the per-frame fit (default 0; with --per-frame)")
+    parser.add_argument("--per-frame", action="store_true",
+                        help="keep the tracked per-frame poses (default: the sequence estimate of every frame at once "
+                             "under a motion prior learnt from the capture)")
     parser.add_argument("--allow-missing", action="store_true",
                         help="fit without the subject.json markers the capture lacks (default: an error naming them)")
     parser.add_argument("--rate", type=frame_rate, default=None, metavar="HZ",
@@ -50,7 +54,8 @@ def run(args) -> int:
     from articap.solvers.marker_solve import FitConfig
 
     result = run_hands(args.subject, args.capture, args.out, model=args.model, refit=args.refit,
-                       smooth=args.smooth, allow_missing=args.allow_missing, export_rate=args.rate)
+                       smooth=args.smooth, allow_missing=args.allow_missing, export_rate=args.rate,
+                       sequence=not args.per_frame)
     first = result["stream"].first_frame
     for side, fit in result["fits"].items():
         n = len(fit.valid)
@@ -74,7 +79,7 @@ def run(args) -> int:
 
 
 def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smooth: int = 0,
-              allow_missing: bool = False, export_rate: float | None = None) -> dict:
+              allow_missing: bool = False, export_rate: float | None = None, sequence: bool = True) -> dict:
     """The command's files around the hands operation (articap.pipelines.operations.hands): stage I where
     the subject has no usable fit, stored in subject.json after each hand (a later failure keeps it), then
     stage II; OUT/hands.npz, OUT/<capture>.mano.npy and OUT/sequence.json (keeping the object an object run
@@ -116,7 +121,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     subject, stage1 = stage_one(subject, stream, model=model, refit=refit, cfg=FitConfig(smooth_passes=int(smooth)),
                                 allow_missing=allow_missing, on_fit=store, left_fix=left_fix)
     fits, _ = stage_two(subject, stream, model=model, smooth=smooth, allow_missing=allow_missing, fresh=stage1,
-                        left_fix=left_fix)
+                        left_fix=left_fix, sequence=sequence)
     written += save_hands(out, stem, fits, provenance=prov, export_rate=export_rate)
     # what hands.npz's left hand was fitted with
     left_fix = left_fix_record(subject, model, left_fix=left_fix) if "left" in fits else None

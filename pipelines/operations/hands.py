@@ -174,11 +174,12 @@ def stage_one(subject, stream, *, model=None, refit=False, cfg=None, allow_missi
 
 
 def stage_two(subject, stream, *, model=None, smooth: int = 0, allow_missing: bool = False,
-              fresh=(), left_fix=DECIDE) -> tuple[dict, dict]:
+              fresh=(), left_fix=DECIDE, sequence: bool = True) -> tuple[dict, dict]:
     """Stage II of every hand the capture sees, with the subject's stored stage I -> ({side: HandFit},
     {side: {"valid", "frames", "marker_rms_mm"}}). A seen hand without a usable stage I fit is refused.
     fresh : the sides whose stage I was fitted on this very capture (a poor fit then is the layout's fault).
-    left_fix : the left-hand shapedirs fix, when decided already (decide_left_fix)."""
+    left_fix : the left-hand shapedirs fix, when decided already (decide_left_fix).
+    sequence : the sequence estimate of every frame at once after tracking (False: per frame, as tracked)."""
     from articap.solvers.hand_fit import fit_sequence, hand_observations, hand_rig
     from articap.solvers.marker_solve import FitConfig
 
@@ -188,7 +189,7 @@ def stage_two(subject, stream, *, model=None, smooth: int = 0, allow_missing: bo
     sides = sides_in_take(subject, stream, allow_missing=allow_missing)
     stream = measured(hand_labelled(stream, subject.markers))
     fitted = subject.fitted()
-    cfg = replace(FitConfig(), smooth_passes=int(smooth))
+    cfg = replace(FitConfig(), smooth_passes=int(smooth), sequence=bool(sequence))
     fits, stats = {}, {}
     for side, m in hand_models(subject, sides, model, left_fix=left_fix).items():
         if side not in fitted:
