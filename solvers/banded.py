@@ -196,6 +196,22 @@ def dense(blocks) -> np.ndarray:
     return H
 
 
+def overlapping_pieces(T: int, size: int, overlap: int) -> list[tuple[int, int, int, int]]:
+    """Cut T frames into pieces of at most `size` frames solved on their own: (lo, hi, a, b), a piece solving
+    frames lo:hi and keeping a:b, `overlap` frames inside each join on either side. A prior on second
+    differences couples frames over a few tens of frames, so with an overlap well beyond that the kept frames
+    are those of the whole solve to within its tolerance, while the memory stays that of one piece."""
+    if T <= size:
+        return [(0, T, 0, T)]
+    step = size - 2 * overlap
+    out = []
+    for a in range(0, T, step):
+        b = min(a + step, T)
+        lo, hi = max(a - overlap, 0), min(b + overlap, T)
+        out.append((lo, hi, a, b))
+    return out
+
+
 def add_second_differences(blocks, grad, r, J, cols, weight) -> float:
     """Add the term sum_k w_k |r_k|^2 over frame triples (k, k+1, k+2) in Gauss-Newton form.
 

@@ -26,14 +26,18 @@ import numpy as np
 
 from articap.geometry.rotations import log_so3, so3_right_jacobian_inv
 
-from .banded import add_second_differences, solve_banded_spd, zero_blocks
+from .banded import add_second_differences, overlapping_pieces, solve_banded_spd, zero_blocks
 from .kinematics import Kinematics, positions
 from .marker_solve import FitConfig, FrameProblem, apply_step
 
 #: cross-validation grid of the factor on the acceleration variance (strong prior first)
 CV_FACTORS = (0.002, 0.006, 0.02)
-#: share of a long sequence the cross-validation solves (windows of CV_WINDOW frames spread over it)
-CV_SHARE, CV_WINDOW = 0.25, 240
+#: share of a long sequence the cross-validation solves (windows of CV_WINDOW frames spread over it, at most
+#: CV_WINDOWS of them)
+CV_SHARE, CV_WINDOW, CV_WINDOWS = 0.25, 240, 4
+#: frames solved at once (longer sequences in overlapping pieces: the memory of a piece is ~6 of its
+#: (frames, 51, 51) arrays, 125 MB for 1024 frames)
+SEQUENCE_PIECE, SEQUENCE_OVERLAP = 1024, 80
 #: frames whose normal equations are built at once (the dense Jacobian is (B, M, 3, 3 J + 3))
 PIECE = 512
 
@@ -41,7 +45,7 @@ PIECE = 512
 @dataclass(frozen=True, eq=False)
 class HandSequenceReport:
     """sigma_mm : marker noise ; factor : the chosen factor ; cv : factor -> held-out RMS (mm) ;
-    cost_start, cost_end : the whole cost before and after (metres^2)."""
+    cost_start, cost_end : the cost before and after (metres^2; summed over the pieces of a long sequence)."""
     sigma_mm: float
     factor: float
     cv: dict
@@ -176,7 +180,7 @@ def acceleration_variance(R, t, valid) -> np.ndarray:
 def cv_frames(T: int, share: float = CV_SHARE, window: int = CV_WINDOW) -> np.ndarray:
     """(T,) bool: the frames the cross-validation uses, windows of `window` frames spread evenly to cover
     `share` of a long sequence (all of a short one)."""
-    n = max(int(np.ceil(share * T / window)), 1)
+    n = min(max(int(np.ceil(share * T / window)), 1), CV_WINDOWS)
     if n * window >= share * T and T <= window / share:
         return np.ones(T, bool)
     out = np.zeros(T, bool)
@@ -223,5 +227,12 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, factor: 
             d = d[d < (cfg.robust_scale or np.inf)]
             cv[float(f)] = float(1e3 * np.sqrt((d * d).mean()))
         factor = min(cv, key=cv.get)
-    R2, t2, c0, c1 = refine_sequence(kin, obs, cfg, R, t, valid, weights(factor), iterations=iterations)
+    W = weights(factor)
+    R2, t2 = R.copy(), t.copy()
+    c0 = c1 = 0.0
+    for lo, hi, a, b in overlapping_pieces(T, SEQUENCE_PIECE, SEQUENCE_OVERLAP):
+        Rp, tp, s0, s1 = refine_sequence(kin, obs[lo:hi], cfg, R[lo:hi], t[lo:hi], valid[lo:hi], W[lo:max(hi - 2, lo)],
+                                         iterations=iterations)
+        R2[a:b], t2[a:b] = Rp[a - lo:b - lo], tp[a - lo:b - lo]
+        c0, c1 = c0 + s0, c1 + s1            # the pieces' costs (their overlaps counted twice)
     return R2, t2, HandSequenceReport(1e3 * sigma, float(factor), cv, c0, c1)

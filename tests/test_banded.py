@@ -48,6 +48,18 @@ def test_a_matrix_that_is_not_positive_definite_is_refused(rng):
         solve_banded_spd(blocks, np.ones((5, 2)))
 
 
+def test_overlapping_pieces_keep_every_frame_once():
+    from articap.solvers.banded import overlapping_pieces
+
+    assert overlapping_pieces(50, 100, 10) == [(0, 50, 0, 50)]
+    pieces = overlapping_pieces(1000, 300, 40)
+    kept = np.concatenate([np.arange(a, b) for _, _, a, b in pieces])
+    np.testing.assert_array_equal(kept, np.arange(1000))
+    for lo, hi, a, b in pieces:
+        assert hi - lo <= 300 and lo <= a and b <= hi
+        assert (a == 0 or a - lo == 40) and (b == 1000 or hi - b == 40)
+
+
 def test_second_differences_term_is_the_gauss_newton_form_of_its_cost(rng):
     T, n = 9, 4
     r = rng.normal(size=(T - 2, 2))

@@ -120,7 +120,7 @@ def test_the_weights_come_from_the_data(hands):
     assert 0.4 * MM < sigma < 0.6 * MM                  # the simulated 0.5 mm
     q = acceleration_variance(res.R, res.t, res.valid)
     assert q.shape == (17,) and (q > 0).all()
-    assert cv_frames(500).all() and 0.2 < cv_frames(20000).mean() < 0.3
+    assert cv_frames(500).all() and 0.2 < cv_frames(3000).mean() <= 0.33 and cv_frames(10 ** 6).sum() == 960
 
 
 def test_real_arctic_hand_motion_sequence_estimate():
@@ -139,3 +139,27 @@ def test_real_arctic_hand_motion_sequence_estimate():
     e1, acc1 = _scores(seq, truth["right"])
     assert e1 <= e0 and e1 <= 1.5 * MM
     assert acc1 <= acc0 / 3
+
+
+def test_a_long_sequence_solved_in_overlapping_pieces_matches_one_solve(hands, monkeypatch):
+    from test_hand_fit import grasp_capture
+
+    import articap.solvers.hand_sequence as hs
+    from articap.solvers.kinematics import positions
+
+    models, layout = hands
+    stream, truth, shape = grasp_capture(models, layout, seed=15, seconds=1.5)
+    rig = hand_rig(models["right"], layout, "right", shape=shape["right"], offsets=truth["right"]["offsets"])
+    obs = hand_observations(stream, rig)
+    cfg = FitConfig()
+    res = track(rig, obs, cfg)
+    kin = rig.kinematics()
+    R0 = np.where(res.valid[:, None, None, None], res.R, np.eye(3))
+    t0 = np.nan_to_num(res.t)
+    Ra, ta, _ = hs.hand_sequence(kin, obs, cfg, R0, t0, res.valid, factor=0.01)
+    monkeypatch.setattr(hs, "SEQUENCE_PIECE", 150)            # pieces of 150 frames, 60 of them overlapping
+    monkeypatch.setattr(hs, "SEQUENCE_OVERLAP", 60)
+    Rb, tb, _ = hs.hand_sequence(kin, obs, cfg, R0, t0, res.valid, factor=0.01)
+    v = res.valid
+    d = np.linalg.norm(positions(kin, Ra[v], ta[v]) - positions(kin, Rb[v], tb[v]), axis=-1)
+    assert d.max() < 0.01 * MM                                  # metres: the markers within 10 microns
