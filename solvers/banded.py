@@ -126,16 +126,21 @@ def _block_cholesky_solve(blocks, rhs):
 
 
 def _block_cholesky_loop(blocks, rhs, dtrsm, dpotrf):
+    from scipy.linalg.blas import dsyrk
+
     D, O1, O2 = blocks
     T, n, _ = D.shape
     Ld = np.empty_like(D)
     L1, L2 = np.zeros_like(O1), np.zeros_like(O2)
+    both = np.zeros((n, 2 * n), order="F")
     for t in range(T):             # frames, in order: the factorisation is a recursion
-        S = D[t].copy()
-        if t >= 1:
-            S -= L1[t - 1] @ L1[t - 1].T
-        if t >= 2:
-            S -= L2[t - 2] @ L2[t - 2].T
+        if t >= 2:                 # S = D - L1 L1^T - L2 L2^T as one rank-2n update (lower triangle)
+            both[:, :n], both[:, n:] = L1[t - 1], L2[t - 2]
+            S = dsyrk(-1.0, both, beta=1.0, c=np.asfortranarray(D[t]), lower=1)
+        elif t == 1:
+            S = dsyrk(-1.0, np.asfortranarray(L1[0]), beta=1.0, c=np.asfortranarray(D[1]), lower=1)
+        else:
+            S = np.asfortranarray(D[0])
         c, info = dpotrf(S, lower=1, clean=1, overwrite_a=1)
         if info:
             raise ValueError("block Cholesky: the matrix is not positive definite")
@@ -194,6 +199,18 @@ def dense(blocks) -> np.ndarray:
             if k:
                 H[(t + k) * n:(t + k + 1) * n, t * n:(t + 1) * n] = B[t].T
     return H
+
+
+def spread_windows(T: int, share: float, window: int, most: int) -> np.ndarray:
+    """(T,) bool: windows of `window` frames spread evenly over T frames to cover `share` of them, at most
+    `most` windows (all frames of a short sequence): where a long sequence's weights are cross-validated."""
+    n = min(max(int(np.ceil(share * T / window)), 1), most)
+    if T <= window / share:
+        return np.ones(T, bool)
+    out = np.zeros(T, bool)
+    for s in np.linspace(0, T - window, n).astype(int):     # a loop over windows
+        out[s:s + window] = True
+    return out
 
 
 def overlapping_pieces(T: int, size: int, overlap: int) -> list[tuple[int, int, int, int]]:

@@ -26,7 +26,7 @@ import numpy as np
 
 from articap.geometry.rotations import log_so3, so3_right_jacobian_inv
 
-from .banded import add_second_differences, overlapping_pieces, solve_banded_spd, zero_blocks
+from .banded import add_second_differences, overlapping_pieces, solve_banded_spd, spread_windows, zero_blocks
 from .kinematics import Kinematics, positions
 from .marker_solve import FitConfig, FrameProblem, apply_step
 
@@ -34,7 +34,7 @@ from .marker_solve import FitConfig, FrameProblem, apply_step
 CV_FACTORS = (0.002, 0.006, 0.02)
 #: share of a long sequence the cross-validation solves (windows of CV_WINDOW frames spread over it, at most
 #: CV_WINDOWS of them)
-CV_SHARE, CV_WINDOW, CV_WINDOWS = 0.25, 240, 4
+CV_SHARE, CV_WINDOW, CV_WINDOWS = 0.25, 240, 3
 #: frames solved at once (longer sequences in overlapping pieces: the memory of a piece is ~6 of its
 #: (frames, 51, 51) arrays, 125 MB for 1024 frames)
 SEQUENCE_PIECE, SEQUENCE_OVERLAP = 1024, 80
@@ -177,20 +177,13 @@ def acceleration_variance(R, t, valid) -> np.ndarray:
     return np.maximum(np.concatenate([(a * a).mean(axis=(0, 2)), [(at * at).mean()]]), 1e-14)
 
 
-def cv_frames(T: int, share: float = CV_SHARE, window: int = CV_WINDOW) -> np.ndarray:
-    """(T,) bool: the frames the cross-validation uses, windows of `window` frames spread evenly to cover
-    `share` of a long sequence (all of a short one)."""
-    n = min(max(int(np.ceil(share * T / window)), 1), CV_WINDOWS)
-    if n * window >= share * T and T <= window / share:
-        return np.ones(T, bool)
-    out = np.zeros(T, bool)
-    for s in np.linspace(0, T - window, n).astype(int):     # a loop over windows
-        out[s:s + window] = True
-    return out
+def cv_frames(T: int) -> np.ndarray:
+    """(T,) bool: the frames the cross-validation uses (articap.solvers.banded.spread_windows)."""
+    return spread_windows(T, CV_SHARE, CV_WINDOW, CV_WINDOWS)
 
 
 def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, factor: float | None = None,
-                  holdout: int = 10, iterations: int = 2):
+                  holdout: int = 10, iterations: int = 1):
     """The sequence estimate from tracked poses R (T, J, 3, 3), t (T, 3) on the valid frames -> R, t, report.
 
     factor : None (cross-validation over CV_FACTORS), or the factor on the acceleration variance.

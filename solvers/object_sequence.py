@@ -40,13 +40,17 @@ from articap.geometry.rotations import (
     so3_right_jacobian_inv,
 )
 
-from .banded import add_second_differences, solve_banded_spd, zero_blocks
+from .banded import add_second_differences, overlapping_pieces, solve_banded_spd, spread_windows, zero_blocks
 from .object_solve import ObjectSolution, solve_object
 
 #: Huber threshold of a marker residual, in units of the marker noise
 HUBER_K = 3.0
 #: cross-validation grid of the process-noise factor (log-spaced)
 CV_FACTORS = np.geomspace(0.1, 10.0, 5)
+#: the cross-validation's frames in a long sequence: windows of CV_WINDOW frames over CV_SHARE of it, at most
+#: CV_WINDOWS; the final solve in overlapping pieces (the memory of one piece)
+CV_SHARE, CV_WINDOW, CV_WINDOWS = 0.25, 1200, 4
+SEQUENCE_PIECE, SEQUENCE_OVERLAP = 8192, 240
 
 
 @dataclass(frozen=True)
@@ -316,7 +320,8 @@ def marker_noise(sol, unknowns: int) -> float:
 def _per_frame_noise(model, sol, sigma):
     """Mean variance of the per-frame estimate's rotation, centre and articulation (from each valid frame's
     own normal matrix, sigma^2 H^-1), the noise the moment estimate takes off."""
-    v = sol.valid
+    v = np.flatnonzero(sol.valid)
+    v = v[:: max(1, len(v) // 20000)]              # a mean: 20 000 frames say as much as all
     e, Rq, Rdq = _residuals(model, sol.R[v], sol.trans[v], np.nan_to_num(sol.arti[v]), 0.0)
     H, _ = _normal(e, Rq, Rdq, sol.used[v].astype(float))
     if not model.articulated:
@@ -415,22 +420,28 @@ def solve_object_sequence(obj, positions, calib=None, *, rate: float, outlier_mm
     factor = config.factor
     if factor is None and config.process is None:
         # held-out samples on a fixed pattern (a stage is a pure function: no random state)
-        hold = (np.arange(T)[:, None] * 7 + np.arange(M)[None, :] * 3) % config.cv_holdout == 0
-        hold &= used & sol.valid[:, None]
-        train = used & ~hold
-        Rk, tk, wk = R0, t0, w0
+        sub = np.flatnonzero(spread_windows(T, CV_SHARE, CV_WINDOW, CV_WINDOWS))
+        act = active[sub]
+        joined = np.diff(sub) == 1                    # no prior across the joins of two windows
+        tri = act[:-2] & act[1:-1] & act[2:] & joined[:-1] & joined[1:]
+        hold = (sub[:, None] * 7 + np.arange(M)[None, :] * 3) % config.cv_holdout == 0
+        hold &= used[sub] & sol.valid[sub, None]
+        train = used[sub] & ~hold
+        xs = x[sub]
+        Rk, tk, wk = R0[sub], t0[sub], w0[sub]
         for f in CV_FACTORS[::-1]:                    # strong to weak prior: each solve starts from the last
-            Rk, tk, wk = refine_sequence(model, Rk, tk, wk, x, train, sigma, weights(f), active, iterations=config.cv_iterations)
+            Rk, tk, wk = refine_sequence(model, Rk, tk, wk, xs, train, sigma, tri[:, None] / (f * base_var)[None, :],
+                                         act, iterations=config.cv_iterations)
             q, _ = model.points(wk)
             pred = np.einsum("tij,tmj->tmi", Rk, q) + tk[:, None]
-            d = np.linalg.norm(pred - x, axis=2)[hold]
+            d = np.linalg.norm(pred - xs, axis=2)[hold]
             d = d[d < outlier_mm / 1000.0]
             cv[float(f)] = float(1000 * np.sqrt((d * d).mean()))
         factor = min(cv, key=cv.get)
     elif factor is None:
         factor = 1.0
     W = weights(factor)
-    R, t, w = refine_sequence(model, R0, t0, w0, x, used, sigma, W, active, iterations=config.iterations)
+    R, t, w = _refine_pieces(model, R0, t0, w0, x, used, sigma, W, active, config.iterations)
     # inliers judged against the estimate (a sample the per-frame rule dropped may come back), then again
     thr = outlier_mm / 1000.0
     q, _ = model.points(w)
@@ -438,7 +449,7 @@ def solve_object_sequence(obj, positions, calib=None, *, rate: float, outlier_mm
     new_used = seen & (res <= thr) & active[:, None]
     if (new_used != used).any():
         used = new_used
-        R, t, w = refine_sequence(model, R, t, w, x, used, sigma, W, active, iterations=2)
+        R, t, w = _refine_pieces(model, R, t, w, x, used, sigma, W, active, 2)
         q, _ = model.points(w)
         res = np.linalg.norm(np.einsum("tij,tmj->tmi", R, q) + t[:, None] - x, axis=2)
     unc = _bridge_uncertainty(model, R, t, w, used, sigma, W, active, bridged)
@@ -446,6 +457,18 @@ def solve_object_sequence(obj, positions, calib=None, *, rate: float, outlier_mm
     report = SequenceReport(sigma_mm=1000 * sigma, process=np.sqrt(factor * base_var) * rate**2, factor=float(factor),
                             cv=cv, bridged=int(bridged.sum()), invalid=int((~active).sum()))
     return out, report
+
+
+def _refine_pieces(model, R, t, w, x, used, sigma, W, active, iterations):
+    """refine_sequence over overlapping pieces of a long sequence (articap.solvers.banded.overlapping_pieces)."""
+    R2, t2, w2 = R.copy(), t.copy(), w.copy()
+    for lo, hi, a, b in overlapping_pieces(len(t), SEQUENCE_PIECE, SEQUENCE_OVERLAP):
+        sl = slice(lo, hi)
+        Rp, tp, wp = refine_sequence(model, R[sl], t[sl], w[sl], x[sl], used[sl], sigma, W[lo:max(hi - 2, lo)],
+                                     active[sl], iterations=iterations)
+        k = slice(a - lo, b - lo)
+        R2[a:b], t2[a:b], w2[a:b] = Rp[k], tp[k], wp[k]
+    return R2, t2, w2
 
 
 def _solution(obj, sol, R, t, w, active, bridged, res, seen, used, unc, articulated):

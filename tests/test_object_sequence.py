@@ -155,8 +155,11 @@ def test_gauss_newton_reaches_the_minimum_scipy_finds_on_the_stacked_problem(lap
     R, t, w = refine_sequence(model, R0, t0, w0, x, used, 0.001, W, np.ones(T, bool), iterations=12, huber=np.inf)
     ours = np.column_stack([matrix_to_axis_angle(R), t, w])
     start = np.column_stack([truth["rot"] + 0.01, t0, w0])
-    ref = least_squares(lambda p: sequence_residuals(model, p.reshape(T, 7), x, used, 0.001, W), start.ravel(),
-                        xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):   # a loaded machine's threads slow its 70 x 70 algebra
+        ref = least_squares(lambda p: sequence_residuals(model, p.reshape(T, 7), x, used, 0.001, W), start.ravel(),
+                            xtol=1e-15, ftol=1e-15, gtol=1e-15)
     cost = (sequence_residuals(model, ours, x, used, 0.001, W) ** 2).sum()
     assert cost <= 2 * ref.cost * (1 + 1e-8)
     np.testing.assert_allclose(t, ref.x.reshape(T, 7)[:, 3:6], atol=1e-7)          # metres
@@ -204,3 +207,18 @@ def test_real_arctic_motion_meets_the_sequence_goals():
     assert acc1 <= acc0 / 3
     fast = np.argsort(np.where(v, _angular_speed(truth["rot"]), -1))[::-1][: int(0.05 * v.sum())]
     assert np.mean(e1[fast]) <= np.mean(e0[fast])
+
+
+def test_a_long_sequence_solved_in_overlapping_pieces_matches_one_solve(laptop, monkeypatch):
+    import articap.solvers.object_sequence as osq
+
+    sim, cal = laptop
+    stream, _ = simulate_sequence(sim, 700, RATE, np.random.default_rng(45), noise=0.0003, gap_fraction=0.05)
+    cfg = SequenceConfig(factor=1.0)
+    a, _ = solve_object_sequence(sim.object, stream.positions, cal, rate=RATE, config=cfg)
+    monkeypatch.setattr(osq, "SEQUENCE_PIECE", 300)
+    monkeypatch.setattr(osq, "SEQUENCE_OVERLAP", 100)
+    b, _ = solve_object_sequence(sim.object, stream.positions, cal, rate=RATE, config=cfg)
+    np.testing.assert_allclose(b.trans[a.valid], a.trans[a.valid], atol=2e-6)        # metres: 2 microns
+    np.testing.assert_allclose(b.arti[a.valid], a.arti[a.valid], atol=2e-5)          # radians
+    assert osq.spread_windows(10 ** 6, osq.CV_SHARE, osq.CV_WINDOW, osq.CV_WINDOWS).sum() == 4 * osq.CV_WINDOW
