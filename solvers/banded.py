@@ -131,7 +131,7 @@ def _block_cholesky_loop(blocks, rhs, dtrsm, dpotrf):
     D, O1, O2 = blocks
     T, n, _ = D.shape
     Ld = np.empty_like(D)
-    L1, L2 = np.zeros_like(O1), np.zeros_like(O2)
+    L1, L2 = np.empty_like(O1), np.empty_like(O2)     # every block is written below
     both = np.zeros((n, 2 * n), order="F")
     for t in range(T):             # frames, in order: the factorisation is a recursion
         if t >= 2:                 # S = D - L1 L1^T - L2 L2^T as one rank-2n update (lower triangle)

@@ -34,7 +34,7 @@ from .marker_solve import FitConfig, FrameProblem, apply_step
 CV_FACTORS = (0.002, 0.006, 0.02)
 #: share of a long sequence the cross-validation solves (windows of CV_WINDOW frames spread over it, at most
 #: CV_WINDOWS of them)
-CV_SHARE, CV_WINDOW, CV_WINDOWS = 0.25, 240, 3
+CV_SHARE, CV_WINDOW, CV_WINDOWS = 0.25, 240, 2
 #: frames solved at once (longer sequences in overlapping pieces: the memory of a piece is ~6 of its
 #: (frames, 51, 51) arrays, 125 MB for 1024 frames)
 SEQUENCE_PIECE, SEQUENCE_OVERLAP = 1024, 80

@@ -120,7 +120,7 @@ def test_the_weights_come_from_the_data(hands):
     assert 0.4 * MM < sigma < 0.6 * MM                  # the simulated 0.5 mm
     q = acceleration_variance(res.R, res.t, res.valid)
     assert q.shape == (17,) and (q > 0).all()
-    assert cv_frames(500).all() and 0.2 < cv_frames(3000).mean() <= 0.33 and cv_frames(10 ** 6).sum() == 720
+    assert cv_frames(500).all() and 0.15 < cv_frames(3000).mean() <= 0.25 and cv_frames(10 ** 6).sum() == 480
 
 
 def test_real_arctic_hand_motion_sequence_estimate():
