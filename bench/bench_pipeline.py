@@ -61,8 +61,16 @@ def long_sequence(root: Path) -> dict:
     manifest = json.loads((ds.out_dir(ds.sequences[0]) / "manifest.json").read_text())
     shares = {s: e["seconds"] for s, e in manifest["stages"].items()}
     frames = manifest["stages"]["read"]["stats"]["frames"]
+    # the same sequence per frame (the sequence estimates off): what they cost, on the machine as it is now
+    t = time.perf_counter()
+    per = run_sequence(ds.with_settings({"object_sequence": False, "hand_sequence": False}), key, progress=False)
+    t_per = time.perf_counter() - t
+    assert per["status"] == "done", per
+    per_manifest = json.loads((ds.out_dir(ds.sequences[0]) / "manifest.json").read_text())
+    per_shares = {s: e["seconds"] for s, e in per_manifest["stages"].items() if s in ("object", "hands")}
     return {"seconds": seconds, "frames": frames, "simulate": t_sim, "calibrate": t_cal, "stage1": t_s1,
-            "first": t_first, "second": t_second, "shares": shares}
+            "first": t_first, "second": t_second, "shares": shares, "per_frame": per_shares, "per_frame_total":
+            t_per + sum(v for k, v in shares.items() if k not in per["stages"] or per["stages"][k] != "ran")}
 
 
 def batch_scaling(root: Path) -> dict:
@@ -105,6 +113,10 @@ def main() -> int:
           f"{r['first']:.1f} s = {rt:.2f} x its duration (faster than real time: {target(rt, '<=', 1.0, 'x')})")
     total = sum(r["shares"].values())
     print("  stage shares: " + ", ".join(f"{s} {t:.1f} s ({100 * t / total:.0f}%)" for s, t in r["shares"].items()))
+    pf = r["per_frame"]
+    print(f"  per frame instead (object_sequence, hand_sequence off; the stages they change run again): object "
+          f"{pf.get('object', float('nan')):.1f} s, hands {pf.get('hands', float('nan')):.1f} s; the whole run "
+          f"~{r['per_frame_total']:.1f} s = {r['per_frame_total'] / r['seconds']:.2f} x its duration")
     print(f"  once per object / subject: calibration {r['calibrate']:.1f} s, stage I {r['stage1']:.1f} s; "
           f"simulating the capture {r['simulate']:.1f} s")
     print(f"second run, nothing changed: {r['second']:.2f} s: x{r['first'] / r['second']:.0f} faster "

@@ -170,6 +170,7 @@ def held_out_hands(seq):
                                    gap_fraction=0.05)
     out = {}
     for s in models:
+        speed = angular_speed(truth[s]["pose"][:, :3])          # the wrist's turn, rad/s
         rig = hand_rig(models[s], layout, s)
         obs = hand_observations(stream, rig)
         rig, _ = fit_shape(rig, [obs], FitConfig())
@@ -181,7 +182,8 @@ def held_out_hands(seq):
             e, per = mpjpe(fit.joints, truth[s]["joints"], fit.valid)
             rel, rel_t = fit.joints - fit.joints[:, :1], truth[s]["joints"] - truth[s]["joints"][:, :1]
             acc = float(np.nanmean(acc_error(rel, rel_t, RATE, fit.valid)))
-            row.append((1e3 * e, acc, dt))
+            fast = np.argsort(np.where(fit.valid, speed, -1))[::-1][: int(0.05 * fit.valid.sum())]
+            row.append((1e3 * e, acc, dt, 1e3 * per[fast].mean()))
         out[s] = row
     return out
 
@@ -228,15 +230,18 @@ def main() -> int:
     print(f"least ACC gain {worst['acc']:.1f}x  {target(worst['acc'], '>=', 3, 'x')}")
     print(f"fastest 5 %: sequence minus per-frame at worst {worst['fast']:+.3f} mm  {target(worst['fast'], '<=', 0, ' mm')}")
     print(f"0.2 s base drop-out, worst vertex error over the gap {worst['gap']:.2f} mm  {target(worst['gap'], '<=', 2, ' mm')}")
-    hw = {"e": -np.inf, "acc": np.inf, "worse": -np.inf}
+    hw = {"e": -np.inf, "acc": np.inf, "worse": -np.inf, "fast": -np.inf}
     for seq in SEQS:
-        for side, ((e0, a0, t0), (e1, a1, t1)) in held_out_hands(seq).items():
+        for side, ((e0, a0, t0, f0), (e1, a1, t1, f1)) in held_out_hands(seq).items():
             print(f"{seq} {side} hand (360 frames): MPJPE {e0:.2f} -> {e1:.2f} mm, joint ACC {a0:.1f} -> {a1:.1f} m/s2 "
-                  f"({a0 / a1:.1f}x); stage II {t0:.1f} s tracked, {t1:.1f} s with the sequence estimate")
+                  f"({a0 / a1:.1f}x), fastest 5 % (wrist) {f0:.2f} -> {f1:.2f} mm; stage II {t0:.1f} s tracked, "
+                  f"{t1:.1f} s with the sequence estimate")
             hw["e"], hw["acc"], hw["worse"] = max(hw["e"], e1), min(hw["acc"], a0 / a1), max(hw["worse"], e1 - e0)
+            hw["fast"] = max(hw["fast"], f1 - f0)
     print(f"hands: worst MPJPE {hw['e']:.2f} mm  {target(hw['e'], '<=', 1.5, ' mm')} (stage I's shape and offsets "
           f"dominate it); least ACC gain {hw['acc']:.1f}x  {target(hw['acc'], '>=', 3, 'x')}; sequence minus "
-          f"per-frame MPJPE at worst {hw['worse']:+.2f} mm  {target(hw['worse'], '<=', 0, ' mm')}")
+          f"per-frame MPJPE at worst {hw['worse']:+.2f} mm  {target(hw['worse'], '<=', 0, ' mm')}; fastest 5 % at worst "
+          f"{hw['fast']:+.2f} mm  {target(hw['fast'], '<=', 0, ' mm')}")
     return bad
 
 

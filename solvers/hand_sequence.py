@@ -133,6 +133,8 @@ def refine_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, active, weights,
     """
     R, t = R.copy(), t.copy()
     idx = np.flatnonzero(active)
+    if not len(idx):                   # a piece of a long sequence in which the hand is never valid
+        return R, t, 0.0, 0.0
     lam = lam0
     c_data, H, g = _frame_terms(kin, obs, cfg, R, t, idx)
     cost = start = float(c_data.sum()) + prior_cost(R, t, weights)

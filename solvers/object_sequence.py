@@ -339,7 +339,7 @@ def _per_frame_noise(model, sol, sigma):
 def moment_process_noise(model, sol, sigma):
     """Variance of the true second differences (per coordinate, per frame^2) of rotation, centre and
     articulation: that of the per-frame estimate's second differences minus 6 times its own noise variance
-    (white noise's second difference), on consecutive valid frames; robust (a median-based scale)."""
+    (white noise's second difference), on consecutive valid frames; at least 2 % of the raw variance."""
     v = sol.valid
     ok = v[:-2] & v[1:-1] & v[2:]
     pf = _per_frame_noise(model, sol, sigma)

@@ -101,6 +101,9 @@ def test_gauss_newton_ends_at_a_minimum_of_the_whole_cost(hands):
 
     base = total(R, t)
     assert base == pytest.approx(c1, rel=1e-9)
+    none = refine_sequence(kin, obs, cfg, res.R, res.t, np.zeros(T, bool), W)   # nothing to estimate: left alone
+    np.testing.assert_array_equal(none[0], res.R)
+    np.testing.assert_array_equal(none[1], res.t)
     rng = np.random.default_rng(0)
     for _ in range(4):   # no direction lowers the cost to first order: the gradient used is the true one
         d = rng.normal(size=(T, 51)) * 1e-4

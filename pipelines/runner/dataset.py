@@ -56,7 +56,7 @@ SETTINGS = {
     "object_sequence": (True, "object: estimate the whole sequence at once (false: each frame on its own)"),
     "bridge_s": (0.25, "object: longest run of unsolvable frames the sequence estimate bridges, seconds"),
     "calibration_max_rms_mm": (3.0, "calibrate: refuse an axis fit with a larger RMS marker residual, mm"),
-    "hand_smooth": (0, "hands: temporal smoothing sweeps of stage II (per frame, hand_sequence off)"),
+    "hand_smooth": (0, "hands: temporal smoothing sweeps of the tracked stage II (before hand_sequence when on)"),
     "hand_sequence": (True, "hands: stage II as one sequence estimate of every frame (false: per frame, as tracked)"),
     "contact_threshold_mm": (3.0, "contact: under-shooting distance that counts as contact, mm"),
     "penetration_cutoff_mm": (10.0, "contact: deepest penetration labelled as contact, mm"),
