@@ -134,26 +134,25 @@ def test_update_keeps_the_other_runs_entries_and_refuses_another_capture(tmp_pat
 def test_object_run_writes_a_sequence_whose_vertices_are_the_solutions(dataset, solved):
     from articap.capture.formats import read_markers
     from articap.pipelines.files.project import load_calibration, load_object
-    from articap.pipelines.operations.object import object_positions
-    from articap.solvers.object_solve import posed_vertices, solve_object
+    from articap.pipelines.operations.object import solve
+    from articap.solvers.object_solve import posed_vertices
 
     s = read_sequence(solved)
     cap = dataset / "captures" / "sim" / "box_use.c3d"
     obj = load_object(dataset / "objects" / "box")
     cal = load_calibration(dataset / "objects" / "box", obj)
     stream = read_markers(cap)
-    pos, _ = object_positions(obj, stream)
     assert (s.name, s.rate, s.first_frame, s.frames) == ("box_use", stream.rate, stream.first_frame, stream.n_frames)
     assert s.object_dir.resolve() == (dataset / "objects" / "box").resolve() and s.subject_dir is None
-    sol = solve_object(obj, pos, calib=cal)
+    sol, _ = solve(obj, cal, stream)                       # the sequence estimate, as `articap object` runs it
     track = load_object_track(s)
-    assert np.array_equal(track.valid, sol.valid) and track.valid.sum() > 0.9 * s.frames
+    assert np.array_equal(track.valid, sol.valid | sol.bridged) and track.valid.sum() > 0.9 * s.frames
     for part in ("base", "moving"):
         mine, theirs = track.vertices(part), posed_vertices(obj, sol, cal, part)
         assert np.array_equal(np.isnan(mine), np.isnan(theirs))
         assert np.nanmax(np.abs(mine - theirs)) < 1e-9       # metres
         R, t = track.part_pose(part)
-        assert np.allclose(R[sol.valid] @ np.swapaxes(R[sol.valid], 1, 2), np.eye(3), atol=1e-9)
+        assert np.allclose(R[track.valid] @ np.swapaxes(R[track.valid], 1, 2), np.eye(3), atol=1e-9)
     root = track.root()
     assert np.nanmax(np.abs(root - np.nanmean(track.vertices("base"), axis=1))) < 1e-12
 
