@@ -160,7 +160,8 @@ def _object(ctx):
     cal = load_calibration(ctx.object_dir, ctx.obj)
     stream = load_measured(ctx.path(MARKERS))
     sol, stats = solve(ctx.obj, cal, stream, outlier_mm=ctx.settings["outlier_mm"], folder=ctx.object_dir,
-                       allow_missing=ctx.settings["allow_missing_markers"])
+                       allow_missing=ctx.settings["allow_missing_markers"],
+                       sequence=ctx.settings["object_sequence"], bridge_s=ctx.settings["bridge_s"])
     written = save_solution(ctx.folder, ctx.entry.name, sol, cal, export_rate=_export_rate(ctx), owned=True,
                             provenance=_provenance(ctx, stream, f"object:{ctx.obj.name}"))
     return list(written), stats
@@ -179,6 +180,7 @@ def _hands(ctx):
         return [], {"hands": "the subject has no hand markers"}
     try:
         fits, stats = stage_two(ctx.subject, stream, smooth=ctx.settings["hand_smooth"],
+                                sequence=ctx.settings["hand_sequence"],
                                 allow_missing=ctx.settings["allow_missing_markers"], left_fix=ctx.left_fix)
     except NoHandMarkers as e:   # an object-only take: said, not failed
         for p in (ctx.path("hands.npz"), ctx.path(f"{ctx.entry.name}.mano.npy")):
@@ -311,10 +313,10 @@ STAGE_TABLE = {
     "label": (("label",), lambda c: {"capture": c.capture_digest, "object": c.object_digest,
                                      "subject": c.subject_digest}, _label),
     "clean": (("max_gap_s",), lambda c: {"capture": c.capture_digest, "labelled": c.digest(LABELLED)}, _clean),
-    "object": (("outlier_mm", "export_rate", "allow_missing_markers"), lambda c: {"markers": c.digest(MARKERS),
-                                           "object": c.object_digest}, _object),
-    "hands": (("hand_smooth", "export_rate", "allow_missing_markers"), lambda c: {"markers": c.digest(MARKERS),
-                                           "subject": c.subject_digest}, _hands),
+    "object": (("outlier_mm", "export_rate", "allow_missing_markers", "object_sequence", "bridge_s"),
+               lambda c: {"markers": c.digest(MARKERS), "object": c.object_digest}, _object),
+    "hands": (("hand_smooth", "hand_sequence", "export_rate", "allow_missing_markers"),
+              lambda c: {"markers": c.digest(MARKERS), "subject": c.subject_digest}, _hands),
     "body": ((), lambda c: {"markers": c.digest(MARKERS), "subject": c.subject_digest,
                             "hands_fit": c.digest("hands.npz")}, _body),
     "contact": (("contact_threshold_mm", "penetration_cutoff_mm"),
