@@ -155,8 +155,12 @@ def marker_noise(kin, obs, R, t, valid) -> float:
     """Per-coordinate marker noise (metres) from the tracked fit's residuals (medians: a mislabelled marker
     does not inflate it), with the 3 J + 3 unknowns of each frame counted off."""
     idx = np.flatnonzero(valid)
-    r = positions(kin, R[idx], t[idx]) - obs[idx]
-    d2 = (r * r).sum(-1)
+    d2 = []
+    for a in range(0, len(idx), PIECE):      # PIECE frames at a time: the skinning's (n, J, M, 3) stays small
+        i = idx[a:a + PIECE]
+        r = positions(kin, R[i], t[i]) - obs[i]
+        d2.append((r * r).sum(-1).ravel())
+    d2 = np.concatenate(d2) if d2 else np.zeros(0)
     d2 = d2[np.isfinite(d2)]
     if not len(d2):
         return 3e-4
