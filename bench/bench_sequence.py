@@ -38,7 +38,7 @@ from articap.solvers.object_sequence import (
     sequence_residuals,
     solve_object_sequence,
 )
-from articap.solvers.object_solve import pose_part, solve_object
+from articap.solvers.object_solve import posed_object, solve_object
 
 RATE = 120.0
 DATA = Path(os.environ.get("ARTICAP_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
@@ -49,22 +49,11 @@ def cpu(fn, n=3):
     return best_of(fn, n, clock=time.process_time)
 
 
-def vertices(obj, R, t, arti, calib=None, axis=None):
-    out = []
-    for part in obj.meshes:
-        v = np.asarray(obj.meshes[part].vertices, dtype=np.float64)
-        if part == "moving" and axis is not None:
-            out.append(pose_part(v, part, R, t, arti, axis_point=axis[0], axis_direction=axis[1]))
-        else:
-            out.append(pose_part(v, part, R, t, arti if part == "moving" else np.zeros(len(t)), calib))
-    return np.concatenate(out, axis=1)
-
-
 def scores(sim, sol, cal, truth, frames):
     """(T,) vertex error (m), mean articulation error (deg), ACC (m/s^2) over `frames`."""
     o = sim.object
-    est = vertices(o, sol.R, sol.trans, sol.arti, cal)
-    tru = vertices(o, axis_angle_to_matrix(truth["rot"]), truth["trans"], truth["arti"],
+    est = posed_object(o, sol.R, sol.trans, sol.arti, cal)
+    tru = posed_object(o, axis_angle_to_matrix(truth["rot"]), truth["trans"], truth["arti"],
                    axis=(truth["axis_point"], truth["axis_direction"]))
     nb = len(o.meshes["base"].vertices)
     err = np.linalg.norm(est - tru, axis=2).mean(axis=1)

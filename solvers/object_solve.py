@@ -421,6 +421,14 @@ def posed_vertices(obj, solution, calib=None, part: str = "base"):
     return pose_part(v, part, solution.R, solution.trans, solution.arti, calib)
 
 
+def posed_object(obj, R, t, arti, calib=None, axis=None) -> np.ndarray:
+    """Every part's mesh vertices posed, concatenated in obj.meshes' order: (T, V, 3) metres, NaN in invalid frames.
+    The axis comes from calib, or axis = (point, direction) (e.g. ground truth)."""
+    ap, ad = (None, None) if axis is None else axis
+    return np.concatenate([pose_part(m.vertices, part, R, t, arti if part == "moving" else np.zeros(len(t)), calib,
+                                     axis_point=ap, axis_direction=ad) for part, m in obj.meshes.items()], axis=1)
+
+
 def pose_part(vertices, part, R, t, arti, calib=None, axis_point=None, axis_direction=None):
     """Pose canonical points of `part` by (R, t) and, for the moving part, arti about the axis.
 

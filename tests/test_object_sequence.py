@@ -16,7 +16,7 @@ from articap.solvers.object_sequence import (
     sequence_residuals,
     solve_object_sequence,
 )
-from articap.solvers.object_solve import pose_part, solve_object
+from articap.solvers.object_solve import posed_object, solve_object
 
 RATE = 120.0
 
@@ -28,23 +28,12 @@ def laptop():
     return sim, calibrate_object(sim.object, stream.positions)
 
 
-def _vertices(obj, R, t, arti, calib=None, axis=None):
-    out = []
-    for part in obj.meshes:
-        v = np.asarray(obj.meshes[part].vertices, dtype=np.float64)
-        if part == "moving" and axis is not None:
-            out.append(pose_part(v, part, R, t, arti, axis_point=axis[0], axis_direction=axis[1]))
-        else:
-            out.append(pose_part(v, part, R, t, arti if part == "moving" else np.zeros(len(t)), calib))
-    return np.concatenate(out, axis=1)
-
-
 def _errors(sim, sol, cal, truth, frames):
     """(T,) mean vertex error (m) and the ACC (m/s^2) of the object (vertices relative to the base's centroid)
     against the truth, over `frames`."""
     o = sim.object
-    est = _vertices(o, sol.R, sol.trans, sol.arti, cal)
-    tru = _vertices(o, axis_angle_to_matrix(truth["rot"]), truth["trans"], truth["arti"],
+    est = posed_object(o, sol.R, sol.trans, sol.arti, cal)
+    tru = posed_object(o, axis_angle_to_matrix(truth["rot"]), truth["trans"], truth["arti"],
                     axis=(truth["axis_point"], truth["axis_direction"]))
     nb = len(o.meshes["base"].vertices)
     err = np.linalg.norm(est - tru, axis=2).mean(axis=1)
