@@ -34,7 +34,17 @@ def warm_kernels(labelling: bool = True) -> float:
     from articap.solvers.contact import HandTrack, PartTrack, contact_sequence
     from articap.solvers.fields import interaction_fields
     from articap.solvers.kinematics import subtree_matrix
-    from articap.solvers.rig_kernels import damped_solve, data_normal, skin_rigid, sparsity
+    from articap.solvers.rig_kernels import (
+        apply_step_rigid,
+        chain_rigid,
+        damped_solve,
+        data_normal,
+        log_so3_rigid,
+        prior_normal,
+        right_jacobian_inv_rigid,
+        skin_rigid,
+        sparsity,
+    )
 
     start = time.perf_counter()
     blocks = zero_blocks(3, 2)
@@ -44,7 +54,11 @@ def warm_kernels(labelling: bool = True) -> float:
     Rg, o = np.tile(np.eye(3), (1, 2, 1, 1)), np.zeros((1, 2, 3))
     x, xk = skin_rigid(sp, Rg, o, np.array([[0.0, 0.1, 0.0], [0.0, 0.2, 0.0]]), np.array([[0.0, 0.0, 0.0], [0.0, 0.1, 0.0]]))
     H, g = data_normal(sp, Rg, o, xk, np.ones((1, 2)), x)
-    damped_solve(H + np.eye(9), g, np.full(1, 1e-3))
+    delta = damped_solve(H + np.eye(9), g, np.full(1, 1e-3))
+    chain_rigid(np.array([-1, 0]), np.zeros((2, 3)), Rg, np.zeros((1, 3)))
+    phi = log_so3_rigid(Rg[:, 1:])
+    prior_normal(H, g, right_jacobian_inv_rigid(phi), np.eye(3)[None], phi, 1e-6)
+    apply_step_rigid(Rg, np.zeros((1, 3)), delta)
     if labelling:
         _warm_label_kernels()
     T = 2

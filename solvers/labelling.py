@@ -102,7 +102,8 @@ class RigidTracker:
         self.R = np.full((T, 3, 3), np.nan)
         self.t = np.full((T, 3), np.nan)
         self.hinge = None        # (Hinge, base tracker) for a moving part
-        self.angle = None        # last articulation angle (radians) of a moving part
+        self._angle = None       # last articulation angle (radians) of a moving part, or
+        self._angle_at = None    # the frame it is to be worked out from
         self.lost_at = 0
         self.searches = 0
         self.need_search = True
@@ -124,9 +125,10 @@ class RigidTracker:
             return self._posed(f - 1), 1.5 * self._gate
         return np.full((self.M, 3), np.nan), np.zeros(self.M)
 
-    def step(self, f, frame: Frame, cont, prior, column, why):
+    def step(self, f, frame: Frame, cont, prior, column, why, predicted=None):
+        """Track the part into frame f; predicted : this frame's `predict(f)` when made already."""
         cfg = self.cfg
-        pred, gate = self.predict(f)
+        pred, gate = self.predict(f) if predicted is None else predicted
         pts = frame.pts
         pose = None
         if gate is self._gate and not (prior >= 0).any() and self._quick(f, frame, pred, column, why):
@@ -174,8 +176,9 @@ class RigidTracker:
         column[self.index[rows]] = cols
         why[self.index[rows]] = LABELLED
         frame.free[cols] = False
-        if self.hinge is not None:
-            self.angle = self._angle(f)
+        frame.pred[self.index[rows]] = frame.pts[cols]   # found: the others compare with where it is
+        if self.hinge is not None and np.isfinite(self.hinge[1].t[f, 0]):
+            self._angle_at = f   # the articulation angle of this frame, worked out when asked for (`angle`)
 
     def search(self, f, frame: Frame, cont, column, why, others=()):
         """A part not tracked into this frame, looked for among the points nobody tracked claimed. A match that
@@ -302,10 +305,19 @@ class RigidTracker:
             return 0
         return self._partner_poses(R, t, pts, steps)[0]
 
-    def _angle(self, f):
+    @property
+    def angle(self):
+        """The last articulation angle (radians) of a moving part, None before one is known."""
+        if self._angle_at is not None:
+            self._angle, self._angle_at = self._angle_of(self._angle_at), None
+        return self._angle
+
+    @angle.setter
+    def angle(self, value):
+        self._angle, self._angle_at = value, None
+
+    def _angle_of(self, f):
         hinge, base = self.hinge
-        if not np.isfinite(base.t[f, 0]):
-            return self.angle
         Rrel = base.R[f].T @ self.R[f]
         d = hinge.direction
         s = 0.5 * d @ np.array([Rrel[2, 1] - Rrel[1, 2], Rrel[0, 2] - Rrel[2, 0], Rrel[1, 0] - Rrel[0, 1]])
@@ -408,29 +420,22 @@ def label_points(points: np.ndarray, parts=(), hinges=(), hands=(), *, prior=Non
         cont = column[f - 1] if f else np.full(K, -1)
         cont = np.where(prior[f] >= 0, prior[f], cont)
         col_f, why_f = column[f], why[f]
-
-        def found(tr):
-            got = tr.index[col_f[tr.index] >= 0]
-            frame.pred[got] = points[f, col_f[got]]   # found: the others compare with where it is
-
-        # tracked entities first, each claiming its points; then the lost ones search what is left; then the
-        # hands' rig passes bring back markers among the points nobody claimed
+        # tracked entities first, each claiming its points (and setting frame.pred of the markers it found to
+        # their points: the others compare with where they are); then the lost ones search what is left; then
+        # the hands' rig passes bring back markers among the points nobody claimed
         for tr, (p, g) in zip(trackers, preds):
             if isinstance(tr, RigidTracker):
-                tr.step(f, frame, cont[tr.index], prior[f, tr.index], col_f, why_f)
+                tr.step(f, frame, cont[tr.index], prior[f, tr.index], col_f, why_f, predicted=(p, g))
             else:
                 tr.step(f, frame, p, g, cont[tr.index], prior[f, tr.index], col_f, why_f)
-            found(tr)
         for tr in trackers:
             if tr.need_search:
                 if isinstance(tr, RigidTracker):
                     tr.search(f, frame, cont[tr.index], col_f, why_f, others=rigid)
                 else:
                     tr.search(f, frame, cont[tr.index], col_f, why_f)
-                found(tr)
         for tr in trackers[len(rigid):]:
             tr.late(f, frame, cont[tr.index], col_f, why_f)
-            found(tr)
         for tr in trackers[len(rigid):]:
             tr.finish(f, col_f)
         k = (col_f >= 0).nonzero()[0]

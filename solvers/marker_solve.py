@@ -21,7 +21,16 @@ import numpy as np
 from articap.geometry.rotations import axis_angle_to_matrix, log_so3, so3_right_jacobian_inv
 
 from .kinematics import Kinematics, chain, jacobian, skin_points
-from .rig_kernels import damped_solve, data_normal, skin_rigid
+from .rig_kernels import (
+    apply_step_rigid,
+    chain_rigid,
+    damped_solve,
+    data_normal,
+    log_so3_rigid,
+    prior_normal,
+    right_jacobian_inv_rigid,
+    skin_rigid,
+)
 
 #: rigs marked compiled (Kinematics.compiled, the bodies') without pose correctives take the compiled path
 #: (rig_kernels): points skinned over their weighted joints, the data term's normal equations over each
@@ -103,15 +112,16 @@ class FrameProblem:
     def cost(self, R, t):
         """Per-frame cost (B,) at R (B, J, 3, 3), t (B, 3), and the cache (Rg, o, x, xk, IRLS weights,
         pose-prior residual phi) that `normal` reuses."""
-        Rg, o = chain(self.kin.parents, self.kin.J_rest, R, t)
         if self.compiled:
+            Rg, o = chain_rigid(self.kin.parents, self.kin.J_rest, R, t)
             x, xk = skin_rigid(self.kin.sparsity, Rg, o, self.kin.p_base, self.kin.J_rest)
         else:
+            Rg, o = chain(self.kin.parents, self.kin.J_rest, R, t)
             x, xk, _ = skin_points(self.kin, R, Rg, o)
         sq = np.where(self.seen, ((x - self.obs) ** 2).sum(-1), 0.0)
         rho, w = _gm(sq, self.scale)
         c = rho.sum(-1)
-        phi = log_so3(R[:, 1:]) - self.kin.pose_mean[1:]
+        phi = (log_so3_rigid(R[:, 1:]) if self.compiled else log_so3(R[:, 1:])) - self.kin.pose_mean[1:]
         c = c + self.wp ** 2 * np.einsum("bjx,jxy,bjy->b", phi, self.kin.prior_P, phi)
         for Ra, ta, wa in self.anchors:
             dphi = log_so3(np.swapaxes(Ra, -1, -2) @ R)
@@ -147,15 +157,19 @@ class FrameProblem:
             H = np.swapaxes(Aw, 1, 2) @ A
             g = np.einsum("bkn,bk->bn", Aw, r)
         # pose prior on joints 1..J-1
-        Jp = so3_right_jacobian_inv(phi + kin.pose_mean[1:]) if np.any(kin.pose_mean) else so3_right_jacobian_inv(phi)
-        PJ = kin.prior_P @ Jp  # prior precision (J-1, 3, 3), identity unless the rig sets axes
-        Hp = self.wp ** 2 * np.swapaxes(Jp, -1, -2) @ PJ
-        gp = self.wp ** 2 * np.einsum("bjca,bjc->bja", PJ, phi)
+        jr_inv = right_jacobian_inv_rigid if self.compiled else so3_right_jacobian_inv
+        Jp = jr_inv(phi + kin.pose_mean[1:]) if np.any(kin.pose_mean) else jr_inv(phi)
         Hb = H.reshape(B, J + 1, 3, J + 1, 3)  # a view: 3x3 blocks, joints then translation
         gb = g.reshape(B, J + 1, 3)
-        ar = np.arange(1, J)
-        Hb[:, ar, :, ar, :] += np.moveaxis(Hp, 1, 0)
-        gb[:, 1:J] += gp
+        if self.compiled:
+            prior_normal(H, g, Jp, kin.prior_P, phi, self.wp ** 2)
+        else:
+            PJ = kin.prior_P @ Jp  # prior precision (J-1, 3, 3), identity unless the rig sets axes
+            Hp = self.wp ** 2 * np.swapaxes(Jp, -1, -2) @ PJ
+            gp = self.wp ** 2 * np.einsum("bjca,bjc->bja", PJ, phi)
+            ar = np.arange(1, J)
+            Hb[:, ar, :, ar, :] += np.moveaxis(Hp, 1, 0)
+            gb[:, 1:J] += gp
         for Ra, ta, wa in self.anchors:
             dphi = log_so3(np.swapaxes(Ra, -1, -2) @ R)
             Jv = so3_right_jacobian_inv(dphi)
@@ -193,7 +207,7 @@ def solve_frames(prob: FrameProblem, R: np.ndarray, t: np.ndarray, iterations: i
     c, cache = prob.cost(R, t)
     for _ in range(iterations):
         delta = prob.step(R, t, cache, lam)
-        Rn, tn = apply_step(R, t, delta)
+        Rn, tn = apply_step_rigid(R, t, delta) if prob.compiled else apply_step(R, t, delta)
         cn, cache_n = prob.cost(Rn, tn)
         ok = cn <= c
         R[ok], t[ok], c[ok] = Rn[ok], tn[ok], cn[ok]

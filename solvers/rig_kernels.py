@@ -234,3 +234,167 @@ def damped_solve(H: np.ndarray, g: np.ndarray, lam: np.ndarray) -> np.ndarray:
         Hd = H[bad] + (lam[bad, None] * d + 1e-12)[:, :, None] * np.eye(n)
         out[bad] = -np.linalg.solve(Hd, g[bad][..., None])[..., 0]
     return out
+
+
+# -- the rest of a compiled rig's LM iteration: the chain, the SO(3) logarithm and its inverse right Jacobian, the
+# step's exponential; the same formulas as kinematics.chain and articap.geometry.rotations, without numpy's
+# per-call cost on the few frames the labellers solve at a time
+
+@njit(cache=True, nogil=True)
+def _chain(parents, J_rest, R, t, Rg, o):
+    B, J = R.shape[0], R.shape[1]
+    for b in range(B):
+        for a in range(3):
+            o[b, 0, a] = J_rest[0, a] + t[b, a]
+            for c in range(3):
+                Rg[b, 0, a, c] = R[b, 0, a, c]
+        for j in range(1, J):
+            p = parents[j]
+            for a in range(3):
+                for c in range(3):
+                    Rg[b, j, a, c] = Rg[b, p, a, 0] * R[b, j, 0, c] + Rg[b, p, a, 1] * R[b, j, 1, c] + \
+                        Rg[b, p, a, 2] * R[b, j, 2, c]
+            for a in range(3):
+                o[b, j, a] = o[b, p, a] + Rg[b, p, a, 0] * (J_rest[j, 0] - J_rest[p, 0]) + \
+                    Rg[b, p, a, 1] * (J_rest[j, 1] - J_rest[p, 1]) + Rg[b, p, a, 2] * (J_rest[j, 2] - J_rest[p, 2])
+
+
+def chain_rigid(parents: np.ndarray, J_rest: np.ndarray, R: np.ndarray, t: np.ndarray):
+    """kinematics.chain for rest joints J_rest (J, 3) and a root translation t (B, 3) -> Rg (B, J, 3, 3), o (B, J, 3)."""
+    B, J = R.shape[:2]
+    Rg = np.empty((B, J, 3, 3))
+    o = np.empty((B, J, 3))
+    _chain(np.asarray(parents, np.int64), np.ascontiguousarray(J_rest, dtype=np.float64), np.ascontiguousarray(R),
+           np.ascontiguousarray(t, dtype=np.float64), Rg, o)
+    return Rg, o
+
+
+@njit(cache=True, nogil=True)
+def _log_so3(R, out):
+    """rotations.matrix_to_axis_angle over (N, 3, 3) -> False when an angle is beyond 3 rad (scipy's case there)."""
+    fine = True
+    for i in range(R.shape[0]):
+        v0 = R[i, 2, 1] - R[i, 1, 2]
+        v1 = R[i, 0, 2] - R[i, 2, 0]
+        v2 = R[i, 1, 0] - R[i, 0, 1]
+        ca = (R[i, 0, 0] + R[i, 1, 1] + R[i, 2, 2] - 1.0) / 2.0
+        angle = np.arccos(min(max(ca, -1.0), 1.0))
+        if angle > 3.0:
+            fine = False
+        s = 0.5 + angle * angle / 12.0 if angle < 1e-4 else angle / (2.0 * np.sin(angle))
+        out[i, 0] = v0 * s
+        out[i, 1] = v1 * s
+        out[i, 2] = v2 * s
+    return fine
+
+
+def log_so3_rigid(R: np.ndarray) -> np.ndarray:
+    """rotations.log_so3 of (..., 3, 3) rotations -> (..., 3) axis-angle (the numpy one near pi)."""
+    flat = np.ascontiguousarray(R).reshape(-1, 3, 3)
+    out = np.empty((len(flat), 3))
+    if not _log_so3(flat, out):
+        from articap.geometry.rotations import log_so3
+
+        return log_so3(R)
+    return out.reshape(R.shape[:-1])
+
+
+@njit(cache=True, nogil=True)
+def _skew_sq(p, K, K2):
+    K[:] = 0.0
+    K[0, 1], K[0, 2], K[1, 0], K[1, 2], K[2, 0], K[2, 1] = -p[2], p[1], p[2], -p[0], -p[1], p[0]
+    for a in range(3):
+        for c in range(3):
+            K2[a, c] = K[a, 0] * K[0, c] + K[a, 1] * K[1, c] + K[a, 2] * K[2, c]
+
+
+@njit(cache=True, nogil=True)
+def _right_jacobian_inv(phi, out):
+    K = np.empty((3, 3))
+    K2 = np.empty((3, 3))
+    for i in range(phi.shape[0]):
+        p = phi[i]
+        th = np.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+        if th < 1e-4:
+            c = 1.0 / 12.0 + th * th / 720.0
+        else:
+            c = 1.0 / th ** 2 - (1.0 + np.cos(th)) / (2.0 * th * np.sin(th))
+        _skew_sq(p, K, K2)
+        for a in range(3):
+            for b in range(3):
+                out[i, a, b] = (1.0 if a == b else 0.0) + 0.5 * K[a, b] + c * K2[a, b]
+
+
+def right_jacobian_inv_rigid(phi: np.ndarray) -> np.ndarray:
+    """rotations.so3_right_jacobian_inv of (..., 3) radians -> (..., 3, 3)."""
+    flat = np.ascontiguousarray(phi, dtype=np.float64).reshape(-1, 3)
+    out = np.empty((len(flat), 3, 3))
+    _right_jacobian_inv(flat, out)
+    return out.reshape(phi.shape + (3,))
+
+
+@njit(cache=True, nogil=True)
+def _apply_step(R, t, delta, Rn, tn):
+    B, J = R.shape[0], R.shape[1]
+    K = np.empty((3, 3))
+    K2 = np.empty((3, 3))
+    E = np.empty((3, 3))
+    P = np.empty((3, 3))
+    Q = np.empty((3, 3))
+    for b in range(B):
+        for j in range(J):
+            v = delta[b, 3 * j:3 * j + 3]
+            th = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+            if th < 1e-8:
+                ka, kb = 1.0 - th * th / 6.0, 0.5 - th * th / 24.0
+            else:
+                ka, kb = np.sin(th) / th, (1.0 - np.cos(th)) / th ** 2
+            _skew_sq(v, K, K2)
+            for a in range(3):
+                for c in range(3):
+                    E[a, c] = (1.0 if a == c else 0.0) + ka * K[a, c] + kb * K2[a, c]
+            for a in range(3):   # P = R_j exp(delta_j), then one polar Newton step 1.5 P - 0.5 P P^T P
+                for c in range(3):
+                    P[a, c] = R[b, j, a, 0] * E[0, c] + R[b, j, a, 1] * E[1, c] + R[b, j, a, 2] * E[2, c]
+            for a in range(3):
+                for c in range(3):
+                    Q[a, c] = P[a, 0] * P[c, 0] + P[a, 1] * P[c, 1] + P[a, 2] * P[c, 2]
+            for a in range(3):
+                for c in range(3):
+                    Rn[b, j, a, c] = 1.5 * P[a, c] - 0.5 * (Q[a, 0] * P[0, c] + Q[a, 1] * P[1, c] + Q[a, 2] * P[2, c])
+        for a in range(3):
+            tn[b, a] = t[b, a] + delta[b, 3 * J + a]
+
+
+def apply_step_rigid(R: np.ndarray, t: np.ndarray, delta: np.ndarray):
+    """marker_solve.apply_step: R (B, J, 3, 3) <- R exp([delta_j]x) made orthonormal, t (B, 3) <- t + delta_t."""
+    Rn = np.empty(R.shape)
+    tn = np.empty(t.shape)
+    _apply_step(np.ascontiguousarray(R), np.ascontiguousarray(t, dtype=np.float64),
+                np.ascontiguousarray(delta, dtype=np.float64), Rn, tn)
+    return Rn, tn
+
+
+@njit(cache=True, nogil=True)
+def _prior_normal(Jp, P, phi, w2, H, g):
+    B, Jm = phi.shape[0], phi.shape[1]
+    PJ = np.empty((3, 3))
+    for b in range(B):
+        for j in range(Jm):
+            for a in range(3):
+                for c in range(3):
+                    PJ[a, c] = P[j, a, 0] * Jp[b, j, 0, c] + P[j, a, 1] * Jp[b, j, 1, c] + P[j, a, 2] * Jp[b, j, 2, c]
+            at = 3 * (j + 1)
+            for a in range(3):
+                for c in range(3):
+                    H[b, at + a, at + c] += w2 * (Jp[b, j, 0, a] * PJ[0, c] + Jp[b, j, 1, a] * PJ[1, c] +
+                                                  Jp[b, j, 2, a] * PJ[2, c])
+                g[b, at + a] += w2 * (PJ[0, a] * phi[b, j, 0] + PJ[1, a] * phi[b, j, 1] + PJ[2, a] * phi[b, j, 2])
+
+
+def prior_normal(H: np.ndarray, g: np.ndarray, Jp: np.ndarray, P: np.ndarray, phi: np.ndarray, w2: float) -> None:
+    """Adds the pose prior's Gauss-Newton terms into H (B, n, n) and g (B, n) in place (marker_solve's formula):
+    joint j >= 1's block += w2 Jp_j^T P_j Jp_j, g_j += w2 (P_j Jp_j)^T phi_j; Jp (B, J-1, 3, 3) the inverse right
+    Jacobians at the joints' rotations, P (J-1, 3, 3) the prior precisions, phi (B, J-1, 3) the prior residuals."""
+    _prior_normal(np.ascontiguousarray(Jp), np.ascontiguousarray(P, dtype=np.float64),
+                  np.ascontiguousarray(phi, dtype=np.float64), float(w2), H, g)
