@@ -78,12 +78,12 @@ def warm_kernels(labelling: bool = True) -> float:
 
 def _warm_label_kernels() -> None:
     from articap.solvers.label_kernels import (
+        accept_codes,
         clear_nearest,
         fit_dropping,
         gated_cost,
         hand_predict,
         kabsch,
-        nearer_other,
         nearest2,
         pairwise,
         runner_up,
@@ -98,6 +98,8 @@ def _warm_label_kernels() -> None:
     rows, cols, cost = gated_cost(pts, np.full(4, 0.02), _CUBE_V, np.arange(8), np.full(4, -1), 0.001, 1e6)
     runner_up(cost, np.arange(2), np.arange(2))
     nearest2(pts, _CUBE_V, np.arange(8))
-    nearer_other(_CUBE_V, np.arange(2), np.arange(2), np.full(2, 0.001), 0.0015, pts)
+    for others in (True, False):
+        accept_codes(_CUBE_V, np.arange(2), np.arange(2), np.full(2, 0.001), np.ones(2), np.ones(2), 0.0015, pts, others,
+                     2, 3)
     clear_nearest(pts, _CUBE_V, np.arange(8), np.arange(4), _CUBE_V, 0.003, 0.012, 0.0015, np.arange(4, dtype=np.int8))
     fit_dropping(_CUBE_V, _CUBE_V + 0.01, np.arange(8), np.arange(8), 0.003, 1e-3)

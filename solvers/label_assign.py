@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .label_kernels import gated_cost, nearer_other, pairwise, runner_up  # noqa: F401  (pairwise: the labellers')
+from .label_kernels import gated_cost, pairwise, runner_up  # noqa: F401  (pairwise: the labellers')
 
 #: why a marker's sample is not labelled (Labelling.why)
 LABELLED, NONE_NEAR, AMBIGUOUS, NEARER_OTHER, NOT_FOUND, BAD_FIT = range(6)
@@ -54,13 +54,7 @@ class Frame:
         self.pts = pts
         self.free = present.copy()
         self.pred = None   # (K, 3) every entity's prediction, NaN none
-
-    def others_near(self, cols, ks, d1, margin) -> np.ndarray:
-        """(n,) bool: another marker's prediction is as near point cols[i] as marker ks[i]'s is (d1[i], metres)."""
-        if not len(cols):
-            return np.zeros(0, bool)
-        return nearer_other(self.pts, np.asarray(cols, np.int64), np.asarray(ks, np.int64),
-                            np.asarray(d1, float), margin, self.pred)
+        self.others = True   # an assignment is checked against the other markers' predictions (label_hands)
 
 
 def assign_gated(pred, gate, pts, cand, cont, cfg):

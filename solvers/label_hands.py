@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .label_assign import AMBIGUOUS, BAD_FIT, LABELLED, NEARER_OTHER, NONE_NEAR, NOT_FOUND, assign_gated, pairwise
-from .label_kernels import hand_predict
+from .label_kernels import accept_codes, hand_predict
 from .label_rigid import find_rigid, kabsch, spread
 
 #: a hand with fewer labelled markers than this in the previous frame is searched for again
@@ -139,14 +139,16 @@ class HandTracker:
         self._relate(f, column)
 
     def _accept(self, frame, rows, cols, d, s_row, s_col, column, why):
-        cfg = self.cfg
+        """The clear assignments of (rows, cols) claimed (label_kernels.accept_codes), the others' reasons kept."""
+        if not len(rows):
+            return 0
         ks = self.index[rows]
-        amb = (s_row - d < cfg.margin) | (s_col - d < cfg.margin)
-        why[ks[amb]] = AMBIGUOUS
-        ks, cols, d = ks[~amb], cols[~amb], d[~amb]
-        near = frame.others_near(cols, ks, np.maximum(d, 0.0), cfg.margin)
-        why[ks[near]] = NEARER_OTHER
-        ks, cols = ks[~near], cols[~near]
+        code = accept_codes(frame.pts, cols, ks, d, s_row, s_col, self.cfg.margin, frame.pred, frame.others,
+                            AMBIGUOUS, NEARER_OTHER)
+        ok = code == 0
+        if not ok.all():
+            why[ks[~ok]] = code[~ok]
+            ks, cols = ks[ok], cols[ok]
         column[ks] = cols
         why[ks] = LABELLED
         frame.free[cols] = False
@@ -396,12 +398,12 @@ class _Scratch:
         self.pts = frame.pts
         self.reset()
 
+    #: trial assignments do not compare with the other markers' predictions
+    others = False
+
     def reset(self):
         self.free = self.frame.free.copy()
         self.pred = self.frame.pred.copy()
-
-    def others_near(self, cols, ks, d1, margin):
-        return np.zeros(len(cols), bool)
 
 
 __all__ = ["HandEntity", "HandTracker", "hand_entity", "LABELLED", "NONE_NEAR"]

@@ -47,8 +47,26 @@ def spread(points):
         for a in range(3):
             for b in range(3):
                 C[a, b] += (points[i, a] - c[a]) * (points[i, b] - c[b])
-    ev = np.linalg.eigvalsh(C / n)
-    return np.sqrt(max(ev[1], 0.0))
+    return np.sqrt(max(_middle_eigenvalue(C / n), 0.0))
+
+
+@njit(cache=True)
+def _middle_eigenvalue(A):
+    """The middle eigenvalue of a symmetric (3, 3) matrix, in closed form (the trigonometric solution of its
+    characteristic cubic): a LAPACK call costs more than the rest of a small fit."""
+    p1 = A[0, 1] ** 2 + A[0, 2] ** 2 + A[1, 2] ** 2
+    q = (A[0, 0] + A[1, 1] + A[2, 2]) / 3.0
+    p2 = (A[0, 0] - q) ** 2 + (A[1, 1] - q) ** 2 + (A[2, 2] - q) ** 2 + 2.0 * p1
+    if p2 <= 0.0:
+        return q
+    p = np.sqrt(p2 / 6.0)
+    b00, b11, b22 = (A[0, 0] - q) / p, (A[1, 1] - q) / p, (A[2, 2] - q) / p
+    b01, b02, b12 = A[0, 1] / p, A[0, 2] / p, A[1, 2] / p
+    r = 0.5 * (b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02) + b02 * (b01 * b12 - b11 * b02))
+    phi = np.arccos(min(max(r, -1.0), 1.0)) / 3.0
+    largest = q + 2.0 * p * np.cos(phi)
+    smallest = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    return 3.0 * q - largest - smallest
 
 
 @njit(cache=True)
@@ -289,20 +307,27 @@ def clear_nearest(pred, pts, cand, index, allpred, fit_gate, gate, margin, codes
 
 
 @njit(cache=True)
-def nearer_other(pts, cols, ks, d1, margin, allpred):
-    """(n,) bool: another marker's prediction (allpred (K, 3), NaN none) is within d1[i] + margin of point
-    pts[cols[i]], marker ks[i]'s own excepted."""
+def accept_codes(pts, cols, ks, d, s_row, s_col, margin, allpred, others, ambiguous, nearer):
+    """Which gated assignments (marker ks[i] on point pts[cols[i]] at cost d[i], runner-up costs s_row[i], s_col[i])
+    are clear -> (n,) int8: 0 kept, `ambiguous` when a runner-up is within `margin`, `nearer` when (`others`)
+    another marker's prediction (allpred (K, 3), NaN none) is within max(d[i], 0) + margin of the point."""
     n, K = len(cols), allpred.shape[0]
-    out = np.zeros(n, np.bool_)
+    out = np.zeros(n, np.int8)
     for i in range(n):
+        if s_row[i] - d[i] < margin or s_col[i] - d[i] < margin:
+            out[i] = ambiguous
+            continue
+        if not others:
+            continue
         p = pts[cols[i]]
+        reach = max(d[i], 0.0) + margin
         for k in range(K):
             if k == ks[i] or not np.isfinite(allpred[k, 0]):
                 continue
             dx = allpred[k, 0] - p[0]
             dy = allpred[k, 1] - p[1]
             dz = allpred[k, 2] - p[2]
-            if np.sqrt(dx * dx + dy * dy + dz * dz) < d1[i] + margin:
-                out[i] = True
+            if np.sqrt(dx * dx + dy * dy + dz * dz) < reach:
+                out[i] = nearer
                 break
     return out

@@ -411,32 +411,36 @@ def label_points(points: np.ndarray, parts=(), hinges=(), hands=(), *, prior=Non
         trackers[-1].points = points
         at += len(hand.labels)
     lab_pos = np.full((T, K, 3), np.nan)
+    runs = [slice(tr.index[0], tr.index[-1] + 1) for tr in trackers]   # each entity's markers: a run of K
+    is_rigid = [isinstance(tr, RigidTracker) for tr in trackers]
+    hand_trackers = trackers[len(rigid):]
     for f in range(T):
         frame = Frame(points[f], present[f])
         frame.pred = np.full((K, 3), np.nan)
-        preds = [tr.predict(f) if isinstance(tr, RigidTracker) else tr.predict(f, lab_pos) for tr in trackers]
-        for tr, (p, _) in zip(trackers, preds):
-            frame.pred[tr.index] = p
+        preds = [tr.predict(f) if r else tr.predict(f, lab_pos) for tr, r in zip(trackers, is_rigid)]
+        for s, (p, _) in zip(runs, preds):
+            frame.pred[s] = p
         cont = column[f - 1] if f else np.full(K, -1)
         cont = np.where(prior[f] >= 0, prior[f], cont)
         col_f, why_f = column[f], why[f]
         # tracked entities first, each claiming its points (and setting frame.pred of the markers it found to
         # their points: the others compare with where they are); then the lost ones search what is left; then
         # the hands' rig passes bring back markers among the points nobody claimed
-        for tr, (p, g) in zip(trackers, preds):
-            if isinstance(tr, RigidTracker):
-                tr.step(f, frame, cont[tr.index], prior[f, tr.index], col_f, why_f, predicted=(p, g))
+        prior_f = prior[f]
+        for tr, r, s, (p, g) in zip(trackers, is_rigid, runs, preds):
+            if r:
+                tr.step(f, frame, cont[s], prior_f[s], col_f, why_f, predicted=(p, g))
             else:
-                tr.step(f, frame, p, g, cont[tr.index], prior[f, tr.index], col_f, why_f)
-        for tr in trackers:
+                tr.step(f, frame, p, g, cont[s], prior_f[s], col_f, why_f)
+        for tr, r, s in zip(trackers, is_rigid, runs):
             if tr.need_search:
-                if isinstance(tr, RigidTracker):
-                    tr.search(f, frame, cont[tr.index], col_f, why_f, others=rigid)
+                if r:
+                    tr.search(f, frame, cont[s], col_f, why_f, others=rigid)
                 else:
-                    tr.search(f, frame, cont[tr.index], col_f, why_f)
-        for tr in trackers[len(rigid):]:
-            tr.late(f, frame, cont[tr.index], col_f, why_f)
-        for tr in trackers[len(rigid):]:
+                    tr.search(f, frame, cont[s], col_f, why_f)
+        for tr, s in zip(hand_trackers, runs[len(rigid):]):
+            tr.late(f, frame, cont[s], col_f, why_f)
+        for tr in hand_trackers:
             tr.finish(f, col_f)
         k = (col_f >= 0).nonzero()[0]
         lab_pos[f, k] = points[f, col_f[k]]
