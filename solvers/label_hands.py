@@ -1,4 +1,6 @@
-"""Labelling a hand's markers among anonymous points (articap.solvers.labelling runs it after the rigid parts).
+"""Labelling the markers of a marker rig, a hand's or a body's, among anonymous points (articap.solvers.labelling
+runs it after the rigid parts). What differs between a hand and a body (gates, how far a marker's neighbours
+reach, the solver's settings) is the entity's RigSettings; the machinery is one.
 
 Prediction per marker, best first: constant velocity from its two previous frames (gate `hand_gate`); its
 previous position (1.5 x); its position when last seen carried by the rigid motion of its neighbours on the
@@ -28,7 +30,7 @@ LOST_BELOW = 4
 RIG_EVERY = 6
 #: the coarse search's gates, widest first (metres)
 COARSE_GATES = (0.03, 0.02, 0.012)
-#: a rig-predicted marker's gate, and the residual at which the rig disowns a labelled marker (metres)
+#: a hand's rig-predicted marker's gate, and the residual at which the rig disowns a labelled marker (metres)
 RIG_GATE = 0.012
 RIG_DISOWN = 0.008
 #: LM iterations of the rig pass's fit, warm from the hand's last fit
@@ -44,21 +46,59 @@ HYPOTHESES = 4
 SWAP_NEAR = 0.026
 
 
+@dataclass(frozen=True)
+class RigSettings:
+    """What a rig's labelling needs to know of its rig, metres (the defaults are a hand's).
+
+    rig_gate    : a marker predicted by the rig's fit is looked for within this of it
+    rig_disown  : a labelled marker this far from the rig's fit to the frame is disowned
+    explains    : a fit leaving a marker it was given farther than this predicts nothing
+    carry_sigma : how far (rest pose) a marker's neighbours count for carrying it over a gap (None: the
+                  LabelConfig's, a hand's)
+    near        : a point nobody claimed within this of a labelled marker calls for the rig pass
+    swap_near   : markers nearer than this on the rest rig may be taken for each other (exchanges tested)
+    fit         : the marker solver's settings (articap.solvers.marker_solve.FitConfig; None: its defaults)
+    core        : "root": the core (what finds a lost rig by geometry) is the markers skinned to the root joint
+                  alone (a hand's wrist and back); "largest": those of the joint that has the most markers
+                  skinned to it alone (a body's head: its pelvis markers blend with the spine and hips)
+    coarse_gates: the coarse search's gates, widest first
+    """
+
+    rig_gate: float = RIG_GATE
+    rig_disown: float = RIG_DISOWN
+    explains: float = 0.01
+    carry_sigma: float | None = None
+    near: float = NEAR_HAND
+    swap_near: float = SWAP_NEAR
+    fit: object = None
+    core: str = "root"
+    coarse_gates: tuple = COARSE_GATES
+
+
+#: a body's: skin markers over a whole person (tens of centimetres apart, a stage-I fit leaving some of them
+#: 5-15 mm off on a real capture: the upper arm's over the biceps and triceps)
+BODY_SETTINGS = RigSettings(rig_gate=0.02, rig_disown=0.025, explains=0.03, carry_sigma=0.08, near=0.08,
+                            core="largest", coarse_gates=(0.12, 0.06, 0.03, 0.02, 0.012))
+
+
 @dataclass(frozen=True, eq=False)
 class HandEntity:
-    """name ("hand:right"), labels (M,), rest (M, 3) metres: the markers on the subject's rig at its mean
-    pose, root at the origin; core (M,) bool: markers skinned to the root joint alone (wrist, back of the
-    hand), rigid with it; rig : the articap.solvers.marker_rig.MarkerRig (stage I), or None."""
+    """A marker rig to label (a hand, a body): name ("hand:right", "body"), labels (M,), rest (M, 3) metres: the
+    markers on the subject's rig at its mean pose, root at the origin; core (M,) bool: markers skinned to the
+    root joint alone (a hand's wrist and back, a body's pelvis), rigid with it; rig : the
+    articap.solvers.marker_rig.MarkerRig (stage I), or None; settings : RigSettings."""
 
     name: str
     labels: tuple
     rest: np.ndarray
     core: np.ndarray
     rig: object = None
+    settings: RigSettings = RigSettings()
 
 
-def hand_entity(rig, name: str) -> HandEntity:
-    """A HandEntity from a MarkerRig (its shape and offsets: the subject's stage I when fitted)."""
+def rig_entity(rig, name: str, settings: RigSettings = RigSettings()) -> HandEntity:
+    """The entity labelling a MarkerRig's markers (its shape and offsets: the subject's stage I when fitted):
+    a hand's (the default settings) or a body's (BODY_SETTINGS, the rig of articap.solvers.body_fit.BodyRig)."""
     from articap.geometry.rotations import axis_angle_to_matrix
 
     from .kinematics import positions
@@ -66,8 +106,14 @@ def hand_entity(rig, name: str) -> HandEntity:
     kin = rig.kinematics()
     R = axis_angle_to_matrix(kin.pose_mean)[None]
     rest = positions(kin, R, np.zeros((1, 3)))[0]
-    core = kin.W[:, 0] > 0.99
-    return HandEntity(name, tuple(rig.labels), rest, core, rig)
+    alone = kin.W > 0.99
+    core = alone[:, 0] if settings.core == "root" else alone[:, int(np.argmax(alone.sum(0)))]
+    return HandEntity(name, tuple(rig.labels), rest, core, rig, settings)
+
+
+def hand_entity(rig, name: str) -> HandEntity:
+    """A hand's entity (rig_entity with a hand's settings)."""
+    return rig_entity(rig, name)
 
 
 class HandTracker:
@@ -80,7 +126,11 @@ class HandTracker:
         self.core = np.asarray(hand.core, bool)
         self.last = np.full(self.M, -1)        # frame each marker was last labelled
         d = np.sqrt(((self.rest[:, None] - self.rest[None]) ** 2).sum(-1))
-        self.W = np.exp(-(d / cfg.carry_sigma) ** 2)
+        from .marker_solve import FitConfig
+
+        self.set = hand.settings
+        self.fit_cfg = self.set.fit if self.set.fit is not None else FitConfig()
+        self.W = np.exp(-(d / (self.set.carry_sigma or cfg.carry_sigma)) ** 2)
         np.fill_diagonal(self.W, 0.0)
         self.base = base                        # the object's base tracker (object-relative re-finding)
         self.rel = None                         # hand core pose in the base's frame, when last both seen
@@ -92,7 +142,7 @@ class HandTracker:
         self.disowned = 0
         self.need_search = True
         self.points = None   # (T, P, 3) the points labelled (set by label_points)
-        a, b = np.nonzero((d < SWAP_NEAR) & ~np.eye(self.M, dtype=bool))
+        a, b = np.nonzero((d < self.set.swap_near) & ~np.eye(self.M, dtype=bool))
         self.pairs = np.stack([a, b], 1)        # (n, 2) both orders: a's point tried as b's
 
     # -- prediction ---------------------------------------------------------------------------------
@@ -129,9 +179,9 @@ class HandTracker:
         free = frame.free.nonzero()[0]
         if not len(free):
             return
-        near = pairwise(frame.pts[free], frame.pts[mine[mine >= 0]]).min(1) < NEAR_HAND
+        near = pairwise(frame.pts[free], frame.pts[mine[mine >= 0]]).min(1) < self.set.near
         if near.any():
-            self._rig_pass(f, frame, cont, column, why, RIG_GATE)
+            self._rig_pass(f, frame, cont, column, why, self.set.rig_gate)
 
     def finish(self, f, column):
         done = column[self.index] >= 0
@@ -201,17 +251,17 @@ class HandTracker:
         what it gathered (all hypotheses in one batch per gate) -> per hypothesis that holds [markers gathered,
         rms metres, (M, 3) the fitted rig's markers, its fit (R, t), (M, 3) the points gathered]."""
         from .kinematics import positions
-        from .marker_solve import FitConfig, FrameProblem, solve_frames
+        from .marker_solve import FrameProblem, solve_frames
         from .tracking import init_frames
 
         if not poses or self.hand.rig is None:
             return []
         kin = self._kinematics()
-        cfg = FitConfig()
+        cfg = self.fit_cfg
         preds = np.stack([self.rest @ R.T + t for R, t in poses])
         alive = np.arange(len(poses))
         R = t = None
-        for level, g in enumerate(COARSE_GATES):
+        for level, g in enumerate(self.set.coarse_gates):
             obs, got = self._gather_all(frame, preds, g, cont)
             keep = got >= 6
             alive, obs = alive[keep], obs[keep]
@@ -273,7 +323,7 @@ class HandTracker:
         within the hand gate and their rms. -> (gathered, rms, (M, 3) prediction, changed); a hypothesis as good
         as the best that labels a pair otherwise leaves that pair out (NaN in the prediction) when `ties`."""
         from .kinematics import positions
-        from .marker_solve import FitConfig, FrameProblem, solve_frames
+        from .marker_solve import FrameProblem, solve_frames
 
         seen = np.isfinite(obs[:, 0])
         a, b = self.pairs.T
@@ -284,7 +334,7 @@ class HandTracker:
         hyp[n, pairs[:, 1]] = obs[pairs[:, 0]]
         hyp[n, pairs[:, 0]] = obs[pairs[:, 1]]
         R, t = self.rig_fit
-        R, t, _ = solve_frames(FrameProblem(self._kinematics(), hyp, FitConfig()), np.repeat(R[:1], B, 0),
+        R, t, _ = solve_frames(FrameProblem(self._kinematics(), hyp, self.fit_cfg), np.repeat(R[:1], B, 0),
                                np.repeat(t[:1], B, 0), 12)
         self.rig_fits += 1
         preds = positions(self._kinematics(), R, t)
@@ -313,12 +363,12 @@ class HandTracker:
     def _rig_predict(self, obs, cold=False, check=True):
         """All markers from the rig fitted to obs (M, 3) (NaN unseen); None when the fit fails."""
         from .kinematics import positions
-        from .marker_solve import FitConfig, FrameProblem, solve_frames
+        from .marker_solve import FrameProblem, solve_frames
         from .tracking import init_frames
 
         self.rig_fits += 1
         kin = self._kinematics()
-        cfg = FitConfig()
+        cfg = self.fit_cfg
         if cold or self.rig_fit is None:
             R, t = init_frames(None, obs[None], cfg, kin=kin)
         else:
@@ -329,7 +379,7 @@ class HandTracker:
         self.rig_fit = (R, t)
         x = positions(kin, R, t)[0]
         res = np.linalg.norm(x - obs, axis=1)
-        if check and np.nanmax(res) > 0.01:   # the fit does not explain what was gathered: no prediction from it
+        if check and np.nanmax(res) > self.set.explains:   # the fit does not explain what was gathered: no prediction from it
             return None
         return x
 
@@ -343,7 +393,7 @@ class HandTracker:
         pred = self._rig_predict(obs, check=False)
         if pred is None:
             return 0
-        off = rows[np.linalg.norm(pred[rows] - obs[rows], axis=1) > RIG_DISOWN]
+        off = rows[np.linalg.norm(pred[rows] - obs[rows], axis=1) > self.set.rig_disown]
         if len(off) and len(off) <= 2:
             k = self.index[off]
             frame.free[column[k]] = True
@@ -354,7 +404,7 @@ class HandTracker:
             rows = np.setdiff1d(rows, off)
         pred[rows] = np.nan
         before = column[self.index] >= 0
-        got = self._assign(frame, pred, np.full(self.M, RIG_GATE), cont, column, why)
+        got = self._assign(frame, pred, np.full(self.M, gate), cont, column, why)
         new = ((column[self.index] >= 0) & ~before).nonzero()[0]
         if np.isin(new, self.pairs[:, 0]).any():   # a marker brought back beside its near twin: exchanges tested
             self._check_swaps(frame, cont, column, why)
@@ -406,4 +456,5 @@ class _Scratch:
         self.pred = self.frame.pred.copy()
 
 
-__all__ = ["HandEntity", "HandTracker", "hand_entity", "LABELLED", "NONE_NEAR"]
+__all__ = ["BODY_SETTINGS", "HandEntity", "HandTracker", "RigSettings", "hand_entity", "rig_entity", "LABELLED",
+           "NONE_NEAR"]

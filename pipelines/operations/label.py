@@ -26,8 +26,9 @@ def needs_labelling(stream) -> bool:
     return len(anonymous_columns(stream)) > 0
 
 
-def entities(obj, calib, subject, *, left_fix=None):
-    """The labeller's view of the take: (RigidPart per object part, Hinge or none, HandEntity per hand)."""
+def entities(obj, calib, subject, *, left_fix=None, body=False):
+    """The labeller's view of the take: (RigidPart per object part, Hinge or none, HandEntity per hand and one for
+    the subject's body when subject.json has one and `body`: measured, not yet at the hands' rates, so off by default)."""
     from articap.solvers.hand_fit import hand_rig
     from articap.solvers.label_hands import hand_entity
     from articap.solvers.labelling import Hinge, RigidPart
@@ -61,7 +62,26 @@ def entities(obj, calib, subject, *, left_fix=None):
             prev = fitted.get(side, {})
             rig = hand_rig(models[side], subject.markers, side, shape=prev.get("shape"), offsets=prev.get("offsets"))
             hands.append(hand_entity(rig, f"hand:{side}"))
+    if subject is not None and subject.body is not None and subject.body.markers and body:
+        hands.append(body_entity(subject))
     return parts, hinges, hands
+
+
+def body_entity(subject):
+    """The labeller's view of the subject's body: its rig (articap.solvers.body_fit) with the shape and marker
+    offsets of its stage I (the layout's mean shape, with a warning, before one)."""
+    from articap.solvers.label_hands import BODY_SETTINGS, rig_entity
+
+    from .body import _rig
+
+    fitted = subject.body.shape is not None
+    _, brig = _rig(subject, fitted=fitted)
+    if not fitted or not subject.body.has_fit(brig.model.name):
+        if fitted:
+            _, brig = _rig(subject, fitted=False)
+        warnings.warn(f"{subject.path}: the body has no stage I fit for this model and layout: labelling predicts "
+                      "its markers from the layout's mean shape (fit stage I on a labelled capture first)")
+    return rig_entity(brig.rig, "body", BODY_SETTINGS)
 
 
 def label_if_raw(stream, obj=None, subject=None, *, wanted=()):
@@ -79,9 +99,9 @@ def label_if_raw(stream, obj=None, subject=None, *, wanted=()):
         return label_capture(stream, obj, None, subject)
 
 
-def label_capture(stream, obj, calib=None, subject=None, *, config=None, left_fix=None):
+def label_capture(stream, obj, calib=None, subject=None, *, config=None, left_fix=None, body=False):
     """Label a capture (module docstring) -> (MarkerStream, report dict: articap.solvers.label_report). obj None:
-    the subject's hands alone (a range-of-motion capture)."""
+    the subject's hands alone (a range-of-motion capture). body : the subject's body markers labelled too (entities)."""
     from articap.capture.layout import match_labels
     from articap.solvers.label_assign import LabelConfig
     from articap.solvers.label_report import label_report
@@ -92,7 +112,7 @@ def label_capture(stream, obj, calib=None, subject=None, *, config=None, left_fi
         raise MarkerDataError(f"{src}: neither an object nor a subject's hand markers: nothing to label it by")
     if obj is not None and not obj.has_markers:
         raise MarkerDataError(f"{src}: object {obj.name} has no markers in object.json: nothing to label it by")
-    parts, hinges, hands = entities(obj, calib, subject, left_fix=left_fix)
+    parts, hinges, hands = entities(obj, calib, subject, left_fix=left_fix, body=body)
     ours = [lab for e in (*parts, *hands) for lab in e.labels]
     named = match_labels(ours, stream.labels, subject=None if obj is None else obj.name)
     anon = anonymous_columns(stream)
