@@ -96,6 +96,67 @@ def test_real_vicon_box_made_raw_gets_its_labels_back(tmp_path):
     assert score["wrong_rate"] <= 0.0005, score
 
 
+def _cluster_object(stream, labels):
+    """A rigid object of a near-rigid cluster that moves throughout the take (new-object wants a still frame): each
+    frame that sees every marker Kabsch-aligned to the first and the median taken, the rest geometry over the take."""
+    import trimesh
+
+    from articap.solvers.label_rigid import kabsch
+    from articap.solvers.objects import ArticulatedObject
+
+    x = np.where(stream.visible[..., None], stream.positions, np.nan)[:, stream.index(list(labels))]
+    full = np.flatnonzero(np.isfinite(x[..., 0]).all(1))
+    ref = x[full[0]] - x[full[0]].mean(0)
+    aligned = []
+    for f in full:
+        R, t = kabsch(x[f], ref)
+        aligned.append(x[f] @ R.T + t)
+    return ArticulatedObject(name="cluster", meshes={"base": trimesh.Trimesh()}, marker_labels=tuple(labels),
+                             marker_parts=("base",) * len(labels), marker_positions=np.median(aligned, 0),
+                             mesh_files={})
+
+
+@pytest.mark.parametrize("name,labels", [
+    # NDI Optotrak, 30 Hz, 29 frames: two of its 8-marker rigid bodies (inter-distances within 2 mm over the take),
+    # each labelled among the other 46 markers
+    ("Optotrak.c3d", [f"Marker_{i}" for i in range(5, 13)]),
+    ("Optotrak.c3d", [f"Marker_{i}" for i in range(25, 33)]),
+    # Qualisys, 200 Hz, 340 frames, a gait subject's skin markers: the head's four are the most rigid set (within
+    # 5 mm; no three markers stay within 2 mm), labelled among the other 51
+    ("Qualisys.c3d", ["L_HDF", "L_HDB", "R_HDB", "R_HDF"]),
+])
+def test_real_rigid_clusters_of_other_systems_made_raw_get_their_labels_back(name, labels):
+    """Another system's labelled C3D made raw (every label removed, pieces, swaps, ghosts): a near-rigid cluster of
+    its markers, made an object, gets its labels back among the others as distractors. (BTS.c3d, 22 skin markers
+    with 52 % gaps, has no three markers within 8 mm of rigid: nothing there to label by geometry.)"""
+    import warnings
+
+    from articap.capture.formats import read_markers
+    from articap.capture.layout import match_labels
+    from articap.pipelines.operations.label import label_capture
+
+    path = shared_data("c3d", name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        stream = read_markers(path)
+    obj = _cluster_object(stream, labels)
+    raw, truth = make_raw(stream, np.random.default_rng(7), swaps=6, ghosts_per_s=4.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")   # a hand-made object with no meshes
+        labelled, _ = label_capture(raw, obj, None, None)
+    names = list(truth["labels"])
+    tc = truth["column"][:, [names.index(s) for s in labels]]
+    got = labelled.select(list(match_labels(labels, labelled.labels)))
+    raw_pos = np.where(raw.visible[..., None], raw.positions, np.nan)
+    col = np.full(tc.shape, -1)
+    for k in range(len(labels)):
+        for t in np.flatnonzero(np.isfinite(got.positions[:, k, 0])):
+            col[t, k] = np.flatnonzero(np.all(raw_pos[t] == got.positions[t, k], axis=1))[0]
+    score = score_labels(col, tc)
+    assert score["recall"] >= 0.995, score
+    assert score["wrong_rate"] <= 0.0005, score
+
+
 @pytest.fixture(scope="module")
 def raw_dataset(tmp_path_factory):
     """A box dataset as `articap synth --raw` writes it (a 1 s take), box calibrated and stage I fitted."""

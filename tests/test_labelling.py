@@ -154,3 +154,16 @@ def test_a_hands_thumb_tip_markers_taken_for_each_other_are_exchanged_by_the_rig
     pred = mean._unswap(frame, np.full(len(x), -1), obs)[2]
     for m in (a, b):
         assert not np.isfinite(pred[m, 0]) or np.linalg.norm(pred[m] - x[m]) < 0.003
+
+
+def test_second_principal_spread_in_closed_form_agrees_with_lapack(rng):
+    from articap.solvers.label_rigid import spread
+
+    for i in range(300):
+        n = int(rng.integers(3, 8))
+        pts = rng.normal(scale=0.03, size=(n, 3))
+        if i % 2:   # nearly collinear, the spread near the labellers' 1-2 mm thresholds
+            pts = np.outer(rng.normal(size=n), rng.normal(size=3)) * 0.03 + rng.normal(scale=0.002, size=(n, 3))
+        c = pts - pts.mean(0)
+        ref = np.sqrt(max(np.linalg.eigvalsh(c.T @ c / n)[1], 0.0))
+        assert abs(spread(pts) - ref) < 1e-9   # metres
