@@ -167,3 +167,22 @@ def test_second_principal_spread_in_closed_form_agrees_with_lapack(rng):
         c = pts - pts.mean(0)
         ref = np.sqrt(max(np.linalg.eigvalsh(c.T @ c / n)[1], 0.0))
         assert abs(spread(pts) - ref) < 1e-9   # metres
+
+
+def test_a_body_rig_is_found_by_its_head_markers_a_hand_by_its_wrist_and_back():
+    """The core that finds a lost rig by geometry: a hand's markers skinned to its root alone; a body's (its pelvis
+    markers blend with the spine and hips) the head's four, the joint with the most markers skinned to it alone."""
+    from articap.sim.bodies import body_model
+    from articap.sim.interaction import hand_models, simulate_interaction
+    from articap.sim.objects import procedural_objects
+    from articap.solvers.body_fit import body_rig
+    from articap.solvers.hand_fit import hand_rig
+    from articap.solvers.label_hands import BODY_SETTINGS, hand_entity, rig_entity
+
+    model, layout = body_model()
+    body = rig_entity(body_rig(model, layout).rig, "body", BODY_SETTINGS)
+    assert set(np.array(body.labels)[body.core]) == {"LFHD", "RFHD", "LBHD", "RBHD"}
+    _, tr = simulate_interaction(procedural_objects()["box"], 12, 120.0, np.random.default_rng(0), name="t")
+    rig = hand_rig(hand_models()["left"], tr["layout"], "left")
+    hand = hand_entity(rig, "hand:left")
+    assert hand.core.sum() >= 3 and np.array_equal(hand.core, rig.kinematics().W[:, 0] > 0.99)
