@@ -62,6 +62,9 @@ class RigSettings:
                   alone (a hand's wrist and back); "largest": those of the joint that has the most markers
                   skinned to it alone (a body's head: its pelvis markers blend with the spine and hips)
     coarse_gates: the coarse search's gates, widest first
+    constrained : the rig predicts only markers whose segment and those below it have two markers in the fit (a
+                  body's limb none of whose markers is seen stays at the model's mean pose, and one alone the fit
+                  bends it to: a guess either way)
     """
 
     rig_gate: float = RIG_GATE
@@ -73,12 +76,13 @@ class RigSettings:
     fit: object = None
     core: str = "root"
     coarse_gates: tuple = COARSE_GATES
+    constrained: bool = False
 
 
 #: a body's: skin markers over a whole person (tens of centimetres apart, a stage-I fit leaving some of them
 #: 5-15 mm off on a real capture: the upper arm's over the biceps and triceps)
 BODY_SETTINGS = RigSettings(rig_gate=0.02, rig_disown=0.025, explains=0.03, carry_sigma=0.08, near=0.08,
-                            core="largest", coarse_gates=(0.12, 0.06, 0.03, 0.02, 0.012))
+                            core="largest", coarse_gates=(0.12, 0.06, 0.03, 0.02, 0.012), constrained=True)
 
 
 @dataclass(frozen=True, eq=False)
@@ -244,6 +248,7 @@ class HandTracker:
                 not np.allclose(scored[1][2], scored[0][2], atol=cfg.hand_gate):
             return 0
         _, _, pred, self.rig_fit = self._settle(frame, cont, scored[0])
+        self._drop_guesses(pred, np.isfinite(scored[0][4][:, 0]))
         return self._assign(frame, pred, np.full(self.M, cfg.hand_gate), cont, column, why)
 
     def _coarse(self, frame, poses, cont):
@@ -282,6 +287,16 @@ class HandTracker:
         rms = np.sqrt(np.nansum(((preds - obs) ** 2).sum(-1), 1) / np.maximum(rows.sum(1), 1))
         out = [[int(got[h]), float(rms[h]), preds[h], (R[h:h + 1], t[h:h + 1]), obs[h]] for h in range(len(alive))]
         return out
+
+    def _drop_guesses(self, pred, seen):
+        """With `constrained` settings: NaN (in place) the predictions (M, 3) of markers the seen ones (M,) bool do not
+        pin: fewer than two seen on their segment or below it."""
+        if not self.set.constrained:
+            return
+        kin = self._kinematics()
+        dom = np.argmax(kin.W, 1)
+        pinned = (kin.subtree[dom][:, dom[seen]] > 0).sum(1) >= 2   # one alone: the fit bends the limb to it
+        pred[~pinned] = np.nan
 
     def _settle(self, frame, cont, hyp):
         """The chosen hypothesis of `_coarse` with its near markers' exchanges tested (`_unswap`)."""
@@ -403,6 +418,7 @@ class HandTracker:
             self.disowned += len(off)
             rows = np.setdiff1d(rows, off)
         pred[rows] = np.nan
+        self._drop_guesses(pred, column[self.index] >= 0)
         before = column[self.index] >= 0
         got = self._assign(frame, pred, np.full(self.M, gate), cont, column, why)
         new = ((column[self.index] >= 0) & ~before).nonzero()[0]
