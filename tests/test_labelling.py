@@ -154,3 +154,35 @@ def test_a_hands_thumb_tip_markers_taken_for_each_other_are_exchanged_by_the_rig
     pred = mean._unswap(frame, np.full(len(x), -1), obs)[2]
     for m in (a, b):
         assert not np.isfinite(pred[m, 0]) or np.linalg.norm(pred[m] - x[m]) < 0.003
+
+
+def test_second_principal_spread_in_closed_form_agrees_with_lapack(rng):
+    from articap.solvers.label_rigid import spread
+
+    for i in range(300):
+        n = int(rng.integers(3, 8))
+        pts = rng.normal(scale=0.03, size=(n, 3))
+        if i % 2:   # nearly collinear, the spread near the labellers' 1-2 mm thresholds
+            pts = np.outer(rng.normal(size=n), rng.normal(size=3)) * 0.03 + rng.normal(scale=0.002, size=(n, 3))
+        c = pts - pts.mean(0)
+        ref = np.sqrt(max(np.linalg.eigvalsh(c.T @ c / n)[1], 0.0))
+        assert abs(spread(pts) - ref) < 1e-9   # metres
+
+
+def test_a_body_rig_is_found_by_its_head_markers_a_hand_by_its_wrist_and_back():
+    """The core that finds a lost rig by geometry: a hand's markers skinned to its root alone; a body's (its pelvis
+    markers blend with the spine and hips) the head's four, the joint with the most markers skinned to it alone."""
+    from articap.sim.bodies import body_model
+    from articap.sim.interaction import hand_models, simulate_interaction
+    from articap.sim.objects import procedural_objects
+    from articap.solvers.body_fit import body_rig
+    from articap.solvers.hand_fit import hand_rig
+    from articap.solvers.label_hands import BODY_SETTINGS, hand_entity, rig_entity
+
+    model, layout = body_model()
+    body = rig_entity(body_rig(model, layout).rig, "body", BODY_SETTINGS)
+    assert set(np.array(body.labels)[body.core]) == {"LFHD", "RFHD", "LBHD", "RBHD"}
+    _, tr = simulate_interaction(procedural_objects()["box"], 12, 120.0, np.random.default_rng(0), name="t")
+    rig = hand_rig(hand_models()["left"], tr["layout"], "left")
+    hand = hand_entity(rig, "hand:left")
+    assert hand.core.sum() >= 3 and np.array_equal(hand.core, rig.kinematics().W[:, 0] > 0.99)
