@@ -40,7 +40,7 @@ import numpy as np
 from articap.capture.stream import MarkerStream
 from articap.errors import LayoutError, ModelError
 
-from .kinematics import Kinematics, make_kinematics
+from .kinematics import Kinematics, chain, make_kinematics
 from .lbs import LBSModel
 from .marker_rig import MarkerRig, make_rig
 from .marker_solve import FitConfig
@@ -62,6 +62,13 @@ BODY_SHAPE = ShapeConfig(cover=3, shape_prior=0.002)
 MARKER_ERROR = 0.001
 #: metres of equivalent marker error of a hand joint target (see the module docstring): one body marker's
 HAND_COUPLING = 0.001
+#: Gauss-Newton iterations of the body's sequence estimate (cfg.sequence): on a real capture (Vicon.c3d) the
+#: tracked poses of weakly seen joints (a segment's twist) jump, and one step from them under the acceleration
+#: prior overshoots; a few more settle
+SEQUENCE_ITERATIONS = 4
+#: the body joints whose hand targets the sequence estimate sees (a coupled fit): each hand's wrist and finger
+#: bases, placed by the joints down to the wrist
+HAND_BASES = tuple(f"_{n}" for n in ("wrist", "index1", "middle1", "pinky1", "ring1", "thumb1"))
 #: MANO's 21 joints by name (0 wrist, 1-15 fingers in MANO order; 16-20 the tips thumb..pinky)
 MANO_JOINTS = ("wrist", *(f"{f}{k}" for f in ("index", "middle", "pinky", "ring", "thumb") for k in (1, 2, 3)))
 
@@ -293,6 +300,57 @@ def _coupled_rig(brig: BodyRig, ids: np.ndarray, scale: float) -> tuple[_TargetR
     return rig, keep
 
 
+def _marked_sequence(brig: BodyRig, keep, obs, cfg, R, t, valid, *, ids=(), targets=None, scale: float = 1.0):
+    """Stage II's sequence estimate (cfg.sequence) over the joints that move the body's own markers
+    and the hands' wrists, from the tracked R (T, J_c, 3, 3), t (T, 3) of a rig on the joints `keep` (brig.keep, or the
+    coupled rig's wider tree; NaN where invalid) -> R, t with those joints re-estimated.
+
+    obs : (T, M, 3) metres, the body markers; ids (K,), targets (T, K, 3) scaled by `scale`: the hand targets of
+    a coupled fit (_coupled_rig). The estimate covers the joints that move the body markers and those that move
+    the hands' wrists and finger bases (HAND_BASES: the arms down to the wrists), and sees those targets; the
+    finger joints, which only the hands' targets move, keep their per-frame fit to the hands' own sequence
+    estimates with their world rotations kept: 3 J + 3 unknowns a frame for the body's J joints (24 of the open
+    body's 54 with Plug-in Gait), not for every finger joint too."""
+    from threadpoolctl import threadpool_limits
+
+    from .hand_sequence import hand_sequence
+
+    names = joint_names(brig.model)
+    ids = np.asarray(ids, np.intp)
+    base = np.array([j < len(names) and names[j].endswith(HAND_BASES) for j in ids], bool)
+    inner = brig.keep
+    if base.any():   # the joints down to the wrists join the estimate (a hand's chain without body markers too)
+        rig, inner = _coupled_rig(brig, ids[base], scale)
+        kin, o = rig.kinematics(), np.concatenate([obs, targets[:, base]], axis=1)
+    else:
+        kin, o = brig.rig.kinematics(), obs
+    cols = np.searchsorted(keep, inner)             # the estimate's joints among the tracked rig's
+    Rs = np.where(valid[:, None, None, None], R[:, cols], np.eye(3))
+    ts = np.where(valid[:, None], t, 0.0)
+    with threadpool_limits(limits=1, user_api="blas"):   # products of (3 J + 3)-square blocks
+        Rs, ts, _ = hand_sequence(kin, o, cfg, Rs, ts, valid, iterations=SEQUENCE_ITERATIONS)
+    model, J = brig.model, brig.model.n_joints
+    v = np.flatnonzero(valid)
+    at = np.full(J, -1)
+    at[keep] = np.arange(len(keep))
+    parents = np.array([-1] + [int(at[model.parents[j]]) for j in keep[1:]])
+    R_old, R, t = R[v], R.copy(), t.copy()
+    R[np.ix_(v, cols)] = Rs[v]
+    t[v] = ts[v]
+    # a hand-only joint on a re-estimated one keeps its world rotation (what the hand's targets fitted), so the
+    # fingers are not turned by the wrist's smoothing
+    inner = np.isin(np.arange(len(keep)), cols)
+    edge = [i for i in range(1, len(keep)) if not inner[i] and inner[parents[i]]]
+    if edge:
+        zero = np.zeros((len(keep), 3))
+        G_old, _ = chain(parents, zero, R_old)
+        G_new, _ = chain(parents, zero, R[v])
+        for i in edge:
+            p = parents[i]
+            R[v, i] = np.swapaxes(G_new[:, p], -1, -2) @ G_old[:, p] @ R_old[:, i]
+    return R, t
+
+
 def fit_body_shape(brig: BodyRig, captures: list[np.ndarray], cfg: FitConfig = BODY_FIT,
                    shape_cfg: ShapeConfig = BODY_SHAPE) -> tuple[BodyRig, dict]:
     """Stage I: the body's shape and every marker's offset from frames chosen over the captures (each
@@ -314,7 +372,10 @@ def fit_body_sequence(brig: BodyRig, obs: np.ndarray, cfg: FitConfig = BODY_FIT,
         raise LayoutError(f"body (model {brig.model.name}): the hands' joints hold {len(targets)} frames, the "
                           f"body's markers {len(obs)}")
     if not len(ids) or not np.isfinite(targets).any():
-        res = track(brig.rig, obs, cfg)
+        res = track(brig.rig, obs, replace(cfg, sequence=False))
+        if cfg.sequence and res.valid.sum() >= 3:
+            R, t = _marked_sequence(brig, brig.keep, obs, cfg, res.R, res.t, res.valid)
+            res = track_result(brig.rig.kinematics(), obs, R, t, res.valid, res.n_seen)
         pose, trans, joints = solved_pose(brig.model, res, brig.shape, brig.keep)
     else:
         if not coupling > 0:
@@ -325,9 +386,13 @@ def fit_body_sequence(brig: BodyRig, obs: np.ndarray, cfg: FitConfig = BODY_FIT,
         body_ok = n_seen >= cfg.min_markers
         # targets only where the body's own markers make the frame valid (they never make one valid)
         tgt = np.where(body_ok[:, None, None], targets * scale, np.nan)
-        res = track(rig, np.concatenate([obs, tgt], axis=1), cfg)
+        res = track(rig, np.concatenate([obs, tgt], axis=1), replace(cfg, sequence=False))
+        valid = res.valid & body_ok
+        R, t = res.R, res.t
+        if cfg.sequence and valid.sum() >= 3:
+            R, t = _marked_sequence(brig, keep, obs, cfg, R, t, valid, ids=ids, targets=tgt, scale=scale)
         # the body markers' residuals alone (MarkerRig.kinematics: the real markers on the widened sub-tree)
-        res = track_result(MarkerRig.kinematics(rig), obs, res.R, res.t, res.valid & body_ok, n_seen)
+        res = track_result(MarkerRig.kinematics(rig), obs, R, t, valid, n_seen)
         pose, trans, joints = solved_pose(brig.model, res, brig.shape, keep)
     return BodyFit(brig.model.name, joint_names(brig.model), brig.labels, pose, trans, brig.shape.copy(), joints,
                    res.valid.copy(), res.fitting_err, res.n_seen, res.residual)

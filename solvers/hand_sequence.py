@@ -40,6 +40,17 @@ CV_SHARE, CV_WINDOW, CV_WINDOWS = 0.25, 240, 2
 SEQUENCE_PIECE, SEQUENCE_OVERLAP = 1024, 80
 #: frames whose normal equations are built at once (the dense Jacobian is (B, M, 3, 3 J + 3))
 PIECE = 512
+#: a larger rig's pieces (sequence_piece): at most this many times a hand piece's memory (its 3 J + 3 = 51
+#: unknowns a frame), never shorter than MIN_SEQUENCE_PIECE frames
+SEQUENCE_UNKNOWNS, SEQUENCE_MEMORY, MIN_SEQUENCE_PIECE = 51, 2.0, 256
+
+
+def sequence_piece(n_unknowns: int) -> int:
+    """Frames solved at once for a rig of n_unknowns a frame: SEQUENCE_PIECE up to a hand's, shorter for a
+    larger rig (a body's 3 J + 3 = 75 or more: 946 frames, ~250 MB) so that the (frames, n, n) arrays of a
+    piece grow with n at most to SEQUENCE_MEMORY times a hand piece's."""
+    scale = SEQUENCE_MEMORY * (SEQUENCE_UNKNOWNS / max(int(n_unknowns), 1)) ** 2
+    return int(min(SEQUENCE_PIECE, max(MIN_SEQUENCE_PIECE, SEQUENCE_PIECE * scale)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -189,10 +200,11 @@ def cv_frames(T: int) -> np.ndarray:
 
 
 def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, factor: float | None = None,
-                  holdout: int = 10, iterations: int = 1):
+                  holdout: int = 10, iterations: int = 1, piece: int | None = None):
     """The sequence estimate from tracked poses R (T, J, 3, 3), t (T, 3) on the valid frames -> R, t, report.
 
     factor : None (cross-validation over CV_FACTORS), or the factor on the acceleration variance.
+    piece : frames solved at once (None: sequence_piece of the rig's 3 J + 3 unknowns).
     """
     obs = np.asarray(obs, dtype=np.float64)
     T, J = R.shape[:2]
@@ -229,7 +241,8 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, factor: 
     W = weights(factor)
     R2, t2 = R.copy(), t.copy()
     c0 = c1 = 0.0
-    for lo, hi, a, b in overlapping_pieces(T, SEQUENCE_PIECE, SEQUENCE_OVERLAP):
+    piece = sequence_piece(3 * J + 3) if piece is None else int(piece)
+    for lo, hi, a, b in overlapping_pieces(T, piece, SEQUENCE_OVERLAP):
         Rp, tp, s0, s1 = refine_sequence(kin, obs[lo:hi], cfg, R[lo:hi], t[lo:hi], valid[lo:hi], W[lo:max(hi - 2, lo)],
                                          iterations=iterations)
         R2[a:b], t2[a:b] = Rp[a - lo:b - lo], tp[a - lo:b - lo]

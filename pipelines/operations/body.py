@@ -106,12 +106,15 @@ def hand_joints(path) -> dict:
     return out
 
 
-def stage_two(subject, stream, *, hands: dict | None = None, coupling: float | None = None):
+def stage_two(subject, stream, *, hands: dict | None = None, coupling: float | None = None, sequence: bool = True):
     """Stage II of the body with the subject's stored stage I -> (BodyFit, {"valid", "frames", "marker_rms_mm",
-    "model", "hands_coupled"}). A body without a stage I fit for its model and layout is refused.
+    "model", "hands_coupled", "sequence"}). A body without a stage I fit for its model and layout is refused.
     hands : {side: (T, 21, 3) metres} the hands' fitted joints (hand_joints of hands.npz): the body's wrists and
-    fingers are coupled to them (articap.solvers.body_fit); coupling : metres (HAND_COUPLING when None)."""
-    from articap.solvers.body_fit import fit_body_sequence
+    fingers are coupled to them (articap.solvers.body_fit); coupling : metres (HAND_COUPLING when None);
+    sequence : the sequence estimate of every frame at once after tracking (False: per frame, as tracked)."""
+    from dataclasses import replace
+
+    from articap.solvers.body_fit import BODY_FIT, fit_body_sequence
     from articap.solvers.rig_fit import observations
 
     from .markers import measured
@@ -131,9 +134,10 @@ def stage_two(subject, stream, *, hands: dict | None = None, coupling: float | N
         raise LayoutError(f"{src}: the hands' fit holds {len(next(iter(hands.values())))} frames, the capture "
                           f"{stream.n_frames}; solve the hands again")
     fit = fit_body_sequence(brig, observations(measured(body_labelled(stream, subject.body.markers)), brig.rig),
-                            hand_joints=hands, coupling=HAND_COUPLING if coupling is None else coupling)
+                            replace(BODY_FIT, sequence=bool(sequence)), hand_joints=hands,
+                            coupling=HAND_COUPLING if coupling is None else coupling)
     if fit.marker_rms > POOR_FIT_RMS:
         warnings.warn(f"{src}: body: marker RMS {fit.marker_rms * 1e3:.1f} mm is far above marker noise; check the "
                       "body layout's vertex ids and that the capture's labels are this subject's")
     return fit, {"valid": int(fit.valid.sum()), "frames": len(fit.valid), "marker_rms_mm": fit.marker_rms * 1e3,
-                 "model": model.name, "hands_coupled": sorted(hands)}
+                 "model": model.name, "hands_coupled": sorted(hands), "sequence": bool(sequence)}

@@ -59,6 +59,7 @@ SETTINGS = {
     "calibration_max_rms_mm": (3.0, "calibrate: refuse an axis fit with a larger RMS marker residual, mm"),
     "hand_smooth": (0, "hands: temporal smoothing sweeps of the tracked stage II (before hand_sequence when on)"),
     "hand_sequence": (True, "hands: stage II as one sequence estimate of every frame (false: per frame, as tracked)"),
+    "body_sequence": (True, "body: stage II as one sequence estimate of every frame (false: per frame, as tracked)"),
     "contact_threshold_mm": (3.0, "contact: under-shooting distance that counts as contact, mm"),
     "penetration_cutoff_mm": (10.0, "contact: deepest penetration labelled as contact, mm"),
     "export_glb": (False, "export: one animated GLB of the sequence"),

@@ -206,7 +206,8 @@ def _body(ctx):
         if ctx.subject.body is not None:   # a subject without a body is the usual case: no warning for it
             warnings.warn(f"body skipped: {why}")
         return [], {"body": why}
-    fit, stats = stage_two(ctx.subject, stream, hands=hand_joints(ctx.path("hands.npz")))
+    fit, stats = stage_two(ctx.subject, stream, hands=hand_joints(ctx.path("hands.npz")),
+                           sequence=ctx.settings["body_sequence"])
     prov = _provenance(ctx, stream, f"subject:{ctx.subject.folder.name}")
     arrays = body_arrays(fit, ctx.subject.body.model)
     written = [save_body(ctx.folder, arrays, provenance=prov)]
@@ -317,7 +318,7 @@ STAGE_TABLE = {
                lambda c: {"markers": c.digest(MARKERS), "object": c.object_digest}, _object),
     "hands": (("hand_smooth", "hand_sequence", "export_rate", "allow_missing_markers"),
               lambda c: {"markers": c.digest(MARKERS), "subject": c.subject_digest}, _hands),
-    "body": ((), lambda c: {"markers": c.digest(MARKERS), "subject": c.subject_digest,
+    "body": (("body_sequence",), lambda c: {"markers": c.digest(MARKERS), "subject": c.subject_digest,
                             "hands_fit": c.digest("hands.npz")}, _body),
     "contact": (("contact_threshold_mm", "penetration_cutoff_mm"),
                 lambda c: {"sequence": c.digest("sequence.json"), "object_fit": c.digest("object.npz"),
