@@ -12,6 +12,11 @@ hands, pelvis, legs; articap.sim.bodies.body_model), the joints of segments that
 turn from a shoulder's, the prior decides) held at rest in the motion; then the stand-in body (sim.stand_in_body: 19 joints, 57 markers,
 dense random pose correctives). Capture: a sampled shape, 20 s of reach-and-hold at 120 Hz, 0.5 mm noise, 5 %
 gaps. One core (BLAS threads pinned to 1).
+
+Stage II as a sequence estimate (FitConfig.sequence, the pipeline's body_sequence) against the per-frame fit on
+each body's capture: >= 120 frames/s, MPJPE no worse, ACC (root-relative joints) at least 2x lower, the fastest
+5 % of frames no worse; the same coupled to both hands' joints; and the real Vicon.c3d (when it is on the
+machine): the markers' median residual per frame against the sequence estimate, and at held-out samples.
 """
 from __future__ import annotations
 
@@ -22,6 +27,8 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import sys
 import time
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 from _timing import target
@@ -30,6 +37,7 @@ from bench_hands import baseline
 from articap.geometry.rotations import axis_angle_to_matrix, log_so3
 from articap.sim.bodies import reach_hold_motion, simulate_body
 from articap.solvers import marker_solve
+from articap.solvers.arctic_metrics import acc_error
 from articap.solvers.body_fit import BODY_FIT, body_rig, fit_body_sequence, fit_body_shape
 from articap.solvers.evaluation import mpjpe, rest_shape_error
 from articap.solvers.kinematics import positions
@@ -90,6 +98,7 @@ def run(what: str, model, layout, still, rng) -> bool:
           f"{vert * 1e3:.2f} mm ({target(vert * 1e3, '<=', 5, ' mm')}), marker RMS {fit.marker_rms * 1e3:.3f} mm "
           f"({target(fit.marker_rms * 1e3, '<=', 1, ' mm')})")
 
+    seq_ok = sequence_lines(model, brig, obs_all, truth, fit, fps)
     if brig.rig.kinematics().posedirs is None:   # the sparse assembly against the dense one, same frames
         marker_solve.SPARSE_NORMAL = False
         try:
@@ -125,15 +134,131 @@ def run(what: str, model, layout, still, rng) -> bool:
     print(f"ratio (same frames): {ratio:.1f}x ({target(ratio, '>=', 20, 'x')}); whole-capture throughput vs "
           f"baseline: {fps / (N / t_base):.0f}x")
     ok = (fit.marker_rms <= 1e-3 and e_ours <= e_base + 0.5e-3 and err <= 5e-3 and vert <= 5e-3
-          and shape_err <= 3e-3)
+          and shape_err <= 3e-3 and seq_ok)
     if not ok:
         print("FAIL: accuracy outside MPJPE <= 5 mm, vertex <= 5 mm, RMS <= 1 mm, shape <= 3 mm, or worse than the "
               "baseline on the same frames")
     return ok
 
 
+def _scores(fit, truth, fast):
+    """MPJPE (m), ACC of the root-relative joints (m/s^2), MPJPE over the `fast` frames (m)."""
+    e, per = mpjpe(fit.joints, truth["joints"], fit.valid)
+    rel, rel_t = fit.joints - fit.joints[:, :1], truth["joints"] - truth["joints"][:, :1]
+    return e, float(np.nanmean(acc_error(rel, rel_t, RATE, fit.valid))), float(per[fast & fit.valid].mean())
+
+
+def fastest(truth, share=0.05):
+    """(T,) bool: the `share` of frames whose root-relative joints move fastest (central differences)."""
+    rel = truth["joints"] - truth["joints"][:, :1]
+    speed = np.full(len(rel), -np.inf)
+    speed[1:-1] = np.linalg.norm(rel[2:] - rel[:-2], axis=-1).mean(1)
+    return speed >= np.percentile(speed[1:-1], 100 * (1 - share))
+
+
+def sequence_lines(model, brig, obs, truth, per, per_fps) -> bool:
+    """Stage II as a sequence estimate (FitConfig.sequence) against the per-frame fit `per` on the same capture:
+    speed (>= 120 frames/s, real time at 120 Hz), MPJPE no worse, ACC at least 2x lower, the fastest 5 % of
+    frames no worse (0.1 mm allowed), marker RMS <= 1 mm."""
+    cfg = replace(BODY_FIT, sequence=True)
+    fit_body_sequence(brig, obs[:240], cfg)   # warm-up
+    t0 = time.perf_counter()
+    seq = fit_body_sequence(brig, obs, cfg)
+    dt = time.perf_counter() - t0
+    fps = len(obs) / dt
+    fast = fastest(truth)
+    (e0, a0, f0), (e1, a1, f1) = _scores(per, truth, fast), _scores(seq, truth, fast)
+    v = seq.valid
+    vert = np.linalg.norm(forward(model, seq.pose[v][::10], seq.shape, seq.trans[v][::10]).vertices
+                          - forward(model, truth["pose"][v][::10], truth["shape"], truth["trans"][v][::10]).vertices,
+                          axis=-1).mean()
+    print(f"sequence estimate: {fps:.0f} frames/s ({target(fps, '>=', 120)}; per frame {per_fps:.0f}), MPJPE "
+          f"{e0 * 1e3:.2f} -> {e1 * 1e3:.2f} mm ({target(e1 * 1e3, '<=', e0 * 1e3, ' mm')}), mean vertex error "
+          f"{vert * 1e3:.2f} mm, marker RMS {seq.marker_rms * 1e3:.3f} mm ({target(seq.marker_rms * 1e3, '<=', 1, ' mm')})")
+    print(f"  ACC {a0:.1f} -> {a1:.1f} m/s^2: {a0 / a1:.1f}x lower ({target(a0 / a1, '>=', 2, 'x')}); fastest 5 % of "
+          f"frames MPJPE {f0 * 1e3:.2f} -> {f1 * 1e3:.2f} mm ({target(f1 * 1e3, '<=', f0 * 1e3 + 0.1, ' mm')})")
+    return bool(e1 <= e0 and a1 * 2 <= a0 and f1 <= f0 + 1e-4 and seq.marker_rms <= 1e-3)
+
+
+def coupled(rng) -> bool:
+    """The open body coupled to both hands' joints (the truth's with 0.3 mm noise, as hands.npz gives them), 4 s:
+    per frame against the sequence estimate (speed, MPJPE, ACC)."""
+    from articap.solvers.open_body import LEFT_FINGERS, LEFT_WRIST, RIGHT_FINGERS, RIGHT_WRIST
+
+    model, layout, still = open_body_and_layout(rng)
+    J = model.n_joints
+    pose, trans = reach_hold_motion(model, int(4 * RATE), RATE, rng, still=still)
+    stream, truth = simulate_body(model, layout, pose, rng.normal(size=model.n_shape), trans, RATE, rng, noise=0.0005)
+    brig = body_rig(model, layout, shape=truth["shape"], offsets=truth["offsets"])
+    obs = observations(stream, brig.rig)
+    gt = truth["joints"]
+    hands = {"left": gt[:, np.r_[LEFT_WRIST, LEFT_FINGERS, J:J + 5]],
+             "right": gt[:, np.r_[RIGHT_WRIST, RIGHT_FINGERS, J + 5:J + 10]]}
+    hands = {s: h + rng.normal(scale=3e-4, size=h.shape) for s, h in hands.items()}
+    fit_body_sequence(brig, obs[:60], hand_joints={s: h[:60] for s, h in hands.items()})   # warm-up
+    fast = fastest(truth)
+    out = {}
+    for name, cfg in (("per frame", BODY_FIT), ("sequence", replace(BODY_FIT, sequence=True))):
+        t0 = time.perf_counter()
+        fit = fit_body_sequence(brig, obs, cfg, hand_joints=hands)
+        out[name] = (len(obs) / (time.perf_counter() - t0), *_scores(fit, truth, fast))
+    (p_fps, e0, a0, f0), (s_fps, e1, a1, f1) = out["per frame"], out["sequence"]
+    print(f"== coupled to both hands' joints (0.3 mm noise), {len(obs)} frames: per frame {p_fps:.0f} frames/s, "
+          f"sequence {s_fps:.0f} frames/s; MPJPE {e0 * 1e3:.2f} -> {e1 * 1e3:.2f} mm "
+          f"({target(e1 * 1e3, '<=', e0 * 1e3, ' mm')}), ACC {a0:.1f} -> {a1:.1f} m/s^2 ({a0 / a1:.1f}x lower, "
+          f"{target(a0 / a1, '>=', 2, 'x')}), fastest 5 % {f0 * 1e3:.2f} -> {f1 * 1e3:.2f} mm")
+    return bool(e1 <= e0 and 2 * a1 <= a0 and f1 <= f0 + 1e-4)
+
+
+VICON = Path(__file__).resolve().parents[2] / "shared" / "data" / "c3d" / "Vicon.c3d"
+
+
+def vicon() -> bool:
+    """The real Vicon.c3d (Daphnee, 580 frames at 100 Hz, the daphnee-vicon layout, the default stage I): the
+    median over the markers of each marker's median residual, every frame, and at held-out samples (every
+    tenth sample of each marker left out of stage II), per frame against the sequence estimate."""
+    import warnings
+
+    from articap.capture.formats.c3d import read_c3d
+    from articap.pipelines.operations.body import body_labelled
+    from articap.solvers.body_bootstrap import per_marker_median
+    from articap.solvers.body_landmarks import open_layout
+    from articap.solvers.open_body import open_body
+
+    if not VICON.is_file():
+        print(f"== Vicon.c3d: skipped, {VICON} is not on this machine")
+        return True
+    lay = open_layout("daphnee-vicon")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        stream = body_labelled(read_c3d(VICON), lay)
+    model = open_body()
+    brig = body_rig(model, lay)
+    obs = observations(stream, brig.rig)
+    brig, _ = fit_body_shape(brig, [obs])
+    T, M = obs.shape[:2]
+    hold = ((np.arange(T)[:, None] * 3 + np.arange(M)[None, :] * 7) % 10 == 5) & np.isfinite(obs).all(-1)
+    kin = brig.rig.kinematics()
+    rows = {}
+    for name, cfg in (("per frame", BODY_FIT), ("sequence", replace(BODY_FIT, sequence=True))):
+        t0 = time.perf_counter()
+        fit = fit_body_sequence(brig, obs, cfg)
+        fps = T / (time.perf_counter() - t0)
+        seen = 1e3 * np.median(list(per_marker_median(fit).values()))
+        held = fit_body_sequence(brig, np.where(hold[..., None], np.nan, obs), cfg)
+        R = axis_angle_to_matrix((held.pose + model.pose_mean).reshape(T, -1, 3)[:, brig.keep])
+        d = np.linalg.norm(positions(kin, R, held.trans) - obs, axis=-1)
+        out = 1e3 * np.median([np.median(d[hold[:, m], m]) for m in range(M) if hold[:, m].any()])
+        rows[name] = (fps, seen, out)
+    (f0, s0, h0), (f1, s1, h1) = rows["per frame"], rows["sequence"]
+    print(f"== Vicon.c3d (Daphnee, {T} frames at 100 Hz): per frame {f0:.0f} frames/s, sequence {f1:.0f}; median of "
+          f"the markers' median residuals {s0:.2f} -> {s1:.2f} mm ({target(s1, '<=', 8, ' mm')}); at held-out samples "
+          f"{h0:.2f} -> {h1:.2f} mm ({target(h1, '<=', h0, ' mm')})")
+    return bool(h1 <= h0 and s1 <= 8)
+
+
 def main() -> int:
-    which = sys.argv[1:] or ["open", "standin"]
+    which = sys.argv[1:] or ["open", "standin", "coupled", "vicon"]
     ok = True
     if "open" in which:
         rng = np.random.default_rng(2026)
@@ -141,6 +266,10 @@ def main() -> int:
     if "standin" in which:
         rng = np.random.default_rng(2026)
         ok &= run("stand-in body", *stand_in_and_layout(rng), rng)
+    if "coupled" in which:
+        ok &= coupled(np.random.default_rng(2027))
+    if "vicon" in which:
+        ok &= vicon()
     return 0 if ok else 1
 
 
