@@ -40,7 +40,7 @@ import numpy as np
 from articap.capture.stream import MarkerStream
 from articap.errors import LayoutError, ModelError
 
-from .kinematics import Kinematics, chain, make_kinematics
+from .kinematics import Kinematics, chain, make_kinematics, positions
 from .lbs import LBSModel
 from .marker_rig import MarkerRig, make_rig
 from .marker_solve import FitConfig
@@ -300,24 +300,26 @@ def _coupled_rig(brig: BodyRig, ids: np.ndarray, scale: float) -> tuple[_TargetR
     return rig, keep
 
 
-def _marked_sequence(brig: BodyRig, keep, obs, cfg, R, t, valid, *, ids=(), targets=None, scale: float = 1.0):
-    """Stage II's sequence estimate (cfg.sequence) over the joints that move the body's own markers
-    and the hands' wrists, from the tracked R (T, J_c, 3, 3), t (T, 3) of a rig on the joints `keep` (brig.keep, or the
-    coupled rig's wider tree; NaN where invalid) -> R, t with those joints re-estimated.
+def _marked_sequence(brig: BodyRig, keep, obs, cfg, R, t, valid, *, wide: Kinematics | None = None, ids=(),
+                     targets=None, scale: float = 1.0):
+    """Stage II's sequence estimate (cfg.sequence) from the tracked R (T, J_c, 3, 3), t (T, 3) of a rig on the
+    joints `keep` (brig.keep, or a coupled rig's wider tree; NaN where invalid) -> R, t re-estimated.
 
-    obs : (T, M, 3) metres, the body markers; ids (K,), targets (T, K, 3) scaled by `scale`: the hand targets of
-    a coupled fit (_coupled_rig). The estimate covers the joints that move the body markers and those that move
-    the hands' wrists and finger bases (HAND_BASES: the arms down to the wrists), and sees those targets; the
-    finger joints, which only the hands' targets move, keep their per-frame fit to the hands' own sequence
-    estimates with their world rotations kept: 3 J + 3 unknowns a frame for the body's J joints (24 of the open
-    body's 54 with Plug-in Gait), not for every finger joint too."""
+    obs : (T, M, 3) metres, the body markers. A coupled fit gives its rig's kinematics `wide` (the M markers then
+    the K targets), ids (K,) and targets (T, K, 3) scaled by `scale` (_coupled_rig). The estimate covers the
+    joints that move the body markers and those that move the hands' wrists and finger bases (HAND_BASES: the
+    arms down to the wrists), 3 J + 3 unknowns a frame for those J joints (24 of the open body's 54 with Plug-in
+    Gait), not for every finger joint too. It sees every target: a wrist's and finger bases' exactly, a finger
+    joint's or tip's carried by its nearest estimated ancestor (the wrist) at its tracked offset from it, so the
+    wrists keep the whole hands' pull. The finger joints keep their tracked world rotations."""
     from threadpoolctl import threadpool_limits
 
     from .hand_sequence import hand_sequence
 
-    names = joint_names(brig.model)
+    model, J = brig.model, brig.model.n_joints
+    names = joint_names(model)
     ids = np.asarray(ids, np.intp)
-    base = np.array([j < len(names) and names[j].endswith(HAND_BASES) for j in ids], bool)
+    base = np.array([j < J and names[j].endswith(HAND_BASES) for j in ids], bool)
     inner = brig.keep
     if base.any():   # the joints down to the wrists join the estimate (a hand's chain without body markers too)
         rig, inner = _coupled_rig(brig, ids[base], scale)
@@ -325,22 +327,24 @@ def _marked_sequence(brig: BodyRig, keep, obs, cfg, R, t, valid, *, ids=(), targ
     else:
         kin, o = brig.rig.kinematics(), obs
     cols = np.searchsorted(keep, inner)             # the estimate's joints among the tracked rig's
+    v = np.flatnonzero(valid)
+    rest = np.flatnonzero(~base)
+    if wide is not None and len(rest):
+        kin, o = _carried_targets(kin, o, wide, obs.shape[1] + rest, targets[:, rest], cols, R, t, v, scale)
     Rs = np.where(valid[:, None, None, None], R[:, cols], np.eye(3))
     ts = np.where(valid[:, None], t, 0.0)
     with threadpool_limits(limits=1, user_api="blas"):   # products of (3 J + 3)-square blocks
         Rs, ts, _ = hand_sequence(kin, o, cfg, Rs, ts, valid, iterations=SEQUENCE_ITERATIONS)
-    model, J = brig.model, brig.model.n_joints
-    v = np.flatnonzero(valid)
     at = np.full(J, -1)
     at[keep] = np.arange(len(keep))
     parents = np.array([-1] + [int(at[model.parents[j]]) for j in keep[1:]])
     R_old, R, t = R[v], R.copy(), t.copy()
     R[np.ix_(v, cols)] = Rs[v]
     t[v] = ts[v]
-    # a hand-only joint on a re-estimated one keeps its world rotation (what the hand's targets fitted), so the
+    # a finger joint on a re-estimated one keeps its world rotation (what the hand's targets fitted), so the
     # fingers are not turned by the wrist's smoothing
-    inner = np.isin(np.arange(len(keep)), cols)
-    edge = [i for i in range(1, len(keep)) if not inner[i] and inner[parents[i]]]
+    est = np.isin(np.arange(len(keep)), cols)
+    edge = [i for i in range(1, len(keep)) if not est[i] and est[parents[i]]]
     if edge:
         zero = np.zeros((len(keep), 3))
         G_old, _ = chain(parents, zero, R_old)
@@ -349,6 +353,41 @@ def _marked_sequence(brig: BodyRig, keep, obs, cfg, R, t, valid, *, ids=(), targ
             p = parents[i]
             R[v, i] = np.swapaxes(G_new[:, p], -1, -2) @ G_old[:, p] @ R_old[:, i]
     return R, t
+
+
+def _carried_targets(kin: Kinematics, obs, wide: Kinematics, rows, targets, cols, R, t, v, scale):
+    """The targets of points `rows` of the tracked rig `wide` (finger joints and tips) as points of `kin`
+    carried rigidly by their nearest ancestor among the estimated joints `cols`, each at its mean offset from
+    it over the valid frames `v`; each frame's observation moved by the tracked offset's departure from that
+    mean (in the ancestor's tracked frame), so that the residual is the tracked one to first order in the
+    ancestor's change. -> (kin with the points appended, obs (T, M', 3) with their targets appended)."""
+    inner = np.full(wide.n_joints, -1)
+    inner[cols] = np.arange(len(cols))
+    anchor = []
+    for r in rows:   # the point's main joint, then up to the first estimated one
+        j = int(np.argmax(wide.W[r]))
+        while inner[j] < 0:
+            j = int(wide.parents[j])
+        anchor.append(j)
+    anchor = np.array(anchor)
+    c = np.full((len(t), len(rows), 3), np.nan)
+    G = np.full((len(t), len(rows), 3, 3), np.nan)
+    for a in range(0, len(v), 512):   # a piece of frames at a time: positions' per-bone points stay small
+        i = v[a:a + 512]
+        Rg, og = chain(wide.parents, wide.J_rest, R[i], t[i])
+        sub = replace(wide, W=wide.W[rows], p_base=wide.p_base[rows], shapedirs=wide.shapedirs[rows],
+                      posedirs=None if wide.posedirs is None else wide.posedirs[rows])
+        x = positions(sub, R[i], t[i]) / scale
+        G[i] = Rg[:, anchor]
+        c[i] = np.einsum("bkji,bkj->bki", G[i], x - og[:, anchor])
+    mean = np.nanmean(c[v], axis=0)
+    shifted = targets - scale * np.einsum("tkij,tkj->tki", G, c - mean)
+    W = np.zeros((len(rows), kin.n_joints))
+    W[np.arange(len(rows)), inner[anchor]] = scale
+    pd = None if kin.posedirs is None else np.concatenate([kin.posedirs, np.zeros((len(rows),) + kin.posedirs.shape[1:])])
+    kin = replace(kin, W=np.concatenate([kin.W, W]), p_base=np.concatenate([kin.p_base, kin.J_rest[inner[anchor]] + mean]),
+                  shapedirs=np.concatenate([kin.shapedirs, np.zeros((len(rows),) + kin.shapedirs.shape[1:])]), posedirs=pd)
+    return kin, np.concatenate([obs, shifted], axis=1)
 
 
 def fit_body_shape(brig: BodyRig, captures: list[np.ndarray], cfg: FitConfig = BODY_FIT,
@@ -390,7 +429,8 @@ def fit_body_sequence(brig: BodyRig, obs: np.ndarray, cfg: FitConfig = BODY_FIT,
         valid = res.valid & body_ok
         R, t = res.R, res.t
         if cfg.sequence and valid.sum() >= 3:
-            R, t = _marked_sequence(brig, keep, obs, cfg, R, t, valid, ids=ids, targets=tgt, scale=scale)
+            R, t = _marked_sequence(brig, keep, obs, cfg, R, t, valid, wide=rig.kinematics(), ids=ids, targets=tgt,
+                                    scale=scale)
         # the body markers' residuals alone (MarkerRig.kinematics: the real markers on the widened sub-tree)
         res = track_result(MarkerRig.kinematics(rig), obs, R, t, valid, n_seen)
         pose, trans, joints = solved_pose(brig.model, res, brig.shape, keep)
