@@ -27,6 +27,12 @@ MARKER_ERROR from the body's is down-weighted like a mislabelled marker. The joi
 hand fit they are held by the velocity and pose-prior terms. The targets never make a frame valid: validity
 counts body markers only, and the residual, fitting_err and n_seen of a BodyFit are the body markers'.
 
+Sequence estimate (cfg.sequence; the pipeline's body_sequence): after tracking, the hands' sequence estimate
+(articap.solvers.hand_sequence: every frame at once under an acceleration prior whose weights come from the
+capture) over the joints that move the body markers and, coupled, the arms down to the wrists, seeing the
+body markers and every hand target (a finger's carried by the wrist at its tracked offset); the finger joints
+keep their per-frame fit to the hands' targets (see _marked_sequence). Invalid frames stay invalid.
+
 Conventions: pose (T, 3 J) axis-angle radians, the root's global orientation first, relative to the
 model's pose_mean; trans (T, 3) metres as smplx's `transl`; joints (T, J + K, 3) metres (tips, if the model
 has any, appended); frames with fewer than cfg.min_markers seen body markers are invalid: NaN, valid False.
