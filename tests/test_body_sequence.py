@@ -175,3 +175,13 @@ def test_vicon_c3d_held_out_marker_samples_are_nearer_with_the_sequence_estimate
     assert h1 <= h0 - 0.5                                  # mm
     fitted = [1e3 * np.median(list(per_marker_median(f).values())) for f in (per, seq)]
     assert fitted[1] <= fitted[0] + 0.15                   # mm, the seen samples
+
+
+def test_a_larger_rig_solves_shorter_pieces_of_bounded_memory():
+    from articap.solvers.hand_sequence import MIN_SEQUENCE_PIECE, SEQUENCE_MEMORY, SEQUENCE_PIECE, sequence_piece
+
+    assert sequence_piece(51) == SEQUENCE_PIECE and sequence_piece(21) == SEQUENCE_PIECE   # a hand, an object
+    for n in (75, 120, 165):                              # bodies: 24, 39, 54 joints
+        frames = sequence_piece(n)
+        assert MIN_SEQUENCE_PIECE <= frames < SEQUENCE_PIECE
+        assert frames * n * n <= SEQUENCE_MEMORY * SEQUENCE_PIECE * 51 * 51 or frames == MIN_SEQUENCE_PIECE

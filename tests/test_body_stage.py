@@ -131,3 +131,28 @@ def test_report_flags_invalid_and_badly_fitted_body_frames_and_draws_the_residua
                                                  if str(lab) != worst)
     section = html[html.index("<h2>Body</h2>"):html.index("<h2>Over time</h2>")]
     assert section.count("data:image/png;base64") == 1
+
+
+def test_the_body_is_a_sequence_estimate_by_default_and_per_frame_as_a_setting(solved, tmp_path):
+    """body_sequence (default true) in the body stage's settings; false reruns the body stage alone, per frame,
+    whose joint acceleration error against the truth is the higher (1 s coupled to the fitted hands)."""
+    import shutil
+
+    from articap.solvers.arctic_metrics import acc_error
+
+    m = json.loads((solved / "out" / KEY / "manifest.json").read_text())
+    assert m["stages"]["body"]["settings"] == {"body_sequence": True} and m["stages"]["body"]["stats"]["sequence"]
+    folder = tmp_path / "ds"
+    shutil.copytree(solved, folder)
+    row = run_sequence(load_dataset(folder).with_settings({"body_sequence": False}), KEY)
+    assert row["stages"]["body"] == "ran" and row["stages"]["hands"] != "ran"
+    m = json.loads((folder / "out" / KEY / "manifest.json").read_text())
+    assert m["stages"]["body"]["settings"] == {"body_sequence": False} and not m["stages"]["body"]["stats"]["sequence"]
+    truth = read_body(solved / "truth" / KEY)["body_joints"]
+    rel_t = truth - truth[:, :1]
+    acc = {}
+    for name, f in (("sequence", solved), ("per frame", folder)):
+        b = read_body(f / "out" / KEY)
+        j = b["body_joints"] - b["body_joints"][:, :1]
+        acc[name] = np.nanmean(acc_error(j, rel_t, 120.0, b["body_valid"]))
+    assert acc["sequence"] <= acc["per frame"] / 2          # m/s^2
