@@ -7,6 +7,9 @@
 2. The same run again with nothing changed: how many times faster (the manifest's cache).
 3. `articap batch` on 4 sequences (box and laptop, two takes of 4 s each), 2 Dask workers against 1.
 4. From (1), ARCTIC's scale on paper: ~0.93M MoCap frames at 120 Hz (339 sequences).
+
+`--body`: (1) and (2) with the subject's whole body in the capture too (`articap synth --body`: the open body,
+Plug-in Gait), its stage coupled to the fitted hands; (3) skipped.
 """
 from __future__ import annotations
 
@@ -30,7 +33,7 @@ def one_core():
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
 
 
-def long_sequence(root: Path) -> dict:
+def long_sequence(root: Path, body: bool = False) -> dict:
     from articap.pipelines.demo.dataset import write_dataset
     from articap.pipelines.runner.dataset import load_dataset
     from articap.pipelines.runner.prepare import prepare_object, prepare_subject
@@ -38,7 +41,7 @@ def long_sequence(root: Path) -> dict:
 
     seconds = 23.0
     t = time.perf_counter()
-    write_dataset(root, seed=11, seconds=seconds, objects=("box",), truth_contact=False)
+    write_dataset(root, seed=11, seconds=seconds, objects=("box",), truth_contact=False, body=body)
     t_sim = time.perf_counter() - t
     ds = load_dataset(root)
     t = time.perf_counter()
@@ -63,11 +66,12 @@ def long_sequence(root: Path) -> dict:
     frames = manifest["stages"]["read"]["stats"]["frames"]
     # the same sequence per frame (the sequence estimates off): what they cost, on the machine as it is now
     t = time.perf_counter()
-    per = run_sequence(ds.with_settings({"object_sequence": False, "hand_sequence": False}), key, progress=False)
+    per = run_sequence(ds.with_settings({"object_sequence": False, "hand_sequence": False, "body_sequence": False}), key,
+                       progress=False)
     t_per = time.perf_counter() - t
     assert per["status"] == "done", per
     per_manifest = json.loads((ds.out_dir(ds.sequences[0]) / "manifest.json").read_text())
-    per_shares = {s: e["seconds"] for s, e in per_manifest["stages"].items() if s in ("object", "hands")}
+    per_shares = {s: e["seconds"] for s, e in per_manifest["stages"].items() if s in ("object", "hands", "body")}
     return {"seconds": seconds, "frames": frames, "simulate": t_sim, "calibrate": t_cal, "stage1": t_s1,
             "first": t_first, "second": t_second, "shares": shares, "per_frame": per_shares, "per_frame_total":
             t_per + sum(v for k, v in shares.items() if k not in per["stages"] or per["stages"][k] != "ran")}
@@ -98,24 +102,29 @@ def batch_scaling(root: Path) -> dict:
 def main() -> int:
     warnings.simplefilter("ignore")
     cores = len(os.sched_getaffinity(0))
+    body = "--body" in sys.argv[1:]   # the subject's whole body too (articap synth --body), its stage coupled to the hands
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        if cores >= 2:
+        if body:
+            print("batch scaling: skipped with --body")
+        elif cores >= 2:
             scale = batch_scaling(tmp / "batch")
             print(f"batch of 4 sequences (4 s each) on Dask: 1 worker {scale[1]:.1f} s, 2 workers {scale[2]:.1f} s: "
                   f"x{scale[1] / scale[2]:.2f} ({target(scale[1] / scale[2], '>=', 1.7, 'x')})")
         else:
             print("batch scaling: skipped, this machine gives one core")
         one_core()
-        r = long_sequence(tmp / "long")
+        r = long_sequence(tmp / "long", body=body)
     rt = r["first"] / r["seconds"]
-    print(f"one {r['seconds']:.0f} s sequence ({r['frames']} frames at 120 Hz, both hands and the box) on one core: "
+    what = "both hands, the box and the whole body" if body else "both hands and the box"
+    print(f"one {r['seconds']:.0f} s sequence ({r['frames']} frames at 120 Hz, {what}) on one core: "
           f"{r['first']:.1f} s = {rt:.2f} x its duration (faster than real time: {target(rt, '<=', 1.0, 'x')})")
     total = sum(r["shares"].values())
     print("  stage shares: " + ", ".join(f"{s} {t:.1f} s ({100 * t / total:.0f}%)" for s, t in r["shares"].items()))
     pf = r["per_frame"]
-    print(f"  per frame instead (object_sequence, hand_sequence off; the stages they change run again): object "
-          f"{pf.get('object', float('nan')):.1f} s, hands {pf.get('hands', float('nan')):.1f} s; the whole run "
+    print(f"  per frame instead (object_sequence, hand_sequence, body_sequence off; the stages they change run again): "
+          f"object {pf.get('object', float('nan')):.1f} s, hands {pf.get('hands', float('nan')):.1f} s"
+          + (f", body {pf.get('body', float('nan')):.1f} s" if body else "") + "; the whole run "
           f"~{r['per_frame_total']:.1f} s = {r['per_frame_total'] / r['seconds']:.2f} x its duration")
     print(f"  once per object / subject: calibration {r['calibrate']:.1f} s, stage I {r['stage1']:.1f} s; "
           f"simulating the capture {r['simulate']:.1f} s")
