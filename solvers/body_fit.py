@@ -27,6 +27,12 @@ MARKER_ERROR from the body's is down-weighted like a mislabelled marker. The joi
 hand fit they are held by the velocity and pose-prior terms. The targets never make a frame valid: validity
 counts body markers only, and the residual, fitting_err and n_seen of a BodyFit are the body markers'.
 
+Sequence estimate (cfg.sequence; the pipeline's body_sequence): after tracking, the hands' sequence estimate
+(articap.solvers.hand_sequence: every frame at once under an acceleration prior whose weights come from the
+capture) over the joints that move the body markers and, coupled, the arms down to the wrists, seeing the
+body markers and every hand target (a finger's carried by the wrist at its tracked offset); the finger joints
+keep their per-frame fit to the hands' targets (see _marked_sequence). Invalid frames stay invalid.
+
 Conventions: pose (T, 3 J) axis-angle radians, the root's global orientation first, relative to the
 model's pose_mean; trans (T, 3) metres as smplx's `transl`; joints (T, J + K, 3) metres (tips, if the model
 has any, appended); frames with fewer than cfg.min_markers seen body markers are invalid: NaN, valid False.
@@ -40,7 +46,7 @@ import numpy as np
 from articap.capture.stream import MarkerStream
 from articap.errors import LayoutError, ModelError
 
-from .kinematics import Kinematics, make_kinematics
+from .kinematics import Kinematics, chain, make_kinematics, positions
 from .lbs import LBSModel
 from .marker_rig import MarkerRig, make_rig
 from .marker_solve import FitConfig
@@ -62,6 +68,13 @@ BODY_SHAPE = ShapeConfig(cover=3, shape_prior=0.002)
 MARKER_ERROR = 0.001
 #: metres of equivalent marker error of a hand joint target (see the module docstring): one body marker's
 HAND_COUPLING = 0.001
+#: Gauss-Newton iterations of the body's sequence estimate (cfg.sequence): on a real capture (Vicon.c3d) the
+#: tracked poses of weakly seen joints (a segment's twist) jump, and one step from them under the acceleration
+#: prior overshoots; a few more settle
+SEQUENCE_ITERATIONS = 4
+#: the body joints whose hand targets the sequence estimate sees (a coupled fit): each hand's wrist and finger
+#: bases, placed by the joints down to the wrist
+HAND_BASES = tuple(f"_{n}" for n in ("wrist", "index1", "middle1", "pinky1", "ring1", "thumb1"))
 #: MANO's 21 joints by name (0 wrist, 1-15 fingers in MANO order; 16-20 the tips thumb..pinky)
 MANO_JOINTS = ("wrist", *(f"{f}{k}" for f in ("index", "middle", "pinky", "ring", "thumb") for k in (1, 2, 3)))
 
@@ -293,6 +306,96 @@ def _coupled_rig(brig: BodyRig, ids: np.ndarray, scale: float) -> tuple[_TargetR
     return rig, keep
 
 
+def _marked_sequence(brig: BodyRig, keep, obs, cfg, R, t, valid, *, wide: Kinematics | None = None, ids=(),
+                     targets=None, scale: float = 1.0):
+    """Stage II's sequence estimate (cfg.sequence) from the tracked R (T, J_c, 3, 3), t (T, 3) of a rig on the
+    joints `keep` (brig.keep, or a coupled rig's wider tree; NaN where invalid) -> R, t re-estimated.
+
+    obs : (T, M, 3) metres, the body markers. A coupled fit gives its rig's kinematics `wide` (the M markers then
+    the K targets), ids (K,) and targets (T, K, 3) scaled by `scale` (_coupled_rig). The estimate covers the
+    joints that move the body markers and those that move the hands' wrists and finger bases (HAND_BASES: the
+    arms down to the wrists), 3 J + 3 unknowns a frame for those J joints (24 of the open body's 54 with Plug-in
+    Gait), not for every finger joint too. It sees every target: a wrist's and finger bases' exactly, a finger
+    joint's or tip's carried by its nearest estimated ancestor (the wrist) at its tracked offset from it, so the
+    wrists keep the whole hands' pull. The finger joints keep their tracked world rotations."""
+    from threadpoolctl import threadpool_limits
+
+    from .hand_sequence import hand_sequence
+
+    model, J = brig.model, brig.model.n_joints
+    names = joint_names(model)
+    ids = np.asarray(ids, np.intp)
+    base = np.array([j < J and names[j].endswith(HAND_BASES) for j in ids], bool)
+    inner = brig.keep
+    if base.any():   # the joints down to the wrists join the estimate (a hand's chain without body markers too)
+        rig, inner = _coupled_rig(brig, ids[base], scale)
+        kin, o = rig.kinematics(), np.concatenate([obs, targets[:, base]], axis=1)
+    else:
+        kin, o = brig.rig.kinematics(), obs
+    cols = np.searchsorted(keep, inner)             # the estimate's joints among the tracked rig's
+    v = np.flatnonzero(valid)
+    rest = np.flatnonzero(~base)
+    if wide is not None and len(rest):
+        kin, o = _carried_targets(kin, o, wide, obs.shape[1] + rest, targets[:, rest], cols, R, t, v, scale)
+    Rs = np.where(valid[:, None, None, None], R[:, cols], np.eye(3))
+    ts = np.where(valid[:, None], t, 0.0)
+    with threadpool_limits(limits=1, user_api="blas"):   # products of (3 J + 3)-square blocks
+        Rs, ts, _ = hand_sequence(kin, o, cfg, Rs, ts, valid, iterations=SEQUENCE_ITERATIONS)
+    at = np.full(J, -1)
+    at[keep] = np.arange(len(keep))
+    parents = np.array([-1] + [int(at[model.parents[j]]) for j in keep[1:]])
+    R_old, R, t = R[v], R.copy(), t.copy()
+    R[np.ix_(v, cols)] = Rs[v]
+    t[v] = ts[v]
+    # a finger joint on a re-estimated one keeps its world rotation (what the hand's targets fitted), so the
+    # fingers are not turned by the wrist's smoothing
+    est = np.isin(np.arange(len(keep)), cols)
+    edge = [i for i in range(1, len(keep)) if not est[i] and est[parents[i]]]
+    if edge:
+        zero = np.zeros((len(keep), 3))
+        G_old, _ = chain(parents, zero, R_old)
+        G_new, _ = chain(parents, zero, R[v])
+        for i in edge:
+            p = parents[i]
+            R[v, i] = np.swapaxes(G_new[:, p], -1, -2) @ G_old[:, p] @ R_old[:, i]
+    return R, t
+
+
+def _carried_targets(kin: Kinematics, obs, wide: Kinematics, rows, targets, cols, R, t, v, scale):
+    """The targets of points `rows` of the tracked rig `wide` (finger joints and tips) as points of `kin`
+    carried rigidly by their nearest ancestor among the estimated joints `cols`, each at its mean offset from
+    it over the valid frames `v`; each frame's observation moved by the tracked offset's departure from that
+    mean (in the ancestor's tracked frame), so that the residual is the tracked one to first order in the
+    ancestor's change. -> (kin with the points appended, obs (T, M', 3) with their targets appended)."""
+    inner = np.full(wide.n_joints, -1)
+    inner[cols] = np.arange(len(cols))
+    anchor = []
+    for r in rows:   # the point's main joint, then up to the first estimated one
+        j = int(np.argmax(wide.W[r]))
+        while inner[j] < 0:
+            j = int(wide.parents[j])
+        anchor.append(j)
+    anchor = np.array(anchor)
+    c = np.full((len(t), len(rows), 3), np.nan)
+    G = np.full((len(t), len(rows), 3, 3), np.nan)
+    for a in range(0, len(v), 512):   # a piece of frames at a time: positions' per-bone points stay small
+        i = v[a:a + 512]
+        Rg, og = chain(wide.parents, wide.J_rest, R[i], t[i])
+        sub = replace(wide, W=wide.W[rows], p_base=wide.p_base[rows], shapedirs=wide.shapedirs[rows],
+                      posedirs=None if wide.posedirs is None else wide.posedirs[rows])
+        x = positions(sub, R[i], t[i]) / scale
+        G[i] = Rg[:, anchor]
+        c[i] = np.einsum("bkji,bkj->bki", G[i], x - og[:, anchor])
+    mean = np.nanmean(c[v], axis=0)
+    shifted = targets - scale * np.einsum("tkij,tkj->tki", G, c - mean)
+    W = np.zeros((len(rows), kin.n_joints))
+    W[np.arange(len(rows)), inner[anchor]] = scale
+    pd = None if kin.posedirs is None else np.concatenate([kin.posedirs, np.zeros((len(rows),) + kin.posedirs.shape[1:])])
+    kin = replace(kin, W=np.concatenate([kin.W, W]), p_base=np.concatenate([kin.p_base, kin.J_rest[inner[anchor]] + mean]),
+                  shapedirs=np.concatenate([kin.shapedirs, np.zeros((len(rows),) + kin.shapedirs.shape[1:])]), posedirs=pd)
+    return kin, np.concatenate([obs, shifted], axis=1)
+
+
 def fit_body_shape(brig: BodyRig, captures: list[np.ndarray], cfg: FitConfig = BODY_FIT,
                    shape_cfg: ShapeConfig = BODY_SHAPE) -> tuple[BodyRig, dict]:
     """Stage I: the body's shape and every marker's offset from frames chosen over the captures (each
@@ -314,7 +417,10 @@ def fit_body_sequence(brig: BodyRig, obs: np.ndarray, cfg: FitConfig = BODY_FIT,
         raise LayoutError(f"body (model {brig.model.name}): the hands' joints hold {len(targets)} frames, the "
                           f"body's markers {len(obs)}")
     if not len(ids) or not np.isfinite(targets).any():
-        res = track(brig.rig, obs, cfg)
+        res = track(brig.rig, obs, replace(cfg, sequence=False))
+        if cfg.sequence and res.valid.sum() >= 3:
+            R, t = _marked_sequence(brig, brig.keep, obs, cfg, res.R, res.t, res.valid)
+            res = track_result(brig.rig.kinematics(), obs, R, t, res.valid, res.n_seen)
         pose, trans, joints = solved_pose(brig.model, res, brig.shape, brig.keep)
     else:
         if not coupling > 0:
@@ -325,9 +431,14 @@ def fit_body_sequence(brig: BodyRig, obs: np.ndarray, cfg: FitConfig = BODY_FIT,
         body_ok = n_seen >= cfg.min_markers
         # targets only where the body's own markers make the frame valid (they never make one valid)
         tgt = np.where(body_ok[:, None, None], targets * scale, np.nan)
-        res = track(rig, np.concatenate([obs, tgt], axis=1), cfg)
+        res = track(rig, np.concatenate([obs, tgt], axis=1), replace(cfg, sequence=False))
+        valid = res.valid & body_ok
+        R, t = res.R, res.t
+        if cfg.sequence and valid.sum() >= 3:
+            R, t = _marked_sequence(brig, keep, obs, cfg, R, t, valid, wide=rig.kinematics(), ids=ids, targets=tgt,
+                                    scale=scale)
         # the body markers' residuals alone (MarkerRig.kinematics: the real markers on the widened sub-tree)
-        res = track_result(MarkerRig.kinematics(rig), obs, res.R, res.t, res.valid & body_ok, n_seen)
+        res = track_result(MarkerRig.kinematics(rig), obs, R, t, valid, n_seen)
         pose, trans, joints = solved_pose(brig.model, res, brig.shape, keep)
     return BodyFit(brig.model.name, joint_names(brig.model), brig.labels, pose, trans, brig.shape.copy(), joints,
                    res.valid.copy(), res.fitting_err, res.n_seen, res.residual)
