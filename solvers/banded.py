@@ -250,3 +250,20 @@ def add_second_differences(blocks, grad, r, J, cols, weight) -> float:
             Bk = blocks[j - i][i:i + N]
             Bk[:, ci, cj] += np.einsum("kga,kgb->kab", WJ[i], J[j])
     return float((w * (r * r).sum(axis=1)).sum())
+
+
+def runs_of(mask):
+    """(start, stop) of the runs of True in a (T,) bool array."""
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+
+
+def bridge_frames(valid, max_frames: int) -> np.ndarray:
+    """(T,) bool: the frames of the runs of invalid frames at most max_frames long with a valid frame on
+    each side (a run at either end is extrapolation, not bridged)."""
+    valid = np.asarray(valid, bool)
+    out = np.zeros(len(valid), bool)
+    for a, b in zip(*runs_of(~valid)):          # a loop over gaps, not frames
+        if a > 0 and b < len(valid) and b - a <= max_frames:
+            out[a:b] = True
+    return out

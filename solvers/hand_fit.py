@@ -40,6 +40,8 @@ class HandFit:
     shape (S,); joints (T, 21, 3) metres (MANO order, fingertips thumb..pinky appended)
     valid (T,) bool; fitting_err (T,) metres, mean distance of the seen markers to the fitted ones
     n_seen (T,) int; residual (T, M, 3) metres fitted minus observed (NaN unseen / invalid)
+    bridged (T,) bool or None: frames with too few markers estimated by the sequence (not valid; their rot,
+    pose, trans and joints are given); uncertainty_mm (T,) or None: their uncertainty, mm (NaN elsewhere)
     """
 
     side: str
@@ -52,11 +54,13 @@ class HandFit:
     fitting_err: np.ndarray
     n_seen: np.ndarray
     residual: np.ndarray
+    bridged: np.ndarray | None = None
+    uncertainty_mm: np.ndarray | None = None
 
     @property
     def marker_rms(self) -> float:
         """metres, root mean square of every seen marker's distance to its fitted position (valid frames)."""
-        return marker_rms(self.residual)
+        return marker_rms(self.residual[self.valid])
 
     def to_arctic(self) -> dict:
         """ARCTIC mano.npy entry: rot, pose, trans (float32), shape (10,), fitting_err (T,) in MILLIMETRES.
@@ -99,7 +103,7 @@ def fit_sequence(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig(), 
 def _hand_fit(rig: MarkerRig, res: TrackResult, side: str) -> HandFit:
     full, trans, joints = solved_pose(rig.model, res, rig.shape)
     return HandFit(side, full[:, :3], full[:, 3:], trans, rig.shape.copy(), joints, res.valid.copy(),
-                   res.fitting_err, res.n_seen, res.residual)
+                   res.fitting_err, res.n_seen, res.residual, res.bridged, res.uncertainty_mm)
 
 
 def fit_hands(models: dict, markers: dict, stream: MarkerStream, *, fitted: dict | None = None,

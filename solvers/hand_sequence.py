@@ -16,7 +16,15 @@ each side) and solved exactly (articap.solvers.banded) in damped Gauss-Newton st
 Weights from the data: the marker noise sigma^2 from the tracked fit's residuals (degrees of freedom counted),
 the acceleration variance q_j of each joint and of the translation from the tracked poses' second differences
 (their mean square), and one factor on q chosen by cross-validation on held-out marker samples (every tenth,
-on a fixed pattern) over a short grid; w = sigma^2 / (factor q).
+on a fixed pattern) over a short grid; w = sigma^2 / (factor q). The prior is robust (Huber on each joint's
+acceleration, in units of its standard deviation, by one reweighted pass): a fast burst, many standard
+deviations of acceleration, is not pulled towards its neighbours' motion.
+
+Occlusions: a run of frames with too few markers to be solved on their own (`bridged`, at most cfg.bridge
+frames, a solved frame on either side) is estimated with the rest, started from the interpolation of its
+neighbours: the markers it still sees constrain it and the acceleration prior carries it. Its uncertainty is
+the posterior standard deviation of the hand's marker positions (RMS over the markers, from the banded normal
+matrix's inverse over the run and its surroundings, scaled by sigma^2).
 """
 from __future__ import annotations
 
@@ -24,10 +32,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from articap.geometry.rotations import log_so3, so3_right_jacobian_inv
+from articap.geometry.rotations import axis_angle_to_matrix, log_so3, so3_right_jacobian_inv
 
-from .banded import add_second_differences, overlapping_pieces, solve_banded_spd, spread_windows, zero_blocks
-from .kinematics import Kinematics, positions
+from .banded import add_second_differences, overlapping_pieces, runs_of, solve_banded_spd, spread_windows, zero_blocks
+from .kinematics import Kinematics, chain, jacobian, positions, skin_points
 from .marker_solve import FitConfig, FrameProblem, apply_step
 
 #: cross-validation grid of the factor on the acceleration variance (strong prior first)
@@ -40,17 +48,26 @@ CV_SHARE, CV_WINDOW, CV_WINDOWS = 0.25, 240, 2
 SEQUENCE_PIECE, SEQUENCE_OVERLAP = 1024, 80
 #: frames whose normal equations are built at once (the dense Jacobian is (B, M, 3, 3 J + 3))
 PIECE = 512
+#: Huber threshold of the robust acceleration prior: a joint's acceleration beyond HUBER_K standard deviations
+#: (of the chosen prior) is weighted down; ROBUST_PAD frames around such triples are solved again
+HUBER_K, ROBUST_PAD = 3.0, 40
+#: frames either side of a bridged run that its uncertainty is computed over (conditioned on those beyond)
+UNCERTAINTY_PAD = 30
 
 
 @dataclass(frozen=True, eq=False)
 class HandSequenceReport:
     """sigma_mm : marker noise ; factor : the chosen factor ; cv : factor -> held-out RMS (mm) ;
-    cost_start, cost_end : the cost before and after (metres^2; summed over the pieces of a long sequence)."""
+    cost_start, cost_end : the cost before and after (metres^2; summed over the pieces of a long sequence) ;
+    downweighted : joint accelerations the robust prior weighted down ; uncertainty_mm : (T,) the bridged
+    frames' uncertainty (NaN elsewhere), None without bridged frames."""
     sigma_mm: float
     factor: float
     cv: dict
     cost_start: float
     cost_end: float
+    downweighted: int = 0
+    uncertainty_mm: np.ndarray | None = None
 
 
 def _frame_terms(kin, obs, cfg, R, t, idx, with_normal=True):
@@ -183,24 +200,89 @@ def acceleration_variance(R, t, valid) -> np.ndarray:
     return np.maximum(np.concatenate([(a * a).mean(axis=(0, 2)), [(at * at).mean()]]), 1e-14)
 
 
+def huber_factors(R, t, base, triple) -> np.ndarray:
+    """(T-2, J + 1) Huber factors (<= 1) of the prior weights at R, t: 1 where a joint's (or the translation's)
+    acceleration is within HUBER_K standard deviations of the prior, HUBER_K / (deviations) beyond.
+
+    base : (J + 1,) the prior's per-coordinate acceleration variance (factor q) ; triple : (T-2,) bool or 0/1."""
+    phi = log_so3(np.swapaxes(R[:-1], -1, -2) @ R[1:])
+    a2 = np.concatenate([((phi[1:] - phi[:-1]) ** 2).sum(-1), ((t[:-2] - 2 * t[1:-1] + t[2:]) ** 2).sum(-1)[:, None]],
+                        axis=1)
+    dev = np.sqrt(a2 / (3 * base[None, :]))
+    out = np.minimum(1.0, HUBER_K / np.maximum(dev, 1e-12))
+    return np.where(np.asarray(triple, bool)[:, None], out, 1.0)
+
+
+def fill_gaps(R, t, valid, bridged):
+    """R, t with the bridged runs interpolated from the solved frames either side (each joint's rotation along
+    the geodesic, the translation linearly): the start of their estimate."""
+    R, t = R.copy(), t.copy()
+    for a, b in zip(*runs_of(bridged)):          # a loop over gaps
+        p, q = a - 1, b
+        s = ((np.arange(a, b) - p) / (q - p))[:, None, None]
+        step = log_so3(np.swapaxes(R[p], -1, -2) @ R[q])                    # (J, 3)
+        R[a:b] = R[p][None] @ axis_angle_to_matrix(s * step[None])
+        t[a:b] = t[p] + s[:, 0] * (t[q] - t[p])
+    return R, t
+
+
+def bridge_uncertainty(kin, obs, cfg, R, t, active, bridged, weights, sigma) -> np.ndarray:
+    """(T,) mm, the RMS over the hand's markers of their positions' posterior standard deviation in the bridged
+    frames (NaN elsewhere): sigma^2 times the inverse of the whole cost's Gauss-Newton matrix over each run
+    and UNCERTAINTY_PAD frames either side (conditioned on the frames beyond), by the banded solve on the
+    run's unit vectors."""
+    T, J = R.shape[:2]
+    n = 3 * J + 3
+    out = np.full(T, np.nan)
+    for a, b in zip(*runs_of(bridged)):          # a loop over gaps
+        lo, hi = max(a - UNCERTAINTY_PAD, 0), min(b + UNCERTAINTY_PAD, T)
+        L, k = hi - lo, b - a
+        act = active[lo:hi]
+        idx = np.flatnonzero(act)
+        _, H, _ = _frame_terms(kin, obs[lo:hi], cfg, R[lo:hi], t[lo:hi], idx)
+        blocks = zero_blocks(L, n)
+        blocks[0][idx] += H
+        _add_prior(R[lo:hi], t[lo:hi], weights[lo:lo + max(L - 2, 0)], blocks, np.zeros((L, n)))
+        blocks[0][~act] = np.eye(n)                  # frames neither solved nor bridged: no unknowns
+        diag = np.einsum("tii->ti", blocks[0])
+        blocks[0] += (1e-9 * diag.mean() + 1e-15) * np.eye(n)
+        rhs = np.zeros((L, n, n * k))
+        f = np.arange(k)
+        for c in range(n):
+            rhs[a - lo + f, c, n * f + c] = 1.0
+        C = solve_banded_spd(blocks, rhs)[a - lo:b - lo].reshape(k, n, k, n)[f, :, f, :]   # (k, n, n)
+        Rg, o = chain(kin.parents, kin.J_rest, R[a:b], t[a:b])
+        _, xk, _ = skin_points(kin, R[a:b], Rg, o)
+        A = jacobian(kin, R[a:b], Rg, o, xk)                                     # (k, M, 3, n)
+        var = np.einsum("kmab,kbc,kmac->km", A, C, A) * sigma ** 2
+        out[a:b] = 1e3 * np.sqrt(var.mean(axis=1))
+    return out
+
+
 def cv_frames(T: int) -> np.ndarray:
     """(T,) bool: the frames the cross-validation uses (articap.solvers.banded.spread_windows)."""
     return spread_windows(T, CV_SHARE, CV_WINDOW, CV_WINDOWS)
 
 
-def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, factor: float | None = None,
-                  holdout: int = 10, iterations: int = 1):
+def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=None, factor: float | None = None,
+                  holdout: int = 10, iterations: int = 1, robust: bool = True):
     """The sequence estimate from tracked poses R (T, J, 3, 3), t (T, 3) on the valid frames -> R, t, report.
 
+    bridged : (T,) bool, runs of unsolvable frames to estimate too (articap.solvers.banded.bridge_frames), or None
     factor : None (cross-validation over CV_FACTORS), or the factor on the acceleration variance.
+    robust : the Huber acceleration prior (one reweighted pass); False: the plain quadratic prior
     """
     obs = np.asarray(obs, dtype=np.float64)
     T, J = R.shape[:2]
+    bridged = np.zeros(T, bool) if bridged is None else np.asarray(bridged, bool) & ~valid
     if valid.sum() < 3:
         return R, t, HandSequenceReport(float("nan"), float("nan"), {}, float("nan"), float("nan"))
     sigma = marker_noise(kin, obs, R, t, valid)
     q = acceleration_variance(R, t, valid)
-    triple = (valid[:-2] & valid[1:-1] & valid[2:]).astype(float)
+    active = valid | bridged
+    if bridged.any():
+        R, t = fill_gaps(R, t, valid, bridged)
+    triple = (active[:-2] & active[1:-1] & active[2:]).astype(float)
 
     def weights(f):
         return triple[:, None] * (sigma ** 2 / (f * q))[None, :]
@@ -227,11 +309,33 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, factor: 
             cv[float(f)] = float(1e3 * np.sqrt((d * d).mean()))
         factor = min(cv, key=cv.get)
     W = weights(factor)
+    # bridged frames need a step more: they start from an interpolation, not from a solve of their own
+    R2, t2, c0, c1 = _refine_pieces(kin, obs, cfg, R, t, active, W, iterations + int(bridged.any()))
+    n_down = 0
+    if robust:
+        # one reweighted pass (IRLS of the Huber prior) around the accelerations beyond HUBER_K deviations,
+        # the frames further away held (their weights are unchanged, so is their answer to within the solve)
+        hub = huber_factors(R2, t2, factor * q, triple > 0)
+        down = (hub < 1).any(1)
+        n_down = int((hub < 1).sum())
+        if down.any():
+            W = W * hub
+            near = np.convolve(down.astype(float), np.ones(2 * ROBUST_PAD + 3), mode="full")[ROBUST_PAD:ROBUST_PAD + T]
+            redo = active & (near > 0)
+            R2, t2, _, c1 = _refine_pieces(kin, obs, cfg, R2, t2, redo, W, 1)
+    unc = bridge_uncertainty(kin, obs, cfg, R2, t2, active, bridged, W, sigma) if bridged.any() else None
+    return R2, t2, HandSequenceReport(1e3 * sigma, float(factor), cv, c0, c1, n_down, unc)
+
+
+def _refine_pieces(kin, obs, cfg, R, t, active, W, iterations):
+    """refine_sequence over overlapping pieces of a long sequence (articap.solvers.banded.overlapping_pieces)
+    -> R, t, the pieces' summed cost before and after (their overlaps counted twice)."""
+    T = len(t)
     R2, t2 = R.copy(), t.copy()
     c0 = c1 = 0.0
     for lo, hi, a, b in overlapping_pieces(T, SEQUENCE_PIECE, SEQUENCE_OVERLAP):
-        Rp, tp, s0, s1 = refine_sequence(kin, obs[lo:hi], cfg, R[lo:hi], t[lo:hi], valid[lo:hi], W[lo:max(hi - 2, lo)],
-                                         iterations=iterations)
+        Rp, tp, s0, s1 = refine_sequence(kin, obs[lo:hi], cfg, R[lo:hi], t[lo:hi], active[lo:hi],
+                                         W[lo:max(hi - 2, lo)], iterations=iterations)
         R2[a:b], t2[a:b] = Rp[a - lo:b - lo], tp[a - lo:b - lo]
-        c0, c1 = c0 + s0, c1 + s1            # the pieces' costs (their overlaps counted twice)
-    return R2, t2, HandSequenceReport(1e3 * sigma, float(factor), cv, c0, c1)
+        c0, c1 = c0 + s0, c1 + s1
+    return R2, t2, c0, c1

@@ -46,6 +46,8 @@ class FitConfig:
     smooth_passes  : temporal smoothing sweeps over the whole sequence after tracking (0: none)
     sequence       : after tracking, the sequence estimate of all frames at once under an acceleration prior
                      (articap.solvers.hand_sequence; the smoothing sweeps then have nothing left to do)
+    bridge         : with sequence, the longest run of frames with fewer than min_markers seen markers that the
+                     estimate bridges, in frames (0: none); bridged frames stay invalid, flagged `bridged`
     predict        : warm-start from, and tie the temporal term to, a constant-velocity prediction
                      from the two previous frames (else the previous frame itself); off by default,
                      it amplified noise into overshoot on the ARCTIC-driven captures
@@ -64,6 +66,7 @@ class FitConfig:
     overlap: int = 12
     smooth_passes: int = 0
     sequence: bool = False
+    bridge: int = 0
     predict: bool = False
     bidirectional: bool = False
     rescue: float = 2.0

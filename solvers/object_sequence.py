@@ -40,7 +40,15 @@ from articap.geometry.rotations import (
     so3_right_jacobian_inv,
 )
 
-from .banded import add_second_differences, overlapping_pieces, solve_banded_spd, spread_windows, zero_blocks
+from .banded import (  # noqa: F401  (bridge_frames: this module's API, shared with the hands)
+    add_second_differences,
+    bridge_frames,
+    overlapping_pieces,
+    runs_of,
+    solve_banded_spd,
+    spread_windows,
+    zero_blocks,
+)
 from .object_solve import ObjectSolution, solve_object
 
 #: Huber threshold of a marker residual, in units of the marker noise
@@ -269,23 +277,6 @@ def _prior_cost(model, R, t, w, weights):
 
 # -- frames: which are estimated, which bridged ------------------------------------------------------
 
-def _runs(mask):
-    """(start, stop) of the runs of True in a (T,) bool array."""
-    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return np.flatnonzero(d == 1), np.flatnonzero(d == -1)
-
-
-def bridge_frames(valid, max_frames: int) -> np.ndarray:
-    """(T,) bool: the frames of the runs of invalid frames at most max_frames long with a valid frame on
-    each side (a run at either end is extrapolation, not bridged)."""
-    valid = np.asarray(valid, bool)
-    out = np.zeros(len(valid), bool)
-    for a, b in zip(*_runs(~valid)):          # a loop over gaps, not frames
-        if a > 0 and b < len(valid) and b - a <= max_frames:
-            out[a:b] = True
-    return out
-
-
 def _initial(sol, active):
     """Per-frame R, t, arti with the bridged frames interpolated (slerp, linear) from the valid ones."""
     from scipy.spatial.transform import Rotation, Slerp
@@ -497,7 +488,7 @@ def _bridge_uncertainty(model, R, t, w, used, sigma, W, active, bridged, pad: in
     if not bridged.any():
         return out
     n = 7 if model.articulated else 6
-    for a, b in zip(*_runs(bridged)):           # a loop over gaps
+    for a, b in zip(*runs_of(bridged)):           # a loop over gaps
         lo, hi = max(a - pad, 0), min(b + pad, T)
         sl = slice(lo, hi)
         L = hi - lo

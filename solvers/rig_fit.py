@@ -75,7 +75,7 @@ def fit_stage_one(rig: MarkerRig, captures: list[np.ndarray], what: str, cfg: Fi
 def solved_pose(model: LBSModel, res: TrackResult, shape: np.ndarray, keep: np.ndarray | None = None):
     """A stage II result as the model's numbers: pose (T, 3 J) axis-angle relative to the model's pose_mean,
     trans (T, 3) metres, joints (T, J + K, 3) metres by the model's forward pass (tips appended); NaN where
-    the frame is invalid.
+    the frame has no answer (neither valid nor bridged).
 
     keep : (J_r,) int, the model joints res.R holds (a rig on a sub-tree, articap.solvers.body_fit); the
            others stay at the model's mean pose (pose 0). None: res.R holds every joint.
@@ -86,7 +86,7 @@ def solved_pose(model: LBSModel, res: TrackResult, shape: np.ndarray, keep: np.n
     full = np.full((T, 3 * J), np.nan)
     joints = np.full((T, J + len(model.tip_vertices), 3), np.nan)
     trans = np.full((T, 3), np.nan)
-    ok = np.flatnonzero(res.valid)
+    ok = np.flatnonzero(res.solved)
     for a in range(0, len(ok), POSE_PIECE):   # a piece of frames at a time: (n, J, 4, 4) transforms and the rest
         i = ok[a:a + POSE_PIECE]
         p = np.zeros((len(i), 3 * J))

@@ -6,11 +6,11 @@ alignment of the palm, then LM relaxing a strong pose prior), and each chunk is 
 its predecessor's last frame where that gives a clearly lower cost (a wrong scratch start does not
 survive). Optional: a backward pass (the lower-cost direction wins per frame) and Jacobi smoothing
 sweeps tied to both neighbours, or (cfg.sequence) the sequence estimate of all frames at once
-(articap.solvers.hand_sequence).
+(articap.solvers.hand_sequence), which also bridges short runs of unsolvable frames (cfg.bridge).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -66,6 +66,8 @@ class TrackResult:
     valid : (T,) bool; n_seen : (T,) int
     fitting_err : (T,) float, metres, mean distance of seen markers to the fitted markers (NaN invalid)
     residual : (T, M, 3) fitted minus observed marker positions (NaN where unseen or invalid)
+    bridged : (T,) bool or None, frames too few markers solve, estimated by the sequence (R, t, fitting_err and
+              residual given there too); uncertainty_mm : (T,) their uncertainty, mm (NaN elsewhere), or None
     """
 
     R: np.ndarray
@@ -74,6 +76,13 @@ class TrackResult:
     n_seen: np.ndarray
     fitting_err: np.ndarray
     residual: np.ndarray
+    bridged: np.ndarray | None = None
+    uncertainty_mm: np.ndarray | None = None
+
+    @property
+    def solved(self) -> np.ndarray:
+        """(T,) bool: the frames with an answer, valid or bridged."""
+        return self.valid if self.bridged is None else self.valid | self.bridged
 
     def rotvecs(self, pose_mean: np.ndarray) -> np.ndarray:
         """(T, 3 J) axis-angle minus the model's pose mean (the model's pose convention)."""
@@ -94,7 +103,9 @@ def track_result(kin: Kinematics, obs, R, t, valid, n_seen) -> TrackResult:
     for i in _pieces(np.flatnonzero(valid)):   # per-bone points (B, J, M, 3): a piece of frames at a time
         r = positions(kin, R[i], t[i]) - obs[i]
         res[i] = r
-        err[i] = np.nanmean(np.linalg.norm(r, axis=-1), axis=1)
+        d = np.linalg.norm(r, axis=-1)
+        n = np.isfinite(d).sum(1)        # a bridged frame may see no marker at all: NaN, not a warning
+        err[i] = np.where(n > 0, np.nansum(d, axis=1) / np.maximum(n, 1), np.nan)
     return TrackResult(R, t, valid, n_seen, err, res)
 
 
@@ -138,10 +149,15 @@ def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> Trac
     if cfg.sequence and valid.sum() >= 3:
         from threadpoolctl import threadpool_limits
 
+        from .banded import bridge_frames
         from .hand_sequence import hand_sequence
 
+        bridged = bridge_frames(valid, int(cfg.bridge))
         with threadpool_limits(limits=1, user_api="blas"):   # its products are of 51 x 51 blocks
-            R, t, _ = hand_sequence(kin, obs, cfg, R, t, valid)
+            R, t, rep = hand_sequence(kin, obs, cfg, R, t, valid, bridged=bridged)
+        unc = rep.uncertainty_mm if rep.uncertainty_mm is not None else np.full(T, np.nan)
+        res = track_result(kin, obs, R, t, valid | bridged, n_seen)
+        return replace(res, valid=valid, bridged=bridged, uncertainty_mm=unc)
     return track_result(kin, obs, R, t, valid, n_seen)
 
 

@@ -3,7 +3,8 @@
 Runs stage I (shape and marker offsets) when the subject has no fitted shape for a hand yet and stores
 it in subject.json right away (with the model and a digest of the layout it belongs to: a stored fit is
 reused only with both unchanged, else --refit), then stage II on every frame. Writes DIR/hands.npz (per
-side <side>_rot, _pose, _trans, _shape, _joints, _valid, _fitting_err metres) and DIR/<capture
+side <side>_rot, _pose, _trans, _shape, _joints, _valid, _fitting_err metres; _bridged, _uncertainty_mm for the
+runs of frames with too few markers the sequence estimate bridged, at most --bridge-s long) and DIR/<capture
 stem>.mano.npy (ARCTIC's pickled dict; fitting_err in millimetres there, as in ARCTIC's files; at the
 capture's rate unless --rate), both atomically, with the capture's provenance in hands.npz (one DIR holds
 one capture: another's, by the file's sha256, is refused), and prints each hand's marker RMS, valid frames and the runs of invalid ones. A hand none of
@@ -30,6 +31,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--per-frame", action="store_true",
                         help="keep the tracked per-frame poses (default: the sequence estimate of every frame at once "
                              "under a motion prior learnt from the capture)")
+    parser.add_argument("--bridge-s", type=float, default=0.25, metavar="S",
+                        help="longest run of frames with too few markers of a hand that the sequence estimate bridges, "
+                             "seconds (default 0.25); bridged frames are flagged in hands.npz, longer runs stay invalid")
     parser.add_argument("--allow-missing", action="store_true",
                         help="fit without the subject.json markers the capture lacks (default: an error naming them)")
     parser.add_argument("--rate", type=frame_rate, default=None, metavar="HZ",
@@ -50,12 +54,14 @@ def _sweeps(text: str) -> int:
 
 
 def run(args) -> int:
+    import numpy as np
+
     from articap.pipelines.files.provenance import format_frames
     from articap.solvers.marker_solve import FitConfig
 
     result = run_hands(args.subject, args.capture, args.out, model=args.model, refit=args.refit,
                        smooth=args.smooth, allow_missing=args.allow_missing, export_rate=args.rate,
-                       sequence=not args.per_frame)
+                       sequence=not args.per_frame, bridge_s=args.bridge_s)
     first = result["stream"].first_frame
     for side, fit in result["fits"].items():
         n = len(fit.valid)
@@ -65,9 +71,13 @@ def run(args) -> int:
         else:
             extra = "; stage I skipped: shape and marker offsets from subject.json (--refit to fit them again)"
         print(f"{side} hand: marker RMS {fit.marker_rms * 1e3:.2f} mm, valid frames {int(fit.valid.sum())}/{n}{extra}")
-        if not fit.valid.all():
+        bridged = fit.bridged if fit.bridged is not None else np.zeros(n, bool)
+        if bridged.any():
+            print(f"{side} hand: bridged frames (too few markers, estimated by the sequence; uncertainty up to "
+                  f"{np.nanmax(fit.uncertainty_mm):.2f} mm): {format_frames(bridged, first)}")
+        if not (fit.valid | bridged).all():
             print(f"{side} hand: invalid frames (fewer than {FitConfig().min_markers} markers seen; NaN in the "
-                  f"outputs): {format_frames(~fit.valid, first)}")
+                  f"outputs): {format_frames(~(fit.valid | bridged), first)}")
     fix = result.get("left_fix")
     if fix is not None:   # a MANO left hand: which shape basis it was fitted with
         print(f"left hand: shapedirs x rows {'negated' if fix['applied'] else 'kept'} ({fix['why']})")
@@ -79,7 +89,8 @@ def run(args) -> int:
 
 
 def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smooth: int = 0,
-              allow_missing: bool = False, export_rate: float | None = None, sequence: bool = True) -> dict:
+              allow_missing: bool = False, export_rate: float | None = None, sequence: bool = True,
+              bridge_s: float = 0.25) -> dict:
     """The command's files around the hands operation (articap.pipelines.operations.hands): stage I where
     the subject has no usable fit, stored in subject.json after each hand (a later failure keeps it), then
     stage II; OUT/hands.npz, OUT/<capture>.mano.npy and OUT/sequence.json (keeping the object an object run
@@ -121,7 +132,7 @@ def run_hands(subject_dir, capture, out, *, model=None, refit: bool = False, smo
     subject, stage1 = stage_one(subject, stream, model=model, refit=refit, cfg=FitConfig(smooth_passes=int(smooth)),
                                 allow_missing=allow_missing, on_fit=store, left_fix=left_fix)
     fits, _ = stage_two(subject, stream, model=model, smooth=smooth, allow_missing=allow_missing, fresh=stage1,
-                        left_fix=left_fix, sequence=sequence)
+                        left_fix=left_fix, sequence=sequence, bridge_s=bridge_s)
     written += save_hands(out, stem, fits, provenance=prov, export_rate=export_rate)
     # what hands.npz's left hand was fitted with
     left_fix = left_fix_record(subject, model, left_fix=left_fix) if "left" in fits else None

@@ -6,7 +6,8 @@
                     "left_shapedirs_fix": {"applied": bool, "why": str}}   # only with a MANO left hand
     object.npz     arti (T,) rad, rot (T, 3) axis-angle, trans (T, 3) m, valid (T,), residual_mm (T,) ...
     hands.npz      <side>_rot (T, 3), _pose (T, 45), _trans (T, 3) m, _shape (S,), _joints (T, 21, 3),
-                   _valid (T,), _fitting_err (T,) m, for the sides that were fitted
+                   _valid (T,), _fitting_err (T,) m, for the sides that were fitted; _bridged (T,), _uncertainty_mm
+                   (T,) from a sequence estimate (bridged frames are shown and used for contact, as the object's)
 
 Paths in sequence.json are relative to the folder when folder and target share more than the file
 system root (a dataset moved as a whole still resolves), else absolute. "hand_model": "subject" means the
@@ -460,7 +461,10 @@ def load_hand_tracks(seq: Sequence) -> dict[str, HandTrackData]:
             raise ArticapError(f"{seq.hands_npz}: {keys[3]} has shape {shape.shape}, expected one vector (S,)")
         model = load_hand_model(spec, side, flat_hand_mean=False,
                                 fix_left_shapedirs=left_fix if side == "left" else None)
-        valid = valid.astype(bool) & np.isfinite(rot).all(1) & np.isfinite(pose).all(1) & np.isfinite(trans).all(1)
+        shown = valid.astype(bool)
+        if f"{side}_bridged" in files:   # frames the sequence estimate bridged are shown and used, as the object's
+            shown = shown | read_npz(seq.hands_npz, (f"{side}_bridged",))[f"{side}_bridged"].astype(bool)
+        valid = shown & np.isfinite(rot).all(1) & np.isfinite(pose).all(1) & np.isfinite(trans).all(1)
         out[side] = HandTrackData(model=model, rot=rot.astype(np.float64), pose=pose.astype(np.float64),
                                   trans=trans.astype(np.float64), shape=shape.astype(np.float64), valid=valid)
     return out

@@ -76,7 +76,8 @@ def write_hands_npz(fh, arrays: dict) -> None:
 
 def save_hands(out_dir, stem: str, fits: dict, *, provenance: dict | None = None,
                export_rate: float | None = None) -> tuple[Path, Path]:
-    """Write OUT/hands.npz (deflated; per side <side>_rot, _pose, _trans, _shape, _joints, _valid, _fitting_err metres;
+    """Write OUT/hands.npz (deflated; per side <side>_rot, _pose, _trans, _shape, _joints, _valid, _fitting_err metres,
+    and _bridged, _uncertainty_mm (mm) from a sequence estimate;
     capture = stem; the provenance keys when given) and OUT/<stem>.mano.npy (ARCTIC's pickled dict,
     fitting_err in mm), both or neither. fits : {side: HandFit}. export_rate : Hz of the .mano.npy
     (articap.capture.formats.arctic, slerp), needing provenance["rate"]; None keeps the capture's rate."""
@@ -86,6 +87,8 @@ def save_hands(out_dir, stem: str, fits: dict, *, provenance: dict | None = None
         arrays.update({f"{side}_rot": fit.rot, f"{side}_pose": fit.pose, f"{side}_trans": fit.trans,
                        f"{side}_shape": fit.shape, f"{side}_joints": fit.joints, f"{side}_valid": fit.valid,
                        f"{side}_fitting_err": fit.fitting_err})
+        if fit.bridged is not None:   # the sequence estimate's bridged frames, with their uncertainty
+            arrays.update({f"{side}_bridged": fit.bridged, f"{side}_uncertainty_mm": fit.uncertainty_mm})
     arctic = {side: fit.to_arctic() for side, fit in fits.items()}
     if export_rate is not None:
         from articap.capture.formats.arctic import resample_mano

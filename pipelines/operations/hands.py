@@ -174,12 +174,14 @@ def stage_one(subject, stream, *, model=None, refit=False, cfg=None, allow_missi
 
 
 def stage_two(subject, stream, *, model=None, smooth: int = 0, allow_missing: bool = False,
-              fresh=(), left_fix=DECIDE, sequence: bool = True) -> tuple[dict, dict]:
+              fresh=(), left_fix=DECIDE, sequence: bool = True, bridge_s: float = 0.25) -> tuple[dict, dict]:
     """Stage II of every hand the capture sees, with the subject's stored stage I -> ({side: HandFit},
     {side: {"valid", "frames", "marker_rms_mm"}}). A seen hand without a usable stage I fit is refused.
     fresh : the sides whose stage I was fitted on this very capture (a poor fit then is the layout's fault).
     left_fix : the left-hand shapedirs fix, when decided already (decide_left_fix).
-    sequence : the sequence estimate of every frame at once after tracking (False: per frame, as tracked)."""
+    sequence : the sequence estimate of every frame at once after tracking (False: per frame, as tracked).
+    bridge_s : with sequence, the longest run of frames with too few markers that the estimate bridges, seconds
+        (flagged bridged, not valid; longer runs stay invalid)."""
     from articap.solvers.hand_fit import fit_sequence, hand_observations, hand_rig
     from articap.solvers.marker_solve import FitConfig
 
@@ -189,7 +191,8 @@ def stage_two(subject, stream, *, model=None, smooth: int = 0, allow_missing: bo
     sides = sides_in_take(subject, stream, allow_missing=allow_missing)
     stream = measured(hand_labelled(stream, subject.markers))
     fitted = subject.fitted()
-    cfg = replace(FitConfig(), smooth_passes=int(smooth), sequence=bool(sequence))
+    bridge = int(float(bridge_s) * stream.rate + 1e-9) if sequence and bridge_s > 0 else 0   # whole frames
+    cfg = replace(FitConfig(), smooth_passes=int(smooth), sequence=bool(sequence), bridge=bridge)
     fits, stats = {}, {}
     for side, m in hand_models(subject, sides, model, left_fix=left_fix).items():
         if side not in fitted:
@@ -201,7 +204,8 @@ def stage_two(subject, stream, *, model=None, smooth: int = 0, allow_missing: bo
             raise type(e)(f"{subject.path}: {e}") from None
         fits[side] = fit = fit_sequence(rig, hand_observations(stream, rig), cfg, side)
         stats[side] = {"valid": int(fit.valid.sum()), "frames": len(fit.valid),
-                       "marker_rms_mm": float(fit.marker_rms) * 1e3}
+                       "marker_rms_mm": float(fit.marker_rms) * 1e3,
+                       "bridged": 0 if fit.bridged is None else int(fit.bridged.sum())}
         if fit.marker_rms > POOR_FIT_RMS:
             why = ("check the layout's vertex ids and offsets" if side in fresh else
                    "the stored stage I fit may be another person's (--refit)")

@@ -118,7 +118,8 @@ class _Inputs:
         self.manifest = self._try("manifest.json", lambda: _json(folder / "manifest.json"))
         self.object = self._try("object.npz", lambda: _npz(folder / "object.npz"))
         self.hands = self._try("hands.npz", lambda: _npz(folder / "hands.npz",
-                                                         lambda k: k.endswith(("_valid", "_fitting_err"))))
+                                                         lambda k: k.endswith(("_valid", "_fitting_err", "_bridged",
+                                                                                  "_uncertainty_mm"))))
         self.contact = self._try("contact.npz", lambda: _contact(folder / "contact.npz"))
         self.body = self._try("body.npz", lambda: _npz(folder / "body.npz")) if (folder / "body.npz").is_file() else None
         # its frame numbers, rate and source here; its samples aligned to the rows below (sequence_markers)
@@ -176,6 +177,11 @@ class _Inputs:
             if not quiet:
                 self.missing.append(f"{what} unusable: {e}")
             return None
+
+    def bridged(self, entity: str) -> np.ndarray | None:
+        """(T,) bool of the frames the sequence estimate bridged for "object" or a side, None when not recorded."""
+        src, key = (self.object, "bridged") if entity == "object" else (self.hands, f"{entity}_bridged")
+        return src[key].astype(bool) if src is not None and key in src else None
 
     def valid(self, entity: str) -> np.ndarray | None:
         """(T,) bool of "object" or a side, None when absent."""
@@ -276,20 +282,25 @@ def _summary(inp: _Inputs) -> str:
         add("gaps left", f'<span id="gaps-left">{c.get("gaps", 0) - c.get("gaps_filled", 0)}</span> gaps, '
             f'<span id="samples-missing">{c.get("samples_missing", 0)}</span> samples')
         add("spikes / swaps / jumps", f'{c.get("spikes", 0)} / {c.get("swaps", 0)} / {c.get("jumps", 0)}')
-    bridged = inp.object["bridged"].astype(bool) if inp.object is not None and "bridged" in inp.object else None
-    for entity in (["object"] if inp.object is not None else []) + inp.sides:
+    bridged = {e: inp.bridged(e) for e in (["object"] if inp.object is not None else []) + inp.sides}
+    for entity in bridged:
         ok = inp.valid(entity)
-        if entity == "object" and bridged is not None:
-            ok = ok | bridged
+        if bridged[entity] is not None:
+            ok = ok | bridged[entity]
         n_bad = int((~ok).sum())
         cls = ' class="bad"' if n_bad else ""
         add(f"invalid frames: {entity if entity == 'object' else entity + ' hand'}",
             f'<span{cls} id="invalid-count-{entity}">{n_bad}</span> of {len(ok)}: '
             f'<span id="invalid-{entity}">{_e(frame_ranges(~ok, inp.first_frame))}</span>')
-    if bridged is not None and bridged.any():
-        unc = inp.object["uncertainty_mm"][bridged] if "uncertainty_mm" in inp.object else np.full(1, np.nan)
-        add("bridged frames: object", f'<span id="bridged-count-object">{int(bridged.sum())}</span>: '
-            f'<span id="bridged-object">{_e(frame_ranges(bridged, inp.first_frame))}</span> (too few markers, estimated '
+    for entity, b in bridged.items():
+        if b is None or not b.any():
+            continue
+        src = inp.object if entity == "object" else {k[len(entity) + 1:]: v for k, v in inp.hands.items()
+                                                      if k.startswith(entity + "_")}
+        unc = src["uncertainty_mm"][b] if "uncertainty_mm" in src else np.full(1, np.nan)
+        what = "object" if entity == "object" else f"{entity} hand"
+        add(f"bridged frames: {what}", f'<span id="bridged-count-{entity}">{int(b.sum())}</span>: '
+            f'<span id="bridged-{entity}">{_e(frame_ranges(b, inp.first_frame))}</span> (too few markers, estimated '
             f'by the sequence; uncertainty up to {np.nanmax(unc):.2f} mm)')
     if inp.object is not None and "residual_mm" in inp.object:
         res = _stats(inp.object["residual_mm"], inp.valid("object"))

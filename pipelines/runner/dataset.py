@@ -55,7 +55,7 @@ SETTINGS = {
     "max_gap_s": (0.1, "clean: longest gap filled, seconds"),
     "outlier_mm": (3.0, "object: drop a marker sample farther than this from the solved object, mm"),
     "object_sequence": (True, "object: estimate the whole sequence at once (false: each frame on its own)"),
-    "bridge_s": (0.25, "object: longest run of unsolvable frames the sequence estimate bridges, seconds"),
+    "bridge_s": (0.25, "object and hands: longest run of unsolvable frames the sequence estimates bridge, seconds"),
     "calibration_max_rms_mm": (3.0, "calibrate: refuse an axis fit with a larger RMS marker residual, mm"),
     "hand_smooth": (0, "hands: temporal smoothing sweeps of the tracked stage II (before hand_sequence when on)"),
     "hand_sequence": (True, "hands: stage II as one sequence estimate of every frame (false: per frame, as tracked)"),

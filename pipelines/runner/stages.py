@@ -180,7 +180,7 @@ def _hands(ctx):
         return [], {"hands": "the subject has no hand markers"}
     try:
         fits, stats = stage_two(ctx.subject, stream, smooth=ctx.settings["hand_smooth"],
-                                sequence=ctx.settings["hand_sequence"],
+                                sequence=ctx.settings["hand_sequence"], bridge_s=ctx.settings["bridge_s"],
                                 allow_missing=ctx.settings["allow_missing_markers"], left_fix=ctx.left_fix)
     except NoHandMarkers as e:   # an object-only take: said, not failed
         for p in (ctx.path("hands.npz"), ctx.path(f"{ctx.entry.name}.mano.npy")):
@@ -315,7 +315,7 @@ STAGE_TABLE = {
     "clean": (("max_gap_s",), lambda c: {"capture": c.capture_digest, "labelled": c.digest(LABELLED)}, _clean),
     "object": (("outlier_mm", "export_rate", "allow_missing_markers", "object_sequence", "bridge_s"),
                lambda c: {"markers": c.digest(MARKERS), "object": c.object_digest}, _object),
-    "hands": (("hand_smooth", "hand_sequence", "export_rate", "allow_missing_markers"),
+    "hands": (("hand_smooth", "hand_sequence", "bridge_s", "export_rate", "allow_missing_markers"),
               lambda c: {"markers": c.digest(MARKERS), "subject": c.subject_digest}, _hands),
     "body": ((), lambda c: {"markers": c.digest(MARKERS), "subject": c.subject_digest,
                             "hands_fit": c.digest("hands.npz")}, _body),
