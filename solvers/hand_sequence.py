@@ -15,10 +15,10 @@ each side) and solved exactly (articap.solvers.banded) in damped Gauss-Newton st
 
 Weights from the data: the marker noise sigma^2 from the tracked fit's residuals (degrees of freedom counted),
 the acceleration variance q_j of each joint and of the translation from the tracked poses' second differences
-(their mean square), and one factor on q chosen by cross-validation on held-out marker samples (every tenth,
-on a fixed pattern) over a short grid; w = sigma^2 / (factor q). The prior is robust (Huber on each joint's
-acceleration, in units of its standard deviation, by one reweighted pass): a fast burst, many standard
-deviations of acceleration, is not pulled towards its neighbours' motion.
+(their mean square, and locally where the tracked motion is faster than on average: local_variance), and one
+factor on q chosen by cross-validation on held-out marker samples (every tenth, on a fixed pattern) over a short
+grid; w = sigma^2 / (factor q). The prior is heavy-tailed (robust_factors, by reweighted passes): a burst of
+fast motion, many standard deviations of acceleration, is not pulled towards its neighbours' motion.
 
 Occlusions: a run of frames with too few markers to be solved on their own (`bridged`, at most cfg.bridge
 frames, a solved frame on either side) is estimated with the rest, started from the interpolation of its
@@ -48,9 +48,10 @@ CV_SHARE, CV_WINDOW, CV_WINDOWS = 0.25, 240, 2
 SEQUENCE_PIECE, SEQUENCE_OVERLAP = 1024, 80
 #: frames whose normal equations are built at once (the dense Jacobian is (B, M, 3, 3 J + 3))
 PIECE = 512
-#: Huber threshold of the robust acceleration prior: a joint's acceleration beyond HUBER_K standard deviations
-#: (of the chosen prior) is weighted down; ROBUST_PAD frames around such triples are solved again
-HUBER_K, ROBUST_PAD = 3.0, 40
+#: the heavy-tailed acceleration prior: a joint's acceleration beyond ROBUST_K standard deviations (of the
+#: chosen prior) has its weight cut by (ROBUST_K / deviations)^2 (a Cauchy-like tail: its cost grows as the log
+#: of the deviation), in ROBUST_PASSES reweighted passes over the frames within ROBUST_PAD of such triples
+ROBUST_K, ROBUST_PASSES, ROBUST_PAD = 1.5, 3, 40
 #: frames either side of a bridged run that its uncertainty is computed over (conditioned on those beyond)
 UNCERTAINTY_PAD = 30
 
@@ -200,17 +201,32 @@ def acceleration_variance(R, t, valid) -> np.ndarray:
     return np.maximum(np.concatenate([(a * a).mean(axis=(0, 2)), [(at * at).mean()]]), 1e-14)
 
 
-def huber_factors(R, t, base, triple) -> np.ndarray:
-    """(T-2, J + 1) Huber factors (<= 1) of the prior weights at R, t: 1 where a joint's (or the translation's)
-    acceleration is within HUBER_K standard deviations of the prior, HUBER_K / (deviations) beyond.
+def robust_factors(R, t, base, triple) -> np.ndarray:
+    """(T-2, J + 1) factors (<= 1) of the prior weights at R, t: 1 where a joint's (or the translation's)
+    acceleration is within ROBUST_K standard deviations of the prior, (ROBUST_K / deviations)^2 beyond
+    (the IRLS weights of a heavy-tailed prior: a burst of fast motion is not pulled towards its neighbours').
 
-    base : (J + 1,) the prior's per-coordinate acceleration variance (factor q) ; triple : (T-2,) bool or 0/1."""
+    base : (J + 1,) or (T-2, J + 1), the prior's per-coordinate acceleration variance ; triple : (T-2,) bool."""
     phi = log_so3(np.swapaxes(R[:-1], -1, -2) @ R[1:])
     a2 = np.concatenate([((phi[1:] - phi[:-1]) ** 2).sum(-1), ((t[:-2] - 2 * t[1:-1] + t[2:]) ** 2).sum(-1)[:, None]],
                         axis=1)
-    dev = np.sqrt(a2 / (3 * base[None, :]))
-    out = np.minimum(1.0, HUBER_K / np.maximum(dev, 1e-12))
+    dev = np.sqrt(a2 / (3 * np.atleast_2d(base)))
+    out = np.minimum(1.0, (ROBUST_K / np.maximum(dev, 1e-12)) ** 2)
     return np.where(np.asarray(triple, bool)[:, None], out, 1.0)
+
+
+def local_variance(R, t, valid, q, half: int = 4) -> np.ndarray:
+    """(T-2, J + 1) >= 1: the tracked poses' mean square acceleration over 2 half + 1 triples around each one,
+    over the whole sequence's (q): where the motion is faster than on average the prior is weaker by as much."""
+    ok = (valid[:-2] & valid[1:-1] & valid[2:]).astype(float)
+    phi = log_so3(np.swapaxes(R[:-1], -1, -2) @ R[1:])
+    a2 = np.concatenate([((phi[1:] - phi[:-1]) ** 2).mean(-1), ((t[:-2] - 2 * t[1:-1] + t[2:]) ** 2).mean(-1)[:, None]],
+                        axis=1) * ok[:, None]
+    a2 = np.nan_to_num(a2)
+    k = np.ones(2 * half + 1)
+    num = np.stack([np.convolve(a2[:, j], k, mode="same") for j in range(a2.shape[1])], axis=1)
+    den = np.convolve(ok, k, mode="same")[:, None]
+    return np.maximum(1.0, num / np.maximum(den, 1) / q[None, :])
 
 
 def fill_gaps(R, t, valid, bridged):
@@ -265,12 +281,12 @@ def cv_frames(T: int) -> np.ndarray:
 
 
 def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=None, factor: float | None = None,
-                  holdout: int = 10, iterations: int = 1, robust: bool = True):
+                  holdout: int = 10, iterations: int = 2, robust: bool = True):
     """The sequence estimate from tracked poses R (T, J, 3, 3), t (T, 3) on the valid frames -> R, t, report.
 
     bridged : (T,) bool, runs of unsolvable frames to estimate too (articap.solvers.banded.bridge_frames), or None
     factor : None (cross-validation over CV_FACTORS), or the factor on the acceleration variance.
-    robust : the Huber acceleration prior (one reweighted pass); False: the plain quadratic prior
+    robust : the heavy-tailed acceleration prior (ROBUST_PASSES reweighted passes); False: the quadratic prior
     """
     obs = np.asarray(obs, dtype=np.float64)
     T, J = R.shape[:2]
@@ -283,9 +299,10 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=
     if bridged.any():
         R, t = fill_gaps(R, t, valid, bridged)
     triple = (active[:-2] & active[1:-1] & active[2:]).astype(float)
+    loc = local_variance(R, t, valid, q)
 
     def weights(f):
-        return triple[:, None] * (sigma ** 2 / (f * q))[None, :]
+        return triple[:, None] * (sigma ** 2 / (f * q))[None, :] / loc
 
     cv = {}
     if factor is None:
@@ -293,6 +310,7 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=
         Rs, ts, vs, os_ = R[sub], t[sub], valid[sub], obs[sub]
         joined = np.diff(sub) == 1                          # no prior across the joins of two windows
         tri = (vs[:-2] & vs[1:-1] & vs[2:] & joined[:-1] & joined[1:]).astype(float)
+        loc_s = loc[np.minimum(sub[:-2], max(T - 3, 0))]
         M = obs.shape[1]
         seen = np.isfinite(os_).all(-1)
         hold = seen & ((sub[:, None] * 7 + np.arange(M)[None, :] * 3) % holdout == 0) & vs[:, None]
@@ -303,7 +321,7 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=
         _, H, g = _frame_terms(kin, train, cfg, Rs, ts, act)
         idx = np.flatnonzero(hold.any(1))
         for f in CV_FACTORS:
-            Rk, tk = _step(Rs, ts, H, g, act, vs, tri[:, None] * (sigma ** 2 / (f * q))[None, :], 1e-4)
+            Rk, tk = _step(Rs, ts, H, g, act, vs, tri[:, None] * (sigma ** 2 / (f * q))[None, :] / loc_s, 1e-4)
             d = np.linalg.norm(positions(kin, Rk[idx], tk[idx]) - os_[idx], axis=-1)[hold[idx]]
             d = d[d < (cfg.robust_scale or np.inf)]
             cv[float(f)] = float(1e3 * np.sqrt((d * d).mean()))
@@ -313,16 +331,16 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=
     R2, t2, c0, c1 = _refine_pieces(kin, obs, cfg, R, t, active, W, iterations + int(bridged.any()))
     n_down = 0
     if robust:
-        # one reweighted pass (IRLS of the Huber prior) around the accelerations beyond HUBER_K deviations,
+        # reweighted passes (IRLS of the heavy-tailed prior) around the accelerations beyond ROBUST_K deviations,
         # the frames further away held (their weights are unchanged, so is their answer to within the solve)
-        hub = huber_factors(R2, t2, factor * q, triple > 0)
-        down = (hub < 1).any(1)
-        n_down = int((hub < 1).sum())
-        if down.any():
-            W = W * hub
+        W0 = W
+        for _ in range(ROBUST_PASSES):
+            hub = robust_factors(R2, t2, factor * q * loc, triple > 0)
+            W, down, n_down = W0 * hub, (hub < 1).any(1), int((hub < 1).sum())
+            if not down.any():
+                break
             near = np.convolve(down.astype(float), np.ones(2 * ROBUST_PAD + 3), mode="full")[ROBUST_PAD:ROBUST_PAD + T]
-            redo = active & (near > 0)
-            R2, t2, _, c1 = _refine_pieces(kin, obs, cfg, R2, t2, redo, W, 1)
+            R2, t2, _, c1 = _refine_pieces(kin, obs, cfg, R2, t2, active & (near > 0), W, 1)
     unc = bridge_uncertainty(kin, obs, cfg, R2, t2, active, bridged, W, sigma) if bridged.any() else None
     return R2, t2, HandSequenceReport(1e3 * sigma, float(factor), cv, c0, c1, n_down, unc)
 
