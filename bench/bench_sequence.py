@@ -149,13 +149,17 @@ def speed_vs_scipy():
 
 def held_out_hands(seq):
     """Both hands of `seq` (3 s from ARCTIC frame 100, 30 -> 120 Hz), stage I fitted on the capture, open hand:
-    per side (MPJPE mm, joint ACC m/s2) tracked per frame and as a sequence, and the seconds each took."""
+    per side (MPJPE mm, joint ACC m/s2, seconds, fastest 5 % MPJPE mm) tracked per frame and as a sequence, and
+    a drop-out of every marker of the hand where the wrist turns fastest: 0.2 s (bridged: the largest MPJPE and
+    the largest wrist-anchored joint error over the gap, mm, the largest uncertainty said, all frames bridged)
+    and 0.5 s (beyond bridge_s: still invalid)."""
     from articap.sim.hands import arctic_hand_poses, resample_hand_poses, simulate_hands
     from articap.solvers.evaluation import mpjpe
     from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig
     from articap.solvers.hand_layout import default_hand_layout
     from articap.solvers.hand_models import load_hand_model
     from articap.solvers.marker_solve import FitConfig
+    from articap.solvers.object_sequence import SequenceConfig
 
     models = {s: load_hand_model("open", s, flat_hand_mean=False) for s in ("left", "right")}
     layout = {}
@@ -184,6 +188,19 @@ def held_out_hands(seq):
             acc = float(np.nanmean(acc_error(rel, rel_t, RATE, fit.valid)))
             fast = np.argsort(np.where(fit.valid, speed, -1))[::-1][: int(0.05 * fit.valid.sum())]
             row.append((1e3 * e, acc, dt, 1e3 * per[fast].mean()))
+        bridge = int(SequenceConfig().bridge_s * RATE + 1e-9)              # the pipeline's default, 0.25 s
+        s0 = int(np.argmax(speed[40:-40])) + 40
+        for n in (24, 60):
+            a = s0 - n // 2
+            drop = obs.copy()
+            drop[a:a + n] = np.nan
+            fit = fit_sequence(rig, drop, replace(FitConfig(), sequence=True, bridge=bridge), s)
+            _, per = mpjpe(fit.joints, truth[s]["joints"])
+            absolute = np.linalg.norm(fit.joints - truth[s]["joints"], axis=-1).mean(-1)
+            gap = slice(a, a + n)
+            row.append(dict(bridged=bool(fit.bridged[gap].all()), invalid=bool(not (fit.valid | fit.bridged)[gap].any()),
+                            mpjpe=1e3 * np.nanmax(per[gap].mean(-1)), joints=1e3 * np.nanmax(absolute[gap]),
+                            unc=float(np.nanmax(fit.uncertainty_mm[gap])) if fit.bridged[gap].any() else np.nan))
         out[s] = row
     return out
 
@@ -230,18 +247,28 @@ def main() -> int:
     print(f"least ACC gain {worst['acc']:.1f}x  {target(worst['acc'], '>=', 3, 'x')}")
     print(f"fastest 5 %: sequence minus per-frame at worst {worst['fast']:+.3f} mm  {target(worst['fast'], '<=', 0, ' mm')}")
     print(f"0.2 s base drop-out, worst vertex error over the gap {worst['gap']:.2f} mm  {target(worst['gap'], '<=', 2, ' mm')}")
-    hw = {"e": -np.inf, "acc": np.inf, "worse": -np.inf, "fast": -np.inf}
+    hw = {"e": -np.inf, "acc": np.inf, "worse": -np.inf, "fast": -np.inf, "gap": -np.inf, "gap_joints": -np.inf}
     for seq in SEQS:
-        for side, ((e0, a0, t0, f0), (e1, a1, t1, f1)) in held_out_hands(seq).items():
-            print(f"{seq} {side} hand (360 frames): MPJPE {e0:.2f} -> {e1:.2f} mm, joint ACC {a0:.1f} -> {a1:.1f} m/s2 "
-                  f"({a0 / a1:.1f}x), fastest 5 % (wrist) {f0:.2f} -> {f1:.2f} mm; stage II {t0:.1f} s tracked, "
+        for side, ((e0, a0, t0, f0), (e1, a1, t1, f1), short, long) in held_out_hands(seq).items():
+            print(f"{seq} {side} hand (360 frames): MPJPE {e0:.3f} -> {e1:.3f} mm, joint ACC {a0:.1f} -> {a1:.1f} m/s2 "
+                  f"({a0 / a1:.1f}x), fastest 5 % (wrist) {f0:.3f} -> {f1:.3f} mm; stage II {t0:.1f} s tracked, "
                   f"{t1:.1f} s with the sequence estimate")
+            print(f"  every marker of the hand dropped where the wrist turns fastest: 0.2 s bridged {short['bridged']}, "
+                  f"max MPJPE {short['mpjpe']:.2f} mm, max joint error {short['joints']:.2f} mm (uncertainty said "
+                  f"{short['unc']:.2f} mm); 0.5 s left invalid {long['invalid']}")
             hw["e"], hw["acc"], hw["worse"] = max(hw["e"], e1), min(hw["acc"], a0 / a1), max(hw["worse"], e1 - e0)
             hw["fast"] = max(hw["fast"], f1 - f0)
-    print(f"hands: worst MPJPE {hw['e']:.2f} mm  {target(hw['e'], '<=', 1.5, ' mm')} (stage I's shape and offsets "
+            hw["gap"], hw["gap_joints"] = max(hw["gap"], short["mpjpe"]), max(hw["gap_joints"], short["joints"])
+            if not (short["bridged"] and long["invalid"]):
+                print("  WRONG: the 0.2 s drop-out is not bridged, or the 0.5 s one is not left invalid")
+                bad = 1
+    print(f"hands: worst MPJPE {hw['e']:.3f} mm  {target(hw['e'], '<=', 1.5, ' mm')} (stage I's shape and offsets "
           f"dominate it); least ACC gain {hw['acc']:.1f}x  {target(hw['acc'], '>=', 3, 'x')}; sequence minus "
-          f"per-frame MPJPE at worst {hw['worse']:+.2f} mm  {target(hw['worse'], '<=', 0, ' mm')}; fastest 5 % at worst "
-          f"{hw['fast']:+.2f} mm  {target(hw['fast'], '<=', 0, ' mm')}")
+          f"per-frame MPJPE at worst {hw['worse']:+.3f} mm  {target(hw['worse'], '<=', 0, ' mm')}; fastest 5 % at worst "
+          f"{hw['fast']:+.3f} mm  {target(hw['fast'], '<=', 0, ' mm')}")
+    print(f"hands: 0.2 s drop-out of every marker of a hand, bridged: worst MPJPE over the gap {hw['gap']:.2f} mm  "
+          f"{target(hw['gap'], '<=', 5, ' mm')}; worst joint error (not wrist-relative) {hw['gap_joints']:.2f} mm  "
+          f"{target(hw['gap_joints'], '<=', 10, ' mm')}")
     return bad
 
 

@@ -1,5 +1,6 @@
 """Stage II as a sequence estimate (articap.solvers.hand_sequence): against the tracked per-frame fit on
-procedural grasps and ARCTIC hand motion, at a minimum of the whole cost, invalid frames left alone."""
+procedural grasps and ARCTIC hand motion, at a minimum of the whole cost, invalid frames left alone, short
+occlusions bridged (flagged, with an uncertainty) and longer ones not, a heavy-tailed acceleration prior."""
 from dataclasses import replace
 
 import numpy as np
@@ -12,12 +13,16 @@ from articap.solvers.hand_fit import fit_sequence, hand_observations, hand_rig
 from articap.solvers.hand_layout import default_hand_layout
 from articap.solvers.hand_models import load_hand_model
 from articap.solvers.hand_sequence import (
+    ROBUST_K,
     _frame_terms,
     acceleration_variance,
     cv_frames,
+    fill_gaps,
+    local_variance,
     marker_noise,
     prior_cost,
     refine_sequence,
+    robust_factors,
 )
 from articap.solvers.marker_solve import FitConfig, apply_step
 from articap.solvers.tracking import track
@@ -166,3 +171,100 @@ def test_a_long_sequence_solved_in_overlapping_pieces_matches_one_solve(hands, m
     v = res.valid
     d = np.linalg.norm(positions(kin, Ra[v], ta[v]) - positions(kin, Rb[v], tb[v]), axis=-1)
     assert d.max() < 0.01 * MM                                  # metres: the markers within 10 microns
+
+
+def test_a_hand_unseen_for_0_2_s_is_bridged_and_for_0_5_s_stays_invalid(hands):
+    """Every marker of the hand dropped for 24 frames (0.2 s, bridge 30 frames = 0.25 s at 120 Hz): bridged, not
+    valid, the joints within 2.5 mm of the truth over the gap (measured: 0.7-1.9 mm on seeds 16, 17, 21) and an
+    uncertainty of the right size; dropped for 60 frames (0.5 s): invalid, NaN, not bridged."""
+    from test_hand_fit import grasp_capture
+
+    models, layout = hands
+    stream, truth, shape = grasp_capture(models, layout, seed=17, seconds=1.5, noise=0.0003, gap_fraction=0.05)
+    tr = truth["right"]
+    rig = hand_rig(models["right"], layout, "right", shape=shape["right"], offsets=tr["offsets"])
+    obs = hand_observations(stream, rig)
+    cfg = replace(FitConfig(), sequence=True, bridge=30)
+    short = obs.copy()
+    short[70:94] = np.nan
+    fit = fit_sequence(rig, short, cfg, "right")
+    gap = slice(70, 94)
+    assert fit.bridged[gap].all() and fit.bridged.sum() == 24 and not fit.valid[gap].any()
+    _, per = mpjpe(fit.joints, tr["joints"])
+    assert per[gap].mean(-1).max() < 2.5 * MM                                   # ARCTIC's wrist-relative MPJPE
+    assert np.linalg.norm(fit.joints[gap] - tr["joints"][gap], axis=-1).mean(-1).max() < 2.5 * MM   # and in place
+    unc = fit.uncertainty_mm[gap]
+    assert np.isfinite(unc).all() and 0.2 < unc.min() and unc.max() < 5.0       # mm, largest mid-gap
+    assert unc[12] > unc[0] and unc[12] > unc[-1]
+    assert np.isnan(np.delete(fit.uncertainty_mm, np.arange(70, 94))).all()
+    e_valid, _ = mpjpe(fit.joints, tr["joints"], fit.valid)
+    assert e_valid < 1.0 * MM
+
+    long = obs.copy()
+    long[70:130] = np.nan
+    fit = fit_sequence(rig, long, cfg, "right")
+    assert not fit.bridged.any() and not fit.valid[70:130].any() and np.isnan(fit.joints[70:130]).all()
+
+
+def test_without_a_bridge_setting_nothing_is_bridged(hands):
+    from test_hand_fit import grasp_capture
+
+    models, layout = hands
+    stream, truth, shape = grasp_capture(models, layout, seed=18, seconds=0.5)
+    rig = hand_rig(models["right"], layout, "right", shape=shape["right"], offsets=truth["right"]["offsets"])
+    obs = hand_observations(stream, rig)
+    obs[20:30] = np.nan
+    fit = fit_sequence(rig, obs, replace(FitConfig(), sequence=True), "right")
+    assert not fit.bridged.any() and np.isnan(fit.joints[20:30]).all()
+    assert fit_sequence(rig, obs, FitConfig(), "right").bridged is None          # per frame: no such flag
+
+
+def test_gaps_start_from_the_geodesic_between_their_neighbours():
+    from articap.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+
+    T, J = 7, 2
+    rv = np.zeros((T, J, 3))
+    rv[:, 0, 2] = np.linspace(0.0, 0.6, T)                                      # a steady turn about z
+    R, t = axis_angle_to_matrix(rv), np.linspace(0, 1, T)[:, None] * np.array([0.0, 0.06, 0.0])
+    valid = np.ones(T, bool)
+    valid[2:5] = False
+    Rb, tb = R.copy(), t.copy()
+    Rb[2:5], tb[2:5] = np.eye(3), 0.0
+    Rf, tf = fill_gaps(Rb, tb, valid, ~valid)
+    np.testing.assert_allclose(matrix_to_axis_angle(Rf), rv, atol=1e-12)       # radians
+    np.testing.assert_allclose(tf, t, atol=1e-15)                               # metres
+
+
+def test_the_heavy_tailed_prior_lets_a_burst_through():
+    from articap.geometry.rotations import axis_angle_to_matrix
+
+    T, J = 9, 1
+    rv = np.zeros((T, J, 3))
+    rv[5:, 0, 0] = 0.01 * np.arange(1, T - 4)                                   # a sudden turn from frame 4 on
+    R, t = axis_angle_to_matrix(rv), np.zeros((T, 3))
+    base = np.array([1e-6, 1e-6])                                               # prior std 1e-3 rad per frame^2
+    f = robust_factors(R, t, base, np.ones(T - 2, bool))
+    assert f.shape == (T - 2, J + 1)
+    np.testing.assert_allclose(f[3, 0], (ROBUST_K / (0.01 / np.sqrt(3e-6))) ** 2, rtol=1e-9)   # the burst
+    assert (f[np.arange(T - 2) != 3, 0] == 1.0).all() and (f[:, 1] == 1.0).all()
+    q = np.array([1e-6, 1e-6])
+    loc = local_variance(R, t, np.ones(T, bool), q, half=1)
+    assert (loc >= 1.0).all() and loc[3, 0] > 10 and loc[0, 0] == 1.0
+
+
+def test_bridged_hand_frames_are_written_to_hands_npz(hands, tmp_path):
+    from test_hand_fit import grasp_capture
+
+    from articap.pipelines.files.solutions import save_hands
+
+    models, layout = hands
+    stream, truth, shape = grasp_capture(models, layout, seed=19, seconds=0.5)
+    rig = hand_rig(models["right"], layout, "right", shape=shape["right"], offsets=truth["right"]["offsets"])
+    obs = hand_observations(stream, rig)
+    obs[25:35] = np.nan
+    fit = fit_sequence(rig, obs, replace(FitConfig(), sequence=True, bridge=30), "right")
+    npz, _ = save_hands(tmp_path, "take", {"right": fit})
+    with np.load(npz) as z:
+        np.testing.assert_array_equal(z["right_bridged"], fit.bridged)
+        assert z["right_bridged"][25:35].all() and not z["right_valid"][25:35].any()
+        assert np.isfinite(z["right_uncertainty_mm"][25:35]).all() and np.isfinite(z["right_joints"][25:35]).all()
