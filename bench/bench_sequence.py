@@ -5,7 +5,9 @@ Accuracy: each ARCTIC sequence of ../shared/data (box_grab_01, box_use_01, lapto
 replayed at 120 Hz through simulated markers (0.3 mm noise, 5 % gaps), per frame and as a sequence: mean
 vertex error (both parts), articulation error, ARCTIC's ACC (object vertices relative to the base's centroid,
 h = 1/120 s), the error on the fastest 5 % of frames (by angular speed), and a 0.2 s drop-out of every base
-marker at the fastest moment of the motion (the largest vertex error over the gap).
+marker at the fastest moment of the motion (the largest vertex error over the gap). Hands (held_out_hands):
+MPJPE, joint ACC and the fastest 5 % per frame and as a sequence, the sequence on the true shape and offsets
+(where the error is), and a drop-out of every marker of a hand, 0.2 s (bridged) and 0.5 s (left invalid).
 
 Speed, one core (BLAS threads pinned to 1; CPU time, best of 3): the banded Gauss-Newton against scipy's
 least_squares with finite differences on the same stacked problem (sequence_residuals, 1 s of frames), and the
@@ -188,6 +190,10 @@ def held_out_hands(seq):
             acc = float(np.nanmean(acc_error(rel, rel_t, RATE, fit.valid)))
             fast = np.argsort(np.where(fit.valid, speed, -1))[::-1][: int(0.05 * fit.valid.sum())]
             row.append((1e3 * e, acc, dt, 1e3 * per[fast].mean()))
+        # where the error is: the same sequence estimate on the simulation's true shape and marker offsets
+        true_rig = hand_rig(models[s], layout, s, shape=truth[s]["shape"], offsets=truth[s]["offsets"])
+        fit = fit_sequence(true_rig, obs, replace(FitConfig(), sequence=True), s)
+        row.append(1e3 * mpjpe(fit.joints, truth[s]["joints"], fit.valid)[0])
         bridge = int(SequenceConfig().bridge_s * RATE + 1e-9)              # the pipeline's default, 0.25 s
         s0 = int(np.argmax(speed[40:-40])) + 40
         for n in (24, 60):
@@ -247,23 +253,24 @@ def main() -> int:
     print(f"least ACC gain {worst['acc']:.1f}x  {target(worst['acc'], '>=', 3, 'x')}")
     print(f"fastest 5 %: sequence minus per-frame at worst {worst['fast']:+.3f} mm  {target(worst['fast'], '<=', 0, ' mm')}")
     print(f"0.2 s base drop-out, worst vertex error over the gap {worst['gap']:.2f} mm  {target(worst['gap'], '<=', 2, ' mm')}")
-    hw = {"e": -np.inf, "acc": np.inf, "worse": -np.inf, "fast": -np.inf, "gap": -np.inf, "gap_joints": -np.inf}
+    hw = {"e": -np.inf, "e_true": -np.inf, "acc": np.inf, "worse": -np.inf, "fast": -np.inf, "gap": -np.inf, "gap_joints": -np.inf}
     for seq in SEQS:
-        for side, ((e0, a0, t0, f0), (e1, a1, t1, f1), short, long) in held_out_hands(seq).items():
-            print(f"{seq} {side} hand (360 frames): MPJPE {e0:.3f} -> {e1:.3f} mm, joint ACC {a0:.1f} -> {a1:.1f} m/s2 "
+        for side, ((e0, a0, t0, f0), (e1, a1, t1, f1), e_true, short, long) in held_out_hands(seq).items():
+            print(f"{seq} {side} hand (360 frames): MPJPE {e0:.3f} -> {e1:.3f} mm ({e_true:.3f} mm on the true shape "
+                  f"and offsets), joint ACC {a0:.1f} -> {a1:.1f} m/s2 "
                   f"({a0 / a1:.1f}x), fastest 5 % (wrist) {f0:.3f} -> {f1:.3f} mm; stage II {t0:.1f} s tracked, "
                   f"{t1:.1f} s with the sequence estimate")
             print(f"  every marker of the hand dropped where the wrist turns fastest: 0.2 s bridged {short['bridged']}, "
                   f"max MPJPE {short['mpjpe']:.2f} mm, max joint error {short['joints']:.2f} mm (uncertainty said "
                   f"{short['unc']:.2f} mm); 0.5 s left invalid {long['invalid']}")
             hw["e"], hw["acc"], hw["worse"] = max(hw["e"], e1), min(hw["acc"], a0 / a1), max(hw["worse"], e1 - e0)
-            hw["fast"] = max(hw["fast"], f1 - f0)
+            hw["fast"], hw["e_true"] = max(hw["fast"], f1 - f0), max(hw["e_true"], e_true)
             hw["gap"], hw["gap_joints"] = max(hw["gap"], short["mpjpe"]), max(hw["gap_joints"], short["joints"])
             if not (short["bridged"] and long["invalid"]):
                 print("  WRONG: the 0.2 s drop-out is not bridged, or the 0.5 s one is not left invalid")
                 bad = 1
     print(f"hands: worst MPJPE {hw['e']:.3f} mm  {target(hw['e'], '<=', 1.5, ' mm')} (stage I's shape and offsets "
-          f"dominate it); least ACC gain {hw['acc']:.1f}x  {target(hw['acc'], '>=', 3, 'x')}; sequence minus "
+          f"dominate it: {hw['e_true']:.3f} mm at worst on the true ones); least ACC gain {hw['acc']:.1f}x  {target(hw['acc'], '>=', 3, 'x')}; sequence minus "
           f"per-frame MPJPE at worst {hw['worse']:+.3f} mm  {target(hw['worse'], '<=', 0, ' mm')}; fastest 5 % at worst "
           f"{hw['fast']:+.3f} mm  {target(hw['fast'], '<=', 0, ' mm')}")
     print(f"hands: 0.2 s drop-out of every marker of a hand, bridged: worst MPJPE over the gap {hw['gap']:.2f} mm  "

@@ -50,8 +50,9 @@ SEQUENCE_PIECE, SEQUENCE_OVERLAP = 1024, 80
 PIECE = 512
 #: the heavy-tailed acceleration prior: a joint's acceleration beyond ROBUST_K standard deviations (of the
 #: chosen prior) has its weight cut by (ROBUST_K / deviations)^2 (a Cauchy-like tail: its cost grows as the log
-#: of the deviation), in ROBUST_PASSES reweighted passes over the frames within ROBUST_PAD of such triples
-ROBUST_K, ROBUST_PASSES, ROBUST_PAD = 1.5, 3, 40
+#: of the deviation), each Gauss-Newton step after the first reweighted, over the frames within ROBUST_PAD of
+#: such triples
+ROBUST_K, ROBUST_PAD = 1.5, 40
 #: frames either side of a bridged run that its uncertainty is computed over (conditioned on those beyond)
 UNCERTAINTY_PAD = 30
 
@@ -281,12 +282,13 @@ def cv_frames(T: int) -> np.ndarray:
 
 
 def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=None, factor: float | None = None,
-                  holdout: int = 10, iterations: int = 2, robust: bool = True):
+                  holdout: int = 10, iterations: int = 3, robust: bool = True):
     """The sequence estimate from tracked poses R (T, J, 3, 3), t (T, 3) on the valid frames -> R, t, report.
 
     bridged : (T,) bool, runs of unsolvable frames to estimate too (articap.solvers.banded.bridge_frames), or None
     factor : None (cross-validation over CV_FACTORS), or the factor on the acceleration variance.
-    robust : the heavy-tailed acceleration prior (ROBUST_PASSES reweighted passes); False: the quadratic prior
+    iterations : Gauss-Newton steps (bridged frames take one more: they start from an interpolation)
+    robust : the heavy-tailed acceleration prior (every step after the first reweighted); False: the quadratic one
     """
     obs = np.asarray(obs, dtype=np.float64)
     T, J = R.shape[:2]
@@ -328,13 +330,14 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=
         factor = min(cv, key=cv.get)
     W = weights(factor)
     # bridged frames need a step more: they start from an interpolation, not from a solve of their own
-    R2, t2, c0, c1 = _refine_pieces(kin, obs, cfg, R, t, active, W, iterations + int(bridged.any()))
+    first = 1 if robust else iterations
+    R2, t2, c0, c1 = _refine_pieces(kin, obs, cfg, R, t, active, W, first + int(bridged.any()))
     n_down = 0
     if robust:
         # reweighted passes (IRLS of the heavy-tailed prior) around the accelerations beyond ROBUST_K deviations,
         # the frames further away held (their weights are unchanged, so is their answer to within the solve)
         W0 = W
-        for _ in range(ROBUST_PASSES):
+        for _ in range(iterations - first):
             hub = robust_factors(R2, t2, factor * q * loc, triple > 0)
             W, down, n_down = W0 * hub, (hub < 1).any(1), int((hub < 1).sum())
             if not down.any():
