@@ -219,3 +219,20 @@ def test_a_sequence_estimate_shows_one_marker_per_frame_against_the_sequence(fol
     assert f'alt="marker {label}: distance from the sequence estimate, per-frame RMS 0.50 mm' in text
     assert cell(text, "bridged-object") == "1040-1059" and cell(text, "invalid-object") == "1200"
     assert marker_comparison(_Inputs(folder)) is None                         # a per-frame folder: no panel
+
+
+def test_bridged_hand_frames_are_counted_and_not_invalid(folder, tmp_path):
+    """hands.npz with <side>_bridged (the hand sequence estimate's): the report lists them with their uncertainty
+    and counts them out of the hand's invalid frames, as the object's."""
+    d = tmp_path / "seq"
+    shutil.copytree(folder, d, ignore=shutil.ignore_patterns("report.html"))
+    with np.load(d / "hands.npz") as z:
+        arrays = dict(z)
+    bad = np.flatnonzero(~arrays["left_valid"].astype(bool))
+    bridged = np.zeros(len(arrays["left_valid"]), bool)
+    bridged[bad[:10]] = True
+    arrays.update(left_bridged=bridged, left_uncertainty_mm=np.where(bridged, 1.5, np.nan))
+    np.savez(d / "hands.npz", **arrays)
+    text = write_report(d).read_text()
+    assert int(cell(text, "bridged-count-left")) == 10 and int(cell(text, "invalid-count-left")) == len(bad) - 10
+    assert "uncertainty up to 1.50 mm" in text and "bridged-count-right" not in text
