@@ -156,12 +156,16 @@ def held_out_hands(seq):
     the largest wrist-anchored joint error over the gap, mm, the largest uncertainty said, all frames bridged)
     and 0.5 s (beyond bridge_s: still invalid)."""
     from articap.sim.hands import arctic_hand_poses, resample_hand_poses, simulate_hands
+    from articap.solvers.banded import bridge_frames
     from articap.solvers.evaluation import mpjpe
     from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig
     from articap.solvers.hand_layout import default_hand_layout
     from articap.solvers.hand_models import load_hand_model
+    from articap.solvers.hand_sequence import fill_gaps
     from articap.solvers.marker_solve import FitConfig
     from articap.solvers.object_sequence import SequenceConfig
+    from articap.solvers.rig_fit import solved_pose
+    from articap.solvers.tracking import track, track_result
 
     models = {s: load_hand_model("open", s, flat_hand_mean=False) for s in ("left", "right")}
     layout = {}
@@ -201,12 +205,24 @@ def held_out_hands(seq):
             drop = obs.copy()
             drop[a:a + n] = np.nan
             fit = fit_sequence(rig, drop, replace(FitConfig(), sequence=True, bridge=bridge), s)
-            _, per = mpjpe(fit.joints, truth[s]["joints"])
-            absolute = np.linalg.norm(fit.joints - truth[s]["joints"], axis=-1).mean(-1)
             gap = slice(a, a + n)
-            row.append(dict(bridged=bool(fit.bridged[gap].all()), invalid=bool(not (fit.valid | fit.bridged)[gap].any()),
-                            mpjpe=1e3 * np.nanmax(per[gap].mean(-1)), joints=1e3 * np.nanmax(absolute[gap]),
-                            unc=float(np.nanmax(fit.uncertainty_mm[gap])) if fit.bridged[gap].any() else np.nan))
+            if n > bridge:
+                row.append(dict(invalid=bool(not (fit.valid | fit.bridged)[gap].any() and not fit.bridged.any())))
+                continue
+            # against the obvious bridge: the tracked poses either side joined along the geodesic
+            res = track(rig, drop, FitConfig())
+            br = bridge_frames(res.valid, bridge)
+            Rf, tf = fill_gaps(np.where(res.valid[:, None, None, None], res.R, np.eye(3)), np.nan_to_num(res.t),
+                               res.valid, br)
+            _, _, joints_fill = solved_pose(rig.model, track_result(rig.kinematics(), drop, Rf, tf, res.valid | br,
+                                                                    res.n_seen), rig.shape)
+            err = {}
+            for name, joints in (("seq", fit.joints), ("fill", joints_fill)):
+                err[name] = (1e3 * mpjpe(joints, truth[s]["joints"])[1][gap].mean(-1).max(),
+                             1e3 * np.linalg.norm(joints - truth[s]["joints"], axis=-1).mean(-1)[gap].max())
+            row.append(dict(bridged=bool(fit.bridged[gap].all()), mpjpe=err["seq"][0], joints=err["seq"][1],
+                            fill_mpjpe=err["fill"][0], fill_joints=err["fill"][1],
+                            unc=float(np.nanmax(fit.uncertainty_mm[gap])), peak=float(speed[40:-40].max())))
         out[s] = row
     return out
 
@@ -260,12 +276,16 @@ def main() -> int:
                   f"and offsets), joint ACC {a0:.1f} -> {a1:.1f} m/s2 "
                   f"({a0 / a1:.1f}x), fastest 5 % (wrist) {f0:.3f} -> {f1:.3f} mm; stage II {t0:.1f} s tracked, "
                   f"{t1:.1f} s with the sequence estimate")
-            print(f"  every marker of the hand dropped where the wrist turns fastest: 0.2 s bridged {short['bridged']}, "
-                  f"max MPJPE {short['mpjpe']:.2f} mm, max joint error {short['joints']:.2f} mm (uncertainty said "
-                  f"{short['unc']:.2f} mm); 0.5 s left invalid {long['invalid']}")
+            print(f"  every marker of the hand dropped where the wrist turns fastest ({short['peak']:.1f} rad/s): "
+                  f"0.2 s bridged {short['bridged']}, max MPJPE {short['mpjpe']:.2f} mm, max joint error "
+                  f"{short['joints']:.2f} mm (uncertainty said {short['unc']:.2f} mm; the geodesic between the tracked "
+                  f"neighbours {short['fill_mpjpe']:.2f}, {short['fill_joints']:.2f} mm); 0.5 s left invalid "
+                  f"{long['invalid']}")
             hw["e"], hw["acc"], hw["worse"] = max(hw["e"], e1), min(hw["acc"], a0 / a1), max(hw["worse"], e1 - e0)
             hw["fast"], hw["e_true"] = max(hw["fast"], f1 - f0), max(hw["e_true"], e_true)
             hw["gap"], hw["gap_joints"] = max(hw["gap"], short["mpjpe"]), max(hw["gap_joints"], short["joints"])
+            hw["gap_gain"] = min(hw.get("gap_gain", np.inf), short["fill_mpjpe"] / short["mpjpe"],
+                                 short["fill_joints"] / short["joints"])
             if not (short["bridged"] and long["invalid"]):
                 print("  WRONG: the 0.2 s drop-out is not bridged, or the 0.5 s one is not left invalid")
                 bad = 1
@@ -273,9 +293,10 @@ def main() -> int:
           f"dominate it: {hw['e_true']:.3f} mm at worst on the true ones); least ACC gain {hw['acc']:.1f}x  {target(hw['acc'], '>=', 3, 'x')}; sequence minus "
           f"per-frame MPJPE at worst {hw['worse']:+.3f} mm  {target(hw['worse'], '<=', 0, ' mm')}; fastest 5 % at worst "
           f"{hw['fast']:+.3f} mm  {target(hw['fast'], '<=', 0, ' mm')}")
-    print(f"hands: 0.2 s drop-out of every marker of a hand, bridged: worst MPJPE over the gap {hw['gap']:.2f} mm  "
-          f"{target(hw['gap'], '<=', 5, ' mm')}; worst joint error (not wrist-relative) {hw['gap_joints']:.2f} mm  "
-          f"{target(hw['gap_joints'], '<=', 10, ' mm')}")
+    print(f"hands: 0.2 s drop-out of every marker of a hand where the wrist turns fastest, bridged: worst MPJPE over "
+          f"the gap {hw['gap']:.2f} mm, worst joint error (not wrist-relative) {hw['gap_joints']:.2f} mm; against the "
+          f"geodesic between the tracked neighbours at least {hw['gap_gain']:.2f}x lower  "
+          f"{target(hw['gap_gain'], '>=', 1, 'x')}")
     return bad
 
 

@@ -338,7 +338,9 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=
         # the frames further away held (their weights are unchanged, so is their answer to within the solve)
         W0 = W
         for _ in range(iterations - first):
-            hub = robust_factors(R2, t2, factor * q * loc, triple > 0)
+            # only where the markers see the motion: across a bridged run no data could carry a burst, and the
+            # quadratic prior's constant-acceleration path is the estimate
+            hub = robust_factors(R2, t2, factor * q * loc, valid[:-2] & valid[1:-1] & valid[2:])
             W, down, n_down = W0 * hub, (hub < 1).any(1), int((hub < 1).sum())
             if not down.any():
                 break
