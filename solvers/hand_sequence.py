@@ -72,18 +72,28 @@ class HandSequenceReport:
     uncertainty_mm: np.ndarray | None = None
 
 
-def _frame_terms(kin, obs, cfg, R, t, idx, with_normal=True):
-    """Per-frame cost (n,) and, with_normal, H (n, N, N), g (n, N) of frames idx, PIECE frames at a time."""
+def _frame_terms(kin, obs, cfg, R, t, idx, with_normal=True, bare=None):
+    """Per-frame cost (n,) and, with_normal, H (n, N, N), g (n, N) of frames idx, PIECE frames at a time.
+
+    bare : (T,) bool or None, frames whose cost has no pose prior (bridged frames: the acceleration prior carries
+    them; a pull towards the mean pose where no marker says otherwise would bend the fingers there)."""
     costs, Hs, gs = [], [], []
     for a in range(0, len(idx), PIECE):
         i = idx[a:a + PIECE]
-        prob = FrameProblem(kin, obs[i], cfg)
-        c, cache = prob.cost(R[i], t[i])
+        c, H, g = np.zeros(len(i)), np.zeros((len(i), 3 * R.shape[1] + 3, 3 * R.shape[1] + 3)), np.zeros(
+            (len(i), 3 * R.shape[1] + 3))
+        groups = (np.ones(len(i), bool),) if bare is None else (~bare[i], bare[i])
+        for k, sel in enumerate(groups):
+            if not sel.any():
+                continue
+            j = i[sel]
+            prob = FrameProblem(kin, obs[j], cfg, prior_scale=0.0 if k else 1.0)
+            c[sel], cache = prob.cost(R[j], t[j])
+            if with_normal:
+                H[sel], g[sel] = prob.normal(R[j], t[j], cache)
         costs.append(c)
-        if with_normal:
-            H, g = prob.normal(R[i], t[i], cache)
-            Hs.append(H)
-            gs.append(g)
+        Hs.append(H)
+        gs.append(g)
     if not with_normal:
         return np.concatenate(costs), None, None
     return np.concatenate(costs), np.concatenate(Hs), np.concatenate(gs)
@@ -143,24 +153,24 @@ def _step(R, t, H, g, idx, active, weights, lam):
 
 
 def refine_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, active, weights, *, iterations: int = 2,
-                    lam0: float = 1e-4):
+                    lam0: float = 1e-4, bare=None):
     """Damped Gauss-Newton of the whole cost (module docstring) from R (T, J, 3, 3), t (T, 3) over the frames
     `active` (T,) bool (the others held) -> R, t, cost before, cost after.
 
     obs : (T, M, 3) metres, NaN where unseen ; weights (T-2, J + 1) : the prior weights of each frame triple
-    (0 where a triple is not all active).
+    (0 where a triple is not all active) ; bare : (T,) bool or None, frames without the pose prior (bridged).
     """
     R, t = R.copy(), t.copy()
     idx = np.flatnonzero(active)
     if not len(idx):                   # a piece of a long sequence in which the hand is never valid
         return R, t, 0.0, 0.0
     lam = lam0
-    c_data, H, g = _frame_terms(kin, obs, cfg, R, t, idx)
+    c_data, H, g = _frame_terms(kin, obs, cfg, R, t, idx, bare=bare)
     cost = start = float(c_data.sum()) + prior_cost(R, t, weights)
     for it in range(iterations):
         Rn, tn = _step(R, t, H, g, idx, active, weights, lam)
         last = it == iterations - 1
-        c_new, Hn, gn = _frame_terms(kin, obs, cfg, Rn, tn, idx, with_normal=not last)
+        c_new, Hn, gn = _frame_terms(kin, obs, cfg, Rn, tn, idx, with_normal=not last, bare=bare)
         new = float(c_new.sum()) + prior_cost(Rn, tn, weights)
         if new <= cost:
             R, t, cost, H, g = Rn, tn, new, Hn, gn
@@ -256,7 +266,7 @@ def bridge_uncertainty(kin, obs, cfg, R, t, active, bridged, weights, sigma) -> 
         L, k = hi - lo, b - a
         act = active[lo:hi]
         idx = np.flatnonzero(act)
-        _, H, _ = _frame_terms(kin, obs[lo:hi], cfg, R[lo:hi], t[lo:hi], idx)
+        _, H, _ = _frame_terms(kin, obs[lo:hi], cfg, R[lo:hi], t[lo:hi], idx, bare=bridged[lo:hi])
         blocks = zero_blocks(L, n)
         blocks[0][idx] += H
         _add_prior(R[lo:hi], t[lo:hi], weights[lo:lo + max(L - 2, 0)], blocks, np.zeros((L, n)))
@@ -331,7 +341,7 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=
     W = weights(factor)
     # bridged frames need a step more: they start from an interpolation, not from a solve of their own
     first = 1 if robust else iterations
-    R2, t2, c0, c1 = _refine_pieces(kin, obs, cfg, R, t, active, W, first + int(bridged.any()))
+    R2, t2, c0, c1 = _refine_pieces(kin, obs, cfg, R, t, active, W, first + int(bridged.any()), bridged)
     n_down = 0
     if robust:
         # reweighted passes (IRLS of the heavy-tailed prior) around the accelerations beyond ROBUST_K deviations,
@@ -345,12 +355,12 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=
             if not down.any():
                 break
             near = np.convolve(down.astype(float), np.ones(2 * ROBUST_PAD + 3), mode="full")[ROBUST_PAD:ROBUST_PAD + T]
-            R2, t2, _, c1 = _refine_pieces(kin, obs, cfg, R2, t2, active & (near > 0), W, 1)
+            R2, t2, _, c1 = _refine_pieces(kin, obs, cfg, R2, t2, active & (near > 0), W, 1, bridged)
     unc = bridge_uncertainty(kin, obs, cfg, R2, t2, active, bridged, W, sigma) if bridged.any() else None
     return R2, t2, HandSequenceReport(1e3 * sigma, float(factor), cv, c0, c1, n_down, unc)
 
 
-def _refine_pieces(kin, obs, cfg, R, t, active, W, iterations):
+def _refine_pieces(kin, obs, cfg, R, t, active, W, iterations, bare=None):
     """refine_sequence over overlapping pieces of a long sequence (articap.solvers.banded.overlapping_pieces)
     -> R, t, the pieces' summed cost before and after (their overlaps counted twice)."""
     T = len(t)
@@ -358,7 +368,8 @@ def _refine_pieces(kin, obs, cfg, R, t, active, W, iterations):
     c0 = c1 = 0.0
     for lo, hi, a, b in overlapping_pieces(T, SEQUENCE_PIECE, SEQUENCE_OVERLAP):
         Rp, tp, s0, s1 = refine_sequence(kin, obs[lo:hi], cfg, R[lo:hi], t[lo:hi], active[lo:hi],
-                                         W[lo:max(hi - 2, lo)], iterations=iterations)
+                                         W[lo:max(hi - 2, lo)], iterations=iterations,
+                                         bare=None if bare is None else bare[lo:hi])
         R2[a:b], t2[a:b] = Rp[a - lo:b - lo], tp[a - lo:b - lo]
         c0, c1 = c0 + s0, c1 + s1
     return R2, t2, c0, c1
