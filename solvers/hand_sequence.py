@@ -234,9 +234,13 @@ def local_variance(R, t, valid, q, half: int = 4) -> np.ndarray:
     a2 = np.concatenate([((phi[1:] - phi[:-1]) ** 2).mean(-1), ((t[:-2] - 2 * t[1:-1] + t[2:]) ** 2).mean(-1)[:, None]],
                         axis=1) * ok[:, None]
     a2 = np.nan_to_num(a2)
-    k = np.ones(2 * half + 1)
-    num = np.stack([np.convolve(a2[:, j], k, mode="same") for j in range(a2.shape[1])], axis=1)
-    den = np.convolve(ok, k, mode="same")[:, None]
+    k, n = np.ones(2 * half + 1), len(ok)
+
+    def window_sum(x):               # "full" then cut: "same" would return the kernel's length for a short x
+        return np.convolve(x, k, mode="full")[half:half + n]
+
+    num = np.stack([window_sum(a2[:, j]) for j in range(a2.shape[1])], axis=1)
+    den = window_sum(ok)[:, None]
     return np.maximum(1.0, num / np.maximum(den, 1) / q[None, :])
 
 

@@ -214,13 +214,23 @@ def test_a_hand_never_seen_is_skipped_and_stage_one_on_few_frames_warns(dataset,
 def test_a_hand_vanishing_for_a_stretch_gives_invalid_nan_frames_and_says_which(dataset, first_run, tmp_path, capsys):
     right = [lab for lab in dataset["layout"] if lab.startswith("R_")]
     cap = _short_capture(dataset, tmp_path, hide=right, rows=slice(10, 18))
-    assert main(["hands", str(dataset["subject"]), str(cap), "--out", str(tmp_path / "o")]) == 0  # stage I stored
+    # no bridging: the 8 frames are invalid and NaN
+    assert main(["hands", str(dataset["subject"]), str(cap), "--out", str(tmp_path / "o"), "--bridge-s", "0"]) == 0
     text = capsys.readouterr().out
     assert "right hand: invalid frames (fewer than 6 markers seen; NaN in the outputs): 11-18 (rows 10-17)" in text, text
     z = np.load(tmp_path / "o" / "hands.npz")
     assert np.flatnonzero(~z["right_valid"]).tolist() == list(range(10, 18)) and z["left_valid"].all()
+    assert not z["right_bridged"].any()
     for key in ("rot", "pose", "trans", "joints", "fitting_err"):
         assert np.isnan(z[f"right_{key}"][10:18]).all() and np.isfinite(z[f"right_{key}"][:10]).all(), key
+    # by default (0.25 s) the sequence estimate bridges them: flagged, not valid, posed, with an uncertainty
+    assert main(["hands", str(dataset["subject"]), str(cap), "--out", str(tmp_path / "o")]) == 0
+    text = capsys.readouterr().out
+    assert "right hand: bridged frames (too few markers, estimated by the sequence; uncertainty up to" in text, text
+    assert "11-18 (rows 10-17)" in text and "right hand: invalid frames" not in text
+    z = np.load(tmp_path / "o" / "hands.npz")
+    assert np.flatnonzero(z["right_bridged"]).tolist() == list(range(10, 18)) and not z["right_valid"][10:18].any()
+    assert np.isfinite(z["right_joints"][10:18]).all() and np.isfinite(z["right_uncertainty_mm"][10:18]).all()
 
 
 def test_vicon_subject_prefixed_labels_are_matched_to_the_layout(dataset, first_run, tmp_path, capsys):
