@@ -5,7 +5,9 @@ Accuracy: each ARCTIC sequence of ../shared/data (box_grab_01, box_use_01, lapto
 replayed at 120 Hz through simulated markers (0.3 mm noise, 5 % gaps), per frame and as a sequence: mean
 vertex error (both parts), articulation error, ARCTIC's ACC (object vertices relative to the base's centroid,
 h = 1/120 s), the error on the fastest 5 % of frames (by angular speed), and a 0.2 s drop-out of every base
-marker at the fastest moment of the motion (the largest vertex error over the gap).
+marker at the fastest moment of the motion (the largest vertex error over the gap). Hands (held_out_hands):
+MPJPE, joint ACC and the fastest 5 % per frame and as a sequence, the sequence on the true shape and offsets
+(where the error is), and a drop-out of every marker of a hand, 0.2 s (bridged) and 0.5 s (left invalid).
 
 Speed, one core (BLAS threads pinned to 1; CPU time, best of 3): the banded Gauss-Newton against scipy's
 least_squares with finite differences on the same stacked problem (sequence_residuals, 1 s of frames), and the
@@ -138,13 +140,21 @@ def speed_vs_scipy():
 
 def held_out_hands(seq):
     """Both hands of `seq` (3 s from ARCTIC frame 100, 30 -> 120 Hz), stage I fitted on the capture, open hand:
-    per side (MPJPE mm, joint ACC m/s2) tracked per frame and as a sequence, and the seconds each took."""
+    per side (MPJPE mm, joint ACC m/s2, seconds, fastest 5 % MPJPE mm) tracked per frame and as a sequence, and
+    a drop-out of every marker of the hand where the wrist turns fastest: 0.2 s (bridged: the largest MPJPE and
+    the largest wrist-anchored joint error over the gap, mm, the largest uncertainty said, all frames bridged)
+    and 0.5 s (beyond bridge_s: still invalid)."""
     from articap.sim.hands import arctic_hand_poses, resample_hand_poses, simulate_hands
+    from articap.solvers.banded import bridge_frames
     from articap.solvers.evaluation import mpjpe
     from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig
     from articap.solvers.hand_layout import default_hand_layout
     from articap.solvers.hand_models import load_hand_model
+    from articap.solvers.hand_sequence import fill_gaps
     from articap.solvers.marker_solve import FitConfig
+    from articap.solvers.object_sequence import SequenceConfig
+    from articap.solvers.rig_fit import solved_pose
+    from articap.solvers.tracking import track, track_result
 
     models = {s: load_hand_model("open", s, flat_hand_mean=False) for s in ("left", "right")}
     layout = {}
@@ -173,6 +183,35 @@ def held_out_hands(seq):
             acc = float(np.nanmean(acc_error(rel, rel_t, RATE, fit.valid)))
             fast = np.argsort(np.where(fit.valid, speed, -1))[::-1][: int(0.05 * fit.valid.sum())]
             row.append((1e3 * e, acc, dt, 1e3 * per[fast].mean()))
+        # where the error is: the same sequence estimate on the simulation's true shape and marker offsets
+        true_rig = hand_rig(models[s], layout, s, shape=truth[s]["shape"], offsets=truth[s]["offsets"])
+        fit = fit_sequence(true_rig, obs, replace(FitConfig(), sequence=True), s)
+        row.append(1e3 * mpjpe(fit.joints, truth[s]["joints"], fit.valid)[0])
+        bridge = int(SequenceConfig().bridge_s * RATE + 1e-9)              # the pipeline's default, 0.25 s
+        s0 = int(np.argmax(speed[40:-40])) + 40
+        for n in (24, 60):
+            a = s0 - n // 2
+            drop = obs.copy()
+            drop[a:a + n] = np.nan
+            fit = fit_sequence(rig, drop, replace(FitConfig(), sequence=True, bridge=bridge), s)
+            gap = slice(a, a + n)
+            if n > bridge:
+                row.append(dict(invalid=bool(not (fit.valid | fit.bridged)[gap].any() and not fit.bridged.any())))
+                continue
+            # against the obvious bridge: the tracked poses either side joined along the geodesic
+            res = track(rig, drop, FitConfig())
+            br = bridge_frames(res.valid, bridge)
+            Rf, tf = fill_gaps(np.where(res.valid[:, None, None, None], res.R, np.eye(3)), np.nan_to_num(res.t),
+                               res.valid, br)
+            _, _, joints_fill = solved_pose(rig.model, track_result(rig.kinematics(), drop, Rf, tf, res.valid | br,
+                                                                    res.n_seen), rig.shape)
+            err = {}
+            for name, joints in (("seq", fit.joints), ("fill", joints_fill)):
+                err[name] = (1e3 * mpjpe(joints, truth[s]["joints"])[1][gap].mean(-1).max(),
+                             1e3 * np.linalg.norm(joints - truth[s]["joints"], axis=-1).mean(-1)[gap].max())
+            row.append(dict(bridged=bool(fit.bridged[gap].all()), mpjpe=err["seq"][0], joints=err["seq"][1],
+                            fill_mpjpe=err["fill"][0], fill_joints=err["fill"][1],
+                            unc=float(np.nanmax(fit.uncertainty_mm[gap])), peak=float(speed[40:-40].max())))
         out[s] = row
     return out
 
@@ -219,18 +258,34 @@ def main() -> int:
     print(f"least ACC gain {worst['acc']:.1f}x  {target(worst['acc'], '>=', 3, 'x')}")
     print(f"fastest 5 %: sequence minus per-frame at worst {worst['fast']:+.3f} mm  {target(worst['fast'], '<=', 0, ' mm')}")
     print(f"0.2 s base drop-out, worst vertex error over the gap {worst['gap']:.2f} mm  {target(worst['gap'], '<=', 2, ' mm')}")
-    hw = {"e": -np.inf, "acc": np.inf, "worse": -np.inf, "fast": -np.inf}
+    hw = {"e": -np.inf, "e_true": -np.inf, "acc": np.inf, "worse": -np.inf, "fast": -np.inf, "gap": -np.inf, "gap_joints": -np.inf}
     for seq in SEQS:
-        for side, ((e0, a0, t0, f0), (e1, a1, t1, f1)) in held_out_hands(seq).items():
-            print(f"{seq} {side} hand (360 frames): MPJPE {e0:.2f} -> {e1:.2f} mm, joint ACC {a0:.1f} -> {a1:.1f} m/s2 "
-                  f"({a0 / a1:.1f}x), fastest 5 % (wrist) {f0:.2f} -> {f1:.2f} mm; stage II {t0:.1f} s tracked, "
+        for side, ((e0, a0, t0, f0), (e1, a1, t1, f1), e_true, short, long) in held_out_hands(seq).items():
+            print(f"{seq} {side} hand (360 frames): MPJPE {e0:.3f} -> {e1:.3f} mm ({e_true:.3f} mm on the true shape "
+                  f"and offsets), joint ACC {a0:.1f} -> {a1:.1f} m/s2 "
+                  f"({a0 / a1:.1f}x), fastest 5 % (wrist) {f0:.3f} -> {f1:.3f} mm; stage II {t0:.1f} s tracked, "
                   f"{t1:.1f} s with the sequence estimate")
+            print(f"  every marker of the hand dropped where the wrist turns fastest ({short['peak']:.1f} rad/s): "
+                  f"0.2 s bridged {short['bridged']}, max MPJPE {short['mpjpe']:.2f} mm, max joint error "
+                  f"{short['joints']:.2f} mm (uncertainty said {short['unc']:.2f} mm; the geodesic between the tracked "
+                  f"neighbours {short['fill_mpjpe']:.2f}, {short['fill_joints']:.2f} mm); 0.5 s left invalid "
+                  f"{long['invalid']}")
             hw["e"], hw["acc"], hw["worse"] = max(hw["e"], e1), min(hw["acc"], a0 / a1), max(hw["worse"], e1 - e0)
-            hw["fast"] = max(hw["fast"], f1 - f0)
-    print(f"hands: worst MPJPE {hw['e']:.2f} mm  {target(hw['e'], '<=', 1.5, ' mm')} (stage I's shape and offsets "
-          f"dominate it); least ACC gain {hw['acc']:.1f}x  {target(hw['acc'], '>=', 3, 'x')}; sequence minus "
-          f"per-frame MPJPE at worst {hw['worse']:+.2f} mm  {target(hw['worse'], '<=', 0, ' mm')}; fastest 5 % at worst "
-          f"{hw['fast']:+.2f} mm  {target(hw['fast'], '<=', 0, ' mm')}")
+            hw["fast"], hw["e_true"] = max(hw["fast"], f1 - f0), max(hw["e_true"], e_true)
+            hw["gap"], hw["gap_joints"] = max(hw["gap"], short["mpjpe"]), max(hw["gap_joints"], short["joints"])
+            hw["gap_gain"] = min(hw.get("gap_gain", np.inf), short["fill_mpjpe"] / short["mpjpe"],
+                                 short["fill_joints"] / short["joints"])
+            if not (short["bridged"] and long["invalid"]):
+                print("  WRONG: the 0.2 s drop-out is not bridged, or the 0.5 s one is not left invalid")
+                bad = 1
+    print(f"hands: worst MPJPE {hw['e']:.3f} mm  {target(hw['e'], '<=', 1.5, ' mm')} (stage I's shape and offsets "
+          f"dominate it: {hw['e_true']:.3f} mm at worst on the true ones); least ACC gain {hw['acc']:.1f}x  {target(hw['acc'], '>=', 3, 'x')}; sequence minus "
+          f"per-frame MPJPE at worst {hw['worse']:+.3f} mm  {target(hw['worse'], '<=', 0, ' mm')}; fastest 5 % at worst "
+          f"{hw['fast']:+.3f} mm  {target(hw['fast'], '<=', 0, ' mm')}")
+    print(f"hands: 0.2 s drop-out of every marker of a hand where the wrist turns fastest, bridged: worst MPJPE over "
+          f"the gap {hw['gap']:.2f} mm, worst joint error (not wrist-relative) {hw['gap_joints']:.2f} mm; against the "
+          f"geodesic between the tracked neighbours at least {hw['gap_gain']:.2f}x lower  "
+          f"{target(hw['gap_gain'], '>=', 1, 'x')}")
     return bad
 
 

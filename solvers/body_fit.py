@@ -340,7 +340,7 @@ def _marked_sequence(brig: BodyRig, keep, obs, cfg, R, t, valid, *, wide: Kinema
     Rs = np.where(valid[:, None, None, None], R[:, cols], np.eye(3))
     ts = np.where(valid[:, None], t, 0.0)
     with threadpool_limits(limits=1, user_api="blas"):   # products of (3 J + 3)-square blocks
-        Rs, ts, _ = hand_sequence(kin, o, cfg, Rs, ts, valid, iterations=SEQUENCE_ITERATIONS)
+        Rs, ts, _ = hand_sequence(kin, o, cfg, Rs, ts, valid, iterations=SEQUENCE_ITERATIONS, robust=False)
     at = np.full(J, -1)
     at[keep] = np.arange(len(keep))
     parents = np.array([-1] + [int(at[model.parents[j]]) for j in keep[1:]])

@@ -15,8 +15,16 @@ each side) and solved exactly (articap.solvers.banded) in damped Gauss-Newton st
 
 Weights from the data: the marker noise sigma^2 from the tracked fit's residuals (degrees of freedom counted),
 the acceleration variance q_j of each joint and of the translation from the tracked poses' second differences
-(their mean square), and one factor on q chosen by cross-validation on held-out marker samples (every tenth,
-on a fixed pattern) over a short grid; w = sigma^2 / (factor q).
+(their mean square, and locally where the tracked motion is faster than on average: local_variance), and one
+factor on q chosen by cross-validation on held-out marker samples (every tenth, on a fixed pattern) over a short
+grid; w = sigma^2 / (factor q). The prior is heavy-tailed (robust_factors, by reweighted passes): a burst of
+fast motion, many standard deviations of acceleration, is not pulled towards its neighbours' motion.
+
+Occlusions: a run of frames with too few markers to be solved on their own (`bridged`, at most cfg.bridge
+frames, a solved frame on either side) is estimated with the rest, started from the interpolation of its
+neighbours: the markers it still sees constrain it and the acceleration prior carries it. Its uncertainty is
+the posterior standard deviation of the hand's marker positions (RMS over the markers, from the banded normal
+matrix's inverse over the run and its surroundings, scaled by sigma^2).
 """
 from __future__ import annotations
 
@@ -24,10 +32,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from articap.geometry.rotations import log_so3, so3_right_jacobian_inv
+from articap.geometry.rotations import axis_angle_to_matrix, log_so3, so3_right_jacobian_inv
 
-from .banded import add_second_differences, overlapping_pieces, solve_banded_spd, spread_windows, zero_blocks
-from .kinematics import Kinematics, positions
+from .banded import add_second_differences, overlapping_pieces, runs_of, solve_banded_spd, spread_windows, zero_blocks
+from .kinematics import Kinematics, chain, jacobian, positions, skin_points
 from .marker_solve import FitConfig, FrameProblem, apply_step
 
 #: cross-validation grid of the factor on the acceleration variance (strong prior first)
@@ -51,31 +59,52 @@ def sequence_piece(n_unknowns: int) -> int:
     piece grow with n at most to SEQUENCE_MEMORY times a hand piece's."""
     scale = SEQUENCE_MEMORY * (SEQUENCE_UNKNOWNS / max(int(n_unknowns), 1)) ** 2
     return int(min(SEQUENCE_PIECE, max(MIN_SEQUENCE_PIECE, SEQUENCE_PIECE * scale)))
+#: the heavy-tailed acceleration prior: a joint's acceleration beyond ROBUST_K standard deviations (of the
+#: chosen prior) has its weight cut by (ROBUST_K / deviations)^2 (a Cauchy-like tail: its cost grows as the log
+#: of the deviation), each Gauss-Newton step after the first reweighted, over the frames within ROBUST_PAD of
+#: such triples
+ROBUST_K, ROBUST_PAD = 1.5, 40
+#: frames either side of a bridged run that its uncertainty is computed over (conditioned on those beyond)
+UNCERTAINTY_PAD = 30
 
 
 @dataclass(frozen=True, eq=False)
 class HandSequenceReport:
     """sigma_mm : marker noise ; factor : the chosen factor ; cv : factor -> held-out RMS (mm) ;
-    cost_start, cost_end : the cost before and after (metres^2; summed over the pieces of a long sequence)."""
+    cost_start, cost_end : the cost before and after (metres^2; summed over the pieces of a long sequence) ;
+    downweighted : joint accelerations the robust prior weighted down ; uncertainty_mm : (T,) the bridged
+    frames' uncertainty (NaN elsewhere), None without bridged frames."""
     sigma_mm: float
     factor: float
     cv: dict
     cost_start: float
     cost_end: float
+    downweighted: int = 0
+    uncertainty_mm: np.ndarray | None = None
 
 
-def _frame_terms(kin, obs, cfg, R, t, idx, with_normal=True):
-    """Per-frame cost (n,) and, with_normal, H (n, N, N), g (n, N) of frames idx, PIECE frames at a time."""
+def _frame_terms(kin, obs, cfg, R, t, idx, with_normal=True, bare=None):
+    """Per-frame cost (n,) and, with_normal, H (n, N, N), g (n, N) of frames idx, PIECE frames at a time.
+
+    bare : (T,) bool or None, frames whose cost has no pose prior (bridged frames: the acceleration prior carries
+    them; a pull towards the mean pose where no marker says otherwise would bend the fingers there)."""
     costs, Hs, gs = [], [], []
     for a in range(0, len(idx), PIECE):
         i = idx[a:a + PIECE]
-        prob = FrameProblem(kin, obs[i], cfg)
-        c, cache = prob.cost(R[i], t[i])
+        c, H, g = np.zeros(len(i)), np.zeros((len(i), 3 * R.shape[1] + 3, 3 * R.shape[1] + 3)), np.zeros(
+            (len(i), 3 * R.shape[1] + 3))
+        groups = (np.ones(len(i), bool),) if bare is None else (~bare[i], bare[i])
+        for k, sel in enumerate(groups):
+            if not sel.any():
+                continue
+            j = i[sel]
+            prob = FrameProblem(kin, obs[j], cfg, prior_scale=0.0 if k else 1.0)
+            c[sel], cache = prob.cost(R[j], t[j])
+            if with_normal:
+                H[sel], g[sel] = prob.normal(R[j], t[j], cache)
         costs.append(c)
-        if with_normal:
-            H, g = prob.normal(R[i], t[i], cache)
-            Hs.append(H)
-            gs.append(g)
+        Hs.append(H)
+        gs.append(g)
     if not with_normal:
         return np.concatenate(costs), None, None
     return np.concatenate(costs), np.concatenate(Hs), np.concatenate(gs)
@@ -135,24 +164,24 @@ def _step(R, t, H, g, idx, active, weights, lam):
 
 
 def refine_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, active, weights, *, iterations: int = 2,
-                    lam0: float = 1e-4):
+                    lam0: float = 1e-4, bare=None):
     """Damped Gauss-Newton of the whole cost (module docstring) from R (T, J, 3, 3), t (T, 3) over the frames
     `active` (T,) bool (the others held) -> R, t, cost before, cost after.
 
     obs : (T, M, 3) metres, NaN where unseen ; weights (T-2, J + 1) : the prior weights of each frame triple
-    (0 where a triple is not all active).
+    (0 where a triple is not all active) ; bare : (T,) bool or None, frames without the pose prior (bridged).
     """
     R, t = R.copy(), t.copy()
     idx = np.flatnonzero(active)
     if not len(idx):                   # a piece of a long sequence in which the hand is never valid
         return R, t, 0.0, 0.0
     lam = lam0
-    c_data, H, g = _frame_terms(kin, obs, cfg, R, t, idx)
+    c_data, H, g = _frame_terms(kin, obs, cfg, R, t, idx, bare=bare)
     cost = start = float(c_data.sum()) + prior_cost(R, t, weights)
     for it in range(iterations):
         Rn, tn = _step(R, t, H, g, idx, active, weights, lam)
         last = it == iterations - 1
-        c_new, Hn, gn = _frame_terms(kin, obs, cfg, Rn, tn, idx, with_normal=not last)
+        c_new, Hn, gn = _frame_terms(kin, obs, cfg, Rn, tn, idx, with_normal=not last, bare=bare)
         new = float(c_new.sum()) + prior_cost(Rn, tn, weights)
         if new <= cost:
             R, t, cost, H, g = Rn, tn, new, Hn, gn
@@ -194,28 +223,115 @@ def acceleration_variance(R, t, valid) -> np.ndarray:
     return np.maximum(np.concatenate([(a * a).mean(axis=(0, 2)), [(at * at).mean()]]), 1e-14)
 
 
+def robust_factors(R, t, base, triple) -> np.ndarray:
+    """(T-2, J + 1) factors (<= 1) of the prior weights at R, t: 1 where a joint's (or the translation's)
+    acceleration is within ROBUST_K standard deviations of the prior, (ROBUST_K / deviations)^2 beyond
+    (the IRLS weights of a heavy-tailed prior: a burst of fast motion is not pulled towards its neighbours').
+
+    base : (J + 1,) or (T-2, J + 1), the prior's per-coordinate acceleration variance ; triple : (T-2,) bool."""
+    phi = log_so3(np.swapaxes(R[:-1], -1, -2) @ R[1:])
+    a2 = np.concatenate([((phi[1:] - phi[:-1]) ** 2).sum(-1), ((t[:-2] - 2 * t[1:-1] + t[2:]) ** 2).sum(-1)[:, None]],
+                        axis=1)
+    dev = np.sqrt(a2 / (3 * np.atleast_2d(base)))
+    out = np.minimum(1.0, (ROBUST_K / np.maximum(dev, 1e-12)) ** 2)
+    return np.where(np.asarray(triple, bool)[:, None], out, 1.0)
+
+
+def local_variance(R, t, valid, q, half: int = 4) -> np.ndarray:
+    """(T-2, J + 1) >= 1: the tracked poses' mean square acceleration over 2 half + 1 triples around each one,
+    over the whole sequence's (q): where the motion is faster than on average the prior is weaker by as much."""
+    ok = (valid[:-2] & valid[1:-1] & valid[2:]).astype(float)
+    phi = log_so3(np.swapaxes(R[:-1], -1, -2) @ R[1:])
+    a2 = np.concatenate([((phi[1:] - phi[:-1]) ** 2).mean(-1), ((t[:-2] - 2 * t[1:-1] + t[2:]) ** 2).mean(-1)[:, None]],
+                        axis=1) * ok[:, None]
+    a2 = np.nan_to_num(a2)
+    k, n = np.ones(2 * half + 1), len(ok)
+
+    def window_sum(x):               # "full" then cut: "same" would return the kernel's length for a short x
+        return np.convolve(x, k, mode="full")[half:half + n]
+
+    num = np.stack([window_sum(a2[:, j]) for j in range(a2.shape[1])], axis=1)
+    den = window_sum(ok)[:, None]
+    return np.maximum(1.0, num / np.maximum(den, 1) / q[None, :])
+
+
+def fill_gaps(R, t, valid, bridged):
+    """R, t with the bridged runs interpolated from the solved frames either side (each joint's rotation along
+    the geodesic, the translation linearly): the start of their estimate."""
+    R, t = R.copy(), t.copy()
+    for a, b in zip(*runs_of(bridged)):          # a loop over gaps
+        p, q = a - 1, b
+        s = ((np.arange(a, b) - p) / (q - p))[:, None, None]
+        step = log_so3(np.swapaxes(R[p], -1, -2) @ R[q])                    # (J, 3)
+        R[a:b] = R[p][None] @ axis_angle_to_matrix(s * step[None])
+        t[a:b] = t[p] + s[:, 0] * (t[q] - t[p])
+    return R, t
+
+
+def bridge_uncertainty(kin, obs, cfg, R, t, active, bridged, weights, sigma) -> np.ndarray:
+    """(T,) mm, the RMS over the hand's markers of their positions' posterior standard deviation in the bridged
+    frames (NaN elsewhere): sigma^2 times the inverse of the whole cost's Gauss-Newton matrix over each run
+    and UNCERTAINTY_PAD frames either side (conditioned on the frames beyond), by the banded solve on the
+    run's unit vectors."""
+    T, J = R.shape[:2]
+    n = 3 * J + 3
+    out = np.full(T, np.nan)
+    for a, b in zip(*runs_of(bridged)):          # a loop over gaps
+        lo, hi = max(a - UNCERTAINTY_PAD, 0), min(b + UNCERTAINTY_PAD, T)
+        L, k = hi - lo, b - a
+        act = active[lo:hi]
+        idx = np.flatnonzero(act)
+        _, H, _ = _frame_terms(kin, obs[lo:hi], cfg, R[lo:hi], t[lo:hi], idx, bare=bridged[lo:hi])
+        blocks = zero_blocks(L, n)
+        blocks[0][idx] += H
+        _add_prior(R[lo:hi], t[lo:hi], weights[lo:lo + max(L - 2, 0)], blocks, np.zeros((L, n)))
+        blocks[0][~act] = np.eye(n)                  # frames neither solved nor bridged: no unknowns
+        diag = np.einsum("tii->ti", blocks[0])
+        blocks[0] += (1e-9 * diag.mean() + 1e-15) * np.eye(n)
+        rhs = np.zeros((L, n, n * k))
+        f = np.arange(k)
+        for c in range(n):
+            rhs[a - lo + f, c, n * f + c] = 1.0
+        C = solve_banded_spd(blocks, rhs)[a - lo:b - lo].reshape(k, n, k, n)[f, :, f, :]   # (k, n, n)
+        Rg, o = chain(kin.parents, kin.J_rest, R[a:b], t[a:b])
+        _, xk, _ = skin_points(kin, R[a:b], Rg, o)
+        A = jacobian(kin, R[a:b], Rg, o, xk)                                     # (k, M, 3, n)
+        var = np.einsum("kmab,kbc,kmac->km", A, C, A) * sigma ** 2
+        out[a:b] = 1e3 * np.sqrt(var.mean(axis=1))
+    return out
+
+
 def cv_frames(T: int) -> np.ndarray:
     """(T,) bool: the frames the cross-validation uses (articap.solvers.banded.spread_windows)."""
     return spread_windows(T, CV_SHARE, CV_WINDOW, CV_WINDOWS)
 
 
-def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, factor: float | None = None,
-                  holdout: int = 10, iterations: int = 1, piece: int | None = None):
+def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=None, factor: float | None = None,
+                  holdout: int = 10, iterations: int = 3, robust: bool = True, piece: int | None = None):
     """The sequence estimate from tracked poses R (T, J, 3, 3), t (T, 3) on the valid frames -> R, t, report.
 
+    bridged : (T,) bool, runs of unsolvable frames to estimate too (articap.solvers.banded.bridge_frames), or None
     factor : None (cross-validation over CV_FACTORS), or the factor on the acceleration variance.
+    iterations : Gauss-Newton steps (bridged frames take one more: they start from an interpolation)
+    robust : the heavy-tailed acceleration prior (every step after the first reweighted), weaker where the tracked
+        motion is locally faster (local_variance); False: the quadratic one, the same everywhere
     piece : frames solved at once (None: sequence_piece of the rig's 3 J + 3 unknowns).
     """
     obs = np.asarray(obs, dtype=np.float64)
     T, J = R.shape[:2]
+    bridged = np.zeros(T, bool) if bridged is None else np.asarray(bridged, bool) & ~valid
     if valid.sum() < 3:
         return R, t, HandSequenceReport(float("nan"), float("nan"), {}, float("nan"), float("nan"))
     sigma = marker_noise(kin, obs, R, t, valid)
     q = acceleration_variance(R, t, valid)
-    triple = (valid[:-2] & valid[1:-1] & valid[2:]).astype(float)
+    active = valid | bridged
+    if bridged.any():
+        R, t = fill_gaps(R, t, valid, bridged)
+    triple = (active[:-2] & active[1:-1] & active[2:]).astype(float)
+    loc = local_variance(R, t, valid, q) if robust else np.ones((max(T - 2, 0), len(q)))
 
     def weights(f):
-        return triple[:, None] * (sigma ** 2 / (f * q))[None, :]
+        return triple[:, None] * (sigma ** 2 / (f * q))[None, :] / loc
 
     cv = {}
     if factor is None:
@@ -223,6 +339,7 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, factor: 
         Rs, ts, vs, os_ = R[sub], t[sub], valid[sub], obs[sub]
         joined = np.diff(sub) == 1                          # no prior across the joins of two windows
         tri = (vs[:-2] & vs[1:-1] & vs[2:] & joined[:-1] & joined[1:]).astype(float)
+        loc_s = loc[np.minimum(sub[:-2], max(T - 3, 0))]
         M = obs.shape[1]
         seen = np.isfinite(os_).all(-1)
         hold = seen & ((sub[:, None] * 7 + np.arange(M)[None, :] * 3) % holdout == 0) & vs[:, None]
@@ -233,18 +350,44 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, factor: 
         _, H, g = _frame_terms(kin, train, cfg, Rs, ts, act)
         idx = np.flatnonzero(hold.any(1))
         for f in CV_FACTORS:
-            Rk, tk = _step(Rs, ts, H, g, act, vs, tri[:, None] * (sigma ** 2 / (f * q))[None, :], 1e-4)
+            Rk, tk = _step(Rs, ts, H, g, act, vs, tri[:, None] * (sigma ** 2 / (f * q))[None, :] / loc_s, 1e-4)
             d = np.linalg.norm(positions(kin, Rk[idx], tk[idx]) - os_[idx], axis=-1)[hold[idx]]
             d = d[d < (cfg.robust_scale or np.inf)]
             cv[float(f)] = float(1e3 * np.sqrt((d * d).mean()))
         factor = min(cv, key=cv.get)
     W = weights(factor)
+    # bridged frames need a step more: they start from an interpolation, not from a solve of their own
+    first = 1 if robust else iterations
+    R2, t2, c0, c1 = _refine_pieces(kin, obs, cfg, R, t, active, W, first + int(bridged.any()), bridged, piece)
+    n_down = 0
+    if robust:
+        # reweighted passes (IRLS of the heavy-tailed prior) around the accelerations beyond ROBUST_K deviations,
+        # the frames further away held (their weights are unchanged, so is their answer to within the solve)
+        W0 = W
+        for _ in range(iterations - first):
+            # only where the markers see the motion: across a bridged run no data could carry a burst, and the
+            # quadratic prior's constant-acceleration path is the estimate
+            hub = robust_factors(R2, t2, factor * q * loc, valid[:-2] & valid[1:-1] & valid[2:])
+            W, down, n_down = W0 * hub, (hub < 1).any(1), int((hub < 1).sum())
+            if not down.any():
+                break
+            near = np.convolve(down.astype(float), np.ones(2 * ROBUST_PAD + 3), mode="full")[ROBUST_PAD:ROBUST_PAD + T]
+            R2, t2, _, c1 = _refine_pieces(kin, obs, cfg, R2, t2, active & (near > 0), W, 1, bridged, piece)
+    unc = bridge_uncertainty(kin, obs, cfg, R2, t2, active, bridged, W, sigma) if bridged.any() else None
+    return R2, t2, HandSequenceReport(1e3 * sigma, float(factor), cv, c0, c1, n_down, unc)
+
+
+def _refine_pieces(kin, obs, cfg, R, t, active, W, iterations, bare=None, piece=None):
+    """refine_sequence over overlapping pieces of a long sequence (articap.solvers.banded.overlapping_pieces)
+    -> R, t, the pieces' summed cost before and after (their overlaps counted twice)."""
+    T = len(t)
     R2, t2 = R.copy(), t.copy()
     c0 = c1 = 0.0
-    piece = sequence_piece(3 * J + 3) if piece is None else int(piece)
+    piece = sequence_piece(3 * R.shape[1] + 3) if piece is None else int(piece)
     for lo, hi, a, b in overlapping_pieces(T, piece, SEQUENCE_OVERLAP):
-        Rp, tp, s0, s1 = refine_sequence(kin, obs[lo:hi], cfg, R[lo:hi], t[lo:hi], valid[lo:hi], W[lo:max(hi - 2, lo)],
-                                         iterations=iterations)
+        Rp, tp, s0, s1 = refine_sequence(kin, obs[lo:hi], cfg, R[lo:hi], t[lo:hi], active[lo:hi],
+                                         W[lo:max(hi - 2, lo)], iterations=iterations,
+                                         bare=None if bare is None else bare[lo:hi])
         R2[a:b], t2[a:b] = Rp[a - lo:b - lo], tp[a - lo:b - lo]
-        c0, c1 = c0 + s0, c1 + s1            # the pieces' costs (their overlaps counted twice)
-    return R2, t2, HandSequenceReport(1e3 * sigma, float(factor), cv, c0, c1)
+        c0, c1 = c0 + s0, c1 + s1
+    return R2, t2, c0, c1
