@@ -10,10 +10,10 @@ from scipy.optimize import linear_sum_assignment
 from .label_kernels import gated_cost, pairwise, runner_up  # noqa: F401  (pairwise: the labellers')
 
 #: why a marker's sample is not labelled (Labelling.why)
-LABELLED, NONE_NEAR, AMBIGUOUS, NEARER_OTHER, NOT_FOUND, BAD_FIT = range(6)
+LABELLED, NONE_NEAR, AMBIGUOUS, NEARER_OTHER, NOT_FOUND, BAD_FIT, FOREIGN = range(7)
 WHY = {NONE_NEAR: "no point near its prediction", AMBIGUOUS: "two points as near (ambiguous)",
        NEARER_OTHER: "as near another marker's prediction", NOT_FOUND: "its part or hand not found",
-       BAD_FIT: "off the fitted pose"}
+       BAD_FIT: "off the fitted pose", FOREIGN: "its point's trajectory was another marker"}
 BIG = 1e6
 
 
@@ -55,6 +55,13 @@ class Frame:
         self.free = present.copy()
         self.pred = None   # (K, 3) every entity's prediction, NaN none
         self.others = True   # an assignment is checked against the other markers' predictions (label_hands)
+        self.identity = None   # articap.solvers.label_identity.TrajectoryIdentity: trajectories another marker held
+
+    def foreign(self, ks, cols):
+        """(n,) bool: marker ks[i] may not take point cols[i] (label_identity)."""
+        if self.identity is None:
+            return np.zeros(len(ks), bool)
+        return self.identity.foreign(ks, cols)
 
 
 def assign_gated(pred, gate, pts, cand, cont, cfg):

@@ -20,7 +20,17 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .label_assign import AMBIGUOUS, BAD_FIT, LABELLED, NEARER_OTHER, NONE_NEAR, NOT_FOUND, assign_gated, pairwise
+from .label_assign import (
+    AMBIGUOUS,
+    BAD_FIT,
+    FOREIGN,
+    LABELLED,
+    NEARER_OTHER,
+    NONE_NEAR,
+    NOT_FOUND,
+    assign_gated,
+    pairwise,
+)
 from .label_kernels import accept_codes, hand_predict
 from .label_rigid import find_rigid, kabsch, spread
 
@@ -199,6 +209,7 @@ class HandTracker:
         ks = self.index[rows]
         code = accept_codes(frame.pts, cols, ks, d, s_row, s_col, self.cfg.margin, frame.pred, frame.others,
                             AMBIGUOUS, NEARER_OTHER)
+        code[(code == 0) & frame.foreign(ks, cols)] = FOREIGN
         ok = code == 0
         if not ok.all():
             why[ks[~ok]] = code[~ok]
@@ -466,6 +477,9 @@ class _Scratch:
 
     #: trial assignments do not compare with the other markers' predictions
     others = False
+
+    def foreign(self, ks, cols):
+        return self.frame.foreign(ks, cols)
 
     def reset(self):
         self.free = self.frame.free.copy()

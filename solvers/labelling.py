@@ -29,6 +29,7 @@ import numpy as np
 from .label_assign import (
     AMBIGUOUS,
     BAD_FIT,
+    FOREIGN,
     LABELLED,
     NEARER_OTHER,
     NONE_NEAR,
@@ -38,9 +39,12 @@ from .label_assign import (
     assign_gated,
 )
 from .label_hands import HandTracker
+from .label_identity import TrajectoryIdentity
 from .label_kernels import clear_nearest, fit_dropping
 from .label_rigid import best_unique, find_rigid, kabsch, model_triples, spread
 
+#: frames of a run a rigid part's marker joins that are checked against the part's poses (label_identity)
+RUN_LOOKBACK = 30
 #: the reasons clear_nearest gives, in its order
 _CODES = np.array([BAD_FIT, NONE_NEAR, AMBIGUOUS, NEARER_OTHER], np.int8)
 
@@ -158,8 +162,8 @@ class RigidTracker:
         cand = frame.free.nonzero()[0]
         if not len(cand):
             return False
-        cols, why_m = clear_nearest(pred, frame.pts, cand, self.index, frame.pred, cfg.fit_gate, cfg.gate, cfg.margin,
-                                    _CODES)
+        cols, why_m = self._own(frame, *clear_nearest(pred, frame.pts, cand, self.index, frame.pred, cfg.fit_gate,
+                                                      cfg.gate, cfg.margin, _CODES))
         rows = (cols >= 0).nonzero()[0]
         if len(rows) < self.min_found:
             return False
@@ -171,6 +175,31 @@ class RigidTracker:
         why[self.index] = why_m
         self._claim(f, frame, rows, cols[rows], column, why)
         return True
+
+    def _own(self, frame, cols, why_m):
+        """The nearest points cols (M,) (-1 none) less those whose trajectory another marker held (label_identity),
+        and the reasons why_m (M,)."""
+        rows = (cols >= 0).nonzero()[0]
+        bad = frame.foreign(self.index[rows], cols[rows])
+        if frame.identity is not None:
+            for i, fr, x in frame.identity.moved_runs(self.index[rows], cols[rows], RUN_LOOKBACK):
+                bad[i] |= self._off_part(rows[i], fr, x)
+        if bad.any():
+            cols, why_m = cols.copy(), why_m.copy()
+            cols[rows[bad]] = -1
+            why_m[rows[bad]] = FOREIGN
+        return cols, why_m
+
+    def _off_part(self, m, frames, x) -> bool:
+        """A run of points x (n, 3) at `frames` (n,) that moved against the part: off marker m's place on it by more
+        than the fit gate in a frame where the part was found (a rigid marker keeps its place; a passing forearm's
+        or a ghost's does not)."""
+        ok = np.isfinite(self.t[frames, 0]) & np.isfinite(x[:, 0])
+        if not ok.any():
+            return False
+        R, t = self.R[frames[ok]], self.t[frames[ok]]
+        local = np.einsum("nji,nj->ni", R, x[ok] - t)   # R.T (x - t): the points in the part's frame
+        return bool(np.sqrt(((local - self.rest[m]) ** 2).sum(1)).max() > self.cfg.fit_gate)
 
     def _claim(self, f, frame, rows, cols, column, why):
         column[self.index[rows]] = cols
@@ -244,8 +273,8 @@ class RigidTracker:
         if not len(cand):
             why[self.index] = NONE_NEAR
             return
-        cols, why_m = clear_nearest(pred, frame.pts, cand, self.index, frame.pred, cfg.fit_gate, cfg.gate, cfg.margin,
-                                    _CODES)
+        cols, why_m = self._own(frame, *clear_nearest(pred, frame.pts, cand, self.index, frame.pred, cfg.fit_gate,
+                                                      cfg.gate, cfg.margin, _CODES))
         why[self.index] = why_m
         rows = (cols >= 0).nonzero()[0]
         cols = cols[rows]
@@ -414,8 +443,11 @@ def label_points(points: np.ndarray, parts=(), hinges=(), hands=(), *, prior=Non
     runs = [slice(tr.index[0], tr.index[-1] + 1) for tr in trackers]   # each entity's markers: a run of K
     is_rigid = [isinstance(tr, RigidTracker) for tr in trackers]
     hand_trackers = trackers[len(rigid):]
+    identity = TrajectoryIdentity(present, column, points)
     for f in range(T):
         frame = Frame(points[f], present[f])
+        identity.begin(f)
+        frame.identity = identity
         frame.pred = np.full((K, 3), np.nan)
         preds = [tr.predict(f) if r else tr.predict(f, lab_pos) for tr, r in zip(trackers, is_rigid)]
         for s, (p, _) in zip(runs, preds):
@@ -442,6 +474,7 @@ def label_points(points: np.ndarray, parts=(), hinges=(), hands=(), *, prior=Non
             tr.late(f, frame, cont[s], col_f, why_f)
         for tr in hand_trackers:
             tr.finish(f, col_f)
+        identity.end(f)
         k = (col_f >= 0).nonzero()[0]
         lab_pos[f, k] = points[f, col_f[k]]
     poses = {tr.part.name: (tr.R, tr.t) for tr in trackers if isinstance(tr, RigidTracker)}
