@@ -45,6 +45,9 @@ from .label_rigid import best_unique, find_rigid, kabsch, model_triples, spread
 
 #: frames of a run a rigid part's marker joins that are checked against the part's poses (label_identity)
 RUN_LOOKBACK = 30
+#: the second principal spread (metres) of the markers a pose was claimed with for it to place the part's other
+#: markers (a nearly collinear set leaves the rotation about its line to chance: a closed scissors' half)
+BRACED = 0.01
 #: the reasons clear_nearest gives, in its order
 _CODES = np.array([BAD_FIT, NONE_NEAR, AMBIGUOUS, NEARER_OTHER], np.int8)
 
@@ -105,6 +108,7 @@ class RigidTracker:
         self.triples = model_triples(self.rest)
         self.R = np.full((T, 3, 3), np.nan)
         self.t = np.full((T, 3), np.nan)
+        self.braced = np.zeros(T, bool)   # the frame's pose claimed with markers spread in two directions
         self.hinge = None        # (Hinge, base tracker) for a moving part
         self._angle = None       # last articulation angle (radians) of a moving part, or
         self._angle_at = None    # the frame it is to be worked out from
@@ -194,7 +198,7 @@ class RigidTracker:
         """A run of points x (n, 3) at `frames` (n,) that moved against the part: off marker m's place on it by more
         than the fit gate in a frame where the part was found (a rigid marker keeps its place; a passing forearm's
         or a ghost's does not)."""
-        ok = np.isfinite(self.t[frames, 0]) & np.isfinite(x[:, 0])
+        ok = np.isfinite(self.t[frames, 0]) & np.isfinite(x[:, 0]) & self.braced[frames]
         if not ok.any():
             return False
         R, t = self.R[frames[ok]], self.t[frames[ok]]
@@ -204,6 +208,7 @@ class RigidTracker:
     def _claim(self, f, frame, rows, cols, column, why):
         column[self.index[rows]] = cols
         why[self.index[rows]] = LABELLED
+        self.braced[f] = len(rows) >= 3 and spread(self.rest[rows]) >= BRACED
         frame.free[cols] = False
         frame.pred[self.index[rows]] = frame.pts[cols]   # found: the others compare with where it is
         if self.hinge is not None and np.isfinite(self.hinge[1].t[f, 0]):
