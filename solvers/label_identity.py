@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
+#: a run beginning this near (metres) where the only run that ended in the frame before was heading goes on from it
+LINK = 0.003
+
 
 class TrajectoryIdentity:
     """Which columns are known not to be which of our markers, as the frames are labelled.
@@ -25,13 +28,32 @@ class TrajectoryIdentity:
         self.start = np.zeros(P, np.int64)       # the frame the column's current run began
         self.last_col = np.full(K, -1, np.int64)  # the column each marker was on when last labelled, and when
         self.last_at = np.full(K, -1, np.int64)
+        self.before = np.full(P, -1, np.int64)   # the run (column) each run goes on from, -1 none
+        self.before_run = [(0, 0)] * P           # and that run's frames
         self.f = 0
 
     def begin(self, f: int):
-        """Frame f is being labelled: the runs that begin here noted."""
-        if f:
-            self.start[self.present[f] & ~self.present[f - 1]] = f
+        """Frame f is being labelled: the runs that begin here noted, each linked to a run that ended in the frame
+        before where it goes on (a tracker that cut one marker's trajectory: within LINK of its constant-velocity
+        extrapolation, the only one)."""
         self.f = f
+        if not f:
+            return
+        new = (self.present[f] & ~self.present[f - 1]).nonzero()[0]
+        self.start[new] = f
+        self.before[new] = -1
+        if not len(new) or self.points is None or f < 2:
+            return
+        ended = (self.present[f - 1] & ~self.present[f] & self.present[f - 2]).nonzero()[0]
+        if not len(ended):
+            return
+        ahead = 2 * self.points[f - 1, ended] - self.points[f - 2, ended]
+        d = np.sqrt(((self.points[f, new][:, None] - ahead[None]) ** 2).sum(-1))
+        for i in range(len(new)):
+            j = (d[i] < LINK).nonzero()[0]
+            if len(j) == 1 and (d[:, j[0]] < LINK).sum() == 1:
+                self.before[new[i]] = ended[j[0]]
+                self.before_run[new[i]] = (self.start[ended[j[0]]], f)
 
     def end(self, f: int):
         """Frame f labelled: each labelled marker's column kept."""
@@ -51,10 +73,15 @@ class TrajectoryIdentity:
         for i in moved:
             k, c = ks[i], cols[i]
             a = self.start[c]
-            if a >= f:
+            if a >= f and self.before[c] < 0:
                 continue
             run = self.column[a:f, k]
-            if not ((run >= 0) & (run != c)).any():
+            alien = ((run >= 0) & (run != c)).any()
+            b = self.before[c]
+            if not alien and b >= 0:   # the run it goes on from
+                run = self.column[self.before_run[c][0]:self.before_run[c][1], k]
+                alien = ((run >= 0) & (run != b)).any() and not (run == b).any()
+            if not alien:
                 continue
             own = self.last_col[k]
             if own >= 0 and self.present[f, own] and self.start[own] <= self.last_at[k]:
