@@ -32,6 +32,9 @@ class LabelConfig:
     carry_sigma : how far (rest pose) a hand marker's neighbours count for carrying it
     refind_every: frames between searches for a lost part or hand (every frame while it was just lost)
     tie_rms     : two hypotheses of a part whose RMS differ by less than this are as good (ambiguous)
+    identity    : trajectory identity (label_identity): a run another marker held is not taken for ours. It trusts
+                  the labels made so far, so it is off where they are 2-3 % wrong (hands from the layout's mean
+                  shape, before stage I), where it would lock their mistakes in
     """
 
     gate: float = 0.012
@@ -45,6 +48,7 @@ class LabelConfig:
     carry_sigma: float = 0.03
     refind_every: int = 4
     tie_rms: float = 0.0005
+    identity: bool = True
 
 
 class Frame:

@@ -451,8 +451,9 @@ def label_points(points: np.ndarray, parts=(), hinges=(), hands=(), *, prior=Non
     identity = TrajectoryIdentity(present, column, points)
     for f in range(T):
         frame = Frame(points[f], present[f])
-        identity.begin(f)
-        frame.identity = identity
+        if cfg.identity:
+            identity.begin(f)
+            frame.identity = identity
         frame.pred = np.full((K, 3), np.nan)
         preds = [tr.predict(f) if r else tr.predict(f, lab_pos) for tr, r in zip(trackers, is_rigid)]
         for s, (p, _) in zip(runs, preds):
@@ -479,7 +480,8 @@ def label_points(points: np.ndarray, parts=(), hinges=(), hands=(), *, prior=Non
             tr.late(f, frame, cont[s], col_f, why_f)
         for tr in hand_trackers:
             tr.finish(f, col_f)
-        identity.end(f)
+        if cfg.identity:
+            identity.end(f)
         k = (col_f >= 0).nonzero()[0]
         lab_pos[f, k] = points[f, col_f[k]]
     poses = {tr.part.name: (tr.R, tr.t) for tr in trackers if isinstance(tr, RigidTracker)}

@@ -186,3 +186,37 @@ def test_a_body_rig_is_found_by_its_head_markers_a_hand_by_its_wrist_and_back():
     rig = hand_rig(hand_models()["left"], tr["layout"], "left")
     hand = hand_entity(rig, "hand:left")
     assert hand.core.sum() >= 3 and np.array_equal(hand.core, rig.kinematics().W[:, 0] > 0.99)
+
+
+@pytest.mark.parametrize("seed,hands_recall", [(0, 0.97), (3, 0.98)])
+def test_body_markers_beside_the_hands_and_the_object_are_never_taken_for_theirs(seed, hands_recall):
+    """`synth --body --raw` as a 2 s take: the open body reaching (Plug-in Gait: wrist bars 5-15 mm from a hand's
+    wrist markers, a finger marker 13-18 mm from the index's, a forearm passing through the box's markers) left
+    unlabelled among the anonymous points. Its runs are not taken when the hand's or box's marker is hidden
+    (before trajectory identity: seed 3 gave 61 hand samples to the wrist bar)."""
+    from articap.pipelines.demo.dataset import _SimBody
+    from articap.sim.interaction import hand_models, simulate_interaction
+    from articap.sim.objects import procedural_objects
+    from articap.solvers.hand_fit import hand_rig
+    from articap.solvers.label_hands import hand_entity
+
+    sim = procedural_objects()["box"]
+    body = _SimBody(seed, "s01", 0.0003, 120.0)
+    models = hand_models()
+    shapes = body.hand_shapes(models)
+    rng = np.random.default_rng(seed)
+    stream, tr = simulate_interaction(sim, 240, 120.0, rng, shapes=shapes, noise=0.0003, gap_fraction=0.05, name="t")
+    h = tr["hands_npz"]
+    stream, _ = body.add(stream, "t", {s: (tr["models"][s], np.concatenate([h[f"{s}_rot"], h[f"{s}_pose"]], 1),
+                                           h[f"{s}_shape"], h[f"{s}_trans"]) for s in models})
+    raw, truth = make_raw(stream, rng)
+    parts, hinges = _parts(sim.object, (sim.axis_point, sim.axis_direction, tuple(sim.range)))
+    hands = [hand_entity(hand_rig(models[s], tr["layout"], s, shape=shapes[s]), f"hand:{s}") for s in ("left", "right")]
+    lab = label_points(raw.positions, parts, hinges, hands)
+    truth_col = _truth_columns(lab, truth)
+    n_obj = sum(len(p.labels) for p in parts)
+    obj = score_labels(lab.column[:, :n_obj], truth_col[:, :n_obj])
+    hand = score_labels(lab.column[:, n_obj:], truth_col[:, n_obj:])
+    assert obj["recall"] >= 0.995 and obj["wrong"] == 0, obj
+    # measured 97.4 % and 98.8 %, none wrong; what is missed is fingers the carried predictions lose
+    assert hand["recall"] >= hands_recall and hand["wrong_rate"] <= 0.0005, hand

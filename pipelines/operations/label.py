@@ -94,9 +94,12 @@ def label_if_raw(stream, obj=None, subject=None, *, wanted=()):
     wanted = list(wanted)
     if not needs_labelling(stream) or len(match_labels(wanted, stream.labels)) == len(wanted):
         return stream, None
+    from articap.solvers.label_assign import LabelConfig
+
     with warnings.catch_warnings():   # no stage I fit yet: expected, this capture is the one it is made from
         warnings.filterwarnings("ignore", message=".*has no stage I fit.*")
-        return label_capture(stream, obj, None, subject)
+        # the mean shape's labels are 2-3 % wrong: trajectory identity would lock their mistakes in
+        return label_capture(stream, obj, None, subject, config=LabelConfig(identity=False))
 
 
 def label_capture(stream, obj, calib=None, subject=None, *, config=None, left_fix=None, body=False):
