@@ -10,10 +10,10 @@ from scipy.optimize import linear_sum_assignment
 from .label_kernels import gated_cost, pairwise, runner_up  # noqa: F401  (pairwise: the labellers')
 
 #: why a marker's sample is not labelled (Labelling.why)
-LABELLED, NONE_NEAR, AMBIGUOUS, NEARER_OTHER, NOT_FOUND, BAD_FIT = range(6)
+LABELLED, NONE_NEAR, AMBIGUOUS, NEARER_OTHER, NOT_FOUND, BAD_FIT, FOREIGN = range(7)
 WHY = {NONE_NEAR: "no point near its prediction", AMBIGUOUS: "two points as near (ambiguous)",
        NEARER_OTHER: "as near another marker's prediction", NOT_FOUND: "its part or hand not found",
-       BAD_FIT: "off the fitted pose"}
+       BAD_FIT: "off the fitted pose", FOREIGN: "its point's trajectory was another marker"}
 BIG = 1e6
 
 
@@ -32,6 +32,9 @@ class LabelConfig:
     carry_sigma : how far (rest pose) a hand marker's neighbours count for carrying it
     refind_every: frames between searches for a lost part or hand (every frame while it was just lost)
     tie_rms     : two hypotheses of a part whose RMS differ by less than this are as good (ambiguous)
+    identity    : trajectory identity (label_identity): a run another marker held is not taken for ours. It trusts
+                  the labels made so far, so it is off where they are 2-3 % wrong (hands from the layout's mean
+                  shape, before stage I), where it would lock their mistakes in
     """
 
     gate: float = 0.012
@@ -45,6 +48,7 @@ class LabelConfig:
     carry_sigma: float = 0.03
     refind_every: int = 4
     tie_rms: float = 0.0005
+    identity: bool = True
 
 
 class Frame:
@@ -55,6 +59,13 @@ class Frame:
         self.free = present.copy()
         self.pred = None   # (K, 3) every entity's prediction, NaN none
         self.others = True   # an assignment is checked against the other markers' predictions (label_hands)
+        self.identity = None   # articap.solvers.label_identity.TrajectoryIdentity: trajectories another marker held
+
+    def foreign(self, ks, cols):
+        """(n,) bool: marker ks[i] may not take point cols[i] (label_identity)."""
+        if self.identity is None:
+            return np.zeros(len(ks), bool)
+        return self.identity.foreign(ks, cols)
 
 
 def assign_gated(pred, gate, pts, cand, cont, cfg):

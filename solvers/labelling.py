@@ -29,6 +29,7 @@ import numpy as np
 from .label_assign import (
     AMBIGUOUS,
     BAD_FIT,
+    FOREIGN,
     LABELLED,
     NEARER_OTHER,
     NONE_NEAR,
@@ -38,9 +39,15 @@ from .label_assign import (
     assign_gated,
 )
 from .label_hands import HandTracker
+from .label_identity import TrajectoryIdentity
 from .label_kernels import clear_nearest, fit_dropping
 from .label_rigid import best_unique, find_rigid, kabsch, model_triples, spread
 
+#: frames of a run a rigid part's marker joins that are checked against the part's poses (label_identity)
+RUN_LOOKBACK = 30
+#: the second principal spread (metres) of the markers a pose was claimed with for it to place the part's other
+#: markers (a nearly collinear set leaves the rotation about its line to chance: a closed scissors' half)
+BRACED = 0.01
 #: the reasons clear_nearest gives, in its order
 _CODES = np.array([BAD_FIT, NONE_NEAR, AMBIGUOUS, NEARER_OTHER], np.int8)
 
@@ -101,6 +108,7 @@ class RigidTracker:
         self.triples = model_triples(self.rest)
         self.R = np.full((T, 3, 3), np.nan)
         self.t = np.full((T, 3), np.nan)
+        self.braced = np.zeros(T, bool)   # the frame's pose claimed with markers spread in two directions
         self.hinge = None        # (Hinge, base tracker) for a moving part
         self._angle = None       # last articulation angle (radians) of a moving part, or
         self._angle_at = None    # the frame it is to be worked out from
@@ -158,8 +166,8 @@ class RigidTracker:
         cand = frame.free.nonzero()[0]
         if not len(cand):
             return False
-        cols, why_m = clear_nearest(pred, frame.pts, cand, self.index, frame.pred, cfg.fit_gate, cfg.gate, cfg.margin,
-                                    _CODES)
+        cols, why_m = self._own(frame, *clear_nearest(pred, frame.pts, cand, self.index, frame.pred, cfg.fit_gate,
+                                                      cfg.gate, cfg.margin, _CODES))
         rows = (cols >= 0).nonzero()[0]
         if len(rows) < self.min_found:
             return False
@@ -172,9 +180,35 @@ class RigidTracker:
         self._claim(f, frame, rows, cols[rows], column, why)
         return True
 
+    def _own(self, frame, cols, why_m):
+        """The nearest points cols (M,) (-1 none) less those whose trajectory another marker held (label_identity),
+        and the reasons why_m (M,)."""
+        rows = (cols >= 0).nonzero()[0]
+        bad = frame.foreign(self.index[rows], cols[rows])
+        if frame.identity is not None:
+            for i, fr, x in frame.identity.moved_runs(self.index[rows], cols[rows], RUN_LOOKBACK):
+                bad[i] |= self._off_part(rows[i], fr, x)
+        if bad.any():
+            cols, why_m = cols.copy(), why_m.copy()
+            cols[rows[bad]] = -1
+            why_m[rows[bad]] = FOREIGN
+        return cols, why_m
+
+    def _off_part(self, m, frames, x) -> bool:
+        """A run of points x (n, 3) at `frames` (n,) that moved against the part: off marker m's place on it by more
+        than the fit gate in a frame where the part was found (a rigid marker keeps its place; a passing forearm's
+        or a ghost's does not)."""
+        ok = np.isfinite(self.t[frames, 0]) & np.isfinite(x[:, 0]) & self.braced[frames]
+        if not ok.any():
+            return False
+        R, t = self.R[frames[ok]], self.t[frames[ok]]
+        local = np.einsum("nji,nj->ni", R, x[ok] - t)   # R.T (x - t): the points in the part's frame
+        return bool(np.sqrt(((local - self.rest[m]) ** 2).sum(1)).max() > self.cfg.fit_gate)
+
     def _claim(self, f, frame, rows, cols, column, why):
         column[self.index[rows]] = cols
         why[self.index[rows]] = LABELLED
+        self.braced[f] = len(rows) >= 3 and spread(self.rest[rows]) >= BRACED
         frame.free[cols] = False
         frame.pred[self.index[rows]] = frame.pts[cols]   # found: the others compare with where it is
         if self.hinge is not None and np.isfinite(self.hinge[1].t[f, 0]):
@@ -244,8 +278,8 @@ class RigidTracker:
         if not len(cand):
             why[self.index] = NONE_NEAR
             return
-        cols, why_m = clear_nearest(pred, frame.pts, cand, self.index, frame.pred, cfg.fit_gate, cfg.gate, cfg.margin,
-                                    _CODES)
+        cols, why_m = self._own(frame, *clear_nearest(pred, frame.pts, cand, self.index, frame.pred, cfg.fit_gate,
+                                                      cfg.gate, cfg.margin, _CODES))
         why[self.index] = why_m
         rows = (cols >= 0).nonzero()[0]
         cols = cols[rows]
@@ -414,8 +448,12 @@ def label_points(points: np.ndarray, parts=(), hinges=(), hands=(), *, prior=Non
     runs = [slice(tr.index[0], tr.index[-1] + 1) for tr in trackers]   # each entity's markers: a run of K
     is_rigid = [isinstance(tr, RigidTracker) for tr in trackers]
     hand_trackers = trackers[len(rigid):]
+    identity = TrajectoryIdentity(present, column, points)
     for f in range(T):
         frame = Frame(points[f], present[f])
+        if cfg.identity:
+            identity.begin(f)
+            frame.identity = identity
         frame.pred = np.full((K, 3), np.nan)
         preds = [tr.predict(f) if r else tr.predict(f, lab_pos) for tr, r in zip(trackers, is_rigid)]
         for s, (p, _) in zip(runs, preds):
@@ -442,6 +480,8 @@ def label_points(points: np.ndarray, parts=(), hinges=(), hands=(), *, prior=Non
             tr.late(f, frame, cont[s], col_f, why_f)
         for tr in hand_trackers:
             tr.finish(f, col_f)
+        if cfg.identity:
+            identity.end(f)
         k = (col_f >= 0).nonzero()[0]
         lab_pos[f, k] = points[f, col_f[k]]
     poses = {tr.part.name: (tr.R, tr.t) for tr in trackers if isinstance(tr, RigidTracker)}
