@@ -194,14 +194,14 @@ def test_body_markers_beside_the_hands_and_the_object_are_never_taken_for_theirs
     wrist markers, a finger marker 13-18 mm from the index's, a forearm passing through the box's markers) left
     unlabelled among the anonymous points. Its runs are not taken when the hand's or box's marker is hidden
     (before trajectory identity: seed 3 gave 61 hand samples to the wrist bar)."""
-    from articap.pipelines.demo.dataset import _SimBody
+    from articap.pipelines.demo.dataset import SimBody
     from articap.sim.interaction import hand_models, simulate_interaction
     from articap.sim.objects import procedural_objects
     from articap.solvers.hand_fit import hand_rig
     from articap.solvers.label_hands import hand_entity
 
     sim = procedural_objects()["box"]
-    body = _SimBody(seed, "s01", 0.0003, 120.0)
+    body = SimBody(seed, "s01", 0.0003, 120.0)
     models = hand_models()
     shapes = body.hand_shapes(models)
     rng = np.random.default_rng(seed)

@@ -87,7 +87,7 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
 
     models = hand_models()
     shapes = {s: _rng(seed, f"{subject}:{s}").normal(scale=0.5, size=10) for s in models}
-    sim_body = _SimBody(seed, subject, noise, rate) if body else None
+    sim_body = SimBody(seed, subject, noise, rate) if body else None
     if sim_body is not None:   # one person: the hands' proportions are the body's own hands'
         shapes = sim_body.hand_shapes(models)
     toml = ["# Simulated articap dataset written by `articap synth` (seed %d); ground truth in truth/." % seed,
@@ -153,7 +153,7 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
     return written
 
 
-class _SimBody:
+class SimBody:
     """The simulated subject's body: one shape, following the hands of each capture, its markers joined to it."""
 
     def __init__(self, seed: int, subject: str, noise: float, rate: float):
