@@ -71,7 +71,8 @@ UNCERTAINTY_PAD = 30
 @dataclass(frozen=True, eq=False)
 class HandSequenceReport:
     """sigma_mm : marker noise ; factor : the chosen factor ; cv : factor -> held-out RMS (mm) ;
-    cost_start, cost_end : the cost before and after (metres^2; summed over the pieces of a long sequence) ;
+    cost_start, cost_end : the first pass's cost before and after (metres^2; summed over the pieces of a long
+    sequence) ;
     downweighted : joint accelerations the robust prior weighted down ; uncertainty_mm : (T,) the bridged
     frames' uncertainty (NaN elsewhere), None without bridged frames."""
     sigma_mm: float
@@ -372,22 +373,26 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=
             if not down.any():
                 break
             near = np.convolve(down.astype(float), np.ones(2 * ROBUST_PAD + 3), mode="full")[ROBUST_PAD:ROBUST_PAD + T]
-            R2, t2, _, c1 = _refine_pieces(kin, obs, cfg, R2, t2, active & (near > 0), W, 1, bridged, piece)
+            R2, t2, _, _ = _refine_pieces(kin, obs, cfg, R2, t2, active & (near > 0), W, 1, bridged, piece)
     unc = bridge_uncertainty(kin, obs, cfg, R2, t2, active, bridged, W, sigma) if bridged.any() else None
     return R2, t2, HandSequenceReport(1e3 * sigma, float(factor), cv, c0, c1, n_down, unc)
 
 
 def _refine_pieces(kin, obs, cfg, R, t, active, W, iterations, bare=None, piece=None):
-    """refine_sequence over overlapping pieces of a long sequence (articap.solvers.banded.overlapping_pieces)
-    -> R, t, the pieces' summed cost before and after (their overlaps counted twice)."""
+    """refine_sequence over the spans of the active frames (each widened by the two frames a prior triple
+    reaches: the held frames beyond enter no term with an active one, so the spans are independent), a long
+    span in overlapping pieces (articap.solvers.banded.overlapping_pieces) -> R, t, the pieces' summed cost
+    before and after (their overlaps counted twice)."""
     T = len(t)
     R2, t2 = R.copy(), t.copy()
     c0 = c1 = 0.0
     piece = sequence_piece(3 * R.shape[1] + 3) if piece is None else int(piece)
-    for lo, hi, a, b in overlapping_pieces(T, piece, SEQUENCE_OVERLAP):
-        Rp, tp, s0, s1 = refine_sequence(kin, obs[lo:hi], cfg, R[lo:hi], t[lo:hi], active[lo:hi],
-                                         W[lo:max(hi - 2, lo)], iterations=iterations,
-                                         bare=None if bare is None else bare[lo:hi])
-        R2[a:b], t2[a:b] = Rp[a - lo:b - lo], tp[a - lo:b - lo]
-        c0, c1 = c0 + s0, c1 + s1
+    for s, e in zip(*runs_of(np.convolve(active, np.ones(5), mode="same") > 0)):
+        for lo, hi, a, b in overlapping_pieces(e - s, piece, SEQUENCE_OVERLAP):
+            lo, hi, a, b = lo + s, hi + s, a + s, b + s
+            Rp, tp, s0, s1 = refine_sequence(kin, obs[lo:hi], cfg, R[lo:hi], t[lo:hi], active[lo:hi],
+                                             W[lo:max(hi - 2, lo)], iterations=iterations,
+                                             bare=None if bare is None else bare[lo:hi])
+            R2[a:b], t2[a:b] = Rp[a - lo:b - lo], tp[a - lo:b - lo]
+            c0, c1 = c0 + s0, c1 + s1
     return R2, t2, c0, c1
