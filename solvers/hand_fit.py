@@ -14,7 +14,7 @@ flat_hand_mean=False to match); `trans` (T, 3) metres as MANO/smplx `transl`; fr
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -74,10 +74,11 @@ class HandFit:
 
 def hand_rig(model: LBSModel, markers: dict, side: str, *, shape=None, offsets=None) -> MarkerRig:
     """Rig of one side from a layout {label: {"side", "vertex", "offset"}}; shape / fitted offsets
-    ({label: (3,)}) from a subject's stage I when given."""
+    ({label: (3,)}) from a subject's stage I when given. On the solver's compiled path (MarkerRig.compiled):
+    the same answer, and a model with pose correctives (MANO's) keeps the numpy one."""
     if side not in SIDES:
         raise LayoutError(f"hand side must be 'left' or 'right', got {side!r}")
-    return make_rig(model, markers, side, shape=shape, offsets=offsets)
+    return replace(make_rig(model, markers, side, shape=shape, offsets=offsets), compiled=True)
 
 
 hand_observations = observations   # (T, M, 3) the rig's columns of a stream (articap.solvers.rig_fit)

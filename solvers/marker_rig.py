@@ -31,7 +31,7 @@ class MarkerRig:
     prior_P : (J-1, 3, 3) float or None, per-joint pose-prior precision in the joint's rest frame
               (None: isotropic); see twist_prior
     compiled: the solver's compiled path for rigs without pose correctives (Kinematics.compiled); the
-              bodies' rigs set it
+              hands' and the bodies' rigs set it
     """
 
     model: LBSModel
