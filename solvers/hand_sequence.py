@@ -383,7 +383,6 @@ def _refine_pieces(kin, obs, cfg, R, t, active, W, iterations, bare=None, piece=
     reaches: the held frames beyond enter no term with an active one, so the spans are independent), a long
     span in overlapping pieces (articap.solvers.banded.overlapping_pieces) -> R, t, the pieces' summed cost
     before and after (their overlaps counted twice)."""
-    T = len(t)
     R2, t2 = R.copy(), t.copy()
     c0 = c1 = 0.0
     piece = sequence_piece(3 * R.shape[1] + 3) if piece is None else int(piece)
