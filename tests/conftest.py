@@ -27,6 +27,19 @@ def rng():
     return np.random.default_rng(12345)
 
 
+@pytest.fixture(scope="session")
+def hands():
+    """Both open hands ({side: LBSModel}, flat_hand_mean off) and their default layout, merged."""
+    from articap.solvers.hand_layout import default_hand_layout
+    from articap.solvers.hand_models import load_hand_model
+
+    models = {s: load_hand_model("open", s, flat_hand_mean=False) for s in ("left", "right")}
+    layout = {}
+    for s, m in models.items():
+        layout.update(default_hand_layout(m, s))
+    return models, layout
+
+
 def shared_data(*parts: str) -> Path:
     """Path under ../shared/data, or skip the test with a reason when it is absent."""
     path = SHARED_DATA.joinpath(*parts)

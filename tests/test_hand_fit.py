@@ -11,8 +11,6 @@ from articap.geometry.rotations import axis_angle_to_matrix, log_so3
 from articap.sim.hands import arctic_hand_poses, grasp_release_motion, resample_hand_poses, simulate_hands
 from articap.solvers.evaluation import mpjpe, rest_shape_error
 from articap.solvers.hand_fit import fit_sequence, fit_shape, hand_observations, hand_rig
-from articap.solvers.hand_layout import default_hand_layout
-from articap.solvers.hand_models import load_hand_model
 from articap.solvers.kinematics import positions
 from articap.solvers.lbs import forward
 from articap.solvers.marker_rig import make_rig, marker_positions
@@ -22,15 +20,6 @@ from articap.solvers.tracking import track
 
 MM = 1e-3
 RATE = 120.0
-
-
-@pytest.fixture(scope="module")
-def hands():
-    models = {s: load_hand_model("open", s, flat_hand_mean=False) for s in ("left", "right")}
-    layout = {}
-    for s, m in models.items():
-        layout.update(default_hand_layout(m, s))
-    return models, layout
 
 
 def fit_and_score(models, layout, stream, truth, shapes, side, cfg=FitConfig()):

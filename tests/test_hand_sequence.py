@@ -31,15 +31,6 @@ MM = 1e-3
 RATE = 120.0
 
 
-@pytest.fixture(scope="module")
-def hands():
-    models = {s: load_hand_model("open", s, flat_hand_mean=False) for s in ("left", "right")}
-    layout = {}
-    for s, m in models.items():
-        layout.update(default_hand_layout(m, s))
-    return models, layout
-
-
 def _scores(fit, truth):
     e, _ = mpjpe(fit.joints, truth["joints"], fit.valid)
     rel, rel_t = fit.joints - fit.joints[:, :1], truth["joints"] - truth["joints"][:, :1]
