@@ -35,14 +35,18 @@ def test_target_says_pass_or_fail(timing):
 
 
 def _target_goals(tree) -> list[float]:
-    """The goals of every target(value, op, goal, ...) call (numbers or module-level names)."""
+    """The fixed goals of every target(value, op, goal, ...) call (numbers or module-level constants; a goal that
+    is another measured figure, "no worse than per frame", is no number the README could quote)."""
     names = {t.id: n.value.value for n in tree.body if isinstance(n, ast.Assign) and isinstance(n.value, ast.Constant)
              for t in n.targets if isinstance(t, ast.Name)}
     goals = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "target":
             g = node.args[2]
-            goals.append(g.value if isinstance(g, ast.Constant) else names[g.id])
+            if isinstance(g, ast.Constant):
+                goals.append(g.value)
+            elif isinstance(g, ast.Name) and g.id in names:
+                goals.append(names[g.id])
     return goals
 
 
