@@ -1,7 +1,9 @@
 """Labelling speed: a raw capture of both hands and the laptop (120 Hz, 0.3 mm noise, pieces, swaps, ghosts)
 labelled on one core (CPU seconds of the process), as a multiple of real time, against a brute-force assignment per frame (every marker's
 previous position against every point of the frame, one Hungarian assignment) in the same process; the labels'
-recall and wrong rate against the truth beside it."""
+recall and wrong rate against the truth beside it. Then a body take: both hands and the box with the
+subject's whole body reaching for it (`articap synth --body --raw`: the open body, Plug-in Gait), the body's
+markers left unlabelled among the anonymous points, which must not be taken for the hands' or the box's."""
 import os
 import time
 
@@ -62,6 +64,37 @@ def main():
           f"assignment per frame {t_bf:.2f} s ({t_bf / t_lab:.2f}x labelling's speed)")
     print(f"  recall {score['recall']:.2%} ({target(score['recall'], '>=', 0.995)}), wrong {score['wrong_rate']:.3%} "
           f"({target(score['wrong_rate'], '<=', 0.0005)})")
+    body_take()
+
+
+def body_take():
+    """The hands' and the box's labels with an unlabelled body's markers among the points (8 s, seed 0)."""
+    from articap.pipelines.demo.dataset import SimBody
+
+    sim = procedural_objects()["box"]
+    body = SimBody(0, "s01", 0.0003, RATE)
+    models = hand_models()
+    shapes = body.hand_shapes(models)
+    rng = np.random.default_rng(0)
+    stream, tr = simulate_interaction(sim, FRAMES, RATE, rng, shapes=shapes, noise=0.0003, gap_fraction=0.05, name="t")
+    h = tr["hands_npz"]
+    stream, _ = body.add(stream, "t", {s: (tr["models"][s], np.concatenate([h[f"{s}_rot"], h[f"{s}_pose"]], 1),
+                                           h[f"{s}_shape"], h[f"{s}_trans"]) for s in models})
+    raw, truth = make_raw(stream, rng)
+    obj = sim.object
+    parts = [RigidPart(f"{obj.name}:{p}", tuple(obj.labels_of(p)), obj.marker_positions[obj.part_mask(p)])
+             for p in ("base", "moving") if obj.part_mask(p).any()]
+    hands = [hand_entity(hand_rig(models[s], tr["layout"], s, shape=shapes[s]), f"hand:{s}") for s in ("left", "right")]
+    t_lab, lab = best_of(lambda: label_points(raw.positions, parts, [], hands), repeat=1, clock=time.process_time)
+    names = list(truth["labels"])
+    col = truth["column"][:, [names.index(s) for s in lab.labels]]
+    n_obj = sum(len(p.labels) for p in parts)
+    o, hs = score_labels(lab.column[:, :n_obj], col[:, :n_obj]), score_labels(lab.column[:, n_obj:], col[:, n_obj:])
+    n_body = len(body.layout)
+    print(f"body take ({FRAMES / RATE:.0f} s, 2 hands + box, the body's {n_body} markers unlabelled among "
+          f"{raw.n_markers} raw columns): {FRAMES / RATE / t_lab:.1f}x real time; box recall {o['recall']:.2%}, wrong "
+          f"{o['wrong_rate']:.3%} ({target(o['wrong_rate'], '<=', 0.0005)}); hands recall {hs['recall']:.2%} "
+          f"({target(hs['recall'], '>=', 0.995)}), wrong {hs['wrong_rate']:.3%} ({target(hs['wrong_rate'], '<=', 0.0005)})")
 
 
 if __name__ == "__main__":
