@@ -260,13 +260,18 @@ def fill_gaps(R, t, valid, bridged):
     """R, t with the bridged runs interpolated from the solved frames either side (each joint's rotation along
     the geodesic, the translation linearly): the start of their estimate."""
     R, t = R.copy(), t.copy()
+    _fill_gaps(R, t, bridged)
+    return R, t
+
+
+def _fill_gaps(R, t, bridged) -> None:
+    """fill_gaps in place."""
     for a, b in zip(*runs_of(bridged)):          # a loop over gaps
         p, q = a - 1, b
         s = ((np.arange(a, b) - p) / (q - p))[:, None, None]
         step = log_so3(np.swapaxes(R[p], -1, -2) @ R[q])                    # (J, 3)
         R[a:b] = R[p][None] @ axis_angle_to_matrix(s * step[None])
         t[a:b] = t[p] + s[:, 0] * (t[q] - t[p])
-    return R, t
 
 
 def bridge_uncertainty(kin, obs, cfg, R, t, active, bridged, weights, sigma) -> np.ndarray:
@@ -308,7 +313,8 @@ def cv_frames(T: int) -> np.ndarray:
 
 
 def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=None, factor: float | None = None,
-                  holdout: int = 10, iterations: int = 3, robust: bool = True, piece: int | None = None):
+                  holdout: int = 10, iterations: int = 3, robust: bool = True, piece: int | None = None,
+                  overwrite: bool = False):
     """The sequence estimate from tracked poses R (T, J, 3, 3), t (T, 3) on the valid frames -> R, t, report.
 
     bridged : (T,) bool, runs of unsolvable frames to estimate too (articap.solvers.banded.bridge_frames), or None
@@ -317,6 +323,8 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=
     robust : the heavy-tailed acceleration prior (every step after the first reweighted), weaker where the tracked
         motion is locally faster (local_variance); False: the quadratic one, the same everywhere
     piece : frames solved at once (None: sequence_piece of the rig's 3 J + 3 unknowns).
+    overwrite : R and t are refined in place and returned (a caller that needs its tracked poses no more saves
+        a copy of the sequence's rotations); False: on a copy.
     """
     obs = np.asarray(obs, dtype=np.float64)
     T, J = R.shape[:2]
@@ -326,8 +334,9 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=
     sigma = marker_noise(kin, obs, R, t, valid)
     q = acceleration_variance(R, t, valid)
     active = valid | bridged
-    if bridged.any():
-        R, t = fill_gaps(R, t, valid, bridged)
+    if not overwrite:                   # one working copy, refined in place pass by pass
+        R, t = R.copy(), t.copy()
+    _fill_gaps(R, t, bridged)
     triple = (active[:-2] & active[1:-1] & active[2:]).astype(float)
     loc = local_variance(R, t, valid, q) if robust else np.ones((max(T - 2, 0), len(q)))
 
@@ -359,7 +368,7 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=
     W = weights(factor)
     # bridged frames need a step more: they start from an interpolation, not from a solve of their own
     first = 1 if robust else iterations
-    R2, t2, c0, c1 = _refine_pieces(kin, obs, cfg, R, t, active, W, first + int(bridged.any()), bridged, piece)
+    c0, c1 = _refine_pieces(kin, obs, cfg, R, t, active, W, first + int(bridged.any()), bridged, piece)
     n_down = 0
     if robust:
         # reweighted passes (IRLS of the heavy-tailed prior) around the accelerations beyond ROBUST_K deviations,
@@ -368,30 +377,37 @@ def hand_sequence(kin: Kinematics, obs, cfg: FitConfig, R, t, valid, *, bridged=
         for _ in range(iterations - first):
             # only where the markers see the motion: across a bridged run no data could carry a burst, and the
             # quadratic prior's constant-acceleration path is the estimate
-            hub = robust_factors(R2, t2, factor * q * loc, valid[:-2] & valid[1:-1] & valid[2:])
+            hub = robust_factors(R, t, factor * q * loc, valid[:-2] & valid[1:-1] & valid[2:])
             W, down, n_down = W0 * hub, (hub < 1).any(1), int((hub < 1).sum())
             if not down.any():
                 break
             near = np.convolve(down.astype(float), np.ones(2 * ROBUST_PAD + 3), mode="full")[ROBUST_PAD:ROBUST_PAD + T]
-            R2, t2, _, _ = _refine_pieces(kin, obs, cfg, R2, t2, active & (near > 0), W, 1, bridged, piece)
-    unc = bridge_uncertainty(kin, obs, cfg, R2, t2, active, bridged, W, sigma) if bridged.any() else None
-    return R2, t2, HandSequenceReport(1e3 * sigma, float(factor), cv, c0, c1, n_down, unc)
+            _refine_pieces(kin, obs, cfg, R, t, active & (near > 0), W, 1, bridged, piece)
+    unc = bridge_uncertainty(kin, obs, cfg, R, t, active, bridged, W, sigma) if bridged.any() else None
+    return R, t, HandSequenceReport(1e3 * sigma, float(factor), cv, c0, c1, n_down, unc)
 
 
 def _refine_pieces(kin, obs, cfg, R, t, active, W, iterations, bare=None, piece=None):
     """refine_sequence over the spans of the active frames (each widened by the two frames a prior triple
     reaches: the held frames beyond enter no term with an active one, so the spans are independent), a long
-    span in overlapping pieces (articap.solvers.banded.overlapping_pieces) -> R, t, the pieces' summed cost
-    before and after (their overlaps counted twice)."""
-    R2, t2 = R.copy(), t.copy()
+    span in overlapping pieces (articap.solvers.banded.overlapping_pieces), R, t updated in place (a piece
+    starts from the poses before this pass, its overlap with the piece before kept aside: one piece's memory,
+    not another copy of the sequence) -> the pieces' summed cost before and after (their overlaps counted twice)."""
     c0 = c1 = 0.0
     piece = sequence_piece(3 * R.shape[1] + 3) if piece is None else int(piece)
     for s, e in zip(*runs_of(np.convolve(active, np.ones(5), mode="same") > 0)):
+        before = None                    # (first frame, R, t) as they were before the previous piece wrote them
         for lo, hi, a, b in overlapping_pieces(e - s, piece, SEQUENCE_OVERLAP):
             lo, hi, a, b = lo + s, hi + s, a + s, b + s
-            Rp, tp, s0, s1 = refine_sequence(kin, obs[lo:hi], cfg, R[lo:hi], t[lo:hi], active[lo:hi],
+            Rin, tin = R[lo:hi].copy(), t[lo:hi].copy()
+            if before is not None:
+                k = before[0] - lo
+                Rin[k:k + len(before[1])], tin[k:k + len(before[2])] = before[1], before[2]
+            Rp, tp, s0, s1 = refine_sequence(kin, obs[lo:hi], cfg, Rin, tin, active[lo:hi],
                                              W[lo:max(hi - 2, lo)], iterations=iterations,
                                              bare=None if bare is None else bare[lo:hi])
-            R2[a:b], t2[a:b] = Rp[a - lo:b - lo], tp[a - lo:b - lo]
+            keep = max(b - SEQUENCE_OVERLAP, a)      # the next piece's first frame
+            before = (keep, R[keep:b].copy(), t[keep:b].copy())
+            R[a:b], t[a:b] = Rp[a - lo:b - lo], tp[a - lo:b - lo]
             c0, c1 = c0 + s0, c1 + s1
-    return R2, t2, c0, c1
+    return c0, c1

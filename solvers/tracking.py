@@ -154,7 +154,7 @@ def track(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig()) -> Trac
 
         bridged = bridge_frames(valid, int(cfg.bridge))
         with threadpool_limits(limits=1, user_api="blas"):   # its products are of 51 x 51 blocks
-            R, t, rep = hand_sequence(kin, obs, cfg, R, t, valid, bridged=bridged)
+            R, t, rep = hand_sequence(kin, obs, cfg, R, t, valid, bridged=bridged, overwrite=True)
         unc = rep.uncertainty_mm if rep.uncertainty_mm is not None else np.full(T, np.nan)
         res = track_result(kin, obs, R, t, valid | bridged, n_seen)
         return replace(res, valid=valid, bridged=bridged, uncertainty_mm=unc)

@@ -164,6 +164,33 @@ def test_a_long_sequence_solved_in_overlapping_pieces_matches_one_solve(hands, m
     assert d.max() < 0.01 * MM                                  # metres: the markers within 10 microns
 
 
+def test_the_tracked_poses_stay_the_callers_unless_it_gives_them_up(hands, monkeypatch):
+    """overwrite=False refines a copy (the caller's R, t untouched); overwrite=True refines R, t themselves, in
+    pieces too (each piece starts from the poses before the pass, not from its neighbour's answer): the same
+    estimate either way."""
+    from test_hand_fit import grasp_capture
+
+    import articap.solvers.hand_sequence as hs
+
+    models, layout = hands
+    stream, truth, shape = grasp_capture(models, layout, seed=15, seconds=1.5)
+    rig = hand_rig(models["right"], layout, "right", shape=shape["right"], offsets=truth["right"]["offsets"])
+    obs = hand_observations(stream, rig)
+    res = track(rig, obs, FitConfig())
+    kin = rig.kinematics()
+    R0 = np.where(res.valid[:, None, None, None], res.R, np.eye(3))
+    t0 = np.nan_to_num(res.t)
+    keep_R, keep_t = R0.copy(), t0.copy()
+    monkeypatch.setattr(hs, "SEQUENCE_PIECE", 150)
+    monkeypatch.setattr(hs, "SEQUENCE_OVERLAP", 60)
+    Ra, ta, _ = hs.hand_sequence(kin, obs, FitConfig(), R0, t0, res.valid, factor=0.01)
+    assert np.array_equal(R0, keep_R) and np.array_equal(t0, keep_t)
+    Rb, tb, _ = hs.hand_sequence(kin, obs, FitConfig(), R0, t0, res.valid, factor=0.01, overwrite=True)
+    assert Rb is R0 and tb is t0
+    assert np.abs(Rb - Ra).max() < 1e-12 and np.abs(tb - ta).max() < 1e-12 * 1e3 * MM   # metres
+    assert np.abs(Ra - keep_R).max() > 1e-4                                              # it did refine
+
+
 def test_a_hand_unseen_for_0_2_s_is_bridged_and_for_0_5_s_stays_invalid(hands):
     """Every marker of the hand dropped for 24 frames (0.2 s, bridge 30 frames = 0.25 s at 120 Hz): bridged, not
     valid, the joints within 2.5 mm of the truth over the gap (measured: 0.7-1.9 mm on seeds 16, 17, 21) and an
