@@ -43,6 +43,9 @@ COARSE_GATES = (0.03, 0.02, 0.012)
 #: a hand's rig-predicted marker's gate, and the residual at which the rig disowns a labelled marker (metres)
 RIG_GATE = 0.012
 RIG_DISOWN = 0.008
+#: a hand's marker that hangs from a pinned joint (RigSettings.free_gate) is looked for this far from the rig's
+#: fit (a fingertip's miss under a bent last joint: 8-34 mm, 15 typical, in synth's grasps)
+FREE_GATE = 0.02
 #: LM iterations of the rig pass's fit, warm from the hand's last fit
 RIG_ITERATIONS = 4
 #: a point nobody claimed this near a labelled marker of the hand (metres) calls for the rig pass
@@ -75,6 +78,9 @@ class RigSettings:
     constrained : the rig predicts only markers whose segment and those below it have two markers in the fit (a
                   body's limb none of whose markers is seen stays at the model's mean pose, and one alone the fit
                   bends it to: a guess either way)
+    free_gate   : a marker the fit places only by the prior (no marker of its segment or below it in the fit) while
+                  a marker of the segment above pins its joint is looked for within this instead (a fingertip: the
+                  fit leaves the last joint near the mean pose, 1-3 cm off the bent finger's tip); 0: rig_gate
     """
 
     rig_gate: float = RIG_GATE
@@ -87,12 +93,14 @@ class RigSettings:
     core: str = "root"
     coarse_gates: tuple = COARSE_GATES
     constrained: bool = False
+    free_gate: float = FREE_GATE
 
 
 #: a body's: skin markers over a whole person (tens of centimetres apart, a stage-I fit leaving some of them
 #: 5-15 mm off on a real capture: the upper arm's over the biceps and triceps)
 BODY_SETTINGS = RigSettings(rig_gate=0.02, rig_disown=0.025, explains=0.03, carry_sigma=0.08, near=0.08,
-                            core="largest", coarse_gates=(0.12, 0.06, 0.03, 0.02, 0.012), constrained=True)
+                            core="largest", coarse_gates=(0.12, 0.06, 0.03, 0.02, 0.012), constrained=True,
+                            free_gate=0.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,9 +133,10 @@ def rig_entity(rig, name: str, settings: RigSettings = RigSettings()) -> HandEnt
     return HandEntity(name, tuple(rig.labels), rest, core, rig, settings)
 
 
-def hand_entity(rig, name: str) -> HandEntity:
-    """A hand's entity (rig_entity with a hand's settings)."""
-    return rig_entity(rig, name)
+def hand_entity(rig, name: str, *, fitted: bool = True) -> HandEntity:
+    """A hand's entity (rig_entity with a hand's settings). fitted False: the rig is the layout's mean shape (no
+    stage I yet), whose predictions are off everywhere: no free_gate (it would take the next finger's points)."""
+    return rig_entity(rig, name, RigSettings() if fitted else RigSettings(free_gate=0.0))
 
 
 class HandTracker:
@@ -309,6 +318,15 @@ class HandTracker:
         pinned = (kin.subtree[dom][:, dom[seen]] > 0).sum(1) >= 2   # one alone: the fit bends the limb to it
         pred[~pinned] = np.nan
 
+    def _hanging(self, seen) -> np.ndarray:
+        """(M,) bool: markers with none of the seen ones (M,) bool on their segment or below it, and one on the
+        segment above (its joint pinned, its turn about that joint the prior's)."""
+        kin = self._kinematics()
+        dom = np.argmax(kin.W, 1)
+        below = (kin.subtree[dom][:, dom[seen]] > 0).any(1)
+        above = np.isin(kin.parents[dom], dom[seen])
+        return ~below & above
+
     def _settle(self, frame, cont, hyp):
         """The chosen hypothesis of `_coarse` with its near markers' exchanges tested (`_unswap`)."""
         self.rig_fit = hyp[3]
@@ -429,9 +447,13 @@ class HandTracker:
             self.disowned += len(off)
             rows = np.setdiff1d(rows, off)
         pred[rows] = np.nan
-        self._drop_guesses(pred, column[self.index] >= 0)
-        before = column[self.index] >= 0
-        got = self._assign(frame, pred, np.full(self.M, gate), cont, column, why)
+        seen = column[self.index] >= 0
+        self._drop_guesses(pred, seen)
+        gates = np.full(self.M, gate)
+        if self.set.free_gate:
+            gates[self._hanging(seen)] = self.set.free_gate
+        before = seen
+        got = self._assign(frame, pred, gates, cont, column, why)
         new = ((column[self.index] >= 0) & ~before).nonzero()[0]
         if np.isin(new, self.pairs[:, 0]).any():   # a marker brought back beside its near twin: exchanges tested
             self._check_swaps(frame, cont, column, why)

@@ -220,3 +220,34 @@ def test_body_markers_beside_the_hands_and_the_object_are_never_taken_for_theirs
     assert obj["recall"] >= 0.995 and obj["wrong"] == 0, obj
     # measured 97.4 % and 98.8 %, none wrong; what is missed is fingers the carried predictions lose
     assert hand["recall"] >= hands_recall and hand["wrong_rate"] <= 0.0005, hand
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_a_fingertip_under_a_bent_last_joint_is_looked_for_wider(seed):
+    """The stage-I rig fitted to a hand's labelled markers leaves a fingertip's last joint near the mean pose: its
+    tip predicted 8-34 mm off in synth's grasps, beyond the rig gate (12 mm). A marker that hangs from a joint the
+    segment above pins is looked for within free_gate (20 mm): 3 s box takes, recall 98.6-98.9 % -> 99.9 %, none
+    wrong (seeds 0-5: 98.4-99.7 % -> 99.6-100 %)."""
+    from articap.sim.interaction import hand_models, simulate_interaction
+    from articap.sim.objects import procedural_objects
+    from articap.solvers.hand_fit import hand_rig
+    from articap.solvers.label_hands import RigSettings, rig_entity
+
+    models = hand_models()
+    sim = procedural_objects()["box"]
+    scores = {}
+    for gate in (0.0, RigSettings().free_gate):
+        rng = np.random.default_rng(seed)
+        shapes = {k: rng.normal(scale=0.5, size=10) for k in models}
+        stream, tr = simulate_interaction(sim, 360, 120.0, rng, shapes=shapes, noise=0.0003, gap_fraction=0.05,
+                                          name="t")
+        raw, truth = make_raw(stream, rng)
+        parts, _ = _parts(sim.object)
+        hands = [rig_entity(hand_rig(models[s], tr["layout"], s, shape=shapes[s]), f"hand:{s}",
+                            RigSettings(free_gate=gate)) for s in ("left", "right")]
+        lab = label_points(raw.positions, parts, [], hands)
+        n_obj = sum(len(p.labels) for p in parts)
+        scores[gate] = score_labels(lab.column[:, n_obj:], _truth_columns(lab, truth)[:, n_obj:])
+    narrow, wide = scores[0.0], scores[RigSettings().free_gate]
+    assert narrow["recall"] < 0.992 and wide["recall"] >= 0.998, (narrow, wide)
+    assert wide["wrong"] == 0 and narrow["wrong"] == 0

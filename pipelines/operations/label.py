@@ -61,7 +61,7 @@ def entities(obj, calib, subject, *, left_fix=None, body=False):
         for side in sides:
             prev = fitted.get(side, {})
             rig = hand_rig(models[side], subject.markers, side, shape=prev.get("shape"), offsets=prev.get("offsets"))
-            hands.append(hand_entity(rig, f"hand:{side}"))
+            hands.append(hand_entity(rig, f"hand:{side}", fitted=side in fitted))
     if subject is not None and subject.body is not None and subject.body.markers and body:
         hands.append(body_entity(subject))
     return parts, hinges, hands
