@@ -52,6 +52,8 @@ RIG_ITERATIONS = 4
 NEAR_HAND = 0.04
 #: frames between updates of the hand's pose relative to the object (what finds a lost hand again)
 RELATE_EVERY = 4
+#: a point whose run begins this near one of the hand's labelled markers (metres) challenges that label (_challenge)
+CHALLENGE_NEAR = 0.025
 #: core hypotheses judged by the rig when finding a hand
 HYPOTHESES = 4
 #: markers nearer than this on the rest hand (metres) may be taken for each other (thumb-tip pairs): the rig
@@ -163,6 +165,7 @@ class HandTracker:
         self.searches = 0
         self.rig_fits = 0
         self.disowned = 0
+        self.challenged = 0
         self.need_search = True
         self.points = None   # (T, P, 3) the points labelled (set by label_points)
         a, b = np.nonzero((d < self.set.swap_near) & ~np.eye(self.M, dtype=bool))
@@ -192,9 +195,12 @@ class HandTracker:
             why[self.index] = NOT_FOUND
 
     def late(self, f, frame, cont, column, why):
-        """The rig pass, every RIG_EVERY frames while a marker of the hand is unlabelled and a point nobody claimed
-        lies near the hand."""
-        if self.hand.rig is None or f - self.rig_at < RIG_EVERY:
+        """A labelled marker challenged by a point whose run begins beside it (_challenge); the rig pass, every
+        RIG_EVERY frames while a marker of the hand is unlabelled and a point nobody claimed lies near the hand."""
+        if self.hand.rig is None:
+            return
+        self._challenge(f, frame, column, why)
+        if f - self.rig_at < RIG_EVERY:
             return
         mine = column[self.index]
         if (mine >= 0).sum() < 6 or (mine >= 0).all():
@@ -205,6 +211,54 @@ class HandTracker:
         near = pairwise(frame.pts[free], frame.pts[mine[mine >= 0]]).min(1) < self.set.near
         if near.any():
             self._rig_pass(f, frame, cont, column, why, self.set.rig_gate)
+
+    def _challenge(self, f, frame, column, why):
+        """A point whose run begins this frame within CHALLENGE_NEAR of a labelled marker may be that marker coming
+        back while another point holds its label (a body's finger marker taken for a hidden index base marker,
+        16 mm from it, kept since by the tracking): the rig fitted to the hand's other labelled markers predicts
+        the marker, and the new point takes the label when it lies within rig_gate of that prediction and the held
+        point more than twice as far and beyond rig_disown. Markers the others do not pin (none seen on their
+        segment or below it: a fingertip, which the fit leaves at the prior) are not challenged."""
+        if f == 0 or self.points is None:
+            return
+        mine = column[self.index]
+        seen = mine >= 0
+        if seen.sum() < 6:
+            return
+        free = frame.free.nonzero()[0]
+        new = free[~np.isfinite(self.points[f - 1, free, 0])]
+        if not len(new):
+            return
+        rows = seen.nonzero()[0]
+        near = pairwise(frame.pts[new], frame.pts[mine[rows]]).min(0) < CHALLENGE_NEAR
+        if not near.any():
+            return
+        kin = self._kinematics()
+        dom = np.argmax(kin.W, 1)
+        below = kin.subtree[dom][:, dom] > 0                    # (M, M): marker j on i's segment or below
+        np.fill_diagonal(below, False)
+        for m in rows[near][:2]:                                # at most two fits a frame
+            if not (below[m] & seen).any() and not self.core[m]:
+                continue
+            obs = np.full((self.M, 3), np.nan)
+            obs[seen] = frame.pts[mine[seen]]
+            obs[m] = np.nan
+            pred = self._rig_predict(obs, check=False)
+            if pred is None:
+                continue
+            k = self.index[m]
+            d_new = np.linalg.norm(frame.pts[new] - pred[m], axis=1)
+            c = int(np.argmin(d_new))
+            d_held = np.linalg.norm(frame.pts[column[k]] - pred[m])
+            ok = d_new[c] < self.set.rig_gate and d_held > max(self.set.rig_disown, 2 * d_new[c])
+            if ok and (d_new < 2 * d_new[c]).sum() == 1 and not frame.foreign([k], [new[c]])[0]:
+                frame.free[column[k]] = True
+                column[k] = new[c]
+                frame.free[new[c]] = False
+                frame.pred[k] = frame.pts[new[c]]
+                why[k] = LABELLED
+                self.challenged += 1
+                mine = column[self.index]
 
     def finish(self, f, column):
         done = column[self.index] >= 0

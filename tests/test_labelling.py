@@ -251,3 +251,42 @@ def test_a_fingertip_under_a_bent_last_joint_is_looked_for_wider(seed):
     narrow, wide = scores[0.0], scores[RigSettings().free_gate]
     assert narrow["recall"] < 0.992 and wide["recall"] >= 0.998, (narrow, wide)
     assert wide["wrong"] == 0 and narrow["wrong"] == 0
+
+
+def test_a_marker_coming_back_takes_its_label_from_a_foreign_point_holding_it(monkeypatch):
+    """`synth --body --raw` as an 8 s box take (seed 2): Plug-in Gait's LFIN, on the back of the hand 16 mm from
+    the left index's base marker, is taken for L_IDX1 while that is hidden (frames 99-115). When L_IDX1 comes back
+    (a run beginning beside the label's point) the rig fitted to the hand's other markers predicts it and the
+    returning point takes its label back: L_IDX1's wrong samples 467 -> 17 (the frames before it came back); the
+    hands' wrong labels 1.14 % -> 0.18 %, recall 96.5 % -> 99.7 %."""
+    import articap.solvers.label_hands as lh
+    from articap.pipelines.demo.dataset import SimBody
+    from articap.sim.interaction import hand_models, simulate_interaction
+    from articap.sim.objects import procedural_objects
+    from articap.solvers.hand_fit import hand_rig
+    from articap.solvers.label_hands import hand_entity
+
+    sim = procedural_objects()["box"]
+    body = SimBody(2, "s01", 0.0003, 120.0)
+    models = hand_models()
+    shapes = body.hand_shapes(models)
+    rng = np.random.default_rng(2)
+    stream, tr = simulate_interaction(sim, 960, 120.0, rng, shapes=shapes, noise=0.0003, gap_fraction=0.05, name="t")
+    h = tr["hands_npz"]
+    stream, _ = body.add(stream, "t", {s: (tr["models"][s], np.concatenate([h[f"{s}_rot"], h[f"{s}_pose"]], 1),
+                                           h[f"{s}_shape"], h[f"{s}_trans"]) for s in models})
+    raw, truth = make_raw(stream, rng)
+    parts, _ = _parts(sim.object)
+    hands = [hand_entity(hand_rig(models[s], tr["layout"], s, shape=shapes[s]), f"hand:{s}") for s in ("left", "right")]
+    n_obj = sum(len(p.labels) for p in parts)
+    out = {}
+    for near in (0.0, lh.CHALLENGE_NEAR):
+        monkeypatch.setattr(lh, "CHALLENGE_NEAR", near)
+        lab = label_points(raw.positions, parts, [], hands)
+        col = _truth_columns(lab, truth)
+        k = list(lab.labels).index("L_IDX1")
+        out[near] = (int(((lab.column[:, k] >= 0) & (lab.column[:, k] != col[:, k])).sum()),
+                     score_labels(lab.column[:, n_obj:], col[:, n_obj:]))
+    (idx_off, off), (idx_on, on) = out[0.0], out[lh.CHALLENGE_NEAR]
+    assert idx_off > 400 and idx_on <= 20, (idx_off, idx_on)
+    assert on["wrong_rate"] <= 0.003 and on["recall"] >= 0.995 and on["wrong"] < off["wrong"] / 4, (off, on)
