@@ -166,6 +166,7 @@ class HandTracker:
         self.rig_fits = 0
         self.disowned = 0
         self.challenged = 0
+        self._begins = None
         self.need_search = True
         self.points = None   # (T, P, 3) the points labelled (set by label_points)
         a, b = np.nonzero((d < self.set.swap_near) & ~np.eye(self.M, dtype=bool))
@@ -221,13 +222,15 @@ class HandTracker:
         segment or below it: a fingertip, which the fit leaves at the prior) are not challenged."""
         if f == 0 or self.points is None:
             return
+        if self._begins is None:               # (T - 1, P): the point's run begins at frame f + 1
+            seen_pt = np.isfinite(self.points[..., 0])
+            self._begins = seen_pt[1:] & ~seen_pt[:-1]
+        new = (self._begins[f - 1] & frame.free).nonzero()[0]
+        if not len(new):
+            return
         mine = column[self.index]
         seen = mine >= 0
         if seen.sum() < 6:
-            return
-        free = frame.free.nonzero()[0]
-        new = free[~np.isfinite(self.points[f - 1, free, 0])]
-        if not len(new):
             return
         rows = seen.nonzero()[0]
         near = pairwise(frame.pts[new], frame.pts[mine[rows]]).min(0) < CHALLENGE_NEAR
