@@ -90,10 +90,11 @@ def _frame_terms(kin, obs, cfg, R, t, idx, with_normal=True, bare=None):
     bare : (T,) bool or None, frames whose cost has no pose prior (bridged frames: the acceleration prior carries
     them; a pull towards the mean pose where no marker says otherwise would bend the fingers there)."""
     costs, Hs, gs = [], [], []
+    n = 3 * R.shape[1] + 3
     for a in range(0, len(idx), PIECE):
         i = idx[a:a + PIECE]
-        c, H, g = np.zeros(len(i)), np.zeros((len(i), 3 * R.shape[1] + 3, 3 * R.shape[1] + 3)), np.zeros(
-            (len(i), 3 * R.shape[1] + 3))
+        c = np.zeros(len(i))
+        H, g = (np.zeros((len(i), n, n)), np.zeros((len(i), n))) if with_normal else (None, None)
         groups = (np.ones(len(i), bool),) if bare is None else (~bare[i], bare[i])
         for k, sel in enumerate(groups):
             if not sel.any():
@@ -117,13 +118,18 @@ def _rotation_steps(R):
     return phi, so3_right_jacobian_inv(phi), -so3_right_jacobian_inv(-phi)
 
 
+def second_differences(R, t):
+    """(T-2, J, 3) each joint's rotation second difference (of the relative rotation vectors log(R_t^T R_t+1): on
+    the manifold) and (T-2, 3) the translation's."""
+    phi = log_so3(np.swapaxes(R[:-1], -1, -2) @ R[1:])
+    return phi[1:] - phi[:-1], t[:-2] - 2 * t[1:-1] + t[2:]
+
+
 def prior_cost(R, t, weights) -> float:
     """sum of w |second difference|^2 ; weights (T-2, J + 1) (joints, then the translation)."""
     if len(t) < 3:
         return 0.0
-    phi = log_so3(np.swapaxes(R[:-1], -1, -2) @ R[1:])
-    a = phi[1:] - phi[:-1]
-    at = t[:-2] - 2 * t[1:-1] + t[2:]
+    a, at = second_differences(R, t)
     return float((weights[:, :-1] * (a * a).sum(-1)).sum() + (weights[:, -1] * (at * at).sum(-1)).sum())
 
 
@@ -218,9 +224,8 @@ def acceleration_variance(R, t, valid) -> np.ndarray:
     J = R.shape[1]
     if not ok.any():
         return np.ones(J + 1)
-    phi = log_so3(np.swapaxes(R[:-1], -1, -2) @ R[1:])
-    a = (phi[1:] - phi[:-1])[ok]
-    at = (t[:-2] - 2 * t[1:-1] + t[2:])[ok]
+    a, at = second_differences(R, t)
+    a, at = a[ok], at[ok]
     return np.maximum(np.concatenate([(a * a).mean(axis=(0, 2)), [(at * at).mean()]]), 1e-14)
 
 
@@ -230,9 +235,8 @@ def robust_factors(R, t, base, triple) -> np.ndarray:
     (the IRLS weights of a heavy-tailed prior: a burst of fast motion is not pulled towards its neighbours').
 
     base : (J + 1,) or (T-2, J + 1), the prior's per-coordinate acceleration variance ; triple : (T-2,) bool."""
-    phi = log_so3(np.swapaxes(R[:-1], -1, -2) @ R[1:])
-    a2 = np.concatenate([((phi[1:] - phi[:-1]) ** 2).sum(-1), ((t[:-2] - 2 * t[1:-1] + t[2:]) ** 2).sum(-1)[:, None]],
-                        axis=1)
+    a, at = second_differences(R, t)
+    a2 = np.concatenate([(a * a).sum(-1), (at * at).sum(-1)[:, None]], axis=1)
     dev = np.sqrt(a2 / (3 * np.atleast_2d(base)))
     out = np.minimum(1.0, (ROBUST_K / np.maximum(dev, 1e-12)) ** 2)
     return np.where(np.asarray(triple, bool)[:, None], out, 1.0)
@@ -242,9 +246,8 @@ def local_variance(R, t, valid, q, half: int = 4) -> np.ndarray:
     """(T-2, J + 1) >= 1: the tracked poses' mean square acceleration over 2 half + 1 triples around each one,
     over the whole sequence's (q): where the motion is faster than on average the prior is weaker by as much."""
     ok = (valid[:-2] & valid[1:-1] & valid[2:]).astype(float)
-    phi = log_so3(np.swapaxes(R[:-1], -1, -2) @ R[1:])
-    a2 = np.concatenate([((phi[1:] - phi[:-1]) ** 2).mean(-1), ((t[:-2] - 2 * t[1:-1] + t[2:]) ** 2).mean(-1)[:, None]],
-                        axis=1) * ok[:, None]
+    a, at = second_differences(R, t)
+    a2 = np.concatenate([(a * a).mean(-1), (at * at).mean(-1)[:, None]], axis=1) * ok[:, None]
     a2 = np.nan_to_num(a2)
     k, n = np.ones(2 * half + 1), len(ok)
 
@@ -391,23 +394,23 @@ def _refine_pieces(kin, obs, cfg, R, t, active, W, iterations, bare=None, piece=
     """refine_sequence over the spans of the active frames (each widened by the two frames a prior triple
     reaches: the held frames beyond enter no term with an active one, so the spans are independent), a long
     span in overlapping pieces (articap.solvers.banded.overlapping_pieces), R, t updated in place (a piece
-    starts from the poses before this pass, its overlap with the piece before kept aside: one piece's memory,
-    not another copy of the sequence) -> the pieces' summed cost before and after (their overlaps counted twice)."""
+    starts from the poses before this pass: the frames the previous pieces wrote are taken from what the piece
+    before read, one piece's memory, not another copy of the sequence) -> the pieces' summed cost before and
+    after (their overlaps counted twice)."""
     c0 = c1 = 0.0
     piece = sequence_piece(3 * R.shape[1] + 3) if piece is None else int(piece)
     for s, e in zip(*runs_of(np.convolve(active, np.ones(5), mode="same") > 0)):
-        before = None                    # (first frame, R, t) as they were before the previous piece wrote them
+        done, prev, Rin, tin = s, s, None, None   # frames s:done written by this pass; the last piece: its start, input
         for lo, hi, a, b in overlapping_pieces(e - s, piece, SEQUENCE_OVERLAP):
             lo, hi, a, b = lo + s, hi + s, a + s, b + s
-            Rin, tin = R[lo:hi].copy(), t[lo:hi].copy()
-            if before is not None:
-                k = before[0] - lo
-                Rin[k:k + len(before[1])], tin[k:k + len(before[2])] = before[1], before[2]
+            R0, t0 = R[lo:hi].copy(), t[lo:hi].copy()
+            if done > lo:                 # written already: as the previous piece read them (it started before lo)
+                R0[:done - lo], t0[:done - lo] = Rin[lo - prev:done - prev], tin[lo - prev:done - prev]
+            Rin, tin, prev = R0, t0, lo
             Rp, tp, s0, s1 = refine_sequence(kin, obs[lo:hi], cfg, Rin, tin, active[lo:hi],
                                              W[lo:max(hi - 2, lo)], iterations=iterations,
                                              bare=None if bare is None else bare[lo:hi])
-            keep = max(b - SEQUENCE_OVERLAP, a)      # the next piece's first frame
-            before = (keep, R[keep:b].copy(), t[keep:b].copy())
             R[a:b], t[a:b] = Rp[a - lo:b - lo], tp[a - lo:b - lo]
+            done = b
             c0, c1 = c0 + s0, c1 + s1
     return c0, c1
