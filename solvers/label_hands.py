@@ -236,12 +236,11 @@ class HandTracker:
         near = pairwise(frame.pts[new], frame.pts[mine[rows]]).min(0) < CHALLENGE_NEAR
         if not near.any():
             return
-        kin = self._kinematics()
-        dom = np.argmax(kin.W, 1)
-        below = kin.subtree[dom][:, dom] > 0                    # (M, M): marker j on i's segment or below
-        np.fill_diagonal(below, False)
+        below, _ = self._segments()
         for m in rows[near][:2]:                                # at most two fits a frame
-            if not (below[m] & seen).any() and not self.core[m]:
+            others = seen.copy()
+            others[m] = False
+            if not (below[m] & others).any() and not self.core[m]:
                 continue
             obs = np.full((self.M, 3), np.nan)
             obs[seen] = frame.pts[mine[seen]]
@@ -365,24 +364,28 @@ class HandTracker:
         out = [[int(got[h]), float(rms[h]), preds[h], (R[h:h + 1], t[h:h + 1]), obs[h]] for h in range(len(alive))]
         return out
 
+    def _segments(self):
+        """(below (M, M) bool: marker j on marker i's segment or below it, i itself included; above (M, M) bool:
+        marker j on the segment i's hangs from), by each marker's most weighted joint, worked out once."""
+        if not hasattr(self, "_seg"):
+            kin = self._kinematics()
+            dom = np.argmax(kin.W, 1)
+            self._seg = kin.subtree[dom][:, dom] > 0, kin.parents[dom][:, None] == dom[None, :]
+        return self._seg
+
     def _drop_guesses(self, pred, seen):
         """With `constrained` settings: NaN (in place) the predictions (M, 3) of markers the seen ones (M,) bool do not
         pin: fewer than two seen on their segment or below it."""
         if not self.set.constrained:
             return
-        kin = self._kinematics()
-        dom = np.argmax(kin.W, 1)
-        pinned = (kin.subtree[dom][:, dom[seen]] > 0).sum(1) >= 2   # one alone: the fit bends the limb to it
+        pinned = self._segments()[0][:, seen].sum(1) >= 2   # one alone: the fit bends the limb to it
         pred[~pinned] = np.nan
 
     def _hanging(self, seen) -> np.ndarray:
         """(M,) bool: markers with none of the seen ones (M,) bool on their segment or below it, and one on the
         segment above (its joint pinned, its turn about that joint the prior's)."""
-        kin = self._kinematics()
-        dom = np.argmax(kin.W, 1)
-        below = (kin.subtree[dom][:, dom[seen]] > 0).any(1)
-        above = np.isin(kin.parents[dom], dom[seen])
-        return ~below & above
+        below, above = self._segments()
+        return ~below[:, seen].any(1) & above[:, seen].any(1)
 
     def _settle(self, frame, cont, hyp):
         """The chosen hypothesis of `_coarse` with its near markers' exchanges tested (`_unswap`)."""
