@@ -34,6 +34,9 @@ import numpy as np
 from _timing import target
 from bench_hands import baseline
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))   # conftest's Vicon.c3d body, as the tests fit it
+from conftest import SHARED_DATA  # noqa: E402
+
 from articap.geometry.rotations import axis_angle_to_matrix, log_so3
 from articap.sim.bodies import reach_hold_motion, simulate_body
 from articap.solvers import marker_solve
@@ -210,45 +213,29 @@ def coupled(rng) -> bool:
     return bool(e1 <= e0 and 2 * a1 <= a0 and f1 <= f0 + 1e-4)
 
 
-VICON = Path(__file__).resolve().parents[2] / "shared" / "data" / "c3d" / "Vicon.c3d"
+VICON = SHARED_DATA / "c3d" / "Vicon.c3d"
 
 
 def vicon() -> bool:
     """The real Vicon.c3d (Daphnee, 580 frames at 100 Hz, the daphnee-vicon layout, the default stage I): the
     median over the markers of each marker's median residual, every frame, and at held-out samples (every
     tenth sample of each marker left out of stage II), per frame against the sequence estimate."""
-    import warnings
+    from conftest import held_out_mm, vicon_body
 
-    from articap.capture.formats.c3d import read_c3d
-    from articap.pipelines.operations.body import body_labelled
     from articap.solvers.body_bootstrap import per_marker_median
-    from articap.solvers.body_landmarks import open_layout
-    from articap.solvers.open_body import open_body
 
     if not VICON.is_file():
         print(f"== Vicon.c3d: skipped, {VICON} is not on this machine")
         return True
-    lay = open_layout("daphnee-vicon")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        stream = body_labelled(read_c3d(VICON), lay)
-    model = open_body()
-    brig = body_rig(model, lay)
-    obs = observations(stream, brig.rig)
-    brig, _ = fit_body_shape(brig, [obs])
-    T, M = obs.shape[:2]
-    hold = ((np.arange(T)[:, None] * 3 + np.arange(M)[None, :] * 7) % 10 == 5) & np.isfinite(obs).all(-1)
-    kin = brig.rig.kinematics()
+    model, brig, obs, hold = vicon_body(VICON)
+    T = len(obs)
     rows = {}
     for name, cfg in (("per frame", BODY_FIT), ("sequence", replace(BODY_FIT, sequence=True))):
         t0 = time.perf_counter()
         fit = fit_body_sequence(brig, obs, cfg)
         fps = T / (time.perf_counter() - t0)
         seen = 1e3 * np.median(list(per_marker_median(fit).values()))
-        held = fit_body_sequence(brig, np.where(hold[..., None], np.nan, obs), cfg)
-        R = axis_angle_to_matrix((held.pose + model.pose_mean).reshape(T, -1, 3)[:, brig.keep])
-        d = np.linalg.norm(positions(kin, R, held.trans) - obs, axis=-1)
-        out = 1e3 * np.median([np.median(d[hold[:, m], m]) for m in range(M) if hold[:, m].any()])
+        out = held_out_mm(model, brig, obs, hold, fit_body_sequence(brig, np.where(hold[..., None], np.nan, obs), cfg))
         rows[name] = (fps, seen, out)
     (f0, s0, h0), (f1, s1, h1) = rows["per frame"], rows["sequence"]
     print(f"== Vicon.c3d (Daphnee, {T} frames at 100 Hz): per frame {f0:.0f} frames/s, sequence {f1:.0f}; median of "

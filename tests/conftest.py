@@ -40,6 +40,44 @@ def hands():
     return models, layout
 
 
+def vicon_body(path: Path):
+    """Daphnee of Vicon.c3d at `path` on the open body (the shipped daphnee-vicon layout), stage I fitted ->
+    (model, body rig, obs (T, M, 3) metres NaN unseen, hold (T, M) bool: one seen sample in ten, on a fixed
+    pattern, to hold out of stage II)."""
+    import warnings
+
+    from articap.capture.formats.c3d import read_c3d
+    from articap.pipelines.operations.body import body_labelled
+    from articap.solvers.body_fit import body_rig, fit_body_shape
+    from articap.solvers.body_landmarks import open_layout
+    from articap.solvers.open_body import open_body
+    from articap.solvers.rig_fit import observations
+
+    lay = open_layout("daphnee-vicon")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")   # the file's own quirks (tests/test_c3d.py checks them)
+        stream = body_labelled(read_c3d(path), lay)
+    model = open_body()
+    brig = body_rig(model, lay)
+    obs = observations(stream, brig.rig)
+    brig, _ = fit_body_shape(brig, [obs])
+    T, M = obs.shape[:2]
+    hold = ((np.arange(T)[:, None] * 3 + np.arange(M)[None, :] * 7) % 10 == 5) & np.isfinite(obs).all(-1)
+    return model, brig, obs, hold
+
+
+def held_out_mm(model, brig, obs, hold, fit) -> float:
+    """mm, the median over the markers of each one's median distance at its held-out samples (hold (T, M)) from
+    where the body fit (a BodyFit of obs with those samples left out) puts it."""
+    from articap.geometry.rotations import axis_angle_to_matrix
+    from articap.solvers.kinematics import positions
+
+    T, M = obs.shape[:2]
+    R = axis_angle_to_matrix((fit.pose + model.pose_mean).reshape(T, -1, 3)[:, brig.keep])
+    d = np.linalg.norm(positions(brig.rig.kinematics(), R, fit.trans) - obs, axis=-1)
+    return 1e3 * np.median([np.median(d[hold[:, m], m]) for m in range(M) if hold[:, m].any()])
+
+
 def shared_data(*parts: str) -> Path:
     """Path under ../shared/data, or skip the test with a reason when it is absent."""
     path = SHARED_DATA.joinpath(*parts)

@@ -2,12 +2,11 @@
 per-frame fit: on a simulated open body with marker noise (joint error, acceleration error, the fastest
 frames), coupled to the hands' joints (the estimate sees the targets), invalid frames left alone, and on the
 real Vicon.c3d the error at held-out marker samples."""
-import warnings
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SHARED_DATA
 
 from articap.sim.bodies import reach_hold_motion, simulate_body
 from articap.solvers.arctic_metrics import acc_error
@@ -18,9 +17,7 @@ from articap.solvers.rig_fit import observations
 MM = 1e-3
 RATE = 120.0
 SEQUENCE = replace(BODY_FIT, sequence=True)
-VICON = Path(__file__).resolve().parents[2] / "shared" / "data" / "c3d" / "Vicon.c3d"
-if not VICON.is_file():
-    VICON = Path("/work/shared/data/c3d/Vicon.c3d")
+VICON = SHARED_DATA / "c3d" / "Vicon.c3d"
 
 
 def _plugin_gait_capture(seconds, seed=2026):
@@ -141,37 +138,17 @@ def test_vicon_c3d_held_out_marker_samples_are_nearer_with_the_sequence_estimate
     """Daphnee (Vicon.c3d, 580 frames at 100 Hz, the shipped daphnee-vicon layout): every tenth marker sample
     held out of stage II; the median over the markers of each one's median distance at its held-out samples
     is 3.9 mm per frame and 2.8 mm as a sequence estimate, while the seen markers' stays within 0.1 mm."""
-    from articap.capture.formats.c3d import read_c3d
-    from articap.geometry.rotations import axis_angle_to_matrix
-    from articap.pipelines.operations.body import body_labelled
+    from conftest import held_out_mm, vicon_body
+
     from articap.solvers.body_bootstrap import per_marker_median
-    from articap.solvers.body_fit import fit_body_shape
-    from articap.solvers.body_landmarks import open_layout
-    from articap.solvers.kinematics import positions
-    from articap.solvers.open_body import open_body
 
-    lay = open_layout("daphnee-vicon")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")   # the file's own quirks (tests/test_c3d.py checks them)
-        stream = body_labelled(read_c3d(VICON), lay)
-    model = open_body()
-    brig = body_rig(model, lay)
-    obs = observations(stream, brig.rig)
-    brig, _ = fit_body_shape(brig, [obs])
-    T, M = obs.shape[:2]
-    hold = ((np.arange(T)[:, None] * 3 + np.arange(M)[None, :] * 7) % 10 == 5) & np.isfinite(obs).all(-1)
+    model, brig, obs, hold = vicon_body(VICON)
     train = np.where(hold[..., None], np.nan, obs)
-    kin = brig.rig.kinematics()
-
-    def held_out_mm(fit):
-        R = axis_angle_to_matrix((fit.pose + model.pose_mean).reshape(T, -1, 3)[:, brig.keep])
-        d = np.linalg.norm(positions(kin, R, fit.trans) - obs, axis=-1)
-        return 1e3 * np.median([np.median(d[hold[:, m], m]) for m in range(M) if hold[:, m].any()])
 
     per = fit_body_sequence(brig, train)
     seq = fit_body_sequence(brig, train, SEQUENCE)
     assert per.valid.all() and seq.valid.all()
-    h0, h1 = held_out_mm(per), held_out_mm(seq)
+    h0, h1 = (held_out_mm(model, brig, obs, hold, f) for f in (per, seq))
     assert h1 <= h0 - 0.5                                  # mm
     fitted = [1e3 * np.median(list(per_marker_median(f).values())) for f in (per, seq)]
     assert fitted[1] <= fitted[0] + 0.15                   # mm, the seen samples
