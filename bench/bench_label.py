@@ -77,9 +77,7 @@ def body_take():
     shapes = body.hand_shapes(models)
     rng = np.random.default_rng(0)
     stream, tr = simulate_interaction(sim, FRAMES, RATE, rng, shapes=shapes, noise=0.0003, gap_fraction=0.05, name="t")
-    h = tr["hands_npz"]
-    stream, _ = body.add(stream, "t", {s: (tr["models"][s], np.concatenate([h[f"{s}_rot"], h[f"{s}_pose"]], 1),
-                                           h[f"{s}_shape"], h[f"{s}_trans"]) for s in models})
+    stream, _ = body.add_to_interaction(stream, "t", tr)
     raw, truth = make_raw(stream, rng)
     obj = sim.object
     parts = [RigidPart(f"{obj.name}:{p}", tuple(obj.labels_of(p)), obj.marker_positions[obj.part_mask(p)])

@@ -206,9 +206,7 @@ def test_body_markers_beside_the_hands_and_the_object_are_never_taken_for_theirs
     shapes = body.hand_shapes(models)
     rng = np.random.default_rng(seed)
     stream, tr = simulate_interaction(sim, 240, 120.0, rng, shapes=shapes, noise=0.0003, gap_fraction=0.05, name="t")
-    h = tr["hands_npz"]
-    stream, _ = body.add(stream, "t", {s: (tr["models"][s], np.concatenate([h[f"{s}_rot"], h[f"{s}_pose"]], 1),
-                                           h[f"{s}_shape"], h[f"{s}_trans"]) for s in models})
+    stream, _ = body.add_to_interaction(stream, "t", tr)
     raw, truth = make_raw(stream, rng)
     parts, hinges = _parts(sim.object, (sim.axis_point, sim.axis_direction, tuple(sim.range)))
     hands = [hand_entity(hand_rig(models[s], tr["layout"], s, shape=shapes[s]), f"hand:{s}") for s in ("left", "right")]
@@ -272,9 +270,7 @@ def test_a_marker_coming_back_takes_its_label_from_a_foreign_point_holding_it(mo
     shapes = body.hand_shapes(models)
     rng = np.random.default_rng(2)
     stream, tr = simulate_interaction(sim, 960, 120.0, rng, shapes=shapes, noise=0.0003, gap_fraction=0.05, name="t")
-    h = tr["hands_npz"]
-    stream, _ = body.add(stream, "t", {s: (tr["models"][s], np.concatenate([h[f"{s}_rot"], h[f"{s}_pose"]], 1),
-                                           h[f"{s}_shape"], h[f"{s}_trans"]) for s in models})
+    stream, _ = body.add_to_interaction(stream, "t", tr)
     raw, truth = make_raw(stream, rng)
     parts, _ = _parts(sim.object)
     hands = [hand_entity(hand_rig(models[s], tr["layout"], s, shape=shapes[s]), f"hand:{s}") for s in ("left", "right")]

@@ -112,10 +112,7 @@ def write_dataset(folder, *, seed: int = 0, rate: float = 120.0, seconds: float 
                                                  shapes=shapes, noise=noise, gap_fraction=gap_fraction, name=stem)
             layout = truth["layout"]
             if sim_body is not None:
-                h = truth["hands_npz"]
-                stream, body_truth = sim_body.add(stream, stem, {
-                    s: (truth["models"][s], np.concatenate([h[f"{s}_rot"], h[f"{s}_pose"]], 1), h[f"{s}_shape"],
-                        h[f"{s}_trans"]) for s in models})
+                stream, body_truth = sim_body.add_to_interaction(stream, stem, truth)
             if raw:
                 from articap.sim.raw_captures import make_raw, save_raw_truth
 
@@ -192,6 +189,13 @@ class SimBody:
         joined = MarkerStream(pos, vis, tuple(stream.labels) + tuple(body.labels), stream.rate,
                               first_frame=stream.first_frame, meta=dict(stream.meta))
         return joined, truth
+
+    def add_to_interaction(self, stream, stem: str, truth: dict):
+        """add() to a capture of articap.sim.interaction.simulate_interaction, reaching with the hands its truth
+        holds (hands.npz's rot and pose joined) -> (stream, truth)."""
+        h = truth["hands_npz"]
+        return self.add(stream, stem, {s: (m, np.concatenate([h[f"{s}_rot"], h[f"{s}_pose"]], 1), h[f"{s}_shape"],
+                                           h[f"{s}_trans"]) for s, m in truth["models"].items()})
 
     def save_truth(self, folder: Path, truth: dict) -> Path:
         from articap.pipelines.files.body_file import save_body
