@@ -378,11 +378,11 @@ def _carried_targets(kin: Kinematics, obs, wide: Kinematics, rows, targets, cols
     anchor = np.array(anchor)
     c = np.full((len(t), len(rows), 3), np.nan)
     G = np.full((len(t), len(rows), 3, 3), np.nan)
+    sub = replace(wide, W=wide.W[rows], p_base=wide.p_base[rows], shapedirs=wide.shapedirs[rows],
+                  posedirs=None if wide.posedirs is None else wide.posedirs[rows])   # the points `rows` alone
     for a in range(0, len(v), 512):   # a piece of frames at a time: positions' per-bone points stay small
         i = v[a:a + 512]
         Rg, og = chain(wide.parents, wide.J_rest, R[i], t[i])
-        sub = replace(wide, W=wide.W[rows], p_base=wide.p_base[rows], shapedirs=wide.shapedirs[rows],
-                      posedirs=None if wide.posedirs is None else wide.posedirs[rows])
         x = positions(sub, R[i], t[i]) / scale
         G[i] = Rg[:, anchor]
         c[i] = np.einsum("bkji,bkj->bki", G[i], x - og[:, anchor])
