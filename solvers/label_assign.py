@@ -54,9 +54,10 @@ class LabelConfig:
 class Frame:
     """One frame's points, which of them are still free, and every marker's prediction."""
 
-    def __init__(self, pts, present):
+    def __init__(self, pts, present, begun=None):
         self.pts = pts
         self.free = present.copy()
+        self.begun = begun   # (P,) bool: the points whose run (a column's trajectory) begins in this frame, or None
         self.pred = None   # (K, 3) every entity's prediction, NaN none
         self.others = True   # an assignment is checked against the other markers' predictions (label_hands)
         self.identity = None   # articap.solvers.label_identity.TrajectoryIdentity: trajectories another marker held

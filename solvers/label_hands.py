@@ -166,7 +166,6 @@ class HandTracker:
         self.rig_fits = 0
         self.disowned = 0
         self.challenged = 0
-        self._begins = None
         self.need_search = True
         self.points = None   # (T, P, 3) the points labelled (set by label_points)
         a, b = np.nonzero((d < self.set.swap_near) & ~np.eye(self.M, dtype=bool))
@@ -220,12 +219,9 @@ class HandTracker:
         the marker, and the new point takes the label when it lies within rig_gate of that prediction and the held
         point more than twice as far and beyond rig_disown. Markers the others do not pin (none seen on their
         segment or below it: a fingertip, which the fit leaves at the prior) are not challenged."""
-        if f == 0 or self.points is None:
+        if frame.begun is None:
             return
-        if self._begins is None:               # (T - 1, P): the point's run begins at frame f + 1
-            seen_pt = np.isfinite(self.points[..., 0])
-            self._begins = seen_pt[1:] & ~seen_pt[:-1]
-        new = (self._begins[f - 1] & frame.free).nonzero()[0]
+        new = (frame.begun & frame.free).nonzero()[0]
         if not len(new):
             return
         mine = column[self.index]

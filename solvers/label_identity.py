@@ -18,12 +18,13 @@ LINK = 0.003
 class TrajectoryIdentity:
     """Which columns are known not to be which of our markers, as the frames are labelled.
 
-    present : (T, P) bool, a point in the column at the frame ; column : (T, K) int, the labelling being made (the
-    column each marker is on, -1 none), read up to the current frame ; points : (T, P, 3) metres, the columns' points
-    (what `moved_runs` gives)."""
+    present : (T, P) bool, a point in the column at the frame ; begun : (T, P) bool, the column's run begins at the
+    frame (present, and not in the frame before; none at frame 0) ; column : (T, K) int, the labelling being made
+    (the column each marker is on, -1 none), read up to the current frame ; points : (T, P, 3) metres, the columns'
+    points (what `moved_runs` gives)."""
 
-    def __init__(self, present: np.ndarray, column: np.ndarray, points: np.ndarray | None = None):
-        self.present, self.column, self.points = present, column, points
+    def __init__(self, present: np.ndarray, begun: np.ndarray, column: np.ndarray, points: np.ndarray | None = None):
+        self.present, self.begun, self.column, self.points = present, begun, column, points
         P, K = present.shape[1], column.shape[1]
         self.start = np.zeros(P, np.int64)       # the frame the column's current run began
         self.last_col = np.full(K, -1, np.int64)  # the column each marker was on when last labelled, and when
@@ -39,7 +40,7 @@ class TrajectoryIdentity:
         self.f = f
         if not f:
             return
-        new = (self.present[f] & ~self.present[f - 1]).nonzero()[0]
+        new = self.begun[f].nonzero()[0]
         self.start[new] = f
         self.before[new] = -1
         if not len(new) or self.points is None or f < 2:

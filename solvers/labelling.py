@@ -448,9 +448,11 @@ def label_points(points: np.ndarray, parts=(), hinges=(), hands=(), *, prior=Non
     runs = [slice(tr.index[0], tr.index[-1] + 1) for tr in trackers]   # each entity's markers: a run of K
     is_rigid = [isinstance(tr, RigidTracker) for tr in trackers]
     hand_trackers = trackers[len(rigid):]
-    identity = TrajectoryIdentity(present, column, points)
+    begun = np.zeros_like(present)               # a point whose column's run begins in the frame
+    begun[1:] = present[1:] & ~present[:-1]
+    identity = TrajectoryIdentity(present, begun, column, points)
     for f in range(T):
-        frame = Frame(points[f], present[f])
+        frame = Frame(points[f], present[f], begun[f])
         if cfg.identity:
             identity.begin(f)
             frame.identity = identity
