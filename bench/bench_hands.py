@@ -117,7 +117,7 @@ def main() -> int:
           f"{(~np.isfinite(obs_all).all(-1)).mean():.0%} gaps; one core")
 
     t0 = time.perf_counter()
-    rig, info = fit_shape(rig0, [obs_all], cfg)
+    rig, info = fit_shape(rig0, [obs_all], cfg, rates=RATE)
     t_stage1 = time.perf_counter() - t0
     v = model.v_template
     rel = lambda b: (v + model.shapedirs @ b) - (model.J_regressor @ (v + model.shapedirs @ b))[0]

@@ -172,7 +172,7 @@ def held_out_hands(seq):
         speed = angular_speed(truth[s]["pose"][:, :3])          # the wrist's turn, rad/s
         rig = hand_rig(models[s], layout, s)
         obs = hand_observations(stream, rig)
-        rig, _ = fit_shape(rig, [obs], FitConfig())
+        rig, _ = fit_shape(rig, [obs], FitConfig(), rates=RATE)
         row = []
         for cfg in (FitConfig(), replace(FitConfig(), sequence=True)):
             t0 = time.process_time()

@@ -63,7 +63,7 @@ BODY_FIT = FitConfig(min_markers=10)
 #: per coefficient (a coefficient is one standard deviation of a population: the open body's, SMPL-X's), about
 #: the error of a skin marker, so that coefficients the markers barely see stay a person's (0.1 mm let a real
 #: capture's, Vicon.c3d's, run to 12 standard deviations; simulated shapes are still recovered to ~1 mm)
-BODY_SHAPE = ShapeConfig(cover=3, shape_prior=0.002)
+BODY_SHAPE = ShapeConfig(n_frames=12, cover=3, shape_prior=0.002)
 #: metres: a body marker's error the coupling is measured against (the residual unit of the data term)
 MARKER_ERROR = 0.001
 #: metres of equivalent marker error of a hand joint target (see the module docstring): one body marker's

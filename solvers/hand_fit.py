@@ -85,14 +85,15 @@ hand_observations = observations   # (T, M, 3) the rig's columns of a stream (ar
 
 
 def fit_shape(rig: MarkerRig, captures: list[np.ndarray], cfg: FitConfig = FitConfig(),
-              shape_cfg: ShapeConfig = ShapeConfig()) -> tuple[MarkerRig, dict]:
+              shape_cfg: ShapeConfig = ShapeConfig(), rates=None) -> tuple[MarkerRig, dict]:
     """Stage I: shape and marker offsets from shape_cfg.n_frames well-seen frames spread over one or
-    more captures (each (T_i, M, 3) in rig order), jointly with those frames' poses.
+    more captures (each (T_i, M, 3) in rig order), jointly with those frames' poses. rates: the captures'
+    frame rates (Hz, or one for all): their samples are denoised first (articap.solvers.stage_one.denoise).
 
     returns the fitted rig and {"frames": [(capture index, frame)], "rms": metres, "iterations"}
     """
     what = f"{rig.model.side} hand (model {rig.model.name})" if rig.model.side else f"model {rig.model.name}"
-    return fit_stage_one(rig, captures, what, cfg, shape_cfg)
+    return fit_stage_one(rig, captures, what, cfg, shape_cfg, rates)
 
 
 def fit_sequence(rig: MarkerRig, obs: np.ndarray, cfg: FitConfig = FitConfig(), side: str | None = None) -> HandFit:
@@ -131,7 +132,7 @@ def fit_hands(models: dict, markers: dict, stream: MarkerStream, *, fitted: dict
         obs = hand_observations(stream, rig)
         info = None
         if prev.get("shape") is None:
-            rig, info = fit_shape(rig, [obs], cfg, shape_cfg)
+            rig, info = fit_shape(rig, [obs], cfg, shape_cfg, stream.rate)
         fits[side] = fit_sequence(rig, obs, cfg, side)
         rigs[side], infos[side] = rig, info
     if not fits:

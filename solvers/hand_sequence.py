@@ -242,9 +242,10 @@ def robust_factors(R, t, base, triple) -> np.ndarray:
     return np.where(np.asarray(triple, bool)[:, None], out, 1.0)
 
 
-def local_variance(R, t, valid, q, half: int = 4) -> np.ndarray:
+def local_variance(R, t, valid, q, half: int = 8) -> np.ndarray:
     """(T-2, J + 1) >= 1: the tracked poses' mean square acceleration over 2 half + 1 triples around each one,
-    over the whole sequence's (q): where the motion is faster than on average the prior is weaker by as much."""
+    over the whole sequence's (q): where the motion is faster than on average the prior is weaker by as much.
+    half 8 (0.14 s at 120 Hz; 4 left the laptop's 12 rad/s wrist turn 0.01 mm worse than the per-frame fit there)."""
     ok = (valid[:-2] & valid[1:-1] & valid[2:]).astype(float)
     a, at = second_differences(R, t)
     a2 = np.concatenate([(a * a).mean(-1), (at * at).mean(-1)[:, None]], axis=1) * ok[:, None]

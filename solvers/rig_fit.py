@@ -16,7 +16,7 @@ from articap.geometry.rotations import matrix_to_axis_angle
 from .lbs import LBSModel, forward
 from .marker_rig import MarkerRig
 from .marker_solve import FitConfig
-from .stage_one import ShapeConfig, fit_rig, select_frames
+from .stage_one import ShapeConfig, denoise, fit_rig, select_frames
 from .tracking import TrackResult
 
 POSE_PIECE = 1024   # frames whose rotations and joints are computed at once (bounded memory)
@@ -46,13 +46,15 @@ def observations(stream: MarkerStream, rig: MarkerRig) -> np.ndarray:
 
 
 def fit_stage_one(rig: MarkerRig, captures: list[np.ndarray], what: str, cfg: FitConfig = FitConfig(),
-                  shape_cfg: ShapeConfig = ShapeConfig()) -> tuple[MarkerRig, dict]:
+                  shape_cfg: ShapeConfig = ShapeConfig(), rates=None) -> tuple[MarkerRig, dict]:
     """Stage I: shape and marker offsets from shape_cfg.n_frames well-seen frames spread over one or more
     captures (each (T_i, M, 3) in rig order), jointly with those frames' poses. A frame counts when it sees
     half of the markers the captures ever see (not only complete frames: a marker never recorded cannot
     count against one), and frames are added until every seen marker is in shape_cfg.cover of them.
 
     what : how errors name the rig ("right hand (model open)", "body (model open)")
+    rates : each capture's frame rate (Hz; a number for all): the frames are chosen from and fitted to its
+            denoised samples (stage_one.denoise), unless that leaves fewer than shape_cfg.min_frames
     returns the fitted rig and {"frames": [(capture index, frame)], "rms": metres, "iterations"}
     """
     obs = np.concatenate([np.asarray(c, float) for c in captures], axis=0)
@@ -62,6 +64,14 @@ def fit_stage_one(rig: MarkerRig, captures: list[np.ndarray], what: str, cfg: Fi
     n_have = int(seen.any(0).sum())
     need = max(cfg.min_markers, n_have // 2)
     idx = select_frames(obs, shape_cfg.n_frames, need, cover=shape_cfg.cover)
+    if rates is not None and shape_cfg.smooth_seconds > 0 and len(idx):
+        rates = np.broadcast_to(np.asarray(rates, float), (len(captures),))
+        smooth = np.concatenate([denoise(c, 2 * int(round(shape_cfg.smooth_seconds * r / 2)) + 1)
+                                 for c, r in zip(captures, rates)], axis=0)
+        chosen = select_frames(smooth, shape_cfg.n_frames, need, cover=shape_cfg.cover)
+        # a short capture loses its ends to the window: its raw samples when that leaves too few frames
+        if len(chosen) >= min(shape_cfg.min_frames, len(idx)):
+            obs, idx = smooth, chosen
     if len(idx) == 0:
         if n_have < cfg.min_markers:
             raise LayoutError(f"stage I: only {n_have} of the {rig.n_markers} markers of the {what} are ever "

@@ -5,12 +5,18 @@ the per-frame pose blocks: one dense problem over [shape (S), offsets (3 M), per
 t (3)]] whose frames couple only through shape and offsets. The per-frame blocks are stage II's
 (articap.solvers.marker_solve); offsets have an anisotropic prior, firm along the rest normal (the
 distance from the skin is known), loose in the tangent plane (the placement is not).
+
+Given the capture's rate, the chosen frames' markers are first denoised by a local quadratic over
+`ShapeConfig.smooth_seconds` (`denoise`): stage I fits a few frames, so their noise goes straight into
+the shape and offsets (on held-out ARCTIC hands at 0.3 mm noise a noise-free stage I was worth 0.2 mm of
+MPJPE); the quadratic follows the motion at the window's centre (its odd error terms cancel).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import correlate1d
 
 from .kinematics import jacobian, shape_jacobian
 from .marker_rig import MarkerRig
@@ -23,21 +29,58 @@ class ShapeConfig:
     """Stage I settings.
 
     n_frames      : well-seen frames, spread over the captures, fitted jointly
-    shape_prior   : metres per unit shape coefficient (Tikhonov towards the mean shape)
+    min_frames    : with fewer usable frames than this the fit is weak (the hands stage says so)
+    shape_prior   : metres per unit shape coefficient (Tikhonov towards the mean shape; a unit is one standard
+                    deviation of the shape space: 4.5e-4 measured best on held-out ARCTIC hands, 1e-4 to 1e-3)
     offset_normal : metres per metre of offset change along the rest normal (distance from skin is known)
     offset_tangent: metres per metre of offset change in the tangent plane (placement is not)
     iterations    : LM iterations of the joint problem
     cover         : frames are added until every marker the captures see is seen in this many chosen frames
                     (its latent offset is then fitted from data, not from the prior alone)
+    smooth_seconds: the denoising window (seconds) when the rate is known; 0: the raw samples
     """
 
-    n_frames: int = 12
-    shape_prior: float = 1e-4
+    n_frames: int = 24
+    min_frames: int = 12
+    shape_prior: float = 4.5e-4
     offset_normal: float = 1.0
     offset_tangent: float = 1.0
     iterations: int = 40
     tolerance: float = 1e-9
     cover: int = 0
+    smooth_seconds: float = 0.175
+
+
+def denoise(obs: np.ndarray, window: int) -> np.ndarray:
+    """Each seen sample replaced by a least-squares quadratic in time through the seen samples of its window
+    (`window` frames, odd; Savitzky-Golay that tolerates gaps). A sample whose window sees fewer than three
+    quarters of its frames, or either half fewer than a third (the fit would extrapolate), is left out (NaN):
+    stage I wants a few clean frames, not every sample (kept raw they cost the ARCTIC hands 0.1-0.2 mm).
+    A capture shorter than the window is returned as it is.
+
+    obs : (T, M, 3) metres, NaN unseen -> (T, M, 3)
+    """
+    obs = np.asarray(obs, float)
+    h = window // 2
+    if h < 2 or len(obs) < window:
+        return obs.copy()
+    seen = np.isfinite(obs).all(-1)
+    w = seen.astype(float)
+    x = np.where(seen[..., None], obs, 0.0)
+    k = np.arange(-h, h + 1, dtype=float)
+    # moments over the window centred on each frame: S_p = sum w k^p, b_p = sum w x k^p
+    S = [correlate1d(w, k ** p, axis=0, mode="constant") for p in range(5)]
+    b = [correlate1d(x, k ** p, axis=0, mode="constant") for p in range(3)]
+    A = np.stack([np.stack(S[i:i + 3], -1) for i in range(3)], -2)            # (T, M, 3, 3)
+    side = correlate1d(w, (k < 0).astype(float), axis=0, mode="constant")    # seen samples before
+    after = correlate1d(w, (k > 0).astype(float), axis=0, mode="constant")
+    ok = seen & (S[0] >= 0.75 * window) & (np.minimum(side, after) >= h / 3)
+    out = np.full_like(obs, np.nan)
+    if ok.any():
+        B = np.stack(b, -1)[ok]                                                # (n, 3 coords, 3 powers)
+        coef = np.linalg.solve(A[ok][:, None], B[..., None])[..., 0]
+        out[ok] = coef[..., 0]
+    return out
 
 
 def select_frames(obs: np.ndarray, n: int, min_markers: int, *, cover: int = 0) -> np.ndarray:

@@ -15,7 +15,7 @@ from articap.solvers.kinematics import positions
 from articap.solvers.lbs import forward
 from articap.solvers.marker_rig import make_rig, marker_positions
 from articap.solvers.marker_solve import FitConfig, FrameProblem, solve_frames
-from articap.solvers.stage_one import fit_rig, select_frames
+from articap.solvers.stage_one import denoise, fit_rig, select_frames
 from articap.solvers.tracking import track
 
 MM = 1e-3
@@ -288,3 +288,27 @@ def test_real_arctic_hand_poses_at_their_own_30_hz_are_recovered(hands):
         r = fit_and_score(models, layout, stream, truth, shape, s)
         assert r["rms"] <= 1.0 * MM and r["mpjpe"] <= 3.0 * MM and r["shape"] <= 2.0 * MM, (s, r["rms"], r["mpjpe"], r["shape"])
         assert r["per"][:, 13:17].mean() <= 1.5 * MM, s  # thumb (20 markers: 3-4 mm at 30 Hz)
+
+
+def test_stage_one_denoising_follows_the_motion_through_gaps_and_cuts_the_noise():
+    """denoise: a quadratic motion comes back exactly at every sample it keeps, gaps and all, a cubic one where the
+    window is whole (its odd terms cancel); white noise drops to the quadratic's centre gain (21 frames: 0.33x); a
+    sample whose window is too sparse, or at the capture's ends, is left out; a capture shorter than the window is
+    kept as it is."""
+    rng = np.random.default_rng(0)
+    t = np.arange(600) / 120.0
+    quad = np.stack([0.3 * t ** 2 - 0.2 * t, np.zeros_like(t), 0.05 * t ** 2], -1)[:, None].repeat(2, 1)  # (T, 2, 3)
+    cubic = quad + np.array([0.1, 0.0, -0.2]) * t[:, None, None] ** 3
+    gaps = rng.random((600, 2)) < 0.05
+    gaps[300:312, 1] = True                      # a 12-frame gap: samples beside it see too little of their window
+    got = denoise(np.where(gaps[..., None], np.nan, quad), 21)
+    kept = np.isfinite(got[..., 0])
+    assert np.abs(got[kept] - quad[kept]).max() < 1e-12
+    assert not kept[gaps].any() and not kept[:3].any() and not kept[-3:].any()
+    assert kept[~gaps].mean() > 0.9 and not kept[296:316, 1].any()
+    whole = np.convolve(np.ones(600), np.ones(21), "same") == 21
+    assert np.abs(denoise(cubic, 21)[whole] - cubic[whole]).max() < 1e-12
+    noisy = denoise(quad + rng.normal(scale=0.0003, size=quad.shape), 21) - quad
+    assert 0.3 < np.nanstd(noisy) / 0.0003 < 0.37          # the centre gain of a 21-frame quadratic: 0.33
+    short = np.where(gaps[:15, :, None], np.nan, quad[:15])
+    np.testing.assert_array_equal(denoise(short, 21), short)

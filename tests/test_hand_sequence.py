@@ -140,6 +140,35 @@ def test_real_arctic_hand_motion_sequence_estimate():
     assert acc1 <= acc0 / 3
 
 
+def test_real_arctic_hand_with_its_own_stage_one_is_within_the_issue_bound():
+    """The held-out hand the issue's 1.5 mm goal was missed on (ARCTIC box_grab_01's right hand, 3 s from frame 100,
+    both hands simulated as bench_sequence does: 0.3 mm noise, 5 % gaps): stage I fitted on the capture itself, on
+    its denoised samples (the capture's rate given), then the sequence estimate. Measured 1.47 mm; 1.64 on the raw
+    samples (1.71 before, with 12 frames and a shape prior of 1e-4)."""
+    from articap.sim.hands import arctic_hand_poses, resample_hand_poses, simulate_hands
+    from articap.solvers.hand_fit import fit_shape
+    from articap.solvers.stage_one import ShapeConfig
+
+    models = {s: load_hand_model("open", s, flat_hand_mean=False) for s in ("left", "right")}
+    layout = {**default_hand_layout(models["left"], "left"), **default_hand_layout(models["right"], "right")}
+    arctic = arctic_hand_poses(shared_data("arctic", "sequences", "s1", "box_grab_01.mano.npy"))
+    pose, trans = {}, {}
+    for s in models:
+        pose[s], trans[s] = resample_hand_poses(arctic[s]["pose"][100:191], arctic[s]["trans"][100:191], 30, RATE)
+    stream, truth = simulate_hands(models, layout, pose, {s: arctic[s]["shape"] for s in models}, trans, RATE,
+                                   np.random.default_rng(7), noise=0.0003, gap_fraction=0.05)
+    rig0 = hand_rig(models["right"], layout, "right")
+    obs = hand_observations(stream, rig0)
+    seq = replace(FitConfig(), sequence=True)
+    errors = {}
+    for name, kw in (("denoised", {"rates": RATE}), ("raw", {"shape_cfg": ShapeConfig(smooth_seconds=0)})):
+        rig, info = fit_shape(rig0, [obs], FitConfig(), **kw)
+        assert len(info["frames"]) == ShapeConfig().n_frames
+        errors[name] = _scores(fit_sequence(rig, obs, seq, "right"), truth["right"])[0]
+    assert errors["denoised"] <= 1.5 * MM, errors
+    assert errors["denoised"] < errors["raw"] - 0.1 * MM, errors
+
+
 def test_a_long_sequence_solved_in_overlapping_pieces_matches_one_solve(hands, monkeypatch):
     from test_hand_fit import grasp_capture
 

@@ -56,7 +56,7 @@ def test_hands_command_writes_npz_and_mano_npy_and_reports_rms(dataset, first_ru
     rc, text, out = first_run
     assert rc == 0
     assert "left hand: marker RMS" in text and "right hand: marker RMS" in text and "valid frames 240/240" in text
-    assert "stage I on 12 frames" in text
+    assert "stage I on 24 frames" in text
     z = np.load(out / "hands.npz")
     for s in ("left", "right"):
         assert z[f"{s}_rot"].shape == (240, 3) and z[f"{s}_pose"].shape == (240, 45)

@@ -157,7 +157,7 @@ def stage_one(subject, stream, *, model=None, refit=False, cfg=None, allow_missi
         rig = hand_rig(models[side], subject.markers, side)
         t0 = time.perf_counter()
         try:
-            rig, i = fit_shape(rig, [hand_observations(stream, rig)], cfg)
+            rig, i = fit_shape(rig, [hand_observations(stream, rig)], cfg, rates=stream.rate)
         except ArticapError as e:
             raise type(e)(f"{src}: {side} hand: {e}") from None
         subject = subject.with_fit(side, rig.shape, rig.offsets_by_label(), models[side].name)
@@ -165,7 +165,7 @@ def stage_one(subject, stream, *, model=None, refit=False, cfg=None, allow_missi
                       "seconds": time.perf_counter() - t0}
         if on_fit is not None:
             on_fit(subject)
-        wanted = ShapeConfig().n_frames
+        wanted = ShapeConfig().min_frames
         if len(i["frames"]) < wanted:
             warnings.warn(f"{src}: {side} hand: stage I had only {len(i['frames'])} usable frames ({wanted} wanted); "
                           f"the shape stored in {subject.path} is weak, fit it again on a longer capture with --refit "
