@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
-#: a run beginning this near (metres) where the only run that ended in the frame before was heading goes on from it
-LINK = 0.003
+#: a run beginning this near (metres) where the only run that ended in the frame before was heading goes on from it;
+#: after a gap of g frames (up to LINK_FRAMES) within LINK + LINK_GROWTH (g - 1), when none of ours ever held the
+#: ended run (on simulated hand takes at 120 Hz a marker came back within 1.2-1.6 mm of that line a frame of its gap,
+#: another marker's run at 7.6 mm or more: a neighbour of ours, whose link would lock our marker out, is left alone)
+LINK, LINK_GROWTH, LINK_FRAMES = 0.003, 0.001, 10
 
 
 class TrajectoryIdentity:
@@ -31,30 +34,42 @@ class TrajectoryIdentity:
         self.last_at = np.full(K, -1, np.int64)
         self.before = np.full(P, -1, np.int64)   # the run (column) each run goes on from, -1 none
         self.before_run = [(0, 0)] * P           # and that run's frames
+        self.ended = []       # runs ended lately: (column, last frame, first frame, velocity, one of ours held it)
+        self.claimed = np.zeros(P, bool)         # one of ours has held the column's current run
         self.f = 0
 
     def begin(self, f: int):
-        """Frame f is being labelled: the runs that begin here noted, each linked to a run that ended in the frame
-        before where it goes on (a tracker that cut one marker's trajectory: within LINK of its constant-velocity
-        extrapolation, the only one)."""
+        """Frame f is being labelled: the runs that begin here noted, each linked to a run that ended in the
+        LINK_FRAMES before where it goes on (a tracker that cut one marker's trajectory, or lost it for a few frames:
+        near its constant-velocity extrapolation, the only one either way). Ended runs are kept by their frames, not
+        their column: a raw capture's slot may hold another trajectory by then."""
         self.f = f
         if not f:
             return
+        if self.points is not None and f >= 2:
+            gone = (self.present[f - 1] & ~self.present[f] & self.present[f - 2]).nonzero()[0]
+            # a run ours held is linked only across a tracker's cut (the frame before), another's across a gap too
+            self.ended = [e for e in self.ended if e[1] >= f - LINK_FRAMES and not e[4]] + [
+                (int(c), f - 1, int(self.start[c]), self.points[f - 1, c] - self.points[f - 2, c], bool(self.claimed[c]))
+                for c in gone]
         new = self.begun[f].nonzero()[0]
         self.start[new] = f
         self.before[new] = -1
-        if not len(new) or self.points is None or f < 2:
+        self.claimed[new] = False
+        if not len(new) or not self.ended:
             return
-        ended = (self.present[f - 1] & ~self.present[f] & self.present[f - 2]).nonzero()[0]
-        if not len(ended):
-            return
-        ahead = 2 * self.points[f - 1, ended] - self.points[f - 2, ended]
+        cols = np.array([e[0] for e in self.ended])
+        last = np.array([e[1] for e in self.ended])
+        gap = (f - last)[:, None]
+        ahead = self.points[last, cols] + gap * np.array([e[3] for e in self.ended])
         d = np.sqrt(((self.points[f, new][:, None] - ahead[None]) ** 2).sum(-1))
+        near = d < (LINK + LINK_GROWTH * (gap[:, 0] - 1))[None]
         for i in range(len(new)):
-            j = (d[i] < LINK).nonzero()[0]
-            if len(j) == 1 and (d[:, j[0]] < LINK).sum() == 1:
-                self.before[new[i]] = ended[j[0]]
-                self.before_run[new[i]] = (self.start[ended[j[0]]], f)
+            j = near[i].nonzero()[0]
+            if len(j) == 1 and near[:, j[0]].sum() == 1:
+                c, e, a = self.ended[j[0]][:3]
+                self.before[new[i]] = c
+                self.before_run[new[i]] = (a, e + 1)
 
     def end(self, f: int):
         """Frame f labelled: each labelled marker's column kept."""
@@ -62,6 +77,7 @@ class TrajectoryIdentity:
         ks = (col >= 0).nonzero()[0]
         self.last_col[ks] = col[ks]
         self.last_at[ks] = f
+        self.claimed[col[ks]] = True
 
     def foreign(self, ks: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """(n,) bool: marker ks[i] may not take column cols[i] this frame (its run held another marker while ks[i]
