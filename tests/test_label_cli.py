@@ -229,6 +229,44 @@ def test_point_cloud_mcap_of_a_raw_take_is_labelled_back(tmp_path):
     assert np.isfinite(d).sum() >= 0.995 * stream.visible.sum()
 
 
+def test_vicon_bridge_unlabeled_markers_are_read_as_anonymous_points_and_labelled_back(tmp_path):
+    """A ROS 2 Vicon bridge's Markers message carries the DataStream's unlabeled markers beside the named ones, with
+    no subject and no name (millimetres): read as `*N` trajectories after the named columns, and labelled back."""
+    from test_mcap import ros_file
+
+    from articap.capture.formats import read_markers
+    from articap.capture.formats.ros2_schemas import VICON_BRIDGE_MARKERS, VICON_BRIDGE_MARKERS_MSGDEF
+    from articap.pipelines.files.project import declared_calibration
+    from articap.pipelines.operations.label import label_capture
+    from articap.sim.captures import simulate_sequence
+    from articap.sim.objects import procedural_objects
+
+    sim = procedural_objects()["laptop"]
+    rng = np.random.default_rng(6)
+    stream, _ = simulate_sequence(sim, 240, 120.0, rng, noise=0.0003, gap_fraction=0.08)
+    raw, _ = make_raw(stream, rng, ghosts_per_s=6.0, ghost_distance=(0.005, 0.03))
+    msgs = []
+    for f in range(raw.n_frames):
+        t = 10**9 + round(f * 1e9 / 120.0)
+        pts = raw.positions[f][np.isfinite(raw.positions[f, :, 0])]
+        mk = [{"marker_name": "", "subject_name": "", "segment_name": "", "occluded": False,
+               "translation": dict(zip("xyz", 1000.0 * p))} for p in pts[rng.permutation(len(pts))]]
+        mk.append({"marker_name": "tip", "subject_name": "wand", "segment_name": "root", "occluded": f % 50 == 7,
+                   "translation": {"x": 10.0, "y": 20.0, "z": 30.0 + f}})
+        msgs.append((t, {"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "world"},
+                         "frame_number": f, "markers": mk}))
+    capture = read_markers(ros_file(tmp_path / "raw.mcap", VICON_BRIDGE_MARKERS, VICON_BRIDGE_MARKERS_MSGDEF, msgs,
+                                    topic="/vicon/markers"))
+    assert capture.labels[0] == "tip" and all(lab.startswith("*") for lab in capture.labels[1:])
+    assert capture.visible[:, 0].sum() == raw.n_frames - 5 and capture.visible[:, 1:].sum() == raw.visible.sum()
+    out, report = label_capture(capture, sim.object, declared_calibration(sim.axis_point, sim.axis_direction), None)
+    assert "tip" in out.labels           # another subject's named marker kept as it was
+    ours = out.select(sim.object.marker_labels)
+    d = np.linalg.norm(ours.positions - stream.positions, axis=-1)
+    assert np.nanmax(d) < 1e-9           # metres: every labelled sample is the true marker's (float64 millimetres)
+    assert np.isfinite(d).sum() >= 0.995 * stream.visible.sum()
+
+
 def test_a_raw_calibration_capture_is_labelled_before_its_axis_is_fitted():
     """The calibration verb on a raw capture (anonymous pieces, swaps, ghosts): its markers are named first and the
     axis comes out as from the labelled capture."""

@@ -4,7 +4,9 @@ Reads
 - ``articap/MarkerChunk`` (articap's own schema, `ARTICAP_SCHEMA_TEXT`): exact float64, fast, everything kept.
 - ``mocap4r2_msgs/msg/Markers`` (ROS 2, CDR; metres) and its older name ``mocap_msgs/msg/Markers``.
 - ``vicon_bridge/msg/Markers`` (ROS 2, CDR) and ``vicon_bridge/Markers`` (ROS 1 bags converted to
-  MCAP; decoded by articap.capture.formats.ros1): millimetres, ``occluded`` markers are gaps.
+  MCAP; decoded by articap.capture.formats.ros1): millimetres, ``occluded`` markers are gaps; the unlabeled
+  markers the bridges publish in the same message (no subject, no name) are anonymous points, linked frame to
+  frame into ``*N`` trajectories after the named columns (as ``vicon_receiver``'s).
 - ``vicon_receiver/msg/MarkerPositions`` (ROS 2 Vicon receivers, CDR): float32 millimetres, names as
   vicon_bridge's, ``occluded`` markers are gaps.
 - ``sensor_msgs/msg/PointCloud2`` (ROS 2, CDR; metres): anonymous points with no identity, linked frame to
@@ -653,6 +655,7 @@ def _decode_ros(path: Path, channel, schema, msgs, h: dict | None, rate: float |
     col_of_raw: dict = {}   # raw marker key -> column
     col_of: dict = {}       # marker key (str, or (subject, name) for vicon_bridge) -> column
     per_cols, per_xyz = [], []  # per message: visible columns (int array), positions (k, 3)
+    per_anon = []               # per message: its unnamed markers' positions (k, 3), anonymous points
     mm = family in _MM_FAMILIES  # millimetres; x / 1000 is the correctly rounded metre value
     for i, (sec, nsec, fn, keys, xyz, seen) in enumerate(_ros_messages(path, channel, schema, family, msgs)):
         stamps[i] = int(sec) * 1_000_000_000 + int(nsec)
@@ -661,6 +664,14 @@ def _decode_ros(path: Path, channel, schema, msgs, h: dict | None, rate: float |
             per_cols.append(np.arange(len(xyz)))
             per_xyz.append(xyz)
             continue
+        if mm and any(_unnamed(raw) for raw in keys):   # a Vicon bridge's unlabeled markers: no name, no subject
+            named = np.array([not _unnamed(raw) for raw in keys], bool)
+            ok = np.isfinite(xyz).all(axis=1) & (True if seen is None else seen)
+            per_anon.append(xyz[~named & ok] / 1000.0)
+            keys, xyz = [k for k, n in zip(keys, named) if n], xyz[named]
+            seen = None if seen is None else seen[named]
+        else:
+            per_anon.append(None)
         get = col_of_raw.get
         cols = [get(raw) for raw in keys]
         if None in cols:
@@ -719,7 +730,9 @@ def _decode_ros(path: Path, channel, schema, msgs, h: dict | None, rate: float |
     by_row = np.argsort(rows, kind="stable")
     for j in np.flatnonzero(rows[by_row][1:] == rows[by_row][:-1]):
         a, b = by_row[j], by_row[j + 1]  # b repeats a's frame (chains compare neighbour to neighbour)
-        if not (np.array_equal(per_cols[a], per_cols[b]) and np.array_equal(per_xyz[a], per_xyz[b])):
+        same_anon = family == "points" or np.array_equal(*(np.zeros((0, 3)) if per_anon[m] is None else per_anon[m]
+                                                            for m in (a, b)))
+        if not (np.array_equal(per_cols[a], per_cols[b]) and np.array_equal(per_xyz[a], per_xyz[b]) and same_anon):
             raise MarkerDataError(f"{path}: two messages fall on frame row {rows[a]} (frame_number {fnum[a]} "
                                   f"and {fnum[b]}, stamps {t[a]} and {t[b]} ns at {rate_hz:g} Hz) with "
                                   "different markers")
@@ -731,6 +744,15 @@ def _decode_ros(path: Path, channel, schema, msgs, h: dict | None, rate: float |
         for i, c in zip(sel, linked):
             per_cols[i] = c
         labels = [anonymous_name(c) for c in range(P)]
+    elif any(a is not None for a in per_anon):   # the unnamed markers linked into `*N` trajectories after the named
+        sel = np.flatnonzero(keep_msg)
+        sel = sel[np.argsort(rows[sel], kind="stable")]
+        linked, P = link_points([np.zeros((0, 3)) if per_anon[i] is None else per_anon[i] for i in sel])
+        for i, c in zip(sel, linked):
+            if len(c):
+                per_cols[i] = np.concatenate([per_cols[i], len(labels) + np.asarray(c, np.intp)])
+                per_xyz[i] = np.concatenate([per_xyz[i], per_anon[i]])
+        labels = list(labels) + [anonymous_name(c) for c in range(P)]
     # scatter everything once
     final_cols, final_labels = _column_order(labels, h)
     pos = np.full((T, len(final_labels), 3), np.nan)
@@ -771,6 +793,12 @@ def _fit_rate(dt_ns: np.ndarray, rate0: float) -> float:
     if abs(rate - round(rate)) <= 1e-3 * rate:
         rate = float(round(rate))
     return rate
+
+
+def _unnamed(raw: tuple) -> bool:
+    """A vicon_bridge / vicon_receiver marker key (subject, name) with no name: an unlabeled marker (the bridges
+    publish those in the same message, subject and name empty)."""
+    return not str(raw[1] or "").strip()
 
 
 def _marker_key(path: Path, family: str, raw: tuple, i: int):
