@@ -198,6 +198,21 @@ def test_pipeline_labels_a_raw_take_and_solves_the_object_within_noise(raw_datas
         assert np.degrees(np.abs(z["arti"][ok] - t["arti"][ok])).max() < 1.0
 
 
+def _raw_laptop_frames():
+    """A raw laptop take (anonymous pieces, ghosts near it) as a streaming driver sends it: (sim, the labelled stream,
+    the raw stream, rng, [(stamp ns, the frame's seen points (n, 3) metres)])."""
+    from articap.sim.captures import simulate_sequence
+    from articap.sim.objects import procedural_objects
+
+    sim = procedural_objects()["laptop"]
+    rng = np.random.default_rng(6)
+    stream, _ = simulate_sequence(sim, 240, 120.0, rng, noise=0.0003, gap_fraction=0.08)
+    raw, _ = make_raw(stream, rng, ghosts_per_s=6.0, ghost_distance=(0.005, 0.03))
+    frames = [(10**9 + round(f * 1e9 / 120.0), raw.positions[f][np.isfinite(raw.positions[f, :, 0])])
+              for f in range(raw.n_frames)]
+    return sim, stream, raw, rng, frames
+
+
 def test_point_cloud_mcap_of_a_raw_take_is_labelled_back(tmp_path):
     """A raw take as a ROS 2 Vicon bridge records it (sensor_msgs/PointCloud2, points in no order, float32): read
     as anonymous trajectories and labelled, every labelled sample the true marker's."""
@@ -206,18 +221,9 @@ def test_point_cloud_mcap_of_a_raw_take_is_labelled_back(tmp_path):
     from articap.capture.formats import read_markers
     from articap.pipelines.files.project import declared_calibration
     from articap.pipelines.operations.label import label_capture
-    from articap.sim.captures import simulate_sequence
-    from articap.sim.objects import procedural_objects
 
-    sim = procedural_objects()["laptop"]
-    rng = np.random.default_rng(6)
-    stream, _ = simulate_sequence(sim, 240, 120.0, rng, noise=0.0003, gap_fraction=0.08)
-    raw, _ = make_raw(stream, rng, ghosts_per_s=6.0, ghost_distance=(0.005, 0.03))
-    msgs = []
-    for f in range(raw.n_frames):
-        t = 10**9 + round(f * 1e9 / 120.0)
-        pts = raw.positions[f][np.isfinite(raw.positions[f, :, 0])]
-        msgs.append((t, cloud_points_msg(t, pts, shuffle=rng)))
+    sim, stream, raw, rng, frames = _raw_laptop_frames()
+    msgs = [(t, cloud_points_msg(t, pts, shuffle=rng)) for t, pts in frames]
     p = ros_file(tmp_path / "raw.mcap", "sensor_msgs/msg/PointCloud2", POINTCLOUD2_MSGDEF, msgs,
                  topic="/vicon/markers")
     cloud = read_markers(p)
@@ -238,17 +244,10 @@ def test_vicon_bridge_unlabeled_markers_are_read_as_anonymous_points_and_labelle
     from articap.capture.formats.ros2_schemas import VICON_BRIDGE_MARKERS, VICON_BRIDGE_MARKERS_MSGDEF
     from articap.pipelines.files.project import declared_calibration
     from articap.pipelines.operations.label import label_capture
-    from articap.sim.captures import simulate_sequence
-    from articap.sim.objects import procedural_objects
 
-    sim = procedural_objects()["laptop"]
-    rng = np.random.default_rng(6)
-    stream, _ = simulate_sequence(sim, 240, 120.0, rng, noise=0.0003, gap_fraction=0.08)
-    raw, _ = make_raw(stream, rng, ghosts_per_s=6.0, ghost_distance=(0.005, 0.03))
+    sim, stream, raw, rng, frames = _raw_laptop_frames()
     msgs = []
-    for f in range(raw.n_frames):
-        t = 10**9 + round(f * 1e9 / 120.0)
-        pts = raw.positions[f][np.isfinite(raw.positions[f, :, 0])]
+    for f, (t, pts) in enumerate(frames):
         mk = [{"marker_name": "", "subject_name": "", "segment_name": "", "occluded": False,
                "translation": dict(zip("xyz", 1000.0 * p))} for p in pts[rng.permutation(len(pts))]]
         mk.append({"marker_name": "tip", "subject_name": "wand", "segment_name": "root", "occluded": f % 50 == 7,
