@@ -213,6 +213,35 @@ def _raw_laptop_frames():
     return sim, stream, raw, rng, frames
 
 
+def test_a_raw_take_gives_the_labelled_takes_results(raw_dataset, tmp_path):
+    """The issue's "within the per-frame noise of the labelled capture's": the same take (the same seed, so the same
+    markers) written raw and labelled, each through the whole pipeline, scored against the truth: within 5 % (+ a
+    little) of each other (measured, raw vs labelled: MPJPE 2.15 vs 2.21 mm, MRRPE 1.047 vs 1.047 and 1.065 vs 1.064
+    mm, CDev 4.57 vs 4.67 mm, AAE 0.0530 vs 0.0527 deg; the few samples labelling leaves out move the fits that
+    much)."""
+    from articap.pipelines.demo.dataset import write_dataset
+    from articap.pipelines.operations.evaluate import evaluate
+    from articap.pipelines.runner.dataset import load_dataset
+    from articap.pipelines.runner.prepare import prepare_object, prepare_subject
+    from articap.pipelines.runner.sequence import run_sequence
+
+    twin = tmp_path / "labelled"
+    write_dataset(twin, seed=3, seconds=1.0, calib_seconds=4.0, rom_seconds=3.0, objects=("box",), raw=False,
+                  truth_contact=False)
+    ds = load_dataset(twin)
+    prepare_object(ds, "box")
+    prepare_subject(ds, "s01")
+    scores = {}
+    for name, root in (("raw", raw_dataset), ("labelled", twin)):
+        row = run_sequence(load_dataset(root), "s01/box_use_01")
+        assert row["status"] in ("done", "up to date"), row
+        scores[name] = evaluate(root / "out", root / "truth")["overall"]
+    raw, ref = scores["raw"], scores["labelled"]
+    assert ref["mpjpe_mm"] < 4.0 and ref["aae_deg"] < 0.2, ref         # the labelled take is solved as usual
+    for key in ("mpjpe_mm", "mrrpe_rl_mm", "mrrpe_ro_mm", "cdev_mm", "aae_deg"):
+        assert abs(raw[key] - ref[key]) <= 0.05 * ref[key] + 0.01, (key, raw[key], ref[key])
+
+
 def test_point_cloud_mcap_of_a_raw_take_is_labelled_back(tmp_path):
     """A raw take as a ROS 2 Vicon bridge records it (sensor_msgs/PointCloud2, points in no order, float32): read
     as anonymous trajectories and labelled, every labelled sample the true marker's."""
