@@ -77,8 +77,8 @@ class RigSettings:
                   alone (a hand's wrist and back); "largest": those of the joint that has the most markers
                   skinned to it alone (a body's head: its pelvis markers blend with the spine and hips)
     coarse_gates: the coarse search's gates, widest first
-    constrained : the rig predicts only markers whose segment and those below it have two markers in the fit (a
-                  body's limb none of whose markers is seen stays at the model's mean pose, and one alone the fit
+    constrained : the rig predicts only markers whose segment and those hanging from it have two markers in the fit
+                  (a body's limb none of whose markers is seen stays at the model's mean pose, and one alone the fit
                   bends it to: a guess either way)
     free_gate   : a marker the fit places only by the prior (no marker of its segment or below it in the fit) while
                   a marker of the segment above pins its joint is looked for within this instead (a fingertip: the
@@ -371,11 +371,21 @@ class HandTracker:
 
     def _drop_guesses(self, pred, seen):
         """With `constrained` settings: NaN (in place) the predictions (M, 3) of markers the seen ones (M,) bool do not
-        pin: fewer than two seen on their segment or below it."""
+        pin: fewer than two seen on their segment or the segments hanging from it. (One alone: the fit bends the limb
+        to it. Markers further below pin a segment's joint, not its turn: Vicon.c3d's arm placed its shoulder blade
+        and chest markers one neighbour's spacing off, labelled on those neighbours in ~500 frames each.)"""
         if not self.set.constrained:
             return
-        pinned = self._segments()[0][:, seen].sum(1) >= 2   # one alone: the fit bends the limb to it
-        pred[~pinned] = np.nan
+        pred[~(self._near_segments()[:, seen].sum(1) >= 2)] = np.nan
+
+    def _near_segments(self):
+        """(M, M) bool: marker j on marker i's segment or on one hanging from it (by each marker's most weighted
+        joint), worked out once."""
+        if not hasattr(self, "_near_seg"):
+            kin = self._kinematics()
+            dom = np.argmax(kin.W, 1)
+            self._near_seg = (dom[None, :] == dom[:, None]) | (kin.parents[dom][None, :] == dom[:, None])
+        return self._near_seg
 
     def _hanging(self, seen) -> np.ndarray:
         """(M,) bool: markers with none of the seen ones (M,) bool on their segment or below it, and one on the

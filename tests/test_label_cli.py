@@ -96,6 +96,34 @@ def test_real_vicon_box_made_raw_gets_its_labels_back(tmp_path):
     assert score["wrong_rate"] <= 0.0005, score
 
 
+def test_real_vicon_body_made_raw_is_labelled_where_its_rig_pins_it():
+    """Daphnee of Vicon.c3d made raw, labelled by her body rig (stage I fitted on the labelled capture): measured, far
+    from the hands' rates, but honest about it. The arm and hand are found (recall 47 %); a marker is predicted only
+    when two seen markers are on its segment or on one hanging from it, so the chest and shoulder-blade markers the
+    arm alone cannot place are left out rather than labelled on their neighbours (wrong 3.5-4.3 %; 7.8-8.9 % when
+    markers anywhere below counted)."""
+    import warnings
+
+    from conftest import vicon_body
+
+    from articap.capture.formats import read_markers
+    from articap.pipelines.operations.body import body_labelled
+    from articap.solvers.body_landmarks import open_layout
+    from articap.solvers.label_hands import BODY_SETTINGS, rig_entity
+    from articap.solvers.labelling import label_points
+
+    path = shared_data("c3d", "Vicon.c3d")
+    _, brig, _, _ = vicon_body(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        stream = body_labelled(read_markers(path), open_layout("daphnee-vicon"))
+    raw, truth = make_raw(stream, np.random.default_rng(7), swaps=6, ghosts_per_s=4.0)
+    lab = label_points(raw.positions, [], [], [rig_entity(brig.rig, "body", BODY_SETTINGS)])
+    names = list(truth["labels"])
+    score = score_labels(lab.column, truth["column"][:, [names.index(s) for s in lab.labels]])
+    assert score["recall"] >= 0.45 and score["wrong_rate"] <= 0.05, score
+
+
 def _cluster_object(stream, labels):
     """A rigid object of a near-rigid cluster that moves throughout the take (new-object wants a still frame): each
     frame that sees every marker Kabsch-aligned to the first and the median taken, the rest geometry over the take."""
