@@ -232,7 +232,7 @@ class HandTracker:
         near = pairwise(frame.pts[new], frame.pts[mine[rows]]).min(0) < CHALLENGE_NEAR
         if not near.any():
             return
-        below, _ = self._segments()
+        below = self._segments()[0]
         for m in rows[near][:2]:                                # at most two fits a frame
             others = seen.copy()
             others[m] = False
@@ -362,11 +362,13 @@ class HandTracker:
 
     def _segments(self):
         """(below (M, M) bool: marker j on marker i's segment or below it, i itself included; above (M, M) bool:
-        marker j on the segment i's hangs from), by each marker's most weighted joint, worked out once."""
+        marker j on the segment i's hangs from; near (M, M) bool: marker j on i's segment or on one hanging from it),
+        by each marker's most weighted joint, worked out once."""
         if not hasattr(self, "_seg"):
             kin = self._kinematics()
             dom = np.argmax(kin.W, 1)
-            self._seg = kin.subtree[dom][:, dom] > 0, kin.parents[dom][:, None] == dom[None, :]
+            self._seg = (kin.subtree[dom][:, dom] > 0, kin.parents[dom][:, None] == dom[None, :],
+                         (dom[None, :] == dom[:, None]) | (kin.parents[dom][None, :] == dom[:, None]))
         return self._seg
 
     def _drop_guesses(self, pred, seen):
@@ -376,21 +378,12 @@ class HandTracker:
         and chest markers one neighbour's spacing off, labelled on those neighbours in ~500 frames each.)"""
         if not self.set.constrained:
             return
-        pred[~(self._near_segments()[:, seen].sum(1) >= 2)] = np.nan
-
-    def _near_segments(self):
-        """(M, M) bool: marker j on marker i's segment or on one hanging from it (by each marker's most weighted
-        joint), worked out once."""
-        if not hasattr(self, "_near_seg"):
-            kin = self._kinematics()
-            dom = np.argmax(kin.W, 1)
-            self._near_seg = (dom[None, :] == dom[:, None]) | (kin.parents[dom][None, :] == dom[:, None])
-        return self._near_seg
+        pred[~(self._segments()[2][:, seen].sum(1) >= 2)] = np.nan
 
     def _hanging(self, seen) -> np.ndarray:
         """(M,) bool: markers with none of the seen ones (M,) bool on their segment or below it, and one on the
         segment above (its joint pinned, its turn about that joint the prior's)."""
-        below, above = self._segments()
+        below, above, _ = self._segments()
         return ~below[:, seen].any(1) & above[:, seen].any(1)
 
     def _settle(self, frame, cont, hyp):
