@@ -132,7 +132,7 @@ def fit_hands(models: dict, markers: dict, stream: MarkerStream, *, fitted: dict
         obs = hand_observations(stream, rig)
         info = None
         if prev.get("shape") is None:
-            rig, info = fit_shape(rig, [obs], cfg, shape_cfg, stream.rate)
+            rig, info = fit_shape(rig, [obs], cfg, shape_cfg, rates=stream.rate)
         fits[side] = fit_sequence(rig, obs, cfg, side)
         rigs[side], infos[side] = rig, info
     if not fits:

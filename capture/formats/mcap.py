@@ -656,6 +656,7 @@ def _decode_ros(path: Path, channel, schema, msgs, h: dict | None, rate: float |
     col_of: dict = {}       # marker key (str, or (subject, name) for vicon_bridge) -> column
     per_cols, per_xyz = [], []  # per message: visible columns (int array), positions (k, 3)
     per_anon = []               # per message: its unnamed markers' positions (k, 3), anonymous points
+    no_anon = np.zeros((0, 3))
     mm = family in _MM_FAMILIES  # millimetres; x / 1000 is the correctly rounded metre value
     for i, (sec, nsec, fn, keys, xyz, seen) in enumerate(_ros_messages(path, channel, schema, family, msgs)):
         stamps[i] = int(sec) * 1_000_000_000 + int(nsec)
@@ -671,7 +672,7 @@ def _decode_ros(path: Path, channel, schema, msgs, h: dict | None, rate: float |
             keys, xyz = [k for k, n in zip(keys, named) if n], xyz[named]
             seen = None if seen is None else seen[named]
         else:
-            per_anon.append(None)
+            per_anon.append(no_anon)
         get = col_of_raw.get
         cols = [get(raw) for raw in keys]
         if None in cols:
@@ -730,8 +731,7 @@ def _decode_ros(path: Path, channel, schema, msgs, h: dict | None, rate: float |
     by_row = np.argsort(rows, kind="stable")
     for j in np.flatnonzero(rows[by_row][1:] == rows[by_row][:-1]):
         a, b = by_row[j], by_row[j + 1]  # b repeats a's frame (chains compare neighbour to neighbour)
-        same_anon = family == "points" or np.array_equal(*(np.zeros((0, 3)) if per_anon[m] is None else per_anon[m]
-                                                            for m in (a, b)))
+        same_anon = family == "points" or np.array_equal(per_anon[a], per_anon[b])
         if not (np.array_equal(per_cols[a], per_cols[b]) and np.array_equal(per_xyz[a], per_xyz[b]) and same_anon):
             raise MarkerDataError(f"{path}: two messages fall on frame row {rows[a]} (frame_number {fnum[a]} "
                                   f"and {fnum[b]}, stamps {t[a]} and {t[b]} ns at {rate_hz:g} Hz) with "
@@ -744,10 +744,10 @@ def _decode_ros(path: Path, channel, schema, msgs, h: dict | None, rate: float |
         for i, c in zip(sel, linked):
             per_cols[i] = c
         labels = [anonymous_name(c) for c in range(P)]
-    elif any(a is not None for a in per_anon):   # the unnamed markers linked into `*N` trajectories after the named
+    elif any(len(a) for a in per_anon):   # the unnamed markers linked into `*N` trajectories after the named
         sel = np.flatnonzero(keep_msg)
         sel = sel[np.argsort(rows[sel], kind="stable")]
-        linked, P = link_points([np.zeros((0, 3)) if per_anon[i] is None else per_anon[i] for i in sel])
+        linked, P = link_points([per_anon[i] for i in sel])
         for i, c in zip(sel, linked):
             if len(c):
                 per_cols[i] = np.concatenate([per_cols[i], len(labels) + np.asarray(c, np.intp)])
