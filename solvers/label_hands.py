@@ -32,7 +32,7 @@ from .label_assign import (
     pairwise,
 )
 from .label_kernels import accept_codes, hand_predict
-from .label_rigid import find_rigid, kabsch, spread
+from .label_rigid import best_unique, find_rigid, kabsch, spread
 
 #: a hand with fewer labelled markers than this in the previous frame is searched for again
 LOST_BELOW = 4
@@ -54,6 +54,13 @@ NEAR_HAND = 0.04
 RELATE_EVERY = 4
 #: a point whose run begins this near one of the hand's labelled markers (metres) challenges that label (_challenge)
 CHALLENGE_NEAR = 0.025
+#: a segment searched for by its geometry (RigSettings.group) is looked for among the free points this near
+#: (metres) where the rig's fit puts its markers
+GROUP_NEAR = 0.25
+#: point triples tried per segment search (its candidates are many and its tolerance wide)
+GROUP_TRIPLES = 3000
+#: the gate of a marker whose point a search found (metres): that point, the assignment's checks still made
+EXACT = 1e-4
 #: core hypotheses judged by the rig when finding a hand
 HYPOTHESES = 4
 #: markers nearer than this on the rest hand (metres) may be taken for each other (thumb-tip pairs): the rig
@@ -83,6 +90,10 @@ class RigSettings:
     free_gate   : a marker the fit places only by the prior (no marker of its segment or below it in the fit) while
                   a marker of the segment above pins its joint is looked for within this instead (a fingertip: the
                   fit leaves the last joint near the mean pose, 1-3 cm off the bent finger's tip); 0: rig_gate
+    group       : segments with at least this many markers skinned most to them, fewer than two of them labelled,
+                  are searched for by their rest geometry near where the rig's fit puts them (`_find_groups`: a
+                  body's thorax, which nothing the arm pins brings back); 0: none
+    group_tol   : metres, how far the searched segment's inter-marker distances may be from the rest rig's
     """
 
     rig_gate: float = RIG_GATE
@@ -96,13 +107,15 @@ class RigSettings:
     coarse_gates: tuple = COARSE_GATES
     constrained: bool = False
     free_gate: float = FREE_GATE
+    group: int = 0
+    group_tol: float = 0.01
 
 
 #: a body's: skin markers over a whole person (tens of centimetres apart, a stage-I fit leaving some of them
 #: 5-15 mm off on a real capture: the upper arm's over the biceps and triceps)
 BODY_SETTINGS = RigSettings(rig_gate=0.02, rig_disown=0.025, explains=0.03, carry_sigma=0.08, near=0.08,
                             core="largest", coarse_gates=(0.12, 0.06, 0.03, 0.02, 0.012), constrained=True,
-                            free_gate=0.0)
+                            free_gate=0.0, group=6)
 
 
 @dataclass(frozen=True, eq=False)
@@ -380,6 +393,40 @@ class HandTracker:
             return
         pred[~(self._segments()[2][:, seen].sum(1) >= 2)] = np.nan
 
+    def _find_groups(self, frame, pred, seen):
+        """Segments of `group` markers or more with fewer than two seen (M,) bool, each searched for among the free
+        points within GROUP_NEAR of where the rig's fit pred (M, 3) puts its markers, by their rest geometry
+        (find_rigid; a match another one is as good as is left alone) -> (markers (n,), their points (n, 3)).
+        The fit alone cannot place them: what it sees (an arm) pins their joint, not their turn."""
+        rows, at = [], []
+        if not self.set.group:
+            return np.zeros(0, int), np.zeros((0, 3))
+        free = frame.free.nonzero()[0]
+        for g in self._groups():
+            if seen[g].sum() >= 2 or not np.isfinite(pred[g, 0]).all():
+                continue
+            cand = free[pairwise(frame.pts[free], pred[g]).min(1) < GROUP_NEAR]
+            if len(cand) < 3:
+                continue
+            tol = self.set.group_tol
+            hit = best_unique(find_rigid(self.rest[g], frame.pts[cand], tol=tol, fit_gate=tol,
+                                         min_found=max(3, -(-2 * len(g) // 3)), limit=GROUP_TRIPLES),
+                              margin=self.cfg.tie_rms)
+            if hit is not None:
+                on = hit.points >= 0
+                rows.append(g[on])
+                at.append(frame.pts[cand[hit.points[on]]])
+        if not rows:
+            return np.zeros(0, int), np.zeros((0, 3))
+        return np.concatenate(rows), np.concatenate(at)
+
+    def _groups(self):
+        """The rig's markers by their most weighted joint, the segments with at least `group` of them."""
+        if not hasattr(self, "_grp"):
+            dom = np.argmax(self._kinematics().W, 1)
+            self._grp = [g for j in np.unique(dom) if len(g := np.flatnonzero(dom == j)) >= self.set.group]
+        return self._grp
+
     def _hanging(self, seen) -> np.ndarray:
         """(M,) bool: markers with none of the seen ones (M,) bool on their segment or below it, and one on the
         segment above (its joint pinned, its turn about that joint the prior's)."""
@@ -486,6 +533,19 @@ class HandTracker:
             return None
         return x
 
+    def _rig_explain(self, obs, rows):
+        """The rig fitted to obs (M, 3) from its last fit, and again from scratch when that leaves more than two of
+        the seen markers `rows` beyond rig_disown (a warm start far off: a segment found meanwhile) -> (the fit's
+        markers (M, 3) or None, the rows it leaves beyond rig_disown)."""
+        for cold in (False, True):
+            pred = self._rig_predict(obs, cold=cold, check=False)
+            if pred is None:
+                continue
+            off = rows[np.linalg.norm(pred[rows] - obs[rows], axis=1) > self.set.rig_disown]
+            if len(off) <= 2:
+                break
+        return pred, (off if pred is not None else rows)
+
     def _rig_pass(self, f, frame, cont, column, why, gate):
         """The rig fitted to this frame's labels: a labelled marker it leaves far off is disowned (a wrong
         label the tracking carried), and markers the neighbours could not bring back are predicted by it."""
@@ -493,11 +553,10 @@ class HandTracker:
         obs = np.full((self.M, 3), np.nan)
         rows = (column[self.index] >= 0).nonzero()[0]
         obs[rows] = frame.pts[column[self.index[rows]]]
-        pred = self._rig_predict(obs, check=False)
-        if pred is None:
+        pred, off = self._rig_explain(obs, rows)
+        if pred is None or len(off) > 2:
             return 0
-        off = rows[np.linalg.norm(pred[rows] - obs[rows], axis=1) > self.set.rig_disown]
-        if len(off) and len(off) <= 2:
+        if len(off):
             k = self.index[off]
             frame.free[column[k]] = True
             column[k] = -1
@@ -505,10 +564,13 @@ class HandTracker:
             self.last[off] = -1
             self.disowned += len(off)
             rows = np.setdiff1d(rows, off)
-        pred[rows] = np.nan
         seen = column[self.index] >= 0
+        found = self._find_groups(frame, pred, seen)
+        pred[rows] = np.nan
         self._drop_guesses(pred, seen)
         gates = np.full(self.M, gate)
+        pred[found[0]] = found[1]
+        gates[found[0]] = EXACT
         if self.set.free_gate:
             gates[self._hanging(seen)] = self.set.free_gate
         before = seen

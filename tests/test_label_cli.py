@@ -97,11 +97,12 @@ def test_real_vicon_box_made_raw_gets_its_labels_back(tmp_path):
 
 
 def test_real_vicon_body_made_raw_is_labelled_where_its_rig_pins_it():
-    """Daphnee of Vicon.c3d made raw, labelled by her body rig (stage I fitted on the labelled capture): measured, far
-    from the hands' rates, but honest about it. The arm and hand are found (recall 47 %); a marker is predicted only
-    when two seen markers are on its segment or on one hanging from it, so the chest and shoulder-blade markers the
-    arm alone cannot place are left out rather than labelled on their neighbours (wrong 3.5-4.3 %; 7.8-8.9 % when
-    markers anywhere below counted)."""
+    """Daphnee of Vicon.c3d made raw, labelled by her body rig (stage I fitted on the labelled capture). The arm is
+    found first (the core); the thorax, which nothing the arm pins brings back, by its rest geometry near where the
+    rig's fit puts it; a fit that does not explain the labelled markers predicts nothing (a warm start left far off
+    once the thorax was found put the shoulder blade's SCAPl on SCAP_AA's point). Recall 78 % with none wrong (47 %
+    and 3.5-4.3 % wrong before both): the pelvis (four blended markers, 37 mm off the rest rig's spacing in her seated
+    pose), the thumb's LASTC and, in some draws, the clavicle's three are left out, never guessed."""
     import warnings
 
     from conftest import vicon_body
@@ -121,7 +122,7 @@ def test_real_vicon_body_made_raw_is_labelled_where_its_rig_pins_it():
     lab = label_points(raw.positions, [], [], [rig_entity(brig.rig, "body", BODY_SETTINGS)])
     names = list(truth["labels"])
     score = score_labels(lab.column, truth["column"][:, [names.index(s) for s in lab.labels]])
-    assert score["recall"] >= 0.45 and score["wrong_rate"] <= 0.05, score
+    assert score["recall"] >= 0.75 and score["wrong_rate"] <= 0.0005, score
 
 
 def _cluster_object(stream, labels):
