@@ -84,9 +84,9 @@ class RigSettings:
                   alone (a hand's wrist and back); "largest": those of the joint that has the most markers
                   skinned to it alone (a body's head: its pelvis markers blend with the spine and hips)
     coarse_gates: the coarse search's gates, widest first
-    constrained : the rig predicts only markers whose segment and those hanging from it have two markers in the fit
-                  (a body's limb none of whose markers is seen stays at the model's mean pose, and one alone the fit
-                  bends it to: a guess either way)
+    constrained : a coarse search's hypothesis predicts only markers whose segment and those hanging from it have
+                  two markers among what it gathered (a body's limb none of whose markers is seen stays at the model's
+                  mean pose, and one alone the fit bends it to: a guess either way, in gates up to 12 cm)
     free_gate   : a marker the fit places only by the prior (no marker of its segment or below it in the fit) while
                   a marker of the segment above pins its joint is looked for within this instead (a fingertip: the
                   fit leaves the last joint near the mean pose, 1-3 cm off the bent finger's tip); 0: rig_gate
@@ -387,8 +387,8 @@ class HandTracker:
     def _drop_guesses(self, pred, seen):
         """With `constrained` settings: NaN (in place) the predictions (M, 3) of markers the seen ones (M,) bool do not
         pin: fewer than two seen on their segment or the segments hanging from it. (One alone: the fit bends the limb
-        to it. Markers further below pin a segment's joint, not its turn: Vicon.c3d's arm placed its shoulder blade
-        and chest markers one neighbour's spacing off, labelled on those neighbours in ~500 frames each.)"""
+        to it. Markers further below pin a segment's joint, not its turn.) A coarse search's hypotheses only: what
+        they gathered in its wide gates may be a neighbour's point."""
         if not self.set.constrained:
             return
         pred[~(self._segments()[2][:, seen].sum(1) >= 2)] = np.nan
@@ -548,7 +548,11 @@ class HandTracker:
 
     def _rig_pass(self, f, frame, cont, column, why, gate):
         """The rig fitted to this frame's labels: a labelled marker it leaves far off is disowned (a wrong
-        label the tracking carried), and markers the neighbours could not bring back are predicted by it."""
+        label the tracking carried), and markers the neighbours could not bring back are predicted by it, all of
+        them, so that neighbours compete for their points (a marker the fit places by the prior alone may find none
+        in its gate; leaving its prediction out let its neighbour take its point: Daphnee's SCAPl on SCAP_AA's).
+        A fit that does not explain the labelled markers predicts nothing (`_rig_explain`); segments nothing seen
+        pins are searched for by their geometry (`_find_groups`)."""
         self.rig_at = f
         obs = np.full((self.M, 3), np.nan)
         rows = (column[self.index] >= 0).nonzero()[0]
@@ -567,12 +571,11 @@ class HandTracker:
         seen = column[self.index] >= 0
         found = self._find_groups(frame, pred, seen)
         pred[rows] = np.nan
-        self._drop_guesses(pred, seen)
         gates = np.full(self.M, gate)
-        pred[found[0]] = found[1]
-        gates[found[0]] = EXACT
         if self.set.free_gate:
             gates[self._hanging(seen)] = self.set.free_gate
+        pred[found[0]] = found[1]
+        gates[found[0]] = EXACT
         before = seen
         got = self._assign(frame, pred, gates, cont, column, why)
         new = ((column[self.index] >= 0) & ~before).nonzero()[0]
