@@ -3,9 +3,13 @@ labelled on one core (CPU seconds of the process), as a multiple of real time, a
 previous position against every point of the frame, one Hungarian assignment) in the same process; the labels'
 recall and wrong rate against the truth beside it. Then a body take: both hands and the box with the
 subject's whole body reaching for it (`articap synth --body --raw`: the open body, Plug-in Gait), the body's
-markers left unlabelled among the anonymous points, which must not be taken for the hands' or the box's."""
+markers left unlabelled among the anonymous points, which must not be taken for the hands' or the box's. Then, when
+../shared/data is on the machine, a real body: Vicon.c3d's Daphnee made raw (pieces, swaps, ghosts) and labelled by
+her body rig (stage I fitted on the labelled capture, as the tests fit it), over four draws of the cuts."""
 import os
+import sys
 import time
+from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -23,6 +27,7 @@ from articap.solvers.label_hands import hand_entity
 from articap.solvers.labelling import Hinge, RigidPart, label_points
 
 RATE, FRAMES = 120.0, 960
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))   # conftest's Vicon.c3d body, as the tests fit it
 
 
 def brute_force(points, start):
@@ -65,6 +70,43 @@ def main():
     print(f"  recall {score['recall']:.2%} ({target(score['recall'], '>=', 0.995)}), wrong {score['wrong_rate']:.3%} "
           f"({target(score['wrong_rate'], '<=', 0.0005)})")
     body_take()
+    real_body()
+
+
+def real_body():
+    """Daphnee of Vicon.c3d (51 markers, 580 frames at 100 Hz, her 43 rig markers labelled) made raw four ways."""
+    import warnings
+
+    from conftest import SHARED_DATA, vicon_body
+
+    from articap.capture.formats import read_markers
+    from articap.pipelines.operations.body import body_labelled
+    from articap.solvers.body_landmarks import open_layout
+    from articap.solvers.label_hands import BODY_SETTINGS, rig_entity
+
+    path = SHARED_DATA / "c3d" / "Vicon.c3d"
+    if not path.is_file():
+        print(f"real body: skipped, {path} is not on this machine")
+        return
+    _, brig, _, _ = vicon_body(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")   # the file's own quirks (tests/test_c3d.py checks them)
+        stream = body_labelled(read_markers(path), open_layout("daphnee-vicon"))
+    body = rig_entity(brig.rig, "body", BODY_SETTINGS)
+    recall, wrong, cpu = [], [], 0.0
+    for seed in (7, 0, 1, 2):
+        raw, truth = make_raw(stream, np.random.default_rng(seed), swaps=6, ghosts_per_s=4.0)
+        t0 = time.process_time()
+        lab = label_points(raw.positions, [], [], [body])
+        cpu += time.process_time() - t0
+        names = list(truth["labels"])
+        score = score_labels(lab.column, truth["column"][:, [names.index(s) for s in lab.labels]])
+        recall.append(score["recall"])
+        wrong.append(score["wrong_rate"])
+    rt = 4 * stream.n_frames / stream.rate / cpu
+    print(f"real body (Vicon.c3d's Daphnee made raw, {len(body.labels)} markers, four draws): {rt:.1f}x real time; "
+          f"recall {min(recall):.1%}-{max(recall):.1%} ({target(min(recall), '>=', 0.995)}), "
+          f"wrong {min(wrong):.3%}-{max(wrong):.3%} ({target(max(wrong), '<=', 0.0005)})")
 
 
 def body_take():
