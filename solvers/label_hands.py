@@ -57,8 +57,16 @@ CHALLENGE_NEAR = 0.025
 #: a segment searched for by its geometry (RigSettings.group) is looked for among the free points this near
 #: (metres) where the rig's fit puts its markers
 GROUP_NEAR = 0.25
+#: ... and its markers not labelled, when two of them are, this near their own predictions
+PARTIAL_NEAR = 0.06
 #: point triples tried per segment search (its candidates are many and its tolerance wide)
 GROUP_TRIPLES = 3000
+#: a small segment's search (`_fit_group`): how far its inter-marker distances may be from the rest rig's (a
+#: fraction of its widest: Daphnee's pelvis, 28 cm wide, is 3.6 cm narrower seated), the matches fitted, the fit's
+#: iterations
+GROUP_LOOSE = 0.16
+GROUP_HYPOTHESES = 16
+GROUP_ITERATIONS = 8
 #: the gate of a marker whose point a search found (metres): that point, the assignment's checks still made
 EXACT = 1e-4
 #: core hypotheses judged by the rig when finding a hand
@@ -393,38 +401,86 @@ class HandTracker:
             return
         pred[~(self._segments()[2][:, seen].sum(1) >= 2)] = np.nan
 
-    def _find_groups(self, frame, pred, seen):
-        """Segments of `group` markers or more with fewer than two seen (M,) bool, each searched for among the free
-        points within GROUP_NEAR of where the rig's fit pred (M, 3) puts its markers, by their rest geometry
-        (find_rigid; a match another one is as good as is left alone) -> (markers (n,), their points (n, 3)).
-        The fit alone cannot place them: what it sees (an arm) pins their joint, not their turn."""
+    def _find_groups(self, frame, pred, mine):
+        """Segments of three markers or more not all labelled (mine (M,): each marker's point, -1 none) searched for
+        among the free points within GROUP_NEAR of where the rig's fit pred (M, 3) puts their markers -> (markers
+        (n,), their points (n, 3)). The fit alone cannot place them: what it sees (an arm) pins their joint, not
+        their turn. A segment of `group` markers or more (a thorax), fewer than two of them labelled, by its rest
+        geometry (find_rigid; a match another one is as good as is left alone); a smaller one (a pelvis, whose
+        spacing the seated hips' blend changes by up to 4 cm) by the rig (`_fit_group`)."""
         rows, at = [], []
         if not self.set.group:
             return np.zeros(0, int), np.zeros((0, 3))
+        seen = mine >= 0
         free = frame.free.nonzero()[0]
         for g in self._groups():
-            if seen[g].sum() >= 2 or not np.isfinite(pred[g, 0]).all():
+            big = len(g) >= self.set.group
+            if seen[g].all() or (big and seen[g].sum() >= 2) or not np.isfinite(pred[g, 0]).all():
                 continue
-            cand = free[pairwise(frame.pts[free], pred[g]).min(1) < GROUP_NEAR]
-            if len(cand) < 3:
+            # a segment partly labelled looks for the rest near their own predictions only
+            near, reach = (pred[g], GROUP_NEAR) if seen[g].sum() < 2 else (pred[g[~seen[g]]], PARTIAL_NEAR)
+            cand = free[pairwise(frame.pts[free], near).min(1) < reach]
+            if not len(cand) or len(cand) + seen[g].sum() < 3:
                 continue
-            tol = self.set.group_tol
-            hit = best_unique(find_rigid(self.rest[g], frame.pts[cand], tol=tol, fit_gate=tol,
-                                         min_found=max(3, -(-2 * len(g) // 3)), limit=GROUP_TRIPLES),
-                              margin=self.cfg.tie_rms)
-            if hit is not None:
-                on = hit.points >= 0
+            if big:
+                tol = self.set.group_tol
+                hit = best_unique(find_rigid(self.rest[g], frame.pts[cand], tol=tol, fit_gate=tol,
+                                             min_found=max(3, -(-2 * len(g) // 3)), limit=GROUP_TRIPLES),
+                                  margin=self.cfg.tie_rms)
+                got = None if hit is None else np.where(hit.points >= 0, cand[np.maximum(hit.points, 0)], -1)
+            else:
+                got = self._fit_group(frame, g, cand, mine)
+            if got is not None:
+                on = (got >= 0) & ~seen[g]
                 rows.append(g[on])
-                at.append(frame.pts[cand[hit.points[on]]])
+                at.append(frame.pts[got[on]])
         if not rows:
             return np.zeros(0, int), np.zeros((0, 3))
         return np.concatenate(rows), np.concatenate(at)
 
+    def _fit_group(self, frame, g, cand, mine):
+        """A small segment g (markers) among the points cand and those its labelled markers hold (mine (M,)): the
+        loose matches of its rest geometry (GROUP_LOOSE) that keep those labels and add a marker, each added to the
+        labels and the rig fitted to them (one batch, from the last fit, plain squares first: the robust loss would
+        give up points the last fit leaves 10 cm off); the one whose fit leaves g's markers within group_tol of
+        their points (and the others within rig_disown), the only one with as many markers -> (len(g),) the point
+        of each marker (-1 none), or None."""
+        from .kinematics import positions
+        from .marker_solve import FrameProblem, solve_frames
+
+        held = mine[g]
+        pool = np.concatenate([cand, held[held >= 0]])
+        rest = self.rest[g]
+        tol = max(GROUP_LOOSE * np.sqrt(((rest[:, None] - rest[None]) ** 2).sum(-1)).max(), self.set.group_tol)
+        hits = find_rigid(rest, frame.pts[pool], tol=tol, fit_gate=tol, min_found=3, limit=GROUP_TRIPLES)
+        pts = np.array([np.where(h.points >= 0, pool[np.maximum(h.points, 0)], -1) for h in hits]).reshape(-1, len(g))
+        keeps = ((pts == held) | (held < 0)).all(1) & ((pts >= 0) & (held < 0)).any(1)
+        pts = pts[keeps][:GROUP_HYPOTHESES]
+        if not len(pts) or self.rig_fit is None:
+            return None
+        obs = np.where((mine >= 0)[:, None], frame.pts[np.maximum(mine, 0)], np.nan)
+        hyp = np.repeat(obs[None], len(pts), 0)
+        hyp[:, g] = np.where((pts >= 0)[..., None], frame.pts[pts], np.nan)
+        kin = self._kinematics()
+        R, t = (np.repeat(a, len(pts), 0) for a in self.rig_fit)
+        for robust in (False, True):
+            R, t, _ = solve_frames(FrameProblem(kin, hyp, self.fit_cfg, robust=robust), R, t, GROUP_ITERATIONS)
+        self.rig_fits += 1
+        res = np.linalg.norm(positions(kin, R, t) - hyp, axis=-1)             # (H, M), NaN unseen
+        others = np.delete(res, g, axis=1)
+        ok = (np.nanmax(res[:, g], 1) < self.set.group_tol) & (np.nanmax(others, 1) < self.set.rig_disown)
+        if not ok.any():
+            return None
+        n = (pts >= 0).sum(1)
+        best = int(np.argmax(np.where(ok, n, -1)))
+        rivals = ok & (n == n[best]) & (pts != pts[best]).any(1)
+        return None if rivals.any() else pts[best]
+
     def _groups(self):
-        """The rig's markers by their most weighted joint, the segments with at least `group` of them."""
+        """The rig's markers by their most weighted joint, the segments with at least three of them."""
         if not hasattr(self, "_grp"):
             dom = np.argmax(self._kinematics().W, 1)
-            self._grp = [g for j in np.unique(dom) if len(g := np.flatnonzero(dom == j)) >= self.set.group]
+            self._grp = [g for j in np.unique(dom) if len(g := np.flatnonzero(dom == j)) >= 3]
         return self._grp
 
     def _hanging(self, seen) -> np.ndarray:
@@ -569,7 +625,7 @@ class HandTracker:
             self.disowned += len(off)
             rows = np.setdiff1d(rows, off)
         seen = column[self.index] >= 0
-        found = self._find_groups(frame, pred, seen)
+        found = self._find_groups(frame, pred, column[self.index])
         pred[rows] = np.nan
         gates = np.full(self.M, gate)
         if self.set.free_gate:

@@ -99,11 +99,12 @@ def test_real_vicon_box_made_raw_gets_its_labels_back(tmp_path):
 def test_real_vicon_body_made_raw_is_labelled_where_its_rig_pins_it():
     """Daphnee of Vicon.c3d made raw, labelled by her body rig (stage I fitted on the labelled capture). The arm is
     found first (the core); the thorax, which nothing the arm pins brings back, by its rest geometry near where the
-    rig's fit puts it; the rig's pass predicts every marker, so neighbours compete for their points, from a fit that
-    explains the labelled markers (a warm start left far off once the thorax was found put the shoulder blade's
-    SCAPl on SCAP_AA's point). Recall 91-92 % with none wrong over four draws (47 % and 3.5-4.3 % wrong before);
-    what is left out is mostly the pelvis (four blended markers, up to 37 mm off the rest rig's spacing in her
-    seated pose), never guessed."""
+    rig's fit puts it; the pelvis, whose spacing her seated hips' blend narrows by 3.6 cm, by loose matches of its
+    geometry each fitted with the rig; the rig's pass predicts every marker, so neighbours compete for their points,
+    from a fit that explains the labelled markers (a warm start left far off once the thorax was found put the
+    shoulder blade's SCAPl on SCAP_AA's point). Recall 96.7-97.9 % with none wrong over four draws (47 % and
+    3.5-4.3 % wrong before); what is left out is mostly the upper arm's soft-tissue markers in fast turns, where the
+    rig leaves them over 2 cm off, never guessed."""
     import warnings
 
     from conftest import vicon_body
@@ -123,7 +124,7 @@ def test_real_vicon_body_made_raw_is_labelled_where_its_rig_pins_it():
     lab = label_points(raw.positions, [], [], [rig_entity(brig.rig, "body", BODY_SETTINGS)])
     names = list(truth["labels"])
     score = score_labels(lab.column, truth["column"][:, [names.index(s) for s in lab.labels]])
-    assert score["recall"] >= 0.88 and score["wrong_rate"] <= 0.0005, score
+    assert score["recall"] >= 0.95 and score["wrong_rate"] <= 0.0005, score
 
 
 def _cluster_object(stream, labels):
