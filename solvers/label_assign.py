@@ -10,10 +10,11 @@ from scipy.optimize import linear_sum_assignment
 from .label_kernels import gated_cost, pairwise, runner_up  # noqa: F401  (pairwise: the labellers')
 
 #: why a marker's sample is not labelled (Labelling.why)
-LABELLED, NONE_NEAR, AMBIGUOUS, NEARER_OTHER, NOT_FOUND, BAD_FIT, FOREIGN = range(7)
+LABELLED, NONE_NEAR, AMBIGUOUS, NEARER_OTHER, NOT_FOUND, BAD_FIT, FOREIGN, DISAGREE = range(8)
 WHY = {NONE_NEAR: "no point near its prediction", AMBIGUOUS: "two points as near (ambiguous)",
        NEARER_OTHER: "as near another marker's prediction", NOT_FOUND: "its part or hand not found",
-       BAD_FIT: "off the fitted pose", FOREIGN: "its point's trajectory was another marker"}
+       BAD_FIT: "off the fitted pose", FOREIGN: "its point's trajectory was another marker",
+       DISAGREE: "the passes forward and backward in time disagree"}
 BIG = 1e6
 
 
@@ -35,6 +36,10 @@ class LabelConfig:
     identity    : trajectory identity (label_identity): a run another marker held is not taken for ours. It trusts
                   the labels made so far, so it is off where they are 2-3 % wrong (hands from the layout's mean
                   shape, before stage I), where it would lock their mistakes in
+    both_ways   : label forward and backward in time and keep what the passes agree on, a sample only one of them
+                  labels where its point is nobody else's (articap.solvers.labelling.label_points): twice the time;
+                  a body's markers lost in one direction (a pelvis only found once seen whole, a soft-tissue marker
+                  the rig loses in a fast turn) are held by the other
     """
 
     gate: float = 0.012
@@ -49,6 +54,7 @@ class LabelConfig:
     refind_every: int = 4
     tie_rms: float = 0.0005
     identity: bool = True
+    both_ways: bool = False
 
 
 class Frame:

@@ -66,7 +66,7 @@ GROUP_TRIPLES = 3000
 #: iterations
 GROUP_LOOSE = 0.16
 GROUP_HYPOTHESES = 16
-GROUP_ITERATIONS = 8
+GROUP_ITERATIONS = 16
 #: the gate of a marker whose point a search found (metres): that point, the assignment's checks still made
 EXACT = 1e-4
 #: core hypotheses judged by the rig when finding a hand
@@ -454,7 +454,10 @@ class HandTracker:
         tol = max(GROUP_LOOSE * np.sqrt(((rest[:, None] - rest[None]) ** 2).sum(-1)).max(), self.set.group_tol)
         hits = find_rigid(rest, frame.pts[pool], tol=tol, fit_gate=tol, min_found=3, limit=GROUP_TRIPLES)
         pts = np.array([np.where(h.points >= 0, pool[np.maximum(h.points, 0)], -1) for h in hits]).reshape(-1, len(g))
-        keeps = ((pts == held) | (held < 0)).all(1) & ((pts >= 0) & (held < 0)).any(1)
+        # the labels kept, a marker added; found from scratch, every marker shown (three leave a pelvis free to
+        # slide a hip's width along the bent spine's fit)
+        whole = (pts >= 0).all(1) if (held < 0).all() else True
+        keeps = ((pts == held) | (held < 0)).all(1) & ((pts >= 0) & (held < 0)).any(1) & whole
         pts = pts[keeps][:GROUP_HYPOTHESES]
         if not len(pts) or self.rig_fit is None:
             return None

@@ -29,6 +29,7 @@ import numpy as np
 from .label_assign import (
     AMBIGUOUS,
     BAD_FIT,
+    DISAGREE,
     FOREIGN,
     LABELLED,
     NEARER_OTHER,
@@ -415,8 +416,45 @@ def label_points(points: np.ndarray, parts=(), hinges=(), hands=(), *, prior=Non
     hands : articap.solvers.label_hands.HandEntity per hand
     prior : (T, K) int, the column the input's own label puts each marker on (-1 none), K = the markers of
         parts then hands in order; kept where it agrees with the geometry
+    cfg.both_ways : the frames labelled forward and backward, the two merged (`merge_passes`)
     -> Labelling
     """
+    if not cfg.both_ways:
+        return _label_pass(points, parts, hinges, hands, prior, cfg)
+    fwd = _label_pass(points, parts, hinges, hands, prior, cfg)
+    back = _label_pass(np.asarray(points)[::-1], parts, hinges, hands, None if prior is None else prior[::-1], cfg)
+    return merge_passes(fwd, back)
+
+
+def merge_passes(fwd: Labelling, back: Labelling) -> Labelling:
+    """A forward pass and a backward one (its frames reversed) made one: a sample both label alike, or one labels
+    and the other leaves out, is kept; the passes labelling a marker on two points leave it out (DISAGREE), and so
+    does a point the merge would give two markers. Poses: the forward pass's, the backward's where it has none."""
+    f, b = fwd.column, back.column[::-1]
+    column = np.where(f == b, f, np.where(f < 0, b, np.where(b < 0, f, -1)))
+    why = np.where(column >= 0, LABELLED, np.where((f >= 0) & (b >= 0), DISAGREE, fwd.why)).astype(np.int8)
+    # a point given to two markers (each pass gave it to one): neither
+    T, K = column.shape
+    order = np.argsort(np.where(column >= 0, column, -1 - np.arange(K)), axis=1, kind="stable")
+    s = np.take_along_axis(column, order, 1)
+    dup = np.zeros_like(column, bool)
+    twin = (s[:, 1:] == s[:, :-1]) & (s[:, 1:] >= 0)
+    np.put_along_axis(dup, order[:, 1:], twin, 1)
+    dup_prev = np.zeros_like(column, bool)
+    np.put_along_axis(dup_prev, order[:, :-1], twin, 1)
+    dup |= dup_prev
+    column[dup] = -1
+    why[dup] = DISAGREE
+    poses = {}
+    for name, (R, t) in fwd.poses.items():
+        Rb, tb = (a[::-1] for a in back.poses[name])
+        gap = ~np.isfinite(t[:, 0])
+        poses[name] = (np.where(gap[:, None, None], Rb, R), np.where(gap[:, None], tb, t))
+    return Labelling(fwd.labels, column, why, poses)
+
+
+def _label_pass(points, parts, hinges, hands, prior, cfg) -> Labelling:
+    """One pass of label_points over the frames in their order."""
     points = np.asarray(points, float)
     T, P, _ = points.shape
     labels = tuple(lab for e in (*parts, *hands) for lab in e.labels)

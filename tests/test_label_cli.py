@@ -102,9 +102,10 @@ def test_real_vicon_body_made_raw_is_labelled_where_its_rig_pins_it():
     rig's fit puts it; the pelvis, whose spacing her seated hips' blend narrows by 3.6 cm, by loose matches of its
     geometry each fitted with the rig; the rig's pass predicts every marker, so neighbours compete for their points,
     from a fit that explains the labelled markers (a warm start left far off once the thorax was found put the
-    shoulder blade's SCAPl on SCAP_AA's point). Recall 96.7-97.9 % with none wrong over four draws (47 % and
-    3.5-4.3 % wrong before); what is left out is mostly the upper arm's soft-tissue markers in fast turns, where the
-    rig leaves them over 2 cm off, never guessed."""
+    shoulder blade's SCAPl on SCAP_AA's point). One pass forward: recall 96.7-97.9 % with none wrong over four
+    draws (47 % and 3.5-4.3 % wrong before); what it leaves out is mostly the upper arm's soft-tissue markers in
+    fast turns, where the rig leaves them over 2 cm off, and what is lost before it is found, never guessed. Both
+    ways in time (`articap label --body`, the next test): 99.4-99.95 %, none wrong."""
     import warnings
 
     from conftest import vicon_body
@@ -370,3 +371,51 @@ def test_a_raw_range_of_motion_capture_is_labelled_for_stage_one():
     # the mean shape's rates (stage I, robust and on its best-seen frames, fits them as well as the true labels:
     # 0.27-0.32 mm rms against 0.27-0.30 measured on two seeds)
     assert labelled.sum() - wrong.sum() >= 0.85 * hands.visible.sum() and wrong.sum() <= 0.03 * labelled.sum()
+
+
+def test_label_cli_body_on_a_real_vicon_capture_made_raw(tmp_path, capsys):
+    """A lab's own route on Vicon.c3d: the box made an object (new-object), Daphnee a subject with her body (the
+    daphnee-vicon layout, body stage I on the labelled capture), the capture written raw (every label removed,
+    pieces, swaps, ghosts) and labelled by `articap label --body`: her samples in the written C3D are the true
+    markers' (recall >= 99 %, none wrong: 99.95 % on this draw, 99.4-99.95 % over four), the box's too (99.9 %)."""
+    import warnings
+    from dataclasses import replace
+
+    from articap.capture.formats import read_markers, write_markers
+    from articap.pipelines.files.project import new_subject, read_subject, write_subject
+    from articap.pipelines.operations.body import stage_one
+    from articap.pipelines.operations.new_object import run_new_object
+
+    path = shared_data("c3d", "Vicon.c3d")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")   # the file's own quirks (tests/test_c3d.py checks them)
+        stream = read_markers(path)
+        run_new_object(tmp_path / "boite", path, base=[s for s in stream.labels if s.startswith("boite:")])
+        sub = new_subject(tmp_path / "daphnee", {})
+        write_subject(replace(sub, raw={**sub.raw, "body": {"model": "open", "layout": "daphnee-vicon"}}))
+        fitted, info = stage_one(read_subject(tmp_path / "daphnee", hands_optional=True), stream)
+    write_subject(fitted)
+    raw, truth = make_raw(stream, np.random.default_rng(7), swaps=6, ghosts_per_s=4.0)
+    write_markers(raw, tmp_path / "raw.c3d")
+    out = tmp_path / "labelled.c3d"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["label", str(tmp_path / "raw.c3d"), "--object", str(tmp_path / "boite"), "--subject",
+                     str(tmp_path / "daphnee"), "--body", "--out", str(out)]) == 0
+    assert "boite:base: found in" in capsys.readouterr().out
+    got = read_markers(out)
+    true_pos = np.where(raw.visible[..., None], raw.positions, np.nan)
+    labels = list(truth["labels"])
+    for prefix, least in (("Daphnee:", 0.99), ("boite:", 0.995)):
+        # the written capture names her markers as her layout does (no prefix), the box's as object.json does
+        pairs = [(i, n) for i, s in enumerate(labels) if s.startswith(prefix)
+                 for n in [next((n for n in (s[len(prefix):], s) if n in got.labels), None)] if n]
+        assert len(pairs) >= 0.8 * sum(s.startswith(prefix) for s in labels), (prefix, pairs)
+        cols = truth["column"][:, [i for i, _ in pairs]]
+        T = np.arange(len(cols))[:, None]
+        want = np.where((cols >= 0)[..., None], true_pos[T, np.maximum(cols, 0)], np.nan)
+        a = got.select([n for _, n in pairs]).positions
+        labelled = np.isfinite(a[..., 0])
+        right = labelled & (np.linalg.norm(a - want, axis=-1) < 1e-5)   # C3D float32 mm
+        assert (labelled & ~right).sum() == 0, prefix
+        assert right.sum() >= least * (cols >= 0).sum(), (prefix, right.sum() / (cols >= 0).sum())

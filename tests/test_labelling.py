@@ -334,3 +334,25 @@ def test_a_foreign_trajectory_lost_for_a_few_frames_stays_foreign_in_a_new_slot(
             assert not ident.foreign(np.array([0]), np.array([2]))[0]
         column[f, 0] = 0 if f < 10 else -1
         ident.end(f)
+
+
+def test_merging_the_two_passes_keeps_agreement_and_one_sided_labels_only_where_unclaimed():
+    """merge_passes: labels both passes give alike, or one gives and the other leaves out, are kept; two passes
+    putting a marker on two points leave it out (DISAGREE), and so does a point the merge would give two markers."""
+    from articap.solvers.label_assign import DISAGREE, LABELLED, NONE_NEAR
+    from articap.solvers.labelling import Labelling, merge_passes
+
+    fwd = np.array([[0, 1, -1, 3],      # frame 0: markers 0, 1 agreed; 2 only backward; 3 disagrees
+                    [0, -1, 2, 4]])     # frame 1: marker 1 only backward, on point 2 that forward gave marker 2
+    back = np.array([[0, 1, 2, 5],
+                     [0, 2, -1, 4]])
+    why = np.where(fwd >= 0, LABELLED, NONE_NEAR).astype(np.int8)
+    R, t = np.tile(np.eye(3), (2, 1, 1)), np.array([[0.0, 0, 0], [np.nan] * 3])
+    a = Labelling(("a", "b", "c", "d"), fwd, why, {"p": (R, t)})
+    b = Labelling(a.labels, back[::-1], why[::-1], {"p": (R, np.array([[5.0, 0, 0], [1.0, 0, 0]]))})
+    m = merge_passes(a, b)
+    assert m.column.tolist() == [[0, 1, 2, -1], [0, -1, -1, 4]]
+    assert m.why[0, 3] == DISAGREE and m.why[1, 1] == DISAGREE and m.why[1, 2] == DISAGREE
+    assert (m.why[m.column >= 0] == LABELLED).all()
+    # the forward pass's pose kept, the backward one's (frames reversed) where it has none
+    assert m.poses["p"][1].tolist() == [[0.0, 0, 0], [5.0, 0, 0]]

@@ -104,7 +104,8 @@ def label_if_raw(stream, obj=None, subject=None, *, wanted=()):
 
 def label_capture(stream, obj, calib=None, subject=None, *, config=None, left_fix=None, body=False):
     """Label a capture (module docstring) -> (MarkerStream, report dict: articap.solvers.label_report). obj None:
-    the subject's hands alone (a range-of-motion capture). body : the subject's body markers labelled too (entities)."""
+    the subject's hands alone (a range-of-motion capture). body : the subject's body markers labelled too (entities);
+    then, unless `config` says otherwise, forward and backward in time (LabelConfig.both_ways)."""
     from articap.capture.layout import match_labels
     from articap.solvers.label_assign import LabelConfig
     from articap.solvers.label_report import label_report
@@ -116,6 +117,8 @@ def label_capture(stream, obj, calib=None, subject=None, *, config=None, left_fi
     if obj is not None and not obj.has_markers:
         raise MarkerDataError(f"{src}: object {obj.name} has no markers in object.json: nothing to label it by")
     parts, hinges, hands = entities(obj, calib, subject, left_fix=left_fix, body=body)
+    if config is None:
+        config = LabelConfig(both_ways=any(h.name == "body" for h in hands))
     ours = [lab for e in (*parts, *hands) for lab in e.labels]
     named = match_labels(ours, stream.labels, subject=None if obj is None else obj.name)
     anon = anonymous_columns(stream)
@@ -130,7 +133,7 @@ def label_capture(stream, obj, calib=None, subject=None, *, config=None, left_fi
         if lab in named:
             i = where[named[lab]]
             prior[stream.visible[:, named[lab]], k] = i
-    lab = label_points(pos, parts, hinges, hands, prior=prior, cfg=config or LabelConfig())
+    lab = label_points(pos, parts, hinges, hands, prior=prior, cfg=config)
     report = label_report(lab, [stream.labels[c] for c in cand], prior, rate=stream.rate)
     out = _labelled_stream(stream, lab, pos, cand, ours)
     if not report["totals"]["labelled"]:
@@ -197,9 +200,10 @@ def output_path(capture, out):
     return out / f"{capture.stem}{ext}"
 
 
-def label_file(capture, object_dir, *, out, subject_dir=None, topic=None) -> dict:
+def label_file(capture, object_dir, *, out, subject_dir=None, topic=None, body=False) -> dict:
     """`articap label`: read the capture, object.json (+ calib.json) and subject.json, label, write the labelled
-    capture and its report (<out>.labels.json) -> {"written": [paths], "report", "stream", "path"}."""
+    capture and its report (<out>.labels.json) -> {"written": [paths], "report", "stream", "path"}. body : the
+    subject's body markers too (subject.json's "body", its stage I fit predicting them)."""
     import json
     from pathlib import Path
 
@@ -210,11 +214,13 @@ def label_file(capture, object_dir, *, out, subject_dir=None, topic=None) -> dic
     obj = load_object(object_dir, meshes=False)
     calib = load_calibration(object_dir, obj) if not obj.is_rigid else None
     subject = read_subject(subject_dir, hands_optional=True) if subject_dir is not None else None
+    if body and (subject is None or subject.body is None or not subject.body.markers):
+        raise ArticapError(f"--body: {subject_dir or 'no --subject'}: subject.json has no body markers to label")
     stream = read_markers(capture, topic=topic)
     path = output_path(capture, out)
     if path.resolve() == Path(capture).resolve():
         raise ArticapError(f"--out {path}: is the capture itself; write the labelled capture beside it")
-    labelled, report = label_capture(stream, obj, calib, subject)
+    labelled, report = label_capture(stream, obj, calib, subject, body=body)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_markers(labelled.replace(meta={**labelled.meta, "source": str(capture)}), path)
     rep = path.with_name(path.name + ".labels.json")
