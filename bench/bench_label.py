@@ -5,7 +5,8 @@ recall and wrong rate against the truth beside it. Then a body take: both hands 
 subject's whole body reaching for it (`articap synth --body --raw`: the open body, Plug-in Gait), the body's
 markers left unlabelled among the anonymous points, which must not be taken for the hands' or the box's. Then, when
 ../shared/data is on the machine, a real body: Vicon.c3d's Daphnee made raw (pieces, swaps, ghosts) and labelled by
-her body rig (stage I fitted on the labelled capture, as the tests fit it), over four draws of the cuts."""
+her body rig (stage I fitted on the labelled capture, as the tests fit it), over four draws of the cuts, one pass
+forward and both ways in time (what `articap label --body` runs)."""
 import os
 import sys
 import time
@@ -23,6 +24,7 @@ from articap.sim.interaction import hand_models, simulate_interaction
 from articap.sim.objects import procedural_objects
 from articap.sim.raw_captures import make_raw, score_labels
 from articap.solvers.hand_fit import hand_rig
+from articap.solvers.label_assign import LabelConfig
 from articap.solvers.label_hands import hand_entity
 from articap.solvers.labelling import Hinge, RigidPart, label_points
 
@@ -93,20 +95,23 @@ def real_body():
         warnings.simplefilter("ignore")   # the file's own quirks (tests/test_c3d.py checks them)
         stream = body_labelled(read_markers(path), open_layout("daphnee-vicon"))
     body = rig_entity(brig.rig, "body", BODY_SETTINGS)
-    recall, wrong, cpu = [], [], 0.0
+    names = list(stream.labels)
+    rows = {False: [], True: []}
+    cpu = 0.0
     for seed in (7, 0, 1, 2):
         raw, truth = make_raw(stream, np.random.default_rng(seed), swaps=6, ghosts_per_s=4.0)
-        t0 = time.process_time()
-        lab = label_points(raw.positions, [], [], [body])
-        cpu += time.process_time() - t0
-        names = list(truth["labels"])
-        score = score_labels(lab.column, truth["column"][:, [names.index(s) for s in lab.labels]])
-        recall.append(score["recall"])
-        wrong.append(score["wrong_rate"])
+        col = truth["column"][:, [names.index(s) for s in body.labels]]
+        for both in (False, True):
+            t0 = time.process_time()
+            lab = label_points(raw.positions, [], [], [body], cfg=LabelConfig(both_ways=both))
+            cpu += (time.process_time() - t0) if both else 0.0
+            score = score_labels(lab.column, col)
+            rows[both].append((score["recall"], score["wrong_rate"]))
     rt = 4 * stream.n_frames / stream.rate / cpu
-    print(f"real body (Vicon.c3d's Daphnee made raw, {len(body.labels)} markers, four draws): {rt:.1f}x real time; "
-          f"recall {min(recall):.1%}-{max(recall):.1%} ({target(min(recall), '>=', 0.995)}), "
-          f"wrong {min(wrong):.3%}-{max(wrong):.3%} ({target(max(wrong), '<=', 0.0005)})")
+    (r1, w1), (r2, w2) = (np.array(rows[b]).T for b in (False, True))
+    print(f"real body (Vicon.c3d's Daphnee made raw, {len(body.labels)} markers, four draws): both ways {rt:.1f}x real "
+          f"time, recall {r2.min():.2%}-{r2.max():.2%} ({target(r2.min(), '>=', 0.995)}), wrong {w2.max():.3%} "
+          f"({target(w2.max(), '<=', 0.0005)}); one pass forward {r1.min():.1%}-{r1.max():.1%}, wrong {w1.max():.3%}")
 
 
 def body_take():
