@@ -592,18 +592,39 @@ class HandTracker:
             return None
         return x
 
-    def _rig_explain(self, obs, rows):
+    def _rig_explain(self, f, obs, rows):
         """The rig fitted to obs (M, 3) from its last fit, and again from scratch when that leaves more than two of
-        the seen markers `rows` beyond rig_disown (a warm start far off: a segment found meanwhile) -> (the fit's
-        markers (M, 3) or None, the rows it leaves beyond rig_disown)."""
+        the seen markers `rows` off (`_off`: a warm start far off, a segment found meanwhile) -> (the fit's markers
+        (M, 3) or None, the rows it leaves off)."""
         for cold in (False, True):
             pred = self._rig_predict(obs, cold=cold, check=False)
             if pred is None:
                 continue
-            off = rows[np.linalg.norm(pred[rows] - obs[rows], axis=1) > self.set.rig_disown]
+            off = self._off(f, pred, obs, rows)
             if len(off) <= 2:
                 break
         return pred, (off if pred is not None else rows)
+
+    def _off(self, f, pred, obs, rows):
+        """The rows (seen markers) the fit pred (M, 3) leaves beyond rig_disown of obs (M, 3), but for those whose
+        residual moved less than half that since their last rig pass (at most 2 RIG_EVERY frames ago): a skin
+        marker the stage-I rig models 1-3 cm off in a fast turn (Daphnee's over the biceps), its residual changing
+        by 1-27 mm a pass, where a label carried onto a neighbour (49 mm or more away on her arm) jumps."""
+        res = pred[rows] - obs[rows]
+        far = np.linalg.norm(res, axis=1) > self.set.rig_disown
+        if hasattr(self, "res_at"):
+            recent = f - self.res_at[rows] <= 2 * RIG_EVERY
+            steady = np.linalg.norm(res - self.res_prev[rows], axis=1) < 0.5 * self.set.rig_disown
+            far &= ~(recent & steady)
+        return rows[far]
+
+    def _keep_residuals(self, f, pred, obs, rows):
+        """The labelled rows' residuals of this pass, for `_off` at the next."""
+        if not hasattr(self, "res_at"):
+            self.res_prev = np.zeros((self.M, 3))
+            self.res_at = np.full(self.M, -10 ** 9)
+        self.res_prev[rows] = pred[rows] - obs[rows]
+        self.res_at[rows] = f
 
     def _rig_pass(self, f, frame, cont, column, why, gate):
         """The rig fitted to this frame's labels: a labelled marker it leaves far off is disowned (a wrong
@@ -616,7 +637,7 @@ class HandTracker:
         obs = np.full((self.M, 3), np.nan)
         rows = (column[self.index] >= 0).nonzero()[0]
         obs[rows] = frame.pts[column[self.index[rows]]]
-        pred, off = self._rig_explain(obs, rows)
+        pred, off = self._rig_explain(f, obs, rows)
         if pred is None or len(off) > 2:
             return 0
         if len(off):
@@ -627,6 +648,7 @@ class HandTracker:
             self.last[off] = -1
             self.disowned += len(off)
             rows = np.setdiff1d(rows, off)
+        self._keep_residuals(f, pred, obs, rows)
         seen = column[self.index] >= 0
         found = self._find_groups(frame, pred, column[self.index])
         pred[rows] = np.nan

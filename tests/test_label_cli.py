@@ -102,10 +102,11 @@ def test_real_vicon_body_made_raw_is_labelled_where_its_rig_pins_it():
     rig's fit puts it; the pelvis, whose spacing her seated hips' blend narrows by 3.6 cm, by loose matches of its
     geometry each fitted with the rig; the rig's pass predicts every marker, so neighbours compete for their points,
     from a fit that explains the labelled markers (a warm start left far off once the thorax was found put the
-    shoulder blade's SCAPl on SCAP_AA's point). One pass forward: recall 96.7-97.9 % with none wrong over four
-    draws (47 % and 3.5-4.3 % wrong before); what it leaves out is mostly the upper arm's soft-tissue markers in
-    fast turns, where the rig leaves them over 2 cm off, and what is lost before it is found, never guessed. Both
-    ways in time (`articap label --body`, the next test): 99.4-99.95 %, none wrong."""
+    shoulder blade's SCAPl on SCAP_AA's point), and a marker the fit leaves beyond 25 mm is disowned only when its
+    residual jumped since the last pass (the upper arm's soft-tissue markers drift 2-3 cm off in fast turns). One
+    pass forward: recall 97.2-98.3 % with none wrong over four draws (47 % and 3.5-4.3 % wrong before); what it
+    leaves out is mostly what is lost before it is found, never guessed. Both ways in time (`articap label --body`,
+    the next test): 99.71-99.95 %, none wrong."""
     import warnings
 
     from conftest import vicon_body
@@ -377,7 +378,7 @@ def test_label_cli_body_on_a_real_vicon_capture_made_raw(tmp_path, capsys):
     """A lab's own route on Vicon.c3d: the box made an object (new-object), Daphnee a subject with her body (the
     daphnee-vicon layout, body stage I on the labelled capture), the capture written raw (every label removed,
     pieces, swaps, ghosts) and labelled by `articap label --body`: her samples in the written C3D are the true
-    markers' (recall >= 99 %, none wrong: 99.95 % on this draw, 99.4-99.95 % over four), the box's too (99.9 %)."""
+    markers' (recall >= 99.5 %, none wrong: 99.71-99.95 % over four draws), the box's too (99.9 %)."""
     import warnings
     from dataclasses import replace
 
@@ -406,7 +407,7 @@ def test_label_cli_body_on_a_real_vicon_capture_made_raw(tmp_path, capsys):
     got = read_markers(out)
     true_pos = np.where(raw.visible[..., None], raw.positions, np.nan)
     labels = list(truth["labels"])
-    for prefix, least in (("Daphnee:", 0.99), ("boite:", 0.995)):
+    for prefix, least in (("Daphnee:", 0.995), ("boite:", 0.995)):
         # the written capture names her markers as her layout does (no prefix), the box's as object.json does
         pairs = [(i, n) for i, s in enumerate(labels) if s.startswith(prefix)
                  for n in [next((n for n in (s[len(prefix):], s) if n in got.labels), None)] if n]
