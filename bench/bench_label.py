@@ -10,6 +10,7 @@ forward and both ways in time (what `articap label --body` runs)."""
 import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -24,7 +25,6 @@ from articap.sim.interaction import hand_models, simulate_interaction
 from articap.sim.objects import procedural_objects
 from articap.sim.raw_captures import make_raw, score_labels
 from articap.solvers.hand_fit import hand_rig
-from articap.solvers.label_assign import LabelConfig
 from articap.solvers.label_hands import hand_entity
 from articap.solvers.labelling import Hinge, RigidPart, label_points
 
@@ -94,22 +94,22 @@ def real_body():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # the file's own quirks (tests/test_c3d.py checks them)
         stream = body_labelled(read_markers(path), open_layout("daphnee-vicon"))
-    body = rig_entity(brig.rig, "body", BODY_SETTINGS)
+    bodies = {both: rig_entity(brig.rig, "body", replace(BODY_SETTINGS, both_ways=both)) for both in (False, True)}
     names = list(stream.labels)
     rows = {False: [], True: []}
     cpu = 0.0
     for seed in (7, 0, 1, 2):
         raw, truth = make_raw(stream, np.random.default_rng(seed), swaps=6, ghosts_per_s=4.0)
-        col = truth["column"][:, [names.index(s) for s in body.labels]]
-        for both in (False, True):
+        col = truth["column"][:, [names.index(s) for s in bodies[True].labels]]
+        for both, body in bodies.items():
             t0 = time.process_time()
-            lab = label_points(raw.positions, [], [], [body], cfg=LabelConfig(both_ways=both))
+            lab = label_points(raw.positions, [], [], [body])
             cpu += (time.process_time() - t0) if both else 0.0
             score = score_labels(lab.column, col)
             rows[both].append((score["recall"], score["wrong_rate"]))
     rt = 4 * stream.n_frames / stream.rate / cpu
     (r1, w1), (r2, w2) = (np.array(rows[b]).T for b in (False, True))
-    print(f"real body (Vicon.c3d's Daphnee made raw, {len(body.labels)} markers, four draws): both ways {rt:.1f}x real "
+    print(f"real body (Vicon.c3d's Daphnee made raw, {len(bodies[True].labels)} markers, four draws): both ways {rt:.1f}x real "
           f"time, recall {r2.min():.2%}-{r2.max():.2%} ({target(r2.min(), '>=', 0.995)}), wrong {w2.max():.3%} "
           f"({target(w2.max(), '<=', 0.0005)}); one pass forward {r1.min():.1%}-{r1.max():.1%}, wrong {w1.max():.3%}")
 

@@ -36,10 +36,6 @@ class LabelConfig:
     identity    : trajectory identity (label_identity): a run another marker held is not taken for ours. It trusts
                   the labels made so far, so it is off where they are 2-3 % wrong (hands from the layout's mean
                   shape, before stage I), where it would lock their mistakes in
-    both_ways   : label forward and backward in time and keep what the passes agree on, a sample only one of them
-                  labels where its point is nobody else's (articap.solvers.labelling.label_points): twice the time;
-                  a body's markers lost in one direction (a pelvis only found once seen whole, a soft-tissue marker
-                  the rig loses in a fast turn) are held by the other
     """
 
     gate: float = 0.012
@@ -54,7 +50,6 @@ class LabelConfig:
     refind_every: int = 4
     tie_rms: float = 0.0005
     identity: bool = True
-    both_ways: bool = False
 
 
 class Frame:

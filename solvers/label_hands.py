@@ -102,6 +102,9 @@ class RigSettings:
                   are searched for by their rest geometry near where the rig's fit puts them (`_find_groups`: a
                   body's thorax, which nothing the arm pins brings back); 0: none
     group_tol   : metres, how far the searched segment's inter-marker distances may be from the rest rig's
+    both_ways   : the rig's markers labelled forward and backward in time as well, the passes merged
+                  (articap.solvers.labelling.merge_passes: twice the time; a body's markers lost in one direction,
+                  a pelvis only found once seen whole, are held by the other)
     """
 
     rig_gate: float = RIG_GATE
@@ -117,13 +120,14 @@ class RigSettings:
     free_gate: float = FREE_GATE
     group: int = 0
     group_tol: float = 0.01
+    both_ways: bool = False
 
 
 #: a body's: skin markers over a whole person (tens of centimetres apart, a stage-I fit leaving some of them
 #: 5-15 mm off on a real capture: the upper arm's over the biceps and triceps)
 BODY_SETTINGS = RigSettings(rig_gate=0.02, rig_disown=0.025, explains=0.03, carry_sigma=0.08, near=0.08,
                             core="largest", coarse_gates=(0.12, 0.06, 0.03, 0.02, 0.012), constrained=True,
-                            free_gate=0.0, group=6)
+                            free_gate=0.0, group=6, both_ways=True)
 
 
 @dataclass(frozen=True, eq=False)

@@ -416,35 +416,49 @@ def label_points(points: np.ndarray, parts=(), hinges=(), hands=(), *, prior=Non
     hands : articap.solvers.label_hands.HandEntity per hand
     prior : (T, K) int, the column the input's own label puts each marker on (-1 none), K = the markers of
         parts then hands in order; kept where it agrees with the geometry
-    cfg.both_ways : the frames labelled forward and backward, the two merged (`merge_passes`)
-    -> Labelling
+    -> Labelling; an entity whose settings ask (RigSettings.both_ways: a body) is labelled backward in time too,
+    the passes merged for its markers (`merge_passes`)
     """
-    if not cfg.both_ways:
-        return _label_pass(points, parts, hinges, hands, prior, cfg)
     fwd = _label_pass(points, parts, hinges, hands, prior, cfg)
+    two = np.concatenate([np.zeros(0, bool), *(np.zeros(len(p.labels), bool) for p in parts),
+                          *(np.full(len(h.labels), h.settings.both_ways) for h in hands)])
+    if not two.any():
+        return fwd
     back = _label_pass(np.asarray(points)[::-1], parts, hinges, hands, None if prior is None else prior[::-1], cfg)
-    return merge_passes(fwd, back)
+    return merge_passes(fwd, back, two)
 
 
-def merge_passes(fwd: Labelling, back: Labelling) -> Labelling:
-    """A forward pass and a backward one (its frames reversed) made one: a sample both label alike, or one labels
-    and the other leaves out, is kept; the passes labelling a marker on two points leave it out (DISAGREE), and so
-    does a point the merge would give two markers. Poses: the forward pass's, the backward's where it has none."""
+def merge_passes(fwd: Labelling, back: Labelling, two=None) -> Labelling:
+    """A forward pass and a backward one (its frames reversed) made one for the markers `two` (K,) bool (None: all;
+    the others keep the forward pass's labels): where the passes label a marker on two points it is left out
+    (DISAGREE); a sample only the backward pass labels is added where its point is nobody else's in the frame and
+    its stretch of such samples runs into a frame both passes label alike (else DISAGREE). Poses: the forward pass's, the backward's where it has none."""
     f, b = fwd.column, back.column[::-1]
-    column = np.where(f == b, f, np.where(f < 0, b, np.where(b < 0, f, -1)))
-    why = np.where(column >= 0, LABELLED, np.where((f >= 0) & (b >= 0), DISAGREE, fwd.why)).astype(np.int8)
-    # a point given to two markers (each pass gave it to one): neither
-    T, K = column.shape
-    order = np.argsort(np.where(column >= 0, column, -1 - np.arange(K)), axis=1, kind="stable")
-    s = np.take_along_axis(column, order, 1)
-    dup = np.zeros_like(column, bool)
-    twin = (s[:, 1:] == s[:, :-1]) & (s[:, 1:] >= 0)
-    np.put_along_axis(dup, order[:, 1:], twin, 1)
-    dup_prev = np.zeros_like(column, bool)
-    np.put_along_axis(dup_prev, order[:, :-1], twin, 1)
-    dup |= dup_prev
-    column[dup] = -1
-    why[dup] = DISAGREE
+    two = np.ones(f.shape[1], bool) if two is None else np.asarray(two, bool)
+    split = two & (f >= 0) & (b >= 0) & (f != b)
+    column = np.where(split, -1, f)
+    why = np.where(split, DISAGREE, fwd.why).astype(np.int8)
+    # (frame, point) keys: a backward-only sample whose point another marker holds, or two of them want, is not added
+    P = int(max(f.max(), b.max())) + 1
+    t, k = np.nonzero(two & (f < 0) & (b >= 0))
+    key = t * P + b[t, k]
+    ht, hk = np.nonzero(column >= 0)
+    _, inv, n = np.unique(key, return_inverse=True, return_counts=True)
+    ok = ~np.isin(key, ht * P + column[ht, hk]) & (n[inv] == 1)
+    # ... and only a stretch that runs on, frame by frame, into a frame both passes agree on (a pass that lost the
+    # marker found it again where the other held it): the backward pass's own mistakes elsewhere are not taken
+    if len(t):
+        agree = two & (f >= 0) & (f == b)
+        only = np.zeros_like(agree)
+        only[t, k] = True
+        g = (agree | only).T                                          # (K, T)
+        start = g & ~np.hstack([np.zeros((g.shape[0], 1), bool), g[:, :-1]])
+        comp = np.cumsum(start.ravel()).reshape(g.shape)              # stretch ids, marker by marker
+        touched = np.bincount(comp.ravel(), weights=agree.T.ravel(), minlength=comp.max() + 1) > 0
+        ok &= touched[comp[k, t]]
+    column[t[ok], k[ok]] = b[t[ok], k[ok]]
+    why[t[ok], k[ok]] = LABELLED
+    why[t[~ok], k[~ok]] = DISAGREE
     poses = {}
     for name, (R, t) in fwd.poses.items():
         Rb, tb = (a[::-1] for a in back.poses[name])

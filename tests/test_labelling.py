@@ -336,23 +336,28 @@ def test_a_foreign_trajectory_lost_for_a_few_frames_stays_foreign_in_a_new_slot(
         ident.end(f)
 
 
-def test_merging_the_two_passes_keeps_agreement_and_one_sided_labels_only_where_unclaimed():
-    """merge_passes: labels both passes give alike, or one gives and the other leaves out, are kept; two passes
-    putting a marker on two points leave it out (DISAGREE), and so does a point the merge would give two markers."""
+def test_merging_the_two_passes_adds_only_backward_stretches_that_run_into_agreement():
+    """merge_passes: for the markers it merges, two passes putting a marker on two points leave it out (DISAGREE); a
+    stretch only the backward pass labels is added where it runs on into a frame both label alike and its points are
+    nobody else's; the other markers keep the forward pass's labels."""
     from articap.solvers.label_assign import DISAGREE, LABELLED, NONE_NEAR
     from articap.solvers.labelling import Labelling, merge_passes
 
-    fwd = np.array([[0, 1, -1, 3],      # frame 0: markers 0, 1 agreed; 2 only backward; 3 disagrees
-                    [0, -1, 2, 4]])     # frame 1: marker 1 only backward, on point 2 that forward gave marker 2
-    back = np.array([[0, 1, 2, 5],
-                     [0, 2, -1, 4]])
+    fwd = np.array([[-1, -1, 3, 7],    # a: found by the forward pass at frame 2, held by the backward one before
+                    [-1, 1, 4, -1],    # b: frame 0 backward only, on the point c holds (refused)
+                    [0, 1, -1, -1],    # c: agreed at 0, the passes disagree at 1, backward alone at 3 (an island)
+                    [0, -1, -1, -1]])  # d: not merged, the forward pass's
+    back = np.array([[5, 3, 3, 8],
+                     [5, 1, 5, 9],
+                     [0, 1, -1, -1],
+                     [0, -1, 6, -1]])
     why = np.where(fwd >= 0, LABELLED, NONE_NEAR).astype(np.int8)
-    R, t = np.tile(np.eye(3), (2, 1, 1)), np.array([[0.0, 0, 0], [np.nan] * 3])
+    R, t = np.tile(np.eye(3), (4, 1, 1)), np.array([[0.0, 0, 0], [np.nan] * 3, [0.0, 0, 0], [0.0, 0, 0]])
     a = Labelling(("a", "b", "c", "d"), fwd, why, {"p": (R, t)})
-    b = Labelling(a.labels, back[::-1], why[::-1], {"p": (R, np.array([[5.0, 0, 0], [1.0, 0, 0]]))})
-    m = merge_passes(a, b)
-    assert m.column.tolist() == [[0, 1, 2, -1], [0, -1, -1, 4]]
-    assert m.why[0, 3] == DISAGREE and m.why[1, 1] == DISAGREE and m.why[1, 2] == DISAGREE
-    assert (m.why[m.column >= 0] == LABELLED).all()
+    b = Labelling(a.labels, back[::-1], why[::-1], {"p": (R, np.arange(12.0).reshape(4, 3))})
+    m = merge_passes(a, b, np.array([True, True, True, False]))
+    assert m.column.T.tolist() == [[5, 5, 0, 0], [-1, 1, 1, -1], [3, -1, -1, -1], [7, -1, -1, -1]]
+    assert m.why[0, 1] == DISAGREE and m.why[1, 2] == DISAGREE and m.why[3, 2] == DISAGREE
+    assert (m.why[m.column >= 0] == LABELLED).all() and m.why[1, 3] == NONE_NEAR
     # the forward pass's pose kept, the backward one's (frames reversed) where it has none
-    assert m.poses["p"][1].tolist() == [[0.0, 0, 0], [5.0, 0, 0]]
+    assert m.poses["p"][1][1].tolist() == [6.0, 7.0, 8.0]

@@ -104,8 +104,8 @@ def label_if_raw(stream, obj=None, subject=None, *, wanted=()):
 
 def label_capture(stream, obj, calib=None, subject=None, *, config=None, left_fix=None, body=False):
     """Label a capture (module docstring) -> (MarkerStream, report dict: articap.solvers.label_report). obj None:
-    the subject's hands alone (a range-of-motion capture). body : the subject's body markers labelled too (entities);
-    then, unless `config` says otherwise, forward and backward in time (LabelConfig.both_ways)."""
+    the subject's hands alone (a range-of-motion capture). body : the subject's body markers labelled too (entities;
+    forward and backward in time, RigSettings.both_ways)."""
     from articap.capture.layout import match_labels
     from articap.solvers.label_assign import LabelConfig
     from articap.solvers.label_report import label_report
@@ -117,8 +117,6 @@ def label_capture(stream, obj, calib=None, subject=None, *, config=None, left_fi
     if obj is not None and not obj.has_markers:
         raise MarkerDataError(f"{src}: object {obj.name} has no markers in object.json: nothing to label it by")
     parts, hinges, hands = entities(obj, calib, subject, left_fix=left_fix, body=body)
-    if config is None:
-        config = LabelConfig(both_ways=any(h.name == "body" for h in hands))
     ours = [lab for e in (*parts, *hands) for lab in e.labels]
     named = match_labels(ours, stream.labels, subject=None if obj is None else obj.name)
     anon = anonymous_columns(stream)
@@ -133,7 +131,7 @@ def label_capture(stream, obj, calib=None, subject=None, *, config=None, left_fi
         if lab in named:
             i = where[named[lab]]
             prior[stream.visible[:, named[lab]], k] = i
-    lab = label_points(pos, parts, hinges, hands, prior=prior, cfg=config)
+    lab = label_points(pos, parts, hinges, hands, prior=prior, cfg=config or LabelConfig())
     report = label_report(lab, [stream.labels[c] for c in cand], prior, rate=stream.rate)
     out = _labelled_stream(stream, lab, pos, cand, ours)
     if not report["totals"]["labelled"]:
