@@ -12,7 +12,9 @@ the root joint alone, rigid) by their rest geometry (articap.solvers.label_rigid
 assigned, fitted and assigned again in narrowing gates (all hypotheses in one batch). Markers near each other on
 the rest hand (a thumb tip's two) can be explained by the rig either way round: when a hand is found, and when
 the rig brings one back beside its twin, each exchange is fitted too (`_unswap`) and kept when it gathers more;
-an exchange as good leaves that pair out. The per-frame arithmetic is in articap.solvers.label_kernels.
+an exchange as good leaves that pair out. A body's segments that what is seen does not pin (a thorax beside an
+arm, a pelvis) are searched for near where the rig's fit puts them (`_find_groups`). The per-frame arithmetic is
+in articap.solvers.label_kernels.
 """
 from __future__ import annotations
 
@@ -100,7 +102,8 @@ class RigSettings:
                   fit leaves the last joint near the mean pose, 1-3 cm off the bent finger's tip); 0: rig_gate
     group       : segments with at least this many markers skinned most to them, fewer than two of them labelled,
                   are searched for by their rest geometry near where the rig's fit puts them (`_find_groups`: a
-                  body's thorax, which nothing the arm pins brings back); 0: none
+                  body's thorax, which nothing the arm pins brings back), those of three up to this many, not all
+                  labelled, by loose matches the rig's fit judges (a pelvis); 0: none
     group_tol   : metres, how far the searched segment's inter-marker distances may be from the rest rig's
     both_ways   : the rig's markers labelled forward and backward in time as well, the passes merged
                   (articap.solvers.labelling.merge_passes: twice the time; a body's markers lost in one direction,

@@ -57,6 +57,15 @@ def test_label_refuses_writing_over_its_input(tmp_path):
                  "--out", str(tmp_path / "raw.c3d")]) == 2
 
 
+def test_label_body_without_a_body_in_subject_json_is_one_line(tmp_path, capsys):
+    _hands_take(tmp_path, frames=30)
+    assert main(["label", str(tmp_path / "raw.c3d"), "--object", str(tmp_path / "box"), "--subject",
+                 str(tmp_path / "s01"), "--body", "--out", str(tmp_path / "out.c3d")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--body" in err[0] and "no body markers" in err[0], err
+    assert not (tmp_path / "out.c3d").exists()
+
+
 def test_real_vicon_box_made_raw_gets_its_labels_back(tmp_path):
     """Vicon.c3d's box (8 markers, rigid) beside Daphnee's 43 body markers: every label removed, trajectories cut
     into anonymous pieces with swaps and ghosts; the box's labels come back, none taken from her markers."""
