@@ -29,7 +29,8 @@ from articap.solvers.label_hands import hand_entity
 from articap.solvers.labelling import Hinge, RigidPart, label_points
 
 RATE, FRAMES = 120.0, 960
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))   # conftest's Vicon.c3d body, as the tests fit it
+# conftest's Vicon.c3d body, as the tests fit it
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 
 def brute_force(points, start):
@@ -109,8 +110,8 @@ def real_body():
             rows[both].append((score["recall"], score["wrong_rate"]))
     rt = 4 * stream.n_frames / stream.rate / cpu
     (r1, w1), (r2, w2) = (np.array(rows[b]).T for b in (False, True))
-    print(f"real body (Vicon.c3d's Daphnee made raw, {len(bodies[True].labels)} markers, four draws): both ways {rt:.1f}x real "
-          f"time, recall {r2.min():.2%}-{r2.max():.2%} ({target(r2.min(), '>=', 0.995)}), wrong {w2.max():.3%} "
+    print(f"real body (Vicon.c3d's Daphnee made raw, {len(bodies[True].labels)} markers, four draws): both ways "
+          f"{rt:.1f}x real time, recall {r2.min():.2%}-{r2.max():.2%} ({target(r2.min(), '>=', 0.995)}), wrong {w2.max():.3%} "
           f"({target(w2.max(), '<=', 0.0005)}); one pass forward {r1.min():.1%}-{r1.max():.1%}, wrong {w1.max():.3%}")
 
 

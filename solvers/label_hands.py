@@ -194,6 +194,8 @@ class HandTracker:
         self.rig_fits = 0
         self.disowned = 0
         self.challenged = 0
+        self.res_prev = np.zeros((self.M, 3))   # each marker's residual from the rig at its last rig pass (`_off`)
+        self.res_at = np.full(self.M, -10 ** 9)  # and that pass's frame
         self.need_search = True
         self.points = None   # (T, P, 3) the points labelled (set by label_points)
         a, b = np.nonzero((d < self.set.swap_near) & ~np.eye(self.M, dtype=bool))
@@ -422,7 +424,7 @@ class HandTracker:
         free = frame.free.nonzero()[0]
         for g in self._groups():
             big = len(g) >= self.set.group
-            if seen[g].all() or (big and seen[g].sum() >= 2) or not np.isfinite(pred[g, 0]).all():
+            if seen[g].all() or (big and seen[g].sum() >= 2):
                 continue
             # a segment partly labelled looks for the rest near their own predictions only
             near, reach = (pred[g], GROUP_NEAR) if seen[g].sum() < 2 else (pred[g[~seen[g]]], PARTIAL_NEAR)
@@ -466,7 +468,7 @@ class HandTracker:
         whole = (pts >= 0).all(1) if (held < 0).all() else True
         keeps = ((pts == held) | (held < 0)).all(1) & ((pts >= 0) & (held < 0)).any(1) & whole
         pts = pts[keeps][:GROUP_HYPOTHESES]
-        if not len(pts) or self.rig_fit is None:
+        if not len(pts):
             return None
         obs = np.where((mine >= 0)[:, None], frame.pts[np.maximum(mine, 0)], np.nan)
         hyp = np.repeat(obs[None], len(pts), 0)
@@ -619,17 +621,12 @@ class HandTracker:
         by 1-27 mm a pass, where a label carried onto a neighbour (49 mm or more away on her arm) jumps."""
         res = pred[rows] - obs[rows]
         far = np.linalg.norm(res, axis=1) > self.set.rig_disown
-        if hasattr(self, "res_at"):
-            recent = f - self.res_at[rows] <= 2 * RIG_EVERY
-            steady = np.linalg.norm(res - self.res_prev[rows], axis=1) < 0.5 * self.set.rig_disown
-            far &= ~(recent & steady)
-        return rows[far]
+        recent = f - self.res_at[rows] <= 2 * RIG_EVERY
+        steady = np.linalg.norm(res - self.res_prev[rows], axis=1) < 0.5 * self.set.rig_disown
+        return rows[far & ~(recent & steady)]
 
     def _keep_residuals(self, f, pred, obs, rows):
         """The labelled rows' residuals of this pass, for `_off` at the next."""
-        if not hasattr(self, "res_at"):
-            self.res_prev = np.zeros((self.M, 3))
-            self.res_at = np.full(self.M, -10 ** 9)
         self.res_prev[rows] = pred[rows] - obs[rows]
         self.res_at[rows] = f
 

@@ -432,7 +432,8 @@ def merge_passes(fwd: Labelling, back: Labelling, two=None) -> Labelling:
     """A forward pass and a backward one (its frames reversed) made one for the markers `two` (K,) bool (None: all;
     the others keep the forward pass's labels): where the passes label a marker on two points it is left out
     (DISAGREE); a sample only the backward pass labels is added where its point is nobody else's in the frame and
-    its stretch of such samples runs into a frame both passes label alike (else DISAGREE). Poses: the forward pass's, the backward's where it has none."""
+    its stretch of such samples runs into a frame both passes label alike (else DISAGREE). Poses: the forward pass's,
+    the backward's where it has none."""
     f, b = fwd.column, back.column[::-1]
     two = np.ones(f.shape[1], bool) if two is None else np.asarray(two, bool)
     split = two & (f >= 0) & (b >= 0) & (f != b)
@@ -460,10 +461,10 @@ def merge_passes(fwd: Labelling, back: Labelling, two=None) -> Labelling:
     why[t[ok], k[ok]] = LABELLED
     why[t[~ok], k[~ok]] = DISAGREE
     poses = {}
-    for name, (R, t) in fwd.poses.items():
+    for name, (R, tr) in fwd.poses.items():
         Rb, tb = (a[::-1] for a in back.poses[name])
-        gap = ~np.isfinite(t[:, 0])
-        poses[name] = (np.where(gap[:, None, None], Rb, R), np.where(gap[:, None], tb, t))
+        gap = ~np.isfinite(tr[:, 0])
+        poses[name] = (np.where(gap[:, None, None], Rb, R), np.where(gap[:, None], tb, tr))
     return Labelling(fwd.labels, column, why, poses)
 
 

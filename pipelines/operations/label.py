@@ -28,7 +28,7 @@ def needs_labelling(stream) -> bool:
 
 def entities(obj, calib, subject, *, left_fix=None, body=False):
     """The labeller's view of the take: (RigidPart per object part, Hinge or none, HandEntity per hand and one for
-    the subject's body when subject.json has one and `body`: measured, not yet at the hands' rates, so off by default)."""
+    the subject's body when subject.json has one and `body`: off by default, it labels both ways, twice the time)."""
     from articap.solvers.hand_fit import hand_rig
     from articap.solvers.label_hands import hand_entity
     from articap.solvers.labelling import Hinge, RigidPart
